@@ -1,0 +1,132 @@
+"""The ``Clip`` record and the project's own clip file (``.npz``, never pickled)."""
+
+from __future__ import annotations
+
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FormatError
+from .layouts import get_layout
+
+CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
+OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
+
+
+@dataclass
+class Clip:
+    """A skeleton sequence.
+
+    Attributes
+    ----------
+    positions : ndarray, shape (T, J, 3), float32
+        Joint positions in metres.
+    fps : float
+        Frame rate.
+    layout : str
+        Layout registry name (see :mod:`tabow.streamer.layouts`).
+    label : str
+        Action class of the whole clip, '' when unknown or continuous.
+    subject : str
+        Performer id, '' when unknown.
+    source : str
+        Where the clip came from (a path, a stream name).
+    valid : ndarray, shape (T,), bool, optional
+        False for frames with no usable skeleton (lost tracking).
+    frame_labels : ndarray, shape (T,), str, optional
+        Per-frame action labels of a continuous recording ('' = no action).
+    """
+
+    positions: np.ndarray
+    fps: float
+    layout: str
+    label: str = ""
+    subject: str = ""
+    source: str = ""
+    valid: np.ndarray | None = None
+    frame_labels: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        self.positions = np.ascontiguousarray(self.positions, dtype=np.float32)
+        layout = get_layout(self.layout)
+        if self.positions.ndim != 3 or self.positions.shape[1:] != (layout.n_joints, 3):
+            raise ValueError(
+                f"clip {self.source or '?'}: positions shape {self.positions.shape} does not match "
+                f"layout {self.layout} ({layout.n_joints} joints): expected (T, {layout.n_joints}, 3)"
+            )
+        self.fps = float(self.fps)
+        if not np.isfinite(self.fps) or self.fps <= 0:
+            raise ValueError(f"clip {self.source or '?'}: fps must be positive, got {self.fps}")
+        n = len(self.positions)
+        if self.valid is not None:
+            self.valid = np.asarray(self.valid, dtype=bool)
+            if self.valid.shape != (n,):
+                raise ValueError(f"clip {self.source or '?'}: valid has shape {self.valid.shape}, expected ({n},)")
+        if self.frame_labels is not None:
+            self.frame_labels = np.asarray(self.frame_labels, dtype=str)
+            if self.frame_labels.shape != (n,):
+                raise ValueError(
+                    f"clip {self.source or '?'}: frame_labels has shape {self.frame_labels.shape}, expected ({n},)"
+                )
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.positions)
+
+    @property
+    def duration(self) -> float:
+        """Length in seconds."""
+        return self.n_frames / self.fps
+
+    def valid_mask(self) -> np.ndarray:
+        """The ``valid`` mask, or all-True when the clip has none."""
+        return np.ones(self.n_frames, dtype=bool) if self.valid is None else self.valid
+
+
+def save_clip(path: str | Path, clip: Clip) -> None:
+    """Write ``clip`` as the project's ``.npz`` clip file."""
+    arrays = {
+        "positions": clip.positions,
+        "fps": np.float64(clip.fps),
+        "layout": np.str_(clip.layout),
+        "label": np.str_(clip.label),
+        "subject": np.str_(clip.subject),
+    }
+    if clip.valid is not None:
+        arrays["valid"] = clip.valid
+    if clip.frame_labels is not None:
+        arrays["frame_labels"] = clip.frame_labels
+    np.savez_compressed(path, **arrays)
+
+
+def load_clip(path: str | Path) -> Clip:
+    """Read a ``.npz`` clip file; raises :class:`FormatError` naming the file and what is wrong."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            missing = [k for k in CLIP_KEYS if k not in data.files]
+            if missing:
+                raise FormatError(f"clip file lacks keys {missing}", path)
+            extra = [k for k in data.files if k not in CLIP_KEYS + OPTIONAL_CLIP_KEYS]
+            if extra:
+                raise FormatError(f"clip file has unknown keys {extra}", path)
+            fields = {k: data[k] for k in data.files}
+    except FormatError:
+        raise
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise FormatError(f"not a readable clip file ({exc})", path) from exc
+    try:
+        return Clip(
+            positions=fields["positions"],
+            fps=float(fields["fps"]),
+            layout=str(fields["layout"]),
+            label=str(fields["label"]),
+            subject=str(fields["subject"]),
+            source=str(path),
+            valid=fields.get("valid"),
+            frame_labels=fields.get("frame_labels"),
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise FormatError(str(exc), path) from exc
