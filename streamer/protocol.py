@@ -1,0 +1,462 @@
+"""Wire protocol v1: one ZeroMQ frame per message, ``<ascii topic> <msgpack map>``.
+
+Topics: ``frame.<stream>`` (skeleton frames and end-of-stream markers),
+``result.<stream>`` (recognition results) and ``health`` (server counters).
+Arrays travel as raw little-endian float32 bytes.  :func:`decode` trusts
+nothing: every field it reads is checked and any defect raises
+:class:`ProtocolError` with a short machine-readable ``reason`` code, so a
+receiver can count rejections by reason and carry on.
+
+Lost joints: a Kinect-style source sends a joint it lost as NaN.  NaN
+coordinates are therefore accepted and reported through
+:attr:`FrameMessage.valid` (False for a joint with any NaN coordinate), while
+infinities, coordinates beyond :data:`MAX_COORD_M`, implausible frame rates
+and negative sequence numbers are rejected.  See ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+from .errors import FormatError
+from .layouts import LAYOUTS
+
+VERSION = 1
+MAX_MESSAGE_BYTES = 1 << 20
+MAX_TOPIC_BYTES = 256
+MAX_STR_BYTES = 4096
+MAX_ITEMS = 1024
+MAX_COORD_M = 100.0
+MAX_FPS = 1000.0
+MAX_SEQ = (1 << 63) - 1
+EVENTS = ("start", "end")
+
+FRAME_PREFIX = "frame."
+RESULT_PREFIX = "result."
+HEALTH_TOPIC = "health"
+
+_F32 = np.dtype("<f4")
+
+
+class ProtocolError(FormatError):
+    """A message that does not follow wire protocol v1.
+
+    Parameters
+    ----------
+    reason : str
+        Machine-readable code: ``not-msgpack``, ``no-topic``, ``topic``,
+        ``topic-mismatch``, ``version``, ``missing-field``, ``type``,
+        ``shape``, ``layout``, ``non-finite``, ``absurd-value``, ``too-large``.
+    detail : str
+        Human-readable explanation naming the field at fault.
+    """
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+        self.detail = detail
+
+
+@dataclass
+class FrameMessage:
+    """One skeleton frame of one stream.
+
+    Attributes
+    ----------
+    stream : str
+        Stream name (``<camera>/<person>`` for multi-person sources).
+    seq : int
+        Per-stream sequence number, >= 0; gaps mean dropped frames.
+    t : float
+        Capture time in seconds on the source's clock.
+    layout : str
+        Layout registry name; fixes J.
+    joints : ndarray, shape (J, 3), float32
+        Positions in metres; NaN marks a lost joint.
+    fps : float
+        Nominal frame rate of the source.
+    conf : ndarray, shape (J,), float32, optional
+        Per-joint confidence in [0, 1].
+    """
+
+    stream: str
+    seq: int
+    t: float
+    layout: str
+    joints: np.ndarray
+    fps: float
+    conf: np.ndarray | None = None
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(J,) bool: False for joints with any NaN coordinate (lost by the sensor)."""
+        return ~np.isnan(self.joints).any(axis=1)
+
+
+@dataclass
+class EndOfStream:
+    """The last message of a stream; ``seq`` is one past the last frame's seq."""
+
+    stream: str
+    seq: int
+
+
+@dataclass
+class ResultMessage:
+    """One recognition decision for one stream.
+
+    Attributes
+    ----------
+    stream, seq, t
+        The stream and the newest frame (seq, capture time) the decision covers.
+    label : str or None
+        Recognised action, None for "no known action".
+    confidence : float
+        Confidence of ``label`` (or of the rejection).
+    scores : list of {"label": str, "score": float}
+        Top classes, best first.
+    window : (int, int)
+        First and last seq of the window that was classified.
+    neighbors : list of {"clip": str, "label": str, "chi2": float}
+        Nearest library clips by chi-square distance, nearest first.
+    latency_ms : float
+        Frame arrival to result publish, milliseconds.
+    event : {"start", "end"} or None
+        Segment event when an action begins or ends.
+    """
+
+    stream: str
+    seq: int
+    t: float
+    label: str | None
+    confidence: float
+    scores: list[dict[str, Any]] = field(default_factory=list)
+    window: tuple[int, int] = (0, 0)
+    neighbors: list[dict[str, Any]] = field(default_factory=list)
+    latency_ms: float = 0.0
+    event: str | None = None
+
+
+@dataclass
+class HealthMessage:
+    """Server counters, published about once a second.
+
+    ``counters`` maps names to numbers, or to one nested level of
+    name -> number maps (for example per-stream counters).
+    """
+
+    counters: dict[str, Any]
+
+
+Message = FrameMessage | EndOfStream | ResultMessage | HealthMessage
+
+
+def _pack(topic: str, payload: dict[str, Any]) -> bytes:
+    return topic.encode("ascii") + b" " + msgpack.packb(payload, use_bin_type=True)
+
+
+def _f32_bytes(array: np.ndarray, shape: tuple[int, ...], name: str) -> bytes:
+    array = np.asarray(array)
+    if array.shape != shape:
+        raise ProtocolError("shape", f"{name} has shape {array.shape}, expected {shape}")
+    return np.ascontiguousarray(array, dtype=_F32).tobytes()
+
+
+def encode_frame(msg: FrameMessage) -> bytes:
+    """Serialise a frame; topic ``frame.<stream>``."""
+    _check_stream(msg.stream)
+    n_joints = _layout_joints(msg.layout)
+    payload: dict[str, Any] = {
+        "v": VERSION,
+        "stream": msg.stream,
+        "seq": int(msg.seq),
+        "t": float(msg.t),
+        "layout": msg.layout,
+        "joints": _f32_bytes(msg.joints, (n_joints, 3), "joints"),
+        "fps": float(msg.fps),
+    }
+    if msg.conf is not None:
+        payload["conf"] = _f32_bytes(msg.conf, (n_joints,), "conf")
+    return _pack(FRAME_PREFIX + msg.stream, payload)
+
+
+def encode_eos(msg: EndOfStream) -> bytes:
+    """Serialise an end-of-stream marker; topic ``frame.<stream>``."""
+    _check_stream(msg.stream)
+    return _pack(FRAME_PREFIX + msg.stream, {"v": VERSION, "stream": msg.stream, "seq": int(msg.seq), "eos": True})
+
+
+def encode_result(msg: ResultMessage) -> bytes:
+    """Serialise a result; topic ``result.<stream>``."""
+    _check_stream(msg.stream)
+    payload = {
+        "v": VERSION,
+        "stream": msg.stream,
+        "seq": int(msg.seq),
+        "t": float(msg.t),
+        "label": msg.label,
+        "confidence": float(msg.confidence),
+        "scores": [{"label": s["label"], "score": float(s["score"])} for s in msg.scores],
+        "window": [int(msg.window[0]), int(msg.window[1])],
+        "neighbors": [
+            {"clip": n["clip"], "label": n["label"], "chi2": float(n["chi2"])} for n in msg.neighbors
+        ],
+        "latency_ms": float(msg.latency_ms),
+        "event": msg.event,
+    }
+    return _pack(RESULT_PREFIX + msg.stream, payload)
+
+
+def encode_health(msg: HealthMessage) -> bytes:
+    """Serialise server counters; topic ``health``."""
+    return _pack(HEALTH_TOPIC, {"v": VERSION, "counters": msg.counters})
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise any protocol record with the matching ``encode_*``."""
+    encoder = _ENCODERS.get(type(msg))
+    if encoder is None:
+        raise TypeError(f"not a protocol message: {type(msg).__name__}")
+    return encoder(msg)
+
+
+_ENCODERS = {
+    FrameMessage: encode_frame,
+    EndOfStream: encode_eos,
+    ResultMessage: encode_result,
+    HealthMessage: encode_health,
+}
+
+
+def split_topic(data: bytes) -> tuple[str, memoryview]:
+    """Topic and msgpack payload of a raw message, checking only the topic part."""
+    if isinstance(data, memoryview):
+        data = data.tobytes()
+    space = data.find(b" ", 0, MAX_TOPIC_BYTES + 1)
+    if space <= 0:
+        raise ProtocolError("no-topic", "message has no '<topic> ' prefix")
+    raw_topic = bytes(data[:space])
+    if not raw_topic.isascii() or not raw_topic.decode("ascii").isprintable():
+        raise ProtocolError("no-topic", "topic is not printable ASCII")
+    return raw_topic.decode("ascii"), memoryview(data)[space + 1:]
+
+
+def decode(data: bytes, max_size: int = MAX_MESSAGE_BYTES) -> Message:
+    """Parse and validate one wire message.
+
+    Parameters
+    ----------
+    data : bytes
+        The single ZeroMQ frame.
+    max_size : int
+        Messages longer than this are refused before parsing.
+
+    Returns
+    -------
+    FrameMessage, EndOfStream, ResultMessage or HealthMessage
+
+    Raises
+    ------
+    ProtocolError
+        For anything that is not a well-formed v1 message.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError("type", f"message is {type(data).__name__}, not bytes")
+    if len(data) > max_size:
+        raise ProtocolError("too-large", f"{len(data)} bytes > cap {max_size}")
+    topic, body = split_topic(data)
+    payload = _unpack(body, max_size)
+    if topic.startswith(FRAME_PREFIX):
+        return _decode_frame_topic(topic[len(FRAME_PREFIX):], payload)
+    if topic.startswith(RESULT_PREFIX):
+        return _decode_result(topic[len(RESULT_PREFIX):], payload)
+    if topic == HEALTH_TOPIC:
+        return HealthMessage(_counters(payload))
+    raise ProtocolError("topic", f"unknown topic {topic!r}")
+
+
+def _unpack(body: memoryview, max_size: int) -> dict[str, Any]:
+    try:
+        payload = msgpack.unpackb(
+            body,
+            raw=False,
+            strict_map_key=True,
+            max_bin_len=max_size,
+            max_str_len=MAX_STR_BYTES,
+            max_array_len=MAX_ITEMS,
+            max_map_len=MAX_ITEMS,
+            max_ext_len=0,
+        )
+    except (ValueError, TypeError, msgpack.UnpackException, RecursionError) as exc:
+        raise ProtocolError("not-msgpack", f"payload does not decode ({type(exc).__name__})") from None
+    if not isinstance(payload, dict):
+        raise ProtocolError("type", f"payload is a {type(payload).__name__}, not a map")
+    version = payload.get("v")
+    if type(version) is not int or version != VERSION:
+        raise ProtocolError("version", f"'v' is {version!r}, expected {VERSION}")
+    return payload
+
+
+def _get(payload: dict[str, Any], key: str, types: type | tuple[type, ...]) -> Any:
+    if key not in payload:
+        raise ProtocolError("missing-field", f"no {key!r}")
+    value = payload[key]
+    # bool is an int subclass; a msgpack true must not pass for a number.
+    if isinstance(value, bool) and bool not in (types if isinstance(types, tuple) else (types,)):
+        raise ProtocolError("type", f"{key!r} is a bool")
+    if not isinstance(value, types):
+        raise ProtocolError("type", f"{key!r} is {type(value).__name__}")
+    return value
+
+
+def _number(payload: dict[str, Any], key: str, low: float = -np.inf, high: float = np.inf) -> float:
+    value = float(_get(payload, key, (int, float)))
+    if not np.isfinite(value):
+        raise ProtocolError("non-finite", f"{key!r} is {value}")
+    if not low <= value <= high:
+        raise ProtocolError("absurd-value", f"{key!r} = {value} outside [{low}, {high}]")
+    return value
+
+
+def _index(value: Any, name: str) -> int:
+    if type(value) is not int:
+        raise ProtocolError("type", f"{name} is {type(value).__name__}, not an integer")
+    if not 0 <= value <= MAX_SEQ:
+        raise ProtocolError("absurd-value", f"{name} = {value} outside [0, 2**63)")
+    return value
+
+
+def _seq(payload: dict[str, Any]) -> int:
+    if "seq" not in payload:
+        raise ProtocolError("missing-field", "no 'seq'")
+    return _index(payload["seq"], "'seq'")
+
+
+def _check_stream(stream: Any) -> str:
+    if not isinstance(stream, str):
+        raise ProtocolError("type", f"stream is {type(stream).__name__}")
+    if not stream or len(stream) > MAX_TOPIC_BYTES - len(RESULT_PREFIX):
+        raise ProtocolError("absurd-value", f"stream name length {len(stream)}")
+    if not stream.isascii() or not stream.isprintable() or " " in stream:
+        raise ProtocolError("type", f"stream name {stream!r} is not printable ASCII without spaces")
+    return stream
+
+
+def _stream(topic_stream: str, payload: dict[str, Any]) -> str:
+    stream = _check_stream(_get(payload, "stream", str))
+    if stream != topic_stream:
+        raise ProtocolError("topic-mismatch", f"topic names stream {topic_stream!r}, payload {stream!r}")
+    return stream
+
+
+def _layout_joints(layout: Any) -> int:
+    found = LAYOUTS.get(layout) if isinstance(layout, str) else None
+    if found is None:
+        raise ProtocolError("layout", f"unknown layout {layout!r}")
+    return found.n_joints
+
+
+def _f32_array(payload: dict[str, Any], key: str, count: int) -> np.ndarray:
+    raw = _get(payload, key, bytes)
+    if len(raw) != count * _F32.itemsize:
+        raise ProtocolError("shape", f"{key!r} has {len(raw)} bytes, expected {count} float32 = {count * 4}")
+    return np.frombuffer(raw, dtype=_F32).astype(np.float32)
+
+
+def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMessage | EndOfStream:
+    stream = _stream(topic_stream, payload)
+    seq = _seq(payload)
+    if "eos" in payload:
+        if payload["eos"] is not True:
+            raise ProtocolError("type", f"'eos' is {payload['eos']!r}, expected true")
+        return EndOfStream(stream, seq)
+    layout = _get(payload, "layout", str)
+    n_joints = _layout_joints(layout)
+    joints = _f32_array(payload, "joints", n_joints * 3).reshape(n_joints, 3)
+    magnitude = np.abs(joints)
+    if np.isinf(magnitude).any():
+        raise ProtocolError("non-finite", "'joints' contains inf")
+    if (magnitude > MAX_COORD_M).any():
+        raise ProtocolError("absurd-value", f"'joints' has a coordinate beyond {MAX_COORD_M} m")
+    conf = None
+    if payload.get("conf") is not None:
+        conf = _f32_array(payload, "conf", n_joints)
+        if not np.isfinite(conf).all():
+            raise ProtocolError("non-finite", "'conf' contains NaN or inf")
+        if ((conf < 0) | (conf > 1)).any():
+            raise ProtocolError("absurd-value", "'conf' outside [0, 1]")
+    t = _number(payload, "t", low=0.0)
+    fps = _number(payload, "fps", high=MAX_FPS)
+    if fps <= 0:
+        raise ProtocolError("absurd-value", f"'fps' = {fps} must be positive")
+    return FrameMessage(stream, seq, t, layout, joints, fps, conf)
+
+
+def _optional_str(payload: dict[str, Any], key: str) -> str | None:
+    value = payload.get(key)
+    if value is not None and not isinstance(value, str):
+        raise ProtocolError("type", f"{key!r} is {type(value).__name__}")
+    return value
+
+
+def _records(payload: dict[str, Any], key: str, str_keys: tuple[str, ...], number: str) -> list[dict[str, Any]]:
+    items = _get(payload, key, list)
+    out = []
+    for i, item in enumerate(items):
+        if not isinstance(item, dict):
+            raise ProtocolError("type", f"{key}[{i}] is {type(item).__name__}, not a map")
+        record = {k: _get(item, k, str) for k in str_keys}
+        record[number] = _number(item, number)
+        out.append(record)
+    return out
+
+
+def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
+    stream = _stream(topic_stream, payload)
+    window = _get(payload, "window", list)
+    if len(window) != 2:
+        raise ProtocolError("shape", f"'window' has {len(window)} items, expected 2")
+    first, last = (_index(w, "'window' item") for w in window)
+    if first > last:
+        raise ProtocolError("absurd-value", f"'window' [{first}, {last}] is reversed")
+    if "label" not in payload:
+        raise ProtocolError("missing-field", "no 'label'")
+    event = _optional_str(payload, "event")
+    if event is not None and event not in EVENTS:
+        raise ProtocolError("absurd-value", f"'event' is {event!r}, expected one of {EVENTS} or nil")
+    return ResultMessage(
+        stream=stream,
+        seq=_seq(payload),
+        t=_number(payload, "t", low=0.0),
+        label=_optional_str(payload, "label"),
+        confidence=_number(payload, "confidence"),
+        scores=_records(payload, "scores", ("label",), "score"),
+        window=(first, last),
+        neighbors=_records(payload, "neighbors", ("clip", "label"), "chi2"),
+        latency_ms=_number(payload, "latency_ms", low=0.0),
+        event=event,
+    )
+
+
+def _counter_map(counters: dict[Any, Any], nested: bool) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, value in counters.items():
+        if not isinstance(name, str):
+            raise ProtocolError("type", f"counter name {name!r} is not a string")
+        if nested and isinstance(value, dict):
+            out[name] = _counter_map(value, nested=False)
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ProtocolError("type", f"counter {name!r} is {type(value).__name__}")
+        if not np.isfinite(value):
+            raise ProtocolError("non-finite", f"counter {name!r} is {value}")
+        out[name] = value
+    return out
+
+
+def _counters(payload: dict[str, Any]) -> dict[str, Any]:
+    return _counter_map(_get(payload, "counters", dict), nested=True)
