@@ -1,0 +1,84 @@
+"""Pairwise joint distances, the per-frame pose feature (DESIGN §4.3, paper eq. 2–3).
+
+``d(i, j) = ‖p_j − p_i‖`` for every ``j > i``, in ``numpy.triu_indices`` order:
+m = J(J−1)/2 values per frame, invariant to translation and rotation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pair_indices(n_joints: int) -> tuple[np.ndarray, np.ndarray]:
+    """Joint index pairs ``(i, j)`` with ``j > i``, each of shape (J(J−1)/2,), row-major."""
+    if n_joints < 2:
+        raise ValueError(f"pairwise distances need at least 2 joints, got {n_joints}")
+    i, j = np.triu_indices(n_joints, k=1)
+    return i.astype(np.intp), j.astype(np.intp)
+
+
+def pairwise_distances(positions: np.ndarray) -> np.ndarray:
+    """Pairwise joint distances of every frame.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (T, J, 3)
+
+    Returns
+    -------
+    ndarray, shape (T, J(J−1)/2), float64
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 3 or positions.shape[2] != 3:
+        raise ValueError(f"positions must have shape (T, J, 3), got {positions.shape}")
+    i, j = pair_indices(positions.shape[1])
+    return np.linalg.norm(positions[:, j] - positions[:, i], axis=2)
+
+
+class FrameDistances:
+    """Per-frame pairwise distances with preallocated buffers, for the live path.
+
+    Parameters
+    ----------
+    n_joints : int
+    """
+
+    def __init__(self, n_joints: int):
+        self.first, self.second = pair_indices(n_joints)
+        self._positions = np.empty((n_joints, 3))
+        self._a = np.empty((len(self.first), 3))
+        self._b = np.empty((len(self.first), 3))
+
+    @property
+    def n_features(self) -> int:
+        return len(self.first)
+
+    def __call__(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Distances of one frame ``(J, 3)`` into ``out`` (shape (m,), allocated when None)."""
+        if out is None:
+            out = np.empty(len(self.first))
+        np.copyto(self._positions, positions)  # float32 frames become float64 without allocating
+        np.take(self._positions, self.second, axis=0, out=self._b)
+        np.take(self._positions, self.first, axis=0, out=self._a)
+        self._b -= self._a
+        np.einsum("pd,pd->p", self._b, self._b, out=out)
+        return np.sqrt(out, out=out)
+
+
+def pairwise_distances_frame(positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Pairwise distances of one frame.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (J, 3)
+    out : ndarray, shape (J(J−1)/2,), optional
+        Written in place when given.
+
+    Returns
+    -------
+    ndarray, shape (J(J−1)/2,), float64
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise ValueError(f"positions must have shape (J, 3), got {positions.shape}")
+    return FrameDistances(positions.shape[0])(positions, out)

@@ -1,0 +1,141 @@
+"""Bone-length normalisation (DESIGN §4.2, paper eq. 4).
+
+Every joint is re-placed at its parent plus the unit bone direction times a
+reference bone length, from the root outwards.  Because the re-placed position
+of a joint is the root plus the sum of the scaled unit bones on its path, the
+whole tree is one product with a fixed 0/1 ancestor matrix: no sequential loop
+over bones is needed, per frame or per clip.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils.validation import check_is_fitted
+
+from tabow.streamer.layouts import Layout, get_layout
+
+
+def path_matrix(layout: Layout) -> np.ndarray:
+    """(J, J-1) 0/1 matrix: entry [j, b] is 1 when bone b (in ``layout.bones()`` order) lies on the root→j path."""
+    bones = layout.bones()
+    bone_of_child = np.full(layout.n_joints, -1)
+    bone_of_child[bones[:, 1]] = np.arange(len(bones))
+    out = np.zeros((layout.n_joints, len(bones)))
+    for j in range(layout.n_joints):
+        k = j
+        while layout.parents[k] >= 0:
+            out[j, bone_of_child[k]] = 1.0
+            k = layout.parents[k]
+    return out
+
+
+def _finite_frames(positions: np.ndarray) -> np.ndarray:
+    return np.isfinite(positions).all(axis=(1, 2))
+
+
+class BoneLengthNormalizer(BaseEstimator, TransformerMixin):
+    """Re-scale every bone to a reference length learned from training frames.
+
+    Parameters
+    ----------
+    layout : str
+        Layout registry name of the positions.
+
+    Attributes
+    ----------
+    bone_lengths_ : ndarray, shape (J,)
+        Mean length of the bone ending at each joint (0 for the root).
+    n_fit_frames_ : int
+        Frames the lengths were averaged over.
+    """
+
+    def __init__(self, layout: str = "kinect-v1"):
+        self.layout = layout
+
+    def fit(self, positions_list: Sequence[np.ndarray], valid_list: Sequence[np.ndarray] | None = None):
+        """Learn the mean bone lengths.
+
+        Parameters
+        ----------
+        positions_list : sequence of ndarray, each (T_i, J, 3)
+        valid_list : sequence of ndarray, each (T_i,) bool, optional
+            Frames to use; frames with any NaN/inf are skipped regardless.
+        """
+        layout = get_layout(self.layout)
+        bones = layout.bones()
+        total = np.zeros(len(bones))
+        count = 0
+        for k, positions in enumerate(positions_list):
+            positions = self._check(positions, layout, f"positions_list[{k}]")
+            keep = _finite_frames(positions)
+            if valid_list is not None:
+                keep &= np.asarray(valid_list[k], dtype=bool)
+            frames = positions[keep].astype(np.float64)
+            total += np.linalg.norm(frames[:, bones[:, 1]] - frames[:, bones[:, 0]], axis=2).sum(axis=0)
+            count += len(frames)
+        if count == 0:
+            raise ValueError("BoneLengthNormalizer.fit: no valid (finite, valid-marked) frames")
+        self.bone_lengths_ = np.zeros(layout.n_joints)
+        self.bone_lengths_[bones[:, 1]] = total / count
+        self.n_fit_frames_ = count
+        self.bones_ = bones
+        self.path_ = path_matrix(layout)
+        self.root_ = layout.root
+        self._reference = self.bone_lengths_[bones[:, 1]]
+        self._positions = np.empty((layout.n_joints, 3))
+        self._child = np.empty((len(bones), 3))
+        self._parent = np.empty((len(bones), 3))
+        self._norms = np.empty(len(bones))
+        return self
+
+    @staticmethod
+    def _check(positions: np.ndarray, layout: Layout, what: str) -> np.ndarray:
+        positions = np.asarray(positions)
+        if positions.ndim != 3 or positions.shape[1:] != (layout.n_joints, 3):
+            raise ValueError(f"{what} has shape {positions.shape}, expected (T, {layout.n_joints}, 3) for {layout.name}")
+        return positions
+
+    def transform(self, positions: np.ndarray) -> np.ndarray:
+        """Normalised positions.
+
+        Parameters
+        ----------
+        positions : ndarray, shape (T, J, 3)
+
+        Returns
+        -------
+        ndarray, shape (T, J, 3), float64
+            Root kept in place; a zero-length bone contributes nothing (no NaN).
+        """
+        check_is_fitted(self, "bone_lengths_")
+        positions = self._check(positions, get_layout(self.layout), "positions").astype(np.float64)
+        bones = self.bones_
+        vectors = positions[:, bones[:, 1]] - positions[:, bones[:, 0]]
+        norms = np.linalg.norm(vectors, axis=2, keepdims=True)
+        scale = np.divide(self.bone_lengths_[bones[:, 1], None], norms, out=np.zeros_like(norms), where=norms > 0)
+        root = positions[:, self.root_][:, None, :]
+        return root + np.einsum("jb,tbd->tjd", self.path_, vectors * scale)
+
+    def transform_frame(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Normalise one frame ``(J, 3)`` into ``out`` (allocated when None).
+
+        Reuses scratch buffers of the fitted object: call from one thread at a time.
+        """
+        check_is_fitted(self, "bone_lengths_")
+        child, parent, norms = self._child, self._parent, self._norms
+        if out is None:
+            out = np.empty((len(self.path_), 3))
+        np.copyto(self._positions, positions)  # float32 frames become float64 without allocating
+        np.take(self._positions, self.bones_[:, 1], axis=0, out=child)
+        np.take(self._positions, self.bones_[:, 0], axis=0, out=parent)
+        child -= parent
+        np.einsum("bd,bd->b", child, child, out=norms)
+        np.sqrt(norms, out=norms)
+        np.divide(self._reference, norms, out=norms, where=norms > 0)
+        child *= norms[:, None]
+        np.matmul(self.path_, child, out=out)
+        out += self._positions[self.root_]
+        return out
