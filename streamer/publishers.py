@@ -1,0 +1,144 @@
+"""Publishers: one XPUB socket each, sending protocol messages.
+
+XPUB rather than PUB so a publisher sees subscriptions arrive and can wait
+for its subscribers before the first message (ZeroMQ's "slow joiner": a
+subscriber that connects just before a message misses it).  Like PUB, XPUB
+drops messages silently once the send high-water mark is reached; receivers
+count sequence gaps.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+
+import zmq
+
+from .protocol import FrameMessage, Message, encode
+
+log = logging.getLogger(__name__)
+
+
+class Publisher:
+    """Owner of one XPUB socket that sends wire-protocol messages.
+
+    Parameters
+    ----------
+    endpoint : str
+        ZeroMQ endpoint; ``tcp://127.0.0.1:*`` with ``bind=True`` picks a free port
+        (read it back from ``endpoint``).
+    bind : bool
+        Bind the endpoint (a server publishing results) or connect to it
+        (a source feeding a server's bound SUB).
+    sndhwm : int
+        Send high-water mark; beyond it messages are dropped, memory stays bounded.
+    linger_ms : int
+        How long ``close`` may wait to flush queued messages.
+    context : zmq.Context, optional
+        Defaults to the process-wide instance.
+    """
+
+    def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 0,
+                 context: zmq.Context | None = None):
+        self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
+        self._socket.setsockopt(zmq.LINGER, linger_ms)
+        self._socket.setsockopt(zmq.SNDHWM, sndhwm)
+        # Pass every subscription up, not only the first per topic, so each subscriber is seen.
+        self._socket.setsockopt(zmq.XPUB_VERBOSE, 1)
+        self.endpoints: list[str] = []
+        self.subscriptions = 0
+        self.sent = 0
+        self.connect(endpoint, bind)
+
+    def connect(self, endpoint: str, bind: bool = False) -> str:
+        """Bind or connect one more endpoint; returns it (resolved when bound)."""
+        if bind:
+            self._socket.bind(endpoint)
+            endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
+        else:
+            self._socket.connect(endpoint)
+        self.endpoints.append(endpoint)
+        return endpoint
+
+    @property
+    def endpoint(self) -> str:
+        return self.endpoints[0]
+
+    def _drain_subscriptions(self, timeout_ms: int) -> None:
+        if not self._socket.poll(timeout_ms, zmq.POLLIN):
+            return
+        while True:
+            try:
+                event = self._socket.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self.subscriptions += 1 if event[:1] == b"\x01" else -1
+
+    def wait_for_subscribers(self, n: int = 1, timeout_s: float = 5.0) -> bool:
+        """Block until ``n`` subscriptions have arrived; False if ``timeout_s`` passes first."""
+        deadline = time.monotonic() + timeout_s
+        while self.subscriptions < n:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._drain_subscriptions(max(1, int(remaining * 1000)))
+        return True
+
+    def send_bytes(self, data: bytes) -> None:
+        """Send one already-encoded message (dropped by ZeroMQ at the high-water mark)."""
+        self._socket.send(data, copy=False)
+        self.sent += 1
+
+    def publish(self, msg: Message) -> None:
+        """Encode and send one protocol message."""
+        self.send_bytes(encode(msg))
+
+    def close(self) -> None:
+        self._socket.close()
+
+    def __enter__(self) -> Publisher:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class FramePublisher(Publisher):
+    """Publishes frames into a recognition server's SUB socket (connects by default)."""
+
+    def replay(self, source: Iterable[Message], speed: float | None = None,
+               clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> int:
+        """Send a source's messages paced by their capture times.
+
+        Parameters
+        ----------
+        source : iterable of messages
+            Usually a :class:`~tabow.streamer.sources.FrameSource`.
+        speed : float, optional
+            1 real time, N times faster, 0 as fast as possible; defaults to
+            the source's own ``speed`` attribute (else 1).
+        clock, sleep
+            Monotonic clock and sleep, seconds.
+
+        Returns
+        -------
+        int
+            Number of messages sent.
+        """
+        speed = float(getattr(source, "speed", 1.0) if speed is None else speed)
+        if speed < 0:
+            raise ValueError(f"speed must be >= 0, got {speed}")
+        start = clock()
+        first_t: float | None = None
+        count = 0
+        for msg in source:
+            if speed > 0 and isinstance(msg, FrameMessage):
+                first_t = msg.t if first_t is None else first_t
+                delay = start + (msg.t - first_t) / speed - clock()
+                if delay > 0:
+                    sleep(delay)
+            self.publish(msg)
+            count += 1
+        log.debug("replayed %d messages to %s", count, self.endpoints)
+        return count

@@ -1,0 +1,207 @@
+"""Frame sources: iterators of :class:`FrameMessage` / :class:`EndOfStream`.
+
+Every source carries the capture time of each frame (``FrameMessage.t``) and
+a ``speed`` that publishers use to pace a replay (1 = real time, N = N times
+faster, 0 = as fast as possible).  Sources do not sleep themselves: pacing is
+the publisher's job, so the same source can feed a socket or a test directly.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import zmq
+
+from .clip import Clip
+from .protocol import EndOfStream, FrameMessage, Message, ProtocolError, decode
+
+log = logging.getLogger(__name__)
+
+SourceItem = FrameMessage | EndOfStream
+
+
+class FrameSource:
+    """Base of all frame sources: an iterable of frames with a replay ``speed``."""
+
+    speed: float = 1.0
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        raise NotImplementedError
+
+
+def _check_speed(speed: float) -> float:
+    speed = float(speed)
+    if not np.isfinite(speed) or speed < 0:
+        raise ValueError(f"speed must be >= 0 (0 = as fast as possible), got {speed}")
+    return speed
+
+
+class ClipSource(FrameSource):
+    """Replay a :class:`Clip` as one stream.
+
+    Parameters
+    ----------
+    clip : Clip
+        Positions (T, J, 3); frames with ``valid`` False are sent as all-NaN
+        joints (not skipped) so the receiver sees and counts lost tracking.
+    stream : str
+        Stream name on the wire.
+    speed : float
+        Replay speed for the publisher (1 real time, N faster, 0 unpaced).
+    loop : bool
+        Restart at the end; seq and t keep increasing across laps, and no
+        end-of-stream is sent.
+    start_seq : int
+        Sequence number of the first frame.
+    start_t : float
+        Capture time of the first frame, seconds.
+    """
+
+    def __init__(self, clip: Clip, stream: str = "replay", speed: float = 1.0, loop: bool = False,
+                 start_seq: int = 0, start_t: float = 0.0):
+        if clip.n_frames == 0:
+            raise ValueError(f"clip {clip.source or '?'} has no frames")
+        self.clip = clip
+        self.stream = stream
+        self.speed = _check_speed(speed)
+        self.loop = loop
+        self.start_seq = int(start_seq)
+        self.start_t = float(start_t)
+
+    def _positions(self) -> np.ndarray:
+        positions = self.clip.positions.copy()
+        positions[~self.clip.valid_mask()] = np.nan
+        return positions
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        positions = self._positions()
+        n, fps = len(positions), self.clip.fps
+        offset = 0
+        while True:
+            for i in range(n):
+                k = offset + i
+                yield FrameMessage(self.stream, self.start_seq + k, self.start_t + k / fps,
+                                   self.clip.layout, positions[i], fps)
+            offset += n
+            if not self.loop:
+                yield EndOfStream(self.stream, self.start_seq + offset)
+                return
+
+
+class GeneratedSource(FrameSource):
+    """Generated motion (``tabow.streamer.generated.MotionGenerator``) as a live stream.
+
+    Parameters
+    ----------
+    stream : str
+        Stream name on the wire.
+    speed, loop
+        As for :class:`ClipSource`.
+    generator : dict, optional
+        Keyword arguments of ``MotionGenerator``.
+    **stream_kwargs
+        Keyword arguments of ``MotionGenerator.stream``, which returns a Clip.
+    """
+
+    def __init__(self, stream: str = "generated", speed: float = 1.0, loop: bool = False,
+                 generator: dict[str, Any] | None = None, **stream_kwargs: Any):
+        self.stream = stream
+        self.speed = _check_speed(speed)
+        self.loop = loop
+        self.generator = dict(generator or {})
+        self.stream_kwargs = stream_kwargs
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        # Imported lazily: generated motion is optional for every other source.
+        from .generated import MotionGenerator
+
+        clip = MotionGenerator(**self.generator).stream(**self.stream_kwargs)
+        yield from ClipSource(clip, self.stream, self.speed, self.loop)
+
+
+_KINDS = {FrameMessage: "frames", EndOfStream: "eos"}
+
+
+class ZmqFrameSource(FrameSource):
+    """Frames received on a ZeroMQ SUB socket, decoded and validated.
+
+    Undecodable messages are counted by reason in ``counters`` (keys
+    ``received``, ``frames``, ``eos``, ``other`` (results, health), ``rejected``
+    and ``rejected.<reason>``)
+    and logged, never raised.
+
+    Parameters
+    ----------
+    endpoint : str
+        ZeroMQ endpoint, e.g. ``tcp://127.0.0.1:5555``.
+    bind : bool
+        Bind (the receiving server's role) instead of connecting.
+    topics : tuple of str
+        Subscription prefixes.
+    rcvhwm : int
+        Receive high-water mark: the queue bound of a slow consumer.
+    timeout_ms : int or None
+        Iteration ends after this long without a message; None waits forever.
+    context : zmq.Context, optional
+        Defaults to the process-wide instance.
+    """
+
+    speed = 0.0
+
+    def __init__(self, endpoint: str, bind: bool = False, topics: tuple[str, ...] = ("frame.",),
+                 rcvhwm: int = 1000, timeout_ms: int | None = 1000, context: zmq.Context | None = None):
+        self.endpoint = endpoint
+        self.timeout_ms = timeout_ms
+        self.counters: Counter[str] = Counter()
+        self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
+        self._socket.setsockopt(zmq.LINGER, 0)
+        self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
+        for topic in topics:
+            self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
+        if bind:
+            self._socket.bind(endpoint)
+            self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
+        else:
+            self._socket.connect(endpoint)
+        self._poller = zmq.Poller()
+        self._poller.register(self._socket, zmq.POLLIN)
+
+    def receive_bytes(self, timeout_ms: int | None) -> bytes | None:
+        """One raw message, or None after ``timeout_ms`` (None: wait forever)."""
+        if not self._poller.poll(timeout_ms):
+            return None
+        return self._socket.recv(copy=True)
+
+    def receive(self, timeout_ms: int | None) -> Message | None:
+        """Next message that decodes, or None when ``timeout_ms`` passes without one."""
+        while True:
+            data = self.receive_bytes(timeout_ms)
+            if data is None:
+                return None
+            self.counters["received"] += 1
+            try:
+                message = decode(data)
+            except ProtocolError as exc:
+                self.counters["rejected"] += 1
+                self.counters[f"rejected.{exc.reason}"] += 1
+                log.warning("rejected message from %s: %s", self.endpoint, exc)
+                continue
+            self.counters[_KINDS.get(type(message), "other")] += 1
+            return message
+
+    def __iter__(self) -> Iterator[Message]:
+        while (message := self.receive(self.timeout_ms)) is not None:
+            yield message
+
+    def close(self) -> None:
+        self._socket.close(linger=0)
+
+    def __enter__(self) -> ZmqFrameSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
