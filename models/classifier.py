@@ -1,0 +1,235 @@
+"""Sparse-code classification over a class-structured dictionary (paper eq. 24–26).
+
+A query h is coded over the whole dictionary,
+v = argmin_v ‖h − Dv‖² + τ‖v‖₁, and scored per class by
+e_i = ‖h − D_i v_i‖² + ω‖v − m_i‖², where D_i and v_i are the class's atoms
+and their coefficients and m_i is the class's mean training code. The class
+is argmin_i e_i. Everything that does not depend on the query (the Gram
+matrix, its Lipschitz constant, the class indicator) is computed once, so a
+live caller coding one window many times per second pays only the FISTA
+iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["SparseCodeClassifier", "soft_threshold"]
+
+
+def soft_threshold(Z: np.ndarray, threshold: float) -> np.ndarray:
+    """Proximal operator of ``threshold``·‖·‖₁, element-wise."""
+    return Z - np.clip(Z, -threshold, threshold)
+
+
+def _as_2d_float(name: str, value: np.ndarray, ndim: int) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim != ndim:
+        raise ValueError(f"{name} must be {ndim}-D; got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return array
+
+
+@dataclass(eq=False)
+class SparseCodeClassifier:
+    """Eq. 24–26 classifier built from a learned dictionary's arrays.
+
+    Parameters
+    ----------
+    dictionary : ndarray of shape (D, K)
+        Atoms as columns (unit norm after DNP-DL training).
+    atom_classes : ndarray of shape (K,)
+        Index into ``classes`` of the class owning each atom.
+    class_mean_codes : ndarray of shape (C, K)
+        m_i: each class's mean training code over the whole dictionary.
+    classes : ndarray of shape (C,)
+        Class labels, in the order of ``class_mean_codes``.
+    tau : float
+        τ, the l1 weight of the query coder.
+    omega : float
+        ω, the weight of the distance to the class mean code.
+    max_iter : int
+        FISTA iteration cap of :meth:`sparse_code`.
+    tol : float
+        FISTA stops once max |Δv| ≤ tol · max(1, max |v|) over all rows.
+    """
+
+    dictionary: np.ndarray
+    atom_classes: np.ndarray
+    class_mean_codes: np.ndarray
+    classes: np.ndarray
+    tau: float = 0.001
+    omega: float = 0.05
+    max_iter: int = 500
+    tol: float = 1e-7
+    gram_: np.ndarray = field(init=False, repr=False)
+    block_gram_: np.ndarray = field(init=False, repr=False)
+    lipschitz_: float = field(init=False, repr=False)
+    membership_: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.dictionary = _as_2d_float("dictionary", self.dictionary, 2)
+        self.class_mean_codes = _as_2d_float("class_mean_codes", self.class_mean_codes, 2)
+        self.atom_classes = np.asarray(self.atom_classes, dtype=np.intp)
+        self.classes = np.asarray(self.classes)
+        n_atoms = self.dictionary.shape[1]
+        n_classes = self.classes.shape[0]
+        if self.atom_classes.shape != (n_atoms,):
+            raise ValueError(
+                f"atom_classes must have shape ({n_atoms},) to match the dictionary; "
+                f"got {self.atom_classes.shape}"
+            )
+        if self.atom_classes.size and (self.atom_classes.min() < 0 or self.atom_classes.max() >= n_classes):
+            raise ValueError(f"atom_classes must index the {n_classes} classes")
+        if self.class_mean_codes.shape != (n_classes, n_atoms):
+            raise ValueError(
+                f"class_mean_codes must have shape ({n_classes}, {n_atoms}); "
+                f"got {self.class_mean_codes.shape}"
+            )
+        if not self.tau >= 0 or not self.omega >= 0:
+            raise ValueError(f"tau and omega must be >= 0; got {self.tau!r}, {self.omega!r}")
+        self.gram_ = self.dictionary.T @ self.dictionary
+        self.membership_ = (self.atom_classes[:, None] == np.arange(n_classes)[None, :]).astype(np.float64)
+        same_class = self.membership_ @ self.membership_.T
+        self.block_gram_ = self.gram_ * same_class
+        self.lipschitz_ = 2.0 * float(np.linalg.eigvalsh(self.gram_)[-1]) if n_atoms else 0.0
+
+    @property
+    def n_features(self) -> int:
+        return self.dictionary.shape[0]
+
+    def _check(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim == 1:
+            X = X[None, :]
+        if X.ndim != 2 or X.shape[1] != self.n_features:
+            raise ValueError(f"expected input of shape (n, {self.n_features}); got {X.shape}")
+        return X
+
+    def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
+        """Lasso codes of the rows of ``X``: argmin_v ‖h − Dv‖² + τ‖v‖₁.
+
+        Parameters
+        ----------
+        X : ndarray of shape (n, D) or (D,)
+            Queries, one per row.
+        warm_start : ndarray of shape (n, K), optional
+            Initial codes (for example the previous window's code).
+
+        Returns
+        -------
+        V : ndarray of shape (n, K)
+        """
+        X = self._check(X)
+        correlations = X @ self.dictionary
+        if warm_start is None:
+            V = np.zeros_like(correlations)
+        else:
+            V = np.array(warm_start, dtype=np.float64).reshape(correlations.shape)
+        return self._fista(V, correlations)
+
+    def _fista(self, V: np.ndarray, correlations: np.ndarray) -> np.ndarray:
+        if self.lipschitz_ == 0.0:
+            return np.zeros_like(correlations)
+        step = 1.0 / self.lipschitz_
+        threshold = self.tau * step
+        Y = V.copy()
+        t = np.ones((V.shape[0], 1))
+        for _ in range(int(self.max_iter)):
+            V_next = soft_threshold(Y - 2.0 * step * (Y @ self.gram_ - correlations), threshold)
+            delta = V_next - V
+            # Adaptive restart (O'Donoghue & Candès): a row whose momentum points
+            # uphill restarts from t = 1, which keeps FISTA fast on correlated atoms.
+            uphill = np.einsum("ij,ij->i", Y - V_next, delta) > 0
+            t[uphill] = 1.0
+            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+            Y = V_next + ((t - 1.0) / t_next) * delta
+            V, t = V_next, t_next
+            if np.max(np.abs(delta), initial=0.0) <= self.tol * max(1.0, np.max(np.abs(V), initial=0.0)):
+                break
+        return V
+
+    def residuals_from_codes(self, X: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """e_i = ‖h − D_i v_i‖² + ω‖v − m_i‖² for given codes.
+
+        Parameters
+        ----------
+        X : ndarray of shape (n, D)
+        V : ndarray of shape (n, K)
+
+        Returns
+        -------
+        E : ndarray of shape (n, C)
+        """
+        X = self._check(X)
+        correlations = X @ self.dictionary
+        fit = (correlations * V) @ self.membership_
+        energy = ((V @ self.block_gram_) * V) @ self.membership_
+        reconstruction = np.einsum("ij,ij->i", X, X)[:, None] - 2.0 * fit + energy
+        means = self.class_mean_codes
+        to_mean = (
+            np.einsum("ij,ij->i", V, V)[:, None]
+            - 2.0 * V @ means.T
+            + np.einsum("ij,ij->i", means, means)[None, :]
+        )
+        # The expanded squares can dip a rounding error below zero.
+        return np.maximum(reconstruction, 0.0) + self.omega * np.maximum(to_mean, 0.0)
+
+    def residuals(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
+        """Class residuals e_i of the rows of ``X`` (codes from :meth:`sparse_code`).
+
+        Returns
+        -------
+        E : ndarray of shape (n, C)
+        """
+        X = self._check(X)
+        return self.residuals_from_codes(X, self.sparse_code(X, warm_start))
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """classes[argmin_i e_i], shape (n,)."""
+        return self.classes[np.argmin(self.residuals(X), axis=1)]
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        """−E, shape (n, C): larger is more likely."""
+        return -self.residuals(X)
+
+    @staticmethod
+    def confidence_from_residuals(E: np.ndarray) -> np.ndarray:
+        """Relative margin (e_second − e_best) / e_second, in [0, 1], shape (n,).
+
+        0 when the two best classes tie (or only one class exists), 1 when the
+        best class explains the query exactly and the runner-up does not.
+        """
+        E = np.asarray(E, dtype=np.float64)
+        if E.shape[1] < 2:
+            return np.zeros(E.shape[0])
+        two = np.partition(E, 1, axis=1)[:, :2]
+        best, second = two[:, 0], two[:, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            margin = np.where(second > 0, (second - best) / second, 0.0)
+        return np.clip(margin, 0.0, 1.0)
+
+    def confidence(self, X: np.ndarray) -> np.ndarray:
+        """Relative residual margin of the winning class, shape (n,); see
+        :meth:`confidence_from_residuals`."""
+        return self.confidence_from_residuals(self.residuals(X))
+
+    @staticmethod
+    def proba_from_residuals(E: np.ndarray) -> np.ndarray:
+        """Inverse-residual scores p_i ∝ 1/e_i, rows summing to 1, shape (n, C).
+
+        Rank-preserving (argmax p = argmin e) but not calibrated; a class with
+        e_i = 0 takes all the mass (shared among ties).
+        """
+        E = np.asarray(E, dtype=np.float64)
+        exact = E <= 0
+        with np.errstate(divide="ignore"):
+            scores = np.where(exact.any(axis=1, keepdims=True), exact.astype(float), 1.0 / E)
+        return scores / scores.sum(axis=1, keepdims=True)
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Inverse-residual class scores, shape (n, C); see :meth:`proba_from_residuals`."""
+        return self.proba_from_residuals(self.residuals(X))

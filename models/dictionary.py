@@ -1,0 +1,446 @@
+"""DNP-DL: Fisher discrimination dictionary learning with an INN neighbourhood term.
+
+Liu et al., THMS 2017, eq. 15–23: FDDL (Yang, Zhang, Feng & Zhang, IJCV 2014)
+plus λ3·Σ_i tr(V_i L_i V_iᵀ), with L_i the INN Laplacian of class i
+(:mod:`.inn`). With rows as samples (A_i: class i's vectors, V_i: their codes
+over the whole dictionary W = [W_1 … W_C], V_i^j: the part on W_j) the
+objective is
+
+    J = Σ_i ‖A_i − V_i Wᵀ‖² + ‖A_i − V_i^i W_iᵀ‖² + Σ_{j≠i} ‖V_i^j W_jᵀ‖²
+        + λ1‖V‖₁ + λ2 f(V) + λ3 Σ_i tr(V_iᵀ L_i V_i),
+
+    f(V) = tr S_W − tr S_B + η‖V‖²
+         = Σ_i ‖V_i − M_i‖² − Σ_i n_i‖m_i − m‖² + η‖V‖².
+
+FDDL writes the per-class Fisher term with n_i copies of every class mean,
+which matches f only for balanced classes; here the coding step uses the exact
+gradient of f with respect to V_i, 2[(1+η)V_i − 2M_i + M], so the objective
+that is minimised is the one that is logged, and block coordinate descent
+makes it fall monotonically:
+
+(a) per class, monotone FISTA (Beck & Teboulle 2009) on V_i with the step from
+    the Lipschitz constant 2[λmax(G + G_blockdiag) + λ2(1+η) + λ3 λmax(L_i)];
+(b) per class, atom by atom, the exact minimiser over a unit-norm atom
+    (Yang et al., ICIP 2010): with the other atoms fixed the objective is
+    const − 2⟨w_l, z_l⟩, so w_l = z_l/‖z_l‖. An atom nobody uses is moved to
+    the direction of the class's worst-reconstructed sample, which leaves J
+    unchanged because its codes are zero.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from numbers import Integral
+
+import numpy as np
+import scipy.sparse as sp
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.utils import check_random_state
+from sklearn.utils.multiclass import check_classification_targets
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from .classifier import SparseCodeClassifier, soft_threshold
+from .inn import inn_laplacian
+
+__all__ = ["DNPDL"]
+
+logger = logging.getLogger(__name__)
+
+# Atoms per class when n_atoms is None: enough for the within-class variety of
+# TA-BoW histograms while keeping the K×K coding cost small.
+DEFAULT_ATOM_CAP = 20
+
+
+@dataclass
+class _ClassBlock:
+    """One class's fixed training data for the alternation."""
+
+    rows: np.ndarray  # (n_i,) indices into the training set
+    atoms: np.ndarray  # (K_i,) indices into the dictionary's columns
+    laplacian: sp.csr_array  # (n_i, n_i)
+    laplacian_bound: float  # ≥ λmax(L_i) (Gershgorin)
+
+
+def _fisher_value(V_i: np.ndarray, other_sum: np.ndarray, n_total: int, eta: float) -> float:
+    """The part of f(V) that depends on V_i (other classes fixed)."""
+    class_sum = V_i.sum(axis=0)
+    total = class_sum + other_sum
+    return float(
+        (1.0 + eta) * np.vdot(V_i, V_i)
+        - 2.0 * np.vdot(class_sum, class_sum) / V_i.shape[0]
+        + np.vdot(total, total) / n_total
+    )
+
+
+def _fisher_gradient(V_i: np.ndarray, other_sum: np.ndarray, n_total: int, eta: float) -> np.ndarray:
+    class_sum = V_i.sum(axis=0)
+    return 2.0 * ((1.0 + eta) * V_i - 2.0 * class_sum / V_i.shape[0] + (class_sum + other_sum) / n_total)
+
+
+def fisher_term(V: np.ndarray, labels: np.ndarray, eta: float) -> float:
+    """f(V) = tr S_W − tr S_B + η‖V‖² of codes ``V`` (n, K) with class indices ``labels`` (n,)."""
+    overall = V.mean(axis=0)
+    value = eta * np.vdot(V, V)
+    for c in np.unique(labels):
+        V_c = V[labels == c]
+        mean = V_c.mean(axis=0)
+        value += np.sum((V_c - mean) ** 2) - V_c.shape[0] * np.sum((mean - overall) ** 2)
+    return float(value)
+
+
+class DNPDL(ClassifierMixin, BaseEstimator):
+    """Discriminative Neighbourhood Preserving Dictionary Learning classifier.
+
+    Parameters
+    ----------
+    n_atoms : int or None
+        Atoms per class; None gives min(class size, 20).
+    eta : float
+        η, weight of ‖V‖² inside the Fisher term (η ≥ 1 keeps it convex).
+    lambda1, lambda2, lambda3 : float
+        Weights of ‖V‖₁, of the Fisher term and of the INN Laplacian term.
+        lambda3 = 0 is FDDL.
+    inn_steps, inn_lambda, inn_eps : int, float, float
+        K, λ and ε of the within-class INN graph.
+    max_iter : int
+        Cap on alternations of (codes, dictionary).
+    tol : float
+        Stop when the objective's relative change falls below ``tol``.
+    fista_iter : int
+        Monotone-FISTA iterations per class and alternation (warm-started).
+    init : {"pca", "random"}
+        Initial sub-dictionaries: the class's leading principal directions
+        (uncentred SVD) or random unit columns.
+    tau, omega : float
+        τ and ω of the classifier (eq. 24–26), see :class:`SparseCodeClassifier`.
+    code_iter : int
+        FISTA iteration cap of the classifier's query coder.
+    random_state : int, RandomState or None
+        Seeds random initialisation and dead-atom replacement.
+
+    Attributes
+    ----------
+    dictionary_ : ndarray of shape (D, K)
+        Unit-norm atoms, grouped by class.
+    atom_classes_ : ndarray of shape (K,)
+        Index into ``classes_`` of each atom's class.
+    classes_ : ndarray of shape (C,)
+    class_mean_codes_ : ndarray of shape (C, K)
+        m_i, the mean classifier code (τ-lasso) of each class's training data.
+    codes_ : ndarray of shape (n, K)
+        The DNP-DL training codes V, in training order.
+    objective_ : list of float
+        J after every alternation.
+    n_iter_ : int
+    classifier_ : SparseCodeClassifier
+    """
+
+    def __init__(
+        self,
+        n_atoms: int | None = None,
+        eta: float = 1.0,
+        lambda1: float = 0.005,
+        lambda2: float = 0.05,
+        lambda3: float = 0.05,
+        inn_steps: int = 5,
+        inn_lambda: float = 0.5,
+        inn_eps: float = 1e-5,
+        max_iter: int = 20,
+        tol: float = 1e-4,
+        fista_iter: int = 10,
+        init: str = "pca",
+        tau: float = 0.001,
+        omega: float = 0.05,
+        code_iter: int = 500,
+        random_state: int | np.random.RandomState | None = 0,
+    ) -> None:
+        self.n_atoms = n_atoms
+        self.eta = eta
+        self.lambda1 = lambda1
+        self.lambda2 = lambda2
+        self.lambda3 = lambda3
+        self.inn_steps = inn_steps
+        self.inn_lambda = inn_lambda
+        self.inn_eps = inn_eps
+        self.max_iter = max_iter
+        self.tol = tol
+        self.fista_iter = fista_iter
+        self.init = init
+        self.tau = tau
+        self.omega = omega
+        self.code_iter = code_iter
+        self.random_state = random_state
+
+    # ----------------------------------------------------------------- fitting
+
+    def _check_params(self) -> None:
+        if self.n_atoms is not None and (not isinstance(self.n_atoms, Integral) or self.n_atoms < 1):
+            raise ValueError(f"n_atoms must be None or a positive integer; got {self.n_atoms!r}")
+        for name in ("eta", "lambda1", "lambda2", "lambda3", "tol", "tau", "omega"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0; got {getattr(self, name)!r}")
+        for name in ("max_iter", "fista_iter", "code_iter"):
+            value = getattr(self, name)
+            if not isinstance(value, Integral) or value < 1:
+                raise ValueError(f"{name} must be a positive integer; got {value!r}")
+        if self.init not in ("pca", "random"):
+            raise ValueError(f"init must be 'pca' or 'random'; got {self.init!r}")
+
+    def fit(self, X: np.ndarray, y: np.ndarray) -> "DNPDL":
+        """Learn the dictionary from vectors ``X`` (n, D) with labels ``y`` (n,).
+
+        Returns
+        -------
+        self
+        """
+        self._check_params()
+        X, y = validate_data(self, X, y, dtype=np.float64, ensure_all_finite=True)
+        check_classification_targets(y)
+        self.classes_, labels = np.unique(y, return_inverse=True)
+        if self.classes_.size < 2:
+            raise ValueError(f"DNPDL needs at least 2 classes; got {self.classes_.size}")
+        rng = check_random_state(self.random_state)
+
+        blocks = self._class_blocks(X, labels)
+        W = np.hstack([self._initial_atoms(X[b.rows], b.atoms.size, rng) for b in blocks])
+        self.atom_classes_ = np.concatenate([np.full(b.atoms.size, c) for c, b in enumerate(blocks)])
+        own = self.atom_classes_[None, :] == labels[:, None]
+        V = np.zeros((X.shape[0], W.shape[1]))
+
+        self.objective_ = []
+        AW = X @ W
+        for iteration in range(1, self.max_iter + 1):
+            V = self._update_codes(V, W, AW, own, labels, blocks)
+            W = self._update_dictionary(X, V, W, blocks, rng)
+            AW = X @ W
+            self.objective_.append(self._objective(X, AW, V, W, own, labels, blocks))
+            logger.debug("DNP-DL iteration %d: objective %.6g", iteration, self.objective_[-1])
+            if iteration > 1 and self._converged():
+                break
+        self.n_iter_ = iteration
+        logger.info(
+            "DNP-DL fitted %d atoms for %d classes in %d iterations (objective %.6g)",
+            W.shape[1], self.classes_.size, self.n_iter_, self.objective_[-1],
+        )
+        self.dictionary_ = W
+        self.codes_ = V
+        self._build_classifier(X, labels)
+        return self
+
+    def _converged(self) -> bool:
+        previous, current = self.objective_[-2], self.objective_[-1]
+        return abs(previous - current) <= self.tol * max(abs(previous), np.finfo(float).tiny)
+
+    def _class_blocks(self, X: np.ndarray, labels: np.ndarray) -> list[_ClassBlock]:
+        blocks, start = [], 0
+        for c in range(self.classes_.size):
+            rows = np.flatnonzero(labels == c)
+            size = min(rows.size, DEFAULT_ATOM_CAP) if self.n_atoms is None else int(self.n_atoms)
+            L = inn_laplacian(X[rows], self.inn_steps, self.inn_lambda, self.inn_eps, as_sparse=True)
+            bound = 2.0 * float(L.diagonal().max(initial=0.0))
+            blocks.append(_ClassBlock(rows, np.arange(start, start + size), L, bound))
+            start += size
+        return blocks
+
+    def _initial_atoms(self, A: np.ndarray, size: int, rng: np.random.RandomState) -> np.ndarray:
+        atoms = rng.standard_normal((A.shape[1], size))
+        if self.init == "pca":
+            _, _, Vt = np.linalg.svd(A, full_matrices=False)
+            n_pc = min(size, Vt.shape[0])
+            atoms[:, :n_pc] = Vt[:n_pc].T
+        return atoms / np.linalg.norm(atoms, axis=0)
+
+    # ------------------------------------------------------------ coding step
+
+    def _update_codes(
+        self,
+        V: np.ndarray,
+        W: np.ndarray,
+        AW: np.ndarray,
+        own: np.ndarray,
+        labels: np.ndarray,
+        blocks: list[_ClassBlock],
+    ) -> np.ndarray:
+        """Step (a): each class's codes in turn, the others fixed."""
+        G = W.T @ W
+        P = G + G * (self.atom_classes_[:, None] == self.atom_classes_[None, :])
+        smooth_bound = float(np.linalg.eigvalsh(P)[-1]) + self.lambda2 * (1.0 + self.eta)
+        V = V.copy()
+        total_sum = V.sum(axis=0)
+        for block in blocks:
+            rows = block.rows
+            B = AW[rows] * (1.0 + own[rows])
+            other_sum = total_sum - V[rows].sum(axis=0)
+            lipschitz = 2.0 * (smooth_bound + self.lambda3 * block.laplacian_bound)
+            V[rows] = self._code_class(V[rows], P, B, block.laplacian, other_sum, V.shape[0], lipschitz)
+            total_sum = other_sum + V[rows].sum(axis=0)
+        return V
+
+    def _code_class(
+        self,
+        V0: np.ndarray,
+        P: np.ndarray,
+        B: np.ndarray,
+        L: sp.csr_array,
+        other_sum: np.ndarray,
+        n_total: int,
+        lipschitz: float,
+    ) -> np.ndarray:
+        """Monotone FISTA on one class's codes, warm-started at ``V0``.
+
+        A point is carried with its products (Z, Z·P, L·Z) so that the
+        momentum combination needs no extra matrix products.
+        """
+        eta, l1, l2, l3 = self.eta, self.lambda1, self.lambda2, self.lambda3
+
+        def point(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            return Z, Z @ P, L @ Z
+
+        def value(p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> float:
+            Z, ZP, LZ = p
+            return float(
+                np.vdot(ZP - 2.0 * B, Z)
+                + l2 * _fisher_value(Z, other_sum, n_total, eta)
+                + l3 * np.vdot(LZ, Z)
+                + l1 * np.abs(Z).sum()
+            )
+
+        step = 1.0 / lipschitz
+        x = x_prev = y = point(V0)
+        best = value(x)
+        t = 1.0
+        for _ in range(self.fista_iter):
+            Y, YP, LY = y
+            gradient = 2.0 * (YP - B) + l2 * _fisher_gradient(Y, other_sum, n_total, eta) + 2.0 * l3 * LY
+            z = point(soft_threshold(Y - step * gradient, step * l1))
+            z_value = value(z)
+            x_prev = x
+            if z_value <= best:
+                x, best = z, z_value
+            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+            a, b = t / t_next, (t - 1.0) / t_next
+            y = tuple(xs + a * (zs - xs) + b * (xs - ps) for xs, zs, ps in zip(x, z, x_prev))
+            t = t_next
+        return x[0]
+
+    # -------------------------------------------------------- dictionary step
+
+    def _update_dictionary(
+        self,
+        X: np.ndarray,
+        V: np.ndarray,
+        W: np.ndarray,
+        blocks: list[_ClassBlock],
+        rng: np.random.RandomState,
+    ) -> np.ndarray:
+        """Step (b): each class's atoms in turn, closed form on the unit sphere."""
+        W = W.copy()
+        AtV = X.T @ V
+        VtV = V.T @ V
+        for block in blocks:
+            atoms, rows = block.atoms, block.rows
+            others = np.ones(W.shape[1], dtype=bool)
+            others[atoms] = False
+            # E = Āᵀ V^i + A_iᵀ V_i^i with Ā = A − Σ_{j≠i} V^j W_jᵀ.
+            E = AtV[:, atoms] - W[:, others] @ VtV[np.ix_(others, atoms)] + X[rows].T @ V[np.ix_(rows, atoms)]
+            Q = VtV[np.ix_(atoms, atoms)]
+            W_i = W[:, atoms]
+            dead = []
+            for l in range(atoms.size):
+                if Q[l, l] <= 0.0:
+                    dead.append(l)
+                    continue
+                z = E[:, l] - 2.0 * (W_i @ Q[:, l]) + 2.0 * Q[l, l] * W_i[:, l]
+                norm = np.linalg.norm(z)
+                if norm > 0.0:
+                    W_i[:, l] = z / norm
+            W[:, atoms] = W_i
+            if dead:
+                W[:, atoms[dead]] = self._replacement_atoms(X[rows], V[rows], W, len(dead), rng)
+        return W
+
+    @staticmethod
+    def _replacement_atoms(
+        A: np.ndarray, V: np.ndarray, W: np.ndarray, count: int, rng: np.random.RandomState
+    ) -> np.ndarray:
+        """Directions of the ``count`` worst-reconstructed samples, (D, count) unit columns."""
+        residual = A - V @ W.T
+        norms = np.linalg.norm(residual, axis=1)
+        worst = np.argsort(norms)[::-1][:count]
+        atoms = rng.standard_normal((A.shape[1], count))
+        usable = norms[worst] > 0
+        atoms[:, : usable.sum()] = residual[worst[usable]].T
+        return atoms / np.linalg.norm(atoms, axis=0)
+
+    # --------------------------------------------------------------- objective
+
+    def _objective(
+        self,
+        X: np.ndarray,
+        AW: np.ndarray,
+        V: np.ndarray,
+        W: np.ndarray,
+        own: np.ndarray,
+        labels: np.ndarray,
+        blocks: list[_ClassBlock],
+    ) -> float:
+        """J of the module docstring, from Gram expansions of the three residual terms."""
+        G = W.T @ W
+        P = G + G * (self.atom_classes_[:, None] == self.atom_classes_[None, :])
+        reconstruction = 2.0 * np.vdot(X, X) - 2.0 * np.vdot(AW * (1.0 + own), V) + np.vdot(V @ P, V)
+        laplacian = sum(float(np.vdot(b.laplacian @ V[b.rows], V[b.rows])) for b in blocks)
+        return float(
+            reconstruction
+            + self.lambda1 * np.abs(V).sum()
+            + self.lambda2 * fisher_term(V, labels, self.eta)
+            + self.lambda3 * laplacian
+        )
+
+    # ---------------------------------------------------------- classification
+
+    def _build_classifier(self, X: np.ndarray, labels: np.ndarray) -> None:
+        coder = SparseCodeClassifier(
+            self.dictionary_,
+            self.atom_classes_,
+            np.zeros((self.classes_.size, self.dictionary_.shape[1])),
+            self.classes_,
+            tau=self.tau,
+            omega=self.omega,
+            max_iter=self.code_iter,
+        )
+        # The DNP-DL codes are close to the τ-lasso codes: a cheap warm start.
+        codes = coder.sparse_code(X, warm_start=self.codes_)
+        means = np.stack([codes[labels == c].mean(axis=0) for c in range(self.classes_.size)])
+        self.class_mean_codes_ = means
+        self.classifier_ = SparseCodeClassifier(
+            self.dictionary_, self.atom_classes_, means, self.classes_,
+            tau=self.tau, omega=self.omega, max_iter=self.code_iter,
+        )
+
+    def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
+        """Classifier codes argmin ‖h − Dv‖² + τ‖v‖₁ of rows ``X`` (n, D) → (n, K)."""
+        check_is_fitted(self, "classifier_")
+        return self.classifier_.sparse_code(X, warm_start)
+
+    def residuals(self, X: np.ndarray) -> np.ndarray:
+        """Class residuals e_i (eq. 25) of rows ``X`` (n, D) → (n, C)."""
+        check_is_fitted(self, "classifier_")
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        return self.classifier_.residuals(X)
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """classes_[argmin_i e_i], shape (n,)."""
+        return self.classes_[np.argmin(self.residuals(X), axis=1)]
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        """−E, shape (n, C)."""
+        return -self.residuals(X)
+
+    def confidence(self, X: np.ndarray) -> np.ndarray:
+        """Relative margin (e_second − e_best)/e_second in [0, 1], shape (n,)."""
+        return SparseCodeClassifier.confidence_from_residuals(self.residuals(X))
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Inverse-residual class scores (rank-preserving, uncalibrated), shape (n, C)."""
+        return SparseCodeClassifier.proba_from_residuals(self.residuals(X))
