@@ -42,13 +42,13 @@ def stratified_subsample(
     return np.sort(perm[rank < quota[group[perm]]])
 
 
-def _pca_basis(x: np.ndarray, energy: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """Principal axes (m, p) keeping ``energy`` of the variance, all variances, and the energy kept."""
+def _pca_basis(x: np.ndarray, energy: float, at_least: int) -> tuple[np.ndarray, float]:
+    """Principal axes (m, p) keeping ``energy`` of the variance and at least ``at_least`` axes, and the energy kept."""
     _, singular, vt = np.linalg.svd(x, full_matrices=False)
     variance = singular**2
     share = np.cumsum(variance) / variance.sum()
-    p = int(np.searchsorted(share, energy - 1e-12) + 1)
-    return vt[:p].T, variance, float(share[p - 1])
+    p = max(int(np.searchsorted(share, energy - 1e-12) + 1), min(at_least, len(share)))
+    return vt[:p].T, float(share[p - 1])
 
 
 class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
@@ -61,7 +61,8 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
     n_neighbors : int
         k of the neighbour graph.
     pca_energy : float in (0, 1]
-        Share of variance the PCA step keeps.
+        Share of variance the PCA step keeps; it keeps at least ``n_components`` axes
+        even when fewer already hold that share, so the output has the asked dimension.
     kernel_width : float or None
         Heat-kernel t in ``exp(-‖x_i − x_j‖² / t)``; None sets it to the mean squared neighbour distance.
     max_samples : int
@@ -136,7 +137,7 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         x = X[idx]
         self.mean_ = x.mean(axis=0)
         x = x - self.mean_
-        basis, _, self.pca_energy_kept_ = _pca_basis(x, self.pca_energy)
+        basis, self.pca_energy_kept_ = _pca_basis(x, self.pca_energy, self.n_components or 0)
         z = x @ basis
         weights, self.kernel_width_ = self._weights(z)
         degree = np.asarray(weights.sum(axis=1)).ravel()
@@ -146,7 +147,7 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         rhs += _RIDGE * np.trace(rhs) / len(rhs) * np.eye(len(rhs))
         d = basis.shape[1] if self.n_components is None else min(self.n_components, basis.shape[1])
         if self.n_components is not None and self.n_components > basis.shape[1]:
-            log.warning("LPP: n_components=%d exceeds the %d PCA dimensions kept; using %d",
+            log.warning("LPP: n_components=%d exceeds the data's %d dimensions; using %d",
                         self.n_components, basis.shape[1], d)
         values, vectors = scipy.linalg.eigh(lhs, rhs, subset_by_index=[0, d - 1])
         # Fix each eigenvector's sign (largest entry positive) so refits give identical projections.

@@ -80,3 +80,13 @@ def test_bad_parameters(rolled_sheet):
     lpp = LocalityPreservingProjection(2, n_neighbors=10).fit(rolled_sheet)
     with pytest.raises(ValueError, match="fitted on 10"):
         lpp.transform(rolled_sheet[:, :5])
+
+
+def test_pca_keeps_at_least_n_components_axes(rolled_sheet):
+    centred = rolled_sheet - rolled_sheet.mean(axis=0)
+    variance = np.linalg.svd(centred, compute_uv=False) ** 2
+    assert variance[0] / variance.sum() > 0.3  # so 30 % energy alone would keep a single axis
+    lpp = LocalityPreservingProjection(n_components=5, n_neighbors=10, pca_energy=0.3).fit(rolled_sheet)
+    assert lpp.n_pca_components_ == 5
+    assert lpp.transform(rolled_sheet).shape == (1000, 5)
+    assert lpp.pca_energy_kept_ == pytest.approx(variance[:5].sum() / variance.sum())

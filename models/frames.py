@@ -1,0 +1,149 @@
+"""The per-frame feature pipeline: simplify → normalise bones → pairwise distances → LPP (DESIGN §4 steps 1–4)."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
+
+from tabow.streamer.clip import Clip
+from tabow.streamer.layouts import convert, get_layout, mapping
+
+from .features import FrameDistances, pairwise_distances
+from .lpp import LocalityPreservingProjection, stratified_subsample
+from .normalization import BoneLengthNormalizer
+
+log = logging.getLogger(__name__)
+
+# The paper's skeleton simplification (§III-A); layouts not listed are used as they are.
+SIMPLIFIED = {"hdm05": "hdm05-23"}
+
+
+def usable_frames(clip: Clip) -> np.ndarray:
+    """(T,) bool: frames marked valid whose coordinates are all finite."""
+    return clip.valid_mask() & np.isfinite(clip.positions).all(axis=(1, 2))
+
+
+class FrameFeaturizer(BaseEstimator, TransformerMixin):
+    """Learned per-frame pose features.
+
+    Parameters
+    ----------
+    layout : str or None
+        Layout of the input clips; None takes it from the first training clip.
+    n_components : int
+        LPP output dimension d.
+    n_neighbors, pca_energy :
+        LPP parameters (paper: k = 30, 99 % energy).
+    max_lpp_samples : int
+        Frames the LPP is fitted on, stratified by clip.
+    random_state : int or None
+
+    Attributes
+    ----------
+    input_layout_ : str
+    layout_ : str
+        Layout after simplification.
+    normalizer_ : BoneLengthNormalizer
+    lpp_ : LocalityPreservingProjection
+    n_fit_frames_ : int
+        Usable training frames (bone lengths are averaged over all of them).
+    """
+
+    def __init__(
+        self,
+        layout: str | None = None,
+        n_components: int = 20,
+        n_neighbors: int = 30,
+        pca_energy: float = 0.99,
+        max_lpp_samples: int = 6000,
+        random_state: int | None = 0,
+    ):
+        self.layout = layout
+        self.n_components = n_components
+        self.n_neighbors = n_neighbors
+        self.pca_energy = pca_energy
+        self.max_lpp_samples = max_lpp_samples
+        self.random_state = random_state
+
+    def _check_layout(self, clips: Sequence[Clip]) -> str:
+        if len(clips) == 0:
+            raise ValueError("FrameFeaturizer.fit: no clips")
+        expected = self.layout or clips[0].layout
+        for k, clip in enumerate(clips):
+            if clip.layout != expected:
+                raise ValueError(f"clip {k} ({clip.source or '?'}) has layout {clip.layout!r}, expected {expected!r}")
+        return expected
+
+    def fit(self, clips: Sequence[Clip], y=None):
+        """Learn bone lengths and the LPP projection from the usable frames of ``clips``."""
+        self.input_layout_ = self._check_layout(clips)
+        self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
+        frames = [convert(c.positions[usable_frames(c)], self.input_layout_, self.layout_) for c in clips]
+        sizes = np.array([len(f) for f in frames])
+        if sizes.sum() <= self.n_neighbors:
+            raise ValueError(f"FrameFeaturizer.fit: {sizes.sum()} usable frames, need more than {self.n_neighbors}")
+        self.normalizer_ = BoneLengthNormalizer(self.layout_).fit(frames)
+        groups = np.repeat(np.arange(len(frames)), sizes)
+        # Subsample before computing distances: HDM05's ~80 000 frames × 253 distances need not all exist.
+        idx = stratified_subsample(len(groups), self.max_lpp_samples, groups, check_random_state(self.random_state))
+        positions = np.concatenate(frames)[idx]
+        self.lpp_ = LocalityPreservingProjection(
+            n_components=self.n_components,
+            n_neighbors=self.n_neighbors,
+            pca_energy=self.pca_energy,
+            max_samples=len(idx),
+            random_state=self.random_state,
+        ).fit(pairwise_distances(self.normalizer_.transform(positions)))
+        self.n_fit_frames_ = int(sizes.sum())
+        log.info("FrameFeaturizer: %d clips, %d usable frames, LPP on %d", len(clips), self.n_fit_frames_, len(idx))
+        self._init_live_buffers()
+        return self
+
+    def _init_live_buffers(self) -> None:
+        self._index = mapping(self.input_layout_, self.layout_)
+        self._input = np.empty((get_layout(self.input_layout_).n_joints, 3))
+        self._simplified = np.empty((len(self._index), 3))
+        self._normalized = np.empty((len(self._index), 3))
+        self._distances = FrameDistances(len(self._index))
+        self._features = np.empty(self._distances.n_features)
+
+    @property
+    def n_features_out(self) -> int:
+        check_is_fitted(self, "lpp_")
+        return self.lpp_.components_.shape[1]
+
+    def transform_positions(self, positions: np.ndarray) -> np.ndarray:
+        """Features of every frame ``(T, J_in, 3)`` → ``(T, d)``; frames with NaN give NaN rows."""
+        check_is_fitted(self, "lpp_")
+        positions = convert(np.asarray(positions), self.input_layout_, self.layout_)
+        distances = pairwise_distances(self.normalizer_.transform(positions))
+        return (distances - self.lpp_.mean_) @ self.lpp_.components_
+
+    def transform_clip(self, clip: Clip) -> np.ndarray:
+        """Features of the usable frames of ``clip``, shape (T_valid, d)."""
+        check_is_fitted(self, "lpp_")
+        if clip.layout != self.input_layout_:
+            raise ValueError(f"clip {clip.source or '?'} has layout {clip.layout!r}, featurizer expects "
+                             f"{self.input_layout_!r}")
+        return self.transform_positions(clip.positions[usable_frames(clip)])
+
+    def transform(self, clips: Sequence[Clip]) -> list[np.ndarray]:
+        """Per-clip feature sequences, each (T_valid_i, d)."""
+        return [self.transform_clip(c) for c in clips]
+
+    def transform_frame(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Features of one live frame ``(J_in, 3)`` → ``(d,)``, through preallocated buffers (one thread at a time)."""
+        check_is_fitted(self, "lpp_")
+        if out is None:
+            out = np.empty(self.lpp_.components_.shape[1])
+        np.copyto(self._input, positions)  # float32 frames become float64 without allocating
+        np.take(self._input, self._index, axis=0, out=self._simplified)
+        self.normalizer_.transform_frame(self._simplified, out=self._normalized)
+        self._distances(self._normalized, out=self._features)
+        self._features -= self.lpp_.mean_
+        return np.matmul(self._features, self.lpp_.components_, out=out)

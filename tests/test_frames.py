@@ -1,0 +1,93 @@
+"""The per-frame feature pipeline on generated and real clips."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from synthetic_motion import labelled_clips, motion_clip
+
+from tabow.models.frames import FrameFeaturizer
+from tabow.streamer.clip import Clip
+
+
+@pytest.fixture(scope="module")
+def kinect_clips():
+    return labelled_clips("kinect-v1", n_classes=3, per_class=3)
+
+
+def test_hdm05_is_simplified_to_23_joints():
+    clips = labelled_clips("hdm05", n_classes=2, per_class=2, n_frames=40)
+    feat = FrameFeaturizer(n_components=5, n_neighbors=10).fit(clips)
+    assert (feat.input_layout_, feat.layout_) == ("hdm05", "hdm05-23")
+    assert feat.lpp_.mean_.shape == (253,)
+    assert feat.transform_clip(clips[0]).shape == (40, 5)
+
+
+def test_invalid_frames_are_skipped(kinect_clips):
+    clip = kinect_clips[0]
+    valid = np.ones(clip.n_frames, dtype=bool)
+    valid[:5] = False
+    positions = clip.positions.copy()
+    positions[10] = np.nan
+    damaged = Clip(positions, clip.fps, clip.layout, valid=valid)
+    feat = FrameFeaturizer(n_components=4, n_neighbors=10).fit([damaged, *kinect_clips[1:]])
+    assert feat.n_fit_frames_ == sum(c.n_frames for c in kinect_clips) - 6
+    out = feat.transform_clip(damaged)
+    assert out.shape == (clip.n_frames - 6, 4) and np.isfinite(out).all()
+    np.testing.assert_allclose(out[:5], feat.transform_clip(clip)[5:10])
+
+
+def test_same_motion_by_a_larger_rotated_performer_gives_the_same_features(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10).fit(kinect_clips)
+    base = motion_clip("kinect-v1", 1, seed=7)
+    moved = motion_clip("kinect-v1", 1, seed=7, scale=1.3, rotation=Rotation.random(random_state=1).as_matrix(),
+                        offset=np.array([1.0, 0.2, 2.5]))
+    np.testing.assert_allclose(feat.transform_clip(moved), feat.transform_clip(base), atol=1e-4)
+
+
+def test_frame_path_equals_batch_path(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10).fit(kinect_clips)
+    clip = kinect_clips[4]
+    batch = feat.transform_clip(clip)
+    out = np.empty(6)
+    for t in range(clip.n_frames):
+        assert feat.transform_frame(clip.positions[t], out=out) is out
+        np.testing.assert_allclose(out, batch[t], rtol=1e-9, atol=1e-9)
+    assert feat.transform_frame(clip.positions[0]).shape == (6,)
+
+
+def test_lpp_subsample_is_bounded_and_stratified(kinect_clips):
+    feat = FrameFeaturizer(n_components=3, n_neighbors=10, max_lpp_samples=90).fit(kinect_clips)
+    assert feat.n_fit_frames_ == 9 * 60
+    assert feat.lpp_.n_fit_samples_ == 90
+
+
+def test_layout_errors(kinect_clips):
+    with pytest.raises(ValueError, match="clip 1 .* has layout 'hdm05', expected 'kinect-v1'"):
+        FrameFeaturizer().fit([kinect_clips[0], motion_clip("hdm05", 0)])
+    feat = FrameFeaturizer(n_components=3, n_neighbors=10).fit(kinect_clips)
+    with pytest.raises(ValueError, match="featurizer expects 'kinect-v1'"):
+        feat.transform_clip(motion_clip("hdm05", 0))
+    with pytest.raises(ValueError, match="usable frames"):
+        FrameFeaturizer(n_neighbors=30).fit([motion_clip("kinect-v1", 0, n_frames=10)])
+
+
+def read_msr(path) -> Clip:
+    """MSR-Action3D skeleton text: 20 lines of ``x y z c`` per frame; all-zero frames are untracked."""
+    rows = np.loadtxt(path, dtype=np.float64)
+    positions = rows[:, :3].reshape(-1, 20, 3)
+    return Clip(positions, 15.0, "msr-action3d", valid=np.abs(positions).sum(axis=(1, 2)) > 0, source=str(path))
+
+
+@pytest.mark.data
+def test_real_msr_clips(msr_dir):
+    clips = [read_msr(msr_dir / f"a{a:02d}_s0{s}_e01_skeleton3D.txt") for a in (2, 6, 14, 20) for s in (1, 3)]
+    feat = FrameFeaturizer(n_components=20).fit(clips)
+    assert feat.layout_ == "msr-action3d" and feat.lpp_.mean_.shape == (190,)
+    assert feat.lpp_.pca_energy_kept_ >= 0.99
+    assert feat.n_fit_frames_ == sum(int(c.valid.sum()) for c in clips)
+    features = feat.transform_clip(clips[0])
+    assert features.shape == (clips[0].valid.sum(), 20) and np.isfinite(features).all()
+    valid_frames = clips[0].positions[clips[0].valid]
+    np.testing.assert_allclose(feat.transform_frame(valid_frames[3]), features[3], rtol=1e-6, atol=1e-8)
