@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from tabow.models.classifier import SparseCodeClassifier
+
 EVENT_START = "start"
 EVENT_END = "end"
 
@@ -56,15 +58,8 @@ def rejection_score(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> n
         raise ValueError(f"atom_classes must lie in [0, {n_classes})")
     if n_classes == 1:
         return np.ones(n)
-    return residual_margin(E) * concentration_index(V, atom_classes, n_classes)
-
-
-def residual_margin(E: np.ndarray) -> np.ndarray:
-    """``1 - e_best / e_second`` per row of E (n, C >= 2); 0 where e_second is 0."""
-    two_best = np.partition(E, 1, axis=1)[:, :2]
-    best, second = two_best[:, 0], two_best[:, 1]
-    ratio = np.divide(best, second, out=np.ones_like(best), where=second > 0)
-    return np.clip(1.0 - ratio, 0.0, 1.0)
+    margin = SparseCodeClassifier.confidence_from_residuals(E)
+    return margin * concentration_index(V, atom_classes, n_classes)
 
 
 def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int) -> np.ndarray:
