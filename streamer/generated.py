@@ -150,10 +150,10 @@ _ACTION_SPECS = (
         *_both("ankle", "x", 0.0, -0.6, "raise"), Term("spine", "x", 0.0, 0.5, "raise"),
         *_both("shoulder", "x", 0.0, -1.4, "raise", 0.05),
     )),
-    ActionSpec("jumping-jack", 1.1, (
+    ActionSpec("jumping-jack", 1.3, (
         *_both("shoulder", "z", 0.0, 2.7, "raise"), *_both("hip", "z", 0.0, 0.3, "raise"),
     ), hop_m=0.07),
-    ActionSpec("kick-left", 1.4, (
+    ActionSpec("kick-left", 1.6, (
         Term("l_hip", "x", 0.0, -1.4, "pulse"), Term("l_knee", "x", 0.0, 1.6, "raise"),
         Term("l_knee", "x", 0.0, -1.5, "pulse"), Term("r_knee", "x", 0.0, 0.15, "raise"),
         *_both("shoulder", "z", 0.0, 0.5, "raise"), Term("spine", "x", 0.0, -0.2, "pulse"),
@@ -171,7 +171,7 @@ ACTIONS: tuple[str, ...] = tuple(spec.name for spec in _ACTION_SPECS)
 
 _SCALE_RANGE = (0.8, 1.2)
 _PROPORTION_SD = 0.05
-_RAMP_S = 0.3
+_RAMP_S = 0.6
 _SUPPORT_SOFTNESS_M = 0.02
 _DROPOUT_RUN_S = 0.2
 _DEFAULT_CAST = 4
@@ -230,17 +230,17 @@ def _rig_for(layout: str) -> tuple[Rig, np.ndarray | None]:
 
 
 def _wobble(rng: np.random.Generator, t: np.ndarray, n: int = 3, max_hz: float = 0.4) -> np.ndarray:
-    """A smooth random signal of roughly unit amplitude: a few slow sinusoids."""
+    """A smooth random signal within [-1, 1]: the mean of a few slow sinusoids."""
     freqs = rng.uniform(0.05, max_hz, n)
     phases = rng.uniform(0, 2 * np.pi, n)
-    return np.sin(2 * np.pi * freqs * t[:, None] + phases).sum(axis=1) / np.sqrt(n / 2)
+    return np.sin(2 * np.pi * freqs * t[:, None] + phases).mean(axis=1)
 
 
 def _shape_values(phase: np.ndarray) -> np.ndarray:
     """All waveforms of :data:`_SHAPES` at ``phase`` (cycles): shape (len(_SHAPES), *phase.shape)."""
     s, c = np.sin(2 * np.pi * phase), np.cos(2 * np.pi * phase)
     up = (1 - c) / 2
-    return np.stack([s, c, up, up**4, np.abs(s)])
+    return np.stack([s, c, up, up**3, np.abs(s)])
 
 
 def _envelope(n: int, fps: float) -> np.ndarray:
@@ -357,7 +357,7 @@ class MotionGenerator:
         heading = np.pi + rng.uniform(-0.4, 0.4)
         place = np.array([rng.uniform(-0.6, 0.6), 0.0, rng.uniform(2.0, 3.5)])
         t = np.arange(len(angles)) / self.fps
-        sway = 0.015 * np.stack([_wobble(rng, t, max_hz=0.2), np.zeros_like(t), _wobble(rng, t, max_hz=0.2)], 1)
+        sway = 0.03 * np.stack([_wobble(rng, t, max_hz=0.2), np.zeros_like(t), _wobble(rng, t, max_hz=0.2)], 1)
         turn = Rotation.from_rotvec([0.0, heading, 0.0]).as_matrix()
         positions = body @ turn.T + place + sway[:, None]
         positions += self.noise * rng.standard_normal(positions.shape)
