@@ -1,0 +1,432 @@
+"""Per-stream online recognition: frames in, decisions out (DESIGN §5).
+
+Each frame is checked (sequence, layout, lost joints), featurised, quantised
+to a codeword and pushed into one :class:`SlidingTABoW` per window length.
+Every ``hop`` frames the full windows are classified, the window whose code
+commits most clearly to one class wins, null rejection and hysteresis turn
+it into a label, and the nearest library clips of the top classes are
+attached.  Bad input is normal input: every kind is counted, none poisons
+the windows.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import numpy as np
+
+from tabow.streamer.layouts import get_layout, mapping
+from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
+
+from .decisions import HysteresisSmoother, SegmentEvent, rejection_score
+from .window import SlidingTABoW
+
+logger = logging.getLogger(__name__)
+
+DECISION_RATE_HZ = 10.0
+RATE_CHANGE = 0.10
+
+
+@dataclass
+class StreamCounters:
+    """What happened to a stream's frames (or, summed, to all streams')."""
+
+    frames: int = 0
+    accepted: int = 0
+    invalid: int = 0
+    filled: int = 0
+    dropped: int = 0
+    duplicates: int = 0
+    out_of_order: int = 0
+    restarts: int = 0
+    resizes: int = 0
+    decisions: int = 0
+    invalid_reasons: dict[str, int] = field(default_factory=dict)
+
+    def reject(self, reason: str) -> None:
+        self.invalid += 1
+        self.invalid_reasons[reason] = self.invalid_reasons.get(reason, 0) + 1
+
+    def add(self, other: StreamCounters) -> None:
+        """Accumulate ``other`` into these counters."""
+        for f in fields(self):
+            if f.name != "invalid_reasons":
+                setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        for reason, count in other.invalid_reasons.items():
+            self.invalid_reasons[reason] = self.invalid_reasons.get(reason, 0) + count
+
+    def as_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["invalid_reasons"] = dict(self.invalid_reasons)
+        return out
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One decision of one stream.
+
+    Attributes
+    ----------
+    stream, seq, t
+        Stream and the newest frame the decision covers.
+    label : str or None
+        The smoothed label (None: no known action).
+    raw_label : str or None
+        This decision's own label after null rejection, before smoothing.
+    confidence : float
+        Rejection score of the winning window (see ``rejection_score``), in [0, 1].
+    scores : tuple of (str, float)
+        Top classes by inverse-residual score, best first.
+    window : (int, int)
+        First and last seq of the winning window.
+    window_s : float
+        Its nominal length in seconds.
+    neighbors : tuple
+        Nearest library clips (``Neighbor`` records with clip, label, chi2).
+    events : tuple of SegmentEvent
+        Segment starts/ends this decision caused.
+    """
+
+    stream: str
+    seq: int
+    t: float
+    label: str | None
+    raw_label: str | None
+    confidence: float
+    scores: tuple[tuple[str, float], ...] = ()
+    window: tuple[int, int] = (0, 0)
+    window_s: float = 0.0
+    neighbors: tuple[Any, ...] = ()
+    events: tuple[SegmentEvent, ...] = ()
+
+    def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
+        """Wire results: one per segment event (an ``end`` carries the ended label), else one."""
+        base = dict(
+            stream=self.stream,
+            seq=self.seq,
+            t=self.t,
+            confidence=self.confidence,
+            scores=[{"label": label, "score": score} for label, score in self.scores],
+            window=self.window,
+            neighbors=[{"clip": n.clip, "label": n.label, "chi2": n.chi2} for n in self.neighbors],
+            latency_ms=latency_ms,
+        )
+        if not self.events:
+            return [ResultMessage(label=self.label, event=None, **base)]
+        return [ResultMessage(label=e.label, event=e.kind, **base) for e in self.events]
+
+
+class StreamRecognizer:
+    """Online recognition state of one skeleton stream.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+        Trained models (featurizer, codebook, classifier, library, adjacency,
+        window_lengths_s, null_threshold).
+    window_lengths_s : tuple of float, optional
+        Window lengths in seconds; default the bundle's.
+    hop : int, optional
+        Frames between decisions; default the slower of 10 Hz and every frame
+        at the stream's current frame rate.
+    top_k : int
+        Library neighbours attached to each decision.
+    neighbors_classes : int
+        Neighbours are drawn from this many top classes (the paper shows two).
+    max_lost_fraction : float
+        A frame with more lost joints (NaN, inf or exactly zero) than this
+        share is skipped; one with fewer takes the lost joints from the
+        previous accepted frame.
+    enter, exit : int
+        Hysteresis of the smoothed label (see ``HysteresisSmoother``).
+    restart_gap : int
+        A seq this far behind the newest one means the source restarted.
+    stream : str
+        Stream name put into decisions.
+    """
+
+    def __init__(
+        self,
+        bundle: Any,
+        window_lengths_s: tuple[float, ...] | None = None,
+        hop: int | None = None,
+        top_k: int = 5,
+        neighbors_classes: int = 2,
+        max_lost_fraction: float = 0.25,
+        enter: int = 2,
+        exit: int = 3,
+        restart_gap: int = 1000,
+        stream: str = "",
+    ) -> None:
+        lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
+        if not lengths or min(lengths) <= 0:
+            raise ValueError(f"window lengths must be positive seconds, got {lengths}")
+        if hop is not None and hop < 1:
+            raise ValueError(f"hop must be >= 1 frame, got {hop}")
+        self.bundle = bundle
+        self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
+        self.hop = hop
+        self.top_k = int(top_k)
+        self.neighbors_classes = int(neighbors_classes)
+        self.max_lost_fraction = float(max_lost_fraction)
+        self.restart_gap = int(restart_gap)
+        self.stream = stream
+        self.counters = StreamCounters()
+        # A fitted DNP-DL model carries its eq. 24-26 coder as ``classifier_``.
+        self._coder = getattr(bundle.classifier, "classifier_", bundle.classifier)
+        self._layout = bundle.featurizer.input_layout_
+        self._n_joints = get_layout(self._layout).n_joints
+        self._maps: dict[str, np.ndarray | None] = {}
+        self._smoother = HysteresisSmoother(enter=enter, exit=exit)
+        self._positions = np.zeros((self._n_joints, 3), dtype=np.float32)
+        self._fps: float | None = None
+        self._windows: list[SlidingTABoW] = []
+        self._clear_stream_state()
+
+    @property
+    def hop_(self) -> int:
+        """Frames between decisions at the current frame rate."""
+        if self.hop is not None:
+            return self.hop
+        return max(1, round((self._fps or DECISION_RATE_HZ) / DECISION_RATE_HZ))
+
+    @property
+    def window_frames(self) -> tuple[int, ...]:
+        """Current window lengths in frames."""
+        return tuple(w.length for w in self._windows)
+
+    @property
+    def label(self) -> str | None:
+        """The current smoothed label."""
+        return self._smoother.label
+
+    def reset(self) -> tuple[SegmentEvent, ...]:
+        """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
+        self._clear_stream_state()
+        return self._smoother.reset()
+
+    def process(self, frame: FrameMessage) -> Decision | None:
+        """Feed one frame; returns a decision every ``hop`` accepted frames, else None."""
+        self.counters.frames += 1
+        if not self._in_sequence(frame.seq):
+            return None
+        positions = self._positions_of(frame)
+        if positions is None:
+            return None
+        self._follow_rate(frame.fps)
+        code = self.bundle.codebook.predict_one(self.bundle.featurizer.transform_frame(positions))
+        self._codes.append(code)
+        self._seqs.append(frame.seq)
+        for window in self._windows:
+            window.push(code)
+        self.counters.accepted += 1
+        self._since_decision += 1
+        if self._since_decision < self.hop_:
+            return None
+        decision = self._decide(frame)
+        if decision is not None:
+            self._since_decision = 0
+            self.counters.decisions += 1
+        return decision
+
+    def finish(self, seq: int, t: float = 0.0) -> Decision | None:
+        """End the stream: reset, and return a decision carrying the open segment's end, if any."""
+        events = self.reset()
+        if not events:
+            return None
+        return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
+
+    def _clear_stream_state(self) -> None:
+        for window in self._windows:
+            window.clear()
+        self._codes: deque[int] = deque(maxlen=self._codes_capacity())
+        self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
+        self._last_seq: int | None = None
+        self._have_previous = False
+        self._since_decision = 0
+        self._warm_codes: np.ndarray | None = None
+
+    def _codes_capacity(self) -> int:
+        return max(self.window_frames, default=1)
+
+    def _in_sequence(self, seq: int) -> bool:
+        last = self._last_seq
+        if last is not None and seq <= last:
+            if last - seq >= self.restart_gap:
+                logger.info("stream %s restarted (seq %d after %d)", self.stream, seq, last)
+                self.counters.restarts += 1
+                self._clear_stream_state()
+            elif seq == last:
+                self.counters.duplicates += 1
+                return False
+            else:
+                self.counters.out_of_order += 1
+                return False
+        elif last is not None:
+            self.counters.dropped += seq - last - 1
+        self._last_seq = seq
+        return True
+
+    def _positions_of(self, frame: FrameMessage) -> np.ndarray | None:
+        """The frame's joints in the model's layout with lost joints filled, or None if unusable."""
+        index = self._mapping_from(frame.layout)
+        if index is None:
+            self.counters.reject("layout")
+            return None
+        joints = np.asarray(frame.joints, dtype=np.float32)
+        if joints.shape != (get_layout(frame.layout).n_joints, 3):
+            self.counters.reject("shape")
+            return None
+        joints = joints[index]
+        lost = ~np.isfinite(joints).all(axis=1) | ~joints.any(axis=1)
+        n_lost = int(lost.sum())
+        if n_lost == len(lost):
+            self.counters.reject("no-skeleton")
+            return None
+        if n_lost > self.max_lost_fraction * len(lost) or (n_lost and not self._have_previous):
+            self.counters.reject("lost-joints")
+            return None
+        if n_lost:
+            self.counters.filled += 1
+            self._positions[~lost] = joints[~lost]
+        else:
+            self._positions[...] = joints
+        self._have_previous = True
+        return self._positions
+
+    def _mapping_from(self, layout: str) -> np.ndarray | None:
+        if layout not in self._maps:
+            try:
+                self._maps[layout] = mapping(layout, self._layout)
+                get_layout(layout)
+            except KeyError:
+                logger.warning("stream %s: layout %r cannot be mapped to %r", self.stream, layout, self._layout)
+                self._maps[layout] = None
+        return self._maps[layout]
+
+    def _follow_rate(self, fps: float) -> None:
+        if self._fps is not None and abs(fps - self._fps) <= RATE_CHANGE * self._fps:
+            return
+        if self._fps is not None:
+            self.counters.resizes += 1
+            logger.info("stream %s: frame rate %.3g -> %.3g fps, resizing windows", self.stream, self._fps, fps)
+        self._fps = fps
+        lengths = sorted({max(1, round(s * fps)) for s in self.window_lengths_s})
+        n_words = self.bundle.codebook.n_words
+        self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
+        self._codes = deque(self._codes, maxlen=lengths[-1])
+        self._seqs = deque(self._seqs, maxlen=lengths[-1])
+        recent = list(self._codes)
+        for window in self._windows:
+            for code in recent[-window.length:]:
+                window.push(code)
+        self._warm_codes = None
+
+    def _decide(self, frame: FrameMessage) -> Decision | None:
+        full = [w for w in self._windows if w.full]
+        if not full:
+            return None
+        classifier = self._coder
+        H = np.stack([w.vector() for w in full])
+        warm = self._warm_codes if self._warm_codes is not None and len(self._warm_codes) == len(full) else None
+        V = classifier.sparse_code(H, warm_start=warm)
+        self._warm_codes = V
+        E = classifier.residuals_from_codes(H, V)
+        score = rejection_score(E, V, classifier.atom_classes)
+        best = int(np.argmax(score))
+        proba = classifier.proba_from_residuals(E[best:best + 1])[0]
+        order = np.argsort(-proba)
+        classes = [str(c) for c in classifier.classes[order]]
+        threshold = self.bundle.null_threshold
+        raw = classes[0] if threshold is None or score[best] >= threshold else None
+        smoothed = self._smoother.update(raw, float(score[best]))
+        neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
+        length = full[best].length
+        return Decision(
+            stream=self.stream,
+            seq=frame.seq,
+            t=frame.t,
+            label=smoothed.label,
+            raw_label=raw,
+            confidence=float(score[best]),
+            scores=tuple((c, float(p)) for c, p in zip(classes[: self.top_k], proba[order[: self.top_k]])),
+            window=(self._seqs[-length], self._seqs[-1]),
+            window_s=length / self._fps,
+            neighbors=tuple(neighbors),
+            events=smoothed.events,
+        )
+
+
+class Engine:
+    """Recognition state of many streams, created on first frame and expired when idle.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+    idle_s : float
+        A stream without frames for this long is dropped (its open segment ends).
+    **options
+        Passed to every :class:`StreamRecognizer`.
+    """
+
+    def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:
+        self.bundle = bundle
+        self.idle_s = float(idle_s)
+        self.options = options
+        self._streams: dict[str, StreamRecognizer] = {}
+        self._last_seen: dict[str, float] = {}
+        self._retired = StreamCounters()
+        self.ends = 0
+
+    @property
+    def streams(self) -> dict[str, StreamRecognizer]:
+        return self._streams
+
+    def process(self, msg: FrameMessage | EndOfStream, now: float | None = None) -> Decision | None:
+        """Route one frame or end-of-stream marker; returns the stream's decision, if any."""
+        now = time.monotonic() if now is None else now
+        if isinstance(msg, EndOfStream):
+            return self._end(msg.stream, msg.seq)
+        recognizer = self._streams.get(msg.stream)
+        if recognizer is None:
+            recognizer = StreamRecognizer(self.bundle, stream=msg.stream, **self.options)
+            self._streams[msg.stream] = recognizer
+        self._last_seen[msg.stream] = now
+        return recognizer.process(msg)
+
+    def expire(self, now: float | None = None) -> list[Decision]:
+        """Drop streams idle for more than ``idle_s``; returns their segment-end decisions."""
+        now = time.monotonic() if now is None else now
+        idle = [s for s, seen in self._last_seen.items() if now - seen > self.idle_s]
+        out = []
+        for stream in idle:
+            logger.info("stream %s idle for more than %.3g s: expired", stream, self.idle_s)
+            last_seq = self._streams[stream]._last_seq or 0
+            decision = self._end(stream, last_seq + 1)
+            if decision is not None:
+                out.append(decision)
+        return out
+
+    def counters(self) -> dict[str, Any]:
+        """Totals over live and retired streams, plus ``streams`` (live) and ``ends``."""
+        total = StreamCounters()
+        total.add(self._retired)
+        for recognizer in self._streams.values():
+            total.add(recognizer.counters)
+        out = total.as_dict()
+        out["streams"] = len(self._streams)
+        out["ends"] = self.ends
+        return out
+
+    def _end(self, stream: str, seq: int) -> Decision | None:
+        recognizer = self._streams.pop(stream, None)
+        self._last_seen.pop(stream, None)
+        if recognizer is None:
+            return None
+        self.ends += 1
+        self._retired.add(recognizer.counters)
+        return recognizer.finish(seq)

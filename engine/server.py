@@ -1,0 +1,342 @@
+"""The recognition server: skeleton frames in over ZeroMQ, results and health out (DESIGN §6).
+
+Three threads, joined by bounded queues:
+
+- the receiver owns the SUB socket (bound; sources connect their PUB to it),
+  stamps each message's arrival time and queues it, dropping the oldest
+  queued frame when the recogniser falls behind (counted as ``overflow``;
+  the stream then sees a sequence gap);
+- the worker decodes, validates and recognises, and queues decisions;
+- the publisher owns the PUB socket, sends results (``latency_ms`` is frame
+  arrival to publish) and the ``health`` counters once per interval.
+
+No message can stop the loop: every undecodable or invalid one is counted by
+reason and logged at a limited rate.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import zmq
+
+from tabow.streamer.protocol import (
+    FRAME_PREFIX,
+    EndOfStream,
+    FrameMessage,
+    HealthMessage,
+    ProtocolError,
+    decode,
+    encode_health,
+    encode_result,
+)
+
+from .recognizer import Engine
+
+logger = logging.getLogger(__name__)
+
+
+class RateLimitedLog:
+    """Log each kind of problem at most once per ``interval_s``, saying how many were suppressed."""
+
+    def __init__(self, log: logging.Logger, interval_s: float = 10.0, level: int = logging.WARNING) -> None:
+        self.log = log
+        self.interval_s = interval_s
+        self.level = level
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def __call__(self, key: str, message: str, *args: Any) -> None:
+        now = time.monotonic()
+        if now - self._last.get(key, -float("inf")) < self.interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        suppressed = self._suppressed.pop(key, 0)
+        self._last[key] = now
+        suffix = f" ({suppressed} more since last report)" if suppressed else ""
+        self.log.log(self.level, message + suffix, *args)
+
+
+class RecognitionServer:
+    """Recognise every stream published to ``frames_endpoint``; publish results on ``results_endpoint``.
+
+    Parameters
+    ----------
+    bundle : ModelBundle
+        Trained models.
+    frames_endpoint : str
+        Where the SUB socket binds (``tcp://127.0.0.1:*`` picks a free port;
+        see :attr:`frames_address`).
+    results_endpoint : str
+        Where the PUB socket binds (results and health).
+    idle_s : float
+        Streams silent this long are expired.
+    health_interval_s : float
+        Period of the ``health`` message.
+    hwm : int
+        ZeroMQ receive/send high-water mark of each socket.
+    queue_size : int
+        Bound of each in-process queue (frames waiting, decisions waiting).
+    linger_ms : int
+        How long closing the PUB socket may wait to flush results.
+    poll_ms : int
+        Poll and queue timeouts: the longest any thread takes to notice ``stop()``.
+    **recognizer_options
+        Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.
+    """
+
+    def __init__(
+        self,
+        bundle: Any,
+        frames_endpoint: str = "tcp://127.0.0.1:5555",
+        results_endpoint: str = "tcp://127.0.0.1:5556",
+        idle_s: float = 10.0,
+        health_interval_s: float = 1.0,
+        hwm: int = 1000,
+        queue_size: int = 1000,
+        linger_ms: int = 200,
+        poll_ms: int = 100,
+        **recognizer_options: Any,
+    ) -> None:
+        self.frames_endpoint = frames_endpoint
+        self.results_endpoint = results_endpoint
+        self.health_interval_s = float(health_interval_s)
+        self.hwm = int(hwm)
+        self.linger_ms = int(linger_ms)
+        self.poll_ms = int(poll_ms)
+        self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
+        self.frames_address: str | None = None
+        self.results_address: str | None = None
+        self._frames: queue.Queue[tuple[float, bytes]] = queue.Queue(maxsize=queue_size)
+        self._decisions: queue.Queue[tuple[float, Any]] = queue.Queue(maxsize=queue_size)
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._bound = (threading.Event(), threading.Event())
+        self._errors: list[BaseException] = []
+        self._received = 0
+        self._overflow = 0
+        self._published = 0
+        self._decode_errors: dict[str, int] = {}
+        self._latency_sum_ms = 0.0
+        self._latency_n = 0
+        self._warn = RateLimitedLog(logger)
+
+    def stop(self) -> None:
+        """Ask every thread to finish; safe from any thread or a signal handler."""
+        self._stop.set()
+
+    def run(self) -> None:
+        """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
+        restore = self._install_signal_handlers()
+        self._stop.clear()
+        self._errors.clear()
+        for event in self._bound:
+            event.clear()
+        try:
+            with zmq.Context() as context:
+                threads = [
+                    threading.Thread(target=self._guard, args=(target, context), name=f"tabow-{name}", daemon=True)
+                    for name, target in (("receive", self._receive), ("publish", self._publish))
+                ]
+                threads.append(threading.Thread(target=self._guard, args=(self._work, None), name="tabow-work"))
+                for thread in threads:
+                    thread.start()
+                while not self._stop.wait(self.poll_ms / 1000):
+                    pass
+                for thread in threads:
+                    thread.join()
+        finally:
+            restore()
+        if self._errors:
+            raise self._errors[0]
+
+    @contextmanager
+    def serve_in_thread(self, timeout_s: float = 10.0) -> Iterator[RecognitionServer]:
+        """Run the server in a background thread while the block runs; sockets are bound on entry."""
+        thread = threading.Thread(target=self._run_quietly, name="tabow-server", daemon=True)
+        thread.start()
+        if not self.wait_bound(timeout_s):
+            self.stop()
+            thread.join(timeout_s)
+            raise RuntimeError(f"server did not start: {self._errors[0] if self._errors else 'timeout'}")
+        try:
+            yield self
+        finally:
+            self.stop()
+            thread.join(timeout_s)
+            if thread.is_alive():
+                raise RuntimeError("server threads did not stop")
+
+    def health(self) -> dict[str, Any]:
+        """Current counters (the payload of the ``health`` message)."""
+        with self._lock:
+            counters = self.engine.counters()
+            decode_errors = dict(self._decode_errors)
+        reasons = counters["invalid_reasons"]
+        for reason, count in decode_errors.items():
+            reasons[reason] = reasons.get(reason, 0) + count
+        counters["invalid"] += sum(decode_errors.values())
+        counters.update(
+            received=self._received,
+            overflow=self._overflow,
+            published=self._published,
+            queue_depth=self._frames.qsize() + self._decisions.qsize(),
+            latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
+        )
+        return counters
+
+    def wait_bound(self, timeout_s: float) -> bool:
+        """Wait until both sockets are bound; False on timeout or when a thread failed."""
+        deadline = time.monotonic() + timeout_s
+        for event in self._bound:
+            while not event.wait(0.05):
+                if self._errors or time.monotonic() > deadline:
+                    return False
+        return not self._errors
+
+    def _run_quietly(self) -> None:
+        try:
+            self.run()
+        except BaseException:  # noqa: BLE001 - serve_in_thread reports self._errors
+            logger.debug("server stopped on an error", exc_info=True)
+
+    def _install_signal_handlers(self):
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        previous = {sig: signal.signal(sig, lambda *_: self.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+        def restore() -> None:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+
+        return restore
+
+    def _guard(self, target, context) -> None:
+        """Run one thread's loop; a failure (a bind error, say) stops the whole server."""
+        try:
+            target(context) if context is not None else target()
+        except BaseException as exc:  # noqa: BLE001 - re-raised by run()
+            logger.error("%s failed: %s", threading.current_thread().name, exc)
+            self._errors.append(exc)
+            self.stop()
+
+    def _socket(self, context: zmq.Context, kind: int, endpoint: str, linger_ms: int) -> zmq.Socket:
+        sock = context.socket(kind)
+        sock.setsockopt(zmq.LINGER, linger_ms)
+        sock.setsockopt(zmq.RCVHWM if kind == zmq.SUB else zmq.SNDHWM, self.hwm)
+        if kind == zmq.SUB:
+            sock.setsockopt(zmq.SUBSCRIBE, FRAME_PREFIX.encode("ascii"))
+        try:
+            sock.bind(endpoint)
+        except zmq.ZMQError:
+            sock.close(0)
+            raise
+        return sock
+
+    def _receive(self, context: zmq.Context) -> None:
+        with self._socket(context, zmq.SUB, self.frames_endpoint, 0) as sock:
+            self.frames_address = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+            self._bound[0].set()
+            poller = zmq.Poller()
+            poller.register(sock, zmq.POLLIN)
+            while not self._stop.is_set():
+                if not poller.poll(self.poll_ms):
+                    continue
+                while True:
+                    try:
+                        data = sock.recv(zmq.NOBLOCK)
+                    except zmq.Again:
+                        break
+                    self._received += 1
+                    self._enqueue(time.monotonic(), data)
+
+    def _enqueue(self, arrival: float, data: bytes) -> None:
+        try:
+            self._frames.put_nowait((arrival, data))
+        except queue.Full:
+            # A live consumer wants the newest frames: the oldest one goes.
+            try:
+                self._frames.get_nowait()
+            except queue.Empty:
+                pass
+            self._overflow += 1
+            self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
+            self._frames.put_nowait((arrival, data))
+
+    def _work(self) -> None:
+        next_expiry = time.monotonic() + self.engine.idle_s / 2
+        while not self._stop.is_set():
+            try:
+                arrival, data = self._frames.get(timeout=self.poll_ms / 1000)
+            except queue.Empty:
+                arrival = None
+            if arrival is not None:
+                self._handle(arrival, data)
+            if time.monotonic() >= next_expiry:
+                with self._lock:
+                    expired = self.engine.expire()
+                for decision in expired:
+                    self._queue_decision(time.monotonic(), decision)
+                next_expiry = time.monotonic() + self.engine.idle_s / 2
+
+    def _handle(self, arrival: float, data: bytes) -> None:
+        try:
+            msg = decode(data)
+        except ProtocolError as exc:
+            self._count_decode_error(exc.reason, str(exc))
+            return
+        if not isinstance(msg, (FrameMessage, EndOfStream)):
+            self._count_decode_error("unexpected-message", type(msg).__name__)
+            return
+        try:
+            with self._lock:
+                decision = self.engine.process(msg)
+        except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the server
+            logger.debug("frame of stream %s failed", msg.stream, exc_info=True)
+            self._count_decode_error("internal-error", f"{type(exc).__name__}: {exc}")
+            return
+        if decision is not None:
+            self._queue_decision(arrival, decision)
+
+    def _count_decode_error(self, reason: str, detail: str) -> None:
+        with self._lock:
+            self._decode_errors[reason] = self._decode_errors.get(reason, 0) + 1
+        self._warn(reason, "rejected message: %s", detail)
+
+    def _queue_decision(self, arrival: float, decision: Any) -> None:
+        try:
+            self._decisions.put_nowait((arrival, decision))
+        except queue.Full:
+            self._warn("results-full", "publisher behind: dropping a decision of stream %s", decision.stream)
+
+    def _publish(self, context: zmq.Context) -> None:
+        with self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms) as sock:
+            self.results_address = sock.getsockopt_string(zmq.LAST_ENDPOINT)
+            self._bound[1].set()
+            next_health = time.monotonic() + self.health_interval_s
+            while not self._stop.is_set():
+                timeout = max(0.0, min(self.poll_ms / 1000, next_health - time.monotonic()))
+                try:
+                    arrival, decision = self._decisions.get(timeout=timeout)
+                except queue.Empty:
+                    decision = None
+                if decision is not None:
+                    self._send_decision(sock, arrival, decision)
+                if time.monotonic() >= next_health:
+                    sock.send(encode_health(HealthMessage(self.health())))
+                    next_health = time.monotonic() + self.health_interval_s
+
+    def _send_decision(self, sock: zmq.Socket, arrival: float, decision: Any) -> None:
+        latency_ms = (time.monotonic() - arrival) * 1000.0
+        for message in decision.to_messages(latency_ms):
+            sock.send(encode_result(message))
+            self._published += 1
+        self._latency_sum_ms += latency_ms
+        self._latency_n += 1
