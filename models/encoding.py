@@ -21,6 +21,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin, clone
+from sklearn.utils.validation import check_is_fitted
+
+from tabow.streamer.clip import Clip
+
+from .codebook import Codebook
+from .frames import FrameFeaturizer
 
 ADJACENCIES = ("run", "transition")
 KINDS = ("ta-bow", "bow")
@@ -186,3 +193,62 @@ def ta_bow_raw_matrices(
             np.add.at(forward, (first, second), 1.0)
             np.add.at(backward, (first, second), 1.0)
     return h, forward, backward
+
+
+class ClipEncoder(BaseEstimator, TransformerMixin):
+    """Clips → BoW or TA-BoW vectors: frame features, a k-means codebook, then the histogram.
+
+    Works as the first step of a :class:`sklearn.pipeline.Pipeline` whose X is a list of :class:`Clip`.
+
+    Parameters
+    ----------
+    featurizer : FrameFeaturizer or None
+        Template of the frame pipeline (cloned on fit); None uses ``FrameFeaturizer(random_state=random_state)``.
+        Its parameters are reachable as ``featurizer__<name>``.
+    n_words : int
+        Codebook size w.
+    kind : {"ta-bow", "bow"}
+    adjacency : {"run", "transition"}
+    random_state : int or None
+        Seeds the codebook (and the default featurizer).
+
+    Attributes
+    ----------
+    featurizer_ : FrameFeaturizer
+    codebook_ : Codebook
+    """
+
+    def __init__(
+        self,
+        featurizer: FrameFeaturizer | None = None,
+        n_words: int = 50,
+        kind: str = "ta-bow",
+        adjacency: str = "run",
+        random_state: int | None = 0,
+    ):
+        self.featurizer = featurizer
+        self.n_words = n_words
+        self.kind = kind
+        self.adjacency = adjacency
+        self.random_state = random_state
+
+    def fit(self, clips: Sequence[Clip], y=None):
+        """Fit the frame features and the codebook on the usable frames of ``clips``."""
+        if self.kind not in KINDS:
+            raise ValueError(f"kind must be one of {KINDS}, got {self.kind!r}")
+        _check_adjacency(self.adjacency)
+        template = self.featurizer if self.featurizer is not None else FrameFeaturizer(random_state=self.random_state)
+        self.featurizer_ = clone(template).fit(clips)
+        frames = np.concatenate(self.featurizer_.transform(clips))
+        self.codebook_ = Codebook(n_words=self.n_words, random_state=self.random_state).fit(frames)
+        return self
+
+    def codewords(self, clips: Sequence[Clip]) -> list[np.ndarray]:
+        """Codeword sequence of each clip's usable frames, each (T_valid_i,) int64."""
+        check_is_fitted(self, "codebook_")
+        return [self.codebook_.predict(f) if len(f) else np.zeros(0, np.int64)
+                for f in self.featurizer_.transform(clips)]
+
+    def transform(self, clips: Sequence[Clip]) -> np.ndarray:
+        """L1-normalised vectors, shape (n_clips, 3 * n_words) for TA-BoW or (n_clips, n_words) for BoW."""
+        return encode_codewords(self.codewords(clips), self.n_words, self.kind, self.adjacency)

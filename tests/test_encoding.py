@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.base import clone
+from sklearn.neighbors import KNeighborsClassifier
+from sklearn.pipeline import Pipeline
+from synthetic_motion import labelled_clips
 
-from tabow.models.encoding import bow, encode_codewords, ta_bow, ta_bow_raw_matrices
+from tabow.models.encoding import ClipEncoder, bow, encode_codewords, ta_bow, ta_bow_raw_matrices
+from tabow.models.frames import FrameFeaturizer
 
 # Runs: (0, 2), (1, 3), (0, 1), (2, 2).
 SEQ = np.array([0, 0, 1, 1, 1, 0, 2, 2])
@@ -93,3 +98,32 @@ def test_ta_bow_matches_raw_matrices_on_random_sequences():
             h, forward, backward = ta_bow_raw_matrices(seq, 5, adjacency)
             expected = np.stack([forward.max(axis=1), h, backward.max(axis=0)], axis=1).ravel()
             np.testing.assert_array_equal(ta_bow(seq, 5, adjacency, normalize=False), expected)
+
+
+def test_clip_encoder_in_a_pipeline_separates_generated_classes():
+    train = labelled_clips("kinect-v1", n_classes=3, per_class=4, seed=0)
+    test = labelled_clips("kinect-v1", n_classes=3, per_class=2, seed=50)
+    pipe = Pipeline([
+        ("encode", ClipEncoder(FrameFeaturizer(n_components=6, n_neighbors=10), n_words=12)),
+        ("classify", KNeighborsClassifier(n_neighbors=1)),
+    ])
+    pipe.fit(train, [c.label for c in train])
+    assert pipe.score(test, [c.label for c in test]) >= 5 / 6
+    vectors = pipe.named_steps["encode"].transform(test)
+    assert vectors.shape == (6, 36)
+    np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
+    bow_pipe = clone(pipe).set_params(encode__kind="bow", encode__featurizer__n_components=4)
+    bow_pipe.fit(train, [c.label for c in train])
+    assert bow_pipe.named_steps["encode"].transform(test).shape == (6, 12)
+    assert bow_pipe.named_steps["encode"].featurizer_.n_features_out == 4
+
+
+def test_clip_encoder_codewords_match_featurizer_and_codebook():
+    clips = labelled_clips("kinect-v1", n_classes=2, per_class=2)
+    enc = ClipEncoder(FrameFeaturizer(n_components=5, n_neighbors=10), n_words=8, adjacency="transition").fit(clips)
+    seqs = enc.codewords(clips)
+    expected = enc.codebook_.predict(enc.featurizer_.transform_clip(clips[1]))
+    np.testing.assert_array_equal(seqs[1], expected)
+    np.testing.assert_allclose(enc.transform(clips)[1], ta_bow(expected, 8, "transition"))
+    with pytest.raises(ValueError, match="kind"):
+        ClipEncoder(kind="vlad").fit(clips)
