@@ -1,0 +1,141 @@
+"""Chi-square retrieval over TA-BoW vectors (DESIGN §4.10, paper eq. 27) and retrieval metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def chi2_distances(h: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """χ² distance of one histogram to many: ½ Σ (h − g)² / (h + g), with 0/0 counted as 0.
+
+    Parameters
+    ----------
+    h : ndarray, shape (D,)
+    H : ndarray, shape (n, D)
+
+    Returns
+    -------
+    ndarray, shape (n,)
+    """
+    h = np.asarray(h, dtype=np.float64)
+    H = np.atleast_2d(np.asarray(H, dtype=np.float64))
+    if h.ndim != 1 or H.shape[1] != h.shape[0]:
+        raise ValueError(f"chi2_distances: h has shape {h.shape}, H has shape {H.shape}; need (D,) and (n, D)")
+    total = h + H
+    diff = h - H
+    terms = np.divide(diff * diff, total, out=np.zeros_like(total), where=total != 0)
+    return 0.5 * terms.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class Neighbor:
+    """One retrieved library clip."""
+
+    clip: str
+    label: str
+    chi2: float
+
+
+@dataclass
+class Library:
+    """Encoded library clips.
+
+    Attributes
+    ----------
+    vectors : ndarray, shape (n, D)
+    clip_ids : ndarray, shape (n,), str
+    labels : ndarray, shape (n,), str
+    """
+
+    vectors: np.ndarray
+    clip_ids: np.ndarray
+    labels: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.vectors = np.atleast_2d(np.asarray(self.vectors, dtype=np.float64))
+        self.clip_ids = np.asarray(self.clip_ids, dtype=str)
+        self.labels = np.asarray(self.labels, dtype=str)
+        n = len(self.vectors)
+        if self.clip_ids.shape != (n,) or self.labels.shape != (n,):
+            raise ValueError(f"Library: {n} vectors but clip_ids {self.clip_ids.shape} and labels {self.labels.shape}")
+
+    def __len__(self) -> int:
+        return len(self.vectors)
+
+    def query(self, h: np.ndarray, classes: Iterable[str] | None = None, k: int = 10) -> list[Neighbor]:
+        """The ``k`` nearest library clips by χ², restricted to ``classes`` when given, nearest first."""
+        candidates = np.arange(len(self))
+        if classes is not None:
+            candidates = np.flatnonzero(np.isin(self.labels, list(classes)))
+        dist = chi2_distances(h, self.vectors[candidates])
+        top = np.argsort(dist, kind="stable")[:k]
+        return [Neighbor(str(self.clip_ids[candidates[i]]), str(self.labels[candidates[i]]), float(dist[i]))
+                for i in top]
+
+
+def average_precision(relevant_sorted: np.ndarray) -> float:
+    """Mean of the precision at each relevant rank of one ranking (0 when nothing is relevant).
+
+    Parameters
+    ----------
+    relevant_sorted : ndarray, shape (n,), bool
+        Relevance of the ranked items, best first.
+    """
+    rel = np.asarray(relevant_sorted, dtype=bool)
+    hits = np.flatnonzero(rel)
+    if hits.size == 0:
+        return 0.0
+    return float(np.mean(np.arange(1, hits.size + 1) / (hits + 1)))
+
+
+def _relevance(queries: np.ndarray, labels: np.ndarray, library: Library) -> np.ndarray:
+    """(q, n) bool: library items ranked by χ² for each query, True where the label matches."""
+    queries = np.atleast_2d(np.asarray(queries, dtype=np.float64))
+    labels = np.asarray(labels, dtype=str)
+    if len(labels) != len(queries):
+        raise ValueError(f"{len(queries)} query vectors but {len(labels)} labels")
+    order = np.stack([np.argsort(chi2_distances(q, library.vectors), kind="stable") for q in queries])
+    return library.labels[order] == labels[:, None]
+
+
+def mean_average_precision(queries: np.ndarray, labels: np.ndarray, library: Library) -> float:
+    """Mean over queries (q, D) with labels (q,) of the average precision of the full χ² ranking of ``library``."""
+    return float(np.mean([average_precision(r) for r in _relevance(queries, labels, library)]))
+
+
+def precision_at_k(queries: np.ndarray, labels: np.ndarray, library: Library, k: int = 10) -> float:
+    """Mean share of same-label clips among each query's ``k`` nearest library clips."""
+    if not 1 <= k <= len(library):
+        raise ValueError(f"k must be in [1, {len(library)}], got {k}")
+    return float(_relevance(queries, labels, library)[:, :k].mean())
+
+
+def precision_recall_curve(
+    queries: np.ndarray, labels: np.ndarray, library: Library, recall_levels: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Interpolated precision averaged over queries at fixed recall levels.
+
+    Interpolated precision at recall r is the best precision at any rank whose recall is ≥ r.
+    Queries without a relevant library clip are skipped.
+
+    Returns
+    -------
+    recall : ndarray, shape (r,)
+        ``recall_levels``, default 0, 0.1, …, 1.
+    precision : ndarray, shape (r,)
+    """
+    recall = np.linspace(0, 1, 11) if recall_levels is None else np.asarray(recall_levels, dtype=np.float64)
+    rel = _relevance(queries, labels, library)
+    rel = rel[rel.any(axis=1)]
+    if len(rel) == 0:
+        raise ValueError("precision_recall_curve: no query has a relevant library clip")
+    hits = np.cumsum(rel, axis=1)
+    precision = hits / np.arange(1, rel.shape[1] + 1)
+    recall_at = hits / hits[:, -1:]
+    # Best precision at recall ≥ r: a suffix maximum along the ranking, read at the first rank reaching r.
+    best_after = np.maximum.accumulate(precision[:, ::-1], axis=1)[:, ::-1]
+    first = np.stack([np.searchsorted(r, recall - 1e-12) for r in recall_at])
+    return recall, np.take_along_axis(best_after, np.minimum(first, rel.shape[1] - 1), axis=1).mean(axis=0)
