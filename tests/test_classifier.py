@@ -1,0 +1,106 @@
+"""The eq. 24–26 sparse-code classifier: lasso coder, class residuals, scores."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.linear_model import Lasso
+
+from tabow.models.classifier import SparseCodeClassifier, soft_threshold
+
+N_FEATURES, ATOMS_PER_CLASS, N_CLASSES = 60, 8, 3
+
+
+@pytest.fixture()
+def coder() -> SparseCodeClassifier:
+    rng = np.random.default_rng(0)
+    D = rng.random((N_FEATURES, ATOMS_PER_CLASS * N_CLASSES))
+    D /= np.linalg.norm(D, axis=0)
+    atom_classes = np.repeat(np.arange(N_CLASSES), ATOMS_PER_CLASS)
+    means = rng.random((N_CLASSES, D.shape[1])) * 0.1
+    return SparseCodeClassifier(
+        D, atom_classes, means, np.array(["walk", "kick", "jump"]), tau=0.001, omega=0.05,
+        max_iter=20000, tol=1e-13,
+    )
+
+
+@pytest.fixture()
+def queries() -> np.ndarray:
+    return np.random.default_rng(1).dirichlet(np.ones(N_FEATURES), size=12)
+
+
+def test_soft_threshold() -> None:
+    np.testing.assert_allclose(soft_threshold(np.array([-2.0, -0.5, 0.0, 0.3, 1.5]), 0.5), [-1.5, 0, 0, 0, 1.0])
+
+
+def test_sparse_code_matches_sklearn_lasso(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
+    # sklearn minimises (1/2n)‖h − Dv‖² + α‖v‖₁ with n = D's rows, so α = τ/(2n).
+    lasso = Lasso(alpha=coder.tau / (2 * N_FEATURES), fit_intercept=False, tol=1e-14, max_iter=200000)
+    expected = np.array([lasso.fit(coder.dictionary, h).coef_ for h in queries])
+    V = coder.sparse_code(queries)
+    assert V.shape == (12, ATOMS_PER_CLASS * N_CLASSES)
+    np.testing.assert_allclose(V, expected, atol=1e-6)
+    assert np.count_nonzero(V) < V.size  # the l1 term really sparsifies
+
+
+def test_warm_start_and_single_row(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
+    V = coder.sparse_code(queries)
+    warm = SparseCodeClassifier(
+        coder.dictionary, coder.atom_classes, coder.class_mean_codes, coder.classes, max_iter=3
+    )
+    np.testing.assert_allclose(warm.sparse_code(queries, warm_start=V), V, atol=1e-9)
+    np.testing.assert_allclose(coder.sparse_code(queries[0]), V[:1], atol=1e-12)
+
+
+def test_residuals_match_definition(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
+    V = coder.sparse_code(queries)
+    E = coder.residuals_from_codes(queries, V)
+    for i in range(N_CLASSES):
+        mine = coder.atom_classes == i
+        recon = np.sum((queries - V[:, mine] @ coder.dictionary[:, mine].T) ** 2, axis=1)
+        to_mean = np.sum((V - coder.class_mean_codes[i]) ** 2, axis=1)
+        np.testing.assert_allclose(E[:, i], recon + coder.omega * to_mean, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(coder.residuals(queries), E)
+
+
+def test_predict_confidence_proba_agree(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
+    E = coder.residuals(queries)
+    predicted = coder.predict(queries)
+    np.testing.assert_array_equal(predicted, coder.classes[np.argmin(E, axis=1)])
+    np.testing.assert_allclose(coder.decision_function(queries), -E)
+    confidence = coder.confidence(queries)
+    ordered = np.sort(E, axis=1)
+    np.testing.assert_allclose(confidence, (ordered[:, 1] - ordered[:, 0]) / ordered[:, 1])
+    assert np.all((confidence >= 0) & (confidence <= 1))
+    proba = coder.predict_proba(queries)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(coder.classes[np.argmax(proba, axis=1)], predicted)
+
+
+def test_atom_of_a_class_is_classified_as_that_class(coder: SparseCodeClassifier) -> None:
+    atoms = coder.dictionary.T[[0, ATOMS_PER_CLASS, 2 * ATOMS_PER_CLASS + 3]]
+    no_means = SparseCodeClassifier(
+        coder.dictionary, coder.atom_classes, np.zeros_like(coder.class_mean_codes), coder.classes
+    )
+    np.testing.assert_array_equal(no_means.predict(atoms), ["walk", "kick", "jump"])
+    assert np.all(no_means.confidence(atoms) > 0.5)
+
+
+def test_confidence_and_proba_edge_cases() -> None:
+    E = np.array([[0.0, 0.0, 1.0], [0.0, 2.0, 3.0], [1.0, 1.0, 1.0]])
+    np.testing.assert_allclose(SparseCodeClassifier.confidence_from_residuals(E), [0.0, 1.0, 0.0])
+    np.testing.assert_allclose(
+        SparseCodeClassifier.proba_from_residuals(E), [[0.5, 0.5, 0], [1, 0, 0], [1 / 3, 1 / 3, 1 / 3]]
+    )
+    assert SparseCodeClassifier.confidence_from_residuals(np.ones((2, 1))).tolist() == [0.0, 0.0]
+
+
+def test_bad_arrays_are_rejected(coder: SparseCodeClassifier) -> None:
+    with pytest.raises(ValueError, match="expected input of shape"):
+        coder.sparse_code(np.ones((2, N_FEATURES + 1)))
+    with pytest.raises(ValueError, match="atom_classes"):
+        SparseCodeClassifier(coder.dictionary, coder.atom_classes[:-1], coder.class_mean_codes, coder.classes)
+    with pytest.raises(ValueError, match="class_mean_codes"):
+        SparseCodeClassifier(coder.dictionary, coder.atom_classes, coder.class_mean_codes[:2], coder.classes)
+    with pytest.raises(ValueError, match="NaN"):
+        SparseCodeClassifier(coder.dictionary * np.nan, coder.atom_classes, coder.class_mean_codes, coder.classes)
