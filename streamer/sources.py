@@ -33,7 +33,7 @@ class FrameSource:
         raise NotImplementedError
 
 
-def _check_speed(speed: float) -> float:
+def check_speed(speed: float) -> float:
     speed = float(speed)
     if not np.isfinite(speed) or speed < 0:
         raise ValueError(f"speed must be >= 0 (0 = as fast as possible), got {speed}")
@@ -67,7 +67,7 @@ class ClipSource(FrameSource):
             raise ValueError(f"clip {clip.source or '?'} has no frames")
         self.clip = clip
         self.stream = stream
-        self.speed = _check_speed(speed)
+        self.speed = check_speed(speed)
         self.loop = loop
         self.start_seq = int(start_seq)
         self.start_t = float(start_t)
@@ -110,7 +110,7 @@ class GeneratedSource(FrameSource):
     def __init__(self, stream: str = "generated", speed: float = 1.0, loop: bool = False,
                  generator: dict[str, Any] | None = None, **stream_kwargs: Any):
         self.stream = stream
-        self.speed = _check_speed(speed)
+        self.speed = check_speed(speed)
         self.loop = loop
         self.generator = dict(generator or {})
         self.stream_kwargs = stream_kwargs

@@ -1,0 +1,298 @@
+"""Recordings: frames captured off the wire, stored as ``.npz`` (no pickle), replayable byte for byte.
+
+A recording keeps, per stream, every frame's seq, t, fps, joints and conf
+(exactly as float32/float64 values, NaN bit patterns included) plus the
+arrival order of all messages across streams.  Because the encoder is
+canonical, re-encoding a recorded message yields the bytes that were
+received, so ``tabow replay recording.npz`` is indistinguishable on the
+wire from the original publisher (for messages a tabow encoder produced;
+unknown extra fields of foreign publishers are not kept).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import zipfile
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .clip import Clip
+from .errors import FormatError
+from .layouts import get_layout
+from .protocol import EndOfStream, FrameMessage
+from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
+
+log = logging.getLogger(__name__)
+
+FORMAT = "tabow-recording-1"
+
+
+@dataclass
+class RecordedStream:
+    """All frames of one stream in arrival order.
+
+    Attributes
+    ----------
+    stream, layout : str
+    seq : ndarray (N,) int64
+    t : ndarray (N,) float64
+        Capture times, seconds.
+    fps : ndarray (N,) float64
+    joints : ndarray (N, J, 3) float32
+    conf : ndarray (N, J) float32
+        Meaningful where ``has_conf``.
+    has_conf : ndarray (N,) bool
+    eos_seq : int or None
+        Seq of the end-of-stream marker, None if none arrived.
+    """
+
+    stream: str
+    layout: str
+    seq: np.ndarray
+    t: np.ndarray
+    fps: np.ndarray
+    joints: np.ndarray
+    conf: np.ndarray
+    has_conf: np.ndarray
+    eos_seq: int | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.seq)
+
+    def message(self, i: int) -> FrameMessage:
+        """Frame ``i`` as the message it was received as."""
+        return FrameMessage(self.stream, int(self.seq[i]), float(self.t[i]), self.layout, self.joints[i],
+                            float(self.fps[i]), self.conf[i] if self.has_conf[i] else None)
+
+    def to_clip(self) -> Clip:
+        """The stream as a Clip on its seq grid: missing (dropped) seqs become invalid all-NaN frames."""
+        if self.n_frames == 0:
+            raise ValueError(f"stream {self.stream} has no frames")
+        seqs, first = np.unique(self.seq, return_index=True)
+        n_joints = self.joints.shape[1]
+        positions = np.full((int(seqs[-1] - seqs[0]) + 1, n_joints, 3), np.nan, np.float32)
+        positions[seqs - seqs[0]] = self.joints[first]
+        valid = ~np.isnan(positions).all(axis=(1, 2))
+        return Clip(positions, float(np.median(self.fps)), self.layout, source=self.stream, valid=valid)
+
+
+@dataclass
+class Recording:
+    """Streams plus the cross-stream arrival order.
+
+    ``order`` is (M, 2) int64: (stream index, frame index) per message; a frame
+    index equal to the stream's ``n_frames`` is its end-of-stream marker.
+    """
+
+    streams: list[RecordedStream]
+    order: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+
+    def messages(self) -> Iterator[SourceItem]:
+        for s, i in self.order:
+            stream = self.streams[s]
+            yield EndOfStream(stream.stream, stream.eos_seq) if i == stream.n_frames else stream.message(i)
+
+
+class _Builder:
+    """Accumulates received messages per stream."""
+
+    def __init__(self) -> None:
+        self.index: dict[str, int] = {}
+        self.layouts: list[str] = []
+        self.frames: list[list[FrameMessage]] = []
+        self.eos: list[int | None] = []
+        self.order: list[tuple[int, int]] = []
+        self.skipped = 0
+
+    def add(self, msg: SourceItem) -> None:
+        s = self.index.get(msg.stream)
+        if s is None:
+            if isinstance(msg, EndOfStream):
+                return
+            s = self.index[msg.stream] = len(self.layouts)
+            self.layouts.append(msg.layout)
+            self.frames.append([])
+            self.eos.append(None)
+        if isinstance(msg, EndOfStream):
+            self.eos[s] = msg.seq
+            self.order.append((s, -1))
+        elif msg.layout != self.layouts[s] or self.eos[s] is not None:
+            self.skipped += 1
+            log.warning("stream %s: frame %d not recorded (layout change or after end of stream)",
+                        msg.stream, msg.seq)
+        else:
+            self.order.append((s, len(self.frames[s])))
+            self.frames[s].append(msg)
+
+    def build(self) -> Recording:
+        streams = [_stack(name, self.layouts[s], self.frames[s], self.eos[s]) for name, s in self.index.items()]
+        order = np.asarray(self.order, np.int64).reshape(-1, 2)
+        eos_rows = order[:, 1] < 0
+        order[eos_rows, 1] = [streams[s].n_frames for s in order[eos_rows, 0]]
+        return Recording(streams, order)
+
+    @property
+    def n_frames(self) -> int:
+        return sum(map(len, self.frames))
+
+    def done(self) -> bool:
+        return bool(self.eos) and all(e is not None for e in self.eos)
+
+
+def _stack(name: str, layout: str, frames: list[FrameMessage], eos: int | None) -> RecordedStream:
+    n_joints = get_layout(layout).n_joints
+    has_conf = np.asarray([f.conf is not None for f in frames], bool)
+    conf = np.zeros((len(frames), n_joints), np.float32)
+    for i in np.flatnonzero(has_conf):
+        conf[i] = frames[i].conf
+    return RecordedStream(
+        stream=name,
+        layout=layout,
+        seq=np.asarray([f.seq for f in frames], np.int64),
+        t=np.asarray([f.t for f in frames], np.float64),
+        fps=np.asarray([f.fps for f in frames], np.float64),
+        joints=np.asarray([f.joints for f in frames], np.float32).reshape(-1, n_joints, 3),
+        conf=conf,
+        has_conf=has_conf,
+        eos_seq=eos,
+    )
+
+
+def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = None,
+           max_frames: int | None = None, bind: bool = True, stop_on_eos: bool = True,
+           idle_timeout_s: float = 5.0, rcvhwm: int = 100_000) -> Recording:
+    """Subscribe to frames and write a recording.
+
+    Parameters
+    ----------
+    endpoint : str
+        Where publishers send frames; bound by default (the recorder stands in
+        for a server, sources connect to it).
+    out_path : path
+        ``.npz`` file to write.
+    duration_s, max_frames : optional
+        Stop after this long / this many frames.
+    bind : bool
+        Bind rather than connect ``endpoint``.
+    stop_on_eos : bool
+        Stop once every stream seen has sent its end-of-stream.
+    idle_timeout_s : float
+        Stop after this long without any message.
+    rcvhwm : int
+        Receive high-water mark.
+
+    Returns
+    -------
+    Recording
+        What was written.
+    """
+    builder = _Builder()
+    deadline = np.inf if duration_s is None else time.monotonic() + duration_s
+    with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm) as source:
+        while time.monotonic() < deadline:
+            wait_s = min(idle_timeout_s, max(0.0, deadline - time.monotonic()))
+            msg = source.receive(int(wait_s * 1000))
+            if msg is None:
+                break
+            if isinstance(msg, (FrameMessage, EndOfStream)):
+                builder.add(msg)
+            if (max_frames is not None and builder.n_frames >= max_frames) or (stop_on_eos and builder.done()):
+                break
+        if source.counters["rejected"]:
+            log.warning("recording %s: %d undecodable messages skipped: %s", out_path,
+                        source.counters["rejected"], dict(source.counters))
+    recording = builder.build()
+    save_recording(out_path, recording)
+    return recording
+
+
+def save_recording(path: str | Path, recording: Recording) -> None:
+    """Write ``recording`` as ``.npz``."""
+    arrays: dict[str, np.ndarray] = {
+        "format": np.str_(FORMAT),
+        "streams": np.asarray([s.stream for s in recording.streams], dtype=str),
+        "order": recording.order,
+    }
+    for k, s in enumerate(recording.streams):
+        arrays.update({
+            f"{k}.layout": np.str_(s.layout), f"{k}.seq": s.seq, f"{k}.t": s.t, f"{k}.fps": s.fps,
+            f"{k}.joints": s.joints, f"{k}.conf": s.conf, f"{k}.has_conf": s.has_conf,
+            f"{k}.eos_seq": np.int64(-1 if s.eos_seq is None else s.eos_seq),
+        })
+    np.savez_compressed(path, **arrays)
+
+
+def read_recording(path: str | Path) -> Recording:
+    """Read a recording; raises :class:`FormatError` naming the file and the defect."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "format" not in data.files or str(data["format"]) != FORMAT:
+                raise FormatError(f"not a {FORMAT} file (no or wrong 'format' entry)", path)
+            names = [str(n) for n in data["streams"]]
+            streams = [_read_stream(data, k, name, path) for k, name in enumerate(names)]
+            order = np.asarray(data["order"], np.int64).reshape(-1, 2)
+    except FormatError:
+        raise
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise FormatError(f"not a readable recording ({exc})", path) from exc
+    _check_order(order, streams, path)
+    return Recording(streams, order)
+
+
+def _read_stream(data: np.lib.npyio.NpzFile, k: int, name: str, path: Path) -> RecordedStream:
+    layout = str(data[f"{k}.layout"])
+    try:
+        n_joints = get_layout(layout).n_joints
+    except KeyError as exc:
+        raise FormatError(f"stream {name}: {exc.args[0]}", path) from None
+    eos = int(data[f"{k}.eos_seq"])
+    stream = RecordedStream(
+        name, layout, data[f"{k}.seq"].astype(np.int64), data[f"{k}.t"].astype(np.float64),
+        data[f"{k}.fps"].astype(np.float64), data[f"{k}.joints"].astype(np.float32),
+        data[f"{k}.conf"].astype(np.float32), data[f"{k}.has_conf"].astype(bool), None if eos < 0 else eos,
+    )
+    n = stream.n_frames
+    shapes = {"t": stream.t.shape == (n,), "fps": stream.fps.shape == (n,), "has_conf": stream.has_conf.shape == (n,),
+              "joints": stream.joints.shape == (n, n_joints, 3), "conf": stream.conf.shape == (n, n_joints)}
+    bad = [key for key, ok in shapes.items() if not ok]
+    if bad or stream.seq.ndim != 1:
+        raise FormatError(f"stream {name}: arrays {bad or ['seq']} do not match {n} frames of {layout}", path)
+    return stream
+
+
+def _check_order(order: np.ndarray, streams: list[RecordedStream], path: Path) -> None:
+    if len(order) and not (0 <= order[:, 0].min() and order[:, 0].max() < len(streams)):
+        raise FormatError("order names a stream that is not in the file", path)
+    limits = np.asarray([s.n_frames + (s.eos_seq is not None) for s in streams], np.int64)
+    if len(order) and ((order[:, 1] < 0) | (order[:, 1] >= limits[order[:, 0]])).any():
+        raise FormatError("order names a frame that is not in the file", path)
+
+
+def load_recording(path: str | Path) -> list[RecordedStream]:
+    """The streams of a recording file."""
+    return read_recording(path).streams
+
+
+class RecordingSource(FrameSource):
+    """Re-publishes a recording's messages in their arrival order, paced by capture time.
+
+    Parameters
+    ----------
+    path : path
+        A recording written by :func:`record`.
+    speed : float
+        1 real time, N faster, 0 as fast as possible.
+    """
+
+    def __init__(self, path: str | Path, speed: float = 1.0):
+        self.recording = read_recording(path)
+        self.speed = check_speed(speed)
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        return self.recording.messages()

@@ -1,0 +1,102 @@
+"""Publishers on real loopback sockets: slow joiners, pacing, high-water marks."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import zmq
+
+from tabow.streamer.clip import Clip
+from tabow.streamer.protocol import FrameMessage, HealthMessage, decode, encode_frame
+from tabow.streamer.publishers import FramePublisher, Publisher
+from tabow.streamer.sources import ClipSource
+from zmq_capture import Capture
+
+
+def _clip(n: int = 30, fps: float = 30.0) -> Clip:
+    return Clip(np.random.default_rng(3).normal(size=(n, 20, 3)), fps, "kinect-v1")
+
+
+def test_wait_for_subscribers_times_out_without_one() -> None:
+    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+        start = time.monotonic()
+        assert not pub.wait_for_subscribers(1, timeout_s=0.2)
+        assert time.monotonic() - start < 2.0
+        assert pub.subscriptions == 0
+
+
+def test_frames_reach_a_bound_subscriber_after_waiting_for_it() -> None:
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint) as pub:
+        assert pub.wait_for_subscribers(1, timeout_s=5.0)
+        sent = pub.replay(ClipSource(_clip(), stream="k", speed=0))
+        messages = [decode(m) for m in capture.wait()]
+    assert sent == 31 and pub.sent == 31
+    assert [m.seq for m in messages] == list(range(31))
+
+
+def test_bound_publisher_sees_each_connected_subscriber() -> None:
+    context = zmq.Context.instance()
+    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+        subs = [context.socket(zmq.SUB) for _ in range(2)]
+        try:
+            for sub in subs:
+                sub.setsockopt(zmq.LINGER, 0)
+                sub.setsockopt(zmq.SUBSCRIBE, b"health")
+                sub.connect(pub.endpoint)
+            assert pub.wait_for_subscribers(2, timeout_s=5.0)
+            pub.publish(HealthMessage({"frames_in": 7}))
+            for sub in subs:
+                assert sub.poll(5000)
+                assert decode(sub.recv()) == HealthMessage({"frames_in": 7})
+        finally:
+            for sub in subs:
+                sub.close(linger=0)
+
+
+def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
+    now = [0.0]
+    slept: list[float] = []
+
+    def sleep(seconds: float) -> None:
+        slept.append(seconds)
+        now[0] += seconds
+
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay(ClipSource(_clip(n=11, fps=10.0), speed=2.0), clock=lambda: now[0], sleep=sleep)
+        capture.wait()
+    # 10 gaps of 0.1 s of capture time at 2x speed: 0.5 s of replay.
+    assert now[0] == pytest.approx(0.5)
+    assert len(slept) == 10
+
+
+def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
+    context = zmq.Context.instance()
+    sub = context.socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.RCVHWM, 10)
+    sub.setsockopt(zmq.RCVBUF, 4096)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    port = sub.bind_to_random_port("tcp://127.0.0.1")
+    try:
+        with FramePublisher(f"tcp://127.0.0.1:{port}", sndhwm=10) as pub:
+            for _ in range(200):
+                if pub.wait_for_subscribers(1, 0.02):
+                    break
+                sub.poll(10)
+            joints = np.zeros((20, 3), np.float32)
+            n_sent = 20_000
+            for seq in range(n_sent):
+                pub.send_bytes(encode_frame(FrameMessage("k", seq, seq / 30, "kinect-v1", joints, 30.0)))
+            seqs = []
+            while sub.poll(300):
+                seqs.append(decode(sub.recv()).seq)
+    finally:
+        sub.close(linger=0)
+    assert pub.sent == n_sent
+    assert 0 < len(seqs) < n_sent
+    gaps = int(np.sum(np.diff(seqs) - 1))
+    assert gaps > 0 and gaps + len(seqs) <= n_sent
+    assert np.all(np.diff(seqs) > 0)

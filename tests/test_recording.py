@@ -1,0 +1,134 @@
+"""Recordings: capture real messages over loopback, replay them byte for byte, convert to clips."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tabow.streamer.clip import Clip
+from tabow.streamer.errors import FormatError
+from tabow.streamer.protocol import EndOfStream, FrameMessage
+from tabow.streamer.publishers import FramePublisher
+from tabow.streamer.recording import RecordingSource, load_recording, read_recording, record
+from tabow.streamer.sources import ClipSource
+from test_sources import msr_clip
+from zmq_capture import Capture
+
+
+def _coco_with_conf(n: int = 12) -> list[FrameMessage]:
+    rng = np.random.default_rng(4)
+    frames = []
+    for seq in range(n):
+        joints = rng.uniform(-1, 1, (17, 3)).astype(np.float32)
+        joints[seq % 17] = np.nan
+        conf = rng.uniform(0, 1, 17).astype(np.float32) if seq % 3 else None
+        frames.append(FrameMessage("cam/0", seq, 100.0 + seq / 30, "coco-17", joints, 30.0, conf))
+    return frames
+
+
+def _interleaved(msr: Clip) -> list:
+    """Two streams interleaved: a real MSR-Action3D take (with lost frames) and a COCO stream with conf."""
+    first = list(ClipSource(msr, stream="msr"))
+    second = _coco_with_conf() + [EndOfStream("cam/0", 12)]
+    messages = []
+    for i in range(max(len(first), len(second))):
+        messages += first[i:i + 1] + second[i:i + 1]
+    return messages
+
+
+def _record_in_thread(path: Path, endpoint_holder: list, **kwargs) -> threading.Thread:
+    def run() -> None:
+        endpoint_holder.append(record(endpoint_holder.pop(0), path, **kwargs))
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_replayed_recording_is_byte_identical(tmp_path: Path, msr_dir: Path) -> None:
+    messages = _interleaved(msr_clip(msr_dir))
+    path = tmp_path / "take.npz"
+    endpoint = _free_endpoint()
+    holder = [endpoint]
+    recorder = _record_in_thread(path, holder, idle_timeout_s=5.0)
+    with Capture(eos_count=2) as original, FramePublisher(original.endpoint, sndhwm=100_000) as pub:
+        pub.connect(endpoint)
+        assert pub.wait_for_subscribers(2, timeout_s=5.0)
+        pub.replay(messages, speed=0)
+        sent_bytes = original.wait()
+        recorder.join(10.0)
+    assert not recorder.is_alive()
+    assert len(sent_bytes) == len(messages)
+
+    with Capture(eos_count=2) as again, FramePublisher(again.endpoint) as pub:
+        assert pub.wait_for_subscribers(1, timeout_s=5.0)
+        pub.replay(RecordingSource(path, speed=0))
+        replayed = again.wait()
+    assert replayed == sent_bytes
+
+
+def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -> None:
+    clip = msr_clip(msr_dir)
+    path = tmp_path / "msr.npz"
+    holder = [_free_endpoint()]
+    endpoint = holder[0]
+    recorder = _record_in_thread(path, holder)
+    source = list(ClipSource(clip, stream="msr", start_seq=100))
+    del source[10:15]  # frames dropped on the way: the clip keeps their slots, invalid
+    with FramePublisher(endpoint) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay(source, speed=0)
+        recorder.join(10.0)
+    (stream,) = load_recording(path)
+    assert stream.stream == "msr" and stream.layout == "msr-action3d"
+    assert stream.n_frames == clip.n_frames - 5 and stream.eos_seq == 100 + clip.n_frames
+    assert not stream.has_conf.any()
+    back = stream.to_clip()
+    assert back.n_frames == clip.n_frames and back.fps == 15.0
+    expected_valid = clip.valid.copy()
+    expected_valid[10:15] = False
+    np.testing.assert_array_equal(back.valid, expected_valid)
+    np.testing.assert_array_equal(back.positions[back.valid], clip.positions[back.valid])
+
+
+def test_max_frames_stops_recording(tmp_path: Path) -> None:
+    path = tmp_path / "cut.npz"
+    holder = [_free_endpoint()]
+    endpoint = holder[0]
+    recorder = _record_in_thread(path, holder, max_frames=5, stop_on_eos=False)
+    with FramePublisher(endpoint) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay(_coco_with_conf(), speed=0)
+        recorder.join(10.0)
+    (stream,) = load_recording(path)
+    assert stream.n_frames == 5 and stream.eos_seq is None
+    assert list(stream.seq) == [0, 1, 2, 3, 4]
+    assert stream.has_conf.tolist() == [False, True, True, False, True]
+
+
+def _free_endpoint() -> str:
+    probe = Capture()
+    endpoint = probe.endpoint
+    probe.close()
+    return endpoint
+
+
+def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
+    not_npz = tmp_path / "x.npz"
+    not_npz.write_bytes(b"hello")
+    with pytest.raises(FormatError, match="x.npz"):
+        read_recording(not_npz)
+    wrong = tmp_path / "clip.npz"
+    np.savez(wrong, positions=np.zeros((1, 17, 3)))
+    with pytest.raises(FormatError, match="tabow-recording-1"):
+        read_recording(wrong)
+    broken = tmp_path / "broken.npz"
+    np.savez(broken, format=np.str_("tabow-recording-1"), streams=np.array(["s"]), order=np.zeros((1, 2), np.int64),
+             **{"0.layout": np.str_("coco-17"), "0.seq": np.arange(2), "0.t": np.zeros(2), "0.fps": np.ones(2),
+                "0.joints": np.zeros((2, 20, 3), np.float32), "0.conf": np.zeros((2, 17), np.float32),
+                "0.has_conf": np.zeros(2, bool), "0.eos_seq": np.int64(-1)})
+    with pytest.raises(FormatError, match="joints"):
+        read_recording(broken)

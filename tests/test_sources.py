@@ -1,0 +1,94 @@
+"""Frame sources: clip replay (seq, time, invalid frames, looping) and the ZeroMQ subscriber."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+
+from tabow.streamer.clip import Clip
+from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_frame
+from tabow.streamer.sources import ClipSource, GeneratedSource, ZmqFrameSource
+
+
+def msr_clip(msr_dir: Path, name: str = "a20_s02_e03_skeleton3D.txt") -> Clip:
+    """A real MSR-Action3D sequence (x y z c per joint line); all-zero frames are lost tracking."""
+    rows = np.loadtxt(msr_dir / name, dtype=np.float32).reshape(-1, 20, 4)
+    positions = rows[..., :3]
+    return Clip(positions, 15.0, "msr-action3d", source=name, valid=np.abs(positions).sum(axis=(1, 2)) > 0)
+
+
+def test_clip_source_sends_every_frame_with_invalid_ones_as_nan(msr_dir: Path) -> None:
+    clip = msr_clip(msr_dir)
+    items = list(ClipSource(clip, stream="msr", start_seq=5))
+    frames, eos = items[:-1], items[-1]
+    assert len(frames) == clip.n_frames and eos == EndOfStream("msr", 5 + clip.n_frames)
+    assert [f.seq for f in frames] == list(range(5, 5 + clip.n_frames))
+    np.testing.assert_allclose([f.t for f in frames], np.arange(clip.n_frames) / 15.0)
+    lost = np.array([not f.valid.any() for f in frames])
+    np.testing.assert_array_equal(lost, ~clip.valid)
+    assert lost.sum() == 33
+    kept = np.flatnonzero(clip.valid)[0]
+    np.testing.assert_array_equal(frames[kept].joints, clip.positions[kept])
+    assert all(f.layout == "msr-action3d" and f.fps == 15.0 for f in frames)
+    assert not np.isnan(clip.positions).any()
+
+
+def test_clip_source_loop_keeps_seq_and_time_monotonic() -> None:
+    clip = Clip(np.random.default_rng(1).normal(size=(4, 17, 3)), 10.0, "coco-17")
+    frames = list(itertools.islice(ClipSource(clip, loop=True), 10))
+    assert all(isinstance(f, FrameMessage) for f in frames)
+    assert [f.seq for f in frames] == list(range(10))
+    np.testing.assert_allclose([f.t for f in frames], np.arange(10) / 10.0)
+    np.testing.assert_array_equal(frames[5].joints, clip.positions[1])
+
+
+def test_clip_source_rejects_bad_speed() -> None:
+    clip = Clip(np.zeros((2, 17, 3)), 10.0, "coco-17")
+    with pytest.raises(ValueError, match="speed"):
+        ClipSource(clip, speed=-1)
+
+
+def test_generated_source_streams_generated_motion() -> None:
+    pytest.importorskip("tabow.streamer.generated")
+    items = list(itertools.islice(GeneratedSource(stream="gen", speed=0), 50))
+    frames = [m for m in items if isinstance(m, FrameMessage)]
+    assert frames and all(f.stream == "gen" for f in frames)
+    assert [f.seq for f in frames] == list(range(len(frames)))
+
+
+def test_zmq_source_decodes_and_counts_rejections() -> None:
+    clip = Clip(np.random.default_rng(2).normal(size=(3, 20, 3)), 30.0, "kinect-v1")
+    good = [encode_frame(f) for f in ClipSource(clip, stream="k") if isinstance(f, FrameMessage)]
+    bad = [b"frame.k not msgpack \xc1", b"frame.k " + b"\x81\xa1v\x02", b"frame.k-without-space"]
+    with ZmqFrameSource("tcp://127.0.0.1:*", bind=True, timeout_ms=300) as source:
+        pub = zmq.Context.instance().socket(zmq.PUB)
+        pub.setsockopt(zmq.LINGER, 0)
+        try:
+            pub.connect(source.endpoint)
+            # The bound SUB hands its subscription over only while serviced: poll until it arrives.
+            probe = encode_frame(FrameMessage("probe", 0, 0.0, "kinect-v1", np.zeros((20, 3)), 30.0))
+            for _ in range(100):
+                pub.send(probe)
+                if source.receive(20) is not None:
+                    break
+            for data in [good[0], *bad, *good[1:]]:
+                pub.send(data)
+            received = [m for m in source if m.stream == "k"]
+        finally:
+            pub.close(linger=0)
+    assert [m.seq for m in received] == [0, 1, 2]
+    counters = source.counters
+    assert counters["rejected"] == 3
+    assert counters["rejected.not-msgpack"] == 1 and counters["rejected.version"] == 1
+    assert counters["rejected.no-topic"] == 1
+    assert counters["frames"] >= 4
+
+
+def test_zmq_source_times_out_when_idle() -> None:
+    with ZmqFrameSource("tcp://127.0.0.1:*", bind=True, timeout_ms=50) as source:
+        assert list(source) == []
+        assert source.receive(10) is None
