@@ -43,8 +43,17 @@ class Codebook(BaseEstimator):
         else:
             km = KMeans(self.n_words, n_init=self.n_init, random_state=self.random_state)
         km.fit(X)
-        self.cluster_centers_ = km.cluster_centers_
         self.inertia_ = float(km.inertia_)
+        return self._set_centers(km.cluster_centers_)
+
+    @classmethod
+    def from_centers(cls, centers: np.ndarray, **params) -> "Codebook":
+        """A fitted codebook from saved centres (w, d)."""
+        centers = check_array(centers, dtype=np.float64)
+        return cls(n_words=len(centers), **params)._set_centers(centers)
+
+    def _set_centers(self, centers: np.ndarray) -> "Codebook":
+        self.cluster_centers_ = centers
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", self.cluster_centers_, self.cluster_centers_)
         self._scores = np.empty(self.n_words)
         return self

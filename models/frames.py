@@ -104,6 +104,21 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self._init_live_buffers()
         return self
 
+    @classmethod
+    def from_parts(cls, input_layout: str, normalizer: BoneLengthNormalizer, lpp: LocalityPreservingProjection,
+                   n_fit_frames: int = 0, **params) -> "FrameFeaturizer":
+        """A fitted featurizer from saved parts (the model bundle rebuilds it this way)."""
+        featurizer = cls(input_layout, **params)
+        featurizer.input_layout_ = input_layout
+        featurizer.layout_ = SIMPLIFIED.get(input_layout, input_layout)
+        if normalizer.layout != featurizer.layout_:
+            raise ValueError(f"normalizer layout {normalizer.layout!r} does not match {featurizer.layout_!r}")
+        featurizer.normalizer_ = normalizer
+        featurizer.lpp_ = lpp
+        featurizer.n_fit_frames_ = n_fit_frames
+        featurizer._init_live_buffers()
+        return featurizer
+
     def _init_live_buffers(self) -> None:
         self._index = mapping(self.input_layout_, self.layout_)
         self._input = np.empty((get_layout(self.input_layout_).n_joints, 3))

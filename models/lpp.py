@@ -160,6 +160,17 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
                  len(idx), basis.shape[1], self.pca_energy_kept_, self.kernel_width_, d)
         return self
 
+    @classmethod
+    def from_projection(cls, mean: np.ndarray, components: np.ndarray, **params) -> "LocalityPreservingProjection":
+        """A fitted projection from saved ``mean`` (m,) and ``components`` (m, d)."""
+        mean = np.asarray(mean, dtype=np.float64)
+        components = np.asarray(components, dtype=np.float64)
+        if mean.ndim != 1 or components.ndim != 2 or components.shape[0] != mean.shape[0]:
+            raise ValueError(f"LPP mean {mean.shape} and components {components.shape} do not fit together")
+        lpp = cls(**params)
+        lpp.mean_, lpp.components_ = mean, components
+        return lpp
+
     def transform(self, X: np.ndarray) -> np.ndarray:
         """Project rows ``(n, m)`` to ``(n, d)``."""
         check_is_fitted(self, "components_")

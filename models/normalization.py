@@ -78,8 +78,23 @@ class BoneLengthNormalizer(BaseEstimator, TransformerMixin):
             count += len(frames)
         if count == 0:
             raise ValueError("BoneLengthNormalizer.fit: no valid (finite, valid-marked) frames")
-        self.bone_lengths_ = np.zeros(layout.n_joints)
-        self.bone_lengths_[bones[:, 1]] = total / count
+        bone_lengths = np.zeros(layout.n_joints)
+        bone_lengths[bones[:, 1]] = total / count
+        return self._set_reference(layout, bone_lengths, count)
+
+    @classmethod
+    def from_bone_lengths(cls, layout: str, bone_lengths: np.ndarray, n_fit_frames: int = 0) -> "BoneLengthNormalizer":
+        """A fitted normalizer from saved reference lengths (J,) (entry j: the bone ending at joint j)."""
+        normalizer = cls(layout)
+        spec = get_layout(layout)
+        bone_lengths = np.asarray(bone_lengths, dtype=np.float64)
+        if bone_lengths.shape != (spec.n_joints,) or not np.all(np.isfinite(bone_lengths)):
+            raise ValueError(f"bone_lengths must be {spec.n_joints} finite values for {layout}, got {bone_lengths.shape}")
+        return normalizer._set_reference(spec, bone_lengths, n_fit_frames)
+
+    def _set_reference(self, layout: Layout, bone_lengths: np.ndarray, count: int) -> "BoneLengthNormalizer":
+        bones = layout.bones()
+        self.bone_lengths_ = bone_lengths
         self.n_fit_frames_ = count
         self.bones_ = bones
         self.path_ = path_matrix(layout)

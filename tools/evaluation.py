@@ -1,0 +1,278 @@
+"""Clip-level evaluation: the paper's classifiers side by side on one set of splits.
+
+For every split the frame featurizer (normalise → distances → LPP) is fitted
+once on the training clips; for every codebook size in the grid a codebook is
+fitted on the training frames and every clip is encoded as BoW and TA-BoW.
+Each method's hyper-parameters (codebook size, SVM C) are chosen by stratified
+cross-validation inside the training split only, then the method is refitted
+on the whole training split and scored on the test split.  The codebook of a
+grid point is fitted on all training frames (it is unsupervised and never sees
+test data) rather than once per fold, which keeps the grid affordable.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from sklearn.base import clone
+from sklearn.model_selection import StratifiedKFold
+from sklearn.neighbors import KNeighborsClassifier
+from sklearn.svm import SVC
+
+from tabow.models.baselines import DTWNearestNeighbor, HistogramIntersectionSVC
+from tabow.models.codebook import Codebook
+from tabow.models.dictionary import DNPDL
+from tabow.models.encoding import encode_codewords
+from tabow.models.frames import FrameFeaturizer
+from tabow.models.retrieval import average_precision, chi2_distances
+from tabow.streamer.clip import Clip
+
+from .protocols import Split
+
+log = logging.getLogger(__name__)
+
+ENCODINGS = ("bow", "ta-bow")
+CLASSIFIERS = ("1nn-euclidean", "1nn-cosine", "svm-linear", "svm-hik", "dnp-dl")
+METHODS = tuple(f"{e}+{c}" for e in ENCODINGS for c in CLASSIFIERS) + ("dtw-1nn", "ddtw-1nn")
+PAPER_METHOD = "ta-bow+dnp-dl"
+
+
+@dataclass
+class EvalConfig:
+    """Everything an evaluation run is parameterised by (all of it lands in the JSON)."""
+
+    word_grid: tuple[int, ...] = (32, 64, 128)
+    svm_c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
+    cv_folds: int = 3
+    n_components: int = 20
+    adjacency: str = "run"
+    max_lpp_samples: int = 6000
+    dtw_fps: float = 15.0
+    dtw_window: float = 0.2
+    dnpdl: dict = field(default_factory=dict)
+    random_state: int = 0
+
+
+@dataclass
+class MethodRun:
+    """One method on one split."""
+
+    method: str
+    subset: str
+    seed: int | None
+    accuracy: float
+    map: float
+    precision_at_10: float
+    fit_s: float
+    predict_s: float
+    params: dict
+    y_true: list[str]
+    y_pred: list[str]
+    pr_curve: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
+    """A fresh (unfitted) classifier of the vector-input methods."""
+    if name == "1nn-euclidean":
+        return KNeighborsClassifier(n_neighbors=1)
+    if name == "1nn-cosine":
+        return KNeighborsClassifier(n_neighbors=1, metric="cosine", algorithm="brute")
+    if name == "svm-linear":
+        return SVC(kernel="linear", C=c)
+    if name == "svm-hik":
+        return HistogramIntersectionSVC(C=c)
+    if name == "dnp-dl":
+        return DNPDL(random_state=config.random_state, **config.dnpdl)
+    raise ValueError(f"unknown classifier {name!r}; known: {', '.join(CLASSIFIERS)}")
+
+
+def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: int, seed: int) -> float:
+    """Mean stratified k-fold accuracy inside the training split."""
+    n_splits = min(folds, int(np.min(np.unique(y, return_counts=True)[1])))
+    if n_splits < 2:
+        return float("nan")
+    scores = []
+    for tr, va in StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(X, y):
+        model = clone(estimator).fit(X[tr], y[tr])
+        scores.append(np.mean(model.predict(X[va]) == y[va]))
+    return float(np.mean(scores))
+
+
+@dataclass
+class SplitData:
+    """Frame features and encodings of one split, computed once and shared by all methods."""
+
+    split: Split
+    labels: np.ndarray
+    frames: list[np.ndarray]
+    featurize_s: float
+    encodings: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
+    encode_s: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def y_train(self) -> np.ndarray:
+        return self.labels[list(self.split.train)]
+
+    @property
+    def y_test(self) -> np.ndarray:
+        return self.labels[list(self.split.test)]
+
+
+def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str]) -> SplitData:
+    """Fit the featurizer on the training clips and encode every clip for every grid size."""
+    start = time.perf_counter()
+    train = [clips[i] for i in split.train]
+    featurizer = FrameFeaturizer(
+        train[0].layout, n_components=config.n_components, max_lpp_samples=config.max_lpp_samples,
+        random_state=config.random_state,
+    ).fit(train)
+    frames = [featurizer.transform_clip(c) for c in clips]
+    data = SplitData(split, np.asarray([c.label for c in clips]), frames, time.perf_counter() - start)
+    train_frames = np.concatenate([frames[i] for i in split.train])
+    for w in config.word_grid if kinds else ():
+        start = time.perf_counter()
+        codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames)
+        codes = [codebook.predict(f) for f in frames]
+        for kind in kinds:
+            data.encodings[(kind, w)] = encode_codewords(codes, w, kind=kind, adjacency=config.adjacency)
+        data.encode_s[w] = time.perf_counter() - start
+    return data
+
+
+def class_guided_ranking(class_order: np.ndarray, library_labels: np.ndarray, chi2: np.ndarray) -> np.ndarray:
+    """Library order: clips of the best-ranked class first (each class by χ²), as the paper retrieves.
+
+    Parameters
+    ----------
+    class_order : (C,) str, classes from most to least likely
+    library_labels : (n,) str
+    chi2 : (n,) χ² distances of the query to each library clip
+    """
+    rank_of = {label: r for r, label in enumerate(class_order)}
+    class_rank = np.asarray([rank_of.get(label, len(rank_of)) for label in library_labels])
+    return np.lexsort((chi2, class_rank))
+
+
+def _retrieval_scores(
+    test_vectors: np.ndarray, train_vectors: np.ndarray, y_test: np.ndarray, y_train: np.ndarray,
+    class_orders: np.ndarray | None,
+) -> tuple[float, float, tuple[np.ndarray, np.ndarray]]:
+    """mAP, precision@10 and the mean precision-recall curve of test queries over the training library."""
+    aps, p10s = [], []
+    recall_grid = np.linspace(0, 1, 21)
+    precision_at_recall = []
+    for q, h in enumerate(test_vectors):
+        d = chi2_distances(h, train_vectors)
+        order = np.argsort(d, kind="stable") if class_orders is None else class_guided_ranking(
+            class_orders[q], y_train, d
+        )
+        relevant = y_train[order] == y_test[q]
+        aps.append(average_precision(relevant))
+        p10s.append(relevant[:10].mean())
+        hits = np.cumsum(relevant)
+        precision = hits / np.arange(1, len(relevant) + 1)
+        recall = hits / max(1, relevant.sum())
+        # Interpolated precision: the best precision at any recall at least r.
+        interp = np.maximum.accumulate(precision[::-1])[::-1]
+        precision_at_recall.append([interp[np.searchsorted(recall, r)] if r <= recall[-1] else 0.0
+                                    for r in recall_grid])
+    return float(np.mean(aps)), float(np.mean(p10s)), (recall_grid, np.mean(precision_at_recall, axis=0))
+
+
+def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
+    """Classes from most to least likely per row, where the classifier ranks classes."""
+    if isinstance(model, KNeighborsClassifier):
+        predicted = model.predict(X)
+        return np.asarray([[p] for p in predicted])
+    scores = model.decision_function(X)
+    if scores.ndim == 1:  # binary SVC
+        scores = np.stack([-scores, scores], axis=1)
+    return model.classes_[np.argsort(-scores, axis=1)]
+
+
+def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> MethodRun:
+    """Choose (w, C) by cross-validation on the training split, refit, test."""
+    kind, classifier = method.split("+", 1)
+    train, test = list(data.split.train), list(data.split.test)
+    c_grid = config.svm_c_grid if classifier.startswith("svm") else (1.0,)
+    best, best_score = None, -1.0
+    for w in config.word_grid:
+        X = data.encodings[(kind, w)][train]
+        for c in c_grid:
+            score = _cv_accuracy(make_classifier(classifier, config, c), X, data.y_train, config.cv_folds,
+                                 config.random_state)
+            log.debug("%s %s w=%d C=%g: cv %.3f", data.split.subset, method, w, c, score)
+            if score > best_score or best is None:
+                best, best_score = (w, c), score
+    w, c = best
+    vectors = data.encodings[(kind, w)]
+    start = time.perf_counter()
+    model = make_classifier(classifier, config, c).fit(vectors[train], data.y_train)
+    fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
+    start = time.perf_counter()
+    y_pred = model.predict(vectors[test])
+    predict_s = time.perf_counter() - start
+    mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
+                                            _class_orders(model, vectors[test]))
+    params = {"n_words": w, "cv_accuracy": best_score}
+    if classifier.startswith("svm"):
+        params["C"] = c
+    return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
+                     mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
+
+
+def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: EvalConfig) -> MethodRun:
+    """1-NN (derivative) DTW on the LPP frame features, downsampled to ``dtw_fps``."""
+    train, test = list(data.split.train), list(data.split.test)
+    step = [max(1, round(clips[i].fps / config.dtw_fps)) for i in range(len(clips))]
+    seqs = [f[::s] for f, s in zip(data.frames, step)]
+    model = DTWNearestNeighbor(derivative=method == "ddtw-1nn", window=config.dtw_window)
+    start = time.perf_counter()
+    model.fit([seqs[i] for i in train], data.y_train)
+    fit_s = time.perf_counter() - start + data.featurize_s
+    start = time.perf_counter()
+    distances = model.distances([seqs[i] for i in test])
+    y_pred = data.y_train[np.argmin(distances, axis=1)]
+    predict_s = time.perf_counter() - start
+    aps, p10s = [], []
+    for q in range(len(test)):
+        relevant = data.y_train[np.argsort(distances[q], kind="stable")] == data.y_test[q]
+        aps.append(average_precision(relevant))
+        p10s.append(relevant[:10].mean())
+    params = {"window": config.dtw_window, "fps": config.dtw_fps}
+    return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
+                     float(np.mean(aps)), float(np.mean(p10s)), fit_s, predict_s, params,
+                     list(data.y_test), list(y_pred))
+
+
+def evaluate(
+    clips: Sequence[Clip],
+    splits: Sequence[Split],
+    methods: Sequence[str] = METHODS,
+    config: EvalConfig | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[MethodRun]:
+    """Run every method on every split."""
+    config = config or EvalConfig()
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
+    kinds = {m.split("+")[0] for m in methods if "+" in m}
+    runs = []
+    for k, split in enumerate(splits):
+        seed = "" if split.seed is None else f" seed {split.seed}"
+        if progress:
+            progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features")
+        data = prepare_split(clips, split, config, kinds)
+        for method in methods:
+            if progress:
+                progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: {method}")
+            run = (run_encoding_method(data, method, config) if "+" in method
+                   else run_dtw_method(data, clips, method, config))
+            log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
+            runs.append(run)
+    return runs

@@ -1,0 +1,115 @@
+"""Train/test splits of the clip-level evaluation protocols (DESIGN §8).
+
+A split is a list of training indices and a list of test indices into one
+list of clips, with the subset name the report groups it under.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from fractions import Fraction
+
+import numpy as np
+
+from tabow.streamer.clip import Clip
+
+HDM05_TRAIN_ACTORS = ("bd", "bk", "dg")
+HDM05_TEST_ACTORS = ("mm", "tr")
+HDM05_SUBSETS = {"A": Fraction(2, 3), "B": Fraction(1, 2), "C": Fraction(1, 3)}
+
+# Li et al. 2010 action sets (MSR-Action3D action numbers).
+MSR_ACTION_SETS = {
+    "AS1": (2, 3, 5, 6, 10, 13, 18, 20),
+    "AS2": (1, 4, 7, 8, 9, 11, 12, 14),
+    "AS3": (6, 14, 15, 16, 17, 18, 19, 20),
+}
+
+
+@dataclass(frozen=True)
+class Split:
+    """One train/test split of a list of clips."""
+
+    subset: str
+    train: tuple[int, ...]
+    test: tuple[int, ...]
+    seed: int | None = None
+
+
+def parse_fraction(text: str) -> Fraction:
+    """'2/3' or '0.5' as a Fraction in (0, 1)."""
+    value = Fraction(text)
+    if not 0 < value < 1:
+        raise ValueError(f"train fraction must be in (0, 1), got {text}")
+    return value
+
+
+def subset_name(fraction: Fraction) -> str:
+    """The paper's subset letter for a training fraction, else the fraction itself."""
+    for name, value in HDM05_SUBSETS.items():
+        if value == fraction:
+            return name
+    return str(fraction)
+
+
+def cross_subject(clips: list[Clip], train_subjects, subset: str = "cross-subject") -> Split:
+    """Clips of ``train_subjects`` train, all others test."""
+    train_subjects = set(train_subjects)
+    train = tuple(i for i, c in enumerate(clips) if c.subject in train_subjects)
+    test = tuple(i for i, c in enumerate(clips) if c.subject not in train_subjects)
+    if not train or not test:
+        raise ValueError(f"split {subset}: {len(train)} training and {len(test)} test clips; check the subjects")
+    return Split(subset, train, test)
+
+
+def stratified_fraction(clips: list[Clip], fraction: Fraction, seed: int, subset: str) -> Split:
+    """A random ``fraction`` of each class trains (at least one clip), the rest test."""
+    rng = np.random.default_rng(seed)
+    labels = np.asarray([c.label for c in clips])
+    train: list[int] = []
+    for label in np.unique(labels):
+        members = rng.permutation(np.flatnonzero(labels == label))
+        n_train = min(len(members) - 1, max(1, round(float(fraction) * len(members))))
+        train.extend(int(i) for i in members[:n_train])
+    train_set = set(train)
+    return Split(subset, tuple(sorted(train)), tuple(i for i in range(len(clips)) if i not in train_set), seed)
+
+
+def hdm05_splits(
+    clips: list[Clip], protocol: str, fractions: list[Fraction] | None = None, seeds: int = 5
+) -> list[Split]:
+    """HDM05: ``cross-actor`` (bd, bk, dg train; mm, tr test) or ``random`` stratified fractions × seeds."""
+    if protocol == "cross-actor":
+        return [cross_subject(clips, HDM05_TRAIN_ACTORS, "cross-actor")]
+    if protocol == "random":
+        fractions = fractions or list(HDM05_SUBSETS.values())
+        return [
+            stratified_fraction(clips, f, seed, subset_name(f)) for f in fractions for seed in range(seeds)
+        ]
+    raise ValueError(f"unknown HDM05 protocol {protocol!r}: use cross-actor or random")
+
+
+def msr_action_number(clip: Clip) -> int:
+    """The action number of an MSR-Action3D clip from its label ('a05' or '5')."""
+    return int(clip.label.lstrip("a"))
+
+
+def _subject_number(clip: Clip) -> int:
+    """MSR-Action3D subject number from 's03' or '3'."""
+    return int(clip.subject.lstrip("s"))
+
+
+def msr_splits(clips: list[Clip], protocol: str) -> list[Split]:
+    """MSR-Action3D: ``as-cross-subject`` (AS1/AS2/AS3) or ``cross-subject`` (all 20 actions); odd subjects train."""
+    if protocol == "as-cross-subject":
+        subsets = {name: set(actions) for name, actions in MSR_ACTION_SETS.items()}
+    elif protocol == "cross-subject":
+        subsets = {"all": set(range(1, 21))}
+    else:
+        raise ValueError(f"unknown MSR-Action3D protocol {protocol!r}: use as-cross-subject or cross-subject")
+    splits = []
+    for name, actions in subsets.items():
+        members = [i for i, c in enumerate(clips) if msr_action_number(c) in actions]
+        train = tuple(i for i in members if _subject_number(clips[i]) % 2 == 1)
+        test = tuple(i for i in members if _subject_number(clips[i]) % 2 == 0)
+        splits.append(Split(name, train, test))
+    return splits

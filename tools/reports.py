@@ -1,0 +1,125 @@
+"""Evaluation reports: the JSON rows, the Markdown table and the PNG plots."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .evaluation import MethodRun
+
+
+def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
+    """One row per (method, subset): accuracy mean/std over runs, the other figures averaged."""
+    groups: dict[tuple[str, str], list[MethodRun]] = defaultdict(list)
+    for run in runs:
+        groups[(run.method, run.subset)].append(run)
+    rows = []
+    for (method, subset), group in groups.items():
+        accuracy = np.asarray([r.accuracy for r in group])
+        rows.append({
+            "method": method,
+            "subset": subset,
+            "accuracy": {"mean": float(accuracy.mean()), "std": float(accuracy.std()),
+                         "runs": [float(a) for a in accuracy]},
+            "map": float(np.mean([r.map for r in group])),
+            "precision_at_10": float(np.mean([r.precision_at_10 for r in group])),
+            "fit_s": float(np.mean([r.fit_s for r in group])),
+            "predict_s": float(np.mean([r.predict_s for r in group])),
+            "params": [r.params for r in group],
+        })
+    return rows
+
+
+def write_json(path: str | Path, dataset: str, protocol: str, rows: list[dict], config: dict) -> None:
+    """The evaluation JSON: dataset, protocol, config and result rows."""
+    payload = {"dataset": dataset, "protocol": protocol, "config": config, "results": rows}
+    Path(path).write_text(json.dumps(payload, indent=2, default=_jsonable))
+
+
+def _jsonable(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """Methods down, subsets across: accuracy % mean ± std (and mAP)."""
+    subsets = list(dict.fromkeys(r["subset"] for r in rows))
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    cell = {(r["method"], r["subset"]): r for r in rows}
+    header = "| method | " + " | ".join(f"{s} acc % | {s} mAP" for s in subsets) + " |"
+    lines = [header, "|" + "---|" * (1 + 2 * len(subsets))]
+    for method in methods:
+        parts = []
+        for subset in subsets:
+            r = cell.get((method, subset))
+            if r is None:
+                parts += ["", ""]
+                continue
+            acc = r["accuracy"]
+            spread = f" ± {100 * acc['std']:.1f}" if len(acc["runs"]) > 1 else ""
+            parts += [f"{100 * acc['mean']:.1f}{spread}", f"{r['map']:.3f}"]
+        lines.append(f"| {method} | " + " | ".join(parts) + " |")
+    return "\n".join(lines)
+
+
+def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> list[Path]:
+    """Confusion matrices (first run of each method × subset) and mean precision-recall curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    seen = set()
+    for run in runs:
+        key = (run.method, run.subset)
+        if key in seen:
+            continue
+        seen.add(key)
+        classes = sorted(set(run.y_true) | set(run.y_pred))
+        index = {c: i for i, c in enumerate(classes)}
+        matrix = np.zeros((len(classes), len(classes)), dtype=int)
+        for t, p in zip(run.y_true, run.y_pred):
+            matrix[index[t], index[p]] += 1
+        fig, ax = plt.subplots(figsize=(6, 5))
+        ax.imshow(matrix, cmap="Blues")
+        ax.set_xticks(range(len(classes)), classes, rotation=90, fontsize=6)
+        ax.set_yticks(range(len(classes)), classes, fontsize=6)
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
+        fig.tight_layout()
+        path = directory / f"{prefix}-{run.subset}-{run.method}-confusion.png".replace("/", "_")
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    curves: dict[str, list] = defaultdict(list)
+    for run in runs:
+        if run.pr_curve is not None:
+            curves[run.subset].append(run)
+    for subset, subset_runs in curves.items():
+        fig, ax = plt.subplots(figsize=(6, 5))
+        by_method: dict[str, list] = defaultdict(list)
+        for run in subset_runs:
+            by_method[run.method].append(run.pr_curve[1])
+        for method, precisions in by_method.items():
+            ax.plot(subset_runs[0].pr_curve[0], np.mean(precisions, axis=0), label=method)
+        ax.set_xlabel("recall")
+        ax.set_ylabel("precision")
+        ax.set_title(f"{prefix} {subset}: retrieval precision-recall")
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        path = directory / f"{prefix}-{subset}-precision-recall.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written

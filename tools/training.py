@@ -1,0 +1,190 @@
+"""Training a model bundle from labelled clips: the offline pipeline end to end.
+
+Stages (each timed, DESIGN §4): frame featurizer (bone normalisation,
+pairwise distances, LPP), k-means codebook, TA-BoW of whole clips and of
+windows cut at the engine's window lengths, DNP-DL (INN Laplacians inside),
+and the null-rejection threshold, calibrated on held-out windows against
+windows that straddle two clips of different classes (what the live engine
+sees between actions).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from tabow.engine.decisions import calibrate_null_threshold, rejection_score
+from tabow.models.bundle import ModelBundle
+from tabow.models.codebook import Codebook
+from tabow.models.dictionary import DNPDL
+from tabow.models.encoding import encode_codewords
+from tabow.models.frames import FrameFeaturizer, usable_frames
+from tabow.models.retrieval import Library
+from tabow.streamer.clip import Clip
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TrainConfig:
+    """Parameters of :func:`train_bundle` (all of them land in the bundle's metadata)."""
+
+    n_words: int = 64
+    n_components: int = 20
+    adjacency: str = "run"
+    window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
+    window_hop_s: float = 0.5
+    max_lpp_samples: int = 6000
+    max_codebook_frames: int = 40000
+    holdout_fraction: float = 0.25
+    target_false_reject: float = 0.05
+    dnpdl: dict = field(default_factory=dict)
+    random_state: int = 0
+
+
+@dataclass
+class WindowSet:
+    """Codeword windows cut from clips: each window's codewords, label and source clip."""
+
+    codewords: list[np.ndarray]
+    labels: np.ndarray
+    clip_index: np.ndarray
+
+
+def cut_windows(codes: Sequence[np.ndarray], labels: Sequence[str], fps: Sequence[float],
+                lengths_s: Sequence[float], hop_s: float) -> WindowSet:
+    """Every whole clip plus windows of each length (seconds) at ``hop_s`` steps inside it."""
+    windows, window_labels, owners = [], [], []
+    for k, (c, label, rate) in enumerate(zip(codes, labels, fps)):
+        windows.append(c)
+        window_labels.append(label)
+        owners.append(k)
+        hop = max(1, round(hop_s * rate))
+        for length_s in lengths_s:
+            length = max(2, round(length_s * rate))
+            for start in range(0, len(c) - length + 1, hop):
+                windows.append(c[start:start + length])
+                window_labels.append(label)
+                owners.append(k)
+    return WindowSet(windows, np.asarray(window_labels), np.asarray(owners))
+
+
+def straddling_windows(codes: Sequence[np.ndarray], labels: Sequence[str], fps: Sequence[float],
+                       lengths_s: Sequence[float], seed: int, n: int = 200) -> list[np.ndarray]:
+    """Windows that join the end of one clip to the start of a clip of another class."""
+    rng = np.random.default_rng(seed)
+    labels = np.asarray(labels)
+    out = []
+    for _ in range(n * 4):
+        if len(out) >= n:
+            break
+        a, b = rng.integers(len(codes), size=2)
+        if labels[a] == labels[b]:
+            continue
+        length = max(2, round(float(rng.choice(lengths_s)) * fps[a]))
+        half = length // 2
+        if len(codes[a]) < half or len(codes[b]) < length - half:
+            continue
+        out.append(np.concatenate([codes[a][-half:], codes[b][:length - half]]))
+    return out
+
+
+def _holdout(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """Boolean mask of held-out clips: ``fraction`` of each class with at least two clips."""
+    rng = np.random.default_rng(seed)
+    mask = np.zeros(len(labels), dtype=bool)
+    for label in np.unique(labels):
+        members = rng.permutation(np.flatnonzero(labels == label))
+        n_out = int(round(fraction * len(members))) if len(members) > 1 else 0
+        mask[members[:min(n_out, len(members) - 1)]] = True
+    return mask
+
+
+def _scores(model: DNPDL, vectors: np.ndarray) -> np.ndarray:
+    """Rejection scores of vectors under a fitted DNP-DL model."""
+    clf = model.classifier_
+    codes = clf.sparse_code(vectors)
+    return rejection_score(clf.residuals_from_codes(vectors, codes), codes, clf.atom_classes)
+
+
+def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
+                 progress: Callable[[str], None] | None = None) -> ModelBundle:
+    """Fit the whole offline pipeline on labelled clips and return the model bundle."""
+    config = config or TrainConfig()
+    clips = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
+    if len({c.label for c in clips}) < 2:
+        raise ValueError("training needs labelled clips of at least two classes")
+    say = progress or (lambda message: None)
+    timings: dict[str, float] = {}
+    start = time.perf_counter()
+
+    say(f"features: {len(clips)} clips")
+    featurizer = FrameFeaturizer(clips[0].layout, n_components=config.n_components,
+                                 max_lpp_samples=config.max_lpp_samples,
+                                 random_state=config.random_state).fit(clips)
+    frames = [featurizer.transform_clip(c) for c in clips]
+    timings["features_s"] = time.perf_counter() - start
+
+    say(f"codebook: {config.n_words} words")
+    t0 = time.perf_counter()
+    all_frames = np.concatenate(frames)
+    rng = np.random.default_rng(config.random_state)
+    if len(all_frames) > config.max_codebook_frames:
+        all_frames = all_frames[rng.choice(len(all_frames), config.max_codebook_frames, replace=False)]
+    codebook = Codebook(n_words=config.n_words, random_state=config.random_state).fit(all_frames)
+    codes = [codebook.predict(f) for f in frames]
+    timings["codebook_s"] = time.perf_counter() - t0
+
+    labels = np.asarray([c.label for c in clips])
+    fps = [c.fps for c in clips]
+    windows = cut_windows(codes, labels, fps, config.window_lengths_s, config.window_hop_s)
+    vectors = encode_codewords(windows.codewords, config.n_words, adjacency=config.adjacency)
+
+    say("null threshold: held-out windows")
+    t0 = time.perf_counter()
+    held_out = _holdout(labels, config.holdout_fraction, config.random_state)
+    in_fit = ~held_out[windows.clip_index]
+    probe = DNPDL(random_state=config.random_state, **config.dnpdl).fit(vectors[in_fit], windows.labels[in_fit])
+    straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
+    unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
+    threshold = calibrate_null_threshold(
+        _scores(probe, vectors[~in_fit]) if (~in_fit).any() else _scores(probe, vectors),
+        None if unknown is None else _scores(probe, unknown), config.target_false_reject)
+    timings["calibration_s"] = time.perf_counter() - t0
+
+    say(f"DNP-DL: {len(vectors)} windows")
+    t0 = time.perf_counter()
+    model = DNPDL(random_state=config.random_state, **config.dnpdl).fit(vectors, windows.labels)
+    timings["dnpdl_s"] = time.perf_counter() - t0
+
+    whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
+    library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
+    timings["total_s"] = time.perf_counter() - start
+    metadata = {
+        "config": asdict(config),
+        "timings": timings,
+        "training_data": {
+            "clips": len(clips),
+            "windows": len(vectors),
+            "frames": int(sum(len(f) for f in frames)),
+            "classes": {str(k): int(v) for k, v in zip(*np.unique(labels, return_counts=True))},
+            "subjects": sorted({c.subject for c in clips}),
+            "lpp_samples": int(featurizer.lpp_.n_fit_samples_),
+        },
+        "dnpdl_objective": [float(x) for x in model.objective_],
+    }
+    log.info("trained on %d clips (%d windows) in %.1f s", len(clips), len(vectors), timings["total_s"])
+    return ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
+                       adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
+                       null_threshold=threshold, fps=float(np.median(fps)), metadata=metadata)
+
+
+def _clip_id(clip: Clip) -> str:
+    """A short id for a library clip: its file name without folders."""
+    from pathlib import Path
+
+    return Path(clip.source).name if clip.source else f"{clip.label}/{clip.subject}"
