@@ -1,0 +1,424 @@
+"""Scores of the streaming protocols: action-point detection, per-frame accuracy, segments, time to label.
+
+Pure functions over arrays (numpy only).  Ratios whose denominator is empty
+(precision with no detections, recall with no truth) are 0; averages over
+nothing are NaN, written as ``None`` by the ``to_dict`` methods so that the
+dictionaries are valid JSON.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PRF:
+    """Precision, recall and F1 from match counts.
+
+    Attributes
+    ----------
+    precision, recall, f1 : float
+        ``n_matched / n_pred``, ``n_matched / n_true`` and their harmonic mean (0 when undefined).
+    n_true, n_pred, n_matched : int
+        True events, predicted events and matched pairs.
+    """
+
+    precision: float
+    recall: float
+    f1: float
+    n_true: int
+    n_pred: int
+    n_matched: int
+
+    @classmethod
+    def from_counts(cls, n_true: int, n_pred: int, n_matched: int) -> PRF:
+        precision = n_matched / n_pred if n_pred else 0.0
+        recall = n_matched / n_true if n_true else 0.0
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        return cls(precision, recall, f1, int(n_true), int(n_pred), int(n_matched))
+
+    def to_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+def _number(x: float) -> float | None:
+    return None if math.isnan(x) else float(x)
+
+
+def _latency_summary(latencies: np.ndarray) -> dict:
+    if len(latencies) == 0:
+        return {"n": 0, "mean_s": None, "median_s": None, "mean_abs_s": None}
+    return {"n": int(len(latencies)), "mean_s": float(latencies.mean()), "median_s": float(np.median(latencies)),
+            "mean_abs_s": float(np.abs(latencies).mean())}
+
+
+def _prf_table(true_labels: np.ndarray, pred_labels: np.ndarray, matched_labels: np.ndarray) -> dict[str, PRF]:
+    """PRF per label from the labels of the true events, the predicted events and the matched pairs."""
+    names = sorted(set(true_labels.tolist()) | set(pred_labels.tolist()))
+    return {name: PRF.from_counts(int((true_labels == name).sum()), int((pred_labels == name).sum()),
+                                  int((matched_labels == name).sum())) for name in names}
+
+
+def _macro_f1(per_label: dict[str, PRF]) -> float:
+    return float(np.mean([s.f1 for s in per_label.values()])) if per_label else float("nan")
+
+
+@dataclass
+class ActionPointScores:
+    """Action-point detection scores (MSRC-12 protocol).
+
+    Attributes
+    ----------
+    tolerance_s : float
+        Half-width of the window within which a detection may match a true action point.
+    overall : PRF
+        Micro-averaged over all gestures.
+    per_label : dict of str to PRF
+        One entry per gesture seen in the truth or the detections.
+    matches : ndarray, shape (M, 2), int
+        ``(truth index, detection index)`` of each matched pair.
+    latencies_s : ndarray, shape (M,)
+        Detection time minus action-point time of each matched pair (negative: early).
+    match_labels : ndarray, shape (M,), str
+        Gesture of each matched pair.
+    """
+
+    tolerance_s: float
+    overall: PRF
+    per_label: dict[str, PRF]
+    matches: np.ndarray
+    latencies_s: np.ndarray
+    match_labels: np.ndarray = field(repr=False)
+
+    @property
+    def macro_f1(self) -> float:
+        """Unweighted mean of the per-gesture F1 (NaN with no gestures)."""
+        return _macro_f1(self.per_label)
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary: overall and per-gesture PRF and latency statistics."""
+        return {
+            "tolerance_s": self.tolerance_s,
+            "overall": {**self.overall.to_dict(), "macro_f1": _number(self.macro_f1),
+                        "latency": _latency_summary(self.latencies_s)},
+            "per_label": {name: {**prf.to_dict(), "latency": _latency_summary(self.latencies_s[self.match_labels == name])}
+                          for name, prf in self.per_label.items()},
+        }
+
+
+def _events(times, labels, what: str) -> tuple[np.ndarray, np.ndarray]:
+    times = np.asarray(times, dtype=float)
+    labels = np.asarray(labels, dtype=str)
+    if times.ndim != 1 or labels.shape != times.shape:
+        raise ValueError(f"{what}: times {times.shape} and labels {labels.shape} must be 1-D of equal length")
+    if not np.isfinite(times).all():
+        raise ValueError(f"{what}: times must be finite (bad entries at {np.flatnonzero(~np.isfinite(times))[:5]})")
+    return times, labels
+
+
+def match_action_points(truth_times, truth_labels, det_times, det_labels, tolerance_s: float) -> ActionPointScores:
+    """Match detections to true action points of the same gesture within ``±tolerance_s``.
+
+    Matching is greedy by time distance: over all same-gesture pairs within
+    the tolerance, closest first (ties: earlier action point, then earlier
+    detection), a pair is kept when neither side is matched yet.  Each action
+    point and each detection takes part in at most one pair.
+
+    Parameters
+    ----------
+    truth_times : array_like, shape (N,)
+        Times (seconds) of the true action points.
+    truth_labels : array_like, shape (N,), str
+        Gesture of each true action point.
+    det_times : array_like, shape (M,)
+        Times (seconds) of the detections.
+    det_labels : array_like, shape (M,), str
+        Gesture of each detection.
+    tolerance_s : float
+        Largest ``|det - truth|`` (seconds) of a match, >= 0.
+
+    Returns
+    -------
+    ActionPointScores
+    """
+    if not (tolerance_s >= 0):
+        raise ValueError(f"tolerance_s must be >= 0, got {tolerance_s}")
+    t_times, t_labels = _events(truth_times, truth_labels, "truth")
+    d_times, d_labels = _events(det_times, det_labels, "detections")
+    gap = d_times[None, :] - t_times[:, None]
+    ti, di = np.nonzero((t_labels[:, None] == d_labels[None, :]) & (np.abs(gap) <= tolerance_s))
+    order = np.lexsort((di, ti, np.abs(gap[ti, di])))
+    used_t = np.zeros(len(t_times), dtype=bool)
+    used_d = np.zeros(len(d_times), dtype=bool)
+    pairs = []
+    for i, j in zip(ti[order], di[order]):
+        if not (used_t[i] or used_d[j]):
+            used_t[i] = used_d[j] = True
+            pairs.append((i, j))
+    matches = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    matches = matches[np.argsort(matches[:, 0], kind="stable")]
+    match_labels = t_labels[matches[:, 0]]
+    return ActionPointScores(
+        tolerance_s=float(tolerance_s),
+        overall=PRF.from_counts(len(t_times), len(d_times), len(matches)),
+        per_label=_prf_table(t_labels, d_labels, match_labels),
+        matches=matches,
+        latencies_s=gap[matches[:, 0], matches[:, 1]],
+        match_labels=match_labels,
+    )
+
+
+def _label_pair(truth, pred) -> tuple[np.ndarray, np.ndarray]:
+    truth = np.asarray(truth, dtype=str)
+    pred = np.asarray(pred, dtype=str)
+    if truth.ndim != 1 or truth.shape != pred.shape:
+        raise ValueError(f"truth {truth.shape} and pred {pred.shape} must be 1-D per-frame labels of equal length")
+    return truth, pred
+
+
+def frame_accuracy(truth, pred, ignore: str | None = "") -> float:
+    """Fraction of frames predicted correctly.
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+        True and predicted label of every frame.
+    ignore : str or None
+        Frames whose true label is ``ignore`` are not scored (None scores all).
+
+    Returns
+    -------
+    float
+        Accuracy over the scored frames; NaN when none is scored.
+    """
+    truth, pred = _label_pair(truth, pred)
+    scored = np.ones(len(truth), dtype=bool) if ignore is None else truth != ignore
+    return float((truth[scored] == pred[scored]).mean()) if scored.any() else float("nan")
+
+
+def per_class_frame_accuracy(truth, pred, ignore: str | None = "") -> dict[str, float]:
+    """Per true class, the fraction of its frames predicted correctly (frame recall).
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+    ignore : str or None
+        A true label left out of the table.
+
+    Returns
+    -------
+    dict of str to float
+    """
+    truth, pred = _label_pair(truth, pred)
+    names, index = np.unique(truth, return_inverse=True)
+    correct = np.bincount(index, weights=truth == pred, minlength=len(names))
+    total = np.bincount(index, minlength=len(names))
+    return {str(n): float(c / t) for n, c, t in zip(names, correct, total) if n != ignore}
+
+
+def frame_confusion(truth, pred, labels=None) -> tuple[tuple[str, ...], np.ndarray]:
+    """Frame counts by true (rows) and predicted (columns) label.
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+    labels : sequence of str, optional
+        Row/column order; by default every label seen, sorted.  Frames with a
+        label outside ``labels`` are not counted.
+
+    Returns
+    -------
+    labels : tuple of str, length K
+    counts : ndarray, shape (K, K), int
+    """
+    truth, pred = _label_pair(truth, pred)
+    names = np.unique(np.concatenate([truth, pred])) if labels is None else np.asarray(labels, dtype=str)
+    rows, cols = _positions(truth, names), _positions(pred, names)
+    keep = (rows >= 0) & (cols >= 0)
+    k = len(names)
+    counts = np.bincount(rows[keep] * k + cols[keep], minlength=k * k).reshape(k, k)
+    return tuple(str(n) for n in names), counts
+
+
+def _positions(values: np.ndarray, names: np.ndarray) -> np.ndarray:
+    """Index of each value in ``names``, -1 where absent."""
+    if len(names) == 0:
+        return np.full(len(values), -1, dtype=np.intp)
+    order = np.argsort(names, kind="stable")
+    at = np.minimum(np.searchsorted(names[order], values), len(names) - 1)
+    return np.where(names[order][at] == values, order[at], -1)
+
+
+def _runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Labels, starts and (exclusive) ends of the runs of equal labels."""
+    if len(labels) == 0:
+        return labels[:0], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    edges = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    starts = np.concatenate([[0], edges])
+    ends = np.concatenate([edges, [len(labels)]])
+    return labels[starts], starts, ends
+
+
+def segments(labels) -> list[tuple[str, int, int]]:
+    """Runs of equal labels.
+
+    Parameters
+    ----------
+    labels : array_like, shape (T,), str
+
+    Returns
+    -------
+    list of (label, start, end)
+        Every run, background included, in time order; ``end`` is exclusive.
+    """
+    labels = np.asarray(labels, dtype=str)
+    if labels.ndim != 1:
+        raise ValueError(f"labels must be 1-D per-frame labels, got shape {labels.shape}")
+    names, starts, ends = _runs(labels)
+    return [(str(n), int(s), int(e)) for n, s, e in zip(names, starts, ends)]
+
+
+@dataclass
+class SegmentScores:
+    """Segment-level detection scores.
+
+    Attributes
+    ----------
+    iou : float
+        Intersection-over-union threshold of a match.
+    overall : PRF
+        Micro-averaged over all labels.
+    per_label : dict of str to PRF
+    """
+
+    iou: float
+    overall: PRF
+    per_label: dict[str, PRF]
+
+    @property
+    def macro_f1(self) -> float:
+        return _macro_f1(self.per_label)
+
+    def to_dict(self) -> dict:
+        return {"iou": self.iou, "overall": {**self.overall.to_dict(), "macro_f1": _number(self.macro_f1)},
+                "per_label": {name: prf.to_dict() for name, prf in self.per_label.items()}}
+
+
+def segment_f1(truth, pred, iou: float = 0.5, ignore: str | None = "") -> SegmentScores:
+    """Segment precision, recall and F1 at an IoU threshold.
+
+    Predicted segments are taken in time order; each is a true positive when
+    some still-unmatched true segment of the same label overlaps it with
+    IoU >= ``iou``, and it then takes the one of highest IoU (ties: the
+    earlier).  Segments labelled ``ignore`` (background) are neither
+    predicted nor true events.
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+        Per-frame labels.
+    iou : float
+        Threshold in (0, 1].
+    ignore : str or None
+        Background label.
+
+    Returns
+    -------
+    SegmentScores
+    """
+    if not (0 < iou <= 1):
+        raise ValueError(f"iou must be in (0, 1], got {iou}")
+    truth, pred = _label_pair(truth, pred)
+    t_names, t_starts, t_ends = _runs(truth)
+    p_names, p_starts, p_ends = _runs(pred)
+    t_keep, p_keep = t_names != ignore, p_names != ignore
+    t_names, t_starts, t_ends = t_names[t_keep], t_starts[t_keep], t_ends[t_keep]
+    p_names, p_starts, p_ends = p_names[p_keep], p_starts[p_keep], p_ends[p_keep]
+    inter = np.clip(np.minimum(p_ends[:, None], t_ends) - np.maximum(p_starts[:, None], t_starts), 0, None)
+    union = (p_ends - p_starts)[:, None] + (t_ends - t_starts) - inter
+    overlap = np.where(p_names[:, None] == t_names, inter / union, 0.0)
+    free = np.ones(len(t_names), dtype=bool)
+    matched = []
+    for k in range(len(p_names)):
+        candidates = np.where(free, overlap[k], -1.0)
+        best = int(np.argmax(candidates)) if len(candidates) else -1
+        if best >= 0 and candidates[best] >= iou:
+            free[best] = False
+            matched.append(p_names[k])
+    matched_labels = np.asarray(matched, dtype=str)
+    return SegmentScores(float(iou), PRF.from_counts(len(t_names), len(p_names), len(matched_labels)),
+                         _prf_table(t_names, p_names, matched_labels))
+
+
+@dataclass
+class TimeToLabel:
+    """Per true segment, the delay from its start to the first correctly predicted frame inside it.
+
+    Attributes
+    ----------
+    labels : ndarray, shape (N,), str
+    starts, ends : ndarray, shape (N,), int
+        Frame span of each true segment (end exclusive).
+    delays_s : ndarray, shape (N,)
+        Seconds to the first correct frame; NaN when the segment is never labelled correctly.
+    """
+
+    labels: np.ndarray
+    starts: np.ndarray
+    ends: np.ndarray
+    delays_s: np.ndarray
+
+    def per_label(self) -> dict[str, dict]:
+        """Per label: segment count, fraction never labelled, mean and median delay of the others."""
+        table = {}
+        for name in sorted(set(self.labels.tolist())):
+            delays = self.delays_s[self.labels == name]
+            hit = delays[~np.isnan(delays)]
+            table[name] = {"n": int(len(delays)), "missed": float(1 - len(hit) / len(delays)),
+                           "mean_s": _number(hit.mean()) if len(hit) else None,
+                           "median_s": _number(np.median(hit)) if len(hit) else None}
+        return table
+
+    def to_dict(self) -> dict:
+        hit = self.delays_s[~np.isnan(self.delays_s)]
+        overall = {"n": int(len(self.delays_s)),
+                   "missed": float(1 - len(hit) / len(self.delays_s)) if len(self.delays_s) else None,
+                   "mean_s": float(hit.mean()) if len(hit) else None,
+                   "median_s": float(np.median(hit)) if len(hit) else None}
+        return {"overall": overall, "per_label": self.per_label()}
+
+
+def time_to_label(truth, pred, fps: float, ignore: str | None = "") -> TimeToLabel:
+    """Time from the start of each true segment to its first correctly predicted frame.
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+        Per-frame labels.
+    fps : float
+        Frame rate, to turn frames into seconds.
+    ignore : str or None
+        Background label: its segments are not scored.
+
+    Returns
+    -------
+    TimeToLabel
+        Delays ``(N,)`` in seconds (0 when the first frame is right), NaN for
+        segments never predicted correctly.
+    """
+    if not (fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    truth, pred = _label_pair(truth, pred)
+    names, starts, ends = _runs(truth)
+    keep = names != ignore
+    names, starts, ends = names[keep], starts[keep], ends[keep]
+    n = len(truth)
+    # First correct frame at or after each frame: a reversed running minimum.
+    correct_at = np.where(truth == pred, np.arange(n), n)
+    next_correct = np.minimum.accumulate(correct_at[::-1])[::-1]
+    first = next_correct[starts]
+    delays = np.where(first < ends, (first - starts) / fps, np.nan)
+    return TimeToLabel(names, starts, ends, delays.astype(float))
