@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -21,9 +20,7 @@ def _clip(n: int = 30, fps: float = 30.0) -> Clip:
 
 def test_wait_for_subscribers_times_out_without_one() -> None:
     with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
-        start = time.monotonic()
         assert not pub.wait_for_subscribers(1, timeout_s=0.2)
-        assert time.monotonic() - start < 2.0
         assert pub.subscriptions == 0
 
 

@@ -1,0 +1,237 @@
+"""DepthAI (OAK) body-pose source, depthai 3.x.
+
+With a camera: Camera (CAM_A colour) + StereoDepth (CAM_B/CAM_C) ->
+SpatialDetectionNetwork running a keypoint (pose) model -> host queue of
+``dai.SpatialImgDetections``.  Each detection is one person; its
+``SpatialKeypoint`` s carry 3-D camera coordinates from stereo depth.
+
+Axis convention.  DepthAI reports spatial coordinates in millimetres in a
+left-handed camera frame: X to the right of the image, Y up, Z forward
+(away from the camera).  Frames leave this module in metres in the
+right-handed, y-up *Kinect camera-space* convention the datasets use:
+``x = -X / 1000`` (towards the camera's left), ``y = Y / 1000`` (up),
+``z = Z / 1000`` (away from the camera).  Negating X makes a person's left
+side come out as in Kinect recordings, so left/right actions keep their
+meaning.
+
+Person streams are ``<camera>/<index>`` where index is the detection's
+position in the message: the network does not track identities.  A
+keypoint whose confidence is below ``min_confidence`` or whose depth is
+zero (no stereo match) becomes NaN, the protocol's lost-joint marker.
+"""
+
+from __future__ import annotations
+
+import datetime
+import logging
+from collections import Counter
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+
+from .errors import FormatError
+from .layouts import get_layout
+from .protocol import EndOfStream, FrameMessage
+from .sources import FrameSource, SourceItem
+
+log = logging.getLogger(__name__)
+
+MODELS = ("coco-17", "blazepose-33")
+# HubAI keypoint models known to emit the layout's joints in its order.
+DEFAULT_MODEL_IDS = {"coco-17": "luxonis/yolov8-nano-pose-estimation:coco-512x288"}
+_AXES = np.asarray([-1e-3, 1e-3, 1e-3], np.float32)
+
+
+class NoDeviceError(RuntimeError):
+    """No DepthAI device is reachable."""
+
+
+def _dai() -> Any:
+    # Imported lazily: depthai loads a large native library and probes USB at import.
+    import depthai
+
+    return depthai
+
+
+def find_device() -> Any:
+    """The first available DepthAI device's ``dai.DeviceInfo``; raises :class:`NoDeviceError` if none."""
+    dai = _dai()
+    devices = dai.Device.getAllAvailableDevices()
+    if not devices:
+        raise NoDeviceError(
+            "no DepthAI device found: no OAK camera on USB or the network "
+            "(check the cable, USB permissions/udev rules, or container device access)"
+        )
+    return devices[0]
+
+
+def keypoints_to_frame(detections: Any, layout: str, stream_prefix: str, seq: int, t: float,
+                       fps: float = 30.0, min_confidence: float = 0.3) -> list[FrameMessage]:
+    """Convert one ``dai.SpatialImgDetections`` into one frame per detected person.
+
+    Parameters
+    ----------
+    detections : dai.SpatialImgDetections
+        A real depthai message; each detection's keypoints must number the layout's J.
+    layout : str
+        ``"coco-17"`` or ``"blazepose-33"``.
+    stream_prefix : str
+        Camera name; person ``p`` becomes stream ``<stream_prefix>/<p>``.
+    seq, t : int, float
+        Sequence number and capture time (seconds) of the camera frame.
+    fps : float
+        Nominal frame rate.
+    min_confidence : float
+        Keypoints below this confidence become NaN.
+
+    Returns
+    -------
+    list of FrameMessage
+        Joints (J, 3) float32 metres (see the module's axis convention) and
+        conf (J,) float32 in [0, 1].
+
+    Raises
+    ------
+    FormatError
+        If a detection's keypoint count does not match the layout.
+    """
+    n_joints = get_layout(layout).n_joints
+    frames = []
+    for person, detection in enumerate(detections.detections):
+        keypoints = detection.getKeypoints()
+        if len(keypoints) != n_joints:
+            raise FormatError(
+                f"detection {person} has {len(keypoints)} keypoints, layout {layout} needs {n_joints}",
+                path=f"{stream_prefix} seq {seq}",
+            )
+        raw = np.asarray(
+            [(k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z, k.confidence)
+             for k in keypoints],
+            np.float32,
+        )
+        # depthai leaves an unscored keypoint at -1: fall back on the person's score.
+        conf = np.where(raw[:, 3] < 0, detection.confidence, raw[:, 3]).clip(0, 1).astype(np.float32)
+        joints = raw[:, :3] * _AXES
+        joints[(conf < min_confidence) | (raw[:, 2] <= 0)] = np.nan
+        frames.append(FrameMessage(f"{stream_prefix}/{person}", seq, t, layout, joints, fps, conf))
+    return frames
+
+
+def _seconds(stamp: datetime.timedelta) -> float:
+    return stamp.total_seconds()
+
+
+class DepthAISource(FrameSource):
+    """Live body-pose frames from a DepthAI pipeline, one stream per person.
+
+    Parameters
+    ----------
+    model : {"coco-17", "blazepose-33"}
+        Layout of the pose network's keypoints.
+    camera : str
+        Stream prefix.
+    fps : float
+        Camera frame rate.
+    model_id : str, optional
+        HubAI model id or NN archive path; defaults per ``model`` where one is known.
+    min_confidence : float
+        Keypoints below this confidence are sent as NaN.
+    timeout_s : float
+        Iteration ends when no detections arrive for this long.
+
+    Use :meth:`open` for a camera, or :meth:`attach` to read
+    ``SpatialImgDetections`` from a node of a pipeline built elsewhere (a
+    host-only ``dai.Pipeline(False)`` in tests).  Always :meth:`close`
+    (or use as a context manager): a pipeline left running hangs the
+    process at exit.  ``counters`` holds ``messages``, ``frames`` and
+    ``rejected`` (detections that did not convert).
+    """
+
+    speed = 0.0
+
+    def __init__(self, model: str = "coco-17", camera: str = "oak", fps: float = 30.0,
+                 model_id: str | None = None, min_confidence: float = 0.3, timeout_s: float = 2.0):
+        if model not in MODELS:
+            raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+        self.model = model
+        self.camera = camera
+        self.fps = float(fps)
+        self.model_id = model_id or DEFAULT_MODEL_IDS.get(model)
+        self.min_confidence = float(min_confidence)
+        self.timeout_s = float(timeout_s)
+        self.counters: Counter[str] = Counter()
+        self._pipeline: Any = None
+        self._owned = False
+        self._queue: Any = None
+
+    def open(self) -> DepthAISource:
+        """Find a device, build Camera -> StereoDepth -> SpatialDetectionNetwork -> host, start it."""
+        if self.model_id is None:
+            raise ValueError(f"no default pose model for {self.model}: pass model_id (HubAI id or NN archive)")
+        info = find_device()
+        dai = _dai()
+        pipeline = dai.Pipeline(dai.Device(info))
+        try:
+            colour = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
+            left = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_B)
+            right = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_C)
+            stereo = pipeline.create(dai.node.StereoDepth).build(
+                left.requestOutput((640, 400), fps=self.fps), right.requestOutput((640, 400), fps=self.fps))
+            network = pipeline.create(dai.node.SpatialDetectionNetwork).build(
+                colour, stereo, self.model_id, fps=self.fps)
+            self._queue = network.out.createOutputQueue(maxSize=4, blocking=False)
+            pipeline.start()
+        except Exception:
+            pipeline.stop()
+            pipeline.wait()
+            raise
+        self._pipeline, self._owned = pipeline, True
+        return self
+
+    def attach(self, pipeline: Any, output: Any) -> DepthAISource:
+        """Read detections from ``output`` (a node output) of a pipeline the caller owns, not yet started."""
+        self._pipeline, self._owned = pipeline, False
+        self._queue = output.createOutputQueue(maxSize=16, blocking=True)
+        return self
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        if self._queue is None:
+            raise RuntimeError("DepthAISource: call open() or attach() first")
+        dai = _dai()
+        timeout = datetime.timedelta(seconds=self.timeout_s)
+        last_seq: dict[str, int] = {}
+        while True:
+            try:
+                message = self._queue.get(timeout)
+            except dai.MessageQueue.QueueException:
+                break
+            if message is None:
+                break
+            self.counters["messages"] += 1
+            try:
+                frames = keypoints_to_frame(message, self.model, self.camera, message.getSequenceNum(),
+                                            _seconds(message.getTimestamp()), self.fps, self.min_confidence)
+            except FormatError as exc:
+                self.counters["rejected"] += 1
+                log.warning("DepthAI detections skipped: %s", exc)
+                continue
+            for frame in frames:
+                self.counters["frames"] += 1
+                last_seq[frame.stream] = frame.seq
+                yield frame
+        for stream, seq in last_seq.items():
+            yield EndOfStream(stream, seq + 1)
+
+    def close(self) -> None:
+        """Stop and join the pipeline if this source started it."""
+        if self._owned and self._pipeline is not None:
+            self._pipeline.stop()
+            self._pipeline.wait()
+        self._pipeline = self._queue = None
+
+    def __enter__(self) -> DepthAISource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,121 @@
+"""DepthAI source on real depthai 3.x objects: conversion, a host-only pipeline, no-device errors."""
+
+from __future__ import annotations
+
+import datetime
+
+import numpy as np
+import pytest
+
+dai = pytest.importorskip("depthai")
+
+from tabow.streamer.depthai_source import (  # noqa: E402
+    DepthAISource,
+    NoDeviceError,
+    find_device,
+    keypoints_to_frame,
+)
+from tabow.streamer.errors import FormatError  # noqa: E402
+from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_frame  # noqa: E402
+
+
+def _detections(people_mm: np.ndarray, conf: np.ndarray, seq: int, t: float) -> "dai.SpatialImgDetections":
+    """Real SpatialImgDetections: people_mm (P, J, 3) camera-frame millimetres, conf (P, J)."""
+    message = dai.SpatialImgDetections()
+    detections = []
+    for joints, scores in zip(people_mm, conf):
+        detection = dai.SpatialImgDetection()
+        detection.confidence = 0.9
+        detection.setKeypoints([
+            dai.SpatialKeypoint(0.5, 0.5, 0.0, float(x), float(y), float(z), float(c), 0, "")
+            for (x, y, z), c in zip(joints, scores)
+        ])
+        detections.append(detection)
+    message.detections = detections
+    message.setSequenceNum(seq)
+    message.setTimestamp(datetime.timedelta(seconds=t))
+    return message
+
+
+def _people(n_people: int = 2, n_joints: int = 17, seed: int = 5) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    mm = rng.uniform(-800, 800, (n_people, n_joints, 3)).astype(np.float32)
+    mm[..., 2] = rng.uniform(1500, 3000, (n_people, n_joints))
+    return mm, rng.uniform(0.5, 1.0, (n_people, n_joints)).astype(np.float32)
+
+
+def test_conversion_of_real_depthai_messages() -> None:
+    mm, conf = _people()
+    mm[0, 3, 2] = 0.0  # no stereo match
+    conf[1, 7] = 0.1  # below threshold
+    frames = keypoints_to_frame(_detections(mm, conf, 9, 1.5), "coco-17", "oak", 9, 1.5, fps=30.0)
+    assert [f.stream for f in frames] == ["oak/0", "oak/1"]
+    for person, frame in enumerate(frames):
+        expected = mm[person] * np.float32(1e-3) * np.array([-1, 1, 1], np.float32)
+        keep = frame.valid
+        np.testing.assert_allclose(frame.joints[keep], expected[keep], rtol=1e-6)
+        np.testing.assert_allclose(frame.conf, conf[person], rtol=1e-6)
+        assert (frame.seq, frame.t, frame.layout) == (9, 1.5, "coco-17")
+        assert decode(encode_frame(frame)).valid.tolist() == keep.tolist()
+    assert not frames[0].valid[3] and frames[0].valid.sum() == 16
+    assert not frames[1].valid[7] and frames[1].valid.sum() == 16
+
+
+def test_conversion_rejects_wrong_keypoint_count() -> None:
+    mm, conf = _people(n_joints=17)
+    with pytest.raises(FormatError, match="33"):
+        keypoints_to_frame(_detections(mm, conf, 0, 0.0), "blazepose-33", "oak", 0, 0.0)
+
+
+class _DetectionPlayer(dai.node.ThreadedHostNode):
+    """A host node that emits real SpatialImgDetections built from arrays, as a pose network would."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.out = self.createOutput()
+        self.takes: list = []
+
+    def run(self) -> None:
+        for seq, (mm, conf) in enumerate(self.takes):
+            if not self.isRunning():
+                return
+            self.out.send(_detections(mm, conf, seq, 10.0 + seq / 30))
+
+
+def test_host_only_pipeline_carries_detections_through_the_source() -> None:
+    takes = [_people(n_people=1 + seq % 2, n_joints=33, seed=seq) for seq in range(6)]
+    with dai.Pipeline(False) as pipeline:
+        player = pipeline.create(_DetectionPlayer)
+        player.takes = takes
+        source = DepthAISource(model="blazepose-33", camera="cam", timeout_s=0.5).attach(pipeline, player.out)
+        pipeline.start()
+        with source:
+            items = list(source)
+        pipeline.stop()
+        pipeline.wait()
+    frames = [m for m in items if isinstance(m, FrameMessage)]
+    assert len(frames) == sum(len(mm) for mm, _ in takes) == 9
+    assert source.counters["messages"] == 6 and source.counters["frames"] == 9
+    first = [f for f in frames if f.stream == "cam/0"]
+    assert [f.seq for f in first] == list(range(6))
+    np.testing.assert_allclose([f.t for f in first], 10.0 + np.arange(6) / 30, atol=1e-6)
+    np.testing.assert_allclose(first[2].joints[:, 2], takes[2][0][0, :, 2] / 1000, rtol=1e-6)
+    assert {m.stream: m.seq for m in items if isinstance(m, EndOfStream)} == {"cam/0": 6, "cam/1": 6}
+
+
+def test_no_device_is_reported() -> None:
+    if dai.Device.getAllAvailableDevices():
+        pytest.skip("a DepthAI device is connected")
+    with pytest.raises(NoDeviceError, match="no DepthAI device found"):
+        find_device()
+    with pytest.raises(NoDeviceError):
+        DepthAISource().open()
+
+
+def test_source_refuses_unknown_model_and_unopened_use() -> None:
+    with pytest.raises(ValueError, match="model"):
+        DepthAISource(model="openpose-25")
+    with pytest.raises(RuntimeError, match="open"):
+        next(iter(DepthAISource()))
+    with pytest.raises(ValueError, match="model_id"):
+        DepthAISource(model="blazepose-33").open()
