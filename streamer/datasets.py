@@ -1,0 +1,308 @@
+"""The public datasets' file-name conventions, and loaders returning labelled clips.
+
+Labels and subjects follow the file names: HDM05 ``label`` is the motion
+class and ``subject`` the actor (``"bd"``); MSR-Action3D ``label`` is
+``"a05"`` and ``subject`` ``"s03"``; MSRC-12 ``label`` is the gesture name and
+``subject`` ``"p06"``. Parsed Acclaim clips can be cached on disk (the
+project's ``.npz`` clip files) in ``$TABOW_CACHE`` or ``~/.cache/tabow``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import re
+import tempfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .acclaim import AcclaimSkeleton, parse_asf, read_asf_amc
+from .clip import Clip, load_clip, save_clip
+from .cmu_mocap6 import find_cmu_asf, read_cmu_take
+from .errors import FormatError
+from .msr_action3d import read_msr_action3d
+from .msrc12 import MSRC12Stream, read_msrc12_stream
+
+log = logging.getLogger(__name__)
+
+# Bump when a reader's output changes, so that stale cache entries are not used.
+CACHE_VERSION = 1
+_REPO = Path(__file__).resolve().parents[1]
+_FORBIDDEN_CACHE_ROOTS = (_REPO, _REPO.parent / "shared")
+MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
+
+_HDM05_NAME = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<motion_class>.+)_(?P<take>\d+)_(?P<fps>\d+)\.amc$")
+_MSR_NAME = re.compile(r"^a(?P<action>\d\d)_s(?P<subject>\d\d)_e(?P<take>\d\d)(_skeleton3D\.txt)?$")
+_MSRC12_NAME = re.compile(
+    r"^[Pp](?P<modality>\d_\d)_(?P<gesture>\d+)(?P<variant>A?)_p(?P<person>\d+)\.(csv|csv\.xz|tagstream)$"
+)
+
+
+@dataclass(frozen=True)
+class HDM05Name:
+    """``HDM_<actor>_<class>_<take>_<fps>.amc``."""
+
+    actor: str
+    motion_class: str
+    take: int
+    fps: int
+
+
+@dataclass(frozen=True)
+class MSRName:
+    """``a<action>_s<subject>_e<take>_skeleton3D.txt`` (or the bare stem)."""
+
+    action: int
+    subject: int
+    take: int
+
+
+@dataclass(frozen=True)
+class MSRC12Name:
+    """``P<a>_<b>_<gesture>[A]_p<person>.csv[.xz]|.tagstream``.
+
+    ``variant`` is the optional ``A`` after the gesture number that part of
+    the dataset's files carry.
+    """
+
+    modality: str
+    gesture: int
+    variant: str
+    person: int
+
+    @property
+    def stem(self) -> str:
+        return f"P{self.modality}_{self.gesture}{self.variant}_p{self.person:02d}"
+
+
+def _match(pattern: re.Pattern[str], name: str | Path, expected: str) -> re.Match[str]:
+    match = pattern.match(Path(name).name)
+    if match is None:
+        raise FormatError(f"not a {expected} file name", name)
+    return match
+
+
+def parse_hdm05_name(name: str | Path) -> HDM05Name:
+    """Actor, class, take and fps of an HDM05 AMC file name; FormatError otherwise."""
+    m = _match(_HDM05_NAME, name, "HDM05 clip (HDM_<actor>_<class>_<take>_<fps>.amc)")
+    return HDM05Name(m["actor"], m["motion_class"], int(m["take"]), int(m["fps"]))
+
+
+def parse_msr_name(name: str | Path) -> MSRName:
+    """Action, subject and take of an MSR-Action3D file name; FormatError otherwise."""
+    m = _match(_MSR_NAME, name, "MSR-Action3D (aXX_sYY_eZZ_skeleton3D.txt)")
+    return MSRName(int(m["action"]), int(m["subject"]), int(m["take"]))
+
+
+def parse_msrc12_name(name: str | Path) -> MSRC12Name:
+    """Modality, gesture and person of an MSRC-12 file name; FormatError otherwise."""
+    m = _match(_MSRC12_NAME, name, "MSRC-12 (P<a>_<b>_<g>_p<pp>.csv[.xz] or .tagstream)")
+    return MSRC12Name(m["modality"], int(m["gesture"]), m["variant"], int(m["person"]))
+
+
+# ---------------------------------------------------------------- cache
+
+
+def cache_dir() -> Path:
+    """Where parsed clips are cached: ``$TABOW_CACHE``, else ``~/.cache/tabow``."""
+    return Path(os.environ.get("TABOW_CACHE") or Path.home() / ".cache" / "tabow")
+
+
+def _check_cache_location(folder: Path, data_root: Path) -> None:
+    resolved = folder.resolve()
+    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, data_root.resolve()):
+        if resolved.is_relative_to(forbidden):
+            raise ValueError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
+
+
+def _cache_key(sources: Iterable[Path], extra: str) -> str:
+    stats = [(str(p.resolve()), p.stat().st_size, p.stat().st_mtime_ns) for p in sources]
+    return hashlib.sha256(json.dumps([CACHE_VERSION, stats, extra]).encode()).hexdigest()[:24]
+
+
+def _store(path: Path, clip: Clip) -> None:
+    """Write atomically, so that a concurrent reader never sees half a file."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
+            temporary = Path(handle.name)
+        save_clip(temporary, clip)
+        os.replace(temporary, path)
+    except OSError as exc:
+        log.warning("could not write cache entry %s: %s", path, exc)
+
+
+def cached_clip(sources: list[Path], read: Callable[[], Clip], data_root: Path, extra: str = "") -> Clip:
+    """``read()``, or its result cached under a key of the sources' paths, sizes and mtimes.
+
+    A cache entry that cannot be read is logged and replaced, never fatal.
+    """
+    folder = cache_dir() / "clips"
+    _check_cache_location(folder, data_root)
+    entry = folder / f"{sources[-1].stem}-{_cache_key(sources, extra)}.npz"
+    if entry.is_file():
+        try:
+            clip = load_clip(entry)
+            clip.source = str(sources[-1])
+            return clip
+        except FormatError as exc:
+            log.warning("re-reading %s: corrupt cache entry (%s)", sources[-1], exc)
+    clip = read()
+    _store(entry, clip)
+    return clip
+
+
+# ---------------------------------------------------------------- loaders
+
+
+def _wanted(value: object, allowed: set | None) -> bool:
+    return allowed is None or value in allowed
+
+
+def load_hdm05(
+    root: str | Path,
+    actors: Iterable[str] | None = None,
+    classes: Iterable[str] | None = None,
+    *,
+    cache: bool = False,
+) -> list[Clip]:
+    """HDM05 cut clips, each read with its actor's own ``HDM_<actor>.asf``.
+
+    Returns clips in file-name order, layout ``hdm05``, label the class,
+    subject the actor, fps from the file name.
+    """
+    root = Path(root)
+    actors = None if actors is None else set(actors)
+    classes = None if classes is None else set(classes)
+    skeletons: dict[Path, AcclaimSkeleton] = {}
+    clips = []
+    for amc in sorted(root.glob("HDM_*.amc")):
+        name = parse_hdm05_name(amc)
+        if not (_wanted(name.actor, actors) and _wanted(name.motion_class, classes)):
+            continue
+        asf = root / f"HDM_{name.actor}.asf"
+        if not asf.is_file():
+            raise FileNotFoundError(f"{amc}: its actor's skeleton {asf} is missing")
+
+        def read(asf=asf, amc=amc, name=name) -> Clip:
+            if asf not in skeletons:
+                skeletons[asf] = parse_asf(asf)
+            return read_asf_amc(skeletons[asf], amc, label=name.motion_class, subject=name.actor, fps=name.fps)
+
+        clips.append(cached_clip([asf, amc], read, root, f"hdm05:{name}") if cache else read())
+    log.info("HDM05: %d clips from %s", len(clips), root)
+    return clips
+
+
+def _msr_files(root: Path, cvpr12_list: bool) -> list[Path]:
+    if not cvpr12_list:
+        return sorted(root.glob("a*_s*_e*_skeleton3D.txt"))
+    listing = root / MSR_CVPR12_LIST
+    if not listing.is_file():
+        raise FileNotFoundError(f"{listing} not found (pass cvpr12_list=False to read every file)")
+    files = []
+    for number, line in enumerate(listing.read_text().splitlines(), start=1):
+        stem = line.strip()
+        if not stem:
+            continue
+        if not _MSR_NAME.match(stem):
+            raise FormatError(f"{stem!r} is not an aXX_sYY_eZZ sequence name", listing, number)
+        files.append(root / f"{stem}_skeleton3D.txt")
+    return files
+
+
+def load_msr_action3d(
+    root: str | Path,
+    subjects: Iterable[int] | None = None,
+    actions: Iterable[int] | None = None,
+    cvpr12_list: bool = True,
+) -> list[Clip]:
+    """MSR-Action3D sequences, by default the 557 of ``files_used_in_cvpr12_paper.txt``.
+
+    Listed files that are missing, and clips with no tracked frame, are
+    skipped with a logged warning. ``subjects`` and ``actions`` are numbers.
+    """
+    root = Path(root)
+    subjects = None if subjects is None else set(subjects)
+    actions = None if actions is None else set(actions)
+    clips = []
+    for path in _msr_files(root, cvpr12_list):
+        name = parse_msr_name(path)
+        if not (_wanted(name.subject, subjects) and _wanted(name.action, actions)):
+            continue
+        if not path.is_file():
+            log.warning("MSR-Action3D: listed sequence %s is missing; skipped", path)
+            continue
+        clip = read_msr_action3d(path, label=f"a{name.action:02d}", subject=f"s{name.subject:02d}")
+        if not clip.valid_mask().any():
+            log.warning("MSR-Action3D: %s has no tracked frame; skipped", path)
+            continue
+        clips.append(clip)
+    log.info("MSR-Action3D: %d clips from %s", len(clips), root)
+    return clips
+
+
+def load_msrc12(
+    root: str | Path,
+    persons: Iterable[int] | None = None,
+    gestures: Iterable[int] | None = None,
+) -> list[MSRC12Stream]:
+    """MSRC-12 streams with their action points, one per tagstream.
+
+    A tagstream whose csv is missing is skipped with a logged warning.
+    """
+    root = Path(root)
+    persons = None if persons is None else set(persons)
+    gestures = None if gestures is None else set(gestures)
+    csvs = {}
+    for path in [*root.glob("*.csv"), *root.glob("*.csv.xz")]:
+        csvs.setdefault(parse_msrc12_name(path).stem.lower(), path)
+    streams = []
+    for tags in sorted(root.glob("*.tagstream"), key=lambda p: p.name.lower()):
+        name = parse_msrc12_name(tags)
+        if not (_wanted(name.person, persons) and _wanted(name.gesture, gestures)):
+            continue
+        csv = csvs.get(name.stem.lower())
+        if csv is None:
+            log.warning("MSRC-12: no csv for %s; skipped", tags)
+            continue
+        streams.append(
+            read_msrc12_stream(csv, tags, gesture=name.gesture, person=name.person, modality=name.modality)
+        )
+    log.info("MSRC-12: %d streams from %s", len(streams), root)
+    return streams
+
+
+def load_cmu_mocap6(root: str | Path, asf: str | Path | None = None, *, cache: bool = False) -> list[Clip]:
+    """The five CMU takes with per-frame labels; ``asf`` defaults to :func:`find_cmu_asf`."""
+    root = Path(root)
+    asf_path = Path(asf) if asf is not None else find_cmu_asf(root)
+    skeleton = parse_asf(asf_path)
+    clips = []
+    for amc in sorted((root / "amc").glob("*.amc")):
+        labels = root / "truelabels" / f"{amc.stem}.txt"
+        if not labels.is_file():
+            raise FileNotFoundError(f"{amc}: no label file {labels}")
+
+        def read(amc=amc, labels=labels) -> Clip:
+            return read_cmu_take(amc, labels, skeleton)
+
+        clips.append(cached_clip([asf_path, labels, amc], read, root, "cmu") if cache else read())
+    return clips
+
+
+def load_clip_folder(root: str | Path) -> list[Clip]:
+    """Every project ``.npz`` clip under ``root``, recursively, in path order."""
+    return [load_clip(path) for path in sorted(Path(root).rglob("*.npz"))]
+
+
+DATASETS: dict[str, Callable[..., list]] = {
+    "hdm05": load_hdm05,
+    "msr-action3d": load_msr_action3d,
+    "msrc12": load_msrc12,
+    "cmu-mocap6": load_cmu_mocap6,
+    "clips": load_clip_folder,
+}
