@@ -176,8 +176,6 @@ class StreamRecognizer:
         self.restart_gap = int(restart_gap)
         self.stream = stream
         self.counters = StreamCounters()
-        # A fitted DNP-DL model carries its eq. 24-26 coder as ``classifier_``.
-        self._coder = getattr(bundle.classifier, "classifier_", bundle.classifier)
         self._layout = bundle.featurizer.input_layout_
         self._n_joints = get_layout(self._layout).n_joints
         self._maps: dict[str, np.ndarray | None] = {}
@@ -330,7 +328,7 @@ class StreamRecognizer:
         full = [w for w in self._windows if w.full]
         if not full:
             return None
-        classifier = self._coder
+        classifier = self.bundle.classifier
         H = np.stack([w.vector() for w in full])
         warm = self._warm_codes if self._warm_codes is not None and len(self._warm_codes) == len(full) else None
         V = classifier.sparse_code(H, warm_start=warm)

@@ -1,0 +1,180 @@
+"""Per-stream recognition and the multi-stream engine, on a bundle trained from generated motion."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from engine_support import FPS, generated_stream, small_bundle
+from tabow.engine.recognizer import Engine, StreamRecognizer
+from tabow.streamer.layouts import convert
+from tabow.streamer.protocol import EndOfStream, FrameMessage
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return small_bundle()
+
+
+@pytest.fixture(scope="module")
+def stream():
+    return generated_stream()
+
+
+def frames(clip, name="cam/0", layout="kinect-v1", fps=FPS):
+    positions = clip.positions if layout == clip.layout else convert(clip.positions, clip.layout, layout)
+    return [FrameMessage(name, s, s / fps, layout, p.copy(), fps) for s, p in enumerate(positions)]
+
+
+def run(recognizer, messages):
+    return [d for d in (recognizer.process(m) for m in messages) if d is not None]
+
+
+def summary(decisions):
+    return [(d.seq, d.raw_label, d.label, round(d.confidence, 9)) for d in decisions]
+
+
+def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, stream):
+    recognizer = StreamRecognizer(bundle, top_k=3)
+    decisions = run(recognizer, frames(stream))
+    assert recognizer.hop_ == 3  # 10 Hz at 30 fps
+    assert len(decisions) > 100
+    truth = stream.frame_labels
+    during_actions = [d for d in decisions if truth[d.window[0]] and truth[d.window[0]] == truth[d.seq]]
+    correct = np.mean([d.label == truth[d.seq] for d in during_actions])
+    assert correct > 0.7, f"{correct:.2f} of in-action decisions correct"
+    lengths = {round(s * FPS) for s in bundle.window_lengths_s}
+    for d in decisions:
+        assert d.window[1] == d.seq and d.window[1] - d.window[0] + 1 in lengths
+        assert 0.0 <= d.confidence <= 1.0
+        assert 1 <= len(d.neighbors) <= 3
+        assert [n.chi2 for n in d.neighbors] == sorted(n.chi2 for n in d.neighbors)
+        assert {n.label for n in d.neighbors} <= {label for label, _ in d.scores[:2]}
+    events = [(e.kind, e.label) for d in decisions for e in d.events]
+    assert ("start", "squat") in events and ("start", "punch") in events
+    assert recognizer.counters.decisions == len(decisions)
+
+
+def test_result_messages_carry_one_event_each(bundle, stream):
+    decisions = run(StreamRecognizer(bundle), frames(stream))
+    switch = next(d for d in decisions if len(d.events) == 2)
+    messages = switch.to_messages(latency_ms=1.5)
+    assert [(m.event, m.label) for m in messages] == [(e.kind, e.label) for e in switch.events]
+    plain = next(d for d in decisions if not d.events).to_messages()
+    assert len(plain) == 1 and plain[0].event is None
+
+
+def test_skipped_frames_never_reach_the_window(bundle, stream):
+    clean = frames(stream)
+    dirty, seq = [], 0
+    rng = np.random.default_rng(0)
+    for k, frame in enumerate(clean):
+        if k % 7 == 3:
+            dirty.append(FrameMessage(frame.stream, seq, frame.t, frame.layout, np.zeros((20, 3), np.float32), FPS))
+            seq += 1
+        if k % 11 == 5:
+            lost = frame.joints.copy()
+            lost[rng.choice(20, 12, replace=False)] = np.nan
+            dirty.append(FrameMessage(frame.stream, seq, frame.t, frame.layout, lost, FPS))
+            seq += 1
+        dirty.append(FrameMessage(frame.stream, seq, frame.t, frame.layout, frame.joints, FPS))
+        seq += 1
+    recognizer = StreamRecognizer(bundle)
+    got = summary(run(recognizer, dirty))
+    want = summary(run(StreamRecognizer(bundle), clean))
+    assert len(got) == len(want) > 50
+    assert [s[1:] for s in got] == [s[1:] for s in want]  # the same decisions, at shifted seqs
+    counts = recognizer.counters
+    assert counts.invalid_reasons == {"no-skeleton": len(clean[3::7]), "lost-joints": len(clean[5::11])}
+    assert counts.accepted == len(clean) and counts.dropped == 0
+
+
+def test_a_few_lost_joints_are_filled_from_the_previous_frame(bundle, stream):
+    clean = frames(stream)[:120]
+    holed = [FrameMessage(f.stream, f.seq, f.t, f.layout, f.joints.copy(), FPS) for f in clean]
+    for f in holed[1::4]:
+        f.joints[7] = np.nan  # a hand lost now and then
+    recognizer = StreamRecognizer(bundle)
+    decisions = run(recognizer, holed)
+    assert recognizer.counters.filled == len(holed[1::4])
+    assert recognizer.counters.invalid == 0
+    assert all(np.isfinite(d.confidence) for d in decisions)
+    # The very first frame cannot be filled: nothing came before it.
+    first = FrameMessage("x", 0, 0.0, "kinect-v1", holed[1].joints, FPS)
+    fresh = StreamRecognizer(bundle)
+    fresh.process(first)
+    assert fresh.counters.invalid_reasons == {"lost-joints": 1}
+
+
+def test_gaps_duplicates_and_reordering_are_counted_and_ignored(bundle, stream):
+    clean = frames(stream)[:200]
+    messy = []
+    for k, frame in enumerate(clean):
+        messy.append(frame)
+        if k % 10 == 4:
+            messy.append(frame)  # duplicate
+        if k % 25 == 9:
+            messy.append(clean[k - 3])  # late, out of order
+    recognizer = StreamRecognizer(bundle)
+    assert summary(run(recognizer, messy)) == summary(run(StreamRecognizer(bundle), clean))
+    assert recognizer.counters.duplicates == len(clean[4::10])
+    assert recognizer.counters.out_of_order == len(clean[9::25])
+    gappy = StreamRecognizer(bundle)
+    run(gappy, [f for f in clean if f.seq % 5 != 0 or f.seq == 0])
+    assert gappy.counters.dropped == len(range(5, 200, 5))
+
+
+def test_a_restarted_source_starts_afresh(bundle, stream):
+    recognizer = StreamRecognizer(bundle, restart_gap=50)
+    run(recognizer, frames(stream)[:100])
+    run(recognizer, frames(stream)[:10])
+    assert recognizer.counters.restarts == 1 and recognizer.counters.out_of_order == 0
+
+
+def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream):
+    as_kinect = run(StreamRecognizer(bundle), frames(stream)[:150])
+    as_msr = run(StreamRecognizer(bundle), frames(stream, layout="msr-action3d")[:150])
+    assert summary(as_msr) == summary(as_kinect)
+    coco = StreamRecognizer(bundle)
+    coco.process(FrameMessage("c", 0, 0.0, "coco-17", np.ones((17, 3), np.float32), FPS))
+    wrong_shape = FrameMessage("c", 1, 0.0, "kinect-v1", np.ones((25, 3), np.float32), FPS)
+    coco.process(wrong_shape)
+    assert coco.counters.invalid_reasons == {"layout": 1, "shape": 1}
+
+
+def test_windows_follow_a_changing_frame_rate(bundle, stream):
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, frames(stream)[:90])
+    assert recognizer.window_frames == (30, 60)
+    run(recognizer, frames(stream, fps=31.0)[90:200])
+    assert recognizer.counters.resizes == 0  # within 10 %
+    decisions = run(recognizer, frames(stream, fps=60.0)[200:400])
+    assert recognizer.counters.resizes == 1
+    assert recognizer.window_frames == (60, 120) and recognizer.hop_ == 6
+    assert decisions and all(d.window_s in (1.0, 2.0) for d in decisions)
+
+
+def test_null_threshold_rejects_unconvincing_windows():
+    strict = small_bundle(null_threshold=1.01)
+    decisions = run(StreamRecognizer(strict), frames(generated_stream())[:300])
+    assert decisions and all(d.raw_label is None and d.label is None for d in decisions)
+
+
+def test_engine_creates_expires_and_ends_streams(bundle, stream):
+    engine = Engine(bundle, idle_s=5.0)
+    a, b = frames(stream, "cam/0")[:240], frames(stream, "cam/1")[:120]
+    decisions = []
+    for k, frame in enumerate(a):
+        decisions.append(engine.process(frame, now=k / FPS))
+        if k < len(b):
+            decisions.append(engine.process(b[k], now=k / FPS))
+    assert engine.counters()["streams"] == 2
+    expired = engine.expire(now=len(b) / FPS + 6.0)
+    assert set(engine.streams) == {"cam/0"}
+    assert all(e.kind == "end" for d in expired for e in d.events)
+    end = engine.process(EndOfStream("cam/0", 240), now=9.0)
+    counts = engine.counters()
+    assert counts["streams"] == 0 and counts["ends"] == 2
+    assert counts["frames"] == 360 and counts["decisions"] == sum(d is not None for d in decisions)
+    if end is not None:
+        assert end.events[0].kind == "end" and end.label is None

@@ -1,0 +1,181 @@
+"""The recognition server over real ZeroMQ sockets on loopback."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from engine_support import FPS, generated_stream, small_bundle
+from tabow.engine.server import RecognitionServer
+from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_eos, encode_frame
+
+ANY_PORT = "tcp://127.0.0.1:*"
+
+
+@pytest.fixture(scope="module")
+def bundle():
+    return small_bundle()
+
+
+@pytest.fixture
+def server(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20)
+    with srv.serve_in_thread():
+        yield srv
+
+
+@pytest.fixture
+def context():
+    with zmq.Context() as ctx:
+        yield ctx
+
+
+def subscriber(context, address, topics=(b"result.", b"health")):
+    sock = context.socket(zmq.SUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVTIMEO, 100)
+    for topic in topics:
+        sock.setsockopt(zmq.SUBSCRIBE, topic)
+    sock.connect(address)
+    return sock
+
+
+def publisher(context, address):
+    sock = context.socket(zmq.PUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.SNDHWM, 100000)
+    sock.connect(address)
+    return sock
+
+
+def read_until(sock, done, timeout_s=15.0):
+    """Plain pyzmq + msgpack reader: (topic, payload) pairs until ``done(messages)`` or timeout."""
+    messages = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not done(messages):
+        try:
+            raw = sock.recv()
+        except zmq.Again:
+            continue
+        topic, _, body = raw.partition(b" ")
+        messages.append((topic.decode("ascii"), msgpack.unpackb(body, raw=False)))
+    return messages
+
+
+def wait_connected(pub, results, server):
+    """Beat the slow joiner: publish garbage until the server's health shows it arrived."""
+    def seen(messages):
+        return any(t == "health" and p["counters"]["received"] > 0 for t, p in messages)
+
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:
+        pub.send(b"frame.probe not-msgpack")
+        if seen(read_until(results, seen, timeout_s=0.3)):
+            return
+    raise AssertionError("server never received the probe")
+
+
+def test_garbage_is_counted_while_a_valid_stream_is_recognised(server, context):
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    garbage = [
+        b"frame.x \x91\x01",  # msgpack array, not a map
+        b"frame.no-space-so-no-topic",
+        b"frame.x " + msgpack.packb({"v": 2, "stream": "x", "seq": 0}),
+        b"frame.x " + msgpack.packb({"v": 1, "stream": "y", "seq": 0, "eos": True}),
+        b"frame.x " + msgpack.packb({"v": 1, "stream": "x", "seq": 0, "t": 0.0, "layout": "kinect-v1",
+                                     "joints": b"\x00" * 12, "fps": 30.0}),
+    ]
+    clip = generated_stream()
+    for k, positions in enumerate(clip.positions[:240]):
+        pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions, FPS)))
+        if k % 40 == 0:
+            for message in garbage:
+                pub.send(message)
+        time.sleep(0.002)
+    pub.send(encode_eos(EndOfStream("cam/0", 240)))
+
+    def finished(messages):
+        return any(t == "health" and p["counters"]["ends"] == 1 for t, p in messages)
+
+    messages = read_until(results, finished)
+    outcomes = [p for t, p in messages if t == "result.cam/0"]
+    health = [p["counters"] for t, p in messages if t == "health"][-1]
+    assert len(outcomes) > 50
+    labels = {p["label"] for p in outcomes}
+    assert {"squat", "wave-right"} & labels
+    first = outcomes[0]
+    assert set(first) >= {"v", "stream", "seq", "t", "label", "confidence", "scores", "window", "neighbors",
+                          "latency_ms", "event"}
+    assert first["window"][1] == first["seq"] and first["latency_ms"] >= 0
+    assert all(n.keys() == {"clip", "label", "chi2"} for p in outcomes for n in p["neighbors"])
+    assert health["frames"] == 240 and health["decisions"] >= len({p["seq"] for p in outcomes}) - 1
+    reasons = health["invalid_reasons"]
+    assert reasons["no-topic"] == 6 and reasons["version"] == 6 and reasons["topic-mismatch"] == 6
+    assert reasons["shape"] == 6 and reasons["type"] == 6
+    assert health["invalid"] >= 30 and health["dropped"] == 0
+    for key in ("frames", "invalid", "dropped", "decisions", "streams", "queue_depth"):
+        assert key in health
+
+
+def test_two_streams_are_recognised_independently_and_gaps_counted(server, context):
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    clip = generated_stream()
+    for k, positions in enumerate(clip.positions[:150]):
+        pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions, FPS)))
+        if k % 10 != 7:  # cam/1 loses every tenth frame on the way
+            pub.send(encode_frame(FrameMessage("cam/1", k, k / FPS, "kinect-v1", positions, FPS)))
+        time.sleep(0.002)
+
+    def both(messages):
+        return any(t == "health" and p["counters"]["frames"] == 285 for t, p in messages)
+
+    messages = read_until(results, both)
+    streams = {p["stream"] for t, p in messages if t.startswith("result.")}
+    health = [p["counters"] for t, p in messages if t == "health"][-1]
+    assert streams == {"cam/0", "cam/1"}
+    assert health["streams"] == 2 and health["dropped"] == 15
+
+
+def test_server_stops_cleanly_and_frees_its_ports(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, poll_ms=20)
+    thread = threading.Thread(target=srv.run)
+    thread.start()
+    assert srv.wait_bound(5.0)
+    address = srv.frames_address
+    srv.stop()
+    thread.join(5.0)
+    assert not thread.is_alive()
+    # The same port binds again at once: nothing was left lingering.
+    again = RecognitionServer(bundle, address, ANY_PORT, poll_ms=20)
+    with again.serve_in_thread():
+        assert again.frames_address == address
+
+
+def test_a_taken_port_is_reported_not_hung(bundle, context):
+    taken = context.socket(zmq.PUB)
+    taken.setsockopt(zmq.LINGER, 0)
+    taken.bind(ANY_PORT)
+    address = taken.getsockopt_string(zmq.LAST_ENDPOINT)
+    srv = RecognitionServer(bundle, address, ANY_PORT, poll_ms=20)
+    with pytest.raises(RuntimeError, match="did not start"):
+        with srv.serve_in_thread(timeout_s=5.0):
+            pass
+    taken.close()
+
+
+def test_health_queue_depth_is_bounded(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=8)
+    for k in range(50):
+        srv._enqueue(time.monotonic(), b"frame.x garbage")
+    health = srv.health()
+    assert health["queue_depth"] == 8 and health["overflow"] == 42
+    assert np.isfinite(health["latency_ms_mean"])
