@@ -93,13 +93,14 @@ def _both(role: str, axis: str, offset: float, amplitude: float = 0.0, shape: st
     return (Term("l_" + role, axis, offset, amplitude, shape, lag), Term("r_" + role, axis, offset, amplitude, shape, lag))
 
 
+# Bone lengths follow the medians of real MSRC-12 Kinect skeletons (Kinect's joints sit inside the body).
 _KINECT_V1_RIG = Rig(
     layout="kinect-v1",
     offsets={
-        "hip_center": (0.0, 0.0, 0.0), "spine": (0.0, 0.10, -0.01), "shoulder_center": (0.0, 0.38, 0.0),
-        "head": (0.0, 0.17, 0.02), "shoulder_left": (0.17, -0.05, 0.0), "elbow_left": (0.0, -0.28, 0.0),
-        "wrist_left": (0.0, -0.25, 0.0), "hand_left": (0.0, -0.08, 0.0), "hip_left": (0.08, -0.07, 0.0),
-        "knee_left": (0.0, -0.42, 0.0), "ankle_left": (0.0, -0.41, 0.0), "foot_left": (0.0, -0.05, 0.10),
+        "hip_center": (0.0, 0.0, 0.0), "spine": (0.0, 0.10, -0.01), "shoulder_center": (0.0, 0.36, 0.0),
+        "head": (0.0, 0.17, 0.02), "shoulder_left": (0.17, -0.05, 0.0), "elbow_left": (0.0, -0.25, 0.0),
+        "wrist_left": (0.0, -0.23, 0.0), "hand_left": (0.0, -0.08, 0.0), "hip_left": (0.08, -0.07, 0.0),
+        "knee_left": (0.0, -0.46, 0.0), "ankle_left": (0.0, -0.39, 0.0), "foot_left": (0.0, -0.05, 0.10),
     },
     roles={
         "spine": "spine", "l_shoulder": "shoulder_left", "l_elbow": "elbow_left", "l_wrist": "wrist_left",
