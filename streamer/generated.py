@@ -88,9 +88,10 @@ class ActionSpec:
     hop_shape: str = "bounce"
 
 
-def _both(role: str, axis: str, offset: float, amplitude: float = 0.0, shape: str = "sin", lag: float = 0.0):
+def _both(role: str, axis: str, offset: float, amplitude: float = 0.0, shape: str = "sin",
+          lag: float = 0.0) -> tuple[Term, Term]:
     """The same term on the left and the right limb."""
-    return (Term("l_" + role, axis, offset, amplitude, shape, lag), Term("r_" + role, axis, offset, amplitude, shape, lag))
+    return tuple(Term(side + role, axis, offset, amplitude, shape, lag) for side in ("l_", "r_"))
 
 
 # Bone lengths follow the medians of real MSRC-12 Kinect skeletons (Kinect's joints sit inside the body).
@@ -312,7 +313,7 @@ class MotionGenerator:
 
     def _action_angles(self, spec: ActionSpec, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Joint Euler angles ``(n, J, 3)`` and hop ``(n,)`` of one performance, before blending."""
-        sk, rng = self._skeleton, self._rng
+        rng = self._rng
         t = np.arange(n) / self.fps
         speed = rng.uniform(0.8, 1.25) * (1 + 0.15 * _wobble(rng, t))
         phase = rng.uniform(0, 0.15) + np.concatenate([[0.0], np.cumsum(speed[:-1])]) / (self.fps * spec.period_s)
@@ -324,14 +325,17 @@ class MotionGenerator:
         offset = np.asarray([term.offset for term in spec.terms])
         amplitude = np.asarray([term.amplitude for term in spec.terms])
         values = offset * (1 + 0.05 * rng.standard_normal(k)) + amplitude * gain * waves
-        # One matrix product scatters every term onto its joint axis (terms on one axis add).
-        scatter = np.zeros((k, len(sk.offsets) * 3))
+        hop = spec.hop_m * _shape_values(phase)[_SHAPES.index(spec.hop_shape)]
+        return (values @ self._scatter(spec)).reshape(n, -1, 3), hop
+
+    def _scatter(self, spec: ActionSpec) -> np.ndarray:
+        """``(terms, J * 3)`` matrix taking term values onto joint axes (terms on one axis add; right y/z mirrored)."""
+        sk = self._skeleton
+        scatter = np.zeros((len(spec.terms), len(sk.offsets) * 3))
         for i, term in enumerate(spec.terms):
             axis = _AXES[term.axis]
-            sign = -1.0 if term.role.startswith("r_") and axis != 0 else 1.0
-            scatter[i, sk.roles[term.role] * 3 + axis] = sign
-        hop = spec.hop_m * _shape_values(phase)[_SHAPES.index(spec.hop_shape)]
-        return (values @ scatter).reshape(n, -1, 3), hop
+            scatter[i, sk.roles[term.role] * 3 + axis] = -1.0 if term.role.startswith("r_") and axis != 0 else 1.0
+        return scatter
 
     def _forward_kinematics(self, bones: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """Body-frame positions ``(T, J, 3)`` of the root-centred skeleton with local rotations ``angles``."""
@@ -470,13 +474,16 @@ class MotionGenerator:
         """
         if actions is None:
             actions = [ACTIONS[i] for i in self._rng.integers(len(ACTIONS), size=n_segments)]
-        specs = [self._spec(a) for a in actions]
+        unknown = [a for a in actions if a not in ACTIONS]
+        if unknown:
+            raise ValueError(f"stream actions {unknown} are not among {', '.join(ACTIONS)}")
+        specs = [SPECS[a] for a in actions]
         low, high = idle_s
         if not 0 <= low <= high:
             raise ValueError(f"idle_s must be (low, high) with 0 <= low <= high, got {idle_s}")
         gaps = np.round(self._rng.uniform(low, high, len(specs) + 1) * self.fps).astype(int)
         lengths = [self._frames_for(spec, None, None) for spec in specs]
-        starts = gaps[:-1] + np.concatenate([[0], np.cumsum(np.asarray(lengths) + gaps[:-1])[:-1]])
+        starts = np.cumsum(gaps[:-1] + np.concatenate([[0], lengths[:-1]]).astype(int))
         total = int(gaps.sum() + sum(lengths))
         angles, hop = self._idle_angles(total), np.zeros(total)
         labels = np.full(total, "", dtype=f"<U{max([1, *map(len, actions)])}")

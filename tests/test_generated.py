@@ -150,5 +150,7 @@ def test_bad_arguments_are_named():
         MotionGenerator(layout="coco-17")
     with pytest.raises(ValueError, match="dropout"):
         MotionGenerator(dropout=1.0)
+    with pytest.raises(ValueError, match="stream actions"):
+        MotionGenerator().stream(["bow", "idle"])
     with pytest.raises(ValueError, match="frames"):
         MotionGenerator().clip("bow", duration_s=0.01)

@@ -104,8 +104,10 @@ class ActionPointScores:
             "tolerance_s": self.tolerance_s,
             "overall": {**self.overall.to_dict(), "macro_f1": _number(self.macro_f1),
                         "latency": _latency_summary(self.latencies_s)},
-            "per_label": {name: {**prf.to_dict(), "latency": _latency_summary(self.latencies_s[self.match_labels == name])}
-                          for name, prf in self.per_label.items()},
+            "per_label": {
+                name: {**prf.to_dict(), "latency": _latency_summary(self.latencies_s[self.match_labels == name])}
+                for name, prf in self.per_label.items()
+            },
         }
 
 
