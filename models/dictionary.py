@@ -431,7 +431,8 @@ class DNPDL(ClassifierMixin, BaseEstimator):
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """classes_[argmin_i e_i], shape (n,)."""
-        return self.classes_[np.argmin(self.residuals(X), axis=1)]
+        E = self.residuals(X)
+        return self.classes_[np.argmin(E, axis=1)]
 
     def decision_function(self, X: np.ndarray) -> np.ndarray:
         """−E, shape (n, C)."""
