@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import time
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -165,7 +165,8 @@ def _stack(name: str, layout: str, frames: list[FrameMessage], eos: int | None) 
 
 def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = None,
            max_frames: int | None = None, bind: bool = True, stop_on_eos: bool = True,
-           idle_timeout_s: float = 5.0, rcvhwm: int = 100_000) -> Recording:
+           idle_timeout_s: float = 5.0, rcvhwm: int = 100_000,
+           ready: Callable[[str], None] | None = None) -> Recording:
     """Subscribe to frames and write a recording.
 
     Parameters
@@ -185,6 +186,9 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
         Stop after this long without any message.
     rcvhwm : int
         Receive high-water mark.
+    ready : callable, optional
+        Called with the resolved endpoint once the socket is up (useful with
+        ``tcp://127.0.0.1:*``, which binds a free port).
 
     Returns
     -------
@@ -194,6 +198,8 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     builder = _Builder()
     deadline = np.inf if duration_s is None else time.monotonic() + duration_s
     with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm) as source:
+        if ready is not None:
+            ready(source.endpoint)
         while time.monotonic() < deadline:
             wait_s = min(idle_timeout_s, max(0.0, deadline - time.monotonic()))
             msg = source.receive(int(wait_s * 1000))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import queue
 import threading
 from pathlib import Path
 
@@ -39,21 +40,19 @@ def _interleaved(msr: Clip) -> list:
     return messages
 
 
-def _record_in_thread(path: Path, endpoint_holder: list, **kwargs) -> threading.Thread:
-    def run() -> None:
-        endpoint_holder.append(record(endpoint_holder.pop(0), path, **kwargs))
-
-    thread = threading.Thread(target=run, daemon=True)
+def _start_recorder(path: Path, **kwargs) -> tuple[threading.Thread, str]:
+    """Run ``record`` on a free loopback port in a thread; returns the thread and the bound endpoint."""
+    bound: queue.Queue[str] = queue.Queue()
+    thread = threading.Thread(target=record, args=("tcp://127.0.0.1:*", path),
+                              kwargs={"ready": bound.put, **kwargs}, daemon=True)
     thread.start()
-    return thread
+    return thread, bound.get(timeout=10.0)
 
 
 def test_replayed_recording_is_byte_identical(tmp_path: Path, msr_dir: Path) -> None:
     messages = _interleaved(msr_clip(msr_dir))
     path = tmp_path / "take.npz"
-    endpoint = _free_endpoint()
-    holder = [endpoint]
-    recorder = _record_in_thread(path, holder, idle_timeout_s=5.0)
+    recorder, endpoint = _start_recorder(path)
     with Capture(eos_count=2) as original, FramePublisher(original.endpoint, sndhwm=100_000) as pub:
         pub.connect(endpoint)
         assert pub.wait_for_subscribers(2, timeout_s=5.0)
@@ -73,9 +72,7 @@ def test_replayed_recording_is_byte_identical(tmp_path: Path, msr_dir: Path) -> 
 def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -> None:
     clip = msr_clip(msr_dir)
     path = tmp_path / "msr.npz"
-    holder = [_free_endpoint()]
-    endpoint = holder[0]
-    recorder = _record_in_thread(path, holder)
+    recorder, endpoint = _start_recorder(path)
     source = list(ClipSource(clip, stream="msr", start_seq=100))
     del source[10:15]  # frames dropped on the way: the clip keeps their slots, invalid
     with FramePublisher(endpoint) as pub:
@@ -96,9 +93,7 @@ def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -
 
 def test_max_frames_stops_recording(tmp_path: Path) -> None:
     path = tmp_path / "cut.npz"
-    holder = [_free_endpoint()]
-    endpoint = holder[0]
-    recorder = _record_in_thread(path, holder, max_frames=5, stop_on_eos=False)
+    recorder, endpoint = _start_recorder(path, max_frames=5, stop_on_eos=False)
     with FramePublisher(endpoint) as pub:
         assert pub.wait_for_subscribers(1, 5.0)
         pub.replay(_coco_with_conf(), speed=0)
@@ -107,13 +102,6 @@ def test_max_frames_stops_recording(tmp_path: Path) -> None:
     assert stream.n_frames == 5 and stream.eos_seq is None
     assert list(stream.seq) == [0, 1, 2, 3, 4]
     assert stream.has_conf.tolist() == [False, True, True, False, True]
-
-
-def _free_endpoint() -> str:
-    probe = Capture()
-    endpoint = probe.endpoint
-    probe.close()
-    return endpoint
 
 
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
