@@ -1,0 +1,148 @@
+"""Dataset loaders: file-name conventions, filters, the clip cache, and the DATASETS registry."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tabow.streamer.clip import Clip, save_clip
+from tabow.streamer.datasets import (
+    DATASETS,
+    HDM05Name,
+    MSRC12Name,
+    MSRName,
+    cache_dir,
+    load_clip_folder,
+    load_cmu_mocap6,
+    load_hdm05,
+    load_msr_action3d,
+    load_msrc12,
+    parse_hdm05_name,
+    parse_msr_name,
+    parse_msrc12_name,
+)
+from tabow.streamer.errors import FormatError
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch) -> Path:
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache" / "clips"
+
+
+def test_name_parsing():
+    assert parse_hdm05_name("HDM_bd_depositFloorR_001_120.amc") == HDM05Name("bd", "depositFloorR", 1, 120)
+    assert parse_hdm05_name(Path("x/HDM_dg_06-03_03_120.amc")) == HDM05Name("dg", "06-03", 3, 120)
+    assert parse_msr_name("a13_s09_e02_skeleton3D.txt") == MSRName(13, 9, 2)
+    assert parse_msr_name("a01_s10_e03") == MSRName(1, 10, 3)
+    assert parse_msrc12_name("P1_1_10_p06.csv.xz") == MSRC12Name("1_1", 10, "", 6)
+    assert parse_msrc12_name("p2_1_2A_p12.tagstream") == MSRC12Name("2_1", 2, "A", 12)
+    assert parse_msrc12_name("P2_1_2A_p12.csv").stem == "P2_1_2A_p12"
+
+
+@pytest.mark.parametrize(
+    ("parse", "name"),
+    [
+        (parse_hdm05_name, "HDM_bd.asf"),
+        (parse_hdm05_name, "13_29.amc"),
+        (parse_msr_name, "a1_s01_e01_skeleton3D.txt"),
+        (parse_msr_name, "P1_1_10_p06.csv"),
+        (parse_msrc12_name, "P1_1_10_p06.txt"),
+        (parse_msrc12_name, "a01_s01_e01_skeleton3D.txt"),
+    ],
+)
+def test_foreign_names_are_rejected(parse, name):
+    with pytest.raises(FormatError, match="file name") as info:
+        parse(name)
+    assert info.value.path == name
+
+
+def test_hdm05_filters_and_labels(hdm05_dir):
+    clips = load_hdm05(hdm05_dir, actors=["mm"], classes=["kickLFront1Reps"])
+    assert clips and all(c.subject == "mm" and c.label == "kickLFront1Reps" for c in clips)
+    assert all(c.layout == "hdm05" and c.fps == 120.0 for c in clips)
+    assert [Path(c.source).name for c in clips] == sorted(Path(c.source).name for c in clips)
+
+
+def test_cache_is_reused_and_a_corrupt_entry_is_reread(hdm05_dir, cache, caplog):
+    first = load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
+    entries = sorted(cache.glob("*.npz"))
+    assert len(entries) == len(first) > 0
+    entries[0].write_bytes(b"not a zip file")
+    with caplog.at_level(logging.WARNING, logger="tabow.streamer.datasets"):
+        again = load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
+    assert "corrupt cache entry" in caplog.text
+    for a, b in zip(first, again):
+        np.testing.assert_array_equal(a.positions, b.positions)
+        assert (a.label, a.subject, a.source) == (b.label, b.subject, b.source)
+    assert load_clip_folder(cache)[0].positions.shape[1:] == (31, 3)
+
+
+def test_cache_refuses_the_repository(hdm05_dir, monkeypatch):
+    monkeypatch.setenv("TABOW_CACHE", str(Path(__file__).resolve().parents[1] / "cache"))
+    with pytest.raises(ValueError, match="TABOW_CACHE"):
+        load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
+
+
+def test_default_cache_dir_is_in_the_home(monkeypatch):
+    monkeypatch.delenv("TABOW_CACHE", raising=False)
+    assert cache_dir() == Path.home() / ".cache" / "tabow"
+
+
+@pytest.mark.slow
+def test_all_hdm05_through_the_cache(hdm05_dir, cache):
+    clips = load_hdm05(hdm05_dir, cache=True)
+    assert len(clips) == 287
+    assert len({c.label for c in clips}) == 11 and {c.subject for c in clips} == {"bd", "bk", "dg", "mm", "tr"}
+    assert sum(c.n_frames for c in clips) > 60_000
+    cached = load_hdm05(hdm05_dir, actors=["bd"], cache=True)
+    assert [c.source for c in cached] == [c.source for c in clips if c.subject == "bd"]
+
+
+def test_msr_cvpr12_list_and_filters(msr_dir, caplog):
+    clips = load_msr_action3d(msr_dir, subjects=[9], actions=[12, 13])
+    assert {c.label for c in clips} == {"a12"} and {c.subject for c in clips} == {"s09"}  # the list drops a13_s09
+    with caplog.at_level(logging.WARNING, logger="tabow.streamer.datasets"):
+        every = load_msr_action3d(msr_dir, subjects=[9], actions=[13], cvpr12_list=False)
+    assert "no tracked frame" in caplog.text and "a13_s09_e02" in caplog.text
+    assert [Path(c.source).name[:11] for c in every] == ["a13_s09_e01", "a13_s09_e03"]
+
+
+def test_msr_cvpr12_list_has_557_entries(msr_dir):
+    stems = [s for s in (msr_dir / "files_used_in_cvpr12_paper.txt").read_text().split() if s]
+    assert len(stems) == 557
+
+
+def test_msr_bad_list_names_its_line(tmp_path):
+    (tmp_path / "files_used_in_cvpr12_paper.txt").write_text("a01_s01_e01\nhello\n")
+    with pytest.raises(FormatError, match="hello") as info:
+        load_msr_action3d(tmp_path)
+    assert info.value.line == 2
+
+
+def test_msrc12_streams_and_the_missing_csv(msrc12_dir, caplog):
+    with caplog.at_level(logging.WARNING, logger="tabow.streamer.datasets"):
+        streams = load_msrc12(msrc12_dir, persons=[4], gestures=[5])
+    assert "P1_2_5_p04" in caplog.text
+    assert streams and all(s.person == 4 and s.gesture == 5 for s in streams)
+    for s in streams:
+        assert s.action_points and all(0 <= p.time_s <= s.times[-1] for p in s.action_points)
+
+
+def test_cmu_takes(cmu_dir):
+    clips = load_cmu_mocap6(cmu_dir)
+    assert [Path(c.source).stem for c in clips] == ["13_29", "13_30", "13_31", "14_14", "14_20"]
+    assert all(c.frame_labels is not None and c.frame_labels[0] != "" for c in clips)
+
+
+def test_clip_folder_and_registry(tmp_path):
+    positions = np.zeros((4, 20, 3), dtype=np.float32)
+    (tmp_path / "a" / "b").mkdir(parents=True)
+    save_clip(tmp_path / "a" / "one.npz", Clip(positions, 30.0, "kinect-v1", label="wave"))
+    save_clip(tmp_path / "a" / "b" / "two.npz", Clip(positions, 30.0, "kinect-v1", label="kick"))
+    clips = DATASETS["clips"](tmp_path)
+    assert [c.label for c in clips] == ["kick", "wave"]  # path order: a/b/two before a/one
+    assert set(DATASETS) == {"hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"}
