@@ -63,6 +63,20 @@ def _runs(flat: np.ndarray, seq: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     return flat[starts], lengths, seq[starts]
 
 
+def _flat_codewords(arrays: list[np.ndarray], n_words: int) -> np.ndarray:
+    """All sequences concatenated, validated in one pass (not one per window); errors name the sequence."""
+    bad_shape = next((k for k, a in enumerate(arrays) if a.ndim != 1), None)
+    if bad_shape is not None:
+        raise ValueError(f"codeword sequence {bad_shape} must be 1-D, got shape {arrays[bad_shape].shape}")
+    flat = np.concatenate([a for a in arrays if a.size])
+    try:
+        return _as_codewords(flat, n_words)
+    except ValueError:
+        for k, a in enumerate(arrays):  # slow path, only to name the offending sequence
+            _as_codewords(a, n_words, f"codeword sequence {k}")
+        raise
+
+
 def _batch_parts(
     seqs: Sequence[np.ndarray], n_words: int, adjacency: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -70,7 +84,7 @@ def _batch_parts(
     _check_adjacency(adjacency)
     if n_words < 1:
         raise ValueError(f"n_words must be >= 1, got {n_words}")
-    arrays = [_as_codewords(s, n_words, f"codeword sequence {k}") for k, s in enumerate(seqs)]
+    arrays = [np.asarray(s) for s in seqs]
     n, w = len(arrays), n_words
     h = np.zeros(n * w)
     h_f = np.zeros(n * w)
@@ -78,7 +92,7 @@ def _batch_parts(
     sizes = np.fromiter((a.size for a in arrays), dtype=np.int64, count=n)
     if sizes.sum() == 0:
         return h.reshape(n, w), h_f.reshape(n, w), h_b.reshape(n, w)
-    flat = np.concatenate(arrays)
+    flat = _flat_codewords(arrays, n_words)
     seq = np.repeat(np.arange(n, dtype=np.int64), sizes)
     h += np.bincount(seq * w + flat, minlength=n * w)
     code, length, run_seq = _runs(flat, seq)
