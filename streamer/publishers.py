@@ -34,12 +34,13 @@ class Publisher:
     sndhwm : int
         Send high-water mark; beyond it messages are dropped, memory stays bounded.
     linger_ms : int
-        How long ``close`` may wait to flush queued messages.
+        How long ``close`` may wait to flush queued messages: long enough that
+        a finished replay is delivered, bounded so exit never hangs.
     context : zmq.Context, optional
         Defaults to the process-wide instance.
     """
 
-    def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 0,
+    def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
                  context: zmq.Context | None = None):
         self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
         self._socket.setsockopt(zmq.LINGER, linger_ms)

@@ -19,7 +19,7 @@ def _result(seq: int, label: str | None) -> ResultMessage:
 
 
 def test_consumer_prints_results_and_health() -> None:
-    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
         proc = subprocess.Popen([sys.executable, str(CONSUMER), pub.endpoint, "--count", "3", "--timeout", "10"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
@@ -41,7 +41,7 @@ def test_consumer_prints_results_and_health() -> None:
 
 
 def test_consumer_times_out_without_a_publisher() -> None:
-    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
         proc = subprocess.run([sys.executable, str(CONSUMER), pub.endpoint, "--count", "1", "--timeout", "0.3"],
                               capture_output=True, text=True, timeout=20)
     assert proc.returncode == 1 and "timeout" in proc.stderr

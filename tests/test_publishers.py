@@ -19,13 +19,13 @@ def _clip(n: int = 30, fps: float = 30.0) -> Clip:
 
 
 def test_wait_for_subscribers_times_out_without_one() -> None:
-    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
         assert not pub.wait_for_subscribers(1, timeout_s=0.2)
         assert pub.subscriptions == 0
 
 
 def test_frames_reach_a_bound_subscriber_after_waiting_for_it() -> None:
-    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint) as pub:
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, timeout_s=5.0)
         sent = pub.replay(ClipSource(_clip(), stream="k", speed=0))
         messages = [decode(m) for m in capture.wait()]
@@ -35,7 +35,7 @@ def test_frames_reach_a_bound_subscriber_after_waiting_for_it() -> None:
 
 def test_bound_publisher_sees_each_connected_subscriber() -> None:
     context = zmq.Context.instance()
-    with Publisher("tcp://127.0.0.1:*", bind=True) as pub:
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
         subs = [context.socket(zmq.SUB) for _ in range(2)]
         try:
             for sub in subs:
@@ -60,7 +60,7 @@ def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
         slept.append(seconds)
         now[0] += seconds
 
-    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint) as pub:
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, 5.0)
         pub.replay(ClipSource(_clip(n=11, fps=10.0), speed=2.0), clock=lambda: now[0], sleep=sleep)
         capture.wait()
@@ -78,7 +78,7 @@ def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
     sub.setsockopt(zmq.SUBSCRIBE, b"")
     port = sub.bind_to_random_port("tcp://127.0.0.1")
     try:
-        with FramePublisher(f"tcp://127.0.0.1:{port}", sndhwm=10) as pub:
+        with FramePublisher(f"tcp://127.0.0.1:{port}", sndhwm=10, linger_ms=0) as pub:
             for _ in range(200):
                 if pub.wait_for_subscribers(1, 0.02):
                     break

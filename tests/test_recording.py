@@ -53,7 +53,8 @@ def test_replayed_recording_is_byte_identical(tmp_path: Path, msr_dir: Path) -> 
     messages = _interleaved(msr_clip(msr_dir))
     path = tmp_path / "take.npz"
     recorder, endpoint = _start_recorder(path)
-    with Capture(eos_count=2) as original, FramePublisher(original.endpoint, sndhwm=100_000) as pub:
+    with Capture(eos_count=2) as original, \
+            FramePublisher(original.endpoint, sndhwm=100_000, linger_ms=0) as pub:
         pub.connect(endpoint)
         assert pub.wait_for_subscribers(2, timeout_s=5.0)
         pub.replay(messages, speed=0)
@@ -62,7 +63,7 @@ def test_replayed_recording_is_byte_identical(tmp_path: Path, msr_dir: Path) -> 
     assert not recorder.is_alive()
     assert len(sent_bytes) == len(messages)
 
-    with Capture(eos_count=2) as again, FramePublisher(again.endpoint) as pub:
+    with Capture(eos_count=2) as again, FramePublisher(again.endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, timeout_s=5.0)
         pub.replay(RecordingSource(path, speed=0))
         replayed = again.wait()
@@ -75,7 +76,7 @@ def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -
     recorder, endpoint = _start_recorder(path)
     source = list(ClipSource(clip, stream="msr", start_seq=100))
     del source[10:15]  # frames dropped on the way: the clip keeps their slots, invalid
-    with FramePublisher(endpoint) as pub:
+    with FramePublisher(endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, 5.0)
         pub.replay(source, speed=0)
         recorder.join(10.0)
@@ -94,7 +95,7 @@ def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -
 def test_max_frames_stops_recording(tmp_path: Path) -> None:
     path = tmp_path / "cut.npz"
     recorder, endpoint = _start_recorder(path, max_frames=5, stop_on_eos=False)
-    with FramePublisher(endpoint) as pub:
+    with FramePublisher(endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, 5.0)
         pub.replay(_coco_with_conf(), speed=0)
         recorder.join(10.0)
