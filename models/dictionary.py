@@ -199,7 +199,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         check_classification_targets(y)
         self.classes_, labels = np.unique(y, return_inverse=True)
         if self.classes_.size < 2:
-            raise ValueError(f"DNPDL needs at least 2 classes; got {self.classes_.size}")
+            raise ValueError(f"DNPDL needs at least 2 classes; got {self.classes_.size} class")
         rng = check_random_state(self.random_state)
 
         blocks = self._class_blocks(X, labels)
@@ -397,6 +397,14 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             + self.lambda3 * laplacian
         )
 
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        # Class sub-dictionaries span low-dimensional inputs completely, so every
+        # class reconstructs everything: the method needs D ≫ atoms per class,
+        # unlike scikit-learn's 2-D blob checks.
+        tags.classifier_tags.poor_score = True
+        return tags
+
     # ---------------------------------------------------------- classification
 
     def _build_classifier(self, X: np.ndarray, labels: np.ndarray) -> None:
@@ -435,8 +443,14 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         return self.classes_[np.argmin(E, axis=1)]
 
     def decision_function(self, X: np.ndarray) -> np.ndarray:
-        """−E, shape (n, C)."""
-        return -self.residuals(X)
+        """−E, shape (n, C); for two classes (scikit-learn's binary convention)
+        log(e_0/e_1), shape (n,), positive for classes_[1] and equal to the
+        log-odds of :meth:`predict_proba`."""
+        E = self.residuals(X)
+        if E.shape[1] != 2:
+            return -E
+        floored = np.maximum(E, np.finfo(float).tiny)
+        return np.log(floored[:, 0]) - np.log(floored[:, 1])
 
     def confidence(self, X: np.ndarray) -> np.ndarray:
         """Relative margin (e_second − e_best)/e_second in [0, 1], shape (n,)."""

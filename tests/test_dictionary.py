@@ -8,6 +8,7 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import Normalizer
+from sklearn.utils.estimator_checks import parametrize_with_checks
 from threadpoolctl import threadpool_limits
 
 from tabow.models.classifier import SparseCodeClassifier
@@ -204,3 +205,19 @@ def test_single_sample_class() -> None:
     model = DNPDL(max_iter=3).fit(X, y)
     assert np.sum(model.atom_classes_ == 5) == 1
     assert model.predict(X[-1:])[0] == 9
+
+
+def test_binary_decision_is_log_odds_of_proba() -> None:
+    X, y, X_test, _ = split(seed=2)
+    keep, keep_test = y < 2, slice(0, 30)
+    model = DNPDL(max_iter=4).fit(X[keep], y[keep])
+    decision = model.decision_function(X_test[keep_test])
+    proba = model.predict_proba(X_test[keep_test])
+    assert decision.shape == (30,)
+    np.testing.assert_allclose(decision, np.log(proba[:, 1] / proba[:, 0]))
+    np.testing.assert_array_equal(model.predict(X_test[keep_test]), model.classes_[(decision > 0).astype(int)])
+
+
+@parametrize_with_checks([DNPDL(max_iter=2, code_iter=100)])
+def test_sklearn_estimator_checks(estimator, check) -> None:
+    check(estimator)
