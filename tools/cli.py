@@ -1,2 +1,177 @@
-def main(argv=None):
-    print("hi")
+"""The ``tabow`` command line: one sub-command per job, each a thin layer over the library."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+from tabow.tools import demo, live
+
+DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
+
+
+def _progress(start: float):
+    def say(message: str) -> None:
+        print(f"[{time.perf_counter() - start:7.1f} s] {message}", file=sys.stderr, flush=True)
+    return say
+
+
+def dataset_dir(dataset: str, data: str | Path) -> Path:
+    """The dataset's own folder: ``data`` itself, or ``data/<dataset>`` when ``data`` is a root of datasets."""
+    data = Path(data)
+    nested = data / DATASET_FOLDERS.get(dataset, "")
+    path = nested if dataset in DATASET_FOLDERS and nested.is_dir() else data
+    if not path.is_dir():
+        raise SystemExit(f"tabow: data folder {path} does not exist")
+    return path
+
+
+def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None):
+    """Labelled clips of a clip dataset, optionally only of some subjects."""
+    from tabow.streamer import datasets
+
+    root = dataset_dir(dataset, data)
+    if dataset == "hdm05":
+        clips = datasets.load_hdm05(root, actors=subjects, cache=True)
+    elif dataset == "msr-action3d":
+        clips = datasets.load_msr_action3d(root)
+    elif dataset == "clips":
+        clips = datasets.load_clip_folder(root)
+    elif dataset == "cmu-mocap6":
+        clips = datasets.load_cmu_mocap6(root)
+    elif dataset == "msrc12":
+        clips = [s.clip for s in datasets.load_msrc12(root)]
+    else:
+        raise SystemExit(f"tabow: unknown dataset {dataset!r}")
+    if subjects and dataset != "hdm05":
+        clips = [c for c in clips if c.subject in set(subjects)]
+    if not clips:
+        raise SystemExit(f"tabow: no clips found in {root}")
+    return clips
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from tabow.tools.training import TrainConfig, train_bundle
+
+    say = _progress(time.perf_counter())
+    say(f"reading {args.dataset} from {args.data}")
+    clips = load_clips(args.dataset, args.data, args.subjects)
+    config = TrainConfig(n_words=args.words, n_components=args.components, adjacency=args.adjacency,
+                         window_lengths_s=tuple(args.windows))
+    bundle = train_bundle(clips, config, progress=say)
+    path = bundle.save(args.out)
+    timings = bundle.metadata["timings"]
+    print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
+          f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s "
+          + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k != "total_s"))
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from tabow.tools import evaluation, protocols, reports
+
+    say = _progress(time.perf_counter())
+    if args.dataset in ("msrc12", "cmu-mocap6", "stream"):
+        from tabow.tools import stream_eval
+
+        return stream_eval.main(args, say)
+    clips = load_clips(args.dataset, args.data)
+    if args.dataset == "hdm05":
+        fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None
+        splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
+    elif args.dataset == "msr-action3d":
+        splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
+    else:
+        if not args.train_subjects:
+            raise SystemExit("tabow eval clips: give --train-subjects")
+        splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
+    config = evaluation.EvalConfig(adjacency=args.adjacency)
+    if args.words:
+        config.word_grid = tuple(args.words)
+    methods = args.methods or list(evaluation.METHODS)
+    runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
+    rows = reports.aggregate(runs)
+    print(reports.markdown_table(rows))
+    protocol = args.protocol or ("cross-subject" if args.dataset == "clips" else splits[0].subset)
+    if args.json:
+        from dataclasses import asdict
+
+        reports.write_json(args.json, args.dataset, protocol, rows, asdict(config))
+        say(f"wrote {args.json}")
+    if args.plots:
+        for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):
+            say(f"wrote {path}")
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from tabow.streamer.clip import save_clip
+
+    clips = load_clips(args.dataset, args.data, args.subjects)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for clip in clips:
+        name = Path(clip.source).name.split(".")[0] if clip.source else f"{clip.label}_{clip.subject}"
+        save_clip(out / f"{name}.npz", clip)
+    print(f"wrote {len(clips)} clips to {out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tabow", description=__doc__)
+    parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train a model bundle from a dataset")
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"])
+    p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
+    p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors")
+    p.add_argument("--out", required=True, help="model bundle to write (.npz)")
+    p.add_argument("--words", type=int, default=64, help="codebook size w")
+    p.add_argument("--components", type=int, default=20, help="LPP dimension d")
+    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
+    p.add_argument("--windows", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="window lengths in seconds")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate on a dataset's protocol")
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "clips", "msrc12", "cmu-mocap6", "stream"])
+    p.add_argument("--data", help="the dataset's folder (or a folder holding it)")
+    p.add_argument("--protocol", help="hdm05: cross-actor | random; msr-action3d: as-cross-subject | cross-subject")
+    p.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
+    p.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
+    p.add_argument("--train-subjects", nargs="+", help="clips: subjects that train")
+    p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
+    p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
+    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
+    p.add_argument("--json", help="write the results as JSON here")
+    p.add_argument("--plots", help="write PNG plots into this folder")
+    p.add_argument("--train", help="stream: folder of training clips")
+    p.add_argument("--streams", help="stream: folder of continuous recordings with frame_labels")
+    p.add_argument("--model", help="stream protocols: use this bundle instead of training per fold")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"])
+    p.add_argument("--data", required=True)
+    p.add_argument("--subjects", nargs="+")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=cmd_convert)
+
+    live.add_parsers(sub)
+    demo.add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
+    logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return args.func(args) or 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

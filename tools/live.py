@@ -1,0 +1,189 @@
+"""The live commands: serve, replay, listen, record, camera."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import zmq
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from tabow.engine.server import RecognitionServer
+    from tabow.models.bundle import ModelBundle
+
+    bundle = ModelBundle.load(args.model)
+    server = RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
+                               idle_s=args.idle, top_k=args.top_k)
+    print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
+          f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
+    server.run()
+    print(f"stopped: {server.health()}", file=sys.stderr)
+    return 0
+
+
+def replay_source(source: str, dataset: str | None, speed: float, loop: bool, stream: str):
+    """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated'."""
+    from tabow.streamer.clip import load_clip
+    from tabow.streamer.recording import RecordingSource
+    from tabow.streamer.sources import ClipSource, GeneratedSource
+
+    if source == "generated":
+        return GeneratedSource(stream=stream, speed=speed, loop=loop)
+    path = Path(source)
+    if not path.exists():
+        raise SystemExit(f"tabow replay: {path} does not exist")
+    if path.suffix == ".npz":
+        with __import__("numpy").load(path, allow_pickle=False) as data:
+            is_clip = "positions" in data.files
+        return ClipSource(load_clip(path), stream, speed, loop) if is_clip else RecordingSource(path, speed)
+    return ClipSource(read_dataset_file(path), stream, speed, loop)
+
+
+def read_dataset_file(path: Path):
+    """One file of a public dataset, recognised by its name."""
+    from tabow.streamer import datasets, msr_action3d, msrc12
+    from tabow.streamer.acclaim import read_asf_amc
+
+    name = path.name
+    if name.endswith("_skeleton3D.txt"):
+        return msr_action3d.read_msr_action3d(path)
+    if name.endswith(".csv") or name.endswith(".csv.xz"):
+        return msrc12.read_msrc12_csv(path)[0]
+    if name.endswith(".amc"):
+        parsed = datasets.parse_hdm05_name(path)
+        asf = path.with_name(f"HDM_{parsed.actor}.asf")
+        return read_asf_amc(asf, path, label=parsed.motion_class, subject=parsed.actor, fps=parsed.fps)
+    raise SystemExit(f"tabow replay: cannot tell the format of {path}")
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from tabow.streamer.publishers import FramePublisher
+
+    source = replay_source(args.source, None, args.speed, args.loop, args.stream)
+    with FramePublisher(args.to) as publisher:
+        if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers):
+            print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers} s", file=sys.stderr)
+            return 1
+        start = time.perf_counter()
+        sent = publisher.replay(source)
+        elapsed = time.perf_counter() - start
+    print(f"sent {sent} messages in {elapsed:.2f} s ({sent / max(elapsed, 1e-9):,.0f}/s)", file=sys.stderr)
+    return 0
+
+
+def format_result(msg: dict) -> str:
+    """One line per result or health message, for people."""
+    if "stream" not in msg:
+        return "health " + " ".join(f"{k}={v}" for k, v in msg.items() if k != "v")
+    label = msg.get("label") or "-"
+    event = f" [{msg['event']}]" if msg.get("event") else ""
+    neighbors = ", ".join(f"{n['clip']} ({n['label']}, {n['chi2']:.3f})" for n in msg.get("neighbors", [])[:3])
+    return (f"{msg['stream']} seq {msg['seq']} t={msg['t']:.2f}s {label:>16} conf {msg['confidence']:.2f}"
+            f"{event} latency {msg.get('latency_ms', 0):.1f} ms | {neighbors}")
+
+
+def cmd_listen(args: argparse.Namespace) -> int:
+    context = zmq.Context.instance()
+    with context.socket(zmq.SUB) as sub:
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.RCVHWM, 1000)
+        for topic in args.topics:
+            sub.setsockopt(zmq.SUBSCRIBE, topic.encode())
+        sub.connect(args.endpoint)
+        poller = zmq.Poller()
+        poller.register(sub, zmq.POLLIN)
+        received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
+        try:
+            while args.count is None or received < args.count:
+                if deadline is not None and time.monotonic() > deadline:
+                    break
+                if not poller.poll(200):
+                    continue
+                data = sub.recv()
+                topic, _, payload = data.partition(b" ")
+                try:
+                    msg = msgpack.unpackb(payload, raw=False)
+                except (ValueError, msgpack.UnpackException) as exc:
+                    print(f"undecodable message on {topic!r}: {exc}", file=sys.stderr)
+                    continue
+                print(format_result(msg), flush=True)
+                received += 1
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from tabow.streamer.recording import record
+
+    recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
+                       bind=not args.connect, idle_timeout_s=args.idle_timeout,
+                       ready=lambda e: print(f"recording frames on {e}", file=sys.stderr))
+    print(f"wrote {args.out}: {len(recording.streams)} streams, {sum(s.n_frames for s in recording.streams)} frames", file=sys.stderr)
+    return 0
+
+
+def cmd_camera(args: argparse.Namespace) -> int:
+    from tabow.streamer.depthai_source import DepthAISource, NoDeviceError
+    from tabow.streamer.publishers import FramePublisher
+
+    try:
+        source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id).open()
+    except NoDeviceError as exc:
+        print(f"tabow camera: {exc}", file=sys.stderr)
+        return 2
+    with source, FramePublisher(args.to) as publisher:
+        try:
+            publisher.replay(source, speed=0)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("serve", help="run the recognition server")
+    p.add_argument("--model", required=True, help="model bundle (.npz) from tabow train")
+    p.add_argument("--frames", default="tcp://127.0.0.1:5555", help="bind a SUB here for frames")
+    p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
+    p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
+    p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.set_defaults(func=cmd_serve)
+
+    p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")
+    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, _skeleton3D.txt, .csv.xz), "
+                                  "or 'generated'")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
+    p.add_argument("--speed", type=float, default=1.0, help="1 real time, N times faster, 0 as fast as possible")
+    p.add_argument("--loop", action="store_true")
+    p.add_argument("--stream", default="replay", help="stream name")
+    p.add_argument("--wait-subscribers", type=float, default=5.0, metavar="S",
+                   help="wait up to S seconds for the server to subscribe (0: don't wait)")
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser("listen", help="print results and health as they come")
+    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556")
+    p.add_argument("--topics", nargs="+", default=["result.", "health"])
+    p.add_argument("--count", type=int, help="stop after this many messages")
+    p.add_argument("--timeout", type=float, help="stop after this many seconds")
+    p.set_defaults(func=cmd_listen)
+
+    p = sub.add_parser("record", help="subscribe to frames and write a recording")
+    p.add_argument("endpoint", help="where sources publish frames (bound unless --connect)")
+    p.add_argument("out", help="recording file (.npz)")
+    p.add_argument("--connect", action="store_true", help="connect instead of bind")
+    p.add_argument("--duration", type=float)
+    p.add_argument("--max-frames", type=int)
+    p.add_argument("--idle-timeout", type=float, default=5.0)
+    p.set_defaults(func=cmd_record)
+
+    p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555")
+    p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17")
+    p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
+    p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>")
+    p.add_argument("--fps", type=float, default=30.0)
+    p.set_defaults(func=cmd_camera)
