@@ -43,7 +43,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from .classifier import SparseCodeClassifier, soft_threshold
 from .inn import inn_laplacian
 
-__all__ = ["DNPDL"]
+__all__ = ["DNPDL", "fisher_term"]
 
 logger = logging.getLogger(__name__)
 
@@ -253,6 +253,11 @@ class DNPDL(ClassifierMixin, BaseEstimator):
 
     # ------------------------------------------------------------ coding step
 
+    def _coding_gram(self, W: np.ndarray) -> np.ndarray:
+        """P = G + blockdiag(G_jj): the three residual terms are ⟨V P, V⟩ − 2⟨B, V⟩ + const."""
+        G = W.T @ W
+        return G + G * (self.atom_classes_[:, None] == self.atom_classes_[None, :])
+
     def _update_codes(
         self,
         V: np.ndarray,
@@ -263,8 +268,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         blocks: list[_ClassBlock],
     ) -> np.ndarray:
         """Step (a): each class's codes in turn, the others fixed."""
-        G = W.T @ W
-        P = G + G * (self.atom_classes_[:, None] == self.atom_classes_[None, :])
+        P = self._coding_gram(W)
         smooth_bound = float(np.linalg.eigvalsh(P)[-1]) + self.lambda2 * (1.0 + self.eta)
         V = V.copy()
         total_sum = V.sum(axis=0)
@@ -386,8 +390,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         blocks: list[_ClassBlock],
     ) -> float:
         """J of the module docstring, from Gram expansions of the three residual terms."""
-        G = W.T @ W
-        P = G + G * (self.atom_classes_[:, None] == self.atom_classes_[None, :])
+        P = self._coding_gram(W)
         reconstruction = 2.0 * np.vdot(X, X) - 2.0 * np.vdot(AW * (1.0 + own), V) + np.vdot(V @ P, V)
         laplacian = sum(float(np.vdot(b.laplacian @ V[b.rows], V[b.rows])) for b in blocks)
         return float(
