@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import threadpoolctl
+
 from tabow.tools import demo, live
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
@@ -168,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # Our matrices are small: multi-threaded BLAS only contends for the cores (100× slower seen on 2 cores).
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return args.func(args) or 0

@@ -31,11 +31,11 @@ class DemoPlan:
     description: str
 
 
-def generated_plan(seed: int) -> DemoPlan:
+def generated_plan(seed: int, segments: int) -> DemoPlan:
     from tabow.streamer.generated import MotionGenerator
 
     library = MotionGenerator(seed=seed).library(n_per_class=5, n_subjects=3)
-    stream = MotionGenerator(seed=seed + 1).stream(n_segments=6)
+    stream = MotionGenerator(seed=seed + 1).stream(n_segments=segments)
     return DemoPlan(library, stream, "generated motion (7 actions, 3 performers; an unseen performer streams)")
 
 
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from tabow.tools.training import TrainConfig, train_bundle
 
     start = time.perf_counter()
-    plan = hdm05_plan(args.data, args.seed) if args.data else generated_plan(args.seed)
+    plan = hdm05_plan(args.data, args.seed) if args.data else generated_plan(args.seed, args.segments)
     print(f"tabow demo: {plan.description}")
     config = TrainConfig(n_words=args.words, window_lengths_s=(1.0, 2.0), window_hop_s=0.5)
     config.dnpdl = {"max_iter": 8}
@@ -135,4 +135,5 @@ def add_parser(sub) -> None:
     p.add_argument("--speed", type=float, default=2.0, help="replay speed (1 = real time)")
     p.add_argument("--words", type=int, default=32)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")
     p.set_defaults(func=run)

@@ -47,12 +47,13 @@ class EvalConfig:
 
     word_grid: tuple[int, ...] = (32, 64, 128)
     svm_c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
+    dnpdl_tau_grid: tuple[float, ...] = (0.001, 0.01)
     cv_folds: int = 3
     n_components: int = 20
     adjacency: str = "run"
     max_lpp_samples: int = 6000
     dtw_fps: float = 15.0
-    dtw_window: float = 0.2
+    dtw_window: int | None = None
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
 
@@ -76,7 +77,7 @@ class MethodRun:
 
 
 def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
-    """A fresh (unfitted) classifier of the vector-input methods."""
+    """A fresh (unfitted) classifier of the vector-input methods; ``c`` is SVM C or DNP-DL τ."""
     if name == "1nn-euclidean":
         return KNeighborsClassifier(n_neighbors=1)
     if name == "1nn-cosine":
@@ -86,7 +87,7 @@ def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
     if name == "svm-hik":
         return HistogramIntersectionSVC(C=c)
     if name == "dnp-dl":
-        return DNPDL(random_state=config.random_state, **config.dnpdl)
+        return DNPDL(random_state=config.random_state, **{"tau": c, **config.dnpdl})
     raise ValueError(f"unknown classifier {name!r}; known: {', '.join(CLASSIFIERS)}")
 
 
@@ -198,7 +199,8 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
     """Choose (w, C) by cross-validation on the training split, refit, test."""
     kind, classifier = method.split("+", 1)
     train, test = list(data.split.train), list(data.split.test)
-    c_grid = config.svm_c_grid if classifier.startswith("svm") else (1.0,)
+    c_grid = {"svm-linear": config.svm_c_grid, "svm-hik": config.svm_c_grid,
+              "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
     best, best_score = None, -1.0
     for w in config.word_grid:
         X = data.encodings[(kind, w)][train]
@@ -221,6 +223,8 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
     params = {"n_words": w, "cv_accuracy": best_score}
     if classifier.startswith("svm"):
         params["C"] = c
+    if classifier == "dnp-dl":
+        params["tau"] = c
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
 

@@ -1,0 +1,121 @@
+"""The model bundle: exact round trip, and refusal of truncated, tampered and foreign files."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from tabow.models.bundle import BundleError, ModelBundle
+from tabow.streamer.generated import MotionGenerator
+from tabow.tools.training import TrainConfig, train_bundle
+
+
+@pytest.fixture(scope="module")
+def bundle() -> ModelBundle:
+    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
+    config = TrainConfig(n_words=12, n_components=8, window_lengths_s=(1.0,), window_hop_s=1.0)
+    config.dnpdl = {"max_iter": 3}
+    return train_bundle(clips, config)
+
+
+@pytest.fixture(scope="module")
+def saved(bundle, tmp_path_factory):
+    return bundle.save(tmp_path_factory.mktemp("bundle") / "model.npz")
+
+
+def test_round_trip_is_exact(bundle, saved):
+    loaded = ModelBundle.load(saved)
+    clip = MotionGenerator(seed=9).clip("squat")
+    before = bundle.featurizer.transform_clip(clip)
+    after = loaded.featurizer.transform_clip(clip)
+    np.testing.assert_array_equal(before, after)
+    np.testing.assert_array_equal(bundle.featurizer.transform_frame(clip.positions[5]),
+                                  loaded.featurizer.transform_frame(clip.positions[5]))
+    codes = bundle.codebook.predict(before)
+    np.testing.assert_array_equal(codes, loaded.codebook.predict(after))
+    assert loaded.codebook.predict_one(after[5]) == codes[5]
+    np.testing.assert_array_equal(bundle.classifier.residuals(bundle.library.vectors),
+                                  loaded.classifier.residuals(loaded.library.vectors))
+    np.testing.assert_array_equal(bundle.library.clip_ids, loaded.library.clip_ids)
+    assert loaded.null_threshold == bundle.null_threshold
+    assert loaded.window_lengths_s == bundle.window_lengths_s
+    assert loaded.input_layout == "kinect-v1"
+    assert loaded.metadata["training_data"]["clips"] == len(bundle.library)
+
+
+def _rewrite(src, dst, change):
+    """Copy an npz, letting ``change(name, array)`` return a replacement (or None to drop it)."""
+    with np.load(src, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    out = {}
+    for name, value in arrays.items():
+        new = change(name, value)
+        if new is not None:
+            out[name] = new
+    np.savez(dst, **out)
+    return dst
+
+
+def test_truncated_file_is_refused(saved, tmp_path):
+    broken = tmp_path / "cut.npz"
+    broken.write_bytes(saved.read_bytes()[: saved.stat().st_size // 2])
+    with pytest.raises(BundleError, match="cut.npz.*unreadable"):
+        ModelBundle.load(broken)
+
+
+def test_other_version_is_refused(saved, tmp_path):
+    def bump(name, value):
+        if name != "metadata":
+            return value
+        meta = json.loads(str(value))
+        meta["format_version"] = 99
+        return np.str_(json.dumps(meta))
+
+    with pytest.raises(BundleError, match="version 99"):
+        ModelBundle.load(_rewrite(saved, tmp_path / "v99.npz", bump))
+
+
+def test_missing_array_is_named(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "lacking.npz", lambda n, v: None if n == "codebook.centers" else v)
+    with pytest.raises(BundleError, match="codebook.centers"):
+        ModelBundle.load(path)
+
+
+def test_tampered_shape_is_named(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "shape.npz",
+                    lambda n, v: v[:-1] if n == "codebook.centers" else v)
+    with pytest.raises(BundleError, match="codebook.centers has shape"):
+        ModelBundle.load(path)
+
+
+def test_nan_is_refused(saved, tmp_path):
+    def poison(name, value):
+        if name == "classifier.dictionary":
+            value = value.copy()
+            value[0, 0] = np.nan
+        return value
+
+    with pytest.raises(BundleError, match="classifier.dictionary holds NaN"):
+        ModelBundle.load(_rewrite(saved, tmp_path / "nan.npz", poison))
+
+
+def test_pickled_object_array_is_refused(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "pickle.npz",
+                    lambda n, v: np.array([{"evil": 1}], dtype=object) if n == "library.labels" else v)
+    with pytest.raises(BundleError):
+        ModelBundle.load(path)
+
+
+def test_not_a_bundle(tmp_path):
+    path = tmp_path / "clip.npz"
+    np.savez(path, positions=np.zeros((2, 20, 3)))
+    with pytest.raises(BundleError, match="no metadata"):
+        ModelBundle.load(path)
+    zipped = tmp_path / "junk.npz"
+    with zipfile.ZipFile(zipped, "w") as z:
+        z.writestr("metadata.npy", b"not numpy")
+    with pytest.raises(BundleError):
+        ModelBundle.load(zipped)

@@ -1,0 +1,82 @@
+"""The ``tabow`` command line, run as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tabow.streamer.clip import load_clip, save_clip
+from tabow.streamer.generated import MotionGenerator
+from tabow.tools.cli import main
+
+
+def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MPLBACKEND="Agg")
+    return subprocess.run([sys.executable, "-m", "tabow.tools.cli", *args], capture_output=True, text=True,
+                          timeout=timeout, env=env)
+
+
+def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
+    out = tmp_path / "msr.json"
+    main(["eval", "msr-action3d", "--data", str(msr_dir), "--protocol", "as-cross-subject",
+          "--methods", "ta-bow+svm-hik", "bow+1nn-euclidean", "--words", "16", "32",
+          "--json", str(out), "--plots", str(tmp_path / "plots")])
+    table = capsys.readouterr().out
+    assert "| ta-bow+svm-hik |" in table and "AS1 acc %" in table
+    report = json.loads(out.read_text())
+    assert report["dataset"] == "msr-action3d" and report["protocol"] == "as-cross-subject"
+    rows = {(r["method"], r["subset"]): r for r in report["results"]}
+    assert set(rows) == {(m, s) for m in ("ta-bow+svm-hik", "bow+1nn-euclidean") for s in ("AS1", "AS2", "AS3")}
+    for row in rows.values():
+        assert 1 / 8 < row["accuracy"]["mean"] <= 1.0  # better than chance over 8 actions
+        assert 0.0 < row["map"] <= 1.0 and 0.0 <= row["precision_at_10"] <= 1.0
+        assert row["fit_s"] > 0 and row["predict_s"] >= 0
+        assert row["params"][0]["n_words"] in (16, 32)  # chosen by cross-validation on training data
+    pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
+    assert any("confusion" in p for p in pngs) and any("precision-recall" in p for p in pngs)
+
+
+def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=3, n_subjects=3)):
+        save_clip(folder / f"{clip.label}_{k}.npz", clip)
+    converted = tmp_path / "converted"
+    main(["convert", "clips", "--data", str(folder), "--out", str(converted)])
+    assert len(list(converted.glob("*.npz"))) == 21
+    assert load_clip(next(converted.glob("*.npz"))).layout == "kinect-v1"
+    model = tmp_path / "model.npz"
+    main(["train", "clips", "--data", str(converted), "--out", str(model), "--words", "16", "--windows", "1.0"])
+    assert model.is_file()
+    capsys.readouterr()
+    main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "s2",
+          "--methods", "ta-bow+1nn-euclidean", "dtw-1nn", "--words", "16"])
+    table = capsys.readouterr().out
+    assert "| dtw-1nn |" in table
+
+
+def test_demo_runs_end_to_end_without_data():
+    result = _run("demo", "--segments", "3", "--speed", "4")
+    assert result.returncode == 0, result.stderr
+    assert "decisions" in result.stdout and "name the true action" in result.stdout
+    correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
+    assert total > 0 and correct / total > 0.5
+
+
+def test_camera_without_device_says_so():
+    result = _run("camera", timeout=60)
+    assert result.returncode != 0
+    assert "no DepthAI device" in result.stderr
+
+
+def test_unknown_model_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "model.npz"
+    np.savez(bad, x=np.zeros(3))
+    result = _run("serve", "--model", str(bad), timeout=60)
+    assert result.returncode != 0
+    assert "model.npz" in result.stderr and "not a tabow model bundle" in result.stderr

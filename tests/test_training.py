@@ -1,0 +1,67 @@
+"""Training: windows cut at the engine's lengths, the null threshold, the bundle's contents."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tabow.streamer.generated import MotionGenerator
+from tabow.tools.training import TrainConfig, cut_windows, straddling_windows, train_bundle
+
+
+def test_cut_windows_covers_whole_clips_and_windows():
+    codes = [np.arange(30) % 4, np.arange(12) % 3]
+    windows = cut_windows(codes, ["a", "b"], [10.0, 10.0], lengths_s=(1.0, 2.0), hop_s=0.5)
+    # Clip 0 (30 frames): itself, 1 s windows at 0,5,…,20 (5), 2 s windows at 0,5,10 (3); clip 1: itself, 1 s at 0.
+    assert [len(w) for w in windows.codewords] == [30] + [10] * 5 + [20] * 3 + [12, 10]
+    assert list(windows.clip_index) == [0] * 9 + [1, 1]
+    assert list(windows.labels) == ["a"] * 9 + ["b", "b"]
+    np.testing.assert_array_equal(windows.codewords[2], codes[0][5:15])
+
+
+def test_straddling_windows_join_two_classes():
+    codes = [np.zeros(20, int), np.ones(20, int), np.zeros(20, int)]
+    out = straddling_windows(codes, ["a", "b", "a"], [10.0] * 3, (1.0,), seed=0, n=10)
+    assert len(out) == 10
+    for w in out:
+        assert len(w) == 10 and set(w) == {0, 1}
+
+
+@pytest.fixture(scope="module")
+def generated_bundle():
+    clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
+    config = TrainConfig(n_words=16, n_components=10, window_lengths_s=(1.0, 2.0), window_hop_s=1.0)
+    config.dnpdl = {"max_iter": 5}
+    return train_bundle(clips, config), clips
+
+
+def test_bundle_recognises_unseen_performer(generated_bundle):
+    bundle, _ = generated_bundle
+    test = MotionGenerator(seed=77).library(n_per_class=2, n_subjects=1)
+    vectors = []
+    from tabow.models.encoding import encode_codewords
+
+    codes = [bundle.codebook.predict(bundle.featurizer.transform_clip(c)) for c in test]
+    vectors = encode_codewords(codes, bundle.n_words, adjacency=bundle.adjacency)
+    predicted = bundle.classifier.predict(vectors)
+    accuracy = np.mean(predicted == np.asarray([c.label for c in test]))
+    assert accuracy >= 0.7
+
+
+def test_bundle_records_training(generated_bundle):
+    bundle, clips = generated_bundle
+    meta = bundle.metadata
+    assert meta["training_data"]["clips"] == len(clips)
+    assert meta["training_data"]["windows"] > len(clips)
+    assert set(meta["timings"]) >= {"features_s", "codebook_s", "dnpdl_s", "total_s"}
+    assert 0.0 <= bundle.null_threshold <= 1.0
+    assert len(bundle.library) == len(clips)
+    assert sorted(bundle.classes) == sorted({c.label for c in clips})
+    objective = meta["dnpdl_objective"]
+    assert objective[-1] <= objective[0]
+
+
+def test_training_needs_two_classes():
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    with pytest.raises(ValueError, match="two classes"):
+        train_bundle([c for c in clips if c.label == clips[0].label])
