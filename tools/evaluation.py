@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from sklearn.base import clone
-from sklearn.model_selection import StratifiedKFold
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from sklearn.neighbors import KNeighborsClassifier
 from sklearn.svm import SVC
 
@@ -91,13 +91,28 @@ def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
     raise ValueError(f"unknown classifier {name!r}; known: {', '.join(CLASSIFIERS)}")
 
 
-def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: int, seed: int) -> float:
-    """Mean stratified k-fold accuracy inside the training split."""
+def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Stratified folds inside the training split, grouped by subject when there are enough subjects.
+
+    Grouping mirrors cross-subject testing: a validation fold never shares a
+    performer with its training folds, so the chosen parameters are those that
+    generalise to new people rather than those that fit the known ones.
+    """
     n_splits = min(folds, int(np.min(np.unique(y, return_counts=True)[1])))
+    if len(np.unique(groups)) >= folds:
+        splitter = StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
+        return list(splitter.split(np.zeros(len(y)), y, groups))
     if n_splits < 2:
+        return []
+    return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
+
+
+def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: list) -> float:
+    """Mean accuracy over the given (train, validation) folds."""
+    if not folds:
         return float("nan")
     scores = []
-    for tr, va in StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(X, y):
+    for tr, va in folds:
         model = clone(estimator).fit(X[tr], y[tr])
         scores.append(np.mean(model.predict(X[va]) == y[va]))
     return float(np.mean(scores))
@@ -109,6 +124,7 @@ class SplitData:
 
     split: Split
     labels: np.ndarray
+    subjects: np.ndarray
     frames: list[np.ndarray]
     featurize_s: float
     encodings: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
@@ -132,7 +148,8 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
         random_state=config.random_state,
     ).fit(train)
     frames = [featurizer.transform_clip(c) for c in clips]
-    data = SplitData(split, np.asarray([c.label for c in clips]), frames, time.perf_counter() - start)
+    data = SplitData(split, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]), frames,
+                     time.perf_counter() - start)
     train_frames = np.concatenate([frames[i] for i in split.train])
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
@@ -202,11 +219,11 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
     c_grid = {"svm-linear": config.svm_c_grid, "svm-hik": config.svm_c_grid,
               "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
     best, best_score = None, -1.0
+    folds = _cv_folds(data.y_train, data.subjects[train], config.cv_folds, config.random_state)
     for w in config.word_grid:
         X = data.encodings[(kind, w)][train]
         for c in c_grid:
-            score = _cv_accuracy(make_classifier(classifier, config, c), X, data.y_train, config.cv_folds,
-                                 config.random_state)
+            score = _cv_accuracy(make_classifier(classifier, config, c), X, data.y_train, folds)
             log.debug("%s %s w=%d C=%g: cv %.3f", data.split.subset, method, w, c, score)
             if score > best_score or best is None:
                 best, best_score = (w, c), score
