@@ -91,7 +91,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if not args.train_subjects:
             raise SystemExit("tabow eval clips: give --train-subjects")
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
-    config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components)
+    config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
+                                   cv_by_subject=not args.cv_mixed_subjects)
     if args.words:
         config.word_grid = tuple(args.words)
     methods = args.methods or list(evaluation.METHODS)
@@ -149,6 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
     p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
+    p.add_argument("--cv-mixed-subjects", action="store_true",
+                   help="cross-validate with folds that share subjects (default: folds grouped by subject)")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")
     p.add_argument("--json", help="write the results as JSON here")
     p.add_argument("--plots", help="write PNG plots into this folder")

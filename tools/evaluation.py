@@ -49,6 +49,7 @@ class EvalConfig:
     svm_c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
     dnpdl_tau_grid: tuple[float, ...] = (0.001, 0.01)
     cv_folds: int = 3
+    cv_by_subject: bool = True
     n_components: int = 20
     adjacency: str = "run"
     max_lpp_samples: int = 6000
@@ -219,7 +220,8 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
     c_grid = {"svm-linear": config.svm_c_grid, "svm-hik": config.svm_c_grid,
               "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
     best, best_score = None, -1.0
-    folds = _cv_folds(data.y_train, data.subjects[train], config.cv_folds, config.random_state)
+    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
+    folds = _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)
     for w in config.word_grid:
         X = data.encodings[(kind, w)][train]
         for c in c_grid:
