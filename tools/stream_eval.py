@@ -1,0 +1,536 @@
+"""Streaming evaluations (DESIGN §8, stream level): MSRC-12 action points, CMU mocap6 and held-out streams.
+
+Every test stream is replayed frame by frame through the same engine the
+server runs (:class:`~tabow.engine.recognizer.Engine` fed the
+``FrameMessage``s of a :class:`~tabow.streamer.sources.ClipSource`), in
+process so a full dataset takes minutes.  Two readings of the decisions:
+
+- *detections*: each ``start`` segment event is a detection of its label at
+  the time of the decision's newest frame (MSRC-12 action points);
+- *per-frame labels*: every frame carries the smoothed label of the latest
+  decision at or before it, '' before the first decision and while the
+  engine reports no known action (CMU mocap6, held-out streams).
+
+Training never sees a test person or take: MSRC-12 runs leave-persons-out
+folds, CMU leave-one-take-out.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tabow.engine.recognizer import Decision, Engine
+from tabow.streamer.clip import Clip
+from tabow.streamer.sources import ClipSource
+
+from . import stream_metrics
+from .reports import write_json
+from .training import TrainConfig, train_bundle
+
+log = logging.getLogger(__name__)
+
+METHOD = "ta-bow+dnp-dl"
+BACKGROUND = "background"
+
+
+@dataclass
+class StreamEvalConfig:
+    """Parameters of the streaming protocols (all written into the JSON's ``config``).
+
+    Attributes
+    ----------
+    tolerance_s : float
+        MSRC-12: a detection matches an action point of its gesture when
+        ``|t_detection - t_action_point| <= tolerance_s``.
+    folds : int
+        MSRC-12: leave-persons-out folds over the persons present.
+    before_s, after_s : float
+        MSRC-12: a training gesture instance is the span ``[ap - before_s, ap + after_s]``.
+    background_margin_s : float
+        MSRC-12: frames farther than this from every action point train the background class.
+    max_per_class : int
+        MSRC-12: at most this many training instances per class (drawn at random), which bounds
+        the DNP-DL training time of a fold.
+    enter, exit : int
+        The engine's hysteresis (decisions to adopt / to drop a label).
+    window_lengths_s : tuple of float, optional
+        Engine and training window lengths; None: the protocol's default.
+    n_words, adjacency : int, str
+        Codebook size and TA-BoW adjacency of the trained bundles.
+    iou : float
+        Segment F1 overlap threshold.
+    workers : int
+        Processes running folds in parallel.
+    seed : int
+        Seed of the training-instance draw and of training.
+    train : dict
+        Further :class:`TrainConfig` fields (the DNP-DL ``code_iter`` bounds the engine's cost per decision).
+    """
+
+    tolerance_s: float = 1.0
+    folds: int = 5
+    before_s: float = 1.2
+    after_s: float = 0.3
+    background_margin_s: float = 1.5
+    window_lengths_s: tuple[float, ...] | None = None
+    n_words: int = 64
+    adjacency: str = "run"
+    max_per_class: int = 150
+    enter: int = 4
+    exit: int = 3
+    iou: float = 0.5
+    workers: int = 2
+    seed: int = 0
+    train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
+
+    def train_config(self, default_windows: tuple[float, ...]) -> TrainConfig:
+        windows = tuple(self.window_lengths_s or default_windows)
+        return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
+                           random_state=self.seed, **self.train)
+
+    def engine_options(self) -> dict[str, int]:
+        return {"enter": self.enter, "exit": self.exit}
+
+
+# -- replay ----------------------------------------------------------------------------------------
+
+
+def replay(bundle: Any, clip: Clip, stream: str = "eval", **options: Any) -> list[Decision]:
+    """Every decision the engine (built with ``options``) makes on ``clip`` replayed as one stream."""
+    engine = Engine(bundle, **options)
+    decisions = []
+    for message in ClipSource(clip, stream=stream, speed=0):
+        decision = engine.process(message, now=0.0)
+        if decision is not None:
+            decisions.append(decision)
+    return decisions
+
+
+def frame_predictions(decisions: Sequence[Decision], n_frames: int) -> np.ndarray:
+    """Per frame, the smoothed label of the latest decision at or before it ('' for none).
+
+    Returns
+    -------
+    ndarray, shape (n_frames,), str
+    """
+    seqs = np.asarray([d.seq for d in decisions], dtype=np.intp)
+    labels = np.asarray([d.label or "" for d in decisions] + [""], dtype=str)
+    latest = np.searchsorted(seqs, np.arange(n_frames), side="right") - 1
+    return labels[latest]
+
+
+def detections(decisions: Sequence[Decision], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Times (from ``times``, indexed by seq) and labels of the decisions' ``start`` events."""
+    found = [(times[min(d.seq, len(times) - 1)], e.label) for d in decisions for e in d.events
+             if e.kind == "start" and e.label != BACKGROUND]
+    return np.asarray([t for t, _ in found], dtype=float), np.asarray([lab for _, lab in found], dtype=str)
+
+
+def cut(clip: Clip, start: int, stop: int, label: str) -> Clip:
+    """Frames ``[start, stop)`` of a clip as a labelled clip of its own."""
+    valid = None if clip.valid is None else clip.valid[start:stop]
+    return replace(clip, positions=clip.positions[start:stop], valid=valid, frame_labels=None, label=label,
+                   source=f"{clip.source}[{start}:{stop}]")
+
+
+def label_segments(clip: Clip, min_frames: int = 2) -> list[Clip]:
+    """A continuous recording cut into one clip per run of equal ``frame_labels`` (background '' left out)."""
+    return [cut(clip, s, e, name) for name, s, e in stream_metrics.segments(clip.frame_labels)
+            if name and e - s >= min_frames]
+
+
+# -- per-frame protocols (CMU mocap6, held-out streams) ---------------------------------------------
+
+
+@dataclass
+class FrameRun:
+    """Truth and prediction of one replayed stream."""
+
+    name: str
+    fps: float
+    truth: np.ndarray
+    pred: np.ndarray
+
+
+def run_frames(bundle: Any, streams: Sequence[Clip], config: StreamEvalConfig) -> list[FrameRun]:
+    """Replay each labelled stream and read per-frame predictions."""
+    runs = []
+    for k, clip in enumerate(streams):
+        decisions = replay(bundle, clip, stream=f"s{k}", **config.engine_options())
+        runs.append(FrameRun(Path(clip.source or f"stream{k}").name, clip.fps, np.asarray(clip.frame_labels, str),
+                             frame_predictions(decisions, clip.n_frames)))
+    return runs
+
+
+def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
+    """The result row of per-frame protocols, over all runs' frames."""
+    truth = np.concatenate([r.truth for r in runs])
+    pred = np.concatenate([r.pred for r in runs])
+    seg = stream_metrics.segment_f1(truth, pred, iou=iou)
+    delays = np.concatenate([stream_metrics.time_to_label(r.truth, r.pred, r.fps).delays_s for r in runs])
+    hit = delays[~np.isnan(delays)]
+    per_class_acc = stream_metrics.per_class_frame_accuracy(truth, pred)
+    per_class = {name: {"frame_accuracy": acc,
+                        "segment_f1": seg.per_label[name].f1 if name in seg.per_label else 0.0}
+                 for name, acc in per_class_acc.items()}
+    return {
+        "method": METHOD,
+        "frame_accuracy": stream_metrics.frame_accuracy(truth, pred),
+        "segment_f1": seg.overall.f1,
+        "segment_precision": seg.overall.precision,
+        "segment_recall": seg.overall.recall,
+        "time_to_label_median_s": float(np.median(hit)) if len(hit) else None,
+        "time_to_label_missed": float(1 - len(hit) / len(delays)) if len(delays) else None,
+        "frames": int(len(truth)),
+        "per_class": per_class,
+        "streams": [{"stream": r.name, "frame_accuracy": stream_metrics.frame_accuracy(r.truth, r.pred)}
+                    for r in runs],
+    }
+
+
+def downsample(clip: Clip, fps: float | None) -> Clip:
+    """Every n-th frame so the rate is about ``fps`` (unchanged when None or already slower)."""
+    step = 1 if fps is None else max(1, int(round(clip.fps / fps)))
+    if step == 1:
+        return clip
+    labels = None if clip.frame_labels is None else clip.frame_labels[::step]
+    valid = None if clip.valid is None else clip.valid[::step]
+    return replace(clip, positions=clip.positions[::step], fps=clip.fps / step, valid=valid, frame_labels=labels)
+
+
+def cmu_fold(takes: Sequence[Clip], test: int, config: StreamEvalConfig) -> list[FrameRun]:
+    """Train on the label segments of every take but ``test``; replay ``test``."""
+    train = [seg for k, take in enumerate(takes) if k != test for seg in label_segments(take)]
+    bundle = train_bundle(train, config.train_config((1.0, 2.0, 3.0)))
+    return run_frames(bundle, [takes[test]], config)
+
+
+def evaluate_cmu(takes: Sequence[Clip], config: StreamEvalConfig,
+                 say: Callable[[str], None]) -> tuple[dict[str, Any], list[FrameRun]]:
+    """Leave-one-take-out over the CMU takes: one row over all takes' frames."""
+    runs: list[FrameRun] = []
+    for test, batch in _map(cmu_fold, [(takes, k, config) for k in range(len(takes))], config.workers):
+        say(f"take {Path(takes[test].source).name}: frame accuracy "
+            f"{stream_metrics.frame_accuracy(batch[0].truth, batch[0].pred):.3f}")
+        runs += batch
+    return frame_row(runs, config.iou), runs
+
+
+# -- MSRC-12 action points --------------------------------------------------------------------------
+
+
+def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig) -> list[Clip]:
+    """Gesture instances around each action point, and background spans far from all of them."""
+    clips = []
+    for s in streams:
+        times, points = s.times, np.asarray([p.time_s for p in s.action_points])
+        for p in s.action_points:
+            a, b = np.searchsorted(times, [p.time_s - config.before_s, p.time_s + config.after_s])
+            if b - a >= 2:
+                clips.append(cut(s.clip, int(a), int(b), s.clip.label))
+        far = np.abs(times[:, None] - points[None, :]).min(axis=1) > config.background_margin_s if len(points) \
+            else np.ones(len(times), dtype=bool)
+        runs = stream_metrics.segments(np.where(far, BACKGROUND, ""))
+        clips += [cut(s.clip, a, b, BACKGROUND) for name, a, b in runs
+                  if name and b - a >= config.before_s * s.clip.fps]
+    return cap_per_class(clips, config.max_per_class, config.seed)
+
+
+def cap_per_class(clips: Sequence[Clip], limit: int, seed: int) -> list[Clip]:
+    """At most ``limit`` clips of each label, drawn at random (order kept)."""
+    rng = np.random.default_rng(seed)
+    labels = np.asarray([c.label for c in clips])
+    keep = np.zeros(len(clips), dtype=bool)
+    for label in np.unique(labels):
+        members = np.flatnonzero(labels == label)
+        keep[rng.permutation(members)[:limit]] = True
+    return [c for c, k in zip(clips, keep) if k]
+
+
+def person_folds(persons: Sequence[int], n_folds: int) -> list[list[int]]:
+    """Persons dealt round-robin into ``n_folds`` test groups (sorted, so folds are reproducible)."""
+    persons = sorted(set(persons))
+    n_folds = max(1, min(n_folds, len(persons)))
+    return [persons[k::n_folds] for k in range(n_folds)]
+
+
+@dataclass
+class PointRun:
+    """Action points and detections of one replayed MSRC-12 stream."""
+
+    name: str
+    person: int
+    truth_times: np.ndarray
+    truth_labels: np.ndarray
+    det_times: np.ndarray
+    det_labels: np.ndarray
+
+
+def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
+                max_streams: int | None) -> list[PointRun]:
+    """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``'."""
+    from tabow.streamer.datasets import load_msrc12
+
+    train = load_msrc12(root, persons=train_persons)
+    bundle = train_bundle(msrc12_training_clips(train, config), config.train_config((1.0,)))
+    return msrc12_replay(bundle, load_msrc12(root, persons=test_persons)[:max_streams], config)
+
+
+def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig) -> list[PointRun]:
+    """Replay MSRC-12 streams and collect their action points and detections."""
+    runs = []
+    for k, s in enumerate(streams):
+        decisions = replay(bundle, s.clip, stream=f"p{s.person}-{k}", **config.engine_options())
+        det_times, det_labels = detections(decisions, s.times)
+        runs.append(PointRun(Path(s.clip.source).name, s.person,
+                             np.asarray([p.time_s for p in s.action_points], dtype=float),
+                             np.full(len(s.action_points), s.clip.label), det_times, det_labels))
+    return runs
+
+
+def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
+    """The MSRC-12 result row: matches made per stream, counted over all streams."""
+    per_stream = [stream_metrics.match_action_points(r.truth_times, r.truth_labels, r.det_times, r.det_labels,
+                                                     tolerance_s) for r in runs]
+    true_labels = np.concatenate([r.truth_labels for r in runs])
+    det_labels = np.concatenate([r.det_labels for r in runs])
+    matched = np.concatenate([s.match_labels for s in per_stream])
+    latencies = np.concatenate([s.latencies_s for s in per_stream])
+    overall = stream_metrics.PRF.from_counts(len(true_labels), len(det_labels), len(matched))
+    per_class = {}
+    for name in sorted(set(true_labels.tolist()) | set(det_labels.tolist())):
+        prf = stream_metrics.PRF.from_counts(int((true_labels == name).sum()), int((det_labels == name).sum()),
+                                             int((matched == name).sum()))
+        per_class[name] = {**prf.to_dict(), **_latency(latencies[matched == name])}
+    persons = sorted({r.person for r in runs})
+    by_person = {}
+    for person in persons:
+        mine = [s for s, r in zip(per_stream, runs) if r.person == person]
+        prf = stream_metrics.PRF.from_counts(sum(s.overall.n_true for s in mine), sum(s.overall.n_pred for s in mine),
+                                             sum(s.overall.n_matched for s in mine))
+        by_person[f"p{person:02d}"] = prf.f1
+    return {"method": METHOD, "tolerance_s": tolerance_s, "f1": overall.f1, "precision": overall.precision,
+            "recall": overall.recall, **_latency(latencies), "n_action_points": overall.n_true,
+            "n_detections": overall.n_pred, "streams": len(runs), "per_class": per_class, "per_person_f1": by_person}
+
+
+def _latency(latencies: np.ndarray) -> dict[str, float | None]:
+    if len(latencies) == 0:
+        return {"latency_median_s": None, "latency_p90_s": None}
+    return {"latency_median_s": float(np.median(latencies)), "latency_p90_s": float(np.percentile(latencies, 90))}
+
+
+def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig, max_streams: int | None,
+                    say: Callable[[str], None]) -> tuple[dict[str, Any], list[PointRun]]:
+    """Leave-persons-out folds over ``persons``: one row over all test streams."""
+    folds = person_folds(persons, config.folds)
+    per_fold = None if max_streams is None else max(1, -(-max_streams // len(folds)))
+    jobs = [(root, sorted(set(persons) - set(test)), test, config, per_fold) for test in folds]
+    runs: list[PointRun] = []
+    for k, batch in _map(msrc12_fold, jobs, config.workers):
+        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {point_row(batch, config.tolerance_s)['f1']:.3f}")
+        runs += batch
+    return point_row(runs, config.tolerance_s), runs
+
+
+def _map(fn: Callable, jobs: list[tuple], workers: int):
+    """(index, result) of ``fn(*job)`` per job, in a process pool when ``workers`` > 1."""
+    if workers <= 1 or len(jobs) <= 1:
+        for k, job in enumerate(jobs):
+            yield k, fn(*job)
+        return
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        for k, future in enumerate(futures):
+            yield k, future.result()
+
+
+# -- reports ----------------------------------------------------------------------------------------
+
+
+def markdown_table(row: dict[str, Any]) -> str:
+    """The overall figures of one result row and its per-class breakdown as Markdown."""
+    columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
+                           "segment_f1", "time_to_label_median_s") if k in row]
+    lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
+             f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]
+    for name, figures in row["per_class"].items():
+        lines.append(f"| {name} | " + " | ".join(_cell(figures.get(k)) for k in columns) + " |")
+    return "\n".join(lines)
+
+
+def _cell(value: Any) -> str:
+    return "" if value is None else f"{value:.3f}"
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_frame_runs(directory: str | Path, runs: Sequence[FrameRun], prefix: str) -> list[Path]:
+    """One PNG per stream: true and predicted label over time as two coloured bands."""
+    plt = _pyplot()
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    names = sorted({*np.concatenate([r.truth for r in runs]).tolist(), *np.concatenate([r.pred for r in runs])})
+    index = {n: i for i, n in enumerate(names)}
+    written = []
+    for k, run in enumerate(runs):
+        bands = np.stack([[index[x] for x in run.truth], [index[x] for x in run.pred]])
+        fig, ax = plt.subplots(figsize=(10, 2.4))
+        image = ax.imshow(bands, aspect="auto", interpolation="nearest", cmap="tab20", vmin=0, vmax=19,
+                          extent=(0, len(run.truth) / run.fps, 1.5, -0.5))
+        ax.set_yticks([0, 1], ["truth", "prediction"])
+        ax.set_xlabel("time (s)")
+        ax.set_title(f"{run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f}")
+        bar = fig.colorbar(image, ax=ax, ticks=range(len(names)))
+        bar.ax.set_yticklabels([n or "(none)" for n in names], fontsize=6)
+        fig.tight_layout()
+        path = directory / f"{prefix}-{k:02d}-timeline.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def plot_point_runs(directory: str | Path, runs: Sequence[PointRun], prefix: str, limit: int = 12) -> list[Path]:
+    """Action points (truth) and detections on a time line, one PNG per stream (the first ``limit``)."""
+    plt = _pyplot()
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    written = []
+    for k, run in enumerate(runs[:limit]):
+        fig, ax = plt.subplots(figsize=(10, 2.4))
+        ax.vlines(run.truth_times, 0.55, 1.45, colors="k", label="action point")
+        right = run.det_labels == run.truth_labels[0] if len(run.truth_labels) else np.zeros(len(run.det_labels), bool)
+        ax.vlines(run.det_times[right], -0.45, 0.45, colors="tab:green", label="detection (stream's gesture)")
+        ax.vlines(run.det_times[~right], -0.45, 0.45, colors="tab:red", label="detection (other gesture)")
+        for t, label in zip(run.det_times[~right], run.det_labels[~right]):
+            ax.text(t, -0.5, label, rotation=90, fontsize=5, va="top")
+        ax.set_yticks([0, 1], ["detections", "truth"])
+        ax.set_ylim(-2.5, 1.6)
+        ax.set_xlabel("time (s)")
+        ax.set_title(f"{run.name} ({run.truth_labels[0] if len(run.truth_labels) else '?'})")
+        ax.legend(fontsize=6, loc="upper right")
+        fig.tight_layout()
+        path = directory / f"{prefix}-{k:02d}-timeline.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+# -- command line -----------------------------------------------------------------------------------
+
+
+def config_from_args(args: Any) -> StreamEvalConfig:
+    """The protocol parameters given on the command line (defaults where absent)."""
+    config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
+    for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
+                            ("enter", "enter"), ("max_per_class", "max_per_class")):
+        value = getattr(args, attribute, None)
+        if value is not None:
+            setattr(config, name, value)
+    if getattr(args, "words", None):
+        config.n_words = int(args.words[0])
+    if getattr(args, "windows", None):
+        config.window_lengths_s = tuple(float(w) for w in args.windows)
+    return config
+
+
+def _load_bundle(path: str):
+    from tabow.models.bundle import ModelBundle
+
+    return ModelBundle.load(path)
+
+
+def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
+    from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
+    from .cli import dataset_dir
+
+    root = dataset_dir("msrc12", args.data)
+    persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
+    if args.model:
+        runs = msrc12_replay(_load_bundle(args.model), load_msrc12(root, persons=persons)[:args.max_streams], config)
+        return "pretrained-model", point_row(runs, config.tolerance_s), runs
+    if len(persons) < 2:
+        raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
+    say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
+        f"tolerance ±{config.tolerance_s} s")
+    row, runs = evaluate_msrc12(str(root), persons, config, args.max_streams, say)
+    return f"leave-persons-out-{min(config.folds, len(persons))}-folds", row, runs
+
+
+def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
+    from tabow.streamer.datasets import load_cmu_mocap6
+    from .cli import dataset_dir
+
+    takes = [downsample(t, args.fps) for t in load_cmu_mocap6(dataset_dir("cmu-mocap6", args.data), cache=True)]
+    if args.max_frames:
+        takes = [cut_stream(t, args.max_frames) for t in takes]
+    if args.model:
+        return "pretrained-model", *_frame_result(run_frames(_load_bundle(args.model), takes, config), config)
+    row, runs = evaluate_cmu(takes, config, say)
+    return "leave-one-take-out", row, runs
+
+
+def cut_stream(clip: Clip, n_frames: int) -> Clip:
+    """The first ``n_frames`` of a labelled recording, its frame labels kept."""
+    labels = None if clip.frame_labels is None else clip.frame_labels[:n_frames]
+    return replace(cut(clip, 0, n_frames, clip.label), frame_labels=labels, source=clip.source)
+
+
+def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
+    return frame_row(runs, config.iou), runs
+
+
+def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
+    from tabow.streamer.datasets import load_clip_folder
+
+    if not args.streams or not (args.train or args.model):
+        raise SystemExit("tabow eval stream: give --streams and --train (or --model)")
+    streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
+    if not streams:
+        raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
+    if args.model:
+        bundle = _load_bundle(args.model)
+    else:
+        clips = load_clip_folder(args.train)
+        say(f"training on {len(clips)} clips from {args.train}")
+        bundle = train_bundle(clips, config.train_config((1.0, 2.0, 3.0)), progress=say)
+    say(f"replaying {len(streams)} streams")
+    return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
+
+
+PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams}
+
+
+def main(args: Any, say: Callable[[str], None]) -> int:
+    """``tabow eval msrc12 | cmu-mocap6 | stream``: run, print the Markdown table, write JSON and plots."""
+    config = config_from_args(args)
+    start = time.perf_counter()
+    protocol, row, runs = PROTOCOLS[args.dataset](args, config, say)
+    row["wall_s"] = time.perf_counter() - start
+    print(markdown_table(row))
+    say(f"{args.dataset} {protocol}: done in {row['wall_s']:.1f} s")
+    if args.json:
+        write_json(args.json, args.dataset, protocol, [row], asdict(config))
+        say(f"wrote {args.json}")
+    if args.plots:
+        plot = plot_point_runs if args.dataset == "msrc12" else plot_frame_runs
+        for path in plot(args.plots, runs, args.dataset):
+            say(f"wrote {path}")
+    return 0
