@@ -1,0 +1,158 @@
+"""The streaming evaluations end to end: generated streams through the CLI, small real MSRC-12 and CMU runs,
+and the recognition server driven over real ZeroMQ sockets by an HDM05 clip of a test actor."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+
+from tabow.engine.server import RecognitionServer
+from tabow.streamer import datasets
+from tabow.streamer.clip import save_clip
+from tabow.streamer.generated import MotionGenerator
+from tabow.streamer.publishers import FramePublisher
+from tabow.streamer.sources import ClipSource
+from tabow.tools import cli, stream_eval
+from tabow.tools.training import TrainConfig, train_bundle
+
+FAST_TRAIN = ["--words", "24", "--windows", "1.0", "2.0"]
+
+
+def _load(path):
+    payload = json.loads(path.read_text())
+    assert set(payload) == {"dataset", "protocol", "config", "results"}
+    (row,) = payload["results"]
+    assert row["method"] == "ta-bow+dnp-dl"
+    return payload, row
+
+
+def _fraction(x):
+    return x is not None and 0.0 <= x <= 1.0
+
+
+def test_frame_predictions_take_the_latest_decision():
+    from tabow.engine.recognizer import Decision
+
+    decisions = [Decision("s", 2, 0.0, "a", "a", 1.0), Decision("s", 5, 0.0, None, None, 0.0),
+                 Decision("s", 6, 0.0, "b", "b", 1.0)]
+    assert stream_eval.frame_predictions(decisions, 9).tolist() == ["", "", "a", "a", "a", "", "b", "b", "b"]
+    assert stream_eval.frame_predictions([], 3).tolist() == ["", "", ""]
+
+
+def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
+    actions = ("wave-right", "squat", "jumping-jack")
+    (tmp_path / "train").mkdir()
+    (tmp_path / "streams").mkdir()
+    for k, clip in enumerate(c for c in generator.library(n_per_class=4, n_subjects=3) if c.label in actions):
+        save_clip(tmp_path / "train" / f"{clip.label}-{k}.npz", clip)
+    held_out = MotionGenerator("kinect-v1", fps=30.0, seed=99)
+    for k in range(2):
+        save_clip(tmp_path / "streams" / f"stream{k}.npz",
+                  held_out.stream([actions[(k + i) % 3] for i in range(4)], idle_s=(0.5, 1.0)))
+    out = tmp_path / "stream.json"
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                     "--json", str(out), "--plots", str(tmp_path / "plots"), *FAST_TRAIN]) == 0
+    payload, row = _load(out)
+    assert payload["dataset"] == "stream"
+    # Idle frames are not scored; chance over three actions is 1/3.
+    assert row["frame_accuracy"] > 0.6
+    assert _fraction(row["segment_f1"])
+    assert set(row["per_class"]) == set(actions)
+    assert math.isfinite(row["time_to_label_median_s"])
+    assert len(list((tmp_path / "plots").glob("*.png"))) == 2
+    assert "| **all**" in capsys.readouterr().out
+
+
+def test_small_real_msrc12_run(msrc12_dir, tmp_path):
+    out = tmp_path / "msrc12.json"
+    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3", "--folds", "3",
+                     "--max-streams", "3", "--max-per-class", "25", "--workers", "1", "--json", str(out),
+                     *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
+    payload, row = _load(out)
+    assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
+    assert row["streams"] == 3 and row["n_action_points"] > 0
+    for key in ("f1", "precision", "recall"):
+        assert _fraction(row[key]), key
+    assert row["recall"] > 0
+    assert math.isfinite(row["latency_median_s"]) and math.isfinite(row["latency_p90_s"])
+    assert abs(row["latency_median_s"]) <= row["tolerance_s"]
+    assert all(_fraction(c["f1"]) for c in row["per_class"].values())
+
+
+def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "cmu.json"
+    assert cli.main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--fps", "30", "--max-frames", "480",
+                     "--workers", "1", "--json", str(out), *FAST_TRAIN]) == 0
+    _, row = _load(out)
+    assert row["frames"] == 5 * 480
+    assert _fraction(row["frame_accuracy"]) and _fraction(row["segment_f1"])
+    assert len(row["streams"]) == 5
+
+
+@pytest.fixture
+def hdm05_cross_actor(hdm05_dir, tmp_path_factory, monkeypatch):
+    """A bundle trained on bd, bk, dg clips of four classes, and the mm/tr clips of those classes."""
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path_factory.mktemp("cache")))
+    classes = ["jogLeftCircle4StepsRstart", "squat1Reps", "rotateArmsBothBackward1Reps", "hopBothLegs1hops"]
+    clips = [stream_eval.downsample(c, 30.0) for c in datasets.load_hdm05(hdm05_dir, classes=classes, cache=True)]
+    train = [c for c in clips if c.subject in ("bd", "bk", "dg")]
+    test = [c for c in clips if c.subject in ("mm", "tr")]
+    bundle = train_bundle(train, TrainConfig(n_words=32, window_lengths_s=(1.0,),
+                                             dnpdl={"max_iter": 8, "code_iter": 100}))
+    return bundle, test
+
+
+def _subscriber(context, address):
+    sock = context.socket(zmq.SUB)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVTIMEO, 100)
+    sock.setsockopt(zmq.SUBSCRIBE, b"")
+    sock.connect(address)
+    return sock
+
+
+def _results_of(sock, stream, n_frames, timeout_s=20.0):
+    """Plain pyzmq + msgpack: the stream's result payloads until its last frame's result (or timeout)."""
+    results = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            topic, _, body = sock.recv().partition(b" ")
+        except zmq.Again:
+            continue
+        payload = msgpack.unpackb(body, raw=False)
+        if topic.startswith(b"result.") and payload.get("stream") == stream:
+            results.append(payload)
+            if payload["seq"] >= n_frames - 4:
+                break
+    return results
+
+
+def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
+    bundle, test = hdm05_cross_actor
+    rng = np.random.default_rng(0)
+    picks = [test[i] for i in rng.choice(len(test), size=4, replace=False)]
+    shares = []
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20)
+    with server.serve_in_thread(), zmq.Context() as context:
+        results = _subscriber(context, server.results_address)
+        with FramePublisher(server.frames_address, linger_ms=0, sndhwm=100000) as publisher:
+            publisher.wait_for_subscribers(timeout_s=5.0)
+            time.sleep(0.3)
+            for k, clip in enumerate(picks):
+                stream = f"hdm05-{k}"
+                publisher.replay(ClipSource(clip, stream=stream, speed=0), speed=4.0)
+                payloads = _results_of(results, stream, clip.n_frames)
+                later = [p for p in payloads if p["t"] >= 1.0 and p.get("event") != "end"]
+                assert later, f"no decision after the first second of {clip.source}"
+                shares.append(np.mean([p["label"] == clip.label for p in later]))
+        results.close()
+    assert np.mean(shares) >= 0.6, shares
