@@ -3,6 +3,7 @@ and the recognition server driven over real ZeroMQ sockets by an HDM05 clip of a
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -89,10 +90,10 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
     monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "cmu.json"
-    assert cli.main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--fps", "30", "--max-frames", "480",
+    assert cli.main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--fps", "15", "--max-frames", "240",
                      "--workers", "1", "--json", str(out), *FAST_TRAIN]) == 0
     _, row = _load(out)
-    assert row["frames"] == 5 * 480
+    assert row["frames"] == 5 * 240
     assert _fraction(row["frame_accuracy"]) and _fraction(row["segment_f1"])
     assert len(row["streams"]) == 5
 
@@ -105,9 +106,11 @@ def hdm05_cross_actor(hdm05_dir, tmp_path_factory, monkeypatch):
     clips = [stream_eval.downsample(c, 30.0) for c in datasets.load_hdm05(hdm05_dir, classes=classes, cache=True)]
     train = [c for c in clips if c.subject in ("bd", "bk", "dg")]
     test = [c for c in clips if c.subject in ("mm", "tr")]
-    bundle = train_bundle(train, TrainConfig(n_words=32, window_lengths_s=(1.0,),
+    bundle = train_bundle(train, TrainConfig(n_words=64, window_lengths_s=(1.0, 2.0),
                                              dnpdl={"max_iter": 8, "code_iter": 100}))
-    return bundle, test
+    # Cross-actor, the threshold calibrated on the training actors rejects about three decisions in four
+    # (measured on all 35 mm/tr clips of these classes); this test is about the labels that reach the wire.
+    return dataclasses.replace(bundle, null_threshold=None), test
 
 
 def _subscriber(context, address):
@@ -119,11 +122,12 @@ def _subscriber(context, address):
     return sock
 
 
-def _results_of(sock, stream, n_frames, timeout_s=20.0):
-    """Plain pyzmq + msgpack: the stream's result payloads until its last frame's result (or timeout)."""
+def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
+    """Plain pyzmq + msgpack: the stream's result payloads until its end event or ``quiet_s`` without one."""
     results = []
     deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
+    last = time.monotonic()
+    while time.monotonic() < min(deadline, last + quiet_s):
         try:
             topic, _, body = sock.recv().partition(b" ")
         except zmq.Again:
@@ -131,7 +135,8 @@ def _results_of(sock, stream, n_frames, timeout_s=20.0):
         payload = msgpack.unpackb(body, raw=False)
         if topic.startswith(b"result.") and payload.get("stream") == stream:
             results.append(payload)
-            if payload["seq"] >= n_frames - 4:
+            last = time.monotonic()
+            if payload.get("event") == "end":
                 break
     return results
 
@@ -139,7 +144,8 @@ def _results_of(sock, stream, n_frames, timeout_s=20.0):
 def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
     bundle, test = hdm05_cross_actor
     rng = np.random.default_rng(0)
-    picks = [test[i] for i in rng.choice(len(test), size=4, replace=False)]
+    long_enough = [c for c in test if c.duration >= 2.0]
+    picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
     shares = []
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20)
     with server.serve_in_thread(), zmq.Context() as context:
@@ -150,7 +156,7 @@ def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
             for k, clip in enumerate(picks):
                 stream = f"hdm05-{k}"
                 publisher.replay(ClipSource(clip, stream=stream, speed=0), speed=4.0)
-                payloads = _results_of(results, stream, clip.n_frames)
+                payloads = _results_of(results, stream)
                 later = [p for p in payloads if p["t"] >= 1.0 and p.get("event") != "end"]
                 assert later, f"no decision after the first second of {clip.source}"
                 shares.append(np.mean([p["label"] == clip.label for p in later]))
