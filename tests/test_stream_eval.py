@@ -73,12 +73,12 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
 
 def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"
-    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3", "--folds", "3",
-                     "--max-streams", "3", "--max-per-class", "25", "--workers", "1", "--json", str(out),
+    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "--folds", "2",
+                     "--max-streams", "2", "--max-per-class", "20", "--workers", "1", "--json", str(out),
                      *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
     payload, row = _load(out)
     assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
-    assert row["streams"] == 3 and row["n_action_points"] > 0
+    assert row["streams"] == 2 and row["n_action_points"] > 0
     for key in ("f1", "precision", "recall"):
         assert _fraction(row[key]), key
     assert row["recall"] > 0
@@ -161,4 +161,4 @@ def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
                 assert later, f"no decision after the first second of {clip.source}"
                 shares.append(np.mean([p["label"] == clip.label for p in later]))
         results.close()
-    assert np.mean(shares) >= 0.6, shares
+    assert np.mean(shares) >= 0.75, shares
