@@ -73,18 +73,20 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
 
 def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"
-    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "--folds", "2",
-                     "--max-streams", "2", "--max-per-class", "20", "--workers", "1", "--json", str(out),
+    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3", "--folds", "3", "--dev-streams", "2",
+                     "--max-streams", "3", "--max-per-class", "20", "--workers", "1", "--json", str(out),
                      *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
     payload, row = _load(out)
     assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
-    assert row["streams"] == 2 and row["n_action_points"] > 0
+    assert row["streams"] == 3 and row["n_action_points"] > 0
     for key in ("f1", "precision", "recall"):
         assert _fraction(row[key]), key
     assert row["recall"] > 0
     assert math.isfinite(row["latency_median_s"]) and math.isfinite(row["latency_p90_s"])
     assert abs(row["latency_median_s"]) <= row["tolerance_s"]
     assert all(_fraction(c["f1"]) for c in row["per_class"].values())
+    # Each fold chose its threshold among the candidates on its own training persons.
+    assert set(row["null_thresholds"]) <= set(payload["config"]["null_thresholds"])
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):

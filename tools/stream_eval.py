@@ -59,6 +59,10 @@ class StreamEvalConfig:
     max_per_class : int
         MSRC-12: at most this many training instances per class (drawn at random), which bounds
         the DNP-DL training time of a fold.
+    null_thresholds : tuple of float
+        MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
+        on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
+        at most), then trains on all of them.  Empty: keep the threshold ``train_bundle`` calibrates.
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -84,7 +88,9 @@ class StreamEvalConfig:
     n_words: int = 64
     adjacency: str = "run"
     max_per_class: int = 150
-    enter: int = 4
+    null_thresholds: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)
+    dev_streams: int = 24
+    enter: int = 2
     exit: int = 3
     iou: float = 0.5
     workers: int = 2
@@ -272,6 +278,7 @@ class PointRun:
     truth_labels: np.ndarray
     det_times: np.ndarray
     det_labels: np.ndarray
+    null_threshold: float | None = None
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -281,7 +288,26 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
 
     train = load_msrc12(root, persons=train_persons)
     bundle = train_bundle(msrc12_training_clips(train, config), config.train_config((1.0,)))
+    if config.null_thresholds:
+        bundle = replace(bundle, null_threshold=select_null_threshold(train, config))
     return msrc12_replay(bundle, load_msrc12(root, persons=test_persons)[:max_streams], config)
+
+
+def select_null_threshold(streams: Sequence[Any], config: StreamEvalConfig) -> float:
+    """The candidate threshold of best action-point F1 on held-out training persons (ties: the lower)."""
+    persons = sorted({s.person for s in streams})
+    dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
+    fit = [s for s in streams if s.person not in dev_persons]
+    dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
+    if not fit or not dev:
+        raise ValueError("choosing the null threshold needs streams of at least two training persons")
+    bundle = train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,)))
+    scores = [point_row(msrc12_replay(replace(bundle, null_threshold=t), dev, config), config.tolerance_s)["f1"]
+              for t in config.null_thresholds]
+    best = config.null_thresholds[int(np.argmax(scores))]
+    log.info("null threshold %.3g chosen on persons %s (F1 %s)", best, sorted(dev_persons),
+             ", ".join(f"{t:.3g}: {f:.3f}" for t, f in zip(config.null_thresholds, scores)))
+    return best
 
 
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig) -> list[PointRun]:
@@ -292,7 +318,8 @@ def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig)
         det_times, det_labels = detections(decisions, s.times)
         runs.append(PointRun(Path(s.clip.source).name, s.person,
                              np.asarray([p.time_s for p in s.action_points], dtype=float),
-                             np.full(len(s.action_points), s.clip.label), det_times, det_labels))
+                             np.full(len(s.action_points), s.clip.label), det_times, det_labels,
+                             bundle.null_threshold))
     return runs
 
 
@@ -319,7 +346,8 @@ def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
         by_person[f"p{person:02d}"] = prf.f1
     return {"method": METHOD, "tolerance_s": tolerance_s, "f1": overall.f1, "precision": overall.precision,
             "recall": overall.recall, **_latency(latencies), "n_action_points": overall.n_true,
-            "n_detections": overall.n_pred, "streams": len(runs), "per_class": per_class, "per_person_f1": by_person}
+            "n_detections": overall.n_pred, "streams": len(runs),
+            "null_thresholds": sorted({r.null_threshold for r in runs if r.null_threshold is not None}), "per_class": per_class, "per_person_f1": by_person}
 
 
 def _latency(latencies: np.ndarray) -> dict[str, float | None]:
@@ -440,12 +468,15 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     """The protocol parameters given on the command line (defaults where absent)."""
     config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
     for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("max_per_class", "max_per_class")):
+                            ("enter", "enter"), ("max_per_class", "max_per_class"),
+                            ("dev_streams", "dev_streams")):
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
     if getattr(args, "words", None):
         config.n_words = int(args.words[0])
+    if getattr(args, "null_thresholds", None) is not None:
+        config.null_thresholds = tuple(args.null_thresholds)
     if getattr(args, "windows", None):
         config.window_lengths_s = tuple(float(w) for w in args.windows)
     return config
