@@ -73,9 +73,10 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
 
 def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"
-    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3", "--folds", "3", "--dev-streams", "2",
-                     "--max-streams", "3", "--max-per-class", "20", "--workers", "1", "--json", str(out),
-                     *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
+    assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3",
+                     "--gestures", "2", "8", "12", "--folds", "3", "--dev-streams", "1",
+                     "--null-thresholds", "0.1", "0.3", "--max-streams", "3", "--max-per-class", "20",
+                     "--workers", "1", "--json", str(out), *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
     payload, row = _load(out)
     assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
     assert row["streams"] == 3 and row["n_action_points"] > 0

@@ -161,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
     p.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
     p.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
+    p.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
     p.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
     p.add_argument("--max-per-class", type=int, help="msrc12: training instances per class (150)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")

@@ -282,15 +282,15 @@ class PointRun:
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
-                max_streams: int | None) -> list[PointRun]:
-    """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``'."""
+                max_streams: int | None, gestures: list[int] | None = None) -> list[PointRun]:
+    """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``' (of ``gestures``)."""
     from tabow.streamer.datasets import load_msrc12
 
-    train = load_msrc12(root, persons=train_persons)
+    train = load_msrc12(root, persons=train_persons, gestures=gestures)
     bundle = train_bundle(msrc12_training_clips(train, config), config.train_config((1.0,)))
     if config.null_thresholds:
         bundle = replace(bundle, null_threshold=select_null_threshold(train, config))
-    return msrc12_replay(bundle, load_msrc12(root, persons=test_persons)[:max_streams], config)
+    return msrc12_replay(bundle, load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams], config)
 
 
 def select_null_threshold(streams: Sequence[Any], config: StreamEvalConfig) -> float:
@@ -347,7 +347,8 @@ def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
     return {"method": METHOD, "tolerance_s": tolerance_s, "f1": overall.f1, "precision": overall.precision,
             "recall": overall.recall, **_latency(latencies), "n_action_points": overall.n_true,
             "n_detections": overall.n_pred, "streams": len(runs),
-            "null_thresholds": sorted({r.null_threshold for r in runs if r.null_threshold is not None}), "per_class": per_class, "per_person_f1": by_person}
+            "null_thresholds": sorted({r.null_threshold for r in runs if r.null_threshold is not None}),
+            "per_class": per_class, "per_person_f1": by_person}
 
 
 def _latency(latencies: np.ndarray) -> dict[str, float | None]:
@@ -357,11 +358,13 @@ def _latency(latencies: np.ndarray) -> dict[str, float | None]:
 
 
 def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig, max_streams: int | None,
-                    say: Callable[[str], None]) -> tuple[dict[str, Any], list[PointRun]]:
-    """Leave-persons-out folds over ``persons``: one row over all test streams."""
+                    say: Callable[[str], None], gestures: Sequence[int] | None = None,
+                    ) -> tuple[dict[str, Any], list[PointRun]]:
+    """Leave-persons-out folds over ``persons``, streams of ``gestures`` (default all): one row over all test streams."""
     folds = person_folds(persons, config.folds)
     per_fold = None if max_streams is None else max(1, -(-max_streams // len(folds)))
-    jobs = [(root, sorted(set(persons) - set(test)), test, config, per_fold) for test in folds]
+    gestures = None if gestures is None else list(gestures)
+    jobs = [(root, sorted(set(persons) - set(test)), test, config, per_fold, gestures) for test in folds]
     runs: list[PointRun] = []
     for k, batch in _map(msrc12_fold, jobs, config.workers):
         say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {point_row(batch, config.tolerance_s)['f1']:.3f}")
@@ -495,13 +498,14 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
     root = dataset_dir("msrc12", args.data)
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
-        runs = msrc12_replay(_load_bundle(args.model), load_msrc12(root, persons=persons)[:args.max_streams], config)
+        streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
+        runs = msrc12_replay(_load_bundle(args.model), streams, config)
         return "pretrained-model", point_row(runs, config.tolerance_s), runs
     if len(persons) < 2:
         raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
         f"tolerance ±{config.tolerance_s} s")
-    row, runs = evaluate_msrc12(str(root), persons, config, args.max_streams, say)
+    row, runs = evaluate_msrc12(str(root), persons, config, args.max_streams, say, args.gestures)
     return f"leave-persons-out-{min(config.folds, len(persons))}-folds", row, runs
 
 
