@@ -360,7 +360,7 @@ def _latency(latencies: np.ndarray) -> dict[str, float | None]:
 def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig, max_streams: int | None,
                     say: Callable[[str], None], gestures: Sequence[int] | None = None,
                     ) -> tuple[dict[str, Any], list[PointRun]]:
-    """Leave-persons-out folds over ``persons``, streams of ``gestures`` (default all): one row over all test streams."""
+    """Leave-persons-out folds over ``persons`` (streams of ``gestures``, default all); one row over all."""
     folds = person_folds(persons, config.folds)
     per_fold = None if max_streams is None else max(1, -(-max_streams // len(folds)))
     gestures = None if gestures is None else list(gestures)
