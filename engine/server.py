@@ -10,8 +10,10 @@ Three threads, joined by bounded queues:
 - the publisher owns the PUB socket, sends results (``latency_ms`` is frame
   arrival to publish) and the ``health`` counters once per interval.
 
-No message can stop the loop: every undecodable or invalid one is counted by
-reason and logged at a limited rate.
+No message can stop the loop: every undecodable or invalid one, and every one
+beyond a :class:`~tabow.engine.limits.ServerLimits` bound, is counted by
+reason and logged at a limited rate.  With CURVE keys both sockets are CURVE
+servers and only the clients whose public keys are listed are admitted.
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import signal
 import threading
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
+from pathlib import Path
 from typing import Any
 
 import zmq
@@ -38,6 +41,8 @@ from tabow.streamer.protocol import (
     encode_result,
 )
 
+from .curve import ServerKeys
+from .limits import ServerLimits, window_bytes
 from .recognizer import Engine
 
 logger = logging.getLogger(__name__)
@@ -88,8 +93,17 @@ class RecognitionServer:
         How long closing the PUB socket may wait to flush results.
     poll_ms : int
         Poll and queue timeouts: the longest any thread takes to notice ``stop()``.
+    limits : ServerLimits, optional
+        Message size, stream count and per-stream window memory bounds.
+    curve_keys : str, Path or ServerKeys, optional
+        Key directory (see :mod:`tabow.engine.curve`): authenticate and
+        encrypt both sockets.  Without it, bind only to loopback.
     **recognizer_options
         Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.
+        ``restart_gap`` defaults to 1 here: ZeroMQ delivers one publisher's
+        messages in order, so a seq going backwards means the source restarted,
+        and its new frames must start a fresh window rather than be dropped
+        as out of order.
     """
 
     def __init__(
@@ -103,6 +117,8 @@ class RecognitionServer:
         queue_size: int = 1000,
         linger_ms: int = 200,
         poll_ms: int = 100,
+        limits: ServerLimits | None = None,
+        curve_keys: str | Path | ServerKeys | None = None,
         **recognizer_options: Any,
     ) -> None:
         self.frames_endpoint = frames_endpoint
@@ -111,7 +127,12 @@ class RecognitionServer:
         self.hwm = int(hwm)
         self.linger_ms = int(linger_ms)
         self.poll_ms = int(poll_ms)
+        self.limits = limits or ServerLimits()
+        self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
+        recognizer_options.setdefault("restart_gap", 1)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
+        self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
+        self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None
         self.results_address: str | None = None
         self._frames: queue.Queue[tuple[float, bytes]] = queue.Queue(maxsize=queue_size)
@@ -139,8 +160,11 @@ class RecognitionServer:
         self._errors.clear()
         for event in self._bound:
             event.clear()
+        self._warn_if_exposed()
         try:
-            with zmq.Context() as context:
+            with zmq.Context() as context, ExitStack() as stack:
+                if self.curve is not None:
+                    stack.callback(self.curve.authenticator(context).stop)
                 threads = [
                     threading.Thread(target=self._guard, args=(target, context), name=f"tabow-{name}", daemon=True)
                     for name, target in (("receive", self._receive), ("publish", self._publish))
@@ -218,6 +242,14 @@ class RecognitionServer:
 
         return restore
 
+    def _warn_if_exposed(self) -> None:
+        if self.curve is not None:
+            return
+        for endpoint in (self.frames_endpoint, self.results_endpoint):
+            if not endpoint.startswith(("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ipc://", "inproc://")):
+                logger.warning("%s is not loopback and has no CURVE keys: anyone who reaches it can inject "
+                               "frames and read results (use --curve-keys)", endpoint)
+
     def _guard(self, target, context) -> None:
         """Run one thread's loop; a failure (a bind error, say) stops the whole server."""
         try:
@@ -231,7 +263,10 @@ class RecognitionServer:
         sock = context.socket(kind)
         sock.setsockopt(zmq.LINGER, linger_ms)
         sock.setsockopt(zmq.RCVHWM if kind == zmq.SUB else zmq.SNDHWM, self.hwm)
+        if self.curve is not None:
+            self.curve.secure(sock)
         if kind == zmq.SUB:
+            sock.setsockopt(zmq.MAXMSGSIZE, self.limits.socket_max_bytes)
             sock.setsockopt(zmq.SUBSCRIBE, FRAME_PREFIX.encode("ascii"))
         try:
             sock.bind(endpoint)
@@ -271,29 +306,32 @@ class RecognitionServer:
             self._frames.put_nowait((arrival, data))
 
     def _work(self) -> None:
-        next_expiry = time.monotonic() + self.engine.idle_s / 2
+        next_expiry = time.monotonic() + self._expiry_s
         while not self._stop.is_set():
             try:
                 arrival, data = self._frames.get(timeout=self.poll_ms / 1000)
             except queue.Empty:
                 arrival = None
-            if arrival is not None:
-                self._handle(arrival, data)
+            # Expire before handling, so a stream resuming after a long pause starts a fresh window.
             if time.monotonic() >= next_expiry:
                 with self._lock:
                     expired = self.engine.expire()
                 for decision in expired:
                     self._queue_decision(time.monotonic(), decision)
-                next_expiry = time.monotonic() + self.engine.idle_s / 2
+                next_expiry = time.monotonic() + self._expiry_s
+            if arrival is not None:
+                self._handle(arrival, data)
 
     def _handle(self, arrival: float, data: bytes) -> None:
         try:
-            msg = decode(data)
+            msg = decode(data, max_size=self.limits.max_message_bytes)
         except ProtocolError as exc:
             self._count_decode_error(exc.reason, str(exc))
             return
         if not isinstance(msg, (FrameMessage, EndOfStream)):
             self._count_decode_error("unexpected-message", type(msg).__name__)
+            return
+        if isinstance(msg, FrameMessage) and not self._within_limits(msg):
             return
         try:
             with self._lock:
@@ -304,6 +342,19 @@ class RecognitionServer:
             return
         if decision is not None:
             self._queue_decision(arrival, decision)
+
+    def _within_limits(self, msg: FrameMessage) -> bool:
+        """False (counted and logged) when the frame would open a stream too many or too large windows."""
+        if msg.stream not in self.engine.streams and len(self.engine.streams) >= self.limits.max_streams:
+            self._count_decode_error("stream-limit", f"stream {msg.stream!r} refused: "
+                                     f"{self.limits.max_streams} streams are live")
+            return False
+        need = window_bytes(self.engine.bundle.codebook.n_words, self._window_lengths_s, msg.fps)
+        if need > self.limits.max_window_bytes:
+            self._count_decode_error("window-memory", f"stream {msg.stream!r} at {msg.fps:g} fps needs {need} "
+                                     f"bytes of windows > {self.limits.max_window_bytes}")
+            return False
+        return True
 
     def _count_decode_error(self, reason: str, detail: str) -> None:
         with self._lock:

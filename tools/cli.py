@@ -11,7 +11,7 @@ from pathlib import Path
 
 import threadpoolctl
 
-from tabow.tools import demo, live
+from tabow.tools import demo, keys, live
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 
@@ -182,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_convert)
 
     live.add_parsers(sub)
+    keys.add_parsers(sub)
     demo.add_parser(sub)
     return parser
 

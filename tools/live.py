@@ -17,7 +17,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
 
     bundle = ModelBundle.load(args.model)
     server = RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
-                               idle_s=args.idle, top_k=args.top_k)
+                               idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys)
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
     server.run()
@@ -151,6 +151,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.add_argument("--curve-keys", metavar="DIR",
+                   help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`)")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")

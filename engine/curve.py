@@ -1,0 +1,130 @@
+"""ZeroMQ CURVE keys for a server whose sockets leave the machine (DESIGN §6).
+
+A key directory holds the server's pair and the public keys of the clients
+allowed in::
+
+    DIR/server.key            server public key (give it to every client)
+    DIR/server.key_secret     server secret key (stays with the server)
+    DIR/clients/NAME.key      an allowed client's public key
+    DIR/clients/NAME.key_secret
+                              that client's secret key (give it to that client only)
+
+Deleting ``clients/NAME.key`` revokes a client at the next server start.
+Keys are the Z85 certificate files of :mod:`zmq.auth`; they are read as text,
+never executed.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import zmq
+import zmq.auth
+from zmq.auth.thread import ThreadAuthenticator
+
+from tabow.streamer.errors import FormatError
+
+logger = logging.getLogger(__name__)
+
+SERVER_NAME = "server"
+CLIENTS_DIR = "clients"
+_NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class CurvePair:
+    """One CURVE key pair, Z85-encoded (40 bytes each); ``secret`` is None for a public-only certificate."""
+
+    public: bytes
+    secret: bytes | None
+
+
+def _check_name(name: str) -> str:
+    if not _NAME.match(name) or name == SERVER_NAME:
+        raise ValueError(f"key name {name!r} must be letters, digits, '_', '-', '.' and not {SERVER_NAME!r}")
+    return name
+
+
+def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",)) -> list[Path]:
+    """Create the server pair (unless present) and one pair per client; returns the files written."""
+    directory = Path(directory)
+    clients_dir = directory / CLIENTS_DIR
+    clients_dir.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    if not (directory / f"{SERVER_NAME}.key_secret").exists():
+        written += [Path(p) for p in zmq.auth.create_certificates(directory, SERVER_NAME)]
+    for name in clients:
+        written += [Path(p) for p in zmq.auth.create_certificates(clients_dir, _check_name(name))]
+    for path in written:
+        if path.name.endswith(".key_secret"):
+            path.chmod(0o600)
+    return written
+
+
+def read_pair(path: str | Path) -> CurvePair:
+    """Read a ``.key`` or ``.key_secret`` certificate; FormatError naming the file when it is not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError("CURVE certificate not found (run `tabow keys`)", path)
+    try:
+        public, secret = zmq.auth.load_certificate(path)
+    except (ValueError, OSError, UnicodeDecodeError) as exc:
+        raise FormatError(f"not a CURVE certificate ({exc})", path) from exc
+    if public is None or len(public) != 40 or (secret is not None and len(secret) != 40):
+        raise FormatError("not a CURVE certificate (keys must be 40 Z85 characters)", path)
+    return CurvePair(public, secret)
+
+
+@dataclass(frozen=True)
+class ServerKeys:
+    """What a CURVE server needs: its own pair and the folder of allowed client keys."""
+
+    pair: CurvePair
+    clients_dir: Path
+
+    @classmethod
+    def load(cls, directory: str | Path) -> ServerKeys:
+        """Read ``DIR/server.key_secret`` and check ``DIR/clients`` holds at least one client key."""
+        directory = Path(directory)
+        pair = read_pair(directory / f"{SERVER_NAME}.key_secret")
+        if pair.secret is None:
+            raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
+        clients_dir = directory / CLIENTS_DIR
+        allowed = sorted(clients_dir.glob("*.key")) if clients_dir.is_dir() else []
+        if not allowed:
+            raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", clients_dir)
+        for path in allowed:
+            read_pair(path)
+        return cls(pair, clients_dir)
+
+    def authenticator(self, context: zmq.Context) -> ThreadAuthenticator:
+        """A started ZAP handler admitting only the clients in ``clients_dir``; ``stop()`` it when done."""
+        auth = ThreadAuthenticator(context, log=logger)
+        auth.start()
+        auth.configure_curve(domain="*", location=str(self.clients_dir))
+        return auth
+
+    def secure(self, sock: zmq.Socket) -> None:
+        """Make ``sock`` a CURVE server (call before bind)."""
+        sock.curve_secretkey = self.pair.secret
+        sock.curve_publickey = self.pair.public
+        sock.curve_server = True
+
+
+def secure_client(sock: zmq.Socket, directory: str | Path, name: str = "client") -> None:
+    """Make ``sock`` a CURVE client of the server whose keys are in ``directory`` (call before connect).
+
+    Reads ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``.
+    """
+    directory = Path(directory)
+    server = read_pair(directory / f"{SERVER_NAME}.key")
+    path = directory / CLIENTS_DIR / f"{_check_name(name)}.key_secret"
+    client = read_pair(path)
+    if client.secret is None:
+        raise FormatError("certificate has no secret key", path)
+    sock.curve_secretkey = client.secret
+    sock.curve_publickey = client.public
+    sock.curve_serverkey = server.public

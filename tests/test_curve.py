@@ -1,0 +1,109 @@
+"""CURVE authentication of the server's sockets: only clients with an allowed key get in or out."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import zmq
+
+from engine_support import FPS, generated_stream, small_bundle
+from tabow.engine.curve import ServerKeys, generate_keys, read_pair, secure_client
+from tabow.engine.server import RecognitionServer
+from tabow.streamer.errors import FormatError
+from tabow.streamer.protocol import FrameMessage, encode_frame
+from tabow.tools.cli import main
+from test_server import read_until
+
+ANY_PORT = "tcp://127.0.0.1:*"
+
+
+@pytest.fixture(scope="module")
+def keys(tmp_path_factory):
+    allowed = tmp_path_factory.mktemp("keys")
+    generate_keys(allowed, ("camera", "viewer"))
+    stranger = tmp_path_factory.mktemp("stranger")
+    generate_keys(stranger, ("camera",))
+    return allowed, stranger
+
+
+@pytest.fixture
+def context():
+    with zmq.Context() as ctx:
+        yield ctx
+
+
+def socket(context, kind, address, keydir=None, name="camera"):
+    sock = context.socket(kind)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVTIMEO, 100)
+    if kind == zmq.SUB:
+        sock.setsockopt(zmq.SUBSCRIBE, b"")
+    if keydir is not None:
+        secure_client(sock, keydir, name)
+    sock.connect(address)
+    return sock
+
+
+def frames(stream, n):
+    clip = generated_stream()
+    return [encode_frame(FrameMessage(stream, k, k / FPS, "kinect-v1", clip.positions[k], FPS)) for k in range(n)]
+
+
+def test_only_allowed_clients_send_and_receive(keys, context):
+    allowed, stranger = keys
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=allowed)
+    with server.serve_in_thread():
+        viewer = socket(context, zmq.SUB, server.results_address, allowed, "viewer")
+        eavesdroppers = [socket(context, zmq.SUB, server.results_address),
+                         socket(context, zmq.SUB, server.results_address, stranger)]
+        camera = socket(context, zmq.PUB, server.frames_address, allowed, "camera")
+        intruders = [socket(context, zmq.PUB, server.frames_address),
+                     socket(context, zmq.PUB, server.frames_address, stranger)]
+        good, evil = frames("cam/0", 150), frames("intruder", 150)
+        deadline = time.monotonic() + 10
+        while server.health()["received"] == 0 and time.monotonic() < deadline:
+            camera.send(b"frame.probe x")
+            for intruder in intruders:
+                intruder.send(evil[0])
+            time.sleep(0.05)
+        probes = server.health()["received"]
+        assert probes > 0
+        for k in range(150):
+            camera.send(good[k])
+            for intruder in intruders:
+                intruder.send(evil[k])
+            time.sleep(0.002)
+
+        def done(messages):
+            return any(t == "health" and p["counters"]["frames"] >= 150 for t, p in messages)
+
+        seen = read_until(viewer, done)
+        heard = [read_until(sock, lambda m: False, timeout_s=0.5) for sock in eavesdroppers]
+        health = server.health()
+    topics = {t for t, _ in seen}
+    assert "health" in topics and "result.cam/0" in topics
+    assert "result.intruder" not in topics
+    assert heard == [[], []]
+    assert health["received"] == probes + 150 and health["streams"] == 1
+
+
+def test_keys_command_writes_a_usable_directory(tmp_path, capsys):
+    assert main(["keys", str(tmp_path / "k"), "--clients", "cam1", "cam2"]) == 0
+    loaded = ServerKeys.load(tmp_path / "k")
+    assert len(loaded.pair.public) == 40 and loaded.pair.secret is not None
+    assert sorted(p.name for p in loaded.clients_dir.glob("*.key")) == ["cam1.key", "cam2.key"]
+    assert read_pair(tmp_path / "k" / "clients" / "cam1.key").secret is None
+    assert (tmp_path / "k" / "server.key_secret").stat().st_mode & 0o077 == 0
+
+
+def test_bad_key_directories_are_refused_with_the_file_named(tmp_path):
+    with pytest.raises(FormatError, match="server.key_secret.*not found"):
+        ServerKeys.load(tmp_path)
+    generate_keys(tmp_path, ())
+    with pytest.raises(FormatError, match="clients.*no allowed client keys"):
+        ServerKeys.load(tmp_path)
+    (tmp_path / "clients" / "broken.key").write_text("metadata\ncurve\n    public-key = \"short\"\n")
+    with pytest.raises(FormatError, match="broken.key"):
+        ServerKeys.load(tmp_path)

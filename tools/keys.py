@@ -1,0 +1,24 @@
+"""``tabow keys``: CURVE key pairs for a server whose sockets leave the machine."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from tabow.engine.curve import generate_keys
+
+    written = generate_keys(args.dir, tuple(args.clients))
+    for path in written:
+        print(path)
+    print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {args.dir}/server.key and its own "
+          f"clients/NAME.key_secret", file=sys.stderr)
+    return 0
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("keys", help="generate ZeroMQ CURVE key pairs for `tabow serve --curve-keys`")
+    p.add_argument("dir", help="key directory (server pair, clients/ with the allowed clients)")
+    p.add_argument("--clients", nargs="+", default=["client"], metavar="NAME", help="client key pairs to create")
+    p.set_defaults(func=cmd_keys)
