@@ -183,6 +183,7 @@ class StreamRecognizer:
         self._positions = np.zeros((self._n_joints, 3), dtype=np.float32)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
+        self._features = bundle.featurizer.live()
         self._clear_stream_state()
 
     @property
@@ -216,7 +217,7 @@ class StreamRecognizer:
         if positions is None:
             return None
         self._follow_rate(frame.fps)
-        code = self.bundle.codebook.predict_one(self.bundle.featurizer.transform_frame(positions))
+        code = self.bundle.codebook.predict_one(self._features(positions, self._fps))
         self._codes.append(code)
         self._seqs.append(frame.seq)
         for window in self._windows:
@@ -241,6 +242,7 @@ class StreamRecognizer:
     def _clear_stream_state(self) -> None:
         for window in self._windows:
             window.clear()
+        self._features.reset()
         self._codes: deque[int] = deque(maxlen=self._codes_capacity())
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None

@@ -32,7 +32,7 @@ FORMAT = "tabow-model"
 FORMAT_VERSION = 1
 
 _ARRAYS = (
-    "normalizer.bone_lengths", "lpp.mean", "lpp.components", "codebook.centers",
+    "normalizer.bone_lengths", "lpp.mean", "lpp.components", "features.mean", "features.scale", "codebook.centers",
     "classifier.dictionary", "classifier.atom_classes", "classifier.class_mean_codes", "classifier.classes",
     "library.vectors", "library.clip_ids", "library.labels",
 )
@@ -119,6 +119,8 @@ class ModelBundle:
                 "normalizer.bone_lengths": f.normalizer_.bone_lengths_,
                 "lpp.mean": f.lpp_.mean_,
                 "lpp.components": f.lpp_.components_,
+                "features.mean": f.feature_mean_,
+                "features.scale": f.feature_scale_,
                 "codebook.centers": self.codebook.cluster_centers_,
                 "classifier.dictionary": clf.dictionary,
                 "classifier.atom_classes": clf.atom_classes.astype(np.int64),
@@ -179,7 +181,11 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
     components, centers = a["lpp.components"], a["codebook.centers"]
     n_words = int(meta["n_words"])
     _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
-    d = components.shape[1]
+    params = dict(meta["featurizer_params"])
+    params.pop("layout", None)
+    d = components.shape[1] * (2 if params.get("velocity") else 1)
+    for key in ("features.mean", "features.scale"):
+        _expect(a[key].shape == (d,), key, f"({d},)", a[key].shape)
     _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
     dictionary = a["classifier.dictionary"]
     _expect(dictionary.ndim == 2 and dictionary.shape[0] == 3 * n_words, "classifier.dictionary",
@@ -187,8 +193,6 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
     vectors = a["library.vectors"]
     _expect(vectors.ndim == 2 and vectors.shape[1] == 3 * n_words, "library.vectors", f"(n, {3 * n_words})",
             vectors.shape)
-    params = dict(meta["featurizer_params"])
-    params.pop("layout", None)
     normalizer = BoneLengthNormalizer.from_bone_lengths(layout.name, a["normalizer.bone_lengths"],
                                                         int(meta.get("n_fit_frames", 0)))
     lpp = LocalityPreservingProjection.from_projection(
@@ -196,7 +200,7 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
     featurizer = FrameFeaturizer.from_parts(meta["input_layout"], normalizer, lpp, int(meta.get("n_fit_frames", 0)),
-                                            **params)
+                                            a["features.mean"], a["features.scale"], **params)
     classifier = SparseCodeClassifier(
         dictionary=dictionary, atom_classes=a["classifier.atom_classes"],
         class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],

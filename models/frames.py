@@ -41,6 +41,14 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         LPP parameters (paper: k = 30, 99 % energy).
     max_lpp_samples : int
         Frames the LPP is fitted on, stratified by clip.
+    velocity : bool
+        Append the pose features' rate of change (per second, backward
+        difference between consecutive usable frames; 0 on a stream's first
+        frame).  Pose alone cannot tell a motion from its reverse or a fast
+        swing from a slow one; measured, it is the largest accuracy lever.
+    standardize : bool
+        Scale every output dimension to zero mean and unit variance over the
+        training frames, so k-means weighs pose and velocity dimensions alike.
     random_state : int or None
 
     Attributes
@@ -52,6 +60,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     lpp_ : LocalityPreservingProjection
     n_fit_frames_ : int
         Usable training frames (bone lengths are averaged over all of them).
+    feature_mean_, feature_scale_ : ndarray, shape (n_features_out,)
+        Standardisation (0 and 1 when ``standardize`` is False).
     """
 
     def __init__(
@@ -61,6 +71,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         n_neighbors: int = 30,
         pca_energy: float = 0.99,
         max_lpp_samples: int = 6000,
+        velocity: bool = False,
+        standardize: bool = False,
         random_state: int | None = 0,
     ):
         self.layout = layout
@@ -68,6 +80,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self.n_neighbors = n_neighbors
         self.pca_energy = pca_energy
         self.max_lpp_samples = max_lpp_samples
+        self.velocity = velocity
+        self.standardize = standardize
         self.random_state = random_state
 
     def _check_layout(self, clips: Sequence[Clip]) -> str:
@@ -101,12 +115,29 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ).fit(pairwise_distances(self.normalizer_.transform(positions)))
         self.n_fit_frames_ = int(sizes.sum())
         log.info("FrameFeaturizer: %d clips, %d usable frames, LPP on %d", len(clips), self.n_fit_frames_, len(idx))
+        self._set_scaling(np.zeros(self._n_out()), np.ones(self._n_out()))
+        if self.standardize:
+            raw = np.concatenate([self.transform_clip(c) for c in clips])
+            scale = raw.std(axis=0)
+            self._set_scaling(raw.mean(axis=0), np.where(scale > 0, scale, 1.0))
         self._init_live_buffers()
         return self
 
+    def _n_out(self) -> int:
+        d = self.lpp_.components_.shape[1]
+        return 2 * d if self.velocity else d
+
+    def _set_scaling(self, mean: np.ndarray, scale: np.ndarray) -> None:
+        mean, scale = np.asarray(mean, dtype=np.float64), np.asarray(scale, dtype=np.float64)
+        if mean.shape != (self._n_out(),) or scale.shape != mean.shape or not np.all(scale > 0):
+            raise ValueError(f"feature scaling must be {self._n_out()} means and positive scales, "
+                             f"got {mean.shape} and {scale.shape}")
+        self.feature_mean_, self.feature_scale_ = mean, scale
+
     @classmethod
     def from_parts(cls, input_layout: str, normalizer: BoneLengthNormalizer, lpp: LocalityPreservingProjection,
-                   n_fit_frames: int = 0, **params) -> "FrameFeaturizer":
+                   n_fit_frames: int = 0, feature_mean: np.ndarray | None = None,
+                   feature_scale: np.ndarray | None = None, **params) -> "FrameFeaturizer":
         """A fitted featurizer from saved parts (the model bundle rebuilds it this way)."""
         featurizer = cls(input_layout, **params)
         featurizer.input_layout_ = input_layout
@@ -116,6 +147,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         featurizer.normalizer_ = normalizer
         featurizer.lpp_ = lpp
         featurizer.n_fit_frames_ = n_fit_frames
+        n_out = featurizer._n_out()
+        featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
+                                np.ones(n_out) if feature_scale is None else feature_scale)
         featurizer._init_live_buffers()
         return featurizer
 
@@ -130,14 +164,29 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     @property
     def n_features_out(self) -> int:
         check_is_fitted(self, "lpp_")
-        return self.lpp_.components_.shape[1]
+        return self._n_out()
 
-    def transform_positions(self, positions: np.ndarray) -> np.ndarray:
-        """Features of every frame ``(T, J_in, 3)`` → ``(T, d)``; frames with NaN give NaN rows."""
+    def pose_features(self, positions: np.ndarray) -> np.ndarray:
+        """LPP pose features of every frame ``(T, J_in, 3)`` → ``(T, d)``; frames with NaN give NaN rows."""
         check_is_fitted(self, "lpp_")
         positions = convert(np.asarray(positions), self.input_layout_, self.layout_)
         distances = pairwise_distances(self.normalizer_.transform(positions))
         return (distances - self.lpp_.mean_) @ self.lpp_.components_
+
+    def transform_positions(self, positions: np.ndarray, fps: float | None = None) -> np.ndarray:
+        """Features of consecutive frames ``(T, J_in, 3)`` → ``(T, n_features_out)``.
+
+        ``fps`` is needed with ``velocity``: the rate of change is per second so
+        streams of any frame rate compare.
+        """
+        pose = self.pose_features(positions)
+        if self.velocity:
+            if fps is None or not fps > 0:
+                raise ValueError(f"transform_positions: velocity features need a positive fps, got {fps}")
+            rate = np.zeros_like(pose)
+            rate[1:] = np.diff(pose, axis=0) * fps
+            pose = np.hstack([pose, rate])
+        return (pose - self.feature_mean_) / self.feature_scale_
 
     def transform_clip(self, clip: Clip) -> np.ndarray:
         """Features of the usable frames of ``clip``, shape (T_valid, d)."""
@@ -145,14 +194,19 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         if clip.layout != self.input_layout_:
             raise ValueError(f"clip {clip.source or '?'} has layout {clip.layout!r}, featurizer expects "
                              f"{self.input_layout_!r}")
-        return self.transform_positions(clip.positions[usable_frames(clip)])
+        return self.transform_positions(clip.positions[usable_frames(clip)], clip.fps)
 
     def transform(self, clips: Sequence[Clip]) -> list[np.ndarray]:
         """Per-clip feature sequences, each (T_valid_i, d)."""
         return [self.transform_clip(c) for c in clips]
 
+    def live(self) -> "LiveFeatures":
+        """Per-stream live feature state: :meth:`transform_clip` one frame at a time."""
+        check_is_fitted(self, "lpp_")
+        return LiveFeatures(self)
+
     def transform_frame(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Features of one live frame ``(J_in, 3)`` → ``(d,)``, through preallocated buffers (one thread at a time)."""
+        """LPP pose features of one frame ``(J_in, 3)`` → ``(d,)``, through preallocated buffers (one thread at a time)."""
         check_is_fitted(self, "lpp_")
         if out is None:
             out = np.empty(self.lpp_.components_.shape[1])
@@ -162,3 +216,43 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self._distances(self._normalized, out=self._features)
         self._features -= self.lpp_.mean_
         return np.matmul(self._features, self.lpp_.components_, out=out)
+
+
+class LiveFeatures:
+    """The features of a live stream, one frame at a time, equal to the batch path's.
+
+    Holds what the velocity term needs between frames (the previous usable
+    frame's pose features), so each stream owns one; the featurizer itself
+    stays shared and stateless across streams.
+    """
+
+    def __init__(self, featurizer: FrameFeaturizer):
+        self.featurizer = featurizer
+        d = featurizer.lpp_.components_.shape[1]
+        self._pose = np.empty(d)
+        self._previous = np.empty(d)
+        self._has_previous = False
+        self._out = np.empty(featurizer.n_features_out)
+
+    def reset(self) -> None:
+        """Forget the previous frame (a new stream, or a restart)."""
+        self._has_previous = False
+
+    def __call__(self, positions: np.ndarray, fps: float) -> np.ndarray:
+        """Features ``(n_features_out,)`` of the next usable frame ``(J_in, 3)``; the returned buffer is reused."""
+        f = self.featurizer
+        pose = f.transform_frame(positions, out=self._pose)
+        d = len(pose)
+        self._out[:d] = pose
+        if f.velocity:
+            rate = self._out[d:]
+            if self._has_previous:
+                np.subtract(pose, self._previous, out=rate)
+                rate *= fps
+            else:
+                rate[:] = 0.0
+            self._previous[:] = pose
+            self._has_previous = True
+        self._out -= f.feature_mean_
+        self._out /= f.feature_scale_
+        return self._out

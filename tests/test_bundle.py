@@ -34,6 +34,10 @@ def test_round_trip_is_exact(bundle, saved):
     np.testing.assert_array_equal(before, after)
     np.testing.assert_array_equal(bundle.featurizer.transform_frame(clip.positions[5]),
                                   loaded.featurizer.transform_frame(clip.positions[5]))
+    live_before, live_after = bundle.featurizer.live(), loaded.featurizer.live()
+    for t in range(3):
+        np.testing.assert_array_equal(live_before(clip.positions[t], clip.fps), live_after(clip.positions[t], clip.fps))
+    assert loaded.featurizer.velocity and loaded.featurizer.standardize
     codes = bundle.codebook.predict(before)
     np.testing.assert_array_equal(codes, loaded.codebook.predict(after))
     assert loaded.codebook.predict_one(after[5]) == codes[5]

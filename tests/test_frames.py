@@ -91,3 +91,39 @@ def test_real_msr_clips(msr_dir):
     assert features.shape == (clips[0].valid.sum(), 20) and np.isfinite(features).all()
     valid_frames = clips[0].positions[clips[0].valid]
     np.testing.assert_allclose(feat.transform_frame(valid_frames[3]), features[3], rtol=1e-6, atol=1e-8)
+
+
+def test_velocity_and_standardisation(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True).fit(kinect_clips)
+    assert feat.n_features_out == 12
+    train = np.concatenate([feat.transform_clip(c) for c in kinect_clips])
+    np.testing.assert_allclose(train.mean(axis=0), 0.0, atol=1e-9)
+    np.testing.assert_allclose(train.std(axis=0), 1.0, atol=1e-9)
+    clip = kinect_clips[2]
+    pose = feat.pose_features(clip.positions)
+    raw_rate = np.diff(pose, axis=0) * clip.fps
+    scaled = feat.transform_clip(clip)
+    np.testing.assert_allclose(scaled[1:, 6:] * feat.feature_scale_[6:] + feat.feature_mean_[6:], raw_rate,
+                               atol=1e-9)
+    # A motion played twice as fast has twice the rate of change per second.
+    fast = Clip(clip.positions[::2], clip.fps, clip.layout)
+    fast_rate = feat.transform_clip(fast)[1:, 6:] * feat.feature_scale_[6:] + feat.feature_mean_[6:]
+    assert np.abs(fast_rate).mean() > 1.5 * np.abs(raw_rate).mean()
+
+
+def test_live_features_equal_the_batch_path(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True).fit(kinect_clips)
+    clip = kinect_clips[4]
+    batch = feat.transform_clip(clip)
+    live = feat.live()
+    for t in range(clip.n_frames):
+        np.testing.assert_allclose(live(clip.positions[t], clip.fps), batch[t], rtol=1e-9, atol=1e-9)
+    live.reset()
+    np.testing.assert_allclose(live(clip.positions[7], clip.fps)[6:] * feat.feature_scale_[6:]
+                               + feat.feature_mean_[6:], 0.0, atol=1e-9)
+
+
+def test_velocity_needs_fps(kinect_clips):
+    feat = FrameFeaturizer(n_components=4, n_neighbors=10, velocity=True).fit(kinect_clips)
+    with pytest.raises(ValueError, match="positive fps"):
+        feat.transform_positions(kinect_clips[0].positions)

@@ -92,7 +92,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
             raise SystemExit("tabow eval clips: give --train-subjects")
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
-                                   cv_by_subject=not args.cv_mixed_subjects)
+                                   cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
+                                   standardize=not args.no_standardize)
     if args.words:
         config.word_grid = tuple(args.words)
     methods = args.methods or list(evaluation.METHODS)
@@ -134,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors")
     p.add_argument("--out", required=True, help="model bundle to write (.npz)")
-    p.add_argument("--words", type=int, default=64, help="codebook size w")
+    p.add_argument("--words", type=int, default=128, help="codebook size w")
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")
     p.add_argument("--windows", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="window lengths in seconds")
@@ -150,6 +151,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
     p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
+    p.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
+    p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
     p.add_argument("--cv-mixed-subjects", action="store_true",
                    help="cross-validate with folds that share subjects (default: folds grouped by subject)")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")

@@ -51,6 +51,8 @@ class EvalConfig:
     cv_folds: int = 3
     cv_by_subject: bool = True
     n_components: int = 20
+    velocity: bool = True
+    standardize: bool = True
     adjacency: str = "run"
     max_lpp_samples: int = 6000
     dtw_fps: float = 15.0
@@ -146,7 +148,7 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
     train = [clips[i] for i in split.train]
     featurizer = FrameFeaturizer(
         train[0].layout, n_components=config.n_components, max_lpp_samples=config.max_lpp_samples,
-        random_state=config.random_state,
+        velocity=config.velocity, standardize=config.standardize, random_state=config.random_state,
     ).fit(train)
     frames = [featurizer.transform_clip(c) for c in clips]
     data = SplitData(split, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]), frames,

@@ -33,8 +33,10 @@ log = logging.getLogger(__name__)
 class TrainConfig:
     """Parameters of :func:`train_bundle` (all of them land in the bundle's metadata)."""
 
-    n_words: int = 64
+    n_words: int = 128
     n_components: int = 20
+    velocity: bool = True
+    standardize: bool = True
     adjacency: str = "run"
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
     window_hop_s: float = 0.5
@@ -124,7 +126,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
 
     say(f"features: {len(clips)} clips")
     featurizer = FrameFeaturizer(clips[0].layout, n_components=config.n_components,
-                                 max_lpp_samples=config.max_lpp_samples,
+                                 max_lpp_samples=config.max_lpp_samples, velocity=config.velocity,
+                                 standardize=config.standardize,
                                  random_state=config.random_state).fit(clips)
     frames = [featurizer.transform_clip(c) for c in clips]
     timings["features_s"] = time.perf_counter() - start
