@@ -345,14 +345,14 @@ class RecognitionServer:
 
     def _within_limits(self, msg: FrameMessage) -> bool:
         """False (counted and logged) when the frame would open a stream too many or too large windows."""
-        if msg.stream not in self.engine.streams and len(self.engine.streams) >= self.limits.max_streams:
-            self._count_decode_error("stream-limit", f"stream {msg.stream!r} refused: "
-                                     f"{self.limits.max_streams} streams are live")
-            return False
         need = window_bytes(self.engine.bundle.codebook.n_words, self._window_lengths_s, msg.fps)
         if need > self.limits.max_window_bytes:
             self._count_decode_error("window-memory", f"stream {msg.stream!r} at {msg.fps:g} fps needs {need} "
                                      f"bytes of windows > {self.limits.max_window_bytes}")
+            return False
+        if msg.stream not in self.engine.streams and len(self.engine.streams) >= self.limits.max_streams:
+            self._count_decode_error("stream-limit", f"stream {msg.stream!r} refused: "
+                                     f"{self.limits.max_streams} streams are live")
             return False
         return True
 

@@ -1,0 +1,85 @@
+"""Server limits: message size, stream count and window memory are bounded, counted, and never fatal."""
+
+from __future__ import annotations
+
+import time
+
+import msgpack
+import pytest
+import zmq
+
+from engine_support import FPS, generated_stream, small_bundle
+from tabow.engine.limits import ServerLimits, window_bytes
+from tabow.engine.server import RecognitionServer
+from tabow.streamer.protocol import FrameMessage, encode_frame
+from test_server import publisher, read_until, subscriber, wait_connected
+
+ANY_PORT = "tcp://127.0.0.1:*"
+
+
+@pytest.fixture
+def context():
+    with zmq.Context() as ctx:
+        yield ctx
+
+
+def frame(stream, k, fps=FPS, positions=None):
+    positions = generated_stream().positions[k] if positions is None else positions
+    return encode_frame(FrameMessage(stream, k, k / fps, "kinect-v1", positions, fps))
+
+
+def padded(stream, k, size):
+    """A valid frame carrying an extra field, so it is ``size`` bytes or more."""
+    topic, _, body = frame(stream, k).partition(b" ")
+    payload = msgpack.unpackb(body, raw=False)
+    payload["pad"] = b"\0" * size
+    return topic + b" " + msgpack.packb(payload, use_bin_type=True)
+
+
+def test_window_memory_grows_with_words_and_rate():
+    base = window_bytes(16, (1.0, 2.0), 30.0)
+    assert base == 2 * (2 * 16 * 16 * 8 + 3 * 16 * 8) + 16 * 90 + 32 * 60
+    assert window_bytes(16, (1.0, 2.0), 1000.0) > base
+    assert window_bytes(64, (1.0, 2.0), 30.0) > base
+
+
+def test_limits_must_be_positive():
+    with pytest.raises(ValueError, match="max_streams"):
+        ServerLimits(max_streams=0)
+
+
+def test_exceeding_each_limit_is_counted_and_a_valid_stream_still_recognised(context):
+    bundle = small_bundle()
+    lengths = bundle.window_lengths_s
+    limits = ServerLimits(max_message_bytes=1000, max_streams=2,
+                          max_window_bytes=window_bytes(bundle.n_words, lengths, 120.0))
+    server = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20, limits=limits)
+    clip = generated_stream()
+    with server.serve_in_thread():
+        results = subscriber(context, server.results_address)
+        pub = publisher(context, server.frames_address)
+        wait_connected(pub, results, server)
+        for k in range(240):
+            pub.send(frame("cam/0", k))
+            if k % 40 == 0:
+                pub.send(padded("cam/0", k, 2000))  # too large for the decoder
+                pub.send(frame("cam/1", k))  # the second stream is allowed
+                pub.send(frame(f"extra/{k}", 0))  # a third is not
+                pub.send(frame("fast", k, fps=500.0, positions=clip.positions[k]))  # windows too large
+            time.sleep(0.002)
+
+        def done(messages):
+            return any(t == "health" and p["counters"]["accepted"] >= 246 for t, p in messages)
+
+        messages = read_until(results, done)
+        # A message beyond the socket cap makes ZeroMQ drop that peer; the server carries on.
+        pub.send(padded("cam/0", 0, limits.socket_max_bytes + 1))
+        late = publisher(context, server.frames_address)
+        wait_connected(late, results, server)
+        health = server.health()
+    reasons = health["invalid_reasons"]
+    assert reasons["too-large"] == 6 and reasons["stream-limit"] == 6 and reasons["window-memory"] == 6
+    assert health["streams"] == 2
+    labels = {p["label"] for t, p in messages if t == "result.cam/0"}
+    assert {"squat", "wave-right"} & labels
+    assert not any(t.startswith("result.extra") or t == "result.fast" for t, _ in messages)
