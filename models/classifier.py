@@ -109,7 +109,8 @@ class SparseCodeClassifier:
             raise ValueError(f"expected input of shape (n, {self.n_features}); got {X.shape}")
         return X
 
-    def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
+    def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None, max_iter: int | None = None,
+                    tol: float | None = None) -> np.ndarray:
         """Lasso codes of the rows of ``X``: argmin_v ‖h − Dv‖² + τ‖v‖₁.
 
         Parameters
@@ -118,6 +119,10 @@ class SparseCodeClassifier:
             Queries, one per row.
         warm_start : ndarray of shape (n, K), optional
             Initial codes (for example the previous window's code).
+        max_iter, tol : optional
+            Override the instance's FISTA budget for this call: a live caller
+            that warm-starts from the previous decision needs far fewer
+            iterations than a cold, exact solve.
 
         Returns
         -------
@@ -129,26 +134,46 @@ class SparseCodeClassifier:
             V = np.zeros_like(correlations)
         else:
             V = np.array(warm_start, dtype=np.float64).reshape(correlations.shape)
-        return self._fista(V, correlations)
+        return self._fista(V, correlations, self.max_iter if max_iter is None else max_iter,
+                           self.tol if tol is None else tol)
 
-    def _fista(self, V: np.ndarray, correlations: np.ndarray) -> np.ndarray:
+    def _fista(self, V: np.ndarray, correlations: np.ndarray, max_iter: int, tol: float) -> np.ndarray:
         if self.lipschitz_ == 0.0:
             return np.zeros_like(correlations)
         step = 1.0 / self.lipschitz_
         threshold = self.tau * step
-        Y = V.copy()
+        # Every iterate lives in a preallocated buffer: the loop allocates no (n, K) array.
+        step_gram = (2.0 * step) * self.gram_
+        step_corr = (2.0 * step) * correlations
+        Y, V_next, delta, scratch = V.copy(), np.empty_like(V), np.empty_like(V), np.empty_like(V)
         t = np.ones((V.shape[0], 1))
-        for _ in range(int(self.max_iter)):
-            V_next = soft_threshold(Y - 2.0 * step * (Y @ self.gram_ - correlations), threshold)
-            delta = V_next - V
+        t_next, uphill = np.empty_like(t), np.empty(V.shape[0])
+        for _ in range(int(max_iter)):
+            np.matmul(Y, step_gram, out=V_next)
+            np.subtract(Y, V_next, out=V_next)
+            V_next += step_corr
+            np.clip(V_next, -threshold, threshold, out=scratch)
+            V_next -= scratch  # soft threshold
+            np.subtract(V_next, V, out=delta)
             # Adaptive restart (O'Donoghue & Candès): a row whose momentum points
             # uphill restarts from t = 1, which keeps FISTA fast on correlated atoms.
-            uphill = np.einsum("ij,ij->i", Y - V_next, delta) > 0
-            t[uphill] = 1.0
-            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-            Y = V_next + ((t - 1.0) / t_next) * delta
-            V, t = V_next, t_next
-            if np.max(np.abs(delta), initial=0.0) <= self.tol * max(1.0, np.max(np.abs(V), initial=0.0)):
+            np.subtract(Y, V_next, out=scratch)
+            np.einsum("ij,ij->i", scratch, delta, out=uphill)
+            t[uphill > 0] = 1.0
+            np.multiply(t, t, out=t_next)
+            t_next *= 4.0
+            t_next += 1.0
+            np.sqrt(t_next, out=t_next)
+            t_next += 1.0
+            t_next *= 0.5
+            t -= 1.0
+            t /= t_next
+            np.multiply(delta, t, out=Y)
+            Y += V_next
+            V, V_next = V_next, V
+            t, t_next = t_next, t
+            np.abs(delta, out=delta)
+            if delta.max(initial=0.0) <= tol * max(1.0, np.abs(V).max(initial=0.0)):
                 break
         return V
 

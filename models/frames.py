@@ -13,7 +13,7 @@ from sklearn.utils.validation import check_is_fitted
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import convert, get_layout, mapping
 
-from .features import FrameDistances, pairwise_distances
+from .features import pair_indices, pairwise_distances
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
 
@@ -154,12 +154,24 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         return featurizer
 
     def _init_live_buffers(self) -> None:
-        self._index = mapping(self.input_layout_, self.layout_)
-        self._input = np.empty((get_layout(self.input_layout_).n_joints, 3))
-        self._simplified = np.empty((len(self._index), 3))
-        self._normalized = np.empty((len(self._index), 3))
-        self._distances = FrameDistances(len(self._index))
-        self._features = np.empty(self._distances.n_features)
+        # One frame's pairwise distances after bone normalisation are linear in its scaled bone
+        # vectors (the root cancels in every difference), so the live path is two small matrix
+        # products around the per-bone scaling: no joint gather, no tree walk, no root offset.
+        index = mapping(self.input_layout_, self.layout_)
+        bones = self.normalizer_.bones_
+        rows = np.arange(len(bones))
+        incidence = np.zeros((len(bones), get_layout(self.input_layout_).n_joints))
+        np.add.at(incidence, (rows, index[bones[:, 1]]), 1.0)
+        np.add.at(incidence, (rows, index[bones[:, 0]]), -1.0)
+        first, second = pair_indices(len(index))
+        path = self.normalizer_.path_
+        self._bones_from_input = incidence
+        self._pairs_from_bones = path[second] - path[first]
+        self._reference = self.normalizer_.bone_lengths_[bones[:, 1]]
+        self._bones = np.empty((len(bones), 3))
+        self._norms = np.empty(len(bones))
+        self._pairs = np.empty((len(first), 3))
+        self._features = np.empty(len(first))
 
     @property
     def n_features_out(self) -> int:
@@ -210,10 +222,15 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         check_is_fitted(self, "lpp_")
         if out is None:
             out = np.empty(self.lpp_.components_.shape[1])
-        np.copyto(self._input, positions)  # float32 frames become float64 without allocating
-        np.take(self._input, self._index, axis=0, out=self._simplified)
-        self.normalizer_.transform_frame(self._simplified, out=self._normalized)
-        self._distances(self._normalized, out=self._features)
+        bones = np.matmul(self._bones_from_input, positions, out=self._bones)
+        norms = np.einsum("bd,bd->b", bones, bones, out=self._norms)
+        np.sqrt(norms, out=norms)
+        # A zero-length bone keeps scale 0 (contributes nothing), as in the batch normaliser.
+        np.divide(self._reference, norms, out=norms, where=norms > 0)
+        bones *= norms[:, None]
+        pairs = np.matmul(self._pairs_from_bones, bones, out=self._pairs)
+        np.einsum("pd,pd->p", pairs, pairs, out=self._features)
+        np.sqrt(self._features, out=self._features)
         self._features -= self.lpp_.mean_
         return np.matmul(self._features, self.lpp_.components_, out=out)
 
@@ -229,10 +246,18 @@ class LiveFeatures:
     def __init__(self, featurizer: FrameFeaturizer):
         self.featurizer = featurizer
         d = featurizer.lpp_.components_.shape[1]
+        mean, scale = featurizer.feature_mean_, featurizer.feature_scale_
         self._pose = np.empty(d)
         self._previous = np.empty(d)
         self._has_previous = False
         self._out = np.empty(featurizer.n_features_out)
+        self._standard_pose = self._out[:d]
+        self._standard_rate = self._out[d:]
+        # Standardisation folded into one multiply and one subtract per part.
+        self._pose_mean, self._pose_gain = mean[:d], 1.0 / scale[:d]
+        self._rate_offset = mean[d:] / scale[d:]
+        self._rate_gain = np.empty(len(self._rate_offset))
+        self._rate_fps: float | None = None
 
     def reset(self) -> None:
         """Forget the previous frame (a new stream, or a restart)."""
@@ -242,17 +267,24 @@ class LiveFeatures:
         """Features ``(n_features_out,)`` of the next usable frame ``(J_in, 3)``; the returned buffer is reused."""
         f = self.featurizer
         pose = f.transform_frame(positions, out=self._pose)
-        d = len(pose)
-        self._out[:d] = pose
+        np.subtract(pose, self._pose_mean, out=self._standard_pose)
+        self._standard_pose *= self._pose_gain
         if f.velocity:
-            rate = self._out[d:]
+            rate = self._standard_rate
             if self._has_previous:
                 np.subtract(pose, self._previous, out=rate)
-                rate *= fps
+                rate *= self._gain_at(fps)
+                rate -= self._rate_offset
             else:
-                rate[:] = 0.0
-            self._previous[:] = pose
+                np.negative(self._rate_offset, out=rate)
+            # The buffers trade places: this frame's pose becomes the previous one without a copy.
+            self._pose, self._previous = self._previous, pose
             self._has_previous = True
-        self._out -= f.feature_mean_
-        self._out /= f.feature_scale_
         return self._out
+
+    def _gain_at(self, fps: float) -> np.ndarray:
+        """fps / scale of the velocity dimensions, recomputed only when the frame rate changes."""
+        if fps != self._rate_fps:
+            np.divide(fps, self.featurizer.feature_scale_[len(self._pose):], out=self._rate_gain)
+            self._rate_fps = fps
+        return self._rate_gain
