@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,11 +32,15 @@ from .retrieval import Library
 FORMAT = "tabow-model"
 FORMAT_VERSION = 1
 
-_ARRAYS = (
-    "normalizer.bone_lengths", "lpp.mean", "lpp.components", "features.mean", "features.scale", "codebook.centers",
-    "classifier.dictionary", "classifier.atom_classes", "classifier.class_mean_codes", "classifier.classes",
-    "library.vectors", "library.clip_ids", "library.labels",
-)
+# Every array's dtype kinds and number of dimensions, checked before any is used.
+_SCHEMA = {
+    "normalizer.bone_lengths": ("f", 1), "lpp.mean": ("f", 1), "lpp.components": ("f", 2),
+    "features.mean": ("f", 1), "features.scale": ("f", 1), "codebook.centers": ("f", 2),
+    "classifier.dictionary": ("f", 2), "classifier.atom_classes": ("iu", 1),
+    "classifier.class_mean_codes": ("f", 2), "classifier.classes": ("U", 1),
+    "library.vectors": ("f", 2), "library.clip_ids": ("U", 1), "library.labels": ("U", 1),
+}
+_ARRAYS = tuple(_SCHEMA)
 
 
 class BundleError(FormatError):
@@ -110,6 +115,7 @@ class ModelBundle:
             "fps": self.fps,
             "tau": clf.tau,
             "omega": clf.omega,
+            "input_power": clf.input_power,
             "extra": self.metadata,
         }
         np.savez_compressed(
@@ -166,10 +172,14 @@ def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             arrays = {k: data[k] for k in _ARRAYS}
     except BundleError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as exc:
         raise BundleError(f"unreadable model bundle (truncated or not an .npz): {exc}", path) from exc
     for key, value in arrays.items():
-        if value.dtype.kind in "fc" and not np.all(np.isfinite(value)):
+        kinds, ndim = _SCHEMA[key]
+        if value.dtype.kind not in kinds or value.ndim != ndim:
+            raise BundleError(f"array {key} is {value.ndim}-d {value.dtype}, expected {ndim}-d of kind {kinds!r}",
+                              path)
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
             raise BundleError(f"array {key} holds NaN or inf", path)
     return meta, arrays
 
@@ -204,7 +214,7 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
     classifier = SparseCodeClassifier(
         dictionary=dictionary, atom_classes=a["classifier.atom_classes"],
         class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],
-        tau=float(meta["tau"]), omega=float(meta["omega"]),
+        tau=float(meta["tau"]), omega=float(meta["omega"]), input_power=float(meta.get("input_power", 1.0)),
     )
     library = Library(vectors=vectors, clip_ids=a["library.clip_ids"], labels=a["library.labels"])
     threshold = meta.get("null_threshold")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,7 +116,7 @@ def load_clip(path: str | Path) -> Clip:
             fields = {k: data[k] for k in data.files}
     except FormatError:
         raise
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise FormatError(f"not a readable clip file ({exc})", path) from exc
     try:
         return Clip(

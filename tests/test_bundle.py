@@ -123,3 +123,19 @@ def test_not_a_bundle(tmp_path):
         z.writestr("metadata.npy", b"not numpy")
     with pytest.raises(BundleError):
         ModelBundle.load(zipped)
+
+
+def test_wrong_dtype_is_named(saved, tmp_path):
+    path = _rewrite(saved, tmp_path / "dtype.npz",
+                    lambda n, v: v.astype(str) if n == "codebook.centers" else v)
+    with pytest.raises(BundleError, match="codebook.centers is 2-d <U.*expected 2-d of kind 'f'"):
+        ModelBundle.load(path)
+
+
+def test_corrupt_compressed_data_is_refused(saved, tmp_path):
+    data = bytearray(saved.read_bytes())
+    data[len(data) // 3: len(data) // 3 + 64] = bytes(64)
+    broken = tmp_path / "corrupt.npz"
+    broken.write_bytes(bytes(data))
+    with pytest.raises(BundleError, match="corrupt.npz"):
+        ModelBundle.load(broken)
