@@ -29,6 +29,9 @@ logger = logging.getLogger(__name__)
 
 DECISION_RATE_HZ = 10.0
 RATE_CHANGE = 0.10
+# Measured on HDM05 windows (tabow bench): warm-started, this budget names the exact solver's class.
+LIVE_CODE_ITER = 30
+LIVE_CODE_TOL = 1e-5
 
 
 @dataclass
@@ -145,6 +148,10 @@ class StreamRecognizer:
         Hysteresis of the smoothed label (see ``HysteresisSmoother``).
     restart_gap : int
         A seq this far behind the newest one means the source restarted.
+    code_iter, code_tol : int or None, float or None
+        FISTA budget of each decision's sparse code, warm-started from the
+        previous decision's code (windows 0.1 s apart have nearly the same
+        code); None takes the classifier's own exact-solve settings.
     stream : str
         Stream name put into decisions.
     """
@@ -160,6 +167,8 @@ class StreamRecognizer:
         enter: int = 2,
         exit: int = 3,
         restart_gap: int = 1000,
+        code_iter: int | None = LIVE_CODE_ITER,
+        code_tol: float | None = LIVE_CODE_TOL,
         stream: str = "",
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
@@ -174,13 +183,17 @@ class StreamRecognizer:
         self.neighbors_classes = int(neighbors_classes)
         self.max_lost_fraction = float(max_lost_fraction)
         self.restart_gap = int(restart_gap)
+        self.code_iter = code_iter
+        self.code_tol = code_tol
         self.stream = stream
         self.counters = StreamCounters()
         self._layout = bundle.featurizer.input_layout_
         self._n_joints = get_layout(self._layout).n_joints
-        self._maps: dict[str, np.ndarray | None] = {}
+        self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
         self._smoother = HysteresisSmoother(enter=enter, exit=exit)
         self._positions = np.zeros((self._n_joints, 3), dtype=np.float32)
+        self._incoming = np.zeros((self._n_joints, 3), dtype=np.float32)
+        self._squares = np.zeros(self._n_joints, dtype=np.float32)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
         self._features = bundle.featurizer.live()
@@ -273,16 +286,24 @@ class StreamRecognizer:
 
     def _positions_of(self, frame: FrameMessage) -> np.ndarray | None:
         """The frame's joints in the model's layout with lost joints filled, or None if unusable."""
-        index = self._mapping_from(frame.layout)
-        if index is None:
+        known = self._mapping_from(frame.layout)
+        if known is None:
             self.counters.reject("layout")
             return None
+        index, n_joints = known
         joints = np.asarray(frame.joints, dtype=np.float32)
-        if joints.shape != (get_layout(frame.layout).n_joints, 3):
+        if joints.shape != (n_joints, 3):
             self.counters.reject("shape")
             return None
-        joints = joints[index]
-        lost = ~np.isfinite(joints).all(axis=1) | ~joints.any(axis=1)
+        incoming = np.take(joints, index, axis=0, out=self._incoming)
+        # Every squared joint norm positive and finite means no joint is lost: two reductions
+        # clear a normal frame, and only a frame failing them pays for the per-joint test.
+        squares = np.einsum("jd,jd->j", incoming, incoming, out=self._squares)
+        if squares.min() > 0 and squares.max() < np.inf:
+            self._positions, self._incoming = incoming, self._positions
+            self._have_previous = True
+            return self._positions
+        lost = ~np.isfinite(incoming).all(axis=1) | ~incoming.any(axis=1)
         n_lost = int(lost.sum())
         if n_lost == len(lost):
             self.counters.reject("no-skeleton")
@@ -292,17 +313,17 @@ class StreamRecognizer:
             return None
         if n_lost:
             self.counters.filled += 1
-            self._positions[~lost] = joints[~lost]
+            self._positions[~lost] = incoming[~lost]
         else:
-            self._positions[...] = joints
+            self._positions[...] = incoming
         self._have_previous = True
         return self._positions
 
-    def _mapping_from(self, layout: str) -> np.ndarray | None:
+    def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
+        """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""
         if layout not in self._maps:
             try:
-                self._maps[layout] = mapping(layout, self._layout)
-                get_layout(layout)
+                self._maps[layout] = (mapping(layout, self._layout), get_layout(layout).n_joints)
             except KeyError:
                 logger.warning("stream %s: layout %r cannot be mapped to %r", self.stream, layout, self._layout)
                 self._maps[layout] = None
@@ -333,7 +354,7 @@ class StreamRecognizer:
         classifier = self.bundle.classifier
         H = np.stack([w.vector() for w in full])
         warm = self._warm_codes if self._warm_codes is not None and len(self._warm_codes) == len(full) else None
-        V = classifier.sparse_code(H, warm_start=warm)
+        V = classifier.sparse_code(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol)
         self._warm_codes = V
         E = classifier.residuals_from_codes(H, V)
         score = rejection_score(E, V, classifier.atom_classes)

@@ -55,6 +55,9 @@ class SparseCodeClassifier:
         FISTA iteration cap of :meth:`sparse_code`.
     tol : float
         FISTA stops once max |Δv| ≤ tol · max(1, max |v|) over all rows.
+    input_power : float
+        Queries are raised element-wise to this power before coding (0.5: the
+        Hellinger map of a histogram), the same map the dictionary was learned on.
     """
 
     dictionary: np.ndarray
@@ -65,9 +68,11 @@ class SparseCodeClassifier:
     omega: float = 0.05
     max_iter: int = 500
     tol: float = 1e-7
+    input_power: float = 1.0
     gram_: np.ndarray = field(init=False, repr=False)
     block_gram_: np.ndarray = field(init=False, repr=False)
     lipschitz_: float = field(init=False, repr=False)
+    step_gram_: np.ndarray = field(init=False, repr=False)
     membership_: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -96,6 +101,8 @@ class SparseCodeClassifier:
         same_class = self.membership_ @ self.membership_.T
         self.block_gram_ = self.gram_ * same_class
         self.lipschitz_ = 2.0 * float(np.linalg.eigvalsh(self.gram_)[-1]) if n_atoms else 0.0
+        # The gradient step's matrix, 2/L · DᵀD, so an iteration is one product.
+        self.step_gram_ = self.gram_ * (2.0 / self.lipschitz_) if self.lipschitz_ else self.gram_
 
     @property
     def n_features(self) -> int:
@@ -107,6 +114,8 @@ class SparseCodeClassifier:
             X = X[None, :]
         if X.ndim != 2 or X.shape[1] != self.n_features:
             raise ValueError(f"expected input of shape (n, {self.n_features}); got {X.shape}")
+        if self.input_power != 1.0:
+            X = np.power(np.maximum(X, 0.0), self.input_power)
         return X
 
     def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None, max_iter: int | None = None,
@@ -143,7 +152,7 @@ class SparseCodeClassifier:
         step = 1.0 / self.lipschitz_
         threshold = self.tau * step
         # Every iterate lives in a preallocated buffer: the loop allocates no (n, K) array.
-        step_gram = (2.0 * step) * self.gram_
+        step_gram = self.step_gram_
         step_corr = (2.0 * step) * correlations
         Y, V_next, delta, scratch = V.copy(), np.empty_like(V), np.empty_like(V), np.empty_like(V)
         t = np.ones((V.shape[0], 1))
@@ -210,7 +219,6 @@ class SparseCodeClassifier:
         -------
         E : ndarray of shape (n, C)
         """
-        X = self._check(X)
         return self.residuals_from_codes(X, self.sparse_code(X, warm_start))
 
     def predict(self, X: np.ndarray) -> np.ndarray:
