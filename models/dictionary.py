@@ -153,6 +153,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         tau: float = 0.001,
         omega: float = 0.05,
         code_iter: int = 500,
+        input_power: float = 1.0,
         random_state: int | np.random.RandomState | None = 0,
     ) -> None:
         self.n_atoms = n_atoms
@@ -170,6 +171,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         self.tau = tau
         self.omega = omega
         self.code_iter = code_iter
+        self.input_power = input_power
         self.random_state = random_state
 
     # ----------------------------------------------------------------- fitting
@@ -196,6 +198,10 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         """
         self._check_params()
         X, y = validate_data(self, X, y, dtype=np.float64, ensure_all_finite=True)
+        raw = X
+        if self.input_power != 1.0:
+            # Learn on the same map the classifier applies to queries (see SparseCodeClassifier.input_power).
+            X = np.power(np.maximum(X, 0.0), self.input_power)
         check_classification_targets(y)
         self.classes_, labels = np.unique(y, return_inverse=True)
         if self.classes_.size < 2:
@@ -225,7 +231,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         )
         self.dictionary_ = W
         self.codes_ = V
-        self._build_classifier(X, labels)
+        self._build_classifier(raw, labels)
         return self
 
     def _converged(self) -> bool:
@@ -419,6 +425,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             tau=self.tau,
             omega=self.omega,
             max_iter=self.code_iter,
+            input_power=self.input_power,
         )
         # The DNP-DL codes are close to the τ-lasso codes: a cheap warm start.
         codes = coder.sparse_code(X, warm_start=self.codes_)
@@ -426,7 +433,7 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         self.class_mean_codes_ = means
         self.classifier_ = SparseCodeClassifier(
             self.dictionary_, self.atom_classes_, means, self.classes_,
-            tau=self.tau, omega=self.omega, max_iter=self.code_iter,
+            tau=self.tau, omega=self.omega, max_iter=self.code_iter, input_power=self.input_power,
         )
 
     def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:

@@ -104,3 +104,18 @@ def test_bad_arrays_are_rejected(coder: SparseCodeClassifier) -> None:
         SparseCodeClassifier(coder.dictionary, coder.atom_classes, coder.class_mean_codes[:2], coder.classes)
     with pytest.raises(ValueError, match="NaN"):
         SparseCodeClassifier(coder.dictionary * np.nan, coder.atom_classes, coder.class_mean_codes, coder.classes)
+
+
+def test_input_power_is_applied_to_queries_as_in_training():
+    from tabow.models.dictionary import DNPDL
+
+    rng = np.random.default_rng(5)
+    X = np.vstack([rng.dirichlet(np.full(12, 0.3) + 2 * (np.arange(12) // 4 == k), size=15) for k in range(3)])
+    y = np.repeat(["a", "b", "c"], 15)
+    model = DNPDL(input_power=0.5, max_iter=5, random_state=0).fit(X, y)
+    assert model.classifier_.input_power == 0.5
+    plain = SparseCodeClassifier(model.dictionary_, model.atom_classes_, model.class_mean_codes_, model.classes_,
+                                 tau=model.tau, omega=model.omega)
+    # The classifier with the map equals the one without it fed mapped queries.
+    np.testing.assert_allclose(model.classifier_.residuals(X), plain.residuals(np.sqrt(X)))
+    assert np.mean(model.predict(X) == y) >= 0.9

@@ -57,6 +57,7 @@ class EvalConfig:
     max_lpp_samples: int = 6000
     dtw_fps: float = 15.0
     dtw_window: int | None = None
+    dnpdl_input_power: float = 0.5
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
 
@@ -90,7 +91,8 @@ def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
     if name == "svm-hik":
         return HistogramIntersectionSVC(C=c)
     if name == "dnp-dl":
-        return DNPDL(random_state=config.random_state, **{"tau": c, **config.dnpdl})
+        return DNPDL(random_state=config.random_state,
+                     **{"tau": c, "input_power": config.dnpdl_input_power, **config.dnpdl})
     raise ValueError(f"unknown classifier {name!r}; known: {', '.join(CLASSIFIERS)}")
 
 

@@ -37,6 +37,7 @@ class TrainConfig:
     n_components: int = 20
     velocity: bool = True
     standardize: bool = True
+    input_power: float = 0.5
     adjacency: str = "run"
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
     window_hop_s: float = 0.5
@@ -151,7 +152,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     t0 = time.perf_counter()
     held_out = _holdout(labels, config.holdout_fraction, config.random_state)
     in_fit = ~held_out[windows.clip_index]
-    probe = DNPDL(random_state=config.random_state, **config.dnpdl).fit(vectors[in_fit], windows.labels[in_fit])
+    dnpdl = {"input_power": config.input_power, **config.dnpdl}
+    probe = DNPDL(random_state=config.random_state, **dnpdl).fit(vectors[in_fit], windows.labels[in_fit])
     straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
     unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
     threshold = calibrate_null_threshold(
@@ -161,7 +163,7 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
 
     say(f"DNP-DL: {len(vectors)} windows")
     t0 = time.perf_counter()
-    model = DNPDL(random_state=config.random_state, **config.dnpdl).fit(vectors, windows.labels)
+    model = DNPDL(random_state=config.random_state, **dnpdl).fit(vectors, windows.labels)
     timings["dnpdl_s"] = time.perf_counter() - t0
 
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
