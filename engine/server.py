@@ -208,6 +208,7 @@ class RecognitionServer:
             reasons[reason] = reasons.get(reason, 0) + count
         counters["invalid"] += sum(decode_errors.values())
         counters.update(
+            rejected=sum(decode_errors.values()),
             received=self._received,
             overflow=self._overflow,
             published=self._published,
@@ -215,6 +216,11 @@ class RecognitionServer:
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
         )
         return counters
+
+    @property
+    def errors(self) -> list[BaseException]:
+        """Failures that stopped a thread of the last run (empty while healthy)."""
+        return list(self._errors)
 
     def wait_bound(self, timeout_s: float) -> bool:
         """Wait until both sockets are bound; False on timeout or when a thread failed."""
