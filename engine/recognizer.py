@@ -152,6 +152,8 @@ class StreamRecognizer:
         FISTA budget of each decision's sparse code, warm-started from the
         previous decision's code (windows 0.1 s apart have nearly the same
         code); None takes the classifier's own exact-solve settings.
+    warm_start : bool
+        Start each decision's code from the previous one (False: from zero).
     stream : str
         Stream name put into decisions.
     """
@@ -169,6 +171,7 @@ class StreamRecognizer:
         restart_gap: int = 1000,
         code_iter: int | None = LIVE_CODE_ITER,
         code_tol: float | None = LIVE_CODE_TOL,
+        warm_start: bool = True,
         stream: str = "",
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
@@ -185,6 +188,7 @@ class StreamRecognizer:
         self.restart_gap = int(restart_gap)
         self.code_iter = code_iter
         self.code_tol = code_tol
+        self.warm_start = bool(warm_start)
         self.stream = stream
         self.counters = StreamCounters()
         self._layout = bundle.featurizer.input_layout_
@@ -353,7 +357,8 @@ class StreamRecognizer:
             return None
         classifier = self.bundle.classifier
         H = np.stack([w.vector() for w in full])
-        warm = self._warm_codes if self._warm_codes is not None and len(self._warm_codes) == len(full) else None
+        warm = self._warm_codes if self.warm_start and self._warm_codes is not None \
+            and len(self._warm_codes) == len(full) else None
         V = classifier.sparse_code(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol)
         self._warm_codes = V
         E = classifier.residuals_from_codes(H, V)

@@ -13,10 +13,26 @@ iterations.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 
 __all__ = ["SparseCodeClassifier", "soft_threshold"]
+
+
+# Convergence is tested every few iterations: the test costs as much as a third of an iteration.
+CHECK_EVERY = 4
+
+
+@lru_cache(maxsize=None)
+def _momentum_table(n: int) -> np.ndarray:
+    """FISTA's momentum (t_k − 1)/t_{k+1} after k steps since a restart (t_1 = 1), shape (n + 2, 1)."""
+    t = np.ones(n + 3)
+    for k in range(1, n + 2):
+        t[k + 1] = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t[k] * t[k]))
+    table = np.zeros((n + 2, 1))
+    table[1:, 0] = (t[1:n + 2] - 1.0) / t[2:n + 3]
+    return table
 
 
 def soft_threshold(Z: np.ndarray, threshold: float) -> np.ndarray:
@@ -155,9 +171,10 @@ class SparseCodeClassifier:
         step_gram = self.step_gram_
         step_corr = (2.0 * step) * correlations
         Y, V_next, delta, scratch = V.copy(), np.empty_like(V), np.empty_like(V), np.empty_like(V)
-        t = np.ones((V.shape[0], 1))
-        t_next, uphill = np.empty_like(t), np.empty(V.shape[0])
-        for _ in range(int(max_iter)):
+        momentum = _momentum_table(int(max_iter))
+        since_restart = np.zeros(V.shape[0], dtype=np.intp)
+        uphill = np.empty(V.shape[0])
+        for k in range(int(max_iter)):
             np.matmul(Y, step_gram, out=V_next)
             np.subtract(Y, V_next, out=V_next)
             V_next += step_corr
@@ -168,22 +185,15 @@ class SparseCodeClassifier:
             # uphill restarts from t = 1, which keeps FISTA fast on correlated atoms.
             np.subtract(Y, V_next, out=scratch)
             np.einsum("ij,ij->i", scratch, delta, out=uphill)
-            t[uphill > 0] = 1.0
-            np.multiply(t, t, out=t_next)
-            t_next *= 4.0
-            t_next += 1.0
-            np.sqrt(t_next, out=t_next)
-            t_next += 1.0
-            t_next *= 0.5
-            t -= 1.0
-            t /= t_next
-            np.multiply(delta, t, out=Y)
+            since_restart += 1
+            since_restart[uphill > 0] = 1
+            np.multiply(delta, momentum[since_restart], out=Y)
             Y += V_next
             V, V_next = V_next, V
-            t, t_next = t_next, t
-            np.abs(delta, out=delta)
-            if delta.max(initial=0.0) <= tol * max(1.0, np.abs(V).max(initial=0.0)):
-                break
+            if k % CHECK_EVERY == CHECK_EVERY - 1 or k == max_iter - 1:
+                np.abs(delta, out=delta)
+                if delta.max(initial=0.0) <= tol * max(1.0, np.abs(V).max(initial=0.0)):
+                    break
         return V
 
     def residuals_from_codes(self, X: np.ndarray, V: np.ndarray) -> np.ndarray:

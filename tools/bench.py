@@ -1,0 +1,496 @@
+"""``tabow bench``: what the live path costs, measured in one run so the ratios hold on a noisy machine.
+
+Sections (``--only`` picks some): per-frame cost of the engine by stage and
+against recomputing the window's TA-BoW from scratch; decision cost (sparse
+code, class scores, retrieval) over dictionary sizes, cold and warm-started;
+end-to-end latency over real ZeroMQ loopback sockets; as-fast-as-possible
+replay; training time; memory.  Every figure carries median, p90 and p99 and
+the run's conditions.  With ``--data`` the model is trained on HDM05 and the
+stream is held-out HDM05 clips; without, both come from generated motion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import threading
+import time
+import tracemalloc
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import msgpack
+import numpy as np
+import zmq
+
+from tabow.streamer.clip import Clip
+
+log = logging.getLogger(__name__)
+
+SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory")
+NO_DECISIONS = 10**9
+
+
+@dataclass
+class BenchSetup:
+    """The model under test, the recording it is fed and where both came from."""
+
+    bundle: Any
+    stream: Clip
+    source: str
+    train_timings: dict[str, float]
+
+
+def summary(samples_us: Sequence[float]) -> dict[str, float]:
+    """Median, p90 and p99 (and the sample count) of timings in µs."""
+    x = np.asarray(samples_us, dtype=np.float64)
+    if x.size == 0:
+        return {"median_us": float("nan"), "p90_us": float("nan"), "p99_us": float("nan"), "n": 0}
+    median, p90, p99 = np.percentile(x, [50, 90, 99])
+    return {"median_us": float(median), "p90_us": float(p90), "p99_us": float(p99), "n": int(x.size)}
+
+
+def time_calls(fn: Callable[[int], Any], n: int) -> np.ndarray:
+    """µs of each of ``n`` calls ``fn(i)``."""
+    out = np.empty(n)
+    clock = time.perf_counter_ns
+    for i in range(n):
+        start = clock()
+        fn(i)
+        out[i] = clock() - start
+    return out / 1000.0
+
+
+# ---------------------------------------------------------------- set-up
+
+
+def _at_rate(clip: Clip, fps: float) -> Clip:
+    """The clip resampled by frame index to ``fps`` (nearest frame): a stream at the benchmark's rate."""
+    n = max(2, int(round(clip.n_frames * fps / clip.fps)))
+    index = np.minimum(np.round(np.arange(n) * clip.fps / fps).astype(int), clip.n_frames - 1)
+    return Clip(clip.positions[index], fps, clip.layout, source=clip.source)
+
+
+def generated_setup(quick: bool, fps: float) -> BenchSetup:
+    from tabow.streamer.generated import MotionGenerator
+    from tabow.tools.training import TrainConfig, train_bundle
+
+    library = MotionGenerator(fps=fps, seed=0).library(n_per_class=3 if quick else 6, n_subjects=3)
+    config = TrainConfig(n_words=32 if quick else 64, window_lengths_s=(1.0, 2.0, 3.0))
+    config.dnpdl = {"max_iter": 4} if quick else {}
+    bundle = train_bundle(library, config)
+    stream = MotionGenerator(fps=fps, seed=1).stream(n_segments=4 if quick else 12)
+    return BenchSetup(bundle, stream, f"generated motion ({len(library)} clips, kinect-v1, {fps:g} fps)",
+                      bundle.metadata["timings"])
+
+
+def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
+    """Train on HDM05 (all actors but the stream's, or the cross-actor training actors when quick) and
+    stream held-out clips of the test actors back to back."""
+    from tabow.streamer import datasets
+    from tabow.tools.cli import dataset_dir
+    from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+    from tabow.tools.training import TrainConfig, train_bundle
+
+    root = dataset_dir("hdm05", data)
+    train = datasets.load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
+    test = datasets.load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
+    if quick:
+        train = train[::4]
+    bundle = train_bundle(train, TrainConfig())
+    rng = np.random.default_rng(seed)
+    picked = [test[i] for i in rng.choice(len(test), size=min(6 if quick else 30, len(test)), replace=False)]
+    stream = Clip(np.concatenate([c.positions for c in picked]), picked[0].fps, picked[0].layout,
+                  source="hdm05 test actors")
+    return BenchSetup(bundle, stream, f"HDM05 (train {len(train)} clips of bd, bk, dg; stream {len(picked)} "
+                      f"clips of mm, tr)", bundle.metadata["timings"])
+
+
+def frames_of(clip: Clip, stream: str = "bench") -> list:
+    from tabow.streamer.protocol import FrameMessage
+
+    return [FrameMessage(stream, i, i / clip.fps, clip.layout, clip.positions[i], clip.fps)
+            for i in range(clip.n_frames)]
+
+
+# ---------------------------------------------------------------- per frame
+
+
+def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
+    """Per-frame cost of the engine, its stages, and the from-scratch TA-BoW it replaces."""
+    from tabow.engine.recognizer import StreamRecognizer
+    from tabow.engine.window import SlidingTABoW
+    from tabow.models.encoding import ta_bow
+
+    b, clip = setup.bundle, setup.stream
+    frames = frames_of(clip)
+    n = len(frames)
+    recognizer = StreamRecognizer(b, hop=NO_DECISIONS)
+    total = time_calls(lambda i: recognizer.process(frames[i]), n)
+    positions = clip.positions
+    pose = time_calls(lambda i: b.featurizer.transform_frame(positions[i]), n)
+    live = b.featurizer.live()
+    features = time_calls(lambda i: live(positions[i], clip.fps), n)
+    x = live(positions[0], clip.fps).copy()
+    codeword = time_calls(lambda i: b.codebook.predict_one(x), n)
+    codes = b.codebook.predict(b.featurizer.transform_positions(positions, clip.fps))
+    length = max(1, round(window_s * clip.fps))
+    window = SlidingTABoW(b.n_words, length, b.adjacency)
+    push = time_calls(lambda i: window.push(codes[i]), n)
+    vector = time_calls(lambda i: window.vector(), min(n, 2000))
+    start = min(length, n - 1)
+    recompute = time_calls(lambda i: ta_bow(codes[max(0, start + i - length):start + i], b.n_words, b.adjacency),
+                           min(n - start, 2000))
+    n_windows = len(recognizer.window_frames)
+    stages = {
+        "pose features (normalise, distances, project)": summary(pose),
+        "standardise + velocity": summary(features - pose),
+        "codeword": summary(codeword),
+        f"window update (x{n_windows} windows)": summary(push * n_windows),
+    }
+    accounted = np.median(features) + np.median(codeword) + n_windows * np.median(push)
+    stages["validate + bookkeeping (rest)"] = summary(total - accounted)
+    result = summary(total)
+    result.update(
+        stages=stages,
+        window_frames=length,
+        window_push=summary(push),
+        window_vector=summary(vector),
+        recompute=summary(recompute),
+        recompute_ratio=float(np.median(recompute) / np.median(push)),
+    )
+    return result
+
+
+# ---------------------------------------------------------------- decisions
+
+
+def _decision_us(bundle: Any, frames: list, **options: Any) -> tuple[np.ndarray, list[str | None]]:
+    """µs of every frame that produced a decision, and the decisions' top classes."""
+    from tabow.engine.recognizer import StreamRecognizer
+
+    recognizer = StreamRecognizer(bundle, **options)
+    times, labels = [], []
+    clock = time.perf_counter_ns
+    for frame in frames:
+        start = clock()
+        decision = recognizer.process(frame)
+        elapsed = clock() - start
+        if decision is not None:
+            times.append(elapsed / 1000.0)
+            labels.append(decision.scores[0][0] if decision.scores else None)
+    return np.asarray(times), labels
+
+
+def _sized_classifier(bundle: Any, n_atoms: int, seed: int) -> Any:
+    """A classifier of ``n_atoms`` random unit atoms over the model's classes and feature size."""
+    from tabow.models.classifier import SparseCodeClassifier
+
+    rng = np.random.default_rng(seed)
+    clf = bundle.classifier
+    n_classes = len(clf.classes)
+    D = np.abs(rng.normal(size=(clf.n_features, n_atoms)))
+    D /= np.linalg.norm(D, axis=0)
+    owners = np.arange(n_atoms) % n_classes
+    means = np.abs(rng.normal(scale=0.05, size=(n_classes, n_atoms)))
+    return SparseCodeClassifier(D, owners, means, clf.classes, tau=clf.tau, omega=clf.omega)
+
+
+def bench_decision(setup: BenchSetup, atom_sizes: Sequence[int], max_frames: int) -> dict[str, Any]:
+    """Decision cost of the model (live budget, warm; exact, cold) and over dictionary sizes."""
+    from dataclasses import replace
+
+    frames = frames_of(setup.stream)[:max_frames]
+    warm, warm_labels = _decision_us(setup.bundle, frames)
+    cold, exact_labels = _decision_us(setup.bundle, frames, code_iter=None, code_tol=None, warm_start=False)
+    agree = float(np.mean([a == b for a, b in zip(warm_labels, exact_labels)])) if warm_labels else float("nan")
+    result = summary(warm)
+    result.update(model_atoms=int(setup.bundle.classifier.dictionary.shape[1]), cold_exact=summary(cold),
+                  live_agrees_with_exact=agree, sizes=[])
+    short = frames[: max(1, len(frames) // 3)]
+    for k in atom_sizes:
+        bundle = replace(setup.bundle, classifier=_sized_classifier(setup.bundle, k, seed=k))
+        w, _ = _decision_us(bundle, short)
+        c, _ = _decision_us(bundle, short, code_iter=None, code_tol=None, warm_start=False)
+        result["sizes"].append({"atoms": int(k), "warm": summary(w), "cold": summary(c)})
+    return result
+
+
+# ---------------------------------------------------------------- end to end
+
+
+def _e2e_run(bundle: Any, clip: Clip, hz: float, n_streams: int, seconds: float) -> dict[str, Any]:
+    """Publish ``n_streams`` copies of ``clip`` at ``hz`` into a server; time frame sent → result received."""
+    from tabow.engine.server import RecognitionServer
+    from tabow.streamer.protocol import FrameMessage, encode
+
+    sent: dict[tuple[str, int], float] = {}
+    latencies: list[float] = []
+    n_frames = max(1, int(seconds * hz))
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", hwm=100000, queue_size=100000)
+    context = zmq.Context.instance()
+    with server.serve_in_thread():
+        sub = context.socket(zmq.SUB)
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.SUBSCRIBE, b"result.")
+        sub.connect(server.results_address)
+        pub = context.socket(zmq.PUB)
+        pub.setsockopt(zmq.LINGER, 0)
+        pub.setsockopt(zmq.SNDHWM, 100000)
+        pub.connect(server.frames_address)
+        time.sleep(0.3)  # both subscriptions reach their publishers (slow joiner)
+        done = threading.Event()
+        receiver = threading.Thread(target=_receive_results, args=(sub, sent, latencies, done), daemon=True)
+        receiver.start()
+        names = [f"bench/{k}" for k in range(n_streams)]
+        start = time.perf_counter()
+        for i in range(n_frames):
+            delay = start + i / hz - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            j = i % clip.n_frames
+            for name in names:
+                data = encode(FrameMessage(name, i, i / hz, clip.layout, clip.positions[j], hz))
+                sent[(name, i)] = time.perf_counter()
+                pub.send(data)
+        time.sleep(0.5)
+        done.set()
+        receiver.join(2.0)
+        health = server.health()
+        pub.close()
+        sub.close()
+    x = np.asarray(latencies)
+    drops = n_frames * n_streams - int(health.get("received", 0)) + int(health.get("overflow", 0)) \
+        + int(health.get("dropped", 0))
+    return {
+        "hz": hz, "streams": n_streams, "frames": n_frames * n_streams, "results": int(x.size),
+        "p50_ms": float(np.median(x)) if x.size else float("nan"),
+        "p90_ms": float(np.percentile(x, 90)) if x.size else float("nan"),
+        "p99_ms": float(np.percentile(x, 99)) if x.size else float("nan"),
+        "drops": int(drops),
+    }
+
+
+def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, done: threading.Event) -> None:
+    poller = zmq.Poller()
+    poller.register(sub, zmq.POLLIN)
+    while not done.is_set():
+        if not poller.poll(50):
+            continue
+        while True:
+            try:
+                data = sub.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                break
+            now = time.perf_counter()
+            msg = msgpack.unpackb(data.partition(b" ")[2], raw=False)
+            at = sent.get((msg.get("stream"), msg.get("seq")))
+            if at is not None and not msg.get("event"):
+                latencies.append((now - at) * 1000.0)
+
+
+def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence[int], seconds: float,
+              search_max: bool) -> dict[str, Any]:
+    """Latency grid over rates × stream counts, and the most streams held at the top rate without drops."""
+    runs = []
+    for hz in rates:
+        clip = _at_rate(setup.stream, hz)
+        for n in stream_counts:
+            runs.append(_e2e_run(setup.bundle, clip, hz, n, seconds))
+            log.info("e2e %s", runs[-1])
+    top = max(rates)
+    held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0), default=0)
+    if search_max and held == max(stream_counts):
+        clip = _at_rate(setup.stream, top)
+        n = held * 2
+        while n <= 256:
+            run = _e2e_run(setup.bundle, clip, top, n, seconds)
+            runs.append(run)
+            if run["drops"]:
+                break
+            held, n = n, n * 2
+    return {"runs": runs, "max_streams_without_drops": {"hz": top, "streams": held, "searched": search_max}}
+
+
+# ---------------------------------------------------------------- replay, train, memory
+
+
+def bench_replay(setup: BenchSetup) -> dict[str, Any]:
+    """As-fast-as-possible replay: the engine frame by frame, and the vectorised batch path."""
+    from tabow.engine.recognizer import StreamRecognizer
+    from tabow.models.encoding import encode_codewords
+
+    b, clip = setup.bundle, setup.stream
+    frames = frames_of(clip)
+    recognizer = StreamRecognizer(b)
+    start = time.perf_counter()
+    n_decisions = sum(recognizer.process(f) is not None for f in frames)
+    engine_s = time.perf_counter() - start
+
+    start = time.perf_counter()
+    codes = b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps))
+    hop = recognizer.hop_
+    ends = np.arange(hop, len(codes) + 1, hop)
+    windows = [codes[max(0, e - round(s * clip.fps)):e] for e in ends for s in b.window_lengths_s]
+    H = encode_codewords(windows, b.n_words, adjacency=b.adjacency)
+    encode_s = time.perf_counter() - start
+    clf = b.classifier
+    from tabow.engine.recognizer import LIVE_CODE_ITER, LIVE_CODE_TOL
+
+    V = clf.sparse_code(H, max_iter=LIVE_CODE_ITER, tol=LIVE_CODE_TOL)
+    clf.residuals_from_codes(H, V)
+    batch_s = time.perf_counter() - start
+    return {
+        "frames": clip.n_frames,
+        "frames_per_s": clip.n_frames / batch_s,
+        "encode_frames_per_s": clip.n_frames / encode_s,
+        "engine_frames_per_s": clip.n_frames / engine_s,
+        "engine_decisions": int(n_decisions),
+        "batch_windows": len(windows),
+    }
+
+
+def bench_train(setup: BenchSetup) -> dict[str, Any]:
+    """Seconds per training stage, as timed by ``train_bundle``."""
+    t = setup.train_timings
+    return {"stages_s": {k[:-2]: float(v) for k, v in t.items() if k != "total_s"}, "total_s": float(t["total_s"])}
+
+
+def bench_memory(setup: BenchSetup, n_streams: int = 8) -> dict[str, Any]:
+    """Traced allocations of a saved-and-loaded model and of streams with full windows."""
+    import tempfile
+    from pathlib import Path
+
+    from tabow.engine.recognizer import StreamRecognizer
+    from tabow.models.bundle import ModelBundle
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = setup.bundle.save(Path(folder) / "model.npz")
+        tracemalloc.start()
+        before = tracemalloc.get_traced_memory()[0]
+        model = ModelBundle.load(path)
+        model_bytes = tracemalloc.get_traced_memory()[0] - before
+        frames = frames_of(setup.stream)[: round(max(model.window_lengths_s) * setup.stream.fps) + 1]
+        before = tracemalloc.get_traced_memory()[0]
+        streams = [StreamRecognizer(model, stream=f"s{k}") for k in range(n_streams)]
+        for recognizer in streams:
+            for frame in frames:
+                recognizer.process(frame)
+        per_stream = (tracemalloc.get_traced_memory()[0] - before) / n_streams
+        tracemalloc.stop()
+    return {"model_kb": model_bytes / 1024, "per_stream_kb": per_stream / 1024, "streams_measured": n_streams}
+
+
+# ---------------------------------------------------------------- report
+
+
+def conditions(setup: BenchSetup, args: argparse.Namespace) -> dict[str, Any]:
+    b = setup.bundle
+    return {
+        "cpus": os.cpu_count(), "load_avg_1m": os.getloadavg()[0], "source": setup.source,
+        "frame_rate_hz": setup.stream.fps, "window_s": list(b.window_lengths_s), "w": b.n_words,
+        "atoms": int(b.classifier.dictionary.shape[1]), "features": int(b.featurizer.n_features_out),
+        "quick": bool(args.quick), "e2e_streams": list(args.streams), "e2e_hz": list(args.hz),
+    }
+
+
+def _row(name: str, s: dict[str, float], unit: str = "µs") -> str:
+    return f"| {name} | {s['median_us']:.1f} | {s['p90_us']:.1f} | {s['p99_us']:.1f} | {unit} |"
+
+
+def markdown(results: dict[str, Any]) -> str:
+    lines = ["| figure | median | p90 | p99 | unit |", "|---|---|---|---|---|"]
+    if "per_frame" in results:
+        p = results["per_frame"]
+        lines.append(_row("per frame per stream (engine)", p))
+        lines += [_row(f"  stage: {name}", s) for name, s in p["stages"].items()]
+        lines.append(_row(f"  window update, one {p['window_frames']}-frame window", p["window_push"]))
+        lines.append(_row("  TA-BoW recomputed from scratch", p["recompute"]))
+        lines.append(f"| recompute ÷ incremental | {p['recompute_ratio']:.0f}× | | | ratio |")
+    if "decision" in results:
+        d = results["decision"]
+        lines.append(_row(f"decision, {d['model_atoms']} atoms, live (warm)", d))
+        lines.append(_row(f"decision, {d['model_atoms']} atoms, exact (cold)", d["cold_exact"]))
+        lines.append(f"| live class = exact class | {100 * d['live_agrees_with_exact']:.1f} % | | | decisions |")
+        for row in d["sizes"]:
+            lines.append(_row(f"decision, {row['atoms']} random atoms, warm", row["warm"]))
+            lines.append(_row(f"decision, {row['atoms']} random atoms, cold", row["cold"]))
+    for run in results.get("e2e", []):
+        lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} streams (drops {run['drops']}) | "
+                     f"{run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |")
+    if "e2e_max_streams" in results:
+        m = results["e2e_max_streams"]
+        lines.append(f"| streams held at {m['hz']:g} Hz without drops | {m['streams']} | | | streams |")
+    if "replay" in results:
+        r = results["replay"]
+        lines.append(f"| replay, batch (encode + classify) | {r['frames_per_s']:.0f} | | | frames/s |")
+        lines.append(f"| replay, batch encode only | {r['encode_frames_per_s']:.0f} | | | frames/s |")
+        lines.append(f"| replay, engine frame by frame | {r['engine_frames_per_s']:.0f} | | | frames/s |")
+    if "train" in results:
+        t = results["train"]
+        lines += [f"| train: {k} | {v:.2f} | | | s |" for k, v in t["stages_s"].items()]
+        lines.append(f"| train: total | {t['total_s']:.2f} | | | s |")
+    if "memory" in results:
+        m = results["memory"]
+        lines.append(f"| memory: loaded model | {m['model_kb']:.0f} | | | KiB |")
+        lines.append(f"| memory: per stream | {m['per_stream_kb']:.0f} | | | KiB |")
+    c = results["conditions"]
+    lines.append("")
+    lines.append(f"Conditions: {c['source']}; {c['cpus']} CPUs (load {c['load_avg_1m']:.2f}); "
+                 f"{c['frame_rate_hz']:g} Hz; windows {c['window_s']} s; w = {c['w']}; {c['atoms']} atoms.")
+    return "\n".join(lines)
+
+
+def _finite(value: Any) -> Any:
+    """The results with NaN (an empty measurement) as null, so the JSON is standard."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_finite(v) for v in value]
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def run(args: argparse.Namespace) -> int:
+    only = set(args.only or SECTIONS)
+    fps = 120.0
+    setup = hdm05_setup(args.data, args.quick) if args.data else generated_setup(args.quick, fps)
+    if setup.stream.fps != fps:
+        setup.stream = _at_rate(setup.stream, fps)
+    results: dict[str, Any] = {"conditions": conditions(setup, args)}
+    if "per-frame" in only:
+        results["per_frame"] = bench_per_frame(setup)
+    if "decision" in only:
+        sizes = (50, 200) if args.quick else (50, 100, 250, 500, 1000)
+        results["decision"] = bench_decision(setup, sizes, 1200 if args.quick else 8000)
+    if "e2e" in only:
+        e2e = bench_e2e(setup, args.hz, args.streams, 1.5 if args.quick else args.seconds, not args.quick)
+        results["e2e"] = e2e["runs"]
+        results["e2e_max_streams"] = e2e["max_streams_without_drops"]
+    if "replay" in only:
+        results["replay"] = bench_replay(setup)
+    if "train" in only:
+        results["train"] = bench_train(setup)
+    if "memory" in only:
+        results["memory"] = bench_memory(setup, 2 if args.quick else 8)
+    print(markdown(results))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(_finite(results), f, indent=2)
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="measure the live path: per frame, decisions, end to end, replay, training")
+    p.add_argument("--data", help="a folder holding hdm05/ (or the hdm05 folder); default: generated motion")
+    p.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
+    p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
+    p.add_argument("--json", help="also write the results as JSON here")
+    p.add_argument("--hz", type=float, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
+    p.add_argument("--streams", type=int, nargs="+", default=[1, 4, 16], help="e2e concurrent stream counts")
+    p.add_argument("--seconds", type=float, default=4.0, help="e2e seconds per configuration")
+    p.set_defaults(func=run)
