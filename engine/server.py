@@ -100,10 +100,10 @@ class RecognitionServer:
         encrypt both sockets.  Without it, bind only to loopback.
     **recognizer_options
         Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.
-        ``restart_gap`` defaults to 1 here: ZeroMQ delivers one publisher's
-        messages in order, so a seq going backwards means the source restarted,
-        and its new frames must start a fresh window rather than be dropped
-        as out of order.
+        ZeroMQ delivers one publisher's messages in order, so a seq going
+        backwards means the source restarted: the server ends the old stream
+        (its open segment ends, its windows and smoothed label go) before the
+        new frames start a fresh one, counted as ``source_restarts``.
     """
 
     def __init__(
@@ -129,7 +129,6 @@ class RecognitionServer:
         self.poll_ms = int(poll_ms)
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
-        recognizer_options.setdefault("restart_gap", 1)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
@@ -144,6 +143,8 @@ class RecognitionServer:
         self._received = 0
         self._overflow = 0
         self._published = 0
+        self._source_restarts = 0
+        self._last_seq: dict[str, int] = {}
         self._decode_errors: dict[str, int] = {}
         self._latency_sum_ms = 0.0
         self._latency_n = 0
@@ -211,6 +212,7 @@ class RecognitionServer:
             rejected=sum(decode_errors.values()),
             received=self._received,
             overflow=self._overflow,
+            source_restarts=self._source_restarts,
             published=self._published,
             queue_depth=self._frames.qsize() + self._decisions.qsize(),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
@@ -322,6 +324,7 @@ class RecognitionServer:
             if time.monotonic() >= next_expiry:
                 with self._lock:
                     expired = self.engine.expire()
+                    self._last_seq = {s: q for s, q in self._last_seq.items() if s in self.engine.streams}
                 for decision in expired:
                     self._queue_decision(time.monotonic(), decision)
                 next_expiry = time.monotonic() + self._expiry_s
@@ -337,8 +340,12 @@ class RecognitionServer:
         if not isinstance(msg, (FrameMessage, EndOfStream)):
             self._count_decode_error("unexpected-message", type(msg).__name__)
             return
-        if isinstance(msg, FrameMessage) and not self._within_limits(msg):
-            return
+        if isinstance(msg, FrameMessage):
+            if not self._within_limits(msg):
+                return
+            self._end_if_restarted(arrival, msg)
+        else:
+            self._last_seq.pop(msg.stream, None)
         try:
             with self._lock:
                 decision = self.engine.process(msg)
@@ -346,6 +353,20 @@ class RecognitionServer:
             logger.debug("frame of stream %s failed", msg.stream, exc_info=True)
             self._count_decode_error("internal-error", f"{type(exc).__name__}: {exc}")
             return
+        if decision is not None:
+            self._queue_decision(arrival, decision)
+
+    def _end_if_restarted(self, arrival: float, msg: FrameMessage) -> None:
+        """End a stream whose seq went backwards, so nothing of the old source leaks into the new one."""
+        last = self._last_seq.get(msg.stream)
+        if last is None or msg.seq >= last:
+            self._last_seq[msg.stream] = msg.seq
+            return
+        logger.info("stream %s restarted (seq %d after %d): ending the old stream", msg.stream, msg.seq, last)
+        self._source_restarts += 1
+        self._last_seq[msg.stream] = msg.seq
+        with self._lock:
+            decision = self.engine.process(EndOfStream(msg.stream, last + 1))
         if decision is not None:
             self._queue_decision(arrival, decision)
 

@@ -71,7 +71,7 @@ def result_key(msg: ResultMessage) -> tuple:
 
 def reference_results(bundle, frames: list[FrameMessage], **options) -> list[tuple]:
     """:func:`result_key` of every result a fresh engine gives for ``frames``: what a clean server must answer."""
-    engine = Engine(bundle, **{"restart_gap": 1, **options})
+    engine = Engine(bundle, **options)
     out = []
     for frame in [*frames, EndOfStream(frames[-1].stream, frames[-1].seq + 1)]:
         decision = engine.process(frame, now=0.0)
