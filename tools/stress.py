@@ -331,7 +331,7 @@ def start_server(model: Path, idle_s: float = 10.0) -> tuple[subprocess.Popen, s
     frames, results = _free_endpoint(), _free_endpoint()
     process = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "serve", "--model", str(model),
                                 "--frames", frames, "--results", results, "--idle", str(idle_s)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return process, frames, results
 
 
@@ -377,6 +377,7 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
             watch = HealthWatch(context, results_endpoint)
             pub = _socket(context, zmq.PUB, frames_endpoint)
             try:
+                _wait_for_server(pub, watch, process)
                 _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process.pid, report, progress)
                 time.sleep(2.0)
                 report.health = dict(watch.latest)
@@ -387,6 +388,16 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
         process.terminate()
         process.wait(10)
     return report
+
+
+def _wait_for_server(pub: zmq.Socket, watch: HealthWatch, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    """Probe until the server process's health counts a received message, so no soak frame is lost to start-up."""
+    deadline = time.monotonic() + timeout_s
+    while watch.latest.get("received", 0) == 0:
+        if process.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"server process did not come up (exit code {process.poll()})")
+        pub.send(b"frame.probe not-msgpack")
+        time.sleep(0.1)
 
 
 def _soak_loop(pub: zmq.Socket, clips: list[Clip], hz: float, duration_s: float, sample_s: float, warmup_s: float,
