@@ -230,7 +230,8 @@ def _e2e_run(bundle: Any, clip: Clip, hz: float, n_streams: int, seconds: float)
     sent: dict[tuple[str, int], float] = {}
     latencies: list[float] = []
     n_frames = max(1, int(seconds * hz))
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", hwm=100000, queue_size=100000)
+    # The server's own queue bounds: a server that falls behind drops (counted), it does not hide a backlog.
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
     context = zmq.Context.instance()
     with server.serve_in_thread():
         sub = context.socket(zmq.SUB)
@@ -263,8 +264,9 @@ def _e2e_run(bundle: Any, clip: Clip, hz: float, n_streams: int, seconds: float)
         pub.close()
         sub.close()
     x = np.asarray(latencies)
+    # Lost on the wire, dropped by a full queue, seen as a sequence gap, or refused (a stream limit).
     drops = n_frames * n_streams - int(health.get("received", 0)) + int(health.get("overflow", 0)) \
-        + int(health.get("dropped", 0))
+        + int(health.get("dropped", 0)) + int(health.get("invalid", 0))
     return {
         "hz": hz, "streams": n_streams, "frames": n_frames * n_streams, "results": int(x.size),
         "p50_ms": float(np.median(x)) if x.size else float("nan"),
