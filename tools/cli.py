@@ -93,7 +93,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
-                                   standardize=not args.no_standardize)
+                                   standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power)
     if args.words:
         config.word_grid = tuple(args.words)
     methods = args.methods or list(evaluation.METHODS)
@@ -153,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
     p.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
     p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
+    p.add_argument("--dnpdl-power", type=float, default=0.5,
+                   help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")
     p.add_argument("--cv-mixed-subjects", action="store_true",
                    help="cross-validate with folds that share subjects (default: folds grouped by subject)")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")
