@@ -37,6 +37,19 @@ def _fraction(x):
     return x is not None and 0.0 <= x <= 1.0
 
 
+def test_clip_replay_row_scores_decisions_after_the_first_second():
+    from engine_support import ACTIONS, FPS, small_bundle
+
+    bundle = small_bundle()
+    generator = MotionGenerator("kinect-v1", fps=FPS, seed=21)
+    clips = [generator.clip(a, duration_s=4.0, subject="s9") for a in ACTIONS]
+    row = stream_eval.clip_replay_row(bundle, clips, stream_eval.StreamEvalConfig())
+    assert row["clips"] == len(clips)
+    assert set(row["per_class"]) == set(ACTIONS)
+    assert 0.0 <= row["null_share"] <= 1.0 and 0.0 <= row["clips_at_90"] <= 1.0
+    assert row["decision_accuracy"] > 1 / len(ACTIONS)  # better than chance on an unseen performer
+
+
 def test_frame_predictions_take_the_latest_decision():
     from tabow.engine.recognizer import Decision
 

@@ -77,7 +77,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from tabow.tools import evaluation, protocols, reports
 
     say = _progress(time.perf_counter())
-    if args.dataset in ("msrc12", "cmu-mocap6", "stream"):
+    streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
+    if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
         from tabow.tools import stream_eval
 
         return stream_eval.main(args, say)
@@ -144,7 +145,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "clips", "msrc12", "cmu-mocap6", "stream"])
     p.add_argument("--data", help="the dataset's folder (or a folder holding it)")
-    p.add_argument("--protocol", help="hdm05: cross-actor | random; msr-action3d: as-cross-subject | cross-subject")
+    p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
+                                      "msr-action3d: as-cross-subject | cross-subject")
     p.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
     p.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
     p.add_argument("--train-subjects", nargs="+", help="clips: subjects that train")

@@ -390,7 +390,8 @@ def _map(fn: Callable, jobs: list[tuple], workers: int):
 def markdown_table(row: dict[str, Any]) -> str:
     """The overall figures of one result row and its per-class breakdown as Markdown."""
     columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
-                           "segment_f1", "time_to_label_median_s") if k in row]
+                           "segment_f1", "time_to_label_median_s", "decision_accuracy", "clips_at_90", "null_share")
+               if k in row]
     lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
              f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]
     for name, figures in row["per_class"].items():
@@ -550,14 +551,56 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
 
 
-PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams}
+def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig,
+                    settle_s: float = 1.0) -> dict[str, Any]:
+    """Each clip replayed alone: the share of its decisions after ``settle_s`` that name its class."""
+    shares, nulls, per_class = [], [], {}
+    for k, clip in enumerate(clips):
+        labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options())
+                  if d.seq >= settle_s * clip.fps and not d.events]
+        if not labels:
+            continue
+        share = float(np.mean([label == clip.label for label in labels]))
+        shares.append(share)
+        nulls.append(float(np.mean([label is None for label in labels])))
+        per_class.setdefault(clip.label, []).append(share)
+    shares_arr = np.asarray(shares)
+    return {
+        "method": "ta-bow+dnp-dl",
+        "decision_accuracy": float(shares_arr.mean()),
+        "clips_at_90": float(np.mean(shares_arr >= 0.9)),
+        "null_share": float(np.mean(nulls)),
+        "clips": len(shares),
+        "per_class": {label: {"decision_accuracy": float(np.mean(v))} for label, v in sorted(per_class.items())},
+    }
+
+
+def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
+    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors."""
+    from tabow.streamer.datasets import load_hdm05
+
+    from .cli import dataset_dir
+    from .protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+
+    root = dataset_dir("hdm05", args.data)
+    train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
+    test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
+    bundle = _load_bundle(args.model) if args.model else train_bundle(
+        train, TrainConfig(random_state=config.seed), progress=say)
+    say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
+    return "cross-actor-replay", clip_replay_row(bundle, test, config), []
+
+
+PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
+             "hdm05-replay": _run_hdm05_replay}
 
 
 def main(args: Any, say: Callable[[str], None]) -> int:
-    """``tabow eval msrc12 | cmu-mocap6 | stream``: run, print the Markdown table, write JSON and plots."""
+    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots."""
     config = config_from_args(args)
     start = time.perf_counter()
-    protocol, row, runs = PROTOCOLS[args.dataset](args, config, say)
+    key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
+    protocol, row, runs = PROTOCOLS[key](args, config, say)
     row["wall_s"] = time.perf_counter() - start
     print(markdown_table(row))
     say(f"{args.dataset} {protocol}: done in {row['wall_s']:.1f} s")
