@@ -28,6 +28,8 @@ import zmq
 
 from tabow.streamer.clip import Clip
 
+from . import stress
+
 log = logging.getLogger(__name__)
 
 SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory")
@@ -496,3 +498,5 @@ def add_parser(sub) -> None:
     p.add_argument("--streams", type=int, nargs="+", default=[1, 4, 16], help="e2e concurrent stream counts")
     p.add_argument("--seconds", type=float, default=4.0, help="e2e seconds per configuration")
     p.set_defaults(func=run)
+    # Hostile and long-running load are benchmarks of the server too: `tabow bench fuzz`, `tabow bench soak`.
+    stress.add_parsers(p.add_subparsers(dest="mode", metavar="{fuzz,soak}"))

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import threadpoolctl
 
-from tabow.tools import bench, demo, keys, live, stress
+from tabow.tools import bench, demo, keys, live
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 
@@ -190,7 +190,6 @@ def build_parser() -> argparse.ArgumentParser:
 
     live.add_parsers(sub)
     keys.add_parsers(sub)
-    stress.add_parsers(sub)
     demo.add_parser(sub)
     bench.add_parser(sub)
     return parser

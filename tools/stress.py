@@ -1,4 +1,4 @@
-"""``tabow fuzz`` and ``tabow soak``: a live server under hostile and long-running input.
+"""``tabow bench fuzz`` and ``tabow bench soak``: a live server under hostile and long-running input.
 
 The fuzz run fires random and mutated messages at a server on loopback, checks
 that every message was received and every reject counted, then replays a
