@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import msgpack
+import numpy as np
 import zmq
 
 
@@ -25,7 +26,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def replay_source(source: str, dataset: str | None, speed: float, loop: bool, stream: str):
+def replay_source(source: str, speed: float, loop: bool, stream: str):
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated'."""
     from tabow.streamer.clip import load_clip
     from tabow.streamer.recording import RecordingSource
@@ -37,7 +38,7 @@ def replay_source(source: str, dataset: str | None, speed: float, loop: bool, st
     if not path.exists():
         raise SystemExit(f"tabow replay: {path} does not exist")
     if path.suffix == ".npz":
-        with __import__("numpy").load(path, allow_pickle=False) as data:
+        with np.load(path, allow_pickle=False) as data:
             is_clip = "positions" in data.files
         return ClipSource(load_clip(path), stream, speed, loop) if is_clip else RecordingSource(path, speed)
     return ClipSource(read_dataset_file(path), stream, speed, loop)
@@ -63,7 +64,7 @@ def read_dataset_file(path: Path):
 def cmd_replay(args: argparse.Namespace) -> int:
     from tabow.streamer.publishers import FramePublisher
 
-    source = replay_source(args.source, None, args.speed, args.loop, args.stream)
+    source = replay_source(args.source, args.speed, args.loop, args.stream)
     with FramePublisher(args.to) as publisher:
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers):
             print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers} s", file=sys.stderr)

@@ -14,6 +14,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -190,6 +191,4 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
 
 def _clip_id(clip: Clip) -> str:
     """A short id for a library clip: its file name without folders."""
-    from pathlib import Path
-
     return Path(clip.source).name if clip.source else f"{clip.label}/{clip.subject}"
