@@ -1,28 +1,33 @@
 """The recognition server: skeleton frames in over ZeroMQ, results and health out (DESIGN §6).
 
-Three threads, joined by bounded queues:
+One thread owns both sockets and runs one poller loop:
 
-- the receiver owns the SUB socket (bound; sources connect their PUB to it),
-  stamps each message's arrival time and queues it, dropping the oldest
-  queued frame when the recogniser falls behind (counted as ``overflow``;
-  the stream then sees a sequence gap);
-- the worker decodes, validates and recognises, and queues decisions;
-- the publisher owns the PUB socket, sends results (``latency_ms`` is frame
-  arrival to publish) and the ``health`` counters once per interval.
+- it drains the SUB socket (bound; sources connect their PUB to it) into a
+  bounded queue, stamping each message's arrival time; when the recogniser
+  falls behind, the oldest queued frames go (counted as ``overflow``; the
+  stream then sees a sequence gap);
+- it decodes, validates and recognises the queued frames in arrival order,
+  publishing each decision on the PUB socket at once (``latency_ms`` is frame
+  arrival to publish);
+- between batches it expires idle streams and sends the ``health`` counters
+  once per interval.
 
-No message can stop the loop: every undecodable or invalid one, and every one
-beyond a :class:`~tabow.engine.limits.ServerLimits` bound, is counted by
-reason and logged at a limited rate.  With CURVE keys both sockets are CURVE
-servers and only the clients whose public keys are listed are admitted.
+ZeroMQ's I/O thread buffers incoming messages without the GIL, so a second
+Python thread would add only hand-offs and GIL contention to every frame's
+latency.  No message can stop the loop: every undecodable or invalid one,
+and every one beyond a :class:`~tabow.engine.limits.ServerLimits` bound, is
+counted by reason and logged at a limited rate.  With CURVE keys both
+sockets are CURVE servers and only the clients whose public keys are listed
+are admitted.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import signal
 import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -46,6 +51,9 @@ from .limits import ServerLimits, window_bytes
 from .recognizer import Engine
 
 logger = logging.getLogger(__name__)
+
+# Frames recognised between two drains of the socket.
+_BATCH = 64
 
 
 class RateLimitedLog:
@@ -88,11 +96,11 @@ class RecognitionServer:
     hwm : int
         ZeroMQ receive/send high-water mark of each socket.
     queue_size : int
-        Bound of each in-process queue (frames waiting, decisions waiting).
+        Bound of the queue of frames waiting to be recognised.
     linger_ms : int
         How long closing the PUB socket may wait to flush results.
     poll_ms : int
-        Poll and queue timeouts: the longest any thread takes to notice ``stop()``.
+        Poll timeout: the longest the loop takes to notice ``stop()``.
     limits : ServerLimits, optional
         Message size, stream count and per-stream window memory bounds.
     curve_keys : str, Path or ServerKeys, optional
@@ -134,11 +142,11 @@ class RecognitionServer:
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None
         self.results_address: str | None = None
-        self._frames: queue.Queue[tuple[float, bytes]] = queue.Queue(maxsize=queue_size)
-        self._decisions: queue.Queue[tuple[float, Any]] = queue.Queue(maxsize=queue_size)
+        self.queue_size = int(queue_size)
+        self._frames: deque[tuple[float, bytes]] = deque()
         self._stop = threading.Event()
         self._lock = threading.Lock()
-        self._bound = (threading.Event(), threading.Event())
+        self._bound = threading.Event()
         self._errors: list[BaseException] = []
         self._received = 0
         self._overflow = 0
@@ -151,7 +159,7 @@ class RecognitionServer:
         self._warn = RateLimitedLog(logger)
 
     def stop(self) -> None:
-        """Ask every thread to finish; safe from any thread or a signal handler."""
+        """Ask the loop to finish; safe from any thread or a signal handler."""
         self._stop.set()
 
     def run(self) -> None:
@@ -159,28 +167,62 @@ class RecognitionServer:
         restore = self._install_signal_handlers()
         self._stop.clear()
         self._errors.clear()
-        for event in self._bound:
-            event.clear()
+        self._bound.clear()
         self._warn_if_exposed()
         try:
             with zmq.Context() as context, ExitStack() as stack:
                 if self.curve is not None:
                     stack.callback(self.curve.authenticator(context).stop)
-                threads = [
-                    threading.Thread(target=self._guard, args=(target, context), name=f"tabow-{name}", daemon=True)
-                    for name, target in (("receive", self._receive), ("publish", self._publish))
-                ]
-                threads.append(threading.Thread(target=self._guard, args=(self._work, None), name="tabow-work"))
-                for thread in threads:
-                    thread.start()
-                while not self._stop.wait(self.poll_ms / 1000):
-                    pass
-                for thread in threads:
-                    thread.join()
+                frames = stack.enter_context(self._socket(context, zmq.SUB, self.frames_endpoint, 0))
+                results = stack.enter_context(self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms))
+                self.frames_address = frames.getsockopt_string(zmq.LAST_ENDPOINT)
+                self.results_address = results.getsockopt_string(zmq.LAST_ENDPOINT)
+                self._bound.set()
+                self._loop(frames, results)
+        except BaseException as exc:
+            logger.error("server stopped: %s", exc)
+            self._errors.append(exc)
+            raise
         finally:
             restore()
-        if self._errors:
-            raise self._errors[0]
+
+    def _loop(self, frames: zmq.Socket, results: zmq.Socket) -> None:
+        poller = zmq.Poller()
+        poller.register(frames, zmq.POLLIN)
+        now = time.monotonic()
+        next_expiry, next_health = now + self._expiry_s, now + self.health_interval_s
+        while not self._stop.is_set():
+            wait_s = 0.0 if self._frames else min(self.poll_ms / 1000, next_expiry - now, next_health - now)
+            if poller.poll(max(0, int(wait_s * 1000))):
+                self._drain(frames)
+            # A bounded batch between drains: new arrivals are seen (and overflow counted) while
+            # a backlog is worked off, and expiry and health keep their schedule.
+            for _ in range(min(len(self._frames), _BATCH)):
+                arrival, data = self._frames.popleft()
+                for decision in self._handle(arrival, data):
+                    self._send_decision(results, arrival, decision)
+            now = time.monotonic()
+            if now >= next_expiry:
+                # Expire before the next frames, so a stream resuming after a long pause starts fresh.
+                with self._lock:
+                    expired = self.engine.expire(now)
+                    self._last_seq = {s: q for s, q in self._last_seq.items() if s in self.engine.streams}
+                for decision in expired:
+                    self._send_decision(results, now, decision)
+                next_expiry = now + self._expiry_s
+            if now >= next_health:
+                results.send(encode_health(HealthMessage(self.health())))
+                next_health = now + self.health_interval_s
+
+    def _drain(self, frames: zmq.Socket) -> None:
+        # Bounded, so that a flood faster than recv cannot keep the loop from recognising.
+        for _ in range(self.queue_size + _BATCH):
+            try:
+                data = frames.recv(zmq.NOBLOCK)
+            except zmq.Again:
+                return
+            self._received += 1
+            self._enqueue(time.monotonic(), data)
 
     @contextmanager
     def serve_in_thread(self, timeout_s: float = 10.0) -> Iterator[RecognitionServer]:
@@ -197,7 +239,7 @@ class RecognitionServer:
             self.stop()
             thread.join(timeout_s)
             if thread.is_alive():
-                raise RuntimeError("server threads did not stop")
+                raise RuntimeError("server loop did not stop")
 
     def health(self) -> dict[str, Any]:
         """Current counters (the payload of the ``health`` message)."""
@@ -214,7 +256,7 @@ class RecognitionServer:
             overflow=self._overflow,
             source_restarts=self._source_restarts,
             published=self._published,
-            queue_depth=self._frames.qsize() + self._decisions.qsize(),
+            queue_depth=len(self._frames),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
         )
         return counters
@@ -225,12 +267,11 @@ class RecognitionServer:
         return list(self._errors)
 
     def wait_bound(self, timeout_s: float) -> bool:
-        """Wait until both sockets are bound; False on timeout or when a thread failed."""
+        """Wait until both sockets are bound; False on timeout or when the server failed."""
         deadline = time.monotonic() + timeout_s
-        for event in self._bound:
-            while not event.wait(0.05):
-                if self._errors or time.monotonic() > deadline:
-                    return False
+        while not self._bound.wait(0.05):
+            if self._errors or time.monotonic() > deadline:
+                return False
         return not self._errors
 
     def _run_quietly(self) -> None:
@@ -258,15 +299,6 @@ class RecognitionServer:
                 logger.warning("%s is not loopback and has no CURVE keys: anyone who reaches it can inject "
                                "frames and read results (use --curve-keys)", endpoint)
 
-    def _guard(self, target, context) -> None:
-        """Run one thread's loop; a failure (a bind error, say) stops the whole server."""
-        try:
-            target(context) if context is not None else target()
-        except BaseException as exc:  # noqa: BLE001 - re-raised by run()
-            logger.error("%s failed: %s", threading.current_thread().name, exc)
-            self._errors.append(exc)
-            self.stop()
-
     def _socket(self, context: zmq.Context, kind: int, endpoint: str, linger_ms: int) -> zmq.Socket:
         sock = context.socket(kind)
         sock.setsockopt(zmq.LINGER, linger_ms)
@@ -283,67 +315,29 @@ class RecognitionServer:
             raise
         return sock
 
-    def _receive(self, context: zmq.Context) -> None:
-        with self._socket(context, zmq.SUB, self.frames_endpoint, 0) as sock:
-            self.frames_address = sock.getsockopt_string(zmq.LAST_ENDPOINT)
-            self._bound[0].set()
-            poller = zmq.Poller()
-            poller.register(sock, zmq.POLLIN)
-            while not self._stop.is_set():
-                if not poller.poll(self.poll_ms):
-                    continue
-                while True:
-                    try:
-                        data = sock.recv(zmq.NOBLOCK)
-                    except zmq.Again:
-                        break
-                    self._received += 1
-                    self._enqueue(time.monotonic(), data)
-
     def _enqueue(self, arrival: float, data: bytes) -> None:
-        try:
-            self._frames.put_nowait((arrival, data))
-        except queue.Full:
+        self._frames.append((arrival, data))
+        if len(self._frames) > self.queue_size:
             # A live consumer wants the newest frames: the oldest one goes.
-            try:
-                self._frames.get_nowait()
-            except queue.Empty:
-                pass
+            self._frames.popleft()
             self._overflow += 1
             self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
-            self._frames.put_nowait((arrival, data))
 
-    def _work(self) -> None:
-        next_expiry = time.monotonic() + self._expiry_s
-        while not self._stop.is_set():
-            try:
-                arrival, data = self._frames.get(timeout=self.poll_ms / 1000)
-            except queue.Empty:
-                arrival = None
-            # Expire before handling, so a stream resuming after a long pause starts a fresh window.
-            if time.monotonic() >= next_expiry:
-                with self._lock:
-                    expired = self.engine.expire()
-                    self._last_seq = {s: q for s, q in self._last_seq.items() if s in self.engine.streams}
-                for decision in expired:
-                    self._queue_decision(time.monotonic(), decision)
-                next_expiry = time.monotonic() + self._expiry_s
-            if arrival is not None:
-                self._handle(arrival, data)
-
-    def _handle(self, arrival: float, data: bytes) -> None:
+    def _handle(self, arrival: float, data: bytes) -> list[Any]:
+        """Recognise one message; returns the decisions it caused (the old stream's end first)."""
         try:
             msg = decode(data, max_size=self.limits.max_message_bytes)
         except ProtocolError as exc:
             self._count_decode_error(exc.reason, str(exc))
-            return
+            return []
         if not isinstance(msg, (FrameMessage, EndOfStream)):
             self._count_decode_error("unexpected-message", type(msg).__name__)
-            return
+            return []
+        decisions = []
         if isinstance(msg, FrameMessage):
             if not self._within_limits(msg):
-                return
-            self._end_if_restarted(arrival, msg)
+                return []
+            decisions += self._end_if_restarted(msg)
         else:
             self._last_seq.pop(msg.stream, None)
         try:
@@ -352,23 +346,23 @@ class RecognitionServer:
         except Exception as exc:  # noqa: BLE001 - one bad frame must not stop the server
             logger.debug("frame of stream %s failed", msg.stream, exc_info=True)
             self._count_decode_error("internal-error", f"{type(exc).__name__}: {exc}")
-            return
+            return decisions
         if decision is not None:
-            self._queue_decision(arrival, decision)
+            decisions.append(decision)
+        return decisions
 
-    def _end_if_restarted(self, arrival: float, msg: FrameMessage) -> None:
+    def _end_if_restarted(self, msg: FrameMessage) -> list[Any]:
         """End a stream whose seq went backwards, so nothing of the old source leaks into the new one."""
         last = self._last_seq.get(msg.stream)
         if last is None or msg.seq >= last:
             self._last_seq[msg.stream] = msg.seq
-            return
+            return []
         logger.info("stream %s restarted (seq %d after %d): ending the old stream", msg.stream, msg.seq, last)
         self._source_restarts += 1
         self._last_seq[msg.stream] = msg.seq
         with self._lock:
             decision = self.engine.process(EndOfStream(msg.stream, last + 1))
-        if decision is not None:
-            self._queue_decision(arrival, decision)
+        return [] if decision is None else [decision]
 
     def _within_limits(self, msg: FrameMessage) -> bool:
         """False (counted and logged) when the frame would open a stream too many or too large windows."""
@@ -387,29 +381,6 @@ class RecognitionServer:
         with self._lock:
             self._decode_errors[reason] = self._decode_errors.get(reason, 0) + 1
         self._warn(reason, "rejected message: %s", detail)
-
-    def _queue_decision(self, arrival: float, decision: Any) -> None:
-        try:
-            self._decisions.put_nowait((arrival, decision))
-        except queue.Full:
-            self._warn("results-full", "publisher behind: dropping a decision of stream %s", decision.stream)
-
-    def _publish(self, context: zmq.Context) -> None:
-        with self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms) as sock:
-            self.results_address = sock.getsockopt_string(zmq.LAST_ENDPOINT)
-            self._bound[1].set()
-            next_health = time.monotonic() + self.health_interval_s
-            while not self._stop.is_set():
-                timeout = max(0.0, min(self.poll_ms / 1000, next_health - time.monotonic()))
-                try:
-                    arrival, decision = self._decisions.get(timeout=timeout)
-                except queue.Empty:
-                    decision = None
-                if decision is not None:
-                    self._send_decision(sock, arrival, decision)
-                if time.monotonic() >= next_health:
-                    sock.send(encode_health(HealthMessage(self.health())))
-                    next_health = time.monotonic() + self.health_interval_s
 
     def _send_decision(self, sock: zmq.Socket, arrival: float, decision: Any) -> None:
         latency_ms = (time.monotonic() - arrival) * 1000.0
