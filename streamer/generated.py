@@ -354,7 +354,7 @@ class MotionGenerator:
 
     def _render(self, subject: str, angles: np.ndarray, hop: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World positions ``(T, J_out, 3)`` float32 and ``valid`` ``(T,)`` of one performance."""
-        sk, rng = self._skeleton, self._rng
+        rng = self._rng
         bones = self.performer(subject)
         body = self._plant_feet(self._forward_kinematics(bones, angles),
                                 self._forward_kinematics(bones, np.zeros((1, *angles.shape[1:])))[0])

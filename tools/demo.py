@@ -10,7 +10,6 @@ back to back.  Either way the frames go through ``FramePublisher`` →
 from __future__ import annotations
 
 import argparse
-import sys
 import threading
 import time
 from dataclasses import dataclass
