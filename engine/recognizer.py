@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import time
+import zlib
 from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -23,6 +24,7 @@ from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
 from .decisions import HysteresisSmoother, SegmentEvent, rejection_score
+from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 
 logger = logging.getLogger(__name__)
@@ -135,7 +137,8 @@ class StreamRecognizer:
         Window lengths in seconds; default the bundle's.
     hop : int, optional
         Frames between decisions; default the slower of 10 Hz and every frame
-        at the stream's current frame rate.
+        at the stream's current frame rate.  Decisions fall on frames whose
+        seq starts a hop-long bucket, at a phase fixed by the stream's name.
     top_k : int
         Library neighbours attached to each decision.
     neighbors_classes : int
@@ -156,6 +159,8 @@ class StreamRecognizer:
         Start each decision's code from the previous one (False: from zero).
     stream : str
         Stream name put into decisions.
+    frame_path : FramePath, optional
+        The bundle's compiled per-frame path, to share one among many streams.
     """
 
     def __init__(
@@ -173,6 +178,7 @@ class StreamRecognizer:
         code_tol: float | None = LIVE_CODE_TOL,
         warm_start: bool = True,
         stream: str = "",
+        frame_path: FramePath | None = None,
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -190,17 +196,17 @@ class StreamRecognizer:
         self.code_tol = code_tol
         self.warm_start = bool(warm_start)
         self.stream = stream
+        # Streams started together would all decide on the same frame and queue behind each other;
+        # a phase from the name spreads them over the hop, the same for the same stream every run.
+        self._phase = zlib.crc32(stream.encode("utf-8"))
         self.counters = StreamCounters()
         self._layout = bundle.featurizer.input_layout_
-        self._n_joints = get_layout(self._layout).n_joints
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
         self._smoother = HysteresisSmoother(enter=enter, exit=exit)
-        self._positions = np.zeros((self._n_joints, 3), dtype=np.float32)
-        self._incoming = np.zeros((self._n_joints, 3), dtype=np.float32)
-        self._squares = np.zeros(self._n_joints, dtype=np.float32)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
-        self._features = bundle.featurizer.live()
+        self._path = frame_path if frame_path is not None else FramePath(bundle.featurizer, bundle.codebook)
+        self._frame_state = self._path.new_state()
         self._clear_stream_state()
 
     @property
@@ -226,26 +232,26 @@ class StreamRecognizer:
         return self._smoother.reset()
 
     def process(self, frame: FrameMessage) -> Decision | None:
-        """Feed one frame; returns a decision every ``hop`` accepted frames, else None."""
+        """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
         if not self._in_sequence(frame.seq):
             return None
-        positions = self._positions_of(frame)
-        if positions is None:
+        code = self._code_of(frame)
+        if code < 0:
             return None
-        self._follow_rate(frame.fps)
-        code = self.bundle.codebook.predict_one(self._features(positions, self._fps))
         self._codes.append(code)
         self._seqs.append(frame.seq)
         for window in self._windows:
             window.push(code)
         self.counters.accepted += 1
-        self._since_decision += 1
-        if self._since_decision < self.hop_:
+        # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
+        # frames whatever frame the stream started at, and a dropped frame does not skip a decision.
+        bucket = (frame.seq + self._phase) // self.hop_
+        if bucket == self._bucket:
             return None
+        self._bucket = bucket
         decision = self._decide(frame)
         if decision is not None:
-            self._since_decision = 0
             self.counters.decisions += 1
         return decision
 
@@ -259,12 +265,11 @@ class StreamRecognizer:
     def _clear_stream_state(self) -> None:
         for window in self._windows:
             window.clear()
-        self._features.reset()
+        self._frame_state.reset()
         self._codes: deque[int] = deque(maxlen=self._codes_capacity())
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
-        self._have_previous = False
-        self._since_decision = 0
+        self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None
 
     def _codes_capacity(self) -> int:
@@ -288,46 +293,35 @@ class StreamRecognizer:
         self._last_seq = seq
         return True
 
-    def _positions_of(self, frame: FrameMessage) -> np.ndarray | None:
-        """The frame's joints in the model's layout with lost joints filled, or None if unusable."""
+    def _code_of(self, frame: FrameMessage) -> int:
+        """The frame's codeword, or -1 after counting why the frame is unusable."""
         known = self._mapping_from(frame.layout)
         if known is None:
             self.counters.reject("layout")
-            return None
+            return -1
         index, n_joints = known
-        joints = np.asarray(frame.joints, dtype=np.float32)
+        joints = frame.joints
+        if type(joints) is not np.ndarray or joints.dtype != np.float32 or not joints.flags.c_contiguous:
+            joints = np.ascontiguousarray(joints, dtype=np.float32)
         if joints.shape != (n_joints, 3):
             self.counters.reject("shape")
-            return None
-        incoming = np.take(joints, index, axis=0, out=self._incoming)
-        # Every squared joint norm positive and finite means no joint is lost: two reductions
-        # clear a normal frame, and only a frame failing them pays for the per-joint test.
-        squares = np.einsum("jd,jd->j", incoming, incoming, out=self._squares)
-        if squares.min() > 0 and squares.max() < np.inf:
-            self._positions, self._incoming = incoming, self._positions
-            self._have_previous = True
-            return self._positions
-        lost = ~np.isfinite(incoming).all(axis=1) | ~incoming.any(axis=1)
-        n_lost = int(lost.sum())
-        if n_lost == len(lost):
+            return -1
+        self._follow_rate(frame.fps)
+        code = self._path.code(joints, index, self._frame_state, self._fps, self.max_lost_fraction)
+        if code >= 0:
+            self.counters.filled += self._frame_state.filled
+        elif code == NO_SKELETON:
             self.counters.reject("no-skeleton")
-            return None
-        if n_lost > self.max_lost_fraction * len(lost) or (n_lost and not self._have_previous):
-            self.counters.reject("lost-joints")
-            return None
-        if n_lost:
-            self.counters.filled += 1
-            self._positions[~lost] = incoming[~lost]
         else:
-            self._positions[...] = incoming
-        self._have_previous = True
-        return self._positions
+            self.counters.reject("lost-joints")
+        return code
 
     def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
         """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""
         if layout not in self._maps:
             try:
-                self._maps[layout] = (mapping(layout, self._layout), get_layout(layout).n_joints)
+                index = np.ascontiguousarray(mapping(layout, self._layout), dtype=np.int64)
+                self._maps[layout] = (index, get_layout(layout).n_joints)
             except KeyError:
                 logger.warning("stream %s: layout %r cannot be mapped to %r", self.stream, layout, self._layout)
                 self._maps[layout] = None
@@ -403,6 +397,7 @@ class Engine:
         self.bundle = bundle
         self.idle_s = float(idle_s)
         self.options = options
+        self._frame_path = options.pop("frame_path", None) or FramePath(bundle.featurizer, bundle.codebook)
         self._streams: dict[str, StreamRecognizer] = {}
         self._last_seen: dict[str, float] = {}
         self._retired = StreamCounters()
@@ -419,7 +414,7 @@ class Engine:
             return self._end(msg.stream, msg.seq)
         recognizer = self._streams.get(msg.stream)
         if recognizer is None:
-            recognizer = StreamRecognizer(self.bundle, stream=msg.stream, **self.options)
+            recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path, **self.options)
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)

@@ -5,29 +5,145 @@ buffer.  A frame entering or leaving changes at most one entry of the forward
 matrix F and one of the backward matrix B, so only that entry's row maximum
 (h^F) or column maximum (h^B) can change.  A rise updates the maximum at
 once; a fall of the entry that held it only marks the row stale, and the
-stale rows are rescanned (over w codewords each, in one array operation)
-when the vector is read, at a decision, instead of on every frame.  The result equals, to
-the count, the batch :func:`tabow.models.encoding.ta_bow` of the same frames.
+stale rows are rescanned (over w codewords each) when the vector is read, at
+a decision, instead of on every frame.  The result equals, to the count, the
+batch :func:`tabow.models.encoding.ta_bow` of the same frames.
 
-The counts live in ``array('q')`` buffers: a frame touches a handful of
-scalars, and indexing an ``array`` costs a fraction of indexing a NumPy array
-(no scalar objects are boxed), while NumPy views of the same memory serve the
-stale row maxima and the vector read at a decision.  A push allocates no array.
+All of a window's state is one int32 array, and push and read are numba
+kernels over it: a frame touches a handful of integers, so the cost is the
+call itself, and one array argument keeps that call cheap.  A push allocates
+nothing.
 """
 
 from __future__ import annotations
 
-from array import array
-
 import numpy as np
+from numba import njit
 
 ADJACENCIES = ("run", "transition")
 
+# State layout: six scalars (head, runs, frames; w, L, run adjacency, kept in the state so a
+# kernel call passes one array), then F (w×w), B transposed (w×w; B^T[i, t] = B[t, i], so each
+# h^B_i is a row maximum too), the counts [h1F, h1, h1B, ...] (3w), the stale flags of the F and
+# B^T rows (w each), and the ring of runs: codes (L), then lengths (L).
+_HEAD, _N_RUNS, _N_FRAMES, _N_WORDS, _LENGTH, _BY_RUN, _HEADER = range(7)
 
-def _int_buffer(n: int) -> tuple[array, np.ndarray]:
-    """A zeroed int64 buffer and a NumPy view sharing its memory."""
-    buffer = array("q", bytes(8 * n))
-    return buffer, np.frombuffer(buffer, dtype=np.int64)
+
+def _state_size(w: int, length: int) -> int:
+    return _HEADER + 2 * w * w + 5 * w + 2 * length
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _raise(state, matrix, counts, stale, k_counts, w, i, t, step):
+    """Entry (i, t) of a row-max matrix grows by ``step``; the row's maximum follows at once."""
+    k = matrix + i * w + t
+    value = state[k] + step
+    state[k] = value
+    if value > state[k_counts]:
+        # Above even a stale maximum (an upper bound): the row's true maximum.
+        state[k_counts] = value
+        state[stale + i] = 0
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lower(state, matrix, counts, stale, k_counts, w, i, t, step):
+    """Entry (i, t) shrinks by ``step``; if it held the row's maximum, the row is rescanned at read."""
+    k = matrix + i * w + t
+    old = state[k]
+    state[k] = old - step
+    if old == state[k_counts]:
+        state[stale + i] = 1
+
+
+@njit(cache=True, nogil=True)
+def _push(state, code):
+    """Append ``code``; returns False (and changes nothing) when it is not a codeword."""
+    w, length, by_run = state[_N_WORDS], state[_LENGTH], state[_BY_RUN] == 1
+    if code < 0 or code >= w:
+        return False
+    forward = _HEADER
+    backward = forward + w * w
+    counts = backward + w * w
+    stale_f = counts + 3 * w
+    stale_b = stale_f + w
+    run_code = stale_b + w
+    run_len = run_code + length
+    if state[_N_FRAMES] == length:
+        _evict(state, w, length, by_run, forward, backward, counts, stale_f, stale_b, run_code, run_len)
+    state[counts + 3 * code + 1] += 1
+    state[_N_FRAMES] += 1
+    head, n_runs = state[_HEAD], state[_N_RUNS]
+    if n_runs > 0:
+        last = (head + n_runs - 1) % length
+        last_code = state[run_code + last]
+        if last_code == code:
+            state[run_len + last] += 1
+            if n_runs > 1 and by_run:
+                before = (last - 1) % length
+                prev = state[run_code + before]
+                _raise(state, forward, counts, stale_f, counts + 3 * prev, w, prev, code, 1)
+            return True
+        backward_step = state[run_len + last] if by_run else 1
+        _raise(state, forward, counts, stale_f, counts + 3 * last_code, w, last_code, code, 1)
+        _raise(state, backward, counts, stale_b, counts + 3 * code + 2, w, code, last_code, backward_step)
+    slot = (head + n_runs) % length
+    state[run_code + slot] = code
+    state[run_len + slot] = 1
+    state[_N_RUNS] = n_runs + 1
+    return True
+
+
+@njit(cache=True, nogil=True)
+def _evict(state, w, length, by_run, forward, backward, counts, stale_f, stale_b, run_code, run_len):
+    first = state[_HEAD]
+    first_code = state[run_code + first]
+    state[counts + 3 * first_code + 1] -= 1
+    state[_N_FRAMES] -= 1
+    state[run_len + first] -= 1
+    removed = state[run_len + first] == 0
+    if state[_N_RUNS] > 1:
+        second = (first + 1) % length
+        second_code = state[run_code + second]
+        k_forward = counts + 3 * first_code
+        k_backward = counts + 3 * second_code + 2
+        if by_run:
+            _lower(state, backward, counts, stale_b, k_backward, w, second_code, first_code, 1)
+            if removed:
+                _lower(state, forward, counts, stale_f, k_forward, w, first_code, second_code,
+                       state[run_len + second])
+        elif removed:
+            _lower(state, forward, counts, stale_f, k_forward, w, first_code, second_code, 1)
+            _lower(state, backward, counts, stale_b, k_backward, w, second_code, first_code, 1)
+    if removed:
+        state[_HEAD] = (first + 1) % length
+        state[_N_RUNS] -= 1
+
+
+@njit(cache=True, nogil=True)
+def _read(state, normalize, out):
+    """Rescan stale rows, then write the counts (L1-normalised if asked) into ``out``."""
+    w = state[_N_WORDS]
+    forward = _HEADER
+    backward = forward + w * w
+    counts = backward + w * w
+    stale_f = counts + 3 * w
+    stale_b = stale_f + w
+    for i in range(w):
+        for stale, matrix, column in ((stale_f, forward, 0), (stale_b, backward, 2)):
+            if state[stale + i]:
+                best = 0
+                row = matrix + i * w
+                for t in range(w):
+                    if state[row + t] > best:
+                        best = state[row + t]
+                state[counts + 3 * i + column] = best
+                state[stale + i] = 0
+    total = 0
+    for k in range(3 * w):
+        total += state[counts + k]
+    divisor = float(total) if normalize and total > 0 else 1.0
+    for k in range(3 * w):
+        out[k] = state[counts + k] / divisor
 
 
 class SlidingTABoW:
@@ -55,49 +171,31 @@ class SlidingTABoW:
         self.length = int(length)
         self.adjacency = adjacency
         self._by_run = adjacency == "run"
-        w = self.n_words
-        # F[i, t] at i*w + t; B stored transposed, B^T[i, t] = B[t, i], so each h^B_i is a row max too.
-        self._forward, forward = _int_buffer(w * w)
-        self._backward_t, backward_t = _int_buffer(w * w)
-        self._forward_rows = forward.reshape(w, w)
-        self._backward_rows = backward_t.reshape(w, w)
-        # Entry 3i + k: k = 0 h^F_i, 1 h_i, 2 h^B_i, so the buffer is already [h1F, h1, h1B, ...].
-        self._counts, self._counts_view = _int_buffer(3 * w)
-        self._stale_forward, self._stale_forward_view = _int_buffer(w)
-        self._stale_backward, self._stale_backward_view = _int_buffer(w)
-        self._run_code = array("q", bytes(8 * self.length))
-        self._run_len = array("q", bytes(8 * self.length))
-        self._head = 0
-        self._n_runs = 0
-        self._n_frames = 0
+        self._state = np.zeros(_state_size(self.n_words, self.length), dtype=np.int32)
+        self._state[[_N_WORDS, _LENGTH, _BY_RUN]] = self.n_words, self.length, self._by_run
 
     def __len__(self) -> int:
-        return self._n_frames
+        return int(self._state[_N_FRAMES])
 
     @property
     def full(self) -> bool:
         """True once the window holds ``length`` frames."""
-        return self._n_frames == self.length
+        return self._state[_N_FRAMES] == self.length
+
+    @property
+    def nbytes(self) -> int:
+        """Memory held by the window's state."""
+        return self._state.nbytes
 
     def clear(self) -> None:
         """Empty the window."""
-        self._forward_rows[...] = 0
-        self._backward_rows[...] = 0
-        self._counts_view[...] = 0
-        self._stale_forward_view[...] = 0
-        self._stale_backward_view[...] = 0
-        self._head = 0
-        self._n_runs = 0
-        self._n_frames = 0
+        self._state[:_N_WORDS] = 0
+        self._state[_HEADER:] = 0
 
     def push(self, codeword: int) -> None:
         """Append one frame's codeword, evicting the oldest frame when the window is full."""
-        code = int(codeword)
-        if not 0 <= code < self.n_words:
+        if not _push(self._state, codeword):
             raise ValueError(f"codeword {codeword} outside [0, {self.n_words})")
-        if self._n_frames == self.length:
-            self._evict()
-        self._append(code)
 
     def vector(self, normalize: bool = True, out: np.ndarray | None = None) -> np.ndarray:
         """The window's TA-BoW.
@@ -114,101 +212,10 @@ class SlidingTABoW:
         ndarray, shape (3w,), float64
             ``[h1F, h1, h1B, ..., hwF, hw, hwB]``.
         """
-        self._refresh_maxima()
-        flat = self._counts_view
+        shape = (3 * self.n_words,)
         if out is None:
-            out = np.empty(flat.shape, dtype=np.float64)
-        elif out.shape != flat.shape:
-            raise ValueError(f"out has shape {out.shape}, expected {flat.shape}")
-        out[...] = flat
-        if normalize:
-            total = flat.sum()
-            if total > 0:
-                out /= total
+            out = np.empty(shape, dtype=np.float64)
+        elif out.shape != shape or out.dtype != np.float64:
+            raise ValueError(f"out has shape {out.shape} and dtype {out.dtype}, expected {shape} float64")
+        _read(self._state, normalize, out)
         return out
-
-    def _refresh_maxima(self) -> None:
-        """Rescan the rows whose maximum entry fell since the last read."""
-        for stale, rows, column in ((self._stale_forward_view, self._forward_rows, 0),
-                                    (self._stale_backward_view, self._backward_rows, 2)):
-            rows_to_scan = np.flatnonzero(stale)
-            if rows_to_scan.size:
-                self._counts_view[3 * rows_to_scan + column] = rows[rows_to_scan].max(axis=1)
-                stale[...] = 0
-
-    def _append(self, code: int) -> None:
-        self._counts[3 * code + 1] += 1
-        self._n_frames += 1
-        n_runs = self._n_runs
-        if n_runs == 0:
-            self._start_run(code)
-            return
-        last = (self._head + n_runs - 1) % self.length
-        last_code = self._run_code[last]
-        if last_code == code:
-            self._run_len[last] += 1
-            if n_runs > 1 and self._by_run:
-                self._raise_forward(self._run_code[last - 1], code, 1)  # index -1 wraps like the ring
-            return
-        backward_step = self._run_len[last] if self._by_run else 1
-        self._start_run(code)
-        self._raise_forward(last_code, code, 1)
-        self._raise_backward(last_code, code, backward_step)
-
-    def _evict(self) -> None:
-        first = self._head
-        first_code = self._run_code[first]
-        self._counts[3 * first_code + 1] -= 1
-        self._n_frames -= 1
-        self._run_len[first] -= 1
-        removed = self._run_len[first] == 0
-        if self._n_runs > 1:
-            second = (first + 1) % self.length
-            second_code = self._run_code[second]
-            if self._by_run:
-                self._lower_backward(first_code, second_code, 1)
-                if removed:
-                    self._lower_forward(first_code, second_code, self._run_len[second])
-            elif removed:
-                self._lower_forward(first_code, second_code, 1)
-                self._lower_backward(first_code, second_code, 1)
-        if removed:
-            self._head = (first + 1) % self.length
-            self._n_runs -= 1
-
-    def _start_run(self, code: int) -> None:
-        slot = (self._head + self._n_runs) % self.length
-        self._run_code[slot] = code
-        self._run_len[slot] = 1
-        self._n_runs += 1
-
-    def _raise_forward(self, i: int, t: int, step: int) -> None:
-        k = i * self.n_words + t
-        value = self._forward[k] + step
-        self._forward[k] = value
-        if value > self._counts[3 * i]:
-            # Above even a stale maximum (an upper bound): the row's true maximum.
-            self._counts[3 * i] = value
-            self._stale_forward[i] = 0
-
-    def _raise_backward(self, t: int, i: int, step: int) -> None:
-        k = i * self.n_words + t
-        value = self._backward_t[k] + step
-        self._backward_t[k] = value
-        if value > self._counts[3 * i + 2]:
-            self._counts[3 * i + 2] = value
-            self._stale_backward[i] = 0
-
-    def _lower_forward(self, i: int, t: int, step: int) -> None:
-        k = i * self.n_words + t
-        old = self._forward[k]
-        self._forward[k] = old - step
-        if old == self._counts[3 * i]:
-            self._stale_forward[i] = 1
-
-    def _lower_backward(self, t: int, i: int, step: int) -> None:
-        k = i * self.n_words + t
-        old = self._backward_t[k]
-        self._backward_t[k] = old - step
-        if old == self._counts[3 * i + 2]:
-            self._stale_backward[i] = 1

@@ -55,7 +55,6 @@ class Codebook(BaseEstimator):
     def _set_centers(self, centers: np.ndarray) -> "Codebook":
         self.cluster_centers_ = centers
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", self.cluster_centers_, self.cluster_centers_)
-        self._scores = np.empty(self.n_words)
         return self
 
     def predict(self, X: np.ndarray) -> np.ndarray:
@@ -66,9 +65,3 @@ class Codebook(BaseEstimator):
             raise ValueError(f"X has {X.shape[1]} features, codebook centres have {self.cluster_centers_.shape[1]}")
         # argmin ‖x − c‖² = argmin (½‖c‖² − x·c): one matrix product, no (n, w, d) tensor.
         return np.argmin(self._half_sq_norms - X @ self.cluster_centers_.T, axis=1).astype(np.int64)
-
-    def predict_one(self, x: np.ndarray) -> int:
-        """Codeword of one feature vector ``(d,)``: one matvec into a reused buffer (one thread at a time)."""
-        np.matmul(self.cluster_centers_, x, out=self._scores)
-        np.subtract(self._half_sq_norms, self._scores, out=self._scores)
-        return int(self._scores.argmin())

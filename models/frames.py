@@ -11,9 +11,9 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tabow.streamer.clip import Clip
-from tabow.streamer.layouts import convert, get_layout, mapping
+from tabow.streamer.layouts import convert
 
-from .features import pair_indices, pairwise_distances
+from .features import pairwise_distances
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
 
@@ -120,7 +120,6 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
             raw = np.concatenate([self.transform_clip(c) for c in clips])
             scale = raw.std(axis=0)
             self._set_scaling(raw.mean(axis=0), np.where(scale > 0, scale, 1.0))
-        self._init_live_buffers()
         return self
 
     def _n_out(self) -> int:
@@ -150,28 +149,7 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         n_out = featurizer._n_out()
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
-        featurizer._init_live_buffers()
         return featurizer
-
-    def _init_live_buffers(self) -> None:
-        # One frame's pairwise distances after bone normalisation are linear in its scaled bone
-        # vectors (the root cancels in every difference), so the live path is two small matrix
-        # products around the per-bone scaling: no joint gather, no tree walk, no root offset.
-        index = mapping(self.input_layout_, self.layout_)
-        bones = self.normalizer_.bones_
-        rows = np.arange(len(bones))
-        incidence = np.zeros((len(bones), get_layout(self.input_layout_).n_joints))
-        np.add.at(incidence, (rows, index[bones[:, 1]]), 1.0)
-        np.add.at(incidence, (rows, index[bones[:, 0]]), -1.0)
-        first, second = pair_indices(len(index))
-        path = self.normalizer_.path_
-        self._bones_from_input = incidence
-        self._pairs_from_bones = path[second] - path[first]
-        self._reference = self.normalizer_.bone_lengths_[bones[:, 1]]
-        self._bones = np.empty((len(bones), 3))
-        self._norms = np.empty(len(bones))
-        self._pairs = np.empty((len(first), 3))
-        self._features = np.empty(len(first))
 
     @property
     def n_features_out(self) -> int:
@@ -211,80 +189,3 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     def transform(self, clips: Sequence[Clip]) -> list[np.ndarray]:
         """Per-clip feature sequences, each (T_valid_i, d)."""
         return [self.transform_clip(c) for c in clips]
-
-    def live(self) -> "LiveFeatures":
-        """Per-stream live feature state: :meth:`transform_clip` one frame at a time."""
-        check_is_fitted(self, "lpp_")
-        return LiveFeatures(self)
-
-    def transform_frame(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """LPP pose features of one frame ``(J_in, 3)`` → ``(d,)``, through preallocated buffers (one thread at a time)."""
-        check_is_fitted(self, "lpp_")
-        if out is None:
-            out = np.empty(self.lpp_.components_.shape[1])
-        bones = np.matmul(self._bones_from_input, positions, out=self._bones)
-        norms = np.einsum("bd,bd->b", bones, bones, out=self._norms)
-        np.sqrt(norms, out=norms)
-        # A zero-length bone keeps scale 0 (contributes nothing), as in the batch normaliser.
-        np.divide(self._reference, norms, out=norms, where=norms > 0)
-        bones *= norms[:, None]
-        pairs = np.matmul(self._pairs_from_bones, bones, out=self._pairs)
-        np.einsum("pd,pd->p", pairs, pairs, out=self._features)
-        np.sqrt(self._features, out=self._features)
-        self._features -= self.lpp_.mean_
-        return np.matmul(self._features, self.lpp_.components_, out=out)
-
-
-class LiveFeatures:
-    """The features of a live stream, one frame at a time, equal to the batch path's.
-
-    Holds what the velocity term needs between frames (the previous usable
-    frame's pose features), so each stream owns one; the featurizer itself
-    stays shared and stateless across streams.
-    """
-
-    def __init__(self, featurizer: FrameFeaturizer):
-        self.featurizer = featurizer
-        d = featurizer.lpp_.components_.shape[1]
-        mean, scale = featurizer.feature_mean_, featurizer.feature_scale_
-        self._pose = np.empty(d)
-        self._previous = np.empty(d)
-        self._has_previous = False
-        self._out = np.empty(featurizer.n_features_out)
-        self._standard_pose = self._out[:d]
-        self._standard_rate = self._out[d:]
-        # Standardisation folded into one multiply and one subtract per part.
-        self._pose_mean, self._pose_gain = mean[:d], 1.0 / scale[:d]
-        self._rate_offset = mean[d:] / scale[d:]
-        self._rate_gain = np.empty(len(self._rate_offset))
-        self._rate_fps: float | None = None
-
-    def reset(self) -> None:
-        """Forget the previous frame (a new stream, or a restart)."""
-        self._has_previous = False
-
-    def __call__(self, positions: np.ndarray, fps: float) -> np.ndarray:
-        """Features ``(n_features_out,)`` of the next usable frame ``(J_in, 3)``; the returned buffer is reused."""
-        f = self.featurizer
-        pose = f.transform_frame(positions, out=self._pose)
-        np.subtract(pose, self._pose_mean, out=self._standard_pose)
-        self._standard_pose *= self._pose_gain
-        if f.velocity:
-            rate = self._standard_rate
-            if self._has_previous:
-                np.subtract(pose, self._previous, out=rate)
-                rate *= self._gain_at(fps)
-                rate -= self._rate_offset
-            else:
-                np.negative(self._rate_offset, out=rate)
-            # The buffers trade places: this frame's pose becomes the previous one without a copy.
-            self._pose, self._previous = self._previous, pose
-            self._has_previous = True
-        return self._out
-
-    def _gain_at(self, fps: float) -> np.ndarray:
-        """fps / scale of the velocity dimensions, recomputed only when the frame rate changes."""
-        if fps != self._rate_fps:
-            np.divide(fps, self.featurizer.feature_scale_[len(self._pose):], out=self._rate_gain)
-            self._rate_fps = fps
-        return self._rate_gain

@@ -99,11 +99,6 @@ class BoneLengthNormalizer(BaseEstimator, TransformerMixin):
         self.bones_ = bones
         self.path_ = path_matrix(layout)
         self.root_ = layout.root
-        self._reference = self.bone_lengths_[bones[:, 1]]
-        self._positions = np.empty((layout.n_joints, 3))
-        self._child = np.empty((len(bones), 3))
-        self._parent = np.empty((len(bones), 3))
-        self._norms = np.empty(len(bones))
         return self
 
     @staticmethod
@@ -133,24 +128,3 @@ class BoneLengthNormalizer(BaseEstimator, TransformerMixin):
         scale = np.divide(self.bone_lengths_[bones[:, 1], None], norms, out=np.zeros_like(norms), where=norms > 0)
         root = positions[:, self.root_][:, None, :]
         return root + np.einsum("jb,tbd->tjd", self.path_, vectors * scale)
-
-    def transform_frame(self, positions: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Normalise one frame ``(J, 3)`` into ``out`` (allocated when None).
-
-        Reuses scratch buffers of the fitted object: call from one thread at a time.
-        """
-        check_is_fitted(self, "bone_lengths_")
-        child, parent, norms = self._child, self._parent, self._norms
-        if out is None:
-            out = np.empty((len(self.path_), 3))
-        np.copyto(self._positions, positions)  # float32 frames become float64 without allocating
-        np.take(self._positions, self.bones_[:, 1], axis=0, out=child)
-        np.take(self._positions, self.bones_[:, 0], axis=0, out=parent)
-        child -= parent
-        np.einsum("bd,bd->b", child, child, out=norms)
-        np.sqrt(norms, out=norms)
-        np.divide(self._reference, norms, out=norms, where=norms > 0)
-        child *= norms[:, None]
-        np.matmul(self.path_, child, out=out)
-        out += self._positions[self.root_]
-        return out

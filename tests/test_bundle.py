@@ -8,6 +8,7 @@ import zipfile
 import numpy as np
 import pytest
 
+from tabow.engine.frame_path import FramePath
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
@@ -32,15 +33,12 @@ def test_round_trip_is_exact(bundle, saved):
     before = bundle.featurizer.transform_clip(clip)
     after = loaded.featurizer.transform_clip(clip)
     np.testing.assert_array_equal(before, after)
-    np.testing.assert_array_equal(bundle.featurizer.transform_frame(clip.positions[5]),
-                                  loaded.featurizer.transform_frame(clip.positions[5]))
-    live_before, live_after = bundle.featurizer.live(), loaded.featurizer.live()
-    for t in range(3):
-        np.testing.assert_array_equal(live_before(clip.positions[t], clip.fps), live_after(clip.positions[t], clip.fps))
     assert loaded.featurizer.velocity and loaded.featurizer.standardize
     codes = bundle.codebook.predict(before)
     np.testing.assert_array_equal(codes, loaded.codebook.predict(after))
-    assert loaded.codebook.predict_one(after[5]) == codes[5]
+    live = FramePath(loaded.featurizer, loaded.codebook)
+    state, index = live.new_state(), np.arange(20, dtype=np.int64)
+    assert [live.code(clip.positions[t], index, state, clip.fps, 0.25) for t in range(6)] == codes[:6].tolist()
     np.testing.assert_array_equal(bundle.classifier.residuals(bundle.library.vectors),
                                   loaded.classifier.residuals(loaded.library.vectors))
     np.testing.assert_array_equal(bundle.library.clip_ids, loaded.library.clip_ids)

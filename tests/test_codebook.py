@@ -21,8 +21,6 @@ def test_assignments_are_argmin_distance(blobs):
     queries = np.random.default_rng(1).normal(scale=10, size=(200, 5))
     brute = np.linalg.norm(queries[:, None] - book.cluster_centers_[None], axis=2).argmin(axis=1)
     np.testing.assert_array_equal(book.predict(queries), brute)
-    assert [book.predict_one(q) for q in queries] == brute.tolist()
-    assert book.predict_one(queries[0].astype(np.float32)) == brute[0]
 
 
 def test_recovers_well_separated_clusters(blobs):

@@ -46,17 +46,6 @@ def test_same_motion_by_a_larger_rotated_performer_gives_the_same_features(kinec
     np.testing.assert_allclose(feat.transform_clip(moved), feat.transform_clip(base), atol=1e-4)
 
 
-def test_frame_path_equals_batch_path(kinect_clips):
-    feat = FrameFeaturizer(n_components=6, n_neighbors=10).fit(kinect_clips)
-    clip = kinect_clips[4]
-    batch = feat.transform_clip(clip)
-    out = np.empty(6)
-    for t in range(clip.n_frames):
-        assert feat.transform_frame(clip.positions[t], out=out) is out
-        np.testing.assert_allclose(out, batch[t], rtol=1e-9, atol=1e-9)
-    assert feat.transform_frame(clip.positions[0]).shape == (6,)
-
-
 def test_lpp_subsample_is_bounded_and_stratified(kinect_clips):
     feat = FrameFeaturizer(n_components=3, n_neighbors=10, max_lpp_samples=90).fit(kinect_clips)
     assert feat.n_fit_frames_ == 9 * 60
@@ -89,8 +78,6 @@ def test_real_msr_clips(msr_dir):
     assert feat.n_fit_frames_ == sum(int(c.valid.sum()) for c in clips)
     features = feat.transform_clip(clips[0])
     assert features.shape == (clips[0].valid.sum(), 20) and np.isfinite(features).all()
-    valid_frames = clips[0].positions[clips[0].valid]
-    np.testing.assert_allclose(feat.transform_frame(valid_frames[3]), features[3], rtol=1e-6, atol=1e-8)
 
 
 def test_velocity_and_standardisation(kinect_clips):
@@ -109,18 +96,6 @@ def test_velocity_and_standardisation(kinect_clips):
     fast = Clip(clip.positions[::2], clip.fps, clip.layout)
     fast_rate = feat.transform_clip(fast)[1:, 6:] * feat.feature_scale_[6:] + feat.feature_mean_[6:]
     assert np.abs(fast_rate).mean() > 1.5 * np.abs(raw_rate).mean()
-
-
-def test_live_features_equal_the_batch_path(kinect_clips):
-    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True).fit(kinect_clips)
-    clip = kinect_clips[4]
-    batch = feat.transform_clip(clip)
-    live = feat.live()
-    for t in range(clip.n_frames):
-        np.testing.assert_allclose(live(clip.positions[t], clip.fps), batch[t], rtol=1e-9, atol=1e-9)
-    live.reset()
-    np.testing.assert_allclose(live(clip.positions[7], clip.fps)[6:] * feat.feature_scale_[6:]
-                               + feat.feature_mean_[6:], 0.0, atol=1e-9)
 
 
 def test_velocity_needs_fps(kinect_clips):

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from engine_support import generated_stream, small_bundle
 from fuzzing import allocation_cap, mutated
+from tabow.engine.frame_path import FramePath
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.streamer.acclaim import parse_asf, read_asf_amc
 from tabow.streamer.clip import Clip, load_clip, save_clip
@@ -262,8 +263,9 @@ def test_bundle_loader_on_tampered_arrays(bundle_seed, work, data):
     if bundle is not None:
         # A bundle that loads must run: refusal belongs at load time, not mid-stream.
         frame = generated_stream().positions[5]
-        code = bundle.codebook.predict_one(bundle.featurizer.transform_frame(frame))
-        assert 0 <= code < bundle.n_words
+        path = FramePath(bundle.featurizer, bundle.codebook)
+        index = np.arange(path.n_input_joints, dtype=np.int64)
+        assert 0 <= path.code(frame, index, path.new_state(), 30.0, 0.25) < bundle.n_words
         assert bundle.classifier.residuals(bundle.library.vectors[:1]).shape == (1, len(bundle.classes))
 
 

@@ -65,20 +65,6 @@ def test_already_reference_sized_skeleton_is_unchanged():
     np.testing.assert_allclose(norm.transform(clip), clip, atol=1e-12)
 
 
-def test_frame_path_equals_batch_path_and_writes_into_out(two_performers):
-    _, _, _, clips = two_performers
-    norm = BoneLengthNormalizer("kinect-v1").fit(clips)
-    batch = norm.transform(clips[0])
-    out = np.empty((LAYOUT.n_joints, 3))
-    for t in range(len(batch)):
-        result = norm.transform_frame(clips[0][t], out=out)
-        assert result is out
-        np.testing.assert_allclose(out, batch[t], atol=1e-12)
-    np.testing.assert_allclose(norm.transform_frame(clips[0][0]), batch[0], atol=1e-12)
-    single = clips[0][0].astype(np.float32)
-    np.testing.assert_allclose(norm.transform_frame(single), norm.transform(single[None])[0], atol=1e-12)
-
-
 def test_zero_length_bone_keeps_child_at_parent_without_nan(two_performers):
     _, _, _, clips = two_performers
     norm = BoneLengthNormalizer("kinect-v1").fit(clips)
@@ -88,7 +74,6 @@ def test_zero_length_bone_keeps_child_at_parent_without_nan(two_performers):
     out = norm.transform(frame)
     assert np.isfinite(out).all()
     np.testing.assert_allclose(out[0, hand], out[0, LAYOUT.index("wrist_left")])
-    np.testing.assert_allclose(norm.transform_frame(frame[0]), out[0], atol=1e-12)
 
 
 def test_invalid_and_nan_frames_are_ignored_in_fit():

@@ -81,9 +81,11 @@ def test_skipped_frames_never_reach_the_window(bundle, stream):
         seq += 1
     recognizer = StreamRecognizer(bundle)
     got = summary(run(recognizer, dirty))
-    want = summary(run(StreamRecognizer(bundle), clean))
-    assert len(got) == len(want) > 50
-    assert [s[1:] for s in got] == [s[1:] for s in want]  # the same decisions, at shifted seqs
+    # An engine that never saw the unusable frames (it sees their seqs as gaps) decides the same.
+    usable = [f for f in dirty if np.isfinite(f.joints).sum() > 30 and f.joints.any()]
+    want = summary(run(StreamRecognizer(bundle), usable))
+    assert len(usable) == len(clean) and len(got) > 50
+    assert got == want
     counts = recognizer.counters
     assert counts.invalid_reasons == {"no-skeleton": len(clean[3::7]), "lost-joints": len(clean[5::11])}
     assert counts.accepted == len(clean) and counts.dropped == 0

@@ -123,6 +123,7 @@ def frames_of(clip: Clip, stream: str = "bench") -> list:
 
 def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     """Per-frame cost of the engine, its stages, and the from-scratch TA-BoW it replaces."""
+    from tabow.engine.frame_path import FramePath
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.engine.window import SlidingTABoW
     from tabow.models.encoding import ta_bow
@@ -132,13 +133,13 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     n = len(frames)
     recognizer = StreamRecognizer(b, hop=NO_DECISIONS)
     total = time_calls(lambda i: recognizer.process(frames[i]), n)
-    positions = clip.positions
-    pose = time_calls(lambda i: b.featurizer.transform_frame(positions[i]), n)
-    live = b.featurizer.live()
-    features = time_calls(lambda i: live(positions[i], clip.fps), n)
-    x = live(positions[0], clip.fps).copy()
-    codeword = time_calls(lambda i: b.codebook.predict_one(x), n)
-    codes = b.codebook.predict(b.featurizer.transform_positions(positions, clip.fps))
+    path = FramePath(b.featurizer, b.codebook)
+    state, index = path.new_state(), np.arange(path.n_input_joints, dtype=np.int64)
+    joints = np.ascontiguousarray(clip.positions, dtype=np.float32)
+    fused = time_calls(lambda i: path.code(joints[i], index, state, clip.fps, 0.25), n)
+    stage_calls = path.stages(joints[n // 2], index, state, clip.fps, 0.25)
+    stage_us = {name: time_calls(lambda i, call=call: call(), n) for name, call in stage_calls.items()}
+    codes = b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps))
     length = max(1, round(window_s * clip.fps))
     window = SlidingTABoW(b.n_words, length, b.adjacency)
     push = time_calls(lambda i: window.push(codes[i]), n)
@@ -147,14 +148,11 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     recompute = time_calls(lambda i: ta_bow(codes[max(0, start + i - length):start + i], b.n_words, b.adjacency),
                            min(n - start, 2000))
     n_windows = len(recognizer.window_frames)
-    stages = {
-        "pose features (normalise, distances, project)": summary(pose),
-        "standardise + velocity": summary(features - pose),
-        "codeword": summary(codeword),
-        f"window update (x{n_windows} windows)": summary(push * n_windows),
-    }
-    accounted = np.median(features) + np.median(codeword) + n_windows * np.median(push)
-    stages["validate + bookkeeping (rest)"] = summary(total - accounted)
+    stages = {f"{name} (called alone)": summary(us) for name, us in stage_us.items()}
+    stages["frame to codeword, one compiled call"] = summary(fused)
+    stages[f"window update (x{n_windows} windows)"] = summary(push * n_windows)
+    accounted = np.median(fused) + n_windows * np.median(push)
+    stages["sequence checks + bookkeeping (rest)"] = summary(total - accounted)
     result = summary(total)
     result.update(
         stages=stages,
