@@ -4,7 +4,10 @@ XPUB rather than PUB so a publisher sees subscriptions arrive and can wait
 for its subscribers before the first message (ZeroMQ's "slow joiner": a
 subscriber that connects just before a message misses it).  Like PUB, XPUB
 drops messages silently once the send high-water mark is reached; receivers
-count sequence gaps.
+count sequence gaps.  An unpaced replay (speed 0) is the exception: "as fast
+as possible" means as fast as the subscribers take the frames, so it waits
+at the high-water mark instead of dropping, for at most ``stall_ms`` per
+message before it gives that message up (counted in ``dropped``).
 """
 
 from __future__ import annotations
@@ -38,10 +41,13 @@ class Publisher:
         a finished replay is delivered, bounded so exit never hangs.
     context : zmq.Context, optional
         Defaults to the process-wide instance.
+    stall_ms : int
+        In an unpaced replay, how long one message may wait for a subscriber
+        that is not taking frames before it is dropped.
     """
 
     def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
-                 context: zmq.Context | None = None):
+                 context: zmq.Context | None = None, stall_ms: int = 2000):
         self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
         self._socket.setsockopt(zmq.LINGER, linger_ms)
         self._socket.setsockopt(zmq.SNDHWM, sndhwm)
@@ -50,6 +56,8 @@ class Publisher:
         self.endpoints: list[str] = []
         self.subscriptions = 0
         self.sent = 0
+        self.dropped = 0
+        self.stall_ms = int(stall_ms)
         self.connect(endpoint, bind)
 
     def connect(self, endpoint: str, bind: bool = False) -> str:
@@ -87,9 +95,18 @@ class Publisher:
         return True
 
     def send_bytes(self, data: bytes) -> None:
-        """Send one already-encoded message (dropped by ZeroMQ at the high-water mark)."""
-        self._socket.send(data, copy=False)
+        """Send one already-encoded message (dropped at the high-water mark, or after waiting there)."""
+        try:
+            self._socket.send(data, copy=False)
+        except zmq.Again:
+            self.dropped += 1
+            return
         self.sent += 1
+
+    def wait_at_high_water_mark(self, wait: bool) -> None:
+        """Wait (up to ``stall_ms`` per message) when a subscriber's queue is full, instead of dropping."""
+        self._socket.setsockopt(zmq.XPUB_NODROP, int(wait))
+        self._socket.setsockopt(zmq.SNDTIMEO, self.stall_ms if wait else -1)
 
     def publish(self, msg: Message) -> None:
         """Encode and send one protocol message."""
@@ -117,22 +134,24 @@ class FramePublisher(Publisher):
         source : iterable of messages
             Usually a :class:`~tabow.streamer.sources.FrameSource`.
         speed : float, optional
-            1 real time, N times faster, 0 as fast as possible; defaults to
-            the source's own ``speed`` attribute (else 1).
+            1 real time, N times faster, 0 as fast as the subscribers take
+            the messages; defaults to the source's own ``speed`` attribute
+            (else 1).
         clock, sleep
             Monotonic clock and sleep, seconds.
 
         Returns
         -------
         int
-            Number of messages sent.
+            Number of messages sent (``dropped`` counts the others).
         """
         speed = float(getattr(source, "speed", 1.0) if speed is None else speed)
         if speed < 0:
             raise ValueError(f"speed must be >= 0, got {speed}")
+        self.wait_at_high_water_mark(speed == 0)
         start = clock()
         first_t: float | None = None
-        count = 0
+        sent_before = self.sent
         for msg in source:
             if speed > 0 and isinstance(msg, FrameMessage):
                 first_t = msg.t if first_t is None else first_t
@@ -140,6 +159,8 @@ class FramePublisher(Publisher):
                 if delay > 0:
                     sleep(delay)
             self.publish(msg)
-            count += 1
-        log.debug("replayed %d messages to %s", count, self.endpoints)
-        return count
+        self.wait_at_high_water_mark(False)
+        if self.dropped:
+            log.warning("replay to %s: %d messages dropped by subscribers that stalled", self.endpoints, self.dropped)
+        log.debug("replayed %d messages to %s", self.sent - sent_before, self.endpoints)
+        return self.sent - sent_before

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -97,3 +99,38 @@ def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
     gaps = int(np.sum(np.diff(seqs) - 1))
     assert gaps > 0 and gaps + len(seqs) <= n_sent
     assert np.all(np.diff(seqs) > 0)
+
+
+def test_an_unpaced_replay_waits_for_a_slow_subscriber_instead_of_dropping() -> None:
+    context = zmq.Context.instance()
+    sub = context.socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.RCVHWM, 10)
+    sub.setsockopt(zmq.RCVBUF, 4096)
+    sub.setsockopt(zmq.SUBSCRIBE, b"")
+    port = sub.bind_to_random_port("tcp://127.0.0.1")
+    clip = Clip(np.random.default_rng(0).normal(size=(3000, 20, 3)).astype(np.float32), 30.0, "kinect-v1")
+    seqs: list[int] = []
+
+    def slow_reader() -> None:
+        while sub.poll(1000):
+            msg = decode(sub.recv())
+            if isinstance(msg, FrameMessage):
+                seqs.append(msg.seq)
+            if len(seqs) % 500 == 0:
+                time.sleep(0.05)  # a consumer that stalls now and then
+
+    reader = threading.Thread(target=slow_reader)
+    try:
+        with FramePublisher(f"tcp://127.0.0.1:{port}", sndhwm=10, linger_ms=1000) as pub:
+            for _ in range(200):  # a bound SUB sends its subscription when its own socket is used
+                if pub.wait_for_subscribers(1, 0.02):
+                    break
+                sub.poll(10)
+            reader.start()
+            sent = pub.replay(ClipSource(clip, stream="k", speed=0))
+        reader.join(10)
+    finally:
+        sub.close(linger=0)
+    assert sent == clip.n_frames + 1 and pub.dropped == 0
+    assert seqs == list(range(clip.n_frames))

@@ -15,11 +15,13 @@ import argparse
 import json
 import logging
 import os
+import tempfile
 import threading
 import time
 import tracemalloc
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import msgpack
@@ -28,7 +30,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 
-from . import stress
+from . import faults, stress
 
 log = logging.getLogger(__name__)
 
@@ -222,51 +224,61 @@ def bench_decision(setup: BenchSetup, atom_sizes: Sequence[int], max_frames: int
 # ---------------------------------------------------------------- end to end
 
 
-def _e2e_run(bundle: Any, clip: Clip, hz: float, n_streams: int, seconds: float) -> dict[str, Any]:
-    """Publish ``n_streams`` copies of ``clip`` at ``hz`` into a server; time frame sent → result received."""
-    from tabow.engine.server import RecognitionServer
+def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float) -> dict[str, Any]:
+    """Publish ``n_streams`` copies of ``clip`` at ``hz`` into a ``tabow serve`` process; time sent → received."""
     from tabow.streamer.protocol import FrameMessage, encode
 
+    n_frames = max(1, int(seconds * hz))
+    names = [f"bench/{k}" for k in range(n_streams)]
+    # Encoded before the clock starts: the sender's own cost is not the server's latency.
+    messages = [[encode(FrameMessage(name, i, i / hz, clip.layout, clip.positions[i % clip.n_frames], hz))
+                 for name in names] for i in range(n_frames)]
     sent: dict[tuple[str, int], float] = {}
     latencies: list[float] = []
-    n_frames = max(1, int(seconds * hz))
     # The server's own queue bounds: a server that falls behind drops (counted), it does not hide a backlog.
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
+    process, frames_endpoint, results_endpoint = stress.start_server(model)
     context = zmq.Context.instance()
-    with server.serve_in_thread():
-        sub = context.socket(zmq.SUB)
-        sub.setsockopt(zmq.LINGER, 0)
-        sub.setsockopt(zmq.SUBSCRIBE, b"result.")
-        sub.connect(server.results_address)
-        pub = context.socket(zmq.PUB)
-        pub.setsockopt(zmq.LINGER, 0)
-        pub.setsockopt(zmq.SNDHWM, 100000)
-        pub.connect(server.frames_address)
-        time.sleep(0.3)  # both subscriptions reach their publishers (slow joiner)
+    health = stress.HealthWatch(context, results_endpoint)
+    sub = context.socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.SUBSCRIBE, b"result.")
+    sub.connect(results_endpoint)
+    pub = context.socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.setsockopt(zmq.SNDHWM, 100000)
+    pub.connect(frames_endpoint)
+    try:
+        stress.wait_for_server(pub, health, process)
+        time.sleep(0.3)  # the results subscription reaches the server (slow joiner)
+        baseline = dict(health.latest)
         done = threading.Event()
         receiver = threading.Thread(target=_receive_results, args=(sub, sent, latencies, done), daemon=True)
         receiver.start()
-        names = [f"bench/{k}" for k in range(n_streams)]
         start = time.perf_counter()
-        for i in range(n_frames):
+        for i, batch in enumerate(messages):
             delay = start + i / hz - time.perf_counter()
             if delay > 0:
                 time.sleep(delay)
-            j = i % clip.n_frames
-            for name in names:
-                data = encode(FrameMessage(name, i, i / hz, clip.layout, clip.positions[j], hz))
+            for name, data in zip(names, batch):
                 sent[(name, i)] = time.perf_counter()
-                pub.send(data)
+                pub.send(data, copy=False)
         time.sleep(0.5)
         done.set()
         receiver.join(2.0)
-        health = server.health()
+        expected = baseline["received"] + n_frames * n_streams
+        stress.wait_until(lambda: health.latest.get("received", 0) >= expected, 3.0)
+        counters = {k: health.latest.get(k, 0) - baseline.get(k, 0)
+                    for k in ("received", "overflow", "dropped", "invalid")}
+    finally:
+        health.close()
         pub.close()
         sub.close()
+        process.terminate()
+        process.wait(10)
     x = np.asarray(latencies)
     # Lost on the wire, dropped by a full queue, seen as a sequence gap, or refused (a stream limit).
-    drops = n_frames * n_streams - int(health.get("received", 0)) + int(health.get("overflow", 0)) \
-        + int(health.get("dropped", 0)) + int(health.get("invalid", 0))
+    drops = n_frames * n_streams - int(counters.get("received", 0)) + int(counters.get("overflow", 0)) \
+        + int(counters.get("dropped", 0)) + int(counters.get("invalid", 0))
     return {
         "hz": hz, "streams": n_streams, "frames": n_frames * n_streams, "results": int(x.size),
         "p50_ms": float(np.median(x)) if x.size else float("nan"),
@@ -297,62 +309,81 @@ def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, done: threadi
 def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence[int], seconds: float,
               search_max: bool) -> dict[str, Any]:
     """Latency grid over rates × stream counts, and the most streams held at the top rate without drops."""
-    runs = []
-    for hz in rates:
-        clip = _at_rate(setup.stream, hz)
-        for n in stream_counts:
-            runs.append(_e2e_run(setup.bundle, clip, hz, n, seconds))
-            log.info("e2e %s", runs[-1])
-    top = max(rates)
-    held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0), default=0)
-    if search_max and held == max(stream_counts):
-        clip = _at_rate(setup.stream, top)
-        n = held * 2
-        while n <= 256:
-            run = _e2e_run(setup.bundle, clip, top, n, seconds)
-            runs.append(run)
-            if run["drops"]:
-                break
-            held, n = n, n * 2
+    with tempfile.TemporaryDirectory() as folder:
+        model = setup.bundle.save(Path(folder) / "model.npz")
+        runs = []
+        for hz in rates:
+            clip = _at_rate(setup.stream, hz)
+            for n in stream_counts:
+                runs.append(_e2e_run(model, clip, hz, n, seconds))
+                log.info("e2e %s", runs[-1])
+        top = max(rates)
+        held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0), default=0)
+        if search_max and held == max(stream_counts):
+            clip = _at_rate(setup.stream, top)
+            n = held * 2
+            while n <= 256:
+                run = _e2e_run(model, clip, top, n, seconds)
+                runs.append(run)
+                if run["drops"]:
+                    break
+                held, n = n, n * 2
     return {"runs": runs, "max_streams_without_drops": {"hz": top, "streams": held, "searched": search_max}}
 
 
 # ---------------------------------------------------------------- replay, train, memory
 
 
-def bench_replay(setup: BenchSetup) -> dict[str, Any]:
-    """As-fast-as-possible replay: the engine frame by frame, and the vectorised batch path."""
+def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
+    """As-fast-as-possible replay: ``tabow replay --speed 0`` into a subscriber, and the engine fed as fast."""
     from tabow.engine.recognizer import StreamRecognizer
-    from tabow.models.encoding import encode_codewords
+    from tabow.streamer.clip import save_clip
 
     b, clip = setup.bundle, setup.stream
+    recording = Clip(np.concatenate([clip.positions] * repeats), clip.fps, clip.layout, source=clip.source)
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "stream.npz"
+        save_clip(path, recording)
+        delivered, seconds = _replay_delivered(path, recording.n_frames)
     frames = frames_of(clip)
     recognizer = StreamRecognizer(b)
     start = time.perf_counter()
     n_decisions = sum(recognizer.process(f) is not None for f in frames)
     engine_s = time.perf_counter() - start
-
-    start = time.perf_counter()
-    codes = b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps))
-    hop = recognizer.hop_
-    ends = np.arange(hop, len(codes) + 1, hop)
-    windows = [codes[max(0, e - round(s * clip.fps)):e] for e in ends for s in b.window_lengths_s]
-    H = encode_codewords(windows, b.n_words, adjacency=b.adjacency)
-    encode_s = time.perf_counter() - start
-    clf = b.classifier
-    from tabow.engine.recognizer import LIVE_CODE_ITER, LIVE_CODE_TOL
-
-    V = clf.sparse_code(H, max_iter=LIVE_CODE_ITER, tol=LIVE_CODE_TOL)
-    clf.residuals_from_codes(H, V)
-    batch_s = time.perf_counter() - start
     return {
-        "frames": clip.n_frames,
-        "frames_per_s": clip.n_frames / batch_s,
-        "encode_frames_per_s": clip.n_frames / encode_s,
+        "frames": recording.n_frames,
+        "delivered": delivered,
+        "frames_per_s": delivered / seconds,
         "engine_frames_per_s": clip.n_frames / engine_s,
         "engine_decisions": int(n_decisions),
-        "batch_windows": len(windows),
     }
+
+
+def _replay_delivered(path: Path, n_frames: int) -> tuple[int, float]:
+    """Frames a subscriber receives from ``tabow replay PATH --speed 0``, and the seconds from first to last."""
+    import subprocess
+    import sys
+
+    context = zmq.Context.instance()
+    with context.socket(zmq.SUB) as sub:
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.RCVHWM, 0)
+        sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+        port = sub.bind_to_random_port("tcp://127.0.0.1")
+        command = [sys.executable, "-m", "tabow.tools.cli", "replay", str(path), "--to", f"tcp://127.0.0.1:{port}",
+                   "--speed", "0", "--wait-subscribers", "20"]
+        replay = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        count, first, last = 0, 0.0, 0.0
+        try:
+            while count <= n_frames and sub.poll(5000):  # every frame, then the end-of-stream marker
+                sub.recv(copy=False)
+                last = time.perf_counter()
+                first = first or last
+                count += 1
+        finally:
+            replay.wait(30)
+    frames_received = min(count, n_frames)
+    return frames_received, max(last - first, 1e-9)
 
 
 def bench_train(setup: BenchSetup) -> dict[str, Any]:
@@ -363,9 +394,6 @@ def bench_train(setup: BenchSetup) -> dict[str, Any]:
 
 def bench_memory(setup: BenchSetup, n_streams: int = 8) -> dict[str, Any]:
     """Traced allocations of a saved-and-loaded model and of streams with full windows."""
-    import tempfile
-    from pathlib import Path
-
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.models.bundle import ModelBundle
 
@@ -428,9 +456,9 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(f"| streams held at {m['hz']:g} Hz without drops | {m['streams']} | | | streams |")
     if "replay" in results:
         r = results["replay"]
-        lines.append(f"| replay, batch (encode + classify) | {r['frames_per_s']:.0f} | | | frames/s |")
-        lines.append(f"| replay, batch encode only | {r['encode_frames_per_s']:.0f} | | | frames/s |")
-        lines.append(f"| replay, engine frame by frame | {r['engine_frames_per_s']:.0f} | | | frames/s |")
+        lines.append(f"| replay, `tabow replay --speed 0` to a subscriber ({r['delivered']} of {r['frames']} "
+                     f"frames) | {r['frames_per_s']:.0f} | | | frames/s |")
+        lines.append(f"| replay recognised by the engine, frame by frame | {r['engine_frames_per_s']:.0f} | | | frames/s |")
     if "train" in results:
         t = results["train"]
         lines += [f"| train: {k} | {v:.2f} | | | s |" for k, v in t["stages_s"].items()]
@@ -496,5 +524,7 @@ def add_parser(sub) -> None:
     p.add_argument("--streams", type=int, nargs="+", default=[1, 4, 16], help="e2e concurrent stream counts")
     p.add_argument("--seconds", type=float, default=4.0, help="e2e seconds per configuration")
     p.set_defaults(func=run)
-    # Hostile and long-running load are benchmarks of the server too: `tabow bench fuzz`, `tabow bench soak`.
-    stress.add_parsers(p.add_subparsers(dest="mode", metavar="{fuzz,soak}"))
+    # Hostile and long-running load and faults are benchmarks of the server too: `tabow bench fuzz`, `soak`, `faults`.
+    modes = p.add_subparsers(dest="mode", metavar="{fuzz,soak,faults}")
+    stress.add_parsers(modes)
+    faults.add_parsers(modes)

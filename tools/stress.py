@@ -169,7 +169,7 @@ class FuzzReport:
                 and framed and self.check_results > 0 and self.check_mismatches == 0)
 
 
-def _wait(condition: Callable[[], bool], timeout_s: float) -> bool:
+def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
     deadline = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline:
@@ -224,7 +224,7 @@ def _fire(pub: zmq.Socket, server: RecognitionServer, messages: Iterator[bytes],
             pub.send(data)
             report.sent += 1
         delivered = report.sent - report.filtered
-        if not _wait(lambda: server.health()["received"] == delivered and server.health()["queue_depth"] == 0, 30.0):
+        if not wait_until(lambda: server.health()["received"] == delivered and server.health()["queue_depth"] == 0, 30.0):
             raise RuntimeError(f"server stopped receiving: {server.health()['received']} of {delivered}")
         if (start // CHUNK) % 20 == 0:
             progress(f"fuzz: {report.sent} of {n} messages sent")
@@ -250,7 +250,7 @@ def run_fuzz(bundle, n_messages: int, seed: int = 0, idle_s: float = 1.0,
             report.sent = report.expected_rejected = _connect(pub, server)
             _fire(pub, server, iter(FuzzMessages(seeds, seed)), n_messages, report, progress)
             # Fuzzed streams must expire before the check, so it cannot be refused by the stream limit.
-            _wait(lambda: server.health()["streams"] == 0, 10 * idle_s + 5)
+            wait_until(lambda: server.health()["streams"] == 0, 10 * idle_s + 5)
             _replay(pub, server, frames, clip.fps, report)
         finally:
             stop.set()
@@ -273,7 +273,7 @@ def _replay(pub: zmq.Socket, server: RecognitionServer, frames: list[FrameMessag
     report.sent += len(frames) + 1
     report.expected_frames += len(frames)
     report.expected_eos += 1
-    if not _wait(lambda: server.health()["ends"] > ends, 30.0):
+    if not wait_until(lambda: server.health()["ends"] > ends, 30.0):
         raise RuntimeError("the check stream never ended")
     time.sleep(0.3)  # the last results are still on their way to the subscriber
 
@@ -377,7 +377,7 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
             watch = HealthWatch(context, results_endpoint)
             pub = _socket(context, zmq.PUB, frames_endpoint)
             try:
-                _wait_for_server(pub, watch, process)
+                wait_for_server(pub, watch, process)
                 _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process.pid, report, progress)
                 time.sleep(2.0)
                 report.health = dict(watch.latest)
@@ -390,7 +390,7 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
     return report
 
 
-def _wait_for_server(pub: zmq.Socket, watch: HealthWatch, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+def wait_for_server(pub: zmq.Socket, watch: HealthWatch, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
     """Probe until the server process's health counts a received message, so no soak frame is lost to start-up."""
     deadline = time.monotonic() + timeout_s
     while watch.latest.get("received", 0) == 0:
