@@ -71,14 +71,18 @@ def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
     assert len(slept) == 10
 
 
-def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
-    context = zmq.Context.instance()
-    sub = context.socket(zmq.SUB)
+def small_queue_subscriber() -> tuple[zmq.Socket, int]:
+    """A bound SUB whose queues fill after a few messages, and its port."""
+    sub = zmq.Context.instance().socket(zmq.SUB)
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.RCVHWM, 10)
     sub.setsockopt(zmq.RCVBUF, 4096)
     sub.setsockopt(zmq.SUBSCRIBE, b"")
-    port = sub.bind_to_random_port("tcp://127.0.0.1")
+    return sub, sub.bind_to_random_port("tcp://127.0.0.1")
+
+
+def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
+    sub, port = small_queue_subscriber()
     try:
         with FramePublisher(f"tcp://127.0.0.1:{port}", sndhwm=10, linger_ms=0) as pub:
             for _ in range(200):
@@ -102,13 +106,7 @@ def test_send_high_water_mark_bounds_the_queue_and_receivers_see_gaps() -> None:
 
 
 def test_an_unpaced_replay_waits_for_a_slow_subscriber_instead_of_dropping() -> None:
-    context = zmq.Context.instance()
-    sub = context.socket(zmq.SUB)
-    sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.RCVHWM, 10)
-    sub.setsockopt(zmq.RCVBUF, 4096)
-    sub.setsockopt(zmq.SUBSCRIBE, b"")
-    port = sub.bind_to_random_port("tcp://127.0.0.1")
+    sub, port = small_queue_subscriber()
     clip = Clip(np.random.default_rng(0).normal(size=(3000, 20, 3)).astype(np.float32), 30.0, "kinect-v1")
     seqs: list[int] = []
 
