@@ -6,6 +6,21 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def _chi2_rows(h, H, rows, out):
+    """χ² of ``h`` to the listed rows of ``H``: a live decision's retrieval, without copying the rows."""
+    for k in range(rows.shape[0]):
+        total = 0.0
+        g = H[rows[k]]
+        for d in range(h.shape[0]):
+            s = h[d] + g[d]
+            if s != 0.0:
+                diff = h[d] - g[d]
+                total += diff * diff / s
+        out[k] = 0.5 * total
 
 
 def chi2_distances(h: np.ndarray, H: np.ndarray) -> np.ndarray:
@@ -61,16 +76,25 @@ class Library:
         n = len(self.vectors)
         if self.clip_ids.shape != (n,) or self.labels.shape != (n,):
             raise ValueError(f"Library: {n} vectors but clip_ids {self.clip_ids.shape} and labels {self.labels.shape}")
+        self.vectors = np.ascontiguousarray(self.vectors)
+        self._rows_of = {str(label): np.flatnonzero(self.labels == label) for label in np.unique(self.labels)}
 
     def __len__(self) -> int:
         return len(self.vectors)
 
     def query(self, h: np.ndarray, classes: Iterable[str] | None = None, k: int = 10) -> list[Neighbor]:
         """The ``k`` nearest library clips by χ², restricted to ``classes`` when given, nearest first."""
-        candidates = np.arange(len(self))
-        if classes is not None:
-            candidates = np.flatnonzero(np.isin(self.labels, list(classes)))
-        dist = chi2_distances(h, self.vectors[candidates])
+        h = np.ascontiguousarray(h, dtype=np.float64)
+        if h.shape != self.vectors.shape[1:]:
+            raise ValueError(f"query has shape {h.shape}, library vectors {self.vectors.shape[1:]}")
+        if classes is None:
+            candidates = np.arange(len(self))
+        else:
+            empty = np.zeros(0, dtype=np.intp)
+            wanted = [self._rows_of.get(c, empty) for c in dict.fromkeys(map(str, classes))]
+            candidates = np.sort(np.concatenate([empty, *wanted]))
+        dist = np.empty(len(candidates))
+        _chi2_rows(h, self.vectors, candidates, dist)
         top = np.argsort(dist, kind="stable")[:k]
         return [Neighbor(str(self.clip_ids[candidates[i]]), str(self.labels[candidates[i]]), float(dist[i]))
                 for i in top]

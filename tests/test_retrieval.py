@@ -66,3 +66,19 @@ def test_map_precision_at_k_and_curve(library):
     assert precision_recall_curve(queries, labels, library)[1].shape == (11,)
     with pytest.raises(ValueError, match="k must be"):
         precision_at_k(queries, labels, library, k=9)
+
+
+def test_query_restricted_to_classes_ranks_only_their_clips_by_chi2():
+    rng = np.random.default_rng(4)
+    vectors = rng.random((30, 12))
+    labels = np.array(["a", "b", "c"])[np.arange(30) % 3]
+    library = Library(vectors, [f"clip{i}" for i in range(30)], labels)
+    h = rng.random(12)
+    got = library.query(h, classes=["c", "a", "c"], k=25)
+    keep = np.flatnonzero(labels != "b")
+    expected = keep[np.argsort(chi2_distances(h, vectors[keep]), kind="stable")]
+    assert [n.clip for n in got] == [f"clip{i}" for i in expected]
+    np.testing.assert_allclose([n.chi2 for n in got], np.sort(chi2_distances(h, vectors[keep])), rtol=1e-12)
+    assert library.query(h, classes=["nobody"]) == []
+    with pytest.raises(ValueError, match="shape"):
+        library.query(h[:5])
