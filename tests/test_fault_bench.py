@@ -1,0 +1,60 @@
+"""`tabow bench faults`, short: each record is complete and the stale count sees a stream that did not start afresh.
+
+The times themselves are the benchmark's business, not a test's: only their
+presence and how they relate are checked here.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from engine_support import WINDOW_S, small_bundle
+from tabow.tools.faults import FaultTimings, Recovery, assess, markdown, run_faults
+
+SHORT = dict(before_s=1.5, after_s=0.5)
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    return small_bundle().save(tmp_path_factory.mktemp("fault-bench") / "model.npz")
+
+
+def test_a_server_restart_and_a_pause_recover_to_a_fresh_engines_results(model):
+    report = run_faults(model, hz=30.0, scenarios=("server-restart", "pause"),
+                        timings=FaultTimings(**SHORT, pause_s=1.5, idle_s=0.5))
+    restart, paused = report["scenarios"]
+    for record in (restart, paused):
+        assert record["stale"] == 0 and record["missing"] == 0 and record["results"] > 0
+        assert record["first_result_s"] <= record["first_correct_s"] <= record["live_s"]
+        assert record["window_fill_s"] == min(WINDOW_S)
+        assert record["beyond_s"] == pytest.approx(record["first_correct_s"] - record["window_fill_s"]
+                                                   - record["startup_s"])
+        assert record["server"]["dropped"] == 0
+    assert restart["startup_s"] > 0 and paused["startup_s"] == 0
+    assert paused["server"]["ends"] == 1  # the pause expired the stream
+    table = markdown(report)
+    assert "| server-restart |" in table and "| pause |" in table and "30 Hz" in table
+    assert json.loads(json.dumps(report)) == report
+
+
+def test_a_pause_shorter_than_the_idle_expiry_is_counted_stale(model):
+    # The server keeps the stream through a short pause, so the windows after it still hold frames
+    # from before: not what a fresh engine fed the resumed frames gives.
+    report = run_faults(model, hz=30.0, scenarios=("pause",), timings=FaultTimings(**SHORT, pause_s=0.3, idle_s=5.0))
+    record = report["scenarios"][0]
+    assert record["server"]["ends"] == 0
+    assert record["stale"] > 0
+
+
+def test_assess_counts_stale_and_missing_results_and_times_the_first_correct():
+    reference = [(10, "a", (1, 10), None), (13, "a", (4, 13), None), (16, "b", (7, 16), None),
+                 (16, "b", (7, 16), "start")]
+    after = [(100.5, (9, "x", (0, 9), None)), (101.0, reference[0]), (101.2, reference[2]), (101.3, reference[3])]
+    record = assess(Recovery("test", "now", window_fill_s=0.5), after, cleared=100.0, reference=reference,
+                    due=lambda seq: 100.4 + (seq - 10) / 8)
+    assert (record.results, record.stale, record.missing) == (4, 1, 1)
+    assert record.first_result_s == pytest.approx(0.5) and record.first_correct_s == pytest.approx(1.0)
+    assert record.first_correct_age_s == pytest.approx(0.6) and record.beyond_s == pytest.approx(0.5)
+    assert record.live_s == pytest.approx(1.2)  # the first correct result whose newest frame is < 0.1 s old
