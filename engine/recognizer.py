@@ -48,6 +48,7 @@ class StreamCounters:
     duplicates: int = 0
     out_of_order: int = 0
     restarts: int = 0
+    gap_resets: int = 0
     resizes: int = 0
     decisions: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
@@ -207,6 +208,7 @@ class StreamRecognizer:
         self._windows: list[SlidingTABoW] = []
         self._path = frame_path if frame_path is not None else FramePath(bundle.featurizer, bundle.codebook)
         self._frame_state = self._path.new_state()
+        self._gap_events: tuple[SegmentEvent, ...] = ()
         self._clear_stream_state()
 
     @property
@@ -237,13 +239,15 @@ class StreamRecognizer:
         if not self._in_sequence(frame.seq):
             return None
         code = self._code_of(frame)
+        if code >= 0:
+            self._push(frame.seq, code)
+        if self._gap_events:
+            # The segment open before a long gap ends at the first frame after it.
+            events, self._gap_events = self._gap_events, ()
+            return Decision(self.stream, frame.seq, frame.t, None, None, 0.0, window=(frame.seq, frame.seq),
+                            events=events)
         if code < 0:
             return None
-        self._codes.append(code)
-        self._seqs.append(frame.seq)
-        for window in self._windows:
-            window.push(code)
-        self.counters.accepted += 1
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
         # frames whatever frame the stream started at, and a dropped frame does not skip a decision.
         bucket = (frame.seq + self._phase) // self.hop_
@@ -254,6 +258,13 @@ class StreamRecognizer:
         if decision is not None:
             self.counters.decisions += 1
         return decision
+
+    def _push(self, seq: int, code: int) -> None:
+        self._codes.append(code)
+        self._seqs.append(seq)
+        for window in self._windows:
+            window.push(code)
+        self.counters.accepted += 1
 
     def finish(self, seq: int, t: float = 0.0) -> Decision | None:
         """End the stream: reset, and return a decision carrying the open segment's end, if any."""
@@ -289,7 +300,14 @@ class StreamRecognizer:
                 self.counters.out_of_order += 1
                 return False
         elif last is not None:
-            self.counters.dropped += seq - last - 1
+            gap = seq - last - 1
+            self.counters.dropped += gap
+            if gap >= self._codes_capacity():
+                # Nothing in the windows is adjacent to this frame any more: deciding on them
+                # would name what happened before the gap.
+                logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
+                self.counters.gap_resets += 1
+                self._gap_events = self.reset()
         self._last_seq = seq
         return True
 
@@ -423,14 +441,21 @@ class Engine:
         """Drop streams idle for more than ``idle_s``; returns their segment-end decisions."""
         now = time.monotonic() if now is None else now
         idle = [s for s, seen in self._last_seen.items() if now - seen > self.idle_s]
-        out = []
-        for stream in idle:
-            logger.info("stream %s idle for more than %.3g s: expired", stream, self.idle_s)
-            last_seq = self._streams[stream]._last_seq or 0
-            decision = self._end(stream, last_seq + 1)
-            if decision is not None:
-                out.append(decision)
-        return out
+        return [d for d in (self.end_if_idle(s, now) for s in idle) if d is not None]
+
+    def end_if_idle(self, stream: str, now: float | None = None) -> Decision | None:
+        """End ``stream`` if it has been idle for more than ``idle_s``; returns its segment-end decision.
+
+        Called with a frame just arrived, this ends a paused stream even when the
+        periodic :meth:`expire` has not yet run, so the frame starts a fresh one.
+        """
+        now = time.monotonic() if now is None else now
+        seen = self._last_seen.get(stream)
+        if seen is None or now - seen <= self.idle_s:
+            return None
+        logger.info("stream %s idle for more than %.3g s: expired", stream, self.idle_s)
+        last_seq = self._streams[stream]._last_seq or 0
+        return self._end(stream, last_seq + 1)
 
     def counters(self) -> dict[str, Any]:
         """Totals over live and retired streams, plus ``streams`` (live) and ``ends``."""

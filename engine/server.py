@@ -337,6 +337,11 @@ class RecognitionServer:
         if isinstance(msg, FrameMessage):
             if not self._within_limits(msg):
                 return []
+            with self._lock:
+                ended = self.engine.end_if_idle(msg.stream, arrival)
+            if ended is not None:
+                self._last_seq.pop(msg.stream, None)
+                decisions.append(ended)
             decisions += self._end_if_restarted(msg)
         else:
             self._last_seq.pop(msg.stream, None)

@@ -126,6 +126,25 @@ def test_gaps_duplicates_and_reordering_are_counted_and_ignored(bundle, stream):
     assert gappy.counters.dropped == len(range(5, 200, 5))
 
 
+def test_a_gap_longer_than_the_windows_starts_fresh_windows(bundle, stream):
+    clean = frames(stream)
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+    after = clean[150 + longest:]
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, clean[:150])
+    label_before = recognizer.label
+    resumed = run(recognizer, after)
+    if label_before is not None:  # the segment open before the gap ends at the first frame after it
+        end = resumed.pop(0)
+        assert end.seq == after[0].seq and [(e.kind, e.label) for e in end.events] == [("end", label_before)]
+    # A recogniser that saw only the frames after the gap decides the same: nothing from before leaks.
+    assert summary(resumed) == summary(run(StreamRecognizer(bundle), after))
+    assert recognizer.counters.gap_resets == 1 and recognizer.counters.dropped == longest
+    shorter = StreamRecognizer(bundle)
+    run(shorter, clean[:150] + clean[150 + longest - 1:])
+    assert shorter.counters.gap_resets == 0
+
+
 def test_a_restarted_source_starts_afresh(bundle, stream):
     recognizer = StreamRecognizer(bundle, restart_gap=50)
     run(recognizer, frames(stream)[:100])
@@ -174,9 +193,25 @@ def test_engine_creates_expires_and_ends_streams(bundle, stream):
     expired = engine.expire(now=len(b) / FPS + 6.0)
     assert set(engine.streams) == {"cam/0"}
     assert all(e.kind == "end" for d in expired for e in d.events)
+    assert engine.end_if_idle("cam/0", now=len(a) / FPS + 4.0) is None
     end = engine.process(EndOfStream("cam/0", 240), now=9.0)
     counts = engine.counters()
     assert counts["streams"] == 0 and counts["ends"] == 2
     assert counts["frames"] == 360 and counts["decisions"] == sum(d is not None for d in decisions)
     if end is not None:
         assert end.events[0].kind == "end" and end.label is None
+
+
+def test_a_frame_after_a_pause_ends_the_paused_stream_first(bundle, stream):
+    engine = Engine(bundle, idle_s=1.0)
+    clip_frames = frames(stream)
+    for k, frame in enumerate(clip_frames[:150]):
+        engine.process(frame, now=k / FPS)
+    label_before = engine.streams["cam/0"].label
+    ended = engine.end_if_idle("cam/0", now=150 / FPS + 1.5)  # before any periodic expire ran
+    assert "cam/0" not in engine.streams and engine.ends == 1
+    if label_before is not None:
+        assert [e.kind for e in ended.events] == ["end"] and ended.events[0].label == label_before
+    fresh = [engine.process(f, now=5.0 + k / FPS) for k, f in enumerate(clip_frames[150:])]
+    reference = run(StreamRecognizer(bundle, stream="cam/0"), clip_frames[150:])
+    assert summary([d for d in fresh if d is not None]) == summary(reference)
