@@ -13,26 +13,19 @@ iterations.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
+
+from .lasso import fista
 
 __all__ = ["SparseCodeClassifier", "soft_threshold"]
 
 
-# Convergence is tested every few iterations: the test costs as much as a third of an iteration.
-CHECK_EVERY = 4
-
-
-@lru_cache(maxsize=None)
-def _momentum_table(n: int) -> np.ndarray:
-    """FISTA's momentum (t_k − 1)/t_{k+1} after k steps since a restart (t_1 = 1), shape (n + 2, 1)."""
-    t = np.ones(n + 3)
-    for k in range(1, n + 2):
-        t[k + 1] = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t[k] * t[k]))
-    table = np.zeros((n + 2, 1))
-    table[1:, 0] = (t[1:n + 2] - 1.0) / t[2:n + 3]
-    return table
+# Rows are coded in blocks of this many: a block's iterates (five (rows, K) buffers) stay in the
+# L2 cache between the product and the element-wise steps, which made coding 1,570 training
+# windows a third faster than one pass over all rows, and a block of easy rows stops on its own
+# test instead of iterating as long as the hardest row anywhere.
+BLOCK_ROWS = 128
 
 
 def soft_threshold(Z: np.ndarray, threshold: float) -> np.ndarray:
@@ -163,38 +156,25 @@ class SparseCodeClassifier:
                            self.tol if tol is None else tol)
 
     def _fista(self, V: np.ndarray, correlations: np.ndarray, max_iter: int, tol: float) -> np.ndarray:
+        """FISTA from codes ``V`` (n, K) with ``correlations`` X·D (n, K), one block of rows at a time.
+
+        The rows are independent problems, so each block of :data:`BLOCK_ROWS`
+        rows runs its own iterations and convergence test.
+        """
         if self.lipschitz_ == 0.0:
             return np.zeros_like(correlations)
-        step = 1.0 / self.lipschitz_
-        threshold = self.tau * step
-        # Every iterate lives in a preallocated buffer: the loop allocates no (n, K) array.
-        step_gram = self.step_gram_
-        step_corr = (2.0 * step) * correlations
-        Y, V_next, delta, scratch = V.copy(), np.empty_like(V), np.empty_like(V), np.empty_like(V)
-        momentum = _momentum_table(int(max_iter))
-        since_restart = np.zeros(V.shape[0], dtype=np.intp)
-        uphill = np.empty(V.shape[0])
-        for k in range(int(max_iter)):
-            np.matmul(Y, step_gram, out=V_next)
-            np.subtract(Y, V_next, out=V_next)
-            V_next += step_corr
-            np.clip(V_next, -threshold, threshold, out=scratch)
-            V_next -= scratch  # soft threshold
-            np.subtract(V_next, V, out=delta)
-            # Adaptive restart (O'Donoghue & Candès): a row whose momentum points
-            # uphill restarts from t = 1, which keeps FISTA fast on correlated atoms.
-            np.subtract(Y, V_next, out=scratch)
-            np.einsum("ij,ij->i", scratch, delta, out=uphill)
-            since_restart += 1
-            since_restart[uphill > 0] = 1
-            np.multiply(delta, momentum[since_restart], out=Y)
-            Y += V_next
-            V, V_next = V_next, V
-            if k % CHECK_EVERY == CHECK_EVERY - 1 or k == max_iter - 1:
-                np.abs(delta, out=delta)
-                if delta.max(initial=0.0) <= tol * max(1.0, np.abs(V).max(initial=0.0)):
-                    break
-        return V
+        if V.shape[0] <= BLOCK_ROWS:
+            return self._fista_block(V, correlations, max_iter, tol)
+        out = np.empty_like(V)
+        for start in range(0, V.shape[0], BLOCK_ROWS):
+            rows = slice(start, start + BLOCK_ROWS)
+            out[rows] = self._fista_block(V[rows], correlations[rows], max_iter, tol)
+        return out
+
+    def _fista_block(self, V: np.ndarray, correlations: np.ndarray, max_iter: int, tol: float) -> np.ndarray:
+        """FISTA on one block of rows until its largest change is within ``tol`` or ``max_iter`` steps."""
+        return fista(np.array(V, dtype=np.float64, order="C"), correlations, self.step_gram_, self.lipschitz_,
+                     self.tau, int(max_iter), tol)
 
     def residuals_from_codes(self, X: np.ndarray, V: np.ndarray) -> np.ndarray:
         """e_i = ‖h − D_i v_i‖² + ω‖v − m_i‖² for given codes.

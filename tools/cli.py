@@ -197,6 +197,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     # Our matrices are small: multi-threaded BLAS only contends for the cores (100× slower seen on 2 cores).
+    # SciPy's own OpenBLAS (the compiled solver's products go through it) is loaded first, so that
+    # the limit reaches it as well as NumPy's.
+    import scipy.linalg.cython_blas  # noqa: F401
+
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
