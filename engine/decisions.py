@@ -4,7 +4,9 @@
 commit to one class is rejected against a threshold calibrated on held-out
 scores.  Accepted labels then pass a hysteresis so the label a user sees does
 not flicker between decisions, and label changes become ``start``/``end``
-segment events.
+segment events.  Inside a segment, every peak of the label's confidence is an
+``action`` event: one per performance of the action, so a user who repeats a
+gesture gets one event per repetition while the label stays held.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from tabow.models.classifier import SparseCodeClassifier
 
 EVENT_START = "start"
 EVENT_END = "end"
+EVENT_ACTION = "action"
 
 
 def rejection_score(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> np.ndarray:
@@ -127,7 +130,7 @@ def _finite_scores(scores: np.ndarray, name: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class SegmentEvent:
-    """An action segment beginning (``kind="start"``) or ending (``"end"``)."""
+    """A segment beginning (``kind="start"``) or ending (``"end"``), or one performance inside it (``"action"``)."""
 
     kind: str
     label: str
@@ -141,8 +144,89 @@ class Smoothed:
     events: tuple[SegmentEvent, ...] = ()
 
 
+class PeakDetector:
+    """The peaks of a label's confidence: where one performance of a repeated action is.
+
+    The confidence of a window peaks when the window covers one performance
+    of the action and falls between performances (measured on MSRC-12, where
+    each stream repeats one gesture about ten times, 3 s apart).  The detector
+    follows the label of the latest decision; a decision naming another label
+    or none reads as confidence 0 for the one followed.
+
+    - A rise is a peak once a decision's confidence is below ``1 - drop`` of
+      the highest since the rise began, or names another label: a peak is
+      known when the confidence has fallen from it.
+    - The next rise of the same label counts only after its confidence has
+      fallen to ``1 - dip`` of the peak, and it begins when the confidence
+      climbs back so that the lowest value in between is ``1 - dip`` of it or
+      less: the wobbles of one performance are one peak.
+
+    Parameters
+    ----------
+    drop : float in (0, 1)
+        Relative fall from the highest confidence that confirms a peak.
+    dip : float in (0, 1)
+        Relative depth of the valley that separates two peaks of one label.
+    """
+
+    # Defaults from the development persons (inside the training persons) of four MSRC-12 folds: dip 0.15
+    # was the best in every fold, and drop 0.1 and 0.2 came within 0.003 of each other in action-point F1.
+    def __init__(self, drop: float = 0.1, dip: float = 0.15) -> None:
+        if not (0.0 < drop < 1.0 and 0.0 < dip < 1.0):
+            raise ValueError(f"drop and dip must lie in (0, 1), got drop={drop}, dip={dip}")
+        self.drop = float(drop)
+        self.dip = float(dip)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the followed label."""
+        self._label: str | None = None
+        self._state = _RISING
+        self._level = 0.0
+
+    def update(self, label: str | None, confidence: float) -> str | None:
+        """Feed one decision (its label after null rejection, None for none, and its confidence).
+
+        Returns the label whose peak this decision confirms, or None.
+        """
+        if label != self._label:
+            peaked = self._label if self._state == _RISING else None
+            # A label that was not followed rises from confidence 0.
+            self._label, self._state, self._level = label, _RISING, confidence
+            return peaked
+        if label is not None and self._follow(confidence):
+            return label
+        return None
+
+    def _follow(self, confidence: float) -> bool:
+        """One more decision on the followed label; True when it confirms a peak."""
+        if self._state == _RISING:
+            if confidence >= self._level:
+                self._level = confidence
+            elif confidence < (1.0 - self.drop) * self._level:
+                self._state = _FALLING
+                return True
+        elif self._state == _FALLING:
+            if confidence <= (1.0 - self.dip) * self._level:
+                self._state, self._level = _ARMED, confidence
+        elif confidence < self._level:
+            self._level = confidence
+        elif (1.0 - self.dip) * confidence >= self._level:
+            self._state, self._level = _RISING, confidence
+        return False
+
+
+# PeakDetector states: climbing (level = the highest so far), past a peak (level = the peak),
+# in the valley after it (level = the lowest so far).
+_RISING, _FALLING, _ARMED = "rising", "falling", "armed"
+
+
 class HysteresisSmoother:
     """Adopt a label after ``enter`` consistent decisions, drop it after ``exit`` dissenting ones.
+
+    While a label is held, each peak of its confidence (see :class:`PeakDetector`)
+    is an ``action`` event: one per performance, so repetitions of a gesture
+    are reported one by one although the label and its segment stay.
 
     Parameters
     ----------
@@ -153,14 +237,26 @@ class HysteresisSmoother:
         label or none) needed to drop it.
     min_confidence : float
         Decisions with a lower confidence count as "no action".
+    refractory_s : float
+        Shortest time between two ``action`` events of one label, seconds
+        (applied when :meth:`update` is given times).
+    peaks : PeakDetector, optional
+        Where the ``action`` events come from; default ``PeakDetector()``.
     """
 
-    def __init__(self, enter: int = 2, exit: int = 3, min_confidence: float = 0.0) -> None:
+    # 1.5 s: the best refractory time (of 1, 1.5 and 2 s) on the development persons of three of four
+    # MSRC-12 folds; action points of one gesture there are 1.9 s apart or more in 95 % of cases.
+    def __init__(self, enter: int = 2, exit: int = 3, min_confidence: float = 0.0,
+                 refractory_s: float = 1.5, peaks: PeakDetector | None = None) -> None:
         if enter < 1 or exit < 1:
             raise ValueError(f"enter and exit must be >= 1, got enter={enter}, exit={exit}")
+        if refractory_s < 0:
+            raise ValueError(f"refractory_s must be >= 0, got {refractory_s}")
         self.enter = int(enter)
         self.exit = int(exit)
         self.min_confidence = float(min_confidence)
+        self.refractory_s = float(refractory_s)
+        self.peaks = peaks if peaks is not None else PeakDetector()
         self._clear()
 
     @property
@@ -179,10 +275,33 @@ class HysteresisSmoother:
         self._candidate: str | None = None
         self._candidate_count = 0
         self._dissent = 0
+        self._last_action: dict[str, float] = {}
+        self.peaks.reset()
 
-    def update(self, label: str | None, confidence: float = 1.0) -> Smoothed:
-        """Feed one raw decision; returns the smoothed label and any segment events."""
+    def update(self, label: str | None, confidence: float = 1.0, t: float | None = None) -> Smoothed:
+        """Feed one raw decision; returns the smoothed label and any segment and action events.
+
+        Parameters
+        ----------
+        label : str or None
+            The decision's label after null rejection (None: no known action).
+        confidence : float
+            Its confidence.
+        t : float, optional
+            Its time in seconds; without times the refractory time is not applied.
+        """
         raw = label if label is not None and confidence >= self.min_confidence else None
+        smoothed = self._hysteresis(raw)
+        peaked = self.peaks.update(raw, confidence)
+        if peaked is None or peaked != smoothed.label:
+            return smoothed
+        if t is not None:
+            if t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
+                return smoothed
+            self._last_action[peaked] = t
+        return Smoothed(smoothed.label, (*smoothed.events, SegmentEvent(EVENT_ACTION, peaked)))
+
+    def _hysteresis(self, raw: str | None) -> Smoothed:
         if raw == self._label:
             self._dissent = 0
             self._candidate, self._candidate_count = None, 0

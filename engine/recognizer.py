@@ -381,7 +381,7 @@ class StreamRecognizer:
         classes = [str(c) for c in classifier.classes[order]]
         threshold = self.bundle.null_threshold
         raw = classes[0] if threshold is None or score[best] >= threshold else None
-        smoothed = self._smoother.update(raw, float(score[best]))
+        smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
         neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
         length = full[best].length
         return Decision(

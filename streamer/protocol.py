@@ -33,7 +33,7 @@ MAX_ITEMS = 1024
 MAX_COORD_M = 100.0
 MAX_FPS = 1000.0
 MAX_SEQ = (1 << 63) - 1
-EVENTS = ("start", "end")
+EVENTS = ("start", "end", "action")
 
 FRAME_PREFIX = "frame."
 RESULT_PREFIX = "result."
@@ -125,8 +125,9 @@ class ResultMessage:
         Nearest library clips by chi-square distance, nearest first.
     latency_ms : float
         Frame arrival to result publish, milliseconds.
-    event : {"start", "end"} or None
-        Segment event when an action begins or ends.
+    event : {"start", "end", "action"} or None
+        ``start``/``end``: a segment of one label begins or ends; ``action``: one
+        performance of the held label was recognised (one per repetition).
     """
 
     stream: str

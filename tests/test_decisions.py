@@ -6,9 +6,11 @@ import numpy as np
 import pytest
 
 from tabow.engine.decisions import (
+    EVENT_ACTION,
     EVENT_END,
     EVENT_START,
     HysteresisSmoother,
+    PeakDetector,
     SegmentEvent,
     calibrate_null_threshold,
     concentration_index,
@@ -86,17 +88,20 @@ def run(smoother: HysteresisSmoother, labels):
     return [smoother.update(label) for label in labels]
 
 
+def segment_events(out):
+    return [(i, e) for i, o in enumerate(out) for e in o.events if e.kind != EVENT_ACTION]
+
+
 def test_label_is_adopted_after_enter_decisions_and_dropped_after_exit():
     out = run(HysteresisSmoother(enter=3, exit=2), ["a", "a", "a", "a", None, "a", None, None, None])
     assert [o.label for o in out] == [None, None, "a", "a", "a", "a", "a", None, None]
-    events = [(i, e) for i, o in enumerate(out) for e in o.events]
-    assert events == [(2, SegmentEvent(EVENT_START, "a")), (7, SegmentEvent(EVENT_END, "a"))]
+    assert segment_events(out) == [(2, SegmentEvent(EVENT_START, "a")), (7, SegmentEvent(EVENT_END, "a"))]
 
 
 def test_single_flickers_do_not_change_the_label():
     out = run(HysteresisSmoother(enter=2, exit=3), ["a", "a", "b", "a", "c", "a", "b", "a"])
     assert [o.label for o in out][1:] == ["a"] * 7
-    assert sum(len(o.events) for o in out) == 1
+    assert len(segment_events(out)) == 1
 
 
 def test_a_switch_ends_the_old_segment_and_starts_the_new_one():
@@ -130,3 +135,95 @@ def test_reset_closes_an_open_segment():
 def test_smoother_refuses_zero_counts():
     with pytest.raises(ValueError, match="enter and exit"):
         HysteresisSmoother(enter=0)
+
+
+def peaks(detector: PeakDetector, decisions):
+    """Index and label of each peak the detector confirms over (label, confidence) decisions."""
+    return [(i, p) for i, (label, c) in enumerate(decisions) if (p := detector.update(label, c)) is not None]
+
+
+def test_a_peak_is_confirmed_one_decision_after_it_by_a_fall_of_drop():
+    detector = PeakDetector(drop=0.1, dip=0.5)
+    # 0.5 rises to 1.0 at index 3; 0.95 is within 10 % of it, 0.8 is not.
+    assert peaks(detector, [("a", 0.5), ("a", 0.8), ("a", 0.9), ("a", 1.0), ("a", 0.95), ("a", 0.8)]) == [(5, "a")]
+
+
+def test_wobbles_are_one_peak_and_a_deep_valley_separates_two():
+    detector = PeakDetector(drop=0.1, dip=0.5)
+    shallow = [("a", 1.0), ("a", 0.8), ("a", 1.0), ("a", 0.8)]  # never below half of the peak
+    assert peaks(detector, shallow) == [(1, "a")]
+    # Down to 0.4 (<= half of 1.0) and back up to 0.9 (>= 0.4 / 0.5): a second performance.
+    assert peaks(detector, [("a", 0.4), ("a", 0.6), ("a", 0.9), ("a", 0.7)]) == [(3, "a")]
+
+
+def test_a_rise_too_small_after_the_valley_is_not_a_peak():
+    detector = PeakDetector(drop=0.1, dip=0.5)
+    assert peaks(detector, [("a", 1.0), ("a", 0.3), ("a", 0.5), ("a", 0.3)]) == [(1, "a")]  # 0.5 < 0.3 / 0.5
+
+
+def test_another_label_or_none_ends_a_rise():
+    detector = PeakDetector()
+    assert peaks(detector, [("a", 0.2), ("a", 0.3), ("b", 0.5), (None, 0.01), ("b", 0.4), ("b", 0.1)]) \
+        == [(2, "a"), (3, "b"), (5, "b")]
+
+
+def test_peak_detector_refuses_bad_ratios():
+    for drop, dip in ((0.0, 0.5), (0.1, 1.0), (1.0, 0.5)):
+        with pytest.raises(ValueError, match="drop and dip"):
+            PeakDetector(drop=drop, dip=dip)
+
+
+def repetitions(n: int, period: int = 30, width: int = 20, rest: float = 0.02) -> list[float]:
+    """Confidences of ``n`` performances: a sine bump ``width`` decisions wide every ``period`` decisions."""
+    phase = np.arange(n * period) % period
+    return list(np.maximum(rest, np.sin(np.pi * phase / width) * (phase < width)))
+
+
+def test_every_repetition_inside_a_held_segment_is_an_action():
+    smoother = HysteresisSmoother(enter=2, exit=3)
+    confidences = repetitions(4)
+    out = [smoother.update("a", c, t=k / 10) for k, c in enumerate(confidences)]
+    assert all(o.label == "a" for o in out[1:])
+    assert segment_events(out) == [(1, SegmentEvent(EVENT_START, "a"))]
+    actions = [k for k, o in enumerate(out) if SegmentEvent(EVENT_ACTION, "a") in o.events]
+    # One per bump: its top is at phase 10 of each 30, and sin(13 pi / 20) = 0.89 is the first
+    # confidence 10 % below it.
+    assert actions == [13, 43, 73, 103]
+
+
+def test_actions_closer_than_the_refractory_time_are_one():
+    # Performances 1.2 s apart at 10 decisions a second, each confirmed at phase 7 (sin(0.7 pi) = 0.81):
+    # at 0.7, 1.9, 3.1 and 4.3 s.
+    confidences = repetitions(4, period=12, width=10)
+    def count(refractory_s: float, timed: bool = True) -> int:
+        smoother = HysteresisSmoother(refractory_s=refractory_s)
+        return sum(EVENT_ACTION in (e.kind for e in smoother.update("a", c, t=k / 10 if timed else None).events)
+                   for k, c in enumerate(confidences))
+    assert count(1.0) == 4
+    assert count(1.5) == 2  # 0.7 and 3.1 s
+    assert count(1.5, timed=False) == 4  # without times the refractory time is not applied
+
+
+def test_no_action_for_a_label_that_is_not_held():
+    smoother = HysteresisSmoother(enter=3, exit=3)
+    # "b" peaks after one decision but is never adopted; "a" is held throughout.
+    decisions = [("a", 0.5), ("a", 0.6), ("a", 0.7), ("b", 0.9), ("a", 0.3), ("a", 0.9), ("a", 0.5)]
+    events = [e for label, c in decisions for e in smoother.update(label, c).events]
+    assert events == [SegmentEvent(EVENT_START, "a"), SegmentEvent(EVENT_ACTION, "a"),
+                      SegmentEvent(EVENT_ACTION, "a")]
+
+
+def test_low_confidence_dips_separate_repetitions():
+    smoother = HysteresisSmoother(enter=1, exit=5, min_confidence=0.2)
+    # The dips fall under min_confidence (no action) for fewer than ``exit`` decisions: the label stays.
+    out = [smoother.update("a", c) for c in [0.3, 0.6, 0.1, 0.1, 0.5, 0.7, 0.4]]
+    assert [o.label for o in out] == ["a"] * 7
+    assert [k for k, o in enumerate(out) if o.events and o.events[-1].kind == EVENT_ACTION] == [2, 6]
+
+
+def test_reset_forgets_a_rise_under_way():
+    smoother = HysteresisSmoother(enter=1, exit=1)
+    smoother.update("a", 0.5)
+    smoother.update("a", 0.9)
+    assert smoother.reset() == (SegmentEvent(EVENT_END, "a"),)
+    assert smoother.update("a", 0.1).events == (SegmentEvent(EVENT_START, "a"),)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import msgpack
 import numpy as np
 import pytest
@@ -117,6 +119,8 @@ def test_eos_result_health_round_trip() -> None:
     assert decode(data) == result
     none = ResultMessage("x", 1, 0.0, None, 0.1, [], (0, 1), [], 0.0, None)
     assert decode(encode_result(none)) == none
+    for event in ("end", "action"):
+        assert decode(encode_result(dataclasses.replace(result, event=event))).event == event
     health = HealthMessage({"frames_in": 10, "dropped": 2, "queue_depth": 0.5, "streams": {"x": 3}})
     data = encode_health(health)
     assert data.startswith(b"health ")
