@@ -178,3 +178,35 @@ def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
                 shares.append(np.mean([p["label"] == clip.label for p in later]))
         results.close()
     assert np.mean(shares) >= 0.75, shares
+
+
+def test_smoothing_again_at_a_threshold_gives_the_engines_decisions_at_that_threshold():
+    from engine_support import ACTIONS, FPS, small_bundle
+
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS) * 2, idle_s=(0.5, 1.0))
+    options = stream_eval.StreamEvalConfig().engine_options()
+    unthresholded = stream_eval.replay(small_bundle(), stream, stream="p1-0", **options)
+    confidences = sorted(d.confidence for d in unthresholded if d.raw_label is not None)
+    for threshold in (0.0, confidences[len(confidences) // 3], confidences[2 * len(confidences) // 3]):
+        # The decision ending the stream (a one-frame window) is left out by smooth_again.
+        engine = [d for d in stream_eval.replay(small_bundle(threshold), stream, stream="p1-0", **options)
+                  if d.window[0] < d.window[1]]
+        again = stream_eval.smooth_again(unthresholded, threshold, options)
+        assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
+            [(d.seq, d.label, d.raw_label, d.events) for d in engine]
+        assert any(e.kind == "action" for d in again for e in d.events)
+
+
+def test_detections_are_the_action_events():
+    from tabow.engine.decisions import SegmentEvent
+    from tabow.engine.recognizer import Decision
+
+    decisions = [Decision("s", 3, 0.0, "a", "a", 0.5, events=(SegmentEvent("start", "a"),)),
+                 Decision("s", 5, 0.0, "a", "a", 0.4, events=(SegmentEvent("action", "a"),)),
+                 Decision("s", 9, 0.0, "a", "a", 0.4, events=(SegmentEvent("action", "a"),)),
+                 Decision("s", 11, 0.0, "b", "b", 0.6, events=(SegmentEvent("end", "a"), SegmentEvent("start", "b"))),
+                 Decision("s", 12, 0.0, "background", "background", 0.6,
+                          events=(SegmentEvent("action", "background"),))]
+    times, labels = stream_eval.detections(decisions, np.arange(20) / 10)
+    np.testing.assert_allclose(times, [0.5, 0.9])
+    assert labels.tolist() == ["a", "a"]

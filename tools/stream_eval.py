@@ -5,8 +5,9 @@ server runs (:class:`~tabow.engine.recognizer.Engine` fed the
 ``FrameMessage``s of a :class:`~tabow.streamer.sources.ClipSource`), in
 process so a full dataset takes minutes.  Two readings of the decisions:
 
-- *detections*: each ``start`` segment event is a detection of its label at
-  the time of the decision's newest frame (MSRC-12 action points);
+- *detections*: each ``action`` event (one per performance of an action,
+  see :class:`~tabow.engine.decisions.HysteresisSmoother`) is a detection of
+  its label at the time of the decision's newest frame (MSRC-12 action points);
 - *per-frame labels*: every frame carries the smoothed label of the latest
   decision at or before it, '' before the first decision and while the
   engine reports no known action (CMU mocap6, held-out streams).
@@ -27,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother
 from tabow.engine.recognizer import Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
@@ -39,6 +41,7 @@ log = logging.getLogger(__name__)
 
 METHOD = "ta-bow+dnp-dl"
 BACKGROUND = "background"
+SEGMENT_EVENTS = (EVENT_START, EVENT_END)
 
 
 @dataclass
@@ -63,6 +66,8 @@ class StreamEvalConfig:
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
         at most), then trains on all of them.  Empty: keep the threshold ``train_bundle`` calibrates.
+        The rejection score of a 13-class MSRC-12 decision is small (median 0.03, about 0.1 at an
+        action point), hence candidates well below 0.1.
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -88,8 +93,8 @@ class StreamEvalConfig:
     n_words: int = 64
     adjacency: str = "run"
     max_per_class: int = 150
-    null_thresholds: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4)
-    dev_streams: int = 24
+    null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
+    dev_streams: int = 100
     enter: int = 2
     exit: int = 3
     iou: float = 0.5
@@ -134,9 +139,9 @@ def frame_predictions(decisions: Sequence[Decision], n_frames: int) -> np.ndarra
 
 
 def detections(decisions: Sequence[Decision], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Times (from ``times``, indexed by seq) and labels of the decisions' ``start`` events."""
+    """Times (from ``times``, indexed by seq) and labels of the decisions' ``action`` events."""
     found = [(times[min(d.seq, len(times) - 1)], e.label) for d in decisions for e in d.events
-             if e.kind == "start" and e.label != BACKGROUND]
+             if e.kind == EVENT_ACTION and e.label != BACKGROUND]
     return np.asarray([t for t, _ in found], dtype=float), np.asarray([lab for _, lab in found], dtype=str)
 
 
@@ -294,33 +299,79 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
 
 
 def select_null_threshold(streams: Sequence[Any], config: StreamEvalConfig) -> float:
-    """The candidate threshold of best action-point F1 on held-out training persons (ties: the lower)."""
+    """The candidate threshold of best action-point F1 on held-out training persons (ties: the lower).
+
+    The development streams are replayed once without a threshold, and each
+    candidate's decisions are derived from those by :func:`smooth_again`.
+    """
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
     fit = [s for s in streams if s.person not in dev_persons]
     dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
     if not fit or not dev:
         raise ValueError("choosing the null threshold needs streams of at least two training persons")
-    bundle = train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,)))
-    scores = [point_row(msrc12_replay(replace(bundle, null_threshold=t), dev, config), config.tolerance_s)["f1"]
-              for t in config.null_thresholds]
+    bundle = replace(train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,))),
+                     null_threshold=None)
+    options = config.engine_options()
+    replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), **options) for k, s in enumerate(dev)]
+    scores = [point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
+                        config.tolerance_s)["f1"] for t in config.null_thresholds]
     best = config.null_thresholds[int(np.argmax(scores))]
     log.info("null threshold %.3g chosen on persons %s (F1 %s)", best, sorted(dev_persons),
              ", ".join(f"{t:.3g}: {f:.3f}" for t, f in zip(config.null_thresholds, scores)))
     return best
 
 
+def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any]) -> list[Decision]:
+    """The decisions of an engine with null threshold ``threshold``, from those of one without a threshold.
+
+    Null rejection and smoothing act after classification and never feed back
+    into it, so the windows' labels and confidences are the same at every
+    threshold: only the raw labels below ``threshold`` become None and the
+    smoother (built as the engine builds it) runs again.
+
+    Parameters
+    ----------
+    decisions : sequence of Decision
+        One stream's decisions from an engine whose bundle has no null threshold.  There every
+        classification has a raw label; a decision without one is the end of the stream (its events
+        come from resetting the smoother) and is left out.
+    threshold : float
+    options : dict
+        ``enter`` and ``exit`` of the engine.
+
+    Returns
+    -------
+    list of Decision
+    """
+    smoother = HysteresisSmoother(**options)
+    out = []
+    for d in decisions:
+        if d.raw_label is None:
+            continue
+        raw = d.raw_label if d.confidence >= threshold else None
+        smoothed = smoother.update(raw, d.confidence, d.t)
+        out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
+    return out
+
+
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig) -> list[PointRun]:
     """Replay MSRC-12 streams and collect their action points and detections."""
-    runs = []
-    for k, s in enumerate(streams):
-        decisions = replay(bundle, s.clip, stream=f"p{s.person}-{k}", **config.engine_options())
-        det_times, det_labels = detections(decisions, s.times)
-        runs.append(PointRun(Path(s.clip.source).name, s.person,
-                             np.asarray([p.time_s for p in s.action_points], dtype=float),
-                             np.full(len(s.action_points), s.clip.label), det_times, det_labels,
-                             bundle.null_threshold))
-    return runs
+    return [point_run(s, replay(bundle, s.clip, stream=_stream_name(s, k), **config.engine_options()),
+                      bundle.null_threshold) for k, s in enumerate(streams)]
+
+
+def _stream_name(stream: Any, k: int) -> str:
+    # The engine places decisions at a phase fixed by the stream's name: the same name, the same decisions.
+    return f"p{stream.person}-{k}"
+
+
+def point_run(stream: Any, decisions: Sequence[Decision], null_threshold: float | None) -> PointRun:
+    """One MSRC-12 stream's action points and the detections among its decisions."""
+    det_times, det_labels = detections(decisions, stream.times)
+    return PointRun(Path(stream.clip.source).name, stream.person,
+                    np.asarray([p.time_s for p in stream.action_points], dtype=float),
+                    np.full(len(stream.action_points), stream.clip.label), det_times, det_labels, null_threshold)
 
 
 def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
@@ -556,8 +607,10 @@ def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig
     """Each clip replayed alone: the share of its decisions after ``settle_s`` that name its class."""
     shares, nulls, per_class = [], [], {}
     for k, clip in enumerate(clips):
+        # Decisions that begin or end a segment are left out (the stream's last one ends it);
+        # an ``action`` event leaves the label as it is.
         labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options())
-                  if d.seq >= settle_s * clip.fps and not d.events]
+                  if d.seq >= settle_s * clip.fps and not any(e.kind in SEGMENT_EVENTS for e in d.events)]
         if not labels:
             continue
         share = float(np.mean([label == clip.label for label in labels]))
