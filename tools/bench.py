@@ -150,7 +150,7 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     recompute = time_calls(lambda i: ta_bow(codes[max(0, start + i - length):start + i], b.n_words, b.adjacency),
                            min(n - start, 2000))
     n_windows = len(recognizer.window_frames)
-    stages = {f"{name} (called alone)": summary(us) for name, us in stage_us.items()}
+    stages = {name: summary(us) for name, us in stage_us.items()}
     stages["frame to codeword, one compiled call"] = summary(fused)
     stages[f"window update (x{n_windows} windows)"] = summary(push * n_windows)
     accounted = np.median(fused) + n_windows * np.median(push)
@@ -158,6 +158,7 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     result = summary(total)
     result.update(
         stages=stages,
+        stages_called_alone=list(stage_us),
         window_frames=length,
         window_push=summary(push),
         window_vector=summary(vector),
@@ -436,7 +437,9 @@ def markdown(results: dict[str, Any]) -> str:
     if "per_frame" in results:
         p = results["per_frame"]
         lines.append(_row("per frame per stream (engine)", p))
-        lines += [_row(f"  stage: {name}", s) for name, s in p["stages"].items()]
+        alone = set(p.get("stages_called_alone", ()))
+        lines += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)
+                  for name, s in p["stages"].items()]
         lines.append(_row(f"  window update, one {p['window_frames']}-frame window", p["window_push"]))
         lines.append(_row("  TA-BoW recomputed from scratch", p["recompute"]))
         lines.append(f"| recompute ÷ incremental | {p['recompute_ratio']:.0f}× | | | ratio |")
