@@ -425,6 +425,20 @@ class Engine:
     def streams(self) -> dict[str, StreamRecognizer]:
         return self._streams
 
+    def warm_up(self) -> int:
+        """Run every compiled kernel once on a made-up stream, so real frames never wait for compilation.
+
+        On a fresh install the kernels compile on first use (seconds); after that
+        they load from numba's cache.  Touches no stream state and no counters;
+        returns the number of decisions the made-up stream got.
+        """
+        layout = self.bundle.featurizer.input_layout_
+        joints = (1.0 + np.random.default_rng(0).random((get_layout(layout).n_joints, 3))).astype(np.float32)
+        recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path)
+        # At 2 fps the 1 s window is full from the second frame on, so decisions run too.
+        return sum(recognizer.process(FrameMessage("warm-up", seq, seq / 2.0, layout, joints, 2.0)) is not None
+                   for seq in range(3))
+
     def process(self, msg: FrameMessage | EndOfStream, now: float | None = None) -> Decision | None:
         """Route one frame or end-of-stream marker; returns the stream's decision, if any."""
         now = time.monotonic() if now is None else now

@@ -138,6 +138,7 @@ class RecognitionServer:
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
+        self.engine.warm_up()
         self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None

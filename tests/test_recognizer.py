@@ -215,3 +215,12 @@ def test_a_frame_after_a_pause_ends_the_paused_stream_first(bundle, stream):
     fresh = [engine.process(f, now=5.0 + k / FPS) for k, f in enumerate(clip_frames[150:])]
     reference = run(StreamRecognizer(bundle, stream="cam/0"), clip_frames[150:])
     assert summary([d for d in fresh if d is not None]) == summary(reference)
+
+
+def test_warm_up_decides_on_a_made_up_stream_and_leaves_the_engine_untouched(bundle, stream):
+    engine = Engine(bundle)
+    assert engine.warm_up() >= 1
+    assert engine.streams == {} and engine.counters()["frames"] == 0
+    warmed = [engine.process(f, now=0.0) for f in frames(stream)[:200]]
+    fresh = run(StreamRecognizer(bundle, stream="cam/0"), frames(stream)[:200])
+    assert summary([d for d in warmed if d is not None]) == summary(fresh)
