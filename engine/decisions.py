@@ -169,8 +169,8 @@ class PeakDetector:
         Relative depth of the valley that separates two peaks of one label.
     """
 
-    # Defaults from the development persons (inside the training persons) of four MSRC-12 folds: dip 0.15
-    # was the best in every fold, and drop 0.1 and 0.2 came within 0.003 of each other in action-point F1.
+    # Defaults from the development persons (inside the training persons) of the five MSRC-12 folds: dip
+    # 0.15 was the best in every fold, and drop 0.1 and 0.2 came within 0.002 of each other in mean F1.
     def __init__(self, drop: float = 0.1, dip: float = 0.15) -> None:
         if not (0.0 < drop < 1.0 and 0.0 < dip < 1.0):
             raise ValueError(f"drop and dip must lie in (0, 1), got drop={drop}, dip={dip}")
@@ -244,7 +244,7 @@ class HysteresisSmoother:
         Where the ``action`` events come from; default ``PeakDetector()``.
     """
 
-    # 1.5 s: the best refractory time (of 1, 1.5 and 2 s) on the development persons of three of four
+    # 1.5 s: the best refractory time (of 1, 1.5 and 2 s) on the development persons of four of the five
     # MSRC-12 folds; action points of one gesture there are 1.9 s apart or more in 95 % of cases.
     def __init__(self, enter: int = 2, exit: int = 3, min_confidence: float = 0.0,
                  refractory_s: float = 1.5, peaks: PeakDetector | None = None) -> None:
