@@ -40,7 +40,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.multiclass import check_classification_targets
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-from .classifier import SparseCodeClassifier, soft_threshold
+from .classifier import SparseCodeClassifier
 from .inn import inn_laplacian
 
 __all__ = ["DNPDL", "fisher_term"]
@@ -60,22 +60,6 @@ class _ClassBlock:
     atoms: np.ndarray  # (K_i,) indices into the dictionary's columns
     laplacian: sp.csr_array  # (n_i, n_i)
     laplacian_bound: float  # ≥ λmax(L_i) (Gershgorin)
-
-
-def _fisher_value(V_i: np.ndarray, other_sum: np.ndarray, n_total: int, eta: float) -> float:
-    """The part of f(V) that depends on V_i (other classes fixed)."""
-    class_sum = V_i.sum(axis=0)
-    total = class_sum + other_sum
-    return float(
-        (1.0 + eta) * np.vdot(V_i, V_i)
-        - 2.0 * np.vdot(class_sum, class_sum) / V_i.shape[0]
-        + np.vdot(total, total) / n_total
-    )
-
-
-def _fisher_gradient(V_i: np.ndarray, other_sum: np.ndarray, n_total: int, eta: float) -> np.ndarray:
-    class_sum = V_i.sum(axis=0)
-    return 2.0 * ((1.0 + eta) * V_i - 2.0 * class_sum / V_i.shape[0] + (class_sum + other_sum) / n_total)
 
 
 def fisher_term(V: np.ndarray, labels: np.ndarray, eta: float) -> float:
@@ -274,8 +258,10 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         blocks: list[_ClassBlock],
     ) -> np.ndarray:
         """Step (a): each class's codes in turn, the others fixed."""
-        P = self._coding_gram(W)
-        smooth_bound = float(np.linalg.eigvalsh(P)[-1]) + self.lambda2 * (1.0 + self.eta)
+        # H = P + λ2(1+η)I folds the Fisher term's (1+η)‖V_i‖² into the residual terms' Gram matrix.
+        H = self._coding_gram(W)
+        H[np.diag_indices_from(H)] += self.lambda2 * (1.0 + self.eta)
+        smooth_bound = float(np.linalg.eigvalsh(H)[-1])
         V = V.copy()
         total_sum = V.sum(axis=0)
         for block in blocks:
@@ -283,54 +269,89 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             B = AW[rows] * (1.0 + own[rows])
             other_sum = total_sum - V[rows].sum(axis=0)
             lipschitz = 2.0 * (smooth_bound + self.lambda3 * block.laplacian_bound)
-            V[rows] = self._code_class(V[rows], P, B, block.laplacian, other_sum, V.shape[0], lipschitz)
+            V[rows] = self._code_class(V[rows], H, B, self.lambda3 * block.laplacian, other_sum, V.shape[0],
+                                       lipschitz)
             total_sum = other_sum + V[rows].sum(axis=0)
         return V
 
     def _code_class(
         self,
         V0: np.ndarray,
-        P: np.ndarray,
+        H: np.ndarray,
         B: np.ndarray,
-        L: sp.csr_array,
+        scaled_laplacian: sp.csr_array,
         other_sum: np.ndarray,
         n_total: int,
         lipschitz: float,
     ) -> np.ndarray:
         """Monotone FISTA on one class's codes, warm-started at ``V0``.
 
-        A point is carried with its products (Z, Z·P, L·Z) so that the
-        momentum combination needs no extra matrix products.
+        Parameters
+        ----------
+        V0 : ndarray of shape (n_i, K)
+            The class's current codes.
+        H : ndarray of shape (K, K)
+            P + λ2(1+η)I (see :meth:`_update_codes`).
+        B : ndarray of shape (n_i, K)
+            The linear term: the smooth part is ⟨A(Z), Z⟩ − 2⟨B, Z⟩ + λ2 r(s).
+        scaled_laplacian : csr_array of shape (n_i, n_i)
+            λ3 L_i.
+        other_sum : ndarray of shape (K,)
+            Column sums of the other classes' codes.
+        n_total : int
+            Number of training vectors N.
+        lipschitz : float
+            Upper bound on the smooth part's Lipschitz constant.
+
+        Returns
+        -------
+        ndarray of shape (n_i, K)
+
+        Notes
+        -----
+        With A(Z) = Z H + λ3 L_i Z and s = Z's column sums, the part of the
+        Fisher term left over is r(s) = ‖s + o‖²/N − 2‖s‖²/n_i, whose gradient
+        is one row shared by every sample. A point is carried with A(Z); A is
+        linear, so the momentum combination of points needs no matrix product.
         """
-        eta, l1, l2, l3 = self.eta, self.lambda1, self.lambda2, self.lambda3
+        l1, l2 = self.lambda1, self.lambda2
+        n_class = V0.shape[0]
 
-        def point(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            return Z, Z @ P, L @ Z
+        def point(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            AZ = Z @ H
+            AZ += scaled_laplacian @ Z
+            return Z, AZ
 
-        def value(p: tuple[np.ndarray, np.ndarray, np.ndarray]) -> float:
-            Z, ZP, LZ = p
-            return float(
-                np.vdot(ZP - 2.0 * B, Z)
-                + l2 * _fisher_value(Z, other_sum, n_total, eta)
-                + l3 * np.vdot(LZ, Z)
-                + l1 * np.abs(Z).sum()
-            )
+        def value(p: tuple[np.ndarray, np.ndarray]) -> float:
+            Z, AZ = p
+            class_sum = Z.sum(axis=0)
+            total = class_sum + other_sum
+            fisher_rest = np.vdot(total, total) / n_total - 2.0 * np.vdot(class_sum, class_sum) / n_class
+            return float(np.vdot(AZ, Z) - 2.0 * np.vdot(B, Z) + l2 * fisher_rest + l1 * np.abs(Z).sum())
 
         step = 1.0 / lipschitz
-        x = x_prev = y = point(V0)
+        x = y = point(V0)
         best = value(x)
         t = 1.0
         for _ in range(self.fista_iter):
-            Y, YP, LY = y
-            gradient = 2.0 * (YP - B) + l2 * _fisher_gradient(Y, other_sum, n_total, eta) + 2.0 * l3 * LY
-            z = point(soft_threshold(Y - step * gradient, step * l1))
+            Y, AY = y
+            class_sum = Y.sum(axis=0)
+            # Z = Y − step·∇, ∇ = 2(A(Y) − B) + 2λ2[(s + o)/N − 2s/n_i], built in one buffer.
+            Z = AY - B
+            Z *= -2.0 * step
+            Z += Y
+            Z -= (2.0 * step * l2) * ((class_sum + other_sum) / n_total - (2.0 / n_class) * class_sum)
+            Z -= np.clip(Z, -step * l1, step * l1)  # soft threshold
+            z = point(Z)
             z_value = value(z)
-            x_prev = x
-            if z_value <= best:
-                x, best = z, z_value
             t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-            a, b = t / t_next, (t - 1.0) / t_next
-            y = tuple(xs + a * (zs - xs) + b * (xs - ps) for xs, zs, ps in zip(x, z, x_prev))
+            # Monotone FISTA: y = x + (t/t')(z − x) + ((t − 1)/t')(x − x_prev), and x_prev = x unless z is
+            # the new x, so one of the two differences is zero.
+            if z_value <= best:
+                y = tuple(zs + ((t - 1.0) / t_next) * (zs - xs) for zs, xs in zip(z, x))
+                x, best = z, z_value
+            else:
+                y = tuple(xs + (t / t_next) * (zs - xs) for xs, zs in zip(x, z))
             t = t_next
         return x[0]
 

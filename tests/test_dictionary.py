@@ -76,6 +76,35 @@ def test_objective_falls_monotonically_on_random_data() -> None:
     assert objective[-1] < objective[0]
 
 
+def test_code_step_reaches_the_minimiser_of_the_written_out_objective() -> None:
+    # Small problem; sweeps of the code step with many FISTA iterations, the dictionary fixed, must reach
+    # the codes that minimise the objective written term by term: its gradient (central differences,
+    # exact for a quadratic) meets the l1 subgradient, g = −λ1 sign(v) where v ≠ 0 and |g| ≤ λ1 where v = 0.
+    X, y = dirichlet_classes(3, 6, 12, seed=5)
+    model = DNPDL(n_atoms=3, lambda3=0.3, fista_iter=3000, max_iter=2).fit(X, y)
+    labels = np.searchsorted(model.classes_, y)
+    blocks = model._class_blocks(X, labels)
+    W = model.dictionary_
+    own = model.atom_classes_[None, :] == labels[:, None]
+    V = model.codes_
+    for _ in range(40):
+        V = model._update_codes(V, W, X @ W, own, labels, blocks)
+
+    def smooth(codes: np.ndarray) -> float:
+        model.codes_ = codes
+        return explicit_objective(model, X, y, with_laplacian=True) - model.lambda1 * np.abs(codes).sum()
+
+    gradient = np.zeros_like(V)
+    for index in np.ndindex(V.shape):
+        step = np.zeros_like(V)
+        step[index] = 1e-4
+        gradient[index] = (smooth(V + step) - smooth(V - step)) / 2e-4
+    nonzero = V != 0
+    assert nonzero.any()
+    np.testing.assert_allclose(gradient[nonzero], -model.lambda1 * np.sign(V[nonzero]), atol=1e-6)
+    assert np.all(np.abs(gradient[~nonzero]) <= model.lambda1 + 1e-6)
+
+
 @pytest.mark.parametrize("lambda3", [0.0, 0.3])
 def test_logged_objective_is_fddl_plus_laplacian_term(lambda3: float) -> None:
     X, y, _, _ = split()
