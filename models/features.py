@@ -32,7 +32,14 @@ def pairwise_distances(positions: np.ndarray) -> np.ndarray:
     if positions.ndim != 3 or positions.shape[2] != 3:
         raise ValueError(f"positions must have shape (T, J, 3), got {positions.shape}")
     i, j = pair_indices(positions.shape[1])
-    return np.linalg.norm(positions[:, j] - positions[:, i], axis=2)
+    # One coordinate plane at a time: three (T, m) passes instead of a (T, m, 3) difference reduced over
+    # its short last axis, which took twice as long; the sums x² + y² + z² are added in the same order.
+    squared = np.zeros((positions.shape[0], i.size))
+    for plane in np.ascontiguousarray(np.moveaxis(positions, 2, 0)):
+        difference = plane[:, j] - plane[:, i]
+        difference *= difference
+        squared += difference
+    return np.sqrt(squared, out=squared)
 
 
 class FrameDistances:

@@ -27,6 +27,17 @@ def test_values_match_scipy_pdist():
         np.testing.assert_allclose(feats[t], pdist(positions[t]))
 
 
+def test_equals_the_norm_of_joint_differences_exactly():
+    # The coordinate-plane loop adds x² + y² + z² in the order the norm does, so every downstream
+    # result (LPP, k-means, the live kernel held equal to this path) is unchanged to the bit.
+    rng = np.random.default_rng(4)
+    positions = rng.normal(size=(50, 23, 3))
+    i, j = pair_indices(23)
+    expected = np.linalg.norm(positions[:, j] - positions[:, i], axis=2)
+    np.testing.assert_array_equal(pairwise_distances(positions), expected)
+    assert pairwise_distances(np.zeros((0, 20, 3))).shape == (0, 190)
+
+
 def test_invariant_to_rotation_and_translation():
     rng = np.random.default_rng(1)
     positions = rng.normal(size=(5, 20, 3))
