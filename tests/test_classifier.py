@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from sklearn.linear_model import Lasso
 
-from tabow.models.classifier import SparseCodeClassifier, soft_threshold
+from tabow.models.classifier import BLOCK_ROWS, SparseCodeClassifier, soft_threshold
 
 N_FEATURES, ATOMS_PER_CLASS, N_CLASSES = 60, 8, 3
 
@@ -50,6 +50,15 @@ def test_warm_start_and_single_row(coder: SparseCodeClassifier, queries: np.ndar
     )
     np.testing.assert_allclose(warm.sparse_code(queries, warm_start=V), V, atol=1e-9)
     np.testing.assert_allclose(coder.sparse_code(queries[0]), V[:1], atol=1e-12)
+
+
+def test_rows_are_coded_in_blocks_like_one_at_a_time(coder: SparseCodeClassifier) -> None:
+    # More rows than one block, with a last block of 7: every row gets its own lasso solution.
+    queries = np.random.default_rng(2).dirichlet(np.ones(N_FEATURES), size=2 * BLOCK_ROWS + 7)
+    V = coder.sparse_code(queries)
+    single = np.vstack([coder.sparse_code(h) for h in queries[[0, BLOCK_ROWS - 1, BLOCK_ROWS, -1]]])
+    np.testing.assert_allclose(V[[0, BLOCK_ROWS - 1, BLOCK_ROWS, -1]], single, atol=1e-9)
+    assert np.all(np.isfinite(V)) and np.count_nonzero(np.abs(V).sum(axis=1)) == len(queries)
 
 
 def test_residuals_match_definition(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
