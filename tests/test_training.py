@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+
 import numpy as np
 import pytest
 
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools.training import TrainConfig, cut_windows, straddling_windows, train_bundle
+from tabow.tools.training import TrainConfig, _worker_context, cut_windows, straddling_windows, train_bundle
 
 
 def test_cut_windows_covers_whole_clips_and_windows():
@@ -59,6 +63,30 @@ def test_bundle_records_training(generated_bundle):
     assert sorted(bundle.classes) == sorted({c.label for c in clips})
     objective = meta["dnpdl_objective"]
     assert objective[-1] <= objective[0]
+
+
+def test_probe_in_a_second_process_gives_the_same_bundle():
+    clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
+    params = dict(n_words=16, n_components=10, window_lengths_s=(1.0, 2.0), window_hop_s=1.0, dnpdl={"max_iter": 5})
+    if len(os.sched_getaffinity(0)) > 1:
+        assert _worker_context(2) is not None
+    serial = train_bundle(clips, TrainConfig(n_jobs=1, **params))
+    parallel = train_bundle(clips, TrainConfig(n_jobs=2, **params))
+    assert parallel.null_threshold == pytest.approx(serial.null_threshold, rel=1e-9, abs=1e-12)
+    np.testing.assert_allclose(parallel.classifier.dictionary, serial.classifier.dictionary, atol=1e-12)
+    np.testing.assert_allclose(parallel.classifier.class_mean_codes, serial.classifier.class_mean_codes, atol=1e-12)
+    assert list(parallel.metadata["timings"]) == list(serial.metadata["timings"])
+
+
+def _nested_worker_context_is_none() -> bool:
+    return _worker_context(2) is None
+
+
+def test_no_second_process_from_a_worker_process_or_when_asked_for_one():
+    assert _worker_context(1) is None
+    # The MSRC-12 evaluation trains folds in worker processes; those must not fork workers of their own.
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+        assert pool.submit(_nested_worker_context_is_none).result()
 
 
 def test_training_needs_two_classes():

@@ -6,17 +6,27 @@ windows cut at the engine's window lengths, DNP-DL (INN Laplacians inside),
 and the null-rejection threshold, calibrated on held-out windows against
 windows that straddle two clips of different classes (what the live engine
 sees between actions).
+
+The threshold needs a probe DNP-DL fitted without the held-out clips; it and
+the final DNP-DL are independent, so with ``n_jobs=2`` the probe fits in a
+second process while the final model fits in this one, and the calibration
+and DNP-DL timings overlap.
 """
 
 from __future__ import annotations
 
 import logging
+import multiprocessing
+import os
+import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+import threadpoolctl
 
 from tabow.engine.decisions import calibrate_null_threshold, rejection_score
 from tabow.models.bundle import ModelBundle
@@ -48,6 +58,8 @@ class TrainConfig:
     target_false_reject: float = 0.05
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
+    # Processes for the two independent DNP-DL fits (calibration probe and final model); 1 fits them in turn.
+    n_jobs: int = 2
 
 
 @dataclass
@@ -115,6 +127,59 @@ def _scores(model: DNPDL, vectors: np.ndarray) -> np.ndarray:
     return rejection_score(clf.residuals_from_codes(vectors, codes), codes, clf.atom_classes)
 
 
+def _probe_scores(fit_vectors: np.ndarray, fit_labels: np.ndarray, known: np.ndarray, unknown: np.ndarray | None,
+                  params: dict) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """Fit the calibration probe and score windows it did not see.
+
+    Parameters
+    ----------
+    fit_vectors : ndarray, shape (n, 3w)
+        TA-BoW of the windows of the clips that are not held out.
+    fit_labels : ndarray, shape (n,)
+    known : ndarray, shape (m, 3w)
+        Held-out windows of known classes.
+    unknown : ndarray, shape (u, 3w), or None
+        Windows straddling two clips of different classes.
+    params : dict
+        DNPDL parameters.
+
+    Returns
+    -------
+    known_scores : ndarray, shape (m,)
+    unknown_scores : ndarray, shape (u,), or None
+    seconds : float
+        Time taken here (in the worker process when the fits run in parallel).
+    """
+    start = time.perf_counter()
+    probe = DNPDL(**params).fit(fit_vectors, fit_labels)
+    known_scores = _scores(probe, known)
+    unknown_scores = None if unknown is None else _scores(probe, unknown)
+    return known_scores, unknown_scores, time.perf_counter() - start
+
+
+def _probe_scores_in_worker(*args: object) -> tuple[np.ndarray, np.ndarray | None, float]:
+    """:func:`_probe_scores` with one BLAS and one OpenMP thread: the parent process uses the other core."""
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"), \
+            threadpoolctl.threadpool_limits(limits=1, user_api="openmp"):
+        return _probe_scores(*args)
+
+
+def _worker_context(n_jobs: int) -> multiprocessing.context.BaseContext | None:
+    """The start method for the probe's worker process, or None to fit the probe in this process.
+
+    Fork: the worker starts at once and does not re-import the caller's main
+    module. It runs NumPy/SciPy code only, capped at one OpenMP thread, so the
+    OpenMP pool k-means left in this process is never used after the fork.
+    No worker inside a worker process (the MSRC-12 evaluation already trains
+    folds in parallel) or on one core.
+    """
+    if n_jobs < 2 or not sys.platform.startswith("linux") or multiprocessing.parent_process() is not None:
+        return None
+    if len(os.sched_getaffinity(0)) < 2:
+        return None
+    return multiprocessing.get_context("fork")
+
+
 def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
                  progress: Callable[[str], None] | None = None) -> ModelBundle:
     """Fit the whole offline pipeline on labelled clips and return the model bundle."""
@@ -149,23 +214,33 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     windows = cut_windows(codes, labels, fps, config.window_lengths_s, config.window_hop_s)
     vectors = encode_codewords(windows.codewords, config.n_words, adjacency=config.adjacency)
 
-    say("null threshold: held-out windows")
-    t0 = time.perf_counter()
     held_out = _holdout(labels, config.holdout_fraction, config.random_state)
     in_fit = ~held_out[windows.clip_index]
-    dnpdl = {"input_power": config.input_power, **config.dnpdl}
-    probe = DNPDL(random_state=config.random_state, **dnpdl).fit(vectors[in_fit], windows.labels[in_fit])
+    dnpdl = {"random_state": config.random_state, "input_power": config.input_power, **config.dnpdl}
     straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
     unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
-    threshold = calibrate_null_threshold(
-        _scores(probe, vectors[~in_fit]) if (~in_fit).any() else _scores(probe, vectors),
-        None if unknown is None else _scores(probe, unknown), config.target_false_reject)
-    timings["calibration_s"] = time.perf_counter() - t0
-
-    say(f"DNP-DL: {len(vectors)} windows")
-    t0 = time.perf_counter()
-    model = DNPDL(random_state=config.random_state, **dnpdl).fit(vectors, windows.labels)
-    timings["dnpdl_s"] = time.perf_counter() - t0
+    probe_args = (vectors[in_fit], windows.labels[in_fit], vectors[~in_fit] if (~in_fit).any() else vectors,
+                  unknown, dnpdl)
+    context = _worker_context(config.n_jobs)
+    if context is None:
+        say("null threshold: held-out windows")
+        known_scores, unknown_scores, calibration_s = _probe_scores(*probe_args)
+        say(f"DNP-DL: {len(vectors)} windows")
+        t0 = time.perf_counter()
+        model = DNPDL(**dnpdl).fit(vectors, windows.labels)
+        dnpdl_s = time.perf_counter() - t0
+    else:
+        say(f"null threshold (held-out windows, second process) and DNP-DL: {len(vectors)} windows")
+        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+            probe = pool.submit(_probe_scores_in_worker, *probe_args)
+            t0 = time.perf_counter()
+            # The caller's BLAS threads, not the worker's one: a reload of the bundle in this process
+            # then rebuilds this classifier to the bit.
+            model = DNPDL(**dnpdl).fit(vectors, windows.labels)
+            dnpdl_s = time.perf_counter() - t0
+            known_scores, unknown_scores, calibration_s = probe.result()
+    threshold = calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject)
+    timings["calibration_s"], timings["dnpdl_s"] = calibration_s, dnpdl_s
 
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
     library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
