@@ -80,3 +80,17 @@ def test_unknown_model_file_is_a_clear_error(tmp_path):
     result = _run("serve", "--model", str(bad), timeout=60)
     assert result.returncode != 0
     assert "model.npz" in result.stderr and "not a tabow model bundle" in result.stderr
+
+
+@pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])
+def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset, sleeps):
+    # libgomp reports the spin count it took from the environment when scikit-learn loads it (0: idle
+    # threads sleep at once): the tools package must set the policy before any tool imports scikit-learn.
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    env["OMP_DISPLAY_ENV"] = "VERBOSE"
+    if preset:
+        env["OMP_WAIT_POLICY"] = preset
+    result = subprocess.run([sys.executable, "-c", "import tabow.tools.cli, sklearn.cluster"], capture_output=True,
+                            text=True, timeout=120, env=env)
+    assert result.returncode == 0, result.stderr
+    assert ("GOMP_SPINCOUNT = '0'" in result.stderr) == sleeps, result.stderr
