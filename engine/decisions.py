@@ -296,7 +296,8 @@ class HysteresisSmoother:
         if peaked is None or peaked != smoothed.label:
             return smoothed
         if t is not None:
-            if t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
+            # A clock that went back (a restarted source) starts the refractory time afresh.
+            if 0.0 <= t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
                 return smoothed
             self._last_action[peaked] = t
         return Smoothed(smoothed.label, (*smoothed.events, SegmentEvent(EVENT_ACTION, peaked)))

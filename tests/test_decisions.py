@@ -204,6 +204,16 @@ def test_actions_closer_than_the_refractory_time_are_one():
     assert count(1.5, timed=False) == 4  # without times the refractory time is not applied
 
 
+def test_a_clock_going_back_does_not_silence_actions():
+    smoother = HysteresisSmoother(enter=1, exit=3, refractory_s=1.5)
+    # The source restarts at t = 0, 10 s after a peak; the next peak must not wait for t = 11.6.
+    times_and_confidences = [(10.0, 0.5), (10.1, 0.2), (10.2, 0.1), (0.0, 0.6), (0.1, 0.2)]
+    actions = [t for t, c in times_and_confidences
+               if any(e.kind == EVENT_ACTION for e in smoother.update("a", c, t=t).events)]
+    # 0.5 falling to 0.2 is a peak, 0.1 its valley; 0.6 rises from it, and 0.2 ends that second peak.
+    assert actions == [10.1, 0.1]
+
+
 def test_no_action_for_a_label_that_is_not_held():
     smoother = HysteresisSmoother(enter=3, exit=3)
     # "b" peaks after one decision but is never adopted; "a" is held throughout.
