@@ -35,6 +35,7 @@ from numbers import Integral
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from sklearn.base import BaseEstimator, ClassifierMixin
 from sklearn.utils import check_random_state
 from sklearn.utils.multiclass import check_classification_targets
@@ -60,6 +61,105 @@ class _ClassBlock:
     atoms: np.ndarray  # (K_i,) indices into the dictionary's columns
     laplacian: sp.csr_array  # (n_i, n_i)
     laplacian_bound: float  # ≥ λmax(L_i) (Gershgorin)
+
+
+@njit(cache=True, nogil=True)
+def _apply(Z, H, indptr, indices, data, out):
+    """out = Z·H + S·Z, the linear part of the code step.
+
+    Z, out: (n, K); H: (K, K); S: (n, n) in CSR form (indptr, indices, data).
+    """
+    np.dot(Z, H, out)  # BLAS: the one part worth a library call
+    n, K = Z.shape
+    row = np.empty(K)
+    for i in range(n):
+        # S·Z's row i summed first, then added, as SciPy's CSR product and NumPy's += would.
+        row[:] = 0.0
+        for p in range(indptr[i], indptr[i + 1]):
+            weight, j = data[p], indices[p]
+            for k in range(K):
+                row[k] += weight * Z[j, k]
+        for k in range(K):
+            out[i, k] += row[k]
+
+
+@njit(cache=True, nogil=True)
+def _value(Z, AZ, B, other_sum, n_total, l1, l2):
+    """⟨A(Z), Z⟩ − 2⟨B, Z⟩ + λ2 r(s) + λ1‖Z‖₁ (see :meth:`DNPDL._code_class`).
+
+    Z, AZ = A(Z), B: (n, K); other_sum: (K,).
+    """
+    n, K = Z.shape
+    inner, linear, absolute = 0.0, 0.0, 0.0
+    class_sum = np.zeros(K)
+    for i in range(n):
+        for k in range(K):
+            z = Z[i, k]
+            inner += AZ[i, k] * z
+            linear += B[i, k] * z
+            absolute += abs(z)
+            class_sum[k] += z
+    rest_total, rest_class = 0.0, 0.0
+    for k in range(K):
+        total = class_sum[k] + other_sum[k]
+        rest_total += total * total
+        rest_class += class_sum[k] * class_sum[k]
+    return inner - 2.0 * linear + l2 * (rest_total / n_total - 2.0 * rest_class / n) + l1 * absolute
+
+
+@njit(cache=True, nogil=True)
+def _code_class_fista(V0, H, B, indptr, indices, data, other_sum, n_total, lipschitz, l1, l2, n_iter):
+    """Monotone FISTA of :meth:`DNPDL._code_class`, each point carried with A(point).
+
+    V0, B: (n, K); H: (K, K); λ3 L_i in CSR form (indptr, indices, data); other_sum: (K,).
+    Returns the codes, (n, K). Compiled: one BLAS product an iteration, everything else in
+    fused loops (NumPy needed some twenty calls and passes).
+    """
+    n, K = V0.shape
+    step = 1.0 / lipschitz
+    shrink = step * l1
+    descent = -2.0 * step
+    x, ax = V0.copy(), np.empty_like(V0)
+    _apply(x, H, indptr, indices, data, ax)
+    best = _value(x, ax, B, other_sum, n_total, l1, l2)
+    y, ay = x.copy(), ax.copy()
+    z, az = np.empty_like(V0), np.empty_like(V0)
+    class_sum, fisher_row = np.empty(K), np.empty(K)
+    t = 1.0
+    for _ in range(n_iter):
+        class_sum[:] = 0.0
+        for i in range(n):
+            for k in range(K):
+                class_sum[k] += y[i, k]
+        for k in range(K):
+            fisher_row[k] = (2.0 * step * l2) * ((class_sum[k] + other_sum[k]) / n_total - (2.0 / n) * class_sum[k])
+        # z = soft threshold of y − step·∇, ∇ = 2(A(y) − B) + 2λ2[(s + o)/N − 2s/n_i].
+        for i in range(n):
+            for k in range(K):
+                v = (ay[i, k] - B[i, k]) * descent + y[i, k] - fisher_row[k]
+                z[i, k] = v - shrink if v > shrink else (v + shrink if v < -shrink else 0.0)
+        _apply(z, H, indptr, indices, data, az)
+        z_value = _value(z, az, B, other_sum, n_total, l1, l2)
+        t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        # y = x + (t/t')(z − x) + ((t − 1)/t')(x − x_prev), and x_prev = x unless z is the new x, so one of
+        # the two differences is zero.
+        if z_value <= best:
+            c = (t - 1.0) / t_next
+            for i in range(n):
+                for k in range(K):
+                    y[i, k] = z[i, k] + c * (z[i, k] - x[i, k])
+                    ay[i, k] = az[i, k] + c * (az[i, k] - ax[i, k])
+            x, z = z, x  # the old x's buffer takes the next z
+            ax, az = az, ax
+            best = z_value
+        else:
+            c = t / t_next
+            for i in range(n):
+                for k in range(K):
+                    y[i, k] = x[i, k] + c * (z[i, k] - x[i, k])
+                    ay[i, k] = ax[i, k] + c * (az[i, k] - ax[i, k])
+        t = t_next
+    return x
 
 
 def fisher_term(V: np.ndarray, labels: np.ndarray, eta: float) -> float:
@@ -314,46 +414,11 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         is one row shared by every sample. A point is carried with A(Z); A is
         linear, so the momentum combination of points needs no matrix product.
         """
-        l1, l2 = self.lambda1, self.lambda2
-        n_class = V0.shape[0]
-
-        def point(Z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-            AZ = Z @ H
-            AZ += scaled_laplacian @ Z
-            return Z, AZ
-
-        def value(p: tuple[np.ndarray, np.ndarray]) -> float:
-            Z, AZ = p
-            class_sum = Z.sum(axis=0)
-            total = class_sum + other_sum
-            fisher_rest = np.vdot(total, total) / n_total - 2.0 * np.vdot(class_sum, class_sum) / n_class
-            return float(np.vdot(AZ, Z) - 2.0 * np.vdot(B, Z) + l2 * fisher_rest + l1 * np.abs(Z).sum())
-
-        step = 1.0 / lipschitz
-        x = y = point(V0)
-        best = value(x)
-        t = 1.0
-        for _ in range(self.fista_iter):
-            Y, AY = y
-            class_sum = Y.sum(axis=0)
-            # Z = Y − step·∇, ∇ = 2(A(Y) − B) + 2λ2[(s + o)/N − 2s/n_i], built in one buffer.
-            Z = AY - B
-            Z *= -2.0 * step
-            Z += Y
-            Z -= (2.0 * step * l2) * ((class_sum + other_sum) / n_total - (2.0 / n_class) * class_sum)
-            Z -= np.clip(Z, -step * l1, step * l1)  # soft threshold
-            z = point(Z)
-            z_value = value(z)
-            t_next = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-            # Monotone FISTA: y = x + (t/t')(z − x) + ((t − 1)/t')(x − x_prev), and x_prev = x unless z is
-            # the new x, so one of the two differences is zero.
-            if z_value <= best:
-                y = tuple(zs + ((t - 1.0) / t_next) * (zs - xs) for zs, xs in zip(z, x))
-                x, best = z, z_value
-            else:
-                y = tuple(xs + (t / t_next) * (zs - xs) for xs, zs in zip(x, z))
-            t = t_next
-        return x[0]
+        return _code_class_fista(
+            np.ascontiguousarray(V0), H, np.ascontiguousarray(B), scaled_laplacian.indptr,
+            scaled_laplacian.indices, scaled_laplacian.data, other_sum, n_total, lipschitz,
+            self.lambda1, self.lambda2, int(self.fista_iter),
+        )
 
     # -------------------------------------------------------- dictionary step
 
