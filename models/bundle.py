@@ -41,6 +41,8 @@ _SCHEMA = {
     "library.vectors": ("f", 2), "library.clip_ids": ("U", 1), "library.labels": ("U", 1),
 }
 _ARRAYS = tuple(_SCHEMA)
+# Present only when the featurizer's body-frame block is on (older bundles never have them).
+_OPTIONAL_SCHEMA = {"body.mean": ("f", 1), "body.components": ("f", 2)}
 
 
 class BundleError(FormatError):
@@ -101,6 +103,7 @@ class ModelBundle:
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         f, clf = self.featurizer, self.classifier
+        body = {"body.mean": f.body_mean_, "body.components": f.body_components_} if f.body_components else {}
         meta = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -135,6 +138,7 @@ class ModelBundle:
                 "library.vectors": self.library.vectors,
                 "library.clip_ids": self.library.clip_ids,
                 "library.labels": self.library.labels,
+                **body,
             },
         )
         return path
@@ -170,12 +174,13 @@ def _read(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             if missing:
                 raise BundleError(f"model bundle lacks arrays {missing}", path)
             arrays = {k: data[k] for k in _ARRAYS}
+            arrays.update({k: data[k] for k in _OPTIONAL_SCHEMA if k in data.files})
     except BundleError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as exc:
         raise BundleError(f"unreadable model bundle (truncated or not an .npz): {exc}", path) from exc
     for key, value in arrays.items():
-        kinds, ndim = _SCHEMA[key]
+        kinds, ndim = {**_SCHEMA, **_OPTIONAL_SCHEMA}[key]
         if value.dtype.kind not in kinds or value.ndim != ndim:
             raise BundleError(f"array {key} is {value.ndim}-d {value.dtype}, expected {ndim}-d of kind {kinds!r}",
                               path)
@@ -193,7 +198,8 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
     _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
     params = dict(meta["featurizer_params"])
     params.pop("layout", None)
-    d = components.shape[1] * (2 if params.get("velocity") else 1)
+    n_body = int(params.get("body_components", 0))
+    d = (components.shape[1] + n_body) * (2 if params.get("velocity") else 1)
     for key in ("features.mean", "features.scale"):
         _expect(a[key].shape == (d,), key, f"({d},)", a[key].shape)
     _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
@@ -209,8 +215,14 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
         a["lpp.mean"], components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
+    body = None
+    if n_body:
+        missing = [k for k in _OPTIONAL_SCHEMA if k not in a]
+        if missing:
+            raise BundleError(f"model bundle has body_components={n_body} but lacks arrays {missing}")
+        body = (a["body.mean"], a["body.components"])
     featurizer = FrameFeaturizer.from_parts(meta["input_layout"], normalizer, lpp, int(meta.get("n_fit_frames", 0)),
-                                            a["features.mean"], a["features.scale"], **params)
+                                            a["features.mean"], a["features.scale"], body_projection=body, **params)
     classifier = SparseCodeClassifier(
         dictionary=dictionary, atom_classes=a["classifier.atom_classes"],
         class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],

@@ -1,4 +1,8 @@
-"""The per-frame feature pipeline: simplify → normalise bones → pairwise distances → LPP (DESIGN §4 steps 1–4)."""
+"""The per-frame feature pipeline: simplify → normalise bones → pairwise distances → LPP (DESIGN §4 steps 1–4).
+
+Optionally (``body_components > 0``, beyond the paper) a second block of body-frame
+joint positions — the skeleton seen from its own hips and shoulders — reduced by PCA.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +11,12 @@ from collections.abc import Sequence
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.decomposition import PCA
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
 from tabow.streamer.clip import Clip
-from tabow.streamer.layouts import convert
+from tabow.streamer.layouts import convert, get_layout
 
 from .features import pairwise_distances
 from .lpp import LocalityPreservingProjection, stratified_subsample
@@ -21,6 +26,131 @@ log = logging.getLogger(__name__)
 
 # The paper's skeleton simplification (§III-A); layouts not listed are used as they are.
 SIMPLIFIED = {"hdm05": "hdm05-23"}
+
+
+# The four joints spanning the body frame, per simplified layout: left hip, right hip, left
+# shoulder, right shoulder (HDM05: a joint is its bone's end point, so the hip is the end of
+# ``lhipjoint`` and the shoulder the end of ``lclavicle``).  Centre joints are not used, so
+# layouts without them (COCO) work the same way.
+BODY_FRAME_JOINTS = {
+    "hdm05-23": ("lhipjoint", "rhipjoint", "lclavicle", "rclavicle"),
+    "kinect-v1": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
+    "kinect-v2": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
+    "msr-action3d": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
+    "coco-17": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
+    "blazepose-33": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
+}
+
+# The leg joints below each hip, left and right in matching order, per simplified layout.
+LEG_JOINTS = {
+    "hdm05-23": (("lfemur", "ltibia", "lfoot"), ("rfemur", "rtibia", "rfoot")),
+    "kinect-v1": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
+    "kinect-v2": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
+    "msr-action3d": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
+    "coco-17": (("left_knee", "left_ankle"), ("right_knee", "right_ankle")),
+    "blazepose-33": (("left_knee", "left_ankle", "left_heel", "left_foot_index"),
+                     ("right_knee", "right_ankle", "right_heel", "right_foot_index")),
+}
+
+# A body axis shorter than this (metres, after bone normalisation) has no direction.
+DEGENERATE_AXIS = 1e-6
+
+
+def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions in each frame's own body frame.
+
+    The origin is the midpoint of the hips; y points from it to the midpoint of
+    the shoulders; x is the left-to-right direction (right hip − left hip plus
+    right shoulder − left shoulder, so a twisted torso or one badly tracked pair
+    still gives an axis) with its y part removed; z = x × y.  The result is
+    invariant to a global rotation and translation of the skeleton.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (T, J, 3)
+    joints : (left hip, right hip, left shoulder, right shoulder) joint indices
+
+    Returns
+    -------
+    coordinates : ndarray, shape (T, J, 3), float64
+        Row ``[t, j]`` is joint j in frame t's body axes (x, y, z).  Zero on
+        degenerate frames.
+    degenerate : ndarray, shape (T,), bool
+        Frames whose spine or left-right axis is shorter than
+        :data:`DEGENERATE_AXIS` (after the y part is removed), so no body frame exists.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    left_hip, right_hip, left_shoulder, right_shoulder = (positions[:, j] for j in joints)
+    origin = 0.5 * (left_hip + right_hip)
+    up = 0.5 * (left_shoulder + right_shoulder) - origin
+    up_norm = np.linalg.norm(up, axis=1, keepdims=True)
+    y = np.divide(up, up_norm, out=np.zeros_like(up), where=up_norm > DEGENERATE_AXIS)
+    lateral = (right_hip - left_hip) + (right_shoulder - left_shoulder)
+    lateral -= np.einsum("td,td->t", lateral, y)[:, None] * y
+    lateral_norm = np.linalg.norm(lateral, axis=1, keepdims=True)
+    x = np.divide(lateral, lateral_norm, out=np.zeros_like(lateral), where=lateral_norm > DEGENERATE_AXIS)
+    degenerate = (up_norm[:, 0] <= DEGENERATE_AXIS) | (lateral_norm[:, 0] <= DEGENERATE_AXIS)
+    axes = np.stack([x, y, np.cross(x, y)], axis=2)  # (T, 3, 3), columns x, y, z
+    coordinates = np.einsum("tjd,tdk->tjk", positions - origin[:, None, :], axes)
+    coordinates[degenerate] = 0.0
+    return coordinates, degenerate
+
+
+def uncross_legs(positions: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray]:
+    """Swap the legs back in frames where the tracker put the left leg on the right side.
+
+    A Kinect tracker swaps the two legs' labels in many frames (MSR-Action3D:
+    subject 2's knees, ankles and feet in 59 % of its frames) while the hips
+    stay right.  A frame's legs count as swapped when the left leg's joints lie
+    further along the hips' left-to-right axis (right hip − left hip) than the
+    right leg's, summed over the leg joints; the two legs' joints then trade
+    places.  Only the leg joints change, so a frame stays a skeleton.
+
+    Parameters
+    ----------
+    positions : ndarray, shape (T, J, 3), in ``layout`` (simplified)
+    layout : str
+        A layout of :data:`LEG_JOINTS` (its hips from :data:`BODY_FRAME_JOINTS`).
+
+    Returns
+    -------
+    positions : ndarray, shape (T, J, 3)
+        A copy with the legs of swapped frames exchanged.
+    swapped : ndarray, shape (T,), bool
+    """
+    spec = get_layout(layout)
+    left_hip, right_hip = body_frame_joints(layout)[:2]
+    if layout not in LEG_JOINTS:
+        raise ValueError(f"no leg joints are defined for layout {layout!r}; known: {', '.join(LEG_JOINTS)}")
+    left, right = ([spec.index(name) for name in side] for side in LEG_JOINTS[layout])
+    positions = np.array(positions, dtype=np.float64)
+    lateral = positions[:, right_hip] - positions[:, left_hip]
+    offset = np.einsum("tjd,td->t", positions[:, left] - positions[:, right], lateral)
+    swapped = offset > 0  # NaN frames compare False and stay as they are
+    positions[np.ix_(swapped, left + right)] = positions[np.ix_(swapped, right + left)]
+    return positions, swapped
+
+
+def body_frame_joints(layout: str) -> np.ndarray:
+    """(4,) indices of the joints spanning the body frame in ``layout`` (see :data:`BODY_FRAME_JOINTS`)."""
+    if layout not in BODY_FRAME_JOINTS:
+        raise ValueError(f"no body frame is defined for layout {layout!r}; known: {', '.join(BODY_FRAME_JOINTS)}")
+    spec = get_layout(layout)
+    return np.asarray([spec.index(name) for name in BODY_FRAME_JOINTS[layout]], dtype=np.intp)
+
+
+def arm_joints(layout: str) -> np.ndarray:
+    """Indices of the joints below the two shoulders of the body frame (elbows, wrists, hands) in ``layout``."""
+    spec = get_layout(layout)
+    shoulders = set(body_frame_joints(layout)[2:].tolist())
+    out = []
+    for j in range(spec.n_joints):
+        k = spec.parents[j]
+        while k >= 0 and k not in shoulders:
+            k = spec.parents[k]
+        if k >= 0:
+            out.append(j)
+    return np.asarray(out, dtype=np.intp)
 
 
 def usable_frames(clip: Clip) -> np.ndarray:
@@ -46,9 +176,32 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         difference between consecutive usable frames; 0 on a stream's first
         frame).  Pose alone cannot tell a motion from its reverse or a fast
         swing from a slow one; measured, it is the largest accuracy lever.
+    velocity_span_s : float
+        0 (default): the rate is taken between consecutive usable frames.
+        Otherwise between each frame and the one k = max(1, round(span · fps))
+        usable frames back, divided by k/fps (frames nearer the start than k
+        reach back to the first frame), so the rate spans about the same time
+        at any frame rate and a noisy 15 fps skeleton is differenced over more
+        than one frame.
     standardize : bool
         Scale every output dimension to zero mean and unit variance over the
         training frames, so k-means weighs pose and velocity dimensions alike.
+    body_components : int
+        0 (default): distances only.  Otherwise append a second block: every
+        joint of the bone-normalised skeleton in its own body frame
+        (:func:`body_frame`), reduced by PCA to this many dimensions (and, with
+        ``velocity``, their rate of change).  Distances are blind to the
+        direction of a motion relative to the body (a hand drawing a tick or a
+        cross); body-frame positions are not.  Degenerate frames get the PCA
+        centre.  The live engine's compiled frame path does not compute this
+        block.
+    uncross_legs : bool
+        Before anything else, exchange the legs of frames in which the tracker
+        put the left leg on the right side (:func:`uncross_legs`).
+    body_joints : {"all", "arms"}
+        Joints of the body-frame block: every joint, or only those below the
+        shoulders (:func:`arm_joints`), whose direction of motion the
+        distances miss most.
     random_state : int or None
 
     Attributes
@@ -60,8 +213,17 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     lpp_ : LocalityPreservingProjection
     n_fit_frames_ : int
         Usable training frames (bone lengths are averaged over all of them).
+    body_axes_ : ndarray, shape (4,)
+        Indices (simplified layout) of the left hip, right hip, left and right
+        shoulder; only with ``body_components``.
+    body_kept_ : ndarray, shape (J_b,)
+        Joints (simplified layout) whose body-frame positions form the block.
+    body_mean_ : ndarray, shape (3 J_b,)
+    body_components_ : ndarray, shape (3 J_b, body_components)
+        PCA of the flattened body-frame positions; only with ``body_components``.
     feature_mean_, feature_scale_ : ndarray, shape (n_features_out,)
-        Standardisation (0 and 1 when ``standardize`` is False).
+        Standardisation (0 and 1 when ``standardize`` is False).  Columns are
+        [LPP, LPP rate, body, body rate], each rate present with ``velocity``.
     """
 
     def __init__(
@@ -72,7 +234,11 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         pca_energy: float = 0.99,
         max_lpp_samples: int = 6000,
         velocity: bool = False,
+        velocity_span_s: float = 0.0,
         standardize: bool = False,
+        body_components: int = 0,
+        body_joints: str = "all",
+        uncross_legs: bool = False,
         random_state: int | None = 0,
     ):
         self.layout = layout
@@ -81,7 +247,11 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self.pca_energy = pca_energy
         self.max_lpp_samples = max_lpp_samples
         self.velocity = velocity
+        self.velocity_span_s = velocity_span_s
         self.standardize = standardize
+        self.body_components = body_components
+        self.body_joints = body_joints
+        self.uncross_legs = uncross_legs
         self.random_state = random_state
 
     def _check_layout(self, clips: Sequence[Clip]) -> str:
@@ -97,7 +267,7 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         """Learn bone lengths and the LPP projection from the usable frames of ``clips``."""
         self.input_layout_ = self._check_layout(clips)
         self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
-        frames = [convert(c.positions[usable_frames(c)], self.input_layout_, self.layout_) for c in clips]
+        frames = [self._simplified(c.positions[usable_frames(c)]) for c in clips]
         sizes = np.array([len(f) for f in frames])
         if sizes.sum() <= self.n_neighbors:
             raise ValueError(f"FrameFeaturizer.fit: {sizes.sum()} usable frames, need more than {self.n_neighbors}")
@@ -115,6 +285,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ).fit(pairwise_distances(self.normalizer_.transform(positions)))
         self.n_fit_frames_ = int(sizes.sum())
         log.info("FrameFeaturizer: %d clips, %d usable frames, LPP on %d", len(clips), self.n_fit_frames_, len(idx))
+        if self.body_components:
+            self._fit_body(np.concatenate(frames))
         self._set_scaling(np.zeros(self._n_out()), np.ones(self._n_out()))
         if self.standardize:
             raw = np.concatenate([self.transform_clip(c) for c in clips])
@@ -122,9 +294,44 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
             self._set_scaling(raw.mean(axis=0), np.where(scale > 0, scale, 1.0))
         return self
 
+    def _simplified(self, positions: np.ndarray) -> np.ndarray:
+        """Input-layout frames ``(T, J_in, 3)`` in the simplified layout, legs uncrossed when asked."""
+        positions = convert(np.asarray(positions), self.input_layout_, self.layout_)
+        return uncross_legs(positions, self.layout_)[0] if self.uncross_legs else positions
+
+    def _fit_body(self, positions: np.ndarray) -> None:
+        """PCA of the body-frame positions of training frames ``(N, J, 3)`` (all of them: PCA is cheap)."""
+        self._set_body_joints()
+        coordinates, degenerate = body_frame(self.normalizer_.transform(positions), tuple(self.body_axes_))
+        flat = coordinates[~degenerate][:, self.body_kept_].reshape(int((~degenerate).sum()), -1)
+        if len(flat) <= self.body_components:
+            raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a body frame, "
+                             f"need more than body_components={self.body_components}")
+        pca = PCA(n_components=self.body_components, svd_solver="full").fit(flat)
+        self._set_body_projection(pca.mean_, pca.components_.T)
+        log.info("FrameFeaturizer: body-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
+                 len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
+
+    def _set_body_joints(self) -> None:
+        if self.body_joints not in ("all", "arms"):
+            raise ValueError(f"body_joints must be 'all' or 'arms', got {self.body_joints!r}")
+        self.body_axes_ = body_frame_joints(self.layout_)
+        self.body_kept_ = (np.arange(get_layout(self.layout_).n_joints) if self.body_joints == "all"
+                           else arm_joints(self.layout_))
+
+    def _set_body_projection(self, mean: np.ndarray, components: np.ndarray) -> None:
+        mean, components = np.asarray(mean, dtype=np.float64), np.asarray(components, dtype=np.float64)
+        n_in = 3 * len(self.body_kept_)
+        if mean.shape != (n_in,) or components.shape != (n_in, self.body_components):
+            raise ValueError(f"body projection must be a ({n_in},) mean and ({n_in}, {self.body_components}) "
+                             f"components, got {mean.shape} and {components.shape}")
+        self.body_mean_, self.body_components_ = mean, components
+
+    def _n_static(self) -> int:
+        return self.lpp_.components_.shape[1] + (self.body_components_.shape[1] if self.body_components else 0)
+
     def _n_out(self) -> int:
-        d = self.lpp_.components_.shape[1]
-        return 2 * d if self.velocity else d
+        return 2 * self._n_static() if self.velocity else self._n_static()
 
     def _set_scaling(self, mean: np.ndarray, scale: np.ndarray) -> None:
         mean, scale = np.asarray(mean, dtype=np.float64), np.asarray(scale, dtype=np.float64)
@@ -136,8 +343,13 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     @classmethod
     def from_parts(cls, input_layout: str, normalizer: BoneLengthNormalizer, lpp: LocalityPreservingProjection,
                    n_fit_frames: int = 0, feature_mean: np.ndarray | None = None,
-                   feature_scale: np.ndarray | None = None, **params) -> "FrameFeaturizer":
-        """A fitted featurizer from saved parts (the model bundle rebuilds it this way)."""
+                   feature_scale: np.ndarray | None = None,
+                   body_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
+        """A fitted featurizer from saved parts (the model bundle rebuilds it this way).
+
+        ``body_projection`` is the body block's PCA (mean (3 J_b,), components
+        (3 J_b, body_components)), required when ``params`` turn the block on.
+        """
         featurizer = cls(input_layout, **params)
         featurizer.input_layout_ = input_layout
         featurizer.layout_ = SIMPLIFIED.get(input_layout, input_layout)
@@ -146,10 +358,23 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         featurizer.normalizer_ = normalizer
         featurizer.lpp_ = lpp
         featurizer.n_fit_frames_ = n_fit_frames
+        if featurizer.body_components:
+            if body_projection is None:
+                raise ValueError(f"body_components={featurizer.body_components} needs the body projection")
+            featurizer._set_body_joints()
+            featurizer._set_body_projection(*body_projection)
         n_out = featurizer._n_out()
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
         return featurizer
+
+    @property
+    def block_slices(self) -> list[slice]:
+        """Columns of each feature block in the output: the distance block (with its rate), then the body block."""
+        check_is_fitted(self, "lpp_")
+        per_static = 2 if self.velocity else 1
+        d = per_static * self.lpp_.components_.shape[1]
+        return [slice(0, d)] + ([slice(d, self._n_out())] if self.body_components else [])
 
     @property
     def n_features_out(self) -> int:
@@ -159,9 +384,23 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     def pose_features(self, positions: np.ndarray) -> np.ndarray:
         """LPP pose features of every frame ``(T, J_in, 3)`` → ``(T, d)``; frames with NaN give NaN rows."""
         check_is_fitted(self, "lpp_")
-        positions = convert(np.asarray(positions), self.input_layout_, self.layout_)
-        distances = pairwise_distances(self.normalizer_.transform(positions))
-        return (distances - self.lpp_.mean_) @ self.lpp_.components_
+        return self._distance_block(self.normalizer_.transform(self._simplified(positions)))
+
+    def _distance_block(self, normalised: np.ndarray) -> np.ndarray:
+        return (pairwise_distances(normalised) - self.lpp_.mean_) @ self.lpp_.components_
+
+    def _static_blocks(self, positions: np.ndarray) -> list[np.ndarray]:
+        """The per-frame blocks before velocity: [LPP (T, d)] plus [body (T, body_components)] when on."""
+        check_is_fitted(self, "lpp_")
+        normalised = self.normalizer_.transform(self._simplified(positions))
+        blocks = [self._distance_block(normalised)]
+        if self.body_components:
+            coordinates, degenerate = body_frame(normalised, tuple(self.body_axes_))
+            body = (coordinates[:, self.body_kept_].reshape(len(coordinates), -1) - self.body_mean_) \
+                @ self.body_components_
+            body[degenerate] = 0.0
+            blocks.append(body)
+        return blocks
 
     def transform_positions(self, positions: np.ndarray, fps: float | None = None) -> np.ndarray:
         """Features of consecutive frames ``(T, J_in, 3)`` → ``(T, n_features_out)``.
@@ -169,14 +408,21 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ``fps`` is needed with ``velocity``: the rate of change is per second so
         streams of any frame rate compare.
         """
-        pose = self.pose_features(positions)
+        blocks = self._static_blocks(positions)
         if self.velocity:
             if fps is None or not fps > 0:
                 raise ValueError(f"transform_positions: velocity features need a positive fps, got {fps}")
-            rate = np.zeros_like(pose)
-            rate[1:] = np.diff(pose, axis=0) * fps
-            pose = np.hstack([pose, rate])
-        return (pose - self.feature_mean_) / self.feature_scale_
+            blocks = [part for block in blocks for part in (block, self._rate(block, fps))]
+        return (np.hstack(blocks) - self.feature_mean_) / self.feature_scale_
+
+    def _rate(self, block: np.ndarray, fps: float) -> np.ndarray:
+        """Per-second rate of change of ``block`` (T, n) over ``velocity_span_s`` (0 on the first frame)."""
+        span = max(1, round(self.velocity_span_s * fps)) if self.velocity_span_s > 0 else 1
+        back = np.maximum(np.arange(len(block)) - span, 0)
+        steps = np.arange(len(block)) - back
+        rate = np.zeros_like(block)
+        rate[1:] = (block[1:] - block[back[1:]]) * (fps / steps[1:, None])
+        return rate
 
     def transform_clip(self, clip: Clip) -> np.ndarray:
         """Features of the usable frames of ``clip``, shape (T_valid, d)."""

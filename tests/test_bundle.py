@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from tabow.engine.frame_path import FramePath
 from tabow.models.bundle import BundleError, ModelBundle
+from tabow.models.codebook import Codebook
+from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
 
@@ -137,3 +140,31 @@ def test_corrupt_compressed_data_is_refused(saved, tmp_path):
     broken.write_bytes(bytes(data))
     with pytest.raises(BundleError, match="corrupt.npz"):
         ModelBundle.load(broken)
+
+
+@pytest.fixture(scope="module")
+def body_bundle(bundle) -> ModelBundle:
+    """The bundle's classifier and library with a featurizer that adds the body-frame block."""
+    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
+    featurizer = FrameFeaturizer(clips[0].layout, n_components=8, velocity=True, standardize=True,
+                                 body_components=3).fit(clips)
+    codebook = Codebook(n_words=12).fit(np.concatenate(featurizer.transform(clips)))
+    return replace(bundle, featurizer=featurizer, codebook=codebook)
+
+
+def test_body_block_round_trip(body_bundle, tmp_path):
+    loaded = ModelBundle.load(body_bundle.save(tmp_path / "body.npz"))
+    clip = MotionGenerator(seed=9).clip("squat")
+    np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), body_bundle.featurizer.transform_clip(clip))
+    assert loaded.featurizer.n_features_out == 2 * (8 + 3)
+    # The live engine's compiled frame path has no body block: it refuses the model instead of coding it wrongly
+    # (today through a shape mismatch of its scaling table, not a message of its own).
+    with pytest.raises(ValueError):
+        FramePath(loaded.featurizer, loaded.codebook)
+
+
+def test_body_block_without_its_arrays_is_refused(body_bundle, tmp_path):
+    saved = body_bundle.save(tmp_path / "body.npz")
+    path = _rewrite(saved, tmp_path / "no-body.npz", lambda n, v: None if n == "body.components" else v)
+    with pytest.raises(BundleError, match="body_components=3 but lacks arrays \\['body.components'\\]"):
+        ModelBundle.load(path)

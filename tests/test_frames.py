@@ -7,8 +7,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 from synthetic_motion import labelled_clips, motion_clip
 
-from tabow.models.frames import FrameFeaturizer
+from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints, uncross_legs
 from tabow.streamer.clip import Clip
+from tabow.streamer.layouts import get_layout
 
 
 @pytest.fixture(scope="module")
@@ -102,3 +103,91 @@ def test_velocity_needs_fps(kinect_clips):
     feat = FrameFeaturizer(n_components=4, n_neighbors=10, velocity=True).fit(kinect_clips)
     with pytest.raises(ValueError, match="positive fps"):
         feat.transform_positions(kinect_clips[0].positions)
+
+
+def test_body_frame_is_invariant_to_a_global_rotation_and_translation():
+    rng = np.random.default_rng(3)
+    positions = rng.normal(size=(15, 20, 3))
+    joints = tuple(body_frame_joints("msr-action3d"))
+    moved = positions @ Rotation.random(random_state=4).as_matrix().T + np.array([0.5, -2.0, 3.0])
+    base, degenerate = body_frame(positions, joints)
+    np.testing.assert_allclose(body_frame(moved, joints)[0], base, atol=1e-9)
+    assert not degenerate.any()
+    # The axes are orthonormal: the hips' midpoint is the origin and the shoulders' midpoint lies on +y.
+    left_hip, right_hip, left_shoulder, right_shoulder = joints
+    np.testing.assert_allclose(base[:, left_hip] + base[:, right_hip], 0.0, atol=1e-9)
+    shoulders = 0.5 * (base[:, left_shoulder] + base[:, right_shoulder])
+    np.testing.assert_allclose(shoulders[:, [0, 2]], 0.0, atol=1e-9)
+    np.testing.assert_allclose(shoulders[:, 1], np.linalg.norm(
+        0.5 * (positions[:, left_shoulder] + positions[:, right_shoulder] - positions[:, left_hip]
+               - positions[:, right_hip]), axis=1), rtol=1e-9)
+
+
+def test_body_frame_flags_degenerate_frames():
+    joints = tuple(body_frame_joints("kinect-v1"))
+    positions = np.random.default_rng(5).normal(size=(3, 20, 3))
+    positions[1] = 1.0  # every joint at one point: no spine
+    positions[2, list(joints)] = [[0, 0, 0], [0, 0, 0], [0, 1, 0], [0, 1, 0]]  # left and right coincide
+    coordinates, degenerate = body_frame(positions, joints)
+    assert degenerate.tolist() == [False, True, True]
+    assert np.all(coordinates[1:] == 0.0) and np.isfinite(coordinates).all()
+
+
+def test_body_block_features(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True,
+                           body_components=4).fit(kinect_clips)
+    assert feat.n_features_out == 2 * (6 + 4)
+    plain = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True).fit(kinect_clips)
+    clip = kinect_clips[1]
+    # The distance block and its rate come first, unchanged by the body block.
+    np.testing.assert_allclose(feat.transform_clip(clip)[:, :12], plain.transform_clip(clip), atol=1e-9)
+    moved = motion_clip("kinect-v1", 1, seed=7, scale=1.3, rotation=Rotation.random(random_state=2).as_matrix(),
+                        offset=np.array([-1.0, 0.5, 2.0]))
+    np.testing.assert_allclose(feat.transform_clip(moved), feat.transform_clip(motion_clip("kinect-v1", 1, seed=7)),
+                               atol=1e-4)
+    # A degenerate frame (the skeleton collapsed to a point) gets the PCA centre: finite, as the training mean.
+    positions = clip.positions.copy()
+    positions[5] = positions[5, 0]
+    body = feat.transform_positions(positions, clip.fps)[5, 12:16]
+    np.testing.assert_allclose(body * feat.feature_scale_[12:16] + feat.feature_mean_[12:16], 0.0, atol=1e-9)
+
+
+def test_body_block_needs_a_known_layout():
+    clips = labelled_clips("hdm05", n_classes=2, per_class=2, n_frames=40)
+    FrameFeaturizer(n_components=3, n_neighbors=10, body_components=2).fit(clips)  # hdm05-23 is known
+    with pytest.raises(ValueError, match="no body frame"):
+        body_frame_joints("hdm05")
+
+
+def test_velocity_span(kinect_clips):
+    feat = FrameFeaturizer(n_components=4, n_neighbors=10, velocity=True, velocity_span_s=0.1).fit(kinect_clips)
+    clip = kinect_clips[0]  # 30 fps: the span is 3 frames
+    pose = feat.pose_features(clip.positions)
+    rate = feat.transform_clip(clip)[:, 4:]
+    np.testing.assert_allclose(rate[3:], (pose[3:] - pose[:-3]) * clip.fps / 3, atol=1e-9)
+    np.testing.assert_allclose(rate[1:3], (pose[1:3] - pose[0]) * clip.fps / np.array([[1.0], [2.0]]), atol=1e-9)
+    assert np.all(rate[0] == 0.0)
+    # At twice the frame rate the same span covers twice the frames, so a motion's rate is unchanged.
+    slow = Clip(np.repeat(clip.positions, 2, axis=0)[1:], 2 * clip.fps, clip.layout)
+    np.testing.assert_allclose(feat.transform_clip(slow)[7::2, 4:], rate[4:], atol=1e-9)
+
+
+def test_uncross_legs_swaps_only_frames_with_the_legs_on_the_wrong_side():
+    spec = get_layout("kinect-v1")
+    positions = motion_clip("kinect-v1", 0, n_frames=6).positions.astype(np.float64)
+    # Legs hanging straight below their own hips: the left leg lies on the left side.
+    for side in ("left", "right"):
+        hip = positions[:, spec.index(f"hip_{side}")]
+        for depth, name in enumerate(("knee", "ankle", "foot"), start=1):
+            positions[:, spec.index(f"{name}_{side}")] = hip - [0.0, 0.4 * depth, 0.0]
+    upright, swapped = uncross_legs(positions, "kinect-v1")
+    assert not swapped.any() and np.array_equal(upright, positions)
+    left = [spec.index(f"{name}_left") for name in ("knee", "ankle", "foot")]
+    right = [spec.index(f"{name}_right") for name in ("knee", "ankle", "foot")]
+    crossed = positions.copy()
+    crossed[np.ix_([1, 4], left + right)] = positions[np.ix_([1, 4], right + left)]
+    crossed[5] = np.nan
+    fixed, swapped = uncross_legs(crossed, "kinect-v1")
+    assert swapped.tolist() == [False, True, False, False, True, False]
+    np.testing.assert_array_equal(fixed[:5], positions[:5])
+    assert np.isnan(fixed[5]).all()

@@ -93,7 +93,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
-                                   standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power)
+                                   standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
+                                   body_components=args.body_components, pyramid=args.pyramid,
+                                   mirror_train=args.mirror_train, train_crops=tuple(args.train_crops or ()),
+                                   cv_folds=args.cv_folds, velocity_span_s=args.velocity_span,
+                                   body_joints=args.body_joints, uncross_legs=args.uncross_legs,
+                                   block_codebooks=args.block_codebooks)
+    if args.dnpdl_taus:
+        config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
+    if args.dnpdl_atoms:
+        config.dnpdl["n_atoms"] = args.dnpdl_atoms
     if args.words:
         config.word_grid = tuple(args.words)
     methods = args.methods or list(evaluation.METHODS)
@@ -154,6 +163,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
     p.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
     p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
+    p.add_argument("--body-components", type=int, default=0,
+                   help="append body-frame joint positions reduced by PCA to this many dimensions (0: off)")
+    p.add_argument("--velocity-span", type=float, default=0.0,
+                   help="seconds the velocity features difference over (0: consecutive frames)")
+    p.add_argument("--body-joints", choices=["all", "arms"], default="all",
+                   help="joints of the body-frame block: all, or only those below the shoulders")
+    p.add_argument("--uncross-legs", action="store_true",
+                   help="exchange the legs of frames where the tracker put the left leg on the right side")
+    p.add_argument("--block-codebooks", action="store_true",
+                   help="one codebook of w words per feature block (distances, body frame), vectors concatenated")
+    p.add_argument("--pyramid", action="store_true",
+                   help="clip vectors of the whole clip and of each half (temporal pyramid, 3x the dimensions)")
+    p.add_argument("--mirror-train", action="store_true",
+                   help="add a left/right mirrored copy of every training clip")
+    p.add_argument("--train-crops", type=float, nargs="+",
+                   help="add the start and end crops of each training clip at these fractions of its length")
+    p.add_argument("--cv-folds", type=int, default=3,
+                   help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
+    p.add_argument("--dnpdl-taus", type=float, nargs="+", help="DNP-DL tau values to cross-validate over")
+    p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20))")
     p.add_argument("--dnpdl-power", type=float, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")
     p.add_argument("--cv-mixed-subjects", action="store_true",

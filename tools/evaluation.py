@@ -30,6 +30,7 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer
 from tabow.models.retrieval import average_precision, chi2_distances
 from tabow.streamer.clip import Clip
+from tabow.streamer.layouts import get_layout
 
 from .protocols import Split
 
@@ -58,6 +59,14 @@ class EvalConfig:
     dtw_fps: float = 15.0
     dtw_window: int | None = None
     dnpdl_input_power: float = 0.5
+    body_components: int = 0
+    pyramid: bool = False
+    mirror_train: bool = False
+    train_crops: tuple[float, ...] = ()
+    velocity_span_s: float = 0.0
+    body_joints: str = "all"
+    uncross_legs: bool = False
+    block_codebooks: bool = False
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
 
@@ -97,15 +106,17 @@ def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
 
 
 def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Stratified folds inside the training split, grouped by subject when there are enough subjects.
+    """Stratified folds inside the training split, grouped by subject when there are two subjects or more.
 
     Grouping mirrors cross-subject testing: a validation fold never shares a
     performer with its training folds, so the chosen parameters are those that
     generalise to new people rather than those that fit the known ones.
     """
     n_splits = min(folds, int(np.min(np.unique(y, return_counts=True)[1])))
-    if len(np.unique(groups)) >= folds:
-        splitter = StratifiedGroupKFold(folds, shuffle=True, random_state=seed)
+    n_groups = len(np.unique(groups))
+    if n_groups >= 2:
+        # More folds than subjects asked for: one fold per subject, never folds that mix subjects.
+        splitter = StratifiedGroupKFold(min(folds, n_groups), shuffle=True, random_state=seed)
         return list(splitter.split(np.zeros(len(y)), y, groups))
     if n_splits < 2:
         return []
@@ -132,6 +143,7 @@ class SplitData:
     subjects: np.ndarray
     frames: list[np.ndarray]
     featurize_s: float
+    augmented: np.ndarray
     encodings: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
     encode_s: dict[int, float] = field(default_factory=dict)
 
@@ -144,24 +156,87 @@ class SplitData:
         return self.labels[list(self.split.test)]
 
 
-def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str]) -> SplitData:
-    """Fit the featurizer on the training clips and encode every clip for every grid size."""
+def mirror_clip(clip: Clip) -> Clip:
+    """The clip performed with the other side: x negated and every left/right joint pair swapped.
+
+    Any reflection with the swap is the same mirrored performer up to a rotation,
+    so negating x serves every layout.
+    """
+    swap = np.arange(get_layout(clip.layout).n_joints)
+    for left, right in get_layout(clip.layout).mirror:
+        swap[left], swap[right] = right, left
+    positions = clip.positions[:, swap] * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
+    return Clip(positions, clip.fps, clip.layout, clip.label, clip.subject, f"{clip.source}#mirror", clip.valid)
+
+
+def with_mirrored_training(clips: Sequence[Clip], split: Split) -> tuple[list[Clip], Split]:
+    """``clips`` plus a mirrored copy of each training clip, and the split with the copies training too.
+
+    A copy keeps its original's subject, so subject-grouped validation folds keep the two together.
+    """
+    mirrored = [mirror_clip(clips[i]) for i in split.train]
+    extra = tuple(range(len(clips), len(clips) + len(mirrored)))
+    return [*clips, *mirrored], Split(split.subset, split.train + extra, split.test, split.seed)
+
+
+def encode_clips(codes: Sequence[np.ndarray], n_words: int, kind: str, adjacency: str, pyramid: bool) -> np.ndarray:
+    """Clip vectors (n, D): the encoding of each whole sequence, or with ``pyramid`` [whole, first half, second half].
+
+    Pyramid parts are each L1-normalised and the concatenation divided by 3, so it still sums to 1.
+    """
+    whole = encode_codewords(codes, n_words, kind=kind, adjacency=adjacency)
+    if not pyramid:
+        return whole
+    halves = [encode_codewords([c[:len(c) // 2] for c in codes], n_words, kind=kind, adjacency=adjacency),
+              encode_codewords([c[len(c) // 2:] for c in codes], n_words, kind=kind, adjacency=adjacency)]
+    return np.hstack([whole, *halves]) / 3.0
+
+
+def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
+                  n_original: int | None = None) -> SplitData:
+    """Fit the featurizer on the training clips and encode every clip for every grid size.
+
+    Clips from index ``n_original`` on are augmented copies (mirrored); with
+    ``config.train_crops`` the start and end crops of each training clip are added
+    as further augmented training rows.  Augmented rows train but never validate.
+    """
     start = time.perf_counter()
     train = [clips[i] for i in split.train]
     featurizer = FrameFeaturizer(
         train[0].layout, n_components=config.n_components, max_lpp_samples=config.max_lpp_samples,
-        velocity=config.velocity, standardize=config.standardize, random_state=config.random_state,
+        velocity=config.velocity, velocity_span_s=config.velocity_span_s, standardize=config.standardize,
+        body_components=config.body_components, body_joints=config.body_joints,
+        uncross_legs=config.uncross_legs, random_state=config.random_state,
     ).fit(train)
     frames = [featurizer.transform_clip(c) for c in clips]
-    data = SplitData(split, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]), frames,
-                     time.perf_counter() - start)
+    # Crops repeat frames already here, so the codebook sees each frame once.
     train_frames = np.concatenate([frames[i] for i in split.train])
+    labels, subjects = [c.label for c in clips], [c.subject for c in clips]
+    n_original = len(clips) if n_original is None else n_original
+    crops = []
+    for i in split.train if config.train_crops else ():
+        for fraction in config.train_crops:
+            n = max(2, round(fraction * len(frames[i])))
+            for crop in (frames[i][:n], frames[i][-n:]):
+                crops.append(len(frames))
+                frames.append(crop)
+                labels.append(labels[i])
+                subjects.append(subjects[i])
+    split = Split(split.subset, split.train + tuple(crops), split.test, split.seed)
+    data = SplitData(split, np.asarray(labels), np.asarray(subjects), frames, time.perf_counter() - start,
+                     np.arange(len(frames)) >= n_original)
+    blocks = featurizer.block_slices if config.block_codebooks else [slice(None)]
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
-        codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames)
-        codes = [codebook.predict(f) for f in frames]
+        parts: dict[str, list[np.ndarray]] = {kind: [] for kind in kinds}
+        for block in blocks:
+            codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames[:, block])
+            codes = [codebook.predict(f[:, block]) for f in frames]
+            for kind in kinds:
+                parts[kind].append(encode_clips(codes, w, kind, config.adjacency, config.pyramid))
         for kind in kinds:
-            data.encodings[(kind, w)] = encode_codewords(codes, w, kind=kind, adjacency=config.adjacency)
+            # One vector per block, each summing to 1; the mean keeps the whole summing to 1.
+            data.encodings[(kind, w)] = np.hstack(parts[kind]) / len(blocks)
         data.encode_s[w] = time.perf_counter() - start
     return data
 
@@ -225,7 +300,9 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
               "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
     best, best_score = None, -1.0
     groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
-    folds = _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)
+    augmented = data.augmented[train]
+    folds = [(tr, va[~augmented[va]])
+             for tr, va in _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)]
     for w in config.word_grid:
         X = data.encodings[(kind, w)][train]
         for c in c_grid:
@@ -294,12 +371,13 @@ def evaluate(
         seed = "" if split.seed is None else f" seed {split.seed}"
         if progress:
             progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features")
-        data = prepare_split(clips, split, config, kinds)
+        split_clips, split = with_mirrored_training(clips, split) if config.mirror_train else (clips, split)
+        data = prepare_split(split_clips, split, config, kinds, len(clips))
         for method in methods:
             if progress:
                 progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: {method}")
             run = (run_encoding_method(data, method, config) if "+" in method
-                   else run_dtw_method(data, clips, method, config))
+                   else run_dtw_method(data, split_clips, method, config))
             log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
             runs.append(run)
     return runs

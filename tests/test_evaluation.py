@@ -1,0 +1,87 @@
+"""Clip-level evaluation: augmentation of the training split and the temporal-pyramid encoding."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from synthetic_motion import labelled_clips
+
+from tabow.models.encoding import encode_codewords
+from tabow.models.frames import body_frame, body_frame_joints
+from tabow.streamer.layouts import get_layout
+from tabow.tools.evaluation import (
+    EvalConfig, _cv_folds, encode_clips, evaluate, mirror_clip, prepare_split, with_mirrored_training,
+)
+from tabow.tools.protocols import Split
+
+
+def _labelled(n_classes=3, per_class=4):
+    """``per_class`` clips of each class, clip k of a class performed by subject s<k> (so subject folds exist)."""
+    clips = labelled_clips("kinect-v1", n_classes=n_classes, per_class=per_class, n_frames=40)
+    return [replace(c, subject=f"s{k % per_class}") for k, c in enumerate(clips)]
+
+
+def test_mirror_swaps_sides_in_the_body_frame():
+    clip = _labelled()[0]
+    mirrored = mirror_clip(clip)
+    np.testing.assert_array_equal(mirror_clip(mirrored).positions, clip.positions)
+    swap = np.arange(20)
+    for left, right in get_layout("kinect-v1").mirror:
+        swap[left], swap[right] = right, left
+    joints = tuple(body_frame_joints("kinect-v1"))
+    original, _ = body_frame(clip.positions, joints)
+    seen, _ = body_frame(mirrored.positions, joints)
+    # The mirrored performer's left hand is where the original's right hand was, across the body's midline.
+    np.testing.assert_allclose(seen, original[:, swap] * [-1.0, 1.0, 1.0], atol=1e-5)
+
+
+def test_mirrored_copies_train_only_and_keep_their_subject():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    more, augmented = with_mirrored_training(clips, split)
+    assert len(more) == 12 + 6 and augmented.test == split.test
+    assert augmented.train == split.train + tuple(range(12, 18))
+    assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
+
+
+def test_pyramid_is_whole_then_halves_and_sums_to_one():
+    codes = [np.array([0, 0, 1, 2, 2, 2, 1, 0]), np.array([3, 1])]
+    vectors = encode_clips(codes, 4, "ta-bow", "run", pyramid=True)
+    assert vectors.shape == (2, 3 * 12)
+    np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
+    np.testing.assert_allclose(vectors[:, :12] * 3, encode_codewords(codes, 4))
+    np.testing.assert_allclose(vectors[0, 24:] * 3, encode_codewords([codes[0][4:]], 4)[0])
+
+
+def test_crops_are_augmented_training_rows():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    config = EvalConfig(word_grid=(8,), n_components=4, train_crops=(0.5,))
+    data = prepare_split(clips, split, config, {"ta-bow"})
+    assert len(data.frames) == 12 + 2 * 6
+    assert data.split.train[:6] == split.train and data.split.test == split.test
+    assert data.augmented.tolist() == [False] * 12 + [True] * 12
+    np.testing.assert_array_equal(data.frames[12], data.frames[0][:20])
+    np.testing.assert_array_equal(data.frames[13], data.frames[0][-20:])
+    assert data.labels[12] == data.labels[13] == clips[0].label
+    assert data.encodings[("ta-bow", 8)].shape == (24, 24)
+
+
+def test_evaluate_with_the_body_block_and_augmentation():
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components=3,
+                        velocity_span_s=0.1, mirror_train=True, train_crops=(0.6,))
+    (run,) = evaluate(clips, [split], ["ta-bow+svm-hik"], config)
+    assert len(run.y_true) == len(split.test) and 0.0 <= run.accuracy <= 1.0
+
+
+def test_more_folds_than_subjects_gives_one_fold_per_subject():
+    y = np.repeat(["a", "b"], 6)
+    groups = np.tile(["s1", "s2", "s3"], 4)
+    folds = _cv_folds(y, groups, folds=5, seed=0)
+    assert len(folds) == 3
+    for train, validation in folds:
+        assert len(set(groups[validation])) == 1 and set(groups[validation]).isdisjoint(groups[train])
