@@ -148,6 +148,10 @@ class FramePath:
     """
 
     def __init__(self, featurizer, codebook) -> None:
+        unsupported = {name: getattr(featurizer, name, 0) for name in ("body_components", "velocity_span_s")}
+        if any(unsupported.values()):
+            raise ValueError(f"the live frame path computes pose distances and frame-to-frame velocity only; "
+                             f"this model also uses {unsupported}")
         self.input_layout = featurizer.input_layout_
         self.n_input_joints = get_layout(self.input_layout).n_joints
         self.velocity = bool(featurizer.velocity)

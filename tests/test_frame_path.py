@@ -128,3 +128,10 @@ def test_parts_that_do_not_fit_are_refused(kinect_clips):
     narrow = Codebook.from_centers(book.cluster_centers_[:, :5])
     with pytest.raises(ValueError, match="codebook centres"):
         FramePath(feat, narrow)
+
+
+def test_a_model_with_features_the_kernel_does_not_compute_is_refused(kinect_clips):
+    feat, book = fitted(kinect_clips)
+    feat.body_components = 4
+    with pytest.raises(ValueError, match="body_components"):
+        FramePath(feat, book)
