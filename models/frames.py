@@ -41,17 +41,6 @@ BODY_FRAME_JOINTS = {
     "blazepose-33": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
 }
 
-# The leg joints below each hip, left and right in matching order, per simplified layout.
-LEG_JOINTS = {
-    "hdm05-23": (("lfemur", "ltibia", "lfoot"), ("rfemur", "rtibia", "rfoot")),
-    "kinect-v1": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
-    "kinect-v2": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
-    "msr-action3d": (("knee_left", "ankle_left", "foot_left"), ("knee_right", "ankle_right", "foot_right")),
-    "coco-17": (("left_knee", "left_ankle"), ("right_knee", "right_ankle")),
-    "blazepose-33": (("left_knee", "left_ankle", "left_heel", "left_foot_index"),
-                     ("right_knee", "right_ankle", "right_heel", "right_foot_index")),
-}
-
 # A body axis shorter than this (metres, after bone normalisation) has no direction.
 DEGENERATE_AXIS = 1e-6
 
@@ -96,61 +85,12 @@ def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tupl
     return coordinates, degenerate
 
 
-def uncross_legs(positions: np.ndarray, layout: str) -> tuple[np.ndarray, np.ndarray]:
-    """Swap the legs back in frames where the tracker put the left leg on the right side.
-
-    A Kinect tracker swaps the two legs' labels in many frames (MSR-Action3D:
-    subject 2's knees, ankles and feet in 59 % of its frames) while the hips
-    stay right.  A frame's legs count as swapped when the left leg's joints lie
-    further along the hips' left-to-right axis (right hip − left hip) than the
-    right leg's, summed over the leg joints; the two legs' joints then trade
-    places.  Only the leg joints change, so a frame stays a skeleton.
-
-    Parameters
-    ----------
-    positions : ndarray, shape (T, J, 3), in ``layout`` (simplified)
-    layout : str
-        A layout of :data:`LEG_JOINTS` (its hips from :data:`BODY_FRAME_JOINTS`).
-
-    Returns
-    -------
-    positions : ndarray, shape (T, J, 3)
-        A copy with the legs of swapped frames exchanged.
-    swapped : ndarray, shape (T,), bool
-    """
-    spec = get_layout(layout)
-    left_hip, right_hip = body_frame_joints(layout)[:2]
-    if layout not in LEG_JOINTS:
-        raise ValueError(f"no leg joints are defined for layout {layout!r}; known: {', '.join(LEG_JOINTS)}")
-    left, right = ([spec.index(name) for name in side] for side in LEG_JOINTS[layout])
-    positions = np.array(positions, dtype=np.float64)
-    lateral = positions[:, right_hip] - positions[:, left_hip]
-    offset = np.einsum("tjd,td->t", positions[:, left] - positions[:, right], lateral)
-    swapped = offset > 0  # NaN frames compare False and stay as they are
-    positions[np.ix_(swapped, left + right)] = positions[np.ix_(swapped, right + left)]
-    return positions, swapped
-
-
 def body_frame_joints(layout: str) -> np.ndarray:
     """(4,) indices of the joints spanning the body frame in ``layout`` (see :data:`BODY_FRAME_JOINTS`)."""
     if layout not in BODY_FRAME_JOINTS:
         raise ValueError(f"no body frame is defined for layout {layout!r}; known: {', '.join(BODY_FRAME_JOINTS)}")
     spec = get_layout(layout)
     return np.asarray([spec.index(name) for name in BODY_FRAME_JOINTS[layout]], dtype=np.intp)
-
-
-def arm_joints(layout: str) -> np.ndarray:
-    """Indices of the joints below the two shoulders of the body frame (elbows, wrists, hands) in ``layout``."""
-    spec = get_layout(layout)
-    shoulders = set(body_frame_joints(layout)[2:].tolist())
-    out = []
-    for j in range(spec.n_joints):
-        k = spec.parents[j]
-        while k >= 0 and k not in shoulders:
-            k = spec.parents[k]
-        if k >= 0:
-            out.append(j)
-    return np.asarray(out, dtype=np.intp)
 
 
 def usable_frames(clip: Clip) -> np.ndarray:
@@ -195,13 +135,6 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         cross); body-frame positions are not.  Degenerate frames get the PCA
         centre.  The live engine's compiled frame path does not compute this
         block.
-    uncross_legs : bool
-        Before anything else, exchange the legs of frames in which the tracker
-        put the left leg on the right side (:func:`uncross_legs`).
-    body_joints : {"all", "arms"}
-        Joints of the body-frame block: every joint, or only those below the
-        shoulders (:func:`arm_joints`), whose direction of motion the
-        distances miss most.
     random_state : int or None
 
     Attributes
@@ -216,10 +149,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     body_axes_ : ndarray, shape (4,)
         Indices (simplified layout) of the left hip, right hip, left and right
         shoulder; only with ``body_components``.
-    body_kept_ : ndarray, shape (J_b,)
-        Joints (simplified layout) whose body-frame positions form the block.
-    body_mean_ : ndarray, shape (3 J_b,)
-    body_components_ : ndarray, shape (3 J_b, body_components)
+    body_mean_ : ndarray, shape (3 J,)
+    body_components_ : ndarray, shape (3 J, body_components)
         PCA of the flattened body-frame positions; only with ``body_components``.
     feature_mean_, feature_scale_ : ndarray, shape (n_features_out,)
         Standardisation (0 and 1 when ``standardize`` is False).  Columns are
@@ -237,8 +168,6 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         velocity_span_s: float = 0.0,
         standardize: bool = False,
         body_components: int = 0,
-        body_joints: str = "all",
-        uncross_legs: bool = False,
         random_state: int | None = 0,
     ):
         self.layout = layout
@@ -250,8 +179,6 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self.velocity_span_s = velocity_span_s
         self.standardize = standardize
         self.body_components = body_components
-        self.body_joints = body_joints
-        self.uncross_legs = uncross_legs
         self.random_state = random_state
 
     def _check_layout(self, clips: Sequence[Clip]) -> str:
@@ -295,15 +222,14 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         return self
 
     def _simplified(self, positions: np.ndarray) -> np.ndarray:
-        """Input-layout frames ``(T, J_in, 3)`` in the simplified layout, legs uncrossed when asked."""
-        positions = convert(np.asarray(positions), self.input_layout_, self.layout_)
-        return uncross_legs(positions, self.layout_)[0] if self.uncross_legs else positions
+        """Input-layout frames ``(T, J_in, 3)`` in the simplified layout."""
+        return convert(np.asarray(positions), self.input_layout_, self.layout_)
 
     def _fit_body(self, positions: np.ndarray) -> None:
         """PCA of the body-frame positions of training frames ``(N, J, 3)`` (all of them: PCA is cheap)."""
-        self._set_body_joints()
+        self.body_axes_ = body_frame_joints(self.layout_)
         coordinates, degenerate = body_frame(self.normalizer_.transform(positions), tuple(self.body_axes_))
-        flat = coordinates[~degenerate][:, self.body_kept_].reshape(int((~degenerate).sum()), -1)
+        flat = coordinates[~degenerate].reshape(int((~degenerate).sum()), -1)
         if len(flat) <= self.body_components:
             raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a body frame, "
                              f"need more than body_components={self.body_components}")
@@ -312,16 +238,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         log.info("FrameFeaturizer: body-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
                  len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
 
-    def _set_body_joints(self) -> None:
-        if self.body_joints not in ("all", "arms"):
-            raise ValueError(f"body_joints must be 'all' or 'arms', got {self.body_joints!r}")
-        self.body_axes_ = body_frame_joints(self.layout_)
-        self.body_kept_ = (np.arange(get_layout(self.layout_).n_joints) if self.body_joints == "all"
-                           else arm_joints(self.layout_))
-
     def _set_body_projection(self, mean: np.ndarray, components: np.ndarray) -> None:
         mean, components = np.asarray(mean, dtype=np.float64), np.asarray(components, dtype=np.float64)
-        n_in = 3 * len(self.body_kept_)
+        n_in = 3 * get_layout(self.layout_).n_joints
         if mean.shape != (n_in,) or components.shape != (n_in, self.body_components):
             raise ValueError(f"body projection must be a ({n_in},) mean and ({n_in}, {self.body_components}) "
                              f"components, got {mean.shape} and {components.shape}")
@@ -347,8 +266,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
                    body_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
         """A fitted featurizer from saved parts (the model bundle rebuilds it this way).
 
-        ``body_projection`` is the body block's PCA (mean (3 J_b,), components
-        (3 J_b, body_components)), required when ``params`` turn the block on.
+        ``body_projection`` is the body block's PCA (mean (3 J,), components
+        (3 J, body_components)), required when ``params`` turn the block on.
         """
         featurizer = cls(input_layout, **params)
         featurizer.input_layout_ = input_layout
@@ -361,20 +280,12 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         if featurizer.body_components:
             if body_projection is None:
                 raise ValueError(f"body_components={featurizer.body_components} needs the body projection")
-            featurizer._set_body_joints()
+            featurizer.body_axes_ = body_frame_joints(featurizer.layout_)
             featurizer._set_body_projection(*body_projection)
         n_out = featurizer._n_out()
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
         return featurizer
-
-    @property
-    def block_slices(self) -> list[slice]:
-        """Columns of each feature block in the output: the distance block (with its rate), then the body block."""
-        check_is_fitted(self, "lpp_")
-        per_static = 2 if self.velocity else 1
-        d = per_static * self.lpp_.components_.shape[1]
-        return [slice(0, d)] + ([slice(d, self._n_out())] if self.body_components else [])
 
     @property
     def n_features_out(self) -> int:
@@ -396,8 +307,7 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         blocks = [self._distance_block(normalised)]
         if self.body_components:
             coordinates, degenerate = body_frame(normalised, tuple(self.body_axes_))
-            body = (coordinates[:, self.body_kept_].reshape(len(coordinates), -1) - self.body_mean_) \
-                @ self.body_components_
+            body = (coordinates.reshape(len(coordinates), -1) - self.body_mean_) @ self.body_components_
             body[degenerate] = 0.0
             blocks.append(body)
         return blocks

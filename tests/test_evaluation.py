@@ -1,4 +1,4 @@
-"""Clip-level evaluation: augmentation of the training split and the temporal-pyramid encoding."""
+"""Clip-level evaluation: mirrored training clips, the temporal-pyramid encoding and subject-grouped folds."""
 
 from __future__ import annotations
 
@@ -43,6 +43,9 @@ def test_mirrored_copies_train_only_and_keep_their_subject():
     assert len(more) == 12 + 6 and augmented.test == split.test
     assert augmented.train == split.train + tuple(range(12, 18))
     assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
+    data = prepare_split(more, augmented, EvalConfig(word_grid=(8,), n_components=4), {"ta-bow"}, n_original=12)
+    assert data.augmented.tolist() == [False] * 12 + [True] * 6
+    assert data.encodings[("ta-bow", 8)].shape == (18, 24)
 
 
 def test_pyramid_is_whole_then_halves_and_sums_to_one():
@@ -54,26 +57,12 @@ def test_pyramid_is_whole_then_halves_and_sums_to_one():
     np.testing.assert_allclose(vectors[0, 24:] * 3, encode_codewords([codes[0][4:]], 4)[0])
 
 
-def test_crops_are_augmented_training_rows():
-    clips = _labelled()
-    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
-    config = EvalConfig(word_grid=(8,), n_components=4, train_crops=(0.5,))
-    data = prepare_split(clips, split, config, {"ta-bow"})
-    assert len(data.frames) == 12 + 2 * 6
-    assert data.split.train[:6] == split.train and data.split.test == split.test
-    assert data.augmented.tolist() == [False] * 12 + [True] * 12
-    np.testing.assert_array_equal(data.frames[12], data.frames[0][:20])
-    np.testing.assert_array_equal(data.frames[13], data.frames[0][-20:])
-    assert data.labels[12] == data.labels[13] == clips[0].label
-    assert data.encodings[("ta-bow", 8)].shape == (24, 24)
-
-
 def test_evaluate_with_the_body_block_and_augmentation():
     clips = _labelled(per_class=6)
     train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
     config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components=3,
-                        velocity_span_s=0.1, mirror_train=True, train_crops=(0.6,))
+                        velocity_span_s=0.1, mirror_train=True)
     (run,) = evaluate(clips, [split], ["ta-bow+svm-hik"], config)
     assert len(run.y_true) == len(split.test) and 0.0 <= run.accuracy <= 1.0
 

@@ -7,9 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 from synthetic_motion import labelled_clips, motion_clip
 
-from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints, uncross_legs
+from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.clip import Clip
-from tabow.streamer.layouts import get_layout
 
 
 @pytest.fixture(scope="module")
@@ -170,24 +169,3 @@ def test_velocity_span(kinect_clips):
     # At twice the frame rate the same span covers twice the frames, so a motion's rate is unchanged.
     slow = Clip(np.repeat(clip.positions, 2, axis=0)[1:], 2 * clip.fps, clip.layout)
     np.testing.assert_allclose(feat.transform_clip(slow)[7::2, 4:], rate[4:], atol=1e-9)
-
-
-def test_uncross_legs_swaps_only_frames_with_the_legs_on_the_wrong_side():
-    spec = get_layout("kinect-v1")
-    positions = motion_clip("kinect-v1", 0, n_frames=6).positions.astype(np.float64)
-    # Legs hanging straight below their own hips: the left leg lies on the left side.
-    for side in ("left", "right"):
-        hip = positions[:, spec.index(f"hip_{side}")]
-        for depth, name in enumerate(("knee", "ankle", "foot"), start=1):
-            positions[:, spec.index(f"{name}_{side}")] = hip - [0.0, 0.4 * depth, 0.0]
-    upright, swapped = uncross_legs(positions, "kinect-v1")
-    assert not swapped.any() and np.array_equal(upright, positions)
-    left = [spec.index(f"{name}_left") for name in ("knee", "ankle", "foot")]
-    right = [spec.index(f"{name}_right") for name in ("knee", "ankle", "foot")]
-    crossed = positions.copy()
-    crossed[np.ix_([1, 4], left + right)] = positions[np.ix_([1, 4], right + left)]
-    crossed[5] = np.nan
-    fixed, swapped = uncross_legs(crossed, "kinect-v1")
-    assert swapped.tolist() == [False, True, False, False, True, False]
-    np.testing.assert_array_equal(fixed[:5], positions[:5])
-    assert np.isnan(fixed[5]).all()

@@ -95,10 +95,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    body_components=args.body_components, pyramid=args.pyramid,
-                                   mirror_train=args.mirror_train, train_crops=tuple(args.train_crops or ()),
-                                   cv_folds=args.cv_folds, velocity_span_s=args.velocity_span,
-                                   body_joints=args.body_joints, uncross_legs=args.uncross_legs,
-                                   block_codebooks=args.block_codebooks)
+                                   mirror_train=args.mirror_train, cv_folds=args.cv_folds,
+                                   velocity_span_s=args.velocity_span)
     if args.dnpdl_taus:
         config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
     if args.dnpdl_atoms:
@@ -167,18 +165,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="append body-frame joint positions reduced by PCA to this many dimensions (0: off)")
     p.add_argument("--velocity-span", type=float, default=0.0,
                    help="seconds the velocity features difference over (0: consecutive frames)")
-    p.add_argument("--body-joints", choices=["all", "arms"], default="all",
-                   help="joints of the body-frame block: all, or only those below the shoulders")
-    p.add_argument("--uncross-legs", action="store_true",
-                   help="exchange the legs of frames where the tracker put the left leg on the right side")
-    p.add_argument("--block-codebooks", action="store_true",
-                   help="one codebook of w words per feature block (distances, body frame), vectors concatenated")
     p.add_argument("--pyramid", action="store_true",
                    help="clip vectors of the whole clip and of each half (temporal pyramid, 3x the dimensions)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
-    p.add_argument("--train-crops", type=float, nargs="+",
-                   help="add the start and end crops of each training clip at these fractions of its length")
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
     p.add_argument("--dnpdl-taus", type=float, nargs="+", help="DNP-DL tau values to cross-validate over")

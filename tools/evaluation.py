@@ -62,11 +62,7 @@ class EvalConfig:
     body_components: int = 0
     pyramid: bool = False
     mirror_train: bool = False
-    train_crops: tuple[float, ...] = ()
     velocity_span_s: float = 0.0
-    body_joints: str = "all"
-    uncross_legs: bool = False
-    block_codebooks: bool = False
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
 
@@ -196,47 +192,27 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
                   n_original: int | None = None) -> SplitData:
     """Fit the featurizer on the training clips and encode every clip for every grid size.
 
-    Clips from index ``n_original`` on are augmented copies (mirrored); with
-    ``config.train_crops`` the start and end crops of each training clip are added
-    as further augmented training rows.  Augmented rows train but never validate.
+    Clips from index ``n_original`` on are augmented copies (mirrored): they
+    train but never validate.
     """
     start = time.perf_counter()
     train = [clips[i] for i in split.train]
     featurizer = FrameFeaturizer(
         train[0].layout, n_components=config.n_components, max_lpp_samples=config.max_lpp_samples,
         velocity=config.velocity, velocity_span_s=config.velocity_span_s, standardize=config.standardize,
-        body_components=config.body_components, body_joints=config.body_joints,
-        uncross_legs=config.uncross_legs, random_state=config.random_state,
+        body_components=config.body_components, random_state=config.random_state,
     ).fit(train)
     frames = [featurizer.transform_clip(c) for c in clips]
-    # Crops repeat frames already here, so the codebook sees each frame once.
-    train_frames = np.concatenate([frames[i] for i in split.train])
-    labels, subjects = [c.label for c in clips], [c.subject for c in clips]
     n_original = len(clips) if n_original is None else n_original
-    crops = []
-    for i in split.train if config.train_crops else ():
-        for fraction in config.train_crops:
-            n = max(2, round(fraction * len(frames[i])))
-            for crop in (frames[i][:n], frames[i][-n:]):
-                crops.append(len(frames))
-                frames.append(crop)
-                labels.append(labels[i])
-                subjects.append(subjects[i])
-    split = Split(split.subset, split.train + tuple(crops), split.test, split.seed)
-    data = SplitData(split, np.asarray(labels), np.asarray(subjects), frames, time.perf_counter() - start,
-                     np.arange(len(frames)) >= n_original)
-    blocks = featurizer.block_slices if config.block_codebooks else [slice(None)]
+    data = SplitData(split, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]), frames,
+                     time.perf_counter() - start, np.arange(len(clips)) >= n_original)
+    train_frames = np.concatenate([frames[i] for i in split.train])
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
-        parts: dict[str, list[np.ndarray]] = {kind: [] for kind in kinds}
-        for block in blocks:
-            codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames[:, block])
-            codes = [codebook.predict(f[:, block]) for f in frames]
-            for kind in kinds:
-                parts[kind].append(encode_clips(codes, w, kind, config.adjacency, config.pyramid))
+        codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames)
+        codes = [codebook.predict(f) for f in frames]
         for kind in kinds:
-            # One vector per block, each summing to 1; the mean keeps the whole summing to 1.
-            data.encodings[(kind, w)] = np.hstack(parts[kind]) / len(blocks)
+            data.encodings[(kind, w)] = encode_clips(codes, w, kind, config.adjacency, config.pyramid)
         data.encode_s[w] = time.perf_counter() - start
     return data
 
