@@ -157,9 +157,8 @@ def test_body_block_round_trip(body_bundle, tmp_path):
     clip = MotionGenerator(seed=9).clip("squat")
     np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), body_bundle.featurizer.transform_clip(clip))
     assert loaded.featurizer.n_features_out == 2 * (8 + 3)
-    # The live engine's compiled frame path has no body block: it refuses the model instead of coding it wrongly
-    # (today through a shape mismatch of its scaling table, not a message of its own).
-    with pytest.raises(ValueError):
+    # The live engine's compiled frame path has no body block: it refuses the model instead of coding it wrongly.
+    with pytest.raises(ValueError, match="body_components"):
         FramePath(loaded.featurizer, loaded.codebook)
 
 
