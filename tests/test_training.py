@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from tabow.streamer.generated import MotionGenerator
+from tabow.tools.stream_eval import cut
 from tabow.tools.training import TrainConfig, _worker_context, cut_windows, straddling_windows, train_bundle
 
 
@@ -93,3 +94,17 @@ def test_training_needs_two_classes():
     clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
     with pytest.raises(ValueError, match="two classes"):
         train_bundle([c for c in clips if c.label == clips[0].label])
+
+
+def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
+    clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
+    # Windows of a label no clip has: only the classifier can know it, from these windows alone.
+    extra = [cut(c, 0, c.n_frames // 2, "half") for c in clips[:6]]
+    config = TrainConfig(n_words=16, n_components=10, window_lengths_s=(1.0,), window_hop_s=1.0,
+                         dnpdl={"max_iter": 3}, n_jobs=1)
+    plain = train_bundle(clips, config)
+    bundle = train_bundle(clips, config, extra_windows=extra)
+    assert "half" in set(bundle.classifier.classes) and "half" not in set(plain.classifier.classes)
+    assert "half" not in set(bundle.library.labels) and len(bundle.library) == len(clips)
+    assert bundle.metadata["training_data"]["extra_windows"] == len(extra)
+    assert bundle.metadata["training_data"]["windows"] == plain.metadata["training_data"]["windows"] + len(extra)
