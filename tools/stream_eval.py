@@ -217,24 +217,6 @@ def downsample(clip: Clip, fps: float | None) -> Clip:
     return replace(clip, positions=clip.positions[::step], fps=clip.fps / step, valid=valid, frame_labels=labels)
 
 
-def cmu_fold(takes: Sequence[Clip], test: int, config: StreamEvalConfig) -> list[FrameRun]:
-    """Train on the label segments of every take but ``test``; replay ``test``."""
-    train = [seg for k, take in enumerate(takes) if k != test for seg in label_segments(take)]
-    bundle = train_bundle(train, config.train_config((1.0, 2.0, 3.0)))
-    return run_frames(bundle, [takes[test]], config)
-
-
-def evaluate_cmu(takes: Sequence[Clip], config: StreamEvalConfig,
-                 say: Callable[[str], None]) -> tuple[dict[str, Any], list[FrameRun]]:
-    """Leave-one-take-out over the CMU takes: one row over all takes' frames."""
-    runs: list[FrameRun] = []
-    for test, batch in _map(cmu_fold, [(takes, k, config) for k in range(len(takes))], config.workers):
-        say(f"take {Path(takes[test].source).name}: frame accuracy "
-            f"{stream_metrics.frame_accuracy(batch[0].truth, batch[0].pred):.3f}")
-        runs += batch
-    return frame_row(runs, config.iou), runs
-
-
 # -- MSRC-12 action points --------------------------------------------------------------------------
 
 
@@ -564,13 +546,21 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
 def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_cmu_mocap6
     from .cli import dataset_dir
+    from .cmu_eval import TakeProtocol
+    from .cmu_eval import evaluate as evaluate_takes
 
     takes = [downsample(t, args.fps) for t in load_cmu_mocap6(dataset_dir("cmu-mocap6", args.data), cache=True)]
     if args.max_frames:
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
         return "pretrained-model", *_frame_result(run_frames(_load_bundle(args.model), takes, config), config)
-    row, runs = evaluate_cmu(takes, config, say)
+    protocol = TakeProtocol()
+    if args.windows:
+        protocol = replace(protocol, window_sets=(tuple(float(w) for w in args.windows),))
+    if args.words:
+        protocol = replace(protocol, word_grid=tuple(int(w) for w in args.words))
+    fixed = {} if getattr(args, "enter", None) is None else {"enter": int(args.enter)}
+    row, runs = evaluate_takes(takes, config, protocol, say, fixed)
     return "leave-one-take-out", row, runs
 
 

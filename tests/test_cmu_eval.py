@@ -1,0 +1,84 @@
+"""CMU leave-one-take-out: boundary windows, inner folds and the choice of engine settings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tabow.engine.recognizer import Decision
+from tabow.streamer.clip import Clip
+from tabow.tools.cmu_eval import CALIBRATED, Choice, TakeProtocol, boundary_windows, choose, inner_pairs
+
+FPS = 10.0
+
+
+def _take(labels: list[str]) -> Clip:
+    positions = np.zeros((len(labels), 20, 3), dtype=np.float32)
+    return Clip(positions, FPS, "kinect-v1", source="take", frame_labels=np.asarray(labels))
+
+
+def test_boundary_windows_end_in_the_new_label_and_are_at_least_half_new():
+    take = _take(["a"] * 30 + ["b"] * 30 + [""] * 5 + ["c"] * 30)
+    windows = boundary_windows(take, (1.0,), share=0.5, hop_s=0.1)
+    # a→b only: b ends before '' (no label on one side), and ''→c has none either.
+    assert len(windows) == 5
+    for w in windows:
+        start, stop = (int(x) for x in w.source.rsplit("[", 1)[1].rstrip("]").split(":"))
+        assert stop - start == 10 and w.label == "b"
+        assert 5 <= (take.frame_labels[start:stop] == "b").sum() < 10
+        assert (take.frame_labels[start:stop] == "a").sum() >= 1
+
+
+def test_boundary_windows_never_span_two_changes_and_share_one_gives_none():
+    take = _take(["a"] * 30 + ["b"] * 4 + ["c"] * 30)
+    for w in boundary_windows(take, (1.0,), share=0.5, hop_s=0.1):
+        start, stop = (int(x) for x in w.source.rsplit("[", 1)[1].rstrip("]").split(":"))
+        assert len(set(take.frame_labels[start:stop])) == 2
+    assert boundary_windows(take, (1.0, 2.0), share=1.0, hop_s=0.1) == []
+    with pytest.raises(ValueError, match="share"):
+        boundary_windows(take, (1.0,), share=0.0, hop_s=0.1)
+
+
+def test_inner_pairs_leave_the_test_take_out_and_share_models_between_two_test_takes():
+    pairs = {test: inner_pairs(5, test) for test in range(5)}
+    for test, folds in pairs.items():
+        assert sorted(v for _, v in folds) == [k for k in range(5) if k != test]
+        for train, v in folds:
+            assert len(train) == 3 and test not in train and v not in train
+            # The model trained here is the one the partner test take uses to validate on ``test``.
+            assert (train, test) in pairs[v]
+
+
+def _decisions(truth: np.ndarray, confidence: float, every: int = 10) -> list[Decision]:
+    """One decision every ``every`` frames, its raw label the truth at that frame."""
+    return [Decision("s", seq, seq / FPS, truth[seq], truth[seq], confidence, window=(max(0, seq - 9), seq))
+            for seq in range(9, len(truth), every)]
+
+
+def test_choice_drops_a_threshold_that_rejects_right_labels_and_a_lagging_hysteresis():
+    truth = np.asarray(["a"] * 100 + ["b"] * 100 + ["a"] * 100)
+    replays = [[(_decisions(truth, 0.03), 0.04, truth)]]
+    protocol = TakeProtocol(null_thresholds=(0.0, 0.05), enter_grid=(1, 3), exit_grid=(1, 3))
+    choice = choose([{"n_words": 8, "window_lengths_s": (1.0,)}], replays, protocol, {})
+    # Every raw label is right: the calibrated 0.04 and 0.05 reject them all, enter 3 lags each change.
+    assert (choice.null_threshold, choice.enter, choice.exit) == (0.0, 1, 1)
+    assert choice.validation_accuracy == pytest.approx(273 / 300)
+    fixed = choose([{"n_words": 8, "window_lengths_s": (1.0,)}], replays, protocol, {"enter": 3})
+    assert fixed.enter == 3 and fixed.validation_accuracy < choice.validation_accuracy
+
+
+def test_choice_picks_the_training_candidate_of_better_inner_folds():
+    truth = np.asarray(["a"] * 100 + ["b"] * 100)
+    wrong = np.asarray(["b"] * 100 + ["a"] * 100)
+    right = [(_decisions(truth, 0.5), None, truth)]
+    confused = [(_decisions(wrong, 0.5), None, truth)]
+    candidates = [{"n_words": 8, "window_lengths_s": (1.0,)}, {"n_words": 16, "window_lengths_s": (1.0,)}]
+    choice = choose(candidates, [confused, right], TakeProtocol(), {})
+    assert choice.train["n_words"] == 16
+
+
+def test_calibrated_choice_keeps_the_bundles_threshold_and_zero_means_none():
+    calibrated = Choice({}, CALIBRATED, 1, 1, 0.5)
+    assert calibrated.bundle_threshold(0.07) == 0.07 and calibrated.bundle_threshold(None) is None
+    assert Choice({}, 0.0, 1, 1, 0.5).bundle_threshold(0.07) is None
+    assert Choice({}, 0.02, 1, 1, 0.5).bundle_threshold(0.07) == 0.02

@@ -1,0 +1,276 @@
+"""CMU mocap6 leave-one-take-out, with every setting chosen inside the training takes.
+
+The takes are continuous: one exercise follows another, every frame carries
+an exercise label, and the live label at frame t may only use frames up to
+t.  Two things follow.
+
+- *Training windows across boundaries.*  A window that ends just after a
+  change of exercise mostly holds the new one, and the truth at its end frame
+  is the new one; cut only inside segments, the dictionary never sees such a
+  window, and the label lags each change by most of a window.  So besides the
+  windows inside each segment, training takes the windows that end after a
+  change and are at least ``boundary_share`` new, labelled with the new
+  exercise (:func:`boundary_windows`).
+- *Settings chosen on training takes.*  For each test take, the engine's
+  null threshold and hysteresis (and, given several, the codebook sizes and
+  window sets) are the ones of best per-frame accuracy on the other takes,
+  each predicted by a model trained on the rest (:func:`inner_pairs`).  A
+  model trained on all takes but two serves the inner folds of both test
+  takes it leaves out, so 5 takes need 10 inner models, not 20.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tabow.engine.recognizer import Decision
+from tabow.streamer.clip import Clip
+
+from . import stream_metrics
+from .stream_eval import (FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row, label_segments, replay,
+                          smooth_again)
+from .training import train_bundle
+
+log = logging.getLogger(__name__)
+
+CALIBRATED = "calibrated"
+
+
+@dataclass
+class TakeProtocol:
+    """CMU-specific parameters (written into the result row's ``protocol``).
+
+    Attributes
+    ----------
+    window_sets : tuple of tuple of float
+        Candidate engine (and training) window lengths, seconds; several are chosen between by the
+        inner folds.  With the 1, 2 and 3 s of other protocols the label lagged each change of
+        exercise by 1.2 s (median) in takes whose segments last 2 to 10 s.
+    word_grid : tuple of int
+        Candidate codebook sizes.  Given (0.5, 1) and (1, 2, 3) s and 64 and 128 words, the inner
+        folds of every test take chose (0.5, 1) s and 128 words: those are the defaults, one
+        candidate each, so a run trains 15 models instead of 45.
+    boundary_share : float
+        A window across a change of label trains the new label when at least this share of it is new
+        (0.5: the new label is the window's majority); 0 cuts no boundary windows.
+    boundary_hop_s : float
+        Boundary windows end every ``boundary_hop_s`` (the engine decides at 10 Hz).
+    null_thresholds : tuple of float
+        Candidate null thresholds besides each model's calibrated one; 0 never rejects.
+    enter_grid, exit_grid : tuple of int
+        Candidate hysteresis.
+    """
+
+    window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
+    word_grid: tuple[int, ...] = (128,)
+    boundary_share: float = 0.5
+    boundary_hop_s: float = 0.1
+    null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
+    enter_grid: tuple[int, ...] = (1, 2, 3)
+    exit_grid: tuple[int, ...] = (1, 2, 3)
+
+    def train_candidates(self) -> list[dict[str, Any]]:
+        """The training settings to choose between: every codebook size with every window set."""
+        return [{"n_words": w, "window_lengths_s": tuple(s)} for s in self.window_sets for w in self.word_grid]
+
+
+@dataclass(frozen=True)
+class Choice:
+    """The settings a test take is replayed with, and their accuracy on its inner folds."""
+
+    train: dict[str, Any]
+    null_threshold: float | str
+    enter: int
+    exit: int
+    validation_accuracy: float
+
+    def bundle_threshold(self, calibrated: float | None) -> float | None:
+        """The bundle's threshold under this choice (None: no rejection)."""
+        threshold = calibrated if self.null_threshold == CALIBRATED else float(self.null_threshold)
+        return threshold or None
+
+
+def boundary_windows(take: Clip, lengths_s: Sequence[float], share: float, hop_s: float) -> list[Clip]:
+    """Windows across each change of label in ``take``, labelled with the label they end in.
+
+    A window of ``L`` frames ending ``e`` frames after a change (frames
+    ``[c + e - L, c + e)``) is kept when ``share * L <= e < L`` — at least
+    ``share`` of it is new, and some of it is not — and it starts after the
+    change before (no window spans two changes).  Frames labelled '' bound a
+    segment like a label does but give no window.
+
+    Parameters
+    ----------
+    take : Clip
+        A continuous recording with ``frame_labels``.
+    lengths_s : sequence of float
+        Window lengths, seconds.
+    share : float in (0, 1]
+    hop_s : float
+        Window ends are ``hop_s`` apart.
+
+    Returns
+    -------
+    list of Clip
+    """
+    if not 0.0 < share <= 1.0:
+        raise ValueError(f"share must be in (0, 1], got {share}")
+    hop = max(1, round(hop_s * take.fps))
+    runs = stream_metrics.segments(take.frame_labels)
+    out = []
+    for (before, first, _), (label, change, stop) in zip(runs[:-1], runs[1:]):
+        if not before or not label:
+            continue
+        for length in sorted({max(2, round(s * take.fps)) for s in lengths_s}):
+            for end in range(change + int(np.ceil(share * length)), min(change + length, stop + 1), hop):
+                if end - length >= first:
+                    out.append(cut(take, end - length, end, label))
+    return out
+
+
+def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str, Any], config: StreamEvalConfig,
+             protocol: TakeProtocol) -> Any:
+    """A bundle trained on the label segments and boundary windows of ``takes[indices]``."""
+    chosen = [takes[k] for k in indices]
+    segments = [seg for take in chosen for seg in label_segments(take)]
+    windows = candidate["window_lengths_s"]
+    extra = [] if protocol.boundary_share <= 0 else [
+        w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, protocol.boundary_hop_s)]
+    train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
+    return train_bundle(segments, train_config, extra_windows=extra)
+
+
+def inner_pairs(n_takes: int, test: int) -> list[tuple[tuple[int, ...], int]]:
+    """The inner folds of test take ``test``: (training takes, validation take), each take but ``test`` validating once.
+
+    The training takes are all but ``test`` and the validation take, so the
+    same model serves the inner fold of the test take's partner.
+    """
+    others = [k for k in range(n_takes) if k != test]
+    return [(tuple(k for k in others if k != v), v) for v in others]
+
+
+def validation_replays(takes: Sequence[Clip], indices: tuple[int, ...], candidate: dict[str, Any],
+                       config: StreamEvalConfig, protocol: TakeProtocol,
+                       ) -> tuple[float | None, dict[int, list[Decision]]]:
+    """Train on ``takes[indices]``; the calibrated threshold and, per other take, its decisions without rejection."""
+    bundle = train_on(takes, indices, candidate, config, protocol)
+    # Replayed once without rejection: each candidate threshold and hysteresis re-smooths these decisions.
+    unthresholded = replace(bundle, null_threshold=None)
+    rest = [k for k in range(len(takes)) if k not in indices]
+    return bundle.null_threshold, {k: replay(unthresholded, takes[k], stream=f"s{k}", **config.engine_options())
+                                   for k in rest}
+
+
+def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.ndarray]], threshold: float | str,
+                      enter: int, exit: int) -> float:
+    """Per-frame accuracy over several streams of decisions re-smoothed with one null threshold and hysteresis.
+
+    Parameters
+    ----------
+    replays : sequence of (decisions without rejection, calibrated threshold, frame truth)
+    threshold : float or ``CALIBRATED``
+    enter, exit : int
+    """
+    truth, pred = [], []
+    for decisions, calibrated, frames in replays:
+        t = (calibrated or 0.0) if threshold == CALIBRATED else float(threshold)
+        pred.append(frame_predictions(smooth_again(decisions, t, {"enter": enter, "exit": exit}), len(frames)))
+        truth.append(frames)
+    return stream_metrics.frame_accuracy(np.concatenate(truth), np.concatenate(pred))
+
+
+def choose(candidates: Sequence[dict[str, Any]],
+           replays: Sequence[Sequence[tuple[list[Decision], float | None, np.ndarray]]],
+           protocol: TakeProtocol, fixed: dict[str, int]) -> Choice:
+    """The settings of best per-frame accuracy on the inner folds (ties: the first in grid order).
+
+    Parameters
+    ----------
+    candidates : sequence of dict
+        Training settings; ``replays[i]`` are the inner folds' replays under ``candidates[i]``.
+    replays : sequence of sequence of (decisions, calibrated threshold, frame truth)
+    protocol : TakeProtocol
+    fixed : dict
+        ``enter`` or ``exit`` given on the command line, left out of the search.
+    """
+    enters = (fixed["enter"],) if "enter" in fixed else protocol.enter_grid
+    exits = (fixed["exit"],) if "exit" in fixed else protocol.exit_grid
+    best: Choice | None = None
+    for candidate, folds in zip(candidates, replays):
+        for threshold, enter, exit in itertools.product((CALIBRATED, *protocol.null_thresholds), enters, exits):
+            accuracy = settings_accuracy(folds, threshold, enter, exit)
+            if best is None or accuracy > best.validation_accuracy:
+                best = Choice(candidate, threshold, enter, exit, accuracy)
+    if best is None:
+        raise ValueError("no candidate settings to choose between")
+    return best
+
+
+def held_out_fold(takes: Sequence[Clip], test: int, choice: Choice, config: StreamEvalConfig,
+                  protocol: TakeProtocol) -> tuple[FrameRun, float | None]:
+    """Train on every take but ``test`` with the chosen settings and replay ``test`` through the engine."""
+    bundle = train_on(takes, [k for k in range(len(takes)) if k != test], choice.train, config, protocol)
+    threshold = choice.bundle_threshold(bundle.null_threshold)
+    clip = takes[test]
+    decisions = replay(replace(bundle, null_threshold=threshold), clip, stream=f"s{test}",
+                       enter=choice.enter, exit=choice.exit)
+    run = FrameRun(Path(clip.source or f"take{test}").name, clip.fps, np.asarray(clip.frame_labels, str),
+                   frame_predictions(decisions, clip.n_frames))
+    return run, threshold
+
+
+def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProtocol,
+             say: Callable[[str], None], fixed: dict[str, int] | None = None) -> tuple[dict[str, Any], list[FrameRun]]:
+    """Leave-one-take-out with inner folds: one row over all takes' frames, plus each take's choice.
+
+    Parameters
+    ----------
+    takes : sequence of Clip
+        At least three continuous recordings with ``frame_labels``.
+    config : StreamEvalConfig
+        Training budget (``train``), adjacency, IoU, workers, seed.
+    protocol : TakeProtocol
+    say : callable
+        Progress messages.
+    fixed : dict, optional
+        ``enter`` / ``exit`` not to choose.
+    """
+    n = len(takes)
+    if n < 3:
+        raise ValueError(f"leave-one-take-out with inner folds needs at least 3 takes, got {n}")
+    fixed = fixed or {}
+    candidates = protocol.train_candidates()
+    subsets = list(itertools.combinations(range(n), n - 2))
+    keys = list(itertools.product(range(len(candidates)), subsets))
+    say(f"inner folds: {len(keys)} models on {n - 2} takes each")
+    inner: dict[tuple[int, tuple[int, ...]], tuple[float | None, dict[int, list[Decision]]]] = {}
+    jobs = [(takes, subset, candidates[c], config, protocol) for c, subset in keys]
+    for k, result in _map(validation_replays, jobs, config.workers):
+        inner[keys[k]] = result
+    choices = []
+    for test in range(n):
+        replays = [[(inner[c, subset][1][v], inner[c, subset][0], np.asarray(takes[v].frame_labels, str))
+                    for subset, v in inner_pairs(n, test)] for c in range(len(candidates))]
+        choices.append(choose(candidates, replays, protocol, fixed))
+        log.info("take %d: chose %s", test, choices[-1])
+    runs, folds = [], []
+    for test, (run, threshold) in _map(held_out_fold, [(takes, k, choices[k], config, protocol) for k in range(n)],
+                                       config.workers):
+        c = choices[test]
+        say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "
+            f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, null {c.null_threshold}, "
+            f"enter {c.enter}, exit {c.exit}; inner folds {c.validation_accuracy:.3f})")
+        runs.append(run)
+        folds.append({"stream": run.name, **asdict(c), "bundle_null_threshold": threshold})
+    row = frame_row(runs, config.iou)
+    row["folds"] = folds
+    row["protocol"] = asdict(protocol)
+    return row, runs
