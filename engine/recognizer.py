@@ -139,7 +139,8 @@ class StreamRecognizer:
     hop : int, optional
         Frames between decisions; default the slower of 10 Hz and every frame
         at the stream's current frame rate.  Decisions fall on frames whose
-        seq starts a hop-long bucket, at a phase fixed by the stream's name.
+        seq starts a hop-long bucket, at a phase fixed by the stream's name,
+        and on the frame that first fills the shortest window.
     top_k : int
         Library neighbours attached to each decision.
     neighbors_classes : int
@@ -234,7 +235,8 @@ class StreamRecognizer:
         return self._smoother.reset()
 
     def process(self, frame: FrameMessage) -> Decision | None:
-        """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
+        """Feed one frame; returns a decision on the first accepted frame of each hop of seqs (and on the
+        frame that fills the shortest window), else None."""
         self.counters.frames += 1
         if not self._in_sequence(frame.seq):
             return None
@@ -250,10 +252,14 @@ class StreamRecognizer:
             return None
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
         # frames whatever frame the stream started at, and a dropped frame does not skip a decision.
+        # So does the frame that first fills the shortest window: the stream's first label (and the
+        # hysteresis count towards it) should not wait up to a hop for the bucket to turn.
         bucket = (frame.seq + self._phase) // self.hop_
-        if bucket == self._bucket:
+        ready = self._windows[0].full
+        if bucket == self._bucket and (self._ready or not ready):
             return None
         self._bucket = bucket
+        self._ready = ready
         decision = self._decide(frame)
         if decision is not None:
             self.counters.decisions += 1
@@ -281,6 +287,7 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._bucket: int | None = None
+        self._ready = False
         self._warm_codes: np.ndarray | None = None
 
     def _codes_capacity(self) -> int:
@@ -361,6 +368,7 @@ class StreamRecognizer:
         for window in self._windows:
             for code in recent[-window.length:]:
                 window.push(code)
+        self._ready = False
         self._warm_codes = None
 
     def _decide(self, frame: FrameMessage) -> Decision | None:

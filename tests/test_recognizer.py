@@ -55,6 +55,18 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     assert recognizer.counters.decisions == len(decisions)
 
 
+def test_first_decision_on_the_frame_that_fills_the_shortest_window_then_on_seq_buckets(bundle, stream):
+    shortest = min(round(s * FPS) for s in bundle.window_lengths_s)
+    for start in (0, 7):  # joined at another frame: the same bucket frames decide
+        recognizer = StreamRecognizer(bundle, stream="cam/3")
+        decisions = run(recognizer, frames(stream, name="cam/3")[start:start + 200])
+        hop, phase = recognizer.hop_, recognizer._phase
+        assert decisions[0].seq == start + shortest - 1
+        later = [d.seq for d in decisions[1:]]
+        assert later and all((seq + phase) % hop == 0 for seq in later)
+        assert np.all(np.diff(later) == hop)
+
+
 def test_result_messages_carry_one_event_each(bundle, stream):
     decisions = run(StreamRecognizer(bundle), frames(stream))
     switch = next(d for d in decisions if len(d.events) == 2)
