@@ -12,6 +12,7 @@ the windows.
 from __future__ import annotations
 
 import logging
+import math
 import time
 import zlib
 from collections import deque
@@ -90,7 +91,8 @@ class Decision:
     window : (int, int)
         First and last seq of the winning window.
     window_s : float
-        Its nominal length in seconds.
+        Its length in seconds (frames held ÷ frame rate; shorter than the
+        shortest window length while a (re)started stream fills it).
     neighbors : tuple
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
@@ -140,11 +142,16 @@ class StreamRecognizer:
         Frames between decisions; default the slower of 10 Hz and every frame
         at the stream's current frame rate.  Decisions fall on frames whose
         seq starts a hop-long bucket, at a phase fixed by the stream's name,
-        and on the frame that first fills the shortest window.
+        and on the frame that first makes the shortest window usable.
     top_k : int
         Library neighbours attached to each decision.
     neighbors_classes : int
         Neighbours are drawn from this many top classes (the paper shows two).
+    min_fill : float
+        While no window is full (a stream's start, or after a gap or a
+        restart), the shortest window decides alone once it holds this share
+        of its length, so a stream that (re)starts is named before a whole
+        window has passed; 1 waits for the full window.
     max_lost_fraction : float
         A frame with more lost joints (NaN, inf or exactly zero) than this
         share is skipped; one with fewer takes the lost joints from the
@@ -172,6 +179,7 @@ class StreamRecognizer:
         hop: int | None = None,
         top_k: int = 5,
         neighbors_classes: int = 2,
+        min_fill: float = 0.75,
         max_lost_fraction: float = 0.25,
         enter: int = 2,
         exit: int = 3,
@@ -187,11 +195,14 @@ class StreamRecognizer:
             raise ValueError(f"window lengths must be positive seconds, got {lengths}")
         if hop is not None and hop < 1:
             raise ValueError(f"hop must be >= 1 frame, got {hop}")
+        if not 0 < min_fill <= 1:
+            raise ValueError(f"min_fill must be in (0, 1], got {min_fill}")
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
         self.hop = hop
         self.top_k = int(top_k)
         self.neighbors_classes = int(neighbors_classes)
+        self.min_fill = float(min_fill)
         self.max_lost_fraction = float(max_lost_fraction)
         self.restart_gap = int(restart_gap)
         self.code_iter = code_iter
@@ -252,10 +263,10 @@ class StreamRecognizer:
             return None
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
         # frames whatever frame the stream started at, and a dropped frame does not skip a decision.
-        # So does the frame that first fills the shortest window: the stream's first label (and the
-        # hysteresis count towards it) should not wait up to a hop for the bucket to turn.
+        # So does the frame that first makes the shortest window usable: the stream's first label
+        # (and the hysteresis count towards it) should not wait up to a hop for the bucket to turn.
         bucket = (frame.seq + self._phase) // self.hop_
-        ready = self._windows[0].full
+        ready = len(self._windows[0]) >= self._min_frames
         if bucket == self._bucket and (self._ready or not ready):
             return None
         self._bucket = bucket
@@ -360,6 +371,7 @@ class StreamRecognizer:
             logger.info("stream %s: frame rate %.3g -> %.3g fps, resizing windows", self.stream, self._fps, fps)
         self._fps = fps
         lengths = sorted({max(1, round(s * fps)) for s in self.window_lengths_s})
+        self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
         n_words = self.bundle.codebook.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
         self._codes = deque(self._codes, maxlen=lengths[-1])
@@ -373,6 +385,8 @@ class StreamRecognizer:
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
         full = [w for w in self._windows if w.full]
+        if not full and len(self._windows[0]) >= self._min_frames:
+            full = self._windows[:1]
         if not full:
             return None
         classifier = self.bundle.classifier
@@ -391,7 +405,7 @@ class StreamRecognizer:
         raw = classes[0] if threshold is None or score[best] >= threshold else None
         smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
         neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
-        length = full[best].length
+        length = len(full[best])
         return Decision(
             stream=self.stream,
             seq=frame.seq,

@@ -44,8 +44,11 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     correct = np.mean([d.label == truth[d.seq] for d in during_actions])
     assert correct > 0.7, f"{correct:.2f} of in-action decisions correct"
     lengths = {round(s * FPS) for s in bundle.window_lengths_s}
+    shortest = min(lengths)
     for d in decisions:
-        assert d.window[1] == d.seq and d.window[1] - d.window[0] + 1 in lengths
+        # Until the shortest window is full, it decides on the frames it holds (at least min_fill).
+        held = d.window[1] - d.window[0] + 1
+        assert d.window[1] == d.seq and (held in lengths or recognizer.min_fill * shortest <= held < shortest)
         assert 0.0 <= d.confidence <= 1.0
         assert 1 <= len(d.neighbors) <= 3
         assert [n.chi2 for n in d.neighbors] == sorted(n.chi2 for n in d.neighbors)
@@ -55,13 +58,17 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     assert recognizer.counters.decisions == len(decisions)
 
 
-def test_first_decision_on_the_frame_that_fills_the_shortest_window_then_on_seq_buckets(bundle, stream):
+@pytest.mark.parametrize("min_fill", [0.75, 1.0])
+def test_first_decision_once_the_shortest_window_is_usable_then_on_seq_buckets(bundle, stream, min_fill):
     shortest = min(round(s * FPS) for s in bundle.window_lengths_s)
+    usable = int(np.ceil(min_fill * shortest))
     for start in (0, 7):  # joined at another frame: the same bucket frames decide
-        recognizer = StreamRecognizer(bundle, stream="cam/3")
+        recognizer = StreamRecognizer(bundle, stream="cam/3", min_fill=min_fill)
         decisions = run(recognizer, frames(stream, name="cam/3")[start:start + 200])
         hop, phase = recognizer.hop_, recognizer._phase
-        assert decisions[0].seq == start + shortest - 1
+        first = decisions[0]
+        assert first.seq == start + usable - 1 and first.window == (start, first.seq)
+        assert first.window_s == pytest.approx(usable / FPS)
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)
