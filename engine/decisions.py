@@ -67,8 +67,8 @@ def rejection_score(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> n
 
 def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int) -> np.ndarray:
     """Sparsity concentration index per row of V (n, K); 0 for an all-zero code."""
-    mass = np.zeros((V.shape[0], n_classes))
-    np.add.at(mass.T, atom_classes, np.abs(V).T)
+    # A one-hot product, not np.add.at: the same sums at a fraction of the cost per decision.
+    mass = np.abs(V) @ (atom_classes[:, None] == np.arange(n_classes)).astype(np.float64)
     total = mass.sum(axis=1)
     top = mass.max(axis=1)
     share = np.divide(top, total, out=np.zeros_like(top), where=total > 0)

@@ -32,8 +32,11 @@ logger = logging.getLogger(__name__)
 
 DECISION_RATE_HZ = 10.0
 RATE_CHANGE = 0.10
-# Measured on HDM05 windows (tabow bench): warm-started, this budget names the exact solver's class.
-LIVE_CODE_ITER = 30
+# Each decision's code continues from the previous one (windows 0.1 s apart), so a few FISTA steps
+# per decision add up.  Chosen on training actors only (model on HDM05 bd+bk, replaying dg's clips):
+# 4, 8, 12, 16 and 30 steps name 95.3, 95.5, 95.2, 95.3 and 95.1 % of decisions correctly, and 8
+# costs a quarter of 30.
+LIVE_CODE_ITER = 8
 LIVE_CODE_TOL = 1e-5
 
 
@@ -393,9 +396,8 @@ class StreamRecognizer:
         H = np.stack([w.vector() for w in full])
         warm = self._warm_codes if self.warm_start and self._warm_codes is not None \
             and len(self._warm_codes) == len(full) else None
-        V = classifier.sparse_code(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol)
+        V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol)
         self._warm_codes = V
-        E = classifier.residuals_from_codes(H, V)
         score = rejection_score(E, V, classifier.atom_classes)
         best = int(np.argmax(score))
         proba = classifier.proba_from_residuals(E[best:best + 1])[0]

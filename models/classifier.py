@@ -147,7 +147,27 @@ class SparseCodeClassifier:
         V : ndarray of shape (n, K)
         """
         X = self._check(X)
+        return self._code(X @ self.dictionary, warm_start, max_iter, tol)
+
+    def code_and_residuals(self, X: np.ndarray, warm_start: np.ndarray | None = None, max_iter: int | None = None,
+                           tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Codes (as :meth:`sparse_code`) and class residuals (as :meth:`residuals_from_codes`) in one pass.
+
+        The queries are checked and correlated with the dictionary once, which a
+        live decision would otherwise pay twice.
+
+        Returns
+        -------
+        V : ndarray of shape (n, K)
+        E : ndarray of shape (n, C)
+        """
+        X = self._check(X)
         correlations = X @ self.dictionary
+        V = self._code(correlations, warm_start, max_iter, tol)
+        return V, self._residuals(X, correlations, V)
+
+    def _code(self, correlations: np.ndarray, warm_start: np.ndarray | None, max_iter: int | None,
+              tol: float | None) -> np.ndarray:
         if warm_start is None:
             V = np.zeros_like(correlations)
         else:
@@ -189,7 +209,10 @@ class SparseCodeClassifier:
         E : ndarray of shape (n, C)
         """
         X = self._check(X)
-        correlations = X @ self.dictionary
+        return self._residuals(X, X @ self.dictionary, np.asarray(V, dtype=np.float64))
+
+    def _residuals(self, X: np.ndarray, correlations: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """Residuals of checked queries ``X`` given their correlations X·D and codes ``V``."""
         fit = (correlations * V) @ self.membership_
         energy = ((V @ self.block_gram_) * V) @ self.membership_
         reconstruction = np.einsum("ij,ij->i", X, X)[:, None] - 2.0 * fit + energy
@@ -209,7 +232,7 @@ class SparseCodeClassifier:
         -------
         E : ndarray of shape (n, C)
         """
-        return self.residuals_from_codes(X, self.sparse_code(X, warm_start))
+        return self.code_and_residuals(X, warm_start)[1]
 
     def predict(self, X: np.ndarray) -> np.ndarray:
         """classes[argmin_i e_i], shape (n,)."""

@@ -70,6 +70,11 @@ def test_residuals_match_definition(coder: SparseCodeClassifier, queries: np.nda
         to_mean = np.sum((V - coder.class_mean_codes[i]) ** 2, axis=1)
         np.testing.assert_allclose(E[:, i], recon + coder.omega * to_mean, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(coder.residuals(queries), E)
+    warm = 0.5 * V
+    both = coder.code_and_residuals(queries, warm_start=warm, max_iter=3, tol=0.0)
+    alone = coder.sparse_code(queries, warm_start=warm, max_iter=3, tol=0.0)
+    np.testing.assert_array_equal(both[0], alone)
+    np.testing.assert_allclose(both[1], coder.residuals_from_codes(queries, alone), rtol=1e-12)
 
 
 def test_predict_confidence_proba_agree(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
