@@ -31,6 +31,8 @@ from .window import SlidingTABoW
 logger = logging.getLogger(__name__)
 
 DECISION_RATE_HZ = 10.0
+# Share of the shortest window a (re)started stream's first decision needs (see StreamRecognizer).
+MIN_FILL = 0.75
 RATE_CHANGE = 0.10
 # Each decision's code continues from the previous one (windows 0.1 s apart), so a few FISTA steps
 # per decision add up.  Chosen on training actors only (model on HDM05 bd+bk, replaying dg's clips):
@@ -182,7 +184,7 @@ class StreamRecognizer:
         hop: int | None = None,
         top_k: int = 5,
         neighbors_classes: int = 2,
-        min_fill: float = 0.75,
+        min_fill: float = MIN_FILL,
         max_lost_fraction: float = 0.25,
         enter: int = 2,
         exit: int = 3,

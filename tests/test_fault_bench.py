@@ -11,6 +11,7 @@ import json
 import pytest
 
 from engine_support import WINDOW_S, small_bundle
+from tabow.engine.recognizer import MIN_FILL
 from tabow.tools.faults import FaultTimings, Recovery, assess, markdown, run_faults
 
 SHORT = dict(before_s=1.5, after_s=0.5)
@@ -29,7 +30,7 @@ def test_a_pause_record_is_complete_and_its_times_relate(model):
     assert paused["results"] > 0 and paused["first_correct_s"] is not None
     assert paused["stale"] + paused["missing"] <= paused["results"] // 2
     assert paused["first_result_s"] <= paused["first_correct_s"] <= paused["live_s"]
-    assert paused["window_fill_s"] == min(WINDOW_S) and paused["startup_s"] == 0
+    assert paused["window_fill_s"] == pytest.approx(MIN_FILL * min(WINDOW_S)) and paused["startup_s"] == 0
     assert paused["beyond_s"] == pytest.approx(paused["first_correct_s"] - paused["window_fill_s"])
     assert paused["server"]["dropped"] == 0 and paused["server"]["ends"] == 1  # the pause expired the stream
     table = markdown(report)

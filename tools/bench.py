@@ -236,6 +236,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
                  for name in names] for i in range(n_frames)]
     sent: dict[tuple[str, int], float] = {}
     latencies: list[float] = []
+    in_server: list[float] = []
     # The server's own queue bounds: a server that falls behind drops (counted), it does not hide a backlog.
     process, frames_endpoint, results_endpoint = stress.start_server(model)
     context = zmq.Context.instance()
@@ -253,7 +254,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         time.sleep(0.3)  # the results subscription reaches the server (slow joiner)
         baseline = dict(health.latest)
         done = threading.Event()
-        receiver = threading.Thread(target=_receive_results, args=(sub, sent, latencies, done), daemon=True)
+        receiver = threading.Thread(target=_receive_results, args=(sub, sent, latencies, in_server, done), daemon=True)
         receiver.start()
         start = time.perf_counter()
         for i, batch in enumerate(messages):
@@ -276,7 +277,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         sub.close()
         process.terminate()
         process.wait(10)
-    x = np.asarray(latencies)
+    x, inside = np.asarray(latencies), np.asarray(in_server)
     # Lost on the wire, dropped by a full queue, seen as a sequence gap, or refused (a stream limit).
     drops = n_frames * n_streams - int(counters.get("received", 0)) + int(counters.get("overflow", 0)) \
         + int(counters.get("dropped", 0)) + int(counters.get("invalid", 0))
@@ -285,11 +286,15 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         "p50_ms": float(np.median(x)) if x.size else float("nan"),
         "p90_ms": float(np.percentile(x, 90)) if x.size else float("nan"),
         "p99_ms": float(np.percentile(x, 99)) if x.size else float("nan"),
+        # The server's own share (frame read off its socket → result sent: its ``latency_ms``); the rest is
+        # the sockets, the wait before the frame is read, and this client.
+        "server_p50_ms": float(np.median(inside)) if inside.size else float("nan"),
+        "server_p99_ms": float(np.percentile(inside, 99)) if inside.size else float("nan"),
         "drops": int(drops),
     }
 
 
-def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, done: threading.Event) -> None:
+def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, in_server: list, done: threading.Event) -> None:
     poller = zmq.Poller()
     poller.register(sub, zmq.POLLIN)
     while not done.is_set():
@@ -305,6 +310,7 @@ def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, done: threadi
             at = sent.get((msg.get("stream"), msg.get("seq")))
             if at is not None and not msg.get("event"):
                 latencies.append((now - at) * 1000.0)
+                in_server.append(float(msg.get("latency_ms", float("nan"))))
 
 
 def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence[int], seconds: float,
@@ -454,6 +460,8 @@ def markdown(results: dict[str, Any]) -> str:
     for run in results.get("e2e", []):
         lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} streams (drops {run['drops']}) | "
                      f"{run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |")
+        if "server_p50_ms" in run:
+            lines.append(f"|   of which in the server | {run['server_p50_ms']:.2f} | | {run['server_p99_ms']:.2f} | ms |")
     if "e2e_max_streams" in results:
         m = results["e2e_max_streams"]
         lines.append(f"| streams held at {m['hz']:g} Hz without drops | {m['streams']} | | | streams |")

@@ -10,8 +10,8 @@ the first result the consumer receives, and to the first *correct* one:
 equal to what a fresh engine fed the same frames gives, the tests' definition.
 
 Part of each time is inherent: a stream that starts afresh has no decision
-before its shortest window is full, and a restarted server must import and
-load its model before it binds.  What lies beyond that is reported apart, as
+before its shortest window is usable (``MIN_FILL`` of it), and a restarted
+server must import and load its model before it binds.  What lies beyond that is reported apart, as
 is every result after the fault that differs from the fresh engine's (stale).
 """
 
@@ -38,7 +38,7 @@ from typing import Any
 
 import zmq
 
-from tabow.engine.recognizer import DECISION_RATE_HZ
+from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage, decode
 
@@ -99,7 +99,8 @@ class Recovery:
         Arrival of the first correct result younger than one decision interval: results are
         live again (later than ``first_correct_s`` when the first ones judge queued frames).
     window_fill_s : float
-        Inherent: the shortest window's length when the stream starts afresh, else 0.
+        Inherent: when the stream starts afresh, the time its shortest window takes to become
+        usable (``MIN_FILL`` of its length), else 0.
     startup_s : float
         Inherent for a server restart: process start until both sockets accept connections.
     beyond_s : float or None
@@ -311,6 +312,11 @@ class FaultSetup:
     def window_s(self) -> float:
         return float(min(self.bundle.window_lengths_s))
 
+    @property
+    def fill_s(self) -> float:
+        """How long a fresh stream waits for its first decision: the usable share of the shortest window."""
+        return MIN_FILL * self.window_s
+
     def frames(self, first: int, last: int) -> list[FrameMessage]:
         return [looped_frame(self.clip, s) for s in range(first, last + 1)]
 
@@ -396,7 +402,7 @@ def _finish(source: Source, consumer: Consumer) -> None:
 
 def publisher_restart(setup: FaultSetup, context: zmq.Context) -> Recovery:
     """The source is killed mid-stream and started again from seq 0; clears when its socket connects."""
-    record = Recovery("publisher-restart", "restarted publisher connects", window_fill_s=setup.window_s)
+    record = Recovery("publisher-restart", "restarted publisher connects", window_fill_s=setup.fill_s)
     with served(setup.model, KEEP_IDLE_S) as (_, frames, results):
         consumer = Consumer(context, results)
         first = Source(frames, setup.clip)
@@ -426,7 +432,7 @@ def server_restart(setup: FaultSetup, context: zmq.Context) -> Recovery:
     The new server's first frame is not known in advance (the source's socket queues frames while
     no server is there), so it is read from the new server's counters once the source has stopped.
     """
-    record = Recovery("server-restart", "new server process started", window_fill_s=setup.window_s)
+    record = Recovery("server-restart", "new server process started", window_fill_s=setup.fill_s)
     process, frames, results = start_server(setup.model, KEEP_IDLE_S)
     source = consumer = None
     try:
@@ -483,7 +489,7 @@ def pause(setup: FaultSetup, context: zmq.Context) -> Recovery:
     """The stream pauses longer than the server's idle expiry, then resumes; it must resume afresh."""
     t = setup.timings
     record = Recovery("pause", f"stream resumes after a {t.pause_s:g} s pause (idle expiry {t.idle_s:g} s)",
-                      window_fill_s=setup.window_s)
+                      window_fill_s=setup.fill_s)
     cut = round(t.before_s * setup.hz)
     with served(setup.model, t.idle_s) as (_, frames, results):
         consumer = Consumer(context, results)
@@ -547,8 +553,8 @@ def markdown(report: dict[str, Any]) -> str:
     c = report["conditions"]
     lines += ["", f"One stream at {c['hz']:g} Hz, windows {c['window_lengths_s']} s; a tabow serve process per "
               f"scenario on loopback; {c['cpus']} CPUs, load {c['load_avg_1m']:.2f}. Times run from the fault "
-              f"clearing to the consumer receiving the result. Inherent: the shortest window filling, and a "
-              f"restarted server starting until it binds; decisions fall every {c['decision_interval_s']:g} s, "
+              f"clearing to the consumer receiving the result. Inherent: the shortest window filling to {MIN_FILL:g} of its "
+              f"length, and a restarted server starting until it binds; decisions fall every {c['decision_interval_s']:g} s, "
               f"so up to that much of what lies beyond is the decision grid."]
     return "\n".join(lines)
 
