@@ -89,7 +89,15 @@ def _read_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """Timestamps (T,) µs and positions (T, 20, 3) of a skeleton csv."""
     values, line_numbers = numeric_table(path, 1 + 4 * KINECT_V1.n_joints)
     stamps = values[:, 0]
-    steps = np.diff(stamps)
+    if not np.all(np.isfinite(stamps)):
+        bad = int(np.flatnonzero(~np.isfinite(stamps))[0])
+        raise FormatError(f"timestamp {stamps[bad]} is not a finite number", path, int(line_numbers[bad]))
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = np.diff(stamps)
+    if not np.all(np.isfinite(steps)):
+        bad = int(np.flatnonzero(~np.isfinite(steps))[0]) + 1
+        raise FormatError(f"timestamp {stamps[bad]:.6g} is out of range after {stamps[bad - 1]:.6g}", path,
+                          int(line_numbers[bad]))
     if np.any(steps <= 0):
         bad = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise FormatError(f"timestamp {stamps[bad]:.0f} does not increase", path, int(line_numbers[bad]))
@@ -124,8 +132,8 @@ def read_msrc12_csv(path: str | Path, *, label: str = "", subject: str = "") -> 
     Raises
     ------
     FormatError
-        Empty or unreadable file, a line without 81 numbers, timestamps that do
-        not increase.
+        Empty or unreadable file, a line without 81 numbers, timestamps that are
+        not finite or do not increase.
     """
     stamps, positions = _read_csv(path)
     return _clip(path, stamps, positions, label, subject), (stamps - stamps[0]) / 1e6

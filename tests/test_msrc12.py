@@ -70,6 +70,9 @@ def _line(stamp: int) -> str:
         (_line(0) + _line(33000)[:-40] + "\n", 2, "expected 81 values"),
         (_line(0) + _line(33000).replace("0.2", "zz", 1), 2, "not a number"),
         (_line(0) + _line(33000) + _line(33000), 3, "does not increase"),
+        (_line(0).replace("0 ", "-inf ", 1) + _line(33000), 1, "not a finite number"),
+        (_line(0) + _line(33000).replace("33000 ", "nan ", 1), 2, "not a finite number"),
+        (_line(0).replace("0 ", "-1e308 ", 1) + _line(0).replace("0 ", "1e308 ", 1), 2, "out of range"),
         ("\n", None, "empty file"),
     ],
 )
