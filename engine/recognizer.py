@@ -101,7 +101,7 @@ class Decision:
     neighbors : tuple
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
-        Segment starts/ends this decision caused.
+        The segment starts and ends, and the performances (``action``), this decision caused.
     """
 
     stream: str
@@ -117,7 +117,7 @@ class Decision:
     events: tuple[SegmentEvent, ...] = ()
 
     def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
-        """Wire results: one per segment event (an ``end`` carries the ended label), else one."""
+        """Wire results: one per event (an ``end`` carries the ended label), else one."""
         base = dict(
             stream=self.stream,
             seq=self.seq,

@@ -114,10 +114,22 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_result_per_decision(results: list[dict]) -> dict[tuple[str, int], dict]:
+    """A decision publishes one result per event; an ``end`` carries the label it ends, not the new one."""
+    out: dict[tuple[str, int], dict] = {}
+    for r in results:
+        key = (r["stream"], r["seq"])
+        if r.get("event") == "end":
+            out.setdefault(key, {**r, "label": None})
+        else:
+            out[key] = r
+    return out
+
+
 def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     """Decision accuracy against the stream's frame labels, and the server's counters."""
     truth = stream.frame_labels
-    decisions = [r for r in results if not r.get("event")]
+    decisions = list(_one_result_per_decision(results).values())
     scored = [(truth[min(r["seq"], len(truth) - 1)], r["label"] or "") for r in decisions]
     acted = [(t, p) for t, p in scored if t]
     correct = sum(t == p for t, p in acted)
