@@ -17,6 +17,8 @@ from tabow.engine.decisions import (
     rejection_score,
 )
 
+from tabow.models.classifier import SparseCodeClassifier
+
 ATOMS = np.array([0, 0, 1, 1, 2, 2])
 
 
@@ -41,6 +43,18 @@ def test_score_ranks_more_concentrated_codes_higher():
 def test_concentration_index_of_a_zero_code_is_zero_and_negative_weights_count_by_magnitude():
     V = np.array([[0.0] * 6, [-1.0, 0, 0, 0, 0, 0]])
     np.testing.assert_allclose(concentration_index(V, ATOMS, 3), [0.0, 1.0])
+
+
+def test_compiled_score_is_the_margin_times_the_concentration_index():
+    rng = np.random.default_rng(3)
+    E = rng.random((40, 5))
+    E[:5, 1] = E[:5, 0]  # ties on the best residual
+    E[5:8] = 0.0  # a perfect fit of every class
+    V = rng.normal(size=(40, 17)) * (rng.random((40, 17)) < 0.4)
+    V[8:10] = 0.0  # empty codes
+    atoms = rng.integers(0, 5, size=17)
+    expected = SparseCodeClassifier.confidence_from_residuals(E) * concentration_index(V, atoms, 5)
+    np.testing.assert_allclose(rejection_score(E, V, atoms), expected, rtol=1e-12, atol=1e-15)
 
 
 def test_score_rejects_mismatched_shapes():
