@@ -168,7 +168,8 @@ class StreamRecognizer:
     code_iter, code_tol : int or None, float or None
         FISTA budget of each decision's sparse code, warm-started from the
         previous decision's code (windows 0.1 s apart have nearly the same
-        code); None takes the classifier's own exact-solve settings.
+        code), in single precision; None takes the classifier's own
+        exact-solve settings, in double precision.
     warm_start : bool
         Start each decision's code from the previous one (False: from zero).
     stream : str
@@ -398,7 +399,8 @@ class StreamRecognizer:
         H = np.stack([w.vector() for w in full])
         warm = self._warm_codes if self.warm_start and self._warm_codes is not None \
             and len(self._warm_codes) == len(full) else None
-        V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol)
+        V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol,
+                                             single=self.code_iter is not None)
         self._warm_codes = V
         score = rejection_score(E, V, classifier.atom_classes)
         best = int(np.argmax(score))

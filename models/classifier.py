@@ -15,10 +15,36 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .lasso import fista
 
 __all__ = ["SparseCodeClassifier", "soft_threshold"]
+
+
+@njit(cache=True, nogil=True)
+def _class_residuals(x_sq, correlations, V, VG, atom_classes, means, omega, out):
+    """e_ic = ‖x_i‖² − 2 Σ_{m∈c} (x_i·d_m) v_im + Σ_{m∈c} v_im (v_i G_c)_m + ω ‖v_i − m_c‖², expanded.
+
+    ``VG`` is V times the block-diagonal Gram matrix (atoms of one class only), so its
+    class-c entries give v_c's own energy.  One pass, where NumPy took a dozen calls per decision.
+    """
+    n, K = V.shape
+    C = means.shape[0]
+    fit = np.empty(C)
+    for i in range(n):
+        fit[:] = 0.0
+        v_sq = 0.0
+        for m in range(K):
+            v = V[i, m]
+            fit[atom_classes[m]] += v * (VG[i, m] - 2.0 * correlations[i, m])
+            v_sq += v * v
+        for c in range(C):
+            to_mean = v_sq
+            for m in range(K):
+                to_mean += means[c, m] * (means[c, m] - 2.0 * V[i, m])
+            # The expanded squares can dip a rounding error below zero.
+            out[i, c] = max(x_sq[i] + fit[c], 0.0) + omega * max(to_mean, 0.0)
 
 
 # Rows are coded in blocks of this many: a block's iterates (five (rows, K) buffers) stay in the
@@ -82,6 +108,7 @@ class SparseCodeClassifier:
     block_gram_: np.ndarray = field(init=False, repr=False)
     lipschitz_: float = field(init=False, repr=False)
     step_gram_: np.ndarray = field(init=False, repr=False)
+    step_gram32_: np.ndarray = field(init=False, repr=False)
     membership_: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -112,6 +139,7 @@ class SparseCodeClassifier:
         self.lipschitz_ = 2.0 * float(np.linalg.eigvalsh(self.gram_)[-1]) if n_atoms else 0.0
         # The gradient step's matrix, 2/L · DᵀD, so an iteration is one product.
         self.step_gram_ = self.gram_ * (2.0 / self.lipschitz_) if self.lipschitz_ else self.gram_
+        self.step_gram32_ = self.step_gram_.astype(np.float32)
 
     @property
     def n_features(self) -> int:
@@ -150,11 +178,15 @@ class SparseCodeClassifier:
         return self._code(X @ self.dictionary, warm_start, max_iter, tol)
 
     def code_and_residuals(self, X: np.ndarray, warm_start: np.ndarray | None = None, max_iter: int | None = None,
-                           tol: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                           tol: float | None = None, single: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Codes (as :meth:`sparse_code`) and class residuals (as :meth:`residuals_from_codes`) in one pass.
 
         The queries are checked and correlated with the dictionary once, which a
-        live decision would otherwise pay twice.
+        live decision would otherwise pay twice.  With ``single``, the FISTA
+        iterations run in float32: a live decision's few-row products with the
+        Gram matrix are about 5× faster in single precision on this machine's
+        BLAS, and a budget of a few warm-started steps is far coarser than
+        float32 rounding.  The residuals are always float64.
 
         Returns
         -------
@@ -163,15 +195,15 @@ class SparseCodeClassifier:
         """
         X = self._check(X)
         correlations = X @ self.dictionary
-        V = self._code(correlations, warm_start, max_iter, tol)
+        V = self._code(correlations, warm_start, max_iter, tol, np.float32 if single else np.float64)
         return V, self._residuals(X, correlations, V)
 
     def _code(self, correlations: np.ndarray, warm_start: np.ndarray | None, max_iter: int | None,
-              tol: float | None) -> np.ndarray:
+              tol: float | None, dtype: type = np.float64) -> np.ndarray:
         if warm_start is None:
-            V = np.zeros_like(correlations)
+            V = np.zeros(correlations.shape, dtype=dtype)
         else:
-            V = np.array(warm_start, dtype=np.float64).reshape(correlations.shape)
+            V = np.array(warm_start, dtype=dtype).reshape(correlations.shape)
         return self._fista(V, correlations, self.max_iter if max_iter is None else max_iter,
                            self.tol if tol is None else tol)
 
@@ -182,7 +214,7 @@ class SparseCodeClassifier:
         rows runs its own iterations and convergence test.
         """
         if self.lipschitz_ == 0.0:
-            return np.zeros_like(correlations)
+            return np.zeros_like(V)
         if V.shape[0] <= BLOCK_ROWS:
             return self._fista_block(V, correlations, max_iter, tol)
         out = np.empty_like(V)
@@ -192,9 +224,12 @@ class SparseCodeClassifier:
         return out
 
     def _fista_block(self, V: np.ndarray, correlations: np.ndarray, max_iter: int, tol: float) -> np.ndarray:
-        """FISTA on one block of rows until its largest change is within ``tol`` or ``max_iter`` steps."""
-        return fista(np.array(V, dtype=np.float64, order="C"), correlations, self.step_gram_, self.lipschitz_,
-                     self.tau, int(max_iter), tol)
+        """FISTA on one block of rows until its largest change is within ``tol`` or ``max_iter`` steps.
+
+        In the precision of ``V`` (float64, or float32 for a live decision).
+        """
+        step_gram = self.step_gram32_ if V.dtype == np.float32 else self.step_gram_
+        return fista(np.array(V, order="C"), correlations, step_gram, self.lipschitz_, self.tau, int(max_iter), tol)
 
     def residuals_from_codes(self, X: np.ndarray, V: np.ndarray) -> np.ndarray:
         """e_i = ‖h − D_i v_i‖² + ω‖v − m_i‖² for given codes.
@@ -213,17 +248,11 @@ class SparseCodeClassifier:
 
     def _residuals(self, X: np.ndarray, correlations: np.ndarray, V: np.ndarray) -> np.ndarray:
         """Residuals of checked queries ``X`` given their correlations X·D and codes ``V``."""
-        fit = (correlations * V) @ self.membership_
-        energy = ((V @ self.block_gram_) * V) @ self.membership_
-        reconstruction = np.einsum("ij,ij->i", X, X)[:, None] - 2.0 * fit + energy
-        means = self.class_mean_codes
-        to_mean = (
-            np.einsum("ij,ij->i", V, V)[:, None]
-            - 2.0 * V @ means.T
-            + np.einsum("ij,ij->i", means, means)[None, :]
-        )
-        # The expanded squares can dip a rounding error below zero.
-        return np.maximum(reconstruction, 0.0) + self.omega * np.maximum(to_mean, 0.0)
+        V = np.ascontiguousarray(V, dtype=np.float64)
+        E = np.empty((V.shape[0], self.classes.shape[0]))
+        _class_residuals(np.einsum("ij,ij->i", X, X), np.ascontiguousarray(correlations), V, V @ self.block_gram_,
+                         self.atom_classes, self.class_mean_codes, self.omega, E)
+        return E
 
     def residuals(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
         """Class residuals e_i of the rows of ``X`` (codes from :meth:`sparse_code`).

@@ -67,8 +67,9 @@ def fista(V: np.ndarray, correlations: np.ndarray, step_gram: np.ndarray, lipsch
 
     Parameters
     ----------
-    V : ndarray, shape (n, K)
+    V : ndarray, shape (n, K), float64 or float32
         Starting codes (zeros for a cold start); overwritten with the result.
+        The iterations run in its precision.
     correlations : ndarray, shape (n, K)
         hᵀD of each query.
     step_gram : ndarray, shape (K, K)
@@ -87,7 +88,8 @@ def fista(V: np.ndarray, correlations: np.ndarray, step_gram: np.ndarray, lipsch
         ``V``, holding the codes.
     """
     step = 1.0 / lipschitz
-    step_corr = np.ascontiguousarray((2.0 * step) * correlations)
-    _fista_rows(V, step_corr, np.ascontiguousarray(step_gram), tau * step, momentum_table(int(max_iter)),
-                int(max_iter), float(tol))
+    # Everything in V's precision: one float64 operand would turn the product back into a dgemm.
+    step_corr = np.ascontiguousarray((2.0 * step) * correlations, dtype=V.dtype)
+    _fista_rows(V, step_corr, np.ascontiguousarray(step_gram, dtype=V.dtype), tau * step,
+                momentum_table(int(max_iter)), int(max_iter), float(tol))
     return V

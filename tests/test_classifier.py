@@ -133,3 +133,13 @@ def test_input_power_is_applied_to_queries_as_in_training():
     # The classifier with the map equals the one without it fed mapped queries.
     np.testing.assert_allclose(model.classifier_.residuals(X), plain.residuals(np.sqrt(X)))
     assert np.mean(model.predict(X) == y) >= 0.9
+
+
+def test_single_precision_codes_match_double_to_float32_rounding(coder: SparseCodeClassifier,
+                                                                  queries: np.ndarray) -> None:
+    V64, E64 = coder.code_and_residuals(queries, max_iter=50, tol=0.0)
+    V32, E32 = coder.code_and_residuals(queries, max_iter=50, tol=0.0, single=True)
+    assert V32.dtype == np.float32 and E32.dtype == np.float64
+    np.testing.assert_allclose(V32, V64, atol=1e-4 * np.abs(V64).max())
+    np.testing.assert_allclose(E32, E64, rtol=1e-3)
+    assert np.array_equal(E32.argmin(axis=1), E64.argmin(axis=1))
