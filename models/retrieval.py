@@ -8,6 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+# Bound of the per-library cache of class combinations' rows (queries name any classes they like).
+MAX_CACHED_CLASS_SETS = 4096
+
 
 @njit(cache=True, nogil=True)
 def _chi2_rows(h, H, rows, out):
@@ -78,6 +81,10 @@ class Library:
             raise ValueError(f"Library: {n} vectors but clip_ids {self.clip_ids.shape} and labels {self.labels.shape}")
         self.vectors = np.ascontiguousarray(self.vectors)
         self._rows_of = {str(label): np.flatnonzero(self.labels == label) for label in np.unique(self.labels)}
+        # Rows of each class combination asked for so far: a live stream asks for the same few again
+        # and again, ten times a second.
+        self._candidates: dict[tuple[str, ...], np.ndarray] = {}
+        self._clip_id_list, self._label_list = self.clip_ids.tolist(), self.labels.tolist()
 
     def __len__(self) -> int:
         return len(self.vectors)
@@ -87,17 +94,21 @@ class Library:
         h = np.ascontiguousarray(h, dtype=np.float64)
         if h.shape != self.vectors.shape[1:]:
             raise ValueError(f"query has shape {h.shape}, library vectors {self.vectors.shape[1:]}")
-        if classes is None:
-            candidates = np.arange(len(self))
-        else:
-            empty = np.zeros(0, dtype=np.intp)
-            wanted = [self._rows_of.get(c, empty) for c in dict.fromkeys(map(str, classes))]
-            candidates = np.sort(np.concatenate([empty, *wanted]))
+        candidates = np.arange(len(self)) if classes is None else self._rows_of_classes(tuple(map(str, classes)))
         dist = np.empty(len(candidates))
         _chi2_rows(h, self.vectors, candidates, dist)
         top = np.argsort(dist, kind="stable")[:k]
-        return [Neighbor(str(self.clip_ids[candidates[i]]), str(self.labels[candidates[i]]), float(dist[i]))
-                for i in top]
+        return [Neighbor(self._clip_id_list[j], self._label_list[j], float(d))
+                for j, d in zip(candidates[top].tolist(), dist[top].tolist())]
+
+    def _rows_of_classes(self, classes: tuple[str, ...]) -> np.ndarray:
+        rows = self._candidates.get(classes)
+        if rows is None:
+            empty = np.zeros(0, dtype=np.intp)
+            rows = np.sort(np.concatenate([empty, *(self._rows_of.get(c, empty) for c in dict.fromkeys(classes))]))
+            if len(self._candidates) < MAX_CACHED_CLASS_SETS:
+                self._candidates[classes] = rows
+        return rows
 
 
 def average_precision(relevant_sorted: np.ndarray) -> float:
