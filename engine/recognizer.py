@@ -42,6 +42,22 @@ LIVE_CODE_ITER = 8
 LIVE_CODE_TOL = 1e-5
 
 
+def decision_phase(stream: str) -> int:
+    """Offset of a stream's decision buckets, fixed by its name (the same every run).
+
+    Streams started together would all decide on the same frame and queue behind
+    each other; a hash of the name spreads them over the hop.  A name ending in
+    ``/<k>`` is the k-th stream of one source (the DepthAI source names each
+    tracked person so, and its people arrive with the same seq): the phase is the
+    prefix's hash plus k, so one source's streams decide on consecutive frames
+    instead of colliding at random.
+    """
+    prefix, slash, index = stream.rpartition("/")
+    if slash and index.isdigit() and len(index) <= 9:
+        return zlib.crc32(prefix.encode("utf-8")) + int(index)
+    return zlib.crc32(stream.encode("utf-8"))
+
+
 @dataclass
 class StreamCounters:
     """What happened to a stream's frames (or, summed, to all streams')."""
@@ -215,9 +231,7 @@ class StreamRecognizer:
         self.code_tol = code_tol
         self.warm_start = bool(warm_start)
         self.stream = stream
-        # Streams started together would all decide on the same frame and queue behind each other;
-        # a phase from the name spreads them over the hop, the same for the same stream every run.
-        self._phase = zlib.crc32(stream.encode("utf-8"))
+        self._phase = decision_phase(stream)
         self.counters = StreamCounters()
         self._layout = bundle.featurizer.input_layout_
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}

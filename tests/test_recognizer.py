@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 
 from engine_support import FPS, generated_stream, small_bundle
-from tabow.engine.recognizer import Engine, StreamRecognizer
+from tabow.engine.recognizer import Engine, StreamRecognizer, decision_phase
 from tabow.streamer.layouts import convert
 from tabow.streamer.protocol import EndOfStream, FrameMessage
 
@@ -72,6 +74,15 @@ def test_first_decision_once_the_shortest_window_is_usable_then_on_seq_buckets(b
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)
+
+
+def test_one_sources_numbered_streams_decide_on_consecutive_frames():
+    hop = 12
+    slots = [(decision_phase(f"oak/{k}") % hop) for k in range(16)]
+    assert sorted(slots[:hop]) == list(range(hop))  # 12 people of one camera: every frame of a hop once
+    assert max(slots.count(s) for s in set(slots)) == 2
+    assert decision_phase("oak/3") == decision_phase("oak/3") != decision_phase("cam/3")
+    assert decision_phase("lab") == zlib.crc32(b"lab") and decision_phase("a/b") == zlib.crc32(b"a/b")
 
 
 def test_result_messages_carry_one_event_each(bundle, stream):
