@@ -165,12 +165,17 @@ def read_tagstream(path: str | Path, start_us: float | None = None) -> list[Acti
     return points
 
 
+def _ascii_digits(text: str) -> bool:
+    return text.isascii() and text.isdigit()
+
+
 def _action_point(text: str, offset_us: float, path: str | Path, line: int) -> ActionPoint:
     tick, sep, tag = text.partition(";")
     code, _, name = tag.strip().partition(" ")
-    if not sep or not code.startswith("G") or not code[1:].isdigit():
+    # str.isdigit() also accepts digits int() refuses (superscripts, other scripts): ASCII only.
+    if not sep or not code.startswith("G") or not _ascii_digits(code[1:]):
         raise FormatError(f"expected 'tick;G<k> <name>', got {text!r}", path, line)
-    if not tick.strip().isdigit():
+    if not _ascii_digits(tick.strip()):
         raise FormatError(f"tick {tick!r} is not a non-negative integer", path, line)
     return ActionPoint(float(tick_to_us(int(tick)) - offset_us) / 1e6, int(code[1:]), name.strip())
 

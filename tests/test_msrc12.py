@@ -98,6 +98,8 @@ def test_truncated_xz(msrc12_dir, tmp_path):
         ("Tick;Tag\n1;G1 Duck\n", 1, "header"),
         ("XQPCTick;Tag\n1;G1 Duck\n2 G1 Duck\n", 3, "tick;G"),
         ("XQPCTick;Tag\n1;G1 Duck\n-5;G1 Duck\n", 3, "non-negative integer"),
+        ("XQPCTick;Tag\n1;G1 Duck\n1\u00b32;G1 Duck\n", 3, "non-negative integer"),  # a digit int() refuses
+        ("XQPCTick;Tag\n1;G\u00b2 Duck\n", 2, "tick;G"),
     ],
 )
 def test_malformed_tagstream(tmp_path, text, line, reason):
