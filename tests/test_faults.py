@@ -146,7 +146,7 @@ def test_server_restarted_while_the_source_keeps_publishing(clip, clip_file, tmp
     # decision times; the labels at the decisions both made must still agree.
     expected = {seq: label for seq, label, _, event in reference if event is None}
     shared = [(label, expected[seq]) for seq, label, _, event in fresh if event is None and seq in expected]
-    assert len(shared) >= 10
+    assert len(shared) >= 10, f"first results after the restart {fresh[:4]}, reference seqs {sorted(expected)[:8]}"
     assert np.mean([got == want for got, want in shared]) >= 0.9
 
 
