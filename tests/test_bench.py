@@ -2,9 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
+
+import numpy as np
+import pytest
+import threadpoolctl
+
+from tabow.tools import bench
 
 
 def test_quick_bench_writes_the_documented_json(tmp_path):
@@ -28,9 +35,67 @@ def test_quick_bench_writes_the_documented_json(tmp_path):
     assert isinstance(run["drops"], int) and run["results"] > 0
     assert result["conditions"]["cpus"] >= 1 and result["conditions"]["w"] == 32
     assert [row["atoms"] for row in result["decision"]["sizes"]] == [50, 200]
+    # The default run takes the peers only when their extra is installed, and says so when it is not.
+    if bench.peers_installed():
+        assert result["peers"]["aeon_minirocket"]["ratio"] > 0
+    else:
+        assert "pip install 'tabow[peers]'" in result["peers"]["skipped"]
+        assert "| peers: skipped (" in proc.stdout
 
 
 def test_bench_refuses_an_unknown_section():
     proc = subprocess.run([sys.executable, "-m", "tabow.tools.cli", "bench", "--only", "nothing"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode != 0 and "invalid choice" in proc.stderr
+
+
+def test_peer_training_windows_resample_whole_clips_and_cut_windows_at_the_hop():
+    short = np.arange(6, dtype=float).reshape(3, 2)  # 3 frames, shorter than the window
+    long = np.arange(20, dtype=float).reshape(10, 2)
+    X, y = bench.peer_training_windows([short, long], ["a", "b"], length=4, hop=3)
+    # short: itself resampled; long: itself resampled + windows at 0, 3, 6.
+    assert X.shape == (5, 4, 2) and list(y) == ["a", "b", "b", "b", "b"]
+    np.testing.assert_allclose(X[0, :, 0], [0.0, 4.0 / 3, 8.0 / 3, 4.0])
+    np.testing.assert_allclose(X[1, [0, -1]], long[[0, -1]])
+    np.testing.assert_array_equal(X[2:], [long[0:4], long[3:7], long[6:10]])
+
+
+def test_only_peers_without_the_extra_says_how_to_install_it():
+    if bench.peers_installed():
+        pytest.skip("tslearn and aeon are installed")
+    proc = subprocess.run([sys.executable, "-m", "tabow.tools.cli", "bench", "--only", "peers"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode != 0 and "pip install 'tabow[peers]'" in proc.stderr
+
+
+@pytest.mark.slow
+def test_peers_section_times_and_scores_both_peers_on_a_tiny_setup():
+    pytest.importorskip("tslearn")
+    pytest.importorskip("aeon")
+    from tabow.streamer.generated import MotionGenerator
+    from tabow.tools.training import TrainConfig, train_bundle
+
+    # 30 fps and half-second windows keep DTW cheap; the engine's code path is the same.
+    library = MotionGenerator(fps=30.0, seed=0).library(n_per_class=2, n_subjects=2)
+    config = TrainConfig(n_words=16, window_lengths_s=(0.5, 1.0), n_jobs=1, dnpdl={"max_iter": 2})
+    bundle = train_bundle(library, config)
+    stream = MotionGenerator(fps=30.0, seed=1).stream(n_segments=3)
+    setup = bench.BenchSetup(bundle, stream, "tiny", bundle.metadata["timings"], train_clips=library)
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"):
+        result = bench.bench_peers(setup, n_points=6)
+    assert result["window_frames"] == [15, 30]
+    assert 0 < result["points"] <= 6 <= result["usable_decisions"] <= result["decisions"]
+    assert result["threads"] == {"blas": 1, "numba": 1}
+    assert 0.0 <= result["tabow"]["accuracy"] <= 1.0 and result["tabow"]["median_us"] > 0
+    for name in ("tslearn_dtw_1nn", "aeon_minirocket"):
+        peer = result[name]
+        assert peer["n"] == result["points"] and 0 < peer["median_us"] <= peer["p99_us"]
+        assert peer["ratio"] == pytest.approx(peer["median_us"] / result["tabow"]["median_us"]) and peer["ratio"] > 0
+        assert 0.0 <= peer["accuracy"] <= 1.0
+        assert set(peer["accuracy_by_window"]) == set(peer["by_window"]) == {"0.5 s", "1 s"}
+        assert all(0.0 <= a <= 1.0 for a in peer["accuracy_by_window"].values())
+        # Each clip gives at least its resampled self per length.
+        assert all(n >= len(library) for n in peer["training_windows"].values()) and peer["fit_s"] > 0
+    args = argparse.Namespace(quick=True, streams=[1], hz=[120.0])
+    table = bench.markdown({"conditions": bench.conditions(setup, args), "peers": result})
+    assert "| peers: aeon MiniRocket, all 2 windows |" in table and "numba thread" in table

@@ -4,14 +4,18 @@ Sections (``--only`` picks some): per-frame cost of the engine by stage and
 against recomputing the window's TA-BoW from scratch; decision cost (sparse
 code, class scores, retrieval) over dictionary sizes, cold and warm-started;
 end-to-end latency over real ZeroMQ loopback sockets; as-fast-as-possible
-replay; training time; memory.  Every figure carries median, p90 and p99 and
-the run's conditions.  With ``--data`` the model is trained on HDM05 and the
-stream is held-out HDM05 clips; without, both come from generated motion.
+replay; training time; memory; and, with the optional ``tabow[peers]`` extra,
+the cost and accuracy of two standard time-series classifiers (tslearn 1-NN
+DTW, aeon MiniRocket) on the same windows.  Every figure carries median, p90
+and p99 and the run's conditions.  With ``--data`` the model is trained on
+HDM05 and the stream is held-out HDM05 clips; without, both come from
+generated motion.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import os
@@ -20,7 +24,7 @@ import threading
 import time
 import tracemalloc
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +38,10 @@ from . import faults, stress
 
 log = logging.getLogger(__name__)
 
-SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory")
+SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory", "peers")
 NO_DECISIONS = 10**9
+PEER_MODULES = ("tslearn", "aeon")
+PEERS_MISSING = "the peers section needs tslearn and aeon: pip install 'tabow[peers]'"
 
 
 @dataclass
@@ -46,6 +52,8 @@ class BenchSetup:
     stream: Clip
     source: str
     train_timings: dict[str, float]
+    # The labelled clips the model was trained on: the peers are fitted on the same ones.
+    train_clips: list[Clip] = field(default_factory=list)
 
 
 def summary(samples_us: Sequence[float]) -> dict[str, float]:
@@ -75,7 +83,8 @@ def _at_rate(clip: Clip, fps: float) -> Clip:
     """The clip resampled by frame index to ``fps`` (nearest frame): a stream at the benchmark's rate."""
     n = max(2, int(round(clip.n_frames * fps / clip.fps)))
     index = np.minimum(np.round(np.arange(n) * clip.fps / fps).astype(int), clip.n_frames - 1)
-    return Clip(clip.positions[index], fps, clip.layout, source=clip.source)
+    labels = None if clip.frame_labels is None else clip.frame_labels[index]
+    return Clip(clip.positions[index], fps, clip.layout, source=clip.source, frame_labels=labels)
 
 
 def generated_setup(quick: bool, fps: float) -> BenchSetup:
@@ -88,7 +97,7 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
     bundle = train_bundle(library, config)
     stream = MotionGenerator(fps=fps, seed=1).stream(n_segments=4 if quick else 12)
     return BenchSetup(bundle, stream, f"generated motion ({len(library)} clips, kinect-v1, {fps:g} fps)",
-                      bundle.metadata["timings"])
+                      bundle.metadata["timings"], library)
 
 
 def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
@@ -108,9 +117,10 @@ def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(6 if quick else 30, len(test)), replace=False)]
     stream = Clip(np.concatenate([c.positions for c in picked]), picked[0].fps, picked[0].layout,
-                  source="hdm05 test actors")
+                  source="hdm05 test actors",
+                  frame_labels=np.concatenate([np.full(c.n_frames, c.label) for c in picked]))
     return BenchSetup(bundle, stream, f"HDM05 (train {len(train)} clips of bd, bk, dg; stream {len(picked)} "
-                      f"clips of mm, tr)", bundle.metadata["timings"])
+                      f"clips of mm, tr)", bundle.metadata["timings"], list(train))
 
 
 def frames_of(clip: Clip, stream: str = "bench") -> list:
@@ -171,12 +181,12 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
 # ---------------------------------------------------------------- decisions
 
 
-def _decision_us(bundle: Any, frames: list, **options: Any) -> tuple[np.ndarray, list[str | None]]:
-    """µs of every frame that produced a decision, and the decisions' top classes."""
+def _timed_decisions(bundle: Any, frames: list, **options: Any) -> tuple[np.ndarray, list[Any], tuple[int, ...]]:
+    """µs of every frame that produced a decision, the decisions, and the recognizer's window lengths in frames."""
     from tabow.engine.recognizer import StreamRecognizer
 
     recognizer = StreamRecognizer(bundle, **options)
-    times, labels = [], []
+    times, decisions = [], []
     clock = time.perf_counter_ns
     for frame in frames:
         start = clock()
@@ -184,8 +194,18 @@ def _decision_us(bundle: Any, frames: list, **options: Any) -> tuple[np.ndarray,
         elapsed = clock() - start
         if decision is not None:
             times.append(elapsed / 1000.0)
-            labels.append(decision.scores[0][0] if decision.scores else None)
-    return np.asarray(times), labels
+            decisions.append(decision)
+    return np.asarray(times), decisions, recognizer.window_frames
+
+
+def _top_class(decision: Any) -> str | None:
+    return decision.scores[0][0] if decision.scores else None
+
+
+def _decision_us(bundle: Any, frames: list, **options: Any) -> tuple[np.ndarray, list[str | None]]:
+    """µs of every frame that produced a decision, and the decisions' top classes."""
+    times, decisions, _ = _timed_decisions(bundle, frames, **options)
+    return times, [_top_class(d) for d in decisions]
 
 
 def _sized_classifier(bundle: Any, n_atoms: int, seed: int) -> Any:
@@ -421,6 +441,170 @@ def bench_memory(setup: BenchSetup, n_streams: int = 8) -> dict[str, Any]:
     return {"model_kb": model_bytes / 1024, "per_stream_kb": per_stream / 1024, "streams_measured": n_streams}
 
 
+# ---------------------------------------------------------------- peers
+
+
+def peers_installed() -> bool:
+    """Whether the optional ``tabow[peers]`` extra (tslearn and aeon) is importable."""
+    return all(importlib.util.find_spec(name) is not None for name in PEER_MODULES)
+
+
+def _resampled(x: np.ndarray, n: int) -> np.ndarray:
+    """``x`` (T, d) linearly interpolated along time to ``n`` frames; the first and last frames are kept."""
+    at = np.linspace(0.0, len(x) - 1, n)
+    low = np.floor(at).astype(int)
+    high = np.minimum(low + 1, len(x) - 1)
+    weight = (at - low)[:, None]
+    return x[low] * (1.0 - weight) + x[high] * weight
+
+
+def peer_training_windows(features: Sequence[np.ndarray], labels: Sequence[str], length: int,
+                          hop: int) -> tuple[np.ndarray, np.ndarray]:
+    """The peers' training windows of one length, cut as the engine cuts its own.
+
+    Parameters
+    ----------
+    features : sequence of ndarray, each (T_i, d)
+        Frame features of the training clips, at the stream's frame rate.
+    labels : sequence of str
+        Their classes.
+    length, hop : int
+        Window length and step in frames.
+
+    Returns
+    -------
+    windows : ndarray, shape (n, length, d)
+        Every whole clip linearly resampled to ``length`` frames, then every ``length``-frame
+        window inside it at ``hop``-frame steps.
+    window_labels : ndarray, shape (n,)
+    """
+    windows: list[np.ndarray] = []
+    window_labels: list[str] = []
+    for x, label in zip(features, labels):
+        windows.append(_resampled(x, length))
+        windows += [x[start:start + length] for start in range(0, len(x) - length + 1, hop)]
+        window_labels += [label] * (len(windows) - len(window_labels))
+    return np.stack(windows), np.asarray(window_labels)
+
+
+def _peer_models(seed: int) -> dict[str, tuple[str, Callable[[], Any], bool]]:
+    """Each peer's title, a factory of an unfitted classifier, and whether it takes (n, d, T) rather than (n, T, d)."""
+    from aeon.classification.convolution_based import MiniRocketClassifier
+    from tslearn.neighbors import KNeighborsTimeSeriesClassifier
+
+    return {
+        "tslearn_dtw_1nn": ("tslearn 1-NN DTW",
+                            lambda: KNeighborsTimeSeriesClassifier(n_neighbors=1, metric="dtw"), False),
+        "aeon_minirocket": ("aeon MiniRocket",
+                            lambda: MiniRocketClassifier(n_jobs=1, random_state=seed), True),
+    }
+
+
+def _plurality(labels: Sequence[str]) -> str:
+    """The most frequent of ``labels`` (shortest window first); a tie goes to the longest window's."""
+    counts = {label: labels.count(label) for label in labels}
+    most = max(counts.values())
+    return next(label for label in reversed(labels) if counts[label] == most)
+
+
+def bench_peers(setup: BenchSetup, n_points: int = 200, seed: int = 0) -> dict[str, Any]:
+    """Cost per decision and accuracy of tslearn 1-NN DTW and aeon MiniRocket next to the engine's.
+
+    The engine runs over the whole stream as it does live, timing each frame that decides.
+    ``n_points`` of its decisions, evenly spaced, are kept among those whose every window is full
+    of finite frame features and whose newest frame is labelled.  At each, a peer classifies the
+    windows of every engine length that end at that frame, as the engine does (frame features from
+    the engine's own featurizer, computed beforehand and not timed); its cost is the sum over the
+    lengths, its label the plurality of its per-length labels (a tie: the longest window's).  A
+    label is right when it is the newest frame's class (for the engine: its top class, before null
+    rejection and smoothing).  Each peer is fitted per length on :func:`peer_training_windows` of
+    the model's training clips; the fit is timed apart.
+
+    Returns
+    -------
+    dict
+        ``tabow`` and one entry per peer (``tslearn_dtw_1nn``, ``aeon_minirocket``), each with the
+        µs summary per decision and ``accuracy``; the peers add ``ratio`` (peer median ÷ tabow
+        median), ``accuracy_by_window``, ``by_window`` (µs per length), ``fit_s`` and
+        ``training_windows``; and the sampling and thread counts.
+    """
+    if not peers_installed():
+        raise RuntimeError(PEERS_MISSING)
+    import numba
+    import threadpoolctl
+
+    # One core against one core: the CLI limits BLAS to one thread, and numba (the engine's
+    # kernels and the peers') would otherwise use both cores.
+    numba.set_num_threads(1)
+    b, clip = setup.bundle, setup.stream
+    if clip.frame_labels is None or not setup.train_clips:
+        raise ValueError("the peers section needs a stream with frame labels and the training clips")
+    times, decisions, lengths = _timed_decisions(b, frames_of(clip))
+    features = b.featurizer.transform_positions(clip.positions, clip.fps)
+    # Non-finite rows (frames the engine skips or fills) in the trailing longest window rule a point out.
+    bad_before = np.concatenate([[0], np.cumsum(~np.isfinite(features).all(axis=1))])
+    longest = max(lengths)
+    usable = [k for k, d in enumerate(decisions) if d.seq >= longest - 1 and clip.frame_labels[d.seq]
+              and bad_before[d.seq + 1] == bad_before[d.seq + 1 - longest]]
+    if not usable:
+        raise ValueError("no decision of the stream has full windows and a labelled frame")
+    picked = [usable[i] for i in np.unique(np.linspace(0, len(usable) - 1, n_points).round().astype(int))]
+    seqs = [decisions[k].seq for k in picked]
+    truth = np.asarray([clip.frame_labels[s] for s in seqs])
+    tabow_us = times[picked]
+    result: dict[str, Any] = {
+        "points": len(picked), "usable_decisions": len(usable), "decisions": len(decisions),
+        "window_frames": list(lengths),
+        "threads": {"numba": int(numba.get_num_threads()),
+                    "blas": max((lib["num_threads"] for lib in threadpoolctl.threadpool_info()
+                                 if lib["user_api"] == "blas"), default=0)},
+        "tabow": {**summary(tabow_us), "accuracy": float(np.mean([_top_class(decisions[k]) == t
+                                                                    for k, t in zip(picked, truth)]))},
+    }
+    train = [b.featurizer.transform_clip(c) for c in setup.train_clips]
+    train = [x if c.fps == clip.fps else _resampled(x, max(2, round(len(x) * clip.fps / c.fps)))
+             for x, c in zip(train, setup.train_clips)]
+    train_labels = [c.label for c in setup.train_clips]
+    hop = max(1, round(b.metadata["config"]["window_hop_s"] * clip.fps))
+    tabow_median = float(np.median(tabow_us))
+    for name, (title, make, channels_first) in _peer_models(seed).items():
+        order = (0, 2, 1) if channels_first else (0, 1, 2)
+        models, fit_s, n_train = {}, 0.0, {}
+        for length in lengths:
+            X, y = peer_training_windows(train, train_labels, length, hop)
+            start = time.perf_counter()
+            models[length] = make().fit(np.ascontiguousarray(X.transpose(order)), y)
+            fit_s += time.perf_counter() - start
+            n_train[length] = len(y)
+        windows = [{n: np.ascontiguousarray(features[None, s - n + 1:s + 1].transpose(order)) for n in lengths}
+                   for s in seqs]
+        for length, model in models.items():
+            model.predict(windows[0][length])  # compiles the peer's kernels for this shape, untimed
+        us = {n: np.empty(len(seqs)) for n in lengths}
+        said: dict[int, list[str]] = {n: [] for n in lengths}
+        clock = time.perf_counter_ns
+        for i, window in enumerate(windows):
+            for length, model in models.items():
+                start = clock()
+                label = model.predict(window[length])[0]
+                us[length][i] = (clock() - start) / 1000.0
+                said[length].append(str(label))
+        total = np.sum([us[n] for n in lengths], axis=0)
+        labels = [_plurality([said[n][i] for n in lengths]) for i in range(len(seqs))]
+        seconds = {n: f"{n / clip.fps:g} s" for n in lengths}
+        result[name] = {
+            **summary(total), "title": title,
+            "ratio": float(np.median(total) / tabow_median),
+            "accuracy": float(np.mean(np.asarray(labels) == truth)),
+            "accuracy_by_window": {seconds[n]: float(np.mean(np.asarray(said[n]) == truth)) for n in lengths},
+            "by_window": {seconds[n]: summary(us[n]) for n in lengths},
+            "fit_s": fit_s, "training_windows": {seconds[n]: n_train[n] for n in lengths},
+        }
+        log.info("peers %s: median %.0f µs per decision, accuracy %.3f", name, np.median(total),
+                 result[name]["accuracy"])
+    return result
+
+
 # ---------------------------------------------------------------- report
 
 
@@ -478,11 +662,34 @@ def markdown(results: dict[str, Any]) -> str:
         m = results["memory"]
         lines.append(f"| memory: loaded model | {m['model_kb']:.0f} | | | KiB |")
         lines.append(f"| memory: per stream | {m['per_stream_kb']:.0f} | | | KiB |")
+    peers = results.get("peers")
+    if peers is not None:
+        lines += _peer_rows(peers)
     c = results["conditions"]
     lines.append("")
     lines.append(f"Conditions: {c['source']}; {c['cpus']} CPUs (load {c['load_avg_1m']:.2f}); "
                  f"{c['frame_rate_hz']:g} Hz; windows {c['window_s']} s; w = {c['w']}; {c['atoms']} atoms.")
+    if peers is not None and "skipped" not in peers:
+        t = peers["threads"]
+        lines[-1] += (f" Peers and tabow timed on {t['blas']} BLAS and {t['numba']} numba thread(s), at "
+                      f"{peers['points']} of {peers['usable_decisions']} decisions with full windows.")
     return "\n".join(lines)
+
+
+def _peer_rows(p: dict[str, Any]) -> list[str]:
+    if "skipped" in p:
+        return [f"| peers: skipped ({p['skipped']}) | | | | |"]
+    t = p["tabow"]
+    rows = [_row(f"peers: tabow decision, all {len(p['window_frames'])} windows", t),
+            f"|   tabow accuracy (top class = frame's class) | {100 * t['accuracy']:.1f} % | | | decisions |"]
+    for name in ("tslearn_dtw_1nn", "aeon_minirocket"):
+        peer = p[name]
+        by_window = ", ".join(f"{length} {100 * a:.1f} %" for length, a in peer["accuracy_by_window"].items())
+        rows += [_row(f"peers: {peer['title']}, all {len(p['window_frames'])} windows", peer),
+                 f"|   ÷ tabow decision | {peer['ratio']:.0f}× | | | ratio |",
+                 f"|   accuracy (by window: {by_window}) | {100 * peer['accuracy']:.1f} % | | | decisions |",
+                 f"|   fit on {sum(peer['training_windows'].values())} windows | {peer['fit_s']:.2f} | | | s |"]
+    return rows
 
 
 def _finite(value: Any) -> Any:
@@ -498,6 +705,10 @@ def _finite(value: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     only = set(args.only or SECTIONS)
+    if "peers" in only and not peers_installed():
+        if args.only:
+            raise SystemExit(f"tabow bench: {PEERS_MISSING}")
+        only.discard("peers")
     fps = 120.0
     setup = hdm05_setup(args.data, args.quick) if args.data else generated_setup(args.quick, fps)
     if setup.stream.fps != fps:
@@ -518,6 +729,10 @@ def run(args: argparse.Namespace) -> int:
         results["train"] = bench_train(setup)
     if "memory" in only:
         results["memory"] = bench_memory(setup, 2 if args.quick else 8)
+    if "peers" in only:
+        results["peers"] = bench_peers(setup, 10 if args.quick else 200)
+    elif not args.only:
+        results["peers"] = {"skipped": PEERS_MISSING}
     print(markdown(results))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:
@@ -526,7 +741,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="measure the live path: per frame, decisions, end to end, replay, training")
+    p = sub.add_parser("bench", help="measure the live path: per frame, decisions, end to end, replay, training, "
+                                     "and against peers with tabow[peers]")
     p.add_argument("--data", help="a folder holding hdm05/ (or the hdm05 folder); default: generated motion")
     p.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
