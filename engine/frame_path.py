@@ -7,7 +7,9 @@ hundred numbers per frame, a chain of NumPy calls costs more in dispatch than
 in arithmetic, so the chain is one numba kernel over preallocated buffers:
 no allocation and no Python-level loop per frame.  The batch path
 (:meth:`FrameFeaturizer.transform_clip`, :meth:`Codebook.predict`) stays the
-reference; the tests hold the two equal.
+reference; the tests hold the two equal.  The path is built from the model's
+arrays (:class:`~tabow.models.bundle_file.FrameModel`), not from the fitted
+estimators, so a server can load it without scikit-learn.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from tabow.models.bundle_file import FrameModel
 from tabow.models.features import pair_indices
 from tabow.streamer.layouts import get_layout, mapping
 
@@ -137,39 +140,39 @@ def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, prev
 
 
 class FramePath:
-    """The compiled per-frame path of one model (featurizer + codebook), shared by all its streams.
+    """The compiled per-frame path of one model, shared by all its streams.
 
     Parameters
     ----------
-    featurizer : FrameFeaturizer
-        Fitted.
-    codebook : Codebook
-        Fitted, over the featurizer's output.
+    model : FrameModel
+        The arrays of the per-frame pipeline (``ModelBundle.frame_model()``,
+        ``LiveModel.frame``, or ``FrameModel.of(featurizer, codebook)``).
     """
 
-    def __init__(self, featurizer, codebook) -> None:
-        unsupported = {name: getattr(featurizer, name, 0) for name in ("body_components", "velocity_span_s")}
+    def __init__(self, model: FrameModel) -> None:
+        unsupported = {"body_components": model.body_components, "velocity_span_s": model.velocity_span_s}
         if any(unsupported.values()):
             raise ValueError(f"the live frame path computes pose distances and frame-to-frame velocity only; "
                              f"this model also uses {unsupported}")
-        self.input_layout = featurizer.input_layout_
+        self.input_layout = model.input_layout
         self.n_input_joints = get_layout(self.input_layout).n_joints
-        self.velocity = bool(featurizer.velocity)
-        normalizer = featurizer.normalizer_
-        simplified = mapping(self.input_layout, featurizer.layout_)
-        parent, child = normalizer.bones_[:, 0], normalizer.bones_[:, 1]
+        self.n_words = model.n_words
+        self.velocity = bool(model.velocity)
+        simplified = mapping(self.input_layout, model.layout)
+        bones = get_layout(model.layout).bones()
+        parent, child = bones[:, 0], bones[:, 1]
         self._bones = np.ascontiguousarray(np.stack([simplified[child], simplified[parent], child, parent], axis=1),
                                            dtype=np.int64)
-        self._reference = np.ascontiguousarray(normalizer.bone_lengths_[child], dtype=np.float64)
+        self._reference = np.ascontiguousarray(np.asarray(model.bone_lengths)[child], dtype=np.float64)
         n_joints = len(simplified)
         self._pairs = np.ascontiguousarray(np.stack(pair_indices(n_joints), axis=1), dtype=np.int64)
-        self._lpp_mean = np.ascontiguousarray(featurizer.lpp_.mean_, dtype=np.float64)
-        self._components = np.ascontiguousarray(featurizer.lpp_.components_, dtype=np.float64)
+        self._lpp_mean = np.ascontiguousarray(model.lpp_mean, dtype=np.float64)
+        self._components = np.ascontiguousarray(model.lpp_components, dtype=np.float64)
         d = self._components.shape[1]
-        mean, scale = featurizer.feature_mean_, featurizer.feature_scale_
+        mean, scale = model.feature_mean, model.feature_scale
         rate_mean, rate_scale = (mean[d:], scale[d:]) if self.velocity else (np.zeros(d), np.ones(d))
         self._scaling = np.ascontiguousarray(np.stack([mean[:d], 1.0 / scale[:d], rate_mean, rate_scale]))
-        centers = np.asarray(codebook.cluster_centers_, dtype=np.float64)
+        centers = np.asarray(model.centers, dtype=np.float64)
         self._centers_t = np.ascontiguousarray(centers.T)
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", centers, centers)
         self._check_shapes(n_joints, centers)

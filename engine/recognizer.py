@@ -154,8 +154,8 @@ class StreamRecognizer:
 
     Parameters
     ----------
-    bundle : ModelBundle
-        Trained models (featurizer, codebook, classifier, library, adjacency,
+    bundle : ModelBundle or LiveModel
+        Trained models (per-frame arrays, classifier, library, adjacency,
         window_lengths_s, null_threshold).
     window_lengths_s : tuple of float, optional
         Window lengths in seconds; default the bundle's.
@@ -233,12 +233,12 @@ class StreamRecognizer:
         self.stream = stream
         self._phase = decision_phase(stream)
         self.counters = StreamCounters()
-        self._layout = bundle.featurizer.input_layout_
+        self._layout = bundle.input_layout
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
         self._smoother = HysteresisSmoother(enter=enter, exit=exit)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
-        self._path = frame_path if frame_path is not None else FramePath(bundle.featurizer, bundle.codebook)
+        self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
         self._frame_state = self._path.new_state()
         self._gap_events: tuple[SegmentEvent, ...] = ()
         self._clear_stream_state()
@@ -392,7 +392,7 @@ class StreamRecognizer:
         self._fps = fps
         lengths = sorted({max(1, round(s * fps)) for s in self.window_lengths_s})
         self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
-        n_words = self.bundle.codebook.n_words
+        n_words = self.bundle.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
         self._codes = deque(self._codes, maxlen=lengths[-1])
         self._seqs = deque(self._seqs, maxlen=lengths[-1])
@@ -446,7 +446,7 @@ class Engine:
 
     Parameters
     ----------
-    bundle : ModelBundle
+    bundle : ModelBundle or LiveModel
     idle_s : float
         A stream without frames for this long is dropped (its open segment ends).
     **options
@@ -457,7 +457,7 @@ class Engine:
         self.bundle = bundle
         self.idle_s = float(idle_s)
         self.options = options
-        self._frame_path = options.pop("frame_path", None) or FramePath(bundle.featurizer, bundle.codebook)
+        self._frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())
         self._streams: dict[str, StreamRecognizer] = {}
         self._last_seen: dict[str, float] = {}
         self._retired = StreamCounters()
@@ -474,7 +474,7 @@ class Engine:
         they load from numba's cache.  Touches no stream state and no counters;
         returns the number of decisions the made-up stream got.
         """
-        layout = self.bundle.featurizer.input_layout_
+        layout = self.bundle.input_layout
         joints = (1.0 + np.random.default_rng(0).random((get_layout(layout).n_joints, 3))).astype(np.float32)
         recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path)
         # At 2 fps the 1 s window is full from the second frame on, so decisions run too.

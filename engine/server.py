@@ -82,7 +82,7 @@ class RecognitionServer:
 
     Parameters
     ----------
-    bundle : ModelBundle
+    bundle : ModelBundle or LiveModel
         Trained models.
     frames_endpoint : str
         Where the SUB socket binds (``tcp://127.0.0.1:*`` picks a free port;
@@ -372,7 +372,7 @@ class RecognitionServer:
 
     def _within_limits(self, msg: FrameMessage) -> bool:
         """False (counted and logged) when the frame would open a stream too many or too large windows."""
-        need = window_bytes(self.engine.bundle.codebook.n_words, self._window_lengths_s, msg.fps)
+        need = window_bytes(self.engine.bundle.n_words, self._window_lengths_s, msg.fps)
         if need > self.limits.max_window_bytes:
             self._count_decode_error("window-memory", f"stream {msg.stream!r} at {msg.fps:g} fps needs {need} "
                                      f"bytes of windows > {self.limits.max_window_bytes}")

@@ -10,11 +10,16 @@ import numpy as np
 import pytest
 
 from tabow.engine.frame_path import FramePath
+from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
+
+
+# The live engine's loader reads the same file and must refuse the same things.
+BOTH_LOADERS = pytest.mark.parametrize("load", [ModelBundle.load, LiveModel.load], ids=["bundle", "live"])
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +44,7 @@ def test_round_trip_is_exact(bundle, saved):
     assert loaded.featurizer.velocity and loaded.featurizer.standardize
     codes = bundle.codebook.predict(before)
     np.testing.assert_array_equal(codes, loaded.codebook.predict(after))
-    live = FramePath(loaded.featurizer, loaded.codebook)
+    live = FramePath(loaded.frame_model())
     state, index = live.new_state(), np.arange(20, dtype=np.int64)
     assert [live.code(clip.positions[t], index, state, clip.fps, 0.25) for t in range(6)] == codes[:6].tolist()
     np.testing.assert_array_equal(bundle.classifier.residuals(bundle.library.vectors),
@@ -64,14 +69,16 @@ def _rewrite(src, dst, change):
     return dst
 
 
-def test_truncated_file_is_refused(saved, tmp_path):
+@BOTH_LOADERS
+def test_truncated_file_is_refused(saved, tmp_path, load):
     broken = tmp_path / "cut.npz"
     broken.write_bytes(saved.read_bytes()[: saved.stat().st_size // 2])
     with pytest.raises(BundleError, match="cut.npz.*unreadable"):
-        ModelBundle.load(broken)
+        load(broken)
 
 
-def test_other_version_is_refused(saved, tmp_path):
+@BOTH_LOADERS
+def test_other_version_is_refused(saved, tmp_path, load):
     def bump(name, value):
         if name != "metadata":
             return value
@@ -80,23 +87,26 @@ def test_other_version_is_refused(saved, tmp_path):
         return np.str_(json.dumps(meta))
 
     with pytest.raises(BundleError, match="version 99"):
-        ModelBundle.load(_rewrite(saved, tmp_path / "v99.npz", bump))
+        load(_rewrite(saved, tmp_path / "v99.npz", bump))
 
 
-def test_missing_array_is_named(saved, tmp_path):
+@BOTH_LOADERS
+def test_missing_array_is_named(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "lacking.npz", lambda n, v: None if n == "codebook.centers" else v)
     with pytest.raises(BundleError, match="codebook.centers"):
-        ModelBundle.load(path)
+        load(path)
 
 
-def test_tampered_shape_is_named(saved, tmp_path):
+@BOTH_LOADERS
+def test_tampered_shape_is_named(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "shape.npz",
                     lambda n, v: v[:-1] if n == "codebook.centers" else v)
     with pytest.raises(BundleError, match="codebook.centers has shape"):
-        ModelBundle.load(path)
+        load(path)
 
 
-def test_nan_is_refused(saved, tmp_path):
+@BOTH_LOADERS
+def test_nan_is_refused(saved, tmp_path, load):
     def poison(name, value):
         if name == "classifier.dictionary":
             value = value.copy()
@@ -104,42 +114,46 @@ def test_nan_is_refused(saved, tmp_path):
         return value
 
     with pytest.raises(BundleError, match="classifier.dictionary holds NaN"):
-        ModelBundle.load(_rewrite(saved, tmp_path / "nan.npz", poison))
+        load(_rewrite(saved, tmp_path / "nan.npz", poison))
 
 
-def test_pickled_object_array_is_refused(saved, tmp_path):
+@BOTH_LOADERS
+def test_pickled_object_array_is_refused(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "pickle.npz",
                     lambda n, v: np.array([{"evil": 1}], dtype=object) if n == "library.labels" else v)
     with pytest.raises(BundleError):
-        ModelBundle.load(path)
+        load(path)
 
 
-def test_not_a_bundle(tmp_path):
+@BOTH_LOADERS
+def test_not_a_bundle(tmp_path, load):
     path = tmp_path / "clip.npz"
     np.savez(path, positions=np.zeros((2, 20, 3)))
     with pytest.raises(BundleError, match="no metadata"):
-        ModelBundle.load(path)
+        load(path)
     zipped = tmp_path / "junk.npz"
     with zipfile.ZipFile(zipped, "w") as z:
         z.writestr("metadata.npy", b"not numpy")
     with pytest.raises(BundleError):
-        ModelBundle.load(zipped)
+        load(zipped)
 
 
-def test_wrong_dtype_is_named(saved, tmp_path):
+@BOTH_LOADERS
+def test_wrong_dtype_is_named(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "dtype.npz",
                     lambda n, v: v.astype(str) if n == "codebook.centers" else v)
     with pytest.raises(BundleError, match="codebook.centers is 2-d <U.*expected 2-d of kind 'f'"):
-        ModelBundle.load(path)
+        load(path)
 
 
-def test_corrupt_compressed_data_is_refused(saved, tmp_path):
+@BOTH_LOADERS
+def test_corrupt_compressed_data_is_refused(saved, tmp_path, load):
     data = bytearray(saved.read_bytes())
     data[len(data) // 3: len(data) // 3 + 64] = bytes(64)
     broken = tmp_path / "corrupt.npz"
     broken.write_bytes(bytes(data))
     with pytest.raises(BundleError, match="corrupt.npz"):
-        ModelBundle.load(broken)
+        load(broken)
 
 
 @pytest.fixture(scope="module")
@@ -159,7 +173,7 @@ def test_body_block_round_trip(body_bundle, tmp_path):
     assert loaded.featurizer.n_features_out == 2 * (8 + 3)
     # The live engine's compiled frame path has no body block: it refuses the model instead of coding it wrongly.
     with pytest.raises(ValueError, match="body_components"):
-        FramePath(loaded.featurizer, loaded.codebook)
+        FramePath(loaded.frame_model())
 
 
 def test_body_block_without_its_arrays_is_refused(body_bundle, tmp_path):
@@ -167,3 +181,30 @@ def test_body_block_without_its_arrays_is_refused(body_bundle, tmp_path):
     path = _rewrite(saved, tmp_path / "no-body.npz", lambda n, v: None if n == "body.components" else v)
     with pytest.raises(BundleError, match="body_components=3 but lacks arrays \\['body.components'\\]"):
         ModelBundle.load(path)
+
+
+def test_live_model_decides_exactly_as_the_bundle(bundle, saved):
+    from tabow.engine.recognizer import Engine
+    from tabow.streamer.protocol import FrameMessage
+
+    live = LiveModel.load(saved)
+    assert live.input_layout == bundle.input_layout and live.n_words == bundle.n_words
+    assert live.window_lengths_s == bundle.window_lengths_s and live.null_threshold == bundle.null_threshold
+    clip = MotionGenerator(seed=9).clip("squat")
+    frames = [FrameMessage("cam/0", s, s / clip.fps, clip.layout, p, clip.fps) for s, p in enumerate(clip.positions)]
+
+    def decisions(model):
+        engine = Engine(model)
+        return [(d.seq, d.label, d.confidence, d.scores, d.neighbors) for d in map(engine.process, frames) if d]
+
+    assert decisions(live) == decisions(bundle) and len(decisions(live)) > 5
+
+
+def test_the_live_model_loads_without_scikit_learn(saved):
+    import subprocess
+    import sys
+
+    code = ("import sys; from tabow.engine.live_model import LiveModel; from tabow.engine.server import "
+            f"RecognitionServer; RecognitionServer(LiveModel.load({str(saved)!r})); "
+            "sys.exit(3 if any(m.split('.')[0] == 'sklearn' for m in sys.modules) else 0)")
+    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0

@@ -9,6 +9,7 @@ import pytest
 from synthetic_motion import labelled_clips
 
 from tabow.engine.frame_path import LOST_JOINTS, NO_SKELETON, FramePath
+from tabow.models.bundle_file import FrameModel
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.clip import Clip
@@ -49,7 +50,7 @@ def kinect_clips():
 @pytest.mark.parametrize("velocity", [True, False])
 def test_codes_equal_the_batch_path(kinect_clips, velocity):
     feat, book = fitted(kinect_clips, velocity=velocity, standardize=velocity)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     for clip in kinect_clips[::4]:
         codes, _ = live_codes(path, clip)
         np.testing.assert_array_equal(codes, book.predict(feat.transform_clip(clip)))
@@ -58,7 +59,7 @@ def test_codes_equal_the_batch_path(kinect_clips, velocity):
 def test_codes_equal_the_batch_path_on_real_msr_action3d(msr_dir):
     clips = load_msr_action3d(msr_dir, subjects=(1, 2, 3), actions=(1, 2, 8))
     feat, book = fitted(clips, n_words=64)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     for clip in clips[:6]:
         codes, _ = live_codes(path, clip)
         # Kinect's untracked frames are all zeros: refused live, skipped by the batch path alike.
@@ -69,14 +70,14 @@ def test_codes_equal_the_batch_path_on_real_msr_action3d(msr_dir):
 def test_a_frame_in_another_layout_is_mapped_first():
     clips = placed(labelled_clips("kinect-v1", n_classes=2, per_class=2))
     feat, book = fitted(clips)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     codes, _ = live_codes(path, clips[0], wire_layout="kinect-v2")
     np.testing.assert_array_equal(codes, book.predict(feat.transform_clip(clips[0])))
 
 
 def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(kinect_clips):
     feat, book = fitted(kinect_clips)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     clip = kinect_clips[1]
     frames = np.ascontiguousarray(clip.positions, dtype=np.float32)
     index = np.arange(20, dtype=np.int64)
@@ -101,7 +102,7 @@ def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(
 
 def test_reset_forgets_the_previous_frame_for_velocity(kinect_clips):
     feat, book = fitted(kinect_clips)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     clip = kinect_clips[2]
     codes, state = live_codes(path, clip)
     state.reset()
@@ -113,7 +114,7 @@ def test_reset_forgets_the_previous_frame_for_velocity(kinect_clips):
 
 def test_zero_length_bone_gives_finite_features_equal_to_batch(kinect_clips):
     feat, book = fitted(kinect_clips)
-    path = FramePath(feat, book)
+    path = FramePath(FrameModel.of(feat, book))
     layout = get_layout("kinect-v1")
     clip = kinect_clips[0]
     positions = clip.positions.copy()
@@ -127,11 +128,11 @@ def test_parts_that_do_not_fit_are_refused(kinect_clips):
     feat, book = fitted(kinect_clips)
     narrow = Codebook.from_centers(book.cluster_centers_[:, :5])
     with pytest.raises(ValueError, match="codebook centres"):
-        FramePath(feat, narrow)
+        FramePath(FrameModel.of(feat, narrow))
 
 
 def test_a_model_with_features_the_kernel_does_not_compute_is_refused(kinect_clips):
     feat, book = fitted(kinect_clips)
     feat.body_components = 4
     with pytest.raises(ValueError, match="body_components"):
-        FramePath(feat, book)
+        FramePath(FrameModel.of(feat, book))

@@ -263,7 +263,7 @@ def test_bundle_loader_on_tampered_arrays(bundle_seed, work, data):
     if bundle is not None:
         # A bundle that loads must run: refusal belongs at load time, not mid-stream.
         frame = generated_stream().positions[5]
-        path = FramePath(bundle.featurizer, bundle.codebook)
+        path = FramePath(bundle.frame_model())
         index = np.arange(path.n_input_joints, dtype=np.int64)
         assert 0 <= path.code(frame, index, path.new_state(), 30.0, 0.25) < bundle.n_words
         assert bundle.classifier.residuals(bundle.library.vectors[:1]).shape == (1, len(bundle.classes))

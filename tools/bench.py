@@ -145,7 +145,7 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     n = len(frames)
     recognizer = StreamRecognizer(b, hop=NO_DECISIONS)
     total = time_calls(lambda i: recognizer.process(frames[i]), n)
-    path = FramePath(b.featurizer, b.codebook)
+    path = FramePath(b.frame_model())
     state, index = path.new_state(), np.arange(path.n_input_joints, dtype=np.int64)
     joints = np.ascontiguousarray(clip.positions, dtype=np.float32)
     fused = time_calls(lambda i: path.code(joints[i], index, state, clip.fps, 0.25), n)

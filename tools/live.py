@@ -13,10 +13,11 @@ import zmq
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    from tabow.engine.live_model import LiveModel
     from tabow.engine.server import RecognitionServer
-    from tabow.models.bundle import ModelBundle
 
-    bundle = ModelBundle.load(args.model)
+    # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
+    bundle = LiveModel.load(args.model)
     server = RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                                idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys)
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "

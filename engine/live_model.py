@@ -1,0 +1,86 @@
+"""What the live engine needs of a model bundle, loadable without the fitted estimators.
+
+``tabow serve`` loads its model this way: the file is read and validated by
+:mod:`tabow.models.bundle_file` exactly as :meth:`ModelBundle.load` does, but
+no scikit-learn estimator is rebuilt (importing scikit-learn was half of a
+restarted server's start-up).  :class:`~tabow.engine.recognizer.Engine` takes
+either this or a :class:`~tabow.models.bundle.ModelBundle`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tabow.models.bundle_file import (
+    BundleError,
+    FrameModel,
+    classifier_and_library,
+    frame_model,
+    read_bundle_file,
+    stream_settings,
+)
+from tabow.models.classifier import SparseCodeClassifier
+from tabow.models.retrieval import Library
+
+
+@dataclass(frozen=True)
+class LiveModel:
+    """A model for the live engine: per-frame arrays, classifier, library and stream settings.
+
+    Attributes
+    ----------
+    frame : FrameModel
+    classifier : SparseCodeClassifier
+    library : Library
+    adjacency : str
+    window_lengths_s : tuple of float
+    null_threshold : float or None
+    fps : float
+        As in :class:`~tabow.models.bundle.ModelBundle`.
+    """
+
+    frame: FrameModel
+    classifier: SparseCodeClassifier
+    library: Library
+    adjacency: str
+    window_lengths_s: tuple[float, ...]
+    null_threshold: float | None
+    fps: float
+
+    @classmethod
+    def load(cls, path: str | Path) -> "LiveModel":
+        """Read and validate a bundle file; raises :class:`BundleError` naming the file and the problem."""
+        path = Path(path)
+        meta, arrays = read_bundle_file(path)
+        try:
+            classifier, library = classifier_and_library(meta, arrays)
+            return cls(frame_model(meta, arrays), classifier, library, **stream_settings(meta))
+        except BundleError:
+            raise
+        except (KeyError, TypeError, ValueError) as exc:
+            raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
+
+    @classmethod
+    def from_bundle(cls, bundle: Any) -> "LiveModel":
+        """The live parts of a :class:`~tabow.models.bundle.ModelBundle`."""
+        return cls(bundle.frame_model(), bundle.classifier, bundle.library, bundle.adjacency,
+                   tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps)
+
+    def frame_model(self) -> FrameModel:
+        return self.frame
+
+    @property
+    def input_layout(self) -> str:
+        return self.frame.input_layout
+
+    @property
+    def n_words(self) -> int:
+        return self.frame.n_words
+
+    @property
+    def classes(self) -> np.ndarray:
+        return self.classifier.classes

@@ -1,0 +1,197 @@
+"""The model bundle's file format: reading and validating it, with NumPy only.
+
+The file is a plain NumPy archive read with ``allow_pickle=False``: arrays of
+numbers and strings only, and a ``metadata`` entry holding a JSON document
+(format name and version, layout, every parameter, training summary).
+Reading checks the format and version first, then every array's presence,
+dtype, shape and finiteness against the others, so a truncated, tampered or
+foreign file is refused with a message saying which part is wrong.
+
+This module builds only what the live engine needs (the per-frame arrays,
+the classifier, the library) and imports no scikit-learn, so that a
+``tabow serve`` process starts in about half the time; :mod:`.bundle` builds
+the full fitted estimators on top of it.
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from tabow.streamer.errors import FormatError
+from tabow.streamer.layouts import get_layout
+
+from .classifier import SparseCodeClassifier
+from .retrieval import Library
+
+FORMAT = "tabow-model"
+FORMAT_VERSION = 1
+
+# Every array's dtype kinds and number of dimensions, checked before any is used.
+_SCHEMA = {
+    "normalizer.bone_lengths": ("f", 1), "lpp.mean": ("f", 1), "lpp.components": ("f", 2),
+    "features.mean": ("f", 1), "features.scale": ("f", 1), "codebook.centers": ("f", 2),
+    "classifier.dictionary": ("f", 2), "classifier.atom_classes": ("iu", 1),
+    "classifier.class_mean_codes": ("f", 2), "classifier.classes": ("U", 1),
+    "library.vectors": ("f", 2), "library.clip_ids": ("U", 1), "library.labels": ("U", 1),
+}
+_ARRAYS = tuple(_SCHEMA)
+# Present only when the featurizer's body-frame block is on (older bundles never have them).
+OPTIONAL_SCHEMA = {"body.mean": ("f", 1), "body.components": ("f", 2)}
+
+
+class BundleError(FormatError):
+    """A model file that cannot be used: wrong format or version, missing or inconsistent arrays."""
+
+
+@dataclass(frozen=True)
+class FrameModel:
+    """The arrays of the per-frame pipeline (joints → features → codeword), as the live path uses them.
+
+    Attributes
+    ----------
+    input_layout, layout : str
+        Layout of incoming frames, and the simplified layout features are computed on.
+    bone_lengths : ndarray, shape (J,)
+        Reference length of the bone ending at each joint of ``layout`` (the root's is unused).
+    lpp_mean : ndarray, shape (m,)
+    lpp_components : ndarray, shape (m, d)
+        LPP projection of the m = J(J−1)/2 pairwise distances.
+    feature_mean, feature_scale : ndarray, shape (n_features,)
+        Standardisation of the features (pose block, then velocity block when on).
+    velocity : bool
+    centers : ndarray, shape (w, n_features)
+        Codebook centres.
+    body_components, velocity_span_s :
+        Featurizer options beyond the paper (0 when off).
+    """
+
+    input_layout: str
+    layout: str
+    bone_lengths: np.ndarray
+    lpp_mean: np.ndarray
+    lpp_components: np.ndarray
+    feature_mean: np.ndarray
+    feature_scale: np.ndarray
+    velocity: bool
+    centers: np.ndarray
+    body_components: int = 0
+    velocity_span_s: float = 0.0
+
+    @classmethod
+    def of(cls, featurizer: Any, codebook: Any) -> "FrameModel":
+        """The arrays of a fitted ``FrameFeaturizer`` and ``Codebook``."""
+        return cls(
+            input_layout=featurizer.input_layout_, layout=featurizer.layout_,
+            bone_lengths=featurizer.normalizer_.bone_lengths_, lpp_mean=featurizer.lpp_.mean_,
+            lpp_components=featurizer.lpp_.components_, feature_mean=featurizer.feature_mean_,
+            feature_scale=featurizer.feature_scale_, velocity=bool(featurizer.velocity),
+            centers=codebook.cluster_centers_, body_components=int(getattr(featurizer, "body_components", 0)),
+            velocity_span_s=float(getattr(featurizer, "velocity_span_s", 0.0)),
+        )
+
+    @property
+    def n_words(self) -> int:
+        return int(self.centers.shape[0])
+
+
+def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
+    """Metadata and arrays of a bundle file, with format and version checked before anything else.
+
+    Raises
+    ------
+    BundleError
+        Naming the file and what is wrong with it.
+    """
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            if "metadata" not in data.files:
+                raise BundleError("not a tabow model bundle (no metadata entry)", path)
+            meta = json.loads(str(data["metadata"]))
+            if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+                raise BundleError(f"not a tabow model bundle (format {meta.get('format')!r})"
+                                  if isinstance(meta, dict) else "metadata is not a JSON object", path)
+            version = meta.get("format_version")
+            if version != FORMAT_VERSION:
+                raise BundleError(f"model format version {version!r}, this tabow reads version {FORMAT_VERSION}; "
+                                  "retrain with `tabow train`", path)
+            missing = [k for k in _ARRAYS if k not in data.files]
+            if missing:
+                raise BundleError(f"model bundle lacks arrays {missing}", path)
+            arrays = {k: data[k] for k in _ARRAYS}
+            arrays.update({k: data[k] for k in OPTIONAL_SCHEMA if k in data.files})
+    except BundleError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as exc:
+        raise BundleError(f"unreadable model bundle (truncated or not an .npz): {exc}", path) from exc
+    for key, value in arrays.items():
+        kinds, ndim = {**_SCHEMA, **OPTIONAL_SCHEMA}[key]
+        if value.dtype.kind not in kinds or value.ndim != ndim:
+            raise BundleError(f"array {key} is {value.ndim}-d {value.dtype}, expected {ndim}-d of kind {kinds!r}",
+                              path)
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+            raise BundleError(f"array {key} holds NaN or inf", path)
+    return meta, arrays
+
+
+def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
+    """The per-frame arrays of validated bundle contents, their shapes checked against each other."""
+    layout = get_layout(meta["layout"])
+    m = layout.n_joints * (layout.n_joints - 1) // 2
+    components, centers = a["lpp.components"], a["codebook.centers"]
+    n_words = int(meta["n_words"])
+    _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
+    params = meta["featurizer_params"]
+    n_body = int(params.get("body_components", 0))
+    d = (components.shape[1] + n_body) * (2 if params.get("velocity") else 1)
+    for key in ("features.mean", "features.scale"):
+        _expect(a[key].shape == (d,), key, f"({d},)", a[key].shape)
+    _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
+    _expect(a["normalizer.bone_lengths"].shape == (layout.n_joints,), "normalizer.bone_lengths",
+            f"({layout.n_joints},)", a["normalizer.bone_lengths"].shape)
+    if n_body:
+        missing = [k for k in OPTIONAL_SCHEMA if k not in a]
+        if missing:
+            raise BundleError(f"model bundle has body_components={n_body} but lacks arrays {missing}")
+    return FrameModel(
+        input_layout=str(meta["input_layout"]), layout=layout.name, bone_lengths=a["normalizer.bone_lengths"],
+        lpp_mean=a["lpp.mean"], lpp_components=components, feature_mean=a["features.mean"],
+        feature_scale=a["features.scale"], velocity=bool(params.get("velocity")), centers=centers,
+        body_components=n_body, velocity_span_s=float(params.get("velocity_span_s", 0.0)),
+    )
+
+
+def classifier_and_library(meta: dict, a: dict[str, np.ndarray]) -> tuple[SparseCodeClassifier, Library]:
+    """The sparse-code classifier and the retrieval library of validated bundle contents."""
+    n_words = int(meta["n_words"])
+    dictionary = a["classifier.dictionary"]
+    _expect(dictionary.ndim == 2 and dictionary.shape[0] == 3 * n_words, "classifier.dictionary",
+            f"({3 * n_words}, K)", dictionary.shape)
+    vectors = a["library.vectors"]
+    _expect(vectors.ndim == 2 and vectors.shape[1] == 3 * n_words, "library.vectors", f"(n, {3 * n_words})",
+            vectors.shape)
+    classifier = SparseCodeClassifier(
+        dictionary=dictionary, atom_classes=a["classifier.atom_classes"],
+        class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],
+        tau=float(meta["tau"]), omega=float(meta["omega"]), input_power=float(meta.get("input_power", 1.0)),
+    )
+    library = Library(vectors=vectors, clip_ids=a["library.clip_ids"], labels=a["library.labels"])
+    return classifier, library
+
+
+def stream_settings(meta: dict) -> dict[str, Any]:
+    """Adjacency, window lengths, null threshold and frame rate of a bundle's metadata."""
+    threshold = meta.get("null_threshold")
+    return dict(adjacency=str(meta["adjacency"]), window_lengths_s=tuple(float(x) for x in meta["window_lengths_s"]),
+                null_threshold=None if threshold is None else float(threshold), fps=float(meta["fps"]))
+
+
+def _expect(ok: bool, key: str, expected: str, got: tuple) -> None:
+    if not ok:
+        raise BundleError(f"array {key} has shape {got}, expected {expected}")
