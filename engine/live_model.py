@@ -15,14 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from tabow.models.bundle_file import (
-    BundleError,
-    FrameModel,
-    classifier_and_library,
-    frame_model,
-    read_bundle_file,
-    stream_settings,
-)
+from tabow.models.bundle_file import FrameModel, read_parts
 from tabow.models.classifier import SparseCodeClassifier
 from tabow.models.retrieval import Library
 
@@ -53,16 +46,8 @@ class LiveModel:
 
     @classmethod
     def load(cls, path: str | Path) -> "LiveModel":
-        """Read and validate a bundle file; raises :class:`BundleError` naming the file and the problem."""
-        path = Path(path)
-        meta, arrays = read_bundle_file(path)
-        try:
-            classifier, library = classifier_and_library(meta, arrays)
-            return cls(frame_model(meta, arrays), classifier, library, **stream_settings(meta))
-        except BundleError:
-            raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
+        """Read and validate a bundle file; raises ``BundleError`` naming the file and the problem."""
+        return read_parts(Path(path), lambda p: cls(p.frame, p.classifier, p.library, **p.settings))
 
     @classmethod
     def from_bundle(cls, bundle: Any) -> "LiveModel":

@@ -16,22 +16,16 @@ from typing import Any
 
 import numpy as np
 
-from .bundle_file import (
-    FORMAT,
-    FORMAT_VERSION,
-    BundleError,
-    FrameModel,
-    classifier_and_library,
-    frame_model,
-    read_bundle_file,
-    stream_settings,
-)
+from .bundle_file import FORMAT, FORMAT_VERSION, BundleError, BundleParts, FrameModel, read_parts
 from .classifier import SparseCodeClassifier
 from .codebook import Codebook
 from .frames import FrameFeaturizer
 from .lpp import LocalityPreservingProjection
 from .normalization import BoneLengthNormalizer
 from .retrieval import Library
+
+# BundleError is raised by the file format module and re-exported here, where callers load bundles.
+__all__ = ["FORMAT", "FORMAT_VERSION", "BundleError", "ModelBundle"]
 
 @dataclass
 class ModelBundle:
@@ -134,20 +128,12 @@ class ModelBundle:
     @classmethod
     def load(cls, path: str | Path) -> "ModelBundle":
         """Read and validate a bundle; raises :class:`BundleError` naming the file and the problem."""
-        path = Path(path)
-        meta, arrays = read_bundle_file(path)
-        try:
-            return _build(meta, arrays)
-        except BundleError:
-            raise
-        except (KeyError, TypeError, ValueError) as exc:
-            raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
+        return read_parts(Path(path), _build)
 
 
-def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
-    """Rebuild the fitted components from validated arrays, checking their shapes against each other."""
-    frame = frame_model(meta, a)
-    classifier, library = classifier_and_library(meta, a)
+def _build(parts: BundleParts) -> ModelBundle:
+    """Rebuild the fitted estimators from a bundle file's validated parts."""
+    meta, frame = parts.meta, parts.frame
     params = dict(meta["featurizer_params"])
     params.pop("layout", None)
     normalizer = BoneLengthNormalizer.from_bone_lengths(frame.layout, frame.bone_lengths,
@@ -156,8 +142,9 @@ def _build(meta: dict, a: dict[str, np.ndarray]) -> ModelBundle:
         frame.lpp_mean, frame.lpp_components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
-    body = (a["body.mean"], a["body.components"]) if frame.body_components else None
+    body = (parts.arrays["body.mean"], parts.arrays["body.components"]) if frame.body_components else None
     featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, int(meta.get("n_fit_frames", 0)),
                                             frame.feature_mean, frame.feature_scale, body_projection=body, **params)
-    return ModelBundle(featurizer=featurizer, codebook=Codebook.from_centers(frame.centers), classifier=classifier,
-                       library=library, metadata=dict(meta.get("extra", {})), **stream_settings(meta))
+    return ModelBundle(featurizer=featurizer, codebook=Codebook.from_centers(frame.centers),
+                       classifier=parts.classifier, library=parts.library, metadata=dict(meta.get("extra", {})),
+                       **parts.settings)

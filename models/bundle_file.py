@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -183,6 +184,34 @@ def classifier_and_library(meta: dict, a: dict[str, np.ndarray]) -> tuple[Sparse
     )
     library = Library(vectors=vectors, clip_ids=a["library.clip_ids"], labels=a["library.labels"])
     return classifier, library
+
+
+@dataclass(frozen=True)
+class BundleParts:
+    """A validated bundle file: its metadata and arrays, and the parts the live engine uses."""
+
+    meta: dict
+    arrays: dict[str, np.ndarray]
+    frame: FrameModel
+    classifier: SparseCodeClassifier
+    library: Library
+    settings: dict[str, Any]
+
+
+def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: parts) -> Any:
+    """``build`` applied to the validated parts of a bundle file.
+
+    Any inconsistency found while the parts (or ``build``'s objects) are put
+    together raises :class:`BundleError` naming the file.
+    """
+    meta, arrays = read_bundle_file(path)
+    try:
+        classifier, library = classifier_and_library(meta, arrays)
+        return build(BundleParts(meta, arrays, frame_model(meta, arrays), classifier, library, stream_settings(meta)))
+    except BundleError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
 
 
 def stream_settings(meta: dict) -> dict[str, Any]:
