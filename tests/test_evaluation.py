@@ -1,4 +1,5 @@
-"""Clip-level evaluation: mirrored training clips, the temporal-pyramid encoding and subject-grouped folds."""
+"""Clip-level evaluation: mirrored training clips, the temporal-pyramid encoding, subject-grouped folds, the
+feature-variant grid and several codebooks."""
 
 from __future__ import annotations
 
@@ -45,7 +46,7 @@ def test_mirrored_copies_train_only_and_keep_their_subject():
     assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
     data = prepare_split(more, augmented, EvalConfig(word_grid=(8,), n_components=4), {"ta-bow"}, n_original=12)
     assert data.augmented.tolist() == [False] * 12 + [True] * 6
-    assert data.encodings[("ta-bow", 8)].shape == (18, 24)
+    assert data.encodings[("ta-bow", 8, False)].shape == (18, 24)
 
 
 def test_pyramid_is_whole_then_halves_and_sums_to_one():
@@ -61,10 +62,46 @@ def test_evaluate_with_the_body_block_and_augmentation():
     clips = _labelled(per_class=6)
     train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
-    config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components=3,
-                        velocity_span_s=0.1, mirror_train=True)
+    config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components_grid=(3,),
+                        velocity_span_grid=(0.1,), mirror_train=True)
     (run,) = evaluate(clips, [split], ["ta-bow+svm-hik"], config)
     assert len(run.y_true) == len(split.test) and 0.0 <= run.accuracy <= 1.0
+    assert run.params["body_components"] == 3 and run.params["velocity_span_s"] == 0.1
+
+
+def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(monkeypatch):
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components_grid=(0, 3),
+                        velocity_span_grid=(0.0,), pyramid_grid=(False, True))
+    assert config.feature_variants() == [{"body_components": 0, "velocity_span_s": 0.0},
+                                         {"body_components": 3, "velocity_span_s": 0.0}]
+    seen = []
+
+    def fake_cv(estimator, X, y, folds):
+        # Validation rows index training rows only; later candidates score higher.
+        assert all(len(va) and max(va) < len(train) for _, va in folds)
+        seen.append(X.shape)
+        return float(len(seen))
+
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", fake_cv)
+    (run,) = evaluate(clips, [split], ["ta-bow+svm-linear"], config)
+    # Grid order: variant, then pyramid off (24 values) and on (72); the last candidate scores best.
+    assert [shape[1] for shape in seen] == [24, 72, 24, 72]
+    assert run.params["body_components"] == 3 and run.params["pyramid"] and run.params["cv_accuracy"] == 4.0
+
+
+def test_several_codebooks_concatenate_their_encodings():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    one = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4), {"bow"})
+    three = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4, codebooks=3), {"bow"})
+    vectors = three.encodings[("bow", 8, False)]
+    assert vectors.shape == (12, 24)
+    np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
+    # The first codebook is the single-codebook run's.
+    np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False)])
 
 
 def test_more_folds_than_subjects_gives_one_fold_per_subject():

@@ -13,6 +13,8 @@ import threadpoolctl
 from tabow.tools import bench, demo, keys, live
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
+# tabow eval --pyramid: the clip encodings cross-validated.
+PYRAMID_GRIDS = {"off": (False,), "on": (True,), "cv": (False, True)}
 
 
 def _progress(start: float):
@@ -91,12 +93,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         if not args.train_subjects:
             raise SystemExit("tabow eval clips: give --train-subjects")
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
+    # MSR-Action3D's clips are about 40 frames: one codebook's histogram of so few frames is sparse, and
+    # k-means is cheap there (HDM05's codebooks cost most of its evaluation time).
+    short_clips = args.dataset == "msr-action3d"
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
-                                   body_components=args.body_components, pyramid=args.pyramid,
                                    mirror_train=args.mirror_train, cv_folds=args.cv_folds,
-                                   velocity_span_s=args.velocity_span)
+                                   codebooks=args.codebooks or (8 if short_clips else 1),
+                                   pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
+    if args.body_components:
+        config.body_components_grid = tuple(args.body_components)
+    if args.velocity_span:
+        config.velocity_span_grid = tuple(args.velocity_span)
     if args.dnpdl_taus:
         config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
     if args.dnpdl_atoms:
@@ -161,17 +170,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
     p.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
     p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
-    p.add_argument("--body-components", type=int, default=0,
-                   help="append body-frame joint positions reduced by PCA to this many dimensions (0: off)")
-    p.add_argument("--velocity-span", type=float, default=0.0,
-                   help="seconds the velocity features difference over (0: consecutive frames)")
-    p.add_argument("--pyramid", action="store_true",
-                   help="clip vectors of the whole clip and of each half (temporal pyramid, 3x the dimensions)")
+    p.add_argument("--body-components", type=int, nargs="+",
+                   help="body-frame joint positions reduced by PCA to this many dimensions (0: off), "
+                        "cross-validated with --velocity-span (default: 0 8)")
+    p.add_argument("--velocity-span", type=float, nargs="+",
+                   help="seconds the velocity features difference over (0: consecutive frames), "
+                        "cross-validated with --body-components (default: 0 0.2)")
+    p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
+                   help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
+                        "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "
+                        "else off)")
+    p.add_argument("--codebooks", type=int,
+                   help="k-means codebooks of different seeds, their encodings concatenated (default: 8 on "
+                        "msr-action3d, whose 40-frame clips give sparse histograms; 1 elsewhere)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
-    p.add_argument("--dnpdl-taus", type=float, nargs="+", help="DNP-DL tau values to cross-validate over")
+    p.add_argument("--dnpdl-taus", type=float, nargs="+",
+                   help="DNP-DL tau values to cross-validate over (default: 0.001 0.01 0.03 0.1 0.3)")
     p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20))")
     p.add_argument("--dnpdl-power", type=float, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")

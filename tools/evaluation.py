@@ -1,13 +1,17 @@
 """Clip-level evaluation: the paper's classifiers side by side on one set of splits.
 
-For every split the frame featurizer (normalise → distances → LPP) is fitted
-once on the training clips; for every codebook size in the grid a codebook is
-fitted on the training frames and every clip is encoded as BoW and TA-BoW.
-Each method's hyper-parameters (codebook size, SVM C) are chosen by stratified
-cross-validation inside the training split only, then the method is refitted
-on the whole training split and scored on the test split.  The codebook of a
-grid point is fitted on all training frames (it is unsupervised and never sees
-test data) rather than once per fold, which keeps the grid affordable.
+For every split and every frame-feature variant of the grid (body-frame block
+on or off, velocity span) the frame featurizer (normalise → distances → LPP)
+is fitted once on the training clips; for every codebook size in the grid a
+codebook is fitted on the training frames and every clip is encoded as BoW and
+TA-BoW (with ``codebooks`` > 1, the encodings over several k-means seeds side
+by side; with the pyramid grid, also with each half's).  Each method's
+hyper-parameters (feature variant, codebook size, pyramid, SVM C or DNP-DL τ)
+are chosen together by stratified cross-validation inside the training split
+only, then the method is refitted on the whole training split
+and scored on the test split.  The featurizer and codebook of a grid point are
+fitted on all training clips (they are unsupervised and never see test data)
+rather than once per fold, which keeps the grid affordable.
 """
 
 from __future__ import annotations
@@ -48,7 +52,11 @@ class EvalConfig:
 
     word_grid: tuple[int, ...] = (32, 64, 128)
     svm_c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
-    dnpdl_tau_grid: tuple[float, ...] = (0.001, 0.01)
+    dnpdl_tau_grid: tuple[float, ...] = (0.001, 0.01, 0.03, 0.1, 0.3)
+    # Frame-feature variants, every combination cross-validated (FrameFeaturizer.body_components and
+    # velocity_span_s); the first combination also feeds the DTW baselines, which have no validation.
+    body_components_grid: tuple[int, ...] = (0, 8)
+    velocity_span_grid: tuple[float, ...] = (0.0, 0.2)
     cv_folds: int = 3
     cv_by_subject: bool = True
     n_components: int = 20
@@ -59,12 +67,21 @@ class EvalConfig:
     dtw_fps: float = 15.0
     dtw_window: int | None = None
     dnpdl_input_power: float = 0.5
-    body_components: int = 0
-    pyramid: bool = False
+    # Clip vectors of the whole clip alone (False) or with each half (True, a temporal pyramid), each
+    # value cross-validated.
+    pyramid_grid: tuple[bool, ...] = (False,)
     mirror_train: bool = False
-    velocity_span_s: float = 0.0
+    codebooks: int = 1
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
+
+    def feature_variants(self) -> list[dict]:
+        """The frame-feature grid: FrameFeaturizer parameters of each variant, plainest first.
+
+        Ties in cross-validation go to the earlier variant, so the plain features win unless beaten.
+        """
+        return [{"body_components": b, "velocity_span_s": v}
+                for b in self.body_components_grid for v in self.velocity_span_grid]
 
 
 @dataclass
@@ -135,12 +152,13 @@ class SplitData:
     """Frame features and encodings of one split, computed once and shared by all methods."""
 
     split: Split
+    variant: dict
     labels: np.ndarray
     subjects: np.ndarray
     frames: list[np.ndarray]
     featurize_s: float
     augmented: np.ndarray
-    encodings: dict[tuple[str, int], np.ndarray] = field(default_factory=dict)
+    encodings: dict[tuple[str, int, bool], np.ndarray] = field(default_factory=dict)  # (kind, w, pyramid)
     encode_s: dict[int, float] = field(default_factory=dict)
 
     @property
@@ -189,30 +207,39 @@ def encode_clips(codes: Sequence[np.ndarray], n_words: int, kind: str, adjacency
 
 
 def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
-                  n_original: int | None = None) -> SplitData:
-    """Fit the featurizer on the training clips and encode every clip for every grid size.
+                  n_original: int | None = None, variant: dict | None = None) -> SplitData:
+    """Fit the featurizer of one feature variant on the training clips and encode every clip for every grid size.
 
     Clips from index ``n_original`` on are augmented copies (mirrored): they
-    train but never validate.
+    train but never validate.  ``variant`` holds FrameFeaturizer parameters
+    (one of :meth:`EvalConfig.feature_variants`; None: the first).
     """
+    variant = config.feature_variants()[0] if variant is None else variant
     start = time.perf_counter()
     train = [clips[i] for i in split.train]
     featurizer = FrameFeaturizer(
         train[0].layout, n_components=config.n_components, max_lpp_samples=config.max_lpp_samples,
-        velocity=config.velocity, velocity_span_s=config.velocity_span_s, standardize=config.standardize,
-        body_components=config.body_components, random_state=config.random_state,
+        velocity=config.velocity, standardize=config.standardize, random_state=config.random_state, **variant,
     ).fit(train)
     frames = [featurizer.transform_clip(c) for c in clips]
     n_original = len(clips) if n_original is None else n_original
-    data = SplitData(split, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]), frames,
-                     time.perf_counter() - start, np.arange(len(clips)) >= n_original)
+    data = SplitData(split, variant, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]),
+                     frames, time.perf_counter() - start, np.arange(len(clips)) >= n_original)
     train_frames = np.concatenate([frames[i] for i in split.train])
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
-        codebook = Codebook(n_words=w, random_state=config.random_state).fit(train_frames)
-        codes = [codebook.predict(f) for f in frames]
-        for kind in kinds:
-            data.encodings[(kind, w)] = encode_clips(codes, w, kind, config.adjacency, config.pyramid)
+        # Several k-means seeds, their encodings side by side (divided by their number, so a vector still
+        # sums to 1): a frame near a cell border falls in different words of different codebooks, which
+        # smooths the sparse histograms of short clips.
+        keys = [(kind, w, pyramid) for kind in kinds for pyramid in config.pyramid_grid]
+        parts: dict[tuple[str, int, bool], list[np.ndarray]] = {key: [] for key in keys}
+        for seed in range(config.codebooks):
+            codebook = Codebook(n_words=w, random_state=config.random_state + seed).fit(train_frames)
+            codes = [codebook.predict(f) for f in frames]
+            for key in keys:
+                parts[key].append(encode_clips(codes, w, key[0], config.adjacency, key[2]))
+        for key in keys:
+            data.encodings[key] = np.hstack(parts[key]) / config.codebooks
         data.encode_s[w] = time.perf_counter() - start
     return data
 
@@ -268,26 +295,34 @@ def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
     return model.classes_[np.argsort(-scores, axis=1)]
 
 
-def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> MethodRun:
-    """Choose (w, C) by cross-validation on the training split, refit, test."""
+def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig) -> MethodRun:
+    """Choose (feature variant, w, pyramid, C) by cross-validation on the training split, refit, test.
+
+    ``variants`` are the same split prepared with each feature variant, so every variant is
+    validated on the same folds.
+    """
     kind, classifier = method.split("+", 1)
-    train, test = list(data.split.train), list(data.split.test)
+    first = variants[0]
+    train, test = list(first.split.train), list(first.split.test)
     c_grid = {"svm-linear": config.svm_c_grid, "svm-hik": config.svm_c_grid,
               "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
     best, best_score = None, -1.0
-    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
-    augmented = data.augmented[train]
+    groups = first.subjects[train] if config.cv_by_subject else np.arange(len(train))
+    augmented = first.augmented[train]
     folds = [(tr, va[~augmented[va]])
-             for tr, va in _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)]
-    for w in config.word_grid:
-        X = data.encodings[(kind, w)][train]
-        for c in c_grid:
-            score = _cv_accuracy(make_classifier(classifier, config, c), X, data.y_train, folds)
-            log.debug("%s %s w=%d C=%g: cv %.3f", data.split.subset, method, w, c, score)
-            if score > best_score or best is None:
-                best, best_score = (w, c), score
-    w, c = best
-    vectors = data.encodings[(kind, w)]
+             for tr, va in _cv_folds(first.y_train, groups, config.cv_folds, config.random_state)]
+    for candidate in variants:
+        for w in config.word_grid:
+            for pyramid in config.pyramid_grid:
+                X = candidate.encodings[(kind, w, pyramid)][train]
+                for c in c_grid:
+                    score = _cv_accuracy(make_classifier(classifier, config, c), X, first.y_train, folds)
+                    log.debug("%s %s %s w=%d pyramid=%s C=%g: cv %.3f", first.split.subset, method,
+                              candidate.variant, w, pyramid, c, score)
+                    if score > best_score or best is None:
+                        best, best_score = (candidate, w, pyramid, c), score
+    data, w, pyramid, c = best
+    vectors = data.encodings[(kind, w, pyramid)]
     start = time.perf_counter()
     model = make_classifier(classifier, config, c).fit(vectors[train], data.y_train)
     fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
@@ -296,7 +331,7 @@ def run_encoding_method(data: SplitData, method: str, config: EvalConfig) -> Met
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
-    params = {"n_words": w, "cv_accuracy": best_score}
+    params = {**data.variant, "n_words": w, "pyramid": pyramid, "cv_accuracy": best_score}
     if classifier.startswith("svm"):
         params["C"] = c
     if classifier == "dnp-dl":
@@ -323,7 +358,7 @@ def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: 
         relevant = data.y_train[np.argsort(distances[q], kind="stable")] == data.y_test[q]
         aps.append(average_precision(relevant))
         p10s.append(relevant[:10].mean())
-    params = {"window": config.dtw_window, "fps": config.dtw_fps}
+    params = {**data.variant, "window": config.dtw_window, "fps": config.dtw_fps}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      float(np.mean(aps)), float(np.mean(p10s)), fit_s, predict_s, params,
                      list(data.y_test), list(y_pred))
@@ -348,12 +383,13 @@ def evaluate(
         if progress:
             progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features")
         split_clips, split = with_mirrored_training(clips, split) if config.mirror_train else (clips, split)
-        data = prepare_split(split_clips, split, config, kinds, len(clips))
+        variants = config.feature_variants() if kinds else config.feature_variants()[:1]
+        prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
         for method in methods:
             if progress:
                 progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: {method}")
-            run = (run_encoding_method(data, method, config) if "+" in method
-                   else run_dtw_method(data, split_clips, method, config))
+            run = (run_encoding_method(prepared, method, config) if "+" in method
+                   else run_dtw_method(prepared[0], split_clips, method, config))
             log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
             runs.append(run)
     return runs
