@@ -162,8 +162,7 @@ class StreamRecognizer:
     hop : int, optional
         Frames between decisions; default the slower of 10 Hz and every frame
         at the stream's current frame rate.  Decisions fall on frames whose
-        seq starts a hop-long bucket, at a phase fixed by the stream's name,
-        and on the frame that first makes the shortest window usable.
+        seq starts a hop-long bucket, at a phase fixed by the stream's name.
     top_k : int
         Library neighbours attached to each decision.
     neighbors_classes : int
@@ -266,8 +265,7 @@ class StreamRecognizer:
         return self._smoother.reset()
 
     def process(self, frame: FrameMessage) -> Decision | None:
-        """Feed one frame; returns a decision on the first accepted frame of each hop of seqs (and on the
-        frame that fills the shortest window), else None."""
+        """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
         if not self._in_sequence(frame.seq):
             return None
@@ -283,14 +281,13 @@ class StreamRecognizer:
             return None
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
         # frames whatever frame the stream started at, and a dropped frame does not skip a decision.
-        # So does the frame that first makes the shortest window usable: the stream's first label
-        # (and the hysteresis count towards it) should not wait up to a hop for the bucket to turn.
+        # Only those frames: a stream's first decision waits for the first bucket after its shortest
+        # window became usable, so streams started together do not all decide on the frame that
+        # makes theirs usable (16 such decisions queued for 6 ms in tabow bench).
         bucket = (frame.seq + self._phase) // self.hop_
-        ready = len(self._windows[0]) >= self._min_frames
-        if bucket == self._bucket and (self._ready or not ready):
+        if bucket == self._bucket:
             return None
         self._bucket = bucket
-        self._ready = ready
         decision = self._decide(frame)
         if decision is not None:
             self.counters.decisions += 1
@@ -318,7 +315,6 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._bucket: int | None = None
-        self._ready = False
         self._warm_codes: np.ndarray | None = None
 
     def _codes_capacity(self) -> int:
@@ -400,7 +396,6 @@ class StreamRecognizer:
         for window in self._windows:
             for code in recent[-window.length:]:
                 window.push(code)
-        self._ready = False
         self._warm_codes = None
 
     def _decide(self, frame: FrameMessage) -> Decision | None:

@@ -23,6 +23,7 @@ are admitted.
 
 from __future__ import annotations
 
+import gc
 import logging
 import signal
 import threading
@@ -139,6 +140,10 @@ class RecognitionServer:
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
+        # Everything loaded so far (numba, LLVM, the model) lives as long as the server: a full
+        # collection that walked it all stalled the loop for milliseconds (the e2e tail), and
+        # frozen objects are never walked again.
+        gc.freeze()
         self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None

@@ -61,7 +61,7 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
 
 
 @pytest.mark.parametrize("min_fill", [0.75, 1.0])
-def test_first_decision_once_the_shortest_window_is_usable_then_on_seq_buckets(bundle, stream, min_fill):
+def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_buckets(bundle, stream, min_fill):
     shortest = min(round(s * FPS) for s in bundle.window_lengths_s)
     usable = int(np.ceil(min_fill * shortest))
     for start in (0, 7):  # joined at another frame: the same bucket frames decide
@@ -69,8 +69,10 @@ def test_first_decision_once_the_shortest_window_is_usable_then_on_seq_buckets(b
         decisions = run(recognizer, frames(stream, name="cam/3")[start:start + 200])
         hop, phase = recognizer.hop_, recognizer._phase
         first = decisions[0]
-        assert first.seq == start + usable - 1 and first.window == (start, first.seq)
-        assert first.window_s == pytest.approx(usable / FPS)
+        # The first bucket frame at which the shortest window holds at least min_fill of itself.
+        assert start + usable - 1 <= first.seq < start + usable - 1 + hop and (first.seq + phase) % hop == 0
+        held = min(first.seq - start + 1, shortest)
+        assert first.window == (first.seq - held + 1, first.seq) and first.window_s == pytest.approx(held / FPS)
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)

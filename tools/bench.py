@@ -15,6 +15,7 @@ generated motion.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib.util
 import json
 import logging
@@ -273,6 +274,9 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         stress.wait_for_server(pub, health, process)
         time.sleep(0.3)  # the results subscription reaches the server (slow joiner)
         baseline = dict(health.latest)
+        # This process holds a trained model and everything the benchmark loaded: a full collection
+        # walking it would be counted as the server's latency.
+        gc.freeze()
         done = threading.Event()
         receiver = threading.Thread(target=_receive_results, args=(sub, sent, latencies, in_server, done), daemon=True)
         receiver.start()
