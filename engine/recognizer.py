@@ -169,9 +169,10 @@ class StreamRecognizer:
         Neighbours are drawn from this many top classes (the paper shows two).
     min_fill : float
         While no window is full (a stream's start, or after a gap or a
-        restart), the shortest window decides alone once it holds this share
-        of its length, so a stream that (re)starts is named before a whole
-        window has passed; 1 waits for the full window.
+        restart), the shortest window decides alone, at the stream's decision
+        slots, once it holds this share of its length, so a stream that
+        (re)starts is named before a whole window has passed; 1 waits for the
+        full window.
     max_lost_fraction : float
         A frame with more lost joints (NaN, inf or exactly zero) than this
         share is skipped; one with fewer takes the lost joints from the
