@@ -93,8 +93,8 @@ class FrameModel:
             bone_lengths=featurizer.normalizer_.bone_lengths_, lpp_mean=featurizer.lpp_.mean_,
             lpp_components=featurizer.lpp_.components_, feature_mean=featurizer.feature_mean_,
             feature_scale=featurizer.feature_scale_, velocity=bool(featurizer.velocity),
-            centers=codebook.cluster_centers_, body_components=int(getattr(featurizer, "body_components", 0)),
-            velocity_span_s=float(getattr(featurizer, "velocity_span_s", 0.0)),
+            centers=codebook.cluster_centers_, body_components=int(featurizer.body_components),
+            velocity_span_s=float(featurizer.velocity_span_s),
         )
 
     @property

@@ -197,7 +197,8 @@ def test_live_model_decides_exactly_as_the_bundle(bundle, saved):
         engine = Engine(model)
         return [(d.seq, d.label, d.confidence, d.scores, d.neighbors) for d in map(engine.process, frames) if d]
 
-    assert decisions(live) == decisions(bundle) and len(decisions(live)) > 5
+    from_file = decisions(live)
+    assert from_file == decisions(bundle) and len(from_file) > 5
 
 
 def test_the_live_model_loads_without_scikit_learn(saved):
