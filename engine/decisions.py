@@ -89,6 +89,65 @@ def _rejection_scores(E, V, atom_classes, n_classes, out):
         out[i] = margin * sci
 
 
+@njit(cache=True, nogil=True)
+def _best_of_windows(E, V, atom_classes, n_classes, scores, proba):
+    """Index of the row (window) of highest rejection score, with every row's score in ``scores``
+    and the best row's inverse-residual class scores in ``proba``, in one pass.
+
+    ``proba`` equals ``SparseCodeClassifier.proba_from_residuals`` of that row; a live decision
+    paid more for those few NumPy calls on 11 numbers than for its residuals.
+    """
+    _rejection_scores(E, V, atom_classes, n_classes, scores)
+    best = 0
+    for i in range(1, scores.shape[0]):
+        if scores[i] > scores[best]:
+            best = i
+    exact = 0
+    for c in range(n_classes):
+        if E[best, c] <= 0.0:
+            exact += 1
+    total = 0.0
+    for c in range(n_classes):
+        e = E[best, c]
+        p = (1.0 if e <= 0.0 else 0.0) if exact else 1.0 / e
+        proba[c] = p
+        total += p
+    for c in range(n_classes):
+        proba[c] /= total
+    return best
+
+
+def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """The window a decision goes by: highest :func:`rejection_score` among the rows.
+
+    Parameters
+    ----------
+    E : ndarray, shape (n, C), float64
+        Class residuals of the n windows' codes.
+    V : ndarray, shape (n, K)
+        Their sparse codes.
+    atom_classes : ndarray of int, shape (K,)
+
+    Returns
+    -------
+    best : int
+        Row of the highest score (the first of ties).
+    scores : ndarray, shape (n,)
+        Every row's rejection score.
+    proba : ndarray, shape (C,)
+        The best row's inverse-residual class scores, summing to 1.
+    """
+    n, n_classes = E.shape
+    scores, proba = np.empty(n), np.empty(n_classes)
+    if n_classes == 1:
+        scores[:] = 1.0
+        proba[:] = 1.0
+        return 0, scores, proba
+    best = _best_of_windows(np.ascontiguousarray(E, dtype=np.float64), np.ascontiguousarray(V),
+                            np.asarray(atom_classes, dtype=np.intp), n_classes, scores, proba)
+    return int(best), scores, proba
+
+
 def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int) -> np.ndarray:
     """Sparsity concentration index per row of V (n, K); 0 for an all-zero code."""
     # A one-hot product, not np.add.at: the same sums at a fraction of the cost per decision.

@@ -24,7 +24,7 @@ import numpy as np
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
-from .decisions import HysteresisSmoother, SegmentEvent, rejection_score
+from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 
@@ -238,6 +238,7 @@ class StreamRecognizer:
         self._smoother = HysteresisSmoother(enter=enter, exit=exit)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
+        self._class_names = [str(c) for c in bundle.classifier.classes]
         self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
         self._frame_state = self._path.new_state()
         self._gap_events: tuple[SegmentEvent, ...] = ()
@@ -391,6 +392,7 @@ class StreamRecognizer:
         self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
         n_words = self.bundle.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
+        self._vectors = np.zeros((len(lengths), 3 * n_words))
         self._codes = deque(self._codes, maxlen=lengths[-1])
         self._seqs = deque(self._seqs, maxlen=lengths[-1])
         recent = list(self._codes)
@@ -400,28 +402,29 @@ class StreamRecognizer:
         self._warm_codes = None
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
-        full = [w for w in self._windows if w.full]
-        if not full and len(self._windows[0]) >= self._min_frames:
-            full = self._windows[:1]
-        if not full:
+        # Shorter windows fill first, so the usable ones are a prefix of the sorted windows.
+        n_full = sum(w.full for w in self._windows)
+        if not n_full and len(self._windows[0]) >= self._min_frames:
+            n_full = 1
+        if not n_full:
             return None
         classifier = self.bundle.classifier
-        H = np.stack([w.vector() for w in full])
+        H = self._vectors[:n_full]
+        for window, row in zip(self._windows, H):
+            window.vector(out=row)
         warm = self._warm_codes if self.warm_start and self._warm_codes is not None \
-            and len(self._warm_codes) == len(full) else None
+            and len(self._warm_codes) == n_full else None
         V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol,
                                              single=self.code_iter is not None)
         self._warm_codes = V
-        score = rejection_score(E, V, classifier.atom_classes)
-        best = int(np.argmax(score))
-        proba = classifier.proba_from_residuals(E[best:best + 1])[0]
-        order = np.argsort(-proba)
-        classes = [str(c) for c in classifier.classes[order]]
+        best, score, proba = best_of_windows(E, V, classifier.atom_classes)
+        order = np.argsort(-proba, kind="stable")
+        classes = [self._class_names[k] for k in order.tolist()]
         threshold = self.bundle.null_threshold
         raw = classes[0] if threshold is None or score[best] >= threshold else None
         smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
         neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
-        length = len(full[best])
+        length = len(self._windows[best])
         return Decision(
             stream=self.stream,
             seq=frame.seq,

@@ -56,6 +56,9 @@ logger = logging.getLogger(__name__)
 # Frames recognised between two drains of the socket.
 _BATCH = 64
 
+# Frame rates whose window memory is remembered (sources send one rate each, a fuzzer any).
+_MAX_CACHED_RATES = 256
+
 
 class RateLimitedLog:
     """Log each kind of problem at most once per ``interval_s``, saying how many were suppressed."""
@@ -145,6 +148,7 @@ class RecognitionServer:
         # frozen objects are never walked again.
         gc.freeze()
         self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
+        self._window_bytes: dict[float, int] = {}
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None
         self.results_address: str | None = None
@@ -377,7 +381,11 @@ class RecognitionServer:
 
     def _within_limits(self, msg: FrameMessage) -> bool:
         """False (counted and logged) when the frame would open a stream too many or too large windows."""
-        need = window_bytes(self.engine.bundle.n_words, self._window_lengths_s, msg.fps)
+        need = self._window_bytes.get(msg.fps)
+        if need is None:
+            need = window_bytes(self.engine.bundle.n_words, self._window_lengths_s, msg.fps)
+            if len(self._window_bytes) < _MAX_CACHED_RATES:
+                self._window_bytes[msg.fps] = need
         if need > self.limits.max_window_bytes:
             self._count_decode_error("window-memory", f"stream {msg.stream!r} at {msg.fps:g} fps needs {need} "
                                      f"bytes of windows > {self.limits.max_window_bytes}")

@@ -23,28 +23,38 @@ __all__ = ["SparseCodeClassifier", "soft_threshold"]
 
 
 @njit(cache=True, nogil=True)
-def _class_residuals(x_sq, correlations, V, VG, atom_classes, means, omega, out):
-    """e_ic = ‖x_i‖² − 2 Σ_{m∈c} (x_i·d_m) v_im + Σ_{m∈c} v_im (v_i G_c)_m + ω ‖v_i − m_c‖², expanded.
+def _class_residuals(x_sq, correlations, V, gram, class_atoms, class_starts, means, mean_sq, omega, out):
+    """e_ic = ‖x_i‖² − 2 Σ_{m∈c} (x_i·d_m) v_im + v_ic G_cc v_ic + ω ‖v_i − m_c‖², expanded.
 
-    ``VG`` is V times the block-diagonal Gram matrix (atoms of one class only), so its
-    class-c entries give v_c's own energy.  One pass, where NumPy took a dozen calls per decision.
+    ``class_atoms[class_starts[c]:class_starts[c + 1]]`` are class c's atoms.  Only the
+    non-zero coefficients of the sparse code are visited, and of the Gram matrix only the
+    entries inside a class's block: a live decision reads a tenth of it, not all of it.
     """
-    n, K = V.shape
+    n = V.shape[0]
     C = means.shape[0]
-    fit = np.empty(C)
+    to_mean = np.empty(C)
     for i in range(n):
-        fit[:] = 0.0
         v_sq = 0.0
-        for m in range(K):
-            v = V[i, m]
-            fit[atom_classes[m]] += v * (VG[i, m] - 2.0 * correlations[i, m])
-            v_sq += v * v
         for c in range(C):
-            to_mean = v_sq
-            for m in range(K):
-                to_mean += means[c, m] * (means[c, m] - 2.0 * V[i, m])
+            to_mean[c] = mean_sq[c]
+        for c in range(C):
+            fit = 0.0
+            for a in range(class_starts[c], class_starts[c + 1]):
+                m = class_atoms[a]
+                v = V[i, m]
+                if v == 0.0:
+                    continue
+                energy = 0.0
+                for b in range(class_starts[c], class_starts[c + 1]):
+                    energy += gram[m, class_atoms[b]] * V[i, class_atoms[b]]
+                fit += v * (energy - 2.0 * correlations[i, m])
+                v_sq += v * v
+                for k in range(C):
+                    to_mean[k] -= 2.0 * means[k, m] * v
             # The expanded squares can dip a rounding error below zero.
-            out[i, c] = max(x_sq[i] + fit[c], 0.0) + omega * max(to_mean, 0.0)
+            out[i, c] = max(x_sq[i] + fit, 0.0)
+        for c in range(C):
+            out[i, c] += omega * max(to_mean[c] + v_sq, 0.0)
 
 
 # Rows are coded in blocks of this many: a block's iterates (five (rows, K) buffers) stay in the
@@ -105,7 +115,10 @@ class SparseCodeClassifier:
     tol: float = 1e-7
     input_power: float = 1.0
     gram_: np.ndarray = field(init=False, repr=False)
-    block_gram_: np.ndarray = field(init=False, repr=False)
+    dictionary32_: np.ndarray = field(init=False, repr=False)
+    class_atoms_: np.ndarray = field(init=False, repr=False)
+    class_starts_: np.ndarray = field(init=False, repr=False)
+    mean_code_sq_: np.ndarray = field(init=False, repr=False)
     lipschitz_: float = field(init=False, repr=False)
     step_gram_: np.ndarray = field(init=False, repr=False)
     step_gram32_: np.ndarray = field(init=False, repr=False)
@@ -134,8 +147,12 @@ class SparseCodeClassifier:
             raise ValueError(f"tau and omega must be >= 0; got {self.tau!r}, {self.omega!r}")
         self.gram_ = self.dictionary.T @ self.dictionary
         self.membership_ = (self.atom_classes[:, None] == np.arange(n_classes)[None, :]).astype(np.float64)
-        same_class = self.membership_ @ self.membership_.T
-        self.block_gram_ = self.gram_ * same_class
+        self.class_atoms_ = np.argsort(self.atom_classes, kind="stable").astype(np.intp)
+        self.class_starts_ = np.searchsorted(self.atom_classes[self.class_atoms_], np.arange(n_classes + 1))
+        self.mean_code_sq_ = np.einsum("ij,ij->i", self.class_mean_codes, self.class_mean_codes)
+        # A live decision correlates in single precision: half the bytes of the dictionary to
+        # bring into the cache, which on this VM is cold at every frame.
+        self.dictionary32_ = self.dictionary.astype(np.float32)
         self.lipschitz_ = 2.0 * float(np.linalg.eigvalsh(self.gram_)[-1]) if n_atoms else 0.0
         # The gradient step's matrix, 2/L · DᵀD, so an iteration is one product.
         self.step_gram_ = self.gram_ * (2.0 / self.lipschitz_) if self.lipschitz_ else self.gram_
@@ -186,7 +203,8 @@ class SparseCodeClassifier:
         iterations run in float32: a live decision's few-row products with the
         Gram matrix are about 5× faster in single precision on this machine's
         BLAS, and a budget of a few warm-started steps is far coarser than
-        float32 rounding.  The residuals are always float64.
+        float32 rounding; the correlation runs in float32 too.  The residuals
+        are always float64.
 
         Returns
         -------
@@ -194,7 +212,7 @@ class SparseCodeClassifier:
         E : ndarray of shape (n, C)
         """
         X = self._check(X)
-        correlations = X @ self.dictionary
+        correlations = X.astype(np.float32) @ self.dictionary32_ if single else X @ self.dictionary
         V = self._code(correlations, warm_start, max_iter, tol, np.float32 if single else np.float64)
         return V, self._residuals(X, correlations, V)
 
@@ -248,10 +266,10 @@ class SparseCodeClassifier:
 
     def _residuals(self, X: np.ndarray, correlations: np.ndarray, V: np.ndarray) -> np.ndarray:
         """Residuals of checked queries ``X`` given their correlations X·D and codes ``V``."""
-        V = np.ascontiguousarray(V, dtype=np.float64)
         E = np.empty((V.shape[0], self.classes.shape[0]))
-        _class_residuals(np.einsum("ij,ij->i", X, X), np.ascontiguousarray(correlations), V, V @ self.block_gram_,
-                         self.atom_classes, self.class_mean_codes, self.omega, E)
+        _class_residuals(np.einsum("ij,ij->i", X, X), np.ascontiguousarray(correlations), np.ascontiguousarray(V),
+                         self.gram_, self.class_atoms_, self.class_starts_, self.class_mean_codes,
+                         self.mean_code_sq_, self.omega, E)
         return E
 
     def residuals(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:

@@ -16,6 +16,7 @@ and negative sequence numbers are rejected.  See ``docs/protocol.md``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,6 +41,12 @@ RESULT_PREFIX = "result."
 HEALTH_TOPIC = "health"
 
 _F32 = np.dtype("<f4")
+
+# Stream names already checked by _check_stream: a live stream sends the same name at every
+# frame, and its checks were a tenth of a frame's decoding.  Bounded, so a flood of new names
+# costs only their checks.
+_valid_streams: set[str] = set()
+_MAX_VALID_STREAMS = 4096
 
 
 class ProtocolError(FormatError):
@@ -314,9 +321,9 @@ def _get(payload: dict[str, Any], key: str, types: type | tuple[type, ...]) -> A
     return value
 
 
-def _number(payload: dict[str, Any], key: str, low: float = -np.inf, high: float = np.inf) -> float:
+def _number(payload: dict[str, Any], key: str, low: float = -math.inf, high: float = math.inf) -> float:
     value = float(_get(payload, key, (int, float)))
-    if not np.isfinite(value):
+    if not math.isfinite(value):
         raise ProtocolError("non-finite", f"{key!r} is {value}")
     if not low <= value <= high:
         raise ProtocolError("absurd-value", f"{key!r} = {value} outside [{low}, {high}]")
@@ -348,9 +355,14 @@ def _check_stream(stream: Any) -> str:
 
 
 def _stream(topic_stream: str, payload: dict[str, Any]) -> str:
+    stream = payload.get("stream")
+    if type(stream) is str and stream == topic_stream and stream in _valid_streams:
+        return stream
     stream = _check_stream(_get(payload, "stream", str))
     if stream != topic_stream:
         raise ProtocolError("topic-mismatch", f"topic names stream {topic_stream!r}, payload {stream!r}")
+    if len(_valid_streams) < _MAX_VALID_STREAMS:
+        _valid_streams.add(stream)
     return stream
 
 
@@ -378,11 +390,13 @@ def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMess
     layout = _get(payload, "layout", str)
     n_joints = _layout_joints(layout)
     joints = _f32_array(payload, "joints", n_joints * 3).reshape(n_joints, 3)
-    magnitude = np.abs(joints)
-    if np.isinf(magnitude).any():
-        raise ProtocolError("non-finite", "'joints' contains inf")
-    if (magnitude > MAX_COORD_M).any():
-        raise ProtocolError("absurd-value", f"'joints' has a coordinate beyond {MAX_COORD_M} m")
+    # One reduction for the usual frame; NaN (a lost joint, allowed) also fails this test.
+    if not float(np.abs(joints).max()) <= MAX_COORD_M:
+        magnitude = np.abs(joints)
+        if np.isinf(magnitude).any():
+            raise ProtocolError("non-finite", "'joints' contains inf")
+        if (magnitude > MAX_COORD_M).any():
+            raise ProtocolError("absurd-value", f"'joints' has a coordinate beyond {MAX_COORD_M} m")
     conf = None
     if payload.get("conf") is not None:
         conf = _f32_array(payload, "conf", n_joints)

@@ -12,6 +12,7 @@ from tabow.engine.decisions import (
     HysteresisSmoother,
     PeakDetector,
     SegmentEvent,
+    best_of_windows,
     calibrate_null_threshold,
     concentration_index,
     rejection_score,
@@ -55,6 +56,24 @@ def test_compiled_score_is_the_margin_times_the_concentration_index():
     atoms = rng.integers(0, 5, size=17)
     expected = SparseCodeClassifier.confidence_from_residuals(E) * concentration_index(V, atoms, 5)
     np.testing.assert_allclose(rejection_score(E, V, atoms), expected, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_best_window_is_the_top_score_with_its_class_proba(seed):
+    rng = np.random.default_rng(seed)
+    E = rng.random((3, 5)) + 0.01
+    if seed == 1:
+        E[2, [1, 3]] = 0.0  # exact fits share the mass
+    if seed == 2:
+        E[1] = E[0]  # a tie: the first window wins
+    V = rng.normal(size=(3, 17)) * (rng.random((3, 17)) < 0.4)
+    V[2, :3] = 5.0  # one window concentrated on class 0's atoms
+    atoms = np.sort(rng.integers(0, 5, size=17))
+    best, scores, proba = best_of_windows(E, V, atoms)
+    expected = rejection_score(E, V, atoms)
+    np.testing.assert_allclose(scores, expected, rtol=1e-12, atol=1e-15)
+    assert best == int(np.argmax(expected))
+    np.testing.assert_allclose(proba, SparseCodeClassifier.proba_from_residuals(E[best:best + 1])[0], rtol=1e-12)
 
 
 def test_score_rejects_mismatched_shapes():
