@@ -83,3 +83,32 @@ def test_exceeding_each_limit_is_counted_and_a_valid_stream_still_recognised(con
     labels = {p["label"] for t, p in messages if t == "result.cam/0"}
     assert {"squat", "wave-right"} & labels
     assert not any(t.startswith("result.extra") or t == "result.fast" for t, _ in messages)
+
+
+def test_serve_takes_its_stream_limit_from_the_command_line(context, tmp_path):
+    from tabow.tools.stress import HealthWatch, start_server, wait_for_server, wait_until
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    process, frames, results = start_server(model, max_streams=1)
+    watch = HealthWatch(context, results)
+    pub = context.socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.connect(frames)
+
+    def refused():
+        return watch.latest.get("invalid_reasons", {}).get("stream-limit", 0)
+
+    try:
+        wait_for_server(pub, watch, process)
+        for k in range(50):
+            pub.send(frame("cam/0", k))
+            pub.send(frame("cam/1", k))
+            time.sleep(0.005)
+        wait_until(lambda: refused() >= 50, 10.0)
+        health = watch.latest
+    finally:
+        watch.close()
+        pub.close()
+        process.terminate()
+        process.wait(10)
+    assert health["streams"] == 1 and refused() == 50

@@ -259,7 +259,9 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
     latencies: list[float] = []
     in_server: list[float] = []
     # The server's own queue bounds: a server that falls behind drops (counted), it does not hide a backlog.
-    process, frames_endpoint, results_endpoint = stress.start_server(model)
+    # Its stream limit is raised to the run's count: the search for the most streams held measures
+    # capacity, not the default limit.
+    process, frames_endpoint, results_endpoint = stress.start_server(model, max_streams=max(n_streams, 32))
     context = zmq.Context.instance()
     health = stress.HealthWatch(context, results_endpoint)
     sub = context.socket(zmq.SUB)
@@ -753,7 +755,8 @@ def add_parser(sub) -> None:
     p.add_argument("--json", help="also write the results as JSON here")
     p.add_argument("--hz", type=float, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
     p.add_argument("--streams", type=int, nargs="+", default=[1, 4, 16], help="e2e concurrent stream counts")
-    p.add_argument("--seconds", type=float, default=4.0, help="e2e seconds per configuration")
+    p.add_argument("--seconds", type=float, default=10.0,
+                   help="e2e seconds per configuration (10 s gives about 1,300 results at 120 Hz x 16 streams for the p99)")
     p.set_defaults(func=run)
     # Hostile and long-running load and faults are benchmarks of the server too: `tabow bench fuzz`, `soak`, `faults`.
     modes = p.add_subparsers(dest="mode", metavar="{fuzz,soak,faults}")

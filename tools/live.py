@@ -11,6 +11,8 @@ import msgpack
 import numpy as np
 import zmq
 
+from tabow.engine.limits import ServerLimits
+
 
 def cmd_serve(args: argparse.Namespace) -> int:
     from tabow.engine.live_model import LiveModel
@@ -19,7 +21,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     bundle = LiveModel.load(args.model)
     server = RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
-                               idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys)
+                               idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
+                               limits=ServerLimits(max_streams=args.max_streams))
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
     server.run()
@@ -153,6 +156,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.add_argument("--max-streams", type=int, default=ServerLimits.max_streams, metavar="N",
+                   help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--curve-keys", metavar="DIR",
                    help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`)")
     p.set_defaults(func=cmd_serve)

@@ -326,11 +326,12 @@ def _free_endpoint() -> str:
         return sock.getsockopt_string(zmq.LAST_ENDPOINT)
 
 
-def start_server(model: Path, idle_s: float = 10.0) -> tuple[subprocess.Popen, str, str]:
-    """``tabow serve`` as a child process on two free loopback ports."""
+def start_server(model: Path, idle_s: float = 10.0, max_streams: int | None = None) -> tuple[subprocess.Popen, str, str]:
+    """``tabow serve`` as a child process on two free loopback ports (its default stream limit unless given)."""
     frames, results = _free_endpoint(), _free_endpoint()
+    limit = [] if max_streams is None else ["--max-streams", str(max_streams)]
     process = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "serve", "--model", str(model),
-                                "--frames", frames, "--results", results, "--idle", str(idle_s)],
+                                "--frames", frames, "--results", results, "--idle", str(idle_s), *limit],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return process, frames, results
 
