@@ -77,6 +77,23 @@ def test_residuals_match_definition(coder: SparseCodeClassifier, queries: np.nda
     np.testing.assert_allclose(both[1], coder.residuals_from_codes(queries, alone), rtol=1e-12)
 
 
+def test_residuals_of_interleaved_and_sparse_codes_match_definition(queries: np.ndarray) -> None:
+    # Atoms of a class need not be adjacent, and zero coefficients are skipped by the kernel.
+    rng = np.random.default_rng(2)
+    D = rng.random((N_FEATURES, 20))
+    D /= np.linalg.norm(D, axis=0)
+    atom_classes = rng.permutation(np.arange(20) % 4)
+    means = rng.random((4, 20)) * 0.1
+    coder = SparseCodeClassifier(D, atom_classes, means, np.array(list("abcd")), omega=0.3)
+    V = rng.normal(size=(len(queries), 20)) * (rng.random((len(queries), 20)) < 0.3)
+    E = coder.residuals_from_codes(queries, V)
+    for i in range(4):
+        mine = atom_classes == i
+        recon = np.sum((queries - V[:, mine] @ D[:, mine].T) ** 2, axis=1)
+        to_mean = np.sum((V - means[i]) ** 2, axis=1)
+        np.testing.assert_allclose(E[:, i], recon + 0.3 * to_mean, rtol=1e-9, atol=1e-12)
+
+
 def test_predict_confidence_proba_agree(coder: SparseCodeClassifier, queries: np.ndarray) -> None:
     E = coder.residuals(queries)
     predicted = coder.predict(queries)
