@@ -59,11 +59,11 @@ def test_choice_drops_a_threshold_that_rejects_right_labels_and_a_lagging_hyster
     truth = np.asarray(["a"] * 100 + ["b"] * 100 + ["a"] * 100)
     replays = [[(_decisions(truth, 0.03), 0.04, truth)]]
     protocol = TakeProtocol(null_thresholds=(0.0, 0.05), enter_grid=(1, 3), exit_grid=(1, 3))
-    choice = choose([{"n_words": 8, "window_lengths_s": (1.0,)}], replays, protocol, {})
+    choice = choose([({"n_words": 8, "window_lengths_s": (1.0,)}, 0.75)], replays, protocol, {})
     # Every raw label is right: the calibrated 0.04 and 0.05 reject them all, enter 3 lags each change.
     assert (choice.null_threshold, choice.enter, choice.exit) == (0.0, 1, 1)
     assert choice.validation_accuracy == pytest.approx(273 / 300)
-    fixed = choose([{"n_words": 8, "window_lengths_s": (1.0,)}], replays, protocol, {"enter": 3})
+    fixed = choose([({"n_words": 8, "window_lengths_s": (1.0,)}, 0.75)], replays, protocol, {"enter": 3})
     assert fixed.enter == 3 and fixed.validation_accuracy < choice.validation_accuracy
 
 
@@ -72,9 +72,9 @@ def test_choice_picks_the_training_candidate_of_better_inner_folds():
     wrong = np.asarray(["b"] * 100 + ["a"] * 100)
     right = [(_decisions(truth, 0.5), None, truth)]
     confused = [(_decisions(wrong, 0.5), None, truth)]
-    candidates = [{"n_words": 8, "window_lengths_s": (1.0,)}, {"n_words": 16, "window_lengths_s": (1.0,)}]
+    candidates = [({"n_words": 8, "window_lengths_s": (1.0,)}, 0.75), ({"n_words": 16, "window_lengths_s": (1.0,)}, 0.25)]
     choice = choose(candidates, [confused, right], TakeProtocol(), {})
-    assert choice.train["n_words"] == 16
+    assert choice.train["n_words"] == 16 and choice.min_fill == 0.25
 
 
 def test_calibrated_choice_keeps_the_bundles_threshold_and_zero_means_none():
@@ -82,3 +82,4 @@ def test_calibrated_choice_keeps_the_bundles_threshold_and_zero_means_none():
     assert calibrated.bundle_threshold(0.07) == 0.07 and calibrated.bundle_threshold(None) is None
     assert Choice({}, 0.0, 1, 1, 0.5).bundle_threshold(0.07) is None
     assert Choice({}, 0.02, 1, 1, 0.5).bundle_threshold(0.07) == 0.02
+

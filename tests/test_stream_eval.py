@@ -50,6 +50,23 @@ def test_clip_replay_row_scores_decisions_after_the_first_second():
     assert row["decision_accuracy"] > 1 / len(ACTIONS)  # better than chance on an unseen performer
 
 
+def test_a_replayed_decision_labels_the_frames_from_its_own_newest_one():
+    from engine_support import FPS, small_bundle
+
+    clip = MotionGenerator("kinect-v1", fps=FPS, seed=21).clip("squat", duration_s=3.0, subject="s9")
+    decisions = stream_eval.replay(small_bundle(), clip)
+    pred = stream_eval.frame_predictions(decisions, clip.n_frames)
+    # A decision's window ends at the frame it was made on, and that frame already carries its label:
+    # per-frame accuracy has no hop of lag of its own.
+    made = [d for d in decisions if d.seq < clip.n_frames]  # the last one is the stream's end
+    assert len(made) == len(decisions) - 1 and any(d.label for d in made)
+    for d in made:
+        assert d.window[1] == d.seq and pred[d.seq] == (d.label or "")
+    assert (pred[:decisions[0].seq] == "").all()
+    earlier = stream_eval.replay(small_bundle(), clip, min_fill=0.1)
+    assert earlier[0].seq < decisions[0].seq
+
+
 def test_frame_predictions_take_the_latest_decision():
     from tabow.engine.recognizer import Decision
 
@@ -118,6 +135,7 @@ def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
         assert fold["train"] == {"n_words": 24, "window_lengths_s": [1.0, 2.0]}
         assert fold["enter"] in row["protocol"]["enter_grid"] and fold["exit"] in row["protocol"]["exit_grid"]
         assert fold["null_threshold"] in ["calibrated", *row["protocol"]["null_thresholds"]]
+        assert fold["min_fill"] in row["protocol"]["min_fills"]
         assert _fraction(fold["validation_accuracy"])
 
 

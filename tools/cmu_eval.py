@@ -12,11 +12,12 @@ t.  Two things follow.
   change and are at least ``boundary_share`` new, labelled with the new
   exercise (:func:`boundary_windows`).
 - *Settings chosen on training takes.*  For each test take, the engine's
-  null threshold and hysteresis (and, given several, the codebook sizes and
-  window sets) are the ones of best per-frame accuracy on the other takes,
-  each predicted by a model trained on the rest (:func:`inner_pairs`).  A
-  model trained on all takes but two serves the inner folds of both test
-  takes it leaves out, so 5 takes need 10 inner models, not 20.
+  null threshold, hysteresis and first-decision fill (and, given several,
+  the codebook sizes and window sets) are the ones of best per-frame
+  accuracy on the other takes, each predicted by a model trained on the rest
+  (:func:`inner_pairs`).  A model trained on all takes but two serves the
+  inner folds of both test takes it leaves out, so 5 takes need 10 inner
+  models per training setting, not 20.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from tabow.engine.recognizer import Decision
+from tabow.engine.recognizer import MIN_FILL, Decision
 from tabow.streamer.clip import Clip
 
 from . import stream_metrics
@@ -66,6 +67,9 @@ class TakeProtocol:
         Candidate null thresholds besides each model's calibrated one; 0 never rejects.
     enter_grid, exit_grid : tuple of int
         Candidate hysteresis.
+    min_fills : tuple of float
+        Candidate shares of the shortest window a take's first decision waits for (the engine's
+        ``min_fill``): every frame before it counts as wrong, about 1 % of all frames at 0.75.
     """
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
@@ -75,6 +79,7 @@ class TakeProtocol:
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
     enter_grid: tuple[int, ...] = (1, 2, 3)
     exit_grid: tuple[int, ...] = (1, 2, 3)
+    min_fills: tuple[float, ...] = (MIN_FILL, 0.5, 0.25, 0.1)
 
     def train_candidates(self) -> list[dict[str, Any]]:
         """The training settings to choose between: every codebook size with every window set."""
@@ -90,6 +95,7 @@ class Choice:
     enter: int
     exit: int
     validation_accuracy: float
+    min_fill: float = MIN_FILL
 
     def bundle_threshold(self, calibrated: float | None) -> float | None:
         """The bundle's threshold under this choice (None: no rejection)."""
@@ -159,14 +165,22 @@ def inner_pairs(n_takes: int, test: int) -> list[tuple[tuple[int, ...], int]]:
 
 def validation_replays(takes: Sequence[Clip], indices: tuple[int, ...], candidate: dict[str, Any],
                        config: StreamEvalConfig, protocol: TakeProtocol,
-                       ) -> tuple[float | None, dict[int, list[Decision]]]:
-    """Train on ``takes[indices]``; the calibrated threshold and, per other take, its decisions without rejection."""
+                       ) -> tuple[float | None, dict[tuple[int, float], list[Decision]]]:
+    """Train on ``takes[indices]``; the calibrated threshold and the decisions without rejection.
+
+    Returns
+    -------
+    calibrated : float or None
+    decisions : dict
+        Per (other take, min_fill of ``protocol.min_fills``), that take's decisions.
+    """
     bundle = train_on(takes, indices, candidate, config, protocol)
-    # Replayed once without rejection: each candidate threshold and hysteresis re-smooths these decisions.
+    # Replayed once per fill without rejection: each candidate threshold and hysteresis re-smooths these decisions.
     unthresholded = replace(bundle, null_threshold=None)
     rest = [k for k in range(len(takes)) if k not in indices]
-    return bundle.null_threshold, {k: replay(unthresholded, takes[k], stream=f"s{k}", **config.engine_options())
-                                   for k in rest}
+    return bundle.null_threshold, {
+        (k, fill): replay(unthresholded, takes[k], stream=f"s{k}", **config.engine_options(), min_fill=fill)
+        for k in rest for fill in protocol.min_fills}
 
 
 def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.ndarray]], threshold: float | str,
@@ -187,15 +201,16 @@ def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.n
     return stream_metrics.frame_accuracy(np.concatenate(truth), np.concatenate(pred))
 
 
-def choose(candidates: Sequence[dict[str, Any]],
+def choose(candidates: Sequence[tuple[dict[str, Any], float]],
            replays: Sequence[Sequence[tuple[list[Decision], float | None, np.ndarray]]],
            protocol: TakeProtocol, fixed: dict[str, int]) -> Choice:
     """The settings of best per-frame accuracy on the inner folds (ties: the first in grid order).
 
     Parameters
     ----------
-    candidates : sequence of dict
-        Training settings; ``replays[i]`` are the inner folds' replays under ``candidates[i]``.
+    candidates : sequence of (dict, float)
+        Training settings and the engine's ``min_fill``; ``replays[i]`` are the inner folds' replays
+        under ``candidates[i]``.
     replays : sequence of sequence of (decisions, calibrated threshold, frame truth)
     protocol : TakeProtocol
     fixed : dict
@@ -204,11 +219,11 @@ def choose(candidates: Sequence[dict[str, Any]],
     enters = (fixed["enter"],) if "enter" in fixed else protocol.enter_grid
     exits = (fixed["exit"],) if "exit" in fixed else protocol.exit_grid
     best: Choice | None = None
-    for candidate, folds in zip(candidates, replays):
+    for (train, fill), folds in zip(candidates, replays):
         for threshold, enter, exit in itertools.product((CALIBRATED, *protocol.null_thresholds), enters, exits):
             accuracy = settings_accuracy(folds, threshold, enter, exit)
             if best is None or accuracy > best.validation_accuracy:
-                best = Choice(candidate, threshold, enter, exit, accuracy)
+                best = Choice(train, threshold, enter, exit, accuracy, fill)
     if best is None:
         raise ValueError("no candidate settings to choose between")
     return best
@@ -221,7 +236,7 @@ def held_out_fold(takes: Sequence[Clip], test: int, choice: Choice, config: Stre
     threshold = choice.bundle_threshold(bundle.null_threshold)
     clip = takes[test]
     decisions = replay(replace(bundle, null_threshold=threshold), clip, stream=f"s{test}",
-                       enter=choice.enter, exit=choice.exit)
+                       enter=choice.enter, exit=choice.exit, min_fill=choice.min_fill)
     run = FrameRun(Path(clip.source or f"take{test}").name, clip.fps, np.asarray(clip.frame_labels, str),
                    frame_predictions(decisions, clip.n_frames))
     return run, threshold
@@ -247,19 +262,20 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
     if n < 3:
         raise ValueError(f"leave-one-take-out with inner folds needs at least 3 takes, got {n}")
     fixed = fixed or {}
-    candidates = protocol.train_candidates()
+    trains = protocol.train_candidates()
     subsets = list(itertools.combinations(range(n), n - 2))
-    keys = list(itertools.product(range(len(candidates)), subsets))
+    keys = list(itertools.product(range(len(trains)), subsets))
     say(f"inner folds: {len(keys)} models on {n - 2} takes each")
-    inner: dict[tuple[int, tuple[int, ...]], tuple[float | None, dict[int, list[Decision]]]] = {}
-    jobs = [(takes, subset, candidates[c], config, protocol) for c, subset in keys]
+    inner: dict[tuple[int, tuple[int, ...]], tuple[float | None, dict[tuple[int, float], list[Decision]]]] = {}
+    jobs = [(takes, subset, trains[c], config, protocol) for c, subset in keys]
     for k, result in _map(validation_replays, jobs, config.workers):
         inner[keys[k]] = result
+    candidates = [(c, fill) for c in range(len(trains)) for fill in protocol.min_fills]
     choices = []
     for test in range(n):
-        replays = [[(inner[c, subset][1][v], inner[c, subset][0], np.asarray(takes[v].frame_labels, str))
-                    for subset, v in inner_pairs(n, test)] for c in range(len(candidates))]
-        choices.append(choose(candidates, replays, protocol, fixed))
+        replays = [[(inner[c, subset][1][v, fill], inner[c, subset][0], np.asarray(takes[v].frame_labels, str))
+                    for subset, v in inner_pairs(n, test)] for c, fill in candidates]
+        choices.append(choose([(trains[c], fill) for c, fill in candidates], replays, protocol, fixed))
         log.info("take %d: chose %s", test, choices[-1])
     runs, folds = [], []
     for test, (run, threshold) in _map(held_out_fold, [(takes, k, choices[k], config, protocol) for k in range(n)],
@@ -267,7 +283,7 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
         c = choices[test]
         say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "
             f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, null {c.null_threshold}, "
-            f"enter {c.enter}, exit {c.exit}; inner folds {c.validation_accuracy:.3f})")
+            f"enter {c.enter}, exit {c.exit}, min_fill {c.min_fill}; inner folds {c.validation_accuracy:.3f})")
         runs.append(run)
         folds.append({"stream": run.name, **asdict(c), "bundle_null_threshold": threshold})
     row = frame_row(runs, config.iou)
