@@ -79,6 +79,17 @@ def test_probe_in_a_second_process_gives_the_same_bundle():
     assert list(parallel.metadata["timings"]) == list(serial.metadata["timings"])
 
 
+
+def test_without_null_calibration_the_same_classifier_and_no_threshold():
+    clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
+    params = dict(n_words=16, n_components=10, window_lengths_s=(1.0, 2.0), window_hop_s=1.0, dnpdl={"max_iter": 5},
+                  n_jobs=1)
+    calibrated = train_bundle(clips, TrainConfig(**params))
+    uncalibrated = train_bundle(clips, TrainConfig(calibrate_null=False, **params))
+    assert calibrated.null_threshold is not None and uncalibrated.null_threshold is None
+    assert "calibration_s" not in uncalibrated.metadata["timings"]
+    np.testing.assert_array_equal(uncalibrated.classifier.dictionary, calibrated.classifier.dictionary)
+
 def _nested_worker_context_is_none() -> bool:
     return _worker_context(2) is None
 

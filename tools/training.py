@@ -56,6 +56,9 @@ class TrainConfig:
     max_codebook_frames: int = 40000
     holdout_fraction: float = 0.25
     target_false_reject: float = 0.05
+    # False: no calibration probe and no threshold, for callers that choose the threshold themselves
+    # (the MSRC-12 evaluation picks it on development persons); the probe is half the training time.
+    calibrate_null: bool = True
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
     # Processes for the two independent DNP-DL fits (calibration probe and final model); 1 fits them in turn.
@@ -228,33 +231,15 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
         if extra else vectors
     fit_labels = np.asarray([*windows.labels, *(w.label for w in extra)])
 
-    held_out = _holdout(labels, config.holdout_fraction, config.random_state)
-    in_fit = ~held_out[windows.clip_index]
     dnpdl = {"random_state": config.random_state, "input_power": config.input_power, **config.dnpdl}
-    straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
-    unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
-    probe_args = (vectors[in_fit], windows.labels[in_fit], vectors[~in_fit] if (~in_fit).any() else vectors,
-                  unknown, dnpdl)
-    context = _worker_context(config.n_jobs)
-    if context is None:
-        say("null threshold: held-out windows")
-        known_scores, unknown_scores, calibration_s = _probe_scores(*probe_args)
-        say(f"DNP-DL: {len(fit_vectors)} windows")
-        t0 = time.perf_counter()
-        model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
-        dnpdl_s = time.perf_counter() - t0
+    if config.calibrate_null:
+        model, threshold = _fit_and_calibrate(vectors, windows, codes, labels, fps, fit_vectors, fit_labels,
+                                              dnpdl, config, say, timings)
     else:
-        say(f"null threshold (held-out windows, second process) and DNP-DL: {len(fit_vectors)} windows")
-        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
-            probe = pool.submit(_probe_scores_in_worker, *probe_args)
-            t0 = time.perf_counter()
-            # The caller's BLAS threads, not the worker's one: a reload of the bundle in this process
-            # then rebuilds this classifier to the bit.
-            model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
-            dnpdl_s = time.perf_counter() - t0
-            known_scores, unknown_scores, calibration_s = probe.result()
-    threshold = calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject)
-    timings["calibration_s"], timings["dnpdl_s"] = calibration_s, dnpdl_s
+        say(f"DNP-DL: {len(fit_vectors)} windows (no null calibration)")
+        t0 = time.perf_counter()
+        model, threshold = DNPDL(**dnpdl).fit(fit_vectors, fit_labels), None
+        timings["dnpdl_s"] = time.perf_counter() - t0
 
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
     library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
@@ -277,6 +262,39 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     return ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
                        adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
                        null_threshold=threshold, fps=float(np.median(fps)), metadata=metadata)
+
+
+def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.ndarray], labels: np.ndarray,
+                       fps: list[float], fit_vectors: np.ndarray, fit_labels: np.ndarray, dnpdl: dict,
+                       config: TrainConfig, say: Callable[[str], None],
+                       timings: dict[str, float]) -> tuple[DNPDL, float]:
+    """The final DNP-DL and the null threshold its calibration probe gives (beside it when a core is free)."""
+    held_out = _holdout(labels, config.holdout_fraction, config.random_state)
+    in_fit = ~held_out[windows.clip_index]
+    straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
+    unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
+    probe_args = (vectors[in_fit], windows.labels[in_fit], vectors[~in_fit] if (~in_fit).any() else vectors,
+                  unknown, dnpdl)
+    context = _worker_context(config.n_jobs)
+    if context is None:
+        say("null threshold: held-out windows")
+        known_scores, unknown_scores, calibration_s = _probe_scores(*probe_args)
+        say(f"DNP-DL: {len(fit_vectors)} windows")
+        t0 = time.perf_counter()
+        model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
+        dnpdl_s = time.perf_counter() - t0
+    else:
+        say(f"null threshold (held-out windows, second process) and DNP-DL: {len(fit_vectors)} windows")
+        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+            probe = pool.submit(_probe_scores_in_worker, *probe_args)
+            t0 = time.perf_counter()
+            # The caller's BLAS threads, not the worker's one: a reload of the bundle in this process
+            # then rebuilds this classifier to the bit.
+            model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
+            dnpdl_s = time.perf_counter() - t0
+            known_scores, unknown_scores, calibration_s = probe.result()
+    timings["calibration_s"], timings["dnpdl_s"] = calibration_s, dnpdl_s
+    return model, calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject)
 
 
 def _clip_id(clip: Clip) -> str:
