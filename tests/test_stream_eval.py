@@ -88,7 +88,8 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"
     assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3",
                      "--gestures", "2", "8", "12", "--folds", "3", "--dev-streams", "1",
-                     "--null-thresholds", "0.1", "0.3", "--max-streams", "3", "--max-per-class", "20",
+                     "--null-thresholds", "0.1", "0.3", "--code-iters", "4", "8",
+                     "--max-streams", "3", "--max-per-class", "20",
                      "--workers", "1", "--json", str(out), *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
     payload, row = _load(out)
     assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
@@ -101,6 +102,7 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     assert all(_fraction(c["f1"]) for c in row["per_class"].values())
     # Each fold chose its threshold among the candidates on its own training persons.
     assert set(row["null_thresholds"]) <= set(payload["config"]["null_thresholds"])
+    assert row["code_iters"] and set(row["code_iters"]) <= {4, 8} == set(payload["config"]["code_iters"])
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):

@@ -210,7 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
     p.add_argument("--null-thresholds", type=float, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons (none: calibrated)")
-    p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (24)")
+    p.add_argument("--code-iters", type=int, nargs="+",
+                   help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (8 30)")
+    p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
     p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
     p.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother
-from tabow.engine.recognizer import Decision, Engine
+from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
@@ -68,6 +68,10 @@ class StreamEvalConfig:
         at most), then trains on all of them.  Empty: keep the threshold ``train_bundle`` calibrates.
         The rejection score of a 13-class MSRC-12 decision is small (median 0.03, about 0.1 at an
         action point), hence candidates well below 0.1.
+    code_iters : tuple of int
+        MSRC-12: candidate FISTA steps per live decision (the engine's ``code_iter``), chosen with the
+        null threshold on the same development persons (ties: the fewer steps).  Only with
+        ``null_thresholds``; otherwise the engine's default.
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -94,6 +98,7 @@ class StreamEvalConfig:
     adjacency: str = "run"
     max_per_class: int = 150
     null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
+    code_iters: tuple[int, ...] = (LIVE_CODE_ITER, 30)
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
@@ -102,10 +107,10 @@ class StreamEvalConfig:
     seed: int = 0
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
 
-    def train_config(self, default_windows: tuple[float, ...]) -> TrainConfig:
+    def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True) -> TrainConfig:
         windows = tuple(self.window_lengths_s or default_windows)
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
-                           random_state=self.seed, **self.train)
+                           random_state=self.seed, calibrate_null=calibrate_null, **self.train)
 
     def engine_options(self) -> dict[str, int]:
         return {"enter": self.enter, "exit": self.exit}
@@ -266,6 +271,15 @@ class PointRun:
     det_times: np.ndarray
     det_labels: np.ndarray
     null_threshold: float | None = None
+    code_iter: int | None = None
+
+
+@dataclass(frozen=True)
+class LiveSettings:
+    """What a fold chose on its development persons: the null threshold and the FISTA steps per decision."""
+
+    null_threshold: float
+    code_iter: int
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -274,17 +288,23 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     from tabow.streamer.datasets import load_msrc12
 
     train = load_msrc12(root, persons=train_persons, gestures=gestures)
-    bundle = train_bundle(msrc12_training_clips(train, config), config.train_config((1.0,)))
+    # A threshold chosen on development persons replaces the calibrated one, so none is calibrated.
+    bundle = train_bundle(msrc12_training_clips(train, config),
+                          config.train_config((1.0,), calibrate_null=not config.null_thresholds))
+    code_iter = LIVE_CODE_ITER
     if config.null_thresholds:
-        bundle = replace(bundle, null_threshold=select_null_threshold(train, config))
-    return msrc12_replay(bundle, load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams], config)
+        chosen = select_live_settings(train, config)
+        bundle, code_iter = replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter
+    test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
+    return msrc12_replay(bundle, test, config, code_iter)
 
 
-def select_null_threshold(streams: Sequence[Any], config: StreamEvalConfig) -> float:
-    """The candidate threshold of best action-point F1 on held-out training persons (ties: the lower).
+def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
+    """The candidate threshold and FISTA budget of best action-point F1 on held-out training persons.
 
-    The development streams are replayed once without a threshold, and each
-    candidate's decisions are derived from those by :func:`smooth_again`.
+    Ties go to the fewer steps, then the lower threshold.  The development
+    streams are replayed once per budget without a threshold, and each
+    threshold's decisions are derived from those by :func:`smooth_again`.
     """
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
@@ -292,15 +312,20 @@ def select_null_threshold(streams: Sequence[Any], config: StreamEvalConfig) -> f
     dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
     if not fit or not dev:
         raise ValueError("choosing the null threshold needs streams of at least two training persons")
-    bundle = replace(train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,))),
-                     null_threshold=None)
+    bundle = train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,), calibrate_null=False))
     options = config.engine_options()
-    replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), **options) for k, s in enumerate(dev)]
-    scores = [point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
-                        config.tolerance_s)["f1"] for t in config.null_thresholds]
-    best = config.null_thresholds[int(np.argmax(scores))]
-    log.info("null threshold %.3g chosen on persons %s (F1 %s)", best, sorted(dev_persons),
-             ", ".join(f"{t:.3g}: {f:.3f}" for t, f in zip(config.null_thresholds, scores)))
+    candidates, scores = [], []
+    for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
+        replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
+                    for k, s in enumerate(dev)]
+        for t in sorted(config.null_thresholds):
+            candidates.append(LiveSettings(t, code_iter))
+            scores.append(point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
+                                    config.tolerance_s)["f1"])
+    best = candidates[int(np.argmax(scores))]
+    log.info("null threshold %.3g and %d FISTA steps chosen on persons %s (F1 %s)", best.null_threshold,
+             best.code_iter, sorted(dev_persons),
+             ", ".join(f"{c.null_threshold:.3g}/{c.code_iter}: {f:.3f}" for c, f in zip(candidates, scores)))
     return best
 
 
@@ -337,10 +362,12 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     return out
 
 
-def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig) -> list[PointRun]:
-    """Replay MSRC-12 streams and collect their action points and detections."""
-    return [point_run(s, replay(bundle, s.clip, stream=_stream_name(s, k), **config.engine_options()),
-                      bundle.null_threshold) for k, s in enumerate(streams)]
+def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
+                  code_iter: int = LIVE_CODE_ITER) -> list[PointRun]:
+    """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision) and collect action points and detections."""
+    options = {**config.engine_options(), "code_iter": code_iter}
+    return [replace(point_run(s, replay(bundle, s.clip, stream=_stream_name(s, k), **options), bundle.null_threshold),
+                    code_iter=code_iter) for k, s in enumerate(streams)]
 
 
 def _stream_name(stream: Any, k: int) -> str:
@@ -381,6 +408,7 @@ def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
             "recall": overall.recall, **_latency(latencies), "n_action_points": overall.n_true,
             "n_detections": overall.n_pred, "streams": len(runs),
             "null_thresholds": sorted({r.null_threshold for r in runs if r.null_threshold is not None}),
+            "code_iters": sorted({r.code_iter for r in runs if r.code_iter is not None}),
             "per_class": per_class, "per_person_f1": by_person}
 
 
@@ -514,6 +542,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.n_words = int(args.words[0])
     if getattr(args, "null_thresholds", None) is not None:
         config.null_thresholds = tuple(args.null_thresholds)
+    if getattr(args, "code_iters", None):
+        config.code_iters = tuple(args.code_iters)
     if getattr(args, "windows", None):
         config.window_lengths_s = tuple(float(w) for w in args.windows)
     return config
