@@ -205,7 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
     p.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
     p.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
-    p.add_argument("--max-per-class", type=int, help="msrc12: training instances per class (150)")
+    p.add_argument("--max-per-class", type=int, nargs="+",
+                   help="msrc12: candidate caps on training instances per class, chosen per fold (150 300)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
     p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
     p.add_argument("--null-thresholds", type=float, nargs="*",

@@ -59,9 +59,11 @@ class StreamEvalConfig:
         MSRC-12: a training gesture instance is the span ``[ap - before_s, ap + after_s]``.
     background_margin_s : float
         MSRC-12: frames farther than this from every action point train the background class.
-    max_per_class : int
-        MSRC-12: at most this many training instances per class (drawn at random), which bounds
-        the DNP-DL training time of a fold.
+    max_per_class : tuple of int
+        MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
+        the null threshold on the development persons (ties: the smaller); the cap bounds the DNP-DL
+        training time of a fold (on a quiet machine 22 s at 150 per class, 27 s at 300).  Without
+        ``null_thresholds`` the first is used.
     null_thresholds : tuple of float
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
@@ -96,7 +98,7 @@ class StreamEvalConfig:
     window_lengths_s: tuple[float, ...] | None = None
     n_words: int = 64
     adjacency: str = "run"
-    max_per_class: int = 150
+    max_per_class: tuple[int, ...] = (150, 300)
     null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
     code_iters: tuple[int, ...] = (LIVE_CODE_ITER, 30)
     dev_streams: int = 100
@@ -225,8 +227,9 @@ def downsample(clip: Clip, fps: float | None) -> Clip:
 # -- MSRC-12 action points --------------------------------------------------------------------------
 
 
-def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig) -> list[Clip]:
-    """Gesture instances around each action point, and background spans far from all of them."""
+def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig, max_per_class: int) -> list[Clip]:
+    """Gesture instances around each action point, and background spans far from all of them (``max_per_class``
+    of each label at most)."""
     clips = []
     for s in streams:
         times, points = s.times, np.asarray([p.time_s for p in s.action_points])
@@ -239,7 +242,7 @@ def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig) -> l
         runs = stream_metrics.segments(np.where(far, BACKGROUND, ""))
         clips += [cut(s.clip, a, b, BACKGROUND) for name, a, b in runs
                   if name and b - a >= config.before_s * s.clip.fps]
-    return cap_per_class(clips, config.max_per_class, config.seed)
+    return cap_per_class(clips, max_per_class, config.seed)
 
 
 def cap_per_class(clips: Sequence[Clip], limit: int, seed: int) -> list[Clip]:
@@ -276,8 +279,9 @@ class PointRun:
 
 @dataclass(frozen=True)
 class LiveSettings:
-    """What a fold chose on its development persons: the null threshold and the FISTA steps per decision."""
+    """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps."""
 
+    max_per_class: int
     null_threshold: float
     code_iter: int
 
@@ -288,23 +292,25 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     from tabow.streamer.datasets import load_msrc12
 
     train = load_msrc12(root, persons=train_persons, gestures=gestures)
-    # A threshold chosen on development persons replaces the calibrated one, so none is calibrated.
-    bundle = train_bundle(msrc12_training_clips(train, config),
-                          config.train_config((1.0,), calibrate_null=not config.null_thresholds))
+    chosen = select_live_settings(train, config) if config.null_thresholds else None
+    # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then.
+    bundle = train_bundle(msrc12_training_clips(train, config, config.max_per_class[0] if chosen is None
+                                                else chosen.max_per_class),
+                          config.train_config((1.0,), calibrate_null=chosen is None))
     code_iter = LIVE_CODE_ITER
-    if config.null_thresholds:
-        chosen = select_live_settings(train, config)
+    if chosen is not None:
         bundle, code_iter = replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter
     test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
     return msrc12_replay(bundle, test, config, code_iter)
 
 
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
-    """The candidate threshold and FISTA budget of best action-point F1 on held-out training persons.
+    """The candidate cap, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
-    Ties go to the fewer steps, then the lower threshold.  The development
-    streams are replayed once per budget without a threshold, and each
-    threshold's decisions are derived from those by :func:`smooth_again`.
+    Ties go to the smaller cap, then the fewer steps, then the lower threshold.
+    A bundle is trained per cap; the development streams are replayed once per
+    bundle and budget without a threshold, and each threshold's decisions are
+    derived from those by :func:`smooth_again`.
     """
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
@@ -312,20 +318,23 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
     dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
     if not fit or not dev:
         raise ValueError("choosing the null threshold needs streams of at least two training persons")
-    bundle = train_bundle(msrc12_training_clips(fit, config), config.train_config((1.0,), calibrate_null=False))
     options = config.engine_options()
     candidates, scores = [], []
-    for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
-        replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
-                    for k, s in enumerate(dev)]
-        for t in sorted(config.null_thresholds):
-            candidates.append(LiveSettings(t, code_iter))
-            scores.append(point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
-                                    config.tolerance_s)["f1"])
+    for cap in sorted(set(config.max_per_class)):
+        bundle = train_bundle(msrc12_training_clips(fit, config, cap),
+                              config.train_config((1.0,), calibrate_null=False))
+        for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
+            replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
+                        for k, s in enumerate(dev)]
+            for t in sorted(config.null_thresholds):
+                candidates.append(LiveSettings(cap, t, code_iter))
+                scores.append(point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
+                                        config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
-    log.info("null threshold %.3g and %d FISTA steps chosen on persons %s (F1 %s)", best.null_threshold,
-             best.code_iter, sorted(dev_persons),
-             ", ".join(f"{c.null_threshold:.3g}/{c.code_iter}: {f:.3f}" for c, f in zip(candidates, scores)))
+    log.info("%d instances per class, null threshold %.3g and %d FISTA steps chosen on persons %s (F1 %s)",
+             best.max_per_class, best.null_threshold, best.code_iter, sorted(dev_persons),
+             ", ".join(f"{c.max_per_class}/{c.null_threshold:.3g}/{c.code_iter}: {f:.3f}"
+                       for c, f in zip(candidates, scores)))
     return best
 
 
@@ -533,8 +542,7 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     """The protocol parameters given on the command line (defaults where absent)."""
     config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
     for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("max_per_class", "max_per_class"),
-                            ("dev_streams", "dev_streams")):
+                            ("enter", "enter"), ("dev_streams", "dev_streams")):
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
@@ -544,6 +552,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.null_thresholds = tuple(args.null_thresholds)
     if getattr(args, "code_iters", None):
         config.code_iters = tuple(args.code_iters)
+    if getattr(args, "max_per_class", None):
+        config.max_per_class = tuple(args.max_per_class)
     if getattr(args, "windows", None):
         config.window_lengths_s = tuple(float(w) for w in args.windows)
     return config
