@@ -61,9 +61,9 @@ class StreamEvalConfig:
         MSRC-12: frames farther than this from every action point train the background class.
     max_per_class : tuple of int
         MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
-        the null threshold on the development persons (ties: the smaller); the cap bounds the DNP-DL
-        training time of a fold (on a quiet machine 22 s at 150 per class, 27 s at 300).  Without
-        ``null_thresholds`` the first is used.
+        the null threshold on the development persons (ties: the smaller); the cap bounds the training
+        time of a fold (measured back to back in one run: 9.4 s at 150 per class, 14.6 s at 300).
+        Without ``null_thresholds`` the first is used.
     null_thresholds : tuple of float
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
