@@ -197,6 +197,10 @@ def _axis_order(token: bytes, path: Path, line: int) -> str:
     return order
 
 
+# The sections read; a second one of these would silently mix two skeletons' definitions.
+_PARSED_SECTIONS = ("units", "root", "bonedata", "hierarchy")
+
+
 def _sections(lines: list[bytes], path: Path) -> dict[str, list[tuple[int, list[bytes]]]]:
     """Split an ASF into its ``:keyword`` sections: keyword -> [(line, words)]."""
     sections: dict[str, list[tuple[int, list[bytes]]]] = {}
@@ -207,6 +211,9 @@ def _sections(lines: list[bytes], path: Path) -> dict[str, list[tuple[int, list[
             continue
         if words[0].startswith(b":"):
             key = words[0][1:].decode("latin-1").lower()
+            if key in _PARSED_SECTIONS and key in sections:
+                raise FormatError(f"a second :{key} section (the first is at line {sections[key][0][0]})",
+                                  path, number)
             current = sections.setdefault(key, [])
             current.append((number, words[1:]))
         elif current is None:

@@ -173,6 +173,18 @@ def test_malformed_asf_names_the_line(hdm05_sample_dir, tmp_path, old, new, reas
     assert info.value.line == index + 1
 
 
+@pytest.mark.parametrize("section", [":units", ":root", ":hierarchy"])
+def test_a_repeated_section_names_both_lines(hdm05_sample_dir, tmp_path, section):
+    lines = _sample_asf_lines(hdm05_sample_dir)
+    first = next(i for i, line in enumerate(lines) if line.strip().startswith(section))
+    lines.insert(first + 1, section)  # found by fuzzing: the second header crashed the reader
+    path = tmp_path / "twice.asf"
+    path.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    with pytest.raises(FormatError, match=f"second {section} section .*line {first + 1}") as info:
+        parse_asf(path)
+    assert info.value.line == first + 2
+
+
 def test_truncated_asf(hdm05_sample_dir, tmp_path):
     lines = _sample_asf_lines(hdm05_sample_dir)
     path = tmp_path / "cut.asf"
