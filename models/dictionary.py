@@ -29,6 +29,7 @@ makes it fall monotonically:
 
 from __future__ import annotations
 
+import copy
 import logging
 from dataclasses import dataclass
 from numbers import Integral
@@ -44,9 +45,12 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from .classifier import SparseCodeClassifier
 from .inn import inn_laplacian
 
-__all__ = ["DNPDL", "fisher_term"]
+__all__ = ["DECISION_PARAMS", "DNPDL", "fisher_term"]
 
 logger = logging.getLogger(__name__)
+
+# Parameters of the classifier only (eq. 24–26): the dictionary is learnt without them.
+DECISION_PARAMS = ("tau", "omega", "code_iter")
 
 # Atoms per class when n_atoms is None: enough for the within-class variety of
 # TA-BoW histograms while keeping the K×K coding cost small.
@@ -521,6 +525,44 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             self.dictionary_, self.atom_classes_, means, self.classes_,
             tau=self.tau, omega=self.omega, max_iter=self.code_iter, input_power=self.input_power,
         )
+
+    def with_decision(self, X: np.ndarray, y: np.ndarray, **params) -> "DNPDL":
+        """A copy with other decision parameters (τ, ω, code_iter), over the same learnt dictionary.
+
+        The dictionary and training codes do not depend on them, so the copy
+        predicts as a fresh estimator with ``params`` fitted on the same
+        ``(X, y)`` would, without learning the dictionary again: validating a
+        grid of τ costs one dictionary per fold instead of one per value.
+
+        Parameters
+        ----------
+        X : ndarray of shape (n, D)
+            The training vectors this estimator was fitted on.
+        y : ndarray of shape (n,)
+            Their labels.
+        **params
+            Values of :data:`DECISION_PARAMS`.
+
+        Returns
+        -------
+        DNPDL
+            A new fitted estimator; ``self`` is unchanged.
+        """
+        check_is_fitted(self, "classifier_")
+        unknown = sorted(set(params) - set(DECISION_PARAMS))
+        if unknown:
+            raise ValueError(f"with_decision takes only {', '.join(DECISION_PARAMS)}; got {', '.join(unknown)}")
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        if X.shape[0] != self.codes_.shape[0]:
+            raise ValueError(f"X must be the {self.codes_.shape[0]} training vectors; got {X.shape[0]} rows")
+        labels = np.searchsorted(self.classes_, y)
+        if not np.array_equal(self.classes_[np.minimum(labels, self.classes_.size - 1)], y):
+            raise ValueError("y has labels this estimator was not fitted on")
+        # A shallow copy shares the (never modified) dictionary and codes with self.
+        model = copy.copy(self).set_params(**params)
+        model._check_params()
+        model._build_classifier(X, labels)
+        return model
 
     def sparse_code(self, X: np.ndarray, warm_start: np.ndarray | None = None) -> np.ndarray:
         """Classifier codes argmin ‖h − Dv‖² + τ‖v‖₁ of rows ``X`` (n, D) → (n, K)."""

@@ -182,6 +182,33 @@ def test_rebuilt_classifier_predicts_identically() -> None:
     np.testing.assert_array_equal(rebuilt.residuals(X_test), model.residuals(X_test))
 
 
+def test_a_new_decision_over_the_same_dictionary_predicts_as_a_fresh_fit() -> None:
+    X_train, y_train, X_test, _ = split(seed=6)
+    model = DNPDL(max_iter=5, input_power=0.5).fit(X_train, y_train)
+    for params in ({"tau": 0.1}, {"tau": 0.03, "omega": 0.0}):
+        fresh = DNPDL(max_iter=5, input_power=0.5, **params).fit(X_train, y_train)
+        other = model.with_decision(X_train, y_train, **params)
+        np.testing.assert_allclose(other.residuals(X_test), fresh.residuals(X_test), rtol=1e-12, atol=1e-12)
+        assert other.get_params()["tau"] == params["tau"]
+    # The original keeps its own decision.
+    assert model.tau == 0.001 and model.classifier_.tau == 0.001
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"lambda2": 0.5}, "only tau"),
+    ({"tau": -1.0}, "tau must be"),
+])
+def test_a_new_decision_changes_decision_parameters_only(change: dict, message: str) -> None:
+    X_train, y_train, _, _ = split(seed=6)
+    model = DNPDL(max_iter=2).fit(X_train, y_train)
+    with pytest.raises(ValueError, match=message):
+        model.with_decision(X_train, y_train, **change)
+    with pytest.raises(ValueError, match="training vectors"):
+        model.with_decision(X_train[:-1], y_train[:-1], tau=0.1)
+    with pytest.raises(ValueError, match="not fitted on"):
+        model.with_decision(X_train, np.where(y_train == 0, 99, y_train), tau=0.1)
+
+
 def test_pipeline_clone_and_params() -> None:
     X_train, y_train, X_test, y_test = split(seed=9)
     pipe = Pipeline([("l1", Normalizer(norm="l1")), ("dnpdl", DNPDL(max_iter=6, lambda3=0.1))])

@@ -12,7 +12,8 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    EvalConfig, _cv_folds, encode_clips, evaluate, mirror_clip, prepare_split, with_mirrored_training,
+    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, encode_clips, evaluate, make_classifier, mirror_clip,
+    prepare_split, with_mirrored_training,
 )
 from tabow.tools.protocols import Split
 
@@ -111,3 +112,17 @@ def test_more_folds_than_subjects_gives_one_fold_per_subject():
     assert len(folds) == 3
     for train, validation in folds:
         assert len(set(groups[validation])) == 1 and set(groups[validation]).isdisjoint(groups[train])
+
+
+def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_tau():
+    rng = np.random.default_rng(0)
+    profiles = rng.dirichlet(np.full(30, 0.3), size=3)
+    # Overlapping classes, so the values of τ score differently.
+    X = np.vstack([rng.dirichlet(5 * p + 0.05, size=12) for p in profiles])
+    y = np.repeat(["a", "b", "c"], 12)
+    folds = _cv_folds(y, np.tile(["s1", "s2", "s3"], 12), folds=3, seed=0)
+    config = EvalConfig(dnpdl={"max_iter": 4}, dnpdl_input_power=0.5)
+    taus = (0.001, 0.1, 0.3)
+    expected = [_cv_accuracy(make_classifier("dnp-dl", config, tau), X, y, folds) for tau in taus]
+    assert len(set(expected)) == 3
+    assert _cv_accuracies("dnp-dl", config, taus, X, y, folds) == expected

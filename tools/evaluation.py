@@ -147,6 +147,24 @@ def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: list) -> float:
     return float(np.mean(scores))
 
 
+def _cv_accuracies(name: str, config: EvalConfig, c_grid: Sequence[float], X: np.ndarray, y: np.ndarray,
+                   folds: list) -> list[float]:
+    """Mean validation accuracy of classifier ``name`` at each value of ``c_grid`` (SVM C or DNP-DL τ).
+
+    DNP-DL's τ is a decision parameter: its dictionary is learnt once per fold and every τ
+    decides over it (:meth:`DNPDL.with_decision`), the same predictions as a fit per τ.
+    """
+    if name != "dnp-dl" or not folds:
+        return [_cv_accuracy(make_classifier(name, config, c), X, y, folds) for c in c_grid]
+    scores = np.zeros(len(c_grid))
+    for tr, va in folds:
+        model = make_classifier(name, config, c_grid[0]).fit(X[tr], y[tr])
+        for k, c in enumerate(c_grid):
+            decider = model.with_decision(X[tr], y[tr], tau=c) if k else model
+            scores[k] += np.mean(decider.predict(X[va]) == y[va])
+    return list(scores / len(folds))
+
+
 @dataclass
 class SplitData:
     """Frame features and encodings of one split, computed once and shared by all methods."""
@@ -315,8 +333,7 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
         for w in config.word_grid:
             for pyramid in config.pyramid_grid:
                 X = candidate.encodings[(kind, w, pyramid)][train]
-                for c in c_grid:
-                    score = _cv_accuracy(make_classifier(classifier, config, c), X, first.y_train, folds)
+                for c, score in zip(c_grid, _cv_accuracies(classifier, config, c_grid, X, first.y_train, folds)):
                     log.debug("%s %s %s w=%d pyramid=%s C=%g: cv %.3f", first.split.subset, method,
                               candidate.variant, w, pyramid, c, score)
                     if score > best_score or best is None:
