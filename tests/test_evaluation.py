@@ -12,8 +12,8 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, encode_clips, evaluate, make_classifier, mirror_clip,
-    prepare_split, with_mirrored_training,
+    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_clips, evaluate, make_classifier,
+    mirror_clip, prepare_split, with_mirrored_training,
 )
 from tabow.tools.protocols import Split
 
@@ -122,7 +122,15 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     y = np.repeat(["a", "b", "c"], 12)
     folds = _cv_folds(y, np.tile(["s1", "s2", "s3"], 12), folds=3, seed=0)
     config = EvalConfig(dnpdl={"max_iter": 4}, dnpdl_input_power=0.5)
-    taus = (0.001, 0.1, 0.3)
-    expected = [_cv_accuracy(make_classifier("dnp-dl", config, tau), X, y, folds) for tau in taus]
+    grid = [{"tau": 0.001, "omega": 0.05}, {"tau": 0.1, "omega": 0.05}, {"tau": 0.3, "omega": 0.0}]
+    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), X, y, folds) for params in grid]
     assert len(set(expected)) == 3
-    assert _cv_accuracies("dnp-dl", config, taus, X, y, folds) == expected
+    assert _cv_accuracies("dnp-dl", config, grid, X, y, folds) == expected
+
+
+def test_the_dnpdl_decision_grid_is_tau_by_omega_with_the_papers_omega_first():
+    config = EvalConfig(dnpdl_tau_grid=(0.01, 0.1))
+    assert decision_grid("dnp-dl", config) == [{"tau": 0.01, "omega": 0.05}, {"tau": 0.01, "omega": 0.0},
+                                               {"tau": 0.1, "omega": 0.05}, {"tau": 0.1, "omega": 0.0}]
+    assert decision_grid("svm-hik", config) == [{"C": 1.0}, {"C": 10.0}, {"C": 100.0}]
+    assert decision_grid("1nn-cosine", config) == [{}]

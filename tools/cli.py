@@ -108,6 +108,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config.velocity_span_grid = tuple(args.velocity_span)
     if args.dnpdl_taus:
         config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
+    if args.dnpdl_omegas:
+        config.dnpdl_omega_grid = tuple(args.dnpdl_omegas)
     if args.dnpdl_atoms:
         config.dnpdl["n_atoms"] = args.dnpdl_atoms
     if args.words:
@@ -189,6 +191,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
     p.add_argument("--dnpdl-taus", type=float, nargs="+",
                    help="DNP-DL tau values to cross-validate over (default: 0.001 0.01 0.03 0.1 0.3)")
+    p.add_argument("--dnpdl-omegas", type=float, nargs="+",
+                   help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
+                        "over (default: 0.05 0, the paper's and the class residual alone)")
     p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20))")
     p.add_argument("--dnpdl-power", type=float, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")

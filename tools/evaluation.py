@@ -6,7 +6,7 @@ is fitted once on the training clips; for every codebook size in the grid a
 codebook is fitted on the training frames and every clip is encoded as BoW and
 TA-BoW (with ``codebooks`` > 1, the encodings over several k-means seeds side
 by side; with the pyramid grid, also with each half's).  Each method's
-hyper-parameters (feature variant, codebook size, pyramid, SVM C or DNP-DL τ)
+hyper-parameters (feature variant, codebook size, pyramid, SVM C or DNP-DL τ and ω)
 are chosen together by stratified cross-validation inside the training split
 only, then the method is refitted on the whole training split
 and scored on the test split.  The featurizer and codebook of a grid point are
@@ -53,6 +53,8 @@ class EvalConfig:
     word_grid: tuple[int, ...] = (32, 64, 128)
     svm_c_grid: tuple[float, ...] = (1.0, 10.0, 100.0)
     dnpdl_tau_grid: tuple[float, ...] = (0.001, 0.01, 0.03, 0.1, 0.3)
+    # DNP-DL ω: the paper's 0.05 first (ties keep it), then the class residual alone.
+    dnpdl_omega_grid: tuple[float, ...] = (0.05, 0.0)
     # Frame-feature variants, every combination cross-validated (FrameFeaturizer.body_components and
     # velocity_span_s); the first combination also feeds the DTW baselines, which have no validation.
     body_components_grid: tuple[int, ...] = (0, 8)
@@ -102,20 +104,29 @@ class MethodRun:
     pr_curve: tuple[np.ndarray, np.ndarray] | None = None
 
 
-def make_classifier(name: str, config: EvalConfig, c: float = 1.0):
-    """A fresh (unfitted) classifier of the vector-input methods; ``c`` is SVM C or DNP-DL τ."""
+def make_classifier(name: str, config: EvalConfig, **params):
+    """A fresh (unfitted) classifier of the vector-input methods; ``params`` are SVM ``C`` or DNP-DL ``tau``/``omega``."""
     if name == "1nn-euclidean":
         return KNeighborsClassifier(n_neighbors=1)
     if name == "1nn-cosine":
         return KNeighborsClassifier(n_neighbors=1, metric="cosine", algorithm="brute")
     if name == "svm-linear":
-        return SVC(kernel="linear", C=c)
+        return SVC(kernel="linear", **params)
     if name == "svm-hik":
-        return HistogramIntersectionSVC(C=c)
+        return HistogramIntersectionSVC(**params)
     if name == "dnp-dl":
         return DNPDL(random_state=config.random_state,
-                     **{"tau": c, "input_power": config.dnpdl_input_power, **config.dnpdl})
+                     **{"input_power": config.dnpdl_input_power, **config.dnpdl, **params})
     raise ValueError(f"unknown classifier {name!r}; known: {', '.join(CLASSIFIERS)}")
+
+
+def decision_grid(name: str, config: EvalConfig) -> list[dict]:
+    """The cross-validated parameters of classifier ``name``: SVM C, DNP-DL (τ, ω), none for 1-NN."""
+    if name.startswith("svm"):
+        return [{"C": c} for c in config.svm_c_grid]
+    if name == "dnp-dl":
+        return [{"tau": tau, "omega": omega} for tau in config.dnpdl_tau_grid for omega in config.dnpdl_omega_grid]
+    return [{}]
 
 
 def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -147,20 +158,20 @@ def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: list) -> float:
     return float(np.mean(scores))
 
 
-def _cv_accuracies(name: str, config: EvalConfig, c_grid: Sequence[float], X: np.ndarray, y: np.ndarray,
+def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], X: np.ndarray, y: np.ndarray,
                    folds: list) -> list[float]:
-    """Mean validation accuracy of classifier ``name`` at each value of ``c_grid`` (SVM C or DNP-DL τ).
+    """Mean validation accuracy of classifier ``name`` at each parameter set of ``grid`` (:func:`decision_grid`).
 
-    DNP-DL's τ is a decision parameter: its dictionary is learnt once per fold and every τ
-    decides over it (:meth:`DNPDL.with_decision`), the same predictions as a fit per τ.
+    DNP-DL's τ and ω are decision parameters: its dictionary is learnt once per fold and every
+    (τ, ω) decides over it (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
     """
     if name != "dnp-dl" or not folds:
-        return [_cv_accuracy(make_classifier(name, config, c), X, y, folds) for c in c_grid]
-    scores = np.zeros(len(c_grid))
+        return [_cv_accuracy(make_classifier(name, config, **params), X, y, folds) for params in grid]
+    scores = np.zeros(len(grid))
     for tr, va in folds:
-        model = make_classifier(name, config, c_grid[0]).fit(X[tr], y[tr])
-        for k, c in enumerate(c_grid):
-            decider = model.with_decision(X[tr], y[tr], tau=c) if k else model
+        model = make_classifier(name, config, **grid[0]).fit(X[tr], y[tr])
+        for k, params in enumerate(grid):
+            decider = model.with_decision(X[tr], y[tr], **params) if k else model
             scores[k] += np.mean(decider.predict(X[va]) == y[va])
     return list(scores / len(folds))
 
@@ -322,8 +333,7 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     kind, classifier = method.split("+", 1)
     first = variants[0]
     train, test = list(first.split.train), list(first.split.test)
-    c_grid = {"svm-linear": config.svm_c_grid, "svm-hik": config.svm_c_grid,
-              "dnp-dl": config.dnpdl_tau_grid}.get(classifier, (1.0,))
+    grid = decision_grid(classifier, config)
     best, best_score = None, -1.0
     groups = first.subjects[train] if config.cv_by_subject else np.arange(len(train))
     augmented = first.augmented[train]
@@ -333,26 +343,22 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
         for w in config.word_grid:
             for pyramid in config.pyramid_grid:
                 X = candidate.encodings[(kind, w, pyramid)][train]
-                for c, score in zip(c_grid, _cv_accuracies(classifier, config, c_grid, X, first.y_train, folds)):
-                    log.debug("%s %s %s w=%d pyramid=%s C=%g: cv %.3f", first.split.subset, method,
-                              candidate.variant, w, pyramid, c, score)
+                for params, score in zip(grid, _cv_accuracies(classifier, config, grid, X, first.y_train, folds)):
+                    log.debug("%s %s %s w=%d pyramid=%s %s: cv %.3f", first.split.subset, method,
+                              candidate.variant, w, pyramid, params, score)
                     if score > best_score or best is None:
-                        best, best_score = (candidate, w, pyramid, c), score
-    data, w, pyramid, c = best
+                        best, best_score = (candidate, w, pyramid, params), score
+    data, w, pyramid, chosen = best
     vectors = data.encodings[(kind, w, pyramid)]
     start = time.perf_counter()
-    model = make_classifier(classifier, config, c).fit(vectors[train], data.y_train)
+    model = make_classifier(classifier, config, **chosen).fit(vectors[train], data.y_train)
     fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
     start = time.perf_counter()
     y_pred = model.predict(vectors[test])
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
-    params = {**data.variant, "n_words": w, "pyramid": pyramid, "cv_accuracy": best_score}
-    if classifier.startswith("svm"):
-        params["C"] = c
-    if classifier == "dnp-dl":
-        params["tau"] = c
+    params = {**data.variant, "n_words": w, "pyramid": pyramid, **chosen, "cv_accuracy": best_score}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
 
