@@ -122,7 +122,6 @@ class SparseCodeClassifier:
     lipschitz_: float = field(init=False, repr=False)
     step_gram_: np.ndarray = field(init=False, repr=False)
     step_gram32_: np.ndarray = field(init=False, repr=False)
-    membership_: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.dictionary = _as_2d_float("dictionary", self.dictionary, 2)
@@ -146,7 +145,6 @@ class SparseCodeClassifier:
         if not self.tau >= 0 or not self.omega >= 0:
             raise ValueError(f"tau and omega must be >= 0; got {self.tau!r}, {self.omega!r}")
         self.gram_ = self.dictionary.T @ self.dictionary
-        self.membership_ = (self.atom_classes[:, None] == np.arange(n_classes)[None, :]).astype(np.float64)
         self.class_atoms_ = np.argsort(self.atom_classes, kind="stable").astype(np.intp)
         self.class_starts_ = np.searchsorted(self.atom_classes[self.class_atoms_], np.arange(n_classes + 1))
         self.mean_code_sq_ = np.einsum("ij,ij->i", self.class_mean_codes, self.class_mean_codes)
