@@ -12,6 +12,7 @@ from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.limits import ServerLimits, window_bytes
 from tabow.engine.server import RecognitionServer
 from tabow.streamer.protocol import FrameMessage, encode_frame
+from tabow.tools.stress import HealthWatch, start_server, wait_for_server, wait_until
 from test_server import publisher, read_until, subscriber, wait_connected
 
 ANY_PORT = "tcp://127.0.0.1:*"
@@ -86,8 +87,6 @@ def test_exceeding_each_limit_is_counted_and_a_valid_stream_still_recognised(con
 
 
 def test_serve_takes_its_stream_limit_from_the_command_line(context, tmp_path):
-    from tabow.tools.stress import HealthWatch, start_server, wait_for_server, wait_until
-
     model = small_bundle().save(tmp_path / "model.npz")
     process, frames, results = start_server(model, max_streams=1)
     watch = HealthWatch(context, results)

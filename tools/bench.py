@@ -33,6 +33,7 @@ import msgpack
 import numpy as np
 import zmq
 
+from tabow.engine.limits import ServerLimits
 from tabow.streamer.clip import Clip
 
 from . import faults, stress
@@ -261,7 +262,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
     # The server's own queue bounds: a server that falls behind drops (counted), it does not hide a backlog.
     # Its stream limit is raised to the run's count: the search for the most streams held measures
     # capacity, not the default limit.
-    process, frames_endpoint, results_endpoint = stress.start_server(model, max_streams=max(n_streams, 32))
+    process, frames_endpoint, results_endpoint = stress.start_server(model, max_streams=max(n_streams, ServerLimits.max_streams))
     context = zmq.Context.instance()
     health = stress.HealthWatch(context, results_endpoint)
     sub = context.socket(zmq.SUB)
