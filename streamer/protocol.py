@@ -192,6 +192,44 @@ def encode_frame(msg: FrameMessage) -> bytes:
     return _pack(FRAME_PREFIX + msg.stream, payload)
 
 
+class FrameEncoder:
+    """Encodes the frames of one stream, byte for byte as :func:`encode_frame` does, at a fraction of its cost.
+
+    Replay sends hundreds of thousands of frames whose stream, layout and frame
+    rate never change: those are checked and packed once, and each frame packs
+    only its seq, time and joint bytes.
+
+    Parameters
+    ----------
+    stream, layout : str
+    fps : float
+    """
+
+    def __init__(self, stream: str, layout: str, fps: float):
+        _check_stream(stream)
+        self.n_joints = _layout_joints(layout)
+        pack = msgpack.Packer(use_bin_type=True).pack
+        self._head = ((FRAME_PREFIX + stream).encode("ascii") + b" " + b"\x87"  # a map of 7 entries
+                      + pack("v") + pack(VERSION) + pack("stream") + pack(stream) + pack("seq"))
+        self._t_key = pack("t")
+        n_bytes = 12 * self.n_joints
+        self._joints_key = pack("layout") + pack(layout) + pack("joints") + _bin_header(n_bytes)
+        self._tail = pack("fps") + pack(float(fps))
+        self._pack = pack
+
+    def encode(self, seq: int, t: float, joints: bytes | memoryview) -> bytes:
+        """One frame: ``joints`` the (J, 3) little-endian float32 positions as bytes (12 J of them)."""
+        if len(joints) != 12 * self.n_joints:
+            raise ProtocolError("shape", f"joints are {len(joints)} bytes, expected {12 * self.n_joints}")
+        return b"".join((self._head, self._pack(int(seq)), self._t_key, self._pack(float(t)), self._joints_key,
+                         joints, self._tail))
+
+
+def _bin_header(n_bytes: int) -> bytes:
+    """msgpack's bin header for ``n_bytes`` (what ``packb(bytes)`` writes before the data)."""
+    return msgpack.packb(bytes(n_bytes), use_bin_type=True)[:-n_bytes]
+
+
 def encode_eos(msg: EndOfStream) -> bytes:
     """Serialise an end-of-stream marker; topic ``frame.<stream>``."""
     _check_stream(msg.stream)

@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 
 import zmq
 
 from .protocol import FrameMessage, Message, encode
+from .sources import FrameSource
 
 log = logging.getLogger(__name__)
 
@@ -97,7 +98,8 @@ class Publisher:
     def send_bytes(self, data: bytes) -> None:
         """Send one already-encoded message (dropped at the high-water mark, or after waiting there)."""
         try:
-            self._socket.send(data, copy=False)
+            # Copied: for messages of a few hundred bytes a copy is cheaper than zero-copy's bookkeeping.
+            self._socket.send(data)
         except zmq.Again:
             self.dropped += 1
             return
@@ -152,15 +154,22 @@ class FramePublisher(Publisher):
         start = clock()
         first_t: float | None = None
         sent_before = self.sent
-        for msg in source:
-            if speed > 0 and isinstance(msg, FrameMessage):
-                first_t = msg.t if first_t is None else first_t
-                delay = start + (msg.t - first_t) / speed - clock()
+        for t, data in _wire_messages(source):
+            if speed > 0 and t is not None:
+                first_t = t if first_t is None else first_t
+                delay = start + (t - first_t) / speed - clock()
                 if delay > 0:
                     sleep(delay)
-            self.publish(msg)
+            self.send_bytes(data)
         self.wait_at_high_water_mark(False)
         if self.dropped:
             log.warning("replay to %s: %d messages dropped by subscribers that stalled", self.endpoints, self.dropped)
         log.debug("replayed %d messages to %s", self.sent - sent_before, self.endpoints)
         return self.sent - sent_before
+
+
+def _wire_messages(source: Iterable[Message]) -> Iterator[tuple[float | None, bytes]]:
+    """``(capture time or None, bytes)`` of each message: a FrameSource's own encoding, else one encode each."""
+    if isinstance(source, FrameSource):
+        return source.encoded()
+    return ((msg.t if isinstance(msg, FrameMessage) else None, encode(msg)) for msg in source)

@@ -17,7 +17,7 @@ import numpy as np
 import zmq
 
 from .clip import Clip
-from .protocol import EndOfStream, FrameMessage, Message, ProtocolError, decode
+from .protocol import EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
 
 log = logging.getLogger(__name__)
 
@@ -31,6 +31,15 @@ class FrameSource:
 
     def __iter__(self) -> Iterator[SourceItem]:
         raise NotImplementedError
+
+    def encoded(self) -> Iterator[tuple[float | None, bytes]]:
+        """The messages on the wire: ``(capture time, bytes)`` per frame, ``(None, bytes)`` for the others.
+
+        Publishers send these; sources that can encode faster than one
+        :func:`~tabow.streamer.protocol.encode` per message override it.
+        """
+        for msg in self:
+            yield (msg.t if isinstance(msg, FrameMessage) else None), encode(msg)
 
 
 def check_speed(speed: float) -> float:
@@ -91,6 +100,23 @@ class ClipSource(FrameSource):
                 yield EndOfStream(self.stream, self.start_seq + offset)
                 return
 
+    def encoded(self) -> Iterator[tuple[float | None, bytes]]:
+        """The same messages as iteration gives, encoded by one :class:`FrameEncoder` (replay's fast path)."""
+        positions = np.ascontiguousarray(self._positions(), dtype="<f4")
+        n, fps = len(positions), self.clip.fps
+        encoder = FrameEncoder(self.stream, self.clip.layout, fps)
+        data, size = memoryview(positions.reshape(-1)).cast("B"), positions[0].nbytes
+        offset = 0
+        while True:
+            for i in range(n):
+                k = offset + i
+                t = self.start_t + k / fps
+                yield t, encoder.encode(self.start_seq + k, t, data[i * size:(i + 1) * size])
+            offset += n
+            if not self.loop:
+                yield None, encode(EndOfStream(self.stream, self.start_seq + offset))
+                return
+
 
 class GeneratedSource(FrameSource):
     """Generated motion (``tabow.streamer.generated.MotionGenerator``) as a live stream.
@@ -116,11 +142,17 @@ class GeneratedSource(FrameSource):
         self.stream_kwargs = stream_kwargs
 
     def __iter__(self) -> Iterator[SourceItem]:
+        yield from self._clip_source()
+
+    def encoded(self) -> Iterator[tuple[float | None, bytes]]:
+        yield from self._clip_source().encoded()
+
+    def _clip_source(self) -> ClipSource:
         # Imported lazily: generated motion is optional for every other source.
         from .generated import MotionGenerator
 
-        clip = MotionGenerator(**self.generator).stream(**self.stream_kwargs)
-        yield from ClipSource(clip, self.stream, self.speed, self.loop)
+        return ClipSource(MotionGenerator(**self.generator).stream(**self.stream_kwargs), self.stream, self.speed,
+                          self.loop)
 
 
 _KINDS = {FrameMessage: "frames", EndOfStream: "eos"}

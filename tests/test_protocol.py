@@ -14,6 +14,7 @@ from tabow.streamer.errors import FormatError
 from tabow.streamer.protocol import (
     MAX_MESSAGE_BYTES,
     EndOfStream,
+    FrameEncoder,
     FrameMessage,
     HealthMessage,
     ProtocolError,
@@ -204,6 +205,25 @@ def test_stream_names_are_checked() -> None:
         encode_frame(FrameMessage("a b", 0, 0.0, "coco-17", np.zeros((17, 3)), 30.0))
     with pytest.raises(ProtocolError) as info:
         encode_frame(FrameMessage("a", 0, 0.0, "coco-17", np.zeros((20, 3)), 30.0))
+    assert info.value.reason == "shape"
+
+
+@given(seq=st.integers(0, (1 << 63) - 1), t=st.floats(allow_nan=False), fps=st.floats(0.5, 1000.0),
+       joints=st.lists(st.floats(-50, 50, width=32) | st.just(float("nan")), min_size=51, max_size=51))
+def test_frame_encoder_writes_the_bytes_encode_frame_writes(seq: int, t: float, fps: float, joints: list) -> None:
+    positions = np.asarray(joints, dtype=np.float32).reshape(17, 3)
+    expected = encode_frame(FrameMessage("cam/1", seq, t, "coco-17", positions, fps))
+    assert FrameEncoder("cam/1", "coco-17", fps).encode(seq, t, positions.astype("<f4").tobytes()) == expected
+
+
+def test_frame_encoder_checks_stream_layout_and_size_up_front() -> None:
+    with pytest.raises(ProtocolError):
+        FrameEncoder("a b", "coco-17", 30.0)
+    with pytest.raises(ProtocolError) as info:
+        FrameEncoder("a", "no-such-layout", 30.0)
+    assert info.value.reason == "layout"
+    with pytest.raises(ProtocolError) as info:
+        FrameEncoder("a", "coco-17", 30.0).encode(0, 0.0, bytes(12 * 20))
     assert info.value.reason == "shape"
 
 

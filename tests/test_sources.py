@@ -10,7 +10,7 @@ import pytest
 import zmq
 
 from tabow.streamer.clip import Clip
-from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_frame
+from tabow.streamer.protocol import EndOfStream, FrameMessage, encode, encode_frame
 from tabow.streamer.sources import ClipSource, GeneratedSource, ZmqFrameSource
 
 
@@ -44,6 +44,23 @@ def test_clip_source_loop_keeps_seq_and_time_monotonic() -> None:
     assert [f.seq for f in frames] == list(range(10))
     np.testing.assert_allclose([f.t for f in frames], np.arange(10) / 10.0)
     np.testing.assert_array_equal(frames[5].joints, clip.positions[1])
+
+
+def test_clip_source_encoded_is_its_messages_encoded(msr_dir: Path) -> None:
+    source = ClipSource(msr_clip(msr_dir), stream="msr", start_seq=3, start_t=1.5)
+    messages = list(source)
+    encoded = list(source.encoded())
+    assert [data for _, data in encoded] == [encode(m) for m in messages]
+    assert [t for t, _ in encoded] == [m.t if isinstance(m, FrameMessage) else None for m in messages]
+
+
+def test_looping_and_generated_sources_encode_their_messages() -> None:
+    clip = Clip(np.random.default_rng(1).normal(size=(4, 17, 3)), 10.0, "coco-17")
+    looped = ClipSource(clip, loop=True)
+    assert [d for _, d in itertools.islice(looped.encoded(), 10)] == [encode(m) for m in itertools.islice(looped, 10)]
+    generated = GeneratedSource(stream="gen", speed=0)
+    assert [d for _, d in itertools.islice(generated.encoded(), 30)] == \
+        [encode(m) for m in itertools.islice(generated, 30)]
 
 
 def test_clip_source_rejects_bad_speed() -> None:

@@ -290,7 +290,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
                 time.sleep(delay)
             for name, data in zip(names, batch):
                 sent[(name, i)] = time.perf_counter()
-                pub.send(data, copy=False)
+                pub.send(data)
         time.sleep(0.5)
         done.set()
         receiver.join(2.0)
@@ -403,14 +403,19 @@ def _replay_delivered(path: Path, n_frames: int) -> tuple[int, float]:
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, 0)
         sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+        # A receive timeout rather than a poll per message: the counting loop must outpace the replay it times.
+        sub.setsockopt(zmq.RCVTIMEO, 5000)
         port = sub.bind_to_random_port("tcp://127.0.0.1")
         command = [sys.executable, "-m", "tabow.tools.cli", "replay", str(path), "--to", f"tcp://127.0.0.1:{port}",
                    "--speed", "0", "--wait-subscribers", "20"]
         replay = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         count, first, last = 0, 0.0, 0.0
         try:
-            while count <= n_frames and sub.poll(5000):  # every frame, then the end-of-stream marker
-                sub.recv(copy=False)
+            while count <= n_frames:  # every frame, then the end-of-stream marker
+                try:
+                    sub.recv()
+                except zmq.Again:
+                    break
                 last = time.perf_counter()
                 first = first or last
                 count += 1
