@@ -54,6 +54,9 @@ class TrainConfig:
     window_hop_s: float = 0.5
     max_lpp_samples: int = 6000
     max_codebook_frames: int = 40000
+    # k-means restarts.  With a bd+bk model replaying dg (training actors only), 1, 2 and 4 restarts
+    # gave the same codebook and 95.5 % of decisions right; each restart is 2 s of an HDM05 training.
+    codebook_restarts: int = 1
     holdout_fraction: float = 0.25
     target_false_reject: float = 0.05
     # False: no calibration probe and no threshold, for callers that choose the threshold themselves
@@ -218,7 +221,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     rng = np.random.default_rng(config.random_state)
     if len(all_frames) > config.max_codebook_frames:
         all_frames = all_frames[rng.choice(len(all_frames), config.max_codebook_frames, replace=False)]
-    codebook = Codebook(n_words=config.n_words, random_state=config.random_state).fit(all_frames)
+    codebook = Codebook(n_words=config.n_words, random_state=config.random_state,
+                        n_init=config.codebook_restarts).fit(all_frames)
     codes = [codebook.predict(f) for f in frames]
     timings["codebook_s"] = time.perf_counter() - t0
 
