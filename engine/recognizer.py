@@ -295,6 +295,10 @@ class StreamRecognizer:
             self.counters.decisions += 1
         return decision
 
+    def due(self, seq: int) -> bool:
+        """Whether a usable frame ``seq`` would start a new decision bucket (and so decide)."""
+        return self._bucket is not None and (seq + self._phase) // self.hop_ != self._bucket
+
     def _push(self, seq: int, code: int) -> None:
         self._codes.append(code)
         self._seqs.append(seq)
@@ -491,6 +495,15 @@ class Engine:
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)
+
+    def due(self, msg: FrameMessage) -> bool:
+        """Whether ``msg`` would make its stream decide, judged from the stream's state before it.
+
+        Advisory (a frame found unusable does not decide after all): the server uses it to
+        recognise such frames ahead of the rest of a burst.
+        """
+        recognizer = self._streams.get(msg.stream)
+        return recognizer is not None and recognizer.due(msg.seq)
 
     def expire(self, now: float | None = None) -> list[Decision]:
         """Drop streams idle for more than ``idle_s``; returns their segment-end decisions."""

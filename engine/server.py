@@ -207,9 +207,9 @@ class RecognitionServer:
                 self._drain(frames)
             # A bounded batch between drains: new arrivals are seen (and overflow counted) while
             # a backlog is worked off, and expiry and health keep their schedule.
-            for _ in range(min(len(self._frames), _BATCH)):
-                arrival, data = self._frames.popleft()
-                for decision in self._handle(arrival, data):
+            batch = [self._frames.popleft() for _ in range(min(len(self._frames), _BATCH))]
+            for arrival, msg in self._deciding_first(batch):
+                for decision in self._recognise(arrival, msg):
                     self._send_decision(results, arrival, decision)
             now = time.monotonic()
             if now >= next_expiry:
@@ -333,16 +333,36 @@ class RecognitionServer:
             self._overflow += 1
             self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
 
-    def _handle(self, arrival: float, data: bytes) -> list[Any]:
-        """Recognise one message; returns the decisions it caused (the old stream's end first)."""
+    def _deciding_first(self, batch: list[tuple[float, bytes]]) -> list[tuple[float, FrameMessage | EndOfStream]]:
+        """The batch's valid messages, those of streams about to decide first (each stream's order kept).
+
+        Sixteen streams' frames arrive as one burst; a frame that decides would
+        otherwise wait for every frame queued ahead of it (about 1.6 ms of the
+        burst on a slow 2-core machine) before its own result.
+        """
+        decoded = [(arrival, msg) for arrival, msg in ((a, self._decoded(data)) for a, data in batch)
+                   if msg is not None]
+        with self._lock:
+            urgent = {msg.stream for _, msg in decoded if isinstance(msg, FrameMessage) and self.engine.due(msg)}
+        if not urgent:
+            return decoded
+        return [item for item in decoded if item[1].stream in urgent] + \
+            [item for item in decoded if item[1].stream not in urgent]
+
+    def _decoded(self, data: bytes) -> FrameMessage | EndOfStream | None:
+        """The frame or end-of-stream in ``data``; None (counted, logged) for anything else."""
         try:
             msg = decode(data, max_size=self.limits.max_message_bytes)
         except ProtocolError as exc:
             self._count_decode_error(exc.reason, str(exc))
-            return []
+            return None
         if not isinstance(msg, (FrameMessage, EndOfStream)):
             self._count_decode_error("unexpected-message", type(msg).__name__)
-            return []
+            return None
+        return msg
+
+    def _recognise(self, arrival: float, msg: FrameMessage | EndOfStream) -> list[Any]:
+        """Recognise one decoded message; returns the decisions it caused (the old stream's end first)."""
         decisions = []
         if isinstance(msg, FrameMessage):
             if not self._within_limits(msg):

@@ -78,6 +78,20 @@ def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_bucket
         assert np.all(np.diff(later) == hop)
 
 
+def test_due_foretells_every_decision_of_a_stream(bundle, stream):
+    engine = Engine(bundle)
+    due, decided = [], []
+    for message in frames(stream, name="cam/5")[:300]:
+        due.append(engine.due(message))
+        decided.append(engine.process(message, now=0.0) is not None)
+    due, decided = np.asarray(due), np.asarray(decided)
+    first = int(np.argmax(decided))
+    # Before its first decision a stream's due frames find the windows not yet usable; after it, due is exact.
+    assert decided.sum() > 10 and not decided[~due].any()
+    np.testing.assert_array_equal(due[first:], decided[first:])
+    assert not engine.due(FrameMessage("never-seen", 0, 0.0, "kinect-v1", stream.positions[0], FPS))
+
+
 def test_one_sources_numbered_streams_decide_on_consecutive_frames():
     hop = 12
     slots = [(decision_phase(f"oak/{k}") % hop) for k in range(16)]

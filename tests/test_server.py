@@ -172,6 +172,28 @@ def test_a_taken_port_is_reported_not_hung(bundle, context):
     taken.close()
 
 
+def test_a_burst_is_recognised_deciding_streams_first_each_in_its_order(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT)
+    clip = generated_stream()
+    streams = [f"cam/{k}" for k in range(4)]
+    seq = 0
+    while not srv.engine.due(FrameMessage(streams[2], seq, seq / FPS, clip.layout, clip.positions[seq], FPS)) or \
+            any(srv.engine.due(FrameMessage(s, seq, seq / FPS, clip.layout, clip.positions[seq], FPS))
+                for s in streams if s != streams[2]):
+        for name in streams:
+            srv.engine.process(FrameMessage(name, seq, seq / FPS, clip.layout, clip.positions[seq], FPS), now=0.0)
+        seq += 1
+    burst = [encode_frame(FrameMessage(name, seq, seq / FPS, clip.layout, clip.positions[seq], FPS))
+             for name in streams]
+    burst.insert(1, b"frame.x garbage")
+    burst.append(encode_frame(FrameMessage(streams[2], seq + 1, (seq + 1) / FPS, clip.layout,
+                                           clip.positions[seq + 1], FPS)))
+    ordered = srv._deciding_first([(0.0, data) for data in burst])
+    assert [(m.stream, m.seq) for _, m in ordered] == \
+        [(streams[2], seq), (streams[2], seq + 1), (streams[0], seq), (streams[1], seq), (streams[3], seq)]
+    assert srv.health()["rejected"] == 1
+
+
 def test_health_queue_depth_is_bounded(bundle):
     srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=8)
     for k in range(50):
