@@ -142,7 +142,7 @@ def _build(parts: BundleParts) -> ModelBundle:
         frame.lpp_mean, frame.lpp_components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
-    body = (parts.arrays["body.mean"], parts.arrays["body.components"]) if frame.body_components else None
+    body = (frame.body_mean, frame.body_basis) if frame.body_components else None
     featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, int(meta.get("n_fit_frames", 0)),
                                             frame.feature_mean, frame.feature_scale, body_projection=body, **params)
     return ModelBundle(featurizer=featurizer, codebook=Codebook.from_centers(frame.centers),

@@ -71,6 +71,10 @@ class FrameModel:
         Codebook centres.
     body_components, velocity_span_s :
         Featurizer options beyond the paper (0 when off).
+    body_mean : ndarray, shape (3 J,), or None
+    body_basis : ndarray, shape (3 J, body_components), or None
+        PCA of the flattened body-frame joint positions (``body.mean``,
+        ``body.components`` in the file); None when ``body_components`` is 0.
     """
 
     input_layout: str
@@ -84,6 +88,8 @@ class FrameModel:
     centers: np.ndarray
     body_components: int = 0
     velocity_span_s: float = 0.0
+    body_mean: np.ndarray | None = None
+    body_basis: np.ndarray | None = None
 
     @classmethod
     def of(cls, featurizer: Any, codebook: Any) -> "FrameModel":
@@ -95,6 +101,8 @@ class FrameModel:
             feature_scale=featurizer.feature_scale_, velocity=bool(featurizer.velocity),
             centers=codebook.cluster_centers_, body_components=int(featurizer.body_components),
             velocity_span_s=float(featurizer.velocity_span_s),
+            body_mean=featurizer.body_mean_ if featurizer.body_components else None,
+            body_basis=featurizer.body_components_ if featurizer.body_components else None,
         )
 
     @property
@@ -160,11 +168,16 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
         missing = [k for k in OPTIONAL_SCHEMA if k not in a]
         if missing:
             raise BundleError(f"model bundle has body_components={n_body} but lacks arrays {missing}")
+        n_in = 3 * layout.n_joints
+        _expect(a["body.mean"].shape == (n_in,), "body.mean", f"({n_in},)", a["body.mean"].shape)
+        _expect(a["body.components"].shape == (n_in, n_body), "body.components", f"({n_in}, {n_body})",
+                a["body.components"].shape)
     return FrameModel(
         input_layout=str(meta["input_layout"]), layout=layout.name, bone_lengths=a["normalizer.bone_lengths"],
         lpp_mean=a["lpp.mean"], lpp_components=components, feature_mean=a["features.mean"],
         feature_scale=a["features.scale"], velocity=bool(params.get("velocity")), centers=centers,
         body_components=n_body, velocity_span_s=float(params.get("velocity_span_s", 0.0)),
+        body_mean=a["body.mean"] if n_body else None, body_basis=a["body.components"] if n_body else None,
     )
 
 

@@ -1,7 +1,9 @@
 """Pairwise joint distances, the per-frame pose feature (DESIGN §4.3, paper eq. 2–3).
 
 ``d(i, j) = ‖p_j − p_i‖`` for every ``j > i``, in ``numpy.triu_indices`` order:
-m = J(J−1)/2 values per frame, invariant to translation and rotation.
+m = J(J−1)/2 values per frame, invariant to translation and rotation.  Also the
+frame span of the velocity features (:func:`velocity_span_frames`), shared by the
+batch featurizer and the live engine's compiled frame path.
 """
 
 from __future__ import annotations
@@ -15,6 +17,11 @@ def pair_indices(n_joints: int) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"pairwise distances need at least 2 joints, got {n_joints}")
     i, j = np.triu_indices(n_joints, k=1)
     return i.astype(np.intp), j.astype(np.intp)
+
+
+def velocity_span_frames(span_s: float, fps: float) -> int:
+    """Usable frames k the rate of change reaches back: 1 for ``span_s`` 0, else max(1, round(span_s · fps))."""
+    return max(1, round(span_s * fps)) if span_s > 0 else 1
 
 
 def pairwise_distances(positions: np.ndarray) -> np.ndarray:

@@ -18,7 +18,8 @@ from sklearn.utils.validation import check_is_fitted
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import convert, get_layout
 
-from .features import pairwise_distances
+from .body import body_frame, body_frame_joints
+from .features import pairwise_distances, velocity_span_frames
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
 
@@ -26,71 +27,6 @@ log = logging.getLogger(__name__)
 
 # The paper's skeleton simplification (§III-A); layouts not listed are used as they are.
 SIMPLIFIED = {"hdm05": "hdm05-23"}
-
-
-# The four joints spanning the body frame, per simplified layout: left hip, right hip, left
-# shoulder, right shoulder (HDM05: a joint is its bone's end point, so the hip is the end of
-# ``lhipjoint`` and the shoulder the end of ``lclavicle``).  Centre joints are not used, so
-# layouts without them (COCO) work the same way.
-BODY_FRAME_JOINTS = {
-    "hdm05-23": ("lhipjoint", "rhipjoint", "lclavicle", "rclavicle"),
-    "kinect-v1": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
-    "kinect-v2": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
-    "msr-action3d": ("hip_left", "hip_right", "shoulder_left", "shoulder_right"),
-    "coco-17": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
-    "blazepose-33": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
-}
-
-# A body axis shorter than this (metres, after bone normalisation) has no direction.
-DEGENERATE_AXIS = 1e-6
-
-
-def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions in each frame's own body frame.
-
-    The origin is the midpoint of the hips; y points from it to the midpoint of
-    the shoulders; x is the left-to-right direction (right hip − left hip plus
-    right shoulder − left shoulder, so a twisted torso or one badly tracked pair
-    still gives an axis) with its y part removed; z = x × y.  The result is
-    invariant to a global rotation and translation of the skeleton.
-
-    Parameters
-    ----------
-    positions : ndarray, shape (T, J, 3)
-    joints : (left hip, right hip, left shoulder, right shoulder) joint indices
-
-    Returns
-    -------
-    coordinates : ndarray, shape (T, J, 3), float64
-        Row ``[t, j]`` is joint j in frame t's body axes (x, y, z).  Zero on
-        degenerate frames.
-    degenerate : ndarray, shape (T,), bool
-        Frames whose spine or left-right axis is shorter than
-        :data:`DEGENERATE_AXIS` (after the y part is removed), so no body frame exists.
-    """
-    positions = np.asarray(positions, dtype=np.float64)
-    left_hip, right_hip, left_shoulder, right_shoulder = (positions[:, j] for j in joints)
-    origin = 0.5 * (left_hip + right_hip)
-    up = 0.5 * (left_shoulder + right_shoulder) - origin
-    up_norm = np.linalg.norm(up, axis=1, keepdims=True)
-    y = np.divide(up, up_norm, out=np.zeros_like(up), where=up_norm > DEGENERATE_AXIS)
-    lateral = (right_hip - left_hip) + (right_shoulder - left_shoulder)
-    lateral -= np.einsum("td,td->t", lateral, y)[:, None] * y
-    lateral_norm = np.linalg.norm(lateral, axis=1, keepdims=True)
-    x = np.divide(lateral, lateral_norm, out=np.zeros_like(lateral), where=lateral_norm > DEGENERATE_AXIS)
-    degenerate = (up_norm[:, 0] <= DEGENERATE_AXIS) | (lateral_norm[:, 0] <= DEGENERATE_AXIS)
-    axes = np.stack([x, y, np.cross(x, y)], axis=2)  # (T, 3, 3), columns x, y, z
-    coordinates = np.einsum("tjd,tdk->tjk", positions - origin[:, None, :], axes)
-    coordinates[degenerate] = 0.0
-    return coordinates, degenerate
-
-
-def body_frame_joints(layout: str) -> np.ndarray:
-    """(4,) indices of the joints spanning the body frame in ``layout`` (see :data:`BODY_FRAME_JOINTS`)."""
-    if layout not in BODY_FRAME_JOINTS:
-        raise ValueError(f"no body frame is defined for layout {layout!r}; known: {', '.join(BODY_FRAME_JOINTS)}")
-    spec = get_layout(layout)
-    return np.asarray([spec.index(name) for name in BODY_FRAME_JOINTS[layout]], dtype=np.intp)
 
 
 def usable_frames(clip: Clip) -> np.ndarray:
@@ -133,8 +69,7 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ``velocity``, their rate of change).  Distances are blind to the
         direction of a motion relative to the body (a hand drawing a tick or a
         cross); body-frame positions are not.  Degenerate frames get the PCA
-        centre.  The live engine's compiled frame path does not compute this
-        block.
+        centre.
     random_state : int or None
 
     Attributes
@@ -327,7 +262,7 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
 
     def _rate(self, block: np.ndarray, fps: float) -> np.ndarray:
         """Per-second rate of change of ``block`` (T, n) over ``velocity_span_s`` (0 on the first frame)."""
-        span = max(1, round(self.velocity_span_s * fps)) if self.velocity_span_s > 0 else 1
+        span = velocity_span_frames(self.velocity_span_s, fps)
         back = np.maximum(np.arange(len(block)) - span, 0)
         steps = np.arange(len(block)) - back
         rate = np.zeros_like(block)
