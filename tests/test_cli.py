@@ -10,6 +10,7 @@ import sys
 import numpy as np
 import pytest
 
+from tabow.models.bundle import ModelBundle
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.cli import main
@@ -51,8 +52,10 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     assert len(list(converted.glob("*.npz"))) == 21
     assert load_clip(next(converted.glob("*.npz"))).layout == "kinect-v1"
     model = tmp_path / "model.npz"
-    main(["train", "clips", "--data", str(converted), "--out", str(model), "--words", "16", "--windows", "1.0"])
-    assert model.is_file()
+    main(["train", "clips", "--data", str(converted), "--out", str(model), "--words", "16", "--windows", "1.0",
+          "--body-components", "4", "--velocity-span", "0.2"])
+    params = ModelBundle.load(model).featurizer.get_params()
+    assert params["body_components"] == 4 and params["velocity_span_s"] == 0.2
     capsys.readouterr()
     main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "s2",
           "--methods", "ta-bow+1nn-euclidean", "dtw-1nn", "--words", "16"])

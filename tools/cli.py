@@ -64,7 +64,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     say(f"reading {args.dataset} from {args.data}")
     clips = load_clips(args.dataset, args.data, args.subjects)
     config = TrainConfig(n_words=args.words, n_components=args.components, adjacency=args.adjacency,
-                         window_lengths_s=tuple(args.windows))
+                         window_lengths_s=tuple(args.windows), body_components=args.body_components,
+                         velocity_span_s=args.velocity_span)
     bundle = train_bundle(clips, config, progress=say)
     path = bundle.save(args.out)
     timings = bundle.metadata["timings"]
@@ -157,6 +158,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")
     p.add_argument("--windows", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="window lengths in seconds")
+    p.add_argument("--body-components", type=int, default=0,
+                   help="body-frame joint positions reduced by PCA to this many dimensions (0: off)")
+    p.add_argument("--velocity-span", type=float, default=0.0,
+                   help="seconds the velocity features difference over (0: consecutive frames)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")

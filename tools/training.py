@@ -48,6 +48,9 @@ class TrainConfig:
     n_components: int = 20
     velocity: bool = True
     standardize: bool = True
+    # Beyond the paper (FrameFeaturizer): the body-frame block's PCA dimensions and the velocity's span, 0 = off.
+    body_components: int = 0
+    velocity_span_s: float = 0.0
     input_power: float = 0.5
     adjacency: str = "run"
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
@@ -206,8 +209,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     say(f"features: {len(clips)} clips")
     featurizer = FrameFeaturizer(clips[0].layout, n_components=config.n_components,
                                  max_lpp_samples=config.max_lpp_samples, velocity=config.velocity,
-                                 standardize=config.standardize,
-                                 random_state=config.random_state).fit([*clips, *extra])
+                                 velocity_span_s=config.velocity_span_s, standardize=config.standardize,
+                                 body_components=config.body_components, random_state=config.random_state).fit([*clips, *extra])
     frames = [featurizer.transform_clip(c) for c in clips]
     extra_frames = [featurizer.transform_clip(w) for w in extra]
     timings["features_s"] = time.perf_counter() - start
