@@ -2,7 +2,8 @@
 
 One call per frame does what the batch path does in several array passes:
 lost-joint check and fill → bone-length normalisation → pairwise distances →
-LPP projection → standardisation (+ velocity) → nearest codeword.  At a few
+LPP projection (+ body-frame joints, PCA-projected) → standardisation (+ velocity,
+over a span of frames kept in a per-stream ring) → nearest codeword.  At a few
 hundred numbers per frame, a chain of NumPy calls costs more in dispatch than
 in arithmetic, so the chain is one numba kernel over preallocated buffers:
 no allocation and no Python-level loop per frame.  The batch path
@@ -20,17 +21,23 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from tabow.models.body import DEGENERATE_AXIS, body_frame_joints
 from tabow.models.bundle_file import FrameModel
-from tabow.models.features import pair_indices
+from tabow.models.features import pair_indices, velocity_span_frames
 from tabow.streamer.layouts import get_layout, mapping
+from tabow.streamer.protocol import MAX_FPS
 
 # Kernel status codes (a codeword is >= 0).
 NO_SKELETON = -1
 LOST_JOINTS = -2
 
-# Rows of the scaling table: standardised pose = (pose - mean) * gain;
-# standardised rate = ((pose - previous) * fps - rate_mean) / rate_scale.
-_POSE_MEAN, _POSE_GAIN, _RATE_MEAN, _RATE_SCALE = range(4)
+# The velocity span's history is sized for the fastest stream the protocol accepts, so a stream
+# changing its frame rate never needs a larger one; a direct caller going faster gets the span
+# cut to this many frames.
+MAX_SPAN_FPS = MAX_FPS
+
+# Entries of FrameState.flags.
+_HAS_POSITIONS, _N_SEEN, _FILLED = range(3)
 
 
 @njit(cache=True, nogil=True)
@@ -87,17 +94,79 @@ def _pose_features(positions, bones, reference, pairs, lpp_mean, components, joi
             pose[k] += weight * components[p, k]
 
 
+
 @njit(cache=True, nogil=True)
-def _standardised(pose, previous, have_previous, fps, scaling, velocity, features):
-    """Standardised features of the frame; with ``velocity``, the rate since the previous usable frame too."""
-    d = pose.shape[0]
-    for k in range(d):
-        features[k] = (pose[k] - scaling[_POSE_MEAN, k]) * scaling[_POSE_GAIN, k]
-    if velocity:
-        for k in range(d):
-            rate = (pose[k] - previous[k]) * fps if have_previous else 0.0
-            features[d + k] = (rate - scaling[_RATE_MEAN, k]) / scaling[_RATE_SCALE, k]
-            previous[k] = pose[k]
+def _body_features(joints_out, axes, body_mean, basis, degenerate_axis, body):
+    """Body-frame block of one frame: the normalised joints in their hips-and-shoulders frame, PCA-projected.
+
+    As :func:`tabow.models.body.body_frame` on the batch normaliser's output (which keeps the
+    root in place where ``joints_out`` has it at the origin; the body frame is translation-free).
+    A degenerate frame gets the PCA centre, 0, as in the batch featurizer.
+    """
+    body[:] = 0.0
+    if basis.shape[1] == 0:
+        return
+    left_hip, right_hip, left_shoulder, right_shoulder = axes[0], axes[1], axes[2], axes[3]
+    ox = 0.5 * (joints_out[left_hip, 0] + joints_out[right_hip, 0])
+    oy = 0.5 * (joints_out[left_hip, 1] + joints_out[right_hip, 1])
+    oz = 0.5 * (joints_out[left_hip, 2] + joints_out[right_hip, 2])
+    ux = 0.5 * (joints_out[left_shoulder, 0] + joints_out[right_shoulder, 0]) - ox
+    uy = 0.5 * (joints_out[left_shoulder, 1] + joints_out[right_shoulder, 1]) - oy
+    uz = 0.5 * (joints_out[left_shoulder, 2] + joints_out[right_shoulder, 2]) - oz
+    up_norm = np.sqrt(ux * ux + uy * uy + uz * uz)
+    if up_norm <= degenerate_axis:
+        return
+    yx, yy, yz = ux / up_norm, uy / up_norm, uz / up_norm
+    # Left to right: right hip − left hip plus right shoulder − left shoulder, its spine part removed.
+    lx = (joints_out[right_hip, 0] - joints_out[left_hip, 0]) + (joints_out[right_shoulder, 0]
+                                                                 - joints_out[left_shoulder, 0])
+    ly = (joints_out[right_hip, 1] - joints_out[left_hip, 1]) + (joints_out[right_shoulder, 1]
+                                                                 - joints_out[left_shoulder, 1])
+    lz = (joints_out[right_hip, 2] - joints_out[left_hip, 2]) + (joints_out[right_shoulder, 2]
+                                                                 - joints_out[left_shoulder, 2])
+    along = lx * yx + ly * yy + lz * yz
+    lx, ly, lz = lx - along * yx, ly - along * yy, lz - along * yz
+    lateral_norm = np.sqrt(lx * lx + ly * ly + lz * lz)
+    if lateral_norm <= degenerate_axis:
+        return
+    xx, xy, xz = lx / lateral_norm, ly / lateral_norm, lz / lateral_norm
+    zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx  # z = x × y
+    for j in range(joints_out.shape[0]):
+        rx, ry, rz = joints_out[j, 0] - ox, joints_out[j, 1] - oy, joints_out[j, 2] - oz
+        cx = rx * xx + ry * xy + rz * xz - body_mean[3 * j]
+        cy = rx * yx + ry * yy + rz * yz - body_mean[3 * j + 1]
+        cz = rx * zx + ry * zy + rz * zz - body_mean[3 * j + 2]
+        for c in range(basis.shape[1]):
+            body[c] += cx * basis[3 * j, c] + cy * basis[3 * j + 1, c] + cz * basis[3 * j + 2, c]
+
+
+@njit(cache=True, nogil=True)
+def _standardised(static, history, n_seen, fps, span_s, velocity, pose_slot, rate_slot, mean, scale, features):
+    """Standardised features of the frame in the batch featurizer's column order.
+
+    ``static`` holds the blocks before velocity ([LPP, body]); ``pose_slot[i]`` is
+    the output column of ``static[i]`` and, with ``velocity``, ``rate_slot[i]``
+    that of its rate, taken k usable frames back (k = max(1, round(span_s · fps)),
+    1 for span 0, at most the history's length) or back to the stream's first
+    frame when fewer came before; 0 on the first.  ``history`` is a ring of the
+    last static vectors by usable-frame count; this frame is written into it.
+    """
+    for i in range(static.shape[0]):
+        column = pose_slot[i]
+        features[column] = (static[i] - mean[column]) / scale[column]
+    if not velocity:
+        return
+    capacity = history.shape[0]
+    span = max(1, int(np.rint(span_s * fps))) if span_s > 0 else 1
+    steps = min(span, capacity, n_seen)
+    back = (n_seen - steps) % capacity
+    for i in range(static.shape[0]):
+        rate = (static[i] - history[back, i]) * (fps / steps) if steps else 0.0
+        column = rate_slot[i]
+        features[column] = (rate - mean[column]) / scale[column]
+    slot = n_seen % capacity  # after the read: with a full span, the oldest frame is this slot
+    for i in range(static.shape[0]):
+        history[slot, i] = static[i]
 
 
 @njit(cache=True, nogil=True)
@@ -116,27 +185,50 @@ def _nearest(features, centers_t, half_sq_norms, scores):
 
 
 @njit(cache=True, nogil=True)
-def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, previous, flags, work,
-                bones, reference, pairs, lpp_mean, components, scaling, velocity, centers_t, half_sq_norms):
-    status = _gather_checked(joints, index, positions, incoming, max_lost_fraction, flags[0] == 1)
-    if status < 0:
-        return status
-    flags[0] = 1
-    flags[2] = status
-    n_joints, n_pairs, d = reference.shape[0] + 1, pairs.shape[0], components.shape[1]
+def _work_views(work, n_joints, n_pairs, n_lpp, n_static, n_features, n_words):
+    """The scratch buffer cut into the kernel's arrays (views, no copy)."""
     joints_out = work[:3 * n_joints].reshape(n_joints, 3)
     offset = 3 * n_joints
     distances = work[offset:offset + n_pairs]
     offset += n_pairs
-    pose = work[offset:offset + d]
-    offset += d
-    features = work[offset:offset + centers_t.shape[0]]
-    offset += centers_t.shape[0]
-    scores = work[offset:offset + centers_t.shape[1]]
+    pose = work[offset:offset + n_lpp]
+    body = work[offset + n_lpp:offset + n_static]
+    static = work[offset:offset + n_static]
+    offset += n_static
+    features = work[offset:offset + n_features]
+    offset += n_features
+    scores = work[offset:offset + n_words]
+    return joints_out, distances, pose, body, static, features, scores
+
+
+@njit(cache=True, nogil=True)
+def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, history, flags, work,
+                bones, reference, pairs, lpp_mean, components, axes, body_mean, basis, degenerate_axis,
+                span_s, velocity, pose_slot, rate_slot, mean, scale, centers_t, half_sq_norms):
+    status = _gather_checked(joints, index, positions, incoming, max_lost_fraction, flags[_HAS_POSITIONS] == 1)
+    if status < 0:
+        return status
+    flags[_HAS_POSITIONS] = 1
+    flags[_FILLED] = status
+    joints_out, distances, pose, body, static, features, scores = _work_views(
+        work, reference.shape[0] + 1, pairs.shape[0], components.shape[1], pose_slot.shape[0],
+        centers_t.shape[0], centers_t.shape[1])
     _pose_features(positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose)
-    _standardised(pose, previous, flags[1] == 1, fps, scaling, velocity, features)
-    flags[1] = 1
+    _body_features(joints_out, axes, body_mean, basis, degenerate_axis, body)
+    _standardised(static, history, flags[_N_SEEN], fps, span_s, velocity, pose_slot, rate_slot, mean, scale,
+                  features)
+    flags[_N_SEEN] += 1
     return _nearest(features, centers_t, half_sq_norms, scores)
+
+
+def _output_slots(n_lpp: int, n_body: int, velocity: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Output columns of each static feature and of its rate: [LPP, LPP rate, body, body rate] with velocity."""
+    lpp, body = np.arange(n_lpp), np.arange(n_body)
+    if not velocity:
+        return np.arange(n_lpp + n_body, dtype=np.int64), np.zeros(n_lpp + n_body, dtype=np.int64)
+    pose = np.concatenate([lpp, 2 * n_lpp + body])
+    rate = np.concatenate([n_lpp + lpp, 2 * n_lpp + n_body + body])
+    return pose.astype(np.int64), rate.astype(np.int64)
 
 
 class FramePath:
@@ -146,18 +238,16 @@ class FramePath:
     ----------
     model : FrameModel
         The arrays of the per-frame pipeline (``ModelBundle.frame_model()``,
-        ``LiveModel.frame``, or ``FrameModel.of(featurizer, codebook)``).
+        ``LiveModel.frame``, or ``FrameModel.of(featurizer, codebook)``),
+        with or without the body-frame block and the velocity span.
     """
 
     def __init__(self, model: FrameModel) -> None:
-        unsupported = {"body_components": model.body_components, "velocity_span_s": model.velocity_span_s}
-        if any(unsupported.values()):
-            raise ValueError(f"the live frame path computes pose distances and frame-to-frame velocity only; "
-                             f"this model also uses {unsupported}")
         self.input_layout = model.input_layout
         self.n_input_joints = get_layout(self.input_layout).n_joints
         self.n_words = model.n_words
         self.velocity = bool(model.velocity)
+        self.velocity_span_s = float(model.velocity_span_s)
         simplified = mapping(self.input_layout, model.layout)
         bones = get_layout(model.layout).bones()
         parent, child = bones[:, 0], bones[:, 1]
@@ -168,22 +258,39 @@ class FramePath:
         self._pairs = np.ascontiguousarray(np.stack(pair_indices(n_joints), axis=1), dtype=np.int64)
         self._lpp_mean = np.ascontiguousarray(model.lpp_mean, dtype=np.float64)
         self._components = np.ascontiguousarray(model.lpp_components, dtype=np.float64)
-        d = self._components.shape[1]
-        mean, scale = model.feature_mean, model.feature_scale
-        rate_mean, rate_scale = (mean[d:], scale[d:]) if self.velocity else (np.zeros(d), np.ones(d))
-        self._scaling = np.ascontiguousarray(np.stack([mean[:d], 1.0 / scale[:d], rate_mean, rate_scale]))
+        self._set_body(model, n_joints)
+        n_lpp, n_body = self._components.shape[1], self._basis.shape[1]
+        self._pose_slot, self._rate_slot = _output_slots(n_lpp, n_body, self.velocity)
+        self._mean = np.ascontiguousarray(model.feature_mean, dtype=np.float64)
+        self._scale = np.ascontiguousarray(model.feature_scale, dtype=np.float64)
+        # A span of k frames at the fastest rate the protocol accepts; 1 slot without a span, unused without velocity.
+        self._history_size = velocity_span_frames(self.velocity_span_s, MAX_SPAN_FPS) if self.velocity else 1
         centers = np.asarray(model.centers, dtype=np.float64)
         self._centers_t = np.ascontiguousarray(centers.T)
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", centers, centers)
         self._check_shapes(n_joints, centers)
-        self._work_size = 3 * n_joints + len(self._pairs) + d + centers.shape[1] + centers.shape[0]
-        self._model = (self._bones, self._reference, self._pairs, self._lpp_mean, self._components,
-                       self._scaling, self.velocity, self._centers_t, self._half_sq_norms)
+        self._sizes = (n_joints, len(self._pairs), n_lpp, n_lpp + n_body, centers.shape[1], centers.shape[0])
+        self._model = (self._bones, self._reference, self._pairs, self._lpp_mean, self._components, self._axes,
+                       self._body_mean, self._basis, DEGENERATE_AXIS, self.velocity_span_s, self.velocity,
+                       self._pose_slot, self._rate_slot, self._mean, self._scale, self._centers_t,
+                       self._half_sq_norms)
+
+    def _set_body(self, model: FrameModel, n_joints: int) -> None:
+        """The body block's joints and PCA (empty arrays when the block is off: the kernel skips it)."""
+        if not model.body_components:
+            self._axes, self._body_mean, self._basis = np.zeros(4, np.int64), np.zeros(0), np.zeros((3 * n_joints, 0))
+            return
+        if model.body_mean is None or model.body_basis is None:
+            raise ValueError(f"body_components={model.body_components} needs the body projection")
+        self._axes = np.ascontiguousarray(body_frame_joints(model.layout), dtype=np.int64)
+        self._body_mean = np.ascontiguousarray(model.body_mean, dtype=np.float64)
+        self._basis = np.ascontiguousarray(model.body_basis, dtype=np.float64)
 
     def _check_shapes(self, n_joints: int, centers: np.ndarray) -> None:
         """The kernel does not bounds-check, so every array it indexes must agree here, once."""
         n_pairs, d = self._components.shape
-        n_features = 2 * d if self.velocity else d
+        n_static = d + self._basis.shape[1]
+        n_features = 2 * n_static if self.velocity else n_static
         problems = []
         if len(self._bones) != n_joints - 1 or len(self._reference) != n_joints - 1:
             problems.append(f"{len(self._bones)} bones and {len(self._reference)} bone lengths for {n_joints} joints")
@@ -192,22 +299,31 @@ class FramePath:
             problems.append("bone joint indices outside the layouts")
         if n_pairs != len(self._pairs) or self._lpp_mean.shape != (n_pairs,):
             problems.append(f"LPP of {n_pairs} rows and mean {self._lpp_mean.shape} for {len(self._pairs)} joint pairs")
+        if self._basis.shape[1] and (self._basis.shape[0] != 3 * n_joints or self._body_mean.shape != (3 * n_joints,)):
+            problems.append(f"body projection {self._basis.shape} and mean {self._body_mean.shape} "
+                            f"for {n_joints} joints")
         if centers.ndim != 2 or centers.shape[1] != n_features:
             problems.append(f"codebook centres {centers.shape} for {n_features} features")
-        if not np.all(np.isfinite(self._scaling)) or not np.all(self._scaling[_RATE_SCALE] > 0):
+        if self._mean.shape != (n_features,) or self._scale.shape != (n_features,):
+            problems.append(f"feature scaling {self._mean.shape}, {self._scale.shape} for {n_features} features")
+        elif not (np.all(np.isfinite(self._mean)) and np.all(np.isfinite(self._scale)) and np.all(self._scale > 0)):
             problems.append("feature scaling not finite and positive")
         if problems:
             raise ValueError(f"model parts of layout {self.input_layout!r} do not fit together: " + "; ".join(problems))
 
     def new_state(self) -> "FrameState":
-        """Per-stream buffers: the last usable positions, the previous pose, flags and scratch space."""
-        d = self._components.shape[1]
+        """Per-stream buffers: the last usable positions, the static-feature history, flags and scratch space.
+
+        The history holds k = max(1, round(velocity_span_s · MAX_SPAN_FPS)) feature vectors
+        (with ``velocity``; one otherwise), so it fits any frame rate a stream may claim.
+        """
+        n_joints, n_pairs, _, n_static, n_features, n_words = self._sizes
         return FrameState(
             positions=np.zeros((self.n_input_joints, 3)),
             incoming=np.zeros((self.n_input_joints, 3)),
-            previous=np.zeros(d),
+            history=np.zeros((self._history_size, n_static)),
             flags=np.zeros(3, dtype=np.int64),
-            work=np.zeros(self._work_size),
+            work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
 
     def code(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
@@ -224,15 +340,19 @@ class FramePath:
             The stream's; updated in place (``state.filled`` tells whether
             lost joints were filled).
         fps : float
-            The stream's frame rate (velocity is per second).
+            The stream's frame rate (velocity is per second, and its span is
+            counted in frames at this rate).
         max_lost_fraction : float
             A frame with more lost joints (NaN, inf or exactly zero) than this
             share is unusable; one with fewer takes them from the previous
             usable frame.
         """
         return _frame_code(joints, index, max_lost_fraction, fps, state.positions, state.incoming,
-                           state.previous, state.flags, state.work, *self._model)
+                           state.history, state.flags, state.work, *self._model)
 
+    def features(self, state: "FrameState") -> np.ndarray:
+        """The standardised features of the last frame coded on ``state`` (a view, shape (n_features,))."""
+        return _work_views(state.work, *self._sizes)[5]
 
     def stages(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
                max_lost_fraction: float) -> dict[str, Callable[[], object]]:
@@ -241,40 +361,45 @@ class FramePath:
         Run one after another (after one :meth:`code` of the same frame), they redo that
         frame; each pays a kernel call of its own, so their sum exceeds :meth:`code`.
         """
-        bones, reference, pairs, lpp_mean, components, scaling, velocity, centers_t, half_sq_norms = self._model
-        n_joints, n_pairs, d = len(reference) + 1, len(pairs), components.shape[1]
-        work = state.work
-        joints_out = work[:3 * n_joints].reshape(n_joints, 3)
-        distances = work[3 * n_joints:3 * n_joints + n_pairs]
-        pose = work[3 * n_joints + n_pairs:3 * n_joints + n_pairs + d]
-        features = work[3 * n_joints + n_pairs + d:3 * n_joints + n_pairs + d + len(centers_t)]
-        scores = work[3 * n_joints + n_pairs + d + len(centers_t):]
-        return {
+        (bones, reference, pairs, lpp_mean, components, axes, body_mean, basis, degenerate_axis, span_s, velocity,
+         pose_slot, rate_slot, mean, scale, centers_t, half_sq_norms) = self._model
+        joints_out, distances, pose, body, static, features, scores = _work_views(state.work, *self._sizes)
+        n_seen = max(int(state.flags[_N_SEEN]) - 1, 0)  # that frame's own place in the history
+        stages = {
             "validate + map joints": lambda: _gather_checked(joints, index, state.positions, state.incoming,
                                                              max_lost_fraction, True),
             "pose features (normalise, distances, project)": lambda: _pose_features(
                 state.positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose),
-            "standardise + velocity": lambda: _standardised(pose, state.previous, True, fps, scaling, velocity,
-                                                            features),
-            "codeword": lambda: _nearest(features, centers_t, half_sq_norms, scores),
         }
+        if basis.shape[1]:
+            stages["body frame (axes, project)"] = lambda: _body_features(joints_out, axes, body_mean, basis,
+                                                                          degenerate_axis, body)
+        stages["standardise + velocity"] = lambda: _standardised(static, state.history, n_seen, fps, span_s, velocity,
+                                                                 pose_slot, rate_slot, mean, scale, features)
+        stages["codeword"] = lambda: _nearest(features, centers_t, half_sq_norms, scores)
+        return stages
 
 
 @dataclass
 class FrameState:
-    """One stream's buffers for :class:`FramePath` (flags: has positions, has previous pose, last filled)."""
+    """One stream's buffers for :class:`FramePath`.
+
+    ``history`` is the ring of the last static feature vectors the velocity span
+    reaches back to; ``flags`` are: has positions, usable frames since the
+    (re)start, last frame filled.
+    """
 
     positions: np.ndarray
     incoming: np.ndarray
-    previous: np.ndarray
+    history: np.ndarray
     flags: np.ndarray
     work: np.ndarray
 
     @property
     def filled(self) -> bool:
         """Whether the last usable frame had lost joints filled in."""
-        return bool(self.flags[2])
+        return bool(self.flags[_FILLED])
 
     def reset(self) -> None:
-        """Forget the previous frame (a new stream, or a restart)."""
+        """Forget the previous frames (a new stream, or a restart): positions, and the velocity's history."""
         self.flags[:] = 0

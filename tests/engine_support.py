@@ -26,11 +26,18 @@ def _window_codewords(codes: np.ndarray, length: int, step: int) -> list[np.ndar
 
 
 @lru_cache(maxsize=None)
-def small_bundle(null_threshold: float | None = None) -> ModelBundle:
-    """Featurizer, codebook, DNP-DL classifier and library trained on generated kinect-v1 clips."""
+def small_bundle(null_threshold: float | None = None, body_components: int = 0,
+                 velocity_span_s: float = 0.0) -> ModelBundle:
+    """Featurizer, codebook, DNP-DL classifier and library trained on generated kinect-v1 clips.
+
+    ``body_components`` and ``velocity_span_s`` turn on the featurizer's options beyond
+    the paper (with velocity and standardisation, which the body block is meant with).
+    """
     generator = MotionGenerator("kinect-v1", fps=FPS, seed=3)
     clips = [generator.clip(a, subject=f"s{i % 3 + 1}") for a in ACTIONS for i in range(4)]
-    featurizer = FrameFeaturizer(n_components=10, max_lpp_samples=1500).fit(clips)
+    beyond = dict(body_components=body_components, velocity_span_s=velocity_span_s, velocity=True,
+                  standardize=True) if body_components or velocity_span_s else {}
+    featurizer = FrameFeaturizer(n_components=10, max_lpp_samples=1500, **beyond).fit(clips)
     features = featurizer.transform(clips)
     codebook = Codebook(n_words=16, n_init=2).fit(np.concatenate(features))
     codes = [codebook.predict(f) for f in features]

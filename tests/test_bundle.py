@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import zipfile
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,8 +11,6 @@ import pytest
 from tabow.engine.frame_path import FramePath
 from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
-from tabow.models.codebook import Codebook
-from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
 
@@ -22,12 +19,17 @@ from tabow.tools.training import TrainConfig, train_bundle
 BOTH_LOADERS = pytest.mark.parametrize("load", [ModelBundle.load, LiveModel.load], ids=["bundle", "live"])
 
 
-@pytest.fixture(scope="module")
-def bundle() -> ModelBundle:
+def _trained(**options) -> ModelBundle:
+    """A small bundle trained on generated motion; ``options`` go to the TrainConfig."""
     clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
-    config = TrainConfig(n_words=12, n_components=8, window_lengths_s=(1.0,), window_hop_s=1.0)
+    config = TrainConfig(n_words=12, n_components=8, window_lengths_s=(1.0,), window_hop_s=1.0, **options)
     config.dnpdl = {"max_iter": 3}
     return train_bundle(clips, config)
+
+
+@pytest.fixture(scope="module")
+def bundle() -> ModelBundle:
+    return _trained()
 
 
 @pytest.fixture(scope="module")
@@ -157,36 +159,50 @@ def test_corrupt_compressed_data_is_refused(saved, tmp_path, load):
 
 
 @pytest.fixture(scope="module")
-def body_bundle(bundle) -> ModelBundle:
-    """The bundle's classifier and library with a featurizer that adds the body-frame block."""
-    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
-    featurizer = FrameFeaturizer(clips[0].layout, n_components=8, velocity=True, standardize=True,
-                                 body_components=3).fit(clips)
-    codebook = Codebook(n_words=12).fit(np.concatenate(featurizer.transform(clips)))
-    return replace(bundle, featurizer=featurizer, codebook=codebook)
+def options_bundle() -> ModelBundle:
+    """A bundle trained with the features beyond the paper: the body-frame block and a velocity span."""
+    return _trained(body_components=3, velocity_span_s=0.2)
 
 
-def test_body_block_round_trip(body_bundle, tmp_path):
-    loaded = ModelBundle.load(body_bundle.save(tmp_path / "body.npz"))
+@pytest.fixture(scope="module")
+def options_saved(options_bundle, tmp_path_factory):
+    return options_bundle.save(tmp_path_factory.mktemp("bundle") / "options.npz")
+
+
+def test_body_block_and_velocity_span_round_trip_and_code_live(options_bundle, options_saved):
+    loaded = ModelBundle.load(options_saved)
+    params = loaded.featurizer.get_params()
+    assert params["body_components"] == 3 and params["velocity_span_s"] == 0.2
+    assert loaded.metadata["config"]["body_components"] == 3 and loaded.metadata["config"]["velocity_span_s"] == 0.2
     clip = MotionGenerator(seed=9).clip("squat")
-    np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), body_bundle.featurizer.transform_clip(clip))
+    features = loaded.featurizer.transform_clip(clip)
+    np.testing.assert_array_equal(features, options_bundle.featurizer.transform_clip(clip))
     assert loaded.featurizer.n_features_out == 2 * (8 + 3)
-    # The live engine's compiled frame path has no body block: it refuses the model instead of coding it wrongly.
-    with pytest.raises(ValueError, match="body_components"):
-        FramePath(loaded.frame_model())
+    live = FramePath(LiveModel.load(options_saved).frame_model())
+    state, index = live.new_state(), np.arange(20, dtype=np.int64)
+    codes = [live.code(clip.positions[t], index, state, clip.fps, 0.25) for t in range(clip.n_frames)]
+    assert codes == loaded.codebook.predict(features).tolist()
 
 
-def test_body_block_without_its_arrays_is_refused(body_bundle, tmp_path):
-    saved = body_bundle.save(tmp_path / "body.npz")
-    path = _rewrite(saved, tmp_path / "no-body.npz", lambda n, v: None if n == "body.components" else v)
+def test_body_block_without_its_arrays_is_refused(options_saved, tmp_path):
+    path = _rewrite(options_saved, tmp_path / "no-body.npz", lambda n, v: None if n == "body.components" else v)
     with pytest.raises(BundleError, match="body_components=3 but lacks arrays \\['body.components'\\]"):
         ModelBundle.load(path)
 
 
-def test_live_model_decides_exactly_as_the_bundle(bundle, saved):
+@BOTH_LOADERS
+def test_body_block_of_the_wrong_shape_is_refused(options_saved, tmp_path, load):
+    path = _rewrite(options_saved, tmp_path / "short-body.npz", lambda n, v: v[:, :2] if n == "body.components" else v)
+    with pytest.raises(BundleError, match="body.components has shape \\(60, 2\\), expected \\(60, 3\\)"):
+        load(path)
+
+
+@pytest.mark.parametrize("which", ["bundle", "options"])
+def test_live_model_decides_exactly_as_the_bundle(bundle, saved, options_bundle, options_saved, which):
     from tabow.engine.recognizer import Engine
     from tabow.streamer.protocol import FrameMessage
 
+    bundle, saved = (bundle, saved) if which == "bundle" else (options_bundle, options_saved)
     live = LiveModel.load(saved)
     assert live.input_layout == bundle.input_layout and live.n_words == bundle.n_words
     assert live.window_lengths_s == bundle.window_lengths_s and live.null_threshold == bundle.null_threshold
@@ -201,7 +217,9 @@ def test_live_model_decides_exactly_as_the_bundle(bundle, saved):
     assert from_file == decisions(bundle) and len(from_file) > 5
 
 
-def test_the_live_model_loads_without_scikit_learn(saved):
+@pytest.mark.parametrize("which", ["bundle", "options"])
+def test_the_live_model_loads_without_scikit_learn(saved, options_saved, which):
+    saved = saved if which == "bundle" else options_saved
     import subprocess
     import sys
 

@@ -13,18 +13,28 @@ from tabow.models.bundle_file import FrameModel
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.clip import Clip
-from tabow.streamer.datasets import load_msr_action3d
+from tabow.streamer.datasets import load_msr_action3d, load_msrc12
+from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.layouts import get_layout, mapping
 
+# (body_components, velocity_span_s): the paper's features, and each option beyond it, alone and together.
+OPTIONS = [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)]
+options = pytest.mark.parametrize("body_components, velocity_span_s", OPTIONS)
 
-def fitted(clips, velocity=True, standardize=True, n_words=24):
-    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=velocity, standardize=standardize).fit(clips)
+
+def fitted(clips, velocity=True, standardize=True, n_words=24, body_components=0, velocity_span_s=0.0):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=velocity, standardize=standardize,
+                           body_components=body_components, velocity_span_s=velocity_span_s,
+                           max_lpp_samples=2000).fit(clips)
     book = Codebook(n_words=n_words, n_init=1).fit(np.concatenate(feat.transform(clips)))
     return feat, book
 
 
 def live_codes(path, clip, wire_layout=None):
-    """Codes of every frame of ``clip`` through the path, sent in ``wire_layout`` (default the clip's)."""
+    """Codes and features of every frame of ``clip`` through the path, sent in ``wire_layout`` (default the clip's).
+
+    Returns codes (T,), features (T, n_features) with NaN rows where the frame got no codeword, and the state.
+    """
     wire_layout = wire_layout or clip.layout
     index = mapping(wire_layout, path.input_layout).astype(np.int64)
     positions = clip.positions
@@ -34,7 +44,20 @@ def live_codes(path, clip, wire_layout=None):
         positions[:, index] = clip.positions
     state = path.new_state()
     frames = np.ascontiguousarray(positions, dtype=np.float32)
-    return np.array([path.code(f, index, state, clip.fps, 0.25) for f in frames]), state
+    codes = np.empty(len(frames), dtype=np.int64)
+    features = np.full((len(frames), len(path.features(state))), np.nan)
+    for t, frame in enumerate(frames):
+        codes[t] = path.code(frame, index, state, clip.fps, 0.25)
+        if codes[t] >= 0:
+            features[t] = path.features(state)
+    return codes, features, state
+
+
+def assert_live_equals_batch(codes, features, feat, book, batch_features):
+    """The coded frames' codewords equal the batch path's, their features equal it to rounding."""
+    usable = codes >= 0
+    np.testing.assert_array_equal(codes[usable], book.predict(batch_features))
+    np.testing.assert_allclose(features[usable], batch_features, rtol=0, atol=1e-8)
 
 
 def placed(clips):
@@ -52,27 +75,62 @@ def test_codes_equal_the_batch_path(kinect_clips, velocity):
     feat, book = fitted(kinect_clips, velocity=velocity, standardize=velocity)
     path = FramePath(FrameModel.of(feat, book))
     for clip in kinect_clips[::4]:
-        codes, _ = live_codes(path, clip)
-        np.testing.assert_array_equal(codes, book.predict(feat.transform_clip(clip)))
+        codes, features, _ = live_codes(path, clip)
+        assert (codes >= 0).all()
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
 
 
-def test_codes_equal_the_batch_path_on_real_msr_action3d(msr_dir):
+@pytest.fixture(scope="module")
+def generated_clips():
+    return MotionGenerator(seed=5).library(n_per_class=2, n_subjects=2)
+
+
+@options
+def test_codes_and_features_equal_the_batch_path_on_generated_motion(generated_clips, body_components,
+                                                                     velocity_span_s):
+    feat, book = fitted(generated_clips, n_words=32, body_components=body_components,
+                        velocity_span_s=velocity_span_s)
+    path = FramePath(FrameModel.of(feat, book))
+    # Other frame rates than the training clips' (the span is k = 3, 6 and 24 frames), tracking lost
+    # now and then, and a stream longer than the span's history at the protocol's top rate.
+    for fps, seed in ((15.0, 21), (30.0, 22), (120.0, 23)):
+        test = MotionGenerator(fps=fps, seed=seed, dropout=0.1).stream(n_segments=3)
+        codes, features, state = live_codes(path, test)
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(test))
+        assert (codes < 0).sum() == (~test.valid_mask()).sum() > 0
+    assert (codes >= 0).sum() > len(state.history)
+
+
+@options
+def test_codes_and_features_equal_the_batch_path_on_real_msr_action3d(msr_dir, body_components, velocity_span_s):
     clips = load_msr_action3d(msr_dir, subjects=(1, 2, 3), actions=(1, 2, 8))
-    feat, book = fitted(clips, n_words=64)
+    feat, book = fitted(clips, n_words=64, body_components=body_components, velocity_span_s=velocity_span_s)
     path = FramePath(FrameModel.of(feat, book))
     for clip in clips[:6]:
-        codes, _ = live_codes(path, clip)
+        codes, features, _ = live_codes(path, clip)
         # Kinect's untracked frames are all zeros: refused live, skipped by the batch path alike.
-        np.testing.assert_array_equal(codes[codes >= 0], book.predict(feat.transform_clip(clip)))
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
         assert (codes < 0).sum() == (~clip.valid_mask()).sum()
+
+
+@options
+def test_codes_and_features_equal_the_batch_path_on_real_msrc12(msrc12_dir, body_components, velocity_span_s):
+    clips = [s.clip for s in load_msrc12(msrc12_dir, persons=[4, 5], gestures=[5])]
+    feat, book = fitted(clips, n_words=64, body_components=body_components, velocity_span_s=velocity_span_s)
+    path = FramePath(FrameModel.of(feat, book))
+    for clip in clips:
+        codes, features, state = live_codes(path, clip)
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
+        assert (codes < 0).sum() == (~clip.valid_mask()).sum()
+        assert (codes >= 0).sum() > len(state.history)  # the history ring wraps
 
 
 def test_a_frame_in_another_layout_is_mapped_first():
     clips = placed(labelled_clips("kinect-v1", n_classes=2, per_class=2))
-    feat, book = fitted(clips)
+    feat, book = fitted(clips, body_components=4, velocity_span_s=0.2)
     path = FramePath(FrameModel.of(feat, book))
-    codes, _ = live_codes(path, clips[0], wire_layout="kinect-v2")
-    np.testing.assert_array_equal(codes, book.predict(feat.transform_clip(clips[0])))
+    codes, features, _ = live_codes(path, clips[0], wire_layout="kinect-v2")
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clips[0]))
 
 
 def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(kinect_clips):
@@ -100,28 +158,71 @@ def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(
     assert path.code(inf, index, state, clip.fps, 0.25) >= 0 and state.filled
 
 
-def test_reset_forgets_the_previous_frame_for_velocity(kinect_clips):
-    feat, book = fitted(kinect_clips)
+@options
+def test_filled_frames_code_as_the_batch_path_on_the_filled_clip(kinect_clips, body_components, velocity_span_s):
+    feat, book = fitted(kinect_clips, body_components=body_components, velocity_span_s=velocity_span_s)
+    path = FramePath(FrameModel.of(feat, book))
+    clip = kinect_clips[1]
+    damaged, filled = clip.positions.copy(), clip.positions.copy()
+    # A shoulder (spanning the body frame) and an elbow lost, and a refused frame between.
+    for t in range(3, clip.n_frames, 5):
+        damaged[t, [4, 9]] = np.nan
+        filled[t, [4, 9]] = filled[t - 1, [4, 9]]
+    damaged[15, :8] = 0.0
+    codes, features, _ = live_codes(path, dataclasses.replace(clip, positions=damaged))
+    assert codes[15] == LOST_JOINTS and (np.delete(codes, 15) >= 0).all()
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_positions(np.delete(filled, 15, axis=0),
+                                                                                   clip.fps))
+
+
+@options
+def test_reset_forgets_the_previous_frames_and_a_stream_shorter_than_the_span_reaches_its_first(
+        kinect_clips, body_components, velocity_span_s):
+    feat, book = fitted(kinect_clips, body_components=body_components, velocity_span_s=velocity_span_s)
     path = FramePath(FrameModel.of(feat, book))
     clip = kinect_clips[2]
-    codes, state = live_codes(path, clip)
+    _, _, state = live_codes(path, clip)
     state.reset()
     index = np.arange(20, dtype=np.int64)
-    fresh = path.code(np.ascontiguousarray(clip.positions[7], dtype=np.float32), index, state, clip.fps, 0.25)
-    # A first frame has rate 0, exactly as the batch path's first frame of a clip starting there.
-    assert fresh == book.predict(feat.transform_positions(clip.positions[7:9], clip.fps))[0]
+    restart = np.ascontiguousarray(clip.positions[7:10], dtype=np.float32)  # 3 frames; the span is 6 at 30 fps
+    codes = np.array([path.code(f, index, state, clip.fps, 0.25) for f in restart])
+    # Rates reach back to the restart's first frame (0 on it), exactly as the batch path on a clip starting there.
+    batch = feat.transform_positions(clip.positions[7:10], clip.fps)
+    np.testing.assert_array_equal(codes, book.predict(batch))
+    np.testing.assert_allclose(path.features(state), batch[-1], rtol=0, atol=1e-8)
+
+
+def test_a_degenerate_body_frame_gets_the_pca_centre_as_in_batch(kinect_clips):
+    feat, book = fitted(kinect_clips, body_components=8, velocity_span_s=0.2)
+    path = FramePath(FrameModel.of(feat, book))
+    layout = get_layout("kinect-v1")
+    clip = kinect_clips[0]
+    positions = clip.positions.copy()
+    # Zero-length hip and shoulder bones: both hips at the hip centre, both shoulders at the shoulder
+    # centre, so there is no left-right axis.
+    for side in ("left", "right"):
+        positions[10:14, layout.index(f"hip_{side}")] = positions[10:14, layout.index("hip_center")]
+        positions[10:14, layout.index(f"shoulder_{side}")] = positions[10:14, layout.index("shoulder_center")]
+    degenerate = dataclasses.replace(clip, positions=positions)
+    batch = feat.transform_clip(degenerate)
+    body = slice(12, 20)  # after the 6 LPP features and their rates
+    np.testing.assert_allclose(batch[10:14, body] * feat.feature_scale_[body] + feat.feature_mean_[body], 0.0,
+                               atol=1e-12)
+    codes, features, _ = live_codes(path, degenerate)
+    assert_live_equals_batch(codes, features, feat, book, batch)
 
 
 def test_zero_length_bone_gives_finite_features_equal_to_batch(kinect_clips):
-    feat, book = fitted(kinect_clips)
+    feat, book = fitted(kinect_clips, body_components=8)
     path = FramePath(FrameModel.of(feat, book))
     layout = get_layout("kinect-v1")
     clip = kinect_clips[0]
     positions = clip.positions.copy()
     positions[:, layout.index("hand_left")] = positions[:, layout.index("wrist_left")]
     damaged = Clip(positions, clip.fps, clip.layout)
-    codes, _ = live_codes(path, damaged)
-    np.testing.assert_array_equal(codes, book.predict(feat.transform_clip(damaged)))
+    codes, features, _ = live_codes(path, damaged)
+    assert np.isfinite(features).all()
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(damaged))
 
 
 def test_parts_that_do_not_fit_are_refused(kinect_clips):
@@ -129,10 +230,25 @@ def test_parts_that_do_not_fit_are_refused(kinect_clips):
     narrow = Codebook.from_centers(book.cluster_centers_[:, :5])
     with pytest.raises(ValueError, match="codebook centres"):
         FramePath(FrameModel.of(feat, narrow))
+    body, body_book = fitted(kinect_clips, body_components=4)
+    model = FrameModel.of(body, body_book)
+    with pytest.raises(ValueError, match="needs the body projection"):
+        FramePath(dataclasses.replace(model, body_basis=None))
+    with pytest.raises(ValueError, match="body projection"):
+        FramePath(dataclasses.replace(model, body_basis=model.body_basis[:-3]))
 
 
-def test_a_model_with_features_the_kernel_does_not_compute_is_refused(kinect_clips):
-    feat, book = fitted(kinect_clips)
-    feat.body_components = 4
-    with pytest.raises(ValueError, match="body_components"):
-        FramePath(FrameModel.of(feat, book))
+def test_stages_redo_the_frame_with_the_body_block(kinect_clips):
+    feat, book = fitted(kinect_clips, body_components=8, velocity_span_s=0.2)
+    path = FramePath(FrameModel.of(feat, book))
+    clip = kinect_clips[0]
+    index = np.arange(20, dtype=np.int64)
+    state = path.new_state()
+    frames = np.ascontiguousarray(clip.positions, dtype=np.float32)
+    for frame in frames[:9]:
+        path.code(frame, index, state, clip.fps, 0.25)
+    want = path.code(frames[9], index, state, clip.fps, 0.25)
+    stages = path.stages(frames[9], index, state, clip.fps, 0.25)
+    assert "body frame (axes, project)" in stages
+    results = [call() for call in stages.values()]
+    assert results[-1] == want

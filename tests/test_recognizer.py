@@ -9,6 +9,7 @@ import pytest
 
 from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.recognizer import Engine, StreamRecognizer, decision_phase
+from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
 from tabow.streamer.protocol import EndOfStream, FrameMessage
 
@@ -58,6 +59,21 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     events = [(e.kind, e.label) for d in decisions for e in d.events]
     assert ("start", "squat") in events and ("start", "punch") in events
     assert recognizer.counters.decisions == len(decisions)
+
+
+@pytest.mark.parametrize("body_components, velocity_span_s", [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)])
+def test_decision_windows_equal_batch_ta_bow_of_the_batch_codewords(stream, body_components, velocity_span_s):
+    bundle = small_bundle(None, body_components, velocity_span_s)
+    codes = bundle.codebook.predict(bundle.featurizer.transform_clip(stream))
+    decisions = run(StreamRecognizer(bundle, top_k=3), frames(stream))
+    assert len(decisions) > 100
+    for d in decisions:
+        # The neighbours are the χ² nearest library clips to the deciding window's TA-BoW vector.
+        first, last = d.window
+        vector = ta_bow(codes[first:last + 1], bundle.n_words, bundle.adjacency)
+        want = bundle.library.query(vector, classes=[label for label, _ in d.scores[:2]], k=3)
+        assert [n.clip for n in d.neighbors] == [n.clip for n in want]
+        np.testing.assert_allclose([n.chi2 for n in d.neighbors], [n.chi2 for n in want], rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("min_fill", [0.75, 1.0])
