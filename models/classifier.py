@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .lasso import fista
+from .lasso import fista, rows_product
 
 __all__ = ["SparseCodeClassifier", "soft_threshold"]
 
@@ -210,7 +210,10 @@ class SparseCodeClassifier:
         E : ndarray of shape (n, C)
         """
         X = self._check(X)
-        correlations = X.astype(np.float32) @ self.dictionary32_ if single else X @ self.dictionary
+        if single:
+            correlations = rows_product(X.astype(np.float32), self.dictionary32_)
+        else:
+            correlations = rows_product(X, self.dictionary)
         V = self._code(correlations, warm_start, max_iter, tol, np.float32 if single else np.float64)
         return V, self._residuals(X, correlations, V)
 

@@ -2,9 +2,9 @@
 
 Each query row is its own problem, argmin_v ‖h − Dv‖² + τ‖v‖₁, solved from a
 starting code; a block of rows iterates together until its largest change
-is within the tolerance.  An iteration is one BLAS product with the Gram
-matrix and one fused pass for the gradient step, soft threshold, restart
-test and momentum, where NumPy needed a dozen calls and as many passes.
+is within the tolerance.  An iteration is one product with the Gram matrix
+and one fused pass for the gradient step, soft threshold, restart test and
+momentum, where NumPy needed a dozen calls and as many passes.
 """
 
 from __future__ import annotations
@@ -18,6 +18,26 @@ from numba import njit
 # here, but the same cadence keeps both solvers' stopping points comparable.
 CHECK_EVERY = 4
 
+# Up to this many rows (a live decision has one row per window) a product with the Gram matrix or
+# the dictionary is a compiled loop over the rows' nonzero entries instead of a BLAS call: at 3 rows
+# x 213 atoms a Gram product cost 41 us through sgemm from compiled code and 14 us in the loop, and a
+# TA-BoW window has only about 7 % of its entries nonzero, so its correlation with the dictionary
+# costs a few us instead of 36.
+SPARSE_PRODUCT_ROWS = 8
+
+
+@njit(cache=True, nogil=True)
+def _sparse_rows_product(Y, G, out):
+    """out = Y @ G, visiting only Y's nonzero entries."""
+    n, K = Y.shape
+    out[:] = 0.0
+    for i in range(n):
+        for m in range(K):
+            y = Y[i, m]
+            if y != 0.0:
+                for j in range(G.shape[1]):
+                    out[i, j] += y * G[m, j]
+
 
 @lru_cache(maxsize=None)
 def momentum_table(n: int) -> np.ndarray:
@@ -30,6 +50,18 @@ def momentum_table(n: int) -> np.ndarray:
     return table
 
 
+def rows_product(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """A @ B, shape (n, B.shape[1]); for a few rows, by the loop over A's nonzero entries.
+
+    A and B must share a dtype (float32 or float64).
+    """
+    if A.shape[0] > SPARSE_PRODUCT_ROWS:
+        return A @ B
+    out = np.empty((A.shape[0], B.shape[1]), dtype=A.dtype)
+    _sparse_rows_product(np.ascontiguousarray(A), np.ascontiguousarray(B), out)
+    return out
+
+
 @njit(cache=True, nogil=True)
 def _fista_rows(V, step_corr, step_gram, threshold, momentum, max_iter, tol):
     n, K = V.shape
@@ -37,7 +69,10 @@ def _fista_rows(V, step_corr, step_gram, threshold, momentum, max_iter, tol):
     product = np.empty_like(V)
     since_restart = np.zeros(n, dtype=np.int64)
     for k in range(max_iter):
-        np.dot(Y, step_gram, product)  # BLAS: the one part worth a library call
+        if n <= SPARSE_PRODUCT_ROWS:
+            _sparse_rows_product(Y, step_gram, product)
+        else:
+            np.dot(Y, step_gram, product)  # BLAS: the one part worth a library call for many rows
         change, largest = 0.0, 0.0
         for i in range(n):
             uphill = 0.0

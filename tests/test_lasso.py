@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from sklearn.linear_model import Lasso
 
-from tabow.models.lasso import CHECK_EVERY, fista, momentum_table
+from tabow.models.lasso import CHECK_EVERY, SPARSE_PRODUCT_ROWS, fista, momentum_table
 
 
-def problem(seed: int, n_features: int = 40, n_atoms: int = 30, correlated: bool = False):
+def problem(seed: int, n_features: int = 40, n_atoms: int = 30, correlated: bool = False, n_rows: int = 5):
     rng = np.random.default_rng(seed)
     D = rng.random((n_features, n_atoms))
     if correlated:  # near-duplicate atoms: where plain FISTA oscillates and restarts matter
@@ -17,7 +17,7 @@ def problem(seed: int, n_features: int = 40, n_atoms: int = 30, correlated: bool
     D /= np.linalg.norm(D, axis=0)
     gram = D.T @ D
     lipschitz = 2.0 * np.linalg.eigvalsh(gram)[-1]
-    H = rng.dirichlet(np.ones(n_features), size=5)
+    H = rng.dirichlet(np.ones(n_features), size=n_rows)
     return D, H, gram * (2.0 / lipschitz), lipschitz
 
 
@@ -32,6 +32,17 @@ def test_codes_match_sklearn(correlated):
     objective = lambda C: ((H - C @ D.T) ** 2).sum(axis=1) + tau * np.abs(C).sum(axis=1)  # noqa: E731
     np.testing.assert_allclose(objective(V), objective(expected), rtol=1e-9)
     np.testing.assert_allclose(V, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_few_rows_by_the_sparse_product_and_many_by_blas_agree(dtype):
+    # A live decision's few rows take the loop over nonzero entries; training's blocks take BLAS.
+    D, H, step_gram, lipschitz = problem(11, correlated=True, n_rows=3 * SPARSE_PRODUCT_ROWS)
+    corr, gram = (H @ D).astype(dtype), step_gram.astype(dtype)
+    many = fista(np.zeros(corr.shape, dtype), corr, gram, lipschitz, 0.002, 12, 0.0)
+    few = fista(np.zeros((3, D.shape[1]), dtype), corr[:3], gram, lipschitz, 0.002, 12, 0.0)
+    assert np.count_nonzero(few) < few.size  # the sparse product did skip entries
+    np.testing.assert_allclose(few, many[:3], atol=1e-12 if dtype == np.float64 else 1e-5)
 
 
 def test_a_warm_start_at_the_optimum_stops_at_the_first_test():
