@@ -7,7 +7,9 @@ import pytest
 
 from tabow.engine.recognizer import Decision
 from tabow.streamer.clip import Clip
+from tabow.tools import cmu_eval
 from tabow.tools.cmu_eval import CALIBRATED, Choice, TakeProtocol, boundary_windows, choose, inner_pairs
+from tabow.tools.stream_eval import StreamEvalConfig
 
 FPS = 10.0
 
@@ -83,3 +85,30 @@ def test_calibrated_choice_keeps_the_bundles_threshold_and_zero_means_none():
     assert Choice({}, 0.0, 1, 1, 0.5).bundle_threshold(0.07) is None
     assert Choice({}, 0.02, 1, 1, 0.5).bundle_threshold(0.07) == 0.02
 
+
+
+def test_train_candidates_cross_every_feature_variant_with_plain_features_first():
+    protocol = TakeProtocol(window_sets=((0.5, 1.0),), word_grid=(64, 128), body_components_grid=(0, 8),
+                            velocity_span_grid=(0.0, 0.2))
+    candidates = protocol.train_candidates()
+    assert len(candidates) == 8
+    assert {(c["n_words"], c["body_components"], c["velocity_span_s"]) for c in candidates} == {
+        (w, b, v) for w in (64, 128) for b in (0, 8) for v in (0.0, 0.2)}
+    # Ties go to the first candidate: the distances-only, frame-to-frame features of each codebook size.
+    assert (candidates[0]["body_components"], candidates[0]["velocity_span_s"]) == (0, 0.0)
+
+
+def test_train_on_passes_the_candidates_frame_features_to_training(monkeypatch):
+    seen = {}
+
+    def fake_train_bundle(clips, config, extra_windows=()):
+        seen["config"] = config
+        return "bundle"
+
+    monkeypatch.setattr(cmu_eval, "train_bundle", fake_train_bundle)
+    take = _take(["a"] * 30 + ["b"] * 30)
+    candidate = {"n_words": 16, "window_lengths_s": (1.0,), "body_components": 8, "velocity_span_s": 0.1}
+    assert cmu_eval.train_on([take], [0], candidate, StreamEvalConfig(), TakeProtocol()) == "bundle"
+    config = seen["config"]
+    assert (config.n_words, config.window_lengths_s, config.body_components, config.velocity_span_s) == (
+        16, (1.0,), 8, 0.1)

@@ -42,6 +42,8 @@ from .training import train_bundle
 log = logging.getLogger(__name__)
 
 CALIBRATED = "calibrated"
+# The frame-feature settings of a training candidate (TrainConfig fields).
+FEATURE_KEYS = ("body_components", "velocity_span_s")
 
 
 @dataclass
@@ -58,6 +60,12 @@ class TakeProtocol:
         Candidate codebook sizes.  Given (0.5, 1) and (1, 2, 3) s and 64 and 128 words, the inner
         folds of every test take chose (0.5, 1) s and 128 words: those are the defaults, one
         candidate each, so a run trains 15 models instead of 45.
+    body_components_grid : tuple of int
+        Candidate sizes of the frame features' body-frame block (``TrainConfig.body_components``;
+        0: distances only).
+    velocity_span_grid : tuple of float
+        Candidate spans of the frame features' velocity (``TrainConfig.velocity_span_s``; 0: between
+        consecutive frames).  Every combination with ``body_components_grid`` is a candidate.
     boundary_share : float
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
@@ -74,6 +82,8 @@ class TakeProtocol:
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
     word_grid: tuple[int, ...] = (128,)
+    body_components_grid: tuple[int, ...] = (0,)
+    velocity_span_grid: tuple[float, ...] = (0.0,)
     boundary_share: float = 0.5
     boundary_hop_s: float = 0.1
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
@@ -82,8 +92,13 @@ class TakeProtocol:
     min_fills: tuple[float, ...] = (MIN_FILL, 0.5, 0.25, 0.1)
 
     def train_candidates(self) -> list[dict[str, Any]]:
-        """The training settings to choose between: every codebook size with every window set."""
-        return [{"n_words": w, "window_lengths_s": tuple(s)} for s in self.window_sets for w in self.word_grid]
+        """The training settings to choose between: every window set, codebook size and frame-feature variant.
+
+        The plainest features come first in each group, so they win ties.
+        """
+        return [{"n_words": w, "window_lengths_s": tuple(s), "body_components": b, "velocity_span_s": v}
+                for s in self.window_sets for w in self.word_grid
+                for b in self.body_components_grid for v in self.velocity_span_grid]
 
 
 @dataclass(frozen=True)
@@ -150,7 +165,8 @@ def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str,
     extra = [] if protocol.boundary_share <= 0 else [
         w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, protocol.boundary_hop_s)]
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
-    return train_bundle(segments, train_config, extra_windows=extra)
+    features = {key: candidate[key] for key in FEATURE_KEYS if key in candidate}
+    return train_bundle(segments, replace(train_config, **features), extra_windows=extra)
 
 
 def inner_pairs(n_takes: int, test: int) -> list[tuple[tuple[int, ...], int]]:
@@ -282,7 +298,9 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
                                        config.workers):
         c = choices[test]
         say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "
-            f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, null {c.null_threshold}, "
+            f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, "
+            f"body {c.train.get('body_components', 0)}, velocity span {c.train.get('velocity_span_s', 0.0)} s, "
+            f"null {c.null_threshold}, "
             f"enter {c.enter}, exit {c.exit}, min_fill {c.min_fill}; inner folds {c.validation_accuracy:.3f})")
         runs.append(run)
         folds.append({"stream": run.name, **asdict(c), "bundle_null_threshold": threshold})

@@ -599,6 +599,10 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         protocol = replace(protocol, window_sets=(tuple(float(w) for w in args.windows),))
     if args.words:
         protocol = replace(protocol, word_grid=tuple(int(w) for w in args.words))
+    if getattr(args, "body_components", None):
+        protocol = replace(protocol, body_components_grid=tuple(int(b) for b in args.body_components))
+    if getattr(args, "velocity_span", None):
+        protocol = replace(protocol, velocity_span_grid=tuple(float(v) for v in args.velocity_span))
     fixed = {} if getattr(args, "enter", None) is None else {"enter": int(args.enter)}
     row, runs = evaluate_takes(takes, config, protocol, say, fixed)
     return "leave-one-take-out", row, runs
