@@ -65,7 +65,10 @@ class TakeProtocol:
         0: distances only).
     velocity_span_grid : tuple of float
         Candidate spans of the frame features' velocity (``TrainConfig.velocity_span_s``; 0: between
-        consecutive frames).  Every combination with ``body_components_grid`` is a candidate.
+        consecutive frames).  Every combination with ``body_components_grid`` is a candidate.  Given
+        the old features (0, 0) and (8, 0.2 s), the inner folds of every test take chose (8, 0.2 s),
+        which is the default, one candidate (a run trains 15 models, not 30).  (8, 0.1 s) had lower
+        inner-fold accuracy than (8, 0.2 s) in four takes of five (mean 0.749 against 0.758).
     boundary_share : float
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
@@ -82,8 +85,8 @@ class TakeProtocol:
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
     word_grid: tuple[int, ...] = (128,)
-    body_components_grid: tuple[int, ...] = (0,)
-    velocity_span_grid: tuple[float, ...] = (0.0,)
+    body_components_grid: tuple[int, ...] = (8,)
+    velocity_span_grid: tuple[float, ...] = (0.2,)
     boundary_share: float = 0.5
     boundary_hop_s: float = 0.1
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
