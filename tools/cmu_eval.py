@@ -68,7 +68,9 @@ class TakeProtocol:
         consecutive frames).  Every combination with ``body_components_grid`` is a candidate.  Given
         the old features (0, 0) and (8, 0.2 s), the inner folds of every test take chose (8, 0.2 s),
         which is the default, one candidate (a run trains 15 models, not 30).  (8, 0.1 s) had lower
-        inner-fold accuracy than (8, 0.2 s) in four takes of five (mean 0.749 against 0.758).
+        inner-fold accuracy than (8, 0.2 s) in four takes of five (mean 0.749 against 0.758).  Those
+        choices were made on decisions replayed from batch-featurized frames, before the live frame
+        kernel computed the body block; every replay now goes through the live engine.
     boundary_share : float
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
