@@ -106,7 +106,7 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3",
                      "--gestures", "2", "8", "12", "--folds", "3", "--dev-streams", "1",
                      "--null-thresholds", "0.1", "0.3", "--code-iters", "4", "8",
-                     "--max-streams", "3", "--max-per-class", "20",
+                     "--max-streams", "3", "--max-per-class", "20", "--body-components", "0", "3",
                      "--workers", "1", "--json", str(out), *FAST_TRAIN[:2], "--windows", "1.0"]) == 0
     payload, row = _load(out)
     assert payload["config"]["tolerance_s"] == row["tolerance_s"] == 1.0
@@ -120,6 +120,23 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     # Each fold chose its threshold among the candidates on its own training persons.
     assert set(row["null_thresholds"]) <= set(payload["config"]["null_thresholds"])
     assert row["code_iters"] and set(row["code_iters"]) <= {4, 8} == set(payload["config"]["code_iters"])
+    # ... and its frame features among the candidates, recorded per fold.
+    assert payload["config"]["body_components"] == [0, 3]
+    assert [fold["test_persons"] for fold in row["folds"]] == [[1], [2], [3]]
+    for fold in row["folds"]:
+        assert fold["chosen"]["features"]["body_components"] in (0, 3)
+        assert fold["chosen"]["features"]["velocity_span_s"] == 0.0
+        assert fold["chosen"]["null_threshold"] in row["null_thresholds"]
+
+
+def test_msrc12_feature_candidates_reach_the_trained_bundles():
+    config = stream_eval.StreamEvalConfig(body_components=(0, 8, 0), velocity_spans=(0.0, 0.2))
+    candidates = config.feature_candidates()
+    # Every combination once, in the order that breaks ties (the simpler first).
+    assert [(f.body_components, f.velocity_span_s) for f in candidates] == [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)]
+    train = config.train_config((1.0,), features=candidates[-1])
+    assert (train.body_components, train.velocity_span_s) == (8, 0.2)
+    assert (config.train_config((1.0,)).body_components, config.train_config((1.0,)).velocity_span_s) == (0, 0.0)
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):

@@ -179,10 +179,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
     p.add_argument("--body-components", type=int, nargs="+",
                    help="body-frame joint positions reduced by PCA to this many dimensions (0: off), "
-                        "cross-validated with --velocity-span (default: 0 8)")
+                        "cross-validated with --velocity-span (default: 0 8; msrc12: chosen per fold on "
+                        "development persons, default 0)")
     p.add_argument("--velocity-span", type=float, nargs="+",
                    help="seconds the velocity features difference over (0: consecutive frames), "
-                        "cross-validated with --body-components (default: 0 0.2)")
+                        "cross-validated with --body-components (default: 0 0.2; msrc12: chosen per fold, "
+                        "default 0)")
     p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "

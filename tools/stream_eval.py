@@ -74,6 +74,11 @@ class StreamEvalConfig:
         MSRC-12: candidate FISTA steps per live decision (the engine's ``code_iter``), chosen with the
         null threshold on the same development persons (ties: the fewer steps).  Only with
         ``null_thresholds``; otherwise the engine's default.
+    body_components, velocity_spans : tuple of int, tuple of float
+        MSRC-12: candidate frame features, every combination of :class:`TrainConfig`'s
+        ``body_components`` and ``velocity_span_s``, chosen with the null threshold on the same
+        development persons (ties: the earlier in this order).  Each costs a bundle per cap.
+        Without ``null_thresholds`` the first of each.
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -101,6 +106,8 @@ class StreamEvalConfig:
     max_per_class: tuple[int, ...] = (150, 300)
     null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
     code_iters: tuple[int, ...] = (LIVE_CODE_ITER, 30)
+    body_components: tuple[int, ...] = (0,)
+    velocity_spans: tuple[float, ...] = (0.0,)
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
@@ -109,10 +116,17 @@ class StreamEvalConfig:
     seed: int = 0
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
 
-    def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True) -> TrainConfig:
+    def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True,
+                     features: "FrameFeatures | None" = None) -> TrainConfig:
         windows = tuple(self.window_lengths_s or default_windows)
+        chosen = asdict(features) if features is not None else {}
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
-                           random_state=self.seed, calibrate_null=calibrate_null, **self.train)
+                           random_state=self.seed, calibrate_null=calibrate_null, **{**self.train, **chosen})
+
+    def feature_candidates(self) -> list["FrameFeatures"]:
+        """The MSRC-12 frame-feature candidates in tie-breaking order."""
+        return [FrameFeatures(b, v) for b in dict.fromkeys(self.body_components)
+                for v in dict.fromkeys(self.velocity_spans)]
 
     def engine_options(self) -> dict[str, int]:
         return {"enter": self.enter, "exit": self.exit}
@@ -278,39 +292,56 @@ class PointRun:
 
 
 @dataclass(frozen=True)
+class FrameFeatures:
+    """A frame-feature variant of the trained bundles (the :class:`TrainConfig` fields of the same names)."""
+
+    body_components: int = 0
+    velocity_span_s: float = 0.0
+
+
+@dataclass(frozen=True)
 class LiveSettings:
-    """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps."""
+    """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps
+    and frame features."""
 
     max_per_class: int
     null_threshold: float
     code_iter: int
+    features: FrameFeatures = FrameFeatures()
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
-                max_streams: int | None, gestures: list[int] | None = None) -> list[PointRun]:
-    """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``' (of ``gestures``)."""
+                max_streams: int | None, gestures: list[int] | None = None,
+                ) -> tuple[list[PointRun], LiveSettings | None]:
+    """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``' (of ``gestures``).
+
+    Returns the test streams' runs and the settings chosen on the development persons (None without
+    ``null_thresholds``: then the first cap and features and the calibrated threshold).
+    """
     from tabow.streamer.datasets import load_msrc12
 
     train = load_msrc12(root, persons=train_persons, gestures=gestures)
     chosen = select_live_settings(train, config) if config.null_thresholds else None
     # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then.
-    bundle = train_bundle(msrc12_training_clips(train, config, config.max_per_class[0] if chosen is None
-                                                else chosen.max_per_class),
-                          config.train_config((1.0,), calibrate_null=chosen is None))
+    cap, features = (config.max_per_class[0], config.feature_candidates()[0]) if chosen is None \
+        else (chosen.max_per_class, chosen.features)
+    bundle = train_bundle(msrc12_training_clips(train, config, cap),
+                          config.train_config((1.0,), calibrate_null=chosen is None, features=features))
     code_iter = LIVE_CODE_ITER
     if chosen is not None:
         bundle, code_iter = replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter
     test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
-    return msrc12_replay(bundle, test, config, code_iter)
+    return msrc12_replay(bundle, test, config, code_iter), chosen
 
 
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
-    """The candidate cap, threshold and FISTA budget of best action-point F1 on held-out training persons.
+    """The candidate cap, features, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
-    Ties go to the smaller cap, then the fewer steps, then the lower threshold.
-    A bundle is trained per cap; the development streams are replayed once per
-    bundle and budget without a threshold, and each threshold's decisions are
-    derived from those by :func:`smooth_again`.
+    Ties go to the smaller cap, then the earlier features, then the fewer steps,
+    then the lower threshold.  A bundle is trained per cap and features; the
+    development streams are replayed once per bundle and budget without a
+    threshold, and each threshold's decisions are derived from those by
+    :func:`smooth_again`.
     """
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
@@ -321,21 +352,26 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
     options = config.engine_options()
     candidates, scores = [], []
     for cap in sorted(set(config.max_per_class)):
-        bundle = train_bundle(msrc12_training_clips(fit, config, cap),
-                              config.train_config((1.0,), calibrate_null=False))
-        for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
-            replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
-                        for k, s in enumerate(dev)]
-            for t in sorted(config.null_thresholds):
-                candidates.append(LiveSettings(cap, t, code_iter))
-                scores.append(point_row([point_run(s, smooth_again(d, t, options), t) for s, d in zip(dev, replayed)],
-                                        config.tolerance_s)["f1"])
+        clips = msrc12_training_clips(fit, config, cap)
+        for features in config.feature_candidates():
+            bundle = train_bundle(clips, config.train_config((1.0,), calibrate_null=False, features=features))
+            for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
+                replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
+                            for k, s in enumerate(dev)]
+                for t in sorted(config.null_thresholds):
+                    candidates.append(LiveSettings(cap, t, code_iter, features))
+                    scores.append(point_row([point_run(s, smooth_again(d, t, options), t)
+                                             for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
-    log.info("%d instances per class, null threshold %.3g and %d FISTA steps chosen on persons %s (F1 %s)",
-             best.max_per_class, best.null_threshold, best.code_iter, sorted(dev_persons),
-             ", ".join(f"{c.max_per_class}/{c.null_threshold:.3g}/{c.code_iter}: {f:.3f}"
-                       for c, f in zip(candidates, scores)))
+    log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
+             ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
     return best
+
+
+def _describe(settings: LiveSettings) -> str:
+    """cap/threshold/steps/body/span of one candidate, for the log."""
+    return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
+            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}")
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any]) -> list[Decision]:
@@ -436,10 +472,14 @@ def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig,
     gestures = None if gestures is None else list(gestures)
     jobs = [(root, sorted(set(persons) - set(test)), test, config, per_fold, gestures) for test in folds]
     runs: list[PointRun] = []
-    for k, batch in _map(msrc12_fold, jobs, config.workers):
-        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {point_row(batch, config.tolerance_s)['f1']:.3f}")
+    fold_rows = []
+    for k, (batch, chosen) in _map(msrc12_fold, jobs, config.workers):
+        f1 = point_row(batch, config.tolerance_s)["f1"]
+        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {f1:.3f}"
+            + ("" if chosen is None else f", chose {_describe(chosen)} (cap/threshold/steps/body/span)"))
+        fold_rows.append({"test_persons": folds[k], "f1": f1, "chosen": None if chosen is None else asdict(chosen)})
         runs += batch
-    return point_row(runs, config.tolerance_s), runs
+    return {**point_row(runs, config.tolerance_s), "folds": fold_rows}, runs
 
 
 def _map(fn: Callable, jobs: list[tuple], workers: int):
@@ -554,6 +594,10 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):
         config.max_per_class = tuple(args.max_per_class)
+    if getattr(args, "body_components", None):
+        config.body_components = tuple(args.body_components)
+    if getattr(args, "velocity_span", None):
+        config.velocity_spans = tuple(args.velocity_span)
     if getattr(args, "windows", None):
         config.window_lengths_s = tuple(float(w) for w in args.windows)
     return config
