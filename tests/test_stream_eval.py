@@ -121,11 +121,12 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     assert set(row["null_thresholds"]) <= set(payload["config"]["null_thresholds"])
     assert row["code_iters"] and set(row["code_iters"]) <= {4, 8} == set(payload["config"]["code_iters"])
     # ... and its frame features among the candidates, recorded per fold.
-    assert payload["config"]["body_components"] == [0, 3]
+    assert payload["config"]["body_components"] == [0, 3] and payload["config"]["velocity_spans"] == [0.2]
     assert [fold["test_persons"] for fold in row["folds"]] == [[1], [2], [3]]
     for fold in row["folds"]:
         assert fold["chosen"]["features"]["body_components"] in (0, 3)
-        assert fold["chosen"]["features"]["velocity_span_s"] == 0.0
+        # No --velocity-span given: the default span, the same for every candidate.
+        assert fold["chosen"]["features"]["velocity_span_s"] == 0.2
         assert fold["chosen"]["null_threshold"] in row["null_thresholds"]
 
 
@@ -137,6 +138,14 @@ def test_msrc12_feature_candidates_reach_the_trained_bundles():
     train = config.train_config((1.0,), features=candidates[-1])
     assert (train.body_components, train.velocity_span_s) == (8, 0.2)
     assert (config.train_config((1.0,)).body_components, config.train_config((1.0,)).velocity_span_s) == (0, 0.0)
+
+
+def test_msrc12_default_candidates_are_the_measured_ones():
+    # The README's MSRC-12 figures come from these defaults: both frame features with a 0.2 s span,
+    # chosen per fold, with the cap and FISTA budget every fold chose before.
+    config = stream_eval.StreamEvalConfig()
+    assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
+    assert (config.max_per_class, config.code_iters) == ((300,), (30,))
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):

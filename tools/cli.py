@@ -180,11 +180,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--body-components", type=int, nargs="+",
                    help="body-frame joint positions reduced by PCA to this many dimensions (0: off), "
                         "cross-validated with --velocity-span (default: 0 8; msrc12: chosen per fold on "
-                        "development persons, default 0)")
+                        "development persons, default 0 8)")
     p.add_argument("--velocity-span", type=float, nargs="+",
                    help="seconds the velocity features difference over (0: consecutive frames), "
                         "cross-validated with --body-components (default: 0 0.2; msrc12: chosen per fold, "
-                        "default 0)")
+                        "default 0.2)")
     p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "
@@ -218,13 +218,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
     p.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
     p.add_argument("--max-per-class", type=int, nargs="+",
-                   help="msrc12: candidate caps on training instances per class, chosen per fold (150 300)")
+                   help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
     p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
     p.add_argument("--null-thresholds", type=float, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons (none: calibrated)")
     p.add_argument("--code-iters", type=int, nargs="+",
-                   help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (8 30)")
+                   help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
     p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")

@@ -63,7 +63,9 @@ class StreamEvalConfig:
         MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
         the null threshold on the development persons (ties: the smaller); the cap bounds the training
         time of a fold (measured back to back in one run: 9.4 s at 150 per class, 14.6 s at 300).
-        Without ``null_thresholds`` the first is used.
+        Without ``null_thresholds`` the first is used.  Default 300 alone: with 150 and 300 as
+        candidates every fold chose 300 on its development persons (commit ``a1f3927``), and each
+        candidate costs a bundle per feature candidate.
     null_thresholds : tuple of float
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
@@ -73,12 +75,17 @@ class StreamEvalConfig:
     code_iters : tuple of int
         MSRC-12: candidate FISTA steps per live decision (the engine's ``code_iter``), chosen with the
         null threshold on the same development persons (ties: the fewer steps).  Only with
-        ``null_thresholds``; otherwise the engine's default.
+        ``null_thresholds``; otherwise the engine's default.  Default 30 alone: with 8 and 30 as
+        candidates every fold chose 30 (commit ``a1f3927``), and each costs a replay of the
+        development streams per bundle.
     body_components, velocity_spans : tuple of int, tuple of float
         MSRC-12: candidate frame features, every combination of :class:`TrainConfig`'s
         ``body_components`` and ``velocity_span_s``, chosen with the null threshold on the same
         development persons (ties: the earlier in this order).  Each costs a bundle per cap.
-        Without ``null_thresholds`` the first of each.
+        Without ``null_thresholds`` the first of each.  Default: the distances-only features and the
+        body-frame block of 8 PCA dimensions, both with a 0.2 s velocity span; over the five folds
+        these candidates reached action-point F1 0.745 against 0.721 for the distances-only features
+        alone (the body block chosen in two folds).
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -103,11 +110,11 @@ class StreamEvalConfig:
     window_lengths_s: tuple[float, ...] | None = None
     n_words: int = 64
     adjacency: str = "run"
-    max_per_class: tuple[int, ...] = (150, 300)
+    max_per_class: tuple[int, ...] = (300,)
     null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
-    code_iters: tuple[int, ...] = (LIVE_CODE_ITER, 30)
-    body_components: tuple[int, ...] = (0,)
-    velocity_spans: tuple[float, ...] = (0.0,)
+    code_iters: tuple[int, ...] = (30,)
+    body_components: tuple[int, ...] = (0, 8)
+    velocity_spans: tuple[float, ...] = (0.2,)
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
