@@ -41,23 +41,40 @@ BODY_FRAME_JOINTS = {
     "blazepose-33": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
 }
 
+# The world's vertical, per simplified layout, where the capture fixes it: Kinect (and the MSR-Action3D
+# files, Kinect real-world metres) and HDM05's ASF/AMC are y up.  Camera-image layouts (COCO, BlazePose)
+# have no known vertical, so they have no heading frame.
+WORLD_UP = {
+    "hdm05-23": (0.0, 1.0, 0.0),
+    "kinect-v1": (0.0, 1.0, 0.0),
+    "kinect-v2": (0.0, 1.0, 0.0),
+    "msr-action3d": (0.0, 1.0, 0.0),
+}
+
 # A body axis shorter than this (metres, after bone normalisation) has no direction.
 DEGENERATE_AXIS = 1e-6
 
 
-def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions in each frame's own body frame.
+def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int],
+               up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions in each frame's own body frame, or in its heading frame.
 
     The origin is the midpoint of the hips; y points from it to the midpoint of
     the shoulders; x is the left-to-right direction (right hip − left hip plus
     right shoulder − left shoulder, so a twisted torso or one badly tracked pair
     still gives an axis) with its y part removed; z = x × y.  The result is
-    invariant to a global rotation and translation of the skeleton.
+    invariant to a global rotation and translation of the skeleton.  With
+    ``up`` (the world's vertical), y is that fixed axis instead: the frame
+    turns only about the vertical (the heading), so a leaning torso, a bend or
+    an arm raised against gravity stay visible, and the result is invariant to
+    a translation and a rotation about the vertical only.
 
     Parameters
     ----------
     positions : ndarray, shape (T, J, 3)
     joints : (left hip, right hip, left shoulder, right shoulder) joint indices
+    up : ndarray, shape (3,), optional
+        Unit world vertical; None: the body's own spine.
 
     Returns
     -------
@@ -71,7 +88,7 @@ def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tupl
     positions = np.asarray(positions, dtype=np.float64)
     left_hip, right_hip, left_shoulder, right_shoulder = (positions[:, j] for j in joints)
     origin = 0.5 * (left_hip + right_hip)
-    up = 0.5 * (left_shoulder + right_shoulder) - origin
+    up = 0.5 * (left_shoulder + right_shoulder) - origin if up is None else np.broadcast_to(up, origin.shape)
     up_norm = np.linalg.norm(up, axis=1, keepdims=True)
     y = np.divide(up, up_norm, out=np.zeros_like(up), where=up_norm > DEGENERATE_AXIS)
     lateral = (right_hip - left_hip) + (right_shoulder - left_shoulder)
@@ -91,6 +108,13 @@ def body_frame_joints(layout: str) -> np.ndarray:
         raise ValueError(f"no body frame is defined for layout {layout!r}; known: {', '.join(BODY_FRAME_JOINTS)}")
     spec = get_layout(layout)
     return np.asarray([spec.index(name) for name in BODY_FRAME_JOINTS[layout]], dtype=np.intp)
+
+
+def world_up(layout: str) -> np.ndarray:
+    """(3,) unit vertical of ``layout`` (see :data:`WORLD_UP`)."""
+    if layout not in WORLD_UP:
+        raise ValueError(f"no world vertical is known for layout {layout!r}; known: {', '.join(WORLD_UP)}")
+    return np.asarray(WORLD_UP[layout], dtype=np.float64)
 
 
 def usable_frames(clip: Clip) -> np.ndarray:
@@ -135,6 +159,23 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         cross); body-frame positions are not.  Degenerate frames get the PCA
         centre.  The live engine's compiled frame path does not compute this
         block.
+    heading_components : int
+        0 (default): off.  Otherwise append a block of every joint relative to
+        the hip centre in the heading frame (:func:`body_frame` with the
+        layout's world vertical, :data:`WORLD_UP`), reduced by PCA to this many
+        dimensions (and their rates with ``velocity``).  The body frame turns
+        with the torso, so it cannot see a lean, a bend or a raised arm against
+        gravity; this frame keeps the vertical.  Not computed by the live engine.
+    acceleration : bool
+        With ``velocity``, also append each block's second derivative (the rate
+        of its rate, over the same span), as the "moving pose" descriptor does
+        (Zanfir et al. 2013).  Not computed by the live engine.
+    position_weight : float
+        Factor on the body and heading blocks (and their rates) after scaling:
+        with ``standardize`` every dimension weighs alike in k-means, so the
+        20 distance dimensions outvote 8 body dimensions; this moves that
+        balance (k-means' squared distances count them weight² times).  It is
+        folded into ``feature_scale_``.
     random_state : int or None
 
     Attributes
@@ -148,13 +189,18 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         Usable training frames (bone lengths are averaged over all of them).
     body_axes_ : ndarray, shape (4,)
         Indices (simplified layout) of the left hip, right hip, left and right
-        shoulder; only with ``body_components``.
+        shoulder; only with ``body_components`` or ``heading_components``.
     body_mean_ : ndarray, shape (3 J,)
     body_components_ : ndarray, shape (3 J, body_components)
         PCA of the flattened body-frame positions; only with ``body_components``.
+    heading_mean_ : ndarray, shape (3 J,)
+    heading_components_ : ndarray, shape (3 J, heading_components)
+        PCA of the flattened heading-frame positions; only with ``heading_components``.
     feature_mean_, feature_scale_ : ndarray, shape (n_features_out,)
         Standardisation (0 and 1 when ``standardize`` is False).  Columns are
-        [LPP, LPP rate, body, body rate], each rate present with ``velocity``.
+        [LPP, LPP rate, LPP acceleration, body, body rate, body acceleration,
+        heading, heading rate, heading acceleration], each block present when
+        on, each rate with ``velocity``, each acceleration with ``acceleration``.
     """
 
     def __init__(
@@ -168,6 +214,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         velocity_span_s: float = 0.0,
         standardize: bool = False,
         body_components: int = 0,
+        heading_components: int = 0,
+        acceleration: bool = False,
+        position_weight: float = 1.0,
         random_state: int | None = 0,
     ):
         self.layout = layout
@@ -179,6 +228,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self.velocity_span_s = velocity_span_s
         self.standardize = standardize
         self.body_components = body_components
+        self.heading_components = heading_components
+        self.acceleration = acceleration
+        self.position_weight = position_weight
         self.random_state = random_state
 
     def _check_layout(self, clips: Sequence[Clip]) -> str:
@@ -192,6 +244,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
 
     def fit(self, clips: Sequence[Clip], y=None):
         """Learn bone lengths and the LPP projection from the usable frames of ``clips``."""
+        if self.acceleration and not self.velocity:
+            raise ValueError("FrameFeaturizer: acceleration needs velocity")
         self.input_layout_ = self._check_layout(clips)
         self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
         frames = [self._simplified(c.positions[usable_frames(c)]) for c in clips]
@@ -212,45 +266,72 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ).fit(pairwise_distances(self.normalizer_.transform(positions)))
         self.n_fit_frames_ = int(sizes.sum())
         log.info("FrameFeaturizer: %d clips, %d usable frames, LPP on %d", len(clips), self.n_fit_frames_, len(idx))
-        if self.body_components:
-            self._fit_body(np.concatenate(frames))
-        self._set_scaling(np.zeros(self._n_out()), np.ones(self._n_out()))
+        if self._position_blocks():
+            self.body_axes_ = body_frame_joints(self.layout_)
+            normalised = self.normalizer_.transform(np.concatenate(frames))
+            for block in self._position_blocks():
+                self._fit_position_block(block, normalised)
+        if not self.position_weight > 0:
+            raise ValueError(f"FrameFeaturizer: position_weight must be positive, got {self.position_weight}")
+        mean, scale = np.zeros(self._n_out()), np.ones(self._n_out())
         if self.standardize:
+            self._set_scaling(mean, scale)
             raw = np.concatenate([self.transform_clip(c) for c in clips])
-            scale = raw.std(axis=0)
-            self._set_scaling(raw.mean(axis=0), np.where(scale > 0, scale, 1.0))
+            mean, scale = raw.mean(axis=0), np.where(raw.std(axis=0) > 0, raw.std(axis=0), 1.0)
+        # Dividing the scale multiplies the scaled features: the position blocks follow the distance block.
+        scale[self.lpp_.components_.shape[1] * self._n_derivatives():] /= self.position_weight
+        self._set_scaling(mean, scale)
         return self
 
     def _simplified(self, positions: np.ndarray) -> np.ndarray:
         """Input-layout frames ``(T, J_in, 3)`` in the simplified layout."""
         return convert(np.asarray(positions), self.input_layout_, self.layout_)
 
-    def _fit_body(self, positions: np.ndarray) -> None:
-        """PCA of the body-frame positions of training frames ``(N, J, 3)`` (all of them: PCA is cheap)."""
-        self.body_axes_ = body_frame_joints(self.layout_)
-        coordinates, degenerate = body_frame(self.normalizer_.transform(positions), tuple(self.body_axes_))
-        flat = coordinates[~degenerate].reshape(int((~degenerate).sum()), -1)
-        if len(flat) <= self.body_components:
-            raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a body frame, "
-                             f"need more than body_components={self.body_components}")
-        pca = PCA(n_components=self.body_components, svd_solver="full").fit(flat)
-        self._set_body_projection(pca.mean_, pca.components_.T)
-        log.info("FrameFeaturizer: body-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
-                 len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
+    def _block_size(self, block: str) -> int:
+        """PCA dimension of position block ``block`` ("body" or "heading")."""
+        return {"body": self.body_components, "heading": self.heading_components}[block]
 
-    def _set_body_projection(self, mean: np.ndarray, components: np.ndarray) -> None:
+    def _position_blocks(self) -> list[str]:
+        """The joint-position blocks that are on, in column order."""
+        return [block for block in ("body", "heading") if self._block_size(block)]
+
+    def _block_coordinates(self, block: str, normalised: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, J, 3) joint coordinates of ``block``'s frame and the (T,) degenerate frames (:func:`body_frame`)."""
+        up = world_up(self.layout_) if block == "heading" else None
+        return body_frame(normalised, tuple(self.body_axes_), up)
+
+    def _fit_position_block(self, block: str, normalised: np.ndarray) -> None:
+        """PCA of ``block``'s coordinates of bone-normalised training frames ``(N, J, 3)`` (all: PCA is cheap)."""
+        n = self._block_size(block)
+        coordinates, degenerate = self._block_coordinates(block, normalised)
+        flat = coordinates[~degenerate].reshape(int((~degenerate).sum()), -1)
+        if len(flat) <= n:
+            raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a {block} frame, "
+                             f"need more than {block}_components={n}")
+        pca = PCA(n_components=n, svd_solver="full").fit(flat)
+        self._set_projection(block, pca.mean_, pca.components_.T)
+        log.info("FrameFeaturizer: %s-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
+                 block, len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
+
+    def _set_projection(self, block: str, mean: np.ndarray, components: np.ndarray) -> None:
+        """Set ``block``'s PCA as attributes ``<block>_mean_`` and ``<block>_components_``."""
         mean, components = np.asarray(mean, dtype=np.float64), np.asarray(components, dtype=np.float64)
-        n_in = 3 * get_layout(self.layout_).n_joints
-        if mean.shape != (n_in,) or components.shape != (n_in, self.body_components):
-            raise ValueError(f"body projection must be a ({n_in},) mean and ({n_in}, {self.body_components}) "
+        n_in, n = 3 * get_layout(self.layout_).n_joints, self._block_size(block)
+        if mean.shape != (n_in,) or components.shape != (n_in, n):
+            raise ValueError(f"{block} projection must be a ({n_in},) mean and ({n_in}, {n}) "
                              f"components, got {mean.shape} and {components.shape}")
-        self.body_mean_, self.body_components_ = mean, components
+        setattr(self, f"{block}_mean_", mean)
+        setattr(self, f"{block}_components_", components)
 
     def _n_static(self) -> int:
-        return self.lpp_.components_.shape[1] + (self.body_components_.shape[1] if self.body_components else 0)
+        return self.lpp_.components_.shape[1] + sum(self._block_size(b) for b in self._position_blocks())
+
+    def _n_derivatives(self) -> int:
+        """Columns per static column: itself, its rate with ``velocity``, its acceleration with ``acceleration``."""
+        return 1 + bool(self.velocity) + bool(self.velocity and self.acceleration)
 
     def _n_out(self) -> int:
-        return 2 * self._n_static() if self.velocity else self._n_static()
+        return self._n_static() * self._n_derivatives()
 
     def _set_scaling(self, mean: np.ndarray, scale: np.ndarray) -> None:
         mean, scale = np.asarray(mean, dtype=np.float64), np.asarray(scale, dtype=np.float64)
@@ -263,11 +344,13 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     def from_parts(cls, input_layout: str, normalizer: BoneLengthNormalizer, lpp: LocalityPreservingProjection,
                    n_fit_frames: int = 0, feature_mean: np.ndarray | None = None,
                    feature_scale: np.ndarray | None = None,
-                   body_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
+                   body_projection: tuple[np.ndarray, np.ndarray] | None = None,
+                   heading_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
         """A fitted featurizer from saved parts (the model bundle rebuilds it this way).
 
-        ``body_projection`` is the body block's PCA (mean (3 J,), components
-        (3 J, body_components)), required when ``params`` turn the block on.
+        ``body_projection`` and ``heading_projection`` are those blocks' PCAs
+        (mean (3 J,), components (3 J, n)), each required when ``params`` turn
+        its block on.
         """
         featurizer = cls(input_layout, **params)
         featurizer.input_layout_ = input_layout
@@ -277,11 +360,12 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         featurizer.normalizer_ = normalizer
         featurizer.lpp_ = lpp
         featurizer.n_fit_frames_ = n_fit_frames
-        if featurizer.body_components:
-            if body_projection is None:
-                raise ValueError(f"body_components={featurizer.body_components} needs the body projection")
+        projections = {"body": body_projection, "heading": heading_projection}
+        for block in featurizer._position_blocks():
+            if projections[block] is None:
+                raise ValueError(f"{block}_components={featurizer._block_size(block)} needs the {block} projection")
             featurizer.body_axes_ = body_frame_joints(featurizer.layout_)
-            featurizer._set_body_projection(*body_projection)
+            featurizer._set_projection(block, *projections[block])
         n_out = featurizer._n_out()
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
@@ -301,15 +385,16 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         return (pairwise_distances(normalised) - self.lpp_.mean_) @ self.lpp_.components_
 
     def _static_blocks(self, positions: np.ndarray) -> list[np.ndarray]:
-        """The per-frame blocks before velocity: [LPP (T, d)] plus [body (T, body_components)] when on."""
+        """The per-frame blocks before velocity: [LPP (T, d)] plus each position block that is on (T, n)."""
         check_is_fitted(self, "lpp_")
         normalised = self.normalizer_.transform(self._simplified(positions))
         blocks = [self._distance_block(normalised)]
-        if self.body_components:
-            coordinates, degenerate = body_frame(normalised, tuple(self.body_axes_))
-            body = (coordinates.reshape(len(coordinates), -1) - self.body_mean_) @ self.body_components_
-            body[degenerate] = 0.0
-            blocks.append(body)
+        for block in self._position_blocks():
+            coordinates, degenerate = self._block_coordinates(block, normalised)
+            projected = ((coordinates.reshape(len(coordinates), -1) - getattr(self, f"{block}_mean_"))
+                         @ getattr(self, f"{block}_components_"))
+            projected[degenerate] = 0.0
+            blocks.append(projected)
         return blocks
 
     def transform_positions(self, positions: np.ndarray, fps: float | None = None) -> np.ndarray:
@@ -322,8 +407,13 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         if self.velocity:
             if fps is None or not fps > 0:
                 raise ValueError(f"transform_positions: velocity features need a positive fps, got {fps}")
-            blocks = [part for block in blocks for part in (block, self._rate(block, fps))]
+            blocks = [part for block in blocks for part in self._derivatives(block, fps)]
         return (np.hstack(blocks) - self.feature_mean_) / self.feature_scale_
+
+    def _derivatives(self, block: np.ndarray, fps: float) -> list[np.ndarray]:
+        """``block`` (T, n), its rate and, with ``acceleration``, the rate of its rate."""
+        rate = self._rate(block, fps)
+        return [block, rate, self._rate(rate, fps)] if self.acceleration else [block, rate]
 
     def _rate(self, block: np.ndarray, fps: float) -> np.ndarray:
         """Per-second rate of change of ``block`` (T, n) over ``velocity_span_s`` (0 on the first frame)."""

@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 from synthetic_motion import labelled_clips, motion_clip
 
-from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
+from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints, world_up
 from tabow.streamer.clip import Clip
 
 
@@ -169,3 +169,72 @@ def test_velocity_span(kinect_clips):
     # At twice the frame rate the same span covers twice the frames, so a motion's rate is unchanged.
     slow = Clip(np.repeat(clip.positions, 2, axis=0)[1:], 2 * clip.fps, clip.layout)
     np.testing.assert_allclose(feat.transform_clip(slow)[7::2, 4:], rate[4:], atol=1e-9)
+
+
+def test_heading_frame_keeps_the_vertical():
+    rng = np.random.default_rng(6)
+    positions = rng.normal(size=(15, 20, 3))
+    joints = tuple(body_frame_joints("msr-action3d"))
+    up = world_up("msr-action3d")
+    base, degenerate = body_frame(positions, joints, up)
+    assert not degenerate.any()
+    # A turn about the vertical and a shift change nothing; each joint's height above the hips is kept.
+    turned = positions @ Rotation.from_rotvec(1.1 * up).as_matrix().T + np.array([0.5, -2.0, 3.0])
+    np.testing.assert_allclose(body_frame(turned, joints, up)[0], base, atol=1e-9)
+    hips = 0.5 * (positions[:, joints[0]] + positions[:, joints[1]])
+    np.testing.assert_allclose(base[..., 1], positions[..., 1] - hips[:, None, 1], atol=1e-9)
+    # A lean (a tilt away from the vertical) is seen, unlike in the body frame.
+    tilted = positions @ Rotation.from_rotvec([0.4, 0.0, 0.0]).as_matrix().T
+    assert np.abs(body_frame(tilted, joints, up)[0] - base).max() > 0.1
+    np.testing.assert_allclose(body_frame(tilted, joints)[0], body_frame(positions, joints)[0], atol=1e-9)
+
+
+def test_heading_block_features(kinect_clips):
+    feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True, body_components=4,
+                           heading_components=3).fit(kinect_clips)
+    assert feat.n_features_out == 2 * (6 + 4 + 3)
+    body = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=True, standardize=True,
+                           body_components=4).fit(kinect_clips)
+    clip = kinect_clips[1]
+    # The heading block comes after the distance and body blocks, which it leaves as they are.
+    np.testing.assert_allclose(feat.transform_clip(clip)[:, :20], body.transform_clip(clip), atol=1e-9)
+    turn = Rotation.from_rotvec(0.8 * world_up("kinect-v1")).as_matrix()
+    turned = motion_clip("kinect-v1", 1, seed=7, rotation=turn, offset=np.array([-1.0, 0.5, 2.0]))
+    plain = motion_clip("kinect-v1", 1, seed=7)
+    np.testing.assert_allclose(feat.transform_clip(turned), feat.transform_clip(plain), atol=1e-4)
+    tilt = Rotation.from_rotvec([0.5, 0.0, 0.0]).as_matrix()
+    tilted = feat.transform_clip(motion_clip("kinect-v1", 1, seed=7, rotation=tilt))
+    np.testing.assert_allclose(tilted[:, :20], feat.transform_clip(plain)[:, :20], atol=1e-4)
+    assert np.abs(tilted[:, 20:23] - feat.transform_clip(plain)[:, 20:23]).max() > 0.1
+
+
+def test_heading_block_needs_a_known_vertical():
+    clips = labelled_clips("coco-17", n_classes=2, per_class=2, n_frames=40)
+    FrameFeaturizer(n_components=3, n_neighbors=10, body_components=2).fit(clips)  # a body frame exists
+    with pytest.raises(ValueError, match="no world vertical"):
+        FrameFeaturizer(n_components=3, n_neighbors=10, heading_components=2).fit(clips)
+
+
+def test_acceleration(kinect_clips):
+    feat = FrameFeaturizer(n_components=4, n_neighbors=10, velocity=True, velocity_span_s=0.1,
+                           acceleration=True).fit(kinect_clips)
+    assert feat.n_features_out == 12
+    clip = kinect_clips[0]  # 30 fps: the span is 3 frames
+    features = feat.transform_clip(clip)
+    rate, acceleration = features[:, 4:8], features[:, 8:]
+    np.testing.assert_allclose(acceleration[3:], (rate[3:] - rate[:-3]) * clip.fps / 3, atol=1e-9)
+    assert np.all(acceleration[0] == 0.0)
+    with pytest.raises(ValueError, match="acceleration needs velocity"):
+        FrameFeaturizer(n_components=4, n_neighbors=10, acceleration=True).fit(kinect_clips)
+
+
+def test_position_weight_scales_the_position_blocks_only(kinect_clips):
+    params = dict(n_components=6, n_neighbors=10, velocity=True, standardize=True, body_components=4)
+    plain = FrameFeaturizer(**params).fit(kinect_clips)
+    weighted = FrameFeaturizer(**params, position_weight=2.0).fit(kinect_clips)
+    clip = kinect_clips[1]
+    np.testing.assert_allclose(weighted.transform_clip(clip)[:, :12], plain.transform_clip(clip)[:, :12], atol=1e-9)
+    np.testing.assert_allclose(weighted.transform_clip(clip)[:, 12:], 2.0 * plain.transform_clip(clip)[:, 12:],
+                               atol=1e-9)
+    with pytest.raises(ValueError, match="position_weight must be positive"):
+        FrameFeaturizer(**params, position_weight=0.0).fit(kinect_clips)
