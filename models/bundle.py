@@ -85,7 +85,9 @@ class ModelBundle:
         if path.suffix != ".npz":
             path = path.with_name(path.name + ".npz")
         f, clf = self.featurizer, self.classifier
-        body = {"body.mean": f.body_mean_, "body.components": f.body_components_} if f.body_components else {}
+        blocks = {f"{block}.{part}": getattr(f, f"{block}_{part}_") for block, n in
+                  (("body", f.body_components), ("heading", f.heading_components)) if n
+                  for part in ("mean", "components")}
         meta = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
@@ -120,7 +122,7 @@ class ModelBundle:
                 "library.vectors": self.library.vectors,
                 "library.clip_ids": self.library.clip_ids,
                 "library.labels": self.library.labels,
-                **body,
+                **blocks,
             },
         )
         return path
@@ -142,9 +144,11 @@ def _build(parts: BundleParts) -> ModelBundle:
         frame.lpp_mean, frame.lpp_components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
-    body = (parts.arrays["body.mean"], parts.arrays["body.components"]) if frame.body_components else None
+    body, heading = ((parts.arrays[f"{block}.mean"], parts.arrays[f"{block}.components"]) if n else None
+                     for block, n in (("body", frame.body_components), ("heading", frame.heading_components)))
     featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, int(meta.get("n_fit_frames", 0)),
-                                            frame.feature_mean, frame.feature_scale, body_projection=body, **params)
+                                            frame.feature_mean, frame.feature_scale, body_projection=body,
+                                            heading_projection=heading, **params)
     return ModelBundle(featurizer=featurizer, codebook=Codebook.from_centers(frame.centers),
                        classifier=parts.classifier, library=parts.library, metadata=dict(meta.get("extra", {})),
                        **parts.settings)

@@ -43,8 +43,9 @@ _SCHEMA = {
     "library.vectors": ("f", 2), "library.clip_ids": ("U", 1), "library.labels": ("U", 1),
 }
 _ARRAYS = tuple(_SCHEMA)
-# Present only when the featurizer's body-frame block is on (older bundles never have them).
-OPTIONAL_SCHEMA = {"body.mean": ("f", 1), "body.components": ("f", 2)}
+# Present only when the featurizer's body-frame or heading-frame block is on (older bundles never have them).
+OPTIONAL_SCHEMA = {"body.mean": ("f", 1), "body.components": ("f", 2),
+                   "heading.mean": ("f", 1), "heading.components": ("f", 2)}
 
 
 class BundleError(FormatError):
@@ -69,8 +70,8 @@ class FrameModel:
     velocity : bool
     centers : ndarray, shape (w, n_features)
         Codebook centres.
-    body_components, velocity_span_s :
-        Featurizer options beyond the paper (0 when off).
+    body_components, velocity_span_s, heading_components, acceleration :
+        Featurizer options beyond the paper (0 / False when off).
     """
 
     input_layout: str
@@ -84,6 +85,8 @@ class FrameModel:
     centers: np.ndarray
     body_components: int = 0
     velocity_span_s: float = 0.0
+    heading_components: int = 0
+    acceleration: bool = False
 
     @classmethod
     def of(cls, featurizer: Any, codebook: Any) -> "FrameModel":
@@ -95,6 +98,7 @@ class FrameModel:
             feature_scale=featurizer.feature_scale_, velocity=bool(featurizer.velocity),
             centers=codebook.cluster_centers_, body_components=int(featurizer.body_components),
             velocity_span_s=float(featurizer.velocity_span_s),
+            heading_components=int(featurizer.heading_components), acceleration=bool(featurizer.acceleration),
         )
 
     @property
@@ -149,22 +153,24 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
     n_words = int(meta["n_words"])
     _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
     params = meta["featurizer_params"]
-    n_body = int(params.get("body_components", 0))
-    d = (components.shape[1] + n_body) * (2 if params.get("velocity") else 1)
+    n_body, n_heading = int(params.get("body_components", 0)), int(params.get("heading_components", 0))
+    velocity, acceleration = bool(params.get("velocity")), bool(params.get("acceleration"))
+    d = (components.shape[1] + n_body + n_heading) * (1 + velocity + (velocity and acceleration))
     for key in ("features.mean", "features.scale"):
         _expect(a[key].shape == (d,), key, f"({d},)", a[key].shape)
     _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
     _expect(a["normalizer.bone_lengths"].shape == (layout.n_joints,), "normalizer.bone_lengths",
             f"({layout.n_joints},)", a["normalizer.bone_lengths"].shape)
-    if n_body:
-        missing = [k for k in OPTIONAL_SCHEMA if k not in a]
-        if missing:
-            raise BundleError(f"model bundle has body_components={n_body} but lacks arrays {missing}")
+    for block, n in (("body", n_body), ("heading", n_heading)):
+        missing = [k for k in OPTIONAL_SCHEMA if k.startswith(f"{block}.") and k not in a]
+        if n and missing:
+            raise BundleError(f"model bundle has {block}_components={n} but lacks arrays {missing}")
     return FrameModel(
         input_layout=str(meta["input_layout"]), layout=layout.name, bone_lengths=a["normalizer.bone_lengths"],
         lpp_mean=a["lpp.mean"], lpp_components=components, feature_mean=a["features.mean"],
-        feature_scale=a["features.scale"], velocity=bool(params.get("velocity")), centers=centers,
+        feature_scale=a["features.scale"], velocity=velocity, centers=centers,
         body_components=n_body, velocity_span_s=float(params.get("velocity_span_s", 0.0)),
+        heading_components=n_heading, acceleration=acceleration,
     )
 
 

@@ -183,6 +183,24 @@ def test_body_block_without_its_arrays_is_refused(body_bundle, tmp_path):
         ModelBundle.load(path)
 
 
+def test_heading_block_and_acceleration_round_trip(bundle, tmp_path):
+    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
+    featurizer = FrameFeaturizer(clips[0].layout, n_components=8, velocity=True, standardize=True,
+                                 heading_components=3, acceleration=True, position_weight=2.0).fit(clips)
+    codebook = Codebook(n_words=12).fit(np.concatenate(featurizer.transform(clips)))
+    saved = replace(bundle, featurizer=featurizer, codebook=codebook).save(tmp_path / "heading.npz")
+    loaded = ModelBundle.load(saved)
+    clip = MotionGenerator(seed=9).clip("squat")
+    np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), featurizer.transform_clip(clip))
+    assert loaded.featurizer.n_features_out == 3 * (8 + 3)
+    # The live frame path computes neither: it must not code such a model.
+    with pytest.raises(ValueError):
+        FramePath(loaded.frame_model())
+    path = _rewrite(saved, tmp_path / "no-heading.npz", lambda n, v: None if n == "heading.mean" else v)
+    with pytest.raises(BundleError, match="heading_components=3 but lacks arrays \\['heading.mean'\\]"):
+        ModelBundle.load(path)
+
+
 def test_live_model_decides_exactly_as_the_bundle(bundle, saved):
     from tabow.engine.recognizer import Engine
     from tabow.streamer.protocol import FrameMessage
