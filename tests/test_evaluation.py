@@ -93,6 +93,17 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
     assert run.params["body_components"] == 3 and run.params["pyramid"] and run.params["cv_accuracy"] == 4.0
 
 
+def test_frame_options_join_every_feature_variant():
+    config = EvalConfig(word_grid=(8,), n_components=4, body_components_grid=(0, 3), velocity_span_grid=(0.1,),
+                        frame_options={"acceleration": True})
+    assert config.feature_variants() == [{"acceleration": True, "body_components": 0, "velocity_span_s": 0.1},
+                                         {"acceleration": True, "body_components": 3, "velocity_span_s": 0.1}]
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    data = prepare_split(clips, split, config, {"bow"}, variant=config.feature_variants()[1])
+    assert data.frames[0].shape[1] == 3 * (4 + 3)  # distances and body block, each with rate and acceleration
+
+
 def test_several_codebooks_concatenate_their_encodings():
     clips = _labelled()
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))

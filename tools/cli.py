@@ -106,6 +106,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config.body_components_grid = tuple(args.body_components)
     if args.velocity_span:
         config.velocity_span_grid = tuple(args.velocity_span)
+    config.frame_options = {key: value for key, value in (
+        ("heading_components", args.heading_components), ("acceleration", args.acceleration),
+        ("position_weight", args.position_weight)) if value}
     if args.dnpdl_taus:
         config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
     if args.dnpdl_omegas:
@@ -178,6 +181,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--velocity-span", type=float, nargs="+",
                    help="seconds the velocity features difference over (0: consecutive frames), "
                         "cross-validated with --body-components (default: 0 0.2)")
+    p.add_argument("--heading-components", type=int,
+                   help="add joint positions in the heading frame (world vertical kept), reduced by PCA to this "
+                        "many dimensions, in every feature variant (default: off)")
+    p.add_argument("--acceleration", action="store_true",
+                   help="add each frame block's second derivative (the moving-pose descriptor's acceleration)")
+    p.add_argument("--position-weight", type=float,
+                   help="factor on the body and heading blocks after standardisation (default 1)")
     p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "

@@ -59,6 +59,9 @@ class EvalConfig:
     # velocity_span_s); the first combination also feeds the DTW baselines, which have no validation.
     body_components_grid: tuple[int, ...] = (0, 8)
     velocity_span_grid: tuple[float, ...] = (0.0, 0.2)
+    # Further FrameFeaturizer parameters every variant shares, not cross-validated (off by default):
+    # heading_components, acceleration, position_weight.
+    frame_options: dict = field(default_factory=dict)
     cv_folds: int = 3
     cv_by_subject: bool = True
     n_components: int = 20
@@ -82,7 +85,7 @@ class EvalConfig:
 
         Ties in cross-validation go to the earlier variant, so the plain features win unless beaten.
         """
-        return [{"body_components": b, "velocity_span_s": v}
+        return [{**self.frame_options, "body_components": b, "velocity_span_s": v}
                 for b in self.body_components_grid for v in self.velocity_span_grid]
 
 
