@@ -1,7 +1,9 @@
 """The per-frame feature pipeline: simplify → normalise bones → pairwise distances → LPP (DESIGN §4 steps 1–4).
 
 Optionally (``body_components > 0``, beyond the paper) a second block of body-frame
-joint positions — the skeleton seen from its own hips and shoulders — reduced by PCA.
+joint positions — the skeleton seen from its own hips and shoulders — reduced by PCA;
+likewise (``heading_components > 0``) a block in the heading frame, which keeps the
+world vertical; and (``acceleration``) each block's second derivative.
 """
 
 from __future__ import annotations
