@@ -144,8 +144,8 @@ def _build(parts: BundleParts) -> ModelBundle:
         frame.lpp_mean, frame.lpp_components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
-    body, heading = ((parts.arrays[f"{block}.mean"], parts.arrays[f"{block}.components"]) if n else None
-                     for block, n in (("body", frame.body_components), ("heading", frame.heading_components)))
+    body = (frame.body_mean, frame.body_basis) if frame.body_components else None
+    heading = (frame.heading_mean, frame.heading_basis) if frame.heading_components else None
     featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, int(meta.get("n_fit_frames", 0)),
                                             frame.feature_mean, frame.feature_scale, body_projection=body,
                                             heading_projection=heading, **params)

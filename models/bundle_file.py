@@ -72,6 +72,11 @@ class FrameModel:
         Codebook centres.
     body_components, velocity_span_s, heading_components, acceleration :
         Featurizer options beyond the paper (0 / False when off).
+    body_mean, heading_mean : ndarray, shape (3 J,), or None
+    body_basis, heading_basis : ndarray, shape (3 J, body_components / heading_components), or None
+        PCA of the flattened body-frame (heading-frame) joint positions
+        (``body.mean``, ``body.components``, ``heading.mean``,
+        ``heading.components`` in the file); None when the block is off.
     """
 
     input_layout: str
@@ -87,6 +92,10 @@ class FrameModel:
     velocity_span_s: float = 0.0
     heading_components: int = 0
     acceleration: bool = False
+    body_mean: np.ndarray | None = None
+    body_basis: np.ndarray | None = None
+    heading_mean: np.ndarray | None = None
+    heading_basis: np.ndarray | None = None
 
     @classmethod
     def of(cls, featurizer: Any, codebook: Any) -> "FrameModel":
@@ -99,6 +108,10 @@ class FrameModel:
             centers=codebook.cluster_centers_, body_components=int(featurizer.body_components),
             velocity_span_s=float(featurizer.velocity_span_s),
             heading_components=int(featurizer.heading_components), acceleration=bool(featurizer.acceleration),
+            body_mean=featurizer.body_mean_ if featurizer.body_components else None,
+            body_basis=featurizer.body_components_ if featurizer.body_components else None,
+            heading_mean=featurizer.heading_mean_ if featurizer.heading_components else None,
+            heading_basis=featurizer.heading_components_ if featurizer.heading_components else None,
         )
 
     @property
@@ -161,16 +174,25 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
     _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
     _expect(a["normalizer.bone_lengths"].shape == (layout.n_joints,), "normalizer.bone_lengths",
             f"({layout.n_joints},)", a["normalizer.bone_lengths"].shape)
+    n_in = 3 * layout.n_joints
     for block, n in (("body", n_body), ("heading", n_heading)):
+        if not n:
+            continue
         missing = [k for k in OPTIONAL_SCHEMA if k.startswith(f"{block}.") and k not in a]
-        if n and missing:
+        if missing:
             raise BundleError(f"model bundle has {block}_components={n} but lacks arrays {missing}")
+        mean, basis = a[f"{block}.mean"], a[f"{block}.components"]
+        _expect(mean.shape == (n_in,), f"{block}.mean", f"({n_in},)", mean.shape)
+        _expect(basis.shape == (n_in, n), f"{block}.components", f"({n_in}, {n})", basis.shape)
     return FrameModel(
         input_layout=str(meta["input_layout"]), layout=layout.name, bone_lengths=a["normalizer.bone_lengths"],
         lpp_mean=a["lpp.mean"], lpp_components=components, feature_mean=a["features.mean"],
         feature_scale=a["features.scale"], velocity=velocity, centers=centers,
         body_components=n_body, velocity_span_s=float(params.get("velocity_span_s", 0.0)),
         heading_components=n_heading, acceleration=acceleration,
+        body_mean=a["body.mean"] if n_body else None, body_basis=a["body.components"] if n_body else None,
+        heading_mean=a["heading.mean"] if n_heading else None,
+        heading_basis=a["heading.components"] if n_heading else None,
     )
 
 

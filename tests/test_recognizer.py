@@ -9,6 +9,7 @@ import pytest
 
 from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.recognizer import Engine, StreamRecognizer, decision_phase
+from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
 from tabow.streamer.protocol import EndOfStream, FrameMessage
 
@@ -60,6 +61,21 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     assert recognizer.counters.decisions == len(decisions)
 
 
+@pytest.mark.parametrize("body_components, velocity_span_s", [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)])
+def test_decision_windows_equal_batch_ta_bow_of_the_batch_codewords(stream, body_components, velocity_span_s):
+    bundle = small_bundle(None, body_components, velocity_span_s)
+    codes = bundle.codebook.predict(bundle.featurizer.transform_clip(stream))
+    decisions = run(StreamRecognizer(bundle, top_k=3), frames(stream))
+    assert len(decisions) > 100
+    for d in decisions:
+        # The neighbours are the χ² nearest library clips to the deciding window's TA-BoW vector.
+        first, last = d.window
+        vector = ta_bow(codes[first:last + 1], bundle.n_words, bundle.adjacency)
+        want = bundle.library.query(vector, classes=[label for label, _ in d.scores[:2]], k=3)
+        assert [n.clip for n in d.neighbors] == [n.clip for n in want]
+        np.testing.assert_allclose([n.chi2 for n in d.neighbors], [n.chi2 for n in want], rtol=1e-12, atol=0)
+
+
 @pytest.mark.parametrize("min_fill", [0.75, 1.0])
 def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_buckets(bundle, stream, min_fill):
     shortest = min(round(s * FPS) for s in bundle.window_lengths_s)
@@ -76,6 +92,20 @@ def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_bucket
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)
+
+
+def test_due_foretells_every_decision_of_a_stream(bundle, stream):
+    engine = Engine(bundle)
+    due, decided = [], []
+    for message in frames(stream, name="cam/5")[:300]:
+        due.append(engine.due(message))
+        decided.append(engine.process(message, now=0.0) is not None)
+    due, decided = np.asarray(due), np.asarray(decided)
+    first = int(np.argmax(decided))
+    # Before its first decision a stream's due frames find the windows not yet usable; after it, due is exact.
+    assert decided.sum() > 10 and not decided[~due].any()
+    np.testing.assert_array_equal(due[first:], decided[first:])
+    assert not engine.due(FrameMessage("never-seen", 0, 0.0, "kinect-v1", stream.positions[0], FPS))
 
 
 def test_one_sources_numbered_streams_decide_on_consecutive_frames():

@@ -48,12 +48,18 @@ class TrainConfig:
     n_components: int = 20
     velocity: bool = True
     standardize: bool = True
+    # Beyond the paper (FrameFeaturizer): the body-frame block's PCA dimensions and the velocity's span, 0 = off.
+    body_components: int = 0
+    velocity_span_s: float = 0.0
     input_power: float = 0.5
     adjacency: str = "run"
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
     window_hop_s: float = 0.5
     max_lpp_samples: int = 6000
     max_codebook_frames: int = 40000
+    # k-means restarts.  With a bd+bk model replaying dg (training actors only), 1, 2 and 4 restarts
+    # gave the same codebook and 95.5 % of decisions right; each restart is 2 s of an HDM05 training.
+    codebook_restarts: int = 1
     holdout_fraction: float = 0.25
     target_false_reject: float = 0.05
     # False: no calibration probe and no threshold, for callers that choose the threshold themselves
@@ -206,8 +212,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     say(f"features: {len(clips)} clips")
     featurizer = FrameFeaturizer(clips[0].layout, n_components=config.n_components,
                                  max_lpp_samples=config.max_lpp_samples, velocity=config.velocity,
-                                 standardize=config.standardize,
-                                 random_state=config.random_state).fit([*clips, *extra])
+                                 velocity_span_s=config.velocity_span_s, standardize=config.standardize,
+                                 body_components=config.body_components, random_state=config.random_state).fit([*clips, *extra])
     frames = [featurizer.transform_clip(c) for c in clips]
     extra_frames = [featurizer.transform_clip(w) for w in extra]
     timings["features_s"] = time.perf_counter() - start
@@ -218,7 +224,8 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     rng = np.random.default_rng(config.random_state)
     if len(all_frames) > config.max_codebook_frames:
         all_frames = all_frames[rng.choice(len(all_frames), config.max_codebook_frames, replace=False)]
-    codebook = Codebook(n_words=config.n_words, random_state=config.random_state).fit(all_frames)
+    codebook = Codebook(n_words=config.n_words, random_state=config.random_state,
+                        n_init=config.codebook_restarts).fit(all_frames)
     codes = [codebook.predict(f) for f in frames]
     timings["codebook_s"] = time.perf_counter() - t0
 
