@@ -231,6 +231,19 @@ def _output_slots(n_lpp: int, n_body: int, velocity: bool) -> tuple[np.ndarray, 
     return pose.astype(np.int64), rate.astype(np.int64)
 
 
+def _refuse_unsupported(model: FrameModel) -> None:
+    """Refuse a model whose featurizer has blocks the kernel does not compute, naming them.
+
+    Coding such a model would need the kernel to reproduce the batch featurizer
+    exactly; without it a stream would get codewords of other features, silently.
+    """
+    options = [f"{name}={value!r}" for name, value in (("heading_components", model.heading_components),
+                                                       ("acceleration", model.acceleration)) if value]
+    if options:
+        raise ValueError(f"the live frame path does not compute {' and '.join(options)} (layout "
+                         f"{model.input_layout!r}); retrain without it for live use")
+
+
 class FramePath:
     """The compiled per-frame path of one model, shared by all its streams.
 
@@ -243,6 +256,7 @@ class FramePath:
     """
 
     def __init__(self, model: FrameModel) -> None:
+        _refuse_unsupported(model)
         self.input_layout = model.input_layout
         self.n_input_joints = get_layout(self.input_layout).n_joints
         self.n_words = model.n_words

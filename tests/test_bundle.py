@@ -204,7 +204,7 @@ def test_heading_block_and_acceleration_round_trip(bundle, tmp_path):
     np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), featurizer.transform_clip(clip))
     assert loaded.featurizer.n_features_out == 3 * (8 + 3)
     # The live frame path computes neither: it must not code such a model.
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="does not compute heading_components=3 and acceleration=True"):
         FramePath(loaded.frame_model())
     path = _rewrite(saved, tmp_path / "no-heading.npz", lambda n, v: None if n == "heading.mean" else v)
     with pytest.raises(BundleError, match="heading_components=3 but lacks arrays \\['heading.mean'\\]"):

@@ -22,10 +22,10 @@ OPTIONS = [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)]
 options = pytest.mark.parametrize("body_components, velocity_span_s", OPTIONS)
 
 
-def fitted(clips, velocity=True, standardize=True, n_words=24, body_components=0, velocity_span_s=0.0):
+def fitted(clips, velocity=True, standardize=True, n_words=24, body_components=0, velocity_span_s=0.0, **options):
     feat = FrameFeaturizer(n_components=6, n_neighbors=10, velocity=velocity, standardize=standardize,
                            body_components=body_components, velocity_span_s=velocity_span_s,
-                           max_lpp_samples=2000).fit(clips)
+                           max_lpp_samples=2000, **options).fit(clips)
     book = Codebook(n_words=n_words, n_init=1).fit(np.concatenate(feat.transform(clips)))
     return feat, book
 
@@ -236,6 +236,26 @@ def test_parts_that_do_not_fit_are_refused(kinect_clips):
         FramePath(dataclasses.replace(model, body_basis=None))
     with pytest.raises(ValueError, match="body projection"):
         FramePath(dataclasses.replace(model, body_basis=model.body_basis[:-3]))
+
+
+@pytest.mark.parametrize("options, named", [
+    (dict(heading_components=3), "heading_components=3"),
+    (dict(acceleration=True), "acceleration=True"),
+    (dict(heading_components=2, acceleration=True), "heading_components=2 and acceleration=True"),
+])
+def test_a_model_with_blocks_the_kernel_lacks_is_refused_naming_them(kinect_clips, options, named):
+    feat, book = fitted(kinect_clips, body_components=4, **options)
+    with pytest.raises(ValueError, match=f"live frame path does not compute {named}"):
+        FramePath(FrameModel.of(feat, book))
+
+
+def test_position_weight_codes_equal_the_batch_path(kinect_clips):
+    # The weight is folded into feature_scale_, which the kernel divides by: nothing of its own to compute.
+    feat, book = fitted(kinect_clips, body_components=4, velocity_span_s=0.2, position_weight=2.0)
+    path = FramePath(FrameModel.of(feat, book))
+    for clip in kinect_clips[::4]:
+        codes, features, _ = live_codes(path, clip)
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
 
 
 def test_stages_redo_the_frame_with_the_body_block(kinect_clips):
