@@ -13,7 +13,7 @@ import pytest
 from tabow.models.bundle import ModelBundle
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools.cli import main
+from tabow.tools.cli import build_parser, frame_options, main
 
 
 def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -38,8 +38,21 @@ def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
         assert 0.0 < row["map"] <= 1.0 and 0.0 <= row["precision_at_10"] <= 1.0
         assert row["fit_s"] > 0 and row["predict_s"] >= 0
         assert row["params"][0]["n_words"] in (16, 32)  # chosen by cross-validation on training data
+        assert row["params"][0]["heading_components"] == 8 and row["params"][0]["acceleration"]  # MSR defaults
     pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert any("confusion" in p for p in pngs) and any("precision-recall" in p for p in pngs)
+
+
+@pytest.mark.parametrize("argv, want", [
+    (["msr-action3d"], {"heading_components": 8, "acceleration": True}),
+    (["msr-action3d", "--heading-components", "0", "--no-acceleration"], {}),
+    (["msr-action3d", "--heading-components", "4", "--position-weight", "2"],
+     {"heading_components": 4, "acceleration": True, "position_weight": 2.0}),
+    (["hdm05"], {}),
+    (["hdm05", "--acceleration", "--position-weight", "1"], {"acceleration": True}),
+])
+def test_eval_frame_options_default_per_dataset_and_can_be_turned_off(argv, want):
+    assert frame_options(build_parser().parse_args(["eval", *argv])) == want
 
 
 def test_convert_train_and_eval_clip_folder(tmp_path, capsys):

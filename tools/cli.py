@@ -15,6 +15,12 @@ from tabow.tools import bench, demo, keys, live
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # tabow eval --pyramid: the clip encodings cross-validated.
 PYRAMID_GRIDS = {"off": (False,), "on": (True,), "cv": (False, True)}
+# tabow eval: featurizer options joining every cross-validated feature variant, per dataset when the
+# command line does not set them.  On MSR-Action3D the heading-frame block (8 PCA dimensions) with
+# acceleration validated highest for ta-bow+dnp-dl on the training subjects' folds (AS mean 91.8 %,
+# against 88.9 % without them); elsewhere they have not been validated, so they stay off.
+DEFAULT_FRAME_OPTIONS = {"msr-action3d": {"heading_components": 8, "acceleration": True}}
+FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
 
 
 def _progress(start: float):
@@ -75,6 +81,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def frame_options(args: argparse.Namespace) -> dict:
+    """The featurizer options of ``tabow eval``: as given, else the dataset's defaults; those left off dropped."""
+    given = {key: getattr(args, key) for key in FRAME_OPTIONS_OFF}
+    defaults = DEFAULT_FRAME_OPTIONS.get(args.dataset, {})
+    chosen = {key: defaults.get(key) if value is None else value for key, value in given.items()}
+    return {key: value for key, value in chosen.items() if value is not None and value != FRAME_OPTIONS_OFF[key]}
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from tabow.tools import evaluation, protocols, reports
 
@@ -107,9 +121,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config.body_components_grid = tuple(args.body_components)
     if args.velocity_span:
         config.velocity_span_grid = tuple(args.velocity_span)
-    config.frame_options = {key: value for key, value in (
-        ("heading_components", args.heading_components), ("acceleration", args.acceleration),
-        ("position_weight", args.position_weight)) if value}
+    config.frame_options = frame_options(args)
     if args.dnpdl_taus:
         config.dnpdl_tau_grid = tuple(args.dnpdl_taus)
     if args.dnpdl_omegas:
@@ -188,9 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "cross-validated with --body-components (default: 0 0.2)")
     p.add_argument("--heading-components", type=int,
                    help="add joint positions in the heading frame (world vertical kept), reduced by PCA to this "
-                        "many dimensions, in every feature variant (default: off)")
-    p.add_argument("--acceleration", action="store_true",
-                   help="add each frame block's second derivative (the moving-pose descriptor's acceleration)")
+                        "many dimensions, in every feature variant (0: off; default: 8 on msr-action3d, else off)")
+    p.add_argument("--acceleration", action=argparse.BooleanOptionalAction,
+                   help="add each frame block's second derivative (the moving-pose descriptor's acceleration; "
+                        "default: on for msr-action3d, else off)")
     p.add_argument("--position-weight", type=float,
                    help="factor on the body and heading blocks after standardisation (default 1)")
     p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
