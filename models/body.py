@@ -23,23 +23,40 @@ BODY_FRAME_JOINTS = {
     "blazepose-33": ("left_hip", "right_hip", "left_shoulder", "right_shoulder"),
 }
 
+# The world's vertical, per simplified layout, where the capture fixes it: Kinect (and the MSR-Action3D
+# files, Kinect real-world metres) and HDM05's ASF/AMC are y up.  Camera-image layouts (COCO, BlazePose)
+# have no known vertical, so they have no heading frame.
+WORLD_UP = {
+    "hdm05-23": (0.0, 1.0, 0.0),
+    "kinect-v1": (0.0, 1.0, 0.0),
+    "kinect-v2": (0.0, 1.0, 0.0),
+    "msr-action3d": (0.0, 1.0, 0.0),
+}
+
 # A body axis shorter than this (metres, after bone normalisation) has no direction.
 DEGENERATE_AXIS = 1e-6
 
 
-def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Joint positions in each frame's own body frame.
+def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int],
+               up: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Joint positions in each frame's own body frame, or in its heading frame.
 
     The origin is the midpoint of the hips; y points from it to the midpoint of
     the shoulders; x is the left-to-right direction (right hip − left hip plus
     right shoulder − left shoulder, so a twisted torso or one badly tracked pair
     still gives an axis) with its y part removed; z = x × y.  The result is
-    invariant to a global rotation and translation of the skeleton.
+    invariant to a global rotation and translation of the skeleton.  With
+    ``up`` (the world's vertical), y is that fixed axis instead: the frame
+    turns only about the vertical (the heading), so a leaning torso, a bend or
+    an arm raised against gravity stay visible, and the result is invariant to
+    a translation and a rotation about the vertical only.
 
     Parameters
     ----------
     positions : ndarray, shape (T, J, 3)
     joints : (left hip, right hip, left shoulder, right shoulder) joint indices
+    up : ndarray, shape (3,), optional
+        Unit world vertical; None: the body's own spine.
 
     Returns
     -------
@@ -53,7 +70,7 @@ def body_frame(positions: np.ndarray, joints: tuple[int, int, int, int]) -> tupl
     positions = np.asarray(positions, dtype=np.float64)
     left_hip, right_hip, left_shoulder, right_shoulder = (positions[:, j] for j in joints)
     origin = 0.5 * (left_hip + right_hip)
-    up = 0.5 * (left_shoulder + right_shoulder) - origin
+    up = 0.5 * (left_shoulder + right_shoulder) - origin if up is None else np.broadcast_to(up, origin.shape)
     up_norm = np.linalg.norm(up, axis=1, keepdims=True)
     y = np.divide(up, up_norm, out=np.zeros_like(up), where=up_norm > DEGENERATE_AXIS)
     lateral = (right_hip - left_hip) + (right_shoulder - left_shoulder)
@@ -73,3 +90,10 @@ def body_frame_joints(layout: str) -> np.ndarray:
         raise ValueError(f"no body frame is defined for layout {layout!r}; known: {', '.join(BODY_FRAME_JOINTS)}")
     spec = get_layout(layout)
     return np.asarray([spec.index(name) for name in BODY_FRAME_JOINTS[layout]], dtype=np.intp)
+
+
+def world_up(layout: str) -> np.ndarray:
+    """(3,) unit vertical of ``layout`` (see :data:`WORLD_UP`)."""
+    if layout not in WORLD_UP:
+        raise ValueError(f"no world vertical is known for layout {layout!r}; known: {', '.join(WORLD_UP)}")
+    return np.asarray(WORLD_UP[layout], dtype=np.float64)

@@ -1,7 +1,9 @@
 """The per-frame feature pipeline: simplify → normalise bones → pairwise distances → LPP (DESIGN §4 steps 1–4).
 
 Optionally (``body_components > 0``, beyond the paper) a second block of body-frame
-joint positions — the skeleton seen from its own hips and shoulders — reduced by PCA.
+joint positions — the skeleton seen from its own hips and shoulders — reduced by PCA;
+likewise (``heading_components > 0``) a block in the heading frame, which keeps the
+world vertical; and (``acceleration``) each block's second derivative.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from sklearn.utils.validation import check_is_fitted
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import convert, get_layout
 
-from .body import body_frame, body_frame_joints
+from .body import body_frame, body_frame_joints, world_up
 from .features import pairwise_distances, velocity_span_frames
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
@@ -70,6 +72,23 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         direction of a motion relative to the body (a hand drawing a tick or a
         cross); body-frame positions are not.  Degenerate frames get the PCA
         centre.
+    heading_components : int
+        0 (default): off.  Otherwise append a block of every joint relative to
+        the hip centre in the heading frame (:func:`body_frame` with the
+        layout's world vertical, :data:`WORLD_UP`), reduced by PCA to this many
+        dimensions (and their rates with ``velocity``).  The body frame turns
+        with the torso, so it cannot see a lean, a bend or a raised arm against
+        gravity; this frame keeps the vertical.  Not computed by the live engine.
+    acceleration : bool
+        With ``velocity``, also append each block's second derivative (the rate
+        of its rate, over the same span), as the "moving pose" descriptor does
+        (Zanfir et al. 2013).  Not computed by the live engine.
+    position_weight : float
+        Factor on the body and heading blocks (and their rates) after scaling:
+        with ``standardize`` every dimension weighs alike in k-means, so the
+        20 distance dimensions outvote 8 body dimensions; this moves that
+        balance (k-means' squared distances count them weight² times).  It is
+        folded into ``feature_scale_``.
     random_state : int or None
 
     Attributes
@@ -83,13 +102,18 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         Usable training frames (bone lengths are averaged over all of them).
     body_axes_ : ndarray, shape (4,)
         Indices (simplified layout) of the left hip, right hip, left and right
-        shoulder; only with ``body_components``.
+        shoulder; only with ``body_components`` or ``heading_components``.
     body_mean_ : ndarray, shape (3 J,)
     body_components_ : ndarray, shape (3 J, body_components)
         PCA of the flattened body-frame positions; only with ``body_components``.
+    heading_mean_ : ndarray, shape (3 J,)
+    heading_components_ : ndarray, shape (3 J, heading_components)
+        PCA of the flattened heading-frame positions; only with ``heading_components``.
     feature_mean_, feature_scale_ : ndarray, shape (n_features_out,)
         Standardisation (0 and 1 when ``standardize`` is False).  Columns are
-        [LPP, LPP rate, body, body rate], each rate present with ``velocity``.
+        [LPP, LPP rate, LPP acceleration, body, body rate, body acceleration,
+        heading, heading rate, heading acceleration], each block present when
+        on, each rate with ``velocity``, each acceleration with ``acceleration``.
     """
 
     def __init__(
@@ -103,6 +127,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         velocity_span_s: float = 0.0,
         standardize: bool = False,
         body_components: int = 0,
+        heading_components: int = 0,
+        acceleration: bool = False,
+        position_weight: float = 1.0,
         random_state: int | None = 0,
     ):
         self.layout = layout
@@ -114,6 +141,9 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         self.velocity_span_s = velocity_span_s
         self.standardize = standardize
         self.body_components = body_components
+        self.heading_components = heading_components
+        self.acceleration = acceleration
+        self.position_weight = position_weight
         self.random_state = random_state
 
     def _check_layout(self, clips: Sequence[Clip]) -> str:
@@ -127,6 +157,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
 
     def fit(self, clips: Sequence[Clip], y=None):
         """Learn bone lengths and the LPP projection from the usable frames of ``clips``."""
+        if self.acceleration and not self.velocity:
+            raise ValueError("FrameFeaturizer: acceleration needs velocity")
         self.input_layout_ = self._check_layout(clips)
         self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
         frames = [self._simplified(c.positions[usable_frames(c)]) for c in clips]
@@ -147,45 +179,72 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         ).fit(pairwise_distances(self.normalizer_.transform(positions)))
         self.n_fit_frames_ = int(sizes.sum())
         log.info("FrameFeaturizer: %d clips, %d usable frames, LPP on %d", len(clips), self.n_fit_frames_, len(idx))
-        if self.body_components:
-            self._fit_body(np.concatenate(frames))
-        self._set_scaling(np.zeros(self._n_out()), np.ones(self._n_out()))
+        if self._position_blocks():
+            self.body_axes_ = body_frame_joints(self.layout_)
+            normalised = self.normalizer_.transform(np.concatenate(frames))
+            for block in self._position_blocks():
+                self._fit_position_block(block, normalised)
+        if not self.position_weight > 0:
+            raise ValueError(f"FrameFeaturizer: position_weight must be positive, got {self.position_weight}")
+        mean, scale = np.zeros(self._n_out()), np.ones(self._n_out())
         if self.standardize:
+            self._set_scaling(mean, scale)
             raw = np.concatenate([self.transform_clip(c) for c in clips])
-            scale = raw.std(axis=0)
-            self._set_scaling(raw.mean(axis=0), np.where(scale > 0, scale, 1.0))
+            mean, scale = raw.mean(axis=0), np.where(raw.std(axis=0) > 0, raw.std(axis=0), 1.0)
+        # Dividing the scale multiplies the scaled features: the position blocks follow the distance block.
+        scale[self.lpp_.components_.shape[1] * self._n_derivatives():] /= self.position_weight
+        self._set_scaling(mean, scale)
         return self
 
     def _simplified(self, positions: np.ndarray) -> np.ndarray:
         """Input-layout frames ``(T, J_in, 3)`` in the simplified layout."""
         return convert(np.asarray(positions), self.input_layout_, self.layout_)
 
-    def _fit_body(self, positions: np.ndarray) -> None:
-        """PCA of the body-frame positions of training frames ``(N, J, 3)`` (all of them: PCA is cheap)."""
-        self.body_axes_ = body_frame_joints(self.layout_)
-        coordinates, degenerate = body_frame(self.normalizer_.transform(positions), tuple(self.body_axes_))
-        flat = coordinates[~degenerate].reshape(int((~degenerate).sum()), -1)
-        if len(flat) <= self.body_components:
-            raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a body frame, "
-                             f"need more than body_components={self.body_components}")
-        pca = PCA(n_components=self.body_components, svd_solver="full").fit(flat)
-        self._set_body_projection(pca.mean_, pca.components_.T)
-        log.info("FrameFeaturizer: body-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
-                 len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
+    def _block_size(self, block: str) -> int:
+        """PCA dimension of position block ``block`` ("body" or "heading")."""
+        return {"body": self.body_components, "heading": self.heading_components}[block]
 
-    def _set_body_projection(self, mean: np.ndarray, components: np.ndarray) -> None:
+    def _position_blocks(self) -> list[str]:
+        """The joint-position blocks that are on, in column order."""
+        return [block for block in ("body", "heading") if self._block_size(block)]
+
+    def _block_coordinates(self, block: str, normalised: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(T, J, 3) joint coordinates of ``block``'s frame and the (T,) degenerate frames (:func:`body_frame`)."""
+        up = world_up(self.layout_) if block == "heading" else None
+        return body_frame(normalised, tuple(self.body_axes_), up)
+
+    def _fit_position_block(self, block: str, normalised: np.ndarray) -> None:
+        """PCA of ``block``'s coordinates of bone-normalised training frames ``(N, J, 3)`` (all: PCA is cheap)."""
+        n = self._block_size(block)
+        coordinates, degenerate = self._block_coordinates(block, normalised)
+        flat = coordinates[~degenerate].reshape(int((~degenerate).sum()), -1)
+        if len(flat) <= n:
+            raise ValueError(f"FrameFeaturizer.fit: {len(flat)} frames with a {block} frame, "
+                             f"need more than {block}_components={n}")
+        pca = PCA(n_components=n, svd_solver="full").fit(flat)
+        self._set_projection(block, pca.mean_, pca.components_.T)
+        log.info("FrameFeaturizer: %s-frame PCA on %d frames (%d degenerate) keeps %.1f %% of the variance",
+                 block, len(flat), int(degenerate.sum()), 100 * pca.explained_variance_ratio_.sum())
+
+    def _set_projection(self, block: str, mean: np.ndarray, components: np.ndarray) -> None:
+        """Set ``block``'s PCA as attributes ``<block>_mean_`` and ``<block>_components_``."""
         mean, components = np.asarray(mean, dtype=np.float64), np.asarray(components, dtype=np.float64)
-        n_in = 3 * get_layout(self.layout_).n_joints
-        if mean.shape != (n_in,) or components.shape != (n_in, self.body_components):
-            raise ValueError(f"body projection must be a ({n_in},) mean and ({n_in}, {self.body_components}) "
+        n_in, n = 3 * get_layout(self.layout_).n_joints, self._block_size(block)
+        if mean.shape != (n_in,) or components.shape != (n_in, n):
+            raise ValueError(f"{block} projection must be a ({n_in},) mean and ({n_in}, {n}) "
                              f"components, got {mean.shape} and {components.shape}")
-        self.body_mean_, self.body_components_ = mean, components
+        setattr(self, f"{block}_mean_", mean)
+        setattr(self, f"{block}_components_", components)
 
     def _n_static(self) -> int:
-        return self.lpp_.components_.shape[1] + (self.body_components_.shape[1] if self.body_components else 0)
+        return self.lpp_.components_.shape[1] + sum(self._block_size(b) for b in self._position_blocks())
+
+    def _n_derivatives(self) -> int:
+        """Columns per static column: itself, its rate with ``velocity``, its acceleration with ``acceleration``."""
+        return 1 + bool(self.velocity) + bool(self.velocity and self.acceleration)
 
     def _n_out(self) -> int:
-        return 2 * self._n_static() if self.velocity else self._n_static()
+        return self._n_static() * self._n_derivatives()
 
     def _set_scaling(self, mean: np.ndarray, scale: np.ndarray) -> None:
         mean, scale = np.asarray(mean, dtype=np.float64), np.asarray(scale, dtype=np.float64)
@@ -198,11 +257,13 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
     def from_parts(cls, input_layout: str, normalizer: BoneLengthNormalizer, lpp: LocalityPreservingProjection,
                    n_fit_frames: int = 0, feature_mean: np.ndarray | None = None,
                    feature_scale: np.ndarray | None = None,
-                   body_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
+                   body_projection: tuple[np.ndarray, np.ndarray] | None = None,
+                   heading_projection: tuple[np.ndarray, np.ndarray] | None = None, **params) -> "FrameFeaturizer":
         """A fitted featurizer from saved parts (the model bundle rebuilds it this way).
 
-        ``body_projection`` is the body block's PCA (mean (3 J,), components
-        (3 J, body_components)), required when ``params`` turn the block on.
+        ``body_projection`` and ``heading_projection`` are those blocks' PCAs
+        (mean (3 J,), components (3 J, n)), each required when ``params`` turn
+        its block on.
         """
         featurizer = cls(input_layout, **params)
         featurizer.input_layout_ = input_layout
@@ -212,11 +273,12 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         featurizer.normalizer_ = normalizer
         featurizer.lpp_ = lpp
         featurizer.n_fit_frames_ = n_fit_frames
-        if featurizer.body_components:
-            if body_projection is None:
-                raise ValueError(f"body_components={featurizer.body_components} needs the body projection")
+        projections = {"body": body_projection, "heading": heading_projection}
+        for block in featurizer._position_blocks():
+            if projections[block] is None:
+                raise ValueError(f"{block}_components={featurizer._block_size(block)} needs the {block} projection")
             featurizer.body_axes_ = body_frame_joints(featurizer.layout_)
-            featurizer._set_body_projection(*body_projection)
+            featurizer._set_projection(block, *projections[block])
         n_out = featurizer._n_out()
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
@@ -236,15 +298,16 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         return (pairwise_distances(normalised) - self.lpp_.mean_) @ self.lpp_.components_
 
     def _static_blocks(self, positions: np.ndarray) -> list[np.ndarray]:
-        """The per-frame blocks before velocity: [LPP (T, d)] plus [body (T, body_components)] when on."""
+        """The per-frame blocks before velocity: [LPP (T, d)] plus each position block that is on (T, n)."""
         check_is_fitted(self, "lpp_")
         normalised = self.normalizer_.transform(self._simplified(positions))
         blocks = [self._distance_block(normalised)]
-        if self.body_components:
-            coordinates, degenerate = body_frame(normalised, tuple(self.body_axes_))
-            body = (coordinates.reshape(len(coordinates), -1) - self.body_mean_) @ self.body_components_
-            body[degenerate] = 0.0
-            blocks.append(body)
+        for block in self._position_blocks():
+            coordinates, degenerate = self._block_coordinates(block, normalised)
+            projected = ((coordinates.reshape(len(coordinates), -1) - getattr(self, f"{block}_mean_"))
+                         @ getattr(self, f"{block}_components_"))
+            projected[degenerate] = 0.0
+            blocks.append(projected)
         return blocks
 
     def transform_positions(self, positions: np.ndarray, fps: float | None = None) -> np.ndarray:
@@ -257,8 +320,13 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         if self.velocity:
             if fps is None or not fps > 0:
                 raise ValueError(f"transform_positions: velocity features need a positive fps, got {fps}")
-            blocks = [part for block in blocks for part in (block, self._rate(block, fps))]
+            blocks = [part for block in blocks for part in self._derivatives(block, fps)]
         return (np.hstack(blocks) - self.feature_mean_) / self.feature_scale_
+
+    def _derivatives(self, block: np.ndarray, fps: float) -> list[np.ndarray]:
+        """``block`` (T, n), its rate and, with ``acceleration``, the rate of its rate."""
+        rate = self._rate(block, fps)
+        return [block, rate, self._rate(rate, fps)] if self.acceleration else [block, rate]
 
     def _rate(self, block: np.ndarray, fps: float) -> np.ndarray:
         """Per-second rate of change of ``block`` (T, n) over ``velocity_span_s`` (0 on the first frame)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,6 +12,8 @@ import pytest
 from tabow.engine.frame_path import FramePath
 from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
+from tabow.models.codebook import Codebook
+from tabow.models.frames import FrameFeaturizer
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
 
@@ -187,6 +190,24 @@ def test_body_block_and_velocity_span_round_trip_and_code_live(options_bundle, o
 def test_body_block_without_its_arrays_is_refused(options_saved, tmp_path):
     path = _rewrite(options_saved, tmp_path / "no-body.npz", lambda n, v: None if n == "body.components" else v)
     with pytest.raises(BundleError, match="body_components=3 but lacks arrays \\['body.components'\\]"):
+        ModelBundle.load(path)
+
+
+def test_heading_block_and_acceleration_round_trip(bundle, tmp_path):
+    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
+    featurizer = FrameFeaturizer(clips[0].layout, n_components=8, velocity=True, standardize=True,
+                                 heading_components=3, acceleration=True, position_weight=2.0).fit(clips)
+    codebook = Codebook(n_words=12).fit(np.concatenate(featurizer.transform(clips)))
+    saved = replace(bundle, featurizer=featurizer, codebook=codebook).save(tmp_path / "heading.npz")
+    loaded = ModelBundle.load(saved)
+    clip = MotionGenerator(seed=9).clip("squat")
+    np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), featurizer.transform_clip(clip))
+    assert loaded.featurizer.n_features_out == 3 * (8 + 3)
+    # The live frame path computes neither: it must not code such a model.
+    with pytest.raises(ValueError, match="does not compute heading_components=3 and acceleration=True"):
+        FramePath(loaded.frame_model())
+    path = _rewrite(saved, tmp_path / "no-heading.npz", lambda n, v: None if n == "heading.mean" else v)
+    with pytest.raises(BundleError, match="heading_components=3 but lacks arrays \\['heading.mean'\\]"):
         ModelBundle.load(path)
 
 
