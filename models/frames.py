@@ -159,6 +159,8 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         """Learn bone lengths and the LPP projection from the usable frames of ``clips``."""
         if self.acceleration and not self.velocity:
             raise ValueError("FrameFeaturizer: acceleration needs velocity")
+        if not self.position_weight > 0:
+            raise ValueError(f"FrameFeaturizer: position_weight must be positive, got {self.position_weight}")
         self.input_layout_ = self._check_layout(clips)
         self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
         frames = [self._simplified(c.positions[usable_frames(c)]) for c in clips]
@@ -184,13 +186,12 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
             normalised = self.normalizer_.transform(np.concatenate(frames))
             for block in self._position_blocks():
                 self._fit_position_block(block, normalised)
-        if not self.position_weight > 0:
-            raise ValueError(f"FrameFeaturizer: position_weight must be positive, got {self.position_weight}")
         mean, scale = np.zeros(self._n_out()), np.ones(self._n_out())
         if self.standardize:
             self._set_scaling(mean, scale)
             raw = np.concatenate([self.transform_clip(c) for c in clips])
-            mean, scale = raw.mean(axis=0), np.where(raw.std(axis=0) > 0, raw.std(axis=0), 1.0)
+            spread = raw.std(axis=0)
+            mean, scale = raw.mean(axis=0), np.where(spread > 0, spread, 1.0)
         # Dividing the scale multiplies the scaled features: the position blocks follow the distance block.
         scale[self.lpp_.components_.shape[1] * self._n_derivatives():] /= self.position_weight
         self._set_scaling(mean, scale)
