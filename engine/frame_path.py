@@ -2,8 +2,9 @@
 
 One call per frame does what the batch path does in several array passes:
 lost-joint check and fill → bone-length normalisation → pairwise distances →
-LPP projection (+ body-frame joints, PCA-projected) → standardisation (+ velocity,
-over a span of frames kept in a per-stream ring) → nearest codeword.  At a few
+LPP projection (+ body-frame and heading-frame joints, each PCA-projected) →
+standardisation (+ velocity over a span of frames kept in a per-stream ring,
++ acceleration, the velocity's own rate over the same span) → nearest codeword.  At a few
 hundred numbers per frame, a chain of NumPy calls costs more in dispatch than
 in arithmetic, so the chain is one numba kernel over preallocated buffers:
 no allocation and no Python-level loop per frame.  The batch path
@@ -21,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from tabow.models.body import DEGENERATE_AXIS, body_frame_joints
+from tabow.models.body import DEGENERATE_AXIS, body_frame_joints, world_up
 from tabow.models.bundle_file import FrameModel
 from tabow.models.features import pair_indices, velocity_span_frames
 from tabow.streamer.layouts import get_layout, mapping
@@ -96,28 +97,31 @@ def _pose_features(positions, bones, reference, pairs, lpp_mean, components, joi
 
 
 @njit(cache=True, nogil=True)
-def _body_features(joints_out, axes, body_mean, basis, degenerate_axis, body):
-    """Body-frame block of one frame: the normalised joints in their hips-and-shoulders frame, PCA-projected.
+def _position_block(joints_out, axes, up, mean, basis, degenerate_axis, block):
+    """Body-frame (``up`` empty) or heading-frame (``up`` the world vertical) block of one frame, PCA-projected.
 
     As :func:`tabow.models.body.body_frame` on the batch normaliser's output (which keeps the
-    root in place where ``joints_out`` has it at the origin; the body frame is translation-free).
+    root in place where ``joints_out`` has it at the origin; both frames are translation-free).
     A degenerate frame gets the PCA centre, 0, as in the batch featurizer.
     """
-    body[:] = 0.0
+    block[:] = 0.0
     if basis.shape[1] == 0:
         return
     left_hip, right_hip, left_shoulder, right_shoulder = axes[0], axes[1], axes[2], axes[3]
     ox = 0.5 * (joints_out[left_hip, 0] + joints_out[right_hip, 0])
     oy = 0.5 * (joints_out[left_hip, 1] + joints_out[right_hip, 1])
     oz = 0.5 * (joints_out[left_hip, 2] + joints_out[right_hip, 2])
-    ux = 0.5 * (joints_out[left_shoulder, 0] + joints_out[right_shoulder, 0]) - ox
-    uy = 0.5 * (joints_out[left_shoulder, 1] + joints_out[right_shoulder, 1]) - oy
-    uz = 0.5 * (joints_out[left_shoulder, 2] + joints_out[right_shoulder, 2]) - oz
+    if up.shape[0] == 3:
+        ux, uy, uz = up[0], up[1], up[2]
+    else:
+        ux = 0.5 * (joints_out[left_shoulder, 0] + joints_out[right_shoulder, 0]) - ox
+        uy = 0.5 * (joints_out[left_shoulder, 1] + joints_out[right_shoulder, 1]) - oy
+        uz = 0.5 * (joints_out[left_shoulder, 2] + joints_out[right_shoulder, 2]) - oz
     up_norm = np.sqrt(ux * ux + uy * uy + uz * uz)
     if up_norm <= degenerate_axis:
         return
     yx, yy, yz = ux / up_norm, uy / up_norm, uz / up_norm
-    # Left to right: right hip − left hip plus right shoulder − left shoulder, its spine part removed.
+    # Left to right: right hip − left hip plus right shoulder − left shoulder, its y part removed.
     lx = (joints_out[right_hip, 0] - joints_out[left_hip, 0]) + (joints_out[right_shoulder, 0]
                                                                  - joints_out[left_shoulder, 0])
     ly = (joints_out[right_hip, 1] - joints_out[left_hip, 1]) + (joints_out[right_shoulder, 1]
@@ -133,26 +137,30 @@ def _body_features(joints_out, axes, body_mean, basis, degenerate_axis, body):
     zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx  # z = x × y
     for j in range(joints_out.shape[0]):
         rx, ry, rz = joints_out[j, 0] - ox, joints_out[j, 1] - oy, joints_out[j, 2] - oz
-        cx = rx * xx + ry * xy + rz * xz - body_mean[3 * j]
-        cy = rx * yx + ry * yy + rz * yz - body_mean[3 * j + 1]
-        cz = rx * zx + ry * zy + rz * zz - body_mean[3 * j + 2]
+        cx = rx * xx + ry * xy + rz * xz - mean[3 * j]
+        cy = rx * yx + ry * yy + rz * yz - mean[3 * j + 1]
+        cz = rx * zx + ry * zy + rz * zz - mean[3 * j + 2]
         for c in range(basis.shape[1]):
-            body[c] += cx * basis[3 * j, c] + cy * basis[3 * j + 1, c] + cz * basis[3 * j + 2, c]
+            block[c] += cx * basis[3 * j, c] + cy * basis[3 * j + 1, c] + cz * basis[3 * j + 2, c]
 
 
 @njit(cache=True, nogil=True)
-def _standardised(static, history, n_seen, fps, span_s, velocity, pose_slot, rate_slot, mean, scale, features):
+def _standardised(static, history, rates, n_seen, fps, span_s, velocity, acceleration, slots, mean, scale,
+                  features):
     """Standardised features of the frame in the batch featurizer's column order.
 
-    ``static`` holds the blocks before velocity ([LPP, body]); ``pose_slot[i]`` is
-    the output column of ``static[i]`` and, with ``velocity``, ``rate_slot[i]``
-    that of its rate, taken k usable frames back (k = max(1, round(span_s · fps)),
-    1 for span 0, at most the history's length) or back to the stream's first
-    frame when fewer came before; 0 on the first.  ``history`` is a ring of the
-    last static vectors by usable-frame count; this frame is written into it.
+    ``static`` holds the blocks before velocity ([LPP, body, heading]);
+    ``slots[0, i]`` is the output column of ``static[i]`` and, with ``velocity``,
+    ``slots[1, i]`` that of its rate, taken k usable frames back (k = max(1,
+    round(span_s · fps)), 1 for span 0, at most the history's length) or back to
+    the stream's first frame when fewer came before; 0 on the first.  With
+    ``acceleration``, ``slots[2, i]`` is the rate's own rate over the same k
+    frames, as the batch path differentiates its rate sequence.  ``history`` and
+    ``rates`` are rings of the last static and rate vectors by usable-frame
+    count; this frame's are written into them.
     """
     for i in range(static.shape[0]):
-        column = pose_slot[i]
+        column = slots[0, i]
         features[column] = (static[i] - mean[column]) / scale[column]
     if not velocity:
         return
@@ -160,12 +168,16 @@ def _standardised(static, history, n_seen, fps, span_s, velocity, pose_slot, rat
     span = max(1, int(np.rint(span_s * fps))) if span_s > 0 else 1
     steps = min(span, capacity, n_seen)
     back = (n_seen - steps) % capacity
+    slot = n_seen % capacity  # after the reads: with a full span, the oldest frame is this slot
     for i in range(static.shape[0]):
         rate = (static[i] - history[back, i]) * (fps / steps) if steps else 0.0
-        column = rate_slot[i]
+        column = slots[1, i]
         features[column] = (rate - mean[column]) / scale[column]
-    slot = n_seen % capacity  # after the read: with a full span, the oldest frame is this slot
-    for i in range(static.shape[0]):
+        if acceleration:
+            change = (rate - rates[back, i]) * (fps / steps) if steps else 0.0
+            column = slots[2, i]
+            features[column] = (change - mean[column]) / scale[column]
+            rates[slot, i] = rate
         history[slot, i] = static[i]
 
 
@@ -185,63 +197,61 @@ def _nearest(features, centers_t, half_sq_norms, scores):
 
 
 @njit(cache=True, nogil=True)
-def _work_views(work, n_joints, n_pairs, n_lpp, n_static, n_features, n_words):
+def _work_views(work, n_joints, n_pairs, n_lpp, n_body, n_heading, n_features, n_words):
     """The scratch buffer cut into the kernel's arrays (views, no copy)."""
     joints_out = work[:3 * n_joints].reshape(n_joints, 3)
     offset = 3 * n_joints
     distances = work[offset:offset + n_pairs]
     offset += n_pairs
+    n_static = n_lpp + n_body + n_heading
     pose = work[offset:offset + n_lpp]
-    body = work[offset + n_lpp:offset + n_static]
+    body = work[offset + n_lpp:offset + n_lpp + n_body]
+    heading = work[offset + n_lpp + n_body:offset + n_static]
     static = work[offset:offset + n_static]
     offset += n_static
     features = work[offset:offset + n_features]
     offset += n_features
     scores = work[offset:offset + n_words]
-    return joints_out, distances, pose, body, static, features, scores
+    return joints_out, distances, pose, body, heading, static, features, scores
 
 
 @njit(cache=True, nogil=True)
-def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, history, flags, work,
-                bones, reference, pairs, lpp_mean, components, axes, body_mean, basis, degenerate_axis,
-                span_s, velocity, pose_slot, rate_slot, mean, scale, centers_t, half_sq_norms):
+def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, history, rates, flags, work,
+                bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
+                heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
+                centers_t, half_sq_norms):
     status = _gather_checked(joints, index, positions, incoming, max_lost_fraction, flags[_HAS_POSITIONS] == 1)
     if status < 0:
         return status
     flags[_HAS_POSITIONS] = 1
     flags[_FILLED] = status
-    joints_out, distances, pose, body, static, features, scores = _work_views(
-        work, reference.shape[0] + 1, pairs.shape[0], components.shape[1], pose_slot.shape[0],
-        centers_t.shape[0], centers_t.shape[1])
+    joints_out, distances, pose, body, heading, static, features, scores = _work_views(
+        work, reference.shape[0] + 1, pairs.shape[0], components.shape[1], body_basis.shape[1],
+        heading_basis.shape[1], centers_t.shape[0], centers_t.shape[1])
     _pose_features(positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose)
-    _body_features(joints_out, axes, body_mean, basis, degenerate_axis, body)
-    _standardised(static, history, flags[_N_SEEN], fps, span_s, velocity, pose_slot, rate_slot, mean, scale,
+    _position_block(joints_out, axes, no_up, body_mean, body_basis, degenerate_axis, body)
+    _position_block(joints_out, axes, up, heading_mean, heading_basis, degenerate_axis, heading)
+    _standardised(static, history, rates, flags[_N_SEEN], fps, span_s, velocity, acceleration, slots, mean, scale,
                   features)
     flags[_N_SEEN] += 1
     return _nearest(features, centers_t, half_sq_norms, scores)
 
 
-def _output_slots(n_lpp: int, n_body: int, velocity: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Output columns of each static feature and of its rate: [LPP, LPP rate, body, body rate] with velocity."""
-    lpp, body = np.arange(n_lpp), np.arange(n_body)
-    if not velocity:
-        return np.arange(n_lpp + n_body, dtype=np.int64), np.zeros(n_lpp + n_body, dtype=np.int64)
-    pose = np.concatenate([lpp, 2 * n_lpp + body])
-    rate = np.concatenate([n_lpp + lpp, 2 * n_lpp + n_body + body])
-    return pose.astype(np.int64), rate.astype(np.int64)
+def _output_slots(block_sizes: tuple[int, ...], n_derivatives: int) -> np.ndarray:
+    """(3, n_static) output columns of each static feature, of its rate and of its acceleration.
 
-
-def _refuse_unsupported(model: FrameModel) -> None:
-    """Refuse a model whose featurizer has blocks the kernel does not compute, naming them.
-
-    Coding such a model would need the kernel to reproduce the batch featurizer
-    exactly; without it a stream would get codewords of other features, silently.
+    The batch featurizer's order: each block, then its rate, then its acceleration
+    ([LPP, LPP rate, LPP acceleration, body, body rate, …]), as many of the three as
+    ``n_derivatives``; rows past ``n_derivatives`` are unused zeros.
     """
-    options = [f"{name}={value!r}" for name, value in (("heading_components", model.heading_components),
-                                                       ("acceleration", model.acceleration)) if value]
-    if options:
-        raise ValueError(f"the live frame path does not compute {' and '.join(options)} (layout "
-                         f"{model.input_layout!r}); retrain without it for live use")
+    slots = np.zeros((3, sum(block_sizes)), dtype=np.int64)
+    start = column = 0
+    for size in block_sizes:
+        for derivative in range(n_derivatives):
+            slots[derivative, column:column + size] = start + derivative * size + np.arange(size)
+        start += n_derivatives * size
+        column += size
+    return slots
 
 
 class FramePath:
@@ -252,15 +262,18 @@ class FramePath:
     model : FrameModel
         The arrays of the per-frame pipeline (``ModelBundle.frame_model()``,
         ``LiveModel.frame``, or ``FrameModel.of(featurizer, codebook)``),
-        with or without the body-frame block and the velocity span.
+        with or without the body-frame and heading-frame blocks, the velocity
+        span and acceleration.
     """
 
     def __init__(self, model: FrameModel) -> None:
-        _refuse_unsupported(model)
         self.input_layout = model.input_layout
         self.n_input_joints = get_layout(self.input_layout).n_joints
         self.n_words = model.n_words
         self.velocity = bool(model.velocity)
+        self.acceleration = bool(model.acceleration)
+        if self.acceleration and not self.velocity:
+            raise ValueError(f"model of layout {self.input_layout!r} has acceleration without velocity")
         self.velocity_span_s = float(model.velocity_span_s)
         simplified = mapping(self.input_layout, model.layout)
         bones = get_layout(model.layout).bones()
@@ -272,9 +285,15 @@ class FramePath:
         self._pairs = np.ascontiguousarray(np.stack(pair_indices(n_joints), axis=1), dtype=np.int64)
         self._lpp_mean = np.ascontiguousarray(model.lpp_mean, dtype=np.float64)
         self._components = np.ascontiguousarray(model.lpp_components, dtype=np.float64)
-        self._set_body(model, n_joints)
-        n_lpp, n_body = self._components.shape[1], self._basis.shape[1]
-        self._pose_slot, self._rate_slot = _output_slots(n_lpp, n_body, self.velocity)
+        self._axes = np.ascontiguousarray(body_frame_joints(model.layout), dtype=np.int64) \
+            if model.body_components or model.heading_components else np.zeros(4, np.int64)
+        self._body = self._position_projection(model, "body", n_joints)
+        self._heading = self._position_projection(model, "heading", n_joints)
+        # The heading frame's fixed y axis; the body frame's comes from each frame's spine (none given).
+        self._up = np.ascontiguousarray(world_up(model.layout)) if model.heading_components else np.zeros(3)
+        n_lpp, n_body, n_heading = self._components.shape[1], self._body[1].shape[1], self._heading[1].shape[1]
+        n_derivatives = 1 + self.velocity + self.acceleration
+        self._slots = _output_slots((n_lpp, n_body, n_heading), n_derivatives)
         self._mean = np.ascontiguousarray(model.feature_mean, dtype=np.float64)
         self._scale = np.ascontiguousarray(model.feature_scale, dtype=np.float64)
         # A span of k frames at the fastest rate the protocol accepts; 1 slot without a span, unused without velocity.
@@ -282,29 +301,32 @@ class FramePath:
         centers = np.asarray(model.centers, dtype=np.float64)
         self._centers_t = np.ascontiguousarray(centers.T)
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", centers, centers)
-        self._check_shapes(n_joints, centers)
-        self._sizes = (n_joints, len(self._pairs), n_lpp, n_lpp + n_body, centers.shape[1], centers.shape[0])
+        n_static = n_lpp + n_body + n_heading
+        self._check_shapes(n_joints, centers, n_static * n_derivatives)
+        self._sizes = (n_joints, len(self._pairs), n_lpp, n_body, n_heading, centers.shape[1], centers.shape[0])
         self._model = (self._bones, self._reference, self._pairs, self._lpp_mean, self._components, self._axes,
-                       self._body_mean, self._basis, DEGENERATE_AXIS, self.velocity_span_s, self.velocity,
-                       self._pose_slot, self._rate_slot, self._mean, self._scale, self._centers_t,
-                       self._half_sq_norms)
+                       np.zeros(0), *self._body, self._up, *self._heading,
+                       DEGENERATE_AXIS, self.velocity_span_s, self.velocity, self.acceleration, self._slots,
+                       self._mean, self._scale, self._centers_t, self._half_sq_norms)
 
-    def _set_body(self, model: FrameModel, n_joints: int) -> None:
-        """The body block's joints and PCA (empty arrays when the block is off: the kernel skips it)."""
-        if not model.body_components:
-            self._axes, self._body_mean, self._basis = np.zeros(4, np.int64), np.zeros(0), np.zeros((3 * n_joints, 0))
-            return
-        if model.body_mean is None or model.body_basis is None:
-            raise ValueError(f"body_components={model.body_components} needs the body projection")
-        self._axes = np.ascontiguousarray(body_frame_joints(model.layout), dtype=np.int64)
-        self._body_mean = np.ascontiguousarray(model.body_mean, dtype=np.float64)
-        self._basis = np.ascontiguousarray(model.body_basis, dtype=np.float64)
+    @staticmethod
+    def _position_projection(model: FrameModel, block: str, n_joints: int) -> tuple[np.ndarray, np.ndarray]:
+        """``block``'s PCA (mean, basis), or empty arrays when the block is off (the kernel skips it)."""
+        n = getattr(model, f"{block}_components")
+        if not n:
+            return np.zeros(0), np.zeros((3 * n_joints, 0))
+        mean, basis = getattr(model, f"{block}_mean"), getattr(model, f"{block}_basis")
+        if mean is None or basis is None:
+            raise ValueError(f"{block}_components={n} needs the {block} projection")
+        mean, basis = np.ascontiguousarray(mean, dtype=np.float64), np.ascontiguousarray(basis, dtype=np.float64)
+        if basis.shape != (3 * n_joints, n) or mean.shape != (3 * n_joints,):
+            raise ValueError(f"model parts of layout {model.input_layout!r} do not fit together: {block} projection "
+                             f"{basis.shape} and mean {mean.shape} for {n_joints} joints and {block}_components={n}")
+        return mean, basis
 
-    def _check_shapes(self, n_joints: int, centers: np.ndarray) -> None:
+    def _check_shapes(self, n_joints: int, centers: np.ndarray, n_features: int) -> None:
         """The kernel does not bounds-check, so every array it indexes must agree here, once."""
         n_pairs, d = self._components.shape
-        n_static = d + self._basis.shape[1]
-        n_features = 2 * n_static if self.velocity else n_static
         problems = []
         if len(self._bones) != n_joints - 1 or len(self._reference) != n_joints - 1:
             problems.append(f"{len(self._bones)} bones and {len(self._reference)} bone lengths for {n_joints} joints")
@@ -313,9 +335,6 @@ class FramePath:
             problems.append("bone joint indices outside the layouts")
         if n_pairs != len(self._pairs) or self._lpp_mean.shape != (n_pairs,):
             problems.append(f"LPP of {n_pairs} rows and mean {self._lpp_mean.shape} for {len(self._pairs)} joint pairs")
-        if self._basis.shape[1] and (self._basis.shape[0] != 3 * n_joints or self._body_mean.shape != (3 * n_joints,)):
-            problems.append(f"body projection {self._basis.shape} and mean {self._body_mean.shape} "
-                            f"for {n_joints} joints")
         if centers.ndim != 2 or centers.shape[1] != n_features:
             problems.append(f"codebook centres {centers.shape} for {n_features} features")
         if self._mean.shape != (n_features,) or self._scale.shape != (n_features,):
@@ -326,16 +345,19 @@ class FramePath:
             raise ValueError(f"model parts of layout {self.input_layout!r} do not fit together: " + "; ".join(problems))
 
     def new_state(self) -> "FrameState":
-        """Per-stream buffers: the last usable positions, the static-feature history, flags and scratch space.
+        """Per-stream buffers: the last usable positions, the static-feature and rate histories, flags, scratch.
 
-        The history holds k = max(1, round(velocity_span_s · MAX_SPAN_FPS)) feature vectors
-        (with ``velocity``; one otherwise), so it fits any frame rate a stream may claim.
+        Each history holds k = max(1, round(velocity_span_s · MAX_SPAN_FPS)) vectors
+        (with ``velocity``; one otherwise), so it fits any frame rate a stream may claim;
+        the rates' is used only with ``acceleration``.
         """
-        n_joints, n_pairs, _, n_static, n_features, n_words = self._sizes
+        n_joints, n_pairs, n_lpp, n_body, n_heading, n_features, n_words = self._sizes
+        n_static = n_lpp + n_body + n_heading
         return FrameState(
             positions=np.zeros((self.n_input_joints, 3)),
             incoming=np.zeros((self.n_input_joints, 3)),
             history=np.zeros((self._history_size, n_static)),
+            rates=np.zeros((self._history_size if self.acceleration else 1, n_static)),
             flags=np.zeros(3, dtype=np.int64),
             work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
@@ -362,11 +384,11 @@ class FramePath:
             usable frame.
         """
         return _frame_code(joints, index, max_lost_fraction, fps, state.positions, state.incoming,
-                           state.history, state.flags, state.work, *self._model)
+                           state.history, state.rates, state.flags, state.work, *self._model)
 
     def features(self, state: "FrameState") -> np.ndarray:
         """The standardised features of the last frame coded on ``state`` (a view, shape (n_features,))."""
-        return _work_views(state.work, *self._sizes)[5]
+        return _work_views(state.work, *self._sizes)[6]
 
     def stages(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
                max_lost_fraction: float) -> dict[str, Callable[[], object]]:
@@ -375,9 +397,10 @@ class FramePath:
         Run one after another (after one :meth:`code` of the same frame), they redo that
         frame; each pays a kernel call of its own, so their sum exceeds :meth:`code`.
         """
-        (bones, reference, pairs, lpp_mean, components, axes, body_mean, basis, degenerate_axis, span_s, velocity,
-         pose_slot, rate_slot, mean, scale, centers_t, half_sq_norms) = self._model
-        joints_out, distances, pose, body, static, features, scores = _work_views(state.work, *self._sizes)
+        (bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up, heading_mean,
+         heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale, centers_t,
+         half_sq_norms) = self._model
+        joints_out, distances, pose, body, heading, static, features, scores = _work_views(state.work, *self._sizes)
         n_seen = max(int(state.flags[_N_SEEN]) - 1, 0)  # that frame's own place in the history
         stages = {
             "validate + map joints": lambda: _gather_checked(joints, index, state.positions, state.incoming,
@@ -385,11 +408,15 @@ class FramePath:
             "pose features (normalise, distances, project)": lambda: _pose_features(
                 state.positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose),
         }
-        if basis.shape[1]:
-            stages["body frame (axes, project)"] = lambda: _body_features(joints_out, axes, body_mean, basis,
-                                                                          degenerate_axis, body)
-        stages["standardise + velocity"] = lambda: _standardised(static, state.history, n_seen, fps, span_s, velocity,
-                                                                 pose_slot, rate_slot, mean, scale, features)
+        if body_basis.shape[1]:
+            stages["body frame (axes, project)"] = lambda: _position_block(
+                joints_out, axes, no_up, body_mean, body_basis, degenerate_axis, body)
+        if heading_basis.shape[1]:
+            stages["heading frame (axes, project)"] = lambda: _position_block(
+                joints_out, axes, up, heading_mean, heading_basis, degenerate_axis, heading)
+        stages["standardise + velocity"] = lambda: _standardised(
+            static, state.history, state.rates, n_seen, fps, span_s, velocity, acceleration, slots, mean, scale,
+            features)
         stages["codeword"] = lambda: _nearest(features, centers_t, half_sq_norms, scores)
         return stages
 
@@ -399,13 +426,14 @@ class FrameState:
     """One stream's buffers for :class:`FramePath`.
 
     ``history`` is the ring of the last static feature vectors the velocity span
-    reaches back to; ``flags`` are: has positions, usable frames since the
-    (re)start, last frame filled.
+    reaches back to, ``rates`` that of their rates (for acceleration); ``flags``
+    are: has positions, usable frames since the (re)start, last frame filled.
     """
 
     positions: np.ndarray
     incoming: np.ndarray
     history: np.ndarray
+    rates: np.ndarray
     flags: np.ndarray
     work: np.ndarray
 

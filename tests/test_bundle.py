@@ -193,7 +193,7 @@ def test_body_block_without_its_arrays_is_refused(options_saved, tmp_path):
         ModelBundle.load(path)
 
 
-def test_heading_block_and_acceleration_round_trip(bundle, tmp_path):
+def test_heading_block_and_acceleration_round_trip_and_code_live(bundle, tmp_path):
     clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=2)
     featurizer = FrameFeaturizer(clips[0].layout, n_components=8, velocity=True, standardize=True,
                                  heading_components=3, acceleration=True, position_weight=2.0).fit(clips)
@@ -203,9 +203,11 @@ def test_heading_block_and_acceleration_round_trip(bundle, tmp_path):
     clip = MotionGenerator(seed=9).clip("squat")
     np.testing.assert_array_equal(loaded.featurizer.transform_clip(clip), featurizer.transform_clip(clip))
     assert loaded.featurizer.n_features_out == 3 * (8 + 3)
-    # The live frame path computes neither: it must not code such a model.
-    with pytest.raises(ValueError, match="does not compute heading_components=3 and acceleration=True"):
-        FramePath(loaded.frame_model())
+    # The server's loader (no scikit-learn) and the compiled path code it as the batch path does.
+    live = FramePath(LiveModel.load(saved).frame_model())
+    state, index = live.new_state(), np.arange(20, dtype=np.int64)
+    codes = [live.code(clip.positions[t], index, state, clip.fps, 0.25) for t in range(clip.n_frames)]
+    assert codes == loaded.codebook.predict(loaded.featurizer.transform_clip(clip)).tolist()
     path = _rewrite(saved, tmp_path / "no-heading.npz", lambda n, v: None if n == "heading.mean" else v)
     with pytest.raises(BundleError, match="heading_components=3 but lacks arrays \\['heading.mean'\\]"):
         ModelBundle.load(path)

@@ -238,15 +238,66 @@ def test_parts_that_do_not_fit_are_refused(kinect_clips):
         FramePath(dataclasses.replace(model, body_basis=model.body_basis[:-3]))
 
 
-@pytest.mark.parametrize("options, named", [
-    (dict(heading_components=3), "heading_components=3"),
-    (dict(acceleration=True), "acceleration=True"),
-    (dict(heading_components=2, acceleration=True), "heading_components=2 and acceleration=True"),
+# The heading-frame block and acceleration, alone, together and beside the body block.
+HEADING_OPTIONS = pytest.mark.parametrize("options", [
+    dict(heading_components=3, velocity_span_s=0.2),
+    dict(acceleration=True),
+    dict(acceleration=True, velocity_span_s=0.2),
+    dict(body_components=4, heading_components=2, acceleration=True, velocity_span_s=0.2),
 ])
-def test_a_model_with_blocks_the_kernel_lacks_is_refused_naming_them(kinect_clips, options, named):
-    feat, book = fitted(kinect_clips, body_components=4, **options)
-    with pytest.raises(ValueError, match=f"live frame path does not compute {named}"):
-        FramePath(FrameModel.of(feat, book))
+
+
+@HEADING_OPTIONS
+def test_heading_block_and_acceleration_codes_equal_the_batch_path(kinect_clips, options):
+    feat, book = fitted(kinect_clips, **options)
+    path = FramePath(FrameModel.of(feat, book))
+    assert len(path.features(path.new_state())) == feat.n_features_out
+    for clip in kinect_clips[::4]:
+        codes, features, _ = live_codes(path, clip)
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
+
+
+def test_acceleration_equals_the_batch_path_past_the_rings_length(generated_clips):
+    feat, book = fitted(generated_clips, n_words=32, heading_components=3, acceleration=True, velocity_span_s=0.2)
+    path = FramePath(FrameModel.of(feat, book))
+    test = MotionGenerator(fps=120.0, seed=23, dropout=0.1).stream(n_segments=3)
+    codes, features, state = live_codes(path, test)
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(test))
+    assert (codes >= 0).sum() > len(state.rates)  # the rates' ring wraps
+
+
+@HEADING_OPTIONS
+def test_heading_block_and_acceleration_equal_the_batch_path_on_real_msr_action3d(msr_dir, options):
+    clips = load_msr_action3d(msr_dir, subjects=(1, 2, 3), actions=(1, 2, 8))
+    feat, book = fitted(clips, n_words=64, **options)
+    path = FramePath(FrameModel.of(feat, book))
+    for clip in clips[:6]:
+        codes, features, _ = live_codes(path, clip)
+        assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
+        assert (codes < 0).sum() == (~clip.valid_mask()).sum()
+
+
+def test_acceleration_after_a_reset_reaches_back_to_the_restart_as_batch(kinect_clips):
+    feat, book = fitted(kinect_clips, heading_components=3, acceleration=True, velocity_span_s=0.2)
+    path = FramePath(FrameModel.of(feat, book))
+    clip = kinect_clips[2]
+    _, _, state = live_codes(path, clip)
+    state.reset()
+    index = np.arange(20, dtype=np.int64)
+    restart = np.ascontiguousarray(clip.positions[7:11], dtype=np.float32)  # shorter than the 6-frame span
+    codes = np.array([path.code(f, index, state, clip.fps, 0.25) for f in restart])
+    batch = feat.transform_positions(clip.positions[7:11], clip.fps)
+    np.testing.assert_array_equal(codes, book.predict(batch))
+    np.testing.assert_allclose(path.features(state), batch[-1], rtol=0, atol=1e-8)
+
+
+def test_a_heading_model_without_its_projection_is_refused(kinect_clips):
+    feat, book = fitted(kinect_clips, heading_components=3)
+    model = FrameModel.of(feat, book)
+    with pytest.raises(ValueError, match="needs the heading projection"):
+        FramePath(dataclasses.replace(model, heading_basis=None))
+    with pytest.raises(ValueError, match="heading projection"):
+        FramePath(dataclasses.replace(model, heading_basis=model.heading_basis[:, :-1]))
 
 
 def test_position_weight_codes_equal_the_batch_path(kinect_clips):
@@ -258,8 +309,13 @@ def test_position_weight_codes_equal_the_batch_path(kinect_clips):
         assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(clip))
 
 
-def test_stages_redo_the_frame_with_the_body_block(kinect_clips):
-    feat, book = fitted(kinect_clips, body_components=8, velocity_span_s=0.2)
+@pytest.mark.parametrize("options, block, absent", [
+    (dict(body_components=8, velocity_span_s=0.2), "body frame (axes, project)", "heading frame (axes, project)"),
+    (dict(heading_components=3, acceleration=True, velocity_span_s=0.2), "heading frame (axes, project)",
+     "body frame (axes, project)"),
+])
+def test_stages_redo_the_frame_with_the_position_blocks(kinect_clips, options, block, absent):
+    feat, book = fitted(kinect_clips, **options)
     path = FramePath(FrameModel.of(feat, book))
     clip = kinect_clips[0]
     index = np.arange(20, dtype=np.int64)
@@ -269,6 +325,5 @@ def test_stages_redo_the_frame_with_the_body_block(kinect_clips):
         path.code(frame, index, state, clip.fps, 0.25)
     want = path.code(frames[9], index, state, clip.fps, 0.25)
     stages = path.stages(frames[9], index, state, clip.fps, 0.25)
-    assert "body frame (axes, project)" in stages
-    results = [call() for call in stages.values()]
-    assert results[-1] == want
+    assert block in stages and absent not in stages
+    assert [call() for call in stages.values()][-1] == want

@@ -71,7 +71,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     clips = load_clips(args.dataset, args.data, args.subjects)
     config = TrainConfig(n_words=args.words, n_components=args.components, adjacency=args.adjacency,
                          window_lengths_s=tuple(args.windows), body_components=args.body_components,
-                         velocity_span_s=args.velocity_span)
+                         velocity_span_s=args.velocity_span, heading_components=args.heading_components,
+                         acceleration=args.acceleration)
     bundle = train_bundle(clips, config, progress=say)
     path = bundle.save(args.out)
     timings = bundle.metadata["timings"]
@@ -177,6 +178,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="body-frame joint positions reduced by PCA to this many dimensions (0: off)")
     p.add_argument("--velocity-span", type=float, default=0.0,
                    help="seconds the velocity features difference over (0: consecutive frames)")
+    p.add_argument("--heading-components", type=int, default=0,
+                   help="joint positions in the heading frame (world vertical kept) reduced by PCA to this many "
+                        "dimensions (0: off)")
+    p.add_argument("--acceleration", action="store_true",
+                   help="add each frame block's second derivative over the velocity span")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")

@@ -43,7 +43,7 @@ log = logging.getLogger(__name__)
 
 CALIBRATED = "calibrated"
 # The frame-feature settings of a training candidate (TrainConfig fields).
-FEATURE_KEYS = ("body_components", "velocity_span_s")
+FEATURE_KEYS = ("body_components", "velocity_span_s", "heading_components", "acceleration")
 
 
 @dataclass
@@ -89,6 +89,8 @@ class TakeProtocol:
     word_grid: tuple[int, ...] = (128,)
     body_components_grid: tuple[int, ...] = (8,)
     velocity_span_grid: tuple[float, ...] = (0.2,)
+    heading_components_grid: tuple[int, ...] = (0,)
+    acceleration_grid: tuple[bool, ...] = (False,)
     boundary_share: float = 0.5
     boundary_hop_s: float = 0.1
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
@@ -101,9 +103,11 @@ class TakeProtocol:
 
         The plainest features come first in each group, so they win ties.
         """
-        return [{"n_words": w, "window_lengths_s": tuple(s), "body_components": b, "velocity_span_s": v}
+        return [{"n_words": w, "window_lengths_s": tuple(s), "body_components": b, "velocity_span_s": v,
+                 "heading_components": h, "acceleration": a}
                 for s in self.window_sets for w in self.word_grid
-                for b in self.body_components_grid for v in self.velocity_span_grid]
+                for b in self.body_components_grid for v in self.velocity_span_grid
+                for h in self.heading_components_grid for a in self.acceleration_grid]
 
 
 @dataclass(frozen=True)

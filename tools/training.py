@@ -48,9 +48,12 @@ class TrainConfig:
     n_components: int = 20
     velocity: bool = True
     standardize: bool = True
-    # Beyond the paper (FrameFeaturizer): the body-frame block's PCA dimensions and the velocity's span, 0 = off.
+    # Beyond the paper (FrameFeaturizer): the body-frame and heading-frame blocks' PCA dimensions and the
+    # velocity's span, 0 = off; acceleration adds each block's second derivative.
     body_components: int = 0
     velocity_span_s: float = 0.0
+    heading_components: int = 0
+    acceleration: bool = False
     input_power: float = 0.5
     adjacency: str = "run"
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
@@ -213,7 +216,9 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     featurizer = FrameFeaturizer(clips[0].layout, n_components=config.n_components,
                                  max_lpp_samples=config.max_lpp_samples, velocity=config.velocity,
                                  velocity_span_s=config.velocity_span_s, standardize=config.standardize,
-                                 body_components=config.body_components, random_state=config.random_state).fit([*clips, *extra])
+                                 body_components=config.body_components,
+                                 heading_components=config.heading_components, acceleration=config.acceleration,
+                                 random_state=config.random_state).fit([*clips, *extra])
     frames = [featurizer.transform_clip(c) for c in clips]
     extra_frames = [featurizer.transform_clip(w) for w in extra]
     timings["features_s"] = time.perf_counter() - start
