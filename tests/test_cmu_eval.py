@@ -9,7 +9,7 @@ from tabow.engine.recognizer import Decision
 from tabow.streamer.clip import Clip
 from tabow.tools import cmu_eval
 from tabow.tools.cmu_eval import CALIBRATED, Choice, TakeProtocol, boundary_windows, choose, inner_pairs
-from tabow.tools.stream_eval import StreamEvalConfig
+from tabow.tools.stream_eval import FrameFeatures, StreamEvalConfig
 
 FPS = 10.0
 
@@ -92,10 +92,10 @@ def test_train_candidates_cross_every_feature_variant_with_plain_features_first(
                             velocity_span_grid=(0.0, 0.2))
     candidates = protocol.train_candidates()
     assert len(candidates) == 8
-    assert {(c["n_words"], c["body_components"], c["velocity_span_s"]) for c in candidates} == {
+    assert {(c["n_words"], c["features"].body_components, c["features"].velocity_span_s) for c in candidates} == {
         (w, b, v) for w in (64, 128) for b in (0, 8) for v in (0.0, 0.2)}
     # Ties go to the first candidate: the distances-only, frame-to-frame features of each codebook size.
-    assert (candidates[0]["body_components"], candidates[0]["velocity_span_s"]) == (0, 0.0)
+    assert candidates[0]["features"] == FrameFeatures(0, 0.0)
 
 
 def test_train_on_passes_the_candidates_frame_features_to_training(monkeypatch):
@@ -107,8 +107,8 @@ def test_train_on_passes_the_candidates_frame_features_to_training(monkeypatch):
 
     monkeypatch.setattr(cmu_eval, "train_bundle", fake_train_bundle)
     take = _take(["a"] * 30 + ["b"] * 30)
-    candidate = {"n_words": 16, "window_lengths_s": (1.0,), "body_components": 8, "velocity_span_s": 0.1}
+    candidate = {"n_words": 16, "window_lengths_s": (1.0,), "features": FrameFeatures(8, 0.1, 4, True)}
     assert cmu_eval.train_on([take], [0], candidate, StreamEvalConfig(), TakeProtocol()) == "bundle"
     config = seen["config"]
-    assert (config.n_words, config.window_lengths_s, config.body_components, config.velocity_span_s) == (
-        16, (1.0,), 8, 0.1)
+    assert (config.n_words, config.window_lengths_s, config.body_components, config.velocity_span_s,
+            config.heading_components, config.acceleration) == (16, (1.0,), 8, 0.1, 4, True)

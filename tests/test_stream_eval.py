@@ -161,7 +161,8 @@ def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
     assert [fold["stream"] for fold in row["folds"]] == [s["stream"] for s in row["streams"]]
     for fold in row["folds"]:
         assert fold["train"] == {"n_words": 24, "window_lengths_s": [1.0, 2.0],
-                                 "body_components": 8, "velocity_span_s": 0.2}
+                                 "features": {"body_components": 8, "velocity_span_s": 0.2,
+                                              "heading_components": 0, "acceleration": False}}
         assert fold["enter"] in row["protocol"]["enter_grid"] and fold["exit"] in row["protocol"]["exit_grid"]
         assert fold["null_threshold"] in ["calibrated", *row["protocol"]["null_thresholds"]]
         assert fold["min_fill"] in row["protocol"]["min_fills"]

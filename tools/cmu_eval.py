@@ -35,15 +35,13 @@ from tabow.engine.recognizer import MIN_FILL, Decision
 from tabow.streamer.clip import Clip
 
 from . import stream_metrics
-from .stream_eval import (FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row, label_segments, replay,
-                          smooth_again)
+from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row,
+                          label_segments, replay, smooth_again)
 from .training import train_bundle
 
 log = logging.getLogger(__name__)
 
 CALIBRATED = "calibrated"
-# The frame-feature settings of a training candidate (TrainConfig fields).
-FEATURE_KEYS = ("body_components", "velocity_span_s", "heading_components", "acceleration")
 
 
 @dataclass
@@ -71,6 +69,11 @@ class TakeProtocol:
         inner-fold accuracy than (8, 0.2 s) in four takes of five (mean 0.749 against 0.758).  Those
         choices were made on decisions replayed from batch-featurized frames, before the live frame
         kernel computed the body block; every replay now goes through the live engine.
+    heading_components_grid, acceleration_grid : tuple of int, tuple of bool
+        Candidate heading-frame block sizes and acceleration on/off (``TrainConfig.heading_components``,
+        ``acceleration``), crossed with the above.  Off: as the only candidate beside body 8 and the
+        0.2 s span, each lowered the mean inner-fold accuracy or left it within noise (heading 8:
+        0.757, acceleration 0.749, both 0.751, against 0.756; test 77.0 / 76.3 / 76.4 % against 78.8).
     boundary_share : float
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
@@ -103,8 +106,7 @@ class TakeProtocol:
 
         The plainest features come first in each group, so they win ties.
         """
-        return [{"n_words": w, "window_lengths_s": tuple(s), "body_components": b, "velocity_span_s": v,
-                 "heading_components": h, "acceleration": a}
+        return [{"n_words": w, "window_lengths_s": tuple(s), "features": FrameFeatures(b, v, h, a)}
                 for s in self.window_sets for w in self.word_grid
                 for b in self.body_components_grid for v in self.velocity_span_grid
                 for h in self.heading_components_grid for a in self.acceleration_grid]
@@ -174,7 +176,7 @@ def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str,
     extra = [] if protocol.boundary_share <= 0 else [
         w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, protocol.boundary_hop_s)]
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
-    features = {key: candidate[key] for key in FEATURE_KEYS if key in candidate}
+    features = asdict(candidate.get("features", FrameFeatures()))
     return train_bundle(segments, replace(train_config, **features), extra_windows=extra)
 
 
@@ -267,6 +269,13 @@ def held_out_fold(takes: Sequence[Clip], test: int, choice: Choice, config: Stre
     return run, threshold
 
 
+def _features(train: dict[str, Any]) -> str:
+    """A candidate's frame features for the progress line."""
+    f = train.get("features", FrameFeatures())
+    return (f"body {f.body_components}, velocity span {f.velocity_span_s:g} s, heading {f.heading_components}, "
+            f"acceleration {'on' if f.acceleration else 'off'}")
+
+
 def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProtocol,
              say: Callable[[str], None], fixed: dict[str, int] | None = None) -> tuple[dict[str, Any], list[FrameRun]]:
     """Leave-one-take-out with inner folds: one row over all takes' frames, plus each take's choice.
@@ -308,7 +317,7 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
         c = choices[test]
         say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "
             f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, "
-            f"body {c.train.get('body_components', 0)}, velocity span {c.train.get('velocity_span_s', 0.0)} s, "
+            f"features {_features(c.train)}, "
             f"null {c.null_threshold}, "
             f"enter {c.enter}, exit {c.exit}, min_fill {c.min_fill}; inner folds {c.validation_accuracy:.3f})")
         runs.append(run)

@@ -86,6 +86,9 @@ class StreamEvalConfig:
         body-frame block of 8 PCA dimensions, both with a 0.2 s velocity span; over the five folds
         these candidates reached action-point F1 0.745 against 0.721 for the distances-only features
         alone (the body block chosen in two folds).
+    heading_components, accelerations : tuple of int, tuple of bool
+        MSRC-12: further frame-feature candidates (``TrainConfig.heading_components`` and
+        ``acceleration``), combined with every body block and span; default off.
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -115,6 +118,8 @@ class StreamEvalConfig:
     code_iters: tuple[int, ...] = (30,)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
+    heading_components: tuple[int, ...] = (0,)
+    accelerations: tuple[bool, ...] = (False,)
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
@@ -132,8 +137,9 @@ class StreamEvalConfig:
 
     def feature_candidates(self) -> list["FrameFeatures"]:
         """The MSRC-12 frame-feature candidates in tie-breaking order."""
-        return [FrameFeatures(b, v) for b in dict.fromkeys(self.body_components)
-                for v in dict.fromkeys(self.velocity_spans)]
+        return [FrameFeatures(b, v, h, a) for b in dict.fromkeys(self.body_components)
+                for v in dict.fromkeys(self.velocity_spans) for h in dict.fromkeys(self.heading_components)
+                for a in dict.fromkeys(self.accelerations)]
 
     def engine_options(self) -> dict[str, int]:
         return {"enter": self.enter, "exit": self.exit}
@@ -304,6 +310,8 @@ class FrameFeatures:
 
     body_components: int = 0
     velocity_span_s: float = 0.0
+    heading_components: int = 0
+    acceleration: bool = False
 
 
 @dataclass(frozen=True)
@@ -376,9 +384,10 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
 
 
 def _describe(settings: LiveSettings) -> str:
-    """cap/threshold/steps/body/span of one candidate, for the log."""
+    """cap/threshold/steps/body/span/heading/acceleration of one candidate, for the log."""
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
-            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}")
+            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}/"
+            f"{settings.features.heading_components}/{int(settings.features.acceleration)}")
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any]) -> list[Decision]:
@@ -482,8 +491,8 @@ def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig,
     fold_rows = []
     for k, (batch, chosen) in _map(msrc12_fold, jobs, config.workers):
         f1 = point_row(batch, config.tolerance_s)["f1"]
-        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {f1:.3f}"
-            + ("" if chosen is None else f", chose {_describe(chosen)} (cap/threshold/steps/body/span)"))
+        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {f1:.3f}" + (
+            "" if chosen is None else f", chose {_describe(chosen)} (cap/threshold/steps/body/span/heading/acceleration)"))
         fold_rows.append({"test_persons": folds[k], "f1": f1, "chosen": None if chosen is None else asdict(chosen)})
         runs += batch
     return {**point_row(runs, config.tolerance_s), "folds": fold_rows}, runs
