@@ -264,3 +264,65 @@ def test_detections_are_the_action_events():
     times, labels = stream_eval.detections(decisions, np.arange(20) / 10)
     np.testing.assert_allclose(times, [0.5, 0.9])
     assert labels.tolist() == ["a", "a"]
+
+
+def _gesture_streams(persons, repeats=3):
+    """MSRC-12-like streams of generated motion: one action repeated per stream, an action point near each
+    performance's end."""
+    from engine_support import ACTIONS, FPS
+
+    from tabow.streamer.msrc12 import ActionPoint, MSRC12Stream
+    from tabow.tools import stream_metrics
+
+    streams = []
+    for person in persons:
+        for g, action in enumerate(ACTIONS):
+            clip = MotionGenerator("kinect-v1", fps=FPS, seed=100 * person + g).stream([action] * repeats,
+                                                                                         idle_s=(0.8, 1.2))
+            clip = dataclasses.replace(clip, label=action, subject=f"p{person}", source=f"g{g}_p{person}")
+            times = np.arange(clip.n_frames) / clip.fps
+            points = [ActionPoint(float(times[e - 1]) - 0.2, g + 1, action)
+                      for name, _, e in stream_metrics.segments(clip.frame_labels) if name]
+            streams.append(MSRC12Stream(clip, times, points, g + 1, person, "1_1"))
+    return streams
+
+
+def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_with_it(tmp_path):
+    from tabow.engine.live_model import LiveModel
+
+    streams = _gesture_streams([1, 2, 3])
+    # τ = 1 codes every window as zero (no class stands out: rejection score 0, nothing detected); it is the
+    # first candidate, so choosing 0.01 is the development persons' F1, not the tie-break.
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        code_iters=(8,), taus=(1.0, 0.01), null_thresholds=(0.05,), tau_null_thresholds={0.01: (0.0, 0.05, 0.1)},
+        workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    assert config.thresholds_at(1.0) == (0.05,) and config.thresholds_at(0.01) == (0.0, 0.05, 0.1)
+    bundle, code_iter, chosen = stream_eval.msrc12_fold_bundle(streams, config)
+    assert chosen.tau == 0.01 and chosen.null_threshold in (0.0, 0.05, 0.1) and code_iter == 8
+    assert bundle.classifier.tau == 0.01 and bundle.null_threshold == chosen.null_threshold
+    assert bundle.metadata["config"]["dnpdl"]["tau"] == 0.01
+    # A bundle trained at the first candidate differs only in τ: the fold's bundle decides with the chosen one.
+    first = train_bundle(stream_eval.msrc12_training_clips(streams, config, 30),
+                         config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=1.0))
+    np.testing.assert_allclose(first.classifier.dictionary, bundle.classifier.dictionary, atol=1e-12)
+    runs = stream_eval.msrc12_replay(bundle, streams[-3:], config, code_iter)
+    assert {r.tau for r in runs} == {0.01}
+    assert stream_eval.point_row(runs, config.tolerance_s)["f1"] > 0
+    options = {**config.engine_options(), "code_iter": code_iter}
+    clip = streams[-1].clip
+    decided = [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(bundle, clip, "p3-0", **options)]
+    assert [c for _, _, c in decided] != [d.confidence for d in stream_eval.replay(first, clip, "p3-0", **options)]
+    # The live engine's model file carries τ: a server loading it decides as the fold did.
+    live = LiveModel.load(bundle.save(tmp_path / "fold.npz"))
+    assert live.classifier.tau == 0.01
+    assert [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(live, clip, "p3-0", **options)] == decided
+
+
+def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
+    # At τ = 0.01 the development rejection scores are about 4 times those at 0.001 (medians 0.12-0.22
+    # against 0.03-0.07), so each τ has its own candidates; the current τ comes first and wins ties.
+    config = stream_eval.StreamEvalConfig()
+    assert config.taus == (0.001, 0.01)
+    assert config.thresholds_at(0.001) == config.null_thresholds and max(config.thresholds_at(0.001)) == 0.1
+    assert (min(config.thresholds_at(0.01)), max(config.thresholds_at(0.01))) == (0.1, 0.5)

@@ -11,7 +11,8 @@ import pytest
 
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.stream_eval import cut
-from tabow.tools.training import TrainConfig, _worker_context, cut_windows, straddling_windows, train_bundle
+from tabow.tools.training import (TrainConfig, _worker_context, cut_windows, straddling_windows, train_bundle,
+                                  train_bundles)
 
 
 def test_cut_windows_covers_whole_clips_and_windows():
@@ -89,6 +90,28 @@ def test_without_null_calibration_the_same_classifier_and_no_threshold():
     assert calibrated.null_threshold is not None and uncalibrated.null_threshold is None
     assert "calibration_s" not in uncalibrated.metadata["timings"]
     np.testing.assert_array_equal(uncalibrated.classifier.dictionary, calibrated.classifier.dictionary)
+
+def test_bundles_redecided_at_another_tau_equal_those_trained_at_it():
+    clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
+    params = dict(n_words=16, n_components=10, window_lengths_s=(1.0, 2.0), window_hop_s=1.0, n_jobs=1,
+                  calibrate_null=False)
+    first, other = train_bundles(clips, TrainConfig(dnpdl={"max_iter": 5}, **params), [{}, {"tau": 0.01}])
+    trained = train_bundle(clips, TrainConfig(dnpdl={"max_iter": 5, "tau": 0.01}, **params))
+    assert (first.classifier.tau, other.classifier.tau) == (0.001, 0.01)
+    assert other.metadata["config"]["dnpdl"] == trained.metadata["config"]["dnpdl"] == {"max_iter": 5, "tau": 0.01}
+    # One dictionary, one featurizer: only the decision differs.
+    assert other.classifier.dictionary is first.classifier.dictionary and other.featurizer is first.featurizer
+    np.testing.assert_allclose(other.classifier.dictionary, trained.classifier.dictionary, atol=1e-12)
+    np.testing.assert_allclose(other.classifier.class_mean_codes, trained.classifier.class_mean_codes, atol=1e-12)
+    assert not np.allclose(other.classifier.class_mean_codes, first.classifier.class_mean_codes)
+
+
+def test_a_calibrated_threshold_is_not_carried_to_another_tau():
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    config = TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), dnpdl={"max_iter": 2}, n_jobs=1)
+    with pytest.raises(ValueError, match="calibrated"):
+        train_bundles(clips, config, [{"tau": 0.01}])
+
 
 def _nested_worker_context_is_none() -> bool:
     return _worker_context(2) is None

@@ -245,7 +245,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
     p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
     p.add_argument("--null-thresholds", type=float, nargs="*",
-                   help="msrc12: candidate null thresholds chosen per fold on training persons (none: calibrated)")
+                   help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
+                        "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
+    p.add_argument("--taus", type=float, nargs="+",
+                   help="msrc12: candidate DNP-DL tau of the decisions, chosen with the null threshold (0.001 0.01)")
     p.add_argument("--code-iters", type=int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")

@@ -35,7 +35,7 @@ from tabow.streamer.sources import ClipSource
 
 from . import stream_metrics
 from .reports import write_json
-from .training import TrainConfig, train_bundle
+from .training import TrainConfig, train_bundle, train_bundles
 
 log = logging.getLogger(__name__)
 
@@ -70,8 +70,20 @@ class StreamEvalConfig:
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
         at most), then trains on all of them.  Empty: keep the threshold ``train_bundle`` calibrates.
-        The rejection score of a 13-class MSRC-12 decision is small (median 0.03, about 0.1 at an
-        action point), hence candidates well below 0.1.
+        The rejection score of a 13-class MSRC-12 decision at τ = 0.001 is small (median 0.03-0.07
+        on development persons), hence candidates up to 0.1.  These are the candidates of every τ
+        without its own in ``tau_null_thresholds``.
+    taus : tuple of float
+        MSRC-12: candidate DNP-DL τ of the live decisions (the l1 weight of the query code), chosen
+        with the null threshold on the same development persons (ties: the earlier in this order).
+        τ is a decision parameter, so a candidate costs a re-coding of the training windows and a
+        replay of the development streams per bundle, not a bundle.  Only with ``null_thresholds``;
+        otherwise the τ of ``train``.
+    tau_null_thresholds : dict of float to tuple of float
+        MSRC-12: the null-threshold candidates of a τ whose rejection score lies elsewhere.  A
+        sparser code (larger τ) puts more of itself on one class: at τ = 0.01 the score's median on
+        development persons is 0.12-0.22 (0.03-0.07 at τ = 0.001) and its 90th percentile 0.5-0.84,
+        and the best development threshold was 0.2-0.3, hence candidates 0.1-0.5.
     code_iters : tuple of int
         MSRC-12: candidate FISTA steps per live decision (the engine's ``code_iter``), chosen with the
         null threshold on the same development persons (ties: the fewer steps).  Only with
@@ -112,6 +124,8 @@ class StreamEvalConfig:
     adjacency: str = "run"
     max_per_class: tuple[int, ...] = (300,)
     null_thresholds: tuple[float, ...] = (0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1)
+    taus: tuple[float, ...] = (0.001, 0.01)
+    tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
@@ -124,11 +138,17 @@ class StreamEvalConfig:
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
 
     def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True,
-                     features: "FrameFeatures | None" = None) -> TrainConfig:
+                     features: "FrameFeatures | None" = None, tau: float | None = None) -> TrainConfig:
         windows = tuple(self.window_lengths_s or default_windows)
         chosen = asdict(features) if features is not None else {}
+        if tau is not None:
+            chosen["dnpdl"] = {**self.train.get("dnpdl", {}), "tau": tau}
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
                            random_state=self.seed, calibrate_null=calibrate_null, **{**self.train, **chosen})
+
+    def thresholds_at(self, tau: float) -> tuple[float, ...]:
+        """The null-threshold candidates of decisions at ``tau``, in increasing order."""
+        return tuple(sorted(self.tau_null_thresholds.get(tau, self.null_thresholds)))
 
     def feature_candidates(self) -> list["FrameFeatures"]:
         """The MSRC-12 frame-feature candidates in tie-breaking order."""
@@ -296,6 +316,7 @@ class PointRun:
     det_labels: np.ndarray
     null_threshold: float | None = None
     code_iter: int | None = None
+    tau: float | None = None
 
 
 @dataclass(frozen=True)
@@ -308,13 +329,14 @@ class FrameFeatures:
 
 @dataclass(frozen=True)
 class LiveSettings:
-    """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps
-    and frame features."""
+    """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps,
+    frame features and the DNP-DL τ of the decisions."""
 
     max_per_class: int
     null_threshold: float
     code_iter: int
     features: FrameFeatures = FrameFeatures()
+    tau: float = 0.001
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -327,28 +349,46 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     """
     from tabow.streamer.datasets import load_msrc12
 
-    train = load_msrc12(root, persons=train_persons, gestures=gestures)
-    chosen = select_live_settings(train, config) if config.null_thresholds else None
-    # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then.
-    cap, features = (config.max_per_class[0], config.feature_candidates()[0]) if chosen is None \
-        else (chosen.max_per_class, chosen.features)
-    bundle = train_bundle(msrc12_training_clips(train, config, cap),
-                          config.train_config((1.0,), calibrate_null=chosen is None, features=features))
-    code_iter = LIVE_CODE_ITER
-    if chosen is not None:
-        bundle, code_iter = replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter
+    bundle, code_iter, chosen = msrc12_fold_bundle(load_msrc12(root, persons=train_persons, gestures=gestures),
+                                                   config)
     test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
     return msrc12_replay(bundle, test, config, code_iter), chosen
 
 
-def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
-    """The candidate cap, features, threshold and FISTA budget of best action-point F1 on held-out training persons.
+def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[Any, int, LiveSettings | None]:
+    """The bundle a fold's test streams are replayed into, trained on all its ``train`` streams.
 
-    Ties go to the smaller cap, then the earlier features, then the fewer steps,
-    then the lower threshold.  A bundle is trained per cap and features; the
-    development streams are replayed once per bundle and budget without a
-    threshold, and each threshold's decisions are derived from those by
-    :func:`smooth_again`.
+    Returns
+    -------
+    bundle : ModelBundle
+        With the chosen features, τ and null threshold (without ``null_thresholds``: the first cap and
+        features, the τ of ``config.train`` and the calibrated threshold).
+    code_iter : int
+        FISTA steps per live decision.
+    chosen : LiveSettings or None
+        What the development persons chose.
+    """
+    chosen = select_live_settings(train, config) if config.null_thresholds else None
+    if chosen is None:
+        bundle = train_bundle(msrc12_training_clips(train, config, config.max_per_class[0]),
+                              config.train_config((1.0,), features=config.feature_candidates()[0]))
+        return bundle, LIVE_CODE_ITER, None
+    # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then;
+    # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
+    bundle = train_bundle(msrc12_training_clips(train, config, chosen.max_per_class),
+                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau))
+    return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen
+
+
+def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
+    """The candidate cap, features, τ, threshold and FISTA budget of best action-point F1 on held-out training persons.
+
+    Ties go to the smaller cap, then the earlier features, then the earlier τ,
+    then the fewer steps, then the lower threshold.  A bundle is trained per cap
+    and features and re-decided at each τ over the same dictionary
+    (:func:`train_bundles`); the development streams are replayed once per
+    bundle, τ and budget without a threshold, and each threshold's decisions
+    are derived from those by :func:`smooth_again`.
     """
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
@@ -357,18 +397,21 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
     if not fit or not dev:
         raise ValueError("choosing the null threshold needs streams of at least two training persons")
     options = config.engine_options()
+    taus = list(dict.fromkeys(config.taus))
     candidates, scores = [], []
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
         for features in config.feature_candidates():
-            bundle = train_bundle(clips, config.train_config((1.0,), calibrate_null=False, features=features))
-            for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
-                replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
-                            for k, s in enumerate(dev)]
-                for t in sorted(config.null_thresholds):
-                    candidates.append(LiveSettings(cap, t, code_iter, features))
-                    scores.append(point_row([point_run(s, smooth_again(d, t, options), t)
-                                             for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
+            bundles = train_bundles(clips, config.train_config((1.0,), calibrate_null=False, features=features,
+                                                               tau=taus[0]), [{"tau": tau} for tau in taus])
+            for tau, bundle in zip(taus, bundles):
+                for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
+                    replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
+                                for k, s in enumerate(dev)]
+                    for t in config.thresholds_at(tau):
+                        candidates.append(LiveSettings(cap, t, code_iter, features, tau))
+                        scores.append(point_row([point_run(s, smooth_again(d, t, options), t)
+                                                 for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
              ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
@@ -376,9 +419,9 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
 
 
 def _describe(settings: LiveSettings) -> str:
-    """cap/threshold/steps/body/span of one candidate, for the log."""
+    """cap/threshold/steps/body/span/tau of one candidate, for the log."""
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
-            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}")
+            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}/{settings.tau:g}")
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any]) -> list[Decision]:
@@ -416,10 +459,13 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
 
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
                   code_iter: int = LIVE_CODE_ITER) -> list[PointRun]:
-    """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision) and collect action points and detections."""
+    """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision) and collect action points and detections.
+
+    Each run records the threshold, steps and τ its decisions were made with (τ: the bundle classifier's).
+    """
     options = {**config.engine_options(), "code_iter": code_iter}
     return [replace(point_run(s, replay(bundle, s.clip, stream=_stream_name(s, k), **options), bundle.null_threshold),
-                    code_iter=code_iter) for k, s in enumerate(streams)]
+                    code_iter=code_iter, tau=float(bundle.classifier.tau)) for k, s in enumerate(streams)]
 
 
 def _stream_name(stream: Any, k: int) -> str:
@@ -461,6 +507,7 @@ def point_row(runs: Sequence[PointRun], tolerance_s: float) -> dict[str, Any]:
             "n_detections": overall.n_pred, "streams": len(runs),
             "null_thresholds": sorted({r.null_threshold for r in runs if r.null_threshold is not None}),
             "code_iters": sorted({r.code_iter for r in runs if r.code_iter is not None}),
+            "taus": sorted({r.tau for r in runs if r.tau is not None}),
             "per_class": per_class, "per_person_f1": by_person}
 
 
@@ -481,10 +528,13 @@ def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig,
     runs: list[PointRun] = []
     fold_rows = []
     for k, (batch, chosen) in _map(msrc12_fold, jobs, config.workers):
-        f1 = point_row(batch, config.tolerance_s)["f1"]
-        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {f1:.3f}"
-            + ("" if chosen is None else f", chose {_describe(chosen)} (cap/threshold/steps/body/span)"))
-        fold_rows.append({"test_persons": folds[k], "f1": f1, "chosen": None if chosen is None else asdict(chosen)})
+        fold = point_row(batch, config.tolerance_s)
+        say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {fold['f1']:.3f}, decoded at tau "
+            + "/".join(f"{tau:g}" for tau in fold["taus"])
+            + ("" if chosen is None else f", chose {_describe(chosen)} (cap/threshold/steps/body/span/tau)"))
+        # "taus": what the test streams' engine decoded with, from the fold's bundle (one value).
+        fold_rows.append({"test_persons": folds[k], "f1": fold["f1"], "taus": fold["taus"],
+                          "chosen": None if chosen is None else asdict(chosen)})
         runs += batch
     return {**point_row(runs, config.tolerance_s), "folds": fold_rows}, runs
 
@@ -596,7 +646,10 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     if getattr(args, "words", None):
         config.n_words = int(args.words[0])
     if getattr(args, "null_thresholds", None) is not None:
-        config.null_thresholds = tuple(args.null_thresholds)
+        # Thresholds given on the command line are every τ's candidates.
+        config.null_thresholds, config.tau_null_thresholds = tuple(args.null_thresholds), {}
+    if getattr(args, "taus", None):
+        config.taus = tuple(args.taus)
     if getattr(args, "code_iters", None):
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):

@@ -22,7 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -200,7 +200,68 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
     cost 3.4 points of per-frame accuracy), and each is one DNP-DL training window, not cut into
     shorter ones; they are not in the library and not in the null calibration.
     """
+    return _train(clips, config or TrainConfig(), progress, extra_windows).bundle
+
+
+def train_bundles(clips: Sequence[Clip], config: TrainConfig | None, decisions: Sequence[dict],
+                  progress: Callable[[str], None] | None = None,
+                  extra_windows: Sequence[Clip] = ()) -> list[ModelBundle]:
+    """One bundle per set of DNP-DL decision parameters, all over one learnt pipeline and dictionary.
+
+    The dictionary does not depend on the decision parameters (``DECISION_PARAMS`` of
+    :mod:`tabow.models.dictionary`), so each further bundle costs a re-coding of the training windows
+    (:meth:`DNPDL.with_decision`), not a training: the MSRC-12 evaluation validates τ this way.  Each
+    bundle equals the one :func:`train_bundle` gives with those parameters in ``config.dnpdl``.
+
+    Parameters
+    ----------
+    clips, config, progress, extra_windows
+        As :func:`train_bundle`.  ``config.calibrate_null`` must be False when a set changes a
+        parameter: the calibrated threshold holds for the decisions it was calibrated on only.
+    decisions : sequence of dict
+        Values of ``DECISION_PARAMS`` per bundle; an empty dict keeps ``config.dnpdl``'s.
+
+    Returns
+    -------
+    list of ModelBundle
+        In the order of ``decisions``.
+    """
     config = config or TrainConfig()
+    trained = _train(clips, config, progress, extra_windows)
+    changed = [params for params in decisions if not trained.decides_with(params)]
+    if changed and config.calibrate_null:
+        raise ValueError(f"decision parameters {changed} differ from those the null threshold is calibrated for; "
+                         "train with calibrate_null=False and choose the threshold per decision")
+    return [trained.redecided(params) for params in decisions]
+
+
+@dataclass
+class _Trained:
+    """A trained bundle with the DNP-DL estimator and windows its classifier came from."""
+
+    bundle: ModelBundle
+    model: DNPDL
+    vectors: np.ndarray
+    labels: np.ndarray
+
+    def decides_with(self, params: dict) -> bool:
+        """Whether the bundle's classifier already has these decision parameters."""
+        current = self.model.get_params()
+        return all(current[name] == value for name, value in params.items())
+
+    def redecided(self, params: dict) -> ModelBundle:
+        """The bundle with its classifier rebuilt at ``params`` over the same dictionary."""
+        if self.decides_with(params):
+            return self.bundle
+        model = self.model.with_decision(self.vectors, self.labels, **params)
+        config = dict(self.bundle.metadata["config"])
+        config["dnpdl"] = {**config.get("dnpdl", {}), **params}
+        return replace(self.bundle, classifier=model.classifier_, metadata={**self.bundle.metadata, "config": config})
+
+
+def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
+           extra_windows: Sequence[Clip]) -> _Trained:
+    """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
     clips = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
@@ -266,9 +327,10 @@ def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
         "dnpdl_objective": [float(x) for x in model.objective_],
     }
     log.info("trained on %d clips (%d windows) in %.1f s", len(clips), len(fit_vectors), timings["total_s"])
-    return ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
-                       adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
-                       null_threshold=threshold, fps=float(np.median(fps)), metadata=metadata)
+    bundle = ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
+                         adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
+                         null_threshold=threshold, fps=float(np.median(fps)), metadata=metadata)
+    return _Trained(bundle, model, fit_vectors, fit_labels)
 
 
 def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.ndarray], labels: np.ndarray,
