@@ -11,7 +11,9 @@ gesture gets one event per repetition while the label stays held.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numba import njit
@@ -157,6 +159,17 @@ def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int)
     share = np.divide(top, total, out=np.zeros_like(top), where=total > 0)
     sci = (n_classes * share - 1.0) / (n_classes - 1.0)
     return np.where(total > 0, np.clip(sci, 0.0, 1.0), 0.0)
+
+
+def neighbor_vetoes(label: str, neighbors: Sequence[Any]) -> bool:
+    """Whether the nearest library clip (``neighbors`` nearest first) names another class than ``label``.
+
+    The neighbours come from the decision's best classes only, so this asks the
+    χ² nearest neighbour of the winning window to settle the classifier's
+    choice between its two best classes; a decision it contradicts is "no
+    action".  Without neighbours nothing is vetoed.
+    """
+    return bool(neighbors) and neighbors[0].label != label
 
 
 def calibrate_null_threshold(

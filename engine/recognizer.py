@@ -24,7 +24,7 @@ import numpy as np
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
-from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows
+from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 
@@ -188,6 +188,10 @@ class StreamRecognizer:
         exact-solve settings, in double precision.
     warm_start : bool
         Start each decision's code from the previous one (False: from zero).
+    neighbor_veto : bool
+        A decision whose nearest library clip (among the ``neighbors_classes``
+        best classes) is of another class than its best is "no action"
+        (:func:`~tabow.engine.decisions.neighbor_vetoes`).
     stream : str
         Stream name put into decisions.
     frame_path : FramePath, optional
@@ -209,6 +213,7 @@ class StreamRecognizer:
         code_iter: int | None = LIVE_CODE_ITER,
         code_tol: float | None = LIVE_CODE_TOL,
         warm_start: bool = True,
+        neighbor_veto: bool = False,
         stream: str = "",
         frame_path: FramePath | None = None,
     ) -> None:
@@ -230,6 +235,7 @@ class StreamRecognizer:
         self.code_iter = code_iter
         self.code_tol = code_tol
         self.warm_start = bool(warm_start)
+        self.neighbor_veto = bool(neighbor_veto)
         self.stream = stream
         self._phase = decision_phase(stream)
         self.counters = StreamCounters()
@@ -424,10 +430,12 @@ class StreamRecognizer:
         best, score, proba = best_of_windows(E, V, classifier.atom_classes)
         order = np.argsort(-proba, kind="stable")
         classes = [self._class_names[k] for k in order.tolist()]
-        threshold = self.bundle.null_threshold
-        raw = classes[0] if threshold is None or score[best] >= threshold else None
-        smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
         neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
+        threshold = self.bundle.null_threshold
+        known = (threshold is None or score[best] >= threshold) \
+            and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
+        raw = classes[0] if known else None
+        smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
         length = len(self._windows[best])
         return Decision(
             stream=self.stream,

@@ -15,6 +15,7 @@ from tabow.engine.decisions import (
     best_of_windows,
     calibrate_null_threshold,
     concentration_index,
+    neighbor_vetoes,
     rejection_score,
 )
 
@@ -270,3 +271,11 @@ def test_reset_forgets_a_rise_under_way():
     smoother.update("a", 0.9)
     assert smoother.reset() == (SegmentEvent(EVENT_END, "a"),)
     assert smoother.update("a", 0.1).events == (SegmentEvent(EVENT_START, "a"),)
+
+
+def test_the_nearest_neighbor_vetoes_a_label_of_another_class_only():
+    from tabow.models.retrieval import Neighbor
+
+    near_b = [Neighbor("b-1", "b", 0.1), Neighbor("a-1", "a", 0.2), Neighbor("a-2", "a", 0.3)]
+    assert neighbor_vetoes("a", near_b) and not neighbor_vetoes("b", near_b)
+    assert not neighbor_vetoes("a", [])

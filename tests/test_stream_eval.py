@@ -326,3 +326,34 @@ def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
     assert config.taus == (0.001, 0.01)
     assert config.thresholds_at(0.001) == config.null_thresholds and max(config.thresholds_at(0.001)) == 0.1
     assert (min(config.thresholds_at(0.01)), max(config.thresholds_at(0.01))) == (0.1, 0.5)
+    # The neighbour veto is measured on development splits only: not a default candidate.
+    assert config.neighbor_vetoes == (False,)
+
+
+def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with_it():
+    from engine_support import ACTIONS, FPS, small_bundle
+
+    from tabow.models.retrieval import Library
+
+    def relabelled(bundle):
+        # On generated motion the nearest clip always agrees with the classifier: with every other library
+        # clip's label moved to the next class, it often does not.
+        library = bundle.library
+        labels = np.asarray(library.labels).copy()
+        labels[::2] = np.roll(labels, 1)[::2]
+        return dataclasses.replace(bundle, library=Library(library.vectors, library.clip_ids, labels))
+
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS) * 2, idle_s=(0.5, 1.0))
+    options = stream_eval.StreamEvalConfig().engine_options()
+    unthresholded = stream_eval.replay(relabelled(small_bundle()), stream, stream="p1-0", **options)
+    confidences = sorted(d.confidence for d in unthresholded if d.raw_label is not None)
+    threshold = confidences[len(confidences) // 3]
+    engine = [d for d in stream_eval.replay(relabelled(small_bundle(threshold)), stream, stream="p1-0",
+                                            neighbor_veto=True, **options) if d.window[0] < d.window[1]]
+    again = stream_eval.smooth_again(unthresholded, threshold, options, neighbor_veto=True)
+    assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
+        [(d.seq, d.label, d.raw_label, d.events) for d in engine]
+    # The veto rejected decisions the threshold kept: exactly those whose nearest clip is of another class.
+    kept = [d for d in unthresholded if d.raw_label is not None and d.confidence >= threshold]
+    vetoed = {d.seq for d in kept if d.neighbors[0].label != d.raw_label}
+    assert vetoed and vetoed == {d.seq for d in engine if d.raw_label is None and d.confidence >= threshold}

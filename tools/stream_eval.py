@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother
+from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, neighbor_vetoes
 from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
@@ -90,6 +90,11 @@ class StreamEvalConfig:
         ``null_thresholds``; otherwise the engine's default.  Default 30 alone: with 8 and 30 as
         candidates every fold chose 30 (commit ``a1f3927``), and each costs a replay of the
         development streams per bundle.
+    neighbor_vetoes : tuple of bool
+        MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
+        winning window must be of the classifier's best class), chosen with the null threshold on the
+        same development persons (ties: the earlier).  Costs no replay: every decision carries its
+        neighbours.  Default off alone (see the README for what it did on development splits).
     body_components, velocity_spans : tuple of int, tuple of float
         MSRC-12: candidate frame features, every combination of :class:`TrainConfig`'s
         ``body_components`` and ``velocity_span_s``, chosen with the null threshold on the same
@@ -127,6 +132,7 @@ class StreamEvalConfig:
     taus: tuple[float, ...] = (0.001, 0.01)
     tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
+    neighbor_vetoes: tuple[bool, ...] = (False,)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
     dev_streams: int = 100
@@ -337,6 +343,7 @@ class LiveSettings:
     code_iter: int
     features: FrameFeatures = FrameFeatures()
     tau: float = 0.001
+    neighbor_veto: bool = False
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -352,7 +359,7 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     bundle, code_iter, chosen = msrc12_fold_bundle(load_msrc12(root, persons=train_persons, gestures=gestures),
                                                    config)
     test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
-    return msrc12_replay(bundle, test, config, code_iter), chosen
+    return msrc12_replay(bundle, test, config, code_iter, **_fold_options(chosen)), chosen
 
 
 def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[Any, int, LiveSettings | None]:
@@ -378,6 +385,11 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[
     bundle = train_bundle(msrc12_training_clips(train, config, chosen.max_per_class),
                           config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau))
     return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen
+
+
+def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
+    """Engine options besides the FISTA budget that a fold's choice sets."""
+    return {} if chosen is None else {"neighbor_veto": chosen.neighbor_veto}
 
 
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
@@ -408,10 +420,11 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
                 for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
                     replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
                                 for k, s in enumerate(dev)]
-                    for t in config.thresholds_at(tau):
-                        candidates.append(LiveSettings(cap, t, code_iter, features, tau))
-                        scores.append(point_row([point_run(s, smooth_again(d, t, options), t)
-                                                 for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
+                    for veto in dict.fromkeys(config.neighbor_vetoes):
+                        for t in config.thresholds_at(tau):
+                            candidates.append(LiveSettings(cap, t, code_iter, features, tau, veto))
+                            scores.append(point_row([point_run(s, smooth_again(d, t, options, veto), t)
+                                                     for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
              ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
@@ -419,18 +432,21 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
 
 
 def _describe(settings: LiveSettings) -> str:
-    """cap/threshold/steps/body/span/tau of one candidate, for the log."""
+    """cap/threshold/steps/body/span/tau(/veto) of one candidate, for the log."""
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
-            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}/{settings.tau:g}")
+            f"{settings.features.body_components}/{settings.features.velocity_span_s:g}/{settings.tau:g}"
+            + ("/veto" if settings.neighbor_veto else ""))
 
 
-def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any]) -> list[Decision]:
+def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
+                 neighbor_veto: bool = False) -> list[Decision]:
     """The decisions of an engine with null threshold ``threshold``, from those of one without a threshold.
 
     Null rejection and smoothing act after classification and never feed back
     into it, so the windows' labels and confidences are the same at every
-    threshold: only the raw labels below ``threshold`` become None and the
-    smoother (built as the engine builds it) runs again.
+    threshold: only the raw labels below ``threshold`` (and, with
+    ``neighbor_veto``, those their nearest library clip contradicts) become
+    None and the smoother (built as the engine builds it) runs again.
 
     Parameters
     ----------
@@ -441,6 +457,8 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     threshold : float
     options : dict
         ``enter`` and ``exit`` of the engine.
+    neighbor_veto : bool
+        The engine's ``neighbor_veto``; the decisions must come from an engine without it.
 
     Returns
     -------
@@ -451,19 +469,21 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     for d in decisions:
         if d.raw_label is None:
             continue
-        raw = d.raw_label if d.confidence >= threshold else None
+        known = d.confidence >= threshold and not (neighbor_veto and neighbor_vetoes(d.raw_label, d.neighbors))
+        raw = d.raw_label if known else None
         smoothed = smoother.update(raw, d.confidence, d.t)
         out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
     return out
 
 
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
-                  code_iter: int = LIVE_CODE_ITER) -> list[PointRun]:
-    """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision) and collect action points and detections.
+                  code_iter: int = LIVE_CODE_ITER, **engine_options: Any) -> list[PointRun]:
+    """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision, further ``engine_options``) and collect
+    action points and detections.
 
     Each run records the threshold, steps and τ its decisions were made with (τ: the bundle classifier's).
     """
-    options = {**config.engine_options(), "code_iter": code_iter}
+    options = {**config.engine_options(), "code_iter": code_iter, **engine_options}
     return [replace(point_run(s, replay(bundle, s.clip, stream=_stream_name(s, k), **options), bundle.null_threshold),
                     code_iter=code_iter, tau=float(bundle.classifier.tau)) for k, s in enumerate(streams)]
 
@@ -650,6 +670,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.null_thresholds, config.tau_null_thresholds = tuple(args.null_thresholds), {}
     if getattr(args, "taus", None):
         config.taus = tuple(args.taus)
+    if getattr(args, "neighbor_veto", None):
+        config.neighbor_vetoes = tuple(bool(v) for v in args.neighbor_veto)
     if getattr(args, "code_iters", None):
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):
