@@ -78,7 +78,8 @@ class StreamEvalConfig:
         with the null threshold on the same development persons (ties: the earlier in this order).
         τ is a decision parameter, so a candidate costs a re-coding of the training windows and a
         replay of the development streams per bundle, not a bundle.  Only with ``null_thresholds``;
-        otherwise the τ of ``train``.
+        otherwise the τ of ``train``.  With 0.001 and 0.01 every fold chose 0.01 (thresholds 0.15-0.3)
+        and the five folds reached action-point F1 0.758 against 0.745 at 0.001 alone (commit ``c28f59a``).
     tau_null_thresholds : dict of float to tuple of float
         MSRC-12: the null-threshold candidates of a τ whose rejection score lies elsewhere.  A
         sparser code (larger τ) puts more of itself on one class: at τ = 0.01 the score's median on
