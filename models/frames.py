@@ -27,6 +27,9 @@ from .normalization import BoneLengthNormalizer
 
 log = logging.getLogger(__name__)
 
+# FrameFeaturizer.column_groups: the ways its output columns split into groups.
+COLUMN_GROUPINGS = ("feature", "derivative")
+
 # The paper's skeleton simplification (§III-A); layouts not listed are used as they are.
 SIMPLIFIED = {"hdm05": "hdm05-23"}
 
@@ -284,6 +287,34 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         featurizer._set_scaling(np.zeros(n_out) if feature_mean is None else feature_mean,
                                 np.ones(n_out) if feature_scale is None else feature_scale)
         return featurizer
+
+    def column_groups(self, by: str) -> list[np.ndarray]:
+        """Output column indices of each feature group, in column order; together they cover every column once.
+
+        Parameters
+        ----------
+        by : {"feature", "derivative"}
+            "feature": one group per block (LPP, body, heading that are on),
+            each with its rate and acceleration.  "derivative": one group per
+            derivative order (all static columns, all rates, all
+            accelerations).
+
+        Returns
+        -------
+        list of ndarray of int
+        """
+        check_is_fitted(self, "lpp_")
+        if by not in COLUMN_GROUPINGS:
+            raise ValueError(f"column groups by {by!r}; known: {', '.join(COLUMN_GROUPINGS)}")
+        sizes = [self.lpp_.components_.shape[1], *(self._block_size(b) for b in self._position_blocks())]
+        orders = self._n_derivatives()
+        # Column of (block b, derivative order k, dimension j): blocks side by side, each as [static, rate, acc].
+        starts = np.cumsum([0, *(n * orders for n in sizes[:-1])])
+        cells = [[np.arange(start + k * n, start + (k + 1) * n) for k in range(orders)]
+                 for start, n in zip(starts, sizes)]
+        if by == "feature":
+            return [np.concatenate(block) for block in cells]
+        return [np.concatenate([block[k] for block in cells]) for k in range(orders)]
 
     @property
     def n_features_out(self) -> int:

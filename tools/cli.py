@@ -20,6 +20,9 @@ PYRAMID_GRIDS = {"off": (False,), "on": (True,), "cv": (False, True)}
 # acceleration validated highest for ta-bow+dnp-dl on the training subjects' folds (AS mean 91.8 %,
 # against 88.9 % without them); elsewhere they have not been validated, so they stay off.
 DEFAULT_FRAME_OPTIONS = {"msr-action3d": {"heading_components": 8, "acceleration": True}}
+# tabow eval --codebook-blocks: tools.evaluation.CODEBOOK_BLOCKS, spelt out so that building the parser
+# does not import the evaluation code (a test holds the two equal).
+CODEBOOK_BLOCKS = ("off", "feature", "derivative")
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
 
 
@@ -130,6 +133,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config.dnpdl["n_atoms"] = args.dnpdl_atoms
     if args.words:
         config.word_grid = tuple(args.words)
+    if args.codebook_blocks:
+        config.codebook_blocks_grid = tuple(args.codebook_blocks)
     methods = args.methods or list(evaluation.METHODS)
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     rows = reports.aggregate(runs)
@@ -215,6 +220,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--codebooks", type=int,
                    help="k-means codebooks of different seeds, their encodings concatenated (default: 8 on "
                         "msr-action3d, whose 40-frame clips give sparse histograms; 1 elsewhere)")
+    p.add_argument("--codebook-blocks", nargs="+", choices=CODEBOOK_BLOCKS,
+                   help="one codebook over the whole frame vector (off, the default) or one of w words per "
+                        "feature block (feature: distances, body, heading, each with its rates) or per derivative "
+                        "order (derivative: positions, rates, accelerations), their encodings side by side; "
+                        "several values are cross-validated.  Offline evaluation only (a model bundle holds one "
+                        "codebook)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
     p.add_argument("--cv-folds", type=int, default=3,

@@ -5,8 +5,9 @@ on or off, velocity span) the frame featurizer (normalise → distances → LPP)
 is fitted once on the training clips; for every codebook size in the grid a
 codebook is fitted on the training frames and every clip is encoded as BoW and
 TA-BoW (with ``codebooks`` > 1, the encodings over several k-means seeds side
-by side; with the pyramid grid, also with each half's).  Each method's
-hyper-parameters (feature variant, codebook size, pyramid, SVM C or DNP-DL τ and ω)
+by side; with the pyramid grid, also with each half's; with the codebook-blocks
+grid, also with one codebook per group of feature columns).  Each method's
+hyper-parameters (feature variant, codebook size, pyramid, codebook blocks, SVM C or DNP-DL τ and ω)
 are chosen together by stratified cross-validation inside the training split
 only, then the method is refitted on the whole training split
 and scored on the test split.  The featurizer and codebook of a grid point are
@@ -31,7 +32,7 @@ from tabow.models.baselines import DTWNearestNeighbor, HistogramIntersectionSVC
 from tabow.models.codebook import Codebook
 from tabow.models.dictionary import DNPDL
 from tabow.models.encoding import encode_codewords
-from tabow.models.frames import FrameFeaturizer
+from tabow.models.frames import COLUMN_GROUPINGS, FrameFeaturizer
 from tabow.models.retrieval import average_precision, chi2_distances
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import get_layout
@@ -44,6 +45,9 @@ ENCODINGS = ("bow", "ta-bow")
 CLASSIFIERS = ("1nn-euclidean", "1nn-cosine", "svm-linear", "svm-hik", "dnp-dl")
 METHODS = tuple(f"{e}+{c}" for e in ENCODINGS for c in CLASSIFIERS) + ("dtw-1nn", "ddtw-1nn")
 PAPER_METHOD = "ta-bow+dnp-dl"
+# EvalConfig.codebook_blocks_grid: one codebook over the whole frame vector, or one per column group
+# (FrameFeaturizer.column_groups).
+CODEBOOK_BLOCKS = ("off", *COLUMN_GROUPINGS)
 
 
 @dataclass
@@ -75,6 +79,12 @@ class EvalConfig:
     # Clip vectors of the whole clip alone (False) or with each half (True, a temporal pyramid), each
     # value cross-validated.
     pyramid_grid: tuple[bool, ...] = (False,)
+    # One codebook over the whole frame vector ("off"), or one per group of columns ("feature": per
+    # block, "derivative": per derivative order; FrameFeaturizer.column_groups), each value
+    # cross-validated.  A codebook of w words spread over ~60 dimensions is coarse in each; per-group
+    # codebooks of w words each resolve every group more finely.  Offline only: a model bundle (tabow
+    # train, the live engine) holds one codebook, and TrainConfig has no such option.
+    codebook_blocks_grid: tuple[str, ...] = ("off",)
     mirror_train: bool = False
     codebooks: int = 1
     dnpdl: dict = field(default_factory=dict)
@@ -190,7 +200,8 @@ class SplitData:
     frames: list[np.ndarray]
     featurize_s: float
     augmented: np.ndarray
-    encodings: dict[tuple[str, int, bool], np.ndarray] = field(default_factory=dict)  # (kind, w, pyramid)
+    # (kind, w, pyramid, codebook blocks)
+    encodings: dict[tuple[str, int, bool, str], np.ndarray] = field(default_factory=dict)
     encode_s: dict[int, float] = field(default_factory=dict)
 
     @property
@@ -238,6 +249,35 @@ def encode_clips(codes: Sequence[np.ndarray], n_words: int, kind: str, adjacency
     return np.hstack([whole, *halves]) / 3.0
 
 
+def encode_channels(channels: Sequence[Sequence[np.ndarray]], n_words: int, kind: str, adjacency: str,
+                    pyramid: bool) -> np.ndarray:
+    """Clip vectors (n, D) of several codeword channels: each channel's :func:`encode_clips` side by side.
+
+    ``channels[g][i]`` is clip i's codeword sequence over channel g's codebook.  The concatenation is
+    divided by the number of channels, so a vector still sums to 1 and every channel weighs alike.
+    """
+    return np.hstack([encode_clips(codes, n_words, kind, adjacency, pyramid) for codes in channels]) / len(channels)
+
+
+def _codeword_channels(train_frames: np.ndarray, frames: Sequence[np.ndarray], columns: list[np.ndarray],
+                       n_words: int, random_state: int) -> list[list[np.ndarray]]:
+    """Per column group, a codebook fitted on those columns of the training frames and every clip's codewords."""
+    channels = []
+    for cols in columns:
+        codebook = Codebook(n_words=n_words, random_state=random_state).fit(train_frames[:, cols])
+        channels.append([codebook.predict(f[:, cols]) for f in frames])
+    return channels
+
+
+def _codebook_columns(featurizer: FrameFeaturizer, blocks: str) -> list[np.ndarray]:
+    """The column groups of codebook-blocks value ``blocks``: all columns together for "off"."""
+    if blocks not in CODEBOOK_BLOCKS:
+        raise ValueError(f"codebook blocks {blocks!r}; known: {', '.join(CODEBOOK_BLOCKS)}")
+    if blocks == "off":
+        return [np.arange(featurizer.n_features_out)]
+    return featurizer.column_groups(blocks)
+
+
 def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
                   n_original: int | None = None, variant: dict | None = None) -> SplitData:
     """Fit the featurizer of one feature variant on the training clips and encode every clip for every grid size.
@@ -258,18 +298,20 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
     data = SplitData(split, variant, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]),
                      frames, time.perf_counter() - start, np.arange(len(clips)) >= n_original)
     train_frames = np.concatenate([frames[i] for i in split.train])
+    columns = {blocks: _codebook_columns(featurizer, blocks) for blocks in config.codebook_blocks_grid}
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
         # Several k-means seeds, their encodings side by side (divided by their number, so a vector still
         # sums to 1): a frame near a cell border falls in different words of different codebooks, which
         # smooths the sparse histograms of short clips.
-        keys = [(kind, w, pyramid) for kind in kinds for pyramid in config.pyramid_grid]
-        parts: dict[tuple[str, int, bool], list[np.ndarray]] = {key: [] for key in keys}
+        keys = [(kind, w, pyramid, blocks) for kind in kinds for pyramid in config.pyramid_grid
+                for blocks in config.codebook_blocks_grid]
+        parts: dict[tuple[str, int, bool, str], list[np.ndarray]] = {key: [] for key in keys}
         for seed in range(config.codebooks):
-            codebook = Codebook(n_words=w, random_state=config.random_state + seed).fit(train_frames)
-            codes = [codebook.predict(f) for f in frames]
+            channels = {blocks: _codeword_channels(train_frames, frames, cols, w, config.random_state + seed)
+                        for blocks, cols in columns.items()}
             for key in keys:
-                parts[key].append(encode_clips(codes, w, key[0], config.adjacency, key[2]))
+                parts[key].append(encode_channels(channels[key[3]], w, key[0], config.adjacency, key[2]))
         for key in keys:
             data.encodings[key] = np.hstack(parts[key]) / config.codebooks
         data.encode_s[w] = time.perf_counter() - start
@@ -328,7 +370,7 @@ def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
 
 
 def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig) -> MethodRun:
-    """Choose (feature variant, w, pyramid, C) by cross-validation on the training split, refit, test.
+    """Choose (feature variant, w, pyramid, codebook blocks, C) by cross-validation on the training split, refit, test.
 
     ``variants`` are the same split prepared with each feature variant, so every variant is
     validated on the same folds.
@@ -345,14 +387,16 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     for candidate in variants:
         for w in config.word_grid:
             for pyramid in config.pyramid_grid:
-                X = candidate.encodings[(kind, w, pyramid)][train]
-                for params, score in zip(grid, _cv_accuracies(classifier, config, grid, X, first.y_train, folds)):
-                    log.debug("%s %s %s w=%d pyramid=%s %s: cv %.3f", first.split.subset, method,
-                              candidate.variant, w, pyramid, params, score)
-                    if score > best_score or best is None:
-                        best, best_score = (candidate, w, pyramid, params), score
-    data, w, pyramid, chosen = best
-    vectors = data.encodings[(kind, w, pyramid)]
+                for blocks in config.codebook_blocks_grid:
+                    X = candidate.encodings[(kind, w, pyramid, blocks)][train]
+                    scores = _cv_accuracies(classifier, config, grid, X, first.y_train, folds)
+                    for params, score in zip(grid, scores):
+                        log.debug("%s %s %s w=%d pyramid=%s blocks=%s %s: cv %.3f", first.split.subset, method,
+                                  candidate.variant, w, pyramid, blocks, params, score)
+                        if score > best_score or best is None:
+                            best, best_score = (candidate, w, pyramid, blocks, params), score
+    data, w, pyramid, blocks, chosen = best
+    vectors = data.encodings[(kind, w, pyramid, blocks)]
     start = time.perf_counter()
     model = make_classifier(classifier, config, **chosen).fit(vectors[train], data.y_train)
     fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
@@ -361,7 +405,8 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
-    params = {**data.variant, "n_words": w, "pyramid": pyramid, **chosen, "cv_accuracy": best_score}
+    params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks, **chosen,
+              "cv_accuracy": best_score}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
 
