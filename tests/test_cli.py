@@ -110,3 +110,13 @@ def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset,
                             text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr
     assert ("GOMP_SPINCOUNT = '0'" in result.stderr) == sleeps, result.stderr
+
+
+def test_eval_codebook_blocks_flag_names_the_evaluation_values():
+    from tabow.tools import cli, evaluation
+
+    assert cli.CODEBOOK_BLOCKS == evaluation.CODEBOOK_BLOCKS
+    args = build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "off", "feature"])
+    assert args.codebook_blocks == ["off", "feature"]
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "joint"])

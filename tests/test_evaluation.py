@@ -1,19 +1,21 @@
 """Clip-level evaluation: mirrored training clips, the temporal-pyramid encoding, subject-grouped folds, the
-feature-variant grid and several codebooks."""
+feature-variant grid, several codebooks and one codebook per block of feature columns."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
 import numpy as np
+import pytest
 from synthetic_motion import labelled_clips
 
+from tabow.models.codebook import Codebook
 from tabow.models.encoding import encode_codewords
-from tabow.models.frames import body_frame, body_frame_joints
+from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_clips, evaluate, make_classifier,
-    mirror_clip, prepare_split, with_mirrored_training,
+    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_channels, encode_clips, evaluate,
+    make_classifier, mirror_clip, prepare_split, with_mirrored_training,
 )
 from tabow.tools.protocols import Split
 
@@ -47,7 +49,7 @@ def test_mirrored_copies_train_only_and_keep_their_subject():
     assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
     data = prepare_split(more, augmented, EvalConfig(word_grid=(8,), n_components=4), {"ta-bow"}, n_original=12)
     assert data.augmented.tolist() == [False] * 12 + [True] * 6
-    assert data.encodings[("ta-bow", 8, False)].shape == (18, 24)
+    assert data.encodings[("ta-bow", 8, False, "off")].shape == (18, 24)
 
 
 def test_pyramid_is_whole_then_halves_and_sums_to_one():
@@ -91,6 +93,7 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
     # Grid order: variant, then pyramid off (24 values) and on (72); the last candidate scores best.
     assert [shape[1] for shape in seen] == [24, 72, 24, 72]
     assert run.params["body_components"] == 3 and run.params["pyramid"] and run.params["cv_accuracy"] == 4.0
+    assert run.params["codebook_blocks"] == "off"
 
 
 def test_frame_options_join_every_feature_variant():
@@ -109,11 +112,71 @@ def test_several_codebooks_concatenate_their_encodings():
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
     one = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4), {"bow"})
     three = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4, codebooks=3), {"bow"})
-    vectors = three.encodings[("bow", 8, False)]
+    vectors = three.encodings[("bow", 8, False, "off")]
     assert vectors.shape == (12, 24)
     np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
     # The first codebook is the single-codebook run's.
-    np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False)])
+    np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False, "off")])
+
+
+def test_channels_are_encoded_side_by_side_and_weigh_alike():
+    channels = [[np.array([0, 0, 1, 2]), np.array([3, 3, 1])], [np.array([1, 1, 1, 0]), np.array([2, 2, 0])]]
+    vectors = encode_channels(channels, 4, "ta-bow", "run", pyramid=True)
+    assert vectors.shape == (2, 2 * 3 * 12)
+    np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
+    np.testing.assert_allclose(vectors[:, :36] * 2, encode_clips(channels[0], 4, "ta-bow", "run", pyramid=True))
+    np.testing.assert_allclose(vectors[:, 36:] * 2, encode_clips(channels[1], 4, "ta-bow", "run", pyramid=True))
+
+
+def test_codebook_blocks_quantise_each_feature_block_separately():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    variant = {"body_components": 3, "velocity_span_s": 0.0, "heading_components": 2, "acceleration": True}
+    config = EvalConfig(word_grid=(8,), n_components=4, codebooks=2, pyramid_grid=(False, True),
+                        codebook_blocks_grid=("off", "feature", "derivative"))
+    data = prepare_split(clips, split, config, {"ta-bow"}, variant=variant)
+    plain = prepare_split(clips, split, replace(config, codebook_blocks_grid=("off",)), {"ta-bow"}, variant=variant)
+    for pyramid, parts in ((False, 1), (True, 3)):
+        # Off is the one codebook over the whole frame vector, as without the grid.
+        np.testing.assert_array_equal(data.encodings[("ta-bow", 8, pyramid, "off")],
+                                      plain.encodings[("ta-bow", 8, pyramid, "off")])
+        for blocks in ("feature", "derivative"):  # three groups each: LPP / body / heading, static / rate / acc
+            vectors = data.encodings[("ta-bow", 8, pyramid, blocks)]
+            assert vectors.shape == (12, 2 * 3 * parts * 24)
+            np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
+            # Each codebook seed, and within it each group, holds an equal share.
+            shares = vectors.reshape(12, 2, 3, -1).sum(axis=3)
+            np.testing.assert_allclose(shares, 1.0 / 6)
+    # The body block's channel of the first seed is a codebook fitted on the body columns alone.
+    featurizer = FrameFeaturizer("kinect-v1", n_components=4, max_lpp_samples=config.max_lpp_samples,
+                                 velocity=True, standardize=True, random_state=0, **variant)
+    featurizer.fit([clips[i] for i in split.train])
+    body = featurizer.column_groups("feature")[1]
+    assert body.tolist() == list(range(12, 21))
+    train_frames = np.concatenate([data.frames[i] for i in split.train])
+    codebook = Codebook(n_words=8, random_state=0).fit(train_frames[:, body])
+    assert codebook.cluster_centers_.shape == (8, 9)
+    expected = encode_clips([codebook.predict(f[:, body]) for f in data.frames], 8, "ta-bow", "run", False)
+    vectors = data.encodings[("ta-bow", 8, False, "feature")]
+    np.testing.assert_allclose(vectors[:, 24:48] * 2 * 3, expected)
+
+
+def test_codebook_blocks_are_cross_validated():
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(8,), n_components=4, body_components_grid=(3,), velocity_span_grid=(0.0,),
+                        codebook_blocks_grid=("off", "feature"), dnpdl={"max_iter": 4})
+    (run,) = evaluate(clips, [split], ["ta-bow+dnp-dl"], config)
+    assert run.params["codebook_blocks"] in ("off", "feature") and 0.0 <= run.accuracy <= 1.0
+
+
+def test_unknown_codebook_blocks_are_refused():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    with pytest.raises(ValueError, match="codebook blocks 'joint'"):
+        prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4, codebook_blocks_grid=("joint",)),
+                      {"bow"})
 
 
 def test_more_folds_than_subjects_gives_one_fold_per_subject():

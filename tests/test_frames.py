@@ -238,3 +238,18 @@ def test_position_weight_scales_the_position_blocks_only(kinect_clips):
                                atol=1e-9)
     with pytest.raises(ValueError, match="position_weight must be positive"):
         FrameFeaturizer(**params, position_weight=0.0).fit(kinect_clips)
+
+
+def test_column_groups_split_the_columns_by_block_or_by_derivative_order(kinect_clips):
+    feat = FrameFeaturizer(n_components=4, n_neighbors=10, velocity=True, acceleration=True, body_components=3,
+                           heading_components=2).fit(kinect_clips)
+    # Columns: [LPP 0-3, rate 4-7, acc 8-11, body 12-14, rate 15-17, acc 18-20, heading 21-22, rate 23-24, acc 25-26].
+    by_block = feat.column_groups("feature")
+    assert [g.tolist() for g in by_block] == [list(range(0, 12)), list(range(12, 21)), list(range(21, 27))]
+    by_order = feat.column_groups("derivative")
+    assert [g.tolist() for g in by_order] == [[0, 1, 2, 3, 12, 13, 14, 21, 22], [4, 5, 6, 7, 15, 16, 17, 23, 24],
+                                              [8, 9, 10, 11, 18, 19, 20, 25, 26]]
+    plain = FrameFeaturizer(n_components=4, n_neighbors=10).fit(kinect_clips)
+    assert [g.tolist() for g in plain.column_groups("feature")] == [[0, 1, 2, 3]]
+    with pytest.raises(ValueError, match="known: feature, derivative"):
+        feat.column_groups("joint")
