@@ -13,7 +13,7 @@ import pytest
 from tabow.models.bundle import ModelBundle
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools.cli import build_parser, frame_options, main
+from tabow.tools.cli import build_parser, codebook_blocks, frame_options, main
 
 
 def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -39,6 +39,7 @@ def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
         assert row["fit_s"] > 0 and row["predict_s"] >= 0
         assert row["params"][0]["n_words"] in (16, 32)  # chosen by cross-validation on training data
         assert row["params"][0]["heading_components"] == 8 and row["params"][0]["acceleration"]  # MSR defaults
+        assert row["params"][0]["codebook_blocks"] in ("off", "feature")
     pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert any("confusion" in p for p in pngs) and any("precision-recall" in p for p in pngs)
 
@@ -116,7 +117,9 @@ def test_eval_codebook_blocks_flag_names_the_evaluation_values():
     from tabow.tools import cli, evaluation
 
     assert cli.CODEBOOK_BLOCKS == evaluation.CODEBOOK_BLOCKS
-    args = build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "off", "feature"])
-    assert args.codebook_blocks == ["off", "feature"]
+    parse = build_parser().parse_args
+    assert codebook_blocks(parse(["eval", "msr-action3d"])) == ("off", "feature")  # cross-validated per set
+    assert codebook_blocks(parse(["eval", "hdm05"])) == ("off",)
+    assert codebook_blocks(parse(["eval", "msr-action3d", "--codebook-blocks", "derivative"])) == ("derivative",)
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "joint"])

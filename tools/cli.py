@@ -23,6 +23,10 @@ DEFAULT_FRAME_OPTIONS = {"msr-action3d": {"heading_components": 8, "acceleration
 # tabow eval --codebook-blocks: tools.evaluation.CODEBOOK_BLOCKS, spelt out so that building the parser
 # does not import the evaluation code (a test holds the two equal).
 CODEBOOK_BLOCKS = ("off", "feature", "derivative")
+# tabow eval: the codebook-blocks grid per dataset when the command line does not set it.  On MSR-Action3D
+# one codebook per feature block validated higher for ta-bow+dnp-dl on the training subjects' folds than
+# one codebook (AS mean 92.3 against 91.8 %), and the grid lets each set choose; elsewhere not validated.
+DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature")}
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
 
 
@@ -92,6 +96,11 @@ def frame_options(args: argparse.Namespace) -> dict:
     return {key: value for key, value in chosen.items() if value is not None and value != FRAME_OPTIONS_OFF[key]}
 
 
+def codebook_blocks(args: argparse.Namespace) -> tuple[str, ...]:
+    """The codebook-blocks grid of ``tabow eval``: as given, else the dataset's default, else one codebook."""
+    return tuple(args.codebook_blocks or DEFAULT_CODEBOOK_BLOCKS.get(args.dataset, ("off",)))
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from tabow.tools import evaluation, protocols, reports
 
@@ -133,8 +142,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         config.dnpdl["n_atoms"] = args.dnpdl_atoms
     if args.words:
         config.word_grid = tuple(args.words)
-    if args.codebook_blocks:
-        config.codebook_blocks_grid = tuple(args.codebook_blocks)
+    config.codebook_blocks_grid = codebook_blocks(args)
     methods = args.methods or list(evaluation.METHODS)
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     rows = reports.aggregate(runs)
@@ -221,11 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="k-means codebooks of different seeds, their encodings concatenated (default: 8 on "
                         "msr-action3d, whose 40-frame clips give sparse histograms; 1 elsewhere)")
     p.add_argument("--codebook-blocks", nargs="+", choices=CODEBOOK_BLOCKS,
-                   help="one codebook over the whole frame vector (off, the default) or one of w words per "
+                   help="one codebook over the whole frame vector (off) or one of w words per "
                         "feature block (feature: distances, body, heading, each with its rates) or per derivative "
                         "order (derivative: positions, rates, accelerations), their encodings side by side; "
-                        "several values are cross-validated.  Offline evaluation only (a model bundle holds one "
-                        "codebook)")
+                        "several values are cross-validated (default: off feature on msr-action3d, else off).  "
+                        "Offline evaluation only (a model bundle holds one codebook)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
     p.add_argument("--cv-folds", type=int, default=3,
