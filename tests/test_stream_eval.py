@@ -326,8 +326,8 @@ def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
     assert config.taus == (0.001, 0.01)
     assert config.thresholds_at(0.001) == config.null_thresholds and max(config.thresholds_at(0.001)) == 0.1
     assert (min(config.thresholds_at(0.01)), max(config.thresholds_at(0.01))) == (0.1, 0.5)
-    # The neighbour veto is measured on development splits only: not a default candidate.
-    assert config.neighbor_vetoes == (False,)
+    # The neighbour veto is a candidate; off first, so it wins ties.
+    assert config.neighbor_vetoes == (False, True)
 
 
 def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with_it():

@@ -95,7 +95,8 @@ class StreamEvalConfig:
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
         same development persons (ties: the earlier).  Costs no replay: every decision carries its
-        neighbours.  Default off alone (see the README for what it did on development splits).
+        neighbours.  Default off and on: over the five folds the veto was chosen in four and action-point
+        F1 reached 0.769 against 0.758 without it as a candidate (commit ``a250e6a``).
     body_components, velocity_spans : tuple of int, tuple of float
         MSRC-12: candidate frame features, every combination of :class:`TrainConfig`'s
         ``body_components`` and ``velocity_span_s``, chosen with the null threshold on the same
@@ -133,7 +134,7 @@ class StreamEvalConfig:
     taus: tuple[float, ...] = (0.001, 0.01)
     tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
-    neighbor_vetoes: tuple[bool, ...] = (False,)
+    neighbor_vetoes: tuple[bool, ...] = (False, True)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
     dev_streams: int = 100
