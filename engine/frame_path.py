@@ -24,7 +24,7 @@ from numba import njit
 
 from tabow.models.body import DEGENERATE_AXIS, body_frame_joints, world_up
 from tabow.models.bundle_file import FrameModel
-from tabow.models.features import pair_indices, velocity_span_frames
+from tabow.models.features import output_columns, pair_indices, velocity_span_frames
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import MAX_FPS
 
@@ -237,23 +237,6 @@ def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, hist
     return _nearest(features, centers_t, half_sq_norms, scores)
 
 
-def _output_slots(block_sizes: tuple[int, ...], n_derivatives: int) -> np.ndarray:
-    """(3, n_static) output columns of each static feature, of its rate and of its acceleration.
-
-    The batch featurizer's order: each block, then its rate, then its acceleration
-    ([LPP, LPP rate, LPP acceleration, body, body rate, …]), as many of the three as
-    ``n_derivatives``; rows past ``n_derivatives`` are unused zeros.
-    """
-    slots = np.zeros((3, sum(block_sizes)), dtype=np.int64)
-    start = column = 0
-    for size in block_sizes:
-        for derivative in range(n_derivatives):
-            slots[derivative, column:column + size] = start + derivative * size + np.arange(size)
-        start += n_derivatives * size
-        column += size
-    return slots
-
-
 class FramePath:
     """The compiled per-frame path of one model, shared by all its streams.
 
@@ -293,7 +276,7 @@ class FramePath:
         self._up = np.ascontiguousarray(world_up(model.layout)) if model.heading_components else np.zeros(3)
         n_lpp, n_body, n_heading = self._components.shape[1], self._body[1].shape[1], self._heading[1].shape[1]
         n_derivatives = 1 + self.velocity + self.acceleration
-        self._slots = _output_slots((n_lpp, n_body, n_heading), n_derivatives)
+        self._slots = output_columns((n_lpp, n_body, n_heading), n_derivatives)
         self._mean = np.ascontiguousarray(model.feature_mean, dtype=np.float64)
         self._scale = np.ascontiguousarray(model.feature_scale, dtype=np.float64)
         # A span of k frames at the fastest rate the protocol accepts; 1 slot without a span, unused without velocity.

@@ -8,6 +8,8 @@ batch featurizer and the live engine's compiled frame path.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 
@@ -22,6 +24,25 @@ def pair_indices(n_joints: int) -> tuple[np.ndarray, np.ndarray]:
 def velocity_span_frames(span_s: float, fps: float) -> int:
     """Usable frames k the rate of change reaches back: 1 for ``span_s`` 0, else max(1, round(span_s · fps))."""
     return max(1, round(span_s * fps)) if span_s > 0 else 1
+
+
+def output_columns(block_sizes: Sequence[int], n_derivatives: int) -> np.ndarray:
+    """(n_derivatives, sum(block_sizes)) frame-feature column of each static feature and of its derivatives.
+
+    The frame featurizer's order, shared by the batch featurizer and the live
+    kernel: each block (LPP, body, heading), then its rate, then its
+    acceleration ([LPP, LPP rate, LPP acceleration, body, body rate, …]), as
+    many of the three as ``n_derivatives``.  Row k, column i is where
+    derivative k of static feature i goes.
+    """
+    columns = np.zeros((n_derivatives, sum(block_sizes)), dtype=np.int64)
+    start = static = 0
+    for size in block_sizes:
+        for k in range(n_derivatives):
+            columns[k, static:static + size] = start + k * size + np.arange(size)
+        start += n_derivatives * size
+        static += size
+    return columns
 
 
 def pairwise_distances(positions: np.ndarray) -> np.ndarray:

@@ -21,7 +21,7 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import convert, get_layout
 
 from .body import body_frame, body_frame_joints, world_up
-from .features import pairwise_distances, velocity_span_frames
+from .features import output_columns, pairwise_distances, velocity_span_frames
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
 
@@ -307,14 +307,11 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         if by not in COLUMN_GROUPINGS:
             raise ValueError(f"column groups by {by!r}; known: {', '.join(COLUMN_GROUPINGS)}")
         sizes = [self.lpp_.components_.shape[1], *(self._block_size(b) for b in self._position_blocks())]
-        orders = self._n_derivatives()
-        # Column of (block b, derivative order k, dimension j): blocks side by side, each as [static, rate, acc].
-        starts = np.cumsum([0, *(n * orders for n in sizes[:-1])])
-        cells = [[np.arange(start + k * n, start + (k + 1) * n) for k in range(orders)]
-                 for start, n in zip(starts, sizes)]
-        if by == "feature":
-            return [np.concatenate(block) for block in cells]
-        return [np.concatenate([block[k] for block in cells]) for k in range(orders)]
+        columns = output_columns(sizes, self._n_derivatives())
+        if by == "derivative":
+            return list(columns)
+        bounds = np.cumsum([0, *sizes])
+        return [columns[:, lo:hi].ravel() for lo, hi in zip(bounds[:-1], bounds[1:])]
 
     @property
     def n_features_out(self) -> int:
