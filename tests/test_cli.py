@@ -123,3 +123,16 @@ def test_eval_codebook_blocks_flag_names_the_evaluation_values():
     assert codebook_blocks(parse(["eval", "msr-action3d", "--codebook-blocks", "derivative"])) == ("derivative",)
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "joint"])
+
+
+@pytest.mark.parametrize("flags, veto", [((), False), (("--neighbor-veto",), True)])
+def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
+    assert server.engine.streams["cam/0"].neighbor_veto is veto

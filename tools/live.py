@@ -14,15 +14,21 @@ import zmq
 from tabow.engine.limits import ServerLimits
 
 
-def cmd_serve(args: argparse.Namespace) -> int:
+def make_server(args: argparse.Namespace):
+    """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``)."""
     from tabow.engine.live_model import LiveModel
     from tabow.engine.server import RecognitionServer
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     bundle = LiveModel.load(args.model)
-    server = RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
-                               idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
-                               limits=ServerLimits(max_streams=args.max_streams))
+    return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
+                             idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
+                             limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto)
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    server = make_server(args)
+    bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
     server.run()
@@ -156,6 +162,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.add_argument("--neighbor-veto", action="store_true",
+                   help="say no action when a decision's nearest library clip (among its two best classes) is of "
+                        "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")
     p.add_argument("--max-streams", type=int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--curve-keys", metavar="DIR",
