@@ -18,9 +18,10 @@ folds, CMU leave-one-take-out.
 
 from __future__ import annotations
 
+import itertools
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -412,33 +413,44 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
     bundle, τ and budget without a threshold, and each threshold's decisions
     are derived from those by :func:`smooth_again`.
     """
+    fit, dev, dev_persons = _development_split(streams, config)
+    options = config.engine_options()
+    candidates, scores = [], []
+    for partial, bundle in _candidate_bundles(fit, config):
+        for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
+            replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
+                        for k, s in enumerate(dev)]
+            for veto, t in itertools.product(dict.fromkeys(config.neighbor_vetoes), config.thresholds_at(partial.tau)):
+                candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto))
+                scores.append(point_row([point_run(s, smooth_again(d, t, options, veto), t)
+                                         for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
+    best = candidates[int(np.argmax(scores))]
+    log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
+             ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
+    return best
+
+
+def _development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tuple[list[Any], list[Any], set[int]]:
+    """Streams that fit the candidate bundles, development streams (the last fifth of the persons), those persons."""
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
     fit = [s for s in streams if s.person not in dev_persons]
     dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
     if not fit or not dev:
         raise ValueError("choosing the null threshold needs streams of at least two training persons")
-    options = config.engine_options()
+    return fit, dev, dev_persons
+
+
+def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig) -> Iterator[tuple[LiveSettings, Any]]:
+    """Per cap, features and τ (in tie-break order), the settings so far and the bundle trained on ``fit``."""
     taus = list(dict.fromkeys(config.taus))
-    candidates, scores = [], []
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
         for features in config.feature_candidates():
             bundles = train_bundles(clips, config.train_config((1.0,), calibrate_null=False, features=features,
                                                                tau=taus[0]), [{"tau": tau} for tau in taus])
             for tau, bundle in zip(taus, bundles):
-                for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
-                    replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
-                                for k, s in enumerate(dev)]
-                    for veto in dict.fromkeys(config.neighbor_vetoes):
-                        for t in config.thresholds_at(tau):
-                            candidates.append(LiveSettings(cap, t, code_iter, features, tau, veto))
-                            scores.append(point_row([point_run(s, smooth_again(d, t, options, veto), t)
-                                                     for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
-    best = candidates[int(np.argmax(scores))]
-    log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
-             ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
-    return best
+                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau), bundle
 
 
 def _describe(settings: LiveSettings) -> str:
@@ -741,6 +753,8 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         protocol = replace(protocol, body_components_grid=tuple(int(b) for b in args.body_components))
     if getattr(args, "velocity_span", None):
         protocol = replace(protocol, velocity_span_grid=tuple(float(v) for v in args.velocity_span))
+    if getattr(args, "recency", None):
+        protocol = replace(protocol, recency_grid=tuple(float(r) for r in args.recency))
     fixed = {} if getattr(args, "enter", None) is None else {"enter": int(args.enter)}
     row, runs = evaluate_takes(takes, config, protocol, say, fixed)
     return "leave-one-take-out", row, runs
