@@ -753,8 +753,6 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         protocol = replace(protocol, body_components_grid=tuple(int(b) for b in args.body_components))
     if getattr(args, "velocity_span", None):
         protocol = replace(protocol, velocity_span_grid=tuple(float(v) for v in args.velocity_span))
-    if getattr(args, "recency", None):
-        protocol = replace(protocol, recency_grid=tuple(float(r) for r in args.recency))
     fixed = {} if getattr(args, "enter", None) is None else {"enter": int(args.enter)}
     row, runs = evaluate_takes(takes, config, protocol, say, fixed)
     return "leave-one-take-out", row, runs
