@@ -1,0 +1,39 @@
+"""CMU mocap6 leave-one-take-out with protocol fields overridden from JSON.
+
+    python experiments/cmu_protocol.py --data ../shared/data '{"window_sets": [[0.4, 0.8]]}'
+    python experiments/cmu_protocol.py '{"config": {"train": {"dnpdl": {"max_iter": 8, "code_iter": 100, "n_atoms": 40}}}}'
+
+Keys are ``TakeProtocol`` fields; ``config`` holds ``StreamEvalConfig`` fields.  Prints the mean inner-fold
+accuracy of the five takes' choices (what decides) and the test accuracy.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+
+from cmu_data import arguments, takes
+from tabow.tools import cmu_eval
+from tabow.tools.stream_eval import StreamEvalConfig
+
+
+def _tuples(value):
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def main() -> None:
+    parser = arguments(__doc__.splitlines()[0])
+    parser.add_argument("overrides", nargs="?", default="{}", help="JSON object of protocol fields")
+    args = parser.parse_args()
+    overrides = json.loads(args.overrides)
+    config = replace(StreamEvalConfig(workers=2), **overrides.pop("config", {}))
+    protocol = replace(cmu_eval.TakeProtocol(), **{k: _tuples(v) for k, v in overrides.items()})
+    row, _ = cmu_eval.evaluate(takes(args.data), config, protocol, print)
+    inner = np.mean([fold["validation_accuracy"] for fold in row["folds"]])
+    print(f"{args.overrides}: inner folds {inner:.4f}, test frame accuracy {row['frame_accuracy']:.4f}")
+
+
+if __name__ == "__main__":
+    main()
