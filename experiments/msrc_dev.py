@@ -1,0 +1,46 @@
+"""MSRC-12: one fold's choice on its development persons, with StreamEvalConfig fields overridden from JSON.
+
+    python experiments/msrc_dev.py --data ../shared/data --fold 0 \\
+        '{"taus": [0.01, 0.03, 0.1], "wide_thresholds": true, "body_components": [0], "neighbor_vetoes": [true]}'
+
+Logs every candidate's development F1 (the persons of the last fifth of the fold's training persons).
+``wide_thresholds`` gives every τ from 0.01 up the null thresholds 0.1-0.7.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from dataclasses import replace
+
+from tabow.streamer.datasets import load_msrc12
+from tabow.tools.cli import dataset_dir
+from tabow.tools.stream_eval import StreamEvalConfig, person_folds, select_live_settings
+
+WIDE = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser.add_argument("overrides", nargs="?", default="{}")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    for name in ("tabow.tools.training", "tabow.models"):
+        logging.getLogger(name).setLevel(logging.WARNING)
+    overrides = json.loads(args.overrides)
+    wide = overrides.pop("wide_thresholds", False)
+    config = replace(StreamEvalConfig(), **{k: tuple(v) for k, v in overrides.items()})
+    if wide:
+        config.tau_null_thresholds = {tau: WIDE for tau in config.taus if tau >= 0.01}
+    root = str(dataset_dir("msrc12", args.data))
+    persons = sorted({s.person for s in load_msrc12(root)})
+    test = person_folds(persons, 5)[args.fold]
+    chosen = select_live_settings(load_msrc12(root, persons=sorted(set(persons) - set(test))), config)
+    print(f"{args.overrides}: chose {chosen}")
+
+
+if __name__ == "__main__":
+    main()
