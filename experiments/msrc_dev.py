@@ -32,7 +32,7 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     overrides = json.loads(args.overrides)
     wide = overrides.pop("wide_thresholds", False)
-    config = replace(StreamEvalConfig(), **{k: tuple(v) for k, v in overrides.items()})
+    config = replace(StreamEvalConfig(), **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
     if wide:
         config.tau_null_thresholds = {tau: WIDE for tau in config.taus if tau >= 0.01}
     root = str(dataset_dir("msrc12", args.data))

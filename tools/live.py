@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgpack
 import numpy as np
@@ -13,8 +14,11 @@ import zmq
 
 from tabow.engine.limits import ServerLimits
 
+if TYPE_CHECKING:
+    from tabow.engine.server import RecognitionServer
 
-def make_server(args: argparse.Namespace):
+
+def make_server(args: argparse.Namespace) -> RecognitionServer:
     """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``)."""
     from tabow.engine.live_model import LiveModel
     from tabow.engine.server import RecognitionServer
