@@ -39,7 +39,7 @@ def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
         assert row["fit_s"] > 0 and row["predict_s"] >= 0
         assert row["params"][0]["n_words"] in (16, 32)  # chosen by cross-validation on training data
         assert row["params"][0]["heading_components"] == 8 and row["params"][0]["acceleration"]  # MSR defaults
-        assert row["params"][0]["codebook_blocks"] in ("off", "feature")
+        assert row["params"][0]["codebook_blocks"] in ("off", "feature", "derivative")
     pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert any("confusion" in p for p in pngs) and any("precision-recall" in p for p in pngs)
 
@@ -118,7 +118,7 @@ def test_eval_codebook_blocks_flag_names_the_evaluation_values():
 
     assert cli.CODEBOOK_BLOCKS == evaluation.CODEBOOK_BLOCKS
     parse = build_parser().parse_args
-    assert codebook_blocks(parse(["eval", "msr-action3d"])) == ("off", "feature")  # cross-validated per set
+    assert codebook_blocks(parse(["eval", "msr-action3d"])) == ("off", "feature", "derivative")  # per set
     assert codebook_blocks(parse(["eval", "hdm05"])) == ("off",)
     assert codebook_blocks(parse(["eval", "msr-action3d", "--codebook-blocks", "derivative"])) == ("derivative",)
     with pytest.raises(SystemExit):

@@ -25,8 +25,10 @@ DEFAULT_FRAME_OPTIONS = {"msr-action3d": {"heading_components": 8, "acceleration
 CODEBOOK_BLOCKS = ("off", "feature", "derivative")
 # tabow eval: the codebook-blocks grid per dataset when the command line does not set it.  On MSR-Action3D
 # one codebook per feature block validated higher for ta-bow+dnp-dl on the training subjects' folds than
-# one codebook (AS mean 92.3 against 91.8 %), and the grid lets each set choose; elsewhere not validated.
-DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature")}
+# one codebook (AS mean 92.3 against 91.8 %), and the grid lets each set choose (92.8 %); adding one
+# codebook per derivative order to the grid validated higher again (93.0 %; it takes AS1 and AS2);
+# elsewhere not validated.
+DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature", "derivative")}
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
 
 
@@ -238,8 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one codebook over the whole frame vector (off) or one of w words per "
                         "feature block (feature: distances, body, heading, each with its rates) or per derivative "
                         "order (derivative: positions, rates, accelerations), their encodings side by side; "
-                        "several values are cross-validated (default: off feature on msr-action3d, else off).  "
-                        "Offline evaluation only (a model bundle holds one codebook)")
+                        "several values are cross-validated (default: off feature derivative on msr-action3d, "
+                        "else off).  Offline evaluation only (a model bundle holds one codebook)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
     p.add_argument("--cv-folds", type=int, default=3,
