@@ -13,7 +13,7 @@ import pytest
 from tabow.models.bundle import ModelBundle
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools.cli import build_parser, codebook_blocks, frame_options, main
+from tabow.tools.cli import build_parser, codebook_blocks, eval_config, frame_options, main
 
 
 def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -123,6 +123,17 @@ def test_eval_codebook_blocks_flag_names_the_evaluation_values():
     assert codebook_blocks(parse(["eval", "msr-action3d", "--codebook-blocks", "derivative"])) == ("derivative",)
     with pytest.raises(SystemExit):
         build_parser().parse_args(["eval", "msr-action3d", "--codebook-blocks", "joint"])
+
+
+def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
+    parse = build_parser().parse_args
+    msr = eval_config(parse(["eval", "msr-action3d"]))
+    assert (msr.codebooks, msr.pyramid_grid) == (8, (False, True))
+    assert msr.codebook_blocks_grid == ("off", "feature", "derivative")
+    assert msr.frame_options == {"heading_components": 8, "acceleration": True}
+    hdm = eval_config(parse(["eval", "hdm05", "--dnpdl-taus", "0.01", "--words", "16", "32"]))
+    assert (hdm.codebooks, hdm.pyramid_grid, hdm.frame_options) == (1, (False,), {})
+    assert (hdm.dnpdl_tau_grid, hdm.word_grid) == ((0.01,), (16, 32))
 
 
 @pytest.mark.parametrize("flags, veto", [((), False), (("--neighbor-veto",), True)])

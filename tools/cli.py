@@ -7,10 +7,14 @@ import logging
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import threadpoolctl
 
 from tabow.tools import bench, demo, keys, live
+
+if TYPE_CHECKING:
+    from tabow.tools.evaluation import EvalConfig
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # tabow eval --pyramid: the clip encodings cross-validated.
@@ -104,25 +108,10 @@ def codebook_blocks(args: argparse.Namespace) -> tuple[str, ...]:
     return tuple(args.codebook_blocks or DEFAULT_CODEBOOK_BLOCKS.get(args.dataset, ("off",)))
 
 
-def cmd_eval(args: argparse.Namespace) -> int:
-    from tabow.tools import evaluation, protocols, reports
+def eval_config(args: argparse.Namespace) -> EvalConfig:
+    """The clip evaluation's configuration from ``tabow eval`` arguments: as given, else the dataset's defaults."""
+    from tabow.tools import evaluation
 
-    say = _progress(time.perf_counter())
-    streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
-    if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
-        from tabow.tools import stream_eval
-
-        return stream_eval.main(args, say)
-    clips = load_clips(args.dataset, args.data)
-    if args.dataset == "hdm05":
-        fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None
-        splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
-    elif args.dataset == "msr-action3d":
-        splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
-    else:
-        if not args.train_subjects:
-            raise SystemExit("tabow eval clips: give --train-subjects")
-        splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
     # MSR-Action3D's clips are about 40 frames: one codebook's histogram of so few frames is sparse, and
     # k-means is cheap there (HDM05's codebooks cost most of its evaluation time).
     short_clips = args.dataset == "msr-action3d"
@@ -146,6 +135,29 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.words:
         config.word_grid = tuple(args.words)
     config.codebook_blocks_grid = codebook_blocks(args)
+    return config
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from tabow.tools import evaluation, protocols, reports
+
+    say = _progress(time.perf_counter())
+    streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
+    if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
+        from tabow.tools import stream_eval
+
+        return stream_eval.main(args, say)
+    clips = load_clips(args.dataset, args.data)
+    if args.dataset == "hdm05":
+        fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None
+        splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
+    elif args.dataset == "msr-action3d":
+        splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
+    else:
+        if not args.train_subjects:
+            raise SystemExit("tabow eval clips: give --train-subjects")
+        splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
+    config = eval_config(args)
     methods = args.methods or list(evaluation.METHODS)
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     rows = reports.aggregate(runs)
