@@ -14,6 +14,8 @@ import json
 import logging
 from dataclasses import replace
 
+import threadpoolctl
+
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
 from tabow.tools.stream_eval import StreamEvalConfig, person_folds, select_live_settings
@@ -28,6 +30,8 @@ def main() -> None:
     parser.add_argument("overrides", nargs="?", default="{}")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(message)s")
+    # One BLAS thread, as `tabow` runs: on a shared 2-core machine more threads spin against each other.
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     for name in ("tabow.tools.training", "tabow.models"):
         logging.getLogger(name).setLevel(logging.WARNING)
     overrides = json.loads(args.overrides)
