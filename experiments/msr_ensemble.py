@@ -27,7 +27,9 @@ from tabow.tools.cli import build_parser, eval_config, load_clips
 from tabow.tools.evaluation import _cv_folds, decision_grid, make_classifier, prepare_split
 
 log = logging.getLogger("msr_ensemble")
-SIZES = (1, 2, 3, 5, 8, 12, 20, 30)
+SIZES = (1, 2, 3, 5, 8, 10, 12, 20, 30, 50, 100, 200, 720)
+# The sizes nested validation chooses among (ties: the smaller), as branch wip-ens's --dnpdl-ensemble default.
+CHOICE = (1, 2, 5, 10, 20, 50, 100, 200)
 
 
 def collect(data: str, out: Path, eval_args: list[str], subsets: list[str] | None = None) -> None:
@@ -79,6 +81,7 @@ def accuracy(E: np.ndarray, members: np.ndarray, y: np.ndarray, classes: np.ndar
 
 
 def analyse(folder: Path) -> None:
+    chosen, single = [], []
     for path in sorted(folder.glob("*.npz")):
         z = np.load(path)
         val, test, y_val, fold, y_test, classes = (z[k] for k in ("val", "test", "y_val", "fold", "y_test", "classes"))
@@ -98,6 +101,11 @@ def analyse(folder: Path) -> None:
         print("  K      " + " ".join(f"{k:>6d}" for k in SIZES))
         print("  nested " + " ".join(f"{nested[k]:6.3f}" for k in SIZES))
         print("  test   " + " ".join(f"{tests[k]:6.3f}" for k in SIZES))
+        k = max(CHOICE, key=lambda size: (nested[size], -size))
+        chosen.append(tests[k])
+        single.append(tests[1])
+        print(f"  nested validation chooses K = {k} of {CHOICE}: test {tests[k]:.3f} (single best {tests[1]:.3f})")
+    print(f"mean test: chosen K {np.mean(chosen):.3f}, single best {np.mean(single):.3f}")
 
 
 def main() -> None:
