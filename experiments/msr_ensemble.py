@@ -24,7 +24,7 @@ import threadpoolctl
 
 from tabow.tools import protocols
 from tabow.tools.cli import build_parser, eval_config, load_clips
-from tabow.tools.evaluation import _cv_folds, decision_grid, make_classifier, prepare_split
+from tabow.tools.evaluation import EvalConfig, _cv_folds, decision_grid, make_classifier, prepare_split
 
 log = logging.getLogger("msr_ensemble")
 SIZES = (1, 2, 3, 5, 8, 10, 12, 20, 30, 50, 100, 200, 720)
@@ -65,7 +65,8 @@ def collect(data: str, out: Path, eval_args: list[str], subsets: list[str] | Non
                  y_val=y[order], fold=fold_of, y_test=first.y_test, classes=np.unique(y))
 
 
-def _residuals(config, grid, X_fit, y_fit, X_eval) -> list[np.ndarray]:
+def _residuals(config: EvalConfig, grid: list[dict], X_fit: np.ndarray, y_fit: np.ndarray,
+               X_eval: np.ndarray) -> list[np.ndarray]:
     """Class residuals (n_eval, C) at each decision parameter set, over one learnt dictionary."""
     model = make_classifier("dnp-dl", config, **grid[0]).fit(X_fit, y_fit)
     return [(model.with_decision(X_fit, y_fit, **p) if k else model).residuals(X_eval) for k, p in enumerate(grid)]
