@@ -15,7 +15,7 @@ import zmq
 
 from tabow.engine.server import RecognitionServer
 from tabow.streamer import datasets
-from tabow.streamer.clip import save_clip
+from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.sources import ClipSource
@@ -318,6 +318,49 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     live = LiveModel.load(bundle.save(tmp_path / "fold.npz"))
     assert live.classifier.tau == 0.01
     assert [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(live, clip, "p3-0", **options)] == decided
+
+
+def test_speed_resampling_interpolates_in_time_at_the_same_frame_rate():
+    n = 11
+    positions = np.tile(np.arange(n, dtype=np.float32)[:, None, None], (1, 20, 3))
+    valid = np.ones(n, dtype=bool)
+    valid[4] = False
+    clip = Clip(positions=positions, fps=30.0, layout="kinect-v1", label="a", source="s", valid=valid)
+    slow = stream_eval.resample_speed(clip, 0.8)
+    fast = stream_eval.resample_speed(clip, 1.25)
+    assert slow.fps == fast.fps == 30.0 and slow.label == "a"
+    assert (slow.n_frames, fast.n_frames) == (13, 9)
+    # Frame k lies at source frame k * factor; the ramp makes the interpolated value that time.
+    np.testing.assert_allclose(slow.positions[:, 0, 0], np.arange(13) * 0.8, atol=1e-5)
+    np.testing.assert_allclose(fast.positions[:, 1, 2], np.arange(9) * 1.25, atol=1e-5)
+    # Invalid where an interpolated source frame is (source frame 4 feeds slow frames 4-6 and fast frame 3).
+    assert np.flatnonzero(~slow.valid).tolist() == [4, 5, 6]
+    assert np.flatnonzero(~fast.valid).tolist() == [3]
+    assert stream_eval.resample_speed(clip, 1.0).positions.tolist() == positions.tolist()
+
+
+def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():
+    streams = _gesture_streams([1])
+    plain = stream_eval.StreamEvalConfig()
+    base = stream_eval.msrc12_training_clips(streams, plain, 2)
+    augmented = stream_eval.msrc12_training_clips(
+        streams, dataclasses.replace(plain, instance_shifts_s=(-0.2, 0.2), speed_factors=(0.8, 1.25)), 2)
+    # Each kept instance gives two shifted ones; each of those three (and each background span) two resampled.
+    labels = [c.label for c in base]
+    n_background = labels.count(stream_eval.BACKGROUND)
+    assert len(augmented) == 3 * (3 * (len(base) - n_background) + n_background)
+    assert augmented[0].source == base[0].source
+    assert augmented[3].source.endswith("-0.2s") and augmented[6].source.endswith("+0.2s")
+    # The cap draws among the unshifted instances: the same ones are kept, in the same order.
+    sources = {c.source for c in base}
+    assert [c.source for c in augmented if c.source in sources] == [c.source for c in base]
+    shifted = augmented[3]
+    assert abs(shifted.n_frames - base[0].n_frames) <= 1
+    fps = base[0].fps
+    start = int(base[0].source.split("[")[1].split(":")[0])
+    assert int(shifted.source.split("[")[1].split(":")[0]) - start == pytest.approx(-0.2 * fps, abs=1)
+    slow = augmented[1]
+    assert slow.n_frames == pytest.approx(base[0].n_frames / 0.8, abs=1)
 
 
 def test_msrc12_default_taus_have_thresholds_in_their_scores_range():

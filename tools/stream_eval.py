@@ -60,6 +60,11 @@ class StreamEvalConfig:
         MSRC-12: a training gesture instance is the span ``[ap - before_s, ap + after_s]``.
     background_margin_s : float
         MSRC-12: frames farther than this from every action point train the background class.
+    instance_shifts_s : tuple of float
+        MSRC-12: each action point also gives its instance span moved by these offsets (timing jitter).
+    speed_factors : tuple of float
+        MSRC-12: each training clip also gives copies performed this many times as fast
+        (:func:`resample_speed`), since persons differ much in speed.
     max_per_class : tuple of int
         MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
         the null threshold on the development persons (ties: the smaller); the cap bounds the training
@@ -130,6 +135,8 @@ class StreamEvalConfig:
     before_s: float = 1.2
     after_s: float = 0.3
     background_margin_s: float = 1.5
+    instance_shifts_s: tuple[float, ...] = ()
+    speed_factors: tuple[float, ...] = ()
     window_lengths_s: tuple[float, ...] | None = None
     n_words: int = 64
     adjacency: str = "run"
@@ -285,31 +292,68 @@ def downsample(clip: Clip, fps: float | None) -> Clip:
 
 def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig, max_per_class: int) -> list[Clip]:
     """Gesture instances around each action point, and background spans far from all of them (``max_per_class``
-    of each label at most)."""
-    clips = []
+    of each label at most), each kept instance with its time-shifted and speed-resampled copies.
+
+    The cap draws among the unshifted instances, so ``instance_shifts_s`` and ``speed_factors`` add copies
+    of the same instances rather than replacing some of them.
+    """
+    base: list[Clip] = []
+    shifted: list[list[Clip]] = []
     for s in streams:
         times, points = s.times, np.asarray([p.time_s for p in s.action_points])
         for p in s.action_points:
-            a, b = np.searchsorted(times, [p.time_s - config.before_s, p.time_s + config.after_s])
-            if b - a >= 2:
-                clips.append(cut(s.clip, int(a), int(b), s.clip.label))
+            clip = _instance(s, p.time_s, config, 0.0)
+            if clip is not None:
+                base.append(clip)
+                shifted.append([c for shift in config.instance_shifts_s
+                                if (c := _instance(s, p.time_s, config, shift)) is not None])
         far = np.abs(times[:, None] - points[None, :]).min(axis=1) > config.background_margin_s if len(points) \
             else np.ones(len(times), dtype=bool)
         runs = stream_metrics.segments(np.where(far, BACKGROUND, ""))
-        clips += [cut(s.clip, a, b, BACKGROUND) for name, a, b in runs
-                  if name and b - a >= config.before_s * s.clip.fps]
-    return cap_per_class(clips, max_per_class, config.seed)
+        for name, a, b in runs:
+            if name and b - a >= config.before_s * s.clip.fps:
+                base.append(cut(s.clip, a, b, BACKGROUND))
+                shifted.append([])
+    keep = _cap_mask([c.label for c in base], max_per_class, config.seed)
+    kept = [c for k in np.flatnonzero(keep) for c in (base[k], *shifted[k])]
+    return [r for c in kept for r in (c, *(resample_speed(c, f) for f in config.speed_factors))]
 
 
-def cap_per_class(clips: Sequence[Clip], limit: int, seed: int) -> list[Clip]:
-    """At most ``limit`` clips of each label, drawn at random (order kept)."""
+def _instance(stream: Any, point_s: float, config: StreamEvalConfig, shift_s: float) -> Clip | None:
+    """The gesture instance ``[ap - before_s, ap + after_s]`` moved by ``shift_s``; None under two frames."""
+    start = point_s - config.before_s + shift_s
+    a, b = np.searchsorted(stream.times, [start, point_s + config.after_s + shift_s])
+    if b - a < 2:
+        return None
+    clip = cut(stream.clip, int(a), int(b), stream.clip.label)
+    return clip if shift_s == 0.0 else replace(clip, source=f"{clip.source}{shift_s:+g}s")
+
+
+def resample_speed(clip: Clip, factor: float) -> Clip:
+    """The clip performed ``factor`` times as fast, at the same frame rate (linear interpolation in time).
+
+    Frame ``k`` of the result lies at source time ``k * factor`` (in frames), so a factor below 1 gives a
+    longer, slower clip.  A resampled frame is valid when both source frames it interpolates are.
+    """
+    n = len(clip.positions)
+    t = np.arange(0.0, n - 1 + 1e-9, factor)
+    lo = np.minimum(np.floor(t).astype(int), n - 1)
+    hi = np.minimum(lo + 1, n - 1)
+    w = (t - lo).astype(np.float32)[:, None, None]
+    positions = ((1 - w) * clip.positions[lo] + w * clip.positions[hi]).astype(clip.positions.dtype)
+    valid = None if clip.valid is None else clip.valid[lo] & (clip.valid[hi] | (w[:, 0, 0] == 0))
+    return replace(clip, positions=positions, valid=valid, frame_labels=None, source=f"{clip.source}x{factor:g}")
+
+
+def _cap_mask(labels: Sequence[str], limit: int, seed: int) -> np.ndarray:
+    """Boolean mask keeping at most ``limit`` entries of each label, drawn at random."""
     rng = np.random.default_rng(seed)
-    labels = np.asarray([c.label for c in clips])
-    keep = np.zeros(len(clips), dtype=bool)
+    labels = np.asarray(labels)
+    keep = np.zeros(len(labels), dtype=bool)
     for label in np.unique(labels):
         members = np.flatnonzero(labels == label)
         keep[rng.permutation(members)[:limit]] = True
-    return [c for c, k in zip(clips, keep) if k]
+    return keep
 
 
 def person_folds(persons: Sequence[int], n_folds: int) -> list[list[int]]:
