@@ -60,11 +60,16 @@ class StreamEvalConfig:
         MSRC-12: a training gesture instance is the span ``[ap - before_s, ap + after_s]``.
     background_margin_s : float
         MSRC-12: frames farther than this from every action point train the background class.
+        At 1.0 s the development F1 (distances only, τ 0.01, veto on) read 0.756 (fold 0) and 0.784
+        (fold 1) against 0.742 and 0.796 at 1.5 s (commit ``f4a8b1e``), so 1.5 stays.
     instance_shifts_s : tuple of float
         MSRC-12: each action point also gives its instance span moved by these offsets (timing jitter).
+        Default none: with -0.2 and 0.2 s the development F1 (distances only, τ 0.01, veto on) fell
+        from 0.742 to 0.710 (fold 0) and from 0.796 to 0.772 (fold 1) at commit ``f4a8b1e``.
     speed_factors : tuple of float
         MSRC-12: each training clip also gives copies performed this many times as fast
-        (:func:`resample_speed`), since persons differ much in speed.
+        (:func:`resample_speed`), since persons differ much in speed.  Default none: with 0.8 and 1.25
+        the same development F1 read 0.728 (fold 0) and 0.797 (fold 1), against 0.742 and 0.796.
     max_per_class : tuple of int
         MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
         the null threshold on the development persons (ties: the smaller); the cap bounds the training
@@ -128,6 +133,10 @@ class StreamEvalConfig:
         Seed of the training-instance draw and of training.
     train : dict
         Further :class:`TrainConfig` fields (the DNP-DL ``code_iter`` bounds the engine's cost per decision).
+        On the development persons (distances only, τ 0.01, veto on; fold 0 / fold 1, commit ``f4a8b1e``)
+        20 alternations instead of 8 read 0.744 / 0.799 against 0.742 / 0.796, within noise; 40 atoms per
+        class instead of 20 read 0.782 / 0.804, not yet measured on all folds (it doubles the dictionary
+        every live decision codes against).
     """
 
     tolerance_s: float = 1.0
