@@ -140,6 +140,20 @@ def test_msrc12_feature_candidates_reach_the_trained_bundles():
     assert (config.train_config((1.0,)).body_components, config.train_config((1.0,)).velocity_span_s) == (0, 0.0)
 
 
+def test_msrc12_atom_candidates_reach_the_trained_bundles():
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        taus=(0.01,), dnpdl_atoms=(None, 3), train={"dnpdl": {"max_iter": 2, "code_iter": 50}})
+    train = config.train_config((1.0,), tau=0.01, n_atoms=3)
+    assert train.dnpdl == {"max_iter": 2, "code_iter": 50, "tau": 0.01, "n_atoms": 3}
+    assert "n_atoms" not in config.train_config((1.0,), tau=0.01).dnpdl
+    fit = _gesture_streams([1, 2])
+    (default, first), (small, second) = list(stream_eval._candidate_bundles(fit, config))
+    assert (default.n_atoms, small.n_atoms) == (None, 3)
+    atoms = [np.bincount(b.classifier.atom_classes) for b in (first, second)]
+    assert set(atoms[1]) == {3} and atoms[0].min() > 3
+
+
 def test_msrc12_default_candidates_are_the_measured_ones():
     # The README's MSRC-12 figures come from these defaults: both frame features with a 0.2 s span,
     # chosen per fold, with the cap and FISTA budget every fold chose before.

@@ -154,6 +154,7 @@ class StreamEvalConfig:
     taus: tuple[float, ...] = (0.001, 0.01)
     tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
+    dnpdl_atoms: tuple[int | None, ...] = (None,)
     neighbor_vetoes: tuple[bool, ...] = (False, True)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
@@ -168,11 +169,15 @@ class StreamEvalConfig:
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
 
     def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True,
-                     features: "FrameFeatures | None" = None, tau: float | None = None) -> TrainConfig:
+                     features: "FrameFeatures | None" = None, tau: float | None = None,
+                     n_atoms: int | None = None) -> TrainConfig:
         windows = tuple(self.window_lengths_s or default_windows)
         chosen = asdict(features) if features is not None else {}
-        if tau is not None:
-            chosen["dnpdl"] = {**self.train.get("dnpdl", {}), "tau": tau}
+        if tau is not None or n_atoms is not None:
+            dnpdl = {**self.train.get("dnpdl", {})}
+            dnpdl.update({} if tau is None else {"tau": tau})
+            dnpdl.update({} if n_atoms is None else {"n_atoms": n_atoms})
+            chosen["dnpdl"] = dnpdl
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
                            random_state=self.seed, calibrate_null=calibrate_null, **{**self.train, **chosen})
 
@@ -408,6 +413,7 @@ class LiveSettings:
     features: FrameFeatures = FrameFeatures()
     tau: float = 0.001
     neighbor_veto: bool = False
+    n_atoms: int | None = None
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -447,7 +453,8 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[
     # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then;
     # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
     bundle = train_bundle(msrc12_training_clips(train, config, chosen.max_per_class),
-                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau))
+                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau,
+                                              n_atoms=chosen.n_atoms))
     return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen
 
 
@@ -499,11 +506,11 @@ def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig) -> Iterator
     taus = list(dict.fromkeys(config.taus))
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
-        for features in config.feature_candidates():
+        for features, atoms in itertools.product(config.feature_candidates(), dict.fromkeys(config.dnpdl_atoms)):
             bundles = train_bundles(clips, config.train_config((1.0,), calibrate_null=False, features=features,
-                                                               tau=taus[0]), [{"tau": tau} for tau in taus])
+                                                               tau=taus[0], n_atoms=atoms), [{"tau": tau} for tau in taus])
             for tau, bundle in zip(taus, bundles):
-                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau), bundle
+                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle
 
 
 def _describe(settings: LiveSettings) -> str:
@@ -511,7 +518,7 @@ def _describe(settings: LiveSettings) -> str:
     f = settings.features
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
-            + ("/veto" if settings.neighbor_veto else ""))
+            + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else ""))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
@@ -885,9 +892,12 @@ PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_strea
              "hdm05-replay": _run_hdm05_replay}
 
 
-def main(args: Any, say: Callable[[str], None]) -> int:
-    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots."""
-    config = config_from_args(args)
+def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None = None) -> int:
+    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots.
+
+    ``config``: the protocol's parameters (default: :func:`config_from_args`).
+    """
+    config = config or config_from_args(args)
     start = time.perf_counter()
     key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
     protocol, row, runs = PROTOCOLS[key](args, config, say)
