@@ -160,6 +160,7 @@ def test_msrc12_default_candidates_are_the_measured_ones():
     config = stream_eval.StreamEvalConfig()
     assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
     assert (config.max_per_class, config.code_iters) == ((300,), (30,))
+    assert config.dnpdl_atoms == (None, 40)
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
@@ -415,3 +416,11 @@ def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with
     kept = [d for d in unthresholded if d.raw_label is not None and d.confidence >= threshold]
     vetoed = {d.seq for d in kept if d.neighbors[0].label != d.raw_label}
     assert vetoed and vetoed == {d.seq for d in engine if d.raw_label is None and d.confidence >= threshold}
+
+
+def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
+    from tabow.tools.cli import build_parser
+
+    args = build_parser().parse_args(["eval", "msrc12", "--dnpdl-atoms", "30"])
+    assert stream_eval.config_from_args(args).dnpdl_atoms == (30,)
+    assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)

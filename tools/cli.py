@@ -251,7 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dnpdl-omegas", type=float, nargs="+",
                    help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
                         "over (default: 0.05 0, the paper's and the class residual alone)")
-    p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20))")
+    p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
+                                                               "that and 40, chosen per fold)")
     p.add_argument("--dnpdl-power", type=float, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")
     p.add_argument("--cv-mixed-subjects", action="store_true",

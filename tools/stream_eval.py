@@ -102,6 +102,12 @@ class StreamEvalConfig:
         ``null_thresholds``; otherwise the engine's default.  Default 30 alone: with 8 and 30 as
         candidates every fold chose 30 (commit ``a1f3927``), and each costs a replay of the
         development streams per bundle.
+    dnpdl_atoms : tuple of int or None
+        MSRC-12: candidate DNP-DL atoms per class (None: the default size), chosen with the null
+        threshold on the same development persons (ties: the earlier).  Each costs a bundle per cap and
+        features.  Default the default size and 40: on the development splits of folds 1 and 2, 40 atoms
+        reached F1 0.782 / 0.804 against 0.742 / 0.796 (distances only, τ 0.01, veto on), and as a
+        candidate four folds of five chose it: action-point F1 0.782 against 0.769 (commit ``47bebd0``).
     neighbor_vetoes : tuple of bool
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
@@ -154,7 +160,7 @@ class StreamEvalConfig:
     taus: tuple[float, ...] = (0.001, 0.01)
     tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
-    dnpdl_atoms: tuple[int | None, ...] = (None,)
+    dnpdl_atoms: tuple[int | None, ...] = (None, 40)
     neighbor_vetoes: tuple[bool, ...] = (False, True)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
@@ -760,6 +766,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):
         config.max_per_class = tuple(args.max_per_class)
+    if getattr(args, "dnpdl_atoms", None):
+        config.dnpdl_atoms = (args.dnpdl_atoms,)
     if getattr(args, "body_components", None):
         config.body_components = tuple(args.body_components)
     if getattr(args, "velocity_span", None):
