@@ -15,7 +15,7 @@ import zmq
 
 from tabow.engine.server import RecognitionServer
 from tabow.streamer import datasets
-from tabow.streamer.clip import save_clip
+from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.sources import ClipSource
@@ -140,12 +140,27 @@ def test_msrc12_feature_candidates_reach_the_trained_bundles():
     assert (config.train_config((1.0,)).body_components, config.train_config((1.0,)).velocity_span_s) == (0, 0.0)
 
 
+def test_msrc12_atom_candidates_reach_the_trained_bundles():
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        taus=(0.01,), dnpdl_atoms=(None, 3), train={"dnpdl": {"max_iter": 2, "code_iter": 50}})
+    train = config.train_config((1.0,), tau=0.01, n_atoms=3)
+    assert train.dnpdl == {"max_iter": 2, "code_iter": 50, "tau": 0.01, "n_atoms": 3}
+    assert "n_atoms" not in config.train_config((1.0,), tau=0.01).dnpdl
+    fit = _gesture_streams([1, 2])
+    (default, first), (small, second) = list(stream_eval._candidate_bundles(fit, config))
+    assert (default.n_atoms, small.n_atoms) == (None, 3)
+    atoms = [np.bincount(b.classifier.atom_classes) for b in (first, second)]
+    assert set(atoms[1]) == {3} and atoms[0].min() > 3
+
+
 def test_msrc12_default_candidates_are_the_measured_ones():
     # The README's MSRC-12 figures come from these defaults: both frame features with a 0.2 s span,
     # chosen per fold, with the cap and FISTA budget every fold chose before.
     config = stream_eval.StreamEvalConfig()
     assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
     assert (config.max_per_class, config.code_iters) == ((300,), (30,))
+    assert config.dnpdl_atoms == (None, 40)
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
@@ -320,6 +335,49 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     assert [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(live, clip, "p3-0", **options)] == decided
 
 
+def test_speed_resampling_interpolates_in_time_at_the_same_frame_rate():
+    n = 11
+    positions = np.tile(np.arange(n, dtype=np.float32)[:, None, None], (1, 20, 3))
+    valid = np.ones(n, dtype=bool)
+    valid[4] = False
+    clip = Clip(positions=positions, fps=30.0, layout="kinect-v1", label="a", source="s", valid=valid)
+    slow = stream_eval.resample_speed(clip, 0.8)
+    fast = stream_eval.resample_speed(clip, 1.25)
+    assert slow.fps == fast.fps == 30.0 and slow.label == "a"
+    assert (slow.n_frames, fast.n_frames) == (13, 9)
+    # Frame k lies at source frame k * factor; the ramp makes the interpolated value that time.
+    np.testing.assert_allclose(slow.positions[:, 0, 0], np.arange(13) * 0.8, atol=1e-5)
+    np.testing.assert_allclose(fast.positions[:, 1, 2], np.arange(9) * 1.25, atol=1e-5)
+    # Invalid where an interpolated source frame is (source frame 4 feeds slow frames 4-6 and fast frame 3).
+    assert np.flatnonzero(~slow.valid).tolist() == [4, 5, 6]
+    assert np.flatnonzero(~fast.valid).tolist() == [3]
+    assert stream_eval.resample_speed(clip, 1.0).positions.tolist() == positions.tolist()
+
+
+def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():
+    streams = _gesture_streams([1])
+    plain = stream_eval.StreamEvalConfig()
+    base = stream_eval.msrc12_training_clips(streams, plain, 2)
+    augmented = stream_eval.msrc12_training_clips(
+        streams, dataclasses.replace(plain, instance_shifts_s=(-0.2, 0.2), speed_factors=(0.8, 1.25)), 2)
+    # Each kept instance gives two shifted ones; each of those three (and each background span) two resampled.
+    labels = [c.label for c in base]
+    n_background = labels.count(stream_eval.BACKGROUND)
+    assert len(augmented) == 3 * (3 * (len(base) - n_background) + n_background)
+    assert augmented[0].source == base[0].source
+    assert augmented[3].source.endswith("-0.2s") and augmented[6].source.endswith("+0.2s")
+    # The cap draws among the unshifted instances: the same ones are kept, in the same order.
+    sources = {c.source for c in base}
+    assert [c.source for c in augmented if c.source in sources] == [c.source for c in base]
+    shifted = augmented[3]
+    assert abs(shifted.n_frames - base[0].n_frames) <= 1
+    fps = base[0].fps
+    start = int(base[0].source.split("[")[1].split(":")[0])
+    assert int(shifted.source.split("[")[1].split(":")[0]) - start == pytest.approx(-0.2 * fps, abs=1)
+    slow = augmented[1]
+    assert slow.n_frames == pytest.approx(base[0].n_frames / 0.8, abs=1)
+
+
 def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
     # At τ = 0.01 the development rejection scores are about 4 times those at 0.001 (medians 0.12-0.22
     # against 0.03-0.07), so each τ has its own candidates; the current τ comes first and wins ties.
@@ -358,3 +416,11 @@ def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with
     kept = [d for d in unthresholded if d.raw_label is not None and d.confidence >= threshold]
     vetoed = {d.seq for d in kept if d.neighbors[0].label != d.raw_label}
     assert vetoed and vetoed == {d.seq for d in engine if d.raw_label is None and d.confidence >= threshold}
+
+
+def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
+    from tabow.tools.cli import build_parser
+
+    args = build_parser().parse_args(["eval", "msrc12", "--dnpdl-atoms", "30"])
+    assert stream_eval.config_from_args(args).dnpdl_atoms == (30,)
+    assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)

@@ -60,6 +60,16 @@ class StreamEvalConfig:
         MSRC-12: a training gesture instance is the span ``[ap - before_s, ap + after_s]``.
     background_margin_s : float
         MSRC-12: frames farther than this from every action point train the background class.
+        At 1.0 s the development F1 (distances only, τ 0.01, veto on) read 0.756 (fold 0) and 0.784
+        (fold 1) against 0.742 and 0.796 at 1.5 s (commit ``f4a8b1e``), so 1.5 stays.
+    instance_shifts_s : tuple of float
+        MSRC-12: each action point also gives its instance span moved by these offsets (timing jitter).
+        Default none: with -0.2 and 0.2 s the development F1 (distances only, τ 0.01, veto on) fell
+        from 0.742 to 0.710 (fold 0) and from 0.796 to 0.772 (fold 1) at commit ``f4a8b1e``.
+    speed_factors : tuple of float
+        MSRC-12: each training clip also gives copies performed this many times as fast
+        (:func:`resample_speed`), since persons differ much in speed.  Default none: with 0.8 and 1.25
+        the same development F1 read 0.728 (fold 0) and 0.797 (fold 1), against 0.742 and 0.796.
     max_per_class : tuple of int
         MSRC-12: candidate caps on the training instances per class (drawn at random), chosen with
         the null threshold on the development persons (ties: the smaller); the cap bounds the training
@@ -92,6 +102,12 @@ class StreamEvalConfig:
         ``null_thresholds``; otherwise the engine's default.  Default 30 alone: with 8 and 30 as
         candidates every fold chose 30 (commit ``a1f3927``), and each costs a replay of the
         development streams per bundle.
+    dnpdl_atoms : tuple of int or None
+        MSRC-12: candidate DNP-DL atoms per class (None: the default size), chosen with the null
+        threshold on the same development persons (ties: the earlier).  Each costs a bundle per cap and
+        features.  Default the default size and 40: on the development splits of folds 1 and 2, 40 atoms
+        reached F1 0.782 / 0.804 against 0.742 / 0.796 (distances only, τ 0.01, veto on), and as a
+        candidate four folds of five chose it: action-point F1 0.782 against 0.769 (commit ``47bebd0``).
     neighbor_vetoes : tuple of bool
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
@@ -123,6 +139,10 @@ class StreamEvalConfig:
         Seed of the training-instance draw and of training.
     train : dict
         Further :class:`TrainConfig` fields (the DNP-DL ``code_iter`` bounds the engine's cost per decision).
+        On the development persons (distances only, τ 0.01, veto on; fold 0 / fold 1, commit ``f4a8b1e``)
+        20 alternations instead of 8 read 0.744 / 0.799 against 0.742 / 0.796, within noise; 40 atoms per
+        class instead of 20 read 0.782 / 0.804, not yet measured on all folds (it doubles the dictionary
+        every live decision codes against).
     """
 
     tolerance_s: float = 1.0
@@ -130,6 +150,8 @@ class StreamEvalConfig:
     before_s: float = 1.2
     after_s: float = 0.3
     background_margin_s: float = 1.5
+    instance_shifts_s: tuple[float, ...] = ()
+    speed_factors: tuple[float, ...] = ()
     window_lengths_s: tuple[float, ...] | None = None
     n_words: int = 64
     adjacency: str = "run"
@@ -138,6 +160,7 @@ class StreamEvalConfig:
     taus: tuple[float, ...] = (0.001, 0.01)
     tau_null_thresholds: dict = field(default_factory=lambda: {0.01: (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5)})
     code_iters: tuple[int, ...] = (30,)
+    dnpdl_atoms: tuple[int | None, ...] = (None, 40)
     neighbor_vetoes: tuple[bool, ...] = (False, True)
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
@@ -152,11 +175,15 @@ class StreamEvalConfig:
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
 
     def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True,
-                     features: "FrameFeatures | None" = None, tau: float | None = None) -> TrainConfig:
+                     features: "FrameFeatures | None" = None, tau: float | None = None,
+                     n_atoms: int | None = None) -> TrainConfig:
         windows = tuple(self.window_lengths_s or default_windows)
         chosen = asdict(features) if features is not None else {}
-        if tau is not None:
-            chosen["dnpdl"] = {**self.train.get("dnpdl", {}), "tau": tau}
+        if tau is not None or n_atoms is not None:
+            dnpdl = {**self.train.get("dnpdl", {})}
+            dnpdl.update({} if tau is None else {"tau": tau})
+            dnpdl.update({} if n_atoms is None else {"n_atoms": n_atoms})
+            chosen["dnpdl"] = dnpdl
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
                            random_state=self.seed, calibrate_null=calibrate_null, **{**self.train, **chosen})
 
@@ -285,31 +312,68 @@ def downsample(clip: Clip, fps: float | None) -> Clip:
 
 def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig, max_per_class: int) -> list[Clip]:
     """Gesture instances around each action point, and background spans far from all of them (``max_per_class``
-    of each label at most)."""
-    clips = []
+    of each label at most), each kept instance with its time-shifted and speed-resampled copies.
+
+    The cap draws among the unshifted instances, so ``instance_shifts_s`` and ``speed_factors`` add copies
+    of the same instances rather than replacing some of them.
+    """
+    base: list[Clip] = []
+    shifted: list[list[Clip]] = []
     for s in streams:
         times, points = s.times, np.asarray([p.time_s for p in s.action_points])
         for p in s.action_points:
-            a, b = np.searchsorted(times, [p.time_s - config.before_s, p.time_s + config.after_s])
-            if b - a >= 2:
-                clips.append(cut(s.clip, int(a), int(b), s.clip.label))
+            clip = _instance(s, p.time_s, config, 0.0)
+            if clip is not None:
+                base.append(clip)
+                shifted.append([c for shift in config.instance_shifts_s
+                                if (c := _instance(s, p.time_s, config, shift)) is not None])
         far = np.abs(times[:, None] - points[None, :]).min(axis=1) > config.background_margin_s if len(points) \
             else np.ones(len(times), dtype=bool)
         runs = stream_metrics.segments(np.where(far, BACKGROUND, ""))
-        clips += [cut(s.clip, a, b, BACKGROUND) for name, a, b in runs
-                  if name and b - a >= config.before_s * s.clip.fps]
-    return cap_per_class(clips, max_per_class, config.seed)
+        for name, a, b in runs:
+            if name and b - a >= config.before_s * s.clip.fps:
+                base.append(cut(s.clip, a, b, BACKGROUND))
+                shifted.append([])
+    keep = _cap_mask([c.label for c in base], max_per_class, config.seed)
+    kept = [c for k in np.flatnonzero(keep) for c in (base[k], *shifted[k])]
+    return [r for c in kept for r in (c, *(resample_speed(c, f) for f in config.speed_factors))]
 
 
-def cap_per_class(clips: Sequence[Clip], limit: int, seed: int) -> list[Clip]:
-    """At most ``limit`` clips of each label, drawn at random (order kept)."""
+def _instance(stream: Any, point_s: float, config: StreamEvalConfig, shift_s: float) -> Clip | None:
+    """The gesture instance ``[ap - before_s, ap + after_s]`` moved by ``shift_s``; None under two frames."""
+    start = point_s - config.before_s + shift_s
+    a, b = np.searchsorted(stream.times, [start, point_s + config.after_s + shift_s])
+    if b - a < 2:
+        return None
+    clip = cut(stream.clip, int(a), int(b), stream.clip.label)
+    return clip if shift_s == 0.0 else replace(clip, source=f"{clip.source}{shift_s:+g}s")
+
+
+def resample_speed(clip: Clip, factor: float) -> Clip:
+    """The clip performed ``factor`` times as fast, at the same frame rate (linear interpolation in time).
+
+    Frame ``k`` of the result lies at source time ``k * factor`` (in frames), so a factor below 1 gives a
+    longer, slower clip.  A resampled frame is valid when both source frames it interpolates are.
+    """
+    n = len(clip.positions)
+    t = np.arange(0.0, n - 1 + 1e-9, factor)
+    lo = np.minimum(np.floor(t).astype(int), n - 1)
+    hi = np.minimum(lo + 1, n - 1)
+    w = (t - lo).astype(np.float32)[:, None, None]
+    positions = ((1 - w) * clip.positions[lo] + w * clip.positions[hi]).astype(clip.positions.dtype)
+    valid = None if clip.valid is None else clip.valid[lo] & (clip.valid[hi] | (w[:, 0, 0] == 0))
+    return replace(clip, positions=positions, valid=valid, frame_labels=None, source=f"{clip.source}x{factor:g}")
+
+
+def _cap_mask(labels: Sequence[str], limit: int, seed: int) -> np.ndarray:
+    """Boolean mask keeping at most ``limit`` entries of each label, drawn at random."""
     rng = np.random.default_rng(seed)
-    labels = np.asarray([c.label for c in clips])
-    keep = np.zeros(len(clips), dtype=bool)
+    labels = np.asarray(labels)
+    keep = np.zeros(len(labels), dtype=bool)
     for label in np.unique(labels):
         members = np.flatnonzero(labels == label)
         keep[rng.permutation(members)[:limit]] = True
-    return [c for c, k in zip(clips, keep) if k]
+    return keep
 
 
 def person_folds(persons: Sequence[int], n_folds: int) -> list[list[int]]:
@@ -355,6 +419,7 @@ class LiveSettings:
     features: FrameFeatures = FrameFeatures()
     tau: float = 0.001
     neighbor_veto: bool = False
+    n_atoms: int | None = None
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -394,7 +459,8 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[
     # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then;
     # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
     bundle = train_bundle(msrc12_training_clips(train, config, chosen.max_per_class),
-                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau))
+                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau,
+                                              n_atoms=chosen.n_atoms))
     return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen
 
 
@@ -446,11 +512,11 @@ def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig) -> Iterator
     taus = list(dict.fromkeys(config.taus))
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
-        for features in config.feature_candidates():
+        for features, atoms in itertools.product(config.feature_candidates(), dict.fromkeys(config.dnpdl_atoms)):
             bundles = train_bundles(clips, config.train_config((1.0,), calibrate_null=False, features=features,
-                                                               tau=taus[0]), [{"tau": tau} for tau in taus])
+                                                               tau=taus[0], n_atoms=atoms), [{"tau": tau} for tau in taus])
             for tau, bundle in zip(taus, bundles):
-                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau), bundle
+                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle
 
 
 def _describe(settings: LiveSettings) -> str:
@@ -458,7 +524,7 @@ def _describe(settings: LiveSettings) -> str:
     f = settings.features
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
-            + ("/veto" if settings.neighbor_veto else ""))
+            + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else ""))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
@@ -700,6 +766,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):
         config.max_per_class = tuple(args.max_per_class)
+    if getattr(args, "dnpdl_atoms", None):
+        config.dnpdl_atoms = (args.dnpdl_atoms,)
     if getattr(args, "body_components", None):
         config.body_components = tuple(args.body_components)
     if getattr(args, "velocity_span", None):
@@ -832,9 +900,12 @@ PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_strea
              "hdm05-replay": _run_hdm05_replay}
 
 
-def main(args: Any, say: Callable[[str], None]) -> int:
-    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots."""
-    config = config_from_args(args)
+def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None = None) -> int:
+    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots.
+
+    ``config``: the protocol's parameters (default: :func:`config_from_args`).
+    """
+    config = config or config_from_args(args)
     start = time.perf_counter()
     key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
     protocol, row, runs = PROTOCOLS[key](args, config, say)
