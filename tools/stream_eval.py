@@ -140,9 +140,8 @@ class StreamEvalConfig:
     train : dict
         Further :class:`TrainConfig` fields (the DNP-DL ``code_iter`` bounds the engine's cost per decision).
         On the development persons (distances only, τ 0.01, veto on; fold 0 / fold 1, commit ``f4a8b1e``)
-        20 alternations instead of 8 read 0.744 / 0.799 against 0.742 / 0.796, within noise; 40 atoms per
-        class instead of 20 read 0.782 / 0.804, not yet measured on all folds (it doubles the dictionary
-        every live decision codes against).
+        20 alternations instead of 8 read 0.744 / 0.799 against 0.742 / 0.796, within noise.  Atoms per
+        class are chosen per fold (``dnpdl_atoms``).
     """
 
     tolerance_s: float = 1.0
