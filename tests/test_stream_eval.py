@@ -312,7 +312,7 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     config = stream_eval.StreamEvalConfig(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         code_iters=(8,), taus=(1.0, 0.01), null_thresholds=(0.05,), tau_null_thresholds={0.01: (0.0, 0.05, 0.1)},
-        workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+        dnpdl_atoms=(None,), workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
     assert config.thresholds_at(1.0) == (0.05,) and config.thresholds_at(0.01) == (0.0, 0.05, 0.1)
     bundle, code_iter, chosen = stream_eval.msrc12_fold_bundle(streams, config)
     assert chosen.tau == 0.01 and chosen.null_threshold in (0.0, 0.05, 0.1) and code_iter == 8
@@ -320,7 +320,8 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     assert bundle.metadata["config"]["dnpdl"]["tau"] == 0.01
     # A bundle trained at the first candidate differs only in τ: the fold's bundle decides with the chosen one.
     first = train_bundle(stream_eval.msrc12_training_clips(streams, config, 30),
-                         config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=1.0))
+                         config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=1.0,
+                                             n_atoms=chosen.n_atoms))
     np.testing.assert_allclose(first.classifier.dictionary, bundle.classifier.dictionary, atol=1e-12)
     runs = stream_eval.msrc12_replay(bundle, streams[-3:], config, code_iter)
     assert {r.tau for r in runs} == {0.01}
