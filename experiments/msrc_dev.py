@@ -23,6 +23,11 @@ from tabow.tools.stream_eval import StreamEvalConfig, person_folds, select_live_
 WIDE = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7)
 
 
+def config_fields(overrides: dict) -> dict:
+    """StreamEvalConfig field values from parsed JSON: lists become the tuples the config holds."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="../shared/data")
@@ -36,7 +41,7 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     overrides = json.loads(args.overrides)
     wide = overrides.pop("wide_thresholds", False)
-    config = replace(StreamEvalConfig(), **{k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()})
+    config = replace(StreamEvalConfig(), **config_fields(overrides))
     if wide:
         config.tau_null_thresholds = {tau: WIDE for tau in config.taus if tau >= 0.01}
     root = str(dataset_dir("msrc12", args.data))

@@ -15,6 +15,7 @@ from dataclasses import replace
 
 import threadpoolctl
 
+from msrc_dev import config_fields
 from tabow.tools import stream_eval
 from tabow.tools.cli import _progress, build_parser
 
@@ -32,8 +33,7 @@ def main() -> None:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     eval_args = build_parser().parse_args(["eval", "msrc12", "--data", args.data]
                                           + (["--json", args.json] if args.json else []))
-    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in json.loads(args.overrides).items()}
-    config = replace(stream_eval.config_from_args(eval_args), **overrides)
+    config = replace(stream_eval.config_from_args(eval_args), **config_fields(json.loads(args.overrides)))
     stream_eval.main(eval_args, _progress(time.perf_counter()), config)
 
 

@@ -471,9 +471,9 @@ def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
     """The candidate cap, features, τ, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
-    Ties go to the smaller cap, then the earlier features, then the earlier τ,
-    then the fewer steps, then the lower threshold.  A bundle is trained per cap
-    and features and re-decided at each τ over the same dictionary
+    Ties go to the smaller cap, then the earlier features, then the earlier atoms size, then the earlier τ,
+    then the fewer steps, then the lower threshold.  A bundle is trained per cap,
+    features and atoms size and re-decided at each τ over the same dictionary
     (:func:`train_bundles`); the development streams are replayed once per
     bundle, τ and budget without a threshold, and each threshold's decisions
     are derived from those by :func:`smooth_again`.
@@ -507,13 +507,13 @@ def _development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tupl
 
 
 def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig) -> Iterator[tuple[LiveSettings, Any]]:
-    """Per cap, features and τ (in tie-break order), the settings so far and the bundle trained on ``fit``."""
+    """Per cap, features, atoms and τ (in tie-break order), the settings so far and the bundle trained on ``fit``."""
     taus = list(dict.fromkeys(config.taus))
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
         for features, atoms in itertools.product(config.feature_candidates(), dict.fromkeys(config.dnpdl_atoms)):
-            bundles = train_bundles(clips, config.train_config((1.0,), calibrate_null=False, features=features,
-                                                               tau=taus[0], n_atoms=atoms), [{"tau": tau} for tau in taus])
+            train = config.train_config((1.0,), calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
+            bundles = train_bundles(clips, train, [{"tau": tau} for tau in taus])
             for tau, bundle in zip(taus, bundles):
                 yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle
 
