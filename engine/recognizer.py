@@ -16,6 +16,7 @@ import math
 import time
 import zlib
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -24,7 +25,7 @@ import numpy as np
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
-from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, neighbor_vetoes
+from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, concentration_index, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 
@@ -106,7 +107,8 @@ class Decision:
     raw_label : str or None
         This decision's own label after null rejection, before smoothing.
     confidence : float
-        Rejection score of the winning window (see ``rejection_score``), in [0, 1].
+        Rejection score of the winning window (see ``rejection_score``), in [0, 1]; with ensemble
+        members, the margin of the averaged class scores times the mean code concentration.
     scores : tuple of (str, float)
         Top classes by inverse-residual score, best first.
     window : (int, int)
@@ -196,6 +198,16 @@ class StreamRecognizer:
         Stream name put into decisions.
     frame_path : FramePath, optional
         The bundle's compiled per-frame path, to share one among many streams.
+    members : sequence of ModelBundle or LiveModel
+        Further models of the same classes, input layout and window lengths (an
+        ensemble, e.g. of two frame-feature variants).  Each follows the stream
+        with windows of its own; a decision averages the models' class scores
+        of their winning windows and their codes' concentration, so
+        ``confidence`` is the margin of the averaged scores times the mean
+        concentration (with no members, exactly the single model's rejection
+        score).  Neighbours come from this bundle's library.
+    member_paths : sequence of FramePath, optional
+        The members' compiled per-frame paths, to share among many streams.
     """
 
     def __init__(
@@ -216,6 +228,8 @@ class StreamRecognizer:
         neighbor_veto: bool = False,
         stream: str = "",
         frame_path: FramePath | None = None,
+        members: Sequence[Any] = (),
+        member_paths: Sequence[FramePath] | None = None,
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -248,7 +262,27 @@ class StreamRecognizer:
         self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
         self._frame_state = self._path.new_state()
         self._gap_events: tuple[SegmentEvent, ...] = ()
+        self._members = self._member_recognizers(members, member_paths)
         self._clear_stream_state()
+
+    def _member_recognizers(self, members: Sequence[Any], paths: Sequence[FramePath] | None,
+                            ) -> list["StreamRecognizer"]:
+        """One recognizer per ensemble member, fed the same frames and never deciding on its own."""
+        paths = list(paths) if paths is not None else [None] * len(members)
+        if len(paths) != len(members):
+            raise ValueError(f"{len(paths)} member frame paths for {len(members)} members")
+        out = []
+        for k, (member, path) in enumerate(zip(members, paths)):
+            names = [str(c) for c in member.classifier.classes]
+            if names != self._class_names or member.input_layout != self._layout:
+                raise ValueError(f"ensemble member {k} has classes {names} and layout {member.input_layout!r}; "
+                                 f"the model has {self._class_names} and {self._layout!r}")
+            out.append(StreamRecognizer(member, window_lengths_s=self.window_lengths_s, hop=self.hop,
+                                        min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
+                                        restart_gap=self.restart_gap, code_iter=self.code_iter,
+                                        code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
+                                        frame_path=path))
+        return out
 
     @property
     def hop_(self) -> int:
@@ -270,11 +304,15 @@ class StreamRecognizer:
     def reset(self) -> tuple[SegmentEvent, ...]:
         """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
         self._clear_stream_state()
+        for member in self._members:
+            member.reset()
         return self._smoother.reset()
 
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
+        for member in self._members:
+            member._follow(frame)
         if not self._in_sequence(frame.seq):
             return None
         code = self._code_of(frame)
@@ -300,6 +338,13 @@ class StreamRecognizer:
         if decision is not None:
             self.counters.decisions += 1
         return decision
+
+    def _follow(self, frame: FrameMessage) -> None:
+        """An ensemble member's part of :meth:`process`: the frame into its windows, no decision."""
+        if self._in_sequence(frame.seq):
+            code = self._code_of(frame)
+            if code >= 0:
+                self._push(frame.seq, code)
 
     def due(self, seq: int) -> bool:
         """Whether a usable frame ``seq`` would start a new decision bucket (and so decide)."""
@@ -411,7 +456,8 @@ class StreamRecognizer:
                 window.push(code)
         self._warm_codes = None
 
-    def _decide(self, frame: FrameMessage) -> Decision | None:
+    def _classify(self) -> tuple[int, float, np.ndarray, np.ndarray] | None:
+        """The winning window, its rejection score, class scores and code; None while no window is usable."""
         # Shorter windows fill first, so the usable ones are a prefix of the sorted windows.
         n_full = sum(w.full for w in self._windows)
         if not n_full and len(self._windows[0]) >= self._min_frames:
@@ -428,14 +474,40 @@ class StreamRecognizer:
                                              single=self.code_iter is not None)
         self._warm_codes = V
         best, score, proba = best_of_windows(E, V, classifier.atom_classes)
+        return best, float(score[best]), proba, V[best]
+
+    def _ensemble_scores(self, proba: np.ndarray, code: np.ndarray) -> tuple[float, np.ndarray]:
+        """Confidence and class scores of this model and its members together (see ``members``)."""
+        probas, codes = [proba], [(self.bundle.classifier, code)]
+        for member in self._members:
+            found = member._classify()
+            if found is not None:
+                probas.append(found[2])
+                codes.append((member.bundle.classifier, found[3]))
+        mean = np.mean(probas, axis=0)
+        n_classes = len(mean)
+        if n_classes == 1:
+            return 1.0, mean
+        first, second = np.sort(mean)[::-1][:2]
+        concentration = np.mean([concentration_index(v[None, :], c.atom_classes, n_classes)[0] for c, v in codes])
+        return float((1.0 - second / first) * concentration), mean
+
+    def _decide(self, frame: FrameMessage) -> Decision | None:
+        found = self._classify()
+        if found is None:
+            return None
+        best, confidence, proba, code = found
+        if self._members:
+            confidence, proba = self._ensemble_scores(proba, code)
         order = np.argsort(-proba, kind="stable")
         classes = [self._class_names[k] for k in order.tolist()]
-        neighbors = self.bundle.library.query(H[best], classes=classes[: self.neighbors_classes], k=self.top_k)
+        neighbors = self.bundle.library.query(self._vectors[best], classes=classes[: self.neighbors_classes],
+                                              k=self.top_k)
         threshold = self.bundle.null_threshold
-        known = (threshold is None or score[best] >= threshold) \
+        known = (threshold is None or confidence >= threshold) \
             and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
         raw = classes[0] if known else None
-        smoothed = self._smoother.update(raw, float(score[best]), t=frame.t)
+        smoothed = self._smoother.update(raw, confidence, t=frame.t)
         length = len(self._windows[best])
         return Decision(
             stream=self.stream,
@@ -443,7 +515,7 @@ class StreamRecognizer:
             t=frame.t,
             label=smoothed.label,
             raw_label=raw,
-            confidence=float(score[best]),
+            confidence=confidence,
             scores=tuple((c, float(p)) for c, p in zip(classes[: self.top_k], proba[order[: self.top_k]])),
             window=(self._seqs[-length], self._seqs[-1]),
             window_s=length / self._fps,
@@ -461,7 +533,7 @@ class Engine:
     idle_s : float
         A stream without frames for this long is dropped (its open segment ends).
     **options
-        Passed to every :class:`StreamRecognizer`.
+        Passed to every :class:`StreamRecognizer` (``members``: further models of an ensemble).
     """
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:
@@ -469,6 +541,9 @@ class Engine:
         self.idle_s = float(idle_s)
         self.options = options
         self._frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())
+        # Ensemble members (StreamRecognizer's ``members``): their frame paths, like the bundle's, are shared.
+        self._members = tuple(options.pop("members", ()))
+        self._member_paths = [FramePath(m.frame_model()) for m in self._members]
         self._streams: dict[str, StreamRecognizer] = {}
         self._last_seen: dict[str, float] = {}
         self._retired = StreamCounters()
@@ -487,7 +562,8 @@ class Engine:
         """
         layout = self.bundle.input_layout
         joints = (1.0 + np.random.default_rng(0).random((get_layout(layout).n_joints, 3))).astype(np.float32)
-        recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path)
+        recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path,
+                                      members=self._members, member_paths=self._member_paths)
         # At 2 fps the 1 s window is full from the second frame on, so decisions run too.
         return sum(recognizer.process(FrameMessage("warm-up", seq, seq / 2.0, layout, joints, 2.0)) is not None
                    for seq in range(3))
@@ -499,7 +575,8 @@ class Engine:
             return self._end(msg.stream, msg.seq)
         recognizer = self._streams.get(msg.stream)
         if recognizer is None:
-            recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path, **self.options)
+            recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path,
+                                          members=self._members, member_paths=self._member_paths, **self.options)
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)

@@ -147,3 +147,20 @@ def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
     clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
     server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
     assert server.engine.streams["cam/0"].neighbor_veto is veto
+
+
+def test_serve_decides_with_its_ensemble_members(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    member = small_bundle(body_components=4, velocity_span_s=0.2).save(tmp_path / "member.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    confidences = []
+    for flags in ((), ("--member", str(member))):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        decided = [server.engine.process(FrameMessage("cam/0", k, k / clip.fps, clip.layout, p, clip.fps), now=0.0)
+                   for k, p in enumerate(clip.positions)]
+        confidences.append([d.confidence for d in decided if d is not None])
+    assert len(confidences[0]) == len(confidences[1]) > 0 and confidences[0] != confidences[1]

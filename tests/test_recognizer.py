@@ -286,3 +286,52 @@ def test_warm_up_decides_on_a_made_up_stream_and_leaves_the_engine_untouched(bun
     warmed = [engine.process(f, now=0.0) for f in frames(stream)[:200]]
     fresh = run(StreamRecognizer(bundle, stream="cam/0"), frames(stream)[:200])
     assert summary([d for d in warmed if d is not None]) == summary(fresh)
+
+
+def _class_scores(decision):
+    return dict(decision.scores)
+
+
+def test_an_ensemble_of_one_model_twice_decides_as_the_model_alone(bundle, stream):
+    alone = run(StreamRecognizer(bundle, stream="cam/0"), frames(stream))
+    twice = run(StreamRecognizer(bundle, stream="cam/0", members=[bundle]), frames(stream))
+    assert [(d.seq, d.raw_label, d.label) for d in twice] == [(d.seq, d.raw_label, d.label) for d in alone]
+    assert [d.confidence for d in twice] == pytest.approx([d.confidence for d in alone], rel=1e-6, abs=1e-9)
+
+
+def test_an_ensemble_averages_its_models_class_scores_and_code_concentration(bundle, stream):
+    other = small_bundle(body_components=4, velocity_span_s=0.2)
+    n_classes = len(bundle.classes)
+    options = dict(stream="cam/0", top_k=n_classes)
+    first = run(StreamRecognizer(bundle, **options), frames(stream))
+    second = run(StreamRecognizer(other, **options), frames(stream))
+    both = run(StreamRecognizer(bundle, members=[other], **options), frames(stream))
+    assert [d.seq for d in both] == [d.seq for d in first] == [d.seq for d in second]
+    changed = 0
+    for a, b, e in zip(first, second, both):
+        mean = {c: (p + _class_scores(b)[c]) / 2 for c, p in _class_scores(a).items()}
+        assert _class_scores(e) == pytest.approx(mean, rel=1e-9)
+        best, runner_up = sorted(mean.values(), reverse=True)[:2]
+        concentrations = [d.confidence / (1 - d.scores[1][1] / d.scores[0][1]) for d in (a, b)]
+        assert e.confidence == pytest.approx((1 - runner_up / best) * np.mean(concentrations), rel=1e-5, abs=1e-9)
+        assert e.scores[0][0] == max(mean, key=mean.get)
+        changed += e.scores[0][0] != a.scores[0][0]
+    # The member's windows run on its own features: some decisions name another class than the bundle alone.
+    assert changed > 0
+
+
+def test_an_ensemble_member_of_other_classes_is_refused(bundle):
+    from dataclasses import replace
+
+    renamed = replace(bundle, classifier=replace(bundle.classifier, classes=bundle.classifier.classes[::-1].copy()))
+    with pytest.raises(ValueError, match="ensemble member 0 has classes"):
+        StreamRecognizer(bundle, members=[renamed])
+
+
+def test_engine_streams_share_the_ensemble(bundle, stream):
+    other = small_bundle(body_components=4, velocity_span_s=0.2)
+    engine = Engine(bundle, members=[other])
+    assert engine.warm_up() >= 1
+    got = [engine.process(f, now=0.0) for f in frames(stream)[:200]]
+    reference = run(StreamRecognizer(bundle, stream="cam/0", members=[other]), frames(stream)[:200])
+    assert summary([d for d in got if d is not None]) == summary(reference)

@@ -148,7 +148,8 @@ def test_msrc12_atom_candidates_reach_the_trained_bundles():
     assert train.dnpdl == {"max_iter": 2, "code_iter": 50, "tau": 0.01, "n_atoms": 3}
     assert "n_atoms" not in config.train_config((1.0,), tau=0.01).dnpdl
     fit = _gesture_streams([1, 2])
-    (default, first), (small, second) = list(stream_eval._candidate_bundles(fit, config))
+    (default, first, none), (small, second, _) = list(stream_eval._candidate_bundles(fit, config))
+    assert none == []  # one frame-feature variant: no ensemble candidate
     assert (default.n_atoms, small.n_atoms) == (None, 3)
     atoms = [np.bincount(b.classifier.atom_classes) for b in (first, second)]
     assert set(atoms[1]) == {3} and atoms[0].min() > 3
@@ -160,7 +161,7 @@ def test_msrc12_default_candidates_are_the_measured_ones():
     config = stream_eval.StreamEvalConfig()
     assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
     assert (config.max_per_class, config.code_iters) == ((300,), (30,))
-    assert config.dnpdl_atoms == (None, 40)
+    assert config.dnpdl_atoms == (None, 40) and config.feature_ensembles == (False, True)
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
@@ -314,7 +315,8 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
         code_iters=(8,), taus=(1.0, 0.01), null_thresholds=(0.05,), tau_null_thresholds={0.01: (0.0, 0.05, 0.1)},
         dnpdl_atoms=(None,), workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
     assert config.thresholds_at(1.0) == (0.05,) and config.thresholds_at(0.01) == (0.0, 0.05, 0.1)
-    bundle, code_iter, chosen = stream_eval.msrc12_fold_bundle(streams, config)
+    bundle, code_iter, chosen, members = stream_eval.msrc12_fold_bundle(streams, config)
+    assert members == [] and not chosen.ensemble
     assert chosen.tau == 0.01 and chosen.null_threshold in (0.0, 0.05, 0.1) and code_iter == 8
     assert bundle.classifier.tau == 0.01 and bundle.null_threshold == chosen.null_threshold
     assert bundle.metadata["config"]["dnpdl"]["tau"] == 0.01
@@ -334,6 +336,28 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     live = LiveModel.load(bundle.save(tmp_path / "fold.npz"))
     assert live.classifier.tau == 0.01
     assert [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(live, clip, "p3-0", **options)] == decided
+
+
+
+def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
+    streams = _gesture_streams([1, 2, 3])
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0, 4), velocity_spans=(0.2,),
+        code_iters=(8,), taus=(0.01,), null_thresholds=(0.05,), tau_null_thresholds={}, dnpdl_atoms=(None,),
+        neighbor_vetoes=(False,), feature_ensembles=(True,), workers=1,
+        train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    bundle, code_iter, chosen, members = stream_eval.msrc12_fold_bundle(streams, config)
+    assert chosen.ensemble and chosen.features.body_components == 0 and "/ensemble" in stream_eval._describe(chosen)
+    assert bundle.featurizer.body_components == 0 and bundle.null_threshold == chosen.null_threshold
+    assert [m.featurizer.body_components for m in members] == [4]
+    clip = streams[-1].clip
+    options = {**config.engine_options(), "code_iter": code_iter}
+    alone = stream_eval.replay(bundle, clip, "p3-0", **options)
+    together = stream_eval.replay(bundle, clip, "p3-0", members=members, **options)
+    assert [d.seq for d in together] == [d.seq for d in alone]
+    assert [d.confidence for d in together] != [d.confidence for d in alone]
+    runs = stream_eval.msrc12_replay(bundle, streams[-3:], config, code_iter, members=members)
+    assert stream_eval.point_row(runs, config.tolerance_s)["f1"] > 0
 
 
 def test_speed_resampling_interpolates_in_time_at_the_same_frame_rate():

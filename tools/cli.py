@@ -292,6 +292,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
                         "the other of its two best classes, chosen with the null threshold (0 1)")
+    p.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
+                   help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
+                        "with the null threshold (0 1)")
     p.add_argument("--code-iters", type=int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")

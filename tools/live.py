@@ -25,9 +25,11 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     bundle = LiveModel.load(args.model)
+    members = [LiveModel.load(path) for path in args.member or ()]
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
-                             limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto)
+                             limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
+                             members=members)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -169,6 +171,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--neighbor-veto", action="store_true",
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
                         "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")
+    p.add_argument("--member", action="append", metavar="MODEL",
+                   help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
+                        "decisions average the models' class scores; repeat for more")
     p.add_argument("--max-streams", type=int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--curve-keys", metavar="DIR",

@@ -125,6 +125,15 @@ class StreamEvalConfig:
     heading_components, accelerations : tuple of int, tuple of bool
         MSRC-12: further frame-feature candidates (``TrainConfig.heading_components`` and
         ``acceleration``), combined with every body block and span; default off.
+    feature_ensembles : tuple of bool
+        MSRC-12: candidates of deciding with one frame-feature variant (False) or with all of them
+        together (True: one bundle per variant at the same cap, atoms and τ, an engine ensemble whose
+        decisions average the bundles' class scores, see ``StreamRecognizer``'s ``members``), chosen
+        with the null threshold on the same development persons (ties: the earlier).  An ensemble
+        candidate costs a replay per cap, atoms size and τ, and the fold a bundle per variant.  Default
+        both: replaying the development persons of folds 1 and 2 (distances only and body block 8, 40
+        atoms, τ 0.01, veto on), the pair reached F1 0.803 / 0.856 against 0.782 / 0.804 and
+        0.776 / 0.828 for the variants alone (averaged from each decision's five best class scores).
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
@@ -165,6 +174,7 @@ class StreamEvalConfig:
     velocity_spans: tuple[float, ...] = (0.2,)
     heading_components: tuple[int, ...] = (0,)
     accelerations: tuple[bool, ...] = (False,)
+    feature_ensembles: tuple[bool, ...] = (False, True)
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
@@ -410,7 +420,9 @@ class FrameFeatures:
 @dataclass(frozen=True)
 class LiveSettings:
     """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps,
-    frame features and the DNP-DL τ of the decisions."""
+    frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
+    frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
+    library gives the neighbours)."""
 
     max_per_class: int
     null_threshold: float
@@ -419,6 +431,7 @@ class LiveSettings:
     tau: float = 0.001
     neighbor_veto: bool = False
     n_atoms: int | None = None
+    ensemble: bool = False
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -431,14 +444,15 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     """
     from tabow.streamer.datasets import load_msrc12
 
-    bundle, code_iter, chosen = msrc12_fold_bundle(load_msrc12(root, persons=train_persons, gestures=gestures),
-                                                   config)
+    bundle, code_iter, chosen, members = msrc12_fold_bundle(
+        load_msrc12(root, persons=train_persons, gestures=gestures), config)
     test = load_msrc12(root, persons=test_persons, gestures=gestures)[:max_streams]
-    return msrc12_replay(bundle, test, config, code_iter, **_fold_options(chosen)), chosen
+    return msrc12_replay(bundle, test, config, code_iter, members=members, **_fold_options(chosen)), chosen
 
 
-def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[Any, int, LiveSettings | None]:
-    """The bundle a fold's test streams are replayed into, trained on all its ``train`` streams.
+def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
+                       ) -> tuple[Any, int, LiveSettings | None, list[Any]]:
+    """The bundle (and ensemble members) a fold's test streams are replayed into, trained on all its ``train`` streams.
 
     Returns
     -------
@@ -449,18 +463,22 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig) -> tuple[
         FISTA steps per live decision.
     chosen : LiveSettings or None
         What the development persons chose.
+    members : list of ModelBundle
+        The engine's ensemble members (the other frame-feature variants when ``chosen.ensemble``), else empty.
     """
     chosen = select_live_settings(train, config) if config.null_thresholds else None
     if chosen is None:
         bundle = train_bundle(msrc12_training_clips(train, config, config.max_per_class[0]),
                               config.train_config((1.0,), features=config.feature_candidates()[0]))
-        return bundle, LIVE_CODE_ITER, None
+        return bundle, LIVE_CODE_ITER, None, []
     # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then;
     # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
-    bundle = train_bundle(msrc12_training_clips(train, config, chosen.max_per_class),
-                          config.train_config((1.0,), calibrate_null=False, features=chosen.features, tau=chosen.tau,
-                                              n_atoms=chosen.n_atoms))
-    return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen
+    clips = msrc12_training_clips(train, config, chosen.max_per_class)
+    variants = config.feature_candidates() if chosen.ensemble else [chosen.features]
+    bundle, *members = [train_bundle(clips, config.train_config((1.0,), calibrate_null=False, features=features,
+                                                                tau=chosen.tau, n_atoms=chosen.n_atoms))
+                        for features in variants]
+    return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen, members
 
 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
@@ -471,20 +489,20 @@ def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
     """The candidate cap, features, τ, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
-    Ties go to the smaller cap, then the earlier features, then the earlier atoms size, then the earlier τ,
-    then the fewer steps, then the lower threshold.  A bundle is trained per cap,
-    features and atoms size and re-decided at each τ over the same dictionary
+    Ties go to the smaller cap, then the single features before their ensemble, then the earlier features,
+    then the earlier atoms size, then the earlier τ, then the fewer steps, then the lower threshold.  A
+    bundle is trained per cap, features and atoms size and re-decided at each τ over the same dictionary
     (:func:`train_bundles`); the development streams are replayed once per
-    bundle, τ and budget without a threshold, and each threshold's decisions
+    bundle (or ensemble), τ and budget without a threshold, and each threshold's decisions
     are derived from those by :func:`smooth_again`.
     """
     fit, dev, dev_persons = _development_split(streams, config)
     options = config.engine_options()
     candidates, scores = [], []
-    for partial, bundle in _candidate_bundles(fit, config):
+    for partial, bundle, members in _candidate_bundles(fit, config):
         for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
-            replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, **options)
-                        for k, s in enumerate(dev)]
+            replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, members=members,
+                               **options) for k, s in enumerate(dev)]
             for veto, t in itertools.product(dict.fromkeys(config.neighbor_vetoes), config.thresholds_at(partial.tau)):
                 candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto))
                 scores.append(point_row([point_run(s, smooth_again(d, t, options, veto), t)
@@ -506,16 +524,29 @@ def _development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tupl
     return fit, dev, dev_persons
 
 
-def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig) -> Iterator[tuple[LiveSettings, Any]]:
-    """Per cap, features, atoms and τ (in tie-break order), the settings so far and the bundle trained on ``fit``."""
+def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig,
+                       ) -> Iterator[tuple[LiveSettings, Any, list[Any]]]:
+    """Per cap, features, atoms and τ (in tie-break order), the settings so far, the bundle trained on ``fit``
+    and its ensemble members (then the ensembles of every features candidate, per atoms and τ)."""
     taus = list(dict.fromkeys(config.taus))
+    variants = config.feature_candidates()
+    ensembles = True in config.feature_ensembles and len(variants) > 1
     for cap in sorted(set(config.max_per_class)):
         clips = msrc12_training_clips(fit, config, cap)
-        for features, atoms in itertools.product(config.feature_candidates(), dict.fromkeys(config.dnpdl_atoms)):
+        trained = {}
+        for features, atoms in itertools.product(variants, dict.fromkeys(config.dnpdl_atoms)):
             train = config.train_config((1.0,), calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
             bundles = train_bundles(clips, train, [{"tau": tau} for tau in taus])
             for tau, bundle in zip(taus, bundles):
-                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle
+                if False in config.feature_ensembles or not ensembles:
+                    yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle, []
+                if ensembles:
+                    trained[features, atoms, tau] = bundle
+        if ensembles:
+            for atoms, tau in itertools.product(dict.fromkeys(config.dnpdl_atoms), taus):
+                first, *members = [trained[features, atoms, tau] for features in variants]
+                yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, variants[0], tau, n_atoms=atoms, ensemble=True), \
+                    first, members
 
 
 def _describe(settings: LiveSettings) -> str:
@@ -523,7 +554,8 @@ def _describe(settings: LiveSettings) -> str:
     f = settings.features
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
-            + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else ""))
+            + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else "")
+            + ("/ensemble" if settings.ensemble else ""))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
@@ -761,6 +793,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
         config.taus = tuple(args.taus)
     if getattr(args, "neighbor_veto", None):
         config.neighbor_vetoes = tuple(bool(v) for v in args.neighbor_veto)
+    if getattr(args, "feature_ensemble", None):
+        config.feature_ensembles = tuple(bool(v) for v in args.feature_ensemble)
     if getattr(args, "code_iters", None):
         config.code_iters = tuple(args.code_iters)
     if getattr(args, "max_per_class", None):
