@@ -35,6 +35,8 @@ def test_quick_bench_writes_the_documented_json(tmp_path):
     assert isinstance(run["drops"], int) and run["results"] > 0
     assert result["conditions"]["cpus"] >= 1 and result["conditions"]["w"] == 32
     assert [row["atoms"] for row in result["decision"]["sizes"]] == [50, 200]
+    assert result["decision"]["ensemble_of_two"]["n"] == result["decision"]["n"] > 0
+    assert "| decision, two-model ensemble (the model twice), live (warm) |" in proc.stdout
     # The default run takes the peers only when their extra is installed, and says so when it is not.
     if bench.peers_installed():
         assert result["peers"]["aeon_minirocket"]["ratio"] > 0

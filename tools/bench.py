@@ -232,9 +232,11 @@ def bench_decision(setup: BenchSetup, atom_sizes: Sequence[int], max_frames: int
     warm, warm_labels = _decision_us(setup.bundle, frames)
     cold, exact_labels = _decision_us(setup.bundle, frames, code_iter=None, code_tol=None, warm_start=False)
     agree = float(np.mean([a == b for a, b in zip(warm_labels, exact_labels)])) if warm_labels else float("nan")
+    # An ensemble's members each code the stream's windows: the model twice is what a second member costs.
+    paired, _ = _decision_us(setup.bundle, frames, members=[setup.bundle])
     result = summary(warm)
     result.update(model_atoms=int(setup.bundle.classifier.dictionary.shape[1]), cold_exact=summary(cold),
-                  live_agrees_with_exact=agree, sizes=[])
+                  live_agrees_with_exact=agree, ensemble_of_two=summary(paired), sizes=[])
     short = frames[: max(1, len(frames) // 3)]
     for k in atom_sizes:
         bundle = replace(setup.bundle, classifier=_sized_classifier(setup.bundle, k, seed=k))
@@ -650,6 +652,8 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(_row(f"decision, {d['model_atoms']} atoms, live (warm)", d))
         lines.append(_row(f"decision, {d['model_atoms']} atoms, exact (cold)", d["cold_exact"]))
         lines.append(f"| live class = exact class | {100 * d['live_agrees_with_exact']:.1f} % | | | decisions |")
+        if "ensemble_of_two" in d:
+            lines.append(_row("decision, two-model ensemble (the model twice), live (warm)", d["ensemble_of_two"]))
         for row in d["sizes"]:
             lines.append(_row(f"decision, {row['atoms']} random atoms, warm", row["warm"]))
             lines.append(_row(f"decision, {row['atoms']} random atoms, cold", row["cold"]))
