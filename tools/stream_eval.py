@@ -131,9 +131,9 @@ class StreamEvalConfig:
         decisions average the bundles' class scores, see ``StreamRecognizer``'s ``members``), chosen
         with the null threshold on the same development persons (ties: the earlier).  An ensemble
         candidate costs a replay per cap, atoms size and τ, and the fold a bundle per variant.  Default
-        both: replaying the development persons of folds 1 and 2 (distances only and body block 8, 40
-        atoms, τ 0.01, veto on), the pair reached F1 0.803 / 0.856 against 0.782 / 0.804 and
-        0.776 / 0.828 for the variants alone (averaged from each decision's five best class scores).
+        both: every fold chose the ensemble, and action-point F1 reached 0.809 against 0.782 without it
+        (commit ``70984c7``; on the development persons of folds 1 and 2, 0.807 / 0.862 against
+        0.792 / 0.828 for the best single variant).
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
     window_lengths_s : tuple of float, optional
