@@ -199,9 +199,9 @@ class StreamRecognizer:
     frame_path : FramePath, optional
         The bundle's compiled per-frame path, to share one among many streams.
     members : sequence of ModelBundle or LiveModel
-        Further models of the same classes, input layout and window lengths (an
-        ensemble, e.g. of two frame-feature variants).  Each follows the stream
-        with windows of its own; a decision averages the models' class scores
+        Further models of the same classes and input layout (an ensemble, e.g.
+        of two frame-feature variants).  Each follows the stream with windows of
+        its own, of this recognizer's lengths; a decision averages the models' class scores
         of their winning windows and their codes' concentration, so
         ``confidence`` is the margin of the averaged scores times the mean
         concentration (with no members, exactly the single model's rejection
@@ -311,10 +311,11 @@ class StreamRecognizer:
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
-        for member in self._members:
-            member._follow(frame)
         if not self._in_sequence(frame.seq):
             return None
+        # After this stream's own sequence check: a gap that reset it has reset the members too.
+        for member in self._members:
+            member._follow(frame)
         code = self._code_of(frame)
         if code >= 0:
             self._push(frame.seq, code)

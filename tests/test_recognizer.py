@@ -292,9 +292,14 @@ def _class_scores(decision):
     return dict(decision.scores)
 
 
-def test_an_ensemble_of_one_model_twice_decides_as_the_model_alone(bundle, stream):
-    alone = run(StreamRecognizer(bundle, stream="cam/0"), frames(stream))
-    twice = run(StreamRecognizer(bundle, stream="cam/0", members=[bundle]), frames(stream))
+@pytest.mark.parametrize("gap", [0, 150])
+def test_an_ensemble_of_one_model_twice_decides_as_the_model_alone(bundle, stream, gap):
+    # A gap longer than the windows resets the stream; the member must restart on the same frame.
+    messages = frames(stream)
+    messages = messages[:200] + messages[200 + gap:]
+    alone = run(StreamRecognizer(bundle, stream="cam/0"), messages)
+    twice = run(StreamRecognizer(bundle, stream="cam/0", members=[bundle]), messages)
+    assert len(alone) > 50
     assert [(d.seq, d.raw_label, d.label) for d in twice] == [(d.seq, d.raw_label, d.label) for d in alone]
     assert [d.confidence for d in twice] == pytest.approx([d.confidence for d in alone], rel=1e-6, abs=1e-9)
 
