@@ -17,7 +17,7 @@ import threadpoolctl
 
 from msrc_dev import config_fields
 from tabow.tools import stream_eval
-from tabow.tools.cli import _progress, build_parser
+from tabow.tools.cli import build_parser, progress_printer
 
 
 def main() -> None:
@@ -34,7 +34,7 @@ def main() -> None:
     eval_args = build_parser().parse_args(["eval", "msrc12", "--data", args.data]
                                           + (["--json", args.json] if args.json else []))
     config = replace(stream_eval.config_from_args(eval_args), **config_fields(json.loads(args.overrides)))
-    stream_eval.main(eval_args, _progress(time.perf_counter()), config)
+    stream_eval.main(eval_args, progress_printer(time.perf_counter()), config)
 
 
 if __name__ == "__main__":

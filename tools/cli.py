@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,7 +37,8 @@ DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature", "derivative")}
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
 
 
-def _progress(start: float):
+def progress_printer(start: float) -> Callable[[str], None]:
+    """A ``say`` for progress messages: each printed to stderr with the seconds since ``start``."""
     def say(message: str) -> None:
         print(f"[{time.perf_counter() - start:7.1f} s] {message}", file=sys.stderr, flush=True)
     return say
@@ -79,7 +81,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
 def cmd_train(args: argparse.Namespace) -> int:
     from tabow.tools.training import TrainConfig, train_bundle
 
-    say = _progress(time.perf_counter())
+    say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
     clips = load_clips(args.dataset, args.data, args.subjects)
     config = TrainConfig(n_words=args.words, n_components=args.components, adjacency=args.adjacency,
@@ -141,7 +143,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
 def cmd_eval(args: argparse.Namespace) -> int:
     from tabow.tools import evaluation, protocols, reports
 
-    say = _progress(time.perf_counter())
+    say = progress_printer(time.perf_counter())
     streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
     if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
         from tabow.tools import stream_eval
