@@ -63,13 +63,14 @@ def rejection_score(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> n
     if n_classes == 1:
         return np.ones(n)
     out = np.empty(n)
-    _rejection_scores(E, V, atom_classes, n_classes, out)
+    _rejection_scores(E, V, atom_classes, n_classes, out, np.empty(n))
     return out
 
 
 @njit(cache=True, nogil=True)
-def _rejection_scores(E, V, atom_classes, n_classes, out):
-    """margin × concentration index per row, in one pass (a live decision paid ~80 µs in NumPy calls).
+def _rejection_scores(E, V, atom_classes, n_classes, out, concentration):
+    """margin × concentration index per row into ``out``, the index alone into ``concentration``, in one
+    pass (a live decision paid ~80 µs in NumPy calls).
 
     Equal to ``confidence_from_residuals(E) * concentration_index(V, ...)``; the tests hold them so.
     """
@@ -88,18 +89,20 @@ def _rejection_scores(E, V, atom_classes, n_classes, out):
             mass[atom_classes[m]] += abs(V[i, m])
         total, top = mass.sum(), mass.max()
         sci = min(max((n_classes * (top / total) - 1.0) / (n_classes - 1.0), 0.0), 1.0) if total > 0 else 0.0
+        concentration[i] = sci
         out[i] = margin * sci
 
 
 @njit(cache=True, nogil=True)
-def _best_of_windows(E, V, atom_classes, n_classes, scores, proba):
-    """Index of the row (window) of highest rejection score, with every row's score in ``scores``
-    and the best row's inverse-residual class scores in ``proba``, in one pass.
+def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba):
+    """Index of the row (window) of highest rejection score, with every row's score in ``scores``, its
+    concentration index in ``concentration`` and the best row's inverse-residual class scores in
+    ``proba``, in one pass.
 
     ``proba`` equals ``SparseCodeClassifier.proba_from_residuals`` of that row; a live decision
     paid more for those few NumPy calls on 11 numbers than for its residuals.
     """
-    _rejection_scores(E, V, atom_classes, n_classes, scores)
+    _rejection_scores(E, V, atom_classes, n_classes, scores, concentration)
     best = 0
     for i in range(1, scores.shape[0]):
         if scores[i] > scores[best]:
@@ -119,7 +122,8 @@ def _best_of_windows(E, V, atom_classes, n_classes, scores, proba):
     return best
 
 
-def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray,
+                    ) -> tuple[int, np.ndarray, np.ndarray, float]:
     """The window a decision goes by: highest :func:`rejection_score` among the rows.
 
     Parameters
@@ -138,16 +142,18 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> t
         Every row's rejection score.
     proba : ndarray, shape (C,)
         The best row's inverse-residual class scores, summing to 1.
+    concentration : float
+        The best row's concentration index (its score is the residual margin times this).
     """
     n, n_classes = E.shape
-    scores, proba = np.empty(n), np.empty(n_classes)
+    scores, concentration, proba = np.empty(n), np.empty(n), np.empty(n_classes)
     if n_classes == 1:
         scores[:] = 1.0
         proba[:] = 1.0
-        return 0, scores, proba
+        return 0, scores, proba, 1.0
     best = _best_of_windows(np.ascontiguousarray(E, dtype=np.float64), np.ascontiguousarray(V),
-                            np.asarray(atom_classes, dtype=np.intp), n_classes, scores, proba)
-    return int(best), scores, proba
+                            np.asarray(atom_classes, dtype=np.intp), n_classes, scores, concentration, proba)
+    return int(best), scores, proba, float(concentration[best])
 
 
 def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int) -> np.ndarray:

@@ -70,11 +70,12 @@ def test_best_window_is_the_top_score_with_its_class_proba(seed):
     V = rng.normal(size=(3, 17)) * (rng.random((3, 17)) < 0.4)
     V[2, :3] = 5.0  # one window concentrated on class 0's atoms
     atoms = np.sort(rng.integers(0, 5, size=17))
-    best, scores, proba = best_of_windows(E, V, atoms)
+    best, scores, proba, concentration = best_of_windows(E, V, atoms)
     expected = rejection_score(E, V, atoms)
     np.testing.assert_allclose(scores, expected, rtol=1e-12, atol=1e-15)
     assert best == int(np.argmax(expected))
     np.testing.assert_allclose(proba, SparseCodeClassifier.proba_from_residuals(E[best:best + 1])[0], rtol=1e-12)
+    assert concentration == pytest.approx(concentration_index(V[best:best + 1], atoms, 5)[0], rel=1e-12, abs=1e-15)
 
 
 def test_score_rejects_mismatched_shapes():
