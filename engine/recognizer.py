@@ -25,6 +25,7 @@ import numpy as np
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
+from .context import ClassContext, margin_confidence
 from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, concentration_index, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
@@ -108,9 +109,10 @@ class Decision:
         This decision's own label after null rejection, before smoothing.
     confidence : float
         Rejection score of the winning window (see ``rejection_score``), in [0, 1]; with ensemble
-        members, the margin of the averaged class scores times the mean code concentration.
+        members, the margin of the averaged class scores times the mean code concentration; with a
+        context, the margin of the mixed scores times that concentration.
     scores : tuple of (str, float)
-        Top classes by inverse-residual score, best first.
+        Top classes by inverse-residual score (mixed with the context, if any), best first.
     window : (int, int)
         First and last seq of the winning window.
     window_s : float
@@ -120,6 +122,11 @@ class Decision:
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
         The segment starts and ends, and the performances (``action``), this decision caused.
+    evidence : tuple of float
+        Every class's score from the windows alone (averaged over ensemble members, before any
+        context), in the model's class order; empty for a decision that only carries events.
+    concentration : float
+        The code concentration the confidence is the scores' margin times.
     """
 
     stream: str
@@ -133,6 +140,8 @@ class Decision:
     window_s: float = 0.0
     neighbors: tuple[Any, ...] = ()
     events: tuple[SegmentEvent, ...] = ()
+    evidence: tuple[float, ...] = ()
+    concentration: float = 0.0
 
     def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
         """Wire results: one per event (an ``end`` carries the ended label), else one."""
@@ -208,6 +217,11 @@ class StreamRecognizer:
         score).  Neighbours come from this bundle's library.
     member_paths : sequence of FramePath, optional
         The members' compiled per-frame paths, to share among many streams.
+    context_half_life_s, context_weight : float or None, float
+        With a half-life, each decision mixes the stream's decayed past class scores into its own
+        (:class:`~tabow.engine.context.ClassContext`): a stream that has lately been doing one action
+        leans towards it.  Neighbours and the veto still go by the windows' own best classes.
+        None (the default) or weight 0: no context.
     """
 
     def __init__(
@@ -230,6 +244,8 @@ class StreamRecognizer:
         frame_path: FramePath | None = None,
         members: Sequence[Any] = (),
         member_paths: Sequence[FramePath] | None = None,
+        context_half_life_s: float | None = None,
+        context_weight: float = 0.0,
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -263,6 +279,8 @@ class StreamRecognizer:
         self._frame_state = self._path.new_state()
         self._gap_events: tuple[SegmentEvent, ...] = ()
         self._members = self._member_recognizers(members, member_paths)
+        self._context = None if context_half_life_s is None or not context_weight else \
+            ClassContext(len(self._class_names), context_half_life_s, context_weight)
         self._clear_stream_state()
 
     def _member_recognizers(self, members: Sequence[Any], paths: Sequence[FramePath] | None,
@@ -374,6 +392,8 @@ class StreamRecognizer:
         self._last_seq: int | None = None
         self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None
+        if self._context is not None:
+            self._context.reset()
 
     def _codes_capacity(self) -> int:
         return max(self.window_frames, default=1)
@@ -457,8 +477,9 @@ class StreamRecognizer:
                 window.push(code)
         self._warm_codes = None
 
-    def _classify(self) -> tuple[int, float, np.ndarray, np.ndarray] | None:
-        """The winning window, its rejection score, class scores and code; None while no window is usable."""
+    def _classify(self) -> tuple[int, float, np.ndarray, np.ndarray, float] | None:
+        """The winning window, its rejection score, class scores, code and code concentration; None while no
+        window is usable."""
         # Shorter windows fill first, so the usable ones are a prefix of the sorted windows.
         n_full = sum(w.full for w in self._windows)
         if not n_full and len(self._windows[0]) >= self._min_frames:
@@ -474,11 +495,12 @@ class StreamRecognizer:
         V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol,
                                              single=self.code_iter is not None)
         self._warm_codes = V
-        best, score, proba = best_of_windows(E, V, classifier.atom_classes)
-        return best, float(score[best]), proba, V[best]
+        best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes)
+        return best, float(score[best]), proba, V[best], concentration
 
-    def _ensemble_scores(self, proba: np.ndarray, code: np.ndarray) -> tuple[float, np.ndarray]:
-        """Confidence and class scores of this model and its members together (see ``members``)."""
+    def _ensemble_scores(self, proba: np.ndarray, code: np.ndarray) -> tuple[float, np.ndarray, float]:
+        """Confidence, class scores and code concentration of this model and its members together (see
+        ``members``)."""
         probas, codes = [proba], [(self.bundle.classifier, code)]
         for member in self._members:
             found = member._classify()
@@ -488,22 +510,29 @@ class StreamRecognizer:
         mean = np.mean(probas, axis=0)
         n_classes = len(mean)
         if n_classes == 1:
-            return 1.0, mean
-        first, second = np.sort(mean)[::-1][:2]
-        concentration = np.mean([concentration_index(v[None, :], c.atom_classes, n_classes)[0] for c, v in codes])
-        return float((1.0 - second / first) * concentration), mean
+            return 1.0, mean, 1.0
+        concentration = float(np.mean([concentration_index(v[None, :], c.atom_classes, n_classes)[0]
+                                       for c, v in codes]))
+        return margin_confidence(mean, concentration), mean, concentration
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
         found = self._classify()
         if found is None:
             return None
-        best, confidence, proba, code = found
+        best, confidence, proba, code, concentration = found
         if self._members:
-            confidence, proba = self._ensemble_scores(proba, code)
+            confidence, proba, concentration = self._ensemble_scores(proba, code)
+        evidence = tuple(proba.tolist())
         order = np.argsort(-proba, kind="stable")
         classes = [self._class_names[k] for k in order.tolist()]
+        # The windows' own best classes, not the context's, say which clips are near.
         neighbors = self.bundle.library.query(self._vectors[best], classes=classes[: self.neighbors_classes],
                                               k=self.top_k)
+        if self._context is not None:
+            proba = self._context.update(proba, frame.t)
+            confidence = margin_confidence(proba, concentration)
+            order = np.argsort(-proba, kind="stable")
+            classes = [self._class_names[k] for k in order.tolist()]
         threshold = self.bundle.null_threshold
         known = (threshold is None or confidence >= threshold) \
             and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
@@ -522,6 +551,8 @@ class StreamRecognizer:
             window_s=length / self._fps,
             neighbors=tuple(neighbors),
             events=smoothed.events,
+            evidence=evidence,
+            concentration=concentration,
         )
 
 

@@ -149,6 +149,26 @@ def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
     assert server.engine.streams["cam/0"].neighbor_veto is veto
 
 
+def test_serve_leans_each_stream_on_its_context(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    decided = {}
+    for flags in ((), ("--context", "10", "0.5")):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        decided[flags] = [d for d in (server.engine.process(FrameMessage("cam/0", k, k / clip.fps, clip.layout, p,
+                                                                         clip.fps), now=0.0)
+                                      for k, p in enumerate(clip.positions)) if d is not None]
+    plain, leaning = decided.values()
+    assert len(plain) == len(leaning) > 1
+    assert [d.evidence for d in plain] == [d.evidence for d in leaning]
+    # The first decision has no past; later ones mix it in.
+    assert plain[0].scores == leaning[0].scores and [d.scores for d in plain[1:]] != [d.scores for d in leaning[1:]]
+
+
 def test_serve_decides_with_its_ensemble_members(tmp_path):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage

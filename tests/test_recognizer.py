@@ -340,3 +340,31 @@ def test_engine_streams_share_the_ensemble(bundle, stream):
     got = [engine.process(f, now=0.0) for f in frames(stream)[:200]]
     reference = run(StreamRecognizer(bundle, stream="cam/0", members=[other]), frames(stream)[:200])
     assert summary([d for d in got if d is not None]) == summary(reference)
+
+
+@pytest.mark.parametrize("members", [0, 1])
+def test_a_context_decides_as_its_decisions_rederived_from_a_context_free_engine(bundle, stream, members):
+    from tabow.engine.context import with_context
+    from tabow.tools.stream_eval import smooth_again
+
+    others = [small_bundle(body_components=4, velocity_span_s=0.2)] if members else []
+    options = dict(stream="cam/0", top_k=len(bundle.classes), members=others)
+    plain = run(StreamRecognizer(bundle, **options), frames(stream))
+    leaning = run(StreamRecognizer(bundle, context_half_life_s=20.0, context_weight=0.6, **options), frames(stream))
+    rederived = smooth_again(with_context(plain, bundle.classes, 20.0, 0.6), 0.0, {"enter": 2, "exit": 3})
+    assert summary(leaning) == summary(rederived)
+    assert [d.scores for d in leaning] == [d.scores for d in rederived]
+    assert [d.evidence for d in leaning] == [d.evidence for d in plain]
+    assert [d.neighbors for d in leaning] == [d.neighbors for d in plain]
+    # Leaning on the past changes some decisions, and holds the label longer after each change of action.
+    assert sum(a.raw_label != b.raw_label for a, b in zip(leaning, plain)) > 0
+
+
+def test_a_context_of_weight_zero_changes_nothing(bundle, stream):
+    plain = run(StreamRecognizer(bundle, stream="cam/0"), frames(stream))
+    weightless = run(StreamRecognizer(bundle, stream="cam/0", context_half_life_s=5.0, context_weight=0.0),
+                     frames(stream))
+    assert summary(weightless) == summary(plain)
+    for d in plain:
+        assert d.confidence == pytest.approx((1 - d.scores[1][1] / d.scores[0][1]) * d.concentration, rel=1e-6)
+        assert sum(d.evidence) == pytest.approx(1.0)

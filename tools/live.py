@@ -26,10 +26,11 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     bundle = LiveModel.load(args.model)
     members = [LiveModel.load(path) for path in args.member or ()]
+    half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
-                             members=members)
+                             members=members, context_half_life_s=half_life_s, context_weight=weight)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -174,6 +175,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")
+    p.add_argument("--context", nargs=2, type=float, metavar=("HALF_LIFE_S", "WEIGHT"),
+                   help="lean each stream's decisions towards what it has lately been doing: mix this share of "
+                        "its past class scores, decayed with this half-life, into each decision's")
     p.add_argument("--max-streams", type=int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--curve-keys", metavar="DIR",

@@ -1,0 +1,46 @@
+"""The stream context: a decayed prior over classes mixed into each decision (engine/context.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tabow.engine.context import ClassContext, margin_confidence
+
+
+def test_the_first_decision_is_its_own_evidence_and_later_ones_lean_to_the_past():
+    context = ClassContext(3, half_life_s=10.0, weight=0.5)
+    first = np.array([0.6, 0.3, 0.1])
+    np.testing.assert_allclose(context.update(first, t=0.0), first)
+    ambiguous = np.array([0.4, 0.5, 0.1])
+    # The context is the first decision's scores (decayed, then renormalised: the decay cancels).
+    np.testing.assert_allclose(context.update(ambiguous, t=5.0), 0.5 * ambiguous + 0.5 * first)
+
+
+def test_past_scores_count_half_after_one_half_life():
+    context = ClassContext(2, half_life_s=2.0, weight=0.5)
+    context.update(np.array([1.0, 0.0]), t=0.0)
+    context.update(np.array([0.0, 1.0]), t=2.0)
+    # Context at t=4: class 0 decayed twice (0.25), class 1 once (0.5).
+    mixed = context.update(np.array([0.5, 0.5]), t=4.0)
+    np.testing.assert_allclose(mixed, 0.5 * np.array([0.5, 0.5]) + 0.5 * np.array([0.25, 0.5]) / 0.75)
+
+
+def test_reset_forgets_the_past():
+    context = ClassContext(2, half_life_s=5.0, weight=0.9)
+    context.update(np.array([1.0, 0.0]), t=0.0)
+    context.reset()
+    np.testing.assert_allclose(context.update(np.array([0.2, 0.8]), t=1.0), [0.2, 0.8])
+
+
+@pytest.mark.parametrize("half_life, weight, match", [(0.0, 0.5, "half-life"), (1.0, 1.0, "weight"),
+                                                      (1.0, -0.1, "weight")])
+def test_bad_parameters_are_refused(half_life, weight, match):
+    with pytest.raises(ValueError, match=match):
+        ClassContext(2, half_life, weight)
+
+
+def test_margin_confidence_is_the_rejection_score_of_the_scores():
+    assert margin_confidence(np.array([0.2, 0.5, 0.3]), 0.8) == pytest.approx((1 - 0.3 / 0.5) * 0.8)
+    assert margin_confidence(np.array([0.5, 0.5]), 1.0) == 0.0
+    assert margin_confidence(np.array([1.0]), 0.3) == 1.0
