@@ -1,0 +1,78 @@
+"""MSRC-12: one fold's frame-feature ensemble on its development persons, re-decided with a stream context.
+
+    python experiments/msrc_context.py --data ../shared/data --fold 0
+
+Trains the ensemble candidate every fold of the protocol chose (both frame-feature variants, 40 atoms per
+class, dictionaries learnt at the first τ and re-decided at each, as the protocol does) on the fold's
+fitting persons, replays its development persons once per τ through the engine without a context (at the
+protocol's FISTA budget), then re-derives the decisions (``with_context`` and ``smooth_again``, exactly what an engine with
+those settings decides) at each context half-life and weight and prints the best development F1 over the
+null thresholds, with and without the neighbour veto.  The row "none" is the ensemble without a context,
+with its F1 at every threshold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from dataclasses import replace
+
+import threadpoolctl
+
+from tabow.engine.context import with_context
+from tabow.streamer.datasets import load_msrc12
+from tabow.tools.cli import dataset_dir
+from tabow.tools.stream_eval import (StreamEvalConfig, _candidate_bundles, _development_split, _stream_name,
+                                     person_folds, point_row, point_run, replay, smooth_again)
+
+THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+HALF_LIVES_S = (5.0, 10.0, 20.0, 60.0)
+WEIGHTS = (0.2, 0.35, 0.5)
+
+
+def dev_f1(dev, decisions, config, threshold, veto) -> float:
+    options = config.engine_options()
+    return point_row([point_run(s, smooth_again(d, threshold, options, veto), threshold)
+                      for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
+
+
+def best_f1(dev, decisions, config) -> tuple[float, float, bool]:
+    return max((dev_f1(dev, decisions, config, t, v), t, v) for t in THRESHOLDS for v in (False, True))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
+                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
+    root = str(dataset_dir("msrc12", args.data))
+    persons = sorted({s.person for s in load_msrc12(root)})
+    test = person_folds(persons, 5)[args.fold]
+    streams = load_msrc12(root, persons=sorted(set(persons) - set(test)))
+    config = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    fit, dev, _ = _development_split(streams, config)
+    for settings, bundle, members in _candidate_bundles(fit, config):
+        classes = [str(c) for c in bundle.classifier.classes]
+        decisions = [replay(bundle, s.clip, stream=_stream_name(s, k), members=members, top_k=len(classes),
+                            code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
+        report(f"fold {args.fold} tau {settings.tau:g}", dev, decisions, classes, config)
+
+
+def report(name: str, dev, decisions, classes, config) -> None:
+    for veto in (False, True):
+        sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, config, t, veto):.3f}" for t in THRESHOLDS)
+        print(f"{name} none veto={veto}: {sweep}", flush=True)
+    for half_life in HALF_LIVES_S:
+        for weight in WEIGHTS:
+            leaning = [with_context(d, classes, half_life, weight) for d in decisions]
+            f1, threshold, veto = best_f1(dev, leaning, config)
+            print(f"{name} half-life {half_life:g} s weight {weight:g}: F1 {f1:.3f} (threshold {threshold:g}, "
+                  f"veto {veto})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
