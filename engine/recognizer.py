@@ -26,7 +26,7 @@ from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
 from .context import ClassContext, margin_confidence
-from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, concentration_index, neighbor_vetoes
+from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 
@@ -477,9 +477,9 @@ class StreamRecognizer:
                 window.push(code)
         self._warm_codes = None
 
-    def _classify(self) -> tuple[int, float, np.ndarray, np.ndarray, float] | None:
-        """The winning window, its rejection score, class scores, code and code concentration; None while no
-        window is usable."""
+    def _classify(self) -> tuple[int, float, np.ndarray, float] | None:
+        """The winning window, its rejection score, class scores and code concentration; None while no window
+        is usable."""
         # Shorter windows fill first, so the usable ones are a prefix of the sorted windows.
         n_full = sum(w.full for w in self._windows)
         if not n_full and len(self._windows[0]) >= self._min_frames:
@@ -496,32 +496,30 @@ class StreamRecognizer:
                                              single=self.code_iter is not None)
         self._warm_codes = V
         best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes)
-        return best, float(score[best]), proba, V[best], concentration
+        return best, float(score[best]), proba, concentration
 
-    def _ensemble_scores(self, proba: np.ndarray, code: np.ndarray) -> tuple[float, np.ndarray, float]:
+    def _ensemble_scores(self, proba: np.ndarray, concentration: float) -> tuple[float, np.ndarray, float]:
         """Confidence, class scores and code concentration of this model and its members together (see
         ``members``)."""
-        probas, codes = [proba], [(self.bundle.classifier, code)]
+        probas, concentrations = [proba], [concentration]
         for member in self._members:
             found = member._classify()
             if found is not None:
                 probas.append(found[2])
-                codes.append((member.bundle.classifier, found[3]))
+                concentrations.append(found[3])
         mean = np.mean(probas, axis=0)
-        n_classes = len(mean)
-        if n_classes == 1:
+        if len(mean) == 1:
             return 1.0, mean, 1.0
-        concentration = float(np.mean([concentration_index(v[None, :], c.atom_classes, n_classes)[0]
-                                       for c, v in codes]))
+        concentration = float(np.mean(concentrations))
         return margin_confidence(mean, concentration), mean, concentration
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
         found = self._classify()
         if found is None:
             return None
-        best, confidence, proba, code, concentration = found
+        best, confidence, proba, concentration = found
         if self._members:
-            confidence, proba, concentration = self._ensemble_scores(proba, code)
+            confidence, proba, concentration = self._ensemble_scores(proba, concentration)
         evidence = tuple(proba.tolist())
         order = np.argsort(-proba, kind="stable")
         classes = [self._class_names[k] for k in order.tolist()]
