@@ -44,3 +44,23 @@ def test_margin_confidence_is_the_rejection_score_of_the_scores():
     assert margin_confidence(np.array([0.2, 0.5, 0.3]), 0.8) == pytest.approx((1 - 0.3 / 0.5) * 0.8)
     assert margin_confidence(np.array([0.5, 0.5]), 1.0) == 0.0
     assert margin_confidence(np.array([1.0]), 0.3) == 1.0
+
+
+def test_with_context_relabels_decisions_and_passes_event_only_ones():
+    from tabow.engine.context import with_context
+    from tabow.engine.decisions import SegmentEvent
+    from tabow.engine.recognizer import Decision
+
+    def decided(t, evidence):
+        order = sorted(range(2), key=lambda k: -evidence[k])
+        return Decision("s", int(t * 10), t, None, "ab"[order[0]], 0.0, scores=(("ab"[order[0]], evidence[order[0]]),),
+                        evidence=evidence, concentration=0.5)
+
+    end = Decision("s", 30, 3.0, None, None, 0.0, events=(SegmentEvent("end", "a"),))
+    decisions = [decided(0.0, (0.9, 0.1)), decided(1.0, (0.9, 0.1)), decided(2.0, (0.4, 0.6)), end]
+    out = with_context(decisions, ["a", "b"], half_life_s=100.0, weight=0.5)
+    # The third window alone says b; half of it is the past's a: (0.65, 0.35), margin 1 - 0.35/0.65.
+    assert [d.raw_label for d in out] == ["a", "a", "a", None]
+    assert out[2].confidence == pytest.approx((1 - 0.35 / 0.65) * 0.5, rel=1e-3)
+    assert out[2].scores == (("a", pytest.approx(0.65, rel=1e-3)),)  # as many scores as the decision had
+    assert out[3] is end
