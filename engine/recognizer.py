@@ -578,6 +578,9 @@ class Engine:
         self._last_seen: dict[str, float] = {}
         self._retired = StreamCounters()
         self.ends = 0
+        # Streams are created on their first frame; a bad option must fail here, not in the running server.
+        StreamRecognizer(bundle, frame_path=self._frame_path, members=self._members,
+                         member_paths=self._member_paths, **self.options)
 
     @property
     def streams(self) -> dict[str, StreamRecognizer]:

@@ -368,3 +368,11 @@ def test_a_context_of_weight_zero_changes_nothing(bundle, stream):
     for d in plain:
         assert d.confidence == pytest.approx((1 - d.scores[1][1] / d.scores[0][1]) * d.concentration, rel=1e-6)
         assert sum(d.evidence) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("options, match", [({"context_half_life_s": 5.0, "context_weight": 1.0}, "weight"),
+                                            ({"context_half_life_s": 0.0, "context_weight": 0.5}, "half-life"),
+                                            ({"min_fill": 2.0}, "min_fill")])
+def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, match):
+    with pytest.raises(ValueError, match=match):
+        Engine(bundle, **options)
