@@ -20,20 +20,13 @@ from dataclasses import replace
 import threadpoolctl
 
 from tabow.engine.context import with_context
-from tabow.streamer.datasets import load_msrc12
-from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import (StreamEvalConfig, _candidate_bundles, _development_split, _stream_name,
-                                     person_folds, point_row, point_run, replay, smooth_again)
+from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles, _stream_name, replay
+
+from msrc_folds import dev_f1, fold_development_split
 
 THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 HALF_LIVES_S = (5.0, 10.0, 20.0, 60.0)
 WEIGHTS = (0.2, 0.35, 0.5)
-
-
-def dev_f1(dev, decisions, config, threshold, veto) -> float:
-    options = config.engine_options()
-    return point_row([point_run(s, smooth_again(d, threshold, options, veto), threshold)
-                      for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
 
 
 def best_f1(dev, decisions, config) -> tuple[float, float, bool]:
@@ -49,12 +42,8 @@ def main() -> None:
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    root = str(dataset_dir("msrc12", args.data))
-    persons = sorted({s.person for s in load_msrc12(root)})
-    test = person_folds(persons, 5)[args.fold]
-    streams = load_msrc12(root, persons=sorted(set(persons) - set(test)))
     config = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
-    fit, dev, _ = _development_split(streams, config)
+    fit, dev = fold_development_split(args.data, args.fold, config)
     for settings, bundle, members in _candidate_bundles(fit, config):
         classes = [str(c) for c in bundle.classifier.classes]
         decisions = [replay(bundle, s.clip, stream=_stream_name(s, k), members=members, top_k=len(classes),

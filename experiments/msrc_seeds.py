@@ -1,0 +1,60 @@
+"""MSRC-12: does an engine ensemble over codebook seeds help one fold's development persons?
+
+    python experiments/msrc_seeds.py --data ../shared/data --fold 0 --seeds 0 1
+
+Trains the candidate every fold of the protocol chose (both frame-feature variants, 40 atoms per class,
+dictionaries learnt at the first τ and re-decided at each) once per seed (the k-means codebook, the
+DNP-DL initialisation and the training-instance cap all follow it) on the fold's fitting persons, then
+replays the development persons through the engine at the protocol's FISTA budget, first with the first
+seed's pair of models, then with every seed's models as one ensemble, and prints the best development F1
+over the null thresholds with and without the neighbour veto.  A 1 s window of MSRC-12 holds 30 frames,
+so its histogram over one codebook is sparse, as an MSR-Action3D clip's is (where 8 codebooks gained).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import time
+from dataclasses import replace
+
+import threadpoolctl
+
+from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles, _stream_name, replay
+
+from msrc_folds import dev_f1, fold_development_split
+
+THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
+                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
+    base = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    fit, dev = fold_development_split(args.data, args.fold, base)
+    models = {}
+    for seed in args.seeds:
+        start = time.perf_counter()
+        for settings, bundle, members in _candidate_bundles(fit, replace(base, seed=seed)):
+            models.setdefault(settings.tau, []).extend([bundle, *members])
+        print(f"seed {seed}: trained in {time.perf_counter() - start:.0f} s", flush=True)
+    for tau, bundles in models.items():
+        for n in sorted({2, len(bundles)}):
+            first, *members = bundles[:n]
+            classes = [str(c) for c in first.classifier.classes]
+            decisions = [replay(first, s.clip, stream=_stream_name(s, k), members=members, top_k=len(classes),
+                                code_iter=base.code_iters[0], **base.engine_options()) for k, s in enumerate(dev)]
+            for veto in (False, True):
+                sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, base, t, veto):.3f}" for t in THRESHOLDS)
+                print(f"fold {args.fold} tau {tau:g} models {n} veto={veto}: {sweep}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
