@@ -20,11 +20,10 @@ from dataclasses import replace
 import threadpoolctl
 
 from tabow.engine.context import with_context
-from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles, _stream_name, replay
+from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
 
-from msrc_folds import dev_f1, fold_development_split
+from msrc_folds import THRESHOLDS, dev_f1, fold_development_split, print_sweep, replay_ensemble
 
-THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 HALF_LIVES_S = (5.0, 10.0, 20.0, 60.0)
 WEIGHTS = (0.2, 0.35, 0.5)
 
@@ -46,15 +45,12 @@ def main() -> None:
     fit, dev = fold_development_split(args.data, args.fold, config)
     for settings, bundle, members in _candidate_bundles(fit, config):
         classes = [str(c) for c in bundle.classifier.classes]
-        decisions = [replay(bundle, s.clip, stream=_stream_name(s, k), members=members, top_k=len(classes),
-                            code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
+        decisions = replay_ensemble(dev, [bundle, *members], config)
         report(f"fold {args.fold} tau {settings.tau:g}", dev, decisions, classes, config)
 
 
 def report(name: str, dev, decisions, classes, config) -> None:
-    for veto in (False, True):
-        sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, config, t, veto):.3f}" for t in THRESHOLDS)
-        print(f"{name} none veto={veto}: {sweep}", flush=True)
+    print_sweep(f"{name} none", dev, decisions, config)
     for half_life in HALF_LIVES_S:
         for weight in WEIGHTS:
             leaning = [with_context(d, classes, half_life, weight) for d in decisions]

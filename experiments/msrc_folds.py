@@ -1,7 +1,7 @@
-"""What the MSRC-12 development-person experiments share: a fold's split and the F1 of re-derived decisions.
+"""What the MSRC-12 development-person experiments share: a fold's split, ensemble replays, re-derived F1.
 
-Imported by ``msrc_context.py`` and ``msrc_seeds.py`` (run from the repository root, so this directory is
-on the path).
+Imported by ``msrc_context.py``, ``msrc_seeds.py`` and ``msrc_heading_member.py`` (run from the repository
+root, so this directory is on the path).
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from typing import Any, Sequence
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import (StreamEvalConfig, _development_split, person_folds, point_row, point_run,
-                                     smooth_again)
+from tabow.tools.stream_eval import (StreamEvalConfig, _development_split, _stream_name, person_folds, point_row,
+                                     point_run, replay, smooth_again)
 
 
 def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tuple[list[Any], list[Any]]:
@@ -29,3 +29,22 @@ def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Strea
     options = config.engine_options()
     return point_row([point_run(s, smooth_again(d, threshold, options, veto), threshold)
                       for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
+
+
+THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+
+
+def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEvalConfig) -> list[list[Any]]:
+    """Every development stream's decisions from an engine ensemble of ``bundles`` (the first leads), without a
+    threshold, at the protocol's FISTA budget; every class's score is kept (``top_k``)."""
+    first, *members = bundles
+    top_k = len(first.classifier.classes)
+    return [replay(first, s.clip, stream=_stream_name(s, k), members=members, top_k=top_k,
+                   code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
+
+
+def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig) -> None:
+    """The development F1 at every threshold of :data:`THRESHOLDS`, without and with the neighbour veto."""
+    for veto in (False, True):
+        sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, config, t, veto):.3f}" for t in THRESHOLDS)
+        print(f"{name} veto={veto}: {sweep}", flush=True)

@@ -20,11 +20,9 @@ from dataclasses import replace
 
 import threadpoolctl
 
-from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles, _stream_name, replay
+from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
 
-from msrc_folds import dev_f1, fold_development_split
-
-THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
+from msrc_folds import fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
@@ -47,13 +45,8 @@ def main() -> None:
         print(f"seed {seed}: trained in {time.perf_counter() - start:.0f} s", flush=True)
     for tau, bundles in models.items():
         for n in sorted({2, len(bundles)}):
-            first, *members = bundles[:n]
-            classes = [str(c) for c in first.classifier.classes]
-            decisions = [replay(first, s.clip, stream=_stream_name(s, k), members=members, top_k=len(classes),
-                                code_iter=base.code_iters[0], **base.engine_options()) for k, s in enumerate(dev)]
-            for veto in (False, True):
-                sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, base, t, veto):.3f}" for t in THRESHOLDS)
-                print(f"fold {args.fold} tau {tau:g} models {n} veto={veto}: {sweep}", flush=True)
+            name = f"fold {args.fold} tau {tau:g} models {n}"
+            print_sweep(name, dev, replay_ensemble(dev, bundles[:n], base), base)
 
 
 if __name__ == "__main__":
