@@ -133,9 +133,11 @@ def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     scored = [(truth[min(r["seq"], len(truth) - 1)], r["label"] or "") for r in decisions]
     acted = [(t, p) for t, p in scored if t]
     correct = sum(t == p for t, p in acted)
+    idle = [p for t, p in scored if not t]
     latency = np.median([r["latency_ms"] for r in decisions]) if decisions else float("nan")
     print(f"  {len(decisions)} decisions, {sum(1 for r in results if r.get('event') == 'start')} segments; "
-          f"during actions {correct}/{len(acted)} decisions name the true action; median latency {latency:.1f} ms")
+          f"during actions {correct}/{len(acted)} decisions name the true action, between them "
+          f"{idle.count('')}/{len(idle)} say no action; median latency {latency:.1f} ms")
     print(f"  health: frames {health.get('frames')}, invalid {health.get('invalid')}, "
           f"dropped {health.get('dropped')}, decisions {health.get('decisions')}")
 
