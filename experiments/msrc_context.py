@@ -13,7 +13,6 @@ with its F1 at every threshold.
 
 from __future__ import annotations
 
-import argparse
 import logging
 from dataclasses import replace
 
@@ -22,7 +21,7 @@ import threadpoolctl
 from tabow.engine.context import with_context
 from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
 
-from msrc_folds import THRESHOLDS, dev_f1, fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import THRESHOLDS, dev_f1, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 HALF_LIVES_S = (5.0, 10.0, 20.0, 60.0)
 WEIGHTS = (0.2, 0.35, 0.5)
@@ -33,9 +32,7 @@ def best_f1(dev, decisions, config) -> tuple[float, float, bool]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="../shared/data")
-    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser = fold_arguments(__doc__.splitlines()[0])
     parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
                         help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
     args = parser.parse_args()

@@ -6,12 +6,21 @@ root, so this directory is on the path).
 
 from __future__ import annotations
 
+import argparse
 from typing import Any, Sequence
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
 from tabow.tools.stream_eval import (StreamEvalConfig, _development_split, _stream_name, person_folds, point_row,
                                      point_run, replay, smooth_again)
+
+
+def fold_arguments(description: str) -> argparse.ArgumentParser:
+    """A parser with the scripts' shared ``--data`` and ``--fold``."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--data", default="../shared/data")
+    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    return parser
 
 
 def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tuple[list[Any], list[Any]]:

@@ -14,7 +14,6 @@ neighbour veto.
 
 from __future__ import annotations
 
-import argparse
 import logging
 from dataclasses import replace
 
@@ -22,13 +21,11 @@ import threadpoolctl
 
 from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
 
-from msrc_folds import fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="../shared/data")
-    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser = fold_arguments(__doc__.splitlines()[0])
     parser.add_argument("--heading", type=int, default=8, help="heading-frame block dimensions of the third model")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")

@@ -13,7 +13,6 @@ so its histogram over one codebook is sparse, as an MSR-Action3D clip's is (wher
 
 from __future__ import annotations
 
-import argparse
 import logging
 import time
 from dataclasses import replace
@@ -22,13 +21,11 @@ import threadpoolctl
 
 from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
 
-from msrc_folds import fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="../shared/data")
-    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser = fold_arguments(__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
                         help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
