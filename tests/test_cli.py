@@ -149,6 +149,31 @@ def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
     assert server.engine.streams["cam/0"].neighbor_veto is veto
 
 
+def test_serve_null_threshold_replaces_the_models_own(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    raw = {}
+    for flags in ((), ("--null-threshold", "0"), ("--null-threshold", "1e9")):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        raw[flags] = [d.raw_label for d in (server.engine.process(
+            FrameMessage("cam/0", k, k / clip.fps, clip.layout, p, clip.fps), now=0.0)
+            for k, p in enumerate(clip.positions)) if d is not None]
+    calibrated, never, always = raw.values()
+    assert None not in never and set(always) == {None}
+    assert len(calibrated) == len(never) > 1
+
+
+@pytest.mark.parametrize("value", ["-0.1", "nan", "inf", "high"])
+def test_serve_refuses_a_null_threshold_that_is_not_a_finite_number_from_zero(value, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", value])
+    assert "null threshold must be" in capsys.readouterr().err
+
+
 def test_serve_leans_each_stream_on_its_context(tmp_path):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage

@@ -12,13 +12,14 @@ from __future__ import annotations
 import argparse
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import msgpack
 import numpy as np
 import zmq
 
 from tabow.streamer.clip import Clip
+from tabow.tools.live import null_threshold
 
 
 @dataclass
@@ -90,8 +91,12 @@ def run(args: argparse.Namespace) -> int:
     config.dnpdl = {"max_iter": 8}
     bundle = train_bundle(plan.train, config,
                           progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
+    given = args.null_threshold is not None
+    if given:
+        bundle = replace(bundle, null_threshold=args.null_threshold)
     print(f"  model: {len(bundle.classes)} classes, w={bundle.n_words}, "
-          f"trained in {bundle.metadata['timings']['total_s']:.1f} s; null threshold {bundle.null_threshold:.3f}")
+          f"trained in {bundle.metadata['timings']['total_s']:.1f} s; "
+          f"null threshold {bundle.null_threshold:.3f}{' (given)' if given else ''}")
     results: list[dict] = []
     stop = threading.Event()
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
@@ -149,4 +154,6 @@ def add_parser(sub) -> None:
     p.add_argument("--words", type=int, default=32)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")
+    p.add_argument("--null-threshold", type=null_threshold, metavar="T",
+                   help="decisions less confident than T say no action, instead of the calibrated threshold")
     p.set_defaults(func=run)

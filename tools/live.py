@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import sys
 import time
 from pathlib import Path
@@ -18,6 +20,17 @@ if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
 
 
+def null_threshold(text: str) -> float:
+    """An argparse type: a null threshold given on the command line, a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"null threshold must be a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"null threshold must be a finite number >= 0, got {text!r}")
+    return value
+
+
 def make_server(args: argparse.Namespace) -> RecognitionServer:
     """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``)."""
     from tabow.engine.live_model import LiveModel
@@ -25,6 +38,8 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     bundle = LiveModel.load(args.model)
+    if args.null_threshold is not None:
+        bundle = dataclasses.replace(bundle, null_threshold=args.null_threshold)
     members = [LiveModel.load(path) for path in args.member or ()]
     half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
@@ -169,6 +184,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.add_argument("--null-threshold", type=null_threshold, metavar="T",
+                   help="decisions less confident than T say no action, instead of the model's calibrated "
+                        "threshold (0: never)")
     p.add_argument("--neighbor-veto", action="store_true",
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
                         "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")
