@@ -13,15 +13,12 @@ with its F1 at every threshold.
 
 from __future__ import annotations
 
-import logging
-from dataclasses import replace
-
-import threadpoolctl
 
 from tabow.engine.context import with_context
-from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
+from tabow.tools.stream_eval import _candidate_bundles
 
-from msrc_folds import THRESHOLDS, dev_f1, fold_arguments, fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import (THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, print_sweep,
+                        replay_ensemble)
 
 HALF_LIVES_S = (5.0, 10.0, 20.0, 60.0)
 WEIGHTS = (0.2, 0.35, 0.5)
@@ -33,12 +30,8 @@ def best_f1(dev, decisions, config) -> tuple[float, float, bool]:
 
 def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0])
-    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
-                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    config = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    config = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, config)
     for settings, bundle, members in _candidate_bundles(fit, config):
         classes = [str(c) for c in bundle.classifier.classes]

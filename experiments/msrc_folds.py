@@ -7,7 +7,11 @@ root, so this directory is on the path).
 from __future__ import annotations
 
 import argparse
+import logging
+from dataclasses import replace
 from typing import Any, Sequence
+
+import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
@@ -16,11 +20,22 @@ from tabow.tools.stream_eval import (StreamEvalConfig, _development_split, _stre
 
 
 def fold_arguments(description: str) -> argparse.ArgumentParser:
-    """A parser with the scripts' shared ``--data`` and ``--fold``."""
+    """A parser with the scripts' shared ``--data``, ``--fold`` and ``--taus``."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", default="../shared/data")
     parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
+                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
     return parser
+
+
+def ensemble_config(args: argparse.Namespace) -> StreamEvalConfig:
+    """The candidate every fold of the protocol chose (both frame-feature variants as one ensemble, 40 atoms
+    per class) at ``args.taus``; logs warnings only and runs BLAS on one thread, as ``tabow`` does (two
+    threads spin against each other on the shared 2-core machine)."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
+    return replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
 
 
 def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tuple[list[Any], list[Any]]:

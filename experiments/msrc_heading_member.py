@@ -14,23 +14,18 @@ neighbour veto.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import replace
 
-import threadpoolctl
+from tabow.tools.stream_eval import _candidate_bundles
 
-from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
-
-from msrc_folds import fold_arguments, fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0])
     parser.add_argument("--heading", type=int, default=8, help="heading-frame block dimensions of the third model")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    pair = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,))
+    pair = ensemble_config(args)
     heading = replace(pair, body_components=(0,), heading_components=(args.heading,), feature_ensembles=(False,))
     fit, dev = fold_development_split(args.data, args.fold, pair)
     models = {settings.tau: [bundle, *members] for settings, bundle, members in _candidate_bundles(fit, pair)}

@@ -13,26 +13,19 @@ so its histogram over one codebook is sparse, as an MSR-Action3D clip's is (wher
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import replace
 
-import threadpoolctl
+from tabow.tools.stream_eval import _candidate_bundles
 
-from tabow.tools.stream_eval import StreamEvalConfig, _candidate_bundles
-
-from msrc_folds import fold_arguments, fold_development_split, print_sweep, replay_ensemble
+from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
-    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
-                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    base = replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    base = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, base)
     models = {}
     for seed in args.seeds:
