@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from .decisions import margin_confidence
+
 
 class ClassContext:
     """Decayed sum of one stream's class scores, mixed into each decision's scores.
@@ -62,14 +64,6 @@ class ClassContext:
             self._mixed[:] = scores
         self._sum += scores
         return self._mixed
-
-
-def margin_confidence(scores: np.ndarray, concentration: float) -> float:
-    """Rejection score from class scores: ``(1 - second / best) * concentration`` (see ``rejection_score``)."""
-    if len(scores) < 2:
-        return 1.0
-    first, second = np.partition(scores, len(scores) - 2)[-1:-3:-1]
-    return float((1.0 - second / first) * concentration) if first > 0 else 0.0
 
 
 def with_context(decisions: Sequence[Any], class_names: Sequence[str], half_life_s: float,

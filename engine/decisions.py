@@ -156,6 +156,14 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray,
     return int(best), scores, proba, float(concentration[best])
 
 
+def margin_confidence(scores: np.ndarray, concentration: float) -> float:
+    """Rejection score from class scores: ``(1 - second / best) * concentration`` (see ``rejection_score``)."""
+    if len(scores) < 2:
+        return 1.0
+    first, second = np.partition(scores, len(scores) - 2)[-1:-3:-1]
+    return float((1.0 - second / first) * concentration) if first > 0 else 0.0
+
+
 def concentration_index(V: np.ndarray, atom_classes: np.ndarray, n_classes: int) -> np.ndarray:
     """Sparsity concentration index per row of V (n, K); 0 for an all-zero code."""
     # A one-hot product, not np.add.at: the same sums at a fraction of the cost per decision.

@@ -25,8 +25,8 @@ import numpy as np
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
-from .context import ClassContext, margin_confidence
-from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, neighbor_vetoes
+from .context import ClassContext
+from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
 from .window import SlidingTABoW
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tabow.engine.context import ClassContext, margin_confidence
+from tabow.engine.context import ClassContext
 
 
 def test_the_first_decision_is_its_own_evidence_and_later_ones_lean_to_the_past():
@@ -38,12 +38,6 @@ def test_reset_forgets_the_past():
 def test_bad_parameters_are_refused(half_life, weight, match):
     with pytest.raises(ValueError, match=match):
         ClassContext(2, half_life, weight)
-
-
-def test_margin_confidence_is_the_rejection_score_of_the_scores():
-    assert margin_confidence(np.array([0.2, 0.5, 0.3]), 0.8) == pytest.approx((1 - 0.3 / 0.5) * 0.8)
-    assert margin_confidence(np.array([0.5, 0.5]), 1.0) == 0.0
-    assert margin_confidence(np.array([1.0]), 0.3) == 1.0
 
 
 def test_with_context_relabels_decisions_and_passes_event_only_ones():

@@ -15,6 +15,7 @@ from tabow.engine.decisions import (
     best_of_windows,
     calibrate_null_threshold,
     concentration_index,
+    margin_confidence,
     neighbor_vetoes,
     rejection_score,
 )
@@ -280,3 +281,9 @@ def test_the_nearest_neighbor_vetoes_a_label_of_another_class_only():
     near_b = [Neighbor("b-1", "b", 0.1), Neighbor("a-1", "a", 0.2), Neighbor("a-2", "a", 0.3)]
     assert neighbor_vetoes("a", near_b) and not neighbor_vetoes("b", near_b)
     assert not neighbor_vetoes("a", [])
+
+
+def test_margin_confidence_is_the_rejection_score_of_the_scores():
+    assert margin_confidence(np.array([0.2, 0.5, 0.3]), 0.8) == pytest.approx((1 - 0.3 / 0.5) * 0.8)
+    assert margin_confidence(np.array([0.5, 0.5]), 1.0) == 0.0
+    assert margin_confidence(np.array([1.0]), 0.3) == 1.0
