@@ -190,6 +190,8 @@ def calibrate_null_threshold(
     scores_known: np.ndarray,
     scores_unknown: np.ndarray | None = None,
     target_false_reject: float = 0.05,
+    known_correct: np.ndarray | None = None,
+    unknown_weight: float = 1.0,
 ) -> float:
     """A threshold on :func:`rejection_score`: accept a decision iff ``score >= threshold``.
 
@@ -200,33 +202,45 @@ def calibrate_null_threshold(
     scores_unknown : ndarray, shape (m,), optional
         Scores of queries of actions outside the training classes.
     target_false_reject : float in [0, 1)
-        Largest fraction of known queries that may be rejected.
+        Largest fraction of the rightly named known queries that may be rejected.
+    known_correct : ndarray of bool, shape (n,), optional
+        Whether each known query's class was named right.  Rejecting a wrongly named one is no false
+        reject, and accepting it is an error.  Without it every known query counts as named right.
+    unknown_weight : float >= 0
+        Weight of the unknowns' false-accept rate against the known queries' error rate.
 
     Returns
     -------
     float
-        Without unknowns, the ``target_false_reject`` quantile of the known
-        scores.  With unknowns, among thresholds that keep the false-reject
-        rate within the target, the one with the lowest balanced error
-        (mean of false-reject and false-accept rates), placed midway between
-        neighbouring scores so it does not sit on a training sample.
+        Among thresholds that reject at most ``target_false_reject`` of the rightly named known
+        queries, the one with the lowest known error rate (right ones rejected, wrong ones accepted)
+        plus ``unknown_weight`` times the unknowns' false-accept rate, placed midway between
+        neighbouring scores so it does not sit on a training sample.  Without unknowns and
+        without ``known_correct``: the ``target_false_reject`` quantile of the known scores.
     """
     known = _finite_scores(scores_known, "scores_known")
     if not 0.0 <= target_false_reject < 1.0:
         raise ValueError(f"target_false_reject must be in [0, 1), got {target_false_reject}")
-    # The largest threshold rejecting at most the target share of known scores.
-    n_allowed = int(np.floor(target_false_reject * known.size))
-    ceiling = float(np.sort(known)[n_allowed])
-    if scores_unknown is None:
+    if not unknown_weight >= 0.0:
+        raise ValueError(f"unknown_weight must be >= 0, got {unknown_weight}")
+    right = np.ones(known.size, dtype=bool) if known_correct is None else np.asarray(known_correct, dtype=bool)
+    if right.shape != known.shape:
+        raise ValueError(f"known_correct has shape {right.shape}; expected {known.shape} like scores_known")
+    if not right.any():
+        raise ValueError("no known query was named right, so no threshold keeps any")
+    # The largest threshold rejecting at most the target share of the rightly named known scores.
+    n_allowed = int(np.floor(target_false_reject * right.sum()))
+    ceiling = float(np.sort(known[right])[n_allowed])
+    if scores_unknown is None and known_correct is None:
         return ceiling
-    unknown = _finite_scores(scores_unknown, "scores_unknown")
+    unknown = np.empty(0) if scores_unknown is None else _finite_scores(scores_unknown, "scores_unknown")
     values = np.unique(np.concatenate([known, unknown]))
     values = values[values <= ceiling]
     candidates = np.concatenate([[values[0]], (values[1:] + values[:-1]) / 2, [ceiling]])
-    false_reject = (known[None, :] < candidates[:, None]).mean(axis=1)
-    false_accept = (unknown[None, :] >= candidates[:, None]).mean(axis=1)
-    balanced = (false_reject + false_accept) / 2
-    return float(candidates[np.argmin(balanced)])
+    rejected = known[None, :] < candidates[:, None]
+    known_error = np.where(right, rejected, ~rejected).mean(axis=1)
+    false_accept = (unknown[None, :] >= candidates[:, None]).mean(axis=1) if unknown.size else 0.0
+    return float(candidates[np.argmin(known_error + unknown_weight * false_accept)])
 
 
 def _finite_scores(scores: np.ndarray, name: str) -> np.ndarray:

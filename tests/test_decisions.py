@@ -111,6 +111,29 @@ def test_threshold_never_exceeds_the_false_reject_budget_when_clusters_overlap()
     assert np.mean(known < threshold) <= 0.1
 
 
+def test_wrongly_named_known_queries_are_no_false_rejects():
+    rng = np.random.default_rng(3)
+    right = rng.uniform(0.3, 1.0, size=185)
+    wrong = rng.uniform(0.0, 0.05, size=15)
+    known = np.concatenate([right, wrong])
+    correct = np.r_[np.ones(185, bool), np.zeros(15, bool)]
+    # Counted as known, the wrong ones overfill the 5 % budget and hold the threshold among their scores.
+    assert calibrate_null_threshold(known, target_false_reject=0.05) <= wrong.max()
+    threshold = calibrate_null_threshold(known, target_false_reject=0.05, known_correct=correct)
+    assert wrong.max() < threshold <= right.min()
+
+
+def test_the_unknowns_weight_moves_the_threshold_between_known_errors_and_false_accepts():
+    rng = np.random.default_rng(4)
+    known = rng.normal(0.6, 0.15, size=400).clip(0, 1)
+    unknown = rng.normal(0.3, 0.15, size=400).clip(0, 1)
+    thresholds = [calibrate_null_threshold(known, unknown, 0.2, unknown_weight=w) for w in (0.0, 0.2, 1.0)]
+    assert thresholds == sorted(thresholds) and thresholds[0] < thresholds[-1]
+    # Weight 0 minimises the known errors alone: without wrongly named ones, nothing rejected.
+    assert np.mean(known < thresholds[0]) == 0.0
+    assert np.mean(known < thresholds[-1]) <= 0.2
+
+
 def test_threshold_refuses_bad_scores():
     with pytest.raises(ValueError, match="NaN"):
         calibrate_null_threshold(np.array([0.5, np.nan]))
@@ -118,6 +141,12 @@ def test_threshold_refuses_bad_scores():
         calibrate_null_threshold(np.array([]))
     with pytest.raises(ValueError, match="target_false_reject"):
         calibrate_null_threshold(np.array([0.5]), target_false_reject=1.0)
+    with pytest.raises(ValueError, match="unknown_weight"):
+        calibrate_null_threshold(np.array([0.5]), np.array([0.1]), unknown_weight=-1.0)
+    with pytest.raises(ValueError, match="known_correct has shape"):
+        calibrate_null_threshold(np.array([0.5, 0.6]), known_correct=np.array([True]))
+    with pytest.raises(ValueError, match="named right"):
+        calibrate_null_threshold(np.array([0.5, 0.6]), known_correct=np.array([False, False]))
 
 
 def run(smoother: HysteresisSmoother, labels):

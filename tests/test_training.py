@@ -11,8 +11,8 @@ import pytest
 
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.stream_eval import cut
-from tabow.tools.training import (TrainConfig, _worker_context, cut_windows, straddling_windows, train_bundle,
-                                  train_bundles)
+from tabow.tools.training import (TrainConfig, _worker_context, calibration_folds, cut_windows, straddling_windows,
+                                  train_bundle, train_bundles)
 
 
 def test_cut_windows_covers_whole_clips_and_windows():
@@ -54,6 +54,25 @@ def test_bundle_recognises_unseen_performer(generated_bundle):
     assert accuracy >= 0.7
 
 
+def test_calibration_folds_deal_each_class_over_every_fold():
+    labels = np.array(["a"] * 7 + ["b"] * 4 + ["c"])
+    folds = calibration_folds(labels, 3, seed=0)
+    assert folds[-1] == -1  # c's only clip: no probe would know its class
+    for label in ("a", "b"):
+        counts = np.bincount(folds[labels == label], minlength=3)
+        assert counts.max() - counts.min() <= 1 and counts.sum() == (labels == label).sum()
+    assert not np.array_equal(folds, calibration_folds(labels, 3, seed=1))
+    with pytest.raises(ValueError, match="calibration_folds"):
+        calibration_folds(labels, 1, seed=0)
+
+
+def test_one_clip_per_class_still_calibrates():
+    clips = MotionGenerator(seed=2).library(n_per_class=1, n_subjects=1)
+    bundle = train_bundle(clips, TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0,
+                                             dnpdl={"max_iter": 3}, n_jobs=1))
+    assert 0.0 <= bundle.null_threshold <= 1.0
+
+
 def test_bundle_records_training(generated_bundle):
     bundle, clips = generated_bundle
     meta = bundle.metadata
@@ -74,7 +93,8 @@ def test_probe_in_a_second_process_gives_the_same_bundle():
         assert _worker_context(2) is not None
     serial = train_bundle(clips, TrainConfig(n_jobs=1, **params))
     parallel = train_bundle(clips, TrainConfig(n_jobs=2, **params))
-    assert parallel.null_threshold == pytest.approx(serial.null_threshold, rel=1e-9, abs=1e-12)
+    # The worker's probes run on one BLAS thread, so their scores differ in the last digits.
+    assert parallel.null_threshold == pytest.approx(serial.null_threshold, rel=1e-7, abs=1e-9)
     np.testing.assert_allclose(parallel.classifier.dictionary, serial.classifier.dictionary, atol=1e-12)
     np.testing.assert_allclose(parallel.classifier.class_mean_codes, serial.classifier.class_mean_codes, atol=1e-12)
     assert list(parallel.metadata["timings"]) == list(serial.metadata["timings"])

@@ -13,6 +13,7 @@ import argparse
 import threading
 import time
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import msgpack
 import numpy as np
@@ -20,6 +21,9 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.tools.live import null_threshold
+
+if TYPE_CHECKING:
+    from tabow.tools.training import TrainConfig
 
 
 @dataclass
@@ -55,6 +59,13 @@ def hdm05_plan(data: str, seed: int, n_clips: int = 8) -> DemoPlan:
     return DemoPlan(train, stream, f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr")
 
 
+def demo_train_config(words: int) -> TrainConfig:
+    """What the demo trains with: windows of 1 and 2 s and a short DNP-DL, so it starts in seconds."""
+    from tabow.tools.training import TrainConfig
+
+    return TrainConfig(n_words=words, window_lengths_s=(1.0, 2.0), window_hop_s=0.5, dnpdl={"max_iter": 8})
+
+
 def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, fps: float) -> None:
     """Print results as they arrive (the same decoding any plain consumer does)."""
     context = zmq.Context.instance()
@@ -82,14 +93,12 @@ def run(args: argparse.Namespace) -> int:
     from tabow.engine.server import RecognitionServer
     from tabow.streamer.publishers import FramePublisher
     from tabow.streamer.sources import ClipSource
-    from tabow.tools.training import TrainConfig, train_bundle
+    from tabow.tools.training import train_bundle
 
     start = time.perf_counter()
     plan = hdm05_plan(args.data, args.seed) if args.data else generated_plan(args.seed, args.segments)
     print(f"tabow demo: {plan.description}")
-    config = TrainConfig(n_words=args.words, window_lengths_s=(1.0, 2.0), window_hop_s=0.5)
-    config.dnpdl = {"max_iter": 8}
-    bundle = train_bundle(plan.train, config,
+    bundle = train_bundle(plan.train, demo_train_config(args.words),
                           progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
     given = args.null_threshold is not None
     if given:

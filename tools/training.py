@@ -7,10 +7,12 @@ and the null-rejection threshold, calibrated on held-out windows against
 windows that straddle two clips of different classes (what the live engine
 sees between actions).
 
-The threshold needs a probe DNP-DL fitted without the held-out clips; it and
-the final DNP-DL are independent, so with ``n_jobs=2`` the probe fits in a
-second process while the final model fits in this one, and the calibration
-and DNP-DL timings overlap.
+The threshold is cross-fitted: the clips fall into folds, and for each fold a
+probe DNP-DL fitted without it scores its windows, so every clip's windows
+are scored once by a model that never saw them.  The probes and the final
+DNP-DL are independent, so with ``n_jobs=2`` the probes fit in a second
+process while the final model fits in this one, and the calibration and
+DNP-DL timings overlap.
 """
 
 from __future__ import annotations
@@ -63,10 +65,18 @@ class TrainConfig:
     # k-means restarts.  With a bd+bk model replaying dg (training actors only), 1, 2 and 4 restarts
     # gave the same codebook and 95.5 % of decisions right; each restart is 2 s of an HDM05 training.
     codebook_restarts: int = 1
-    holdout_fraction: float = 0.25
+    # Folds of the null calibration's cross-fit, so every clip's windows are scored once.  One held-out
+    # quarter of the demo's library left its threshold to the lowest few of ~130 windows (0.02-0.33 over
+    # six draws).
+    calibration_folds: int = 2
     target_false_reject: float = 0.05
+    # A held-out window's error (its right class rejected, a wrong one accepted) costs 1, a straddling
+    # window accepted this much: half of one is an action.  On the demo's generated motion (six draws),
+    # 0 let 27 % of decisions 2 s into a long stillness say no action, 0.05 55 % and 1 78 %, while 88.3,
+    # 86.1 and 76.5 % of decisions in actions named them (88.9 % with no threshold at all).
+    straddle_weight: float = 0.05
     # False: no calibration probe and no threshold, for callers that choose the threshold themselves
-    # (the MSRC-12 evaluation picks it on development persons); the probe is half the training time.
+    # (the MSRC-12 evaluation picks it on development persons); the probes are half the training time.
     calibrate_null: bool = True
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
@@ -121,55 +131,76 @@ def straddling_windows(codes: Sequence[np.ndarray], labels: Sequence[str], fps: 
     return out
 
 
-def _holdout(labels: np.ndarray, fraction: float, seed: int) -> np.ndarray:
-    """Boolean mask of held-out clips: ``fraction`` of each class with at least two clips."""
+def calibration_folds(labels: np.ndarray, n_folds: int, seed: int) -> np.ndarray:
+    """Fold of each clip for the null calibration's cross-fit, -1 for a clip never held out.
+
+    Each class's clips are dealt over the folds in a random order, so every fold holds about the same
+    share of every class.  A class's only clip is never held out: no probe would know its class.
+    """
+    if n_folds < 2:
+        raise ValueError(f"calibration_folds must be at least 2, got {n_folds}")
     rng = np.random.default_rng(seed)
-    mask = np.zeros(len(labels), dtype=bool)
+    folds = np.full(len(labels), -1, dtype=np.intp)
     for label in np.unique(labels):
         members = rng.permutation(np.flatnonzero(labels == label))
-        n_out = int(round(fraction * len(members))) if len(members) > 1 else 0
-        mask[members[:min(n_out, len(members) - 1)]] = True
-    return mask
+        if len(members) > 1:
+            folds[members] = (rng.integers(n_folds) + np.arange(len(members))) % n_folds
+    return folds
 
 
-def _scores(model: DNPDL, vectors: np.ndarray) -> np.ndarray:
-    """Rejection scores of vectors under a fitted DNP-DL model."""
+def _scores(model: DNPDL, vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rejection scores of vectors under a fitted DNP-DL model, and the class each is named."""
     clf = model.classifier_
     codes = clf.sparse_code(vectors)
-    return rejection_score(clf.residuals_from_codes(vectors, codes), codes, clf.atom_classes)
+    residuals = clf.residuals_from_codes(vectors, codes)
+    named = clf.classes[np.argmin(residuals, axis=1)]
+    return rejection_score(residuals, codes, clf.atom_classes), named
 
 
-def _probe_scores(fit_vectors: np.ndarray, fit_labels: np.ndarray, known: np.ndarray, unknown: np.ndarray | None,
-                  params: dict) -> tuple[np.ndarray, np.ndarray | None, float]:
-    """Fit the calibration probe and score windows it did not see.
+def _probe_scores(vectors: np.ndarray, labels: np.ndarray, folds: np.ndarray, unknown: np.ndarray | None,
+                  params: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float]:
+    """Fit one calibration probe per fold and score the windows it did not see.
 
     Parameters
     ----------
-    fit_vectors : ndarray, shape (n, 3w)
-        TA-BoW of the windows of the clips that are not held out.
-    fit_labels : ndarray, shape (n,)
-    known : ndarray, shape (m, 3w)
-        Held-out windows of known classes.
+    vectors : ndarray, shape (n, 3w)
+        TA-BoW of every window of the clips.
+    labels : ndarray, shape (n,)
+    folds : ndarray, shape (n,)
+        Calibration fold of each window's clip (-1: never held out; all -1: one probe fitted on all
+        windows scores them, optimistic but all there is).
     unknown : ndarray, shape (u, 3w), or None
-        Windows straddling two clips of different classes.
+        Windows straddling two clips of different classes; every probe scores them.
     params : dict
         DNPDL parameters.
 
     Returns
     -------
     known_scores : ndarray, shape (m,)
-    unknown_scores : ndarray, shape (u,), or None
+        Each held-out window's score under the probe that did not see it (m = windows with a fold).
+    known_correct : ndarray of bool, shape (m,)
+        Whether that probe named the window's class.
+    unknown_scores : ndarray, shape (u * n_folds,), or None
     seconds : float
         Time taken here (in the worker process when the fits run in parallel).
     """
     start = time.perf_counter()
-    probe = DNPDL(**params).fit(fit_vectors, fit_labels)
-    known_scores = _scores(probe, known)
-    unknown_scores = None if unknown is None else _scores(probe, unknown)
-    return known_scores, unknown_scores, time.perf_counter() - start
+    held_outs = [folds == fold for fold in np.unique(folds[folds >= 0])]
+    # Every class with one clip: nothing can be held out, so the one probe scores its own windows.
+    splits = [(~held, held) for held in held_outs] or [(np.ones(len(labels), dtype=bool),) * 2]
+    known, correct, straddles = [], [], []
+    for fit, held in splits:
+        probe = DNPDL(**params).fit(vectors[fit], labels[fit])
+        scores, named = _scores(probe, vectors[held])
+        known.append(scores)
+        correct.append(named == labels[held])
+        if unknown is not None:
+            straddles.append(_scores(probe, unknown)[0])
+    unknown_scores = np.concatenate(straddles) if straddles else None
+    return np.concatenate(known), np.concatenate(correct), unknown_scores, time.perf_counter() - start
 
 
-def _probe_scores_in_worker(*args: object) -> tuple[np.ndarray, np.ndarray | None, float]:
+def _probe_scores_in_worker(*args: object) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float]:
     """:func:`_probe_scores` with one BLAS and one OpenMP thread: the parent process uses the other core."""
     with threadpoolctl.threadpool_limits(limits=1, user_api="blas"), \
             threadpoolctl.threadpool_limits(limits=1, user_api="openmp"):
@@ -342,23 +373,22 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
                        fps: list[float], fit_vectors: np.ndarray, fit_labels: np.ndarray, dnpdl: dict,
                        config: TrainConfig, say: Callable[[str], None],
                        timings: dict[str, float]) -> tuple[DNPDL, float]:
-    """The final DNP-DL and the null threshold its calibration probe gives (beside it when a core is free)."""
-    held_out = _holdout(labels, config.holdout_fraction, config.random_state)
-    in_fit = ~held_out[windows.clip_index]
+    """The final DNP-DL and the null threshold its calibration probes give (beside it when a core is free)."""
+    folds = calibration_folds(labels, config.calibration_folds, config.random_state)[windows.clip_index]
     straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
     unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
-    probe_args = (vectors[in_fit], windows.labels[in_fit], vectors[~in_fit] if (~in_fit).any() else vectors,
-                  unknown, dnpdl)
+    probe_args = (vectors, windows.labels, folds, unknown, dnpdl)
     context = _worker_context(config.n_jobs)
     if context is None:
-        say("null threshold: held-out windows")
-        known_scores, unknown_scores, calibration_s = _probe_scores(*probe_args)
+        say(f"null threshold: {config.calibration_folds} held-out folds")
+        known_scores, known_correct, unknown_scores, calibration_s = _probe_scores(*probe_args)
         say(f"DNP-DL: {len(fit_vectors)} windows")
         t0 = time.perf_counter()
         model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
         dnpdl_s = time.perf_counter() - t0
     else:
-        say(f"null threshold (held-out windows, second process) and DNP-DL: {len(fit_vectors)} windows")
+        say(f"null threshold ({config.calibration_folds} held-out folds, second process) and DNP-DL: "
+            f"{len(fit_vectors)} windows")
         with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
             probe = pool.submit(_probe_scores_in_worker, *probe_args)
             t0 = time.perf_counter()
@@ -366,9 +396,13 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
             # then rebuilds this classifier to the bit.
             model = DNPDL(**dnpdl).fit(fit_vectors, fit_labels)
             dnpdl_s = time.perf_counter() - t0
-            known_scores, unknown_scores, calibration_s = probe.result()
+            known_scores, known_correct, unknown_scores, calibration_s = probe.result()
     timings["calibration_s"], timings["dnpdl_s"] = calibration_s, dnpdl_s
-    return model, calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject)
+    if not known_correct.any():
+        raise ValueError("null calibration: the probes named no held-out window's class right (too few clips "
+                         "per class?); give more clips or train with calibrate_null=False")
+    return model, calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject,
+                                           known_correct=known_correct, unknown_weight=config.straddle_weight)
 
 
 def _clip_id(clip: Clip) -> str:
