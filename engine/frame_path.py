@@ -369,6 +369,10 @@ class FramePath:
         return _frame_code(joints, index, max_lost_fraction, fps, state.positions, state.incoming,
                            state.history, state.rates, state.flags, state.work, *self._model)
 
+    def joints(self, state: "FrameState") -> np.ndarray:
+        """The bone-normalised, root-relative joints of the last frame coded on ``state`` (a view, (J, 3))."""
+        return _work_views(state.work, *self._sizes)[0]
+
     def features(self, state: "FrameState") -> np.ndarray:
         """The standardised features of the last frame coded on ``state`` (a view, shape (n_features,))."""
         return _work_views(state.work, *self._sizes)[6]

@@ -33,6 +33,7 @@ class LiveModel:
     window_lengths_s : tuple of float
     null_threshold : float or None
     fps : float
+    still_threshold : float or None
         As in :class:`~tabow.models.bundle.ModelBundle`.
     """
 
@@ -43,6 +44,7 @@ class LiveModel:
     window_lengths_s: tuple[float, ...]
     null_threshold: float | None
     fps: float
+    still_threshold: float | None = None
 
     @classmethod
     def load(cls, path: str | Path) -> "LiveModel":
@@ -53,7 +55,7 @@ class LiveModel:
     def from_bundle(cls, bundle: Any) -> "LiveModel":
         """The live parts of a :class:`~tabow.models.bundle.ModelBundle`."""
         return cls(bundle.frame_model(), bundle.classifier, bundle.library, bundle.adjacency,
-                   tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps)
+                   tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps, bundle.still_threshold)
 
     def frame_model(self) -> FrameModel:
         return self.frame

@@ -3,8 +3,9 @@
 Each frame is checked (sequence, layout, lost joints), featurised, quantised
 to a codeword and pushed into one :class:`SlidingTABoW` per window length.
 Every ``hop`` frames the full windows are classified, the window whose code
-commits most clearly to one class wins, null rejection and hysteresis turn
-it into a label, and the nearest library clips of the top classes are
+commits most clearly to one class wins, null rejection (a low score, or a
+body that hardly moved over the shortest window) and hysteresis turn it
+into a label, and the nearest library clips of the top classes are
 attached.  Bad input is normal input: every kind is counted, none poisons
 the windows.
 """
@@ -28,6 +29,7 @@ from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 from .context import ClassContext
 from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence, neighbor_vetoes
 from .frame_path import NO_SKELETON, FramePath
+from .stillness import PoseRing
 from .window import SlidingTABoW
 
 logger = logging.getLogger(__name__)
@@ -127,6 +129,9 @@ class Decision:
         context), in the model's class order; empty for a decision that only carries events.
     concentration : float
         The code concentration the confidence is the scores' margin times.
+    still : bool
+        The body hardly moved over the shortest window (only with the bundle's ``still_threshold``), so
+        ``raw_label`` is None whatever the scores say.
     """
 
     stream: str
@@ -142,6 +147,7 @@ class Decision:
     events: tuple[SegmentEvent, ...] = ()
     evidence: tuple[float, ...] = ()
     concentration: float = 0.0
+    still: bool = False
 
     def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
         """Wire results: one per event (an ``end`` carries the ended label), else one."""
@@ -277,6 +283,8 @@ class StreamRecognizer:
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
         self._frame_state = self._path.new_state()
+        self._joints = self._path.joints(self._frame_state)
+        self._still: PoseRing | None = None
         self._gap_events: tuple[SegmentEvent, ...] = ()
         self._members = self._member_recognizers(members, member_paths)
         self._context = None if context_half_life_s is None or not context_weight else \
@@ -337,6 +345,8 @@ class StreamRecognizer:
         code = self._code_of(frame)
         if code >= 0:
             self._push(frame.seq, code)
+            if self._still is not None:
+                self._still.push(self._joints)
         if self._gap_events:
             # The segment open before a long gap ends at the first frame after it.
             events, self._gap_events = self._gap_events, ()
@@ -386,6 +396,8 @@ class StreamRecognizer:
     def _clear_stream_state(self) -> None:
         for window in self._windows:
             window.clear()
+        if self._still is not None:
+            self._still.clear()
         self._frame_state.reset()
         self._codes: deque[int] = deque(maxlen=self._codes_capacity())
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
@@ -468,6 +480,8 @@ class StreamRecognizer:
         self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
         n_words = self.bundle.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
+        if self.bundle.still_threshold is not None:
+            self._still = PoseRing(lengths[0], self._joints.shape[0])
         self._vectors = np.zeros((len(lengths), 3 * n_words))
         self._codes = deque(self._codes, maxlen=lengths[-1])
         self._seqs = deque(self._seqs, maxlen=lengths[-1])
@@ -513,6 +527,11 @@ class StreamRecognizer:
         concentration = float(np.mean(concentrations))
         return margin_confidence(mean, concentration), mean, concentration
 
+    def _is_still(self) -> bool:
+        """Whether the body has hardly moved over the shortest window (see :mod:`tabow.engine.stillness`)."""
+        spread = None if self._still is None else self._still.spread()
+        return spread is not None and spread < self.bundle.still_threshold
+
     def _decide(self, frame: FrameMessage) -> Decision | None:
         found = self._classify()
         if found is None:
@@ -532,7 +551,8 @@ class StreamRecognizer:
             order = np.argsort(-proba, kind="stable")
             classes = [self._class_names[k] for k in order.tolist()]
         threshold = self.bundle.null_threshold
-        known = (threshold is None or confidence >= threshold) \
+        still = self._is_still()
+        known = (threshold is None or confidence >= threshold) and not still \
             and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
         raw = classes[0] if known else None
         smoothed = self._smoother.update(raw, confidence, t=frame.t)
@@ -551,6 +571,7 @@ class StreamRecognizer:
             events=smoothed.events,
             evidence=evidence,
             concentration=concentration,
+            still=still,
         )
 
 

@@ -23,7 +23,7 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.demo import demo_train_config, generated_plan
 from tabow.tools.stream_eval import replay
-from tabow.tools.training import train_bundle
+from tabow.tools.training import TrainConfig, train_bundle
 
 
 def idle_run(labels: np.ndarray) -> np.ndarray:
@@ -54,6 +54,8 @@ def main() -> None:
     parser.add_argument("--weights", type=float, nargs="+", default=[0.0, 0.05, 0.2, 1.0])
     parser.add_argument("--words", type=int, default=32, help="as tabow demo --words")
     parser.add_argument("--segments", type=int, default=6, help="as tabow demo --segments")
+    parser.add_argument("--still-quantile", type=lambda t: None if t == "none" else float(t),
+                        default=TrainConfig.still_quantile, help="TrainConfig.still_quantile ('none': no stillness)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     threadpoolctl.threadpool_limits(1)
@@ -62,7 +64,8 @@ def main() -> None:
         plan = generated_plan(seed, args.segments)
         long_gaps = MotionGenerator(seed=seed + 1).stream(n_segments=8, idle_s=(5.0, 8.0))
         for weight in args.weights:
-            bundle = train_bundle(plan.train, replace(demo_train_config(args.words), straddle_weight=weight))
+            config = replace(demo_train_config(args.words), straddle_weight=weight, still_quantile=args.still_quantile)
+            bundle = train_bundle(plan.train, config)
             runs = {f"straddle weight {weight:g}": bundle, "no threshold": replace(bundle, null_threshold=0.0)}
             if weight != args.weights[0]:
                 runs.pop("no threshold")

@@ -47,6 +47,9 @@ class ModelBundle:
         Window lengths (seconds) the dictionary was trained on.
     null_threshold : float or None
         Rejection-score threshold below which a decision is "no action".
+    still_threshold : float or None
+        Pose spread (metres, :mod:`tabow.engine.stillness`) of the shortest window below which a
+        decision is "no action": the body is still.  None: never.
     fps : float
         Median frame rate of the training clips.
     metadata : dict
@@ -61,6 +64,7 @@ class ModelBundle:
     window_lengths_s: tuple[float, ...] = (1.0, 2.0, 3.0)
     null_threshold: float | None = None
     fps: float = 30.0
+    still_threshold: float | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -99,6 +103,7 @@ class ModelBundle:
             "adjacency": self.adjacency,
             "window_lengths_s": list(self.window_lengths_s),
             "null_threshold": self.null_threshold,
+            "still_threshold": self.still_threshold,
             "fps": self.fps,
             "tau": clf.tau,
             "omega": clf.omega,

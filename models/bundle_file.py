@@ -16,6 +16,7 @@ the full fitted estimators on top of it.
 from __future__ import annotations
 
 import json
+import math
 import zipfile
 import zlib
 from collections.abc import Callable
@@ -243,10 +244,24 @@ def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: p
 
 
 def stream_settings(meta: dict) -> dict[str, Any]:
-    """Adjacency, window lengths, null threshold and frame rate of a bundle's metadata."""
-    threshold = meta.get("null_threshold")
+    """Adjacency, window lengths, null and stillness thresholds and frame rate of a bundle's metadata.
+
+    A bundle written before the stillness threshold existed has none: it never calls a window still.
+    """
     return dict(adjacency=str(meta["adjacency"]), window_lengths_s=tuple(float(x) for x in meta["window_lengths_s"]),
-                null_threshold=None if threshold is None else float(threshold), fps=float(meta["fps"]))
+                null_threshold=_threshold(meta, "null_threshold"), fps=float(meta["fps"]),
+                still_threshold=_threshold(meta, "still_threshold"))
+
+
+def _threshold(meta: dict, key: str) -> float | None:
+    """An optional threshold of the metadata: None, or a finite number >= 0."""
+    value = meta.get(key)
+    if value is None:
+        return None
+    number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+    if not (math.isfinite(number) and number >= 0.0):
+        raise ValueError(f"{key} is {value!r}; expected a finite number >= 0 or null")
+    return number
 
 
 def _expect(ok: bool, key: str, expected: str, got: tuple) -> None:

@@ -323,6 +323,16 @@ class FrameFeaturizer(BaseEstimator, TransformerMixin):
         check_is_fitted(self, "lpp_")
         return self._distance_block(self.normalizer_.transform(self._simplified(positions)))
 
+    def normalised_joints(self, positions: np.ndarray) -> np.ndarray:
+        """Bone-normalised joints of every frame, root at the origin: ``(T, J_in, 3)`` → ``(T, J, 3)``.
+
+        In the simplified layout; what the live frame path builds its features from (and what the
+        pose spread of :mod:`tabow.engine.stillness` is taken over).  Frames with NaN give NaN rows.
+        """
+        check_is_fitted(self, "lpp_")
+        normalised = self.normalizer_.transform(self._simplified(positions))
+        return normalised - normalised[:, self.normalizer_.root_][:, None, :]
+
     def _distance_block(self, normalised: np.ndarray) -> np.ndarray:
         return (pairwise_distances(normalised) - self.lpp_.mean_) @ self.lpp_.components_
 

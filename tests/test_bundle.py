@@ -56,6 +56,7 @@ def test_round_trip_is_exact(bundle, saved):
                                   loaded.classifier.residuals(loaded.library.vectors))
     np.testing.assert_array_equal(bundle.library.clip_ids, loaded.library.clip_ids)
     assert loaded.null_threshold == bundle.null_threshold
+    assert loaded.still_threshold == bundle.still_threshold and bundle.still_threshold > 0
     assert loaded.window_lengths_s == bundle.window_lengths_s
     assert loaded.input_layout == "kinect-v1"
     assert loaded.metadata["training_data"]["clips"] == len(bundle.library)
@@ -120,6 +121,33 @@ def test_nan_is_refused(saved, tmp_path, load):
 
     with pytest.raises(BundleError, match="classifier.dictionary holds NaN"):
         load(_rewrite(saved, tmp_path / "nan.npz", poison))
+
+
+def _with_meta(key, value):
+    def change(name, array):
+        if name != "metadata":
+            return array
+        meta = json.loads(str(array))
+        if value is None:
+            meta.pop(key)
+        else:
+            meta[key] = value
+        return np.str_(json.dumps(meta))
+    return change
+
+
+@BOTH_LOADERS
+@pytest.mark.parametrize("key", ["still_threshold", "null_threshold"])
+@pytest.mark.parametrize("value", [-0.1, float("nan"), "high"])
+def test_a_bad_threshold_is_named(saved, tmp_path, load, key, value):
+    with pytest.raises(BundleError, match=f"bad.npz.*{key} is"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta(key, value)))
+
+
+@BOTH_LOADERS
+def test_a_bundle_from_before_the_stillness_threshold_never_calls_a_body_still(saved, tmp_path, load):
+    older = load(_rewrite(saved, tmp_path / "older.npz", _with_meta("still_threshold", None)))
+    assert older.still_threshold is None
 
 
 @BOTH_LOADERS

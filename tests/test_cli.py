@@ -167,11 +167,36 @@ def test_serve_null_threshold_replaces_the_models_own(tmp_path):
     assert len(calibrated) == len(never) > 1
 
 
+def test_serve_still_threshold_replaces_the_models_own(tmp_path):
+    from dataclasses import replace
+
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = replace(small_bundle(null_threshold=0.0), still_threshold=1e-9).save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    raw = {}
+    for flags in ((), ("--still-threshold", "0"), ("--still-threshold", "1e9")):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        raw[flags] = [d for d in (server.engine.process(
+            FrameMessage("cam/0", k, k / clip.fps, clip.layout, p, clip.fps), now=0.0)
+            for k, p in enumerate(clip.positions)) if d is not None]
+    own, never, always = raw.values()
+    assert server.engine.bundle.still_threshold == 1e9
+    assert not any(d.still for d in own + never) and None not in [d.raw_label for d in own + never]
+    # Once the shortest window is full, every decision of the huge threshold is still.
+    full = [d for d in always if d.seq >= round(clip.fps)]
+    assert full and all(d.still and d.raw_label is None for d in full)
+
+
+@pytest.mark.parametrize("flag, what", [("--null-threshold", "null threshold"),
+                                        ("--still-threshold", "stillness threshold")])
 @pytest.mark.parametrize("value", ["-0.1", "nan", "inf", "high"])
-def test_serve_refuses_a_null_threshold_that_is_not_a_finite_number_from_zero(value, capsys):
+def test_serve_refuses_a_threshold_that_is_not_a_finite_number_from_zero(flag, what, value, capsys):
     with pytest.raises(SystemExit):
-        build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", value])
-    assert "null threshold must be" in capsys.readouterr().err
+        build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
+    assert f"{what} must be" in capsys.readouterr().err
 
 
 def test_serve_leans_each_stream_on_its_context(tmp_path):

@@ -66,6 +66,19 @@ def test_calibration_folds_deal_each_class_over_every_fold():
         calibration_folds(labels, 1, seed=0)
 
 
+def test_the_stillness_threshold_is_the_quantile_of_the_shortest_windows_spreads():
+    from tabow.engine.stillness import window_spreads
+
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    params = dict(n_words=8, n_components=6, window_lengths_s=(1.0, 2.0), window_hop_s=1.0, dnpdl={"max_iter": 3},
+                  n_jobs=1)
+    bundle = train_bundle(clips, TrainConfig(still_quantile=0.2, **params))
+    spreads = np.concatenate([window_spreads(bundle.featurizer.normalised_joints(c.positions), round(c.fps))
+                              for c in clips])
+    assert bundle.still_threshold == pytest.approx(np.quantile(spreads, 0.2))
+    assert train_bundle(clips, TrainConfig(still_quantile=None, **params)).still_threshold is None
+
+
 def test_one_clip_per_class_still_calibrates():
     clips = MotionGenerator(seed=2).library(n_per_class=1, n_subjects=1)
     bundle = train_bundle(clips, TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0,
@@ -93,8 +106,9 @@ def test_probe_in_a_second_process_gives_the_same_bundle():
         assert _worker_context(2) is not None
     serial = train_bundle(clips, TrainConfig(n_jobs=1, **params))
     parallel = train_bundle(clips, TrainConfig(n_jobs=2, **params))
-    # The worker's probes run on one BLAS thread, so their scores differ in the last digits.
-    assert parallel.null_threshold == pytest.approx(serial.null_threshold, rel=1e-7, abs=1e-9)
+    # The worker's probes run on one BLAS thread; their iterative sparse codes carry the rounding
+    # differences on, so the scores agree to about five digits.
+    assert parallel.null_threshold == pytest.approx(serial.null_threshold, rel=1e-4, abs=1e-9)
     np.testing.assert_allclose(parallel.classifier.dictionary, serial.classifier.dictionary, atol=1e-12)
     np.testing.assert_allclose(parallel.classifier.class_mean_codes, serial.classifier.class_mean_codes, atol=1e-12)
     assert list(parallel.metadata["timings"]) == list(serial.metadata["timings"])
@@ -108,6 +122,7 @@ def test_without_null_calibration_the_same_classifier_and_no_threshold():
     calibrated = train_bundle(clips, TrainConfig(**params))
     uncalibrated = train_bundle(clips, TrainConfig(calibrate_null=False, **params))
     assert calibrated.null_threshold is not None and uncalibrated.null_threshold is None
+    assert calibrated.still_threshold > 0 and uncalibrated.still_threshold is None
     assert "calibration_s" not in uncalibrated.metadata["timings"]
     np.testing.assert_array_equal(uncalibrated.classifier.dictionary, calibrated.classifier.dictionary)
 

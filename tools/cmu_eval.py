@@ -81,6 +81,9 @@ class TakeProtocol:
         Boundary windows end every ``boundary_hop_s`` (the engine decides at 10 Hz).
     null_thresholds : tuple of float
         Candidate null thresholds besides each model's calibrated one; 0 never rejects.
+    still_grid : tuple of bool
+        Whether the model's stillness threshold is kept (True) or dropped; both are candidates, since
+        the takes label every frame with an exercise, the pauses between repetitions included.
     enter_grid, exit_grid : tuple of int
         Candidate hysteresis.
     min_fills : tuple of float
@@ -97,6 +100,7 @@ class TakeProtocol:
     boundary_share: float = 0.5
     boundary_hop_s: float = 0.1
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
+    still_grid: tuple[bool, ...] = (True, False)
     enter_grid: tuple[int, ...] = (1, 2, 3)
     exit_grid: tuple[int, ...] = (1, 2, 3)
     min_fills: tuple[float, ...] = (MIN_FILL, 0.5, 0.25, 0.1)
@@ -122,6 +126,7 @@ class Choice:
     exit: int
     validation_accuracy: float
     min_fill: float = MIN_FILL
+    still: bool = True
 
     def bundle_threshold(self, calibrated: float | None) -> float | None:
         """The bundle's threshold under this choice (None: no rejection)."""
@@ -211,7 +216,7 @@ def validation_replays(takes: Sequence[Clip], indices: tuple[int, ...], candidat
 
 
 def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.ndarray]], threshold: float | str,
-                      enter: int, exit: int) -> float:
+                      enter: int, exit: int, still: bool = True) -> float:
     """Per-frame accuracy over several streams of decisions re-smoothed with one null threshold and hysteresis.
 
     Parameters
@@ -219,11 +224,14 @@ def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.n
     replays : sequence of (decisions without rejection, calibrated threshold, frame truth)
     threshold : float or ``CALIBRATED``
     enter, exit : int
+    still : bool
+        Whether still decisions are "no action" (the model's stillness threshold kept).
     """
     truth, pred = [], []
     for decisions, calibrated, frames in replays:
         t = (calibrated or 0.0) if threshold == CALIBRATED else float(threshold)
-        pred.append(frame_predictions(smooth_again(decisions, t, {"enter": enter, "exit": exit}), len(frames)))
+        smoothed = smooth_again(decisions, t, {"enter": enter, "exit": exit}, still=still)
+        pred.append(frame_predictions(smoothed, len(frames)))
         truth.append(frames)
     return stream_metrics.frame_accuracy(np.concatenate(truth), np.concatenate(pred))
 
@@ -247,10 +255,11 @@ def choose(candidates: Sequence[tuple[dict[str, Any], float]],
     exits = (fixed["exit"],) if "exit" in fixed else protocol.exit_grid
     best: Choice | None = None
     for (train, fill), folds in zip(candidates, replays):
-        for threshold, enter, exit in itertools.product((CALIBRATED, *protocol.null_thresholds), enters, exits):
-            accuracy = settings_accuracy(folds, threshold, enter, exit)
+        for still, threshold, enter, exit in itertools.product(protocol.still_grid,
+                                                               (CALIBRATED, *protocol.null_thresholds), enters, exits):
+            accuracy = settings_accuracy(folds, threshold, enter, exit, still)
             if best is None or accuracy > best.validation_accuracy:
-                best = Choice(train, threshold, enter, exit, accuracy, fill)
+                best = Choice(train, threshold, enter, exit, accuracy, fill, still)
     if best is None:
         raise ValueError("no candidate settings to choose between")
     return best
@@ -261,8 +270,9 @@ def held_out_fold(takes: Sequence[Clip], test: int, choice: Choice, config: Stre
     """Train on every take but ``test`` with the chosen settings and replay ``test`` through the engine."""
     bundle = train_on(takes, [k for k in range(len(takes)) if k != test], choice.train, config, protocol)
     threshold = choice.bundle_threshold(bundle.null_threshold)
+    still = bundle.still_threshold if choice.still else None
     clip = takes[test]
-    decisions = replay(replace(bundle, null_threshold=threshold), clip, stream=f"s{test}",
+    decisions = replay(replace(bundle, null_threshold=threshold, still_threshold=still), clip, stream=f"s{test}",
                        enter=choice.enter, exit=choice.exit, min_fill=choice.min_fill)
     run = FrameRun(Path(clip.source or f"take{test}").name, clip.fps, np.asarray(clip.frame_labels, str),
                    frame_predictions(decisions, clip.n_frames))
@@ -318,7 +328,7 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
         say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "
             f"(chosen: w={c.train['n_words']}, windows {c.train['window_lengths_s']} s, "
             f"features {_features(c.train)}, "
-            f"null {c.null_threshold}, "
+            f"null {c.null_threshold}, stillness {'kept' if c.still else 'off'}, "
             f"enter {c.enter}, exit {c.exit}, min_fill {c.min_fill}; inner folds {c.validation_accuracy:.3f})")
         runs.append(run)
         folds.append({"stream": run.name, **asdict(c), "bundle_null_threshold": threshold})

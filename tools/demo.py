@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import msgpack
@@ -20,7 +20,7 @@ import numpy as np
 import zmq
 
 from tabow.streamer.clip import Clip
-from tabow.tools.live import null_threshold
+from tabow.tools.live import null_threshold, still_threshold, with_thresholds
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
@@ -100,12 +100,11 @@ def run(args: argparse.Namespace) -> int:
     print(f"tabow demo: {plan.description}")
     bundle = train_bundle(plan.train, demo_train_config(args.words),
                           progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
-    given = args.null_threshold is not None
-    if given:
-        bundle = replace(bundle, null_threshold=args.null_threshold)
+    bundle = with_thresholds(bundle, args)
     print(f"  model: {len(bundle.classes)} classes, w={bundle.n_words}, "
           f"trained in {bundle.metadata['timings']['total_s']:.1f} s; "
-          f"null threshold {bundle.null_threshold:.3f}{' (given)' if given else ''}")
+          f"null threshold {_threshold(bundle.null_threshold, args.null_threshold)}, "
+          f"stillness threshold {_threshold(bundle.still_threshold, args.still_threshold, ' m')}")
     results: list[dict] = []
     stop = threading.Event()
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
@@ -126,6 +125,12 @@ def run(args: argparse.Namespace) -> int:
     summarise(results, plan.stream, health)
     print(f"done in {time.perf_counter() - start:.1f} s")
     return 0
+
+
+def _threshold(value: float | None, given: float | None, unit: str = "") -> str:
+    """A threshold for the model line: its value, whether the command line gave it, or "none"."""
+    text = "none" if value is None else f"{value:.3g}{unit}"
+    return text + (" (given)" if given is not None else "")
 
 
 def _one_result_per_decision(results: list[dict]) -> dict[tuple[str, int], dict]:
@@ -165,4 +170,7 @@ def add_parser(sub) -> None:
     p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
                    help="decisions less confident than T say no action, instead of the calibrated threshold")
+    p.add_argument("--still-threshold", type=still_threshold, metavar="M",
+                   help="a body whose joints spread less than M metres over the shortest window is no action, "
+                        "instead of the calibrated stillness threshold (0: never)")
     p.set_defaults(func=run)

@@ -7,8 +7,9 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
@@ -20,15 +21,30 @@ if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
 
 
-def null_threshold(text: str) -> float:
-    """An argparse type: a null threshold given on the command line, a finite number >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"null threshold must be a number, got {text!r}") from None
-    if not math.isfinite(value) or value < 0:
-        raise argparse.ArgumentTypeError(f"null threshold must be a finite number >= 0, got {text!r}")
-    return value
+def _threshold_type(what: str) -> Callable[[str], float]:
+    """An argparse type: a threshold given on the command line, a finite number >= 0."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < 0:
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number >= 0, got {text!r}")
+        return value
+    return parse
+
+
+null_threshold = _threshold_type("null threshold")
+still_threshold = _threshold_type("stillness threshold")
+
+
+def with_thresholds(bundle: Any, args: argparse.Namespace) -> Any:
+    """The bundle with the null and stillness thresholds the command line gives in place of its own."""
+    if args.null_threshold is not None:
+        bundle = dataclasses.replace(bundle, null_threshold=args.null_threshold)
+    if args.still_threshold is not None:
+        bundle = dataclasses.replace(bundle, still_threshold=args.still_threshold or None)
+    return bundle
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
@@ -37,9 +53,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     from tabow.engine.server import RecognitionServer
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
-    bundle = LiveModel.load(args.model)
-    if args.null_threshold is not None:
-        bundle = dataclasses.replace(bundle, null_threshold=args.null_threshold)
+    bundle = with_thresholds(LiveModel.load(args.model), args)
     members = [LiveModel.load(path) for path in args.member or ()]
     half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
@@ -187,6 +201,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
                    help="decisions less confident than T say no action, instead of the model's calibrated "
                         "threshold (0: never)")
+    p.add_argument("--still-threshold", type=still_threshold, metavar="M",
+                   help="a body whose joints spread less than M metres over the shortest window is no action, "
+                        "instead of the model's calibrated stillness threshold (0: never)")
     p.add_argument("--neighbor-veto", action="store_true",
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
                         "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")

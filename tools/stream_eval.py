@@ -559,7 +559,7 @@ def _describe(settings: LiveSettings) -> str:
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
-                 neighbor_veto: bool = False) -> list[Decision]:
+                 neighbor_veto: bool = False, still: bool = True) -> list[Decision]:
     """The decisions of an engine with null threshold ``threshold``, from those of one without a threshold.
 
     Null rejection and smoothing act after classification and never feed back
@@ -572,13 +572,16 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     ----------
     decisions : sequence of Decision
         One stream's decisions from an engine whose bundle has no null threshold.  There every
-        classification has a raw label; a decision without one is the end of the stream (its events
-        come from resetting the smoother) and is left out.
+        classification but a still one has a raw label; a decision without one that is not still is
+        the end of the stream (its events come from resetting the smoother) and is left out.
     threshold : float
     options : dict
         ``enter`` and ``exit`` of the engine.
     neighbor_veto : bool
         The engine's ``neighbor_veto``; the decisions must come from an engine without it.
+    still : bool
+        Whether a still decision (``Decision.still``) is "no action", as the engine with the bundle's
+        stillness threshold makes it; False names it by its scores, as the engine without one would.
 
     Returns
     -------
@@ -587,10 +590,12 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     smoother = HysteresisSmoother(**options)
     out = []
     for d in decisions:
-        if d.raw_label is None:
+        if d.raw_label is None and not d.still:
             continue
-        known = d.confidence >= threshold and not (neighbor_veto and neighbor_vetoes(d.raw_label, d.neighbors))
-        raw = d.raw_label if known else None
+        named = d.raw_label if d.raw_label is not None else d.scores[0][0]
+        known = d.confidence >= threshold and not (still and d.still) \
+            and not (neighbor_veto and neighbor_vetoes(named, d.neighbors))
+        raw = named if known else None
         smoothed = smoother.update(raw, d.confidence, d.t)
         out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
     return out

@@ -31,6 +31,7 @@ import numpy as np
 import threadpoolctl
 
 from tabow.engine.decisions import calibrate_null_threshold, rejection_score
+from tabow.engine.stillness import calibrate_still_threshold, window_spreads
 from tabow.models.bundle import ModelBundle
 from tabow.models.codebook import Codebook
 from tabow.models.dictionary import DNPDL
@@ -71,10 +72,15 @@ class TrainConfig:
     calibration_folds: int = 2
     target_false_reject: float = 0.05
     # A held-out window's error (its right class rejected, a wrong one accepted) costs 1, a straddling
-    # window accepted this much: half of one is an action.  On the demo's generated motion (six draws),
-    # 0 let 27 % of decisions 2 s into a long stillness say no action, 0.05 55 % and 1 78 %, while 88.3,
-    # 86.1 and 76.5 % of decisions in actions named them (88.9 % with no threshold at all).
-    straddle_weight: float = 0.05
+    # window accepted this much.  On the demo's generated motion the score hardly tells a still body
+    # from an acting one: weight 1 took 12 points off the decisions right in actions to say no action
+    # in 78 % of a long stillness; the stillness threshold below says it in all of it for under 2 points
+    # (README, experiments/demo_null.py).  So by default only the held-out windows' errors count.
+    straddle_weight: float = 0.0
+    # Share of the training windows of the shortest length whose pose spread counts as still (the
+    # engine says "no action" below it, engine/stillness.py); None: no stillness threshold.  Calibrated
+    # with the null threshold, so not without calibrate_null.
+    still_quantile: float | None = 0.01
     # False: no calibration probe and no threshold, for callers that choose the threshold themselves
     # (the MSRC-12 evaluation picks it on development persons); the probes are half the training time.
     calibrate_null: bool = True
@@ -345,6 +351,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         model, threshold = DNPDL(**dnpdl).fit(fit_vectors, fit_labels), None
         timings["dnpdl_s"] = time.perf_counter() - t0
 
+    still = _still_threshold(featurizer, clips, config) if config.calibrate_null else None
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
     library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
     timings["total_s"] = time.perf_counter() - start
@@ -365,7 +372,8 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     log.info("trained on %d clips (%d windows) in %.1f s", len(clips), len(fit_vectors), timings["total_s"])
     bundle = ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
                          adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
-                         null_threshold=threshold, fps=float(np.median(fps)), metadata=metadata)
+                         null_threshold=threshold, fps=float(np.median(fps)), still_threshold=still,
+                         metadata=metadata)
     return _Trained(bundle, model, fit_vectors, fit_labels)
 
 
@@ -403,6 +411,22 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
                          "per class?); give more clips or train with calibrate_null=False")
     return model, calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject,
                                            known_correct=known_correct, unknown_weight=config.straddle_weight)
+
+
+def _still_threshold(featurizer: FrameFeaturizer, clips: Sequence[Clip], config: TrainConfig) -> float | None:
+    """The stillness threshold: ``config.still_quantile`` of the clips' pose spreads at the shortest window."""
+    if config.still_quantile is None:
+        return None
+    spreads = []
+    for clip in clips:
+        n_frames = max(1, round(min(config.window_lengths_s) * clip.fps))
+        spread = window_spreads(featurizer.normalised_joints(clip.positions), n_frames)
+        spreads.append(spread[np.isfinite(spread)])  # windows over frames with lost joints have none
+    spreads = np.concatenate(spreads)
+    if spreads.size == 0:
+        log.warning("no clip fills the shortest window with usable frames: no stillness threshold")
+        return None
+    return calibrate_still_threshold(spreads, config.still_quantile)
 
 
 def _clip_id(clip: Clip) -> str:
