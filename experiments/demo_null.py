@@ -1,13 +1,14 @@
-"""The demo's null threshold over draws of its generated library, at several straddle weights.
+"""The demo's no-action thresholds over draws of its generated library, at several straddle weights.
 
-    python experiments/demo_null.py --seeds 0 1 2 3 4 5 --weights 0 0.05 0.2 1
+    python experiments/demo_null.py --seeds 0 1 2 3 4 5 --weights 0 0.05 1
+    python experiments/demo_null.py --weights 0 0.05 0.2 1 --still-quantile none
 
 For each seed, trains the demo's model (``tabow demo --seed S``: 35 generated clips of three performers)
-once per ``TrainConfig.straddle_weight`` and replays two streams of an unseen performer through the
+once per ``TrainConfig.straddle_weight`` (with the stillness quantile given, or none) and replays two streams of an unseen performer through the
 engine: the demo's own stream (idle gaps of 0.5-1.5 s) and one with gaps of 5-8 s.  Prints, summed over
 the seeds, how many decisions during actions name the true action, how many between actions say no
 action, and how many of the long gaps' decisions at least 2 s (the longest window) into a gap say no
-action; the same with no threshold at all beside them.
+action; the same with null threshold 0 (the stillness threshold, if any, kept) beside them.
 """
 
 from __future__ import annotations
@@ -66,14 +67,15 @@ def main() -> None:
         for weight in args.weights:
             config = replace(demo_train_config(args.words), straddle_weight=weight, still_quantile=args.still_quantile)
             bundle = train_bundle(plan.train, config)
-            runs = {f"straddle weight {weight:g}": bundle, "no threshold": replace(bundle, null_threshold=0.0)}
+            runs = {f"straddle weight {weight:g}": bundle, "null threshold 0": replace(bundle, null_threshold=0.0)}
             if weight != args.weights[0]:
-                runs.pop("no threshold")
+                runs.pop("null threshold 0")
             for name, model in runs.items():
                 counts = np.r_[tally(model, plan.stream, 2.0), tally(model, long_gaps, 2.0)]
                 totals[name] = totals.get(name, 0) + counts
             print(f"seed {seed} weight {weight:g}: threshold {bundle.null_threshold:.3f}", flush=True)
-    print("| | demo stream: right in actions | no action between | long gaps: right in actions | "
+    stillness = "no stillness threshold" if args.still_quantile is None else f"still quantile {args.still_quantile:g}"
+    print(f"| {stillness} | demo stream: right in actions | no action between | long gaps: right in actions | "
           "no action 2 s into a gap |\n|---|---|---|---|---|")
     for name, c in totals.items():
         print(f"| {name} | {c[0]}/{c[1]} ({c[0] / c[1]:.1%}) | {c[2]}/{c[3]} | {c[6]}/{c[7]} ({c[6] / c[7]:.1%}) | "
