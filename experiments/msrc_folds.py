@@ -48,10 +48,11 @@ def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tu
 
 
 def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig, threshold: float,
-           veto: bool) -> float:
-    """Action-point F1 over ``dev`` of decisions (from an engine without a threshold) re-derived at ``threshold``."""
+           veto: bool, still: bool = True) -> float:
+    """Action-point F1 over ``dev`` of decisions (from an engine without a threshold) re-derived at ``threshold``
+    (``still``: with the stillness gate the decisions carry, see ``smooth_again``)."""
     options = config.engine_options()
-    return point_row([point_run(s, smooth_again(d, threshold, options, veto), threshold)
+    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still), threshold)
                       for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
 
 

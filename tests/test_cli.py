@@ -68,9 +68,11 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     model = tmp_path / "model.npz"
     main(["train", "clips", "--data", str(converted), "--out", str(model), "--words", "16", "--windows", "1.0",
           "--body-components", "4", "--velocity-span", "0.2"])
-    params = ModelBundle.load(model).featurizer.get_params()
+    trained = ModelBundle.load(model)
+    params = trained.featurizer.get_params()
     assert params["body_components"] == 4 and params["velocity_span_s"] == 0.2
-    capsys.readouterr()
+    assert f"null threshold {trained.null_threshold:.3g}, stillness threshold {trained.still_threshold:.3g} m" \
+        in capsys.readouterr().out
     main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "s2",
           "--methods", "ta-bow+1nn-euclidean", "dtw-1nn", "--words", "16"])
     table = capsys.readouterr().out

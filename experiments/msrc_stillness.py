@@ -1,0 +1,58 @@
+"""MSRC-12: does the stillness threshold help one fold's development persons?
+
+    python experiments/msrc_stillness.py --data ../shared/data --fold 0 --taus 0.001 --quantiles 0.01 0.05
+
+Trains the candidate every fold of the protocol chose (both frame-feature variants as one ensemble, 40
+atoms per class) on the fold's fitting persons, once.  For each quantile, the lead bundle's stillness
+threshold is that quantile of the 1 s pose spreads of its gesture instances (the protocol's training
+clips other than background), and the development persons are replayed through the engine; then the
+development F1 at every null threshold is printed with the still decisions as "no action" and as the
+engine without a stillness threshold would name them.  The protocol trains without one: MSRC-12's
+background class already stands for the spans between gestures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from tabow.engine.stillness import calibrate_still_threshold, window_spreads
+from tabow.tools.stream_eval import BACKGROUND, _candidate_bundles, msrc12_training_clips
+
+from msrc_folds import THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, replay_ensemble
+
+
+def gesture_spreads(bundle, clips) -> np.ndarray:
+    """1 s pose spreads of the gesture instances among ``clips``, under ``bundle``'s featurizer."""
+    out = [window_spreads(bundle.featurizer.normalised_joints(c.positions), round(c.fps))
+           for c in clips if c.label != BACKGROUND]
+    spreads = np.concatenate(out)
+    return spreads[np.isfinite(spreads)]
+
+
+def main() -> None:
+    parser = fold_arguments(__doc__.splitlines()[0])
+    parser.add_argument("--quantiles", type=float, nargs="+", default=[0.01, 0.05])
+    args = parser.parse_args()
+    base = ensemble_config(args)
+    fit, dev = fold_development_split(args.data, args.fold, base)
+    spreads = None
+    for settings, bundle, members in _candidate_bundles(fit, base):
+        if spreads is None:  # every candidate shares the featurizer's bone lengths and the training clips
+            spreads = gesture_spreads(bundle, msrc12_training_clips(fit, base, settings.max_per_class))
+        for q in args.quantiles:
+            still = calibrate_still_threshold(spreads, q)
+            decisions = replay_ensemble(dev, [replace(bundle, still_threshold=still), *members], base)
+            n_still = sum(d.still for ds in decisions for d in ds)
+            n_all = sum(len(ds) for ds in decisions)
+            print(f"fold {args.fold} tau {settings.tau:g} quantile {q:g}: threshold {still:.4f} m, "
+                  f"{n_still}/{n_all} decisions still", flush=True)
+            for gate in (False, True):
+                for veto in (False, True):
+                    sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, base, t, veto, gate):.3f}" for t in THRESHOLDS)
+                    print(f"  stillness {'on ' if gate else 'off'} veto={veto}: {sweep}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
