@@ -7,28 +7,16 @@ atoms per class) on the fold's fitting persons, once.  For each quantile, the le
 threshold is that quantile of the 1 s pose spreads of its gesture instances (the protocol's training
 clips other than background), and the development persons are replayed through the engine; then the
 development F1 at every null threshold is printed with the still decisions as "no action" and as the
-engine without a stillness threshold would name them.  The protocol trains without one: MSRC-12's
-background class already stands for the spans between gestures.
+engine without a stillness threshold would name them.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
-
-from tabow.engine.stillness import calibrate_still_threshold, window_spreads
-from tabow.tools.stream_eval import BACKGROUND, _candidate_bundles, msrc12_training_clips
+from tabow.tools.stream_eval import _candidate_bundles, gesture_still_threshold, msrc12_training_clips
 
 from msrc_folds import THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, replay_ensemble
-
-
-def gesture_spreads(bundle, clips) -> np.ndarray:
-    """1 s pose spreads of the gesture instances among ``clips``, under ``bundle``'s featurizer."""
-    out = [window_spreads(bundle.featurizer.normalised_joints(c.positions), round(c.fps))
-           for c in clips if c.label != BACKGROUND]
-    spreads = np.concatenate(out)
-    return spreads[np.isfinite(spreads)]
 
 
 def main() -> None:
@@ -37,12 +25,10 @@ def main() -> None:
     args = parser.parse_args()
     base = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, base)
-    spreads = None
     for settings, bundle, members in _candidate_bundles(fit, base):
-        if spreads is None:  # every candidate shares the featurizer's bone lengths and the training clips
-            spreads = gesture_spreads(bundle, msrc12_training_clips(fit, base, settings.max_per_class))
+        clips = msrc12_training_clips(fit, base, settings.max_per_class)
         for q in args.quantiles:
-            still = calibrate_still_threshold(spreads, q)
+            still = gesture_still_threshold(bundle, clips, q)
             decisions = replay_ensemble(dev, [replace(bundle, still_threshold=still), *members], base)
             n_still = sum(d.still for ds in decisions for d in ds)
             n_all = sum(len(ds) for ds in decisions)

@@ -31,6 +31,7 @@ import numpy as np
 
 from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, neighbor_vetoes
 from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
+from tabow.engine.stillness import calibrate_still_threshold, window_spreads
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
@@ -108,6 +109,12 @@ class StreamEvalConfig:
         features.  Default the default size and 40: on the development splits of folds 1 and 2, 40 atoms
         reached F1 0.782 / 0.804 against 0.742 / 0.796 (distances only, τ 0.01, veto on), and as a
         candidate four folds of five chose it: action-point F1 0.782 against 0.769 (commit ``47bebd0``).
+    still_quantile : float or None
+        MSRC-12: the lead bundle's stillness threshold is this quantile of the 1 s pose spreads of the
+        gesture instances it trains on (the training clips other than background), and the development
+        persons choose it kept or off beside the null threshold.  Costs no replay: every decision says
+        whether it was still.  None: no stillness threshold.  On fold 1's development persons (τ 0.001,
+        veto on) 0.01 / 0.05 read 0.817 / 0.823 against 0.807 without (``experiments/msrc_stillness.py``).
     neighbor_vetoes : tuple of bool
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
@@ -170,6 +177,7 @@ class StreamEvalConfig:
     code_iters: tuple[int, ...] = (30,)
     dnpdl_atoms: tuple[int | None, ...] = (None, 40)
     neighbor_vetoes: tuple[bool, ...] = (False, True)
+    still_quantile: float | None = 0.05
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
     heading_components: tuple[int, ...] = (0,)
@@ -422,7 +430,7 @@ class LiveSettings:
     """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps,
     frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
     frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
-    library gives the neighbours)."""
+    library gives the neighbours) and whether a still body is no action (``still``)."""
 
     max_per_class: int
     null_threshold: float
@@ -432,6 +440,7 @@ class LiveSettings:
     neighbor_veto: bool = False
     n_atoms: int | None = None
     ensemble: bool = False
+    still: bool = False
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -478,7 +487,19 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
     bundle, *members = [train_bundle(clips, config.train_config((1.0,), calibrate_null=False, features=features,
                                                                 tau=chosen.tau, n_atoms=chosen.n_atoms))
                         for features in variants]
-    return replace(bundle, null_threshold=chosen.null_threshold), chosen.code_iter, chosen, members
+    still = gesture_still_threshold(bundle, clips, config.still_quantile) if chosen.still else None
+    return replace(bundle, null_threshold=chosen.null_threshold, still_threshold=still), chosen.code_iter, chosen, \
+        members
+
+
+def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
+    """The ``quantile`` of the 1 s pose spreads of the gesture instances among ``clips`` (None: none)."""
+    if quantile is None:
+        return None
+    spreads = [window_spreads(bundle.featurizer.normalised_joints(c.positions), max(1, round(c.fps)))
+               for c in clips if c.label != BACKGROUND]
+    spreads = np.concatenate(spreads) if spreads else np.zeros(0)
+    return calibrate_still_threshold(spreads[np.isfinite(spreads)], quantile)
 
 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
@@ -503,9 +524,12 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
         for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
             replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, members=members,
                                **options) for k, s in enumerate(dev)]
-            for veto, t in itertools.product(dict.fromkeys(config.neighbor_vetoes), config.thresholds_at(partial.tau)):
-                candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto))
-                scores.append(point_row([point_run(s, smooth_again(d, t, options, veto), t)
+            stillness = (False, True) if bundle.still_threshold is not None else (False,)
+            for still, veto, t in itertools.product(stillness, dict.fromkeys(config.neighbor_vetoes),
+                                                    config.thresholds_at(partial.tau)):
+                candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto,
+                                          still=still))
+                scores.append(point_row([point_run(s, smooth_again(d, t, options, veto, still), t)
                                          for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
@@ -537,6 +561,9 @@ def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig,
         for features, atoms in itertools.product(variants, dict.fromkeys(config.dnpdl_atoms)):
             train = config.train_config((1.0,), calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
             bundles = train_bundles(clips, train, [{"tau": tau} for tau in taus])
+            # The decisions say whether they were still; the choice keeps or drops the gate (smooth_again).
+            still = gesture_still_threshold(bundles[0], clips, config.still_quantile)
+            bundles = [replace(b, still_threshold=still) for b in bundles]
             for tau, bundle in zip(taus, bundles):
                 if False in config.feature_ensembles or not ensembles:
                     yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, features, tau, n_atoms=atoms), bundle, []
@@ -555,7 +582,7 @@ def _describe(settings: LiveSettings) -> str:
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
             + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else "")
-            + ("/ensemble" if settings.ensemble else ""))
+            + ("/ensemble" if settings.ensemble else "") + ("/still" if settings.still else ""))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
