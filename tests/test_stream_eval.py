@@ -162,6 +162,7 @@ def test_msrc12_default_candidates_are_the_measured_ones():
     assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
     assert (config.max_per_class, config.code_iters) == ((300,), (30,))
     assert config.dnpdl_atoms == (None, 40) and config.feature_ensembles == (False, True)
+    assert config.still_quantile == 0.05
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
@@ -337,6 +338,30 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     assert live.classifier.tau == 0.01
     assert [(d.seq, d.raw_label, d.confidence) for d in stream_eval.replay(live, clip, "p3-0", **options)] == decided
 
+
+
+def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():
+    from engine_support import small_bundle
+    from tabow.engine.stillness import window_spreads
+
+    streams = _gesture_streams([1, 2, 3])
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        code_iters=(8,), taus=(0.01,), tau_null_thresholds={0.01: (0.0, 0.1)}, dnpdl_atoms=(None,),
+        neighbor_vetoes=(False,), feature_ensembles=(False,), workers=1, still_quantile=0.3,
+        train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    clips = stream_eval.msrc12_training_clips(streams, config, 30)
+    assert {c.label for c in clips} > {stream_eval.BACKGROUND}
+    model = small_bundle()
+    gestures = np.concatenate([window_spreads(model.featurizer.normalised_joints(c.positions), round(c.fps))
+                               for c in clips if c.label != stream_eval.BACKGROUND])
+    assert stream_eval.gesture_still_threshold(model, clips, 0.3) == pytest.approx(np.quantile(gestures, 0.3))
+    assert stream_eval.gesture_still_threshold(model, clips, None) is None
+    bundle, _, chosen, _ = stream_eval.msrc12_fold_bundle(streams, config)
+    kept = stream_eval.gesture_still_threshold(bundle, stream_eval.msrc12_training_clips(streams, config, 30), 0.3)
+    assert bundle.still_threshold == (kept if chosen.still else None)
+    bundle, _, chosen, _ = stream_eval.msrc12_fold_bundle(streams, dataclasses.replace(config, still_quantile=None))
+    assert not chosen.still and bundle.still_threshold is None
 
 
 def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
