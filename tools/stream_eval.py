@@ -31,13 +31,12 @@ import numpy as np
 
 from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, neighbor_vetoes
 from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
-from tabow.engine.stillness import calibrate_still_threshold, window_spreads
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
 from . import stream_metrics
 from .reports import write_json
-from .training import TrainConfig, train_bundle, train_bundles
+from .training import TrainConfig, still_threshold_of, train_bundle, train_bundles
 
 log = logging.getLogger(__name__)
 
@@ -494,12 +493,7 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
 
 def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
     """The ``quantile`` of the 1 s pose spreads of the gesture instances among ``clips`` (None: none)."""
-    if quantile is None:
-        return None
-    spreads = [window_spreads(bundle.featurizer.normalised_joints(c.positions), max(1, round(c.fps)))
-               for c in clips if c.label != BACKGROUND]
-    spreads = np.concatenate(spreads) if spreads else np.zeros(0)
-    return calibrate_still_threshold(spreads[np.isfinite(spreads)], quantile)
+    return still_threshold_of(bundle.featurizer, [c for c in clips if c.label != BACKGROUND], 1.0, quantile)
 
 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:

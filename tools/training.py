@@ -351,7 +351,8 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         model, threshold = DNPDL(**dnpdl).fit(fit_vectors, fit_labels), None
         timings["dnpdl_s"] = time.perf_counter() - t0
 
-    still = _still_threshold(featurizer, clips, config) if config.calibrate_null else None
+    still = still_threshold_of(featurizer, clips, min(config.window_lengths_s), config.still_quantile) \
+        if config.calibrate_null else None
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
     library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
     timings["total_s"] = time.perf_counter() - start
@@ -413,20 +414,20 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
                                            known_correct=known_correct, unknown_weight=config.straddle_weight)
 
 
-def _still_threshold(featurizer: FrameFeaturizer, clips: Sequence[Clip], config: TrainConfig) -> float | None:
-    """The stillness threshold: ``config.still_quantile`` of the clips' pose spreads at the shortest window."""
-    if config.still_quantile is None:
+def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], window_s: float,
+                       quantile: float | None) -> float | None:
+    """The ``quantile`` of the clips' pose spreads over windows of ``window_s`` seconds (see
+    :mod:`tabow.engine.stillness`); None without a quantile or when no clip fills a window."""
+    if quantile is None:
         return None
-    spreads = []
-    for clip in clips:
-        n_frames = max(1, round(min(config.window_lengths_s) * clip.fps))
-        spread = window_spreads(featurizer.normalised_joints(clip.positions), n_frames)
-        spreads.append(spread[np.isfinite(spread)])  # windows over frames with lost joints have none
-    spreads = np.concatenate(spreads)
+    spreads = [window_spreads(featurizer.normalised_joints(c.positions), max(1, round(window_s * c.fps)))
+               for c in clips]
+    spreads = np.concatenate(spreads) if spreads else np.zeros(0)
+    spreads = spreads[np.isfinite(spreads)]  # windows over frames with lost joints have none
     if spreads.size == 0:
-        log.warning("no clip fills the shortest window with usable frames: no stillness threshold")
+        log.warning("no clip fills a %g s window with usable frames: no stillness threshold", window_s)
         return None
-    return calibrate_still_threshold(spreads, config.still_quantile)
+    return calibrate_still_threshold(spreads, quantile)
 
 
 def _clip_id(clip: Clip) -> str:
