@@ -68,8 +68,10 @@ def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEv
                    code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
 
 
-def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig) -> None:
-    """The development F1 at every threshold of :data:`THRESHOLDS`, without and with the neighbour veto."""
+def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig,
+                still: bool = True) -> None:
+    """The development F1 at every threshold of :data:`THRESHOLDS`, without and with the neighbour veto
+    (``still``: with the stillness gate the decisions carry)."""
     for veto in (False, True):
-        sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, config, t, veto):.3f}" for t in THRESHOLDS)
+        sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, config, t, veto, still):.3f}" for t in THRESHOLDS)
         print(f"{name} veto={veto}: {sweep}", flush=True)

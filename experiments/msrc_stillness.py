@@ -16,7 +16,7 @@ from dataclasses import replace
 
 from tabow.tools.stream_eval import _candidate_bundles, gesture_still_threshold, msrc12_training_clips
 
-from msrc_folds import THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, replay_ensemble
+from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
 
 def main() -> None:
@@ -35,9 +35,7 @@ def main() -> None:
             print(f"fold {args.fold} tau {settings.tau:g} quantile {q:g}: threshold {still:.4f} m, "
                   f"{n_still}/{n_all} decisions still", flush=True)
             for gate in (False, True):
-                for veto in (False, True):
-                    sweep = " ".join(f"{t:g}:{dev_f1(dev, decisions, base, t, veto, gate):.3f}" for t in THRESHOLDS)
-                    print(f"  stillness {'on ' if gate else 'off'} veto={veto}: {sweep}", flush=True)
+                print_sweep(f"  stillness {'on' if gate else 'off'}", dev, decisions, base, still=gate)
 
 
 if __name__ == "__main__":
