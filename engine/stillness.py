@@ -73,9 +73,9 @@ def calibrate_still_threshold(spreads: np.ndarray, quantile: float) -> float:
 
 
 @njit(cache=True, nogil=True)
-def _ring_spread(ring, count):
-    """Pose spread of the first ``count`` frames of ``ring`` (n, J, 3), two passes, no allocation."""
-    n_joints = ring.shape[1]
+def _ring_spread(ring):
+    """Pose spread of the frames of ``ring`` (n, J, 3), two passes, no allocation."""
+    count, n_joints = ring.shape[0], ring.shape[1]
     total = 0.0
     for j in range(n_joints):
         variance = 0.0
@@ -128,4 +128,4 @@ class PoseRing:
         """Pose spread of the held frames (metres), or None until ``n_frames`` are held."""
         if not self.full:
             return None
-        return float(_ring_spread(self._ring, self._count))
+        return float(_ring_spread(self._ring))
