@@ -112,7 +112,8 @@ class Decision:
     confidence : float
         Rejection score of the winning window (see ``rejection_score``), in [0, 1]; with ensemble
         members, the margin of the averaged class scores times the mean code concentration; with a
-        context, the margin of the mixed scores times that concentration.
+        context, the margin of the mixed scores times that concentration; with the recognizer's
+        ``concentration_power`` p other than 1, the margin times the concentration to the power p.
     scores : tuple of (str, float)
         Top classes by inverse-residual score (mixed with the context, if any), best first.
     window : (int, int)
@@ -128,7 +129,8 @@ class Decision:
         Every class's score from the windows alone (averaged over ensemble members, before any
         context), in the model's class order; empty for a decision that only carries events.
     concentration : float
-        The code concentration the confidence is the scores' margin times.
+        The code concentration (before any ``concentration_power``) the confidence is the scores'
+        margin times.
     still : bool
         The body hardly moved over the shortest window (only with the bundle's ``still_threshold``), so
         ``raw_label`` is None whatever the scores say.
@@ -209,6 +211,13 @@ class StreamRecognizer:
         A decision whose nearest library clip (among the ``neighbors_classes``
         best classes) is of another class than its best is "no action"
         (:func:`~tabow.engine.decisions.neighbor_vetoes`).
+    concentration_power : float
+        The decision's confidence is the margin of its class scores times the
+        code concentration to this power (1: the model's rejection score, on
+        which its null threshold was calibrated; 0: the margin alone).  The
+        window a decision goes by is still the one of highest rejection score.
+        On MSRC-12's development persons at DNP-DL τ = 0.001 the margin alone
+        told performances from the rest better (see ``StreamEvalConfig``).
     stream : str
         Stream name put into decisions.
     frame_path : FramePath, optional
@@ -246,6 +255,7 @@ class StreamRecognizer:
         code_tol: float | None = LIVE_CODE_TOL,
         warm_start: bool = True,
         neighbor_veto: bool = False,
+        concentration_power: float = 1.0,
         stream: str = "",
         frame_path: FramePath | None = None,
         members: Sequence[Any] = (),
@@ -260,6 +270,8 @@ class StreamRecognizer:
             raise ValueError(f"hop must be >= 1 frame, got {hop}")
         if not 0 < min_fill <= 1:
             raise ValueError(f"min_fill must be in (0, 1], got {min_fill}")
+        if not (np.isfinite(concentration_power) and concentration_power >= 0):
+            raise ValueError(f"concentration_power must be finite and >= 0, got {concentration_power}")
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
         self.hop = hop
@@ -272,6 +284,7 @@ class StreamRecognizer:
         self.code_tol = code_tol
         self.warm_start = bool(warm_start)
         self.neighbor_veto = bool(neighbor_veto)
+        self.concentration_power = float(concentration_power)
         self.stream = stream
         self._phase = decision_phase(stream)
         self.counters = StreamCounters()
@@ -550,6 +563,8 @@ class StreamRecognizer:
             confidence = margin_confidence(proba, concentration)
             order = np.argsort(-proba, kind="stable")
             classes = [self._class_names[k] for k in order.tolist()]
+        if self.concentration_power != 1.0:
+            confidence = margin_confidence(proba, concentration ** self.concentration_power)
         threshold = self.bundle.null_threshold
         still = self._is_still()
         known = (threshold is None or confidence >= threshold) and not still \

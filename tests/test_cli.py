@@ -138,8 +138,9 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     assert (hdm.dnpdl_tau_grid, hdm.word_grid) == ((0.01,), (16, 32))
 
 
-@pytest.mark.parametrize("flags, veto", [((), False), (("--neighbor-veto",), True)])
-def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
+@pytest.mark.parametrize("flags, veto, power", [((), False, 1.0), (("--neighbor-veto",), True, 1.0),
+                                               (("--concentration-power", "0"), False, 0.0)])
+def test_serve_hands_the_neighbor_veto_and_concentration_power_to_every_stream(tmp_path, flags, veto, power):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage
     from tabow.tools.live import make_server
@@ -149,6 +150,7 @@ def test_serve_hands_the_neighbor_veto_to_every_stream(tmp_path, flags, veto):
     clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
     server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
     assert server.engine.streams["cam/0"].neighbor_veto is veto
+    assert server.engine.streams["cam/0"].concentration_power == power
 
 
 def test_serve_null_threshold_replaces_the_models_own(tmp_path):
@@ -193,9 +195,10 @@ def test_serve_still_threshold_replaces_the_models_own(tmp_path):
 
 
 @pytest.mark.parametrize("flag, what", [("--null-threshold", "null threshold"),
-                                        ("--still-threshold", "stillness threshold")])
+                                        ("--still-threshold", "stillness threshold"),
+                                        ("--concentration-power", "concentration power")])
 @pytest.mark.parametrize("value", ["-0.1", "nan", "inf", "high"])
-def test_serve_refuses_a_threshold_that_is_not_a_finite_number_from_zero(flag, what, value, capsys):
+def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zero(flag, what, value, capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
     assert f"{what} must be" in capsys.readouterr().err

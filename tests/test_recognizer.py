@@ -370,9 +370,36 @@ def test_a_context_of_weight_zero_changes_nothing(bundle, stream):
         assert sum(d.evidence) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("members", [0, 1])
+def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine_at_power_one(bundle, stream,
+                                                                                              members):
+    import dataclasses
+
+    from tabow.tools.stream_eval import smooth_again
+
+    others = [small_bundle(body_components=4, velocity_span_s=0.2)] if members else []
+    options = dict(stream="cam/0", members=others)
+    plain = run(StreamRecognizer(bundle, **options), frames(stream))
+    margins = sorted(1 - d.scores[1][1] / d.scores[0][1] for d in plain)
+    threshold = margins[len(margins) // 3]
+    thresholded = dataclasses.replace(bundle, null_threshold=threshold)
+    margin_only = run(StreamRecognizer(thresholded, concentration_power=0.0, **options), frames(stream))
+    for d in margin_only:
+        assert d.confidence == pytest.approx(1 - d.scores[1][1] / d.scores[0][1], rel=1e-12)
+    # The stream's final decision (a one-frame window) only carries events; smooth_again leaves it out.
+    rederived = smooth_again(plain, threshold, {"enter": 2, "exit": 3}, concentration_power=0.0)
+    assert summary(margin_only[:len(rederived)]) == summary(rederived)
+    assert [d.events for d in margin_only[:len(rederived)]] == [d.events for d in rederived]
+    # The margin alone keeps decisions the rejection score at the same threshold would have rejected.
+    at_one = run(StreamRecognizer(thresholded, **options), frames(stream))
+    assert sum(d.raw_label is not None for d in margin_only) > sum(d.raw_label is not None for d in at_one)
+
+
 @pytest.mark.parametrize("options, match", [({"context_half_life_s": 5.0, "context_weight": 1.0}, "weight"),
                                             ({"context_half_life_s": 0.0, "context_weight": 0.5}, "half-life"),
-                                            ({"min_fill": 2.0}, "min_fill")])
+                                            ({"min_fill": 2.0}, "min_fill"),
+                                            ({"concentration_power": -1.0}, "concentration_power"),
+                                            ({"concentration_power": float("nan")}, "concentration_power")])
 def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, match):
     with pytest.raises(ValueError, match=match):
         Engine(bundle, **options)

@@ -314,7 +314,7 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     config = stream_eval.StreamEvalConfig(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         code_iters=(8,), taus=(1.0, 0.01), null_thresholds=(0.05,), tau_null_thresholds={0.01: (0.0, 0.05, 0.1)},
-        dnpdl_atoms=(None,), workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+        concentration_powers=(1.0,), dnpdl_atoms=(None,), workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
     assert config.thresholds_at(1.0) == (0.05,) and config.thresholds_at(0.01) == (0.0, 0.05, 0.1)
     bundle, code_iter, chosen, members = stream_eval.msrc12_fold_bundle(streams, config)
     assert members == [] and not chosen.ensemble
@@ -437,6 +437,9 @@ def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
     assert (min(config.thresholds_at(0.01)), max(config.thresholds_at(0.01))) == (0.1, 0.5)
     # The neighbour veto is a candidate; off first, so it wins ties.
     assert config.neighbor_vetoes == (False, True)
+    # So is the margin alone as the confidence, with thresholds of its own; the rejection score wins ties.
+    assert config.concentration_powers == (1.0, 0.0)
+    assert (min(config.thresholds_at(0.001, 0.0)), max(config.thresholds_at(0.01, 0.0))) == (0.15, 0.6)
 
 
 def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with_it():
@@ -466,6 +469,16 @@ def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with
     kept = [d for d in unthresholded if d.raw_label is not None and d.confidence >= threshold]
     vetoed = {d.seq for d in kept if d.neighbors[0].label != d.raw_label}
     assert vetoed and vetoed == {d.seq for d in engine if d.raw_label is None and d.confidence >= threshold}
+
+
+def test_msrc12_concentration_power_flags_set_the_candidates_and_given_thresholds_serve_every_power():
+    from tabow.tools.cli import build_parser
+
+    config = stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12", "--concentration-powers", "1", "0.5"]))
+    assert config.concentration_powers == (1.0, 0.5)
+    assert config.thresholds_at(0.01, 0.0) != config.thresholds_at(0.01)
+    given = stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12", "--null-thresholds", "0.1", "0.3"]))
+    assert given.thresholds_at(0.001) == given.thresholds_at(0.01, 0.0) == (0.1, 0.3)
 
 
 def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():

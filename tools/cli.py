@@ -297,6 +297,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
                         "the other of its two best classes, chosen with the null threshold (0 1)")
+    p.add_argument("--concentration-powers", type=float, nargs="+",
+                   help="msrc12: candidate powers of the code concentration in a decision's confidence (its "
+                        "class scores' margin times the concentration to the power; 0: the margin alone), chosen "
+                        "with the null threshold (1 0)")
     p.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")

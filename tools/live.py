@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 
 
 def _threshold_type(what: str) -> Callable[[str], float]:
-    """An argparse type: a threshold given on the command line, a finite number >= 0."""
+    """An argparse type: a threshold or power given on the command line, a finite number >= 0."""
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -36,6 +36,7 @@ def _threshold_type(what: str) -> Callable[[str], float]:
 
 null_threshold = _threshold_type("null threshold")
 still_threshold = _threshold_type("stillness threshold")
+concentration_power = _threshold_type("concentration power")
 
 
 def with_thresholds(bundle: Any, args: argparse.Namespace) -> Any:
@@ -59,7 +60,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
-                             members=members, context_half_life_s=half_life_s, context_weight=weight)
+                             concentration_power=args.concentration_power, members=members, context_half_life_s=half_life_s, context_weight=weight)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -207,6 +208,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--neighbor-veto", action="store_true",
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
                         "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")
+    p.add_argument("--concentration-power", type=concentration_power, default=1.0, metavar="P",
+                   help="a decision's confidence is its class scores' margin times the code concentration to the "
+                        "power P (1, the default: the score the model's null threshold was calibrated on; 0: the "
+                        "margin alone, with a --null-threshold of its own)")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")

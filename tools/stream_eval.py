@@ -29,7 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from tabow.engine.decisions import EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, neighbor_vetoes
+from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, margin_confidence,
+                                    neighbor_vetoes)
 from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
@@ -114,6 +115,18 @@ class StreamEvalConfig:
         persons choose it kept or off beside the null threshold.  Costs no replay: every decision says
         whether it was still.  None: no stillness threshold.  On fold 1's development persons (τ 0.001,
         veto on) 0.01 / 0.05 read 0.817 / 0.823 against 0.807 without (``experiments/msrc_stillness.py``).
+    concentration_powers : tuple of float
+        MSRC-12: candidates of the engine's ``concentration_power`` (the decision's confidence is the
+        margin of its class scores times the code concentration to this power), chosen with the null
+        threshold on the same development persons (ties: the earlier).  Costs no replay: every decision
+        carries its scores and concentration.  Default 1 (the rejection score) and 0 (the margin
+        alone): on the development persons of folds 1 and 2 at τ 0.001 the margin alone read
+        F1 0.860 / 0.858 against 0.823 / 0.841, at τ 0.01 0.840 / 0.839 against 0.829 / 0.872
+        (the ensemble with 40 atoms, stillness on, best over threshold and veto).
+    power_null_thresholds : dict of float to tuple of float
+        MSRC-12: the null-threshold candidates of a concentration power other than 1 (at every τ);
+        the margin alone is larger than its product with the concentration (best development
+        thresholds 0.25 at τ 0.001, 0.5-0.6 at τ 0.01).
     neighbor_vetoes : tuple of bool
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
@@ -176,6 +189,8 @@ class StreamEvalConfig:
     code_iters: tuple[int, ...] = (30,)
     dnpdl_atoms: tuple[int | None, ...] = (None, 40)
     neighbor_vetoes: tuple[bool, ...] = (False, True)
+    concentration_powers: tuple[float, ...] = (1.0, 0.0)
+    power_null_thresholds: dict = field(default_factory=lambda: {0.0: (0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)})
     still_quantile: float | None = 0.05
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
@@ -203,8 +218,11 @@ class StreamEvalConfig:
         return TrainConfig(n_words=self.n_words, adjacency=self.adjacency, window_lengths_s=windows,
                            random_state=self.seed, calibrate_null=calibrate_null, **{**self.train, **chosen})
 
-    def thresholds_at(self, tau: float) -> tuple[float, ...]:
-        """The null-threshold candidates of decisions at ``tau``, in increasing order."""
+    def thresholds_at(self, tau: float, power: float = 1.0) -> tuple[float, ...]:
+        """The null-threshold candidates of decisions at ``tau`` and concentration power ``power``, in
+        increasing order."""
+        if power != 1.0 and power in self.power_null_thresholds:
+            return tuple(sorted(self.power_null_thresholds[power]))
         return tuple(sorted(self.tau_null_thresholds.get(tau, self.null_thresholds)))
 
     def feature_candidates(self) -> list["FrameFeatures"]:
@@ -429,7 +447,8 @@ class LiveSettings:
     """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps,
     frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
     frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
-    library gives the neighbours) and whether a still body is no action (``still``)."""
+    library gives the neighbours), whether a still body is no action (``still``) and the engine's
+    ``concentration_power``."""
 
     max_per_class: int
     null_threshold: float
@@ -440,6 +459,7 @@ class LiveSettings:
     n_atoms: int | None = None
     ensemble: bool = False
     still: bool = False
+    concentration_power: float = 1.0
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -498,15 +518,16 @@ def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float 
 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
     """Engine options besides the FISTA budget that a fold's choice sets."""
-    return {} if chosen is None else {"neighbor_veto": chosen.neighbor_veto}
+    return {} if chosen is None else {"neighbor_veto": chosen.neighbor_veto,
+                                      "concentration_power": chosen.concentration_power}
 
 
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
     """The candidate cap, features, τ, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
     Ties go to the smaller cap, then the single features before their ensemble, then the earlier features,
-    then the earlier atoms size, then the earlier τ, then the fewer steps, then the lower threshold.  A
-    bundle is trained per cap, features and atoms size and re-decided at each τ over the same dictionary
+    then the earlier atoms size, then the earlier τ, then the fewer steps, then the earlier concentration
+    power, then the lower threshold.  A bundle is trained per cap, features and atoms size and re-decided at each τ over the same dictionary
     (:func:`train_bundles`); the development streams are replayed once per
     bundle (or ensemble), τ and budget without a threshold, and each threshold's decisions
     are derived from those by :func:`smooth_again`.
@@ -519,12 +540,14 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
             replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, members=members,
                                **options) for k, s in enumerate(dev)]
             stillness = (False, True) if bundle.still_threshold is not None else (False,)
-            for still, veto, t in itertools.product(stillness, dict.fromkeys(config.neighbor_vetoes),
-                                                    config.thresholds_at(partial.tau)):
-                candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto,
-                                          still=still))
-                scores.append(point_row([point_run(s, smooth_again(d, t, options, veto, still), t)
-                                         for s, d in zip(dev, replayed)], config.tolerance_s)["f1"])
+            for power, still, veto in itertools.product(dict.fromkeys(config.concentration_powers), stillness,
+                                                        dict.fromkeys(config.neighbor_vetoes)):
+                for t in config.thresholds_at(partial.tau, power):
+                    candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto,
+                                              still=still, concentration_power=power))
+                    again = [smooth_again(d, t, options, veto, still, power) for d in replayed]
+                    scores.append(point_row([point_run(s, d, t) for s, d in zip(dev, again)],
+                                            config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
              ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
@@ -576,11 +599,13 @@ def _describe(settings: LiveSettings) -> str:
     return (f"{settings.max_per_class}/{settings.null_threshold:.3g}/{settings.code_iter}/"
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
             + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else "")
-            + ("/ensemble" if settings.ensemble else "") + ("/still" if settings.still else ""))
+            + ("/ensemble" if settings.ensemble else "") + ("/still" if settings.still else "")
+            + (f"/power {settings.concentration_power:g}" if settings.concentration_power != 1.0 else ""))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
-                 neighbor_veto: bool = False, still: bool = True) -> list[Decision]:
+                 neighbor_veto: bool = False, still: bool = True,
+                 concentration_power: float = 1.0) -> list[Decision]:
     """The decisions of an engine with null threshold ``threshold``, from those of one without a threshold.
 
     Null rejection and smoothing act after classification and never feed back
@@ -603,6 +628,9 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     still : bool
         Whether a still decision (``Decision.still``) is "no action", as the engine with the bundle's
         stillness threshold makes it; False names it by its scores, as the engine without one would.
+    concentration_power : float
+        The engine's ``concentration_power``; the decisions must come from an engine at 1 with at
+        least two classes in their ``scores`` (the confidence is re-derived from them).
 
     Returns
     -------
@@ -614,12 +642,21 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         if d.raw_label is None and not d.still:
             continue
         named = d.raw_label if d.raw_label is not None else d.scores[0][0]
+        if concentration_power != 1.0:
+            d = replace(d, confidence=_powered_confidence(d, concentration_power))
         known = d.confidence >= threshold and not (still and d.still) \
             and not (neighbor_veto and neighbor_vetoes(named, d.neighbors))
         raw = named if known else None
         smoothed = smoother.update(raw, d.confidence, d.t)
         out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
     return out
+
+
+def _powered_confidence(d: Decision, power: float) -> float:
+    """A decision's confidence at another ``concentration_power`` (as the engine computes it)."""
+    if len(d.scores) < 2:
+        return d.confidence
+    return margin_confidence(np.array([d.scores[0][1], d.scores[1][1]]), d.concentration ** power)
 
 
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
@@ -813,12 +850,15 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     if getattr(args, "words", None):
         config.n_words = int(args.words[0])
     if getattr(args, "null_thresholds", None) is not None:
-        # Thresholds given on the command line are every τ's candidates.
-        config.null_thresholds, config.tau_null_thresholds = tuple(args.null_thresholds), {}
+        # Thresholds given on the command line are every τ's and concentration power's candidates.
+        config.null_thresholds = tuple(args.null_thresholds)
+        config.tau_null_thresholds, config.power_null_thresholds = {}, {}
     if getattr(args, "taus", None):
         config.taus = tuple(args.taus)
     if getattr(args, "neighbor_veto", None):
         config.neighbor_vetoes = tuple(bool(v) for v in args.neighbor_veto)
+    if getattr(args, "concentration_powers", None):
+        config.concentration_powers = tuple(args.concentration_powers)
     if getattr(args, "feature_ensemble", None):
         config.feature_ensembles = tuple(bool(v) for v in args.feature_ensemble)
     if getattr(args, "code_iters", None):
