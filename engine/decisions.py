@@ -63,14 +63,14 @@ def rejection_score(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray) -> n
     if n_classes == 1:
         return np.ones(n)
     out = np.empty(n)
-    _rejection_scores(E, V, atom_classes, n_classes, out, np.empty(n))
+    _rejection_scores(E, V, atom_classes, n_classes, out, np.empty(n), 1.0)
     return out
 
 
 @njit(cache=True, nogil=True)
-def _rejection_scores(E, V, atom_classes, n_classes, out, concentration):
-    """margin × concentration index per row into ``out``, the index alone into ``concentration``, in one
-    pass (a live decision paid ~80 µs in NumPy calls).
+def _rejection_scores(E, V, atom_classes, n_classes, out, concentration, power):
+    """margin × concentration index ** ``power`` per row into ``out``, the index alone into
+    ``concentration``, in one pass (a live decision paid ~80 µs in NumPy calls).
 
     Equal to ``confidence_from_residuals(E) * concentration_index(V, ...)``; the tests hold them so.
     """
@@ -90,11 +90,11 @@ def _rejection_scores(E, V, atom_classes, n_classes, out, concentration):
         total, top = mass.sum(), mass.max()
         sci = min(max((n_classes * (top / total) - 1.0) / (n_classes - 1.0), 0.0), 1.0) if total > 0 else 0.0
         concentration[i] = sci
-        out[i] = margin * sci
+        out[i] = margin * sci ** power
 
 
 @njit(cache=True, nogil=True)
-def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba):
+def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba, power):
     """Index of the row (window) of highest rejection score, with every row's score in ``scores``, its
     concentration index in ``concentration`` and the best row's inverse-residual class scores in
     ``proba``, in one pass.
@@ -102,7 +102,7 @@ def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba
     ``proba`` equals ``SparseCodeClassifier.proba_from_residuals`` of that row; a live decision
     paid more for those few NumPy calls on 11 numbers than for its residuals.
     """
-    _rejection_scores(E, V, atom_classes, n_classes, scores, concentration)
+    _rejection_scores(E, V, atom_classes, n_classes, scores, concentration, power)
     best = 0
     for i in range(1, scores.shape[0]):
         if scores[i] > scores[best]:
@@ -122,9 +122,10 @@ def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba
     return best
 
 
-def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray,
+def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray, power: float = 1.0,
                     ) -> tuple[int, np.ndarray, np.ndarray, float]:
-    """The window a decision goes by: highest :func:`rejection_score` among the rows.
+    """The window a decision goes by: highest :func:`rejection_score` among the rows (with the
+    concentration index to ``power``: 0 goes by the residual margin alone).
 
     Parameters
     ----------
@@ -139,7 +140,7 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray,
     best : int
         Row of the highest score (the first of ties).
     scores : ndarray, shape (n,)
-        Every row's rejection score.
+        Every row's rejection score (at ``power``).
     proba : ndarray, shape (C,)
         The best row's inverse-residual class scores, summing to 1.
     concentration : float
@@ -152,7 +153,8 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray,
         proba[:] = 1.0
         return 0, scores, proba, 1.0
     best = _best_of_windows(np.ascontiguousarray(E, dtype=np.float64), np.ascontiguousarray(V),
-                            np.asarray(atom_classes, dtype=np.intp), n_classes, scores, concentration, proba)
+                            np.asarray(atom_classes, dtype=np.intp), n_classes, scores, concentration, proba,
+                            float(power))
     return int(best), scores, proba, float(concentration[best])
 
 

@@ -215,9 +215,9 @@ class StreamRecognizer:
         The decision's confidence is the margin of its class scores times the
         code concentration to this power (1: the model's rejection score, on
         which its null threshold was calibrated; 0: the margin alone).  The
-        window a decision goes by is still the one of highest rejection score.
-        On MSRC-12's development persons at DNP-DL τ = 0.001 the margin alone
-        told performances from the rest better (see ``StreamEvalConfig``).
+        window a decision goes by is the one of highest confidence.  On
+        MSRC-12's development persons at DNP-DL τ = 0.001 the margin alone told
+        performances from the rest better (see ``StreamEvalConfig``).
     stream : str
         Stream name put into decisions.
     frame_path : FramePath, optional
@@ -320,7 +320,7 @@ class StreamRecognizer:
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
                                         restart_gap=self.restart_gap, code_iter=self.code_iter,
                                         code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
-                                        frame_path=path))
+                                        concentration_power=self.concentration_power, frame_path=path))
         return out
 
     @property
@@ -522,7 +522,7 @@ class StreamRecognizer:
         V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol,
                                              single=self.code_iter is not None)
         self._warm_codes = V
-        best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes)
+        best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes, self.concentration_power)
         return best, float(score[best]), proba, concentration
 
     def _ensemble_scores(self, proba: np.ndarray, concentration: float) -> tuple[float, np.ndarray, float]:

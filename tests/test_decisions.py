@@ -79,6 +79,21 @@ def test_best_window_is_the_top_score_with_its_class_proba(seed):
     assert concentration == pytest.approx(concentration_index(V[best:best + 1], atoms, 5)[0], rel=1e-12, abs=1e-15)
 
 
+@pytest.mark.parametrize("power", [0.0, 0.5])
+def test_best_window_at_a_concentration_power_is_the_top_margin_times_the_powered_index(power):
+    rng = np.random.default_rng(7)
+    E = rng.random((6, 5)) + 0.01
+    V = rng.normal(size=(6, 17)) * (rng.random((6, 17)) < 0.4)
+    atoms = np.sort(rng.integers(0, 5, size=17))
+    best, scores, proba, concentration = best_of_windows(E, V, atoms, power)
+    expected = SparseCodeClassifier.confidence_from_residuals(E) * concentration_index(V, atoms, 5) ** power
+    np.testing.assert_allclose(scores, expected, rtol=1e-12, atol=1e-15)
+    assert best == int(np.argmax(expected))
+    assert concentration == pytest.approx(concentration_index(V[best:best + 1], atoms, 5)[0], rel=1e-12, abs=1e-15)
+    # Here the margin alone picks another window than the rejection score.
+    assert power != 0.0 or best != int(np.argmax(rejection_score(E, V, atoms)))
+
+
 def test_score_rejects_mismatched_shapes():
     with pytest.raises(ValueError, match="V has shape"):
         rejection_score(np.ones((2, 3)), np.ones((2, 5)), ATOMS)

@@ -378,7 +378,8 @@ def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine
     from tabow.tools.stream_eval import smooth_again
 
     others = [small_bundle(body_components=4, velocity_span_s=0.2)] if members else []
-    options = dict(stream="cam/0", members=others)
+    # One window length: with several, the window a decision goes by depends on the power too.
+    options = dict(stream="cam/0", members=others, window_lengths_s=(1.0,))
     plain = run(StreamRecognizer(bundle, **options), frames(stream))
     margins = sorted(1 - d.scores[1][1] / d.scores[0][1] for d in plain)
     threshold = margins[len(margins) // 3]

@@ -630,7 +630,8 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         stillness threshold makes it; False names it by its scores, as the engine without one would.
     concentration_power : float
         The engine's ``concentration_power``; the decisions must come from an engine at 1 with at
-        least two classes in their ``scores`` (the confidence is re-derived from them).
+        least two classes in their ``scores`` (the confidence is re-derived from them) and one window
+        length (with several, the window a decision goes by depends on the power too).
 
     Returns
     -------
