@@ -1,7 +1,7 @@
 """What the MSRC-12 development-person experiments share: a fold's split, ensemble replays, re-derived F1.
 
-Imported by ``msrc_context.py``, ``msrc_seeds.py`` and ``msrc_heading_member.py`` (run from the repository
-root, so this directory is on the path).
+Imported by the ``msrc_*.py`` development-person scripts (run from the repository root, so this directory is
+on the path).
 """
 
 from __future__ import annotations
@@ -48,11 +48,12 @@ def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tu
 
 
 def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig, threshold: float,
-           veto: bool, still: bool = True) -> float:
+           veto: bool, still: bool = True, power: float = 1.0) -> float:
     """Action-point F1 over ``dev`` of decisions (from an engine without a threshold) re-derived at ``threshold``
-    (``still``: with the stillness gate the decisions carry, see ``smooth_again``)."""
+    (``still``: with the stillness gate the decisions carry; ``power``: the engine's concentration power; see
+    ``smooth_again``)."""
     options = config.engine_options()
-    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still), threshold)
+    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still, power), threshold)
                       for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
 
 

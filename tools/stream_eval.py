@@ -122,7 +122,9 @@ class StreamEvalConfig:
         carries its scores and concentration.  Default 1 (the rejection score) and 0 (the margin
         alone): on the development persons of folds 1 and 2 at τ 0.001 the margin alone read
         F1 0.860 / 0.858 against 0.823 / 0.841, at τ 0.01 0.840 / 0.839 against 0.829 / 0.872
-        (the ensemble with 40 atoms, stillness on, best over threshold and veto).
+        (the ensemble with 40 atoms, best over threshold, veto and stillness; ``experiments/msrc_power.py``);
+        as a candidate four folds of five chose the margin alone, and action-point F1 reached 0.839
+        against 0.832 (commit ``93e8fc2``).
     power_null_thresholds : dict of float to tuple of float
         MSRC-12: the null-threshold candidates of a concentration power other than 1 (at every τ);
         the margin alone is larger than its product with the concentration (best development
