@@ -72,7 +72,7 @@ def _rejection_scores(E, V, atom_classes, n_classes, out, concentration, power):
     """margin × concentration index ** ``power`` per row into ``out``, the index alone into
     ``concentration``, in one pass (a live decision paid ~80 µs in NumPy calls).
 
-    Equal to ``confidence_from_residuals(E) * concentration_index(V, ...)``; the tests hold them so.
+    At power 1 equal to ``confidence_from_residuals(E) * concentration_index(V, ...)``; the tests hold them so.
     """
     mass = np.zeros(n_classes)
     for i in range(E.shape[0]):

@@ -474,10 +474,11 @@ def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with
 def test_msrc12_concentration_power_flags_set_the_candidates_and_given_thresholds_serve_every_power():
     from tabow.tools.cli import build_parser
 
-    config = stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12", "--concentration-powers", "1", "0.5"]))
+    parse = build_parser().parse_args
+    config = stream_eval.config_from_args(parse(["eval", "msrc12", "--concentration-powers", "1", "0.5"]))
     assert config.concentration_powers == (1.0, 0.5)
     assert config.thresholds_at(0.01, 0.0) != config.thresholds_at(0.01)
-    given = stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12", "--null-thresholds", "0.1", "0.3"]))
+    given = stream_eval.config_from_args(parse(["eval", "msrc12", "--null-thresholds", "0.1", "0.3"]))
     assert given.thresholds_at(0.001) == given.thresholds_at(0.01, 0.0) == (0.1, 0.3)
 
 

@@ -60,7 +60,8 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
-                             concentration_power=args.concentration_power, members=members, context_half_life_s=half_life_s, context_weight=weight)
+                             concentration_power=args.concentration_power, members=members,
+                             context_half_life_s=half_life_s, context_weight=weight)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

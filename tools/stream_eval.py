@@ -119,16 +119,17 @@ class StreamEvalConfig:
         MSRC-12: candidates of the engine's ``concentration_power`` (the decision's confidence is the
         margin of its class scores times the code concentration to this power), chosen with the null
         threshold on the same development persons (ties: the earlier).  Costs no replay: every decision
-        carries its scores and concentration.  Default 1 (the rejection score) and 0 (the margin
+        carries its scores and concentration (exact with one window length, the protocol's; see
+        ``smooth_again``).  Default 1 (the rejection score) and 0 (the margin
         alone): on the development persons of folds 1 and 2 at τ 0.001 the margin alone read
         F1 0.860 / 0.858 against 0.823 / 0.841, at τ 0.01 0.840 / 0.839 against 0.829 / 0.872
         (the ensemble with 40 atoms, best over threshold, veto and stillness; ``experiments/msrc_power.py``);
         as a candidate four folds of five chose the margin alone, and action-point F1 reached 0.839
         against 0.832 (commit ``93e8fc2``).
     power_null_thresholds : dict of float to tuple of float
-        MSRC-12: the null-threshold candidates of a concentration power other than 1 (at every τ);
-        the margin alone is larger than its product with the concentration (best development
-        thresholds 0.25 at τ 0.001, 0.5-0.6 at τ 0.01).
+        MSRC-12: the null-threshold candidates of a concentration power other than 1 (at every τ; a
+        power without its own takes the τ's); the margin alone is larger than its product with the
+        concentration (best development thresholds 0.25 at τ 0.001, 0.5-0.6 at τ 0.01).
     neighbor_vetoes : tuple of bool
         MSRC-12: candidates of the engine's ``neighbor_veto`` (the χ² nearest training instance of the
         winning window must be of the classifier's best class), chosen with the null threshold on the
@@ -529,8 +530,8 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
 
     Ties go to the smaller cap, then the single features before their ensemble, then the earlier features,
     then the earlier atoms size, then the earlier τ, then the fewer steps, then the earlier concentration
-    power, then the lower threshold.  A bundle is trained per cap, features and atoms size and re-decided at each τ over the same dictionary
-    (:func:`train_bundles`); the development streams are replayed once per
+    power, then the lower threshold.  A bundle is trained per cap, features and atoms size and re-decided
+    at each τ over the same dictionary (:func:`train_bundles`); the development streams are replayed once per
     bundle (or ensemble), τ and budget without a threshold, and each threshold's decisions
     are derived from those by :func:`smooth_again`.
     """
