@@ -34,6 +34,7 @@ class LiveModel:
     null_threshold : float or None
     fps : float
     still_threshold : float or None
+    null_classes : tuple of str
         As in :class:`~tabow.models.bundle.ModelBundle`.
     """
 
@@ -45,6 +46,7 @@ class LiveModel:
     null_threshold: float | None
     fps: float
     still_threshold: float | None = None
+    null_classes: tuple[str, ...] = ()
 
     @classmethod
     def load(cls, path: str | Path) -> "LiveModel":
@@ -55,7 +57,8 @@ class LiveModel:
     def from_bundle(cls, bundle: Any) -> "LiveModel":
         """The live parts of a :class:`~tabow.models.bundle.ModelBundle`."""
         return cls(bundle.frame_model(), bundle.classifier, bundle.library, bundle.adjacency,
-                   tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps, bundle.still_threshold)
+                   tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps, bundle.still_threshold,
+                   tuple(bundle.null_classes))
 
     def frame_model(self) -> FrameModel:
         return self.frame

@@ -108,7 +108,8 @@ class Decision:
     label : str or None
         The smoothed label (None: no known action).
     raw_label : str or None
-        This decision's own label after null rejection, before smoothing.
+        This decision's own label after null rejection, before smoothing; None also when the
+        classifier names one of the bundle's ``null_classes``.
     confidence : float
         Rejection score of the winning window (see ``rejection_score``), in [0, 1]; with ensemble
         members, the margin of the averaged class scores times the mean code concentration; with a
@@ -175,7 +176,7 @@ class StreamRecognizer:
     ----------
     bundle : ModelBundle or LiveModel
         Trained models (per-frame arrays, classifier, library, adjacency,
-        window_lengths_s, null_threshold).
+        window_lengths_s, null and stillness thresholds, null classes).
     window_lengths_s : tuple of float, optional
         Window lengths in seconds; default the bundle's.
     hop : int, optional
@@ -294,6 +295,7 @@ class StreamRecognizer:
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
+        self._null_classes = frozenset(bundle.null_classes)
         self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
         self._frame_state = self._path.new_state()
         self._joints = self._path.joints(self._frame_state)
@@ -567,7 +569,7 @@ class StreamRecognizer:
             confidence = margin_confidence(proba, concentration ** self.concentration_power)
         threshold = self.bundle.null_threshold
         still = self._is_still()
-        known = (threshold is None or confidence >= threshold) and not still \
+        known = (threshold is None or confidence >= threshold) and not still and classes[0] not in self._null_classes \
             and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
         raw = classes[0] if known else None
         smoothed = self._smoother.update(raw, confidence, t=frame.t)

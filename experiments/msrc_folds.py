@@ -15,8 +15,8 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import (StreamEvalConfig, _development_split, _stream_name, person_folds, point_row,
-                                     point_run, replay, smooth_again)
+from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, _development_split, _stream_name, person_folds,
+                                     point_row, point_run, replay, smooth_again)
 
 
 def fold_arguments(description: str) -> argparse.ArgumentParser:
@@ -53,7 +53,7 @@ def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Strea
     (``still``: with the stillness gate the decisions carry; ``power``: the engine's concentration power; see
     ``smooth_again``)."""
     options = config.engine_options()
-    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still, power), threshold)
+    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still, power, (BACKGROUND,)), threshold)
                       for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
 
 

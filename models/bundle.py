@@ -52,6 +52,9 @@ class ModelBundle:
         decision is "no action": the body is still.  None: never.
     fps : float
         Median frame rate of the training clips.
+    null_classes : tuple of str
+        Classes the classifier tells from the actions but that are no action themselves (MSRC-12's
+        background between gestures): a decision naming one has no raw label, as a rejected one.
     metadata : dict
         Parameters, timings and training-data summary (JSON-serialisable).
     """
@@ -65,6 +68,7 @@ class ModelBundle:
     null_threshold: float | None = None
     fps: float = 30.0
     still_threshold: float | None = None
+    null_classes: tuple[str, ...] = ()
     metadata: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -104,6 +108,7 @@ class ModelBundle:
             "window_lengths_s": list(self.window_lengths_s),
             "null_threshold": self.null_threshold,
             "still_threshold": self.still_threshold,
+            "null_classes": list(self.null_classes),
             "fps": self.fps,
             "tau": clf.tau,
             "omega": clf.omega,

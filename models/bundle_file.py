@@ -19,7 +19,7 @@ import json
 import math
 import zipfile
 import zlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -236,21 +236,35 @@ def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: p
     meta, arrays = read_bundle_file(path)
     try:
         classifier, library = classifier_and_library(meta, arrays)
-        return build(BundleParts(meta, arrays, frame_model(meta, arrays), classifier, library, stream_settings(meta)))
+        settings = stream_settings(meta, classifier.classes)
+        return build(BundleParts(meta, arrays, frame_model(meta, arrays), classifier, library, settings))
     except BundleError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
         raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
 
 
-def stream_settings(meta: dict) -> dict[str, Any]:
-    """Adjacency, window lengths, null and stillness thresholds and frame rate of a bundle's metadata.
+def stream_settings(meta: dict, classes: Sequence[str]) -> dict[str, Any]:
+    """Adjacency, window lengths, null and stillness thresholds, frame rate and null classes of a bundle's
+    metadata (``classes``: the classifier's, which the null classes must be among).
 
-    A bundle written before the stillness threshold existed has none: it never calls a window still.
+    A bundle written before the stillness threshold (or the null classes) existed has none: it never calls
+    a window still (every class is an action).
     """
     return dict(adjacency=str(meta["adjacency"]), window_lengths_s=tuple(float(x) for x in meta["window_lengths_s"]),
                 null_threshold=_threshold(meta, "null_threshold"), fps=float(meta["fps"]),
-                still_threshold=_threshold(meta, "still_threshold"))
+                still_threshold=_threshold(meta, "still_threshold"), null_classes=_null_classes(meta, classes))
+
+
+def _null_classes(meta: dict, classes: Sequence[str]) -> tuple[str, ...]:
+    """The metadata's ``null_classes``: a list of names among ``classes`` (absent: none)."""
+    value = meta.get("null_classes", [])
+    if not isinstance(value, list) or not all(isinstance(name, str) for name in value):
+        raise ValueError(f"null_classes is {value!r}; expected a list of class names")
+    unknown = sorted(set(value) - {str(c) for c in classes})
+    if unknown:
+        raise ValueError(f"null_classes {unknown} are not classes of the model")
+    return tuple(value)
 
 
 def _threshold(meta: dict, key: str) -> float | None:

@@ -151,6 +151,22 @@ def test_a_bundle_from_before_the_stillness_threshold_never_calls_a_body_still(s
 
 
 @BOTH_LOADERS
+def test_null_classes_round_trip_and_older_bundles_have_none(bundle, saved, tmp_path, load):
+    name = str(bundle.classes[0])
+    assert load(replace(bundle, null_classes=(name,)).save(tmp_path / "null.npz")).null_classes == (name,)
+    assert load(saved).null_classes == ()
+    assert load(_rewrite(saved, tmp_path / "older.npz", _with_meta("null_classes", None))).null_classes == ()
+
+
+@BOTH_LOADERS
+@pytest.mark.parametrize("value, problem", [(["no such class"], "not classes of the model"),
+                                            ("background", "expected a list"), ([3], "expected a list")])
+def test_bad_null_classes_are_named(saved, tmp_path, load, value, problem):
+    with pytest.raises(BundleError, match=f"bad.npz.*null_classes.*{problem}"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta("null_classes", value)))
+
+
+@BOTH_LOADERS
 def test_pickled_object_array_is_refused(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "pickle.npz",
                     lambda n, v: np.array([{"evil": 1}], dtype=object) if n == "library.labels" else v)

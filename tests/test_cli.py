@@ -79,6 +79,28 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     assert "| dtw-1nn |" in table
 
 
+def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,
+                                                                                       capsys):
+    from tabow.streamer.datasets import load_msrc12
+    from tabow.tools.stream_eval import BACKGROUND, replay
+
+    model = tmp_path / "msrc12.npz"
+    main(["train", "msrc12", "--data", str(msrc12_dir), "--subjects", "p01", "--out", str(model),
+          "--dnpdl-atoms", "10"])
+    trained = ModelBundle.load(model)
+    assert BACKGROUND in trained.classes and len(trained.classes) == 13
+    assert trained.null_classes == (BACKGROUND,) and trained.window_lengths_s == (1.0,) and trained.n_words == 64
+    assert trained.featurizer.get_params()["velocity_span_s"] == 0.2
+    assert trained.classifier.dictionary.shape[1] <= 13 * 10
+    assert trained.still_threshold is not None
+    assert "no action also when it names background" in capsys.readouterr().out
+    stream = load_msrc12(msrc12_dir, persons=[2])[0]
+    decisions = replay(trained, stream.clip, stream="p2")
+    assert any(d.scores[0][0] == BACKGROUND for d in decisions)
+    assert not any(BACKGROUND in (d.label, d.raw_label) for d in decisions)
+    assert any(d.label == stream.clip.label for d in decisions)
+
+
 def test_demo_runs_end_to_end_without_data():
     result = _run("demo", "--segments", "3", "--speed", "4")
     assert result.returncode == 0, result.stderr

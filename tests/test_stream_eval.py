@@ -269,6 +269,24 @@ def test_smoothing_again_at_a_threshold_gives_the_engines_decisions_at_that_thre
         assert any(e.kind == "action" for d in again for e in d.events)
 
 
+def test_a_null_class_is_never_a_label_and_smoothing_again_rederives_it():
+    from engine_support import ACTIONS, FPS, small_bundle
+
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS) * 2, idle_s=(0.5, 1.0))
+    options = stream_eval.StreamEvalConfig().engine_options()
+    plain = stream_eval.replay(small_bundle(), stream, stream="p1-0", **options)
+    null = ACTIONS[0]
+    assert any(d.raw_label == null for d in plain)
+    threshold = sorted(d.confidence for d in plain if d.raw_label is not None)[len(plain) // 4]
+    engine = [d for d in stream_eval.replay(dataclasses.replace(small_bundle(threshold), null_classes=(null,)), stream,
+                                            stream="p1-0", **options) if d.window[0] < d.window[1]]
+    assert engine and not any(null in (d.label, d.raw_label) for d in engine)
+    assert any(d.raw_label is not None for d in engine)
+    again = stream_eval.smooth_again(plain, threshold, options, null_classes=(null,))
+    assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
+        [(d.seq, d.label, d.raw_label, d.events) for d in engine]
+
+
 def test_detections_are_the_action_events():
     from tabow.engine.decisions import SegmentEvent
     from tabow.engine.recognizer import Decision
@@ -276,9 +294,7 @@ def test_detections_are_the_action_events():
     decisions = [Decision("s", 3, 0.0, "a", "a", 0.5, events=(SegmentEvent("start", "a"),)),
                  Decision("s", 5, 0.0, "a", "a", 0.4, events=(SegmentEvent("action", "a"),)),
                  Decision("s", 9, 0.0, "a", "a", 0.4, events=(SegmentEvent("action", "a"),)),
-                 Decision("s", 11, 0.0, "b", "b", 0.6, events=(SegmentEvent("end", "a"), SegmentEvent("start", "b"))),
-                 Decision("s", 12, 0.0, "background", "background", 0.6,
-                          events=(SegmentEvent("action", "background"),))]
+                 Decision("s", 11, 0.0, "b", "b", 0.6, events=(SegmentEvent("end", "a"), SegmentEvent("start", "b")))]
     times, labels = stream_eval.detections(decisions, np.arange(20) / 10)
     np.testing.assert_allclose(times, [0.5, 0.9])
     assert labels.tolist() == ["a", "a"]

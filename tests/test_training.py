@@ -79,6 +79,22 @@ def test_the_stillness_threshold_is_the_quantile_of_the_shortest_windows_spreads
     assert train_bundle(clips, TrainConfig(still_quantile=None, **params)).still_threshold is None
 
 
+def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
+    from tabow.engine.stillness import window_spreads
+
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    null = clips[0].label
+    params = dict(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0, dnpdl={"max_iter": 3},
+                  n_jobs=1, still_quantile=0.2)
+    bundle = train_bundle(clips, TrainConfig(null_classes=(null,), **params))
+    assert bundle.null_classes == (null,) and null in bundle.classes
+    spreads = np.concatenate([window_spreads(bundle.featurizer.normalised_joints(c.positions), round(c.fps))
+                              for c in clips if c.label != null])
+    assert bundle.still_threshold == pytest.approx(np.quantile(spreads, 0.2))
+    with pytest.raises(ValueError, match="null classes \\['nothing'\\] label no training clip"):
+        train_bundle(clips, TrainConfig(null_classes=("nothing",), **params))
+
+
 def test_one_clip_per_class_still_calibrates():
     clips = MotionGenerator(seed=2).library(n_per_class=1, n_subjects=1)
     bundle = train_bundle(clips, TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0,

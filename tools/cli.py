@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import time
+from dataclasses import replace
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,6 +17,7 @@ from tabow.tools import bench, demo, keys, live
 
 if TYPE_CHECKING:
     from tabow.tools.evaluation import EvalConfig
+    from tabow.tools.training import TrainConfig
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # tabow eval --pyramid: the clip encodings cross-validated.
@@ -79,15 +81,12 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from tabow.tools.training import TrainConfig, train_bundle
+    from tabow.tools.training import train_bundle
 
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
-    clips = load_clips(args.dataset, args.data, args.subjects)
-    config = TrainConfig(n_words=args.words, n_components=args.components, adjacency=args.adjacency,
-                         window_lengths_s=tuple(args.windows), body_components=args.body_components,
-                         velocity_span_s=args.velocity_span, heading_components=args.heading_components,
-                         acceleration=args.acceleration)
+    clips, base = training_data(args.dataset, args.data, args.subjects)
+    config = train_config(args, base)
     bundle = train_bundle(clips, config, progress=say)
     path = bundle.save(args.out)
     timings = bundle.metadata["timings"]
@@ -96,8 +95,43 @@ def cmd_train(args: argparse.Namespace) -> int:
           + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k != "total_s"))
     null, still = bundle.null_threshold, bundle.still_threshold
     print(f"no action below: null threshold {'none' if null is None else f'{null:.3g}'}, stillness threshold "
-          f"{'none' if still is None else f'{still:.3g} m'} of joint spread over {min(config.window_lengths_s):g} s")
+          f"{'none' if still is None else f'{still:.3g} m'} of joint spread over {min(config.window_lengths_s):g} s"
+          + (f"; no action also when it names {', '.join(bundle.null_classes)}" if bundle.null_classes else ""))
     return 0
+
+
+def training_data(dataset: str, data: str | Path, subjects: list[str] | None) -> tuple[list, TrainConfig]:
+    """The clips ``tabow train`` trains on and the dataset's training defaults.
+
+    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
+    around an action point, and the background between them as a class whose decisions are no action, with
+    1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
+    instances' spreads.  Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s.
+    """
+    from tabow.tools.training import TrainConfig
+
+    if dataset != "msrc12":
+        return load_clips(dataset, data, subjects), TrainConfig()
+    from tabow.streamer.datasets import load_msrc12
+    from tabow.tools import stream_eval
+
+    root = dataset_dir(dataset, data)
+    streams = [s for s in load_msrc12(root) if not subjects or s.clip.subject in set(subjects)]
+    if not streams:
+        raise SystemExit(f"tabow: no MSRC-12 streams found in {root}")
+    config = stream_eval.StreamEvalConfig()
+    clips = stream_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
+    return clips, stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+
+
+def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
+    """``base`` with the ``tabow train`` options the command line gives."""
+    given = {"n_words": args.words, "n_components": args.components, "adjacency": args.adjacency,
+             "window_lengths_s": tuple(args.windows) if args.windows else None,
+             "body_components": args.body_components, "velocity_span_s": args.velocity_span,
+             "heading_components": args.heading_components, "acceleration": args.acceleration or None}
+    dnpdl = {**base.dnpdl, **({} if args.dnpdl_atoms is None else {"n_atoms": args.dnpdl_atoms})}
+    return replace(base, dnpdl=dnpdl, **{key: value for key, value in given.items() if value is not None})
 
 
 def frame_options(args: argparse.Namespace) -> dict:
@@ -202,19 +236,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors")
     p.add_argument("--out", required=True, help="model bundle to write (.npz)")
-    p.add_argument("--words", type=int, default=128, help="codebook size w")
-    p.add_argument("--components", type=int, default=20, help="LPP dimension d")
-    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
-    p.add_argument("--windows", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="window lengths in seconds")
-    p.add_argument("--body-components", type=int, default=0,
-                   help="body-frame joint positions reduced by PCA to this many dimensions (0: off)")
-    p.add_argument("--velocity-span", type=float, default=0.0,
-                   help="seconds the velocity features difference over (0: consecutive frames)")
-    p.add_argument("--heading-components", type=int, default=0,
+    p.add_argument("--words", type=int, help="codebook size w (default 128; msrc12: 64)")
+    p.add_argument("--components", type=int, help="LPP dimension d (default 20)")
+    p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
+    p.add_argument("--windows", type=float, nargs="+",
+                   help="window lengths in seconds (default 1 2 3; msrc12: 1)")
+    p.add_argument("--body-components", type=int,
+                   help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off)")
+    p.add_argument("--velocity-span", type=float,
+                   help="seconds the velocity features difference over (default 0: consecutive frames; msrc12: 0.2)")
+    p.add_argument("--heading-components", type=int,
                    help="joint positions in the heading frame (world vertical kept) reduced by PCA to this many "
-                        "dimensions (0: off)")
+                        "dimensions (default 0: off)")
     p.add_argument("--acceleration", action="store_true",
                    help="add each frame block's second derivative over the velocity span")
+    p.add_argument("--dnpdl-atoms", type=int,
+                   help="DNP-DL atoms per class (default: min(class size, 20))")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")

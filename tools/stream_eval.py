@@ -21,7 +21,7 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -268,7 +268,7 @@ def frame_predictions(decisions: Sequence[Decision], n_frames: int) -> np.ndarra
 def detections(decisions: Sequence[Decision], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Times (from ``times``, indexed by seq) and labels of the decisions' ``action`` events."""
     found = [(times[min(d.seq, len(times) - 1)], e.label) for d in decisions for e in d.events
-             if e.kind == EVENT_ACTION and e.label != BACKGROUND]
+             if e.kind == EVENT_ACTION]
     return np.asarray([t for t, _ in found], dtype=float), np.asarray([lab for _, lab in found], dtype=str)
 
 
@@ -500,18 +500,24 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
     chosen = select_live_settings(train, config) if config.null_thresholds else None
     if chosen is None:
         bundle = train_bundle(msrc12_training_clips(train, config, config.max_per_class[0]),
-                              config.train_config((1.0,), features=config.feature_candidates()[0]))
+                              msrc12_train_config(config, features=config.feature_candidates()[0]))
         return bundle, LIVE_CODE_ITER, None, []
     # A threshold chosen on development persons replaces the calibrated one, so none is calibrated then;
     # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
     clips = msrc12_training_clips(train, config, chosen.max_per_class)
     variants = config.feature_candidates() if chosen.ensemble else [chosen.features]
-    bundle, *members = [train_bundle(clips, config.train_config((1.0,), calibrate_null=False, features=features,
+    bundle, *members = [train_bundle(clips, msrc12_train_config(config, calibrate_null=False, features=features,
                                                                 tau=chosen.tau, n_atoms=chosen.n_atoms))
                         for features in variants]
     still = gesture_still_threshold(bundle, clips, config.still_quantile) if chosen.still else None
     return replace(bundle, null_threshold=chosen.null_threshold, still_threshold=still), chosen.code_iter, chosen, \
         members
+
+
+def msrc12_train_config(config: StreamEvalConfig, **options: Any) -> TrainConfig:
+    """The :class:`TrainConfig` of an MSRC-12 bundle (``options``: those of ``StreamEvalConfig.train_config``):
+    1 s windows, and the background between gestures a class whose decisions are no action."""
+    return replace(config.train_config((1.0,), **options), null_classes=(BACKGROUND,))
 
 
 def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
@@ -548,7 +554,7 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
                 for t in config.thresholds_at(partial.tau, power):
                     candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto,
                                               still=still, concentration_power=power))
-                    again = [smooth_again(d, t, options, veto, still, power) for d in replayed]
+                    again = [smooth_again(d, t, options, veto, still, power, bundle.null_classes) for d in replayed]
                     scores.append(point_row([point_run(s, d, t) for s, d in zip(dev, again)],
                                             config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
@@ -579,7 +585,7 @@ def _candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig,
         clips = msrc12_training_clips(fit, config, cap)
         trained = {}
         for features, atoms in itertools.product(variants, dict.fromkeys(config.dnpdl_atoms)):
-            train = config.train_config((1.0,), calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
+            train = msrc12_train_config(config, calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
             bundles = train_bundles(clips, train, [{"tau": tau} for tau in taus])
             # The decisions say whether they were still; the choice keeps or drops the gate (smooth_again).
             still = gesture_still_threshold(bundles[0], clips, config.still_quantile)
@@ -608,7 +614,7 @@ def _describe(settings: LiveSettings) -> str:
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
                  neighbor_veto: bool = False, still: bool = True,
-                 concentration_power: float = 1.0) -> list[Decision]:
+                 concentration_power: float = 1.0, null_classes: Collection[str] = ()) -> list[Decision]:
     """The decisions of an engine with null threshold ``threshold``, from those of one without a threshold.
 
     Null rejection and smoothing act after classification and never feed back
@@ -620,9 +626,9 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     Parameters
     ----------
     decisions : sequence of Decision
-        One stream's decisions from an engine whose bundle has no null threshold.  There every
-        classification but a still one has a raw label; a decision without one that is not still is
-        the end of the stream (its events come from resetting the smoother) and is left out.
+        One stream's decisions from an engine whose bundle has no null threshold.  A decision
+        without a raw label or scores is the end of the stream (its events come from resetting the
+        smoother) and is left out.
     threshold : float
     options : dict
         ``enter`` and ``exit`` of the engine.
@@ -635,6 +641,8 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         The engine's ``concentration_power``; the decisions must come from an engine at 1 with at
         least two classes in their ``scores`` (the confidence is re-derived from them) and one window
         length (with several, the window a decision goes by depends on the power too).
+    null_classes : collection of str
+        The bundle's ``null_classes``: a decision naming one has no raw label.
 
     Returns
     -------
@@ -643,12 +651,12 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     smoother = HysteresisSmoother(**options)
     out = []
     for d in decisions:
-        if d.raw_label is None and not d.still:
+        if d.raw_label is None and not d.scores:
             continue
         named = d.raw_label if d.raw_label is not None else d.scores[0][0]
         if concentration_power != 1.0:
             d = replace(d, confidence=_powered_confidence(d, concentration_power))
-        known = d.confidence >= threshold and not (still and d.still) \
+        known = d.confidence >= threshold and not (still and d.still) and named not in null_classes \
             and not (neighbor_veto and neighbor_vetoes(named, d.neighbors))
         raw = named if known else None
         smoothed = smoother.update(raw, d.confidence, d.t)

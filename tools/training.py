@@ -84,6 +84,9 @@ class TrainConfig:
     # False: no calibration probe and no threshold, for callers that choose the threshold themselves
     # (the MSRC-12 evaluation picks it on development persons); the probes are half the training time.
     calibrate_null: bool = True
+    # Labels trained as classes whose decisions are no action (the bundle's null_classes: MSRC-12's
+    # background between gestures); the stillness quantile is taken over the other clips.
+    null_classes: tuple[str, ...] = ()
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
     # Processes for the two independent DNP-DL fits (calibration probe and final model); 1 fits them in turn.
@@ -306,6 +309,9 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
         raise ValueError("training needs labelled clips of at least two classes")
+    absent = sorted(set(config.null_classes) - {c.label for c in clips})
+    if absent:
+        raise ValueError(f"null classes {absent} label no training clip")
     say = progress or (lambda message: None)
     timings: dict[str, float] = {}
     start = time.perf_counter()
@@ -351,7 +357,8 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         model, threshold = DNPDL(**dnpdl).fit(fit_vectors, fit_labels), None
         timings["dnpdl_s"] = time.perf_counter() - t0
 
-    still = still_threshold_of(featurizer, clips, min(config.window_lengths_s), config.still_quantile) \
+    actions = [c for c in clips if c.label not in config.null_classes]
+    still = still_threshold_of(featurizer, actions, min(config.window_lengths_s), config.still_quantile) \
         if config.calibrate_null else None
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
     library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
@@ -374,7 +381,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     bundle = ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
                          adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
                          null_threshold=threshold, fps=float(np.median(fps)), still_threshold=still,
-                         metadata=metadata)
+                         null_classes=tuple(config.null_classes), metadata=metadata)
     return _Trained(bundle, model, fit_vectors, fit_labels)
 
 
