@@ -82,7 +82,9 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,
                                                                                        capsys):
     from tabow.streamer.datasets import load_msrc12
+    from tabow.tools import stream_eval
     from tabow.tools.stream_eval import BACKGROUND, replay
+    from tabow.tools.training import train_bundle
 
     model = tmp_path / "msrc12.npz"
     main(["train", "msrc12", "--data", str(msrc12_dir), "--subjects", "p01", "--out", str(model),
@@ -92,7 +94,13 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
     assert trained.null_classes == (BACKGROUND,) and trained.window_lengths_s == (1.0,) and trained.n_words == 64
     assert trained.featurizer.get_params()["velocity_span_s"] == 0.2
     assert trained.classifier.dictionary.shape[1] <= 13 * 10
-    assert trained.still_threshold is not None
+    # What a fold of the evaluation trains on the same persons, its threshold left to the fold's choice.
+    config = stream_eval.StreamEvalConfig()
+    clips = stream_eval.msrc12_training_clips(load_msrc12(msrc12_dir, persons=[1]), config, 300)
+    fold = train_bundle(clips, stream_eval.msrc12_train_config(config, calibrate_null=False, n_atoms=10,
+                                                               features=config.feature_candidates()[0]))
+    np.testing.assert_array_equal(trained.classifier.dictionary, fold.classifier.dictionary)
+    assert trained.still_threshold == stream_eval.gesture_still_threshold(fold, clips, config.still_quantile)
     assert "no action also when it names background" in capsys.readouterr().out
     stream = load_msrc12(msrc12_dir, persons=[2])[0]
     decisions = replay(trained, stream.clip, stream="p2")
@@ -160,9 +168,11 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     assert (hdm.dnpdl_tau_grid, hdm.word_grid) == ((0.01,), (16, 32))
 
 
-@pytest.mark.parametrize("flags, veto, power", [((), False, 1.0), (("--neighbor-veto",), True, 1.0),
-                                               (("--concentration-power", "0"), False, 0.0)])
-def test_serve_hands_the_neighbor_veto_and_concentration_power_to_every_stream(tmp_path, flags, veto, power):
+@pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),
+                                                      (("--concentration-power", "0"), False, 0.0, 8),
+                                                      (("--code-iter", "30"), False, 1.0, 30)])
+def test_serve_hands_the_neighbor_veto_concentration_power_and_fista_steps_to_every_stream(tmp_path, flags, veto,
+                                                                                          power, steps):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage
     from tabow.tools.live import make_server
@@ -173,6 +183,7 @@ def test_serve_hands_the_neighbor_veto_and_concentration_power_to_every_stream(t
     server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
     assert server.engine.streams["cam/0"].neighbor_veto is veto
     assert server.engine.streams["cam/0"].concentration_power == power
+    assert server.engine.streams["cam/0"].code_iter == steps
 
 
 def test_serve_null_threshold_replaces_the_models_own(tmp_path):
@@ -224,6 +235,13 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
     assert f"{what} must be" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])
+def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one(value, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--code-iter", value])
+    assert "--code-iter: expected a whole number" in capsys.readouterr().err
 
 
 def test_serve_leans_each_stream_on_its_context(tmp_path):

@@ -39,6 +39,17 @@ still_threshold = _threshold_type("stillness threshold")
 concentration_power = _threshold_type("concentration power")
 
 
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
 def with_thresholds(bundle: Any, args: argparse.Namespace) -> Any:
     """The bundle with the null and stillness thresholds the command line gives in place of its own."""
     if args.null_threshold is not None:
@@ -61,6 +72,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
                              concentration_power=args.concentration_power, members=members,
+                             **({} if args.code_iter is None else {"code_iter": args.code_iter}),
                              context_half_life_s=half_life_s, context_weight=weight)
 
 
@@ -213,6 +225,9 @@ def add_parsers(sub) -> None:
                    help="a decision's confidence is its class scores' margin times the code concentration to the "
                         "power P (1, the default: the score the model's null threshold was calibrated on; 0: the "
                         "margin alone, with a --null-threshold of its own)")
+    p.add_argument("--code-iter", type=positive_int, metavar="N",
+                   help="FISTA steps coding each decision's window (default: the engine's, 8, chosen on HDM05 "
+                        "training actors; MSRC-12's folds chose 30)")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")

@@ -516,8 +516,10 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
 
 def msrc12_train_config(config: StreamEvalConfig, **options: Any) -> TrainConfig:
     """The :class:`TrainConfig` of an MSRC-12 bundle (``options``: those of ``StreamEvalConfig.train_config``):
-    1 s windows, and the background between gestures a class whose decisions are no action."""
-    return replace(config.train_config((1.0,), **options), null_classes=(BACKGROUND,))
+    1 s windows, the background between gestures a class whose decisions are no action, and (when it
+    calibrates) the stillness threshold the ``still_quantile`` of the gesture instances' spreads."""
+    return replace(config.train_config((1.0,), **options), null_classes=(BACKGROUND,),
+                   still_quantile=config.still_quantile)
 
 
 def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
