@@ -79,6 +79,29 @@ def test_the_stillness_threshold_is_the_quantile_of_the_shortest_windows_spreads
     assert train_bundle(clips, TrainConfig(still_quantile=None, **params)).still_threshold is None
 
 
+def test_frames_of_lost_tracking_do_not_count_as_a_still_body():
+    from dataclasses import replace
+
+    from tabow.tools.training import still_threshold_of
+
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    bundle = train_bundle(clips, TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0,
+                                             dnpdl={"max_iter": 3}, n_jobs=1))
+    # A Kinect that loses the body reports zeros: two seconds of them in the middle of every clip.
+    lost = []
+    for c in clips:
+        gap = np.zeros((round(2 * c.fps), *c.positions.shape[1:]), dtype=c.positions.dtype)
+        half = len(c.positions) // 2
+        valid = np.r_[c.valid_mask()[:half], np.zeros(len(gap), bool), c.valid_mask()[half:]]
+        lost.append(replace(c, positions=np.concatenate([c.positions[:half], gap, c.positions[half:]]), valid=valid))
+    whole = still_threshold_of(bundle.featurizer, clips, 1.0, 0.05)
+    assert whole > 0
+    # The gap joins the clip's halves, so a few windows span the seam; the lost frames add none of their own.
+    assert still_threshold_of(bundle.featurizer, lost, 1.0, 0.05) == pytest.approx(whole, rel=0.1)
+    unmarked = [replace(c, valid=None) for c in lost]
+    assert still_threshold_of(bundle.featurizer, unmarked, 1.0, 0.05) < 0.1 * whole
+
+
 def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
     from tabow.engine.stillness import window_spreads
 

@@ -6,8 +6,8 @@ import argparse
 import logging
 import sys
 import time
-from dataclasses import replace
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -234,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a model bundle from a dataset")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"])
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
-    p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors")
+    p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, help="model bundle to write (.npz)")
     p.add_argument("--words", type=int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=int, help="LPP dimension d (default 20)")

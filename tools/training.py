@@ -424,11 +424,17 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
 def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], window_s: float,
                        quantile: float | None) -> float | None:
     """The ``quantile`` of the clips' pose spreads over windows of ``window_s`` seconds (see
-    :mod:`tabow.engine.stillness`); None without a quantile or when no clip fills a window."""
+    :mod:`tabow.engine.stillness`) of their usable frames; None without a quantile or when no clip fills a
+    window.
+
+    Frames of lost tracking (marked invalid, or not finite) are left out, as the engine skips them: the
+    zeros a Kinect reports for a lost body would be windows of no spread, read as a performer standing
+    still (eight of MSRC-12's gesture instances are nothing else).
+    """
     if quantile is None:
         return None
-    spreads = [window_spreads(featurizer.normalised_joints(c.positions), max(1, round(window_s * c.fps)))
-               for c in clips]
+    spreads = [window_spreads(featurizer.normalised_joints(c.positions[usable_frames(c)]),
+                              max(1, round(window_s * c.fps))) for c in clips]
     spreads = np.concatenate(spreads) if spreads else np.zeros(0)
     spreads = spreads[np.isfinite(spreads)]  # windows over frames with lost joints have none
     if spreads.size == 0:
