@@ -184,7 +184,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
                        bind=not args.connect, idle_timeout_s=args.idle_timeout,
                        ready=lambda e: print(f"recording frames on {e}", file=sys.stderr))
-    print(f"wrote {args.out}: {len(recording.streams)} streams, {sum(s.n_frames for s in recording.streams)} frames", file=sys.stderr)
+    frames = sum(s.n_frames for s in recording.streams)
+    print(f"wrote {args.out}: {len(recording.streams)} streams, {frames} frames", file=sys.stderr)
     return 0
 
 
