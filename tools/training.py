@@ -429,7 +429,7 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
 
     Frames of lost tracking (marked invalid, or not finite) are left out, as the engine skips them: the
     zeros a Kinect reports for a lost body would be windows of no spread, read as a performer standing
-    still (eight of MSRC-12's gesture instances are nothing else).
+    still (12 of MSRC-12's 6,243 gesture instances hold no two usable frames).
     """
     if quantile is None:
         return None
