@@ -19,13 +19,15 @@ from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, _development_
                                      point_row, point_run, replay, smooth_again)
 
 
-def fold_arguments(description: str) -> argparse.ArgumentParser:
-    """A parser with the scripts' shared ``--data``, ``--fold`` and ``--taus``."""
+def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentParser:
+    """A parser with the scripts' shared ``--data``, ``--fold`` and (for scripts that decide at several)
+    ``--taus``."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", default="../shared/data")
     parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
-    parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
-                        help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
+    if taus:
+        parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
+                            help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
     return parser
 
 

@@ -12,7 +12,6 @@ that fold's.
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 from pathlib import Path
 
@@ -22,14 +21,13 @@ from tabow.tools.cli import build_parser, dataset_dir, main as tabow
 from tabow.tools.live import make_server
 from tabow.tools.stream_eval import StreamEvalConfig, _stream_name, person_folds, point_row, point_run
 
+from msrc_folds import fold_arguments
+
 SERVE_FLAGS = ["--code-iter", "30", "--neighbor-veto", "--concentration-power", "0", "--null-threshold", "0.25"]
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", default="../shared/data")
-    parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
-    args = parser.parse_args()
+    args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
     root = dataset_dir("msrc12", args.data)
     config = StreamEvalConfig()
     persons = sorted({s.person for s in load_msrc12(root)})
