@@ -14,6 +14,7 @@ import pytest
 import zmq
 
 from tabow.engine.server import RecognitionServer
+from tabow.models.bundle import ModelBundle
 from tabow.streamer import datasets
 from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.generated import MotionGenerator
@@ -504,3 +505,75 @@ def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
     args = build_parser().parse_args(["eval", "msrc12", "--dnpdl-atoms", "30"])
     assert stream_eval.config_from_args(args).dnpdl_atoms == (30,)
     assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)
+
+
+def _served_pair(tmp_path):
+    from engine_support import small_bundle
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    member = small_bundle(body_components=4, velocity_span_s=0.2).save(tmp_path / "member.npz")
+    return model, member
+
+
+SERVE_SETTINGS = {"eval": ["--null-thresholds", "0.05", "--neighbor-veto", "1", "--concentration-powers", "0",
+                           "--code-iters", "30"],
+                  "serve": ["--null-threshold", "0.05", "--neighbor-veto", "--concentration-power", "0",
+                            "--code-iter", "30"]}
+
+
+def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_settings(tmp_path):
+    from tabow.streamer.sources import ClipSource
+    from tabow.tools.live import make_server
+
+    model, member = _served_pair(tmp_path)
+    members = ["--member", str(member)]
+    bundle, options = stream_eval.served_model(
+        cli.build_parser().parse_args(["eval", "stream", "--model", str(model), *members, *SERVE_SETTINGS["eval"]]))
+    assert bundle.null_threshold == 0.05 and len(options["members"]) == 1
+    assert {k: v for k, v in options.items() if k != "members"} == {"neighbor_veto": True, "concentration_power": 0.0,
+                                                                   "code_iter": 30}
+    server = make_server(cli.build_parser().parse_args(["serve", "--model", str(model), *members,
+                                                        *SERVE_SETTINGS["serve"]]))
+    clip = MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat", "wave-right"], idle_s=(0.5, 1.0))
+    served = [d for d in (server.engine.process(m, now=0.0) for m in ClipSource(clip, stream="s0", speed=0))
+              if d is not None]
+    evaluated = stream_eval.replay(bundle, clip, "s0", **options)
+    unserved = stream_eval.replay(ModelBundle.load(model), clip, "s0")
+
+    def seen(decisions):
+        return [(d.seq, d.label, d.raw_label, d.confidence, d.events) for d in decisions]
+
+    assert seen(evaluated) == seen(served) != seen(unserved)
+
+
+def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
+    model, member = _served_pair(tmp_path)
+    (tmp_path / "streams").mkdir()
+    held_out = MotionGenerator("kinect-v1", fps=30.0, seed=99)
+    save_clip(tmp_path / "streams" / "stream0.npz", held_out.stream(["squat", "wave-right"], idle_s=(0.5, 1.0)))
+    out = tmp_path / "served.json"
+    assert cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model),
+                     "--member", str(member), *SERVE_SETTINGS["eval"], "--json", str(out)]) == 0
+    _, row = _load(out)
+    assert row["served"] == {"model": str(model), "members": [str(member)], "null_threshold": 0.05,
+                             "neighbor_veto": True, "concentration_power": 0.0, "code_iter": 30}
+    assert _fraction(row["frame_accuracy"])
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--code-iters", "8", "30"], "--code-iters takes one value"),
+    (["--neighbor-veto", "0", "1"], "--neighbor-veto takes one value"),
+    (["--null-thresholds", "0.1", "0.2"], "--null-thresholds takes one value"),
+])
+def test_eval_of_a_pretrained_model_refuses_candidates_it_cannot_choose_between(tmp_path, flags, message):
+    model, _ = _served_pair(tmp_path)
+    (tmp_path / "streams").mkdir()
+    save_clip(tmp_path / "streams" / "stream0.npz",
+              MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat"], idle_s=(0.5, 1.0)))
+    with pytest.raises(SystemExit, match=message):
+        cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model), *flags])
+
+
+def test_eval_refuses_members_without_a_model(tmp_path):
+    with pytest.raises(SystemExit, match="--member joins a --model"):
+        cli.main(["eval", "cmu-mocap6", "--data", str(tmp_path), "--member", str(tmp_path / "m.npz")])

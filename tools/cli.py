@@ -316,7 +316,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", help="write PNG plots into this folder")
     p.add_argument("--train", help="stream: folder of training clips")
     p.add_argument("--streams", help="stream: folder of continuous recordings with frame_labels")
-    p.add_argument("--model", help="stream protocols: use this bundle instead of training per fold")
+    p.add_argument("--model", help="stream protocols: use this bundle instead of training per fold, served as "
+                                   "tabow serve serves it: --member, --null-thresholds, --neighbor-veto, "
+                                   "--concentration-powers and --code-iters then take one value each, as serve's "
+                                   "--member, --null-threshold, --neighbor-veto, --concentration-power, --code-iter")
+    p.add_argument("--member", action="append", metavar="MODEL",
+                   help="with --model: a further bundle of the same classes and layout; decisions average the "
+                        "models' class scores (repeat for more)")
     p.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
     p.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
     p.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
@@ -326,7 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
     p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
-    p.add_argument("--null-thresholds", type=float, nargs="*",
+    p.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
     p.add_argument("--taus", type=float, nargs="+",
@@ -334,14 +340,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
                         "the other of its two best classes, chosen with the null threshold (0 1)")
-    p.add_argument("--concentration-powers", type=float, nargs="+",
+    p.add_argument("--concentration-powers", type=live.concentration_power, nargs="+",
                    help="msrc12: candidate powers of the code concentration in a decision's confidence (its "
                         "class scores' margin times the concentration to the power; 0: the margin alone), chosen "
                         "with the null threshold (1 0)")
     p.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")
-    p.add_argument("--code-iters", type=int, nargs="+",
+    p.add_argument("--code-iters", type=live.positive_int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")

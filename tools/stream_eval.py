@@ -298,11 +298,13 @@ class FrameRun:
     pred: np.ndarray
 
 
-def run_frames(bundle: Any, streams: Sequence[Clip], config: StreamEvalConfig) -> list[FrameRun]:
-    """Replay each labelled stream and read per-frame predictions."""
+def run_frames(bundle: Any, streams: Sequence[Clip], config: StreamEvalConfig,
+               **engine_options: Any) -> list[FrameRun]:
+    """Replay each labelled stream (through an engine with ``engine_options`` too) and read per-frame
+    predictions."""
     runs = []
     for k, clip in enumerate(streams):
-        decisions = replay(bundle, clip, stream=f"s{k}", **config.engine_options())
+        decisions = replay(bundle, clip, stream=f"s{k}", **config.engine_options(), **engine_options)
         runs.append(FrameRun(Path(clip.source or f"stream{k}").name, clip.fps, np.asarray(clip.frame_labels, str),
                              frame_predictions(decisions, clip.n_frames)))
     return runs
@@ -896,6 +898,57 @@ def _load_bundle(path: str):
     return ModelBundle.load(path)
 
 
+# The protocols' candidate flags that set the engine, each read as its one value when a pretrained model is
+# evaluated as served: (attribute, flag, the Engine option it sets).
+SERVED_SETTINGS = (("neighbor_veto", "--neighbor-veto", "neighbor_veto"),
+                   ("concentration_powers", "--concentration-powers", "concentration_power"),
+                   ("code_iters", "--code-iters", "code_iter"))
+
+
+def served_model(args: Any) -> tuple[Any, dict[str, Any]]:
+    """The bundle of ``--model`` and the engine options ``tabow serve`` would run it with.
+
+    ``--member`` adds ensemble members (serve's ``--member``); ``--null-thresholds T`` replaces the bundle's
+    threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
+    ``--concentration-powers P`` and ``--code-iters N`` are serve's ``--neighbor-veto``,
+    ``--concentration-power`` and ``--code-iter``.  Each takes one value here: with no fold, there is
+    nothing to choose between several.
+
+    Returns
+    -------
+    bundle : ModelBundle
+    options : dict
+        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` (``members`` always, the others when given).
+    """
+    bundle = _load_bundle(args.model)
+    threshold = _served_value(args, "null_thresholds", "--null-thresholds")
+    if threshold is not None:
+        bundle = replace(bundle, null_threshold=float(threshold) or None)
+    options: dict[str, Any] = {"members": [_load_bundle(path) for path in getattr(args, "member", None) or ()]}
+    for attribute, flag, option in SERVED_SETTINGS:
+        value = _served_value(args, attribute, flag)
+        if value is not None:
+            options[option] = bool(value) if option == "neighbor_veto" else value
+    return bundle, options
+
+
+def _served_value(args: Any, attribute: str, flag: str) -> Any:
+    """The one value of candidate flag ``flag`` (None when not given)."""
+    values = getattr(args, attribute, None)
+    if not values:
+        return None
+    if len(values) > 1:
+        raise SystemExit(f"tabow eval --model: {flag} takes one value, the served engine's (got {len(values)}: "
+                         f"{' '.join(str(v) for v in values)}); several are candidates only when folds choose")
+    return values[0]
+
+
+def _served_record(args: Any, bundle: Any, options: dict[str, Any]) -> dict[str, Any]:
+    """What a pretrained-model row was served with, for its JSON."""
+    return {"model": args.model, "members": list(getattr(args, "member", None) or ()),
+            "null_threshold": bundle.null_threshold, **{k: v for k, v in options.items() if k != "members"}}
+
+
 def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
     from .cli import dataset_dir
@@ -904,8 +957,10 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        runs = msrc12_replay(_load_bundle(args.model), streams, config)
-        return "pretrained-model", point_row(runs, config.tolerance_s), runs
+        bundle, options = served_model(args)
+        runs = msrc12_replay(bundle, streams, config, **options)
+        return "pretrained-model", {**point_row(runs, config.tolerance_s),
+                                    "served": _served_record(args, bundle, options)}, runs
     if len(persons) < 2:
         raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
@@ -924,7 +979,7 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     if args.max_frames:
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
-        return "pretrained-model", *_frame_result(run_frames(_load_bundle(args.model), takes, config), config)
+        return "pretrained-model", *_served_frame_result(args, takes, config)
     protocol = TakeProtocol()
     if args.windows:
         protocol = replace(protocol, window_sets=(tuple(float(w) for w in args.windows),))
@@ -949,6 +1004,13 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
     return frame_row(runs, config.iou), runs
 
 
+def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig):
+    """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
+    bundle, options = served_model(args)
+    row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
+    return {**row, "served": _served_record(args, bundle, options)}, runs
+
+
 def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_clip_folder
 
@@ -957,24 +1019,24 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
     if not streams:
         raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
-    if args.model:
-        bundle = _load_bundle(args.model)
-    else:
-        clips = load_clip_folder(args.train)
-        say(f"training on {len(clips)} clips from {args.train}")
-        bundle = train_bundle(clips, config.train_config((1.0, 2.0, 3.0)), progress=say)
     say(f"replaying {len(streams)} streams")
+    if args.model:
+        return "held-out-streams", *_served_frame_result(args, streams, config)
+    clips = load_clip_folder(args.train)
+    say(f"training on {len(clips)} clips from {args.train}")
+    bundle = train_bundle(clips, config.train_config((1.0, 2.0, 3.0)), progress=say)
     return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
 
 
 def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig,
-                    settle_s: float = 1.0) -> dict[str, Any]:
-    """Each clip replayed alone: the share of its decisions after ``settle_s`` that name its class."""
+                    settle_s: float = 1.0, **engine_options: Any) -> dict[str, Any]:
+    """Each clip replayed alone (through an engine with ``engine_options`` too): the share of its decisions
+    after ``settle_s`` that name its class."""
     shares, nulls, per_class = [], [], {}
     for k, clip in enumerate(clips):
         # Decisions that begin or end a segment are left out (the stream's last one ends it);
         # an ``action`` event leaves the label as it is.
-        labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options())
+        labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options(), **engine_options)
                   if d.seq >= settle_s * clip.fps and not any(e.kind in SEGMENT_EVENTS for e in d.events)]
         if not labels:
             continue
@@ -1001,11 +1063,14 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     from .protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
 
     root = dataset_dir("hdm05", args.data)
-    train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
-    bundle = _load_bundle(args.model) if args.model else train_bundle(
-        train, TrainConfig(random_state=config.seed), progress=say)
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
+    if args.model:
+        bundle, options = served_model(args)
+        return "cross-actor-replay", {**clip_replay_row(bundle, test, config, **options),
+                                      "served": _served_record(args, bundle, options)}, []
+    train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
+    bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)
     return "cross-actor-replay", clip_replay_row(bundle, test, config), []
 
 
@@ -1018,6 +1083,8 @@ def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None 
 
     ``config``: the protocol's parameters (default: :func:`config_from_args`).
     """
+    if getattr(args, "member", None) and not args.model:
+        raise SystemExit(f"tabow eval {args.dataset}: --member joins a --model (folds train their own ensembles)")
     config = config or config_from_args(args)
     start = time.perf_counter()
     key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
