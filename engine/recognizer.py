@@ -180,9 +180,12 @@ class StreamRecognizer:
     window_lengths_s : tuple of float, optional
         Window lengths in seconds; default the bundle's.
     hop : int, optional
-        Frames between decisions; default the slower of 10 Hz and every frame
-        at the stream's current frame rate.  Decisions fall on frames whose
-        seq starts a hop-long bucket, at a phase fixed by the stream's name.
+        Frames between decisions; default the slower of ``decision_rate_hz`` and
+        every frame at the stream's current frame rate.  Decisions fall on frames
+        whose seq starts a hop-long bucket, at a phase fixed by the stream's name.
+    decision_rate_hz : float
+        Decisions per second without a ``hop`` (10: a label follows a change at
+        most 0.1 s after the window does; more cost a window coding each).
     top_k : int
         Library neighbours attached to each decision.
     neighbors_classes : int
@@ -245,6 +248,7 @@ class StreamRecognizer:
         bundle: Any,
         window_lengths_s: tuple[float, ...] | None = None,
         hop: int | None = None,
+        decision_rate_hz: float = DECISION_RATE_HZ,
         top_k: int = 5,
         neighbors_classes: int = 2,
         min_fill: float = MIN_FILL,
@@ -269,6 +273,8 @@ class StreamRecognizer:
             raise ValueError(f"window lengths must be positive seconds, got {lengths}")
         if hop is not None and hop < 1:
             raise ValueError(f"hop must be >= 1 frame, got {hop}")
+        if not (np.isfinite(decision_rate_hz) and decision_rate_hz > 0):
+            raise ValueError(f"decision_rate_hz must be finite and > 0, got {decision_rate_hz}")
         if not 0 < min_fill <= 1:
             raise ValueError(f"min_fill must be in (0, 1], got {min_fill}")
         if not (np.isfinite(concentration_power) and concentration_power >= 0):
@@ -276,6 +282,7 @@ class StreamRecognizer:
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
         self.hop = hop
+        self.decision_rate_hz = float(decision_rate_hz)
         self.top_k = int(top_k)
         self.neighbors_classes = int(neighbors_classes)
         self.min_fill = float(min_fill)
@@ -319,6 +326,7 @@ class StreamRecognizer:
                 raise ValueError(f"ensemble member {k} has classes {names} and layout {member.input_layout!r}; "
                                  f"the model has {self._class_names} and {self._layout!r}")
             out.append(StreamRecognizer(member, window_lengths_s=self.window_lengths_s, hop=self.hop,
+                                        decision_rate_hz=self.decision_rate_hz,
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
                                         restart_gap=self.restart_gap, code_iter=self.code_iter,
                                         code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
@@ -330,7 +338,7 @@ class StreamRecognizer:
         """Frames between decisions at the current frame rate."""
         if self.hop is not None:
             return self.hop
-        return max(1, round((self._fps or DECISION_RATE_HZ) / DECISION_RATE_HZ))
+        return max(1, round((self._fps or self.decision_rate_hz) / self.decision_rate_hz))
 
     @property
     def window_frames(self) -> tuple[int, ...]:

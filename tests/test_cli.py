@@ -237,6 +237,26 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     assert f"{what} must be" in capsys.readouterr().err
 
 
+def test_serve_decision_rate_sets_every_streams_hop(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    for flags, hop in (((), 3), (("--decision-rate", "30"), 1), (("--decision-rate", "7.5"), 4)):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
+        assert clip.fps == 30.0 and server.engine.streams["cam/0"].hop_ == hop
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "fast"])
+def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(value, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--decision-rate", value])
+    assert "decision rate must be" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])
 def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one(value, capsys):
     with pytest.raises(SystemExit):

@@ -404,3 +404,17 @@ def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine
 def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, match):
     with pytest.raises(ValueError, match=match):
         Engine(bundle, **options)
+
+
+@pytest.mark.parametrize("rate, hop", [(30.0, 1), (15.0, 2), (100.0, 1), (4.0, 8)])
+def test_decision_rate_sets_the_hop_at_the_streams_frame_rate(bundle, stream, rate, hop):
+    recognizer = StreamRecognizer(bundle, decision_rate_hz=rate)
+    decisions = run(recognizer, frames(stream)[:200])
+    assert recognizer.hop_ == hop
+    assert set(np.diff([d.seq for d in decisions[1:]])) == {hop}
+
+
+@pytest.mark.parametrize("rate", [0.0, -5.0, float("nan"), float("inf")])
+def test_decision_rate_must_be_a_positive_finite_number(bundle, rate):
+    with pytest.raises(ValueError, match="decision_rate_hz"):
+        StreamRecognizer(bundle, decision_rate_hz=rate)

@@ -516,9 +516,9 @@ def _served_pair(tmp_path):
 
 
 SERVE_SETTINGS = {"eval": ["--null-thresholds", "0.05", "--neighbor-veto", "1", "--concentration-powers", "0",
-                           "--code-iters", "30"],
+                           "--code-iters", "30", "--decision-rate", "15"],
                   "serve": ["--null-threshold", "0.05", "--neighbor-veto", "--concentration-power", "0",
-                            "--code-iter", "30"]}
+                            "--code-iter", "30", "--decision-rate", "15"]}
 
 
 def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_settings(tmp_path):
@@ -527,8 +527,8 @@ def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_setting
 
     model, member = _served_pair(tmp_path)
     members = ["--member", str(member)]
-    bundle, options = stream_eval.served_model(
-        cli.build_parser().parse_args(["eval", "stream", "--model", str(model), *members, *SERVE_SETTINGS["eval"]]))
+    args = cli.build_parser().parse_args(["eval", "stream", "--model", str(model), *members, *SERVE_SETTINGS["eval"]])
+    bundle, options = stream_eval.served_model(args)
     assert bundle.null_threshold == 0.05 and len(options["members"]) == 1
     assert {k: v for k, v in options.items() if k != "members"} == {"neighbor_veto": True, "concentration_power": 0.0,
                                                                    "code_iter": 30}
@@ -537,13 +537,16 @@ def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_setting
     clip = MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat", "wave-right"], idle_s=(0.5, 1.0))
     served = [d for d in (server.engine.process(m, now=0.0) for m in ClipSource(clip, stream="s0", speed=0))
               if d is not None]
-    evaluated = stream_eval.replay(bundle, clip, "s0", **options)
+    evaluated = stream_eval.replay(bundle, clip, "s0", **stream_eval.config_from_args(args).engine_options(),
+                                   **options)
     unserved = stream_eval.replay(ModelBundle.load(model), clip, "s0")
 
     def seen(decisions):
         return [(d.seq, d.label, d.raw_label, d.confidence, d.events) for d in decisions]
 
     assert seen(evaluated) == seen(served) != seen(unserved)
+    # 15 decisions a second of a 30 fps stream: one every other frame.
+    assert {b.seq - a.seq for a, b in zip(evaluated, evaluated[1:-1])} == {2}
 
 
 def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
@@ -556,7 +559,8 @@ def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
                      "--member", str(member), *SERVE_SETTINGS["eval"], "--json", str(out)]) == 0
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [str(member)], "null_threshold": 0.05,
-                             "neighbor_veto": True, "concentration_power": 0.0, "code_iter": 30}
+                             "decision_rate_hz": 15.0, "neighbor_veto": True, "concentration_power": 0.0,
+                             "code_iter": 30}
     assert _fraction(row["frame_accuracy"])
 
 

@@ -351,6 +351,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
+    p.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
+                   help="stream protocols: the engine's decisions per second in every replay (10; serve's "
+                        "--decision-rate)")
     p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
     p.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
     p.set_defaults(func=cmd_eval)

@@ -273,7 +273,8 @@ def held_out_fold(takes: Sequence[Clip], test: int, choice: Choice, config: Stre
     still = bundle.still_threshold if choice.still else None
     clip = takes[test]
     decisions = replay(replace(bundle, null_threshold=threshold, still_threshold=still), clip, stream=f"s{test}",
-                       enter=choice.enter, exit=choice.exit, min_fill=choice.min_fill)
+                       enter=choice.enter, exit=choice.exit, min_fill=choice.min_fill,
+                       decision_rate_hz=config.decision_rate_hz)
     run = FrameRun(Path(clip.source or f"take{test}").name, clip.fps, np.asarray(clip.frame_labels, str),
                    frame_predictions(decisions, clip.n_frames))
     return run, threshold

@@ -39,6 +39,17 @@ still_threshold = _threshold_type("stillness threshold")
 concentration_power = _threshold_type("concentration power")
 
 
+def decision_rate(text: str) -> float:
+    """An argparse type: decisions per second, a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"decision rate must be a number of Hz, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"decision rate must be a finite number of Hz > 0, got {text!r}")
+    return value
+
+
 def positive_int(text: str) -> int:
     """An argparse type: a whole number >= 1."""
     try:
@@ -72,6 +83,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
                              concentration_power=args.concentration_power, members=members,
+                             decision_rate_hz=args.decision_rate,
                              **({} if args.code_iter is None else {"code_iter": args.code_iter}),
                              context_half_life_s=half_life_s, context_weight=weight)
 
@@ -229,6 +241,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--code-iter", type=positive_int, metavar="N",
                    help="FISTA steps coding each decision's window (default: the engine's, 8, chosen on HDM05 "
                         "training actors; MSRC-12's folds chose 30)")
+    p.add_argument("--decision-rate", type=decision_rate, default=10.0, metavar="HZ",
+                   help="decisions per second of each stream (default 10; at most one per frame): more follow a "
+                        "change of action sooner, each costing a window coding; the hysteresis counts decisions "
+                        "(2 to adopt a label, 3 to drop it), so it also lets a label flicker sooner")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")

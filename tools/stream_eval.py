@@ -31,7 +31,7 @@ import numpy as np
 
 from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, margin_confidence,
                                     neighbor_vetoes)
-from tabow.engine.recognizer import LIVE_CODE_ITER, Decision, Engine
+from tabow.engine.recognizer import DECISION_RATE_HZ, LIVE_CODE_ITER, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
@@ -158,6 +158,8 @@ class StreamEvalConfig:
         0.792 / 0.828 for the best single variant).
     enter, exit : int
         The engine's hysteresis (decisions to adopt / to drop a label).
+    decision_rate_hz : float
+        The engine's decisions per second in every replay (``StreamRecognizer``'s ``decision_rate_hz``).
     window_lengths_s : tuple of float, optional
         Engine and training window lengths; None: the protocol's default.
     n_words, adjacency : int, str
@@ -203,6 +205,7 @@ class StreamEvalConfig:
     dev_streams: int = 100
     enter: int = 2
     exit: int = 3
+    decision_rate_hz: float = DECISION_RATE_HZ
     iou: float = 0.5
     workers: int = 2
     seed: int = 0
@@ -234,8 +237,9 @@ class StreamEvalConfig:
                 for v in dict.fromkeys(self.velocity_spans) for h in dict.fromkeys(self.heading_components)
                 for a in dict.fromkeys(self.accelerations)]
 
-    def engine_options(self) -> dict[str, int]:
-        return {"enter": self.enter, "exit": self.exit}
+    def engine_options(self) -> dict[str, float]:
+        """The :class:`Engine` options every replay of the protocol shares."""
+        return {"enter": self.enter, "exit": self.exit, "decision_rate_hz": self.decision_rate_hz}
 
 
 # -- replay ----------------------------------------------------------------------------------------
@@ -635,7 +639,7 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         smoother) and is left out.
     threshold : float
     options : dict
-        ``enter`` and ``exit`` of the engine.
+        The engine's options; its ``enter`` and ``exit`` are read.
     neighbor_veto : bool
         The engine's ``neighbor_veto``; the decisions must come from an engine without it.
     still : bool
@@ -652,7 +656,7 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     -------
     list of Decision
     """
-    smoother = HysteresisSmoother(**options)
+    smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"])
     out = []
     for d in decisions:
         if d.raw_label is None and not d.scores:
@@ -859,7 +863,8 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     """The protocol parameters given on the command line (defaults where absent)."""
     config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
     for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("dev_streams", "dev_streams")):
+                            ("enter", "enter"), ("dev_streams", "dev_streams"),
+                            ("decision_rate_hz", "decision_rate")):
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
@@ -946,7 +951,8 @@ def _served_value(args: Any, attribute: str, flag: str) -> Any:
 def _served_record(args: Any, bundle: Any, options: dict[str, Any]) -> dict[str, Any]:
     """What a pretrained-model row was served with, for its JSON."""
     return {"model": args.model, "members": list(getattr(args, "member", None) or ()),
-            "null_threshold": bundle.null_threshold, **{k: v for k, v in options.items() if k != "members"}}
+            "null_threshold": bundle.null_threshold, "decision_rate_hz": getattr(args, "decision_rate", None)
+            or DECISION_RATE_HZ, **{k: v for k, v in options.items() if k != "members"}}
 
 
 def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
