@@ -581,3 +581,15 @@ def test_eval_of_a_pretrained_model_refuses_candidates_it_cannot_choose_between(
 def test_eval_refuses_members_without_a_model(tmp_path):
     with pytest.raises(SystemExit, match="--member joins a --model"):
         cli.main(["eval", "cmu-mocap6", "--data", str(tmp_path), "--member", str(tmp_path / "m.npz")])
+
+
+def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hdm05_cross_actor, hdm05_dir,
+                                                                             tmp_path):
+    bundle, _ = hdm05_cross_actor
+    model = bundle.save(tmp_path / "hdm05.npz")
+    out = tmp_path / "replay.json"
+    assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),
+                     "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out)]) == 0
+    _, row = _load(out)
+    assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "decision_rate_hz": 5.0}
+    assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling

@@ -948,11 +948,11 @@ def _served_value(args: Any, attribute: str, flag: str) -> Any:
     return values[0]
 
 
-def _served_record(args: Any, bundle: Any, options: dict[str, Any]) -> dict[str, Any]:
+def _served_record(args: Any, bundle: Any, options: dict[str, Any], config: StreamEvalConfig) -> dict[str, Any]:
     """What a pretrained-model row was served with, for its JSON."""
     return {"model": args.model, "members": list(getattr(args, "member", None) or ()),
-            "null_threshold": bundle.null_threshold, "decision_rate_hz": getattr(args, "decision_rate", None)
-            or DECISION_RATE_HZ, **{k: v for k, v in options.items() if k != "members"}}
+            "null_threshold": bundle.null_threshold, "decision_rate_hz": config.decision_rate_hz,
+            **{k: v for k, v in options.items() if k != "members"}}
 
 
 def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
@@ -966,7 +966,7 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
         bundle, options = served_model(args)
         runs = msrc12_replay(bundle, streams, config, **options)
         return "pretrained-model", {**point_row(runs, config.tolerance_s),
-                                    "served": _served_record(args, bundle, options)}, runs
+                                    "served": _served_record(args, bundle, options, config)}, runs
     if len(persons) < 2:
         raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
@@ -1014,7 +1014,7 @@ def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalC
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
     bundle, options = served_model(args)
     row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
-    return {**row, "served": _served_record(args, bundle, options)}, runs
+    return {**row, "served": _served_record(args, bundle, options, config)}, runs
 
 
 def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
@@ -1074,7 +1074,7 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     if args.model:
         bundle, options = served_model(args)
         return "cross-actor-replay", {**clip_replay_row(bundle, test, config, **options),
-                                      "served": _served_record(args, bundle, options)}, []
+                                      "served": _served_record(args, bundle, options, config)}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)
     return "cross-actor-replay", clip_replay_row(bundle, test, config), []
