@@ -250,6 +250,24 @@ def test_serve_decision_rate_sets_every_streams_hop(tmp_path):
         assert clip.fps == 30.0 and server.engine.streams["cam/0"].hop_ == hop
 
 
+def test_serve_hysteresis_flags_set_how_many_decisions_adopt_and_drop_a_label(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle(null_threshold=0.0).save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    first_label = {}
+    for flags in ((), ("--enter", "6", "--exit", "9")):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        decided = [d for d in (server.engine.process(FrameMessage("cam/0", k, k / clip.fps, clip.layout, p,
+                                                                  clip.fps), now=0.0)
+                               for k, p in enumerate(clip.positions)) if d is not None]
+        first_label[flags] = next(k for k, d in enumerate(decided) if d.label is not None)
+    # A label is adopted on the enter-th consecutive decision naming it.
+    assert first_label[()] >= 1 and first_label[("--enter", "6", "--exit", "9")] >= first_label[()] + 4
+
+
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "fast"])
 def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(value, capsys):
     with pytest.raises(SystemExit):

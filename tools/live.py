@@ -83,7 +83,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
                              limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
                              concentration_power=args.concentration_power, members=members,
-                             decision_rate_hz=args.decision_rate,
+                             decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
                              **({} if args.code_iter is None else {"code_iter": args.code_iter}),
                              context_half_life_s=half_life_s, context_weight=weight)
 
@@ -243,8 +243,12 @@ def add_parsers(sub) -> None:
                         "training actors; MSRC-12's folds chose 30)")
     p.add_argument("--decision-rate", type=decision_rate, default=10.0, metavar="HZ",
                    help="decisions per second of each stream (default 10; at most one per frame): more follow a "
-                        "change of action sooner, each costing a window coding; the hysteresis counts decisions "
-                        "(2 to adopt a label, 3 to drop it), so it also lets a label flicker sooner")
+                        "change of action sooner, each costing a window coding; --enter and --exit count "
+                        "decisions, so scale them too to keep the smoothing's time")
+    p.add_argument("--enter", type=positive_int, default=2, metavar="N",
+                   help="consecutive decisions naming a label before it is adopted (default 2)")
+    p.add_argument("--exit", type=positive_int, default=3, metavar="N",
+                   help="consecutive decisions disagreeing with the held label before it is dropped (default 3)")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")
