@@ -516,9 +516,9 @@ def _served_pair(tmp_path):
 
 
 SERVE_SETTINGS = {"eval": ["--null-thresholds", "0.05", "--neighbor-veto", "1", "--concentration-powers", "0",
-                           "--code-iters", "30", "--decision-rate", "15"],
+                           "--code-iters", "30", "--decision-rate", "15", "--enter", "3", "--exit", "4"],
                   "serve": ["--null-threshold", "0.05", "--neighbor-veto", "--concentration-power", "0",
-                            "--code-iter", "30", "--decision-rate", "15"]}
+                            "--code-iter", "30", "--decision-rate", "15", "--enter", "3", "--exit", "4"]}
 
 
 def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_settings(tmp_path):
@@ -528,7 +528,9 @@ def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_setting
     model, member = _served_pair(tmp_path)
     members = ["--member", str(member)]
     args = cli.build_parser().parse_args(["eval", "stream", "--model", str(model), *members, *SERVE_SETTINGS["eval"]])
-    bundle, options = stream_eval.served_model(args)
+    config = stream_eval.config_from_args(args)
+    served = stream_eval.served_model(args, config)
+    bundle, options = served.bundle, served.options
     assert bundle.null_threshold == 0.05 and len(options["members"]) == 1
     assert {k: v for k, v in options.items() if k != "members"} == {"neighbor_veto": True, "concentration_power": 0.0,
                                                                    "code_iter": 30}
@@ -537,8 +539,7 @@ def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_setting
     clip = MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat", "wave-right"], idle_s=(0.5, 1.0))
     served = [d for d in (server.engine.process(m, now=0.0) for m in ClipSource(clip, stream="s0", speed=0))
               if d is not None]
-    evaluated = stream_eval.replay(bundle, clip, "s0", **stream_eval.config_from_args(args).engine_options(),
-                                   **options)
+    evaluated = stream_eval.replay(bundle, clip, "s0", **config.engine_options(), **options)
     unserved = stream_eval.replay(ModelBundle.load(model), clip, "s0")
 
     def seen(decisions):

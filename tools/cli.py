@@ -331,7 +331,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-per-class", type=int, nargs="+",
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
-    p.add_argument("--enter", type=int, help="stream protocols: decisions to adopt a label (2)")
+    p.add_argument("--enter", type=live.positive_int,
+                   help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-3)")
+    p.add_argument("--exit", type=live.positive_int,
+                   help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-3)")
     p.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")

@@ -863,7 +863,7 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     """The protocol parameters given on the command line (defaults where absent)."""
     config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
     for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("dev_streams", "dev_streams"),
+                            ("enter", "enter"), ("exit", "exit"), ("dev_streams", "dev_streams"),
                             ("decision_rate_hz", "decision_rate")):
         value = getattr(args, attribute, None)
         if value is not None:
@@ -910,31 +910,47 @@ SERVED_SETTINGS = (("neighbor_veto", "--neighbor-veto", "neighbor_veto"),
                    ("code_iters", "--code-iters", "code_iter"))
 
 
-def served_model(args: Any) -> tuple[Any, dict[str, Any]]:
-    """The bundle of ``--model`` and the engine options ``tabow serve`` would run it with.
+@dataclass(frozen=True)
+class ServedModel:
+    """A pretrained model with the engine options ``tabow serve`` would run it with.
+
+    Attributes
+    ----------
+    bundle : ModelBundle
+        With the null threshold the command line gives, if any.
+    options : dict
+        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` (``members`` always, the others when given).
+    record : dict
+        What it was served with, for the result row's ``served``.
+    """
+
+    bundle: Any
+    options: dict[str, Any]
+    record: dict[str, Any]
+
+
+def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
+    """The bundle of ``--model`` served as ``tabow serve`` would serve it.
 
     ``--member`` adds ensemble members (serve's ``--member``); ``--null-thresholds T`` replaces the bundle's
     threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
     ``--concentration-powers P`` and ``--code-iters N`` are serve's ``--neighbor-veto``,
     ``--concentration-power`` and ``--code-iter``.  Each takes one value here: with no fold, there is
-    nothing to choose between several.
-
-    Returns
-    -------
-    bundle : ModelBundle
-    options : dict
-        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` (``members`` always, the others when given).
+    nothing to choose between several.  The decision rate and hysteresis are ``config``'s, as in every replay.
     """
     bundle = _load_bundle(args.model)
     threshold = _served_value(args, "null_thresholds", "--null-thresholds")
     if threshold is not None:
         bundle = replace(bundle, null_threshold=float(threshold) or None)
-    options: dict[str, Any] = {"members": [_load_bundle(path) for path in getattr(args, "member", None) or ()]}
+    members = list(getattr(args, "member", None) or ())
+    options: dict[str, Any] = {"members": [_load_bundle(path) for path in members]}
     for attribute, flag, option in SERVED_SETTINGS:
         value = _served_value(args, attribute, flag)
         if value is not None:
             options[option] = bool(value) if option == "neighbor_veto" else value
-    return bundle, options
+    record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
+              "decision_rate_hz": config.decision_rate_hz, **{k: v for k, v in options.items() if k != "members"}}
+    return ServedModel(bundle, options, record)
 
 
 def _served_value(args: Any, attribute: str, flag: str) -> Any:
@@ -948,13 +964,6 @@ def _served_value(args: Any, attribute: str, flag: str) -> Any:
     return values[0]
 
 
-def _served_record(args: Any, bundle: Any, options: dict[str, Any], config: StreamEvalConfig) -> dict[str, Any]:
-    """What a pretrained-model row was served with, for its JSON."""
-    return {"model": args.model, "members": list(getattr(args, "member", None) or ()),
-            "null_threshold": bundle.null_threshold, "decision_rate_hz": config.decision_rate_hz,
-            **{k: v for k, v in options.items() if k != "members"}}
-
-
 def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
     from .cli import dataset_dir
@@ -963,10 +972,9 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        bundle, options = served_model(args)
-        runs = msrc12_replay(bundle, streams, config, **options)
-        return "pretrained-model", {**point_row(runs, config.tolerance_s),
-                                    "served": _served_record(args, bundle, options, config)}, runs
+        served = served_model(args, config)
+        runs = msrc12_replay(served.bundle, streams, config, **served.options)
+        return "pretrained-model", {**point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
         raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
@@ -995,7 +1003,7 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         protocol = replace(protocol, body_components_grid=tuple(int(b) for b in args.body_components))
     if getattr(args, "velocity_span", None):
         protocol = replace(protocol, velocity_span_grid=tuple(float(v) for v in args.velocity_span))
-    fixed = {} if getattr(args, "enter", None) is None else {"enter": int(args.enter)}
+    fixed = {name: int(getattr(args, name)) for name in ("enter", "exit") if getattr(args, name, None) is not None}
     row, runs = evaluate_takes(takes, config, protocol, say, fixed)
     return "leave-one-take-out", row, runs
 
@@ -1012,9 +1020,9 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
 
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    bundle, options = served_model(args)
-    row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
-    return {**row, "served": _served_record(args, bundle, options, config)}, runs
+    served = served_model(args, config)
+    row, runs = _frame_result(run_frames(served.bundle, streams, config, **served.options), config)
+    return {**row, "served": served.record}, runs
 
 
 def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
@@ -1025,12 +1033,13 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
     if not streams:
         raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
-    say(f"replaying {len(streams)} streams")
     if args.model:
+        say(f"replaying {len(streams)} streams")
         return "held-out-streams", *_served_frame_result(args, streams, config)
     clips = load_clip_folder(args.train)
     say(f"training on {len(clips)} clips from {args.train}")
     bundle = train_bundle(clips, config.train_config((1.0, 2.0, 3.0)), progress=say)
+    say(f"replaying {len(streams)} streams")
     return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
 
 
@@ -1072,9 +1081,9 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
-        bundle, options = served_model(args)
-        return "cross-actor-replay", {**clip_replay_row(bundle, test, config, **options),
-                                      "served": _served_record(args, bundle, options, config)}, []
+        served = served_model(args, config)
+        return "cross-actor-replay", {**clip_replay_row(served.bundle, test, config, **served.options),
+                                      "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)
     return "cross-actor-replay", clip_replay_row(bundle, test, config), []
