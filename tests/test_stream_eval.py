@@ -560,8 +560,8 @@ def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
                      "--member", str(member), *SERVE_SETTINGS["eval"], "--json", str(out)]) == 0
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [str(member)], "null_threshold": 0.05,
-                             "decision_rate_hz": 15.0, "neighbor_veto": True, "concentration_power": 0.0,
-                             "code_iter": 30}
+                             "enter": 3, "exit": 4, "decision_rate_hz": 15.0, "neighbor_veto": True,
+                             "concentration_power": 0.0, "code_iter": 30}
     assert _fraction(row["frame_accuracy"])
 
 
@@ -592,5 +592,6 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
     assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),
                      "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out)]) == 0
     _, row = _load(out)
-    assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "decision_rate_hz": 5.0}
+    assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
+                             "decision_rate_hz": 5.0}
     assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling

@@ -949,7 +949,7 @@ def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
         if value is not None:
             options[option] = bool(value) if option == "neighbor_veto" else value
     record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
-              "decision_rate_hz": config.decision_rate_hz, **{k: v for k, v in options.items() if k != "members"}}
+              **config.engine_options(), **{k: v for k, v in options.items() if k != "members"}}
     return ServedModel(bundle, options, record)
 
 
