@@ -272,7 +272,7 @@ def test_serve_hysteresis_flags_set_how_many_decisions_adopt_and_drop_a_label(tm
 def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(value, capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", "--decision-rate", value])
-    assert "decision rate must be" in capsys.readouterr().err
+    assert "decision rate (Hz) must be" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])

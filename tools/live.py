@@ -21,33 +21,25 @@ if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
 
 
-def _threshold_type(what: str) -> Callable[[str], float]:
-    """An argparse type: a threshold or power given on the command line, a finite number >= 0."""
+def _number_type(what: str, positive: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number >= 0 (``positive``: > 0) given on the command line."""
+    bound = "> 0" if positive else ">= 0"
+
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value < 0:
-            raise argparse.ArgumentTypeError(f"{what} must be a finite number >= 0, got {text!r}")
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text!r}")
         return value
     return parse
 
 
-null_threshold = _threshold_type("null threshold")
-still_threshold = _threshold_type("stillness threshold")
-concentration_power = _threshold_type("concentration power")
-
-
-def decision_rate(text: str) -> float:
-    """An argparse type: decisions per second, a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"decision rate must be a number of Hz, got {text!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise argparse.ArgumentTypeError(f"decision rate must be a finite number of Hz > 0, got {text!r}")
-    return value
+null_threshold = _number_type("null threshold")
+still_threshold = _number_type("stillness threshold")
+concentration_power = _number_type("concentration power")
+decision_rate = _number_type("decision rate (Hz)", positive=True)
 
 
 def positive_int(text: str) -> int:
