@@ -4,6 +4,7 @@ and the recognition server driven over real ZeroMQ sockets by an HDM05 clip of a
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import time
@@ -268,6 +269,32 @@ def test_smoothing_again_at_a_threshold_gives_the_engines_decisions_at_that_thre
         assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
             [(d.seq, d.label, d.raw_label, d.events) for d in engine]
         assert any(e.kind == "action" for d in again for e in d.events)
+
+
+def test_the_searches_resmoothed_frames_and_detections_are_those_of_the_smoothed_decisions():
+    from engine_support import ACTIONS, FPS, small_bundle
+
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS) * 2, idle_s=(0.5, 1.0))
+    options = stream_eval.StreamEvalConfig().engine_options()
+    plain = stream_eval.replay(small_bundle(), stream, stream="p1-0", top_k=len(ACTIONS), **options)
+    times = np.arange(stream.n_frames) / stream.fps
+    confidences = sorted(d.confidence for d in plain if d.raw_label is not None)
+    counts = set()
+    for threshold, veto, still, power, null in itertools.product(
+            (0.0, confidences[len(confidences) // 2]), (False, True), (False, True), (1.0, 0.0), ((), (ACTIONS[0],))):
+        again = stream_eval.smooth_again(plain, threshold, options, veto, still, power, null)
+        found = stream_eval.resmoothed_detections(plain, times, threshold, options, veto, still, power, null)
+        expected = stream_eval.detections(again, times)
+        assert np.array_equal(found[0], expected[0]) and np.array_equal(found[1], expected[1])
+        counts.add(len(found[0]))
+        if not veto and power == 1.0 and not null:
+            np.testing.assert_array_equal(
+                stream_eval.resmoothed_frames(plain, stream.n_frames, threshold, options, still),
+                stream_eval.frame_predictions(again, stream.n_frames))
+    assert len(counts) > 1 and max(counts) > 0  # the settings matter to what is detected
+    # The searches differ by threshold: the highest one rejected labels the lowest kept.
+    low, high = (stream_eval.resmoothed_frames(plain, stream.n_frames, t, options) for t in (0.0, confidences[-2]))
+    assert (low != "").sum() > (high != "").sum()
 
 
 def test_a_null_class_is_never_a_label_and_smoothing_again_rederives_it():

@@ -36,7 +36,7 @@ from tabow.streamer.clip import Clip
 
 from . import stream_metrics
 from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row,
-                          label_segments, replay, smooth_again)
+                          label_segments, replay, resmoothed_frames)
 from .training import train_bundle
 
 log = logging.getLogger(__name__)
@@ -230,8 +230,7 @@ def settings_accuracy(replays: Sequence[tuple[list[Decision], float | None, np.n
     truth, pred = [], []
     for decisions, calibrated, frames in replays:
         t = (calibrated or 0.0) if threshold == CALIBRATED else float(threshold)
-        smoothed = smooth_again(decisions, t, {"enter": enter, "exit": exit}, still=still)
-        pred.append(frame_predictions(smoothed, len(frames)))
+        pred.append(resmoothed_frames(decisions, len(frames), t, {"enter": enter, "exit": exit}, still))
         truth.append(frames)
     return stream_metrics.frame_accuracy(np.concatenate(truth), np.concatenate(pred))
 

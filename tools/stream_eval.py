@@ -21,7 +21,7 @@ from __future__ import annotations
 import itertools
 import logging
 import time
-from collections.abc import Callable, Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -29,8 +29,8 @@ from typing import Any
 
 import numpy as np
 
-from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, margin_confidence,
-                                    neighbor_vetoes)
+from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, SegmentEvent,
+                                    Smoothed, neighbor_vetoes)
 from tabow.engine.recognizer import DECISION_RATE_HZ, LIVE_CODE_ITER, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
@@ -263,15 +263,25 @@ def frame_predictions(decisions: Sequence[Decision], n_frames: int) -> np.ndarra
     -------
     ndarray, shape (n_frames,), str
     """
-    seqs = np.asarray([d.seq for d in decisions], dtype=np.intp)
-    labels = np.asarray([d.label or "" for d in decisions] + [""], dtype=str)
-    latest = np.searchsorted(seqs, np.arange(n_frames), side="right") - 1
-    return labels[latest]
+    return _latest_labels([d.seq for d in decisions], [d.label for d in decisions], n_frames)
+
+
+def _latest_labels(seqs: Sequence[int], labels: Sequence[str | None], n_frames: int) -> np.ndarray:
+    """Per frame, the label at the latest of ``seqs`` at or before it ('' for None and before the first)."""
+    ends = np.asarray(seqs, dtype=np.intp)
+    named = np.asarray([label or "" for label in labels] + [""], dtype=str)
+    return named[np.searchsorted(ends, np.arange(n_frames), side="right") - 1]
 
 
 def detections(decisions: Sequence[Decision], times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Times (from ``times``, indexed by seq) and labels of the decisions' ``action`` events."""
-    found = [(times[min(d.seq, len(times) - 1)], e.label) for d in decisions for e in d.events
+    return _actions(((d.seq, d.events) for d in decisions), times)
+
+
+def _actions(seq_events: Iterable[tuple[int, Sequence[SegmentEvent]]], times: np.ndarray,
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Times and labels of the ``action`` events among (seq, events) pairs."""
+    found = [(times[min(seq, len(times) - 1)], e.label) for seq, events in seq_events for e in events
              if e.kind == EVENT_ACTION]
     return np.asarray([t for t, _ in found], dtype=float), np.asarray([lab for _, lab in found], dtype=str)
 
@@ -562,8 +572,9 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
                 for t in config.thresholds_at(partial.tau, power):
                     candidates.append(replace(partial, null_threshold=t, code_iter=code_iter, neighbor_veto=veto,
                                               still=still, concentration_power=power))
-                    again = [smooth_again(d, t, options, veto, still, power, bundle.null_classes) for d in replayed]
-                    scores.append(point_row([point_run(s, d, t) for s, d in zip(dev, again)],
+                    found = [resmoothed_detections(d, s.times, t, options, veto, still, power, bundle.null_classes)
+                             for s, d in zip(dev, replayed)]
+                    scores.append(point_row([detected_run(s, *f, t) for s, f in zip(dev, found)],
                                             config.tolerance_s)["f1"])
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
@@ -655,28 +666,64 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     Returns
     -------
     list of Decision
+
+    See Also
+    --------
+    resmoothed_frames, resmoothed_detections : what the protocols' searches read of these decisions, without
+        building them.
     """
+    return [replace(d, label=smoothed.label, raw_label=raw, confidence=confidence, events=smoothed.events)
+            for d, raw, confidence, smoothed in _resmoothed(decisions, threshold, options, neighbor_veto, still,
+                                                             concentration_power, null_classes)]
+
+
+def resmoothed_frames(decisions: Sequence[Decision], n_frames: int, threshold: float, options: dict[str, Any],
+                      still: bool = True) -> np.ndarray:
+    """``frame_predictions(smooth_again(decisions, threshold, options, still=still), n_frames)``.
+
+    The CMU protocol's search re-smooths every inner fold's decisions thousands of times; building a
+    Decision per decision each time was most of its run time.
+    """
+    seqs, labels = [], []
+    for d, _, _, smoothed in _resmoothed(decisions, threshold, options, False, still, 1.0, ()):
+        seqs.append(d.seq)
+        labels.append(smoothed.label)
+    return _latest_labels(seqs, labels, n_frames)
+
+
+def resmoothed_detections(decisions: Sequence[Decision], times: np.ndarray, threshold: float,
+                          options: dict[str, Any], neighbor_veto: bool = False, still: bool = True,
+                          concentration_power: float = 1.0, null_classes: Collection[str] = (),
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """``detections(smooth_again(decisions, …), times)``: the MSRC-12 search's view, without building decisions."""
+    return _actions(((d.seq, smoothed.events) for d, _, _, smoothed in _resmoothed(
+        decisions, threshold, options, neighbor_veto, still, concentration_power, null_classes)), times)
+
+
+def _resmoothed(decisions: Sequence[Decision], threshold: float, options: dict[str, Any], neighbor_veto: bool,
+                still: bool, concentration_power: float, null_classes: Collection[str],
+                ) -> Iterator[tuple[Decision, str | None, float, Smoothed]]:
+    """Per decision kept by :func:`smooth_again`: it, its raw label, its confidence and what the smoother made of it."""
     smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"])
-    out = []
     for d in decisions:
         if d.raw_label is None and not d.scores:
             continue
         named = d.raw_label if d.raw_label is not None else d.scores[0][0]
-        if concentration_power != 1.0:
-            d = replace(d, confidence=_powered_confidence(d, concentration_power))
-        known = d.confidence >= threshold and not (still and d.still) and named not in null_classes \
+        confidence = d.confidence if concentration_power == 1.0 else _powered_confidence(d, concentration_power)
+        known = confidence >= threshold and not (still and d.still) and named not in null_classes \
             and not (neighbor_veto and neighbor_vetoes(named, d.neighbors))
         raw = named if known else None
-        smoothed = smoother.update(raw, d.confidence, d.t)
-        out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
-    return out
+        yield d, raw, confidence, smoother.update(raw, confidence, d.t)
 
 
 def _powered_confidence(d: Decision, power: float) -> float:
-    """A decision's confidence at another ``concentration_power`` (as the engine computes it)."""
+    """A decision's confidence at another ``concentration_power``: ``margin_confidence`` of its two best
+    scores, as the engine computes it, in plain floats (the searches derive it millions of times; the same
+    operations on the same doubles give the same value)."""
     if len(d.scores) < 2:
         return d.confidence
-    return margin_confidence(np.array([d.scores[0][1], d.scores[1][1]]), d.concentration ** power)
+    first, second = d.scores[0][1], d.scores[1][1]
+    return (1.0 - second / first) * d.concentration ** power if first > 0 else 0.0
 
 
 def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
@@ -698,7 +745,12 @@ def _stream_name(stream: Any, k: int) -> str:
 
 def point_run(stream: Any, decisions: Sequence[Decision], null_threshold: float | None) -> PointRun:
     """One MSRC-12 stream's action points and the detections among its decisions."""
-    det_times, det_labels = detections(decisions, stream.times)
+    return detected_run(stream, *detections(decisions, stream.times), null_threshold)
+
+
+def detected_run(stream: Any, det_times: np.ndarray, det_labels: np.ndarray,
+                 null_threshold: float | None) -> PointRun:
+    """One MSRC-12 stream's action points and detections (times in seconds and gestures)."""
     return PointRun(Path(stream.clip.source).name, stream.person,
                     np.asarray([p.time_s for p in stream.action_points], dtype=float),
                     np.full(len(stream.action_points), stream.clip.label), det_times, det_labels, null_threshold)
