@@ -10,7 +10,8 @@ from tabow.tools import cmu_eval
 from tabow.tools.cli import dataset_dir
 from tabow.tools.stream_eval import StreamEvalConfig, replay
 
-# What the inner folds of every take chose, or nearly every (README, CMU mocap6).
+# What the inner folds of every take chose, or nearly every, when the protocol decided at 10 Hz with enter
+# and exit among 1-3 (README, CMU mocap6); these scripts' figures were measured so, and replay at 10 Hz.
 FIXED = {"enter": 1, "exit": 1, "min_fill": 0.1}
 
 

@@ -4,7 +4,7 @@
     python experiments/cmu_protocol.py '{"config": {"train": {"dnpdl": {"max_iter": 8, "code_iter": 100, "n_atoms": 40}}}}'
 
 Keys are ``TakeProtocol`` fields; ``config`` holds ``StreamEvalConfig`` fields.  Prints the mean inner-fold
-accuracy of the five takes' choices (what decides) and the test accuracy.
+accuracy of the five takes' choices (what decides), the test accuracy, segment F1 and median time to label.
 """
 
 from __future__ import annotations
@@ -28,11 +28,13 @@ def main() -> None:
     parser.add_argument("overrides", nargs="?", default="{}", help="JSON object of protocol fields")
     args = parser.parse_args()
     overrides = json.loads(args.overrides)
-    config = replace(StreamEvalConfig(workers=2), **overrides.pop("config", {}))
+    config = replace(StreamEvalConfig(workers=2, decision_rate_hz=cmu_eval.DECISION_RATE_HZ),
+                     **overrides.pop("config", {}))
     protocol = replace(cmu_eval.TakeProtocol(), **{k: _tuples(v) for k, v in overrides.items()})
     row, _ = cmu_eval.evaluate(takes(args.data), config, protocol, print)
     inner = np.mean([fold["validation_accuracy"] for fold in row["folds"]])
-    print(f"{args.overrides}: inner folds {inner:.4f}, test frame accuracy {row['frame_accuracy']:.4f}")
+    print(f"{args.overrides}: inner folds {inner:.4f}, test frame accuracy {row['frame_accuracy']:.4f}, "
+          f"segment F1 {row['segment_f1']:.3f}, median time to label {row['time_to_label_median_s']} s")
 
 
 if __name__ == "__main__":

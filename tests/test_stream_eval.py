@@ -174,6 +174,7 @@ def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
                      "--workers", "1", "--json", str(out), *FAST_TRAIN]) == 0
     _, row = _load(out)
     assert row["frames"] == 5 * 240
+    assert row["decision_rate_hz"] == 30.0  # the protocol's own rate, not the engine's 10 Hz
     assert _fraction(row["frame_accuracy"]) and _fraction(row["segment_f1"])
     assert len(row["streams"]) == 5
     # Each take's settings were chosen on its inner folds among the candidates the row records.

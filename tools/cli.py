@@ -332,9 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
     p.add_argument("--enter", type=live.positive_int,
-                   help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-3)")
+                   help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-6)")
     p.add_argument("--exit", type=live.positive_int,
-                   help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-3)")
+                   help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-20)")
     p.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
@@ -355,8 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
     p.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
-                   help="stream protocols: the engine's decisions per second in every replay (10; serve's "
-                        "--decision-rate)")
+                   help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
+                        "leave-one-take-out 30; serve's --decision-rate)")
     p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
     p.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
     p.set_defaults(func=cmd_eval)

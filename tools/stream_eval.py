@@ -1038,7 +1038,7 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
 def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_cmu_mocap6
     from .cli import dataset_dir
-    from .cmu_eval import TakeProtocol
+    from .cmu_eval import DECISION_RATE_HZ, TakeProtocol
     from .cmu_eval import evaluate as evaluate_takes
 
     takes = [downsample(t, args.fps) for t in load_cmu_mocap6(dataset_dir("cmu-mocap6", args.data), cache=True)]
@@ -1046,6 +1046,8 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
         return "pretrained-model", *_served_frame_result(args, takes, config)
+    if getattr(args, "decision_rate", None) is None:
+        config = replace(config, decision_rate_hz=DECISION_RATE_HZ)
     protocol = TakeProtocol()
     if args.windows:
         protocol = replace(protocol, window_sets=(tuple(float(w) for w in args.windows),))
