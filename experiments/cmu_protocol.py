@@ -33,8 +33,10 @@ def main() -> None:
     protocol = replace(cmu_eval.TakeProtocol(), **{k: _tuples(v) for k, v in overrides.items()})
     row, _ = cmu_eval.evaluate(takes(args.data), config, protocol, print)
     inner = np.mean([fold["validation_accuracy"] for fold in row["folds"]])
+    lag = row["time_to_label_median_s"]
     print(f"{args.overrides}: inner folds {inner:.4f}, test frame accuracy {row['frame_accuracy']:.4f}, "
-          f"segment F1 {row['segment_f1']:.3f}, median time to label {row['time_to_label_median_s']} s")
+          f"segment F1 {row['segment_f1']:.3f}, median time to label "
+          f"{'none (no change labelled)' if lag is None else f'{lag:.2f} s'}")
 
 
 if __name__ == "__main__":
