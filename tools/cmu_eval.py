@@ -84,8 +84,9 @@ class TakeProtocol:
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
     boundary_hop_s : float
-        Boundary windows end every ``boundary_hop_s``.  Every decision's hop at 30 Hz (1/30 s) raised the
-        inner folds to 0.7667 but read 78.7 % on test against 79.5 % at 0.1 s.
+        Boundary windows end every ``boundary_hop_s``: at every decision of the protocol's rate, since
+        against every 0.1 s the inner folds read 0.7654 / 0.7588 against 0.7593 / 0.7559 at seeds 0 / 1
+        (test 79.1 / 78.2 % against 79.5 / 78.9 %: the inner folds decide, not the test takes).
     null_thresholds : tuple of float
         Candidate null thresholds besides each model's calibrated one; 0 never rejects.
     still_grid : tuple of bool
@@ -108,7 +109,7 @@ class TakeProtocol:
     heading_components_grid: tuple[int, ...] = (0,)
     acceleration_grid: tuple[bool, ...] = (False,)
     boundary_share: float = 0.5
-    boundary_hop_s: float = 0.1
+    boundary_hop_s: float = 1.0 / DECISION_RATE_HZ
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
     still_grid: tuple[bool, ...] = (True, False)
     enter_grid: tuple[int, ...] = (1, 2, 3, 4, 6)
