@@ -44,9 +44,9 @@ log = logging.getLogger(__name__)
 CALIBRATED = "calibrated"
 
 # The protocol's decisions per second (``tabow eval cmu-mocap6 --decision-rate`` overrides it).  With the
-# hysteresis grids below, spanning about 0.2 s (enter) and 0.67 s (exit) at either rate, the inner folds
-# read 0.7593 at 30 Hz against 0.7572 at 10 Hz (exit 1-6 decisions there): the label follows each change
-# of exercise a decision sooner.  ``tabow serve`` keeps 10 Hz.
+# hysteresis grids below, spanning about 0.2 s (enter) and 0.67 s (exit), and boundary windows every 0.1 s,
+# the inner folds read 0.7593 / 0.7559 at seeds 0 / 1 against 0.7572 / 0.7548 at 10 Hz (enter 1-3, exit
+# 1-6 decisions there): the label follows each change of exercise sooner.  ``tabow serve`` keeps 10 Hz.
 DECISION_RATE_HZ = 30.0
 
 
@@ -94,9 +94,8 @@ class TakeProtocol:
         the takes label every frame with an exercise, the pauses between repetitions included.
     enter_grid, exit_grid : tuple of int
         Candidate hysteresis, in decisions (at :data:`DECISION_RATE_HZ`, up to 0.2 and 0.67 s).  Every
-        take chooses to enter at once and to bridge a gap of "no action" as long as the grid allows or
-        nearly (exits of 6-20 decisions): each exercise runs on with pauses in it, and frames of no
-        label are all wrong.
+        take chooses to enter at once and to bridge gaps of "no action" of 6-12 decisions (0.2-0.4 s):
+        each exercise runs on with pauses in it, and frames of no label are all wrong.
     min_fills : tuple of float
         Candidate shares of the shortest window a take's first decision waits for (the engine's
         ``min_fill``): every frame before it counts as wrong, about 1 % of all frames at 0.75.
