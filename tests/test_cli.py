@@ -268,6 +268,26 @@ def test_serve_hysteresis_flags_set_how_many_decisions_adopt_and_drop_a_label(tm
     assert first_label[()] >= 1 and first_label[("--enter", "6", "--exit", "9")] >= first_label[()] + 4
 
 
+def test_serve_exit_flag_sets_how_many_dissenting_decisions_drop_a_label(tmp_path):
+    from engine_support import ACTIONS, FPS, small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle(null_threshold=0.1).save(tmp_path / "model.npz")
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS) * 2, idle_s=(0.5, 1.0))
+    decided = {}
+    for exit in ("1", "9"):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), "--exit", exit]))
+        decided[exit] = [d for d in (server.engine.process(FrameMessage("cam/0", k, k / stream.fps, stream.layout, p,
+                                                                        stream.fps), now=0.0)
+                                     for k, p in enumerate(stream.positions)) if d is not None]
+    raw_none = {exit: sum(d.raw_label is None for d in ds) for exit, ds in decided.items()}
+    held_none = {exit: sum(d.label is None for d in ds) for exit, ds in decided.items()}
+    # The same decisions are rejected either way; only a run of 9 rejections drops the held label.
+    assert raw_none["1"] == raw_none["9"] > 0
+    assert held_none["1"] > held_none["9"]
+
+
 @pytest.mark.parametrize("value", ["0", "-1", "nan", "inf", "fast"])
 def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(value, capsys):
     with pytest.raises(SystemExit):
