@@ -112,3 +112,24 @@ def test_train_on_passes_the_candidates_frame_features_to_training(monkeypatch):
     config = seen["config"]
     assert (config.n_words, config.window_lengths_s, config.body_components, config.velocity_span_s,
             config.heading_components, config.acceleration) == (16, (1.0,), 8, 0.1, 4, True)
+
+
+def test_boundary_windows_end_at_every_decision_unless_the_protocol_fixes_their_hop(monkeypatch):
+    seen = {}
+
+    def fake_train_bundle(clips, config, extra_windows=()):
+        seen["ends"] = sorted(int(w.source.split(":")[1].rstrip("]")) for w in extra_windows)
+        return "bundle"
+
+    monkeypatch.setattr(cmu_eval, "train_bundle", fake_train_bundle)
+    labels = np.asarray(["a"] * 90 + ["b"] * 90)
+    take = Clip(np.zeros((180, 20, 3), dtype=np.float32), 30.0, "kinect-v1", source="take", frame_labels=labels)
+    candidate = {"n_words": 16, "window_lengths_s": (1.0,)}
+    ends = {}
+    for rate, hop_s in ((30.0, None), (10.0, None), (30.0, 0.1)):
+        cmu_eval.train_on([take], [0], candidate, StreamEvalConfig(decision_rate_hz=rate),
+                          TakeProtocol(boundary_hop_s=hop_s))
+        ends[rate, hop_s] = seen["ends"]
+    # A 1 s window is at least half new from frame 105 on and wholly new at 120.
+    assert ends[30.0, None] == list(range(105, 120))
+    assert ends[10.0, None] == ends[30.0, 0.1] == list(range(105, 120, 3))

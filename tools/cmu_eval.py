@@ -83,9 +83,10 @@ class TakeProtocol:
     boundary_share : float
         A window across a change of label trains the new label when at least this share of it is new
         (0.5: the new label is the window's majority); 0 cuts no boundary windows.
-    boundary_hop_s : float
-        Boundary windows end every ``boundary_hop_s``: at every decision of the protocol's rate, since
-        against every 0.1 s the inner folds read 0.7654 / 0.7588 against 0.7593 / 0.7559 at seeds 0 / 1
+    boundary_hop_s : float or None
+        Boundary windows end every ``boundary_hop_s``; None: at every decision of the config's
+        ``decision_rate_hz`` (every 1/30 s at :data:`DECISION_RATE_HZ`), since against every 0.1 s the
+        inner folds read 0.7654 / 0.7588 against 0.7593 / 0.7559 at seeds 0 / 1
         (test 79.1 / 78.2 % against 79.5 / 78.9 %: the inner folds decide, not the test takes).
     null_thresholds : tuple of float
         Candidate null thresholds besides each model's calibrated one; 0 never rejects.
@@ -108,7 +109,7 @@ class TakeProtocol:
     heading_components_grid: tuple[int, ...] = (0,)
     acceleration_grid: tuple[bool, ...] = (False,)
     boundary_share: float = 0.5
-    boundary_hop_s: float = 1.0 / DECISION_RATE_HZ
+    boundary_hop_s: float | None = None
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
     still_grid: tuple[bool, ...] = (True, False)
     enter_grid: tuple[int, ...] = (1, 2, 3, 4, 6)
@@ -188,8 +189,9 @@ def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str,
     chosen = [takes[k] for k in indices]
     segments = [seg for take in chosen for seg in label_segments(take)]
     windows = candidate["window_lengths_s"]
+    hop_s = 1.0 / config.decision_rate_hz if protocol.boundary_hop_s is None else protocol.boundary_hop_s
     extra = [] if protocol.boundary_share <= 0 else [
-        w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, protocol.boundary_hop_s)]
+        w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, hop_s)]
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
     features = asdict(candidate.get("features", FrameFeatures()))
     return train_bundle(segments, replace(train_config, **features), extra_windows=extra)
