@@ -1,0 +1,87 @@
+"""MSRC-12, one fold's ensemble candidate on its development persons: the event logic around its decisions.
+
+    python experiments/msrc_event_logic.py --data ../shared/data --fold 0
+    python experiments/msrc_event_logic.py --data ../shared/data --fold 0 --cap 2000
+
+Trains the candidate every fold of the protocol chose (both frame-feature variants as one ensemble, 40 atoms,
+τ 0.001, at most ``--cap`` training instances per class), replays the development persons once without a
+threshold, and prints the best F1 over null thresholds 0.2-0.3 (the margin alone, veto and stillness on):
+with the engine's event logic; with one of its settings changed (hysteresis, the peak detector's drop and
+dip, the refractory time); and with the peaks taken of another signal than the decision's confidence.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
+from tabow.engine.decisions import HysteresisSmoother, PeakDetector, neighbor_vetoes
+from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, _candidate_bundles, _powered_confidence,
+                                     detected_run, detections, point_row)
+
+THRESHOLDS = (0.2, 0.25, 0.3)
+TOLERANCE_S = StreamEvalConfig().tolerance_s
+ENGINE = {"enter": 2, "exit": 3, "drop": 0.1, "dip": 0.15, "refractory_s": 1.5}
+CHANGES = {"enter": (1, 3), "exit": (1, 2, 5, 8), "drop": (0.05, 0.2, 0.3), "dip": (0.1, 0.25, 0.35),
+           "refractory_s": (1.0, 1.25, 1.75, 2.0)}
+SIGNALS = {"top score": lambda d: d.scores[0][1], "rejection score": lambda d: d.confidence,
+           "concentration": lambda d: d.concentration, "score gap": lambda d: d.scores[0][1] - d.scores[1][1]}
+
+
+def gated(decisions):
+    """Per decision: it, its label, its margin-alone confidence, and whether veto and stillness let it stand."""
+    rows = []
+    for d in decisions:
+        if d.raw_label is None and not d.scores:
+            continue
+        named = d.raw_label if d.raw_label is not None else d.scores[0][0]
+        stands = not d.still and named != BACKGROUND and not neighbor_vetoes(named, d.neighbors)
+        rows.append((d, named, _powered_confidence(d, 0.0), stands))
+    return rows
+
+
+def f1(dev, rows_per_stream, threshold, settings, signal=None):
+    """Action-point F1 with the event logic ``settings``; peaks of ``signal`` (default: the confidence)."""
+    runs = []
+    for stream, rows in zip(dev, rows_per_stream):
+        smoother = HysteresisSmoother(enter=settings["enter"], exit=settings["exit"],
+                                      refractory_s=settings["refractory_s"],
+                                      peaks=PeakDetector(settings["drop"], settings["dip"]))
+        out = []
+        for d, named, margin, stands in rows:
+            raw = named if stands and margin >= threshold else None
+            smoothed = smoother.update(raw, margin if signal is None else signal(d), d.t)
+            out.append(replace(d, label=smoothed.label, raw_label=raw, events=smoothed.events))
+        runs.append(detected_run(stream, *detections(out, stream.times), threshold))
+    return point_row(runs, TOLERANCE_S)
+
+
+def best(dev, rows, settings, signal=None) -> str:
+    scored = [(f1(dev, rows, t, settings, signal), t) for t in THRESHOLDS]
+    row, t = max(scored, key=lambda s: s[0]["f1"])
+    return f"F1 {row['f1']:.4f} (P {row['precision']:.3f}, R {row['recall']:.3f}) at threshold {t:g}"
+
+
+def main() -> None:
+    parser = fold_arguments(__doc__.splitlines()[0], taus=False)
+    parser.add_argument("--cap", type=int, default=300, help="training instances per class (the protocol's 300)")
+    args = parser.parse_args()
+    args.taus = [0.001]
+    config = replace(ensemble_config(args), max_per_class=(args.cap,))
+    start = time.time()
+    fit, dev = fold_development_split(args.data, args.fold, config)
+    _, bundle, members = next(iter(_candidate_bundles(fit, config)))
+    rows = [gated(d) for d in replay_ensemble(dev, [bundle, *members], config)]
+    print(f"fold {args.fold + 1}, cap {args.cap}: trained and replayed {len(dev)} streams in "
+          f"{time.time() - start:.0f} s", flush=True)
+    print(f"engine's event logic {ENGINE}: {best(dev, rows, ENGINE)}", flush=True)
+    for name, values in CHANGES.items():
+        for value in values:
+            print(f"{name} {value}: {best(dev, rows, {**ENGINE, name: value})}", flush=True)
+    for name, signal in SIGNALS.items():
+        print(f"peaks of the {name}: {best(dev, rows, ENGINE, signal)}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
