@@ -15,8 +15,9 @@ from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
     EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_channels, encode_clips, evaluate,
-    make_classifier, mirror_clip, prepare_split, with_mirrored_training,
+    make_classifier, prepare_split,
 )
+from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
 
 
@@ -43,13 +44,30 @@ def test_mirror_swaps_sides_in_the_body_frame():
 def test_mirrored_copies_train_only_and_keep_their_subject():
     clips = _labelled()
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
-    more, augmented = with_mirrored_training(clips, split)
+    more, augmented = with_augmented_training(clips, split, mirror=True)
     assert len(more) == 12 + 6 and augmented.test == split.test
     assert augmented.train == split.train + tuple(range(12, 18))
     assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
     data = prepare_split(more, augmented, EvalConfig(word_grid=(8,), n_components=4), {"ta-bow"}, n_original=12)
     assert data.augmented.tolist() == [False] * 12 + [True] * 6
     assert data.encodings[("ta-bow", 8, False, "off")].shape == (18, 24)
+
+
+def test_speed_copies_follow_the_mirrored_ones_and_train_only():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    more, augmented = with_augmented_training(clips, split, mirror=True, speed_factors=(0.8, 1.25))
+    assert len(more) == 12 + 3 * 6 and augmented.test == split.test
+    assert augmented.train == split.train + tuple(range(12, 30))
+    originals = [clips[i] for i in split.train]
+    # Each speed's copies are of the originals, in the split's order, with their subjects and labels.
+    for k, factor in enumerate((0.8, 1.25)):
+        copies = more[18 + 6 * k: 24 + 6 * k]
+        assert [c.source for c in copies] == [f"{c.source}x{factor:g}" for c in originals]
+        assert [(c.label, c.subject) for c in copies] == [(c.label, c.subject) for c in originals]
+        assert [c.n_frames for c in copies] == [len(np.arange(0.0, c.n_frames - 1 + 1e-9, factor)) for c in originals]
+    unchanged, same = with_augmented_training(clips, split)
+    assert unchanged == list(clips) and same == split
 
 
 def test_pyramid_is_whole_then_halves_and_sums_to_one():

@@ -22,6 +22,7 @@ from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.sources import ClipSource
 from tabow.tools import cli, stream_eval
+from tabow.tools.augmentation import resample_speed
 from tabow.tools.training import TrainConfig, train_bundle
 
 FAST_TRAIN = ["--words", "24", "--windows", "1.0", "2.0"]
@@ -436,8 +437,8 @@ def test_speed_resampling_interpolates_in_time_at_the_same_frame_rate():
     valid = np.ones(n, dtype=bool)
     valid[4] = False
     clip = Clip(positions=positions, fps=30.0, layout="kinect-v1", label="a", source="s", valid=valid)
-    slow = stream_eval.resample_speed(clip, 0.8)
-    fast = stream_eval.resample_speed(clip, 1.25)
+    slow = resample_speed(clip, 0.8)
+    fast = resample_speed(clip, 1.25)
     assert slow.fps == fast.fps == 30.0 and slow.label == "a"
     assert (slow.n_frames, fast.n_frames) == (13, 9)
     # Frame k lies at source frame k * factor; the ramp makes the interpolated value that time.
@@ -446,7 +447,7 @@ def test_speed_resampling_interpolates_in_time_at_the_same_frame_rate():
     # Invalid where an interpolated source frame is (source frame 4 feeds slow frames 4-6 and fast frame 3).
     assert np.flatnonzero(~slow.valid).tolist() == [4, 5, 6]
     assert np.flatnonzero(~fast.valid).tolist() == [3]
-    assert stream_eval.resample_speed(clip, 1.0).positions.tolist() == positions.tolist()
+    assert resample_speed(clip, 1.0).positions.tolist() == positions.tolist()
 
 
 def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():

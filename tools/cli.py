@@ -157,7 +157,8 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
-                                   mirror_train=args.mirror_train, cv_folds=args.cv_folds,
+                                   mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
+                                   cv_folds=args.cv_folds,
                                    codebooks=args.codebooks or (8 if short_clips else 1),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
     if args.body_components:
@@ -298,6 +299,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "else off).  Offline evaluation only (a model bundle holds one codebook)")
     p.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
+    p.add_argument("--speed-train", type=live.speed_factor, nargs="+", default=(), metavar="FACTOR",
+                   help="add a copy of every training clip performed FACTOR times as fast (e.g. 0.8 1.25; "
+                        "copies train, never validate)")
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
     p.add_argument("--dnpdl-taus", type=float, nargs="+",

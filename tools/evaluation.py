@@ -35,8 +35,8 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import COLUMN_GROUPINGS, FrameFeaturizer
 from tabow.models.retrieval import average_precision, chi2_distances
 from tabow.streamer.clip import Clip
-from tabow.streamer.layouts import get_layout
 
+from .augmentation import with_augmented_training
 from .protocols import Split
 
 log = logging.getLogger(__name__)
@@ -86,6 +86,8 @@ class EvalConfig:
     # train, the live engine) holds one codebook, and TrainConfig has no such option.
     codebook_blocks_grid: tuple[str, ...] = ("off",)
     mirror_train: bool = False
+    # Copies of every training clip at these speeds (tools.augmentation.resample_speed); none by default.
+    speed_factors: tuple[float, ...] = ()
     codebooks: int = 1
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
@@ -213,29 +215,6 @@ class SplitData:
         return self.labels[list(self.split.test)]
 
 
-def mirror_clip(clip: Clip) -> Clip:
-    """The clip performed with the other side: x negated and every left/right joint pair swapped.
-
-    Any reflection with the swap is the same mirrored performer up to a rotation,
-    so negating x serves every layout.
-    """
-    swap = np.arange(get_layout(clip.layout).n_joints)
-    for left, right in get_layout(clip.layout).mirror:
-        swap[left], swap[right] = right, left
-    positions = clip.positions[:, swap] * np.array([-1.0, 1.0, 1.0], dtype=np.float32)
-    return Clip(positions, clip.fps, clip.layout, clip.label, clip.subject, f"{clip.source}#mirror", clip.valid)
-
-
-def with_mirrored_training(clips: Sequence[Clip], split: Split) -> tuple[list[Clip], Split]:
-    """``clips`` plus a mirrored copy of each training clip, and the split with the copies training too.
-
-    A copy keeps its original's subject, so subject-grouped validation folds keep the two together.
-    """
-    mirrored = [mirror_clip(clips[i]) for i in split.train]
-    extra = tuple(range(len(clips), len(clips) + len(mirrored)))
-    return [*clips, *mirrored], Split(split.subset, split.train + extra, split.test, split.seed)
-
-
 def encode_clips(codes: Sequence[np.ndarray], n_words: int, kind: str, adjacency: str, pyramid: bool) -> np.ndarray:
     """Clip vectors (n, D): the encoding of each whole sequence, or with ``pyramid`` [whole, first half, second half].
 
@@ -282,7 +261,7 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
                   n_original: int | None = None, variant: dict | None = None) -> SplitData:
     """Fit the featurizer of one feature variant on the training clips and encode every clip for every grid size.
 
-    Clips from index ``n_original`` on are augmented copies (mirrored): they
+    Clips from index ``n_original`` on are augmented copies (mirrored, resampled): they
     train but never validate.  ``variant`` holds FrameFeaturizer parameters
     (one of :meth:`EvalConfig.feature_variants`; None: the first).
     """
@@ -453,7 +432,7 @@ def evaluate(
         seed = "" if split.seed is None else f" seed {split.seed}"
         if progress:
             progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features")
-        split_clips, split = with_mirrored_training(clips, split) if config.mirror_train else (clips, split)
+        split_clips, split = with_augmented_training(clips, split, config.mirror_train, config.speed_factors)
         variants = config.feature_variants() if kinds else config.feature_variants()[:1]
         prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
         for method in methods:

@@ -40,6 +40,7 @@ null_threshold = _number_type("null threshold")
 still_threshold = _number_type("stillness threshold")
 concentration_power = _number_type("concentration power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
+speed_factor = _number_type("speed factor", positive=True)
 
 
 def positive_int(text: str) -> int:

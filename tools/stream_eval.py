@@ -36,6 +36,7 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
 from . import stream_metrics
+from .augmentation import resample_speed
 from .reports import write_json
 from .training import TrainConfig, still_threshold_of, train_bundle, train_bundles
 
@@ -400,22 +401,6 @@ def _instance(stream: Any, point_s: float, config: StreamEvalConfig, shift_s: fl
         return None
     clip = cut(stream.clip, int(a), int(b), stream.clip.label)
     return clip if shift_s == 0.0 else replace(clip, source=f"{clip.source}{shift_s:+g}s")
-
-
-def resample_speed(clip: Clip, factor: float) -> Clip:
-    """The clip performed ``factor`` times as fast, at the same frame rate (linear interpolation in time).
-
-    Frame ``k`` of the result lies at source time ``k * factor`` (in frames), so a factor below 1 gives a
-    longer, slower clip.  A resampled frame is valid when both source frames it interpolates are.
-    """
-    n = len(clip.positions)
-    t = np.arange(0.0, n - 1 + 1e-9, factor)
-    lo = np.minimum(np.floor(t).astype(int), n - 1)
-    hi = np.minimum(lo + 1, n - 1)
-    w = (t - lo).astype(np.float32)[:, None, None]
-    positions = ((1 - w) * clip.positions[lo] + w * clip.positions[hi]).astype(clip.positions.dtype)
-    valid = None if clip.valid is None else clip.valid[lo] & (clip.valid[hi] | (w[:, 0, 0] == 0))
-    return replace(clip, positions=positions, valid=valid, frame_labels=None, source=f"{clip.source}x{factor:g}")
 
 
 def _cap_mask(labels: Sequence[str], limit: int, seed: int) -> np.ndarray:
