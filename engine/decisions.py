@@ -11,7 +11,7 @@ gesture gets one event per repetition while the label stays held.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -347,6 +347,18 @@ class PeakDetector:
 _RISING, _FALLING, _ARMED = "rising", "falling", "armed"
 
 
+def checked_action_delays(delays: Mapping[str, float] | None) -> dict[str, float]:
+    """``delays`` as a dict of label to seconds, each finite and >= 0 (zeros dropped)."""
+    checked = {}
+    for label, delay in (delays or {}).items():
+        delay = float(delay)
+        if not (np.isfinite(delay) and delay >= 0):
+            raise ValueError(f"action delay of {label!r} must be finite seconds >= 0, got {delay}")
+        if delay:
+            checked[str(label)] = delay
+    return checked
+
+
 class HysteresisSmoother:
     """Adopt a label after ``enter`` consistent decisions, drop it after ``exit`` dissenting ones.
 
@@ -368,16 +380,26 @@ class HysteresisSmoother:
         (applied when :meth:`update` is given times).
     peaks : PeakDetector, optional
         Where the ``action`` events come from; default ``PeakDetector()``.
+    action_delays : mapping of str to float, optional
+        Seconds after its peak that a label's ``action`` event is reported
+        (labels absent: at once; applied when :meth:`update` is given times).
+        A confidence peaks when the window covers the performance best, which
+        for some actions comes well before the moment a user means (MSRC-12's
+        Bow peaks about half a second before its action point); the event is
+        held until the first decision that late, whatever the label does
+        meanwhile, and :meth:`reset` reports the ones still held.
     """
 
     # 1.5 s: the best refractory time (of 1, 1.5 and 2 s) on the development persons of four of the five
     # MSRC-12 folds; action points of one gesture there are 1.9 s apart or more in 95 % of cases.
     def __init__(self, enter: int = 2, exit: int = 3, min_confidence: float = 0.0,
-                 refractory_s: float = 1.5, peaks: PeakDetector | None = None) -> None:
+                 refractory_s: float = 1.5, peaks: PeakDetector | None = None,
+                 action_delays: Mapping[str, float] | None = None) -> None:
         if enter < 1 or exit < 1:
             raise ValueError(f"enter and exit must be >= 1, got enter={enter}, exit={exit}")
         if refractory_s < 0:
             raise ValueError(f"refractory_s must be >= 0, got {refractory_s}")
+        self.action_delays = checked_action_delays(action_delays)
         self.enter = int(enter)
         self.exit = int(exit)
         self.min_confidence = float(min_confidence)
@@ -391,8 +413,9 @@ class HysteresisSmoother:
         return self._label
 
     def reset(self) -> tuple[SegmentEvent, ...]:
-        """Forget all state; returns the ``end`` event of a segment still open."""
-        events = () if self._label is None else (SegmentEvent(EVENT_END, self._label),)
+        """Forget all state; returns the ``action`` events still held, then the ``end`` of a segment still open."""
+        events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
+        events += () if self._label is None else (SegmentEvent(EVENT_END, self._label),)
         self._clear()
         return events
 
@@ -402,6 +425,8 @@ class HysteresisSmoother:
         self._candidate_count = 0
         self._dissent = 0
         self._last_action: dict[str, float] = {}
+        # Actions peaked but not yet reported: (due time, peak time, label), in peak order.
+        self._held: list[tuple[float, float, str]] = []
         self.peaks.reset()
 
     def update(self, label: str | None, confidence: float = 1.0, t: float | None = None) -> Smoothed:
@@ -419,14 +444,30 @@ class HysteresisSmoother:
         raw = label if label is not None and confidence >= self.min_confidence else None
         smoothed = self._hysteresis(raw)
         peaked = self.peaks.update(raw, confidence)
-        if peaked is None or peaked != smoothed.label:
+        if peaked is not None and peaked == smoothed.label and not self._refractory(peaked, t):
+            delay = self.action_delays.get(peaked, 0.0) if t is not None else 0.0
+            self._held.append((t + delay if delay else -np.inf, -np.inf if t is None else t, peaked))
+        if not self._held:
             return smoothed
-        if t is not None:
-            # A clock that went back (a restarted source) starts the refractory time afresh.
-            if 0.0 <= t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
-                return smoothed
-            self._last_action[peaked] = t
-        return Smoothed(smoothed.label, (*smoothed.events, SegmentEvent(EVENT_ACTION, peaked)))
+        return Smoothed(smoothed.label, (*smoothed.events, *self._due(t)))
+
+    def _refractory(self, peaked: str, t: float | None) -> bool:
+        """Whether a peak of ``peaked`` at ``t`` falls in the refractory time of its last one (else it is the last)."""
+        if t is None:
+            return False
+        # A clock that went back (a restarted source) starts the refractory time afresh.
+        if 0.0 <= t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
+            return True
+        self._last_action[peaked] = t
+        return False
+
+    def _due(self, t: float | None) -> tuple[SegmentEvent, ...]:
+        """The held actions due at ``t`` (all of them when the clock went back before their peak), in peak order."""
+        due, kept = [], []
+        for held in self._held:
+            (due if t is None or held[0] <= t or t < held[1] else kept).append(held)
+        self._held = kept
+        return tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in due)
 
     def _hysteresis(self, raw: str | None) -> Smoothed:
         if raw == self._label:

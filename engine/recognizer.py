@@ -17,7 +17,7 @@ import math
 import time
 import zlib
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -241,6 +241,9 @@ class StreamRecognizer:
         (:class:`~tabow.engine.context.ClassContext`): a stream that has lately been doing one action
         leans towards it.  Neighbours and the veto still go by the windows' own best classes.
         None (the default) or weight 0: no context.
+    action_delays : mapping of str to float, optional
+        Seconds after its confidence peak that each label's ``action`` event
+        is reported (see ``HysteresisSmoother``); labels absent: at once.
     """
 
     def __init__(
@@ -267,6 +270,7 @@ class StreamRecognizer:
         member_paths: Sequence[FramePath] | None = None,
         context_half_life_s: float | None = None,
         context_weight: float = 0.0,
+        action_delays: Mapping[str, float] | None = None,
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -298,7 +302,7 @@ class StreamRecognizer:
         self.counters = StreamCounters()
         self._layout = bundle.input_layout
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
-        self._smoother = HysteresisSmoother(enter=enter, exit=exit)
+        self._smoother = HysteresisSmoother(enter=enter, exit=exit, action_delays=action_delays)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]

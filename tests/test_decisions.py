@@ -294,6 +294,47 @@ def test_a_clock_going_back_does_not_silence_actions():
     assert actions == [10.1, 0.1]
 
 
+def _action_times(smoother: HysteresisSmoother, decisions) -> list[tuple[float, str]]:
+    return [(t, e.label) for label, c, t in decisions for e in smoother.update(label, c, t=t).events
+            if e.kind == EVENT_ACTION]
+
+
+def test_a_delayed_action_is_reported_at_the_first_decision_that_late():
+    confidences = repetitions(2)  # confirmed at decisions 13 and 43 (see above)
+    delayed = HysteresisSmoother(action_delays={"a": 0.45, "b": 2.0})
+    at_once = HysteresisSmoother(action_delays={"b": 2.0})
+    decisions = [("a", c, k / 10) for k, c in enumerate(confidences)]
+    assert [k for k, _ in _action_times(at_once, decisions)] == [1.3, 4.3]
+    # 1.3 + 0.45 = 1.75 s: reported at the decision of 1.8 s.
+    assert _action_times(delayed, decisions) == [(1.8, "a"), (4.8, "a")]
+
+
+def test_a_delayed_action_survives_the_label_and_the_stream_ending():
+    smoother = HysteresisSmoother(enter=1, exit=1, action_delays={"a": 1.0})
+    # "a" peaks (confirmed at 0.2 s, due at 1.2 s), then "b" takes over before the action is due.
+    decisions = [("a", 0.5, 0.0), ("a", 0.9, 0.1), ("a", 0.3, 0.2), ("b", 0.8, 0.3), ("b", 0.8, 1.3)]
+    events = [(t, e) for label, c, t in decisions for e in smoother.update(label, c, t=t).events]
+    assert events[-2:] == [(0.3, SegmentEvent(EVENT_START, "b")), (1.3, SegmentEvent(EVENT_ACTION, "a"))]
+    # Held at the end of a stream: reset reports it before the open segment's end.
+    smoother = HysteresisSmoother(enter=1, exit=3, action_delays={"a": 5.0})
+    assert _action_times(smoother, decisions[:3]) == []
+    assert smoother.reset() == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
+    assert smoother.reset() == ()
+
+
+def test_a_clock_going_back_reports_held_actions_at_once():
+    smoother = HysteresisSmoother(enter=1, exit=3, action_delays={"a": 1.0})
+    decisions = [("a", 0.5, 10.0), ("a", 0.2, 10.1), ("a", 0.2, 0.0)]
+    assert _action_times(smoother, decisions) == [(0.0, "a")]
+
+
+def test_action_delays_must_be_finite_and_not_negative():
+    for delay in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="action delay of 'a'"):
+            HysteresisSmoother(action_delays={"a": delay})
+    assert HysteresisSmoother(action_delays={"a": 0.0, "b": 0.5}).action_delays == {"b": 0.5}
+
+
 def test_no_action_for_a_label_that_is_not_held():
     smoother = HysteresisSmoother(enter=3, exit=3)
     # "b" peaks after one decision but is never adopted; "a" is held throughout.

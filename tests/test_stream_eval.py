@@ -386,6 +386,55 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
 
 
 
+def test_action_delays_bring_each_gestures_median_detection_to_the_target():
+    from types import SimpleNamespace
+
+    from tabow.streamer.msrc12 import ActionPoint
+
+    def stream(label, points):
+        return SimpleNamespace(clip=SimpleNamespace(label=label), action_points=[ActionPoint(t, 1, label) for t in points])
+
+    streams = [stream("Bow", [5.0, 10.0, 15.0]), stream("Bow", [4.0, 8.0]), stream("Kick", [3.0, 6.0])]
+    found = [
+        # Bow 0.6 s early, 0.2 s early and 0.4 s early (the median), one wrong gesture, one 2.5 s away (ignored).
+        (np.array([4.4, 9.8, 14.6, 12.0, 17.5]), np.array(["Bow", "Bow", "Bow", "Kick", "Bow"])),
+        (np.array([3.5, 7.7]), np.array(["Bow", "Bow"])),
+        # Kick late: no delay.
+        (np.array([3.5, 6.3]), np.array(["Kick", "Kick"])),
+    ]
+    # Bow's offsets -0.6, -0.2, -0.4, -0.5, -0.3: median -0.4.
+    assert stream_eval.action_delays_for(streams, found, 0.2, min_count=2) == {"Bow": 0.6}
+    assert stream_eval.action_delays_for(streams, found, -0.4, min_count=2) == {}
+    assert stream_eval.action_delays_for(streams, found, 0.2, min_count=6) == {}
+    assert stream_eval.action_delays_for(streams, found, 0.4, min_count=2) == {"Bow": 0.8}  # Kick's median is 0.4
+
+
+def test_msrc12_fold_reports_actions_later_by_the_delays_its_development_persons_give(monkeypatch):
+    # One development person with three performances per gesture: too few for the protocol's guard.
+    monkeypatch.setattr(stream_eval, "ACTION_DELAY_MIN_DETECTIONS", 1)
+    streams = _gesture_streams([1, 2, 3])
+    config = stream_eval.StreamEvalConfig(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        code_iters=(8,), taus=(0.01,), null_thresholds=(0.0, 0.05), tau_null_thresholds={},
+        concentration_powers=(1.0,), dnpdl_atoms=(None,), workers=1, action_delay_target_s=3.0,
+        train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    bundle, code_iter, chosen, members = stream_eval.msrc12_fold_bundle(streams, config)
+    # A target of 3 s lies after every detection within 2 s of an action point: every detected gesture is delayed.
+    delays = dict(chosen.action_delays)
+    assert delays and all(1.0 <= d <= 5.0 for d in delays.values())
+    options = stream_eval._fold_options(chosen)
+    assert options["action_delays"] == delays
+    test = streams[-4:]
+    later = stream_eval.msrc12_replay(bundle, test, config, code_iter, **options)
+    plain = stream_eval.msrc12_replay(bundle, test, config, code_iter, **{**options, "action_delays": {}})
+    for s, a, b in zip(test, later, plain):
+        assert a.det_labels.tolist() == b.det_labels.tolist()
+        wait = np.array([delays.get(label, 0.0) for label in b.det_labels])
+        # The first decision that late, or the stream's end when it comes first.
+        assert np.all(a.det_times >= np.minimum(b.det_times + wait - 1e-9, s.times[-1]))
+        assert np.all(a.det_times <= b.det_times + wait + 0.1 + 1e-9)
+
+
 def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():
     from engine_support import small_bundle
     from tabow.engine.stillness import window_spreads

@@ -116,6 +116,19 @@ class StreamEvalConfig:
         persons choose it kept or off beside the null threshold.  Costs no replay: every decision says
         whether it was still.  None: no stillness threshold.  On fold 1's development persons (τ 0.001,
         veto on) 0.01 / 0.05 read 0.817 / 0.823 against 0.807 without (``experiments/msrc_stillness.py``).
+    action_delay_target_s : float or None
+        MSRC-12: after the choice, each gesture whose detections on the development persons come
+        earlier than this (their median time from the nearest action point, within 2 s of one) has its
+        ``action`` events reported that much later (the engine's ``action_delays``), so its median
+        lands here.  None (the default): no delays.  A confidence peaks when the 1 s window covers the
+        performance best, which for a bow comes before its action point (on the development persons of
+        folds 1 and 2 its median detection is 0.56 / 0.21 s early, and no other gesture's is early), and
+        a bow detected over 1 s early is a miss and a false alarm at once.  With the candidate every fold
+        chose, on those persons (F1 0.861 / 0.858 without), targets of 0 / 0.2 / 0.4 s read 0.875 / 0.875
+        / 0.859 and 0.862 / 0.867 / 0.858 with delays measured on the same persons, but 0.870 / 0.869 /
+        0.854 and 0.852 / 0.844 / 0.828 cross-fitted (each half of the persons read with the delays of
+        the other half): measured on two persons the delays do not carry to others
+        (``experiments/msrc_action_delays.py``).
     concentration_powers : tuple of float
         MSRC-12: candidates of the engine's ``concentration_power`` (the decision's confidence is the
         margin of its class scores times the code concentration to this power), chosen with the null
@@ -198,6 +211,7 @@ class StreamEvalConfig:
     concentration_powers: tuple[float, ...] = (1.0, 0.0)
     power_null_thresholds: dict = field(default_factory=lambda: {0.0: (0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)})
     still_quantile: float | None = 0.05
+    action_delay_target_s: float | None = None
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
     heading_components: tuple[int, ...] = (0,)
@@ -451,8 +465,8 @@ class LiveSettings:
     """What a fold chose on its development persons: training instances per class, null threshold, FISTA steps,
     frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
     frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
-    library gives the neighbours), whether a still body is no action (``still``) and the engine's
-    ``concentration_power``."""
+    library gives the neighbours), whether a still body is no action (``still``), the engine's
+    ``concentration_power`` and its ``action_delays`` (label, seconds), measured with the rest chosen."""
 
     max_per_class: int
     null_threshold: float
@@ -464,6 +478,7 @@ class LiveSettings:
     ensemble: bool = False
     still: bool = False
     concentration_power: float = 1.0
+    action_delays: tuple[tuple[str, float], ...] = ()
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
@@ -531,7 +546,8 @@ def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
     """Engine options besides the FISTA budget that a fold's choice sets."""
     return {} if chosen is None else {"neighbor_veto": chosen.neighbor_veto,
-                                      "concentration_power": chosen.concentration_power}
+                                      "concentration_power": chosen.concentration_power,
+                                      "action_delays": dict(chosen.action_delays)}
 
 
 def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
@@ -546,7 +562,7 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
     """
     fit, dev, dev_persons = _development_split(streams, config)
     options = config.engine_options()
-    candidates, scores = [], []
+    candidates, scores, best_found, best_score = [], [], None, -1.0
     for partial, bundle, members in _candidate_bundles(fit, config):
         for code_iter in sorted(set(config.code_iters or (LIVE_CODE_ITER,))):
             replayed = [replay(bundle, s.clip, stream=_stream_name(s, k), code_iter=code_iter, members=members,
@@ -561,10 +577,55 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
                              for s, d in zip(dev, replayed)]
                     scores.append(point_row([detected_run(s, *f, t) for s, f in zip(dev, found)],
                                             config.tolerance_s)["f1"])
+                    if scores[-1] > best_score:
+                        best_score, best_found = scores[-1], found
     best = candidates[int(np.argmax(scores))]
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), _describe(best),
              ", ".join(f"{_describe(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
-    return best
+    if config.action_delay_target_s is None:
+        return best
+    delays = action_delays_for(dev, best_found, config.action_delay_target_s, min_count=ACTION_DELAY_MIN_DETECTIONS)
+    log.info("action delays on persons %s: %s", sorted(dev_persons), delays or "none")
+    return replace(best, action_delays=tuple(sorted(delays.items())))
+
+
+# A gesture with fewer detections near its action points on the development persons keeps its events at its
+# peaks (an MSRC-12 fold's development persons give 40-80 per gesture).
+ACTION_DELAY_MIN_DETECTIONS = 10
+
+
+def action_delays_for(streams: Sequence[Any], found: Sequence[tuple[np.ndarray, np.ndarray]], target_s: float,
+                      reach_s: float = 2.0, min_count: int = ACTION_DELAY_MIN_DETECTIONS) -> dict[str, float]:
+    """Per gesture, how much later its detections must be reported for their median offset to be ``target_s``.
+
+    Parameters
+    ----------
+    streams : sequence of MSRC12Stream
+        Each repeats one gesture (its clip's label) at its action points.
+    found : sequence of (times, labels)
+        Each stream's detections (seconds, gestures).
+    target_s : float
+        The median time from the action point a gesture's detections should have.
+    reach_s : float
+        Only detections of the stream's gesture within this many seconds of an action point count.
+    min_count : int
+        A gesture with fewer such detections gets no delay.
+
+    Returns
+    -------
+    dict of str to float
+        Delays in seconds (rounded to 0.01 s), only for gestures whose median is earlier than ``target_s``.
+    """
+    offsets: dict[str, list[float]] = {}
+    for stream, (times, labels) in zip(streams, found):
+        points = np.asarray([p.time_s for p in stream.action_points], dtype=float)
+        mine = np.asarray(times, dtype=float)[np.asarray(labels) == stream.clip.label]
+        if len(points) == 0 or len(mine) == 0:
+            continue
+        nearest = mine - points[np.abs(mine[:, None] - points[None, :]).argmin(axis=1)]
+        offsets.setdefault(stream.clip.label, []).extend(nearest[np.abs(nearest) <= reach_s].tolist())
+    delays = {label: round(target_s - float(np.median(o)), 2) for label, o in offsets.items() if len(o) >= min_count}
+    return {label: d for label, d in sorted(delays.items()) if d > 0}
 
 
 def _development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tuple[list[Any], list[Any], set[int]]:
@@ -613,7 +674,8 @@ def _describe(settings: LiveSettings) -> str:
             f"{f.body_components}/{f.velocity_span_s:g}/{f.heading_components}/{int(f.acceleration)}/{settings.tau:g}"
             + ("/veto" if settings.neighbor_veto else "") + (f"/atoms {settings.n_atoms}" if settings.n_atoms else "")
             + ("/ensemble" if settings.ensemble else "") + ("/still" if settings.still else "")
-            + (f"/power {settings.concentration_power:g}" if settings.concentration_power != 1.0 else ""))
+            + (f"/power {settings.concentration_power:g}" if settings.concentration_power != 1.0 else "")
+            + "".join(f"/{label} +{d:g} s" for label, d in settings.action_delays))
 
 
 def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[str, Any],
@@ -635,7 +697,7 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         smoother) and is left out.
     threshold : float
     options : dict
-        The engine's options; its ``enter`` and ``exit`` are read.
+        The engine's options; its ``enter``, ``exit`` and ``action_delays`` (if any) are read.
     neighbor_veto : bool
         The engine's ``neighbor_veto``; the decisions must come from an engine without it.
     still : bool
@@ -689,7 +751,8 @@ def _resmoothed(decisions: Sequence[Decision], threshold: float, options: dict[s
                 still: bool, concentration_power: float, null_classes: Collection[str],
                 ) -> Iterator[tuple[Decision, str | None, float, Smoothed]]:
     """Per decision kept by :func:`smooth_again`: it, its raw label, its confidence and what the smoother made of it."""
-    smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"])
+    smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"],
+                                  action_delays=options.get("action_delays"))
     for d in decisions:
         if d.raw_label is None and not d.scores:
             continue
