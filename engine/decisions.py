@@ -384,8 +384,9 @@ class HysteresisSmoother:
         Seconds after its peak that a label's ``action`` event is reported
         (labels absent: at once; applied when :meth:`update` is given times).
         A confidence peaks when the window covers the performance best, which
-        for some actions comes well before the moment a user means (MSRC-12's
-        Bow peaks about half a second before its action point); the event is
+        for some actions comes before the moment a user means (on MSRC-12's
+        development persons bows peak 0.2-0.6 s before their action points,
+        see ``StreamEvalConfig.action_delay_target_s``); the event is
         held until the first decision that late, whatever the label does
         meanwhile, and :meth:`reset` reports the ones still held.
     """

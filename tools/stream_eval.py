@@ -590,7 +590,7 @@ def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> Li
 
 
 # A gesture with fewer detections near its action points on the development persons keeps its events at its
-# peaks (an MSRC-12 fold's development persons give 40-80 per gesture).
+# peaks (an MSRC-12 fold's development persons perform each gesture in several streams of about ten).
 ACTION_DELAY_MIN_DETECTIONS = 10
 
 
