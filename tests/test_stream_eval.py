@@ -447,10 +447,14 @@ def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():
         train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
     clips = stream_eval.msrc12_training_clips(streams, config, 30)
     assert {c.label for c in clips} > {stream_eval.BACKGROUND}
-    model = small_bundle()
-    gestures = np.concatenate([window_spreads(model.featurizer.normalised_joints(c.positions), round(c.fps))
-                               for c in clips if c.label != stream_eval.BACKGROUND])
+    model = dataclasses.replace(small_bundle(), null_classes=(stream_eval.BACKGROUND,))
+    spreads = [window_spreads(model.featurizer.normalised_joints(c.positions), round(c.fps)) for c in clips]
+    gestures = np.concatenate([x for x, c in zip(spreads, clips) if c.label != stream_eval.BACKGROUND])
     assert stream_eval.gesture_still_threshold(model, clips, 0.3) == pytest.approx(np.quantile(gestures, 0.3))
+    # What is a gesture is the bundle's: with no null classes the background spans count too.
+    everything = dataclasses.replace(model, null_classes=())
+    assert stream_eval.gesture_still_threshold(everything, clips, 0.3) == pytest.approx(
+        np.quantile(np.concatenate(spreads), 0.3))
     assert stream_eval.gesture_still_threshold(model, clips, None) is None
     bundle, _, chosen, _ = stream_eval.msrc12_fold_bundle(streams, config)
     kept = stream_eval.gesture_still_threshold(bundle, stream_eval.msrc12_training_clips(streams, config, 30), 0.3)

@@ -539,8 +539,10 @@ def msrc12_train_config(config: StreamEvalConfig, **options: Any) -> TrainConfig
 
 
 def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
-    """The ``quantile`` of the 1 s pose spreads of the gesture instances among ``clips`` (None: none)."""
-    return still_threshold_of(bundle.featurizer, [c for c in clips if c.label != BACKGROUND], 1.0, quantile)
+    """The ``quantile`` of the 1 s pose spreads of the gesture instances among ``clips`` (those not of the
+    bundle's null classes; None: none)."""
+    return still_threshold_of(bundle.featurizer, [c for c in clips if c.label not in bundle.null_classes], 1.0,
+                              quantile)
 
 
 def _fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
