@@ -166,6 +166,12 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     hdm = eval_config(parse(["eval", "hdm05", "--dnpdl-taus", "0.01", "--words", "16", "32"]))
     assert (hdm.codebooks, hdm.pyramid_grid, hdm.frame_options) == (1, (False,), {})
     assert (hdm.dnpdl_tau_grid, hdm.word_grid) == ((0.01,), (16, 32))
+    assert (msr.speed_factors, msr.mirror_train) == ((), False)
+    augmented = eval_config(parse(["eval", "msr-action3d", "--speed-train", "0.8", "1.25", "--mirror-train"]))
+    assert (augmented.speed_factors, augmented.mirror_train) == ((0.8, 1.25), True)
+    for bad in ("0", "-1", "nan"):
+        with pytest.raises(SystemExit):
+            parse(["eval", "msr-action3d", "--speed-train", bad])
 
 
 @pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),
