@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
-
 from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
 from tabow.tools.stream_eval import (BACKGROUND, _candidate_bundles, action_delays_for, detected_run, point_row,
                                      resmoothed_detections)
