@@ -392,11 +392,12 @@ def test_action_delays_bring_each_gestures_median_detection_to_the_target():
     from tabow.streamer.msrc12 import ActionPoint
 
     def stream(label, points):
-        return SimpleNamespace(clip=SimpleNamespace(label=label), action_points=[ActionPoint(t, 1, label) for t in points])
+        return SimpleNamespace(clip=SimpleNamespace(label=label),
+                               action_points=[ActionPoint(t, 1, label) for t in points])
 
     streams = [stream("Bow", [5.0, 10.0, 15.0]), stream("Bow", [4.0, 8.0]), stream("Kick", [3.0, 6.0])]
     found = [
-        # Bow 0.6 s early, 0.2 s early and 0.4 s early (the median), one wrong gesture, one 2.5 s away (ignored).
+        # Bow 0.6, 0.2 and 0.4 s early, a wrong gesture, and a bow 2.5 s from any action point (ignored).
         (np.array([4.4, 9.8, 14.6, 12.0, 17.5]), np.array(["Bow", "Bow", "Bow", "Kick", "Bow"])),
         (np.array([3.5, 7.7]), np.array(["Bow", "Bow"])),
         # Kick late: no delay.
