@@ -1,5 +1,6 @@
 """Clip-level evaluation: mirrored training clips, the temporal-pyramid encoding, subject-grouped folds, the
-feature-variant grid, several codebooks and one codebook per block of feature columns."""
+feature-variant grid, several codebooks, one codebook per block of feature columns and features refitted per
+validation fold."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
     EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_channels, encode_clips, evaluate,
-    make_classifier, prepare_split,
+    make_classifier, prepare_folds, prepare_split, split_folds,
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
@@ -100,10 +101,11 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
                                          {"body_components": 3, "velocity_span_s": 0.0}]
     seen = []
 
-    def fake_cv(estimator, X, y, folds):
+    def fake_cv(estimator, views, y, folds):
         # Validation rows index training rows only; later candidates score higher.
         assert all(len(va) and max(va) < len(train) for _, va in folds)
-        seen.append(X.shape)
+        assert len(views) == len(folds) and all(X.shape == views[0].shape for X in views)
+        seen.append(views[0].shape)
         return float(len(seen))
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", fake_cv)
@@ -189,6 +191,54 @@ def test_codebook_blocks_are_cross_validated():
     assert run.params["codebook_blocks"] in ("off", "feature") and 0.0 <= run.accuracy <= 1.0
 
 
+def _refit_setup():
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(8,), n_components=4, body_components_grid=(0, 3), velocity_span_grid=(0.0,),
+                        cv_refit=True)
+    return clips, split, config
+
+
+def test_refitted_folds_never_see_their_validation_clips():
+    clips, split, config = _refit_setup()
+    first = prepare_split(clips, split, config, {"ta-bow"})
+    folds = split_folds(first, config)
+    assert len(folds) == 3
+    refitted = prepare_folds(clips, split, config, {"ta-bow"}, first)
+    # Another performance of one validation clip of fold 0: that fold's features and codebooks, fitted without
+    # it, encode every other clip as before; the split's own, fitted on all training clips, do not.
+    tr, va = folds[0]
+    moved = list(clips)
+    changed = split.train[va[0]]
+    moved[changed] = replace(clips[changed], positions=clips[changed].positions[::-1].copy())
+    again = prepare_folds(moved, split, config, {"ta-bow"}, first)
+    key = ("ta-bow", 8, False, "off")
+    for v in range(len(config.feature_variants())):
+        np.testing.assert_array_equal(again[0][v].encodings[key][tr], refitted[0][v].encodings[key][tr])
+    whole = prepare_split(moved, split, config, {"ta-bow"})
+    rows = list(np.asarray(split.train)[tr])
+    assert not np.array_equal(whole.encodings[key][rows], first.encodings[key][rows])
+
+
+def test_refitted_folds_each_validate_on_their_own_encodings(monkeypatch):
+    clips, split, config = _refit_setup()
+    seen = []
+
+    def recording_cv(estimator, views, y, folds):
+        seen.append(views)
+        return 0.5
+
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", recording_cv)
+    (run,) = evaluate(clips, [split], ["bow+svm-linear"], config)
+    # One call per (variant, w, C); each fold's view is its own matrix of every training clip.
+    assert len(seen) == len(config.feature_variants()) * len(config.svm_c_grid)
+    for views in seen:
+        assert len(views) == 3 and all(X.shape[0] == len(split.train) for X in views)
+        assert not np.array_equal(views[0], views[1])
+    assert 0.0 <= run.accuracy <= 1.0
+
+
 def test_unknown_codebook_blocks_are_refused():
     clips = _labelled()
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
@@ -215,9 +265,10 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     folds = _cv_folds(y, np.tile(["s1", "s2", "s3"], 12), folds=3, seed=0)
     config = EvalConfig(dnpdl={"max_iter": 4}, dnpdl_input_power=0.5)
     grid = [{"tau": 0.001, "omega": 0.05}, {"tau": 0.1, "omega": 0.05}, {"tau": 0.3, "omega": 0.0}]
-    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), X, y, folds) for params in grid]
+    views = [X] * len(folds)
+    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), views, y, folds) for params in grid]
     assert len(set(expected)) == 3
-    assert _cv_accuracies("dnp-dl", config, grid, X, y, folds) == expected
+    assert _cv_accuracies("dnp-dl", config, grid, views, y, folds) == expected
 
 
 def test_the_dnpdl_decision_grid_is_tau_by_omega_with_the_papers_omega_first():

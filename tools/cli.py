@@ -158,7 +158,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
-                                   cv_folds=args.cv_folds,
+                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit,
                                    codebooks=args.codebooks or (8 if short_clips else 1),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
     if args.body_components:
@@ -304,6 +304,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "copies train, never validate)")
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
+    p.add_argument("--cv-refit", action="store_true",
+                   help="fit the frame features and codebooks inside each validation fold on its training part "
+                        "only, as the test split's never see the test subjects (features prepared cv-folds + 1 "
+                        "times instead of once)")
     p.add_argument("--dnpdl-taus", type=float, nargs="+",
                    help="DNP-DL tau values to cross-validate over (default: 0.001 0.01 0.03 0.1 0.3)")
     p.add_argument("--dnpdl-omegas", type=float, nargs="+",

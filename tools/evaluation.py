@@ -12,7 +12,9 @@ are chosen together by stratified cross-validation inside the training split
 only, then the method is refitted on the whole training split
 and scored on the test split.  The featurizer and codebook of a grid point are
 fitted on all training clips (they are unsupervised and never see test data)
-rather than once per fold, which keeps the grid affordable.
+rather than once per fold, which keeps the grid affordable; ``cv_refit`` fits
+them inside each validation fold instead, on its training part only, as the
+test split's are fitted without the test subjects.
 """
 
 from __future__ import annotations
@@ -68,6 +70,10 @@ class EvalConfig:
     frame_options: dict = field(default_factory=dict)
     cv_folds: int = 3
     cv_by_subject: bool = True
+    # Fit the featurizer and codebooks once per validation fold on its training part (True), so a fold's
+    # subjects are as unseen as the test subjects, or once on the whole training split (False, cheaper:
+    # the features of a split are prepared once instead of cv_folds + 1 times).
+    cv_refit: bool = False
     n_components: int = 20
     velocity: bool = True
     standardize: bool = True
@@ -162,28 +168,40 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
 
 
-def _cv_accuracy(estimator, X: np.ndarray, y: np.ndarray, folds: list) -> float:
-    """Mean accuracy over the given (train, validation) folds."""
+def validation_folds(labels: np.ndarray, subjects: np.ndarray, augmented: np.ndarray,
+                     config: EvalConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (train, validation) folds of a training split, indices into it; augmented copies never validate.
+
+    ``labels``, ``subjects`` and ``augmented`` (n,) describe the training split's clips in order.
+    """
+    groups = subjects if config.cv_by_subject else np.arange(len(labels))
+    return [(tr, va[~augmented[va]]) for tr, va in _cv_folds(labels, groups, config.cv_folds, config.random_state)]
+
+
+def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> float:
+    """Mean accuracy over the given (train, validation) folds; ``views[k]`` (n, D) encodes the clips for fold k."""
     if not folds:
         return float("nan")
     scores = []
-    for tr, va in folds:
+    for X, (tr, va) in zip(views, folds):
         model = clone(estimator).fit(X[tr], y[tr])
         scores.append(np.mean(model.predict(X[va]) == y[va]))
     return float(np.mean(scores))
 
 
-def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], X: np.ndarray, y: np.ndarray,
-                   folds: list) -> list[float]:
+def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: Sequence[np.ndarray],
+                   y: np.ndarray, folds: list) -> list[float]:
     """Mean validation accuracy of classifier ``name`` at each parameter set of ``grid`` (:func:`decision_grid`).
 
-    DNP-DL's τ and ω are decision parameters: its dictionary is learnt once per fold and every
-    (τ, ω) decides over it (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
+    ``views[k]`` (n, D) are the training split's clip vectors that fold k trains and validates on (the same
+    matrix for every fold unless the features are refitted per fold).  DNP-DL's τ and ω are decision
+    parameters: its dictionary is learnt once per fold and every (τ, ω) decides over it
+    (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
     """
     if name != "dnp-dl" or not folds:
-        return [_cv_accuracy(make_classifier(name, config, **params), X, y, folds) for params in grid]
+        return [_cv_accuracy(make_classifier(name, config, **params), views, y, folds) for params in grid]
     scores = np.zeros(len(grid))
-    for tr, va in folds:
+    for X, (tr, va) in zip(views, folds):
         model = make_classifier(name, config, **grid[0]).fit(X[tr], y[tr])
         for k, params in enumerate(grid):
             decider = model.with_decision(X[tr], y[tr], **params) if k else model
@@ -348,27 +366,48 @@ def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
     return model.classes_[np.argsort(-scores, axis=1)]
 
 
-def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig) -> MethodRun:
+def split_folds(data: SplitData, config: EvalConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """:func:`validation_folds` of a prepared split's training clips."""
+    train = list(data.split.train)
+    return validation_folds(data.y_train, data.subjects[train], data.augmented[train], config)
+
+
+def prepare_folds(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
+                  first: SplitData) -> list[list[SplitData]]:
+    """Per validation fold of ``split``, per feature variant: its training clips prepared by featurizer and
+    codebooks fitted on the fold's training part only (``EvalConfig.cv_refit``).
+
+    Each returned :class:`SplitData` holds the training split's clips in order, so its rows are indexed
+    as the folds of :func:`split_folds` index them.
+    """
+    train_clips = [clips[i] for i in split.train]
+    return [[prepare_split(train_clips, Split(split.subset, tuple(tr), tuple(va), split.seed), config, kinds,
+                           variant=variant) for variant in config.feature_variants()]
+            for tr, va in split_folds(first, config)]
+
+
+def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
+                        refitted: Sequence[Sequence[SplitData]] | None = None) -> MethodRun:
     """Choose (feature variant, w, pyramid, codebook blocks, C) by cross-validation on the training split, refit, test.
 
     ``variants`` are the same split prepared with each feature variant, so every variant is
-    validated on the same folds.
+    validated on the same folds; ``refitted`` (:func:`prepare_folds`), when given, are what each fold
+    trains and validates on instead.
     """
     kind, classifier = method.split("+", 1)
     first = variants[0]
     train, test = list(first.split.train), list(first.split.test)
     grid = decision_grid(classifier, config)
     best, best_score = None, -1.0
-    groups = first.subjects[train] if config.cv_by_subject else np.arange(len(train))
-    augmented = first.augmented[train]
-    folds = [(tr, va[~augmented[va]])
-             for tr, va in _cv_folds(first.y_train, groups, config.cv_folds, config.random_state)]
-    for candidate in variants:
+    folds = split_folds(first, config)
+    for v, candidate in enumerate(variants):
         for w in config.word_grid:
             for pyramid in config.pyramid_grid:
                 for blocks in config.codebook_blocks_grid:
-                    X = candidate.encodings[(kind, w, pyramid, blocks)][train]
-                    scores = _cv_accuracies(classifier, config, grid, X, first.y_train, folds)
+                    key = (kind, w, pyramid, blocks)
+                    views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
+                             else [candidate.encodings[key][train]] * len(folds))
+                    scores = _cv_accuracies(classifier, config, grid, views, first.y_train, folds)
                     for params, score in zip(grid, scores):
                         log.debug("%s %s %s w=%d pyramid=%s blocks=%s %s: cv %.3f", first.split.subset, method,
                                   candidate.variant, w, pyramid, blocks, params, score)
@@ -435,10 +474,15 @@ def evaluate(
         split_clips, split = with_augmented_training(clips, split, config.mirror_train, config.speed_factors)
         variants = config.feature_variants() if kinds else config.feature_variants()[:1]
         prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
+        refitted = None
+        if config.cv_refit and kinds:
+            if progress:
+                progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features per validation fold")
+            refitted = prepare_folds(split_clips, split, config, kinds, prepared[0])
         for method in methods:
             if progress:
                 progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: {method}")
-            run = (run_encoding_method(prepared, method, config) if "+" in method
+            run = (run_encoding_method(prepared, method, config, refitted) if "+" in method
                    else run_dtw_method(prepared[0], split_clips, method, config))
             log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
             runs.append(run)
