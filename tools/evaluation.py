@@ -168,16 +168,6 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
 
 
-def validation_folds(labels: np.ndarray, subjects: np.ndarray, augmented: np.ndarray,
-                     config: EvalConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The (train, validation) folds of a training split, indices into it; augmented copies never validate.
-
-    ``labels``, ``subjects`` and ``augmented`` (n,) describe the training split's clips in order.
-    """
-    groups = subjects if config.cv_by_subject else np.arange(len(labels))
-    return [(tr, va[~augmented[va]]) for tr, va in _cv_folds(labels, groups, config.cv_folds, config.random_state)]
-
-
 def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> float:
     """Mean accuracy over the given (train, validation) folds; ``views[k]`` (n, D) encodes the clips for fold k."""
     if not folds:
@@ -367,9 +357,13 @@ def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
 
 
 def split_folds(data: SplitData, config: EvalConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """:func:`validation_folds` of a prepared split's training clips."""
+    """The (train, validation) folds of a prepared split's training clips, indices into them; augmented
+    copies never validate."""
     train = list(data.split.train)
-    return validation_folds(data.y_train, data.subjects[train], data.augmented[train], config)
+    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
+    augmented = data.augmented[train]
+    return [(tr, va[~augmented[va]])
+            for tr, va in _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)]
 
 
 def prepare_folds(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
