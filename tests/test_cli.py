@@ -172,6 +172,8 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     for bad in ("0", "-1", "nan"):
         with pytest.raises(SystemExit):
             parse(["eval", "msr-action3d", "--speed-train", bad])
+    assert not msr.cv_refit and not hdm.cv_refit
+    assert eval_config(parse(["eval", "hdm05", "--cv-refit", "--cv-folds", "5"])).cv_refit
 
 
 @pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),
