@@ -174,6 +174,8 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
             parse(["eval", "msr-action3d", "--speed-train", bad])
     assert not msr.cv_refit and not hdm.cv_refit
     assert eval_config(parse(["eval", "hdm05", "--cv-refit", "--cv-folds", "5"])).cv_refit
+    reseeded = eval_config(parse(["eval", "msr-action3d", "--random-state", "1"]))
+    assert (msr.random_state, reseeded.random_state) == (0, 1)
 
 
 @pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),
