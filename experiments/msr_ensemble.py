@@ -24,7 +24,8 @@ import threadpoolctl
 
 from tabow.tools import protocols
 from tabow.tools.cli import build_parser, eval_config, load_clips
-from tabow.tools.evaluation import EvalConfig, _cv_folds, decision_grid, make_classifier, prepare_split
+from tabow.tools.evaluation import (EvalConfig, _cv_folds, decision_grid, encoding_keys, make_classifier,
+                                   prepare_split)
 
 log = logging.getLogger("msr_ensemble")
 SIZES = (1, 2, 3, 5, 8, 10, 12, 20, 30, 50, 100, 200, 720)
@@ -50,14 +51,14 @@ def collect(data: str, out: Path, eval_args: list[str], subsets: list[str] | Non
         folds = _cv_folds(y, first.subjects[train], config.cv_folds, config.random_state)
         names, val, tst = [], [], []
         for v, candidate in enumerate(variants):
-            for w in config.word_grid:
-                for pyramid in config.pyramid_grid:
-                    for blocks in config.codebook_blocks_grid:
-                        X = candidate.encodings[("ta-bow", w, pyramid, blocks)]
-                        per_fold = [_residuals(config, grid, X[train][tr], y[tr], X[train][va]) for tr, va in folds]
-                        val.append(np.stack([np.concatenate(f, axis=0) for f in zip(*per_fold)]))
-                        tst.append(np.stack(_residuals(config, grid, X[train], y, X[test])))
-                        names += [f"{candidate.variant} w={w} pyramid={pyramid} blocks={blocks} {p}" for p in grid]
+            for key in encoding_keys("ta-bow", config):
+                X = candidate.encodings[key]
+                per_fold = [_residuals(config, grid, X[train][tr], y[tr], X[train][va]) for tr, va in folds]
+                val.append(np.stack([np.concatenate(f, axis=0) for f in zip(*per_fold)]))
+                tst.append(np.stack(_residuals(config, grid, X[train], y, X[test])))
+                _, w, pyramid, blocks, n = key
+                names += [f"{candidate.variant} w={w} pyramid={pyramid} blocks={blocks} codebooks={n} {p}"
+                          for p in grid]
             log.info("%s variant %d/%d done, %.0f s", split.subset, v + 1, len(variants), time.perf_counter() - start)
         order = np.concatenate([va for _, va in folds])
         fold_of = np.concatenate([np.full(len(va), k) for k, (_, va) in enumerate(folds)])

@@ -160,11 +160,11 @@ def test_eval_codebook_blocks_flag_names_the_evaluation_values():
 def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     parse = build_parser().parse_args
     msr = eval_config(parse(["eval", "msr-action3d"]))
-    assert (msr.codebooks, msr.pyramid_grid) == (8, (False, True))
+    assert (msr.codebooks_grid, msr.pyramid_grid) == ((8,), (False, True))
     assert msr.codebook_blocks_grid == ("off", "feature", "derivative")
     assert msr.frame_options == {"heading_components": 8, "acceleration": True}
     hdm = eval_config(parse(["eval", "hdm05", "--dnpdl-taus", "0.01", "--words", "16", "32"]))
-    assert (hdm.codebooks, hdm.pyramid_grid, hdm.frame_options) == (1, (False,), {})
+    assert (hdm.codebooks_grid, hdm.pyramid_grid, hdm.frame_options) == ((1, 8), (False,), {})
     assert (hdm.dnpdl_tau_grid, hdm.word_grid) == ((0.01,), (16, 32))
     assert (msr.speed_factors, msr.mirror_train) == ((), False)
     augmented = eval_config(parse(["eval", "msr-action3d", "--speed-train", "0.8", "1.25", "--mirror-train"]))
@@ -176,6 +176,9 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     assert eval_config(parse(["eval", "hdm05", "--cv-refit", "--cv-folds", "5"])).cv_refit
     reseeded = eval_config(parse(["eval", "msr-action3d", "--random-state", "1"]))
     assert (msr.random_state, reseeded.random_state) == (0, 1)
+    assert eval_config(parse(["eval", "hdm05", "--codebooks", "4"])).codebooks_grid == (4,)
+    with pytest.raises(SystemExit):
+        parse(["eval", "hdm05", "--codebooks", "0"])
 
 
 @pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),

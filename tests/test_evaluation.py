@@ -51,7 +51,7 @@ def test_mirrored_copies_train_only_and_keep_their_subject():
     assert [c.subject for c in more[12:]] == [clips[i].subject for i in split.train]
     data = prepare_split(more, augmented, EvalConfig(word_grid=(8,), n_components=4), {"ta-bow"}, n_original=12)
     assert data.augmented.tolist() == [False] * 12 + [True] * 6
-    assert data.encodings[("ta-bow", 8, False, "off")].shape == (18, 24)
+    assert data.encodings[("ta-bow", 8, False, "off", 1)].shape == (18, 24)
 
 
 def test_speed_copies_follow_the_mirrored_ones_and_train_only():
@@ -131,12 +131,25 @@ def test_several_codebooks_concatenate_their_encodings():
     clips = _labelled()
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
     one = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4), {"bow"})
-    three = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4, codebooks=3), {"bow"})
-    vectors = three.encodings[("bow", 8, False, "off")]
+    three = prepare_split(clips, split, EvalConfig(word_grid=(8,), n_components=4, codebooks_grid=(3,)), {"bow"})
+    vectors = three.encodings[("bow", 8, False, "off", 3)]
     assert vectors.shape == (12, 24)
     np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
     # The first codebook is the single-codebook run's.
-    np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False, "off")])
+    np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False, "off", 1)])
+
+
+def test_a_codebooks_grid_holds_each_number_of_the_largest_runs_codebooks():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    config = EvalConfig(word_grid=(8,), n_components=4, codebooks_grid=(1, 3))
+    grid = prepare_split(clips, split, config, {"ta-bow"})
+    three = prepare_split(clips, split, replace(config, codebooks_grid=(3,)), {"ta-bow"})
+    np.testing.assert_array_equal(grid.encodings[("ta-bow", 8, False, "off", 3)],
+                                  three.encodings[("ta-bow", 8, False, "off", 3)])
+    np.testing.assert_allclose(grid.encodings[("ta-bow", 8, False, "off", 1)],
+                               three.encodings[("ta-bow", 8, False, "off", 3)][:, :24] * 3)
+    assert ("ta-bow", 8, False, "off", 2) not in grid.encodings
 
 
 def test_channels_are_encoded_side_by_side_and_weigh_alike():
@@ -152,16 +165,16 @@ def test_codebook_blocks_quantise_each_feature_block_separately():
     clips = _labelled()
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
     variant = {"body_components": 3, "velocity_span_s": 0.0, "heading_components": 2, "acceleration": True}
-    config = EvalConfig(word_grid=(8,), n_components=4, codebooks=2, pyramid_grid=(False, True),
+    config = EvalConfig(word_grid=(8,), n_components=4, codebooks_grid=(2,), pyramid_grid=(False, True),
                         codebook_blocks_grid=("off", "feature", "derivative"))
     data = prepare_split(clips, split, config, {"ta-bow"}, variant=variant)
     plain = prepare_split(clips, split, replace(config, codebook_blocks_grid=("off",)), {"ta-bow"}, variant=variant)
     for pyramid, parts in ((False, 1), (True, 3)):
         # Off is the one codebook over the whole frame vector, as without the grid.
-        np.testing.assert_array_equal(data.encodings[("ta-bow", 8, pyramid, "off")],
-                                      plain.encodings[("ta-bow", 8, pyramid, "off")])
+        np.testing.assert_array_equal(data.encodings[("ta-bow", 8, pyramid, "off", 2)],
+                                      plain.encodings[("ta-bow", 8, pyramid, "off", 2)])
         for blocks in ("feature", "derivative"):  # three groups each: LPP / body / heading, static / rate / acc
-            vectors = data.encodings[("ta-bow", 8, pyramid, blocks)]
+            vectors = data.encodings[("ta-bow", 8, pyramid, blocks, 2)]
             assert vectors.shape == (12, 2 * 3 * parts * 24)
             np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
             # Each codebook seed, and within it each group, holds an equal share.
@@ -177,7 +190,7 @@ def test_codebook_blocks_quantise_each_feature_block_separately():
     codebook = Codebook(n_words=8, random_state=0).fit(train_frames[:, body])
     assert codebook.cluster_centers_.shape == (8, 9)
     expected = encode_clips([codebook.predict(f[:, body]) for f in data.frames], 8, "ta-bow", "run", False)
-    vectors = data.encodings[("ta-bow", 8, False, "feature")]
+    vectors = data.encodings[("ta-bow", 8, False, "feature", 2)]
     np.testing.assert_allclose(vectors[:, 24:48] * 2 * 3, expected)
 
 
@@ -189,6 +202,25 @@ def test_codebook_blocks_are_cross_validated():
                         codebook_blocks_grid=("off", "feature"), dnpdl={"max_iter": 4})
     (run,) = evaluate(clips, [split], ["ta-bow+dnp-dl"], config)
     assert run.params["codebook_blocks"] in ("off", "feature") and 0.0 <= run.accuracy <= 1.0
+
+
+@pytest.mark.parametrize("favoured", [1, 3])
+def test_the_number_of_codebooks_is_chosen_by_validation(monkeypatch, favoured):
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(8,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
+                        codebooks_grid=(1, 3))
+    widths = []
+
+    def favouring_cv(estimator, views, y, folds):
+        widths.append(views[0].shape[1])
+        return 1.0 if views[0].shape[1] == 8 * favoured else 0.5
+
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", favouring_cv)
+    (run,) = evaluate(clips, [split], ["bow+svm-linear"], config)
+    assert sorted(set(widths)) == [8, 24]
+    assert run.params["codebooks"] == favoured and run.params["cv_accuracy"] == 1.0
 
 
 def _refit_setup():
@@ -213,7 +245,7 @@ def test_refitted_folds_never_see_their_validation_clips():
     changed = split.train[va[0]]
     moved[changed] = replace(clips[changed], positions=clips[changed].positions[::-1].copy())
     again = prepare_folds(moved, split, config, {"ta-bow"}, first)
-    key = ("ta-bow", 8, False, "off")
+    key = ("ta-bow", 8, False, "off", 1)
     for v in range(len(config.feature_variants())):
         np.testing.assert_array_equal(again[0][v].encodings[key][tr], refitted[0][v].encodings[key][tr])
     whole = prepare_split(moved, split, config, {"ta-bow"})

@@ -151,15 +151,15 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     """The clip evaluation's configuration from ``tabow eval`` arguments: as given, else the dataset's defaults."""
     from tabow.tools import evaluation
 
-    # MSR-Action3D's clips are about 40 frames: one codebook's histogram of so few frames is sparse, and
-    # k-means is cheap there (HDM05's codebooks cost most of its evaluation time).
+    # MSR-Action3D's clips are about 40 frames: one codebook's histogram of so few frames is sparse, so it
+    # always concatenates eight; elsewhere validation chooses between one and eight.
     short_clips = args.dataset == "msr-action3d"
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
                                    cv_folds=args.cv_folds, cv_refit=args.cv_refit, random_state=args.random_state,
-                                   codebooks=args.codebooks or (8 if short_clips else 1),
+                                   codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
     if args.body_components:
         config.body_components_grid = tuple(args.body_components)
@@ -288,9 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "
                         "else off)")
-    p.add_argument("--codebooks", type=int,
-                   help="k-means codebooks of different seeds, their encodings concatenated (default: 8 on "
-                        "msr-action3d, whose 40-frame clips give sparse histograms; 1 elsewhere)")
+    p.add_argument("--codebooks", type=live.positive_int, nargs="+",
+                   help="k-means codebooks of different seeds, their encodings concatenated; several values are "
+                        "cross-validated (default: 8 on msr-action3d, whose 40-frame clips give sparse "
+                        "histograms; 1 8 elsewhere)")
     p.add_argument("--codebook-blocks", nargs="+", choices=CODEBOOK_BLOCKS,
                    help="one codebook over the whole frame vector (off) or one of w words per "
                         "feature block (feature: distances, body, heading, each with its rates) or per derivative "

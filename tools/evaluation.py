@@ -4,10 +4,11 @@ For every split and every frame-feature variant of the grid (body-frame block
 on or off, velocity span) the frame featurizer (normalise → distances → LPP)
 is fitted once on the training clips; for every codebook size in the grid a
 codebook is fitted on the training frames and every clip is encoded as BoW and
-TA-BoW (with ``codebooks`` > 1, the encodings over several k-means seeds side
-by side; with the pyramid grid, also with each half's; with the codebook-blocks
-grid, also with one codebook per group of feature columns).  Each method's
-hyper-parameters (feature variant, codebook size, pyramid, codebook blocks, SVM C or DNP-DL τ and ω)
+TA-BoW (for each number of codebooks in its grid, the encodings over that many
+k-means seeds side by side; with the pyramid grid, also with each half's; with
+the codebook-blocks grid, also with one codebook per group of feature columns).
+Each method's hyper-parameters (feature variant, codebook size, pyramid, codebook
+blocks, number of codebooks, SVM C or DNP-DL τ and ω)
 are chosen together by stratified cross-validation inside the training split
 only, then the method is refitted on the whole training split
 and scored on the test split.  The featurizer and codebook of a grid point are
@@ -94,7 +95,10 @@ class EvalConfig:
     mirror_train: bool = False
     # Copies of every training clip at these speeds (tools.augmentation.resample_speed); none by default.
     speed_factors: tuple[float, ...] = ()
-    codebooks: int = 1
+    # Numbers of k-means codebooks (seeds random_state, random_state + 1, …) whose encodings are concatenated,
+    # each value cross-validated.  The n-codebook encoding holds the first n codebooks of the largest, so a
+    # grid costs what its largest value costs.
+    codebooks_grid: tuple[int, ...] = (1,)
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
 
@@ -210,8 +214,8 @@ class SplitData:
     frames: list[np.ndarray]
     featurize_s: float
     augmented: np.ndarray
-    # (kind, w, pyramid, codebook blocks)
-    encodings: dict[tuple[str, int, bool, str], np.ndarray] = field(default_factory=dict)
+    # (kind, w, pyramid, codebook blocks, number of codebooks)
+    encodings: dict[tuple[str, int, bool, str, int], np.ndarray] = field(default_factory=dict)
     encode_s: dict[int, float] = field(default_factory=dict)
 
     @property
@@ -294,13 +298,14 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
         keys = [(kind, w, pyramid, blocks) for kind in kinds for pyramid in config.pyramid_grid
                 for blocks in config.codebook_blocks_grid]
         parts: dict[tuple[str, int, bool, str], list[np.ndarray]] = {key: [] for key in keys}
-        for seed in range(config.codebooks):
+        for seed in range(max(config.codebooks_grid)):
             channels = {blocks: _codeword_channels(train_frames, frames, cols, w, config.random_state + seed)
                         for blocks, cols in columns.items()}
             for key in keys:
                 parts[key].append(encode_channels(channels[key[3]], w, key[0], config.adjacency, key[2]))
         for key in keys:
-            data.encodings[key] = np.hstack(parts[key]) / config.codebooks
+            for n in config.codebooks_grid:
+                data.encodings[(*key, n)] = np.hstack(parts[key][:n]) / n
         data.encode_s[w] = time.perf_counter() - start
     return data
 
@@ -380,9 +385,16 @@ def prepare_folds(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
             for tr, va in split_folds(first, config)]
 
 
+def encoding_keys(kind: str, config: EvalConfig) -> list[tuple[str, int, bool, str, int]]:
+    """The encodings of one kind a method chooses among, in the order ties are settled (the first wins)."""
+    return [(kind, w, pyramid, blocks, n) for w in config.word_grid for pyramid in config.pyramid_grid
+            for blocks in config.codebook_blocks_grid for n in config.codebooks_grid]
+
+
 def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
                         refitted: Sequence[Sequence[SplitData]] | None = None) -> MethodRun:
-    """Choose (feature variant, w, pyramid, codebook blocks, C) by cross-validation on the training split, refit, test.
+    """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
+    split, refit, test.
 
     ``variants`` are the same split prepared with each feature variant, so every variant is
     validated on the same folds; ``refitted`` (:func:`prepare_folds`), when given, are what each fold
@@ -395,20 +407,18 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     best, best_score = None, -1.0
     folds = split_folds(first, config)
     for v, candidate in enumerate(variants):
-        for w in config.word_grid:
-            for pyramid in config.pyramid_grid:
-                for blocks in config.codebook_blocks_grid:
-                    key = (kind, w, pyramid, blocks)
-                    views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
-                             else [candidate.encodings[key][train]] * len(folds))
-                    scores = _cv_accuracies(classifier, config, grid, views, first.y_train, folds)
-                    for params, score in zip(grid, scores):
-                        log.debug("%s %s %s w=%d pyramid=%s blocks=%s %s: cv %.3f", first.split.subset, method,
-                                  candidate.variant, w, pyramid, blocks, params, score)
-                        if score > best_score or best is None:
-                            best, best_score = (candidate, w, pyramid, blocks, params), score
-    data, w, pyramid, blocks, chosen = best
-    vectors = data.encodings[(kind, w, pyramid, blocks)]
+        for key in encoding_keys(kind, config):
+            views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
+                     else [candidate.encodings[key][train]] * len(folds))
+            scores = _cv_accuracies(classifier, config, grid, views, first.y_train, folds)
+            for params, score in zip(grid, scores):
+                log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, candidate.variant, key[1:], params,
+                          score)
+                if score > best_score or best is None:
+                    best, best_score = (candidate, key, params), score
+    data, key, chosen = best
+    w, pyramid, blocks, n_codebooks = key[1:]
+    vectors = data.encodings[key]
     start = time.perf_counter()
     model = make_classifier(classifier, config, **chosen).fit(vectors[train], data.y_train)
     fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
@@ -417,8 +427,8 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
-    params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks, **chosen,
-              "cv_accuracy": best_score}
+    params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks,
+              "codebooks": n_codebooks, **chosen, "cv_accuracy": best_score}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
 
