@@ -24,8 +24,8 @@ import threadpoolctl
 
 from tabow.tools import protocols
 from tabow.tools.cli import build_parser, eval_config, load_clips
-from tabow.tools.evaluation import (EvalConfig, _cv_folds, decision_grid, encoding_keys, make_classifier,
-                                   prepare_split)
+from tabow.tools.evaluation import (EvalConfig, decision_grid, encoding_keys, make_classifier, prepare_split,
+                                   split_folds)
 
 log = logging.getLogger("msr_ensemble")
 SIZES = (1, 2, 3, 5, 8, 10, 12, 20, 30, 50, 100, 200, 720)
@@ -48,7 +48,7 @@ def collect(data: str, out: Path, eval_args: list[str], subsets: list[str] | Non
         first = variants[0]
         train, test = np.asarray(split.train), np.asarray(split.test)
         y = first.y_train
-        folds = _cv_folds(y, first.subjects[train], config.cv_folds, config.random_state)
+        folds = split_folds(first, config)
         names, val, tst = [], [], []
         for v, candidate in enumerate(variants):
             for key in encoding_keys("ta-bow", config):
