@@ -20,6 +20,7 @@ from tabow.tools.evaluation import (
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
+from tabow.tools.workers import one_thread
 
 
 def _labelled(n_classes=3, per_class=4):
@@ -95,8 +96,9 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
     clips = _labelled(per_class=6)
     train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    # One process: the fake below counts its calls, and a worker's calls stay in the worker.
     config = EvalConfig(word_grid=(8,), svm_c_grid=(1.0,), n_components=4, body_components_grid=(0, 3),
-                        velocity_span_grid=(0.0,), pyramid_grid=(False, True))
+                        velocity_span_grid=(0.0,), pyramid_grid=(False, True), workers=1)
     assert config.feature_variants() == [{"body_components": 0, "velocity_span_s": 0.0},
                                          {"body_components": 3, "velocity_span_s": 0.0}]
     seen = []
@@ -210,7 +212,7 @@ def test_the_number_of_codebooks_is_chosen_by_validation(monkeypatch, favoured):
     train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
     config = EvalConfig(word_grid=(8,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
-                        codebooks_grid=(1, 3))
+                        codebooks_grid=(1, 3), workers=1)
     widths = []
 
     def favouring_cv(estimator, views, y, folds):
@@ -262,7 +264,7 @@ def test_refitted_folds_each_validate_on_their_own_encodings(monkeypatch):
         return 0.5
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", recording_cv)
-    (run,) = evaluate(clips, [split], ["bow+svm-linear"], config)
+    (run,) = evaluate(clips, [split], ["bow+svm-linear"], replace(config, workers=1))
     # One call per (variant, w, C); each fold's view is its own matrix of every training clip.
     assert len(seen) == len(config.feature_variants()) * len(config.svm_c_grid)
     for views in seen:
@@ -309,3 +311,24 @@ def test_the_dnpdl_decision_grid_is_tau_by_omega_with_the_papers_omega_first():
                                                {"tau": 0.1, "omega": 0.05}, {"tau": 0.1, "omega": 0.0}]
     assert decision_grid("svm-hik", config) == [{"C": 1.0}, {"C": 10.0}, {"C": 100.0}]
     assert decision_grid("1nn-cosine", config) == [{}]
+
+
+def test_worker_processes_give_the_runs_of_one_process():
+    clips = _labelled(per_class=6)
+    train = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", train, tuple(i for i in range(len(clips)) if i not in train))
+    config = EvalConfig(word_grid=(6, 8), n_components=4, body_components_grid=(0, 3), velocity_span_grid=(0.0,),
+                        codebooks_grid=(1, 2), dnpdl={"max_iter": 4}, workers=1)
+    methods = ["ta-bow+dnp-dl", "bow+svm-hik"]
+    serial = evaluate(clips, [split], methods, config)
+    parallel = evaluate(clips, [split], methods, replace(config, workers=2))
+    for one, many in zip(serial, parallel, strict=True):
+        assert (many.method, many.accuracy, many.map, many.y_pred) == (one.method, one.accuracy, one.map, one.y_pred)
+        assert many.params == one.params
+    # The k-means fits ran in the workers; a split's encodings are the same to the bit.
+    with one_thread():
+        alone = prepare_split(clips, split, config, {"ta-bow"})
+        shared = prepare_split(clips, split, replace(config, workers=2), {"ta-bow"})
+    assert alone.encodings.keys() == shared.encodings.keys()
+    for key, vectors in alone.encodings.items():
+        np.testing.assert_array_equal(shared.encodings[key], vectors)

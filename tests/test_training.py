@@ -2,17 +2,16 @@
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pytest
 
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.stream_eval import cut
-from tabow.tools.training import (TrainConfig, _worker_context, calibration_folds, cut_windows, straddling_windows,
+from tabow.tools.training import (TrainConfig, calibration_folds, cut_windows, straddling_windows,
                                   train_bundle, train_bundles)
+from tabow.tools.workers import fork_context
 
 
 def test_cut_windows_covers_whole_clips_and_windows():
@@ -142,7 +141,7 @@ def test_probe_in_a_second_process_gives_the_same_bundle():
     clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
     params = dict(n_words=16, n_components=10, window_lengths_s=(1.0, 2.0), window_hop_s=1.0, dnpdl={"max_iter": 5})
     if len(os.sched_getaffinity(0)) > 1:
-        assert _worker_context(2) is not None
+        assert fork_context(2) is not None
     serial = train_bundle(clips, TrainConfig(n_jobs=1, **params))
     parallel = train_bundle(clips, TrainConfig(n_jobs=2, **params))
     # The worker's probes run on one BLAS thread; their iterative sparse codes carry the rounding
@@ -185,17 +184,6 @@ def test_a_calibrated_threshold_is_not_carried_to_another_tau():
     config = TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), dnpdl={"max_iter": 2}, n_jobs=1)
     with pytest.raises(ValueError, match="calibrated"):
         train_bundles(clips, config, [{"tau": 0.01}])
-
-
-def _nested_worker_context_is_none() -> bool:
-    return _worker_context(2) is None
-
-
-def test_no_second_process_from_a_worker_process_or_when_asked_for_one():
-    assert _worker_context(1) is None
-    # The MSRC-12 evaluation trains folds in worker processes; those must not fork workers of their own.
-    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
-        assert pool.submit(_nested_worker_context_is_none).result()
 
 
 def test_training_needs_two_classes():

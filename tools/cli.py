@@ -175,6 +175,8 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     if args.words:
         config.word_grid = tuple(args.words)
     config.codebook_blocks_grid = codebook_blocks(args)
+    if args.workers:
+        config.workers = args.workers
     return config
 
 
@@ -342,7 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
     p.add_argument("--max-per-class", type=int, nargs="+",
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
-    p.add_argument("--workers", type=int, help="stream protocols: folds run in this many processes (2)")
+    p.add_argument("--workers", type=live.positive_int,
+                   help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
+                        "candidates (2; the figures do not depend on it)")
     p.add_argument("--enter", type=live.positive_int,
                    help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-6)")
     p.add_argument("--exit", type=live.positive_int,

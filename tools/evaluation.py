@@ -41,6 +41,7 @@ from tabow.streamer.clip import Clip
 
 from .augmentation import with_augmented_training
 from .protocols import Split
+from .workers import one_thread, shared_map
 
 log = logging.getLogger(__name__)
 
@@ -101,6 +102,9 @@ class EvalConfig:
     codebooks_grid: tuple[int, ...] = (1,)
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
+    # Processes for a split's k-means fits and validation candidates (tools.workers); every process,
+    # this one included, runs on one BLAS and one OpenMP thread, so the figures do not depend on either.
+    workers: int = 2
 
     def feature_variants(self) -> list[dict]:
         """The frame-feature grid: FrameFeaturizer parameters of each variant, plainest first.
@@ -260,6 +264,15 @@ def _codeword_channels(train_frames: np.ndarray, frames: Sequence[np.ndarray], c
     return channels
 
 
+def _timed_channels(shared: tuple, n_words: int, seed: int, blocks: str) -> tuple[list[list[np.ndarray]], float]:
+    """:func:`_codeword_channels` of codebook blocks ``blocks`` at k-means seed ``seed`` (added to the
+    evaluation's ``random_state``), and its time: one job of :func:`prepare_split`'s ``shared_map``."""
+    train_frames, frames, columns, random_state = shared
+    start = time.perf_counter()
+    channels = _codeword_channels(train_frames, frames, columns[blocks], n_words, random_state + seed)
+    return channels, time.perf_counter() - start
+
+
 def _codebook_columns(featurizer: FrameFeaturizer, blocks: str) -> list[np.ndarray]:
     """The column groups of codebook-blocks value ``blocks``: all columns together for "off"."""
     if blocks not in CODEBOOK_BLOCKS:
@@ -290,23 +303,25 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
                      frames, time.perf_counter() - start, np.arange(len(clips)) >= n_original)
     train_frames = np.concatenate([frames[i] for i in split.train])
     columns = {blocks: _codebook_columns(featurizer, blocks) for blocks in config.codebook_blocks_grid}
+    # Several k-means seeds, their encodings side by side (divided by their number, so a vector still sums
+    # to 1): a frame near a cell border falls in different words of different codebooks, which smooths
+    # the sparse histograms of short clips.
+    fits = [(w, seed, blocks) for w in (config.word_grid if kinds else ())
+            for seed in range(max(config.codebooks_grid)) for blocks in columns]
+    fitted = shared_map(_timed_channels, (train_frames, frames, columns, config.random_state), fits, config.workers)
+    channels = {fit: result[0] for fit, result in zip(fits, fitted)}
     for w in config.word_grid if kinds else ():
         start = time.perf_counter()
-        # Several k-means seeds, their encodings side by side (divided by their number, so a vector still
-        # sums to 1): a frame near a cell border falls in different words of different codebooks, which
-        # smooths the sparse histograms of short clips.
         keys = [(kind, w, pyramid, blocks) for kind in kinds for pyramid in config.pyramid_grid
                 for blocks in config.codebook_blocks_grid]
-        parts: dict[tuple[str, int, bool, str], list[np.ndarray]] = {key: [] for key in keys}
-        for seed in range(max(config.codebooks_grid)):
-            channels = {blocks: _codeword_channels(train_frames, frames, cols, w, config.random_state + seed)
-                        for blocks, cols in columns.items()}
-            for key in keys:
-                parts[key].append(encode_channels(channels[key[3]], w, key[0], config.adjacency, key[2]))
+        parts = {key: [encode_channels(channels[(w, seed, key[3])], w, key[0], config.adjacency, key[2])
+                       for seed in range(max(config.codebooks_grid))] for key in keys}
         for key in keys:
             for n in config.codebooks_grid:
                 data.encodings[(*key, n)] = np.hstack(parts[key][:n]) / n
-        data.encode_s[w] = time.perf_counter() - start
+        # The k-means fits' own time, wherever they ran: what fitting this w costs on one core.
+        kmeans_s = sum(seconds for (fit_w, _, _), (_, seconds) in zip(fits, fitted) if fit_w == w)
+        data.encode_s[w] = time.perf_counter() - start + kmeans_s
     return data
 
 
@@ -391,6 +406,16 @@ def encoding_keys(kind: str, config: EvalConfig) -> list[tuple[str, int, bool, s
             for blocks in config.codebook_blocks_grid for n in config.codebooks_grid]
 
 
+def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[float]:
+    """Validation accuracy of each decision-grid point with feature variant ``v`` and encoding ``key``: one
+    job of :func:`run_encoding_method`'s ``shared_map``."""
+    variants, refitted, classifier, config, grid, folds = shared
+    train = list(variants[0].split.train)
+    views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
+             else [variants[v].encodings[key][train]] * len(folds))
+    return _cv_accuracies(classifier, config, grid, views, variants[0].y_train, folds)
+
+
 def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
                         refitted: Sequence[Sequence[SplitData]] | None = None) -> MethodRun:
     """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
@@ -406,16 +431,14 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     grid = decision_grid(classifier, config)
     best, best_score = None, -1.0
     folds = split_folds(first, config)
-    for v, candidate in enumerate(variants):
-        for key in encoding_keys(kind, config):
-            views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
-                     else [candidate.encodings[key][train]] * len(folds))
-            scores = _cv_accuracies(classifier, config, grid, views, first.y_train, folds)
-            for params, score in zip(grid, scores):
-                log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, candidate.variant, key[1:], params,
-                          score)
-                if score > best_score or best is None:
-                    best, best_score = (candidate, key, params), score
+    candidates = [(v, key) for v in range(len(variants)) for key in encoding_keys(kind, config)]
+    shared = (variants, refitted, classifier, config, grid, folds)
+    for (v, key), scores in zip(candidates, shared_map(_candidate_scores, shared, candidates, config.workers)):
+        for params, score in zip(grid, scores):
+            log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, variants[v].variant, key[1:], params,
+                      score)
+            if score > best_score or best is None:
+                best, best_score = (variants[v], key, params), score
     data, key, chosen = best
     w, pyramid, blocks, n_codebooks = key[1:]
     vectors = data.encodings[key]
@@ -464,30 +487,37 @@ def evaluate(
     config: EvalConfig | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[MethodRun]:
-    """Run every method on every split."""
+    """Run every method on every split, a split's k-means fits and validation candidates in ``config.workers``
+    processes."""
     config = config or EvalConfig()
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
     kinds = {m.split("+")[0] for m in methods if "+" in m}
+    with one_thread():
+        return [run for k, split in enumerate(splits)
+                for run in _evaluate_split(clips, split, f"split {k + 1}/{len(splits)}", methods, kinds, config,
+                                           progress)]
+
+
+def _evaluate_split(clips: Sequence[Clip], split: Split, name: str, methods: Sequence[str], kinds: set[str],
+                    config: EvalConfig, progress: Callable[[str], None] | None) -> list[MethodRun]:
+    """Every method on one split: its features prepared once, each method's grid validated on them."""
+    say = progress or (lambda message: None)
+    seed = "" if split.seed is None else f" seed {split.seed}"
+    say(f"{name} {split.subset}{seed}: features")
+    split_clips, split = with_augmented_training(clips, split, config.mirror_train, config.speed_factors)
+    variants = config.feature_variants() if kinds else config.feature_variants()[:1]
+    prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
+    refitted = None
+    if config.cv_refit and kinds:
+        say(f"{name} {split.subset}{seed}: features per validation fold")
+        refitted = prepare_folds(split_clips, split, config, kinds, prepared[0])
     runs = []
-    for k, split in enumerate(splits):
-        seed = "" if split.seed is None else f" seed {split.seed}"
-        if progress:
-            progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features")
-        split_clips, split = with_augmented_training(clips, split, config.mirror_train, config.speed_factors)
-        variants = config.feature_variants() if kinds else config.feature_variants()[:1]
-        prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
-        refitted = None
-        if config.cv_refit and kinds:
-            if progress:
-                progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: features per validation fold")
-            refitted = prepare_folds(split_clips, split, config, kinds, prepared[0])
-        for method in methods:
-            if progress:
-                progress(f"split {k + 1}/{len(splits)} {split.subset}{seed}: {method}")
-            run = (run_encoding_method(prepared, method, config, refitted) if "+" in method
-                   else run_dtw_method(prepared[0], split_clips, method, config))
-            log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
-            runs.append(run)
+    for method in methods:
+        say(f"{name} {split.subset}{seed}: {method}")
+        run = (run_encoding_method(prepared, method, config, refitted) if "+" in method
+               else run_dtw_method(prepared[0], split_clips, method, config))
+        log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
+        runs.append(run)
     return runs

@@ -18,9 +18,6 @@ DNP-DL timings overlap.
 from __future__ import annotations
 
 import logging
-import multiprocessing
-import os
-import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -28,7 +25,6 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
-import threadpoolctl
 
 from tabow.engine.decisions import calibrate_null_threshold, rejection_score
 from tabow.engine.stillness import calibrate_still_threshold, window_spreads
@@ -39,6 +35,7 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, usable_frames
 from tabow.models.retrieval import Library
 from tabow.streamer.clip import Clip
+from tabow.tools.workers import fork_context, one_thread
 
 log = logging.getLogger(__name__)
 
@@ -211,25 +208,8 @@ def _probe_scores(vectors: np.ndarray, labels: np.ndarray, folds: np.ndarray, un
 
 def _probe_scores_in_worker(*args: object) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, float]:
     """:func:`_probe_scores` with one BLAS and one OpenMP thread: the parent process uses the other core."""
-    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"), \
-            threadpoolctl.threadpool_limits(limits=1, user_api="openmp"):
+    with one_thread():
         return _probe_scores(*args)
-
-
-def _worker_context(n_jobs: int) -> multiprocessing.context.BaseContext | None:
-    """The start method for the probe's worker process, or None to fit the probe in this process.
-
-    Fork: the worker starts at once and does not re-import the caller's main
-    module. It runs NumPy/SciPy code only, capped at one OpenMP thread, so the
-    OpenMP pool k-means left in this process is never used after the fork.
-    No worker inside a worker process (the MSRC-12 evaluation already trains
-    folds in parallel) or on one core.
-    """
-    if n_jobs < 2 or not sys.platform.startswith("linux") or multiprocessing.parent_process() is not None:
-        return None
-    if len(os.sched_getaffinity(0)) < 2:
-        return None
-    return multiprocessing.get_context("fork")
 
 
 def train_bundle(clips: Sequence[Clip], config: TrainConfig | None = None,
@@ -394,7 +374,7 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
     straddle = straddling_windows(codes, labels, fps, config.window_lengths_s, config.random_state)
     unknown = encode_codewords(straddle, config.n_words, adjacency=config.adjacency) if straddle else None
     probe_args = (vectors, windows.labels, folds, unknown, dnpdl)
-    context = _worker_context(config.n_jobs)
+    context = fork_context(config.n_jobs)
     if context is None:
         say(f"null threshold: {config.calibration_folds} held-out folds")
         known_scores, known_correct, unknown_scores, calibration_s = _probe_scores(*probe_args)

@@ -1,0 +1,56 @@
+"""Forked workers: the policy for when there are any, and results equal to a loop in this process."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+import pytest
+import threadpoolctl
+
+from tabow.tools.workers import fork_context, shared_map
+
+TWO_CORES = len(os.sched_getaffinity(0)) > 1
+
+
+def _nested_fork_context_is_none() -> bool:
+    return fork_context(2) is None
+
+
+def test_no_workers_from_a_worker_process_or_when_asked_for_one():
+    assert fork_context(1) is None
+    # The MSRC-12 evaluation trains folds in worker processes; those must not fork workers of their own.
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork")) as pool:
+        assert pool.submit(_nested_fork_context_is_none).result()
+
+
+def _row_product(shared: dict, row: int, scale: float) -> tuple[int, float, int]:
+    openmp = [info["num_threads"] for info in threadpoolctl.threadpool_info() if info["user_api"] == "openmp"]
+    return os.getpid(), float(shared["matrix"][row] @ shared["vector"]) * scale, max(openmp, default=1)
+
+
+def test_shared_map_returns_what_a_loop_returns_in_the_order_of_the_jobs():
+    rng = np.random.default_rng(0)
+    shared = {"matrix": rng.normal(size=(12, 50)), "vector": rng.normal(size=50)}
+    jobs = [(row, 1.0 + row) for row in range(12)]
+    serial = shared_map(_row_product, shared, jobs, workers=1)
+    parallel = shared_map(_row_product, shared, jobs, workers=2)
+    assert [value for _, value, _ in parallel] == [value for _, value, _ in serial]
+    assert {pid for pid, _, _ in serial} == {os.getpid()}
+    if TWO_CORES:
+        assert os.getpid() not in {pid for pid, _, _ in parallel}
+        assert {threads for _, _, threads in parallel} == {1}
+
+
+def _fails(shared: None, row: int) -> int:
+    if row == 2:
+        raise ValueError(f"row {row} is bad")
+    return row
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_failing_job_raises_its_own_error_in_the_caller(workers):
+    with pytest.raises(ValueError, match="row 2 is bad"):
+        shared_map(_fails, None, [(k,) for k in range(4)], workers)

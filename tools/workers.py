@@ -1,0 +1,69 @@
+"""Forked worker processes for the offline tools, each on one BLAS and one OpenMP thread.
+
+Fork, not spawn: a worker starts at once, does not re-import the caller's main module, and receives
+what :func:`shared_map` shares with it by inheriting the parent's memory instead of by pickling (a
+split's frame features or clip encodings can be hundreds of megabytes).  One thread per worker: the
+workers are what uses the cores, and GNU OpenMP is not fork-safe once its thread pool has started.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import threadpoolctl
+
+# In a worker process: what the pool's initializer handed it.
+_shared: Any = None
+
+
+def fork_context(n_jobs: int) -> multiprocessing.context.BaseContext | None:
+    """The start method for worker processes, or None to run in this process.
+
+    None for ``n_jobs`` < 2, off Linux, on one core, and inside a worker process (the MSRC-12 evaluation
+    trains folds in workers; those must not fork workers of their own).
+    """
+    if n_jobs < 2 or not sys.platform.startswith("linux") or multiprocessing.parent_process() is not None:
+        return None
+    if len(os.sched_getaffinity(0)) < 2:
+        return None
+    return multiprocessing.get_context("fork")
+
+
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """BLAS and OpenMP limited to one thread inside the block, so results do not depend on the core count."""
+    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"), \
+            threadpoolctl.threadpool_limits(limits=1, user_api="openmp"):
+        yield
+
+
+def _install(shared: Any) -> None:
+    global _shared
+    _shared = shared
+    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
+    threadpoolctl.threadpool_limits(limits=1, user_api="openmp")
+
+
+def _call(fn: Callable[..., Any], job: tuple) -> Any:
+    return fn(_shared, *job)
+
+
+def shared_map(fn: Callable[..., Any], shared: Any, jobs: Sequence[tuple], workers: int) -> list[Any]:
+    """``[fn(shared, *job) for job in jobs]``, in up to ``workers`` forked processes when :func:`fork_context`
+    allows them.
+
+    ``fn`` must be a module-level function (it is pickled by name); ``shared`` reaches the workers by fork.
+    Results come in the order of ``jobs``.
+    """
+    context = fork_context(workers)
+    if context is None or len(jobs) < 2:
+        return [fn(shared, *job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_install,
+                             initargs=(shared,)) as pool:
+        return list(pool.map(_call, [fn] * len(jobs), jobs))
