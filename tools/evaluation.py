@@ -102,8 +102,9 @@ class EvalConfig:
     codebooks_grid: tuple[int, ...] = (1,)
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
-    # Processes for a split's k-means fits and validation candidates (tools.workers); every process,
-    # this one included, runs on one BLAS and one OpenMP thread, so the figures do not depend on either.
+    # Processes for a split's k-means fits and validation candidates (tools.workers).  Inside evaluate()
+    # every process, this one included, runs on one BLAS and one OpenMP thread, so the figures depend on
+    # neither this number nor the machine's cores.
     workers: int = 2
 
     def feature_variants(self) -> list[dict]:
