@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import threadpoolctl
 
-from cmu_data import FIXED, arguments, takes
+from cmu_data import FIXED, arguments, protocol, takes
 from tabow.engine.context import with_context
 from tabow.tools import cmu_eval
 from tabow.tools.stream_eval import StreamEvalConfig, frame_predictions, replay, smooth_again
@@ -23,12 +23,12 @@ def main() -> None:
     args = arguments(__doc__.splitlines()[0]).parse_args()
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     all_takes = takes(args.data)
-    protocol = cmu_eval.TakeProtocol()
-    candidate = protocol.train_candidates()[0]
+    measured = protocol()
+    candidate = measured.train_candidates()[0]
     replays = []
     for test, take in enumerate(all_takes):
         others = [k for k in range(len(all_takes)) if k != test]
-        bundle = replace(cmu_eval.train_on(all_takes, others, candidate, StreamEvalConfig(), protocol),
+        bundle = replace(cmu_eval.train_on(all_takes, others, candidate, StreamEvalConfig(), measured),
                          null_threshold=None)
         replays.append(([str(c) for c in bundle.classes], replay(bundle, take, stream=f"s{test}", **FIXED)))
     smoothing = {"enter": FIXED["enter"], "exit": FIXED["exit"]}

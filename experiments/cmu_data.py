@@ -15,6 +15,12 @@ from tabow.tools.stream_eval import StreamEvalConfig, replay
 FIXED = {"enter": 1, "exit": 1, "min_fill": 0.1}
 
 
+def protocol() -> cmu_eval.TakeProtocol:
+    """The protocol these scripts' figures were measured with: DNP-DL's input power 0.5, as before the
+    protocol took 0.3."""
+    return cmu_eval.TakeProtocol(input_power=0.5)
+
+
 def arguments(description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", default="../shared/data", help="datasets root or the cmu-mocap6 folder")
@@ -27,8 +33,8 @@ def takes(data: str):
 
 def held_out_decisions(takes, test: int, seed: int = 0, **engine):
     """Decisions on ``takes[test]`` of a model trained on the others with the default candidate, no rejection."""
-    protocol = cmu_eval.TakeProtocol()
-    candidate = protocol.train_candidates()[0]
+    measured = protocol()
+    candidate = measured.train_candidates()[0]
     others = [k for k in range(len(takes)) if k != test]
-    bundle = cmu_eval.train_on(takes, others, candidate, StreamEvalConfig(seed=seed), protocol)
+    bundle = cmu_eval.train_on(takes, others, candidate, StreamEvalConfig(seed=seed), measured)
     return replay(replace(bundle, null_threshold=None), takes[test], stream=f"s{test}", **{**FIXED, **engine})

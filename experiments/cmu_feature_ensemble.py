@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import threadpoolctl
 
-from cmu_data import FIXED, arguments, takes
+from cmu_data import FIXED, arguments, protocol, takes
 from tabow.tools import cmu_eval
 from tabow.tools.stream_eval import FrameFeatures, StreamEvalConfig, frame_predictions, replay
 
@@ -20,13 +20,13 @@ def main() -> None:
     args = arguments(__doc__.splitlines()[0]).parse_args()
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     all_takes = takes(args.data)
-    protocol = cmu_eval.TakeProtocol()
-    body = protocol.train_candidates()[0]
+    measured = protocol()
+    body = measured.train_candidates()[0]
     variants = [body, {**body, "features": FrameFeatures(0, body["features"].velocity_span_s)}]
     predictions: dict[str, list[np.ndarray]] = {"body": [], "distances": [], "ensemble": []}
     for test, take in enumerate(all_takes):
         others = [k for k in range(len(all_takes)) if k != test]
-        first, second = [replace(cmu_eval.train_on(all_takes, others, v, StreamEvalConfig(), protocol),
+        first, second = [replace(cmu_eval.train_on(all_takes, others, v, StreamEvalConfig(), measured),
                                  null_threshold=None) for v in variants]
         for name, primary, members in (("body", first, []), ("distances", second, []),
                                        ("ensemble", first, [second])):

@@ -100,6 +100,11 @@ class TakeProtocol:
     min_fills : tuple of float
         Candidate shares of the shortest window a take's first decision waits for (the engine's
         ``min_fill``): every frame before it counts as wrong, about 1 % of all frames at 0.75.
+    input_power : float
+        The power DNP-DL maps every window's TA-BoW through (``TrainConfig.input_power``, 0.5 elsewhere).
+        As the only value, 0.3 gave mean inner-fold accuracies of 0.7697 / 0.7627 at seeds 0 / 1 against
+        0.7654 / 0.7588 at 0.5 (1.0: 0.7601 at seed 0), so 0.3 it is; the test takes read 78.7 / 77.9 %
+        against 79.1 / 78.2 %, and the inner folds decide.
     """
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
@@ -115,6 +120,7 @@ class TakeProtocol:
     enter_grid: tuple[int, ...] = (1, 2, 3, 4, 6)
     exit_grid: tuple[int, ...] = (1, 2, 3, 4, 6, 9, 12, 15, 20)
     min_fills: tuple[float, ...] = (MIN_FILL, 0.5, 0.25, 0.1)
+    input_power: float = 0.3
 
     def train_candidates(self) -> list[dict[str, Any]]:
         """The training settings to choose between: every window set, codebook size and frame-feature variant.
@@ -194,7 +200,8 @@ def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str,
         w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, hop_s)]
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
     features = asdict(candidate.get("features", FrameFeatures()))
-    return train_bundle(segments, replace(train_config, **features), extra_windows=extra)
+    return train_bundle(segments, replace(train_config, input_power=protocol.input_power, **features),
+                        extra_windows=extra)
 
 
 def inner_pairs(n_takes: int, test: int) -> list[tuple[tuple[int, ...], int]]:
