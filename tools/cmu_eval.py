@@ -105,7 +105,8 @@ class TakeProtocol:
         this one replaces any ``input_power`` in the config's ``train``).
         As the only value, 0.3 gave mean inner-fold accuracies of 0.7697 / 0.7627 at seeds 0 / 1 against
         0.7654 / 0.7588 at 0.5 (at seed 0, 0.2: 0.7693, 0.4: 0.7689, 1.0: 0.7601), so 0.3 it is; the test
-        takes read 78.7 / 77.9 % against 79.1 / 78.2 %, and the inner folds decide.
+        takes read 78.7 / 77.9 % against 79.1 / 78.2 %, and the inner folds decide.  At seed 2 the two tie
+        (0.7619 against 0.7625; test 79.7 against 79.4 %).
     """
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
