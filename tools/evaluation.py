@@ -307,11 +307,11 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
     # Several k-means seeds, their encodings side by side (divided by their number, so a vector still sums
     # to 1): a frame near a cell border falls in different words of different codebooks, which smooths
     # the sparse histograms of short clips.
-    fits = [(w, seed, blocks) for w in (config.word_grid if kinds else ())
-            for seed in range(max(config.codebooks_grid)) for blocks in columns]
+    words = config.word_grid if kinds else ()
+    fits = [(w, seed, blocks) for w in words for seed in range(max(config.codebooks_grid)) for blocks in columns]
     fitted = shared_map(_timed_channels, (train_frames, frames, columns, config.random_state), fits, config.workers)
     channels = {fit: result[0] for fit, result in zip(fits, fitted)}
-    for w in config.word_grid if kinds else ():
+    for w in words:
         start = time.perf_counter()
         keys = [(kind, w, pyramid, blocks) for kind in kinds for pyramid in config.pyramid_grid
                 for blocks in config.codebook_blocks_grid]

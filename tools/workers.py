@@ -38,16 +38,14 @@ def fork_context(n_jobs: int) -> multiprocessing.context.BaseContext | None:
 @contextlib.contextmanager
 def one_thread() -> Iterator[None]:
     """BLAS and OpenMP limited to one thread inside the block, so results do not depend on the core count."""
-    with threadpoolctl.threadpool_limits(limits=1, user_api="blas"), \
-            threadpoolctl.threadpool_limits(limits=1, user_api="openmp"):
+    with threadpoolctl.threadpool_limits(limits=1):
         yield
 
 
 def _install(shared: Any) -> None:
     global _shared
     _shared = shared
-    threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    threadpoolctl.threadpool_limits(limits=1, user_api="openmp")
+    threadpoolctl.threadpool_limits(limits=1)
 
 
 def _call(fn: Callable[..., Any], job: tuple) -> Any:
