@@ -14,6 +14,7 @@ from tabow.models.bundle import ModelBundle
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.cli import build_parser, codebook_blocks, eval_config, frame_options, main
+from tabow.tools.stream_metrics import segments as segments_of
 
 
 def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
@@ -77,6 +78,45 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
           "--methods", "ta-bow+1nn-euclidean", "dtw-1nn", "--words", "16"])
     table = capsys.readouterr().out
     assert "| dtw-1nn |" in table
+
+
+def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_each_change(tmp_path, capsys):
+    folder = tmp_path / "takes"
+    folder.mkdir()
+    generator = MotionGenerator(seed=5)
+    takes = [generator.stream(n_segments=5, idle_s=(0.0, 0.0)) for _ in range(3)]
+    for k, take in enumerate(takes):
+        save_clip(folder / f"take{k}.npz", take)
+    model = tmp_path / "model.npz"
+    main(["train", "clips", "--data", str(folder), "--out", str(model), "--words", "16", "--windows", "1.0"])
+    trained = ModelBundle.load(model)
+    segments = [(label, stop - start) for take in takes for label, start, stop in segments_of(take.frame_labels)]
+    assert set(trained.classes) == {label for label, _ in segments}
+    assert len(trained.library) == len(segments)
+    # Back-to-back segments: every change gives windows that end after it, at every 1/30 s.
+    assert trained.metadata["training_data"]["extra_windows"] >= 3 * 4 * 10
+    assert "windows across their changes" in capsys.readouterr().err
+
+
+def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
+    from tabow.streamer.datasets import load_cmu_mocap6
+    from tabow.tools import cmu_eval
+    from tabow.tools.stream_eval import StreamEvalConfig
+
+    model = tmp_path / "cmu.npz"
+    main(["train", "cmu-mocap6", "--data", str(cmu_dir), "--subjects", "14", "--words", "32", "--out", str(model)])
+    trained = ModelBundle.load(model)
+    assert trained.window_lengths_s == (0.5, 1.0) and trained.n_words == 32
+    params = trained.featurizer.get_params()
+    assert params["body_components"] == 8 and params["velocity_span_s"] == 0.2
+    assert trained.classifier.input_power == cmu_eval.TakeProtocol().input_power
+    # What the evaluation trains on the same takes with the same candidate.
+    takes = [t for t in load_cmu_mocap6(cmu_dir, cache=True) if t.subject == "14"]
+    protocol = cmu_eval.TakeProtocol(word_grid=(32,))
+    fold = cmu_eval.train_on(takes, range(len(takes)), protocol.train_candidates()[0],
+                             StreamEvalConfig(decision_rate_hz=cmu_eval.DECISION_RATE_HZ), protocol)
+    np.testing.assert_array_equal(trained.classifier.dictionary, fold.classifier.dictionary)
+    assert trained.metadata["training_data"] == fold.metadata["training_data"]
 
 
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,

@@ -7,6 +7,7 @@ import dataclasses
 import itertools
 import json
 import math
+import re
 import time
 
 import msgpack
@@ -103,6 +104,25 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
     assert "| **all**" in capsys.readouterr().out
 
+
+
+def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_windows(tmp_path, capsys):
+    actions = ("wave-right", "squat", "jumping-jack")
+    (tmp_path / "train").mkdir()
+    (tmp_path / "streams").mkdir()
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=6)
+    for k in range(3):
+        save_clip(tmp_path / "train" / f"take{k}.npz",
+                  generator.stream([actions[(k + i) % 3] for i in range(6)], idle_s=(0.0, 0.0)))
+    held_out = MotionGenerator("kinect-v1", fps=30.0, seed=98)
+    save_clip(tmp_path / "streams" / "stream.npz", held_out.stream(list(actions), idle_s=(0.0, 0.0)))
+    out = tmp_path / "stream.json"
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                     "--json", str(out), *FAST_TRAIN]) == 0
+    _, row = _load(out)
+    assert row["frame_accuracy"] > 0.5
+    trained = re.search(r"training on (\d+) clips and (\d+) boundary windows", capsys.readouterr().err)
+    assert int(trained[1]) == 3 * 6 and int(trained[2]) > 0
 
 def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"

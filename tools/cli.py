@@ -68,7 +68,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     elif dataset == "clips":
         clips = datasets.load_clip_folder(root)
     elif dataset == "cmu-mocap6":
-        clips = datasets.load_cmu_mocap6(root)
+        clips = datasets.load_cmu_mocap6(root, cache=True)
     elif dataset == "msrc12":
         clips = [s.clip for s in datasets.load_msrc12(root)]
     else:
@@ -81,13 +81,19 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, recording_training_set
     from tabow.tools.training import train_bundle
 
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
     clips, base = training_data(args.dataset, args.data, args.subjects)
     config = train_config(args, base)
-    bundle = train_bundle(clips, config, progress=say)
+    # Continuous recordings train as CMU mocap6's evaluation trains its takes.
+    clips, extra = recording_training_set(clips, config.window_lengths_s, TakeProtocol().boundary_share,
+                                          1.0 / DECISION_RATE_HZ)
+    if extra:
+        say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
+    bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
     path = bundle.save(args.out)
     timings = bundle.metadata["timings"]
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
@@ -106,10 +112,16 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
     around an action point, and the background between them as a class whose decisions are no action, with
     1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
-    instances' spreads.  Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s.
+    instances' spreads.  CMU mocap6's are its evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose
+    label segments and windows across each change train, with 0.5 and 1 s windows, 128 words, the body
+    block and the 0.2 s velocity span, and DNP-DL's input power 0.3.  Elsewhere the clips are the
+    dataset's and the defaults :class:`TrainConfig`'s; continuous recordings among them train as CMU's
+    takes do.
     """
     from tabow.tools.training import TrainConfig
 
+    if dataset == "cmu-mocap6":
+        return load_clips(dataset, data, subjects), cmu_train_config()
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects), TrainConfig()
     from tabow.streamer.datasets import load_msrc12
@@ -122,6 +134,16 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     config = stream_eval.StreamEvalConfig()
     clips = stream_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
     return clips, stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+
+
+def cmu_train_config() -> TrainConfig:
+    """The training configuration of CMU mocap6's evaluation: its first (by default only) training candidate."""
+    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, candidate_train_config
+    from tabow.tools.stream_eval import StreamEvalConfig
+
+    protocol = TakeProtocol()
+    return candidate_train_config(protocol.train_candidates()[0], StreamEvalConfig(decision_rate_hz=DECISION_RATE_HZ),
+                                  protocol)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:

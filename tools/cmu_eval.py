@@ -37,7 +37,7 @@ from tabow.streamer.clip import Clip
 from . import stream_metrics
 from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row,
                           label_segments, replay, resmoothed_frames)
-from .training import train_bundle
+from .training import TrainConfig, train_bundle
 
 log = logging.getLogger(__name__)
 
@@ -191,19 +191,41 @@ def boundary_windows(take: Clip, lengths_s: Sequence[float], share: float, hop_s
     return out
 
 
+def recording_training_set(clips: Sequence[Clip], lengths_s: Sequence[float], share: float,
+                           hop_s: float) -> tuple[list[Clip], list[Clip]]:
+    """What training takes from clips and continuous recordings: (clips, boundary windows).
+
+    A recording (``frame_labels`` given, no clip label) gives its label segments and, unless ``share`` is
+    0, its :func:`boundary_windows`; a labelled clip is taken as it is.
+    """
+    recordings = [c for c in clips if c.frame_labels is not None and not c.label]
+    plain = [c for c in clips if c.frame_labels is None or c.label]
+    segments = [seg for take in recordings for seg in label_segments(take)]
+    windows = [] if share <= 0 else [w for take in recordings
+                                     for w in boundary_windows(take, lengths_s, share, hop_s)]
+    return [*plain, *segments], windows
+
+
+def boundary_hop_s(config: StreamEvalConfig, protocol: TakeProtocol) -> float:
+    """Seconds between the ends of boundary windows: the protocol's, else one decision interval."""
+    return 1.0 / config.decision_rate_hz if protocol.boundary_hop_s is None else protocol.boundary_hop_s
+
+
+def candidate_train_config(candidate: dict[str, Any], config: StreamEvalConfig,
+                           protocol: TakeProtocol) -> TrainConfig:
+    """The training configuration of one of :meth:`TakeProtocol.train_candidates`."""
+    windows = candidate["window_lengths_s"]
+    train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(
+        windows, features=candidate.get("features", FrameFeatures()))
+    return replace(train_config, input_power=protocol.input_power)
+
+
 def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str, Any], config: StreamEvalConfig,
              protocol: TakeProtocol) -> Any:
     """A bundle trained on the label segments and boundary windows of ``takes[indices]``."""
-    chosen = [takes[k] for k in indices]
-    segments = [seg for take in chosen for seg in label_segments(take)]
-    windows = candidate["window_lengths_s"]
-    hop_s = 1.0 / config.decision_rate_hz if protocol.boundary_hop_s is None else protocol.boundary_hop_s
-    extra = [] if protocol.boundary_share <= 0 else [
-        w for take in chosen for w in boundary_windows(take, windows, protocol.boundary_share, hop_s)]
-    train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(windows)
-    features = asdict(candidate.get("features", FrameFeatures()))
-    return train_bundle(segments, replace(train_config, input_power=protocol.input_power, **features),
-                        extra_windows=extra)
+    segments, extra = recording_training_set([takes[k] for k in indices], candidate["window_lengths_s"],
+                                             protocol.boundary_share, boundary_hop_s(config, protocol))
+    return train_bundle(segments, candidate_train_config(candidate, config, protocol), extra_windows=extra)
 
 
 def inner_pairs(n_takes: int, test: int) -> list[tuple[tuple[int, ...], int]]:
