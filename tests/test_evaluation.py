@@ -16,7 +16,7 @@ from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
     EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_channels, encode_clips, evaluate,
-    make_classifier, prepare_folds, prepare_split, split_folds,
+    idf_weighted, make_classifier, prepare_folds, prepare_split, split_folds,
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
@@ -139,6 +139,27 @@ def test_several_codebooks_concatenate_their_encodings():
     np.testing.assert_allclose(vectors.sum(axis=1), 1.0)
     # The first codebook is the single-codebook run's.
     np.testing.assert_allclose(vectors[:, :8] * 3, one.encodings[("bow", 8, False, "off", 1)])
+
+
+def test_idf_weighs_words_that_few_training_clips_hold_higher_from_training_rows_only():
+    vectors = np.array([[0.5, 0.5, 0.0], [0.5, 0.0, 0.5], [1.0, 0.0, 0.0], [0.0, 0.5, 0.5]])
+    weighted = idf_weighted(vectors, [0, 1, 2])
+    np.testing.assert_allclose(weighted.sum(axis=1), 1.0)
+    # Word 0 is in all three training rows (weight 1), words 1 and 2 in one (1 + log 2).
+    rare = 1.0 + np.log(2.0)
+    np.testing.assert_allclose(weighted[0], np.array([1.0, rare, 0.0]) / (1.0 + rare))
+    np.testing.assert_allclose(weighted[3], [0.0, 0.5, 0.5])
+    np.testing.assert_allclose(weighted[2], vectors[2])
+
+
+def test_idf_is_applied_to_every_encoding_of_a_split():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    config = EvalConfig(word_grid=(8,), n_components=4, codebooks_grid=(2,))
+    plain = prepare_split(clips, split, config, {"ta-bow"})
+    weighted = prepare_split(clips, split, replace(config, idf=True), {"ta-bow"})
+    key = ("ta-bow", 8, False, "off", 2)
+    np.testing.assert_allclose(weighted.encodings[key], idf_weighted(plain.encodings[key], list(split.train)))
 
 
 def test_a_codebooks_grid_holds_each_number_of_the_largest_runs_codebooks():

@@ -180,7 +180,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
-                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit, random_state=args.random_state,
+                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit, idf=args.idf, random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
     if args.body_components:
@@ -332,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--random-state", type=int, default=0,
                    help="clip evaluations: the seed of the validation folds, the featurizer's LPP sample, the "
                         "codebooks and DNP-DL's initialisation (0)")
+    p.add_argument("--idf", action="store_true",
+                   help="weight each clip-vector dimension by its inverse document frequency over the training "
+                        "clips")
     p.add_argument("--cv-refit", action="store_true",
                    help="fit the frame features and codebooks inside each validation fold on its training part "
                         "only, as the test split's never see the test subjects (features prepared cv-folds + 1 "

@@ -100,6 +100,10 @@ class EvalConfig:
     # each value cross-validated.  The n-codebook encoding holds the first n codebooks of the largest, so a
     # grid costs what its largest value costs.
     codebooks_grid: tuple[int, ...] = (1,)
+    # Weight each clip-vector dimension by its inverse document frequency over the training clips
+    # (log((1 + n) / (1 + df)) + 1), each vector then summing to 1 again: words that nearly every clip
+    # holds, such as a standing pose, weigh less than those that tell classes apart.
+    idf: bool = False
     dnpdl: dict = field(default_factory=dict)
     random_state: int = 0
     # Processes for a split's k-means fits and validation candidates (tools.workers).  Inside evaluate()
@@ -255,6 +259,15 @@ def encode_channels(channels: Sequence[Sequence[np.ndarray]], n_words: int, kind
     return np.hstack([encode_clips(codes, n_words, kind, adjacency, pyramid) for codes in channels]) / len(channels)
 
 
+def idf_weighted(vectors: np.ndarray, train: Sequence[int]) -> np.ndarray:
+    """Clip vectors (n, D) times each dimension's inverse document frequency over rows ``train``, rows
+    rescaled to sum to 1."""
+    df = np.count_nonzero(vectors[train] > 0, axis=0)
+    weighted = vectors * (np.log((1.0 + len(train)) / (1.0 + df)) + 1.0)
+    sums = weighted.sum(axis=1, keepdims=True)
+    return weighted / np.where(sums > 0, sums, 1.0)
+
+
 def _codeword_channels(train_frames: np.ndarray, frames: Sequence[np.ndarray], columns: list[np.ndarray],
                        n_words: int, random_state: int) -> list[list[np.ndarray]]:
     """Per column group, a codebook fitted on those columns of the training frames and every clip's codewords."""
@@ -319,7 +332,8 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
                        for seed in range(max(config.codebooks_grid))] for key in keys}
         for key in keys:
             for n in config.codebooks_grid:
-                data.encodings[(*key, n)] = np.hstack(parts[key][:n]) / n
+                vectors = np.hstack(parts[key][:n]) / n
+                data.encodings[(*key, n)] = idf_weighted(vectors, list(split.train)) if config.idf else vectors
         # The k-means fits' own time, wherever they ran: what fitting this w costs on one core.
         kmeans_s = sum(seconds for (fit_w, _, _), (_, seconds) in zip(fits, fitted) if fit_w == w)
         data.encode_s[w] = time.perf_counter() - start + kmeans_s
