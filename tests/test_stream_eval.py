@@ -602,6 +602,15 @@ def test_msrc12_concentration_power_flags_set_the_candidates_and_given_threshold
     assert given.thresholds_at(0.001) == given.thresholds_at(0.01, 0.0) == (0.1, 0.3)
 
 
+def test_random_state_seeds_the_stream_protocols_training():
+    from tabow.tools.cli import build_parser
+
+    for protocol in ("msrc12", "cmu-mocap6"):
+        config = stream_eval.config_from_args(build_parser().parse_args(["eval", protocol, "--random-state", "3"]))
+        assert config.seed == 3 and config.train_config((1.0,)).random_state == 3
+    assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).seed == 0
+
+
 def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
     from tabow.tools.cli import build_parser
 

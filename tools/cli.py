@@ -330,8 +330,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
     p.add_argument("--random-state", type=int, default=0,
-                   help="clip evaluations: the seed of the validation folds, the featurizer's LPP sample, the "
-                        "codebooks and DNP-DL's initialisation (0)")
+                   help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
+                        "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
     p.add_argument("--idf", action="store_true",
                    help="weight each clip-vector dimension by its inverse document frequency over the training "
                         "clips")

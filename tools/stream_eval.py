@@ -966,7 +966,7 @@ def config_from_args(args: Any) -> StreamEvalConfig:
     config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
     for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
                             ("enter", "enter"), ("exit", "exit"), ("dev_streams", "dev_streams"),
-                            ("decision_rate_hz", "decision_rate")):
+                            ("decision_rate_hz", "decision_rate"), ("seed", "random_state")):
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
