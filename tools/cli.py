@@ -180,7 +180,8 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
-                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit, idf=args.idf, random_state=args.random_state,
+                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit, idf=args.idf,
+                                   random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
     if args.body_components:
