@@ -157,6 +157,16 @@ def test_demo_runs_end_to_end_without_data():
     assert total > 0 and correct / total > 0.5
 
 
+def test_demo_on_cmu_mocap6_streams_a_held_out_take(cmu_dir):
+    result = _run("demo", "--data", str(cmu_dir), "--dataset", "cmu-mocap6", "--speed", "8")
+    assert result.returncode == 0, result.stderr
+    assert "train the other four takes" in result.stdout and "stream take 13_30" in result.stdout
+    correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
+    # Every frame of the take is an exercise, each of them seen in training.
+    assert total > 0 and correct / total > 0.7
+    assert "say no action" not in result.stdout
+
+
 def test_camera_without_device_says_so():
     result = _run("camera", timeout=60)
     assert result.returncode != 0

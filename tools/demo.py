@@ -3,7 +3,9 @@
 With no data it trains on generated motion and replays a generated stream of
 a performer the model never saw; with ``--data`` it trains on HDM05's
 training actors (bd, bk, dg) and replays held-out clips of the test actors
-back to back.  Either way the frames go through ``FramePublisher`` →
+back to back, or with ``--dataset cmu-mocap6`` trains on four CMU takes as
+their evaluation does and replays the fifth, one exercise after another.
+Either way the frames go through ``FramePublisher`` →
 ``RecognitionServer`` → a plain SUB socket, exactly as in deployment.
 """
 
@@ -12,8 +14,9 @@ from __future__ import annotations
 import argparse
 import threading
 import time
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import msgpack
 import numpy as np
@@ -28,22 +31,26 @@ if TYPE_CHECKING:
 
 @dataclass
 class DemoPlan:
-    """What the demo trains on and what it replays."""
+    """What the demo trains on and with, what it replays, and how the server decides."""
 
     train: list[Clip]
     stream: Clip
     description: str
+    config: TrainConfig
+    extra_windows: list[Clip] = field(default_factory=list)
+    engine: dict[str, Any] = field(default_factory=dict)
 
 
-def generated_plan(seed: int, segments: int) -> DemoPlan:
+def generated_plan(seed: int, segments: int, words: int | None) -> DemoPlan:
     from tabow.streamer.generated import MotionGenerator
 
     library = MotionGenerator(seed=seed).library(n_per_class=5, n_subjects=3)
     stream = MotionGenerator(seed=seed + 1).stream(n_segments=segments)
-    return DemoPlan(library, stream, "generated motion (7 actions, 3 performers; an unseen performer streams)")
+    return DemoPlan(library, stream, "generated motion (7 actions, 3 performers; an unseen performer streams)",
+                    demo_train_config(words or DEMO_WORDS))
 
 
-def hdm05_plan(data: str, seed: int, n_clips: int = 8) -> DemoPlan:
+def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> DemoPlan:
     from tabow.streamer import datasets
     from tabow.tools.cli import dataset_dir
     from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
@@ -56,7 +63,37 @@ def hdm05_plan(data: str, seed: int, n_clips: int = 8) -> DemoPlan:
     positions = np.concatenate([c.positions for c in picked])
     labels = np.concatenate([np.full(c.n_frames, c.label) for c in picked])
     stream = Clip(positions, picked[0].fps, picked[0].layout, source="hdm05 test actors", frame_labels=labels)
-    return DemoPlan(train, stream, f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr")
+    return DemoPlan(train, stream, f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr",
+                    demo_train_config(words or DEMO_WORDS))
+
+
+def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
+    """Train on four CMU mocap6 takes as the evaluation does, stream the fifth (the shortest at seed 0).
+
+    The server decides as the README serves such a model: 30 times a second, entering a label at once and
+    bridging 12 decisions of no action.
+    """
+    from tabow.streamer import datasets
+    from tabow.tools.cli import cmu_train_config, dataset_dir
+    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, recording_training_set
+
+    takes = datasets.load_cmu_mocap6(dataset_dir("cmu-mocap6", data), cache=True)
+    test = int(np.argsort([t.n_frames for t in takes], kind="stable")[seed % len(takes)])
+    config = cmu_train_config()
+    if words:
+        config = replace(config, n_words=words)
+    train, extra = recording_training_set([t for k, t in enumerate(takes) if k != test], config.window_lengths_s,
+                                          TakeProtocol().boundary_share, 1.0 / DECISION_RATE_HZ)
+    name = Path(takes[test].source or f"take {test}").stem
+    return DemoPlan(train, takes[test], f"CMU mocap6: train the other four takes ({len(train)} exercise segments, "
+                    f"{len(extra)} windows across changes); stream take {name}", config, extra,
+                    {"decision_rate_hz": DECISION_RATE_HZ, "enter": 1, "exit": 12})
+
+
+PLANS = {"hdm05": hdm05_plan, "cmu-mocap6": cmu_plan}
+
+
+DEMO_WORDS = 32
 
 
 def demo_train_config(words: int) -> TrainConfig:
@@ -66,8 +103,9 @@ def demo_train_config(words: int) -> TrainConfig:
     return TrainConfig(n_words=words, window_lengths_s=(1.0, 2.0), window_hop_s=0.5, dnpdl={"max_iter": 8})
 
 
-def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, fps: float) -> None:
-    """Print results as they arrive (the same decoding any plain consumer does)."""
+def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, every: int) -> None:
+    """Print results as they arrive (the same decoding any plain consumer does): every event, and one
+    decision in ``every`` between them."""
     context = zmq.Context.instance()
     with context.socket(zmq.SUB) as sub:
         sub.setsockopt(zmq.LINGER, 0)
@@ -80,7 +118,7 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
                 continue
             msg = msgpack.unpackb(sub.recv().partition(b" ")[2], raw=False)
             out.append(msg)
-            if msg.get("event") == "end" or len(out) % 5 and not msg.get("event"):
+            if msg.get("event") == "end" or len(out) % every and not msg.get("event"):
                 continue
             true = truth[min(msg["seq"], len(truth) - 1)] if truth is not None else ""
             near = ", ".join(f"{n['clip']}" for n in msg["neighbors"][:3])
@@ -90,15 +128,17 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
 
 
 def run(args: argparse.Namespace) -> int:
+    from tabow.engine.recognizer import DECISION_RATE_HZ
     from tabow.engine.server import RecognitionServer
     from tabow.streamer.publishers import FramePublisher
     from tabow.streamer.sources import ClipSource
     from tabow.tools.training import train_bundle
 
     start = time.perf_counter()
-    plan = hdm05_plan(args.data, args.seed) if args.data else generated_plan(args.seed, args.segments)
+    plan = PLANS[args.dataset](args.data, args.seed, args.words) if args.data else \
+        generated_plan(args.seed, args.segments, args.words)
     print(f"tabow demo: {plan.description}")
-    bundle = train_bundle(plan.train, demo_train_config(args.words),
+    bundle = train_bundle(plan.train, plan.config, extra_windows=plan.extra_windows,
                           progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
     bundle = with_thresholds(bundle, args)
     print(f"  model: {len(bundle.classes)} classes, w={bundle.n_words}, "
@@ -107,10 +147,12 @@ def run(args: argparse.Namespace) -> int:
           f"stillness threshold {_threshold(bundle.still_threshold, args.still_threshold, ' m')}")
     results: list[dict] = []
     stop = threading.Event()
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", **plan.engine)
+    # About two printed decisions a second at any decision rate.
+    every = max(1, round(plan.engine.get("decision_rate_hz", DECISION_RATE_HZ) / 2))
     with server.serve_in_thread():
         listener = threading.Thread(target=_listen, args=(server.results_address, stop, results,
-                                                          plan.stream.frame_labels, plan.stream.fps), daemon=True)
+                                                          plan.stream.frame_labels, every), daemon=True)
         listener.start()
         time.sleep(0.3)  # let the result subscription reach the server's PUB (slow joiner)
         print(f"  server: frames {server.frames_address}, results {server.results_address}; "
@@ -154,18 +196,22 @@ def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     correct = sum(t == p for t, p in acted)
     idle = [p for t, p in scored if not t]
     latency = np.median([r["latency_ms"] for r in decisions]) if decisions else float("nan")
+    between = f", between them {idle.count('')}/{len(idle)} say no action" if idle else ""
     print(f"  {len(decisions)} decisions, {sum(1 for r in results if r.get('event') == 'start')} segments; "
-          f"during actions {correct}/{len(acted)} decisions name the true action, between them "
-          f"{idle.count('')}/{len(idle)} say no action; median latency {latency:.1f} ms")
+          f"during actions {correct}/{len(acted)} decisions name the true action{between}; "
+          f"median latency {latency:.1f} ms")
     print(f"  health: frames {health.get('frames')}, invalid {health.get('invalid')}, "
           f"dropped {health.get('dropped')}, decisions {health.get('decisions')}")
 
 
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="train, serve, replay and print live labels (generated motion without --data)")
-    p.add_argument("--data", help="a folder holding hdm05/ (or the hdm05 folder itself)")
+    p.add_argument("--data", help="a folder holding the dataset's folder (or that folder itself)")
+    p.add_argument("--dataset", choices=sorted(PLANS), default="hdm05",
+                   help="with --data: HDM05 (train bd, bk, dg; stream clips of mm and tr back to back) or CMU "
+                        "mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
     p.add_argument("--speed", type=float, default=2.0, help="replay speed (1 = real time)")
-    p.add_argument("--words", type=int, default=32)
+    p.add_argument("--words", type=int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
