@@ -158,7 +158,7 @@ def test_demo_runs_end_to_end_without_data():
 
 
 def test_demo_on_cmu_mocap6_streams_a_held_out_take(cmu_dir):
-    result = _run("demo", "--data", str(cmu_dir), "--dataset", "cmu-mocap6", "--speed", "8")
+    result = _run("demo", "--data", str(cmu_dir), "--dataset", "cmu-mocap6", "--speed", "4")
     assert result.returncode == 0, result.stderr
     assert "train the other four takes" in result.stdout and "stream take 13_30" in result.stdout
     correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
