@@ -192,6 +192,13 @@ def test_training_needs_two_classes():
         train_bundle([c for c in clips if c.label == clips[0].label])
 
 
+def test_a_recording_is_refused_by_name_not_dropped():
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    stream = MotionGenerator(seed=2).stream(n_segments=2)
+    with pytest.raises(ValueError, match="generated:seed=2:stream: a continuous recording"):
+        train_bundle([*clips, stream])
+
+
 def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
     clips = MotionGenerator(seed=1).library(n_per_class=4, n_subjects=2)
     # Windows of a label no clip has: only the classifier can know it, from these windows alone.

@@ -285,6 +285,11 @@ class _Trained:
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
+    recordings = [c.source or f"clip {k}" for k, c in enumerate(clips) if c.frame_labels is not None and not c.label]
+    if recordings:
+        raise ValueError(f"{recordings[0]}{f' and {len(recordings) - 1} more' if len(recordings) > 1 else ''}: a "
+                         "continuous recording (frame_labels, no clip label); train on its label segments "
+                         "(tools.cmu_eval.recording_training_set)")
     clips = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
