@@ -117,6 +117,14 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
                              StreamEvalConfig(decision_rate_hz=cmu_eval.DECISION_RATE_HZ), protocol)
     np.testing.assert_array_equal(trained.classifier.dictionary, fold.classifier.dictionary)
     assert trained.metadata["training_data"] == fold.metadata["training_data"]
+    # Measured on a take it never saw.
+    out = tmp_path / "cmu.json"
+    main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--model", str(model), "--takes", "13_30",
+          "--max-frames", "1200", "--json", str(out)])
+    row = json.loads(out.read_text())["results"][0]
+    assert [s["stream"] for s in row["streams"]] == ["13_30.amc"] and 0.0 <= row["frame_accuracy"] <= 1.0
+    with pytest.raises(SystemExit, match="no take 99_99; the takes are 13_29, 13_30"):
+        main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--model", str(model), "--takes", "99_99"])
 
 
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,

@@ -401,6 +401,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "leave-one-take-out 30; serve's --decision-rate)")
     p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
     p.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
+    p.add_argument("--takes", nargs="+", metavar="NAME",
+                   help="cmu-mocap6: only these takes (e.g. 14_14 14_20: those a model trained with --subjects 13 "
+                        "never saw)")
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")

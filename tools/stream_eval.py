@@ -1092,6 +1092,12 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from .cmu_eval import evaluate as evaluate_takes
 
     takes = [downsample(t, args.fps) for t in load_cmu_mocap6(dataset_dir("cmu-mocap6", args.data), cache=True)]
+    if args.takes:
+        names = {Path(t.source).stem: t for t in takes}
+        unknown = sorted(set(args.takes) - set(names))
+        if unknown:
+            raise SystemExit(f"tabow eval cmu-mocap6: no take {', '.join(unknown)}; the takes are {', '.join(names)}")
+        takes = [names[name] for name in args.takes]
     if args.max_frames:
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
