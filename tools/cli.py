@@ -81,7 +81,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, recording_training_set
+    from tabow.tools.cmu_eval import recording_training_set
     from tabow.tools.training import train_bundle
 
     say = progress_printer(time.perf_counter())
@@ -89,8 +89,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     clips, base = training_data(args.dataset, args.data, args.subjects)
     config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
-    clips, extra = recording_training_set(clips, config.window_lengths_s, TakeProtocol().boundary_share,
-                                          1.0 / DECISION_RATE_HZ)
+    clips, extra = recording_training_set(clips, config.window_lengths_s)
     if extra:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
     bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
@@ -121,7 +120,9 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     from tabow.tools.training import TrainConfig
 
     if dataset == "cmu-mocap6":
-        return load_clips(dataset, data, subjects), cmu_train_config()
+        from tabow.tools.cmu_eval import default_train_config
+
+        return load_clips(dataset, data, subjects), default_train_config()
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects), TrainConfig()
     from tabow.streamer.datasets import load_msrc12
@@ -134,16 +135,6 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     config = stream_eval.StreamEvalConfig()
     clips = stream_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
     return clips, stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
-
-
-def cmu_train_config() -> TrainConfig:
-    """The training configuration of CMU mocap6's evaluation: its first (by default only) training candidate."""
-    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, candidate_train_config
-    from tabow.tools.stream_eval import StreamEvalConfig
-
-    protocol = TakeProtocol()
-    return candidate_train_config(protocol.train_candidates()[0], StreamEvalConfig(decision_rate_hz=DECISION_RATE_HZ),
-                                  protocol)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:

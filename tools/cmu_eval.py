@@ -48,6 +48,8 @@ CALIBRATED = "calibrated"
 # the inner folds read 0.7593 / 0.7559 at seeds 0 / 1 against 0.7572 / 0.7548 at 10 Hz (enter 1-3, exit
 # 1-6 decisions there): the label follows each change of exercise sooner.  ``tabow serve`` keeps 10 Hz.
 DECISION_RATE_HZ = 30.0
+# TakeProtocol.boundary_share's default: a window across a change trains the new label once half of it is new.
+BOUNDARY_SHARE = 0.5
 
 
 @dataclass
@@ -115,7 +117,7 @@ class TakeProtocol:
     velocity_span_grid: tuple[float, ...] = (0.2,)
     heading_components_grid: tuple[int, ...] = (0,)
     acceleration_grid: tuple[bool, ...] = (False,)
-    boundary_share: float = 0.5
+    boundary_share: float = BOUNDARY_SHARE
     boundary_hop_s: float | None = None
     null_thresholds: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05)
     still_grid: tuple[bool, ...] = (True, False)
@@ -191,12 +193,13 @@ def boundary_windows(take: Clip, lengths_s: Sequence[float], share: float, hop_s
     return out
 
 
-def recording_training_set(clips: Sequence[Clip], lengths_s: Sequence[float], share: float,
-                           hop_s: float) -> tuple[list[Clip], list[Clip]]:
+def recording_training_set(clips: Sequence[Clip], lengths_s: Sequence[float], share: float = BOUNDARY_SHARE,
+                           hop_s: float = 1.0 / DECISION_RATE_HZ) -> tuple[list[Clip], list[Clip]]:
     """What training takes from clips and continuous recordings: (clips, boundary windows).
 
     A recording (``frame_labels`` given, no clip label) gives its label segments and, unless ``share`` is
-    0, its :func:`boundary_windows`; a labelled clip is taken as it is.
+    0, its :func:`boundary_windows`, by default as this protocol cuts them (ending at each of its decisions);
+    a labelled clip is taken as it is.
     """
     recordings = [c for c in clips if c.frame_labels is not None and not c.label]
     plain = [c for c in clips if c.frame_labels is None or c.label]
@@ -218,6 +221,13 @@ def candidate_train_config(candidate: dict[str, Any], config: StreamEvalConfig,
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(
         windows, features=candidate.get("features", FrameFeatures()))
     return replace(train_config, input_power=protocol.input_power)
+
+
+def default_train_config() -> TrainConfig:
+    """What ``tabow train cmu-mocap6`` trains with: the protocol's first (by default only) training candidate."""
+    protocol = TakeProtocol()
+    return candidate_train_config(protocol.train_candidates()[0], StreamEvalConfig(decision_rate_hz=DECISION_RATE_HZ),
+                                  protocol)
 
 
 def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str, Any], config: StreamEvalConfig,

@@ -29,6 +29,10 @@ if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
 
 
+# Codebook size of the generated and HDM05 demos (tabow demo --words).
+DEMO_WORDS = 32
+
+
 @dataclass
 class DemoPlan:
     """What the demo trains on and with, what it replays, and how the server decides."""
@@ -63,8 +67,8 @@ def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> Dem
     positions = np.concatenate([c.positions for c in picked])
     labels = np.concatenate([np.full(c.n_frames, c.label) for c in picked])
     stream = Clip(positions, picked[0].fps, picked[0].layout, source="hdm05 test actors", frame_labels=labels)
-    return DemoPlan(train, stream, f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr",
-                    demo_train_config(words or DEMO_WORDS))
+    description = f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr"
+    return DemoPlan(train, stream, description, demo_train_config(words or DEMO_WORDS))
 
 
 def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
@@ -74,16 +78,15 @@ def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
     bridging 12 decisions of no action.
     """
     from tabow.streamer import datasets
-    from tabow.tools.cli import cmu_train_config, dataset_dir
-    from tabow.tools.cmu_eval import DECISION_RATE_HZ, TakeProtocol, recording_training_set
+    from tabow.tools.cli import dataset_dir
+    from tabow.tools.cmu_eval import DECISION_RATE_HZ, default_train_config, recording_training_set
 
     takes = datasets.load_cmu_mocap6(dataset_dir("cmu-mocap6", data), cache=True)
     test = int(np.argsort([t.n_frames for t in takes], kind="stable")[seed % len(takes)])
-    config = cmu_train_config()
+    config = default_train_config()
     if words:
         config = replace(config, n_words=words)
-    train, extra = recording_training_set([t for k, t in enumerate(takes) if k != test], config.window_lengths_s,
-                                          TakeProtocol().boundary_share, 1.0 / DECISION_RATE_HZ)
+    train, extra = recording_training_set([t for k, t in enumerate(takes) if k != test], config.window_lengths_s)
     name = Path(takes[test].source or f"take {test}").stem
     return DemoPlan(train, takes[test], f"CMU mocap6: train the other four takes ({len(train)} exercise segments, "
                     f"{len(extra)} windows across changes); stream take {name}", config, extra,
@@ -91,9 +94,6 @@ def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
 
 
 PLANS = {"hdm05": hdm05_plan, "cmu-mocap6": cmu_plan}
-
-
-DEMO_WORDS = 32
 
 
 def demo_train_config(words: int) -> TrainConfig:

@@ -1146,12 +1146,12 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     if args.model:
         say(f"replaying {len(streams)} streams")
         return "held-out-streams", *_served_frame_result(args, streams, config)
-    from .cmu_eval import TakeProtocol, recording_training_set
+    from .cmu_eval import recording_training_set
 
     train_config = config.train_config((1.0, 2.0, 3.0))
     # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
     clips, extra = recording_training_set(load_clip_folder(args.train), train_config.window_lengths_s,
-                                          TakeProtocol().boundary_share, 1.0 / config.decision_rate_hz)
+                                          hop_s=1.0 / config.decision_rate_hz)
     say(f"training on {len(clips)} clips and {len(extra)} boundary windows from {args.train}")
     bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
     say(f"replaying {len(streams)} streams")
