@@ -81,6 +81,11 @@ class Clip:
         """Length in seconds."""
         return self.n_frames / self.fps
 
+    @property
+    def is_recording(self) -> bool:
+        """A continuous recording: per-frame labels and no clip label."""
+        return self.frame_labels is not None and not self.label
+
     def valid_mask(self) -> np.ndarray:
         """The ``valid`` mask, or all-True when the clip has none."""
         return np.ones(self.n_frames, dtype=bool) if self.valid is None else self.valid

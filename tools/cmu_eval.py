@@ -201,8 +201,8 @@ def recording_training_set(clips: Sequence[Clip], lengths_s: Sequence[float], sh
     0, its :func:`boundary_windows`, by default as this protocol cuts them (ending at each of its decisions);
     a labelled clip is taken as it is.
     """
-    recordings = [c for c in clips if c.frame_labels is not None and not c.label]
-    plain = [c for c in clips if c.frame_labels is None or c.label]
+    recordings = [c for c in clips if c.is_recording]
+    plain = [c for c in clips if not c.is_recording]
     segments = [seg for take in recordings for seg in label_segments(take)]
     windows = [] if share <= 0 else [w for take in recordings
                                      for w in boundary_windows(take, lengths_s, share, hop_s)]

@@ -285,7 +285,7 @@ class _Trained:
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
-    recordings = [c.source or f"clip {k}" for k, c in enumerate(clips) if c.frame_labels is not None and not c.label]
+    recordings = [c.source or f"clip {k}" for k, c in enumerate(clips) if c.is_recording]
     if recordings:
         raise ValueError(f"{recordings[0]}{f' and {len(recordings) - 1} more' if len(recordings) > 1 else ''}: a "
                          "continuous recording (frame_labels, no clip label); train on its label segments "
