@@ -125,6 +125,8 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
     assert [s["stream"] for s in row["streams"]] == ["13_30.amc"] and 0.0 <= row["frame_accuracy"] <= 1.0
     with pytest.raises(SystemExit, match="no take 99_99; the takes are 13_29, 13_30"):
         main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--model", str(model), "--takes", "99_99"])
+    with pytest.raises(SystemExit, match="needs at least 3 takes, --takes gave 2"):
+        main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--takes", "13_29", "13_30"])
 
 
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,

@@ -1098,6 +1098,9 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
         if unknown:
             raise SystemExit(f"tabow eval cmu-mocap6: no take {', '.join(unknown)}; the takes are {', '.join(names)}")
         takes = [names[name] for name in args.takes]
+        if len(takes) < 3 and not args.model:
+            raise SystemExit(f"tabow eval cmu-mocap6: leave-one-take-out needs at least 3 takes, --takes gave "
+                             f"{len(takes)}; with --model a trained model is measured on any number")
     if args.max_frames:
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
