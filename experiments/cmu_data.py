@@ -16,9 +16,9 @@ FIXED = {"enter": 1, "exit": 1, "min_fill": 0.1}
 
 
 def protocol() -> cmu_eval.TakeProtocol:
-    """The protocol these scripts' figures were measured with: DNP-DL's input power 0.5, as before the
-    protocol took 0.3."""
-    return cmu_eval.TakeProtocol(input_power=0.5)
+    """The protocol these scripts' figures were measured with: DNP-DL's input power 0.5 and training windows
+    every 0.5 s inside the segments, as before the protocol took 0.3 and 0.1 s."""
+    return cmu_eval.TakeProtocol(input_power=0.5, window_hop_s=0.5)
 
 
 def arguments(description: str) -> argparse.ArgumentParser:

@@ -98,7 +98,7 @@ def test_train_candidates_cross_every_feature_variant_with_plain_features_first(
     assert candidates[0]["features"] == FrameFeatures(0, 0.0)
 
 
-def test_train_on_passes_the_candidates_frame_features_and_the_protocols_power_to_training(monkeypatch):
+def test_train_on_passes_the_candidates_frame_features_and_the_protocols_power_and_hop_to_training(monkeypatch):
     seen = {}
 
     def fake_train_bundle(clips, config, extra_windows=()):
@@ -108,11 +108,13 @@ def test_train_on_passes_the_candidates_frame_features_and_the_protocols_power_t
     monkeypatch.setattr(cmu_eval, "train_bundle", fake_train_bundle)
     take = _take(["a"] * 30 + ["b"] * 30)
     candidate = {"n_words": 16, "window_lengths_s": (1.0,), "features": FrameFeatures(8, 0.1, 4, True)}
-    assert cmu_eval.train_on([take], [0], candidate, StreamEvalConfig(), TakeProtocol(input_power=0.4)) == "bundle"
+    protocol = TakeProtocol(input_power=0.4, window_hop_s=0.2)
+    given = StreamEvalConfig(train={"dnpdl": {"max_iter": 3}, "input_power": 0.5, "window_hop_s": 0.5})
+    assert cmu_eval.train_on([take], [0], candidate, given, protocol) == "bundle"
     config = seen["config"]
     assert (config.n_words, config.window_lengths_s, config.body_components, config.velocity_span_s,
             config.heading_components, config.acceleration) == (16, (1.0,), 8, 0.1, 4, True)
-    assert config.input_power == 0.4
+    assert (config.input_power, config.window_hop_s, config.dnpdl) == (0.4, 0.2, {"max_iter": 3})
 
 
 def test_boundary_windows_end_at_every_decision_unless_the_protocol_fixes_their_hop(monkeypatch):

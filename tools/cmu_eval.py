@@ -109,6 +109,13 @@ class TakeProtocol:
         0.7654 / 0.7588 at 0.5 (at seed 0, 0.2: 0.7693, 0.4: 0.7689, 1.0: 0.7601), so 0.3 it is; the test
         takes read 78.7 / 77.9 % against 79.1 / 78.2 %, and the inner folds decide.  At seed 2 the two tie
         (0.7619 against 0.7625; test 79.7 against 79.4 %).
+    window_hop_s : float
+        Seconds between the training windows cut inside each label segment (``TrainConfig.window_hop_s``,
+        0.5 elsewhere; this one replaces any ``window_hop_s`` in the config's ``train``).  Boundary windows
+        end at every decision, so at 0.5 s the segments' windows were outnumbered by those across changes.
+        As the only change, 0.1 s gave mean inner-fold accuracies of 0.7783 / 0.7767 at seeds 0 / 1 against
+        0.7697 / 0.7627 at 0.5 s (0.25 s: 0.7756 at seed 0), so 0.1 s it is; the test takes read 80.2 /
+        79.0 % against 78.7 / 77.9 %.
     """
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
@@ -125,6 +132,7 @@ class TakeProtocol:
     exit_grid: tuple[int, ...] = (1, 2, 3, 4, 6, 9, 12, 15, 20)
     min_fills: tuple[float, ...] = (MIN_FILL, 0.5, 0.25, 0.1)
     input_power: float = 0.3
+    window_hop_s: float = 0.1
 
     def train_candidates(self) -> list[dict[str, Any]]:
         """The training settings to choose between: every window set, codebook size and frame-feature variant.
@@ -220,7 +228,7 @@ def candidate_train_config(candidate: dict[str, Any], config: StreamEvalConfig,
     windows = candidate["window_lengths_s"]
     train_config = replace(config, n_words=candidate["n_words"], window_lengths_s=windows).train_config(
         windows, features=candidate.get("features", FrameFeatures()))
-    return replace(train_config, input_power=protocol.input_power)
+    return replace(train_config, input_power=protocol.input_power, window_hop_s=protocol.window_hop_s)
 
 
 def default_train_config() -> TrainConfig:
