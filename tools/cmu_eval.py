@@ -112,7 +112,7 @@ class TakeProtocol:
     window_hop_s : float
         Seconds between the training windows cut inside each label segment (``TrainConfig.window_hop_s``,
         0.5 elsewhere; this one replaces any ``window_hop_s`` in the config's ``train``).  Boundary windows
-        end at every decision, so at 0.5 s the segments' windows were outnumbered by those across changes.
+        end at every decision, so at 0.5 s they were nearly as many as the segments' own windows.
         As the only change, 0.1 s gave mean inner-fold accuracies of 0.7783 / 0.7767 at seeds 0 / 1 against
         0.7697 / 0.7627 at 0.5 s (0.25 s: 0.7756 at seed 0), so 0.1 s it is; the test takes read 80.2 /
         79.0 % against 78.7 / 77.9 %.
