@@ -113,9 +113,9 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
     instances' spreads.  CMU mocap6's are its evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose
     label segments and windows across each change train, with 0.5 and 1 s windows (every 0.1 s inside the
-    segments), 128 words, the body block and the 0.2 s velocity span, and DNP-DL's input power 0.3.  Elsewhere the clips are the
-    dataset's and the defaults :class:`TrainConfig`'s; continuous recordings among them train as CMU's
-    takes do.
+    segments), 128 words, the body block and the 0.2 s velocity span, and DNP-DL's input power 0.3.
+    Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings
+    among them train as CMU's takes do.
     """
     from tabow.tools.training import TrainConfig
 
