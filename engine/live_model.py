@@ -18,6 +18,7 @@ import numpy as np
 from tabow.models.bundle_file import FrameModel, read_parts
 from tabow.models.classifier import SparseCodeClassifier
 from tabow.models.retrieval import Library
+from tabow.models.serving import ServingSettings
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class LiveModel:
     fps : float
     still_threshold : float or None
     null_classes : tuple of str
+    serving : ServingSettings
         As in :class:`~tabow.models.bundle.ModelBundle`.
     """
 
@@ -47,6 +49,7 @@ class LiveModel:
     fps: float
     still_threshold: float | None = None
     null_classes: tuple[str, ...] = ()
+    serving: ServingSettings = ServingSettings()
 
     @classmethod
     def load(cls, path: str | Path) -> "LiveModel":
@@ -58,7 +61,7 @@ class LiveModel:
         """The live parts of a :class:`~tabow.models.bundle.ModelBundle`."""
         return cls(bundle.frame_model(), bundle.classifier, bundle.library, bundle.adjacency,
                    tuple(bundle.window_lengths_s), bundle.null_threshold, bundle.fps, bundle.still_threshold,
-                   tuple(bundle.null_classes))
+                   tuple(bundle.null_classes), bundle.serving)
 
     def frame_model(self) -> FrameModel:
         return self.frame

@@ -23,6 +23,7 @@ from .frames import FrameFeaturizer
 from .lpp import LocalityPreservingProjection
 from .normalization import BoneLengthNormalizer
 from .retrieval import Library
+from .serving import ServingSettings
 
 # BundleError is raised by the file format module and re-exported here, where callers load bundles.
 __all__ = ["FORMAT", "FORMAT_VERSION", "BundleError", "ModelBundle"]
@@ -55,6 +56,9 @@ class ModelBundle:
     null_classes : tuple of str
         Classes the classifier tells from the actions but that are no action themselves (MSRC-12's
         background between gestures): a decision naming one has no raw label, as a rejected one.
+    serving : ServingSettings
+        The engine options the model is served with unless the command line says otherwise (those its
+        protocol measured it with; none: the engine's defaults).
     metadata : dict
         Parameters, timings and training-data summary (JSON-serialisable).
     """
@@ -69,6 +73,7 @@ class ModelBundle:
     fps: float = 30.0
     still_threshold: float | None = None
     null_classes: tuple[str, ...] = ()
+    serving: ServingSettings = ServingSettings()
     metadata: dict[str, Any] = field(default_factory=dict)
 
     @property
@@ -109,6 +114,7 @@ class ModelBundle:
             "null_threshold": self.null_threshold,
             "still_threshold": self.still_threshold,
             "null_classes": list(self.null_classes),
+            "serving": self.serving.to_json(),
             "fps": self.fps,
             "tau": clf.tau,
             "omega": clf.omega,

@@ -31,6 +31,7 @@ from tabow.streamer.layouts import get_layout
 
 from .classifier import SparseCodeClassifier
 from .retrieval import Library
+from .serving import ServingSettings
 
 FORMAT = "tabow-model"
 FORMAT_VERSION = 1
@@ -245,15 +246,17 @@ def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: p
 
 
 def stream_settings(meta: dict, classes: Sequence[str]) -> dict[str, Any]:
-    """Adjacency, window lengths, null and stillness thresholds, frame rate and null classes of a bundle's
-    metadata (``classes``: the classifier's, which the null classes must be among).
+    """Adjacency, window lengths, null and stillness thresholds, frame rate, null classes and serving
+    settings of a bundle's metadata (``classes``: the classifier's, which the null classes must be among).
 
-    A bundle written before the stillness threshold (or the null classes) existed has none: it never calls
-    a window still (every class is an action).
+    A bundle written before the stillness threshold (or the null classes, or the serving settings) existed
+    has none: it never calls a window still (every class is an action) and is served with the engine's
+    defaults.
     """
     return dict(adjacency=str(meta["adjacency"]), window_lengths_s=tuple(float(x) for x in meta["window_lengths_s"]),
                 null_threshold=_threshold(meta, "null_threshold"), fps=float(meta["fps"]),
-                still_threshold=_threshold(meta, "still_threshold"), null_classes=_null_classes(meta, classes))
+                still_threshold=_threshold(meta, "still_threshold"), null_classes=_null_classes(meta, classes),
+                serving=ServingSettings.from_json(meta.get("serving")))
 
 
 def _null_classes(meta: dict, classes: Sequence[str]) -> tuple[str, ...]:

@@ -14,6 +14,7 @@ from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
+from tabow.models.serving import ServingSettings
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.training import TrainConfig, train_bundle
 
@@ -164,6 +165,38 @@ def test_null_classes_round_trip_and_older_bundles_have_none(bundle, saved, tmp_
 def test_bad_null_classes_are_named(saved, tmp_path, load, value, problem):
     with pytest.raises(BundleError, match=f"bad.npz.*null_classes.*{problem}"):
         load(_rewrite(saved, tmp_path / "bad.npz", _with_meta("null_classes", value)))
+
+
+SERVED = ServingSettings(decision_rate_hz=30.0, enter=1, exit=12, code_iter=30, neighbor_veto=True,
+                         concentration_power=0.0, null_threshold=0.25)
+
+
+@BOTH_LOADERS
+def test_serving_settings_round_trip_and_older_bundles_have_none(bundle, saved, tmp_path, load):
+    assert load(replace(bundle, serving=SERVED).save(tmp_path / "served.npz")).serving == SERVED
+    assert load(saved).serving == ServingSettings()
+    assert load(_rewrite(saved, tmp_path / "older.npz", _with_meta("serving", None))).serving == ServingSettings()
+
+
+def test_training_writes_the_configs_serving_settings(tmp_path):
+    trained = _trained(serving=ServingSettings(decision_rate_hz=30.0, enter=1))
+    assert LiveModel.load(trained.save(tmp_path / "m.npz")).serving == ServingSettings(decision_rate_hz=30.0, enter=1)
+    assert trained.metadata["config"]["serving"] == {"decision_rate_hz": 30.0, "enter": 1, "exit": None,
+                                                     "code_iter": None, "neighbor_veto": None,
+                                                     "concentration_power": None, "null_threshold": None}
+
+
+@BOTH_LOADERS
+@pytest.mark.parametrize("value, problem", [({"enter": 0}, "enter is 0; expected a whole number >= 1"),
+                                            ({"exit": 2.5}, "exit is 2.5"),
+                                            ({"decision_rate_hz": -10}, "decision_rate_hz is -10"),
+                                            ({"neighbor_veto": 1}, "neighbor_veto is 1; expected true or false"),
+                                            ({"null_threshold": "low"}, "null_threshold is 'low'"),
+                                            ({"decision_rate": 30}, r"unknown settings \['decision_rate'\]"),
+                                            ([30, 1, 12], "expected an object")])
+def test_bad_serving_settings_are_named(saved, tmp_path, load, value, problem):
+    with pytest.raises(BundleError, match=f"bad.npz.*{problem}"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta("serving", value)))
 
 
 @BOTH_LOADERS

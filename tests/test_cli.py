@@ -123,6 +123,10 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
           "--max-frames", "1200", "--json", str(out)])
     row = json.loads(out.read_text())["results"][0]
     assert [s["stream"] for s in row["streams"]] == ["13_30.amc"] and 0.0 <= row["frame_accuracy"] <= 1.0
+    # Served as the protocol measured it, from the bundle's serving settings.
+    assert trained.serving == cmu_eval.SERVING
+    assert {key: row["served"][key] for key in ("decision_rate_hz", "enter", "exit")} == \
+        {"decision_rate_hz": 30.0, "enter": 1, "exit": 12}
     with pytest.raises(SystemExit, match="no take 99_99; the takes are 13_29, 13_30"):
         main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--model", str(model), "--takes", "99_99"])
     with pytest.raises(SystemExit, match="needs at least 3 takes, --takes gave 2"):
@@ -151,7 +155,9 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
                                                                features=config.feature_candidates()[0]))
     np.testing.assert_array_equal(trained.classifier.dictionary, fold.classifier.dictionary)
     assert trained.still_threshold == stream_eval.gesture_still_threshold(fold, clips, config.still_quantile)
-    assert "no action also when it names background" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "no action also when it names background" in printed
+    assert trained.serving == stream_eval.MSRC12_SERVING and "served with code iter 30, neighbor veto true" in printed
     stream = load_msrc12(msrc12_dir, persons=[2])[0]
     decisions = replay(trained, stream.clip, stream="p2")
     assert any(d.scores[0][0] == BACKGROUND for d in decisions)
@@ -410,3 +416,34 @@ def test_serve_decides_with_its_ensemble_members(tmp_path):
                    for k, p in enumerate(clip.positions)]
         confidences.append([d.confidence for d in decided if d is not None])
     assert len(confidences[0]) == len(confidences[1]) > 0 and confidences[0] != confidences[1]
+
+
+def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(tmp_path):
+    from dataclasses import replace
+
+    from engine_support import ACTIONS, FPS, small_bundle
+    from tabow.models.serving import ServingSettings
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    plain = small_bundle(null_threshold=0.1)
+    settings = ServingSettings(decision_rate_hz=15.0, enter=1, exit=6, code_iter=30, neighbor_veto=True,
+                               concentration_power=0.0, null_threshold=0.05)
+    served = replace(plain, serving=settings).save(tmp_path / "served.npz")
+    plain = plain.save(tmp_path / "plain.npz")
+    stream = MotionGenerator("kinect-v1", fps=FPS, seed=8).stream(list(ACTIONS), idle_s=(0.5, 1.0))
+
+    def decisions(model, *flags):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        return [(d.seq, d.label, d.raw_label, d.confidence) for d in (
+            server.engine.process(FrameMessage("cam/0", k, k / stream.fps, stream.layout, p, stream.fps), now=0.0)
+            for k, p in enumerate(stream.positions)) if d is not None]
+
+    as_flags = ["--decision-rate", "15", "--enter", "1", "--exit", "6", "--code-iter", "30", "--neighbor-veto",
+                "--concentration-power", "0", "--null-threshold", "0.05"]
+    adopted = decisions(served)
+    assert adopted == decisions(plain, *as_flags) != decisions(plain)
+    # 15 decisions a second of a 30 fps stream: one every other frame.
+    assert {b[0] - a[0] for a, b in zip(adopted, adopted[1:])} == {2}
+    overridden = ["--decision-rate", "10", "--exit", "3", "--no-neighbor-veto", "--null-threshold", "0"]
+    assert decisions(served, *overridden) == decisions(plain, *as_flags, *overridden) != adopted

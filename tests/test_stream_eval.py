@@ -677,6 +677,35 @@ def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
     assert _fraction(row["frame_accuracy"])
 
 
+def test_eval_of_a_pretrained_model_takes_its_serving_settings_as_tabow_serve_does(tmp_path):
+    from tabow.models.serving import ServingSettings
+    from tabow.streamer.sources import ClipSource
+    from tabow.tools.live import make_server
+
+    model, _ = _served_pair(tmp_path)
+    settings = ServingSettings(decision_rate_hz=15.0, enter=3, exit=4, code_iter=30, neighbor_veto=True,
+                               concentration_power=0.0, null_threshold=0.05)
+    carrying = dataclasses.replace(ModelBundle.load(model), serving=settings).save(tmp_path / "carrying.npz")
+    clip = MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat", "wave-right"], idle_s=(0.5, 1.0))
+
+    def evaluated(path, *flags):
+        args = cli.build_parser().parse_args(["eval", "stream", "--model", str(path), *flags])
+        served = stream_eval.served_model(args, stream_eval.config_from_args(args))
+        decisions = stream_eval.replay(served.bundle, clip, "s0", **served.config.engine_options(), **served.options)
+        return [(d.seq, d.label, d.raw_label, d.confidence, d.events) for d in decisions], served.record
+
+    adopted, record = evaluated(carrying)
+    flagged, flagged_record = evaluated(model, *[f for f in SERVE_SETTINGS["eval"] if f not in ("--member",)])
+    assert adopted == flagged and {**record, "model": None} == {**flagged_record, "model": None}
+    server = make_server(cli.build_parser().parse_args(["serve", "--model", str(carrying)]))
+    served = [(d.seq, d.label, d.raw_label, d.confidence, d.events) for d in
+              (server.engine.process(m, now=0.0) for m in ClipSource(clip, stream="s0", speed=0)) if d is not None]
+    assert served == adopted
+    # A flag goes over the model's setting, here as in serve.
+    overridden, record = evaluated(carrying, "--decision-rate", "10", "--neighbor-veto", "0")
+    assert overridden != adopted and record["decision_rate_hz"] == 10.0 and record["neighbor_veto"] is False
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--code-iters", "8", "30"], "--code-iters takes one value"),
     (["--neighbor-veto", "0", "1"], "--neighbor-veto takes one value"),

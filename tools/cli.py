@@ -102,6 +102,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"no action below: null threshold {'none' if null is None else f'{null:.3g}'}, stillness threshold "
           f"{'none' if still is None else f'{still:.3g} m'} of joint spread over {min(config.window_lengths_s):g} s"
           + (f"; no action also when it names {', '.join(bundle.null_classes)}" if bundle.null_classes else ""))
+    if bundle.serving.to_json():
+        print(f"served with {bundle.serving.describe()} (tabow serve's flags override them)")
     return 0
 
 
@@ -111,10 +113,11 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
     around an action point, and the background between them as a class whose decisions are no action, with
     1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
-    instances' spreads.  CMU mocap6's are its evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose
-    label segments and windows across each change train, with 0.5 and 1 s windows (every 0.1 s inside the
-    segments), 128 words, the body block and the 0.2 s velocity span, and DNP-DL's input power 0.3.
-    Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings
+    instances' spreads, served as :data:`~tabow.tools.stream_eval.MSRC12_SERVING` says.  CMU mocap6's are its
+    evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each
+    change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
+    the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
+    says.  Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings
     among them train as CMU's takes do.
     """
     from tabow.tools.training import TrainConfig
@@ -134,7 +137,8 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
         raise SystemExit(f"tabow: no MSRC-12 streams found in {root}")
     config = stream_eval.StreamEvalConfig()
     clips = stream_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
-    return clips, stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+    train = stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+    return clips, replace(train, serving=stream_eval.MSRC12_SERVING)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:

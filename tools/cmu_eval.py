@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from tabow.engine.recognizer import MIN_FILL, Decision
+from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 
 from . import stream_metrics
@@ -46,8 +47,12 @@ CALIBRATED = "calibrated"
 # The protocol's decisions per second (``tabow eval cmu-mocap6 --decision-rate`` overrides it).  With the
 # hysteresis grids below, spanning about 0.2 s (enter) and 0.67 s (exit), and boundary windows every 0.1 s,
 # the inner folds read 0.7593 / 0.7559 at seeds 0 / 1 against 0.7572 / 0.7548 at 10 Hz (enter 1-3, exit
-# 1-6 decisions there): the label follows each change of exercise sooner.  ``tabow serve`` keeps 10 Hz.
+# 1-6 decisions there): the label follows each change of exercise sooner.
 DECISION_RATE_HZ = 30.0
+# How a model of the takes is served (its bundle's serving settings, from `tabow train cmu-mocap6`): at the
+# protocol's rate, entering a label at once and bridging 12 decisions (0.4 s) of no action, as two of the
+# five takes' inner folds chose (the others 15 and 20).
+SERVING = ServingSettings(decision_rate_hz=DECISION_RATE_HZ, enter=1, exit=12)
 # TakeProtocol.boundary_share's default: a window across a change trains the new label once half of it is new.
 BOUNDARY_SHARE = 0.5
 
@@ -232,10 +237,12 @@ def candidate_train_config(candidate: dict[str, Any], config: StreamEvalConfig,
 
 
 def default_train_config() -> TrainConfig:
-    """What ``tabow train cmu-mocap6`` trains with: the protocol's first (by default only) training candidate."""
+    """What ``tabow train cmu-mocap6`` trains with: the protocol's first (by default only) training candidate,
+    served as :data:`SERVING` says."""
     protocol = TakeProtocol()
-    return candidate_train_config(protocol.train_candidates()[0], StreamEvalConfig(decision_rate_hz=DECISION_RATE_HZ),
-                                  protocol)
+    config = candidate_train_config(protocol.train_candidates()[0],
+                                    StreamEvalConfig(decision_rate_hz=DECISION_RATE_HZ), protocol)
+    return replace(config, serving=SERVING)
 
 
 def train_on(takes: Sequence[Clip], indices: Sequence[int], candidate: dict[str, Any], config: StreamEvalConfig,

@@ -16,14 +16,15 @@ import threading
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import msgpack
 import numpy as np
 import zmq
 
 from tabow.streamer.clip import Clip
-from tabow.tools.live import null_threshold, still_threshold, with_thresholds
+from tabow.models.serving import ServingSettings
+from tabow.tools.live import null_threshold, still_threshold, with_still_threshold
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
@@ -35,14 +36,14 @@ DEMO_WORDS = 32
 
 @dataclass
 class DemoPlan:
-    """What the demo trains on and with, what it replays, and how the server decides."""
+    """What the demo trains on and with (the config's serving settings say how the server decides), and what
+    it replays."""
 
     train: list[Clip]
     stream: Clip
     description: str
     config: TrainConfig
     extra_windows: list[Clip] = field(default_factory=list)
-    engine: dict[str, Any] = field(default_factory=dict)
 
 
 def generated_plan(seed: int, segments: int, words: int | None) -> DemoPlan:
@@ -74,12 +75,12 @@ def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> Dem
 def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
     """Train on four CMU mocap6 takes as the evaluation does, stream the fifth (the shortest at seed 0).
 
-    The server decides as the README serves such a model: 30 times a second, entering a label at once and
-    bridging 12 decisions of no action.
+    The server decides as such a model is served (:data:`~tabow.tools.cmu_eval.SERVING`): 30 times a
+    second, entering a label at once and bridging 12 decisions of no action.
     """
     from tabow.streamer import datasets
     from tabow.tools.cli import dataset_dir
-    from tabow.tools.cmu_eval import DECISION_RATE_HZ, default_train_config, recording_training_set
+    from tabow.tools.cmu_eval import default_train_config, recording_training_set
 
     takes = datasets.load_cmu_mocap6(dataset_dir("cmu-mocap6", data), cache=True)
     test = int(np.argsort([t.n_frames for t in takes], kind="stable")[seed % len(takes)])
@@ -89,8 +90,7 @@ def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
     train, extra = recording_training_set([t for k, t in enumerate(takes) if k != test], config.window_lengths_s)
     name = Path(takes[test].source or f"take {test}").stem
     return DemoPlan(train, takes[test], f"CMU mocap6: train the other four takes ({len(train)} exercise segments, "
-                    f"{len(extra)} windows across changes); stream take {name}", config, extra,
-                    {"decision_rate_hz": DECISION_RATE_HZ, "enter": 1, "exit": 12})
+                    f"{len(extra)} windows across changes); stream take {name}", config, extra)
 
 
 PLANS = {"hdm05": hdm05_plan, "cmu-mocap6": cmu_plan}
@@ -140,16 +140,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"tabow demo: {plan.description}")
     bundle = train_bundle(plan.train, plan.config, extra_windows=plan.extra_windows,
                           progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
-    bundle = with_thresholds(bundle, args)
+    settings = ServingSettings(null_threshold=args.null_threshold).over(bundle.serving)
+    bundle = with_still_threshold(settings.apply(bundle), args.still_threshold)
     print(f"  model: {len(bundle.classes)} classes, w={bundle.n_words}, "
           f"trained in {bundle.metadata['timings']['total_s']:.1f} s; "
           f"null threshold {_threshold(bundle.null_threshold, args.null_threshold)}, "
           f"stillness threshold {_threshold(bundle.still_threshold, args.still_threshold, ' m')}")
     results: list[dict] = []
     stop = threading.Event()
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", **plan.engine)
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", **settings.engine_options())
     # About two printed decisions a second at any decision rate.
-    every = max(1, round(plan.engine.get("decision_rate_hz", DECISION_RATE_HZ) / 2))
+    every = max(1, round((settings.decision_rate_hz or DECISION_RATE_HZ) / 2))
     with server.serve_in_thread():
         listener = threading.Thread(target=_listen, args=(server.results_address, stop, results,
                                                           plan.stream.frame_labels, every), daemon=True)

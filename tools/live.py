@@ -19,6 +19,7 @@ from tabow.engine.limits import ServerLimits
 
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
+    from tabow.models.serving import ServingSettings
 
 
 def _number_type(what: str, positive: bool = False) -> Callable[[str], float]:
@@ -54,31 +55,38 @@ def positive_int(text: str) -> int:
     return value
 
 
-def with_thresholds(bundle: Any, args: argparse.Namespace) -> Any:
-    """The bundle with the null and stillness thresholds the command line gives in place of its own."""
-    if args.null_threshold is not None:
-        bundle = dataclasses.replace(bundle, null_threshold=args.null_threshold)
-    if args.still_threshold is not None:
-        bundle = dataclasses.replace(bundle, still_threshold=args.still_threshold or None)
-    return bundle
+def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
+    """The serving settings ``tabow serve``'s command line gives (None where it says nothing)."""
+    from tabow.models.serving import ServingSettings
+
+    return ServingSettings(decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
+                           code_iter=args.code_iter, neighbor_veto=args.neighbor_veto,
+                           concentration_power=args.concentration_power, null_threshold=args.null_threshold)
+
+
+def with_still_threshold(model: Any, still: float | None) -> Any:
+    """``model`` with the stillness threshold the command line gives (0: never), if it gives one."""
+    return model if still is None else dataclasses.replace(model, still_threshold=still or None)
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
-    """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``)."""
+    """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``).
+
+    Each engine option is the command line's, else the model's serving settings, else the engine's default.
+    """
     from tabow.engine.live_model import LiveModel
     from tabow.engine.server import RecognitionServer
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
-    bundle = with_thresholds(LiveModel.load(args.model), args)
+    model = LiveModel.load(args.model)
+    settings = serving_from_args(args).over(model.serving)
+    bundle = with_still_threshold(settings.apply(model), args.still_threshold)
     members = [LiveModel.load(path) for path in args.member or ()]
     half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
-                             limits=ServerLimits(max_streams=args.max_streams), neighbor_veto=args.neighbor_veto,
-                             concentration_power=args.concentration_power, members=members,
-                             decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
-                             **({} if args.code_iter is None else {"code_iter": args.code_iter}),
-                             context_half_life_s=half_life_s, context_weight=weight)
+                             limits=ServerLimits(max_streams=args.max_streams), members=members,
+                             context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -86,6 +94,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
     bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
+    print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
+          f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
     server.run()
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
@@ -218,30 +228,34 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    # The engine options below default to the model's serving settings (those its protocol measured it
+    # with, written by `tabow train`), else the engine's own defaults.
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
-                   help="decisions less confident than T say no action, instead of the model's calibrated "
-                        "threshold (0: never)")
+                   help="decisions less confident than T say no action, instead of the model's threshold "
+                        "(0: never)")
     p.add_argument("--still-threshold", type=still_threshold, metavar="M",
                    help="a body whose joints spread less than M metres over the shortest window is no action, "
                         "instead of the model's calibrated stillness threshold (0: never)")
-    p.add_argument("--neighbor-veto", action="store_true",
+    p.add_argument("--neighbor-veto", action=argparse.BooleanOptionalAction,
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
-                        "the other class (chosen on MSRC-12's development persons in 4 of 5 folds)")
-    p.add_argument("--concentration-power", type=concentration_power, default=1.0, metavar="P",
+                        "the other class (chosen on MSRC-12's development persons in 4 of 5 folds; default: the "
+                        "model's, else off)")
+    p.add_argument("--concentration-power", type=concentration_power, metavar="P",
                    help="a decision's confidence is its class scores' margin times the code concentration to the "
-                        "power P (1, the default: the score the model's null threshold was calibrated on; 0: the "
-                        "margin alone, with a --null-threshold of its own)")
+                        "power P (default: the model's, else 1, the score the model's calibrated null threshold "
+                        "was calibrated on; 0: the margin alone, with a --null-threshold of its own)")
     p.add_argument("--code-iter", type=positive_int, metavar="N",
-                   help="FISTA steps coding each decision's window (default: the engine's, 8, chosen on HDM05 "
-                        "training actors; MSRC-12's folds chose 30)")
-    p.add_argument("--decision-rate", type=decision_rate, default=10.0, metavar="HZ",
-                   help="decisions per second of each stream (default 10; at most one per frame): more follow a "
-                        "change of action sooner, each costing a window coding; --enter and --exit count "
-                        "decisions, so scale them too to keep the smoothing's time")
-    p.add_argument("--enter", type=positive_int, default=2, metavar="N",
-                   help="consecutive decisions naming a label before it is adopted (default 2)")
-    p.add_argument("--exit", type=positive_int, default=3, metavar="N",
-                   help="consecutive decisions disagreeing with the held label before it is dropped (default 3)")
+                   help="FISTA steps coding each decision's window (default: the model's, else the engine's, "
+                        "chosen on HDM05 training actors; MSRC-12's folds chose 30)")
+    p.add_argument("--decision-rate", type=decision_rate, metavar="HZ",
+                   help="decisions per second of each stream (default: the model's, else 10; at most one per "
+                        "frame): more follow a change of action sooner, each costing a window coding; --enter "
+                        "and --exit count decisions, so scale them too to keep the smoothing's time")
+    p.add_argument("--enter", type=positive_int, metavar="N",
+                   help="consecutive decisions naming a label before it is adopted (default: the model's, else 2)")
+    p.add_argument("--exit", type=positive_int, metavar="N",
+                   help="consecutive decisions disagreeing with the held label before it is dropped (default: "
+                        "the model's, else 3)")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")

@@ -32,6 +32,7 @@ import numpy as np
 from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, SegmentEvent,
                                     Smoothed, neighbor_vetoes)
 from tabow.engine.recognizer import DECISION_RATE_HZ, LIVE_CODE_ITER, Decision, Engine
+from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
@@ -44,6 +45,9 @@ log = logging.getLogger(__name__)
 
 METHOD = "ta-bow+dnp-dl"
 BACKGROUND = "background"
+# How a model of MSRC-12's gestures is served (its bundle's serving settings, from `tabow train msrc12`): as
+# folds 1 and 5 of the protocol chose on their development persons (fold 4 the same with 20 atoms).
+MSRC12_SERVING = ServingSettings(code_iter=30, neighbor_veto=True, concentration_power=0.0, null_threshold=0.25)
 SEGMENT_EVENTS = (EVENT_START, EVENT_END)
 
 
@@ -1005,13 +1009,6 @@ def _load_bundle(path: str):
     return ModelBundle.load(path)
 
 
-# The protocols' candidate flags that set the engine, each read as its one value when a pretrained model is
-# evaluated as served: (attribute, flag, the Engine option it sets).
-SERVED_SETTINGS = (("neighbor_veto", "--neighbor-veto", "neighbor_veto"),
-                   ("concentration_powers", "--concentration-powers", "concentration_power"),
-                   ("code_iters", "--code-iters", "code_iter"))
-
-
 @dataclass(frozen=True)
 class ServedModel:
     """A pretrained model with the engine options ``tabow serve`` would run it with.
@@ -1019,15 +1016,19 @@ class ServedModel:
     Attributes
     ----------
     bundle : ModelBundle
-        With the null threshold the command line gives, if any.
+        With the null threshold it is served with.
     options : dict
-        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` (``members`` always, the others when given).
+        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` besides ``config``'s (``members``
+        always, the others when set).
+    config : StreamEvalConfig
+        The protocol's, with the decision rate and hysteresis it is served with.
     record : dict
         What it was served with, for the result row's ``served``.
     """
 
     bundle: Any
     options: dict[str, Any]
+    config: StreamEvalConfig
     record: dict[str, Any]
 
 
@@ -1038,21 +1039,30 @@ def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
     threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
     ``--concentration-powers P`` and ``--code-iters N`` are serve's ``--neighbor-veto``,
     ``--concentration-power`` and ``--code-iter``.  Each takes one value here: with no fold, there is
-    nothing to choose between several.  The decision rate and hysteresis are ``config``'s, as in every replay.
+    nothing to choose between several.  ``--decision-rate``, ``--enter`` and ``--exit`` are serve's.  An
+    option the command line does not give is the bundle's serving setting, as in ``tabow serve``, else
+    ``config``'s (decision rate and hysteresis) or the engine's default.
     """
     bundle = _load_bundle(args.model)
     threshold = _served_value(args, "null_thresholds", "--null-thresholds")
-    if threshold is not None:
-        bundle = replace(bundle, null_threshold=float(threshold) or None)
+    veto = _served_value(args, "neighbor_veto", "--neighbor-veto")
+    settings = ServingSettings(
+        decision_rate_hz=getattr(args, "decision_rate", None), enter=getattr(args, "enter", None),
+        exit=getattr(args, "exit", None), code_iter=_served_value(args, "code_iters", "--code-iters"),
+        neighbor_veto=None if veto is None else bool(veto),
+        concentration_power=_served_value(args, "concentration_powers", "--concentration-powers"),
+        null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
+    served = settings.apply(bundle)
+    # A threshold of 0 never rejects: the bundle says so with None.
+    bundle = replace(served, null_threshold=served.null_threshold or None)
+    engine = settings.engine_options()
+    config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
+                                if key in engine})
     members = list(getattr(args, "member", None) or ())
-    options: dict[str, Any] = {"members": [_load_bundle(path) for path in members]}
-    for attribute, flag, option in SERVED_SETTINGS:
-        value = _served_value(args, attribute, flag)
-        if value is not None:
-            options[option] = bool(value) if option == "neighbor_veto" else value
+    options: dict[str, Any] = {"members": [_load_bundle(path) for path in members], **engine}
     record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
-              **config.engine_options(), **{k: v for k, v in options.items() if k != "members"}}
-    return ServedModel(bundle, options, record)
+              **config.engine_options(), **engine}
+    return ServedModel(bundle, options, config, record)
 
 
 def _served_value(args: Any, attribute: str, flag: str) -> Any:
@@ -1075,7 +1085,7 @@ def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None])
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
         served = served_model(args, config)
-        runs = msrc12_replay(served.bundle, streams, config, **served.options)
+        runs = msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
         raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
@@ -1134,7 +1144,7 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
     served = served_model(args, config)
-    row, runs = _frame_result(run_frames(served.bundle, streams, config, **served.options), config)
+    row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
     return {**row, "served": served.record}, runs
 
 
@@ -1200,7 +1210,7 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
         served = served_model(args, config)
-        return "cross-actor-replay", {**clip_replay_row(served.bundle, test, config, **served.options),
+        return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)

@@ -34,6 +34,7 @@ from tabow.models.dictionary import DNPDL
 from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, usable_frames
 from tabow.models.retrieval import Library
+from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 from tabow.tools.workers import fork_context, one_thread
 
@@ -85,6 +86,8 @@ class TrainConfig:
     # background between gestures); the stillness quantile is taken over the other clips.
     null_classes: tuple[str, ...] = ()
     dnpdl: dict = field(default_factory=dict)
+    # The engine options the bundle is served with (ModelBundle.serving): a protocol's, none by default.
+    serving: ServingSettings = ServingSettings()
     random_state: int = 0
     # Processes for the two independent DNP-DL fits (calibration probe and final model); 1 fits them in turn.
     n_jobs: int = 2
@@ -366,7 +369,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     bundle = ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
                          adjacency=config.adjacency, window_lengths_s=tuple(config.window_lengths_s),
                          null_threshold=threshold, fps=float(np.median(fps)), still_threshold=still,
-                         null_classes=tuple(config.null_classes), metadata=metadata)
+                         null_classes=tuple(config.null_classes), serving=config.serving, metadata=metadata)
     return _Trained(bundle, model, fit_vectors, fit_labels)
 
 

@@ -1,0 +1,116 @@
+"""How a model bundle is meant to be served: the engine options its protocol measured it with.
+
+A model is only as good as its evaluation when it is served the way it was
+measured: CMU mocap6's takes at 30 decisions a second, entering a label at
+once and bridging 12 decisions of "no action"; MSRC-12's gestures with 30
+FISTA steps, the neighbour veto, and a confidence without the code
+concentration (so with a null threshold of its own).  The bundle carries
+those options in its metadata; ``tabow serve`` and ``tabow eval --model``
+take them unless the command line says otherwise, and the engine's defaults
+fill the rest.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+__all__ = ["ServingSettings"]
+
+
+@dataclass(frozen=True)
+class ServingSettings:
+    """Engine options of a bundle; a field left None takes the engine's default.
+
+    Attributes
+    ----------
+    decision_rate_hz : float or None
+        Decisions per second of each stream (> 0).
+    enter, exit : int or None
+        Consecutive decisions that adopt / drop a label (>= 1).
+    code_iter : int or None
+        FISTA steps coding each decision's window (>= 1).
+    neighbor_veto : bool or None
+        Whether a decision whose nearest library clip is of its runner-up class says no action.
+    concentration_power : float or None
+        Power of the code concentration in a decision's confidence (>= 0; 0: the class scores' margin alone).
+    null_threshold : float or None
+        The null threshold to serve with in place of the bundle's calibrated one (>= 0; 0: never reject).
+        The calibration scores confidences at concentration power 1, so another power needs its own.
+    """
+
+    decision_rate_hz: float | None = None
+    enter: int | None = None
+    exit: int | None = None
+    code_iter: int | None = None
+    neighbor_veto: bool | None = None
+    concentration_power: float | None = None
+    null_threshold: float | None = None
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if value is not None and not _CHECKS[name][0](value):
+                raise ValueError(f"serving setting {name} is {value!r}; expected {_CHECKS[name][1]}")
+
+    def over(self, base: "ServingSettings") -> "ServingSettings":
+        """These settings where they are set, ``base``'s elsewhere (the command line over the model's)."""
+        return replace(base, **self.to_json())
+
+    def to_json(self) -> dict[str, Any]:
+        """The settings that are set, as the bundle's metadata stores them."""
+        return {name: value for name, value in asdict(self).items() if value is not None}
+
+    @classmethod
+    def from_json(cls, value: Any) -> "ServingSettings":
+        """Settings from a bundle's metadata (absent: none); raises ``ValueError`` naming a bad entry."""
+        if value is None:
+            return cls()
+        if not isinstance(value, dict):
+            raise ValueError(f"serving is {value!r}; expected an object of engine options")
+        unknown = sorted(set(value) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"serving has unknown settings {unknown}; this tabow knows {sorted(_CHECKS)}")
+        return cls(**value)
+
+    def engine_options(self) -> dict[str, Any]:
+        """Keyword arguments of the engine for the settings that are set (the null threshold is the bundle's)."""
+        options = self.to_json()
+        options.pop("null_threshold", None)
+        return options
+
+    def apply(self, model: Any) -> Any:
+        """``model`` (a dataclass bundle) with this null threshold in place of its own, when one is set."""
+        return model if self.null_threshold is None else replace(model, null_threshold=self.null_threshold)
+
+    def describe(self) -> str:
+        """The settings that are set, for a person reading the server's start-up line."""
+        shown = [f"{name.replace('_', ' ')} {_shown(value)}" for name, value in self.to_json().items()]
+        return ", ".join(shown) or "none"
+
+
+def _shown(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value).lower()
+
+
+def _number(low: float, strict: bool = False):
+    def check(value: Any) -> bool:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            return False
+        return value > low if strict else value >= low
+    return check
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+_CHECKS = {
+    "decision_rate_hz": (_number(0.0, strict=True), "a finite number > 0"),
+    "enter": (_whole, "a whole number >= 1"),
+    "exit": (_whole, "a whole number >= 1"),
+    "code_iter": (_whole, "a whole number >= 1"),
+    "neighbor_veto": (lambda value: isinstance(value, bool), "true or false"),
+    "concentration_power": (_number(0.0), "a finite number >= 0"),
+    "null_threshold": (_number(0.0), "a finite number >= 0"),
+}

@@ -1,0 +1,50 @@
+"""The serving settings a bundle carries: validation, precedence, and what they hand the engine."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from tabow.models.serving import ServingSettings
+
+
+def test_the_command_lines_settings_go_over_the_models_and_leave_the_rest():
+    model = ServingSettings(decision_rate_hz=30.0, enter=1, exit=12, neighbor_veto=True)
+    given = ServingSettings(exit=4, neighbor_veto=False, code_iter=30)
+    assert given.over(model) == ServingSettings(decision_rate_hz=30.0, enter=1, exit=4, code_iter=30,
+                                                neighbor_veto=False)
+    assert ServingSettings().over(model) == model and model.over(ServingSettings()) == model
+
+
+def test_json_round_trip_holds_only_what_is_set():
+    settings = ServingSettings(decision_rate_hz=15.0, concentration_power=0.0, null_threshold=0.25)
+    assert settings.to_json() == {"decision_rate_hz": 15.0, "concentration_power": 0.0, "null_threshold": 0.25}
+    assert ServingSettings.from_json(settings.to_json()) == settings
+    assert ServingSettings.from_json(None) == ServingSettings.from_json({}) == ServingSettings()
+
+
+def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model_takes():
+    settings = ServingSettings(enter=1, code_iter=30, neighbor_veto=False, null_threshold=0.25)
+    assert settings.engine_options() == {"enter": 1, "code_iter": 30, "neighbor_veto": False}
+
+    from engine_support import small_bundle
+
+    bundle = small_bundle(null_threshold=0.05)
+    assert settings.apply(bundle).null_threshold == 0.25
+    assert ServingSettings(enter=1).apply(bundle) is bundle
+
+
+@pytest.mark.parametrize("field, value", [("decision_rate_hz", 0.0), ("decision_rate_hz", math.inf),
+                                          ("enter", 0), ("exit", True), ("code_iter", 8.0),
+                                          ("neighbor_veto", "yes"), ("concentration_power", -1.0),
+                                          ("null_threshold", math.nan)])
+def test_out_of_range_settings_are_refused_by_name(field, value):
+    with pytest.raises(ValueError, match=f"serving setting {field} is"):
+        ServingSettings(**{field: value})
+
+
+def test_describe_names_what_is_set():
+    assert ServingSettings().describe() == "none"
+    assert ServingSettings(decision_rate_hz=30.0, enter=1, neighbor_veto=True).describe() == \
+        "decision rate hz 30, enter 1, neighbor veto true"
