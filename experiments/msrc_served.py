@@ -4,10 +4,11 @@
 
 Runs ``tabow train msrc12 --subjects <the fold's training persons> --dnpdl-atoms 40``, with and without
 ``--body-components 8``, into a temporary folder, then ``tabow eval msrc12 --model … --member … --persons
-<the fold's test persons>`` with the settings of ``tabow serve --code-iter 30 --neighbor-veto
---concentration-power 0 --null-threshold 0.25``, which replays each test stream under the name a fold gives
-it and prints the action-point F1.  These are the settings fold 1 (``--fold 0``) chose in ``tabow eval
-msrc12``, so there the figure must be that fold's.
+<the fold's test persons>``, which serves the pair as ``tabow serve --model … --member …`` does, with the
+serving settings the bundle carries (30 FISTA steps, the neighbour veto, concentration power 0, null
+threshold 0.25), replays each test stream under the name a fold gives it and prints the action-point F1.
+These are the settings fold 1 (``--fold 0``) chose in ``tabow eval msrc12``, so there the figure must be
+that fold's.
 """
 
 from __future__ import annotations
@@ -21,10 +22,6 @@ from tabow.tools.stream_eval import StreamEvalConfig, person_folds
 
 from msrc_folds import fold_arguments
 
-# tabow serve's --code-iter 30 --neighbor-veto --concentration-power 0 --null-threshold 0.25.
-SERVED = ["--code-iters", "30", "--neighbor-veto", "1", "--concentration-powers", "0", "--null-thresholds", "0.25"]
-
-
 def main() -> None:
     args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
     persons = sorted({s.person for s in load_msrc12(dataset_dir("msrc12", args.data))})
@@ -37,7 +34,7 @@ def main() -> None:
         tabow([*train, "--body-components", "8", "--out", str(member)])
         print(f"fold {args.fold}: test persons {test}")
         tabow(["eval", "msrc12", "--data", args.data, "--model", str(lead), "--member", str(member),
-               "--persons", *map(str, test), *SERVED])
+               "--persons", *map(str, test)])
 
 
 if __name__ == "__main__":
