@@ -447,3 +447,30 @@ def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(
     assert {b[0] - a[0] for a, b in zip(adopted, adopted[1:])} == {2}
     overridden = ["--decision-rate", "10", "--exit", "3", "--no-neighbor-veto", "--null-threshold", "0"]
     assert decisions(served, *overridden) == decisions(plain, *as_flags, *overridden) != adopted
+
+
+def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, capsys):
+    from dataclasses import replace
+
+    from engine_support import small_bundle
+    from tabow.models.serving import ServingSettings
+
+    bundle = small_bundle(null_threshold=0.1)
+    served = replace(bundle, serving=ServingSettings(decision_rate_hz=30.0, enter=1)).save(tmp_path / "served.npz")
+    plain = bundle.save(tmp_path / "plain.npz")
+    assert main(["inspect", str(served), str(plain)]) == 0
+    text = capsys.readouterr().out
+    assert f"{served}: tabow-model 1, input layout kinect-v1" in text
+    assert f"{len(bundle.classes)} classes: {', '.join(bundle.classes)}" in text
+    assert "serving settings: decision rate hz 30, enter 1\n" in text
+    assert "serving settings: none (the engine's defaults)" in text and "null threshold 0.1," in text
+    assert main(["inspect", "--json", str(served)]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["serving"] == {"decision_rate_hz": 30.0, "enter": 1} and info["null_threshold"] == 0.1
+    assert info["n_words"] == bundle.n_words and info["window_lengths_s"] == list(bundle.window_lengths_s)
+    # A broken file is named, and the others are still described.
+    broken = tmp_path / "broken.npz"
+    broken.write_bytes(served.read_bytes()[:200])
+    assert main(["inspect", str(broken), str(plain)]) == 1
+    out, err = capsys.readouterr()
+    assert f"tabow inspect: {broken}" in err and f"{plain}: tabow-model 1" in out

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import threadpoolctl
 
-from tabow.tools import bench, demo, keys, live
+from tabow.tools import bench, demo, keys, live, model_summary
 
 if TYPE_CHECKING:
     from tabow.tools.evaluation import EvalConfig
@@ -411,6 +411,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_parsers(sub)
     keys.add_parsers(sub)
     demo.add_parser(sub)
+    model_summary.add_parser(sub)
     bench.add_parser(sub)
     return parser
 
