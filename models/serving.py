@@ -85,12 +85,18 @@ class ServingSettings:
 
     def describe(self) -> str:
         """The settings that are set, for a person reading the server's start-up line."""
-        shown = [f"{name.replace('_', ' ')} {_shown(value)}" for name, value in self.to_json().items()]
-        return ", ".join(shown) or "none"
+        return ", ".join(_SHOWN[name](value) for name, value in self.to_json().items()) or "none"
 
 
-def _shown(value: Any) -> str:
-    return f"{value:g}" if isinstance(value, float) else str(value).lower()
+_SHOWN = {
+    "decision_rate_hz": lambda value: f"{value:g} decisions/s",
+    "enter": lambda value: f"enter {value}",
+    "exit": lambda value: f"exit {value}",
+    "code_iter": lambda value: f"{value} FISTA steps",
+    "neighbor_veto": lambda value: f"neighbour veto {'on' if value else 'off'}",
+    "concentration_power": lambda value: f"concentration power {value:g}",
+    "null_threshold": lambda value: f"null threshold {value:g}",
+}
 
 
 def _number(low: float, strict: bool = False):

@@ -157,7 +157,7 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
     assert trained.still_threshold == stream_eval.gesture_still_threshold(fold, clips, config.still_quantile)
     printed = capsys.readouterr().out
     assert "no action also when it names background" in printed
-    assert trained.serving == stream_eval.MSRC12_SERVING and "served with code iter 30, neighbor veto true" in printed
+    assert trained.serving == stream_eval.MSRC12_SERVING and "served with 30 FISTA steps, neighbour veto on" in printed
     stream = load_msrc12(msrc12_dir, persons=[2])[0]
     decisions = replay(trained, stream.clip, stream="p2")
     assert any(d.scores[0][0] == BACKGROUND for d in decisions)
@@ -462,7 +462,7 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     text = capsys.readouterr().out
     assert f"{served}: tabow-model 1, input layout kinect-v1" in text
     assert f"{len(bundle.classes)} classes: {', '.join(bundle.classes)}" in text
-    assert "serving settings: decision rate hz 30, enter 1\n" in text
+    assert "serving settings: 30 decisions/s, enter 1\n" in text
     assert "serving settings: none (the engine's defaults)" in text and "null threshold 0.1," in text
     assert main(["inspect", "--json", str(served)]) == 0
     info = json.loads(capsys.readouterr().out)

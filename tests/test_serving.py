@@ -47,4 +47,4 @@ def test_out_of_range_settings_are_refused_by_name(field, value):
 def test_describe_names_what_is_set():
     assert ServingSettings().describe() == "none"
     assert ServingSettings(decision_rate_hz=30.0, enter=1, neighbor_veto=True).describe() == \
-        "decision rate hz 30, enter 1, neighbor veto true"
+        "30 decisions/s, enter 1, neighbour veto on"
