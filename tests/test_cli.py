@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from tabow.models.bundle import ModelBundle
+from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools.cli import build_parser, codebook_blocks, eval_config, frame_options, main
+from tabow.tools.cli import build_parser, codebook_blocks, eval_config, frame_options, main, train_config
 from tabow.tools.stream_metrics import segments as segments_of
 
 
@@ -88,8 +89,11 @@ def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_e
     for k, take in enumerate(takes):
         save_clip(folder / f"take{k}.npz", take)
     model = tmp_path / "model.npz"
-    main(["train", "clips", "--data", str(folder), "--out", str(model), "--words", "16", "--windows", "1.0"])
+    main(["train", "clips", "--data", str(folder), "--out", str(model), "--words", "16", "--windows", "1.0",
+          "--decision-rate", "30", "--enter", "1", "--exit", "12"])
     trained = ModelBundle.load(model)
+    # Served as it was meant to be, from the serving flags.
+    assert trained.serving == ServingSettings(decision_rate_hz=30.0, enter=1, exit=12)
     segments = [(label, stop - start) for take in takes for label, start, stop in segments_of(take.frame_labels)]
     assert set(trained.classes) == {label for label, _ in segments}
     assert len(trained.library) == len(segments)
@@ -105,6 +109,11 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
 
     model = tmp_path / "cmu.npz"
     main(["train", "cmu-mocap6", "--data", str(cmu_dir), "--subjects", "14", "--words", "32", "--out", str(model)])
+    # A serving flag replaces its own setting of the protocol's, and only that one.
+    args = build_parser().parse_args(["train", "cmu-mocap6", "--data", str(cmu_dir), "--out", str(model),
+                                      "--exit", "15", "--no-neighbor-veto"])
+    assert train_config(args, cmu_eval.default_train_config()).serving == \
+        ServingSettings(decision_rate_hz=30.0, enter=1, exit=15, neighbor_veto=False)
     trained = ModelBundle.load(model)
     assert trained.window_lengths_s == (0.5, 1.0) and trained.n_words == 32
     params = trained.featurizer.get_params()
@@ -422,7 +431,6 @@ def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(
     from dataclasses import replace
 
     from engine_support import ACTIONS, FPS, small_bundle
-    from tabow.models.serving import ServingSettings
     from tabow.streamer.protocol import FrameMessage
     from tabow.tools.live import make_server
 
@@ -453,7 +461,6 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     from dataclasses import replace
 
     from engine_support import small_bundle
-    from tabow.models.serving import ServingSettings
 
     bundle = small_bundle(null_threshold=0.1)
     served = replace(bundle, serving=ServingSettings(decision_rate_hz=30.0, enter=1)).save(tmp_path / "served.npz")

@@ -148,7 +148,8 @@ def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
              "body_components": args.body_components, "velocity_span_s": args.velocity_span,
              "heading_components": args.heading_components, "acceleration": args.acceleration or None}
     dnpdl = {**base.dnpdl, **({} if args.dnpdl_atoms is None else {"n_atoms": args.dnpdl_atoms})}
-    return replace(base, dnpdl=dnpdl, **{key: value for key, value in given.items() if value is not None})
+    return replace(base, dnpdl=dnpdl, serving=live.serving_from_args(args).over(base.serving),
+                   **{key: value for key, value in given.items() if value is not None})
 
 
 def frame_options(args: argparse.Namespace) -> dict:
@@ -273,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="add each frame block's second derivative over the velocity span")
     p.add_argument("--dnpdl-atoms", type=int,
                    help="DNP-DL atoms per class (default: min(class size, 20))")
+    live.add_serving_arguments(p.add_argument_group(
+        "serving settings", "written into the bundle: how tabow serve and tabow eval --model run it unless "
+                            "their own flags say otherwise"), "the protocol's for msrc12 and cmu-mocap6")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")

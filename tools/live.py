@@ -221,6 +221,34 @@ def cmd_camera(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_serving_arguments(p: Any, whose: str) -> None:
+    """The engine options of :func:`serving_from_args` (serve's, and train's to write into the bundle), each
+    defaulting to ``whose`` serving setting, else the engine's default."""
+    p.add_argument("--null-threshold", type=null_threshold, metavar="T",
+                   help=f"decisions less confident than T say no action (0: never; default: {whose}, else the "
+                        "model's calibrated threshold)")
+    p.add_argument("--neighbor-veto", action=argparse.BooleanOptionalAction,
+                   help="say no action when a decision's nearest library clip (among its two best classes) is of "
+                        f"the other class (chosen on MSRC-12's development persons in 4 of 5 folds; default: "
+                        f"{whose}, else off)")
+    p.add_argument("--concentration-power", type=concentration_power, metavar="P",
+                   help="a decision's confidence is its class scores' margin times the code concentration to the "
+                        f"power P (default: {whose}, else 1, the score the model's null threshold is calibrated "
+                        "on; 0: the margin alone, with a --null-threshold of its own)")
+    p.add_argument("--code-iter", type=positive_int, metavar="N",
+                   help=f"FISTA steps coding each decision's window (default: {whose}, else the engine's, chosen "
+                        "on HDM05 training actors; MSRC-12's folds chose 30)")
+    p.add_argument("--decision-rate", type=decision_rate, metavar="HZ",
+                   help=f"decisions per second of each stream (default: {whose}, else 10; at most one per "
+                        "frame): more follow a change of action sooner, each costing a window coding; --enter "
+                        "and --exit count decisions, so scale them too to keep the smoothing's time")
+    p.add_argument("--enter", type=positive_int, metavar="N",
+                   help=f"consecutive decisions naming a label before it is adopted (default: {whose}, else 2)")
+    p.add_argument("--exit", type=positive_int, metavar="N",
+                   help="consecutive decisions disagreeing with the held label before it is dropped (default: "
+                        f"{whose}, else 3)")
+
+
 def add_parsers(sub) -> None:
     p = sub.add_parser("serve", help="run the recognition server")
     p.add_argument("--model", required=True, help="model bundle (.npz) from tabow train")
@@ -228,34 +256,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
     p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
-    # The engine options below default to the model's serving settings (those its protocol measured it
-    # with, written by `tabow train`), else the engine's own defaults.
-    p.add_argument("--null-threshold", type=null_threshold, metavar="T",
-                   help="decisions less confident than T say no action, instead of the model's threshold "
-                        "(0: never)")
+    add_serving_arguments(p, "the model's")
     p.add_argument("--still-threshold", type=still_threshold, metavar="M",
                    help="a body whose joints spread less than M metres over the shortest window is no action, "
                         "instead of the model's calibrated stillness threshold (0: never)")
-    p.add_argument("--neighbor-veto", action=argparse.BooleanOptionalAction,
-                   help="say no action when a decision's nearest library clip (among its two best classes) is of "
-                        "the other class (chosen on MSRC-12's development persons in 4 of 5 folds; default: the "
-                        "model's, else off)")
-    p.add_argument("--concentration-power", type=concentration_power, metavar="P",
-                   help="a decision's confidence is its class scores' margin times the code concentration to the "
-                        "power P (default: the model's, else 1, the score the model's calibrated null threshold "
-                        "was calibrated on; 0: the margin alone, with a --null-threshold of its own)")
-    p.add_argument("--code-iter", type=positive_int, metavar="N",
-                   help="FISTA steps coding each decision's window (default: the model's, else the engine's, "
-                        "chosen on HDM05 training actors; MSRC-12's folds chose 30)")
-    p.add_argument("--decision-rate", type=decision_rate, metavar="HZ",
-                   help="decisions per second of each stream (default: the model's, else 10; at most one per "
-                        "frame): more follow a change of action sooner, each costing a window coding; --enter "
-                        "and --exit count decisions, so scale them too to keep the smoothing's time")
-    p.add_argument("--enter", type=positive_int, metavar="N",
-                   help="consecutive decisions naming a label before it is adopted (default: the model's, else 2)")
-    p.add_argument("--exit", type=positive_int, metavar="N",
-                   help="consecutive decisions disagreeing with the held label before it is dropped (default: "
-                        "the model's, else 3)")
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")
