@@ -56,7 +56,7 @@ def positive_int(text: str) -> int:
 
 
 def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
-    """The serving settings ``tabow serve``'s command line gives (None where it says nothing)."""
+    """The serving settings a command line of :func:`add_serving_arguments` gives (None where it says nothing)."""
     from tabow.models.serving import ServingSettings
 
     return ServingSettings(decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
@@ -229,7 +229,7 @@ def add_serving_arguments(p: Any, whose: str) -> None:
                         "model's calibrated threshold)")
     p.add_argument("--neighbor-veto", action=argparse.BooleanOptionalAction,
                    help="say no action when a decision's nearest library clip (among its two best classes) is of "
-                        f"the other class (chosen on MSRC-12's development persons in 4 of 5 folds; default: "
+                        "the other class (chosen on MSRC-12's development persons in 4 of 5 folds; default: "
                         f"{whose}, else off)")
     p.add_argument("--concentration-power", type=concentration_power, metavar="P",
                    help="a decision's confidence is its class scores' margin times the code concentration to the "
