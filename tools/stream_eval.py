@@ -82,7 +82,8 @@ class StreamEvalConfig:
         time of a fold (measured back to back in one run: 9.4 s at 150 per class, 14.6 s at 300).
         Without ``null_thresholds`` the first is used.  Default 300 alone: with 150 and 300 as
         candidates every fold chose 300 on its development persons (commit ``a1f3927``), and each
-        candidate costs a bundle per feature candidate.
+        candidate costs a bundle per feature candidate; 1000 (no cap) read 0.832 / 0.875 on the
+        development persons of folds 1 and 2 against 0.861 / 0.858 (commit ``454856f``).
     null_thresholds : tuple of float
         MSRC-12: candidate null-rejection thresholds; each fold picks the one of best action-point F1
         on a development split of its own training persons (a fifth of them, ``dev_streams`` streams
