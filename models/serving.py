@@ -80,8 +80,9 @@ class ServingSettings:
         return options
 
     def apply(self, model: Any) -> Any:
-        """``model`` (a dataclass bundle) with this null threshold in place of its own, when one is set."""
-        return model if self.null_threshold is None else replace(model, null_threshold=self.null_threshold)
+        """``model`` (a dataclass bundle) with this null threshold in place of its own, when one is set
+        (0, never reject, as the bundle says it: None)."""
+        return model if self.null_threshold is None else replace(model, null_threshold=self.null_threshold or None)
 
     def describe(self) -> str:
         """The settings that are set, for a person reading the server's start-up line."""

@@ -33,6 +33,7 @@ def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model
     bundle = small_bundle(null_threshold=0.05)
     assert settings.apply(bundle).null_threshold == 0.25
     assert ServingSettings(enter=1).apply(bundle) is bundle
+    assert ServingSettings(null_threshold=0.0).apply(bundle).null_threshold is None
 
 
 @pytest.mark.parametrize("field, value", [("decision_rate_hz", 0.0), ("decision_rate_hz", math.inf),

@@ -1053,9 +1053,7 @@ def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
         neighbor_veto=None if veto is None else bool(veto),
         concentration_power=_served_value(args, "concentration_powers", "--concentration-powers"),
         null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
-    served = settings.apply(bundle)
-    # A threshold of 0 never rejects: the bundle says so with None.
-    bundle = replace(served, null_threshold=served.null_threshold or None)
+    bundle = settings.apply(bundle)
     engine = settings.engine_options()
     config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
                                 if key in engine})
