@@ -15,7 +15,7 @@ from __future__ import annotations
 
 
 from tabow.engine.context import with_context
-from tabow.tools.stream_eval import _candidate_bundles
+from tabow.tools.msrc12_eval import candidate_bundles
 
 from msrc_folds import (THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, print_sweep,
                         replay_ensemble)
@@ -33,7 +33,7 @@ def main() -> None:
     args = parser.parse_args()
     config = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, config)
-    for settings, bundle, members in _candidate_bundles(fit, config):
+    for settings, bundle, members in candidate_bundles(fit, config):
         classes = [str(c) for c in bundle.classifier.classes]
         decisions = replay_ensemble(dev, [bundle, *members], config)
         report(f"fold {args.fold} tau {settings.tau:g}", dev, decisions, classes, config)

@@ -18,7 +18,8 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import StreamEvalConfig, person_folds, select_live_settings
+from tabow.tools.msrc12_eval import person_folds, select_live_settings
+from tabow.tools.stream_eval import StreamEvalConfig
 
 WIDE = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7)
 

@@ -17,8 +17,8 @@ from dataclasses import replace
 
 from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
 from tabow.engine.decisions import HysteresisSmoother, PeakDetector, neighbor_vetoes
-from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, _candidate_bundles, _powered_confidence,
-                                     detected_run, detections, point_row)
+from tabow.tools.msrc12_eval import BACKGROUND, candidate_bundles, detected_run, point_row
+from tabow.tools.stream_eval import StreamEvalConfig, detections, powered_confidence
 
 THRESHOLDS = (0.2, 0.25, 0.3)
 TOLERANCE_S = StreamEvalConfig().tolerance_s
@@ -37,7 +37,7 @@ def gated(decisions):
             continue
         named = d.raw_label if d.raw_label is not None else d.scores[0][0]
         stands = not d.still and named != BACKGROUND and not neighbor_vetoes(named, d.neighbors)
-        rows.append((d, named, _powered_confidence(d, 0.0), stands))
+        rows.append((d, named, powered_confidence(d, 0.0), stands))
     return rows
 
 
@@ -71,7 +71,7 @@ def main() -> None:
     config = replace(ensemble_config(args), max_per_class=(args.cap,))
     start = time.time()
     fit, dev = fold_development_split(args.data, args.fold, config)
-    _, bundle, members = next(iter(_candidate_bundles(fit, config)))
+    _, bundle, members = next(iter(candidate_bundles(fit, config)))
     rows = [gated(d) for d in replay_ensemble(dev, [bundle, *members], config)]
     print(f"fold {args.fold + 1}, cap {args.cap}: trained and replayed {len(dev)} streams in "
           f"{time.time() - start:.0f} s", flush=True)

@@ -26,8 +26,8 @@ import numpy as np
 from tabow.engine.decisions import HysteresisSmoother, neighbor_vetoes
 from tabow.models.body import body_frame, body_frame_joints, world_up
 from tabow.models.frames import usable_frames
-from tabow.tools.stream_eval import (BACKGROUND, PointRun, _candidate_bundles, _powered_confidence, point_row,
-                                     point_run, smooth_again)
+from tabow.tools.msrc12_eval import BACKGROUND, PointRun, candidate_bundles, point_row, point_run
+from tabow.tools.stream_eval import powered_confidence, smooth_again
 
 from msrc_folds import dev_f1, ensemble_config, fold_arguments, fold_development_split, replay_ensemble
 
@@ -46,7 +46,7 @@ def rates_and_hysteresis(dev, replays, config) -> None:
 
 def _gated(decisions):
     """Per decision: (decision, class named, confidence at power 0, passes the veto and stillness gate)."""
-    return [(d, named, _powered_confidence(d, 0.0),
+    return [(d, named, powered_confidence(d, 0.0),
              not d.still and named != BACKGROUND and not neighbor_vetoes(named, d.neighbors))
             for d in decisions if d.raw_label is not None or d.scores
             for named in [d.raw_label if d.raw_label is not None else d.scores[0][0]]]
@@ -163,7 +163,7 @@ def main() -> None:
     args.taus = [0.001]
     config = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, config)
-    _, bundle, members = next(iter(_candidate_bundles(fit, config)))
+    _, bundle, members = next(iter(candidate_bundles(fit, config)))
     replays = {rate: replay_ensemble(dev, [bundle, *members], replace(config, decision_rate_hz=rate))
                for rate in (10.0, 30.0)}
     rates_and_hysteresis(dev, replays, config)

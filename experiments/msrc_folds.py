@@ -15,8 +15,8 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, _development_split, _stream_name, person_folds,
-                                     point_row, point_run, replay, smooth_again)
+from tabow.tools.msrc12_eval import BACKGROUND, development_split, person_folds, point_row, point_run, stream_name
+from tabow.tools.stream_eval import StreamEvalConfig, replay, smooth_again
 
 
 def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentParser:
@@ -45,7 +45,7 @@ def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tu
     root = str(dataset_dir("msrc12", data))
     persons = sorted({s.person for s in load_msrc12(root)})
     test = person_folds(persons, config.folds)[fold]
-    fit, dev, _ = _development_split(load_msrc12(root, persons=sorted(set(persons) - set(test))), config)
+    fit, dev, _ = development_split(load_msrc12(root, persons=sorted(set(persons) - set(test))), config)
     return fit, dev
 
 
@@ -67,7 +67,7 @@ def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEv
     threshold, at the protocol's FISTA budget; every class's score is kept (``top_k``)."""
     first, *members = bundles
     top_k = len(first.classifier.classes)
-    return [replay(first, s.clip, stream=_stream_name(s, k), members=members, top_k=top_k,
+    return [replay(first, s.clip, stream=stream_name(s, k), members=members, top_k=top_k,
                    code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from tabow.tools.stream_eval import _candidate_bundles
+from tabow.tools.msrc12_eval import candidate_bundles
 
 from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
@@ -28,8 +28,8 @@ def main() -> None:
     pair = ensemble_config(args)
     heading = replace(pair, body_components=(0,), heading_components=(args.heading,), feature_ensembles=(False,))
     fit, dev = fold_development_split(args.data, args.fold, pair)
-    models = {settings.tau: [bundle, *members] for settings, bundle, members in _candidate_bundles(fit, pair)}
-    for settings, bundle, _ in _candidate_bundles(fit, heading):
+    models = {settings.tau: [bundle, *members] for settings, bundle, members in candidate_bundles(fit, pair)}
+    for settings, bundle, _ in candidate_bundles(fit, heading):
         models[settings.tau].append(bundle)
     for tau, bundles in models.items():
         for n in (2, 3):

@@ -17,8 +17,9 @@ from tabow.engine.stillness import calibrate_still_threshold, window_spreads
 from tabow.models.frames import usable_frames
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.stream_eval import (BACKGROUND, StreamEvalConfig, gesture_still_threshold, msrc12_train_config,
-                                     msrc12_training_clips, person_folds)
+from tabow.tools.msrc12_eval import (BACKGROUND, gesture_still_threshold, msrc12_train_config, msrc12_training_clips,
+                                     person_folds)
+from tabow.tools.stream_eval import StreamEvalConfig
 from tabow.tools.training import train_bundle
 
 from msrc_folds import fold_arguments

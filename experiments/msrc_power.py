@@ -13,7 +13,7 @@ every threshold with the veto and the gate on.
 from __future__ import annotations
 
 import itertools
-from tabow.tools.stream_eval import _candidate_bundles
+from tabow.tools.msrc12_eval import candidate_bundles
 
 from msrc_folds import THRESHOLDS, dev_f1, ensemble_config, fold_arguments, fold_development_split, replay_ensemble
 
@@ -26,7 +26,7 @@ def main() -> None:
     # The margin alone is larger than its product with the concentration: its best thresholds reach 0.6.
     thresholds = (*THRESHOLDS, 0.6, 0.7)
     fit, dev = fold_development_split(args.data, args.fold, base)
-    for settings, bundle, members in _candidate_bundles(fit, base):
+    for settings, bundle, members in candidate_bundles(fit, base):
         decisions = replay_ensemble(dev, [bundle, *members], base)
         for power in args.powers:
             candidates = itertools.product(thresholds, (False, True), (False, True))

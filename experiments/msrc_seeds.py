@@ -16,7 +16,7 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-from tabow.tools.stream_eval import _candidate_bundles
+from tabow.tools.msrc12_eval import candidate_bundles
 
 from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
@@ -30,7 +30,7 @@ def main() -> None:
     models = {}
     for seed in args.seeds:
         start = time.perf_counter()
-        for settings, bundle, members in _candidate_bundles(fit, replace(base, seed=seed)):
+        for settings, bundle, members in candidate_bundles(fit, replace(base, seed=seed)):
             models.setdefault(settings.tau, []).extend([bundle, *members])
         print(f"seed {seed}: trained in {time.perf_counter() - start:.0f} s", flush=True)
     for tau, bundles in models.items():

@@ -18,7 +18,8 @@ from pathlib import Path
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir, main as tabow
-from tabow.tools.stream_eval import StreamEvalConfig, person_folds
+from tabow.tools.msrc12_eval import person_folds
+from tabow.tools.stream_eval import StreamEvalConfig
 
 from msrc_folds import fold_arguments
 

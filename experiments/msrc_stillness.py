@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from tabow.tools.stream_eval import _candidate_bundles, gesture_still_threshold, msrc12_training_clips
+from tabow.tools.msrc12_eval import candidate_bundles, gesture_still_threshold, msrc12_training_clips
 
 from msrc_folds import ensemble_config, fold_arguments, fold_development_split, print_sweep, replay_ensemble
 
@@ -25,7 +25,7 @@ def main() -> None:
     args = parser.parse_args()
     base = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, base)
-    for settings, bundle, members in _candidate_bundles(fit, base):
+    for settings, bundle, members in candidate_bundles(fit, base):
         clips = msrc12_training_clips(fit, base, settings.max_per_class)
         for q in args.quantiles:
             still = gesture_still_threshold(bundle, clips, q)

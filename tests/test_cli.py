@@ -145,8 +145,9 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,
                                                                                        capsys):
     from tabow.streamer.datasets import load_msrc12
-    from tabow.tools import stream_eval
-    from tabow.tools.stream_eval import BACKGROUND, replay
+    from tabow.tools import msrc12_eval, stream_eval
+    from tabow.tools.msrc12_eval import BACKGROUND
+    from tabow.tools.stream_eval import replay
     from tabow.tools.training import train_bundle
 
     model = tmp_path / "msrc12.npz"
@@ -159,14 +160,14 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
     assert trained.classifier.dictionary.shape[1] <= 13 * 10
     # What a fold of the evaluation trains on the same persons, its threshold left to the fold's choice.
     config = stream_eval.StreamEvalConfig()
-    clips = stream_eval.msrc12_training_clips(load_msrc12(msrc12_dir, persons=[1]), config, 300)
-    fold = train_bundle(clips, stream_eval.msrc12_train_config(config, calibrate_null=False, n_atoms=10,
+    clips = msrc12_eval.msrc12_training_clips(load_msrc12(msrc12_dir, persons=[1]), config, 300)
+    fold = train_bundle(clips, msrc12_eval.msrc12_train_config(config, calibrate_null=False, n_atoms=10,
                                                                features=config.feature_candidates()[0]))
     np.testing.assert_array_equal(trained.classifier.dictionary, fold.classifier.dictionary)
-    assert trained.still_threshold == stream_eval.gesture_still_threshold(fold, clips, config.still_quantile)
+    assert trained.still_threshold == msrc12_eval.gesture_still_threshold(fold, clips, config.still_quantile)
     printed = capsys.readouterr().out
     assert "no action also when it names background" in printed
-    assert trained.serving == stream_eval.MSRC12_SERVING and "served with 30 FISTA steps, neighbour veto on" in printed
+    assert trained.serving == msrc12_eval.MSRC12_SERVING and "served with 30 FISTA steps, neighbour veto on" in printed
     stream = load_msrc12(msrc12_dir, persons=[2])[0]
     decisions = replay(trained, stream.clip, stream="p2")
     assert any(d.scores[0][0] == BACKGROUND for d in decisions)

@@ -113,7 +113,7 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
     around an action point, and the background between them as a class whose decisions are no action, with
     1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
-    instances' spreads, served as :data:`~tabow.tools.stream_eval.MSRC12_SERVING` says.  CMU mocap6's are its
+    instances' spreads, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING` says.  CMU mocap6's are its
     evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each
     change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
     the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
@@ -129,16 +129,16 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects), TrainConfig()
     from tabow.streamer.datasets import load_msrc12
-    from tabow.tools import stream_eval
+    from tabow.tools import msrc12_eval, stream_eval
 
     root = dataset_dir(dataset, data)
     streams = [s for s in load_msrc12(root) if not subjects or s.clip.subject in set(subjects)]
     if not streams:
         raise SystemExit(f"tabow: no MSRC-12 streams found in {root}")
     config = stream_eval.StreamEvalConfig()
-    clips = stream_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
-    train = stream_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
-    return clips, replace(train, serving=stream_eval.MSRC12_SERVING)
+    clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
+    train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+    return clips, replace(train, serving=msrc12_eval.MSRC12_SERVING)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:

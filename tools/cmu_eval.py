@@ -36,8 +36,8 @@ from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 
 from . import stream_metrics
-from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, _map, cut, frame_predictions, frame_row,
-                          label_segments, replay, resmoothed_frames)
+from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, cut, frame_predictions, frame_row, label_segments,
+                          map_jobs, replay, resmoothed_frames)
 from .training import TrainConfig, train_bundle
 
 log = logging.getLogger(__name__)
@@ -380,7 +380,7 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
     say(f"inner folds: {len(keys)} models on {n - 2} takes each")
     inner: dict[tuple[int, tuple[int, ...]], tuple[float | None, dict[tuple[int, float], list[Decision]]]] = {}
     jobs = [(takes, subset, trains[c], config, protocol) for c, subset in keys]
-    for k, result in _map(validation_replays, jobs, config.workers):
+    for k, result in map_jobs(validation_replays, jobs, config.workers):
         inner[keys[k]] = result
     candidates = [(c, fill) for c in range(len(trains)) for fill in protocol.min_fills]
     choices = []
@@ -390,7 +390,7 @@ def evaluate(takes: Sequence[Clip], config: StreamEvalConfig, protocol: TakeProt
         choices.append(choose([(trains[c], fill) for c, fill in candidates], replays, protocol, fixed))
         log.info("take %d: chose %s", test, choices[-1])
     runs, folds = [], []
-    for test, (run, threshold) in _map(held_out_fold, [(takes, k, choices[k], config, protocol) for k in range(n)],
+    for test, (run, threshold) in map_jobs(held_out_fold, [(takes, k, choices[k], config, protocol) for k in range(n)],
                                        config.workers):
         c = choices[test]
         say(f"take {run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f} "

@@ -69,13 +69,27 @@ def markdown_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> list[Path]:
-    """Confusion matrices (first run of each method × subset) and mean precision-recall curves."""
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (plots are files; no display needed), imported when first plotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def save_figure(fig: Any, path: Path) -> Path:
+    """Lay out, write (100 dpi) and close ``fig``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    pyplot().close(fig)
+    return path
+
+
+def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> list[Path]:
+    """Confusion matrices (first run of each method × subset) and mean precision-recall curves."""
+    plt = pyplot()
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
@@ -97,11 +111,8 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
         ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
-        fig.tight_layout()
-        path = directory / f"{prefix}-{run.subset}-{run.method}-confusion.png".replace("/", "_")
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
+        name = f"{prefix}-{run.subset}-{run.method}-confusion.png".replace("/", "_")
+        written.append(save_figure(fig, directory / name))
     curves: dict[str, list] = defaultdict(list)
     for run in runs:
         if run.pr_curve is not None:
@@ -117,9 +128,5 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_ylabel("precision")
         ax.set_title(f"{prefix} {subset}: retrieval precision-recall")
         ax.legend(fontsize=6)
-        fig.tight_layout()
-        path = directory / f"{prefix}-{subset}-precision-recall.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
+        written.append(save_figure(fig, directory / f"{prefix}-{subset}-precision-recall.png"))
     return written
