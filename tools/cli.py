@@ -249,7 +249,10 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="tabow", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="tabow", description="Recognise actions in live 3-D skeleton streams and retrieve the nearest "
+        "library clips (TA-BoW + DNP-DL). `tabow demo` runs the whole path on generated motion; "
+        "`tabow COMMAND -h` says what each command takes.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
     sub = parser.add_subparsers(dest="command", required=True)
 
