@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import threadpoolctl
 
-from tabow.tools.workers import fork_context, shared_map
+from tabow.tools.workers import fork_context, map_jobs, shared_map
 
 TWO_CORES = len(os.sched_getaffinity(0)) > 1
 
@@ -54,3 +54,22 @@ def _fails(shared: None, row: int) -> int:
 def test_a_failing_job_raises_its_own_error_in_the_caller(workers):
     with pytest.raises(ValueError, match="row 2 is bad"):
         shared_map(_fails, None, [(k,) for k in range(4)], workers)
+    with pytest.raises(ValueError, match="row 2 is bad"):
+        list(map_jobs(_fails, [(None, k) for k in range(4)], workers))
+
+
+def _job_product(row: int, scale: float) -> tuple[int, float, int]:
+    return _row_product({"matrix": np.eye(12), "vector": np.arange(12.0)}, row, scale)
+
+
+def test_map_jobs_yields_what_a_loop_returns_in_the_order_of_the_jobs_on_one_thread_per_worker():
+    jobs = [(row, 1.0 + row) for row in range(6)]
+    serial = list(map_jobs(_job_product, jobs, workers=1))
+    parallel = list(map_jobs(_job_product, jobs, workers=2))
+    assert [k for k, _ in parallel] == list(range(6))
+    assert [value for _, (_, value, _) in parallel] == [value for _, (_, value, _) in serial] == [
+        row * (1.0 + row) for row in range(6)]
+    assert {pid for _, (pid, _, _) in serial} == {os.getpid()}
+    if TWO_CORES:
+        assert os.getpid() not in {pid for _, (pid, _, _) in parallel}
+        assert {threads for _, (_, _, threads) in parallel} == {1}

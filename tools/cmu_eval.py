@@ -37,8 +37,9 @@ from tabow.streamer.clip import Clip
 
 from . import stream_metrics
 from .stream_eval import (FrameFeatures, FrameRun, StreamEvalConfig, cut, frame_predictions, frame_row, label_segments,
-                          map_jobs, replay, resmoothed_frames)
+                          replay, resmoothed_frames)
 from .training import TrainConfig, train_bundle
+from .workers import map_jobs
 
 log = logging.getLogger(__name__)
 

@@ -28,9 +28,10 @@ from tabow.streamer.clip import Clip
 from . import stream_metrics
 from .augmentation import resample_speed
 from .reports import pyplot, save_figure
-from .stream_eval import (METHOD, FrameFeatures, StreamEvalConfig, cut, detections, map_jobs, replay,
-                          resmoothed_detections, served_model)
+from .stream_eval import (METHOD, FrameFeatures, StreamEvalConfig, cut, detections, replay, resmoothed_detections,
+                          served_model)
 from .training import TrainConfig, still_threshold_of, train_bundle, train_bundles
+from .workers import map_jobs
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,6 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -483,21 +482,6 @@ def powered_confidence(d: Decision, power: float) -> float:
         return d.confidence
     first, second = d.scores[0][1], d.scores[1][1]
     return (1.0 - second / first) * d.concentration ** power if first > 0 else 0.0
-
-
-# -- folds in worker processes ---------------------------------------------------------------------
-
-
-def map_jobs(fn: Callable, jobs: list[tuple], workers: int):
-    """(index, result) of ``fn(*job)`` per job, in a process pool when ``workers`` > 1."""
-    if workers <= 1 or len(jobs) <= 1:
-        for k, job in enumerate(jobs):
-            yield k, fn(*job)
-        return
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        futures = [pool.submit(fn, *job) for job in jobs]
-        for k, future in enumerate(futures):
-            yield k, future.result()
 
 
 # -- reports ----------------------------------------------------------------------------------------

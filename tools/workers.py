@@ -48,6 +48,10 @@ def _install(shared: Any) -> None:
     threadpoolctl.threadpool_limits(limits=1)
 
 
+def _one_thread() -> None:
+    threadpoolctl.threadpool_limits(limits=1)
+
+
 def _call(fn: Callable[..., Any], job: tuple) -> Any:
     return fn(_shared, *job)
 
@@ -65,3 +69,21 @@ def shared_map(fn: Callable[..., Any], shared: Any, jobs: Sequence[tuple], worke
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_install,
                              initargs=(shared,)) as pool:
         return list(pool.map(_call, [fn] * len(jobs), jobs))
+
+
+def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int) -> Iterator[tuple[int, Any]]:
+    """``(k, fn(*jobs[k]))`` in the order of ``jobs``, each as soon as it and those before it are done, in up to
+    ``workers`` forked processes on one thread each when :func:`fork_context` allows them.
+
+    For jobs small to pickle (a stream protocol's fold or take: paths and settings; ``fn`` is pickled by name
+    too); :func:`shared_map` hands large inputs over by fork instead.
+    """
+    context = fork_context(workers)
+    if context is None or len(jobs) < 2:
+        for k, job in enumerate(jobs):
+            yield k, fn(*job)
+        return
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_one_thread) as pool:
+        futures = [pool.submit(fn, *job) for job in jobs]
+        for k, future in enumerate(futures):
+            yield k, future.result()
