@@ -121,7 +121,8 @@ class TakeProtocol:
         end at every decision, so at 0.5 s they were nearly as many as the segments' own windows.
         As the only change, 0.1 s gave mean inner-fold accuracies of 0.7783 / 0.7767 at seeds 0 / 1 against
         0.7697 / 0.7627 at 0.5 s (0.25 s: 0.7756 at seed 0), so 0.1 s it is; the test takes read 80.2 /
-        79.0 % against 78.7 / 77.9 %.
+        79.0 % against 78.7 / 77.9 %.  1/30 s read 0.7806 / 0.7788, inside one seed's spread (about 0.003),
+        at three times the segment windows, so 0.1 s stays (test 79.2 / 79.8 %).
     """
 
     window_sets: tuple[tuple[float, ...], ...] = ((0.5, 1.0),)
