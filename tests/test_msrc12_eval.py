@@ -190,7 +190,8 @@ def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
         neighbor_vetoes=(False,), feature_ensembles=(True,), workers=1,
         train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
     bundle, code_iter, chosen, members = msrc12_eval.msrc12_fold_bundle(streams, config)
-    assert chosen.ensemble and chosen.features.body_components == 0 and "/ensemble" in msrc12_eval.describe_settings(chosen)
+    assert chosen.ensemble and chosen.features.body_components == 0
+    assert "/ensemble" in msrc12_eval.describe_settings(chosen)
     assert bundle.featurizer.body_components == 0 and bundle.null_threshold == chosen.null_threshold
     assert [m.featurizer.body_components for m in members] == [4]
     clip = streams[-1].clip

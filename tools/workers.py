@@ -42,14 +42,14 @@ def one_thread() -> Iterator[None]:
         yield
 
 
+def _one_thread() -> None:
+    threadpoolctl.threadpool_limits(limits=1)
+
+
 def _install(shared: Any) -> None:
     global _shared
     _shared = shared
-    threadpoolctl.threadpool_limits(limits=1)
-
-
-def _one_thread() -> None:
-    threadpoolctl.threadpool_limits(limits=1)
+    _one_thread()
 
 
 def _call(fn: Callable[..., Any], job: tuple) -> Any:
@@ -75,8 +75,8 @@ def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int) -> Ite
     """``(k, fn(*jobs[k]))`` in the order of ``jobs``, each as soon as it and those before it are done, in up to
     ``workers`` forked processes on one thread each when :func:`fork_context` allows them.
 
-    For jobs small to pickle (a stream protocol's fold or take: paths and settings; ``fn`` is pickled by name
-    too); :func:`shared_map` hands large inputs over by fork instead.
+    Each job is pickled to its worker (a stream protocol's folds and takes; ``fn`` goes by name), where
+    :func:`shared_map` hands one large input to every worker by fork instead.
     """
     context = fork_context(workers)
     if context is None or len(jobs) < 2:
