@@ -114,17 +114,34 @@ class ServerKeys:
         sock.curve_server = True
 
 
+@dataclass(frozen=True)
+class ClientKeys:
+    """What a CURVE client needs: its own pair and the server's public key."""
+
+    pair: CurvePair
+    server_public: bytes
+
+    @classmethod
+    def load(cls, directory: str | Path, name: str = "client") -> ClientKeys:
+        """Read ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``; FormatError naming a missing or bad file."""
+        directory = Path(directory)
+        server = read_pair(directory / f"{SERVER_NAME}.key")
+        path = directory / CLIENTS_DIR / f"{_check_name(name)}.key_secret"
+        client = read_pair(path)
+        if client.secret is None:
+            raise FormatError("certificate has no secret key", path)
+        return cls(client, server.public)
+
+    def secure(self, sock: zmq.Socket) -> None:
+        """Make ``sock`` a CURVE client of that server (call before connect)."""
+        sock.curve_secretkey = self.pair.secret
+        sock.curve_publickey = self.pair.public
+        sock.curve_serverkey = self.server_public
+
+
 def secure_client(sock: zmq.Socket, directory: str | Path, name: str = "client") -> None:
     """Make ``sock`` a CURVE client of the server whose keys are in ``directory`` (call before connect).
 
     Reads ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``.
     """
-    directory = Path(directory)
-    server = read_pair(directory / f"{SERVER_NAME}.key")
-    path = directory / CLIENTS_DIR / f"{_check_name(name)}.key_secret"
-    client = read_pair(path)
-    if client.secret is None:
-        raise FormatError("certificate has no secret key", path)
-    sock.curve_secretkey = client.secret
-    sock.curve_publickey = client.public
-    sock.curve_serverkey = server.public
+    ClientKeys.load(directory, name).secure(sock)

@@ -45,11 +45,17 @@ class Publisher:
     stall_ms : int
         In an unpaced replay, how long one message may wait for a subscriber
         that is not taking frames before it is dropped.
+    secure : callable, optional
+        Called with the socket before its first bind or connect, e.g. a
+        :class:`~tabow.engine.curve.ClientKeys`' ``secure`` to feed a CURVE server.
     """
 
     def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
-                 context: zmq.Context | None = None, stall_ms: int = 2000):
+                 context: zmq.Context | None = None, stall_ms: int = 2000,
+                 secure: Callable[[zmq.Socket], None] | None = None):
         self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
+        if secure is not None:
+            secure(self._socket)
         self._socket.setsockopt(zmq.LINGER, linger_ms)
         self._socket.setsockopt(zmq.SNDHWM, sndhwm)
         # Pass every subscription up, not only the first per topic, so each subscriber is seen.

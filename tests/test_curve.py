@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import threading
 import time
 
 import pytest
@@ -10,6 +12,7 @@ import zmq
 from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.curve import ServerKeys, generate_keys, read_pair, secure_client
 from tabow.engine.server import RecognitionServer
+from tabow.streamer.clip import save_clip
 from tabow.streamer.errors import FormatError
 from tabow.streamer.protocol import FrameMessage, encode_frame
 from tabow.tools.cli import main
@@ -107,3 +110,34 @@ def test_bad_key_directories_are_refused_with_the_file_named(tmp_path):
     (tmp_path / "clients" / "broken.key").write_text("metadata\ncurve\n    public-key = \"short\"\n")
     with pytest.raises(FormatError, match="broken.key"):
         ServerKeys.load(tmp_path)
+
+
+def test_tabow_replay_and_listen_reach_a_curve_server_with_their_keys(keys, tmp_path, capsys):
+    allowed, _ = keys
+    recording = tmp_path / "stream.npz"
+    save_clip(recording, generated_stream())
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=allowed)
+    with server.serve_in_thread():
+        listen = ["listen", server.results_address, "--json", "--topics", "result.", "--count", "5",
+                  "--timeout", "30", "--curve-keys", str(allowed), "--client", "viewer"]
+        listener = threading.Thread(target=main, args=(listen,))
+        listener.start()
+        time.sleep(0.5)
+        assert main(["replay", str(recording), "--to", server.frames_address, "--speed", "4", "--stream", "cam/0",
+                     "--curve-keys", str(allowed), "--client", "camera"]) == 0
+        listener.join(30)
+    results = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert len(results) == 5
+    assert {r["topic"] for r in results} == {"result.cam/0"} and {r["stream"] for r in results} == {"cam/0"}
+    assert all(isinstance(r["seq"], int) and 0.0 <= r["confidence"] <= 1.0 for r in results)
+
+
+def test_clients_without_their_key_files_are_refused_with_the_file_named(tmp_path):
+    with pytest.raises(SystemExit, match="tabow listen: .*server.key: CURVE certificate not found"):
+        main(["listen", "--curve-keys", str(tmp_path), "--timeout", "0.1"])
+    generate_keys(tmp_path, ("camera",))
+    with pytest.raises(SystemExit, match="tabow replay: .*clients/viewer.key_secret: CURVE certificate not found"):
+        main(["replay", "generated", "--curve-keys", str(tmp_path), "--client", "viewer"])
+    with pytest.raises(SystemExit, match="tabow camera: key name 'server'"):
+        main(["camera", "--curve-keys", str(tmp_path), "--client", "server"])

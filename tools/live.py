@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 import time
@@ -67,6 +68,20 @@ def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
 def with_still_threshold(model: Any, still: float | None) -> Any:
     """``model`` with the stillness threshold the command line gives (0: never), if it gives one."""
     return model if still is None else dataclasses.replace(model, still_threshold=still or None)
+
+
+def client_keys(args: argparse.Namespace) -> Callable[[zmq.Socket], None] | None:
+    """What makes a client socket a CURVE client of the server, as ``--curve-keys`` and ``--client`` say (None:
+    a plain socket); a missing or broken key file stops the command, naming the file."""
+    if not args.curve_keys:
+        return None
+    from tabow.engine.curve import ClientKeys
+    from tabow.streamer.errors import FormatError
+
+    try:
+        return ClientKeys.load(args.curve_keys, args.client).secure
+    except (FormatError, ValueError) as exc:
+        raise SystemExit(f"tabow {args.command}: {exc}") from exc
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
@@ -140,7 +155,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from tabow.streamer.publishers import FramePublisher
 
     source = replay_source(args.source, args.speed, args.loop, args.stream)
-    with FramePublisher(args.to) as publisher:
+    with FramePublisher(args.to, secure=client_keys(args)) as publisher:
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers):
             print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers} s", file=sys.stderr)
             return 1
@@ -149,6 +164,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         elapsed = time.perf_counter() - start
     print(f"sent {sent} messages in {elapsed:.2f} s ({sent / max(elapsed, 1e-9):,.0f}/s)", file=sys.stderr)
     return 0
+
+
+def json_line(topic: str, msg: dict) -> str:
+    """One result or health message as a line of JSON, its topic under ``"topic"``, for programs and pipes."""
+    return json.dumps({"topic": topic, **msg}, separators=(",", ":"), default=repr)
 
 
 def format_result(msg: dict) -> str:
@@ -163,12 +183,15 @@ def format_result(msg: dict) -> str:
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
+    secure = client_keys(args)
     context = zmq.Context.instance()
     with context.socket(zmq.SUB) as sub:
         sub.setsockopt(zmq.LINGER, 0)
         sub.setsockopt(zmq.RCVHWM, 1000)
         for topic in args.topics:
             sub.setsockopt(zmq.SUBSCRIBE, topic.encode())
+        if secure is not None:
+            secure(sub)
         sub.connect(args.endpoint)
         poller = zmq.Poller()
         poller.register(sub, zmq.POLLIN)
@@ -186,7 +209,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 except (ValueError, msgpack.UnpackException) as exc:
                     print(f"undecodable message on {topic!r}: {exc}", file=sys.stderr)
                     continue
-                print(format_result(msg), flush=True)
+                print(json_line(topic.decode(errors="replace"), msg) if args.json else format_result(msg), flush=True)
                 received += 1
         except KeyboardInterrupt:
             pass
@@ -208,17 +231,27 @@ def cmd_camera(args: argparse.Namespace) -> int:
     from tabow.streamer.depthai_source import DepthAISource, NoDeviceError
     from tabow.streamer.publishers import FramePublisher
 
+    secure = client_keys(args)
     try:
         source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id).open()
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
-    with source, FramePublisher(args.to) as publisher:
+    with source, FramePublisher(args.to, secure=secure) as publisher:
         try:
             publisher.replay(source, speed=0)
         except KeyboardInterrupt:
             pass
     return 0
+
+
+def add_client_key_arguments(p: Any) -> None:
+    """``--curve-keys DIR`` and ``--client NAME``: connect to a ``tabow serve --curve-keys`` server."""
+    p.add_argument("--curve-keys", metavar="DIR",
+                   help="connect with ZeroMQ CURVE to a `tabow serve --curve-keys` server: DIR holds server.key "
+                        "and clients/NAME.key_secret (from `tabow keys`)")
+    p.add_argument("--client", metavar="NAME", default="client",
+                   help="whose key in DIR/clients to connect with (default: client)")
 
 
 def add_serving_arguments(p: Any, whose: str) -> None:
@@ -281,6 +314,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--stream", default="replay", help="stream name")
     p.add_argument("--wait-subscribers", type=float, default=5.0, metavar="S",
                    help="wait up to S seconds for the server to subscribe (0: don't wait)")
+    add_client_key_arguments(p)
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("listen", help="print results and health as they come")
@@ -288,6 +322,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--topics", nargs="+", default=["result.", "health"])
     p.add_argument("--count", type=int, help="stop after this many messages")
     p.add_argument("--timeout", type=float, help="stop after this many seconds")
+    p.add_argument("--json", action="store_true", help="one JSON object per message, its topic under \"topic\"")
+    add_client_key_arguments(p)
     p.set_defaults(func=cmd_listen)
 
     p = sub.add_parser("record", help="subscribe to frames and write a recording")
@@ -305,4 +341,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
     p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>")
     p.add_argument("--fps", type=float, default=30.0)
+    add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
