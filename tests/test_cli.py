@@ -203,8 +203,9 @@ def test_unknown_model_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "model.npz"
     np.savez(bad, x=np.zeros(3))
     result = _run("serve", "--model", str(bad), timeout=60)
-    assert result.returncode != 0
+    assert result.returncode == 2
     assert "model.npz" in result.stderr and "not a tabow model bundle" in result.stderr
+    assert "Traceback" not in result.stderr
 
 
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])

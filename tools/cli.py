@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 import threadpoolctl
 
+from tabow.streamer.errors import FormatError
 from tabow.tools import bench, demo, keys, live, model_summary
 
 if TYPE_CHECKING:
@@ -433,7 +434,12 @@ def main(argv: list[str] | None = None) -> int:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except FormatError as exc:
+        # Bad input (a model, key, clip or dataset file): the message names the file and what is wrong in it.
+        print(f"tabow {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
