@@ -16,7 +16,7 @@ from dataclasses import replace
 import threadpoolctl
 
 from msrc_dev import config_fields
-from tabow.tools import stream_eval
+from tabow.tools import stream_commands
 from tabow.tools.cli import build_parser, progress_printer
 
 
@@ -33,8 +33,8 @@ def main() -> None:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     eval_args = build_parser().parse_args(["eval", "msrc12", "--data", args.data]
                                           + (["--json", args.json] if args.json else []))
-    config = replace(stream_eval.config_from_args(eval_args), **config_fields(json.loads(args.overrides)))
-    stream_eval.main(eval_args, progress_printer(time.perf_counter()), config)
+    config = replace(stream_commands.config_from_args(eval_args), **config_fields(json.loads(args.overrides)))
+    stream_commands.main(eval_args, progress_printer(time.perf_counter()), config)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from tabow.streamer.generated import MotionGenerator
-from tabow.tools import msrc12_eval, stream_eval
+from tabow.tools import msrc12_eval, stream_commands, stream_eval
 from tabow.tools.training import train_bundle
 
 
@@ -246,10 +246,10 @@ def test_msrc12_concentration_power_flags_set_the_candidates_and_given_threshold
     from tabow.tools.cli import build_parser
 
     parse = build_parser().parse_args
-    config = stream_eval.config_from_args(parse(["eval", "msrc12", "--concentration-powers", "1", "0.5"]))
+    config = stream_commands.config_from_args(parse(["eval", "msrc12", "--concentration-powers", "1", "0.5"]))
     assert config.concentration_powers == (1.0, 0.5)
     assert config.thresholds_at(0.01, 0.0) != config.thresholds_at(0.01)
-    given = stream_eval.config_from_args(parse(["eval", "msrc12", "--null-thresholds", "0.1", "0.3"]))
+    given = stream_commands.config_from_args(parse(["eval", "msrc12", "--null-thresholds", "0.1", "0.3"]))
     assert given.thresholds_at(0.001) == given.thresholds_at(0.01, 0.0) == (0.1, 0.3)
 
 
@@ -257,5 +257,5 @@ def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
     from tabow.tools.cli import build_parser
 
     args = build_parser().parse_args(["eval", "msrc12", "--dnpdl-atoms", "30"])
-    assert stream_eval.config_from_args(args).dnpdl_atoms == (30,)
-    assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)
+    assert stream_commands.config_from_args(args).dnpdl_atoms == (30,)
+    assert stream_commands.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)

@@ -22,7 +22,7 @@ from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.sources import ClipSource
-from tabow.tools import cli, stream_eval
+from tabow.tools import cli, stream_commands, stream_eval
 from tabow.tools.augmentation import resample_speed
 from tabow.tools.training import TrainConfig, train_bundle
 
@@ -369,9 +369,9 @@ def test_random_state_seeds_the_stream_protocols_training():
     from tabow.tools.cli import build_parser
 
     for protocol in ("msrc12", "cmu-mocap6"):
-        config = stream_eval.config_from_args(build_parser().parse_args(["eval", protocol, "--random-state", "3"]))
+        config = stream_commands.config_from_args(build_parser().parse_args(["eval", protocol, "--random-state", "3"]))
         assert config.seed == 3 and config.train_config((1.0,)).random_state == 3
-    assert stream_eval.config_from_args(build_parser().parse_args(["eval", "msrc12"])).seed == 0
+    assert stream_commands.config_from_args(build_parser().parse_args(["eval", "msrc12"])).seed == 0
 
 
 def _served_pair(tmp_path):
@@ -395,8 +395,8 @@ def test_eval_of_a_pretrained_model_decides_as_tabow_serve_with_the_same_setting
     model, member = _served_pair(tmp_path)
     members = ["--member", str(member)]
     args = cli.build_parser().parse_args(["eval", "stream", "--model", str(model), *members, *SERVE_SETTINGS["eval"]])
-    config = stream_eval.config_from_args(args)
-    served = stream_eval.served_model(args, config)
+    config = stream_commands.config_from_args(args)
+    served = stream_commands.served_model(args, config)
     bundle, options = served.bundle, served.options
     assert bundle.null_threshold == 0.05 and len(options["members"]) == 1
     assert {k: v for k, v in options.items() if k != "members"} == {"neighbor_veto": True, "concentration_power": 0.0,
@@ -445,7 +445,7 @@ def test_eval_of_a_pretrained_model_takes_its_serving_settings_as_tabow_serve_do
 
     def evaluated(path, *flags):
         args = cli.build_parser().parse_args(["eval", "stream", "--model", str(path), *flags])
-        served = stream_eval.served_model(args, stream_eval.config_from_args(args))
+        served = stream_commands.served_model(args, stream_commands.config_from_args(args))
         decisions = stream_eval.replay(served.bundle, clip, "s0", **served.config.engine_options(), **served.options)
         return [(d.seq, d.label, d.raw_label, d.confidence, d.events) for d in decisions], served.record
 

@@ -206,9 +206,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
     say = progress_printer(time.perf_counter())
     streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
     if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
-        from tabow.tools import stream_eval
+        from tabow.tools import stream_commands
 
-        return stream_eval.main(args, say)
+        return stream_commands.main(args, say)
     clips = load_clips(args.dataset, args.data)
     if args.dataset == "hdm05":
         fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None

@@ -28,8 +28,8 @@ from tabow.streamer.clip import Clip
 from . import stream_metrics
 from .augmentation import resample_speed
 from .reports import pyplot, save_figure
-from .stream_eval import (METHOD, FrameFeatures, StreamEvalConfig, cut, detections, replay, resmoothed_detections,
-                          served_model)
+from .stream_eval import (METHOD, FrameFeatures, StreamEvalConfig, cut, detections, replay,
+                          resmoothed_detections)
 from .training import TrainConfig, still_threshold_of, train_bundle, train_bundles
 from .workers import map_jobs
 
@@ -443,23 +443,3 @@ def plot_point_runs(directory: str | Path, runs: Sequence[PointRun], prefix: str
         ax.legend(fontsize=6, loc="upper right")
         written.append(save_figure(fig, directory / f"{prefix}-{k:02d}-timeline.png"))
     return written
-
-
-def run_protocol(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    """``tabow eval msrc12``: (protocol name, result row, runs) of the folds, or of ``--model`` served."""
-    from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
-    from .cli import dataset_dir
-
-    root = dataset_dir("msrc12", args.data)
-    persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
-    if args.model:
-        streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        served = served_model(args, config)
-        runs = msrc12_replay(served.bundle, streams, served.config, **served.options)
-        return "pretrained-model", {**point_row(runs, config.tolerance_s), "served": served.record}, runs
-    if len(persons) < 2:
-        raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
-    say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
-        f"tolerance ±{config.tolerance_s} s")
-    row, runs = evaluate_msrc12(str(root), persons, config, args.max_streams, say, args.gestures)
-    return f"leave-persons-out-{min(config.folds, len(persons))}-folds", row, runs

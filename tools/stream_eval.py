@@ -1,5 +1,5 @@
-"""Streaming evaluations (DESIGN §8, stream level): what every stream protocol shares, and CMU mocap6's,
-held-out streams' and HDM05 replay's command lines.
+"""Streaming evaluations (DESIGN §8, stream level): what every stream protocol shares (their command lines
+are :mod:`~tabow.tools.stream_commands`).
 
 Every test stream is replayed frame by frame through the same engine the
 server runs (:class:`~tabow.engine.recognizer.Engine` fed the
@@ -21,8 +21,7 @@ folds, CMU leave-one-take-out.
 from __future__ import annotations
 
 import logging
-import time
-from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,13 +31,12 @@ import numpy as np
 from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, SegmentEvent,
                                     Smoothed, neighbor_vetoes)
 from tabow.engine.recognizer import DECISION_RATE_HZ, Decision, Engine
-from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
 
 from . import stream_metrics
-from .reports import pyplot, save_figure, write_json
-from .training import TrainConfig, train_bundle
+from .reports import pyplot, save_figure
+from .training import TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -484,6 +482,36 @@ def powered_confidence(d: Decision, power: float) -> float:
     return (1.0 - second / first) * d.concentration ** power if first > 0 else 0.0
 
 
+# -- whole clips replayed one by one (HDM05 replay) ---------------------------------------------
+
+
+def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig,
+                    settle_s: float = 1.0, **engine_options: Any) -> dict[str, Any]:
+    """Each clip replayed alone (through an engine with ``engine_options`` too): the share of its decisions
+    after ``settle_s`` that name its class."""
+    shares, nulls, per_class = [], [], {}
+    for k, clip in enumerate(clips):
+        # Decisions that begin or end a segment are left out (the stream's last one ends it);
+        # an ``action`` event leaves the label as it is.
+        labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options(), **engine_options)
+                  if d.seq >= settle_s * clip.fps and not any(e.kind in SEGMENT_EVENTS for e in d.events)]
+        if not labels:
+            continue
+        share = float(np.mean([label == clip.label for label in labels]))
+        shares.append(share)
+        nulls.append(float(np.mean([label is None for label in labels])))
+        per_class.setdefault(clip.label, []).append(share)
+    shares_arr = np.asarray(shares)
+    return {
+        "method": "ta-bow+dnp-dl",
+        "decision_accuracy": float(shares_arr.mean()),
+        "clips_at_90": float(np.mean(shares_arr >= 0.9)),
+        "null_share": float(np.mean(nulls)),
+        "clips": len(shares),
+        "per_class": {label: {"decision_accuracy": float(np.mean(v))} for label, v in sorted(per_class.items())},
+    }
+
+
 # -- reports ----------------------------------------------------------------------------------------
 
 
@@ -523,274 +551,3 @@ def plot_frame_runs(directory: str | Path, runs: Sequence[FrameRun], prefix: str
         bar.ax.set_yticklabels([n or "(none)" for n in names], fontsize=6)
         written.append(save_figure(fig, directory / f"{prefix}-{k:02d}-timeline.png"))
     return written
-
-
-# -- command line -----------------------------------------------------------------------------------
-
-
-def config_from_args(args: Any) -> StreamEvalConfig:
-    """The protocol parameters given on the command line (defaults where absent)."""
-    config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
-    for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("exit", "exit"), ("dev_streams", "dev_streams"),
-                            ("decision_rate_hz", "decision_rate"), ("seed", "random_state")):
-        value = getattr(args, attribute, None)
-        if value is not None:
-            setattr(config, name, value)
-    if getattr(args, "words", None):
-        config.n_words = int(args.words[0])
-    if getattr(args, "null_thresholds", None) is not None:
-        # Thresholds given on the command line are every τ's and concentration power's candidates.
-        config.null_thresholds = tuple(args.null_thresholds)
-        config.tau_null_thresholds, config.power_null_thresholds = {}, {}
-    if getattr(args, "taus", None):
-        config.taus = tuple(args.taus)
-    if getattr(args, "neighbor_veto", None):
-        config.neighbor_vetoes = tuple(bool(v) for v in args.neighbor_veto)
-    if getattr(args, "concentration_powers", None):
-        config.concentration_powers = tuple(args.concentration_powers)
-    if getattr(args, "feature_ensemble", None):
-        config.feature_ensembles = tuple(bool(v) for v in args.feature_ensemble)
-    if getattr(args, "code_iters", None):
-        config.code_iters = tuple(args.code_iters)
-    if getattr(args, "max_per_class", None):
-        config.max_per_class = tuple(args.max_per_class)
-    if getattr(args, "dnpdl_atoms", None):
-        config.dnpdl_atoms = (args.dnpdl_atoms,)
-    if getattr(args, "body_components", None):
-        config.body_components = tuple(args.body_components)
-    if getattr(args, "velocity_span", None):
-        config.velocity_spans = tuple(args.velocity_span)
-    if getattr(args, "windows", None):
-        config.window_lengths_s = tuple(float(w) for w in args.windows)
-    return config
-
-
-def _load_bundle(path: str):
-    from tabow.models.bundle import ModelBundle
-
-    return ModelBundle.load(path)
-
-
-@dataclass(frozen=True)
-class ServedModel:
-    """A pretrained model with the engine options ``tabow serve`` would run it with.
-
-    Attributes
-    ----------
-    bundle : ModelBundle
-        With the null threshold it is served with.
-    options : dict
-        Keyword arguments of :class:`~tabow.engine.recognizer.Engine` besides ``config``'s (``members``
-        always, the others when set).
-    config : StreamEvalConfig
-        The protocol's, with the decision rate and hysteresis it is served with.
-    record : dict
-        What it was served with, for the result row's ``served``.
-    """
-
-    bundle: Any
-    options: dict[str, Any]
-    config: StreamEvalConfig
-    record: dict[str, Any]
-
-
-def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
-    """The bundle of ``--model`` served as ``tabow serve`` would serve it.
-
-    ``--member`` adds ensemble members (serve's ``--member``); ``--null-thresholds T`` replaces the bundle's
-    threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
-    ``--concentration-powers P`` and ``--code-iters N`` are serve's ``--neighbor-veto``,
-    ``--concentration-power`` and ``--code-iter``.  Each takes one value here: with no fold, there is
-    nothing to choose between several.  ``--decision-rate``, ``--enter`` and ``--exit`` are serve's.  An
-    option the command line does not give is the bundle's serving setting, as in ``tabow serve``, else
-    ``config``'s (decision rate and hysteresis) or the engine's default.
-    """
-    bundle = _load_bundle(args.model)
-    threshold = _served_value(args, "null_thresholds", "--null-thresholds")
-    veto = _served_value(args, "neighbor_veto", "--neighbor-veto")
-    settings = ServingSettings(
-        decision_rate_hz=getattr(args, "decision_rate", None), enter=getattr(args, "enter", None),
-        exit=getattr(args, "exit", None), code_iter=_served_value(args, "code_iters", "--code-iters"),
-        neighbor_veto=None if veto is None else bool(veto),
-        concentration_power=_served_value(args, "concentration_powers", "--concentration-powers"),
-        null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
-    bundle = settings.apply(bundle)
-    engine = settings.engine_options()
-    config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
-                                if key in engine})
-    members = list(getattr(args, "member", None) or ())
-    options: dict[str, Any] = {"members": [_load_bundle(path) for path in members], **engine}
-    record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
-              **config.engine_options(), **engine}
-    return ServedModel(bundle, options, config, record)
-
-
-def _served_value(args: Any, attribute: str, flag: str) -> Any:
-    """The one value of candidate flag ``flag`` (None when not given)."""
-    values = getattr(args, attribute, None)
-    if not values:
-        return None
-    if len(values) > 1:
-        raise SystemExit(f"tabow eval --model: {flag} takes one value, the served engine's (got {len(values)}: "
-                         f"{' '.join(str(v) for v in values)}); several are candidates only when folds choose")
-    return values[0]
-
-
-def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    # Imported here, as cmu_eval is below: both protocol modules import this one.
-    from .msrc12_eval import run_protocol
-
-    return run_protocol(args, config, say)
-
-
-def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    from tabow.streamer.datasets import load_cmu_mocap6
-    from .cli import dataset_dir
-    from .cmu_eval import DECISION_RATE_HZ, TakeProtocol
-    from .cmu_eval import evaluate as evaluate_takes
-
-    takes = [downsample(t, args.fps) for t in load_cmu_mocap6(dataset_dir("cmu-mocap6", args.data), cache=True)]
-    if args.takes:
-        names = {Path(t.source).stem: t for t in takes}
-        unknown = sorted(set(args.takes) - set(names))
-        if unknown:
-            raise SystemExit(f"tabow eval cmu-mocap6: no take {', '.join(unknown)}; the takes are {', '.join(names)}")
-        takes = [names[name] for name in args.takes]
-        if len(takes) < 3 and not args.model:
-            raise SystemExit(f"tabow eval cmu-mocap6: leave-one-take-out needs at least 3 takes, --takes gave "
-                             f"{len(takes)}; with --model a trained model is measured on any number")
-    if args.max_frames:
-        takes = [cut_stream(t, args.max_frames) for t in takes]
-    if args.model:
-        return "pretrained-model", *_served_frame_result(args, takes, config)
-    if getattr(args, "decision_rate", None) is None:
-        config = replace(config, decision_rate_hz=DECISION_RATE_HZ)
-    protocol = TakeProtocol()
-    if args.windows:
-        protocol = replace(protocol, window_sets=(tuple(float(w) for w in args.windows),))
-    if args.words:
-        protocol = replace(protocol, word_grid=tuple(int(w) for w in args.words))
-    if getattr(args, "body_components", None):
-        protocol = replace(protocol, body_components_grid=tuple(int(b) for b in args.body_components))
-    if getattr(args, "velocity_span", None):
-        protocol = replace(protocol, velocity_span_grid=tuple(float(v) for v in args.velocity_span))
-    fixed = {name: int(getattr(args, name)) for name in ("enter", "exit") if getattr(args, name, None) is not None}
-    row, runs = evaluate_takes(takes, config, protocol, say, fixed)
-    return "leave-one-take-out", row, runs
-
-
-def cut_stream(clip: Clip, n_frames: int) -> Clip:
-    """The first ``n_frames`` of a labelled recording, its frame labels kept."""
-    labels = None if clip.frame_labels is None else clip.frame_labels[:n_frames]
-    return replace(cut(clip, 0, n_frames, clip.label), frame_labels=labels, source=clip.source)
-
-
-def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
-    return frame_row(runs, config.iou), runs
-
-
-def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig):
-    """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    served = served_model(args, config)
-    row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
-    return {**row, "served": served.record}, runs
-
-
-def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    from tabow.streamer.datasets import load_clip_folder
-
-    if not args.streams or not (args.train or args.model):
-        raise SystemExit("tabow eval stream: give --streams and --train (or --model)")
-    streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
-    if not streams:
-        raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
-    if args.model:
-        say(f"replaying {len(streams)} streams")
-        return "held-out-streams", *_served_frame_result(args, streams, config)
-    from .cmu_eval import recording_training_set
-
-    train_config = config.train_config((1.0, 2.0, 3.0))
-    # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
-    clips, extra = recording_training_set(load_clip_folder(args.train), train_config.window_lengths_s,
-                                          hop_s=1.0 / config.decision_rate_hz)
-    say(f"training on {len(clips)} clips and {len(extra)} boundary windows from {args.train}")
-    bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
-    say(f"replaying {len(streams)} streams")
-    return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
-
-
-def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig,
-                    settle_s: float = 1.0, **engine_options: Any) -> dict[str, Any]:
-    """Each clip replayed alone (through an engine with ``engine_options`` too): the share of its decisions
-    after ``settle_s`` that name its class."""
-    shares, nulls, per_class = [], [], {}
-    for k, clip in enumerate(clips):
-        # Decisions that begin or end a segment are left out (the stream's last one ends it);
-        # an ``action`` event leaves the label as it is.
-        labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options(), **engine_options)
-                  if d.seq >= settle_s * clip.fps and not any(e.kind in SEGMENT_EVENTS for e in d.events)]
-        if not labels:
-            continue
-        share = float(np.mean([label == clip.label for label in labels]))
-        shares.append(share)
-        nulls.append(float(np.mean([label is None for label in labels])))
-        per_class.setdefault(clip.label, []).append(share)
-    shares_arr = np.asarray(shares)
-    return {
-        "method": "ta-bow+dnp-dl",
-        "decision_accuracy": float(shares_arr.mean()),
-        "clips_at_90": float(np.mean(shares_arr >= 0.9)),
-        "null_share": float(np.mean(nulls)),
-        "clips": len(shares),
-        "per_class": {label: {"decision_accuracy": float(np.mean(v))} for label, v in sorted(per_class.items())},
-    }
-
-
-def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors."""
-    from tabow.streamer.datasets import load_hdm05
-
-    from .cli import dataset_dir
-    from .protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
-
-    root = dataset_dir("hdm05", args.data)
-    test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
-    say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
-    if args.model:
-        served = served_model(args, config)
-        return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
-                                      "served": served.record}, []
-    train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
-    bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)
-    return "cross-actor-replay", clip_replay_row(bundle, test, config), []
-
-
-PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
-             "hdm05-replay": _run_hdm05_replay}
-
-
-def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None = None) -> int:
-    """``tabow eval msrc12 | cmu-mocap6 | stream | hdm05 --protocol replay``: table, JSON and plots.
-
-    ``config``: the protocol's parameters (default: :func:`config_from_args`).
-    """
-    if getattr(args, "member", None) and not args.model:
-        raise SystemExit(f"tabow eval {args.dataset}: --member joins a --model (folds train their own ensembles)")
-    config = config or config_from_args(args)
-    start = time.perf_counter()
-    key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
-    protocol, row, runs = PROTOCOLS[key](args, config, say)
-    row["wall_s"] = time.perf_counter() - start
-    print(markdown_table(row))
-    say(f"{args.dataset} {protocol}: done in {row['wall_s']:.1f} s")
-    if args.json:
-        write_json(args.json, args.dataset, protocol, [row], asdict(config))
-        say(f"wrote {args.json}")
-    if args.plots:
-        plot = plot_frame_runs
-        if args.dataset == "msrc12":
-            from .msrc12_eval import plot_point_runs as plot
-        for path in plot(args.plots, runs, args.dataset):
-            say(f"wrote {path}")
-    return 0
