@@ -187,7 +187,12 @@ def _words(line: bytes) -> list[bytes]:
 def _floats(tokens: list[bytes], line: int, count: int, path: Path, what: str) -> np.ndarray:
     if len(tokens) != count:
         raise FormatError(f"{what} needs {count} values, found {len(tokens)}", path, line)
-    return np.array([parse_float(t, path, line, what) for t in tokens])
+    values = np.array([parse_float(t, path, line, what) for t in tokens])
+    # float() takes "nan", "inf" and overflowing literals; in a skeleton's definition each would make every
+    # joint below it NaN, so the file is refused here rather than read as a body that is silently wrong.
+    if not np.isfinite(values).all():
+        raise FormatError(f"{what} {' '.join(t.decode('latin-1') for t in tokens)!r} is not finite", path, line)
+    return values
 
 
 def _axis_order(token: bytes, path: Path, line: int) -> str:
@@ -471,8 +476,15 @@ def _assemble_motion(
     lines_a = np.asarray(entry_lines, dtype=np.int64)
     first = np.cumsum(counts_a) - counts_a
     flat_index = np.repeat(starts_a - first, counts_a) + np.arange(counts_a.sum())
+    token_lines = np.repeat(lines_a, counts_a)
+    parsed = tokens_to_floats(tokens, token_lines, path)
+    finite = np.isfinite(parsed)
+    if not finite.all():
+        # A NaN or infinite angle puts the bone and every joint below it nowhere; refuse the file as corrupt.
+        k = int(np.argmin(finite))
+        raise FormatError(f"value {tokens[k].decode('latin-1')!r} is not finite", path, int(token_lines[k]))
     table = np.zeros(n_frames * width)
-    table[flat_index] = tokens_to_floats(tokens, np.repeat(lines_a, counts_a), path)
+    table[flat_index] = parsed
     table = table.reshape(n_frames, width)
     seen = np.zeros(width, dtype=bool)
     seen[flat_index % width] = True

@@ -119,6 +119,8 @@ def skeleton(hdm05_sample_dir):
         (":DEGREES\n1\nroot 0 0 0 0 0 0\nltibia 1\n2\nroot 0 0 0 0 0 0\n", 6, "truncated"),
         (":DEGREES\n1\nroot 0 0 0 0 0 0\nroot 0 0 0 0 0 0\n", 4, "twice"),
         (":DEGREES\n", 1, "no frames"),
+        (":DEGREES\n1\nroot 0 0 0 0 0 0\n2\nroot 0 0 nan 0 0 0\n", 5, "'nan' is not finite"),
+        (":DEGREES\n1\nroot 0 0 0 0 0 0\nltibia 1e999\n", 4, "'1e999' is not finite"),
     ],
 )
 def test_malformed_amc_names_the_line(skeleton, tmp_path, text, line, reason):
@@ -160,6 +162,9 @@ def _sample_asf_lines(hdm05_sample_dir) -> list[str]:
         ("dof rx ry rz", "    dof rx ry l", "unsupported"),
         ("lhipjoint lfemur", "    lhipjoint lfemur wing", "does not define"),
         ("direction ", "     direction 1 0", "needs 3 values"),
+        ("direction ", "     direction nan 0 0", "not finite"),
+        ("length ", "     length 1e999", "not finite"),
+        ("axis 0 0 20", "     axis 0 inf 20  XYZ", "not finite"),
     ],
 )
 def test_malformed_asf_names_the_line(hdm05_sample_dir, tmp_path, old, new, reason):

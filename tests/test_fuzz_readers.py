@@ -135,6 +135,8 @@ def test_asf_reader_on_mutated_files(acclaim_seeds, work, data):
     skeleton = outcome(lambda: parse_asf(path))
     if skeleton is not None:
         assert skeleton.bones
+        for bone in skeleton.bones.values():
+            assert np.isfinite(bone.direction).all() and np.isfinite(bone.length) and np.isfinite(bone.axis).all()
 
 
 @FEW
