@@ -72,15 +72,14 @@ def with_still_threshold(model: Any, still: float | None) -> Any:
 
 def client_keys(args: argparse.Namespace) -> Callable[[zmq.Socket], None] | None:
     """What makes a client socket a CURVE client of the server, as ``--curve-keys`` and ``--client`` say (None:
-    a plain socket); a missing or broken key file stops the command, naming the file."""
+    a plain socket); a missing or broken key file, or a name that is not a client's, stops the command."""
     if not args.curve_keys:
         return None
     from tabow.engine.curve import ClientKeys
-    from tabow.streamer.errors import FormatError
 
     try:
         return ClientKeys.load(args.curve_keys, args.client).secure
-    except (FormatError, ValueError) as exc:
+    except ValueError as exc:  # a FormatError naming the file, or the name refused
         raise SystemExit(f"tabow {args.command}: {exc}") from exc
 
 
