@@ -15,8 +15,8 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, decision_grid, encode_channels, encode_clips, evaluate,
-    idf_weighted, make_classifier, prepare_folds, prepare_split, split_folds,
+    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, decision_grid, encode_channels,
+    encode_clips, evaluate, idf_weighted, make_classifier, prepare_folds, prepare_split, split_folds,
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
@@ -309,6 +309,25 @@ def test_more_folds_than_subjects_gives_one_fold_per_subject():
     assert len(folds) == 3
     for train, validation in folds:
         assert len(set(groups[validation])) == 1 and set(groups[validation]).isdisjoint(groups[train])
+
+
+def test_repeated_folds_are_distinct_subject_partitions_the_first_as_one_partition():
+    y = np.tile(np.repeat(["a", "b"], 3), 5)
+    groups = np.repeat(["s1", "s2", "s3", "s4", "s5"], 6)
+    folds = _repeated_cv_folds(y, groups, folds=3, repeats=3, seed=0)
+    assert len(folds) == 9
+    assert [va.tolist() for _, va in folds[:3]] == [va.tolist() for _, va in _cv_folds(y, groups, 3, seed=0)]
+    partitions = {frozenset(frozenset(groups[va]) for _, va in folds[k:k + 3]) for k in (0, 3, 6)}
+    assert len(partitions) == 3
+    for train, validation in folds:
+        assert set(groups[validation]).isdisjoint(groups[train])
+        assert len(train) + len(validation) == len(y)
+
+
+def test_repeats_stop_at_the_partitions_the_subjects_admit():
+    y = np.tile(["a", "b"], 6)
+    groups = np.repeat(["s1", "s2", "s3"], 4)
+    assert len(_repeated_cv_folds(y, groups, folds=3, repeats=4, seed=0)) == 3
 
 
 def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_tau():

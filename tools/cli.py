@@ -177,7 +177,8 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
-                                   cv_folds=args.cv_folds, cv_refit=args.cv_refit, idf=args.idf,
+                                   cv_folds=args.cv_folds, cv_repeats=args.cv_repeats, cv_refit=args.cv_refit,
+                                   idf=args.idf,
                                    random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
@@ -333,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "copies train, never validate)")
     p.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
+    p.add_argument("--cv-repeats", type=live.positive_int, default=1,
+                   help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
+                        "many times the validation fits")
     p.add_argument("--random-state", type=int, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")

@@ -71,6 +71,11 @@ class EvalConfig:
     # heading_components, acceleration, position_weight.
     frame_options: dict = field(default_factory=dict)
     cv_folds: int = 3
+    # Partitions of the training split into cv_folds, each distinct, whose folds all validate every
+    # candidate: one partition of five subjects into three folds scores each candidate on few clips, so
+    # choosing one of hundreds is noisy; more partitions average that noise down at that many times the
+    # validation fits.
+    cv_repeats: int = 1
     cv_by_subject: bool = True
     # Fit the featurizer and codebooks once per validation fold on its training part (True), so a fold's
     # subjects are as unseen as the test subjects, or once on the whole training split (False, cheaper:
@@ -179,6 +184,22 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
     if n_splits < 2:
         return []
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
+
+
+def _repeated_cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, repeats: int,
+                       seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The folds of up to ``repeats`` distinct partitions (:func:`_cv_folds` at seeds ``seed``, ``seed`` + 1, …),
+    the first partition's first; fewer when the subjects admit fewer."""
+    partitions, chosen = set(), []
+    for s in range(seed, seed + 20 * repeats):
+        partition = _cv_folds(y, groups, folds, s)
+        key = frozenset(frozenset(validation.tolist()) for _, validation in partition)
+        if key not in partitions:
+            partitions.add(key)
+            chosen.extend(partition)
+        if len(partitions) == repeats:
+            break
+    return chosen
 
 
 def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> float:
@@ -398,7 +419,8 @@ def split_folds(data: SplitData, config: EvalConfig) -> list[tuple[np.ndarray, n
     groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
     augmented = data.augmented[train]
     return [(tr, va[~augmented[va]])
-            for tr, va in _cv_folds(data.y_train, groups, config.cv_folds, config.random_state)]
+            for tr, va in _repeated_cv_folds(data.y_train, groups, config.cv_folds, config.cv_repeats,
+                                             config.random_state)]
 
 
 def prepare_folds(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds: set[str],
