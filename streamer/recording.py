@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import zmq
 
 from .clip import Clip
 from .errors import FormatError
@@ -166,7 +167,8 @@ def _stack(name: str, layout: str, frames: list[FrameMessage], eos: int | None) 
 def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = None,
            max_frames: int | None = None, bind: bool = True, stop_on_eos: bool = True,
            idle_timeout_s: float = 5.0, rcvhwm: int = 100_000,
-           ready: Callable[[str], None] | None = None) -> Recording:
+           ready: Callable[[str], None] | None = None, context: zmq.Context | None = None,
+           secure: Callable[[zmq.Socket], None] | None = None) -> Recording:
     """Subscribe to frames and write a recording.
 
     Parameters
@@ -189,6 +191,9 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     ready : callable, optional
         Called with the resolved endpoint once the socket is up (useful with
         ``tcp://127.0.0.1:*``, which binds a free port).
+    context, secure : optional
+        The ZeroMQ context (default: the process-wide one) and what secures the
+        socket before it binds or connects (:class:`ZmqFrameSource`).
 
     Returns
     -------
@@ -197,7 +202,7 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     """
     builder = _Builder()
     deadline = np.inf if duration_s is None else time.monotonic() + duration_s
-    with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm) as source:
+    with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm, context=context, secure=secure) as source:
         if ready is not None:
             ready(source.endpoint)
         while time.monotonic() < deadline:

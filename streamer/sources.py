@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -180,12 +180,17 @@ class ZmqFrameSource(FrameSource):
         Iteration ends after this long without a message; None waits forever.
     context : zmq.Context, optional
         Defaults to the process-wide instance.
+    secure : callable, optional
+        Called with the socket before it binds or connects, e.g. a
+        :class:`~tabow.engine.curve.ServerKeys`' ``secure`` to take frames only
+        from CURVE clients (the context then needs that key's authenticator).
     """
 
     speed = 0.0
 
     def __init__(self, endpoint: str, bind: bool = False, topics: tuple[str, ...] = ("frame.",),
-                 rcvhwm: int = 1000, timeout_ms: int | None = 1000, context: zmq.Context | None = None):
+                 rcvhwm: int = 1000, timeout_ms: int | None = 1000, context: zmq.Context | None = None,
+                 secure: Callable[[zmq.Socket], None] | None = None):
         self.endpoint = endpoint
         self.timeout_ms = timeout_ms
         self.counters: Counter[str] = Counter()
@@ -194,6 +199,8 @@ class ZmqFrameSource(FrameSource):
         self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
         for topic in topics:
             self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
+        if secure is not None:
+            secure(self._socket)
         if bind:
             self._socket.bind(endpoint)
             self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()

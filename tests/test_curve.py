@@ -10,11 +10,12 @@ import pytest
 import zmq
 
 from engine_support import FPS, generated_stream, small_bundle
-from tabow.engine.curve import ServerKeys, generate_keys, read_pair, secure_client
+from tabow.engine.curve import ClientKeys, ServerKeys, generate_keys, read_pair, secure_client
 from tabow.engine.server import RecognitionServer
 from tabow.streamer.clip import save_clip
 from tabow.streamer.errors import FormatError
 from tabow.streamer.protocol import FrameMessage, encode_frame
+from tabow.streamer.recording import load_recording
 from tabow.tools.cli import main
 from test_server import read_until
 
@@ -141,3 +142,43 @@ def test_clients_without_their_key_files_are_refused_with_the_file_named(tmp_pat
         main(["replay", "generated", "--curve-keys", str(tmp_path), "--client", "viewer"])
     with pytest.raises(SystemExit, match="tabow camera: key name 'server'"):
         main(["camera", "--curve-keys", str(tmp_path), "--client", "server"])
+
+
+def free_endpoint() -> str:
+    with zmq.Context() as ctx, ctx.socket(zmq.PUB) as probe:
+        probe.bind(ANY_PORT)
+        return probe.getsockopt_string(zmq.LAST_ENDPOINT)
+
+
+def test_tabow_record_with_server_keys_takes_frames_only_from_allowed_clients(keys, context, tmp_path):
+    allowed, stranger = keys
+    source, out, endpoint = tmp_path / "stream.npz", tmp_path / "recorded.npz", free_endpoint()
+    save_clip(source, generated_stream())
+    recorder = threading.Thread(target=main, args=(["record", endpoint, str(out), "--curve-keys", str(allowed),
+                                                    "--idle-timeout", "5"],))
+    recorder.start()
+    time.sleep(0.5)
+    # The intruder knows the server's public key, but its own key is not among the allowed clients'.
+    unknown = ClientKeys(read_pair(stranger / "clients" / "camera.key_secret"),
+                         read_pair(allowed / "server.key").public)
+    with context.socket(zmq.PUB) as intruder:
+        intruder.setsockopt(zmq.LINGER, 0)
+        unknown.secure(intruder)
+        intruder.connect(endpoint)
+        for _ in range(20):
+            for message in frames("intruder", 5):
+                intruder.send(message)
+            time.sleep(0.02)
+    assert main(["replay", str(source), "--to", endpoint, "--speed", "0", "--stream", "cam/0",
+                 "--curve-keys", str(allowed), "--client", "camera"]) == 0
+    recorder.join(30)
+    assert not recorder.is_alive()
+    (stream,) = load_recording(out)
+    assert stream.stream == "cam/0" and stream.n_frames == generated_stream().n_frames
+
+
+def test_tabow_record_refuses_a_key_folder_without_the_servers_secret(tmp_path, capsys):
+    generate_keys(tmp_path / "keys", ("camera",))
+    (tmp_path / "keys" / "server.key_secret").unlink()
+    assert main(["record", free_endpoint(), str(tmp_path / "out.npz"), "--curve-keys", str(tmp_path / "keys")]) == 2
+    assert "server.key_secret: CURVE certificate not found" in capsys.readouterr().err

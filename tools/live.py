@@ -9,6 +9,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -215,12 +216,28 @@ def cmd_listen(args: argparse.Namespace) -> int:
     return 0
 
 
+def recorder_keys(args: argparse.Namespace, context: zmq.Context,
+                  stack: ExitStack) -> Callable[[zmq.Socket], None] | None:
+    """What secures ``tabow record``'s socket: bound, a CURVE server as ``tabow serve --curve-keys`` is (its
+    authenticator runs on ``context`` until ``stack`` closes); with ``--connect``, a client as ``--client``
+    says; None without ``--curve-keys``."""
+    if not args.curve_keys or args.connect:
+        return client_keys(args)
+    from tabow.engine.curve import ServerKeys
+
+    keys = ServerKeys.load(args.curve_keys)
+    stack.callback(keys.authenticator(context).stop)
+    return keys.secure
+
+
 def cmd_record(args: argparse.Namespace) -> int:
     from tabow.streamer.recording import record
 
-    recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
-                       bind=not args.connect, idle_timeout_s=args.idle_timeout,
-                       ready=lambda e: print(f"recording frames on {e}", file=sys.stderr))
+    with zmq.Context() as context, ExitStack() as stack:
+        recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
+                           bind=not args.connect, idle_timeout_s=args.idle_timeout,
+                           ready=lambda e: print(f"recording frames on {e}", file=sys.stderr),
+                           context=context, secure=recorder_keys(args, context, stack))
     frames = sum(s.n_frames for s in recording.streams)
     print(f"wrote {args.out}: {len(recording.streams)} streams, {frames} frames", file=sys.stderr)
     return 0
@@ -332,6 +349,11 @@ def add_parsers(sub) -> None:
     p.add_argument("--duration", type=float)
     p.add_argument("--max-frames", type=int)
     p.add_argument("--idle-timeout", type=float, default=5.0)
+    p.add_argument("--curve-keys", metavar="DIR",
+                   help="take frames only from CURVE clients, as `tabow serve --curve-keys DIR` does (with "
+                        "--connect: connect as the client --client names)")
+    p.add_argument("--client", metavar="NAME", default="client",
+                   help="with --connect, whose key in DIR/clients to connect with (default: client)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
