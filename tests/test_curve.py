@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 
@@ -134,14 +135,17 @@ def test_tabow_replay_and_listen_reach_a_curve_server_with_their_keys(keys, tmp_
     assert all(isinstance(r["seq"], int) and 0.0 <= r["confidence"] <= 1.0 for r in results)
 
 
-def test_clients_without_their_key_files_are_refused_with_the_file_named(tmp_path):
-    with pytest.raises(SystemExit, match="tabow listen: .*server.key: CURVE certificate not found"):
-        main(["listen", "--curve-keys", str(tmp_path), "--timeout", "0.1"])
+def test_clients_without_their_key_files_are_refused_with_the_file_named(tmp_path, capsys):
+    assert main(["listen", "--curve-keys", str(tmp_path), "--timeout", "0.1"]) == 2
+    assert re.fullmatch(r"tabow listen: .*server.key: CURVE certificate not found.*\n", capsys.readouterr().err)
     generate_keys(tmp_path, ("camera",))
-    with pytest.raises(SystemExit, match="tabow replay: .*clients/viewer.key_secret: CURVE certificate not found"):
-        main(["replay", "generated", "--curve-keys", str(tmp_path), "--client", "viewer"])
-    with pytest.raises(SystemExit, match="tabow camera: key name 'server'"):
+    assert main(["replay", "generated", "--curve-keys", str(tmp_path), "--client", "viewer"]) == 2
+    assert "tabow replay: " in (err := capsys.readouterr().err)
+    assert "clients/viewer.key_secret: CURVE certificate not found" in err
+    with pytest.raises(SystemExit) as refused:
         main(["camera", "--curve-keys", str(tmp_path), "--client", "server"])
+    assert refused.value.code == 2
+    assert capsys.readouterr().err.startswith("tabow camera: key name 'server'")
 
 
 def free_endpoint() -> str:

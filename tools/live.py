@@ -18,6 +18,7 @@ import numpy as np
 import zmq
 
 from tabow.engine.limits import ServerLimits
+from tabow.streamer.errors import FormatError
 
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
@@ -73,15 +74,19 @@ def with_still_threshold(model: Any, still: float | None) -> Any:
 
 def client_keys(args: argparse.Namespace) -> Callable[[zmq.Socket], None] | None:
     """What makes a client socket a CURVE client of the server, as ``--curve-keys`` and ``--client`` say (None:
-    a plain socket); a missing or broken key file, or a name that is not a client's, stops the command."""
+    a plain socket); a missing or broken key file (a FormatError, which ``tabow`` reports), or a name that is
+    not a client's, stops the command with exit status 2."""
     if not args.curve_keys:
         return None
     from tabow.engine.curve import ClientKeys
 
     try:
         return ClientKeys.load(args.curve_keys, args.client).secure
-    except ValueError as exc:  # a FormatError naming the file, or the name refused
-        raise SystemExit(f"tabow {args.command}: {exc}") from exc
+    except FormatError:
+        raise
+    except ValueError as exc:  # the name refused, a usage error as argparse's are
+        print(f"tabow {args.command}: {exc}", file=sys.stderr)
+        raise SystemExit(2) from exc
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
