@@ -17,12 +17,15 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from engine_support import generated_stream, small_bundle
+from c3d_writer import INTEL, MIPS, write_c3d
 from fuzzing import allocation_cap, mutated
 from tabow.engine.frame_path import FramePath
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.streamer.acclaim import parse_asf, read_asf_amc
+from tabow.streamer.c3d import read_c3d
 from tabow.streamer.clip import Clip, load_clip, save_clip
 from tabow.streamer.errors import FormatError
+from tabow.streamer.marker_skeleton import marker_clip
 from tabow.streamer.msr_action3d import read_msr_action3d
 from tabow.streamer.msrc12 import read_msrc12_csv, read_tagstream
 from tabow.streamer.protocol import (
@@ -194,6 +197,33 @@ def test_tagstream_reader_on_mutated_files(msrc12_seeds, work, data):
     points = outcome(lambda: read_tagstream(path))
     if points is not None:
         assert all(1 <= len(str(p.gesture)) and np.isfinite(p.time_s) for p in points)
+
+
+# -- C3D marker files --------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def c3d_seeds(hdm05_sample_dir, work):
+    """Three frames of HDM05's C3D take rewritten small, as Intel floats and as big-endian integers, so that
+    mutations land in the header and parameters as often as in the frames."""
+    markers = read_c3d(hdm05_sample_dir / "HDM_dg_06-03_03_120.c3d")
+    points, residuals = markers.points[:3] * 1000.0, np.zeros((3, len(markers.labels)))
+    return [write_c3d(work / f"seed{k}.c3d", points, residuals, list(markers.labels), processor=processor,
+                      scale=scale, analog=2).read_bytes()
+            for k, (processor, scale) in enumerate([(INTEL, -0.1), (MIPS, 0.1)])]
+
+
+@FUZZ
+@given(st.data())
+def test_c3d_reader_on_mutated_files(c3d_seeds, work, data):
+    path = work / "fuzz.c3d"
+    path.write_bytes(data.draw(mutated(data.draw(st.sampled_from(c3d_seeds)))))
+    markers = outcome(lambda: read_c3d(path))
+    if markers is not None:
+        assert markers.points.shape == (*markers.seen.shape, 3) and len(markers.labels) == markers.seen.shape[1]
+        assert np.isfinite(markers.points[markers.seen]).all() and markers.rate > 0
+        clip = outcome(lambda: marker_clip(markers))
+        if clip is not None:
+            assert np.isfinite(clip.positions).all() and clip.positions.shape[1:] == (20, 3)
 
 
 # -- npz files: clip and model bundle ----------------------------------------------------------------

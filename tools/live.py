@@ -143,12 +143,15 @@ def read_dataset_file(path: Path):
     """One file of a public dataset, recognised by its name."""
     from tabow.streamer import datasets, msr_action3d, msrc12
     from tabow.streamer.acclaim import read_asf_amc
+    from tabow.streamer.marker_skeleton import read_c3d_clip
 
     name = path.name
     if name.endswith("_skeleton3D.txt"):
         return msr_action3d.read_msr_action3d(path)
     if name.endswith(".csv") or name.endswith(".csv.xz"):
         return msrc12.read_msrc12_csv(path)[0]
+    if name.lower().endswith(".c3d"):
+        return read_c3d_clip(path)
     if name.endswith(".amc"):
         parsed = datasets.parse_hdm05_name(path)
         asf = path.with_name(f"HDM_{parsed.actor}.asf")
@@ -327,7 +330,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")
-    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, _skeleton3D.txt, .csv.xz), "
+    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, .c3d, _skeleton3D.txt, .csv.xz), "
                                   "or 'generated'")
     p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
     p.add_argument("--speed", type=float, default=1.0, help="1 real time, N times faster, 0 as fast as possible")
