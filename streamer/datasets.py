@@ -23,6 +23,7 @@ from .acclaim import AcclaimSkeleton, parse_asf, read_asf_amc
 from .clip import Clip, load_clip, save_clip
 from .cmu_mocap6 import find_cmu_asf, read_cmu_take
 from .errors import FormatError
+from .marker_skeleton import read_c3d_clip
 from .msr_action3d import read_msr_action3d
 from .msrc12 import MSRC12Stream, read_msrc12_stream
 
@@ -35,6 +36,8 @@ _FORBIDDEN_CACHE_ROOTS = (_REPO, _REPO.parent / "shared")
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
 
 _HDM05_NAME = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<motion_class>.+)_(?P<take>\d+)_(?P<fps>\d+)\.amc$")
+# HDM05 distributes each take as C3D markers too, under the AMC file's name.
+_HDM05_C3D_NAME = re.compile(_HDM05_NAME.pattern.replace(r"\.amc$", r"\.c3d$"))
 _MSR_NAME = re.compile(r"^a(?P<action>\d\d)_s(?P<subject>\d\d)_e(?P<take>\d\d)(_skeleton3D\.txt)?$")
 _MSRC12_NAME = re.compile(
     r"^[Pp](?P<modality>\d_\d)_(?P<gesture>\d+)(?P<variant>A?)_p(?P<person>\d+)\.(csv|csv\.xz|tagstream)$"
@@ -299,10 +302,23 @@ def load_clip_folder(root: str | Path) -> list[Clip]:
     return [load_clip(path) for path in sorted(Path(root).rglob("*.npz"))]
 
 
+def load_c3d_folder(root: str | Path) -> list[Clip]:
+    """Every C3D marker file under ``root``, recursively, in path order, as ``kinect-v1`` clips
+    (:func:`~tabow.streamer.marker_skeleton.read_c3d_clip`); one named as HDM05's takes
+    (``HDM_<actor>_<class>_<take>_<fps>.c3d``) gets its class and actor."""
+    clips = []
+    for path in sorted(Path(root).rglob("*.c3d")):
+        name = _HDM05_C3D_NAME.match(path.name)
+        clips.append(read_c3d_clip(path, label=name["motion_class"] if name else "",
+                                   subject=name["actor"] if name else ""))
+    return clips
+
+
 DATASETS: dict[str, Callable[..., list]] = {
     "hdm05": load_hdm05,
     "msr-action3d": load_msr_action3d,
     "msrc12": load_msrc12,
     "cmu-mocap6": load_cmu_mocap6,
     "clips": load_clip_folder,
+    "c3d": load_c3d_folder,
 }

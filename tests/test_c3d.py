@@ -8,9 +8,11 @@ import pytest
 from c3d_writer import DEC, INTEL, MIPS, write_c3d
 from tabow.streamer.acclaim import read_asf_amc
 from tabow.streamer.c3d import read_c3d
+from tabow.streamer.clip import load_clip
 from tabow.streamer.errors import FormatError
 from tabow.streamer.layouts import HDM05, KINECT_V1
 from tabow.streamer.marker_skeleton import BELL_HIP, read_c3d_clip
+from tabow.tools.cli import main
 from tabow.tools.live import read_dataset_file
 
 SAMPLE = "HDM_dg_06-03_03_120"
@@ -194,3 +196,11 @@ def test_hdm05s_c3d_skeleton_lies_on_its_asf_amc_skeleton_up_to_a_turn_about_the
     # Bell's regression puts the hip joints, which no marker touches, within 3 cm of the skeleton's.
     hips = [list(pairs).index(h) for h in ("hip_left", "hip_right")]
     assert distance.reshape(len(pairs), -1)[hips].mean() < 0.03
+
+
+def test_tabow_convert_c3d_writes_each_take_as_a_labelled_clip(hdm05_sample_dir, tmp_path, capsys):
+    assert main(["convert", "c3d", "--data", str(hdm05_sample_dir), "--out", str(tmp_path)]) == 0
+    assert "wrote 1 clips" in capsys.readouterr().out
+    clip = load_clip(tmp_path / f"{SAMPLE}.npz")
+    assert (clip.layout, clip.label, clip.subject, clip.n_frames, clip.fps) == ("kinect-v1", "06-03", "dg", 202, 120)
+    np.testing.assert_array_equal(clip.positions, read_c3d_clip(hdm05_sample_dir / f"{SAMPLE}.c3d").positions)

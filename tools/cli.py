@@ -68,6 +68,8 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
         clips = datasets.load_msr_action3d(root)
     elif dataset == "clips":
         clips = datasets.load_clip_folder(root)
+    elif dataset == "c3d":
+        clips = datasets.load_c3d_folder(root)
     elif dataset == "cmu-mocap6":
         clips = datasets.load_cmu_mocap6(root, cache=True)
     elif dataset == "msrc12":
@@ -414,7 +416,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_eval)
 
     p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")
-    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"])
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
+                   help="c3d: every .c3d marker file under --data, as kinect-v1 clips (HDM05-named ones "
+                        "labelled)")
     p.add_argument("--data", required=True)
     p.add_argument("--subjects", nargs="+")
     p.add_argument("--out", required=True, help="output folder")
