@@ -2,9 +2,9 @@
 
     python experiments/msrc_refractory.py --data ../shared/data --fold 0
 
-Wind it up is performed faster than any other gesture: a fifth of its action points follow the one before
-within 1 s, and none of another gesture's do, so the engine's one refractory time of 1.5 s (no second
-``action`` event of a label sooner) cannot detect them.  This trains the candidate every fold of the
+Wind it up is performed faster than any other gesture: about a fifth of its action points follow the one
+before within 1 s, and hardly any of another gesture's do (the script prints the shares first), so the
+engine's one refractory time of 1.5 s (no second ``action`` event of a label sooner) cannot detect them.  This trains the candidate every fold of the
 protocol chose (as ``msrc_event_logic.py``), replays the development persons once, and prints the best F1
 over null thresholds 0.2-0.3 with the engine's 1.5 s for every gesture, with one shorter time for every
 gesture, and with each gesture's own time from the gaps between its action points in the fitting persons'
@@ -76,13 +76,16 @@ def main() -> None:
     config = ensemble_config(args)
     start = time.time()
     fit, dev = fold_development_split(args.data, args.fold, config)
+    gaps = gesture_gaps(fit)
+    for label, g in sorted(gaps.items()):
+        print(f"{label}: {np.mean(g < 1.0):.0%} of its action points within 1 s of the one before, "
+              f"{np.mean(g < 1.5):.0%} within 1.5 s", flush=True)
     _, bundle, members = next(iter(candidate_bundles(fit, config)))
     rows = [gated(d) for d in replay_ensemble(dev, [bundle, *members], config)]
     print(f"fold {args.fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
     print(f"1.5 s for every gesture (the engine's): {best(dev, rows, {})}", flush=True)
     for default in (1.0, 0.75, 0.5):
         print(f"{default} s for every gesture: {best(dev, rows, {}, default)}", flush=True)
-    gaps = gesture_gaps(fit)
     for quantile in (0.01, 0.05, 0.1):
         for factor in (0.7, 0.9):
             times = learned_times(gaps, quantile, factor)
