@@ -248,8 +248,14 @@ def test_clip_reader_on_mutated_files(clip_seed, work, data):
         assert clip.positions.dtype == np.float32 and clip.positions.shape[1:] == (20, 3)
 
 
+def _filled(dtype: str, shape: tuple[int, ...], fill: float) -> np.ndarray:
+    # NaN cast to an integer is whatever the platform makes of it; that value is the point, not a warning.
+    with np.errstate(invalid="ignore"):
+        return np.full(shape, fill).astype(dtype)
+
+
 ARRAYS = st.builds(
-    lambda dtype, shape, fill: np.full(shape, fill).astype(dtype),
+    _filled,
     st.sampled_from(["<f4", "<f8", "<i8", "|b1", "<U5", "|S3"]),
     st.lists(st.integers(0, 4), max_size=3).map(tuple),
     st.sampled_from([0, 1, -1, 2.5, np.nan]),
