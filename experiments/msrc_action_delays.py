@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import time
 
-from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
-from tabow.tools.msrc12_eval import BACKGROUND, action_delays_for, candidate_bundles, detected_run, point_row
+from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
+from tabow.tools.msrc12_eval import BACKGROUND, action_delays_for, detected_run, point_row
 from tabow.tools.stream_eval import resmoothed_detections
 
 THRESHOLDS = (0.2, 0.25, 0.3)
@@ -55,9 +55,7 @@ def main() -> None:
     args.taus = [0.001]
     config = ensemble_config(args)
     start = time.time()
-    fit, dev = fold_development_split(args.data, args.fold, config)
-    _, bundle, members = next(iter(candidate_bundles(fit, config)))
-    decisions = replay_ensemble(dev, [bundle, *members], config)
+    _, dev, decisions = replayed_candidate(args.data, args.fold, config)
     print(f"fold {args.fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
     best = {}
     for t in THRESHOLDS:

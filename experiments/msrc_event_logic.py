@@ -15,9 +15,9 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
+from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
 from tabow.engine.decisions import HysteresisSmoother, PeakDetector, neighbor_vetoes
-from tabow.tools.msrc12_eval import BACKGROUND, candidate_bundles, detected_run, point_row
+from tabow.tools.msrc12_eval import BACKGROUND, detected_run, point_row
 from tabow.tools.stream_eval import StreamEvalConfig, detections, powered_confidence
 
 THRESHOLDS = (0.2, 0.25, 0.3)
@@ -70,9 +70,8 @@ def main() -> None:
     args.taus = [0.001]
     config = replace(ensemble_config(args), max_per_class=(args.cap,))
     start = time.time()
-    fit, dev = fold_development_split(args.data, args.fold, config)
-    _, bundle, members = next(iter(candidate_bundles(fit, config)))
-    rows = [gated(d) for d in replay_ensemble(dev, [bundle, *members], config)]
+    _, dev, decisions = replayed_candidate(args.data, args.fold, config)
+    rows = [gated(d) for d in decisions]
     print(f"fold {args.fold + 1}, cap {args.cap}: trained and replayed {len(dev)} streams in "
           f"{time.time() - start:.0f} s", flush=True)
     print(f"engine's event logic {ENGINE}: {best(dev, rows, ENGINE)}", flush=True)

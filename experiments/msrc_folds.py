@@ -15,7 +15,8 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
-from tabow.tools.msrc12_eval import BACKGROUND, development_split, person_folds, point_row, point_run, stream_name
+from tabow.tools.msrc12_eval import (BACKGROUND, candidate_bundles, development_split, person_folds, point_row,
+                                     point_run, stream_name)
 from tabow.tools.stream_eval import StreamEvalConfig, replay, smooth_again
 
 
@@ -69,6 +70,15 @@ def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEv
     top_k = len(first.classifier.classes)
     return [replay(first, s.clip, stream=stream_name(s, k), members=members, top_k=top_k,
                    code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
+
+
+def replayed_candidate(data: str, fold: int,
+                       config: StreamEvalConfig) -> tuple[list[Any], list[Any], list[list[Any]]]:
+    """Fold ``fold``'s fitting and development streams, and the development streams' decisions (as
+    :func:`replay_ensemble` makes them) from the first candidate of ``config``, trained on the fitting ones."""
+    fit, dev = fold_development_split(data, fold, config)
+    _, bundle, members = next(iter(candidate_bundles(fit, config)))
+    return fit, dev, replay_ensemble(dev, [bundle, *members], config)
 
 
 def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig,

@@ -4,11 +4,12 @@
 
 Wind it up is performed faster than any other gesture: about a fifth of its action points follow the one
 before within 1 s, and hardly any of another gesture's do (the script prints the shares first), so the
-engine's one refractory time of 1.5 s (no second ``action`` event of a label sooner) cannot detect them.  This trains the candidate every fold of the
-protocol chose (as ``msrc_event_logic.py``), replays the development persons once, and prints the best F1
-over null thresholds 0.2-0.3 with the engine's 1.5 s for every gesture, with one shorter time for every
-gesture, and with each gesture's own time from the gaps between its action points in the fitting persons'
-streams (a quantile of them times a factor, at most 1.5 s), per gesture as well.
+engine's one refractory time of 1.5 s (no second ``action`` event of a label sooner) cannot detect them.
+This trains the candidate every fold of the protocol chose (as ``msrc_event_logic.py``), replays the
+development persons once, and prints the best F1 over null thresholds 0.2-0.3 with the engine's 1.5 s for
+every gesture, with one shorter time for every gesture, and with each gesture's own time from the gaps
+between its action points in the fitting persons' streams (a quantile of them times a factor, at most 1.5
+s), per gesture as well.
 """
 
 from __future__ import annotations
@@ -20,9 +21,9 @@ from dataclasses import replace
 import numpy as np
 
 from msrc_event_logic import ENGINE, THRESHOLDS, TOLERANCE_S, gated
-from msrc_folds import ensemble_config, fold_arguments, fold_development_split, replay_ensemble
+from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
 from tabow.engine.decisions import EVENT_ACTION, HysteresisSmoother, PeakDetector
-from tabow.tools.msrc12_eval import candidate_bundles, detected_run, point_row
+from tabow.tools.msrc12_eval import detected_run, point_row
 from tabow.tools.stream_eval import detections
 
 
@@ -75,13 +76,12 @@ def main() -> None:
     args.taus = [0.001]
     config = ensemble_config(args)
     start = time.time()
-    fit, dev = fold_development_split(args.data, args.fold, config)
+    fit, dev, decisions = replayed_candidate(args.data, args.fold, config)
     gaps = gesture_gaps(fit)
     for label, g in sorted(gaps.items()):
         print(f"{label}: {np.mean(g < 1.0):.0%} of its action points within 1 s of the one before, "
               f"{np.mean(g < 1.5):.0%} within 1.5 s", flush=True)
-    _, bundle, members = next(iter(candidate_bundles(fit, config)))
-    rows = [gated(d) for d in replay_ensemble(dev, [bundle, *members], config)]
+    rows = [gated(d) for d in decisions]
     print(f"fold {args.fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
     print(f"1.5 s for every gesture (the engine's): {best(dev, rows, {})}", flush=True)
     for default in (1.0, 0.75, 0.5):
