@@ -62,7 +62,6 @@ class _Markers:
     """Marker lookup by name over one file, with the missing names collected for one error."""
 
     def __init__(self, markers: C3DMarkers):
-        self.markers = markers
         self.index = {label.upper(): k for k, label in enumerate(markers.labels)}
         self.missing: list[str] = []
 
