@@ -302,14 +302,14 @@ def load_clip_folder(root: str | Path) -> list[Clip]:
     return [load_clip(path) for path in sorted(Path(root).rglob("*.npz"))]
 
 
-def load_c3d_folder(root: str | Path) -> list[Clip]:
+def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:
     """Every C3D marker file under ``root``, recursively, in path order, as ``kinect-v1`` clips
-    (:func:`~tabow.streamer.marker_skeleton.read_c3d_clip`); one named as HDM05's takes
+    (:func:`~tabow.streamer.marker_skeleton.read_c3d_clip`, ``up`` its up axis); one named as HDM05's takes
     (``HDM_<actor>_<class>_<take>_<fps>.c3d``) gets its class and actor."""
     clips = []
     for path in sorted(Path(root).rglob("*.c3d")):
         name = _HDM05_C3D_NAME.match(path.name)
-        clips.append(read_c3d_clip(path, label=name["motion_class"] if name else "",
+        clips.append(read_c3d_clip(path, up, label=name["motion_class"] if name else "",
                                    subject=name["actor"] if name else ""))
     return clips
 

@@ -56,6 +56,7 @@ _TO_Y_UP = {
     "+X": np.array([[0, -1.0, 0], [1.0, 0, 0], [0, 0, 1.0]]),
     "-X": np.array([[0, 1.0, 0], [-1.0, 0, 0], [0, 0, 1.0]]),
 }
+UP_AXES = tuple(_TO_Y_UP)
 
 
 class _Markers:

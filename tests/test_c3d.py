@@ -204,3 +204,16 @@ def test_tabow_convert_c3d_writes_each_take_as_a_labelled_clip(hdm05_sample_dir,
     clip = load_clip(tmp_path / f"{SAMPLE}.npz")
     assert (clip.layout, clip.label, clip.subject, clip.n_frames, clip.fps) == ("kinect-v1", "06-03", "dg", 202, 120)
     np.testing.assert_array_equal(clip.positions, read_c3d_clip(hdm05_sample_dir / f"{SAMPLE}.c3d").positions)
+
+
+def test_tabow_replay_and_convert_take_the_up_axis_a_file_does_not_say(tmp_path, capsys):
+    lab = body_take(tmp_path, "lab.c3d", up="+Z")
+    upright = read_c3d_clip(lab)
+    assert main(["convert", "c3d", "--data", str(tmp_path), "--out", str(tmp_path / "y"), "--up", "+y"]) == 0
+    lying = load_clip(tmp_path / "y" / "lab.npz")
+    np.testing.assert_allclose(lying.positions, read_c3d_clip(lab, up="+Y").positions)
+    assert not np.allclose(lying.positions, upright.positions, atol=0.01)
+    np.testing.assert_allclose(read_dataset_file(lab, "+Y").positions, lying.positions)
+    with pytest.raises(SystemExit):
+        main(["replay", str(lab), "--up", "sideways"])
+    assert "invalid choice: 'SIDEWAYS'" in capsys.readouterr().err

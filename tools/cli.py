@@ -57,8 +57,8 @@ def dataset_dir(dataset: str, data: str | Path) -> Path:
     return path
 
 
-def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None):
-    """Labelled clips of a clip dataset, optionally only of some subjects."""
+def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None, up: str | None = None):
+    """Labelled clips of a clip dataset, optionally only of some subjects (``up``: C3D files' up axis)."""
     from tabow.streamer import datasets
 
     root = dataset_dir(dataset, data)
@@ -69,7 +69,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     elif dataset == "clips":
         clips = datasets.load_clip_folder(root)
     elif dataset == "c3d":
-        clips = datasets.load_c3d_folder(root)
+        clips = datasets.load_c3d_folder(root, up)
     elif dataset == "cmu-mocap6":
         clips = datasets.load_cmu_mocap6(root, cache=True)
     elif dataset == "msrc12":
@@ -242,7 +242,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 def cmd_convert(args: argparse.Namespace) -> int:
     from tabow.streamer.clip import save_clip
 
-    clips = load_clips(args.dataset, args.data, args.subjects)
+    clips = load_clips(args.dataset, args.data, args.subjects, args.up)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for clip in clips:
@@ -422,6 +422,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--data", required=True)
     p.add_argument("--subjects", nargs="+")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--up", choices=live.C3D_UP_AXES, type=str.upper,
+                   help="c3d: the files' up axis (default: each file's POINT:Y_SCREEN, else +Z)")
     p.set_defaults(func=cmd_convert)
 
     live.add_parsers(sub)

@@ -19,6 +19,7 @@ import zmq
 
 from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
+from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
@@ -121,8 +122,9 @@ def cmd_serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def replay_source(source: str, speed: float, loop: bool, stream: str):
-    """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated'."""
+def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | None = None):
+    """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
+    C3D file's up axis when it does not say)."""
     from tabow.streamer.clip import load_clip
     from tabow.streamer.recording import RecordingSource
     from tabow.streamer.sources import ClipSource, GeneratedSource
@@ -136,11 +138,11 @@ def replay_source(source: str, speed: float, loop: bool, stream: str):
         with np.load(path, allow_pickle=False) as data:
             is_clip = "positions" in data.files
         return ClipSource(load_clip(path), stream, speed, loop) if is_clip else RecordingSource(path, speed)
-    return ClipSource(read_dataset_file(path), stream, speed, loop)
+    return ClipSource(read_dataset_file(path, up), stream, speed, loop)
 
 
-def read_dataset_file(path: Path):
-    """One file of a public dataset, recognised by its name."""
+def read_dataset_file(path: Path, up: str | None = None):
+    """One file of a public dataset, recognised by its name (``up``: a C3D file's up axis, None: its own)."""
     from tabow.streamer import datasets, msr_action3d, msrc12
     from tabow.streamer.acclaim import read_asf_amc
     from tabow.streamer.marker_skeleton import read_c3d_clip
@@ -151,7 +153,7 @@ def read_dataset_file(path: Path):
     if name.endswith(".csv") or name.endswith(".csv.xz"):
         return msrc12.read_msrc12_csv(path)[0]
     if name.lower().endswith(".c3d"):
-        return read_c3d_clip(path)
+        return read_c3d_clip(path, up)
     if name.endswith(".amc"):
         parsed = datasets.parse_hdm05_name(path)
         asf = path.with_name(f"HDM_{parsed.actor}.asf")
@@ -162,7 +164,7 @@ def read_dataset_file(path: Path):
 def cmd_replay(args: argparse.Namespace) -> int:
     from tabow.streamer.publishers import FramePublisher
 
-    source = replay_source(args.source, args.speed, args.loop, args.stream)
+    source = replay_source(args.source, args.speed, args.loop, args.stream, args.up)
     with FramePublisher(args.to, secure=client_keys(args)) as publisher:
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers):
             print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers} s", file=sys.stderr)
@@ -336,6 +338,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="1 real time, N times faster, 0 as fast as possible")
     p.add_argument("--loop", action="store_true")
     p.add_argument("--stream", default="replay", help="stream name")
+    p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
+                   help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z)")
     p.add_argument("--wait-subscribers", type=float, default=5.0, metavar="S",
                    help="wait up to S seconds for the server to subscribe (0: don't wait)")
     add_client_key_arguments(p)
