@@ -52,7 +52,6 @@ def cross_fitted(dev, decisions, config, threshold, target):
 def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0], taus=False)
     args = parser.parse_args()
-    args.taus = [0.001]
     config = ensemble_config(args)
     start = time.time()
     _, dev, decisions = replayed_candidate(args.data, args.fold, config)

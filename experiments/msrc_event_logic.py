@@ -67,7 +67,6 @@ def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0], taus=False)
     parser.add_argument("--cap", type=int, default=300, help="training instances per class (the protocol's 300)")
     args = parser.parse_args()
-    args.taus = [0.001]
     config = replace(ensemble_config(args), max_per_class=(args.cap,))
     start = time.time()
     _, dev, decisions = replayed_candidate(args.data, args.fold, config)

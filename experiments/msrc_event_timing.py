@@ -160,7 +160,6 @@ def pose_timing(fit, dev, decisions, bundle, config) -> None:
 
 def main() -> None:
     args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
-    args.taus = [0.001]
     config = ensemble_config(args)
     fit, dev = fold_development_split(args.data, args.fold, config)
     _, bundle, members = next(iter(candidate_bundles(fit, config)))

@@ -22,13 +22,15 @@ from tabow.tools.stream_eval import StreamEvalConfig, replay, smooth_again
 
 def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentParser:
     """A parser with the scripts' shared ``--data``, ``--fold`` and (for scripts that decide at several)
-    ``--taus``."""
+    ``--taus``; without it, ``taus`` is the τ most folds of the protocol chose, 0.001."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", default="../shared/data")
     parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
     if taus:
         parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
                             help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
+    else:
+        parser.set_defaults(taus=[0.001])
     return parser
 
 

@@ -73,7 +73,6 @@ def best(dev, rows, refractory, default=ENGINE["refractory_s"]) -> str:
 def main() -> None:
     parser = fold_arguments(__doc__.splitlines()[0], taus=False)
     args = parser.parse_args()
-    args.taus = [0.001]
     config = ensemble_config(args)
     start = time.time()
     fit, dev, decisions = replayed_candidate(args.data, args.fold, config)
