@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,9 @@ from c3d_writer import DEC, INTEL, MIPS, write_c3d
 from tabow.streamer.acclaim import read_asf_amc
 from tabow.streamer.c3d import read_c3d
 from tabow.streamer.clip import load_clip
+from tabow.models.bundle import ModelBundle
 from tabow.streamer.errors import FormatError
+from tabow.streamer.generated import ACTIONS, MotionGenerator
 from tabow.streamer.layouts import HDM05, KINECT_V1
 from tabow.streamer.marker_skeleton import BELL_HIP, read_c3d_clip
 from tabow.tools.cli import main
@@ -217,3 +221,52 @@ def test_tabow_replay_and_convert_take_the_up_axis_a_file_does_not_say(tmp_path,
     with pytest.raises(SystemExit):
         main(["replay", str(lab), "--up", "sideways"])
     assert "invalid choice: 'SIDEWAYS'" in capsys.readouterr().err
+
+
+# Each marker of BODY_MM sits on one joint of the marker skeleton (the pelvis markers on their side's hip).
+MARKER_JOINTS = {
+    "LFHD": "head", "RFHD": "head", "LBHD": "head", "RBHD": "head", "C7": "shoulder_center",
+    "CLAV": "shoulder_center", "T10": "spine", "STRN": "spine", "LASI": "hip_left", "RASI": "hip_right",
+    "LPSI": "hip_left", "RPSI": "hip_right",
+    **{f"{s}{m}": f"{joint}_{side}" for s, side in (("L", "left"), ("R", "right"))
+       for m, joint in (("SHO", "shoulder"), ("ELB", "elbow"), ("WRA", "wrist"), ("WRB", "wrist"), ("FIN", "hand"),
+                        ("KNE", "knee"), ("ANK", "ankle"), ("TOE", "foot"))},
+}
+
+
+def generated_c3d_takes(folder, static_dir):
+    """The generator's library as HDM05-named C3D takes: each marker follows its joint at its BODY_MM offset."""
+    static = read_c3d_clip(body_take(static_dir)).positions[0]
+    joints = [KINECT_V1.index(MARKER_JOINTS[m]) for m in BODY_MM]
+    offsets = np.asarray(list(BODY_MM.values())) / 1000.0 - static[joints]
+    actors = {"s1": "aa", "s2": "bb", "s3": "cc"}
+    folder.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=3, n_subjects=3)):
+        points = clip.positions[:, joints] + offsets
+        write_c3d(folder / f"HDM_{actors[clip.subject]}_{clip.label}_{k:02d}_30.c3d", points * 1000.0,
+                  np.zeros(points.shape[:2]), [f"Subject:{m}" for m in BODY_MM], rate=clip.fps, y_screen="+Y")
+
+
+def test_tabow_train_and_eval_take_a_folder_of_c3d_takes(tmp_path, capsys):
+    folder = tmp_path / "takes"
+    generated_c3d_takes(folder, tmp_path)
+    model = tmp_path / "model.npz"
+    assert main(["train", "c3d", "--data", str(folder), "--out", str(model), "--words", "16",
+                 "--windows", "1.0"]) == 0
+    trained = ModelBundle.load(model)
+    assert set(trained.classes) == set(ACTIONS) and trained.input_layout == "kinect-v1"
+    assert len(trained.library) == 3 * len(ACTIONS)
+    assert main(["train", "c3d", "--data", str(folder), "--subjects", "aa", "--out", str(model)]) == 0
+    assert len(ModelBundle.load(model).library) == len(ACTIONS)
+    capsys.readouterr()
+    report = tmp_path / "eval.json"
+    assert main(["eval", "c3d", "--data", str(folder), "--train-subjects", "aa", "bb", "--methods",
+                 "ta-bow+1nn-euclidean", "--words", "16", "--json", str(report)]) == 0
+    assert "| ta-bow+1nn-euclidean |" in capsys.readouterr().out
+    result = json.loads(report.read_text())
+    assert (result["dataset"], result["protocol"]) == ("c3d", "cross-subject")
+    # Seven generated actions, one clip each of the held-out actor: far above chance (1/7) when the markers make
+    # a skeleton the features can tell apart.
+    assert result["results"][0]["accuracy"]["mean"] >= 0.7
+    with pytest.raises(SystemExit, match="tabow eval c3d: give --train-subjects"):
+        main(["eval", "c3d", "--data", str(folder)])

@@ -89,7 +89,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
-    clips, base = training_data(args.dataset, args.data, args.subjects)
+    clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
     config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
@@ -110,8 +110,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def training_data(dataset: str, data: str | Path, subjects: list[str] | None) -> tuple[list, TrainConfig]:
-    """The clips ``tabow train`` trains on and the dataset's training defaults.
+def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
+                  up: str | None = None) -> tuple[list, TrainConfig]:
+    """The clips ``tabow train`` trains on and the dataset's training defaults (``up``: C3D files' up axis).
 
     MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
     around an action point, and the background between them as a class whose decisions are no action, with
@@ -130,7 +131,7 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None) ->
 
         return load_clips(dataset, data, subjects), default_train_config()
     if dataset != "msrc12":
-        return load_clips(dataset, data, subjects), TrainConfig()
+        return load_clips(dataset, data, subjects, up), TrainConfig()
     from tabow.streamer.datasets import load_msrc12
     from tabow.tools import msrc12_eval, stream_eval
 
@@ -212,7 +213,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from tabow.tools import stream_commands
 
         return stream_commands.main(args, say)
-    clips = load_clips(args.dataset, args.data)
+    clips = load_clips(args.dataset, args.data, up=args.up)
     if args.dataset == "hdm05":
         fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None
         splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
@@ -220,14 +221,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
     else:
         if not args.train_subjects:
-            raise SystemExit("tabow eval clips: give --train-subjects")
+            raise SystemExit(f"tabow eval {args.dataset}: give --train-subjects")
         splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
     config = eval_config(args)
     methods = args.methods or list(evaluation.METHODS)
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     rows = reports.aggregate(runs)
     print(reports.markdown_table(rows))
-    protocol = args.protocol or ("cross-subject" if args.dataset == "clips" else splits[0].subset)
+    protocol = args.protocol or ("cross-subject" if args.dataset in ("clips", "c3d") else splits[0].subset)
     if args.json:
         from dataclasses import asdict
 
@@ -252,6 +253,14 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+C3D_DATASET_HELP = "c3d: every .c3d marker file under --data, as kinect-v1 clips (HDM05-named ones labelled)"
+
+
+def add_up_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--up", choices=live.C3D_UP_AXES, type=str.upper,
+                        help="c3d: the files' up axis (default: each file's POINT:Y_SCREEN, else +Z)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tabow", description="Recognise actions in live 3-D skeleton streams and retrieve the nearest "
@@ -261,10 +270,12 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="train a model bundle from a dataset")
-    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips"])
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
+                   help=C3D_DATASET_HELP)
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, help="model bundle to write (.npz)")
+    add_up_argument(p)
     p.add_argument("--words", type=int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
@@ -287,13 +298,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")
-    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "clips", "msrc12", "cmu-mocap6", "stream"])
+    p.add_argument("dataset", choices=["hdm05", "msr-action3d", "clips", "c3d", "msrc12", "cmu-mocap6", "stream"],
+                   help=C3D_DATASET_HELP)
     p.add_argument("--data", help="the dataset's folder (or a folder holding it)")
+    add_up_argument(p)
     p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
                                       "msr-action3d: as-cross-subject | cross-subject")
     p.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
     p.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
-    p.add_argument("--train-subjects", nargs="+", help="clips: subjects that train")
+    p.add_argument("--train-subjects", nargs="+", help="clips, c3d: subjects that train")
     p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
     p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
     p.add_argument("--components", type=int, default=20, help="LPP dimension d")
@@ -417,13 +430,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
-                   help="c3d: every .c3d marker file under --data, as kinect-v1 clips (HDM05-named ones "
-                        "labelled)")
+                   help=C3D_DATASET_HELP)
     p.add_argument("--data", required=True)
     p.add_argument("--subjects", nargs="+")
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--up", choices=live.C3D_UP_AXES, type=str.upper,
-                   help="c3d: the files' up axis (default: each file's POINT:Y_SCREEN, else +Z)")
+    add_up_argument(p)
     p.set_defaults(func=cmd_convert)
 
     live.add_parsers(sub)
