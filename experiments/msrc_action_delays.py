@@ -12,9 +12,8 @@ delays of the other half).
 
 from __future__ import annotations
 
-import time
 
-from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
+from msrc_folds import replayed_on_command_line
 from tabow.tools.msrc12_eval import BACKGROUND, action_delays_for, detected_run, point_row
 from tabow.tools.stream_eval import resmoothed_detections
 
@@ -50,12 +49,8 @@ def cross_fitted(dev, decisions, config, threshold, target):
 
 
 def main() -> None:
-    parser = fold_arguments(__doc__.splitlines()[0], taus=False)
-    args = parser.parse_args()
-    config = ensemble_config(args)
-    start = time.time()
-    _, dev, decisions = replayed_candidate(args.data, args.fold, config)
-    print(f"fold {args.fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
+    replayed = replayed_on_command_line(__doc__.splitlines()[0])
+    dev, decisions, config = replayed.dev, replayed.decisions, replayed.config
     best = {}
     for t in THRESHOLDS:
         plain = found_at(dev, decisions, config, t)

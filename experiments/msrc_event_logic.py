@@ -12,7 +12,6 @@ dip, the refractory time); and with the peaks taken of another signal than the d
 
 from __future__ import annotations
 
-import time
 from dataclasses import replace
 
 from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
@@ -57,8 +56,8 @@ def f1(dev, rows_per_stream, threshold, settings, signal=None):
     return point_row(runs, TOLERANCE_S)
 
 
-def best(dev, rows, settings, signal=None) -> str:
-    scored = [(f1(dev, rows, t, settings, signal), t) for t in THRESHOLDS]
+def best(dev, rows, settings, signal=None, thresholds=THRESHOLDS) -> str:
+    scored = [(f1(dev, rows, t, settings, signal), t) for t in thresholds]
     row, t = max(scored, key=lambda s: s[0]["f1"])
     return f"F1 {row['f1']:.4f} (P {row['precision']:.3f}, R {row['recall']:.3f}) at threshold {t:g}"
 
@@ -68,11 +67,9 @@ def main() -> None:
     parser.add_argument("--cap", type=int, default=300, help="training instances per class (the protocol's 300)")
     args = parser.parse_args()
     config = replace(ensemble_config(args), max_per_class=(args.cap,))
-    start = time.time()
-    _, dev, decisions = replayed_candidate(args.data, args.fold, config)
-    rows = [gated(d) for d in decisions]
-    print(f"fold {args.fold + 1}, cap {args.cap}: trained and replayed {len(dev)} streams in "
-          f"{time.time() - start:.0f} s", flush=True)
+    print(f"at most {args.cap} training instances per class", flush=True)
+    replayed = replayed_candidate(args.data, args.fold, config)
+    dev, rows = replayed.dev, [gated(d) for d in replayed.decisions]
     print(f"engine's event logic {ENGINE}: {best(dev, rows, ENGINE)}", flush=True)
     for name, values in CHANGES.items():
         for value in values:

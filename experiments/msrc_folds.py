@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-from dataclasses import replace
+import time
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import threadpoolctl
@@ -74,13 +75,35 @@ def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEv
                    code_iter=config.code_iters[0], **config.engine_options()) for k, s in enumerate(dev)]
 
 
-def replayed_candidate(data: str, fold: int,
-                       config: StreamEvalConfig) -> tuple[list[Any], list[Any], list[list[Any]]]:
-    """Fold ``fold``'s fitting and development streams, and the development streams' decisions (as
-    :func:`replay_ensemble` makes them) from the first candidate of ``config``, trained on the fitting ones."""
+@dataclass
+class ReplayedCandidate:
+    """A fold's fitting and development streams, and the development streams' decisions (as
+    :func:`replay_ensemble` makes them) from the first candidate of ``config``, trained on the fitting ones,
+    whose classes these are (in the order of ``Decision.evidence``)."""
+
+    fit: list[Any]
+    dev: list[Any]
+    decisions: list[list[Any]]
+    classes: list[str]
+    config: StreamEvalConfig
+
+
+def replayed_candidate(data: str, fold: int, config: StreamEvalConfig) -> ReplayedCandidate:
+    """Fold ``fold``'s development persons replayed through the first candidate of ``config``; prints how long
+    training and replay took."""
+    start = time.time()
     fit, dev = fold_development_split(data, fold, config)
     _, bundle, members = next(iter(candidate_bundles(fit, config)))
-    return fit, dev, replay_ensemble(dev, [bundle, *members], config)
+    decisions = replay_ensemble(dev, [bundle, *members], config)
+    print(f"fold {fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
+    return ReplayedCandidate(fit, dev, decisions, [str(c) for c in bundle.classifier.classes], config)
+
+
+def replayed_on_command_line(description: str) -> ReplayedCandidate:
+    """:func:`replayed_candidate` of the candidate every fold chose (:func:`ensemble_config`, τ 0.001) on the
+    fold of the command line's ``--data`` and ``--fold``."""
+    args = fold_arguments(description, taus=False).parse_args()
+    return replayed_candidate(args.data, args.fold, ensemble_config(args))
 
 
 def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig,

@@ -14,14 +14,13 @@ s), per gesture as well.
 
 from __future__ import annotations
 
-import time
 from collections import defaultdict
 from dataclasses import replace
 
 import numpy as np
 
 from msrc_event_logic import ENGINE, THRESHOLDS, TOLERANCE_S, gated
-from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
+from msrc_folds import replayed_on_command_line
 from tabow.engine.decisions import EVENT_ACTION, HysteresisSmoother, PeakDetector
 from tabow.tools.msrc12_eval import detected_run, point_row
 from tabow.tools.stream_eval import detections
@@ -71,17 +70,12 @@ def best(dev, rows, refractory, default=ENGINE["refractory_s"]) -> str:
 
 
 def main() -> None:
-    parser = fold_arguments(__doc__.splitlines()[0], taus=False)
-    args = parser.parse_args()
-    config = ensemble_config(args)
-    start = time.time()
-    fit, dev, decisions = replayed_candidate(args.data, args.fold, config)
-    gaps = gesture_gaps(fit)
+    replayed = replayed_on_command_line(__doc__.splitlines()[0])
+    dev, gaps = replayed.dev, gesture_gaps(replayed.fit)
     for label, g in sorted(gaps.items()):
         print(f"{label}: {np.mean(g < 1.0):.0%} of its action points within 1 s of the one before, "
               f"{np.mean(g < 1.5):.0%} within 1.5 s", flush=True)
-    rows = [gated(d) for d in decisions]
-    print(f"fold {args.fold + 1}: trained and replayed {len(dev)} streams in {time.time() - start:.0f} s", flush=True)
+    rows = [gated(d) for d in replayed.decisions]
     print(f"1.5 s for every gesture (the engine's): {best(dev, rows, {})}", flush=True)
     for default in (1.0, 0.75, 0.5):
         print(f"{default} s for every gesture: {best(dev, rows, {}, default)}", flush=True)
