@@ -372,3 +372,29 @@ def test_worker_processes_give_the_runs_of_one_process():
     assert alone.encodings.keys() == shared.encodings.keys()
     for key, vectors in alone.encodings.items():
         np.testing.assert_array_equal(shared.encodings[key], vectors)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_the_splits(monkeypatch, shared):
+    clips = _labelled(per_class=6)
+    even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    odd = tuple(i for i in range(len(clips)) if i not in even)
+    splits = [Split("a", even, odd), Split("b", odd, even)]
+    # One process, so the fake's calls come in order: split a's four candidates (w 6 then 8, each at C 1 then
+    # 10), then split b's.  Each split alone prefers another; averaged, w 8 at C 1 wins.
+    scores = iter([0.9, 0.2, 0.6, 0.1, 0.1, 0.3, 0.7, 0.8])
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", lambda *args: next(scores))
+    config = EvalConfig(word_grid=(6, 8), svm_c_grid=(1.0, 10.0), n_components=4, body_components_grid=(0,),
+                        velocity_span_grid=(0.0,), workers=1, shared_choice=shared)
+    runs = evaluate(clips, splits, ["ta-bow+svm-linear", "dtw-1nn"], config)
+    # Split by split, method by method, whether the choice is shared or not.
+    methods = ("ta-bow+svm-linear", "dtw-1nn")
+    assert [(run.subset, run.method) for run in runs] == [(s, m) for s in "ab" for m in methods]
+    a, b = runs[0], runs[2]
+    chosen = [(run.subset, run.params["n_words"], run.params["C"], run.params["cv_accuracy"]) for run in (a, b)]
+    if shared:
+        assert chosen == [("a", 8, 1.0, 0.6), ("b", 8, 1.0, 0.7)]
+        assert a.params["shared_cv_accuracy"] == b.params["shared_cv_accuracy"] == pytest.approx(0.65)
+    else:
+        assert chosen == [("a", 6, 1.0, 0.9), ("b", 8, 10.0, 0.8)]
+        assert "shared_cv_accuracy" not in a.params

@@ -181,7 +181,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
                                    cv_folds=args.cv_folds, cv_repeats=args.cv_repeats, cv_refit=args.cv_refit,
-                                   idf=args.idf,
+                                   idf=args.idf, shared_choice=args.shared_choice,
                                    random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
@@ -352,6 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cv-repeats", type=live.positive_int, default=1,
                    help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
                         "many times the validation fits")
+    p.add_argument("--shared-choice", action="store_true",
+                   help="choose each method's candidate once for all of the protocol's splits, by its validation "
+                        "accuracy averaged over them, instead of per split")
     p.add_argument("--random-state", type=int, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")

@@ -23,7 +23,8 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from sklearn.base import clone
@@ -77,6 +78,11 @@ class EvalConfig:
     # validation fits.
     cv_repeats: int = 1
     cv_by_subject: bool = True
+    # Each method's candidate chosen once for the whole run, by its validation accuracy averaged over every
+    # split (True), instead of per split (False).  MSR-Action3D's AS1-AS3 validate on the same five
+    # subjects' clips of three action sets: choosing one of hundreds of candidates per set on about a
+    # hundred validation clips is noisy, and one choice over all three sees three times the clips.
+    shared_choice: bool = False
     # Fit the featurizer and codebooks once per validation fold on its training part (True), so a fold's
     # subjects are as unseen as the test subjects, or once on the whole training split (False, cheaper:
     # the features of a split are prepared once instead of cv_folds + 1 times).
@@ -453,10 +459,21 @@ def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int
     return _cv_accuracies(classifier, config, grid, views, variants[0].y_train, folds)
 
 
-def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
-                        refitted: Sequence[Sequence[SplitData]] | None = None) -> MethodRun:
-    """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
-    split, refit, test.
+@dataclass
+class Choice:
+    """A candidate of an encoding method: feature variant (an index into the split's variants), encoding key
+    (:func:`encoding_keys`) and classifier parameters, with the validation accuracy that chose it."""
+
+    variant: int
+    key: tuple[str, int, bool, str, int]
+    params: dict
+    cv_accuracy: float
+
+
+def validation_scores(variants: Sequence[SplitData], method: str, config: EvalConfig,
+                      refitted: Sequence[Sequence[SplitData]] | None = None) -> list[Choice]:
+    """Every candidate (feature variant, w, pyramid, codebook blocks, codebooks, classifier parameters) of
+    ``method`` with its cross-validation accuracy on the training split, in the order ties are settled.
 
     ``variants`` are the same split prepared with each feature variant, so every variant is
     validated on the same folds; ``refitted`` (:func:`prepare_folds`), when given, are what each fold
@@ -464,23 +481,41 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     """
     kind, classifier = method.split("+", 1)
     first = variants[0]
-    train, test = list(first.split.train), list(first.split.test)
     grid = decision_grid(classifier, config)
-    best, best_score = None, -1.0
     folds = split_folds(first, config)
     candidates = [(v, key) for v in range(len(variants)) for key in encoding_keys(kind, config)]
     shared = (variants, refitted, classifier, config, grid, folds)
+    choices = []
     for (v, key), scores in zip(candidates, shared_map(_candidate_scores, shared, candidates, config.workers)):
         for params, score in zip(grid, scores):
             log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, variants[v].variant, key[1:], params,
                       score)
-            if score > best_score or best is None:
-                best, best_score = (variants[v], key, params), score
-    data, key, chosen = best
+            choices.append(Choice(v, key, params, score))
+    return choices
+
+
+def best_index(choices: Sequence[Choice]) -> int:
+    """Which candidate has the highest validation accuracy, the first of equals."""
+    return int(np.argmax([c.cv_accuracy for c in choices]))
+
+
+def shared_choices(per_split: Sequence[Sequence[Choice]]) -> list[Choice]:
+    """Each candidate of several splits' :func:`validation_scores` (the same candidates in the same order)
+    with its validation accuracy averaged over the splits."""
+    return [replace(row[0], cv_accuracy=float(np.mean([c.cv_accuracy for c in row]))) for row in zip(*per_split)]
+
+
+def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, choice: Choice,
+               **extra_params: Any) -> MethodRun:
+    """``method`` with the candidate ``choice`` fitted on the split's training clips and tested
+    (``extra_params`` join the chosen parameters in the run's ``params``)."""
+    classifier = method.split("+", 1)[1]
+    data, key = variants[choice.variant], choice.key
+    train, test = list(data.split.train), list(data.split.test)
     w, pyramid, blocks, n_codebooks = key[1:]
     vectors = data.encodings[key]
     start = time.perf_counter()
-    model = make_classifier(classifier, config, **chosen).fit(vectors[train], data.y_train)
+    model = make_classifier(classifier, config, **choice.params).fit(vectors[train], data.y_train)
     fit_s = time.perf_counter() - start + data.featurize_s + data.encode_s[w]
     start = time.perf_counter()
     y_pred = model.predict(vectors[test])
@@ -488,9 +523,17 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
     params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks,
-              "codebooks": n_codebooks, **chosen, "cv_accuracy": best_score}
+              "codebooks": n_codebooks, **choice.params, "cv_accuracy": choice.cv_accuracy, **extra_params}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
+
+
+def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
+                        refitted: Sequence[Sequence[SplitData]] | None = None) -> MethodRun:
+    """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
+    split (:func:`validation_scores`), refit, test."""
+    choices = validation_scores(variants, method, config, refitted)
+    return fit_choice(variants, method, config, choices[best_index(choices)])
 
 
 def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: EvalConfig) -> MethodRun:
@@ -525,36 +568,83 @@ def evaluate(
     progress: Callable[[str], None] | None = None,
 ) -> list[MethodRun]:
     """Run every method on every split, a split's k-means fits and validation candidates in ``config.workers``
-    processes."""
+    processes (with ``config.shared_choice``, each method's candidate chosen once over all splits)."""
     config = config or EvalConfig()
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
     kinds = {m.split("+")[0] for m in methods if "+" in m}
-    with one_thread():
-        return [run for k, split in enumerate(splits)
-                for run in _evaluate_split(clips, split, f"split {k + 1}/{len(splits)}", methods, kinds, config,
-                                           progress)]
-
-
-def _evaluate_split(clips: Sequence[Clip], split: Split, name: str, methods: Sequence[str], kinds: set[str],
-                    config: EvalConfig, progress: Callable[[str], None] | None) -> list[MethodRun]:
-    """Every method on one split: its features prepared once, each method's grid validated on them."""
     say = progress or (lambda message: None)
+    with one_thread():
+        if config.shared_choice:
+            return _evaluate_shared(clips, splits, methods, kinds, config, say)
+        return [run for k, split in enumerate(splits)
+                for run in _evaluate_split(_prepare(clips, split, f"split {k + 1}/{len(splits)}", kinds, config,
+                                                    say), methods, config, say)]
+
+
+@dataclass
+class _PreparedSplit:
+    name: str
+    clips: list[Clip]
+    variants: list[SplitData]
+    refitted: list[list[SplitData]] | None
+
+
+def _prepare(clips: Sequence[Clip], split: Split, name: str, kinds: set[str], config: EvalConfig,
+             say: Callable[[str], None]) -> _PreparedSplit:
+    """One split's features, once for all methods: per feature variant, and per validation fold if refitted."""
     seed = "" if split.seed is None else f" seed {split.seed}"
-    say(f"{name} {split.subset}{seed}: features")
+    name = f"{name} {split.subset}{seed}"
+    say(f"{name}: features")
     split_clips, split = with_augmented_training(clips, split, config.mirror_train, config.speed_factors)
     variants = config.feature_variants() if kinds else config.feature_variants()[:1]
     prepared = [prepare_split(split_clips, split, config, kinds, len(clips), v) for v in variants]
     refitted = None
     if config.cv_refit and kinds:
-        say(f"{name} {split.subset}{seed}: features per validation fold")
+        say(f"{name}: features per validation fold")
         refitted = prepare_folds(split_clips, split, config, kinds, prepared[0])
+    return _PreparedSplit(name, split_clips, prepared, refitted)
+
+
+def _logged(run: MethodRun) -> MethodRun:
+    seed = "" if run.seed is None else f" seed {run.seed}"
+    log.info("%s %s%s: accuracy %.3f map %.3f", run.subset, run.method, seed, run.accuracy, run.map)
+    return run
+
+
+def _evaluate_split(prepared: _PreparedSplit, methods: Sequence[str], config: EvalConfig,
+                    say: Callable[[str], None]) -> list[MethodRun]:
+    """Every method on one prepared split, each method's grid validated on it."""
     runs = []
     for method in methods:
-        say(f"{name} {split.subset}{seed}: {method}")
-        run = (run_encoding_method(prepared, method, config, refitted) if "+" in method
-               else run_dtw_method(prepared[0], split_clips, method, config))
-        log.info("%s %s%s: accuracy %.3f map %.3f", split.subset, method, seed, run.accuracy, run.map)
-        runs.append(run)
+        say(f"{prepared.name}: {method}")
+        runs.append(_logged(run_encoding_method(prepared.variants, method, config, prepared.refitted)
+                            if "+" in method else run_dtw_method(prepared.variants[0], prepared.clips, method,
+                                                                 config)))
     return runs
+
+
+def _evaluate_shared(clips: Sequence[Clip], splits: Sequence[Split], methods: Sequence[str], kinds: set[str],
+                     config: EvalConfig, say: Callable[[str], None]) -> list[MethodRun]:
+    """Every method on every split, each encoding method's candidate the one of best validation accuracy
+    averaged over the splits; runs in the order :func:`evaluate` gives them without a shared choice."""
+    prepared = [_prepare(clips, split, f"split {k + 1}/{len(splits)}", kinds, config, say)
+                for k, split in enumerate(splits)]
+    runs: dict[tuple[int, str], MethodRun] = {}
+    for method in methods:
+        if "+" not in method:
+            for k, p in enumerate(prepared):
+                say(f"{p.name}: {method}")
+                runs[k, method] = _logged(run_dtw_method(p.variants[0], p.clips, method, config))
+            continue
+        per_split = []
+        for p in prepared:
+            say(f"{p.name}: {method} (validation)")
+            per_split.append(validation_scores(p.variants, method, config, p.refitted))
+        combined = shared_choices(per_split)
+        index = best_index(combined)
+        for k, p in enumerate(prepared):
+            runs[k, method] = _logged(fit_choice(p.variants, method, config, per_split[k][index],
+                                                 shared_cv_accuracy=combined[index].cv_accuracy))
+    return [runs[k, method] for k in range(len(prepared)) for method in methods]
