@@ -252,10 +252,6 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
     assert not msr.cv_refit and not hdm.cv_refit
     assert eval_config(parse(["eval", "hdm05", "--cv-refit", "--cv-folds", "5"])).cv_refit
     assert (msr.cv_repeats, eval_config(parse(["eval", "msr-action3d", "--cv-repeats", "2"])).cv_repeats) == (1, 2)
-    # MSR-Action3D's AS sets choose once for all three unless told otherwise; HDM05's splits each their own.
-    assert (msr.shared_choice, hdm.shared_choice) == (True, False)
-    assert not eval_config(parse(["eval", "msr-action3d", "--no-shared-choice"])).shared_choice
-    assert eval_config(parse(["eval", "hdm05", "--shared-choice"])).shared_choice
     reseeded = eval_config(parse(["eval", "msr-action3d", "--random-state", "1"]))
     assert (msr.random_state, reseeded.random_state) == (0, 1)
     assert eval_config(parse(["eval", "hdm05", "--codebooks", "4"])).codebooks_grid == (4,)

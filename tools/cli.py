@@ -176,15 +176,12 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     # MSR-Action3D's clips are about 40 frames: one codebook's histogram of so few frames is sparse, so it
     # always concatenates eight; elsewhere validation chooses between one and eight.
     short_clips = args.dataset == "msr-action3d"
-    # MSR-Action3D's AS1-AS3 choose once for all three: on its training subjects' nested validation that
-    # chose better than each set alone at the protocol's seeds 0 and 1 (the README's MSR section).
-    shared = args.dataset == "msr-action3d" if args.shared_choice is None else args.shared_choice
     config = evaluation.EvalConfig(adjacency=args.adjacency, n_components=args.components,
                                    cv_by_subject=not args.cv_mixed_subjects, velocity=not args.pose_only,
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
                                    cv_folds=args.cv_folds, cv_repeats=args.cv_repeats, cv_refit=args.cv_refit,
-                                   idf=args.idf, shared_choice=shared,
+                                   idf=args.idf, shared_choice=args.shared_choice,
                                    random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
@@ -355,9 +352,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cv-repeats", type=live.positive_int, default=1,
                    help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
                         "many times the validation fits")
-    p.add_argument("--shared-choice", action=argparse.BooleanOptionalAction,
+    p.add_argument("--shared-choice", action="store_true",
                    help="choose each method's candidate once for all of the protocol's splits, by its validation "
-                        "accuracy averaged over them, instead of per split (default: on for msr-action3d)")
+                        "accuracy averaged over them, instead of per split")
     p.add_argument("--random-state", type=int, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
