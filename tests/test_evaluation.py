@@ -15,9 +15,8 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    Choice, EvalConfig, _cv_accuracies, _cv_folds, _fold_accuracies, _repeated_cv_folds, decision_grid,
-    encode_channels, encode_clips, evaluate, idf_weighted, make_classifier, nested_accuracies, prepare_folds,
-    prepare_split, split_folds,
+    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, decision_grid, encode_channels,
+    encode_clips, evaluate, idf_weighted, make_classifier, prepare_folds, prepare_split, split_folds,
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
@@ -109,9 +108,9 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
         assert all(len(va) and max(va) < len(train) for _, va in folds)
         assert len(views) == len(folds) and all(X.shape == views[0].shape for X in views)
         seen.append(views[0].shape)
-        return [float(len(seen))] * len(folds)
+        return float(len(seen))
 
-    monkeypatch.setattr("tabow.tools.evaluation._fold_accuracies", fake_cv)
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", fake_cv)
     (run,) = evaluate(clips, [split], ["ta-bow+svm-linear"], config)
     # Grid order: variant, then pyramid off (24 values) and on (72); the last candidate scores best.
     assert [shape[1] for shape in seen] == [24, 72, 24, 72]
@@ -239,9 +238,9 @@ def test_the_number_of_codebooks_is_chosen_by_validation(monkeypatch, favoured):
 
     def favouring_cv(estimator, views, y, folds):
         widths.append(views[0].shape[1])
-        return [1.0 if views[0].shape[1] == 8 * favoured else 0.5] * len(folds)
+        return 1.0 if views[0].shape[1] == 8 * favoured else 0.5
 
-    monkeypatch.setattr("tabow.tools.evaluation._fold_accuracies", favouring_cv)
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", favouring_cv)
     (run,) = evaluate(clips, [split], ["bow+svm-linear"], config)
     assert sorted(set(widths)) == [8, 24]
     assert run.params["codebooks"] == favoured and run.params["cv_accuracy"] == 1.0
@@ -283,9 +282,9 @@ def test_refitted_folds_each_validate_on_their_own_encodings(monkeypatch):
 
     def recording_cv(estimator, views, y, folds):
         seen.append(views)
-        return [0.5] * len(folds)
+        return 0.5
 
-    monkeypatch.setattr("tabow.tools.evaluation._fold_accuracies", recording_cv)
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", recording_cv)
     (run,) = evaluate(clips, [split], ["bow+svm-linear"], replace(config, workers=1))
     # One call per (variant, w, C); each fold's view is its own matrix of every training clip.
     assert len(seen) == len(config.feature_variants()) * len(config.svm_c_grid)
@@ -341,8 +340,8 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     config = EvalConfig(dnpdl={"max_iter": 4}, dnpdl_input_power=0.5)
     grid = [{"tau": 0.001, "omega": 0.05}, {"tau": 0.1, "omega": 0.05}, {"tau": 0.3, "omega": 0.0}]
     views = [X] * len(folds)
-    expected = [_fold_accuracies(make_classifier("dnp-dl", config, **params), views, y, folds) for params in grid]
-    assert len({tuple(e) for e in expected}) == 3
+    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), views, y, folds) for params in grid]
+    assert len(set(expected)) == 3
     assert _cv_accuracies("dnp-dl", config, grid, views, y, folds) == expected
 
 
@@ -384,7 +383,7 @@ def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_th
     # One process, so the fake's calls come in order: split a's four candidates (w 6 then 8, each at C 1 then
     # 10), then split b's.  Each split alone prefers another; averaged, w 8 at C 1 wins.
     scores = iter([0.9, 0.2, 0.6, 0.1, 0.1, 0.3, 0.7, 0.8])
-    monkeypatch.setattr("tabow.tools.evaluation._fold_accuracies", lambda *args: [next(scores)] * 3)
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", lambda *args: next(scores))
     config = EvalConfig(word_grid=(6, 8), svm_c_grid=(1.0, 10.0), n_components=4, body_components_grid=(0,),
                         velocity_span_grid=(0.0,), workers=1, shared_choice=shared)
     runs = evaluate(clips, splits, ["ta-bow+svm-linear", "dtw-1nn"], config)
@@ -394,24 +393,8 @@ def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_th
     a, b = runs[0], runs[2]
     chosen = [(run.subset, run.params["n_words"], run.params["C"], run.params["cv_accuracy"]) for run in (a, b)]
     if shared:
-        assert chosen == [("a", 8, 1.0, pytest.approx(0.6)), ("b", 8, 1.0, pytest.approx(0.7))]
+        assert chosen == [("a", 8, 1.0, 0.6), ("b", 8, 1.0, 0.7)]
         assert a.params["shared_cv_accuracy"] == b.params["shared_cv_accuracy"] == pytest.approx(0.65)
-        # Every fold scores a candidate alike here, so choosing on two folds picks what all three pick.
-        assert a.params["nested_cv_accuracy"] == {"per_split": pytest.approx(0.9), "shared": pytest.approx(0.6)}
-        assert b.params["nested_cv_accuracy"] == {"per_split": pytest.approx(0.8), "shared": pytest.approx(0.7)}
     else:
-        assert chosen == [("a", 6, 1.0, pytest.approx(0.9)), ("b", 8, 10.0, pytest.approx(0.8))]
+        assert chosen == [("a", 6, 1.0, 0.9), ("b", 8, 10.0, 0.8)]
         assert "shared_cv_accuracy" not in a.params
-
-
-def test_nested_validation_scores_each_fold_by_the_candidate_the_other_folds_choose():
-    def choices(rows):
-        return [Choice(0, ("ta-bow", 8, False, "off", 1), {}, tuple(r), float(np.mean(r))) for r in rows]
-
-    a = choices([[1.0, 1.0, 0.0], [0.5, 0.5, 0.5], [0.0, 0.0, 1.0]])
-    b = choices([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5], [1.0, 1.0, 1.0]])
-    # Alone, split a's folds 0 and 1 are each left to candidates tied on the other two (the first wins, right on
-    # them), and fold 2 to candidate 0 (wrong on it); split b always takes candidate 2.
-    assert nested_accuracies([a, b], shared=False) == pytest.approx([2 / 3, 1.0])
-    # Together, folds 0 and 1 go to candidate 2 (split b's), fold 2 to a tie the first candidate wins.
-    assert nested_accuracies([a, b], shared=True) == pytest.approx([0.0, 2 / 3])

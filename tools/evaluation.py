@@ -208,34 +208,35 @@ def _repeated_cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, repeats: i
     return chosen
 
 
-def _fold_accuracies(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> list[float]:
-    """Accuracy on each of the given (train, validation) folds; ``views[k]`` (n, D) encodes the clips for fold k."""
+def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> float:
+    """Mean accuracy over the given (train, validation) folds; ``views[k]`` (n, D) encodes the clips for fold k."""
+    if not folds:
+        return float("nan")
     scores = []
     for X, (tr, va) in zip(views, folds):
         model = clone(estimator).fit(X[tr], y[tr])
-        scores.append(float(np.mean(model.predict(X[va]) == y[va])))
-    return scores
+        scores.append(np.mean(model.predict(X[va]) == y[va]))
+    return float(np.mean(scores))
 
 
 def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: Sequence[np.ndarray],
-                   y: np.ndarray, folds: list) -> list[list[float]]:
-    """Validation accuracy of classifier ``name`` on each fold at each parameter set of ``grid``
-    (:func:`decision_grid`).
+                   y: np.ndarray, folds: list) -> list[float]:
+    """Mean validation accuracy of classifier ``name`` at each parameter set of ``grid`` (:func:`decision_grid`).
 
     ``views[k]`` (n, D) are the training split's clip vectors that fold k trains and validates on (the same
     matrix for every fold unless the features are refitted per fold).  DNP-DL's τ and ω are decision
     parameters: its dictionary is learnt once per fold and every (τ, ω) decides over it
     (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
     """
-    if name != "dnp-dl":
-        return [_fold_accuracies(make_classifier(name, config, **params), views, y, folds) for params in grid]
-    scores = np.zeros((len(grid), len(folds)))
-    for f, (X, (tr, va)) in enumerate(zip(views, folds)):
+    if name != "dnp-dl" or not folds:
+        return [_cv_accuracy(make_classifier(name, config, **params), views, y, folds) for params in grid]
+    scores = np.zeros(len(grid))
+    for X, (tr, va) in zip(views, folds):
         model = make_classifier(name, config, **grid[0]).fit(X[tr], y[tr])
         for k, params in enumerate(grid):
             decider = model.with_decision(X[tr], y[tr], **params) if k else model
-            scores[k, f] = np.mean(decider.predict(X[va]) == y[va])
-    return scores.tolist()
+            scores[k] += np.mean(decider.predict(X[va]) == y[va])
+    return list(scores / len(folds))
 
 
 @dataclass
@@ -448,8 +449,8 @@ def encoding_keys(kind: str, config: EvalConfig) -> list[tuple[str, int, bool, s
             for blocks in config.codebook_blocks_grid for n in config.codebooks_grid]
 
 
-def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[list[float]]:
-    """Validation accuracy per fold of each decision-grid point with feature variant ``v`` and encoding ``key``: one
+def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[float]:
+    """Validation accuracy of each decision-grid point with feature variant ``v`` and encoding ``key``: one
     job of :func:`run_encoding_method`'s ``shared_map``."""
     variants, refitted, classifier, config, grid, folds = shared
     train = list(variants[0].split.train)
@@ -461,13 +462,11 @@ def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int
 @dataclass
 class Choice:
     """A candidate of an encoding method: feature variant (an index into the split's variants), encoding key
-    (:func:`encoding_keys`) and classifier parameters, with its accuracy on each validation fold and their
-    mean, which chooses."""
+    (:func:`encoding_keys`) and classifier parameters, with the validation accuracy that chose it."""
 
     variant: int
     key: tuple[str, int, bool, str, int]
     params: dict
-    fold_accuracies: tuple[float, ...]
     cv_accuracy: float
 
 
@@ -488,11 +487,10 @@ def validation_scores(variants: Sequence[SplitData], method: str, config: EvalCo
     shared = (variants, refitted, classifier, config, grid, folds)
     choices = []
     for (v, key), scores in zip(candidates, shared_map(_candidate_scores, shared, candidates, config.workers)):
-        for params, per_fold in zip(grid, scores):
-            score = float(np.mean(per_fold)) if per_fold else float("nan")
+        for params, score in zip(grid, scores):
             log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, variants[v].variant, key[1:], params,
                       score)
-            choices.append(Choice(v, key, params, tuple(per_fold), score))
+            choices.append(Choice(v, key, params, score))
     return choices
 
 
@@ -503,27 +501,8 @@ def best_index(choices: Sequence[Choice]) -> int:
 
 def shared_choices(per_split: Sequence[Sequence[Choice]]) -> list[Choice]:
     """Each candidate of several splits' :func:`validation_scores` (the same candidates in the same order)
-    with its validation accuracy averaged over the splits (and no ``fold_accuracies``: each split has its own)."""
-    return [replace(row[0], fold_accuracies=(), cv_accuracy=float(np.mean([c.cv_accuracy for c in row])))
-            for row in zip(*per_split)]
-
-
-def nested_accuracies(per_split: Sequence[Sequence[Choice]], shared: bool) -> list[float]:
-    """Per split, what choosing by validation is worth on clips the choice did not see: each validation fold
-    scored by the candidate the other folds choose, of its split alone or (``shared``) of all the splits
-    together, averaged over the folds.
-
-    ``per_split`` are the splits' :func:`validation_scores`: the same candidates, each on the same number of
-    folds.
-    """
-    accuracy = np.array([[c.fold_accuracies for c in choices] for choices in per_split])  # (splits, candidates, folds)
-    n_splits, _, n_folds = accuracy.shape
-    nested = np.zeros(n_splits)
-    for f in range(n_folds):
-        others = np.delete(accuracy, f, axis=2).mean(axis=2)
-        picks = np.full(n_splits, np.argmax(others.mean(axis=0))) if shared else np.argmax(others, axis=1)
-        nested += accuracy[np.arange(n_splits), picks, f]
-    return (nested / n_folds).tolist()
+    with its validation accuracy averaged over the splits."""
+    return [replace(row[0], cv_accuracy=float(np.mean([c.cv_accuracy for c in row]))) for row in zip(*per_split)]
 
 
 def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, choice: Choice,
@@ -665,11 +644,7 @@ def _evaluate_shared(clips: Sequence[Clip], splits: Sequence[Split], methods: Se
             per_split.append(validation_scores(p.variants, method, config, p.refitted))
         combined = shared_choices(per_split)
         index = best_index(combined)
-        nested = {"per_split": nested_accuracies(per_split, False), "shared": nested_accuracies(per_split, True)}
-        say(f"{method}: nested validation, choosing per split " + " / ".join(f"{a:.1%}" for a in nested["per_split"])
-            + ", choosing once for all " + " / ".join(f"{a:.1%}" for a in nested["shared"]))
         for k, p in enumerate(prepared):
-            runs[k, method] = _logged(fit_choice(
-                p.variants, method, config, per_split[k][index], shared_cv_accuracy=combined[index].cv_accuracy,
-                nested_cv_accuracy={rule: values[k] for rule, values in nested.items()}))
+            runs[k, method] = _logged(fit_choice(p.variants, method, config, per_split[k][index],
+                                                 shared_cv_accuracy=combined[index].cv_accuracy))
     return [runs[k, method] for k in range(len(prepared)) for method in methods]
