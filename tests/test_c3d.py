@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from c3d_writer import DEC, INTEL, MIPS, write_c3d
+from tabow.models.bundle import ModelBundle
 from tabow.streamer.acclaim import read_asf_amc
 from tabow.streamer.c3d import read_c3d
 from tabow.streamer.clip import load_clip
-from tabow.models.bundle import ModelBundle
 from tabow.streamer.errors import FormatError
 from tabow.streamer.generated import ACTIONS, MotionGenerator
 from tabow.streamer.layouts import HDM05, KINECT_V1

@@ -585,6 +585,8 @@ def evaluate(
 
 @dataclass
 class _PreparedSplit:
+    """One split's features as :func:`_prepare` makes them, named for progress messages."""
+
     name: str
     clips: list[Clip]
     variants: list[SplitData]
@@ -619,9 +621,11 @@ def _evaluate_split(prepared: _PreparedSplit, methods: Sequence[str], config: Ev
     runs = []
     for method in methods:
         say(f"{prepared.name}: {method}")
-        runs.append(_logged(run_encoding_method(prepared.variants, method, config, prepared.refitted)
-                            if "+" in method else run_dtw_method(prepared.variants[0], prepared.clips, method,
-                                                                 config)))
+        if "+" in method:
+            run = run_encoding_method(prepared.variants, method, config, prepared.refitted)
+        else:
+            run = run_dtw_method(prepared.variants[0], prepared.clips, method, config)
+        runs.append(_logged(run))
     return runs
 
 
