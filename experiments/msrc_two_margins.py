@@ -22,7 +22,8 @@ AGAINST_GESTURES = (0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 
 
 def margins(d) -> tuple[float, float]:
-    """The best class's margin over the background and over the best other gesture (1 when absent)."""
+    """The best class's margin over the background and over the best other gesture (a class not scored counts
+    as 0, so its margin is 1); both 0 when the best class is the background or nothing scores."""
     scores = dict(d.scores)
     named = d.scores[0][0]
     first = d.scores[0][1]
@@ -33,8 +34,8 @@ def margins(d) -> tuple[float, float]:
 
 
 def two_gate(rows, background: float, gestures: float):
-    """One stream's ``gated`` rows standing only where both margins clear their thresholds, with a confidence that is
-    ``margin_confidence`` above the single threshold 0 (so ``f1`` at threshold 0 reads the gate alone)."""
+    """One stream's ``gated`` rows, each standing only where both margins clear their thresholds; the confidence
+    is left as it is, for the peaks (``f1`` at threshold 0 then applies this gate alone)."""
     out = []
     for d, named, margin, stands in rows:
         over_background, over_gestures = margins(d)
