@@ -386,7 +386,7 @@ class HysteresisSmoother:
         A confidence peaks when the window covers the performance best, which
         for some actions comes before the moment a user means (on MSRC-12's
         development persons bows peak 0.2-0.6 s before their action points,
-        see ``StreamEvalConfig.action_delay_target_s``); the event is
+        see ``Msrc12Config.action_delay_target_s``); the event is
         held until the first decision that late, whatever the label does
         meanwhile, and :meth:`reset` reports the ones still held.
     """

@@ -221,7 +221,7 @@ class StreamRecognizer:
         which its null threshold was calibrated; 0: the margin alone).  The
         window a decision goes by is the one of highest confidence.  On
         MSRC-12's development persons at DNP-DL τ = 0.001 the margin alone told
-        performances from the rest better (see ``StreamEvalConfig``).
+        performances from the rest better (see ``Msrc12Config``).
     stream : str
         Stream name put into decisions.
     frame_path : FramePath, optional

@@ -1,4 +1,4 @@
-"""MSRC-12: one fold's choice on its development persons, with StreamEvalConfig fields overridden from JSON.
+"""MSRC-12: one fold's choice on its development persons, with Msrc12Config fields overridden from JSON.
 
     python experiments/msrc_dev.py --data ../shared/data --fold 0 \\
         '{"taus": [0.01, 0.03, 0.1], "wide_thresholds": true, "body_components": [0], "neighbor_vetoes": [true]}'
@@ -18,14 +18,14 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import person_folds, select_live_settings
-from tabow.tools.stream_eval import StreamEvalConfig
 
 WIDE = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7)
 
 
 def config_fields(overrides: dict) -> dict:
-    """StreamEvalConfig field values from parsed JSON: lists become the tuples the config holds."""
+    """Msrc12Config field values from parsed JSON: lists become the tuples the config holds."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
 
 
@@ -42,7 +42,7 @@ def main() -> None:
         logging.getLogger(name).setLevel(logging.WARNING)
     overrides = json.loads(args.overrides)
     wide = overrides.pop("wide_thresholds", False)
-    config = replace(StreamEvalConfig(), **config_fields(overrides))
+    config = replace(Msrc12Config(), **config_fields(overrides))
     if wide:
         config.tau_null_thresholds = {tau: WIDE for tau in config.taus if tau >= 0.01}
     root = str(dataset_dir("msrc12", args.data))

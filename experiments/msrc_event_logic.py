@@ -16,11 +16,12 @@ from dataclasses import replace
 
 from msrc_folds import ensemble_config, fold_arguments, replayed_candidate
 from tabow.engine.decisions import HysteresisSmoother, PeakDetector, neighbor_vetoes
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import BACKGROUND, detected_run, point_row
-from tabow.tools.stream_eval import StreamEvalConfig, detections, powered_confidence
+from tabow.tools.stream_eval import detections, powered_confidence
 
 THRESHOLDS = (0.2, 0.25, 0.3)
-TOLERANCE_S = StreamEvalConfig().tolerance_s
+TOLERANCE_S = Msrc12Config().tolerance_s
 ENGINE = {"enter": 2, "exit": 3, "drop": 0.1, "dip": 0.15, "refractory_s": 1.5}
 CHANGES = {"enter": (1, 3), "exit": (1, 2, 5, 8), "drop": (0.05, 0.2, 0.3), "dip": (0.1, 0.25, 0.35),
            "refractory_s": (1.0, 1.25, 1.75, 2.0)}

@@ -16,9 +16,10 @@ import threadpoolctl
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import (BACKGROUND, candidate_bundles, development_split, person_folds, point_row,
                                      point_run, stream_name)
-from tabow.tools.stream_eval import StreamEvalConfig, replay, smooth_again
+from tabow.tools.stream_eval import replay, smooth_again
 
 
 def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentParser:
@@ -35,16 +36,16 @@ def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentPars
     return parser
 
 
-def ensemble_config(args: argparse.Namespace) -> StreamEvalConfig:
+def ensemble_config(args: argparse.Namespace) -> Msrc12Config:
     """The candidate every fold of the protocol chose (both frame-feature variants as one ensemble, 40 atoms
     per class) at ``args.taus``; logs warnings only and runs BLAS on one thread, as ``tabow`` does (two
     threads spin against each other on the shared 2-core machine)."""
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    return replace(StreamEvalConfig(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    return replace(Msrc12Config(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
 
 
-def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tuple[list[Any], list[Any]]:
+def fold_development_split(data: str, fold: int, config: Msrc12Config) -> tuple[list[Any], list[Any]]:
     """The fitting and development streams inside the training persons of leave-persons-out fold ``fold``."""
     root = str(dataset_dir("msrc12", data))
     persons = sorted({s.person for s in load_msrc12(root)})
@@ -53,7 +54,7 @@ def fold_development_split(data: str, fold: int, config: StreamEvalConfig) -> tu
     return fit, dev
 
 
-def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig, threshold: float,
+def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Msrc12Config, threshold: float,
            veto: bool, still: bool = True, power: float = 1.0) -> float:
     """Action-point F1 over ``dev`` of decisions (from an engine without a threshold) re-derived at ``threshold``
     (``still``: with the stillness gate the decisions carry; ``power``: the engine's concentration power; see
@@ -66,7 +67,7 @@ def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Strea
 THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)
 
 
-def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: StreamEvalConfig) -> list[list[Any]]:
+def replay_ensemble(dev: Sequence[Any], bundles: Sequence[Any], config: Msrc12Config) -> list[list[Any]]:
     """Every development stream's decisions from an engine ensemble of ``bundles`` (the first leads), without a
     threshold, at the protocol's FISTA budget; every class's score is kept (``top_k``)."""
     first, *members = bundles
@@ -85,10 +86,10 @@ class ReplayedCandidate:
     dev: list[Any]
     decisions: list[list[Any]]
     classes: list[str]
-    config: StreamEvalConfig
+    config: Msrc12Config
 
 
-def replayed_candidate(data: str, fold: int, config: StreamEvalConfig) -> ReplayedCandidate:
+def replayed_candidate(data: str, fold: int, config: Msrc12Config) -> ReplayedCandidate:
     """Fold ``fold``'s development persons replayed through the first candidate of ``config``; prints how long
     training and replay took."""
     start = time.time()
@@ -106,7 +107,7 @@ def replayed_on_command_line(description: str) -> ReplayedCandidate:
     return replayed_candidate(args.data, args.fold, ensemble_config(args))
 
 
-def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: StreamEvalConfig,
+def print_sweep(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Msrc12Config,
                 still: bool = True) -> None:
     """The development F1 at every threshold of :data:`THRESHOLDS`, without and with the neighbour veto
     (``still``: with the stillness gate the decisions carry)."""

@@ -17,9 +17,9 @@ from tabow.engine.stillness import calibrate_still_threshold, window_spreads
 from tabow.models.frames import usable_frames
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import (BACKGROUND, gesture_still_threshold, msrc12_train_config, msrc12_training_clips,
                                      person_folds)
-from tabow.tools.stream_eval import StreamEvalConfig
 from tabow.tools.training import train_bundle
 
 from msrc_folds import fold_arguments
@@ -28,7 +28,7 @@ from msrc_folds import fold_arguments
 def main() -> None:
     args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
     root = dataset_dir("msrc12", args.data)
-    config = StreamEvalConfig()
+    config = Msrc12Config()
     streams = load_msrc12(root)
     every = [c for c in msrc12_training_clips(streams, config, len(streams) * 100) if c.label != BACKGROUND]
     usable = [int(usable_frames(c).sum()) for c in every]

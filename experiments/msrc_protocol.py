@@ -1,4 +1,4 @@
-"""MSRC-12: the whole leave-persons-out protocol of ``tabow eval msrc12`` with StreamEvalConfig fields from JSON.
+"""MSRC-12: the whole leave-persons-out protocol of ``tabow eval msrc12`` with Msrc12Config fields from JSON.
 
     python experiments/msrc_protocol.py --data ../shared/data --json msrc12-atoms.json '{"dnpdl_atoms": [null, 40]}'
 

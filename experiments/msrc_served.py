@@ -18,15 +18,15 @@ from pathlib import Path
 
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir, main as tabow
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import person_folds
-from tabow.tools.stream_eval import StreamEvalConfig
 
 from msrc_folds import fold_arguments
 
 def main() -> None:
     args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
     persons = sorted({s.person for s in load_msrc12(dataset_dir("msrc12", args.data))})
-    test = person_folds(persons, StreamEvalConfig().folds)[args.fold]
+    test = person_folds(persons, Msrc12Config().folds)[args.fold]
     subjects = [f"p{p:02d}" for p in persons if p not in test]
     with tempfile.TemporaryDirectory() as folder:
         lead, member = Path(folder) / "msrc12.npz", Path(folder) / "msrc12-body.npz"

@@ -145,7 +145,8 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,
                                                                                        capsys):
     from tabow.streamer.datasets import load_msrc12
-    from tabow.tools import msrc12_eval, stream_eval
+    from tabow.tools import msrc12_eval
+    from tabow.tools.msrc12_config import Msrc12Config
     from tabow.tools.msrc12_eval import BACKGROUND
     from tabow.tools.stream_eval import replay
     from tabow.tools.training import train_bundle
@@ -159,7 +160,7 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
     assert trained.featurizer.get_params()["velocity_span_s"] == 0.2
     assert trained.classifier.dictionary.shape[1] <= 13 * 10
     # What a fold of the evaluation trains on the same persons, its threshold left to the fold's choice.
-    config = stream_eval.StreamEvalConfig()
+    config = Msrc12Config()
     clips = msrc12_eval.msrc12_training_clips(load_msrc12(msrc12_dir, persons=[1]), config, 300)
     fold = train_bundle(clips, msrc12_eval.msrc12_train_config(config, calibrate_null=False, n_atoms=10,
                                                                features=config.feature_candidates()[0]))

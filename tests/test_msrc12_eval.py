@@ -10,11 +10,12 @@ import pytest
 
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools import msrc12_eval, stream_commands, stream_eval
+from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.training import train_bundle
 
 
 def test_msrc12_feature_candidates_reach_the_trained_bundles():
-    config = stream_eval.StreamEvalConfig(body_components=(0, 8, 0), velocity_spans=(0.0, 0.2))
+    config = Msrc12Config(body_components=(0, 8, 0), velocity_spans=(0.0, 0.2))
     candidates = config.feature_candidates()
     # Every combination once, in the order that breaks ties (the simpler first).
     assert [(f.body_components, f.velocity_span_s) for f in candidates] == [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)]
@@ -24,7 +25,7 @@ def test_msrc12_feature_candidates_reach_the_trained_bundles():
 
 
 def test_msrc12_atom_candidates_reach_the_trained_bundles():
-    config = stream_eval.StreamEvalConfig(
+    config = Msrc12Config(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         taus=(0.01,), dnpdl_atoms=(None, 3), train={"dnpdl": {"max_iter": 2, "code_iter": 50}})
     train = config.train_config((1.0,), tau=0.01, n_atoms=3)
@@ -41,7 +42,7 @@ def test_msrc12_atom_candidates_reach_the_trained_bundles():
 def test_msrc12_default_candidates_are_the_measured_ones():
     # The README's MSRC-12 figures come from these defaults: both frame features with a 0.2 s span,
     # chosen per fold, with the cap and FISTA budget every fold chose before.
-    config = stream_eval.StreamEvalConfig()
+    config = Msrc12Config()
     assert [(f.body_components, f.velocity_span_s) for f in config.feature_candidates()] == [(0, 0.2), (8, 0.2)]
     assert (config.max_per_class, config.code_iters) == ((300,), (30,))
     assert config.dnpdl_atoms == (None, 40) and config.feature_ensembles == (False, True)
@@ -75,7 +76,7 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
     streams = _gesture_streams([1, 2, 3])
     # τ = 1 codes every window as zero (no class stands out: rejection score 0, nothing detected); it is the
     # first candidate, so choosing 0.01 is the development persons' F1, not the tie-break.
-    config = stream_eval.StreamEvalConfig(
+    config = Msrc12Config(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         code_iters=(8,), taus=(1.0, 0.01), null_thresholds=(0.05,), tau_null_thresholds={0.01: (0.0, 0.05, 0.1)},
         concentration_powers=(1.0,), dnpdl_atoms=(None,), workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
@@ -132,7 +133,7 @@ def test_msrc12_fold_reports_actions_later_by_the_delays_its_development_persons
     # One development person with three performances per gesture: too few for the protocol's guard.
     monkeypatch.setattr(msrc12_eval, "ACTION_DELAY_MIN_DETECTIONS", 1)
     streams = _gesture_streams([1, 2, 3])
-    config = stream_eval.StreamEvalConfig(
+    config = Msrc12Config(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         code_iters=(8,), taus=(0.01,), null_thresholds=(0.0, 0.05), tau_null_thresholds={},
         concentration_powers=(1.0,), dnpdl_atoms=(None,), workers=1, action_delay_target_s=3.0,
@@ -159,7 +160,7 @@ def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():
     from tabow.engine.stillness import window_spreads
 
     streams = _gesture_streams([1, 2, 3])
-    config = stream_eval.StreamEvalConfig(
+    config = Msrc12Config(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
         code_iters=(8,), taus=(0.01,), tau_null_thresholds={0.01: (0.0, 0.1)}, dnpdl_atoms=(None,),
         neighbor_vetoes=(False,), feature_ensembles=(False,), workers=1, still_quantile=0.3,
@@ -184,7 +185,7 @@ def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():
 
 def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
     streams = _gesture_streams([1, 2, 3])
-    config = stream_eval.StreamEvalConfig(
+    config = Msrc12Config(
         n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0, 4), velocity_spans=(0.2,),
         code_iters=(8,), taus=(0.01,), null_thresholds=(0.05,), tau_null_thresholds={}, dnpdl_atoms=(None,),
         neighbor_vetoes=(False,), feature_ensembles=(True,), workers=1,
@@ -206,7 +207,7 @@ def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
 
 def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():
     streams = _gesture_streams([1])
-    plain = stream_eval.StreamEvalConfig()
+    plain = Msrc12Config()
     base = msrc12_eval.msrc12_training_clips(streams, plain, 2)
     augmented = msrc12_eval.msrc12_training_clips(
         streams, dataclasses.replace(plain, instance_shifts_s=(-0.2, 0.2), speed_factors=(0.8, 1.25)), 2)
@@ -231,7 +232,7 @@ def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():
 def test_msrc12_default_taus_have_thresholds_in_their_scores_range():
     # At τ = 0.01 the development rejection scores are about 4 times those at 0.001 (medians 0.12-0.22
     # against 0.03-0.07), so each τ has its own candidates; the current τ comes first and wins ties.
-    config = stream_eval.StreamEvalConfig()
+    config = Msrc12Config()
     assert config.taus == (0.001, 0.01)
     assert config.thresholds_at(0.001) == config.null_thresholds and max(config.thresholds_at(0.001)) == 0.1
     assert (min(config.thresholds_at(0.01)), max(config.thresholds_at(0.01))) == (0.1, 0.5)
@@ -259,3 +260,18 @@ def test_msrc12_dnpdl_atoms_flag_leaves_one_candidate():
     args = build_parser().parse_args(["eval", "msrc12", "--dnpdl-atoms", "30"])
     assert stream_commands.config_from_args(args).dnpdl_atoms == (30,)
     assert stream_commands.config_from_args(build_parser().parse_args(["eval", "msrc12"])).dnpdl_atoms == (None, 40)
+
+
+def test_only_msrc12_configs_carry_the_msrc12_candidates():
+    from tabow.tools.cli import build_parser
+
+    flags = ["--taus", "0.01", "--tolerance", "0.5", "--folds", "3", "--words", "32", "--enter", "4"]
+    msrc12 = stream_commands.config_from_args(build_parser().parse_args(["eval", "msrc12", *flags]))
+    assert isinstance(msrc12, Msrc12Config)
+    assert (msrc12.taus, msrc12.tolerance_s, msrc12.folds, msrc12.n_words, msrc12.enter) == ((0.01,), 0.5, 3, 32, 4)
+    for protocol in ("cmu-mocap6", "stream", "hdm05"):
+        config = stream_commands.config_from_args(build_parser().parse_args(["eval", protocol, *flags]))
+        # What a run writes as its JSON's config: the shared fields, which the flags set, and no MSRC-12 field.
+        written = dataclasses.asdict(config)
+        assert not isinstance(config, Msrc12Config) and "taus" not in written and "tolerance_s" not in written
+        assert (written["n_words"], written["enter"]) == (32, 4)

@@ -114,7 +114,7 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
                   up: str | None = None) -> tuple[list, TrainConfig]:
     """The clips ``tabow train`` trains on and the dataset's training defaults (``up``: C3D files' up axis).
 
-    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.stream_eval`): each gesture instance
+    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.msrc12_eval`): each gesture instance
     around an action point, and the background between them as a class whose decisions are no action, with
     1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
     instances' spreads, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING` says.  CMU mocap6's are its
@@ -133,13 +133,14 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects, up), TrainConfig()
     from tabow.streamer.datasets import load_msrc12
-    from tabow.tools import msrc12_eval, stream_eval
+    from tabow.tools import msrc12_eval
+    from tabow.tools.msrc12_config import Msrc12Config
 
     root = dataset_dir(dataset, data)
     streams = [s for s in load_msrc12(root) if not subjects or s.clip.subject in set(subjects)]
     if not streams:
         raise SystemExit(f"tabow: no MSRC-12 streams found in {root}")
-    config = stream_eval.StreamEvalConfig()
+    config = Msrc12Config()
     clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
     train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
     return clips, replace(train, serving=msrc12_eval.MSRC12_SERVING)

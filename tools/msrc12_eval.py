@@ -27,9 +27,9 @@ from tabow.streamer.clip import Clip
 
 from . import stream_metrics
 from .augmentation import resample_speed
+from .msrc12_config import Msrc12Config
 from .reports import pyplot, save_figure
-from .stream_eval import (METHOD, FrameFeatures, StreamEvalConfig, cut, detections, replay,
-                          resmoothed_detections)
+from .stream_eval import METHOD, FrameFeatures, cut, detections, replay, resmoothed_detections
 from .training import TrainConfig, still_threshold_of, train_bundle, train_bundles
 from .workers import map_jobs
 
@@ -41,7 +41,7 @@ BACKGROUND = "background"
 MSRC12_SERVING = ServingSettings(code_iter=30, neighbor_veto=True, concentration_power=0.0, null_threshold=0.25)
 
 
-def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig, max_per_class: int) -> list[Clip]:
+def msrc12_training_clips(streams: Sequence[Any], config: Msrc12Config, max_per_class: int) -> list[Clip]:
     """Gesture instances around each action point, and background spans far from all of them (``max_per_class``
     of each label at most), each kept instance with its time-shifted and speed-resampled copies.
 
@@ -70,7 +70,7 @@ def msrc12_training_clips(streams: Sequence[Any], config: StreamEvalConfig, max_
     return [r for c in kept for r in (c, *(resample_speed(c, f) for f in config.speed_factors))]
 
 
-def _instance(stream: Any, point_s: float, config: StreamEvalConfig, shift_s: float) -> Clip | None:
+def _instance(stream: Any, point_s: float, config: Msrc12Config, shift_s: float) -> Clip | None:
     """The gesture instance ``[ap - before_s, ap + after_s]`` moved by ``shift_s``; None under two frames."""
     start = point_s - config.before_s + shift_s
     a, b = np.searchsorted(stream.times, [start, point_s + config.after_s + shift_s])
@@ -134,7 +134,7 @@ class LiveSettings:
     action_delays: tuple[tuple[str, float], ...] = ()
 
 
-def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: StreamEvalConfig,
+def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: Msrc12Config,
                 max_streams: int | None, gestures: list[int] | None = None,
                 ) -> tuple[list[PointRun], LiveSettings | None]:
     """Train on ``train_persons``' streams, replay (up to ``max_streams`` of) ``test_persons``' (of ``gestures``).
@@ -150,7 +150,7 @@ def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], co
     return msrc12_replay(bundle, test, config, code_iter, members=members, **fold_options(chosen)), chosen
 
 
-def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
+def msrc12_fold_bundle(train: Sequence[Any], config: Msrc12Config,
                        ) -> tuple[Any, int, LiveSettings | None, list[Any]]:
     """The bundle (and ensemble members) a fold's test streams are replayed into, trained on all its ``train`` streams.
 
@@ -183,7 +183,7 @@ def msrc12_fold_bundle(train: Sequence[Any], config: StreamEvalConfig,
         members
 
 
-def msrc12_train_config(config: StreamEvalConfig, **options: Any) -> TrainConfig:
+def msrc12_train_config(config: Msrc12Config, **options: Any) -> TrainConfig:
     """The :class:`TrainConfig` of an MSRC-12 bundle (``options``: those of ``StreamEvalConfig.train_config``):
     1 s windows, the background between gestures a class whose decisions are no action, and (when it
     calibrates) the stillness threshold the ``still_quantile`` of the gesture instances' spreads."""
@@ -205,7 +205,7 @@ def fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
                                       "action_delays": dict(chosen.action_delays)}
 
 
-def select_live_settings(streams: Sequence[Any], config: StreamEvalConfig) -> LiveSettings:
+def select_live_settings(streams: Sequence[Any], config: Msrc12Config) -> LiveSettings:
     """The candidate cap, features, τ, threshold and FISTA budget of best action-point F1 on held-out training persons.
 
     Ties go to the smaller cap, then the single features before their ensemble, then the earlier features,
@@ -283,7 +283,7 @@ def action_delays_for(streams: Sequence[Any], found: Sequence[tuple[np.ndarray, 
     return {label: d for label, d in sorted(delays.items()) if d > 0}
 
 
-def development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tuple[list[Any], list[Any], set[int]]:
+def development_split(streams: Sequence[Any], config: Msrc12Config) -> tuple[list[Any], list[Any], set[int]]:
     """Streams that fit the candidate bundles, development streams (the last fifth of the persons), those persons."""
     persons = sorted({s.person for s in streams})
     dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
@@ -294,7 +294,7 @@ def development_split(streams: Sequence[Any], config: StreamEvalConfig) -> tuple
     return fit, dev, dev_persons
 
 
-def candidate_bundles(fit: Sequence[Any], config: StreamEvalConfig,
+def candidate_bundles(fit: Sequence[Any], config: Msrc12Config,
                        ) -> Iterator[tuple[LiveSettings, Any, list[Any]]]:
     """Per cap, features, atoms and τ (in tie-break order), the settings so far, the bundle trained on ``fit``
     and its ensemble members (then the ensembles of every features candidate, per atoms and τ)."""
@@ -333,7 +333,7 @@ def describe_settings(settings: LiveSettings) -> str:
             + "".join(f"/{label} +{d:g} s" for label, d in settings.action_delays))
 
 
-def msrc12_replay(bundle: Any, streams: Sequence[Any], config: StreamEvalConfig,
+def msrc12_replay(bundle: Any, streams: Sequence[Any], config: Msrc12Config,
                   code_iter: int = LIVE_CODE_ITER, **engine_options: Any) -> list[PointRun]:
     """Replay MSRC-12 streams (``code_iter`` FISTA steps per decision, further ``engine_options``) and collect
     action points and detections.
@@ -399,7 +399,7 @@ def _latency(latencies: np.ndarray) -> dict[str, float | None]:
     return {"latency_median_s": float(np.median(latencies)), "latency_p90_s": float(np.percentile(latencies, 90))}
 
 
-def evaluate_msrc12(root: str, persons: Sequence[int], config: StreamEvalConfig, max_streams: int | None,
+def evaluate_msrc12(root: str, persons: Sequence[int], config: Msrc12Config, max_streams: int | None,
                     say: Callable[[str], None], gestures: Sequence[int] | None = None,
                     ) -> tuple[dict[str, Any], list[PointRun]]:
     """Leave-persons-out folds over ``persons`` (streams of ``gestures``, default all); one row over all."""

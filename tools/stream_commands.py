@@ -18,6 +18,7 @@ from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 
 from . import cmu_eval, msrc12_eval
+from .msrc12_config import Msrc12Config
 from .reports import write_json
 from .stream_eval import (FrameRun, StreamEvalConfig, clip_replay_row, cut, downsample, frame_row, markdown_table,
                           plot_frame_runs, run_frames)
@@ -25,40 +26,42 @@ from .training import TrainConfig, train_bundle
 
 
 def config_from_args(args: Any) -> StreamEvalConfig:
-    """The protocol parameters given on the command line (defaults where absent)."""
-    config = StreamEvalConfig(adjacency=getattr(args, "adjacency", "run") or "run")
-    for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("workers", "workers"),
-                            ("enter", "enter"), ("exit", "exit"), ("dev_streams", "dev_streams"),
+    """The protocol parameters given on the command line (defaults where absent): for ``tabow eval msrc12`` an
+    :class:`Msrc12Config`, whose folds choose among the candidates its flags give."""
+    msrc12 = getattr(args, "dataset", None) == "msrc12"
+    config = (Msrc12Config if msrc12 else StreamEvalConfig)(adjacency=getattr(args, "adjacency", "run") or "run")
+    for name, attribute in (("workers", "workers"), ("enter", "enter"), ("exit", "exit"),
                             ("decision_rate_hz", "decision_rate"), ("seed", "random_state")):
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
     if getattr(args, "words", None):
         config.n_words = int(args.words[0])
+    if getattr(args, "windows", None):
+        config.window_lengths_s = tuple(float(w) for w in args.windows)
+    return _msrc12_candidates(args, config) if msrc12 else config
+
+
+def _msrc12_candidates(args: Any, config: Msrc12Config) -> Msrc12Config:
+    """``config`` with the MSRC-12 folds' tolerance, folds and candidates the command line gives."""
+    for name, attribute in (("tolerance_s", "tolerance"), ("folds", "folds"), ("dev_streams", "dev_streams")):
+        value = getattr(args, attribute, None)
+        if value is not None:
+            setattr(config, name, value)
     if getattr(args, "null_thresholds", None) is not None:
         # Thresholds given on the command line are every τ's and concentration power's candidates.
         config.null_thresholds = tuple(args.null_thresholds)
         config.tau_null_thresholds, config.power_null_thresholds = {}, {}
-    if getattr(args, "taus", None):
-        config.taus = tuple(args.taus)
-    if getattr(args, "neighbor_veto", None):
-        config.neighbor_vetoes = tuple(bool(v) for v in args.neighbor_veto)
-    if getattr(args, "concentration_powers", None):
-        config.concentration_powers = tuple(args.concentration_powers)
-    if getattr(args, "feature_ensemble", None):
-        config.feature_ensembles = tuple(bool(v) for v in args.feature_ensemble)
-    if getattr(args, "code_iters", None):
-        config.code_iters = tuple(args.code_iters)
-    if getattr(args, "max_per_class", None):
-        config.max_per_class = tuple(args.max_per_class)
+    candidates = (("taus", "taus", float), ("neighbor_vetoes", "neighbor_veto", bool),
+                  ("concentration_powers", "concentration_powers", float),
+                  ("feature_ensembles", "feature_ensemble", bool), ("code_iters", "code_iters", int),
+                  ("max_per_class", "max_per_class", int), ("body_components", "body_components", int),
+                  ("velocity_spans", "velocity_span", float))
+    for name, attribute, kind in candidates:
+        if getattr(args, attribute, None):
+            setattr(config, name, tuple(kind(v) for v in getattr(args, attribute)))
     if getattr(args, "dnpdl_atoms", None):
         config.dnpdl_atoms = (args.dnpdl_atoms,)
-    if getattr(args, "body_components", None):
-        config.body_components = tuple(args.body_components)
-    if getattr(args, "velocity_span", None):
-        config.velocity_spans = tuple(args.velocity_span)
-    if getattr(args, "windows", None):
-        config.window_lengths_s = tuple(float(w) for w in args.windows)
     return config
 
 
@@ -133,7 +136,7 @@ def _served_value(args: Any, attribute: str, flag: str) -> Any:
     return values[0]
 
 
-def _run_msrc12(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
+def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     """``tabow eval msrc12``: (protocol name, result row, runs) of the folds, or of ``--model`` served."""
     from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
 
