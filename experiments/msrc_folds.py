@@ -59,9 +59,15 @@ def dev_f1(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Msrc1
     """Action-point F1 over ``dev`` of decisions (from an engine without a threshold) re-derived at ``threshold``
     (``still``: with the stillness gate the decisions carry; ``power``: the engine's concentration power; see
     ``smooth_again``)."""
-    options = config.engine_options()
-    return point_row([point_run(s, smooth_again(d, threshold, options, veto, still, power, (BACKGROUND,)), threshold)
+    return point_row([point_run(s, rethresholded(d, config, threshold, veto, still, power), threshold)
                       for s, d in zip(dev, decisions)], config.tolerance_s)["f1"]
+
+
+def rethresholded(decisions: Sequence[Any], config: Msrc12Config, threshold: float, veto: bool, still: bool = True,
+                  power: float = 1.0) -> list[Any]:
+    """One stream's decisions (from an engine without a threshold) as the engine at ``threshold``, ``veto``,
+    ``still`` and concentration power ``power`` makes them, the background no action (``smooth_again``)."""
+    return smooth_again(decisions, threshold, config.engine_options(), veto, still, power, (BACKGROUND,))
 
 
 THRESHOLDS = (0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.08, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5)

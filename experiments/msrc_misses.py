@@ -17,38 +17,38 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-from msrc_folds import replayed_on_command_line
+from msrc_folds import replayed_on_command_line, rethresholded
 from tabow.tools import stream_metrics
-from tabow.tools.msrc12_eval import BACKGROUND, point_run
-from tabow.tools.stream_eval import smooth_again
+from tabow.tools.msrc12_eval import point_run
 
 THRESHOLD = 0.25
-CAUSES = ("event 1-2 s away", "adopted, no event", "raw label, never adopted", "on top, rejected", "never on top")
+CAUSES = ("event taken by another point", "event 1-2 s away", "adopted, no event", "raw label, never adopted", "on top, rejected", "never on top")
 
 
 def cause(decisions, times: np.ndarray, detections: np.ndarray, point_s: float, gesture: str,
           tolerance_s: float) -> str:
     """Why the action point of ``gesture`` at ``point_s`` was missed (one of :data:`CAUSES`)."""
-    if np.any(np.abs(detections - point_s) <= 2.0):
+    if np.any(np.abs(detections - point_s) <= tolerance_s):
         return CAUSES[0]
+    if np.any(np.abs(detections - point_s) <= 2.0):
+        return CAUSES[1]
     near = [d for d, t in zip(decisions, times) if abs(t - point_s) <= tolerance_s]
     if any(d.label == gesture for d in near):
-        return CAUSES[1]
-    if any(d.raw_label == gesture for d in near):
         return CAUSES[2]
-    if any(d.scores and d.scores[0][0] == gesture for d in near):
+    if any(d.raw_label == gesture for d in near):
         return CAUSES[3]
-    return CAUSES[4]
+    if any(d.scores and d.scores[0][0] == gesture for d in near):
+        return CAUSES[4]
+    return CAUSES[5]
 
 
 def main() -> None:
     replayed = replayed_on_command_line(__doc__.splitlines()[0])
     tolerance = replayed.config.tolerance_s
-    options = replayed.config.engine_options()
     causes: dict[str, Counter] = defaultdict(Counter)
     matched, beyond = [], []
     for stream, raw in zip(replayed.dev, replayed.decisions):
-        decisions = smooth_again(raw, THRESHOLD, options, True, True, 0.0, (BACKGROUND,))
+        decisions = rethresholded(raw, replayed.config, THRESHOLD, veto=True, power=0.0)
         run = point_run(stream, decisions, THRESHOLD)
         scores = stream_metrics.match_action_points(run.truth_times, run.truth_labels, run.det_times,
                                                     run.det_labels, tolerance)
