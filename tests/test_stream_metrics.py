@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 
 import numpy as np
@@ -28,13 +29,13 @@ def frames(*runs: tuple[str, int]) -> np.ndarray:
 # detections: a@1.1, a@1.9, a@2.05, b@5.6, a@8.2, b@8.25; tolerance 0.3
 # same-label pairs within 0.3: (t0,d0) 0.1, (t1,d1) 0.1, (t1,d2) 0.05, (t3,d5) 0.25
 #   (b@5.6 is 0.6 from b@5.0; a@8.2 has the wrong label for b@8.0)
-# greedy, closest first: (t1,d2); then the 0.1 tie goes to the earlier truth: (t0,d0); (t1,d1) is skipped
-#   because t1 is taken; then (t3,d5).
+# the largest one-to-one set holds t0, t1 and t3 (t2 has no pair): t0 with d0, t3 with d5, and t1 with d2
+#   rather than d1, the nearer of its two (total 0.4 against 0.45).
 TRUTH_T, TRUTH_L = [1.0, 2.0, 5.0, 8.0], ["a", "a", "b", "b"]
 DET_T, DET_L = [1.1, 1.9, 2.05, 5.6, 8.2, 8.25], ["a", "a", "a", "b", "a", "b"]
 
 
-def test_action_points_greedy_matching_and_scores():
+def test_action_points_maximum_matching_and_scores():
     scores = match_action_points(TRUTH_T, TRUTH_L, DET_T, DET_L, tolerance_s=0.3)
     np.testing.assert_array_equal(scores.matches, [[0, 0], [1, 2], [3, 5]])
     np.testing.assert_allclose(scores.latencies_s, [0.1, 0.05, 0.25])
@@ -58,11 +59,49 @@ def test_action_points_to_dict_is_json_with_latency_statistics():
 
 
 def test_one_detection_matches_one_action_point_and_tolerance_is_inclusive():
-    # two true a's at 0.0 and 1.0, one detection at 0.5: both exactly 0.5 away; the tie goes to truth 0
+    # two true a's at 0.0 and 1.0, one detection at 0.5: both exactly 0.5 away; it matches one of them
     scores = match_action_points([0.0, 1.0], ["a", "a"], [0.5], ["a"], tolerance_s=0.5)
-    np.testing.assert_array_equal(scores.matches, [[0, 0]])
+    assert len(scores.matches) == 1 and scores.matches[0, 1] == 0
     assert (scores.overall.precision, scores.overall.recall) == (1.0, 0.5)
     assert match_action_points([0.0], ["a"], [0.5], ["a"], tolerance_s=0.49).overall.n_matched == 0
+
+
+def test_matching_pairs_what_closest_first_would_leave_unmatched():
+    # a@0 and a@1.5 with detections at 0.8 and 2.4, tolerance 1: the closest pair (1.5, 0.8) first would
+    # leave 0 and 2.4 with nothing; the one-to-one matching pairs 0 with 0.8 and 1.5 with 2.4
+    scores = match_action_points([0.0, 1.5], ["a", "a"], [0.8, 2.4], ["a", "a"], tolerance_s=1.0)
+    np.testing.assert_array_equal(scores.matches, [[0, 0], [1, 1]])
+    np.testing.assert_allclose(scores.latencies_s, [0.8, 0.9])
+    assert scores.overall.f1 == 1.0
+
+
+def _largest_matching_brute_force(truth_t, truth_l, det_t, det_l, tolerance_s):
+    """The size of the largest one-to-one matching and its least total distance, over every assignment."""
+    best = (0, 0.0)
+    for chosen in itertools.product(range(-1, len(det_t)), repeat=len(truth_t)):
+        used = [j for j in chosen if j >= 0]
+        if len(used) != len(set(used)):
+            continue
+        pairs = [(i, j) for i, j in enumerate(chosen) if j >= 0]
+        if all(truth_l[i] == det_l[j] and abs(det_t[j] - truth_t[i]) <= tolerance_s for i, j in pairs):
+            size, total = len(pairs), sum(abs(det_t[j] - truth_t[i]) for i, j in pairs)
+            if size > best[0] or (size == best[0] and total < best[1] - 1e-12):
+                best = (size, total)
+    return best
+
+
+def test_matching_is_the_largest_and_nearest_on_random_events():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        n, m = rng.integers(0, 5), rng.integers(0, 6)
+        truth_t, det_t = np.sort(rng.uniform(0, 6, n)), rng.uniform(0, 6, m)
+        truth_l, det_l = rng.choice(["a", "b"], n), rng.choice(["a", "b"], m)
+        scores = match_action_points(truth_t, truth_l, det_t, det_l, tolerance_s=1.0)
+        size, total = _largest_matching_brute_force(truth_t, truth_l, det_t, det_l, 1.0)
+        assert len(scores.matches) == size
+        assert np.abs(scores.latencies_s).sum() == pytest.approx(total)
+        assert len(set(scores.matches[:, 1].tolist())) == size
+        assert (truth_l[scores.matches[:, 0]] == det_l[scores.matches[:, 1]]).all()
 
 
 def test_early_detections_have_negative_latency():

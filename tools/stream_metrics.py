@@ -1,6 +1,6 @@
 """Scores of the streaming protocols: action-point detection, per-frame accuracy, segments, time to label.
 
-Pure functions over arrays (numpy only).  Ratios whose denominator is empty
+Pure functions over arrays (numpy; scipy for the action-point matching).  Ratios whose denominator is empty
 (precision with no detections, recall with no truth) are 0; averages over
 nothing are NaN, written as ``None`` by the ``to_dict`` methods so that the
 dictionaries are valid JSON.
@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linear_sum_assignment
 
 
 @dataclass(frozen=True)
@@ -124,10 +125,14 @@ def _events(times, labels, what: str) -> tuple[np.ndarray, np.ndarray]:
 def match_action_points(truth_times, truth_labels, det_times, det_labels, tolerance_s: float) -> ActionPointScores:
     """Match detections to true action points of the same gesture within ``±tolerance_s``.
 
-    Matching is greedy by time distance: over all same-gesture pairs within
-    the tolerance, closest first (ties: earlier action point, then earlier
-    detection), a pair is kept when neither side is matched yet.  Each action
-    point and each detection takes part in at most one pair.
+    The matching is one to one and as large as the tolerance allows: of all
+    sets of same-gesture pairs within the tolerance in which each action point
+    and each detection takes part at most once, the largest, and among those
+    the one of least total ``|det - truth|`` (the maximum matching of event
+    evaluation, as in mir_eval's onset scores).  Matching closest pairs first
+    can leave both an action point and a detection unmatched where they could
+    have been paired: with action points at 0 and 1.5 s, detections at 0.8 and
+    2.4 s and a tolerance of 1 s, closest first pairs 1.5 with 0.8 and stops.
 
     Parameters
     ----------
@@ -151,16 +156,9 @@ def match_action_points(truth_times, truth_labels, det_times, det_labels, tolera
     t_times, t_labels = _events(truth_times, truth_labels, "truth")
     d_times, d_labels = _events(det_times, det_labels, "detections")
     gap = d_times[None, :] - t_times[:, None]
-    ti, di = np.nonzero((t_labels[:, None] == d_labels[None, :]) & (np.abs(gap) <= tolerance_s))
-    order = np.lexsort((di, ti, np.abs(gap[ti, di])))
-    used_t = np.zeros(len(t_times), dtype=bool)
-    used_d = np.zeros(len(d_times), dtype=bool)
-    pairs = []
-    for i, j in zip(ti[order], di[order]):
-        if not (used_t[i] or used_d[j]):
-            used_t[i] = used_d[j] = True
-            pairs.append((i, j))
-    matches = np.asarray(pairs, dtype=np.intp).reshape(-1, 2)
+    pairs = [_maximum_matching(gap, (t_labels == name)[:, None] & (d_labels == name)[None, :], tolerance_s)
+             for name in np.intersect1d(t_labels, d_labels)]
+    matches = np.concatenate(pairs or [np.empty((0, 2), dtype=np.intp)])
     matches = matches[np.argsort(matches[:, 0], kind="stable")]
     match_labels = t_labels[matches[:, 0]]
     return ActionPointScores(
@@ -171,6 +169,25 @@ def match_action_points(truth_times, truth_labels, det_times, det_labels, tolera
         latencies_s=gap[matches[:, 0], matches[:, 1]],
         match_labels=match_labels,
     )
+
+
+def _maximum_matching(gap: np.ndarray, allowed: np.ndarray, tolerance_s: float) -> np.ndarray:
+    """The largest one-to-one set of ``allowed`` pairs with ``|gap| <= tolerance_s``, of least total ``|gap|``.
+
+    ``gap`` and ``allowed`` have shape (N, M); returns (truth index, detection index) rows, shape (K, 2).
+    """
+    allowed = allowed & (np.abs(gap) <= tolerance_s)
+    rows, cols = np.flatnonzero(allowed.any(axis=1)), np.flatnonzero(allowed.any(axis=0))
+    if len(rows) == 0:
+        return np.empty((0, 2), dtype=np.intp)
+    cost = np.abs(gap[np.ix_(rows, cols)])
+    # A pair out of tolerance costs more than any whole matching of allowed pairs, so the assignment of
+    # least cost first holds as many allowed pairs as can be, then the nearest of them.
+    forbidden = tolerance_s * min(len(rows), len(cols)) + 1.0
+    cost = np.where(allowed[np.ix_(rows, cols)], cost, forbidden)
+    r, c = linear_sum_assignment(cost)
+    kept = cost[r, c] < forbidden
+    return np.column_stack([rows[r[kept]], cols[c[kept]]]).astype(np.intp)
 
 
 def _label_pair(truth, pred) -> tuple[np.ndarray, np.ndarray]:
