@@ -3,12 +3,13 @@
     python experiments/msrc_misses.py --data ../shared/data --fold 1
 
 Trains the candidate every fold of the protocol chose (as ``msrc_event_logic.py``), replays the development
-persons once and re-derives the engine's decisions at null threshold 0.25 (the margin alone, veto and
-stillness on; what folds 1 and 5 of the protocol chose).  Each action point the protocol's matching leaves unmatched is put in the first of these that holds:
-an ``action`` event of its gesture 1-2 s away; its gesture adopted within the tolerance but no event; its
-gesture a raw label there but never adopted; its gesture on top of the scores there but rejected (threshold,
-veto, stillness); its gesture never on top.  Then the times of matched detections from their action points,
-and of the nearest detection of an unmatched one's gesture beyond the tolerance, late and early.
+persons once and re-derives the engine's decisions at null threshold 0.25 (the margin alone, veto and stillness
+on; what folds 1 and 5 of the protocol chose). Each action point the protocol's matching leaves unmatched is put
+in the first of these that holds: an ``action`` event of its gesture within the tolerance, which the one-to-one
+matching could not free from another point; one 1-2 s away; its gesture adopted within the tolerance but no
+event; its gesture a raw label there but never adopted; its gesture on top of the scores there but rejected
+(threshold, veto, stillness); its gesture never on top. Then the times of matched detections from their action
+points, and of the nearest detection of an unmatched one's gesture beyond the tolerance, late and early.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from tabow.tools import stream_metrics
 from tabow.tools.msrc12_eval import point_run
 
 THRESHOLD = 0.25
-CAUSES = ("event taken by another point", "event 1-2 s away", "adopted, no event", "raw label, never adopted", "on top, rejected", "never on top")
+CAUSES = ("event taken by another point", "event 1-2 s away", "adopted, no event", "raw label, never adopted",
+          "on top, rejected", "never on top")
 
 
 def cause(decisions, times: np.ndarray, detections: np.ndarray, point_s: float, gesture: str,
