@@ -3,7 +3,8 @@
     python experiments/msrc_dev.py --data ../shared/data --fold 0 \\
         '{"taus": [0.01, 0.03, 0.1], "wide_thresholds": true, "body_components": [0], "neighbor_vetoes": [true]}'
 
-Logs every candidate's development F1 (the persons of the last fifth of the fold's training persons).
+Logs every candidate's development F1 (on the fold's development persons as the protocol takes them; with
+``"dev_rotation": false`` the last fifth of its training persons, as before that field came in).
 ``wide_thresholds`` gives every τ from 0.01 up the null thresholds 0.1-0.7.
 """
 
@@ -19,7 +20,7 @@ import threadpoolctl
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
 from tabow.tools.msrc12_config import Msrc12Config
-from tabow.tools.msrc12_eval import person_folds, select_live_settings
+from tabow.tools.msrc12_eval import fold_config, person_folds, select_live_settings
 
 WIDE = (0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7)
 
@@ -47,8 +48,10 @@ def main() -> None:
         config.tau_null_thresholds = {tau: WIDE for tau in config.taus if tau >= 0.01}
     root = str(dataset_dir("msrc12", args.data))
     persons = sorted({s.person for s in load_msrc12(root)})
-    test = person_folds(persons, 5)[args.fold]
-    chosen = select_live_settings(load_msrc12(root, persons=sorted(set(persons) - set(test))), config)
+    folds = person_folds(persons, 5)
+    test = folds[args.fold]
+    chosen = select_live_settings(load_msrc12(root, persons=sorted(set(persons) - set(test))),
+                                  fold_config(config, folds, args.fold))
     print(f"{args.overrides}: chose {chosen}")
 
 

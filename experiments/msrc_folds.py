@@ -17,8 +17,8 @@ import threadpoolctl
 from tabow.streamer.datasets import load_msrc12
 from tabow.tools.cli import dataset_dir
 from tabow.tools.msrc12_config import Msrc12Config
-from tabow.tools.msrc12_eval import (BACKGROUND, candidate_bundles, development_split, person_folds, point_row,
-                                     point_run, stream_name)
+from tabow.tools.msrc12_eval import (BACKGROUND, candidate_bundles, development_split, fold_config, person_folds,
+                                     point_row, point_run, stream_name)
 from tabow.tools.stream_eval import replay, smooth_again
 
 
@@ -46,11 +46,14 @@ def ensemble_config(args: argparse.Namespace) -> Msrc12Config:
 
 
 def fold_development_split(data: str, fold: int, config: Msrc12Config) -> tuple[list[Any], list[Any]]:
-    """The fitting and development streams inside the training persons of leave-persons-out fold ``fold``."""
+    """The fitting and development streams inside the training persons of leave-persons-out fold ``fold``, as
+    the protocol splits them (``"dev_rotation": false`` in a script's JSON: the last fifth, as before)."""
     root = str(dataset_dir("msrc12", data))
     persons = sorted({s.person for s in load_msrc12(root)})
-    test = person_folds(persons, config.folds)[fold]
-    fit, dev, _ = development_split(load_msrc12(root, persons=sorted(set(persons) - set(test))), config)
+    folds = person_folds(persons, config.folds)
+    test = folds[fold]
+    fit, dev, _ = development_split(load_msrc12(root, persons=sorted(set(persons) - set(test))),
+                                    fold_config(config, folds, fold))
     return fit, dev
 
 

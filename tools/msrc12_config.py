@@ -132,6 +132,16 @@ class Msrc12Config(StreamEvalConfig):
         both: every fold chose the ensemble, and action-point F1 reached 0.809 against 0.782 without it
         (commit ``70984c7``; on the development persons of folds 1 and 2, 0.807 / 0.862 against
         0.792 / 0.828 for the best single variant).
+    dev_persons : tuple of int
+        The development persons among the training persons (empty: the last fifth of them).
+    dev_rotation : bool
+        Whether each fold of :func:`~tabow.tools.msrc12_eval.evaluate_msrc12` chooses on four (a fifth
+        of its training persons) of the next fold's test persons, spread over them
+        (:func:`~tabow.tools.msrc12_eval.rotated_dev_persons`), so the five folds choose on 20 different
+        persons.  False: the last fifth, the protocol until this field, which holds four of persons
+        26-30 in every fold, so the five folds chose on nearly the same four persons, and three of those
+        (26, 27 and 30) wind twice in a Wind it up performance, as 7 of the 30 persons do
+        (``experiments/msrc_wind_pairs.py``).
     """
 
     tolerance_s: float = 1.0
@@ -158,6 +168,8 @@ class Msrc12Config(StreamEvalConfig):
     accelerations: tuple[bool, ...] = (False,)
     feature_ensembles: tuple[bool, ...] = (False, True)
     dev_streams: int = 100
+    dev_persons: tuple[int, ...] = ()
+    dev_rotation: bool = True
 
     def thresholds_at(self, tau: float, power: float = 1.0) -> tuple[float, ...]:
         """The null-threshold candidates of decisions at ``tau`` and concentration power ``power``, in

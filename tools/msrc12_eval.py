@@ -284,9 +284,11 @@ def action_delays_for(streams: Sequence[Any], found: Sequence[tuple[np.ndarray, 
 
 
 def development_split(streams: Sequence[Any], config: Msrc12Config) -> tuple[list[Any], list[Any], set[int]]:
-    """Streams that fit the candidate bundles, development streams (the last fifth of the persons), those persons."""
+    """Streams that fit the candidate bundles, development streams (of ``config.dev_persons``, or without them
+    the last fifth of the persons), those persons."""
     persons = sorted({s.person for s in streams})
-    dev_persons = set(persons[len(persons) - max(1, len(persons) // 5):])
+    dev_persons = set(config.dev_persons) & set(persons) if config.dev_persons else \
+        set(persons[len(persons) - max(1, len(persons) // 5):])
     fit = [s for s in streams if s.person not in dev_persons]
     dev = [s for s in streams if s.person in dev_persons][:config.dev_streams]
     if not fit or not dev:
@@ -399,6 +401,23 @@ def _latency(latencies: np.ndarray) -> dict[str, float | None]:
     return {"latency_median_s": float(np.median(latencies)), "latency_p90_s": float(np.percentile(latencies, 90))}
 
 
+def rotated_dev_persons(folds: Sequence[Sequence[int]], k: int) -> tuple[int, ...]:
+    """Fold ``k``'s development persons when they rotate: a fifth of its training persons (at least one), taken
+    from fold ``k + 1``'s test persons (the first fold's after the last), spread evenly over them."""
+    following = sorted(folds[(k + 1) % len(folds)])
+    n_train = sum(len(f) for j, f in enumerate(folds) if j != k)
+    n_dev = min(len(following), max(1, n_train // 5))
+    return tuple(following[int(i)] for i in np.round(np.linspace(0, len(following) - 1, n_dev)))
+
+
+def fold_config(config: Msrc12Config, folds: Sequence[Sequence[int]], k: int) -> Msrc12Config:
+    """``config`` as fold ``k`` of ``folds`` runs it: with its rotated development persons when
+    ``config.dev_rotation`` (and none given)."""
+    if not config.dev_rotation or config.dev_persons or len(folds) < 2:
+        return config
+    return replace(config, dev_persons=rotated_dev_persons(folds, k))
+
+
 def evaluate_msrc12(root: str, persons: Sequence[int], config: Msrc12Config, max_streams: int | None,
                     say: Callable[[str], None], gestures: Sequence[int] | None = None,
                     ) -> tuple[dict[str, Any], list[PointRun]]:
@@ -406,7 +425,8 @@ def evaluate_msrc12(root: str, persons: Sequence[int], config: Msrc12Config, max
     folds = person_folds(persons, config.folds)
     per_fold = None if max_streams is None else max(1, -(-max_streams // len(folds)))
     gestures = None if gestures is None else list(gestures)
-    jobs = [(root, sorted(set(persons) - set(test)), test, config, per_fold, gestures) for test in folds]
+    jobs = [(root, sorted(set(persons) - set(test)), test, fold_config(config, folds, k), per_fold, gestures)
+            for k, test in enumerate(folds)]
     runs: list[PointRun] = []
     fold_rows = []
     for k, (batch, chosen) in map_jobs(msrc12_fold, jobs, config.workers):
