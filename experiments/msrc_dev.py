@@ -3,8 +3,8 @@
     python experiments/msrc_dev.py --data ../shared/data --fold 0 \\
         '{"taus": [0.01, 0.03, 0.1], "wide_thresholds": true, "body_components": [0], "neighbor_vetoes": [true]}'
 
-Logs every candidate's development F1 (on the fold's development persons as the protocol takes them; with
-``"dev_rotation": false`` the last fifth of its training persons, as before that field came in).
+Logs every candidate's development F1 on the fold's development persons as the protocol takes them (the last
+fifth of its training persons; with ``"dev_rotation": true`` four of the next fold's test persons).
 ``wide_thresholds`` gives every τ from 0.01 up the null thresholds 0.1-0.7.
 """
 

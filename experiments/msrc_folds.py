@@ -47,7 +47,7 @@ def ensemble_config(args: argparse.Namespace) -> Msrc12Config:
 
 def fold_development_split(data: str, fold: int, config: Msrc12Config) -> tuple[list[Any], list[Any]]:
     """The fitting and development streams inside the training persons of leave-persons-out fold ``fold``, as
-    the protocol splits them (``"dev_rotation": false`` in a script's JSON: the last fifth, as before)."""
+    the protocol splits them (the last fifth, or rotated as ``Msrc12Config.dev_rotation`` says)."""
     root = str(dataset_dir("msrc12", data))
     persons = sorted({s.person for s in load_msrc12(root)})
     folds = person_folds(persons, config.folds)

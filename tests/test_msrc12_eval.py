@@ -105,6 +105,33 @@ def test_msrc12_chooses_tau_on_development_persons_and_the_fold_bundle_decides_w
 
 
 
+def test_folds_choose_on_four_of_the_next_folds_test_persons_spread_over_them():
+    folds = msrc12_eval.person_folds(range(1, 31), 5)
+    rotated = [msrc12_eval.rotated_dev_persons(folds, k) for k in range(5)]
+    assert rotated == [(2, 12, 17, 27), (3, 13, 18, 28), (4, 14, 19, 29), (5, 15, 20, 30), (1, 11, 16, 26)]
+    # Never a test person of the fold itself, and no person chooses for two folds.
+    assert all(not set(r) & set(f) for r, f in zip(rotated, folds))
+    assert len({p for r in rotated for p in r}) == 20
+    assert msrc12_eval.rotated_dev_persons(msrc12_eval.person_folds(range(1, 5), 2), 1) == (1,)
+
+
+def test_fold_config_rotates_development_persons_when_told():
+    folds = msrc12_eval.person_folds(range(1, 31), 5)
+    assert msrc12_eval.fold_config(Msrc12Config(dev_rotation=True), folds, 4).dev_persons == (1, 11, 16, 26)
+    for kept in (Msrc12Config(), Msrc12Config(dev_rotation=True, dev_persons=(7,))):
+        assert msrc12_eval.fold_config(kept, folds, 4) is kept
+    streams = _gesture_streams([1, 2, 3, 4, 5, 6], repeats=1)
+    fit, dev, persons = msrc12_eval.development_split(streams, Msrc12Config(dev_persons=(2, 9)))
+    assert persons == {2} and {s.person for s in dev} == {2} and {s.person for s in fit} == {1, 3, 4, 5, 6}
+    # Without persons given: the last fifth, the protocol's split.
+    assert msrc12_eval.development_split(streams, Msrc12Config())[2] == {6}
+    from tabow.tools.cli import build_parser
+
+    parse = build_parser().parse_args
+    assert not stream_commands.config_from_args(parse(["eval", "msrc12"])).dev_rotation
+    assert stream_commands.config_from_args(parse(["eval", "msrc12", "--dev-rotation"])).dev_rotation
+
+
 def test_action_delays_bring_each_gestures_median_detection_to_the_target():
     from types import SimpleNamespace
 

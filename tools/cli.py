@@ -421,9 +421,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--code-iters", type=live.positive_int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
-    p.add_argument("--no-dev-rotation", action="store_true",
-                   help="msrc12: every fold chooses on the last fifth of its training persons, as before the "
-                        "development persons rotated (default: on four of the next fold's test persons)")
+    p.add_argument("--dev-rotation", action="store_true",
+                   help="msrc12: every fold chooses on four of the next fold's test persons instead of the last "
+                        "fifth of its training persons")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
     p.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
                    help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "

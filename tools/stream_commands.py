@@ -48,8 +48,8 @@ def _msrc12_candidates(args: Any, config: Msrc12Config) -> Msrc12Config:
         value = getattr(args, attribute, None)
         if value is not None:
             setattr(config, name, value)
-    if getattr(args, "no_dev_rotation", False):
-        config.dev_rotation = False
+    if getattr(args, "dev_rotation", False):
+        config.dev_rotation = True
     if getattr(args, "null_thresholds", None) is not None:
         # Thresholds given on the command line are every τ's and concentration power's candidates.
         config.null_thresholds = tuple(args.null_thresholds)
