@@ -26,6 +26,8 @@ from tabow.tools.msrc12_eval import development_split, fold_config, person_folds
 
 WIND_IT_UP = 5
 PAIR_GAP_S = 1.5
+# A person winds twice when this share of their gaps is a pair's: among the 30 it is 36-69 % or none.
+TWICE_SHARE = 0.3
 
 
 def main() -> None:
@@ -44,10 +46,11 @@ def main() -> None:
     twice = set()
     for person in sorted(modality):
         share = float(np.mean(np.asarray(gaps[person]) < PAIR_GAP_S)) if gaps[person] else 0.0
-        twice |= {person} if share >= 0.3 else set()
+        if share >= TWICE_SHARE:
+            twice.add(person)
         print(f"p{person:02d} modality {modality[person]}: {points[person]} Wind it up action points, "
               f"{share:.0%} within {PAIR_GAP_S} s of the one before", flush=True)
-    print(f"wind twice (30 % or more of the gaps under {PAIR_GAP_S} s): {sorted(twice)}")
+    print(f"wind twice ({TWICE_SHARE:.0%} or more of the gaps under {PAIR_GAP_S} s): {sorted(twice)}")
     persons = sorted(modality)
     folds = person_folds(persons, 5)
     for rotation in (True, False):
