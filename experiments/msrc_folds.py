@@ -22,12 +22,17 @@ from tabow.tools.msrc12_eval import (BACKGROUND, candidate_bundles, development_
 from tabow.tools.stream_eval import replay, smooth_again
 
 
-def fold_arguments(description: str, taus: bool = True) -> argparse.ArgumentParser:
-    """A parser with the scripts' shared ``--data``, ``--fold`` and (for scripts that decide at several)
-    ``--taus``; without it, ``taus`` is the τ most folds of the protocol chose, 0.001."""
+def fold_arguments(description: str, taus: bool = True, development: bool = True) -> argparse.ArgumentParser:
+    """A parser with the scripts' shared ``--data``, ``--fold``, (for scripts that split off development
+    persons) ``--dev-rotation`` and (for scripts that decide at several) ``--taus``; without it, ``taus`` is
+    the τ most folds of the protocol chose, 0.001."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--data", default="../shared/data")
     parser.add_argument("--fold", type=int, default=0, help="which of the 5 leave-persons-out folds (0-4)")
+    if development:
+        parser.add_argument("--dev-rotation", action="store_true",
+                            help="the fold's development persons are four of the next fold's test persons "
+                                 "(Msrc12Config.dev_rotation), not the last fifth of its training persons")
     if taus:
         parser.add_argument("--taus", type=float, nargs="+", default=[0.001, 0.01],
                             help="DNP-DL tau of the decisions (the dictionaries are learnt at the first)")
@@ -42,7 +47,8 @@ def ensemble_config(args: argparse.Namespace) -> Msrc12Config:
     threads spin against each other on the shared 2-core machine)."""
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
-    return replace(Msrc12Config(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus))
+    return replace(Msrc12Config(), dnpdl_atoms=(40,), feature_ensembles=(True,), taus=tuple(args.taus),
+                   dev_rotation=args.dev_rotation)
 
 
 def fold_development_split(data: str, fold: int, config: Msrc12Config) -> tuple[list[Any], list[Any]]:

@@ -26,7 +26,7 @@ from msrc_folds import fold_arguments
 
 
 def main() -> None:
-    args = fold_arguments(__doc__.splitlines()[0], taus=False).parse_args()
+    args = fold_arguments(__doc__.splitlines()[0], taus=False, development=False).parse_args()
     root = dataset_dir("msrc12", args.data)
     config = Msrc12Config()
     streams = load_msrc12(root)
