@@ -1,4 +1,4 @@
-"""MSRC-12: who winds twice per Wind it up performance (data only: no model is trained).
+"""MSRC-12: who winds twice per Wind it up performance (the tagstreams only: no skeleton is read).
 
     python experiments/msrc_wind_pairs.py --data ../shared/data
 
@@ -14,12 +14,14 @@ and the split before it) and how many of them wind twice.
 from __future__ import annotations
 
 import argparse
-import logging
 from collections import defaultdict
+from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
-from tabow.streamer.datasets import load_msrc12
+from tabow.streamer.datasets import parse_msrc12_name
+from tabow.streamer.msrc12 import read_tagstream
 from tabow.tools.cli import dataset_dir
 from tabow.tools.msrc12_config import Msrc12Config
 from tabow.tools.msrc12_eval import development_split, fold_config, person_folds
@@ -30,12 +32,24 @@ PAIR_GAP_S = 1.5
 TWICE_SHARE = 0.3
 
 
+def tagged_streams(root: Path) -> list[SimpleNamespace]:
+    """Person, modality, gesture and action points of every tagstream that ``load_msrc12`` reads (those with
+    a csv), without reading the csvs: the gaps between action points do not need the skeletons."""
+    stems = {parse_msrc12_name(p).stem.lower() for p in [*root.glob("*.csv"), *root.glob("*.csv.xz")]}
+    streams = []
+    for tags in sorted(root.glob("*.tagstream"), key=lambda p: p.name.lower()):
+        name = parse_msrc12_name(tags)
+        if name.stem.lower() in stems:
+            streams.append(SimpleNamespace(person=name.person, modality=name.modality, gesture=name.gesture,
+                                           action_points=read_tagstream(tags)))
+    return streams
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="../shared/data")
     args = parser.parse_args()
-    logging.basicConfig(level=logging.ERROR)
-    streams = load_msrc12(str(dataset_dir("msrc12", args.data)))
+    streams = tagged_streams(Path(dataset_dir("msrc12", args.data)))
     gaps, points, modality = defaultdict(list), defaultdict(int), {}
     for s in streams:
         modality[s.person] = s.modality
