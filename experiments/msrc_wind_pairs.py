@@ -4,11 +4,11 @@
 
 Most persons perform Wind it up once per performance, about 2-4 s apart; a few wind twice, and the
 tagstream marks each wind, so their action points come in pairs under 1.5 s apart while their
-performances stay 3-4 s apart.  The engine reports one ``action`` event per confidence peak, at most one
-per 1.5 s per label, and a pair's windows peak once, so such a person's Wind it up recall is about half.
+performances stay 3-4 s apart.  The engine reports at most one ``action`` event per 1.5 s per label, so
+the two winds of a pair get an event each only when the first one's comes early and the second one's late.
 Prints, per person, the instruction modality, the Wind it up action points and the share of them that
-follow the one before within 1.5 s; then the persons of each development split (the protocol's rotation
-and the split before it) and how many of them wind twice.
+follow the one before within 1.5 s; then the persons of each fold's development split (rotated, as
+``--dev-rotation`` takes them, and the protocol's last fifth) and how many of them wind twice.
 """
 
 from __future__ import annotations
