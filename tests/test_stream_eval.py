@@ -153,6 +153,9 @@ def test_small_real_msrc12_run(msrc12_dir, tmp_path):
         # No --velocity-span given: the default span, the same for every candidate.
         assert fold["chosen"]["features"]["velocity_span_s"] == 0.2
         assert fold["chosen"]["null_threshold"] in row["null_thresholds"]
+        # ... on the last of its two training persons, as the fold's JSON row records.
+        assert fold["chosen"]["dev_persons"] == [max(set([1, 2, 3]) - set(fold["test_persons"]))]
+        assert _fraction(fold["chosen"]["dev_f1"])
 
 
 def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):

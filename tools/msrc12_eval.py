@@ -119,7 +119,8 @@ class LiveSettings:
     frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
     frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
     library gives the neighbours), whether a still body is no action (``still``), the engine's
-    ``concentration_power`` and its ``action_delays`` (label, seconds), measured with the rest chosen."""
+    ``concentration_power`` and its ``action_delays`` (label, seconds), measured with the rest chosen; and
+    where it was chosen: the development persons (``dev_persons``) and the F1 it read on them (``dev_f1``)."""
 
     max_per_class: int
     null_threshold: float
@@ -132,6 +133,8 @@ class LiveSettings:
     still: bool = False
     concentration_power: float = 1.0
     action_delays: tuple[tuple[str, float], ...] = ()
+    dev_persons: tuple[int, ...] = ()
+    dev_f1: float | None = None
 
 
 def msrc12_fold(root: str, train_persons: list[int], test_persons: list[int], config: Msrc12Config,
@@ -234,7 +237,8 @@ def select_live_settings(streams: Sequence[Any], config: Msrc12Config) -> LiveSe
                                             config.tolerance_s)["f1"])
                     if scores[-1] > best_score:
                         best_score, best_found = scores[-1], found
-    best = candidates[int(np.argmax(scores))]
+    best = replace(candidates[int(np.argmax(scores))], dev_persons=tuple(sorted(dev_persons)),
+                   dev_f1=float(max(scores)))
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), describe_settings(best),
              ", ".join(f"{describe_settings(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
     if config.action_delay_target_s is None:
@@ -434,7 +438,8 @@ def evaluate_msrc12(root: str, persons: Sequence[int], config: Msrc12Config, max
         say(f"fold {k + 1}/{len(folds)} (test persons {folds[k]}): F1 {fold['f1']:.3f}, decoded at tau "
             + "/".join(f"{tau:g}" for tau in fold["taus"]) + (
                 "" if chosen is None
-                else f", chose {describe_settings(chosen)} (cap/threshold/steps/body/span/heading/acceleration/tau)"))
+                else f", chose {describe_settings(chosen)} (cap/threshold/steps/body/span/heading/acceleration/tau)"
+                     f" on persons {list(chosen.dev_persons)} (development F1 {chosen.dev_f1:.3f})"))
         # "taus": what the test streams' engine decoded with, from the fold's bundle (one value).
         fold_rows.append({"test_persons": folds[k], "f1": fold["f1"], "taus": fold["taus"],
                           "chosen": None if chosen is None else asdict(chosen)})
