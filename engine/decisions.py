@@ -11,7 +11,7 @@ gesture gets one event per repetition while the label stays held.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -389,18 +389,25 @@ class HysteresisSmoother:
         see ``Msrc12Config.action_delay_target_s``); the event is
         held until the first decision that late, whatever the label does
         meanwhile, and :meth:`reset` reports the ones still held.
+    end_actions : collection of str, optional
+        Labels whose ``action`` event comes with the ``end`` of their segment
+        instead of at the peaks of their confidence: one per segment (within
+        the refractory time of the last, none).  A segment ends when the
+        gesture is done, where a confidence peak can come before the moment a
+        user means by a time that varies from one performance to the next.
     """
 
     # 1.5 s: the best refractory time (of 1, 1.5 and 2 s) on the development persons of four of the five
     # MSRC-12 folds; action points of one gesture there are 1.9 s apart or more in 95 % of cases.
     def __init__(self, enter: int = 2, exit: int = 3, min_confidence: float = 0.0,
                  refractory_s: float = 1.5, peaks: PeakDetector | None = None,
-                 action_delays: Mapping[str, float] | None = None) -> None:
+                 action_delays: Mapping[str, float] | None = None, end_actions: Collection[str] = ()) -> None:
         if enter < 1 or exit < 1:
             raise ValueError(f"enter and exit must be >= 1, got enter={enter}, exit={exit}")
         if refractory_s < 0:
             raise ValueError(f"refractory_s must be >= 0, got {refractory_s}")
         self.action_delays = checked_action_delays(action_delays)
+        self.end_actions = frozenset(str(label) for label in end_actions)
         self.enter = int(enter)
         self.exit = int(exit)
         self.min_confidence = float(min_confidence)
@@ -416,7 +423,8 @@ class HysteresisSmoother:
     def reset(self) -> tuple[SegmentEvent, ...]:
         """Forget all state; returns the ``action`` events still held, then the ``end`` of a segment still open."""
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
-        events += () if self._label is None else (SegmentEvent(EVENT_END, self._label),)
+        if self._label is not None:
+            events += self._ending(SegmentEvent(EVENT_END, self._label), None)
         self._clear()
         return events
 
@@ -444,13 +452,22 @@ class HysteresisSmoother:
         """
         raw = label if label is not None and confidence >= self.min_confidence else None
         smoothed = self._hysteresis(raw)
+        if self.end_actions and smoothed.events:
+            smoothed = Smoothed(smoothed.label, tuple(e for event in smoothed.events for e in self._ending(event, t)))
         peaked = self.peaks.update(raw, confidence)
-        if peaked is not None and peaked == smoothed.label and not self._refractory(peaked, t):
+        if peaked is not None and peaked == smoothed.label and peaked not in self.end_actions \
+                and not self._refractory(peaked, t):
             delay = self.action_delays.get(peaked, 0.0) if t is not None else 0.0
             self._held.append((t + delay if delay else -np.inf, -np.inf if t is None else t, peaked))
         if not self._held:
             return smoothed
         return Smoothed(smoothed.label, (*smoothed.events, *self._due(t)))
+
+    def _ending(self, event: SegmentEvent, t: float | None) -> tuple[SegmentEvent, ...]:
+        """``event``, after the ``action`` it brings when it ends a segment of one of the ``end_actions``."""
+        if event.kind != EVENT_END or event.label not in self.end_actions or self._refractory(event.label, t):
+            return (event,)
+        return SegmentEvent(EVENT_ACTION, event.label), event
 
     def _refractory(self, peaked: str, t: float | None) -> bool:
         """Whether a peak of ``peaked`` at ``t`` falls in the refractory time of its last one (else it is the last)."""

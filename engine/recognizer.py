@@ -17,7 +17,7 @@ import math
 import time
 import zlib
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
 
@@ -244,6 +244,9 @@ class StreamRecognizer:
     action_delays : mapping of str to float, optional
         Seconds after its confidence peak that each label's ``action`` event
         is reported (see ``HysteresisSmoother``); labels absent: at once.
+    end_actions : collection of str
+        Labels whose ``action`` event comes with the end of their segment instead of at
+        their confidence peaks (see ``HysteresisSmoother``).
     """
 
     def __init__(
@@ -271,6 +274,7 @@ class StreamRecognizer:
         context_half_life_s: float | None = None,
         context_weight: float = 0.0,
         action_delays: Mapping[str, float] | None = None,
+        end_actions: Collection[str] = (),
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -302,7 +306,12 @@ class StreamRecognizer:
         self.counters = StreamCounters()
         self._layout = bundle.input_layout
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
-        self._smoother = HysteresisSmoother(enter=enter, exit=exit, action_delays=action_delays)
+        unknown = sorted(set(end_actions) - {str(c) for c in bundle.classifier.classes})
+        if unknown:
+            raise ValueError(f"end_actions {unknown} are not classes of the model; its classes: "
+                             f"{', '.join(str(c) for c in bundle.classifier.classes)}")
+        self._smoother = HysteresisSmoother(enter=enter, exit=exit, action_delays=action_delays,
+                                            end_actions=end_actions)
         self._fps: float | None = None
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]

@@ -38,6 +38,9 @@ class ServingSettings:
     null_threshold : float or None
         The null threshold to serve with in place of the bundle's calibrated one (>= 0; 0: never reject).
         The calibration scores confidences at concentration power 1, so another power needs its own.
+    end_actions : tuple of str or None
+        Classes whose ``action`` event comes with the end of their segment instead of at their
+        confidence peaks (empty: none).
     """
 
     decision_rate_hz: float | None = None
@@ -47,8 +50,11 @@ class ServingSettings:
     neighbor_veto: bool | None = None
     concentration_power: float | None = None
     null_threshold: float | None = None
+    end_actions: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.end_actions, list):  # as JSON gives it
+            object.__setattr__(self, "end_actions", tuple(self.end_actions))
         for name, value in asdict(self).items():
             if value is not None and not _CHECKS[name][0](value):
                 raise ValueError(f"serving setting {name} is {value!r}; expected {_CHECKS[name][1]}")
@@ -97,6 +103,7 @@ _SHOWN = {
     "neighbor_veto": lambda value: f"neighbour veto {'on' if value else 'off'}",
     "concentration_power": lambda value: f"concentration power {value:g}",
     "null_threshold": lambda value: f"null threshold {value:g}",
+    "end_actions": lambda value: f"action events at the segments' ends of {', '.join(value) or 'no class'}",
 }
 
 
@@ -120,4 +127,6 @@ _CHECKS = {
     "neighbor_veto": (lambda value: isinstance(value, bool), "true or false"),
     "concentration_power": (_number(0.0), "a finite number >= 0"),
     "null_threshold": (_number(0.0), "a finite number >= 0"),
+    "end_actions": (lambda value: isinstance(value, tuple) and all(isinstance(v, str) and v for v in value),
+                    "a list of class names"),
 }

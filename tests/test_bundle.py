@@ -183,7 +183,8 @@ def test_training_writes_the_configs_serving_settings(tmp_path):
     assert LiveModel.load(trained.save(tmp_path / "m.npz")).serving == ServingSettings(decision_rate_hz=30.0, enter=1)
     assert trained.metadata["config"]["serving"] == {"decision_rate_hz": 30.0, "enter": 1, "exit": None,
                                                      "code_iter": None, "neighbor_veto": None,
-                                                     "concentration_power": None, "null_threshold": None}
+                                                     "concentration_power": None, "null_threshold": None,
+                                                     "end_actions": None}
 
 
 @BOTH_LOADERS
@@ -192,6 +193,7 @@ def test_training_writes_the_configs_serving_settings(tmp_path):
                                             ({"decision_rate_hz": -10}, "decision_rate_hz is -10"),
                                             ({"neighbor_veto": 1}, "neighbor_veto is 1; expected true or false"),
                                             ({"null_threshold": "low"}, "null_threshold is 'low'"),
+                                            ({"end_actions": "Bow"}, "end_actions is 'Bow'; expected a list"),
                                             ({"decision_rate": 30}, r"unknown settings \['decision_rate'\]"),
                                             ([30, 1, 12], "expected an object")])
 def test_bad_serving_settings_are_named(saved, tmp_path, load, value, problem):

@@ -328,6 +328,32 @@ def test_a_clock_going_back_reports_held_actions_at_once():
     assert _action_times(smoother, decisions) == [(0.0, "a")]
 
 
+def test_an_end_action_comes_with_its_segments_end_and_not_at_its_peaks():
+    confidences = repetitions(2)  # one held segment, peaks confirmed at decisions 13 and 43 (see above)
+    decisions = [("a", c, k / 10) for k, c in enumerate(confidences)] + [(None, 0.0, 6.0 + k / 10) for k in range(3)]
+    decisions += [("b", 0.5, 7.0), ("b", 0.9, 7.1), ("b", 0.3, 7.2)]
+    smoother = HysteresisSmoother(enter=2, exit=3, end_actions=("a",))
+    events = [(t, e) for label, c, t in decisions for e in smoother.update(label, c, t=t).events]
+    # "a" ends at the third decision without it (6.2 s): its one action comes just before that end.
+    assert [(t, e.kind) for t, e in events if e.label == "a"] == [(0.1, EVENT_START), (6.2, EVENT_ACTION),
+                                                                 (6.2, EVENT_END)]
+    # Another label keeps its action at its peak, and a stream ending in a held end-action label reports it.
+    assert (7.2, SegmentEvent(EVENT_ACTION, "b")) in events
+    smoother = HysteresisSmoother(enter=1, exit=3, end_actions=("b",))
+    assert _action_times(smoother, decisions[-3:]) == []
+    assert smoother.reset() == (SegmentEvent(EVENT_ACTION, "b"), SegmentEvent(EVENT_END, "b"))
+
+
+def test_end_actions_closer_than_the_refractory_time_are_one():
+    # Two segments of "a" whose ends are 0.3 s apart (enter 1, exit 1).
+    decisions = [("a", 0.5, 0.0), (None, 0.0, 0.1), ("a", 0.5, 0.2), (None, 0.0, 0.4)]
+    def ends(refractory_s: float) -> list[float]:
+        return [t for t, _ in _action_times(HysteresisSmoother(enter=1, exit=1, refractory_s=refractory_s,
+                                                               end_actions=("a",)), decisions)]
+    assert ends(1.5) == [0.1]
+    assert ends(0.2) == [0.1, 0.4]
+
+
 def test_action_delays_must_be_finite_and_not_negative():
     for delay in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="action delay of 'a'"):

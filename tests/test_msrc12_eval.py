@@ -130,6 +130,13 @@ def test_fold_config_rotates_development_persons_when_told():
     parse = build_parser().parse_args
     assert not stream_commands.config_from_args(parse(["eval", "msrc12"])).dev_rotation
     assert stream_commands.config_from_args(parse(["eval", "msrc12", "--dev-rotation"])).dev_rotation
+    margin = Msrc12Config().end_action_margin
+    assert stream_commands.config_from_args(parse(["eval", "msrc12"])).end_action_margin == margin
+    for given, value in (("0.02", 0.02), ("none", None)):
+        config = stream_commands.config_from_args(parse(["eval", "msrc12", "--end-action-margin", given]))
+        assert config.end_action_margin == value
+    with pytest.raises(SystemExit):
+        parse(["eval", "msrc12", "--end-action-margin", "-0.1"])
 
 
 def test_action_delays_bring_each_gestures_median_detection_to_the_target():
@@ -180,6 +187,25 @@ def test_msrc12_fold_reports_actions_later_by_the_delays_its_development_persons
         # The first decision that late, or the stream's end when it comes first.
         assert np.all(a.det_times >= np.minimum(b.det_times + wait - 1e-9, s.times[-1]))
         assert np.all(a.det_times <= b.det_times + wait + 0.1 + 1e-9)
+
+
+def test_msrc12_fold_takes_a_gestures_actions_at_its_segments_ends_when_its_development_f1_says_so():
+    streams = _gesture_streams([1, 2, 3])
+    config = Msrc12Config(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0,), velocity_spans=(0.0,),
+        code_iters=(8,), taus=(0.01,), null_thresholds=(0.0, 0.05), tau_null_thresholds={},
+        concentration_powers=(1.0,), dnpdl_atoms=(None,), neighbor_vetoes=(False,), feature_ensembles=(False,),
+        workers=1, train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    gestures = sorted({s.clip.label for s in streams})
+
+    def chosen_at(margin):
+        return msrc12_eval.msrc12_fold_bundle(streams, dataclasses.replace(config, end_action_margin=margin))[2]
+
+    # F1 lies in [0, 1]: every gesture's at the ends beats its at the peaks less 1.5, and none beats it plus 1.
+    everything = chosen_at(-1.5)
+    assert list(everything.end_actions) == gestures
+    assert msrc12_eval.fold_options(everything)["end_actions"] == everything.end_actions
+    assert chosen_at(1.0).end_actions == () and chosen_at(None).end_actions == ()
 
 
 def test_msrc12_stillness_is_calibrated_on_gestures_and_kept_only_when_chosen():

@@ -61,6 +61,18 @@ def test_stream_actions_are_recognised_with_windows_and_neighbours(bundle, strea
     assert recognizer.counters.decisions == len(decisions)
 
 
+def test_an_end_action_class_reports_its_actions_with_its_segments_ends(bundle, stream):
+    at_peaks = run(StreamRecognizer(bundle), frames(stream))
+    at_ends = run(StreamRecognizer(bundle, end_actions=("squat",)), frames(stream))
+    assert [d.label for d in at_ends] == [d.label for d in at_peaks]
+    def kinds(decisions, label):
+        return [[e.kind for e in d.events if e.label == label] for d in decisions]
+    ends = kinds(at_ends, "squat")
+    assert any(k == ["action", "end"] for k in ends)
+    assert all("action" not in k or k == ["action", "end"] for k in ends)
+    assert kinds(at_ends, "punch") == kinds(at_peaks, "punch")
+
+
 @pytest.mark.parametrize("body_components, velocity_span_s", [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)])
 def test_decision_windows_equal_batch_ta_bow_of_the_batch_codewords(stream, body_components, velocity_span_s):
     bundle = small_bundle(None, body_components, velocity_span_s)
@@ -400,7 +412,8 @@ def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine
                                             ({"context_half_life_s": 0.0, "context_weight": 0.5}, "half-life"),
                                             ({"min_fill": 2.0}, "min_fill"),
                                             ({"concentration_power": -1.0}, "concentration_power"),
-                                            ({"concentration_power": float("nan")}, "concentration_power")])
+                                            ({"concentration_power": float("nan")}, "concentration_power"),
+                                            ({"end_actions": ("Bow",)}, "end_actions \\['Bow'\\] are not classes")])
 def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, match):
     with pytest.raises(ValueError, match=match):
         Engine(bundle, **options)

@@ -24,6 +24,16 @@ def test_json_round_trip_holds_only_what_is_set():
     assert ServingSettings.from_json(None) == ServingSettings.from_json({}) == ServingSettings()
 
 
+def test_end_actions_round_trip_through_json_as_a_tuple_and_reach_the_engine():
+    settings = ServingSettings(end_actions=("Bow",))
+    stored = settings.to_json()
+    assert stored == {"end_actions": ("Bow",)}
+    assert ServingSettings.from_json({"end_actions": ["Bow"]}) == settings  # JSON gives a list
+    assert settings.engine_options() == {"end_actions": ("Bow",)}
+    assert ServingSettings(end_actions=()).over(settings).end_actions == ()  # `--end-actions` alone: none
+    assert settings.describe() == "action events at the segments' ends of Bow"
+
+
 def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model_takes():
     settings = ServingSettings(enter=1, code_iter=30, neighbor_veto=False, null_threshold=0.25)
     assert settings.engine_options() == {"enter": 1, "code_iter": 30, "neighbor_veto": False}
@@ -39,7 +49,8 @@ def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model
 @pytest.mark.parametrize("field, value", [("decision_rate_hz", 0.0), ("decision_rate_hz", math.inf),
                                           ("enter", 0), ("exit", True), ("code_iter", 8.0),
                                           ("neighbor_veto", "yes"), ("concentration_power", -1.0),
-                                          ("null_threshold", math.nan)])
+                                          ("null_threshold", math.nan), ("end_actions", "Bow"),
+                                          ("end_actions", ("Bow", ""))])
 def test_out_of_range_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=f"serving setting {field} is"):
         ServingSettings(**{field: value})

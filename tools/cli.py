@@ -424,6 +424,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--dev-rotation", action="store_true",
                    help="msrc12: every fold chooses on four of the next fold's test persons instead of the last "
                         "fifth of its training persons")
+    p.add_argument("--end-action-margin", type=live.end_action_margin, metavar="M", default=argparse.SUPPRESS,
+                   help="msrc12: after the choice, each gesture whose development F1 with its action events at its "
+                        "segments' ends beats that at its confidence peaks by more than M takes them there "
+                        "(none: every gesture at its peaks; default: none)")
     p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
     p.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
                    help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "

@@ -46,6 +46,12 @@ still_threshold = _number_type("stillness threshold")
 concentration_power = _number_type("concentration power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
+_margin = _number_type("end-action margin")
+
+
+def end_action_margin(text: str) -> float | None:
+    """An argparse type: a finite number >= 0, or ``none`` (no gesture takes its events at its ends)."""
+    return None if text == "none" else _margin(text)
 
 
 def positive_int(text: str) -> int:
@@ -65,7 +71,8 @@ def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
 
     return ServingSettings(decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
                            code_iter=args.code_iter, neighbor_veto=args.neighbor_veto,
-                           concentration_power=args.concentration_power, null_threshold=args.null_threshold)
+                           concentration_power=args.concentration_power, null_threshold=args.null_threshold,
+                           end_actions=None if args.end_actions is None else tuple(args.end_actions))
 
 
 def with_still_threshold(model: Any, still: float | None) -> Any:
@@ -306,6 +313,9 @@ def add_serving_arguments(p: Any, whose: str) -> None:
     p.add_argument("--exit", type=positive_int, metavar="N",
                    help="consecutive decisions disagreeing with the held label before it is dropped (default: "
                         f"{whose}, else 3)")
+    p.add_argument("--end-actions", nargs="*", metavar="CLASS",
+                   help="classes whose action event comes with the end of their segment instead of at their "
+                        f"confidence peaks (none given: no class; default: {whose}, else none)")
 
 
 def add_parsers(sub) -> None:

@@ -91,6 +91,10 @@ class Msrc12Config(StreamEvalConfig):
         0.854 and 0.852 / 0.844 / 0.828 cross-fitted (each half of the persons read with the delays of
         the other half): measured on two persons the delays do not carry to others
         (``experiments/msrc_action_delays.py``).
+    end_action_margin : float or None
+        After the choice, each gesture whose F1 on the development persons with its ``action`` events at
+        the ends of its segments (the engine's ``end_actions``) beats that at its confidence peaks by more
+        than this margin has them there.  None: every gesture at its peaks.
     concentration_powers : tuple of float
         Candidates of the engine's ``concentration_power`` (the decision's confidence is the
         margin of its class scores times the code concentration to this power), chosen with the null
@@ -165,6 +169,7 @@ class Msrc12Config(StreamEvalConfig):
     power_null_thresholds: dict = field(default_factory=lambda: {0.0: (0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)})
     still_quantile: float | None = 0.05
     action_delay_target_s: float | None = None
+    end_action_margin: float | None = None
     body_components: tuple[int, ...] = (0, 8)
     velocity_spans: tuple[float, ...] = (0.2,)
     heading_components: tuple[int, ...] = (0,)

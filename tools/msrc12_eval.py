@@ -119,7 +119,8 @@ class LiveSettings:
     frame features, the DNP-DL τ of the decisions, the neighbour veto, atoms per class and whether every
     frame-feature candidate decides together (``ensemble``; ``features`` is then the first, whose bundle's
     library gives the neighbours), whether a still body is no action (``still``), the engine's
-    ``concentration_power`` and its ``action_delays`` (label, seconds), measured with the rest chosen; and
+    ``concentration_power``, its ``action_delays`` (label, seconds) and its ``end_actions`` (the gestures whose
+    ``action`` events come at their segments' ends), measured with the rest chosen; and
     where it was chosen: the development persons (``dev_persons``) and the F1 it read on them (``dev_f1``)."""
 
     max_per_class: int
@@ -133,6 +134,7 @@ class LiveSettings:
     still: bool = False
     concentration_power: float = 1.0
     action_delays: tuple[tuple[str, float], ...] = ()
+    end_actions: tuple[str, ...] = ()
     dev_persons: tuple[int, ...] = ()
     dev_f1: float | None = None
 
@@ -205,7 +207,8 @@ def fold_options(chosen: LiveSettings | None) -> dict[str, Any]:
     """Engine options besides the FISTA budget that a fold's choice sets."""
     return {} if chosen is None else {"neighbor_veto": chosen.neighbor_veto,
                                       "concentration_power": chosen.concentration_power,
-                                      "action_delays": dict(chosen.action_delays)}
+                                      "action_delays": dict(chosen.action_delays),
+                                      "end_actions": chosen.end_actions}
 
 
 def select_live_settings(streams: Sequence[Any], config: Msrc12Config) -> LiveSettings:
@@ -236,16 +239,43 @@ def select_live_settings(streams: Sequence[Any], config: Msrc12Config) -> LiveSe
                     scores.append(point_row([detected_run(s, *f, t) for s, f in zip(dev, found)],
                                             config.tolerance_s)["f1"])
                     if scores[-1] > best_score:
-                        best_score, best_found = scores[-1], found
+                        best_score, best_found, best_replayed = scores[-1], found, (replayed, bundle.null_classes)
     best = replace(candidates[int(np.argmax(scores))], dev_persons=tuple(sorted(dev_persons)),
                    dev_f1=float(max(scores)))
     log.info("chosen on persons %s: %s (F1 %s)", sorted(dev_persons), describe_settings(best),
              ", ".join(f"{describe_settings(c)}: {f:.3f}" for c, f in zip(candidates, scores)))
+    if config.end_action_margin is not None:
+        best = replace(best, end_actions=end_actions_for(dev, *best_replayed, best, config))
+        log.info("action events at the segments' ends on persons %s: %s", sorted(dev_persons),
+                 ", ".join(best.end_actions) or "none")
     if config.action_delay_target_s is None:
         return best
     delays = action_delays_for(dev, best_found, config.action_delay_target_s, min_count=ACTION_DELAY_MIN_DETECTIONS)
     log.info("action delays on persons %s: %s", sorted(dev_persons), delays or "none")
     return replace(best, action_delays=tuple(sorted(delays.items())))
+
+
+def end_actions_for(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], null_classes: Sequence[str],
+                    chosen: LiveSettings, config: Msrc12Config) -> tuple[str, ...]:
+    """The gestures whose development F1 with their ``action`` events at their segments' ends beats that at
+    their confidence peaks by more than ``config.end_action_margin``, with the rest of ``chosen``.
+
+    ``decisions`` are the development streams' replays by ``chosen``'s bundle, without a threshold.  A
+    gesture's events match its own action points only, so its F1 does not depend on where the others'
+    events come: one resmoothing with every gesture at its ends gives each one's.
+    """
+    gestures = sorted({s.clip.label for s in dev})
+    rows = []
+    for end_actions in ((), gestures):
+        options = {**config.engine_options(), "end_actions": end_actions}
+        found = [resmoothed_detections(d, s.times, chosen.null_threshold, options, chosen.neighbor_veto,
+                                       chosen.still, chosen.concentration_power, null_classes)
+                 for s, d in zip(dev, decisions)]
+        rows.append(point_row([detected_run(s, *f, chosen.null_threshold) for s, f in zip(dev, found)],
+                              config.tolerance_s)["per_class"])
+    peaks, ends = rows
+    return tuple(g for g in gestures if g in peaks and g in ends
+                 and ends[g]["f1"] > peaks[g]["f1"] + config.end_action_margin)
 
 
 # A gesture with fewer detections near its action points on the development persons keeps its events at its

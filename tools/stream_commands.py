@@ -50,6 +50,8 @@ def _msrc12_candidates(args: Any, config: Msrc12Config) -> Msrc12Config:
             setattr(config, name, value)
     if getattr(args, "dev_rotation", False):
         config.dev_rotation = True
+    if hasattr(args, "end_action_margin"):
+        config.end_action_margin = args.end_action_margin
     if getattr(args, "null_thresholds", None) is not None:
         # Thresholds given on the command line are every τ's and concentration power's candidates.
         config.null_thresholds = tuple(args.null_thresholds)

@@ -251,7 +251,7 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
         smoother) and is left out.
     threshold : float
     options : dict
-        The engine's options; its ``enter``, ``exit`` and ``action_delays`` (if any) are read.
+        The engine's options; its ``enter``, ``exit``, ``action_delays`` and ``end_actions`` (if any) are read.
     neighbor_veto : bool
         The engine's ``neighbor_veto``; the decisions must come from an engine without it.
     still : bool
@@ -306,7 +306,8 @@ def _resmoothed(decisions: Sequence[Decision], threshold: float, options: dict[s
                 ) -> Iterator[tuple[Decision, str | None, float, Smoothed]]:
     """Per decision kept by :func:`smooth_again`: it, its raw label, its confidence and what the smoother made of it."""
     smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"],
-                                  action_delays=options.get("action_delays"))
+                                  action_delays=options.get("action_delays"),
+                                  end_actions=options.get("end_actions", ()))
     for d in decisions:
         if d.raw_label is None and not d.scores:
             continue
