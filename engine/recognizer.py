@@ -363,6 +363,11 @@ class StreamRecognizer:
         """The current smoothed label."""
         return self._smoother.label
 
+    @property
+    def end_actions(self) -> frozenset[str]:
+        """The classes whose ``action`` event comes with the end of their segment."""
+        return self._smoother.end_actions
+
     def reset(self) -> tuple[SegmentEvent, ...]:
         """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
         self._clear_stream_state()

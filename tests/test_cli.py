@@ -394,6 +394,21 @@ def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one(value, c
     assert "--code-iter: expected a whole number" in capsys.readouterr().err
 
 
+def test_serve_end_actions_reach_every_stream_and_a_class_the_model_lacks_is_refused(tmp_path, capsys):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import FrameMessage
+    from tabow.tools.live import make_server
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
+    for flags, classes in (((), frozenset()), (("--end-actions", "squat"), frozenset({"squat"}))):
+        server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        server.engine.process(FrameMessage("cam/0", 0, 0.0, clip.layout, clip.positions[0], clip.fps), now=0.0)
+        assert server.engine.streams["cam/0"].end_actions == classes
+    assert main(["serve", "--model", str(model), "--end-actions", "Bow"]) == 2
+    assert "end_actions ['Bow'] are not classes of the model" in capsys.readouterr().err
+
+
 def test_serve_leans_each_stream_on_its_context(tmp_path):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage

@@ -118,7 +118,13 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    server = make_server(args)
+    try:
+        server = make_server(args)
+    except FormatError:
+        raise
+    except ValueError as exc:  # an engine option the model cannot take, e.g. --end-actions of a class it lacks
+        print(f"tabow serve: {exc}", file=sys.stderr)
+        return 2
     bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
