@@ -120,9 +120,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
 def cmd_serve(args: argparse.Namespace) -> int:
     try:
         server = make_server(args)
-    except FormatError:
-        raise
-    except ValueError as exc:  # an engine option the model cannot take, e.g. --end-actions of a class it lacks
+    except ValueError as exc:  # a bad model file, or an option it cannot take (--end-actions of a class it lacks)
         print(f"tabow serve: {exc}", file=sys.stderr)
         return 2
     bundle = server.engine.bundle
