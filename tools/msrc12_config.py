@@ -94,7 +94,11 @@ class Msrc12Config(StreamEvalConfig):
     end_action_margin : float or None
         After the choice, each gesture whose F1 on the development persons with its ``action`` events at
         the ends of its segments (the engine's ``end_actions``) beats that at its confidence peaks by more
-        than this margin has them there.  None: every gesture at its peaks.
+        than this margin has them there.  None (the default): every gesture at its peaks.  A bow's
+        confidence peaks before its action point by a time that varies; on the 20 rotated development
+        persons Bow alone read higher at its ends in every fold (mean best F1 0.861 against 0.855 at
+        margin 0.02), but the whole protocol with it read F1 0.838 against 0.839 (four folds took Bow):
+        the test persons' bows peak on time (``experiments/msrc_end_actions.py``, commit ``70da104``).
     concentration_powers : tuple of float
         Candidates of the engine's ``concentration_power`` (the decision's confidence is the
         margin of its class scores times the code concentration to this power), chosen with the null
