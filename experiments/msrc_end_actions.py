@@ -32,12 +32,16 @@ def settings_at(threshold: float) -> LiveSettings:
     return LiveSettings(300, threshold, 30, neighbor_veto=True, still=True, concentration_power=0.0)
 
 
+def runs_at(dev: Sequence[Any], decisions: Sequence[Any], config, threshold: float, end_actions) -> list:
+    """Each development stream's action points and detections at ``threshold`` with ``end_actions``."""
+    options = {**config.engine_options(), "end_actions": tuple(end_actions)}
+    return [detected_run(s, *resmoothed_detections(d, s.times, threshold, options, True, True, 0.0, (BACKGROUND,)),
+                         threshold) for s, d in zip(dev, decisions)]
+
+
 def scored(dev: Sequence[Any], decisions: Sequence[Any], config, threshold: float, end_actions) -> dict:
     """The development streams' action-point row at ``threshold`` with ``end_actions``."""
-    options = {**config.engine_options(), "end_actions": tuple(end_actions)}
-    found = [resmoothed_detections(d, s.times, threshold, options, True, True, 0.0, (BACKGROUND,))
-             for s, d in zip(dev, decisions)]
-    return point_row([detected_run(s, *f, threshold) for s, f in zip(dev, found)], config.tolerance_s)
+    return point_row(runs_at(dev, decisions, config, threshold, end_actions), config.tolerance_s)
 
 
 def chosen(dev, decisions, config, threshold: float, margin: float) -> tuple[str, ...]:
@@ -50,13 +54,9 @@ def cross_fitted(dev, decisions, config, threshold: float, margin: float) -> dic
     """The row of each half of the persons read with the gestures the other half chooses."""
     persons = sorted({s.person for s in dev})
     halves = [[j for j, s in enumerate(dev) if s.person in persons[k::2]] for k in (0, 1)]
-    picks = [chosen([dev[j] for j in half], [decisions[j] for j in half], config, threshold, margin)
-             for half in halves]
-    runs = []
-    for half, other in zip(halves, reversed(picks)):
-        options = {**config.engine_options(), "end_actions": other}
-        runs += [detected_run(dev[j], *resmoothed_detections(decisions[j], dev[j].times, threshold, options, True,
-                                                             True, 0.0, (BACKGROUND,)), threshold) for j in half]
+    parts = [([dev[j] for j in half], [decisions[j] for j in half]) for half in halves]
+    picks = [chosen(*part, config, threshold, margin) for part in parts]
+    runs = [run for part, other in zip(parts, reversed(picks)) for run in runs_at(*part, config, threshold, other)]
     return {**point_row(runs, config.tolerance_s), "picks": picks}
 
 
