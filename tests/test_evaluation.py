@@ -15,8 +15,9 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    EvalConfig, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, decision_grid, encode_channels,
-    encode_clips, evaluate, idf_weighted, make_classifier, prepare_folds, prepare_split, split_folds,
+    Choice, EvalConfig, Validation, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, best_index,
+    decision_grid, encode_channels, encode_clips, evaluate, idf_weighted, make_classifier, prepare_folds,
+    prepare_split, split_folds, true_class_margins,
 )
 from tabow.tools.augmentation import mirror_clip, with_augmented_training
 from tabow.tools.protocols import Split
@@ -103,12 +104,12 @@ def test_the_feature_variant_is_chosen_by_cross_validation_on_training_subjects(
                                          {"body_components": 3, "velocity_span_s": 0.0}]
     seen = []
 
-    def fake_cv(estimator, views, y, folds):
+    def fake_cv(estimator, views, y, folds, margins=False):
         # Validation rows index training rows only; later candidates score higher.
         assert all(len(va) and max(va) < len(train) for _, va in folds)
         assert len(views) == len(folds) and all(X.shape == views[0].shape for X in views)
         seen.append(views[0].shape)
-        return float(len(seen))
+        return Validation(float(len(seen)))
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", fake_cv)
     (run,) = evaluate(clips, [split], ["ta-bow+svm-linear"], config)
@@ -236,9 +237,9 @@ def test_the_number_of_codebooks_is_chosen_by_validation(monkeypatch, favoured):
                         codebooks_grid=(1, 3), workers=1)
     widths = []
 
-    def favouring_cv(estimator, views, y, folds):
+    def favouring_cv(estimator, views, y, folds, margins=False):
         widths.append(views[0].shape[1])
-        return 1.0 if views[0].shape[1] == 8 * favoured else 0.5
+        return Validation(1.0 if views[0].shape[1] == 8 * favoured else 0.5)
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", favouring_cv)
     (run,) = evaluate(clips, [split], ["bow+svm-linear"], config)
@@ -280,9 +281,9 @@ def test_refitted_folds_each_validate_on_their_own_encodings(monkeypatch):
     clips, split, config = _refit_setup()
     seen = []
 
-    def recording_cv(estimator, views, y, folds):
+    def recording_cv(estimator, views, y, folds, margins=False):
         seen.append(views)
-        return 0.5
+        return Validation(0.5)
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", recording_cv)
     (run,) = evaluate(clips, [split], ["bow+svm-linear"], replace(config, workers=1))
@@ -340,9 +341,33 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     config = EvalConfig(dnpdl={"max_iter": 4}, dnpdl_input_power=0.5)
     grid = [{"tau": 0.001, "omega": 0.05}, {"tau": 0.1, "omega": 0.05}, {"tau": 0.3, "omega": 0.0}]
     views = [X] * len(folds)
-    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), views, y, folds) for params in grid]
-    assert len(set(expected)) == 3
-    assert _cv_accuracies("dnp-dl", config, grid, views, y, folds) == expected
+    expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), views, y, folds, margins=True)
+                for params in grid]
+    assert len({e.accuracy for e in expected}) == 3
+    got = _cv_accuracies("dnp-dl", replace(config, tie_break="margin"), grid, views, y, folds)
+    assert [g.accuracy for g in got] == [e.accuracy for e in expected]
+    np.testing.assert_allclose([g.margin for g in got], [e.margin for e in expected], rtol=1e-12)
+    # Without the margin tie break no class scores are asked for.
+    assert all(np.isnan(g.margin) for g in _cv_accuracies("dnp-dl", config, grid, views, y, folds))
+
+
+def test_true_class_margins_are_signed_and_scaled():
+    scores = np.array([[3.0, 1.0, 0.0], [1.0, 3.0, 2.0], [-1.0, -1.0, -4.0]])
+    margins = true_class_margins(scores, np.array(["a", "a", "b"]), np.array(["a", "b", "c"]))
+    # Right by 2 of 4; wrong by 2 of 4 against the best other (b, not c); a tie is 0.
+    np.testing.assert_allclose(margins, [0.5, -0.5, 0.0])
+
+
+def test_ties_in_validation_accuracy_go_to_the_first_or_to_the_largest_margin():
+    choices = [Choice(0, ("ta-bow", w, False, "off", 1), {}, acc, margin)
+               for w, acc, margin in [(8, 0.5, 0.9), (16, 0.75, 0.1), (32, 0.75, 0.3), (64, 0.75 - 1e-12, 0.8)]]
+    assert best_index(choices) == 1
+    assert best_index(choices, "margin") == 3
+    assert best_index(choices[:3], "margin") == 2
+    unscored = [replace(c, cv_margin=float("nan")) for c in choices]
+    assert best_index(unscored, "margin") == 1
+    with pytest.raises(ValueError, match="unknown tie break 'random'"):
+        best_index(choices, "random")
 
 
 def test_the_dnpdl_decision_grid_is_tau_by_omega_with_the_papers_omega_first():
@@ -383,7 +408,7 @@ def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_th
     # One process, so the fake's calls come in order: split a's four candidates (w 6 then 8, each at C 1 then
     # 10), then split b's.  Each split alone prefers another; averaged, w 8 at C 1 wins.
     scores = iter([0.9, 0.2, 0.6, 0.1, 0.1, 0.3, 0.7, 0.8])
-    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", lambda *args: next(scores))
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", lambda *args: Validation(next(scores)))
     config = EvalConfig(word_grid=(6, 8), svm_c_grid=(1.0, 10.0), n_components=4, body_components_grid=(0,),
                         velocity_span_grid=(0.0,), workers=1, shared_choice=shared)
     runs = evaluate(clips, splits, ["ta-bow+svm-linear", "dtw-1nn"], config)
@@ -398,3 +423,39 @@ def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_th
     else:
         assert chosen == [("a", 6, 1.0, 0.9), ("b", 8, 10.0, 0.8)]
         assert "shared_cv_accuracy" not in a.params
+
+
+@pytest.mark.parametrize("tie_break", ["order", "margin"])
+def test_the_margin_tie_break_chooses_among_equally_accurate_candidates(monkeypatch, tie_break):
+    clips = _labelled(per_class=6)
+    even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
+    asked = []
+
+    def tied_cv(estimator, views, y, folds, margins=False):
+        # Every candidate equally accurate; the second C separates the validation clips best.
+        asked.append(margins)
+        return Validation(0.5, estimator.C / 100 if margins else float("nan"))
+
+    monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", tied_cv)
+    config = EvalConfig(word_grid=(6,), svm_c_grid=(1.0, 10.0, 5.0), n_components=4, body_components_grid=(0,),
+                        velocity_span_grid=(0.0,), workers=1, tie_break=tie_break)
+    (run,) = evaluate(clips, [split], ["ta-bow+svm-linear"], config)
+    assert set(asked) == {tie_break == "margin"}
+    if tie_break == "margin":
+        assert run.params["C"] == 10.0 and run.params["cv_margin"] == pytest.approx(0.1)
+    else:
+        assert run.params["C"] == 1.0 and "cv_margin" not in run.params
+
+
+def test_validation_margins_of_real_classifiers_lie_in_minus_one_to_one():
+    clips = _labelled(per_class=6)
+    even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
+    config = EvalConfig(word_grid=(6,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
+                        dnpdl={"max_iter": 4}, workers=1, tie_break="margin")
+    runs = evaluate(clips, [split], ["ta-bow+dnp-dl", "bow+svm-hik", "bow+1nn-cosine"], config)
+    dnpdl, hik, nn = runs
+    assert -1.0 <= dnpdl.params["cv_margin"] <= 1.0 and -1.0 <= hik.params["cv_margin"] <= 1.0
+    # 1-NN has no class scores: its only candidate keeps the order.
+    assert "cv_margin" not in nn.params

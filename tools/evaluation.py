@@ -83,6 +83,12 @@ class EvalConfig:
     # subjects' clips of three action sets: choosing one of hundreds of candidates per set on about a
     # hundred validation clips is noisy, and one choice over all three sees three times the clips.
     shared_choice: bool = False
+    # Among candidates of equal validation accuracy, the first in grid order ("order": the simpler
+    # features, fewer words, the paper's omega) or the one whose validation clips the classifier separates
+    # most ("margin": the mean signed margin of each clip's true class over the best other, from the
+    # class scores; classifiers without class scores, 1-NN, keep the order).  Accuracy over about a
+    # hundred validation clips moves in steps of a clip, so hundreds of candidates tie near the top.
+    tie_break: str = "order"
     # Fit the featurizer and codebooks once per validation fold on its training part (True), so a fold's
     # subjects are as unseen as the test subjects, or once on the whole training split (False, cheaper:
     # the features of a split are prepared once instead of cv_folds + 1 times).
@@ -208,35 +214,70 @@ def _repeated_cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, repeats: i
     return chosen
 
 
-def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list) -> float:
-    """Mean accuracy over the given (train, validation) folds; ``views[k]`` (n, D) encodes the clips for fold k."""
+def true_class_margins(scores: np.ndarray, y: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """Signed margin of each row's true class over the best other class, in [-1, 1], shape (n,).
+
+    ``scores`` (n, C) are class scores in the order of ``classes``, larger meaning more likely (DNP-DL's
+    −residuals, an SVM's decision values); ``(s_true − s_other) / (|s_true| + |s_other|)``, positive when
+    the row is classified right and 0 when the two tie.
+    """
+    true = np.searchsorted(classes, y)
+    rows = np.arange(len(y))
+    own = scores[rows, true]
+    others = scores.copy()
+    others[rows, true] = -np.inf
+    other = others.max(axis=1)
+    scale = np.abs(own) + np.abs(other)
+    return np.divide(own - other, scale, out=np.zeros_like(own), where=scale > 0)
+
+
+@dataclass
+class Validation:
+    """One candidate's mean validation accuracy and mean true-class margin (NaN without class scores)."""
+
+    accuracy: float
+    margin: float = float("nan")
+
+
+def _validated(model, X: np.ndarray, y: np.ndarray, margins: bool) -> tuple[float, float]:
+    """Accuracy and (with ``margins`` and class scores) mean true-class margin of fitted ``model`` on X."""
+    accuracy = float(np.mean(model.predict(X) == y))
+    if not margins or not hasattr(model, "decision_function") or len(model.classes_) < 3:
+        return accuracy, float("nan")
+    return accuracy, float(np.mean(true_class_margins(model.decision_function(X), y, model.classes_)))
+
+
+def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list,
+                 margins: bool = False) -> Validation:
+    """Mean accuracy (and margin) over the given (train, validation) folds; ``views[k]`` (n, D) encodes the
+    clips for fold k."""
     if not folds:
-        return float("nan")
-    scores = []
-    for X, (tr, va) in zip(views, folds):
-        model = clone(estimator).fit(X[tr], y[tr])
-        scores.append(np.mean(model.predict(X[va]) == y[va]))
-    return float(np.mean(scores))
+        return Validation(float("nan"))
+    scores = [_validated(clone(estimator).fit(X[tr], y[tr]), X[va], y[va], margins)
+              for X, (tr, va) in zip(views, folds)]
+    return Validation(*np.mean(scores, axis=0).tolist())
 
 
 def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: Sequence[np.ndarray],
-                   y: np.ndarray, folds: list) -> list[float]:
-    """Mean validation accuracy of classifier ``name`` at each parameter set of ``grid`` (:func:`decision_grid`).
+                   y: np.ndarray, folds: list) -> list[Validation]:
+    """Mean validation accuracy (and margin, with ``config.tie_break`` "margin") of classifier ``name`` at each
+    parameter set of ``grid`` (:func:`decision_grid`).
 
     ``views[k]`` (n, D) are the training split's clip vectors that fold k trains and validates on (the same
     matrix for every fold unless the features are refitted per fold).  DNP-DL's τ and ω are decision
     parameters: its dictionary is learnt once per fold and every (τ, ω) decides over it
     (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
     """
+    margins = config.tie_break == "margin"
     if name != "dnp-dl" or not folds:
-        return [_cv_accuracy(make_classifier(name, config, **params), views, y, folds) for params in grid]
-    scores = np.zeros(len(grid))
+        return [_cv_accuracy(make_classifier(name, config, **params), views, y, folds, margins) for params in grid]
+    scores = np.zeros((len(grid), 2))
     for X, (tr, va) in zip(views, folds):
         model = make_classifier(name, config, **grid[0]).fit(X[tr], y[tr])
         for k, params in enumerate(grid):
             decider = model.with_decision(X[tr], y[tr], **params) if k else model
-            scores[k] += np.mean(decider.predict(X[va]) == y[va])
-    return list(scores / len(folds))
+            scores[k] += _validated(decider, X[va], y[va], margins)
+    return [Validation(*row) for row in (scores / len(folds)).tolist()]
 
 
 @dataclass
@@ -449,8 +490,8 @@ def encoding_keys(kind: str, config: EvalConfig) -> list[tuple[str, int, bool, s
             for blocks in config.codebook_blocks_grid for n in config.codebooks_grid]
 
 
-def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[float]:
-    """Validation accuracy of each decision-grid point with feature variant ``v`` and encoding ``key``: one
+def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[Validation]:
+    """Validation accuracy (and margin) of each decision-grid point with feature variant ``v`` and encoding ``key``: one
     job of :func:`run_encoding_method`'s ``shared_map``."""
     variants, refitted, classifier, config, grid, folds = shared
     train = list(variants[0].split.train)
@@ -462,12 +503,14 @@ def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int
 @dataclass
 class Choice:
     """A candidate of an encoding method: feature variant (an index into the split's variants), encoding key
-    (:func:`encoding_keys`) and classifier parameters, with the validation accuracy that chose it."""
+    (:func:`encoding_keys`) and classifier parameters, with the validation accuracy that chose it and its
+    mean validation margin (NaN unless ``EvalConfig.tie_break`` is "margin")."""
 
     variant: int
     key: tuple[str, int, bool, str, int]
     params: dict
     cv_accuracy: float
+    cv_margin: float = float("nan")
 
 
 def validation_scores(variants: Sequence[SplitData], method: str, config: EvalConfig,
@@ -488,21 +531,31 @@ def validation_scores(variants: Sequence[SplitData], method: str, config: EvalCo
     choices = []
     for (v, key), scores in zip(candidates, shared_map(_candidate_scores, shared, candidates, config.workers)):
         for params, score in zip(grid, scores):
-            log.debug("%s %s %s %s %s: cv %.3f", first.split.subset, method, variants[v].variant, key[1:], params,
-                      score)
-            choices.append(Choice(v, key, params, score))
+            log.debug("%s %s %s %s %s: cv %.3f margin %.4f", first.split.subset, method, variants[v].variant,
+                      key[1:], params, score.accuracy, score.margin)
+            choices.append(Choice(v, key, params, score.accuracy, score.margin))
     return choices
 
 
-def best_index(choices: Sequence[Choice]) -> int:
-    """Which candidate has the highest validation accuracy, the first of equals."""
-    return int(np.argmax([c.cv_accuracy for c in choices]))
+def best_index(choices: Sequence[Choice], tie_break: str = "order") -> int:
+    """Which candidate has the highest validation accuracy: of equals, the first ("order") or the one of the
+    largest validation margin ("margin"; the first of those, and the first where margins are NaN)."""
+    accuracy = np.array([c.cv_accuracy for c in choices])
+    best = int(np.argmax(accuracy))
+    if tie_break == "order":
+        return best
+    if tie_break != "margin":
+        raise ValueError(f"unknown tie break {tie_break!r}; known: order, margin")
+    tied = np.flatnonzero(np.isclose(accuracy, accuracy[best], rtol=0.0, atol=1e-9))
+    margins = np.array([choices[i].cv_margin for i in tied])
+    return best if np.isnan(margins).all() else int(tied[np.nanargmax(margins)])
 
 
 def shared_choices(per_split: Sequence[Sequence[Choice]]) -> list[Choice]:
     """Each candidate of several splits' :func:`validation_scores` (the same candidates in the same order)
     with its validation accuracy averaged over the splits."""
-    return [replace(row[0], cv_accuracy=float(np.mean([c.cv_accuracy for c in row]))) for row in zip(*per_split)]
+    return [replace(row[0], cv_accuracy=float(np.mean([c.cv_accuracy for c in row])),
+                    cv_margin=float(np.mean([c.cv_margin for c in row]))) for row in zip(*per_split)]
 
 
 def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, choice: Choice,
@@ -524,6 +577,8 @@ def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, c
                                             _class_orders(model, vectors[test]))
     params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks,
               "codebooks": n_codebooks, **choice.params, "cv_accuracy": choice.cv_accuracy, **extra_params}
+    if not np.isnan(choice.cv_margin):
+        params["cv_margin"] = choice.cv_margin
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
 
@@ -533,7 +588,7 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
     split (:func:`validation_scores`), refit, test."""
     choices = validation_scores(variants, method, config, refitted)
-    return fit_choice(variants, method, config, choices[best_index(choices)])
+    return fit_choice(variants, method, config, choices[best_index(choices, config.tie_break)])
 
 
 def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: EvalConfig) -> MethodRun:
@@ -647,7 +702,7 @@ def _evaluate_shared(clips: Sequence[Clip], splits: Sequence[Split], methods: Se
             say(f"{p.name}: {method} (validation)")
             per_split.append(validation_scores(p.variants, method, config, p.refitted))
         combined = shared_choices(per_split)
-        index = best_index(combined)
+        index = best_index(combined, config.tie_break)
         for k, p in enumerate(prepared):
             runs[k, method] = _logged(fit_choice(p.variants, method, config, per_split[k][index],
                                                  shared_cv_accuracy=combined[index].cv_accuracy))
