@@ -344,10 +344,10 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     expected = [_cv_accuracy(make_classifier("dnp-dl", config, **params), views, y, folds, margins=True)
                 for params in grid]
     assert len({e.accuracy for e in expected}) == 3
-    got = _cv_accuracies("dnp-dl", replace(config, tie_break="margin"), grid, views, y, folds)
+    got = _cv_accuracies("dnp-dl", replace(config, selection="accuracy-margin"), grid, views, y, folds)
     assert [g.accuracy for g in got] == [e.accuracy for e in expected]
     np.testing.assert_allclose([g.margin for g in got], [e.margin for e in expected], rtol=1e-12)
-    # Without the margin tie break no class scores are asked for.
+    # Choosing by accuracy alone, no class scores are asked for.
     assert all(np.isnan(g.margin) for g in _cv_accuracies("dnp-dl", config, grid, views, y, folds))
 
 
@@ -358,15 +358,16 @@ def test_true_class_margins_are_signed_and_scaled():
     np.testing.assert_allclose(margins, [0.5, -0.5, 0.0])
 
 
-def test_ties_in_validation_accuracy_go_to_the_first_or_to_the_largest_margin():
+def test_validation_chooses_by_accuracy_then_order_or_margin_or_by_margin_alone():
     choices = [Choice(0, ("ta-bow", w, False, "off", 1), {}, acc, margin)
                for w, acc, margin in [(8, 0.5, 0.9), (16, 0.75, 0.1), (32, 0.75, 0.3), (64, 0.75 - 1e-12, 0.8)]]
     assert best_index(choices) == 1
-    assert best_index(choices, "margin") == 3
-    assert best_index(choices[:3], "margin") == 2
+    assert best_index(choices, "accuracy-margin") == 3
+    assert best_index(choices[:3], "accuracy-margin") == 2
+    assert best_index(choices, "margin") == 0
     unscored = [replace(c, cv_margin=float("nan")) for c in choices]
-    assert best_index(unscored, "margin") == 1
-    with pytest.raises(ValueError, match="unknown tie break 'random'"):
+    assert best_index(unscored, "accuracy-margin") == best_index(unscored, "margin") == 1
+    with pytest.raises(ValueError, match="unknown selection 'random'"):
         best_index(choices, "random")
 
 
@@ -425,8 +426,8 @@ def test_a_shared_choice_takes_the_candidate_of_best_validation_averaged_over_th
         assert "shared_cv_accuracy" not in a.params
 
 
-@pytest.mark.parametrize("tie_break", ["order", "margin"])
-def test_the_margin_tie_break_chooses_among_equally_accurate_candidates(monkeypatch, tie_break):
+@pytest.mark.parametrize("selection", ["accuracy", "accuracy-margin"])
+def test_the_margin_settles_ties_in_accuracy(monkeypatch, selection):
     clips = _labelled(per_class=6)
     even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
@@ -439,10 +440,10 @@ def test_the_margin_tie_break_chooses_among_equally_accurate_candidates(monkeypa
 
     monkeypatch.setattr("tabow.tools.evaluation._cv_accuracy", tied_cv)
     config = EvalConfig(word_grid=(6,), svm_c_grid=(1.0, 10.0, 5.0), n_components=4, body_components_grid=(0,),
-                        velocity_span_grid=(0.0,), workers=1, tie_break=tie_break)
+                        velocity_span_grid=(0.0,), workers=1, selection=selection)
     (run,) = evaluate(clips, [split], ["ta-bow+svm-linear"], config)
-    assert set(asked) == {tie_break == "margin"}
-    if tie_break == "margin":
+    assert set(asked) == {selection != "accuracy"}
+    if selection != "accuracy":
         assert run.params["C"] == 10.0 and run.params["cv_margin"] == pytest.approx(0.1)
     else:
         assert run.params["C"] == 1.0 and "cv_margin" not in run.params
@@ -453,7 +454,7 @@ def test_validation_margins_of_real_classifiers_lie_in_minus_one_to_one():
     even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
     split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
     config = EvalConfig(word_grid=(6,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
-                        dnpdl={"max_iter": 4}, workers=1, tie_break="margin")
+                        dnpdl={"max_iter": 4}, workers=1, selection="margin")
     runs = evaluate(clips, [split], ["ta-bow+dnp-dl", "bow+svm-hik", "bow+1nn-cosine"], config)
     dnpdl, hik, nn = runs
     assert -1.0 <= dnpdl.params["cv_margin"] <= 1.0 and -1.0 <= hik.params["cv_margin"] <= 1.0

@@ -182,7 +182,7 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
                                    standardize=not args.no_standardize, dnpdl_input_power=args.dnpdl_power,
                                    mirror_train=args.mirror_train, speed_factors=tuple(args.speed_train),
                                    cv_folds=args.cv_folds, cv_repeats=args.cv_repeats, cv_refit=args.cv_refit,
-                                   idf=args.idf, shared_choice=args.shared_choice, tie_break=args.tie_break,
+                                   idf=args.idf, shared_choice=args.shared_choice, selection=args.selection,
                                    random_state=args.random_state,
                                    codebooks_grid=tuple(args.codebooks or ((8,) if short_clips else (1, 8))),
                                    pyramid_grid=PYRAMID_GRIDS[args.pyramid or ("cv" if short_clips else "off")])
@@ -356,10 +356,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shared-choice", action="store_true",
                    help="choose each method's candidate once for all of the protocol's splits, by its validation "
                         "accuracy averaged over them, instead of per split")
-    p.add_argument("--tie-break", choices=("order", "margin"), default="order",
-                   help="of candidates of equal validation accuracy, the first in grid order (order) or the one "
-                        "whose validation clips the classifier separates most (margin: the mean margin of each "
-                        "clip's true class over the best other)")
+    p.add_argument("--selection", choices=("accuracy", "accuracy-margin", "margin"), default="accuracy",
+                   help="how validation chooses a method's candidate: the best accuracy, of equals the first in "
+                        "grid order (accuracy) or the one whose validation clips the classifier separates most "
+                        "(accuracy-margin: the mean margin of each clip's true class over the best other), or "
+                        "the largest such margin (margin)")
     p.add_argument("--random-state", type=int, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")

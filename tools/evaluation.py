@@ -83,12 +83,17 @@ class EvalConfig:
     # subjects' clips of three action sets: choosing one of hundreds of candidates per set on about a
     # hundred validation clips is noisy, and one choice over all three sees three times the clips.
     shared_choice: bool = False
-    # Among candidates of equal validation accuracy, the first in grid order ("order": the simpler
-    # features, fewer words, the paper's omega) or the one whose validation clips the classifier separates
-    # most ("margin": the mean signed margin of each clip's true class over the best other, from the
-    # class scores; classifiers without class scores, 1-NN, keep the order).  Accuracy over about a
-    # hundred validation clips moves in steps of a clip, so hundreds of candidates tie near the top.
-    tie_break: str = "order"
+    # How a method's candidate is chosen on the validation folds: "accuracy", the best validation accuracy,
+    # of equals the first in grid order (the simpler features, fewer words, the paper's omega);
+    # "accuracy-margin", of equals the one whose validation clips the classifier separates most (the mean
+    # signed margin of each clip's true class over the best other, from the class scores); "margin", the
+    # largest such mean margin.  Accuracy over about a hundred validation clips moves in steps of a clip,
+    # so candidates tie at the top; the margin moves with every clip's scores, but it does not compare
+    # across encodings (coarser ones separate clips by larger margins, right or wrong).  On MSR-Action3D's
+    # AS sets ta-bow+dnp-dl read 90.9 % with "accuracy-margin" against 90.6 % (one clip; 90.2 against
+    # 90.1 % over three seeds) and 86.0 % with "margin" (README).  Classifiers without class scores (1-NN)
+    # choose by accuracy, of equals the first.
+    selection: str = "accuracy"
     # Fit the featurizer and codebooks once per validation fold on its training part (True), so a fold's
     # subjects are as unseen as the test subjects, or once on the whole training split (False, cheaper:
     # the features of a split are prepared once instead of cv_folds + 1 times).
@@ -260,7 +265,7 @@ def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: l
 
 def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: Sequence[np.ndarray],
                    y: np.ndarray, folds: list) -> list[Validation]:
-    """Mean validation accuracy (and margin, with ``config.tie_break`` "margin") of classifier ``name`` at each
+    """Mean validation accuracy (and margin, with a ``config.selection`` that uses it) of classifier ``name`` at each
     parameter set of ``grid`` (:func:`decision_grid`).
 
     ``views[k]`` (n, D) are the training split's clip vectors that fold k trains and validates on (the same
@@ -268,7 +273,7 @@ def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: S
     parameters: its dictionary is learnt once per fold and every (τ, ω) decides over it
     (:meth:`DNPDL.with_decision`), the same predictions as a fit per value.
     """
-    margins = config.tie_break == "margin"
+    margins = config.selection != "accuracy"
     if name != "dnp-dl" or not folds:
         return [_cv_accuracy(make_classifier(name, config, **params), views, y, folds, margins) for params in grid]
     scores = np.zeros((len(grid), 2))
@@ -504,7 +509,7 @@ def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int
 class Choice:
     """A candidate of an encoding method: feature variant (an index into the split's variants), encoding key
     (:func:`encoding_keys`) and classifier parameters, with the validation accuracy that chose it and its
-    mean validation margin (NaN unless ``EvalConfig.tie_break`` is "margin")."""
+    mean validation margin (NaN unless ``EvalConfig.selection`` uses it)."""
 
     variant: int
     key: tuple[str, int, bool, str, int]
@@ -537,18 +542,24 @@ def validation_scores(variants: Sequence[SplitData], method: str, config: EvalCo
     return choices
 
 
-def best_index(choices: Sequence[Choice], tie_break: str = "order") -> int:
-    """Which candidate has the highest validation accuracy: of equals, the first ("order") or the one of the
-    largest validation margin ("margin"; the first of those, and the first where margins are NaN)."""
+SELECTIONS = ("accuracy", "accuracy-margin", "margin")
+
+
+def best_index(choices: Sequence[Choice], selection: str = "accuracy") -> int:
+    """Which candidate ``selection`` (:attr:`EvalConfig.selection`) chooses: the highest validation accuracy,
+    of equals the first ("accuracy") or the largest validation margin ("accuracy-margin"), or the largest
+    margin ("margin"); the first of equals, and by accuracy alone where margins are NaN."""
+    if selection not in SELECTIONS:
+        raise ValueError(f"unknown selection {selection!r}; known: {', '.join(SELECTIONS)}")
     accuracy = np.array([c.cv_accuracy for c in choices])
+    margins = np.array([c.cv_margin for c in choices])
     best = int(np.argmax(accuracy))
-    if tie_break == "order":
+    if selection == "accuracy" or np.isnan(margins).all():
         return best
-    if tie_break != "margin":
-        raise ValueError(f"unknown tie break {tie_break!r}; known: order, margin")
+    if selection == "margin":
+        return int(np.nanargmax(margins))
     tied = np.flatnonzero(np.isclose(accuracy, accuracy[best], rtol=0.0, atol=1e-9))
-    margins = np.array([choices[i].cv_margin for i in tied])
-    return best if np.isnan(margins).all() else int(tied[np.nanargmax(margins)])
+    return best if np.isnan(margins[tied]).all() else int(tied[np.nanargmax(margins[tied])])
 
 
 def shared_choices(per_split: Sequence[Sequence[Choice]]) -> list[Choice]:
@@ -588,7 +599,7 @@ def run_encoding_method(variants: Sequence[SplitData], method: str, config: Eval
     """Choose (feature variant, w, pyramid, codebook blocks, codebooks, C) by cross-validation on the training
     split (:func:`validation_scores`), refit, test."""
     choices = validation_scores(variants, method, config, refitted)
-    return fit_choice(variants, method, config, choices[best_index(choices, config.tie_break)])
+    return fit_choice(variants, method, config, choices[best_index(choices, config.selection)])
 
 
 def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: EvalConfig) -> MethodRun:
@@ -702,7 +713,7 @@ def _evaluate_shared(clips: Sequence[Clip], splits: Sequence[Split], methods: Se
             say(f"{p.name}: {method} (validation)")
             per_split.append(validation_scores(p.variants, method, config, p.refitted))
         combined = shared_choices(per_split)
-        index = best_index(combined, config.tie_break)
+        index = best_index(combined, config.selection)
         for k, p in enumerate(prepared):
             runs[k, method] = _logged(fit_choice(p.variants, method, config, per_split[k][index],
                                                  shared_cv_accuracy=combined[index].cv_accuracy))
