@@ -460,3 +460,10 @@ def test_validation_margins_of_real_classifiers_lie_in_minus_one_to_one():
     assert -1.0 <= dnpdl.params["cv_margin"] <= 1.0 and -1.0 <= hik.params["cv_margin"] <= 1.0
     # 1-NN has no class scores: its only candidate keeps the order.
     assert "cv_margin" not in nn.params
+
+
+def test_an_unknown_selection_is_refused_before_any_work():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    with pytest.raises(ValueError, match="unknown selection 'best'; known: accuracy, accuracy-margin, margin"):
+        evaluate(clips, [split], ["ta-bow+dnp-dl"], EvalConfig(selection="best"))

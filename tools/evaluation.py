@@ -245,7 +245,8 @@ class Validation:
 
 
 def _validated(model, X: np.ndarray, y: np.ndarray, margins: bool) -> tuple[float, float]:
-    """Accuracy and (with ``margins`` and class scores) mean true-class margin of fitted ``model`` on X."""
+    """Accuracy and (with ``margins`` and class scores) mean true-class margin of fitted ``model`` on X; NaN
+    margin for two classes, whose scores scikit-learn gives as one column."""
     accuracy = float(np.mean(model.predict(X) == y))
     if not margins or not hasattr(model, "decision_function") or len(model.classes_) < 3:
         return accuracy, float("nan")
@@ -265,8 +266,8 @@ def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: l
 
 def _cv_accuracies(name: str, config: EvalConfig, grid: Sequence[dict], views: Sequence[np.ndarray],
                    y: np.ndarray, folds: list) -> list[Validation]:
-    """Mean validation accuracy (and margin, with a ``config.selection`` that uses it) of classifier ``name`` at each
-    parameter set of ``grid`` (:func:`decision_grid`).
+    """Mean validation accuracy (and margin, with a ``config.selection`` that uses it) of classifier ``name``
+    at each parameter set of ``grid`` (:func:`decision_grid`).
 
     ``views[k]`` (n, D) are the training split's clip vectors that fold k trains and validates on (the same
     matrix for every fold unless the features are refitted per fold).  DNP-DL's τ and ω are decision
@@ -496,8 +497,8 @@ def encoding_keys(kind: str, config: EvalConfig) -> list[tuple[str, int, bool, s
 
 
 def _candidate_scores(shared: tuple, v: int, key: tuple[str, int, bool, str, int]) -> list[Validation]:
-    """Validation accuracy (and margin) of each decision-grid point with feature variant ``v`` and encoding ``key``: one
-    job of :func:`run_encoding_method`'s ``shared_map``."""
+    """Validation accuracy (and margin) of each decision-grid point with feature variant ``v`` and encoding
+    ``key``: one job of :func:`run_encoding_method`'s ``shared_map``."""
     variants, refitted, classifier, config, grid, folds = shared
     train = list(variants[0].split.train)
     views = ([fold[v].encodings[key] for fold in refitted] if refitted is not None
@@ -639,6 +640,8 @@ def evaluate(
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
         raise ValueError(f"unknown methods {unknown}; known: {', '.join(METHODS)}")
+    if config.selection not in SELECTIONS:
+        raise ValueError(f"unknown selection {config.selection!r}; known: {', '.join(SELECTIONS)}")
     kinds = {m.split("+")[0] for m in methods if "+" in m}
     say = progress or (lambda message: None)
     with one_thread():
