@@ -20,7 +20,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from tabow.streamer.datasets import parse_msrc12_name
+from tabow.streamer.datasets import msrc12_files, parse_msrc12_name
 from tabow.streamer.msrc12 import read_tagstream
 from tabow.tools.cli import dataset_dir
 from tabow.tools.msrc12_config import Msrc12Config
@@ -35,13 +35,11 @@ TWICE_SHARE = 0.3
 def tagged_streams(root: Path) -> list[SimpleNamespace]:
     """Person, modality, gesture and action points of every tagstream that ``load_msrc12`` reads (those with
     a csv), without reading the csvs: the gaps between action points do not need the skeletons."""
-    stems = {parse_msrc12_name(p).stem.lower() for p in [*root.glob("*.csv"), *root.glob("*.csv.xz")]}
     streams = []
-    for tags in sorted(root.glob("*.tagstream"), key=lambda p: p.name.lower()):
+    for tags, _ in msrc12_files(root):
         name = parse_msrc12_name(tags)
-        if name.stem.lower() in stems:
-            streams.append(SimpleNamespace(person=name.person, modality=name.modality, gesture=name.gesture,
-                                           action_points=read_tagstream(tags)))
+        streams.append(SimpleNamespace(person=name.person, modality=name.modality, gesture=name.gesture,
+                                       action_points=read_tagstream(tags)))
     return streams
 
 

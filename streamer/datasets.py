@@ -248,14 +248,14 @@ def load_msr_action3d(
     return clips
 
 
-def load_msrc12(
+def msrc12_files(
     root: str | Path,
     persons: Iterable[int] | None = None,
     gestures: Iterable[int] | None = None,
-) -> list[MSRC12Stream]:
-    """MSRC-12 streams with their action points, one per tagstream.
+) -> list[tuple[Path, Path]]:
+    """The (tagstream, csv) file pairs of MSRC-12 under ``root``, in tagstream name order.
 
-    A tagstream whose csv is missing is skipped with a logged warning.
+    A tagstream whose csv (``.csv`` or ``.csv.xz``) is missing is skipped with a logged warning.
     """
     root = Path(root)
     persons = None if persons is None else set(persons)
@@ -263,7 +263,7 @@ def load_msrc12(
     csvs = {}
     for path in [*root.glob("*.csv"), *root.glob("*.csv.xz")]:
         csvs.setdefault(parse_msrc12_name(path).stem.lower(), path)
-    streams = []
+    pairs = []
     for tags in sorted(root.glob("*.tagstream"), key=lambda p: p.name.lower()):
         name = parse_msrc12_name(tags)
         if not (_wanted(name.person, persons) and _wanted(name.gesture, gestures)):
@@ -272,6 +272,19 @@ def load_msrc12(
         if csv is None:
             log.warning("MSRC-12: no csv for %s; skipped", tags)
             continue
+        pairs.append((tags, csv))
+    return pairs
+
+
+def load_msrc12(
+    root: str | Path,
+    persons: Iterable[int] | None = None,
+    gestures: Iterable[int] | None = None,
+) -> list[MSRC12Stream]:
+    """MSRC-12 streams with their action points, one per tagstream (:func:`msrc12_files`)."""
+    streams = []
+    for tags, csv in msrc12_files(root, persons, gestures):
+        name = parse_msrc12_name(tags)
         streams.append(
             read_msrc12_stream(csv, tags, gesture=name.gesture, person=name.person, modality=name.modality)
         )

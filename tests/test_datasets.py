@@ -20,6 +20,7 @@ from tabow.streamer.datasets import (
     load_hdm05,
     load_msr_action3d,
     load_msrc12,
+    msrc12_files,
     parse_hdm05_name,
     parse_msr_name,
     parse_msrc12_name,
@@ -130,6 +131,19 @@ def test_msrc12_streams_and_the_missing_csv(msrc12_dir, caplog):
     assert streams and all(s.person == 4 and s.gesture == 5 for s in streams)
     for s in streams:
         assert s.action_points and all(0 <= p.time_s <= s.times[-1] for p in s.action_points)
+
+
+def test_msrc12_files_pair_each_tagstream_with_its_csv(tmp_path, caplog):
+    for name in ["P1_1_10_p06.tagstream", "P1_1_10_p06.csv.xz", "p2_1_2A_p12.tagstream", "P2_1_2A_p12.csv",
+                 "P3_2_5_p04.tagstream"]:
+        (tmp_path / name).write_text("")
+    with caplog.at_level(logging.WARNING, logger="tabow.streamer.datasets"):
+        pairs = msrc12_files(tmp_path)
+    assert [(t.name, c.name) for t, c in pairs] == [("P1_1_10_p06.tagstream", "P1_1_10_p06.csv.xz"),
+                                                    ("p2_1_2A_p12.tagstream", "P2_1_2A_p12.csv")]
+    assert "no csv for" in caplog.text and "P3_2_5_p04.tagstream" in caplog.text
+    assert [t.name for t, _ in msrc12_files(tmp_path, persons=[12])] == ["p2_1_2A_p12.tagstream"]
+    assert [t.name for t, _ in msrc12_files(tmp_path, gestures=[10])] == ["P1_1_10_p06.tagstream"]
 
 
 def test_cmu_takes(cmu_dir):
