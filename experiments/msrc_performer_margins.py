@@ -2,9 +2,9 @@
 
     python experiments/msrc_performer_margins.py --data ../shared/data --fold 0 [--dev-rotation]
 
-A performer whose gestures look unlike the training persons' gets low margins on every decision: person 18
-of the test persons has streams where the right gesture tops the scores throughout but its margin never
-clears the null threshold by much, so nearly every decision is rejected.  A per-performer threshold scales
+A performer whose gestures look unlike the training persons' gets low margins on every decision, and the
+null threshold rejects them all (persons 18 and 2, the two weakest test persons, read F1 0.62 and 0.66 in the
+README's MSRC-12 run, the others 0.79-0.95).  A per-performer threshold scales
 each decision's margin (the protocol's confidence at concentration power 0, ``1 - second / best``) by
 ``ref / q90``, where ``q90`` is the 90 % quantile of the margins of the stream's decisions that named a
 gesture over the last ``window`` seconds, clipped to a range, and 1 until ``MIN_RECENT`` such decisions have
@@ -78,6 +78,7 @@ def f1_at(dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Any, t
 
 
 def print_row(name: str, dev: Sequence[Any], decisions: Sequence[Sequence[Any]], config: Any) -> None:
+    """One line: the F1 at every threshold of :data:`THRESHOLDS` and the best of them."""
     scores = [f1_at(dev, decisions, config, t) for t in THRESHOLDS]
     sweep = " ".join(f"{t:g}:{f:.4f}" for t, f in zip(THRESHOLDS, scores))
     print(f"{name}: {sweep}; best {max(scores):.4f}", flush=True)
