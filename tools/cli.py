@@ -269,7 +269,18 @@ def build_parser() -> argparse.ArgumentParser:
         "`tabow COMMAND -h` says what each command takes.")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-v info, -vv debug)")
     sub = parser.add_subparsers(dest="command", required=True)
+    add_train_parser(sub)
+    add_eval_parser(sub)
+    add_convert_parser(sub)
+    live.add_parsers(sub)
+    keys.add_parsers(sub)
+    demo.add_parser(sub)
+    model_summary.add_parser(sub)
+    bench.add_parser(sub)
+    return parser
 
+
+def add_train_parser(sub) -> None:
     p = sub.add_parser("train", help="train a model bundle from a dataset")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
                    help=C3D_DATASET_HELP)
@@ -298,6 +309,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "their own flags say otherwise"), "the protocol's for msrc12 and cmu-mocap6")
     p.set_defaults(func=cmd_train)
 
+
+def add_eval_parser(sub) -> None:
+    """``tabow eval``: one parser for every protocol, its options grouped by the protocols that read them."""
     p = sub.add_parser("eval", help="evaluate on a dataset's protocol")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "clips", "c3d", "msrc12", "cmu-mocap6", "stream"],
                    help=C3D_DATASET_HELP)
@@ -305,145 +319,177 @@ def build_parser() -> argparse.ArgumentParser:
     add_up_argument(p)
     p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
                                       "msr-action3d: as-cross-subject | cross-subject")
-    p.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
-    p.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
-    p.add_argument("--train-subjects", nargs="+", help="clips, c3d: subjects that train")
-    p.add_argument("--methods", nargs="+", help="methods to run (default: all)")
+    p.add_argument("--json", help="write the results as JSON here")
+    p.add_argument("--plots", help="write PNG plots into this folder")
+    p.add_argument("--random-state", type=int, default=0,
+                   help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
+                        "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
+    p.add_argument("--workers", type=live.positive_int,
+                   help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
+                        "candidates (2; the figures do not depend on it)")
     p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
-    p.add_argument("--components", type=int, default=20, help="LPP dimension d")
-    p.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
-    p.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
-    p.add_argument("--body-components", type=int, nargs="+",
+    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
+    _add_eval_features(p.add_argument_group(
+        "frame features", "the clip protocols'; msrc12 and cmu-mocap6 take --body-components and --velocity-span "
+                          "as their candidates"))
+    _add_eval_clips(p.add_argument_group(
+        "clip protocols", "hdm05, msr-action3d, clips, c3d: the splits, the clip encodings and their validation"))
+    _add_eval_dnpdl(p.add_argument_group("DNP-DL", "the clip protocols' (--dnpdl-atoms msrc12's too)"))
+    _add_eval_streams(p.add_argument_group(
+        "stream protocols", "msrc12, cmu-mocap6, stream and hdm05 --protocol replay: training, the engine and "
+                            "a pretrained model"))
+    _add_eval_msrc12(p.add_argument_group(
+        "msrc12", "the persons and streams, and the candidates each fold chooses on its development persons"))
+    _add_eval_cmu(p.add_argument_group("cmu-mocap6"))
+    p.set_defaults(func=cmd_eval)
+
+
+def _add_eval_features(g) -> None:
+    g.add_argument("--components", type=int, default=20, help="LPP dimension d")
+    g.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
+    g.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
+    g.add_argument("--body-components", type=int, nargs="+",
                    help="body-frame joint positions reduced by PCA to this many dimensions (0: off), "
                         "cross-validated with --velocity-span (default: 0 8; cmu-mocap6: 8, chosen per take on "
                         "inner folds; msrc12: 0 8, chosen per fold on development persons)")
-    p.add_argument("--velocity-span", type=float, nargs="+",
+    g.add_argument("--velocity-span", type=float, nargs="+",
                    help="seconds the velocity features difference over (0: consecutive frames), "
                         "cross-validated with --body-components (default: 0 0.2; cmu-mocap6 and msrc12: 0.2, "
                         "candidates chosen per take or fold)")
-    p.add_argument("--heading-components", type=int,
+    g.add_argument("--heading-components", type=int,
                    help="add joint positions in the heading frame (world vertical kept), reduced by PCA to this "
                         "many dimensions, in every feature variant (0: off; default: 8 on msr-action3d, else off)")
-    p.add_argument("--acceleration", action=argparse.BooleanOptionalAction,
+    g.add_argument("--acceleration", action=argparse.BooleanOptionalAction,
                    help="add each frame block's second derivative (the moving-pose descriptor's acceleration; "
                         "default: on for msr-action3d, else off)")
-    p.add_argument("--position-weight", type=float,
+    g.add_argument("--position-weight", type=float,
                    help="factor on the body and heading blocks after standardisation (default 1)")
-    p.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
+
+
+def _add_eval_clips(g) -> None:
+    g.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
+    g.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
+    g.add_argument("--train-subjects", nargs="+", help="clips, c3d: subjects that train")
+    g.add_argument("--methods", nargs="+", help="methods to run (default: all)")
+    g.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "
                         "else off)")
-    p.add_argument("--codebooks", type=live.positive_int, nargs="+",
+    g.add_argument("--codebooks", type=live.positive_int, nargs="+",
                    help="k-means codebooks of different seeds, their encodings concatenated; several values are "
                         "cross-validated (default: 8 on msr-action3d, whose 40-frame clips give sparse "
                         "histograms; 1 8 elsewhere)")
-    p.add_argument("--codebook-blocks", nargs="+", choices=CODEBOOK_BLOCKS,
+    g.add_argument("--codebook-blocks", nargs="+", choices=CODEBOOK_BLOCKS,
                    help="one codebook over the whole frame vector (off) or one of w words per "
                         "feature block (feature: distances, body, heading, each with its rates) or per derivative "
                         "order (derivative: positions, rates, accelerations), their encodings side by side; "
                         "several values are cross-validated (default: off feature derivative on msr-action3d, "
                         "else off).  Offline evaluation only (a model bundle holds one codebook)")
-    p.add_argument("--mirror-train", action="store_true",
+    g.add_argument("--idf", action="store_true",
+                   help="weight each clip-vector dimension by its inverse document frequency over the training "
+                        "clips")
+    g.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
-    p.add_argument("--speed-train", type=live.speed_factor, nargs="+", default=(), metavar="FACTOR",
+    g.add_argument("--speed-train", type=live.speed_factor, nargs="+", default=(), metavar="FACTOR",
                    help="add a copy of every training clip performed FACTOR times as fast (e.g. 0.8 1.25; "
                         "copies train, never validate)")
-    p.add_argument("--cv-folds", type=int, default=3,
+    g.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
-    p.add_argument("--cv-repeats", type=live.positive_int, default=1,
+    g.add_argument("--cv-repeats", type=live.positive_int, default=1,
                    help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
                         "many times the validation fits")
-    p.add_argument("--shared-choice", action="store_true",
+    g.add_argument("--cv-mixed-subjects", action="store_true",
+                   help="cross-validate with folds that share subjects (default: folds grouped by subject)")
+    g.add_argument("--cv-refit", action="store_true",
+                   help="fit the frame features and codebooks inside each validation fold on its training part "
+                        "only, as the test split's never see the test subjects (features prepared cv-folds + 1 "
+                        "times instead of once)")
+    g.add_argument("--shared-choice", action="store_true",
                    help="choose each method's candidate once for all of the protocol's splits, by its validation "
                         "accuracy averaged over them, instead of per split")
-    p.add_argument("--selection", choices=("accuracy", "accuracy-margin", "margin"), default="accuracy",
+    g.add_argument("--selection", choices=("accuracy", "accuracy-margin", "margin"), default="accuracy",
                    help="how validation chooses a method's candidate: the best accuracy, of equals the first in "
                         "grid order (accuracy) or the one whose validation clips the classifier separates most "
                         "(accuracy-margin: the mean margin of each clip's true class over the best other), or "
                         "the largest such margin (margin)")
-    p.add_argument("--random-state", type=int, default=0,
-                   help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
-                        "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
-    p.add_argument("--idf", action="store_true",
-                   help="weight each clip-vector dimension by its inverse document frequency over the training "
-                        "clips")
-    p.add_argument("--cv-refit", action="store_true",
-                   help="fit the frame features and codebooks inside each validation fold on its training part "
-                        "only, as the test split's never see the test subjects (features prepared cv-folds + 1 "
-                        "times instead of once)")
-    p.add_argument("--dnpdl-taus", type=float, nargs="+",
+
+
+def _add_eval_dnpdl(g) -> None:
+    g.add_argument("--dnpdl-taus", type=float, nargs="+",
                    help="DNP-DL tau values to cross-validate over (default: 0.001 0.01 0.03 0.1 0.3)")
-    p.add_argument("--dnpdl-omegas", type=float, nargs="+",
+    g.add_argument("--dnpdl-omegas", type=float, nargs="+",
                    help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
                         "over (default: 0.05 0, the paper's and the class residual alone)")
-    p.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
-                                                               "that and 40, chosen per fold)")
-    p.add_argument("--dnpdl-power", type=float, default=0.5,
+    g.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
+                                                   "that and 40, chosen per fold)")
+    g.add_argument("--dnpdl-power", type=float, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")
-    p.add_argument("--cv-mixed-subjects", action="store_true",
-                   help="cross-validate with folds that share subjects (default: folds grouped by subject)")
-    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
-    p.add_argument("--json", help="write the results as JSON here")
-    p.add_argument("--plots", help="write PNG plots into this folder")
-    p.add_argument("--train", help="stream: folder of training clips")
-    p.add_argument("--streams", help="stream: folder of continuous recordings with frame_labels")
-    p.add_argument("--model", help="stream protocols: use this bundle instead of training per fold, served as "
+
+
+def _add_eval_streams(g) -> None:
+    g.add_argument("--train", help="stream: folder of training clips")
+    g.add_argument("--streams", help="stream: folder of continuous recordings with frame_labels")
+    g.add_argument("--model", help="stream protocols: use this bundle instead of training per fold, served as "
                                    "tabow serve serves it: --member, --null-thresholds, --neighbor-veto, "
                                    "--concentration-powers and --code-iters then take one value each, as serve's "
                                    "--member, --null-threshold, --neighbor-veto, --concentration-power, --code-iter")
-    p.add_argument("--member", action="append", metavar="MODEL",
+    g.add_argument("--member", action="append", metavar="MODEL",
                    help="with --model: a further bundle of the same classes and layout; decisions average the "
                         "models' class scores (repeat for more)")
-    p.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
-    p.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
-    p.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
-    p.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
-    p.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
-    p.add_argument("--max-per-class", type=int, nargs="+",
-                   help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
-    p.add_argument("--workers", type=live.positive_int,
-                   help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
-                        "candidates (2; the figures do not depend on it)")
-    p.add_argument("--enter", type=live.positive_int,
+    g.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
+    g.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
+    g.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
+                   help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
+                        "leave-one-take-out 30; serve's --decision-rate)")
+    g.add_argument("--enter", type=live.positive_int,
                    help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-6)")
-    p.add_argument("--exit", type=live.positive_int,
+    g.add_argument("--exit", type=live.positive_int,
                    help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-20)")
-    p.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
+
+
+def _add_eval_msrc12(g) -> None:
+    g.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
+    g.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
+    g.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
+    g.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
+    g.add_argument("--max-per-class", type=int, nargs="+",
+                   help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
+    g.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
-    p.add_argument("--taus", type=float, nargs="+",
+    g.add_argument("--taus", type=float, nargs="+",
                    help="msrc12: candidate DNP-DL tau of the decisions, chosen with the null threshold (0.001 0.01)")
-    p.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
+    g.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
                         "the other of its two best classes, chosen with the null threshold (0 1)")
-    p.add_argument("--concentration-powers", type=live.concentration_power, nargs="+",
+    g.add_argument("--concentration-powers", type=live.concentration_power, nargs="+",
                    help="msrc12: candidate powers of the code concentration in a decision's confidence (its "
                         "class scores' margin times the concentration to the power; 0: the margin alone), chosen "
                         "with the null threshold (1 0)")
-    p.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
+    g.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")
-    p.add_argument("--code-iters", type=live.positive_int, nargs="+",
+    g.add_argument("--code-iters", type=live.positive_int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
-    p.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
-    p.add_argument("--dev-rotation", action="store_true",
+    g.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
+    g.add_argument("--dev-rotation", action="store_true",
                    help="msrc12: every fold chooses on four of the next fold's test persons instead of the last "
                         "fifth of its training persons")
-    p.add_argument("--end-action-margin", type=live.end_action_margin, metavar="M", default=argparse.SUPPRESS,
+    g.add_argument("--end-action-margin", type=live.end_action_margin, metavar="M", default=argparse.SUPPRESS,
                    help="msrc12: after the choice, each gesture whose development F1 with its action events at its "
                         "segments' ends beats that at its confidence peaks by more than M takes them there "
                         "(none: every gesture at its peaks; default: none)")
-    p.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
-    p.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
-                   help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
-                        "leave-one-take-out 30; serve's --decision-rate)")
-    p.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
-    p.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
-    p.add_argument("--takes", nargs="+", metavar="NAME",
+
+
+def _add_eval_cmu(g) -> None:
+    g.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
+    g.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
+    g.add_argument("--takes", nargs="+", metavar="NAME",
                    help="cmu-mocap6: only these takes (e.g. 14_14 14_20: those a model trained with --subjects 13 "
                         "never saw)")
-    p.set_defaults(func=cmd_eval)
 
+
+def add_convert_parser(sub) -> None:
     p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
                    help=C3D_DATASET_HELP)
@@ -452,13 +498,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     add_up_argument(p)
     p.set_defaults(func=cmd_convert)
-
-    live.add_parsers(sub)
-    keys.add_parsers(sub)
-    demo.add_parser(sub)
-    model_summary.add_parser(sub)
-    bench.add_parser(sub)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
