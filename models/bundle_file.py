@@ -28,6 +28,7 @@ import numpy as np
 
 from tabow.streamer.errors import FormatError
 from tabow.streamer.layouts import get_layout
+from tabow.streamer.npz import open_npz
 
 from .classifier import SparseCodeClassifier
 from .retrieval import Library
@@ -130,7 +131,7 @@ def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         Naming the file and what is wrong with it.
     """
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path, BundleError) as data:
             if "metadata" not in data.files:
                 raise BundleError("not a tabow model bundle (no metadata entry)", path)
             meta = json.loads(str(data["metadata"]))

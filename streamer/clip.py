@@ -11,6 +11,7 @@ import numpy as np
 
 from .errors import FormatError
 from .layouts import get_layout
+from .npz import open_npz
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
 OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
@@ -111,7 +112,7 @@ def load_clip(path: str | Path) -> Clip:
     """Read a ``.npz`` clip file; raises :class:`FormatError` naming the file and what is wrong."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path) as data:
             missing = [k for k in CLIP_KEYS if k not in data.files]
             if missing:
                 raise FormatError(f"clip file lacks keys {missing}", path)

@@ -24,6 +24,7 @@ import zmq
 from .clip import Clip
 from .errors import FormatError
 from .layouts import get_layout
+from .npz import open_npz
 from .protocol import EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 
@@ -242,7 +243,7 @@ def read_recording(path: str | Path) -> Recording:
     """Read a recording; raises :class:`FormatError` naming the file and the defect."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path) as data:
             if "format" not in data.files or str(data["format"]) != FORMAT:
                 raise FormatError(f"not a {FORMAT} file (no or wrong 'format' entry)", path)
             names = [str(n) for n in data["streams"]]

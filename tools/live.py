@@ -14,7 +14,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import msgpack
-import numpy as np
 import zmq
 
 from tabow.engine.limits import ServerLimits
@@ -137,6 +136,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
     C3D file's up axis when it does not say)."""
     from tabow.streamer.clip import load_clip
+    from tabow.streamer.npz import open_npz
     from tabow.streamer.recording import RecordingSource
     from tabow.streamer.sources import ClipSource, GeneratedSource
 
@@ -146,7 +146,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     if not path.exists():
         raise SystemExit(f"tabow replay: {path} does not exist")
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
+        with open_npz(path) as data:
             is_clip = "positions" in data.files
         return ClipSource(load_clip(path), stream, speed, loop) if is_clip else RecordingSource(path, speed)
     return ClipSource(read_dataset_file(path, up), stream, speed, loop)

@@ -1,0 +1,33 @@
+"""Opening the project's ``.npz`` files (clips, recordings, model bundles) once it is known they are archives."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .errors import FormatError
+
+# A zip archive's first bytes: a local file header, or the end record of an empty archive.
+ZIP_SIGNATURES = (b"PK\x03\x04", b"PK\x05\x06")
+
+
+def open_npz(path: str | Path, error: type[FormatError] = FormatError) -> np.lib.npyio.NpzFile:
+    """``np.load(path, allow_pickle=False)`` of an ``.npz`` archive, to be used as a context manager.
+
+    Without this check numpy takes a file that is not a zip archive for a pickle (refused with advice to
+    trust it) or for one ``.npy`` array (which has no entries).
+
+    Raises
+    ------
+    FormatError
+        Of type ``error``, naming the file: it cannot be opened, or it is not a zip archive.
+    """
+    try:
+        with open(path, "rb") as file:
+            head = file.read(8)
+    except OSError as exc:
+        raise error(f"cannot open it ({exc.strerror or exc})", path) from exc
+    if head[:4] not in ZIP_SIGNATURES:
+        raise error(f"not an .npz archive (it begins {head!r}; an .npz file is a zip archive)", path)
+    return np.load(path, allow_pickle=False)
