@@ -209,6 +209,43 @@ def test_unknown_model_file_is_a_clear_error(tmp_path):
     assert "Traceback" not in result.stderr
 
 
+def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
+    import zmq
+    from engine_support import small_bundle
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    with zmq.Context() as context, context.socket(zmq.PUB) as taken:
+        taken.linger = 0
+        port = taken.bind_to_random_port("tcp://127.0.0.1")
+        held = _run("serve", "--model", str(model), "--frames", f"tcp://127.0.0.1:{port}",
+                    "--results", "tcp://127.0.0.1:*", timeout=60)
+    assert held.returncode == 2 and "Traceback" not in held.stderr
+    assert f"Address already in use (addr='tcp://127.0.0.1:{port}')" in held.stderr
+    assert "another process holds that port" in held.stderr
+    malformed = _run("listen", "notanendpoint", timeout=60)
+    assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
+    assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
+
+
+def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, capsys):
+    fake = tmp_path / "take.npz"
+    fake.write_text("frame,x,y,z\n")
+    assert main(["replay", str(fake), "--speed", "0"]) == 2
+    assert f"{fake}: not an .npz archive" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["msr-action3d", "--data", "/nonexistent", "--protocol", "cross-actor"],
+     "unknown protocol 'cross-actor'; it takes one of as-cross-subject, cross-subject"),
+    (["msrc12", "--data", "/nonexistent", "--protocol", "random"], "unknown protocol 'random'; it takes no --protocol"),
+    (["cmu-mocap6"], "give --data DIR"),
+])
+def test_eval_refuses_a_protocol_the_dataset_lacks_or_no_data_before_reading_anything(argv, says):
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", *argv])
+    assert says in str(refused.value)
+
+
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])
 def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset, sleeps):
     # libgomp reports the spin count it took from the environment when scikit-learn loads it (0: idle

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import threadpoolctl
+import zmq
 
 from tabow.streamer.errors import FormatError
 from tabow.tools import bench, demo, keys, live, model_summary
@@ -38,6 +39,13 @@ CODEBOOK_BLOCKS = ("off", "feature", "derivative")
 # elsewhere not validated.
 DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature", "derivative")}
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
+# tabow eval --protocol: each clip dataset's protocols (tools.protocols), checked before its clips are read.
+EVAL_PROTOCOLS = {"hdm05": ("cross-actor", "random", "replay"), "msr-action3d": ("as-cross-subject", "cross-subject"),
+                  "clips": ("cross-subject",), "c3d": ("cross-subject",)}
+# What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
+ENDPOINT_HINTS = {zmq.EINVAL: " (an endpoint looks like tcp://127.0.0.1:5555)",
+                  zmq.EPROTONOSUPPORT: " (an endpoint looks like tcp://127.0.0.1:5555)",
+                  zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
 
 
 def progress_printer(start: float) -> Callable[[str], None]:
@@ -205,10 +213,21 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     return config
 
 
+def check_eval_arguments(args: argparse.Namespace) -> None:
+    """Refuse, before any data is read, a protocol the dataset lacks or a missing ``--data``."""
+    known = EVAL_PROTOCOLS.get(args.dataset, ())
+    if args.protocol is not None and args.protocol not in known:
+        takes = f"one of {', '.join(known)}" if known else "no --protocol"
+        raise SystemExit(f"tabow eval {args.dataset}: unknown protocol {args.protocol!r}; it takes {takes}")
+    if args.data is None and args.dataset != "stream":
+        raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from tabow.tools import evaluation, protocols, reports
 
     say = progress_printer(time.perf_counter())
+    check_eval_arguments(args)
     streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
     if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
         from tabow.tools import stream_commands
@@ -515,6 +534,11 @@ def main(argv: list[str] | None = None) -> int:
     except FormatError as exc:
         # Bad input (a model, key, clip or dataset file): the message names the file and what is wrong in it.
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except zmq.ZMQError as exc:
+        # A socket the command binds or connects: ZeroMQ names the endpoint and what is wrong with it.
+        logging.getLogger(__name__).debug("socket error", exc_info=True)
+        print(f"tabow {args.command}: {exc}{ENDPOINT_HINTS.get(exc.errno, '')}", file=sys.stderr)
         return 2
 
 
