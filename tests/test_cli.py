@@ -234,6 +234,21 @@ def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, c
     assert f"{fake}: not an .npz archive" in capsys.readouterr().err
 
 
+def test_a_file_a_command_cannot_write_is_one_line_naming_it(tmp_path, capsys):
+    not_a_folder = tmp_path / "afile"
+    not_a_folder.write_text("")
+    assert main(["keys", str(not_a_folder / "keys")]) == 2
+    assert f"Not a directory: '{not_a_folder / 'keys'}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["replay", "demo"])
+@pytest.mark.parametrize("speed", ["-1", "nan", "fast"])
+def test_a_replay_speed_that_is_not_a_finite_number_from_zero_is_refused(command, speed, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args([command, *(["generated"] if command == "replay" else []), "--speed", speed])
+    assert refused.value.code == 2 and "replay speed must be" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv, says", [
     (["msr-action3d", "--data", "/nonexistent", "--protocol", "cross-actor"],
      "unknown protocol 'cross-actor'; it takes one of as-cross-subject, cross-subject"),

@@ -540,6 +540,11 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(__name__).debug("socket error", exc_info=True)
         print(f"tabow {args.command}: {exc}{ENDPOINT_HINTS.get(exc.errno, '')}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        # A file or folder the command reads or writes: missing, not a folder, no permission, a full disk.
+        logging.getLogger(__name__).debug("file error", exc_info=True)
+        print(f"tabow {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

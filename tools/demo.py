@@ -24,7 +24,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.models.serving import ServingSettings
-from tabow.tools.live import null_threshold, still_threshold, with_still_threshold
+from tabow.tools.live import null_threshold, replay_speed, still_threshold, with_still_threshold
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
@@ -211,7 +211,7 @@ def add_parser(sub) -> None:
     p.add_argument("--dataset", choices=sorted(PLANS), default="hdm05",
                    help="with --data: HDM05 (train bd, bk, dg; stream clips of mm and tr back to back) or CMU "
                         "mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
-    p.add_argument("--speed", type=float, default=2.0, help="replay speed (1 = real time)")
+    p.add_argument("--speed", type=replay_speed, default=2.0, help="replay speed (1 = real time)")
     p.add_argument("--words", type=int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")

@@ -45,6 +45,7 @@ still_threshold = _number_type("stillness threshold")
 concentration_power = _number_type("concentration power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
+replay_speed = _number_type("replay speed")
 _margin = _number_type("end-action margin")
 
 
@@ -349,7 +350,8 @@ def add_parsers(sub) -> None:
     p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, .c3d, _skeleton3D.txt, .csv.xz), "
                                   "or 'generated'")
     p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
-    p.add_argument("--speed", type=float, default=1.0, help="1 real time, N times faster, 0 as fast as possible")
+    p.add_argument("--speed", type=replay_speed, default=1.0,
+                   help="1 real time, N times faster, 0 as fast as possible")
     p.add_argument("--loop", action="store_true")
     p.add_argument("--stream", default="replay", help="stream name")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
