@@ -121,3 +121,24 @@ def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
                 "0.has_conf": np.zeros(2, bool), "0.eos_seq": np.int64(-1)})
     with pytest.raises(FormatError, match="joints"):
         read_recording(broken)
+
+
+@pytest.mark.parametrize("name, error, says", [
+    ("missing/take.npz", FileNotFoundError, "no folder to write the recording in"),
+    ("afile/take.npz", NotADirectoryError, "not a folder to write the recording in"),
+    ("take", ValueError, "would be written as"),
+])
+def test_a_recording_that_could_not_be_written_is_refused_before_its_socket_opens(tmp_path, name, error, says):
+    (tmp_path / "afile").write_text("")
+    opened = []
+    with pytest.raises(error, match=says):
+        record("tcp://127.0.0.1:*", tmp_path / name, duration_s=60, ready=opened.append)
+    assert opened == []
+
+
+def test_tabow_record_refuses_such_a_path_as_a_usage_error(tmp_path, capsys):
+    from tabow.tools.cli import build_parser
+
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["record", "tcp://127.0.0.1:5555", str(tmp_path / "missing" / "take.npz")])
+    assert refused.value.code == 2 and "no folder to write the recording in" in capsys.readouterr().err

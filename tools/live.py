@@ -65,6 +65,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def recording_path(text: str) -> str:
+    """An argparse type: where ``tabow record`` can write its recording, checked before it records."""
+    from tabow.streamer.recording import check_recording_path
+
+    try:
+        check_recording_path(text)
+    except (ValueError, OSError) as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
 def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
     """The serving settings a command line of :func:`add_serving_arguments` gives (None where it says nothing)."""
     from tabow.models.serving import ServingSettings
@@ -372,7 +383,7 @@ def add_parsers(sub) -> None:
 
     p = sub.add_parser("record", help="subscribe to frames and write a recording")
     p.add_argument("endpoint", help="where sources publish frames (bound unless --connect)")
-    p.add_argument("out", help="recording file (.npz)")
+    p.add_argument("out", type=recording_path, help="recording file (.npz), checked writable before recording")
     p.add_argument("--connect", action="store_true", help="connect instead of bind")
     p.add_argument("--duration", type=float)
     p.add_argument("--max-frames", type=int)
