@@ -11,9 +11,7 @@ unknown extra fields of foreign publishers are not kept).
 
 from __future__ import annotations
 
-import errno
 import logging
-import os
 import time
 import zipfile
 from collections.abc import Callable, Iterator
@@ -27,6 +25,7 @@ from .clip import Clip
 from .errors import FormatError
 from .layouts import get_layout
 from .npz import open_npz
+from .outputs import check_output_file
 from .protocol import EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 
@@ -212,7 +211,7 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
         ``out_path``'s folder is missing or not writable, before anything is received: a recording that
         cannot be written is not made.
     """
-    check_recording_path(out_path)
+    check_output_file(out_path, ".npz")
     builder = _Builder()
     deadline = np.inf if duration_s is None else time.monotonic() + duration_s
     with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm, context=context, secure=secure) as source:
@@ -233,29 +232,6 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     recording = builder.build()
     save_recording(out_path, recording)
     return recording
-
-
-def check_recording_path(path: str | Path) -> None:
-    """Refuse a recording's path that :func:`save_recording` could not write, or would write under another name.
-
-    Raises
-    ------
-    ValueError
-        The name does not end in ``.npz``.
-    OSError
-        Its folder is missing (:class:`FileNotFoundError`), not a folder (:class:`NotADirectoryError`) or
-        not writable (:class:`PermissionError`).
-    """
-    path = Path(path)
-    if path.suffix != ".npz":
-        raise ValueError(f"a recording is an .npz file: {path} would be written as {path}.npz")
-    folder = path.parent
-    if not folder.exists():
-        raise FileNotFoundError(errno.ENOENT, "no folder to write the recording in", str(folder))
-    if not folder.is_dir():
-        raise NotADirectoryError(errno.ENOTDIR, "not a folder to write the recording in", str(folder))
-    if not os.access(folder, os.W_OK):
-        raise PermissionError(errno.EACCES, "cannot write the recording in", str(folder))
 
 
 def save_recording(path: str | Path, recording: Recording) -> None:

@@ -124,8 +124,8 @@ def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name, error, says", [
-    ("missing/take.npz", FileNotFoundError, "no folder to write the recording in"),
-    ("afile/take.npz", NotADirectoryError, "not a folder to write the recording in"),
+    ("missing/take.npz", FileNotFoundError, "no folder to write it in"),
+    ("afile/take.npz", NotADirectoryError, "not a folder to write in"),
     ("take", ValueError, "would be written as"),
 ])
 def test_a_recording_that_could_not_be_written_is_refused_before_its_socket_opens(tmp_path, name, error, says):
@@ -141,4 +141,4 @@ def test_tabow_record_refuses_such_a_path_as_a_usage_error(tmp_path, capsys):
 
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args(["record", "tcp://127.0.0.1:5555", str(tmp_path / "missing" / "take.npz")])
-    assert refused.value.code == 2 and "no folder to write the recording in" in capsys.readouterr().err
+    assert refused.value.code == 2 and "no folder to write it in" in capsys.readouterr().err

@@ -15,7 +15,7 @@ import threadpoolctl
 import zmq
 
 from tabow.streamer.errors import FormatError
-from tabow.tools import bench, demo, keys, live, model_summary
+from tabow.tools import arguments, bench, demo, keys, live, model_summary
 
 if TYPE_CHECKING:
     from tabow.tools.evaluation import EvalConfig
@@ -305,7 +305,7 @@ def add_train_parser(sub) -> None:
                    help=C3D_DATASET_HELP)
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
-    p.add_argument("--out", required=True, help="model bundle to write (.npz)")
+    p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
     add_up_argument(p)
     p.add_argument("--words", type=int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=int, help="LPP dimension d (default 20)")
@@ -338,12 +338,12 @@ def add_eval_parser(sub) -> None:
     add_up_argument(p)
     p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
                                       "msr-action3d: as-cross-subject | cross-subject")
-    p.add_argument("--json", help="write the results as JSON here")
-    p.add_argument("--plots", help="write PNG plots into this folder")
+    p.add_argument("--json", type=arguments.output_file(), help="write the results as JSON here")
+    p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
     p.add_argument("--random-state", type=int, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
-    p.add_argument("--workers", type=live.positive_int,
+    p.add_argument("--workers", type=arguments.positive_int,
                    help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
                         "candidates (2; the figures do not depend on it)")
     p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
@@ -394,7 +394,7 @@ def _add_eval_clips(g) -> None:
                    help="clip vectors of the whole clip (off), also of each half (on: a temporal pyramid, 3x the "
                         "dimensions) or either, chosen by cross-validation (cv; the default on msr-action3d, "
                         "else off)")
-    g.add_argument("--codebooks", type=live.positive_int, nargs="+",
+    g.add_argument("--codebooks", type=arguments.positive_int, nargs="+",
                    help="k-means codebooks of different seeds, their encodings concatenated; several values are "
                         "cross-validated (default: 8 on msr-action3d, whose 40-frame clips give sparse "
                         "histograms; 1 8 elsewhere)")
@@ -409,12 +409,12 @@ def _add_eval_clips(g) -> None:
                         "clips")
     g.add_argument("--mirror-train", action="store_true",
                    help="add a left/right mirrored copy of every training clip")
-    g.add_argument("--speed-train", type=live.speed_factor, nargs="+", default=(), metavar="FACTOR",
+    g.add_argument("--speed-train", type=arguments.speed_factor, nargs="+", default=(), metavar="FACTOR",
                    help="add a copy of every training clip performed FACTOR times as fast (e.g. 0.8 1.25; "
                         "copies train, never validate)")
     g.add_argument("--cv-folds", type=int, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
-    g.add_argument("--cv-repeats", type=live.positive_int, default=1,
+    g.add_argument("--cv-repeats", type=arguments.positive_int, default=1,
                    help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
                         "many times the validation fits")
     g.add_argument("--cv-mixed-subjects", action="store_true",
@@ -457,12 +457,12 @@ def _add_eval_streams(g) -> None:
                         "models' class scores (repeat for more)")
     g.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
     g.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
-    g.add_argument("--decision-rate", type=live.decision_rate, metavar="HZ",
+    g.add_argument("--decision-rate", type=arguments.decision_rate, metavar="HZ",
                    help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
                         "leave-one-take-out 30; serve's --decision-rate)")
-    g.add_argument("--enter", type=live.positive_int,
+    g.add_argument("--enter", type=arguments.positive_int,
                    help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-6)")
-    g.add_argument("--exit", type=live.positive_int,
+    g.add_argument("--exit", type=arguments.positive_int,
                    help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-20)")
 
 
@@ -473,7 +473,7 @@ def _add_eval_msrc12(g) -> None:
     g.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
     g.add_argument("--max-per-class", type=int, nargs="+",
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
-    g.add_argument("--null-thresholds", type=live.null_threshold, nargs="*",
+    g.add_argument("--null-thresholds", type=arguments.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
     g.add_argument("--taus", type=float, nargs="+",
@@ -481,20 +481,20 @@ def _add_eval_msrc12(g) -> None:
     g.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
                         "the other of its two best classes, chosen with the null threshold (0 1)")
-    g.add_argument("--concentration-powers", type=live.concentration_power, nargs="+",
+    g.add_argument("--concentration-powers", type=arguments.concentration_power, nargs="+",
                    help="msrc12: candidate powers of the code concentration in a decision's confidence (its "
                         "class scores' margin times the concentration to the power; 0: the margin alone), chosen "
                         "with the null threshold (1 0)")
     g.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")
-    g.add_argument("--code-iters", type=live.positive_int, nargs="+",
+    g.add_argument("--code-iters", type=arguments.positive_int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
     g.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
     g.add_argument("--dev-rotation", action="store_true",
                    help="msrc12: every fold chooses on four of the next fold's test persons instead of the last "
                         "fifth of its training persons")
-    g.add_argument("--end-action-margin", type=live.end_action_margin, metavar="M", default=argparse.SUPPRESS,
+    g.add_argument("--end-action-margin", type=arguments.end_action_margin, metavar="M", default=argparse.SUPPRESS,
                    help="msrc12: after the choice, each gesture whose development F1 with its action events at its "
                         "segments' ends beats that at its confidence peaks by more than M takes them there "
                         "(none: every gesture at its peaks; default: none)")
@@ -514,7 +514,7 @@ def add_convert_parser(sub) -> None:
                    help=C3D_DATASET_HELP)
     p.add_argument("--data", required=True)
     p.add_argument("--subjects", nargs="+")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--out", required=True, type=arguments.output_folder, help="output folder")
     add_up_argument(p)
     p.set_defaults(func=cmd_convert)
 

@@ -24,7 +24,8 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.models.serving import ServingSettings
-from tabow.tools.live import null_threshold, replay_speed, still_threshold, with_still_threshold
+from tabow.tools.arguments import null_threshold, replay_speed, still_threshold
+from tabow.tools.live import with_still_threshold
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig

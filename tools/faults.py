@@ -42,6 +42,7 @@ from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage, decode
 
+from . import arguments
 from .stress import _socket, quick_bundle, reference_results, result_key, start_server
 
 logger = logging.getLogger(__name__)
@@ -576,5 +577,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
     p.add_argument("--hz", type=float, default=120.0, help="the stream's frame rate")
     p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
-    p.add_argument("--json", help="also write the results as JSON here")
+    p.add_argument("--json", type=arguments.output_file(), help="also write the results as JSON here")
     p.set_defaults(func=cmd_faults)

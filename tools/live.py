@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -19,61 +18,13 @@ import zmq
 from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
+from tabow.tools.arguments import (
+    concentration_power, decision_rate, null_threshold, positive_int, recording_path, replay_speed, still_threshold,
+)
 
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
     from tabow.models.serving import ServingSettings
-
-
-def _number_type(what: str, positive: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite number >= 0 (``positive``: > 0) given on the command line."""
-    bound = "> 0" if positive else ">= 0"
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value < 0 or (positive and value == 0):
-            raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text!r}")
-        return value
-    return parse
-
-
-null_threshold = _number_type("null threshold")
-still_threshold = _number_type("stillness threshold")
-concentration_power = _number_type("concentration power")
-decision_rate = _number_type("decision rate (Hz)", positive=True)
-speed_factor = _number_type("speed factor", positive=True)
-replay_speed = _number_type("replay speed")
-_margin = _number_type("end-action margin")
-
-
-def end_action_margin(text: str) -> float | None:
-    """An argparse type: a finite number >= 0, or ``none`` (no gesture takes its events at its ends)."""
-    return None if text == "none" else _margin(text)
-
-
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
-
-
-def recording_path(text: str) -> str:
-    """An argparse type: where ``tabow record`` can write its recording, checked before it records."""
-    from tabow.streamer.recording import check_recording_path
-
-    try:
-        check_recording_path(text)
-    except (ValueError, OSError) as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-    return text
 
 
 def serving_from_args(args: argparse.Namespace) -> "ServingSettings":

@@ -1,0 +1,76 @@
+"""The command line's argument types: each refuses, as a usage error, a value its command could not use.
+
+Numbers are refused when they are not finite or out of range; output paths when their folder is missing or
+cannot be written, so that a long run does not end unable to write what it made.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable
+
+from tabow.streamer.outputs import check_output_file, check_output_folder
+
+
+def _number_type(what: str, positive: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number >= 0 (``positive``: > 0) given on the command line."""
+    bound = "> 0" if positive else ">= 0"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text!r}")
+        return value
+    return parse
+
+
+null_threshold = _number_type("null threshold")
+still_threshold = _number_type("stillness threshold")
+concentration_power = _number_type("concentration power")
+decision_rate = _number_type("decision rate (Hz)", positive=True)
+speed_factor = _number_type("speed factor", positive=True)
+replay_speed = _number_type("replay speed")
+_margin = _number_type("end-action margin")
+
+
+def end_action_margin(text: str) -> float | None:
+    """An argparse type: a finite number >= 0, or ``none`` (no gesture takes its events at its ends)."""
+    return None if text == "none" else _margin(text)
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+def output_file(suffix: str | None = None) -> Callable[[str], str]:
+    """An argparse type: a file the command writes (ending in ``suffix``, when given), its folder checked."""
+    def parse(text: str) -> str:
+        try:
+            check_output_file(text, suffix)
+        except (ValueError, OSError) as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+        return text
+    return parse
+
+
+def output_folder(text: str) -> str:
+    """An argparse type: a folder the command writes into, creating it, checked that it can be made."""
+    try:
+        check_output_folder(text)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+recording_path = output_file(".npz")
