@@ -69,6 +69,26 @@ def read_cmu_take(
     return replace(clip, frame_labels=frame_labels(read_labels(labels_path), clip.n_frames))
 
 
+def cmu_take_files(amc_path: str | Path) -> tuple[Path, Path] | None:
+    """(labels, skeleton) of a CMU mocap6 take named ``<subject>_<take>.amc`` in the dataset's layout
+    (``amc/``, ``truelabels/<subject>_<take>.txt``); None for a file not so named.
+
+    Raises
+    ------
+    FileNotFoundError
+        The take is so named but its label file or the skeleton is missing.
+    """
+    amc_path = Path(amc_path)
+    subject, _, take = amc_path.stem.partition("_")
+    if amc_path.suffix != ".amc" or not (subject.isdigit() and take.isdigit()):
+        return None
+    root = amc_path.parent.parent if amc_path.parent.name == "amc" else amc_path.parent
+    labels = root / "truelabels" / f"{amc_path.stem}.txt"
+    if not labels.is_file():
+        raise FileNotFoundError(f"{amc_path}: no label file {labels}")
+    return labels, find_cmu_asf(root)
+
+
 def find_cmu_asf(root: str | Path) -> Path:
     """The skeleton to use for the takes under ``root``.
 

@@ -5,7 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from tabow.streamer.cmu_mocap6 import LABEL_NAMES, find_cmu_asf, frame_labels, read_cmu_take, read_labels
+from tabow.streamer.cmu_mocap6 import (
+    LABEL_NAMES, cmu_take_files, find_cmu_asf, frame_labels, read_cmu_take, read_labels,
+)
 from tabow.streamer.errors import FormatError
 
 
@@ -57,3 +59,20 @@ def test_bad_label_names_the_line(tmp_path):
     with pytest.raises(FormatError, match="'13'") as info:
         read_labels(path)
     assert info.value.line == 2
+
+
+def test_a_take_file_alone_is_found_with_its_labels_and_skeleton_as_replay_reads_it(take, cmu_dir):
+    from tabow.tools.live import read_dataset_file
+
+    replayed = read_dataset_file(cmu_dir / "amc" / "13_30.amc")
+    np.testing.assert_array_equal(replayed.positions, take.positions)
+    assert list(replayed.frame_labels) == list(take.frame_labels) and replayed.fps == take.fps
+
+
+def test_a_take_named_file_without_its_labels_says_which_file_is_missing(tmp_path, cmu_dir):
+    (tmp_path / "amc").mkdir()
+    lone = tmp_path / "amc" / "13_30.amc"
+    lone.write_bytes((cmu_dir / "amc" / "13_30.amc").read_bytes())
+    with pytest.raises(FileNotFoundError, match="13_30.txt"):
+        cmu_take_files(lone)
+    assert cmu_take_files(tmp_path / "HDM_bd_walk_001_120.amc") is None

@@ -117,7 +117,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
 
 def read_dataset_file(path: Path, up: str | None = None):
     """One file of a public dataset, recognised by its name (``up``: a C3D file's up axis, None: its own)."""
-    from tabow.streamer import datasets, msr_action3d, msrc12
+    from tabow.streamer import cmu_mocap6, datasets, msr_action3d, msrc12
     from tabow.streamer.acclaim import read_asf_amc
     from tabow.streamer.marker_skeleton import read_c3d_clip
 
@@ -128,6 +128,9 @@ def read_dataset_file(path: Path, up: str | None = None):
         return msrc12.read_msrc12_csv(path)[0]
     if name.lower().endswith(".c3d"):
         return read_c3d_clip(path, up)
+    cmu_take = cmu_mocap6.cmu_take_files(path)
+    if cmu_take is not None:
+        return cmu_mocap6.read_cmu_take(path, *cmu_take)
     if name.endswith(".amc"):
         parsed = datasets.parse_hdm05_name(path)
         asf = path.with_name(f"HDM_{parsed.actor}.asf")
