@@ -1,13 +1,14 @@
-"""The command line's argument types refuse what their command could not use, before it starts."""
+"""The command line refuses, before it starts, what its command could not use: argument types and checks."""
 
 from __future__ import annotations
 
 import argparse
+from fractions import Fraction
 
 import pytest
 
-from tabow.tools.arguments import output_file, output_folder
-from tabow.tools.cli import build_parser
+from tabow.tools.arguments import msrc12_gesture, output_file, output_folder, train_fraction
+from tabow.tools.cli import build_parser, main
 
 
 @pytest.fixture
@@ -54,3 +55,34 @@ def test_a_command_whose_output_cannot_be_written_is_a_usage_error(tmp_path, afi
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args([a.format(tmp=tmp_path) for a in argv])
     assert refused.value.code == 2 and str(tmp_path) in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, says", [("2/0", "divides by zero"), ("1", r"must be in \(0, 1\)"),
+                                        ("half", "Invalid literal")])
+def test_a_train_fraction_is_a_share_between_nothing_and_everything(text, says):
+    assert train_fraction("2/3") == Fraction(2, 3) and train_fraction("0.5") == Fraction(1, 2)
+    with pytest.raises(argparse.ArgumentTypeError, match=says):
+        train_fraction(text)
+
+
+def test_an_msrc12_gesture_is_one_of_its_twelve_numbers():
+    assert [msrc12_gesture(str(g)) for g in (1, 12)] == [1, 12]
+    for text in ("0", "13", "Bow"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            msrc12_gesture(text)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["train", "msr-action3d", "--subjects", "1"], "no clips of subjects 1 in {data}; its subjects are s01, s02,"),
+    (["train", "hdm05", "--subjects", "BD"], "no clips of actors BD in {data}; its actors are bd, bk, dg, mm, tr"),
+])
+def test_training_on_subjects_the_data_lacks_names_those_it_has(argv, says, msr_dir, hdm05_dir, tmp_path):
+    data = {"msr-action3d": msr_dir, "hdm05": hdm05_dir}[argv[1]]
+    with pytest.raises(SystemExit) as refused:
+        main([*argv[:2], "--data", str(data), *argv[2:], "--out", str(tmp_path / "model.npz")])
+    assert says.format(data=data) in str(refused.value)
+
+
+def test_eval_refuses_an_unknown_method_before_reading_any_data():
+    with pytest.raises(SystemExit, match=r"unknown methods \['bogus'\]; known: bow\+1nn-euclidean"):
+        main(["eval", "hdm05", "--data", "/nonexistent", "--methods", "ta-bow+dnp-dl", "bogus"])

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import argparse
 import math
+from fractions import Fraction
 from collections.abc import Callable
 
+from tabow.streamer.msrc12 import GESTURE_NAMES
 from tabow.streamer.outputs import check_output_file, check_output_folder
 
 
@@ -50,6 +52,24 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+    return value
+
+
+def train_fraction(text: str) -> Fraction:
+    """An argparse type: a share of each class for training, in (0, 1), as ``2/3`` or ``0.5``."""
+    from tabow.tools.protocols import parse_fraction
+
+    try:
+        return parse_fraction(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def msrc12_gesture(text: str) -> int:
+    """An argparse type: an MSRC-12 gesture's number, 1-12."""
+    value = positive_int(text)
+    if value not in GESTURE_NAMES:
+        raise argparse.ArgumentTypeError(f"MSRC-12 gestures are numbered 1-{max(GESTURE_NAMES)}, got {text!r}")
     return value
 
 

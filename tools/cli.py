@@ -85,10 +85,24 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     else:
         raise SystemExit(f"tabow: unknown dataset {dataset!r}")
     if subjects and dataset != "hdm05":
+        every = clips
         clips = [c for c in clips if c.subject in set(subjects)]
+        if every and not clips:
+            raise SystemExit(f"tabow: no clips of subjects {', '.join(subjects)} in {root}; its subjects are "
+                             f"{', '.join(sorted({c.subject for c in every}))}")
+    if not clips and subjects and dataset == "hdm05" and hdm05_actors(root):
+        raise SystemExit(f"tabow: no clips of actors {', '.join(subjects)} in {root}; its actors are "
+                         f"{', '.join(hdm05_actors(root))}")
     if not clips:
         raise SystemExit(f"tabow: no clips found in {root}")
     return clips
+
+
+def hdm05_actors(root: Path) -> list[str]:
+    """The actors of the HDM05 clips in ``root``, read from their file names."""
+    from tabow.streamer import datasets
+
+    return sorted({datasets.parse_hdm05_name(amc).actor for amc in root.glob("HDM_*.amc")})
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -145,9 +159,12 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
     from tabow.tools.msrc12_config import Msrc12Config
 
     root = dataset_dir(dataset, data)
-    streams = [s for s in load_msrc12(root) if not subjects or s.clip.subject in set(subjects)]
+    every = load_msrc12(root)
+    streams = [s for s in every if not subjects or s.clip.subject in set(subjects)]
     if not streams:
-        raise SystemExit(f"tabow: no MSRC-12 streams found in {root}")
+        persons = ", ".join(sorted({s.clip.subject for s in every}))
+        raise SystemExit(f"tabow: no MSRC-12 streams in {root}" +
+                         (f" of persons {', '.join(subjects)}; its persons are {persons}" if every else ""))
     config = Msrc12Config()
     clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
     train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
@@ -221,6 +238,12 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
         raise SystemExit(f"tabow eval {args.dataset}: unknown protocol {args.protocol!r}; it takes {takes}")
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
+    if args.methods:
+        from tabow.tools.evaluation import METHODS
+
+        unknown = [m for m in args.methods if m not in METHODS]
+        if unknown:
+            raise SystemExit(f"tabow eval: unknown methods {unknown}; known: {', '.join(METHODS)}")
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -235,7 +258,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return stream_commands.main(args, say)
     clips = load_clips(args.dataset, args.data, up=args.up)
     if args.dataset == "hdm05":
-        fractions = [protocols.parse_fraction(f) for f in args.train_fraction] if args.train_fraction else None
+        fractions = args.train_fraction
         splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
     elif args.dataset == "msr-action3d":
         splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
@@ -386,7 +409,7 @@ def _add_eval_features(g) -> None:
 
 
 def _add_eval_clips(g) -> None:
-    g.add_argument("--train-fraction", nargs="+", help="hdm05 random: fractions of each class for training")
+    g.add_argument("--train-fraction", type=arguments.train_fraction, nargs="+", help="hdm05 random: fractions of each class for training")
     g.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
     g.add_argument("--train-subjects", nargs="+", help="clips, c3d: subjects that train")
     g.add_argument("--methods", nargs="+", help="methods to run (default: all)")
@@ -469,8 +492,8 @@ def _add_eval_streams(g) -> None:
 def _add_eval_msrc12(g) -> None:
     g.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
     g.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
-    g.add_argument("--persons", type=int, nargs="+", help="msrc12: only these persons")
-    g.add_argument("--gestures", type=int, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
+    g.add_argument("--persons", type=arguments.positive_int, nargs="+", help="msrc12: only these persons")
+    g.add_argument("--gestures", type=arguments.msrc12_gesture, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
     g.add_argument("--max-per-class", type=int, nargs="+",
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     g.add_argument("--null-thresholds", type=arguments.null_threshold, nargs="*",

@@ -36,8 +36,11 @@ class Split:
 
 
 def parse_fraction(text: str) -> Fraction:
-    """'2/3' or '0.5' as a Fraction in (0, 1)."""
-    value = Fraction(text)
+    """'2/3' or '0.5' as a Fraction in (0, 1); ValueError for anything else."""
+    try:
+        value = Fraction(text)
+    except ZeroDivisionError:
+        raise ValueError(f"train fraction {text} divides by zero") from None
     if not 0 < value < 1:
         raise ValueError(f"train fraction must be in (0, 1), got {text}")
     return value
