@@ -86,3 +86,24 @@ def test_training_on_subjects_the_data_lacks_names_those_it_has(argv, says, msr_
 def test_eval_refuses_an_unknown_method_before_reading_any_data():
     with pytest.raises(SystemExit, match=r"unknown methods \['bogus'\]; known: bow\+1nn-euclidean"):
         main(["eval", "hdm05", "--data", "/nonexistent", "--methods", "ta-bow+dnp-dl", "bogus"])
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "hdm05", "--data", "x", "--out", "{tmp}/m.npz", "--windows", "-1"],
+    ["train", "hdm05", "--data", "x", "--out", "{tmp}/m.npz", "--words", "0"],
+    ["train", "hdm05", "--data", "x", "--out", "{tmp}/m.npz", "--components", "0"],
+    ["eval", "hdm05", "--cv-folds", "1"],
+    ["eval", "msrc12", "--tolerance", "-0.5"],
+    ["eval", "hdm05", "--random-state", "-1"],
+    ["serve", "--model", "m.npz", "--top-k", "-1"],
+    ["serve", "--model", "m.npz", "--idle", "-1"],
+    ["replay", "generated", "--wait-subscribers", "-3"],
+    ["record", "tcp://127.0.0.1:5555", "{tmp}/take.npz", "--duration", "0"],
+    ["bench", "fuzz", "--messages", "-5"],
+    ["bench", "soak", "--minutes", "-1"],
+    ["bench", "--seconds", "nan"],
+])
+def test_a_count_duration_or_rate_out_of_range_is_a_usage_error(tmp_path, argv, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args([a.format(tmp=tmp_path) for a in argv])
+    assert refused.value.code == 2 and f"argument {argv[-2]}" in capsys.readouterr().err

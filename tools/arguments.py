@@ -37,6 +37,9 @@ decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
 replay_speed = _number_type("replay speed")
 _margin = _number_type("end-action margin")
+# Durations, rates, window lengths, weights: what the option's own name says.
+positive_number = _number_type("the value", positive=True)
+non_negative_number = _number_type("the value")
 
 
 def end_action_margin(text: str) -> float | None:
@@ -44,15 +47,24 @@ def end_action_margin(text: str) -> float | None:
     return None if text == "none" else _margin(text)
 
 
-def positive_int(text: str) -> int:
-    """An argparse type: a whole number >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
-    return value
+def _whole_number_type(least: int) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``least``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        if value < least:
+            raise argparse.ArgumentTypeError(f"expected a whole number >= {least}, got {text!r}")
+        return value
+    return parse
+
+
+positive_int = _whole_number_type(1)
+# Counts where 0 means none or off (the body-frame block's dimensions), and seeds.
+whole_number = _whole_number_type(0)
+# Folds: one would validate on nothing.
+at_least_two = _whole_number_type(2)
 
 
 def train_fraction(text: str) -> Fraction:

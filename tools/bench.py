@@ -763,9 +763,10 @@ def add_parser(sub) -> None:
     p.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
     p.add_argument("--json", type=arguments.output_file(), help="also write the results as JSON here")
-    p.add_argument("--hz", type=float, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
-    p.add_argument("--streams", type=int, nargs="+", default=[1, 4, 16], help="e2e concurrent stream counts")
-    p.add_argument("--seconds", type=float, default=10.0,
+    p.add_argument("--hz", type=arguments.positive_number, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
+    p.add_argument("--streams", type=arguments.positive_int, nargs="+", default=[1, 4, 16],
+                   help="e2e concurrent stream counts")
+    p.add_argument("--seconds", type=arguments.positive_number, default=10.0,
                    help="e2e seconds per configuration (10 s gives about 1,300 results at 120 Hz x 16 streams for the p99)")
     p.set_defaults(func=run)
     # Hostile and long-running load and faults are benchmarks of the server too: `tabow bench fuzz`, `soak`, `faults`.

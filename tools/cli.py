@@ -330,21 +330,21 @@ def add_train_parser(sub) -> None:
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
     add_up_argument(p)
-    p.add_argument("--words", type=int, help="codebook size w (default 128; msrc12: 64)")
-    p.add_argument("--components", type=int, help="LPP dimension d (default 20)")
+    p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")
+    p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
-    p.add_argument("--windows", type=float, nargs="+",
+    p.add_argument("--windows", type=arguments.positive_number, nargs="+",
                    help="window lengths in seconds (default 1 2 3; msrc12: 1)")
-    p.add_argument("--body-components", type=int,
+    p.add_argument("--body-components", type=arguments.whole_number,
                    help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off)")
-    p.add_argument("--velocity-span", type=float,
+    p.add_argument("--velocity-span", type=arguments.non_negative_number,
                    help="seconds the velocity features difference over (default 0: consecutive frames; msrc12: 0.2)")
-    p.add_argument("--heading-components", type=int,
+    p.add_argument("--heading-components", type=arguments.whole_number,
                    help="joint positions in the heading frame (world vertical kept) reduced by PCA to this many "
                         "dimensions (default 0: off)")
     p.add_argument("--acceleration", action="store_true",
                    help="add each frame block's second derivative over the velocity span")
-    p.add_argument("--dnpdl-atoms", type=int,
+    p.add_argument("--dnpdl-atoms", type=arguments.positive_int,
                    help="DNP-DL atoms per class (default: min(class size, 20))")
     live.add_serving_arguments(p.add_argument_group(
         "serving settings", "written into the bundle: how tabow serve and tabow eval --model run it unless "
@@ -363,13 +363,13 @@ def add_eval_parser(sub) -> None:
                                       "msr-action3d: as-cross-subject | cross-subject")
     p.add_argument("--json", type=arguments.output_file(), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
-    p.add_argument("--random-state", type=int, default=0,
+    p.add_argument("--random-state", type=arguments.whole_number, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
     p.add_argument("--workers", type=arguments.positive_int,
                    help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
                         "candidates (2; the figures do not depend on it)")
-    p.add_argument("--words", type=int, nargs="+", help="codebook sizes to cross-validate over")
+    p.add_argument("--words", type=arguments.positive_int, nargs="+", help="codebook sizes to cross-validate over")
     p.add_argument("--adjacency", choices=["run", "transition"], default="run")
     _add_eval_features(p.add_argument_group(
         "frame features", "the clip protocols'; msrc12 and cmu-mocap6 take --body-components and --velocity-span "
@@ -387,30 +387,32 @@ def add_eval_parser(sub) -> None:
 
 
 def _add_eval_features(g) -> None:
-    g.add_argument("--components", type=int, default=20, help="LPP dimension d")
+    g.add_argument("--components", type=arguments.positive_int, default=20, help="LPP dimension d")
     g.add_argument("--pose-only", action="store_true", help="frame features without the velocity term (the paper's)")
     g.add_argument("--no-standardize", action="store_true", help="k-means on unscaled frame features")
-    g.add_argument("--body-components", type=int, nargs="+",
+    g.add_argument("--body-components", type=arguments.whole_number, nargs="+",
                    help="body-frame joint positions reduced by PCA to this many dimensions (0: off), "
                         "cross-validated with --velocity-span (default: 0 8; cmu-mocap6: 8, chosen per take on "
                         "inner folds; msrc12: 0 8, chosen per fold on development persons)")
-    g.add_argument("--velocity-span", type=float, nargs="+",
+    g.add_argument("--velocity-span", type=arguments.non_negative_number, nargs="+",
                    help="seconds the velocity features difference over (0: consecutive frames), "
                         "cross-validated with --body-components (default: 0 0.2; cmu-mocap6 and msrc12: 0.2, "
                         "candidates chosen per take or fold)")
-    g.add_argument("--heading-components", type=int,
+    g.add_argument("--heading-components", type=arguments.whole_number,
                    help="add joint positions in the heading frame (world vertical kept), reduced by PCA to this "
                         "many dimensions, in every feature variant (0: off; default: 8 on msr-action3d, else off)")
     g.add_argument("--acceleration", action=argparse.BooleanOptionalAction,
                    help="add each frame block's second derivative (the moving-pose descriptor's acceleration; "
                         "default: on for msr-action3d, else off)")
-    g.add_argument("--position-weight", type=float,
+    g.add_argument("--position-weight", type=arguments.non_negative_number,
                    help="factor on the body and heading blocks after standardisation (default 1)")
 
 
 def _add_eval_clips(g) -> None:
-    g.add_argument("--train-fraction", type=arguments.train_fraction, nargs="+", help="hdm05 random: fractions of each class for training")
-    g.add_argument("--seeds", type=int, default=5, help="hdm05 random: number of random splits per fraction")
+    g.add_argument("--train-fraction", type=arguments.train_fraction, nargs="+",
+                   help="hdm05 random: fractions of each class for training")
+    g.add_argument("--seeds", type=arguments.positive_int, default=5,
+                   help="hdm05 random: number of random splits per fraction")
     g.add_argument("--train-subjects", nargs="+", help="clips, c3d: subjects that train")
     g.add_argument("--methods", nargs="+", help="methods to run (default: all)")
     g.add_argument("--pyramid", choices=sorted(PYRAMID_GRIDS),
@@ -435,7 +437,7 @@ def _add_eval_clips(g) -> None:
     g.add_argument("--speed-train", type=arguments.speed_factor, nargs="+", default=(), metavar="FACTOR",
                    help="add a copy of every training clip performed FACTOR times as fast (e.g. 0.8 1.25; "
                         "copies train, never validate)")
-    g.add_argument("--cv-folds", type=int, default=3,
+    g.add_argument("--cv-folds", type=arguments.at_least_two, default=3,
                    help="validation folds inside the training split (grouped by subject: 5 on MSR is leave-one-out)")
     g.add_argument("--cv-repeats", type=arguments.positive_int, default=1,
                    help="distinct partitions into cv-folds whose folds all validate each candidate (1), at that "
@@ -457,14 +459,15 @@ def _add_eval_clips(g) -> None:
 
 
 def _add_eval_dnpdl(g) -> None:
-    g.add_argument("--dnpdl-taus", type=float, nargs="+",
+    g.add_argument("--dnpdl-taus", type=arguments.positive_number, nargs="+",
                    help="DNP-DL tau values to cross-validate over (default: 0.001 0.01 0.03 0.1 0.3)")
-    g.add_argument("--dnpdl-omegas", type=float, nargs="+",
+    g.add_argument("--dnpdl-omegas", type=arguments.non_negative_number, nargs="+",
                    help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
                         "over (default: 0.05 0, the paper's and the class residual alone)")
-    g.add_argument("--dnpdl-atoms", type=int, help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
+    g.add_argument("--dnpdl-atoms", type=arguments.positive_int,
+                   help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
                                                    "that and 40, chosen per fold)")
-    g.add_argument("--dnpdl-power", type=float, default=0.5,
+    g.add_argument("--dnpdl-power", type=arguments.positive_number, default=0.5,
                    help="DNP-DL input map h**p (0.5: Hellinger; 1: the paper's raw histograms)")
 
 
@@ -478,8 +481,9 @@ def _add_eval_streams(g) -> None:
     g.add_argument("--member", action="append", metavar="MODEL",
                    help="with --model: a further bundle of the same classes and layout; decisions average the "
                         "models' class scores (repeat for more)")
-    g.add_argument("--max-streams", type=int, help="stream protocols: replay at most this many test streams")
-    g.add_argument("--windows", type=float, nargs="+", help="stream protocols: window lengths, s")
+    g.add_argument("--max-streams", type=arguments.positive_int,
+                   help="stream protocols: replay at most this many test streams")
+    g.add_argument("--windows", type=arguments.positive_number, nargs="+", help="stream protocols: window lengths, s")
     g.add_argument("--decision-rate", type=arguments.decision_rate, metavar="HZ",
                    help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
                         "leave-one-take-out 30; serve's --decision-rate)")
@@ -490,16 +494,18 @@ def _add_eval_streams(g) -> None:
 
 
 def _add_eval_msrc12(g) -> None:
-    g.add_argument("--tolerance", type=float, help="msrc12: detection tolerance around an action point, s (1.0)")
-    g.add_argument("--folds", type=int, help="msrc12: leave-persons-out folds (5)")
+    g.add_argument("--tolerance", type=arguments.positive_number,
+                   help="msrc12: detection tolerance around an action point, s (1.0)")
+    g.add_argument("--folds", type=arguments.at_least_two, help="msrc12: leave-persons-out folds (5)")
     g.add_argument("--persons", type=arguments.positive_int, nargs="+", help="msrc12: only these persons")
-    g.add_argument("--gestures", type=arguments.msrc12_gesture, nargs="+", help="msrc12: only the streams of these gestures (1-12)")
-    g.add_argument("--max-per-class", type=int, nargs="+",
+    g.add_argument("--gestures", type=arguments.msrc12_gesture, nargs="+",
+                   help="msrc12: only the streams of these gestures (1-12)")
+    g.add_argument("--max-per-class", type=arguments.positive_int, nargs="+",
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     g.add_argument("--null-thresholds", type=arguments.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
                         "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
-    g.add_argument("--taus", type=float, nargs="+",
+    g.add_argument("--taus", type=arguments.positive_number, nargs="+",
                    help="msrc12: candidate DNP-DL tau of the decisions, chosen with the null threshold (0.001 0.01)")
     g.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
@@ -513,7 +519,8 @@ def _add_eval_msrc12(g) -> None:
                         "with the null threshold (0 1)")
     g.add_argument("--code-iters", type=arguments.positive_int, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
-    g.add_argument("--dev-streams", type=int, help="msrc12: streams replayed to choose the null threshold (100)")
+    g.add_argument("--dev-streams", type=arguments.positive_int,
+                   help="msrc12: streams replayed to choose the null threshold (100)")
     g.add_argument("--dev-rotation", action="store_true",
                    help="msrc12: every fold chooses on four of the next fold's test persons instead of the last "
                         "fifth of its training persons")
@@ -524,8 +531,8 @@ def _add_eval_msrc12(g) -> None:
 
 
 def _add_eval_cmu(g) -> None:
-    g.add_argument("--fps", type=float, help="cmu-mocap6: downsample the takes to about this rate")
-    g.add_argument("--max-frames", type=int, help="cmu-mocap6: only the first frames of each take")
+    g.add_argument("--fps", type=arguments.positive_number, help="cmu-mocap6: downsample the takes to about this rate")
+    g.add_argument("--max-frames", type=arguments.positive_int, help="cmu-mocap6: only the first frames of each take")
     g.add_argument("--takes", nargs="+", metavar="NAME",
                    help="cmu-mocap6: only these takes (e.g. 14_14 14_20: those a model trained with --subjects 13 "
                         "never saw)")

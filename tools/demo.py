@@ -24,7 +24,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.models.serving import ServingSettings
-from tabow.tools.arguments import null_threshold, replay_speed, still_threshold
+from tabow.tools.arguments import null_threshold, positive_int, replay_speed, still_threshold, whole_number
 from tabow.tools.live import with_still_threshold
 
 if TYPE_CHECKING:
@@ -213,9 +213,9 @@ def add_parser(sub) -> None:
                    help="with --data: HDM05 (train bd, bk, dg; stream clips of mm and tr back to back) or CMU "
                         "mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
     p.add_argument("--speed", type=replay_speed, default=2.0, help="replay speed (1 = real time)")
-    p.add_argument("--words", type=int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--segments", type=int, default=6, help="actions in the generated stream")
+    p.add_argument("--words", type=positive_int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
+    p.add_argument("--seed", type=whole_number, default=0)
+    p.add_argument("--segments", type=positive_int, default=6, help="actions in the generated stream")
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
                    help="decisions less confident than T say no action, instead of the calibrated threshold")
     p.add_argument("--still-threshold", type=still_threshold, metavar="M",

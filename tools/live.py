@@ -19,7 +19,8 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, null_threshold, positive_int, recording_path, replay_speed, still_threshold,
+    concentration_power, decision_rate, non_negative_number, null_threshold, positive_int, positive_number,
+    recording_path, replay_speed, still_threshold,
 )
 
 if TYPE_CHECKING:
@@ -293,8 +294,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--model", required=True, help="model bundle (.npz) from tabow train")
     p.add_argument("--frames", default="tcp://127.0.0.1:5555", help="bind a SUB here for frames")
     p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
-    p.add_argument("--idle", type=float, default=10.0, help="expire streams silent this many seconds")
-    p.add_argument("--top-k", type=int, default=5, help="neighbours per result")
+    p.add_argument("--idle", type=positive_number, default=10.0, help="expire streams silent this many seconds")
+    p.add_argument("--top-k", type=positive_int, default=5, help="neighbours per result")
     add_serving_arguments(p, "the model's")
     p.add_argument("--still-threshold", type=still_threshold, metavar="M",
                    help="a body whose joints spread less than M metres over the shortest window is no action, "
@@ -302,10 +303,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")
-    p.add_argument("--context", nargs=2, type=float, metavar=("HALF_LIFE_S", "WEIGHT"),
+    p.add_argument("--context", nargs=2, type=non_negative_number, metavar=("HALF_LIFE_S", "WEIGHT"),
                    help="lean each stream's decisions towards what it has lately been doing: mix this share of "
                         "its past class scores, decayed with this half-life, into each decision's")
-    p.add_argument("--max-streams", type=int, default=ServerLimits.max_streams, metavar="N",
+    p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--curve-keys", metavar="DIR",
                    help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`)")
@@ -321,7 +322,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--stream", default="replay", help="stream name")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
                    help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z)")
-    p.add_argument("--wait-subscribers", type=float, default=5.0, metavar="S",
+    p.add_argument("--wait-subscribers", type=non_negative_number, default=5.0, metavar="S",
                    help="wait up to S seconds for the server to subscribe (0: don't wait)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_replay)
@@ -329,8 +330,8 @@ def add_parsers(sub) -> None:
     p = sub.add_parser("listen", help="print results and health as they come")
     p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556")
     p.add_argument("--topics", nargs="+", default=["result.", "health"])
-    p.add_argument("--count", type=int, help="stop after this many messages")
-    p.add_argument("--timeout", type=float, help="stop after this many seconds")
+    p.add_argument("--count", type=positive_int, help="stop after this many messages")
+    p.add_argument("--timeout", type=positive_number, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per message, its topic under \"topic\"")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_listen)
@@ -339,9 +340,9 @@ def add_parsers(sub) -> None:
     p.add_argument("endpoint", help="where sources publish frames (bound unless --connect)")
     p.add_argument("out", type=recording_path, help="recording file (.npz), checked writable before recording")
     p.add_argument("--connect", action="store_true", help="connect instead of bind")
-    p.add_argument("--duration", type=float)
-    p.add_argument("--max-frames", type=int)
-    p.add_argument("--idle-timeout", type=float, default=5.0)
+    p.add_argument("--duration", type=positive_number)
+    p.add_argument("--max-frames", type=positive_int)
+    p.add_argument("--idle-timeout", type=positive_number, default=5.0)
     p.add_argument("--curve-keys", metavar="DIR",
                    help="take frames only from CURVE clients, as `tabow serve --curve-keys DIR` does (with "
                         "--connect: connect as the client --client names)")
@@ -354,6 +355,6 @@ def add_parsers(sub) -> None:
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
     p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>")
-    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--fps", type=positive_number, default=30.0)
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)

@@ -32,6 +32,8 @@ from tabow.streamer.protocol import (
     FRAME_PREFIX, EndOfStream, FrameMessage, ProtocolError, ResultMessage, decode, encode, encode_eos, encode_frame,
 )
 
+from . import arguments
+
 logger = logging.getLogger(__name__)
 
 LOOPBACK = "tcp://127.0.0.1:*"
@@ -450,14 +452,14 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 def add_parsers(sub) -> None:
     p = sub.add_parser("fuzz", help="fire random and mutated messages at a live server, then check a valid stream")
-    p.add_argument("--messages", type=int, default=100_000)
+    p.add_argument("--messages", type=arguments.positive_int, default=100_000)
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=arguments.whole_number, default=0)
     p.set_defaults(func=cmd_fuzz)
 
     p = sub.add_parser("soak", help="run a server process under S streams at F Hz for M minutes; report memory")
-    p.add_argument("--minutes", type=float, default=30.0)
-    p.add_argument("--streams", type=int, default=8)
-    p.add_argument("--hz", type=float, default=120.0)
+    p.add_argument("--minutes", type=arguments.positive_number, default=30.0)
+    p.add_argument("--streams", type=arguments.positive_int, default=8)
+    p.add_argument("--hz", type=arguments.positive_number, default=120.0)
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
     p.set_defaults(func=cmd_soak)
