@@ -287,6 +287,8 @@ class StreamRecognizer:
             raise ValueError(f"min_fill must be in (0, 1], got {min_fill}")
         if not (np.isfinite(concentration_power) and concentration_power >= 0):
             raise ValueError(f"concentration_power must be finite and >= 0, got {concentration_power}")
+        if top_k < 1:
+            raise ValueError(f"top_k must be >= 1 (neighbours and class scores per result), got {top_k}")
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
         self.hop = hop
@@ -632,6 +634,8 @@ class Engine:
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:
         self.bundle = bundle
+        if not (np.isfinite(idle_s) and idle_s > 0):
+            raise ValueError(f"idle_s must be finite and > 0 seconds, got {idle_s}")
         self.idle_s = float(idle_s)
         self.options = options
         self._frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())

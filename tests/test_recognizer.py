@@ -413,7 +413,9 @@ def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine
                                             ({"min_fill": 2.0}, "min_fill"),
                                             ({"concentration_power": -1.0}, "concentration_power"),
                                             ({"concentration_power": float("nan")}, "concentration_power"),
-                                            ({"end_actions": ("Bow",)}, "end_actions \\['Bow'\\] are not classes")])
+                                            ({"end_actions": ("Bow",)}, "end_actions \\['Bow'\\] are not classes"),
+                                            ({"top_k": 0}, "top_k must be >= 1"),
+                                            ({"idle_s": -1.0}, "idle_s must be finite and > 0")])
 def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, match):
     with pytest.raises(ValueError, match=match):
         Engine(bundle, **options)

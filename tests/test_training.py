@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 
 import numpy as np
 import pytest
@@ -211,3 +212,16 @@ def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
     assert "half" not in set(bundle.library.labels) and len(bundle.library) == len(clips)
     assert bundle.metadata["training_data"]["extra_windows"] == len(extra)
     assert bundle.metadata["training_data"]["windows"] == plain.metadata["training_data"]["windows"] + len(extra)
+
+
+@pytest.mark.parametrize("changes, says", [
+    ({"window_lengths_s": (-1.0,)}, "window_lengths_s must be one or more finite lengths > 0"),
+    ({"window_lengths_s": ()}, "window_lengths_s must be"),
+    ({"n_words": 0, "n_components": 0}, "n_words must be >= 1, got 0; n_components must be >= 1"),
+    ({"velocity_span_s": float("nan")}, "velocity_span_s must be finite"),
+    ({"still_quantile": 1.0}, "still_quantile must be None or in"),
+    ({"adjacency": "runs"}, "adjacency must be 'run' or 'transition'"),
+])
+def test_a_training_config_that_would_train_a_useless_model_is_refused(changes, says):
+    with pytest.raises(ValueError, match=re.escape(says)):
+        TrainConfig(**changes)

@@ -18,6 +18,7 @@ DNP-DL timings overlap.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -91,6 +92,24 @@ class TrainConfig:
     random_state: int = 0
     # Processes for the two independent DNP-DL fits (calibration probe and final model); 1 fits them in turn.
     n_jobs: int = 2
+
+    def __post_init__(self) -> None:
+        # A model trained on a negative window or no words is silently useless; say so before any work.
+        problems = [f"{name} must be {want}, got {getattr(self, name)!r}" for name, ok, want in (
+            ("n_words", self.n_words >= 1, ">= 1"), ("n_components", self.n_components >= 1, ">= 1"),
+            ("body_components", self.body_components >= 0, ">= 0"),
+            ("heading_components", self.heading_components >= 0, ">= 0"),
+            ("velocity_span_s", math.isfinite(self.velocity_span_s) and self.velocity_span_s >= 0, "finite, >= 0"),
+            ("input_power", math.isfinite(self.input_power) and self.input_power > 0, "finite, > 0"),
+            ("adjacency", self.adjacency in ("run", "transition"), "'run' or 'transition'"),
+            ("window_lengths_s", bool(self.window_lengths_s) and all(math.isfinite(w) and w > 0
+                                                                     for w in self.window_lengths_s),
+             "one or more finite lengths > 0"),
+            ("window_hop_s", math.isfinite(self.window_hop_s) and self.window_hop_s > 0, "finite, > 0"),
+            ("still_quantile", self.still_quantile is None or 0 < self.still_quantile < 1, "None or in (0, 1)"),
+        ) if not ok]
+        if problems:
+            raise ValueError("TrainConfig: " + "; ".join(problems))
 
 
 @dataclass
