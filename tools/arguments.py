@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import argparse
 import math
-from fractions import Fraction
 from collections.abc import Callable
+from fractions import Fraction
 
 from tabow.streamer.msrc12 import GESTURE_NAMES
 from tabow.streamer.outputs import check_output_file, check_output_folder

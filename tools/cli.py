@@ -43,8 +43,8 @@ FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_w
 EVAL_PROTOCOLS = {"hdm05": ("cross-actor", "random", "replay"), "msr-action3d": ("as-cross-subject", "cross-subject"),
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
-ENDPOINT_HINTS = {zmq.EINVAL: " (an endpoint looks like tcp://127.0.0.1:5555)",
-                  zmq.EPROTONOSUPPORT: " (an endpoint looks like tcp://127.0.0.1:5555)",
+ENDPOINT_FORM = " (an endpoint looks like tcp://127.0.0.1:5555)"
+ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
                   zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
 
 
@@ -84,15 +84,15 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
         clips = [s.clip for s in datasets.load_msrc12(root)]
     else:
         raise SystemExit(f"tabow: unknown dataset {dataset!r}")
+    every = clips
     if subjects and dataset != "hdm05":
-        every = clips
         clips = [c for c in clips if c.subject in set(subjects)]
-        if every and not clips:
-            raise SystemExit(f"tabow: no clips of subjects {', '.join(subjects)} in {root}; its subjects are "
-                             f"{', '.join(sorted({c.subject for c in every}))}")
-    if not clips and subjects and dataset == "hdm05" and hdm05_actors(root):
-        raise SystemExit(f"tabow: no clips of actors {', '.join(subjects)} in {root}; its actors are "
-                         f"{', '.join(hdm05_actors(root))}")
+    if not clips and subjects:
+        have = hdm05_actors(root) if dataset == "hdm05" else sorted({c.subject for c in every})
+        who = "actors" if dataset == "hdm05" else "subjects"
+        if have:
+            raise SystemExit(f"tabow: no clips of {who} {', '.join(subjects)} in {root}; its {who} are "
+                             f"{', '.join(have)}")
     if not clips:
         raise SystemExit(f"tabow: no clips found in {root}")
     return clips
