@@ -49,15 +49,18 @@ def _check_name(name: str) -> str:
 
 
 def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",)) -> list[Path]:
-    """Create the server pair (unless present) and one pair per client; returns the files written."""
+    """Create the server pair and one pair per client, each unless present; returns the files written.
+
+    A pair already there is kept: a new one would lock out the server's clients, or the client, that hold
+    it.  To replace a pair, delete its two files first.
+    """
     directory = Path(directory)
     clients_dir = directory / CLIENTS_DIR
     clients_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    if not (directory / f"{SERVER_NAME}.key_secret").exists():
-        written += [Path(p) for p in zmq.auth.create_certificates(directory, SERVER_NAME)]
-    for name in clients:
-        written += [Path(p) for p in zmq.auth.create_certificates(clients_dir, _check_name(name))]
+    for folder, name in [(directory, SERVER_NAME), *((clients_dir, _check_name(c)) for c in clients)]:
+        if not (folder / f"{name}.key_secret").exists():
+            written += [Path(p) for p in zmq.auth.create_certificates(folder, name)]
     for path in written:
         if path.name.endswith(".key_secret"):
             path.chmod(0o600)

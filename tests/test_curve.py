@@ -186,3 +186,16 @@ def test_tabow_record_refuses_a_key_folder_without_the_servers_secret(tmp_path, 
     (tmp_path / "keys" / "server.key_secret").unlink()
     assert main(["record", free_endpoint(), str(tmp_path / "out.npz"), "--curve-keys", str(tmp_path / "keys")]) == 2
     assert "server.key_secret: CURVE certificate not found" in capsys.readouterr().err
+
+
+def test_generating_keys_again_keeps_every_pair_already_there(tmp_path, capsys):
+    from tabow.tools.cli import main
+
+    generate_keys(tmp_path, ("camera",))
+    before = {p.name: p.read_bytes() for p in tmp_path.rglob("*.key*")}
+    assert main(["keys", str(tmp_path), "--clients", "camera", "viewer"]) == 0
+    out, err = capsys.readouterr()
+    assert out.split() == [str(tmp_path / "clients" / f"viewer.{end}") for end in ("key", "key_secret")]
+    assert "kept the existing pairs of camera" in err
+    after = {p.name: p.read_bytes() for p in tmp_path.rglob("*.key*")}
+    assert {name: after[name] for name in before} == before and "viewer.key_secret" in after

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from tabow.engine.curve import generate_keys
+    from tabow.engine.curve import CLIENTS_DIR, generate_keys
 
     written = generate_keys(args.dir, tuple(args.clients))
     for path in written:
         print(path)
+    kept = [name for name in args.clients if Path(args.dir, CLIENTS_DIR, f"{name}.key_secret") not in written]
+    if kept:
+        print(f"kept the existing pairs of {', '.join(kept)} (delete their files to replace them)", file=sys.stderr)
     print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {args.dir}/server.key and its own "
           f"clients/NAME.key_secret", file=sys.stderr)
     return 0
