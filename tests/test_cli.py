@@ -227,6 +227,32 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
     assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
 
 
+def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
+    import time
+
+    import msgpack
+    import zmq
+    from tabow.streamer.protocol import ResultMessage, encode
+
+    good = encode(ResultMessage("cam/0", 7, 0.25, "squat", 0.8, [{"label": "squat", "score": 0.7}], (1, 7),
+                                [{"clip": "c1", "label": "squat", "chi2": 0.1}], 3.0, "start"))
+    bad = [b"result.x \x01", b"result.x \x80", b"result.x " + msgpack.packb({"v": 1, "label": 3}), b"health \x90"]
+    with zmq.Context() as context, context.socket(zmq.PUB) as pub:
+        pub.linger = 0
+        port = pub.bind_to_random_port("tcp://127.0.0.1")
+        listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", f"tcp://127.0.0.1:{port}",
+                                   "--timeout", "8"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        while listen.poll() is None:  # until the listener's timeout: it joins late, so send every 0.2 s
+            for message in [*bad, good]:
+                pub.send(message)
+            time.sleep(0.2)
+        out, err = listen.communicate(timeout=30)
+    assert listen.returncode == 0 and "Traceback" not in err
+    assert "skipped a message on b'result.x' that is not wire protocol v1 (type: payload is a int" in err
+    assert "(missing-field: no 'stream')" in err and "skipped a message on b'health'" in err
+    assert "cam/0 seq 7 t=0.25s            squat conf 0.80 [start]" in out
+
+
 def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, capsys):
     fake = tmp_path / "take.npz"
     fake.write_text("frame,x,y,z\n")

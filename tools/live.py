@@ -171,6 +171,8 @@ def format_result(msg: dict) -> str:
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
+    from tabow.streamer.protocol import ProtocolError, decode
+
     secure = client_keys(args)
     context = zmq.Context.instance()
     with context.socket(zmq.SUB) as sub:
@@ -193,9 +195,13 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 data = sub.recv()
                 topic, _, payload = data.partition(b" ")
                 try:
+                    # The wire protocol's own checks first: a message of another program or version on
+                    # this port is reported and skipped, not printed in part or crashed on.
+                    decode(data)
                     msg = msgpack.unpackb(payload, raw=False)
-                except (ValueError, msgpack.UnpackException) as exc:
-                    print(f"undecodable message on {topic!r}: {exc}", file=sys.stderr)
+                except ProtocolError as exc:
+                    print(f"tabow listen: skipped a message on {topic!r} that is not wire protocol v1 ({exc})",
+                          file=sys.stderr)
                     continue
                 print(json_line(topic.decode(errors="replace"), msg) if args.json else format_result(msg), flush=True)
                 received += 1
