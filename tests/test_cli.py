@@ -253,6 +253,16 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
     assert "cam/0 seq 7 t=0.25s            squat conf 0.80 [start]" in out
 
 
+def test_eval_refuses_a_model_that_names_none_of_the_datas_classes(hdm05_dir, tmp_path):
+    from engine_support import small_bundle
+
+    model = small_bundle().save(tmp_path / "generated.npz")  # generated motion's classes, not HDM05's
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "hdm05", "--data", str(hdm05_dir), "--protocol", "replay", "--model", str(model)])
+    assert f"the model {model} names none of the data's classes" in str(refused.value)
+    assert "squat1Reps" in str(refused.value)
+
+
 def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, capsys):
     fake = tmp_path / "take.npz"
     fake.write_text("frame,x,y,z\n")

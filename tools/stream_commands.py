@@ -98,6 +98,17 @@ class ServedModel:
     record: dict[str, Any]
 
 
+def check_served_classes(model: str, classes: Sequence[str], labels: set[str], say: Callable[[str], None]) -> None:
+    """Refuse a model that names none of the data's labels (its figures would all read 0, saying nothing), and
+    say which labels it cannot name (each counts against it)."""
+    known = set(classes)
+    if not labels & known:
+        raise SystemExit(f"tabow eval: the model {model} names none of the data's classes (the model's: "
+                         f"{', '.join(sorted(known))}; the data's: {', '.join(sorted(labels))})")
+    if labels - known:
+        say(f"the model {model} cannot name {', '.join(sorted(labels - known))}: they count as missed")
+
+
 def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
     """The bundle of ``--model`` served as ``tabow serve`` would serve it.
 
@@ -151,6 +162,7 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
         served = served_model(args, config)
+        check_served_classes(args.model, served.bundle.classes, {s.clip.label for s in streams}, say)
         runs = msrc12_eval.msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**msrc12_eval.point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
@@ -179,7 +191,7 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     if args.max_frames:
         takes = [cut_stream(t, args.max_frames) for t in takes]
     if args.model:
-        return "pretrained-model", *_served_frame_result(args, takes, config)
+        return "pretrained-model", *_served_frame_result(args, takes, config, say)
     if getattr(args, "decision_rate", None) is None:
         config = replace(config, decision_rate_hz=cmu_eval.DECISION_RATE_HZ)
     protocol = cmu_eval.TakeProtocol()
@@ -206,9 +218,11 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
     return frame_row(runs, config.iou), runs
 
 
-def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig):
+def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
     served = served_model(args, config)
+    labels = {str(label) for stream in streams for label in set(stream.frame_labels)} - {""}
+    check_served_classes(args.model, served.bundle.classes, labels, say)
     row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
     return {**row, "served": served.record}, runs
 
@@ -223,7 +237,7 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
         raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
     if args.model:
         say(f"replaying {len(streams)} streams")
-        return "held-out-streams", *_served_frame_result(args, streams, config)
+        return "held-out-streams", *_served_frame_result(args, streams, config, say)
     train_config = config.train_config((1.0, 2.0, 3.0))
     # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
     clips, extra = cmu_eval.recording_training_set(load_clip_folder(args.train), train_config.window_lengths_s,
@@ -246,6 +260,7 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
         served = served_model(args, config)
+        check_served_classes(args.model, served.bundle.classes, {c.label for c in test}, say)
         return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
