@@ -8,6 +8,7 @@ serve`` would serve it (:func:`served_model`).
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
@@ -23,6 +24,8 @@ from .reports import write_json
 from .stream_eval import (FrameRun, StreamEvalConfig, clip_replay_row, cut, downsample, frame_row, markdown_table,
                           plot_frame_runs, run_frames)
 from .training import TrainConfig, train_bundle
+
+logger = logging.getLogger(__name__)
 
 
 def config_from_args(args: Any) -> StreamEvalConfig:
@@ -109,8 +112,10 @@ def check_served_classes(model: str, classes: Sequence[str], labels: set[str], s
         say(f"the model {model} cannot name {', '.join(sorted(labels - known))}: they count as missed")
 
 
-def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
-    """The bundle of ``--model`` served as ``tabow serve`` would serve it.
+def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = None,
+                 say: Callable[[str], None] = logger.warning) -> ServedModel:
+    """The bundle of ``--model`` served as ``tabow serve`` would serve it; with ``labels``, the data's, checked
+    against them first (:func:`check_served_classes`, which tells ``say`` the labels it cannot name).
 
     ``--member`` adds ensemble members (serve's ``--member``); ``--null-thresholds T`` replaces the bundle's
     threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
@@ -121,6 +126,8 @@ def served_model(args: Any, config: StreamEvalConfig) -> ServedModel:
     ``config``'s (decision rate and hysteresis) or the engine's default.
     """
     bundle = _load_bundle(args.model)
+    if labels is not None:
+        check_served_classes(args.model, bundle.classes, labels, say)
     threshold = _served_value(args, "null_thresholds", "--null-thresholds")
     veto = _served_value(args, "neighbor_veto", "--neighbor-veto")
     settings = ServingSettings(
@@ -161,8 +168,7 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        served = served_model(args, config)
-        check_served_classes(args.model, served.bundle.classes, {s.clip.label for s in streams}, say)
+        served = served_model(args, config, {s.clip.label for s in streams}, say)
         runs = msrc12_eval.msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**msrc12_eval.point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
@@ -220,9 +226,8 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
 
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    served = served_model(args, config)
     labels = {str(label) for stream in streams for label in set(stream.frame_labels)} - {""}
-    check_served_classes(args.model, served.bundle.classes, labels, say)
+    served = served_model(args, config, labels, say)
     row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
     return {**row, "served": served.record}, runs
 
@@ -259,8 +264,7 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
-        served = served_model(args, config)
-        check_served_classes(args.model, served.bundle.classes, {c.label for c in test}, say)
+        served = served_model(args, config, {c.label for c in test}, say)
         return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
