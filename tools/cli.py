@@ -15,7 +15,7 @@ import threadpoolctl
 import zmq
 
 from tabow.streamer.errors import FormatError
-from tabow.tools import arguments, bench, demo, keys, live, model_summary
+from tabow.tools import arguments, bench, demo, keys, live, model_summary, protocols
 
 if TYPE_CHECKING:
     from tabow.tools.evaluation import EvalConfig
@@ -39,8 +39,8 @@ CODEBOOK_BLOCKS = ("off", "feature", "derivative")
 # elsewhere not validated.
 DEFAULT_CODEBOOK_BLOCKS = {"msr-action3d": ("off", "feature", "derivative")}
 FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_weight": 1.0}
-# tabow eval --protocol: each clip dataset's protocols (tools.protocols), checked before its clips are read.
-EVAL_PROTOCOLS = {"hdm05": ("cross-actor", "random", "replay"), "msr-action3d": ("as-cross-subject", "cross-subject"),
+# tabow eval --protocol: each dataset's protocols, checked before its clips are read.
+EVAL_PROTOCOLS = {"hdm05": (*protocols.HDM05_PROTOCOLS, "replay"), "msr-action3d": protocols.MSR_PROTOCOLS,
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
 ENDPOINT_FORM = " (an endpoint looks like tcp://127.0.0.1:5555)"
@@ -247,7 +247,7 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from tabow.tools import evaluation, protocols, reports
+    from tabow.tools import evaluation, reports
 
     say = progress_printer(time.perf_counter())
     check_eval_arguments(args)

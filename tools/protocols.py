@@ -16,6 +16,10 @@ from tabow.streamer.clip import Clip
 HDM05_TRAIN_ACTORS = ("bd", "bk", "dg")
 HDM05_TEST_ACTORS = ("mm", "tr")
 HDM05_SUBSETS = {"A": Fraction(2, 3), "B": Fraction(1, 2), "C": Fraction(1, 3)}
+# The clip protocols of each dataset, as `tabow eval --protocol` names them (HDM05 also has "replay", the
+# stream protocol of tools.stream_commands).
+HDM05_PROTOCOLS = ("cross-actor", "random")
+MSR_PROTOCOLS = ("as-cross-subject", "cross-subject")
 
 # Li et al. 2010 action sets (MSR-Action3D action numbers).
 MSR_ACTION_SETS = {
@@ -88,7 +92,7 @@ def hdm05_splits(
         return [
             stratified_fraction(clips, f, seed, subset_name(f)) for f in fractions for seed in range(seeds)
         ]
-    raise ValueError(f"unknown HDM05 protocol {protocol!r}: use cross-actor or random")
+    raise ValueError(f"unknown HDM05 protocol {protocol!r}: use {' or '.join(HDM05_PROTOCOLS)}")
 
 
 def msr_action_number(clip: Clip) -> int:
@@ -108,7 +112,7 @@ def msr_splits(clips: list[Clip], protocol: str) -> list[Split]:
     elif protocol == "cross-subject":
         subsets = {"all": set(range(1, 21))}
     else:
-        raise ValueError(f"unknown MSR-Action3D protocol {protocol!r}: use as-cross-subject or cross-subject")
+        raise ValueError(f"unknown MSR-Action3D protocol {protocol!r}: use {' or '.join(MSR_PROTOCOLS)}")
     splits = []
     for name, actions in subsets.items():
         members = [i for i, c in enumerate(clips) if msr_action_number(c) in actions]
