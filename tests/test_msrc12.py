@@ -108,3 +108,34 @@ def test_malformed_tagstream(tmp_path, text, line, reason):
     with pytest.raises(FormatError, match=reason) as info:
         read_tagstream(path)
     assert info.value.line == line
+
+
+def test_replay_streams_a_tagstreams_csv_labelled_by_its_name(stream, msrc12_dir):
+    from tabow.tools.live import read_dataset_file
+
+    for name in (f"{STEM}.tagstream", f"{STEM}.csv.xz"):
+        replayed = read_dataset_file(msrc12_dir / name)
+        np.testing.assert_array_equal(replayed.positions, stream.clip.positions)
+        assert (replayed.label, replayed.subject) == ("Change weapon", "p06")
+
+
+def test_replay_of_a_tagstream_without_its_csv_names_the_files_it_looked_for(msrc12_dir, tmp_path):
+    from tabow.tools.live import read_dataset_file
+
+    lone = tmp_path / f"{STEM}.tagstream"
+    lone.write_bytes((msrc12_dir / f"{STEM}.tagstream").read_bytes())
+    with pytest.raises(SystemExit, match=f"neither {STEM}.csv nor {STEM}.csv.xz is beside it"):
+        read_dataset_file(lone)
+    badly_named = tmp_path / "take.tagstream"
+    badly_named.write_bytes(lone.read_bytes())
+    with pytest.raises(FormatError, match="take.tagstream"):
+        read_dataset_file(badly_named)
+
+
+def test_replay_of_a_csv_named_otherwise_has_no_label(msrc12_dir, tmp_path):
+    from tabow.tools.live import read_dataset_file
+
+    plain = tmp_path / "session.csv"
+    plain.write_bytes(lzma.open(msrc12_dir / f"{STEM}.csv.xz").read())
+    replayed = read_dataset_file(plain)
+    assert (replayed.label, replayed.subject) == ("", "") and replayed.n_frames > 0

@@ -118,15 +118,15 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
 
 def read_dataset_file(path: Path, up: str | None = None):
     """One file of a public dataset, recognised by its name (``up``: a C3D file's up axis, None: its own)."""
-    from tabow.streamer import cmu_mocap6, datasets, msr_action3d, msrc12
+    from tabow.streamer import cmu_mocap6, datasets, msr_action3d
     from tabow.streamer.acclaim import read_asf_amc
     from tabow.streamer.marker_skeleton import read_c3d_clip
 
     name = path.name
     if name.endswith("_skeleton3D.txt"):
         return msr_action3d.read_msr_action3d(path)
-    if name.endswith(".csv") or name.endswith(".csv.xz"):
-        return msrc12.read_msrc12_csv(path)[0]
+    if name.endswith((".csv", ".csv.xz", ".tagstream")):
+        return msrc12_recording(path)
     if name.lower().endswith(".c3d"):
         return read_c3d_clip(path, up)
     cmu_take = cmu_mocap6.cmu_take_files(path)
@@ -137,6 +137,29 @@ def read_dataset_file(path: Path, up: str | None = None):
         asf = path.with_name(f"HDM_{parsed.actor}.asf")
         return read_asf_amc(asf, path, label=parsed.motion_class, subject=parsed.actor, fps=parsed.fps)
     raise SystemExit(f"tabow replay: cannot tell the format of {path}")
+
+
+def msrc12_recording(path: Path):
+    """An MSRC-12 recording, given its csv or its tagstream (whose csv beside it is streamed), labelled with the
+    gesture and person its name gives; a csv not named as MSRC-12 names them has no label or subject."""
+    from tabow.streamer import datasets, msrc12
+    from tabow.streamer.errors import FormatError
+
+    try:
+        parsed = datasets.parse_msrc12_name(path)
+    except FormatError:
+        if path.suffix == ".tagstream":
+            raise
+        return msrc12.read_msrc12_csv(path)[0]
+    csv = path
+    if path.suffix == ".tagstream":
+        beside = [path.with_name(parsed.stem + suffix) for suffix in (".csv", ".csv.xz")]
+        csv = next((c for c in beside if c.exists()), None)
+        if csv is None:
+            raise SystemExit(f"tabow replay: {path} is an MSRC-12 tagstream but neither "
+                             f"{beside[0].name} nor {beside[1].name} is beside it")
+    label = msrc12.GESTURE_NAMES.get(parsed.gesture, f"G{parsed.gesture}")
+    return msrc12.read_msrc12_csv(csv, label=label, subject=f"p{parsed.person:02d}")[0]
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
