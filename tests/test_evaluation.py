@@ -15,7 +15,7 @@ from tabow.models.encoding import encode_codewords
 from tabow.models.frames import FrameFeaturizer, body_frame, body_frame_joints
 from tabow.streamer.layouts import get_layout
 from tabow.tools.evaluation import (
-    Choice, EvalConfig, Validation, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, best_index,
+    Choice, EvalConfig, Validation, _cv_accuracies, _cv_accuracy, _cv_folds, _repeated_cv_folds, _validated, best_index,
     decision_grid, encode_channels, encode_clips, evaluate, idf_weighted, make_classifier, prepare_folds,
     prepare_split, split_folds, true_class_margins,
 )
@@ -349,6 +349,12 @@ def test_dnpdl_taus_validated_over_one_dictionary_per_fold_score_as_a_fit_per_ta
     np.testing.assert_allclose([g.margin for g in got], [e.margin for e in expected], rtol=1e-12)
     # Choosing by accuracy alone, no class scores are asked for.
     assert all(np.isnan(g.margin) for g in _cv_accuracies("dnp-dl", config, grid, views, y, folds))
+    # A fold's accuracy and margin are its predictions' and its decision scores', from one coding.
+    tr, va = folds[0]
+    model = make_classifier("dnp-dl", config, **grid[1]).fit(X[tr], y[tr])
+    accuracy, margin = _validated(model, X[va], y[va], margins=True)
+    assert accuracy == np.mean(model.predict(X[va]) == y[va])
+    assert margin == pytest.approx(np.mean(true_class_margins(model.decision_function(X[va]), y[va], model.classes_)))
 
 
 def test_true_class_margins_are_signed_and_scaled():

@@ -247,10 +247,18 @@ class Validation:
 def _validated(model, X: np.ndarray, y: np.ndarray, margins: bool) -> tuple[float, float]:
     """Accuracy and (with ``margins`` and class scores) mean true-class margin of fitted ``model`` on X; NaN
     margin for two classes, whose scores scikit-learn gives as one column."""
-    accuracy = float(np.mean(model.predict(X) == y))
-    if not margins or not hasattr(model, "decision_function") or len(model.classes_) < 3:
+    wanted = margins and hasattr(model, "decision_function") and len(model.classes_) >= 3
+    if wanted and hasattr(model, "residuals"):
+        # DNP-DL decides by least residual: one coding of X gives both its predictions and its scores.
+        scores = -model.residuals(X)
+        predicted = model.classes_[np.argmax(scores, axis=1)]
+    else:
+        predicted = model.predict(X)
+        scores = model.decision_function(X) if wanted else None
+    accuracy = float(np.mean(predicted == y))
+    if scores is None:
         return accuracy, float("nan")
-    return accuracy, float(np.mean(true_class_margins(model.decision_function(X), y, model.classes_)))
+    return accuracy, float(np.mean(true_class_margins(scores, y, model.classes_)))
 
 
 def _cv_accuracy(estimator, views: Sequence[np.ndarray], y: np.ndarray, folds: list,
