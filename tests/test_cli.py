@@ -27,7 +27,8 @@ def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
 def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
     out = tmp_path / "msr.json"
     main(["eval", "msr-action3d", "--data", str(msr_dir), "--protocol", "as-cross-subject",
-          "--methods", "ta-bow+svm-hik", "bow+1nn-euclidean", "--words", "16", "32",
+          "--methods", "ta-bow+svm-hik", "bow+1nn-euclidean", "--words", "16", "32", "--codebooks", "2",
+          "--velocity-span", "0.2",
           "--json", str(out), "--plots", str(tmp_path / "plots")])
     table = capsys.readouterr().out
     assert "| ta-bow+svm-hik |" in table and "AS1 acc %" in table
@@ -42,6 +43,7 @@ def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
         assert row["params"][0]["n_words"] in (16, 32)  # chosen by cross-validation on training data
         assert row["params"][0]["heading_components"] == 8 and row["params"][0]["acceleration"]  # MSR defaults
         assert row["params"][0]["codebook_blocks"] in ("off", "feature", "derivative")
+        assert row["params"][0]["codebooks"] == 2 and row["params"][0]["velocity_span_s"] == 0.2
     pngs = sorted(p.name for p in (tmp_path / "plots").iterdir())
     assert any("confusion" in p for p in pngs) and any("precision-recall" in p for p in pngs)
 

@@ -342,8 +342,8 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")
-    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, .c3d, _skeleton3D.txt, .csv.xz), "
-                                  "or 'generated'")
+    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, .c3d, _skeleton3D.txt, an "
+                                  "MSRC-12 .csv[.xz] or its .tagstream), or 'generated'")
     p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible")
