@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -81,6 +82,30 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
           "--methods", "ta-bow+1nn-euclidean", "dtw-1nn", "--words", "16"])
     table = capsys.readouterr().out
     assert "| dtw-1nn |" in table
+
+
+def test_convert_keeps_every_clip_of_a_folder_whose_subfolders_repeat_a_name(tmp_path, capsys):
+    folder = tmp_path / "clips"
+    library = MotionGenerator(seed=4).library(n_per_class=1, n_subjects=2)[:3]
+    for k, clip in enumerate(library):
+        (folder / f"day{k}").mkdir(parents=True)
+        save_clip(folder / f"day{k}" / "take.npz", clip)
+    converted = tmp_path / "converted"
+    main(["convert", "clips", "--data", str(folder), "--out", str(converted)])
+    written = sorted(converted.rglob("*.npz"))
+    assert [p.relative_to(converted).as_posix() for p in written] == [f"day{k}/take.npz" for k in range(3)]
+    for path, clip in zip(written, library):
+        np.testing.assert_array_equal(load_clip(path).positions, clip.positions)
+
+
+def test_converted_names_of_clips_from_nowhere_are_distinct(tmp_path):
+    from tabow.tools.cli import converted_names
+
+    clips = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=1)[:2]
+    clips = [dataclasses.replace(c, source="", label="wave", subject="s1") for c in clips]
+    outside = dataclasses.replace(clips[0], source=str(tmp_path / "elsewhere" / "x.csv.xz"), label="", subject="")
+    names = converted_names([*clips, outside], tmp_path / "data")
+    assert [n.as_posix() for n in names] == ["wave_s1.npz", "wave_s1_2.npz", "clip_unknown.npz"]
 
 
 def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_each_change(tmp_path, capsys):

@@ -288,12 +288,36 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     clips = load_clips(args.dataset, args.data, args.subjects, args.up)
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    for clip in clips:
-        name = Path(clip.source).name.split(".")[0] if clip.source else f"{clip.label}_{clip.subject}"
-        save_clip(out / f"{name}.npz", clip)
+    for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
+        (out / name).parent.mkdir(parents=True, exist_ok=True)
+        save_clip(out / name, clip)
     print(f"wrote {len(clips)} clips to {out}")
     return 0
+
+
+def converted_names(clips: list, root: Path) -> list[Path]:
+    """Where ``tabow convert`` writes each clip, relative to its output folder, one distinct name per clip.
+
+    A clip read from a file under ``root`` keeps that file's path below it, with ``.npz`` for its suffixes, so
+    two takes of one name in different subfolders stay two files; any other is ``<label>_<subject>``.  A name
+    taken already gets ``_2``, ``_3``, … before its ``.npz``.
+    """
+    root = root.resolve()
+    names, taken = [], set()
+    for clip in clips:
+        source = Path(clip.source).resolve() if clip.source else None
+        if source is not None and source.is_relative_to(root):
+            base = source.relative_to(root)
+            base = base.with_name(base.name.split(".")[0])
+        else:
+            base = Path(f"{clip.label or 'clip'}_{clip.subject or 'unknown'}")
+        name, k = base.with_name(base.name + ".npz"), 1
+        while name in taken:
+            k += 1
+            name = base.with_name(f"{base.name}_{k}.npz")
+        taken.add(name)
+        names.append(name)
+    return names
 
 
 C3D_DATASET_HELP = "c3d: every .c3d marker file under --data, as kinect-v1 clips (HDM05-named ones labelled)"
