@@ -108,6 +108,29 @@ def test_converted_names_of_clips_from_nowhere_are_distinct(tmp_path):
     assert [n.as_posix() for n in names] == ["wave_s1.npz", "wave_s1_2.npz", "clip_unknown.npz"]
 
 
+def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(tmp_path):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    library = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)
+    one_class = [c for c in library if c.label == library[0].label]  # one clip of each subject
+    for k, clip in enumerate(one_class):
+        save_clip(folder / f"c{k}.npz", clip)
+    subject = one_class[0].subject
+
+    def refusal(*argv: str) -> str:
+        with pytest.raises(SystemExit) as stop:
+            main(["eval", "clips", "--data", str(folder), "--methods", "bow+1nn-euclidean", *argv])
+        return str(stop.value)
+
+    assert f"training clips are all of class '{library[0].label}'" in refusal("--train-subjects", subject)
+    nobody = refusal("--train-subjects", "nobody")
+    assert "0 training and 2 test clips" in nobody and "the clips' subjects: s1, s2" in nobody
+    save_clip(folder / "recording.npz", dataclasses.replace(library[2], label=""))
+    assert "1 of the 3 clips have no label" in refusal("--train-subjects", subject)
+    with pytest.raises(SystemExit, match="tabow train: training needs labelled clips of at least two classes"):
+        main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "model.npz")])
+
+
 def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_each_change(tmp_path, capsys):
     folder = tmp_path / "takes"
     folder.mkdir()

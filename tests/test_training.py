@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 
@@ -187,10 +188,15 @@ def test_a_calibrated_threshold_is_not_carried_to_another_tau():
         train_bundles(clips, config, [{"tau": 0.01}])
 
 
-def test_training_needs_two_classes():
+def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    one_class = [c for c in clips if c.label == clips[0].label]
+    with pytest.raises(ValueError, match=f"two classes; all 2 usable clips are of class '{clips[0].label}'"):
+        train_bundle(one_class)
+    unlabelled = dataclasses.replace(clips[-1], label="")
     with pytest.raises(ValueError, match="two classes"):
-        train_bundle([c for c in clips if c.label == clips[0].label])
+        train_bundle([*one_class, unlabelled])
+    assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames" in caplog.text
 
 
 def test_a_recording_is_refused_by_name_not_dropped():

@@ -117,7 +117,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     clips, extra = recording_training_set(clips, config.window_lengths_s)
     if extra:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
-    bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
+    try:
+        bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
+    except ValueError as exc:  # what training refuses before it starts: too few classes, an absent null class
+        raise SystemExit(f"tabow train: {exc}") from None
     path = bundle.save(args.out)
     timings = bundle.metadata["timings"]
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
@@ -257,15 +260,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         return stream_commands.main(args, say)
     clips = load_clips(args.dataset, args.data, up=args.up)
-    if args.dataset == "hdm05":
-        fractions = args.train_fraction
-        splits = protocols.hdm05_splits(clips, args.protocol or "cross-actor", fractions, args.seeds)
-    elif args.dataset == "msr-action3d":
-        splits = protocols.msr_splits(clips, args.protocol or "as-cross-subject")
-    else:
-        if not args.train_subjects:
-            raise SystemExit(f"tabow eval {args.dataset}: give --train-subjects")
-        splits = [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
+    try:
+        splits = clip_splits(args, clips)
+    except ValueError as exc:  # the data does not split as the protocol says: too few subjects or classes
+        raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     config = eval_config(args)
     methods = args.methods or list(evaluation.METHODS)
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
@@ -281,6 +279,25 @@ def cmd_eval(args: argparse.Namespace) -> int:
         for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):
             say(f"wrote {path}")
     return 0
+
+
+def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"]:
+    """The splits of ``tabow eval``'s clip protocols; ValueError when the clips do not split so.
+
+    ``clips`` and ``c3d`` folders split by ``--train-subjects``, and their clips must all be labelled.
+    """
+    if args.dataset == "hdm05":
+        return protocols.hdm05_splits(clips, args.protocol or "cross-actor", args.train_fraction, args.seeds)
+    if args.dataset == "msr-action3d":
+        return protocols.msr_splits(clips, args.protocol or "as-cross-subject")
+    if not args.train_subjects:
+        raise SystemExit(f"tabow eval {args.dataset}: give --train-subjects")
+    unlabelled = [c for c in clips if not c.label]
+    if unlabelled:
+        raise ValueError(f"{len(unlabelled)} of the {len(clips)} clips have no label (the first: "
+                         f"{unlabelled[0].source or '?'}); it classifies labelled clips, and recordings with "
+                         "frame_labels go to `tabow eval stream`")
+    return [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
 
 
 def cmd_convert(args: argparse.Namespace) -> int:

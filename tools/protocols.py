@@ -59,12 +59,19 @@ def subset_name(fraction: Fraction) -> str:
 
 
 def cross_subject(clips: list[Clip], train_subjects, subset: str = "cross-subject") -> Split:
-    """Clips of ``train_subjects`` train, all others test."""
+    """Clips of ``train_subjects`` train, all others test; ValueError unless both are some and the training clips
+    hold two classes or more."""
     train_subjects = set(train_subjects)
     train = tuple(i for i, c in enumerate(clips) if c.subject in train_subjects)
     test = tuple(i for i, c in enumerate(clips) if c.subject not in train_subjects)
     if not train or not test:
-        raise ValueError(f"split {subset}: {len(train)} training and {len(test)} test clips; check the subjects")
+        have = ", ".join(sorted({c.subject for c in clips})) or "none"
+        raise ValueError(f"split {subset}: {len(train)} training and {len(test)} test clips; check the subjects "
+                         f"(the clips' subjects: {have})")
+    classes = sorted({clips[i].label for i in train})
+    if len(classes) < 2:
+        raise ValueError(f"split {subset}: the {len(train)} training clips are all of class {classes[0]!r}; a "
+                         "classifier needs two classes or more")
     return Split(subset, train, test)
 
 

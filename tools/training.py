@@ -312,10 +312,17 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         raise ValueError(f"{recordings[0]}{f' and {len(recordings) - 1} more' if len(recordings) > 1 else ''}: a "
                          "continuous recording (frame_labels, no clip label); train on its label segments "
                          "(tools.cmu_eval.recording_training_set)")
-    clips = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
+    kept = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
+    if len(kept) < len(clips):
+        log.warning("training on %d of %d clips: %d have no label, %d fewer than two usable frames", len(kept),
+                    len(clips), sum(not c.label for c in clips), sum(bool(c.label) for c in clips) - len(kept))
+    clips = kept
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
-        raise ValueError("training needs labelled clips of at least two classes")
+        found = sorted({c.label for c in clips})
+        raise ValueError("training needs labelled clips of at least two classes; "
+                         + (f"all {len(clips)} usable clips are of class {found[0]!r}" if found
+                            else "no clip is labelled and usable"))
     absent = sorted(set(config.null_classes) - {c.label for c in clips})
     if absent:
         raise ValueError(f"null classes {absent} label no training clip")
