@@ -124,6 +124,20 @@ def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_window
     trained = re.search(r"training on (\d+) clips and (\d+) boundary windows", capsys.readouterr().err)
     assert int(trained[1]) == 3 * 6 and int(trained[2]) > 0
 
+def test_stream_protocol_refuses_training_clips_of_none_of_the_streams_actions_before_training(tmp_path):
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
+    (tmp_path / "train").mkdir()
+    (tmp_path / "streams").mkdir()
+    library = generator.library(n_per_class=2, n_subjects=1)
+    for k, clip in enumerate(c for c in library if c.label in ("punch", "squat")):
+        save_clip(tmp_path / "train" / f"{clip.label}-{k}.npz", clip)
+    save_clip(tmp_path / "streams" / "stream.npz", generator.stream(["wave-right", "jumping-jack"]))
+    with pytest.raises(SystemExit, match=r"trained on .*train names none of the data's classes \(the model's: punch, "
+                                         r"squat; the data's: jumping-jack, wave-right\)"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                  *FAST_TRAIN])
+
+
 def test_small_real_msrc12_run(msrc12_dir, tmp_path):
     out = tmp_path / "msrc12.json"
     assert cli.main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "3",

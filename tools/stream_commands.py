@@ -224,10 +224,14 @@ def _frame_result(runs: list[FrameRun], config: StreamEvalConfig):
     return frame_row(runs, config.iou), runs
 
 
+def stream_labels(streams: Sequence[Clip]) -> set[str]:
+    """The action labels of recordings' frames ('' is no action, not a label)."""
+    return {str(label) for stream in streams for label in set(stream.frame_labels)} - {""}
+
+
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    labels = {str(label) for stream in streams for label in set(stream.frame_labels)} - {""}
-    served = served_model(args, config, labels, say)
+    served = served_model(args, config, stream_labels(streams), say)
     row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
     return {**row, "served": served.record}, runs
 
@@ -247,6 +251,8 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
     clips, extra = cmu_eval.recording_training_set(load_clip_folder(args.train), train_config.window_lengths_s,
                                           hop_s=1.0 / config.decision_rate_hz)
+    check_served_classes(f"trained on {args.train}", sorted({c.label for c in clips} - {""}),
+                         stream_labels(streams), say)
     say(f"training on {len(clips)} clips and {len(extra)} boundary windows from {args.train}")
     bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
     say(f"replaying {len(streams)} streams")
