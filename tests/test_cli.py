@@ -638,3 +638,15 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     assert main(["inspect", str(broken), str(plain)]) == 1
     out, err = capsys.readouterr()
     assert f"tabow inspect: {broken}" in err and f"{plain}: tabow-model 1" in out
+
+
+def test_replay_names_what_it_cannot_stream(tmp_path):
+    from tabow.tools.live import read_dataset_file
+
+    skeleton, unknown = tmp_path / "HDM_bd.asf", tmp_path / "take.bvh"
+    for path in (skeleton, unknown):
+        path.write_text("x")
+    with pytest.raises(SystemExit, match="HDM_bd.asf is an Acclaim skeleton, which holds no motion"):
+        read_dataset_file(skeleton)
+    with pytest.raises(SystemExit, match="cannot tell the format of .*take.bvh"):
+        read_dataset_file(unknown)
