@@ -650,3 +650,8 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
         read_dataset_file(skeleton)
     with pytest.raises(SystemExit, match="cannot tell the format of .*take.bvh"):
         read_dataset_file(unknown)
+
+
+def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp_path):
+    with pytest.raises(SystemExit, match=f"no HDM05 clips of bd, bk, dg in {tmp_path}"):
+        main(["demo", "--data", str(tmp_path)])

@@ -64,6 +64,10 @@ def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> Dem
     root = dataset_dir("hdm05", data)
     train = datasets.load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     test = datasets.load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
+    for clips, actors in ((train, HDM05_TRAIN_ACTORS), (test, HDM05_TEST_ACTORS)):
+        if not clips:
+            raise SystemExit(f"tabow demo: no HDM05 clips of {', '.join(actors)} in {root} (HDM_<actor>_*.amc with "
+                             "their HDM_<actor>.asf); --dataset cmu-mocap6 streams a CMU take instead")
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(n_clips, len(test)), replace=False)]
     positions = np.concatenate([c.positions for c in picked])
@@ -83,7 +87,11 @@ def cmu_plan(data: str, seed: int, words: int | None) -> DemoPlan:
     from tabow.tools.cli import dataset_dir
     from tabow.tools.cmu_eval import default_train_config, recording_training_set
 
-    takes = datasets.load_cmu_mocap6(dataset_dir("cmu-mocap6", data), cache=True)
+    root = dataset_dir("cmu-mocap6", data)
+    takes = datasets.load_cmu_mocap6(root, cache=True)
+    if len(takes) < 2:
+        raise SystemExit(f"tabow demo: {len(takes)} CMU mocap6 takes in {root}; it trains on all but one and "
+                         "streams that one")
     test = int(np.argsort([t.n_frames for t in takes], kind="stable")[seed % len(takes)])
     config = default_train_config()
     if words:
