@@ -205,7 +205,8 @@ def _msr_files(root: Path, cvpr12_list: bool) -> list[Path]:
         return sorted(root.glob("a*_s*_e*_skeleton3D.txt"))
     listing = root / MSR_CVPR12_LIST
     if not listing.is_file():
-        raise FileNotFoundError(f"{listing} not found (pass cvpr12_list=False to read every file)")
+        raise FileNotFoundError(f"{listing} not found: the MSR-Action3D protocols read the 557 sequences it lists, "
+                                "beside the skeleton files (a caller may read every file, cvpr12_list=False)")
     files = []
     for number, line in enumerate(listing.read_text().splitlines(), start=1):
         stem = line.strip()

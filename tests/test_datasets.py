@@ -160,3 +160,12 @@ def test_clip_folder_and_registry(tmp_path):
     clips = DATASETS["clips"](tmp_path)
     assert [c.label for c in clips] == ["kick", "wave"]  # path order: a/b/two before a/one
     assert set(DATASETS) == {"hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"}
+
+
+def test_a_dataset_folder_without_its_listing_or_skeleton_says_what_it_needs(tmp_path):
+    from tabow.streamer.cmu_mocap6 import find_cmu_asf
+
+    with pytest.raises(FileNotFoundError, match="protocols read the 557 sequences it lists"):
+        load_msr_action3d(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no ASF comes with the takes, and any of the CMU layout"):
+        find_cmu_asf(tmp_path)

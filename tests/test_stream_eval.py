@@ -508,3 +508,8 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
     assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
                              "decision_rate_hz": 5.0}
     assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling
+
+
+def test_msrc12_evaluation_of_a_folder_without_two_persons_says_what_it_found(tmp_path):
+    with pytest.raises(SystemExit, match=f"needs at least two persons; {tmp_path} has no person"):
+        cli.main(["eval", "msrc12", "--data", str(tmp_path)])

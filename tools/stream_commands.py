@@ -172,7 +172,8 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
         runs = msrc12_eval.msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**msrc12_eval.point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
-        raise SystemExit("tabow eval msrc12: leave-persons-out needs at least two persons")
+        found = f"person {persons[0]}" if persons else "no person (no P<a>_<b>_<gesture>_p<person>.tagstream)"
+        raise SystemExit(f"tabow eval msrc12: leave-persons-out needs at least two persons; {root} has {found}")
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
         f"tolerance ±{config.tolerance_s} s")
     row, runs = msrc12_eval.evaluate_msrc12(str(root), persons, config, args.max_streams, say, args.gestures)
