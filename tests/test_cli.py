@@ -108,6 +108,17 @@ def test_converted_names_of_clips_from_nowhere_are_distinct(tmp_path):
     assert [n.as_posix() for n in names] == ["wave_s1.npz", "wave_s1_2.npz", "clip_unknown.npz"]
 
 
+def test_eval_clips_warns_of_test_classes_no_training_clip_has(tmp_path, caplog):
+    from tabow.tools.cli import clip_splits
+
+    library = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)
+    clips = [c for c in library if not (c.label == "squat" and c.subject == "s1")]
+    args = build_parser().parse_args(["eval", "clips", "--data", str(tmp_path), "--train-subjects", "s1"])
+    (split,) = clip_splits(args, clips)
+    assert {clips[i].subject for i in split.train} == {"s1"}
+    assert "no training clip is of class squat: its test clips count as wrong" in caplog.text
+
+
 def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(tmp_path):
     folder = tmp_path / "clips"
     folder.mkdir()

@@ -297,7 +297,12 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
         raise ValueError(f"{len(unlabelled)} of the {len(clips)} clips have no label (the first: "
                          f"{unlabelled[0].source or '?'}); it classifies labelled clips, and recordings with "
                          "frame_labels go to `tabow eval stream`")
-    return [protocols.cross_subject(clips, args.train_subjects, "cross-subject")]
+    split = protocols.cross_subject(clips, args.train_subjects, "cross-subject")
+    unseen = sorted({clips[i].label for i in split.test} - {clips[i].label for i in split.train})
+    if unseen:
+        logging.getLogger(__name__).warning("no training clip is of class %s: its test clips count as wrong",
+                                            ", ".join(unseen))
+    return [split]
 
 
 def cmd_convert(args: argparse.Namespace) -> int:
