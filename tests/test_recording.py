@@ -142,3 +142,14 @@ def test_tabow_record_refuses_such_a_path_as_a_usage_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args(["record", "tcp://127.0.0.1:5555", str(tmp_path / "missing" / "take.npz")])
     assert refused.value.code == 2 and "no folder to write it in" in capsys.readouterr().err
+
+
+def test_replay_refuses_a_recording_of_no_message(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, save_recording
+    from tabow.tools.live import replay_source
+
+    empty = tmp_path / "empty.npz"
+    save_recording(empty, Recording([]))
+    assert read_recording(empty).streams == []
+    with pytest.raises(SystemExit, match="empty.npz is a recording of no message"):
+        replay_source(str(empty), speed=0, loop=False, stream="replay")

@@ -112,7 +112,13 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     if path.suffix == ".npz":
         with open_npz(path) as data:
             is_clip = "positions" in data.files
-        return ClipSource(load_clip(path), stream, speed, loop) if is_clip else RecordingSource(path, speed)
+        if is_clip:
+            return ClipSource(load_clip(path), stream, speed, loop)
+        recording = RecordingSource(path, speed)
+        if not len(recording.recording.order):
+            raise SystemExit(f"tabow replay: {path} is a recording of no message (nothing was published while it "
+                             "recorded)")
+        return recording
     return ClipSource(read_dataset_file(path, up), stream, speed, loop)
 
 
