@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from msr_ensemble import relative
 from tabow.tools import protocols
 from tabow.tools.cli import build_parser, eval_config, load_clips
 from tabow.tools.evaluation import best_index, make_classifier, prepare_split, validation_scores
@@ -59,11 +60,6 @@ def collect(data: str, out: Path, seeds: list[int], eval_args: list[str]) -> Non
                      accuracy, name, time.perf_counter() - start)
             np.savez(out / f"seed{seed}-{split.subset}.npz", residuals=residuals, y_test=data_.y_test,
                      classes=model.classes_, chosen=np.asarray(name), cv_accuracy=choice.cv_accuracy)
-
-
-def relative(E: np.ndarray) -> np.ndarray:
-    """Residuals over their row mean: scale-free, so seeds whose codebooks differ can be summed."""
-    return E / np.maximum(E.mean(axis=-1, keepdims=True), np.finfo(float).tiny)
 
 
 def analyse(folder: Path) -> None:
