@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,6 +107,17 @@ def test_converted_names_of_clips_from_nowhere_are_distinct(tmp_path):
     outside = dataclasses.replace(clips[0], source=str(tmp_path / "elsewhere" / "x.csv.xz"), label="", subject="")
     names = converted_names([*clips, outside], tmp_path / "data")
     assert [n.as_posix() for n in names] == ["wave_s1.npz", "wave_s1_2.npz", "clip_unknown.npz"]
+
+
+@pytest.mark.parametrize("name, stem", [("P1_1_1_p01.csv.xz", "P1_1_1_p01"), ("take.v2.c3d", "take.v2"),
+                                        ("a01_s01_e01_skeleton3D.txt", "a01_s01_e01_skeleton3D"),
+                                        ("13_29.AMC", "13_29"), ("clip.npz.gz", "clip")])
+def test_converted_clips_are_named_for_their_file_without_its_format_and_compression(name, stem, tmp_path):
+    from tabow.tools.cli import converted_names
+
+    clip = dataclasses.replace(MotionGenerator(seed=4).library(n_per_class=1, n_subjects=1)[0],
+                               source=str(tmp_path / "data" / "day1" / name))
+    assert converted_names([clip], tmp_path / "data") == [Path("day1") / f"{stem}.npz"]
 
 
 def test_eval_clips_warns_of_test_classes_no_training_clip_has(tmp_path, caplog):

@@ -317,12 +317,24 @@ def cmd_convert(args: argparse.Namespace) -> int:
     return 0
 
 
+COMPRESSION_SUFFIXES = (".xz", ".gz", ".bz2")
+
+
+def clip_file_stem(name: str) -> str:
+    """A data file's name without its format suffix and any compression suffix before it: ``P1_1_1_p01.csv.xz``
+    gives ``P1_1_1_p01`` and ``take.v2.c3d`` gives ``take.v2``."""
+    path = Path(name)
+    if path.suffix.lower() in COMPRESSION_SUFFIXES:
+        path = Path(path.stem)
+    return path.stem or name
+
+
 def converted_names(clips: list, root: Path) -> list[Path]:
     """Where ``tabow convert`` writes each clip, relative to its output folder, one distinct name per clip.
 
-    A clip read from a file under ``root`` keeps that file's path below it, with ``.npz`` for its suffixes, so
-    two takes of one name in different subfolders stay two files; any other is ``<label>_<subject>``.  A name
-    taken already gets ``_2``, ``_3``, … before its ``.npz``.
+    A clip read from a file under ``root`` keeps that file's path below it, with ``.npz`` for its format (and
+    compression) suffix, so two takes of one name in different subfolders stay two files; any other is
+    ``<label>_<subject>``.  A name taken already gets ``_2``, ``_3``, … before its ``.npz``.
     """
     root = root.resolve()
     names, taken = [], set()
@@ -330,7 +342,7 @@ def converted_names(clips: list, root: Path) -> list[Path]:
         source = Path(clip.source).resolve() if clip.source else None
         if source is not None and source.is_relative_to(root):
             base = source.relative_to(root)
-            base = base.with_name(base.name.split(".")[0])
+            base = base.with_name(clip_file_stem(base.name))
         else:
             base = Path(f"{clip.label or 'clip'}_{clip.subject or 'unknown'}")
         name, k = base.with_name(base.name + ".npz"), 1
