@@ -12,6 +12,7 @@ unknown extra fields of foreign publishers are not kept).
 from __future__ import annotations
 
 import logging
+import threading
 import time
 import zipfile
 from collections.abc import Callable, Iterator
@@ -170,8 +171,12 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
            max_frames: int | None = None, bind: bool = True, stop_on_eos: bool = True,
            idle_timeout_s: float = 5.0, rcvhwm: int = 100_000,
            ready: Callable[[str], None] | None = None, context: zmq.Context | None = None,
-           secure: Callable[[zmq.Socket], None] | None = None) -> Recording:
-    """Subscribe to frames and write a recording.
+           secure: Callable[[zmq.Socket], None] | None = None, stop: threading.Event | None = None) -> Recording:
+    """Subscribe to frames and write a recording of what came.
+
+    It waits for the first message as long as ``duration_s`` allows (a camera may take seconds to start),
+    and stops on whichever comes first: ``duration_s``, ``max_frames``, every stream's end, ``idle_timeout_s``
+    without a message after the first, or ``stop``.  Nothing is written when no frame came.
 
     Parameters
     ----------
@@ -187,7 +192,7 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     stop_on_eos : bool
         Stop once every stream seen has sent its end-of-stream.
     idle_timeout_s : float
-        Stop after this long without any message.
+        Stop after this long without any message, once one has come.
     rcvhwm : int
         Receive high-water mark.
     ready : callable, optional
@@ -196,11 +201,14 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     context, secure : optional
         The ZeroMQ context (default: the process-wide one) and what secures the
         socket before it binds or connects (:class:`ZmqFrameSource`).
+    stop : threading.Event, optional
+        Set (from a signal handler or another thread) to stop and write what came so far; it is looked at
+        every :data:`STOP_POLL_MS` milliseconds.
 
     Returns
     -------
     Recording
-        What was written.
+        What was written (no stream when nothing was).
 
     Raises
     ------
@@ -213,25 +221,41 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     """
     check_output_file(out_path, ".npz")
     builder = _Builder()
-    deadline = np.inf if duration_s is None else time.monotonic() + duration_s
     with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm, context=context, secure=secure) as source:
         if ready is not None:
             ready(source.endpoint)
-        while time.monotonic() < deadline:
-            wait_s = min(idle_timeout_s, max(0.0, deadline - time.monotonic()))
-            msg = source.receive(int(wait_s * 1000))
-            if msg is None:
-                break
-            if isinstance(msg, (FrameMessage, EndOfStream)):
-                builder.add(msg)
-            if (max_frames is not None and builder.n_frames >= max_frames) or (stop_on_eos and builder.done()):
-                break
+        _receive_into(builder, source, duration_s, max_frames, stop_on_eos, idle_timeout_s, stop)
         if source.counters["rejected"]:
             log.warning("recording %s: %d undecodable messages skipped: %s", out_path,
                         source.counters["rejected"], dict(source.counters))
     recording = builder.build()
-    save_recording(out_path, recording)
+    if recording.streams:
+        save_recording(out_path, recording)
     return recording
+
+
+STOP_POLL_MS = 200
+
+
+def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float | None, max_frames: int | None,
+                  stop_on_eos: bool, idle_timeout_s: float, stop: threading.Event | None) -> None:
+    """:func:`record`'s loop: polls in slices of at most :data:`STOP_POLL_MS`, so that ``stop`` is seen."""
+    now = time.monotonic()
+    deadline = np.inf if duration_s is None else now + duration_s
+    idle_deadline = np.inf  # from the first message on
+    while not (stop is not None and stop.is_set()):
+        now = time.monotonic()
+        if now >= min(deadline, idle_deadline):
+            return
+        wait_ms = min(STOP_POLL_MS, (min(deadline, idle_deadline) - now) * 1000)
+        msg = source.receive(max(0, int(wait_ms)))
+        if msg is None:
+            continue
+        idle_deadline = time.monotonic() + idle_timeout_s
+        if isinstance(msg, (FrameMessage, EndOfStream)):
+            builder.add(msg)
+        if (max_frames is not None and builder.n_frames >= max_frames) or (stop_on_eos and builder.done()):
+            return
 
 
 def save_recording(path: str | Path, recording: Recording) -> None:

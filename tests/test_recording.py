@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import queue
+import signal
+import subprocess
+import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -103,6 +107,49 @@ def test_max_frames_stops_recording(tmp_path: Path) -> None:
     assert stream.n_frames == 5 and stream.eos_seq is None
     assert list(stream.seq) == [0, 1, 2, 3, 4]
     assert stream.has_conf.tolist() == [False, True, True, False, True]
+
+
+def test_recorder_waits_past_its_idle_timeout_for_the_first_frame_and_stop_writes_what_came(tmp_path: Path) -> None:
+    path = tmp_path / "live.npz"
+    stop = threading.Event()
+    recorder, endpoint = _start_recorder(path, idle_timeout_s=0.2, stop_on_eos=False, stop=stop)
+    with FramePublisher(endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        time.sleep(0.6)  # a camera starting: three idle timeouts before its first frame
+        pub.replay(_coco_with_conf(), speed=0)
+        time.sleep(0.1)  # within the idle timeout: the recorder is still listening
+        assert recorder.is_alive() and not path.exists()
+        stop.set()
+        recorder.join(10.0)
+    assert not recorder.is_alive()
+    (stream,) = load_recording(path)
+    assert stream.n_frames == 12 and stream.eos_seq is None
+
+
+def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "none.npz"
+    assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
+    assert not path.exists()
+
+
+def test_tabow_record_stops_on_sigint_and_sigterm_and_writes_what_came(tmp_path: Path) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        path = tmp_path / f"{sig.name}.npz"
+        recorder = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "record", "tcp://127.0.0.1:*", str(path)],
+                                    stderr=subprocess.PIPE, text=True)
+        try:
+            endpoint = recorder.stderr.readline().split(" on ")[1].split()[0]
+            with FramePublisher(endpoint, linger_ms=0) as pub:
+                assert pub.wait_for_subscribers(1, 10.0)
+                pub.replay(_coco_with_conf(), speed=0)
+                time.sleep(0.3)
+            recorder.send_signal(sig)
+            assert recorder.wait(10.0) == 0, recorder.stderr.read()
+        finally:
+            recorder.kill()
+        assert "wrote" in recorder.stderr.read()
+        (stream,) = load_recording(path)
+        assert stream.n_frames == 12
 
 
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:

@@ -428,7 +428,7 @@ def add_eval_parser(sub) -> None:
                    help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
                         "candidates (2; the figures do not depend on it)")
     p.add_argument("--words", type=arguments.positive_int, nargs="+", help="codebook sizes to cross-validate over")
-    p.add_argument("--adjacency", choices=["run", "transition"], default="run")
+    p.add_argument("--adjacency", choices=["run", "transition"], default="run", help="TA-BoW adjacency (default run)")
     _add_eval_features(p.add_argument_group(
         "frame features", "the clip protocols'; msrc12 and cmu-mocap6 take --body-components and --velocity-span "
                           "as their candidates"))
@@ -600,8 +600,8 @@ def add_convert_parser(sub) -> None:
     p = sub.add_parser("convert", help="write a dataset as the project's .npz clips")
     p.add_argument("dataset", choices=["hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"],
                    help=C3D_DATASET_HELP)
-    p.add_argument("--data", required=True)
-    p.add_argument("--subjects", nargs="+")
+    p.add_argument("--data", required=True, help="a folder holding the dataset's folder (or that folder itself)")
+    p.add_argument("--subjects", nargs="+", help="convert only these subjects' or actors' clips")
     p.add_argument("--out", required=True, type=arguments.output_folder, help="output folder")
     add_up_argument(p)
     p.set_defaults(func=cmd_convert)

@@ -222,7 +222,8 @@ def add_parser(sub) -> None:
                         "mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
     p.add_argument("--speed", type=replay_speed, default=2.0, help="replay speed (1 = real time)")
     p.add_argument("--words", type=positive_int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
-    p.add_argument("--seed", type=whole_number, default=0)
+    p.add_argument("--seed", type=whole_number, default=0,
+                   help="the draw of the generated library and stream (with --data: of training)")
     p.add_argument("--segments", type=positive_int, default=6, help="actions in the generated stream")
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
                    help="decisions less confident than T say no action, instead of the calibrated threshold")

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from contextlib import ExitStack
@@ -259,14 +261,35 @@ def recorder_keys(args: argparse.Namespace, context: zmq.Context,
 def cmd_record(args: argparse.Namespace) -> int:
     from tabow.streamer.recording import record
 
+    stop = threading.Event()
     with zmq.Context() as context, ExitStack() as stack:
+        stack.callback(stop_on_signals(stop))
         recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
                            bind=not args.connect, idle_timeout_s=args.idle_timeout,
-                           ready=lambda e: print(f"recording frames on {e}", file=sys.stderr),
-                           context=context, secure=recorder_keys(args, context, stack))
+                           ready=lambda e: print(f"recording frames on {e} (Ctrl-C stops and writes)",
+                                                 file=sys.stderr),
+                           context=context, secure=recorder_keys(args, context, stack), stop=stop)
+    if not recording.streams:
+        print(f"tabow record: no frame came on {args.endpoint}; nothing written", file=sys.stderr)
+        return 1
     frames = sum(s.n_frames for s in recording.streams)
     print(f"wrote {args.out}: {len(recording.streams)} streams, {frames} frames", file=sys.stderr)
     return 0
+
+
+def stop_on_signals(stop: threading.Event) -> Callable[[], None]:
+    """Make SIGINT and SIGTERM set ``stop`` instead of raising or killing; returns what restores them.
+
+    Only the main thread may set handlers: called from another (a test running ``main``), it leaves them."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    return restore
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
@@ -356,7 +379,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible")
-    p.add_argument("--loop", action="store_true")
+    p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
     p.add_argument("--stream", default="replay", help="stream name")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
                    help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z)")
@@ -366,8 +389,10 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("listen", help="print results and health as they come")
-    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556")
-    p.add_argument("--topics", nargs="+", default=["result.", "health"])
+    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556",
+                   help="the server's results endpoint (default tcp://127.0.0.1:5556)")
+    p.add_argument("--topics", nargs="+", default=["result.", "health"], metavar="PREFIX",
+                   help="topic prefixes to subscribe to (default result. and health; result.STREAM for one stream)")
     p.add_argument("--count", type=positive_int, help="stop after this many messages")
     p.add_argument("--timeout", type=positive_number, help="stop after this many seconds")
     p.add_argument("--json", action="store_true", help="one JSON object per message, its topic under \"topic\"")
@@ -378,9 +403,10 @@ def add_parsers(sub) -> None:
     p.add_argument("endpoint", help="where sources publish frames (bound unless --connect)")
     p.add_argument("out", type=recording_path, help="recording file (.npz), checked writable before recording")
     p.add_argument("--connect", action="store_true", help="connect instead of bind")
-    p.add_argument("--duration", type=positive_number)
-    p.add_argument("--max-frames", type=positive_int)
-    p.add_argument("--idle-timeout", type=positive_number, default=5.0)
+    p.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds")
+    p.add_argument("--max-frames", type=positive_int, metavar="N", help="stop after N frames")
+    p.add_argument("--idle-timeout", type=positive_number, default=5.0, metavar="S",
+                   help="stop when no frame has come for S seconds after the first (default 5)")
     p.add_argument("--curve-keys", metavar="DIR",
                    help="take frames only from CURVE clients, as `tabow serve --curve-keys DIR` does (with "
                         "--connect: connect as the client --client names)")
@@ -389,10 +415,11 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
-    p.add_argument("--to", default="tcp://127.0.0.1:5555")
-    p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
+    p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
+                   help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
     p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>")
-    p.add_argument("--fps", type=positive_number, default=30.0)
+    p.add_argument("--fps", type=positive_number, default=30.0, help="camera frame rate (default 30)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
