@@ -29,7 +29,7 @@ import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from typing import Any
@@ -174,7 +174,7 @@ class RecognitionServer:
 
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
-        restore = self._install_signal_handlers()
+        restore = on_stop_signals(self.stop)
         self._stop.clear()
         self._errors.clear()
         self._bound.clear()
@@ -289,17 +289,6 @@ class RecognitionServer:
             self.run()
         except BaseException:  # noqa: BLE001 - serve_in_thread reports self._errors
             logger.debug("server stopped on an error", exc_info=True)
-
-    def _install_signal_handlers(self):
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-        previous = {sig: signal.signal(sig, lambda *_: self.stop()) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-        def restore() -> None:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-
-        return restore
 
     def _warn_if_exposed(self) -> None:
         if self.curve is not None:
@@ -428,3 +417,19 @@ class RecognitionServer:
             self._published += 1
         self._latency_sum_ms += latency_ms
         self._latency_n += 1
+
+
+def on_stop_signals(action: Callable[[], None]) -> Callable[[], None]:
+    """Make SIGINT and SIGTERM call ``action`` instead of raising or killing; returns what restores them.
+
+    Only the main thread may set handlers: called from another (a server in a thread, a test running the
+    CLI), it leaves them as they are."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {sig: signal.signal(sig, lambda *_: action()) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    return restore

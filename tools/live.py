@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import signal
 import sys
 import threading
 import time
@@ -259,11 +258,12 @@ def recorder_keys(args: argparse.Namespace, context: zmq.Context,
 
 
 def cmd_record(args: argparse.Namespace) -> int:
+    from tabow.engine.server import on_stop_signals
     from tabow.streamer.recording import record
 
     stop = threading.Event()
     with zmq.Context() as context, ExitStack() as stack:
-        stack.callback(stop_on_signals(stop))
+        stack.callback(on_stop_signals(stop.set))
         recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
                            bind=not args.connect, idle_timeout_s=args.idle_timeout,
                            ready=lambda e: print(f"recording frames on {e} (Ctrl-C stops and writes)",
@@ -275,21 +275,6 @@ def cmd_record(args: argparse.Namespace) -> int:
     frames = sum(s.n_frames for s in recording.streams)
     print(f"wrote {args.out}: {len(recording.streams)} streams, {frames} frames", file=sys.stderr)
     return 0
-
-
-def stop_on_signals(stop: threading.Event) -> Callable[[], None]:
-    """Make SIGINT and SIGTERM set ``stop`` instead of raising or killing; returns what restores them.
-
-    Only the main thread may set handlers: called from another (a test running ``main``), it leaves them."""
-    if threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-
-    return restore
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
