@@ -13,12 +13,13 @@ message before it gives that message up (counted in ``dropped``).
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 
 import zmq
 
-from .protocol import FrameMessage, Message, encode
+from .protocol import EndOfStream, FrameMessage, Message, decode, encode
 from .sources import FrameSource
 
 log = logging.getLogger(__name__)
@@ -134,8 +135,9 @@ class FramePublisher(Publisher):
     """Publishes frames into a recognition server's SUB socket (connects by default)."""
 
     def replay(self, source: Iterable[Message], speed: float | None = None,
-               clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep) -> int:
-        """Send a source's messages paced by their capture times.
+               clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
+               stop: threading.Event | None = None) -> int:
+        """Send a source's messages paced by their capture times, until the source ends or ``stop`` is set.
 
         Parameters
         ----------
@@ -147,11 +149,16 @@ class FramePublisher(Publisher):
             (else 1).
         clock, sleep
             Monotonic clock and sleep, seconds.
+        stop : threading.Event, optional
+            Set (from a signal handler or another thread) to stop early: each stream sent a frame and not
+            yet its end gets an end-of-stream then, so that a server ends it at once instead of when it
+            idles out.  While pacing, replay waits on it instead of calling ``sleep``.
 
         Returns
         -------
         int
-            Number of messages sent (``dropped`` counts the others).
+            Number of messages sent (``dropped`` counts the others), the end-of-stream markers of a stop
+            included.
         """
         speed = float(getattr(source, "speed", 1.0) if speed is None else speed)
         if speed < 0:
@@ -160,18 +167,32 @@ class FramePublisher(Publisher):
         start = clock()
         first_t: float | None = None
         sent_before = self.sent
+        pause = sleep if stop is None else stop.wait
+        last: dict[bytes, bytes] = {}  # each topic's last message, kept only when a stop may come
         for t, data in _wire_messages(source):
             if speed > 0 and t is not None:
                 first_t = t if first_t is None else first_t
                 delay = start + (t - first_t) / speed - clock()
                 if delay > 0:
-                    sleep(delay)
+                    pause(delay)
+            if stop is not None:
+                if stop.is_set():
+                    self._end_streams(last.values())
+                    break
+                last[data[:data.find(b" ")]] = data
             self.send_bytes(data)
         self.wait_at_high_water_mark(False)
         if self.dropped:
             log.warning("replay to %s: %d messages dropped by subscribers that stalled", self.endpoints, self.dropped)
         log.debug("replayed %d messages to %s", self.sent - sent_before, self.endpoints)
         return self.sent - sent_before
+
+    def _end_streams(self, last_messages: Iterable[bytes]) -> None:
+        """An end-of-stream for each stream whose last message sent was a frame."""
+        for data in last_messages:
+            msg = decode(data)
+            if isinstance(msg, FrameMessage):
+                self.publish(EndOfStream(msg.stream, msg.seq + 1))
 
 
 def _wire_messages(source: Iterable[Message]) -> Iterator[tuple[float | None, bytes]]:

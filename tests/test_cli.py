@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -255,6 +256,22 @@ def test_demo_runs_end_to_end_without_data():
     assert "decisions" in result.stdout and "name the true action" in result.stdout
     correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
     assert total > 0 and correct / total > 0.5
+
+
+def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it():
+    demo = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "demo", "--speed", "1"], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        for line in demo.stdout:
+            if "t=" in line:  # the first result printed: streaming through the server
+                break
+        os.killpg(demo.pid, signal.SIGINT)  # as a terminal's Ctrl-C reaches the whole process group
+        out, err = demo.communicate(timeout=30)
+    finally:
+        demo.kill()
+    assert demo.returncode == 0, err
+    assert "stopped: the stream ends here" in out and "decisions name the true action" in out
+    assert "Traceback" not in err
 
 
 def test_demo_on_cmu_mocap6_streams_a_held_out_take(cmu_dir):

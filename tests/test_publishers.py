@@ -10,7 +10,7 @@ import pytest
 import zmq
 
 from tabow.streamer.clip import Clip
-from tabow.streamer.protocol import FrameMessage, HealthMessage, decode, encode_frame
+from tabow.streamer.protocol import EndOfStream, FrameMessage, HealthMessage, decode, encode_frame
 from tabow.streamer.publishers import FramePublisher, Publisher
 from tabow.streamer.sources import ClipSource
 from zmq_capture import Capture
@@ -33,6 +33,38 @@ def test_frames_reach_a_bound_subscriber_after_waiting_for_it() -> None:
         messages = [decode(m) for m in capture.wait()]
     assert sent == 31 and pub.sent == 31
     assert [m.seq for m in messages] == list(range(31))
+
+
+def test_a_stopped_replay_ends_each_stream_it_sent_frames_of() -> None:
+    stop = threading.Event()
+    interleaved = [m for pair in zip(ClipSource(_clip(), stream="a"), ClipSource(_clip(), stream="b")) for m in pair]
+
+    def stopping_after(n: int):
+        for k, message in enumerate(interleaved):
+            if k == n:
+                stop.set()
+            yield message
+
+    with Capture(eos_count=2) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, timeout_s=5.0)
+        sent = pub.replay(stopping_after(9), speed=0, stop=stop)
+        messages = [decode(m) for m in capture.wait()]
+    assert sent == 11
+    assert [(m.stream, m.seq) for m in messages[:9]] == [(m.stream, m.seq) for m in interleaved[:9]]
+    assert sorted(messages[9:], key=lambda m: m.stream) == [EndOfStream("a", 5), EndOfStream("b", 4)]
+
+
+def test_a_stop_ends_a_paced_replay_without_waiting_out_its_pause() -> None:
+    stop = threading.Event()
+    slow = ClipSource(_clip(n=3, fps=0.1), stream="k")  # a frame every 10 s
+    threading.Timer(0.2, stop.set).start()
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, timeout_s=5.0)
+        start = time.monotonic()
+        pub.replay(slow, speed=1, stop=stop)
+        assert time.monotonic() - start < 5.0
+        messages = [decode(m) for m in capture.wait()]
+    assert [type(m) for m in messages] == [FrameMessage, EndOfStream] and messages[1].seq == 1
 
 
 def test_bound_publisher_sees_each_connected_subscriber() -> None:

@@ -15,7 +15,7 @@ import pytest
 
 from tabow.streamer.clip import Clip
 from tabow.streamer.errors import FormatError
-from tabow.streamer.protocol import EndOfStream, FrameMessage
+from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.recording import RecordingSource, load_recording, read_recording, record
 from tabow.streamer.sources import ClipSource
@@ -150,6 +150,24 @@ def test_tabow_record_stops_on_sigint_and_sigterm_and_writes_what_came(tmp_path:
         assert "wrote" in recorder.stderr.read()
         (stream,) = load_recording(path)
         assert stream.n_frames == 12
+
+
+def test_tabow_replay_loop_stops_on_sigint_and_ends_its_stream(tmp_path: Path) -> None:
+    with Capture(eos_count=1) as capture:
+        replay = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "replay", "generated", "--loop",
+                                   "--speed", "4", "--stream", "cam/0", "--to", capture.endpoint],
+                                  stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 20.0
+            while len(capture.messages) < 20 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            replay.send_signal(signal.SIGINT)
+            assert replay.wait(10.0) == 0
+        finally:
+            replay.kill()
+        messages = [decode(m) for m in capture.wait()]
+    assert "stopped; its streams ended" in replay.stderr.read()
+    assert isinstance(messages[-1], EndOfStream) and messages[-1].seq == messages[-2].seq + 1
 
 
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:

@@ -633,6 +633,10 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(__name__).debug("file error", exc_info=True)
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # Ctrl-C in a command that does not stop on it by itself (serve, replay and record do, and say so).
+        print(f"tabow {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -138,7 +139,7 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
 
 def run(args: argparse.Namespace) -> int:
     from tabow.engine.recognizer import DECISION_RATE_HZ
-    from tabow.engine.server import RecognitionServer
+    from tabow.engine.server import RecognitionServer, on_stop_signals
     from tabow.streamer.publishers import FramePublisher
     from tabow.streamer.sources import ClipSource
     from tabow.tools.training import train_bundle
@@ -167,9 +168,14 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.3)  # let the result subscription reach the server's PUB (slow joiner)
         print(f"  server: frames {server.frames_address}, results {server.results_address}; "
               f"replaying {plan.stream.duration:.1f} s at {args.speed}x")
-        with FramePublisher(server.frames_address) as publisher:
+        interrupted = threading.Event()
+        with FramePublisher(server.frames_address) as publisher, ExitStack() as signals:
+            # Ctrl-C while streaming ends the stream and still prints what the server said of it.
+            signals.callback(on_stop_signals(interrupted.set))
             publisher.wait_for_subscribers(1, 5.0)
-            publisher.replay(ClipSource(plan.stream, "demo", speed=args.speed))
+            publisher.replay(ClipSource(plan.stream, "demo", speed=args.speed), stop=interrupted)
+        if interrupted.is_set():
+            print("  stopped: the stream ends here")
         time.sleep(0.5)
         stop.set()
         listener.join(2.0)
