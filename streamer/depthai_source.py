@@ -164,6 +164,7 @@ class DepthAISource(FrameSource):
         self._pipeline: Any = None
         self._owned = False
         self._queue: Any = None
+        self._last_seq: dict[str, int] = {}  # streams sent a frame and not yet their end
 
     def open(self) -> DepthAISource:
         """Find a device, build Camera -> StereoDepth -> SpatialDetectionNetwork -> host, start it."""
@@ -200,7 +201,7 @@ class DepthAISource(FrameSource):
             raise RuntimeError("DepthAISource: call open() or attach() first")
         dai = _dai()
         timeout = datetime.timedelta(seconds=self.timeout_s)
-        last_seq: dict[str, int] = {}
+        last_seq = self._last_seq
         while True:
             try:
                 message = self._queue.get(timeout)
@@ -220,8 +221,14 @@ class DepthAISource(FrameSource):
                 self.counters["frames"] += 1
                 last_seq[frame.stream] = frame.seq
                 yield frame
-        for stream, seq in last_seq.items():
-            yield EndOfStream(stream, seq + 1)
+        yield from self.unended()
+
+    def unended(self) -> list[EndOfStream]:
+        """The end of each stream that has had a frame and not yet its end, which it is now counted as having
+        had: what to send when reading stops early (Ctrl-C in ``tabow camera``)."""
+        ends = [EndOfStream(stream, seq + 1) for stream, seq in self._last_seq.items()]
+        self._last_seq.clear()
+        return ends
 
     def close(self) -> None:
         """Stop and join the pipeline if this source started it."""

@@ -103,6 +103,24 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
     assert {m.stream: m.seq for m in items if isinstance(m, EndOfStream)} == {"cam/0": 6, "cam/1": 6}
 
 
+def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> None:
+    takes = [_people(n_people=2, seed=seq) for seq in range(6)]
+    with dai.Pipeline(False) as pipeline:
+        player = pipeline.create(_DetectionPlayer)
+        player.takes = takes
+        source = DepthAISource(camera="cam", timeout_s=0.5).attach(pipeline, player.out)
+        pipeline.start()
+        with source:
+            items = iter(source)
+            read = [next(items) for _ in range(5)]  # stopped on person 0's third frame
+            ends = source.unended()
+        pipeline.stop()
+        pipeline.wait()
+    assert [(f.stream, f.seq) for f in read] == [("cam/0", 0), ("cam/1", 0), ("cam/0", 1), ("cam/1", 1), ("cam/0", 2)]
+    assert ends == [EndOfStream("cam/0", 3), EndOfStream("cam/1", 2)]
+    assert source.unended() == []
+
+
 def test_no_device_is_reported() -> None:
     if dai.Device.getAllAvailableDevices():
         pytest.skip("a DepthAI device is connected")

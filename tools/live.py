@@ -309,7 +309,9 @@ def cmd_camera(args: argparse.Namespace) -> int:
         try:
             publisher.replay(source, speed=0)
         except KeyboardInterrupt:
-            pass
+            # The source waits inside depthai for detections, so Ctrl-C is an exception here, not a flag.
+            for end in source.unended():
+                publisher.publish(end)
     return 0
 
 
