@@ -343,6 +343,28 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
     assert "cam/0 seq 7 t=0.25s            squat conf 0.80 [start]" in out
 
 
+def test_listen_says_once_when_no_server_sends_health_where_it_listens(monkeypatch, capsys):
+    import zmq
+    from engine_support import small_bundle
+    from tabow.engine.server import RecognitionServer
+    from tabow.tools import live
+
+    monkeypatch.setattr(live, "SILENCE_HINT_S", 1.5)  # a server sends health every second
+    with zmq.Context() as context, context.socket(zmq.PUB) as silent:
+        silent.linger = 0
+        port = silent.bind_to_random_port("tcp://127.0.0.1")
+        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5"]) == 0
+        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5", "--topics", "result."]) == 0
+    err = capsys.readouterr().err
+    assert f"listening to tcp://127.0.0.1:{port} for result., health (Ctrl-C stops)" in err
+    assert err.count("nothing from") == 1 and f"is `tabow serve --results tcp://127.0.0.1:{port}` running?" in err
+    server = RecognitionServer(small_bundle(), "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
+    with server.serve_in_thread():
+        assert main(["listen", server.results_address, "--timeout", "2.5"]) == 0
+    heard = capsys.readouterr()
+    assert "health frames=0" in heard.out and "nothing from" not in heard.err
+
+
 def test_eval_refuses_a_model_that_names_none_of_the_datas_classes(hdm05_dir, tmp_path):
     from engine_support import small_bundle
 

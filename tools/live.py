@@ -213,12 +213,16 @@ def json_line(topic: str, msg: dict) -> str:
 def format_result(msg: dict) -> str:
     """One line per result or health message, for people."""
     if "stream" not in msg:
-        return "health " + " ".join(f"{k}={v}" for k, v in msg.items() if k != "v")
+        counters = msg.get("counters", {k: v for k, v in msg.items() if k != "v"})
+        return "health " + " ".join(f"{k}={v}" for k, v in counters.items())
     label = msg.get("label") or "-"
     event = f" [{msg['event']}]" if msg.get("event") else ""
     neighbors = ", ".join(f"{n['clip']} ({n['label']}, {n['chi2']:.3f})" for n in msg.get("neighbors", [])[:3])
     return (f"{msg['stream']} seq {msg['seq']} t={msg['t']:.2f}s {label:>16} conf {msg['confidence']:.2f}"
             f"{event} latency {msg.get('latency_ms', 0):.1f} ms | {neighbors}")
+
+
+SILENCE_HINT_S = 5.0
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
@@ -236,13 +240,22 @@ def cmd_listen(args: argparse.Namespace) -> int:
         sub.connect(args.endpoint)
         poller = zmq.Poller()
         poller.register(sub, zmq.POLLIN)
+        print(f"listening to {args.endpoint} for {', '.join(args.topics)} (Ctrl-C stops)", file=sys.stderr)
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
+        # A server sends health every second: silence that long means no server there (or keys it refuses).
+        hint_at = time.monotonic() + SILENCE_HINT_S if any("health".startswith(t) for t in args.topics) else None
         try:
             while args.count is None or received < args.count:
                 if deadline is not None and time.monotonic() > deadline:
                     break
                 if not poller.poll(200):
+                    if hint_at is not None and time.monotonic() > hint_at:
+                        print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; is `tabow serve "
+                              f"--results {args.endpoint}` running{' with these keys' if secure else ''}? "
+                              "(still listening)", file=sys.stderr)
+                        hint_at = None
                     continue
+                hint_at = None
                 data = sub.recv()
                 topic, _, payload = data.partition(b" ")
                 try:
