@@ -11,7 +11,11 @@ from dataclasses import dataclass
 # ZeroMQ itself drops a peer's connection for a message this many times the
 # decoder's cap, so an absurd message is never buffered whole.
 SOCKET_CAP_FACTOR = 16
-_INT64 = 8
+# A window's state (engine.window): a header of 6, two w×w matrices, five w-vectors and two run arrays of
+# its length, all int32.
+_WINDOW_HEADER = 6
+_INT32 = 4
+_DEQUE_ENTRY = 16
 
 
 @dataclass(frozen=True)
@@ -48,12 +52,12 @@ class ServerLimits:
 
 
 def window_bytes(n_words: int, window_lengths_s: tuple[float, ...], fps: float) -> int:
-    """Memory estimate of one stream's windows at ``fps``.
+    """Memory of one stream's windows at ``fps``.
 
-    Each window holds two w×w int64 matrices, a w×3 count table and two
-    int64 run arrays of its length; the stream keeps two deques (codes and
-    seqs, about 16 bytes an entry) as long as its longest window.
+    Each window's state (:class:`~tabow.engine.window.SlidingTABoW`) is two w×w int32 matrices, five
+    w-vectors and two run arrays of its length; the stream keeps two deques (codes and seqs, about 16 bytes
+    an entry) as long as its longest window.
     """
     lengths = [max(1, round(s * fps)) for s in window_lengths_s]
-    per_window = 2 * n_words * n_words * _INT64 + 3 * n_words * _INT64
-    return len(lengths) * per_window + 2 * _INT64 * sum(lengths) + 2 * 16 * max(lengths)
+    states = sum(_WINDOW_HEADER + 2 * n_words * n_words + 5 * n_words + 2 * n for n in lengths)
+    return states * _INT32 + 2 * _DEQUE_ENTRY * max(lengths)

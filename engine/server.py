@@ -141,13 +141,14 @@ class RecognitionServer:
         self.poll_ms = int(poll_ms)
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
+        self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
+        self._check_window_memory(bundle.n_words, bundle.fps)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
         # Everything loaded so far (numba, LLVM, the model) lives as long as the server: a full
         # collection that walked it all stalled the loop for milliseconds (the e2e tail), and
         # frozen objects are never walked again.
         gc.freeze()
-        self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
         self._window_bytes: dict[float, int] = {}
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None
@@ -289,6 +290,21 @@ class RecognitionServer:
             self.run()
         except BaseException:  # noqa: BLE001 - serve_in_thread reports self._errors
             logger.debug("server stopped on an error", exc_info=True)
+
+    def _check_window_memory(self, n_words: int, fps: float) -> None:
+        """Refuse a model whose windows no stream could have within the limit, and warn when a stream at the
+        model's own frame rate would be refused (its windows grow with the rate a stream claims)."""
+        limit, lengths = self.limits.max_window_bytes, self._window_lengths_s
+        least = window_bytes(n_words, lengths, 1.0)
+        if least > limit:
+            raise ValueError(f"the model's {len(lengths)} windows of {n_words} words need {least / 2**20:.3g} MiB a "
+                             f"stream, over the limit of {limit / 2**20:.3g} MiB: every frame would be refused "
+                             "(ServerLimits.max_window_bytes; tabow serve --max-window-mib)")
+        at_rate = window_bytes(n_words, lengths, fps)
+        if at_rate > limit:
+            logger.warning("streams at the model's %g fps need %.3g MiB of windows, over the limit of %.3g MiB: "
+                           "their frames will be refused (tabow serve --max-window-mib)", fps, at_rate / 2**20,
+                           limit / 2**20)
 
     def _warn_if_exposed(self) -> None:
         if self.curve is not None:

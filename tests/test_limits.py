@@ -11,6 +11,7 @@ import zmq
 from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.limits import ServerLimits, window_bytes
 from tabow.engine.server import RecognitionServer
+from tabow.engine.window import SlidingTABoW
 from tabow.streamer.protocol import FrameMessage, encode_frame
 from tabow.tools.stress import HealthWatch, start_server, wait_for_server, wait_until
 from test_server import publisher, read_until, subscriber, wait_connected
@@ -37,11 +38,41 @@ def padded(stream, k, size):
     return topic + b" " + msgpack.packb(payload, use_bin_type=True)
 
 
+@pytest.mark.parametrize("n_words, seconds, fps", [(16, (1.0, 2.0), 30.0), (500, (1.0, 2.0, 3.0), 30.0),
+                                                    (64, (0.5, 1.0), 120.0)])
+def test_window_memory_is_what_the_windows_hold(n_words, seconds, fps):
+    lengths = [round(s * fps) for s in seconds]
+    held = sum(SlidingTABoW(n_words, n).nbytes for n in lengths)
+    assert window_bytes(n_words, seconds, fps) == held + 2 * 16 * max(lengths)
+
+
 def test_window_memory_grows_with_words_and_rate():
     base = window_bytes(16, (1.0, 2.0), 30.0)
-    assert base == 2 * (2 * 16 * 16 * 8 + 3 * 16 * 8) + 16 * 90 + 32 * 60
     assert window_bytes(16, (1.0, 2.0), 1000.0) > base
     assert window_bytes(64, (1.0, 2.0), 30.0) > base
+
+
+def test_a_model_no_stream_could_be_served_with_is_refused_and_one_its_own_rate_would_be_warned_of(caplog):
+    bundle = small_bundle()
+    lengths = bundle.window_lengths_s
+    least = window_bytes(bundle.n_words, lengths, 1.0)
+    with pytest.raises(ValueError, match=f"{len(lengths)} windows of {bundle.n_words} words .* every frame would be"):
+        RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=least - 1))
+    at_rate = window_bytes(bundle.n_words, lengths, bundle.fps)
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=at_rate - 1))
+    assert f"streams at the model's {bundle.fps:g} fps need" in caplog.text
+    caplog.clear()
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=at_rate))
+    assert "fps need" not in caplog.text
+
+
+def test_tabow_serve_takes_the_window_memory_limit(tmp_path, capsys):
+    from tabow.tools.cli import main
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    assert main(["serve", "--model", str(model), "--frames", ANY_PORT, "--results", ANY_PORT,
+                 "--max-window-mib", "0.001"]) == 2
+    assert "over the limit of 0.001 MiB: every frame would be refused" in capsys.readouterr().err
 
 
 def test_limits_must_be_positive():

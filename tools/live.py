@@ -77,7 +77,8 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
-                             limits=ServerLimits(max_streams=args.max_streams), members=members,
+                             limits=ServerLimits(max_streams=args.max_streams,
+                                                 max_window_bytes=round(args.max_window_mib * 2**20)), members=members,
                              context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
 
 
@@ -387,6 +388,10 @@ def add_parsers(sub) -> None:
                         "its past class scores, decayed with this half-life, into each decision's")
     p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
+    p.add_argument("--max-window-mib", type=positive_number, default=ServerLimits.max_window_bytes / 2**20,
+                   metavar="MIB", help="refuse (and count) frames of a stream whose windows would take more memory "
+                                       "than this (they grow with the codebook and the frame rate it claims; "
+                                       "default %(default)g)")
     p.add_argument("--curve-keys", metavar="DIR",
                    help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`)")
     p.set_defaults(func=cmd_serve)
