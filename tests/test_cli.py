@@ -258,6 +258,18 @@ def test_demo_runs_end_to_end_without_data():
     assert total > 0 and correct / total > 0.5
 
 
+def test_demo_serves_a_codebook_whose_windows_exceed_the_default_window_memory_limit():
+    from tabow.engine.limits import ServerLimits, window_bytes
+    from tabow.tools.demo import demo_train_config
+
+    words = 800
+    assert window_bytes(words, demo_train_config(words).window_lengths_s, 30.0) > ServerLimits.max_window_bytes
+    result = _run("demo", "--words", str(words), "--segments", "2", "--speed", "8")
+    assert result.returncode == 0, result.stderr
+    assert "health: frames" in result.stdout and ", invalid 0," in result.stdout
+    assert int(result.stdout.split(", decisions ")[1].split()[0]) > 0
+
+
 def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it():
     demo = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "demo", "--speed", "1"], text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)

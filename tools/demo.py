@@ -138,6 +138,7 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
 
 
 def run(args: argparse.Namespace) -> int:
+    from tabow.engine.limits import ServerLimits, window_bytes
     from tabow.engine.recognizer import DECISION_RATE_HZ
     from tabow.engine.server import RecognitionServer, on_stop_signals
     from tabow.streamer.publishers import FramePublisher
@@ -158,7 +159,11 @@ def run(args: argparse.Namespace) -> int:
           f"stillness threshold {_threshold(bundle.still_threshold, args.still_threshold, ' m')}")
     results: list[dict] = []
     stop = threading.Event()
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", **settings.engine_options())
+    # The demo streams its own stream to its own model: the window-memory limit only needs to let it in.
+    own = window_bytes(bundle.n_words, bundle.window_lengths_s, plan.stream.fps)
+    limits = ServerLimits(max_window_bytes=max(ServerLimits.max_window_bytes, own))
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", limits=limits,
+                               **settings.engine_options())
     # About two printed decisions a second at any decision rate.
     every = max(1, round((settings.decision_rate_hz or DECISION_RATE_HZ) / 2))
     with server.serve_in_thread():
