@@ -16,7 +16,7 @@ import threading
 import time
 import zipfile
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -324,6 +324,18 @@ def _check_order(order: np.ndarray, streams: list[RecordedStream], path: Path) -
 def load_recording(path: str | Path) -> list[RecordedStream]:
     """The streams of a recording file."""
     return read_recording(path).streams
+
+
+def is_recording_file(path: str | Path) -> bool:
+    """Whether an ``.npz`` file is a recording (``tabow record``'s) rather than a clip."""
+    with open_npz(Path(path)) as data:
+        return "format" in data.files and "positions" not in data.files
+
+
+def recording_clips(path: str | Path) -> list[Clip]:
+    """Each stream of a recording file that has frames, as an unlabelled clip on its seq grid
+    (:meth:`RecordedStream.to_clip`), its ``source`` ``<path>#<stream>``."""
+    return [replace(s.to_clip(), source=f"{path}#{s.stream}") for s in load_recording(path) if s.n_frames]
 
 
 class RecordingSource(FrameSource):

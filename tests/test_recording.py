@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import queue
 import signal
 import subprocess
@@ -168,6 +169,34 @@ def test_tabow_replay_loop_stops_on_sigint_and_ends_its_stream(tmp_path: Path) -
         messages = [decode(m) for m in capture.wait()]
     assert "stopped; its streams ended" in replay.stderr.read()
     assert isinstance(messages[-1], EndOfStream) and messages[-1].seq == messages[-2].seq + 1
+
+
+def test_a_recording_in_a_clip_folder_converts_to_one_unlabelled_clip_per_stream(tmp_path: Path) -> None:
+    from tabow.streamer.clip import load_clip, save_clip
+    from tabow.streamer.datasets import load_clip_folder
+    from tabow.streamer.generated import MotionGenerator
+    from tabow.tools.cli import main
+
+    folder = tmp_path / "session"
+    folder.mkdir()
+    recorder, endpoint = _start_recorder(folder / "take.npz")
+    second = [dataclasses.replace(f, stream="cam/1", seq=f.seq + 100) for f in _coco_with_conf(8)]
+    with FramePublisher(endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay([*_coco_with_conf(), *second, EndOfStream("cam/0", 12), EndOfStream("cam/1", 108)], speed=0)
+        recorder.join(10.0)
+    save_clip(folder / "wave.npz", MotionGenerator(seed=1).library(n_per_class=1, n_subjects=1)[0])
+    streams = {s.stream: s for s in load_recording(folder / "take.npz")}
+    clips = load_clip_folder(folder)
+    assert [c.source for c in clips[:2]] == [f"{folder / 'take.npz'}#cam/0", f"{folder / 'take.npz'}#cam/1"]
+    assert clips[2].label and not clips[0].label and not clips[1].label
+    main(["convert", "clips", "--data", str(folder), "--out", str(tmp_path / "out")])
+    for name, stream in (("take.cam-0.npz", "cam/0"), ("take.cam-1.npz", "cam/1")):
+        clip = load_clip(tmp_path / "out" / name)
+        expected = streams[stream].to_clip()
+        assert clip.layout == "coco-17" and clip.label == "" and clip.n_frames == expected.n_frames
+        np.testing.assert_array_equal(clip.positions, expected.positions)
+    assert (tmp_path / "out" / "wave.npz").exists()
 
 
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:

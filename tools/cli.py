@@ -333,16 +333,19 @@ def converted_names(clips: list, root: Path) -> list[Path]:
     """Where ``tabow convert`` writes each clip, relative to its output folder, one distinct name per clip.
 
     A clip read from a file under ``root`` keeps that file's path below it, with ``.npz`` for its format (and
-    compression) suffix, so two takes of one name in different subfolders stay two files; any other is
-    ``<label>_<subject>``.  A name taken already gets ``_2``, ``_3``, … before its ``.npz``.
+    compression) suffix, so two takes of one name in different subfolders stay two files; a recording's
+    stream (source ``<file>.npz#<stream>``) is ``<file>.<stream>.npz``, a ``/`` in the stream's name a ``-``;
+    any other is ``<label>_<subject>``.  A name taken already gets ``_2``, ``_3``, … before its ``.npz``.
     """
     root = root.resolve()
     names, taken = [], set()
     for clip in clips:
-        source = Path(clip.source).resolve() if clip.source else None
+        # A recording's stream is <file>#<stream>: <file stem>.<stream, / as ->.npz beside the file.
+        file, cut, stream = clip.source.partition(".npz#")
+        source = Path(file + (".npz" if cut else "")).resolve() if file else None
         if source is not None and source.is_relative_to(root):
             base = source.relative_to(root)
-            base = base.with_name(clip_file_stem(base.name))
+            base = base.with_name(clip_file_stem(base.name) + (f".{stream.replace('/', '-')}" if stream else ""))
         else:
             base = Path(f"{clip.label or 'clip'}_{clip.subject or 'unknown'}")
         name, k = base.with_name(base.name + ".npz"), 1
