@@ -291,7 +291,9 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
     if args.dataset == "msr-action3d":
         return protocols.msr_splits(clips, args.protocol or "as-cross-subject")
     if not args.train_subjects:
-        raise SystemExit(f"tabow eval {args.dataset}: give --train-subjects")
+        subjects = sorted({c.subject for c in clips if c.subject})
+        raise ValueError("give --train-subjects, the subjects whose clips train (the others' test); the clips' "
+                         f"subjects: {', '.join(subjects) if subjects else 'none (no clip names one)'}")
     unlabelled = [c for c in clips if not c.label]
     if unlabelled:
         raise ValueError(f"{len(unlabelled)} of the {len(clips)} clips have no label (the first: "
