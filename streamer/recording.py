@@ -11,6 +11,7 @@ unknown extra fields of foreign publishers are not kept).
 
 from __future__ import annotations
 
+import itertools
 import logging
 import threading
 import time
@@ -347,11 +348,32 @@ class RecordingSource(FrameSource):
         A recording written by :func:`record`.
     speed : float
         1 real time, N faster, 0 as fast as possible.
+    loop : bool
+        Play it again at the end, until stopped.  The first lap is the recording byte for byte; each
+        further lap's frames carry on every stream's seq from where the lap before left it and its times from
+        one frame interval after the lap's last frame, as a looped clip does, and no end-of-stream is sent.
     """
 
-    def __init__(self, path: str | Path, speed: float = 1.0):
+    def __init__(self, path: str | Path, speed: float = 1.0, loop: bool = False):
         self.recording = read_recording(path)
         self.speed = check_speed(speed)
+        self.loop = loop
 
     def __iter__(self) -> Iterator[SourceItem]:
-        return self.recording.messages()
+        if not self.loop:
+            return self.recording.messages()
+        return self._laps()
+
+    def _laps(self) -> Iterator[SourceItem]:
+        streams = [s for s in self.recording.streams if s.n_frames]
+        if not streams:
+            return
+        interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
+        duration = max(s.t[-1] for s in streams) - min(s.t[0] for s in streams) + interval
+        seq_span = {s.stream: int(s.seq.max()) - int(s.seq.min()) + 1 for s in streams}
+        for lap in itertools.count():
+            for msg in self.recording.messages():
+                if isinstance(msg, EndOfStream):
+                    continue
+                yield msg if lap == 0 else replace(msg, seq=msg.seq + lap * seq_span[msg.stream],
+                                                   t=msg.t + lap * duration)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import queue
 import signal
 import subprocess
@@ -16,7 +17,7 @@ import pytest
 
 from tabow.streamer.clip import Clip
 from tabow.streamer.errors import FormatError
-from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
+from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_frame
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.recording import RecordingSource, load_recording, read_recording, record
 from tabow.streamer.sources import ClipSource
@@ -197,6 +198,29 @@ def test_a_recording_in_a_clip_folder_converts_to_one_unlabelled_clip_per_stream
         assert clip.layout == "coco-17" and clip.label == "" and clip.n_frames == expected.n_frames
         np.testing.assert_array_equal(clip.positions, expected.positions)
     assert (tmp_path / "out" / "wave.npz").exists()
+
+
+def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp_path: Path) -> None:
+    path = tmp_path / "two.npz"
+    recorder, endpoint = _start_recorder(path)
+    second = [dataclasses.replace(f, stream="cam/1", seq=f.seq + 100) for f in _coco_with_conf(4)]
+    with FramePublisher(endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay([*_coco_with_conf(), *second, EndOfStream("cam/0", 12), EndOfStream("cam/1", 104)], speed=0)
+        recorder.join(10.0)
+    once = list(RecordingSource(path, speed=0))
+    looped = list(itertools.islice(RecordingSource(path, speed=0, loop=True), 3 * 16))
+    assert not any(isinstance(m, EndOfStream) for m in looped)
+    frames = [m for m in once if isinstance(m, FrameMessage)]
+    assert [encode_frame(m) for m in looped[:16]] == [encode_frame(m) for m in frames]
+    lap_time = frames[11].t - frames[0].t + 1 / 30
+    for lap in (1, 2):
+        for m, first in zip(looped[16 * lap:16 * (lap + 1)], frames):
+            assert (m.stream, m.seq) == (first.stream, first.seq + lap * (12 if first.stream == "cam/0" else 4))
+            assert m.t == pytest.approx(first.t + lap * lap_time)
+            np.testing.assert_array_equal(m.joints, first.joints)
+    times = [m.t for m in looped if m.stream == "cam/0"]
+    assert all(b > a for a, b in zip(times, times[1:]))
 
 
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:

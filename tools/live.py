@@ -116,7 +116,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
             is_clip = "positions" in data.files
         if is_clip:
             return ClipSource(load_clip(path), stream, speed, loop)
-        recording = RecordingSource(path, speed)
+        recording = RecordingSource(path, speed, loop)
         if not len(recording.recording.order):
             raise SystemExit(f"tabow replay: {path} is a recording of no message (nothing was published while it "
                              "recorded)")
