@@ -73,3 +73,55 @@ def test_map_jobs_yields_what_a_loop_returns_in_the_order_of_the_jobs_on_one_thr
     if TWO_CORES:
         assert os.getpid() not in {pid for _, (pid, _, _) in parallel}
         assert {threads for _, (_, _, threads) in parallel} == {1}
+
+
+_ORPHANS = """
+import os, sys, time
+from tabow.tools.workers import map_jobs, shared_map
+
+def job(*args):
+    with open(os.path.join(sys.argv[1], str(os.getpid())), "w"):
+        pass
+    time.sleep(120)
+
+if sys.argv[2] == "map_jobs":
+    list(map_jobs(job, [(), ()], 2))
+else:
+    shared_map(job, None, [(), ()], 2)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] != "Z"  # a zombie has died
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not TWO_CORES, reason="workers fork only with two cores")
+@pytest.mark.parametrize("pool", ["map_jobs", "shared_map"])
+def test_workers_die_with_the_process_that_forked_them(pool, tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHANS, str(tmp_path), pool])
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = [int(p.name) for p in tmp_path.iterdir()]
+        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+        parent.send_signal(signal.SIGKILL)  # no chance to shut its pool down
+        parent.wait(10)
+        deadline = time.monotonic() + 10
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_alive(pid) for pid in workers)
+    finally:
+        parent.kill()
+        for pid in [int(p.name) for p in tmp_path.iterdir()]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)

@@ -37,7 +37,7 @@ from tabow.models.frames import FrameFeaturizer, usable_frames
 from tabow.models.retrieval import Library
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
-from tabow.tools.workers import fork_context, one_thread
+from tabow.tools.workers import die_with_parent, fork_context, one_thread
 
 log = logging.getLogger(__name__)
 
@@ -419,7 +419,7 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
     else:
         say(f"null threshold ({config.calibration_folds} held-out folds, second process) and DNP-DL: "
             f"{len(fit_vectors)} windows")
-        with ProcessPoolExecutor(max_workers=1, mp_context=context) as pool:
+        with ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=die_with_parent) as pool:
             probe = pool.submit(_probe_scores_in_worker, *probe_args)
             t0 = time.perf_counter()
             # The caller's BLAS threads, not the worker's one: a reload of the bundle in this process

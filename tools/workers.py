@@ -9,8 +9,10 @@ workers are what uses the cores, and GNU OpenMP is not fork-safe once its thread
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import signal
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -42,7 +44,27 @@ def one_thread() -> Iterator[None]:
         yield
 
 
+_PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent() -> None:
+    """Have Linux stop this worker process when the process that forked it dies: a `tabow eval` killed
+    (SIGTERM, SIGKILL) would otherwise leave its workers computing on for the rest of their jobs.
+
+    Strictly, Linux signals when the *thread* that forked the worker ends; every pool here is opened and
+    shut inside one call of the thread that uses it, so that thread outlives its workers' jobs.
+    """
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):  # not glibc/Linux: fork_context forks only on Linux anyway
+        return
+    parent = multiprocessing.parent_process()
+    if parent is not None and os.getppid() != parent.pid:  # it died before the request was made
+        os._exit(1)
+
+
 def _one_thread() -> None:
+    die_with_parent()
     threadpoolctl.threadpool_limits(limits=1)
 
 
