@@ -169,6 +169,7 @@ class FramePublisher(Publisher):
         sent_before = self.sent
         pause = sleep if stop is None else stop.wait
         last: dict[bytes, bytes] = {}  # each topic's last message, kept only when a stop may come
+        topic = b"\0"  # the last message's "<topic> ", so that a run of one stream's frames slices none
         for t, data in _wire_messages(source):
             if speed > 0 and t is not None:
                 first_t = t if first_t is None else first_t
@@ -179,7 +180,9 @@ class FramePublisher(Publisher):
                 if stop.is_set():
                     self._end_streams(last.values())
                     break
-                last[data[:data.find(b" ")]] = data
+                if not data.startswith(topic):
+                    topic = data[:data.find(b" ") + 1]
+                last[topic] = data
             self.send_bytes(data)
         self.wait_at_high_water_mark(False)
         if self.dropped:
