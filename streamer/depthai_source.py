@@ -14,10 +14,14 @@ right-handed, y-up *Kinect camera-space* convention the datasets use:
 side come out as in Kinect recordings, so left/right actions keep their
 meaning.
 
-Person streams are ``<camera>/<index>`` where index is the detection's
-position in the message: the network does not track identities.  A
-keypoint whose confidence is below ``min_confidence`` or whose depth is
-zero (no stereo match) becomes NaN, the protocol's lost-joint marker.
+The network does not track identities: it reports each frame's people in no
+fixed order.  :class:`DepthAISource` follows each person by their torso
+(:mod:`~tabow.streamer.person_tracks`), so person streams are
+``<camera>/<track>``, one track per person for as long as they stay in view;
+a person unseen for a second ends their stream (an end-of-stream) and is a
+new track when seen again.  A keypoint whose confidence is below
+``min_confidence`` or whose depth is zero (no stereo match) becomes NaN, the
+protocol's lost-joint marker.
 """
 
 from __future__ import annotations
@@ -26,12 +30,14 @@ import datetime
 import logging
 from collections import Counter
 from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from .errors import FormatError
 from .layouts import get_layout
+from .person_tracks import PersonTracker, person_centre, torso_joints
 from .protocol import EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem
 
@@ -139,19 +145,24 @@ class DepthAISource(FrameSource):
         Keypoints below this confidence are sent as NaN.
     timeout_s : float
         Iteration ends when no detections arrive for this long.
+    tracker : PersonTracker, optional
+        Follows each person across frames (default: :class:`~tabow.streamer.person_tracks.PersonTracker`'s
+        defaults).
 
     Use :meth:`open` for a camera, or :meth:`attach` to read
     ``SpatialImgDetections`` from a node of a pipeline built elsewhere (a
     host-only ``dai.Pipeline(False)`` in tests).  Always :meth:`close`
     (or use as a context manager): a pipeline left running hangs the
-    process at exit.  ``counters`` holds ``messages``, ``frames`` and
-    ``rejected`` (detections that did not convert).
+    process at exit.  ``counters`` holds ``messages``, ``frames``,
+    ``rejected`` (detections that did not convert) and ``untracked``
+    (detections without a single joint seen, which no track can take).
     """
 
     speed = 0.0
 
     def __init__(self, model: str = "coco-17", camera: str = "oak", fps: float = 30.0,
-                 model_id: str | None = None, min_confidence: float = 0.3, timeout_s: float = 2.0):
+                 model_id: str | None = None, min_confidence: float = 0.3, timeout_s: float = 2.0,
+                 tracker: PersonTracker | None = None):
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.model = model
@@ -160,6 +171,7 @@ class DepthAISource(FrameSource):
         self.model_id = model_id or DEFAULT_MODEL_IDS.get(model)
         self.min_confidence = float(min_confidence)
         self.timeout_s = float(timeout_s)
+        self.tracker = tracker if tracker is not None else PersonTracker()
         self.counters: Counter[str] = Counter()
         self._pipeline: Any = None
         self._owned = False
@@ -201,6 +213,7 @@ class DepthAISource(FrameSource):
             raise RuntimeError("DepthAISource: call open() or attach() first")
         dai = _dai()
         timeout = datetime.timedelta(seconds=self.timeout_s)
+        torso = torso_joints(self.model)
         last_seq = self._last_seq
         while True:
             try:
@@ -210,18 +223,33 @@ class DepthAISource(FrameSource):
             if message is None:
                 break
             self.counters["messages"] += 1
+            seq, t = message.getSequenceNum(), _seconds(message.getTimestamp())
             try:
-                frames = keypoints_to_frame(message, self.model, self.camera, message.getSequenceNum(),
-                                            _seconds(message.getTimestamp()), self.fps, self.min_confidence)
+                frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.fps, self.min_confidence)
             except FormatError as exc:
                 self.counters["rejected"] += 1
                 log.warning("DepthAI detections skipped: %s", exc)
                 continue
-            for frame in frames:
+            yield from self._tracked(frames, seq, t, torso, last_seq)
+        yield from self.unended()
+
+    def _tracked(self, frames: list[FrameMessage], seq: int, t: float, torso: np.ndarray,
+                 last_seq: dict[str, int]) -> Iterator[SourceItem]:
+        """One camera frame's people on their tracks' streams, then the end of each track gone too long."""
+        if frames:
+            centres = np.stack([person_centre(f.joints, torso) for f in frames])
+            for frame, track in zip(frames, self.tracker.assign(centres, t, seq)):
+                if track is None:
+                    self.counters["untracked"] += 1
+                    continue
                 self.counters["frames"] += 1
+                frame = replace(frame, stream=f"{self.camera}/{track}")
                 last_seq[frame.stream] = frame.seq
                 yield frame
-        yield from self.unended()
+        for track in self.tracker.expire(t):
+            stream = f"{self.camera}/{track.id}"
+            if stream in last_seq:
+                yield EndOfStream(stream, last_seq.pop(stream) + 1)
 
     def unended(self) -> list[EndOfStream]:
         """The end of each stream that has had a frame and not yet its end, which it is now counted as having

@@ -16,6 +16,7 @@ from tabow.streamer.depthai_source import (  # noqa: E402
     keypoints_to_frame,
 )
 from tabow.streamer.errors import FormatError  # noqa: E402
+from tabow.streamer.person_tracks import PersonTracker, person_centre, torso_joints  # noqa: E402
 from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_frame  # noqa: E402
 
 
@@ -82,8 +83,25 @@ class _DetectionPlayer(dai.node.ThreadedHostNode):
             self.out.send(_detections(mm, conf, seq, 10.0 + seq / 30))
 
 
+def _standing(x_mm: float, n_joints: int, seed: int) -> np.ndarray:
+    """A person's keypoints (J, 3) mm around ``x_mm`` across, 2.5 m away, jittering by a few cm."""
+    rng = np.random.default_rng(seed)
+    mm = rng.uniform(-250, 250, (n_joints, 3)).astype(np.float32)
+    mm[:, 0] += x_mm
+    mm[:, 2] += 2500
+    return mm
+
+
+def _crowd(xs_mm: list[float], n_joints: int, seq: int) -> tuple[np.ndarray, np.ndarray]:
+    """People standing at ``xs_mm`` (in that order in the message), all keypoints confident."""
+    people = np.stack([_standing(x, n_joints, seq * 10 + k) for k, x in enumerate(xs_mm)]) if xs_mm else \
+        np.zeros((0, n_joints, 3), np.float32)
+    return people, np.full(people.shape[:2], 0.9, np.float32)
+
+
 def test_host_only_pipeline_carries_detections_through_the_source() -> None:
-    takes = [_people(n_people=1 + seq % 2, n_joints=33, seed=seq) for seq in range(6)]
+    # One person at -1 m, joined in every other frame by one at +1 m, listed first.
+    takes = [_crowd([1000.0, -1000.0] if seq % 2 else [-1000.0], 33, seq) for seq in range(6)]
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
         player.takes = takes
@@ -100,11 +118,15 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
     assert [f.seq for f in first] == list(range(6))
     np.testing.assert_allclose([f.t for f in first], 10.0 + np.arange(6) / 30, atol=1e-6)
     np.testing.assert_allclose(first[2].joints[:, 2], takes[2][0][0, :, 2] / 1000, rtol=1e-6)
+    # The person at -1 m (x = +1 m once turned to Kinect's axes) keeps stream cam/0 wherever the message lists them.
+    assert all(np.nanmean(f.joints[:, 0]) > 0.5 for f in first)
+    second = [f for f in frames if f.stream == "cam/1"]
+    assert [f.seq for f in second] == [1, 3, 5] and all(np.nanmean(f.joints[:, 0]) < -0.5 for f in second)
     assert {m.stream: m.seq for m in items if isinstance(m, EndOfStream)} == {"cam/0": 6, "cam/1": 6}
 
 
 def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> None:
-    takes = [_people(n_people=2, seed=seq) for seq in range(6)]
+    takes = [_crowd([-1000.0, 1000.0], 17, seq) for seq in range(6)]
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
         player.takes = takes
@@ -119,6 +141,50 @@ def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> Non
     assert [(f.stream, f.seq) for f in read] == [("cam/0", 0), ("cam/1", 0), ("cam/0", 1), ("cam/1", 1), ("cam/0", 2)]
     assert ends == [EndOfStream("cam/0", 3), EndOfStream("cam/1", 2)]
     assert source.unended() == []
+
+
+def test_a_person_gone_over_a_second_ends_their_stream_and_comes_back_on_a_new_one() -> None:
+    here, nobody = (lambda seq: _crowd([0.0], 17, seq)), (lambda seq: _crowd([], 17, seq))
+    takes = [here(s) for s in range(5)] + [nobody(s) for s in range(5, 40)] + [here(s) for s in range(40, 45)]
+    with dai.Pipeline(False) as pipeline:
+        player = pipeline.create(_DetectionPlayer)
+        player.takes = takes
+        source = DepthAISource(camera="cam", timeout_s=0.5).attach(pipeline, player.out)
+        pipeline.start()
+        with source:
+            items = list(source)
+        pipeline.stop()
+        pipeline.wait()
+    # 10 + seq/30 s: the person last seen at seq 4 is gone over 1 s at seq 35.
+    assert [(m.stream, m.seq, type(m).__name__) for m in items] == [
+        *[("cam/0", s, "FrameMessage") for s in range(5)], ("cam/0", 5, "EndOfStream"),
+        *[("cam/1", s, "FrameMessage") for s in range(40, 45)], ("cam/1", 45, "EndOfStream")]
+
+
+def test_tracks_follow_people_through_reordering_and_start_anew_past_their_reach() -> None:
+    tracker = PersonTracker(max_jump_m=0.5, max_speed_m_s=2.0, max_gap_s=1.0)
+    a, b = np.array([-1.0, 0.0, 2.5]), np.array([1.0, 0.0, 2.5])
+    assert tracker.assign(np.stack([a, b]), 0.0, 0) == [0, 1]
+    assert tracker.assign(np.stack([b + 0.1, a - 0.1]), 1 / 30, 1) == [1, 0]
+    unseen = np.full(3, np.nan)
+    assert tracker.assign(np.stack([unseen, a]), 2 / 30, 2) == [None, 0]
+    # Person 1 unseen for 0.3 s may have moved 0.5 + 2 * 0.3 = 1.1 m; a jump of 1.5 m is someone new.
+    assert tracker.assign(np.stack([b + [1.0, 0, 0], a]), 0.3 + 1 / 30, 3) == [1, 0]
+    assert tracker.assign(np.stack([b + [2.5, 0, 0]]), 0.4, 4) == [2]
+    # 0 and 1 were last seen at 0.33 s, 2 at 0.4 s.
+    assert tracker.expire(1.3) == [] and [t.id for t in tracker.tracks] == [0, 1, 2]
+    assert [t.id for t in tracker.expire(1.38)] == [0, 1] and [t.id for t in tracker.tracks] == [2]
+
+
+def test_a_person_centre_is_their_torso_when_seen_else_any_joint_seen() -> None:
+    torso = torso_joints("coco-17")
+    joints = np.zeros((17, 3), np.float32)
+    joints[torso] = [1.0, 1.0, 2.0]
+    joints[0] = [5.0, 5.0, 5.0]  # the nose, far from the torso, does not pull the centre
+    np.testing.assert_allclose(person_centre(joints, torso), [1.0, 1.0, 2.0])
+    joints[torso] = np.nan
+    np.testing.assert_allclose(person_centre(joints, torso), np.nanmean(joints, axis=0))
+    assert np.isnan(person_centre(np.full((17, 3), np.nan, np.float32), torso)).all()
 
 
 def test_no_device_is_reported() -> None:

@@ -442,7 +442,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
                    help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
-    p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>")
+    p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>, one per person followed")
     p.add_argument("--fps", type=positive_number, default=30.0, help="camera frame rate (default 30)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
