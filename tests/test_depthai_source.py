@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -99,18 +101,27 @@ def _crowd(xs_mm: list[float], n_joints: int, seq: int) -> tuple[np.ndarray, np.
     return people, np.full(people.shape[:2], 0.9, np.float32)
 
 
-def test_host_only_pipeline_carries_detections_through_the_source() -> None:
-    # One person at -1 m, joined in every other frame by one at +1 m, listed first.
-    takes = [_crowd([1000.0, -1000.0] if seq % 2 else [-1000.0], 33, seq) for seq in range(6)]
+@contextlib.contextmanager
+def _playing(takes: list, model: str = "coco-17") -> Iterator[DepthAISource]:
+    """A source reading ``takes`` (people's keypoints per frame) through a host-only pipeline."""
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
         player.takes = takes
-        source = DepthAISource(model="blazepose-33", camera="cam", timeout_s=0.5).attach(pipeline, player.out)
+        source = DepthAISource(model=model, camera="cam", timeout_s=0.5).attach(pipeline, player.out)
         pipeline.start()
-        with source:
-            items = list(source)
-        pipeline.stop()
-        pipeline.wait()
+        try:
+            with source:
+                yield source
+        finally:
+            pipeline.stop()
+            pipeline.wait()
+
+
+def test_host_only_pipeline_carries_detections_through_the_source() -> None:
+    # One person at -1 m, joined in every other frame by one at +1 m, listed first.
+    takes = [_crowd([1000.0, -1000.0] if seq % 2 else [-1000.0], 33, seq) for seq in range(6)]
+    with _playing(takes, "blazepose-33") as source:
+        items = list(source)
     frames = [m for m in items if isinstance(m, FrameMessage)]
     assert len(frames) == sum(len(mm) for mm, _ in takes) == 9
     assert source.counters["messages"] == 6 and source.counters["frames"] == 9
@@ -127,17 +138,10 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
 
 def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> None:
     takes = [_crowd([-1000.0, 1000.0], 17, seq) for seq in range(6)]
-    with dai.Pipeline(False) as pipeline:
-        player = pipeline.create(_DetectionPlayer)
-        player.takes = takes
-        source = DepthAISource(camera="cam", timeout_s=0.5).attach(pipeline, player.out)
-        pipeline.start()
-        with source:
-            items = iter(source)
-            read = [next(items) for _ in range(5)]  # stopped on person 0's third frame
-            ends = source.unended()
-        pipeline.stop()
-        pipeline.wait()
+    with _playing(takes) as source:
+        items = iter(source)
+        read = [next(items) for _ in range(5)]  # stopped on person 0's third frame
+        ends = source.unended()
     assert [(f.stream, f.seq) for f in read] == [("cam/0", 0), ("cam/1", 0), ("cam/0", 1), ("cam/1", 1), ("cam/0", 2)]
     assert ends == [EndOfStream("cam/0", 3), EndOfStream("cam/1", 2)]
     assert source.unended() == []
@@ -146,15 +150,8 @@ def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> Non
 def test_a_person_gone_over_a_second_ends_their_stream_and_comes_back_on_a_new_one() -> None:
     here, nobody = (lambda seq: _crowd([0.0], 17, seq)), (lambda seq: _crowd([], 17, seq))
     takes = [here(s) for s in range(5)] + [nobody(s) for s in range(5, 40)] + [here(s) for s in range(40, 45)]
-    with dai.Pipeline(False) as pipeline:
-        player = pipeline.create(_DetectionPlayer)
-        player.takes = takes
-        source = DepthAISource(camera="cam", timeout_s=0.5).attach(pipeline, player.out)
-        pipeline.start()
-        with source:
-            items = list(source)
-        pipeline.stop()
-        pipeline.wait()
+    with _playing(takes) as source:
+        items = list(source)
     # 10 + seq/30 s: the person last seen at seq 4 is gone over 1 s at seq 35.
     assert [(m.stream, m.seq, type(m).__name__) for m in items] == [
         *[("cam/0", s, "FrameMessage") for s in range(5)], ("cam/0", 5, "EndOfStream"),
