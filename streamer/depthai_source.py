@@ -214,7 +214,6 @@ class DepthAISource(FrameSource):
         dai = _dai()
         timeout = datetime.timedelta(seconds=self.timeout_s)
         torso = torso_joints(self.model)
-        last_seq = self._last_seq
         while True:
             try:
                 message = self._queue.get(timeout)
@@ -230,26 +229,26 @@ class DepthAISource(FrameSource):
                 self.counters["rejected"] += 1
                 log.warning("DepthAI detections skipped: %s", exc)
                 continue
-            yield from self._tracked(frames, seq, t, torso, last_seq)
+            yield from self._tracked(frames, t, torso)
         yield from self.unended()
 
-    def _tracked(self, frames: list[FrameMessage], seq: int, t: float, torso: np.ndarray,
-                 last_seq: dict[str, int]) -> Iterator[SourceItem]:
-        """One camera frame's people on their tracks' streams, then the end of each track gone too long."""
+    def _tracked(self, frames: list[FrameMessage], t: float, torso: np.ndarray) -> Iterator[SourceItem]:
+        """One camera frame's people (at time ``t``) on their tracks' streams, then the end of each track gone
+        too long."""
         if frames:
             centres = np.stack([person_centre(f.joints, torso) for f in frames])
-            for frame, track in zip(frames, self.tracker.assign(centres, t, seq)):
+            for frame, track in zip(frames, self.tracker.assign(centres, t)):
                 if track is None:
                     self.counters["untracked"] += 1
                     continue
                 self.counters["frames"] += 1
                 frame = replace(frame, stream=f"{self.camera}/{track}")
-                last_seq[frame.stream] = frame.seq
+                self._last_seq[frame.stream] = frame.seq
                 yield frame
         for track in self.tracker.expire(t):
             stream = f"{self.camera}/{track.id}"
-            if stream in last_seq:
-                yield EndOfStream(stream, last_seq.pop(stream) + 1)
+            if stream in self._last_seq:
+                yield EndOfStream(stream, self._last_seq.pop(stream) + 1)
 
     def unended(self) -> list[EndOfStream]:
         """The end of each stream that has had a frame and not yet its end, which it is now counted as having

@@ -27,7 +27,6 @@ class Track:
     id: int
     centre: np.ndarray
     last_t: float
-    last_seq: int
 
 
 def torso_joints(layout: str) -> np.ndarray:
@@ -64,11 +63,9 @@ class PersonTracker:
         self.tracks: list[Track] = []
         self._next_id = 0
 
-    def assign(self, centres: np.ndarray, t: float, seq: int) -> list[int | None]:
-        """Track ids of one frame's detections, centres (P, 3); None for a detection with no centre.
-
-        The tracks matched (or started) take ``centres``, ``t`` and ``seq`` as where and when they were
-        last seen."""
+    def assign(self, centres: np.ndarray, t: float) -> list[int | None]:
+        """Track ids of one frame's detections, centres (P, 3) at time ``t``; None for a detection with no
+        centre.  The tracks matched (or started) were last seen there and then."""
         ids: list[int | None] = [None] * len(centres)
         found = np.flatnonzero(~np.isnan(centres).any(axis=1))
         if self.tracks and len(found):
@@ -79,11 +76,11 @@ class PersonTracker:
             for r, c in zip(rows, cols):
                 if distance[r, c] <= reach[c]:
                     ids[found[r]] = self.tracks[c].id
-                    self.tracks[c].centre, self.tracks[c].last_t, self.tracks[c].last_seq = centres[found[r]], t, seq
+                    self.tracks[c].centre, self.tracks[c].last_t = centres[found[r]], t
         for k in found:
             if ids[k] is None:
                 ids[k] = self._next_id
-                self.tracks.append(Track(self._next_id, centres[k], t, seq))
+                self.tracks.append(Track(self._next_id, centres[k], t))
                 self._next_id += 1
         return ids
 

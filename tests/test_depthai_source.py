@@ -161,13 +161,13 @@ def test_a_person_gone_over_a_second_ends_their_stream_and_comes_back_on_a_new_o
 def test_tracks_follow_people_through_reordering_and_start_anew_past_their_reach() -> None:
     tracker = PersonTracker(max_jump_m=0.5, max_speed_m_s=2.0, max_gap_s=1.0)
     a, b = np.array([-1.0, 0.0, 2.5]), np.array([1.0, 0.0, 2.5])
-    assert tracker.assign(np.stack([a, b]), 0.0, 0) == [0, 1]
-    assert tracker.assign(np.stack([b + 0.1, a - 0.1]), 1 / 30, 1) == [1, 0]
+    assert tracker.assign(np.stack([a, b]), 0.0) == [0, 1]
+    assert tracker.assign(np.stack([b + 0.1, a - 0.1]), 1 / 30) == [1, 0]
     unseen = np.full(3, np.nan)
-    assert tracker.assign(np.stack([unseen, a]), 2 / 30, 2) == [None, 0]
+    assert tracker.assign(np.stack([unseen, a]), 2 / 30) == [None, 0]
     # Person 1 unseen for 0.3 s may have moved 0.5 + 2 * 0.3 = 1.1 m; a jump of 1.5 m is someone new.
-    assert tracker.assign(np.stack([b + [1.0, 0, 0], a]), 0.3 + 1 / 30, 3) == [1, 0]
-    assert tracker.assign(np.stack([b + [2.5, 0, 0]]), 0.4, 4) == [2]
+    assert tracker.assign(np.stack([b + [1.0, 0, 0], a]), 0.3 + 1 / 30) == [1, 0]
+    assert tracker.assign(np.stack([b + [2.5, 0, 0]]), 0.4) == [2]
     # 0 and 1 were last seen at 0.33 s, 2 at 0.4 s.
     assert tracker.expire(1.3) == [] and [t.id for t in tracker.tracks] == [0, 1, 2]
     assert [t.id for t in tracker.expire(1.38)] == [0, 1] and [t.id for t in tracker.tracks] == [2]
