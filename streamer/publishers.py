@@ -92,14 +92,16 @@ class Publisher:
                 return
             self.subscriptions += 1 if event[:1] == b"\x01" else -1
 
-    def wait_for_subscribers(self, n: int = 1, timeout_s: float = 5.0) -> bool:
-        """Block until ``n`` subscriptions have arrived; False if ``timeout_s`` passes first."""
+    def wait_for_subscribers(self, n: int = 1, timeout_s: float = 5.0, stop: threading.Event | None = None) -> bool:
+        """Block until ``n`` subscriptions have arrived; False if ``timeout_s`` passes first, or ``stop`` is set
+        (looked at every 200 ms)."""
         deadline = time.monotonic() + timeout_s
         while self.subscriptions < n:
             remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            if remaining <= 0 or (stop is not None and stop.is_set()):
                 return False
-            self._drain_subscriptions(max(1, int(remaining * 1000)))
+            wait_s = remaining if stop is None else min(remaining, 0.2)
+            self._drain_subscriptions(max(1, int(wait_s * 1000)))
         return True
 
     def send_bytes(self, data: bytes) -> None:

@@ -342,7 +342,6 @@ def converted_names(clips: list, root: Path) -> list[Path]:
     root = root.resolve()
     names, taken = [], set()
     for clip in clips:
-        # A recording's stream is <file>#<stream>: <file stem>.<stream, / as ->.npz beside the file.
         file, cut, stream = clip.source.partition(".npz#")
         source = Path(file + (".npz" if cut else "")).resolve() if file else None
         if source is not None and source.is_relative_to(root):

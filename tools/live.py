@@ -181,7 +181,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with FramePublisher(args.to, secure=client_keys(args)) as publisher, ExitStack() as stack:
         stack.callback(on_stop_signals(stop.set))
-        if args.wait_subscribers and not wait_for_subscriber(publisher, args.wait_subscribers, stop):
+        if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers, stop):
             why = "stopped before a subscriber came" if stop.is_set() else \
                 f"no subscriber on {args.to} after {args.wait_subscribers} s"
             print(f"tabow replay: {why}", file=sys.stderr)
@@ -192,18 +192,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stopped = " (stopped; its streams ended)" if stop.is_set() else ""
     print(f"sent {sent} messages in {elapsed:.2f} s ({sent / max(elapsed, 1e-9):,.0f}/s){stopped}", file=sys.stderr)
     return 0
-
-
-def wait_for_subscriber(publisher: Any, timeout_s: float, stop: threading.Event) -> bool:
-    """:meth:`~tabow.streamer.publishers.Publisher.wait_for_subscribers` in slices, so that a stop ends it."""
-    deadline = time.monotonic() + timeout_s
-    while not stop.is_set():
-        remaining = deadline - time.monotonic()
-        if publisher.wait_for_subscribers(1, min(0.2, max(0.0, remaining))):
-            return True
-        if remaining <= 0:
-            return False
-    return False
 
 
 def json_line(topic: str, msg: dict) -> str:
