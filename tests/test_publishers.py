@@ -26,6 +26,15 @@ def test_wait_for_subscribers_times_out_without_one() -> None:
         assert pub.subscriptions == 0
 
 
+def test_a_stop_ends_the_wait_for_subscribers() -> None:
+    stop = threading.Event()
+    threading.Timer(0.2, stop.set).start()
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
+        start = time.monotonic()
+        assert not pub.wait_for_subscribers(1, timeout_s=30.0, stop=stop)
+        assert time.monotonic() - start < 10.0
+
+
 def test_frames_reach_a_bound_subscriber_after_waiting_for_it() -> None:
     with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, timeout_s=5.0)
