@@ -142,7 +142,9 @@ class RecognitionServer:
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
         self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
-        self._check_window_memory(bundle.n_words, bundle.fps)
+        # An ensemble's members follow every stream with windows of their own codebooks.
+        self._word_counts = (bundle.n_words, *(m.n_words for m in recognizer_options.get("members", ())))
+        self._check_window_memory(bundle.fps)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
         # Everything loaded so far (numba, LLVM, the model) lives as long as the server: a full
@@ -291,16 +293,21 @@ class RecognitionServer:
         except BaseException:  # noqa: BLE001 - serve_in_thread reports self._errors
             logger.debug("server stopped on an error", exc_info=True)
 
-    def _check_window_memory(self, n_words: int, fps: float) -> None:
+    def _stream_window_bytes(self, fps: float) -> int:
+        """Memory of one stream's windows at ``fps``, the ensemble members' included."""
+        return sum(window_bytes(n_words, self._window_lengths_s, fps) for n_words in self._word_counts)
+
+    def _check_window_memory(self, fps: float) -> None:
         """Refuse a model whose windows no stream could have within the limit, and warn when a stream at the
         model's own frame rate would be refused (its windows grow with the rate a stream claims)."""
         limit, lengths = self.limits.max_window_bytes, self._window_lengths_s
-        least = window_bytes(n_words, lengths, 1.0)
+        least = self._stream_window_bytes(1.0)
         if least > limit:
-            raise ValueError(f"the model's {len(lengths)} windows of {n_words} words need {least / 2**20:.3g} MiB a "
+            words = " + ".join(map(str, self._word_counts))
+            raise ValueError(f"the model's {len(lengths)} windows of {words} words need {least / 2**20:.3g} MiB a "
                              f"stream, over the limit of {limit / 2**20:.3g} MiB: every frame would be refused "
                              "(ServerLimits.max_window_bytes; tabow serve --max-window-mib)")
-        at_rate = window_bytes(n_words, lengths, fps)
+        at_rate = self._stream_window_bytes(fps)
         if at_rate > limit:
             logger.warning("streams at the model's %g fps need %.3g MiB of windows, over the limit of %.3g MiB: "
                            "their frames will be refused (tabow serve --max-window-mib)", fps, at_rate / 2**20,
@@ -408,7 +415,7 @@ class RecognitionServer:
         """False (counted and logged) when the frame would open a stream too many or too large windows."""
         need = self._window_bytes.get(msg.fps)
         if need is None:
-            need = window_bytes(self.engine.bundle.n_words, self._window_lengths_s, msg.fps)
+            need = self._stream_window_bytes(msg.fps)
             if len(self._window_bytes) < _MAX_CACHED_RATES:
                 self._window_bytes[msg.fps] = need
         if need > self.limits.max_window_bytes:

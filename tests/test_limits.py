@@ -66,6 +66,14 @@ def test_a_model_no_stream_could_be_served_with_is_refused_and_one_its_own_rate_
     assert "fps need" not in caplog.text
 
 
+def test_an_ensembles_members_windows_count_against_the_limit():
+    bundle = small_bundle()
+    one = window_bytes(bundle.n_words, bundle.window_lengths_s, 1.0)
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=one))
+    with pytest.raises(ValueError, match=f"windows of {bundle.n_words} \\+ {bundle.n_words} words"):
+        RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=one), members=[bundle])
+
+
 def test_tabow_serve_takes_the_window_memory_limit(tmp_path, capsys):
     from tabow.tools.cli import main
 
