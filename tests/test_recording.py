@@ -128,6 +128,26 @@ def test_recorder_waits_past_its_idle_timeout_for_the_first_frame_and_stop_write
     assert stream.n_frames == 12 and stream.eos_seq is None
 
 
+def test_tabow_record_until_stopped_keeps_recording_past_the_streams_ends(tmp_path: Path) -> None:
+    from test_curve import free_endpoint
+    from tabow.tools.cli import main
+
+    path, endpoint = tmp_path / "session.npz", free_endpoint()
+    recorder = threading.Thread(target=main, args=(["record", endpoint, str(path), "--until-stopped",
+                                                    "--duration", "3"],))
+    recorder.start()
+    left = [dataclasses.replace(f, stream="oak/0") for f in _coco_with_conf(6)]
+    back = [dataclasses.replace(f, stream="oak/1", seq=f.seq + 60) for f in _coco_with_conf(6)]
+    with FramePublisher(endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay([*left, EndOfStream("oak/0", 6)], speed=0)  # a person leaves the view: their stream ends
+        time.sleep(1.0)
+        pub.replay([*back, EndOfStream("oak/1", 66)], speed=0)  # and comes back on a new one
+        recorder.join(10.0)
+    assert not recorder.is_alive()
+    assert [(s.stream, s.n_frames) for s in load_recording(path)] == [("oak/0", 6), ("oak/1", 6)]
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []

@@ -285,7 +285,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     with zmq.Context() as context, ExitStack() as stack:
         stack.callback(on_stop_signals(stop.set))
         recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
-                           bind=not args.connect, idle_timeout_s=args.idle_timeout,
+                           bind=not args.connect, stop_on_eos=not args.until_stopped,
+                           idle_timeout_s=float("inf") if args.until_stopped else args.idle_timeout,
                            ready=lambda e: print(f"recording frames on {e} (Ctrl-C stops and writes)",
                                                  file=sys.stderr),
                            context=context, secure=recorder_keys(args, context, stack), stop=stop)
@@ -418,6 +419,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--max-frames", type=positive_int, metavar="N", help="stop after N frames")
     p.add_argument("--idle-timeout", type=positive_number, default=5.0, metavar="S",
                    help="stop when no frame has come for S seconds after the first (default 5)")
+    p.add_argument("--until-stopped", action="store_true",
+                   help="record until Ctrl-C, --duration or --max-frames, not stopping when the streams end or "
+                        "fall silent: a camera's stream ends when its person leaves the view")
     p.add_argument("--curve-keys", metavar="DIR",
                    help="take frames only from CURVE clients, as `tabow serve --curve-keys DIR` does (with "
                         "--connect: connect as the client --client names)")
