@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 import threading
 import time
@@ -308,13 +309,18 @@ def cmd_camera(args: argparse.Namespace) -> int:
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
-    with source, FramePublisher(args.to, secure=secure) as publisher:
-        try:
-            publisher.replay(source, speed=0)
-        except KeyboardInterrupt:
-            # The source waits inside depthai for detections, so Ctrl-C is an exception here, not a flag.
-            for end in source.unended():
-                publisher.publish(end)
+    # The source waits inside depthai for detections, so a stop is an exception here, not a flag: SIGTERM
+    # raises what Ctrl-C raises.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    try:
+        with source, FramePublisher(args.to, secure=secure) as publisher:
+            try:
+                publisher.replay(source, speed=0)
+            except KeyboardInterrupt:
+                for end in source.unended():
+                    publisher.publish(end)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
 
 
