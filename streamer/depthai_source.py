@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import datetime
 import logging
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
@@ -128,6 +128,32 @@ def _seconds(stamp: datetime.timedelta) -> float:
     return stamp.total_seconds()
 
 
+class MeasuredRate:
+    """The frame rate a camera delivers, from its frames' capture times.
+
+    A pose network may run slower than the camera's nominal rate, and the engine sizes its windows in frames
+    from the rate each frame states.  The rate stated stays ``nominal`` until ``n`` intervals have been
+    seen, then follows the median of the last ``n`` intervals whenever that moves by more than ``change``
+    (the engine resizes a stream's windows at such a change, so jitter must not reach it).
+    """
+
+    def __init__(self, nominal: float, n: int = 15, change: float = 0.1):
+        self.fps = float(nominal)
+        self.change = float(change)
+        self._times: deque[float] = deque(maxlen=n + 1)
+
+    def update(self, t: float) -> float:
+        """The rate to state for a frame captured at ``t`` (seconds)."""
+        if self._times and t <= self._times[-1]:
+            return self.fps
+        self._times.append(t)
+        if len(self._times) == self._times.maxlen:
+            measured = 1.0 / float(np.median(np.diff(self._times)))
+            if abs(measured - self.fps) > self.change * self.fps:
+                self.fps = round(measured, 1)
+        return self.fps
+
+
 class DepthAISource(FrameSource):
     """Live body-pose frames from a DepthAI pipeline, one stream per person.
 
@@ -138,7 +164,8 @@ class DepthAISource(FrameSource):
     camera : str
         Stream prefix.
     fps : float
-        Camera frame rate.
+        The camera's nominal frame rate; frames state the rate measured from their capture times once
+        there are enough of them (:class:`MeasuredRate`).
     model_id : str, optional
         HubAI model id or NN archive path; defaults per ``model`` where one is known.
     min_confidence : float
@@ -172,6 +199,7 @@ class DepthAISource(FrameSource):
         self.min_confidence = float(min_confidence)
         self.timeout_s = float(timeout_s)
         self.tracker = tracker if tracker is not None else PersonTracker()
+        self.rate = MeasuredRate(fps)
         self.counters: Counter[str] = Counter()
         self._pipeline: Any = None
         self._owned = False
@@ -224,7 +252,8 @@ class DepthAISource(FrameSource):
             self.counters["messages"] += 1
             seq, t = message.getSequenceNum(), _seconds(message.getTimestamp())
             try:
-                frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.fps, self.min_confidence)
+                frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.rate.update(t),
+                                            self.min_confidence)
             except FormatError as exc:
                 self.counters["rejected"] += 1
                 log.warning("DepthAI detections skipped: %s", exc)

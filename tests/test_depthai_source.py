@@ -13,6 +13,7 @@ dai = pytest.importorskip("depthai")
 
 from tabow.streamer.depthai_source import (  # noqa: E402
     DepthAISource,
+    MeasuredRate,
     NoDeviceError,
     find_device,
     keypoints_to_frame,
@@ -77,12 +78,13 @@ class _DetectionPlayer(dai.node.ThreadedHostNode):
         super().__init__()
         self.out = self.createOutput()
         self.takes: list = []
+        self.fps = 30.0
 
     def run(self) -> None:
         for seq, (mm, conf) in enumerate(self.takes):
             if not self.isRunning():
                 return
-            self.out.send(_detections(mm, conf, seq, 10.0 + seq / 30))
+            self.out.send(_detections(mm, conf, seq, 10.0 + seq / self.fps))
 
 
 def _standing(x_mm: float, n_joints: int, seed: int) -> np.ndarray:
@@ -102,11 +104,12 @@ def _crowd(xs_mm: list[float], n_joints: int, seq: int) -> tuple[np.ndarray, np.
 
 
 @contextlib.contextmanager
-def _playing(takes: list, model: str = "coco-17") -> Iterator[DepthAISource]:
-    """A source reading ``takes`` (people's keypoints per frame) through a host-only pipeline."""
+def _playing(takes: list, model: str = "coco-17", fps: float = 30.0) -> Iterator[DepthAISource]:
+    """A source reading ``takes`` (people's keypoints per frame, captured at ``fps``) through a host-only
+    pipeline."""
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
-        player.takes = takes
+        player.takes, player.fps = takes, fps
         source = DepthAISource(model=model, camera="cam", timeout_s=0.5).attach(pipeline, player.out)
         pipeline.start()
         try:
@@ -182,6 +185,23 @@ def test_a_person_centre_is_their_torso_when_seen_else_any_joint_seen() -> None:
     joints[torso] = np.nan
     np.testing.assert_allclose(person_centre(joints, torso), np.nanmean(joints, axis=0))
     assert np.isnan(person_centre(np.full((17, 3), np.nan, np.float32), torso)).all()
+
+
+def test_frames_state_the_rate_the_network_delivers_once_it_is_measured() -> None:
+    with _playing([_crowd([0.0], 17, seq) for seq in range(30)], fps=12.0) as source:
+        frames = [m for m in source if isinstance(m, FrameMessage)]
+    assert [f.fps for f in frames[:15]] == [30.0] * 15  # the nominal rate until 15 intervals are seen
+    assert [f.fps for f in frames[15:]] == [12.0] * 15
+
+
+def test_a_measured_rate_follows_a_change_but_not_jitter() -> None:
+    rate, rng = MeasuredRate(30.0), np.random.default_rng(2)
+    times = np.cumsum(1 / 15 * rng.uniform(0.95, 1.05, 60))
+    stated = [rate.update(t) for t in times]
+    assert set(stated[:15]) == {30.0} and len(set(stated[15:])) == 1 and abs(stated[-1] - 15.0) < 0.5
+    faster = times[-1] + np.cumsum(np.full(40, 1 / 30))
+    assert [rate.update(t) for t in faster][-1] == 30.0
+    assert rate.update(faster[-1]) == 30.0  # a repeated time does not count as an interval
 
 
 def test_no_device_is_reported() -> None:
