@@ -441,7 +441,8 @@ def add_parsers(sub) -> None:
                    help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
     p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>, one per person followed")
-    p.add_argument("--fps", type=positive_number, default=30.0, help="camera frame rate (default 30; frames state the rate the pose network "
-                                                                "delivers once it is measured)")
+    p.add_argument("--fps", type=positive_number, default=30.0,
+                   help="camera frame rate (default 30; frames state the rate the pose network delivers once it "
+                        "is measured)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
