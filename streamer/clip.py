@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import zipfile
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
 from .errors import FormatError
-from .layouts import get_layout
+from .layouts import convert, get_layout
 from .npz import open_npz
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
@@ -81,6 +81,13 @@ class Clip:
     def duration(self) -> float:
         """Length in seconds."""
         return self.n_frames / self.fps
+
+    def in_layout(self, layout: str) -> "Clip":
+        """The clip with its joints re-expressed in ``layout`` (:func:`~tabow.streamer.layouts.convert`);
+        KeyError when no mapping leads there."""
+        if layout == self.layout:
+            return self
+        return replace(self, positions=convert(self.positions, self.layout, layout), layout=layout)
 
     @property
     def is_recording(self) -> bool:

@@ -226,6 +226,30 @@ MAPPINGS: dict[tuple[str, str], np.ndarray] = {
 MAPPINGS[("kinect-v1", "msr-action3d")] = np.argsort(MAPPINGS[("msr-action3d", "kinect-v1")]).astype(np.intp)
 
 
+def _into_coco(layout: Layout, head: str, limbs: dict[str, str]) -> np.ndarray:
+    """The COCO-17 joints of a body-tracking layout: its ``head`` for the five face points, which such
+    layouts do not have, and ``limbs[coco name]`` for the rest."""
+    names = layout.joints
+    return np.asarray([names.index(head) if k < 5 else names.index(limbs[joint])
+                       for k, joint in enumerate(_COCO_JOINTS)], dtype=np.intp)
+
+
+# Into COCO-17, the camera's layout, so that a model trained on mocap or Kinect data serves `tabow camera`
+# (`tabow train --layout coco-17`).  The face points all become the head: the bone-length normaliser then
+# learns face bones of length 0 and puts a camera's eyes and ears on its nose, as in training.
+_SIDES = ("left", "right")
+MAPPINGS[("kinect-v1", "coco-17")] = _into_coco(KINECT_V1, "head", {
+    f"{side}_{part}": f"{part}_{side}" for side in _SIDES for part in ("shoulder", "elbow", "wrist", "hip", "knee",
+                                                                      "ankle")})
+# HDM05: a joint is its bone's end point (the shoulder ends the clavicle, the wrist the radius).
+MAPPINGS[("hdm05", "coco-17")] = _into_coco(HDM05, "head", {
+    f"{side}_{coco}": f"{side[0]}{bone}" for side in _SIDES
+    for coco, bone in (("shoulder", "clavicle"), ("elbow", "humerus"), ("wrist", "radius"), ("hip", "hipjoint"),
+                       ("knee", "femur"), ("ankle", "tibia"))})
+for _source in ("msr-action3d", "kinect-v2"):
+    MAPPINGS[(_source, "coco-17")] = MAPPINGS[(_source, "kinect-v1")][MAPPINGS[("kinect-v1", "coco-17")]]
+
+
 def get_layout(name: str) -> Layout:
     """Look up a layout by registry name; raises KeyError naming the known ones."""
     try:

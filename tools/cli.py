@@ -112,6 +112,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
     clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
+    if args.layout:
+        try:
+            clips = [clip.in_layout(args.layout) for clip in clips]
+        except KeyError as exc:
+            raise SystemExit(f"tabow train: {exc.args[0]}") from None
     config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
@@ -392,6 +397,9 @@ def add_train_parser(sub) -> None:
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
     add_up_argument(p)
+    p.add_argument("--layout", choices=["coco-17"],
+                   help="train on the clips re-expressed in this layout, the one the model then takes: coco-17 for "
+                        "`tabow camera` (its face points are the clips' head)")
     p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
