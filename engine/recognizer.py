@@ -38,6 +38,8 @@ DECISION_RATE_HZ = 10.0
 # Share of the shortest window a (re)started stream's first decision needs (see StreamRecognizer).
 MIN_FILL = 0.75
 RATE_CHANGE = 0.10
+# The layouts of pose networks on camera images (tabow camera's), which a coco-17 model takes.
+CAMERA_LAYOUTS = ("coco-17", "blazepose-33")
 # Each decision's code continues from the previous one (windows 0.1 s apart), so a few FISTA steps
 # per decision add up.  Chosen on training actors only (model on HDM05 bd+bk, replaying dg's clips):
 # 4, 8, 12, 16 and 30 steps name 95.3, 95.5, 95.2, 95.3 and 95.1 % of decisions correctly, and 8
@@ -508,7 +510,11 @@ class StreamRecognizer:
                 index = np.ascontiguousarray(mapping(layout, self._layout), dtype=np.int64)
                 self._maps[layout] = (index, get_layout(layout).n_joints)
             except KeyError:
-                logger.warning("stream %s: layout %r cannot be mapped to %r", self.stream, layout, self._layout)
+                # A camera's keypoints map onto no body-tracking layout, but every dataset maps into them.
+                hint = "; a model trained with `tabow train … --layout coco-17` takes it" \
+                    if layout in CAMERA_LAYOUTS else ""
+                logger.warning("stream %s: layout %r cannot be mapped to %r%s", self.stream, layout, self._layout,
+                               hint)
                 self._maps[layout] = None
         return self._maps[layout]
 

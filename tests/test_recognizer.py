@@ -226,7 +226,7 @@ def test_a_restarted_source_starts_afresh(bundle, stream):
     assert recognizer.counters.restarts == 1 and recognizer.counters.out_of_order == 0
 
 
-def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream):
+def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream, caplog):
     as_kinect = run(StreamRecognizer(bundle), frames(stream)[:150])
     as_msr = run(StreamRecognizer(bundle), frames(stream, layout="msr-action3d")[:150])
     assert summary(as_msr) == summary(as_kinect)
@@ -235,6 +235,8 @@ def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream):
     wrong_shape = FrameMessage("c", 1, 0.0, "kinect-v1", np.ones((25, 3), np.float32), FPS)
     coco.process(wrong_shape)
     assert coco.counters.invalid_reasons == {"layout": 1, "shape": 1}
+    assert "layout 'coco-17' cannot be mapped to 'kinect-v1'; a model trained with `tabow train … --layout " \
+        "coco-17` takes it" in caplog.text
 
 
 def test_windows_follow_a_changing_frame_rate(bundle, stream):
