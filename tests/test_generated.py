@@ -30,7 +30,7 @@ def test_same_seed_same_output_different_seed_different():
     assert a.positions.shape != c.positions.shape or not np.allclose(a.positions, c.positions)
 
 
-@pytest.mark.parametrize("layout", ["kinect-v1", "hdm05", "hdm05-23", "msr-action3d"])
+@pytest.mark.parametrize("layout", ["kinect-v1", "hdm05", "hdm05-23", "msr-action3d", "coco-17"])
 def test_clip_shape_layout_and_labels(layout):
     clip = MotionGenerator(layout=layout, fps=15.0).clip("squat", duration_s=2.0, subject="ann")
     n_joints = get_layout(layout).n_joints
@@ -146,8 +146,8 @@ def test_stream_transitions_are_smooth():
 def test_bad_arguments_are_named():
     with pytest.raises(ValueError, match="unknown action 'jog'"):
         MotionGenerator().clip("jog")
-    with pytest.raises(ValueError, match="no generator rig reaches layout 'coco-17'"):
-        MotionGenerator(layout="coco-17")
+    with pytest.raises(ValueError, match="no generator rig reaches layout 'blazepose-33'"):
+        MotionGenerator(layout="blazepose-33")
     with pytest.raises(ValueError, match="dropout"):
         MotionGenerator(dropout=1.0)
     with pytest.raises(ValueError, match="stream actions"):
