@@ -18,7 +18,6 @@ from tabow.models.bundle import ModelBundle  # noqa: E402
 from tabow.streamer.clip import save_clip  # noqa: E402
 from tabow.streamer.depthai_source import DepthAISource  # noqa: E402
 from tabow.streamer.generated import MotionGenerator  # noqa: E402
-from tabow.streamer.layouts import mapping  # noqa: E402
 from tabow.streamer.publishers import FramePublisher  # noqa: E402
 from tabow.tools.cli import main  # noqa: E402
 from test_server import read_until, subscriber  # noqa: E402
@@ -73,7 +72,7 @@ def test_a_model_trained_in_coco_17_recognises_the_cameras_people_through_the_se
     assert bundle.input_layout == "coco-17"
 
     performer = MotionGenerator(seed=1).stream(n_segments=4)  # a performer the library never saw
-    seen = performer.positions[:, mapping("kinect-v1", "coco-17")] + np.pad(FACE, ((0, 12), (0, 0)))[None]
+    seen = performer.in_layout("coco-17").positions + np.pad(FACE, ((0, 12), (0, 0)))[None]
     truth = performer.frame_labels
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
     with zmq.Context() as context, server.serve_in_thread(), dai.Pipeline(False) as pipeline:
