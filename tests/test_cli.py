@@ -86,6 +86,25 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     assert "| dtw-1nn |" in table
 
 
+def test_eval_and_train_take_the_clips_in_the_cameras_layout(tmp_path, capsys):
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)):
+        save_clip(folder / f"{clip.label}_{k}.npz", clip)
+    out = tmp_path / "coco.json"
+    main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "--layout", "coco-17",
+          "--methods", "ta-bow+1nn-euclidean", "--words", "16", "--json", str(out)])
+    assert json.loads(out.read_text())["config"]["layout"] == "coco-17"
+    with pytest.raises(SystemExit, match="--layout is for the clip protocols"):
+        main(["eval", "msrc12", "--data", str(tmp_path), "--layout", "coco-17"])
+    other = tmp_path / "hdm05-23"
+    other.mkdir()
+    for k, clip in enumerate(MotionGenerator("hdm05-23", seed=4).library(n_per_class=1, n_subjects=2)):
+        save_clip(other / f"{k}.npz", clip)
+    with pytest.raises(SystemExit, match="tabow train: no mapping from layout 'hdm05-23' to 'coco-17'"):
+        main(["train", "clips", "--data", str(other), "--layout", "coco-17", "--out", str(tmp_path / "m.npz")])
+
+
 def test_convert_keeps_every_clip_of_a_folder_whose_subfolders_repeat_a_name(tmp_path, capsys):
     folder = tmp_path / "clips"
     library = MotionGenerator(seed=4).library(n_per_class=1, n_subjects=2)[:3]

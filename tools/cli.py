@@ -112,11 +112,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
     clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
-    if args.layout:
-        try:
-            clips = [clip.in_layout(args.layout) for clip in clips]
-        except KeyError as exc:
-            raise SystemExit(f"tabow train: {exc.args[0]}") from None
+    clips = in_layout(clips, args.layout, "train")
     config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
@@ -138,6 +134,21 @@ def cmd_train(args: argparse.Namespace) -> int:
     if bundle.serving.to_json():
         print(f"served with {bundle.serving.describe()} (tabow serve's flags override them)")
     return 0
+
+
+def in_layout(clips: list, layout: str | None, command: str) -> list:
+    """``--layout``: the clips re-expressed in ``layout`` (None: as they are); a one-line refusal when no mapping
+    leads there."""
+    if layout is None:
+        return clips
+    try:
+        return [clip.in_layout(layout) for clip in clips]
+    except KeyError as exc:
+        raise SystemExit(f"tabow {command}: {exc.args[0]}") from None
+
+
+LAYOUT_HELP = ("the clips re-expressed in this layout, the one a model then takes: coco-17 for `tabow camera` "
+               "(the face points are the clips' head)")
 
 
 def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
@@ -244,6 +255,10 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
     if args.protocol is not None and args.protocol not in known:
         takes = f"one of {', '.join(known)}" if known else "no --protocol"
         raise SystemExit(f"tabow eval {args.dataset}: unknown protocol {args.protocol!r}; it takes {takes}")
+    stream_protocol = args.dataset in ("msrc12", "cmu-mocap6", "stream") or args.protocol == "replay"
+    if args.layout and stream_protocol:
+        raise SystemExit(f"tabow eval {args.dataset}: --layout is for the clip protocols; a stream protocol "
+                         "measures a model trained with `tabow train … --layout` through --model")
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
     if args.methods:
@@ -264,7 +279,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from tabow.tools import stream_commands
 
         return stream_commands.main(args, say)
-    clips = load_clips(args.dataset, args.data, up=args.up)
+    clips = in_layout(load_clips(args.dataset, args.data, up=args.up), args.layout, "eval")
     try:
         splits = clip_splits(args, clips)
     except ValueError as exc:  # the data does not split as the protocol says: too few subjects or classes
@@ -278,7 +293,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         from dataclasses import asdict
 
-        reports.write_json(args.json, args.dataset, protocol, rows, asdict(config))
+        reports.write_json(args.json, args.dataset, protocol, rows, {**asdict(config), "layout": clips[0].layout})
         say(f"wrote {args.json}")
     if args.plots:
         for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):
@@ -397,9 +412,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
     add_up_argument(p)
-    p.add_argument("--layout", choices=["coco-17"],
-                   help="train on the clips re-expressed in this layout, the one the model then takes: coco-17 for "
-                        "`tabow camera` (its face points are the clips' head)")
+    p.add_argument("--layout", choices=["coco-17"], help=f"train on {LAYOUT_HELP}")
     p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
@@ -431,6 +444,7 @@ def add_eval_parser(sub) -> None:
     add_up_argument(p)
     p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
                                       "msr-action3d: as-cross-subject | cross-subject")
+    p.add_argument("--layout", choices=["coco-17"], help=f"clip protocols: train and test on {LAYOUT_HELP}")
     p.add_argument("--json", type=arguments.output_file(), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
     p.add_argument("--random-state", type=arguments.whole_number, default=0,
