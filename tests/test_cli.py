@@ -63,11 +63,16 @@ def test_eval_frame_options_default_per_dataset_and_can_be_turned_off(argv, want
     assert frame_options(build_parser().parse_args(["eval", *argv])) == want
 
 
-def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
-    folder = tmp_path / "clips"
+def _library_folder(folder, n_per_class: int, n_subjects: int, layout: str = "kinect-v1"):
+    """A folder of generated clips, ``<label>_<k>.npz``."""
     folder.mkdir()
-    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=3, n_subjects=3)):
+    for k, clip in enumerate(MotionGenerator(layout, seed=4).library(n_per_class=n_per_class, n_subjects=n_subjects)):
         save_clip(folder / f"{clip.label}_{k}.npz", clip)
+    return folder
+
+
+def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
+    folder = _library_folder(tmp_path / "clips", 3, 3)
     converted = tmp_path / "converted"
     main(["convert", "clips", "--data", str(folder), "--out", str(converted)])
     assert len(list(converted.glob("*.npz"))) == 21
@@ -87,20 +92,14 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
 
 
 def test_eval_and_train_take_the_clips_in_the_cameras_layout(tmp_path, capsys):
-    folder = tmp_path / "clips"
-    folder.mkdir()
-    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)):
-        save_clip(folder / f"{clip.label}_{k}.npz", clip)
+    folder = _library_folder(tmp_path / "clips", 2, 2)
     out = tmp_path / "coco.json"
     main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "--layout", "coco-17",
           "--methods", "ta-bow+1nn-euclidean", "--words", "16", "--json", str(out)])
     assert json.loads(out.read_text())["config"]["layout"] == "coco-17"
     with pytest.raises(SystemExit, match="--layout is for the clip protocols"):
         main(["eval", "msrc12", "--data", str(tmp_path), "--layout", "coco-17"])
-    other = tmp_path / "hdm05-23"
-    other.mkdir()
-    for k, clip in enumerate(MotionGenerator("hdm05-23", seed=4).library(n_per_class=1, n_subjects=2)):
-        save_clip(other / f"{k}.npz", clip)
+    other = _library_folder(tmp_path / "hdm05-23", 1, 2, "hdm05-23")
     with pytest.raises(SystemExit, match="tabow train: no mapping from layout 'hdm05-23' to 'coco-17'"):
         main(["train", "clips", "--data", str(other), "--layout", "coco-17", "--out", str(tmp_path / "m.npz")])
 
