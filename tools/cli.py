@@ -249,14 +249,18 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     return config
 
 
+def is_stream_protocol(args: argparse.Namespace) -> bool:
+    """Whether ``tabow eval`` runs a stream protocol (:mod:`~tabow.tools.stream_commands`), not a clip one."""
+    return args.dataset in ("msrc12", "cmu-mocap6", "stream") or (args.dataset == "hdm05" and args.protocol == "replay")
+
+
 def check_eval_arguments(args: argparse.Namespace) -> None:
     """Refuse, before any data is read, a protocol the dataset lacks or a missing ``--data``."""
     known = EVAL_PROTOCOLS.get(args.dataset, ())
     if args.protocol is not None and args.protocol not in known:
         takes = f"one of {', '.join(known)}" if known else "no --protocol"
         raise SystemExit(f"tabow eval {args.dataset}: unknown protocol {args.protocol!r}; it takes {takes}")
-    stream_protocol = args.dataset in ("msrc12", "cmu-mocap6", "stream") or args.protocol == "replay"
-    if args.layout and stream_protocol:
+    if args.layout and is_stream_protocol(args):
         raise SystemExit(f"tabow eval {args.dataset}: --layout is for the clip protocols; a stream protocol "
                          "measures a model trained with `tabow train … --layout` through --model")
     if args.data is None and args.dataset != "stream":
@@ -274,8 +278,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     say = progress_printer(time.perf_counter())
     check_eval_arguments(args)
-    streaming = args.dataset in ("msrc12", "cmu-mocap6", "stream")
-    if streaming or (args.dataset == "hdm05" and args.protocol == "replay"):
+    if is_stream_protocol(args):
         from tabow.tools import stream_commands
 
         return stream_commands.main(args, say)
