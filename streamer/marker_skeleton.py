@@ -15,7 +15,13 @@ lengths, so what matters is that every clip places them alike.
 
 Positions become ``kinect-v1``'s y-up metres: the file's up axis (its
 ``POINT:Y_SCREEN``, else +Z) is turned onto +y by the smallest rotation that
-does so.  A frame in which any marker a joint needs was not seen is not valid.
+does so.  Optical markers drop out one at a time (an arm across the body
+hides a wrist marker), so a joint is the mean of those of its markers that
+were seen, and is lost (NaN, as the wire protocol marks a lost joint) only
+when none was; the hips are lost when a front pelvis marker or both back ones
+were not seen.  A frame is valid while any joint is seen: the live engine
+fills a few lost joints from the frames before, and offline a frame with a
+lost joint is not used.
 """
 
 from __future__ import annotations
@@ -78,11 +84,19 @@ class _Markers:
         return found
 
 
-def _hip_joints(points: np.ndarray, front: tuple[list[int], list[int]],
+def _seen_mean(points: np.ndarray, seen: np.ndarray, columns: list[int]) -> np.ndarray:
+    """(T, 3): the mean of the seen markers among ``columns`` per frame, NaN where none was seen."""
+    weight = seen[:, columns].astype(np.float64)
+    total = np.einsum("tm,tmc->tc", weight, np.where(seen[:, columns, None], points[:, columns], 0.0))
+    count = weight.sum(axis=1, keepdims=True)
+    return np.divide(total, count, out=np.full_like(total, np.nan), where=count > 0)
+
+
+def _hip_joints(points: np.ndarray, seen: np.ndarray, front: tuple[list[int], list[int]],
                 back: tuple[list[int], list[int]]) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) hip joint centres, shape (T, 3) each, from the pelvis markers (in y-up axes)."""
-    left_front, right_front = (points[:, c].mean(axis=1) for c in front)
-    rear = np.mean([points[:, c].mean(axis=1) for c in back], axis=0)
+    left_front, right_front = (_seen_mean(points, seen, c) for c in front)
+    rear = _seen_mean(points, seen, back[0] + back[1])
     middle = (left_front + right_front) / 2
     width = np.linalg.norm(left_front - right_front, axis=1, keepdims=True)
     lateral = (left_front - right_front) / np.maximum(width, 1e-9)
@@ -126,13 +140,11 @@ def marker_clip(markers: C3DMarkers, up: str | None = None, *, label: str = "", 
     if lookup.missing:
         raise FormatError(f"no marker {', '.join(lookup.missing)} of the full-body marker set a skeleton needs "
                           f"(markers: {' '.join(markers.labels)})", markers.source)
-    hips = _hip_joints(points, pelvis["front"], pelvis["back"])
-    joints = {name: points[:, columns].mean(axis=1) for name, columns in joint_columns.items()}
+    hips = _hip_joints(points, markers.seen, pelvis["front"], pelvis["back"])
+    joints = {name: _seen_mean(points, markers.seen, columns) for name, columns in joint_columns.items()}
     joints.update(hip_left=hips[0], hip_right=hips[1], hip_center=(hips[0] + hips[1]) / 2)
-    used = {c for columns in joint_columns.values() for c in columns}
-    used |= {c for sides in pelvis.values() for columns in sides for c in columns}
-    valid = markers.seen[:, sorted(used)].all(axis=1)
     positions = np.stack([joints[name] for name in KINECT_V1.joints], axis=1)
+    valid = np.isfinite(positions).all(axis=2).any(axis=1)
     positions[~valid] = 0.0
     return Clip(positions=positions, fps=markers.rate, layout=KINECT_V1.name, label=label, subject=subject,
                 source=markers.source, valid=valid)

@@ -156,10 +156,33 @@ def test_a_z_up_lab_turns_onto_y_up(tmp_path):
     assert abs(joint(lying, "head")[1] - joint(lying, "foot_left")[1]) < 0.2
 
 
-def test_a_frame_missing_a_marker_a_joint_needs_is_not_valid(tmp_path):
+def test_a_joint_is_the_mean_of_its_seen_markers(tmp_path):
     clip = read_c3d_clip(body_take(tmp_path, unseen=[(1, "LWRB"), (2, "RPSI")]))
-    assert clip.valid.tolist() == [True, False, False, True]
-    assert not clip.positions[1:3].any()
+    full = read_c3d_clip(body_take(tmp_path, "full.c3d"))
+    assert clip.valid.all() and np.isfinite(clip.positions).all()
+    np.testing.assert_allclose(joint(clip, "wrist_left", 1), np.array(BODY_MM["LWRA"]) / 1000, atol=1e-6)
+    np.testing.assert_allclose(joint(clip, "wrist_left", 2), joint(full, "wrist_left", 2), atol=1e-6)
+    # One back marker still gives the pelvis's forward direction once the sideways part is projected out.
+    np.testing.assert_allclose(clip.positions[2], full.positions[2], atol=1e-6)
+
+
+@pytest.mark.parametrize("marker, lost", [("LFIN", {"hand_left"}), ("LASI", {"hip_left", "hip_right", "hip_center"}),
+                                          ("C7", set())])
+def test_a_joint_none_of_whose_markers_was_seen_is_lost_and_the_others_stay(tmp_path, marker, lost):
+    clip = read_c3d_clip(body_take(tmp_path, unseen=[(1, marker)]))
+    full = read_c3d_clip(body_take(tmp_path, "full.c3d"))
+    assert clip.valid.all()
+    lost_joints = {name for k, name in enumerate(KINECT_V1.joints) if np.isnan(clip.positions[1, k]).any()}
+    assert lost_joints == lost
+    kept = [k for k, name in enumerate(KINECT_V1.joints) if name not in lost and name != "shoulder_center"]
+    np.testing.assert_allclose(clip.positions[1, kept], full.positions[1, kept], atol=1e-6)
+    np.testing.assert_array_equal(clip.positions[[0, 2, 3]], full.positions[[0, 2, 3]])
+
+
+def test_a_frame_with_no_marker_seen_is_not_valid(tmp_path):
+    clip = read_c3d_clip(body_take(tmp_path, unseen=[(2, marker) for marker in BODY_MM]))
+    assert clip.valid.tolist() == [True, True, False, True]
+    assert not clip.positions[2].any()
 
 
 def test_a_marker_set_without_a_skeletons_markers_names_them(tmp_path):

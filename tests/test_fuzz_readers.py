@@ -223,7 +223,8 @@ def test_c3d_reader_on_mutated_files(c3d_seeds, work, data):
         assert np.isfinite(markers.points[markers.seen]).all() and markers.rate > 0
         clip = outcome(lambda: marker_clip(markers))
         if clip is not None:
-            assert np.isfinite(clip.positions).all() and clip.positions.shape[1:] == (20, 3)
+            assert not np.isinf(clip.positions).any() and clip.positions.shape[1:] == (20, 3)
+            assert (np.isfinite(clip.positions).all(axis=2).any(axis=1) == clip.valid).all()
 
 
 # -- npz files: clip and model bundle ----------------------------------------------------------------
