@@ -35,7 +35,7 @@ class BoneDirectionFeaturizer(ExtraBlockFeaturizer):
         self.bone_ends_ = np.array([[joints.index(a), joints.index(b)] for a, b in ARM_BONES])
         return super().fit(clips, y)
 
-    def extra_block(self, coordinates):
+    def extra_block(self, coordinates, degenerate):
         bones = coordinates[:, self.bone_ends_[:, 1]] - coordinates[:, self.bone_ends_[:, 0]]
         length = np.linalg.norm(bones, axis=2, keepdims=True)
         return np.divide(bones, length, out=np.zeros_like(bones), where=length > 0).reshape(len(bones), -1)

@@ -20,8 +20,11 @@ class ExtraBlockFeaturizer(FrameFeaturizer):
 
     extra_columns = 0
 
-    def extra_block(self, coordinates: np.ndarray) -> np.ndarray:
-        """The block's columns ``(T, extra_columns)`` from body-frame joint coordinates ``(T, J, 3)``."""
+    def extra_block(self, coordinates: np.ndarray, degenerate: np.ndarray) -> np.ndarray:
+        """The block's columns ``(T, extra_columns)`` from body-frame joint coordinates ``(T, J, 3)``.
+
+        ``degenerate`` ``(T,)`` marks the frames with no body frame, whose rows are zeroed afterwards.
+        """
         raise NotImplementedError
 
     def layout_joints(self, clips) -> tuple[str, ...]:
@@ -31,7 +34,7 @@ class ExtraBlockFeaturizer(FrameFeaturizer):
     def _static_blocks(self, positions):
         normalised = self.normalizer_.transform(self._simplified(positions))
         coordinates, degenerate = body_frame(normalised, tuple(body_frame_joints(self.layout_)))
-        block = self.extra_block(coordinates)
+        block = self.extra_block(coordinates, degenerate)
         block[~np.isfinite(block)] = 0.0
         block[degenerate] = 0.0
         return [*super()._static_blocks(positions), block]

@@ -36,7 +36,7 @@ class HandDirectionFeaturizer(ExtraBlockFeaturizer):
         self.hands_ = [joints.index("hand_left"), joints.index("hand_right")]
         return super().fit(clips, y)
 
-    def extra_block(self, coordinates):
+    def extra_block(self, coordinates, degenerate):
         hands = coordinates[:, self.hands_]
         span = velocity_span_frames(self.velocity_span_s or 0.2, self.hand_fps_)
         motion = hands - hands[np.maximum(np.arange(len(hands)) - span, 0)]
