@@ -37,24 +37,30 @@ LOST_JOINTS = -2
 # cut to this many frames.
 MAX_SPAN_FPS = MAX_FPS
 
+# The confidences of a frame that carries none: every joint is rated by its coordinates alone.
+_NO_CONF = np.zeros(0, dtype=np.float32)
+
 # Entries of FrameState.flags.
 _HAS_POSITIONS, _N_SEEN, _FILLED = range(3)
 
 
 @njit(cache=True, nogil=True)
-def _gather_checked(joints, index, positions, incoming, max_lost_fraction, have_previous):
+def _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, have_previous):
     """Map the wire joints onto the model's input layout, filling lost joints from ``positions``.
 
-    Returns 0 (all joints present), 1 (some filled), NO_SKELETON or LOST_JOINTS;
-    ``positions`` is only written when the frame is usable.
+    A joint is lost when it is not finite, exactly zero, or (``conf`` not empty) less confident
+    than ``min_confidence``.  Returns 0 (all joints present), 1 (some filled), NO_SKELETON or
+    LOST_JOINTS; ``positions`` is only written when the frame is usable.
     """
     n = index.shape[0]
     n_lost = 0
+    rated = conf.shape[0] > 0
     for j in range(n):
         src = index[j]
         x, y, z = joints[src, 0], joints[src, 1], joints[src, 2]
         incoming[j, 0], incoming[j, 1], incoming[j, 2] = x, y, z
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or (x == 0.0 and y == 0.0 and z == 0.0):
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or (x == 0.0 and y == 0.0 and z == 0.0) \
+                or (rated and conf[src] < min_confidence):
             incoming[j, 0] = np.nan
             n_lost += 1
     if n_lost == n:
@@ -216,11 +222,13 @@ def _work_views(work, n_joints, n_pairs, n_lpp, n_body, n_heading, n_features, n
 
 
 @njit(cache=True, nogil=True)
-def _frame_code(joints, index, max_lost_fraction, fps, positions, incoming, history, rates, flags, work,
+def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, positions, incoming, history, rates,
+                flags, work,
                 bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
                 heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
                 centers_t, half_sq_norms):
-    status = _gather_checked(joints, index, positions, incoming, max_lost_fraction, flags[_HAS_POSITIONS] == 1)
+    status = _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction,
+                             flags[_HAS_POSITIONS] == 1)
     if status < 0:
         return status
     flags[_HAS_POSITIONS] = 1
@@ -346,7 +354,7 @@ class FramePath:
         )
 
     def code(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
-             max_lost_fraction: float) -> int:
+             max_lost_fraction: float, conf: np.ndarray | None = None, min_confidence: float = 0.0) -> int:
         """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS``.
 
         Parameters
@@ -365,8 +373,12 @@ class FramePath:
             A frame with more lost joints (NaN, inf or exactly zero) than this
             share is unusable; one with fewer takes them from the previous
             usable frame.
+        conf : ndarray, shape (J_wire,), float32, optional
+            The frame's per-joint confidences; a joint less confident than
+            ``min_confidence`` is lost too.
         """
-        return _frame_code(joints, index, max_lost_fraction, fps, state.positions, state.incoming,
+        return _frame_code(joints, _NO_CONF if conf is None else conf, min_confidence, index, max_lost_fraction, fps,
+                           state.positions, state.incoming,
                            state.history, state.rates, state.flags, state.work, *self._model)
 
     def joints(self, state: "FrameState") -> np.ndarray:
@@ -390,8 +402,8 @@ class FramePath:
         joints_out, distances, pose, body, heading, static, features, scores = _work_views(state.work, *self._sizes)
         n_seen = max(int(state.flags[_N_SEEN]) - 1, 0)  # that frame's own place in the history
         stages = {
-            "validate + map joints": lambda: _gather_checked(joints, index, state.positions, state.incoming,
-                                                             max_lost_fraction, True),
+            "validate + map joints": lambda: _gather_checked(joints, _NO_CONF, 0.0, index, state.positions,
+                                                             state.incoming, max_lost_fraction, True),
             "pose features (normalise, distances, project)": lambda: _pose_features(
                 state.positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose),
         }

@@ -202,6 +202,9 @@ class StreamRecognizer:
         A frame with more lost joints (NaN, inf or exactly zero) than this
         share is skipped; one with fewer takes the lost joints from the
         previous accepted frame.
+    min_joint_confidence : float
+        A joint whose ``conf`` (when the frame carries one) is below this is
+        lost as well; 0, the default, goes by the coordinates alone.
     enter, exit : int
         Hysteresis of the smoothed label (see ``HysteresisSmoother``).
     restart_gap : int
@@ -261,6 +264,7 @@ class StreamRecognizer:
         neighbors_classes: int = 2,
         min_fill: float = MIN_FILL,
         max_lost_fraction: float = 0.25,
+        min_joint_confidence: float = 0.0,
         enter: int = 2,
         exit: int = 3,
         restart_gap: int = 1000,
@@ -287,6 +291,8 @@ class StreamRecognizer:
             raise ValueError(f"decision_rate_hz must be finite and > 0, got {decision_rate_hz}")
         if not 0 < min_fill <= 1:
             raise ValueError(f"min_fill must be in (0, 1], got {min_fill}")
+        if not 0 <= min_joint_confidence <= 1:
+            raise ValueError(f"min_joint_confidence must be in [0, 1], got {min_joint_confidence}")
         if not (np.isfinite(concentration_power) and concentration_power >= 0):
             raise ValueError(f"concentration_power must be finite and >= 0, got {concentration_power}")
         if top_k < 1:
@@ -299,6 +305,7 @@ class StreamRecognizer:
         self.neighbors_classes = int(neighbors_classes)
         self.min_fill = float(min_fill)
         self.max_lost_fraction = float(max_lost_fraction)
+        self.min_joint_confidence = float(min_joint_confidence)
         self.restart_gap = int(restart_gap)
         self.code_iter = code_iter
         self.code_tol = code_tol
@@ -345,6 +352,7 @@ class StreamRecognizer:
             out.append(StreamRecognizer(member, window_lengths_s=self.window_lengths_s, hop=self.hop,
                                         decision_rate_hz=self.decision_rate_hz,
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
+                                        min_joint_confidence=self.min_joint_confidence,
                                         restart_gap=self.restart_gap, code_iter=self.code_iter,
                                         code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
                                         concentration_power=self.concentration_power, frame_path=path))
@@ -493,8 +501,15 @@ class StreamRecognizer:
         if joints.shape != (n_joints, 3):
             self.counters.reject("shape")
             return -1
+        conf = frame.conf if self.min_joint_confidence > 0 else None
+        if conf is not None:
+            conf = np.ascontiguousarray(conf, dtype=np.float32)  # the decoder's own: no copy
+            if conf.shape != (n_joints,):
+                self.counters.reject("shape")
+                return -1
         self._follow_rate(frame.fps)
-        code = self._path.code(joints, index, self._frame_state, self._fps, self.max_lost_fraction)
+        code = self._path.code(joints, index, self._frame_state, self._fps, self.max_lost_fraction, conf,
+                               self.min_joint_confidence)
         if code >= 0:
             self.counters.filled += self._frame_state.filled
         elif code == NO_SKELETON:

@@ -490,11 +490,12 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
         parse(["eval", "hdm05", "--codebooks", "0"])
 
 
-@pytest.mark.parametrize("flags, veto, power, steps", [((), False, 1.0, 8), (("--neighbor-veto",), True, 1.0, 8),
-                                                      (("--concentration-power", "0"), False, 0.0, 8),
-                                                      (("--code-iter", "30"), False, 1.0, 30)])
-def test_serve_hands_the_neighbor_veto_concentration_power_and_fista_steps_to_every_stream(tmp_path, flags, veto,
-                                                                                          power, steps):
+@pytest.mark.parametrize("flags, veto, power, steps, floor", [
+    ((), False, 1.0, 8, 0.0), (("--neighbor-veto",), True, 1.0, 8, 0.0),
+    (("--concentration-power", "0"), False, 0.0, 8, 0.0), (("--code-iter", "30"), False, 1.0, 30, 0.0),
+    (("--min-joint-confidence", "0.4"), False, 1.0, 8, 0.4)])
+def test_serve_hands_the_veto_concentration_power_fista_steps_and_confidence_floor_to_every_stream(
+        tmp_path, flags, veto, power, steps, floor):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage
     from tabow.tools.live import make_server
@@ -506,6 +507,7 @@ def test_serve_hands_the_neighbor_veto_concentration_power_and_fista_steps_to_ev
     assert server.engine.streams["cam/0"].neighbor_veto is veto
     assert server.engine.streams["cam/0"].concentration_power == power
     assert server.engine.streams["cam/0"].code_iter == steps
+    assert server.engine.streams["cam/0"].min_joint_confidence == floor
 
 
 def test_serve_null_threshold_replaces_the_models_own(tmp_path):
@@ -557,6 +559,13 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
     assert f"{what} must be" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-0.1", "1.5", "nan", "sure"])
+def test_serve_refuses_a_joint_confidence_floor_outside_zero_to_one(value, capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--min-joint-confidence", value])
+    assert "joint confidence must be" in capsys.readouterr().err
 
 
 def test_serve_decision_rate_sets_every_streams_hop(tmp_path):

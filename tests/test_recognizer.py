@@ -182,6 +182,25 @@ def test_a_few_lost_joints_are_filled_from_the_previous_frame(bundle, stream):
     assert fresh.counters.invalid_reasons == {"lost-joints": 1}
 
 
+def test_joints_below_the_confidence_floor_are_lost_as_nan_ones_are(bundle, stream):
+    clean = frames(stream)[:150]
+    unsure = [FrameMessage(f.stream, f.seq, f.t, f.layout, f.joints.copy(), FPS, np.ones(20, np.float32))
+              for f in clean]
+    lost = [FrameMessage(f.stream, f.seq, f.t, f.layout, f.joints.copy(), FPS) for f in clean]
+    for u, n in zip(unsure[1::3], lost[1::3]):
+        u.joints[7] += 0.8  # a hand the sensor is unsure of, and wrong about
+        u.conf[7] = 0.1
+        n.joints[7] = np.nan
+    floored = StreamRecognizer(bundle, min_joint_confidence=0.3)
+    assert summary(run(floored, unsure)) == summary(run(StreamRecognizer(bundle), lost))
+    assert floored.counters.filled == len(unsure[1::3]) and floored.counters.invalid == 0
+    trusting = StreamRecognizer(bundle)
+    assert summary(run(trusting, unsure)) != summary(run(StreamRecognizer(bundle), lost))
+    assert trusting.counters.filled == 0
+    with pytest.raises(ValueError, match="min_joint_confidence"):
+        StreamRecognizer(bundle, min_joint_confidence=1.5)
+
+
 def test_gaps_duplicates_and_reordering_are_counted_and_ignored(bundle, stream):
     clean = frames(stream)[:200]
     messy = []

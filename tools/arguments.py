@@ -15,16 +15,16 @@ from tabow.streamer.msrc12 import GESTURE_NAMES
 from tabow.streamer.outputs import check_output_file, check_output_folder
 
 
-def _number_type(what: str, positive: bool = False) -> Callable[[str], float]:
-    """An argparse type: a finite number >= 0 (``positive``: > 0) given on the command line."""
-    bound = "> 0" if positive else ">= 0"
+def _number_type(what: str, positive: bool = False, most: float = math.inf) -> Callable[[str], float]:
+    """An argparse type: a finite number >= 0 (``positive``: > 0), at most ``most``, given on the command line."""
+    bound = ("> 0" if positive else ">= 0") + (f" and <= {most:g}" if most < math.inf else "")
 
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value < 0 or (positive and value == 0):
+        if not math.isfinite(value) or value < 0 or (positive and value == 0) or value > most:
             raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text!r}")
         return value
     return parse
@@ -36,6 +36,7 @@ concentration_power = _number_type("concentration power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
 replay_speed = _number_type("replay speed")
+joint_confidence = _number_type("joint confidence", most=1.0)
 _margin = _number_type("end-action margin")
 # Durations, rates, window lengths, weights: what the option's own name says.
 positive_number = _number_type("the value", positive=True)

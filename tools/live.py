@@ -21,7 +21,7 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, non_negative_number, null_threshold, positive_int, positive_number,
+    concentration_power, decision_rate, joint_confidence, non_negative_number, null_threshold, positive_int, positive_number,
     recording_path, replay_speed, still_threshold,
 )
 
@@ -78,6 +78,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
     half_life_s, weight = args.context or (None, 0.0)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
                              idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
+                             min_joint_confidence=args.min_joint_confidence,
                              limits=ServerLimits(max_streams=args.max_streams,
                                                  max_window_bytes=round(args.max_window_mib * 2**20)), members=members,
                              context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
@@ -381,6 +382,10 @@ def add_parsers(sub) -> None:
     p.add_argument("--context", nargs=2, type=non_negative_number, metavar=("HALF_LIFE_S", "WEIGHT"),
                    help="lean each stream's decisions towards what it has lately been doing: mix this share of "
                         "its past class scores, decayed with this half-life, into each decision's")
+    p.add_argument("--min-joint-confidence", type=joint_confidence, default=0.0, metavar="C",
+                   help="a joint whose frame gives it a confidence (the protocol's conf) below C is lost, as a "
+                        "NaN joint is: filled from the frames before while few are lost (default 0: the "
+                        "coordinates alone; tabow camera already sends its joints below 0.3 as NaN)")
     p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--max-window-mib", type=positive_number, default=ServerLimits.max_window_bytes / 2**20,
