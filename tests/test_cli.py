@@ -561,10 +561,13 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     assert f"{what} must be" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", [["serve", "--model", "m.npz", "--min-joint-confidence"],
+                                     ["camera", "--min-confidence"]])
 @pytest.mark.parametrize("value", ["-0.1", "1.5", "nan", "sure"])
-def test_serve_refuses_a_joint_confidence_floor_outside_zero_to_one(value, capsys):
+def test_serve_and_camera_refuse_a_joint_confidence_floor_outside_zero_to_one(command, value, capsys):
+    assert getattr(build_parser().parse_args([*command, "0.5"]), command[-1][2:].replace("-", "_")) == 0.5
     with pytest.raises(SystemExit):
-        build_parser().parse_args(["serve", "--model", "m.npz", "--min-joint-confidence", value])
+        build_parser().parse_args([*command, value])
     assert "joint confidence must be" in capsys.readouterr().err
 
 

@@ -306,7 +306,8 @@ def cmd_camera(args: argparse.Namespace) -> int:
 
     secure = client_keys(args)
     try:
-        source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id).open()
+        source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id,
+                               min_confidence=args.min_confidence).open()
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
@@ -449,5 +450,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--fps", type=positive_number, default=30.0,
                    help="camera frame rate (default 30; frames state the rate the pose network delivers once it "
                         "is measured)")
+    p.add_argument("--min-confidence", type=joint_confidence, default=0.3, metavar="C",
+                   help="send a keypoint the network is less sure of than C as lost (NaN; default 0.3)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
