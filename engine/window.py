@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-ADJACENCIES = ("run", "transition")
+from tabow.models.adjacency import ADJACENCIES
+
 
 # State layout: six scalars (head, runs, frames; w, L, run adjacency, kept in the state so a
 # kernel call passes one array), then F (w×w), B transposed (w×w; B^T[i, t] = B[t, i], so each

@@ -30,6 +30,7 @@ from tabow.streamer.errors import FormatError
 from tabow.streamer.layouts import get_layout
 from tabow.streamer.npz import open_npz
 
+from .adjacency import ADJACENCIES
 from .classifier import SparseCodeClassifier
 from .retrieval import Library
 from .serving import ServingSettings
@@ -254,7 +255,15 @@ def stream_settings(meta: dict, classes: Sequence[str]) -> dict[str, Any]:
     has none: it never calls a window still (every class is an action) and is served with the engine's
     defaults.
     """
-    return dict(adjacency=str(meta["adjacency"]), window_lengths_s=tuple(float(x) for x in meta["window_lengths_s"]),
+    adjacency = meta["adjacency"]
+    if adjacency not in ADJACENCIES:
+        raise ValueError(f"adjacency is {adjacency!r}; expected one of {', '.join(ADJACENCIES)}")
+    lengths = meta["window_lengths_s"]
+    if not isinstance(lengths, list) or not lengths or not all(_is_positive(x) for x in lengths):
+        raise ValueError(f"window_lengths_s is {lengths!r}; expected a list of positive finite seconds")
+    if not _is_positive(meta["fps"]):
+        raise ValueError(f"fps is {meta['fps']!r}; expected a positive finite frame rate")
+    return dict(adjacency=adjacency, window_lengths_s=tuple(float(x) for x in lengths),
                 null_threshold=_threshold(meta, "null_threshold"), fps=float(meta["fps"]),
                 still_threshold=_threshold(meta, "still_threshold"), null_classes=_null_classes(meta, classes),
                 serving=ServingSettings.from_json(meta.get("serving")))
@@ -269,6 +278,11 @@ def _null_classes(meta: dict, classes: Sequence[str]) -> tuple[str, ...]:
     if unknown:
         raise ValueError(f"null_classes {unknown} are not classes of the model")
     return tuple(value)
+
+
+def _is_positive(value: Any) -> bool:
+    """Whether a metadata value is a finite number > 0 (a JSON number, not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
 
 
 def _threshold(meta: dict, key: str) -> float | None:

@@ -26,10 +26,10 @@ from sklearn.utils.validation import check_is_fitted
 
 from tabow.streamer.clip import Clip
 
+from .adjacency import ADJACENCIES
 from .codebook import Codebook
 from .frames import FrameFeaturizer
 
-ADJACENCIES = ("run", "transition")
 KINDS = ("ta-bow", "bow")
 
 

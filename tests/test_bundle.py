@@ -146,6 +146,15 @@ def test_a_bad_threshold_is_named(saved, tmp_path, load, key, value):
 
 
 @BOTH_LOADERS
+@pytest.mark.parametrize("key, value", [("window_lengths_s", [-1.0]), ("window_lengths_s", []),
+                                        ("window_lengths_s", [1.0, "2"]), ("window_lengths_s", 1.0),
+                                        ("fps", 0), ("fps", float("inf")), ("fps", True), ("adjacency", "none")])
+def test_bad_windows_frame_rate_or_adjacency_is_named(saved, tmp_path, load, key, value):
+    with pytest.raises(BundleError, match=f"bad.npz.*{key} is"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta(key, value)))
+
+
+@BOTH_LOADERS
 def test_a_bundle_from_before_the_stillness_threshold_never_calls_a_body_still(saved, tmp_path, load):
     older = load(_rewrite(saved, tmp_path / "older.npz", _with_meta("still_threshold", None)))
     assert older.still_threshold is None

@@ -10,9 +10,8 @@ from scipy.spatial.distance import pdist
 from sklearn.cluster import KMeans
 
 from tabow.engine.window import SlidingTABoW
+from tabow.models.adjacency import ADJACENCIES
 from tabow.models.encoding import ta_bow
-
-ADJACENCIES = ("run", "transition")
 
 
 def assert_matches_batch_at_every_step(codewords, n_words: int, length: int, adjacency: str) -> None:
