@@ -27,8 +27,9 @@ from typing import Any
 import numpy as np
 
 from tabow.streamer.errors import FormatError
-from tabow.streamer.layouts import get_layout
+from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.npz import open_npz
+from tabow.streamer.protocol import MAX_FPS
 
 from .adjacency import ADJACENCIES
 from .classifier import SparseCodeClassifier
@@ -47,6 +48,9 @@ _SCHEMA = {
     "library.vectors": ("f", 2), "library.clip_ids": ("U", 1), "library.labels": ("U", 1),
 }
 _ARRAYS = tuple(_SCHEMA)
+# The metadata every version-1 bundle holds (later additions are optional, with defaults for older files).
+_METADATA = ("layout", "input_layout", "n_words", "featurizer_params", "adjacency", "window_lengths_s", "fps", "tau",
+             "omega")
 # Present only when the featurizer's body-frame or heading-frame block is on (older bundles never have them).
 OPTIONAL_SCHEMA = {"body.mean": ("f", 1), "body.components": ("f", 2),
                    "heading.mean": ("f", 1), "heading.components": ("f", 2)}
@@ -140,9 +144,12 @@ def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
                 raise BundleError(f"not a tabow model bundle (format {meta.get('format')!r})"
                                   if isinstance(meta, dict) else "metadata is not a JSON object", path)
             version = meta.get("format_version")
-            if version != FORMAT_VERSION:
+            if type(version) is not int or version != FORMAT_VERSION:
                 raise BundleError(f"model format version {version!r}, this tabow reads version {FORMAT_VERSION}; "
                                   "retrain with `tabow train`", path)
+            lacking = [k for k in _METADATA if k not in meta]
+            if lacking:
+                raise BundleError(f"model bundle metadata lacks {', '.join(lacking)}", path)
             missing = [k for k in _ARRAYS if k not in data.files]
             if missing:
                 raise BundleError(f"model bundle lacks arrays {missing}", path)
@@ -170,6 +177,9 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
     n_words = int(meta["n_words"])
     _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
     params = meta["featurizer_params"]
+    if not isinstance(params, dict):
+        raise ValueError(f"featurizer_params is {params!r}; expected a JSON object")
+    mapping(meta["input_layout"], layout.name)  # frames of the input layout must reach the features' layout
     n_body, n_heading = int(params.get("body_components", 0)), int(params.get("heading_components", 0))
     velocity, acceleration = bool(params.get("velocity")), bool(params.get("acceleration"))
     d = (components.shape[1] + n_body + n_heading) * (1 + velocity + (velocity and acceleration))
@@ -192,7 +202,7 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
         input_layout=str(meta["input_layout"]), layout=layout.name, bone_lengths=a["normalizer.bone_lengths"],
         lpp_mean=a["lpp.mean"], lpp_components=components, feature_mean=a["features.mean"],
         feature_scale=a["features.scale"], velocity=velocity, centers=centers,
-        body_components=n_body, velocity_span_s=float(params.get("velocity_span_s", 0.0)),
+        body_components=n_body, velocity_span_s=_number(params, "velocity_span_s", 0.0, default=0.0),
         heading_components=n_heading, acceleration=acceleration,
         body_mean=a["body.mean"] if n_body else None, body_basis=a["body.components"] if n_body else None,
         heading_mean=a["heading.mean"] if n_heading else None,
@@ -212,7 +222,8 @@ def classifier_and_library(meta: dict, a: dict[str, np.ndarray]) -> tuple[Sparse
     classifier = SparseCodeClassifier(
         dictionary=dictionary, atom_classes=a["classifier.atom_classes"],
         class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],
-        tau=float(meta["tau"]), omega=float(meta["omega"]), input_power=float(meta.get("input_power", 1.0)),
+        tau=_number(meta, "tau", 0.0, above=True), omega=_number(meta, "omega", 0.0),
+        input_power=_number(meta, "input_power", 0.0, above=True, default=1.0),
     )
     library = Library(vectors=vectors, clip_ids=a["library.clip_ids"], labels=a["library.labels"])
     return classifier, library
@@ -244,7 +255,8 @@ def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: p
     except BundleError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
-        raise BundleError(f"inconsistent model bundle: {exc}", path) from exc
+        detail = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc  # str(KeyError) quotes itself
+        raise BundleError(f"inconsistent model bundle: {detail}", path) from exc
 
 
 def stream_settings(meta: dict, classes: Sequence[str]) -> dict[str, Any]:
@@ -259,12 +271,13 @@ def stream_settings(meta: dict, classes: Sequence[str]) -> dict[str, Any]:
     if adjacency not in ADJACENCIES:
         raise ValueError(f"adjacency is {adjacency!r}; expected one of {', '.join(ADJACENCIES)}")
     lengths = meta["window_lengths_s"]
-    if not isinstance(lengths, list) or not lengths or not all(_is_positive(x) for x in lengths):
+    if not isinstance(lengths, list) or not lengths or not all(_is_number(x) and x > 0 for x in lengths):
         raise ValueError(f"window_lengths_s is {lengths!r}; expected a list of positive finite seconds")
-    if not _is_positive(meta["fps"]):
-        raise ValueError(f"fps is {meta['fps']!r}; expected a positive finite frame rate")
+    fps = _number(meta, "fps", 0.0, above=True)
+    if fps > MAX_FPS:
+        raise ValueError(f"fps is {fps!r}; expected at most {MAX_FPS:g}, the most a frame may state")
     return dict(adjacency=adjacency, window_lengths_s=tuple(float(x) for x in lengths),
-                null_threshold=_threshold(meta, "null_threshold"), fps=float(meta["fps"]),
+                null_threshold=_threshold(meta, "null_threshold"), fps=fps,
                 still_threshold=_threshold(meta, "still_threshold"), null_classes=_null_classes(meta, classes),
                 serving=ServingSettings.from_json(meta.get("serving")))
 
@@ -280,9 +293,20 @@ def _null_classes(meta: dict, classes: Sequence[str]) -> tuple[str, ...]:
     return tuple(value)
 
 
-def _is_positive(value: Any) -> bool:
-    """Whether a metadata value is a finite number > 0 (a JSON number, not a bool)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+def _number(meta: dict, key: str, least: float, *, above: bool = False, default: float | None = None) -> float:
+    """A finite number >= ``least`` (``above``: > ``least``) of the metadata; ``default`` when it is absent
+    (None: required).  A bool is not a number here, though JSON and Python let it pass for one."""
+    if key not in meta and default is not None:
+        return default
+    value = meta[key]
+    if not (_is_number(value) and (value > least if above else value >= least)):
+        raise ValueError(f"{key} is {value!r}; expected a finite number {'>' if above else '>='} {least:g}")
+    return float(value)
+
+
+def _is_number(value: Any) -> bool:
+    """Whether a metadata value is a finite number (a JSON number, not a bool)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
 def _threshold(meta: dict, key: str) -> float | None:
@@ -290,10 +314,9 @@ def _threshold(meta: dict, key: str) -> float | None:
     value = meta.get(key)
     if value is None:
         return None
-    number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
-    if not (math.isfinite(number) and number >= 0.0):
+    if not (_is_number(value) and value >= 0):
         raise ValueError(f"{key} is {value!r}; expected a finite number >= 0 or null")
-    return number
+    return float(value)
 
 
 def _expect(ok: bool, key: str, expected: str, got: tuple) -> None:

@@ -85,16 +85,10 @@ def test_truncated_file_is_refused(saved, tmp_path, load):
 
 
 @BOTH_LOADERS
-def test_other_version_is_refused(saved, tmp_path, load):
-    def bump(name, value):
-        if name != "metadata":
-            return value
-        meta = json.loads(str(value))
-        meta["format_version"] = 99
-        return np.str_(json.dumps(meta))
-
-    with pytest.raises(BundleError, match="version 99"):
-        load(_rewrite(saved, tmp_path / "v99.npz", bump))
+@pytest.mark.parametrize("version", [99, True, "1"])
+def test_other_version_is_refused(saved, tmp_path, load, version):
+    with pytest.raises(BundleError, match=f"version {version!r}, this tabow reads version 1"):
+        load(_rewrite(saved, tmp_path / "other.npz", _with_meta("format_version", version)))
 
 
 @BOTH_LOADERS
@@ -146,12 +140,29 @@ def test_a_bad_threshold_is_named(saved, tmp_path, load, key, value):
 
 
 @BOTH_LOADERS
-@pytest.mark.parametrize("key, value", [("window_lengths_s", [-1.0]), ("window_lengths_s", []),
-                                        ("window_lengths_s", [1.0, "2"]), ("window_lengths_s", 1.0),
-                                        ("fps", 0), ("fps", float("inf")), ("fps", True), ("adjacency", "none")])
-def test_bad_windows_frame_rate_or_adjacency_is_named(saved, tmp_path, load, key, value):
+@pytest.mark.parametrize("key, value", [
+    ("window_lengths_s", [-1.0]), ("window_lengths_s", []), ("window_lengths_s", [1.0, "2"]),
+    ("window_lengths_s", 1.0), ("fps", 0), ("fps", float("inf")), ("fps", True), ("fps", 5000),
+    ("adjacency", "none"), ("tau", 0), ("tau", "0.1"), ("omega", -1), ("input_power", -1), ("input_power", True),
+    ("featurizer_params", [])])
+def test_bad_windows_frame_rate_adjacency_or_decision_parameter_is_named(saved, tmp_path, load, key, value):
     with pytest.raises(BundleError, match=f"bad.npz.*{key} is"):
         load(_rewrite(saved, tmp_path / "bad.npz", _with_meta(key, value)))
+
+
+@BOTH_LOADERS
+@pytest.mark.parametrize("key", ["tau", "adjacency", "featurizer_params"])
+def test_missing_metadata_is_named(saved, tmp_path, load, key):
+    with pytest.raises(BundleError, match=f"bad.npz: model bundle metadata lacks {key}$"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta(key, None)))
+
+
+@BOTH_LOADERS
+@pytest.mark.parametrize("layout, problem", [("kinect-v9", "no mapping from layout 'kinect-v9'"),
+                                             ("coco-17", "no mapping from layout 'coco-17' to 'kinect-v1'")])
+def test_an_input_layout_that_cannot_reach_the_features_layout_is_named(saved, tmp_path, load, layout, problem):
+    with pytest.raises(BundleError, match=f"bad.npz.*{problem}"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta("input_layout", layout)))
 
 
 @BOTH_LOADERS
