@@ -133,14 +133,30 @@ def load_clip(path: str | Path) -> Clip:
         raise FormatError(f"not a readable clip file ({exc})", path) from exc
     try:
         return Clip(
-            positions=fields["positions"],
-            fps=float(fields["fps"]),
-            layout=str(fields["layout"]),
-            label=str(fields["label"]),
-            subject=str(fields["subject"]),
+            positions=_field(fields, "positions", "f", None, "an array of floats"),
+            fps=float(_field(fields, "fps", "fiu", 0, "a number")),
+            layout=str(_field(fields, "layout", "U", 0, "a string")),
+            label=str(_field(fields, "label", "U", 0, "a string")),
+            subject=str(_field(fields, "subject", "U", 0, "a string")),
             source=str(path),
-            valid=fields.get("valid"),
-            frame_labels=fields.get("frame_labels"),
+            valid=_field(fields, "valid", "b", 1, "a 1-d array of booleans"),
+            frame_labels=_field(fields, "frame_labels", "U", 1, "a 1-d array of strings"),
         )
-    except (KeyError, ValueError, TypeError) as exc:
+    except KeyError as exc:  # an unknown layout; str(KeyError) would quote the message
+        raise FormatError(str(exc.args[0]), path) from exc
+    except (ValueError, TypeError) as exc:
         raise FormatError(str(exc), path) from exc
+
+
+def _field(fields: dict[str, np.ndarray], key: str, kinds: str, ndim: int | None, expected: str,
+           ) -> np.ndarray | None:
+    """A clip file's array ``key`` (None when an optional one is absent), refused unless its dtype is of
+    ``kinds`` and it has ``ndim`` dimensions: a bool is not a frame rate, nor a number a label."""
+    value = fields.get(key)
+    if value is None:
+        return None
+    if value.dtype.kind not in kinds or (ndim is not None and value.ndim != ndim):
+        raise ValueError(f"{key} is a {value.ndim}-d {value.dtype} array; expected {expected}")
+    if key == "positions" and np.isinf(value).any():
+        raise ValueError("positions hold inf (a lost joint is NaN)")
+    return value

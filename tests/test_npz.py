@@ -56,3 +56,26 @@ def test_an_archive_opens_as_numpy_opens_it(tmp_path):
     np.savez(path, x=np.arange(3))
     with open_npz(path) as data:
         assert data.files == ["x"] and data["x"].tolist() == [0, 1, 2]
+
+
+CLIP = {"positions": np.zeros((5, 20, 3), np.float32), "fps": np.float64(30.0), "layout": np.str_("kinect-v1"),
+        "label": np.str_("squat"), "subject": np.str_("s1")}
+
+
+@pytest.mark.parametrize("key, value, problem", [
+    ("fps", np.bool_(True), "fps is a 0-d bool array; expected a number"),
+    ("fps", np.array([30.0, 60.0]), "fps is a 1-d float64 array; expected a number"),
+    ("label", np.array(["squat", "kick"]), "label is a 1-d <U5 array; expected a string"),
+    ("layout", np.float64(3.0), "layout is a 0-d float64 array; expected a string"),
+    ("layout", np.str_("kinect-v9"), "unknown layout 'kinect-v9'; known: .*kinect-v1.*"),
+    ("valid", np.arange(5), "valid is a 1-d int64 array; expected a 1-d array of booleans"),
+    ("frame_labels", np.arange(5), "frame_labels is a 1-d int64 array; expected a 1-d array of strings"),
+    ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN\)"),
+    ("positions", np.array(["a"]), "positions is a 1-d <U1 array; expected an array of floats"),
+])
+def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_field(tmp_path, key, value, problem):
+    np.savez(tmp_path / "clip.npz", **{**CLIP, key: value})
+    with pytest.raises(FormatError, match=f"clip.npz: {problem}$"):
+        load_clip(tmp_path / "clip.npz")
+    np.savez(tmp_path / "good.npz", **CLIP)
+    assert load_clip(tmp_path / "good.npz").label == "squat"
