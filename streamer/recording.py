@@ -28,7 +28,7 @@ from .errors import FormatError
 from .layouts import get_layout
 from .npz import open_npz
 from .outputs import check_output_file
-from .protocol import EndOfStream, FrameMessage
+from .protocol import MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 
 log = logging.getLogger(__name__)
@@ -311,7 +311,28 @@ def _read_stream(data: np.lib.npyio.NpzFile, k: int, name: str, path: Path) -> R
     bad = [key for key, ok in shapes.items() if not ok]
     if bad or stream.seq.ndim != 1:
         raise FormatError(f"stream {name}: arrays {bad or ['seq']} do not match {n} frames of {layout}", path)
+    _check_values(stream, path)
     return stream
+
+
+def _check_values(stream: RecordedStream, path: Path) -> None:
+    """Refuse a stream holding a frame the wire protocol would reject (``tabow record`` keeps only frames it
+    accepted, so such a file was altered or damaged), naming the frame."""
+    with np.errstate(invalid="ignore"):
+        magnitude = np.abs(stream.joints).max(axis=(1, 2), initial=0.0, where=~np.isnan(stream.joints))
+        conf_ok = (~stream.has_conf[:, None] | ((stream.conf >= 0) & (stream.conf <= 1))).all(axis=1)
+    checks = {
+        "a negative seq": stream.seq < 0,
+        "a time that is negative or not finite": ~(np.isfinite(stream.t) & (stream.t >= 0)),
+        f"a frame rate outside (0, {MAX_FPS:g}]": ~((stream.fps > 0) & (stream.fps <= MAX_FPS)),
+        f"a coordinate that is infinite or beyond {MAX_COORD_M:g} m": ~(magnitude <= MAX_COORD_M),
+        "a confidence outside [0, 1]": ~conf_ok,
+    }
+    for what, wrong in checks.items():
+        if wrong.any():
+            frame = int(np.flatnonzero(wrong)[0])
+            raise FormatError(f"stream {stream.stream}: frame {frame} (seq {stream.seq[frame]}) has {what}, which "
+                              "the protocol refuses", path)
 
 
 def _check_order(order: np.ndarray, streams: list[RecordedStream], path: Path) -> None:

@@ -10,6 +10,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -259,6 +260,34 @@ def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
                 "0.has_conf": np.zeros(2, bool), "0.eos_seq": np.int64(-1)})
     with pytest.raises(FormatError, match="joints"):
         read_recording(broken)
+
+
+def _one_stream_file(path: Path, change: Callable[[dict], None]) -> Path:
+    """A valid one-stream recording of 6 frames, with ``change`` applied to its arrays."""
+    arrays = {"format": np.str_("tabow-recording-1"), "streams": np.array(["s"]),
+              "order": np.stack([np.zeros(6, np.int64), np.arange(6)], axis=1), "0.layout": np.str_("coco-17"),
+              "0.seq": np.arange(6), "0.t": np.arange(6) / 30.0, "0.fps": np.full(6, 30.0),
+              "0.joints": np.ones((6, 17, 3), np.float32), "0.conf": np.ones((6, 17), np.float32),
+              "0.has_conf": np.ones(6, bool), "0.eos_seq": np.int64(-1)}
+    arrays["0.joints"][2] = np.nan  # a frame with no skeleton: valid
+    change(arrays)
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.mark.parametrize("key, index, value, what", [
+    ("0.t", 4, np.nan, "a time that is negative or not finite"), ("0.t", 4, -1.0, "a time that is negative"),
+    ("0.fps", 4, 0.0, "a frame rate outside"), ("0.fps", 4, 5000.0, "a frame rate outside"),
+    ("0.joints", (4, 0, 1), np.inf, "a coordinate that is infinite or beyond 100 m"),
+    ("0.joints", (4, 0, 1), 250.0, "a coordinate that is infinite or beyond 100 m"),
+    ("0.conf", (4, 3), 1.5, "a confidence outside"), ("0.seq", 4, -2, "a negative seq"),
+])
+def test_a_recording_holding_a_frame_the_protocol_refuses_is_refused_naming_the_frame(tmp_path, key, index, value,
+                                                                                    what):
+    assert len(read_recording(_one_stream_file(tmp_path / "good.npz", lambda a: None)).streams[0].t) == 6
+    path = _one_stream_file(tmp_path / "bad.npz", lambda a: a[key].__setitem__(index, value))
+    with pytest.raises(FormatError, match=f"bad.npz: stream s: frame 4 .*{what}"):
+        read_recording(path)
 
 
 @pytest.mark.parametrize("name, error, says", [
