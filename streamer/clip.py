@@ -132,8 +132,11 @@ def load_clip(path: str | Path) -> Clip:
     except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise FormatError(f"not a readable clip file ({exc})", path) from exc
     try:
+        positions = _field(fields, "positions", "f", None, "an array of floats")
+        if np.isinf(positions).any():
+            raise ValueError("positions hold inf (a lost joint is NaN)")
         return Clip(
-            positions=_field(fields, "positions", "f", None, "an array of floats"),
+            positions=positions,
             fps=float(_field(fields, "fps", "fiu", 0, "a number")),
             layout=str(_field(fields, "layout", "U", 0, "a string")),
             label=str(_field(fields, "label", "U", 0, "a string")),
@@ -157,6 +160,4 @@ def _field(fields: dict[str, np.ndarray], key: str, kinds: str, ndim: int | None
         return None
     if value.dtype.kind not in kinds or (ndim is not None and value.ndim != ndim):
         raise ValueError(f"{key} is a {value.ndim}-d {value.dtype} array; expected {expected}")
-    if key == "positions" and np.isinf(value).any():
-        raise ValueError("positions hold inf (a lost joint is NaN)")
     return value

@@ -47,6 +47,8 @@ MODELS = ("coco-17", "blazepose-33")
 # HubAI keypoint models known to emit the layout's joints in its order.
 DEFAULT_MODEL_IDS = {"coco-17": "luxonis/yolov8-nano-pose-estimation:coco-512x288"}
 _AXES = np.asarray([-1e-3, 1e-3, 1e-3], np.float32)
+# Keypoints the network is less sure of are sent as lost joints (NaN).
+DEFAULT_MIN_CONFIDENCE = 0.3
 
 
 class NoDeviceError(RuntimeError):
@@ -73,7 +75,7 @@ def find_device() -> Any:
 
 
 def keypoints_to_frame(detections: Any, layout: str, stream_prefix: str, seq: int, t: float,
-                       fps: float = 30.0, min_confidence: float = 0.3) -> list[FrameMessage]:
+                       fps: float = 30.0, min_confidence: float = DEFAULT_MIN_CONFIDENCE) -> list[FrameMessage]:
     """Convert one ``dai.SpatialImgDetections`` into one frame per detected person.
 
     Parameters
@@ -188,7 +190,7 @@ class DepthAISource(FrameSource):
     speed = 0.0
 
     def __init__(self, model: str = "coco-17", camera: str = "oak", fps: float = 30.0,
-                 model_id: str | None = None, min_confidence: float = 0.3, timeout_s: float = 2.0,
+                 model_id: str | None = None, min_confidence: float = DEFAULT_MIN_CONFIDENCE, timeout_s: float = 2.0,
                  tracker: PersonTracker | None = None):
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")

@@ -21,8 +21,8 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, joint_confidence, non_negative_number, null_threshold, positive_int, positive_number,
-    recording_path, replay_speed, still_threshold,
+    concentration_power, decision_rate, joint_confidence, non_negative_number, null_threshold, positive_int,
+    positive_number, recording_path, replay_speed, still_threshold,
 )
 
 if TYPE_CHECKING:
@@ -306,8 +306,9 @@ def cmd_camera(args: argparse.Namespace) -> int:
 
     secure = client_keys(args)
     try:
+        confidence = {} if args.min_confidence is None else {"min_confidence": args.min_confidence}
         source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id,
-                               min_confidence=args.min_confidence).open()
+                               **confidence).open()
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
@@ -386,7 +387,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--min-joint-confidence", type=joint_confidence, default=0.0, metavar="C",
                    help="a joint whose frame gives it a confidence (the protocol's conf) below C is lost, as a "
                         "NaN joint is: filled from the frames before while few are lost (default 0: the "
-                        "coordinates alone; tabow camera already sends its joints below 0.3 as NaN)")
+                        "coordinates alone; tabow camera sends those below its --min-confidence as NaN itself)")
     p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live")
     p.add_argument("--max-window-mib", type=positive_number, default=ServerLimits.max_window_bytes / 2**20,
@@ -450,7 +451,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--fps", type=positive_number, default=30.0,
                    help="camera frame rate (default 30; frames state the rate the pose network delivers once it "
                         "is measured)")
-    p.add_argument("--min-confidence", type=joint_confidence, default=0.3, metavar="C",
-                   help="send a keypoint the network is less sure of than C as lost (NaN; default 0.3)")
+    p.add_argument("--min-confidence", type=joint_confidence, metavar="C",
+                   help="send a keypoint the network is less sure of than C as lost (NaN; default: the source's, "
+                        "0.3)")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
