@@ -201,3 +201,38 @@ def test_health_queue_depth_is_bounded(bundle):
     health = srv.health()
     assert health["queue_depth"] == 8 and health["overflow"] == 42
     assert np.isfinite(health["latency_ms_mean"])
+
+
+def test_the_confidence_floor_holds_over_the_wire(bundle, context):
+    """Frames whose unsure hand is wrong, sent with its conf, are answered as the same frames with the hand NaN."""
+    clip = generated_stream()
+    conf = np.ones(20, np.float32)
+    conf[7] = 0.1
+    unsure, lost = [], []
+    for k, positions in enumerate(clip.positions[:120]):
+        wrong, missing = positions.copy(), positions.copy()
+        if k % 3 == 1:
+            wrong[7] += 0.8
+            missing[7] = np.nan
+        unsure.append(FrameMessage("cam/0", k, k / FPS, "kinect-v1", wrong, FPS, conf if k % 3 == 1 else None))
+        lost.append(FrameMessage("cam/0", k, k / FPS, "kinect-v1", missing, FPS))
+
+    def served(frames):
+        srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                                min_joint_confidence=0.3)
+        with srv.serve_in_thread():
+            results = subscriber(context, srv.results_address)
+            pub = publisher(context, srv.frames_address)
+            wait_connected(pub, results, srv)
+            for frame in frames:
+                pub.send(encode_frame(frame))
+            messages = read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == len(frames)
+                                                         for t, p in m))
+            filled = [p["counters"] for t, p in messages if t == "health"][-1]["filled"]
+            pub.close()
+            results.close()
+        return [(p["seq"], p["label"], round(p["confidence"], 6)) for t, p in messages if t == "result.cam/0"], filled
+
+    got, filled = served(unsure)
+    assert len(got) > 20 and filled == 40
+    assert (got, filled) == served(lost)
