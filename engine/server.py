@@ -109,7 +109,8 @@ class RecognitionServer:
         Message size, stream count and per-stream window memory bounds.
     curve_keys : str, Path or ServerKeys, optional
         Key directory (see :mod:`tabow.engine.curve`): authenticate and
-        encrypt both sockets.  Without it, bind only to loopback.
+        encrypt both sockets.  Without it, an endpoint that is not loopback is
+        bound with a warning: anyone who reaches it can inject frames and read results.
     **recognizer_options
         Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.
         ZeroMQ delivers one publisher's messages in order, so a seq going

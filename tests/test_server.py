@@ -236,3 +236,14 @@ def test_the_confidence_floor_holds_over_the_wire(bundle, context):
     got, filled = served(unsure)
     assert len(got) > 20 and filled == 40
     assert (got, filled) == served(lost)
+
+
+def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle, caplog):
+    for frames, exposed in (("tcp://0.0.0.0:*", True), (ANY_PORT, False)):
+        caplog.clear()
+        srv = RecognitionServer(bundle, frames, ANY_PORT, poll_ms=20)
+        with caplog.at_level("WARNING", logger="tabow.engine.server"), srv.serve_in_thread():
+            assert srv.frames_address is not None
+        warned = [r.getMessage() for r in caplog.records if "not loopback" in r.getMessage()]
+        assert warned == ([f"{frames} is not loopback and has no CURVE keys: anyone who reaches it can inject "
+                           "frames and read results (use --curve-keys)"] if exposed else [])
