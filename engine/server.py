@@ -36,6 +36,7 @@ from typing import Any
 
 import zmq
 
+from tabow.streamer.endpoints import warn_if_exposed
 from tabow.streamer.protocol import (
     FRAME_PREFIX,
     EndOfStream,
@@ -315,12 +316,9 @@ class RecognitionServer:
                            limit / 2**20)
 
     def _warn_if_exposed(self) -> None:
-        if self.curve is not None:
-            return
-        for endpoint in (self.frames_endpoint, self.results_endpoint):
-            if not endpoint.startswith(("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ipc://", "inproc://")):
-                logger.warning("%s is not loopback and has no CURVE keys: anyone who reaches it can inject "
-                               "frames and read results (use --curve-keys)", endpoint)
+        if self.curve is None:
+            for endpoint in (self.frames_endpoint, self.results_endpoint):
+                warn_if_exposed(endpoint, logger)
 
     def _socket(self, context: zmq.Context, kind: int, endpoint: str, linger_ms: int) -> zmq.Socket:
         sock = context.socket(kind)

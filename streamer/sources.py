@@ -17,6 +17,7 @@ import numpy as np
 import zmq
 
 from .clip import Clip
+from .endpoints import warn_if_exposed
 from .protocol import EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -202,6 +203,8 @@ class ZmqFrameSource(FrameSource):
         if secure is not None:
             secure(self._socket)
         if bind:
+            if secure is None:
+                warn_if_exposed(endpoint, log, "send it frames")
             self._socket.bind(endpoint)
             self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
         else:

@@ -239,11 +239,17 @@ def test_the_confidence_floor_holds_over_the_wire(bundle, context):
 
 
 def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle, caplog):
+    from tabow.streamer.sources import ZmqFrameSource
+
     for frames, exposed in (("tcp://0.0.0.0:*", True), (ANY_PORT, False)):
         caplog.clear()
         srv = RecognitionServer(bundle, frames, ANY_PORT, poll_ms=20)
-        with caplog.at_level("WARNING", logger="tabow.engine.server"), srv.serve_in_thread():
-            assert srv.frames_address is not None
+        with caplog.at_level("WARNING"):
+            with srv.serve_in_thread():
+                assert srv.frames_address is not None
+            with ZmqFrameSource(frames, bind=True) as recorder:  # what tabow record binds
+                assert recorder.endpoint != frames
         warned = [r.getMessage() for r in caplog.records if "not loopback" in r.getMessage()]
-        assert warned == ([f"{frames} is not loopback and has no CURVE keys: anyone who reaches it can inject "
-                           "frames and read results (use --curve-keys)"] if exposed else [])
+        start = f"{frames} is not loopback and has no CURVE keys: anyone who reaches it can"
+        assert warned == ([f"{start} inject frames and read results (use --curve-keys)",
+                           f"{start} send it frames (use --curve-keys)"] if exposed else [])
