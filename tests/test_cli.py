@@ -104,6 +104,21 @@ def test_eval_and_train_take_the_clips_in_the_cameras_layout(tmp_path, capsys):
         main(["train", "clips", "--data", str(other), "--layout", "coco-17", "--out", str(tmp_path / "m.npz")])
 
 
+def test_a_folder_mixing_layouts_is_refused_naming_the_layouts_they_all_reach_and_trains_in_one(tmp_path):
+    folder = _library_folder(tmp_path / "clips", 1, 2)
+    for k, clip in enumerate(MotionGenerator("hdm05", seed=4).library(n_per_class=1, n_subjects=2)):
+        save_clip(folder / f"hdm05_{k}.npz", clip)
+    model = tmp_path / "model.npz"
+    with pytest.raises(SystemExit, match=r"tabow train: the clips are in several layouts \(7 hdm05, 7 kinect-v1\); "
+                                         "--layout L re-expresses them in one: coco-17$"):
+        main(["train", "clips", "--data", str(folder), "--out", str(model)])
+    main(["train", "clips", "--data", str(folder), "--layout", "coco-17", "--out", str(model), "--words", "16"])
+    assert ModelBundle.load(model).input_layout == "coco-17" and len(ModelBundle.load(model).library.clip_ids) == 14
+    kinect = _library_folder(tmp_path / "kinect", 1, 2)
+    main(["train", "clips", "--data", str(kinect), "--layout", "msr-action3d", "--out", str(model), "--words", "16"])
+    assert ModelBundle.load(model).input_layout == "msr-action3d"
+
+
 def test_convert_keeps_every_clip_of_a_folder_whose_subfolders_repeat_a_name(tmp_path, capsys):
     folder = tmp_path / "clips"
     library = MotionGenerator(seed=4).library(n_per_class=1, n_subjects=2)[:3]

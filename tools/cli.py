@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
@@ -15,6 +16,7 @@ import threadpoolctl
 import zmq
 
 from tabow.streamer.errors import FormatError
+from tabow.streamer.layouts import LAYOUTS, mapping
 from tabow.tools import arguments, bench, demo, keys, live, model_summary, protocols
 
 if TYPE_CHECKING:
@@ -138,8 +140,15 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def in_layout(clips: list, layout: str | None, command: str) -> list:
     """``--layout``: the clips re-expressed in ``layout`` (None: as they are); a one-line refusal when no mapping
-    leads there."""
+    leads there, or when the clips are in several layouts and none is given (naming those all of them reach)."""
     if layout is None:
+        found = Counter(clip.layout for clip in clips)
+        if len(found) > 1:
+            common = [name for name in sorted(LAYOUTS) if all(reaches(source, name) for source in found)]
+            raise SystemExit(f"tabow {command}: the clips are in several layouts ("
+                             + ", ".join(f"{n} {name}" for name, n in sorted(found.items()))
+                             + "); --layout L re-expresses them in one: "
+                             + (", ".join(common) if common else "none is reached from all of them"))
         return clips
     try:
         return [clip.in_layout(layout) for clip in clips]
@@ -147,8 +156,18 @@ def in_layout(clips: list, layout: str | None, command: str) -> list:
         raise SystemExit(f"tabow {command}: {exc.args[0]}") from None
 
 
-LAYOUT_HELP = ("the clips re-expressed in this layout, the one a model then takes: coco-17 for `tabow camera` "
-               "(the face points are the clips' head)")
+def reaches(source: str, target: str) -> bool:
+    """Whether clips in layout ``source`` can be re-expressed in ``target``."""
+    try:
+        mapping(source, target)
+    except KeyError:
+        return False
+    return True
+
+
+LAYOUT_HELP = ("the clips re-expressed in this layout (one a mapping reaches from theirs), the one a model then "
+               "takes: coco-17 for `tabow camera` (the face points are the clips' head), or one layout for a "
+               "folder that mixes them")
 
 
 def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
@@ -415,7 +434,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
     p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
     add_up_argument(p)
-    p.add_argument("--layout", choices=["coco-17"], help=f"train on {LAYOUT_HELP}")
+    p.add_argument("--layout", choices=sorted(LAYOUTS), help=f"train on {LAYOUT_HELP}")
     p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
@@ -447,7 +466,8 @@ def add_eval_parser(sub) -> None:
     add_up_argument(p)
     p.add_argument("--protocol", help="hdm05: cross-actor | random | replay (test clips through the live engine); "
                                       "msr-action3d: as-cross-subject | cross-subject")
-    p.add_argument("--layout", choices=["coco-17"], help=f"clip protocols: train and test on {LAYOUT_HELP}")
+    p.add_argument("--layout", choices=sorted(LAYOUTS),
+                   help=f"clip protocols: train and test on {LAYOUT_HELP}")
     p.add_argument("--json", type=arguments.output_file(), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
     p.add_argument("--random-state", type=arguments.whole_number, default=0,
