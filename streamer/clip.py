@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import zipfile
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -97,6 +98,26 @@ class Clip:
     def valid_mask(self) -> np.ndarray:
         """The ``valid`` mask, or all-True when the clip has none."""
         return np.ones(self.n_frames, dtype=bool) if self.valid is None else self.valid
+
+
+def back_to_back(clips: Sequence[Clip], source: str = "") -> Clip:
+    """One continuous recording of ``clips`` played one after another, each frame labelled with its clip's
+    label (or its own frame label, for a recording among them).
+
+    Raises
+    ------
+    ValueError
+        No clips, or clips of different layouts or frame rates (named), which one stream cannot hold.
+    """
+    if not clips:
+        raise ValueError("no clips to play back to back")
+    for what, values in (("layouts", [c.layout for c in clips]), ("frame rates", [c.fps for c in clips])):
+        if len(set(values)) > 1:
+            found = ", ".join(f"{value:g}" if isinstance(value, float) else value for value in sorted(set(values)))
+            raise ValueError(f"the clips are in several {what} ({found}); one stream holds one")
+    labels = [c.frame_labels if c.frame_labels is not None else np.full(c.n_frames, c.label) for c in clips]
+    return Clip(np.concatenate([c.positions for c in clips]), clips[0].fps, clips[0].layout, source=source,
+                valid=np.concatenate([c.valid_mask() for c in clips]), frame_labels=np.concatenate(labels))
 
 
 def save_clip(path: str | Path, clip: Clip) -> None:

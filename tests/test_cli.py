@@ -774,3 +774,28 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
 def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp_path):
     with pytest.raises(SystemExit, match=f"no HDM05 clips of bd, bk, dg in {tmp_path}"):
         main(["demo", "--data", str(tmp_path)])
+
+
+def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
+    from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
+    from tabow.tools.live import replay_source
+    from zmq_capture import Capture
+
+    folder = _library_folder(tmp_path / "clips", 1, 1)
+    clips = [load_clip(p) for p in sorted(folder.glob("*.npz"))]
+    clips[1].valid[3] = False
+    save_clip(sorted(folder.glob("*.npz"))[1], clips[1])
+    with Capture(eos_count=1) as capture:
+        assert main(["replay", str(folder), "--to", capture.endpoint, "--speed", "0", "--stream", "lib"]) == 0
+        capture.wait()
+    messages = [decode(m) for m in capture.messages]
+    frames = [m for m in messages if isinstance(m, FrameMessage)]
+    assert [f.seq for f in frames] == list(range(sum(c.n_frames for c in clips)))
+    assert isinstance(messages[-1], EndOfStream) and {f.stream for f in frames} == {"lib"}
+    np.testing.assert_array_equal(np.stack([f.joints for f in frames])[:clips[0].n_frames], clips[0].positions)
+    assert np.isnan(frames[clips[0].n_frames + 3].joints).all()  # an invalid frame is sent as lost tracking
+    played = replay_source(str(folder), 0.0, False, "lib").clip
+    assert list(played.frame_labels[[0, clips[0].n_frames]]) == [clips[0].label, clips[1].label]
+    save_clip(folder / "zz_fast.npz", dataclasses.replace(clips[0], fps=60.0))
+    with pytest.raises(SystemExit, match=r"clips: the clips are in several frame rates \(30, 60\); one stream holds one"):
+        replay_source(str(folder), 0.0, False, "lib")

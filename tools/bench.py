@@ -34,7 +34,7 @@ import numpy as np
 import zmq
 
 from tabow.engine.limits import ServerLimits
-from tabow.streamer.clip import Clip
+from tabow.streamer.clip import Clip, back_to_back
 
 from . import arguments, faults, stress
 
@@ -118,9 +118,7 @@ def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
     bundle = train_bundle(train, TrainConfig())
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(6 if quick else 30, len(test)), replace=False)]
-    stream = Clip(np.concatenate([c.positions for c in picked]), picked[0].fps, picked[0].layout,
-                  source="hdm05 test actors",
-                  frame_labels=np.concatenate([np.full(c.n_frames, c.label) for c in picked]))
+    stream = back_to_back(picked, source="hdm05 test actors")
     return BenchSetup(bundle, stream, f"HDM05 (train {len(train)} clips of bd, bk, dg; stream {len(picked)} "
                       f"clips of mm, tr)", bundle.metadata["timings"], list(train))
 

@@ -23,7 +23,7 @@ import msgpack
 import numpy as np
 import zmq
 
-from tabow.streamer.clip import Clip
+from tabow.streamer.clip import Clip, back_to_back
 from tabow.models.serving import ServingSettings
 from tabow.tools.arguments import null_threshold, positive_int, replay_speed, still_threshold, whole_number
 from tabow.tools.live import with_still_threshold
@@ -71,9 +71,7 @@ def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> Dem
                              "their HDM_<actor>.asf); --dataset cmu-mocap6 streams a CMU take instead")
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(n_clips, len(test)), replace=False)]
-    positions = np.concatenate([c.positions for c in picked])
-    labels = np.concatenate([np.full(c.n_frames, c.label) for c in picked])
-    stream = Clip(positions, picked[0].fps, picked[0].layout, source="hdm05 test actors", frame_labels=labels)
+    stream = back_to_back(picked, source="hdm05 test actors")
     description = f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr"
     return DemoPlan(train, stream, description, demo_train_config(words or DEMO_WORDS))
 

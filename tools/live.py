@@ -113,6 +113,8 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     path = Path(source)
     if not path.exists():
         raise SystemExit(f"tabow replay: {path} does not exist")
+    if path.is_dir():
+        return ClipSource(folder_back_to_back(path), stream, speed, loop)
     if path.suffix == ".npz":
         with open_npz(path) as data:
             is_clip = "positions" in data.files
@@ -124,6 +126,20 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
                              "recorded)")
         return recording
     return ClipSource(read_dataset_file(path, up), stream, speed, loop)
+
+
+def folder_back_to_back(folder: Path):
+    """The project's clips and recordings under ``folder``, in path order, as one stream played back to back."""
+    from tabow.streamer.clip import back_to_back
+    from tabow.streamer.datasets import load_clip_folder
+
+    clips = load_clip_folder(folder)
+    if not clips:
+        raise SystemExit(f"tabow replay: {folder} holds no .npz clip or recording (tabow convert writes them)")
+    try:
+        return back_to_back(clips, source=str(folder))
+    except ValueError as exc:
+        raise SystemExit(f"tabow replay: {folder}: {exc}") from None
 
 
 def read_dataset_file(path: Path, up: str | None = None):
@@ -399,8 +415,9 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")
-    p.add_argument("source", help="a .npz clip or recording, a dataset file (.amc, .c3d, _skeleton3D.txt, an "
-                                  "MSRC-12 .csv[.xz] or its .tagstream), or 'generated'")
+    p.add_argument("source", help="a .npz clip or recording, a folder of them (played back to back as one "
+                                  "stream), a dataset file (.amc, .c3d, _skeleton3D.txt, an MSRC-12 .csv[.xz] or "
+                                  "its .tagstream), or 'generated'")
     p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible")
