@@ -796,6 +796,11 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     assert np.isnan(frames[clips[0].n_frames + 3].joints).all()  # an invalid frame is sent as lost tracking
     played = replay_source(str(folder), 0.0, False, "lib").clip
     assert list(played.frame_labels[[0, clips[0].n_frames]]) == [clips[0].label, clips[1].label]
+    from engine_support import small_bundle
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    with pytest.raises(SystemExit, match="model.npz is a model bundle, not a clip or recording"):
+        replay_source(str(model), 0.0, False, "lib")
     save_clip(folder / "zz_fast.npz", dataclasses.replace(clips[0], fps=60.0))
     with pytest.raises(SystemExit, match=r"clips: the clips are in several frame rates \(30, 60\); one stream holds one"):
         replay_source(str(folder), 0.0, False, "lib")

@@ -117,7 +117,10 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
         return ClipSource(folder_back_to_back(path), stream, speed, loop)
     if path.suffix == ".npz":
         with open_npz(path) as data:
-            is_clip = "positions" in data.files
+            is_clip, is_model = "positions" in data.files, "metadata" in data.files
+        if is_model:
+            raise SystemExit(f"tabow replay: {path} is a model bundle, not a clip or recording (tabow serve --model "
+                             "takes it)")
         if is_clip:
             return ClipSource(load_clip(path), stream, speed, loop)
         recording = RecordingSource(path, speed, loop)
