@@ -777,6 +777,7 @@ def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp
 
 
 def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
+    from engine_support import small_bundle
     from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
     from tabow.tools.live import replay_source
     from zmq_capture import Capture
@@ -796,8 +797,6 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     assert np.isnan(frames[clips[0].n_frames + 3].joints).all()  # an invalid frame is sent as lost tracking
     played = replay_source(str(folder), 0.0, False, "lib").clip
     assert list(played.frame_labels[[0, clips[0].n_frames]]) == [clips[0].label, clips[1].label]
-    from engine_support import small_bundle
-
     model = small_bundle().save(tmp_path / "model.npz")
     with pytest.raises(SystemExit, match="model.npz is a model bundle, not a clip or recording"):
         replay_source(str(model), 0.0, False, "lib")
