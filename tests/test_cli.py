@@ -759,6 +759,33 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     assert f"tabow inspect: {broken}" in err and f"{plain}: tabow-model 1" in out
 
 
+def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
+    from tabow.streamer.recording import RecordedStream, Recording, save_recording
+
+    clip = MotionGenerator("kinect-v1", fps=30.0, seed=2).stream(["squat", "punch"], idle_s=(1.0, 1.0))
+    clip.valid = np.ones(clip.n_frames, bool)
+    clip.valid[:3] = False
+    clip.positions[10, 4] = np.nan
+    save_clip(tmp_path / "take.npz", clip)
+    n = 8
+    stream = RecordedStream("cam/0", "coco-17", np.array([0, 1, 2, 5, 6, 7, 8, 9]), np.arange(n) / 30.0,
+                            np.full(n, 30.0), np.ones((n, 17, 3), np.float32), np.ones((n, 17), np.float32),
+                            np.zeros(n, bool), eos_seq=10)
+    stream.joints[4] = np.nan
+    order = np.stack([np.zeros(n + 1, np.int64), np.arange(n + 1)], axis=1)
+    save_recording(tmp_path / "session.npz", Recording([stream], order))
+    assert main(["inspect", str(tmp_path / "take.npz"), str(tmp_path / "session.npz")]) == 0
+    text = capsys.readouterr().out
+    assert f"take.npz: clip, layout kinect-v1, {clip.n_frames} frames at 30 fps ({clip.duration:.1f} s); no label, " \
+           f"subject {clip.subject!r}\n  lost tracking in 3 frames, some joints lost in 1\n" in text
+    seconds = {name: (clip.frame_labels == name).sum() / 30.0 for name in ("", "punch", "squat")}
+    assert f"frame labels: (no action) {seconds['']:.1f} s, punch {seconds['punch']:.1f} s" in text
+    assert "session.npz: recording of 1 stream(s)\n  cam/0: layout coco-17, 8 frames at 30 fps (0.2 s), 2 dropped, " \
+           "lost tracking in 1, ended" in text
+    assert main(["inspect", "--json", str(tmp_path / "session.npz")]) == 0
+    assert json.loads(capsys.readouterr().out)["streams"][0]["dropped"] == 2
+
+
 def test_replay_names_what_it_cannot_stream(tmp_path):
     from tabow.tools.live import read_dataset_file
 

@@ -1,4 +1,5 @@
-"""``tabow inspect MODEL``: what a model bundle holds and how it will be served, without serving it.
+"""``tabow inspect MODEL``: what a model bundle holds and how it will be served, without serving it (clip files
+and recordings: :mod:`tabow.tools.data_summary`).
 
 Someone wiring a camera to a model needs its input layout, classes, window
 lengths, thresholds and serving settings before the first frame; someone
@@ -12,11 +13,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tabow.models.bundle_file import BundleError, BundleParts, read_parts
+from tabow.models.bundle_file import BundleParts, read_parts
 from tabow.models.serving import ServingSettings
+from tabow.streamer.errors import FormatError
 
 
 def summary(path: str | Path) -> dict[str, Any]:
@@ -79,21 +83,43 @@ def describe(info: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def inspected(path: str | Path) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    """The summary of a model bundle, clip file or recording at ``path``, and what describes it for a person;
+    raises ``FormatError`` (``BundleError`` for a bundle) as loading the file does."""
+    from tabow.streamer.npz import open_npz
+    from tabow.tools import data_summary
+
+    try:
+        with open_npz(Path(path)) as data:
+            files = set(data.files)
+    except FormatError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
+    if "positions" in files:
+        return data_summary.clip_summary(path), data_summary.describe_clip
+    if "format" in files and "metadata" not in files:
+        return data_summary.recording_summary(path), data_summary.describe_recording
+    return summary(path), describe
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     status = 0
-    for path in args.models:
+    for path in args.files:
         try:
-            info = summary(path)
-        except BundleError as exc:
+            info, describer = inspected(path)
+        except FormatError as exc:
             print(f"tabow inspect: {exc}", file=sys.stderr)
             status = 1
             continue
-        print(json.dumps(info) if args.json else describe(info))
+        print(json.dumps(info) if args.json else describer(info))
     return status
 
 
 def add_parser(sub) -> None:
-    p = sub.add_parser("inspect", help="say what a model bundle holds and how tabow serve will serve it")
-    p.add_argument("models", nargs="+", metavar="MODEL", help="model bundles (.npz) from tabow train")
-    p.add_argument("--json", action="store_true", help="one JSON object per model instead of text")
+    p = sub.add_parser("inspect", help="say what a model bundle holds and how tabow serve will serve it, or what a "
+                                       "clip file or recording holds")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="model bundles from tabow train, clip files, recordings from tabow record (.npz)")
+    p.add_argument("--json", action="store_true", help="one JSON object per file instead of text")
     p.set_defaults(func=cmd_inspect)
