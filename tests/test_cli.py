@@ -749,7 +749,8 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     assert "serving settings: none (the engine's defaults)" in text and "null threshold 0.1," in text
     assert main(["inspect", "--json", str(served)]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["serving"] == {"decision_rate_hz": 30.0, "enter": 1} and info["null_threshold"] == 0.1
+    assert info["kind"] == "model" and info["serving"] == {"decision_rate_hz": 30.0, "enter": 1}
+    assert info["null_threshold"] == 0.1
     assert info["n_words"] == bundle.n_words and info["window_lengths_s"] == list(bundle.window_lengths_s)
     # A broken file is named, and the others are still described.
     broken = tmp_path / "broken.npz"

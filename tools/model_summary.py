@@ -31,6 +31,7 @@ def summary(path: str | Path) -> dict[str, Any]:
     data = extra.get("training_data", {})
     return {
         "path": str(path),
+        "kind": "model",
         "format": f"{meta['format']} {meta['format_version']}",
         "input_layout": frame.input_layout,
         "classes": [str(c) for c in parts.classifier.classes],
