@@ -75,7 +75,9 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     folder = _library_folder(tmp_path / "clips", 3, 3)
     converted = tmp_path / "converted"
     main(["convert", "clips", "--data", str(folder), "--out", str(converted)])
-    assert len(list(converted.glob("*.npz"))) == 21
+    assert len(list(converted.glob("*.npz"))) == 21 and capsys.readouterr().out == f"wrote 21 clips to {converted}\n"
+    main(["convert", "clips", "--data", str(folder), "--out", str(converted)])
+    assert capsys.readouterr().out == f"wrote 21 clips to {converted}, replacing 21 files of the same names\n"
     assert load_clip(next(converted.glob("*.npz"))).layout == "kinect-v1"
     model = tmp_path / "model.npz"
     main(["train", "clips", "--data", str(converted), "--out", str(model), "--words", "16", "--windows", "1.0",
@@ -829,5 +831,6 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     with pytest.raises(SystemExit, match="model.npz is a model bundle, not a clip or recording"):
         replay_source(str(model), 0.0, False, "lib")
     save_clip(folder / "zz_fast.npz", dataclasses.replace(clips[0], fps=60.0))
-    with pytest.raises(SystemExit, match=r"clips: the clips are in several frame rates \(30, 60\); one stream holds one"):
+    with pytest.raises(SystemExit, match=r"clips: the clips are in several frame rates \(30, 60\); one stream "
+                                         "holds one"):
         replay_source(str(folder), 0.0, False, "lib")

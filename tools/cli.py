@@ -354,10 +354,13 @@ def cmd_convert(args: argparse.Namespace) -> int:
 
     clips = load_clips(args.dataset, args.data, args.subjects, args.up)
     out = Path(args.out)
+    replaced = 0
     for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
         (out / name).parent.mkdir(parents=True, exist_ok=True)
+        replaced += (out / name).exists()
         save_clip(out / name, clip)
-    print(f"wrote {len(clips)} clips to {out}")
+    print(f"wrote {len(clips)} clips to {out}"
+          + (f", replacing {replaced} files of the same names" if replaced else ""))
     return 0
 
 
