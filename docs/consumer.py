@@ -31,7 +31,8 @@ def describe(topic: str, msg: dict) -> str:
     """One human-readable line for a result or health message."""
     if topic == "health":
         return "health " + " ".join(f"{k}={v}" for k, v in sorted(msg["counters"].items()))
-    label = msg["label"] if msg["label"] is not None else "(no action)"
+    # A server before `why` does not send it: a missing one is no reason given.
+    label = msg["label"] if msg["label"] is not None else f"(no action{': ' + msg['why'] if msg.get('why') else ''})"
     neighbours = ", ".join(f"{n['clip']}[{n['label']}] chi2={n['chi2']:.3f}" for n in msg["neighbors"])
     event = f" event={msg['event']}" if msg.get("event") else ""
     return (f"{msg['stream']} seq={msg['seq']} label={label} confidence={msg['confidence']:.2f}"

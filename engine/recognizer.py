@@ -137,6 +137,9 @@ class Decision:
     still : bool
         The body hardly moved over the shortest window (only with the bundle's ``still_threshold``), so
         ``raw_label`` is None whatever the scores say.
+    rejected : str or None
+        Why ``raw_label`` is None: ``"still"``, ``"null-class"``, ``"below-threshold"`` or ``"veto"``
+        (the first that holds, in that order); None when it names a class.
     """
 
     stream: str
@@ -153,9 +156,18 @@ class Decision:
     evidence: tuple[float, ...] = ()
     concentration: float = 0.0
     still: bool = False
+    rejected: str | None = None
+
+    @property
+    def why(self) -> str | None:
+        """Why the smoothed label is None (``rejected``, or ``"settling"`` while the hysteresis has not yet
+        adopted the class this decision names); None when there is a label."""
+        if self.label is not None:
+            return None
+        return self.rejected if self.raw_label is None else "settling"
 
     def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
-        """Wire results: one per event (an ``end`` carries the ended label), else one."""
+        """Wire results: one per event (an ``end`` carries the ended label), else one (with ``why``)."""
         base = dict(
             stream=self.stream,
             seq=self.seq,
@@ -167,7 +179,7 @@ class Decision:
             latency_ms=latency_ms,
         )
         if not self.events:
-            return [ResultMessage(label=self.label, event=None, **base)]
+            return [ResultMessage(label=self.label, event=None, why=self.why, **base)]
         return [ResultMessage(label=e.label, event=e.kind, **base) for e in self.events]
 
 
@@ -616,11 +628,8 @@ class StreamRecognizer:
             classes = [self._class_names[k] for k in order.tolist()]
         if self.concentration_power != 1.0:
             confidence = margin_confidence(proba, concentration ** self.concentration_power)
-        threshold = self.bundle.null_threshold
-        still = self._is_still()
-        known = (threshold is None or confidence >= threshold) and not still and classes[0] not in self._null_classes \
-            and not (self.neighbor_veto and neighbor_vetoes(classes[0], neighbors))
-        raw = classes[0] if known else None
+        rejected = self._rejection(classes[0], confidence, neighbors)
+        raw = classes[0] if rejected is None else None
         smoothed = self._smoother.update(raw, confidence, t=frame.t)
         length = len(self._windows[best])
         return Decision(
@@ -637,8 +646,22 @@ class StreamRecognizer:
             events=smoothed.events,
             evidence=evidence,
             concentration=concentration,
-            still=still,
+            still=rejected == "still",
+            rejected=rejected,
         )
+
+    def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any]) -> str | None:
+        """Why a decision naming ``best`` with ``confidence`` says no action (see ``Decision.rejected``)."""
+        threshold = self.bundle.null_threshold
+        if self._is_still():
+            return "still"
+        if best in self._null_classes:
+            return "null-class"
+        if threshold is not None and confidence < threshold:
+            return "below-threshold"
+        if self.neighbor_veto and neighbor_vetoes(best, neighbors):
+            return "veto"
+        return None
 
 
 class Engine:

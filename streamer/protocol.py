@@ -35,6 +35,10 @@ MAX_COORD_M = 100.0
 MAX_FPS = 1000.0
 MAX_SEQ = (1 << 63) - 1
 EVENTS = ("start", "end", "action")
+# Why a result names no action: the body hardly moves, the classifier named a no-action class (MSRC-12's
+# background), the confidence is below the null threshold, the nearest library clip vetoed the class, or a
+# label is named but not yet adopted by the hysteresis.
+NO_ACTION_REASONS = ("still", "null-class", "below-threshold", "veto", "settling")
 
 FRAME_PREFIX = "frame."
 RESULT_PREFIX = "result."
@@ -135,6 +139,8 @@ class ResultMessage:
     event : {"start", "end", "action"} or None
         ``start``/``end``: a segment of one label begins or ends; ``action``: one
         performance of the held label was recognised (one per repetition).
+    why : str or None
+        With ``label`` None and no event, why it names no action (one of :data:`NO_ACTION_REASONS`).
     """
 
     stream: str
@@ -147,6 +153,7 @@ class ResultMessage:
     neighbors: list[dict[str, Any]] = field(default_factory=list)
     latency_ms: float = 0.0
     event: str | None = None
+    why: str | None = None
 
 
 @dataclass
@@ -253,6 +260,7 @@ def encode_result(msg: ResultMessage) -> bytes:
         ],
         "latency_ms": float(msg.latency_ms),
         "event": msg.event,
+        "why": msg.why,
     }
     return _pack(RESULT_PREFIX + msg.stream, payload)
 
@@ -481,6 +489,9 @@ def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
     event = _optional_str(payload, "event")
     if event is not None and event not in EVENTS:
         raise ProtocolError("absurd-value", f"'event' is {event!r}, expected one of {EVENTS} or nil")
+    why = _optional_str(payload, "why")  # absent from a server before it: nil
+    if why is not None and why not in NO_ACTION_REASONS:
+        raise ProtocolError("absurd-value", f"'why' is {why!r}, expected one of {NO_ACTION_REASONS} or nil")
     return ResultMessage(
         stream=stream,
         seq=_seq(payload),
@@ -492,6 +503,7 @@ def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
         neighbors=_records(payload, "neighbors", ("clip", "label"), "chi2"),
         latency_ms=_number(payload, "latency_ms", low=0.0),
         event=event,
+        why=why,
     )
 
 

@@ -15,7 +15,8 @@ CONSUMER = Path(__file__).resolve().parents[1] / "docs" / "consumer.py"
 def _result(seq: int, label: str | None) -> ResultMessage:
     neighbors = [{"clip": "HDM_bd_squat1Reps_001_120", "label": "squat", "chi2": 0.25}] if label else []
     return ResultMessage("cam/0", seq, seq / 30, label, 0.8, [{"label": "squat", "score": 0.8}],
-                         (max(0, seq - 30), seq), neighbors, 3.0, "start" if seq == 30 else None)
+                         (max(0, seq - 30), seq), neighbors, 3.0, "start" if seq == 30 else None,
+                         None if label else "still")
 
 
 def test_consumer_prints_results_and_health() -> None:
@@ -37,7 +38,7 @@ def test_consumer_prints_results_and_health() -> None:
     assert "cam/0 seq=30 label=squat confidence=0.80" in lines[0]
     assert "HDM_bd_squat1Reps_001_120[squat] chi2=0.250" in lines[0] and "event=start" in lines[0]
     assert lines[1] == "health dropped=0 frames_in=31"
-    assert "label=(no action)" in lines[2] and "neighbours: -" in lines[2]
+    assert "label=(no action: still)" in lines[2] and "neighbours: -" in lines[2]
 
 
 def test_consumer_times_out_without_a_publisher() -> None:

@@ -122,6 +122,8 @@ def test_eos_result_health_round_trip() -> None:
     assert decode(encode_result(none)) == none
     for event in ("end", "action"):
         assert decode(encode_result(dataclasses.replace(result, event=event))).event == event
+    for why in ("still", "null-class", "below-threshold", "veto", "settling"):
+        assert decode(encode_result(dataclasses.replace(none, why=why))).why == why
     health = HealthMessage({"frames_in": 10, "dropped": 2, "queue_depth": 0.5, "streams": {"x": 3}})
     data = encode_health(health)
     assert data.startswith(b"health ")
@@ -233,6 +235,10 @@ def _result_payload(**changes) -> dict:
     return {k: v for k, v in payload.items() if v is not _DROP}
 
 
+def test_a_result_without_why_from_an_older_server_decodes_with_none() -> None:
+    assert decode(_raw("result.cam0/1", _result_payload(why=_DROP))).why is None
+
+
 @pytest.mark.parametrize(
     "changes,reason",
     [
@@ -250,6 +256,8 @@ def _result_payload(**changes) -> dict:
         ({"window": [0.5, 2]}, "type"),
         ({"latency_ms": -3.0}, "absurd-value"),
         ({"event": "middle"}, "absurd-value"),
+        ({"why": "bored"}, "absurd-value"),
+        ({"why": 2}, "type"),
         ({"stream": "x"}, "topic-mismatch"),
     ],
 )

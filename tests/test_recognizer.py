@@ -274,6 +274,27 @@ def test_null_threshold_rejects_unconvincing_windows():
     strict = small_bundle(null_threshold=1.01)
     decisions = run(StreamRecognizer(strict), frames(generated_stream())[:300])
     assert decisions and all(d.raw_label is None and d.label is None for d in decisions)
+    assert {d.why for d in decisions} == {"below-threshold"}
+    assert {m.why for d in decisions for m in d.to_messages() if m.event is None} == {"below-threshold"}
+
+
+def test_every_decision_without_a_label_says_why(bundle, stream):
+    from dataclasses import replace
+
+    decisions = run(StreamRecognizer(bundle, enter=3), frames(stream))
+    labelled = [d for d in decisions if d.label is not None]
+    assert labelled and all(d.why is None for d in labelled)
+    # A class named before the hysteresis adopts it is settling; a rejected one says what rejected it.
+    assert decisions[0].raw_label is not None and decisions[0].why == "settling"
+    assert {d.why for d in decisions if d.label is None} <= {"settling", "below-threshold"}
+    still = replace(bundle, still_threshold=1e9)
+    full = [d for d in run(StreamRecognizer(still), frames(stream)[:200]) if d.window_s >= min(still.window_lengths_s)]
+    assert full and {d.rejected for d in full} == {"still"} and all(d.still for d in full)
+    # The label held through the exit hysteresis has no why; once dropped, the body's stillness is why.
+    assert {d.why for d in full if d.label is None} == {"still"}
+    background = replace(bundle, null_classes=(str(bundle.classes[0]),))
+    named = [d for d in run(StreamRecognizer(background), frames(stream)) if d.scores[0][0] == bundle.classes[0]]
+    assert named and {d.rejected for d in named} == {"null-class"}
 
 
 def test_engine_creates_expires_and_ends_streams(bundle, stream):
