@@ -268,6 +268,11 @@ def mapping(source: str, target: str) -> np.ndarray:
         raise KeyError(f"no mapping from layout {source!r} to {target!r}") from None
 
 
+def reaches(source: str, target: str) -> bool:
+    """Whether positions in layout ``source`` can be re-expressed in ``target`` (:func:`convert`)."""
+    return source == target or (source, target) in MAPPINGS
+
+
 def convert(positions: np.ndarray, source: str, target: str) -> np.ndarray:
     """Positions ``(..., J_source, 3)`` re-expressed in the ``target`` layout ``(..., J_target, 3)``."""
     return positions[..., mapping(source, target), :]

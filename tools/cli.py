@@ -16,7 +16,8 @@ import threadpoolctl
 import zmq
 
 from tabow.streamer.errors import FormatError
-from tabow.streamer.layouts import LAYOUTS, mapping
+from tabow.models.adjacency import ADJACENCIES
+from tabow.streamer.layouts import LAYOUTS, reaches
 from tabow.tools import arguments, bench, demo, keys, live, model_summary, protocols
 
 if TYPE_CHECKING:
@@ -154,15 +155,6 @@ def in_layout(clips: list, layout: str | None, command: str) -> list:
         return [clip.in_layout(layout) for clip in clips]
     except KeyError as exc:
         raise SystemExit(f"tabow {command}: {exc.args[0]}") from None
-
-
-def reaches(source: str, target: str) -> bool:
-    """Whether clips in layout ``source`` can be re-expressed in ``target``."""
-    try:
-        mapping(source, target)
-    except KeyError:
-        return False
-    return True
 
 
 LAYOUT_HELP = ("the clips re-expressed in this layout (one a mapping reaches from theirs), the one a model then "
@@ -440,7 +432,7 @@ def add_train_parser(sub) -> None:
     p.add_argument("--layout", choices=sorted(LAYOUTS), help=f"train on {LAYOUT_HELP}")
     p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
-    p.add_argument("--adjacency", choices=["run", "transition"], help="TA-BoW adjacency (default run)")
+    p.add_argument("--adjacency", choices=ADJACENCIES, help="TA-BoW adjacency (default run)")
     p.add_argument("--windows", type=arguments.positive_number, nargs="+",
                    help="window lengths in seconds (default 1 2 3; msrc12: 1)")
     p.add_argument("--body-components", type=arguments.whole_number,
@@ -480,7 +472,7 @@ def add_eval_parser(sub) -> None:
                    help="processes: the stream protocols' folds, the clip protocols' k-means fits and validation "
                         "candidates (2; the figures do not depend on it)")
     p.add_argument("--words", type=arguments.positive_int, nargs="+", help="codebook sizes to cross-validate over")
-    p.add_argument("--adjacency", choices=["run", "transition"], default="run", help="TA-BoW adjacency (default run)")
+    p.add_argument("--adjacency", choices=ADJACENCIES, default="run", help="TA-BoW adjacency (default run)")
     _add_eval_features(p.add_argument_group(
         "frame features", "the clip protocols'; msrc12 and cmu-mocap6 take --body-components and --velocity-span "
                           "as their candidates"))

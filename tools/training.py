@@ -29,6 +29,7 @@ import numpy as np
 
 from tabow.engine.decisions import calibrate_null_threshold, rejection_score
 from tabow.engine.stillness import calibrate_still_threshold, window_spreads
+from tabow.models.adjacency import ADJACENCIES
 from tabow.models.bundle import ModelBundle
 from tabow.models.codebook import Codebook
 from tabow.models.dictionary import DNPDL
@@ -101,7 +102,7 @@ class TrainConfig:
             ("heading_components", self.heading_components >= 0, ">= 0"),
             ("velocity_span_s", math.isfinite(self.velocity_span_s) and self.velocity_span_s >= 0, "finite, >= 0"),
             ("input_power", math.isfinite(self.input_power) and self.input_power > 0, "finite, > 0"),
-            ("adjacency", self.adjacency in ("run", "transition"), "'run' or 'transition'"),
+            ("adjacency", self.adjacency in ADJACENCIES, " or ".join(map(repr, ADJACENCIES))),
             ("window_lengths_s", bool(self.window_lengths_s) and all(math.isfinite(w) and w > 0
                                                                      for w in self.window_lengths_s),
              "one or more finite lengths > 0"),
