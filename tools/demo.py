@@ -130,7 +130,7 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
                 continue
             true = truth[min(msg["seq"], len(truth) - 1)] if truth is not None else ""
             near = ", ".join(f"{n['clip']}" for n in msg["neighbors"][:3])
-            label = msg["label"] or "(no action)"
+            label = msg["label"] or f"(no action: {msg['why']})"
             print(f"  t={msg['t']:6.2f}s  truth {true or '(idle)':>14}  ->  {label:<14} conf {msg['confidence']:.2f}"
                   f"  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
 
