@@ -197,6 +197,19 @@ def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     with pytest.raises(ValueError, match="two classes"):
         train_bundle([*one_class, unlabelled])
     assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames" in caplog.text
+    assert [r.levelname for r in caplog.records if "training on" in r.getMessage()] == ["WARNING"]
+
+
+def test_a_few_clips_lost_to_tracking_among_many_are_left_out_without_a_warning(caplog):
+    clips = MotionGenerator(seed=1).library(n_per_class=30, n_subjects=4)
+    lost = dataclasses.replace(clips[0], valid=np.zeros(clips[0].n_frames, bool))
+    config = TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), dnpdl={"max_iter": 2}, n_jobs=1,
+                         calibrate_null=False)
+    with caplog.at_level("INFO", logger="tabow.tools.training"):
+        train_bundle([lost, *clips[1:]], config)
+    said = [r for r in caplog.records if "training on" in r.getMessage()]
+    assert [r.levelname for r in said] == ["INFO"] and len(clips) > 100
+    assert f"training on {len(clips) - 1} of {len(clips)} clips: 0 have no label, 1 fewer" in said[0].getMessage()
 
 
 def test_a_recording_is_refused_by_name_not_dropped():

@@ -305,6 +305,10 @@ class _Trained:
         return replace(self.bundle, classifier=model.classifier_, metadata={**self.bundle.metadata, "config": config})
 
 
+# The share of clips left out of training (for too few usable frames) above which training warns.
+LEFT_OUT_WARNING = 0.01
+
+
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
@@ -315,8 +319,12 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
                          "(tools.cmu_eval.recording_training_set)")
     kept = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
     if len(kept) < len(clips):
-        log.warning("training on %d of %d clips: %d have no label, %d fewer than two usable frames", len(kept),
-                    len(clips), sum(not c.label for c in clips), sum(bool(c.label) for c in clips) - len(kept))
+        unlabelled = sum(not c.label for c in clips)
+        # A few instances lost to tracking among thousands (MSRC-12's folds) are routine; unlabelled clips or
+        # a larger share say something is wrong with the data.
+        level = logging.WARNING if unlabelled or len(kept) < (1 - LEFT_OUT_WARNING) * len(clips) else logging.INFO
+        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames", len(kept),
+                len(clips), unlabelled, len(clips) - unlabelled - len(kept))
     clips = kept
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
