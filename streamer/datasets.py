@@ -26,6 +26,7 @@ from .errors import FormatError
 from .marker_skeleton import read_c3d_clip
 from .msr_action3d import read_msr_action3d
 from .msrc12 import MSRC12Stream, read_msrc12_stream
+from .npz import npz_kind
 
 log = logging.getLogger(__name__)
 
@@ -314,10 +315,10 @@ def load_cmu_mocap6(root: str | Path, asf: str | Path | None = None, *, cache: b
 def load_clip_folder(root: str | Path) -> list[Clip]:
     """Every project ``.npz`` clip under ``root``, recursively, in path order; a recording (``tabow record``'s)
     gives one unlabelled clip per stream (:func:`~tabow.streamer.recording.recording_clips`)."""
-    from .recording import is_recording_file, recording_clips
+    from .recording import recording_clips
 
     return [clip for path in sorted(Path(root).rglob("*.npz"))
-            for clip in (recording_clips(path) if is_recording_file(path) else [load_clip(path)])]
+            for clip in (recording_clips(path) if npz_kind(path) == "recording" else [load_clip(path)])]
 
 
 def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:

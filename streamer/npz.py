@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -31,3 +32,22 @@ def open_npz(path: str | Path, error: type[FormatError] = FormatError) -> np.lib
     if head[:4] not in ZIP_SIGNATURES:
         raise error(f"not an .npz archive (it begins {head!r}; an .npz file is a zip archive)", path)
     return np.load(path, allow_pickle=False)
+
+
+def npz_kind(path: str | Path) -> str:
+    """Which of the project's files an ``.npz`` archive is, by its entries: ``"clip"`` (``positions``),
+    ``"model"`` (``metadata``) or ``"recording"`` (anything else; reading it says what is wrong).
+
+    Raises
+    ------
+    FormatError
+        Naming the file: it cannot be opened, is not a zip archive, or its directory is unreadable (truncated).
+    """
+    try:
+        with open_npz(path) as data:
+            files = set(data.files)
+    except FormatError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
+    return "clip" if "positions" in files else "model" if "metadata" in files else "recording"

@@ -348,12 +348,6 @@ def load_recording(path: str | Path) -> list[RecordedStream]:
     return read_recording(path).streams
 
 
-def is_recording_file(path: str | Path) -> bool:
-    """Whether an ``.npz`` file is a recording (``tabow record``'s) rather than a clip."""
-    with open_npz(Path(path)) as data:
-        return "format" in data.files and "positions" not in data.files
-
-
 def recording_clips(path: str | Path) -> list[Clip]:
     """Each stream of a recording file that has frames, as an unlabelled clip on its seq grid
     (:meth:`RecordedStream.to_clip`), its ``source`` ``<path>#<stream>``."""

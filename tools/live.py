@@ -104,7 +104,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
     C3D file's up axis when it does not say)."""
     from tabow.streamer.clip import load_clip
-    from tabow.streamer.npz import open_npz
+    from tabow.streamer.npz import npz_kind
     from tabow.streamer.recording import RecordingSource
     from tabow.streamer.sources import ClipSource, GeneratedSource
 
@@ -116,12 +116,11 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     if path.is_dir():
         return ClipSource(folder_back_to_back(path), stream, speed, loop)
     if path.suffix == ".npz":
-        with open_npz(path) as data:
-            is_clip, is_model = "positions" in data.files, "metadata" in data.files
-        if is_model:
+        kind = npz_kind(path)
+        if kind == "model":
             raise SystemExit(f"tabow replay: {path} is a model bundle, not a clip or recording (tabow serve --model "
                              "takes it)")
-        if is_clip:
+        if kind == "clip":
             return ClipSource(load_clip(path), stream, speed, loop)
         recording = RecordingSource(path, speed, loop)
         if not len(recording.recording.order):

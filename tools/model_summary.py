@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -87,19 +86,13 @@ def describe(info: dict[str, Any]) -> str:
 def inspected(path: str | Path) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
     """The summary of a model bundle, clip file or recording at ``path``, and what describes it for a person;
     raises ``FormatError`` (``BundleError`` for a bundle) as loading the file does."""
-    from tabow.streamer.npz import open_npz
+    from tabow.streamer.npz import npz_kind
     from tabow.tools import data_summary
 
-    try:
-        with open_npz(Path(path)) as data:
-            files = set(data.files)
-    except FormatError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
-    if "positions" in files:
+    kind = npz_kind(path)
+    if kind == "clip":
         return data_summary.clip_summary(path), data_summary.describe_clip
-    if "format" in files and "metadata" not in files:
+    if kind == "recording":
         return data_summary.recording_summary(path), data_summary.describe_recording
     return summary(path), describe
 
