@@ -34,7 +34,8 @@ def describe(topic: str, msg: dict) -> str:
     # A server before `why` does not send it: a missing one is no reason given.
     label = msg["label"] if msg["label"] is not None else f"(no action{': ' + msg['why'] if msg.get('why') else ''})"
     neighbours = ", ".join(f"{n['clip']}[{n['label']}] chi2={n['chi2']:.3f}" for n in msg["neighbors"])
-    event = f" event={msg['event']}" if msg.get("event") else ""
+    # An `end` after which no action is named says why, as a result without a label does.
+    event = f" event={msg['event']}{' why=' + msg['why'] if msg.get('why') else ''}" if msg.get("event") else ""
     return (f"{msg['stream']} seq={msg['seq']} label={label} confidence={msg['confidence']:.2f}"
             f" window={msg['window'][0]}..{msg['window'][1]} latency={msg['latency_ms']:.1f}ms{event}"
             f" neighbours: {neighbours or '-'}")

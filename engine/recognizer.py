@@ -27,7 +27,8 @@ from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
 
 from .context import ClassContext
-from .decisions import HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence, neighbor_vetoes
+from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
+                        neighbor_vetoes)
 from .frame_path import NO_SKELETON, FramePath
 from .stillness import PoseRing
 from .window import SlidingTABoW
@@ -167,7 +168,10 @@ class Decision:
         return self.rejected if self.raw_label is None else "settling"
 
     def to_messages(self, latency_ms: float = 0.0) -> list[ResultMessage]:
-        """Wire results: one per event (an ``end`` carries the ended label), else one (with ``why``)."""
+        """Wire results: one per event, else one with ``why``.
+
+        An ``end`` carries the ended label, and ``why`` when no label follows it, so a consumer can tell a
+        performer who stopped (``still``) from a movement the model no longer recognises."""
         base = dict(
             stream=self.stream,
             seq=self.seq,
@@ -180,7 +184,8 @@ class Decision:
         )
         if not self.events:
             return [ResultMessage(label=self.label, event=None, why=self.why, **base)]
-        return [ResultMessage(label=e.label, event=e.kind, **base) for e in self.events]
+        return [ResultMessage(label=e.label, event=e.kind, why=self.why if e.kind == EVENT_END else None, **base)
+                for e in self.events]
 
 
 class StreamRecognizer:

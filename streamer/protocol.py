@@ -140,7 +140,8 @@ class ResultMessage:
         ``start``/``end``: a segment of one label begins or ends; ``action``: one
         performance of the held label was recognised (one per repetition).
     why : str or None
-        With ``label`` None and no event, why it names no action (one of :data:`NO_ACTION_REASONS`).
+        With ``label`` None and no event, why it names no action (one of :data:`NO_ACTION_REASONS`); on an
+        ``end`` event after which no action is named, why none is.
     """
 
     stream: str

@@ -292,6 +292,8 @@ def test_every_decision_without_a_label_says_why(bundle, stream):
     assert full and {d.rejected for d in full} == {"still"} and all(d.still for d in full)
     # The label held through the exit hysteresis has no why; once dropped, the body's stillness is why.
     assert {d.why for d in full if d.label is None} == {"still"}
+    ends = [m for d in run(StreamRecognizer(still), frames(stream)[:200]) for m in d.to_messages() if m.event == "end"]
+    assert ends and all(m.label is not None and m.why == "still" for m in ends)
     background = replace(bundle, null_classes=(str(bundle.classes[0]),))
     named = [d for d in run(StreamRecognizer(background), frames(stream)) if d.scores[0][0] == bundle.classes[0]]
     assert named and {d.rejected for d in named} == {"null-class"}

@@ -225,7 +225,7 @@ def format_result(msg: dict) -> str:
         counters = msg.get("counters", {k: v for k, v in msg.items() if k != "v"})
         return "health " + " ".join(f"{k}={v}" for k, v in counters.items())
     label = msg.get("label") or (f"- ({msg['why']})" if msg.get("why") else "-")
-    event = f" [{msg['event']}]" if msg.get("event") else ""
+    event = f" [{msg['event']}{': ' + msg['why'] if msg.get('why') else ''}]" if msg.get("event") else ""
     neighbors = ", ".join(f"{n['clip']} ({n['label']}, {n['chi2']:.3f})" for n in msg.get("neighbors", [])[:3])
     return (f"{msg['stream']} seq {msg['seq']} t={msg['t']:.2f}s {label:>16} conf {msg['confidence']:.2f}"
             f"{event} latency {msg.get('latency_ms', 0):.1f} ms | {neighbors}")
