@@ -19,6 +19,7 @@ import zmq
 from .clip import Clip
 from .endpoints import warn_if_exposed
 from .protocol import EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
+from .subscriber import sub_socket
 
 log = logging.getLogger(__name__)
 
@@ -195,11 +196,7 @@ class ZmqFrameSource(FrameSource):
         self.endpoint = endpoint
         self.timeout_ms = timeout_ms
         self.counters: Counter[str] = Counter()
-        self._socket = (context or zmq.Context.instance()).socket(zmq.SUB)
-        self._socket.setsockopt(zmq.LINGER, 0)
-        self._socket.setsockopt(zmq.RCVHWM, rcvhwm)
-        for topic in topics:
-            self._socket.setsockopt(zmq.SUBSCRIBE, topic.encode("ascii"))
+        self._socket = sub_socket(context, topics, rcvhwm)
         if secure is not None:
             secure(self._socket)
         if bind:

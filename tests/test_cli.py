@@ -386,8 +386,8 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
             time.sleep(0.2)
         out, err = listen.communicate(timeout=30)
     assert listen.returncode == 0 and "Traceback" not in err
-    assert "skipped a message on b'result.x' that is not wire protocol v1 (type: payload is a int" in err
-    assert "(missing-field: no 'stream')" in err and "skipped a message on b'health'" in err
+    assert "skipped a message on 'result.x' that is not wire protocol v1 (type: payload is a int" in err
+    assert "(missing-field: no 'stream')" in err and "skipped a message on 'health'" in err
     assert "cam/0 seq 7 t=0.25s            squat conf 0.80 [start]" in out
     assert "cam/1 seq 9 t=0.30s        - (still) conf 0.10 latency" in out
 

@@ -19,9 +19,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import msgpack
 import numpy as np
-import zmq
 
 from tabow.streamer.clip import Clip, back_to_back
 from tabow.models.serving import ServingSettings
@@ -112,19 +110,17 @@ def demo_train_config(words: int) -> TrainConfig:
 
 
 def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, every: int) -> None:
-    """Print results as they arrive (the same decoding any plain consumer does): every event, and one
-    decision in ``every`` between them."""
-    context = zmq.Context.instance()
-    with context.socket(zmq.SUB) as sub:
-        sub.setsockopt(zmq.LINGER, 0)
-        sub.setsockopt(zmq.SUBSCRIBE, b"result.")
-        sub.connect(endpoint)
-        poller = zmq.Poller()
-        poller.register(sub, zmq.POLLIN)
+    """Print results as they arrive (validated as any subscriber's): every event, and one decision in
+    ``every`` between them."""
+    from tabow.streamer.protocol import RESULT_PREFIX
+    from tabow.streamer.subscriber import ResultSubscriber
+
+    with ResultSubscriber(endpoint, (RESULT_PREFIX,)) as results:
         while not stop.is_set():
-            if not poller.poll(100):
+            delivery = results.receive(timeout_ms=100)
+            if delivery is None:
                 continue
-            msg = msgpack.unpackb(sub.recv().partition(b" ")[2], raw=False)
+            msg = delivery.payload
             out.append(msg)
             if msg.get("event") == "end" or len(out) % every and not msg.get("event"):
                 continue

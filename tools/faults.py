@@ -40,10 +40,11 @@ import zmq
 
 from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
 from tabow.streamer.clip import Clip
-from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage, decode
+from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage
+from tabow.streamer.subscriber import ResultSubscriber
 
 from . import arguments
-from .stress import _socket, quick_bundle, reference_results, result_key, start_server
+from .stress import QUEUE, quick_bundle, reference_results, result_key, start_server
 
 logger = logging.getLogger(__name__)
 
@@ -225,18 +226,16 @@ class Consumer:
         self.health_at = -math.inf
         self._stream = stream
         self._stop = threading.Event()
-        self._sock = _socket(context, zmq.SUB, endpoint)  # every result topic, a deep receive queue
-        self._sock.setsockopt(zmq.SUBSCRIBE, b"health")
+        self._results = ResultSubscriber(endpoint, rcvhwm=QUEUE, context=context)
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            if not self._sock.poll(20):
+            delivery = self._results.receive(timeout_ms=20)
+            if delivery is None:
                 continue
-            data = self._sock.recv()
-            arrival = time.monotonic()
-            msg = decode(data)
+            arrival, msg = time.monotonic(), delivery.message
             if isinstance(msg, HealthMessage):
                 self.health, self.health_at = msg.counters, arrival
             elif isinstance(msg, ResultMessage) and msg.stream == self._stream:
@@ -254,7 +253,7 @@ class Consumer:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
-        self._sock.close()
+        self._results.close()
 
 
 def _wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:

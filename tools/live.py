@@ -14,7 +14,6 @@ from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import msgpack
 import zmq
 
 from tabow.engine.limits import ServerLimits
@@ -235,20 +234,18 @@ SILENCE_HINT_S = 5.0
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
-    from tabow.streamer.protocol import ProtocolError, decode
+    from tabow.streamer.subscriber import ResultSubscriber
+
+    heard = False
+
+    def skipped(topic: str, error: Exception) -> None:
+        # A message of another program or version on this port is reported, not printed in part or crashed on.
+        nonlocal heard
+        heard = True
+        print(f"tabow listen: skipped a message on {topic!r} that is not wire protocol v1 ({error})", file=sys.stderr)
 
     secure = client_keys(args)
-    context = zmq.Context.instance()
-    with context.socket(zmq.SUB) as sub:
-        sub.setsockopt(zmq.LINGER, 0)
-        sub.setsockopt(zmq.RCVHWM, 1000)
-        for topic in args.topics:
-            sub.setsockopt(zmq.SUBSCRIBE, topic.encode())
-        if secure is not None:
-            secure(sub)
-        sub.connect(args.endpoint)
-        poller = zmq.Poller()
-        poller.register(sub, zmq.POLLIN)
+    with ResultSubscriber(args.endpoint, args.topics, secure=secure, on_skip=skipped) as results:
         print(f"listening to {args.endpoint} for {', '.join(args.topics)} (Ctrl-C stops)", file=sys.stderr)
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
@@ -257,26 +254,17 @@ def cmd_listen(args: argparse.Namespace) -> int:
             while args.count is None or received < args.count:
                 if deadline is not None and time.monotonic() > deadline:
                     break
-                if not poller.poll(200):
-                    if hint_at is not None and time.monotonic() > hint_at:
+                delivery = results.receive(timeout_ms=200)
+                if delivery is None:
+                    if not heard and hint_at is not None and time.monotonic() > hint_at:
                         print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; is `tabow serve "
                               f"--results {args.endpoint}` running{' with these keys' if secure else ''}? "
                               "(still listening)", file=sys.stderr)
                         hint_at = None
                     continue
-                hint_at = None
-                data = sub.recv()
-                topic, _, payload = data.partition(b" ")
-                try:
-                    # The wire protocol's own checks first: a message of another program or version on
-                    # this port is reported and skipped, not printed in part or crashed on.
-                    decode(data)
-                    msg = msgpack.unpackb(payload, raw=False)
-                except ProtocolError as exc:
-                    print(f"tabow listen: skipped a message on {topic!r} that is not wire protocol v1 ({exc})",
-                          file=sys.stderr)
-                    continue
-                print(json_line(topic.decode(errors="replace"), msg) if args.json else format_result(msg), flush=True)
+                heard = True
+                payload = delivery.payload
+                print(json_line(delivery.topic, payload) if args.json else format_result(payload), flush=True)
                 received += 1
         except KeyboardInterrupt:
             pass

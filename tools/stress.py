@@ -29,8 +29,10 @@ from tabow.engine.recognizer import Engine
 from tabow.engine.server import RecognitionServer
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import (
-    FRAME_PREFIX, EndOfStream, FrameMessage, ProtocolError, ResultMessage, decode, encode, encode_eos, encode_frame,
+    FRAME_PREFIX, HEALTH_TOPIC, RESULT_PREFIX, EndOfStream, FrameMessage, ProtocolError, ResultMessage, decode, encode,
+    encode_eos, encode_frame,
 )
+from tabow.streamer.subscriber import ResultSubscriber
 
 from . import arguments
 
@@ -180,24 +182,24 @@ def wait_until(condition: Callable[[], bool], timeout_s: float) -> bool:
     return True
 
 
-def _socket(context: zmq.Context, kind: int, address: str) -> zmq.Socket:
-    sock = context.socket(kind)
+# Deep queues on the harnesses' own sockets: what they send or receive is never dropped on their side.
+QUEUE = 100_000
+
+
+def frame_publisher(context: zmq.Context, address: str) -> zmq.Socket:
+    """A PUB socket connected to a server's frames endpoint."""
+    sock = context.socket(zmq.PUB)
     sock.setsockopt(zmq.LINGER, 0)
-    if kind == zmq.SUB:
-        sock.setsockopt(zmq.RCVHWM, 100_000)
-        sock.setsockopt(zmq.SUBSCRIBE, b"result.")
-    else:
-        sock.setsockopt(zmq.SNDHWM, 100_000)
+    sock.setsockopt(zmq.SNDHWM, QUEUE)
     sock.connect(address)
     return sock
 
 
-def _collect(sub: zmq.Socket, stop: threading.Event, out: list[ResultMessage]) -> None:
+def _collect(results: ResultSubscriber, stop: threading.Event, out: list[ResultMessage]) -> None:
     while not stop.is_set():
-        if sub.poll(50):
-            msg = decode(sub.recv())
-            if isinstance(msg, ResultMessage):
-                out.append(msg)
+        delivery = results.receive(timeout_ms=50)
+        if delivery is not None:
+            out.append(delivery.message)
 
 
 def _connect(pub: zmq.Socket, server: RecognitionServer, timeout_s: float = 10.0) -> int:
@@ -244,8 +246,8 @@ def run_fuzz(bundle, n_messages: int, seed: int = 0, idle_s: float = 1.0,
     results: list[ResultMessage] = []
     stop = threading.Event()
     with zmq.Context() as context, server.serve_in_thread():
-        sub = _socket(context, zmq.SUB, server.results_address)
-        pub = _socket(context, zmq.PUB, server.frames_address)
+        sub = ResultSubscriber(server.results_address, (RESULT_PREFIX,), rcvhwm=QUEUE, context=context)
+        pub = frame_publisher(context, server.frames_address)
         collector = threading.Thread(target=_collect, args=(sub, stop, results), daemon=True)
         collector.start()
         try:
@@ -344,22 +346,20 @@ class HealthWatch:
     def __init__(self, context: zmq.Context, endpoint: str) -> None:
         self.latest: dict = {}
         self._stop = threading.Event()
-        self._sock = context.socket(zmq.SUB)
-        self._sock.setsockopt(zmq.LINGER, 0)
-        self._sock.setsockopt(zmq.SUBSCRIBE, b"health")
-        self._sock.connect(endpoint)
+        self._health = ResultSubscriber(endpoint, (HEALTH_TOPIC,), context=context)
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            if self._sock.poll(100):
-                self.latest = decode(self._sock.recv()).counters
+            delivery = self._health.receive(timeout_ms=100)
+            if delivery is not None:
+                self.latest = delivery.message.counters
 
     def close(self) -> None:
         self._stop.set()
         self._thread.join(5.0)
-        self._sock.close()
+        self._health.close()
 
 
 def _soak_clips(bundle, streams: int) -> list[Clip]:
@@ -378,7 +378,7 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
     try:
         with zmq.Context() as context:
             watch = HealthWatch(context, results_endpoint)
-            pub = _socket(context, zmq.PUB, frames_endpoint)
+            pub = frame_publisher(context, frames_endpoint)
             try:
                 wait_for_server(pub, watch, process)
                 _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process.pid, report, progress)
