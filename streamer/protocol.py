@@ -319,6 +319,12 @@ def decode(data: bytes, max_size: int = MAX_MESSAGE_BYTES) -> Message:
     ProtocolError
         For anything that is not a well-formed v1 message.
     """
+    return decode_with_payload(data, max_size)[0]
+
+
+def decode_with_payload(data: bytes, max_size: int = MAX_MESSAGE_BYTES) -> tuple[Message, str, dict[str, Any]]:
+    """:func:`decode`, also returning the topic and the msgpack map as sent (for printing or forwarding it
+    whole); raises :class:`ProtocolError` as :func:`decode` does."""
     if not isinstance(data, (bytes, bytearray, memoryview)):
         raise ProtocolError("type", f"message is {type(data).__name__}, not bytes")
     if len(data) > max_size:
@@ -326,11 +332,11 @@ def decode(data: bytes, max_size: int = MAX_MESSAGE_BYTES) -> Message:
     topic, body = split_topic(data)
     payload = _unpack(body, max_size)
     if topic.startswith(FRAME_PREFIX):
-        return _decode_frame_topic(topic[len(FRAME_PREFIX):], payload)
+        return _decode_frame_topic(topic[len(FRAME_PREFIX):], payload), topic, payload
     if topic.startswith(RESULT_PREFIX):
-        return _decode_result(topic[len(RESULT_PREFIX):], payload)
+        return _decode_result(topic[len(RESULT_PREFIX):], payload), topic, payload
     if topic == HEALTH_TOPIC:
-        return HealthMessage(_counters(payload))
+        return HealthMessage(_counters(payload)), topic, payload
     raise ProtocolError("topic", f"unknown topic {topic!r}")
 
 

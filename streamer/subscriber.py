@@ -1,7 +1,7 @@
 """A tabow server's results and health, as a Python program receives them.
 
 One SUB socket connected to a server's results endpoint; every message it takes is decoded and validated
-by the wire protocol (:func:`~tabow.streamer.protocol.decode`). A message that is not protocol v1 (another
+by the wire protocol (:func:`~tabow.streamer.protocol.decode_with_payload`). A message that is not protocol v1 (another
 program on the port, a newer server) is counted and handed to ``on_skip``, never raised, so a consumer
 keeps going::
 
@@ -22,10 +22,9 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import msgpack
 import zmq
 
-from .protocol import HEALTH_TOPIC, RESULT_PREFIX, HealthMessage, ProtocolError, ResultMessage, decode, split_topic
+from .protocol import HEALTH_TOPIC, RESULT_PREFIX, HealthMessage, ProtocolError, ResultMessage, decode_with_payload
 
 log = logging.getLogger(__name__)
 
@@ -130,8 +129,7 @@ class ResultSubscriber:
     def _take(self, data: bytes) -> Delivery | None:
         self.counters["received"] += 1
         try:
-            message = decode(data)
-            topic, body = split_topic(data)
+            message, topic, payload = decode_with_payload(data)
             if not isinstance(message, (ResultMessage, HealthMessage)):
                 raise ProtocolError("topic", f"a {topic!r} message is neither a result nor health")
         except ProtocolError as exc:
@@ -141,8 +139,7 @@ class ResultSubscriber:
             return None
         kind = "results" if isinstance(message, ResultMessage) else "health"
         self.counters[kind] += 1
-        # decode has checked the map; unpacking it again keeps every field as the server sent it.
-        return Delivery(topic, message, msgpack.unpackb(body, raw=False))
+        return Delivery(topic, message, payload)
 
     def __iter__(self) -> Iterator[Delivery]:
         """Every message as it comes, without end: the caller breaks out (a socket has one owner, so another
