@@ -107,7 +107,8 @@ def back_to_back(clips: Sequence[Clip], source: str = "") -> Clip:
     Raises
     ------
     ValueError
-        No clips, or clips of different layouts or frame rates (named), which one stream cannot hold.
+        No clips, or clips of different layouts or frame rates (named), which one clip cannot hold
+        (:class:`~tabow.streamer.sources.PlaylistSource` replays clips of several rates as one stream).
     """
     if not clips:
         raise ValueError("no clips to play back to back")

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 import numpy as np
@@ -118,6 +118,71 @@ class ClipSource(FrameSource):
             if not self.loop:
                 yield None, encode(EndOfStream(self.stream, self.start_seq + offset))
                 return
+
+
+class PlaylistSource(FrameSource):
+    """Several clips of one layout replayed one after another as one stream, each at its own frame rate.
+
+    Seq and capture time run on across the clips (a clip starts one of its predecessor's frame periods
+    after that clip's last frame), so a receiver sees one stream whose rate may change between clips, as a
+    server follows a camera that changes its rate. Frames with ``valid`` False are sent as all-NaN joints,
+    as :class:`ClipSource` sends them.
+
+    Parameters
+    ----------
+    clips : sequence of Clip
+        In play order; all of one layout, none empty.
+    stream, speed, loop
+        As for :class:`ClipSource`; a loop replays the whole list.
+
+    Raises
+    ------
+    ValueError
+        No clips, an empty one, or clips of several layouts (named), which one stream cannot carry.
+    """
+
+    def __init__(self, clips: Sequence[Clip], stream: str = "replay", speed: float = 1.0, loop: bool = False):
+        if not clips:
+            raise ValueError("no clips to play")
+        layouts = sorted({c.layout for c in clips})
+        if len(layouts) > 1:
+            raise ValueError(f"the clips are in several layouts ({', '.join(layouts)}); one stream holds one")
+        empty = [c.source or "?" for c in clips if c.n_frames == 0]
+        if empty:
+            raise ValueError(f"clip {empty[0]} has no frames")
+        self.clips = list(clips)
+        self.stream = stream
+        self.speed = check_speed(speed)
+        self.loop = loop
+
+    def _parts(self) -> Iterator[ClipSource]:
+        """One unlooped :class:`ClipSource` per clip, starting where the one before it ended."""
+        seq, t = 0, 0.0
+        while True:
+            for clip in self.clips:
+                yield ClipSource(clip, self.stream, self.speed, start_seq=seq, start_t=t)
+                seq, t = seq + clip.n_frames, t + clip.n_frames / clip.fps
+            if not self.loop:
+                return
+
+    def __iter__(self) -> Iterator[SourceItem]:
+        seq = 0
+        for part in self._parts():
+            for item in part:
+                if isinstance(item, FrameMessage):
+                    yield item
+            seq = part.start_seq + part.clip.n_frames
+        yield EndOfStream(self.stream, seq)
+
+    def encoded(self) -> Iterator[tuple[float | None, bytes]]:
+        """The same messages as iteration gives, each clip's frames encoded by its own :class:`FrameEncoder`."""
+        seq = 0
+        for part in self._parts():
+            for t, data in part.encoded():
+                if t is not None:
+                    yield t, data
+            seq = part.start_seq + part.clip.n_frames
+        yield None, encode(EndOfStream(self.stream, seq))
 
 
 class GeneratedSource(FrameSource):

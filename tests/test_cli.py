@@ -827,12 +827,18 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     assert isinstance(messages[-1], EndOfStream) and {f.stream for f in frames} == {"lib"}
     np.testing.assert_array_equal(np.stack([f.joints for f in frames])[:clips[0].n_frames], clips[0].positions)
     assert np.isnan(frames[clips[0].n_frames + 3].joints).all()  # an invalid frame is sent as lost tracking
-    played = replay_source(str(folder), 0.0, False, "lib").clip
-    assert list(played.frame_labels[[0, clips[0].n_frames]]) == [clips[0].label, clips[1].label]
+    assert [c.label for c in replay_source(str(folder), 0.0, False, "lib").clips] == [c.label for c in clips]
     model = small_bundle().save(tmp_path / "model.npz")
     with pytest.raises(SystemExit, match="model.npz is a model bundle, not a clip or recording"):
         replay_source(str(model), 0.0, False, "lib")
+    # A clip at another rate plays at its own, the stream's seq and time running on.
     save_clip(folder / "zz_fast.npz", dataclasses.replace(clips[0], fps=60.0))
-    with pytest.raises(SystemExit, match=r"clips: the clips are in several frame rates \(30, 60\); one stream "
-                                         "holds one"):
+    played = [m for m in replay_source(str(folder), 0.0, False, "lib") if isinstance(m, FrameMessage)]
+    n = sum(c.n_frames for c in clips)
+    assert [f.seq for f in played] == list(range(n + clips[0].n_frames))
+    assert {f.fps for f in played[:n]} == {30.0} and {f.fps for f in played[n:]} == {60.0}
+    assert played[n].t == pytest.approx(played[n - 1].t + 1 / 30) and np.all(np.diff([f.t for f in played]) > 0)
+    save_clip(folder / "zz_other.npz", clips[0].in_layout("coco-17"))
+    with pytest.raises(SystemExit, match=r"clips: the clips are in several layouts \(coco-17, kinect-v1\); one "
+                                         "stream holds one"):
         replay_source(str(folder), 0.0, False, "lib")

@@ -11,7 +11,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode, encode_frame
-from tabow.streamer.sources import ClipSource, GeneratedSource, ZmqFrameSource
+from tabow.streamer.sources import ClipSource, GeneratedSource, PlaylistSource, ZmqFrameSource
 
 
 def msr_clip(msr_dir: Path, name: str = "a20_s02_e03_skeleton3D.txt") -> Clip:
@@ -61,6 +61,30 @@ def test_looping_and_generated_sources_encode_their_messages() -> None:
     generated = GeneratedSource(stream="gen", speed=0)
     assert [d for _, d in itertools.islice(generated.encoded(), 30)] == \
         [encode(m) for m in itertools.islice(generated, 30)]
+
+
+def test_a_playlist_plays_clips_at_their_own_rates_as_one_stream(msr_dir: Path) -> None:
+    slow = msr_clip(msr_dir)
+    fast = Clip(np.random.default_rng(2).normal(size=(6, 20, 3)), 60.0, "msr-action3d", source="fast")
+    source = PlaylistSource([slow, fast, slow], stream="mix")
+    items = list(source)
+    frames, n = items[:-1], slow.n_frames
+    assert items[-1] == EndOfStream("mix", 2 * n + 6) and all(isinstance(f, FrameMessage) for f in frames)
+    assert [f.seq for f in frames] == list(range(2 * n + 6))
+    assert [f.fps for f in frames] == [15.0] * n + [60.0] * 6 + [15.0] * n
+    t = np.array([f.t for f in frames])
+    np.testing.assert_allclose(t[:n + 7], np.r_[np.arange(n) / 15.0, n / 15.0 + np.arange(7) / 60.0])
+    assert np.all(np.diff(t) > 0)
+    assert sum(not f.valid.any() for f in frames) == 2 * 33  # lost tracking stays lost
+    encoded = list(source.encoded())
+    assert [data for _, data in encoded] == [encode(m) for m in items]
+    assert [t for t, _ in encoded] == [m.t if isinstance(m, FrameMessage) else None for m in items]
+    looped = PlaylistSource([fast, slow], loop=True)
+    assert [f.seq for f in itertools.islice(looped, 2 * (n + 6))] == list(range(2 * (n + 6)))
+    with pytest.raises(ValueError, match=r"several layouts \(coco-17, msr-action3d\)"):
+        PlaylistSource([slow, Clip(np.zeros((2, 17, 3)), 10.0, "coco-17")])
+    with pytest.raises(ValueError, match="clip empty has no frames"):
+        PlaylistSource([slow, Clip(np.zeros((0, 20, 3)), 10.0, "msr-action3d", source="empty")])
 
 
 def test_clip_source_rejects_bad_speed() -> None:

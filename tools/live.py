@@ -113,7 +113,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     if not path.exists():
         raise SystemExit(f"tabow replay: {path} does not exist")
     if path.is_dir():
-        return ClipSource(folder_back_to_back(path), stream, speed, loop)
+        return folder_playlist(path, stream, speed, loop)
     if path.suffix == ".npz":
         kind = npz_kind(path)
         if kind == "model":
@@ -129,16 +129,17 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     return ClipSource(read_dataset_file(path, up), stream, speed, loop)
 
 
-def folder_back_to_back(folder: Path):
-    """The project's clips and recordings under ``folder``, in path order, as one stream played back to back."""
-    from tabow.streamer.clip import back_to_back
+def folder_playlist(folder: Path, stream: str, speed: float, loop: bool):
+    """The project's clips and recordings under ``folder``, in path order, played one after another as one
+    stream, each at its own frame rate."""
     from tabow.streamer.datasets import load_clip_folder
+    from tabow.streamer.sources import PlaylistSource
 
     clips = load_clip_folder(folder)
     if not clips:
         raise SystemExit(f"tabow replay: {folder} holds no .npz clip or recording (tabow convert writes them)")
     try:
-        return back_to_back(clips, source=str(folder))
+        return PlaylistSource(clips, stream, speed, loop)
     except ValueError as exc:
         raise SystemExit(f"tabow replay: {folder}: {exc}") from None
 
