@@ -165,24 +165,20 @@ class PlaylistSource(FrameSource):
             if not self.loop:
                 return
 
+    def _end(self) -> EndOfStream:
+        """The one end of stream, after the last clip of an unlooped play."""
+        return EndOfStream(self.stream, sum(c.n_frames for c in self.clips))
+
     def __iter__(self) -> Iterator[SourceItem]:
-        seq = 0
         for part in self._parts():
-            for item in part:
-                if isinstance(item, FrameMessage):
-                    yield item
-            seq = part.start_seq + part.clip.n_frames
-        yield EndOfStream(self.stream, seq)
+            yield from (item for item in part if isinstance(item, FrameMessage))
+        yield self._end()
 
     def encoded(self) -> Iterator[tuple[float | None, bytes]]:
         """The same messages as iteration gives, each clip's frames encoded by its own :class:`FrameEncoder`."""
-        seq = 0
         for part in self._parts():
-            for t, data in part.encoded():
-                if t is not None:
-                    yield t, data
-            seq = part.start_seq + part.clip.n_frames
-        yield None, encode(EndOfStream(self.stream, seq))
+            yield from ((t, data) for t, data in part.encoded() if t is not None)
+        yield None, encode(self._end())
 
 
 class GeneratedSource(FrameSource):
