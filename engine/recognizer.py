@@ -686,18 +686,42 @@ class Engine:
         if not (np.isfinite(idle_s) and idle_s > 0):
             raise ValueError(f"idle_s must be finite and > 0 seconds, got {idle_s}")
         self.idle_s = float(idle_s)
-        self.options = options
-        self._frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())
-        # Ensemble members (StreamRecognizer's ``members``): their frame paths, like the bundle's, are shared.
-        self._members = tuple(options.pop("members", ()))
-        self._member_paths = [FramePath(m.frame_model()) for m in self._members]
         self._streams: dict[str, StreamRecognizer] = {}
         self._last_seen: dict[str, float] = {}
         self._retired = StreamCounters()
         self.ends = 0
+        self._set_model(bundle, options)
+
+    def _set_model(self, bundle: Any, options: dict[str, Any]) -> None:
+        """Take ``bundle`` and the recognizer ``options`` for every stream created from now on."""
+        options = dict(options)
+        frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())
+        # Ensemble members (StreamRecognizer's ``members``): their frame paths, like the bundle's, are shared.
+        members = tuple(options.pop("members", ()))
+        member_paths = [FramePath(m.frame_model()) for m in members]
         # Streams are created on their first frame; a bad option must fail here, not in the running server.
-        StreamRecognizer(bundle, frame_path=self._frame_path, members=self._members,
-                         member_paths=self._member_paths, **self.options)
+        StreamRecognizer(bundle, frame_path=frame_path, members=members, member_paths=member_paths, **options)
+        self.bundle, self.options = bundle, options
+        self._frame_path, self._members, self._member_paths = frame_path, members, member_paths
+
+    def replace_model(self, bundle: Any, **options: Any) -> list[Decision]:
+        """Serve ``bundle`` with ``options`` (as the constructor's) from the next frame on.
+
+        A stream's windows hold the old codebook's words, so every stream ends (its open segment's end is
+        among the returned decisions) and its next frame starts it afresh under the new model; the counters
+        run on.  A bundle or option the engine cannot take (``StreamRecognizer`` refuses it, or its compiled
+        path fails on a made-up stream) raises before anything changes.
+        """
+        running = self.bundle, self.options, self._frame_path, self._members, self._member_paths
+        try:
+            self._set_model(bundle, options)
+            self.warm_up()
+        except Exception:
+            self.bundle, self.options, self._frame_path, self._members, self._member_paths = running
+            raise
+        ended = [self._end(stream, (recognizer._last_seq or 0) + 1)
+                 for stream, recognizer in list(self._streams.items())]
+        return [d for d in ended if d is not None]
 
     @property
     def streams(self) -> dict[str, StreamRecognizer]:

@@ -143,9 +143,7 @@ class RecognitionServer:
         self.poll_ms = int(poll_ms)
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
-        self._window_lengths_s = tuple(recognizer_options.get("window_lengths_s") or bundle.window_lengths_s)
-        # An ensemble's members follow every stream with windows of their own codebooks.
-        self._word_counts = (bundle.n_words, *(m.n_words for m in recognizer_options.get("members", ())))
+        self._window_lengths_s, self._word_counts = _window_shape(bundle, recognizer_options)
         self._check_window_memory(bundle.fps)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
@@ -172,10 +170,24 @@ class RecognitionServer:
         self._latency_sum_ms = 0.0
         self._latency_n = 0
         self._warn = RateLimitedLog(logger)
+        self._pending: tuple[Any, dict[str, Any]] | None = None
+        self._reloads = 0
+        self._reloads_refused = 0
 
     def stop(self) -> None:
         """Ask the loop to finish; safe from any thread or a signal handler."""
         self._stop.set()
+
+    def reload(self, bundle: Any, **recognizer_options: Any) -> None:
+        """Serve ``bundle`` with ``recognizer_options`` (as the constructor's) from the loop's next turn.
+
+        Safe from any thread; the sockets, their peers and the counters stay.  Every stream ends (its open
+        segment's end is published) and starts afresh under the new model with its next frame.  A model the
+        engine or the window-memory limit refuses is logged and counted (``reloads_refused``), and the
+        running one stays.  A later call before the loop's turn replaces an earlier one.
+        """
+        with self._lock:
+            self._pending = (bundle, recognizer_options)
 
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
@@ -207,6 +219,9 @@ class RecognitionServer:
         now = time.monotonic()
         next_expiry, next_health = now + self._expiry_s, now + self.health_interval_s
         while not self._stop.is_set():
+            if self._pending is not None:
+                for decision in self._apply_reload():
+                    self._send_decision(results, time.monotonic(), decision)
             wait_s = 0.0 if self._frames else min(self.poll_ms / 1000, next_expiry - now, next_health - now)
             if poller.poll(max(0, int(wait_s * 1000))):
                 self._drain(frames)
@@ -228,6 +243,28 @@ class RecognitionServer:
             if now >= next_health:
                 results.send(encode_health(HealthMessage(self.health())))
                 next_health = now + self.health_interval_s
+
+    def _apply_reload(self) -> list[Any]:
+        """Take the pending model (see :meth:`reload`); returns the ended streams' decisions."""
+        with self._lock:
+            (bundle, options), self._pending = self._pending, None
+            before = self._window_lengths_s, self._word_counts
+            self._window_lengths_s, self._word_counts = _window_shape(bundle, options)
+            try:
+                self._check_window_memory(bundle.fps)
+                ended = self.engine.replace_model(bundle, **options)
+            except Exception as exc:  # noqa: BLE001 - whatever the new model breaks, the running one stays
+                self._window_lengths_s, self._word_counts = before
+                self._reloads_refused += 1
+                logger.error("reload refused, the running model stays: %s: %s", type(exc).__name__, exc)
+                return []
+            self._window_bytes.clear()
+            self._last_seq.clear()
+            self._reloads += 1
+        gc.freeze()
+        logger.info("reloaded: %d classes, layout %s; %d streams ended", len(bundle.classes), bundle.input_layout,
+                    len(ended))
+        return ended
 
     def _drain(self, frames: zmq.Socket) -> None:
         # Bounded, so that a flood faster than recv cannot keep the loop from recognising.
@@ -270,6 +307,8 @@ class RecognitionServer:
             received=self._received,
             overflow=self._overflow,
             source_restarts=self._source_restarts,
+            reloads=self._reloads,
+            reloads_refused=self._reloads_refused,
             published=self._published,
             queue_depth=len(self._frames),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
@@ -439,6 +478,13 @@ class RecognitionServer:
             self._published += 1
         self._latency_sum_ms += latency_ms
         self._latency_n += 1
+
+
+def _window_shape(bundle: Any, options: dict[str, Any]) -> tuple[tuple[float, ...], tuple[int, ...]]:
+    """The window lengths every stream keeps, and the word counts of the models whose windows it keeps (an
+    ensemble's members follow every stream with windows of their own codebooks)."""
+    lengths = tuple(options.get("window_lengths_s") or bundle.window_lengths_s)
+    return lengths, (bundle.n_words, *(m.n_words for m in options.get("members", ())))
 
 
 def on_stop_signals(action: Callable[[], None]) -> Callable[[], None]:

@@ -321,6 +321,50 @@ def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it()
     assert "Traceback" not in err
 
 
+@pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")
+def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_the_running_model(tmp_path):
+    import time
+
+    import zmq
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import HEALTH_TOPIC
+    from tabow.streamer.subscriber import ResultSubscriber
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    with zmq.Context() as context, context.socket(zmq.PUB) as probe:  # two free ports, released for the server
+        ports = [probe.bind_to_random_port("tcp://127.0.0.1") for _ in range(2)]
+    frames, results = (f"tcp://127.0.0.1:{port}" for port in ports)
+    serve = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "serve", "--model", str(model), "--frames",
+                              frames, "--results", results], text=True, stderr=subprocess.PIPE)
+
+    def health_until(done, timeout_s=60.0):
+        with ResultSubscriber(results, (HEALTH_TOPIC,)) as health:
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline:
+                delivery = health.receive(timeout_ms=500)
+                if delivery is not None and done(delivery.message.counters):
+                    return delivery.message.counters
+        raise AssertionError("no such health from the server")
+
+    try:
+        health_until(lambda counters: counters["reloads"] == 0)  # serving
+        small_bundle(body_components=8, velocity_span_s=0.2).save(model)
+        serve.send_signal(signal.SIGHUP)
+        health_until(lambda counters: counters["reloads"] == 1)
+        model.write_bytes(b"not a model")
+        serve.send_signal(signal.SIGHUP)
+        time.sleep(1.0)  # the file is read on a thread of its own
+        counters = health_until(lambda counters: True)
+        serve.send_signal(signal.SIGINT)
+        err = serve.communicate(timeout=30)[1]
+    finally:
+        serve.kill()
+    assert serve.returncode == 0 and "Traceback" not in err
+    assert counters["reloads"] == 1 and counters["reloads_refused"] == 0
+    assert "SIGHUP reloads the model" in err and "tabow serve: reloading" in err
+    assert f"tabow serve: {model} not reloaded, the running model stays:" in err
+
+
 def test_demo_on_cmu_mocap6_streams_a_held_out_take(cmu_dir):
     result = _run("demo", "--data", str(cmu_dir), "--dataset", "cmu-mocap6", "--speed", "4")
     assert result.returncode == 0, result.stderr

@@ -320,6 +320,30 @@ def test_engine_creates_expires_and_ends_streams(bundle, stream):
         assert end.events[0].kind == "end" and end.label is None
 
 
+def test_a_replaced_model_ends_every_stream_and_serves_the_next_frames_as_a_fresh_engine_would(bundle, stream):
+    other = small_bundle(body_components=8, velocity_span_s=0.2)
+    engine = Engine(bundle, idle_s=60.0)
+    a, b = frames(stream, "cam/0"), frames(stream, "cam/1")
+    for k in range(150):
+        engine.process(a[k], now=k / FPS)
+        engine.process(b[k], now=k / FPS)
+    held = {s for s, r in engine.streams.items() if r.label is not None}
+    before = engine.counters()
+    ended = engine.replace_model(other, top_k=2)
+    assert engine.bundle is other and not engine.streams and engine.options == {"top_k": 2}
+    assert {d.stream for d in ended} == held and all(e.kind == "end" for d in ended for e in d.events)
+    after = [engine.process(f, now=5.0 + k / FPS) for k, f in enumerate(a[150:400])]
+    fresh = Engine(other, idle_s=60.0, top_k=2)
+    expected = [fresh.process(f, now=5.0 + k / FPS) for k, f in enumerate(a[150:400])]
+    assert any(after) and after == expected
+    counts = engine.counters()
+    assert counts["frames"] == before["frames"] + 250 and counts["ends"] == before["ends"] + 2
+    # What the engine cannot take changes nothing: the model serving stays, and so do its streams.
+    with pytest.raises(ValueError, match="window"):
+        engine.replace_model(bundle, window_lengths_s=(-1.0,))
+    assert engine.bundle is other and set(engine.streams) == {"cam/0"} and engine.options == {"top_k": 2}
+
+
 def test_a_frame_after_a_pause_ends_the_paused_stream_first(bundle, stream):
     engine = Engine(bundle, idle_s=1.0)
     clip_frames = frames(stream)

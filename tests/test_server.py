@@ -145,6 +145,38 @@ def test_two_streams_are_recognised_independently_and_gaps_counted(server, conte
     assert health["streams"] == 2 and health["dropped"] == 15
 
 
+def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    positions = generated_stream().positions
+
+    def send(seqs):
+        for k in seqs:
+            pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions[k], FPS)))
+            time.sleep(0.002)
+
+    send(range(150))
+    read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150 for t, p in m))
+    held = server.engine.streams["cam/0"].label
+    other = small_bundle(body_components=8, velocity_span_s=0.2)
+    server.reload(other)
+    ended = read_until(results, lambda m: any(t == "health" and p["counters"]["reloads"] == 1 for t, p in m))
+    send(range(150, 300))
+    later = read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 300 for t, p in m))
+    assert server.engine.bundle is other and server.engine.streams["cam/0"].bundle is other
+    assert held is not None and [(p["event"], p["label"]) for t, p in ended if t.startswith("result.")] == \
+        [("end", held)]
+    assert any(t.startswith("result.") and p["seq"] >= 150 for t, p in later)
+    # A model the engine cannot take is refused, counted, and the one serving stays.
+    server.reload(small_bundle(), window_lengths_s=(-1.0,))
+    refused = read_until(results, lambda m: any(t == "health" and p["counters"]["reloads_refused"] == 1
+                                                for t, p in m))
+    health = [p["counters"] for t, p in refused if t == "health"][-1]
+    assert health["reloads"] == 1 and health["frames"] == 300
+    assert server.engine.bundle is other and not server.errors
+
+
 def test_server_stops_cleanly_and_frees_its_ports(bundle):
     srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, poll_ms=20)
     thread = threading.Thread(target=srv.run)

@@ -61,26 +61,56 @@ def client_keys(args: argparse.Namespace) -> Callable[[zmq.Socket], None] | None
         raise SystemExit(2) from exc
 
 
-def make_server(args: argparse.Namespace) -> RecognitionServer:
-    """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``).
+def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
+    """The model ``tabow serve`` serves and its recognizer options, read from the files the command line names.
 
     Each engine option is the command line's, else the model's serving settings, else the engine's default.
     """
     from tabow.engine.live_model import LiveModel
-    from tabow.engine.server import RecognitionServer
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     model = LiveModel.load(args.model)
     settings = serving_from_args(args).over(model.serving)
     bundle = with_still_threshold(settings.apply(model), args.still_threshold)
-    members = [LiveModel.load(path) for path in args.member or ()]
     half_life_s, weight = args.context or (None, 0.0)
-    return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results,
-                             idle_s=args.idle, top_k=args.top_k, curve_keys=args.curve_keys,
-                             min_joint_confidence=args.min_joint_confidence,
-                             limits=ServerLimits(max_streams=args.max_streams,
-                                                 max_window_bytes=round(args.max_window_mib * 2**20)), members=members,
-                             context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
+    return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence,
+                        members=[LiveModel.load(path) for path in args.member or ()], context_half_life_s=half_life_s,
+                        context_weight=weight, **settings.engine_options())
+
+
+def make_server(args: argparse.Namespace) -> RecognitionServer:
+    """The :class:`~tabow.engine.server.RecognitionServer` ``tabow serve`` runs (sockets bound by ``run``)."""
+    from tabow.engine.server import RecognitionServer
+
+    bundle, options = serving_parts(args)
+    return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results, idle_s=args.idle,
+                             curve_keys=args.curve_keys, limits=ServerLimits(
+                                 max_streams=args.max_streams, max_window_bytes=round(args.max_window_mib * 2**20)),
+                             **options)
+
+
+def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Callable[[], None]:
+    """Make SIGHUP read the command line's model files again and serve them; returns what restores the handler.
+
+    The files are read on a thread of their own, so the server keeps recognising meanwhile; a file that no
+    longer reads is reported and the running model stays.  Only the main thread may set handlers (and not
+    every platform has SIGHUP): elsewhere this does nothing.
+    """
+    if not hasattr(signal, "SIGHUP") or threading.current_thread() is not threading.main_thread():
+        return lambda: None
+
+    def reload() -> None:
+        try:
+            bundle, options = serving_parts(args)
+        except (FormatError, ValueError, OSError) as exc:
+            print(f"tabow serve: {args.model} not reloaded, the running model stays: {exc}", file=sys.stderr)
+            return
+        print(f"tabow serve: reloading {args.model} ({len(bundle.classes)} classes); every stream starts afresh",
+              file=sys.stderr)
+        server.reload(bundle, **options)
+
+    previous = signal.signal(signal.SIGHUP, lambda *_: threading.Thread(target=reload, daemon=True).start())
+    return lambda: signal.signal(signal.SIGHUP, previous)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -91,10 +121,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return 2
     bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
-          f"frames on {args.frames}, results on {args.results}; Ctrl-C stops", file=sys.stderr)
+          f"frames on {args.frames}, results on {args.results}; Ctrl-C stops, SIGHUP reloads the model",
+          file=sys.stderr)
     print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
           f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
-    server.run()
+    restore = reload_on_hangup(server, args)
+    try:
+        server.run()
+    finally:
+        restore()
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
 
