@@ -129,6 +129,40 @@ def test_zmq_source_decodes_and_counts_rejections() -> None:
     assert counters["frames"] >= 4
 
 
+def test_a_wait_filled_with_rejected_messages_still_ends_at_its_timeout() -> None:
+    import threading
+    import time
+
+    with ZmqFrameSource("tcp://127.0.0.1:*", bind=True, timeout_ms=50) as source:
+        stop = threading.Event()
+
+        def flood() -> None:  # garbage faster than the wait: before, each reject restarted it
+            with zmq.Context.instance().socket(zmq.PUB) as pub:
+                pub.linger = 0
+                pub.connect(source.endpoint)
+                while not stop.is_set():
+                    pub.send(b"frame.k not msgpack \xc1")
+                    time.sleep(0.001)
+
+        def wait() -> None:  # the source's one owner from here on
+            for _ in range(200):  # until the flood arrives (a bound SUB hands its subscription over when serviced)
+                source.receive(10)
+                if source.counters["rejected"]:
+                    break
+            got.append(source.receive(300))
+
+        got: list = []
+        flooder, waiting = threading.Thread(target=flood), threading.Thread(target=wait)
+        flooder.start()
+        waiting.start()
+        waiting.join(10.0)
+        hung = waiting.is_alive()
+        stop.set()  # a hung wait ends once the flood does
+        flooder.join()
+        waiting.join()
+    assert not hung and got == [None] and source.counters["rejected"] > 10
+
+
 def test_zmq_source_times_out_when_idle() -> None:
     with ZmqFrameSource("tcp://127.0.0.1:*", bind=True, timeout_ms=50) as source:
         assert list(source) == []
