@@ -9,7 +9,6 @@ the publisher's job, so the same source can feed a socket or a test directly.
 from __future__ import annotations
 
 import logging
-import time
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
@@ -20,7 +19,7 @@ import zmq
 from .clip import Clip
 from .endpoints import warn_if_exposed
 from .protocol import EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
-from .subscriber import sub_socket
+from .subscriber import arrivals, sub_socket
 
 log = logging.getLogger(__name__)
 
@@ -271,24 +270,13 @@ class ZmqFrameSource(FrameSource):
         self._poller = zmq.Poller()
         self._poller.register(self._socket, zmq.POLLIN)
 
-    def receive_bytes(self, timeout_ms: float | None) -> bytes | None:
-        """One raw message, or None after ``timeout_ms`` (None: wait forever)."""
-        if not self._poller.poll(timeout_ms):
-            return None
-        return self._socket.recv(copy=True)
-
     def receive(self, timeout_ms: float | None) -> Message | None:
         """Next message that decodes, or None when ``timeout_ms`` passes without one (None: no limit).
 
         Rejected messages do not extend the wait, so a caller polling in slices (``tabow record``) still
         sees its deadline and its stop request under a flood of garbage.
         """
-        deadline = None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
-        while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic()) * 1000.0
-            data = self.receive_bytes(left)
-            if data is None:
-                return None
+        for data in arrivals(self._poller, self._socket, timeout_ms):
             self.counters["received"] += 1
             try:
                 message = decode(data)
@@ -296,11 +284,10 @@ class ZmqFrameSource(FrameSource):
                 self.counters["rejected"] += 1
                 self.counters[f"rejected.{exc.reason}"] += 1
                 log.warning("rejected message from %s: %s", self.endpoint, exc)
-                if deadline is not None and time.monotonic() >= deadline:
-                    return None
                 continue
             self.counters[_KINDS.get(type(message), "other")] += 1
             return message
+        return None
 
     def __iter__(self) -> Iterator[Message]:
         while (message := self.receive(self.timeout_ms)) is not None:

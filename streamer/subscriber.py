@@ -61,6 +61,20 @@ def sub_socket(context: zmq.Context | None, topics: Sequence[str], rcvhwm: int) 
     return sock
 
 
+def arrivals(poller: zmq.Poller, sock: zmq.Socket, timeout_ms: float | None) -> Iterator[bytes]:
+    """Raw messages of ``sock`` (registered with ``poller``) as they come, until ``timeout_ms`` have passed
+    since the call (None: no limit).  A receiver that refuses some goes on with the next; however many
+    arrive, the wait ends on time, so a flood of garbage cannot hold a caller that polls in slices."""
+    deadline = None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
+    while True:
+        left = None if deadline is None else max(0.0, deadline - time.monotonic()) * 1000.0
+        if not poller.poll(left):
+            return
+        yield sock.recv()
+        if deadline is not None and time.monotonic() >= deadline:
+            return
+
+
 def _log_skip(topic: str, error: ProtocolError) -> None:
     log.warning("skipped a message on %r that is not wire protocol v1 (%s)", topic, error)
 
@@ -115,16 +129,11 @@ class ResultSubscriber:
 
         Skipped messages do not end the wait.
         """
-        deadline = None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
-        while True:
-            left = None if deadline is None else max(0.0, deadline - time.monotonic()) * 1000.0
-            if not self._poller.poll(left):
-                return None
-            delivery = self._take(self._socket.recv())
+        for data in arrivals(self._poller, self._socket, timeout_ms):
+            delivery = self._take(data)
             if delivery is not None:
                 return delivery
-            if deadline is not None and time.monotonic() >= deadline:
-                return None
+        return None
 
     def _take(self, data: bytes) -> Delivery | None:
         self.counters["received"] += 1
