@@ -260,8 +260,13 @@ class RecognitionServer:
                 return []
             self._window_bytes.clear()
             self._last_seq.clear()
+            # The old model's cycles are frozen with the rest, or tracked since the last freeze: one
+            # collection (about 80 ms, once per reload) frees them before the new model is frozen, so
+            # reloads do not pile frozen garbage up.
+            gc.unfreeze()
+            gc.collect()
+            gc.freeze()
             self._reloads += 1
-        gc.freeze()
         logger.info("reloaded: %d classes, layout %s; %d streams ended", len(bundle.classes), bundle.input_layout,
                     len(ended))
         return ended

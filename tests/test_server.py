@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 
@@ -12,6 +13,7 @@ import zmq
 
 from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.server import RecognitionServer
+from tabow.models.bundle import ModelBundle
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_eos, encode_frame
 
 ANY_PORT = "tcp://127.0.0.1:*"
@@ -175,6 +177,24 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
     health = [p["counters"] for t, p in refused if t == "health"][-1]
     assert health["reloads"] == 1 and health["frames"] == 300
     assert server.engine.bundle is other and not server.errors
+
+
+def test_reloads_leave_no_frozen_garbage_behind(bundle, tmp_path):
+    # The server freezes what it holds so that collections never walk it; the model a reload replaces
+    # must not stay frozen with it, or a server reloaded now and then grows for ever.
+    path = bundle.save(tmp_path / "model.npz")
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.05, poll_ms=20)
+    with srv.serve_in_thread():
+        frozen = []
+        for k in range(1, 6):
+            srv.reload(ModelBundle.load(path))
+            deadline = time.monotonic() + 10.0
+            while srv.health()["reloads"] < k and time.monotonic() < deadline:
+                time.sleep(0.01)
+            frozen.append(gc.get_freeze_count())
+    assert srv.health()["reloads"] == 5 and not srv.errors
+    # Each reload of this model leaves about 150 objects in cycles (measured before the fix).
+    assert frozen[-1] - frozen[1] < 100, frozen
 
 
 def test_server_stops_cleanly_and_frees_its_ports(bundle):
