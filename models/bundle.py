@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from tabow.streamer.npz import write_npz
+
 from .bundle_file import FORMAT, FORMAT_VERSION, BundleError, BundleParts, FrameModel, read_parts
 from .classifier import SparseCodeClassifier
 from .codebook import Codebook
@@ -94,9 +96,6 @@ class ModelBundle:
 
     def save(self, path: str | Path) -> Path:
         """Write the bundle; returns the path written (``.npz`` appended when missing)."""
-        path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_name(path.name + ".npz")
         f, clf = self.featurizer, self.classifier
         blocks = {f"{block}.{part}": getattr(f, f"{block}_{part}_") for block, n in
                   (("body", f.body_components), ("heading", f.heading_components)) if n
@@ -121,10 +120,11 @@ class ModelBundle:
             "input_power": clf.input_power,
             "extra": self.metadata,
         }
-        np.savez_compressed(
+        # Written whole or not at all: a `tabow serve` reloading this file never reads it half-written.
+        return write_npz(
             path,
-            metadata=np.str_(json.dumps(meta)),
-            **{
+            {
+                "metadata": np.str_(json.dumps(meta)),
                 "normalizer.bone_lengths": f.normalizer_.bone_lengths_,
                 "lpp.mean": f.lpp_.mean_,
                 "lpp.components": f.lpp_.components_,
@@ -141,7 +141,6 @@ class ModelBundle:
                 **blocks,
             },
         )
-        return path
 
     @classmethod
     def load(cls, path: str | Path) -> "ModelBundle":

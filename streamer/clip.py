@@ -12,7 +12,7 @@ import numpy as np
 
 from .errors import FormatError
 from .layouts import convert, get_layout
-from .npz import open_npz
+from .npz import open_npz, write_npz
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
 OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
@@ -134,7 +134,7 @@ def save_clip(path: str | Path, clip: Clip) -> None:
         arrays["valid"] = clip.valid
     if clip.frame_labels is not None:
         arrays["frame_labels"] = clip.frame_labels
-    np.savez_compressed(path, **arrays)
+    write_npz(path, arrays)
 
 
 def load_clip(path: str | Path) -> Clip:

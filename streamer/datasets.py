@@ -14,7 +14,6 @@ import json
 import logging
 import os
 import re
-import tempfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -128,13 +127,10 @@ def _cache_key(sources: Iterable[Path], extra: str) -> str:
 
 
 def _store(path: Path, clip: Clip) -> None:
-    """Write atomically, so that a concurrent reader never sees half a file."""
+    """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as handle:
-            temporary = Path(handle.name)
-        save_clip(temporary, clip)
-        os.replace(temporary, path)
+        save_clip(path, clip)
     except OSError as exc:
         log.warning("could not write cache entry %s: %s", path, exc)
 

@@ -1,7 +1,10 @@
-"""Opening the project's ``.npz`` files (clips, recordings, model bundles) once it is known they are archives."""
+"""The project's ``.npz`` files (clips, recordings, model bundles): writing them whole, and opening them once it is
+known they are archives."""
 
 from __future__ import annotations
 
+import os
+import secrets
 import zipfile
 from pathlib import Path
 
@@ -51,3 +54,27 @@ def npz_kind(path: str | Path) -> str:
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
     return "clip" if "positions" in files else "model" if "metadata" in files else "recording"
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
+    """``np.savez_compressed`` of ``arrays``, the file appearing whole or not at all; returns the path written
+    (``.npz`` appended when missing, as numpy does).
+
+    The archive is written beside ``path`` and renamed over it, so a reader never meets a half-written
+    file: a server reloading its model (SIGHUP) while ``tabow train --out`` rewrites it, or a reader still
+    holding the old file open, which keeps reading the old one.  A failed write leaves any earlier file.
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    partial = path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial")
+    # os.open with mode 0o666 lets the umask decide the permissions, as numpy's own open would.
+    fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "wb") as file:
+            np.savez_compressed(file, **arrays)
+        os.replace(partial, path)
+    except BaseException:
+        partial.unlink(missing_ok=True)
+        raise
+    return path

@@ -26,7 +26,7 @@ import zmq
 from .clip import Clip
 from .errors import FormatError
 from .layouts import get_layout
-from .npz import open_npz
+from .npz import open_npz, write_npz
 from .outputs import check_output_file
 from .protocol import MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
@@ -272,7 +272,7 @@ def save_recording(path: str | Path, recording: Recording) -> None:
             f"{k}.joints": s.joints, f"{k}.conf": s.conf, f"{k}.has_conf": s.has_conf,
             f"{k}.eos_seq": np.int64(-1 if s.eos_seq is None else s.eos_seq),
         })
-    np.savez_compressed(path, **arrays)
+    write_npz(path, arrays)
 
 
 def read_recording(path: str | Path) -> Recording:

@@ -9,7 +9,7 @@ from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
 from tabow.streamer.clip import load_clip
 from tabow.streamer.errors import FormatError
-from tabow.streamer.npz import open_npz
+from tabow.streamer.npz import open_npz, write_npz
 from tabow.streamer.recording import read_recording
 
 READERS = pytest.mark.parametrize("read, error", [
@@ -79,3 +79,36 @@ def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_fiel
         load_clip(tmp_path / "clip.npz")
     np.savez(tmp_path / "good.npz", **CLIP)
     assert load_clip(tmp_path / "good.npz").label == "squat"
+
+
+class _Unwritable:
+    """An array-like whose conversion fails, as a write that breaks half-way does."""
+
+    def __array__(self, dtype=None, copy=None):
+        raise MemoryError("out of memory")
+
+
+def test_a_file_is_replaced_whole_so_a_reader_of_the_old_one_keeps_reading_it(tmp_path):
+    path = tmp_path / "model.npz"
+    assert write_npz(path, {"x": np.arange(3)}) == path
+    with open_npz(path) as old:
+        # An archive rewritten in place under an open reader breaks it (or hands it the new bytes).
+        write_npz(path, {"x": np.arange(1000) * 2.0, "y": np.ones(5)})
+        assert old["x"].tolist() == [0, 1, 2]
+    with open_npz(path) as new:
+        assert sorted(new.files) == ["x", "y"] and new["x"][-1] == 1998.0
+
+
+def test_a_failed_write_leaves_the_earlier_file_and_nothing_beside_it(tmp_path):
+    path = tmp_path / "clip.npz"
+    write_npz(path, {"x": np.arange(3)})
+    with pytest.raises(MemoryError):
+        write_npz(path, {"x": np.arange(5), "broken": _Unwritable()})
+    with open_npz(path) as data:
+        assert data["x"].tolist() == [0, 1, 2]
+    assert [p.name for p in tmp_path.iterdir()] == ["clip.npz"]
+
+
+def test_a_name_without_the_suffix_gets_it_as_numpy_gives_it(tmp_path):
+    assert write_npz(tmp_path / "take", {"x": np.arange(2)}) == tmp_path / "take.npz"
+    assert [p.name for p in tmp_path.iterdir()] == ["take.npz"]
