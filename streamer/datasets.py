@@ -25,7 +25,7 @@ from .errors import FormatError
 from .marker_skeleton import read_c3d_clip
 from .msr_action3d import read_msr_action3d
 from .msrc12 import MSRC12Stream, read_msrc12_stream
-from .npz import npz_kind
+from .npz import KIND_NAMES, npz_kind
 
 log = logging.getLogger(__name__)
 
@@ -313,8 +313,13 @@ def load_clip_folder(root: str | Path) -> list[Clip]:
     gives one unlabelled clip per stream (:func:`~tabow.streamer.recording.recording_clips`)."""
     from .recording import recording_clips
 
-    return [clip for path in sorted(Path(root).rglob("*.npz"))
-            for clip in (recording_clips(path) if npz_kind(path) == "recording" else [load_clip(path)])]
+    clips = []
+    for path in sorted(Path(root).rglob("*.npz")):
+        kind = npz_kind(path)
+        if kind in ("model", "other"):
+            raise FormatError(f"{KIND_NAMES[kind]}, not a clip or recording; a clip folder holds only those", path)
+        clips.extend(recording_clips(path) if kind == "recording" else [load_clip(path)])
+    return clips
 
 
 def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:

@@ -37,9 +37,15 @@ def open_npz(path: str | Path, error: type[FormatError] = FormatError) -> np.lib
     return np.load(path, allow_pickle=False)
 
 
+# What each kind of the project's archives is called in messages.
+KIND_NAMES = {"clip": "a clip file", "model": "a model bundle", "recording": "a recording",
+              "other": "an .npz archive that is no tabow clip, model bundle or recording"}
+
+
 def npz_kind(path: str | Path) -> str:
     """Which of the project's files an ``.npz`` archive is, by its entries: ``"clip"`` (``positions``),
-    ``"model"`` (``metadata``) or ``"recording"`` (anything else; reading it says what is wrong).
+    ``"model"`` (``metadata``), ``"recording"`` (``format``; reading it says what else is wrong) or
+    ``"other"`` (none of these: numpy's archive of something else).
 
     Raises
     ------
@@ -53,7 +59,8 @@ def npz_kind(path: str | Path) -> str:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
-    return "clip" if "positions" in files else "model" if "metadata" in files else "recording"
+    return next((kind for key, kind in (("positions", "clip"), ("metadata", "model"), ("format", "recording"))
+                 if key in files), "other")
 
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:

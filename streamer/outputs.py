@@ -11,8 +11,9 @@ import os
 from pathlib import Path
 
 
-def check_output_file(path: str | Path, suffix: str | None = None) -> None:
-    """Refuse a file that could not be written where it is named, or would be written under another name.
+def check_output_file(path: str | Path, suffix: str | None = None, kind: str | None = None) -> None:
+    """Refuse a file that could not be written where it is named, or would be written under another name,
+    or would replace one of the project's files of another kind.
 
     Parameters
     ----------
@@ -20,6 +21,10 @@ def check_output_file(path: str | Path, suffix: str | None = None) -> None:
         The file to be written; it may exist (it is replaced).
     suffix : str, optional
         The ending it must have: numpy's ``savez`` adds ``.npz`` to a name without it.
+    kind : str, optional
+        What is written, as :func:`~tabow.streamer.npz.npz_kind` names it (``"model"``, ``"recording"``): an
+        existing ``.npz`` of another kind (a clip a model would be trained on, a model a recording would
+        end) is refused; one of the same kind is replaced, as a retrained model replaces the one served.
 
     Raises
     ------
@@ -27,7 +32,8 @@ def check_output_file(path: str | Path, suffix: str | None = None) -> None:
         The name does not end in ``suffix``.
     OSError
         Its folder is missing (:class:`FileNotFoundError`), not a folder (:class:`NotADirectoryError`) or
-        cannot be written (:class:`PermissionError`); or the path is a folder (:class:`IsADirectoryError`).
+        cannot be written (:class:`PermissionError`); the path is a folder (:class:`IsADirectoryError`);
+        or it holds a file of another kind (:class:`FileExistsError`).
     """
     path = Path(path)
     if suffix is not None and path.suffix != suffix:
@@ -38,6 +44,21 @@ def check_output_file(path: str | Path, suffix: str | None = None) -> None:
     if not folder.exists():
         raise FileNotFoundError(errno.ENOENT, "no folder to write it in", str(folder))
     _check_folder(folder)
+    if kind is not None and path.is_file():
+        _check_replaceable(path, kind)
+
+
+def _check_replaceable(path: Path, kind: str) -> None:
+    from .errors import FormatError
+    from .npz import KIND_NAMES, npz_kind
+
+    try:
+        found = npz_kind(path)
+    except FormatError:
+        return  # not readable as an archive at all: nothing of the project's is lost by replacing it
+    if found != kind:
+        raise FileExistsError(errno.EEXIST, f"{KIND_NAMES[found]}, which this would replace with "
+                              f"{KIND_NAMES[kind]}; remove it or name another file", str(path))
 
 
 def check_output_folder(path: str | Path) -> None:

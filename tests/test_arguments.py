@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from fractions import Fraction
 
+import numpy as np
 import pytest
 
 from tabow.tools.arguments import msrc12_gesture, output_file, output_folder, train_fraction
@@ -36,6 +37,24 @@ def test_an_output_file_needs_its_suffix_and_a_folder_it_can_be_written_in(tmp_p
         output_file(suffix)(str(tmp_path / name))
 
 
+def test_an_output_replaces_a_file_of_its_own_kind_but_no_other(tmp_path):
+    # What a command writes over must be what it writes: a retrained model over the served one, not a
+    # model over a training clip or a recording over a model.
+    clip, model, recording, other = (tmp_path / f"{name}.npz" for name in ("clip", "model", "recording", "other"))
+    np.savez(clip, positions=np.zeros((2, 20, 3), np.float32))
+    np.savez(model, metadata=np.str_("{}"))
+    np.savez(recording, format=np.str_("tabow-recording-1"))
+    np.savez(other, weights=np.ones(3))
+    assert output_file(".npz", kind="model")(str(model)) == str(model)
+    assert output_file(".npz", kind="recording")(str(recording)) == str(recording)
+    for path, kind, says in [(clip, "model", "a clip file, which this would replace with a model bundle"),
+                             (model, "recording", "a model bundle, which this would replace with a recording"),
+                             (other, "model", "no tabow clip, model bundle or recording, which this would")]:
+        with pytest.raises(argparse.ArgumentTypeError, match=says) as refused:
+            output_file(".npz", kind=kind)(str(path))
+        assert str(path) in str(refused.value)
+
+
 def test_an_output_folder_may_not_exist_yet_but_must_be_makeable(tmp_path, afile):
     assert output_folder(str(tmp_path / "plots" / "run1")) == str(tmp_path / "plots" / "run1")
     with pytest.raises(argparse.ArgumentTypeError, match="not a folder to write in"):
@@ -50,8 +69,12 @@ def test_an_output_folder_may_not_exist_yet_but_must_be_makeable(tmp_path, afile
     ["convert", "hdm05", "--data", "/nonexistent", "--out", "{tmp}/afile/clips"],
     ["bench", "--json", "{tmp}/missing/bench.json"],
     ["record", "tcp://127.0.0.1:5555", "{tmp}/missing/take.npz"],
+    ["train", "clips", "--data", "/nonexistent", "--out", "{tmp}/clip.npz"],
+    ["record", "tcp://127.0.0.1:5555", "{tmp}/model.npz"],
 ])
 def test_a_command_whose_output_cannot_be_written_is_a_usage_error(tmp_path, afile, argv, capsys):
+    np.savez(tmp_path / "clip.npz", positions=np.zeros((2, 20, 3), np.float32))
+    np.savez(tmp_path / "model.npz", metadata=np.str_("{}"))
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args([a.format(tmp=tmp_path) for a in argv])
     assert refused.value.code == 2 and str(tmp_path) in capsys.readouterr().err

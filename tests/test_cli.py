@@ -16,6 +16,7 @@ import pytest
 from tabow.models.bundle import ModelBundle
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import load_clip, save_clip
+from tabow.streamer.errors import FormatError
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.cli import build_parser, codebook_blocks, eval_config, frame_options, main, train_config
 from tabow.tools.stream_metrics import segments as segments_of
@@ -815,6 +816,7 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     clip.valid = np.ones(clip.n_frames, bool)
     clip.valid[:3] = False
     clip.positions[10, 4] = np.nan
+    clip.positions[12] = np.nan  # every joint lost in a frame the mask keeps: lost tracking too
     save_clip(tmp_path / "take.npz", clip)
     n = 8
     stream = RecordedStream("cam/0", "coco-17", np.array([0, 1, 2, 5, 6, 7, 8, 9]), np.arange(n) / 30.0,
@@ -826,13 +828,16 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     assert main(["inspect", str(tmp_path / "take.npz"), str(tmp_path / "session.npz")]) == 0
     text = capsys.readouterr().out
     assert f"take.npz: clip, layout kinect-v1, {clip.n_frames} frames at 30 fps ({clip.duration:.1f} s); no label, " \
-           f"subject {clip.subject!r}\n  lost tracking in 3 frames, some joints lost in 1\n" in text
+           f"subject {clip.subject!r}\n  lost tracking in 4 frames, some joints lost in 1\n" in text
     seconds = {name: (clip.frame_labels == name).sum() / 30.0 for name in ("", "punch", "squat")}
     assert f"frame labels: (no action) {seconds['']:.1f} s, punch {seconds['punch']:.1f} s" in text
     assert "session.npz: recording of 1 stream(s)\n  cam/0: layout coco-17, 8 frames at 30 fps (0.2 s), 2 dropped, " \
            "lost tracking in 1, ended" in text
     assert main(["inspect", "--json", str(tmp_path / "session.npz")]) == 0
     assert json.loads(capsys.readouterr().out)["streams"][0]["dropped"] == 2
+    np.savez(tmp_path / "weights.npz", w=np.ones(3))
+    assert main(["inspect", str(tmp_path / "weights.npz")]) == 1
+    assert "weights.npz: an .npz archive that is no tabow clip, model bundle or recording" in capsys.readouterr().err
 
 
 def test_replay_names_what_it_cannot_stream(tmp_path):
@@ -875,6 +880,13 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     model = small_bundle().save(tmp_path / "model.npz")
     with pytest.raises(SystemExit, match="model.npz is a model bundle, not a clip or recording"):
         replay_source(str(model), 0.0, False, "lib")
+    save_clip(tmp_path / "empty.npz", dataclasses.replace(clips[0], positions=clips[0].positions[:0], valid=None))
+    with pytest.raises(SystemExit, match="tabow replay: clip .*empty.npz has no frames"):
+        replay_source(str(tmp_path / "empty.npz"), 0.0, False, "lib")
+    model.rename(folder / "model.npz")
+    with pytest.raises(FormatError, match="model.npz: a model bundle, not a clip or recording; a clip folder holds"):
+        replay_source(str(folder), 0.0, False, "lib")
+    (folder / "model.npz").unlink()
     # A clip at another rate plays at its own, the stream's seq and time running on.
     save_clip(folder / "zz_fast.npz", dataclasses.replace(clips[0], fps=60.0))
     played = [m for m in replay_source(str(folder), 0.0, False, "lib") if isinstance(m, FrameMessage)]

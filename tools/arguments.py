@@ -86,11 +86,12 @@ def msrc12_gesture(text: str) -> int:
     return value
 
 
-def output_file(suffix: str | None = None) -> Callable[[str], str]:
-    """An argparse type: a file the command writes (ending in ``suffix``, when given), its folder checked."""
+def output_file(suffix: str | None = None, kind: str | None = None) -> Callable[[str], str]:
+    """An argparse type: a file the command writes (ending in ``suffix``, when given), its folder checked,
+    and (with ``kind``) not one of the project's files of another kind (see ``check_output_file``)."""
     def parse(text: str) -> str:
         try:
-            check_output_file(text, suffix)
+            check_output_file(text, suffix, kind)
         except (ValueError, OSError) as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
         return text
@@ -106,4 +107,4 @@ def output_folder(text: str) -> str:
     return text
 
 
-recording_path = output_file(".npz")
+recording_path = output_file(".npz", kind="recording")

@@ -427,7 +427,8 @@ def add_train_parser(sub) -> None:
                    help=C3D_DATASET_HELP)
     p.add_argument("--data", required=True, help="the dataset's folder (or a folder holding it)")
     p.add_argument("--subjects", nargs="+", help="train only on these subjects/actors (msrc12: persons p01 …)")
-    p.add_argument("--out", required=True, type=arguments.output_file(".npz"), help="model bundle to write (.npz)")
+    p.add_argument("--out", required=True, type=arguments.output_file(".npz", kind="model"),
+                   help="model bundle to write (.npz; an existing model there is replaced)")
     add_up_argument(p)
     p.add_argument("--layout", choices=sorted(LAYOUTS), help=f"train on {LAYOUT_HELP}")
     p.add_argument("--words", type=arguments.positive_int, help="codebook size w (default 128; msrc12: 64)")

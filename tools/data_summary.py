@@ -20,7 +20,8 @@ from tabow.streamer.recording import read_recording
 def clip_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the clip file at ``path``; raises ``FormatError`` as loading does."""
     clip = load_clip(path)
-    valid = clip.valid_mask()
+    # A frame of no joint at all is lost tracking however the clip's mask has it, as in a recording.
+    valid = clip.valid_mask() & ~np.isnan(clip.positions).all(axis=(1, 2))
     complete = valid & np.isfinite(clip.positions).all(axis=(1, 2))
     info = {"path": str(path), "kind": "clip", "layout": clip.layout, "frames": clip.n_frames, "fps": clip.fps,
             "duration_s": clip.duration, "label": clip.label, "subject": clip.subject,

@@ -138,9 +138,9 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
     C3D file's up axis when it does not say)."""
     from tabow.streamer.clip import load_clip
-    from tabow.streamer.npz import npz_kind
+    from tabow.streamer.npz import KIND_NAMES, npz_kind
     from tabow.streamer.recording import RecordingSource
-    from tabow.streamer.sources import ClipSource, GeneratedSource
+    from tabow.streamer.sources import GeneratedSource
 
     if source == "generated":
         return GeneratedSource(stream=stream, speed=speed, loop=loop)
@@ -154,14 +154,26 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
         if kind == "model":
             raise SystemExit(f"tabow replay: {path} is a model bundle, not a clip or recording (tabow serve --model "
                              "takes it)")
+        if kind == "other":
+            raise SystemExit(f"tabow replay: {path} is {KIND_NAMES[kind]}")
         if kind == "clip":
-            return ClipSource(load_clip(path), stream, speed, loop)
+            return _clip_source(load_clip(path), stream, speed, loop)
         recording = RecordingSource(path, speed, loop)
         if not len(recording.recording.order):
             raise SystemExit(f"tabow replay: {path} is a recording of no message (nothing was published while it "
                              "recorded)")
         return recording
-    return ClipSource(read_dataset_file(path, up), stream, speed, loop)
+    return _clip_source(read_dataset_file(path, up), stream, speed, loop)
+
+
+def _clip_source(clip, stream: str, speed: float, loop: bool):
+    """``ClipSource`` of one clip, or the command's exit naming what it cannot play (a clip of no frames)."""
+    from tabow.streamer.sources import ClipSource
+
+    try:
+        return ClipSource(clip, stream, speed, loop)
+    except ValueError as exc:
+        raise SystemExit(f"tabow replay: {exc}") from None
 
 
 def folder_playlist(folder: Path, stream: str, speed: float, loop: bool):

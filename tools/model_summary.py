@@ -86,10 +86,13 @@ def describe(info: dict[str, Any]) -> str:
 def inspected(path: str | Path) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
     """The summary of a model bundle, clip file or recording at ``path``, and what describes it for a person;
     raises ``FormatError`` (``BundleError`` for a bundle) as loading the file does."""
-    from tabow.streamer.npz import npz_kind
+    from tabow.streamer.errors import FormatError
+    from tabow.streamer.npz import KIND_NAMES, npz_kind
     from tabow.tools import data_summary
 
     kind = npz_kind(path)
+    if kind == "other":
+        raise FormatError(KIND_NAMES[kind], path)
     if kind == "clip":
         return data_summary.clip_summary(path), data_summary.describe_clip
     if kind == "recording":
