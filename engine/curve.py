@@ -42,7 +42,8 @@ class CurvePair:
     secret: bytes | None
 
 
-def _check_name(name: str) -> str:
+def check_key_name(name: str) -> str:
+    """``name`` if it can name a client's key files; ValueError saying what a name may hold otherwise."""
     if not _NAME.match(name) or name == SERVER_NAME:
         raise ValueError(f"key name {name!r} must be letters, digits, '_', '-', '.' and not {SERVER_NAME!r}")
     return name
@@ -56,9 +57,10 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     """
     directory = Path(directory)
     clients_dir = directory / CLIENTS_DIR
+    names = [check_key_name(c) for c in clients]  # before any folder is made
     clients_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
-    for folder, name in [(directory, SERVER_NAME), *((clients_dir, _check_name(c)) for c in clients)]:
+    for folder, name in [(directory, SERVER_NAME), *((clients_dir, name) for name in names)]:
         if not (folder / f"{name}.key_secret").exists():
             written += [Path(p) for p in zmq.auth.create_certificates(folder, name)]
     for path in written:
@@ -129,7 +131,7 @@ class ClientKeys:
         """Read ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``; FormatError naming a missing or bad file."""
         directory = Path(directory)
         server = read_pair(directory / f"{SERVER_NAME}.key")
-        path = directory / CLIENTS_DIR / f"{_check_name(name)}.key_secret"
+        path = directory / CLIENTS_DIR / f"{check_key_name(name)}.key_secret"
         client = read_pair(path)
         if client.secret is None:
             raise FormatError("certificate has no secret key", path)

@@ -199,3 +199,14 @@ def test_generating_keys_again_keeps_every_pair_already_there(tmp_path, capsys):
     assert "kept the existing pairs of camera" in err
     after = {p.name: p.read_bytes() for p in tmp_path.rglob("*.key*")}
     assert {name: after[name] for name in before} == before and "viewer.key_secret" in after
+
+
+@pytest.mark.parametrize("name", ["alice@laptop", "", "a b", "server", "../evil"])
+def test_keys_refuses_a_client_name_that_cannot_name_its_files_before_making_any(tmp_path, capsys, name):
+    with pytest.raises(SystemExit) as refused:
+        main(["keys", str(tmp_path / "keys"), "--clients", "camera", name])
+    assert refused.value.code == 2 and f"key name {name!r} must be letters" in capsys.readouterr().err
+    assert not (tmp_path / "keys").exists()
+    with pytest.raises(ValueError, match="key name"):
+        generate_keys(tmp_path / "keys", ("camera", name))
+    assert not (tmp_path / "keys").exists()

@@ -9,6 +9,7 @@ import re
 import numpy as np
 import pytest
 
+from tabow.models.serving import ServingSettings
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools.stream_eval import cut
 from tabow.tools.training import (TrainConfig, calibration_folds, cut_windows, straddling_windows,
@@ -117,6 +118,9 @@ def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
     assert bundle.still_threshold == pytest.approx(np.quantile(spreads, 0.2))
     with pytest.raises(ValueError, match="null classes \\['nothing'\\] label no training clip"):
         train_bundle(clips, TrainConfig(null_classes=("nothing",), **params))
+    # An end action the engine would refuse the model for is refused before training.
+    with pytest.raises(ValueError, match="end actions \\['nosuch'\\] label no training clip; its classes: "):
+        train_bundle(clips, TrainConfig(serving=ServingSettings(end_actions=("nosuch",)), **params))
 
 
 def test_one_clip_per_class_still_calibrates():
@@ -193,10 +197,11 @@ def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     one_class = [c for c in clips if c.label == clips[0].label]
     with pytest.raises(ValueError, match=f"two classes; all 2 usable clips are of class '{clips[0].label}'"):
         train_bundle(one_class)
-    unlabelled = dataclasses.replace(clips[-1], label="")
+    unlabelled = dataclasses.replace(clips[-1], label="", source="takes/unnamed.npz")
     with pytest.raises(ValueError, match="two classes"):
         train_bundle([*one_class, unlabelled])
-    assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames" in caplog.text
+    assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (takes/unnamed.npz)" \
+        in caplog.text
     assert [r.levelname for r in caplog.records if "training on" in r.getMessage()] == ["WARNING"]
 
 

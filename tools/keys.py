@@ -21,8 +21,19 @@ def cmd_keys(args: argparse.Namespace) -> int:
     return 0
 
 
+def key_name(text: str) -> str:
+    """An argparse type: a client's key name (see ``engine.curve.check_key_name``)."""
+    from tabow.engine.curve import check_key_name
+
+    try:
+        return check_key_name(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_parsers(sub) -> None:
     p = sub.add_parser("keys", help="generate ZeroMQ CURVE key pairs for `tabow serve --curve-keys`")
     p.add_argument("dir", help="key directory (server pair, clients/ with the allowed clients)")
-    p.add_argument("--clients", nargs="+", default=["client"], metavar="NAME", help="client key pairs to create")
+    p.add_argument("--clients", nargs="+", default=["client"], type=key_name, metavar="NAME",
+                   help="client key pairs to create")
     p.set_defaults(func=cmd_keys)

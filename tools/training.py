@@ -317,14 +317,17 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         raise ValueError(f"{recordings[0]}{f' and {len(recordings) - 1} more' if len(recordings) > 1 else ''}: a "
                          "continuous recording (frame_labels, no clip label); train on its label segments "
                          "(tools.cmu_eval.recording_training_set)")
-    kept = [c for c in clips if c.label and usable_frames(c).sum() >= 2]
+    usable = [bool(c.label) and usable_frames(c).sum() >= 2 for c in clips]
+    kept = [c for c, ok in zip(clips, usable) if ok]
     if len(kept) < len(clips):
         unlabelled = sum(not c.label for c in clips)
         # A few instances lost to tracking among thousands (MSRC-12's folds) are routine; unlabelled clips or
         # a larger share say something is wrong with the data.
         level = logging.WARNING if unlabelled or len(kept) < (1 - LEFT_OUT_WARNING) * len(clips) else logging.INFO
-        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames", len(kept),
-                len(clips), unlabelled, len(clips) - unlabelled - len(kept))
+        left = [c.source or f"clip {k}" for k, (c, ok) in enumerate(zip(clips, usable)) if not ok]
+        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (%s%s)",
+                len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), ", ".join(left[:3]),
+                f" and {len(left) - 3} more" if len(left) > 3 else "")
     clips = kept
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
@@ -332,9 +335,14 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         raise ValueError("training needs labelled clips of at least two classes; "
                          + (f"all {len(clips)} usable clips are of class {found[0]!r}" if found
                             else "no clip is labelled and usable"))
-    absent = sorted(set(config.null_classes) - {c.label for c in clips})
+    labels = {c.label for c in clips}
+    absent = sorted(set(config.null_classes) - labels)
     if absent:
         raise ValueError(f"null classes {absent} label no training clip")
+    # The engine refuses a model whose end actions it lacks: refused here, not at `tabow serve`.
+    absent = sorted(set(config.serving.end_actions or ()) - labels)
+    if absent:
+        raise ValueError(f"end actions {absent} label no training clip; its classes: {', '.join(sorted(labels))}")
     say = progress or (lambda message: None)
     timings: dict[str, float] = {}
     start = time.perf_counter()
