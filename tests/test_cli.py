@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -447,16 +448,23 @@ def test_listen_says_once_when_no_server_sends_health_where_it_listens(monkeypat
     with zmq.Context() as context, context.socket(zmq.PUB) as silent:
         silent.linger = 0
         port = silent.bind_to_random_port("tcp://127.0.0.1")
-        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5"]) == 0
-        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5", "--topics", "result."]) == 0
+        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5"]) == 1
+        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "2.5", "--topics", "result."]) == 1
+        assert main(["listen", f"tcp://127.0.0.1:{port}", "--timeout", "0.5", "--count", "3"]) == 1
     err = capsys.readouterr().err
     assert f"listening to tcp://127.0.0.1:{port} for result., health (Ctrl-C stops)" in err
-    assert err.count("nothing from") == 1 and f"is `tabow serve --results tcp://127.0.0.1:{port}` running?" in err
+    # Said once while listening, not again when the timeout comes; at a timeout before the hint, then.
+    assert err.count(f"is `tabow serve --results tcp://127.0.0.1:{port}` running?") == 2
+    assert err.count(f"tabow listen: nothing from tcp://127.0.0.1:{port} in 2.5 s\n") == 2
+    assert f"tabow listen: 0 of 3 messages from tcp://127.0.0.1:{port} in 0.5 s; is `tabow serve" in err
     server = RecognitionServer(small_bundle(), "tcp://127.0.0.1:*", "tcp://127.0.0.1:*")
     with server.serve_in_thread():
         assert main(["listen", server.results_address, "--timeout", "2.5"]) == 0
+        assert main(["listen", server.results_address, "--timeout", "5", "--count", "2"]) == 0
+        assert main(["listen", server.results_address, "--timeout", "1.5", "--count", "100"]) == 1
     heard = capsys.readouterr()
     assert "health frames=0" in heard.out and "nothing from" not in heard.err
+    assert re.search(r"tabow listen: \d of 100 messages from tcp://127.0.0.1:\d+ in 1.5 s\n", heard.err)
 
 
 def test_eval_refuses_a_model_that_names_none_of_the_datas_classes(hdm05_dir, tmp_path):

@@ -298,6 +298,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
         hint_at = time.monotonic() + SILENCE_HINT_S if any("health".startswith(t) for t in args.topics) else None
+        hint = f"is `tabow serve --results {args.endpoint}` running{' with these keys' if secure else ''}?"
         try:
             while args.count is None or received < args.count:
                 if deadline is not None and time.monotonic() > deadline:
@@ -305,8 +306,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 delivery = results.receive(timeout_ms=200)
                 if delivery is None:
                     if not heard and hint_at is not None and time.monotonic() > hint_at:
-                        print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; is `tabow serve "
-                              f"--results {args.endpoint}` running{' with these keys' if secure else ''}? "
+                        print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; {hint} "
                               "(still listening)", file=sys.stderr)
                         hint_at = None
                     continue
@@ -315,7 +315,21 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 print(json_line(delivery.topic, payload) if args.json else format_result(payload), flush=True)
                 received += 1
         except KeyboardInterrupt:
-            pass
+            return 0
+    return _listen_status(args, received, heard, hint if hint_at is not None else "")
+
+
+def _listen_status(args: argparse.Namespace, received: int, heard: bool, hint: str) -> int:
+    """0 when the listener got what it was to wait for; 1, saying so, when its timeout came first: fewer
+    messages than ``--count``, or nothing at all (``hint``: what to check, if not said already)."""
+    if args.count is not None and received < args.count:
+        print(f"tabow listen: {received} of {args.count} messages from {args.endpoint} in {args.timeout:g} s"
+              + (f"; {hint}" if hint and not heard else ""), file=sys.stderr)
+        return 1
+    if not heard:
+        print(f"tabow listen: nothing from {args.endpoint} in {args.timeout:g} s" + (f"; {hint}" if hint else ""),
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -474,7 +488,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--topics", nargs="+", default=["result.", "health"], metavar="PREFIX",
                    help="topic prefixes to subscribe to (default result. and health; result.STREAM for one stream)")
     p.add_argument("--count", type=positive_int, help="stop after this many messages")
-    p.add_argument("--timeout", type=positive_number, help="stop after this many seconds")
+    p.add_argument("--timeout", type=positive_number,
+                   help="stop after this many seconds; the exit status is 1 if nothing, or fewer than --count, came")
     p.add_argument("--json", action="store_true", help="one JSON object per message, its topic under \"topic\"")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_listen)
