@@ -8,7 +8,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 
-from tabow.tools.arguments import msrc12_gesture, output_file, output_folder, train_fraction
+from tabow.tools.arguments import endpoint, msrc12_gesture, output_file, output_folder, train_fraction
 from tabow.tools.cli import build_parser, main
 
 
@@ -130,3 +130,24 @@ def test_a_count_duration_or_rate_out_of_range_is_a_usage_error(tmp_path, argv, 
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args([a.format(tmp=tmp_path) for a in argv])
     assert refused.value.code == 2 and f"argument {argv[-2]}" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text", ["tcp://127.0.0.1:5555", "tcp://[::1]:5556", "tcp://127.0.0.1:*", "tcp://eth0:0",
+                                  "ipc:///tmp/tabow-frames", "inproc://frames"])
+def test_an_endpoint_with_its_transport_and_a_port_is_taken_as_given(text):
+    assert endpoint(text) == text
+
+
+@pytest.mark.parametrize("text, says", [
+    ("127.0.0.1:5555", "names no transport: an endpoint looks like tcp://127.0.0.1:5555"),
+    ("tcp://127.0.0.1", "needs a host and a port"), ("tcp://:5555", "needs a host and a port"),
+    # ZeroMQ binds 99999 as 34463 (modulo 65536): a server nobody finds.
+    ("tcp://127.0.0.1:99999", "the port must be 0-65535 or \\*, got '99999'"),
+    ("tcp://127.0.0.1:http", "the port must be 0-65535"),
+])
+def test_an_endpoint_without_its_transport_or_port_is_a_usage_error(text, says):
+    with pytest.raises(argparse.ArgumentTypeError, match=says):
+        endpoint(text)
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["serve", "--model", "m.npz", "--frames", text])
+    assert refused.value.code == 2

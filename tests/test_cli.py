@@ -367,6 +367,29 @@ def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_th
     assert f"tabow serve: {model} not reloaded, the running model stays:" in err
 
 
+def test_serve_on_wildcard_ports_says_which_it_bound_and_serves_there(tmp_path):
+    from engine_support import small_bundle
+    from tabow.streamer.protocol import HEALTH_TOPIC
+    from tabow.streamer.subscriber import ResultSubscriber
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    serve = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "serve", "--model", str(model), "--frames",
+                              "tcp://127.0.0.1:*", "--results", "tcp://127.0.0.1:0"], text=True, stderr=subprocess.PIPE)
+    try:
+        lines = iter(serve.stderr.readline, "")
+        bound = next(line for line in lines if line.startswith("bound:"))
+        frames, results = re.fullmatch(r"bound: frames on (tcp://127.0.0.1:\d+), results on (tcp://127.0.0.1:\d+)\n",
+                                       bound).groups()
+        with ResultSubscriber(results, (HEALTH_TOPIC,)) as health:
+            delivery = health.receive(timeout_ms=10_000)  # a server sends health every second
+        assert delivery is not None and delivery.message.counters["frames"] == 0 and frames != results
+        serve.send_signal(signal.SIGINT)
+        serve.communicate(timeout=30)
+    finally:
+        serve.kill()
+    assert serve.returncode == 0
+
+
 def test_demo_on_cmu_mocap6_streams_a_held_out_take(cmu_dir):
     result = _run("demo", "--data", str(cmu_dir), "--dataset", "cmu-mocap6", "--speed", "4")
     assert result.returncode == 0, result.stderr
@@ -863,6 +886,11 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
 def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp_path):
     with pytest.raises(SystemExit, match=f"no HDM05 clips of bd, bk, dg in {tmp_path}"):
         main(["demo", "--data", str(tmp_path)])
+    with pytest.raises(SystemExit, match=f"data folder {tmp_path}/absent does not exist"):
+        main(["train", "clips", "--data", str(tmp_path / "absent"), "--out", str(tmp_path / "m.npz")])
+    (tmp_path / "take.npz").write_bytes(b"")
+    with pytest.raises(SystemExit, match=f"data folder {tmp_path}/take.npz is a file; --data takes the folder"):
+        main(["train", "clips", "--data", str(tmp_path / "take.npz"), "--out", str(tmp_path / "m.npz")])
 
 
 def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):

@@ -46,7 +46,7 @@ FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_w
 EVAL_PROTOCOLS = {"hdm05": (*protocols.HDM05_PROTOCOLS, "replay"), "msr-action3d": protocols.MSR_PROTOCOLS,
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
-ENDPOINT_FORM = " (an endpoint looks like tcp://127.0.0.1:5555)"
+ENDPOINT_FORM = f" ({arguments.ENDPOINT_FORM})"
 ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
                   zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
 
@@ -64,7 +64,8 @@ def dataset_dir(dataset: str, data: str | Path) -> Path:
     nested = data / DATASET_FOLDERS.get(dataset, "")
     path = nested if dataset in DATASET_FOLDERS and nested.is_dir() else data
     if not path.is_dir():
-        raise SystemExit(f"tabow: data folder {path} does not exist")
+        raise SystemExit(f"tabow: data folder {path} " + ("is a file; --data takes the folder holding the dataset"
+                                                          if path.exists() else "does not exist"))
     return path
 
 

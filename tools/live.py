@@ -20,8 +20,8 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, joint_confidence, non_negative_number, null_threshold, positive_int,
-    positive_number, recording_path, replay_speed, still_threshold,
+    concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
+    positive_int, positive_number, recording_path, replay_speed, still_threshold,
 )
 
 if TYPE_CHECKING:
@@ -125,6 +125,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
           file=sys.stderr)
     print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
           f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
+    if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
+        threading.Thread(target=_say_bound, args=(server,), daemon=True).start()
     restore = reload_on_hangup(server, args)
     try:
         server.run()
@@ -279,6 +281,12 @@ def format_result(msg: dict) -> str:
 
 
 SILENCE_HINT_S = 5.0
+
+
+def _say_bound(server: "RecognitionServer") -> None:
+    """Print the ports a wildcard endpoint bound, which sources and listeners need."""
+    if server.wait_bound(30.0):
+        print(f"bound: frames on {server.frames_address}, results on {server.results_address}", file=sys.stderr)
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
@@ -438,8 +446,9 @@ def add_serving_arguments(p: Any, whose: str) -> None:
 def add_parsers(sub) -> None:
     p = sub.add_parser("serve", help="run the recognition server")
     p.add_argument("--model", required=True, help="model bundle (.npz) from tabow train")
-    p.add_argument("--frames", default="tcp://127.0.0.1:5555", help="bind a SUB here for frames")
-    p.add_argument("--results", default="tcp://127.0.0.1:5556", help="bind a PUB here for results and health")
+    p.add_argument("--frames", default="tcp://127.0.0.1:5555", type=endpoint, help="bind a SUB here for frames")
+    p.add_argument("--results", default="tcp://127.0.0.1:5556", type=endpoint,
+                   help="bind a PUB here for results and health")
     p.add_argument("--idle", type=positive_number, default=10.0, help="expire streams silent this many seconds")
     p.add_argument("--top-k", type=positive_int, default=5, help="neighbours per result")
     add_serving_arguments(p, "the model's")
@@ -470,7 +479,7 @@ def add_parsers(sub) -> None:
     p.add_argument("source", help="a .npz clip or recording, a folder of them (played back to back as one "
                                   "stream), a dataset file (.amc, .c3d, _skeleton3D.txt, an MSRC-12 .csv[.xz] or "
                                   "its .tagstream), or 'generated'")
-    p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible")
     p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
@@ -483,7 +492,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("listen", help="print results and health as they come")
-    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556",
+    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556", type=endpoint,
                    help="the server's results endpoint (default tcp://127.0.0.1:5556)")
     p.add_argument("--topics", nargs="+", default=["result.", "health"], metavar="PREFIX",
                    help="topic prefixes to subscribe to (default result. and health; result.STREAM for one stream)")
@@ -495,7 +504,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_listen)
 
     p = sub.add_parser("record", help="subscribe to frames and write a recording")
-    p.add_argument("endpoint", help="where sources publish frames (bound unless --connect)")
+    p.add_argument("endpoint", type=endpoint, help="where sources publish frames (bound unless --connect)")
     p.add_argument("out", type=recording_path, help="recording file (.npz), checked writable before recording")
     p.add_argument("--connect", action="store_true", help="connect instead of bind")
     p.add_argument("--duration", type=positive_number, metavar="S", help="stop after S seconds")
@@ -513,7 +522,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
-    p.add_argument("--to", default="tcp://127.0.0.1:5555", help="the server's frames endpoint")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
                    help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
