@@ -109,6 +109,6 @@ def find_cmu_asf(root: str | Path) -> Path:
     if fallback.is_file():
         return fallback
     raise FileNotFoundError(
-        f"no ASF skeleton for the CMU takes in {root}, {root / 'amc'} or {fallback} (no ASF comes with the takes, "
-        "and any of the CMU layout, such as HDM05's, reads them; a caller may pass one, asf=...)"
+        f"no ASF skeleton for the CMU takes in {root}, {root / 'amc'} or {fallback}: no ASF comes with the takes, "
+        f"and any of the CMU layout reads them; put one, such as HDM05's HDM_bd.asf, in {root}"
     )

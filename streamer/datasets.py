@@ -202,8 +202,8 @@ def _msr_files(root: Path, cvpr12_list: bool) -> list[Path]:
         return sorted(root.glob("a*_s*_e*_skeleton3D.txt"))
     listing = root / MSR_CVPR12_LIST
     if not listing.is_file():
-        raise FileNotFoundError(f"{listing} not found: the MSR-Action3D protocols read the 557 sequences it lists, "
-                                "beside the skeleton files (a caller may read every file, cvpr12_list=False)")
+        raise FileNotFoundError(f"{listing} not found: the MSR-Action3D protocols read the 557 sequences it lists; "
+                                "it comes with the dataset and belongs beside the skeleton files")
     files = []
     for number, line in enumerate(listing.read_text().splitlines(), start=1):
         stem = line.strip()
@@ -229,19 +229,23 @@ def load_msr_action3d(
     root = Path(root)
     subjects = None if subjects is None else set(subjects)
     actions = None if actions is None else set(actions)
-    clips = []
+    clips, missing = [], []
     for path in _msr_files(root, cvpr12_list):
         name = parse_msr_name(path)
         if not (_wanted(name.subject, subjects) and _wanted(name.action, actions)):
             continue
         if not path.is_file():
-            log.warning("MSR-Action3D: listed sequence %s is missing; skipped", path)
+            missing.append(path.name)
             continue
         clip = read_msr_action3d(path, label=f"a{name.action:02d}", subject=f"s{name.subject:02d}")
         if not clip.valid_mask().any():
             log.warning("MSR-Action3D: %s has no tracked frame; skipped", path)
             continue
         clips.append(clip)
+    if missing:
+        # One line however many: a folder holding part of the dataset would otherwise print hundreds.
+        log.warning("MSR-Action3D: %d listed sequences are missing from %s; skipped (%s%s)", len(missing), root,
+                    ", ".join(missing[:3]), f" and {len(missing) - 3} more" if len(missing) > 3 else "")
     log.info("MSR-Action3D: %d clips from %s", len(clips), root)
     return clips
 

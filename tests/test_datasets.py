@@ -117,6 +117,19 @@ def test_msr_cvpr12_list_has_557_entries(msr_dir):
     assert len(stems) == 557
 
 
+def test_msr_listed_sequences_missing_from_a_partial_copy_are_one_warning(msr_dir, tmp_path, caplog):
+    (tmp_path / "files_used_in_cvpr12_paper.txt").write_text((msr_dir / "files_used_in_cvpr12_paper.txt").read_text())
+    for name in ("a01_s01_e01", "a02_s01_e01"):
+        (tmp_path / f"{name}_skeleton3D.txt").write_bytes((msr_dir / f"{name}_skeleton3D.txt").read_bytes())
+    with caplog.at_level(logging.WARNING, logger="tabow.streamer.datasets"):
+        clips = load_msr_action3d(tmp_path)
+    assert [c.label for c in clips] == ["a01", "a02"]
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and warnings[0].startswith(f"MSR-Action3D: 555 listed sequences are missing from "
+                                                         f"{tmp_path}; skipped (a01_s01_e02_skeleton3D.txt, ")
+    assert warnings[0].endswith(" and 552 more)")
+
+
 def test_msr_bad_list_names_its_line(tmp_path):
     (tmp_path / "files_used_in_cvpr12_paper.txt").write_text("a01_s01_e01\nhello\n")
     with pytest.raises(FormatError, match="hello") as info:
