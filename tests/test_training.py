@@ -118,9 +118,19 @@ def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
     assert bundle.still_threshold == pytest.approx(np.quantile(spreads, 0.2))
     with pytest.raises(ValueError, match="null classes \\['nothing'\\] label no training clip"):
         train_bundle(clips, TrainConfig(null_classes=("nothing",), **params))
+
+
+def test_training_refuses_end_actions_of_no_class_and_warns_of_a_window_no_clip_fills(caplog):
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    params = dict(n_words=8, n_components=6, window_hop_s=1.0, dnpdl={"max_iter": 3}, n_jobs=1)
     # An end action the engine would refuse the model for is refused before training.
     with pytest.raises(ValueError, match="end actions \\['nosuch'\\] label no training clip; its classes: "):
         train_bundle(clips, TrainConfig(serving=ServingSettings(end_actions=("nosuch",)), **params))
+    # A window no clip fills trains (on whole clips) but says what it means for a live stream.
+    train_bundle(clips, TrainConfig(window_lengths_s=(1.0, 100.0), **params))
+    longest = max(c.n_frames / c.fps for c in clips)
+    assert f"no training clip is as long as the 100 s window (the longest is {longest:.1f} s)" in caplog.text
+    assert "the 1 s window" not in caplog.text
 
 
 def test_one_clip_per_class_still_calibrates():

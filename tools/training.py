@@ -343,6 +343,11 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     absent = sorted(set(config.serving.end_actions or ()) - labels)
     if absent:
         raise ValueError(f"end actions {absent} label no training clip; its classes: {', '.join(sorted(labels))}")
+    longest_s = max(c.n_frames / c.fps for c in clips)
+    for length_s in (w for w in config.window_lengths_s if w > longest_s):
+        log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
+                    "clips only, and a live stream's first decision waits for %g s of frames", length_s, longest_s,
+                    length_s)
     say = progress or (lambda message: None)
     timings: dict[str, float] = {}
     start = time.perf_counter()
