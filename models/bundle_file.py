@@ -139,7 +139,10 @@ def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
         with open_npz(path, BundleError) as data:
             if "metadata" not in data.files:
                 raise BundleError("not a tabow model bundle (no metadata entry)", path)
-            meta = json.loads(str(data["metadata"]))
+            try:
+                meta = json.loads(str(data["metadata"]))
+            except json.JSONDecodeError as exc:
+                raise BundleError(f"model bundle metadata is not JSON: {exc}", path) from exc
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise BundleError(f"not a tabow model bundle (format {meta.get('format')!r})"
                                   if isinstance(meta, dict) else "metadata is not a JSON object", path)
@@ -157,7 +160,7 @@ def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
             arrays.update({k: data[k] for k in OPTIONAL_SCHEMA if k in data.files})
     except BundleError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, json.JSONDecodeError) as exc:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise BundleError(f"unreadable model bundle (truncated or not an .npz): {exc}", path) from exc
     for key, value in arrays.items():
         kinds, ndim = {**_SCHEMA, **OPTIONAL_SCHEMA}[key]
@@ -252,7 +255,9 @@ def read_parts(path: Path, build: Callable[[BundleParts], Any] = lambda parts: p
         classifier, library = classifier_and_library(meta, arrays)
         settings = stream_settings(meta, classifier.classes)
         return build(BundleParts(meta, arrays, frame_model(meta, arrays), classifier, library, settings))
-    except BundleError:
+    except BundleError as exc:
+        if exc.path is None:  # the part checks know the arrays, not the file
+            raise BundleError(exc.reason, path) from exc
         raise
     except (KeyError, TypeError, ValueError) as exc:
         detail = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc  # str(KeyError) quotes itself

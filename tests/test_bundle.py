@@ -102,7 +102,14 @@ def test_missing_array_is_named(saved, tmp_path, load):
 def test_tampered_shape_is_named(saved, tmp_path, load):
     path = _rewrite(saved, tmp_path / "shape.npz",
                     lambda n, v: v[:-1] if n == "codebook.centers" else v)
-    with pytest.raises(BundleError, match="codebook.centers has shape"):
+    with pytest.raises(BundleError, match=f"^{path}: array codebook.centers has shape"):
+        load(path)
+
+
+@BOTH_LOADERS
+def test_metadata_that_is_not_json_is_named_so(saved, tmp_path, load):
+    path = _rewrite(saved, tmp_path / "json.npz", lambda n, v: np.str_(str(v)[:-5]) if n == "metadata" else v)
+    with pytest.raises(BundleError, match=f"^{path}: model bundle metadata is not JSON: "):
         load(path)
 
 

@@ -871,6 +871,17 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     assert "weights.npz: an .npz archive that is no tabow clip, model bundle or recording" in capsys.readouterr().err
 
 
+def test_replay_with_no_server_says_what_to_check(capsys):
+    import zmq
+
+    with zmq.Context() as context, context.socket(zmq.PUB) as probe:  # a port nothing listens on
+        address = f"tcp://127.0.0.1:{probe.bind_to_random_port('tcp://127.0.0.1')}"
+    assert main(["replay", "generated", "--to", address, "--wait-subscribers", "0.3"]) == 1
+    assert f"no subscriber on {address} after 0.3 s: is `tabow serve --frames {address}` running (its frames " \
+           "endpoint, not its results)? A server with --curve-keys ignores a source without keys" \
+           in capsys.readouterr().err
+
+
 def test_replay_names_what_it_cannot_stream(tmp_path):
     from tabow.tools.live import read_dataset_file
 

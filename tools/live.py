@@ -251,8 +251,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
     with FramePublisher(args.to, secure=client_keys(args)) as publisher, ExitStack() as stack:
         stack.callback(on_stop_signals(stop.set))
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers, stop):
+            # CURVE refusals are silent on both sides: say it, for they look like no server at all.
+            keys = "whose keys it does not list" if args.curve_keys else "without keys"
             why = "stopped before a subscriber came" if stop.is_set() else \
-                f"no subscriber on {args.to} after {args.wait_subscribers} s"
+                f"no subscriber on {args.to} after {args.wait_subscribers:g} s: is `tabow serve --frames {args.to}` " \
+                f"running (its frames endpoint, not its results)? A server with --curve-keys ignores a source {keys}"
             print(f"tabow replay: {why}", file=sys.stderr)
             return 1
         start = time.perf_counter()
