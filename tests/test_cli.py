@@ -894,6 +894,15 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
         read_dataset_file(unknown)
 
 
+def test_demo_of_a_dataset_without_data_and_eval_stream_without_its_inputs_say_what_is_missing(tmp_path):
+    with pytest.raises(SystemExit, match="tabow demo: --dataset cmu-mocap6 needs --data"):
+        main(["demo", "--dataset", "cmu-mocap6"])
+    with pytest.raises(SystemExit, match=r"tabow eval stream: give --streams and --train \(or --model\): "):
+        main(["eval", "stream"])
+    with pytest.raises(SystemExit, match="tabow eval stream: give --streams: the recordings"):
+        main(["eval", "stream", "--model", str(tmp_path / "m.npz")])
+
+
 def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp_path):
     with pytest.raises(SystemExit, match=f"no HDM05 clips of bd, bk, dg in {tmp_path}"):
         main(["demo", "--data", str(tmp_path)])

@@ -140,7 +140,10 @@ def run(args: argparse.Namespace) -> int:
     from tabow.tools.training import train_bundle
 
     start = time.perf_counter()
-    plan = PLANS[args.dataset](args.data, args.seed, args.words) if args.data else \
+    if args.dataset and not args.data:
+        raise SystemExit(f"tabow demo: --dataset {args.dataset} needs --data, the folder holding it (without both, "
+                         "the demo runs on generated motion)")
+    plan = PLANS[args.dataset or "hdm05"](args.data, args.seed, args.words) if args.data else \
         generated_plan(args.seed, args.segments, args.words)
     print(f"tabow demo: {plan.description}")
     bundle = train_bundle(plan.train, plan.config, extra_windows=plan.extra_windows,
@@ -222,9 +225,9 @@ def summarise(results: list[dict], stream: Clip, health: dict) -> None:
 def add_parser(sub) -> None:
     p = sub.add_parser("demo", help="train, serve, replay and print live labels (generated motion without --data)")
     p.add_argument("--data", help="a folder holding the dataset's folder (or that folder itself)")
-    p.add_argument("--dataset", choices=sorted(PLANS), default="hdm05",
-                   help="with --data: HDM05 (train bd, bk, dg; stream clips of mm and tr back to back) or CMU "
-                        "mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
+    p.add_argument("--dataset", choices=sorted(PLANS),
+                   help="with --data: HDM05 (the default: train bd, bk, dg; stream clips of mm and tr back to back) "
+                        "or CMU mocap6 (train four takes; stream the fifth, the shortest unless --seed picks another)")
     p.add_argument("--speed", type=replay_speed, default=2.0, help="replay speed (1 = real time)")
     p.add_argument("--words", type=positive_int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
     p.add_argument("--seed", type=whole_number, default=0,

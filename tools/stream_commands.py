@@ -241,7 +241,10 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     from tabow.streamer.datasets import load_clip_folder
 
     if not args.streams or not (args.train or args.model):
-        raise SystemExit("tabow eval stream: give --streams and --train (or --model)")
+        lacking = [flag for flag, given in (("--streams", args.streams), ("--train (or --model)",
+                                                                          args.train or args.model)) if not given]
+        raise SystemExit(f"tabow eval stream: give {' and '.join(lacking)}: the recordings to evaluate on "
+                         "and what to train on (or a model)")
     streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
     if not streams:
         raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
