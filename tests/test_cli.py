@@ -894,6 +894,14 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
         read_dataset_file(unknown)
 
 
+def test_an_up_axis_for_files_that_say_their_own_is_reported_ignored(tmp_path, caplog):
+    from tabow.tools.cli import load_clips
+
+    folder = _library_folder(tmp_path / "clips", 1, 1)
+    assert len(load_clips("clips", folder, up="+Y")) == len(load_clips("clips", folder))
+    assert caplog.text.count("--up is a C3D folder's up axis; clips's files say their own: ignored") == 1
+
+
 def test_demo_of_a_dataset_without_data_and_eval_stream_without_its_inputs_say_what_is_missing(tmp_path):
     with pytest.raises(SystemExit, match="tabow demo: --dataset cmu-mocap6 needs --data"):
         main(["demo", "--dataset", "cmu-mocap6"])

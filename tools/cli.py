@@ -74,6 +74,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     from tabow.streamer import datasets
 
     root = dataset_dir(dataset, data)
+    _ignored_up(dataset, up)
     if dataset == "hdm05":
         clips = datasets.load_hdm05(root, actors=subjects, cache=True)
     elif dataset == "msr-action3d":
@@ -163,6 +164,12 @@ LAYOUT_HELP = ("the clips re-expressed in this layout (one a mapping reaches fro
                "folder that mixes them")
 
 
+def _ignored_up(dataset: str, up: str | None) -> None:
+    if up is not None and dataset != "c3d":
+        logging.getLogger(__name__).warning("--up is a C3D folder's up axis; %s's files say their own: ignored",
+                                            dataset)
+
+
 def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
                   up: str | None = None) -> tuple[list, TrainConfig]:
     """The clips ``tabow train`` trains on and the dataset's training defaults (``up``: C3D files' up axis).
@@ -179,6 +186,8 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
     """
     from tabow.tools.training import TrainConfig
 
+    if dataset in ("cmu-mocap6", "msrc12"):
+        _ignored_up(dataset, up)
     if dataset == "cmu-mocap6":
         from tabow.tools.cmu_eval import default_train_config
 
