@@ -130,7 +130,16 @@ def test_training_refuses_end_actions_of_no_class_and_warns_of_a_window_no_clip_
     train_bundle(clips, TrainConfig(window_lengths_s=(1.0, 100.0), **params))
     longest = max(c.n_frames / c.fps for c in clips)
     assert f"no training clip is as long as the 100 s window (the longest is {longest:.1f} s)" in caplog.text
-    assert "the 1 s window" not in caplog.text
+    assert "the 1 s window" not in caplog.text and "not metres" not in caplog.text
+
+
+def test_training_on_clips_not_in_metres_says_so(caplog):
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    params = dict(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0, dnpdl={"max_iter": 3},
+                  n_jobs=1)
+    train_bundle([dataclasses.replace(c, positions=c.positions * 1000) for c in clips], TrainConfig(**params))
+    assert re.search(r"the clips' bodies span 1\.\d\de\+03 \(the median frame's largest extent\): not metres",
+                     caplog.text)
 
 
 def test_one_clip_per_class_still_calibrates():

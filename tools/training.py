@@ -41,6 +41,8 @@ from tabow.streamer.clip import Clip
 from tabow.tools.workers import die_with_parent, fork_context, one_thread
 
 log = logging.getLogger(__name__)
+# Beyond this a clip's body is not in metres: arms spread and a tall actor's height are about 2 m.
+MAX_BODY_EXTENT_M = 3.0
 
 
 @dataclass
@@ -309,6 +311,12 @@ class _Trained:
 LEFT_OUT_WARNING = 0.01
 
 
+def _median_body_extent(clips: Sequence[Clip]) -> float:
+    """The median over the clips' usable frames of a frame's largest extent along an axis (m in metres)."""
+    extents = [np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1) for c in clips]
+    return float(np.median(np.concatenate(extents)))
+
+
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
@@ -343,6 +351,10 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     absent = sorted(set(config.serving.end_actions or ()) - labels)
     if absent:
         raise ValueError(f"end actions {absent} label no training clip; its classes: {', '.join(sorted(labels))}")
+    extent = _median_body_extent(clips)
+    if extent > MAX_BODY_EXTENT_M:
+        log.warning("the clips' bodies span %.3g (the median frame's largest extent): not metres, as clips are "
+                    "(a person spans under %g m; millimetres or centimetres?)", extent, MAX_BODY_EXTENT_M)
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
         log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
