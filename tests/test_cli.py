@@ -137,6 +137,17 @@ def test_convert_keeps_every_clip_of_a_folder_whose_subfolders_repeat_a_name(tmp
         np.testing.assert_array_equal(load_clip(path).positions, clip.positions)
 
 
+def test_convert_of_a_folder_of_links_keeps_the_files_names(tmp_path):
+    # A folder of links to a dataset's files, as one makes to convert part of it.
+    source, links = tmp_path / "store", tmp_path / "links"
+    source.mkdir(), links.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=1, n_subjects=1)[:2]):
+        save_clip(source / f"take{k}.npz", clip)
+        (links / f"take{k}.npz").symlink_to(source / f"take{k}.npz")
+    main(["convert", "clips", "--data", str(links), "--out", str(tmp_path / "converted")])
+    assert sorted(p.name for p in (tmp_path / "converted").glob("*.npz")) == ["take0.npz", "take1.npz"]
+
+
 def test_converted_names_of_clips_from_nowhere_are_distinct(tmp_path):
     from tabow.tools.cli import converted_names
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from collections import Counter
@@ -386,11 +387,12 @@ def converted_names(clips: list, root: Path) -> list[Path]:
     stream (source ``<file>.npz#<stream>``) is ``<file>.<stream>.npz``, a ``/`` in the stream's name a ``-``;
     any other is ``<label>_<subject>``.  A name taken already gets ``_2``, ``_3``, … before its ``.npz``.
     """
-    root = root.resolve()
+    # Absolute without following links: a folder of links to the dataset's files keeps their names.
+    root = Path(os.path.normpath(root.absolute()))
     names, taken = [], set()
     for clip in clips:
         file, cut, stream = clip.source.partition(".npz#")
-        source = Path(file + (".npz" if cut else "")).resolve() if file else None
+        source = Path(os.path.normpath(Path(file + (".npz" if cut else "")).absolute())) if file else None
         if source is not None and source.is_relative_to(root):
             base = source.relative_to(root)
             base = base.with_name(clip_file_stem(base.name) + (f".{stream.replace('/', '-')}" if stream else ""))
