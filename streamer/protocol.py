@@ -46,7 +46,7 @@ HEALTH_TOPIC = "health"
 
 _F32 = np.dtype("<f4")
 
-# Stream names already checked by _check_stream: a live stream sends the same name at every
+# Stream names already checked by check_stream_name: a live stream sends the same name at every
 # frame, and its checks were a tenth of a frame's decoding.  Bounded, so a flood of new names
 # costs only their checks.
 _valid_streams: set[str] = set()
@@ -184,7 +184,7 @@ def _f32_bytes(array: np.ndarray, shape: tuple[int, ...], name: str) -> bytes:
 
 def encode_frame(msg: FrameMessage) -> bytes:
     """Serialise a frame; topic ``frame.<stream>``."""
-    _check_stream(msg.stream)
+    check_stream_name(msg.stream)
     n_joints = _layout_joints(msg.layout)
     payload: dict[str, Any] = {
         "v": VERSION,
@@ -214,7 +214,7 @@ class FrameEncoder:
     """
 
     def __init__(self, stream: str, layout: str, fps: float):
-        _check_stream(stream)
+        check_stream_name(stream)
         self.n_joints = _layout_joints(layout)
         pack = msgpack.Packer(use_bin_type=True).pack
         self._head = ((FRAME_PREFIX + stream).encode("ascii") + b" " + b"\x87"  # a map of 7 entries
@@ -240,13 +240,13 @@ def _bin_header(n_bytes: int) -> bytes:
 
 def encode_eos(msg: EndOfStream) -> bytes:
     """Serialise an end-of-stream marker; topic ``frame.<stream>``."""
-    _check_stream(msg.stream)
+    check_stream_name(msg.stream)
     return _pack(FRAME_PREFIX + msg.stream, {"v": VERSION, "stream": msg.stream, "seq": int(msg.seq), "eos": True})
 
 
 def encode_result(msg: ResultMessage) -> bytes:
     """Serialise a result; topic ``result.<stream>``."""
-    _check_stream(msg.stream)
+    check_stream_name(msg.stream)
     payload = {
         "v": VERSION,
         "stream": msg.stream,
@@ -397,7 +397,8 @@ def _seq(payload: dict[str, Any]) -> int:
     return _index(payload["seq"], "'seq'")
 
 
-def _check_stream(stream: Any) -> str:
+def check_stream_name(stream: Any) -> str:
+    """``stream`` if it can name a stream in a topic; :class:`ProtocolError` saying why not otherwise."""
     if not isinstance(stream, str):
         raise ProtocolError("type", f"stream is {type(stream).__name__}")
     if not stream or len(stream) > MAX_TOPIC_BYTES - len(RESULT_PREFIX):
@@ -411,7 +412,7 @@ def _stream(topic_stream: str, payload: dict[str, Any]) -> str:
     stream = payload.get("stream")
     if type(stream) is str and stream == topic_stream and stream in _valid_streams:
         return stream
-    stream = _check_stream(_get(payload, "stream", str))
+    stream = check_stream_name(_get(payload, "stream", str))
     if stream != topic_stream:
         raise ProtocolError("topic-mismatch", f"topic names stream {topic_stream!r}, payload {stream!r}")
     if len(_valid_streams) < _MAX_VALID_STREAMS:

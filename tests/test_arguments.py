@@ -151,3 +151,11 @@ def test_an_endpoint_without_its_transport_or_port_is_a_usage_error(text, says):
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args(["serve", "--model", "m.npz", "--frames", text])
     assert refused.value.code == 2
+
+
+@pytest.mark.parametrize("argv", [["replay", "generated", "--stream", "my cam"], ["camera", "--name", "front door"],
+                                  ["camera", "--name", ""], ["replay", "generated", "--stream", "caméra"]])
+def test_a_stream_name_topics_cannot_carry_is_a_usage_error_before_any_device_or_socket(argv, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(argv)
+    assert refused.value.code == 2 and "stream name" in capsys.readouterr().err

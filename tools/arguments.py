@@ -127,3 +127,13 @@ def endpoint(text: str) -> str:
         if port != "*" and not (port.isdigit() and int(port) <= 65535):
             raise argparse.ArgumentTypeError(f"{text!r}: the port must be 0-65535 or *, got {port!r}")
     return text
+
+
+def stream_name(text: str) -> str:
+    """An argparse type: a stream's name as topics carry it (printable ASCII, no space)."""
+    from tabow.streamer.protocol import ProtocolError, check_stream_name
+
+    try:
+        return check_stream_name(text)
+    except ProtocolError as exc:
+        raise argparse.ArgumentTypeError(exc.detail) from None

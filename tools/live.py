@@ -21,7 +21,7 @@ from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
     concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
-    positive_int, positive_number, recording_path, replay_speed, still_threshold,
+    positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name,
 )
 
 if TYPE_CHECKING:
@@ -486,7 +486,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible")
     p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
-    p.add_argument("--stream", default="replay", help="stream name")
+    p.add_argument("--stream", default="replay", type=stream_name, help="stream name")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
                    help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z)")
     p.add_argument("--wait-subscribers", type=non_negative_number, default=5.0, metavar="S",
@@ -529,7 +529,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
                    help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
-    p.add_argument("--name", default="oak", help="camera name: streams are <name>/<person>, one per person followed")
+    p.add_argument("--name", default="oak", type=stream_name,
+                   help="camera name: streams are <name>/<person>, one per person followed")
     p.add_argument("--fps", type=positive_number, default=30.0,
                    help="camera frame rate (default 30; frames state the rate the pose network delivers once it "
                         "is measured)")
