@@ -10,6 +10,9 @@ import errno
 import os
 from pathlib import Path
 
+from .errors import FormatError
+from .npz import KIND_NAMES, npz_kind
+
 
 def check_output_file(path: str | Path, suffix: str | None = None, kind: str | None = None) -> None:
     """Refuse a file that could not be written where it is named, or would be written under another name,
@@ -49,9 +52,6 @@ def check_output_file(path: str | Path, suffix: str | None = None, kind: str | N
 
 
 def _check_replaceable(path: Path, kind: str) -> None:
-    from .errors import FormatError
-    from .npz import KIND_NAMES, npz_kind
-
     try:
         found = npz_kind(path)
     except FormatError:
