@@ -409,6 +409,7 @@ class StreamRecognizer:
         self.counters.frames += 1
         if not self._in_sequence(frame.seq):
             return None
+        self._last_t = frame.t
         # After this stream's own sequence check: a gap that reset it has reset the members too.
         for member in self._members:
             member._follow(frame)
@@ -456,9 +457,10 @@ class StreamRecognizer:
             window.push(code)
         self.counters.accepted += 1
 
-    def finish(self, seq: int, t: float = 0.0) -> Decision | None:
-        """End the stream: reset, and return a decision carrying the open segment's end, if any."""
-        events = self.reset()
+    def finish(self, seq: int) -> Decision | None:
+        """End the stream at ``seq`` (one past its last frame, or its end-of-stream's): reset, and return a
+        decision carrying the open segment's end, if any, at the capture time of the last frame it took."""
+        t, events = self._last_t, self.reset()
         if not events:
             return None
         return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
@@ -472,6 +474,7 @@ class StreamRecognizer:
         self._codes: deque[int] = deque(maxlen=self._codes_capacity())
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
+        self._last_t = 0.0
         self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None
         if self._context is not None:

@@ -316,8 +316,10 @@ def test_engine_creates_expires_and_ends_streams(bundle, stream):
     counts = engine.counters()
     assert counts["streams"] == 0 and counts["ends"] == 2
     assert counts["frames"] == 360 and counts["decisions"] == sum(d is not None for d in decisions)
-    if end is not None:
-        assert end.events[0].kind == "end" and end.label is None
+    assert end is not None and end.events[0].kind == "end" and end.label is None
+    # An end as the stream ends is at its end-of-stream's seq, and at the time of the last frame it sent.
+    assert (end.seq, end.t) == (240, a[-1].t) and end.window == (240, 240)
+    assert [(d.seq, d.t) for d in expired] == [(b[-1].seq + 1, b[-1].t)]
 
 
 def test_a_replaced_model_ends_every_stream_and_serves_the_next_frames_as_a_fresh_engine_would(bundle, stream):
