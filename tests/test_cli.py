@@ -877,6 +877,11 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
            "lost tracking in 1, ended" in text
     assert main(["inspect", "--json", str(tmp_path / "session.npz")]) == 0
     assert json.loads(capsys.readouterr().out)["streams"][0]["dropped"] == 2
+    save_clip(tmp_path / "empty.npz", dataclasses.replace(clip, positions=clip.positions[:0], valid=None,
+                                                          frame_labels=None))
+    assert main(["inspect", str(tmp_path / "empty.npz")]) == 0
+    assert "0 frames at 30 fps (0.0 s)" in (text := capsys.readouterr().out)
+    assert "  no frames: nothing to replay or train on" in text
     np.savez(tmp_path / "weights.npz", w=np.ones(3))
     assert main(["inspect", str(tmp_path / "weights.npz")]) == 1
     assert "weights.npz: an .npz archive that is no tabow clip, model bundle or recording" in capsys.readouterr().err

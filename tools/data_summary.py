@@ -57,6 +57,10 @@ def describe_clip(info: dict[str, Any]) -> str:
              f"({info['duration_s']:.1f} s); {named}",
              f"  lost tracking in {info['lost_tracking_frames']} frames, some joints lost in "
              f"{info['lost_joint_frames']}"]
+    if info["frames"] == 0:
+        lines.append("  no frames: nothing to replay or train on")
+    elif info["frames"] - info["lost_tracking_frames"] < 2:
+        lines.append("  fewer than two tracked frames: training leaves it out")
     if "frame_label_seconds" in info:
         lines.append("  frame labels: " + ", ".join(f"{name or '(no action)'} {seconds:.1f} s"
                                                   for name, seconds in info["frame_label_seconds"].items()))
