@@ -44,7 +44,7 @@ def test_frames_past_the_labels_get_empty_label():
 def test_asf_search_order(tmp_path):
     take_dir = tmp_path / "cmu-mocap6"
     (take_dir / "amc").mkdir(parents=True)
-    with pytest.raises(FileNotFoundError, match="pass one"):
+    with pytest.raises(FileNotFoundError, match="put one, such as HDM05.s HDM_bd.asf, in "):
         find_cmu_asf(take_dir)
     (tmp_path / "hdm05").mkdir()
     (tmp_path / "hdm05" / "HDM_bd.asf").write_text(":root\n")
