@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from tabow.streamer.layouts import get_layout, mapping
-from tabow.streamer.protocol import EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.protocol import MAX_FPS, EndOfStream, FrameMessage, ResultMessage
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
@@ -527,6 +527,9 @@ class StreamRecognizer:
             if conf.shape != (n_joints,):
                 self.counters.reject("shape")
                 return -1
+        if not 0.0 < frame.fps <= MAX_FPS:  # NaN too: frames built in Python, which the decoder has not checked
+            self.counters.reject("absurd-value")
+            return -1
         self._follow_rate(frame.fps)
         code = self._path.code(joints, index, self._frame_state, self._fps, self.max_lost_fraction, conf,
                                self.min_joint_confidence)

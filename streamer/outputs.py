@@ -13,6 +13,10 @@ from pathlib import Path
 from .errors import FormatError
 from .npz import KIND_NAMES, npz_kind
 
+# What a command writes, by the ``kind`` its check is given: the project's archives, and reports (which no
+# archive of the project's is, so each of those is kept).
+WRITTEN_NAMES = {**KIND_NAMES, "report": "a report"}
+
 
 def check_output_file(path: str | Path, suffix: str | None = None, kind: str | None = None) -> None:
     """Refuse a file that could not be written where it is named, or would be written under another name,
@@ -25,8 +29,8 @@ def check_output_file(path: str | Path, suffix: str | None = None, kind: str | N
     suffix : str, optional
         The ending it must have: numpy's ``savez`` adds ``.npz`` to a name without it.
     kind : str, optional
-        What is written, as :func:`~tabow.streamer.npz.npz_kind` names it (``"model"``, ``"recording"``): an
-        existing ``.npz`` of another kind (a clip a model would be trained on, a model a recording would
+        What is written, as :func:`~tabow.streamer.npz.npz_kind` names it (``"model"``, ``"recording"``), or
+        ``"report"`` (JSON): an existing ``.npz`` of another kind (a clip a model would be trained on, a model a recording would
         end) is refused; one of the same kind is replaced, as a retrained model replaces the one served.
 
     Raises
@@ -58,7 +62,7 @@ def _check_replaceable(path: Path, kind: str) -> None:
         return  # not readable as an archive at all: nothing of the project's is lost by replacing it
     if found != kind:
         raise FileExistsError(errno.EEXIST, f"{KIND_NAMES[found]}, which this would replace with "
-                              f"{KIND_NAMES[kind]}; remove it or name another file", str(path))
+                              f"{WRITTEN_NAMES[kind]}; remove it or name another file", str(path))
 
 
 def check_output_folder(path: str | Path) -> None:

@@ -47,9 +47,12 @@ def test_an_output_replaces_a_file_of_its_own_kind_but_no_other(tmp_path):
     np.savez(other, weights=np.ones(3))
     assert output_file(".npz", kind="model")(str(model)) == str(model)
     assert output_file(".npz", kind="recording")(str(recording)) == str(recording)
+    (tmp_path / "old.json").write_text("{}")
+    assert output_file(kind="report")(str(tmp_path / "old.json")) == str(tmp_path / "old.json")
     for path, kind, says in [(clip, "model", "a clip file, which this would replace with a model bundle"),
                              (model, "recording", "a model bundle, which this would replace with a recording"),
-                             (other, "model", "no tabow clip, model bundle or recording, which this would")]:
+                             (other, "model", "no tabow clip, model bundle or recording, which this would"),
+                             (clip, "report", "a clip file, which this would replace with a report")]:
         with pytest.raises(argparse.ArgumentTypeError, match=says) as refused:
             output_file(".npz", kind=kind)(str(path))
         assert str(path) in str(refused.value)

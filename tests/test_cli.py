@@ -29,6 +29,18 @@ def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
                           timeout=timeout, env=env)
 
 
+def test_eval_msr_on_part_of_the_dataset_names_the_set_it_cannot_make(msr_dir, tmp_path):
+    # Actions 2 and 5 only (AS1 holds both; AS2 and AS3 neither), with the protocol's list beside them.
+    part = tmp_path / "msr"
+    part.mkdir()
+    (part / "files_used_in_cvpr12_paper.txt").write_text((msr_dir / "files_used_in_cvpr12_paper.txt").read_text())
+    for path in [*msr_dir.glob("a02_s0[1-4]_e01_skeleton3D.txt"), *msr_dir.glob("a05_s0[1-4]_e01_skeleton3D.txt")]:
+        (part / path.name).write_bytes(path.read_bytes())
+    with pytest.raises(SystemExit, match=r"tabow eval msr-action3d: split AS2 \(actions a01, a04, .*\): 0 training "
+                                         r"clips of 0 actions \(odd subjects\) and 0 test clips"):
+        main(["eval", "msr-action3d", "--data", str(part), "--methods", "bow+1nn-euclidean"])
+
+
 def test_eval_msr_writes_table_json_and_plots(msr_dir, tmp_path, capsys):
     out = tmp_path / "msr.json"
     main(["eval", "msr-action3d", "--data", str(msr_dir), "--protocol", "as-cross-subject",
@@ -908,6 +920,17 @@ def test_replay_names_what_it_cannot_stream(tmp_path):
         read_dataset_file(skeleton)
     with pytest.raises(SystemExit, match="cannot tell the format of .*take.bvh"):
         read_dataset_file(unknown)
+
+
+def test_subjects_of_clips_that_name_none_say_so(tmp_path):
+    from tabow.tools.cli import load_clips
+
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=1, n_subjects=1)[:2]):
+        save_clip(folder / f"take{k}.npz", dataclasses.replace(clip, subject=""))
+    with pytest.raises(SystemExit, match=f"no clips of subjects s1 in {folder}: none of its 2 clips names a subject"):
+        load_clips("clips", folder, ["s1"])
 
 
 def test_an_up_axis_for_files_that_say_their_own_is_reported_ignored(tmp_path, caplog):

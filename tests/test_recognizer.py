@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zlib
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -279,8 +280,6 @@ def test_null_threshold_rejects_unconvincing_windows():
 
 
 def test_every_decision_without_a_label_says_why(bundle, stream):
-    from dataclasses import replace
-
     decisions = run(StreamRecognizer(bundle, enter=3), frames(stream))
     labelled = [d for d in decisions if d.label is not None]
     assert labelled and all(d.why is None for d in labelled)
@@ -297,6 +296,18 @@ def test_every_decision_without_a_label_says_why(bundle, stream):
     background = replace(bundle, null_classes=(str(bundle.classes[0]),))
     named = [d for d in run(StreamRecognizer(background), frames(stream)) if d.scores[0][0] == bundle.classes[0]]
     assert named and {d.rejected for d in named} == {"null-class"}
+
+
+def test_frames_of_an_impossible_rate_from_python_are_counted_not_crashed_on(bundle, stream):
+    # The wire decoder refuses them; a program feeding the engine directly has no decoder in between.
+    engine = Engine(bundle)
+    good = frames(stream, "cam/0")[:40]
+    for k, fps in enumerate([0.0, float("nan"), float("inf"), -30.0]):
+        assert engine.process(replace(good[k], fps=fps), now=0.0) is None
+    decisions = [engine.process(f, now=0.0) for f in good[4:]]
+    counts = engine.counters()
+    assert counts["invalid_reasons"] == {"absurd-value": 4} and counts["accepted"] == 36
+    assert any(d is not None for d in decisions)
 
 
 def test_engine_creates_expires_and_ends_streams(bundle, stream):
@@ -408,8 +419,6 @@ def test_an_ensemble_averages_its_models_class_scores_and_code_concentration(bun
 
 
 def test_an_ensemble_member_of_other_classes_is_refused(bundle):
-    from dataclasses import replace
-
     renamed = replace(bundle, classifier=replace(bundle.classifier, classes=bundle.classifier.classes[::-1].copy()))
     with pytest.raises(ValueError, match="ensemble member 0 has classes"):
         StreamRecognizer(bundle, members=[renamed])

@@ -482,6 +482,9 @@ def test_eval_of_a_pretrained_model_takes_its_serving_settings_as_tabow_serve_do
     (["--code-iters", "8", "30"], "--code-iters takes one value"),
     (["--neighbor-veto", "0", "1"], "--neighbor-veto takes one value"),
     (["--null-thresholds", "0.1", "0.2"], "--null-thresholds takes one value"),
+    # What shapes training: the model would run unchanged and the report say otherwise.
+    (["--words", "64", "--windows", "3"], "--words, --windows shape what is trained, and --model .* is trained"),
+    (["--train", "elsewhere"], "--train shape what is trained"),
 ])
 def test_eval_of_a_pretrained_model_refuses_candidates_it_cannot_choose_between(tmp_path, flags, message):
     model, _ = _served_pair(tmp_path)
@@ -490,6 +493,16 @@ def test_eval_of_a_pretrained_model_refuses_candidates_it_cannot_choose_between(
               MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat"], idle_s=(0.5, 1.0)))
     with pytest.raises(SystemExit, match=message):
         cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model), *flags])
+
+
+def test_eval_refuses_a_model_the_datas_layout_does_not_map_to(tmp_path):
+    model, _ = _served_pair(tmp_path)
+    (tmp_path / "streams").mkdir()
+    save_clip(tmp_path / "streams" / "stream0.npz",
+              MotionGenerator("coco-17", fps=30.0, seed=99).stream(["squat"], idle_s=(0.5, 1.0)))
+    with pytest.raises(SystemExit, match=f"the model {model} takes kinect-v1 skeletons, to which the data's "
+                                         "coco-17 do not map"):
+        cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model)])
 
 
 def test_eval_refuses_members_without_a_model(tmp_path):
@@ -503,7 +516,8 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
     model = bundle.save(tmp_path / "hdm05.npz")
     out = tmp_path / "replay.json"
     assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),
-                     "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out)]) == 0
+                     "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out),
+                     "--plots", str(tmp_path / "plots")]) == 0  # it has no timelines: said, not a traceback
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
                              "decision_rate_hz": 5.0}

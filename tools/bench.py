@@ -760,7 +760,7 @@ def add_parser(sub) -> None:
     p.add_argument("--data", help="a folder holding hdm05/ (or the hdm05 folder); default: generated motion")
     p.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
-    p.add_argument("--json", type=arguments.output_file(), help="also write the results as JSON here")
+    p.add_argument("--json", type=arguments.output_file(kind="report"), help="also write the results as JSON here")
     p.add_argument("--hz", type=arguments.positive_number, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
     p.add_argument("--streams", type=arguments.positive_int, nargs="+", default=[1, 4, 16],
                    help="e2e concurrent stream counts")

@@ -94,11 +94,14 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     if subjects and dataset != "hdm05":
         clips = [c for c in clips if c.subject in set(subjects)]
     if not clips and subjects:
-        have = hdm05_actors(root) if dataset == "hdm05" else sorted({c.subject for c in every})
+        have = hdm05_actors(root) if dataset == "hdm05" else sorted({c.subject for c in every} - {""})
         who = "actors" if dataset == "hdm05" else "subjects"
         if have:
             raise SystemExit(f"tabow: no clips of {who} {', '.join(subjects)} in {root}; its {who} are "
                              f"{', '.join(have)}")
+        if every:
+            raise SystemExit(f"tabow: no clips of {who} {', '.join(subjects)} in {root}: none of its "
+                             f"{len(every)} clips names a subject")
     if not clips:
         raise SystemExit(f"tabow: no clips found in {root}")
     return clips
@@ -412,7 +415,8 @@ C3D_DATASET_HELP = "c3d: every .c3d marker file under --data, as kinect-v1 clips
 
 def add_up_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--up", choices=live.C3D_UP_AXES, type=str.upper,
-                        help="c3d: the files' up axis (default: each file's POINT:Y_SCREEN, else +Z)")
+                        help="c3d: the files' up axis (default: each file's POINT:Y_SCREEN, else +Z; a negative "
+                             "axis with '=': --up=-Y)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -476,7 +480,7 @@ def add_eval_parser(sub) -> None:
                                       "msr-action3d: as-cross-subject | cross-subject")
     p.add_argument("--layout", choices=sorted(LAYOUTS),
                    help=f"clip protocols: train and test on {LAYOUT_HELP}")
-    p.add_argument("--json", type=arguments.output_file(), help="write the results as JSON here")
+    p.add_argument("--json", type=arguments.output_file(kind="report"), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
     p.add_argument("--random-state", type=arguments.whole_number, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "

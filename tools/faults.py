@@ -576,5 +576,5 @@ def add_parsers(sub) -> None:
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
     p.add_argument("--hz", type=arguments.positive_number, default=120.0, help="the stream's frame rate")
     p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
-    p.add_argument("--json", type=arguments.output_file(), help="also write the results as JSON here")
+    p.add_argument("--json", type=arguments.output_file(kind="report"), help="also write the results as JSON here")
     p.set_defaults(func=cmd_faults)

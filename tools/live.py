@@ -488,7 +488,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
     p.add_argument("--stream", default="replay", type=stream_name, help="stream name")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
-                   help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z)")
+                   help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z; a negative axis with '=': "
+                        "--up=-Y)")
     p.add_argument("--wait-subscribers", type=non_negative_number, default=5.0, metavar="S",
                    help="wait up to S seconds for the server to subscribe (0: don't wait)")
     add_client_key_arguments(p)

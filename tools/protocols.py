@@ -125,5 +125,11 @@ def msr_splits(clips: list[Clip], protocol: str) -> list[Split]:
         members = [i for i, c in enumerate(clips) if msr_action_number(c) in actions]
         train = tuple(i for i in members if _subject_number(clips[i]) % 2 == 1)
         test = tuple(i for i in members if _subject_number(clips[i]) % 2 == 0)
+        if len({clips[i].label for i in train}) < 2 or not test:
+            # A folder holding part of the dataset: say which set it cannot make, before any work.
+            raise ValueError(f"split {name} (actions {', '.join(f'a{a:02d}' for a in sorted(actions))}): "
+                             f"{len(train)} training clips of {len({clips[i].label for i in train})} actions "
+                             f"(odd subjects) and {len(test)} test clips (even subjects); it needs two actions "
+                             "or more to train on and a clip to test")
         splits.append(Split(name, train, test))
     return splits

@@ -17,6 +17,7 @@ from typing import Any
 
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
+from tabow.streamer.layouts import reaches
 
 from . import cmu_eval, msrc12_eval
 from .msrc12_config import Msrc12Config
@@ -112,8 +113,16 @@ def check_served_classes(model: str, classes: Sequence[str], labels: set[str], s
         say(f"the model {model} cannot name {', '.join(sorted(labels - known))}: they count as missed")
 
 
+def check_served_layouts(model: str, layout: str, layouts: set[str]) -> None:
+    """Refuse a model no mapping reaches from the data's layouts: every frame would be refused, every figure 0."""
+    unreached = sorted(name for name in layouts if not reaches(name, layout))
+    if unreached:
+        raise SystemExit(f"tabow eval: the model {model} takes {layout} skeletons, to which the data's "
+                         f"{', '.join(unreached)} do not map (`tabow train … --layout` re-expresses its clips)")
+
+
 def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = None,
-                 say: Callable[[str], None] = logger.warning) -> ServedModel:
+                 say: Callable[[str], None] = logger.warning, layouts: set[str] = frozenset()) -> ServedModel:
     """The bundle of ``--model`` served as ``tabow serve`` would serve it; with ``labels``, the data's, checked
     against them first (:func:`check_served_classes`, which tells ``say`` the labels it cannot name).
 
@@ -125,7 +134,13 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
     option the command line does not give is the bundle's serving setting, as in ``tabow serve``, else
     ``config``'s (decision rate and hysteresis) or the engine's default.
     """
+    trained = [flag for flag, name in (("--words", "words"), ("--windows", "windows"), ("--train", "train"))
+               if getattr(args, name, None)]
+    if trained:
+        raise SystemExit(f"tabow eval {args.dataset}: {', '.join(trained)} shape what is trained, and --model "
+                         f"{args.model} is trained already")
     bundle = _load_bundle(args.model)
+    check_served_layouts(args.model, bundle.input_layout, layouts)
     if labels is not None:
         check_served_classes(args.model, bundle.classes, labels, say)
     threshold = _served_value(args, "null_thresholds", "--null-thresholds")
@@ -168,7 +183,7 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        served = served_model(args, config, {s.clip.label for s in streams}, say)
+        served = served_model(args, config, {s.clip.label for s in streams}, say, {s.clip.layout for s in streams})
         runs = msrc12_eval.msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**msrc12_eval.point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
@@ -232,7 +247,7 @@ def stream_labels(streams: Sequence[Clip]) -> set[str]:
 
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    served = served_model(args, config, stream_labels(streams), say)
+    served = served_model(args, config, stream_labels(streams), say, {s.layout for s in streams})
     row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
     return {**row, "served": served.record}, runs
 
@@ -274,11 +289,16 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
-        served = served_model(args, config, {c.label for c in test}, say)
+        served = served_model(args, config, {c.label for c in test}, say, {c.layout for c in test})
         return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
-    bundle = train_bundle(train, TrainConfig(random_state=config.seed), progress=say)
+    # tabow train's defaults but for what the command line gives; the report's config says what was trained.
+    given = {key: value for key, value in (("n_words", args.words and int(args.words[0])),
+                                           ("window_lengths_s", args.windows and tuple(float(w) for w in args.windows))) if value}
+    trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, **given)
+    config.n_words, config.window_lengths_s = trained.n_words, tuple(trained.window_lengths_s)
+    bundle = train_bundle(train, trained, progress=say)
     return "cross-actor-replay", clip_replay_row(bundle, test, config), []
 
 
@@ -303,7 +323,9 @@ def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None 
     if args.json:
         write_json(args.json, args.dataset, protocol, [row], asdict(config))
         say(f"wrote {args.json}")
-    if args.plots:
+    if args.plots and not runs:
+        say(f"{args.dataset} {protocol}: no timelines to plot (it replays clips one by one)")
+    elif args.plots:
         plot = msrc12_eval.plot_point_runs if args.dataset == "msrc12" else plot_frame_runs
         for path in plot(args.plots, runs, args.dataset):
             say(f"wrote {path}")
