@@ -30,8 +30,9 @@ def check_output_file(path: str | Path, suffix: str | None = None, kind: str | N
         The ending it must have: numpy's ``savez`` adds ``.npz`` to a name without it.
     kind : str, optional
         What is written, as :func:`~tabow.streamer.npz.npz_kind` names it (``"model"``, ``"recording"``), or
-        ``"report"`` (JSON): an existing ``.npz`` of another kind (a clip a model would be trained on, a model a recording would
-        end) is refused; one of the same kind is replaced, as a retrained model replaces the one served.
+        ``"report"`` (JSON): an existing ``.npz`` of another kind (a clip a model would be trained on, a model
+        a recording would end) is refused; one of the same kind is replaced, as a retrained model replaces the
+        one served.
 
     Raises
     ------

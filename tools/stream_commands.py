@@ -294,8 +294,9 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     # tabow train's defaults but for what the command line gives; the report's config says what was trained.
+    windows = args.windows and tuple(float(w) for w in args.windows)
     given = {key: value for key, value in (("n_words", args.words and int(args.words[0])),
-                                           ("window_lengths_s", args.windows and tuple(float(w) for w in args.windows))) if value}
+                                           ("window_lengths_s", windows)) if value}
     trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, **given)
     config.n_words, config.window_lengths_s = trained.n_words, tuple(trained.window_lengths_s)
     bundle = train_bundle(train, trained, progress=say)
