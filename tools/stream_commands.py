@@ -140,9 +140,9 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
         raise SystemExit(f"tabow eval {args.dataset}: {', '.join(trained)} shape what is trained, and --model "
                          f"{args.model} is trained already")
     bundle = _load_bundle(args.model)
-    check_served_layouts(args.model, bundle.input_layout, layouts)
     if labels is not None:
         check_served_classes(args.model, bundle.classes, labels, say)
+    check_served_layouts(args.model, bundle.input_layout, layouts)
     threshold = _served_value(args, "null_thresholds", "--null-thresholds")
     veto = _served_value(args, "neighbor_veto", "--neighbor-veto")
     settings = ServingSettings(
