@@ -40,8 +40,10 @@ def _joined(pub: zmq.Socket, results: ResultSubscriber) -> None:
 def test_results_and_health_arrive_validated_and_garbage_is_counted_not_raised(publisher):
     context, pub, endpoint = publisher
     skipped = []
-    with ResultSubscriber(endpoint, context=context, on_skip=lambda topic, error: skipped.append((topic,
-                                                                                                error.reason))) as results:
+    def skip(topic, error):
+        skipped.append((topic, error.reason))
+
+    with ResultSubscriber(endpoint, context=context, on_skip=skip) as results:
         _joined(pub, results)
         before = results.counters.copy()
         for data in [*GARBAGE, encode(RESULT), encode(HealthMessage({"frames": 12, "invalid": 4}))]:
