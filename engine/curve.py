@@ -17,12 +17,17 @@ never executed.
 from __future__ import annotations
 
 import logging
+import os
 import re
+import shutil
+import stat
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import zmq
 import zmq.auth
+from zmq.utils import z85
 from zmq.auth.thread import ThreadAuthenticator
 
 from tabow.streamer.errors import FormatError
@@ -52,8 +57,10 @@ def check_key_name(name: str) -> str:
 def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",)) -> list[Path]:
     """Create the server pair and one pair per client, each unless present; returns the files written.
 
-    A pair already there is kept: a new one would lock out the server's clients, or the client, that hold
-    it.  To replace a pair, delete its two files first.
+    A pair is present when either of its files is: a new one would lock out the server's clients, or the
+    client, that hold it, and a folder with ``server.key`` alone is a client's copy of the server's public
+    key.  To replace a pair, delete its two files first.  Each pair is written in a private temporary folder
+    and moved into place, so a secret key is never readable by other users, not even while it is written.
     """
     directory = Path(directory)
     clients_dir = directory / CLIENTS_DIR
@@ -61,26 +68,60 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     clients_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for folder, name in [(directory, SERVER_NAME), *((clients_dir, name) for name in names)]:
-        if not (folder / f"{name}.key_secret").exists():
-            written += [Path(p) for p in zmq.auth.create_certificates(folder, name)]
-    for path in written:
-        if path.name.endswith(".key_secret"):
-            path.chmod(0o600)
+        if not any((folder / f"{name}{suffix}").exists() for suffix in (".key", ".key_secret")):
+            written += _create_pair(folder, name)
     return written
 
 
-def read_pair(path: str | Path) -> CurvePair:
-    """Read a ``.key`` or ``.key_secret`` certificate; FormatError naming the file when it is not one."""
+def _create_pair(folder: Path, name: str) -> list[Path]:
+    """``zmq.auth.create_certificates(folder, name)`` with the secret made 0600 before it appears in ``folder``."""
+    staging = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=folder))  # mode 0700
+    try:
+        public, secret = (Path(p) for p in zmq.auth.create_certificates(staging, name))
+        secret.chmod(0o600)
+        placed = [folder / public.name, folder / secret.name]
+        os.replace(secret, placed[1])
+        os.replace(public, placed[0])
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return placed
+
+
+def read_pair(path: str | Path, missing: str = "run `tabow keys`") -> CurvePair:
+    """Read a ``.key`` or ``.key_secret`` certificate; FormatError naming the file when it is not one.
+
+    ``missing`` says, when the file is not there, where it comes from.  A secret key other users can read
+    is logged as a warning: anyone who can read it can pass for its owner.
+    """
     path = Path(path)
-    if not path.is_file():
-        raise FormatError("CURVE certificate not found (run `tabow keys`)", path)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise FormatError(f"CURVE certificate not found ({missing})", path) from None
+    except OSError as exc:
+        raise FormatError(f"cannot read it ({exc.strerror or exc})", path) from exc
+    if not stat.S_ISREG(mode):
+        raise FormatError(f"CURVE certificate not found: not a file ({missing})", path)
     try:
         public, secret = zmq.auth.load_certificate(path)
+    except PermissionError as exc:
+        raise FormatError(f"cannot read it ({exc.strerror})", path) from exc
     except (ValueError, OSError, UnicodeDecodeError) as exc:
         raise FormatError(f"not a CURVE certificate ({exc})", path) from exc
-    if public is None or len(public) != 40 or (secret is not None and len(secret) != 40):
+    keys = [k for k in (public, secret) if k is not None]
+    if public is None or not all(len(k) == 40 and _is_z85(k) for k in keys):
         raise FormatError("not a CURVE certificate (keys must be 40 Z85 characters)", path)
+    if secret is not None and mode & 0o077:
+        logger.warning("%s: secret key readable by other users (mode %o); chmod 600 it", path, mode & 0o777)
     return CurvePair(public, secret)
+
+
+def _is_z85(key: bytes) -> bool:
+    try:
+        z85.decode(key)
+    except (KeyError, ValueError, TypeError):
+        return False
+    return True
 
 
 @dataclass(frozen=True)
@@ -94,11 +135,20 @@ class ServerKeys:
     def load(cls, directory: str | Path) -> ServerKeys:
         """Read ``DIR/server.key_secret`` and check ``DIR/clients`` holds at least one client key."""
         directory = Path(directory)
-        pair = read_pair(directory / f"{SERVER_NAME}.key_secret")
+        public_only = (directory / f"{SERVER_NAME}.key").exists()
+        pair = read_pair(directory / f"{SERVER_NAME}.key_secret",
+                         "this folder holds only the server's public key, as a client's does; serve with the "
+                         "folder `tabow keys` made" if public_only else "run `tabow keys`")
         if pair.secret is None:
             raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
         clients_dir = directory / CLIENTS_DIR
-        allowed = sorted(clients_dir.glob("*.key")) if clients_dir.is_dir() else []
+        try:
+            allowed = sorted(p for p in clients_dir.iterdir() if p.suffix == ".key")
+        except FileNotFoundError:
+            allowed = []
+        except OSError as exc:
+            raise FormatError(f"cannot read the folder of allowed client keys ({exc.strerror or exc})",
+                              clients_dir) from exc
         if not allowed:
             raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", clients_dir)
         for path in allowed:
@@ -130,9 +180,10 @@ class ClientKeys:
     def load(cls, directory: str | Path, name: str = "client") -> ClientKeys:
         """Read ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``; FormatError naming a missing or bad file."""
         directory = Path(directory)
-        server = read_pair(directory / f"{SERVER_NAME}.key")
+        origin = "copy it from the server's key folder, made there by `tabow keys`"
+        server = read_pair(directory / f"{SERVER_NAME}.key", origin)
         path = directory / CLIENTS_DIR / f"{check_key_name(name)}.key_secret"
-        client = read_pair(path)
+        client = read_pair(path, origin)
         if client.secret is None:
             raise FormatError("certificate has no secret key", path)
         return cls(client, server.public)

@@ -210,3 +210,45 @@ def test_keys_refuses_a_client_name_that_cannot_name_its_files_before_making_any
     with pytest.raises(ValueError, match="key name"):
         generate_keys(tmp_path / "keys", ("camera", name))
     assert not (tmp_path / "keys").exists()
+
+
+def test_keys_in_a_clients_folder_keep_the_servers_public_key(tmp_path, capsys):
+    generate_keys(tmp_path / "server", ("camera",))
+    client = tmp_path / "client"
+    client.mkdir()
+    (client / "server.key").write_bytes(original := (tmp_path / "server" / "server.key").read_bytes())
+    assert main(["keys", str(client), "--clients", "camera"]) == 0
+    assert (client / "server.key").read_bytes() == original and not (client / "server.key_secret").exists()
+    assert "a server public key without its secret (a client's folder?)" in capsys.readouterr().err
+    with pytest.raises(FormatError, match="server.key_secret.*holds only the server's public key"):
+        ServerKeys.load(client)
+    (client / "clients" / "camera.key_secret").unlink()
+    with pytest.raises(FormatError, match="camera.key_secret: CURVE certificate not found .copy it from the server"):
+        ClientKeys.load(client, "camera")
+
+
+def test_secret_keys_are_never_readable_by_others_and_loose_ones_are_reported(tmp_path, caplog):
+    import os
+
+    previous = os.umask(0o022)
+    try:
+        written = generate_keys(tmp_path, ("camera",))
+    finally:
+        os.umask(previous)
+    assert {p.name: p.stat().st_mode & 0o077 == 0 for p in written if p.name.endswith("_secret")} == \
+           {"server.key_secret": True, "camera.key_secret": True}
+    assert not [p for p in tmp_path.rglob(".*")]  # no staging folder left behind
+    with caplog.at_level("WARNING", logger="tabow.engine.curve"):
+        ServerKeys.load(tmp_path)
+        assert not caplog.records
+        (tmp_path / "server.key_secret").chmod(0o644)
+        ServerKeys.load(tmp_path)
+    assert "server.key_secret: secret key readable by other users (mode 644); chmod 600 it" in caplog.text
+
+
+def test_a_key_that_is_not_z85_is_refused_with_the_file_named(tmp_path):
+    generate_keys(tmp_path, ("camera",))
+    path = tmp_path / "clients" / "camera.key_secret"
+    path.write_text(re.sub(r'secret-key = "(.)', 'secret-key = "~', path.read_text()))
+    with pytest.raises(FormatError, match="camera.key_secret.*40 Z85 characters"):
+        ClientKeys.load(tmp_path, "camera")

@@ -8,11 +8,16 @@ from pathlib import Path
 
 
 def cmd_keys(args: argparse.Namespace) -> int:
-    from tabow.engine.curve import CLIENTS_DIR, generate_keys
+    from tabow.engine.curve import CLIENTS_DIR, SERVER_NAME, generate_keys
 
     written = generate_keys(args.dir, tuple(args.clients))
     for path in written:
         print(path)
+    server = Path(args.dir, f"{SERVER_NAME}.key")
+    if server not in written and not server.with_name(f"{SERVER_NAME}.key_secret").exists():
+        print(f"kept {server}, a server public key without its secret (a client's folder?): no server pair "
+              f"made here; a new client's NAME.key goes into the server's clients/ folder", file=sys.stderr)
+        return 0
     kept = [name for name in args.clients if Path(args.dir, CLIENTS_DIR, f"{name}.key_secret") not in written]
     if kept:
         print(f"kept the existing pairs of {', '.join(kept)} (delete their files to replace them)", file=sys.stderr)
