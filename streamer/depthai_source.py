@@ -173,7 +173,8 @@ class DepthAISource(FrameSource):
     min_confidence : float
         Keypoints below this confidence are sent as NaN.
     timeout_s : float
-        Iteration ends when no detections arrive for this long.
+        Iteration ends when no detections message (the network sends one per camera frame, with or without
+        people) arrives for this long; ``counters["timeouts"]`` then says so.
     tracker : PersonTracker, optional
         Follows each person across frames (default: :class:`~tabow.streamer.person_tracks.PersonTracker`'s
         defaults).
@@ -247,9 +248,13 @@ class DepthAISource(FrameSource):
         while True:
             try:
                 message = self._queue.get(timeout)
-            except dai.MessageQueue.QueueException:
+            except dai.MessageQueue.QueueException:  # closed: the pipeline stopped
                 break
             if message is None:
+                # A timeout.  The network sends a message per camera frame, people or none: a stalled device.
+                self.counters["timeouts"] += 1
+                log.warning("no detections message for %.1f s: the camera stalled or was unplugged; stopping",
+                            self.timeout_s)
                 break
             self.counters["messages"] += 1
             seq, t = message.getSequenceNum(), _seconds(message.getTimestamp())

@@ -429,6 +429,11 @@ def test_camera_without_device_says_so():
     assert "no DepthAI device" in result.stderr
 
 
+def test_camera_in_a_layout_without_a_default_network_asks_for_one(capsys):
+    assert main(["camera", "--layout", "blazepose-33"]) == 2
+    assert "tabow camera: --layout blazepose-33 needs --model-id" in capsys.readouterr().err
+
+
 def test_unknown_model_file_is_a_clear_error(tmp_path):
     bad = tmp_path / "model.npz"
     np.savez(bad, x=np.zeros(3))
@@ -906,7 +911,7 @@ def test_replay_with_no_server_says_what_to_check(capsys):
         address = f"tcp://127.0.0.1:{probe.bind_to_random_port('tcp://127.0.0.1')}"
     assert main(["replay", "generated", "--to", address, "--wait-subscribers", "0.3"]) == 1
     assert f"no subscriber on {address} after 0.3 s: is `tabow serve --frames {address}` running (its frames " \
-           "endpoint, not its results)? A server with --curve-keys ignores a source without keys" \
+           "endpoint, not its results)? And a server with --curve-keys ignores a source without keys" \
            in capsys.readouterr().err
 
 

@@ -128,6 +128,8 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
     frames = [m for m in items if isinstance(m, FrameMessage)]
     assert len(frames) == sum(len(mm) for mm, _ in takes) == 9
     assert source.counters["messages"] == 6 and source.counters["frames"] == 9
+    # The player sent its takes and fell silent, as a stalled camera does: the source stopped and said so.
+    assert source.counters["timeouts"] == 1
     first = [f for f in frames if f.stream == "cam/0"]
     assert [f.seq for f in first] == list(range(6))
     np.testing.assert_allclose([f.t for f in first], 10.0 + np.arange(6) / 30, atol=1e-6)

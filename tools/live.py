@@ -121,8 +121,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return 2
     bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
-          f"frames on {args.frames}, results on {args.results}; Ctrl-C stops, SIGHUP reloads the model",
-          file=sys.stderr)
+          f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
+          f"the model", file=sys.stderr)
     print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
           f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
     if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
@@ -134,6 +134,14 @@ def cmd_serve(args: argparse.Namespace) -> int:
         restore()
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
+
+
+def _curve_note(args: argparse.Namespace) -> str:
+    """What the serving line says of CURVE: on, and how many clients it admits, or nothing."""
+    if not args.curve_keys:
+        return ""
+    allowed = sum(1 for p in (Path(args.curve_keys) / "clients").iterdir() if p.suffix == ".key")
+    return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {args.curve_keys}/clients)"
 
 
 def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | None = None):
@@ -252,10 +260,11 @@ def cmd_replay(args: argparse.Namespace) -> int:
         stack.callback(on_stop_signals(stop.set))
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers, stop):
             # CURVE refusals are silent on both sides: say it, for they look like no server at all.
-            keys = "whose keys it does not list" if args.curve_keys else "without keys"
+            keys = ("with --curve-keys the server must run with --curve-keys too and list this client's key"
+                    if args.curve_keys else "a server with --curve-keys ignores a source without keys")
             why = "stopped before a subscriber came" if stop.is_set() else \
                 f"no subscriber on {args.to} after {args.wait_subscribers:g} s: is `tabow serve --frames {args.to}` " \
-                f"running (its frames endpoint, not its results)? A server with --curve-keys ignores a source {keys}"
+                f"running (its frames endpoint, not its results)? And {keys}"
             print(f"tabow replay: {why}", file=sys.stderr)
             return 1
         start = time.perf_counter()
@@ -380,9 +389,13 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
-    from tabow.streamer.depthai_source import DepthAISource, NoDeviceError
+    from tabow.streamer.depthai_source import DEFAULT_MODEL_IDS, DepthAISource, NoDeviceError
     from tabow.streamer.publishers import FramePublisher
 
+    if args.model_id is None and args.layout not in DEFAULT_MODEL_IDS:
+        print(f"tabow camera: --layout {args.layout} needs --model-id: no default pose network gives its "
+              f"keypoints (the default is for {', '.join(DEFAULT_MODEL_IDS)})", file=sys.stderr)
+        return 2
     secure = client_keys(args)
     try:
         confidence = {} if args.min_confidence is None else {"min_confidence": args.min_confidence}
@@ -403,6 +416,10 @@ def cmd_camera(args: argparse.Namespace) -> int:
                     publisher.publish(end)
     finally:
         signal.signal(signal.SIGTERM, previous)
+    if source.counters["timeouts"]:
+        print(f"tabow camera: no detections came from the camera for {source.timeout_s:g} s (stalled or "
+              f"unplugged?); stopped after {source.counters['frames']} frames", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -529,7 +546,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
                    help="the pose network's keypoints (default coco-17)")
-    p.add_argument("--model-id", help="pose model (HubAI id or NN archive)")
+    p.add_argument("--model-id", help="pose model (HubAI id or NN archive); needed with --layout blazepose-33")
     p.add_argument("--name", default="oak", type=stream_name,
                    help="camera name: streams are <name>/<person>, one per person followed")
     p.add_argument("--fps", type=positive_number, default=30.0,
