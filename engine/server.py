@@ -144,7 +144,7 @@ class RecognitionServer:
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
         self._window_lengths_s, self._word_counts = _window_shape(bundle, recognizer_options)
-        self._check_window_memory(bundle.fps)
+        check_window_memory(bundle, self.limits, **recognizer_options)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
         # Everything loaded so far (numba, LLVM, the model) lives as long as the server: a full
@@ -251,7 +251,7 @@ class RecognitionServer:
             before = self._window_lengths_s, self._word_counts
             self._window_lengths_s, self._word_counts = _window_shape(bundle, options)
             try:
-                self._check_window_memory(bundle.fps)
+                check_window_memory(bundle, self.limits, **options)
                 ended = self.engine.replace_model(bundle, **options)
             except Exception as exc:  # noqa: BLE001 - whatever the new model breaks, the running one stays
                 self._window_lengths_s, self._word_counts = before
@@ -342,22 +342,6 @@ class RecognitionServer:
     def _stream_window_bytes(self, fps: float) -> int:
         """Memory of one stream's windows at ``fps``, the ensemble members' included."""
         return sum(window_bytes(n_words, self._window_lengths_s, fps) for n_words in self._word_counts)
-
-    def _check_window_memory(self, fps: float) -> None:
-        """Refuse a model whose windows no stream could have within the limit, and warn when a stream at the
-        model's own frame rate would be refused (its windows grow with the rate a stream claims)."""
-        limit, lengths = self.limits.max_window_bytes, self._window_lengths_s
-        least = self._stream_window_bytes(1.0)
-        if least > limit:
-            words = " + ".join(map(str, self._word_counts))
-            raise ValueError(f"the model's {len(lengths)} windows of {words} words need {least / 2**20:.3g} MiB a "
-                             f"stream, over the limit of {limit / 2**20:.3g} MiB: every frame would be refused "
-                             "(ServerLimits.max_window_bytes; tabow serve --max-window-mib)")
-        at_rate = self._stream_window_bytes(fps)
-        if at_rate > limit:
-            logger.warning("streams at the model's %g fps need %.3g MiB of windows, over the limit of %.3g MiB: "
-                           "their frames will be refused (tabow serve --max-window-mib)", fps, at_rate / 2**20,
-                           limit / 2**20)
 
     def _warn_if_exposed(self) -> None:
         if self.curve is None:
@@ -483,6 +467,27 @@ class RecognitionServer:
             self._published += 1
         self._latency_sum_ms += latency_ms
         self._latency_n += 1
+
+
+def check_window_memory(bundle: Any, limits: ServerLimits | None = None, **options: Any) -> None:
+    """Refuse a model whose windows no stream could have within ``limits`` (ValueError: what ``tabow serve``
+    says), and warn when a stream at the model's own frame rate would be refused (its windows grow with the
+    rate a stream claims).  ``options`` are the server's recognizer options (window lengths, members)."""
+    limit = (limits or ServerLimits()).max_window_bytes
+    lengths, word_counts = _window_shape(bundle, options)
+
+    def need(fps: float) -> int:
+        return sum(window_bytes(n_words, lengths, fps) for n_words in word_counts)
+
+    if need(1.0) > limit:
+        words = " + ".join(map(str, word_counts))
+        raise ValueError(f"the model's {len(lengths)} windows of {words} words need {need(1.0) / 2**20:.3g} MiB a "
+                         f"stream, over the limit of {limit / 2**20:.3g} MiB: every frame would be refused "
+                         "(ServerLimits.max_window_bytes; tabow serve --max-window-mib)")
+    if need(bundle.fps) > limit:
+        logger.warning("streams at the model's %g fps need %.3g MiB of windows, over the limit of %.3g MiB: "
+                       "their frames will be refused (tabow serve --max-window-mib)", bundle.fps,
+                       need(bundle.fps) / 2**20, limit / 2**20)
 
 
 def _window_shape(bundle: Any, options: dict[str, Any]) -> tuple[tuple[float, ...], tuple[int, ...]]:

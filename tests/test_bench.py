@@ -51,6 +51,24 @@ def test_bench_refuses_an_unknown_section():
     assert proc.returncode != 0 and "invalid choice" in proc.stderr
 
 
+@pytest.mark.parametrize("mode", ["fuzz", "soak", "faults"])
+def test_bench_modes_refuse_the_options_of_bench_itself_instead_of_ignoring_them(mode, capsys, tmp_path):
+    from tabow.tools.cli import main
+
+    with pytest.raises(SystemExit) as refused:
+        main(["bench", "--json", str(tmp_path / "r.json"), "--seconds", "4", mode])
+    assert str(refused.value) == (f"tabow bench {mode}: --json, --seconds are options of `tabow bench` itself, "
+                                  f"which {mode} does not take; see `tabow bench {mode} -h`")
+    assert not (tmp_path / "r.json").exists()
+
+
+def test_bench_modes_refuse_a_model_serve_would_refuse(tmp_path):
+    from tabow.tools.cli import main
+
+    with pytest.raises(SystemExit, match=r"tabow bench soak: .*missing.npz: cannot open it"):
+        main(["bench", "soak", "--model", str(tmp_path / "missing.npz")])
+
+
 def test_peer_training_windows_resample_whole_clips_and_cut_windows_at_the_hop():
     short = np.arange(6, dtype=float).reshape(3, 2)  # 3 frames, shorter than the window
     long = np.arange(20, dtype=float).reshape(10, 2)

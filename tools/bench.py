@@ -626,7 +626,7 @@ def conditions(setup: BenchSetup, args: argparse.Namespace) -> dict[str, Any]:
         "cpus": os.cpu_count(), "load_avg_1m": os.getloadavg()[0], "source": setup.source,
         "frame_rate_hz": setup.stream.fps, "window_s": list(b.window_lengths_s), "w": b.n_words,
         "atoms": int(b.classifier.dictionary.shape[1]), "features": int(b.featurizer.n_features_out),
-        "quick": bool(args.quick), "e2e_streams": list(args.streams), "e2e_hz": list(args.hz),
+        "quick": bool(args.quick), "e2e_streams": list(args.e2e_streams), "e2e_hz": list(args.e2e_hz),
     }
 
 
@@ -717,7 +717,16 @@ def _finite(value: Any) -> Any:
     return value
 
 
+E2E_HZ, E2E_STREAMS = [30.0, 120.0], [1, 4, 16]
+# The options of `tabow bench` itself (dest: flag), which its modes (fuzz, soak, faults) do not take.
+BENCH_OPTIONS = {"data": "--data", "only": "--only", "quick": "--quick", "bench_json": "--json", "e2e_hz": "--hz",
+                 "e2e_streams": "--streams", "seconds": "--seconds"}
+
+
 def run(args: argparse.Namespace) -> int:
+    args.e2e_hz, args.e2e_streams = args.e2e_hz or E2E_HZ, args.e2e_streams or E2E_STREAMS
+    if args.seconds is None:
+        args.seconds = 1.5 if args.quick else 10.0
     only = set(args.only or SECTIONS)
     if "peers" in only and not peers_installed():
         if args.only:
@@ -734,7 +743,7 @@ def run(args: argparse.Namespace) -> int:
         sizes = (50, 200) if args.quick else (50, 100, 250, 500, 1000)
         results["decision"] = bench_decision(setup, sizes, 1200 if args.quick else 8000)
     if "e2e" in only:
-        e2e = bench_e2e(setup, args.hz, args.streams, 1.5 if args.quick else args.seconds, not args.quick)
+        e2e = bench_e2e(setup, args.e2e_hz, args.e2e_streams, args.seconds, not args.quick)
         results["e2e"] = e2e["runs"]
         results["e2e_max_streams"] = e2e["max_streams_without_drops"]
     if "replay" in only:
@@ -748,10 +757,22 @@ def run(args: argparse.Namespace) -> int:
     elif not args.only:
         results["peers"] = {"skipped": PEERS_MISSING}
     print(markdown(results))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
+    if args.bench_json:
+        with open(args.bench_json, "w", encoding="utf-8") as f:
             json.dump(_finite(results), f, indent=2)
     return 0
+
+
+def _without_bench_options(mode: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``mode`` refusing the options of ``tabow bench`` itself, given before the mode's name, which it ignores."""
+    def checked(args: argparse.Namespace) -> int:
+        given = [flag for dest, flag in BENCH_OPTIONS.items() if getattr(args, dest) not in (None, False)]
+        if given:
+            raise SystemExit(f"tabow bench {args.mode}: {', '.join(given)} "
+                             f"{'is an option' if len(given) == 1 else 'are options'} of `tabow bench` itself, "
+                             f"which {args.mode} does not take; see `tabow bench {args.mode} -h`")
+        return mode(args)
+    return checked
 
 
 def add_parser(sub) -> None:
@@ -760,14 +781,19 @@ def add_parser(sub) -> None:
     p.add_argument("--data", help="a folder holding hdm05/ (or the hdm05 folder); default: generated motion")
     p.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
-    p.add_argument("--json", type=arguments.output_file(kind="report"), help="also write the results as JSON here")
-    p.add_argument("--hz", type=arguments.positive_number, nargs="+", default=[30.0, 120.0], help="e2e frame rates")
-    p.add_argument("--streams", type=arguments.positive_int, nargs="+", default=[1, 4, 16],
-                   help="e2e concurrent stream counts")
-    p.add_argument("--seconds", type=arguments.positive_number, default=10.0,
-                   help="e2e seconds per configuration (10 s gives about 1,300 results at 120 Hz x 16 streams for the p99)")
+    p.add_argument("--json", dest="bench_json", type=arguments.output_file(kind="report"),
+                   help="also write the results as JSON here")
+    p.add_argument("--hz", dest="e2e_hz", type=arguments.positive_number, nargs="+",
+                   help=f"e2e frame rates (default {' '.join(f'{hz:g}' for hz in E2E_HZ)})")
+    p.add_argument("--streams", dest="e2e_streams", type=arguments.positive_int, nargs="+",
+                   help=f"e2e concurrent stream counts (default {' '.join(map(str, E2E_STREAMS))})")
+    p.add_argument("--seconds", type=arguments.positive_number,
+                   help="e2e seconds per configuration (default 10, 1.5 with --quick; 10 s gives about 1,300 results "
+                        "at 120 Hz x 16 streams for the p99)")
     p.set_defaults(func=run)
     # Hostile and long-running load and faults are benchmarks of the server too: `tabow bench fuzz`, `soak`, `faults`.
     modes = p.add_subparsers(dest="mode", metavar="{fuzz,soak,faults}")
     stress.add_parsers(modes)
     faults.add_parsers(modes)
+    for mode in modes.choices.values():
+        mode.set_defaults(func=_without_bench_options(mode.get_default("func")))

@@ -10,8 +10,9 @@ the first result the consumer receives, and to the first *correct* one:
 equal to what a fresh engine fed the same frames gives, the tests' definition.
 
 Part of each time is inherent: a stream that starts afresh has no decision
-before its shortest window is usable (``MIN_FILL`` of it), and a restarted
-server must import and load its model before it binds.  What lies beyond that is reported apart, as
+before its shortest window is usable (``MIN_FILL`` of it; after a server
+restart the frames queued in the source's socket fill it at once), and a
+restarted server must import and load its model before it binds.  What lies beyond that is reported apart, as
 is every result after the fault that differs from the fresh engine's (stale).
 """
 
@@ -44,7 +45,7 @@ from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage
 from tabow.streamer.subscriber import ResultSubscriber
 
 from . import arguments
-from .stress import QUEUE, quick_bundle, reference_results, result_key, start_server
+from .stress import QUEUE, quick_bundle, reference_results, result_key, servable_bundle, start_server
 
 logger = logging.getLogger(__name__)
 
@@ -432,7 +433,9 @@ def server_restart(setup: FaultSetup, context: zmq.Context) -> Recovery:
     The new server's first frame is not known in advance (the source's socket queues frames while
     no server is there), so it is read from the new server's counters once the source has stopped.
     """
-    record = Recovery("server-restart", "new server process started", window_fill_s=setup.fill_s)
+    # No window fill is inherent here: the frames sent while no server was there wait in the source's
+    # socket, and the new server reads them at once, its windows full before its first decision.
+    record = Recovery("server-restart", "new server process started", window_fill_s=0.0)
     process, frames, results = start_server(setup.model, KEEP_IDLE_S)
     source = consumer = None
     try:
@@ -554,13 +557,16 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", f"One stream at {c['hz']:g} Hz, windows {c['window_lengths_s']} s; a tabow serve process per "
               f"scenario on loopback; {c['cpus']} CPUs, load {c['load_avg_1m']:.2f}. Times run from the fault "
               f"clearing to the consumer receiving the result. Inherent: the shortest window filling to {MIN_FILL:g} of its "
-              f"length, and a restarted server starting until it binds; decisions fall every {c['decision_interval_s']:g} s, "
+              f"length (at once after a server restart, from the frames the source queued), and a restarted server "
+              f"starting until it binds; decisions fall every {c['decision_interval_s']:g} s, "
               f"so up to that much of what lies beyond is the decision grid."]
     return "\n".join(lines)
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as keep:
+        if args.model:
+            servable_bundle(args.model, "faults")
         model = Path(args.model) if args.model else quick_bundle().save(Path(keep) / "quick-model.npz")
         report = run_faults(model, args.hz, tuple(args.scenarios), progress=lambda m: print(m, file=sys.stderr))
     report["conditions"]["model"] = args.model or "a small model trained on generated motion (not saved)"

@@ -20,14 +20,16 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import msgpack
 import numpy as np
 import zmq
 
 from tabow.engine.recognizer import Engine
-from tabow.engine.server import RecognitionServer
+from tabow.engine.server import RecognitionServer, check_window_memory
 from tabow.streamer.clip import Clip
+from tabow.streamer.errors import FormatError
 from tabow.streamer.protocol import (
     FRAME_PREFIX, HEALTH_TOPIC, RESULT_PREFIX, EndOfStream, FrameMessage, ProtocolError, ResultMessage, decode, encode,
     encode_eos, encode_frame,
@@ -35,6 +37,9 @@ from tabow.streamer.protocol import (
 from tabow.streamer.subscriber import ResultSubscriber
 
 from . import arguments
+
+if TYPE_CHECKING:
+    from tabow.models.bundle import ModelBundle
 
 logger = logging.getLogger(__name__)
 
@@ -427,16 +432,31 @@ def _soak_loop(pub: zmq.Socket, clips: list[Clip], hz: float, duration_s: float,
     report.growth_mb = rss[-1] - rss[0]
 
 
+def servable_bundle(path: str, command: str) -> ModelBundle:
+    """The bundle at ``path`` if ``tabow serve`` with its default limits would serve it; SystemExit saying why not
+    (the benches' servers are child processes whose refusal would otherwise be an exit code)."""
+    from tabow.models.bundle import ModelBundle
+
+    try:
+        bundle = ModelBundle.load(path)
+    except (FormatError, ValueError) as exc:
+        raise SystemExit(f"tabow bench {command}: {exc}") from None
+    try:
+        check_window_memory(bundle)
+    except ValueError as exc:
+        raise SystemExit(f"tabow bench {command}: {path}: tabow serve would refuse it: {exc}") from None
+    return bundle
+
+
 def _model(path: str | None, keep: Path) -> Path:
     if path:
+        servable_bundle(path, "soak")
         return Path(path)
     return quick_bundle().save(keep / "quick-model.npz")
 
 
 def cmd_fuzz(args: argparse.Namespace) -> int:
-    from tabow.models.bundle import ModelBundle
-
-    bundle = ModelBundle.load(args.model) if args.model else quick_bundle()
+    bundle = servable_bundle(args.model, "fuzz") if args.model else quick_bundle()
     report = run_fuzz(bundle, args.messages, seed=args.seed, progress=lambda m: print(m, file=sys.stderr))
     print(json.dumps({**asdict(report), "ok": report.ok}, indent=2))
     return 0 if report.ok else 1
@@ -451,15 +471,18 @@ def cmd_soak(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
-    p = sub.add_parser("fuzz", help="fire random and mutated messages at a live server, then check a valid stream")
-    p.add_argument("--messages", type=arguments.positive_int, default=100_000)
+    p = sub.add_parser("fuzz", help="fire random and mutated messages at a live server, then check a valid stream; "
+                                    "prints a JSON report")
+    p.add_argument("--messages", type=arguments.positive_int, default=100_000,
+                   help="messages to send (default 100000)")
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
-    p.add_argument("--seed", type=arguments.whole_number, default=0)
+    p.add_argument("--seed", type=arguments.whole_number, default=0, help="seed of the messages (default 0)")
     p.set_defaults(func=cmd_fuzz)
 
-    p = sub.add_parser("soak", help="run a server process under S streams at F Hz for M minutes; report memory")
-    p.add_argument("--minutes", type=arguments.positive_number, default=30.0)
-    p.add_argument("--streams", type=arguments.positive_int, default=8)
-    p.add_argument("--hz", type=arguments.positive_number, default=120.0)
+    p = sub.add_parser("soak", help="run a server process under S streams at F Hz for M minutes; prints a JSON "
+                                    "report of its memory")
+    p.add_argument("--minutes", type=arguments.positive_number, default=30.0, help="how long (default 30)")
+    p.add_argument("--streams", type=arguments.positive_int, default=8, help="concurrent streams (default 8)")
+    p.add_argument("--hz", type=arguments.positive_number, default=120.0, help="each stream's rate (default 120)")
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
     p.set_defaults(func=cmd_soak)
