@@ -21,7 +21,7 @@ from pathlib import Path
 from .acclaim import AcclaimSkeleton, parse_asf, read_asf_amc
 from .clip import Clip, load_clip, save_clip
 from .cmu_mocap6 import find_cmu_asf, read_cmu_take
-from .errors import FormatError
+from .errors import FormatError, SettingError
 from .marker_skeleton import read_c3d_clip
 from .msr_action3d import read_msr_action3d
 from .msrc12 import MSRC12Stream, read_msrc12_stream
@@ -33,6 +33,8 @@ log = logging.getLogger(__name__)
 CACHE_VERSION = 1
 _REPO = Path(__file__).resolve().parents[1]
 _FORBIDDEN_CACHE_ROOTS = (_REPO, _REPO.parent / "shared")
+# Cache folders that refused an entry in this process (warned of once).
+_UNWRITABLE_CACHES: set[str] = set()
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
 
 _HDM05_NAME = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<motion_class>.+)_(?P<take>\d+)_(?P<fps>\d+)\.amc$")
@@ -118,7 +120,7 @@ def _check_cache_location(folder: Path, data_root: Path) -> None:
     resolved = folder.resolve()
     for forbidden in (*_FORBIDDEN_CACHE_ROOTS, data_root.resolve()):
         if resolved.is_relative_to(forbidden):
-            raise ValueError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
+            raise SettingError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
 
 
 def _cache_key(sources: Iterable[Path], extra: str) -> str:
@@ -127,12 +129,18 @@ def _cache_key(sources: Iterable[Path], extra: str) -> str:
 
 
 def _store(path: Path, clip: Clip) -> None:
-    """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing."""
+    """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing: a warning for the
+    first entry a cache folder refuses, the rest at debug level (a dataset's clips would repeat it hundreds
+    of times)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_clip(path, clip)
     except OSError as exc:
-        log.warning("could not write cache entry %s: %s", path, exc)
+        folder = str(path.parent)
+        first = folder not in _UNWRITABLE_CACHES
+        _UNWRITABLE_CACHES.add(folder)
+        log.log(logging.WARNING if first else logging.DEBUG, "could not write cache entry %s: %s%s", path, exc,
+                "; the clips are read without a cache" if first else "")
 
 
 def cached_clip(sources: list[Path], read: Callable[[], Clip], data_root: Path, extra: str = "") -> Clip:

@@ -27,3 +27,8 @@ class FormatError(ValueError):
             where = self.path if line is None else f"{self.path}:{line}"
             where += ": "
         super().__init__(where + message)
+
+
+class SettingError(ValueError):
+    """A setting that cannot work, such as an environment variable naming a forbidden folder; the message says
+    which setting and what to do instead."""

@@ -10,7 +10,7 @@ gesture should be recognised.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +78,19 @@ class MSRC12Stream:
     gesture: int
     person: int
     modality: str
+
+    def labelled_recording(self, before_s: float = 1.2, after_s: float = 0.3) -> Clip:
+        """The stream as a continuous recording (no clip label, ``frame_labels``): each frame from ``before_s``
+        before an action point to ``after_s`` after it labelled with the gesture, the rest '' (no action).
+
+        The defaults are the gesture instances ``tabow eval msrc12`` trains on (``Msrc12Config``): what
+        ``tabow convert msrc12`` writes, so that ``tabow eval stream`` and ``tabow train clips`` can use it.
+        """
+        labels = np.full(self.clip.n_frames, "", dtype=object)
+        for point in self.action_points:
+            a, b = np.searchsorted(self.times, [point.time_s - before_s, point.time_s + after_s])
+            labels[a:b] = self.clip.label
+        return replace(self.clip, label="", frame_labels=labels.astype(str))
 
 
 def tick_to_us(tick: int) -> float:

@@ -276,6 +276,46 @@ def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
         main(["eval", "cmu-mocap6", "--data", str(cmu_dir), "--takes", "13_29", "13_30"])
 
 
+def test_a_cache_inside_the_repository_is_one_line_not_a_traceback(hdm05_dir, tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("TABOW_CACHE", str(Path(__file__).resolve().parents[1] / ".cache"))
+    assert main(["convert", "hdm05", "--data", str(hdm05_dir), "--subjects", "tr", "--out", str(tmp_path)]) == 2
+    assert re.fullmatch(r"tabow convert: cache folder .*\.cache/clips is inside .*; set TABOW_CACHE elsewhere\n",
+                        capsys.readouterr().err)
+
+
+def test_convert_msr_action3d_writes_every_tracked_sequence_not_only_the_protocols_list(msr_dir, tmp_path, capsys):
+    from tabow.streamer.datasets import load_msr_action3d
+
+    assert main(["convert", "msr-action3d", "--data", str(msr_dir), "--subjects", "s03", "--out", str(tmp_path)]) == 0
+    listed = load_msr_action3d(msr_dir, subjects=[3])
+    every = load_msr_action3d(msr_dir, subjects=[3], cvpr12_list=False)
+    assert len(every) > len(listed)  # a02_s03_e02 and a04_s03_e01 are whole but not in the list
+    assert capsys.readouterr().out.startswith(f"wrote {len(every)} clips")
+    assert (tmp_path / "a02_s03_e02_skeleton3D.npz").is_file()
+
+
+def test_convert_msrc12_keeps_each_streams_action_points_as_frame_labels(msrc12_dir, tmp_path, capsys):
+    from tabow.streamer.clip import load_clip
+    from tabow.streamer.datasets import load_msrc12
+
+    assert main(["convert", "msrc12", "--data", str(msrc12_dir), "--subjects", "p02", "--out", str(tmp_path)]) == 0
+    streams = load_msrc12(msrc12_dir, persons=[2])
+    assert capsys.readouterr().out.startswith(f"wrote {len(streams)} clips")
+    stream = streams[0]
+    clip = load_clip(next(tmp_path.rglob(f"{Path(stream.clip.source).name.split('.')[0]}.npz")))
+    assert clip.is_recording and clip.subject == "p02"
+    # Each action point's frame, and only the frames of the instances around them, name the gesture.
+    labelled = clip.frame_labels == stream.clip.label
+    assert set(clip.frame_labels) == {"", stream.clip.label}
+    for point in stream.action_points:
+        assert labelled[np.searchsorted(stream.times, point.time_s)]
+    assert labelled.sum() <= len(stream.action_points) * 1.5 * stream.clip.fps + len(stream.action_points)
+    with pytest.raises(SystemExit, match="no MSRC-12 streams in .* of persons p99; its persons are p01, p02"):
+        main(["convert", "msrc12", "--data", str(msrc12_dir), "--subjects", "p99", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="subjects are its persons p01 … p30, not 2"):
+        main(["convert", "msrc12", "--data", str(msrc12_dir), "--subjects", "2", "--out", str(tmp_path)])
+
+
 def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_action(msrc12_dir, tmp_path,
                                                                                        capsys):
     from tabow.streamer.datasets import load_msrc12

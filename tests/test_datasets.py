@@ -88,6 +88,17 @@ def test_cache_refuses_the_repository(hdm05_dir, monkeypatch):
         load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
 
 
+def test_a_cache_that_cannot_be_written_is_warned_of_once_and_the_clips_still_read(hdm05_dir, tmp_path,
+                                                                                     monkeypatch, caplog):
+    (tmp_path / "file").write_text("")
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "file" / "cache"))  # below a file: no folder can be made
+    with caplog.at_level("DEBUG", logger="tabow.streamer.datasets"):
+        clips = load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps", "kickLFront1Reps"], cache=True)
+    refusals = [r for r in caplog.records if "could not write cache entry" in r.getMessage()]
+    assert len(clips) == len(refusals) > 1
+    assert [r.levelname for r in refusals].count("WARNING") == 1
+
+
 def test_default_cache_dir_is_in_the_home(monkeypatch):
     monkeypatch.delenv("TABOW_CACHE", raising=False)
     assert cache_dir() == Path.home() / ".cache" / "tabow"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import sys
 import time
 from collections import Counter
@@ -16,7 +17,7 @@ from typing import TYPE_CHECKING
 import threadpoolctl
 import zmq
 
-from tabow.streamer.errors import FormatError
+from tabow.streamer.errors import FormatError, SettingError
 from tabow.models.adjacency import ADJACENCIES
 from tabow.streamer.layouts import LAYOUTS, reaches
 from tabow.tools import arguments, bench, demo, keys, live, model_summary, protocols
@@ -70,8 +71,12 @@ def dataset_dir(dataset: str, data: str | Path) -> Path:
     return path
 
 
-def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None, up: str | None = None):
-    """Labelled clips of a clip dataset, optionally only of some subjects (``up``: C3D files' up axis)."""
+def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None, up: str | None = None,
+               listed_only: bool = True):
+    """Labelled clips of a clip dataset, optionally only of some subjects (``up``: C3D files' up axis).
+
+    MSR-Action3D's are the 557 sequences its protocols list, or with ``listed_only`` False every file there.
+    """
     from tabow.streamer import datasets
 
     root = dataset_dir(dataset, data)
@@ -79,7 +84,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     if dataset == "hdm05":
         clips = datasets.load_hdm05(root, actors=subjects, cache=True)
     elif dataset == "msr-action3d":
-        clips = datasets.load_msr_action3d(root)
+        clips = datasets.load_msr_action3d(root, cvpr12_list=listed_only)
     elif dataset == "clips":
         clips = datasets.load_clip_folder(root)
     elif dataset == "c3d":
@@ -87,11 +92,11 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     elif dataset == "cmu-mocap6":
         clips = datasets.load_cmu_mocap6(root, cache=True)
     elif dataset == "msrc12":
-        clips = [s.clip for s in datasets.load_msrc12(root)]
+        clips = [s.labelled_recording() for s in msrc12_streams(root, subjects)]
     else:
         raise SystemExit(f"tabow: unknown dataset {dataset!r}")
     every = clips
-    if subjects and dataset != "hdm05":
+    if subjects and dataset not in ("hdm05", "msrc12"):
         clips = [c for c in clips if c.subject in set(subjects)]
     if not clips and subjects:
         have = hdm05_actors(root) if dataset == "hdm05" else sorted({c.subject for c in every} - {""})
@@ -105,6 +110,26 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     if not clips:
         raise SystemExit(f"tabow: no clips found in {root}")
     return clips
+
+
+def msrc12_streams(root: Path, subjects: list[str] | None) -> list:
+    """MSRC-12's streams in ``root``, only those of ``subjects`` (persons ``p01`` …) when given, the others not
+    read; SystemExit naming the folder's persons when none is left."""
+    from tabow.streamer import datasets
+
+    persons = None
+    if subjects:
+        bad = [s for s in subjects if not re.fullmatch(r"p\d+", s)]
+        if bad:
+            raise SystemExit(f"tabow: MSRC-12's subjects are its persons p01 … p30, not {', '.join(bad)}")
+        persons = {int(s[1:]) for s in subjects}
+    streams = datasets.load_msrc12(root, persons)
+    if not streams:
+        have = sorted({datasets.parse_msrc12_name(tags).person for tags, _ in datasets.msrc12_files(root)})
+        raise SystemExit(f"tabow: no MSRC-12 streams in {root}" + (
+            f" of persons {', '.join(subjects)}; its persons are {', '.join(f'p{p:02d}' for p in have)}"
+            if have and subjects else ""))
+    return streams
 
 
 def hdm05_actors(root: Path) -> list[str]:
@@ -198,17 +223,10 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
         return load_clips(dataset, data, subjects), default_train_config()
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects, up), TrainConfig()
-    from tabow.streamer.datasets import load_msrc12
     from tabow.tools import msrc12_eval
     from tabow.tools.msrc12_config import Msrc12Config
 
-    root = dataset_dir(dataset, data)
-    every = load_msrc12(root)
-    streams = [s for s in every if not subjects or s.clip.subject in set(subjects)]
-    if not streams:
-        persons = ", ".join(sorted({s.clip.subject for s in every}))
-        raise SystemExit(f"tabow: no MSRC-12 streams in {root}" +
-                         (f" of persons {', '.join(subjects)}; its persons are {persons}" if every else ""))
+    streams = msrc12_streams(dataset_dir(dataset, data), subjects)
     config = Msrc12Config()
     clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
     train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
@@ -358,7 +376,7 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
 def cmd_convert(args: argparse.Namespace) -> int:
     from tabow.streamer.clip import save_clip
 
-    clips = load_clips(args.dataset, args.data, args.subjects, args.up)
+    clips = load_clips(args.dataset, args.data, args.subjects, args.up, listed_only=False)
     out = Path(args.out)
     replaced = 0
     for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
@@ -684,6 +702,14 @@ def main(argv: list[str] | None = None) -> int:
         # Bad input (a model, key, clip or dataset file): the message names the file and what is wrong in it.
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
         return 2
+    except SettingError as exc:
+        # A setting that cannot work (TABOW_CACHE inside the data): the message says what to change.
+        print(f"tabow {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        # The reader of our output went away (`tabow inspect … | head`): nothing more to say, to anyone.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except zmq.ZMQError as exc:
         # A socket the command binds or connects: ZeroMQ names the endpoint and what is wrong with it.
         logging.getLogger(__name__).debug("socket error", exc_info=True)
