@@ -356,6 +356,9 @@ def test_demo_runs_end_to_end_without_data():
     assert "decisions" in result.stdout and "name the true action" in result.stdout
     correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
     assert total > 0 and correct / total > 0.5
+    # The demo scores the decisions the server made: the end at the stream's end is none of them.
+    scored = re.search(r"(\d+) decisions, \d+ segments", result.stdout)
+    assert scored and f"decisions {scored.group(1)}" in re.search(r"health: .*", result.stdout).group(0)
 
 
 def test_demo_serves_a_codebook_whose_windows_exceed_the_default_window_memory_limit():

@@ -208,8 +208,10 @@ def _one_result_per_decision(results: list[dict]) -> dict[tuple[str, int], dict]
 def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     """Decision accuracy against the stream's frame labels, and the server's counters."""
     truth = stream.frame_labels
-    decisions = list(_one_result_per_decision(results).values())
-    scored = [(truth[min(r["seq"], len(truth) - 1)], r["label"] or "") for r in decisions]
+    # The `end` sent when the stream ends carries the seq one past its last frame: it closes a segment and
+    # is no decision (the server does not count it as one either).
+    decisions = [r for r in _one_result_per_decision(results).values() if r["seq"] < len(truth)]
+    scored = [(truth[r["seq"]], r["label"] or "") for r in decisions]
     acted = [(t, p) for t, p in scored if t]
     correct = sum(t == p for t, p in acted)
     idle = [p for t, p in scored if not t]
