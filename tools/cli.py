@@ -161,8 +161,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
           f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s "
           + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k != "total_s"))
-    null, still = bundle.null_threshold, bundle.still_threshold
-    print(f"no action below: null threshold {'none' if null is None else f'{null:.3g}'}, stillness threshold "
+    still = bundle.still_threshold
+    null = model_summary.null_threshold_text(bundle.null_threshold, bundle.serving)
+    print(f"no action below: {null}, stillness threshold "
           f"{'none' if still is None else f'{still:.3g} m'} of joint spread over {min(config.window_lengths_s):g} s"
           + (f"; no action also when it names {', '.join(bundle.null_classes)}" if bundle.null_classes else ""))
     if bundle.serving.to_json():

@@ -61,10 +61,10 @@ def describe(info: dict[str, Any]) -> str:
                                                       for name in ("body", "heading") if features[f"{name}_components"]]
     motion = ("velocity" + (f" over {features['velocity_span_s']:g} s" if features["velocity_span_s"] else "")
               + (" and acceleration" if features["acceleration"] else "")) if features["velocity"] else "no velocity"
-    null, still = info["null_threshold"], info["still_threshold"]
+    still = info["still_threshold"]
     training = info["training"]
-    serving = ServingSettings.from_json(info["serving"]).describe() if info["serving"] else \
-        "none (the engine's defaults)"
+    settings = ServingSettings.from_json(info["serving"]) if info["serving"] else None
+    serving = settings.describe() if settings else "none (the engine's defaults)"
     lines = [
         f"{info['path']}: {info['format']}, input layout {info['input_layout']}",
         f"  {len(info['classes'])} classes: {', '.join(info['classes'])}"
@@ -72,7 +72,7 @@ def describe(info: dict[str, Any]) -> str:
         f"  windows {' / '.join(f'{w:g}' for w in info['window_lengths_s'])} s, {info['adjacency']} adjacency, "
         f"{info['n_words']} words, {info['atoms']} atoms, {info['library_clips']} library clips",
         f"  frame features: {', '.join(blocks)}; {motion}; trained at {info['fps']:g} fps",
-        f"  no action below: null threshold {'none' if null is None else f'{null:.3g}'}, stillness threshold "
+        f"  no action below: {null_threshold_text(info['null_threshold'], settings)}, stillness threshold "
         f"{'none' if still is None else f'{still:.3g} m'}",
         f"  serving settings: {serving}",
     ]
@@ -81,6 +81,19 @@ def describe(info: dict[str, Any]) -> str:
                      f"{', '.join(training['subjects'] or []) or '(unnamed)'}"
                      + (f" in {training['total_s']:.1f} s" if training["total_s"] is not None else ""))
     return "\n".join(lines)
+
+
+def null_threshold_text(calibrated: float | None, serving: ServingSettings | None) -> str:
+    """The null threshold a server applies: the serving settings' when they carry one (the calibrated one then
+    said beside it, unused), else the calibrated one."""
+    served = None if serving is None else serving.null_threshold
+    if served is None:
+        return f"null threshold {_threshold(calibrated)}"
+    return f"null threshold {_threshold(served)} (the serving settings'; calibrated {_threshold(calibrated)}, not used)"
+
+
+def _threshold(value: float | None) -> str:
+    return f"{value:.3g}" if value else "none"  # 0 and None both mean none
 
 
 def inspected(path: str | Path) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
