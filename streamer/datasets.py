@@ -40,6 +40,8 @@ MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
 _HDM05_NAME = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<motion_class>.+)_(?P<take>\d+)_(?P<fps>\d+)\.amc$")
 # HDM05 distributes each take as C3D markers too, under the AMC file's name.
 _HDM05_C3D_NAME = re.compile(_HDM05_NAME.pattern.replace(r"\.amc$", r"\.c3d$"))
+# An uncut HDM05 take is named by its scene, "<chapter>-<scene>", where a cut clip has its class.
+_HDM05_SCENE = re.compile(r"^\d\d-\d\d$")
 _MSR_NAME = re.compile(r"^a(?P<action>\d\d)_s(?P<subject>\d\d)_e(?P<take>\d\d)(_skeleton3D\.txt)?$")
 _MSRC12_NAME = re.compile(
     r"^[Pp](?P<modality>\d_\d)_(?P<gesture>\d+)(?P<variant>A?)_p(?P<person>\d+)\.(csv|csv\.xz|tagstream)$"
@@ -54,6 +56,11 @@ class HDM05Name:
     motion_class: str
     take: int
     fps: int
+
+    @property
+    def label(self) -> str:
+        """The class, or '' for an uncut take, which HDM05 names by its scene (``HDM_dg_06-03_03_120``)."""
+        return "" if _HDM05_SCENE.match(self.motion_class) else self.motion_class
 
 
 @dataclass(frozen=True)
@@ -198,7 +205,7 @@ def load_hdm05(
         def read(asf=asf, amc=amc, name=name) -> Clip:
             if asf not in skeletons:
                 skeletons[asf] = parse_asf(asf)
-            return read_asf_amc(skeletons[asf], amc, label=name.motion_class, subject=name.actor, fps=name.fps)
+            return read_asf_amc(skeletons[asf], amc, label=name.label, subject=name.actor, fps=name.fps)
 
         clips.append(cached_clip([asf, amc], read, root, f"hdm05:{name}") if cache else read())
     log.info("HDM05: %d clips from %s", len(clips), root)
@@ -341,8 +348,8 @@ def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:
     clips = []
     for path in sorted(Path(root).rglob("*.c3d")):
         name = _HDM05_C3D_NAME.match(path.name)
-        clips.append(read_c3d_clip(path, up, label=name["motion_class"] if name else "",
-                                   subject=name["actor"] if name else ""))
+        label = "" if not name or _HDM05_SCENE.match(name["motion_class"]) else name["motion_class"]
+        clips.append(read_c3d_clip(path, up, label=label, subject=name["actor"] if name else ""))
     return clips
 
 

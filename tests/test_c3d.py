@@ -225,11 +225,12 @@ def test_hdm05s_c3d_skeleton_lies_on_its_asf_amc_skeleton_up_to_a_turn_about_the
     assert distance.reshape(len(pairs), -1)[hips].mean() < 0.03
 
 
-def test_tabow_convert_c3d_writes_each_take_as_a_labelled_clip(hdm05_sample_dir, tmp_path, capsys):
+def test_tabow_convert_c3d_writes_each_take_as_a_clip_of_its_actor(hdm05_sample_dir, tmp_path, capsys):
     assert main(["convert", "c3d", "--data", str(hdm05_sample_dir), "--out", str(tmp_path)]) == 0
     assert "wrote 1 clips" in capsys.readouterr().out
     clip = load_clip(tmp_path / f"{SAMPLE}.npz")
-    assert (clip.layout, clip.label, clip.subject, clip.n_frames, clip.fps) == ("kinect-v1", "06-03", "dg", 202, 120)
+    # An uncut take is named by its scene (06-03), which is no class: it has no label.
+    assert (clip.layout, clip.label, clip.subject, clip.n_frames, clip.fps) == ("kinect-v1", "", "dg", 202, 120)
     np.testing.assert_array_equal(clip.positions, read_c3d_clip(hdm05_sample_dir / f"{SAMPLE}.c3d").positions)
 
 

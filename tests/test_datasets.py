@@ -37,6 +37,8 @@ def cache(tmp_path, monkeypatch) -> Path:
 def test_name_parsing():
     assert parse_hdm05_name("HDM_bd_depositFloorR_001_120.amc") == HDM05Name("bd", "depositFloorR", 1, 120)
     assert parse_hdm05_name(Path("x/HDM_dg_06-03_03_120.amc")) == HDM05Name("dg", "06-03", 3, 120)
+    assert parse_hdm05_name("HDM_dg_06-03_03_120.amc").label == ""  # an uncut take's scene, no class
+    assert parse_hdm05_name("HDM_bd_depositFloorR_001_120.amc").label == "depositFloorR"
     assert parse_msr_name("a13_s09_e02_skeleton3D.txt") == MSRName(13, 9, 2)
     assert parse_msr_name("a01_s10_e03") == MSRName(1, 10, 3)
     assert parse_msrc12_name("P1_1_10_p06.csv.xz") == MSRC12Name("1_1", 10, "", 6)

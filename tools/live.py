@@ -220,7 +220,7 @@ def read_dataset_file(path: Path, up: str | None = None):
     if name.endswith(".amc"):
         parsed = datasets.parse_hdm05_name(path)
         asf = path.with_name(f"HDM_{parsed.actor}.asf")
-        return read_asf_amc(asf, path, label=parsed.motion_class, subject=parsed.actor, fps=parsed.fps)
+        return read_asf_amc(asf, path, label=parsed.label, subject=parsed.actor, fps=parsed.fps)
     if name.lower().endswith(".asf"):
         raise SystemExit(f"tabow replay: {path} is an Acclaim skeleton, which holds no motion; replay one of its "
                          ".amc takes")
