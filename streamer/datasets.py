@@ -312,6 +312,10 @@ def load_msrc12(
 def load_cmu_mocap6(root: str | Path, asf: str | Path | None = None, *, cache: bool = False) -> list[Clip]:
     """The five CMU takes with per-frame labels; ``asf`` defaults to :func:`find_cmu_asf`."""
     root = Path(root)
+    if not (root / "amc").is_dir():
+        inside = " (it holds .amc files itself: give the folder above it)" if any(root.glob("*.amc")) else ""
+        raise FileNotFoundError(f"{root} has no amc/ folder: the CMU mocap6 folder holds amc/ and "
+                                f"truelabels/{inside}")
     asf_path = Path(asf) if asf is not None else find_cmu_asf(root)
     skeleton = parse_asf(asf_path)
     clips = []

@@ -195,3 +195,6 @@ def test_a_dataset_folder_without_its_listing_or_skeleton_says_what_it_needs(tmp
         load_msr_action3d(tmp_path)
     with pytest.raises(FileNotFoundError, match="no ASF comes with the takes, and any of the CMU layout"):
         find_cmu_asf(tmp_path)
+    (tmp_path / "13_29.amc").write_text(":FULLY-SPECIFIED\n")
+    with pytest.raises(FileNotFoundError, match="has no amc/ folder: .* holds .amc files itself: give the folder"):
+        load_cmu_mocap6(tmp_path)
