@@ -113,13 +113,19 @@ def inspected(path: str | Path) -> tuple[dict[str, Any], Callable[[dict[str, Any
     return summary(path), describe
 
 
+# What inspect says of a dataset's own file (.amc, .c3d, .csv, .tagstream, …), which it does not read.
+DATA_FILE_HINT = ("; inspect reads tabow's .npz files: `tabow convert` writes a dataset's files as clips, and "
+                  "`tabow replay FILE` streams one as it is")
+
+
 def cmd_inspect(args: argparse.Namespace) -> int:
     status = 0
     for path in args.files:
         try:
             info, describer = inspected(path)
         except FormatError as exc:
-            print(f"tabow inspect: {exc}", file=sys.stderr)
+            hint = DATA_FILE_HINT if Path(path).suffix.lower() != ".npz" and "not an .npz archive" in str(exc) else ""
+            print(f"tabow inspect: {exc}{hint}", file=sys.stderr)
             status = 1
             continue
         print(json.dumps(info) if args.json else describer(info))
