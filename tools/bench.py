@@ -103,8 +103,8 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
 
 
 def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
-    """Train on HDM05 (all actors but the stream's, or the cross-actor training actors when quick) and
-    stream held-out clips of the test actors back to back."""
+    """Train on HDM05's cross-actor training actors (bd, bk, dg; every fourth of their clips when quick) and
+    stream clips of its test actors (mm, tr) back to back."""
     from tabow.streamer import datasets
     from tabow.tools.cli import dataset_dir
     from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
@@ -656,13 +656,15 @@ def markdown(results: dict[str, Any]) -> str:
             lines.append(_row(f"decision, {row['atoms']} random atoms, warm", row["warm"]))
             lines.append(_row(f"decision, {row['atoms']} random atoms, cold", row["cold"]))
     for run in results.get("e2e", []):
-        lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} streams (drops {run['drops']}) | "
+        lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} stream{'s' if run['streams'] != 1 else ''} "
+                     f"(drops {run['drops']}) | "
                      f"{run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |")
         if "server_p50_ms" in run:
             lines.append(f"|   of which in the server | {run['server_p50_ms']:.2f} | | {run['server_p99_ms']:.2f} | ms |")
     if "e2e_max_streams" in results:
         m = results["e2e_max_streams"]
-        lines.append(f"| streams held at {m['hz']:g} Hz without drops | {m['streams']} | | | streams |")
+        held = "streams held" if m["searched"] else "most streams run (no search: --quick)"
+        lines.append(f"| {held} at {m['hz']:g} Hz without drops | {m['streams']} | | | streams |")
     if "replay" in results:
         r = results["replay"]
         lines.append(f"| replay, `tabow replay --speed 0` to a subscriber ({r['delivered']} of {r['frames']} "
@@ -682,7 +684,8 @@ def markdown(results: dict[str, Any]) -> str:
     c = results["conditions"]
     lines.append("")
     lines.append(f"Conditions: {c['source']}; {c['cpus']} CPUs (load {c['load_avg_1m']:.2f}); "
-                 f"{c['frame_rate_hz']:g} Hz; windows {c['window_s']} s; w = {c['w']}; {c['atoms']} atoms.")
+                 f"{c['frame_rate_hz']:g} Hz streams (e2e: its rates above); windows {c['window_s']} s; "
+                 f"w = {c['w']}; {c['atoms']} atoms.")
     if peers is not None and "skipped" not in peers:
         t = peers["threads"]
         lines[-1] += (f" Peers and tabow timed on {t['blas']} BLAS and {t['numba']} numba thread(s), at "

@@ -236,7 +236,7 @@ def _fire(pub: zmq.Socket, server: RecognitionServer, messages: Iterator[bytes],
         if not wait_until(lambda: server.health()["received"] == delivered and server.health()["queue_depth"] == 0, 30.0):
             raise RuntimeError(f"server stopped receiving: {server.health()['received']} of {delivered}")
         if (start // CHUNK) % 20 == 0:
-            progress(f"fuzz: {report.sent} of {n} messages sent")
+            progress(f"fuzz: {start + min(CHUNK, n - start)} of {n} messages sent")
 
 
 def run_fuzz(bundle, n_messages: int, seed: int = 0, idle_s: float = 1.0,
