@@ -1051,3 +1051,12 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     with pytest.raises(SystemExit, match=r"clips: the clips are in several layouts \(coco-17, kinect-v1\); one "
                                          "stream holds one"):
         replay_source(str(folder), 0.0, False, "lib")
+
+
+def test_verbosity_is_taken_before_or_after_the_commands_name():
+    from tabow.tools.cli import build_parser
+
+    parser = build_parser()
+    assert parser.parse_args(["serve", "--model", "m.npz", "-vv"]).verbose == 2
+    assert parser.parse_args(["-v", "serve", "--model", "m.npz"]).verbose == 1
+    assert parser.parse_args(["inspect", "m.npz"]).verbose == 0

@@ -453,6 +453,10 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_parser(sub)
     model_summary.add_parser(sub)
     bench.add_parser(sub)
+    # -v after the command's name too (`tabow serve -v`); SUPPRESS leaves a -v before it standing.
+    for command in sub.choices.values():
+        command.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                             help="more logging (-v info, -vv debug)")
     return parser
 
 
