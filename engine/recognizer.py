@@ -349,6 +349,7 @@ class StreamRecognizer:
         self._joints = self._path.joints(self._frame_state)
         self._still: PoseRing | None = None
         self._gap_events: tuple[SegmentEvent, ...] = ()
+        self._gap_end = (0, 0.0)  # seq and t of the end in _gap_events
         self._members = self._member_recognizers(members, member_paths)
         self._context = None if context_half_life_s is None or not context_weight else \
             ClassContext(len(self._class_names), context_half_life_s, context_weight)
@@ -419,10 +420,10 @@ class StreamRecognizer:
             if self._still is not None:
                 self._still.push(self._joints)
         if self._gap_events:
-            # The segment open before a long gap ends at the first frame after it.
+            # The segment open before a long gap ends, reported with the first frame after it.
             events, self._gap_events = self._gap_events, ()
-            return Decision(self.stream, frame.seq, frame.t, None, None, 0.0, window=(frame.seq, frame.seq),
-                            events=events)
+            seq, t = self._gap_end
+            return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
         if code < 0:
             return None
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
@@ -504,6 +505,8 @@ class StreamRecognizer:
                 # would name what happened before the gap.
                 logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
                 self.counters.gap_resets += 1
+                # The segment ends where its frames did: one past its last seq, at its last frame's time.
+                self._gap_end = (last + 1, self._last_t)
                 self._gap_events = self.reset()
         self._last_seq = seq
         return True

@@ -426,10 +426,12 @@ class RecognitionServer:
         return decisions
 
     def _end_if_restarted(self, msg: FrameMessage) -> list[Any]:
-        """End a stream whose seq went backwards, so nothing of the old source leaks into the new one."""
+        """End a stream whose seq went back further than a late frame's would, so nothing of the old source
+        leaks into the new one; a frame at most ``REORDER_FRAMES`` behind the newest is out of order, which
+        the stream counts and drops."""
         last = self._last_seq.get(msg.stream)
-        if last is None or msg.seq >= last:
-            self._last_seq[msg.stream] = msg.seq
+        if last is None or msg.seq >= last - REORDER_FRAMES:
+            self._last_seq[msg.stream] = msg.seq if last is None else max(last, msg.seq)
             return []
         logger.info("stream %s restarted (seq %d after %d): ending the old stream", msg.stream, msg.seq, last)
         self._source_restarts += 1
@@ -467,6 +469,13 @@ class RecognitionServer:
             self._published += 1
         self._latency_sum_ms += latency_ms
         self._latency_n += 1
+
+
+# How far behind the newest seq a frame may come and still be a late frame of the same source (out of order:
+# counted and dropped by its stream) rather than a restarted source's (which ends the stream): a quarter of a
+# second at 120 Hz.  A source restarted before it sent this many frames is taken for one out of order until
+# its seqs pass the old ones.
+REORDER_FRAMES = 30
 
 
 def check_window_memory(bundle: Any, limits: ServerLimits | None = None, **options: Any) -> None:

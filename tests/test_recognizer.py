@@ -228,9 +228,12 @@ def test_a_gap_longer_than_the_windows_starts_fresh_windows(bundle, stream):
     run(recognizer, clean[:150])
     label_before = recognizer.label
     resumed = run(recognizer, after)
-    if label_before is not None:  # the segment open before the gap ends at the first frame after it
-        end = resumed.pop(0)
-        assert end.seq == after[0].seq and [(e.kind, e.label) for e in end.events] == [("end", label_before)]
+    assert label_before is not None
+    # The segment open before the gap ends, reported with the first frame after it, where its frames did: one
+    # past its last seq, at its last frame's time.
+    end = resumed.pop(0)
+    assert (end.seq, end.t, end.window) == (150, clean[149].t, (150, 150))
+    assert [(e.kind, e.label) for e in end.events] == [("end", label_before)]
     # A recogniser that saw only the frames after the gap decides the same: nothing from before leaks.
     assert summary(resumed) == summary(run(StreamRecognizer(bundle), after))
     assert recognizer.counters.gap_resets == 1 and recognizer.counters.dropped == longest

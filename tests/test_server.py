@@ -147,6 +147,24 @@ def test_two_streams_are_recognised_independently_and_gaps_counted(server, conte
     assert health["streams"] == 2 and health["dropped"] == 15
 
 
+def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context):
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    clip = generated_stream()
+    # seq 0-150, 149 again late, 151-200; then the source starts over at 0.
+    order = [*range(151), 149, *range(151, 201), *range(0, 40)]
+    for k in order:
+        pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", clip.positions[k], FPS)))
+        time.sleep(0.002)
+
+    def all_in(messages):
+        return any(t == "health" and p["counters"]["frames"] == len(order) for t, p in messages)
+
+    health = [p["counters"] for t, p in read_until(results, all_in) if t == "health"][-1]
+    assert health["out_of_order"] == 1 and health["source_restarts"] == 1 and health["dropped"] == 0
+
+
 def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
     results = subscriber(context, server.results_address)
     pub = publisher(context, server.frames_address)
