@@ -104,38 +104,44 @@ class Recording:
 
 
 class _Builder:
-    """Accumulates received messages per stream."""
+    """Accumulates received messages per stream.
+
+    A stream name whose frames come back after its end of stream, or in another layout, opens a new stream
+    under the same name (a person back in view, a source restarted with another network): the recording
+    keeps every frame.
+    """
 
     def __init__(self) -> None:
-        self.index: dict[str, int] = {}
+        self.index: dict[str, int] = {}  # each name's latest stream
+        self.names: list[str] = []
         self.layouts: list[str] = []
         self.frames: list[list[FrameMessage]] = []
         self.eos: list[int | None] = []
         self.order: list[tuple[int, int]] = []
-        self.skipped = 0
 
     def add(self, msg: SourceItem) -> None:
         s = self.index.get(msg.stream)
-        if s is None:
-            if isinstance(msg, EndOfStream):
-                return
+        if s is None and isinstance(msg, EndOfStream):
+            return
+        if isinstance(msg, EndOfStream):
+            if self.eos[s] is None:
+                self.eos[s] = msg.seq
+                self.order.append((s, -1))
+            return
+        if s is None or msg.layout != self.layouts[s] or self.eos[s] is not None:
+            if s is not None:
+                log.info("stream %s: frame %d opens a new stream of that name (%s)", msg.stream, msg.seq,
+                         "after its end" if self.eos[s] is not None else f"layout {msg.layout}")
             s = self.index[msg.stream] = len(self.layouts)
+            self.names.append(msg.stream)
             self.layouts.append(msg.layout)
             self.frames.append([])
             self.eos.append(None)
-        if isinstance(msg, EndOfStream):
-            self.eos[s] = msg.seq
-            self.order.append((s, -1))
-        elif msg.layout != self.layouts[s] or self.eos[s] is not None:
-            self.skipped += 1
-            log.warning("stream %s: frame %d not recorded (layout change or after end of stream)",
-                        msg.stream, msg.seq)
-        else:
-            self.order.append((s, len(self.frames[s])))
-            self.frames[s].append(msg)
+        self.order.append((s, len(self.frames[s])))
+        self.frames[s].append(msg)
 
     def build(self) -> Recording:
-        streams = [_stack(name, self.layouts[s], self.frames[s], self.eos[s]) for name, s in self.index.items()]
+        streams = [_stack(name, self.layouts[s], self.frames[s], self.eos[s]) for s, name in enumerate(self.names)]
         order = np.asarray(self.order, np.int64).reshape(-1, 2)
         eos_rows = order[:, 1] < 0
         order[eos_rows, 1] = [streams[s].n_frames for s in order[eos_rows, 0]]

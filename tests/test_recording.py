@@ -149,6 +149,28 @@ def test_tabow_record_until_stopped_keeps_recording_past_the_streams_ends(tmp_pa
     assert [(s.stream, s.n_frames) for s in load_recording(path)] == [("oak/0", 6), ("oak/1", 6)]
 
 
+def test_a_stream_name_that_comes_back_after_its_end_is_recorded_as_a_new_stream(tmp_path: Path) -> None:
+    from test_curve import free_endpoint
+    from tabow.tools.cli import main
+
+    path, endpoint = tmp_path / "session.npz", free_endpoint()
+    recorder = threading.Thread(target=main, args=(["record", endpoint, str(path), "--until-stopped",
+                                                    "--duration", "3"],))
+    recorder.start()
+    first = _coco_with_conf(6)
+    again = [dataclasses.replace(f, seq=f.seq + 100) for f in _coco_with_conf(4)]  # the same name, replayed
+    with FramePublisher(endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay([*first, EndOfStream(first[0].stream, 6)], speed=0)
+        time.sleep(0.5)
+        pub.replay([*again, EndOfStream(first[0].stream, 104)], speed=0)
+        recorder.join(10.0)
+    assert not recorder.is_alive()
+    streams = load_recording(path)
+    assert [(s.stream, s.n_frames, s.eos_seq) for s in streams] == [(first[0].stream, 6, 6), (first[0].stream, 4, 104)]
+    assert [m.seq for m in read_recording(path).messages()] == [*range(6), 6, *range(100, 104), 104]
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
