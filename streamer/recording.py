@@ -28,7 +28,7 @@ from .errors import FormatError
 from .layouts import get_layout
 from .npz import open_npz, write_npz
 from .outputs import check_output_file
-from .protocol import MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage
+from .protocol import MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage, encode
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 
 log = logging.getLogger(__name__)
@@ -99,8 +99,13 @@ class Recording:
 
     def messages(self) -> Iterator[SourceItem]:
         for s, i in self.order:
-            stream = self.streams[s]
-            yield EndOfStream(stream.stream, stream.eos_seq) if i == stream.n_frames else stream.message(i)
+            yield self.message(int(s), int(i))
+
+    def message(self, s: int, i: int) -> SourceItem:
+        """Row ``(s, i)`` of ``order``: frame ``i`` of stream ``s``, or its end-of-stream when ``i`` is its
+        frame count."""
+        stream = self.streams[s]
+        return EndOfStream(stream.stream, stream.eos_seq) if i == stream.n_frames else stream.message(i)
 
 
 class _Builder:
@@ -363,6 +368,10 @@ def recording_clips(path: str | Path) -> list[Clip]:
 class RecordingSource(FrameSource):
     """Re-publishes a recording's messages in their arrival order, paced by capture time.
 
+    Each recorded stream keeps its own clock's intervals and begins where the playback stands when its
+    first frame comes in the arrival order: streams from sources whose clocks disagree (two cameras, a
+    source started again under the same name) play at their own rates, neither bursting nor stalling.
+
     Parameters
     ----------
     path : path
@@ -381,20 +390,40 @@ class RecordingSource(FrameSource):
         self.loop = loop
 
     def __iter__(self) -> Iterator[SourceItem]:
-        if not self.loop:
-            return self.recording.messages()
-        return self._laps()
+        return (msg for _, msg in self._keyed())
 
-    def _laps(self) -> Iterator[SourceItem]:
-        streams = [s for s in self.recording.streams if s.n_frames]
+    def encoded(self) -> Iterator[tuple[float | None, bytes]]:
+        """As :meth:`FrameSource.encoded`, the time each frame is paced by on one playback clock: its capture
+        time moved by its recorded stream's offset, set when that stream's first frame comes."""
+        offsets: dict[tuple[int, int], float] = {}
+        now: float | None = None
+        for key, msg in self._keyed():
+            if not isinstance(msg, FrameMessage):
+                yield None, encode(msg)
+                continue
+            if key not in offsets:
+                offsets[key] = (msg.t if now is None else now) - msg.t
+            paced = msg.t + offsets[key]
+            now = paced if now is None else max(now, paced)
+            yield paced, encode(msg)
+
+    def _keyed(self) -> Iterator[tuple[tuple[int, int], SourceItem]]:
+        """Each message with its (lap, recorded stream), in arrival order, lap after lap when looping."""
+        recording = self.recording
+        if not self.loop:
+            for s, i in recording.order:
+                yield (0, int(s)), recording.message(int(s), int(i))
+            return
+        streams = [s for s in recording.streams if s.n_frames]
         if not streams:
             return
         interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
         duration = max(s.t[-1] for s in streams) - min(s.t[0] for s in streams) + interval
         seq_span = {s.stream: int(s.seq.max()) - int(s.seq.min()) + 1 for s in streams}
         for lap in itertools.count():
-            for msg in self.recording.messages():
+            for s, i in recording.order:
+                msg = recording.message(int(s), int(i))
                 if isinstance(msg, EndOfStream):
                     continue
-                yield msg if lap == 0 else replace(msg, seq=msg.seq + lap * seq_span[msg.stream],
-                                                   t=msg.t + lap * duration)
+                yield (lap, int(s)), msg if lap == 0 else replace(msg, seq=msg.seq + lap * seq_span[msg.stream],
+                                                                  t=msg.t + lap * duration)

@@ -171,6 +171,24 @@ def test_a_stream_name_that_comes_back_after_its_end_is_recorded_as_a_new_stream
     assert [m.seq for m in read_recording(path).messages()] == [*range(6), 6, *range(100, 104), 104]
 
 
+def test_streams_of_clocks_that_disagree_replay_each_at_its_own_rate(tmp_path: Path) -> None:
+    from tabow.streamer import recording
+
+    # Camera A's clock reads 100 s, camera B's 5000 s; B joins after A's 10th frame; then A restarts at 0 s.
+    a = _coco_with_conf(30)
+    b = [dataclasses.replace(f, stream="cam/1", t=f.t + 4900.0) for f in _coco_with_conf(20)]
+    again = [dataclasses.replace(f, t=f.t - 100.0) for f in _coco_with_conf(10)]
+    builder = recording._Builder()
+    for msg in [*a[:10], *[m for pair in zip(a[10:30], b) for m in pair], EndOfStream("cam/0", 30), *again]:
+        builder.add(msg)
+    recording.save_recording(tmp_path / "r.npz", builder.build())
+    paced = [t for t, _ in recording.RecordingSource(tmp_path / "r.npz").encoded() if t is not None]
+    # One playback clock: 30 frames of A at 30 fps, B alongside, A again after its end, never backwards by
+    # more than a frame interval or jumping ahead.
+    assert paced[0] == a[0].t and max(np.abs(np.diff(paced))) <= 1 / 30 + 1e-9
+    assert paced[-1] - paced[0] == pytest.approx((29 + 9) / 30)  # A's 29 intervals, then the restart's 9
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
