@@ -189,6 +189,13 @@ class RecognitionServer:
         with self._lock:
             self._pending = (bundle, recognizer_options)
 
+    def refuse_reload(self, reason: str) -> None:
+        """Count (``reloads_refused``) and log a reload refused before it reached :meth:`reload`: a model file
+        that no longer reads, say.  The running model stays."""
+        with self._lock:
+            self._reloads_refused += 1
+        logger.info("reload refused, the running model stays: %s", reason)
+
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
         restore = on_stop_signals(self.stop)

@@ -5,9 +5,13 @@ for its subscribers before the first message (ZeroMQ's "slow joiner": a
 subscriber that connects just before a message misses it).  Like PUB, XPUB
 drops messages silently once the send high-water mark is reached; receivers
 count sequence gaps.  An unpaced replay (speed 0) is the exception: "as fast
-as possible" means as fast as the subscribers take the frames, so it waits
-at the high-water mark instead of dropping, for at most ``stall_ms`` per
-message before it gives that message up (counted in ``dropped``).
+as possible" means as fast as the subscribers' sockets take the frames, so it
+waits at the high-water mark instead of dropping, for at most ``stall_ms`` per
+message before it gives that message up (counted in ``dropped``).  A
+``tabow serve`` takes every frame off its socket into a bounded queue of its
+own, so it never holds the publisher back: what it cannot recognise in time
+it drops, oldest first (its health's ``overflow``).  Pace a replay (speed N)
+into a server to keep every frame.
 """
 
 from __future__ import annotations

@@ -423,14 +423,13 @@ def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_th
         health_until(lambda counters: counters["reloads"] == 1)
         model.write_bytes(b"not a model")
         serve.send_signal(signal.SIGHUP)
-        time.sleep(1.0)  # the file is read on a thread of its own
-        counters = health_until(lambda counters: True)
+        counters = health_until(lambda counters: counters["reloads_refused"] == 1)  # read on a thread of its own
         serve.send_signal(signal.SIGINT)
         err = serve.communicate(timeout=30)[1]
     finally:
         serve.kill()
     assert serve.returncode == 0 and "Traceback" not in err
-    assert counters["reloads"] == 1 and counters["reloads_refused"] == 0
+    assert counters["reloads"] == 1 and counters["reloads_refused"] == 1
     assert "SIGHUP reloads the model" in err and "tabow serve: reloading" in err
     assert f"tabow serve: {model} not reloaded, the running model stays:" in err
 
@@ -1060,3 +1059,33 @@ def test_verbosity_is_taken_before_or_after_the_commands_name():
     assert parser.parse_args(["serve", "--model", "m.npz", "-vv"]).verbose == 2
     assert parser.parse_args(["-v", "serve", "--model", "m.npz"]).verbose == 1
     assert parser.parse_args(["inspect", "m.npz"]).verbose == 0
+
+
+def test_a_hangup_while_the_server_starts_is_held_for_a_reload_not_fatal():
+    import time
+
+    from tabow.tools.live import _HeldHangups
+
+    before = signal.getsignal(signal.SIGHUP)
+    held = _HeldHangups()
+    os.kill(os.getpid(), signal.SIGHUP)  # the default action would end this process
+    time.sleep(0.1)
+    held.release()
+    assert held.came and signal.getsignal(signal.SIGHUP) == before
+
+
+def test_listen_stops_on_sigterm_as_on_ctrl_c():
+    import time
+
+    from test_curve import free_endpoint
+
+    listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", free_endpoint()],
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while "listening to" not in (line := listen.stderr.readline()) and time.monotonic() < deadline:
+            assert line, "listen ended before it listened"
+        listen.send_signal(signal.SIGTERM)
+        assert listen.wait(10) == 0
+    finally:
+        listen.kill()

@@ -359,4 +359,19 @@ def test_replay_refuses_a_recording_of_no_message(tmp_path: Path) -> None:
     save_recording(empty, Recording([]))
     assert read_recording(empty).streams == []
     with pytest.raises(SystemExit, match="empty.npz is a recording of no message"):
-        replay_source(str(empty), speed=0, loop=False, stream="replay")
+        replay_source(str(empty), speed=0, loop=False, stream=None)
+
+
+def test_replay_refuses_a_stream_name_for_a_recording_whose_streams_keep_theirs(tmp_path: Path) -> None:
+    from tabow.tools.live import replay_source
+
+    from tabow.streamer import recording
+
+    builder = recording._Builder()
+    for msg in _coco_with_conf(3):
+        builder.add(msg)
+    recording.save_recording(tmp_path / "r.npz", builder.build())
+    with pytest.raises(SystemExit, match=r"r.npz is a recording, whose streams keep their names \(cam/0\)"):
+        replay_source(str(tmp_path / "r.npz"), speed=0, loop=False, stream="renamed")
+    kept = replay_source(str(tmp_path / "r.npz"), speed=0, loop=False, stream=None)
+    assert [m.stream for m in kept] == ["cam/0"] * 3

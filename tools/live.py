@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
 import threading
@@ -104,6 +105,7 @@ def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Cal
             bundle, options = serving_parts(args)
         except (FormatError, ValueError, OSError) as exc:
             print(f"tabow serve: {args.model} not reloaded, the running model stays: {exc}", file=sys.stderr)
+            server.refuse_reload(str(exc))
             return
         print(f"tabow serve: reloading {args.model} ({len(bundle.classes)} classes); every stream starts afresh",
               file=sys.stderr)
@@ -114,11 +116,14 @@ def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Cal
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
+    hangups = _HeldHangups()
     try:
         server = make_server(args)
     except ValueError as exc:  # a bad model file, or an option it cannot take (--end-actions of a class it lacks)
         print(f"tabow serve: {exc}", file=sys.stderr)
         return 2
+    finally:
+        hangups.release()
     bundle = server.engine.bundle
     print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
@@ -128,12 +133,33 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
         threading.Thread(target=_say_bound, args=(server,), daemon=True).start()
     restore = reload_on_hangup(server, args)
+    if hangups.came:  # a model retrained while the server started: read it now
+        os.kill(os.getpid(), signal.SIGHUP)
     try:
         server.run()
     finally:
         restore()
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
+
+
+class _HeldHangups:
+    """SIGHUP while the server loads its model, which would kill the process: noted instead (``came``), for a
+    reload once it serves.  ``release()`` puts the previous handler back."""
+
+    def __init__(self) -> None:
+        self.came = False
+        self._previous = None
+        if hasattr(signal, "SIGHUP") and threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGHUP, self._note)
+
+    def _note(self, *_: Any) -> None:
+        self.came = True
+
+    def release(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGHUP, self._previous)
+            self._previous = None
 
 
 def _curve_note(args: argparse.Namespace) -> str:
@@ -144,7 +170,7 @@ def _curve_note(args: argparse.Namespace) -> str:
     return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {args.curve_keys}/clients)"
 
 
-def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | None = None):
+def replay_source(source: str, speed: float, loop: bool, stream: str | None, up: str | None = None):
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
     C3D file's up axis when it does not say)."""
     from tabow.streamer.clip import load_clip
@@ -152,6 +178,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
     from tabow.streamer.recording import RecordingSource
     from tabow.streamer.sources import GeneratedSource
 
+    named, stream = stream is not None, stream or "replay"
     if source == "generated":
         return GeneratedSource(stream=stream, speed=speed, loop=loop)
     path = Path(source)
@@ -169,6 +196,10 @@ def replay_source(source: str, speed: float, loop: bool, stream: str, up: str | 
         if kind == "clip":
             return _clip_source(load_clip(path), stream, speed, loop)
         recording = RecordingSource(path, speed, loop)
+        if named:
+            names = sorted({s.stream for s in recording.recording.streams})
+            raise SystemExit(f"tabow replay: {path} is a recording, whose streams keep their names "
+                             f"({', '.join(names)}); --stream names the stream of a clip or dataset file")
         if not len(recording.recording.order):
             raise SystemExit(f"tabow replay: {path} is a recording of no message (nothing was published while it "
                              "recorded)")
@@ -302,6 +333,7 @@ def _say_bound(server: "RecognitionServer") -> None:
 
 
 def cmd_listen(args: argparse.Namespace) -> int:
+    from tabow.engine.server import on_stop_signals
     from tabow.streamer.subscriber import ResultSubscriber
 
     heard = False
@@ -313,7 +345,10 @@ def cmd_listen(args: argparse.Namespace) -> int:
         print(f"tabow listen: skipped a message on {topic!r} that is not wire protocol v1 ({error})", file=sys.stderr)
 
     secure = client_keys(args)
-    with ResultSubscriber(args.endpoint, args.topics, secure=secure, on_skip=skipped) as results:
+    stop = threading.Event()
+    with ResultSubscriber(args.endpoint, args.topics, secure=secure, on_skip=skipped) as results, \
+            ExitStack() as stack:
+        stack.callback(on_stop_signals(stop.set))  # SIGTERM stops it as Ctrl-C does
         print(f"listening to {args.endpoint} for {', '.join(args.topics)} (Ctrl-C stops)", file=sys.stderr)
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
@@ -321,6 +356,8 @@ def cmd_listen(args: argparse.Namespace) -> int:
         hint = f"is `tabow serve --results {args.endpoint}` running{' with these keys' if secure else ''}?"
         try:
             while args.count is None or received < args.count:
+                if stop.is_set():
+                    return 0
                 if deadline is not None and time.monotonic() > deadline:
                     break
                 delivery = results.receive(timeout_ms=200)
@@ -501,9 +538,11 @@ def add_parsers(sub) -> None:
                                   "its .tagstream), or 'generated'")
     p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
-                   help="1 real time, N times faster, 0 as fast as possible")
+                   help="1 real time, N times faster, 0 as fast as possible (a server that recognises slower "
+                        "drops the oldest frames it queued, counted in health's overflow: --speed N keeps them)")
     p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
-    p.add_argument("--stream", default="replay", type=stream_name, help="stream name")
+    p.add_argument("--stream", type=stream_name,
+                   help="stream name (default replay; a recording's streams keep their own)")
     p.add_argument("--up", choices=C3D_UP_AXES, type=str.upper,
                    help="a .c3d file's up axis (default: its POINT:Y_SCREEN, else +Z; a negative axis with '=': "
                         "--up=-Y)")
