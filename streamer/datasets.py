@@ -30,7 +30,8 @@ from .npz import KIND_NAMES, npz_kind
 log = logging.getLogger(__name__)
 
 # Bump when a reader's output changes, so that stale cache entries are not used.
-CACHE_VERSION = 1
+# 2: an uncut HDM05 take has no label (it had its scene id as one).
+CACHE_VERSION = 2
 _REPO = Path(__file__).resolve().parents[1]
 _FORBIDDEN_CACHE_ROOTS = (_REPO, _REPO.parent / "shared")
 # Cache folders that refused an entry in this process (warned of once).
@@ -60,7 +61,11 @@ class HDM05Name:
     @property
     def label(self) -> str:
         """The class, or '' for an uncut take, which HDM05 names by its scene (``HDM_dg_06-03_03_120``)."""
-        return "" if _HDM05_SCENE.match(self.motion_class) else self.motion_class
+        return _hdm05_label(self.motion_class)
+
+
+def _hdm05_label(motion_class: str) -> str:
+    return "" if _HDM05_SCENE.match(motion_class) else motion_class
 
 
 @dataclass(frozen=True)
@@ -352,8 +357,8 @@ def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:
     clips = []
     for path in sorted(Path(root).rglob("*.c3d")):
         name = _HDM05_C3D_NAME.match(path.name)
-        label = "" if not name or _HDM05_SCENE.match(name["motion_class"]) else name["motion_class"]
-        clips.append(read_c3d_clip(path, up, label=label, subject=name["actor"] if name else ""))
+        clips.append(read_c3d_clip(path, up, label=_hdm05_label(name["motion_class"]) if name else "",
+                                   subject=name["actor"] if name else ""))
     return clips
 
 
