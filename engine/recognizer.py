@@ -761,8 +761,6 @@ class Engine:
             recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path,
                                           members=self._members, member_paths=self._member_paths, **self.options)
             self._streams[msg.stream] = recognizer
-            logger.info("stream %s: first frame, seq %d, layout %s at %g fps", msg.stream, msg.seq, msg.layout,
-                        msg.fps)
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)
 
@@ -813,5 +811,4 @@ class Engine:
             return None
         self.ends += 1
         self._retired.add(recognizer.counters)
-        logger.info("stream %s ended before seq %d", stream, seq)
         return recognizer.finish(seq)

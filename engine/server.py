@@ -419,7 +419,11 @@ class RecognitionServer:
                 self._last_seq.pop(msg.stream, None)
                 decisions.append(ended)
             decisions += self._end_if_restarted(msg)
+            if msg.stream not in self.engine.streams:
+                logger.info("stream %s: first frame, seq %d, layout %s at %g fps", msg.stream, msg.seq, msg.layout,
+                            msg.fps)
         else:
+            logger.info("stream %s: end of stream before seq %d", msg.stream, msg.seq)
             self._last_seq.pop(msg.stream, None)
         try:
             with self._lock:

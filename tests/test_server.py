@@ -147,7 +147,8 @@ def test_two_streams_are_recognised_independently_and_gaps_counted(server, conte
     assert health["streams"] == 2 and health["dropped"] == 15
 
 
-def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context):
+def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context, caplog):
+    caplog.set_level("INFO", logger="tabow.engine.server")
     results = subscriber(context, server.results_address)
     pub = publisher(context, server.frames_address)
     wait_connected(pub, results, server)
@@ -163,6 +164,9 @@ def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_th
 
     health = [p["counters"] for t, p in read_until(results, all_in) if t == "health"][-1]
     assert health["out_of_order"] == 1 and health["source_restarts"] == 1 and health["dropped"] == 0
+    # At -v the log follows the stream: its first frame, and its first again after the source started over.
+    firsts = [r.getMessage() for r in caplog.records if "cam/0: first frame" in r.getMessage()]
+    assert firsts == ["stream cam/0: first frame, seq 0, layout kinect-v1 at 30 fps"] * 2
 
 
 def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
