@@ -79,12 +79,12 @@ class MSRC12Stream:
     person: int
     modality: str
 
-    def labelled_recording(self, before_s: float = 1.2, after_s: float = 0.3) -> Clip:
+    def labelled_recording(self, before_s: float, after_s: float) -> Clip:
         """The stream as a continuous recording (no clip label, ``frame_labels``): each frame from ``before_s``
         before an action point to ``after_s`` after it labelled with the gesture, the rest '' (no action).
 
-        The defaults are the gesture instances ``tabow eval msrc12`` trains on (``Msrc12Config``): what
-        ``tabow convert msrc12`` writes, so that ``tabow eval stream`` and ``tabow train clips`` can use it.
+        ``tabow convert msrc12`` writes it with the spans of the gesture instances ``tabow eval msrc12`` trains
+        on (``Msrc12Config``), so that ``tabow eval stream`` and ``tabow train clips`` can use it.
         """
         labels = np.full(self.clip.n_frames, "", dtype=object)
         for point in self.action_points:

@@ -92,7 +92,10 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     elif dataset == "cmu-mocap6":
         clips = datasets.load_cmu_mocap6(root, cache=True)
     elif dataset == "msrc12":
-        clips = [s.labelled_recording() for s in msrc12_streams(root, subjects)]
+        from tabow.tools.msrc12_config import Msrc12Config
+
+        spans = Msrc12Config()  # the gesture instances the evaluation trains on
+        clips = [s.labelled_recording(spans.before_s, spans.after_s) for s in msrc12_streams(root, subjects)]
     else:
         raise SystemExit(f"tabow: unknown dataset {dataset!r}")
     every = clips
