@@ -213,8 +213,7 @@ class RecognitionServer:
                 self.results_address = results.getsockopt_string(zmq.LAST_ENDPOINT)
                 self._bound.set()
                 self._loop(frames, results)
-        except BaseException as exc:
-            logger.error("server stopped: %s", exc)
+        except BaseException as exc:  # raised to the caller; kept for serve_in_thread, whose caller reads errors
             self._errors.append(exc)
             raise
         finally:

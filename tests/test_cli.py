@@ -498,8 +498,9 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
         held = _run("serve", "--model", str(model), "--frames", f"tcp://127.0.0.1:{port}",
                     "--results", "tcp://127.0.0.1:*", timeout=60)
     assert held.returncode == 2 and "Traceback" not in held.stderr
-    assert f"Address already in use (addr='tcp://127.0.0.1:{port}')" in held.stderr
+    assert held.stderr.count(f"Address already in use (addr='tcp://127.0.0.1:{port}')") == 1
     assert "another process holds that port" in held.stderr
+    assert "serving " not in held.stderr  # nothing is served: the line comes once both sockets are bound
     malformed = _run("listen", "notanendpoint", timeout=60)
     assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
     assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
@@ -980,6 +981,16 @@ def test_subjects_of_clips_that_name_none_say_so(tmp_path):
         save_clip(folder / f"take{k}.npz", dataclasses.replace(clip, subject=""))
     with pytest.raises(SystemExit, match=f"no clips of subjects s1 in {folder}: none of its 2 clips names a subject"):
         load_clips("clips", folder, ["s1"])
+
+
+def test_a_folder_without_a_datasets_files_names_what_it_looked_for(tmp_path):
+    from tabow.tools.cli import load_clips
+
+    (tmp_path / "take.txt").write_text("not a clip")
+    with pytest.raises(SystemExit, match=f"no clips found in {tmp_path}: clips reads \\*.npz clips"):
+        load_clips("clips", tmp_path)
+    with pytest.raises(SystemExit, match="hdm05 reads HDM_\\*.amc takes beside their HDM_<actor>.asf"):
+        load_clips("hdm05", tmp_path)
 
 
 def test_an_up_axis_for_files_that_say_their_own_is_reported_ignored(tmp_path, caplog):

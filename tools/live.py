@@ -124,14 +124,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
         return 2
     finally:
         hangups.release()
-    bundle = server.engine.bundle
-    print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
-          f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
-          f"the model", file=sys.stderr)
-    print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
-          f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
-    if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
-        threading.Thread(target=_say_bound, args=(server,), daemon=True).start()
+    threading.Thread(target=_say_serving, args=(server, args), daemon=True).start()
     restore = reload_on_hangup(server, args)
     if hangups.came:  # a model retrained while the server started: read it now
         os.kill(os.getpid(), signal.SIGHUP)
@@ -326,9 +319,18 @@ def format_result(msg: dict) -> str:
 SILENCE_HINT_S = 5.0
 
 
-def _say_bound(server: "RecognitionServer") -> None:
-    """Print the ports a wildcard endpoint bound, which sources and listeners need."""
-    if server.wait_bound(30.0):
+def _say_serving(server: "RecognitionServer", args: argparse.Namespace) -> None:
+    """Say what is served where once both sockets are bound (a port already taken is then reported alone), and
+    the ports a wildcard endpoint bound, which sources and listeners need."""
+    if not server.wait_bound(30.0):
+        return
+    bundle = server.engine.bundle
+    print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
+          f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
+          f"the model", file=sys.stderr)
+    print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
+          f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
+    if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
         print(f"bound: frames on {server.frames_address}, results on {server.results_address}", file=sys.stderr)
 
 
