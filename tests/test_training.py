@@ -264,6 +264,7 @@ def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
     ({"velocity_span_s": float("nan")}, "velocity_span_s must be finite"),
     ({"still_quantile": 1.0}, "still_quantile must be None or in"),
     ({"adjacency": "runs"}, "adjacency must be 'run' or 'transition'"),
+    ({"dnpdl": {"omegaa": 0.1, "max_iter": 2}}, "dnpdl has no parameter 'omegaa'; it takes code_iter, eta,"),
 ])
 def test_a_training_config_that_would_train_a_useless_model_is_refused(changes, says):
     with pytest.raises(ValueError, match=re.escape(says)):

@@ -27,6 +27,10 @@ if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
 
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
+# What each dataset's loader reads, named when a folder holds none of it.
+DATASET_FILES = {"hdm05": "HDM_*.amc takes beside their HDM_<actor>.asf", "msr-action3d": "a*_s*_e*_skeleton3D.txt",
+                 "msrc12": "*.csv or *.csv.xz streams with their .tagstream", "cmu-mocap6": "amc/*.amc",
+                 "clips": "*.npz clips, in any subfolder", "c3d": "*.c3d, in any subfolder"}
 # tabow eval --pyramid: the clip encodings cross-validated.
 PYRAMID_GRIDS = {"off": (False,), "on": (True,), "cv": (False, True)}
 # tabow eval: featurizer options joining every cross-validated feature variant, per dataset when the
@@ -111,7 +115,7 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
             raise SystemExit(f"tabow: no clips of {who} {', '.join(subjects)} in {root}: none of its "
                              f"{len(every)} clips names a subject")
     if not clips:
-        raise SystemExit(f"tabow: no clips found in {root}")
+        raise SystemExit(f"tabow: no clips found in {root}: {dataset} reads {DATASET_FILES[dataset]}")
     return clips
 
 

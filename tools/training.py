@@ -111,6 +111,11 @@ class TrainConfig:
             ("window_hop_s", math.isfinite(self.window_hop_s) and self.window_hop_s > 0, "finite, > 0"),
             ("still_quantile", self.still_quantile is None or 0 < self.still_quantile < 1, "None or in (0, 1)"),
         ) if not ok]
+        # A misspelt key would otherwise fail only when DNP-DL is fitted, after the features and codebook.
+        known = DNPDL().get_params()
+        unknown = sorted(set(self.dnpdl) - set(known))
+        if unknown:
+            problems.append(f"dnpdl has no parameter {', '.join(map(repr, unknown))}; it takes {', '.join(known)}")
         if problems:
             raise ValueError("TrainConfig: " + "; ".join(problems))
 
