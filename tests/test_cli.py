@@ -1020,6 +1020,17 @@ def test_demo_on_a_folder_without_the_datasets_clips_says_what_it_looked_for(tmp
         main(["train", "clips", "--data", str(tmp_path / "take.npz"), "--out", str(tmp_path / "m.npz")])
 
 
+def test_the_demo_on_some_of_hdm05s_actors_names_those_it_trains_and_streams(hdm05_dir, tmp_path):
+    from tabow.tools.demo import hdm05_plan
+
+    picked = [hdm05_dir / "HDM_bd.asf", hdm05_dir / "HDM_mm.asf", *(next(hdm05_dir.glob(f"HDM_{actor}_*_120.amc"))
+                                                                    for actor in ("bd", "mm"))]
+    for path in picked:
+        (tmp_path / path.name).symlink_to(path)
+    plan = hdm05_plan(str(tmp_path), seed=0, words=None)
+    assert plan.description == "HDM05: train bd (1 clips); stream 1 clips of mm"
+
+
 def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     from engine_support import small_bundle
     from tabow.streamer.protocol import EndOfStream, FrameMessage, decode

@@ -70,7 +70,9 @@ def hdm05_plan(data: str, seed: int, words: int | None, n_clips: int = 8) -> Dem
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(n_clips, len(test)), replace=False)]
     stream = back_to_back(picked, source="hdm05 test actors")
-    description = f"HDM05: train bd, bk, dg ({len(train)} clips); stream {len(picked)} clips of mm, tr"
+    # A folder holding some of the actors names those it has, not the protocol's five.
+    description = (f"HDM05: train {', '.join(sorted({c.subject for c in train}))} ({len(train)} clips); stream "
+                   f"{len(picked)} clips of {', '.join(sorted({c.subject for c in picked}))}")
     return DemoPlan(train, stream, description, demo_train_config(words or DEMO_WORDS))
 
 
