@@ -41,16 +41,21 @@ MAX_SPAN_FPS = MAX_FPS
 _NO_CONF = np.zeros(0, dtype=np.float32)
 
 # Entries of FrameState.flags.
-_HAS_POSITIONS, _N_SEEN, _FILLED = range(3)
+_N_SEEN, _FILLED = range(2)
 
 
 @njit(cache=True, nogil=True)
-def _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, have_previous):
-    """Map the wire joints onto the model's input layout, filling lost joints from ``positions``.
+def _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen, bones):
+    """Map the wire joints onto the model's input layout, filling lost joints.
 
     A joint is lost when it is not finite, exactly zero, or (``conf`` not empty) less confident
-    than ``min_confidence``.  Returns 0 (all joints present), 1 (some filled), NO_SKELETON or
-    LOST_JOINTS; ``positions`` is only written when the frame is usable.
+    than ``min_confidence``.  A lost joint keeps its last position (``positions``); one not ``seen``
+    since the stream (re)started has none, and sits at its parent's (``bones``' input-layout child and
+    parent, root outwards), its bone collapsed, and a root never seen at a present child's: a camera
+    that never sees a person's feet would otherwise refuse every frame.  Only a lost root with neither
+    a position nor a present child refuses the frame, beside too many lost joints.  Returns 0 (all
+    joints present), 1 (some filled), NO_SKELETON or LOST_JOINTS; ``positions`` and ``seen`` are only
+    written when the frame is usable.
     """
     n = index.shape[0]
     n_lost = 0
@@ -65,11 +70,32 @@ def _gather_checked(joints, conf, min_confidence, index, positions, incoming, ma
             n_lost += 1
     if n_lost == n:
         return NO_SKELETON
-    if n_lost > max_lost_fraction * n or (n_lost > 0 and not have_previous):
+    if n_lost > max_lost_fraction * n:
         return LOST_JOINTS
+    # A root never seen stands at a present child's position (the far hip of a camera's side view).
+    root, stand_in = -1, -1
+    if n_lost and bones.shape[0]:
+        root = bones[0, 1]
+        if not seen[root] and np.isnan(incoming[root, 0]):
+            for b in range(bones.shape[0]):
+                if bones[b, 1] == root and not np.isnan(incoming[bones[b, 0], 0]):
+                    stand_in = bones[b, 0]
+                    break
+            if stand_in < 0:
+                return LOST_JOINTS
     for j in range(n):
         if not np.isnan(incoming[j, 0]):
             positions[j, 0], positions[j, 1], positions[j, 2] = incoming[j, 0], incoming[j, 1], incoming[j, 2]
+            seen[j] = 1
+    if n_lost:
+        if stand_in >= 0:
+            positions[root, 0], positions[root, 1], positions[root, 2] = \
+                positions[stand_in, 0], positions[stand_in, 1], positions[stand_in, 2]
+        for b in range(bones.shape[0]):
+            child, parent = bones[b, 0], bones[b, 1]
+            if not seen[child]:
+                positions[child, 0], positions[child, 1], positions[child, 2] = \
+                    positions[parent, 0], positions[parent, 1], positions[parent, 2]
     return 1 if n_lost else 0
 
 
@@ -222,16 +248,15 @@ def _work_views(work, n_joints, n_pairs, n_lpp, n_body, n_heading, n_features, n
 
 
 @njit(cache=True, nogil=True)
-def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, positions, incoming, history, rates,
-                flags, work,
+def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, positions, incoming, seen, history,
+                rates, flags, work,
                 bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
                 heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
                 centers_t, half_sq_norms):
-    status = _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction,
-                             flags[_HAS_POSITIONS] == 1)
+    status = _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen,
+                             bones)
     if status < 0:
         return status
-    flags[_HAS_POSITIONS] = 1
     flags[_FILLED] = status
     joints_out, distances, pose, body, heading, static, features, scores = _work_views(
         work, reference.shape[0] + 1, pairs.shape[0], components.shape[1], body_basis.shape[1],
@@ -347,9 +372,10 @@ class FramePath:
         return FrameState(
             positions=np.zeros((self.n_input_joints, 3)),
             incoming=np.zeros((self.n_input_joints, 3)),
+            seen=np.zeros(self.n_input_joints, dtype=np.int8),
             history=np.zeros((self._history_size, n_static)),
             rates=np.zeros((self._history_size if self.acceleration else 1, n_static)),
-            flags=np.zeros(3, dtype=np.int64),
+            flags=np.zeros(2, dtype=np.int64),
             work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
 
@@ -372,13 +398,14 @@ class FramePath:
         max_lost_fraction : float
             A frame with more lost joints (NaN, inf or exactly zero) than this
             share is unusable; one with fewer takes them from the previous
-            usable frame.
+            usable frame, or a joint not seen since the (re)start its parent's
+            (the root a child's).
         conf : ndarray, shape (J_wire,), float32, optional
             The frame's per-joint confidences; a joint less confident than
             ``min_confidence`` is lost too.
         """
         return _frame_code(joints, _NO_CONF if conf is None else conf, min_confidence, index, max_lost_fraction, fps,
-                           state.positions, state.incoming,
+                           state.positions, state.incoming, state.seen,
                            state.history, state.rates, state.flags, state.work, *self._model)
 
     def joints(self, state: "FrameState") -> np.ndarray:
@@ -403,7 +430,7 @@ class FramePath:
         n_seen = max(int(state.flags[_N_SEEN]) - 1, 0)  # that frame's own place in the history
         stages = {
             "validate + map joints": lambda: _gather_checked(joints, _NO_CONF, 0.0, index, state.positions,
-                                                             state.incoming, max_lost_fraction, True),
+                                                             state.incoming, max_lost_fraction, state.seen, bones),
             "pose features (normalise, distances, project)": lambda: _pose_features(
                 state.positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose),
         }
@@ -425,12 +452,14 @@ class FrameState:
     """One stream's buffers for :class:`FramePath`.
 
     ``history`` is the ring of the last static feature vectors the velocity span
-    reaches back to, ``rates`` that of their rates (for acceleration); ``flags``
-    are: has positions, usable frames since the (re)start, last frame filled.
+    reaches back to, ``rates`` that of their rates (for acceleration); ``seen``
+    marks the input joints present in a usable frame since the (re)start; ``flags``
+    are: usable frames since the (re)start, last frame filled.
     """
 
     positions: np.ndarray
     incoming: np.ndarray
+    seen: np.ndarray
     history: np.ndarray
     rates: np.ndarray
     flags: np.ndarray
@@ -444,3 +473,4 @@ class FrameState:
     def reset(self) -> None:
         """Forget the previous frames (a new stream, or a restart): positions, and the velocity's history."""
         self.flags[:] = 0
+        self.seen[:] = 0

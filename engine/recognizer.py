@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from tabow.streamer.layouts import get_layout, mapping
-from tabow.streamer.protocol import MAX_FPS, EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, EndOfStream, FrameMessage, ResultMessage
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
@@ -38,7 +38,11 @@ logger = logging.getLogger(__name__)
 DECISION_RATE_HZ = 10.0
 # Share of the shortest window a (re)started stream's first decision needs (see StreamRecognizer).
 MIN_FILL = 0.75
+# A frame rate further than RATE_CHANGE from the windows' rebuilds them once it has held for RATE_SETTLE
+# frames in a row: a source that works its rate out from arrival times jitters, and rebuilding on every
+# jittered frame emptied the windows each time.
 RATE_CHANGE = 0.10
+RATE_SETTLE = 10
 # The layouts of pose networks on camera images (tabow camera's), which a coco-17 model takes.
 CAMERA_LAYOUTS = ("coco-17", "blazepose-33")
 # Each decision's code continues from the previous one (windows 0.1 s apart), so a few FISTA steps
@@ -217,8 +221,9 @@ class StreamRecognizer:
         full window.
     max_lost_fraction : float
         A frame with more lost joints (NaN, inf or exactly zero) than this
-        share is skipped; one with fewer takes the lost joints from the
-        previous accepted frame.
+        share is skipped; one with fewer takes each lost joint from the
+        previous accepted frame, or from its parent's (or, the root, a
+        child's) when it has not been seen since the stream (re)started.
     min_joint_confidence : float
         A joint whose ``conf`` (when the frame carries one) is below this is
         lost as well; 0, the default, goes by the coordinates alone.
@@ -341,6 +346,9 @@ class StreamRecognizer:
         self._smoother = HysteresisSmoother(enter=enter, exit=exit, action_delays=action_delays,
                                             end_actions=end_actions)
         self._fps: float | None = None
+        self._rate_moved = 0  # frames in a row at a rate further than RATE_CHANGE from _fps, theirs in _moved_rates
+        self._moved_rates = np.zeros(RATE_SETTLE)
+        self._clock_warned = False
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -408,9 +416,10 @@ class StreamRecognizer:
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
-        if not self._in_sequence(frame.seq):
+        if not self._in_sequence(frame.seq, frame.t):
             return None
         self._last_t = frame.t
+        self._follow_clock(frame)
         # After this stream's own sequence check: a gap that reset it has reset the members too.
         for member in self._members:
             member._follow(frame)
@@ -440,9 +449,37 @@ class StreamRecognizer:
             self.counters.decisions += 1
         return decision
 
+    def _follow_clock(self, frame: FrameMessage) -> None:
+        """Advance the clock events are timed by (``_clock``): the frame's ``t`` while it moves on.
+
+        A source clock that stands still or steps back while seq moves on (a restart is told by seq) would
+        hold the refractory time open forever or restart it on every frame; there the frames since, at the
+        stream's rate, advance it, and it goes on at ``t``'s rate from where it stands once ``t`` moves on.
+        """
+        t = frame.t
+        if self._fps is None or self._clock == -math.inf:
+            self._clock, self._clock_offset = t, 0.0
+        elif t > self._clock_t:
+            self._clock = t + self._clock_offset
+        else:
+            if not self._clock_warned:
+                self._clock_warned = True
+                logger.warning("stream %s: its clock t stood still or went back at seq %d (%.6g after %.6g s); "
+                               "its events are timed by seq and frame rate there", self.stream, frame.seq, t,
+                               self._clock_t)
+            step = (frame.seq - self._clock_seq) / self._fps
+            if math.isfinite(t):
+                # From here the clock runs at t's rate again, offset by what t lost.
+                self._clock_offset += self._clock_t - t + step
+            self._clock += step
+        if math.isfinite(t):
+            self._clock_t = t
+        self._clock_seq = frame.seq
+
     def _follow(self, frame: FrameMessage) -> None:
         """An ensemble member's part of :meth:`process`: the frame into its windows, no decision."""
-        if self._in_sequence(frame.seq):
+        if self._in_sequence(frame.seq, frame.t):
+            self._last_t = frame.t
             code = self._code_of(frame)
             if code >= 0:
                 self._push(frame.seq, code)
@@ -464,6 +501,7 @@ class StreamRecognizer:
         t, events = self._last_t, self.reset()
         if not events:
             return None
+        seq = min(seq, MAX_SEQ)  # a stream whose last frame had the last seq: its end can carry no later one
         return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
 
     def _clear_stream_state(self) -> None:
@@ -476,6 +514,8 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._last_t = 0.0
+        self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
+        self._rate_moved = 0
         self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None
         if self._context is not None:
@@ -484,13 +524,14 @@ class StreamRecognizer:
     def _codes_capacity(self) -> int:
         return max(self.window_frames, default=1)
 
-    def _in_sequence(self, seq: int) -> bool:
+    def _in_sequence(self, seq: int, t: float) -> bool:
         last = self._last_seq
         if last is not None and seq <= last:
             if last - seq >= self.restart_gap:
                 logger.info("stream %s restarted (seq %d after %d)", self.stream, seq, last)
                 self.counters.restarts += 1
-                self._clear_stream_state()
+                self._gap_end = (last + 1, self._last_t)
+                self._gap_events = self.reset()
             elif seq == last:
                 self.counters.duplicates += 1
                 return False
@@ -499,15 +540,24 @@ class StreamRecognizer:
                 return False
         elif last is not None:
             gap = seq - last - 1
-            self.counters.dropped += gap
             if gap >= self._codes_capacity():
-                # Nothing in the windows is adjacent to this frame any more: deciding on them
-                # would name what happened before the gap.
-                logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
-                self.counters.gap_resets += 1
+                # Far more frames missing than the source's clock has time for: it numbered its frames afresh
+                # (or sent a wild seq), and counting the jump as dropped frames would swamp the count.
+                if self._fps is not None and t - self._last_t < 0.5 * gap / self._fps:
+                    logger.info("stream %s restarted (seq %d after %d, %.3g s later)", self.stream, seq, last,
+                                t - self._last_t)
+                    self.counters.restarts += 1
+                else:
+                    # Nothing in the windows is adjacent to this frame any more: deciding on them
+                    # would name what happened before the gap.
+                    logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
+                    self.counters.dropped += gap
+                    self.counters.gap_resets += 1
                 # The segment ends where its frames did: one past its last seq, at its last frame's time.
                 self._gap_end = (last + 1, self._last_t)
                 self._gap_events = self.reset()
+            else:
+                self.counters.dropped += gap
         self._last_seq = seq
         return True
 
@@ -561,17 +611,25 @@ class StreamRecognizer:
 
     def _follow_rate(self, fps: float) -> None:
         if self._fps is not None and abs(fps - self._fps) <= RATE_CHANGE * self._fps:
+            self._rate_moved = 0
             return
         if self._fps is not None:
+            self._moved_rates[self._rate_moved] = fps
+            self._rate_moved += 1
+            if self._rate_moved < RATE_SETTLE:
+                return
+            # The rate those frames hold, not the last one's (a jittering rate's last is any of them).
+            fps = float(np.median(self._moved_rates))
             self.counters.resizes += 1
             logger.info("stream %s: frame rate %.3g -> %.3g fps, resizing windows", self.stream, self._fps, fps)
-        self._fps = fps
+        self._fps, self._rate_moved = fps, 0
         lengths = sorted({max(1, round(s * fps)) for s in self.window_lengths_s})
         self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
         n_words = self.bundle.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
         if self.bundle.still_threshold is not None:
-            self._still = PoseRing(lengths[0], self._joints.shape[0])
+            self._still = PoseRing(lengths[0], self._joints.shape[0]) if self._still is None \
+                else self._still.resized(lengths[0])
         self._vectors = np.zeros((len(lengths), 3 * n_words))
         self._codes = deque(self._codes, maxlen=lengths[-1])
         self._seqs = deque(self._seqs, maxlen=lengths[-1])
@@ -619,7 +677,8 @@ class StreamRecognizer:
 
     def _is_still(self) -> bool:
         """Whether the body has hardly moved over the shortest window (see :mod:`tabow.engine.stillness`)."""
-        spread = None if self._still is None else self._still.spread()
+        # Over the frames the deciding window holds: a stream's first decisions come before the ring is full.
+        spread = None if self._still is None else self._still.spread(self._min_frames)
         return spread is not None and spread < self.bundle.still_threshold
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
@@ -636,7 +695,7 @@ class StreamRecognizer:
         neighbors = self.bundle.library.query(self._vectors[best], classes=classes[: self.neighbors_classes],
                                               k=self.top_k)
         if self._context is not None:
-            proba = self._context.update(proba, frame.t)
+            proba = self._context.update(proba, self._clock)
             confidence = margin_confidence(proba, concentration)
             order = np.argsort(-proba, kind="stable")
             classes = [self._class_names[k] for k in order.tolist()]
@@ -644,7 +703,7 @@ class StreamRecognizer:
             confidence = margin_confidence(proba, concentration ** self.concentration_power)
         rejected = self._rejection(classes[0], confidence, neighbors)
         raw = classes[0] if rejected is None else None
-        smoothed = self._smoother.update(raw, confidence, t=frame.t)
+        smoothed = self._smoother.update(raw, confidence, t=self._clock)
         length = len(self._windows[best])
         return Decision(
             stream=self.stream,

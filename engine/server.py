@@ -342,8 +342,9 @@ class RecognitionServer:
     def _run_quietly(self) -> None:
         try:
             self.run()
-        except BaseException:  # noqa: BLE001 - serve_in_thread reports self._errors
-            logger.debug("server stopped on an error", exc_info=True)
+        except BaseException as exc:  # noqa: BLE001 - kept in self._errors for the thread's owner
+            # No caller sees this thread's exception: the log is where a server dying mid-run shows.
+            logger.error("server stopped: %s", exc, exc_info=logger.isEnabledFor(logging.DEBUG))
 
     def _stream_window_bytes(self, fps: float) -> int:
         """Memory of one stream's windows at ``fps``, the ensemble members' included."""

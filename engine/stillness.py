@@ -124,8 +124,25 @@ class PoseRing:
         self._count = 0
         self._next = 0
 
-    def spread(self) -> float | None:
-        """Pose spread of the held frames (metres), or None until ``n_frames`` are held."""
-        if not self.full:
+    def resized(self, n_frames: int) -> "PoseRing":
+        """A ring of ``n_frames`` holding this one's newest frames (as many as fit), oldest first."""
+        ring = PoseRing(n_frames, self._ring.shape[1])
+        for k in range(max(0, self._count - ring.n_frames), self._count):
+            ring.push(self._ring[(self._next - self._count + k) % self.n_frames])
+        return ring
+
+    def spread(self, min_frames: int | None = None) -> float | None:
+        """Pose spread of the held frames (metres), or None until ``min_frames`` (default ``n_frames``) are
+        held, and always with fewer than two: one frame's spread is 0 however the body moves.
+
+        Fewer frames than ``n_frames`` span less of a movement, whose spread grows with the time it spans, so
+        theirs is scaled by ``n_frames / held`` to compare with a threshold set on whole windows; a still
+        body's jitter stays far below it.
+        """
+        held = self._count
+        if held < max(2, self.n_frames if min_frames is None else min_frames):
             return None
-        return float(_ring_spread(self._ring))
+        if held == self.n_frames:
+            return float(_ring_spread(self._ring))
+        # Before the ring is full its frames are its first ``held`` rows (``clear`` starts it at row 0).
+        return float(_ring_spread(self._ring[:held])) * self.n_frames / held

@@ -142,7 +142,27 @@ def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(
     state = path.new_state()
     damaged = frames[3].copy()
     damaged[[4, 9]] = np.nan
-    assert path.code(damaged, index, state, clip.fps, 0.25) == LOST_JOINTS  # nothing to fill from yet
+    parents = np.asarray(get_layout("kinect-v1").parents)
+    root = int(np.flatnonzero(parents < 0)[0])
+    around = [root, *np.flatnonzero(parents == root)]
+    rootless = frames[2].copy()
+    rootless[around] = 0.0
+    # A root never seen, nor any of its children: nowhere to start the body from.
+    assert path.code(rootless, index, state, clip.fps, 0.25) == LOST_JOINTS
+    rootless = frames[2].copy()
+    rootless[root] = np.nan
+    assert path.code(rootless, index, state, clip.fps, 0.25) >= 0 and state.filled
+    # It stands at its first child's position (bones run root outwards).
+    first_child = get_layout("kinect-v1").bones()[0, 1]
+    np.testing.assert_array_equal(state.positions[root], frames[2][first_child])
+    state.reset()
+    # Joints never seen yet sit at their parents' (their bones collapsed), so the stream starts.
+    assert path.code(damaged, index, state, clip.fps, 0.25) >= 0 and state.filled
+    first = frames[3].astype(np.float64)
+    first[4] = first[parents[4]]
+    first[9] = first[parents[9]]
+    np.testing.assert_array_equal(state.positions, first)
+    state.reset()
     assert path.code(frames[2], index, state, clip.fps, 0.25) >= 0 and not state.filled
     assert path.code(damaged, index, state, clip.fps, 0.25) >= 0 and state.filled
     filled = frames[3].copy()

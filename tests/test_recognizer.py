@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from engine_support import FPS, generated_stream, small_bundle
-from tabow.engine.recognizer import Engine, StreamRecognizer, decision_phase
+from tabow.engine.recognizer import RATE_SETTLE, Engine, StreamRecognizer, decision_phase
 from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
 from tabow.streamer.protocol import EndOfStream, FrameMessage
@@ -176,11 +176,19 @@ def test_a_few_lost_joints_are_filled_from_the_previous_frame(bundle, stream):
     assert recognizer.counters.filled == len(holed[1::4])
     assert recognizer.counters.invalid == 0
     assert all(np.isfinite(d.confidence) for d in decisions)
-    # The very first frame cannot be filled: nothing came before it.
-    first = FrameMessage("x", 0, 0.0, "kinect-v1", holed[1].joints, FPS)
+    # A hand lost from the very first frame on, as a camera that never sees it: the stream is still named.
+    handless = [FrameMessage(f.stream, f.seq, f.t, f.layout, f.joints.copy(), FPS) for f in clean]
+    for f in handless:
+        f.joints[7] = np.nan
     fresh = StreamRecognizer(bundle)
-    fresh.process(first)
-    assert fresh.counters.invalid_reasons == {"lost-joints": 1}
+    named = run(fresh, handless)
+    assert fresh.counters.invalid == 0 and fresh.counters.filled == len(handless)
+    assert named and any(d.label is not None for d in named)
+    rootless = FrameMessage("x", 0, 0.0, "kinect-v1", clean[0].joints.copy(), FPS)
+    rootless.joints[[0, 1, 12, 16]] = np.nan  # the hips' centre and every joint next to it
+    root_lost = StreamRecognizer(bundle)
+    root_lost.process(rootless)
+    assert root_lost.counters.invalid_reasons == {"lost-joints": 1}
 
 
 def test_joints_below_the_confidence_floor_are_lost_as_nan_ones_are(bundle, stream):
@@ -268,10 +276,78 @@ def test_windows_follow_a_changing_frame_rate(bundle, stream):
     assert recognizer.window_frames == (30, 60)
     run(recognizer, frames(stream, fps=31.0)[90:200])
     assert recognizer.counters.resizes == 0  # within 10 %
-    decisions = run(recognizer, frames(stream, fps=60.0)[200:400])
+    faster = frames(stream, fps=60.0)[200:400]
+    run(recognizer, faster[:RATE_SETTLE - 1])
+    assert recognizer.counters.resizes == 0  # not yet: the new rate has to hold for RATE_SETTLE frames
+    decisions = run(recognizer, faster[RATE_SETTLE - 1:])
     assert recognizer.counters.resizes == 1
     assert recognizer.window_frames == (60, 120) and recognizer.hop_ == 6
     assert decisions and all(d.window_s in (1.0, 2.0) for d in decisions)
+
+
+@pytest.mark.parametrize("other_fps", [34.0, 40.0])
+def test_a_jittering_frame_rate_keeps_the_windows(bundle, stream, other_fps):
+    # A source that works its rate out from arrival times: every other frame's fps off by over 10 %.
+    steady = run(StreamRecognizer(bundle), frames(stream)[:300])
+    messages = [replace(m, fps=other_fps) if m.seq % 2 else m for m in frames(stream)[:300]]
+    recognizer = StreamRecognizer(bundle)
+    jittered = run(recognizer, messages)
+    assert recognizer.counters.resizes == 0 and recognizer.window_frames == (30, 60)
+    assert [(d.seq, d.raw_label) for d in jittered] == [(d.seq, d.raw_label) for d in steady]
+
+
+@pytest.mark.parametrize("clock", ["still", "backwards"])
+def test_a_source_clock_that_stands_still_or_steps_back_times_events_by_seq(bundle, stream, clock, caplog):
+    def actions(messages):
+        return [(d.seq, e.label) for d in run(StreamRecognizer(bundle), messages) for e in d.events
+                if e.kind == "action"]
+
+    right = frames(stream)
+    broken = [replace(m, t=0.0 if clock == "still" else 100.0 - m.seq / FPS) for m in right]
+    expected = actions(right)
+    assert len(expected) > 3  # several actions, each after the refractory time of the last
+    assert actions(broken) == expected
+    assert caplog.text.count("its clock t stood still or went back at seq 1") == 1
+
+
+def test_after_one_step_back_the_event_clock_runs_at_the_sources_rate_again(bundle, stream):
+    # A source that says 30 fps and sends 33 a second (within RATE_CHANGE), its clock jittering back once.
+    def actions(messages):
+        return [(d.seq, e.label) for d in run(StreamRecognizer(bundle), messages) for e in d.events
+                if e.kind == "action"]
+
+    fast = [replace(m, t=m.seq / 33.0) for m in frames(stream)]
+    jittered = [replace(m, t=m.t - 0.05) if m.seq == 20 else m for m in fast]
+    assert len(actions(fast)) > 3 and actions(jittered) == actions(fast)
+
+
+def test_a_wild_seq_restarts_the_stream_instead_of_counting_its_jump_as_dropped(bundle, stream):
+    clean = frames(stream)[:240]
+    recognizer = StreamRecognizer(bundle)
+    before = run(recognizer, clean[:120])
+    assert before[-1].label is not None
+    wild = replace(clean[120], seq=2**62)  # 1/30 s after the last frame, 2**62 seqs on
+    ended = recognizer.process(wild)
+    assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
+    assert ended is not None and [e.kind for e in ended.events] == ["end"] and ended.seq == 120
+    run(recognizer, clean[121:])  # the source's own seqs again: far behind the wild one, a restart too
+    assert recognizer.counters.restarts == 2 and recognizer.counters.dropped == 0
+    # A real gap, its frames' time passing on the source's clock, counts them.
+    gapped = StreamRecognizer(bundle)
+    run(gapped, clean[:100] + clean[200:])
+    assert gapped.counters.dropped == 100 and gapped.counters.gap_resets == 1 and gapped.counters.restarts == 0
+
+
+def test_the_end_of_a_stream_at_the_last_seq_carries_a_seq_the_protocol_takes(bundle, stream):
+    from tabow.streamer.protocol import MAX_SEQ, decode, encode
+
+    late = [replace(m, seq=MAX_SEQ - 119 + m.seq) for m in frames(stream)[:120]]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    assert run(recognizer, late)[-1].label is not None
+    ended = recognizer.finish(MAX_SEQ + 1)
+    assert ended.seq == MAX_SEQ
+    for message in ended.to_messages():
+        assert decode(encode(message)).seq == MAX_SEQ
 
 
 def test_null_threshold_rejects_unconvincing_windows():
@@ -294,7 +370,11 @@ def test_every_decision_without_a_label_says_why(bundle, stream):
     assert full and {d.rejected for d in full} == {"still"} and all(d.still for d in full)
     # The label held through the exit hysteresis has no why; once dropped, the body's stillness is why.
     assert {d.why for d in full if d.label is None} == {"still"}
-    ends = [m for d in run(StreamRecognizer(still), frames(stream)[:200]) for m in d.to_messages() if m.event == "end"]
+    # Moving, then frozen on one pose: the label the movement adopted ends because the body is still.
+    moving = frames(stream)[:150]
+    frozen = [replace(moving[-1], seq=moving[-1].seq + k, t=moving[-1].t + k / FPS) for k in range(1, 100)]
+    held = replace(bundle, still_threshold=1e-6)
+    ends = [m for d in run(StreamRecognizer(held), moving + frozen) for m in d.to_messages() if m.event == "end"]
     assert ends and all(m.label is not None and m.why == "still" for m in ends)
     background = replace(bundle, null_classes=(str(bundle.classes[0]),))
     named = [d for d in run(StreamRecognizer(background), frames(stream)) if d.scores[0][0] == bundle.classes[0]]

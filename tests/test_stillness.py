@@ -40,6 +40,24 @@ def test_the_live_ring_equals_the_batch_spread_as_it_wraps():
     assert ring.spread() is None
 
 
+def test_a_partly_filled_ring_spreads_over_its_frames_scaled_and_a_resized_one_keeps_the_newest():
+    joints = np.random.default_rng(1).normal(size=(14, 4, 3))
+    ring = PoseRing(10, 4)
+    ring.push(joints[0])
+    assert ring.spread(1) is None  # one frame has no spread, however the body moves
+    for frame in joints[1:7]:
+        ring.push(frame)
+    assert ring.spread() is None and ring.spread(8) is None
+    # Scaled to the whole ring's 10 frames, as a movement's spread grows with the time it spans.
+    np.testing.assert_allclose(ring.spread(7), window_spreads(joints[:7], 7)[0] * 10 / 7, rtol=1e-12)
+    for frame in joints[7:]:
+        ring.push(frame)
+    smaller, larger = ring.resized(4), ring.resized(20)
+    np.testing.assert_allclose(smaller.spread(), window_spreads(joints[-4:], 4)[0], rtol=1e-12)
+    np.testing.assert_allclose(larger.spread(10), window_spreads(joints[-10:], 10)[0] * 2, rtol=1e-12)
+    assert larger.spread() is None
+
+
 def test_the_threshold_is_a_quantile_of_training_spreads():
     spreads = np.linspace(0.0, 1.0, 101)
     assert calibrate_still_threshold(spreads, 0.01) == pytest.approx(0.01)
@@ -96,6 +114,31 @@ def test_a_stream_restart_forgets_the_still_frames():
     decisions = [d for d in map(recognizer.process, messages) if d is not None]
     assert all(d.raw_label is None for d in decisions if d.seq >= round(FPS))
     recognizer.reset()
-    # Until the shortest window is full again, nothing counts as still.
-    early = [d for d in map(recognizer.process, messages[:round(FPS) - 1]) if d is not None and d.scores]
-    assert early and all(d.raw_label is not None for d in early)
+    assert recognizer._still.spread(2) is None  # the frames before the restart are forgotten
+
+
+def test_a_source_restarted_after_a_still_spell_is_judged_on_its_new_frames():
+    bundle = small_bundle(null_threshold=0.0)
+    messages, n_idle = _idle_then_action()
+    threshold = float(np.median(window_spreads(bundle.featurizer.normalised_joints(
+        np.stack([m.joints for m in messages[:n_idle]])), round(FPS))) * 1.5)
+    recognizer = StreamRecognizer(replace(bundle, still_threshold=threshold), restart_gap=50)
+    still = [d for d in map(recognizer.process, messages[:n_idle]) if d is not None]
+    assert still and all(d.why == "still" for d in still)
+    # The squats numbered from 0 again: a restarted source, whose first decisions see none of the still frames.
+    squats = [replace(m, seq=k, t=m.t) for k, m in enumerate(messages[n_idle + round(FPS):])]
+    after = [d for d in map(recognizer.process, squats[:2 * round(FPS)]) if d is not None and d.scores]
+    assert recognizer.counters.restarts == 1
+    assert after and not any(d.still for d in after)
+
+
+def test_a_body_still_from_the_streams_first_frame_starts_no_action():
+    bundle = small_bundle(null_threshold=0.0)
+    messages, n_idle = _idle_then_action()
+    threshold = float(np.median(window_spreads(bundle.featurizer.normalised_joints(
+        np.stack([m.joints for m in messages[:n_idle]])), round(FPS))) * 1.5)
+    recognizer = StreamRecognizer(replace(bundle, still_threshold=threshold))
+    # The first decisions come at three quarters of the shortest window, before a full window of frames.
+    decisions = [d for d in map(recognizer.process, messages[:n_idle]) if d is not None]
+    assert decisions and decisions[0].seq < round(FPS) - 1
+    assert all(d.why == "still" and not d.events for d in decisions)
