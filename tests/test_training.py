@@ -138,8 +138,24 @@ def test_training_on_clips_not_in_metres_says_so(caplog):
     params = dict(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0, dnpdl={"max_iter": 3},
                   n_jobs=1)
     train_bundle([dataclasses.replace(c, positions=c.positions * 1000) for c in clips], TrainConfig(**params))
-    assert re.search(r"the clips' bodies span 1\.\d\de\+03 \(the median frame's largest extent\): not metres",
+    assert f"{len(clips)} of {len(clips)} clips' bodies span over 3 (the median frame's largest extent): not " \
+        "metres" in caplog.text
+    caplog.clear()
+    # One clip in millimetres among clips in metres, named.
+    one = [dataclasses.replace(clips[0], positions=clips[0].positions * 1000, source="takes/mm.npz"), *clips[1:]]
+    train_bundle(one, TrainConfig(**params))
+    assert re.search(rf"1 of {len(clips)} clips' bodies span over 3 .*: takes/mm\.npz \(\d\.\d\de\+03\)",
                      caplog.text)
+
+
+def test_a_stillness_threshold_of_zero_is_warned_of(caplog):
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    frozen = [dataclasses.replace(c, label="statue", positions=np.repeat(c.positions[:1], c.n_frames, axis=0))
+              for c in clips]
+    bundle = train_bundle([*clips, *frozen], TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,),
+                                                         dnpdl={"max_iter": 2}, n_jobs=1))
+    assert bundle.still_threshold < 1e-9
+    assert "the stillest 0.01 of the training windows do not move at all" in caplog.text
 
 
 def test_one_clip_per_class_still_calibrates():
@@ -222,6 +238,12 @@ def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (takes/unnamed.npz)" \
         in caplog.text
     assert [r.levelname for r in caplog.records if "training on" in r.getMessage()] == ["WARNING"]
+    # A class whose every clip is left out is named: the model will not know it.
+    other = [c for c in clips if c.label != clips[0].label]
+    frozen = dataclasses.replace(one_class[0], positions=one_class[0].positions[:1], valid=None)
+    train_bundle([*other, frozen], TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,),
+                                               dnpdl={"max_iter": 2}, n_jobs=1, calibrate_null=False))
+    assert f"classes not learnt, none of their clips having two usable frames: '{clips[0].label}'" in caplog.text
 
 
 def test_a_few_clips_lost_to_tracking_among_many_are_left_out_without_a_warning(caplog):

@@ -316,10 +316,9 @@ class _Trained:
 LEFT_OUT_WARNING = 0.01
 
 
-def _median_body_extent(clips: Sequence[Clip]) -> float:
-    """The median over the clips' usable frames of a frame's largest extent along an axis (m in metres)."""
-    extents = [np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1) for c in clips]
-    return float(np.median(np.concatenate(extents)))
+def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
+    """Each clip's median over its usable frames of a frame's largest extent along an axis (m in metres)."""
+    return np.array([np.median(np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1)) for c in clips])
 
 
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
@@ -341,6 +340,10 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (%s%s)",
                 len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), ", ".join(left[:3]),
                 f" and {len(left) - 3} more" if len(left) > 3 else "")
+        lost = sorted({c.label for c in clips if c.label} - {c.label for c in kept})
+        if lost:
+            log.warning("classes not learnt, none of their clips having two usable frames: %s",
+                        ", ".join(map(repr, lost)))
     clips = kept
     extra = [w for w in extra_windows if w.label and usable_frames(w).sum() >= 2]
     if len({c.label for c in clips}) < 2:
@@ -356,10 +359,15 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     absent = sorted(set(config.serving.end_actions or ()) - labels)
     if absent:
         raise ValueError(f"end actions {absent} label no training clip; its classes: {', '.join(sorted(labels))}")
-    extent = _median_body_extent(clips)
-    if extent > MAX_BODY_EXTENT_M:
-        log.warning("the clips' bodies span %.3g (the median frame's largest extent): not metres, as clips are "
-                    "(a person spans under %g m; millimetres or centimetres?)", extent, MAX_BODY_EXTENT_M)
+    # Per clip: one clip in millimetres among clips in metres moves no median, yet sets the bone lengths and
+    # the stillness threshold a thousandfold.
+    extents = _body_extents(clips)
+    large = np.flatnonzero(extents > MAX_BODY_EXTENT_M)
+    if large.size:
+        named = ", ".join(f"{clips[k].source or f'clip {k}'} ({extents[k]:.3g})" for k in large[:3])
+        log.warning("%d of %d clips' bodies span over %g (the median frame's largest extent): not metres, as clips "
+                    "are (millimetres or centimetres?): %s%s", large.size, len(clips), MAX_BODY_EXTENT_M, named,
+                    f" and {large.size - 3} more" if large.size > 3 else "")
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
         log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
@@ -493,7 +501,13 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
     if spreads.size == 0:
         log.warning("no clip fills a %g s window with usable frames: no stillness threshold", window_s)
         return None
-    return calibrate_still_threshold(spreads, quantile)
+    threshold = calibrate_still_threshold(spreads, quantile)
+    if threshold < 1e-9:
+        # Under a nanometre: hardly a live window's spread is below it, so the engine would never say "still".
+        log.warning("the stillest %g of the training windows do not move at all (clips of a motionless class, or "
+                    "frames repeated?): a stillness threshold of %.3g m calls hardly any body still", quantile,
+                    threshold)
+    return threshold
 
 
 def _clip_id(clip: Clip) -> str:
