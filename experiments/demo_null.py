@@ -62,7 +62,7 @@ def main() -> None:
     threadpoolctl.threadpool_limits(1)
     totals: dict[str, np.ndarray] = {}
     for seed in args.seeds:
-        plan = generated_plan(seed, args.segments)
+        plan = generated_plan(seed, args.segments, words=None)
         long_gaps = MotionGenerator(seed=seed + 1).stream(n_segments=8, idle_s=(5.0, 8.0))
         for weight in args.weights:
             config = replace(demo_train_config(args.words), straddle_weight=weight, still_quantile=args.still_quantile)

@@ -83,6 +83,8 @@ def accuracy(E: np.ndarray, members: np.ndarray, y: np.ndarray, classes: np.ndar
 
 
 def analyse(folder: Path) -> None:
+    if not any(folder.glob("*.npz")):
+        raise SystemExit(f"{folder} holds no *.npz runs: give the --out folder of a run of this script")
     chosen, single = [], []
     for path in sorted(folder.glob("*.npz")):
         z = np.load(path)

@@ -64,6 +64,8 @@ def collect(data: str, out: Path, seeds: list[int], eval_args: list[str]) -> Non
 
 def analyse(folder: Path) -> None:
     """Per AS set, each seed's test accuracy and the seeds' together; then the means over the sets."""
+    if not any(folder.glob("seed*-*.npz")):
+        raise SystemExit(f"{folder} holds no seed*-*.npz runs: give the --out folder of a run of this script")
     subsets = sorted({p.stem.split("-", 1)[1] for p in folder.glob("seed*-*.npz")})
     means: dict[str, list[float]] = {}
     for subset in subsets:

@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Collection, Iterable, Iterator, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,13 @@ class StreamEvalConfig:
     workers: int = 2
     seed: int = 0
     train: dict = field(default_factory=lambda: {"dnpdl": {"max_iter": 8, "code_iter": 100}})
+
+    def __post_init__(self) -> None:
+        # A misspelt ``train`` key would otherwise fail in each fold's training, after the data is read.
+        unknown = sorted(set(self.train) - {f.name for f in fields(TrainConfig)})
+        if unknown:
+            raise ValueError(f"train has no TrainConfig field {', '.join(map(repr, unknown))}")
+        self.train_config((1.0,))
 
     def train_config(self, default_windows: tuple[float, ...], calibrate_null: bool = True,
                      features: FrameFeatures | None = None, tau: float | None = None,
