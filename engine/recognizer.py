@@ -530,8 +530,7 @@ class StreamRecognizer:
             if last - seq >= self.restart_gap:
                 logger.info("stream %s restarted (seq %d after %d)", self.stream, seq, last)
                 self.counters.restarts += 1
-                self._gap_end = (last + 1, self._last_t)
-                self._gap_events = self.reset()
+                self._start_afresh(last)
             elif seq == last:
                 self.counters.duplicates += 1
                 return False
@@ -553,13 +552,17 @@ class StreamRecognizer:
                     logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
                     self.counters.dropped += gap
                     self.counters.gap_resets += 1
-                # The segment ends where its frames did: one past its last seq, at its last frame's time.
-                self._gap_end = (last + 1, self._last_t)
-                self._gap_events = self.reset()
+                self._start_afresh(last)
             else:
                 self.counters.dropped += gap
         self._last_seq = seq
         return True
+
+    def _start_afresh(self, last: int) -> None:
+        """Reset the stream after a restart or a long gap; the open segment's end goes out with the next frame,
+        where its frames ended: one past their last seq ``last``, at that frame's time."""
+        self._gap_end = (last + 1, self._last_t)
+        self._gap_events = self.reset()
 
     def _code_of(self, frame: FrameMessage) -> int:
         """The frame's codeword, or -1 after counting why the frame is unusable."""
