@@ -255,8 +255,9 @@ class StreamRecognizer:
         The bundle's compiled per-frame path, to share one among many streams.
     members : sequence of ModelBundle or LiveModel
         Further models of the same classes and input layout (an ensemble, e.g.
-        of two frame-feature variants).  Each follows the stream with windows of
-        its own, of this recognizer's lengths; a decision averages the models' class scores
+        of two frame-feature variants, or of window lengths).  Each follows the stream
+        with windows of its own, of its bundle's lengths (of ``window_lengths_s``
+        when given); a decision averages the models' class scores
         of their winning windows and their codes' concentration, so
         ``confidence`` is the margin of the averaged scores times the mean
         concentration (with no members, exactly the single model's rejection
@@ -321,6 +322,8 @@ class StreamRecognizer:
             raise ValueError(f"top_k must be >= 1 (neighbours and class scores per result), got {top_k}")
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
+        # Members keep their own bundles' windows unless lengths are given for all.
+        self._member_window_lengths_s = None if window_lengths_s is None else self.window_lengths_s
         self.hop = hop
         self.decision_rate_hz = float(decision_rate_hz)
         self.top_k = int(top_k)
@@ -375,7 +378,7 @@ class StreamRecognizer:
             if names != self._class_names or member.input_layout != self._layout:
                 raise ValueError(f"ensemble member {k} has classes {names} and layout {member.input_layout!r}; "
                                  f"the model has {self._class_names} and {self._layout!r}")
-            out.append(StreamRecognizer(member, window_lengths_s=self.window_lengths_s, hop=self.hop,
+            out.append(StreamRecognizer(member, window_lengths_s=self._member_window_lengths_s, hop=self.hop,
                                         decision_rate_hz=self.decision_rate_hz,
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
                                         min_joint_confidence=self.min_joint_confidence,

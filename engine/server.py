@@ -143,7 +143,7 @@ class RecognitionServer:
         self.poll_ms = int(poll_ms)
         self.limits = limits or ServerLimits()
         self.curve = ServerKeys.load(curve_keys) if isinstance(curve_keys, (str, Path)) else curve_keys
-        self._window_lengths_s, self._word_counts = _window_shape(bundle, recognizer_options)
+        self._window_shape = _window_shape(bundle, recognizer_options)
         check_window_memory(bundle, self.limits, **recognizer_options)
         self.engine = Engine(bundle, idle_s=idle_s, **recognizer_options)
         self.engine.warm_up()
@@ -254,13 +254,12 @@ class RecognitionServer:
         """Take the pending model (see :meth:`reload`); returns the ended streams' decisions."""
         with self._lock:
             (bundle, options), self._pending = self._pending, None
-            before = self._window_lengths_s, self._word_counts
-            self._window_lengths_s, self._word_counts = _window_shape(bundle, options)
+            before, self._window_shape = self._window_shape, _window_shape(bundle, options)
             try:
                 check_window_memory(bundle, self.limits, **options)
                 ended = self.engine.replace_model(bundle, **options)
             except Exception as exc:  # noqa: BLE001 - whatever the new model breaks, the running one stays
-                self._window_lengths_s, self._word_counts = before
+                self._window_shape = before
                 self._reloads_refused += 1
                 logger.error("reload refused, the running model stays: %s: %s", type(exc).__name__, exc)
                 return []
@@ -348,7 +347,7 @@ class RecognitionServer:
 
     def _stream_window_bytes(self, fps: float) -> int:
         """Memory of one stream's windows at ``fps``, the ensemble members' included."""
-        return sum(window_bytes(n_words, self._window_lengths_s, fps) for n_words in self._word_counts)
+        return _shape_bytes(self._window_shape, fps)
 
     def _warn_if_exposed(self) -> None:
         if self.curve is None:
@@ -494,14 +493,14 @@ def check_window_memory(bundle: Any, limits: ServerLimits | None = None, **optio
     says), and warn when a stream at the model's own frame rate would be refused (its windows grow with the
     rate a stream claims).  ``options`` are the server's recognizer options (window lengths, members)."""
     limit = (limits or ServerLimits()).max_window_bytes
-    lengths, word_counts = _window_shape(bundle, options)
+    shape = _window_shape(bundle, options)
 
     def need(fps: float) -> int:
-        return sum(window_bytes(n_words, lengths, fps) for n_words in word_counts)
+        return _shape_bytes(shape, fps)
 
     if need(1.0) > limit:
-        words = " + ".join(map(str, word_counts))
-        raise ValueError(f"the model's {len(lengths)} windows of {words} words need {need(1.0) / 2**20:.3g} MiB a "
+        windows = " + ".join(f"{len(lengths)} of {n_words} words" for n_words, lengths in shape)
+        raise ValueError(f"the model's windows ({windows}) need {need(1.0) / 2**20:.3g} MiB a "
                          f"stream, over the limit of {limit / 2**20:.3g} MiB: every frame would be refused "
                          "(ServerLimits.max_window_bytes; tabow serve --max-window-mib)")
     if need(bundle.fps) > limit:
@@ -510,11 +509,18 @@ def check_window_memory(bundle: Any, limits: ServerLimits | None = None, **optio
                        need(bundle.fps) / 2**20, limit / 2**20)
 
 
-def _window_shape(bundle: Any, options: dict[str, Any]) -> tuple[tuple[float, ...], tuple[int, ...]]:
-    """The window lengths every stream keeps, and the word counts of the models whose windows it keeps (an
-    ensemble's members follow every stream with windows of their own codebooks)."""
-    lengths = tuple(options.get("window_lengths_s") or bundle.window_lengths_s)
-    return lengths, (bundle.n_words, *(m.n_words for m in options.get("members", ())))
+def _window_shape(bundle: Any, options: dict[str, Any]) -> tuple[tuple[int, tuple[float, ...]], ...]:
+    """Per model whose windows every stream keeps, its word count and window lengths (an ensemble's members
+    follow every stream with windows of their own codebooks and, unless the options give lengths, their
+    own bundles' lengths)."""
+    given = options.get("window_lengths_s")
+    models = (bundle, *options.get("members", ()))
+    return tuple((m.n_words, tuple(given or m.window_lengths_s)) for m in models)
+
+
+def _shape_bytes(shape: tuple[tuple[int, tuple[float, ...]], ...], fps: float) -> int:
+    """Memory of one stream's windows at ``fps`` (see :func:`_window_shape`)."""
+    return sum(window_bytes(n_words, lengths, fps) for n_words, lengths in shape)
 
 
 def on_stop_signals(action: Callable[[], None]) -> Callable[[], None]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import msgpack
 import pytest
@@ -56,7 +57,8 @@ def test_a_model_no_stream_could_be_served_with_is_refused_and_one_its_own_rate_
     bundle = small_bundle()
     lengths = bundle.window_lengths_s
     least = window_bytes(bundle.n_words, lengths, 1.0)
-    with pytest.raises(ValueError, match=f"{len(lengths)} windows of {bundle.n_words} words .* every frame would be"):
+    expected = f"windows \\({len(lengths)} of {bundle.n_words} words\\) .* every frame would be refused"
+    with pytest.raises(ValueError, match=expected):
         RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=least - 1))
     at_rate = window_bytes(bundle.n_words, lengths, bundle.fps)
     RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=at_rate - 1))
@@ -70,8 +72,19 @@ def test_an_ensembles_members_windows_count_against_the_limit():
     bundle = small_bundle()
     one = window_bytes(bundle.n_words, bundle.window_lengths_s, 1.0)
     RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=one))
-    with pytest.raises(ValueError, match=f"windows of {bundle.n_words} \\+ {bundle.n_words} words"):
+    n, w = len(bundle.window_lengths_s), bundle.n_words
+    with pytest.raises(ValueError, match=f"windows \\({n} of {w} words \\+ {n} of {w} words\\)"):
         RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=one), members=[bundle])
+
+
+def test_a_member_with_longer_windows_of_its_own_counts_them():
+    bundle = small_bundle()
+    longer = replace(bundle, window_lengths_s=tuple(3 * s for s in bundle.window_lengths_s))
+    both = window_bytes(bundle.n_words, bundle.window_lengths_s, 1.0) \
+        + window_bytes(bundle.n_words, longer.window_lengths_s, 1.0)
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=both), members=[longer])
+    with pytest.raises(ValueError, match="every frame would be refused"):
+        RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_window_bytes=both - 1), members=[longer])
 
 
 def test_tabow_serve_takes_the_window_memory_limit(tmp_path, capsys):

@@ -8,6 +8,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from tabow.engine.recognizer import StreamRecognizer
 from tabow.streamer.generated import MotionGenerator
 from tabow.tools import msrc12_eval, stream_commands, stream_eval
 from tabow.tools.msrc12_config import Msrc12Config
@@ -256,6 +257,23 @@ def test_msrc12_ensemble_candidate_decides_with_a_bundle_per_feature_variant():
     assert [d.confidence for d in together] != [d.confidence for d in alone]
     runs = msrc12_eval.msrc12_replay(bundle, streams[-3:], config, code_iter, members=members)
     assert msrc12_eval.point_row(runs, config.tolerance_s)["f1"] > 0
+
+
+def test_msrc12_ensemble_members_at_further_window_lengths_code_windows_of_their_own():
+    streams = _gesture_streams([1, 2, 3])
+    config = Msrc12Config(
+        n_words=16, window_lengths_s=(1.0,), max_per_class=(30,), body_components=(0, 4), velocity_spans=(0.2,),
+        code_iters=(8,), taus=(0.01,), null_thresholds=(0.05,), tau_null_thresholds={}, dnpdl_atoms=(None,),
+        neighbor_vetoes=(False,), feature_ensembles=(True,), member_window_lengths_s=(1.25,), workers=1,
+        train={"dnpdl": {"max_iter": 3, "code_iter": 50}})
+    bundle, code_iter, chosen, members = msrc12_eval.msrc12_fold_bundle(streams, config)
+    assert chosen.ensemble and bundle.window_lengths_s == (1.0,)
+    assert [(m.featurizer.body_components, m.window_lengths_s) for m in members] == [
+        (4, (1.0,)), (0, (1.25,)), (4, (1.25,))]
+    (settings, first, candidates), = msrc12_eval.candidate_bundles(streams, config)
+    assert settings.ensemble and [m.window_lengths_s for m in candidates] == [(1.0,), (1.25,), (1.25,)]
+    engine = StreamRecognizer(bundle, members=members, code_iter=code_iter)
+    assert [m.window_lengths_s for m in engine._members] == [(1.0,), (1.25,), (1.25,)]
 
 
 def test_msrc12_shifted_and_resampled_instances_copy_the_capped_ones():

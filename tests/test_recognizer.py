@@ -501,6 +501,25 @@ def test_an_ensemble_averages_its_models_class_scores_and_code_concentration(bun
     assert changed > 0
 
 
+def test_an_ensemble_member_keeps_its_own_window_lengths(bundle, stream):
+    # A member trained for longer windows: the ensemble is multi-scale, each model coding its own windows.
+    longest = max(bundle.window_lengths_s)
+    other = replace(small_bundle(body_components=4, velocity_span_s=0.2), window_lengths_s=(longest,))
+    options = dict(stream="cam/0", top_k=len(bundle.classes))
+    ensemble = StreamRecognizer(bundle, members=[other], **options)
+    both = run(ensemble, frames(stream))
+    assert ensemble._members[0].window_lengths_s == (longest,)
+    first = {d.seq: _class_scores(d) for d in run(StreamRecognizer(bundle, **options), frames(stream))}
+    second = {d.seq: _class_scores(d) for d in run(StreamRecognizer(other, **options), frames(stream))}
+    assert set(second) < set(first) == {d.seq for d in both}
+    for d in both:
+        alone = [first[d.seq]] + ([second[d.seq]] if d.seq in second else [])
+        mean = {c: np.mean([scores[c] for scores in alone]) for c in first[d.seq]}
+        assert _class_scores(d) == pytest.approx(mean, rel=1e-9)
+    given = StreamRecognizer(bundle, members=[other], window_lengths_s=bundle.window_lengths_s)
+    assert given._members[0].window_lengths_s == bundle.window_lengths_s
+
+
 def test_an_ensemble_member_of_other_classes_is_refused(bundle):
     renamed = replace(bundle, classifier=replace(bundle.classifier, classes=bundle.classifier.classes[::-1].copy()))
     with pytest.raises(ValueError, match="ensemble member 0 has classes"):

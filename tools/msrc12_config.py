@@ -140,6 +140,11 @@ class Msrc12Config(StreamEvalConfig):
         both: every fold chose the ensemble, and action-point F1 reached 0.809 against 0.782 without it
         (commit ``70984c7``; on the development persons of folds 1 and 2, 0.807 / 0.862 against
         0.792 / 0.828 for the best single variant).
+    member_window_lengths_s : tuple of float
+        Further window lengths for the ensemble candidates: each frame-feature variant is also trained with
+        windows of each of these lengths alone, and those bundles join the ensemble as members coding windows
+        of their own length (a multi-scale ensemble; the lead bundle keeps the 1 s windows, stillness and
+        neighbours).  Default none.
     dev_persons : tuple of int
         The development persons among the training persons (empty: the last fifth of them).
     dev_rotation : bool
@@ -179,6 +184,7 @@ class Msrc12Config(StreamEvalConfig):
     heading_components: tuple[int, ...] = (0,)
     accelerations: tuple[bool, ...] = (False,)
     feature_ensembles: tuple[bool, ...] = (False, True)
+    member_window_lengths_s: tuple[float, ...] = ()
     dev_streams: int = 100
     dev_persons: tuple[int, ...] = ()
     dev_rotation: bool = False

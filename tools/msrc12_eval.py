@@ -180,20 +180,24 @@ def msrc12_fold_bundle(train: Sequence[Any], config: Msrc12Config,
     # τ goes into the DNP-DL parameters, so the bundle's classifier (and any engine loading it) decides with it.
     clips = msrc12_training_clips(train, config, chosen.max_per_class)
     variants = config.feature_candidates() if chosen.ensemble else [chosen.features]
+    windows = [None, *config.member_window_lengths_s] if chosen.ensemble else [None]
     bundle, *members = [train_bundle(clips, msrc12_train_config(config, calibrate_null=False, features=features,
-                                                                tau=chosen.tau, n_atoms=chosen.n_atoms))
-                        for features in variants]
+                                                                tau=chosen.tau, n_atoms=chosen.n_atoms,
+                                                                window_s=window_s))
+                        for window_s in windows for features in variants]
     still = gesture_still_threshold(bundle, clips, config.still_quantile) if chosen.still else None
     return replace(bundle, null_threshold=chosen.null_threshold, still_threshold=still), chosen.code_iter, chosen, \
         members
 
 
-def msrc12_train_config(config: Msrc12Config, **options: Any) -> TrainConfig:
+def msrc12_train_config(config: Msrc12Config, window_s: float | None = None, **options: Any) -> TrainConfig:
     """The :class:`TrainConfig` of an MSRC-12 bundle (``options``: those of ``StreamEvalConfig.train_config``):
-    1 s windows, the background between gestures a class whose decisions are no action, and (when it
-    calibrates) the stillness threshold the ``still_quantile`` of the gesture instances' spreads."""
-    return replace(config.train_config((1.0,), **options), null_classes=(BACKGROUND,),
-                   still_quantile=config.still_quantile)
+    1 s windows (``window_s`` alone: an ensemble member's own), the background between gestures a class whose
+    decisions are no action, and (when it calibrates) the stillness threshold the ``still_quantile`` of the
+    gesture instances' spreads."""
+    train = replace(config.train_config((1.0,), **options), null_classes=(BACKGROUND,),
+                    still_quantile=config.still_quantile)
+    return train if window_s is None else replace(train, window_lengths_s=(float(window_s),))
 
 
 def gesture_still_threshold(bundle: Any, clips: Sequence[Clip], quantile: float | None) -> float | None:
@@ -343,6 +347,9 @@ def candidate_bundles(fit: Sequence[Any], config: Msrc12Config,
         for features, atoms in itertools.product(variants, dict.fromkeys(config.dnpdl_atoms)):
             train = msrc12_train_config(config, calibrate_null=False, features=features, tau=taus[0], n_atoms=atoms)
             bundles = train_bundles(clips, train, [{"tau": tau} for tau in taus])
+            for window_s in config.member_window_lengths_s if ensembles else ():
+                scaled = train_bundles(clips, replace(train, window_lengths_s=(window_s,)), [{"tau": t} for t in taus])
+                trained.update({(features, atoms, tau, window_s): b for tau, b in zip(taus, scaled)})
             # The decisions say whether they were still; the choice keeps or drops the gate (smooth_again).
             still = gesture_still_threshold(bundles[0], clips, config.still_quantile)
             bundles = [replace(b, still_threshold=still) for b in bundles]
@@ -353,7 +360,9 @@ def candidate_bundles(fit: Sequence[Any], config: Msrc12Config,
                     trained[features, atoms, tau] = bundle
         if ensembles:
             for atoms, tau in itertools.product(dict.fromkeys(config.dnpdl_atoms), taus):
-                first, *members = [trained[features, atoms, tau] for features in variants]
+                first, *members = [trained[features, atoms, tau] for features in variants] + [
+                    trained[features, atoms, tau, window_s] for window_s in config.member_window_lengths_s
+                    for features in variants]
                 yield LiveSettings(cap, 0.0, LIVE_CODE_ITER, variants[0], tau, n_atoms=atoms, ensemble=True), \
                     first, members
 
