@@ -793,6 +793,10 @@ class Engine:
         except Exception:
             self.bundle, self.options, self._frame_path, self._members, self._member_paths = running
             raise
+        return self.end_all()
+
+    def end_all(self) -> list[Decision]:
+        """End every stream, as its end of stream would (one past its last seq); returns their segment ends."""
         ended = [self._end(stream, (recognizer._last_seq or 0) + 1)
                  for stream, recognizer in list(self._streams.items())]
         return [d for d in ended if d is not None]

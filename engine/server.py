@@ -169,6 +169,7 @@ class RecognitionServer:
         self._decode_errors: dict[str, int] = {}
         self._latency_sum_ms = 0.0
         self._latency_n = 0
+        self._started: float | None = None
         self._warn = RateLimitedLog(logger)
         self._pending: tuple[Any, dict[str, Any]] | None = None
         self._reloads = 0
@@ -211,6 +212,7 @@ class RecognitionServer:
                 results = stack.enter_context(self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms))
                 self.frames_address = frames.getsockopt_string(zmq.LAST_ENDPOINT)
                 self.results_address = results.getsockopt_string(zmq.LAST_ENDPOINT)
+                self._started = time.monotonic()
                 self._bound.set()
                 self._loop(frames, results)
         except BaseException as exc:  # raised to the caller; kept for serve_in_thread, whose caller reads errors
@@ -227,7 +229,7 @@ class RecognitionServer:
         while not self._stop.is_set():
             if self._pending is not None:
                 for decision in self._apply_reload():
-                    self._send_decision(results, time.monotonic(), decision)
+                    self._send_decision(results, time.monotonic(), decision, timed=False)
             wait_s = 0.0 if self._frames else min(self.poll_ms / 1000, next_expiry - now, next_health - now)
             if poller.poll(max(0, int(wait_s * 1000))):
                 self._drain(frames)
@@ -244,11 +246,24 @@ class RecognitionServer:
                     expired = self.engine.expire(now)
                     self._last_seq = {s: q for s, q in self._last_seq.items() if s in self.engine.streams}
                 for decision in expired:
-                    self._send_decision(results, now, decision)
+                    self._send_decision(results, now, decision, timed=False)
                 next_expiry = now + self._expiry_s
             if now >= next_health:
                 results.send(encode_health(HealthMessage(self.health())))
                 next_health = now + self.health_interval_s
+        self._end_on_stop(results)
+
+    def _end_on_stop(self, results: zmq.Socket) -> None:
+        """End every live stream, so no subscriber is left holding a segment the server will never end, and
+        say the final counts; the results socket's linger gives them time to leave."""
+        with self._lock:
+            ended = self.engine.end_all()
+            self._last_seq.clear()
+        now = time.monotonic()
+        for decision in ended:
+            self._send_decision(results, now, decision, timed=False)
+        results.send(encode_health(HealthMessage(self.health())))
+        logger.info("stopped: %d open segments ended", len(ended))
 
     def _apply_reload(self) -> list[Any]:
         """Take the pending model (see :meth:`reload`); returns the ended streams' decisions."""
@@ -272,8 +287,8 @@ class RecognitionServer:
             gc.collect()
             gc.freeze()
             self._reloads += 1
-        logger.info("reloaded: %d classes, layout %s; %d streams ended", len(bundle.classes), bundle.input_layout,
-                    len(ended))
+        logger.info("reloaded: %d classes, layout %s; %d open segments ended", len(bundle.classes),
+                    bundle.input_layout, len(ended))
         return ended
 
     def _drain(self, frames: zmq.Socket) -> None:
@@ -322,6 +337,7 @@ class RecognitionServer:
             published=self._published,
             queue_depth=len(self._frames),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
+            uptime_s=0.0 if self._started is None else time.monotonic() - self._started,
         )
         return counters
 
@@ -472,13 +488,16 @@ class RecognitionServer:
             self._decode_errors[reason] = self._decode_errors.get(reason, 0) + 1
         self._warn(reason, "rejected message: %s", detail)
 
-    def _send_decision(self, sock: zmq.Socket, arrival: float, decision: Any) -> None:
+    def _send_decision(self, sock: zmq.Socket, arrival: float, decision: Any, timed: bool = True) -> None:
+        """Publish ``decision``'s results; ``timed``: it answers a message that arrived at ``arrival``, whose
+        latency counts in ``latency_ms_mean`` (the ends of expiry, reload and stop answer none)."""
         latency_ms = (time.monotonic() - arrival) * 1000.0
         for message in decision.to_messages(latency_ms):
             sock.send(encode_result(message))
             self._published += 1
-        self._latency_sum_ms += latency_ms
-        self._latency_n += 1
+        if timed:
+            self._latency_sum_ms += latency_ms
+            self._latency_n += 1
 
 
 # How far behind the newest seq a frame may come and still be a late frame of the same source (out of order:

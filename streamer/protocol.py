@@ -127,7 +127,8 @@ class ResultMessage:
     label : str or None
         Recognised action, None for "no known action".
     confidence : float
-        Confidence of ``label`` (or of the rejection).
+        Confidence of the decision's best class (``scores[0]``): ``label``'s, unless the hysteresis still
+        holds an earlier label, or the decision names no action.
     scores : list of {"label": str, "score": float}
         Top classes, best first.
     window : (int, int)

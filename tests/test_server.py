@@ -201,6 +201,29 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
     assert server.engine.bundle is other and not server.errors
 
 
+def test_a_stopping_server_ends_every_open_segment_and_says_its_last_counts(bundle, context):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20)
+    with srv.serve_in_thread():
+        results = subscriber(context, srv.results_address)
+        pub = publisher(context, srv.frames_address)
+        wait_connected(pub, results, srv)
+        positions = generated_stream().positions
+        for k in range(150):
+            pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions[k], FPS)))
+            time.sleep(0.002)
+        read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150 for t, p in m))
+        held = srv.engine.streams["cam/0"].label
+        latency = srv.health()["latency_ms_mean"]
+    last = read_until(results, lambda m: any(t == "health" for t, _ in m), timeout_s=2.0)
+    assert held is not None
+    ends = [(p["event"], p["label"], p["seq"]) for t, p in last if t == "result.cam/0"]
+    assert ends == [("end", held, 150)]
+    health = [p["counters"] for t, p in last if t == "health"][-1]
+    assert health["streams"] == 0 and health["ends"] == 1 and health["uptime_s"] > 0
+    # The ends answer no frame: they leave the latency of the deciding frames as it was.
+    assert health["latency_ms_mean"] == latency
+
+
 def test_reloads_leave_no_frozen_garbage_behind(bundle, tmp_path):
     # The server freezes what it holds so that collections never walk it; the model a reload replaces
     # must not stay frozen with it, or a server reloaded now and then grows for ever.
