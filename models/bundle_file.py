@@ -143,6 +143,8 @@ def read_bundle_file(path: Path) -> tuple[dict, dict[str, np.ndarray]]:
                 meta = json.loads(str(data["metadata"]))
             except json.JSONDecodeError as exc:
                 raise BundleError(f"model bundle metadata is not JSON: {exc}", path) from exc
+            except RecursionError as exc:
+                raise BundleError("model bundle metadata nests too deep to be a bundle's", path) from exc
             if not isinstance(meta, dict) or meta.get("format") != FORMAT:
                 raise BundleError(f"not a tabow model bundle (format {meta.get('format')!r})"
                                   if isinstance(meta, dict) else "metadata is not a JSON object", path)
@@ -177,17 +179,19 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
     layout = get_layout(meta["layout"])
     m = layout.n_joints * (layout.n_joints - 1) // 2
     components, centers = a["lpp.components"], a["codebook.centers"]
-    n_words = int(meta["n_words"])
+    n_words = _count(meta, "n_words", 1)
     _expect(components.ndim == 2 and components.shape[0] == m, "lpp.components", f"({m}, d)", components.shape)
     params = meta["featurizer_params"]
     if not isinstance(params, dict):
         raise ValueError(f"featurizer_params is {params!r}; expected a JSON object")
     mapping(meta["input_layout"], layout.name)  # frames of the input layout must reach the features' layout
-    n_body, n_heading = int(params.get("body_components", 0)), int(params.get("heading_components", 0))
+    n_body, n_heading = _count(params, "body_components", 0, 0), _count(params, "heading_components", 0, 0)
     velocity, acceleration = bool(params.get("velocity")), bool(params.get("acceleration"))
     d = (components.shape[1] + n_body + n_heading) * (1 + velocity + (velocity and acceleration))
     for key in ("features.mean", "features.scale"):
         _expect(a[key].shape == (d,), key, f"({d},)", a[key].shape)
+    if not (a["features.scale"] > 0).all():
+        raise BundleError("array features.scale holds a scale that is not positive (each feature is divided by it)")
     _expect(centers.shape == (n_words, d), "codebook.centers", f"({n_words}, {d})", centers.shape)
     _expect(a["normalizer.bone_lengths"].shape == (layout.n_joints,), "normalizer.bone_lengths",
             f"({layout.n_joints},)", a["normalizer.bone_lengths"].shape)
@@ -215,7 +219,7 @@ def frame_model(meta: dict, a: dict[str, np.ndarray]) -> FrameModel:
 
 def classifier_and_library(meta: dict, a: dict[str, np.ndarray]) -> tuple[SparseCodeClassifier, Library]:
     """The sparse-code classifier and the retrieval library of validated bundle contents."""
-    n_words = int(meta["n_words"])
+    n_words = _count(meta, "n_words", 1)
     dictionary = a["classifier.dictionary"]
     _expect(dictionary.ndim == 2 and dictionary.shape[0] == 3 * n_words, "classifier.dictionary",
             f"({3 * n_words}, K)", dictionary.shape)
@@ -307,6 +311,16 @@ def _number(meta: dict, key: str, least: float, *, above: bool = False, default:
     if not (_is_number(value) and (value > least if above else value >= least)):
         raise ValueError(f"{key} is {value!r}; expected a finite number {'>' if above else '>='} {least:g}")
     return float(value)
+
+
+def _count(meta: dict, key: str, least: int, default: int | None = None) -> int:
+    """A whole number >= ``least`` of the metadata (``default`` when absent; None: required)."""
+    if key not in meta and default is not None:
+        return default
+    value = meta[key]
+    if not (_is_number(value) and float(value).is_integer() and value >= least):
+        raise ValueError(f"{key} is {value!r}; expected a whole number >= {least}")
+    return int(value)
 
 
 def _is_number(value: Any) -> bool:

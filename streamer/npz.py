@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import secrets
+import stat
 import zipfile
 from pathlib import Path
 
@@ -74,14 +75,26 @@ def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> Path:
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_name(path.name + ".npz")
-    partial = path.with_name(f".{path.name}.{secrets.token_hex(4)}.partial")
-    # os.open with mode 0o666 lets the umask decide the permissions, as numpy's own open would.
-    fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    # A link is followed, so the file it names is rewritten and the link stays.
+    target = path.resolve() if path.is_symlink() else path
+    # Shortened, so that a name near the file system's limit still has room for the marks.
+    partial = target.with_name(f".{target.name[:100]}.{secrets.token_hex(4)}.partial")
     try:
+        # An existing file keeps its permissions (a recording of people made private stays private);
+        # a new one gets mode 0o666 less the umask, as numpy's own open would.
+        mode = stat.S_IMODE(target.stat().st_mode) if target.exists() else 0o666
+        fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(fd, "wb") as file:
+            if target.exists():
+                os.fchmod(file.fileno(), mode)
             np.savez_compressed(file, **arrays)
-        os.replace(partial, path)
-    except BaseException:
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(partial, target)
+    except BaseException as exc:
         partial.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            reason = f"cannot write {path}: {exc.strerror or exc}"
+            raise (OSError(exc.errno, reason) if exc.errno else OSError(reason)) from exc
         raise
     return path

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import tempfile
 import threading
 import time
 import zipfile
@@ -28,12 +29,18 @@ from .errors import FormatError
 from .layouts import get_layout
 from .npz import open_npz, write_npz
 from .outputs import check_output_file
-from .protocol import MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage, encode
+from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage, ProtocolError, check_stream_name,
+                       encode)
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 
 log = logging.getLogger(__name__)
 
 FORMAT = "tabow-recording-1"
+# A recorded stream starts a new clip where the server would have started a new stream: a seq this far
+# behind the newest is a restarted source (the server's REORDER_FRAMES), and frames missing over more than
+# this pause (the server's default idle time) are not filled in.
+REORDER_FRAMES = 30
+RESTART_PAUSE_S = 10.0
 
 
 @dataclass
@@ -74,16 +81,44 @@ class RecordedStream:
         return FrameMessage(self.stream, int(self.seq[i]), float(self.t[i]), self.layout, self.joints[i],
                             float(self.fps[i]), self.conf[i] if self.has_conf[i] else None)
 
-    def to_clip(self) -> Clip:
-        """The stream as a Clip on its seq grid: missing (dropped) seqs become invalid all-NaN frames."""
+    def to_clips(self) -> list[Clip]:
+        """The stream as Clips on their seq grids: missing (dropped) seqs become invalid all-NaN frames.
+
+        A source that restarted under the stream's name (its seq back by more than a late frame's, or over a
+        second ahead while its clock ``t`` moved less than half that, or after a pause the server would have
+        ended the stream at) starts a new clip, as a server starts a new stream there: runs are never
+        spliced, and a renumbering is never filled in frame by frame.
+        """
         if self.n_frames == 0:
             raise ValueError(f"stream {self.stream} has no frames")
-        seqs, first = np.unique(self.seq, return_index=True)
-        n_joints = self.joints.shape[1]
-        positions = np.full((int(seqs[-1] - seqs[0]) + 1, n_joints, 3), np.nan, np.float32)
-        positions[seqs - seqs[0]] = self.joints[first]
+        return [self._grid_clip(run) for run in self.runs()]
+
+    def runs(self) -> list[np.ndarray]:
+        """The frames (indices in arrival order) of each run of the source, split where it started over (see
+        :meth:`to_clips`)."""
+        return np.split(np.arange(self.n_frames), self._restarts())
+
+    def _restarts(self) -> list[int]:
+        """Indices (arrival order) of the frames where the source started over."""
+        starts, top, top_t = [], int(self.seq[0]), float(self.t[0])
+        for i in range(1, self.n_frames):
+            seq, t = int(self.seq[i]), float(self.t[i])
+            jump, elapsed, fps = seq - top, t - top_t, float(self.fps[i])
+            # A gap of over a second whose clock moved less than half its frames' time is a renumbering.
+            restarted = jump < -REORDER_FRAMES or (jump > 0 and elapsed > RESTART_PAUSE_S) or (
+                jump > max(1.0, fps) and elapsed < 0.5 * jump / fps)
+            if restarted:
+                starts.append(i)
+            if restarted or jump > 0:
+                top, top_t = seq, t
+        return starts
+
+    def _grid_clip(self, frames: np.ndarray) -> Clip:
+        seqs, first = np.unique(self.seq[frames], return_index=True)
+        positions = np.full((int(seqs[-1] - seqs[0]) + 1, self.joints.shape[1], 3), np.nan, np.float32)
+        positions[seqs - seqs[0]] = self.joints[frames[first]]
         valid = ~np.isnan(positions).all(axis=(1, 2))
-        return Clip(positions, float(np.median(self.fps)), self.layout, source=self.stream, valid=valid)
+        return Clip(positions, float(np.median(self.fps[frames])), self.layout, source=self.stream, valid=valid)
 
 
 @dataclass
@@ -242,8 +277,25 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
                         source.counters["rejected"], dict(source.counters))
     recording = builder.build()
     if recording.streams:
-        save_recording(out_path, recording)
+        _save_or_rescue(out_path, recording)
     return recording
+
+
+def _save_or_rescue(out_path: str | Path, recording: Recording) -> None:
+    """Write ``recording``; when that fails (a full disk, a folder removed meanwhile), write it into a new
+    folder of the temporary directory instead, so a session held in memory for hours is not lost, and raise
+    the failure naming where it went."""
+    try:
+        save_recording(out_path, recording)
+    except OSError as exc:
+        try:
+            rescued = Path(tempfile.mkdtemp(prefix="tabow-record-")) / Path(out_path).name
+            save_recording(rescued, recording)
+        except OSError as again:
+            raise OSError(exc.errno, f"{exc.strerror or exc}; nor could it be kept in the temporary "
+                                     f"directory: {again.strerror or again}") from exc
+        log.error("recording kept at %s instead of %s", rescued, out_path)
+        raise OSError(exc.errno, f"{exc.strerror or exc}; what came is kept at {rescued} instead") from exc
 
 
 STOP_POLL_MS = 200
@@ -293,9 +345,15 @@ def read_recording(path: str | Path) -> Recording:
         with open_npz(path) as data:
             if "format" not in data.files or str(data["format"]) != FORMAT:
                 raise FormatError(f"not a {FORMAT} file (no or wrong 'format' entry)", path)
-            names = [str(n) for n in data["streams"]]
+            names = _typed(data, "streams", "U", 1, path).tolist()
+            unknown = sorted(set(data.files) - {"format", "streams", "order"}
+                             - {f"{k}.{key}" for k in range(len(names)) for key in _STREAM_KEYS})
+            if unknown:
+                raise FormatError(f"recording has unknown entries {unknown[:5]}", path)
             streams = [_read_stream(data, k, name, path) for k, name in enumerate(names)]
-            order = np.asarray(data["order"], np.int64).reshape(-1, 2)
+            order = _typed(data, "order", "iu", 2, path).astype(np.int64)
+            if order.shape[1:] != (2,):
+                raise FormatError(f"order has shape {order.shape}, expected (M, 2)", path)
     except FormatError:
         raise
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
@@ -304,17 +362,35 @@ def read_recording(path: str | Path) -> Recording:
     return Recording(streams, order)
 
 
+# Each stream's entries (``<k>.<key>``), their dtype kinds and dimensions.
+_STREAM_KEYS = {"layout": ("U", 0), "seq": ("iu", 1), "t": ("f", 1), "fps": ("f", 1), "joints": ("f", 3),
+                "conf": ("f", 2), "has_conf": ("b", 1), "eos_seq": ("iu", 0)}
+
+
+def _typed(data: np.lib.npyio.NpzFile, key: str, kinds: str, ndim: int, path: Path) -> np.ndarray:
+    """Entry ``key``, refused (naming it) unless of one of the dtype ``kinds`` with ``ndim`` dimensions."""
+    value = data[key]
+    if value.dtype.kind not in kinds or value.ndim != ndim:
+        raise FormatError(f"entry {key} is a {value.ndim}-d {value.dtype} array; expected {ndim}-d of dtype kind "
+                          f"{' or '.join(kinds)}", path)
+    return value
+
+
 def _read_stream(data: np.lib.npyio.NpzFile, k: int, name: str, path: Path) -> RecordedStream:
-    layout = str(data[f"{k}.layout"])
+    try:
+        check_stream_name(name)
+    except ProtocolError as exc:
+        raise FormatError(f"stream {k}: {exc.detail}", path) from None
+    a = {key: _typed(data, f"{k}.{key}", kinds, ndim, path) for key, (kinds, ndim) in _STREAM_KEYS.items()}
+    layout = str(a["layout"])
     try:
         n_joints = get_layout(layout).n_joints
     except KeyError as exc:
         raise FormatError(f"stream {name}: {exc.args[0]}", path) from None
-    eos = int(data[f"{k}.eos_seq"])
+    eos = int(a["eos_seq"])
     stream = RecordedStream(
-        name, layout, data[f"{k}.seq"].astype(np.int64), data[f"{k}.t"].astype(np.float64),
-        data[f"{k}.fps"].astype(np.float64), data[f"{k}.joints"].astype(np.float32),
-        data[f"{k}.conf"].astype(np.float32), data[f"{k}.has_conf"].astype(bool), None if eos < 0 else eos,
+        name, layout, a["seq"].astype(np.int64), a["t"].astype(np.float64), a["fps"].astype(np.float64),
+        a["joints"].astype(np.float32), a["conf"].astype(np.float32), a["has_conf"], None if eos < 0 else eos,
     )
     n = stream.n_frames
     shapes = {"t": stream.t.shape == (n,), "fps": stream.fps.shape == (n,), "has_conf": stream.has_conf.shape == (n,),
@@ -360,9 +436,10 @@ def load_recording(path: str | Path) -> list[RecordedStream]:
 
 
 def recording_clips(path: str | Path) -> list[Clip]:
-    """Each stream of a recording file that has frames, as an unlabelled clip on its seq grid
-    (:meth:`RecordedStream.to_clip`), its ``source`` ``<path>#<stream>``."""
-    return [replace(s.to_clip(), source=f"{path}#{s.stream}") for s in load_recording(path) if s.n_frames]
+    """Each stream of a recording file that has frames, as unlabelled clips on its seq grid (one per run of
+    its source, :meth:`RecordedStream.to_clips`), their ``source`` ``<path>#<stream>``."""
+    return [replace(clip, source=f"{path}#{s.stream}") for s in load_recording(path) if s.n_frames
+            for clip in s.to_clips()]
 
 
 class RecordingSource(FrameSource):

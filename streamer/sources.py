@@ -18,7 +18,7 @@ import zmq
 
 from .clip import Clip
 from .endpoints import warn_if_exposed
-from .protocol import EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
+from .protocol import MAX_COORD_M, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
 from .subscriber import arrivals, sub_socket
 
 log = logging.getLogger(__name__)
@@ -76,6 +76,10 @@ class ClipSource(FrameSource):
                  start_seq: int = 0, start_t: float = 0.0):
         if clip.n_frames == 0:
             raise ValueError(f"clip {clip.source or '?'} has no frames")
+        extent = float(np.max(np.abs(clip.positions), initial=0.0, where=np.isfinite(clip.positions)))
+        if extent > MAX_COORD_M:
+            raise ValueError(f"clip {clip.source or '?'}: coordinates reach {extent:.4g}, beyond the protocol's "
+                             f"{MAX_COORD_M:g} m (not metres: millimetres?); a server would refuse every frame")
         self.clip = clip
         self.stream = stream
         self.speed = check_speed(speed)

@@ -114,6 +114,27 @@ def test_metadata_that_is_not_json_is_named_so(saved, tmp_path, load):
 
 
 @BOTH_LOADERS
+@pytest.mark.parametrize("value", [float("inf"), 128.5, "128", 0])
+def test_a_word_count_that_is_no_whole_number_is_named(saved, tmp_path, load, value):
+    with pytest.raises(BundleError, match=f"n_words is {value!r}; expected a whole number >= 1"):
+        load(_rewrite(saved, tmp_path / "words.npz", _with_meta("n_words", value)))
+
+
+@BOTH_LOADERS
+def test_a_feature_scale_of_zero_is_named(saved, tmp_path, load):
+    path = _rewrite(saved, tmp_path / "scale.npz", lambda n, v: np.zeros_like(v) if n == "features.scale" else v)
+    with pytest.raises(BundleError, match=f"^{path}: array features.scale holds a scale that is not positive"):
+        load(path)
+
+
+@BOTH_LOADERS
+def test_metadata_nested_past_any_bundles_is_named_so(saved, tmp_path, load):
+    deep = np.str_("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(BundleError, match="metadata nests too deep"):
+        load(_rewrite(saved, tmp_path / "deep.npz", lambda n, v: deep if n == "metadata" else v))
+
+
+@BOTH_LOADERS
 def test_nan_is_refused(saved, tmp_path, load):
     def poison(name, value):
         if name == "classifier.dictionary":

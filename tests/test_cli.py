@@ -430,7 +430,7 @@ def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_th
         serve.kill()
     assert serve.returncode == 0 and "Traceback" not in err
     assert counters["reloads"] == 1 and counters["reloads_refused"] == 1
-    assert "SIGHUP reloads the model" in err and "tabow serve: reloading" in err
+    assert "SIGHUP reloads the model" in err and f"tabow serve: {model} read again (" in err
     assert f"tabow serve: {model} not reloaded, the running model stays:" in err
 
 
@@ -939,6 +939,12 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
            "lost tracking in 1, ended" in text
     assert main(["inspect", "--json", str(tmp_path / "session.npz")]) == 0
     assert json.loads(capsys.readouterr().out)["streams"][0]["dropped"] == 2
+    # A source that started over (seq back to 0) dropped nothing: its two runs are told apart.
+    restarted = dataclasses.replace(stream, seq=np.array([100, 101, 102, 103, 0, 1, 2, 3]))
+    save_recording(tmp_path / "restarted.npz", Recording([restarted], order))
+    assert main(["inspect", "--json", str(tmp_path / "restarted.npz")]) == 0
+    summary = json.loads(capsys.readouterr().out)["streams"][0]
+    assert summary["dropped"] == 0 and summary["restarts"] == 1
     save_clip(tmp_path / "empty.npz", dataclasses.replace(clip, positions=clip.positions[:0], valid=None,
                                                           frame_labels=None))
     assert main(["inspect", str(tmp_path / "empty.npz")]) == 0

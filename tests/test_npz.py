@@ -70,7 +70,9 @@ CLIP = {"positions": np.zeros((5, 20, 3), np.float32), "fps": np.float64(30.0), 
     ("layout", np.str_("kinect-v9"), "unknown layout 'kinect-v9'; known: .*kinect-v1.*"),
     ("valid", np.arange(5), "valid is a 1-d int64 array; expected a 1-d array of booleans"),
     ("frame_labels", np.arange(5), "frame_labels is a 1-d int64 array; expected a 1-d array of strings"),
-    ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN\)"),
+    ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN; .*\)"),
+    ("positions", np.full((5, 20, 3), 1e39), r"positions hold inf \(.* beyond float32's range becomes inf\)"),
+    ("fps", np.float64(5000.0), r"fps must be in \(0, 1000\], got 5000.0"),
     ("positions", np.array(["a"]), "positions is a 1-d <U1 array; expected an array of floats"),
 ])
 def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_field(tmp_path, key, value, problem):
@@ -112,3 +114,26 @@ def test_a_failed_write_leaves_the_earlier_file_and_nothing_beside_it(tmp_path):
 def test_a_name_without_the_suffix_gets_it_as_numpy_gives_it(tmp_path):
     assert write_npz(tmp_path / "take", {"x": np.arange(2)}) == tmp_path / "take.npz"
     assert [p.name for p in tmp_path.iterdir()] == ["take.npz"]
+
+
+def test_a_rewrite_keeps_the_files_permissions_and_a_link_to_it(tmp_path):
+    real = tmp_path / "sessions" / "real.npz"
+    real.parent.mkdir()
+    write_npz(real, {"x": np.arange(3)})
+    real.chmod(0o600)
+    link = tmp_path / "current.npz"
+    link.symlink_to(real)
+    write_npz(link, {"x": np.arange(4)})
+    assert link.is_symlink() and (real.stat().st_mode & 0o777) == 0o600
+    with open_npz(real) as data:
+        assert data["x"].tolist() == [0, 1, 2, 3]
+    assert sorted(p.name for p in real.parent.iterdir()) == ["real.npz"]
+
+
+def test_a_name_near_the_file_systems_limit_is_written_and_a_failed_write_names_the_file(tmp_path):
+    long = tmp_path / ("x" * 250 + ".npz")
+    assert write_npz(long, {"x": np.arange(2)}) == long
+    (tmp_path / "taken.npz").mkdir()
+    with pytest.raises(OSError, match="cannot write .*taken.npz: Is a directory"):
+        write_npz(tmp_path / "taken.npz", {"x": np.arange(2)})
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]

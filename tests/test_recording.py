@@ -20,7 +20,7 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.errors import FormatError
 from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_frame
 from tabow.streamer.publishers import FramePublisher
-from tabow.streamer.recording import RecordingSource, load_recording, read_recording, record
+from tabow.streamer.recording import RecordedStream, RecordingSource, load_recording, read_recording, record
 from tabow.streamer.sources import ClipSource
 from test_sources import msr_clip
 from zmq_capture import Capture
@@ -91,7 +91,7 @@ def test_recording_contents_and_clip_conversion(tmp_path: Path, msr_dir: Path) -
     assert stream.stream == "msr" and stream.layout == "msr-action3d"
     assert stream.n_frames == clip.n_frames - 5 and stream.eos_seq == 100 + clip.n_frames
     assert not stream.has_conf.any()
-    back = stream.to_clip()
+    (back,) = stream.to_clips()
     assert back.n_frames == clip.n_frames and back.fps == 15.0
     expected_valid = clip.valid.copy()
     expected_valid[10:15] = False
@@ -255,10 +255,34 @@ def test_a_recording_in_a_clip_folder_converts_to_one_unlabelled_clip_per_stream
     main(["convert", "clips", "--data", str(folder), "--out", str(tmp_path / "out")])
     for name, stream in (("take.cam-0.npz", "cam/0"), ("take.cam-1.npz", "cam/1")):
         clip = load_clip(tmp_path / "out" / name)
-        expected = streams[stream].to_clip()
+        (expected,) = streams[stream].to_clips()
         assert clip.layout == "coco-17" and clip.label == "" and clip.n_frames == expected.n_frames
         np.testing.assert_array_equal(clip.positions, expected.positions)
     assert (tmp_path / "out" / "wave.npz").exists()
+
+
+def _recorded(seq: list[int], t: list[float], fps: float = 30.0) -> RecordedStream:
+    n = len(seq)
+    joints = np.arange(n * 17 * 3, dtype=np.float32).reshape(n, 17, 3) / 1000
+    return RecordedStream("cam/0", "coco-17", np.asarray(seq, np.int64), np.asarray(t, np.float64),
+                          np.full(n, fps), joints, np.zeros((n, 17), np.float32), np.zeros(n, bool))
+
+
+def test_a_recorded_source_that_started_over_becomes_clips_of_its_runs_never_spliced_or_filled() -> None:
+    run = list(range(40))
+    times = [k / 30 for k in run]
+    # Dropped frames (a gap its clock agrees with) stay in the clip, invalid; a frame a little late is kept.
+    (clip,) = _recorded(run[:20] + run[25:] + [22], times[:20] + times[25:] + [times[22]]).to_clips()
+    assert clip.n_frames == 40 and clip.valid.tolist() == [k not in (20, 21, 23, 24) for k in run]
+    # Seq back to 0 with no end of stream: a restarted source, whose frames must not replace the first run's.
+    restarted = _recorded(run + run[:10], times + [2.0 + x for x in times[:10]]).to_clips()
+    assert [c.n_frames for c in restarted] == [40, 10]
+    np.testing.assert_array_equal(restarted[1].positions, _recorded(run + run[:10], times * 2).joints[40:])
+    # Seq 10^10 ahead a frame later: a renumbering, not 10^10 lost frames; a pause of a minute: a new run.
+    renumbered = _recorded(run + [10**10 + k for k in run], times + [times[-1] + (k + 1) / 30 for k in run])
+    assert [c.n_frames for c in renumbered.to_clips()] == [40, 40]
+    paused = _recorded(run + [41], times + [times[-1] + 60.0])
+    assert [c.n_frames for c in paused.to_clips()] == [40, 1]
 
 
 def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp_path: Path) -> None:
@@ -330,6 +354,21 @@ def test_a_recording_holding_a_frame_the_protocol_refuses_is_refused_naming_the_
         read_recording(path)
 
 
+@pytest.mark.parametrize("change, says", [
+    (lambda a: a.__setitem__("streams", np.array(["my cam"])), r"stream 0: stream name 'my cam' is not printable"),
+    (lambda a: a.__setitem__("streams", np.array([["s"]])), r"entry streams is a 2-d <U1 array; expected 1-d"),
+    (lambda a: a.__setitem__("order", a["order"] + 0.5), r"entry order is a 2-d float64 array; expected 2-d of "
+                                                          r"dtype kind i or u"),
+    (lambda a: a.__setitem__("0.has_conf", np.ones(6, np.int8)), r"entry 0.has_conf is a 1-d int8 array"),
+    (lambda a: a.__setitem__("0.seq", np.arange(6) + 0.5), r"entry 0.seq is a 1-d float64 array"),
+    (lambda a: a.__setitem__("0.eos_seq", np.array([5, 6])), r"entry 0.eos_seq is a 1-d int64 array; expected 0-d"),
+    (lambda a: a.__setitem__("0.notes", np.array([1])), r"recording has unknown entries \['0.notes'\]"),
+])
+def test_a_recording_entry_of_the_wrong_kind_is_refused_naming_it(tmp_path, change, says):
+    with pytest.raises(FormatError, match=f"bad.npz: {says}"):
+        read_recording(_one_stream_file(tmp_path / "bad.npz", change))
+
+
 @pytest.mark.parametrize("name, error, says", [
     ("missing/take.npz", FileNotFoundError, "no folder to write it in"),
     ("afile/take.npz", NotADirectoryError, "not a folder to write in"),
@@ -375,3 +414,18 @@ def test_replay_refuses_a_stream_name_for_a_recording_whose_streams_keep_theirs(
         replay_source(str(tmp_path / "r.npz"), speed=0, loop=False, stream="renamed")
     kept = replay_source(str(tmp_path / "r.npz"), speed=0, loop=False, stream=None)
     assert [m.stream for m in kept] == ["cam/0"] * 3
+
+
+def test_a_recording_that_cannot_be_written_where_asked_is_kept_in_the_temporary_directory(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, _save_or_rescue
+
+    stream = _recorded(list(range(5)), [k / 30 for k in range(5)])
+    order = np.stack([np.zeros(5, np.int64), np.arange(5)], axis=1)
+    # The folder went while the session was held (checked at the start, gone at the end).
+    with pytest.raises(OSError, match="cannot write .*gone/session.npz.*; what came is kept at (.*) instead") as info:
+        _save_or_rescue(tmp_path / "gone" / "session.npz", Recording([stream], order))
+    rescued = Path(str(info.value).rsplit("kept at ", 1)[1].removesuffix(" instead"))
+    (back,) = load_recording(rescued)
+    np.testing.assert_array_equal(back.joints, stream.joints)
+    rescued.unlink()
+    rescued.parent.rmdir()

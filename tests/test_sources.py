@@ -85,6 +85,9 @@ def test_a_playlist_plays_clips_at_their_own_rates_as_one_stream(msr_dir: Path) 
         PlaylistSource([slow, Clip(np.zeros((2, 17, 3)), 10.0, "coco-17")])
     with pytest.raises(ValueError, match="clip empty has no frames"):
         PlaylistSource([slow, Clip(np.zeros((0, 20, 3)), 10.0, "msr-action3d", source="empty")])
+    # A clip in millimetres would be sent frame by frame only to be refused by the server, every one of them.
+    with pytest.raises(ValueError, match=r"clip mm: coordinates reach 1500, .* \(not metres: millimetres\?\)"):
+        ClipSource(Clip(np.full((3, 20, 3), 1500.0), 10.0, "msr-action3d", source="mm"))
 
 
 def test_clip_source_rejects_bad_speed() -> None:

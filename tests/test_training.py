@@ -148,6 +148,16 @@ def test_training_on_clips_not_in_metres_says_so(caplog):
                      caplog.text)
 
 
+def test_a_clip_too_slow_for_its_windows_is_named(caplog):
+    clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
+    params = dict(n_words=8, n_components=6, window_lengths_s=(1.0,), window_hop_s=1.0, dnpdl={"max_iter": 3},
+                  n_jobs=1)
+    slow = [dataclasses.replace(clips[0], fps=1e-6, source="takes/slow.npz"), *clips[1:]]
+    train_bundle(slow, TrainConfig(**params))
+    assert f"1 of {len(clips)} clips are too slow for the 1 s window, which holds under two of their frames " \
+        "(fps wrong?): takes/slow.npz (1e-06 fps)" in caplog.text
+
+
 def test_a_stillness_threshold_of_zero_is_warned_of(caplog):
     clips = MotionGenerator(seed=1).library(n_per_class=2, n_subjects=1)
     frozen = [dataclasses.replace(c, label="statue", positions=np.repeat(c.positions[:1], c.n_frames, axis=0))

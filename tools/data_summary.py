@@ -41,8 +41,10 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the recording at ``path``; raises ``FormatError`` as replay does."""
     streams = []
     for s in read_recording(path).streams:
-        dropped = int(np.maximum(np.diff(np.sort(s.seq)) - 1, 0).sum()) if s.n_frames else 0
+        runs = [np.unique(s.seq[run]) for run in s.runs()] if s.n_frames else []
+        dropped = sum(int(seqs[-1] - seqs[0]) + 1 - len(seqs) for seqs in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
+                        "restarts": max(0, len(runs) - 1),
                         "duration_s": float(s.t.max() - s.t.min()) if s.n_frames else 0.0,
                         "fps": float(np.median(s.fps)) if s.n_frames else None, "dropped": dropped,
                         "lost_tracking_frames": int(np.isnan(s.joints).all(axis=(1, 2)).sum()),
@@ -74,5 +76,6 @@ def describe_recording(info: dict[str, Any]) -> str:
         rate = "" if s["fps"] is None else f" at {s['fps']:g} fps"
         lines.append(f"  {s['stream']}: layout {s['layout']}, {s['frames']} frames{rate} ({s['duration_s']:.1f} s), "
                      f"{s['dropped']} dropped, lost tracking in {s['lost_tracking_frames']}, "
+                     + (f"its source started over {s['restarts']} time(s), " if s["restarts"] else "")
                      + ("ended" if s["ended"] else "no end-of-stream"))
     return "\n".join(lines)

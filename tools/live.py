@@ -103,12 +103,13 @@ def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Cal
     def reload() -> None:
         try:
             bundle, options = serving_parts(args)
-        except (FormatError, ValueError, OSError) as exc:
-            print(f"tabow serve: {args.model} not reloaded, the running model stays: {exc}", file=sys.stderr)
-            server.refuse_reload(str(exc))
+        except Exception as exc:  # noqa: BLE001 - whatever a rewritten file breaks, the running model stays
+            reason = str(exc) if isinstance(exc, (FormatError, ValueError, OSError)) else f"{type(exc).__name__}: {exc}"
+            print(f"tabow serve: {args.model} not reloaded, the running model stays: {reason}", file=sys.stderr)
+            server.refuse_reload(reason)
             return
-        print(f"tabow serve: reloading {args.model} ({len(bundle.classes)} classes); every stream starts afresh",
-              file=sys.stderr)
+        print(f"tabow serve: {args.model} read again ({len(bundle.classes)} classes); every stream starts afresh "
+              "once the server takes it", file=sys.stderr)
         server.reload(bundle, **options)
 
     previous = signal.signal(signal.SIGHUP, lambda *_: threading.Thread(target=reload, daemon=True).start())

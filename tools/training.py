@@ -368,6 +368,13 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         log.warning("%d of %d clips' bodies span over %g (the median frame's largest extent): not metres, as clips "
                     "are (millimetres or centimetres?): %s%s", large.size, len(clips), MAX_BODY_EXTENT_M, named,
                     f" and {large.size - 3} more" if large.size > 3 else "")
+    shortest_s = min(config.window_lengths_s)
+    slow = [c for c in clips if round(c.fps * shortest_s) < 2]
+    if slow:
+        log.warning("%d of %d clips are too slow for the %g s window, which holds under two of their frames "
+                    "(fps wrong?): %s%s", len(slow), len(clips), shortest_s,
+                    ", ".join(f"{c.source or c.label} ({c.fps:g} fps)" for c in slow[:3]),
+                    f" and {len(slow) - 3} more" if len(slow) > 3 else "")
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
         log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
