@@ -201,7 +201,7 @@ class StreamRecognizer:
         Trained models (per-frame arrays, classifier, library, adjacency,
         window_lengths_s, null and stillness thresholds, null classes).
     window_lengths_s : tuple of float, optional
-        Window lengths in seconds; default the bundle's.
+        Window lengths in seconds, of this recognizer and its ``members`` alike; default each bundle's own.
     hop : int, optional
         Frames between decisions; default the slower of ``decision_rate_hz`` and
         every frame at the stream's current frame rate.  Decisions fall on frames

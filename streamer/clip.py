@@ -13,7 +13,6 @@ import numpy as np
 from .errors import FormatError
 from .layouts import convert, get_layout
 from .npz import open_npz, write_npz
-from .protocol import MAX_FPS
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
 OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
@@ -53,8 +52,7 @@ class Clip:
     frame_labels: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        with np.errstate(over="ignore"):  # a value beyond float32's range is refused below, as inf
-            self.positions = np.ascontiguousarray(self.positions, dtype=np.float32)
+        self.positions = np.ascontiguousarray(self.positions, dtype=np.float32)
         layout = get_layout(self.layout)
         if self.positions.ndim != 3 or self.positions.shape[1:] != (layout.n_joints, 3):
             raise ValueError(
@@ -62,12 +60,8 @@ class Clip:
                 f"layout {self.layout} ({layout.n_joints} joints): expected (T, {layout.n_joints}, 3)"
             )
         self.fps = float(self.fps)
-        # The wire protocol's range: a clip any faster could not be streamed.
-        if not (np.isfinite(self.fps) and 0 < self.fps <= MAX_FPS):
-            raise ValueError(f"clip {self.source or '?'}: fps must be in (0, {MAX_FPS:g}], got {self.fps}")
-        if np.isinf(self.positions).any():
-            raise ValueError(f"clip {self.source or '?'}: positions hold inf (a lost joint is NaN; a float64 value "
-                             "beyond float32's range becomes inf)")
+        if not np.isfinite(self.fps) or self.fps <= 0:
+            raise ValueError(f"clip {self.source or '?'}: fps must be positive, got {self.fps}")
         n = len(self.positions)
         if self.valid is not None:
             self.valid = np.asarray(self.valid, dtype=bool)
@@ -160,7 +154,11 @@ def load_clip(path: str | Path) -> Clip:
     except (OSError, ValueError, zipfile.BadZipFile, zlib.error, EOFError) as exc:
         raise FormatError(f"not a readable clip file ({exc})", path) from exc
     try:
-        positions = _field(fields, "positions", "f", None, "an array of floats")
+        with np.errstate(over="ignore"):  # refused below: a float64 beyond float32's range
+            positions = _field(fields, "positions", "f", None, "an array of floats").astype(np.float32)
+        if np.isinf(positions).any():
+            raise ValueError("positions hold inf (a lost joint is NaN; a float64 value beyond float32's range "
+                             "becomes inf)")
         return Clip(
             positions=positions,
             fps=float(_field(fields, "fps", "fiu", 0, "a number")),

@@ -338,7 +338,8 @@ def load_cmu_mocap6(root: str | Path, asf: str | Path | None = None, *, cache: b
 
 def load_clip_folder(root: str | Path) -> list[Clip]:
     """Every project ``.npz`` clip under ``root``, recursively, in path order; a recording (``tabow record``'s)
-    gives one unlabelled clip per stream (:func:`~tabow.streamer.recording.recording_clips`)."""
+    gives one unlabelled clip per stream, or per run of a source that started over
+    (:func:`~tabow.streamer.recording.recording_clips`)."""
     from .recording import recording_clips
 
     clips = []

@@ -36,9 +36,9 @@ from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
 log = logging.getLogger(__name__)
 
 FORMAT = "tabow-recording-1"
-# A recorded stream starts a new clip where the server would have started a new stream: a seq this far
-# behind the newest is a restarted source (the server's REORDER_FRAMES), and frames missing over more than
-# this pause (the server's default idle time) are not filled in.
+# A recorded stream starts a new clip about where a server starts a new stream: a seq this far behind the
+# newest is a restarted source (the server's REORDER_FRAMES), and frames missing over more than this pause
+# (its default idle time) are not filled in.
 REORDER_FRAMES = 30
 RESTART_PAUSE_S = 10.0
 
@@ -84,10 +84,12 @@ class RecordedStream:
     def to_clips(self) -> list[Clip]:
         """The stream as Clips on their seq grids: missing (dropped) seqs become invalid all-NaN frames.
 
-        A source that restarted under the stream's name (its seq back by more than a late frame's, or over a
-        second ahead while its clock ``t`` moved less than half that, or after a pause the server would have
-        ended the stream at) starts a new clip, as a server starts a new stream there: runs are never
-        spliced, and a renumbering is never filled in frame by frame.
+        A source that started over under the stream's name starts a new clip, so its runs are not spliced
+        and a renumbering is not filled in frame by frame: its seq back by more than 30 (as the server tells
+        a restart from late frames, which a restart within 30 seqs of the old run passes for), or over a
+        second ahead while its clock ``t`` moved less than half that time (the server waits for its longest
+        window's worth, which a recording does not know), or a pause in ``t`` over 10 s (the server's
+        default idle time).
         """
         if self.n_frames == 0:
             raise ValueError(f"stream {self.stream} has no frames")

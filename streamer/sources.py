@@ -18,7 +18,8 @@ import zmq
 
 from .clip import Clip
 from .endpoints import warn_if_exposed
-from .protocol import MAX_COORD_M, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode, encode
+from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode,
+                       encode)
 from .subscriber import arrivals, sub_socket
 
 log = logging.getLogger(__name__)
@@ -51,6 +52,18 @@ def check_speed(speed: float) -> float:
     return speed
 
 
+def check_streamable(clip: Clip) -> None:
+    """Refuse (ValueError naming it) a clip whose frames the wire protocol would refuse, every one of them:
+    faster than its highest frame rate, or not in metres (coordinates beyond its 100 m)."""
+    if clip.fps > MAX_FPS:
+        raise ValueError(f"clip {clip.source or '?'}: {clip.fps:g} fps, above the protocol's {MAX_FPS:g}; a server "
+                         "would refuse every frame")
+    extent = float(np.max(np.abs(clip.positions), initial=0.0, where=np.isfinite(clip.positions)))
+    if extent > MAX_COORD_M:
+        raise ValueError(f"clip {clip.source or '?'}: coordinates reach {extent:.4g}, beyond the protocol's "
+                         f"{MAX_COORD_M:g} m (not metres: millimetres?); a server would refuse every frame")
+
+
 class ClipSource(FrameSource):
     """Replay a :class:`Clip` as one stream.
 
@@ -76,10 +89,6 @@ class ClipSource(FrameSource):
                  start_seq: int = 0, start_t: float = 0.0):
         if clip.n_frames == 0:
             raise ValueError(f"clip {clip.source or '?'} has no frames")
-        extent = float(np.max(np.abs(clip.positions), initial=0.0, where=np.isfinite(clip.positions)))
-        if extent > MAX_COORD_M:
-            raise ValueError(f"clip {clip.source or '?'}: coordinates reach {extent:.4g}, beyond the protocol's "
-                             f"{MAX_COORD_M:g} m (not metres: millimetres?); a server would refuse every frame")
         self.clip = clip
         self.stream = stream
         self.speed = check_speed(speed)

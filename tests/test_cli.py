@@ -1063,6 +1063,9 @@ def test_replay_plays_a_folder_of_clips_back_to_back_as_one_stream(tmp_path):
     save_clip(tmp_path / "empty.npz", dataclasses.replace(clips[0], positions=clips[0].positions[:0], valid=None))
     with pytest.raises(SystemExit, match="tabow replay: clip .*empty.npz has no frames"):
         replay_source(str(tmp_path / "empty.npz"), 0.0, False, "lib")
+    save_clip(tmp_path / "mm.npz", dataclasses.replace(clips[0], positions=clips[0].positions * 1000))
+    with pytest.raises(SystemExit, match="tabow replay: clip .*mm.npz: coordinates reach .* millimetres"):
+        replay_source(str(tmp_path / "mm.npz"), 0.0, False, "lib")
     model.rename(folder / "model.npz")
     with pytest.raises(FormatError, match="model.npz: a model bundle, not a clip or recording; a clip folder holds"):
         replay_source(str(folder), 0.0, False, "lib")

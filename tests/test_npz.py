@@ -72,7 +72,6 @@ CLIP = {"positions": np.zeros((5, 20, 3), np.float32), "fps": np.float64(30.0), 
     ("frame_labels", np.arange(5), "frame_labels is a 1-d int64 array; expected a 1-d array of strings"),
     ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN; .*\)"),
     ("positions", np.full((5, 20, 3), 1e39), r"positions hold inf \(.* beyond float32's range becomes inf\)"),
-    ("fps", np.float64(5000.0), r"fps must be in \(0, 1000\], got 5000.0"),
     ("positions", np.array(["a"]), "positions is a 1-d <U1 array; expected an array of floats"),
 ])
 def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_field(tmp_path, key, value, problem):
@@ -130,10 +129,34 @@ def test_a_rewrite_keeps_the_files_permissions_and_a_link_to_it(tmp_path):
     assert sorted(p.name for p in real.parent.iterdir()) == ["real.npz"]
 
 
-def test_a_name_near_the_file_systems_limit_is_written_and_a_failed_write_names_the_file(tmp_path):
-    long = tmp_path / ("x" * 250 + ".npz")
-    assert write_npz(long, {"x": np.arange(2)}) == long
+@pytest.mark.parametrize("name", ["x" * 250 + ".npz", "動" * 80 + ".npz"])  # 254 and 244 bytes
+def test_a_name_near_the_file_systems_limit_is_written(tmp_path, name):
+    assert write_npz(tmp_path / name, {"x": np.arange(2)}) == tmp_path / name
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+def test_a_failed_write_names_the_file_it_was_asked_for(tmp_path):
     (tmp_path / "taken.npz").mkdir()
     with pytest.raises(OSError, match="cannot write .*taken.npz: Is a directory"):
         write_npz(tmp_path / "taken.npz", {"x": np.arange(2)})
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(NotADirectoryError, match="cannot write .*afile/take.npz: Not a directory"):
+        write_npz(tmp_path / "afile" / "take.npz", {"x": np.arange(2)})
+    (tmp_path / "a.npz").symlink_to(tmp_path / "b.npz")
+    (tmp_path / "b.npz").symlink_to(tmp_path / "a.npz")
+    with pytest.raises(OSError, match="cannot write .*a.npz: a loop of symbolic links"):
+        write_npz(tmp_path / "a.npz", {"x": np.arange(2)})
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".partial")]
+
+
+def test_a_file_system_that_cannot_sync_still_gets_the_file(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    def unsupported(fd):
+        raise OSError(errno.EINVAL, "Invalid argument")
+
+    monkeypatch.setattr(os, "fsync", unsupported)
+    write_npz(tmp_path / "clip.npz", {"x": np.arange(3)})
+    with open_npz(tmp_path / "clip.npz") as data:
+        assert data["x"].tolist() == [0, 1, 2]

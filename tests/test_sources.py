@@ -11,7 +11,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode, encode_frame
-from tabow.streamer.sources import ClipSource, GeneratedSource, PlaylistSource, ZmqFrameSource
+from tabow.streamer.sources import ClipSource, GeneratedSource, PlaylistSource, ZmqFrameSource, check_streamable
 
 
 def msr_clip(msr_dir: Path, name: str = "a20_s02_e03_skeleton3D.txt") -> Clip:
@@ -85,9 +85,15 @@ def test_a_playlist_plays_clips_at_their_own_rates_as_one_stream(msr_dir: Path) 
         PlaylistSource([slow, Clip(np.zeros((2, 17, 3)), 10.0, "coco-17")])
     with pytest.raises(ValueError, match="clip empty has no frames"):
         PlaylistSource([slow, Clip(np.zeros((0, 20, 3)), 10.0, "msr-action3d", source="empty")])
-    # A clip in millimetres would be sent frame by frame only to be refused by the server, every one of them.
+    # A clip in millimetres, or faster than the protocol carries, would be sent frame by frame only for a server
+    # to refuse every one; offline (an evaluation's replay) it plays.
+    millimetres = Clip(np.full((3, 20, 3), 1500.0), 10.0, "msr-action3d", source="mm")
     with pytest.raises(ValueError, match=r"clip mm: coordinates reach 1500, .* \(not metres: millimetres\?\)"):
-        ClipSource(Clip(np.full((3, 20, 3), 1500.0), 10.0, "msr-action3d", source="mm"))
+        check_streamable(millimetres)
+    with pytest.raises(ValueError, match=r"clip fast: 2000 fps, above the protocol's 1000"):
+        check_streamable(Clip(np.zeros((3, 20, 3)), 2000.0, "msr-action3d", source="fast"))
+    assert len(list(ClipSource(millimetres))) == 4
+    check_streamable(slow)
 
 
 def test_clip_source_rejects_bad_speed() -> None:

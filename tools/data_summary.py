@@ -41,11 +41,13 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the recording at ``path``; raises ``FormatError`` as replay does."""
     streams = []
     for s in read_recording(path).streams:
-        runs = [np.unique(s.seq[run]) for run in s.runs()] if s.n_frames else []
-        dropped = sum(int(seqs[-1] - seqs[0]) + 1 - len(seqs) for seqs in runs)
+        runs = s.runs() if s.n_frames else []
+        seqs = [np.unique(s.seq[run]) for run in runs]
+        dropped = sum(int(q[-1] - q[0]) + 1 - len(q) for q in seqs)
+        # Per run: a source that started over may have started its clock over too.
+        duration = sum(float(s.t[run].max() - s.t[run].min()) for run in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
-                        "restarts": max(0, len(runs) - 1),
-                        "duration_s": float(s.t.max() - s.t.min()) if s.n_frames else 0.0,
+                        "restarts": max(0, len(runs) - 1), "duration_s": duration,
                         "fps": float(np.median(s.fps)) if s.n_frames else None, "dropped": dropped,
                         "lost_tracking_frames": int(np.isnan(s.joints).all(axis=(1, 2)).sum()),
                         "ended": s.eos_seq is not None})

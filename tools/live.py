@@ -203,9 +203,10 @@ def replay_source(source: str, speed: float, loop: bool, stream: str | None, up:
 
 def _clip_source(clip, stream: str, speed: float, loop: bool):
     """``ClipSource`` of one clip, or the command's exit naming what it cannot play (a clip of no frames)."""
-    from tabow.streamer.sources import ClipSource
+    from tabow.streamer.sources import ClipSource, check_streamable
 
     try:
+        check_streamable(clip)
         return ClipSource(clip, stream, speed, loop)
     except ValueError as exc:
         raise SystemExit(f"tabow replay: {exc}") from None
@@ -215,12 +216,14 @@ def folder_playlist(folder: Path, stream: str, speed: float, loop: bool):
     """The project's clips and recordings under ``folder``, in path order, played one after another as one
     stream, each at its own frame rate."""
     from tabow.streamer.datasets import load_clip_folder
-    from tabow.streamer.sources import PlaylistSource
+    from tabow.streamer.sources import PlaylistSource, check_streamable
 
     clips = load_clip_folder(folder)
     if not clips:
         raise SystemExit(f"tabow replay: {folder} holds no .npz clip or recording (tabow convert writes them)")
     try:
+        for clip in clips:
+            check_streamable(clip)
         return PlaylistSource(clips, stream, speed, loop)
     except ValueError as exc:
         raise SystemExit(f"tabow replay: {folder}: {exc}") from None

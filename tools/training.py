@@ -316,6 +316,17 @@ class _Trained:
 LEFT_OUT_WARNING = 0.01
 
 
+def _warn_of_slow_clips(clips: Sequence[Clip], shortest_s: float) -> None:
+    """Name the clips whose frame rate leaves the shortest window under two frames (an fps off by a factor,
+    which would shape the codebook, thresholds and windows without a word)."""
+    slow = [c for c in clips if round(c.fps * shortest_s) < 2]
+    if slow:
+        log.warning("%d of %d clips are too slow for the %g s window, which holds under two of their frames "
+                    "(fps wrong?): %s%s", len(slow), len(clips), shortest_s,
+                    ", ".join(f"{c.source or c.label} ({c.fps:g} fps)" for c in slow[:3]),
+                    f" and {len(slow) - 3} more" if len(slow) > 3 else "")
+
+
 def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
     """Each clip's median over its usable frames of a frame's largest extent along an axis (m in metres)."""
     return np.array([np.median(np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1)) for c in clips])
@@ -368,13 +379,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         log.warning("%d of %d clips' bodies span over %g (the median frame's largest extent): not metres, as clips "
                     "are (millimetres or centimetres?): %s%s", large.size, len(clips), MAX_BODY_EXTENT_M, named,
                     f" and {large.size - 3} more" if large.size > 3 else "")
-    shortest_s = min(config.window_lengths_s)
-    slow = [c for c in clips if round(c.fps * shortest_s) < 2]
-    if slow:
-        log.warning("%d of %d clips are too slow for the %g s window, which holds under two of their frames "
-                    "(fps wrong?): %s%s", len(slow), len(clips), shortest_s,
-                    ", ".join(f"{c.source or c.label} ({c.fps:g} fps)" for c in slow[:3]),
-                    f" and {len(slow) - 3} more" if len(slow) > 3 else "")
+    _warn_of_slow_clips(clips, min(config.window_lengths_s))
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
         log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
