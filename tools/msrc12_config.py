@@ -144,7 +144,8 @@ class Msrc12Config(StreamEvalConfig):
         Further window lengths for the ensemble candidates: each frame-feature variant is also trained with
         windows of each of these lengths alone, and those bundles join the ensemble as members coding windows
         of their own length (a multi-scale ensemble; the lead bundle keeps the 1 s windows, stillness and
-        neighbours).  Default none.
+        neighbours).  Default none: with 1.25 the 20 rotated development persons read F1 0.859 against 0.855,
+        but the whole protocol's folds 1 and 2 read 0.864 / 0.792 against 0.869 / 0.807 (commit ``15dfe38``).
     dev_persons : tuple of int
         The development persons among the training persons (empty: the last fifth of them).
     dev_rotation : bool
