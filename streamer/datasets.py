@@ -343,7 +343,8 @@ def load_clip_folder(root: str | Path) -> list[Clip]:
     from .recording import recording_clips
 
     clips = []
-    for path in sorted(Path(root).rglob("*.npz")):
+    # Whatever the suffix's case (a file copied from another system may say .NPZ).
+    for path in sorted(p for p in Path(root).rglob("*") if p.suffix.lower() == ".npz" and p.is_file()):
         kind = npz_kind(path)
         if kind in ("model", "other"):
             raise FormatError(f"{KIND_NAMES[kind]}, not a clip or recording; a clip folder holds only those", path)

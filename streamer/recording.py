@@ -498,7 +498,12 @@ class RecordingSource(FrameSource):
             return
         interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
         duration = max(s.t[-1] for s in streams) - min(s.t[0] for s in streams) + interval
-        seq_span = {s.stream: int(s.seq.max()) - int(s.seq.min()) + 1 for s in streams}
+        # Per name, over every recorded stream of it (a person back in view), so laps never overlap.
+        lows, highs = {}, {}
+        for s in streams:
+            lows[s.stream] = min(lows.get(s.stream, s.seq.min()), s.seq.min())
+            highs[s.stream] = max(highs.get(s.stream, s.seq.max()), s.seq.max())
+        seq_span = {name: int(highs[name]) - int(lows[name]) + 1 for name in lows}
         for lap in itertools.count():
             for s, i in recording.order:
                 msg = recording.message(int(s), int(i))

@@ -185,6 +185,9 @@ def test_clip_folder_and_registry(tmp_path):
     save_clip(tmp_path / "a" / "b" / "two.npz", Clip(positions, 30.0, "kinect-v1", label="kick"))
     clips = DATASETS["clips"](tmp_path)
     assert [c.label for c in clips] == ["kick", "wave"]  # path order: a/b/two before a/one
+    # A file copied from a system that spells the suffix in capitals is a clip all the same.
+    (tmp_path / "a" / "one.npz").rename(tmp_path / "a" / "ONE.NPZ")
+    assert [c.label for c in DATASETS["clips"](tmp_path)] == ["wave", "kick"]
     assert set(DATASETS) == {"hdm05", "msr-action3d", "msrc12", "cmu-mocap6", "clips", "c3d"}
 
 

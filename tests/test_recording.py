@@ -308,6 +308,20 @@ def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp
     assert all(b > a for a, b in zip(times, times[1:]))
 
 
+def test_laps_of_a_stream_name_that_recurs_never_overlap(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, save_recording
+
+    # A person in view, gone (end of stream), back under the same name with a source counting afresh.
+    first = dataclasses.replace(_recorded(list(range(10)), [k / 30 for k in range(10)]), eos_seq=10)
+    back = _recorded(list(range(5)), [1.0 + k / 30 for k in range(5)])
+    order = np.array([(0, k) for k in range(11)] + [(1, k) for k in range(5)], np.int64)
+    save_recording(tmp_path / "back.npz", Recording([first, back], order))
+    looped = list(itertools.islice(RecordingSource(tmp_path / "back.npz", speed=0, loop=True), 3 * 15))
+    laps = [[m.seq for m in looped[15 * k:15 * (k + 1)]] for k in range(3)]
+    assert laps[0] == list(range(10)) + list(range(5))
+    assert max(laps[0]) < min(laps[1]) and max(laps[1]) < min(laps[2])
+
+
 def test_bad_recording_files_raise_format_error(tmp_path: Path) -> None:
     not_npz = tmp_path / "x.npz"
     not_npz.write_bytes(b"hello")

@@ -180,7 +180,7 @@ def replay_source(source: str, speed: float, loop: bool, stream: str | None, up:
         raise SystemExit(f"tabow replay: {path} does not exist")
     if path.is_dir():
         return folder_playlist(path, stream, speed, loop)
-    if path.suffix == ".npz":
+    if path.suffix.lower() == ".npz":
         kind = npz_kind(path)
         if kind == "model":
             raise SystemExit(f"tabow replay: {path} is a model bundle, not a clip or recording (tabow serve --model "
