@@ -53,14 +53,19 @@ class Publisher:
     secure : callable, optional
         Called with the socket before its first bind or connect, e.g. a
         :class:`~tabow.engine.curve.ClientKeys`' ``secure`` to feed a CURVE server.
+    immediate : bool
+        Queue messages only for peers connected now (``ZMQ_IMMEDIATE``): a live
+        source's frames are dropped while its server is away (restarting, say),
+        instead of reaching the next server seconds late, all at once.
     """
 
     def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
                  context: zmq.Context | None = None, stall_ms: int = 2000,
-                 secure: Callable[[zmq.Socket], None] | None = None):
+                 secure: Callable[[zmq.Socket], None] | None = None, immediate: bool = False):
         self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
         if secure is not None:
             secure(self._socket)
+        self._socket.setsockopt(zmq.IMMEDIATE, int(immediate))
         self._socket.setsockopt(zmq.LINGER, linger_ms)
         self._socket.setsockopt(zmq.SNDHWM, sndhwm)
         # Pass every subscription up, not only the first per topic, so each subscriber is seen.
@@ -142,7 +147,7 @@ class FramePublisher(Publisher):
 
     def replay(self, source: Iterable[Message], speed: float | None = None,
                clock: Callable[[], float] = time.monotonic, sleep: Callable[[float], None] = time.sleep,
-               stop: threading.Event | None = None) -> int:
+               stop: threading.Event | None = None, wait_when_full: bool | None = None) -> int:
         """Send a source's messages paced by their capture times, until the source ends or ``stop`` is set.
 
         Parameters
@@ -159,6 +164,10 @@ class FramePublisher(Publisher):
             Set (from a signal handler or another thread) to stop early: each stream sent a frame and not
             yet its end gets an end-of-stream then, so that a server ends it at once instead of when it
             idles out.  While pacing, replay waits on it instead of calling ``sleep``.
+        wait_when_full : bool, optional
+            At a subscriber's high-water mark, wait (up to ``stall_ms`` a message) rather than drop; default
+            only unpaced (``speed`` 0), so a replay as fast as possible loses nothing.  A live source, paced by
+            its sensor, passes False: it must never stall for a server that is not taking frames.
 
         Returns
         -------
@@ -169,7 +178,7 @@ class FramePublisher(Publisher):
         speed = float(getattr(source, "speed", 1.0) if speed is None else speed)
         if speed < 0:
             raise ValueError(f"speed must be >= 0, got {speed}")
-        self.wait_at_high_water_mark(speed == 0)
+        self.wait_at_high_water_mark(speed == 0 if wait_when_full is None else wait_when_full)
         start = clock()
         first_t: float | None = None
         sent_before = self.sent

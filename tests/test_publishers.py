@@ -173,3 +173,43 @@ def test_an_unpaced_replay_waits_for_a_slow_subscriber_instead_of_dropping() -> 
         sub.close(linger=0)
     assert sent == clip.n_frames + 1 and pub.dropped == 0
     assert seqs == list(range(clip.n_frames))
+
+
+def _free_port() -> int:
+    with zmq.Context() as context, context.socket(zmq.SUB) as probe:
+        return probe.bind_to_random_port("tcp://127.0.0.1")
+
+
+@pytest.mark.parametrize("immediate", [False, True])
+def test_a_live_publisher_keeps_no_frame_for_a_server_that_was_away(immediate: bool) -> None:
+    # A camera sends while its server restarts: queued, those frames reach the next server late and at once.
+    endpoint = f"tcp://127.0.0.1:{_free_port()}"
+    probe = FrameMessage("probe", 0, 0.0, "kinect-v1", np.zeros((20, 3), np.float32), 30.0)
+
+    def frames(n: int, start: int):
+        return [m for m in ClipSource(_clip(n), stream="cam", speed=0, start_seq=start) if isinstance(m, FrameMessage)]
+
+    def server(context: zmq.Context, pub: FramePublisher) -> tuple[zmq.Socket, list]:
+        """A bound SUB, once a probe has reached it; what came before the probe."""
+        sub = context.socket(zmq.SUB)
+        sub.setsockopt(zmq.LINGER, 0)
+        sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+        sub.bind(endpoint)
+        came = []
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            pub.publish(probe)
+            while sub.poll(20):
+                msg = decode(sub.recv())
+                if msg.stream == "probe":
+                    return sub, came
+                came.append(msg.seq)
+        raise AssertionError("the publisher never reached the server")
+
+    with zmq.Context() as context, FramePublisher(endpoint, linger_ms=0, immediate=immediate) as pub:
+        server(context, pub)[0].close()
+        time.sleep(0.3)  # the server is gone; the camera goes on
+        pub.replay(frames(50, 0), speed=0, wait_when_full=False)
+        sub, stale = server(context, pub)
+        sub.close()
+    assert stale == ([] if immediate else list(range(50)))

@@ -451,9 +451,10 @@ def cmd_camera(args: argparse.Namespace) -> int:
     # raises what Ctrl-C raises.
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
-        with source, FramePublisher(args.to, secure=secure) as publisher:
+        # Live frames: none waits for a server that is not taking them, and none is kept for a later one.
+        with source, FramePublisher(args.to, secure=secure, immediate=True) as publisher:
             try:
-                publisher.replay(source, speed=0)
+                publisher.replay(source, speed=0, wait_when_full=False)
             except KeyboardInterrupt:
                 for end in source.unended():
                     publisher.publish(end)
