@@ -160,3 +160,17 @@ def test_a_file_system_that_cannot_sync_still_gets_the_file(tmp_path, monkeypatc
     write_npz(tmp_path / "clip.npz", {"x": np.arange(3)})
     with open_npz(tmp_path / "clip.npz") as data:
         assert data["x"].tolist() == [0, 1, 2]
+
+
+def test_a_report_replaced_half_way_leaves_the_one_before(tmp_path):
+    from tabow.streamer.file_writes import replace_file, replace_text
+
+    report = replace_text(tmp_path / "eval.json", '{"f1": 0.839}')
+
+    def dies_half_way(file):
+        file.write(b'{"f1": 0.8')
+        raise KeyboardInterrupt  # the evaluation stopped while its report was being written
+
+    with pytest.raises(KeyboardInterrupt):
+        replace_file(report, dies_half_way)
+    assert report.read_text() == '{"f1": 0.839}' and [p.name for p in tmp_path.iterdir()] == ["eval.json"]

@@ -35,6 +35,7 @@ import zmq
 
 from tabow.engine.limits import ServerLimits
 from tabow.streamer.clip import Clip, back_to_back
+from tabow.streamer.file_writes import replace_text
 
 from . import arguments, faults, stress
 
@@ -761,8 +762,7 @@ def run(args: argparse.Namespace) -> int:
         results["peers"] = {"skipped": PEERS_MISSING}
     print(markdown(results))
     if args.bench_json:
-        with open(args.bench_json, "w", encoding="utf-8") as f:
-            json.dump(_finite(results), f, indent=2)
+        replace_text(args.bench_json, json.dumps(_finite(results), indent=2))
     return 0
 
 

@@ -41,6 +41,7 @@ import zmq
 
 from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
 from tabow.streamer.clip import Clip
+from tabow.streamer.file_writes import replace_text
 from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage
 from tabow.streamer.subscriber import ResultSubscriber
 
@@ -572,8 +573,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
     report["conditions"]["model"] = args.model or "a small model trained on generated motion (not saved)"
     print(markdown(report))
     if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(report, f, indent=2)
+        replace_text(args.json, json.dumps(report, indent=2))
     return 0 if all(r["stale"] == 0 and r["first_correct_s"] is not None for r in report["scenarios"]) else 1
 
 

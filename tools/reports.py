@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from tabow.streamer.file_writes import replace_text
+
 from .evaluation import MethodRun
 
 
@@ -37,7 +39,7 @@ def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
 def write_json(path: str | Path, dataset: str, protocol: str, rows: list[dict], config: dict) -> None:
     """The evaluation JSON: dataset, protocol, config and result rows."""
     payload = {"dataset": dataset, "protocol": protocol, "config": config, "results": rows}
-    Path(path).write_text(json.dumps(payload, indent=2, default=_jsonable))
+    replace_text(path, json.dumps(payload, indent=2, default=_jsonable))
 
 
 def _jsonable(value):

@@ -1,0 +1,88 @@
+"""Files replaced whole: written beside their path and renamed over it."""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import os
+import secrets
+import stat
+from collections.abc import Callable
+from pathlib import Path
+from typing import BinaryIO
+
+
+def replace_file(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
+    """Write ``path`` with ``write(file)``, the file appearing whole or not at all; returns ``path``.
+
+    The file is written beside ``path`` and renamed over it, so a reader never meets a half-written
+    file: a server reloading its model (SIGHUP) while ``tabow train --out`` rewrites it, or a reader still
+    holding the old file open, which keeps reading the old one.  A failed write leaves any earlier file and
+    raises ``OSError`` naming ``path``.  A file rewritten keeps its permissions (and its owner and group
+    where the writer may set them): a recording of people made private stays private.  A symbolic link is
+    followed, so the file it names is rewritten and the link stays; a hard link is not kept.
+    """
+    path = Path(path)
+    partial = None
+    try:
+        target = _link_target(path)
+        partial = _partial_name(target)
+        fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 less the umask, as open's
+        with os.fdopen(fd, "wb") as file:
+            if target.exists():
+                _keep_access(file.fileno(), target.stat())
+            write(file)
+            file.flush()
+            _sync(file.fileno())
+        os.replace(partial, target)
+    except BaseException as exc:
+        if partial is not None:
+            with contextlib.suppress(OSError):
+                partial.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            reason = f"cannot write {path}: {exc.strerror or exc}"
+            raise (OSError(exc.errno, reason) if exc.errno else OSError(reason)) from exc
+        raise
+    return path
+
+
+def replace_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` whole or not at all (:func:`replace_file`): a report an evaluation
+    took an hour for is never left half-written."""
+    return replace_file(path, lambda file: file.write(text.encode("utf-8")))
+
+
+def _link_target(path: Path) -> Path:
+    """The file a symbolic link names (``path`` itself when it is none)."""
+    if not path.is_symlink():
+        return path
+    try:
+        return path.resolve()
+    except RuntimeError as exc:  # Python 3.11 raises this on a loop of links
+        raise OSError(errno.ELOOP, "a loop of symbolic links") from exc
+
+
+def _partial_name(target: Path) -> Path:
+    """Where ``target`` is written before it is renamed: hidden, unique and within the 255 bytes a name may take
+    (a name near that limit is cut, in whole characters)."""
+    stem = target.name.encode()[:200].decode(errors="ignore")
+    return target.with_name(f".{stem}.{secrets.token_hex(4)}.partial")
+
+
+def _keep_access(fd: int, before: os.stat_result) -> None:
+    os.fchmod(fd, stat.S_IMODE(before.st_mode))
+    # Only a privileged writer may give the file back to its owner; the group (a server's) is worth a try.
+    for uid in (before.st_uid, -1):
+        with contextlib.suppress(PermissionError):
+            os.fchown(fd, uid, before.st_gid)
+            return
+
+
+def _sync(fd: int) -> None:
+    """Flush the file to the disk before it replaces the old one; file systems that cannot (some network and
+    FUSE mounts) keep what they have."""
+    try:
+        os.fsync(fd)
+    except OSError as exc:
+        if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
+            raise
