@@ -275,6 +275,10 @@ class StreamRecognizer:
     end_actions : collection of str
         Labels whose ``action`` event comes with the end of their segment instead of at
         their confidence peaks (see ``HysteresisSmoother``).
+    warned : set, optional
+        Kinds of problem (an unmappable layout, a clock standing still) already warned of, shared among an
+        engine's streams: a problem every passer-by of a camera brings is a WARNING once, then INFO per
+        stream.  Default a set of this recognizer's own.
     """
 
     def __init__(
@@ -304,6 +308,7 @@ class StreamRecognizer:
         context_weight: float = 0.0,
         action_delays: Mapping[str, float] | None = None,
         end_actions: Collection[str] = (),
+        warned: set | None = None,
     ) -> None:
         lengths = tuple(bundle.window_lengths_s if window_lengths_s is None else window_lengths_s)
         if not lengths or min(lengths) <= 0:
@@ -342,6 +347,7 @@ class StreamRecognizer:
         self.counters = StreamCounters()
         self._layout = bundle.input_layout
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
+        self._warned = set() if warned is None else warned
         unknown = sorted(set(end_actions) - {str(c) for c in bundle.classifier.classes})
         if unknown:
             raise ValueError(f"end_actions {unknown} are not classes of the model; its classes: "
@@ -384,7 +390,8 @@ class StreamRecognizer:
                                         min_joint_confidence=self.min_joint_confidence,
                                         restart_gap=self.restart_gap, code_iter=self.code_iter,
                                         code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
-                                        concentration_power=self.concentration_power, frame_path=path))
+                                        concentration_power=self.concentration_power, frame_path=path,
+                                        warned=self._warned))
         return out
 
     @property
@@ -467,9 +474,9 @@ class StreamRecognizer:
         else:
             if not self._clock_warned:
                 self._clock_warned = True
-                logger.warning("stream %s: its clock t stood still or went back at seq %d (%.6g after %.6g s); "
-                               "its events are timed by seq and frame rate there", self.stream, frame.seq, t,
-                               self._clock_t)
+                self._warn("clock", "stream %s: its clock t stood still or went back at seq %d (%.6g after "
+                           "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq, t,
+                           self._clock_t)
             step = (frame.seq - self._clock_seq) / self._fps
             if math.isfinite(t):
                 # From here the clock runs at t's rate again, offset by what t lost.
@@ -610,10 +617,15 @@ class StreamRecognizer:
                 # A camera's keypoints map onto no body-tracking layout, but every dataset maps into them.
                 hint = "; a model trained with `tabow train … --layout coco-17` takes it" \
                     if layout in CAMERA_LAYOUTS else ""
-                logger.warning("stream %s: layout %r cannot be mapped to %r%s", self.stream, layout, self._layout,
-                               hint)
+                self._warn(("layout", layout, self._layout), "stream %s: layout %r cannot be mapped to %r%s",
+                           self.stream, layout, self._layout, hint)
                 self._maps[layout] = None
         return self._maps[layout]
+
+    def _warn(self, kind: Any, message: str, *args: Any) -> None:
+        """A WARNING the first time ``kind`` is met among the streams sharing ``warned``, INFO after that."""
+        logger.log(logging.INFO if kind in self._warned else logging.WARNING, message, *args)
+        self._warned.add(kind)
 
     def _follow_rate(self, fps: float) -> None:
         if self._fps is not None and abs(fps - self._fps) <= RATE_CHANGE * self._fps:
@@ -762,6 +774,7 @@ class Engine:
         self.idle_s = float(idle_s)
         self._streams: dict[str, StreamRecognizer] = {}
         self._last_seen: dict[str, float] = {}
+        self._warned: set = set()  # shared by its streams (StreamRecognizer's ``warned``)
         self._retired = StreamCounters()
         self.ends = 0
         self._set_model(bundle, options)
@@ -828,7 +841,8 @@ class Engine:
         recognizer = self._streams.get(msg.stream)
         if recognizer is None:
             recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path,
-                                          members=self._members, member_paths=self._member_paths, **self.options)
+                                          members=self._members, member_paths=self._member_paths,
+                                          warned=self._warned, **self.options)
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)

@@ -170,6 +170,7 @@ class RecognitionServer:
         self._latency_sum_ms = 0.0
         self._latency_n = 0
         self._started: float | None = None
+        self._held_slots: dict[str, float] = {}  # stream -> until when a reload holds its slot (_slot_for)
         self._warn = RateLimitedLog(logger)
         self._pending: tuple[Any, dict[str, Any]] | None = None
         self._reloads = 0
@@ -270,6 +271,7 @@ class RecognitionServer:
         with self._lock:
             (bundle, options), self._pending = self._pending, None
             before, self._window_shape = self._window_shape, _window_shape(bundle, options)
+            live = list(self.engine.streams)
             try:
                 check_window_memory(bundle, self.limits, **options)
                 ended = self.engine.replace_model(bundle, **options)
@@ -280,6 +282,8 @@ class RecognitionServer:
                 return []
             self._window_bytes.clear()
             self._last_seq.clear()
+            until = time.monotonic() + self.engine.idle_s
+            self._held_slots = {stream: until for stream in live}
             # The old model's cycles are frozen with the rest, or tracked since the last freeze: one
             # collection (about 80 ms, once per reload) frees them before the new model is frozen, so
             # reloads do not pile frozen garbage up.
@@ -477,11 +481,22 @@ class RecognitionServer:
             self._count_decode_error("window-memory", f"stream {msg.stream!r} at {msg.fps:g} fps needs {need} "
                                      f"bytes of windows > {self.limits.max_window_bytes}")
             return False
-        if msg.stream not in self.engine.streams and len(self.engine.streams) >= self.limits.max_streams:
+        if msg.stream not in self.engine.streams and not self._slot_for(msg.stream):
             self._count_decode_error("stream-limit", f"stream {msg.stream!r} refused: "
                                      f"{self.limits.max_streams} streams are live")
             return False
         return True
+
+    def _slot_for(self, stream: str) -> bool:
+        """Whether a stream not live may start: under the stream limit, counting the slots a reload holds for
+        the streams it ended, each until the stream comes back (it takes its own) or its idle time passes, so
+        a reload at the limit does not hand the people being followed over to those refused."""
+        now = time.monotonic()
+        for name in [name for name, until in self._held_slots.items() if until < now]:
+            del self._held_slots[name]
+        if self._held_slots.pop(stream, None) is not None:
+            return True
+        return len(self.engine.streams) + len(self._held_slots) < self.limits.max_streams
 
     def _count_decode_error(self, reason: str, detail: str) -> None:
         with self._lock:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import zlib
 from dataclasses import replace
 
@@ -268,6 +269,17 @@ def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream, capl
     assert coco.counters.invalid_reasons == {"layout": 1, "shape": 1}
     assert "layout 'coco-17' cannot be mapped to 'kinect-v1'; a model trained with `tabow train … --layout " \
         "coco-17` takes it" in caplog.text
+
+
+def test_an_engine_warns_once_of_a_layout_every_passer_by_brings(bundle, caplog):
+    # A camera's people, each a stream of a layout the model cannot take: one warning, not one a person.
+    caplog.set_level(logging.INFO, logger="tabow.engine.recognizer")
+    engine = Engine(bundle)
+    for k in range(5):
+        engine.process(FrameMessage(f"oak/{k}", 0, 0.0, "coco-17", np.ones((17, 3), np.float32), FPS), now=0.0)
+    unmappable = [r for r in caplog.records if "cannot be mapped" in r.getMessage()]
+    assert [r.levelno for r in unmappable] == [logging.WARNING] + [logging.INFO] * 4
+    assert engine.counters()["invalid_reasons"] == {"layout": 5}
 
 
 def test_windows_follow_a_changing_frame_rate(bundle, stream):

@@ -12,6 +12,7 @@ import pytest
 import zmq
 
 from engine_support import FPS, generated_stream, small_bundle
+from tabow.engine.limits import ServerLimits
 from tabow.engine.server import RecognitionServer
 from tabow.models.bundle import ModelBundle
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_eos, encode_frame
@@ -199,6 +200,38 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
     health = [p["counters"] for t, p in refused if t == "health"][-1]
     assert health["reloads"] == 1 and health["frames"] == 300
     assert server.engine.bundle is other and not server.errors
+
+
+def test_a_reload_at_the_stream_limit_keeps_the_slots_of_the_streams_it_ended(bundle, context):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                            limits=ServerLimits(max_streams=2))
+    positions = generated_stream().positions
+    with srv.serve_in_thread():
+        results = subscriber(context, srv.results_address)
+        pub = publisher(context, srv.frames_address)
+        wait_connected(pub, results, srv)
+
+        def send(streams, seqs):
+            for k in seqs:
+                for name in streams:
+                    pub.send(encode_frame(FrameMessage(name, k, k / FPS, "kinect-v1", positions[k], FPS)))
+                time.sleep(0.002)
+
+        def refused(n):
+            health = read_until(results, lambda m: any(
+                t == "health" and p["counters"]["invalid_reasons"].get("stream-limit") == n for t, p in m))
+            return [p["counters"] for t, p in health if t == "health"][-1]["invalid_reasons"]["stream-limit"]
+
+        send(["cam/0", "cam/1", "oak/9"], range(30))
+        assert refused(30) == 30  # oak/9 came when both slots were taken
+        assert sorted(srv.engine.streams) == ["cam/0", "cam/1"]
+        srv.reload(bundle)
+        read_until(results, lambda m: any(t == "health" and p["counters"]["reloads"] == 1 for t, p in m))
+        # After the reload the refused stream's frames come first: the slots stay the followed streams'.
+        send(["oak/9"], range(30, 40))
+        send(["cam/0", "cam/1", "oak/9"], range(40, 60))
+        assert refused(30 + 10 + 20) == 60
+        assert sorted(srv.engine.streams) == ["cam/0", "cam/1"]
 
 
 def test_a_stopping_server_ends_every_open_segment_and_says_its_last_counts(bundle, context):
