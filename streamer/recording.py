@@ -41,6 +41,10 @@ FORMAT = "tabow-recording-1"
 # (its default idle time) are not filled in.
 REORDER_FRAMES = 30
 RESTART_PAUSE_S = 10.0
+# And a new clip where the stated frame rate moved by this share and held this many frames, as the engine's
+# windows follow a rate (its RATE_CHANGE and RATE_SETTLE).
+RATE_CHANGE = 0.10
+RATE_SETTLE = 10
 
 
 @dataclass
@@ -89,7 +93,7 @@ class RecordedStream:
         a restart from late frames, which a restart within 30 seqs of the old run passes for), or over a
         second ahead while its clock ``t`` moved less than half that time (the server waits for its longest
         window's worth, which a recording does not know), or a pause in ``t`` over 10 s (the server's
-        default idle time).
+        default idle time).  A frame rate that changed and held starts a new clip too, at its own rate.
         """
         if self.n_frames == 0:
             raise ValueError(f"stream {self.stream} has no frames")
@@ -97,8 +101,19 @@ class RecordedStream:
 
     def runs(self) -> list[np.ndarray]:
         """The frames (indices in arrival order) of each run of the source, split where it started over (see
-        :meth:`to_clips`)."""
-        return np.split(np.arange(self.n_frames), self._restarts())
+        :meth:`to_clips`) and where its frame rate changed (a clip has one rate)."""
+        return np.split(np.arange(self.n_frames), sorted(set(self._restarts()) | set(self._rate_changes())))
+
+    def _rate_changes(self) -> list[int]:
+        """Indices of the frames where the stated rate changed and held, as a live stream's windows follow it:
+        by over 10 % for 10 frames in a row (a rate worked out from arrival times jitters without moving)."""
+        changes, rate, moved = [], float(self.fps[0]), 0
+        for i in range(1, self.n_frames):
+            moved = moved + 1 if abs(self.fps[i] - rate) > RATE_CHANGE * rate else 0
+            if moved == RATE_SETTLE:
+                changes.append(i - RATE_SETTLE + 1)
+                rate, moved = float(np.median(self.fps[i - RATE_SETTLE + 1:i + 1])), 0
+        return changes
 
     def _restarts(self) -> list[int]:
         """Indices (arrival order) of the frames where the source started over."""

@@ -285,6 +285,25 @@ def test_a_recorded_source_that_started_over_becomes_clips_of_its_runs_never_spl
     assert [c.n_frames for c in paused.to_clips()] == [40, 1]
 
 
+def test_a_recorded_stream_whose_rate_changed_becomes_a_clip_per_rate_each_at_its_own() -> None:
+    # A second at 30 fps, then four at 15 (a camera's pose network slowing down): one clip at the median
+    # rate stretched the whole to 6 s.
+    seqs = list(range(90))
+    times = [k / 30 for k in range(30)] + [1.0 + k / 15 for k in range(60)]
+    changed = _recorded(seqs, times)
+    changed.fps[30:] = 15.0
+    assert [(c.n_frames, c.fps) for c in changed.to_clips()] == [(30, 30.0), (60, 15.0)]
+    # A rate worked out from arrival times jitters without moving: one clip.
+    jittered = _recorded(seqs, [k / 30 for k in seqs])
+    jittered.fps[1::2] = 36.0
+    assert len(jittered.to_clips()) == 1
+    # The engine's rule, which the streamer layer below it keeps a copy of.
+    from tabow.engine import recognizer
+    from tabow.streamer import recording
+
+    assert (recording.RATE_CHANGE, recording.RATE_SETTLE) == (recognizer.RATE_CHANGE, recognizer.RATE_SETTLE)
+
+
 def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp_path: Path) -> None:
     path = tmp_path / "two.npz"
     recorder, endpoint = _start_recorder(path)
