@@ -25,6 +25,7 @@ import numpy as np
 
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.stream_rules import RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
@@ -38,11 +39,6 @@ logger = logging.getLogger(__name__)
 DECISION_RATE_HZ = 10.0
 # Share of the shortest window a (re)started stream's first decision needs (see StreamRecognizer).
 MIN_FILL = 0.75
-# A frame rate further than RATE_CHANGE from the windows' rebuilds them once it has held for RATE_SETTLE
-# frames in a row: a source that works its rate out from arrival times jitters, and rebuilding on every
-# jittered frame emptied the windows each time.
-RATE_CHANGE = 0.10
-RATE_SETTLE = 10
 # The layouts of pose networks on camera images (tabow camera's), which a coco-17 model takes.
 CAMERA_LAYOUTS = ("coco-17", "blazepose-33")
 # Each decision's code continues from the previous one (windows 0.1 s apart), so a few FISTA steps

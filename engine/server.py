@@ -37,6 +37,7 @@ from typing import Any
 import zmq
 
 from tabow.streamer.endpoints import warn_if_exposed
+from tabow.streamer.stream_rules import REORDER_FRAMES
 from tabow.streamer.protocol import (
     FRAME_PREFIX,
     EndOfStream,
@@ -515,11 +516,6 @@ class RecognitionServer:
             self._latency_n += 1
 
 
-# How far behind the newest seq a frame may come and still be a late frame of the same source (out of order:
-# counted and dropped by its stream) rather than a restarted source's (which ends the stream): a quarter of a
-# second at 120 Hz.  A source restarted before it sent this many frames is taken for one out of order until
-# its seqs pass the old ones.
-REORDER_FRAMES = 30
 
 
 def check_window_memory(bundle: Any, limits: ServerLimits | None = None, **options: Any) -> None:

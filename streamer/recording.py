@@ -32,19 +32,15 @@ from .outputs import check_output_file
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage, ProtocolError, check_stream_name,
                        encode)
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
+from .stream_rules import RATE_CHANGE, RATE_SETTLE, REORDER_FRAMES
 
 log = logging.getLogger(__name__)
 
 FORMAT = "tabow-recording-1"
-# A recorded stream starts a new clip about where a server starts a new stream: a seq this far behind the
-# newest is a restarted source (the server's REORDER_FRAMES), and frames missing over more than this pause
-# (its default idle time) are not filled in.
-REORDER_FRAMES = 30
+# A recorded stream starts a new clip about where a server starts a new stream (stream_rules: a restarted
+# source, a rate that changed and held), and where frames are missing over more than this pause (the
+# server's default idle time), which are not filled in.
 RESTART_PAUSE_S = 10.0
-# And a new clip where the stated frame rate moved by this share and held this many frames, as the engine's
-# windows follow a rate (its RATE_CHANGE and RATE_SETTLE).
-RATE_CHANGE = 0.10
-RATE_SETTLE = 10
 
 
 @dataclass

@@ -297,11 +297,6 @@ def test_a_recorded_stream_whose_rate_changed_becomes_a_clip_per_rate_each_at_it
     jittered = _recorded(seqs, [k / 30 for k in seqs])
     jittered.fps[1::2] = 36.0
     assert len(jittered.to_clips()) == 1
-    # The engine's rule, which the streamer layer below it keeps a copy of.
-    from tabow.engine import recognizer
-    from tabow.streamer import recording
-
-    assert (recording.RATE_CHANGE, recording.RATE_SETTLE) == (recognizer.RATE_CHANGE, recognizer.RATE_SETTLE)
 
 
 def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp_path: Path) -> None:
