@@ -25,7 +25,7 @@ import numpy as np
 
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, EndOfStream, FrameMessage, ResultMessage
-from tabow.streamer.stream_rules import RATE_CHANGE, RATE_SETTLE
+from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
@@ -460,15 +460,16 @@ class StreamRecognizer:
 
         A source clock that stands still or steps back while seq moves on (a restart is told by seq) would
         hold the refractory time open forever or restart it on every frame; there the frames since, at the
-        stream's rate, advance it, and it goes on at ``t``'s rate from where it stands once ``t`` moves on.
+        stream's rate, advance it, and it goes on at ``t``'s rate from where it stands once ``t`` moves on.  They
+        advance it too where ``t`` runs too fast to be seconds (:meth:`_clock_runs_fast`).
         """
         t = frame.t
         if self._fps is None or self._clock == -math.inf:
             self._clock, self._clock_offset = t, 0.0
-        elif t > self._clock_t:
+        elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq):
             self._clock = t + self._clock_offset
         else:
-            if not self._clock_warned:
+            if t <= self._clock_t and not self._clock_warned:
                 self._clock_warned = True
                 self._warn("clock", "stream %s: its clock t stood still or went back at seq %d (%.6g after "
                            "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq, t,
@@ -481,6 +482,22 @@ class StreamRecognizer:
         if math.isfinite(t):
             self._clock_t = t
         self._clock_seq = frame.seq
+
+    def _clock_runs_fast(self, t: float, seq: int) -> bool:
+        """Whether the stream's ``t`` is not in seconds: it ran over CLOCK_FAST times faster than its seq at its
+        rate for RATE_SETTLE frames in a row (a pause moves it on once), so, until the stream starts afresh, its
+        events are timed by seq and rate, or a refractory time of 1.5 s would pass in 1.5 ms."""
+        if self._clock_fast:
+            return True
+        ratio = (t - self._clock_t) * self._fps / max(seq - self._clock_seq, 1)
+        self._clock_fast_steps = self._clock_fast_steps + 1 if ratio > CLOCK_FAST else 0
+        if self._clock_fast_steps < RATE_SETTLE:
+            return False
+        self._clock_fast = True
+        self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
+                   "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream, ratio,
+                   self._fps)
+        return True
 
     def _follow(self, frame: FrameMessage) -> None:
         """An ensemble member's part of :meth:`process`: the frame into its windows, no decision."""
@@ -521,6 +538,7 @@ class StreamRecognizer:
         self._last_seq: int | None = None
         self._last_t = 0.0
         self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
+        self._clock_fast, self._clock_fast_steps = False, 0
         self._rate_moved = 0
         self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None

@@ -32,7 +32,7 @@ from .outputs import check_output_file
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameMessage, ProtocolError, check_stream_name,
                        encode)
 from .sources import FrameSource, SourceItem, ZmqFrameSource, check_speed
-from .stream_rules import RATE_CHANGE, RATE_SETTLE, REORDER_FRAMES
+from .stream_rules import RATE_CHANGE, RATE_SETTLE, REORDER_FRAMES, clock_scale
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +52,7 @@ class RecordedStream:
     stream, layout : str
     seq : ndarray (N,) int64
     t : ndarray (N,) float64
-        Capture times, seconds.
+        Capture times, seconds (or the units of a source whose clock is not: :meth:`clock_scale`).
     fps : ndarray (N,) float64
     joints : ndarray (N, J, 3) float32
     conf : ndarray (N, J) float32
@@ -75,6 +75,15 @@ class RecordedStream:
     @property
     def n_frames(self) -> int:
         return len(self.seq)
+
+    def clock_scale(self) -> float:
+        """Units of ``t`` per second: 1, or what a source whose clock is not in seconds (milliseconds, ticks)
+        sends per second, told as the engine tells it, by ``t`` running over 20 times faster than ``seq``."""
+        return clock_scale(self.t, self.seq, self.fps) if self.n_frames > 1 else 1.0
+
+    def seconds(self) -> np.ndarray:
+        """Capture times in seconds, (N,) float64: ``t`` over :meth:`clock_scale`."""
+        return self.t / self.clock_scale()
 
     def message(self, i: int) -> FrameMessage:
         """Frame ``i`` as the message it was received as."""
@@ -113,9 +122,10 @@ class RecordedStream:
 
     def _restarts(self) -> list[int]:
         """Indices (arrival order) of the frames where the source started over."""
-        starts, top, top_t = [], int(self.seq[0]), float(self.t[0])
+        times = self.seconds()
+        starts, top, top_t = [], int(self.seq[0]), float(times[0])
         for i in range(1, self.n_frames):
-            seq, t = int(self.seq[i]), float(self.t[i])
+            seq, t = int(self.seq[i]), float(times[i])
             jump, elapsed, fps = seq - top, t - top_t, float(self.fps[i])
             # A gap of over a second whose clock moved less than half its frames' time is a renumbering.
             restarted = jump < -REORDER_FRAMES or (jump > 0 and elapsed > RESTART_PAUSE_S) or (
@@ -475,6 +485,7 @@ class RecordingSource(FrameSource):
     """
 
     def __init__(self, path: str | Path, speed: float = 1.0, loop: bool = False):
+        self.path = path
         self.recording = read_recording(path)
         self.speed = check_speed(speed)
         self.loop = loop
@@ -484,18 +495,29 @@ class RecordingSource(FrameSource):
 
     def encoded(self) -> Iterator[tuple[float | None, bytes]]:
         """As :meth:`FrameSource.encoded`, the time each frame is paced by on one playback clock: its capture
-        time moved by its recorded stream's offset, set when that stream's first frame comes."""
+        time in seconds moved by its recorded stream's offset, set when that stream's first frame comes."""
         offsets: dict[tuple[int, int], float] = {}
         now: float | None = None
+        scales = self._clock_scales()
         for key, msg in self._keyed():
             if not isinstance(msg, FrameMessage):
                 yield None, encode(msg)
                 continue
+            t = msg.t / scales[key[1]]
             if key not in offsets:
-                offsets[key] = (msg.t if now is None else now) - msg.t
-            paced = msg.t + offsets[key]
+                offsets[key] = (t if now is None else now) - t
+            paced = t + offsets[key]
             now = paced if now is None else max(now, paced)
             yield paced, encode(msg)
+
+    def _clock_scales(self) -> list[float]:
+        scales = [s.clock_scale() for s in self.recording.streams]
+        for s, scale in zip(self.recording.streams, scales):
+            if scale != 1.0:
+                log.warning("%s: stream %s's clock t runs %.3g times faster than its seq at its frame rate (not "
+                            "in seconds: milliseconds?); it is paced as %.3g units a second", self.path,
+                            s.stream, scale, scale)
+        return scales
 
     def _keyed(self) -> Iterator[tuple[tuple[int, int], SourceItem]]:
         """Each message with its (lap, recorded stream), in arrival order, lap after lap when looping."""
@@ -508,7 +530,8 @@ class RecordingSource(FrameSource):
         if not streams:
             return
         interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
-        duration = max(s.t[-1] for s in streams) - min(s.t[0] for s in streams) + interval
+        duration = max(s.seconds()[-1] for s in streams) - min(s.seconds()[0] for s in streams) + interval
+        scales = [s.clock_scale() for s in recording.streams]
         # Per name, over every recorded stream of it (a person back in view), so laps never overlap.
         lows, highs = {}, {}
         for s in streams:
@@ -521,4 +544,4 @@ class RecordingSource(FrameSource):
                 if isinstance(msg, EndOfStream):
                     continue
                 yield (lap, int(s)), msg if lap == 0 else replace(msg, seq=msg.seq + lap * seq_span[msg.stream],
-                                                                  t=msg.t + lap * duration)
+                                                                  t=msg.t + lap * duration * scales[int(s)])

@@ -322,6 +322,28 @@ def test_a_source_clock_that_stands_still_or_steps_back_times_events_by_seq(bund
     assert caplog.text.count("its clock t stood still or went back at seq 1") == 1
 
 
+@pytest.mark.parametrize("units_per_s", [1e3, 1e6, 1e7])
+def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units_per_s, caplog):
+    # Milliseconds, microseconds, 100 ns ticks: read as seconds, the 1.5 s refractory time would pass in a frame.
+    def actions(messages):
+        return [(d.seq, e.label) for d in run(StreamRecognizer(bundle), messages) for e in d.events
+                if e.kind == "action"]
+
+    right = frames(stream)
+    expected = actions(right)
+    assert len(expected) > 3
+    assert actions([replace(m, t=m.t * units_per_s) for m in right]) == expected
+    assert caplog.text.count("runs") == 1 and "not in seconds" in caplog.text
+
+
+def test_a_pause_in_a_clock_in_seconds_is_not_taken_for_another_unit(bundle, stream, caplog):
+    # The source stopped 10 s and went on with the next seq: one step, not the RATE_SETTLE a unit needs.
+    right = frames(stream)
+    paused = [replace(m, t=m.t + 10.0) if m.seq >= 150 else m for m in right]
+    decisions = run(StreamRecognizer(bundle), paused)
+    assert "not in seconds" not in caplog.text and decisions
+
+
 def test_after_one_step_back_the_event_clock_runs_at_the_sources_rate_again(bundle, stream):
     # A source that says 30 fps and sends 33 a second (within RATE_CHANGE), its clock jittering back once.
     def actions(messages):

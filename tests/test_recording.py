@@ -285,6 +285,30 @@ def test_a_recorded_source_that_started_over_becomes_clips_of_its_runs_never_spl
     assert [c.n_frames for c in paused.to_clips()] == [40, 1]
 
 
+def test_a_recorded_clock_in_milliseconds_is_read_as_such_not_as_a_pause_per_frame(tmp_path: Path) -> None:
+    from tabow.streamer import recording
+    from tabow.tools.data_summary import recording_summary
+
+    # Read as seconds, each 33 ms step is a pause over 10 s: a clip per frame, replay 1000 times too slow.
+    run = list(range(40))
+    ms = [1.7e12 + 1000 * k / 30 for k in run]
+    stream = _recorded(run + run[:10], ms + [ms[-1] + 5000 + 1000 * k / 30 for k in run[:10]])
+    assert stream.clock_scale() == pytest.approx(1000.0, rel=1e-3)
+    assert [c.n_frames for c in stream.to_clips()] == [40, 10]  # the restart is still told
+    seconds = _recorded(run, [k / 30 for k in run])
+    assert seconds.clock_scale() == 1.0 and len(seconds.to_clips()) == 1
+    builder = recording._Builder()
+    for i in range(len(run)):
+        builder.add(dataclasses.replace(_coco_with_conf(1)[0], seq=run[i], t=ms[i]))
+    recording.save_recording(tmp_path / "ms.npz", builder.build())
+    paced = [t for t, _ in RecordingSource(tmp_path / "ms.npz").encoded() if t is not None]
+    assert paced[-1] - paced[0] == pytest.approx(39 / 30, rel=1e-3)
+    (summary,) = recording_summary(tmp_path / "ms.npz")["streams"]
+    assert summary["duration_s"] == pytest.approx(39 / 30, rel=1e-3)
+    assert summary["clock_units_per_s"] == pytest.approx(1e3, rel=1e-3)
+    assert [m.t for m in RecordingSource(tmp_path / "ms.npz")] == ms  # sent as recorded
+
+
 def test_a_recorded_stream_whose_rate_changed_becomes_a_clip_per_rate_each_at_its_own() -> None:
     # A second at 30 fps, then four at 15 (a camera's pose network slowing down): one clip at the median
     # rate stretched the whole to 6 s.

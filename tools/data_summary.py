@@ -45,9 +45,11 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
         seqs = [np.unique(s.seq[run]) for run in runs]
         dropped = sum(int(q[-1] - q[0]) + 1 - len(q) for q in seqs)
         # Per run: a source that started over may have started its clock over too.
-        duration = sum(float(s.t[run].max() - s.t[run].min()) for run in runs)
+        times = s.seconds() if s.n_frames else s.t
+        duration = sum(float(times[run].max() - times[run].min()) for run in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
                         "restarts": max(0, len(runs) - 1), "duration_s": duration,
+                        "clock_units_per_s": s.clock_scale(),
                         "fps": float(np.median(s.fps)) if s.n_frames else None, "dropped": dropped,
                         "lost_tracking_frames": int(np.isnan(s.joints).all(axis=(1, 2)).sum()),
                         "ended": s.eos_seq is not None})
@@ -79,5 +81,7 @@ def describe_recording(info: dict[str, Any]) -> str:
         lines.append(f"  {s['stream']}: layout {s['layout']}, {s['frames']} frames{rate} ({s['duration_s']:.1f} s), "
                      f"{s['dropped']} dropped, lost tracking in {s['lost_tracking_frames']}, "
                      + (f"its source started over {s['restarts']} time(s), " if s["restarts"] else "")
+                     + (f"its clock t not in seconds ({s['clock_units_per_s']:.4g} a second), "
+                        if s["clock_units_per_s"] != 1.0 else "")
                      + ("ended" if s["ended"] else "no end-of-stream"))
     return "\n".join(lines)
