@@ -37,6 +37,7 @@ from typing import Any
 import zmq
 
 from tabow.streamer.endpoints import warn_if_exposed
+from tabow.streamer.handshakes import HandshakeWatch
 from tabow.streamer.stream_rules import REORDER_FRAMES
 from tabow.streamer.protocol import (
     FRAME_PREFIX,
@@ -171,6 +172,7 @@ class RecognitionServer:
         self._latency_sum_ms = 0.0
         self._latency_n = 0
         self._started: float | None = None
+        self._watch: HandshakeWatch | None = None
         self._held_slots: dict[str, float] = {}  # stream -> until when a reload holds its slot (_slot_for)
         self._warn = RateLimitedLog(logger)
         self._pending: tuple[Any, dict[str, Any]] | None = None
@@ -212,6 +214,8 @@ class RecognitionServer:
                     stack.callback(self.curve.authenticator(context).stop)
                 frames = stack.enter_context(self._socket(context, zmq.SUB, self.frames_endpoint, 0))
                 results = stack.enter_context(self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms))
+                self._watch = HandshakeWatch({"frames": frames, "results": results}, curve=self.curve is not None)
+                stack.callback(self._watch.close, [frames, results])
                 self.frames_address = frames.getsockopt_string(zmq.LAST_ENDPOINT)
                 self.results_address = results.getsockopt_string(zmq.LAST_ENDPOINT)
                 self._started = time.monotonic()
@@ -225,7 +229,8 @@ class RecognitionServer:
 
     def _loop(self, frames: zmq.Socket, results: zmq.Socket) -> None:
         poller = zmq.Poller()
-        poller.register(frames, zmq.POLLIN)
+        for sock in (frames, *self._watch.monitors):
+            poller.register(sock, zmq.POLLIN)
         now = time.monotonic()
         next_expiry, next_health = now + self._expiry_s, now + self.health_interval_s
         while not self._stop.is_set():
@@ -233,8 +238,13 @@ class RecognitionServer:
                 for decision in self._apply_reload():
                     self._send_decision(results, time.monotonic(), decision, timed=False)
             wait_s = 0.0 if self._frames else min(self.poll_ms / 1000, next_expiry - now, next_health - now)
-            if poller.poll(max(0, int(wait_s * 1000))):
+            ready = dict(poller.poll(max(0, int(wait_s * 1000))))
+            if frames in ready:
                 self._drain(frames)
+            for monitor in self._watch.monitors:
+                if monitor in ready:
+                    with self._lock:
+                        self._watch.read(monitor)
             # A bounded batch between drains: new arrivals are seen (and overflow counted) while
             # a backlog is worked off, and expiry and health keep their schedule.
             batch = [self._frames.popleft() for _ in range(min(len(self._frames), _BATCH))]
@@ -328,6 +338,7 @@ class RecognitionServer:
         with self._lock:
             counters = self.engine.counters()
             decode_errors = dict(self._decode_errors)
+            refused = dict(self._watch.counts) if self._watch is not None else {}
         reasons = counters["invalid_reasons"]
         for reason, count in decode_errors.items():
             reasons[reason] = reasons.get(reason, 0) + count
@@ -343,6 +354,7 @@ class RecognitionServer:
             queue_depth=len(self._frames),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
             uptime_s=0.0 if self._started is None else time.monotonic() - self._started,
+            refused_handshakes=refused,
         )
         return counters
 

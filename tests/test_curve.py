@@ -55,7 +55,7 @@ def frames(stream, n):
     return [encode_frame(FrameMessage(stream, k, k / FPS, "kinect-v1", clip.positions[k], FPS)) for k in range(n)]
 
 
-def test_only_allowed_clients_send_and_receive(keys, context):
+def test_only_allowed_clients_send_and_receive(keys, context, caplog):
     allowed, stranger = keys
     server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
                                curve_keys=allowed)
@@ -66,6 +66,13 @@ def test_only_allowed_clients_send_and_receive(keys, context):
         camera = socket(context, zmq.PUB, server.frames_address, allowed, "camera")
         intruders = [socket(context, zmq.PUB, server.frames_address),
                      socket(context, zmq.PUB, server.frames_address, stranger)]
+        # This server's public key, the client key of another folder.
+        unlisted = context.socket(zmq.PUB)
+        unlisted.linger = 0
+        ClientKeys(read_pair(stranger / "clients" / "camera.key_secret"),
+                   read_pair(allowed / "server.key").public).secure(unlisted)
+        unlisted.connect(server.frames_address)
+        intruders.append(unlisted)
         good, evil = frames("cam/0", 150), frames("intruder", 150)
         deadline = time.monotonic() + 10
         while server.health()["received"] == 0 and time.monotonic() < deadline:
@@ -92,6 +99,31 @@ def test_only_allowed_clients_send_and_receive(keys, context):
     assert "result.intruder" not in topics
     assert heard == [[], []]
     assert health["received"] == probes + 150 and health["streams"] == 1
+    # Each refused peer is counted by why, on both sockets, and said once at WARNING per reason.  A peer
+    # without keys is refused for its mechanism, or hangs up first when its side saw the mismatch first.
+    refused = health["refused_handshakes"]
+    assert refused["wrong-server-key"] >= 1 and refused["unknown-client-key"] >= 1
+    assert refused.get("no-curve", 0) + refused.get("hung-up", 0) >= 2 and set(refused) <= {
+        "no-curve", "hung-up", "wrong-server-key", "unknown-client-key"}
+    warnings = [r.getMessage() for r in caplog.records if r.name == "tabow.streamer.handshakes"
+                and r.levelname == "WARNING"]
+    assert len(warnings) == len(refused) and any("another server's public key" in w for w in warnings)
+
+
+def test_a_server_without_keys_counts_a_client_using_them(keys, context, caplog):
+    allowed, _ = keys
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20)
+    with server.serve_in_thread():
+        camera = socket(context, zmq.PUB, server.frames_address, allowed, "camera")
+        deadline = time.monotonic() + 10
+        while not server.health()["refused_handshakes"] and time.monotonic() < deadline:
+            camera.send(frames("cam/0", 1)[0])
+            time.sleep(0.05)
+        health = server.health()
+    # Refused for its mechanism, or it hung up first, its side having seen the mismatch first.
+    assert health["refused_handshakes"] and set(health["refused_handshakes"]) <= {"curve-peer", "hung-up"}
+    assert health["received"] == 0
+    assert "started without --curve-keys" in caplog.text
 
 
 def test_keys_command_writes_a_usable_directory(tmp_path, capsys):
