@@ -35,7 +35,9 @@ def describe(topic: str, msg: dict) -> str:
     label = msg["label"] if msg["label"] is not None else f"(no action{': ' + msg['why'] if msg.get('why') else ''})"
     neighbours = ", ".join(f"{n['clip']}[{n['label']}] chi2={n['chi2']:.3f}" for n in msg["neighbors"])
     # An `end` after which no action is named says why, as a result without a label does.
-    event = f" event={msg['event']}{' why=' + msg['why'] if msg.get('why') else ''}" if msg.get("event") else ""
+    # An `end` sent as its stream ends says how it ended instead.
+    reason = "".join(f" {key}={msg[key]}" for key in ("why", "ended") if msg.get(key))
+    event = f" event={msg['event']}{reason}" if msg.get("event") else ""
     return (f"{msg['stream']} seq={msg['seq']} label={label} confidence={msg['confidence']:.2f}"
             f" window={msg['window'][0]}..{msg['window'][1]} latency={msg['latency_ms']:.1f}ms{event}"
             f" neighbours: {neighbours or '-'}")

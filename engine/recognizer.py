@@ -141,6 +141,10 @@ class Decision:
     rejected : str or None
         Why ``raw_label`` is None: ``"still"``, ``"null-class"``, ``"below-threshold"`` or ``"veto"``
         (the first that holds, in that order); None when it names a class.
+    ended : str or None
+        For a decision that only ends the stream's open segment as the stream ends, how it ended (one of
+        the protocol's ``STREAM_END_REASONS``: ``"eos"``, ``"idle"``, ``"gap"``, ``"restart"``, ``"reload"``,
+        ``"stop"``); None otherwise.
     """
 
     stream: str
@@ -158,6 +162,7 @@ class Decision:
     concentration: float = 0.0
     still: bool = False
     rejected: str | None = None
+    ended: str | None = None
 
     @property
     def why(self) -> str | None:
@@ -184,7 +189,8 @@ class Decision:
         )
         if not self.events:
             return [ResultMessage(label=self.label, event=None, why=self.why, **base)]
-        return [ResultMessage(label=e.label, event=e.kind, why=self.why if e.kind == EVENT_END else None, **base)
+        return [ResultMessage(label=e.label, event=e.kind, why=self.why if e.kind == EVENT_END else None,
+                              ended=self.ended if e.kind == EVENT_END else None, **base)
                 for e in self.events]
 
 
@@ -362,7 +368,7 @@ class StreamRecognizer:
         self._joints = self._path.joints(self._frame_state)
         self._still: PoseRing | None = None
         self._gap_events: tuple[SegmentEvent, ...] = ()
-        self._gap_end = (0, 0.0)  # seq and t of the end in _gap_events
+        self._gap_end = (0, 0.0, "gap")  # seq, t and how the stream ended, of the end in _gap_events
         self._members = self._member_recognizers(members, member_paths)
         self._context = None if context_half_life_s is None or not context_weight else \
             ClassContext(len(self._class_names), context_half_life_s, context_weight)
@@ -437,8 +443,8 @@ class StreamRecognizer:
         if self._gap_events:
             # The segment open before a long gap ends, reported with the first frame after it.
             events, self._gap_events = self._gap_events, ()
-            seq, t = self._gap_end
-            return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
+            seq, t, ended = self._gap_end
+            return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events, ended=ended)
         if code < 0:
             return None
         # The first frame of each hop-long bucket of seqs decides, so decisions fall on the same
@@ -493,7 +499,7 @@ class StreamRecognizer:
         self._clock_fast_steps = self._clock_fast_steps + 1 if ratio > CLOCK_FAST else 0
         if self._clock_fast_steps < RATE_SETTLE:
             return False
-        self._clock_fast = True
+        self._clock_fast, self._clock_units_per_s = True, ratio
         self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
                    "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream, ratio,
                    self._fps)
@@ -518,14 +524,15 @@ class StreamRecognizer:
             window.push(code)
         self.counters.accepted += 1
 
-    def finish(self, seq: int) -> Decision | None:
-        """End the stream at ``seq`` (one past its last frame, or its end-of-stream's): reset, and return a
-        decision carrying the open segment's end, if any, at the capture time of the last frame it took."""
+    def finish(self, seq: int, ended: str = "eos") -> Decision | None:
+        """End the stream at ``seq`` (one past its last frame, or its end-of-stream's), as ``ended`` says it
+        ended: reset, and return a decision carrying the open segment's end, if any, at the capture time of
+        the last frame it took."""
         t, events = self._last_t, self.reset()
         if not events:
             return None
         seq = min(seq, MAX_SEQ)  # a stream whose last frame had the last seq: its end can carry no later one
-        return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events)
+        return Decision(self.stream, seq, t, None, None, 0.0, window=(seq, seq), events=events, ended=ended)
 
     def _clear_stream_state(self) -> None:
         for window in self._windows:
@@ -538,7 +545,7 @@ class StreamRecognizer:
         self._last_seq: int | None = None
         self._last_t = 0.0
         self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
-        self._clock_fast, self._clock_fast_steps = False, 0
+        self._clock_fast, self._clock_fast_steps, self._clock_units_per_s = False, 0, 1.0
         self._rate_moved = 0
         self._bucket: int | None = None
         self._warm_codes: np.ndarray | None = None
@@ -554,7 +561,7 @@ class StreamRecognizer:
             if last - seq >= self.restart_gap:
                 logger.info("stream %s restarted (seq %d after %d)", self.stream, seq, last)
                 self.counters.restarts += 1
-                self._start_afresh(last)
+                self._start_afresh(last, "restart")
             elif seq == last:
                 self.counters.duplicates += 1
                 return False
@@ -566,26 +573,29 @@ class StreamRecognizer:
             if gap >= self._codes_capacity():
                 # Far more frames missing than the source's clock has time for: it numbered its frames afresh
                 # (or sent a wild seq), and counting the jump as dropped frames would swamp the count.
-                if self._fps is not None and t - self._last_t < 0.5 * gap / self._fps:
+                elapsed = (t - self._last_t) / self._clock_units_per_s
+                if self._fps is not None and elapsed < 0.5 * gap / self._fps:
                     logger.info("stream %s restarted (seq %d after %d, %.3g s later)", self.stream, seq, last,
-                                t - self._last_t)
+                                elapsed)
                     self.counters.restarts += 1
+                    ended = "restart"
                 else:
                     # Nothing in the windows is adjacent to this frame any more: deciding on them
                     # would name what happened before the gap.
                     logger.info("stream %s: %d frames missing, starting fresh windows", self.stream, gap)
                     self.counters.dropped += gap
                     self.counters.gap_resets += 1
-                self._start_afresh(last)
+                    ended = "gap"
+                self._start_afresh(last, ended)
             else:
                 self.counters.dropped += gap
         self._last_seq = seq
         return True
 
-    def _start_afresh(self, last: int) -> None:
-        """Reset the stream after a restart or a long gap; the open segment's end goes out with the next frame,
-        where its frames ended: one past their last seq ``last``, at that frame's time."""
-        self._gap_end = (last + 1, self._last_t)
+    def _start_afresh(self, last: int, ended: str) -> None:
+        """Reset the stream after a restart or a long gap (``ended``); the open segment's end goes out with the
+        next frame, where its frames ended: one past their last seq ``last``, at that frame's time."""
+        self._gap_end = (last + 1, self._last_t, ended)
         self._gap_events = self.reset()
 
     def _code_of(self, frame: FrameMessage) -> int:
@@ -820,11 +830,12 @@ class Engine:
         except Exception:
             self.bundle, self.options, self._frame_path, self._members, self._member_paths = running
             raise
-        return self.end_all()
+        return self.end_all("reload")
 
-    def end_all(self) -> list[Decision]:
-        """End every stream, as its end of stream would (one past its last seq); returns their segment ends."""
-        ended = [self._end(stream, (recognizer._last_seq or 0) + 1)
+    def end_all(self, ended: str = "stop") -> list[Decision]:
+        """End every stream, as its end of stream would (one past its last seq), saying it ``ended`` so;
+        returns their segment ends."""
+        ended = [self.end(stream, (recognizer._last_seq or 0) + 1, ended)
                  for stream, recognizer in list(self._streams.items())]
         return [d for d in ended if d is not None]
 
@@ -851,7 +862,7 @@ class Engine:
         """Route one frame or end-of-stream marker; returns the stream's decision, if any."""
         now = time.monotonic() if now is None else now
         if isinstance(msg, EndOfStream):
-            return self._end(msg.stream, msg.seq)
+            return self.end(msg.stream, msg.seq, "eos")
         recognizer = self._streams.get(msg.stream)
         if recognizer is None:
             recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path,
@@ -888,7 +899,7 @@ class Engine:
             return None
         logger.info("stream %s idle for more than %.3g s: expired", stream, self.idle_s)
         last_seq = self._streams[stream]._last_seq or 0
-        return self._end(stream, last_seq + 1)
+        return self.end(stream, last_seq + 1, "idle")
 
     def counters(self) -> dict[str, Any]:
         """Totals over live and retired streams, plus ``streams`` (live) and ``ends``."""
@@ -901,11 +912,13 @@ class Engine:
         out["ends"] = self.ends
         return out
 
-    def _end(self, stream: str, seq: int) -> Decision | None:
+    def end(self, stream: str, seq: int, ended: str) -> Decision | None:
+        """End ``stream`` at ``seq`` (one past its last frame), saying how it ``ended`` (one of the protocol's
+        ``STREAM_END_REASONS``); returns its open segment's end, if any.  A stream not live: None."""
         recognizer = self._streams.pop(stream, None)
         self._last_seen.pop(stream, None)
         if recognizer is None:
             return None
         self.ends += 1
         self._retired.add(recognizer.counters)
-        return recognizer.finish(seq)
+        return recognizer.finish(seq, ended)

@@ -480,7 +480,7 @@ class RecognitionServer:
         self._source_restarts += 1
         self._last_seq[msg.stream] = msg.seq
         with self._lock:
-            decision = self.engine.process(EndOfStream(msg.stream, last + 1))
+            decision = self.engine.end(msg.stream, last + 1, "restart")
         return [] if decision is None else [decision]
 
     def _within_limits(self, msg: FrameMessage) -> bool:

@@ -39,6 +39,9 @@ EVENTS = ("start", "end", "action")
 # background), the confidence is below the null threshold, the nearest library clip vetoed the class, or a
 # label is named but not yet adopted by the hysteresis.
 NO_ACTION_REASONS = ("still", "null-class", "below-threshold", "veto", "settling")
+# How a stream ended, on the ``end`` sent as it ends: its end of stream, no frame for the idle time, frames
+# missing over its longest window, its source started over, the server took another model, or it stopped.
+STREAM_END_REASONS = ("eos", "idle", "gap", "restart", "reload", "stop")
 
 FRAME_PREFIX = "frame."
 RESULT_PREFIX = "result."
@@ -143,6 +146,8 @@ class ResultMessage:
     why : str or None
         With ``label`` None and no event, why it names no action (one of :data:`NO_ACTION_REASONS`); on an
         ``end`` event after which no action is named, why none is.
+    ended : str or None
+        On an ``end`` sent as the stream ends, how it ended (one of :data:`STREAM_END_REASONS`); else None.
     """
 
     stream: str
@@ -156,6 +161,7 @@ class ResultMessage:
     latency_ms: float = 0.0
     event: str | None = None
     why: str | None = None
+    ended: str | None = None
 
 
 @dataclass
@@ -263,6 +269,7 @@ def encode_result(msg: ResultMessage) -> bytes:
         "latency_ms": float(msg.latency_ms),
         "event": msg.event,
         "why": msg.why,
+        "ended": msg.ended,
     }
     return _pack(RESULT_PREFIX + msg.stream, payload)
 
@@ -501,6 +508,9 @@ def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
     why = _optional_str(payload, "why")  # absent from a server before it: nil
     if why is not None and why not in NO_ACTION_REASONS:
         raise ProtocolError("absurd-value", f"'why' is {why!r}, expected one of {NO_ACTION_REASONS} or nil")
+    ended = _optional_str(payload, "ended")  # absent from a server before it: nil
+    if ended is not None and ended not in STREAM_END_REASONS:
+        raise ProtocolError("absurd-value", f"'ended' is {ended!r}, expected one of {STREAM_END_REASONS} or nil")
     return ResultMessage(
         stream=stream,
         seq=_seq(payload),
@@ -513,6 +523,7 @@ def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
         latency_ms=_number(payload, "latency_ms", low=0.0),
         event=event,
         why=why,
+        ended=ended,
     )
 
 

@@ -516,6 +516,7 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
     good = encode(ResultMessage("cam/0", 7, 0.25, "squat", 0.8, [{"label": "squat", "score": 0.7}], (1, 7),
                                 [{"clip": "c1", "label": "squat", "chi2": 0.1}], 3.0, "start"))
     still = encode(ResultMessage("cam/1", 9, 0.3, None, 0.1, [], (1, 9), [], 2.0, None, "still"))
+    gone = encode(ResultMessage("cam/2", 4, 0.1, "squat", 0.0, [], (4, 4), [], 0.0, "end", ended="idle"))
     bad = [b"result.x \x01", b"result.x \x80", b"result.x " + msgpack.packb({"v": 1, "label": 3}), b"health \x90"]
     with zmq.Context() as context, context.socket(zmq.PUB) as pub:
         pub.linger = 0
@@ -523,7 +524,7 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
         listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", f"tcp://127.0.0.1:{port}",
                                    "--timeout", "8"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         while listen.poll() is None:  # until the listener's timeout: it joins late, so send every 0.2 s
-            for message in [*bad, good, still]:
+            for message in [*bad, good, still, gone]:
                 pub.send(message)
             time.sleep(0.2)
         out, err = listen.communicate(timeout=30)
@@ -532,6 +533,7 @@ def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
     assert "(missing-field: no 'stream')" in err and "skipped a message on 'health'" in err
     assert "cam/0 seq 7 t=0.25s            squat conf 0.80 [start]" in out
     assert "cam/1 seq 9 t=0.30s        - (still) conf 0.10 latency" in out
+    assert "cam/2 seq 4 t=0.10s            squat conf 0.00 [end: stream idle] latency" in out
 
 
 def test_listen_says_once_when_no_server_sends_health_where_it_listens(monkeypatch, capsys):

@@ -124,6 +124,8 @@ def test_eos_result_health_round_trip() -> None:
         assert decode(encode_result(dataclasses.replace(result, event=event))).event == event
     for why in ("still", "null-class", "below-threshold", "veto", "settling"):
         assert decode(encode_result(dataclasses.replace(none, why=why))).why == why
+    for ended in ("eos", "idle", "gap", "restart", "reload", "stop"):
+        assert decode(encode_result(dataclasses.replace(none, event="end", ended=ended))).ended == ended
     health = HealthMessage({"frames_in": 10, "dropped": 2, "queue_depth": 0.5, "streams": {"x": 3}})
     data = encode_health(health)
     assert data.startswith(b"health ")
@@ -235,8 +237,9 @@ def _result_payload(**changes) -> dict:
     return {k: v for k, v in payload.items() if v is not _DROP}
 
 
-def test_a_result_without_why_from_an_older_server_decodes_with_none() -> None:
+def test_a_result_without_why_or_ended_from_an_older_server_decodes_with_none() -> None:
     assert decode(_raw("result.cam0/1", _result_payload(why=_DROP))).why is None
+    assert decode(_raw("result.cam0/1", _result_payload(ended=_DROP))).ended is None
 
 
 @pytest.mark.parametrize(
@@ -258,6 +261,8 @@ def test_a_result_without_why_from_an_older_server_decodes_with_none() -> None:
         ({"event": "middle"}, "absurd-value"),
         ({"why": "bored"}, "absurd-value"),
         ({"why": 2}, "type"),
+        ({"ended": "bored"}, "absurd-value"),
+        ({"ended": 2}, "type"),
         ({"stream": "x"}, "topic-mismatch"),
     ],
 )

@@ -372,6 +372,30 @@ def test_a_wild_seq_restarts_the_stream_instead_of_counting_its_jump_as_dropped(
     assert gapped.counters.dropped == 100 and gapped.counters.gap_resets == 1 and gapped.counters.restarts == 0
 
 
+def test_an_end_sent_as_a_stream_ends_says_how_it_ended(bundle, stream):
+    clean = frames(stream)[:240]
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+
+    def ended(act):
+        engine = Engine(bundle, idle_s=5.0)
+        held = [d for d in (engine.process(m, now=0.0) for m in clean[:120]) if d is not None]
+        assert held[-1].label is not None
+        ends = [m for d in act(engine) if d is not None for m in d.to_messages() if m.event == "end"]
+        assert len(ends) == 1 and ends[0].label == held[-1].label
+        return ends[0].ended
+
+    assert ended(lambda e: [e.process(EndOfStream("cam/0", 120))]) == "eos"
+    assert ended(lambda e: e.expire(now=6.0)) == "idle"
+    assert ended(lambda e: [e.process(clean[120 + longest], now=0.1)]) == "gap"
+    assert ended(lambda e: [e.process(replace(clean[120], seq=2**62), now=0.1)]) == "restart"
+    assert ended(lambda e: e.replace_model(bundle)) == "reload"
+    assert ended(lambda e: e.end_all()) == "stop"
+    # Ends inside a running stream (the hysteresis dropping a label) say nothing of the sort.
+    decisions = run(StreamRecognizer(bundle), frames(stream))
+    inside = [m for d in decisions for m in d.to_messages() if m.event == "end"]
+    assert inside and all(m.ended is None for m in inside)
+
+
 def test_the_end_of_a_stream_at_the_last_seq_carries_a_seq_the_protocol_takes(bundle, stream):
     from tabow.streamer.protocol import MAX_SEQ, decode, encode
 

@@ -163,8 +163,11 @@ def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_th
     def all_in(messages):
         return any(t == "health" and p["counters"]["frames"] == len(order) for t, p in messages)
 
-    health = [p["counters"] for t, p in read_until(results, all_in) if t == "health"][-1]
+    messages = read_until(results, all_in)
+    health = [p["counters"] for t, p in messages if t == "health"][-1]
     assert health["out_of_order"] == 1 and health["source_restarts"] == 1 and health["dropped"] == 0
+    # The segment open when the source started over ends where its frames did, saying so.
+    assert [p["ended"] for t, p in messages if t == "result.cam/0" and p["seq"] == 201] == ["restart"]
     # At -v the log follows the stream: its first frame, and its first again after the source started over.
     firsts = [r.getMessage() for r in caplog.records if "cam/0: first frame" in r.getMessage()]
     assert firsts == ["stream cam/0: first frame, seq 0, layout kinect-v1 at 30 fps"] * 2
@@ -190,8 +193,8 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
     send(range(150, 300))
     later = read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 300 for t, p in m))
     assert server.engine.bundle is other and server.engine.streams["cam/0"].bundle is other
-    assert held is not None and [(p["event"], p["label"]) for t, p in ended if t.startswith("result.")] == \
-        [("end", held)]
+    assert held is not None and [(p["event"], p["label"], p["ended"]) for t, p in ended if t.startswith("result.")] \
+        == [("end", held, "reload")]
     assert any(t.startswith("result.") and p["seq"] >= 150 for t, p in later)
     # A model the engine cannot take is refused, counted, and the one serving stays.
     server.reload(small_bundle(), window_lengths_s=(-1.0,))
@@ -249,8 +252,8 @@ def test_a_stopping_server_ends_every_open_segment_and_says_its_last_counts(bund
         latency = srv.health()["latency_ms_mean"]
     last = read_until(results, lambda m: any(t == "health" for t, _ in m), timeout_s=2.0)
     assert held is not None
-    ends = [(p["event"], p["label"], p["seq"]) for t, p in last if t == "result.cam/0"]
-    assert ends == [("end", held, 150)]
+    ends = [(p["event"], p["label"], p["seq"], p["ended"]) for t, p in last if t == "result.cam/0"]
+    assert ends == [("end", held, 150, "stop")]
     health = [p["counters"] for t, p in last if t == "health"][-1]
     assert health["streams"] == 0 and health["ends"] == 1 and health["uptime_s"] > 0
     # The ends answer no frame: they leave the latency of the deciding frames as it was.

@@ -308,13 +308,20 @@ def json_line(topic: str, msg: dict) -> str:
     return json.dumps({"topic": topic, **msg}, separators=(",", ":"), default=repr)
 
 
+# tabow listen's words for a result's ``ended``.
+STREAM_ENDS = {"eos": "stream ended", "idle": "stream idle", "gap": "frames missing", "restart": "source restarted",
+               "reload": "model reloaded", "stop": "server stopping"}
+
+
 def format_result(msg: dict) -> str:
     """One line per result or health message, for people."""
     if "stream" not in msg:
         counters = msg.get("counters", {k: v for k, v in msg.items() if k != "v"})
         return "health " + " ".join(f"{k}={v}" for k, v in counters.items())
     label = msg.get("label") or (f"- ({msg['why']})" if msg.get("why") else "-")
-    event = f" [{msg['event']}{': ' + msg['why'] if msg.get('why') else ''}]" if msg.get("event") else ""
+    # Why no action follows an end, or how the stream ended (servers before them send neither).
+    reason = STREAM_ENDS.get(msg.get("ended"), msg.get("why"))
+    event = f" [{msg['event']}{': ' + reason if reason else ''}]" if msg.get("event") else ""
     neighbors = ", ".join(f"{n['clip']} ({n['label']}, {n['chi2']:.3f})" for n in msg.get("neighbors", [])[:3])
     return (f"{msg['stream']} seq {msg['seq']} t={msg['t']:.2f}s {label:>16} conf {msg['confidence']:.2f}"
             f"{event} latency {msg.get('latency_ms', 0):.1f} ms | {neighbors}")
