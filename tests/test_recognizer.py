@@ -334,10 +334,11 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     assert len(expected) > 3
     assert actions([replace(m, t=m.t * units_per_s) for m in right]) == expected
     assert caplog.text.count("runs") == 1 and "not in seconds" in caplog.text
-    # A renumbering a frame later on that clock is a restart, not 10^10 dropped frames.
+    # A renumbering a frame later on that clock is a restart, not 1000 dropped frames: read as seconds, its
+    # step is time enough for them.
     recognizer = StreamRecognizer(bundle)
     scaled = [replace(m, t=m.t * units_per_s) for m in right[:60]]
-    run(recognizer, scaled + [replace(scaled[-1], seq=10**10, t=scaled[-1].t + units_per_s / FPS)])
+    run(recognizer, scaled + [replace(scaled[-1], seq=1059, t=scaled[-1].t + units_per_s / FPS)])
     assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
 
 
