@@ -362,6 +362,9 @@ def test_true_class_margins_are_signed_and_scaled():
     margins = true_class_margins(scores, np.array(["a", "a", "b"]), np.array(["a", "b", "c"]))
     # Right by 2 of 4; wrong by 2 of 4 against the best other (b, not c); a tie is 0.
     np.testing.assert_allclose(margins, [0.5, -0.5, 0.0])
+    # A validation row of a class the fold's training part lacks, sorting after every class or between them.
+    unseen = true_class_margins(scores, np.array(["z", "ab", "a"]), np.array(["a", "b", "c"]))
+    np.testing.assert_allclose(unseen, [-1.0, -1.0, 0.0])
 
 
 def test_validation_chooses_by_accuracy_then_order_or_margin_or_by_margin_alone():

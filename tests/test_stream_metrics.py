@@ -203,6 +203,18 @@ def test_segment_f1_takes_the_best_overlapping_true_segment():
     assert segment_f1(truth, pred, iou=0.6).overall.n_matched == 0
 
 
+def test_segment_f1_of_streams_laid_end_to_end_finds_segments_within_each():
+    # Stream 1: a b, predicted right; stream 2: b a, its b missed.  Joined, the first stream's b and the
+    # second's b made one true segment the two predicted b's could not match, and the right counts are lost.
+    truth = frames(("a", 5), ("b", 5), ("b", 5), ("a", 5))
+    pred = frames(("a", 5), ("b", 5), ("", 5), ("a", 5))
+    assert segment_f1(truth, pred, iou=0.5, breaks=[10]).overall == PRF(1.0, 0.75, pytest.approx(6 / 7), 4, 3, 3)
+    from tabow.tools.stream_eval import FrameRun, frame_row
+
+    runs = [FrameRun("one", 10.0, truth[:10], pred[:10]), FrameRun("two", 10.0, truth[10:], pred[10:])]
+    assert frame_row(runs, 0.5)["segment_f1"] == pytest.approx(6 / 7)
+
+
 def test_time_to_label_per_segment():
     # fps 10; truth ''[0,2) a[2,7) b[7,10) a[10,12)
     truth = frames(("", 2), ("a", 5), ("b", 3), ("a", 2))

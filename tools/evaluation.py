@@ -224,16 +224,21 @@ def true_class_margins(scores: np.ndarray, y: np.ndarray, classes: np.ndarray) -
 
     ``scores`` (n, C) are class scores in the order of ``classes``, larger meaning more likely (DNP-DL's
     −residuals, an SVM's decision values); ``(s_true − s_other) / (|s_true| + |s_other|)``, positive when
-    the row is classified right and 0 when the two tie.
+    the row is classified right and 0 when the two tie.  A row of a class not in ``classes`` (a validation
+    fold holding the class of one training subject alone) is −1: the model can never name it.
     """
-    true = np.searchsorted(classes, y)
+    at = np.minimum(np.searchsorted(classes, y), len(classes) - 1)
+    known = classes[at] == y
+    true = np.where(known, at, 0)
     rows = np.arange(len(y))
     own = scores[rows, true]
     others = scores.copy()
     others[rows, true] = -np.inf
     other = others.max(axis=1)
     scale = np.abs(own) + np.abs(other)
-    return np.divide(own - other, scale, out=np.zeros_like(own), where=scale > 0)
+    margins = np.divide(own - other, scale, out=np.zeros_like(own), where=scale > 0)
+    margins[~known] = -1.0
+    return margins
 
 
 @dataclass

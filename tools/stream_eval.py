@@ -204,7 +204,9 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
     """The result row of per-frame protocols, over all runs' frames."""
     truth = np.concatenate([r.truth for r in runs])
     pred = np.concatenate([r.pred for r in runs])
-    seg = stream_metrics.segment_f1(truth, pred, iou=iou)
+    # Segments are found within each run, so one stream's last segment never joins the next one's first.
+    breaks = np.cumsum([len(r.truth) for r in runs])[:-1]
+    seg = stream_metrics.segment_f1(truth, pred, iou=iou, breaks=breaks)
     delays = np.concatenate([stream_metrics.time_to_label(r.truth, r.pred, r.fps).delays_s for r in runs])
     hit = delays[~np.isnan(delays)]
     per_class_acc = stream_metrics.per_class_frame_accuracy(truth, pred)

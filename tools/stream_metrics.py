@@ -9,6 +9,7 @@ dictionaries are valid JSON.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -271,11 +272,13 @@ def _positions(values: np.ndarray, names: np.ndarray) -> np.ndarray:
     return np.where(names[order][at] == values, order[at], -1)
 
 
-def _runs(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Labels, starts and (exclusive) ends of the runs of equal labels."""
+def _runs(labels: np.ndarray, breaks: Sequence[int] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Labels, starts and (exclusive) ends of the runs of equal labels; a run also ends at each of ``breaks``
+    (frame indices where another stream begins), so no run spans two streams."""
     if len(labels) == 0:
         return labels[:0], np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
     edges = np.flatnonzero(labels[1:] != labels[:-1]) + 1
+    edges = np.union1d(edges, [b for b in breaks if 0 < b < len(labels)]).astype(np.intp)
     starts = np.concatenate([[0], edges])
     ends = np.concatenate([edges, [len(labels)]])
     return labels[starts], starts, ends
@@ -326,14 +329,16 @@ class SegmentScores:
                 "per_label": {name: prf.to_dict() for name, prf in self.per_label.items()}}
 
 
-def segment_f1(truth, pred, iou: float = 0.5, ignore: str | None = "") -> SegmentScores:
+def segment_f1(truth, pred, iou: float = 0.5, ignore: str | None = "",
+               breaks: Sequence[int] = ()) -> SegmentScores:
     """Segment precision, recall and F1 at an IoU threshold.
 
     Predicted segments are taken in time order; each is a true positive when
     some still-unmatched true segment of the same label overlaps it with
     IoU >= ``iou``, and it then takes the one of highest IoU (ties: the
     earlier).  Segments labelled ``ignore`` (background) are neither
-    predicted nor true events.
+    predicted nor true events.  Streams laid end to end are told apart by
+    ``breaks``: a segment never runs from one stream into the next.
 
     Parameters
     ----------
@@ -343,6 +348,8 @@ def segment_f1(truth, pred, iou: float = 0.5, ignore: str | None = "") -> Segmen
         Threshold in (0, 1].
     ignore : str or None
         Background label.
+    breaks : sequence of int
+        Frame indices where another stream begins, when ``truth`` and ``pred`` join several.
 
     Returns
     -------
@@ -351,8 +358,8 @@ def segment_f1(truth, pred, iou: float = 0.5, ignore: str | None = "") -> Segmen
     if not (0 < iou <= 1):
         raise ValueError(f"iou must be in (0, 1], got {iou}")
     truth, pred = _label_pair(truth, pred)
-    t_names, t_starts, t_ends = _runs(truth)
-    p_names, p_starts, p_ends = _runs(pred)
+    t_names, t_starts, t_ends = _runs(truth, breaks)
+    p_names, p_starts, p_ends = _runs(pred, breaks)
     t_keep, p_keep = t_names != ignore, p_names != ignore
     t_names, t_starts, t_ends = t_names[t_keep], t_starts[t_keep], t_ends[t_keep]
     p_names, p_starts, p_ends = p_names[p_keep], p_starts[p_keep], p_ends[p_keep]
