@@ -476,3 +476,18 @@ def test_an_unknown_selection_is_refused_before_any_work():
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
     with pytest.raises(ValueError, match="unknown selection 'best'; known: accuracy, accuracy-margin, margin"):
         evaluate(clips, [split], ["ta-bow+dnp-dl"], EvalConfig(selection="best"))
+
+
+def test_a_report_of_nothing_measured_is_standard_json(tmp_path):
+    import json
+
+    from tabow.tools.reports import write_json
+
+    # A split whose training clips make no validation folds has no validation accuracy: NaN, which JSON lacks.
+    rows = [{"method": "m", "params": [{"cv_accuracy": float("nan"), "scores": np.array([1.0, np.inf])}]}]
+    write_json(tmp_path / "r.json", "clips", "cross-subject", rows, {"threshold": np.float64("nan")})
+    text = (tmp_path / "r.json").read_text()
+    assert "NaN" not in text and "Infinity" not in text
+    payload = json.loads(text)
+    assert payload["results"][0]["params"][0] == {"cv_accuracy": None, "scores": [1.0, None]}
+    assert payload["config"] == {"threshold": None}

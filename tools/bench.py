@@ -710,17 +710,6 @@ def _peer_rows(p: dict[str, Any]) -> list[str]:
     return rows
 
 
-def _finite(value: Any) -> Any:
-    """The results with NaN (an empty measurement) as null, so the JSON is standard."""
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_finite(v) for v in value]
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 E2E_HZ, E2E_STREAMS = [30.0, 120.0], [1, 4, 16]
 # The options of `tabow bench` itself (dest: flag), which its modes (fuzz, soak, faults) do not take.
 BENCH_OPTIONS = {"data": "--data", "only": "--only", "quick": "--quick", "bench_json": "--json", "e2e_hz": "--hz",
@@ -762,7 +751,9 @@ def run(args: argparse.Namespace) -> int:
         results["peers"] = {"skipped": PEERS_MISSING}
     print(markdown(results))
     if args.bench_json:
-        replace_text(args.bench_json, json.dumps(_finite(results), indent=2))
+        from .reports import finite
+
+        replace_text(args.bench_json, json.dumps(finite(results), indent=2, allow_nan=False))
     return 0
 
 

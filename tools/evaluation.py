@@ -545,6 +545,10 @@ def validation_scores(variants: Sequence[SplitData], method: str, config: EvalCo
     first = variants[0]
     grid = decision_grid(classifier, config)
     folds = split_folds(first, config)
+    if not folds:
+        log.warning("%s %s: the training clips make no validation folds (a class with one clip, or one subject "
+                    "with a class of one clip), so nothing is validated and the first of the candidates is "
+                    "taken", first.split.subset, method)
     candidates = [(v, key) for v in range(len(variants)) for key in encoding_keys(kind, config)]
     shared = (variants, refitted, classifier, config, grid, folds)
     choices = []

@@ -573,7 +573,9 @@ def cmd_faults(args: argparse.Namespace) -> int:
     report["conditions"]["model"] = args.model or "a small model trained on generated motion (not saved)"
     print(markdown(report))
     if args.json:
-        replace_text(args.json, json.dumps(report, indent=2))
+        from .reports import finite
+
+        replace_text(args.json, json.dumps(finite(report), indent=2, allow_nan=False))
     return 0 if all(r["stale"] == 0 and r["first_correct_s"] is not None for r in report["scenarios"]) else 1
 
 

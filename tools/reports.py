@@ -39,7 +39,21 @@ def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
 def write_json(path: str | Path, dataset: str, protocol: str, rows: list[dict], config: dict) -> None:
     """The evaluation JSON: dataset, protocol, config and result rows."""
     payload = {"dataset": dataset, "protocol": protocol, "config": config, "results": rows}
-    replace_text(path, json.dumps(payload, indent=2, default=_jsonable))
+    replace_text(path, json.dumps(finite(payload), indent=2, default=_jsonable, allow_nan=False))
+
+
+def finite(value: Any) -> Any:
+    """``value`` with every NaN or infinity (a measurement of nothing: no validation fold, no detection) as
+    None, in its dicts, lists and tuples, so the JSON written of it is standard JSON, which has no NaN."""
+    if isinstance(value, dict):
+        return {k: finite(v) for k, v in value.items()}
+    if isinstance(value, np.ndarray):
+        return finite(value.tolist())
+    if isinstance(value, (list, tuple)):
+        return [finite(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not np.isfinite(value):
+        return None
+    return value
 
 
 def _jsonable(value):
