@@ -208,7 +208,9 @@ def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(
 
     assert f"training clips are all of class '{library[0].label}'" in refusal("--train-subjects", subject)
     nobody = refusal("--train-subjects", "nobody")
-    assert "0 training and 2 test clips" in nobody and "the clips' subjects: s1, s2" in nobody
+    assert "no clip is of subject nobody" in nobody and "the clips' subjects: s1, s2" in nobody
+    # A subject mistyped among others is refused too: its clips would have tested without a word.
+    assert "no clip is of subject s9" in refusal("--train-subjects", subject, "s9")
     save_clip(folder / "recording.npz", dataclasses.replace(library[2], label=""))
     assert "1 of the 3 clips have no label" in refusal("--train-subjects", subject)
     with pytest.raises(SystemExit, match="tabow train: training needs labelled clips of at least two classes"):

@@ -103,6 +103,43 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
     assert math.isfinite(row["time_to_label_median_s"])
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
     assert "| **all**" in capsys.readouterr().out
+    # The model trained as tabow train trains it, the JSON saying so and not the protocol's own training fields.
+    assert (row["trained"]["n_words"], row["trained"]["window_lengths_s"]) == (24, [1.0, 2.0])
+    assert "n_words" not in payload["config"]
+    # Serve's decision flags decide its replays: a threshold no decision reaches names no action anywhere.
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                     "--json", str(out), "--null-thresholds", "1", *FAST_TRAIN]) == 0
+    assert _load(out)[1]["frame_accuracy"] == 0.0
+    # A flag only another protocol reads is refused, not ignored.
+    with pytest.raises(SystemExit, match="--taus is not read by this protocol, only by msrc12"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                  "--taus", "0.1"])
+
+
+def test_stream_protocol_leaves_out_empty_recordings_and_refuses_what_the_model_cannot_take(tmp_path, caplog):
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
+    for folder in ("train", "streams", "mixed", "hdm"):
+        (tmp_path / folder).mkdir()
+    library = [c for c in generator.library(n_per_class=2, n_subjects=2) if c.label in ("squat", "wave-right")]
+    for k, clip in enumerate(library):
+        save_clip(tmp_path / "train" / f"c{k}.npz", clip)
+        save_clip(tmp_path / "mixed" / f"c{k}.npz", clip)
+    stream = generator.stream(["squat", "wave-right"])
+    save_clip(tmp_path / "streams" / "stream.npz", stream)
+    save_clip(tmp_path / "streams" / "empty.npz", dataclasses.replace(stream, positions=stream.positions[:0],
+                                                                       frame_labels=stream.frame_labels[:0],
+                                                                       valid=None))
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                     *FAST_TRAIN]) == 0
+    assert "1 recording(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
+    hdm = MotionGenerator("hdm05", fps=30.0, seed=5)
+    save_clip(tmp_path / "mixed" / "hdm.npz", hdm.library(n_per_class=1, n_subjects=1)[0])
+    with pytest.raises(SystemExit, match="the clips are in several layouts"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "mixed"), "--streams", str(tmp_path / "streams")])
+    save_clip(tmp_path / "hdm" / "stream.npz", hdm.stream(["squat", "wave-right"]))
+    with pytest.raises(SystemExit, match="takes kinect-v1 skeletons, to which the data's hdm05 do not map"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "hdm"),
+                  *FAST_TRAIN])
 
 
 

@@ -105,6 +105,14 @@ def load_clips(dataset: str, data: str | Path, subjects: list[str] | None = None
     every = clips
     if subjects and dataset not in ("hdm05", "msrc12"):
         clips = [c for c in clips if c.subject in set(subjects)]
+    if clips and subjects and dataset != "msrc12":
+        have = set(hdm05_actors(root)) if dataset == "hdm05" else {c.subject for c in every} - {""}
+        unknown = sorted(set(subjects) - have)
+        if unknown:
+            # A mistyped subject would leave that subject's clips out without a word.
+            who = "actor" if dataset == "hdm05" else "subject"
+            raise SystemExit(f"tabow: no clips of {who} {', '.join(unknown)} in {root}; its {who}s are "
+                             f"{', '.join(sorted(have))}")
     if not clips and subjects:
         have = hdm05_actors(root) if dataset == "hdm05" else sorted({c.subject for c in every} - {""})
         who = "actors" if dataset == "hdm05" else "subjects"
@@ -300,6 +308,42 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     return config
 
 
+# tabow eval's protocols: what eval_protocol says of a command line.
+CLIP_PROTOCOLS = frozenset({"hdm05", "msr-action3d", "clips", "c3d"})
+STREAM_PROTOCOLS = frozenset({"msrc12", "cmu-mocap6", "stream", "hdm05-replay"})
+_FEATURE_READERS = CLIP_PROTOCOLS | {"stream"}
+_SERVED = {"msrc12", "stream", "model"}
+# The protocols that read each option of tabow eval where they are not its group's (add_eval_parser); "model":
+# any stream protocol given --model, which it serves as tabow serve would with serve's flags.
+EVAL_FLAG_READERS = {
+    "body_components": _FEATURE_READERS | {"msrc12", "cmu-mocap6"},
+    "velocity_span": _FEATURE_READERS | {"msrc12", "cmu-mocap6"},
+    "position_weight": CLIP_PROTOCOLS, "pose_only": CLIP_PROTOCOLS, "no_standardize": CLIP_PROTOCOLS,
+    "dnpdl_atoms": CLIP_PROTOCOLS | {"msrc12", "stream"},
+    "train": {"stream"}, "streams": {"stream"},
+    "null_thresholds": _SERVED, "neighbor_veto": _SERVED, "concentration_powers": _SERVED, "code_iters": _SERVED,
+}
+
+
+def eval_protocol(args: argparse.Namespace) -> str:
+    """The protocol ``tabow eval`` runs: a dataset's name, or ``hdm05-replay``."""
+    return "hdm05-replay" if args.dataset == "hdm05" and args.protocol == "replay" else args.dataset
+
+
+def check_eval_flags(args: argparse.Namespace) -> None:
+    """Refuse an option the protocol does not read: given, it would change nothing without a word."""
+    protocol = eval_protocol(args)
+    served = getattr(args, "model", None) and protocol in STREAM_PROTOCOLS
+    for dest, (flag, readers, default) in getattr(args, "eval_flags", {}).items():
+        if getattr(args, dest, default) == default or protocol in readers or (served and "model" in readers):
+            continue
+        names = ", ".join(sorted(name.replace("hdm05-replay", "hdm05 --protocol replay")
+                                 for name in readers - {"model"}))
+        raise SystemExit(f"tabow eval {args.dataset}: {flag} is not read by this protocol, only by {names}"
+                         + (" and any stream protocol with --model" if "model" in readers else "")
+                         + "; given here it would change nothing")
+
+
 def is_stream_protocol(args: argparse.Namespace) -> bool:
     """Whether ``tabow eval`` runs a stream protocol (:mod:`~tabow.tools.stream_commands`), not a clip one."""
     return args.dataset in ("msrc12", "cmu-mocap6", "stream") or (args.dataset == "hdm05" and args.protocol == "replay")
@@ -316,6 +360,7 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
                          "measures a model trained with `tabow train … --layout` through --model")
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
+    check_eval_flags(args)
     if args.methods:
         from tabow.tools.evaluation import METHODS
 
@@ -520,19 +565,27 @@ def add_eval_parser(sub) -> None:
                         "candidates (2; the figures do not depend on it)")
     p.add_argument("--words", type=arguments.positive_int, nargs="+", help="codebook sizes to cross-validate over")
     p.add_argument("--adjacency", choices=ADJACENCIES, default="run", help="TA-BoW adjacency (default run)")
-    _add_eval_features(p.add_argument_group(
-        "frame features", "the clip protocols'; msrc12 and cmu-mocap6 take --body-components and --velocity-span "
-                          "as their candidates"))
-    _add_eval_clips(p.add_argument_group(
-        "clip protocols", "hdm05, msr-action3d, clips, c3d: the splits, the clip encodings and their validation"))
-    _add_eval_dnpdl(p.add_argument_group("DNP-DL", "the clip protocols' (--dnpdl-atoms msrc12's too)"))
-    _add_eval_streams(p.add_argument_group(
-        "stream protocols", "msrc12, cmu-mocap6, stream and hdm05 --protocol replay: training, the engine and "
-                            "a pretrained model"))
-    _add_eval_msrc12(p.add_argument_group(
-        "msrc12", "the persons and streams, and the candidates each fold chooses on its development persons"))
-    _add_eval_cmu(p.add_argument_group("cmu-mocap6"))
-    p.set_defaults(func=cmd_eval)
+    groups = [
+        (_add_eval_features, "frame features", "the clip protocols' and stream's (--train); msrc12 and cmu-mocap6 "
+                                               "take --body-components and --velocity-span as their candidates",
+         CLIP_PROTOCOLS | {"stream"}),
+        (_add_eval_clips, "clip protocols", "hdm05, msr-action3d, clips, c3d: the splits, the clip encodings and "
+                                            "their validation", CLIP_PROTOCOLS),
+        (_add_eval_dnpdl, "DNP-DL", "the clip protocols' (--dnpdl-atoms msrc12's and stream's too)", CLIP_PROTOCOLS),
+        (_add_eval_streams, "stream protocols", "msrc12, cmu-mocap6, stream and hdm05 --protocol replay: training, "
+                                                "the engine and a pretrained model", STREAM_PROTOCOLS),
+        (_add_eval_msrc12, "msrc12", "the persons and streams, and the candidates each fold chooses on its "
+                                     "development persons", {"msrc12"}),
+        (_add_eval_cmu, "cmu-mocap6", None, {"cmu-mocap6"}),
+    ]
+    readers = {}
+    for add, title, description, group_readers in groups:
+        group = p.add_argument_group(title, description)
+        add(group)
+        for action in group._group_actions:  # argparse keeps no public list of a group's options
+            readers[action.dest] = (action.option_strings[0],
+                                    frozenset(EVAL_FLAG_READERS.get(action.dest, group_readers)), action.default)
+    p.set_defaults(func=cmd_eval, eval_flags=readers)
 
 
 def _add_eval_features(g) -> None:

@@ -143,33 +143,41 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
     if labels is not None:
         check_served_classes(args.model, bundle.classes, labels, say)
     check_served_layouts(args.model, bundle.input_layout, layouts)
-    threshold = _served_value(args, "null_thresholds", "--null-thresholds")
-    veto = _served_value(args, "neighbor_veto", "--neighbor-veto")
-    settings = ServingSettings(
-        decision_rate_hz=getattr(args, "decision_rate", None), enter=getattr(args, "enter", None),
-        exit=getattr(args, "exit", None), code_iter=_served_value(args, "code_iters", "--code-iters"),
-        neighbor_veto=None if veto is None else bool(veto),
-        concentration_power=_served_value(args, "concentration_powers", "--concentration-powers"),
-        null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
-    bundle = settings.apply(bundle)
-    engine = settings.engine_options()
-    config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
-                                if key in engine})
+    bundle, options, config = _as_served(args, bundle, config)
     members = list(getattr(args, "member", None) or ())
-    options: dict[str, Any] = {"members": [_load_bundle(path) for path in members], **engine}
+    options["members"] = [_load_bundle(path) for path in members]
     record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
-              **config.engine_options(), **engine}
+              **config.engine_options(), **{k: v for k, v in options.items() if k != "members"}}
     return ServedModel(bundle, options, config, record)
 
 
-def _served_value(args: Any, attribute: str, flag: str) -> Any:
-    """The one value of candidate flag ``flag`` (None when not given)."""
+def _as_served(args: Any, bundle: Any, config: StreamEvalConfig) -> tuple[Any, dict[str, Any], StreamEvalConfig]:
+    """``bundle`` with the threshold, the engine options and the config (decision rate and hysteresis) serve's
+    flags among the command line's give it (``--null-thresholds``, ``--neighbor-veto``, ``--code-iters``,
+    ``--concentration-powers``: one value each), over the bundle's serving settings."""
+    threshold = _one_value(args, "null_thresholds", "--null-thresholds")
+    veto = _one_value(args, "neighbor_veto", "--neighbor-veto")
+    settings = ServingSettings(
+        decision_rate_hz=getattr(args, "decision_rate", None), enter=getattr(args, "enter", None),
+        exit=getattr(args, "exit", None), code_iter=_one_value(args, "code_iters", "--code-iters"),
+        neighbor_veto=None if veto is None else bool(veto),
+        concentration_power=_one_value(args, "concentration_powers", "--concentration-powers"),
+        null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
+    engine = settings.engine_options()
+    config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
+                                if key in engine})
+    return settings.apply(bundle), engine, config
+
+
+def _one_value(args: Any, attribute: str, flag: str) -> Any:
+    """The one value of candidate flag ``flag`` (None when not given), where one model is trained or served."""
     values = getattr(args, attribute, None)
     if not values:
         return None
     if len(values) > 1:
-        raise SystemExit(f"tabow eval --model: {flag} takes one value, the served engine's (got {len(values)}: "
-                         f"{' '.join(str(v) for v in values)}); several are candidates only when folds choose")
+        raise SystemExit(f"tabow eval {args.dataset}: {flag} takes one value here, the one model's (got "
+                         f"{len(values)}: {' '.join(str(v) for v in values)}); several are candidates only when "
+                         "folds choose")
     return values[0]
 
 
@@ -230,6 +238,23 @@ def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     return "leave-one-take-out", row, runs
 
 
+# The protocol's own training fields, which say nothing of a model given (--model) or trained otherwise.
+TRAINING_FIELDS = ("n_words", "window_lengths_s", "train")
+
+
+def report_config(config: StreamEvalConfig, row: dict[str, Any]) -> dict[str, Any]:
+    """The JSON report's ``config``: the protocol's, but where a model was served (``row["served"]``) or trained
+    as ``tabow train`` trains (``row["trained"]``) without its training fields, and with the decision rate and
+    hysteresis the model was served with, so it never contradicts them."""
+    out = asdict(config)
+    if "served" in row or "trained" in row:
+        for key in TRAINING_FIELDS:
+            out.pop(key, None)
+    served = row.get("served", {})
+    out.update({key: served[key] for key in ("decision_rate_hz", "enter", "exit") if key in served})
+    return out
+
+
 def cut_stream(clip: Clip, n_frames: int) -> Clip:
     """The first ``n_frames`` of a labelled recording, its frame labels kept."""
     labels = None if clip.frame_labels is None else clip.frame_labels[:n_frames]
@@ -255,27 +280,63 @@ def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalC
 def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_clip_folder
 
+    from .cli import in_layout
+
     if not args.streams or not (args.train or args.model):
         lacking = [flag for flag, given in (("--streams", args.streams), ("--train (or --model)",
                                                                           args.train or args.model)) if not given]
         raise SystemExit(f"tabow eval stream: give {' and '.join(lacking)}: the recordings to evaluate on "
                          "and what to train on (or a model)")
-    streams = [s for s in load_clip_folder(args.streams) if s.frame_labels is not None][:args.max_streams]
-    if not streams:
-        raise SystemExit(f"tabow eval stream: no recording with frame_labels in {args.streams}")
+    streams = _labelled_streams(load_clip_folder(args.streams), args.streams)[:args.max_streams]
     if args.model:
         say(f"replaying {len(streams)} streams")
         return "held-out-streams", *_served_frame_result(args, streams, config, say)
-    train_config = config.train_config((1.0, 2.0, 3.0))
+    train_config = stream_train_config(args, config)
     # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
-    clips, extra = cmu_eval.recording_training_set(load_clip_folder(args.train), train_config.window_lengths_s,
-                                          hop_s=1.0 / config.decision_rate_hz)
-    check_served_classes(f"trained on {args.train}", sorted({c.label for c in clips} - {""}),
-                         stream_labels(streams), say)
+    clips, extra = cmu_eval.recording_training_set(in_layout(load_clip_folder(args.train), None, "eval stream"),
+                                                   train_config.window_lengths_s, hop_s=1.0 / config.decision_rate_hz)
+    where = f"trained on {args.train}"
+    check_served_classes(where, sorted({c.label for c in clips} - {""}), stream_labels(streams), say)
+    check_served_layouts(where, clips[0].layout, {s.layout for s in streams})
     say(f"training on {len(clips)} clips and {len(extra)} boundary windows from {args.train}")
     bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
+    bundle, options, config = _as_served(args, bundle, config)
     say(f"replaying {len(streams)} streams")
-    return "held-out-streams", *_frame_result(run_frames(bundle, streams, config), config)
+    row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
+    return "held-out-streams", {**row, "trained": asdict(train_config)}, runs
+
+
+def _labelled_streams(found: Sequence[Clip], folder: str) -> list[Clip]:
+    """The recordings with frame labels among ``found``, those of fewer than two usable frames left out with a
+    warning naming them; SystemExit when none is left."""
+    from tabow.models.frames import usable_frames
+
+    labelled = [s for s in found if s.frame_labels is not None]
+    streams = [s for s in labelled if usable_frames(s).sum() >= 2]
+    if len(streams) < len(labelled):
+        left = [s.source or "?" for s in labelled if usable_frames(s).sum() < 2]
+        logger.warning("%d recording(s) of fewer than two usable frames left out: %s%s", len(left),
+                       ", ".join(left[:3]), f" and {len(left) - 3} more" if len(left) > 3 else "")
+    if not streams:
+        raise SystemExit(f"tabow eval stream: no recording with frame_labels and two usable frames in {folder}")
+    return streams
+
+
+def stream_train_config(args: Any, config: StreamEvalConfig) -> TrainConfig:
+    """What ``tabow eval stream --train`` trains: ``tabow train clips``'s defaults (:class:`TrainConfig`), with
+    the training flags the command line gives, one value each (the one model)."""
+    given = {"n_words": _one_value(args, "words", "--words"),
+             "window_lengths_s": tuple(float(w) for w in args.windows) if getattr(args, "windows", None) else None,
+             "n_components": getattr(args, "components", None),
+             "body_components": _one_value(args, "body_components", "--body-components"),
+             "velocity_span_s": _one_value(args, "velocity_span", "--velocity-span"),
+             "heading_components": getattr(args, "heading_components", None),
+             "acceleration": getattr(args, "acceleration", None)}
+    base = TrainConfig()
+    atoms = getattr(args, "dnpdl_atoms", None)
+    return replace(base, random_state=config.seed, adjacency=config.adjacency,
+                   dnpdl={**base.dnpdl, **({} if atoms is None else {"n_atoms": atoms})},
+                   **{key: value for key, value in given.items() if value is not None})
 
 
 def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
@@ -322,7 +383,7 @@ def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None 
     print(markdown_table(row))
     say(f"{args.dataset} {protocol}: done in {row['wall_s']:.1f} s")
     if args.json:
-        write_json(args.json, args.dataset, protocol, [row], asdict(config))
+        write_json(args.json, args.dataset, protocol, [row], report_config(config, row))
         say(f"wrote {args.json}")
     if args.plots and not runs:
         say(f"{args.dataset} {protocol}: no timelines to plot (it replays clips one by one)")
