@@ -336,6 +336,12 @@ def load_cmu_mocap6(root: str | Path, asf: str | Path | None = None, *, cache: b
     return clips
 
 
+def files_with_suffix(root: str | Path, suffix: str) -> list[Path]:
+    """The files under ``root``, recursively, in path order, whose suffix is ``suffix`` whatever its case (a file
+    copied from another system may say .NPZ or .C3D)."""
+    return sorted(p for p in Path(root).rglob("*") if p.suffix.lower() == suffix and p.is_file())
+
+
 def load_clip_folder(root: str | Path) -> list[Clip]:
     """Every project ``.npz`` clip under ``root``, recursively, in path order; a recording (``tabow record``'s)
     gives one unlabelled clip per stream, or per run of a source that started over
@@ -343,8 +349,7 @@ def load_clip_folder(root: str | Path) -> list[Clip]:
     from .recording import recording_clips
 
     clips = []
-    # Whatever the suffix's case (a file copied from another system may say .NPZ).
-    for path in sorted(p for p in Path(root).rglob("*") if p.suffix.lower() == ".npz" and p.is_file()):
+    for path in files_with_suffix(root, ".npz"):
         kind = npz_kind(path)
         if kind in ("model", "other"):
             raise FormatError(f"{KIND_NAMES[kind]}, not a clip or recording; a clip folder holds only those", path)
@@ -357,7 +362,7 @@ def load_c3d_folder(root: str | Path, up: str | None = None) -> list[Clip]:
     (:func:`~tabow.streamer.marker_skeleton.read_c3d_clip`, ``up`` its up axis); one named as HDM05's takes
     (``HDM_<actor>_<class>_<take>_<fps>.c3d``) gets its class and actor."""
     clips = []
-    for path in sorted(Path(root).rglob("*.c3d")):
+    for path in files_with_suffix(root, ".c3d"):
         name = _HDM05_C3D_NAME.match(path.name)
         clips.append(read_c3d_clip(path, up, label=_hdm05_label(name["motion_class"]) if name else "",
                                    subject=name["actor"] if name else ""))

@@ -234,6 +234,13 @@ def test_tabow_convert_c3d_writes_each_take_as_a_clip_of_its_actor(hdm05_sample_
     np.testing.assert_array_equal(clip.positions, read_c3d_clip(hdm05_sample_dir / f"{SAMPLE}.c3d").positions)
 
 
+def test_a_folder_of_c3d_takes_is_read_whatever_the_case_of_their_suffix(tmp_path, capsys):
+    (tmp_path / "upper").mkdir()
+    body_take(tmp_path / "upper", "TAKE.C3D")
+    assert main(["convert", "c3d", "--data", str(tmp_path / "upper"), "--out", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "TAKE.npz").exists()
+
+
 def test_tabow_replay_and_convert_take_the_up_axis_a_file_does_not_say(tmp_path, capsys):
     lab = body_take(tmp_path, "lab.c3d", up="+Z")
     upright = read_c3d_clip(lab)

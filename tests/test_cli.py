@@ -192,6 +192,34 @@ def test_eval_clips_warns_of_test_classes_no_training_clip_has(tmp_path, caplog)
     assert "no training clip is of class squat: its test clips count as wrong" in caplog.text
 
 
+def test_eval_clips_leaves_out_a_clip_of_no_frame_naming_it(tmp_path, caplog, capsys):
+    library = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)
+    two = [c for c in library if c.label in {library[0].label, library[-1].label}]
+    for k, clip in enumerate(two):
+        save_clip(tmp_path / f"c{k}.npz", clip)
+    save_clip(tmp_path / "empty.npz", dataclasses.replace(two[0], positions=two[0].positions[:0], valid=None))
+    assert main(["eval", "clips", "--data", str(tmp_path), "--methods", "bow+1nn-euclidean", "bow+1nn-euclidean",
+                 "--words", "8", "--codebooks", "1", "--train-subjects", two[0].subject,
+                 "--plots", str(tmp_path / "plots")]) == 0
+    assert "1 clip(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
+    assert capsys.readouterr().out.count("| bow+1nn-euclidean |") == 1  # a method named twice runs once
+    assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
+        "clips-cross-subject-bow+1nn-euclidean-confusion.png", "clips-cross-subject-precision-recall.png"]
+
+
+def test_clip_folders_gathered_by_hand_are_warned_of_or_refused(tmp_path, caplog):
+    library = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)
+    two = [c for c in library if c.label in {library[0].label, library[-1].label}]
+    for k, clip in enumerate(two):
+        save_clip(tmp_path / f"c{k}.npz", clip if k else dataclasses.replace(clip, label=clip.label.upper() + " "))
+    assert main(["eval", "clips", "--data", str(tmp_path), "--methods", "bow+1nn-euclidean", "--words", "8",
+                 "--codebooks", "1", "--train-subjects", two[0].subject]) == 0
+    assert "labels that differ only in case or spacing are classes of their own" in caplog.text
+    # Clips converted into the folder they come from would be read again, doubling every clip.
+    with pytest.raises(SystemExit, match="is inside --data"):
+        main(["convert", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "again")])
+
+
 def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(tmp_path):
     folder = tmp_path / "clips"
     folder.mkdir()

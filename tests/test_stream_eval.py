@@ -132,6 +132,10 @@ def test_stream_protocol_leaves_out_empty_recordings_and_refuses_what_the_model_
     assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
                      *FAST_TRAIN]) == 0
     assert "1 recording(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
+    (tmp_path / "blank").mkdir()
+    save_clip(tmp_path / "blank" / "idle.npz", dataclasses.replace(stream, frame_labels=np.full(stream.n_frames, "")))
+    with pytest.raises(SystemExit, match="labels no frame with an action"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "blank")])
     hdm = MotionGenerator("hdm05", fps=30.0, seed=5)
     save_clip(tmp_path / "mixed" / "hdm.npz", hdm.library(n_per_class=1, n_subjects=1)[0])
     with pytest.raises(SystemExit, match="the clips are in several layouts"):
@@ -564,3 +568,9 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
 def test_msrc12_evaluation_of_a_folder_without_two_persons_says_what_it_found(tmp_path):
     with pytest.raises(SystemExit, match=f"needs at least two persons; {tmp_path} has no person"):
         cli.main(["eval", "msrc12", "--data", str(tmp_path)])
+
+
+def test_timelines_give_every_label_a_colour_of_its_own():
+    for n in (3, 20, 24):
+        colours = stream_eval.label_colours(n)
+        assert colours.N == n and len({tuple(np.round(colours(i), 4)) for i in range(n)}) == n

@@ -379,12 +379,17 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         return stream_commands.main(args, say)
     clips = in_layout(load_clips(args.dataset, args.data, up=args.up), args.layout, "eval")
+    if args.dataset in ("clips", "c3d"):
+        from tabow.tools.training import warn_of_near_labels
+
+        clips = classifiable(clips)
+        warn_of_near_labels({c.label for c in clips} - {""})
     try:
         splits = clip_splits(args, clips)
     except ValueError as exc:  # the data does not split as the protocol says: too few subjects or classes
         raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     config = eval_config(args)
-    methods = args.methods or list(evaluation.METHODS)
+    methods = list(dict.fromkeys(args.methods or evaluation.METHODS))  # a method named twice runs once
     runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     rows = reports.aggregate(runs)
     print(reports.markdown_table(rows))
@@ -398,6 +403,19 @@ def cmd_eval(args: argparse.Namespace) -> int:
         for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):
             say(f"wrote {path}")
     return 0
+
+
+def classifiable(clips: list) -> list:
+    """The clips of a user's folder with two usable frames or more, the others left out with a warning naming
+    them, as ``tabow train`` leaves them out (a clip of no frame has nothing to classify)."""
+    from tabow.models.frames import usable_frames
+
+    kept = [c for c in clips if usable_frames(c).sum() >= 2]
+    if len(kept) < len(clips):
+        left = [c.source or "?" for c in clips if usable_frames(c).sum() < 2]
+        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames left out: %s%s", len(left),
+                                            ", ".join(left[:3]), f" and {len(left) - 3} more" if len(left) > 3 else "")
+    return kept
 
 
 def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"]:
@@ -429,8 +447,11 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
 def cmd_convert(args: argparse.Namespace) -> int:
     from tabow.streamer.clip import save_clip
 
-    clips = load_clips(args.dataset, args.data, args.subjects, args.up, listed_only=False)
     out = Path(args.out)
+    if args.dataset == "clips" and _inside(out, dataset_dir(args.dataset, args.data)):
+        raise SystemExit(f"tabow convert clips: --out {out} is inside --data {args.data}, so the clips written "
+                         "there would be read again as the folder's own by every later run; write them elsewhere")
+    clips = load_clips(args.dataset, args.data, args.subjects, args.up, listed_only=False)
     replaced = 0
     for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
         (out / name).parent.mkdir(parents=True, exist_ok=True)
@@ -439,6 +460,11 @@ def cmd_convert(args: argparse.Namespace) -> int:
     print(f"wrote {len(clips)} clips to {out}"
           + (f", replacing {replaced} files of the same names" if replaced else ""))
     return 0
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` is ``folder`` or below it (links resolved)."""
+    return path.resolve() == folder.resolve() or folder.resolve() in path.resolve().parents
 
 
 COMPRESSION_SUFFIXES = (".xz", ".gz", ".bz2")

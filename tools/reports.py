@@ -122,12 +122,17 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
             matrix[index[t], index[p]] += 1
         fig, ax = plt.subplots(figsize=(6, 5))
         ax.imshow(matrix, cmap="Blues")
+        if len(classes) <= 20:  # counts stay legible
+            for (i, j), count in np.ndenumerate(matrix):
+                if count:
+                    ax.text(j, i, str(count), ha="center", va="center", fontsize=6,
+                            color="white" if count > matrix.max() / 2 else "black")
         ax.set_xticks(range(len(classes)), classes, rotation=90, fontsize=6)
         ax.set_yticks(range(len(classes)), classes, fontsize=6)
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
         ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
-        name = f"{prefix}-{run.subset}-{run.method}-confusion.png".replace("/", "_")
+        name = f"{_plot_stem(prefix, run.subset)}-{run.method}-confusion.png".replace("/", "_")
         written.append(save_figure(fig, directory / name))
     curves: dict[str, list] = defaultdict(list)
     for run in runs:
@@ -144,5 +149,11 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_ylabel("precision")
         ax.set_title(f"{prefix} {subset}: retrieval precision-recall")
         ax.legend(fontsize=6)
-        written.append(save_figure(fig, directory / f"{prefix}-{subset}-precision-recall.png"))
+        written.append(save_figure(fig, directory / f"{_plot_stem(prefix, subset)}-precision-recall.png"))
     return written
+
+
+def _plot_stem(prefix: str, subset: str) -> str:
+    """``prefix-subset``, or ``prefix`` where it ends with the subset already (a folder of clips' one split is
+    named as its protocol, which gave clips-cross-subject-cross-subject-…)."""
+    return prefix if prefix.endswith(f"-{subset}") else f"{prefix}-{subset}"

@@ -106,6 +106,9 @@ def check_served_classes(model: str, classes: Sequence[str], labels: set[str], s
     """Refuse a model that names none of the data's labels (its figures would all read 0, saying nothing), and
     say which labels it cannot name (each counts against it)."""
     known = set(classes)
+    if not labels:
+        raise SystemExit("tabow eval: the data labels no frame with an action (its frame labels are all empty, no "
+                         "action): there is nothing to score")
     if not labels & known:
         raise SystemExit(f"tabow eval: the model {model} names none of the data's classes (the model's: "
                          f"{', '.join(sorted(known))}; the data's: {', '.join(sorted(labels))})")

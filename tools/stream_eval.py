@@ -394,16 +394,28 @@ def plot_frame_runs(directory: str | Path, runs: Sequence[FrameRun], prefix: str
     directory.mkdir(parents=True, exist_ok=True)
     names = sorted({*np.concatenate([r.truth for r in runs]).tolist(), *np.concatenate([r.pred for r in runs])})
     index = {n: i for i, n in enumerate(names)}
+    colours = label_colours(len(names))
     written = []
     for k, run in enumerate(runs):
         bands = np.stack([[index[x] for x in run.truth], [index[x] for x in run.pred]])
         fig, ax = plt.subplots(figsize=(10, 2.4))
-        image = ax.imshow(bands, aspect="auto", interpolation="nearest", cmap="tab20", vmin=0, vmax=19,
-                          extent=(0, len(run.truth) / run.fps, 1.5, -0.5))
+        # One colour per label and one band of the colour bar each, its tick in the band's middle.
+        image = ax.imshow(bands, aspect="auto", interpolation="nearest", cmap=colours, vmin=-0.5,
+                          vmax=len(names) - 0.5, extent=(0, len(run.truth) / run.fps, 1.5, -0.5))
         ax.set_yticks([0, 1], ["truth", "prediction"])
         ax.set_xlabel("time (s)")
         ax.set_title(f"{run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f}")
         bar = fig.colorbar(image, ax=ax, ticks=range(len(names)))
-        bar.ax.set_yticklabels([n or "(none)" for n in names], fontsize=6)
+        bar.ax.set_yticklabels([n or "(none)" for n in names], fontsize=8 if len(names) <= 12 else 6)
         written.append(save_figure(fig, directory / f"{prefix}-{k:02d}-timeline.png"))
     return written
+
+
+def label_colours(n: int):
+    """A colour map of ``n`` distinct colours: tab20's up to 20 labels, beyond that evenly spaced hues (tab20
+    alone gave every label past the 20th the 20th's colour)."""
+    from matplotlib.colors import ListedColormap
+
+    plt = pyplot()
+    source = plt.get_cmap("tab20").colors[:n] if n <= 20 else plt.get_cmap("hsv")(np.linspace(0, 1, n, endpoint=False))
+    return ListedColormap(source)

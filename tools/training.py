@@ -332,6 +332,18 @@ def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
     return np.array([np.median(np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1)) for c in clips])
 
 
+def warn_of_near_labels(labels: set[str]) -> None:
+    """Warn of labels that differ only in case or spacing (``Squat``, ``squat ``): each is a class of its own,
+    which a folder gathered from several people easily holds by mistake."""
+    groups: dict[str, list[str]] = {}
+    for label in sorted(labels):
+        groups.setdefault(" ".join(label.split()).casefold(), []).append(label)
+    near = [names for names in groups.values() if len(names) > 1]
+    if near:
+        log.warning("labels that differ only in case or spacing are classes of their own: %s",
+                    "; ".join(", ".join(map(repr, names)) for names in near))
+
+
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
@@ -340,6 +352,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         raise ValueError(f"{recordings[0]}{f' and {len(recordings) - 1} more' if len(recordings) > 1 else ''}: a "
                          "continuous recording (frame_labels, no clip label); train on its label segments "
                          "(tools.cmu_eval.recording_training_set)")
+    warn_of_near_labels({c.label for c in clips} - {""})
     usable = [bool(c.label) and usable_frames(c).sum() >= 2 for c in clips]
     kept = [c for c, ok in zip(clips, usable) if ok]
     if len(kept) < len(clips):
@@ -382,7 +395,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     _warn_of_slow_clips(clips, min(config.window_lengths_s))
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
-        log.warning("no training clip is as long as the %g s window (the longest is %.1f s): it learns from whole "
+        log.warning("no training clip is as long as the %g s window (the longest is %.3g s): it learns from whole "
                     "clips only, and a live stream's first decision waits for %g s of frames", length_s, longest_s,
                     length_s)
     say = progress or (lambda message: None)
