@@ -38,7 +38,7 @@ import numpy as np
 from .errors import FormatError
 from .layouts import get_layout
 from .person_tracks import PersonTracker, person_centre, torso_joints
-from .protocol import EndOfStream, FrameMessage
+from .protocol import MAX_COORD_M, EndOfStream, FrameMessage
 from .sources import FrameSource, SourceItem
 
 log = logging.getLogger(__name__)
@@ -46,9 +46,16 @@ log = logging.getLogger(__name__)
 MODELS = ("coco-17", "blazepose-33")
 # HubAI keypoint models known to emit the layout's joints in its order.
 DEFAULT_MODEL_IDS = {"coco-17": "luxonis/yolov8-nano-pose-estimation:coco-512x288"}
-_AXES = np.asarray([-1e-3, 1e-3, 1e-3], np.float32)
+# depthai's camera frame is left-handed; the protocol's x points the other way.
+_AXES = np.asarray([-1.0, 1.0, 1.0], np.float32)
+# Metres per unit of a message's LengthUnit, by its name (millimetres unless the depth node says otherwise).
+_UNIT_METRES = {"MILLIMETER": 1e-3, "CENTIMETER": 1e-2, "METER": 1.0, "INCH": 0.0254, "FOOT": 0.3048}
 # Keypoints the network is less sure of are sent as lost joints (NaN).
 DEFAULT_MIN_CONFIDENCE = 0.3
+
+
+# Messages in a row whose keypoints are not the layout's before reading stops: the network is another one.
+MISMATCHES_TO_STOP = 3
 
 
 class NoDeviceError(RuntimeError):
@@ -62,8 +69,9 @@ def _dai() -> Any:
     return depthai
 
 
-def find_device() -> Any:
-    """The first available DepthAI device's ``dai.DeviceInfo``; raises :class:`NoDeviceError` if none."""
+def find_device(device_id: str | None = None) -> Any:
+    """The ``dai.DeviceInfo`` of the device ``device_id`` names (its id, or name: an IP address), else of the
+    first available one; raises :class:`NoDeviceError` if there is none, or none of that id."""
     dai = _dai()
     devices = dai.Device.getAllAvailableDevices()
     if not devices:
@@ -71,7 +79,13 @@ def find_device() -> Any:
             "no DepthAI device found: no OAK camera on USB or the network "
             "(check the cable, USB permissions/udev rules, or container device access)"
         )
-    return devices[0]
+    if device_id is None:
+        return devices[0]
+    for info in devices:
+        if device_id in (info.getDeviceId(), info.name):
+            return info
+    raise NoDeviceError(f"no DepthAI device {device_id!r}; the devices found: "
+                        + ", ".join(f"{d.getDeviceId()} ({d.name})" for d in devices))
 
 
 def keypoints_to_frame(detections: Any, layout: str, stream_prefix: str, seq: int, t: float,
@@ -99,31 +113,61 @@ def keypoints_to_frame(detections: Any, layout: str, stream_prefix: str, seq: in
         Joints (J, 3) float32 metres (see the module's axis convention) and
         conf (J,) float32 in [0, 1].
 
+    A detection without keypoints (a box alone) gives no frame; a keypoint whose depth is not positive, whose
+    coordinates or confidence are not finite, or which lies over 100 m away, is lost (NaN).
+
     Raises
     ------
     FormatError
-        If a detection's keypoint count does not match the layout.
+        If a detection's keypoint count does not match the layout (the network gives another), or the
+        message's length unit is one it cannot convert.
     """
     n_joints = get_layout(layout).n_joints
+    axes = _AXES * _metres_per_unit(detections, f"{stream_prefix} seq {seq}")
     frames = []
     for person, detection in enumerate(detections.detections):
         keypoints = detection.getKeypoints()
+        if not keypoints:
+            continue
         if len(keypoints) != n_joints:
-            raise FormatError(
-                f"detection {person} has {len(keypoints)} keypoints, layout {layout} needs {n_joints}",
-                path=f"{stream_prefix} seq {seq}",
-            )
+            raise LayoutMismatch(len(keypoints), layout, f"{stream_prefix} seq {seq}", person)
         raw = np.asarray(
             [(k.spatialCoordinates.x, k.spatialCoordinates.y, k.spatialCoordinates.z, k.confidence)
              for k in keypoints],
             np.float32,
         )
         # depthai leaves an unscored keypoint at -1: fall back on the person's score.
-        conf = np.where(raw[:, 3] < 0, detection.confidence, raw[:, 3]).clip(0, 1).astype(np.float32)
-        joints = raw[:, :3] * _AXES
-        joints[(conf < min_confidence) | (raw[:, 2] <= 0)] = np.nan
+        scored = np.where(raw[:, 3] < 0, detection.confidence, raw[:, 3])
+        conf = np.nan_to_num(scored, nan=0.0).clip(0, 1).astype(np.float32)
+        joints = raw[:, :3] * axes
+        lost = ((conf < min_confidence) | ~(raw[:, 2] > 0) | ~np.isfinite(joints).all(axis=1)
+                | (np.abs(joints) > MAX_COORD_M).any(axis=1))
+        joints[lost] = np.nan
         frames.append(FrameMessage(f"{stream_prefix}/{person}", seq, t, layout, joints, fps, conf))
     return frames
+
+
+class LayoutMismatch(FormatError):
+    """A detection's keypoints are not the layout's: the pose network gives another."""
+
+    def __init__(self, n_keypoints: int, layout: str, where: str, person: int):
+        self.n_keypoints = n_keypoints
+        others = [name for name in MODELS if get_layout(name).n_joints == n_keypoints]
+        hint = f" (--layout {others[0]}?)" if others else ""
+        super().__init__(f"detection {person} has {n_keypoints} keypoints, layout {layout} needs "
+                         f"{get_layout(layout).n_joints}{hint}", path=where)
+
+
+def _metres_per_unit(detections: Any, where: str) -> float:
+    """Metres per unit of the message's coordinates: its ``unit`` (depthai 3), millimetres when it has none."""
+    unit = getattr(detections, "unit", None)
+    if unit is None:
+        return 1e-3
+    name = getattr(unit, "name", str(unit))
+    if name not in _UNIT_METRES:
+        raise FormatError(f"coordinates in length unit {name}, which is none of {', '.join(_UNIT_METRES)}",
+                          path=where)
+    return _UNIT_METRES[name]
 
 
 def _seconds(stamp: datetime.timedelta) -> float:
@@ -135,24 +179,37 @@ class MeasuredRate:
 
     A pose network may run slower than the camera's nominal rate, and the engine sizes its windows in frames
     from the rate each frame states.  The rate stated stays ``nominal`` until ``n`` intervals have been
-    seen, then follows the median of the last ``n`` intervals whenever that moves by more than ``change``
-    (the engine resizes a stream's windows at such a change, so jitter must not reach it).
+    seen and is then their mean.  When the mean of the last ``n`` moves by more than ``change`` from the rate
+    stated, the intervals are measured afresh, and the rate they give is stated if it differs so too: the
+    engine resizes a stream's windows at each change, so neither jitter nor a passing burst may reach it,
+    and a changed rate is measured on intervals all its own.  (The median of 15 intervals, before, stated
+    10 and 15 fps by turns for a network keeping up with every 2nd or 3rd camera frame.)
     """
 
-    def __init__(self, nominal: float, n: int = 15, change: float = 0.1):
+    def __init__(self, nominal: float, n: int = 30, change: float = 0.15):
         self.fps = float(nominal)
         self.change = float(change)
         self._times: deque[float] = deque(maxlen=n + 1)
+        self._measured = self._remeasuring = False
 
     def update(self, t: float) -> float:
         """The rate to state for a frame captured at ``t`` (seconds)."""
         if self._times and t <= self._times[-1]:
             return self.fps
         self._times.append(t)
-        if len(self._times) == self._times.maxlen:
-            measured = 1.0 / float(np.median(np.diff(self._times)))
-            if abs(measured - self.fps) > self.change * self.fps:
-                self.fps = round(measured, 1)
+        if len(self._times) < self._times.maxlen:
+            return self.fps
+        # The mean interval, not the median: a network keeping up with every 2nd or 3rd camera frame has
+        # intervals of whole camera frames, whose median flips between two rates.
+        measured = (len(self._times) - 1) / (self._times[-1] - self._times[0])
+        moved = abs(measured - self.fps) > self.change * self.fps
+        if not self._measured or (moved and self._remeasuring):
+            self.fps, self._measured, self._remeasuring = round(measured, 1), True, False
+        elif moved:
+            # Measured afresh on the intervals from here: a burst passes, a new rate holds.
+            self._times, self._remeasuring = deque([t], maxlen=self._times.maxlen), True
+        else:
+            self._remeasuring = False
         return self.fps
 
 
@@ -178,21 +235,26 @@ class DepthAISource(FrameSource):
     tracker : PersonTracker, optional
         Follows each person across frames (default: :class:`~tabow.streamer.person_tracks.PersonTracker`'s
         defaults).
+    device_id : str, optional
+        The device :meth:`open` opens (its id, or name: an IP address); default the first found.
 
     Use :meth:`open` for a camera, or :meth:`attach` to read
     ``SpatialImgDetections`` from a node of a pipeline built elsewhere (a
     host-only ``dai.Pipeline(False)`` in tests).  Always :meth:`close`
     (or use as a context manager): a pipeline left running hangs the
     process at exit.  ``counters`` holds ``messages``, ``frames``,
-    ``rejected`` (detections that did not convert) and ``untracked``
-    (detections without a single joint seen, which no track can take).
+    ``rejected`` (messages whose detections did not convert), ``untracked``
+    (detections without a single joint seen, which no track can take, or
+    duplicating another of their frame), ``timeouts`` and ``lost`` (the
+    device's queue closed under it).  Keypoints that are not the layout's
+    in :data:`MISMATCHES_TO_STOP` messages in a row raise :class:`LayoutMismatch`.
     """
 
     speed = 0.0
 
     def __init__(self, model: str = "coco-17", camera: str = "oak", fps: float = 30.0,
                  model_id: str | None = None, min_confidence: float = DEFAULT_MIN_CONFIDENCE, timeout_s: float = 2.0,
-                 tracker: PersonTracker | None = None):
+                 tracker: PersonTracker | None = None, device_id: str | None = None):
         if model not in MODELS:
             raise ValueError(f"model must be one of {MODELS}, got {model!r}")
         self.model = model
@@ -202,10 +264,11 @@ class DepthAISource(FrameSource):
         self.min_confidence = float(min_confidence)
         self.timeout_s = float(timeout_s)
         self.tracker = tracker if tracker is not None else PersonTracker()
+        self.device_id = device_id
         self.rate = MeasuredRate(fps)
         self.counters: Counter[str] = Counter()
         self._pipeline: Any = None
-        self._owned = False
+        self._owned = self._closing = False
         self._queue: Any = None
         self._last_seq: dict[str, int] = {}  # streams sent a frame and not yet their end
 
@@ -213,7 +276,7 @@ class DepthAISource(FrameSource):
         """Find a device, build Camera -> StereoDepth -> SpatialDetectionNetwork -> host, start it."""
         if self.model_id is None:
             raise ValueError(f"no default pose model for {self.model}: pass model_id (HubAI id or NN archive)")
-        info = find_device()
+        info = find_device(self.device_id)
         dai = _dai()
         pipeline = dai.Pipeline(dai.Device(info))
         try:
@@ -245,10 +308,14 @@ class DepthAISource(FrameSource):
         dai = _dai()
         timeout = datetime.timedelta(seconds=self.timeout_s)
         torso = torso_joints(self.model)
+        mismatched = 0
         while True:
             try:
                 message = self._queue.get(timeout)
-            except dai.MessageQueue.QueueException:  # closed: the pipeline stopped
+            except dai.MessageQueue.QueueException:  # closed: the pipeline stopped, or the device was lost
+                if self._owned and not self._closing:
+                    self.counters["lost"] += 1
+                    log.warning("the camera's queue closed: its device was lost (unplugged?); stopping")
                 break
             if message is None:
                 # A timeout.  The network sends a message per camera frame, people or none: a stalled device.
@@ -261,10 +328,16 @@ class DepthAISource(FrameSource):
             try:
                 frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.rate.update(t),
                                             self.min_confidence)
+            except LayoutMismatch as exc:
+                mismatched += 1
+                if mismatched >= MISMATCHES_TO_STOP:
+                    raise exc from None
+                continue
             except FormatError as exc:
                 self.counters["rejected"] += 1
                 log.warning("DepthAI detections skipped: %s", exc)
                 continue
+            mismatched = 0
             yield from self._tracked(frames, t, torso)
         yield from self.unended()
 
@@ -295,6 +368,7 @@ class DepthAISource(FrameSource):
 
     def close(self) -> None:
         """Stop and join the pipeline if this source started it."""
+        self._closing = True
         if self._owned and self._pipeline is not None:
             self._pipeline.stop()
             self._pipeline.wait()

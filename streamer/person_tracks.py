@@ -3,14 +3,16 @@
 A pose network (DepthAI's keypoint models) reports the people of each camera frame in no fixed order, so
 "the first detection" is not one person from frame to frame.  Each person is followed by the centre of
 their torso (shoulders and hips, else whatever joints are seen) in 3-D: each frame's detections are
-matched one to one to the tracks seen lately, nearest first, within a distance that grows with the time
-since the track was last seen; a detection left over starts a new track, and a track not seen for
-``max_gap_s`` ends.
+matched one to one to the tracks seen lately, nearest to where each track's own motion puts it first
+(so two people who pass each other keep their tracks), within a distance that grows with the time since
+the track was last seen.  A detection left over starts a new track, unless it lies on a person matched in
+the same frame (the network reporting one person twice), and a track not seen for ``max_gap_s`` ends.
+A camera clock that steps back moves every track's last sighting with it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -22,11 +24,12 @@ _TORSO = ("left_shoulder", "right_shoulder", "left_hip", "right_hip")
 
 @dataclass
 class Track:
-    """One followed person: its id, where its torso was last seen, and when."""
+    """One followed person: its id, where its torso was last seen, when, and how fast it moved (m/s, (3,))."""
 
     id: int
     centre: np.ndarray
     last_t: float
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 def torso_joints(layout: str) -> np.ndarray:
@@ -51,41 +54,71 @@ class PersonTracker:
         How far a torso may move between two consecutive frames and stay one person.
     max_speed_m_s : float
         How fast a person may move while unseen: a track last seen ``dt`` seconds ago takes detections
-        within ``max_jump_m + max_speed_m_s * dt``.
+        within ``max_jump_m + max_speed_m_s * dt`` of where its motion puts it.
     max_gap_s : float
         A track not seen for longer ends (:meth:`expire`); the person, if they come back, is a new track.
+    duplicate_m : float
+        A detection left over within this of one matched in the same frame is that person reported twice
+        (two torsos are never closer), dropped instead of starting a track.
     """
 
-    def __init__(self, max_jump_m: float = 0.5, max_speed_m_s: float = 2.0, max_gap_s: float = 1.0):
+    def __init__(self, max_jump_m: float = 0.5, max_speed_m_s: float = 2.0, max_gap_s: float = 1.0,
+                 duplicate_m: float = 0.25):
         self.max_jump_m = float(max_jump_m)
         self.max_speed_m_s = float(max_speed_m_s)
         self.max_gap_s = float(max_gap_s)
+        self.duplicate_m = float(duplicate_m)
         self.tracks: list[Track] = []
         self._next_id = 0
+        self._last_t: float | None = None
 
     def assign(self, centres: np.ndarray, t: float) -> list[int | None]:
         """Track ids of one frame's detections, centres (P, 3) at time ``t``; None for a detection with no
-        centre.  The tracks matched (or started) were last seen there and then."""
+        centre, or one that duplicates another of the frame.  The tracks matched (or started) were last seen
+        there and then."""
+        self._follow_clock(t)
         ids: list[int | None] = [None] * len(centres)
         found = np.flatnonzero(~np.isnan(centres).any(axis=1))
+        matched = []
         if self.tracks and len(found):
-            known = np.stack([track.centre for track in self.tracks])
-            distance = np.linalg.norm(centres[found, None, :] - known[None, :, :], axis=2)
-            reach = self.max_jump_m + self.max_speed_m_s * (t - np.asarray([k.last_t for k in self.tracks]))
+            ages = np.maximum(t - np.asarray([k.last_t for k in self.tracks]), 0.0)
+            predicted = np.stack([k.centre + k.velocity * min(age, self.max_gap_s)
+                                  for k, age in zip(self.tracks, ages)])
+            distance = np.linalg.norm(centres[found, None, :] - predicted[None, :, :], axis=2)
+            reach = self.max_jump_m + self.max_speed_m_s * ages
             rows, cols = linear_sum_assignment(np.where(distance <= reach, distance, 1e9))
             for r, c in zip(rows, cols):
                 if distance[r, c] <= reach[c]:
                     ids[found[r]] = self.tracks[c].id
-                    self.tracks[c].centre, self.tracks[c].last_t = centres[found[r]], t
+                    self._seen(self.tracks[c], centres[found[r]], t, ages[c])
+                    matched.append(centres[found[r]])
         for k in found:
-            if ids[k] is None:
+            if ids[k] is None and not any(np.linalg.norm(centres[k] - m) < self.duplicate_m for m in matched):
                 ids[k] = self._next_id
                 self.tracks.append(Track(self._next_id, centres[k], t))
                 self._next_id += 1
+                matched.append(centres[k])
         return ids
+
+    def _seen(self, track: Track, centre: np.ndarray, t: float, age: float) -> None:
+        if age > 0:
+            # Smoothed, and no faster than a person: one jittered torso must not fling the prediction.
+            moved = 0.5 * track.velocity + 0.5 * (centre - track.centre) / age
+            speed = np.linalg.norm(moved)
+            track.velocity = moved if speed <= self.max_speed_m_s else moved * (self.max_speed_m_s / speed)
+        track.centre, track.last_t = centre, t
+
+    def _follow_clock(self, t: float) -> None:
+        """A clock stepped back (a camera re-synchronising) moves every sighting back with it, so tracks keep
+        their ages instead of reaching nowhere (a negative age) and never expiring."""
+        if self._last_t is not None and t < self._last_t:
+            for track in self.tracks:
+                track.last_t += t - self._last_t
+        self._last_t = t
 
     def expire(self, t: float) -> list[Track]:
         """The tracks not seen for over ``max_gap_s`` at time ``t``, which are forgotten."""
+        self._follow_clock(t)
         gone = [track for track in self.tracks if t - track.last_t > self.max_gap_s]
         self.tracks = [track for track in self.tracks if t - track.last_t <= self.max_gap_s]
         return gone

@@ -101,6 +101,11 @@ class Publisher:
                 return
             self.subscriptions += 1 if event[:1] == b"\x01" else -1
 
+    def has_subscribers(self) -> bool:
+        """Whether a subscriber is connected now (the subscriptions that came are counted first, not waited for)."""
+        self._drain_subscriptions(0)
+        return self.subscriptions > 0
+
     def wait_for_subscribers(self, n: int = 1, timeout_s: float = 5.0, stop: threading.Event | None = None) -> bool:
         """Block until ``n`` subscriptions have arrived; False if ``timeout_s`` passes first, or ``stop`` is set
         (looked at every 200 ms)."""

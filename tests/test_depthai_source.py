@@ -13,12 +13,12 @@ dai = pytest.importorskip("depthai")
 
 from tabow.streamer.depthai_source import (  # noqa: E402
     DepthAISource,
+    LayoutMismatch,
     MeasuredRate,
     NoDeviceError,
     find_device,
     keypoints_to_frame,
 )
-from tabow.streamer.errors import FormatError  # noqa: E402
 from tabow.streamer.person_tracks import PersonTracker, person_centre, torso_joints  # noqa: E402
 from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_frame  # noqa: E402
 
@@ -67,8 +67,28 @@ def test_conversion_of_real_depthai_messages() -> None:
 
 def test_conversion_rejects_wrong_keypoint_count() -> None:
     mm, conf = _people(n_joints=17)
-    with pytest.raises(FormatError, match="33"):
+    with pytest.raises(LayoutMismatch, match=r"17 keypoints, layout blazepose-33 needs 33 \(--layout coco-17\?\)"):
         keypoints_to_frame(_detections(mm, conf, 0, 0.0), "blazepose-33", "oak", 0, 0.0)
+
+
+def test_a_bad_keypoint_is_lost_and_a_bare_box_is_skipped_not_the_frame() -> None:
+    mm, conf = _people()
+    conf[0, 2], mm[0, 4, 0], mm[1, 5, 2] = np.nan, np.inf, 150_000.0  # NaN score, inf, 150 m away
+    message = _detections(mm, conf, 3, 0.1)
+    message.detections = [message.detections[0], dai.SpatialImgDetection(), message.detections[1]]
+    frames = keypoints_to_frame(message, "coco-17", "oak", 3, 0.1)
+    assert [f.stream for f in frames] == ["oak/0", "oak/2"]  # the box without keypoints gives no frame
+    assert frames[0].valid.sum() == 15 and not frames[0].valid[[2, 4]].any() and frames[0].conf[2] == 0.0
+    assert frames[1].valid.sum() == 16 and not frames[1].valid[5]
+    decode(encode_frame(frames[0]))  # a frame the protocol takes
+
+
+def test_coordinates_follow_the_length_unit_the_message_states() -> None:
+    mm, conf = _people()
+    message = _detections(mm / 1000, conf, 0, 0.0)
+    message.unit = dai.LengthUnit.METER
+    frames = keypoints_to_frame(message, "coco-17", "oak", 0, 0.0)
+    np.testing.assert_allclose(frames[0].joints[:, 2], mm[0, :, 2] / 1000, rtol=1e-5)
 
 
 class _DetectionPlayer(dai.node.ThreadedHostNode):
@@ -141,6 +161,14 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
     assert {m.stream: m.seq for m in items if isinstance(m, EndOfStream)} == {"cam/0": 6, "cam/1": 6}
 
 
+def test_a_network_of_another_layout_stops_the_source_naming_the_layout_it_gives() -> None:
+    takes = [_crowd([0.0], 33, seq) for seq in range(10)]
+    with _playing(takes, "coco-17") as source:
+        with pytest.raises(LayoutMismatch, match=r"33 keypoints, layout coco-17 needs 17 \(--layout blazepose-33\?\)"):
+            list(source)
+    assert source.counters["messages"] == 3 and source.counters["frames"] == 0
+
+
 def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> None:
     takes = [_crowd([-1000.0, 1000.0], 17, seq) for seq in range(6)]
     with _playing(takes) as source:
@@ -161,6 +189,29 @@ def test_a_person_gone_over_a_second_ends_their_stream_and_comes_back_on_a_new_o
     assert [(m.stream, m.seq, type(m).__name__) for m in items] == [
         *[("cam/0", s, "FrameMessage") for s in range(5)], ("cam/0", 5, "EndOfStream"),
         *[("cam/1", s, "FrameMessage") for s in range(40, 45)], ("cam/1", 45, "EndOfStream")]
+
+
+def test_a_person_reported_twice_stays_one_track_and_a_clock_stepping_back_keeps_them() -> None:
+    tracker = PersonTracker()
+    here = np.array([0.0, 0.0, 2.5])
+    assert tracker.assign(here[None], 0.0) == [0]
+    # Two boxes on one person: the second is a duplicate, not someone new who then takes turns with them.
+    assert tracker.assign(np.stack([here + 0.05, here - 0.05]), 1 / 30) in ([0, None], [None, 0])
+    ids = [tracker.assign((here + [0.01 * (k % 2), 0, 0])[None], (k + 2) / 30) for k in range(30)]
+    assert ids == [[0]] * 30 and [t.id for t in tracker.tracks] == [0]
+    # The camera's clock steps back 5 s: the person keeps their track, and it still expires in time.
+    assert tracker.assign(here[None], 32 / 30 - 5.0) == [0]
+    assert tracker.expire(32 / 30 - 5.0 + 0.5) == [] and [t.id for t in tracker.expire(32 / 30 - 5.0 + 1.1)] == [0]
+
+
+def test_two_people_who_pass_each_other_keep_their_tracks() -> None:
+    tracker = PersonTracker()
+    # At one depth, from 1.5 m apart, each walking 1.5 m/s towards and past the other.
+    for k in range(60):
+        x = 1.5 - 3.0 * k / 59
+        ids = tracker.assign(np.array([[x, 0.0, 2.5], [-x, 0.0, 2.5]]), k / 30)
+        if abs(x) > 0.2:  # apart: each on their own track (where they overlap, one may be a duplicate)
+            assert ids == [0, 1], (k, ids)
 
 
 def test_tracks_follow_people_through_reordering_and_start_anew_past_their_reach() -> None:
@@ -190,18 +241,29 @@ def test_a_person_centre_is_their_torso_when_seen_else_any_joint_seen() -> None:
 
 
 def test_frames_state_the_rate_the_network_delivers_once_it_is_measured() -> None:
-    with _playing([_crowd([0.0], 17, seq) for seq in range(30)], fps=12.0) as source:
+    with _playing([_crowd([0.0], 17, seq) for seq in range(45)], fps=12.0) as source:
         frames = [m for m in source if isinstance(m, FrameMessage)]
-    assert [f.fps for f in frames[:15]] == [30.0] * 15  # the nominal rate until 15 intervals are seen
-    assert [f.fps for f in frames[15:]] == [12.0] * 15
+    assert [f.fps for f in frames[:30]] == [30.0] * 30  # the nominal rate until 30 intervals are seen
+    assert [f.fps for f in frames[30:]] == [12.0] * 15
+
+
+def test_a_network_keeping_up_with_some_camera_frames_states_one_rate() -> None:
+    # A 30 fps camera whose network takes every 2nd or 3rd frame (about 11.8 fps): the intervals are 2 or 3
+    # camera frames, whose median flipped between 15 and 10 fps and resized the server's windows each time.
+    rate, t, rng, stated = MeasuredRate(30.0), 0.0, np.random.default_rng(3), []
+    for _ in range(1200):
+        t += rng.choice([2, 3], p=[0.46, 0.54]) / 30 + rng.normal(0, 0.003)
+        stated.append(rate.update(t))
+    changes = sum(a != b for a, b in zip(stated[100:], stated[101:]))
+    assert changes <= 1 and abs(stated[-1] - 30 / 2.54) < 1.5
 
 
 def test_a_measured_rate_follows_a_change_but_not_jitter() -> None:
     rate, rng = MeasuredRate(30.0), np.random.default_rng(2)
-    times = np.cumsum(1 / 15 * rng.uniform(0.95, 1.05, 60))
+    times = np.cumsum(1 / 15 * rng.uniform(0.95, 1.05, 90))
     stated = [rate.update(t) for t in times]
-    assert set(stated[:15]) == {30.0} and len(set(stated[15:])) == 1 and abs(stated[-1] - 15.0) < 0.5
-    faster = times[-1] + np.cumsum(np.full(40, 1 / 30))
+    assert set(stated[:30]) == {30.0} and len(set(stated[30:])) == 1 and abs(stated[-1] - 15.0) < 0.5
+    faster = times[-1] + np.cumsum(np.full(60, 1 / 30))
     assert [rate.update(t) for t in faster][-1] == 30.0
     assert rate.update(faster[-1]) == 30.0  # a repeated time does not count as an interval
 

@@ -10,7 +10,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -439,9 +439,13 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
-    from tabow.streamer.depthai_source import DEFAULT_MODEL_IDS, DepthAISource, NoDeviceError
+    from tabow.streamer.depthai_source import DEFAULT_MODEL_IDS, DepthAISource, LayoutMismatch, NoDeviceError
+    from tabow.streamer.protocol import MAX_FPS
     from tabow.streamer.publishers import FramePublisher
 
+    if args.fps > MAX_FPS:
+        print(f"tabow camera: --fps {args.fps:g} is over the protocol's {MAX_FPS:g}", file=sys.stderr)
+        return 2
     if args.model_id is None and args.layout not in DEFAULT_MODEL_IDS:
         print(f"tabow camera: --layout {args.layout} needs --model-id: no default pose network gives its "
               f"keypoints (the default is for {', '.join(DEFAULT_MODEL_IDS)})", file=sys.stderr)
@@ -450,7 +454,7 @@ def cmd_camera(args: argparse.Namespace) -> int:
     try:
         confidence = {} if args.min_confidence is None else {"min_confidence": args.min_confidence}
         source = DepthAISource(model=args.layout, camera=args.name, fps=args.fps, model_id=args.model_id,
-                               **confidence).open()
+                               device_id=args.device, **confidence).open()
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
@@ -461,17 +465,37 @@ def cmd_camera(args: argparse.Namespace) -> int:
         # Live frames: none waits for a server that is not taking them, and none is kept for a later one.
         with source, FramePublisher(args.to, secure=secure, immediate=True) as publisher:
             try:
-                publisher.replay(source, speed=0, wait_when_full=False)
+                publisher.replay(_warn_while_unheard(source, publisher, args.to), speed=0, wait_when_full=False)
             except KeyboardInterrupt:
                 for end in source.unended():
                     publisher.publish(end)
+    except LayoutMismatch as exc:
+        print(f"tabow camera: the pose network's keypoints are not {args.layout}'s: {exc}", file=sys.stderr)
+        return 2
     finally:
         signal.signal(signal.SIGTERM, previous)
-    if source.counters["timeouts"]:
-        print(f"tabow camera: no detections came from the camera for {source.timeout_s:g} s (stalled or "
-              f"unplugged?); stopped after {source.counters['frames']} frames", file=sys.stderr)
+    if source.counters["timeouts"] or source.counters["lost"]:
+        why = (f"no detections came from the camera for {source.timeout_s:g} s (stalled or unplugged?)"
+               if source.counters["timeouts"] else "the camera was lost (unplugged?)")
+        print(f"tabow camera: {why}; stopped after {source.counters['frames']} frames", file=sys.stderr)
         return 1
     return 0
+
+
+UNHEARD_S = 5.0
+
+
+def _warn_while_unheard(source: Iterable, publisher: Any, endpoint: str) -> Iterator:
+    """``source``'s messages, saying once when no server has subscribed for ``UNHEARD_S`` (the camera drops
+    frames no one takes, so a wrong --to would otherwise send into silence)."""
+    start, checked = time.monotonic(), False
+    for message in source:
+        if not checked and time.monotonic() - start > UNHEARD_S:
+            checked = True
+            if not publisher.has_subscribers():
+                print(f"tabow camera: no server has subscribed on {endpoint} after {UNHEARD_S:g} s, so its frames are "
+                      f"dropped: is `tabow serve --frames {endpoint}` running?", file=sys.stderr)
+        yield message
 
 
 def add_client_key_arguments(p: Any) -> None:
@@ -608,5 +632,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--min-confidence", type=joint_confidence, metavar="C",
                    help="send a keypoint the network is less sure of than C as lost (NaN; default: the source's, "
                         "0.3)")
+    p.add_argument("--device", metavar="ID",
+                   help="the device to open, by its id or name (an IP address); default the first found. With "
+                        "several cameras, give each its own --name too: two of one name are one stream each")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)
