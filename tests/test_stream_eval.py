@@ -101,6 +101,7 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
     assert _fraction(row["segment_f1"])
     assert set(row["per_class"]) == set(actions)
     assert math.isfinite(row["time_to_label_median_s"])
+    assert any(figures["time_to_label_median_s"] is not None for figures in row["per_class"].values())
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
     assert "| **all**" in capsys.readouterr().out
     # The model trained as tabow train trains it, the JSON saying so and not the protocol's own training fields.

@@ -207,11 +207,15 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
     # Segments are found within each run, so one stream's last segment never joins the next one's first.
     breaks = np.cumsum([len(r.truth) for r in runs])[:-1]
     seg = stream_metrics.segment_f1(truth, pred, iou=iou, breaks=breaks)
-    delays = np.concatenate([stream_metrics.time_to_label(r.truth, r.pred, r.fps).delays_s for r in runs])
+    # Per run, each at its own rate.
+    timed = [stream_metrics.time_to_label(r.truth, r.pred, r.fps) for r in runs]
+    delays = np.concatenate([t.delays_s for t in timed])
+    labels = np.concatenate([t.labels for t in timed])
     hit = delays[~np.isnan(delays)]
     per_class_acc = stream_metrics.per_class_frame_accuracy(truth, pred)
     per_class = {name: {"frame_accuracy": acc,
-                        "segment_f1": seg.per_label[name].f1 if name in seg.per_label else 0.0}
+                        "segment_f1": seg.per_label[name].f1 if name in seg.per_label else 0.0,
+                        "time_to_label_median_s": _median_hit(delays[labels == name])}
                  for name, acc in per_class_acc.items()}
     return {
         "method": METHOD,
@@ -219,13 +223,19 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
         "segment_f1": seg.overall.f1,
         "segment_precision": seg.overall.precision,
         "segment_recall": seg.overall.recall,
-        "time_to_label_median_s": float(np.median(hit)) if len(hit) else None,
+        "time_to_label_median_s": _median_hit(delays),
         "time_to_label_missed": float(1 - len(hit) / len(delays)) if len(delays) else None,
         "frames": int(len(truth)),
         "per_class": per_class,
         "streams": [{"stream": r.name, "frame_accuracy": stream_metrics.frame_accuracy(r.truth, r.pred)}
                     for r in runs],
     }
+
+
+def _median_hit(delays: np.ndarray) -> float | None:
+    """The median of the delays of segments ever labelled right (NaN: never); None when there is none."""
+    hit = delays[~np.isnan(delays)]
+    return float(np.median(hit)) if len(hit) else None
 
 
 def downsample(clip: Clip, fps: float | None) -> Clip:
