@@ -174,6 +174,10 @@ def _seconds(stamp: datetime.timedelta) -> float:
     return stamp.total_seconds()
 
 
+# Intervals after which a rate far from the nominal one is stated, before the full measurement.
+PROVISIONAL_INTERVALS = 5
+
+
 class MeasuredRate:
     """The frame rate a camera delivers, from its frames' capture times.
 
@@ -182,7 +186,8 @@ class MeasuredRate:
     seen and is then their mean.  When the mean of the last ``n`` moves by more than ``change`` from the rate
     stated, the intervals are measured afresh, and the rate they give is stated if it differs so too: the
     engine resizes a stream's windows at each change, so neither jitter nor a passing burst may reach it,
-    and a changed rate is measured on intervals all its own.  (The median of 15 intervals, before, stated
+    and a changed rate is measured on intervals all its own.  A rate under half or over one and a half times
+    the nominal one is stated after 5 intervals already.  (The median of 15 intervals, before, stated
     10 and 15 fps by turns for a network keeping up with every 2nd or 3rd camera frame.)
     """
 
@@ -198,6 +203,11 @@ class MeasuredRate:
             return self.fps
         self._times.append(t)
         if len(self._times) < self._times.maxlen:
+            if not self._measured and len(self._times) > PROVISIONAL_INTERVALS:
+                # A network far slower than the camera (2 fps of 30) is stated so before its 30 intervals.
+                early = (len(self._times) - 1) / (self._times[-1] - self._times[0])
+                if abs(early - self.fps) > 0.5 * self.fps:
+                    self.fps = round(early, 1)
             return self.fps
         # The mean interval, not the median: a network keeping up with every 2nd or 3rd camera frame has
         # intervals of whole camera frames, whose median flips between two rates.

@@ -243,8 +243,8 @@ def test_a_person_centre_is_their_torso_when_seen_else_any_joint_seen() -> None:
 def test_frames_state_the_rate_the_network_delivers_once_it_is_measured() -> None:
     with _playing([_crowd([0.0], 17, seq) for seq in range(45)], fps=12.0) as source:
         frames = [m for m in source if isinstance(m, FrameMessage)]
-    assert [f.fps for f in frames[:30]] == [30.0] * 30  # the nominal rate until 30 intervals are seen
-    assert [f.fps for f in frames[30:]] == [12.0] * 15
+    # The nominal rate until 5 intervals are seen, 12 being so far from it, then the measured one.
+    assert [f.fps for f in frames[:5]] == [30.0] * 5 and [f.fps for f in frames[5:]] == [12.0] * 40
 
 
 def test_a_network_keeping_up_with_some_camera_frames_states_one_rate() -> None:
@@ -258,11 +258,17 @@ def test_a_network_keeping_up_with_some_camera_frames_states_one_rate() -> None:
     assert changes <= 1 and abs(stated[-1] - 30 / 2.54) < 1.5
 
 
+def test_a_network_far_slower_than_the_camera_is_stated_so_early() -> None:
+    rate = MeasuredRate(30.0)
+    stated = [rate.update(k / 2.0) for k in range(40)]  # 2 fps
+    assert stated[:5] == [30.0] * 5 and set(stated[5:]) == {2.0}
+
+
 def test_a_measured_rate_follows_a_change_but_not_jitter() -> None:
     rate, rng = MeasuredRate(30.0), np.random.default_rng(2)
     times = np.cumsum(1 / 15 * rng.uniform(0.95, 1.05, 90))
     stated = [rate.update(t) for t in times]
-    assert set(stated[:30]) == {30.0} and len(set(stated[30:])) == 1 and abs(stated[-1] - 15.0) < 0.5
+    assert set(stated[:5]) == {30.0} and len(set(stated[30:])) == 1 and abs(stated[-1] - 15.0) < 0.5
     faster = times[-1] + np.cumsum(np.full(60, 1 / 30))
     assert [rate.update(t) for t in faster][-1] == 30.0
     assert rate.update(faster[-1]) == 30.0  # a repeated time does not count as an interval
