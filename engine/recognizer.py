@@ -360,6 +360,7 @@ class StreamRecognizer:
         self._rate_moved = 0  # frames in a row at a rate further than RATE_CHANGE from _fps, theirs in _moved_rates
         self._moved_rates = np.zeros(RATE_SETTLE)
         self._clock_warned = False
+        self._clock_ratios = np.zeros(RATE_SETTLE)
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -472,7 +473,7 @@ class StreamRecognizer:
         t = frame.t
         if self._fps is None or self._clock == -math.inf:
             self._clock, self._clock_offset = t, 0.0
-        elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq):
+        elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq, frame.fps):
             self._clock = t + self._clock_offset
         else:
             if t <= self._clock_t and not self._clock_warned:
@@ -489,12 +490,26 @@ class StreamRecognizer:
             self._clock_t = t
         self._clock_seq = frame.seq
 
-    def _clock_runs_fast(self, t: float, seq: int) -> bool:
-        """Whether the stream's ``t`` is not in seconds: it ran over CLOCK_FAST times faster than its seq at its
-        rate for RATE_SETTLE frames in a row (a pause moves it on once), so, until the stream starts afresh, its
-        events are timed by seq and rate, or a refractory time of 1.5 s would pass in 1.5 ms."""
+    def _clock_runs_fast(self, t: float, seq: int, fps: float) -> bool:
+        """Whether the stream's ``t`` is not in seconds: it ran over CLOCK_FAST times faster than its seq at the
+        rate the frames state (``fps``, so a rate that fell is not taken for it) for RATE_SETTLE frames in a row
+        (a pause moves it on once), so, until the stream starts afresh, its events are timed by seq and rate,
+        or a refractory time of 1.5 s would pass in 1.5 ms.  Its units a second are those steps' median."""
         if self._clock_fast:
             return True
+        ratio = (t - self._clock_t) * fps / max(seq - self._clock_seq, 1)
+        if ratio > CLOCK_FAST:
+            self._clock_ratios[self._clock_fast_steps] = ratio
+            self._clock_fast_steps += 1
+        else:
+            self._clock_fast_steps = 0
+        if self._clock_fast_steps < RATE_SETTLE:
+            return False
+        self._clock_fast, self._clock_units_per_s = True, float(np.median(self._clock_ratios))
+        self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
+                   "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream,
+                   self._clock_units_per_s, fps)
+        return True
         ratio = (t - self._clock_t) * self._fps / max(seq - self._clock_seq, 1)
         self._clock_fast_steps = self._clock_fast_steps + 1 if ratio > CLOCK_FAST else 0
         if self._clock_fast_steps < RATE_SETTLE:

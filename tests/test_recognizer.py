@@ -342,6 +342,15 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
 
 
+def test_a_rate_that_falls_as_its_frames_state_is_not_taken_for_a_clock_in_another_unit(bundle, stream, caplog):
+    # 30 fps, then 1 fps, stated so: until the windows follow (10 frames), seq at the old rate runs 30 times slower.
+    right = frames(stream)[:200]
+    slower = [replace(m, fps=1.0, t=right[99].t + (m.seq - 99)) if m.seq >= 100 else m for m in right]
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, slower)
+    assert "not in seconds" not in caplog.text and recognizer.window_frames[0] == 1
+
+
 def test_a_pause_in_a_clock_in_seconds_is_not_taken_for_another_unit(bundle, stream, caplog):
     # The source stopped 10 s and went on with the next seq: one step, not the RATE_SETTLE a unit needs.
     right = frames(stream)
