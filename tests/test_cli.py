@@ -1152,3 +1152,64 @@ def test_listen_stops_on_sigterm_as_on_ctrl_c():
         assert listen.wait(10) == 0
     finally:
         listen.kill()
+
+
+def _documented_eval_commands() -> list[str]:
+    """Every ``tabow eval …`` the README and the docs show, in code blocks or inline code."""
+    import re
+
+    repo = Path(__file__).resolve().parents[1]
+    found = []
+    for path in [repo / "README.md", *sorted((repo / "docs").glob("*.md")), repo / "experiments" / "README.md"]:
+        text = path.read_text()
+        found += [" ".join(m.split()) for m in re.findall(r"`(tabow eval [^`]*)`", text)]
+        found += [line.strip().split(" #")[0] for line in text.splitlines() if line.strip().startswith("tabow eval ")]
+    return sorted(set(found))
+
+
+def test_no_documented_eval_command_is_refused_for_an_option_its_protocol_does_not_read(capsys):
+    import shlex
+
+    from tabow.tools.cli import build_parser, check_eval_flags
+
+    parser, checked = build_parser(), 0
+    for command in _documented_eval_commands():
+        try:
+            args = parser.parse_args(shlex.split(command)[1:])
+        except (SystemExit, ValueError):  # prose with placeholders (M, …, [--member M2 …]) parses as no command
+            continue
+        check_eval_flags(args)
+        checked += 1
+    capsys.readouterr()
+    assert checked > 30
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["hdm05", "--windows", "1"], "--windows is not read by this protocol"),
+    (["hdm05", "--seeds", "3"], "only by hdm05 --protocol random"),
+    (["msr-action3d", "--train-subjects", "s01"], "only by c3d, clips"),
+    (["cmu-mocap6", "--max-streams", "1"], "only by msrc12, stream"),
+    (["cmu-mocap6", "--taus", "0.1"], "only by msrc12"),
+    (["stream", "--streams", "s", "--model", "m.npz", "--body-components", "8"], "is trained already"),
+    (["msrc12", "--model", "m.npz", "--feature-ensemble", "1"], "is trained already"),
+    (["hdm05", "--protocol", "replay", "--methods", "ta-bow+dnp-dl"], "only by c3d, clips, hdm05 (cross-actor)"),
+])
+def test_an_eval_option_its_protocol_does_not_read_is_refused(argv, says):
+    from tabow.tools.cli import build_parser, check_eval_flags
+
+    with pytest.raises(SystemExit, match=re.escape(says)):
+        check_eval_flags(build_parser().parse_args(["eval", *argv, "--data", "d"]))
+
+
+@pytest.mark.parametrize("argv", [
+    ["hdm05", "--protocol", "random", "--seeds", "3", "--train-fraction", "1/2"],
+    ["clips", "--train-subjects", "a", "--body-components", "8"],
+    ["msrc12", "--model", "m.npz", "--null-thresholds", "0.3", "--max-streams", "4"],
+    ["cmu-mocap6", "--model", "m.npz", "--code-iters", "30", "--takes", "14_14"],
+    ["stream", "--train", "t", "--streams", "s", "--body-components", "8", "--null-thresholds", "0"],
+    ["hdm05", "--protocol", "replay", "--windows", "1", "--words", "64"],
+])
+def test_an_eval_option_its_protocol_reads_is_taken(argv):
+    from tabow.tools.cli import build_parser, check_eval_flags
+
+    check_eval_flags(build_parser().parse_args(["eval", *argv, "--data", "d"]))

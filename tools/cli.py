@@ -308,9 +308,11 @@ def eval_config(args: argparse.Namespace) -> EvalConfig:
     return config
 
 
-# tabow eval's protocols: what eval_protocol says of a command line.
-CLIP_PROTOCOLS = frozenset({"hdm05", "msr-action3d", "clips", "c3d"})
+# tabow eval's protocols: what eval_protocol says of a command line, and how a refusal names them.
+CLIP_PROTOCOLS = frozenset({"hdm05", "hdm05-random", "msr-action3d", "clips", "c3d"})
 STREAM_PROTOCOLS = frozenset({"msrc12", "cmu-mocap6", "stream", "hdm05-replay"})
+_PROTOCOL_NAMES = {"hdm05": "hdm05 (cross-actor)", "hdm05-random": "hdm05 --protocol random",
+                   "hdm05-replay": "hdm05 --protocol replay"}
 _FEATURE_READERS = CLIP_PROTOCOLS | {"stream"}
 _SERVED = {"msrc12", "stream", "model"}
 # The protocols that read each option of tabow eval where they are not its group's (add_eval_parser); "model":
@@ -320,25 +322,37 @@ EVAL_FLAG_READERS = {
     "velocity_span": _FEATURE_READERS | {"msrc12", "cmu-mocap6"},
     "position_weight": CLIP_PROTOCOLS, "pose_only": CLIP_PROTOCOLS, "no_standardize": CLIP_PROTOCOLS,
     "dnpdl_atoms": CLIP_PROTOCOLS | {"msrc12", "stream"},
-    "train": {"stream"}, "streams": {"stream"},
+    "train_fraction": {"hdm05-random"}, "seeds": {"hdm05-random"}, "train_subjects": {"clips", "c3d"},
+    "train": {"stream"}, "streams": {"stream"}, "max_streams": {"msrc12", "stream"},
     "null_thresholds": _SERVED, "neighbor_veto": _SERVED, "concentration_powers": _SERVED, "code_iters": _SERVED,
 }
+# What a stream protocol trains or chooses, which a --model run, trained already, does not read.
+TRAINED_OPTIONS = frozenset({
+    "components", "pose_only", "no_standardize", "body_components", "velocity_span", "heading_components",
+    "acceleration", "position_weight", "dnpdl_taus", "dnpdl_omegas", "dnpdl_atoms", "dnpdl_power", "taus",
+    "feature_ensemble", "max_per_class", "dev_streams", "dev_rotation", "end_action_margin", "folds", "train"})
 
 
 def eval_protocol(args: argparse.Namespace) -> str:
-    """The protocol ``tabow eval`` runs: a dataset's name, or ``hdm05-replay``."""
-    return "hdm05-replay" if args.dataset == "hdm05" and args.protocol == "replay" else args.dataset
+    """The protocol ``tabow eval`` runs: a dataset's name, or ``hdm05-random`` or ``hdm05-replay``."""
+    if args.dataset == "hdm05" and args.protocol in ("random", "replay"):
+        return f"hdm05-{args.protocol}"
+    return args.dataset
 
 
 def check_eval_flags(args: argparse.Namespace) -> None:
     """Refuse an option the protocol does not read: given, it would change nothing without a word."""
     protocol = eval_protocol(args)
-    served = getattr(args, "model", None) and protocol in STREAM_PROTOCOLS
+    served = bool(getattr(args, "model", None)) and protocol in STREAM_PROTOCOLS
     for dest, (flag, readers, default) in getattr(args, "eval_flags", {}).items():
-        if getattr(args, dest, default) == default or protocol in readers or (served and "model" in readers):
+        if getattr(args, dest, default) == default:
             continue
-        names = ", ".join(sorted(name.replace("hdm05-replay", "hdm05 --protocol replay")
-                                 for name in readers - {"model"}))
+        if served and dest in TRAINED_OPTIONS:
+            raise SystemExit(f"tabow eval {args.dataset}: {flag} shapes what is trained or chosen, and --model "
+                             f"{args.model} is trained already; given here it would change nothing")
+        if protocol in readers or (served and "model" in readers):
+            continue
+        names = ", ".join(sorted(_PROTOCOL_NAMES.get(name, name) for name in readers - {"model"}))
         raise SystemExit(f"tabow eval {args.dataset}: {flag} is not read by this protocol, only by {names}"
                          + (" and any stream protocol with --model" if "model" in readers else "")
                          + "; given here it would change nothing")
@@ -436,6 +450,11 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
         raise ValueError(f"{len(unlabelled)} of the {len(clips)} clips have no label (the first: "
                          f"{unlabelled[0].source or '?'}); it classifies labelled clips, and recordings with "
                          "frame_labels go to `tabow eval stream`")
+    unknown = sorted(set(args.train_subjects) - {c.subject for c in clips})
+    if unknown:
+        # A mistyped subject would test the subject meant instead, without a word.
+        have = ", ".join(sorted({c.subject for c in clips} - {""})) or "none"
+        raise ValueError(f"no clip is of subject {', '.join(unknown)} (the clips' subjects: {have})")
     split = protocols.cross_subject(clips, args.train_subjects, "cross-subject")
     unseen = sorted({clips[i].label for i in split.test} - {clips[i].label for i in split.train})
     if unseen:

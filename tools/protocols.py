@@ -62,11 +62,6 @@ def cross_subject(clips: list[Clip], train_subjects, subset: str = "cross-subjec
     """Clips of ``train_subjects`` train, all others test; ValueError unless both are some and the training clips
     hold two classes or more."""
     train_subjects = set(train_subjects)
-    unknown = sorted(train_subjects - {c.subject for c in clips})
-    if unknown:
-        # A mistyped subject would test the subject meant instead, without a word.
-        have = ", ".join(sorted({c.subject for c in clips} - {""})) or "none"
-        raise ValueError(f"split {subset}: no clip is of subject {', '.join(unknown)} (the clips' subjects: {have})")
     train = tuple(i for i, c in enumerate(clips) if c.subject in train_subjects)
     test = tuple(i for i, c in enumerate(clips) if c.subject not in train_subjects)
     if not train or not test:
