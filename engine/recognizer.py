@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from tabow.streamer.layouts import get_layout, mapping
-from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage, ResultMessage
 from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
@@ -850,9 +850,9 @@ class Engine:
     def end_all(self, ended: str = "stop") -> list[Decision]:
         """End every stream, as its end of stream would (one past its last seq), saying it ``ended`` so;
         returns their segment ends."""
-        ended = [self.end(stream, (recognizer._last_seq or 0) + 1, ended)
-                 for stream, recognizer in list(self._streams.items())]
-        return [d for d in ended if d is not None]
+        decisions = [self.end(stream, (recognizer._last_seq or 0) + 1, ended)
+                     for stream, recognizer in list(self._streams.items())]
+        return [d for d in decisions if d is not None]
 
     @property
     def streams(self) -> dict[str, StreamRecognizer]:
@@ -930,6 +930,8 @@ class Engine:
     def end(self, stream: str, seq: int, ended: str) -> Decision | None:
         """End ``stream`` at ``seq`` (one past its last frame), saying how it ``ended`` (one of the protocol's
         ``STREAM_END_REASONS``); returns its open segment's end, if any.  A stream not live: None."""
+        if ended not in STREAM_END_REASONS:
+            raise ValueError(f"ended must be one of {STREAM_END_REASONS}, got {ended!r}")
         recognizer = self._streams.pop(stream, None)
         self._last_seen.pop(stream, None)
         if recognizer is None:

@@ -4,7 +4,8 @@
         --protocol as-cross-subject --methods ta-bow+dnp-dl --json msr-smooth.json   # ~15 min
 
 Runs ``tabow eval`` (any of its arguments) on clips whose joint positions are filtered by a Gaussian of
-``TABOW_SMOOTH_SIGMA`` frames (default 1.0) over each clip's usable frames, training and test clips alike,
+``TABOW_SMOOTH_SIGMA`` frames (default 1.0) over each clip's usable frames (across any gap of lost tracking
+between them), training and test clips alike,
 as the moving-pose descriptor (Zanfir et al. 2013) smooths before its derivatives: the rate and acceleration
 blocks are differences of noisy positions.  Offline only: the filter is centred, so a live window would lag
 by its half-width.
@@ -23,6 +24,7 @@ import tabow.tools.cli as cli
 from tabow.models.frames import usable_frames
 
 SIGMA = float(os.environ.get("TABOW_SMOOTH_SIGMA", "1.0"))
+LOAD_CLIPS = cli.load_clips  # the reader the evaluation calls, before it is replaced below
 
 
 def smoothed(clip):
@@ -37,10 +39,9 @@ def smoothed(clip):
 
 
 def load_smoothed(*args, **kwargs):
-    return [smoothed(clip) for clip in load_clips(*args, **kwargs)]
+    return [smoothed(clip) for clip in LOAD_CLIPS(*args, **kwargs)]
 
 
 if __name__ == "__main__":
-    load_clips = cli.load_clips
     cli.load_clips = load_smoothed
     sys.exit(cli.main(sys.argv[1:]))

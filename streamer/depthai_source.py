@@ -287,6 +287,7 @@ class DepthAISource(FrameSource):
         if self.model_id is None:
             raise ValueError(f"no default pose model for {self.model}: pass model_id (HubAI id or NN archive)")
         info = find_device(self.device_id)
+        self._closing = False
         dai = _dai()
         pipeline = dai.Pipeline(dai.Device(info))
         try:
@@ -308,7 +309,7 @@ class DepthAISource(FrameSource):
 
     def attach(self, pipeline: Any, output: Any) -> DepthAISource:
         """Read detections from ``output`` (a node output) of a pipeline the caller owns, not yet started."""
-        self._pipeline, self._owned = pipeline, False
+        self._pipeline, self._owned, self._closing = pipeline, False, False
         self._queue = output.createOutputQueue(maxSize=16, blocking=True)
         return self
 
@@ -339,8 +340,11 @@ class DepthAISource(FrameSource):
                 frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.rate.update(t),
                                             self.min_confidence)
             except LayoutMismatch as exc:
+                self.counters["rejected"] += 1
                 mismatched += 1
                 if mismatched >= MISMATCHES_TO_STOP:
+                    # The people already followed get their ends, as when reading stops any other way.
+                    yield from self.unended()
                     raise exc from None
                 continue
             except FormatError as exc:

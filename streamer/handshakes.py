@@ -19,7 +19,7 @@ logger = logging.getLogger(__name__)
 
 _EVENTS = (zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_AUTH
            | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
-# Each reason's first refusal is a WARNING, then one line per LOG_EVERY_S with the count since.
+# Each reason's first refusal is logged, then one line per LOG_EVERY_S with the count since.
 LOG_EVERY_S = 30.0
 
 # reason → what the peer lacks, for the log line.
@@ -61,11 +61,16 @@ class HandshakeWatch:
         self.curve = curve
         self._names = {}
         self.monitors: list[zmq.Socket] = []
-        for name, sock in sockets.items():
-            monitor = sock.get_monitor_socket(_EVENTS)
-            monitor.linger = 0
-            self._names[monitor] = name
-            self.monitors.append(monitor)
+        try:
+            for name, sock in sockets.items():
+                monitor = sock.get_monitor_socket(_EVENTS)
+                monitor.linger = 0
+                self._names[monitor] = name
+                self.monitors.append(monitor)
+        except zmq.ZMQError:
+            # A monitor left open would hang the context's term() at the server's exit.
+            self.close(list(sockets.values()))
+            raise
         self.counts: dict[str, int] = {}
         self._logged: dict[str, tuple[float, int]] = {}
 
@@ -84,14 +89,19 @@ class HandshakeWatch:
         if last is not None and now - last[0] < LOG_EVERY_S:
             return
         since = self.counts[reason] - (last[1] if last else 0)
-        level = logging.WARNING if last is None else logging.INFO
-        logger.log(level, "refused %s on the %s socket %s (%d refusal(s)%s)", hint, socket_name,
+        # A refusal that goes on is as wrong at its thirtieth second as at its first: both at WARNING.
+        logger.log(logging.WARNING, "refused %s on the %s socket %s (%d refusal(s)%s)", hint, socket_name,
                    endpoint, since, "" if last is None else f" in the last {now - last[0]:.0f} s")
         self._logged[reason] = (now, self.counts[reason])
 
     def close(self, sockets: list[zmq.Socket]) -> None:
-        """Stop monitoring ``sockets`` and close the monitors."""
-        for sock in sockets:
-            sock.disable_monitor()
-        for monitor in self.monitors:
-            monitor.close()
+        """Stop monitoring ``sockets`` and close the monitors, whatever the first step raises."""
+        try:
+            for sock in sockets:
+                try:
+                    sock.disable_monitor()
+                except zmq.ZMQError:
+                    logger.debug("could not stop monitoring a socket", exc_info=True)
+        finally:
+            for monitor in self.monitors:
+                monitor.close()

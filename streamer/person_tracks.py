@@ -5,8 +5,9 @@ A pose network (DepthAI's keypoint models) reports the people of each camera fra
 their torso (shoulders and hips, else whatever joints are seen) in 3-D: each frame's detections are
 matched one to one to the tracks seen lately, nearest to where each track's own motion puts it first
 (so two people who pass each other keep their tracks), within a distance that grows with the time since
-the track was last seen.  A detection left over starts a new track, unless it lies on a person matched in
-the same frame (the network reporting one person twice), and a track not seen for ``max_gap_s`` ends.
+the track was last seen.  A detection lying on another of its frame (the network reporting one person
+twice) is dropped first, a detection left over starts a new track, and a track not seen for ``max_gap_s``
+ends.
 A camera clock that steps back moves every track's last sighting with it.
 """
 
@@ -58,8 +59,8 @@ class PersonTracker:
     max_gap_s : float
         A track not seen for longer ends (:meth:`expire`); the person, if they come back, is a new track.
     duplicate_m : float
-        A detection left over within this of one matched in the same frame is that person reported twice
-        (two torsos are never closer), dropped instead of starting a track.
+        A detection within this of one before it in the same frame is that person reported twice (two
+        people's torsos are rarely closer: two hugging lose one's frames), dropped before any matching.
     """
 
     def __init__(self, max_jump_m: float = 0.5, max_speed_m_s: float = 2.0, max_gap_s: float = 1.0,
@@ -78,8 +79,7 @@ class PersonTracker:
         there and then."""
         self._follow_clock(t)
         ids: list[int | None] = [None] * len(centres)
-        found = np.flatnonzero(~np.isnan(centres).any(axis=1))
-        matched = []
+        found = self._distinct(centres)
         if self.tracks and len(found):
             ages = np.maximum(t - np.asarray([k.last_t for k in self.tracks]), 0.0)
             predicted = np.stack([k.centre + k.velocity * min(age, self.max_gap_s)
@@ -91,14 +91,21 @@ class PersonTracker:
                 if distance[r, c] <= reach[c]:
                     ids[found[r]] = self.tracks[c].id
                     self._seen(self.tracks[c], centres[found[r]], t, ages[c])
-                    matched.append(centres[found[r]])
         for k in found:
-            if ids[k] is None and not any(np.linalg.norm(centres[k] - m) < self.duplicate_m for m in matched):
+            if ids[k] is None:
                 ids[k] = self._next_id
                 self.tracks.append(Track(self._next_id, centres[k], t))
                 self._next_id += 1
-                matched.append(centres[k])
         return ids
+
+    def _distinct(self, centres: np.ndarray) -> np.ndarray:
+        """Indices of the detections with a centre, but for those within ``duplicate_m`` of one before them:
+        one person reported twice, whose second report must not take another track's person."""
+        kept: list[int] = []
+        for k in np.flatnonzero(~np.isnan(centres).any(axis=1)):
+            if all(np.linalg.norm(centres[k] - centres[j]) >= self.duplicate_m for j in kept):
+                kept.append(int(k))
+        return np.asarray(kept, np.intp)
 
     def _seen(self, track: Track, centre: np.ndarray, t: float, age: float) -> None:
         if age > 0:

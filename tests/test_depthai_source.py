@@ -162,11 +162,15 @@ def test_host_only_pipeline_carries_detections_through_the_source() -> None:
 
 
 def test_a_network_of_another_layout_stops_the_source_naming_the_layout_it_gives() -> None:
-    takes = [_crowd([0.0], 33, seq) for seq in range(10)]
+    takes = [_crowd([0.0], 17, 0), *(_crowd([0.0], 33, seq) for seq in range(1, 10))]
+    read = []
     with _playing(takes, "coco-17") as source:
         with pytest.raises(LayoutMismatch, match=r"33 keypoints, layout coco-17 needs 17 \(--layout blazepose-33\?\)"):
-            list(source)
-    assert source.counters["messages"] == 3 and source.counters["frames"] == 0
+            read.extend(source)
+    assert source.counters["messages"] == 4 and source.counters["rejected"] == 3
+    # The person followed before gets their end before the source stops.
+    assert [(type(m).__name__, m.stream, m.seq) for m in read] == [("FrameMessage", "cam/0", 0),
+                                                                    ("EndOfStream", "cam/0", 1)]
 
 
 def test_a_source_read_in_part_gives_the_ends_of_the_streams_it_started() -> None:

@@ -237,6 +237,13 @@ def _result_payload(**changes) -> dict:
     return {k: v for k, v in payload.items() if v is not _DROP}
 
 
+def test_tabow_listen_has_words_for_every_way_a_stream_ends() -> None:
+    from tabow.streamer.protocol import STREAM_END_REASONS
+    from tabow.tools.live import STREAM_ENDS
+
+    assert set(STREAM_ENDS) == set(STREAM_END_REASONS)
+
+
 def test_a_result_without_why_or_ended_from_an_older_server_decodes_with_none() -> None:
     assert decode(_raw("result.cam0/1", _result_payload(why=_DROP))).why is None
     assert decode(_raw("result.cam0/1", _result_payload(ended=_DROP))).ended is None

@@ -405,6 +405,8 @@ def test_an_end_sent_as_a_stream_ends_says_how_it_ended(bundle, stream):
     assert ended(lambda e: [e.process(replace(clean[120], seq=2**62), now=0.1)]) == "restart"
     assert ended(lambda e: e.replace_model(bundle)) == "reload"
     assert ended(lambda e: e.end_all()) == "stop"
+    with pytest.raises(ValueError, match="ended must be one of"):
+        Engine(bundle).end("cam/0", 1, "bored")
     # Ends inside a running stream (the hysteresis dropping a label) say nothing of the sort.
     decisions = run(StreamRecognizer(bundle), frames(stream))
     inside = [m for d in decisions for m in d.to_messages() if m.event == "end"]

@@ -110,7 +110,7 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
     # Serve's decision flags decide its replays: a threshold no decision reaches names no action anywhere.
     assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
                      "--json", str(out), "--null-thresholds", "1", *FAST_TRAIN]) == 0
-    assert _load(out)[1]["frame_accuracy"] == 0.0
+    assert _load(out)[1]["frame_accuracy"] == 0.0 and _load(out)[1]["decided_with"]["null_threshold"] == 1.0
     # A flag only another protocol reads is refused, not ignored.
     with pytest.raises(SystemExit, match="--taus is not read by this protocol, only by msrc12"):
         cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
@@ -135,6 +135,8 @@ def test_stream_protocol_leaves_out_empty_recordings_and_refuses_what_the_model_
     assert "1 recording(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
     (tmp_path / "blank").mkdir()
     save_clip(tmp_path / "blank" / "idle.npz", dataclasses.replace(stream, frame_labels=np.full(stream.n_frames, "")))
+    with pytest.raises(SystemExit, match="--train .*nowhere is not a folder"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "nowhere"), "--streams", str(tmp_path / "streams")])
     with pytest.raises(SystemExit, match="labels no frame with an action"):
         cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "blank")])
     hdm = MotionGenerator("hdm05", fps=30.0, seed=5)
@@ -526,7 +528,7 @@ def test_eval_of_a_pretrained_model_takes_its_serving_settings_as_tabow_serve_do
     (["--null-thresholds", "0.1", "0.2"], "--null-thresholds takes one value"),
     # What shapes training: the model would run unchanged and the report say otherwise.
     (["--words", "64", "--windows", "3"], "--words, --windows shape what is trained, and --model .* is trained"),
-    (["--train", "elsewhere"], "--train shape what is trained"),
+    (["--train", "elsewhere"], "--train shapes what is trained"),
 ])
 def test_eval_of_a_pretrained_model_refuses_candidates_it_cannot_choose_between(tmp_path, flags, message):
     model, _ = _served_pair(tmp_path)

@@ -423,12 +423,13 @@ def classifiable(clips: list) -> list:
     """The clips of a user's folder with two usable frames or more, the others left out with a warning naming
     them, as ``tabow train`` leaves them out (a clip of no frame has nothing to classify)."""
     from tabow.models.frames import usable_frames
+    from tabow.tools.training import some_of
 
     kept = [c for c in clips if usable_frames(c).sum() >= 2]
     if len(kept) < len(clips):
         left = [c.source or "?" for c in clips if usable_frames(c).sum() < 2]
-        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames left out: %s%s", len(left),
-                                            ", ".join(left[:3]), f" and {len(left) - 3} more" if len(left) > 3 else "")
+        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames left out: %s", len(left),
+                                            some_of(left))
     return kept
 
 
@@ -729,7 +730,7 @@ def _add_eval_streams(g) -> None:
                    help="with --model: a further bundle of the same classes and layout; decisions average the "
                         "models' class scores (repeat for more)")
     g.add_argument("--max-streams", type=arguments.positive_int,
-                   help="stream protocols: replay at most this many test streams")
+                   help="msrc12, stream: replay at most this many test streams")
     g.add_argument("--windows", type=arguments.positive_number, nargs="+", help="stream protocols: window lengths, s")
     g.add_argument("--decision-rate", type=arguments.decision_rate, metavar="HZ",
                    help="stream protocols: the engine's decisions per second in every replay (10, cmu-mocap6's "
@@ -751,21 +752,24 @@ def _add_eval_msrc12(g) -> None:
                    help="msrc12: candidate caps on training instances per class, chosen per fold (300)")
     g.add_argument("--null-thresholds", type=arguments.null_threshold, nargs="*",
                    help="msrc12: candidate null thresholds chosen per fold on training persons, for every "
-                        "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated)")
+                        "--taus candidate (default: 0.02-0.1 at tau 0.001, 0.1-0.5 at 0.01; none: calibrated); "
+                        "stream, and any stream protocol with --model: one value, serve's --null-threshold")
     g.add_argument("--taus", type=arguments.positive_number, nargs="+",
                    help="msrc12: candidate DNP-DL tau of the decisions, chosen with the null threshold (0.001 0.01)")
     g.add_argument("--neighbor-veto", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 off, 1 on) of rejecting a decision whose nearest library clip names "
-                        "the other of its two best classes, chosen with the null threshold (0 1)")
+                        "the other of its two best classes, chosen with the null threshold (0 1); stream and "
+                        "--model: one value")
     g.add_argument("--concentration-powers", type=arguments.concentration_power, nargs="+",
                    help="msrc12: candidate powers of the code concentration in a decision's confidence (its "
                         "class scores' margin times the concentration to the power; 0: the margin alone), chosen "
-                        "with the null threshold (1 0)")
+                        "with the null threshold (1 0); stream and --model: one value")
     g.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")
     g.add_argument("--code-iters", type=arguments.positive_int, nargs="+",
-                   help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30)")
+                   help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30); stream "
+                        "and --model: one value")
     g.add_argument("--dev-streams", type=arguments.positive_int,
                    help="msrc12: streams replayed to choose the null threshold (100)")
     g.add_argument("--dev-rotation", action="store_true",

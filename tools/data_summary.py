@@ -45,7 +45,7 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
         seqs = [np.unique(s.seq[run]) for run in runs]
         dropped = sum(int(q[-1] - q[0]) + 1 - len(q) for q in seqs)
         # Per run: a source that started over may have started its clock over too.
-        times = s.seconds() if s.n_frames else s.t
+        times = s.seconds()
         duration = sum(float(times[run].max() - times[run].min()) for run in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
                         "restarts": max(0, len(runs) - 1), "duration_s": duration,

@@ -634,6 +634,6 @@ def add_parsers(sub) -> None:
                         "0.3)")
     p.add_argument("--device", metavar="ID",
                    help="the device to open, by its id or name (an IP address); default the first found. With "
-                        "several cameras, give each its own --name too: two of one name are one stream each")
+                        "several cameras, give each its own --name too: two of one name fight over its streams")
     add_client_key_arguments(p)
     p.set_defaults(func=cmd_camera)

@@ -24,7 +24,7 @@ from .msrc12_config import Msrc12Config
 from .reports import write_json
 from .stream_eval import (FrameRun, StreamEvalConfig, clip_replay_row, cut, downsample, frame_row, markdown_table,
                           plot_frame_runs, run_frames)
-from .training import TrainConfig, train_bundle
+from .training import TrainConfig, some_of, train_bundle
 
 logger = logging.getLogger(__name__)
 
@@ -247,8 +247,9 @@ TRAINING_FIELDS = ("n_words", "window_lengths_s", "train")
 
 def report_config(config: StreamEvalConfig, row: dict[str, Any]) -> dict[str, Any]:
     """The JSON report's ``config``: the protocol's, but where a model was served (``row["served"]``) or trained
-    as ``tabow train`` trains (``row["trained"]``) without its training fields, and with the decision rate and
-    hysteresis the model was served with, so it never contradicts them."""
+    as ``tabow train`` trains (``row["trained"]``, decided as ``row["decided_with"]`` says) without its training
+    fields, and with the decision rate and hysteresis the model was served with, so it never contradicts
+    them."""
     out = asdict(config)
     if "served" in row or "trained" in row:
         for key in TRAINING_FIELDS:
@@ -290,6 +291,9 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
                                                                           args.train or args.model)) if not given]
         raise SystemExit(f"tabow eval stream: give {' and '.join(lacking)}: the recordings to evaluate on "
                          "and what to train on (or a model)")
+    for flag, folder in (("--streams", args.streams), ("--train", args.train)):
+        if folder and not Path(folder).is_dir():
+            raise SystemExit(f"tabow eval stream: {flag} {folder} is not a folder")
     streams = _labelled_streams(load_clip_folder(args.streams), args.streams)[:args.max_streams]
     if args.model:
         say(f"replaying {len(streams)} streams")
@@ -306,7 +310,8 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     bundle, options, config = _as_served(args, bundle, config)
     say(f"replaying {len(streams)} streams")
     row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
-    return "held-out-streams", {**row, "trained": asdict(train_config)}, runs
+    decided = {"null_threshold": bundle.null_threshold, **config.engine_options(), **options}
+    return "held-out-streams", {**row, "trained": asdict(train_config), "decided_with": decided}, runs
 
 
 def _labelled_streams(found: Sequence[Clip], folder: str) -> list[Clip]:
@@ -318,8 +323,7 @@ def _labelled_streams(found: Sequence[Clip], folder: str) -> list[Clip]:
     streams = [s for s in labelled if usable_frames(s).sum() >= 2]
     if len(streams) < len(labelled):
         left = [s.source or "?" for s in labelled if usable_frames(s).sum() < 2]
-        logger.warning("%d recording(s) of fewer than two usable frames left out: %s%s", len(left),
-                       ", ".join(left[:3]), f" and {len(left) - 3} more" if len(left) > 3 else "")
+        logger.warning("%d recording(s) of fewer than two usable frames left out: %s", len(left), some_of(left))
     if not streams:
         raise SystemExit(f"tabow eval stream: no recording with frame_labels and two usable frames in {folder}")
     return streams

@@ -332,6 +332,12 @@ def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
     return np.array([np.median(np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1)) for c in clips])
 
 
+def some_of(names: Sequence[str], shown: int = 3) -> str:
+    """The first ``shown`` of ``names`` and how many more: ``a, b, c and 4 more``."""
+    more = f" and {len(names) - shown} more" if len(names) > shown else ""
+    return ", ".join(names[:shown]) + more
+
+
 def warn_of_near_labels(labels: set[str]) -> None:
     """Warn of labels that differ only in case or spacing (``Squat``, ``squat ``): each is a class of its own,
     which a folder gathered from several people easily holds by mistake."""
@@ -361,9 +367,8 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         # a larger share say something is wrong with the data.
         level = logging.WARNING if unlabelled or len(kept) < (1 - LEFT_OUT_WARNING) * len(clips) else logging.INFO
         left = [c.source or f"clip {k}" for k, (c, ok) in enumerate(zip(clips, usable)) if not ok]
-        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (%s%s)",
-                len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), ", ".join(left[:3]),
-                f" and {len(left) - 3} more" if len(left) > 3 else "")
+        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (%s)",
+                len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), some_of(left))
         lost = sorted({c.label for c in clips if c.label} - {c.label for c in kept})
         if lost:
             log.warning("classes not learnt, none of their clips having two usable frames: %s",
