@@ -503,6 +503,11 @@ def test_camera_without_device_says_so():
     assert "no DepthAI device" in result.stderr
 
 
+def test_camera_refuses_a_rate_the_protocol_cannot_carry_before_looking_for_a_device(capsys):
+    assert main(["camera", "--fps", "5000"]) == 2
+    assert "--fps 5000 is over the protocol's 1000" in capsys.readouterr().err
+
+
 def test_camera_in_a_layout_without_a_default_network_asks_for_one(capsys):
     assert main(["camera", "--layout", "blazepose-33"]) == 2
     assert "tabow camera: --layout blazepose-33 needs --model-id" in capsys.readouterr().err

@@ -478,6 +478,14 @@ def test_an_unknown_selection_is_refused_before_any_work():
         evaluate(clips, [split], ["ta-bow+dnp-dl"], EvalConfig(selection="best"))
 
 
+def test_a_split_of_no_validation_fold_says_nothing_was_validated(caplog):
+    clips = labelled_clips("kinect-v1", 3, 1, seed=3)  # one clip a class, each its own subject: no fold
+    split = Split("tiny", tuple(range(len(clips))), tuple(range(len(clips))))
+    config = EvalConfig(word_grid=(8,), n_components=4, codebooks_grid=(1,), workers=1)
+    evaluate(clips, [split], ["bow+1nn-euclidean"], config)
+    assert "make no validation folds" in caplog.text and "the first of the candidates is taken" in caplog.text
+
+
 def test_a_report_of_nothing_measured_is_standard_json(tmp_path):
     import json
 

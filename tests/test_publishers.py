@@ -95,6 +95,23 @@ def test_bound_publisher_sees_each_connected_subscriber() -> None:
                 sub.close(linger=0)
 
 
+def test_a_publisher_says_whether_anyone_subscribes_without_waiting() -> None:
+    context = zmq.Context.instance()
+    with Publisher("tcp://127.0.0.1:*", bind=True, linger_ms=0) as pub:
+        assert not pub.has_subscribers()
+        sub = context.socket(zmq.SUB)
+        try:
+            sub.setsockopt(zmq.LINGER, 0)
+            sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+            sub.connect(pub.endpoint)
+            deadline = time.monotonic() + 5.0
+            while not pub.has_subscribers() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert pub.has_subscribers()
+        finally:
+            sub.close(linger=0)
+
+
 def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
     now = [0.0]
     slept: list[float] = []

@@ -192,14 +192,17 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
     performer with its training folds, so the chosen parameters are those that
     generalise to new people rather than those that fit the known ones.
     """
-    n_splits = min(folds, int(np.min(np.unique(y, return_counts=True)[1])))
+    counts = np.unique(y, return_counts=True)[1]
+    n_splits = min(folds, int(np.min(counts)))
     n_groups = len(np.unique(groups))
     if n_groups >= 2:
-        # More folds than subjects asked for: one fold per subject, never folds that mix subjects.
-        splitter = StratifiedGroupKFold(min(folds, n_groups), shuffle=True, random_state=seed)
+        # More folds than subjects asked for: one fold per subject, never folds that mix subjects.  No more
+        # than the largest class has clips, which scikit-learn refuses (every class of one clip: none).
+        n_group_splits = min(folds, n_groups, int(np.max(counts)))
+        if n_group_splits < 2:
+            return []
+        splitter = StratifiedGroupKFold(n_group_splits, shuffle=True, random_state=seed)
         return list(splitter.split(np.zeros(len(y)), y, groups))
-    if n_splits < 2:
-        return []
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
 
 
