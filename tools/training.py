@@ -322,9 +322,8 @@ def _warn_of_slow_clips(clips: Sequence[Clip], shortest_s: float) -> None:
     slow = [c for c in clips if round(c.fps * shortest_s) < 2]
     if slow:
         log.warning("%d of %d clips are too slow for the %g s window, which holds under two of their frames "
-                    "(fps wrong?): %s%s", len(slow), len(clips), shortest_s,
-                    ", ".join(f"{c.source or c.label} ({c.fps:g} fps)" for c in slow[:3]),
-                    f" and {len(slow) - 3} more" if len(slow) > 3 else "")
+                    "(fps wrong?): %s", len(slow), len(clips), shortest_s,
+                    some_of([f"{c.source or c.label} ({c.fps:g} fps)" for c in slow]))
 
 
 def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
@@ -393,10 +392,9 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     extents = _body_extents(clips)
     large = np.flatnonzero(extents > MAX_BODY_EXTENT_M)
     if large.size:
-        named = ", ".join(f"{clips[k].source or f'clip {k}'} ({extents[k]:.3g})" for k in large[:3])
+        named = some_of([f"{clips[k].source or f'clip {k}'} ({extents[k]:.3g})" for k in large])
         log.warning("%d of %d clips' bodies span over %g (the median frame's largest extent): not metres, as clips "
-                    "are (millimetres or centimetres?): %s%s", large.size, len(clips), MAX_BODY_EXTENT_M, named,
-                    f" and {large.size - 3} more" if large.size > 3 else "")
+                    "are (millimetres or centimetres?): %s", large.size, len(clips), MAX_BODY_EXTENT_M, named)
     _warn_of_slow_clips(clips, min(config.window_lengths_s))
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
