@@ -203,6 +203,8 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
             return []
         splitter = StratifiedGroupKFold(n_group_splits, shuffle=True, random_state=seed)
         return list(splitter.split(np.zeros(len(y)), y, groups))
+    if n_splits < 2:
+        return []
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
 
 
