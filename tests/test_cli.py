@@ -212,9 +212,12 @@ def test_clip_folders_gathered_by_hand_are_warned_of_or_refused(tmp_path, caplog
     two = [c for c in library if c.label in {library[0].label, library[-1].label}]
     for k, clip in enumerate(two):
         save_clip(tmp_path / f"c{k}.npz", clip if k else dataclasses.replace(clip, label=clip.label.upper() + " "))
+    save_clip(tmp_path / "copy.npz", dataclasses.replace(two[1], label="renamed"))
     assert main(["eval", "clips", "--data", str(tmp_path), "--methods", "bow+1nn-euclidean", "--words", "8",
                  "--codebooks", "1", "--train-subjects", two[0].subject]) == 0
     assert "labels that differ only in case or spacing are classes of their own" in caplog.text
+    assert "1 clip(s) repeat another's frames exactly, 1 of them under another label" in caplog.text
+    assert "copy.npz = " in caplog.text and "c1.npz ('renamed' and " in caplog.text
     # Clips converted into the folder they come from would be read again, doubling every clip.
     with pytest.raises(SystemExit, match="is inside --data"):
         main(["convert", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "again")])

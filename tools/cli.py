@@ -394,10 +394,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         return stream_commands.main(args, say)
     clips = in_layout(load_clips(args.dataset, args.data, up=args.up), args.layout, "eval")
     if args.dataset in ("clips", "c3d"):
-        from tabow.tools.training import warn_of_near_labels
+        from tabow.tools.training import warn_of_copies, warn_of_near_labels
 
         clips = classifiable(clips)
         warn_of_near_labels({c.label for c in clips} - {""})
+        warn_of_copies(clips)
     try:
         splits = clip_splits(args, clips)
     except ValueError as exc:  # the data does not split as the protocol says: too few subjects or classes

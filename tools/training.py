@@ -17,6 +17,7 @@ DNP-DL timings overlap.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import time
@@ -349,6 +350,30 @@ def warn_of_near_labels(labels: set[str]) -> None:
                     "; ".join(", ".join(map(repr, names)) for names in near))
 
 
+def warn_of_copies(clips: Sequence[Clip]) -> None:
+    """Warn of clips whose frames are another clip's, byte for byte: a file copied into a folder twice trains
+    twice, under another label it teaches one motion as two classes, and under another subject it is tested on
+    what it was trained on."""
+    first: dict[bytes, Clip] = {}
+    copies: list[tuple[Clip, Clip]] = []
+    for clip in clips:
+        digest = hashlib.blake2b(str(clip.positions.shape).encode(), digest_size=16)
+        digest.update(np.ascontiguousarray(clip.positions).view(np.uint8))
+        key = digest.digest()
+        if key in first:
+            copies.append((first[key], clip))
+        else:
+            first[key] = clip
+    if not copies:
+        return
+    relabelled = [(a, b) for a, b in copies if a.label != b.label]
+    shown = relabelled or copies
+    log.warning("%d clip(s) repeat another's frames exactly, %d of them under another label (%s)",
+                len(copies), len(relabelled),
+                some_of([f"{b.source or 'a clip'} = {a.source or 'a clip'}"
+                         + (f" ({b.label!r} and {a.label!r})" if a.label != b.label else "") for a, b in shown]))
+
+
 def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str], None] | None,
            extra_windows: Sequence[Clip]) -> _Trained:
     """:func:`train_bundle`, keeping the DNP-DL estimator and its training windows."""
@@ -358,6 +383,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
                          "continuous recording (frame_labels, no clip label); train on its label segments "
                          "(tools.cmu_eval.recording_training_set)")
     warn_of_near_labels({c.label for c in clips} - {""})
+    warn_of_copies(clips)
     usable = [bool(c.label) and usable_frames(c).sum() >= 2 for c in clips]
     kept = [c for c, ok in zip(clips, usable) if ok]
     if len(kept) < len(clips):
