@@ -83,6 +83,12 @@ class HandshakeWatch:
             hint = _HINTS["hung-up-plain" if reason == "hung-up" and not self.curve else reason]
             self._log(reason, hint, self._names[monitor], event["endpoint"].decode(errors="replace"))
 
+    def read_ready(self, ready: dict[zmq.Socket, int]) -> None:
+        """Count the events of every monitor a poll found ``ready``."""
+        for monitor in self.monitors:
+            if monitor in ready:
+                self.read(monitor)
+
     def _log(self, reason: str, hint: str, socket_name: str, endpoint: str) -> None:
         now = time.monotonic()
         last = self._logged.get(reason)

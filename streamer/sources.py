@@ -18,6 +18,7 @@ import zmq
 
 from .clip import Clip
 from .endpoints import warn_if_exposed
+from .handshakes import HandshakeWatch
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode,
                        encode)
 from .subscriber import arrivals, sub_socket
@@ -240,7 +241,8 @@ class ZmqFrameSource(FrameSource):
     Undecodable messages are counted by reason in ``counters`` (keys
     ``received``, ``frames``, ``eos``, ``other`` (results, health), ``rejected``
     and ``rejected.<reason>``)
-    and logged, never raised.
+    and logged, never raised.  A bound source counts the handshakes it refused
+    by reason in ``refused_handshakes``, as a server does, and logs them.
 
     Parameters
     ----------
@@ -282,6 +284,16 @@ class ZmqFrameSource(FrameSource):
             self._socket.connect(endpoint)
         self._poller = zmq.Poller()
         self._poller.register(self._socket, zmq.POLLIN)
+        # A source sending with the wrong keys (or none) reaches a bound recorder's loop no more than a
+        # server's, so the recorder too is told of it by a monitor.
+        self._watch = HandshakeWatch({"frames": self._socket}, curve=secure is not None) if bind else None
+        for monitor in self._watch.monitors if self._watch is not None else ():
+            self._poller.register(monitor, zmq.POLLIN)
+
+    @property
+    def refused_handshakes(self) -> dict[str, int]:
+        """Handshakes refused so far, by reason (``health.refused_handshakes``'s keys); empty when connected."""
+        return dict(self._watch.counts) if self._watch is not None else {}
 
     def receive(self, timeout_ms: float | None) -> Message | None:
         """Next message that decodes, or None when ``timeout_ms`` passes without one (None: no limit).
@@ -289,7 +301,7 @@ class ZmqFrameSource(FrameSource):
         Rejected messages do not extend the wait, so a caller polling in slices (``tabow record``) still
         sees its deadline and its stop request under a flood of garbage.
         """
-        for data in arrivals(self._poller, self._socket, timeout_ms):
+        for data in arrivals(self._poller, self._socket, timeout_ms, self._watch):
             self.counters["received"] += 1
             try:
                 message = decode(data)
@@ -307,7 +319,11 @@ class ZmqFrameSource(FrameSource):
             yield message
 
     def close(self) -> None:
-        self._socket.close(linger=0)
+        try:
+            if self._watch is not None:
+                self._watch.close([self._socket])
+        finally:
+            self._socket.close(linger=0)
 
     def __enter__(self) -> ZmqFrameSource:
         return self

@@ -24,6 +24,7 @@ from typing import Any
 
 import zmq
 
+from .handshakes import HandshakeWatch
 from .protocol import HEALTH_TOPIC, RESULT_PREFIX, HealthMessage, ProtocolError, ResultMessage, decode_with_payload
 
 log = logging.getLogger(__name__)
@@ -61,16 +62,22 @@ def sub_socket(context: zmq.Context | None, topics: Sequence[str], rcvhwm: int) 
     return sock
 
 
-def arrivals(poller: zmq.Poller, sock: zmq.Socket, timeout_ms: float | None) -> Iterator[bytes]:
+def arrivals(poller: zmq.Poller, sock: zmq.Socket, timeout_ms: float | None,
+             watch: HandshakeWatch | None = None) -> Iterator[bytes]:
     """Raw messages of ``sock`` (registered with ``poller``) as they come, until ``timeout_ms`` have passed
     since the call (None: no limit).  A receiver that refuses some goes on with the next; however many
-    arrive, the wait ends on time, so a flood of garbage cannot hold a caller that polls in slices."""
+    arrive, the wait ends on time, so a flood of garbage cannot hold a caller that polls in slices.
+    ``watch``'s monitors, registered with ``poller`` too, are read as they become ready."""
     deadline = None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
     while True:
         left = None if deadline is None else max(0.0, deadline - time.monotonic()) * 1000.0
-        if not poller.poll(left):
+        ready = dict(poller.poll(left))
+        if not ready:
             return
-        yield sock.recv()
+        if watch is not None:
+            watch.read_ready(ready)
+        if sock in ready:
+            yield sock.recv()
         if deadline is not None and time.monotonic() >= deadline:
             return
 

@@ -186,7 +186,7 @@ def free_endpoint() -> str:
         return probe.getsockopt_string(zmq.LAST_ENDPOINT)
 
 
-def test_tabow_record_with_server_keys_takes_frames_only_from_allowed_clients(keys, context, tmp_path):
+def test_tabow_record_with_server_keys_takes_frames_only_from_allowed_clients(keys, context, tmp_path, caplog):
     allowed, stranger = keys
     source, out, endpoint = tmp_path / "stream.npz", tmp_path / "recorded.npz", free_endpoint()
     save_clip(source, generated_stream())
@@ -211,6 +211,8 @@ def test_tabow_record_with_server_keys_takes_frames_only_from_allowed_clients(ke
     assert not recorder.is_alive()
     (stream,) = load_recording(out)
     assert stream.stream == "cam/0" and stream.n_frames == generated_stream().n_frames
+    # The refused intruder is said, as a server says it, not left to send into silence.
+    assert "refused a peer whose client key is not among the allowed" in caplog.text
 
 
 def test_tabow_record_refuses_a_key_folder_without_the_servers_secret(tmp_path, capsys):
