@@ -29,6 +29,15 @@ def _run(*args: str, timeout: float = 240) -> subprocess.CompletedProcess:
                           timeout=timeout, env=env)
 
 
+def test_every_refusal_of_what_a_command_was_given_exits_with_status_2(tmp_path):
+    (tmp_path / "model.npz").write_bytes(b"not a bundle")
+    refused = {"--data": _run("eval", "hdm05", "--data", str(tmp_path / "missing")),  # a SystemExit refusal
+               "argparse": _run("eval", "hdm05", "--no-such-option"),
+               "a bad file": _run("inspect", str(tmp_path / "model.npz"))}
+    assert {why: run.returncode for why, run in refused.items()} == dict.fromkeys(refused, 2)
+    assert refused["--data"].stderr == f"tabow: data folder {tmp_path / 'missing'} does not exist\n"
+
+
 def test_eval_msr_on_part_of_the_dataset_names_the_set_it_cannot_make(msr_dir, tmp_path):
     # Actions 2 and 5 only (AS1 holds both; AS2 and AS3 neither), with the protocol's list beside them.
     part = tmp_path / "msr"
@@ -948,7 +957,7 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     # A broken file is named, and the others are still described.
     broken = tmp_path / "broken.npz"
     broken.write_bytes(served.read_bytes()[:200])
-    assert main(["inspect", str(broken), str(plain)]) == 1
+    assert main(["inspect", str(broken), str(plain)]) == 2
     out, err = capsys.readouterr()
     assert f"tabow inspect: {broken}" in err and f"{plain}: tabow-model 1" in out
 
@@ -991,7 +1000,7 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     assert "0 frames at 30 fps (0.0 s)" in (text := capsys.readouterr().out)
     assert "  no frames: nothing to replay or train on" in text
     np.savez(tmp_path / "weights.npz", w=np.ones(3))
-    assert main(["inspect", str(tmp_path / "weights.npz")]) == 1
+    assert main(["inspect", str(tmp_path / "weights.npz")]) == 2
     assert "weights.npz: an .npz archive that is no tabow clip, model bundle or recording" in capsys.readouterr().err
 
 

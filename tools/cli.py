@@ -841,5 +841,18 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def entry() -> int:
+    """The ``tabow`` console script: :func:`main`, a refusal raised as ``SystemExit(message)`` exiting with
+    status 2 as every other refusal of what the command was given does (Python's own exit for it is 1, the
+    status of a command that ran and failed: no frame came, the device was lost)."""
+    try:
+        return main()
+    except SystemExit as exc:
+        if not isinstance(exc.code, str):
+            raise
+        print(exc.code, file=sys.stderr)
+        return 2
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

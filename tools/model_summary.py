@@ -126,7 +126,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         except FormatError as exc:
             hint = DATA_FILE_HINT if Path(path).suffix.lower() != ".npz" and "not an .npz archive" in str(exc) else ""
             print(f"tabow inspect: {exc}{hint}", file=sys.stderr)
-            status = 1
+            status = 2
             continue
         print(json.dumps(info) if args.json else describer(info))
     return status
