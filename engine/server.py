@@ -36,7 +36,7 @@ from typing import Any
 
 import zmq
 
-from tabow.streamer.endpoints import warn_if_exposed
+from tabow.streamer.endpoints import check_endpoint, warn_if_exposed
 from tabow.streamer.handshakes import HandshakeWatch
 from tabow.streamer.stream_rules import REORDER_FRAMES
 from tabow.streamer.protocol import (
@@ -137,8 +137,8 @@ class RecognitionServer:
         curve_keys: str | Path | ServerKeys | None = None,
         **recognizer_options: Any,
     ) -> None:
-        self.frames_endpoint = frames_endpoint
-        self.results_endpoint = results_endpoint
+        self.frames_endpoint = check_endpoint(frames_endpoint)
+        self.results_endpoint = check_endpoint(results_endpoint)
         self.health_interval_s = float(health_interval_s)
         self.hwm = int(hwm)
         self.linger_ms = int(linger_ms)

@@ -1,4 +1,5 @@
-"""Whether a bound ZeroMQ endpoint reaches beyond this machine, and the warning when it does unsecured."""
+"""ZeroMQ endpoints: whether one is well formed, whether a bound one reaches beyond this machine, and the
+warning when it does unsecured."""
 
 from __future__ import annotations
 
@@ -6,6 +7,31 @@ import logging
 
 # Endpoints no other machine can reach.
 _LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ipc://", "inproc://")
+
+
+# The transports tabow's sockets take; ZeroMQ's own refusal of anything else says only "Invalid argument".
+TRANSPORTS = ("tcp://", "ipc://", "inproc://")
+ENDPOINT_FORM = "an endpoint looks like tcp://127.0.0.1:5555 (or ipc://PATH)"
+
+
+def check_endpoint(endpoint: str) -> str:
+    """``endpoint``, if it names a transport and, for tcp, a host and a port 0-65535 or ``*``.
+
+    Raises
+    ------
+    ValueError
+        Naming the endpoint and what it lacks.  ZeroMQ itself takes a larger port modulo 65536, binding
+        or connecting where nobody looks, and says only "Invalid argument" of a missing transport.
+    """
+    if not isinstance(endpoint, str) or not endpoint.startswith(TRANSPORTS):
+        raise ValueError(f"{endpoint!r} names no transport: {ENDPOINT_FORM}")
+    if endpoint.startswith("tcp://"):
+        host, colon, port = endpoint[len("tcp://"):].rpartition(":")
+        if not colon or not host:
+            raise ValueError(f"{endpoint!r} needs a host and a port: {ENDPOINT_FORM}")
+        if port != "*" and not (port.isdigit() and int(port) <= 65535):
+            raise ValueError(f"{endpoint!r}: the port must be 0-65535 or *, got {port!r}")
+    return endpoint
 
 
 def is_local(endpoint: str) -> bool:

@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 import zmq
 
+from .endpoints import check_endpoint
 from .protocol import EndOfStream, FrameMessage, Message, decode, encode
 from .sources import FrameSource
 
@@ -62,6 +63,7 @@ class Publisher:
     def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
                  context: zmq.Context | None = None, stall_ms: int = 2000,
                  secure: Callable[[zmq.Socket], None] | None = None, immediate: bool = False):
+        check_endpoint(endpoint)  # before the socket, so a refused endpoint leaves none open
         self._socket = (context or zmq.Context.instance()).socket(zmq.XPUB)
         if secure is not None:
             secure(self._socket)
@@ -79,6 +81,7 @@ class Publisher:
 
     def connect(self, endpoint: str, bind: bool = False) -> str:
         """Bind or connect one more endpoint; returns it (resolved when bound)."""
+        check_endpoint(endpoint)
         if bind:
             self._socket.bind(endpoint)
             endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()

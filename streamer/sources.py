@@ -17,7 +17,7 @@ import numpy as np
 import zmq
 
 from .clip import Clip
-from .endpoints import warn_if_exposed
+from .endpoints import check_endpoint, warn_if_exposed
 from .handshakes import HandshakeWatch
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode,
                        encode)
@@ -269,7 +269,7 @@ class ZmqFrameSource(FrameSource):
     def __init__(self, endpoint: str, bind: bool = False, topics: tuple[str, ...] = ("frame.",),
                  rcvhwm: int = 1000, timeout_ms: int | None = 1000, context: zmq.Context | None = None,
                  secure: Callable[[zmq.Socket], None] | None = None):
-        self.endpoint = endpoint
+        self.endpoint = check_endpoint(endpoint)
         self.timeout_ms = timeout_ms
         self.counters: Counter[str] = Counter()
         self._socket = sub_socket(context, topics, rcvhwm)

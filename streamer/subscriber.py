@@ -24,6 +24,7 @@ from typing import Any
 
 import zmq
 
+from .endpoints import check_endpoint
 from .handshakes import HandshakeWatch
 from .protocol import HEALTH_TOPIC, RESULT_PREFIX, HealthMessage, ProtocolError, ResultMessage, decode_with_payload
 
@@ -117,7 +118,7 @@ class ResultSubscriber:
     def __init__(self, endpoint: str, topics: Sequence[str] = (RESULT_PREFIX, HEALTH_TOPIC), *, rcvhwm: int = 1000,
                  context: zmq.Context | None = None, secure: Callable[[zmq.Socket], None] | None = None,
                  on_skip: SkipHandler | None = None):
-        self.endpoint = endpoint
+        self.endpoint = check_endpoint(endpoint)
         self.counters: Counter[str] = Counter()
         self._on_skip = on_skip or _log_skip
         self._socket = sub_socket(context, topics, rcvhwm)

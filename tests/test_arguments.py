@@ -154,6 +154,15 @@ def test_an_endpoint_without_its_transport_or_port_is_a_usage_error(text, says):
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args(["serve", "--model", "m.npz", "--frames", text])
     assert refused.value.code == 2
+    # The library's sockets refuse it as the command line does, before any socket is made.
+    from tabow.streamer.publishers import FramePublisher
+    from tabow.streamer.sources import ZmqFrameSource
+    from tabow.streamer.subscriber import ResultSubscriber
+
+    for make in (lambda: FramePublisher(text, bind=True), lambda: ZmqFrameSource(text, bind=True),
+                 lambda: ResultSubscriber(text)):
+        with pytest.raises(ValueError, match=says):
+            make()
 
 
 @pytest.mark.parametrize("argv", [["replay", "generated", "--stream", "my cam"], ["camera", "--name", "front door"],

@@ -371,6 +371,12 @@ def test_the_confidence_floor_holds_over_the_wire(bundle, context):
     assert (got, filled) == served(lost)
 
 
+def test_a_server_refuses_an_endpoint_zeromq_would_bind_elsewhere(bundle):
+    # ZeroMQ binds port 70000 as 4464, where no source looks.
+    with pytest.raises(ValueError, match="'tcp://127.0.0.1:70000': the port must be 0-65535"):
+        RecognitionServer(bundle, ANY_PORT, "tcp://127.0.0.1:70000")
+
+
 def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle, caplog):
     from tabow.streamer.sources import ZmqFrameSource
 

@@ -110,23 +110,14 @@ def output_folder(text: str) -> str:
 recording_path = output_file(".npz", kind="recording")
 
 
-# The transports tabow's sockets take; ZeroMQ's own refusal of anything else says only "Invalid argument".
-TRANSPORTS = ("tcp://", "ipc://", "inproc://")
-ENDPOINT_FORM = "an endpoint looks like tcp://127.0.0.1:5555 (or ipc://PATH)"
-
-
 def endpoint(text: str) -> str:
-    """An argparse type: a ZeroMQ endpoint with its transport and, for tcp, a host and a port 0-65535 or ``*``
-    (ZeroMQ takes a larger port modulo 65536, binding where nobody looks)."""
-    if not text.startswith(TRANSPORTS):
-        raise argparse.ArgumentTypeError(f"{text!r} names no transport: {ENDPOINT_FORM}")
-    if text.startswith("tcp://"):
-        host, colon, port = text[len("tcp://"):].rpartition(":")
-        if not colon or not host:
-            raise argparse.ArgumentTypeError(f"{text!r} needs a host and a port: {ENDPOINT_FORM}")
-        if port != "*" and not (port.isdigit() and int(port) <= 65535):
-            raise argparse.ArgumentTypeError(f"{text!r}: the port must be 0-65535 or *, got {port!r}")
-    return text
+    """An argparse type: a ZeroMQ endpoint as :func:`~tabow.streamer.endpoints.check_endpoint` takes it."""
+    from tabow.streamer.endpoints import check_endpoint
+
+    try:
+        return check_endpoint(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def stream_name(text: str) -> str:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import threadpoolctl
 import zmq
 
+from tabow.streamer import endpoints
 from tabow.streamer.errors import FormatError, SettingError
 from tabow.models.adjacency import ADJACENCIES
 from tabow.streamer.layouts import LAYOUTS, reaches
@@ -52,7 +53,7 @@ FRAME_OPTIONS_OFF = {"heading_components": 0, "acceleration": False, "position_w
 EVAL_PROTOCOLS = {"hdm05": (*protocols.HDM05_PROTOCOLS, "replay"), "msr-action3d": protocols.MSR_PROTOCOLS,
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
-ENDPOINT_FORM = f" ({arguments.ENDPOINT_FORM})"
+ENDPOINT_FORM = f" ({endpoints.ENDPOINT_FORM})"
 ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
                   zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
 
