@@ -80,7 +80,8 @@ def test_frame_predictions_take_the_latest_decision():
     assert stream_eval.frame_predictions([], 3).tolist() == ["", "", ""]
 
 
-def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
+def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(stream_eval, "PROGRESS_EVERY_S", 0.0)
     generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
     actions = ("wave-right", "squat", "jumping-jack")
     (tmp_path / "train").mkdir()
@@ -103,7 +104,9 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys):
     assert math.isfinite(row["time_to_label_median_s"])
     assert any(figures["time_to_label_median_s"] is not None for figures in row["per_class"].values())
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
-    assert "| **all**" in capsys.readouterr().out
+    out_err = capsys.readouterr()
+    assert "| **all**" in out_err.out
+    assert "replayed 1 of 2 streams" in out_err.err  # a long replay says how far it is
     # The model trained as tabow train trains it, the JSON saying so and not the protocol's own training fields.
     assert (row["trained"]["n_words"], row["trained"]["window_lengths_s"]) == (24, [1.0, 2.0])
     assert "n_words" not in payload["config"]

@@ -277,7 +277,7 @@ def stream_labels(streams: Sequence[Clip]) -> set[str]:
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
     served = served_model(args, config, stream_labels(streams), say, {s.layout for s in streams})
-    row, runs = _frame_result(run_frames(served.bundle, streams, served.config, **served.options), config)
+    row, runs = _frame_result(run_frames(served.bundle, streams, served.config, say, **served.options), config)
     return {**row, "served": served.record}, runs
 
 
@@ -309,7 +309,7 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
     bundle, options, config = _as_served(args, bundle, config)
     say(f"replaying {len(streams)} streams")
-    row, runs = _frame_result(run_frames(bundle, streams, config, **options), config)
+    row, runs = _frame_result(run_frames(bundle, streams, config, say, **options), config)
     decided = {"null_threshold": bundle.null_threshold, **config.engine_options(), **options}
     return "held-out-streams", {**row, "trained": asdict(train_config), "decided_with": decided}, runs
 

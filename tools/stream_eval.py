@@ -21,7 +21,8 @@ folds, CMU leave-one-take-out.
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterable, Iterator, Sequence
+import time
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -188,15 +189,23 @@ class FrameRun:
     pred: np.ndarray
 
 
+# A replay of many long recordings says how far it is at most this often.
+PROGRESS_EVERY_S = 10.0
+
+
 def run_frames(bundle: Any, streams: Sequence[Clip], config: StreamEvalConfig,
-               **engine_options: Any) -> list[FrameRun]:
+               progress: Callable[[str], None] | None = None, **engine_options: Any) -> list[FrameRun]:
     """Replay each labelled stream (through an engine with ``engine_options`` too) and read per-frame
-    predictions."""
+    predictions; ``progress`` is told how many are done every ``PROGRESS_EVERY_S``."""
     runs = []
+    said = time.monotonic()
     for k, clip in enumerate(streams):
         decisions = replay(bundle, clip, stream=f"s{k}", **config.engine_options(), **engine_options)
         runs.append(FrameRun(Path(clip.source or f"stream{k}").name, clip.fps, np.asarray(clip.frame_labels, str),
                              frame_predictions(decisions, clip.n_frames)))
+        if progress is not None and k + 1 < len(streams) and time.monotonic() - said >= PROGRESS_EVERY_S:
+            progress(f"replayed {k + 1} of {len(streams)} streams")
+            said = time.monotonic()
     return runs
 
 
