@@ -472,8 +472,54 @@ def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_th
         serve.kill()
     assert serve.returncode == 0 and "Traceback" not in err
     assert counters["reloads"] == 1 and counters["reloads_refused"] == 1
-    assert "SIGHUP reloads the model" in err and f"tabow serve: {model} read again (" in err
+    assert "SIGHUP reloads the model" in err and f"tabow serve: {model} read again and served (" in err
     assert f"tabow serve: {model} not reloaded, the running model stays:" in err
+
+
+def test_hangups_in_a_burst_serve_the_file_there_at_the_last(tmp_path):
+    import time
+
+    from engine_support import small_bundle
+    from tabow.engine.server import RecognitionServer
+    from tabow.tools.live import ModelReloads
+
+    first = small_bundle()
+    last = dataclasses.replace(first, null_threshold=0.123)
+    path = first.save(tmp_path / "model.npz")
+    args = build_parser().parse_args(["serve", "--model", str(path)])
+    server = RecognitionServer(first, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", poll_ms=20)
+    with server.serve_in_thread():
+        reloads = ModelReloads(server, args)
+        for k in range(8):  # a retraining script's saves, each followed by its SIGHUP
+            (last if k % 2 else first).save(path)
+            reloads.request()
+        deadline = time.monotonic() + 30
+        while server.engine.bundle.null_threshold != 0.123 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)  # no read still on, or queued, may put an earlier file back
+        served, health = server.engine.bundle.null_threshold, server.health()
+    assert served == 0.123 and health["reloads"] >= 1 and health["reloads_refused"] == 0
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")
+def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
+    import time
+
+    from engine_support import small_bundle
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    serve = subprocess.Popen([sys.executable, "-c", "import sys; from tabow.tools.console import entry; "
+                              "sys.exit(entry())", "serve", "--model", str(model), "--frames", "tcp://127.0.0.1:*",
+                              "--results", "tcp://127.0.0.1:*"], text=True, stderr=subprocess.PIPE)
+    try:
+        time.sleep(0.3)  # inside the command line's imports, which take about a second
+        serve.send_signal(signal.SIGHUP)
+        line = _stderr_line_with(serve, "read again")
+        serve.send_signal(signal.SIGINT)
+        assert serve.wait(30) == 0
+    finally:
+        serve.kill()
+    assert line.startswith(f"tabow serve: {model} read again and served (")
 
 
 def test_serve_on_wildcard_ports_says_which_it_bound_and_serves_there(tmp_path):
@@ -1144,27 +1190,34 @@ def test_verbosity_is_taken_before_or_after_the_commands_name():
 def test_a_hangup_while_the_server_starts_is_held_for_a_reload_not_fatal():
     import time
 
-    from tabow.tools.live import _HeldHangups
+    from tabow.tools.hangups import HeldHangups
 
     before = signal.getsignal(signal.SIGHUP)
-    held = _HeldHangups()
+    held = HeldHangups()
     os.kill(os.getpid(), signal.SIGHUP)  # the default action would end this process
     time.sleep(0.1)
     held.release()
     assert held.came and signal.getsignal(signal.SIGHUP) == before
 
 
-def test_listen_stops_on_sigterm_as_on_ctrl_c():
+def _stderr_line_with(process: subprocess.Popen, text: str, timeout_s: float = 60.0) -> str:
+    """The first line of ``process``'s stderr that holds ``text``."""
     import time
 
+    deadline = time.monotonic() + timeout_s
+    while text not in (line := process.stderr.readline()):
+        assert line, f"the command ended before it said {text!r}"
+        assert time.monotonic() < deadline, f"the command did not say {text!r}"
+    return line
+
+
+def test_listen_stops_on_sigterm_as_on_ctrl_c():
     from test_curve import free_endpoint
 
     listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", free_endpoint()],
                               stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 60
-        while "listening to" not in (line := listen.stderr.readline()) and time.monotonic() < deadline:
-            assert line, "listen ended before it listened"
+        _stderr_line_with(listen, "listening to")
         listen.send_signal(signal.SIGTERM)
         assert listen.wait(10) == 0
     finally:

@@ -90,34 +90,77 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
                              **options)
 
 
-def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Callable[[], None]:
-    """Make SIGHUP read the command line's model files again and serve them; returns what restores the handler.
+# How long a reload's reader waits to say what the server made of the model it read.
+RELOAD_TAKEN_S = 10.0
 
-    The files are read on a thread of their own, so the server keeps recognising meanwhile; a file that no
-    longer reads is reported and the running model stays.  Only the main thread may set handlers (and not
-    every platform has SIGHUP): elsewhere this does nothing.
+
+class ModelReloads:
+    """The command line's model files read again and served, one read at a time, on a thread of its own so
+    the server keeps recognising meanwhile.
+
+    A request that comes while a read is on asks for one more read after it, so the files there at the last
+    request are the ones served (a thread per request had let a slower earlier read win) and a burst of
+    requests ends the streams once or twice, not once each.  A file that no longer reads is reported and the
+    running model stays.
     """
-    if not hasattr(signal, "SIGHUP") or threading.current_thread() is not threading.main_thread():
-        return lambda: None
 
-    def reload() -> None:
+    def __init__(self, server: RecognitionServer, args: argparse.Namespace) -> None:
+        self._server, self._args = server, args
+        self._wanted = threading.Event()
+        threading.Thread(target=self._run, name="tabow-reloads", daemon=True).start()
+
+    def request(self, *_: Any) -> None:
+        """Ask for a read (a signal handler: it only sets an event)."""
+        self._wanted.set()
+
+    def _run(self) -> None:
+        while True:
+            self._wanted.wait()
+            self._wanted.clear()
+            self._reload()
+
+    def _reload(self) -> None:
+        model = self._args.model
         try:
-            bundle, options = serving_parts(args)
+            bundle, options = serving_parts(self._args)
         except Exception as exc:  # noqa: BLE001 - whatever a rewritten file breaks, the running model stays
             reason = str(exc) if isinstance(exc, (FormatError, ValueError, OSError)) else f"{type(exc).__name__}: {exc}"
-            print(f"tabow serve: {args.model} not reloaded, the running model stays: {reason}", file=sys.stderr)
-            server.refuse_reload(reason)
+            print(f"tabow serve: {model} not reloaded, the running model stays: {reason}", file=sys.stderr)
+            self._server.refuse_reload(reason)
             return
-        print(f"tabow serve: {args.model} read again ({len(bundle.classes)} classes); every stream starts afresh "
-              "once the server takes it", file=sys.stderr)
-        server.reload(bundle, **options)
+        before = _reload_counts(self._server)
+        self._server.reload(bundle, **options)
+        deadline = time.monotonic() + RELOAD_TAKEN_S
+        while (after := _reload_counts(self._server)) == before and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if after[0] > before[0]:
+            print(f"tabow serve: {model} read again and served ({len(bundle.classes)} classes, layout "
+                  f"{bundle.input_layout}; engine settings of the model: {bundle.serving.describe()}); every stream "
+                  "started afresh", file=sys.stderr)
+        elif after[1] > before[1]:
+            print(f"tabow serve: {model} read again, but the server refused it (its log says why); the running "
+                  "model stays", file=sys.stderr)
 
-    previous = signal.signal(signal.SIGHUP, lambda *_: threading.Thread(target=reload, daemon=True).start())
+
+def _reload_counts(server: RecognitionServer) -> tuple[int, int]:
+    health = server.health()
+    return health["reloads"], health["reloads_refused"]
+
+
+def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Callable[[], None]:
+    """Make SIGHUP read the command line's model files again and serve them (:class:`ModelReloads`); returns
+    what restores the handler.  Only the main thread may set handlers (and not every platform has SIGHUP):
+    elsewhere this does nothing."""
+    if not hasattr(signal, "SIGHUP") or threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = signal.signal(signal.SIGHUP, ModelReloads(server, args).request)
     return lambda: signal.signal(signal.SIGHUP, previous)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    hangups = _HeldHangups()
+    from tabow.tools.hangups import hold
+
+    hangups = hold()  # held since the console script started, if it did
     try:
         server = make_server(args)
     except ValueError as exc:  # a bad model file, or an option it cannot take (--end-actions of a class it lacks)
@@ -135,25 +178,6 @@ def cmd_serve(args: argparse.Namespace) -> int:
         restore()
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
-
-
-class _HeldHangups:
-    """SIGHUP while the server loads its model, which would kill the process: noted instead (``came``), for a
-    reload once it serves.  ``release()`` puts the previous handler back."""
-
-    def __init__(self) -> None:
-        self.came = False
-        self._previous = None
-        if hasattr(signal, "SIGHUP") and threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGHUP, self._note)
-
-    def _note(self, *_: Any) -> None:
-        self.came = True
-
-    def release(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGHUP, self._previous)
-            self._previous = None
 
 
 def _curve_note(args: argparse.Namespace) -> str:
