@@ -47,11 +47,19 @@ def test_clip_replay_row_scores_decisions_after_the_first_second():
     bundle = small_bundle()
     generator = MotionGenerator("kinect-v1", fps=FPS, seed=21)
     clips = [generator.clip(a, duration_s=4.0, subject="s9") for a in ACTIONS]
-    row = stream_eval.clip_replay_row(bundle, clips, stream_eval.StreamEvalConfig())
-    assert row["clips"] == len(clips)
+    short = generator.clip(ACTIONS[0], duration_s=0.9, subject="s9")  # over before its first second is
+    row = stream_eval.clip_replay_row(bundle, [*clips, short], stream_eval.StreamEvalConfig())
+    assert (row["clips"], row["clips_too_short"]) == (len(clips), 1)
     assert set(row["per_class"]) == set(ACTIONS)
     assert 0.0 <= row["null_share"] <= 1.0 and 0.0 <= row["clips_at_90"] <= 1.0
     assert row["decision_accuracy"] > 1 / len(ACTIONS)  # better than chance on an unseen performer
+    # Every decision after the first second counts, those starting or ending a segment too; the end sent as
+    # the stream ends is none.
+    options = stream_eval.StreamEvalConfig().engine_options()
+    judged = [[d.label == clip.label for d in stream_eval.replay(bundle, clip, f"clip{k}", **options)
+               if d.seq >= clip.fps and d.ended is None] for k, clip in enumerate(clips)]
+    assert row["decision_accuracy"] == pytest.approx(np.mean([np.mean(j) for j in judged]))
+    assert row["decision_accuracy_pooled"] == pytest.approx(np.mean(np.concatenate(judged)))
 
 
 def test_a_replayed_decision_labels_the_frames_from_its_own_newest_one():
@@ -266,7 +274,8 @@ def _subscriber(context, address):
 
 
 def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
-    """Plain pyzmq + msgpack: the stream's result payloads until its end event or ``quiet_s`` without one."""
+    """Plain pyzmq + msgpack: the stream's result payloads until the end sent as it ends, or ``quiet_s``
+    without one."""
     results = []
     deadline = time.monotonic() + timeout_s
     last = time.monotonic()
@@ -279,12 +288,12 @@ def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
         if topic.startswith(b"result.") and payload.get("stream") == stream:
             results.append(payload)
             last = time.monotonic()
-            if payload.get("event") == "end":
+            if payload.get("ended") is not None:
                 break
     return results
 
 
-def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
+def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_cross_actor):
     bundle, test = hdm05_cross_actor
     rng = np.random.default_rng(0)
     long_enough = [c for c in test if c.duration >= 2.0]
@@ -297,12 +306,17 @@ def test_hdm05_test_actor_clips_over_real_sockets(hdm05_cross_actor):
             publisher.wait_for_subscribers(timeout_s=5.0)
             time.sleep(0.3)
             for k, clip in enumerate(picks):
-                stream = f"hdm05-{k}"
+                stream = f"clip{k}"
                 publisher.replay(ClipSource(clip, stream=stream, speed=0), speed=4.0)
                 payloads = _results_of(results, stream)
-                later = [p for p in payloads if p["t"] >= 1.0 and p.get("event") != "end"]
-                assert later, f"no decision after the first second of {clip.source}"
-                shares.append(np.mean([p["label"] == clip.label for p in later]))
+                assert payloads and payloads[-1]["ended"] == "eos"
+                # Every decision the server published is the one the in-process replay of the protocol makes.
+                served = [(p["seq"], p["label"], p.get("event")) for p in payloads[:-1]]
+                replayed = [(d.seq, d.label, d.events[0].kind if d.events else None)
+                            for d in stream_eval.replay(bundle, clip, stream)][:-1]
+                assert served == replayed, clip.source
+                later = [label for seq, label, _ in served if seq >= clip.fps]
+                shares.append(np.mean([label == clip.label for label in later]))
         results.close()
     assert np.mean(shares) >= 0.75, shares
 

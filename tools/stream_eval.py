@@ -29,8 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from tabow.engine.decisions import (EVENT_ACTION, EVENT_END, EVENT_START, HysteresisSmoother, SegmentEvent,
-                                    Smoothed, neighbor_vetoes)
+from tabow.engine.decisions import EVENT_ACTION, HysteresisSmoother, SegmentEvent, Smoothed, neighbor_vetoes
 from tabow.engine.recognizer import DECISION_RATE_HZ, Decision, Engine
 from tabow.streamer.clip import Clip
 from tabow.streamer.sources import ClipSource
@@ -42,7 +41,6 @@ from .training import TrainConfig
 log = logging.getLogger(__name__)
 
 METHOD = "ta-bow+dnp-dl"
-SEGMENT_EVENTS = (EVENT_START, EVENT_END)
 
 
 @dataclass(frozen=True)
@@ -363,27 +361,37 @@ def powered_confidence(d: Decision, power: float) -> float:
 def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig,
                     settle_s: float = 1.0, **engine_options: Any) -> dict[str, Any]:
     """Each clip replayed alone (through an engine with ``engine_options`` too): the share of its decisions
-    after ``settle_s`` that name its class."""
-    shares, nulls, per_class = [], [], {}
+    after ``settle_s`` that name its class.
+
+    Every decision counts, those that begin or end a segment too; the ``end`` sent as the clip's stream
+    ends is no decision.  ``decision_accuracy`` is the mean over clips of each clip's share,
+    ``decision_accuracy_pooled`` the share of all the clips' decisions (long clips weigh more); a clip
+    that ends before its first decision after ``settle_s`` is not judged, and ``clips_too_short`` counts
+    those.
+    """
+    hits, counts, nulls, per_class = [], [], [], {}
     for k, clip in enumerate(clips):
-        # Decisions that begin or end a segment are left out (the stream's last one ends it);
-        # an ``action`` event leaves the label as it is.
         labels = [d.label for d in replay(bundle, clip, f"clip{k}", **config.engine_options(), **engine_options)
-                  if d.seq >= settle_s * clip.fps and not any(e.kind in SEGMENT_EVENTS for e in d.events)]
+                  if d.seq >= settle_s * clip.fps and d.ended is None]
         if not labels:
             continue
-        share = float(np.mean([label == clip.label for label in labels]))
-        shares.append(share)
-        nulls.append(float(np.mean([label is None for label in labels])))
-        per_class.setdefault(clip.label, []).append(share)
-    shares_arr = np.asarray(shares)
+        hits.append(sum(label == clip.label for label in labels))
+        counts.append(len(labels))
+        nulls.append(sum(label is None for label in labels))
+        per_class.setdefault(clip.label, []).append((hits[-1], counts[-1]))
+    shares = np.asarray(hits) / np.maximum(counts, 1)
     return {
         "method": "ta-bow+dnp-dl",
-        "decision_accuracy": float(shares_arr.mean()),
-        "clips_at_90": float(np.mean(shares_arr >= 0.9)),
-        "null_share": float(np.mean(nulls)),
-        "clips": len(shares),
-        "per_class": {label: {"decision_accuracy": float(np.mean(v))} for label, v in sorted(per_class.items())},
+        "decision_accuracy": float(shares.mean()) if counts else None,
+        "decision_accuracy_pooled": float(sum(hits) / sum(counts)) if counts else None,
+        "clips_at_90": float(np.mean(shares >= 0.9)) if counts else None,
+        "null_share": float(sum(nulls) / sum(counts)) if counts else None,
+        "clips": len(counts),
+        "clips_too_short": len(clips) - len(counts),
+        "per_class": {label: {"decision_accuracy": float(np.mean([h / n for h, n in v])),
+                              "decision_accuracy_pooled": sum(h for h, _ in v) / sum(n for _, n in v),
+                              "clips": len(v)}
+                      for label, v in sorted(per_class.items())},
     }
 
 
@@ -393,7 +401,8 @@ def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig
 def markdown_table(row: dict[str, Any]) -> str:
     """The overall figures of one result row and its per-class breakdown as Markdown."""
     columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
-                           "segment_f1", "time_to_label_median_s", "decision_accuracy", "clips_at_90", "null_share")
+                           "segment_f1", "time_to_label_median_s", "decision_accuracy", "decision_accuracy_pooled",
+                           "clips_at_90", "null_share", "clips", "clips_too_short")
                if k in row]
     lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
              f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]
@@ -403,7 +412,9 @@ def markdown_table(row: dict[str, Any]) -> str:
 
 
 def _cell(value: Any) -> str:
-    return "" if value is None else f"{value:.3f}"
+    if value is None:
+        return ""
+    return str(value) if isinstance(value, int) else f"{value:.3f}"
 
 
 def plot_frame_runs(directory: str | Path, runs: Sequence[FrameRun], prefix: str) -> list[Path]:
