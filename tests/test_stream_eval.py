@@ -60,6 +60,7 @@ def test_clip_replay_row_scores_decisions_after_the_first_second():
                if d.seq >= clip.fps and d.ended is None] for k, clip in enumerate(clips)]
     assert row["decision_accuracy"] == pytest.approx(np.mean([np.mean(j) for j in judged]))
     assert row["decision_accuracy_pooled"] == pytest.approx(np.mean(np.concatenate(judged)))
+    assert row["decisions"] == sum(map(len, judged)) == sum(c["decisions"] for c in row["per_class"].values())
 
 
 def test_a_replayed_decision_labels_the_frames_from_its_own_newest_one():

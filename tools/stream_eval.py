@@ -388,9 +388,10 @@ def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig
         "null_share": float(sum(nulls) / sum(counts)) if counts else None,
         "clips": len(counts),
         "clips_too_short": len(clips) - len(counts),
+        "decisions": int(sum(counts)),
         "per_class": {label: {"decision_accuracy": float(np.mean([h / n for h, n in v])),
                               "decision_accuracy_pooled": sum(h for h, _ in v) / sum(n for _, n in v),
-                              "clips": len(v)}
+                              "clips": len(v), "decisions": sum(n for _, n in v)}
                       for label, v in sorted(per_class.items())},
     }
 
@@ -402,7 +403,7 @@ def markdown_table(row: dict[str, Any]) -> str:
     """The overall figures of one result row and its per-class breakdown as Markdown."""
     columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
                            "segment_f1", "time_to_label_median_s", "decision_accuracy", "decision_accuracy_pooled",
-                           "clips_at_90", "null_share", "clips", "clips_too_short")
+                           "clips_at_90", "null_share", "clips", "clips_too_short", "decisions")
                if k in row]
     lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
              f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]
