@@ -791,6 +791,23 @@ def test_serve_null_threshold_replaces_the_models_own(tmp_path):
     assert len(calibrated) == len(never) > 1
 
 
+def test_serving_at_another_concentration_power_with_the_calibrated_threshold_is_warned_of(tmp_path, capsys):
+    from engine_support import small_bundle
+    from tabow.tools.live import serving_parts
+
+    model = small_bundle(null_threshold=0.05).save(tmp_path / "model.npz")
+    said = {}
+    for flags in (("--concentration-power", "0"), ("--concentration-power", "0", "--null-threshold", "0.2"),
+                  ("--concentration-power", "1"), ()):
+        serving_parts(build_parser().parse_args(["serve", "--model", str(model), *flags]))
+        said[flags] = capsys.readouterr().err
+    zero, own, one, default = said.values()
+    assert zero == (f"tabow serve: {model}: the null threshold 0.05 was calibrated at concentration power 1; at "
+                    "power 0 confidences are larger, so it rejects fewer decisions than calibrated (give a null "
+                    "threshold of its own, as tabow eval msrc12 chooses one) with --null-threshold\n")
+    assert own == one == default == ""
+
+
 def test_serve_still_threshold_replaces_the_models_own(tmp_path):
     from dataclasses import replace
 

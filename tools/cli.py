@@ -173,6 +173,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     except ValueError as exc:  # what training refuses before it starts: too few classes, an absent null class
         raise SystemExit(f"tabow train: {exc}") from None
     path = bundle.save(args.out)
+    if (note := bundle.serving.uncalibrated_note(bundle.null_threshold)) is not None:
+        print(f"tabow train: {note} with --null-threshold", file=sys.stderr)
     timings = bundle.metadata["timings"]
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
           f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s "

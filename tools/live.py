@@ -72,6 +72,8 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     model = LiveModel.load(args.model)
     settings = serving_from_args(args).over(model.serving)
+    if (note := settings.uncalibrated_note(model.null_threshold)) is not None:
+        print(f"tabow serve: {args.model}: {note} with --null-threshold", file=sys.stderr)
     bundle = with_still_threshold(settings.apply(model), args.still_threshold)
     half_life_s, weight = args.context or (None, 0.0)
     return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence,
