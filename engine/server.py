@@ -53,6 +53,7 @@ from tabow.streamer.protocol import (
 from .curve import ServerKeys
 from .limits import ServerLimits, window_bytes
 from .recognizer import Engine
+from .shared_names import SharedNames
 
 logger = logging.getLogger(__name__)
 
@@ -168,6 +169,7 @@ class RecognitionServer:
         self._published = 0
         self._source_restarts = 0
         self._last_seq: dict[str, int] = {}
+        self._shared_names = SharedNames()
         self._decode_errors: dict[str, int] = {}
         self._latency_sum_ms = 0.0
         self._latency_n = 0
@@ -257,6 +259,7 @@ class RecognitionServer:
                 with self._lock:
                     expired = self.engine.expire(now)
                     self._last_seq = {s: q for s, q in self._last_seq.items() if s in self.engine.streams}
+                    self._shared_names.retain(self.engine.streams)
                 for decision in expired:
                     self._send_decision(results, now, decision, timed=False)
                 next_expiry = now + self._expiry_s
@@ -348,6 +351,7 @@ class RecognitionServer:
             received=self._received,
             overflow=self._overflow,
             source_restarts=self._source_restarts,
+            shared_name_frames=self._shared_names.dropped,
             reloads=self._reloads,
             reloads_refused=self._reloads_refused,
             published=self._published,
@@ -442,6 +446,8 @@ class RecognitionServer:
     def _recognise(self, arrival: float, msg: FrameMessage | EndOfStream) -> list[Any]:
         """Recognise one decoded message; returns the decisions it caused (the old stream's end first)."""
         decisions = []
+        if self._shared_names.is_other_source(msg.stream, msg.seq, arrival):
+            return decisions
         if isinstance(msg, FrameMessage):
             if not self._within_limits(msg):
                 return []
@@ -457,6 +463,7 @@ class RecognitionServer:
         else:
             logger.info("stream %s: end of stream before seq %d", msg.stream, msg.seq)
             self._last_seq.pop(msg.stream, None)
+            self._shared_names.forget(msg.stream)
         try:
             with self._lock:
                 decision = self.engine.process(msg)

@@ -173,6 +173,37 @@ def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_th
     assert firsts == ["stream cam/0: first frame, seq 0, layout kinect-v1 at 30 fps"] * 2
 
 
+def test_two_sources_under_one_stream_name_are_told_apart_and_one_line_followed(server, context, caplog):
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    clip = generated_stream()
+    # A second camera started under the same name, its frames numbered from 5000, on another clock.
+    for k in range(150):
+        pub.send(encode_frame(FrameMessage("cam/0", 100 + k, k / FPS, "kinect-v1", clip.positions[k], FPS)))
+        if k >= 30:
+            pub.send(encode_frame(FrameMessage("cam/0", 5000 + k, 900 + k / FPS, "kinect-v1", clip.positions[k],
+                                               FPS)))
+        time.sleep(0.002)
+    pub.send(encode_eos(EndOfStream("cam/0", 5150)))  # the second stops; the first goes on
+    for k in range(150, 200):
+        pub.send(encode_frame(FrameMessage("cam/0", 100 + k, k / FPS, "kinect-v1", clip.positions[k], FPS)))
+        time.sleep(0.002)
+
+    def all_in(messages):
+        return any(t == "health" and p["counters"]["frames"] + p["counters"]["shared_name_frames"] == 320
+                   for t, p in messages)
+
+    messages = read_until(results, all_in)
+    health = [p["counters"] for t, p in messages if t == "health"][-1]
+    # From the second's first frame the stream follows its line, and the first's 119 frames until the second
+    # stops are the other line's, dropped. The one jump to the second's line reads as frames dropped, once:
+    # each of the 119 flips between the lines had counted 4,900 more.
+    assert health["shared_name_frames"] == 119 and health["dropped"] <= 4900 and health["source_restarts"] == 0
+    assert sum(1 for t, p in messages if t == "result.cam/0" and p.get("event") != "end") > 20
+    assert "stream cam/0: frames of two sources under one name" in caplog.text
+
+
 def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
     results = subscriber(context, server.results_address)
     pub = publisher(context, server.frames_address)
