@@ -968,6 +968,19 @@ def test_serve_decides_with_its_ensemble_members(tmp_path):
     assert len(confidences[0]) == len(confidences[1]) > 0 and confidences[0] != confidences[1]
 
 
+def test_serve_says_a_member_whose_serving_settings_are_not_the_models_is_served_with_the_models(tmp_path,
+                                                                                                capsys):
+    from engine_support import small_bundle
+    from tabow.tools.live import serving_parts
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    member = dataclasses.replace(small_bundle(), serving=ServingSettings(decision_rate_hz=30.0))
+    member.save(tmp_path / "member.npz")
+    serving_parts(build_parser().parse_args(["serve", "--model", str(model), "--member", str(tmp_path / "member.npz")]))
+    assert capsys.readouterr().err == (f"tabow serve: {tmp_path / 'member.npz'}: its serving settings (30 decisions/s) "
+                                       f"are not {model}'s (none); an ensemble is served with the main model's\n")
+
+
 def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(tmp_path):
     from dataclasses import replace
 

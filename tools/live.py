@@ -76,9 +76,13 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
         print(f"tabow serve: {args.model}: {note} with --null-threshold", file=sys.stderr)
     bundle = with_still_threshold(settings.apply(model), args.still_threshold)
     half_life_s, weight = args.context or (None, 0.0)
-    return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence,
-                        members=[LiveModel.load(path) for path in args.member or ()], context_half_life_s=half_life_s,
-                        context_weight=weight, **settings.engine_options())
+    members = [LiveModel.load(path) for path in args.member or ()]
+    for path, member in zip(args.member or (), members):
+        if member.serving != model.serving:
+            print(f"tabow serve: {path}: its serving settings ({member.serving.describe()}) are not {args.model}'s "
+                  f"({model.serving.describe()}); an ensemble is served with the main model's", file=sys.stderr)
+    return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence, members=members,
+                        context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
@@ -362,7 +366,8 @@ def _say_serving(server: "RecognitionServer", args: argparse.Namespace) -> None:
     if not server.wait_bound(30.0):
         return
     bundle = server.engine.bundle
-    print(f"serving {args.model} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
+    members = f" with members {', '.join(args.member)}" if args.member else ""
+    print(f"serving {args.model}{members} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
           f"the model", file=sys.stderr)
     print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
