@@ -33,7 +33,9 @@ log = logging.getLogger(__name__)
 # 2: an uncut HDM05 take has no label (it had its scene id as one).
 CACHE_VERSION = 2
 _REPO = Path(__file__).resolve().parents[1]
-_FORBIDDEN_CACHE_ROOTS = (_REPO, _REPO.parent / "shared")
+_FORBIDDEN_CACHE_ROOTS = (_REPO, (_REPO.parent / "shared").resolve())
+# Each dataset's folder in a root of datasets (``--data ../shared/data`` reads ``../shared/data/hdm05``).
+DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # Cache folders that refused an entry in this process (warned of once).
 _UNWRITABLE_CACHES: set[str] = set()
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
@@ -129,8 +131,12 @@ def cache_dir() -> Path:
 
 
 def _check_cache_location(folder: Path, data_root: Path) -> None:
+    """Refuse a cache inside the project, the shared data, the dataset read, or the root of datasets holding it
+    (``data_root`` is the dataset's own folder, ``…/data/hdm05`` for ``--data …/data``)."""
     resolved = folder.resolve()
-    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, data_root.resolve()):
+    data_root = data_root.resolve()
+    roots = (data_root, data_root.parent) if data_root.name in DATASET_FOLDERS.values() else (data_root,)
+    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, *roots):
         if resolved.is_relative_to(forbidden):
             raise SettingError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
 

@@ -325,6 +325,18 @@ def test_a_cache_inside_the_repository_is_one_line_not_a_traceback(hdm05_dir, tm
                         capsys.readouterr().err)
 
 
+def test_a_cache_inside_the_root_of_datasets_given_as_data_is_refused(hdm05_dir, tmp_path, monkeypatch, capsys):
+    (tmp_path / "data" / "hdm05").mkdir(parents=True)
+    for path in hdm05_dir.glob("HDM_tr*"):  # linked, not copied: the root of a user's datasets
+        (tmp_path / "data" / "hdm05" / path.name).symlink_to(path)
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "data" / "cache"))
+    assert main(["convert", "hdm05", "--data", str(tmp_path / "data"), "--subjects", "tr",
+                 "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err == (f"tabow convert: cache folder {tmp_path / 'data' / 'cache' / 'clips'} is "
+                                       f"inside {tmp_path / 'data'}; set TABOW_CACHE elsewhere\n")
+    assert not (tmp_path / "data" / "cache").exists()
+
+
 def test_convert_msr_action3d_writes_every_tracked_sequence_not_only_the_protocols_list(msr_dir, tmp_path, capsys):
     from tabow.streamer.datasets import load_msr_action3d
 

@@ -27,7 +27,6 @@ if TYPE_CHECKING:
     from tabow.tools.evaluation import EvalConfig
     from tabow.tools.training import TrainConfig
 
-DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # What each dataset's loader reads, named when a folder holds none of it.
 DATASET_FILES = {"hdm05": "HDM_*.amc takes beside their HDM_<actor>.asf", "msr-action3d": "a*_s*_e*_skeleton3D.txt",
                  "msrc12": "*.csv or *.csv.xz streams with their .tagstream", "cmu-mocap6": "amc/*.amc",
@@ -68,6 +67,8 @@ def progress_printer(start: float) -> Callable[[str], None]:
 def dataset_dir(dataset: str, data: str | Path) -> Path:
     """The dataset's own folder: ``data`` itself, or ``data/<dataset>`` when ``data`` is a root of datasets."""
     data = Path(data)
+    from tabow.streamer.datasets import DATASET_FOLDERS
+
     nested = data / DATASET_FOLDERS.get(dataset, "")
     path = nested if dataset in DATASET_FOLDERS and nested.is_dir() else data
     if not path.is_dir():
