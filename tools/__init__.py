@@ -1,6 +1,9 @@
 """tabow.tools: the command line, training and evaluations (the application layer)."""
 
 import os
+from pathlib import Path
+
+from tabow.models.numba_cache import choose_cache_dir
 
 # OpenMP threads with no work sleep instead of spinning. scikit-learn's k-means runs one OpenMP
 # thread per core; on the shared 2-core machine the spinning ones took the cores from those with
@@ -8,3 +11,4 @@ import os
 # when scikit-learn loads it, so it is set here, before any tool imports scikit-learn; a value the
 # caller set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+choose_cache_dir(Path(__file__).parent)  # tools.bench compiles kernels of its own

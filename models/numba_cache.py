@@ -1,0 +1,36 @@
+"""Where numba keeps the compiled kernels of tabow's ``@njit(cache=True)`` functions.
+
+numba caches them beside their source (``__pycache__``) or in the user's cache folder (``$XDG_CACHE_HOME`` or
+``~/.cache``, under ``numba``).  Where it can write neither, as for a system-wide install run by a service
+account whose home does not exist, or a read-only container, every cached kernel raised at import ("cannot
+cache function …: no locator available"), so not even ``tabow --help`` ran.  The cache then goes to a folder
+of the temporary directory.  numba reads ``NUMBA_CACHE_DIR`` when it is first imported, so each tabow package
+that compiles kernels calls :func:`choose_cache_dir` before any of its modules imports numba.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+
+def choose_cache_dir(package: Path) -> None:
+    """Point numba's cache into the temporary directory when it could write neither beside ``package``'s
+    sources nor in the user's cache folder (and nobody chose one with ``NUMBA_CACHE_DIR``)."""
+    if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
+        return
+    user_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
+    if _can_create(package / "__pycache__") or _can_create(user_cache):
+        return
+    user = getattr(os, "getuid", lambda: "user")()
+    os.environ["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"tabow-numba-{user}")
+
+
+def _can_create(folder: Path) -> bool:
+    """Whether ``folder`` is, or could be made, a folder this process writes in."""
+    for path in (folder, *folder.parents):
+        if path.exists():
+            return path.is_dir() and os.access(path, os.W_OK | os.X_OK)
+    return False
