@@ -507,8 +507,25 @@ def test_eval_stream_of_a_pretrained_model_records_what_it_served(tmp_path):
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [str(member)], "null_threshold": 0.05,
                              "enter": 3, "exit": 4, "decision_rate_hz": 15.0, "neighbor_veto": True,
-                             "concentration_power": 0.0, "code_iter": 30}
+                             "concentration_power": 0.0, "code_iter": 30, "tested_on_training_subjects": []}
     assert _fraction(row["frame_accuracy"])
+
+
+def test_eval_of_a_pretrained_model_on_subjects_it_trained_on_says_its_figures_are_not_held_out(tmp_path, caplog):
+    from engine_support import small_bundle
+
+    trained = dataclasses.replace(small_bundle(), metadata={"training_data": {"subjects": ["p1", "p2"]}})
+    model = trained.save(tmp_path / "model.npz")
+    (tmp_path / "streams").mkdir()
+    stream = MotionGenerator("kinect-v1", fps=30.0, seed=99).stream(["squat", "wave-right"], idle_s=(0.5, 1.0))
+    for subject in ("p2", "p3"):
+        save_clip(tmp_path / "streams" / f"{subject}.npz", dataclasses.replace(stream, subject=subject))
+    out = tmp_path / "served.json"
+    assert cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model),
+                     "--json", str(out)]) == 0
+    _, row = _load(out)
+    assert row["served"]["tested_on_training_subjects"] == ["p2"]
+    assert f"the model {model} was trained on p2, which this evaluation tests" in caplog.text
 
 
 def test_eval_of_a_pretrained_model_takes_its_serving_settings_as_tabow_serve_does(tmp_path):
@@ -582,7 +599,7 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
                      "--plots", str(tmp_path / "plots")]) == 0  # it has no timelines: said, not a traceback
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
-                             "decision_rate_hz": 5.0}
+                             "decision_rate_hz": 5.0, "tested_on_training_subjects": []}
     assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling
 
 

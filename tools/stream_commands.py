@@ -125,9 +125,12 @@ def check_served_layouts(model: str, layout: str, layouts: set[str]) -> None:
 
 
 def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = None,
-                 say: Callable[[str], None] = logger.warning, layouts: set[str] = frozenset()) -> ServedModel:
+                 say: Callable[[str], None] = logger.warning, layouts: set[str] = frozenset(),
+                 subjects: set[str] = frozenset()) -> ServedModel:
     """The bundle of ``--model`` served as ``tabow serve`` would serve it; with ``labels``, the data's, checked
     against them first (:func:`check_served_classes`, which tells ``say`` the labels it cannot name).
+    ``subjects``, the data's, that the bundle was trained on are warned of and recorded
+    (``tested_on_training_subjects``): figures on them are not held out.
 
     ``--member`` adds ensemble members (serve's ``--member``); ``--null-thresholds T`` replaces the bundle's
     threshold (0: never reject; serve's ``--null-threshold``); ``--neighbor-veto 0|1``,
@@ -143,6 +146,10 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
         raise SystemExit(f"tabow eval {args.dataset}: {', '.join(trained)} shape what is trained, and --model "
                          f"{args.model} is trained already")
     bundle = _load_bundle(args.model)
+    seen = sorted(set(bundle.metadata.get("training_data", {}).get("subjects") or ()) & set(subjects) - {""})
+    if seen:
+        logger.warning("the model %s was trained on %s, which this evaluation tests: its figures there are not "
+                       "held out (train it with --subjects the others)", args.model, ", ".join(seen))
     if labels is not None:
         check_served_classes(args.model, bundle.classes, labels, say)
     check_served_layouts(args.model, bundle.input_layout, layouts)
@@ -150,7 +157,8 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
     members = list(getattr(args, "member", None) or ())
     options["members"] = [_load_bundle(path) for path in members]
     record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
-              **config.engine_options(), **{k: v for k, v in options.items() if k != "members"}}
+              **config.engine_options(), **{k: v for k, v in options.items() if k != "members"},
+              "tested_on_training_subjects": seen}
     return ServedModel(bundle, options, config, record)
 
 
@@ -196,7 +204,8 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
-        served = served_model(args, config, {s.clip.label for s in streams}, say, {s.clip.layout for s in streams})
+        served = served_model(args, config, {s.clip.label for s in streams}, say, {s.clip.layout for s in streams},
+                              {s.clip.subject for s in streams})
         runs = msrc12_eval.msrc12_replay(served.bundle, streams, served.config, **served.options)
         return "pretrained-model", {**msrc12_eval.point_row(runs, config.tolerance_s), "served": served.record}, runs
     if len(persons) < 2:
@@ -278,7 +287,8 @@ def stream_labels(streams: Sequence[Clip]) -> set[str]:
 
 def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalConfig, say: Callable[[str], None]):
     """The per-frame row and runs of ``--model`` served as :func:`served_model` says."""
-    served = served_model(args, config, stream_labels(streams), say, {s.layout for s in streams})
+    served = served_model(args, config, stream_labels(streams), say, {s.layout for s in streams},
+                          {s.subject for s in streams})
     row, runs = _frame_result(run_frames(served.bundle, streams, served.config, say, **served.options), config)
     return {**row, "served": served.record}, runs
 
@@ -359,7 +369,8 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     say(f"replaying {len(test)} clips of {', '.join(HDM05_TEST_ACTORS)}")
     if args.model:
-        served = served_model(args, config, {c.label for c in test}, say, {c.layout for c in test})
+        served = served_model(args, config, {c.label for c in test}, say, {c.layout for c in test},
+                              {c.subject for c in test})
         return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
