@@ -396,8 +396,10 @@ def test_train_msrc12_trains_the_evaluations_model_and_serves_background_as_no_a
     assert trained.still_threshold == msrc12_eval.gesture_still_threshold(fold, clips, config.still_quantile)
     printed = capsys.readouterr().out
     assert "no action also when it names background" in printed
-    # The threshold said is the one the server applies, the serving settings', not the unused calibrated one.
-    assert "no action below: null threshold 0.25 (the serving settings'; calibrated " in printed
+    # The threshold said is the one the server applies, the serving settings', and none is calibrated in
+    # its place: no server would apply it.
+    assert "no action below: null threshold 0.25 (the serving settings'), stillness" in printed
+    assert trained.null_threshold is None
     assert trained.serving == msrc12_eval.MSRC12_SERVING and "served with 30 FISTA steps, neighbour veto on" in printed
     stream = load_msrc12(msrc12_dir, persons=[2])[0]
     decisions = replay(trained, stream.clip, stream="p2")

@@ -178,7 +178,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"tabow train: {note} with --null-threshold", file=sys.stderr)
     timings = bundle.metadata["timings"]
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
-          f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s "
+          f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s: "
           + ", ".join(f"{k[:-2]} {v:.1f} s" for k, v in timings.items() if k != "total_s"))
     still = bundle.still_threshold
     null = model_summary.null_threshold_text(bundle.null_threshold, bundle.serving)

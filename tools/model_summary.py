@@ -89,6 +89,8 @@ def null_threshold_text(calibrated: float | None, serving: ServingSettings | Non
     served = None if serving is None else serving.null_threshold
     if served is None:
         return f"null threshold {_threshold(calibrated)}"
+    if calibrated is None:
+        return f"null threshold {_threshold(served)} (the serving settings')"
     return f"null threshold {_threshold(served)} (the serving settings'; calibrated {_threshold(calibrated)}, not used)"
 
 

@@ -463,11 +463,14 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     fit_labels = np.asarray([*windows.labels, *(w.label for w in extra)])
 
     dnpdl = {"random_state": config.random_state, "input_power": config.input_power, **config.dnpdl}
-    if config.calibrate_null:
+    # A threshold the serving settings carry replaces the calibrated one wherever the bundle is served, and
+    # the calibration is most of a training's time (85 of 100 s for MSRC-12's bundle).
+    if config.calibrate_null and config.serving.null_threshold is None:
         model, threshold = _fit_and_calibrate(vectors, windows, codes, labels, fps, fit_vectors, fit_labels,
                                               dnpdl, config, say, timings)
     else:
-        say(f"DNP-DL: {len(fit_vectors)} windows (no null calibration)")
+        reason = "the serving settings' threshold replaces it" if config.calibrate_null else "no null calibration"
+        say(f"DNP-DL: {len(fit_vectors)} windows ({reason})")
         t0 = time.perf_counter()
         model, threshold = DNPDL(**dnpdl).fit(fit_vectors, fit_labels), None
         timings["dnpdl_s"] = time.perf_counter() - t0
