@@ -442,9 +442,12 @@ def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it()
         out, err = demo.communicate(timeout=30)
     finally:
         demo.kill()
-    assert demo.returncode == 0, err
+    assert demo.returncode == 130, err  # as every command stopped by Ctrl-C
     assert "stopped: the stream ends here" in out and "decisions name the true action" in out
     assert "Traceback" not in err
+    # The end sent as the stream stopped early is no decision either.
+    scored = re.search(r"(\d+) decisions, \d+ segments", out)
+    assert scored and f"decisions {scored.group(1)}" in re.search(r"health: .*", out).group(0)
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")

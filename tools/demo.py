@@ -129,8 +129,9 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
             true = truth[min(msg["seq"], len(truth) - 1)] if truth is not None else ""
             near = ", ".join(f"{n['clip']}" for n in msg["neighbors"][:3])
             label = msg["label"] or f"(no action: {msg['why']})"
+            event = f" [{msg['event']}]" if msg.get("event") else ""
             print(f"  t={msg['t']:6.2f}s  truth {true or '(idle)':>14}  ->  {label:<14} conf {msg['confidence']:.2f}"
-                  f"  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
+                  f"{event}  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -186,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         health = server.health()
     summarise(results, plan.stream, health)
     print(f"done in {time.perf_counter() - start:.1f} s")
-    return 0
+    return 130 if interrupted.is_set() else 0  # as every command stopped by Ctrl-C
 
 
 def _threshold(value: float | None, given: float | None, unit: str = "") -> str:
@@ -210,9 +211,10 @@ def _one_result_per_decision(results: list[dict]) -> dict[tuple[str, int], dict]
 def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     """Decision accuracy against the stream's frame labels, and the server's counters."""
     truth = stream.frame_labels
-    # The `end` sent when the stream ends carries the seq one past its last frame: it closes a segment and
-    # is no decision (the server does not count it as one either).
-    decisions = [r for r in _one_result_per_decision(results).values() if r["seq"] < len(truth)]
+    # The `end` sent when the stream ends (its `ended` says why) closes a segment and is no decision (the server
+    # does not count it as one either), wherever the stream ended: at its last frame or at a Ctrl-C.
+    decisions = [r for r in _one_result_per_decision(results).values()
+                 if r.get("ended") is None and r["seq"] < len(truth)]
     scored = [(truth[r["seq"]], r["label"] or "") for r in decisions]
     acted = [(t, p) for t, p in scored if t]
     correct = sum(t == p for t, p in acted)
@@ -235,7 +237,8 @@ def add_parser(sub) -> None:
     p.add_argument("--speed", type=replay_speed, default=2.0, help="replay speed (1 = real time)")
     p.add_argument("--words", type=positive_int, help=f"codebook size ({DEMO_WORDS}; cmu-mocap6: its evaluation's 128)")
     p.add_argument("--seed", type=whole_number, default=0,
-                   help="the draw of the generated library and stream (with --data: of training)")
+                   help="the draw of the generated library and stream (with --data: of the clips or take "
+                        "streamed)")
     p.add_argument("--segments", type=positive_int, default=6, help="actions in the generated stream")
     p.add_argument("--null-threshold", type=null_threshold, metavar="T",
                    help="decisions less confident than T say no action, instead of the calibrated threshold")
