@@ -21,7 +21,7 @@ def cmd_keys(args: argparse.Namespace) -> int:
     kept = [name for name in args.clients if Path(args.dir, CLIENTS_DIR, f"{name}.key_secret") not in written]
     if kept:
         print(f"kept the existing pairs of {', '.join(kept)} (delete their files to replace them)", file=sys.stderr)
-    print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {args.dir}/server.key and its own "
+    print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {server} and its own "
           f"clients/NAME.key_secret", file=sys.stderr)
     return 0
 

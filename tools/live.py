@@ -191,7 +191,7 @@ def _curve_note(args: argparse.Namespace) -> str:
     if not args.curve_keys:
         return ""
     allowed = sum(1 for p in (Path(args.curve_keys) / "clients").iterdir() if p.suffix == ".key")
-    return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {args.curve_keys}/clients)"
+    return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {Path(args.curve_keys) / 'clients'})"
 
 
 def replay_source(source: str, speed: float, loop: bool, stream: str | None, up: str | None = None):
