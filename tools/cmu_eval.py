@@ -51,8 +51,8 @@ CALIBRATED = "calibrated"
 # 1-6 decisions there): the label follows each change of exercise sooner.
 DECISION_RATE_HZ = 30.0
 # How a model of the takes is served (its bundle's serving settings, from `tabow train cmu-mocap6`): at the
-# protocol's rate, entering a label at once and bridging 12 decisions (0.4 s) of no action, as two of the
-# five takes' inner folds chose (the others 15 and 20).
+# protocol's rate, entering a label at once, as every take's inner folds choose, and bridging 12 decisions
+# (0.4 s) of no action, among the exits the five takes choose (20, 20, 1, 15 and 12 at the README's run).
 SERVING = ServingSettings(decision_rate_hz=DECISION_RATE_HZ, enter=1, exit=12)
 # TakeProtocol.boundary_share's default: a window across a change trains the new label once half of it is new.
 BOUNDARY_SHARE = 0.5
