@@ -243,10 +243,9 @@ class RecognitionServer:
             ready = dict(poller.poll(max(0, int(wait_s * 1000))))
             if frames in ready:
                 self._drain(frames)
-            for monitor in self._watch.monitors:
-                if monitor in ready:
-                    with self._lock:
-                        self._watch.read(monitor)
+            if any(monitor in ready for monitor in self._watch.monitors):
+                with self._lock:
+                    self._watch.read_ready(ready)
             # A bounded batch between drains: new arrivals are seen (and overflow counted) while
             # a backlog is worked off, and expiry and health keep their schedule.
             batch = [self._frames.popleft() for _ in range(min(len(self._frames), _BATCH))]
@@ -351,7 +350,8 @@ class RecognitionServer:
             received=self._received,
             overflow=self._overflow,
             source_restarts=self._source_restarts,
-            shared_name_frames=self._shared_names.dropped,
+            shared_name_frames=self._shared_names.dropped_frames,
+            shared_name_ends=self._shared_names.dropped_ends,
             reloads=self._reloads,
             reloads_refused=self._reloads_refused,
             published=self._published,
@@ -446,7 +446,7 @@ class RecognitionServer:
     def _recognise(self, arrival: float, msg: FrameMessage | EndOfStream) -> list[Any]:
         """Recognise one decoded message; returns the decisions it caused (the old stream's end first)."""
         decisions = []
-        if self._shared_names.is_other_source(msg.stream, msg.seq, arrival):
+        if self._shared_names.is_other_source(msg.stream, msg.seq, arrival, end=isinstance(msg, EndOfStream)):
             return decisions
         if isinstance(msg, FrameMessage):
             if not self._within_limits(msg):

@@ -2,16 +2,22 @@
 
 A camera started twice under one ``--name``, or two replays given one ``--stream``, interleave frames whose
 ``seq`` follow two lines.  To the stream each frame of the other line looked like its source restarting (seq
-back) or dropping thousands of frames (seq forward): it started afresh at every frame, decided nothing and
-counted the jumps as dropped frames, and neither source's results came.  A frame that continues the line its
-stream jumped away from less than ``HOLD_S`` before is the other source's: it is dropped and counted, so the
-line the stream follows keeps its results, and the name is warned of.
+back) or dropping frames (seq forward): it started afresh at every frame, decided nothing and counted the
+jumps as dropped frames, and neither source's results came.
+
+Per stream the line it follows and the line it last jumped away from are kept.  A frame goes to the line it
+continues most closely; one that continues the line left less than ``HOLD_S`` before is the other source's:
+it is dropped and counted, so the line the stream follows keeps its results (a late frame of the line left,
+as a restarted source's last ones are, is dropped too, but is no sign of another source).  The stream goes
+back to the line it left when the line it follows is not yet a source's (fewer than ``CONFIRM_FRAMES``: one
+wild seq) or has fallen silent for ``SILENT_S`` (its source stopped without an end of stream).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Collection
+from dataclasses import dataclass
 
 from tabow.streamer.stream_rules import REORDER_FRAMES
 
@@ -21,62 +27,96 @@ logger = logging.getLogger(__name__)
 STEP_FRAMES = 240
 # How long a line left by a jump may come back as another source's.
 HOLD_S = 2.0
-# A late frame of a restarted source's old line is dropped as well, but a name is warned of only when
-# more of the other line come.
-WARN_AFTER = 3
+# Frames a line needs before frames of the line left are taken for another source's.
+CONFIRM_FRAMES = 3
+# A followed line this long without a frame has lost its source: the line left is followed again.
+SILENT_S = 0.5
+# Late frames of a restarted source's old line are dropped too; a name is warned of only when more come.
+WARN_AFTER = 10
+
+
+@dataclass
+class _Line:
+    newest: int
+    seen_at: float
+    frames: int = 1
+
+    def gap(self, seq: int) -> int | None:
+        """How far ``seq`` is from this line's next frame, or None when it does not continue the line (out of
+        order by more than ``REORDER_FRAMES``, or over ``STEP_FRAMES`` on)."""
+        if not self.newest - REORDER_FRAMES <= seq <= self.newest + STEP_FRAMES:
+            return None
+        return abs(seq - self.newest - 1)
+
+    def take(self, seq: int, now: float) -> None:
+        self.newest, self.seen_at, self.frames = max(self.newest, seq), now, self.frames + 1
 
 
 class SharedNames:
     """Per stream, the seq line its frames follow and the one it last jumped away from.
 
     One owner: the server's loop calls :meth:`is_other_source` on every frame and end of stream before the
-    engine sees it, and :meth:`retain` as streams expire.
+    engine sees it, :meth:`forget` when a stream ends and :meth:`retain` as streams expire.
     """
 
     def __init__(self) -> None:
-        self._line: dict[str, int] = {}
-        self._left: dict[str, tuple[int, float]] = {}
+        self._followed: dict[str, _Line] = {}
+        self._left: dict[str, _Line] = {}
         self._dropped: dict[str, int] = {}
-        self.dropped = 0
+        self.dropped_frames = 0
+        self.dropped_ends = 0
 
-    def is_other_source(self, stream: str, seq: int, now: float) -> bool:
-        """Whether the frame (or end of stream) ``seq`` of ``stream``, arriving at ``now``, is another
-        source's: it continues the line the stream left less than ``HOLD_S`` before, not the one it follows."""
-        line = self._line.get(stream)
-        if line is None or _continues(line, seq):
-            self._line[stream] = seq if line is None else max(line, seq)
+    def is_other_source(self, stream: str, seq: int, now: float, end: bool = False) -> bool:
+        """Whether the frame (or, with ``end``, the end of stream) ``seq`` of ``stream``, arriving at ``now``,
+        is another source's: it continues the line the stream left less than ``HOLD_S`` before more closely
+        than the one it follows, and the line it follows is a live source's."""
+        followed = self._followed.get(stream)
+        if followed is None:
+            self._followed[stream] = _Line(seq, now)
             return False
         left = self._left.get(stream)
-        if left is not None and now - left[1] < HOLD_S and _continues(left[0], seq):
-            self._left[stream] = (max(left[0], seq), now)
-            self._count(stream, line, seq)
+        if left is not None and now - left.seen_at >= HOLD_S:
+            del self._left[stream]  # gone: a jump to a new line is a restart, or a new source
+            left = None
+        to_followed, to_left = followed.gap(seq), None if left is None else left.gap(seq)
+        if to_left is not None and (to_followed is None or to_left < to_followed):
+            # A late frame of the line left (a restarted source's last ones) is no sign of another source.
+            late = seq <= left.newest
+            if not late and (followed.frames < CONFIRM_FRAMES or now - followed.seen_at >= SILENT_S):
+                self._followed[stream], self._left[stream] = left, followed  # back to the line left
+                left.take(seq, now)
+                return False
+            left.take(seq, now)
+            self._count(stream, followed.newest, seq, end, warn=not late)
             return True
-        self._left[stream] = (line, now)  # a restart, or another source's first frame
-        self._line[stream] = seq
+        if to_followed is not None:
+            followed.take(seq, now)
+            return False
+        self._left[stream] = followed  # a restart, or another source's first frame
+        self._followed[stream] = _Line(seq, now)
         return False
 
-    def _count(self, stream: str, line: int, seq: int) -> None:
-        self.dropped += 1
+    def _count(self, stream: str, followed: int, seq: int, end: bool, warn: bool) -> None:
+        if end:
+            self.dropped_ends += 1
+        else:
+            self.dropped_frames += 1
+        if not warn:
+            return
         count = self._dropped[stream] = self._dropped.get(stream, 0) + 1
         if count == WARN_AFTER:
             logger.warning("stream %s: frames of two sources under one name, one numbering its frames near seq %d "
                            "and the other near %d; the second's are dropped (health.shared_name_frames): give "
                            "each source a stream name of its own (tabow replay --stream, tabow camera --name)",
-                           stream, line, seq)
+                           stream, followed, seq)
 
     def forget(self, stream: str) -> None:
         """The stream ended: its next frame starts a line afresh."""
-        self._line.pop(stream, None)
+        self._followed.pop(stream, None)
         self._left.pop(stream, None)
 
     def retain(self, streams: Collection[str]) -> None:
         """Forget every stream but ``streams`` (the live ones), so names that come and go hold no memory."""
-        for table in (self._line, self._left, self._dropped):
+        for table in (self._followed, self._left, self._dropped):
             for stream in [s for s in table if s not in streams]:
                 del table[stream]
-
-
-def _continues(line: int, seq: int) -> bool:
-    """Whether ``seq`` follows a line whose newest frame is ``line``: out of order by at most
-    ``REORDER_FRAMES``, or at most ``STEP_FRAMES`` on."""
-    return line - REORDER_FRAMES <= seq <= line + STEP_FRAMES

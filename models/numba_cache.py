@@ -21,15 +21,26 @@ def choose_cache_dir(package: Path) -> None:
     sources nor in the user's cache folder (and nobody chose one with ``NUMBA_CACHE_DIR``)."""
     if "NUMBA_CACHE_DIR" in os.environ or "numba" in sys.modules:
         return
-    user_cache = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "numba"
-    if _can_create(package / "__pycache__") or _can_create(user_cache):
+    if _can_create(package / "__pycache__") or _can_create(_user_cache()):
         return
     user = getattr(os, "getuid", lambda: "user")()
     os.environ["NUMBA_CACHE_DIR"] = str(Path(tempfile.gettempdir()) / f"tabow-numba-{user}")
 
 
-def _can_create(folder: Path) -> bool:
+def _user_cache() -> Path | None:
+    """numba's user-wide cache folder, or None for a user without a home (no HOME, no passwd entry)."""
+    if os.environ.get("XDG_CACHE_HOME"):
+        return Path(os.environ["XDG_CACHE_HOME"]) / "numba"
+    try:
+        return Path.home() / ".cache" / "numba"
+    except RuntimeError:
+        return None
+
+
+def _can_create(folder: Path | None) -> bool:
     """Whether ``folder`` is, or could be made, a folder this process writes in."""
+    if folder is None:
+        return False
     for path in (folder, *folder.parents):
         if path.exists():
             return path.is_dir() and os.access(path, os.W_OK | os.X_OK)

@@ -90,16 +90,17 @@ class ServingSettings:
         (0, never reject, as the bundle says it: None)."""
         return model if self.null_threshold is None else replace(model, null_threshold=self.null_threshold or None)
 
-    def uncalibrated_note(self, calibrated: float | None) -> str | None:
+    def uncalibrated_note(self, calibrated: float | None, flag: str = "--null-threshold") -> str | None:
         """Why a bundle's ``calibrated`` null threshold does not fit these settings, or None when it does (or
-        when they give their own): the calibration scores confidences at concentration power 1."""
+        when they give their own): the calibration scores confidences at concentration power 1.  ``flag`` is
+        the option that gives a threshold of its own."""
         power = self.concentration_power
         if calibrated is None or self.null_threshold is not None or power is None or power == 1.0:
             return None
         side = "fewer" if power < 1.0 else "more"
         return (f"the null threshold {calibrated:.3g} was calibrated at concentration power 1; at power {power:g} "
                 f"confidences are {'larger' if power < 1.0 else 'smaller'}, so it rejects {side} decisions than "
-                "calibrated (give a null threshold of its own, as tabow eval msrc12 chooses one)")
+                f"calibrated (give it a threshold of its own with {flag}, as tabow eval msrc12 chooses one)")
 
     def describe(self) -> str:
         """The settings that are set, for a person reading the server's start-up line."""

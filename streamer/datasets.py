@@ -36,6 +36,8 @@ _REPO = Path(__file__).resolve().parents[1]
 _FORBIDDEN_CACHE_ROOTS = (_REPO, (_REPO.parent / "shared").resolve())
 # Each dataset's folder in a root of datasets (``--data ../shared/data`` reads ``../shared/data/hdm05``).
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
+# Folders of datasets the command line named (``--data``), in which no cache may be either.
+_DATA_ROOTS: set[Path] = set()
 # Cache folders that refused an entry in this process (warned of once).
 _UNWRITABLE_CACHES: set[str] = set()
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
@@ -130,13 +132,17 @@ def cache_dir() -> Path:
     return Path(os.environ.get("TABOW_CACHE") or Path.home() / ".cache" / "tabow")
 
 
+def protect_data_root(folder: str | Path) -> None:
+    """Refuse caches inside ``folder`` too: a ``--data`` folder holding datasets, whose own folders
+    (``…/data/hdm05``) are what the loaders are given."""
+    _DATA_ROOTS.add(Path(folder).resolve())
+
+
 def _check_cache_location(folder: Path, data_root: Path) -> None:
-    """Refuse a cache inside the project, the shared data, the dataset read, or the root of datasets holding it
-    (``data_root`` is the dataset's own folder, ``…/data/hdm05`` for ``--data …/data``)."""
+    """Refuse a cache inside the project, the shared data, the dataset read (``data_root``) or a folder of
+    datasets the command line named (:func:`protect_data_root`)."""
     resolved = folder.resolve()
-    data_root = data_root.resolve()
-    roots = (data_root, data_root.parent) if data_root.name in DATASET_FOLDERS.values() else (data_root,)
-    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, *roots):
+    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, *_DATA_ROOTS, data_root.resolve()):
         if resolved.is_relative_to(forbidden):
             raise SettingError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
 

@@ -9,13 +9,14 @@ import logging
 _LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ipc://", "inproc://")
 
 
-# The transports tabow's sockets take; ZeroMQ's own refusal of anything else says only "Invalid argument".
-TRANSPORTS = ("tcp://", "ipc://", "inproc://")
+# ZeroMQ's transports; its own refusal of anything else says only "Invalid argument".
+TRANSPORTS = ("tcp://", "ipc://", "inproc://", "pgm://", "epgm://", "ws://", "wss://", "tipc://", "vmci://")
 ENDPOINT_FORM = "an endpoint looks like tcp://127.0.0.1:5555 (or ipc://PATH)"
 
 
-def check_endpoint(endpoint: str) -> str:
-    """``endpoint``, if it names a transport and, for tcp, a host and a port 0-65535 or ``*``.
+def check_endpoint(endpoint: str | bytes) -> str | bytes:
+    """``endpoint`` (text, or bytes as pyzmq takes it too), if it names a transport and, for tcp, a host and a
+    port 0-65535 or ``*``.
 
     Raises
     ------
@@ -23,10 +24,11 @@ def check_endpoint(endpoint: str) -> str:
         Naming the endpoint and what it lacks.  ZeroMQ itself takes a larger port modulo 65536, binding
         or connecting where nobody looks, and says only "Invalid argument" of a missing transport.
     """
-    if not isinstance(endpoint, str) or not endpoint.startswith(TRANSPORTS):
+    text = endpoint.decode("utf-8", errors="replace") if isinstance(endpoint, bytes) else endpoint
+    if not isinstance(text, str) or not text.startswith(TRANSPORTS):
         raise ValueError(f"{endpoint!r} names no transport: {ENDPOINT_FORM}")
-    if endpoint.startswith("tcp://"):
-        host, colon, port = endpoint[len("tcp://"):].rpartition(":")
+    if text.startswith("tcp://"):
+        host, colon, port = text[len("tcp://"):].rpartition(":")
         if not colon or not host:
             raise ValueError(f"{endpoint!r} needs a host and a port: {ENDPOINT_FORM}")
         if port != "*" and not (port.isdigit() and int(port) <= 65535):

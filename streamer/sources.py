@@ -241,8 +241,8 @@ class ZmqFrameSource(FrameSource):
     Undecodable messages are counted by reason in ``counters`` (keys
     ``received``, ``frames``, ``eos``, ``other`` (results, health), ``rejected``
     and ``rejected.<reason>``)
-    and logged, never raised.  A bound source counts the handshakes it refused
-    by reason in ``refused_handshakes``, as a server does, and logs them.
+    and logged, never raised.  A bound source logs the handshakes it refused,
+    by reason, as a server does.
 
     Parameters
     ----------
@@ -286,14 +286,13 @@ class ZmqFrameSource(FrameSource):
         self._poller.register(self._socket, zmq.POLLIN)
         # A source sending with the wrong keys (or none) reaches a bound recorder's loop no more than a
         # server's, so the recorder too is told of it by a monitor.
-        self._watch = HandshakeWatch({"frames": self._socket}, curve=secure is not None) if bind else None
+        try:
+            self._watch = HandshakeWatch({"frames": self._socket}, curve=secure is not None) if bind else None
+        except zmq.ZMQError:
+            self._socket.close(linger=0)
+            raise
         for monitor in self._watch.monitors if self._watch is not None else ():
             self._poller.register(monitor, zmq.POLLIN)
-
-    @property
-    def refused_handshakes(self) -> dict[str, int]:
-        """Handshakes refused so far, by reason (``health.refused_handshakes``'s keys); empty when connected."""
-        return dict(self._watch.counts) if self._watch is not None else {}
 
     def receive(self, timeout_ms: float | None) -> Message | None:
         """Next message that decodes, or None when ``timeout_ms`` passes without one (None: no limit).

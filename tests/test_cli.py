@@ -335,6 +335,11 @@ def test_a_cache_inside_the_root_of_datasets_given_as_data_is_refused(hdm05_dir,
     assert capsys.readouterr().err == (f"tabow convert: cache folder {tmp_path / 'data' / 'cache' / 'clips'} is "
                                        f"inside {tmp_path / 'data'}; set TABOW_CACHE elsewhere\n")
     assert not (tmp_path / "data" / "cache").exists()
+    # A dataset's folder given itself, in a home whose own cache is beside it, is read and cached there.
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / ".cache" / "tabow"))
+    assert main(["convert", "hdm05", "--data", str(tmp_path / "data" / "hdm05"), "--subjects", "tr",
+                 "--out", str(tmp_path / "out")]) == 0
+    assert any((tmp_path / ".cache" / "tabow" / "clips").iterdir())
 
 
 def test_convert_msr_action3d_writes_every_tracked_sequence_not_only_the_protocols_list(msr_dir, tmp_path, capsys):
@@ -493,29 +498,41 @@ def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_th
     assert f"tabow serve: {model} not reloaded, the running model stays:" in err
 
 
-def test_hangups_in_a_burst_serve_the_file_there_at_the_last(tmp_path):
+def test_hangups_in_a_burst_serve_the_file_there_at_the_last(tmp_path, monkeypatch):
     import time
 
     from engine_support import small_bundle
     from tabow.engine.server import RecognitionServer
-    from tabow.tools.live import ModelReloads
+    from tabow.tools import live
 
+    reads = []
+
+    def slow_first_read(args):  # the first hangup's read outlasts the later ones', as a cold disk's can
+        parts = serving_parts(args)
+        reads.append(parts[0].null_threshold)
+        time.sleep(0.5 if len(reads) == 1 else 0.0)
+        return parts
+
+    serving_parts = live.serving_parts
+    monkeypatch.setattr(live, "serving_parts", slow_first_read)
     first = small_bundle()
     last = dataclasses.replace(first, null_threshold=0.123)
     path = first.save(tmp_path / "model.npz")
     args = build_parser().parse_args(["serve", "--model", str(path)])
     server = RecognitionServer(first, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", poll_ms=20)
     with server.serve_in_thread():
-        reloads = ModelReloads(server, args)
+        reloads = live.ModelReloads(server, args)
         for k in range(8):  # a retraining script's saves, each followed by its SIGHUP
             (last if k % 2 else first).save(path)
             reloads.request()
+            time.sleep(0.05)
         deadline = time.monotonic() + 30
         while server.engine.bundle.null_threshold != 0.123 and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.5)  # no read still on, or queued, may put an earlier file back
         served, health = server.engine.bundle.null_threshold, server.health()
-    assert served == 0.123 and health["reloads"] >= 1 and health["reloads_refused"] == 0
+    # Reads follow one another: the first (of the first file) is served before the last, never after it.
+    assert served == 0.123 and health["reloads"] == len(reads) >= 2 and health["reloads_refused"] == 0
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")
@@ -529,7 +546,12 @@ def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
                               "sys.exit(entry())", "serve", "--model", str(model), "--frames", "tcp://127.0.0.1:*",
                               "--results", "tcp://127.0.0.1:*"], text=True, stderr=subprocess.PIPE)
     try:
-        time.sleep(0.3)  # inside the command line's imports, which take about a second
+        # As soon as the process catches SIGHUP, or at 0.5 s: inside the command line's imports (about a second),
+        # where only the console script's hold can have caught it.
+        status = Path(f"/proc/{serve.pid}/status")
+        deadline = time.monotonic() + 0.5
+        while status.exists() and time.monotonic() < deadline and not _catches_sighup(status.read_text()):
+            time.sleep(0.005)
         serve.send_signal(signal.SIGHUP)
         line = _stderr_line_with(serve, "read again")
         serve.send_signal(signal.SIGINT)
@@ -537,6 +559,12 @@ def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
     finally:
         serve.kill()
     assert line.startswith(f"tabow serve: {model} read again and served (")
+
+
+def _catches_sighup(status: str) -> bool:
+    """Whether a /proc/PID/status text says the process has a handler for SIGHUP (signal 1, the lowest bit)."""
+    caught = next((line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), "0")
+    return bool(int(caught, 16) & 1)
 
 
 def test_serve_on_wildcard_ports_says_which_it_bound_and_serves_there(tmp_path):
@@ -820,8 +848,8 @@ def test_serving_at_another_concentration_power_with_the_calibrated_threshold_is
         said[flags] = capsys.readouterr().err
     zero, own, one, default = said.values()
     assert zero == (f"tabow serve: {model}: the null threshold 0.05 was calibrated at concentration power 1; at "
-                    "power 0 confidences are larger, so it rejects fewer decisions than calibrated (give a null "
-                    "threshold of its own, as tabow eval msrc12 chooses one) with --null-threshold\n")
+                    "power 0 confidences are larger, so it rejects fewer decisions than calibrated (give it a "
+                    "threshold of its own with --null-threshold, as tabow eval msrc12 chooses one)\n")
     assert own == one == default == ""
 
 

@@ -173,7 +173,7 @@ def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_th
     assert firsts == ["stream cam/0: first frame, seq 0, layout kinect-v1 at 30 fps"] * 2
 
 
-def test_two_sources_under_one_stream_name_are_told_apart_and_one_line_followed(server, context, caplog):
+def test_two_sources_under_one_stream_name_are_told_apart_and_the_first_followed(server, context, caplog):
     results = subscriber(context, server.results_address)
     pub = publisher(context, server.frames_address)
     wait_connected(pub, results, server)
@@ -185,7 +185,7 @@ def test_two_sources_under_one_stream_name_are_told_apart_and_one_line_followed(
             pub.send(encode_frame(FrameMessage("cam/0", 5000 + k, 900 + k / FPS, "kinect-v1", clip.positions[k],
                                                FPS)))
         time.sleep(0.002)
-    pub.send(encode_eos(EndOfStream("cam/0", 5150)))  # the second stops; the first goes on
+    pub.send(encode_eos(EndOfStream("cam/0", 5150)))  # the second stops, and its end is not the first's
     for k in range(150, 200):
         pub.send(encode_frame(FrameMessage("cam/0", 100 + k, k / FPS, "kinect-v1", clip.positions[k], FPS)))
         time.sleep(0.002)
@@ -196,11 +196,14 @@ def test_two_sources_under_one_stream_name_are_told_apart_and_one_line_followed(
 
     messages = read_until(results, all_in)
     health = [p["counters"] for t, p in messages if t == "health"][-1]
-    # From the second's first frame the stream follows its line, and the first's 119 frames until the second
-    # stops are the other line's, dropped. The one jump to the second's line reads as frames dropped, once:
-    # each of the 119 flips between the lines had counted 4,900 more.
-    assert health["shared_name_frames"] == 119 and health["dropped"] <= 4900 and health["source_restarts"] == 0
-    assert sum(1 for t, p in messages if t == "result.cam/0" and p.get("event") != "end") > 20
+    # The second's first frame is taken for a jump of the first source; from the first's next frame on, the
+    # second's 119 frames and its end of stream are the other line's, dropped. Each flip between the two
+    # lines had restarted the stream and counted 4,900 frames dropped.
+    assert (health["shared_name_frames"], health["shared_name_ends"]) == (119, 1)
+    assert health["source_restarts"] == 1 and health["dropped"] <= 4900
+    assert health["ends"] == 1  # the first's stream, ended by its source restarting at the jump back
+    results_of_first = [p for t, p in messages if t == "result.cam/0" and p.get("event") != "end"]
+    assert len(results_of_first) > 20 and all(p["seq"] < 5000 for p in results_of_first)
     assert "stream cam/0: frames of two sources under one name" in caplog.text
 
 

@@ -299,6 +299,8 @@ def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_prot
     rng = np.random.default_rng(0)
     long_enough = [c for c in test if c.duration >= 2.0]
     picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
+    # And two whose decisions end one segment and start the next at once: two results of one decision.
+    picks += [c for c in long_enough if any(len(d.events) > 1 for d in stream_eval.replay(bundle, c, "probe"))][:2]
     shares = []
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20)
     with server.serve_in_thread(), zmq.Context() as context:
@@ -311,12 +313,13 @@ def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_prot
                 publisher.replay(ClipSource(clip, stream=stream, speed=0), speed=4.0)
                 payloads = _results_of(results, stream)
                 assert payloads and payloads[-1]["ended"] == "eos"
-                # Every decision the server published is the one the in-process replay of the protocol makes.
-                served = [(p["seq"], p["label"], p.get("event")) for p in payloads[:-1]]
-                replayed = [(d.seq, d.label, d.events[0].kind if d.events else None)
-                            for d in stream_eval.replay(bundle, clip, stream)][:-1]
+                # Every result the server published is one the in-process replay of the protocol makes.
+                served = [(p["seq"], p["label"], p.get("event")) for p in payloads]
+                replayed = [(m.seq, m.label, m.event) for d in stream_eval.replay(bundle, clip, stream)
+                            for m in d.to_messages()]
                 assert served == replayed, clip.source
-                later = [label for seq, label, _ in served if seq >= clip.fps]
+                later = [d.label for d in stream_eval.replay(bundle, clip, stream)
+                         if d.seq >= clip.fps and d.ended is None]
                 shares.append(np.mean([label == clip.label for label in later]))
         results.close()
     assert np.mean(shares) >= 0.75, shares

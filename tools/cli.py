@@ -67,10 +67,12 @@ def progress_printer(start: float) -> Callable[[str], None]:
 def dataset_dir(dataset: str, data: str | Path) -> Path:
     """The dataset's own folder: ``data`` itself, or ``data/<dataset>`` when ``data`` is a root of datasets."""
     data = Path(data)
-    from tabow.streamer.datasets import DATASET_FOLDERS
+    from tabow.streamer.datasets import DATASET_FOLDERS, protect_data_root
 
     nested = data / DATASET_FOLDERS.get(dataset, "")
     path = nested if dataset in DATASET_FOLDERS and nested.is_dir() else data
+    if path is nested:
+        protect_data_root(data)
     if not path.is_dir():
         raise SystemExit(f"tabow: data folder {path} " + ("is a file; --data takes the folder holding the dataset"
                                                           if path.exists() else "does not exist"))
@@ -175,7 +177,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise SystemExit(f"tabow train: {exc}") from None
     path = bundle.save(args.out)
     if (note := bundle.serving.uncalibrated_note(bundle.null_threshold)) is not None:
-        print(f"tabow train: {note} with --null-threshold", file=sys.stderr)
+        print(f"tabow train: {note}", file=sys.stderr)
     timings = bundle.metadata["timings"]
     print(f"model: {path} ({len(bundle.classes)} classes, {len(bundle.library)} library clips, "
           f"w={bundle.n_words}, {bundle.classifier.dictionary.shape[1]} atoms); trained in {timings['total_s']:.1f} s: "

@@ -23,12 +23,19 @@ class HeldHangups:
         self.came = True
 
     def release(self) -> None:
+        """Put the previous handler back and stop holding."""
+        previous = self.handover()
+        if previous is not None:
+            signal.signal(signal.SIGHUP, previous)
+
+    def handover(self) -> Any:
+        """Stop holding, leaving whatever handler is installed now (one a caller put in place of the hold's);
+        returns the handler before the hold, for the caller to put back in its turn (None: none was held)."""
         global _held
-        if self._previous is not None:
-            signal.signal(signal.SIGHUP, self._previous)
-            self._previous = None
+        previous, self._previous = self._previous, None
         if _held is self:
             _held = None
+        return previous
 
 
 _held: HeldHangups | None = None

@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -28,6 +30,8 @@ from tabow.tools.arguments import (
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
     from tabow.models.serving import ServingSettings
+
+log = logging.getLogger(__name__)
 
 
 def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
@@ -73,7 +77,7 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     model = LiveModel.load(args.model)
     settings = serving_from_args(args).over(model.serving)
     if (note := settings.uncalibrated_note(model.null_threshold)) is not None:
-        print(f"tabow serve: {args.model}: {note} with --null-threshold", file=sys.stderr)
+        print(f"tabow serve: {args.model}: {note}", file=sys.stderr)
     bundle = with_still_threshold(settings.apply(model), args.still_threshold)
     half_life_s, weight = args.context or (None, 0.0)
     members = [LiveModel.load(path) for path in args.member or ()]
@@ -112,18 +116,24 @@ class ModelReloads:
 
     def __init__(self, server: RecognitionServer, args: argparse.Namespace) -> None:
         self._server, self._args = server, args
-        self._wanted = threading.Event()
+        # A SimpleQueue's put is safe in a signal handler that interrupts another put (an Event's set is not:
+        # a second hangup inside the first one's set would wait on the lock the first holds).
+        self._requests: queue.SimpleQueue[None] = queue.SimpleQueue()
         threading.Thread(target=self._run, name="tabow-reloads", daemon=True).start()
 
     def request(self, *_: Any) -> None:
-        """Ask for a read (a signal handler: it only sets an event)."""
-        self._wanted.set()
+        """Ask for a read (a signal handler: it only queues the request)."""
+        self._requests.put(None)
 
     def _run(self) -> None:
         while True:
-            self._wanted.wait()
-            self._wanted.clear()
-            self._reload()
+            self._requests.get()
+            while not self._requests.empty():  # every request before this read is answered by it
+                self._requests.get()
+            try:
+                self._reload()
+            except Exception:  # noqa: BLE001 - a failed reload must not end the reloads that follow it
+                log.exception("reloading %s failed; the running model stays", self._args.model)
 
     def _reload(self) -> None:
         model = self._args.model
@@ -141,11 +151,14 @@ class ModelReloads:
             time.sleep(0.02)
         if after[0] > before[0]:
             print(f"tabow serve: {model} read again and served ({len(bundle.classes)} classes, layout "
-                  f"{bundle.input_layout}; engine settings of the model: {bundle.serving.describe()}); every stream "
-                  "started afresh", file=sys.stderr)
+                  f"{bundle.input_layout}; engine settings of the model: {bundle.serving.describe()}; of the command "
+                  f"line: {serving_from_args(self._args).describe()}); every stream started afresh", file=sys.stderr)
         elif after[1] > before[1]:
             print(f"tabow serve: {model} read again, but the server refused it (its log says why); the running "
                   "model stays", file=sys.stderr)
+        else:
+            print(f"tabow serve: {model} read again, but the server has not taken it in {RELOAD_TAKEN_S:g} s",
+                  file=sys.stderr)
 
 
 def _reload_counts(server: RecognitionServer) -> tuple[int, int]:
@@ -153,14 +166,11 @@ def _reload_counts(server: RecognitionServer) -> tuple[int, int]:
     return health["reloads"], health["reloads_refused"]
 
 
-def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> Callable[[], None]:
-    """Make SIGHUP read the command line's model files again and serve them (:class:`ModelReloads`); returns
-    what restores the handler.  Only the main thread may set handlers (and not every platform has SIGHUP):
-    elsewhere this does nothing."""
-    if not hasattr(signal, "SIGHUP") or threading.current_thread() is not threading.main_thread():
-        return lambda: None
-    previous = signal.signal(signal.SIGHUP, ModelReloads(server, args).request)
-    return lambda: signal.signal(signal.SIGHUP, previous)
+def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> None:
+    """Make SIGHUP read the command line's model files again and serve them (:class:`ModelReloads`).  Only the
+    main thread may set handlers (and not every platform has SIGHUP): elsewhere this does nothing."""
+    if hasattr(signal, "SIGHUP") and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGHUP, ModelReloads(server, args).request)
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
@@ -169,19 +179,24 @@ def cmd_serve(args: argparse.Namespace) -> int:
     hangups = hold()  # held since the console script started, if it did
     try:
         server = make_server(args)
-    except ValueError as exc:  # a bad model file, or an option it cannot take (--end-actions of a class it lacks)
+    except BaseException as exc:
+        hangups.release()
+        if not isinstance(exc, ValueError):
+            raise
+        # A bad model file, or an option it cannot take (--end-actions of a class it lacks).
         print(f"tabow serve: {exc}", file=sys.stderr)
         return 2
-    finally:
-        hangups.release()
     threading.Thread(target=_say_serving, args=(server, args), daemon=True).start()
-    restore = reload_on_hangup(server, args)
+    # The reload handler replaces the hold's, so no hangup meets the default action between the two.
+    reload_on_hangup(server, args)
+    previous = hangups.handover()
     if hangups.came:  # a model retrained while the server started: read it now
         os.kill(os.getpid(), signal.SIGHUP)
     try:
         server.run()
     finally:
-        restore()
+        if previous is not None:
+            signal.signal(signal.SIGHUP, previous)
     print(f"stopped: {server.health()}", file=sys.stderr)
     return 0
 

@@ -174,8 +174,8 @@ def _as_served(args: Any, bundle: Any, config: StreamEvalConfig) -> tuple[Any, d
         neighbor_veto=None if veto is None else bool(veto),
         concentration_power=_one_value(args, "concentration_powers", "--concentration-powers"),
         null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
-    if (note := settings.uncalibrated_note(bundle.null_threshold)) is not None:
-        logger.warning("%s with --null-thresholds", note)
+    if (note := settings.uncalibrated_note(bundle.null_threshold, "--null-thresholds")) is not None:
+        logger.warning("%s", note)
     engine = settings.engine_options()
     config = replace(config, **{key: engine.pop(key) for key in ("decision_rate_hz", "enter", "exit")
                                 if key in engine})

@@ -162,6 +162,7 @@ class FuzzReport:
     rejected: int = 0
     limit_rejected: int = 0
     engine_frames: int = 0
+    shared_name_frames: int = 0
     overflow: int = 0
     server_errors: int = 0
     reasons: dict[str, int] = field(default_factory=dict)
@@ -172,7 +173,8 @@ class FuzzReport:
     @property
     def ok(self) -> bool:
         counted = self.rejected - self.limit_rejected == self.expected_rejected
-        framed = self.engine_frames + self.limit_rejected == self.expected_frames
+        # A fuzzed seq may read as another source's line under the stream's name: dropped and counted.
+        framed = self.engine_frames + self.limit_rejected + self.shared_name_frames == self.expected_frames
         delivered = self.received == self.sent - self.filtered
         return (self.server_errors == 0 and delivered and self.overflow == 0 and counted
                 and framed and self.check_results > 0 and self.check_mismatches == 0)
@@ -293,6 +295,7 @@ def _fill_counters(report: FuzzReport, health: dict, errors: int) -> None:
     report.rejected = health["rejected"]
     report.limit_rejected = reasons.get("stream-limit", 0) + reasons.get("window-memory", 0)
     report.engine_frames = health["frames"]
+    report.shared_name_frames = health["shared_name_frames"]
     report.overflow = health["overflow"]
     report.server_errors = errors
     report.reasons = reasons
