@@ -209,8 +209,8 @@ class RecognitionServer:
         self._stop.clear()
         self._errors.clear()
         self._bound.clear()
-        self._warn_if_exposed()
         try:
+            self._warn_if_exposed()
             with zmq.Context() as context, ExitStack() as stack:
                 if self.curve is not None:
                     stack.callback(self.curve.authenticator(context).stop)

@@ -5,17 +5,20 @@ A camera started twice under one ``--name``, or two replays given one ``--stream
 back) or dropping frames (seq forward): it started afresh at every frame, decided nothing and counted the
 jumps as dropped frames, and neither source's results came.
 
-Per stream the line it follows and the line it last jumped away from are kept.  A frame goes to the line it
-continues most closely; one that continues the line left less than ``HOLD_S`` before is the other source's:
-it is dropped and counted, so the line the stream follows keeps its results (a late frame of the line left,
-as a restarted source's last ones are, is dropped too, but is no sign of another source).  The stream goes
-back to the line it left when the line it follows is not yet a source's (fewer than ``CONFIRM_FRAMES``: one
-wild seq) or has fallen silent for ``SILENT_S`` (its source stopped without an end of stream).
+Per stream the line it follows and the line it last jumped away from are kept, and a frame goes to the line
+it continues most closely.  One that continues the line left takes the stream back to it: a source's frame
+late across a restart, a wild seq, a renumbering with one frame out of order do that once or twice.  Two
+sources do it at every frame: once the stream has gone back and forth ``CONFIRM_SWAPS`` times within
+``SWAP_WINDOW_S``, a frame of the line left is the other source's, dropped and counted, and the line followed
+keeps its results.  It is followed until it falls silent for ``SILENT_S`` (its source stopped without an end
+of stream); a late frame of the line left (a restarted source's last ones) is dropped.  Three sources under
+one name are not told apart: each frame then starts a line of its own, as before.
 """
 
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Collection
 from dataclasses import dataclass
 
@@ -27,11 +30,12 @@ logger = logging.getLogger(__name__)
 STEP_FRAMES = 240
 # How long a line left by a jump may come back as another source's.
 HOLD_S = 2.0
-# Frames a line needs before frames of the line left are taken for another source's.
-CONFIRM_FRAMES = 3
+# Going back and forth this often, this quickly, between two lines is two sources, not one source's accident.
+CONFIRM_SWAPS = 3
+SWAP_WINDOW_S = 1.0
 # A followed line this long without a frame has lost its source: the line left is followed again.
 SILENT_S = 0.5
-# Late frames of a restarted source's old line are dropped too; a name is warned of only when more come.
+# A name is warned of when this many frames of another source have been dropped.
 WARN_AFTER = 10
 
 
@@ -62,14 +66,14 @@ class SharedNames:
     def __init__(self) -> None:
         self._followed: dict[str, _Line] = {}
         self._left: dict[str, _Line] = {}
+        self._swaps: dict[str, deque[float]] = {}
         self._dropped: dict[str, int] = {}
         self.dropped_frames = 0
         self.dropped_ends = 0
 
     def is_other_source(self, stream: str, seq: int, now: float, end: bool = False) -> bool:
         """Whether the frame (or, with ``end``, the end of stream) ``seq`` of ``stream``, arriving at ``now``,
-        is another source's: it continues the line the stream left less than ``HOLD_S`` before more closely
-        than the one it follows, and the line it follows is a live source's."""
+        is another source's, or a late frame of the line the stream left: dropped (and counted) if so."""
         followed = self._followed.get(stream)
         if followed is None:
             self._followed[stream] = _Line(seq, now)
@@ -80,21 +84,33 @@ class SharedNames:
             left = None
         to_followed, to_left = followed.gap(seq), None if left is None else left.gap(seq)
         if to_left is not None and (to_followed is None or to_left < to_followed):
-            # A late frame of the line left (a restarted source's last ones) is no sign of another source.
-            late = seq <= left.newest
-            if not late and (followed.frames < CONFIRM_FRAMES or now - followed.seen_at >= SILENT_S):
-                self._followed[stream], self._left[stream] = left, followed  # back to the line left
-                left.take(seq, now)
-                return False
-            left.take(seq, now)
-            self._count(stream, followed.newest, seq, end, warn=not late)
-            return True
+            return self._of_line_left(stream, followed, left, seq, now, end)
         if to_followed is not None:
             followed.take(seq, now)
             return False
         self._left[stream] = followed  # a restart, or another source's first frame
         self._followed[stream] = _Line(seq, now)
         return False
+
+    def _of_line_left(self, stream: str, followed: _Line, left: _Line, seq: int, now: float, end: bool) -> bool:
+        """A frame continuing the line left: dropped when late or when two sources alternate, else the
+        stream goes back to that line."""
+        late = seq <= left.newest
+        left.take(seq, now)
+        if late or (self._two_sources(stream) and now - followed.seen_at < SILENT_S):
+            self._count(stream, followed.newest, seq, end, warn=not late)
+            return True
+        self._followed[stream], self._left[stream] = left, followed
+        swaps = self._swaps.setdefault(stream, deque(maxlen=CONFIRM_SWAPS))
+        if self._two_sources(stream) and now - followed.seen_at >= SILENT_S:
+            swaps.clear()  # the source followed fell silent: the other one's alone now
+        else:
+            swaps.append(now)
+        return False
+
+    def _two_sources(self, stream: str) -> bool:
+        swaps = self._swaps.get(stream)
+        return swaps is not None and len(swaps) == CONFIRM_SWAPS and swaps[-1] - swaps[0] <= SWAP_WINDOW_S
 
     def _count(self, stream: str, followed: int, seq: int, end: bool, warn: bool) -> None:
         if end:
@@ -112,11 +128,11 @@ class SharedNames:
 
     def forget(self, stream: str) -> None:
         """The stream ended: its next frame starts a line afresh."""
-        self._followed.pop(stream, None)
-        self._left.pop(stream, None)
+        for table in (self._followed, self._left, self._swaps):
+            table.pop(stream, None)
 
     def retain(self, streams: Collection[str]) -> None:
         """Forget every stream but ``streams`` (the live ones), so names that come and go hold no memory."""
-        for table in (self._followed, self._left, self._dropped):
+        for table in (self._followed, self._left, self._swaps, self._dropped):
             for stream in [s for s in table if s not in streams]:
                 del table[stream]

@@ -128,8 +128,16 @@ def parse_msrc12_name(name: str | Path) -> MSRC12Name:
 
 
 def cache_dir() -> Path:
-    """Where parsed clips are cached: ``$TABOW_CACHE``, else ``~/.cache/tabow``."""
-    return Path(os.environ.get("TABOW_CACHE") or Path.home() / ".cache" / "tabow")
+    """Where parsed clips are cached: ``$TABOW_CACHE``, else ``~/.cache/tabow`` (for a user without a home, a
+    private folder of the temporary directory)."""
+    if os.environ.get("TABOW_CACHE"):
+        return Path(os.environ["TABOW_CACHE"])
+    try:
+        return Path.home() / ".cache" / "tabow"
+    except RuntimeError:
+        from tabow.models.numba_cache import private_temp_folder
+
+        return private_temp_folder("tabow-cache")
 
 
 def protect_data_root(folder: str | Path) -> None:
@@ -142,7 +150,9 @@ def _check_cache_location(folder: Path, data_root: Path) -> None:
     """Refuse a cache inside the project, the shared data, the dataset read (``data_root``) or a folder of
     datasets the command line named (:func:`protect_data_root`)."""
     resolved = folder.resolve()
-    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, *_DATA_ROOTS, data_root.resolve()):
+    # The default cache is the user's own, never the data: datasets kept in the home (``--data ~``) may be read.
+    named = _DATA_ROOTS if os.environ.get("TABOW_CACHE") else set()
+    for forbidden in (*_FORBIDDEN_CACHE_ROOTS, *named, data_root.resolve()):
         if resolved.is_relative_to(forbidden):
             raise SettingError(f"cache folder {folder} is inside {forbidden}; set TABOW_CACHE elsewhere")
 

@@ -6,7 +6,8 @@ from __future__ import annotations
 import logging
 
 # Endpoints no other machine can reach.
-_LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ipc://", "inproc://")
+_LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ws://127.", "ws://localhost:", "ws://[::1]",
+                   "wss://127.", "wss://localhost:", "wss://[::1]", "ipc://", "inproc://")
 
 
 # ZeroMQ's transports; its own refusal of anything else says only "Invalid argument".
@@ -14,9 +15,9 @@ TRANSPORTS = ("tcp://", "ipc://", "inproc://", "pgm://", "epgm://", "ws://", "ws
 ENDPOINT_FORM = "an endpoint looks like tcp://127.0.0.1:5555 (or ipc://PATH)"
 
 
-def check_endpoint(endpoint: str | bytes) -> str | bytes:
-    """``endpoint`` (text, or bytes as pyzmq takes it too), if it names a transport and, for tcp, a host and a
-    port 0-65535 or ``*``.
+def check_endpoint(endpoint: str | bytes) -> str:
+    """``endpoint`` as text (given as bytes too, as pyzmq takes it), if it names a transport and, for tcp, a
+    host and a port 0-65535 or ``*``.
 
     Raises
     ------
@@ -33,7 +34,7 @@ def check_endpoint(endpoint: str | bytes) -> str | bytes:
             raise ValueError(f"{endpoint!r} needs a host and a port: {ENDPOINT_FORM}")
         if port != "*" and not (port.isdigit() and int(port) <= 65535):
             raise ValueError(f"{endpoint!r}: the port must be 0-65535 or *, got {port!r}")
-    return endpoint
+    return text
 
 
 def is_local(endpoint: str) -> bool:

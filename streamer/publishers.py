@@ -81,7 +81,7 @@ class Publisher:
 
     def connect(self, endpoint: str, bind: bool = False) -> str:
         """Bind or connect one more endpoint; returns it (resolved when bound)."""
-        check_endpoint(endpoint)
+        endpoint = check_endpoint(endpoint)
         if bind:
             self._socket.bind(endpoint)
             endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()

@@ -269,7 +269,7 @@ class ZmqFrameSource(FrameSource):
     def __init__(self, endpoint: str, bind: bool = False, topics: tuple[str, ...] = ("frame.",),
                  rcvhwm: int = 1000, timeout_ms: int | None = 1000, context: zmq.Context | None = None,
                  secure: Callable[[zmq.Socket], None] | None = None):
-        self.endpoint = check_endpoint(endpoint)
+        self.endpoint = endpoint = check_endpoint(endpoint)
         self.timeout_ms = timeout_ms
         self.counters: Counter[str] = Counter()
         self._socket = sub_socket(context, topics, rcvhwm)

@@ -542,14 +542,23 @@ def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
     from engine_support import small_bundle
 
     model = small_bundle().save(tmp_path / "model.npz")
-    serve = subprocess.Popen([sys.executable, "-c", "import sys; from tabow.tools.console import entry; "
-                              "sys.exit(entry())", "serve", "--model", str(model), "--frames", "tcp://127.0.0.1:*",
-                              "--results", "tcp://127.0.0.1:*"], text=True, stderr=subprocess.PIPE)
+    # The command line's imports made to take 3 s, so a hangup is sure to come inside them.
+    slow_imports = ("import importlib.abc, sys, time\n"
+                    "class Slow(importlib.abc.MetaPathFinder):\n"
+                    "    def find_spec(self, name, path, target=None):\n"
+                    "        if name == 'tabow.tools.cli':\n"
+                    "            time.sleep(3)\n"
+                    "sys.meta_path.insert(0, Slow())\n"
+                    "from tabow.tools.console import entry\n"
+                    "sys.exit(entry())\n")
+    serve = subprocess.Popen([sys.executable, "-c", slow_imports, "serve", "--model", str(model), "--frames",
+                              "tcp://127.0.0.1:*", "--results", "tcp://127.0.0.1:*"], text=True,
+                             stderr=subprocess.PIPE)
     try:
-        # As soon as the process catches SIGHUP, or at 0.5 s: inside the command line's imports (about a second),
-        # where only the console script's hold can have caught it.
+        # As soon as the process catches SIGHUP, or at 2 s: inside the imports, where only the console
+        # script's hold can have caught it.
         status = Path(f"/proc/{serve.pid}/status")
-        deadline = time.monotonic() + 0.5
+        deadline = time.monotonic() + 2.0
         while status.exists() and time.monotonic() < deadline and not _catches_sighup(status.read_text()):
             time.sleep(0.005)
         serve.send_signal(signal.SIGHUP)

@@ -19,12 +19,25 @@ def _chosen(package: Path, home: Path) -> str:
                           check=True).stdout.strip()
 
 
+def test_a_shared_temporary_folder_of_the_cache_s_name_is_not_taken(tmp_path, monkeypatch):
+    from tabow.models.numba_cache import private_temp_folder
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    planted = tmp_path / f"tabow-numba-{os.getuid()}"
+    planted.mkdir(mode=0o777)
+    planted.chmod(0o777)  # as another user could have made it, for us to load their pickles
+    chosen = private_temp_folder("tabow-numba")
+    assert chosen != planted and chosen.parent == tmp_path and chosen.stat().st_mode & 0o077 == 0
+
+
 def test_numba_caches_in_the_temporary_directory_where_it_can_write_nowhere_else(tmp_path):
     # Nothing can be made below a plain file, whoever runs this (root included).
     blocker = tmp_path / "file"
     blocker.write_text("")
-    user = getattr(os, "getuid", lambda: "user")()
-    assert _chosen(blocker / "pkg", blocker) == str(Path(tempfile.gettempdir()) / f"tabow-numba-{user}")
+    chosen = Path(_chosen(blocker / "pkg", blocker))
+    # A folder of the temporary directory only this user may write in: numba's cache index is a pickle.
+    assert chosen.parent == Path(tempfile.gettempdir()) and chosen.name.startswith("tabow-numba-")
+    assert chosen.stat().st_mode & 0o077 == 0 and chosen.stat().st_uid == os.getuid()
     # Where the user's cache folder, or the sources', can be made, numba keeps its own choice.
     assert _chosen(blocker / "pkg", tmp_path / "home") == "None"
     assert _chosen(tmp_path / "pkg", blocker) == "None"

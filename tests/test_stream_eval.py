@@ -300,7 +300,9 @@ def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_prot
     long_enough = [c for c in test if c.duration >= 2.0]
     picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
     # And two whose decisions end one segment and start the next at once: two results of one decision.
-    picks += [c for c in long_enough if any(len(d.events) > 1 for d in stream_eval.replay(bundle, c, "probe"))][:2]
+    two_event = [c for c in long_enough if any(len(d.events) > 1 for d in stream_eval.replay(bundle, c, "probe"))]
+    assert len(two_event) >= 2
+    picks += two_event[:2]
     shares = []
     server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20)
     with server.serve_in_thread(), zmq.Context() as context:
