@@ -196,6 +196,12 @@ class RecognitionServer:
         with self._lock:
             self._pending = (bundle, recognizer_options)
 
+    def reload_counts(self) -> tuple[int, int]:
+        """Models taken and reloads refused since start (``health``'s ``reloads``, ``reloads_refused``), without
+        building the whole payload: a reloader waits on them."""
+        with self._lock:
+            return self._reloads, self._reloads_refused
+
     def refuse_reload(self, reason: str) -> None:
         """Count (``reloads_refused``) and log a reload refused before it reached :meth:`reload`: a model file
         that no longer reads, say.  The running model stays."""

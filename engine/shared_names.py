@@ -43,7 +43,6 @@ WARN_AFTER = 10
 class _Line:
     newest: int
     seen_at: float
-    frames: int = 1
 
     def gap(self, seq: int) -> int | None:
         """How far ``seq`` is from this line's next frame, or None when it does not continue the line (out of
@@ -53,7 +52,7 @@ class _Line:
         return abs(seq - self.newest - 1)
 
     def take(self, seq: int, now: float) -> None:
-        self.newest, self.seen_at, self.frames = max(self.newest, seq), now, self.frames + 1
+        self.newest, self.seen_at = max(self.newest, seq), now
 
 
 class SharedNames:

@@ -11,10 +11,10 @@ that compiles kernels calls :func:`choose_cache_dir` before any of its modules i
 from __future__ import annotations
 
 import os
-import stat
 import sys
-import tempfile
 from pathlib import Path
+
+from tabow.streamer.file_writes import private_temp_folder
 
 
 def choose_cache_dir(package: Path) -> None:
@@ -25,22 +25,6 @@ def choose_cache_dir(package: Path) -> None:
     if _can_create(package / "__pycache__") or _can_create(_user_cache()):
         return
     os.environ["NUMBA_CACHE_DIR"] = str(private_temp_folder("tabow-numba"))
-
-
-def private_temp_folder(prefix: str) -> Path:
-    """``<tmp>/<prefix>-<uid>``, made private to this user, so later runs find their cache again; a fresh
-    folder of random name when that one is not this user's own and private (numba's cache index is a
-    pickle: a folder another user could write in would run their code)."""
-    uid = getattr(os, "getuid", lambda: None)()
-    folder = Path(tempfile.gettempdir()) / f"{prefix}-{uid if uid is not None else 'user'}"
-    try:
-        folder.mkdir(mode=0o700, exist_ok=True)
-        st = folder.lstat()
-        if stat.S_ISDIR(st.st_mode) and (uid is None or st.st_uid == uid) and not st.st_mode & 0o077:
-            return folder
-    except OSError:
-        pass
-    return Path(tempfile.mkdtemp(prefix=f"{prefix}-"))
 
 
 def _user_cache() -> Path | None:

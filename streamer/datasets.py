@@ -22,6 +22,7 @@ from .acclaim import AcclaimSkeleton, parse_asf, read_asf_amc
 from .clip import Clip, load_clip, save_clip
 from .cmu_mocap6 import find_cmu_asf, read_cmu_take
 from .errors import FormatError, SettingError
+from .file_writes import private_temp_folder
 from .marker_skeleton import read_c3d_clip
 from .msr_action3d import read_msr_action3d
 from .msrc12 import MSRC12Stream, read_msrc12_stream
@@ -135,8 +136,6 @@ def cache_dir() -> Path:
     try:
         return Path.home() / ".cache" / "tabow"
     except RuntimeError:
-        from tabow.models.numba_cache import private_temp_folder
-
         return private_temp_folder("tabow-cache")
 
 

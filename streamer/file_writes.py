@@ -1,4 +1,4 @@
-"""Files replaced whole: written beside their path and renamed over it."""
+"""Files replaced whole (written beside their path and renamed over it), and private folders for caches."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ import errno
 import os
 import secrets
 import stat
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import BinaryIO
@@ -86,3 +87,19 @@ def _sync(fd: int) -> None:
     except OSError as exc:
         if exc.errno not in (errno.EINVAL, errno.ENOTSUP, errno.EOPNOTSUPP):
             raise
+
+
+def private_temp_folder(prefix: str) -> Path:
+    """``<tmp>/<prefix>-<uid>``, made private to this user, so later runs find their cache again; a fresh
+    folder of random name when that one is not this user's own and private (numba's cache index is a
+    pickle: a folder another user could write in would run their code)."""
+    uid = getattr(os, "getuid", lambda: None)()
+    folder = Path(tempfile.gettempdir()) / f"{prefix}-{uid if uid is not None else 'user'}"
+    try:
+        folder.mkdir(mode=0o700, exist_ok=True)
+        st = folder.lstat()
+        if stat.S_ISDIR(st.st_mode) and (uid is None or st.st_uid == uid) and not st.st_mode & 0o077:
+            return folder
+    except OSError:
+        pass
+    return Path(tempfile.mkdtemp(prefix=f"{prefix}-"))

@@ -20,7 +20,7 @@ def _chosen(package: Path, home: Path) -> str:
 
 
 def test_a_shared_temporary_folder_of_the_cache_s_name_is_not_taken(tmp_path, monkeypatch):
-    from tabow.models.numba_cache import private_temp_folder
+    from tabow.streamer.file_writes import private_temp_folder
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     planted = tmp_path / f"tabow-numba-{os.getuid()}"

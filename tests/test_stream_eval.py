@@ -316,12 +316,11 @@ def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_prot
                 payloads = _results_of(results, stream)
                 assert payloads and payloads[-1]["ended"] == "eos"
                 # Every result the server published is one the in-process replay of the protocol makes.
+                decisions = stream_eval.replay(bundle, clip, stream)
                 served = [(p["seq"], p["label"], p.get("event")) for p in payloads]
-                replayed = [(m.seq, m.label, m.event) for d in stream_eval.replay(bundle, clip, stream)
-                            for m in d.to_messages()]
+                replayed = [(m.seq, m.label, m.event) for d in decisions for m in d.to_messages()]
                 assert served == replayed, clip.source
-                later = [d.label for d in stream_eval.replay(bundle, clip, stream)
-                         if d.seq >= clip.fps and d.ended is None]
+                later = [d.label for d in decisions if d.seq >= clip.fps and d.ended is None]
                 shares.append(np.mean([label == clip.label for label in later]))
         results.close()
     assert np.mean(shares) >= 0.75, shares

@@ -144,10 +144,10 @@ class ModelReloads:
             print(f"tabow serve: {model} not reloaded, the running model stays: {reason}", file=sys.stderr)
             self._server.refuse_reload(reason)
             return
-        before = _reload_counts(self._server)
+        before = self._server.reload_counts()
         self._server.reload(bundle, **options)
         deadline = time.monotonic() + RELOAD_TAKEN_S
-        while (after := _reload_counts(self._server)) == before and time.monotonic() < deadline:
+        while (after := self._server.reload_counts()) == before and time.monotonic() < deadline:
             time.sleep(0.02)
         if after[0] > before[0]:
             print(f"tabow serve: {model} read again and served ({len(bundle.classes)} classes, layout "
@@ -159,11 +159,6 @@ class ModelReloads:
         else:
             print(f"tabow serve: {model} read again, but the server has not taken it in {RELOAD_TAKEN_S:g} s",
                   file=sys.stderr)
-
-
-def _reload_counts(server: RecognitionServer) -> tuple[int, int]:
-    health = server.health()
-    return health["reloads"], health["reloads_refused"]
 
 
 def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> None:
