@@ -94,10 +94,10 @@ def _rejection_scores(E, V, atom_classes, n_classes, out, concentration, power):
 
 
 @njit(cache=True, nogil=True)
-def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba, power):
-    """Index of the row (window) of highest rejection score, with every row's score in ``scores``, its
-    concentration index in ``concentration`` and the best row's inverse-residual class scores in
-    ``proba``, in one pass.
+def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba, power, weights):
+    """Index of the row (window) of highest rejection score times its ``weights`` entry, with every row's
+    score in ``scores``, its concentration index in ``concentration`` and the best row's inverse-residual
+    class scores in ``proba``, in one pass.
 
     ``proba`` equals ``SparseCodeClassifier.proba_from_residuals`` of that row; a live decision
     paid more for those few NumPy calls on 11 numbers than for its residuals.
@@ -105,7 +105,7 @@ def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba
     _rejection_scores(E, V, atom_classes, n_classes, scores, concentration, power)
     best = 0
     for i in range(1, scores.shape[0]):
-        if scores[i] > scores[best]:
+        if scores[i] * weights[i] > scores[best] * weights[best]:
             best = i
     exact = 0
     for c in range(n_classes):
@@ -123,9 +123,9 @@ def _best_of_windows(E, V, atom_classes, n_classes, scores, concentration, proba
 
 
 def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray, power: float = 1.0,
-                    ) -> tuple[int, np.ndarray, np.ndarray, float]:
+                    weights: np.ndarray | None = None) -> tuple[int, np.ndarray, np.ndarray, float]:
     """The window a decision goes by: highest :func:`rejection_score` among the rows (with the
-    concentration index to ``power``: 0 goes by the residual margin alone).
+    concentration index to ``power``: 0 goes by the residual margin alone), each times its weight.
 
     Parameters
     ----------
@@ -134,13 +134,16 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray, powe
     V : ndarray, shape (n, K)
         Their sparse codes.
     atom_classes : ndarray of int, shape (K,)
+    power : float
+    weights : ndarray, shape (n,), float64, optional
+        What each row's score counts for in the choice (:func:`length_weights`); default all 1.
 
     Returns
     -------
     best : int
-        Row of the highest score (the first of ties).
+        Row of the highest weighted score (the first of ties).
     scores : ndarray, shape (n,)
-        Every row's rejection score (at ``power``).
+        Every row's rejection score (at ``power``, unweighted: the best row's is the decision's confidence).
     proba : ndarray, shape (C,)
         The best row's inverse-residual class scores, summing to 1.
     concentration : float
@@ -152,10 +155,24 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray, powe
         scores[:] = 1.0
         proba[:] = 1.0
         return 0, scores, proba, 1.0
+    weights = np.ones(n) if weights is None else np.ascontiguousarray(weights, dtype=np.float64)
+    if weights.shape != (n,):
+        raise ValueError(f"weights has shape {weights.shape}; expected ({n},), one per window")
     best = _best_of_windows(np.ascontiguousarray(E, dtype=np.float64), np.ascontiguousarray(V),
                             np.asarray(atom_classes, dtype=np.intp), n_classes, scores, concentration, proba,
-                            float(power))
+                            float(power), weights)
     return int(best), scores, proba, float(concentration[best])
+
+
+def length_weights(lengths: Sequence[int], power: float) -> np.ndarray:
+    """Each window's weight in :func:`best_of_windows` when longer windows are preferred: its length to
+    ``power`` (0: all 1, the highest rejection score alone).
+
+    A short window sees part of a motion and may match a part of another class more closely than the
+    whole motion matches its own: the end of a basketball throw, arms raised, reads as grabHighR with more
+    confidence than the 3 s window holding the throw.  Only ratios matter, so lengths in frames do.
+    """
+    return np.asarray(lengths, dtype=np.float64) ** float(power)
 
 
 def margin_confidence(scores: np.ndarray, concentration: float) -> float:

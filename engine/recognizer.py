@@ -28,8 +28,8 @@ from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfS
 from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
-from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, margin_confidence,
-                        neighbor_vetoes)
+from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, length_weights,
+                        margin_confidence, neighbor_vetoes)
 from .frame_path import NO_SKELETON, FramePath
 from .stillness import PoseRing
 from .window import SlidingTABoW
@@ -248,9 +248,15 @@ class StreamRecognizer:
         The decision's confidence is the margin of its class scores times the
         code concentration to this power (1: the model's rejection score, on
         which its null threshold was calibrated; 0: the margin alone).  The
-        window a decision goes by is the one of highest confidence.  On
-        MSRC-12's development persons at DNP-DL τ = 0.001 the margin alone told
-        performances from the rest better (see ``Msrc12Config``).
+        window a decision goes by is the one of highest confidence (times its
+        length weight).  On MSRC-12's development persons at DNP-DL τ = 0.001
+        the margin alone told performances from the rest better (see
+        ``Msrc12Config``).
+    window_length_power : float
+        The window a decision goes by is the one of highest confidence times
+        its length to this power (0: confidence alone; see
+        :func:`~tabow.engine.decisions.length_weights`).  A short window sees
+        part of a motion, which may look like part of another class.
     stream : str
         Stream name put into decisions.
     frame_path : FramePath, optional
@@ -302,6 +308,7 @@ class StreamRecognizer:
         warm_start: bool = True,
         neighbor_veto: bool = False,
         concentration_power: float = 1.0,
+        window_length_power: float = 0.0,
         stream: str = "",
         frame_path: FramePath | None = None,
         members: Sequence[Any] = (),
@@ -325,6 +332,8 @@ class StreamRecognizer:
             raise ValueError(f"min_joint_confidence must be in [0, 1], got {min_joint_confidence}")
         if not (np.isfinite(concentration_power) and concentration_power >= 0):
             raise ValueError(f"concentration_power must be finite and >= 0, got {concentration_power}")
+        if not (np.isfinite(window_length_power) and window_length_power >= 0):
+            raise ValueError(f"window_length_power must be finite and >= 0, got {window_length_power}")
         if top_k < 1:
             raise ValueError(f"top_k must be >= 1 (neighbours and class scores per result), got {top_k}")
         self.bundle = bundle
@@ -344,6 +353,7 @@ class StreamRecognizer:
         self.warm_start = bool(warm_start)
         self.neighbor_veto = bool(neighbor_veto)
         self.concentration_power = float(concentration_power)
+        self.window_length_power = float(window_length_power)
         self.stream = stream
         self._phase = decision_phase(stream)
         self.counters = StreamCounters()
@@ -393,7 +403,8 @@ class StreamRecognizer:
                                         min_joint_confidence=self.min_joint_confidence,
                                         restart_gap=self.restart_gap, code_iter=self.code_iter,
                                         code_tol=self.code_tol, warm_start=self.warm_start, stream=self.stream,
-                                        concentration_power=self.concentration_power, frame_path=path,
+                                        concentration_power=self.concentration_power,
+                                        window_length_power=self.window_length_power, frame_path=path,
                                         warned=self._warned))
         return out
 
@@ -684,6 +695,7 @@ class StreamRecognizer:
         self._min_frames = max(1, math.ceil(self.min_fill * lengths[0]))
         n_words = self.bundle.n_words
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
+        self._length_weights = length_weights(lengths, self.window_length_power)
         if self.bundle.still_threshold is not None:
             self._still = PoseRing(lengths[0], self._joints.shape[0]) if self._still is None \
                 else self._still.resized(lengths[0])
@@ -714,7 +726,8 @@ class StreamRecognizer:
         V, E = classifier.code_and_residuals(H, warm_start=warm, max_iter=self.code_iter, tol=self.code_tol,
                                              single=self.code_iter is not None)
         self._warm_codes = V
-        best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes, self.concentration_power)
+        best, score, proba, concentration = best_of_windows(E, V, classifier.atom_classes, self.concentration_power,
+                                                            self._length_weights[:n_full])
         return best, float(score[best]), proba, concentration
 
     def _ensemble_scores(self, proba: np.ndarray, concentration: float) -> tuple[float, np.ndarray, float]:

@@ -39,14 +39,14 @@ def _proba(E: np.ndarray) -> np.ndarray:
     return inverse / inverse.sum(axis=1, keepdims=True)
 
 
-def mean_of_windows(E, V, atom_classes, power=1.0):
+def mean_of_windows(E, V, atom_classes, power=1.0, weights=None):
     """``best_of_windows``' returns for the windows' mean class scores, the longest window named best."""
     _, scores, _, _ = best_of_windows(E, V, atom_classes, power)
     concentration = concentration_index(np.asarray(V, dtype=np.float64), np.asarray(atom_classes), E.shape[1])
     return len(E) - 1, scores, _proba(np.asarray(E, dtype=np.float64)).mean(axis=0), float(concentration.mean())
 
 
-def longest_window(E, V, atom_classes, power=1.0):
+def longest_window(E, V, atom_classes, power=1.0, weights=None):
     """``best_of_windows``' returns for the longest usable window alone."""
     last = len(E) - 1
     _, scores, proba, concentration = best_of_windows(E[last:], V[last:], atom_classes, power)

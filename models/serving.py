@@ -41,6 +41,9 @@ class ServingSettings:
     end_actions : tuple of str or None
         Classes whose ``action`` event comes with the end of their segment instead of at their
         confidence peaks (empty: none).
+    window_length_power : float or None
+        The window a decision goes by is the one of highest confidence times its length to this power
+        (>= 0; 0: confidence alone).
     """
 
     decision_rate_hz: float | None = None
@@ -51,6 +54,7 @@ class ServingSettings:
     concentration_power: float | None = None
     null_threshold: float | None = None
     end_actions: tuple[str, ...] | None = None
+    window_length_power: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.end_actions, list):  # as JSON gives it
@@ -116,6 +120,7 @@ _SHOWN = {
     "concentration_power": lambda value: f"concentration power {value:g}",
     "null_threshold": lambda value: f"null threshold {value:g}",
     "end_actions": lambda value: f"action events at the segments' ends of {', '.join(value) or 'no class'}",
+    "window_length_power": lambda value: f"window length power {value:g}",
 }
 
 
@@ -141,4 +146,5 @@ _CHECKS = {
     "null_threshold": (_number(0.0), "a finite number >= 0"),
     "end_actions": (lambda value: isinstance(value, tuple) and all(isinstance(v, str) and v for v in value),
                     "a list of class names"),
+    "window_length_power": (_number(0.0), "a finite number >= 0"),
 }

@@ -232,7 +232,7 @@ def test_training_writes_the_configs_serving_settings(tmp_path):
     assert trained.metadata["config"]["serving"] == {"decision_rate_hz": 30.0, "enter": 1, "exit": None,
                                                      "code_iter": None, "neighbor_veto": None,
                                                      "concentration_power": None, "null_threshold": None,
-                                                     "end_actions": None}
+                                                     "end_actions": None, "window_length_power": None}
 
 
 @BOTH_LOADERS

@@ -278,6 +278,18 @@ def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_e
     assert "windows across their changes" in capsys.readouterr().err
 
 
+def test_train_hdm05_serves_its_models_preferring_the_longer_windows(hdm05_dir, tmp_path):
+    from tabow.tools.cli import training_data
+    from tabow.tools.protocols import HDM05_SERVING
+
+    clips, base = training_data("hdm05", hdm05_dir, ["bd"])
+    assert {c.subject for c in clips} == {"bd"} and base.serving == HDM05_SERVING
+    assert HDM05_SERVING.window_length_power == 2.0
+    args = build_parser().parse_args(["train", "hdm05", "--data", str(hdm05_dir), "--out", str(tmp_path / "m.npz"),
+                                      "--window-length-power", "0"])
+    assert train_config(args, base).serving == ServingSettings(window_length_power=0.0)
+
+
 def test_train_cmu_mocap6_trains_the_evaluations_model(cmu_dir, tmp_path):
     from tabow.streamer.datasets import load_cmu_mocap6
     from tabow.tools import cmu_eval
@@ -807,12 +819,13 @@ def test_eval_config_holds_each_datasets_defaults_and_the_flags_over_them():
         parse(["eval", "hdm05", "--codebooks", "0"])
 
 
-@pytest.mark.parametrize("flags, veto, power, steps, floor", [
-    ((), False, 1.0, 8, 0.0), (("--neighbor-veto",), True, 1.0, 8, 0.0),
-    (("--concentration-power", "0"), False, 0.0, 8, 0.0), (("--code-iter", "30"), False, 1.0, 30, 0.0),
-    (("--min-joint-confidence", "0.4"), False, 1.0, 8, 0.4)])
+@pytest.mark.parametrize("flags, veto, power, steps, floor, lengths", [
+    ((), False, 1.0, 8, 0.0, 0.0), (("--neighbor-veto",), True, 1.0, 8, 0.0, 0.0),
+    (("--concentration-power", "0"), False, 0.0, 8, 0.0, 0.0), (("--code-iter", "30"), False, 1.0, 30, 0.0, 0.0),
+    (("--min-joint-confidence", "0.4"), False, 1.0, 8, 0.4, 0.0),
+    (("--window-length-power", "2"), False, 1.0, 8, 0.0, 2.0)])
 def test_serve_hands_the_veto_concentration_power_fista_steps_and_confidence_floor_to_every_stream(
-        tmp_path, flags, veto, power, steps, floor):
+        tmp_path, flags, veto, power, steps, floor, lengths):
     from engine_support import small_bundle
     from tabow.streamer.protocol import FrameMessage
     from tabow.tools.live import make_server
@@ -825,6 +838,7 @@ def test_serve_hands_the_veto_concentration_power_fista_steps_and_confidence_flo
     assert server.engine.streams["cam/0"].concentration_power == power
     assert server.engine.streams["cam/0"].code_iter == steps
     assert server.engine.streams["cam/0"].min_joint_confidence == floor
+    assert server.engine.streams["cam/0"].window_length_power == lengths
 
 
 def test_serve_null_threshold_replaces_the_models_own(tmp_path):
@@ -887,7 +901,8 @@ def test_serve_still_threshold_replaces_the_models_own(tmp_path):
 
 @pytest.mark.parametrize("flag, what", [("--null-threshold", "null threshold"),
                                         ("--still-threshold", "stillness threshold"),
-                                        ("--concentration-power", "concentration power")])
+                                        ("--concentration-power", "concentration power"),
+                                        ("--window-length-power", "window length power")])
 @pytest.mark.parametrize("value", ["-0.1", "nan", "inf", "high"])
 def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zero(flag, what, value, capsys):
     with pytest.raises(SystemExit):

@@ -13,6 +13,7 @@ from tabow.engine.decisions import (
     PeakDetector,
     SegmentEvent,
     best_of_windows,
+    length_weights,
     calibrate_null_threshold,
     concentration_index,
     margin_confidence,
@@ -92,6 +93,31 @@ def test_best_window_at_a_concentration_power_is_the_top_margin_times_the_powere
     assert concentration == pytest.approx(concentration_index(V[best:best + 1], atoms, 5)[0], rel=1e-12, abs=1e-15)
     # Here the margin alone picks another window than the rejection score.
     assert power != 0.0 or best != int(np.argmax(rejection_score(E, V, atoms)))
+
+
+def test_weighted_windows_go_by_the_top_score_times_the_weight_and_report_the_unweighted_score():
+    rng = np.random.default_rng(3)
+    E = rng.random((3, 5)) + 0.01
+    V = rng.normal(size=(3, 17)) * (rng.random((3, 17)) < 0.4)
+    atoms = np.sort(rng.integers(0, 5, size=17))
+    plain = best_of_windows(E, V, atoms)
+    np.testing.assert_array_equal(best_of_windows(E, V, atoms, weights=np.ones(3))[1], plain[1])
+    assert best_of_windows(E, V, atoms, weights=np.ones(3))[0] == plain[0]
+    # Weights that make the lowest-scoring window win: its own class scores and concentration come back.
+    low = int(np.argmin(plain[1]))
+    weights = np.where(np.arange(3) == low, 2.0 * plain[1].max() / plain[1][low], 1.0)
+    best, scores, proba, concentration = best_of_windows(E, V, atoms, weights=weights)
+    assert best == low
+    np.testing.assert_array_equal(scores, plain[1])
+    np.testing.assert_allclose(proba, SparseCodeClassifier.proba_from_residuals(E[low:low + 1])[0], rtol=1e-12)
+    assert concentration == pytest.approx(concentration_index(V[low:low + 1], atoms, 5)[0], rel=1e-12, abs=1e-15)
+    with pytest.raises(ValueError, match="weights has shape"):
+        best_of_windows(E, V, atoms, weights=np.ones(2))
+
+
+def test_length_weights_are_the_lengths_to_the_power():
+    np.testing.assert_array_equal(length_weights([30, 60, 90], 0.0), [1.0, 1.0, 1.0])
+    np.testing.assert_allclose(length_weights([30, 60, 90], 2.0), [900.0, 3600.0, 8100.0])
 
 
 def test_score_rejects_mismatched_shapes():

@@ -664,11 +664,33 @@ def test_a_concentration_power_decides_as_its_decisions_rederived_from_an_engine
     assert sum(d.raw_label is not None for d in margin_only) > sum(d.raw_label is not None for d in at_one)
 
 
+@pytest.mark.parametrize("members", [0, 1])
+def test_a_window_length_power_prefers_the_longer_windows(bundle, stream, members):
+    others = [small_bundle(body_components=4, velocity_span_s=0.2)] if members else []
+    options = dict(stream="cam/0", top_k=len(bundle.classes), members=others)
+    plain = run(StreamRecognizer(bundle, **options), frames(stream))
+    same = run(StreamRecognizer(bundle, window_length_power=0.0, **options), frames(stream))
+    assert summary(same) == summary(plain)
+    preferring = run(StreamRecognizer(bundle, window_length_power=2.0, **options), frames(stream))
+    longest = max(bundle.window_lengths_s)
+    assert [d.seq for d in preferring] == [d.seq for d in plain]
+    # Some decisions move to a longer window, none to a shorter one; the confidence is that window's own.
+    moved = [(a, b) for a, b in zip(preferring, plain) if a.window_s != b.window_s]
+    assert moved and all(a.window_s > b.window_s for a, b in moved)
+    assert sum(d.window_s == pytest.approx(longest) for d in preferring) > \
+        sum(d.window_s == pytest.approx(longest) for d in plain)
+    if not members:
+        for d in preferring:
+            assert d.confidence == pytest.approx((1 - d.scores[1][1] / d.scores[0][1]) * d.concentration, rel=1e-6)
+
+
 @pytest.mark.parametrize("options, match", [({"context_half_life_s": 5.0, "context_weight": 1.0}, "weight"),
                                             ({"context_half_life_s": 0.0, "context_weight": 0.5}, "half-life"),
                                             ({"min_fill": 2.0}, "min_fill"),
                                             ({"concentration_power": -1.0}, "concentration_power"),
                                             ({"concentration_power": float("nan")}, "concentration_power"),
+                                            ({"window_length_power": -0.5}, "window_length_power"),
+                                            ({"window_length_power": float("inf")}, "window_length_power"),
                                             ({"end_actions": ("Bow",)}, "end_actions \\['Bow'\\] are not classes"),
                                             ({"top_k": 0}, "top_k must be >= 1"),
                                             ({"idle_s": -1.0}, "idle_s must be finite and > 0")])

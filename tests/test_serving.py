@@ -50,7 +50,8 @@ def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model
                                           ("enter", 0), ("exit", True), ("code_iter", 8.0),
                                           ("neighbor_veto", "yes"), ("concentration_power", -1.0),
                                           ("null_threshold", math.nan), ("end_actions", "Bow"),
-                                          ("end_actions", ("Bow", ""))])
+                                          ("end_actions", ("Bow", "")), ("window_length_power", -1.0),
+                                          ("window_length_power", math.nan)])
 def test_out_of_range_settings_are_refused_by_name(field, value):
     with pytest.raises(ValueError, match=f"serving setting {field} is"):
         ServingSettings(**{field: value})

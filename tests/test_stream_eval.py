@@ -295,16 +295,21 @@ def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
 
 
 def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_cross_actor):
+    from tabow.tools.protocols import HDM05_SERVING
+
     bundle, test = hdm05_cross_actor
+    served = HDM05_SERVING.engine_options()  # as HDM05's models are served
     rng = np.random.default_rng(0)
     long_enough = [c for c in test if c.duration >= 2.0]
     picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
     # And two whose decisions end one segment and start the next at once: two results of one decision.
-    two_event = [c for c in long_enough if any(len(d.events) > 1 for d in stream_eval.replay(bundle, c, "probe"))]
+    two_event = [c for c in long_enough
+                 if any(len(d.events) > 1 for d in stream_eval.replay(bundle, c, "probe", **served))]
     assert len(two_event) >= 2
     picks += two_event[:2]
     shares = []
-    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20)
+    server = RecognitionServer(bundle, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", health_interval_s=0.2, poll_ms=20,
+                               **served)
     with server.serve_in_thread(), zmq.Context() as context:
         results = _subscriber(context, server.results_address)
         with FramePublisher(server.frames_address, linger_ms=0, sndhwm=100000) as publisher:
@@ -316,10 +321,10 @@ def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_prot
                 payloads = _results_of(results, stream)
                 assert payloads and payloads[-1]["ended"] == "eos"
                 # Every result the server published is one the in-process replay of the protocol makes.
-                decisions = stream_eval.replay(bundle, clip, stream)
-                served = [(p["seq"], p["label"], p.get("event")) for p in payloads]
+                decisions = stream_eval.replay(bundle, clip, stream, **served)
+                published = [(p["seq"], p["label"], p.get("event")) for p in payloads]
                 replayed = [(m.seq, m.label, m.event) for d in decisions for m in d.to_messages()]
-                assert served == replayed, clip.source
+                assert published == replayed, clip.source
                 later = [d.label for d in decisions if d.seq >= clip.fps and d.ended is None]
                 shares.append(np.mean([label == clip.label for label in later]))
         results.close()
@@ -595,15 +600,17 @@ def test_eval_refuses_members_without_a_model(tmp_path):
 
 def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hdm05_cross_actor, hdm05_dir,
                                                                              tmp_path):
+    from tabow.tools.protocols import HDM05_SERVING
+
     bundle, _ = hdm05_cross_actor
-    model = bundle.save(tmp_path / "hdm05.npz")
+    model = dataclasses.replace(bundle, serving=HDM05_SERVING).save(tmp_path / "hdm05.npz")
     out = tmp_path / "replay.json"
     assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),
                      "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out),
                      "--plots", str(tmp_path / "plots")]) == 0  # it has no timelines: said, not a traceback
     _, row = _load(out)
     assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
-                             "decision_rate_hz": 5.0, "tested_on_training_subjects": []}
+                             "decision_rate_hz": 5.0, "window_length_power": 2.0, "tested_on_training_subjects": []}
     assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling
 
 

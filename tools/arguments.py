@@ -33,6 +33,7 @@ def _number_type(what: str, positive: bool = False, most: float = math.inf) -> C
 null_threshold = _number_type("null threshold")
 still_threshold = _number_type("stillness threshold")
 concentration_power = _number_type("concentration power")
+window_length_power = _number_type("window length power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
 replay_speed = _number_type("replay speed")

@@ -232,8 +232,9 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
     evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each
     change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
     the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
-    says.  Elsewhere the clips are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings
-    among them train as CMU's takes do.
+    says.  HDM05's are :class:`TrainConfig`'s, served as :data:`~tabow.tools.protocols.HDM05_SERVING` says
+    (as its replay protocol serves them).  Elsewhere the clips are the dataset's and the defaults
+    :class:`TrainConfig`'s; continuous recordings among them train as CMU's takes do.
     """
     from tabow.tools.training import TrainConfig
 
@@ -243,6 +244,8 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
         from tabow.tools.cmu_eval import default_train_config
 
         return load_clips(dataset, data, subjects), default_train_config()
+    if dataset == "hdm05":
+        return load_clips(dataset, data, subjects, up), TrainConfig(serving=protocols.HDM05_SERVING)
     if dataset != "msrc12":
         return load_clips(dataset, data, subjects, up), TrainConfig()
     from tabow.tools import msrc12_eval

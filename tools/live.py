@@ -23,8 +23,8 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
-    positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name,
+    concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold, positive_int,
+    positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
 )
 
 if TYPE_CHECKING:
@@ -41,7 +41,8 @@ def serving_from_args(args: argparse.Namespace) -> "ServingSettings":
     return ServingSettings(decision_rate_hz=args.decision_rate, enter=args.enter, exit=args.exit,
                            code_iter=args.code_iter, neighbor_veto=args.neighbor_veto,
                            concentration_power=args.concentration_power, null_threshold=args.null_threshold,
-                           end_actions=None if args.end_actions is None else tuple(args.end_actions))
+                           end_actions=None if args.end_actions is None else tuple(args.end_actions),
+                           window_length_power=args.window_length_power)
 
 
 def with_still_threshold(model: Any, still: float | None) -> Any:
@@ -562,6 +563,10 @@ def add_serving_arguments(p: Any, whose: str) -> None:
                    help="a decision's confidence is its class scores' margin times the code concentration to the "
                         f"power P (default: {whose}, else 1, the score the model's null threshold is calibrated "
                         "on; 0: the margin alone, with a --null-threshold of its own)")
+    p.add_argument("--window-length-power", type=window_length_power, metavar="A",
+                   help="a decision goes by the window of highest confidence times its length to the power A, so "
+                        "a longer window that holds a whole motion is preferred to a short one seeing part of it "
+                        f"(default: {whose}, else 0, confidence alone; HDM05's models carry 2)")
     p.add_argument("--code-iter", type=positive_int, metavar="N",
                    help=f"FISTA steps coding each decision's window (default: {whose}, else the engine's, chosen "
                         "on HDM05 training actors; MSRC-12's folds chose 30)")

@@ -11,10 +11,15 @@ from fractions import Fraction
 
 import numpy as np
 
+from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 
 HDM05_TRAIN_ACTORS = ("bd", "bk", "dg")
 HDM05_TEST_ACTORS = ("mm", "tr")
+# How HDM05's models are served: a decision goes by the window of highest confidence times its length
+# squared.  Chosen by replaying each training actor's clips into a model of the other two
+# (experiments/hdm05_window_length_power.py); the test actors were not replayed to choose it.
+HDM05_SERVING = ServingSettings(window_length_power=2.0)
 HDM05_SUBSETS = {"A": Fraction(2, 3), "B": Fraction(1, 2), "C": Fraction(1, 3)}
 # The clip protocols of each dataset, as `tabow eval --protocol` names them (HDM05 also has "replay", the
 # stream protocol of tools.stream_commands).

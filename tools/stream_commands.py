@@ -363,7 +363,7 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     from tabow.streamer.datasets import load_hdm05
 
     from .cli import dataset_dir
-    from .protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+    from .protocols import HDM05_SERVING, HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
 
     root = dataset_dir("hdm05", args.data)
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
@@ -378,10 +378,11 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     windows = args.windows and tuple(float(w) for w in args.windows)
     given = {key: value for key, value in (("n_words", args.words and int(args.words[0])),
                                            ("window_lengths_s", windows)) if value}
-    trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, **given)
+    trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, serving=HDM05_SERVING, **given)
     config.n_words, config.window_lengths_s = trained.n_words, tuple(trained.window_lengths_s)
     bundle = train_bundle(train, trained, progress=say)
-    return "cross-actor-replay", clip_replay_row(bundle, test, config), []
+    return "cross-actor-replay", {**clip_replay_row(bundle, test, config, **bundle.serving.engine_options()),
+                                  "serving": bundle.serving.to_json()}, []
 
 
 PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
