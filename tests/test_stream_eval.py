@@ -258,11 +258,21 @@ def hdm05_cross_actor(hdm05_dir, tmp_path_factory, monkeypatch):
     clips = [stream_eval.downsample(c, 30.0) for c in datasets.load_hdm05(hdm05_dir, classes=classes, cache=True)]
     train = [c for c in clips if c.subject in ("bd", "bk", "dg")]
     test = [c for c in clips if c.subject in ("mm", "tr")]
-    bundle = train_bundle(train, TrainConfig(n_words=64, window_lengths_s=(1.0, 2.0),
-                                             dnpdl={"max_iter": 8, "code_iter": 100}))
+    config = TrainConfig(n_words=64, window_lengths_s=(1.0, 2.0), dnpdl={"max_iter": 8, "code_iter": 100})
+    bundle = train_bundle(train, config)
     # Cross-actor, the threshold calibrated on the training actors rejects about three decisions in four
     # (measured on all 35 mm/tr clips of these classes); this test is about the labels that reach the wire.
-    return dataclasses.replace(bundle, null_threshold=None), test
+    return dataclasses.replace(bundle, null_threshold=None), test, train, config
+
+
+@pytest.fixture
+def hdm05_member(hdm05_cross_actor):
+    """The ensemble member the HDM05 replay protocol serves beside the fixture's bundle, trained on its clips."""
+    from tabow.tools.protocols import HDM05_MEMBER_FEATURES
+
+    _, _, train, config = hdm05_cross_actor
+    member = train_bundle(train, dataclasses.replace(config, calibrate_null=False, **HDM05_MEMBER_FEATURES))
+    return dataclasses.replace(member, null_threshold=None)
 
 
 def _subscriber(context, address):
@@ -294,11 +304,13 @@ def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
     return results
 
 
-def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_cross_actor):
+def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_cross_actor,
+                                                                                             hdm05_member):
     from tabow.tools.protocols import HDM05_SERVING
 
-    bundle, test = hdm05_cross_actor
-    served = HDM05_SERVING.engine_options()  # as HDM05's models are served
+    bundle, test, _, _ = hdm05_cross_actor
+    # As the protocol serves HDM05's models: preferring longer windows, with the member beside the model.
+    served = {**HDM05_SERVING.engine_options(), "members": [hdm05_member]}
     rng = np.random.default_rng(0)
     long_enough = [c for c in test if c.duration >= 2.0]
     picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
@@ -602,7 +614,7 @@ def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hd
                                                                              tmp_path):
     from tabow.tools.protocols import HDM05_SERVING
 
-    bundle, _ = hdm05_cross_actor
+    bundle = hdm05_cross_actor[0]
     model = dataclasses.replace(bundle, serving=HDM05_SERVING).save(tmp_path / "hdm05.npz")
     out = tmp_path / "replay.json"
     assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),

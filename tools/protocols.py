@@ -20,6 +20,10 @@ HDM05_TEST_ACTORS = ("mm", "tr")
 # squared.  Chosen by replaying each training actor's clips into a model of the other two
 # (experiments/hdm05_window_length_power.py); the test actors were not replayed to choose it.
 HDM05_SERVING = ServingSettings(window_length_power=2.0)
+# The frame features of the second model the HDM05 replay protocol serves beside the default one (an ensemble,
+# as `tabow serve --member`): the body block and the velocity over 0.2 s.  Chosen as HDM05_SERVING was
+# (experiments/hdm05_replay_member.py).
+HDM05_MEMBER_FEATURES = {"body_components": 8, "velocity_span_s": 0.2}
 HDM05_SUBSETS = {"A": Fraction(2, 3), "B": Fraction(1, 2), "C": Fraction(1, 3)}
 # The clip protocols of each dataset, as `tabow eval --protocol` names them (HDM05 also has "replay", the
 # stream protocol of tools.stream_commands).

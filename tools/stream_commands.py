@@ -359,11 +359,12 @@ def stream_train_config(args: Any, config: StreamEvalConfig) -> TrainConfig:
 
 
 def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors."""
+    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors: the model
+    ``tabow train hdm05`` makes and, as its ensemble member, one of :data:`HDM05_MEMBER_FEATURES`."""
     from tabow.streamer.datasets import load_hdm05
 
     from .cli import dataset_dir
-    from .protocols import HDM05_SERVING, HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+    from .protocols import HDM05_MEMBER_FEATURES, HDM05_SERVING, HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
 
     root = dataset_dir("hdm05", args.data)
     test = load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
@@ -381,8 +382,10 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
     trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, serving=HDM05_SERVING, **given)
     config.n_words, config.window_lengths_s = trained.n_words, tuple(trained.window_lengths_s)
     bundle = train_bundle(train, trained, progress=say)
-    return "cross-actor-replay", {**clip_replay_row(bundle, test, config, **bundle.serving.engine_options()),
-                                  "serving": bundle.serving.to_json()}, []
+    say(f"ensemble member: {', '.join(f'{key} {value:g}' for key, value in HDM05_MEMBER_FEATURES.items())}")
+    member = train_bundle(train, replace(trained, **HDM05_MEMBER_FEATURES), progress=say)
+    row = clip_replay_row(bundle, test, config, members=[member], **bundle.serving.engine_options())
+    return "cross-actor-replay", {**row, "serving": bundle.serving.to_json(), "member": HDM05_MEMBER_FEATURES}, []
 
 
 PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
