@@ -135,6 +135,7 @@ def best_of_windows(E: np.ndarray, V: np.ndarray, atom_classes: np.ndarray, powe
         Their sparse codes.
     atom_classes : ndarray of int, shape (K,)
     power : float
+        Power of the concentration index in each row's score (1: :func:`rejection_score`).
     weights : ndarray, shape (n,), float64, optional
         What each row's score counts for in the choice (:func:`length_weights`); default all 1.
 
@@ -170,9 +171,23 @@ def length_weights(lengths: Sequence[int], power: float) -> np.ndarray:
 
     A short window sees part of a motion and may match a part of another class more closely than the
     whole motion matches its own: the end of a basketball throw, arms raised, reads as grabHighR with more
-    confidence than the 3 s window holding the throw.  Only ratios matter, so lengths in frames do.
+    confidence than the 3 s window holding the throw.
+
+    Parameters
+    ----------
+    lengths : sequence of int, shape (n,)
+        The windows' lengths, in frames or any one unit.
+    power : float
+        >= 0.
+
+    Returns
+    -------
+    ndarray, shape (n,), float64
+        ``(length / longest) ** power``: only ratios matter to the choice, and at a large power the lengths'
+        own powers would overflow to inf (whose ties go to the first, shortest, window).
     """
-    return np.asarray(lengths, dtype=np.float64) ** float(power)
+    lengths = np.asarray(lengths, dtype=np.float64)
+    return (lengths / lengths.max()) ** float(power)
 
 
 def margin_confidence(scores: np.ndarray, concentration: float) -> float:

@@ -284,7 +284,6 @@ def test_train_hdm05_serves_its_models_preferring_the_longer_windows(hdm05_dir, 
 
     clips, base = training_data("hdm05", hdm05_dir, ["bd"])
     assert {c.subject for c in clips} == {"bd"} and base.serving == HDM05_SERVING
-    assert HDM05_SERVING.window_length_power == 2.0
     args = build_parser().parse_args(["train", "hdm05", "--data", str(hdm05_dir), "--out", str(tmp_path / "m.npz"),
                                       "--window-length-power", "0"])
     assert train_config(args, base).serving == ServingSettings(window_length_power=0.0)

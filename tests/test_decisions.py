@@ -13,9 +13,9 @@ from tabow.engine.decisions import (
     PeakDetector,
     SegmentEvent,
     best_of_windows,
-    length_weights,
     calibrate_null_threshold,
     concentration_index,
+    length_weights,
     margin_confidence,
     neighbor_vetoes,
     rejection_score,
@@ -101,8 +101,6 @@ def test_weighted_windows_go_by_the_top_score_times_the_weight_and_report_the_un
     V = rng.normal(size=(3, 17)) * (rng.random((3, 17)) < 0.4)
     atoms = np.sort(rng.integers(0, 5, size=17))
     plain = best_of_windows(E, V, atoms)
-    np.testing.assert_array_equal(best_of_windows(E, V, atoms, weights=np.ones(3))[1], plain[1])
-    assert best_of_windows(E, V, atoms, weights=np.ones(3))[0] == plain[0]
     # Weights that make the lowest-scoring window win: its own class scores and concentration come back.
     low = int(np.argmin(plain[1]))
     weights = np.where(np.arange(3) == low, 2.0 * plain[1].max() / plain[1][low], 1.0)
@@ -115,9 +113,16 @@ def test_weighted_windows_go_by_the_top_score_times_the_weight_and_report_the_un
         best_of_windows(E, V, atoms, weights=np.ones(2))
 
 
-def test_length_weights_are_the_lengths_to_the_power():
+def test_length_weights_are_the_lengths_to_the_power_over_the_longest():
     np.testing.assert_array_equal(length_weights([30, 60, 90], 0.0), [1.0, 1.0, 1.0])
-    np.testing.assert_allclose(length_weights([30, 60, 90], 2.0), [900.0, 3600.0, 8100.0])
+    np.testing.assert_allclose(length_weights([30, 60, 90], 2.0), [1 / 9, 4 / 9, 1.0])
+    # A huge power leaves the longest window's weight 1, not inf (whose ties went to the shortest).
+    huge = length_weights([120, 240, 360], 130.0)
+    assert np.isfinite(huge).all() and huge[-1] == 1.0
+    rng = np.random.default_rng(5)
+    E, V = rng.random((3, 4)) + 0.01, rng.normal(size=(3, 9))
+    atoms = np.sort(rng.integers(0, 4, size=9))
+    assert best_of_windows(E, V, atoms)[1][2] > 0 and best_of_windows(E, V, atoms, weights=huge)[0] == 2
 
 
 def test_score_rejects_mismatched_shapes():

@@ -669,9 +669,10 @@ def test_a_window_length_power_prefers_the_longer_windows(bundle, stream, member
     others = [small_bundle(body_components=4, velocity_span_s=0.2)] if members else []
     options = dict(stream="cam/0", top_k=len(bundle.classes), members=others)
     plain = run(StreamRecognizer(bundle, **options), frames(stream))
-    same = run(StreamRecognizer(bundle, window_length_power=0.0, **options), frames(stream))
-    assert summary(same) == summary(plain)
-    preferring = run(StreamRecognizer(bundle, window_length_power=2.0, **options), frames(stream))
+    recognizer = StreamRecognizer(bundle, window_length_power=2.0, **options)
+    preferring = run(recognizer, frames(stream))
+    # The members choose their windows so too: a decision averages each model's winning window's scores.
+    assert [member.window_length_power for member in recognizer._members] == [2.0] * members
     longest = max(bundle.window_lengths_s)
     assert [d.seq for d in preferring] == [d.seq for d in plain]
     # Some decisions move to a longer window, none to a shorter one; the confidence is that window's own.

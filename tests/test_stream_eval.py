@@ -250,29 +250,40 @@ def test_cmu_on_cut_down_takes(cmu_dir, tmp_path, monkeypatch):
         assert _fraction(fold["validation_accuracy"])
 
 
-@pytest.fixture
-def hdm05_cross_actor(hdm05_dir, tmp_path_factory, monkeypatch):
-    """A bundle trained on bd, bk, dg clips of four classes, and the mm/tr clips of those classes."""
-    monkeypatch.setenv("TABOW_CACHE", str(tmp_path_factory.mktemp("cache")))
+def _hdm05_four_classes(hdm05_dir):
+    """bd, bk, dg clips of four classes at 30 fps, the mm/tr clips of those classes, and a small training
+    config served as HDM05's models are."""
+    from tabow.tools.protocols import HDM05_SERVING
+
     classes = ["jogLeftCircle4StepsRstart", "squat1Reps", "rotateArmsBothBackward1Reps", "hopBothLegs1hops"]
     clips = [stream_eval.downsample(c, 30.0) for c in datasets.load_hdm05(hdm05_dir, classes=classes, cache=True)]
     train = [c for c in clips if c.subject in ("bd", "bk", "dg")]
     test = [c for c in clips if c.subject in ("mm", "tr")]
-    config = TrainConfig(n_words=64, window_lengths_s=(1.0, 2.0), dnpdl={"max_iter": 8, "code_iter": 100})
-    bundle = train_bundle(train, config)
-    # Cross-actor, the threshold calibrated on the training actors rejects about three decisions in four
-    # (measured on all 35 mm/tr clips of these classes); this test is about the labels that reach the wire.
-    return dataclasses.replace(bundle, null_threshold=None), test, train, config
+    config = TrainConfig(n_words=64, window_lengths_s=(1.0, 2.0), dnpdl={"max_iter": 8, "code_iter": 100},
+                         serving=HDM05_SERVING)
+    return train, test, config
 
 
 @pytest.fixture
-def hdm05_member(hdm05_cross_actor):
-    """The ensemble member the HDM05 replay protocol serves beside the fixture's bundle, trained on its clips."""
-    from tabow.tools.protocols import HDM05_MEMBER_FEATURES
+def hdm05_cross_actor(hdm05_dir, tmp_path_factory, monkeypatch):
+    """A bundle trained on bd, bk, dg clips of four classes, and the mm/tr clips of those classes."""
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path_factory.mktemp("cache")))
+    train, test, config = _hdm05_four_classes(hdm05_dir)
+    # Cross-actor, the threshold calibrated on the training actors rejects about three decisions in four
+    # (measured on all 35 mm/tr clips of these classes); this test is about the labels that reach the wire.
+    return dataclasses.replace(train_bundle(train, config), null_threshold=None), test
 
-    _, _, train, config = hdm05_cross_actor
-    member = train_bundle(train, dataclasses.replace(config, calibrate_null=False, **HDM05_MEMBER_FEATURES))
-    return dataclasses.replace(member, null_threshold=None)
+
+@pytest.fixture
+def hdm05_replay_pair(hdm05_dir, tmp_path_factory, monkeypatch):
+    """The model and the engine options (its member among them) the HDM05 replay protocol trains and serves,
+    trained on the four classes' clips, and the test clips."""
+    from tabow.tools.stream_commands import hdm05_replay_models
+
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path_factory.mktemp("cache")))
+    train, test, config = _hdm05_four_classes(hdm05_dir)
+    bundle, options = hdm05_replay_models(train, config)
+    return dataclasses.replace(bundle, null_threshold=None), options, test
 
 
 def _subscriber(context, address):
@@ -304,13 +315,10 @@ def _results_of(sock, stream, quiet_s=1.0, timeout_s=20.0):
     return results
 
 
-def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_cross_actor,
-                                                                                             hdm05_member):
-    from tabow.tools.protocols import HDM05_SERVING
-
-    bundle, test, _, _ = hdm05_cross_actor
-    # As the protocol serves HDM05's models: preferring longer windows, with the member beside the model.
-    served = {**HDM05_SERVING.engine_options(), "members": [hdm05_member]}
+def test_hdm05_test_actor_clips_over_real_sockets_are_decided_as_the_replay_protocol_decides(hdm05_replay_pair):
+    # Served as the protocol serves its models: preferring longer windows, the member beside the model.
+    bundle, served, test = hdm05_replay_pair
+    assert served["window_length_power"] == 2.0 and len(served["members"]) == 1
     rng = np.random.default_rng(0)
     long_enough = [c for c in test if c.duration >= 2.0]
     picks = [long_enough[i] for i in rng.choice(len(long_enough), size=4, replace=False)]
@@ -610,20 +618,38 @@ def test_eval_refuses_members_without_a_model(tmp_path):
         cli.main(["eval", "cmu-mocap6", "--data", str(tmp_path), "--member", str(tmp_path / "m.npz")])
 
 
+@pytest.mark.parametrize("flags, power", [((), 2.0), (("--window-length-power", "0"), 0.0)])
 def test_hdm05_replay_of_a_pretrained_model_serves_it_with_the_given_settings(hdm05_cross_actor, hdm05_dir,
-                                                                             tmp_path):
-    from tabow.tools.protocols import HDM05_SERVING
-
+                                                                             tmp_path, flags, power):
     bundle = hdm05_cross_actor[0]
-    model = dataclasses.replace(bundle, serving=HDM05_SERVING).save(tmp_path / "hdm05.npz")
+    model = bundle.save(tmp_path / "hdm05.npz")
     out = tmp_path / "replay.json"
     assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--model", str(model),
-                     "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out),
+                     "--null-thresholds", "0", "--decision-rate", "5", "--json", str(out), *flags,
                      "--plots", str(tmp_path / "plots")]) == 0  # it has no timelines: said, not a traceback
     _, row = _load(out)
+    # The bundle's window length power (HDM05's), unless the command line gives its own.
     assert row["served"] == {"model": str(model), "members": [], "null_threshold": None, "enter": 2, "exit": 3,
-                             "decision_rate_hz": 5.0, "window_length_power": 2.0, "tested_on_training_subjects": []}
+                             "decision_rate_hz": 5.0, "window_length_power": power, "tested_on_training_subjects": []}
     assert 0 < row["clips"] <= 99 and _fraction(row["decision_accuracy"])  # clips longer than the settling
+
+
+def test_hdm05_replay_trains_and_serves_the_model_and_its_member_and_says_so(hdm05_dir, tmp_path, monkeypatch):
+    from tabow.tools.protocols import HDM05_MEMBER_FEATURES
+
+    monkeypatch.setenv("TABOW_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "replay.json"
+    assert cli.main(["eval", "hdm05", "--protocol", "replay", "--data", str(hdm05_dir), "--words", "32",
+                     "--windows", "1", "2", "--window-length-power", "1", "--json", str(out)]) == 0
+    payload, row = _load(out)
+    trained = row["trained"]
+    assert (trained["n_words"], trained["window_lengths_s"], trained["serving"]["window_length_power"]) == \
+        (32, [1.0, 2.0], 1.0)
+    assert row["decided_with"]["window_length_power"] == 1.0
+    assert row["decided_with"]["member_features"] == HDM05_MEMBER_FEATURES
+    # The protocol's own training fields are not what was trained, so the config leaves them out.
+    assert "train" not in payload["config"] and "n_words" not in payload["config"]
+    assert row["clips"] + row["clips_too_short"] == 99 and _fraction(row["decision_accuracy_pooled"])
 
 
 def test_msrc12_evaluation_of_a_folder_without_two_persons_says_what_it_found(tmp_path):

@@ -233,8 +233,9 @@ def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
     change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
     the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
     says.  HDM05's are :class:`TrainConfig`'s, served as :data:`~tabow.tools.protocols.HDM05_SERVING` says
-    (as its replay protocol serves them).  Elsewhere the clips are the dataset's and the defaults
-    :class:`TrainConfig`'s; continuous recordings among them train as CMU's takes do.
+    (as its replay protocol serves its model, beside a member of other frame features).  Elsewhere the clips
+    are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings among them train as CMU's
+    takes do.
     """
     from tabow.tools.training import TrainConfig
 
@@ -334,6 +335,7 @@ EVAL_FLAG_READERS = {
     "train_fraction": {"hdm05-random"}, "seeds": {"hdm05-random"}, "train_subjects": {"clips", "c3d"},
     "train": {"stream"}, "streams": {"stream"}, "max_streams": {"msrc12", "stream"},
     "null_thresholds": _SERVED, "neighbor_veto": _SERVED, "concentration_powers": _SERVED, "code_iters": _SERVED,
+    "window_length_power": {"stream", "model", "hdm05-replay"},
 }
 # What a stream protocol trains or chooses, which a --model run, trained already, does not read.
 TRAINED_OPTIONS = frozenset({
@@ -596,7 +598,7 @@ def add_train_parser(sub) -> None:
                    help="DNP-DL atoms per class (default: min(class size, 20))")
     live.add_serving_arguments(p.add_argument_group(
         "serving settings", "written into the bundle: how tabow serve and tabow eval --model run it unless "
-                            "their own flags say otherwise"), "the protocol's for msrc12 and cmu-mocap6")
+                            "their own flags say otherwise"), "the protocol's for msrc12, cmu-mocap6 and hdm05")
     p.set_defaults(func=cmd_train)
 
 
@@ -749,6 +751,10 @@ def _add_eval_streams(g) -> None:
                    help="stream protocols: decisions to adopt a label (2; cmu-mocap6: chosen per take among 1-6)")
     g.add_argument("--exit", type=arguments.positive_int,
                    help="stream protocols: decisions to drop a label (3; cmu-mocap6: chosen per take among 1-20)")
+    g.add_argument("--window-length-power", type=arguments.window_length_power, metavar="A",
+                   help="hdm05 --protocol replay, stream and --model: decide by the window of highest confidence "
+                        "times its length to the power A (serve's --window-length-power; default: the model's, "
+                        "hdm05's 2, else 0)")
 
 
 def _add_eval_msrc12(g) -> None:

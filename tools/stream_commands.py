@@ -165,7 +165,7 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
 def _as_served(args: Any, bundle: Any, config: StreamEvalConfig) -> tuple[Any, dict[str, Any], StreamEvalConfig]:
     """``bundle`` with the threshold, the engine options and the config (decision rate and hysteresis) serve's
     flags among the command line's give it (``--null-thresholds``, ``--neighbor-veto``, ``--code-iters``,
-    ``--concentration-powers``: one value each), over the bundle's serving settings."""
+    ``--concentration-powers``: one value each; ``--window-length-power``), over the bundle's serving settings."""
     threshold = _one_value(args, "null_thresholds", "--null-thresholds")
     veto = _one_value(args, "neighbor_veto", "--neighbor-veto")
     settings = ServingSettings(
@@ -173,7 +173,8 @@ def _as_served(args: Any, bundle: Any, config: StreamEvalConfig) -> tuple[Any, d
         exit=getattr(args, "exit", None), code_iter=_one_value(args, "code_iters", "--code-iters"),
         neighbor_veto=None if veto is None else bool(veto),
         concentration_power=_one_value(args, "concentration_powers", "--concentration-powers"),
-        null_threshold=None if threshold is None else float(threshold)).over(bundle.serving)
+        null_threshold=None if threshold is None else float(threshold),
+        window_length_power=getattr(args, "window_length_power", None)).over(bundle.serving)
     if (note := settings.uncalibrated_note(bundle.null_threshold, "--null-thresholds")) is not None:
         logger.warning("%s", note)
     engine = settings.engine_options()
@@ -359,8 +360,8 @@ def stream_train_config(args: Any, config: StreamEvalConfig) -> TrainConfig:
 
 
 def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
-    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors: the model
-    ``tabow train hdm05`` makes and, as its ensemble member, one of :data:`HDM05_MEMBER_FEATURES`."""
+    """HDM05 test actors' clips replayed one by one into an engine trained on the training actors, as
+    :func:`hdm05_replay_models` trains and serves them."""
     from tabow.streamer.datasets import load_hdm05
 
     from .cli import dataset_dir
@@ -375,17 +376,37 @@ def _run_hdm05_replay(args: Any, config: StreamEvalConfig, say: Callable[[str], 
         return "cross-actor-replay", {**clip_replay_row(served.bundle, test, served.config, **served.options),
                                       "served": served.record}, []
     train = load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
-    # tabow train's defaults but for what the command line gives; the report's config says what was trained.
+    # tabow train's defaults but for what the command line gives; the row's "trained" says what was trained.
     windows = args.windows and tuple(float(w) for w in args.windows)
     given = {key: value for key, value in (("n_words", args.words and int(args.words[0])),
                                            ("window_lengths_s", windows)) if value}
-    trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, serving=HDM05_SERVING, **given)
+    serving = ServingSettings(window_length_power=getattr(args, "window_length_power", None)).over(HDM05_SERVING)
+    trained = TrainConfig(random_state=config.seed, adjacency=config.adjacency, serving=serving, **given)
     config.n_words, config.window_lengths_s = trained.n_words, tuple(trained.window_lengths_s)
-    bundle = train_bundle(train, trained, progress=say)
+    bundle, options = hdm05_replay_models(train, trained, say)
+    row = clip_replay_row(bundle, test, config, **options)
+    # The member is trained as the model is but for its frame features.
+    decided = {"null_threshold": bundle.null_threshold, **config.engine_options(),
+               **{key: value for key, value in options.items() if key != "members"},
+               "member_features": HDM05_MEMBER_FEATURES}
+    return "cross-actor-replay", {**row, "trained": asdict(trained), "decided_with": decided}, []
+
+
+def hdm05_replay_models(train: Sequence[Clip], config: TrainConfig,
+                        progress: Callable[[str], None] | None = None) -> tuple[Any, dict[str, Any]]:
+    """The models the HDM05 replay protocol serves, trained on ``train``, and the engine options that serve them.
+
+    The model is ``config``'s, as ``tabow train hdm05`` makes it; its ensemble member (``tabow serve --member``)
+    is trained with :data:`~tabow.tools.protocols.HDM05_MEMBER_FEATURES` in place of ``config``'s frame
+    features.  The options are the model's serving settings and the member.
+    """
+    from .protocols import HDM05_MEMBER_FEATURES
+
+    say = progress or (lambda message: None)
+    bundle = train_bundle(train, config, progress=progress)
     say(f"ensemble member: {', '.join(f'{key} {value:g}' for key, value in HDM05_MEMBER_FEATURES.items())}")
-    member = train_bundle(train, replace(trained, **HDM05_MEMBER_FEATURES), progress=say)
-    row = clip_replay_row(bundle, test, config, members=[member], **bundle.serving.engine_options())
-    return "cross-actor-replay", {**row, "serving": bundle.serving.to_json(), "member": HDM05_MEMBER_FEATURES}, []
+    member = train_bundle(train, replace(config, **HDM05_MEMBER_FEATURES), progress=progress)
+    return bundle, {**bundle.serving.engine_options(), "members": [member]}
 
 
 PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
