@@ -808,7 +808,7 @@ class StreamRecognizer:
 
 
 class Engine:
-    """Recognition state of many streams, created on first frame and expired when idle.
+    """Recognition state of many streams, created on first frame and expired when idle (:meth:`expire`).
 
     Parameters
     ----------
@@ -816,7 +816,9 @@ class Engine:
     idle_s : float
         A stream without frames for this long is dropped (its open segment ends).
     **options
-        Passed to every :class:`StreamRecognizer` (``members``: further models of an ensemble).
+        Passed to every :class:`StreamRecognizer` (``members``: further models of an ensemble).  The
+        bundle's own serving settings are not read here: ``Engine(*served(bundle))`` style, with
+        :func:`tabow.models.serving.served`, serves it as ``tabow serve`` does.
     """
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:

@@ -115,8 +115,15 @@ class RecognitionServer:
         Key directory (see :mod:`tabow.engine.curve`): authenticate and
         encrypt both sockets.  Without it, an endpoint that is not loopback is
         bound with a warning: anyone who reaches it can inject frames and read results.
+    freeze_gc : bool
+        Freeze the process's objects from the garbage collector once the model is loaded (and again after
+        each reload), as ``tabow serve`` does: a full collection walking numba, LLVM and the model stalled
+        the loop for milliseconds.  Off by default, since a program embedding the server has objects of its
+        own, whose cycles would then never be collected.
     **recognizer_options
-        Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.
+        Passed to each :class:`~tabow.engine.recognizer.StreamRecognizer`.  The bundle's own serving
+        settings are not read here: :func:`tabow.models.serving.served` gives the bundle and options that
+        serve it as ``tabow serve`` does.
         ZeroMQ delivers one publisher's messages in order, so a seq going
         backwards means the source restarted: the server ends the old stream
         (its open segment ends, its windows and smoothed label go) before the
@@ -136,6 +143,7 @@ class RecognitionServer:
         poll_ms: int = 100,
         limits: ServerLimits | None = None,
         curve_keys: str | Path | ServerKeys | None = None,
+        freeze_gc: bool = False,
         **recognizer_options: Any,
     ) -> None:
         self.frames_endpoint = check_endpoint(frames_endpoint)
@@ -153,7 +161,9 @@ class RecognitionServer:
         # Everything loaded so far (numba, LLVM, the model) lives as long as the server: a full
         # collection that walked it all stalled the loop for milliseconds (the e2e tail), and
         # frozen objects are never walked again.
-        gc.freeze()
+        self.freeze_gc = bool(freeze_gc)
+        if self.freeze_gc:
+            gc.freeze()
         self._window_bytes: dict[float, int] = {}
         self._expiry_s = min(self.engine.idle_s / 2, 0.25)
         self.frames_address: str | None = None
@@ -212,9 +222,9 @@ class RecognitionServer:
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
         restore = on_stop_signals(self.stop)
-        self._stop.clear()
+        # A stop asked for before this run began is kept (the flag is cleared as a run ends), and so are
+        # serve_in_thread's cleared events: clearing them here raced a stop() or wait_bound() on another thread.
         self._errors.clear()
-        self._bound.clear()
         try:
             self._warn_if_exposed()
             with zmq.Context() as context, ExitStack() as stack:
@@ -226,13 +236,17 @@ class RecognitionServer:
                 stack.callback(self._watch.close, [frames, results])
                 self.frames_address = frames.getsockopt_string(zmq.LAST_ENDPOINT)
                 self.results_address = results.getsockopt_string(zmq.LAST_ENDPOINT)
-                self._started = time.monotonic()
+                # The counters carry on over runs, so uptime does too (a fall in it says they restarted).
+                if self._started is None:
+                    self._started = time.monotonic()
                 self._bound.set()
                 self._loop(frames, results)
         except BaseException as exc:  # raised to the caller; kept for serve_in_thread, whose caller reads errors
             self._errors.append(exc)
             raise
         finally:
+            self._bound.clear()
+            self._stop.clear()
             restore()
 
     def _loop(self, frames: zmq.Socket, results: zmq.Socket) -> None:
@@ -306,9 +320,10 @@ class RecognitionServer:
             # The old model's cycles are frozen with the rest, or tracked since the last freeze: one
             # collection (about 80 ms, once per reload) frees them before the new model is frozen, so
             # reloads do not pile frozen garbage up.
-            gc.unfreeze()
-            gc.collect()
-            gc.freeze()
+            if self.freeze_gc:
+                gc.unfreeze()
+                gc.collect()
+                gc.freeze()
             self._reloads += 1
         logger.info("reloaded: %d classes, layout %s; %d open segments ended", len(bundle.classes),
                     bundle.input_layout, len(ended))
@@ -327,6 +342,9 @@ class RecognitionServer:
     @contextmanager
     def serve_in_thread(self, timeout_s: float = 10.0) -> Iterator[RecognitionServer]:
         """Run the server in a background thread while the block runs; sockets are bound on entry."""
+        # Before the thread starts: a stale stop or error of an earlier run must not end or fail this one.
+        self._stop.clear()
+        self._errors.clear()
         thread = threading.Thread(target=self._run_quietly, name="tabow-server", daemon=True)
         thread.start()
         if not self.wait_bound(timeout_s):

@@ -69,8 +69,9 @@ class HistogramIntersectionSVC(ClassifierMixin, BaseEstimator):
     def fit(self, X: np.ndarray, y: np.ndarray):
         X, y = check_X_y(X, y, dtype=np.float64)
         if (X < 0).any():
-            raise ValueError("HistogramIntersectionSVC needs non-negative histograms (the kernel is PSD only then)")
-        self.X_fit_ = X
+            raise ValueError("Negative values in data passed to HistogramIntersectionSVC: it needs non-negative "
+                             "histograms (the kernel is PSD only then)")
+        self.X_fit_, self.n_features_in_ = X, X.shape[1]
         self.svc_ = SVC(C=self.C, kernel="precomputed").fit(histogram_intersection_kernel(X, X), y)
         self.classes_ = self.svc_.classes_
         return self
@@ -79,14 +80,22 @@ class HistogramIntersectionSVC(ClassifierMixin, BaseEstimator):
         check_is_fitted(self, "svc_")
         X = check_array(X, dtype=np.float64)
         if X.shape[1] != self.X_fit_.shape[1]:
-            raise ValueError(f"X has {X.shape[1]} features, fitted on {self.X_fit_.shape[1]}")
+            raise ValueError(f"X has {X.shape[1]} features, but HistogramIntersectionSVC is expecting "
+                             f"{self.X_fit_.shape[1]} features as input")
         return histogram_intersection_kernel(X, self.X_fit_)
 
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.input_tags.positive_only = True  # histograms: fit refuses negative entries
+        return tags
+
     def decision_function(self, X: np.ndarray) -> np.ndarray:
-        return self.svc_.decision_function(self._kernel(X))
+        K = self._kernel(X)  # first: an unfitted model raises NotFittedError there, not an AttributeError
+        return self.svc_.decision_function(K)
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        return self.svc_.predict(self._kernel(X))
+        K = self._kernel(X)
+        return self.svc_.predict(K)
 
 
 def vector_baselines() -> dict[str, BaseEstimator]:
@@ -269,4 +278,5 @@ class DTWNearestNeighbor(ClassifierMixin, BaseEstimator):
 
     def predict(self, X: Sequence[np.ndarray]) -> np.ndarray:
         """Label of the DTW-nearest training sequence of each query, (n_queries,)."""
-        return self.labels_[np.argmin(self.distances(X), axis=1)]
+        distances = self.distances(X)  # first: an unfitted model raises NotFittedError there
+        return self.labels_[np.argmin(distances, axis=1)]

@@ -37,7 +37,7 @@ class Codebook(BaseEstimator):
         """Cluster rows ``(n, d)`` into ``n_words`` centres."""
         X = check_array(X, dtype=np.float64)
         if not 1 <= self.n_words <= len(X):
-            raise ValueError(f"n_words must be in [1, {len(X)}] (number of samples), got {self.n_words}")
+            raise ValueError(f"n_words must be in [1, {len(X)}] (n_samples = {len(X)}), got {self.n_words}")
         if len(X) > self.minibatch_above:
             km = MiniBatchKMeans(self.n_words, n_init=self.n_init, random_state=self.random_state, batch_size=4096)
         else:
@@ -53,7 +53,7 @@ class Codebook(BaseEstimator):
         return cls(n_words=len(centers), **params)._set_centers(centers)
 
     def _set_centers(self, centers: np.ndarray) -> "Codebook":
-        self.cluster_centers_ = centers
+        self.cluster_centers_, self.n_features_in_ = centers, centers.shape[1]
         self._half_sq_norms = 0.5 * np.einsum("kd,kd->k", self.cluster_centers_, self.cluster_centers_)
         return self
 
@@ -62,6 +62,7 @@ class Codebook(BaseEstimator):
         check_is_fitted(self, "cluster_centers_")
         X = check_array(X, dtype=np.float64)
         if X.shape[1] != self.cluster_centers_.shape[1]:
-            raise ValueError(f"X has {X.shape[1]} features, codebook centres have {self.cluster_centers_.shape[1]}")
+            raise ValueError(f"X has {X.shape[1]} features, but Codebook is expecting "
+                             f"{self.cluster_centers_.shape[1]} features as input")
         # argmin ‖x − c‖² = argmin (½‖c‖² − x·c): one matrix product, no (n, w, d) tensor.
         return np.argmin(self._half_sq_norms - X @ self.cluster_centers_.T, axis=1).astype(np.int64)

@@ -209,7 +209,7 @@ def ta_bow_raw_matrices(
     return h, forward, backward
 
 
-class ClipEncoder(BaseEstimator, TransformerMixin):
+class ClipEncoder(TransformerMixin, BaseEstimator):
     """Clips → BoW or TA-BoW vectors: frame features, a k-means codebook, then the histogram.
 
     Works as the first step of a :class:`sklearn.pipeline.Pipeline` whose X is a list of :class:`Clip`.

@@ -39,7 +39,7 @@ def usable_frames(clip: Clip) -> np.ndarray:
     return clip.valid_mask() & np.isfinite(clip.positions).all(axis=(1, 2))
 
 
-class FrameFeaturizer(BaseEstimator, TransformerMixin):
+class FrameFeaturizer(TransformerMixin, BaseEstimator):
     """Learned per-frame pose features.
 
     Parameters

@@ -51,7 +51,7 @@ def _pca_basis(x: np.ndarray, energy: float, at_least: int) -> tuple[np.ndarray,
     return vt[:p].T, float(share[p - 1])
 
 
-class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
+class LocalityPreservingProjection(TransformerMixin, BaseEstimator):
     """Linear projection preserving the k-NN neighbourhoods of training frames.
 
     Parameters
@@ -104,7 +104,7 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         if self.n_neighbors < 1:
             raise ValueError(f"n_neighbors must be >= 1, got {self.n_neighbors}")
         if n <= self.n_neighbors:
-            raise ValueError(f"LPP needs more than n_neighbors={self.n_neighbors} samples, got {n}")
+            raise ValueError(f"LPP needs more than n_neighbors={self.n_neighbors} samples, got n_samples = {n}")
         if self.kernel_width is not None and not self.kernel_width > 0:
             raise ValueError(f"kernel_width must be positive, got {self.kernel_width}")
 
@@ -122,15 +122,15 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         w = scipy.sparse.csr_matrix((np.exp(-sq / width), (rows, cols)), shape=(n, n))
         return w.maximum(w.T).tocsr(), width
 
-    def fit(self, X: np.ndarray, groups: np.ndarray | None = None):
+    def fit(self, X: np.ndarray, y: np.ndarray | None = None):
         """Learn the projection from the rows of ``X`` (n, m).
 
-        ``groups`` (n,) (clip or class ids) stratifies the subsample; inside a
-        Pipeline the target ``y`` arrives here and stratifies by class.
+        ``y`` (n,), clip or class ids (inside a Pipeline the target), stratifies the subsample.
         """
         X = check_array(X, dtype=np.float64)
+        groups = None if y is None else np.asarray(y)
         if groups is not None and len(groups) != len(X):
-            raise ValueError(f"groups has {len(groups)} entries for {len(X)} samples")
+            raise ValueError(f"y has {len(groups)} entries for {len(X)} samples")
         self._validate(len(X))
         rng = check_random_state(self.random_state)
         idx = stratified_subsample(len(X), self.max_samples, groups, rng)
@@ -153,6 +153,7 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         # Fix each eigenvector's sign (largest entry positive) so refits give identical projections.
         vectors *= np.sign(vectors[np.abs(vectors).argmax(axis=0), np.arange(d)])
         self.components_ = basis @ vectors
+        self.n_features_in_ = X.shape[1]
         self.eigenvalues_ = values
         self.n_pca_components_ = basis.shape[1]
         self.n_fit_samples_ = len(idx)
@@ -168,7 +169,7 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         if mean.ndim != 1 or components.ndim != 2 or components.shape[0] != mean.shape[0]:
             raise ValueError(f"LPP mean {mean.shape} and components {components.shape} do not fit together")
         lpp = cls(**params)
-        lpp.mean_, lpp.components_ = mean, components
+        lpp.mean_, lpp.components_, lpp.n_features_in_ = mean, components, len(mean)
         return lpp
 
     def transform(self, X: np.ndarray) -> np.ndarray:
@@ -176,5 +177,6 @@ class LocalityPreservingProjection(BaseEstimator, TransformerMixin):
         check_is_fitted(self, "components_")
         X = check_array(X, dtype=np.float64)
         if X.shape[1] != len(self.mean_):
-            raise ValueError(f"X has {X.shape[1]} features, LPP was fitted on {len(self.mean_)}")
+            raise ValueError(f"X has {X.shape[1]} features, but LocalityPreservingProjection is expecting "
+                             f"{len(self.mean_)} features as input")
         return (X - self.mean_) @ self.components_

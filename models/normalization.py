@@ -36,7 +36,7 @@ def _finite_frames(positions: np.ndarray) -> np.ndarray:
     return np.isfinite(positions).all(axis=(1, 2))
 
 
-class BoneLengthNormalizer(BaseEstimator, TransformerMixin):
+class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
     """Re-scale every bone to a reference length learned from training frames.
 
     Parameters

@@ -111,6 +111,30 @@ class ServingSettings:
         return ", ".join(_SHOWN[name](value) for name, value in self.to_json().items()) or "none"
 
 
+def served(model: Any, settings: ServingSettings | None = None) -> tuple[Any, dict[str, Any]]:
+    """``model`` as ``tabow serve`` serves it, and the engine options that serve it so.
+
+    ``Engine(model)`` and ``RecognitionServer(model)`` take the engine's defaults for every option not given;
+    ``Engine(bundle, **options)`` with these takes ``settings`` where they are set, else the model's own
+    serving settings (``model.serving``), else the engine's defaults, the null threshold included.
+
+    Parameters
+    ----------
+    model : ModelBundle or LiveModel
+    settings : ServingSettings, optional
+        Settings over the model's (a command line's flags).
+
+    Returns
+    -------
+    bundle : ModelBundle or LiveModel
+        ``model`` with the settings' null threshold, where they set one.
+    options : dict
+        Keyword arguments of ``Engine``, ``RecognitionServer`` or ``StreamRecognizer``.
+    """
+    merged = (settings or ServingSettings()).over(model.serving)
+    return merged.apply(model), merged.engine_options()
+
+
 _SHOWN = {
     "decision_rate_hz": lambda value: f"{value:g} decisions/s",
     "enter": lambda value: f"enter {value}",

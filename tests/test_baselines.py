@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from sklearn.base import clone
+from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from tabow.models.baselines import (
     DTWNearestNeighbor,
@@ -116,3 +117,10 @@ def test_vector_baselines_separate_easy_histograms():
         assert clone(model).fit(xtr, ytr).score(xte, yte) >= 0.9, name
     with pytest.raises(ValueError, match="non-negative"):
         HistogramIntersectionSVC().fit(xtr - 1, ytr)
+
+
+# scikit-learn's own checks of the estimator contract (fit validates and returns self, unfitted use raises
+# NotFittedError, n_features_in_, no parameter changed by fit, pipelines, pickling, ...).
+@parametrize_with_checks([HistogramIntersectionSVC()])
+def test_sklearn_estimator_checks(estimator, check) -> None:
+    check(estimator)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from tabow.models.codebook import Codebook
 
@@ -41,3 +42,10 @@ def test_bad_input(blobs):
     book = Codebook(n_words=3).fit(blobs)
     with pytest.raises(ValueError, match="5"):
         book.predict(blobs[:, :2])
+
+
+# scikit-learn's own checks of the estimator contract (fit validates and returns self, unfitted use raises
+# NotFittedError, n_features_in_, no parameter changed by fit, pipelines, pickling, ...).
+@parametrize_with_checks([Codebook(n_words=3)])
+def test_sklearn_estimator_checks(estimator, check) -> None:
+    check(estimator)

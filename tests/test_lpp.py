@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from sklearn.datasets import make_swiss_roll
 from sklearn.manifold import trustworthiness
+from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from tabow.models.lpp import LocalityPreservingProjection, stratified_subsample
 
@@ -61,7 +62,7 @@ def test_refit_is_deterministic(rolled_sheet):
 
 def test_stratified_subsample_keeps_every_group(rolled_sheet):
     groups = np.repeat(np.arange(4), [700, 200, 95, 5])
-    lpp = LocalityPreservingProjection(2, n_neighbors=10, max_samples=100).fit(rolled_sheet, groups=groups)
+    lpp = LocalityPreservingProjection(2, n_neighbors=10, max_samples=100).fit(rolled_sheet, groups)
     assert lpp.n_fit_samples_ <= 100
     idx = stratified_subsample(1000, 100, groups, np.random.RandomState(0))
     counts = np.bincount(groups[idx], minlength=4)
@@ -75,10 +76,10 @@ def test_bad_parameters(rolled_sheet):
         LocalityPreservingProjection(n_neighbors=30).fit(rolled_sheet[:20])
     with pytest.raises(ValueError, match="pca_energy"):
         LocalityPreservingProjection(pca_energy=1.5).fit(rolled_sheet)
-    with pytest.raises(ValueError, match="groups has 3 entries"):
-        LocalityPreservingProjection(n_neighbors=5).fit(rolled_sheet, groups=[0, 1, 2])
+    with pytest.raises(ValueError, match="y has 3 entries"):
+        LocalityPreservingProjection(n_neighbors=5).fit(rolled_sheet, [0, 1, 2])
     lpp = LocalityPreservingProjection(2, n_neighbors=10).fit(rolled_sheet)
-    with pytest.raises(ValueError, match="fitted on 10"):
+    with pytest.raises(ValueError, match="is expecting 10 features"):
         lpp.transform(rolled_sheet[:, :5])
 
 
@@ -90,3 +91,10 @@ def test_pca_keeps_at_least_n_components_axes(rolled_sheet):
     assert lpp.n_pca_components_ == 5
     assert lpp.transform(rolled_sheet).shape == (1000, 5)
     assert lpp.pca_energy_kept_ == pytest.approx(variance[:5].sum() / variance.sum())
+
+
+# scikit-learn's own checks of the estimator contract (fit validates and returns self, unfitted use raises
+# NotFittedError, n_features_in_, no parameter changed by fit, pipelines, pickling, ...).
+@parametrize_with_checks([LocalityPreservingProjection(n_components=2, n_neighbors=3)])
+def test_sklearn_estimator_checks(estimator, check) -> None:
+    check(estimator)

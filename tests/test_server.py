@@ -297,7 +297,7 @@ def test_reloads_leave_no_frozen_garbage_behind(bundle, tmp_path):
     # The server freezes what it holds so that collections never walk it; the model a reload replaces
     # must not stay frozen with it, or a server reloaded now and then grows for ever.
     path = bundle.save(tmp_path / "model.npz")
-    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.05, poll_ms=20)
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.05, poll_ms=20, freeze_gc=True)
     with srv.serve_in_thread():
         frozen = []
         for k in range(1, 6):
@@ -309,6 +309,40 @@ def test_reloads_leave_no_frozen_garbage_behind(bundle, tmp_path):
     assert srv.health()["reloads"] == 5 and not srv.errors
     # Each reload of this model leaves about 150 objects in cycles (measured before the fix).
     assert frozen[-1] - frozen[1] < 100, frozen
+
+
+def test_only_a_server_asked_to_freezes_the_processs_objects(bundle):
+    gc.unfreeze()
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT)
+    # A program embedding the server keeps its own cycles collectable.
+    assert gc.get_freeze_count() == 0
+    RecognitionServer(bundle, ANY_PORT, ANY_PORT, freeze_gc=True)
+    assert gc.get_freeze_count() > 0
+    gc.unfreeze()
+
+
+def test_a_stop_asked_for_before_the_loop_runs_is_kept(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, poll_ms=20)
+    srv.stop()
+    thread = threading.Thread(target=srv.run)
+    thread.start()
+    thread.join(5.0)
+    assert not thread.is_alive()
+    assert not srv.wait_bound(0.0)  # a run that ended holds no sockets
+
+
+def test_a_server_run_again_binds_afresh_and_its_uptime_carries_on(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, poll_ms=20)
+    with srv.serve_in_thread():
+        first = srv.frames_address
+        time.sleep(0.05)
+    up = srv.health()["uptime_s"]
+    assert not srv.wait_bound(0.0)
+    with srv.serve_in_thread():
+        assert srv.wait_bound(0.0) and srv.frames_address is not None
+        # The counters carry on over the runs, so uptime does not fall (a fall says every counter restarted).
+        assert srv.health()["uptime_s"] > up
+    assert first is not None
 
 
 def test_server_stops_cleanly_and_frees_its_ports(bundle):

@@ -61,3 +61,24 @@ def test_describe_names_what_is_set():
     assert ServingSettings().describe() == "none"
     assert ServingSettings(decision_rate_hz=30.0, enter=1, neighbor_veto=True).describe() == \
         "30 decisions/s, enter 1, neighbour veto on"
+
+
+def test_a_model_is_served_with_its_own_settings_under_the_ones_given():
+    import dataclasses
+
+    from engine_support import generated_stream, small_bundle
+    from tabow.engine.recognizer import Engine
+    from tabow.models.serving import served
+    from tabow.streamer.protocol import FrameMessage
+
+    bundle = dataclasses.replace(small_bundle(null_threshold=0.05),
+                                 serving=ServingSettings(decision_rate_hz=30.0, null_threshold=0.25))
+    model, options = served(bundle)
+    assert model.null_threshold == 0.25 and options == {"decision_rate_hz": 30.0}
+    assert served(bundle, ServingSettings(decision_rate_hz=5.0, enter=1))[1] == {"decision_rate_hz": 5.0, "enter": 1}
+    # An engine built from them decides as the bundle says; one given the bundle alone takes the defaults.
+    clip = generated_stream()
+    messages = [FrameMessage("cam", k, k / clip.fps, clip.layout, p, clip.fps) for k, p in enumerate(clip.positions)]
+    counts = [sum(engine.process(m, now=0.0) is not None for m in messages[:120])
+              for engine in (Engine(model, **options), Engine(bundle))]
+    assert counts[0] > 2 * counts[1]

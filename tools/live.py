@@ -73,13 +73,15 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     Each engine option is the command line's, else the model's serving settings, else the engine's default.
     """
     from tabow.engine.live_model import LiveModel
+    from tabow.models.serving import served
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     model = LiveModel.load(args.model)
     settings = serving_from_args(args).over(model.serving)
     if (note := settings.uncalibrated_note(model.null_threshold)) is not None:
         print(f"tabow serve: {args.model}: {note}", file=sys.stderr)
-    bundle = with_still_threshold(settings.apply(model), args.still_threshold)
+    served_model, options = served(model, serving_from_args(args))
+    bundle = with_still_threshold(served_model, args.still_threshold)
     half_life_s, weight = args.context or (None, 0.0)
     members = [LiveModel.load(path) for path in args.member or ()]
     for path, member in zip(args.member or (), members):
@@ -87,7 +89,7 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
             print(f"tabow serve: {path}: its serving settings ({member.serving.describe()}) are not {args.model}'s "
                   f"({model.serving.describe()}); an ensemble is served with the main model's", file=sys.stderr)
     return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence, members=members,
-                        context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
+                        context_half_life_s=half_life_s, context_weight=weight, **options)
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:
@@ -96,7 +98,7 @@ def make_server(args: argparse.Namespace) -> RecognitionServer:
 
     bundle, options = serving_parts(args)
     return RecognitionServer(bundle, frames_endpoint=args.frames, results_endpoint=args.results, idle_s=args.idle,
-                             curve_keys=args.curve_keys, limits=ServerLimits(
+                             curve_keys=args.curve_keys, freeze_gc=True, limits=ServerLimits(
                                  max_streams=args.max_streams, max_window_bytes=round(args.max_window_mib * 2**20)),
                              **options)
 
