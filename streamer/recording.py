@@ -11,6 +11,9 @@ unknown extra fields of foreign publishers are not kept).
 
 from __future__ import annotations
 
+import collections
+import functools
+import heapq
 import itertools
 import logging
 import tempfile
@@ -466,11 +469,14 @@ def recording_clips(path: str | Path) -> list[Clip]:
 
 
 class RecordingSource(FrameSource):
-    """Re-publishes a recording's messages in their arrival order, paced by capture time.
+    """Re-publishes a recording's messages, each recorded stream's in its arrival order, paced by capture time.
 
     Each recorded stream keeps its own clock's intervals and begins where the playback stands when its
-    first frame comes in the arrival order: streams from sources whose clocks disagree (two cameras, a
-    source started again under the same name) play at their own rates, neither bursting nor stalling.
+    first frame comes in the arrival order, and so does each run of a source that started over within it:
+    streams from sources whose clocks disagree (two cameras, a source started again under the same name)
+    play at their own rates, neither bursting nor stalling.  Paced (``speed`` > 0), the streams' messages go
+    out in the order of their paced times, so a stream captured faster than real time (sent with ``tabow
+    replay --speed 0``) holds none of the others up; unpaced, in the recording's arrival order.
 
     Parameters
     ----------
@@ -491,24 +497,38 @@ class RecordingSource(FrameSource):
         self.loop = loop
 
     def __iter__(self) -> Iterator[SourceItem]:
-        return (msg for _, msg in self._keyed())
+        for lap, rows in self._laps():
+            for s, i in rows:
+                yield self._message(lap, int(s), int(i))
 
     def encoded(self) -> Iterator[tuple[float | None, bytes]]:
         """As :meth:`FrameSource.encoded`, the time each frame is paced by on one playback clock: its capture
-        time in seconds moved by its recorded stream's offset, set when that stream's first frame comes."""
-        offsets: dict[tuple[int, int], float] = {}
-        now: float | None = None
+        time in seconds moved by its recorded stream's offset, set when that stream's first frame comes (and
+        again where its source started over); in paced order when ``speed`` > 0 (see the class)."""
+        streams = self.recording.streams
         scales = self._clock_scales()
-        for key, msg in self._keyed():
-            if not isinstance(msg, FrameMessage):
-                yield None, encode(msg)
-                continue
-            t = msg.t / scales[key[1]]
-            if key not in offsets:
-                offsets[key] = (t if now is None else now) - t
-            paced = t + offsets[key]
-            now = paced if now is None else max(now, paced)
-            yield paced, encode(msg)
+        restarts = [frozenset(stream._restarts()) if stream.n_frames else frozenset() for stream in streams]
+        offsets: dict[int, float] = {}  # per recorded stream, from its capture clock to the playback's
+        last: dict[int, float] = {}  # per recorded stream, its last frame's paced time
+        now: float | None = None
+        for lap, rows in self._laps():
+            paced = np.empty(len(rows))
+            frame = np.zeros(len(rows), bool)
+            for k, (s, i) in enumerate(rows.tolist()):
+                stream = streams[s]
+                if i == stream.n_frames:  # its end of stream follows its last frame
+                    paced[k] = last.get(s, now or 0.0)
+                    continue
+                t = float(stream.t[i]) / scales[s] + lap * self._lap_seconds
+                if i == 0 or i in restarts[s]:
+                    offsets[s] = (t if now is None else now) - t
+                paced[k] = last[s] = t + offsets[s]
+                frame[k] = True
+                now = paced[k] if now is None else max(now, paced[k])
+            order = range(len(rows)) if self.speed == 0 else _paced_order(rows[:, 0], paced)
+            for k in order:
+                s, i = int(rows[k, 0]), int(rows[k, 1])
+                yield (float(paced[k]) if frame[k] else None), encode(self._message(lap, s, i))
 
     def _clock_scales(self) -> list[float]:
         scales = [s.clock_scale() for s in self.recording.streams]
@@ -519,29 +539,62 @@ class RecordingSource(FrameSource):
                             s.stream, scale, scale)
         return scales
 
-    def _keyed(self) -> Iterator[tuple[tuple[int, int], SourceItem]]:
-        """Each message with its (lap, recorded stream), in arrival order, lap after lap when looping."""
-        recording = self.recording
+    def _laps(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Each lap's (recorded stream, frame) rows in arrival order: the recording's, or, looping, the same
+        without the ends of stream, lap after lap."""
+        order = self.recording.order
         if not self.loop:
-            for s, i in recording.order:
-                yield (0, int(s)), recording.message(int(s), int(i))
+            yield 0, order
             return
-        streams = [s for s in recording.streams if s.n_frames]
+        if not any(s.n_frames for s in self.recording.streams):
+            return
+        frames = order[[i < self.recording.streams[s].n_frames for s, i in order.tolist()]]
+        for lap in itertools.count():
+            yield lap, frames
+
+    @functools.cached_property
+    def _lap_seconds(self) -> float:
+        """Seconds a lap moves every frame's time by: the recording's span and one frame interval."""
+        streams = [s for s in self.recording.streams if s.n_frames]
         if not streams:
-            return
+            return 0.0
         interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
-        duration = max(s.seconds()[-1] for s in streams) - min(s.seconds()[0] for s in streams) + interval
-        scales = [s.clock_scale() for s in recording.streams]
-        # Per name, over every recorded stream of it (a person back in view), so laps never overlap.
+        return max(s.seconds()[-1] for s in streams) - min(s.seconds()[0] for s in streams) + interval
+
+    @functools.cached_property
+    def _seq_spans(self) -> dict[str, int]:
+        """Per name, over every recorded stream of it (a person back in view), the seqs a lap moves its
+        frames' seq by, so laps never overlap."""
         lows, highs = {}, {}
-        for s in streams:
+        for s in (s for s in self.recording.streams if s.n_frames):
             lows[s.stream] = min(lows.get(s.stream, s.seq.min()), s.seq.min())
             highs[s.stream] = max(highs.get(s.stream, s.seq.max()), s.seq.max())
-        seq_span = {name: int(highs[name]) - int(lows[name]) + 1 for name in lows}
-        for lap in itertools.count():
-            for s, i in recording.order:
-                msg = recording.message(int(s), int(i))
-                if isinstance(msg, EndOfStream):
-                    continue
-                yield (lap, int(s)), msg if lap == 0 else replace(msg, seq=msg.seq + lap * seq_span[msg.stream],
-                                                                  t=msg.t + lap * duration * scales[int(s)])
+        return {name: int(highs[name]) - int(lows[name]) + 1 for name in lows}
+
+    def _message(self, lap: int, s: int, i: int) -> SourceItem:
+        """Row ``(s, i)`` of the recording as lap ``lap`` sends it."""
+        msg = self.recording.message(s, i)
+        if lap == 0:
+            return msg
+        scale = self.recording.streams[s].clock_scale()
+        return replace(msg, seq=msg.seq + lap * self._seq_spans[msg.stream], t=msg.t + lap * self._lap_seconds * scale)
+
+
+def _paced_order(streams: np.ndarray, paced: np.ndarray) -> list[int]:
+    """Rows in the order of their paced times, each stream's rows kept in their own order (a stream's late or
+    repeated frames go out where it sent them): a merge of the streams by the paced time of each one's next
+    row, ties to the row that arrived first."""
+    queues: dict[int, collections.deque] = {}
+    for k, s in enumerate(streams.tolist()):
+        queues.setdefault(s, collections.deque()).append(k)
+    heap = [(paced[q[0]], q[0], s) for s, q in queues.items()]
+    heapq.heapify(heap)
+    order = []
+    while heap:
+        _, k, s = heapq.heappop(heap)
+        order.append(k)
+        queue = queues[s]
+        queue.popleft()
+        if queue:
+            heapq.heappush(heap, (paced[queue[0]], queue[0], s))
+    return order

@@ -189,6 +189,41 @@ def test_streams_of_clocks_that_disagree_replay_each_at_its_own_rate(tmp_path: P
     assert paced[-1] - paced[0] == pytest.approx((29 + 9) / 30)  # A's 29 intervals, then the restart's 9
 
 
+def test_a_stream_captured_faster_than_real_time_holds_no_other_stream_up(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, save_recording
+
+    # Stream b, replayed with --speed 0 while it was recorded, arrived with a's first frames but its clock
+    # spans 10 s; a's 30 frames span 1 s.  Paced in arrival order, a waited behind b's frames for 10 s.
+    a = dataclasses.replace(_recorded(list(range(30)), [k / 30 for k in range(30)]), eos_seq=30)
+    b = dataclasses.replace(_recorded(list(range(20)), [k / 2 for k in range(20)]), stream="cam/1", eos_seq=20)
+    order = [(0, 0), *[(1, k) for k in range(21)], *[(0, k) for k in range(1, 31)]]
+    save_recording(tmp_path / "two.npz", Recording([a, b], np.array(order, np.int64)))
+    sent = [(t, decode(data)) for t, data in RecordingSource(tmp_path / "two.npz", speed=1).encoded()]
+    paced = [t for t, _ in sent if t is not None]
+    assert paced == sorted(paced)  # the publisher never sleeps past a message that is due
+    times = {name: [t for t, m in sent if t is not None and m.stream == name] for name in ("cam/0", "cam/1")}
+    assert times["cam/0"][-1] - times["cam/0"][0] == pytest.approx(29 / 30)
+    assert times["cam/1"][-1] - times["cam/1"][0] == pytest.approx(9.5)
+    # Each stream's messages in its own order, its end of stream after its last frame; unpaced, as recorded.
+    for name, n in (("cam/0", 30), ("cam/1", 20)):
+        assert [m.seq for _, m in sent if m.stream == name] == list(range(n + 1))
+    unpaced = [decode(data) for _, data in RecordingSource(tmp_path / "two.npz", speed=0).encoded()]
+    assert [(m.stream, m.seq) for m in unpaced] == [(m.stream, m.seq) for m in read_recording(tmp_path / "two.npz")
+                                                    .messages()]
+
+
+def test_a_source_that_started_over_within_a_recorded_stream_is_paced_after_its_first_run(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, save_recording
+
+    # 90 frames, then seq and clock back to 0 for 90 more with no end of stream between: they went out at
+    # once, 3 s of motion in a burst.
+    run = list(range(90))
+    stream = _recorded(run + run, [k / 30 for k in run] * 2)
+    save_recording(tmp_path / "again.npz", Recording([stream], np.array([(0, k) for k in range(180)], np.int64)))
+    paced = [t for t, _ in RecordingSource(tmp_path / "again.npz").encoded()]
+    assert paced == sorted(paced) and paced[-1] - paced[0] == pytest.approx(2 * 89 / 30)
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
