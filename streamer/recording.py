@@ -110,9 +110,9 @@ class RecordedStream:
     def runs(self) -> list[np.ndarray]:
         """The frames (indices in arrival order) of each run of the source, split where it started over (see
         :meth:`to_clips`) and where its frame rate changed (a clip has one rate)."""
-        return np.split(np.arange(self.n_frames), sorted(set(self._restarts()) | set(self._rate_changes())))
+        return np.split(np.arange(self.n_frames), sorted(set(self.restarts()) | set(self.rate_changes())))
 
-    def _rate_changes(self) -> list[int]:
+    def rate_changes(self) -> list[int]:
         """Indices of the frames where the stated rate changed and held, as a live stream's windows follow it:
         by over 10 % for 10 frames in a row (a rate worked out from arrival times jitters without moving)."""
         changes, rate, moved = [], float(self.fps[0]), 0
@@ -123,7 +123,7 @@ class RecordedStream:
                 rate, moved = float(np.median(self.fps[i - RATE_SETTLE + 1:i + 1])), 0
         return changes
 
-    def _restarts(self) -> list[int]:
+    def restarts(self) -> list[int]:
         """Indices (arrival order) of the frames where the source started over."""
         times = self.seconds()
         starts, top, top_t = [], int(self.seq[0]), float(times[0])
@@ -157,6 +157,8 @@ class Recording:
 
     streams: list[RecordedStream]
     order: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    # Why the recorder stopped (``record``'s), for the person who ran it; not written to the file.
+    stopped_by: str = ""
 
     def messages(self) -> Iterator[SourceItem]:
         for s, i in self.order:
@@ -263,7 +265,8 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     bind : bool
         Bind rather than connect ``endpoint``.
     stop_on_eos : bool
-        Stop once every stream seen has sent its end-of-stream.
+        Stop once every stream seen has sent its end-of-stream and no other has started for
+        :data:`EOS_GRACE_S`.
     idle_timeout_s : float
         Stop after this long without any message, once one has come.
     rcvhwm : int
@@ -297,11 +300,11 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     with ZmqFrameSource(endpoint, bind=bind, rcvhwm=rcvhwm, context=context, secure=secure) as source:
         if ready is not None:
             ready(source.endpoint)
-        _receive_into(builder, source, duration_s, max_frames, stop_on_eos, idle_timeout_s, stop)
+        stopped_by = _receive_into(builder, source, duration_s, max_frames, stop_on_eos, idle_timeout_s, stop)
         if source.counters["rejected"]:
             log.warning("recording %s: %d undecodable messages skipped: %s", out_path,
                         source.counters["rejected"], dict(source.counters))
-    recording = builder.build()
+    recording = replace(builder.build(), stopped_by=stopped_by)
     if recording.streams:
         _save_or_rescue(out_path, recording)
     return recording
@@ -325,27 +328,36 @@ def _save_or_rescue(out_path: str | Path, recording: Recording) -> None:
 
 
 STOP_POLL_MS = 200
+# Once every stream seen has ended, how long the recorder waits for another to start before it stops:
+# sources launched together start a moment apart, and the first one's end had stopped it before the next.
+EOS_GRACE_S = 1.0
 
 
 def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float | None, max_frames: int | None,
-                  stop_on_eos: bool, idle_timeout_s: float, stop: threading.Event | None) -> None:
-    """:func:`record`'s loop: polls in slices of at most :data:`STOP_POLL_MS`, so that ``stop`` is seen."""
+                  stop_on_eos: bool, idle_timeout_s: float, stop: threading.Event | None) -> str:
+    """:func:`record`'s loop: polls in slices of at most :data:`STOP_POLL_MS`, so that ``stop`` is seen.
+    Returns why it stopped."""
     now = time.monotonic()
     deadline = np.inf if duration_s is None else now + duration_s
     idle_deadline = np.inf  # from the first message on
+    ended_deadline = np.inf  # from when every stream seen has ended, while none starts again
     while not (stop is not None and stop.is_set()):
         now = time.monotonic()
-        if now >= min(deadline, idle_deadline):
-            return
-        wait_ms = min(STOP_POLL_MS, (min(deadline, idle_deadline) - now) * 1000)
+        if now >= min(deadline, idle_deadline, ended_deadline):
+            return ("every stream ended" if now >= ended_deadline else
+                    f"the {duration_s:g} s duration passed" if now >= deadline else
+                    f"nothing came for {idle_timeout_s:g} s")
+        wait_ms = min(STOP_POLL_MS, (min(deadline, idle_deadline, ended_deadline) - now) * 1000)
         msg = source.receive(max(0, int(wait_ms)))
         if msg is None:
             continue
         idle_deadline = time.monotonic() + idle_timeout_s
         if isinstance(msg, (FrameMessage, EndOfStream)):
             builder.add(msg)
-        if (max_frames is not None and builder.n_frames >= max_frames) or (stop_on_eos and builder.done()):
-            return
+        if max_frames is not None and builder.n_frames >= max_frames:
+            return f"{max_frames} frames came"
+        ended_deadline = time.monotonic() + EOS_GRACE_S if stop_on_eos and builder.done() else np.inf
+    return "stopped"
 
 
 def save_recording(path: str | Path, recording: Recording) -> None:
@@ -507,7 +519,7 @@ class RecordingSource(FrameSource):
         again where its source started over); in paced order when ``speed`` > 0 (see the class)."""
         streams = self.recording.streams
         scales = self._clock_scales()
-        restarts = [frozenset(stream._restarts()) if stream.n_frames else frozenset() for stream in streams]
+        restarts = [frozenset(stream.restarts()) if stream.n_frames else frozenset() for stream in streams]
         offsets: dict[int, float] = {}  # per recorded stream, from its capture clock to the playback's
         last: dict[int, float] = {}  # per recorded stream, its last frame's paced time
         now: float | None = None

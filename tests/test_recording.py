@@ -224,6 +224,25 @@ def test_a_source_that_started_over_within_a_recorded_stream_is_paced_after_its_
     assert paced == sorted(paced) and paced[-1] - paced[0] == pytest.approx(2 * 89 / 30)
 
 
+def test_a_stream_that_starts_a_moment_after_the_others_ended_is_recorded_too(tmp_path: Path) -> None:
+    # Sources launched together start a moment apart: the first one's end stopped the recorder, and the
+    # second stream was lost.
+    path, result, bound = tmp_path / "late.npz", [], queue.Queue()
+    thread = threading.Thread(target=lambda: result.append(record("tcp://127.0.0.1:*", path, ready=bound.put)),
+                              daemon=True)
+    thread.start()
+    late = [dataclasses.replace(f, stream="cam/1") for f in _coco_with_conf(4)]
+    with FramePublisher(bound.get(timeout=10.0), linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay([*_coco_with_conf(6), EndOfStream("cam/0", 6)], speed=0)
+        time.sleep(0.4)
+        pub.replay([*late, EndOfStream("cam/1", 4)], speed=0)
+        thread.join(10.0)
+    (recording,) = result
+    assert [(s.stream, s.n_frames) for s in recording.streams] == [("cam/0", 6), ("cam/1", 4)]
+    assert recording.stopped_by == "every stream ended"
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
@@ -356,6 +375,25 @@ def test_a_recorded_stream_whose_rate_changed_becomes_a_clip_per_rate_each_at_it
     jittered = _recorded(seqs, [k / 30 for k in seqs])
     jittered.fps[1::2] = 36.0
     assert len(jittered.to_clips()) == 1
+
+
+def test_inspect_tells_a_rate_change_from_a_restart_and_many_restarts_from_one_source(tmp_path: Path) -> None:
+    from tabow.streamer.recording import Recording, save_recording
+    from tabow.tools.data_summary import describe_recording, recording_summary
+
+    changed = _recorded(list(range(40)), [k / 30 for k in range(10)] + [1 / 3 + k / 15 for k in range(30)])
+    changed.fps[10:] = 15.0
+    # Two cameras under one name, 200 seqs apart, their frames alternating.
+    shared = _recorded([k // 2 + 200 * (k % 2) for k in range(60)], [k / 60 for k in range(60)])
+    for name, stream in (("changed", changed), ("shared", shared)):
+        order = np.array([(0, k) for k in range(stream.n_frames)], np.int64)
+        save_recording(tmp_path / f"{name}.npz", Recording([stream], order))
+    (summary,) = recording_summary(tmp_path / "changed.npz")["streams"]
+    assert (summary["restarts"], summary["rate_changes"]) == (0, 1)
+    text = describe_recording(recording_summary(tmp_path / "changed.npz"))
+    assert "frame rate changed 1 time(s)" in text and "started over" not in text
+    text = describe_recording(recording_summary(tmp_path / "shared.npz"))
+    assert "two sources sending under one name?" in text
 
 
 def test_a_looped_recording_plays_byte_for_byte_then_carries_seq_and_time_on(tmp_path: Path) -> None:

@@ -145,6 +145,16 @@ def test_stream_protocol_leaves_out_empty_recordings_and_refuses_what_the_model_
     assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
                      *FAST_TRAIN]) == 0
     assert "1 recording(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
+    # An unlabelled clip (a recording's, converted) beside labelled ones is named as left out; alone, the
+    # refusal says why recordings have no labels.
+    (tmp_path / "unlabelled").mkdir()
+    save_clip(tmp_path / "unlabelled" / "session-cam0.npz", dataclasses.replace(stream, frame_labels=None, label=""))
+    save_clip(tmp_path / "streams" / "session-cam0.npz", dataclasses.replace(stream, frame_labels=None, label=""))
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
+                     *FAST_TRAIN]) == 0
+    assert "1 clip(s) without frame_labels left out" in caplog.text and "session-cam0.npz" in caplog.text
+    with pytest.raises(SystemExit, match="tabow record's recordings and tabow convert clips of them have none"):
+        cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "unlabelled")])
     (tmp_path / "blank").mkdir()
     save_clip(tmp_path / "blank" / "idle.npz", dataclasses.replace(stream, frame_labels=np.full(stream.n_frames, "")))
     with pytest.raises(SystemExit, match="--train .*nowhere is not a folder"):
@@ -179,6 +189,12 @@ def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_window
     assert row["frame_accuracy"] > 0.5
     trained = re.search(r"training on (\d+) clips and (\d+) boundary windows", capsys.readouterr().err)
     assert int(trained[1]) == 3 * 6 and int(trained[2]) > 0
+    # The boundary windows tabow train clips cuts from the same folder (every 1/30 s), not one every decision.
+    from tabow.streamer.datasets import load_clip_folder
+    from tabow.tools.cmu_eval import recording_training_set
+
+    _, extra = recording_training_set(load_clip_folder(tmp_path / "train"), tuple(row["trained"]["window_lengths_s"]))
+    assert int(trained[2]) == len(extra)
 
 def test_stream_protocol_refuses_training_clips_of_none_of_the_streams_actions_before_training(tmp_path):
     generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)

@@ -37,6 +37,13 @@ def _label_seconds(clip: Clip) -> dict[str, float]:
     return {str(name): float(count / clip.fps) for name, count in zip(names, counts)}
 
 
+# A stream whose source "started over" this often is more likely two sources sending under one name, whose
+# seqs and clocks alternate: the recording keeps their frames interleaved, as they came.
+MANY_RESTARTS = 10
+TWO_SOURCES = ("(two sources sending under one name? tabow serve tells two apart; tabow convert splits this "
+               "stream into a clip per run), ")
+
+
 def recording_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the recording at ``path``; raises ``FormatError`` as replay does."""
     streams = []
@@ -48,7 +55,8 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
         times = s.seconds()
         duration = sum(float(times[run].max() - times[run].min()) for run in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
-                        "restarts": max(0, len(runs) - 1), "duration_s": duration,
+                        "restarts": len(s.restarts()) if s.n_frames else 0,
+                        "rate_changes": len(s.rate_changes()) if s.n_frames else 0, "duration_s": duration,
                         "clock_units_per_s": s.clock_scale(),
                         "fps": float(np.median(s.fps)) if s.n_frames else None, "dropped": dropped,
                         "lost_tracking_frames": int(np.isnan(s.joints).all(axis=(1, 2)).sum()),
@@ -81,6 +89,8 @@ def describe_recording(info: dict[str, Any]) -> str:
         lines.append(f"  {s['stream']}: layout {s['layout']}, {s['frames']} frames{rate} ({s['duration_s']:.1f} s), "
                      f"{s['dropped']} dropped, lost tracking in {s['lost_tracking_frames']}, "
                      + (f"its source started over {s['restarts']} time(s), " if s["restarts"] else "")
+                     + (TWO_SOURCES if s["restarts"] >= MANY_RESTARTS else "")
+                     + (f"its frame rate changed {s['rate_changes']} time(s), " if s["rate_changes"] else "")
                      + (f"its clock t not in seconds ({s['clock_units_per_s']:.4g} a second), "
                         if s["clock_units_per_s"] != 1.0 else "")
                      + ("ended" if s["ended"] else "no end-of-stream"))

@@ -477,8 +477,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     if not recording.streams:
         print(f"tabow record: no frame came on {args.endpoint}; nothing written", file=sys.stderr)
         return 1
-    frames = sum(s.n_frames for s in recording.streams)
-    print(f"wrote {args.out}: {len(recording.streams)} streams, {frames} frames", file=sys.stderr)
+    frames, streams = sum(s.n_frames for s in recording.streams), len(recording.streams)
+    print(f"wrote {args.out}: {streams} stream{'s' * (streams != 1)}, {frames} frame{'s' * (frames != 1)} "
+          f"(stopped: {recording.stopped_by})", file=sys.stderr)
     return 0
 
 

@@ -312,9 +312,10 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
         say(f"replaying {len(streams)} streams")
         return "held-out-streams", *_served_frame_result(args, streams, config, say)
     train_config = stream_train_config(args, config)
-    # Recordings among the training clips train as CMU mocap6's takes do, boundary windows at every decision.
+    # Recordings among the training clips train as CMU mocap6's takes do, and as tabow train clips trains them
+    # (boundary windows every 1/30 s, whatever rate this evaluation decides at), so the model measured is that one.
     clips, extra = cmu_eval.recording_training_set(in_layout(load_clip_folder(args.train), None, "eval stream"),
-                                                   train_config.window_lengths_s, hop_s=1.0 / config.decision_rate_hz)
+                                                   train_config.window_lengths_s)
     where = f"trained on {args.train}"
     check_served_classes(where, sorted({c.label for c in clips} - {""}), stream_labels(streams), say)
     check_served_layouts(where, clips[0].layout, {s.layout for s in streams})
@@ -333,12 +334,20 @@ def _labelled_streams(found: Sequence[Clip], folder: str) -> list[Clip]:
     from tabow.models.frames import usable_frames
 
     labelled = [s for s in found if s.frame_labels is not None]
+    unlabelled = [s.source or "?" for s in found if s.frame_labels is None]
+    if unlabelled and labelled:
+        logger.warning("%d clip(s) without frame_labels left out (nothing to score them against): %s",
+                       len(unlabelled), some_of(unlabelled))
     streams = [s for s in labelled if usable_frames(s).sum() >= 2]
     if len(streams) < len(labelled):
         left = [s.source or "?" for s in labelled if usable_frames(s).sum() < 2]
         logger.warning("%d recording(s) of fewer than two usable frames left out: %s", len(left), some_of(left))
     if not streams:
-        raise SystemExit(f"tabow eval stream: no recording with frame_labels and two usable frames in {folder}")
+        # tabow record's recordings carry no labels (the wire protocol has none): the likeliest folder here.
+        hint = (f" ({len(unlabelled)} clip(s) without frame_labels: tabow record's recordings and tabow convert "
+                "clips of them have none, since frames on the wire carry no labels; tabow convert msrc12 or "
+                "cmu-mocap6 writes labelled ones)") if unlabelled else ""
+        raise SystemExit(f"tabow eval stream: no recording with frame_labels and two usable frames in {folder}{hint}")
     return streams
 
 
