@@ -336,6 +336,19 @@ class StreamRecognizer:
             raise ValueError(f"window_length_power must be finite and >= 0, got {window_length_power}")
         if top_k < 1:
             raise ValueError(f"top_k must be >= 1 (neighbours and class scores per result), got {top_k}")
+        # Each of these ran without complaint and decided wrongly (code_iter 0: every decision no action).
+        for name, value, ok, want in (
+                ("code_iter", code_iter, code_iter is None or code_iter >= 1, "None or >= 1 FISTA steps"),
+                ("neighbors_classes", neighbors_classes, neighbors_classes >= 1, ">= 1 class"),
+                ("max_lost_fraction", max_lost_fraction, 0 <= max_lost_fraction <= 1, "in [0, 1]"),
+                ("restart_gap", restart_gap, restart_gap >= 1, ">= 1 seq")):
+            if not ok:
+                raise ValueError(f"{name} must be {want}, got {value}")
+        unknown = sorted(set(action_delays or {}) - {str(c) for c in bundle.classifier.classes})
+        bad = {k: v for k, v in (action_delays or {}).items() if not (np.isfinite(v) and v >= 0)}
+        if unknown or bad:
+            raise ValueError(f"action_delays: {f'{unknown} are not classes of the model' if unknown else ''}"
+                             f"{'; ' if unknown and bad else ''}{f'{bad} are not seconds >= 0' if bad else ''}")
         self.bundle = bundle
         self.window_lengths_s = tuple(sorted(set(float(s) for s in lengths)))
         # Members keep their own bundles' windows unless lengths are given for all.

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import math
 import signal
 import threading
 import time
@@ -146,6 +147,15 @@ class RecognitionServer:
         freeze_gc: bool = False,
         **recognizer_options: Any,
     ) -> None:
+        # Each failed later with a socket error naming no parameter, or ran and dropped every frame, or spun.
+        for name, value, ok, want in (
+                ("health_interval_s", health_interval_s, math.isfinite(health_interval_s) and health_interval_s > 0,
+                 "finite seconds > 0"),
+                ("hwm", hwm, hwm >= 0, ">= 0 messages (0: no limit)"),
+                ("queue_size", queue_size, queue_size >= 1, ">= 1 frame"),
+                ("linger_ms", linger_ms, linger_ms >= 0, ">= 0 ms"), ("poll_ms", poll_ms, poll_ms >= 1, ">= 1 ms")):
+            if not ok:
+                raise ValueError(f"{name} must be {want}, got {value}")
         self.frames_endpoint = check_endpoint(frames_endpoint)
         self.results_endpoint = check_endpoint(results_endpoint)
         self.health_interval_s = float(health_interval_s)

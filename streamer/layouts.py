@@ -248,6 +248,9 @@ MAPPINGS[("hdm05", "coco-17")] = _into_coco(HDM05, "head", {
                        ("knee", "femur"), ("ankle", "tibia"))})
 for _source in ("msr-action3d", "kinect-v2"):
     MAPPINGS[(_source, "coco-17")] = MAPPINGS[(_source, "kinect-v1")][MAPPINGS[("kinect-v1", "coco-17")]]
+# Shared by every engine and reader of the process: an index array a caller changed would remap everyone's joints.
+for _index in MAPPINGS.values():
+    _index.setflags(write=False)
 
 
 def get_layout(name: str) -> Layout:
@@ -269,10 +272,16 @@ def mapping(source: str, target: str) -> np.ndarray:
 
 
 def reaches(source: str, target: str) -> bool:
-    """Whether positions in layout ``source`` can be re-expressed in ``target`` (:func:`convert`)."""
-    return source == target or (source, target) in MAPPINGS
+    """Whether positions in layout ``source`` can be re-expressed in ``target`` (:func:`convert`); never
+    for a name no layout has."""
+    return source in LAYOUTS and target in LAYOUTS and (source == target or (source, target) in MAPPINGS)
 
 
 def convert(positions: np.ndarray, source: str, target: str) -> np.ndarray:
-    """Positions ``(..., J_source, 3)`` re-expressed in the ``target`` layout ``(..., J_target, 3)``."""
+    """Positions ``(..., J_source, 3)`` re-expressed in the ``target`` layout ``(..., J_target, 3)``; raises
+    ValueError when ``positions`` are not ``source``'s joints in 3-D."""
+    positions = np.asarray(positions)
+    joints = get_layout(source).n_joints
+    if positions.ndim < 2 or positions.shape[-2:] != (joints, 3):
+        raise ValueError(f"positions have shape {positions.shape}; layout {source!r} takes (..., {joints}, 3)")
     return positions[..., mapping(source, target), :]

@@ -7,7 +7,7 @@ import pytest
 
 from tabow.streamer.datasets import load_hdm05
 from tabow.streamer.generated import MotionGenerator
-from tabow.streamer.layouts import convert, get_layout, mapping
+from tabow.streamer.layouts import convert, get_layout, mapping, reaches
 
 COCO = get_layout("coco-17").joints
 # A body-tracking layout's name for each COCO limb joint (HDM05: the bone that ends at the joint).
@@ -59,3 +59,19 @@ def test_hdm05_in_coco_17_has_a_persons_limb_lengths(hdm05_dir):
         assert 0.3 < length(f"{side}_knee", f"{side}_ankle") < 0.55
     assert 0.25 < length("left_shoulder", "right_shoulder") < 0.5
     assert 0.1 < length("left_hip", "right_hip") < 0.35
+
+
+def test_the_shared_mappings_cannot_be_changed_by_a_caller():
+    index = mapping("kinect-v2", "kinect-v1")
+    with pytest.raises(ValueError, match="read-only"):
+        index[0] = 24
+    assert mapping("kinect-v2", "kinect-v1")[0] == 0
+
+
+def test_convert_refuses_positions_that_are_not_the_source_layouts_joints():
+    with pytest.raises(ValueError, match=r"shape \(31, 3\); layout 'kinect-v2' takes \(\.\.\., 25, 3\)"):
+        convert(np.zeros((31, 3)), "kinect-v2", "kinect-v1")
+    with pytest.raises(ValueError, match="takes"):
+        convert(np.zeros((25, 2)), "kinect-v2", "kinect-v1")
+    assert convert(np.zeros((25, 3)).tolist(), "kinect-v2", "kinect-v1").shape == (20, 3)  # a list is taken
+    assert not reaches("bogus", "bogus") and reaches("kinect-v1", "kinect-v1")

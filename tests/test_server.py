@@ -311,6 +311,16 @@ def test_reloads_leave_no_frozen_garbage_behind(bundle, tmp_path):
     assert frozen[-1] - frozen[1] < 100, frozen
 
 
+@pytest.mark.parametrize("option, value, says", [("queue_size", 0, "queue_size must be >= 1 frame"),
+                                                 ("health_interval_s", 0.0, "health_interval_s must be finite"),
+                                                 ("poll_ms", -5, "poll_ms must be >= 1 ms"),
+                                                 ("hwm", -1, "hwm must be >= 0"), ("linger_ms", -5, "linger_ms")])
+def test_a_server_refuses_options_it_could_not_run_with_by_name(bundle, option, value, says):
+    # queue_size 0 dropped every frame, health_interval_s 0 spun a core on health messages.
+    with pytest.raises(ValueError, match=says):
+        RecognitionServer(bundle, ANY_PORT, ANY_PORT, **{option: value})
+
+
 def test_only_a_server_asked_to_freezes_the_processs_objects(bundle):
     gc.unfreeze()
     RecognitionServer(bundle, ANY_PORT, ANY_PORT)

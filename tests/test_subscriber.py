@@ -118,3 +118,9 @@ def test_the_protocol_documents_example_prints_the_starts_of_a_served_stream(cap
         consumer.join(30)
     lines = capsys.readouterr().out.splitlines()
     assert lines and all(re.fullmatch(r"cam/0 [\w-]+ [0-9.]+ \[.*\]", line) for line in lines)
+
+
+def test_one_topic_given_as_a_string_is_refused_not_split_into_characters():
+    # ResultSubscriber(endpoint, "result.a") subscribed to "r", "e", ...: every result of every stream.
+    with pytest.raises(TypeError, match=r"topics is the string 'result.a'; give a sequence of topics"):
+        ResultSubscriber("tcp://127.0.0.1:5999", "result.a")

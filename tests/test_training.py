@@ -301,3 +301,12 @@ def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
 def test_a_training_config_that_would_train_a_useless_model_is_refused(changes, says):
     with pytest.raises(ValueError, match=re.escape(says)):
         TrainConfig(**changes)
+
+
+@pytest.mark.parametrize("changes, says", [({"null_classes": "background"}, "null_classes is 'background'"),
+                                           ({"window_lengths_s": 1.0}, "window_lengths_s is 1.0"),
+                                           ({"serving": {"enter": 1}}, "give a ServingSettings")])
+def test_a_value_given_where_a_sequence_or_settings_belong_is_refused_by_name(changes, says):
+    # "background" was taken as ten one-letter class names; 1.0 failed deep in training.
+    with pytest.raises(TypeError, match=re.escape(says)):
+        TrainConfig(**changes)

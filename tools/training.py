@@ -98,6 +98,13 @@ class TrainConfig:
     n_jobs: int = 2
 
     def __post_init__(self) -> None:
+        # One name given where names are wanted would be taken a character at a time.
+        for name in ("null_classes", "window_lengths_s"):
+            if isinstance(getattr(self, name), (str, bytes, int, float)):
+                raise TypeError(f"TrainConfig: {name} is {getattr(self, name)!r}; give a sequence, e.g. "
+                                f"({getattr(self, name)!r},)")
+        if not isinstance(self.serving, ServingSettings):
+            raise TypeError(f"TrainConfig: serving is {self.serving!r}; give a ServingSettings")
         # A model trained on a negative window or no words is silently useless; say so before any work.
         problems = [f"{name} must be {want}, got {getattr(self, name)!r}" for name, ok, want in (
             ("n_words", self.n_words >= 1, ">= 1"), ("n_components", self.n_components >= 1, ">= 1"),
