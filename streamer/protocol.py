@@ -190,20 +190,25 @@ def _f32_bytes(array: np.ndarray, shape: tuple[int, ...], name: str) -> bytes:
 
 
 def encode_frame(msg: FrameMessage) -> bytes:
-    """Serialise a frame; topic ``frame.<stream>``."""
+    """Serialise a frame; topic ``frame.<stream>``.  Raises :class:`ProtocolError` for what :func:`decode`
+    refuses (a seq outside [0, 2**63), a time that is not finite seconds >= 0, a rate outside (0, MAX_FPS],
+    inf or absurd coordinates, confidences outside [0, 1]): a sender learns it here, not from a server's count."""
     check_stream_name(msg.stream)
     n_joints = _layout_joints(msg.layout)
+    joints = _f32_bytes(msg.joints, (n_joints, 3), "joints")
+    conf = None if msg.conf is None else _f32_bytes(msg.conf, (n_joints,), "conf")
+    _check_values(np.frombuffer(joints, _F32), None if conf is None else np.frombuffer(conf, _F32))
     payload: dict[str, Any] = {
         "v": VERSION,
         "stream": msg.stream,
-        "seq": int(msg.seq),
-        "t": float(msg.t),
+        "seq": _index(_whole(msg.seq, "'seq'"), "'seq'"),
+        "t": _finite_in("t", float(msg.t), low=0.0),
         "layout": msg.layout,
-        "joints": _f32_bytes(msg.joints, (n_joints, 3), "joints"),
-        "fps": float(msg.fps),
+        "joints": joints,
+        "fps": _rate(float(msg.fps)),
     }
-    if msg.conf is not None:
-        payload["conf"] = _f32_bytes(msg.conf, (n_joints,), "conf")
+    if conf is not None:
+        payload["conf"] = conf
     return _pack(FRAME_PREFIX + msg.stream, payload)
 
 
@@ -223,6 +228,7 @@ class FrameEncoder:
     def __init__(self, stream: str, layout: str, fps: float):
         check_stream_name(stream)
         self.n_joints = _layout_joints(layout)
+        _rate(float(fps))
         pack = msgpack.Packer(use_bin_type=True).pack
         self._head = ((FRAME_PREFIX + stream).encode("ascii") + b" " + b"\x87"  # a map of 7 entries
                       + pack("v") + pack(VERSION) + pack("stream") + pack(stream) + pack("seq"))
@@ -234,10 +240,13 @@ class FrameEncoder:
 
     def encode(self, seq: int, t: float, joints: bytes | memoryview) -> bytes:
         """One frame: ``joints`` the (J, 3) little-endian float32 positions as bytes (12 J of them)."""
+        if isinstance(joints, np.ndarray):  # its len() is its rows: the size error misled
+            raise ProtocolError("type", "joints is an array; give its bytes, array.astype('<f4').tobytes()")
         if len(joints) != 12 * self.n_joints:
-            raise ProtocolError("shape", f"joints are {len(joints)} bytes, expected {12 * self.n_joints}")
-        return b"".join((self._head, self._pack(int(seq)), self._t_key, self._pack(float(t)), self._joints_key,
-                         joints, self._tail))
+            raise ProtocolError("shape", f"joints are {len(joints)} bytes, expected {12 * self.n_joints} "
+                                         f"({self.n_joints} joints of 3 float32)")
+        return b"".join((self._head, self._pack(_index(_whole(seq, "'seq'"), "'seq'")), self._t_key,
+                         self._pack(_finite_in("t", float(t), low=0.0)), self._joints_key, joints, self._tail))
 
 
 def _bin_header(n_bytes: int) -> bytes:
@@ -248,7 +257,8 @@ def _bin_header(n_bytes: int) -> bytes:
 def encode_eos(msg: EndOfStream) -> bytes:
     """Serialise an end-of-stream marker; topic ``frame.<stream>``."""
     check_stream_name(msg.stream)
-    return _pack(FRAME_PREFIX + msg.stream, {"v": VERSION, "stream": msg.stream, "seq": int(msg.seq), "eos": True})
+    seq = _index(_whole(msg.seq, "'seq'"), "'seq'")
+    return _pack(FRAME_PREFIX + msg.stream, {"v": VERSION, "stream": msg.stream, "seq": seq, "eos": True})
 
 
 def encode_result(msg: ResultMessage) -> bytes:
@@ -383,12 +393,29 @@ def _get(payload: dict[str, Any], key: str, types: type | tuple[type, ...]) -> A
 
 
 def _number(payload: dict[str, Any], key: str, low: float = -math.inf, high: float = math.inf) -> float:
-    value = float(_get(payload, key, (int, float)))
+    return _finite_in(key, float(_get(payload, key, (int, float))), low, high)
+
+
+def _finite_in(key: str, value: float, low: float = -math.inf, high: float = math.inf) -> float:
     if not math.isfinite(value):
         raise ProtocolError("non-finite", f"{key!r} is {value}")
     if not low <= value <= high:
         raise ProtocolError("absurd-value", f"{key!r} = {value} outside [{low}, {high}]")
     return value
+
+
+def _rate(fps: float) -> float:
+    fps = _finite_in("fps", fps, high=MAX_FPS)
+    if fps <= 0:
+        raise ProtocolError("absurd-value", f"'fps' = {fps} must be positive")
+    return fps
+
+
+def _whole(value: Any, name: str) -> int:
+    """A seq given to an encoder as an integer of any kind (numpy's too), never truncated from a fraction."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise ProtocolError("type", f"{name} is {type(value).__name__}, not an integer")
+    return int(value)
 
 
 def _index(value: Any, name: str) -> int:
@@ -452,6 +479,16 @@ def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMess
     layout = _get(payload, "layout", str)
     n_joints = _layout_joints(layout)
     joints = _f32_array(payload, "joints", n_joints * 3).reshape(n_joints, 3)
+    conf = None if payload.get("conf") is None else _f32_array(payload, "conf", n_joints)
+    _check_values(joints, conf)
+    t = _number(payload, "t", low=0.0)
+    fps = _rate(_number(payload, "fps"))
+    return FrameMessage(stream, seq, t, layout, joints, fps, conf)
+
+
+def _check_values(joints: np.ndarray, conf: np.ndarray | None) -> None:
+    """A frame's coordinates (any shape) and confidences as the protocol allows them: NaN joints (lost) but
+    no inf or coordinate beyond MAX_COORD_M metres; confidences finite in [0, 1]."""
     # One reduction for the usual frame; NaN (a lost joint, allowed) also fails this test.
     if not float(np.abs(joints).max()) <= MAX_COORD_M:
         magnitude = np.abs(joints)
@@ -459,18 +496,11 @@ def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMess
             raise ProtocolError("non-finite", "'joints' contains inf")
         if (magnitude > MAX_COORD_M).any():
             raise ProtocolError("absurd-value", f"'joints' has a coordinate beyond {MAX_COORD_M} m")
-    conf = None
-    if payload.get("conf") is not None:
-        conf = _f32_array(payload, "conf", n_joints)
+    if conf is not None:
         if not np.isfinite(conf).all():
             raise ProtocolError("non-finite", "'conf' contains NaN or inf")
         if ((conf < 0) | (conf > 1)).any():
             raise ProtocolError("absurd-value", "'conf' outside [0, 1]")
-    t = _number(payload, "t", low=0.0)
-    fps = _number(payload, "fps", high=MAX_FPS)
-    if fps <= 0:
-        raise ProtocolError("absurd-value", f"'fps' = {fps} must be positive")
-    return FrameMessage(stream, seq, t, layout, joints, fps, conf)
 
 
 def _optional_str(payload: dict[str, Any], key: str) -> str | None:

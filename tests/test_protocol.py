@@ -212,12 +212,36 @@ def test_stream_names_are_checked() -> None:
     assert info.value.reason == "shape"
 
 
-@given(seq=st.integers(0, (1 << 63) - 1), t=st.floats(allow_nan=False), fps=st.floats(0.5, 1000.0),
+@given(seq=st.integers(0, (1 << 63) - 1), t=st.floats(0.0, 1e12), fps=st.floats(0.5, 1000.0),
        joints=st.lists(st.floats(-50, 50, width=32) | st.just(float("nan")), min_size=51, max_size=51))
 def test_frame_encoder_writes_the_bytes_encode_frame_writes(seq: int, t: float, fps: float, joints: list) -> None:
     positions = np.asarray(joints, dtype=np.float32).reshape(17, 3)
     expected = encode_frame(FrameMessage("cam/1", seq, t, "coco-17", positions, fps))
     assert FrameEncoder("cam/1", "coco-17", fps).encode(seq, t, positions.astype("<f4").tobytes()) == expected
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"t": float("nan")}, "non-finite"), ({"t": -1.0}, "absurd-value"), ({"fps": 0.0}, "absurd-value"),
+    ({"fps": 5000.0}, "absurd-value"), ({"seq": -1}, "absurd-value"), ({"seq": 1 << 63}, "absurd-value"),
+    ({"seq": 1.5}, "type"), ({"joints": np.full((17, 3), np.inf)}, "non-finite"),
+    ({"joints": np.full((17, 3), 500.0)}, "absurd-value"), ({"conf": np.full(17, 2.0)}, "absurd-value"),
+    ({"conf": np.full(17, np.nan)}, "non-finite")])
+def test_what_decode_refuses_in_a_frame_the_encoders_refuse_as_they_encode(change, reason) -> None:
+    # A sensor bridge sending these learnt of them only from the server's invalid count.
+    frame = dataclasses.replace(FrameMessage("cam", 0, 0.0, "coco-17", np.zeros((17, 3)), 30.0), **change)
+    with pytest.raises(ProtocolError) as info:
+        encode_frame(frame)
+    assert info.value.reason == reason
+    if set(change) <= {"t", "seq"}:
+        with pytest.raises(ProtocolError) as info:
+            FrameEncoder("cam", "coco-17", 30.0).encode(frame.seq, frame.t, bytes(12 * 17))
+        assert info.value.reason == reason
+    with pytest.raises(ProtocolError, match="'seq' = -1"):
+        encode(EndOfStream("cam", -1))
+    with pytest.raises(ProtocolError, match="'fps' = 0.0 must be positive"):
+        FrameEncoder("cam", "coco-17", 0.0)
+    with pytest.raises(ProtocolError, match="joints is an array; give its bytes"):
+        FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, np.zeros((17, 3), np.float32))
 
 
 def test_frame_encoder_checks_stream_layout_and_size_up_front() -> None:
