@@ -674,7 +674,9 @@ class StreamRecognizer:
         """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""
         if layout not in self._maps:
             try:
-                index = np.ascontiguousarray(mapping(layout, self._layout), dtype=np.int64)
+                # A copy: the shared mapping is read-only, and numba compiles a second frame kernel, at the
+                # stream's first frame (a second's stall), for a read-only index.
+                index = np.array(mapping(layout, self._layout), dtype=np.int64)
                 self._maps[layout] = (index, get_layout(layout).n_joints)
             except KeyError:
                 # A camera's keypoints map onto no body-tracking layout, but every dataset maps into them.
@@ -830,8 +832,9 @@ class Engine:
         A stream without frames for this long is dropped (its open segment ends).
     **options
         Passed to every :class:`StreamRecognizer` (``members``: further models of an ensemble).  The
-        bundle's own serving settings are not read here: ``Engine(*served(bundle))`` style, with
-        :func:`tabow.models.serving.served`, serves it as ``tabow serve`` does.
+        bundle's own serving settings are not read here: ``bundle, options = served(bundle)``, then
+        ``Engine(bundle, **options)``, with :func:`tabow.models.serving.served`, serves it as ``tabow serve``
+        does.
     """
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:

@@ -255,9 +255,10 @@ class RecognitionServer:
             self._errors.append(exc)
             raise
         finally:
+            # The signal handlers go first: a second Ctrl-C inside Event.clear would set it on its own lock.
+            restore()
             self._bound.clear()
             self._stop.clear()
-            restore()
 
     def _loop(self, frames: zmq.Socket, results: zmq.Socket) -> None:
         poller = zmq.Poller()
@@ -360,6 +361,7 @@ class RecognitionServer:
         if not self.wait_bound(timeout_s):
             self.stop()
             thread.join(timeout_s)
+            self._stop.clear()  # a run that failed has ended: this stop must not end the next one at once
             raise RuntimeError(f"server did not start: {self._errors[0] if self._errors else 'timeout'}")
         try:
             yield self

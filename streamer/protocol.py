@@ -240,7 +240,7 @@ class FrameEncoder:
 
     def encode(self, seq: int, t: float, joints: bytes | memoryview) -> bytes:
         """One frame: ``joints`` the (J, 3) little-endian float32 positions as bytes (12 J of them)."""
-        if isinstance(joints, np.ndarray):  # its len() is its rows: the size error misled
+        if isinstance(joints, np.ndarray) and joints.dtype != np.uint8:  # its len() is its rows: the size error misled
             raise ProtocolError("type", "joints is an array; give its bytes, array.astype('<f4').tobytes()")
         if len(joints) != 12 * self.n_joints:
             raise ProtocolError("shape", f"joints are {len(joints)} bytes, expected {12 * self.n_joints} "
@@ -412,9 +412,12 @@ def _rate(fps: float) -> float:
 
 
 def _whole(value: Any, name: str) -> int:
-    """A seq given to an encoder as an integer of any kind (numpy's too), never truncated from a fraction."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise ProtocolError("type", f"{name} is {type(value).__name__}, not an integer")
+    """A seq given to an encoder as a whole number of any kind (numpy's, a float 5.0), never truncated from a
+    fraction."""
+    whole = isinstance(value, (int, np.integer)) or (isinstance(value, (float, np.floating)) and
+                                                     math.isfinite(value) and float(value).is_integer())
+    if isinstance(value, bool) or not whole:
+        raise ProtocolError("type", f"{name} is {value!r}, not a whole number")
     return int(value)
 
 

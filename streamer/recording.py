@@ -357,7 +357,7 @@ def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float |
         if max_frames is not None and builder.n_frames >= max_frames:
             return f"{max_frames} frames came"
         ended_deadline = time.monotonic() + EOS_GRACE_S if stop_on_eos and builder.done() else np.inf
-    return "stopped"
+    return "asked to stop"
 
 
 def save_recording(path: str | Path, recording: Recording) -> None:
@@ -484,11 +484,12 @@ class RecordingSource(FrameSource):
     """Re-publishes a recording's messages, each recorded stream's in its arrival order, paced by capture time.
 
     Each recorded stream keeps its own clock's intervals and begins where the playback stands when its
-    first frame comes in the arrival order, and so does each run of a source that started over within it:
-    streams from sources whose clocks disagree (two cameras, a source started again under the same name)
-    play at their own rates, neither bursting nor stalling.  Paced (``speed`` > 0), the streams' messages go
-    out in the order of their paced times, so a stream captured faster than real time (sent with ``tabow
-    replay --speed 0``) holds none of the others up; unpaced, in the recording's arrival order.
+    first frame comes in the arrival order, and so does each run of a source that started over within it
+    with its clock set back: streams from sources whose clocks disagree (two cameras, a source started again
+    under the same name) play at their own rates, neither bursting nor stalling.  Paced (``speed`` > 0), the
+    streams' messages go out in the order of their paced times, so a stream captured faster than real time
+    (sent with ``tabow replay --speed 0``) holds none of those playing beside it up (one that starts after
+    it starts where the playback then stands); unpaced, in the recording's arrival order.
 
     Parameters
     ----------
@@ -518,7 +519,8 @@ class RecordingSource(FrameSource):
         time in seconds moved by its recorded stream's offset, set when that stream's first frame comes (and
         again where its source started over); in paced order when ``speed`` > 0 (see the class)."""
         streams = self.recording.streams
-        scales = self._clock_scales()
+        scales = self._scales
+        self._warn_of_clocks()
         restarts = [frozenset(stream.restarts()) if stream.n_frames else frozenset() for stream in streams]
         offsets: dict[int, float] = {}  # per recorded stream, from its capture clock to the playback's
         last: dict[int, float] = {}  # per recorded stream, its last frame's paced time
@@ -531,8 +533,10 @@ class RecordingSource(FrameSource):
                 if i == stream.n_frames:  # its end of stream follows its last frame
                     paced[k] = last.get(s, now or 0.0)
                     continue
-                t = float(stream.t[i]) / scales[s] + lap * self._lap_seconds
-                if i == 0 or i in restarts[s]:
+                t = float(stream.t[i]) / scales[s]
+                # A restart whose clock went back is paced from where the playback stands; a pause (the
+                # clock carried on) keeps its gap, as the server saw it live.
+                if i == 0 or (i in restarts[s] and t + offsets[s] < last[s]):
                     offsets[s] = (t if now is None else now) - t
                 paced[k] = last[s] = t + offsets[s]
                 frame[k] = True
@@ -542,14 +546,17 @@ class RecordingSource(FrameSource):
                 s, i = int(rows[k, 0]), int(rows[k, 1])
                 yield (float(paced[k]) if frame[k] else None), encode(self._message(lap, s, i))
 
-    def _clock_scales(self) -> list[float]:
-        scales = [s.clock_scale() for s in self.recording.streams]
-        for s, scale in zip(self.recording.streams, scales):
+    @functools.cached_property
+    def _scales(self) -> list[float]:
+        """Each recorded stream's clock units per second (worked out once: a median over all its frames)."""
+        return [s.clock_scale() for s in self.recording.streams]
+
+    def _warn_of_clocks(self) -> None:
+        for s, scale in zip(self.recording.streams, self._scales):
             if scale != 1.0:
                 log.warning("%s: stream %s's clock t runs %.3g times faster than its seq at its frame rate (not "
                             "in seconds: milliseconds?); it is paced as %.3g units a second", self.path,
                             s.stream, scale, scale)
-        return scales
 
     def _laps(self) -> Iterator[tuple[int, np.ndarray]]:
         """Each lap's (recorded stream, frame) rows in arrival order: the recording's, or, looping, the same
@@ -588,7 +595,7 @@ class RecordingSource(FrameSource):
         msg = self.recording.message(s, i)
         if lap == 0:
             return msg
-        scale = self.recording.streams[s].clock_scale()
+        scale = self._scales[s]
         return replace(msg, seq=msg.seq + lap * self._seq_spans[msg.stream], t=msg.t + lap * self._lap_seconds * scale)
 
 

@@ -55,7 +55,7 @@ class Delivery:
 def sub_socket(context: zmq.Context | None, topics: Sequence[str], rcvhwm: int) -> zmq.Socket:
     """A SUB socket of ``context`` (None: the process-wide one) subscribed to ``topics``, with no linger and a
     receive high-water mark of ``rcvhwm`` messages."""
-    if isinstance(topics, (str, bytes)):  # one topic, not one per character (every message is a prefix of "")
+    if isinstance(topics, (str, bytes)):  # taken a character at a time, "r" alone matches every result
         raise TypeError(f"topics is the string {topics!r}; give a sequence of topics, e.g. ({topics!r},)")
     sock = (context or zmq.Context.instance()).socket(zmq.SUB)
     sock.setsockopt(zmq.LINGER, 0)

@@ -223,7 +223,7 @@ def test_frame_encoder_writes_the_bytes_encode_frame_writes(seq: int, t: float, 
 @pytest.mark.parametrize("change, reason", [
     ({"t": float("nan")}, "non-finite"), ({"t": -1.0}, "absurd-value"), ({"fps": 0.0}, "absurd-value"),
     ({"fps": 5000.0}, "absurd-value"), ({"seq": -1}, "absurd-value"), ({"seq": 1 << 63}, "absurd-value"),
-    ({"seq": 1.5}, "type"), ({"joints": np.full((17, 3), np.inf)}, "non-finite"),
+    ({"seq": 1.5}, "type"), ({"seq": float("nan")}, "type"), ({"joints": np.full((17, 3), np.inf)}, "non-finite"),
     ({"joints": np.full((17, 3), 500.0)}, "absurd-value"), ({"conf": np.full(17, 2.0)}, "absurd-value"),
     ({"conf": np.full(17, np.nan)}, "non-finite")])
 def test_what_decode_refuses_in_a_frame_the_encoders_refuse_as_they_encode(change, reason) -> None:
@@ -240,6 +240,7 @@ def test_what_decode_refuses_in_a_frame_the_encoders_refuse_as_they_encode(chang
         encode(EndOfStream("cam", -1))
     with pytest.raises(ProtocolError, match="'fps' = 0.0 must be positive"):
         FrameEncoder("cam", "coco-17", 0.0)
+    assert decode(encode_frame(FrameMessage("cam", np.float64(5.0), 0.0, "coco-17", np.zeros((17, 3)), 30.0))).seq == 5
     with pytest.raises(ProtocolError, match="joints is an array; give its bytes"):
         FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, np.zeros((17, 3), np.float32))
 

@@ -260,8 +260,12 @@ def test_a_restarted_source_starts_afresh(bundle, stream):
 
 def test_mappable_layouts_are_converted_and_others_rejected(bundle, stream, caplog):
     as_kinect = run(StreamRecognizer(bundle), frames(stream)[:150])
-    as_msr = run(StreamRecognizer(bundle), frames(stream, layout="msr-action3d")[:150])
+    msr = StreamRecognizer(bundle)
+    as_msr = run(msr, frames(stream, layout="msr-action3d")[:150])
     assert summary(as_msr) == summary(as_kinect)
+    # Its own copy of the shared, read-only mapping: numba compiled a second frame kernel for a read-only
+    # index, a second's stall at such a stream's first frame.
+    assert msr._maps["msr-action3d"][0].flags.writeable
     coco = StreamRecognizer(bundle)
     coco.process(FrameMessage("c", 0, 0.0, "coco-17", np.ones((17, 3), np.float32), FPS))
     wrong_shape = FrameMessage("c", 1, 0.0, "kinect-v1", np.ones((25, 3), np.float32), FPS)

@@ -380,6 +380,17 @@ def test_a_taken_port_is_reported_not_hung(bundle, context):
         with srv.serve_in_thread(timeout_s=5.0):
             pass
     taken.close()
+    # Once the port is free the same server starts, the failed start's stop not ending the new run at once.
+    thread = threading.Thread(target=srv.run)
+    thread.start()
+    try:
+        time.sleep(0.2)  # the failed start's error counts for wait_bound until the new run has begun
+        assert srv.wait_bound(5.0)
+        time.sleep(0.1)
+        assert thread.is_alive()
+    finally:
+        srv.stop()
+        thread.join(5.0)
 
 
 def test_a_burst_is_recognised_deciding_streams_first_each_in_its_order(bundle):

@@ -196,6 +196,7 @@ def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_window
     _, extra = recording_training_set(load_clip_folder(tmp_path / "train"), tuple(row["trained"]["window_lengths_s"]))
     assert int(trained[2]) == len(extra)
 
+
 def test_stream_protocol_refuses_training_clips_of_none_of_the_streams_actions_before_training(tmp_path):
     generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
     (tmp_path / "train").mkdir()

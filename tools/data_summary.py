@@ -40,8 +40,8 @@ def _label_seconds(clip: Clip) -> dict[str, float]:
 # A stream whose source "started over" this often is more likely two sources sending under one name, whose
 # seqs and clocks alternate: the recording keeps their frames interleaved, as they came.
 MANY_RESTARTS = 10
-TWO_SOURCES = ("(two sources sending under one name? tabow serve tells two apart; tabow convert splits this "
-               "stream into a clip per run), ")
+TWO_SOURCES = ("(two sources sending under one name? tabow serve follows one and counts the other's frames as "
+               "shared_name_frames; tabow convert splits this stream into a clip per run), ")
 
 
 def recording_summary(path: str | Path) -> dict[str, Any]:
