@@ -232,8 +232,8 @@ class RecognitionServer:
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
         restore = on_stop_signals(self.stop)
-        # A stop asked for before this run began is kept (the flag is cleared as a run ends), and so are
-        # serve_in_thread's cleared events: clearing them here raced a stop() or wait_bound() on another thread.
+        # A stop asked for before this run began is kept (the flag is cleared as a run ends): clearing it here
+        # raced a stop() from the thread that started this one.  The last run's failures are not this one's.
         self._errors.clear()
         try:
             self._warn_if_exposed()
@@ -353,7 +353,8 @@ class RecognitionServer:
     @contextmanager
     def serve_in_thread(self, timeout_s: float = 10.0) -> Iterator[RecognitionServer]:
         """Run the server in a background thread while the block runs; sockets are bound on entry."""
-        # Before the thread starts: a stale stop or error of an earlier run must not end or fail this one.
+        # The block starts a run of its own: a stop or error left from before it must not end or fail it (run()
+        # called as a thread's target keeps a stop asked for before it began, as that races the thread's start).
         self._stop.clear()
         self._errors.clear()
         thread = threading.Thread(target=self._run_quietly, name="tabow-server", daemon=True)
@@ -361,7 +362,8 @@ class RecognitionServer:
         if not self.wait_bound(timeout_s):
             self.stop()
             thread.join(timeout_s)
-            self._stop.clear()  # a run that failed has ended: this stop must not end the next one at once
+            if not thread.is_alive():  # it ended; a thread still starting keeps the stop and ends when it binds
+                self._stop.clear()
             raise RuntimeError(f"server did not start: {self._errors[0] if self._errors else 'timeout'}")
         try:
             yield self

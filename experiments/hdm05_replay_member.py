@@ -20,10 +20,10 @@ import numpy as np
 from tabow.streamer.datasets import load_hdm05
 from tabow.tools import stream_eval
 from tabow.tools.cli import dataset_dir
-from tabow.tools.protocols import HDM05_TRAIN_ACTORS
+from tabow.tools.protocols import HDM05_MEMBER_FEATURES, HDM05_TRAIN_ACTORS
 from tabow.tools.training import TrainConfig, train_bundle
 
-FEATURES = {"default": {}, "body": {"body_components": 8, "velocity_span_s": 0.2}, "velocity": {"velocity_span_s": 0.2}}
+FEATURES = {"default": {}, "body": HDM05_MEMBER_FEATURES, "velocity": {"velocity_span_s": 0.2}}
 SERVED = {"default": ("default", ()), "body": ("body", ()), "velocity": ("velocity", ()),
           "default+body": ("default", ("body",)), "default+velocity": ("default", ("velocity",))}
 POWERS = (0.0, 2.0)
@@ -42,15 +42,18 @@ def main() -> None:
         train = load_hdm05(root, actors=tuple(a for a in HDM05_TRAIN_ACTORS if a != held), cache=True)
         clips = load_hdm05(root, actors=(held,), cache=True)
         bundles = {name: train_bundle(train, TrainConfig(**features)) for name, features in FEATURES.items()}
+        counts = set()
         for (name, power) in hits:
             model, members = SERVED[name]
             row = stream_eval.clip_replay_row(bundles[model], clips, stream_eval.StreamEvalConfig(),
                                               window_length_power=power, members=[bundles[m] for m in members])
+            counts.add(row["decisions"])
             hits[name, power] += row["decision_accuracy_pooled"] * row["decisions"]
             shares[name, power].append(row["decision_accuracy"])
             print(f"-> {held}, {name}, power {power:g}: per clip {row['decision_accuracy']:.4f}, pooled "
                   f"{row['decision_accuracy_pooled']:.4f}", flush=True)
-        total += row["decisions"]
+        (judged,) = counts  # every variant judges the same decisions: which ones depends on the clips alone
+        total += judged
     for name, power in hits:
         print(f"{name:17s} power {power:g}: pooled over the three folds {hits[name, power] / total:.4f}, mean of the "
               f"folds' per-clip means {np.mean(shares[name, power]):.4f} ({total} decisions)")

@@ -40,14 +40,17 @@ def main() -> None:
         others = tuple(a for a in HDM05_TRAIN_ACTORS if a != held)
         bundle = train_bundle(load_hdm05(root, actors=others, cache=True), TrainConfig())
         clips = load_hdm05(root, actors=(held,), cache=True)
+        counts = set()
         for power in args.powers:
             row = stream_eval.clip_replay_row(bundle, clips, stream_eval.StreamEvalConfig(),
                                               window_length_power=power)
+            counts.add(row["decisions"])
             hits[power] += row["decision_accuracy_pooled"] * row["decisions"]
             shares[power].append(row["decision_accuracy"])
             print(f"{'+'.join(others)} -> {held}, power {power:g}: per clip {row['decision_accuracy']:.4f}, "
                   f"pooled {row['decision_accuracy_pooled']:.4f} ({row['decisions']} decisions)", flush=True)
-        total += row["decisions"]
+        (judged,) = counts  # every power judges the same decisions: which ones depends on the clips alone
+        total += judged
     for power in args.powers:
         print(f"power {power:g}: pooled over the three folds {hits[power] / total:.4f}, mean of the folds' "
               f"per-clip means {np.mean(shares[power]):.4f} ({total} decisions)")

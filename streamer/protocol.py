@@ -201,7 +201,7 @@ def encode_frame(msg: FrameMessage) -> bytes:
     payload: dict[str, Any] = {
         "v": VERSION,
         "stream": msg.stream,
-        "seq": _index(_whole(msg.seq, "'seq'"), "'seq'"),
+        "seq": _seq_value(msg.seq),
         "t": _finite_in("t", float(msg.t), low=0.0),
         "layout": msg.layout,
         "joints": joints,
@@ -217,7 +217,9 @@ class FrameEncoder:
 
     Replay sends hundreds of thousands of frames whose stream, layout and frame
     rate never change: those are checked and packed once, and each frame packs
-    only its seq, time and joint bytes.
+    only its seq, time and joint bytes.  Its seq and time are checked as
+    :func:`encode_frame` checks them; the joint values are the caller's to check
+    (a clip's are when it is read).
 
     Parameters
     ----------
@@ -240,12 +242,12 @@ class FrameEncoder:
 
     def encode(self, seq: int, t: float, joints: bytes | memoryview) -> bytes:
         """One frame: ``joints`` the (J, 3) little-endian float32 positions as bytes (12 J of them)."""
-        if isinstance(joints, np.ndarray) and joints.dtype != np.uint8:  # its len() is its rows: the size error misled
-            raise ProtocolError("type", "joints is an array; give its bytes, array.astype('<f4').tobytes()")
-        if len(joints) != 12 * self.n_joints:
-            raise ProtocolError("shape", f"joints are {len(joints)} bytes, expected {12 * self.n_joints} "
-                                         f"({self.n_joints} joints of 3 float32)")
-        return b"".join((self._head, self._pack(_index(_whole(seq, "'seq'"), "'seq'")), self._t_key,
+        # In bytes, whatever holds them (an array's len() is its rows); their values are the caller's to check.
+        n_bytes = memoryview(joints).nbytes
+        if n_bytes != 12 * self.n_joints:
+            raise ProtocolError("shape", f"joints are {n_bytes} bytes, expected {12 * self.n_joints} "
+                                         f"({self.n_joints} joints of 3 little-endian float32)")
+        return b"".join((self._head, self._pack(_seq_value(seq)), self._t_key,
                          self._pack(_finite_in("t", float(t), low=0.0)), self._joints_key, joints, self._tail))
 
 
@@ -257,7 +259,7 @@ def _bin_header(n_bytes: int) -> bytes:
 def encode_eos(msg: EndOfStream) -> bytes:
     """Serialise an end-of-stream marker; topic ``frame.<stream>``."""
     check_stream_name(msg.stream)
-    seq = _index(_whole(msg.seq, "'seq'"), "'seq'")
+    seq = _seq_value(msg.seq)
     return _pack(FRAME_PREFIX + msg.stream, {"v": VERSION, "stream": msg.stream, "seq": seq, "eos": True})
 
 
@@ -411,14 +413,14 @@ def _rate(fps: float) -> float:
     return fps
 
 
-def _whole(value: Any, name: str) -> int:
+def _seq_value(value: Any) -> int:
     """A seq given to an encoder as a whole number of any kind (numpy's, a float 5.0), never truncated from a
-    fraction."""
+    fraction, and in the protocol's range."""
     whole = isinstance(value, (int, np.integer)) or (isinstance(value, (float, np.floating)) and
                                                      math.isfinite(value) and float(value).is_integer())
     if isinstance(value, bool) or not whole:
-        raise ProtocolError("type", f"{name} is {value!r}, not a whole number")
-    return int(value)
+        raise ProtocolError("type", f"'seq' is {value!r}, not a whole number")
+    return _index(int(value), "'seq'")
 
 
 def _index(value: Any, name: str) -> int:

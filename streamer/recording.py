@@ -517,34 +517,42 @@ class RecordingSource(FrameSource):
     def encoded(self) -> Iterator[tuple[float | None, bytes]]:
         """As :meth:`FrameSource.encoded`, the time each frame is paced by on one playback clock: its capture
         time in seconds moved by its recorded stream's offset, set when that stream's first frame comes (and
-        again where its source started over); in paced order when ``speed`` > 0 (see the class)."""
-        streams = self.recording.streams
-        scales = self._scales
+        again where its source started over); in paced order when ``speed`` > 0 (see the class).  A lap after
+        the first is paced as the first, one frame interval after the lap before ends."""
         self._warn_of_clocks()
+        paced = frame = order = None
+        for lap, rows in self._laps():
+            if paced is None:  # the first lap's pacing serves them all
+                paced, frame = self._pacing(rows)
+                order = range(len(rows)) if self.speed == 0 else _paced_order(rows[:, 0], paced)
+                shift = float(np.ptp(paced[frame])) + self._frame_interval if frame.any() else 0.0
+            for k in order:
+                s, i = int(rows[k, 0]), int(rows[k, 1])
+                yield (float(paced[k]) + lap * shift if frame[k] else None), encode(self._message(lap, s, i))
+
+    def _pacing(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each row's paced time, shape (M,), and whether it is a frame (an end of stream is paced with its
+        stream's last frame).  A stream's offset is set at its first frame and again where its source
+        started over: a pause over 10 s, told as a restart, so replays without its gap (the server ends the
+        segment at the jump instead of on idle), since a clock set to a new origin ahead would stall the
+        replay for the whole jump and a recording keeps no arrival times to tell the two apart."""
+        streams = self.recording.streams
         restarts = [frozenset(stream.restarts()) if stream.n_frames else frozenset() for stream in streams]
         offsets: dict[int, float] = {}  # per recorded stream, from its capture clock to the playback's
         last: dict[int, float] = {}  # per recorded stream, its last frame's paced time
         now: float | None = None
-        for lap, rows in self._laps():
-            paced = np.empty(len(rows))
-            frame = np.zeros(len(rows), bool)
-            for k, (s, i) in enumerate(rows.tolist()):
-                stream = streams[s]
-                if i == stream.n_frames:  # its end of stream follows its last frame
-                    paced[k] = last.get(s, now or 0.0)
-                    continue
-                t = float(stream.t[i]) / scales[s]
-                # A restart whose clock went back is paced from where the playback stands; a pause (the
-                # clock carried on) keeps its gap, as the server saw it live.
-                if i == 0 or (i in restarts[s] and t + offsets[s] < last[s]):
-                    offsets[s] = (t if now is None else now) - t
-                paced[k] = last[s] = t + offsets[s]
-                frame[k] = True
-                now = paced[k] if now is None else max(now, paced[k])
-            order = range(len(rows)) if self.speed == 0 else _paced_order(rows[:, 0], paced)
-            for k in order:
-                s, i = int(rows[k, 0]), int(rows[k, 1])
-                yield (float(paced[k]) if frame[k] else None), encode(self._message(lap, s, i))
+        paced, frame = np.empty(len(rows)), np.zeros(len(rows), bool)
+        for k, (s, i) in enumerate(rows.tolist()):
+            if i == streams[s].n_frames:
+                paced[k] = last.get(s, now or 0.0)
+                continue
+            t = float(streams[s].t[i]) / self._scales[s]
+            if i == 0 or i in restarts[s]:
+                offsets[s] = (t if now is None else now) - t
+            paced[k] = last[s] = t + offsets[s]
+            frame[k] = True
+            now = paced[k] if now is None else max(now, paced[k])
+        return paced, frame
 
     @functools.cached_property
     def _scales(self) -> list[float]:
@@ -572,13 +580,18 @@ class RecordingSource(FrameSource):
             yield lap, frames
 
     @functools.cached_property
+    def _frame_interval(self) -> float:
+        """Seconds between frames at the recording's median frame rate (0 without frames)."""
+        streams = [s for s in self.recording.streams if s.n_frames]
+        return 1.0 / float(np.median(np.concatenate([s.fps for s in streams]))) if streams else 0.0
+
+    @functools.cached_property
     def _lap_seconds(self) -> float:
         """Seconds a lap moves every frame's time by: the recording's span and one frame interval."""
         streams = [s for s in self.recording.streams if s.n_frames]
         if not streams:
             return 0.0
-        interval = 1.0 / float(np.median(np.concatenate([s.fps for s in streams])))
-        return max(s.seconds()[-1] for s in streams) - min(s.seconds()[0] for s in streams) + interval
+        return max(s.seconds()[-1] for s in streams) - min(s.seconds()[0] for s in streams) + self._frame_interval
 
     @functools.cached_property
     def _seq_spans(self) -> dict[str, int]:

@@ -241,8 +241,12 @@ def test_what_decode_refuses_in_a_frame_the_encoders_refuse_as_they_encode(chang
     with pytest.raises(ProtocolError, match="'fps' = 0.0 must be positive"):
         FrameEncoder("cam", "coco-17", 0.0)
     assert decode(encode_frame(FrameMessage("cam", np.float64(5.0), 0.0, "coco-17", np.zeros((17, 3)), 30.0))).seq == 5
-    with pytest.raises(ProtocolError, match="joints is an array; give its bytes"):
-        FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, np.zeros((17, 3), np.float32))
+    # Joints in anything holding their bytes; an array of the wrong type says how many bytes it has.
+    joints = np.zeros((17, 3), "<f4")
+    assert FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, joints) == \
+        FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, joints.tobytes())
+    with pytest.raises(ProtocolError, match="joints are 408 bytes, expected 204"):
+        FrameEncoder("cam", "coco-17", 30.0).encode(0, 0.0, np.zeros((17, 3)))
 
 
 def test_frame_encoder_checks_stream_layout_and_size_up_front() -> None:

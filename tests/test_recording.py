@@ -222,12 +222,10 @@ def test_a_source_that_started_over_within_a_recorded_stream_is_paced_after_its_
     save_recording(tmp_path / "again.npz", Recording([stream], np.array([(0, k) for k in range(180)], np.int64)))
     paced = [t for t, _ in RecordingSource(tmp_path / "again.npz").encoded()]
     assert paced == sorted(paced) and paced[-1] - paced[0] == pytest.approx(2 * 89 / 30)
-    # A pause over 10 s (the clock carried on) is told as a restart too, but keeps its gap, as live.
-    paused = _recorded(run + [k + 90 for k in run], [k / 30 for k in run] + [30 + k / 30 for k in run])
-    assert paused.restarts() == [90]
-    save_recording(tmp_path / "paused.npz", Recording([paused], np.array([(0, k) for k in range(180)], np.int64)))
-    paced = [t for t, _ in RecordingSource(tmp_path / "paused.npz").encoded()]
-    assert paced[90] - paced[89] == pytest.approx(30 - 89 / 30)
+    # Looped, each lap is paced as the first, a frame interval after the lap before.
+    looped = [t for t, _ in itertools.islice(RecordingSource(tmp_path / "again.npz", loop=True).encoded(), 360)]
+    assert looped == sorted(looped) and looped[180] - looped[179] == pytest.approx(1 / 30)
+    assert looped[180:] == pytest.approx([t + 2 * 89 / 30 + 1 / 30 for t in looped[:180]])
 
 
 def test_a_stream_that_starts_a_moment_after_the_others_ended_is_recorded_too(tmp_path: Path) -> None:

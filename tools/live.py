@@ -73,15 +73,13 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     Each engine option is the command line's, else the model's serving settings, else the engine's default.
     """
     from tabow.engine.live_model import LiveModel
-    from tabow.models.serving import served
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     model = LiveModel.load(args.model)
     settings = serving_from_args(args).over(model.serving)
     if (note := settings.uncalibrated_note(model.null_threshold)) is not None:
         print(f"tabow serve: {args.model}: {note}", file=sys.stderr)
-    served_model, options = served(model, serving_from_args(args))
-    bundle = with_still_threshold(served_model, args.still_threshold)
+    bundle = with_still_threshold(settings.apply(model), args.still_threshold)
     half_life_s, weight = args.context or (None, 0.0)
     members = [LiveModel.load(path) for path in args.member or ()]
     for path, member in zip(args.member or (), members):
@@ -89,7 +87,7 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
             print(f"tabow serve: {path}: its serving settings ({member.serving.describe()}) are not {args.model}'s "
                   f"({model.serving.describe()}); an ensemble is served with the main model's", file=sys.stderr)
     return bundle, dict(top_k=args.top_k, min_joint_confidence=args.min_joint_confidence, members=members,
-                        context_half_life_s=half_life_s, context_weight=weight, **options)
+                        context_half_life_s=half_life_s, context_weight=weight, **settings.engine_options())
 
 
 def make_server(args: argparse.Namespace) -> RecognitionServer:

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from tabow.models.serving import ServingSettings
+from tabow.models.serving import ServingSettings, served
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import reaches
 
@@ -412,10 +412,10 @@ def hdm05_replay_models(train: Sequence[Clip], config: TrainConfig,
     from .protocols import HDM05_MEMBER_FEATURES
 
     say = progress or (lambda message: None)
-    bundle = train_bundle(train, config, progress=progress)
+    bundle, options = served(train_bundle(train, config, progress=progress))
     say(f"ensemble member: {', '.join(f'{key} {value:g}' for key, value in HDM05_MEMBER_FEATURES.items())}")
     member = train_bundle(train, replace(config, **HDM05_MEMBER_FEATURES), progress=progress)
-    return bundle, {**bundle.serving.engine_options(), "members": [member]}
+    return bundle, {**options, "members": [member]}
 
 
 PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
