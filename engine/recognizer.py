@@ -453,6 +453,14 @@ class StreamRecognizer:
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
         self.counters.frames += 1
+        # As the decoder refuses them, for frames built in Python: a NaN t poisoned the events' clock, and a
+        # decision on it could not be encoded.
+        if not math.isfinite(frame.t):
+            self.counters.reject("non-finite")
+            return None
+        if not (frame.t >= 0 and 0 <= frame.seq <= MAX_SEQ):
+            self.counters.reject("absurd-value")
+            return None
         if not self._in_sequence(frame.seq, frame.t):
             return None
         self._last_t = frame.t
@@ -533,15 +541,6 @@ class StreamRecognizer:
         self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
                    "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream,
                    self._clock_units_per_s, fps)
-        return True
-        ratio = (t - self._clock_t) * self._fps / max(seq - self._clock_seq, 1)
-        self._clock_fast_steps = self._clock_fast_steps + 1 if ratio > CLOCK_FAST else 0
-        if self._clock_fast_steps < RATE_SETTLE:
-            return False
-        self._clock_fast, self._clock_units_per_s = True, ratio
-        self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
-                   "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream, ratio,
-                   self._fps)
         return True
 
     def _follow(self, frame: FrameMessage) -> None:
@@ -650,12 +649,16 @@ class StreamRecognizer:
         if joints.shape != (n_joints, 3):
             self.counters.reject("shape")
             return -1
-        conf = frame.conf if self.min_joint_confidence > 0 else None
+        conf = frame.conf
         if conf is not None:
             conf = np.ascontiguousarray(conf, dtype=np.float32)  # the decoder's own: no copy
-            if conf.shape != (n_joints,):
+            if conf.shape != (n_joints,):  # at any min_joint_confidence: the frame is not what it says
                 self.counters.reject("shape")
                 return -1
+            if self.min_joint_confidence <= 0:
+                conf = None
+            elif np.isnan(conf).any():  # in-process only (the decoder refuses it): not confident
+                conf = np.nan_to_num(conf, nan=0.0)
         if not 0.0 < frame.fps <= MAX_FPS:  # NaN too: frames built in Python, which the decoder has not checked
             self.counters.reject("absurd-value")
             return -1

@@ -722,3 +722,16 @@ def test_decision_rate_sets_the_hop_at_the_streams_frame_rate(bundle, stream, ra
 def test_decision_rate_must_be_a_positive_finite_number(bundle, rate):
     with pytest.raises(ValueError, match="decision_rate_hz"):
         StreamRecognizer(bundle, decision_rate_hz=rate)
+
+
+def test_frames_built_in_python_are_checked_as_the_decoder_checks_them(bundle, stream):
+    good = frames(stream)[:40]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    bad = [replace(good[0], t=float("nan")), replace(good[1], t=-1.0), replace(good[2], seq=-5),
+           replace(good[3], conf=np.ones(7, np.float32))]  # a conf of the wrong length, at min confidence 0
+    assert [recognizer.process(f) for f in bad] == [None] * 4
+    assert recognizer.counters.invalid_reasons == {"non-finite": 1, "absurd-value": 2, "shape": 1}
+    # A NaN confidence is no confidence: with a floor, a frame of them all is lost, not taken as certain.
+    floor = StreamRecognizer(bundle, stream="cam/0", min_joint_confidence=0.5)
+    floor.process(replace(good[0], conf=np.full(20, np.nan, np.float32)))
+    assert floor.counters.invalid_reasons == {"no-skeleton": 1}
