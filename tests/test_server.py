@@ -380,7 +380,9 @@ def test_a_taken_port_is_reported_not_hung(bundle, context):
         with srv.serve_in_thread(timeout_s=5.0):
             pass
     taken.close()
-    # Once the port is free the same server starts, the failed start's stop not ending the new run at once.
+    # On a free port the same server starts, the failed start's stop not ending the new run at once (a free
+    # port of its own: the closed socket's port is released by its context's I/O thread, some time later).
+    srv.frames_endpoint = ANY_PORT
     thread = threading.Thread(target=srv.run)
     thread.start()
     try:
