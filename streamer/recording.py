@@ -107,10 +107,14 @@ class RecordedStream:
             raise ValueError(f"stream {self.stream} has no frames")
         return [self._grid_clip(run) for run in self.runs()]
 
-    def runs(self) -> list[np.ndarray]:
+    def runs(self, restarts: list[int] | None = None, rate_changes: list[int] | None = None) -> list[np.ndarray]:
         """The frames (indices in arrival order) of each run of the source, split where it started over (see
-        :meth:`to_clips`) and where its frame rate changed (a clip has one rate)."""
-        return np.split(np.arange(self.n_frames), sorted(set(self.restarts()) | set(self.rate_changes())))
+        :meth:`to_clips`) and where its frame rate changed (a clip has one rate); ``restarts`` and
+        ``rate_changes``, when given, are :meth:`restarts`' and :meth:`rate_changes`' (each a pass over
+        every frame), which a caller that reports them has worked out already."""
+        restarts = self.restarts() if restarts is None else restarts
+        rate_changes = self.rate_changes() if rate_changes is None else rate_changes
+        return np.split(np.arange(self.n_frames), sorted(set(restarts) | set(rate_changes)))
 
     def rate_changes(self) -> list[int]:
         """Indices of the frames where the stated rate changed and held, as a live stream's windows follow it:

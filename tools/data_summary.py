@@ -48,15 +48,15 @@ def recording_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the recording at ``path``; raises ``FormatError`` as replay does."""
     streams = []
     for s in read_recording(path).streams:
-        runs = s.runs() if s.n_frames else []
+        restarts, changes = (s.restarts(), s.rate_changes()) if s.n_frames else ([], [])
+        runs = s.runs(restarts, changes) if s.n_frames else []
         seqs = [np.unique(s.seq[run]) for run in runs]
         dropped = sum(int(q[-1] - q[0]) + 1 - len(q) for q in seqs)
         # Per run: a source that started over may have started its clock over too.
         times = s.seconds()
         duration = sum(float(times[run].max() - times[run].min()) for run in runs)
         streams.append({"stream": s.stream, "layout": s.layout, "frames": s.n_frames,
-                        "restarts": len(s.restarts()) if s.n_frames else 0,
-                        "rate_changes": len(s.rate_changes()) if s.n_frames else 0, "duration_s": duration,
+                        "restarts": len(restarts), "rate_changes": len(changes), "duration_s": duration,
                         "clock_units_per_s": s.clock_scale(),
                         "fps": float(np.median(s.fps)) if s.n_frames else None, "dropped": dropped,
                         "lost_tracking_frames": int(np.isnan(s.joints).all(axis=(1, 2)).sum()),
