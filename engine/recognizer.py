@@ -257,8 +257,8 @@ class StreamRecognizer:
         its length to this power (0: confidence alone; see
         :func:`~tabow.engine.decisions.length_weights`).  A short window sees
         part of a motion, which may look like part of another class.
-    stream : str
-        Stream name put into decisions.
+    stream : str, optional
+        Stream name put into decisions; by default the stream its first frame names.
     frame_path : FramePath, optional
         The bundle's compiled per-frame path, to share one among many streams.
     members : sequence of ModelBundle or LiveModel
@@ -309,7 +309,7 @@ class StreamRecognizer:
         neighbor_veto: bool = False,
         concentration_power: float = 1.0,
         window_length_power: float = 0.0,
-        stream: str = "",
+        stream: str | None = None,
         frame_path: FramePath | None = None,
         members: Sequence[Any] = (),
         member_paths: Sequence[FramePath] | None = None,
@@ -368,7 +368,7 @@ class StreamRecognizer:
         self.concentration_power = float(concentration_power)
         self.window_length_power = float(window_length_power)
         self.stream = stream
-        self._phase = decision_phase(stream)
+        self._phase = 0 if stream is None else decision_phase(stream)
         self.counters = StreamCounters()
         self._layout = bundle.input_layout
         self._maps: dict[str, tuple[np.ndarray, int] | None] = {}
@@ -461,6 +461,11 @@ class StreamRecognizer:
         if not (frame.t >= 0 and 0 <= frame.seq <= MAX_SEQ):
             self.counters.reject("absurd-value")
             return None
+        if self.stream is None:
+            # Its decisions must name a stream a result can be sent on; its phase follows the name.
+            self.stream, self._phase = frame.stream, decision_phase(frame.stream)
+            for member in self._members:
+                member.stream = frame.stream
         if not self._in_sequence(frame.seq, frame.t):
             return None
         self._last_t = frame.t
@@ -855,6 +860,10 @@ class Engine:
     def _set_model(self, bundle: Any, options: dict[str, Any]) -> None:
         """Take ``bundle`` and the recognizer ``options`` for every stream created from now on."""
         options = dict(options)
+        # The engine gives each stream these itself; given here, every stream's first frame raised.
+        taken = sorted({"stream", "warned", "member_paths"} & set(options))
+        if taken:
+            raise ValueError(f"{', '.join(taken)}: set by the engine for each stream, not an engine option")
         frame_path = options.pop("frame_path", None) or FramePath(bundle.frame_model())
         # Ensemble members (StreamRecognizer's ``members``): their frame paths, like the bundle's, are shared.
         members = tuple(options.pop("members", ()))

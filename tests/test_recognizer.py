@@ -13,7 +13,7 @@ from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.recognizer import RATE_SETTLE, Engine, StreamRecognizer, decision_phase
 from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
-from tabow.streamer.protocol import EndOfStream, FrameMessage
+from tabow.streamer.protocol import EndOfStream, FrameMessage, encode
 
 
 @pytest.fixture(scope="module")
@@ -735,3 +735,20 @@ def test_frames_built_in_python_are_checked_as_the_decoder_checks_them(bundle, s
     floor = StreamRecognizer(bundle, stream="cam/0", min_joint_confidence=0.5)
     floor.process(replace(good[0], conf=np.full(20, np.nan, np.float32)))
     assert floor.counters.invalid_reasons == {"no-skeleton": 1}
+
+
+def test_a_recognizer_without_a_stream_name_takes_its_first_frames(bundle, stream):
+    named = StreamRecognizer(bundle, stream="cam/0")
+    unnamed = StreamRecognizer(bundle)
+    messages = frames(stream)[:200]
+    decisions = run(unnamed, messages)
+    assert {d.stream for d in decisions} == {"cam/0"}
+    # The same decisions, on the same frames, as a recognizer given the name: its phase follows the name.
+    assert summary(decisions) == summary(run(named, messages))
+    assert all(encode(m) for d in decisions for m in d.to_messages())
+
+
+@pytest.mark.parametrize("option", ["stream", "warned", "member_paths"])
+def test_an_engine_refuses_the_options_it_sets_for_each_stream(bundle, option):
+    with pytest.raises(ValueError, match=f"{option}: set by the engine for each stream"):
+        Engine(bundle, **{option: None})
