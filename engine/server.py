@@ -187,6 +187,7 @@ class RecognitionServer:
         self._received = 0
         self._overflow = 0
         self._published = 0
+        self._unsent = 0
         self._source_restarts = 0
         self._last_seq: dict[str, int] = {}
         self._shared_names = SharedNames()
@@ -393,6 +394,7 @@ class RecognitionServer:
             reloads=self._reloads,
             reloads_refused=self._reloads_refused,
             published=self._published,
+            unsent=self._unsent,
             queue_depth=len(self._frames),
             latency_ms_mean=self._latency_sum_ms / self._latency_n if self._latency_n else 0.0,
             uptime_s=0.0 if self._started is None else time.monotonic() - self._started,
@@ -566,7 +568,14 @@ class RecognitionServer:
         latency counts in ``latency_ms_mean`` (the ends of expiry, reload and stop answer none)."""
         latency_ms = (time.monotonic() - arrival) * 1000.0
         for message in decision.to_messages(latency_ms):
-            sock.send(encode_result(message))
+            try:
+                data = encode_result(message)
+            except ProtocolError as exc:
+                # A result no receiver could decode is the engine's fault, not the stream's: say it, go on.
+                self._unsent += 1
+                self._warn("unsent", "result of stream %s not sent: %s", message.stream, exc)
+                continue
+            sock.send(data)
             self._published += 1
         if timed:
             self._latency_sum_ms += latency_ms

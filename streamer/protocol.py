@@ -264,7 +264,8 @@ def encode_eos(msg: EndOfStream) -> bytes:
 
 
 def encode_result(msg: ResultMessage) -> bytes:
-    """Serialise a result; topic ``result.<stream>``."""
+    """Serialise a result; topic ``result.<stream>``.  Raises :class:`ProtocolError` for what :func:`decode`
+    refuses (a NaN confidence, an unknown event, a reversed window, more than ``MAX_ITEMS`` neighbours, ...)."""
     check_stream_name(msg.stream)
     payload = {
         "v": VERSION,
@@ -283,12 +284,45 @@ def encode_result(msg: ResultMessage) -> bytes:
         "why": msg.why,
         "ended": msg.ended,
     }
-    return _pack(RESULT_PREFIX + msg.stream, payload)
+    _decode_result(msg.stream, payload)
+    strings = [msg.label or "", *(s["label"] for s in payload["scores"]),
+               *(text for n in payload["neighbors"] for text in (n["clip"], n["label"]))]
+    # Only a string of over a quarter of the limit in characters can be over it in UTF-8 bytes.
+    items = max(len(payload["scores"]), len(payload["neighbors"]))
+    if max(map(len, strings)) > MAX_STR_BYTES // 4 or items > MAX_ITEMS:
+        _check_lengths(payload)
+    data = _pack(RESULT_PREFIX + msg.stream, payload)
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError("too-large", f"{len(data)} bytes > cap {MAX_MESSAGE_BYTES}")
+    return data
 
 
 def encode_health(msg: HealthMessage) -> bytes:
-    """Serialise server counters; topic ``health``."""
-    return _pack(HEALTH_TOPIC, {"v": VERSION, "counters": msg.counters})
+    """Serialise server counters; topic ``health``.  Raises :class:`ProtocolError` as :func:`encode_result`."""
+    payload = {"v": VERSION, "counters": msg.counters}
+    _counters(payload)
+    _check_lengths(payload)
+    data = _pack(HEALTH_TOPIC, payload)
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError("too-large", f"{len(data)} bytes > cap {MAX_MESSAGE_BYTES}")
+    return data
+
+
+def _check_lengths(value: Any) -> None:
+    """Refuse strings and containers longer than :func:`decode` unpacks, so a receiver never refuses what was
+    sent."""
+    if isinstance(value, str):
+        if len(value) > MAX_STR_BYTES // 4 and len(value.encode("utf-8")) > MAX_STR_BYTES:
+            raise ProtocolError("absurd-value", f"a string of {len(value.encode('utf-8'))} bytes > {MAX_STR_BYTES}")
+    elif isinstance(value, (list, dict)):
+        if len(value) > MAX_ITEMS:
+            raise ProtocolError("absurd-value", f"{len(value)} items > {MAX_ITEMS}")
+        for item in (value.items() if isinstance(value, dict) else value):
+            if isinstance(item, tuple):
+                _check_lengths(item[0])
+                _check_lengths(item[1])
+            else:
+                _check_lengths(item)
 
 
 def encode(msg: Message) -> bytes:

@@ -370,3 +370,28 @@ def test_random_payloads_raise_only_protocol_error(payload: dict) -> None:
         decode(data)
     except ProtocolError:
         pass
+
+
+_RESULT = ResultMessage("cam", 3, 0.1, "wave", 0.5, [{"label": "wave", "score": 0.5}], (1, 3),
+                        [{"clip": "c1", "label": "wave", "chi2": 0.2}])
+
+
+@pytest.mark.parametrize("change, reason", [
+    ({"confidence": float("nan")}, "non-finite"), ({"t": -1.0}, "absurd-value"), ({"window": (3, 1)}, "absurd-value"),
+    ({"event": "peak"}, "absurd-value"), ({"why": "bored"}, "absurd-value"), ({"label": 5}, "type"),
+    ({"scores": [{"label": "wave", "score": float("inf")}]}, "non-finite"),
+    ({"neighbors": [{"clip": "c", "label": "wave", "chi2": 0.1}] * 1025}, "absurd-value"),
+    ({"neighbors": [{"clip": "c" * 5000, "label": "wave", "chi2": 0.1}]}, "absurd-value")])
+def test_what_decode_refuses_in_a_result_encode_refuses(change, reason) -> None:
+    assert decode(encode(_RESULT)) == _RESULT
+    with pytest.raises(ProtocolError) as info:
+        encode(dataclasses.replace(_RESULT, **change))
+    assert info.value.reason == reason
+
+
+@pytest.mark.parametrize("counters, reason", [({"frames": float("nan")}, "non-finite"), ({"frames": "3"}, "type"),
+                                               ({"a": {"b": {"c": 1}}}, "type"), ({3: 1}, "type")])
+def test_what_decode_refuses_in_health_encode_refuses(counters, reason) -> None:
+    with pytest.raises(ProtocolError) as info:
+        encode(HealthMessage(counters))
+    assert info.value.reason == reason

@@ -5,6 +5,7 @@ from __future__ import annotations
 import gc
 import threading
 import time
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -15,6 +16,7 @@ from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.limits import ServerLimits
 from tabow.engine.server import RecognitionServer
 from tabow.models.bundle import ModelBundle
+from tabow.models.retrieval import Library
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_eos, encode_frame
 
 ANY_PORT = "tcp://127.0.0.1:*"
@@ -81,6 +83,18 @@ def wait_connected(pub, results, server):
         if seen(read_until(results, seen, timeout_s=0.3)):
             return
     raise AssertionError("server never received the probe")
+
+
+def send_generated(context, srv, results, n_frames):
+    """Publish the first ``n_frames`` of the generated stream as ``cam/0``, once ``results`` hears ``srv``;
+    returns the publisher."""
+    pub = publisher(context, srv.frames_address)
+    wait_connected(pub, results, srv)
+    positions = generated_stream().positions
+    for k in range(n_frames):
+        pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions[k], FPS)))
+        time.sleep(0.002)
+    return pub
 
 
 def test_garbage_is_counted_while_a_valid_stream_is_recognised(server, context):
@@ -274,15 +288,11 @@ def test_a_stopping_server_ends_every_open_segment_and_says_its_last_counts(bund
     srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20)
     with srv.serve_in_thread():
         results = subscriber(context, srv.results_address)
-        pub = publisher(context, srv.frames_address)
-        wait_connected(pub, results, srv)
-        positions = generated_stream().positions
-        for k in range(150):
-            pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions[k], FPS)))
-            time.sleep(0.002)
+        pub = send_generated(context, srv, results, 150)  # open until read: closing drops queued frames
         read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150 for t, p in m))
         held = srv.engine.streams["cam/0"].label
         latency = srv.health()["latency_ms_mean"]
+        pub.close()
     last = read_until(results, lambda m: any(t == "health" for t, _ in m), timeout_s=2.0)
     assert held is not None
     ends = [(p["event"], p["label"], p["seq"], p["ended"]) for t, p in last if t == "result.cam/0"]
@@ -482,3 +492,23 @@ def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle
         start = f"{frames} is not loopback and has no CURVE keys: anyone who reaches it can"
         assert warned == ([f"{start} inject frames and read results (use --curve-keys)",
                            f"{start} send it frames (use --curve-keys)"] if exposed else [])
+
+
+def test_a_result_the_protocol_cannot_carry_is_counted_unsent_and_the_server_goes_on(bundle, context, caplog):
+    # Library clips named past the protocol's 4 KiB string limit: every result naming neighbours is unsendable.
+    library = bundle.library
+    long_names = Library(library.vectors, np.asarray([name + "x" * 5000 for name in library.clip_ids]),
+                         library.labels)
+    srv = RecognitionServer(replace(bundle, library=long_names), ANY_PORT, ANY_PORT, health_interval_s=0.2,
+                            poll_ms=20)
+    with srv.serve_in_thread():
+        results = subscriber(context, srv.results_address)
+        pub = send_generated(context, srv, results, 150)  # open until read: closing drops queued frames
+        messages = read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150
+                                                     for t, p in m))
+        health = [p["counters"] for t, p in messages if t == "health"][-1]
+        assert health["unsent"] > 0 and health["unsent"] + health["published"] >= health["decisions"] > 0
+        assert not [p for t, p in messages if t.startswith("result.") and p["neighbors"]]
+        assert srv.errors == []
+        pub.close()
+    assert "result of stream cam/0 not sent" in caplog.text
