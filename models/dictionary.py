@@ -276,6 +276,9 @@ class DNPDL(ClassifierMixin, BaseEstimator):
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
         if self.init not in ("pca", "random"):
             raise ValueError(f"init must be 'pca' or 'random'; got {self.init!r}")
+        # 0 maps every vector to ones (no class told apart), a negative power inverts the counts.
+        if not (np.isfinite(self.input_power) and self.input_power > 0):
+            raise ValueError(f"input_power must be finite and > 0; got {self.input_power!r}")
 
     def fit(self, X: np.ndarray, y: np.ndarray) -> "DNPDL":
         """Learn the dictionary from vectors ``X`` (n, D) with labels ``y`` (n,).

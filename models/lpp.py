@@ -10,6 +10,7 @@ follows the data's scale (the paper's absolute t = 3.7 does not transfer).
 from __future__ import annotations
 
 import logging
+from numbers import Integral
 
 import numpy as np
 import scipy.linalg
@@ -99,6 +100,8 @@ class LocalityPreservingProjection(TransformerMixin, BaseEstimator):
         self.random_state = random_state
 
     def _validate(self, n: int) -> None:
+        if self.n_components is not None and (not isinstance(self.n_components, Integral) or self.n_components < 1):
+            raise ValueError(f"n_components must be None or a positive integer, got {self.n_components!r}")
         if not 0 < self.pca_energy <= 1:
             raise ValueError(f"pca_energy must be in (0, 1], got {self.pca_energy}")
         if self.n_neighbors < 1:

@@ -285,6 +285,8 @@ class MotionGenerator:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}")
         if dropout_fill not in ("zero", "nan"):
             raise ValueError(f"dropout_fill must be 'zero' or 'nan', got {dropout_fill!r}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ValueError(f"seed must be a whole number >= 0 (the motion is reproducible from it), got {seed!r}")
         rig, self._to_layout = _rig_for(layout)
         self.layout, self.fps, self.noise, self.dropout, self.seed = layout, float(fps), noise, dropout, seed
         self.dropout_fill = dropout_fill

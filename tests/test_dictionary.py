@@ -236,6 +236,7 @@ def test_fit_is_deterministic_for_a_seed() -> None:
         ({"init": "kmeans"}, np.ones((4, 3)), np.array([0, 0, 1, 1]), "init"),
         ({"n_atoms": 0}, np.ones((4, 3)), np.array([0, 0, 1, 1]), "n_atoms"),
         ({"lambda3": -1.0}, np.ones((4, 3)), np.array([0, 0, 1, 1]), "lambda3"),
+        ({"input_power": 0.0}, np.ones((4, 3)), np.array([0, 0, 1, 1]), "input_power must be finite and > 0"),
     ],
 )
 def test_bad_input_is_rejected(params: dict, X: np.ndarray, y: np.ndarray, message: str) -> None:

@@ -150,6 +150,8 @@ def test_bad_arguments_are_named():
         MotionGenerator(layout="blazepose-33")
     with pytest.raises(ValueError, match="dropout"):
         MotionGenerator(dropout=1.0)
+    with pytest.raises(ValueError, match="seed must be a whole number >= 0 .*, got None"):
+        MotionGenerator(seed=None)
     with pytest.raises(ValueError, match="stream actions"):
         MotionGenerator().stream(["bow", "idle"])
     with pytest.raises(ValueError, match="frames"):

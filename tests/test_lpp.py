@@ -76,6 +76,8 @@ def test_bad_parameters(rolled_sheet):
         LocalityPreservingProjection(n_neighbors=30).fit(rolled_sheet[:20])
     with pytest.raises(ValueError, match="pca_energy"):
         LocalityPreservingProjection(pca_energy=1.5).fit(rolled_sheet)
+    with pytest.raises(ValueError, match="n_components must be None or a positive integer, got 0"):
+        LocalityPreservingProjection(n_components=0).fit(rolled_sheet)
     with pytest.raises(ValueError, match="y has 3 entries"):
         LocalityPreservingProjection(n_neighbors=5).fit(rolled_sheet, [0, 1, 2])
     lpp = LocalityPreservingProjection(2, n_neighbors=10).fit(rolled_sheet)

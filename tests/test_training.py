@@ -297,6 +297,11 @@ def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
     ({"still_quantile": 1.0}, "still_quantile must be None or in"),
     ({"adjacency": "runs"}, "adjacency must be 'run' or 'transition'"),
     ({"dnpdl": {"omegaa": 0.1, "max_iter": 2}}, "dnpdl has no parameter 'omegaa'; it takes code_iter, eta,"),
+    ({"codebook_restarts": 0}, "codebook_restarts must be >= 1, got 0"),
+    ({"calibration_folds": 1}, "calibration_folds must be >= 2, got 1"),
+    ({"target_false_reject": 0.0}, "target_false_reject must be in (0, 1)"),
+    ({"straddle_weight": -1.0}, "straddle_weight must be finite, >= 0"),
+    ({"n_jobs": 0, "max_lpp_samples": 0}, "max_lpp_samples must be >= 1, got 0; n_jobs must be >= 1"),
 ])
 def test_a_training_config_that_would_train_a_useless_model_is_refused(changes, says):
     with pytest.raises(ValueError, match=re.escape(says)):
@@ -305,7 +310,9 @@ def test_a_training_config_that_would_train_a_useless_model_is_refused(changes, 
 
 @pytest.mark.parametrize("changes, says", [({"null_classes": "background"}, "null_classes is 'background'"),
                                            ({"window_lengths_s": 1.0}, "window_lengths_s is 1.0"),
-                                           ({"serving": {"enter": 1}}, "give a ServingSettings")])
+                                           ({"serving": {"enter": 1}}, "give a ServingSettings"),
+                                           ({"n_words": 16.0, "random_state": None},
+                                            "n_words is 16.0, random_state is None; give whole numbers")])
 def test_a_value_given_where_a_sequence_or_settings_belong_is_refused_by_name(changes, says):
     # "background" was taken as ten one-letter class names; 1.0 failed deep in training.
     with pytest.raises(TypeError, match=re.escape(says)):

@@ -105,6 +105,13 @@ class TrainConfig:
                                 f"({getattr(self, name)!r},)")
         if not isinstance(self.serving, ServingSettings):
             raise TypeError(f"TrainConfig: serving is {self.serving!r}; give a ServingSettings")
+        # A float count (n_words=16.0) ran the features and codebook, then failed in DNP-DL.
+        counts = ("n_words", "n_components", "body_components", "heading_components", "max_lpp_samples",
+                  "max_codebook_frames", "codebook_restarts", "calibration_folds", "random_state", "n_jobs")
+        wrong = [f"{name} is {getattr(self, name)!r}" for name in counts
+                 if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, np.integer))]
+        if wrong:
+            raise TypeError(f"TrainConfig: {', '.join(wrong)}; give whole numbers")
         # A model trained on a negative window or no words is silently useless; say so before any work.
         problems = [f"{name} must be {want}, got {getattr(self, name)!r}" for name, ok, want in (
             ("n_words", self.n_words >= 1, ">= 1"), ("n_components", self.n_components >= 1, ">= 1"),
@@ -118,6 +125,13 @@ class TrainConfig:
              "one or more finite lengths > 0"),
             ("window_hop_s", math.isfinite(self.window_hop_s) and self.window_hop_s > 0, "finite, > 0"),
             ("still_quantile", self.still_quantile is None or 0 < self.still_quantile < 1, "None or in (0, 1)"),
+            ("max_lpp_samples", self.max_lpp_samples >= 1, ">= 1"),
+            ("max_codebook_frames", self.max_codebook_frames >= 1, ">= 1"),
+            ("codebook_restarts", self.codebook_restarts >= 1, ">= 1"),
+            ("calibration_folds", self.calibration_folds >= 2, ">= 2"),
+            ("target_false_reject", 0 < self.target_false_reject < 1, "in (0, 1)"),
+            ("straddle_weight", math.isfinite(self.straddle_weight) and self.straddle_weight >= 0, "finite, >= 0"),
+            ("n_jobs", self.n_jobs >= 1, ">= 1"),
         ) if not ok]
         # A misspelt key would otherwise fail only when DNP-DL is fitted, after the features and codebook.
         known = DNPDL().get_params()
