@@ -19,7 +19,9 @@ fixed order.  :class:`DepthAISource` follows each person by their torso
 (:mod:`~tabow.streamer.person_tracks`), so person streams are
 ``<camera>/<track>``, one track per person for as long as they stay in view;
 a person unseen for a second ends their stream (an end-of-stream) and is a
-new track when seen again.  A keypoint whose confidence is below
+new track when seen again.  A frame's seq counts the network's detections
+messages (one per camera frame it processed), so a stream's seq gaps are the
+network's frames in which its person was not seen, at the rate the frames state.  A keypoint whose confidence is below
 ``min_confidence`` or whose depth is zero (no stereo match) becomes NaN, the
 protocol's lost-joint marker.
 """
@@ -101,7 +103,7 @@ def keypoints_to_frame(detections: Any, layout: str, stream_prefix: str, seq: in
     stream_prefix : str
         Camera name; person ``p`` becomes stream ``<stream_prefix>/<p>``.
     seq, t : int, float
-        Sequence number and capture time (seconds) of the camera frame.
+        Sequence number (the network's output count) and capture time (seconds) of the camera frame.
     fps : float
         Nominal frame rate.
     min_confidence : float
@@ -187,7 +189,8 @@ class MeasuredRate:
     stated, the intervals are measured afresh, and the rate they give is stated if it differs so too: the
     engine resizes a stream's windows at each change, so neither jitter nor a passing burst may reach it,
     and a changed rate is measured on intervals all its own.  A rate under half or over one and a half times
-    the nominal one is stated after 5 intervals already.  (The median of 15 intervals, before, stated
+    the nominal one is stated after 5 intervals already, and a clock set back by more than an interval (a
+device restarted) starts the measurement afresh.  (The median of 15 intervals, before, stated
     10 and 15 fps by turns for a network keeping up with every 2nd or 3rd camera frame.)
     """
 
@@ -200,6 +203,11 @@ class MeasuredRate:
     def update(self, t: float) -> float:
         """The rate to state for a frame captured at ``t`` (seconds)."""
         if self._times and t <= self._times[-1]:
+            if t < self._times[-1] - 1.0 / self.fps:
+                # A clock set back (the device restarted): the rate is measured afresh from here, or the
+                # times before it held the rate stated until the clock passed them again.
+                self._times = deque([t], maxlen=self._times.maxlen)
+                self._measured = self._remeasuring = False
             return self.fps
         self._times.append(t)
         if len(self._times) < self._times.maxlen:
@@ -334,8 +342,11 @@ class DepthAISource(FrameSource):
                 log.warning("no detections message for %.1f s: the camera stalled or was unplugged; stopping",
                             self.timeout_s)
                 break
+            # The network's own count of its outputs, not the camera's frame number: a network keeping up with
+            # every 2nd or 3rd camera frame states its own rate, at which the engine reads seq gaps as frames
+            # lost (the camera's numbers made every stream drop 1-2 frames in 3 and restart after 0.7 s unseen).
+            seq, t = self.counters["messages"], _seconds(message.getTimestamp())
             self.counters["messages"] += 1
-            seq, t = message.getSequenceNum(), _seconds(message.getTimestamp())
             try:
                 frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.rate.update(t),
                                             self.min_confidence)

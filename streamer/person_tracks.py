@@ -2,10 +2,10 @@
 
 A pose network (DepthAI's keypoint models) reports the people of each camera frame in no fixed order, so
 "the first detection" is not one person from frame to frame.  Each person is followed by the centre of
-their torso (shoulders and hips, else whatever joints are seen) in 3-D: each frame's detections are
-matched one to one to the tracks seen lately, nearest to where each track's own motion puts it first
-(so two people who pass each other keep their tracks), within a distance that grows with the time since
-the track was last seen.  A detection lying on another of its frame (the network reporting one person
+their torso (the median of the shoulders and hips, else of whatever joints are seen) in 3-D: each frame's
+detections are matched one to one to the tracks seen lately, nearest to where each track's own motion puts
+it first (so two people who pass each other keep their tracks), within a distance that grows with the time
+since the track was last seen.  A detection lying on another of its frame (the network reporting one person
 twice) is dropped first, a detection left over starts a new track, and a track not seen for ``max_gap_s``
 ends.
 A camera clock that steps back moves every track's last sighting with it.
@@ -40,10 +40,14 @@ def torso_joints(layout: str) -> np.ndarray:
 
 
 def person_centre(joints: np.ndarray, torso: np.ndarray) -> np.ndarray:
-    """The mean of the seen torso joints, else of every seen joint; NaN when none is seen.  Shape (3,)."""
+    """The median of the seen torso joints, else of every seen joint; NaN when none is seen.  Shape (3,).
+
+    The median, not the mean: one joint's depth from the wall behind a person (stereo at a silhouette's edge)
+    moved the mean of four by half a metre, out of the person's track's reach, onto a new stream.
+    """
     seen = ~np.isnan(joints).any(axis=1)
     use = torso[seen[torso]] if seen[torso].any() else np.flatnonzero(seen)
-    return joints[use].mean(axis=0) if len(use) else np.full(3, np.nan, joints.dtype)
+    return np.median(joints[use], axis=0) if len(use) else np.full(3, np.nan, joints.dtype)
 
 
 class PersonTracker:

@@ -99,12 +99,13 @@ class _DetectionPlayer(dai.node.ThreadedHostNode):
         self.out = self.createOutput()
         self.takes: list = []
         self.fps = 30.0
+        self.seq_step = 1  # camera frames per network output
 
     def run(self) -> None:
-        for seq, (mm, conf) in enumerate(self.takes):
+        for k, (mm, conf) in enumerate(self.takes):
             if not self.isRunning():
                 return
-            self.out.send(_detections(mm, conf, seq, 10.0 + seq / self.fps))
+            self.out.send(_detections(mm, conf, k * self.seq_step, 10.0 + k / self.fps))
 
 
 def _standing(x_mm: float, n_joints: int, seed: int) -> np.ndarray:
@@ -124,12 +125,12 @@ def _crowd(xs_mm: list[float], n_joints: int, seq: int) -> tuple[np.ndarray, np.
 
 
 @contextlib.contextmanager
-def _playing(takes: list, model: str = "coco-17", fps: float = 30.0) -> Iterator[DepthAISource]:
-    """A source reading ``takes`` (people's keypoints per frame, captured at ``fps``) through a host-only
-    pipeline."""
+def _playing(takes: list, model: str = "coco-17", fps: float = 30.0, seq_step: int = 1) -> Iterator[DepthAISource]:
+    """A source reading ``takes`` (people's keypoints per frame, captured at ``fps``, numbered every
+    ``seq_step`` camera frames) through a host-only pipeline."""
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
-        player.takes, player.fps = takes, fps
+        player.takes, player.fps, player.seq_step = takes, fps, seq_step
         source = DepthAISource(model=model, camera="cam", timeout_s=0.5).attach(pipeline, player.out)
         pipeline.start()
         try:
@@ -239,8 +240,11 @@ def test_a_person_centre_is_their_torso_when_seen_else_any_joint_seen() -> None:
     joints[torso] = [1.0, 1.0, 2.0]
     joints[0] = [5.0, 5.0, 5.0]  # the nose, far from the torso, does not pull the centre
     np.testing.assert_allclose(person_centre(joints, torso), [1.0, 1.0, 2.0])
+    # One shoulder's depth from the wall 2 m behind (stereo at the silhouette's edge) does not move it either.
+    joints[torso[0], 2] += 2.0
+    np.testing.assert_allclose(person_centre(joints, torso), [1.0, 1.0, 2.0])
     joints[torso] = np.nan
-    np.testing.assert_allclose(person_centre(joints, torso), np.nanmean(joints, axis=0))
+    np.testing.assert_allclose(person_centre(joints, torso), np.nanmedian(joints, axis=0))
     assert np.isnan(person_centre(np.full((17, 3), np.nan, np.float32), torso)).all()
 
 
@@ -294,3 +298,33 @@ def test_source_refuses_unknown_model_and_unopened_use() -> None:
         next(iter(DepthAISource()))
     with pytest.raises(ValueError, match="model_id"):
         DepthAISource(model="blazepose-33").open()
+
+
+def test_a_network_slower_than_the_camera_numbers_its_own_frames() -> None:
+    # A 30 fps camera whose network outputs every 3rd frame: seqs step by 3 at the device, by 1 in the streams
+    # (the stated 10 fps), so the server reads no frames as lost; a person unseen for 4 outputs is a gap of 4.
+    takes = [_crowd([0.0] if k not in range(20, 24) else [], 17, k) for k in range(40)]
+    with _playing(takes, fps=10.0, seq_step=3) as source:
+        frames = [m for m in source if isinstance(m, FrameMessage)]
+    assert [f.seq for f in frames] == [k for k in range(40) if k not in range(20, 24)]
+    assert {f.stream for f in frames} == {"cam/0"} and frames[-1].fps == 10.0
+
+
+def test_one_torso_joints_wild_depth_keeps_the_person_on_their_stream() -> None:
+    tracker, torso = PersonTracker(), torso_joints("coco-17")
+    ids = []
+    for k in range(30):
+        joints = _standing(0.0, 17, k) / 1000
+        if k % 5 == 2:
+            joints[torso[k % 4], 2] += 2.1  # behind the person: the wall, matched at the silhouette's edge
+        ids += tracker.assign(person_centre(joints, torso)[None], k / 30)
+    assert ids == [0] * 30
+
+
+def test_a_measured_rate_is_measured_afresh_after_the_clock_steps_back() -> None:
+    rate = MeasuredRate(30.0)
+    for k in range(60):
+        rate.update(100.0 + k / 30)
+    # The device restarted, its clock from 0, its network now at 15 fps: the rate follows within a measurement.
+    stated = [rate.update(k / 15) for k in range(40)]
+    assert stated[0] == 30.0 and stated[-1] == 15.0

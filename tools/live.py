@@ -501,6 +501,11 @@ def cmd_camera(args: argparse.Namespace) -> int:
     except NoDeviceError as exc:
         print(f"tabow camera: {exc}", file=sys.stderr)
         return 2
+    except RuntimeError as exc:
+        # depthai's own failures: a device in use or failing to boot, a pose model it cannot fetch or load.
+        print(f"tabow camera: the camera's pose pipeline did not start (model {args.model_id or 'default'}): "
+              f"{exc}", file=sys.stderr)
+        return 2
     # The source waits inside depthai for detections, so a stop is an exception here, not a flag: SIGTERM
     # raises what Ctrl-C raises.
     previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
