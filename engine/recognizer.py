@@ -392,6 +392,7 @@ class StreamRecognizer:
         self._joints = self._path.joints(self._frame_state)
         self._still: PoseRing | None = None
         self._gap_events: tuple[SegmentEvent, ...] = ()
+        self._told: set[str] = set()  # the reasons of unusable frames logged for this stream
         self._gap_end = (0, 0.0, "gap")  # seq, t and how the stream ended, of the end in _gap_events
         self._members = self._member_recognizers(members, member_paths)
         self._context = None if context_half_life_s is None or not context_weight else \
@@ -571,6 +572,11 @@ class StreamRecognizer:
         """End the stream at ``seq`` (one past its last frame, or its end-of-stream's), as ``ended`` says it
         ended: reset, and return a decision carrying the open segment's end, if any, at the capture time of
         the last frame it took."""
+        last = self._last_seq
+        if last is not None and seq <= last:
+            seq = last + 1  # an end of stream before frames it had: its end still follows them
+        elif last is not None and seq - last - 1 <= self.restart_gap:
+            self.counters.dropped += seq - last - 1  # frames its end of stream says were sent, never received
         t, events = self._last_t, self.reset()
         if not events:
             return None
@@ -672,10 +678,16 @@ class StreamRecognizer:
                                self.min_joint_confidence)
         if code >= 0:
             self.counters.filled += self._frame_state.filled
-        elif code == NO_SKELETON:
-            self.counters.reject("no-skeleton")
         else:
-            self.counters.reject("lost-joints")
+            reason = "no-skeleton" if code == NO_SKELETON else "lost-joints"
+            self.counters.reject(reason)
+            if reason not in self._told:
+                # Lost tracking is common (Kinect at a frame's edge): said once a stream, counted always.
+                self._told.add(reason)
+                logger.info("stream %s: seq %d %s, left out of its windows (health invalid_reasons.%s counts "
+                            "such frames)", self.stream, frame.seq,
+                            "has no joint seen" if reason == "no-skeleton" else
+                            f"has over {self.max_lost_fraction:.0%} of its joints lost", reason)
         return code
 
     def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
@@ -980,5 +992,6 @@ class Engine:
         if recognizer is None:
             return None
         self.ends += 1
-        self._retired.add(recognizer.counters)
-        return recognizer.finish(seq, ended)
+        decision = recognizer.finish(seq, ended)
+        self._retired.add(recognizer.counters)  # after the end, which counts the frames it says were lost
+        return decision

@@ -42,6 +42,7 @@ from tabow.streamer.handshakes import HandshakeWatch
 from tabow.streamer.stream_rules import REORDER_FRAMES
 from tabow.streamer.protocol import (
     FRAME_PREFIX,
+    MAX_TOPIC_BYTES,
     EndOfStream,
     FrameMessage,
     HealthMessage,
@@ -57,6 +58,8 @@ from .recognizer import Engine
 from .shared_names import SharedNames
 
 logger = logging.getLogger(__name__)
+
+_FRAME_TOPIC = FRAME_PREFIX.encode("ascii")
 
 # Frames recognised between two drains of the socket.
 _BATCH = 64
@@ -439,7 +442,9 @@ class RecognitionServer:
             self.curve.secure(sock)
         if kind == zmq.SUB:
             sock.setsockopt(zmq.MAXMSGSIZE, self.limits.socket_max_bytes)
-            sock.setsockopt(zmq.SUBSCRIBE, FRAME_PREFIX.encode("ascii"))
+            # Every topic, not only frame.: a sender's topic typo is then counted and logged (topic), where
+            # ZeroMQ's own filter dropped its every message unseen.
+            sock.setsockopt(zmq.SUBSCRIBE, b"")
         try:
             sock.bind(endpoint)
         except zmq.ZMQError:
@@ -473,15 +478,15 @@ class RecognitionServer:
 
     def _decoded(self, data: bytes) -> FrameMessage | EndOfStream | None:
         """The frame or end-of-stream in ``data``; None (counted, logged) for anything else."""
+        if not data.startswith(_FRAME_TOPIC):
+            topic = bytes(data[:MAX_TOPIC_BYTES]).partition(b" ")[0]
+            self._count_decode_error("topic", f"topic {topic!r} is not frame.<stream>: this socket takes frames")
+            return None
         try:
-            msg = decode(data, max_size=self.limits.max_message_bytes)
+            return decode(data, max_size=self.limits.max_message_bytes)  # a frame. topic: a frame or its end
         except ProtocolError as exc:
             self._count_decode_error(exc.reason, str(exc))
             return None
-        if not isinstance(msg, (FrameMessage, EndOfStream)):
-            self._count_decode_error("unexpected-message", type(msg).__name__)
-            return None
-        return msg
 
     def _recognise(self, arrival: float, msg: FrameMessage | EndOfStream) -> list[Any]:
         """Recognise one decoded message; returns the decisions it caused (the old stream's end first)."""

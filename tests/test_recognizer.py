@@ -752,3 +752,31 @@ def test_a_recognizer_without_a_stream_name_takes_its_first_frames(bundle, strea
 def test_an_engine_refuses_the_options_it_sets_for_each_stream(bundle, option):
     with pytest.raises(ValueError, match=f"{option}: set by the engine for each stream"):
         Engine(bundle, **{option: None})
+
+
+@pytest.mark.parametrize("end_seq, end_at, dropped", [(65, 120, 0), (0, 120, 0), (170, 170, 50), (10**9, 10**9, 0)])
+def test_an_end_of_stream_never_goes_back_and_counts_the_frames_it_says_were_lost(bundle, stream, end_seq, end_at,
+                                                                                 dropped):
+    engine = Engine(bundle)
+    held = [d for d in (engine.process(m, now=0.0) for m in frames(stream)[:120]) if d is not None]
+    assert held[-1].label is not None
+    end = engine.process(EndOfStream("cam/0", end_seq), now=0.0)
+    # Before the frames it had, the end still follows them; past them by a wild jump, nothing is counted.
+    assert end.seq == end_at and [m.seq for m in end.to_messages()] == [end_at]
+    assert engine.counters()["dropped"] == dropped
+
+
+def test_a_streams_unusable_frames_are_said_once_and_counted_always(bundle, stream, caplog):
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    good = frames(stream)[:40]
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) if 10 <= k < 20 else f for k, f in enumerate(good)]
+    half = [replace(f, joints=np.where(np.arange(20)[:, None] < 12, np.nan, f.joints).astype(np.float32))
+            if 25 <= k < 30 else f for k, f in enumerate(lost)]
+    with caplog.at_level(logging.INFO, logger="tabow.engine.recognizer"):
+        run(recognizer, half)
+    assert recognizer.counters.invalid_reasons == {"no-skeleton": 10, "lost-joints": 5}
+    said = [r.getMessage() for r in caplog.records if "left out of its windows" in r.getMessage()]
+    assert said == ["stream cam/0: seq 10 has no joint seen, left out of its windows (health "
+                    "invalid_reasons.no-skeleton counts such frames)",
+                    "stream cam/0: seq 25 has over 25% of its joints lost, left out of its windows (health "
+                    "invalid_reasons.lost-joints counts such frames)"]

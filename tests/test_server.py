@@ -512,3 +512,18 @@ def test_a_result_the_protocol_cannot_carry_is_counted_unsent_and_the_server_goe
         assert srv.errors == []
         pub.close()
     assert "result of stream cam/0 not sent" in caplog.text
+
+
+def test_messages_under_any_other_topic_are_counted_not_filtered_unseen(server, context):
+    # A bridge's topic typo: ZeroMQ's frame. filter dropped every such message, with nothing counted or said.
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    frame = encode_frame(FrameMessage("cam", 0, 0.0, "kinect-v1", np.zeros((20, 3), np.float32), FPS))
+    for topic in (b"frames.cam", b"Frame.cam", b"cam", b"result.cam", b"health"):
+        pub.send(topic + frame[len(b"frame.cam"):])
+    messages = read_until(results, lambda m: any(t == "health" and p["counters"]["invalid_reasons"].get("topic") == 5
+                                                 for t, p in m))
+    health = [p["counters"] for t, p in messages if t == "health"][-1]
+    assert health["invalid_reasons"]["topic"] == 5 and health["frames"] == 0
+    pub.close()

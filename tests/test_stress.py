@@ -10,13 +10,14 @@ def test_fuzz_messages_are_reproducible_and_mixed():
     seeds = [b"frame.cam/0 \x81\xa1v\x01"]
     first = [m for _, m in zip(range(300), FuzzMessages(seeds, seed=4))]
     assert first == [m for _, m in zip(range(300), FuzzMessages(seeds, seed=4))]
-    assert {expected_outcome(m) for m in first} >= {"filtered", "rejected"}
+    assert "rejected" in {expected_outcome(m) for m in first}
+    assert expected_outcome(b"result.x \x81\xa1v\x01") == expected_outcome(b"frames.cam x") == "rejected"
 
 
 def test_live_fuzz_counts_every_message_and_the_check_stream_is_exact():
     report = run_fuzz(small_bundle(), 2000, seed=1, idle_s=0.5)
     assert report.server_errors == 0 and report.overflow == 0
-    assert report.received == report.sent - report.filtered
+    assert report.received == report.sent
     assert report.rejected - report.limit_rejected == report.expected_rejected > 1000
     assert report.check_results > 50 and report.check_mismatches == 0
     assert report.ok

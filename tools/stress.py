@@ -137,9 +137,9 @@ class FuzzMessages:
 
 
 def expected_outcome(data: bytes) -> str:
-    """How a server must treat ``data``: ``filtered`` (never delivered), ``rejected``, ``frame`` or ``eos``."""
+    """How a server must treat ``data``: ``rejected``, ``frame`` or ``eos``."""
     if not data.startswith(FRAME_PREFIX.encode("ascii")):
-        return "filtered"  # the server subscribes to frame topics only; ZeroMQ drops the rest at the publisher
+        return "rejected"  # a result or health decodes, but is no frame
     try:
         msg = decode(data)
     except ProtocolError:
@@ -154,7 +154,6 @@ class FuzzReport:
     """What a live fuzz run sent, what the server counted, and whether a valid stream still came out right."""
 
     sent: int = 0
-    filtered: int = 0
     expected_rejected: int = 0
     expected_frames: int = 0
     expected_eos: int = 0
@@ -175,7 +174,7 @@ class FuzzReport:
         counted = self.rejected - self.limit_rejected == self.expected_rejected
         # A fuzzed seq may read as another source's line under the stream's name: dropped and counted.
         framed = self.engine_frames + self.limit_rejected + self.shared_name_frames == self.expected_frames
-        delivered = self.received == self.sent - self.filtered
+        delivered = self.received == self.sent
         return (self.server_errors == 0 and delivered and self.overflow == 0 and counted
                 and framed and self.check_results > 0 and self.check_mismatches == 0)
 
@@ -231,12 +230,11 @@ def _fire(pub: zmq.Socket, server: RecognitionServer, messages: Iterator[bytes],
             report.expected_rejected += outcome == "rejected"
             report.expected_frames += outcome == "frame"
             report.expected_eos += outcome == "eos"
-            report.filtered += outcome == "filtered"
             pub.send(data)
             report.sent += 1
-        delivered = report.sent - report.filtered
-        if not wait_until(lambda: server.health()["received"] == delivered and server.health()["queue_depth"] == 0, 30.0):
-            raise RuntimeError(f"server stopped receiving: {server.health()['received']} of {delivered}")
+        if not wait_until(lambda: server.health()["received"] == report.sent and server.health()["queue_depth"] == 0,
+                          30.0):
+            raise RuntimeError(f"server stopped receiving: {server.health()['received']} of {report.sent}")
         if (start // CHUNK) % 20 == 0:
             progress(f"fuzz: {start + min(CHUNK, n - start)} of {n} messages sent")
 
