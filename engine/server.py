@@ -480,7 +480,8 @@ class RecognitionServer:
         """The frame or end-of-stream in ``data``; None (counted, logged) for anything else."""
         if not data.startswith(_FRAME_TOPIC):
             topic = bytes(data[:MAX_TOPIC_BYTES]).partition(b" ")[0]
-            self._count_decode_error("topic", f"topic {topic!r} is not frame.<stream>: this socket takes frames")
+            shown = repr(topic[:40]) + ("..." if len(topic) > 40 else "")
+            self._count_decode_error("topic", f"topic {shown} is not frame.<stream>: this socket takes frames")
             return None
         try:
             return decode(data, max_size=self.limits.max_message_bytes)  # a frame. topic: a frame or its end
