@@ -7,15 +7,19 @@ import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from .errors import FormatError
 from .layouts import convert, get_layout
 from .npz import open_npz, write_npz
+from .protocol import MAX_FPS
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
 OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
+# Written always, read as '' when absent: a clip written by hand needs no empty label or subject.
+_UNNAMED_KEYS = ("label", "subject")
 
 
 @dataclass
@@ -142,7 +146,7 @@ def load_clip(path: str | Path) -> Clip:
     path = Path(path)
     try:
         with open_npz(path) as data:
-            missing = [k for k in CLIP_KEYS if k not in data.files]
+            missing = [k for k in CLIP_KEYS if k not in data.files and k not in _UNNAMED_KEYS]
             if missing:
                 raise FormatError(f"clip file lacks keys {missing}", path)
             extra = [k for k in data.files if k not in CLIP_KEYS + OPTIONAL_CLIP_KEYS]
@@ -156,15 +160,19 @@ def load_clip(path: str | Path) -> Clip:
     try:
         with np.errstate(over="ignore"):  # refused below: a float64 beyond float32's range
             positions = _field(fields, "positions", "f", None, "an array of floats").astype(np.float32)
+        fps = float(_field(fields, "fps", "fiu", 0, "a number"))
+        if not 0 < fps <= MAX_FPS:
+            # Train took 5000 fps, which no server serves; a rate under 1 is most often a frame period (1/15).
+            raise ValueError(f"fps is {fps:g}, outside the protocol's (0, {MAX_FPS:g}] frames a second")
         if np.isinf(positions).any():
             raise ValueError("positions hold inf (a lost joint is NaN; a float64 value beyond float32's range "
                              "becomes inf)")
         return Clip(
             positions=positions,
-            fps=float(_field(fields, "fps", "fiu", 0, "a number")),
+            fps=fps,
             layout=str(_field(fields, "layout", "U", 0, "a string")),
-            label=str(_field(fields, "label", "U", 0, "a string")),
-            subject=str(_field(fields, "subject", "U", 0, "a string")),
+            label=str(_field(fields, "label", "U", 0, "a string", "")),
+            subject=str(_field(fields, "subject", "U", 0, "a string", "")),
             source=str(path),
             valid=_field(fields, "valid", "b", 1, "a 1-d array of booleans"),
             frame_labels=_field(fields, "frame_labels", "U", 1, "a 1-d array of strings"),
@@ -176,12 +184,12 @@ def load_clip(path: str | Path) -> Clip:
 
 
 def _field(fields: dict[str, np.ndarray], key: str, kinds: str, ndim: int | None, expected: str,
-           ) -> np.ndarray | None:
-    """A clip file's array ``key`` (None when an optional one is absent), refused unless its dtype is of
+           absent: Any = None) -> Any:
+    """A clip file's array ``key`` (``absent`` when an optional one is absent), refused unless its dtype is of
     ``kinds`` and it has ``ndim`` dimensions: a bool is not a frame rate, nor a number a label."""
     value = fields.get(key)
     if value is None:
-        return None
+        return absent
     if value.dtype.kind not in kinds or (ndim is not None and value.ndim != ndim):
         raise ValueError(f"{key} is a {value.ndim}-d {value.dtype} array; expected {expected}")
     return value

@@ -210,7 +210,8 @@ def test_eval_clips_leaves_out_a_clip_of_no_frame_naming_it(tmp_path, caplog, ca
     assert main(["eval", "clips", "--data", str(tmp_path), "--methods", "bow+1nn-euclidean", "bow+1nn-euclidean",
                  "--words", "8", "--codebooks", "1", "--train-subjects", two[0].subject,
                  "--plots", str(tmp_path / "plots")]) == 0
-    assert "1 clip(s) of fewer than two usable frames left out" in caplog.text and "empty.npz" in caplog.text
+    assert "1 clip(s) of fewer than two usable frames (marked valid, every joint seen) left out" in caplog.text
+    assert "empty.npz" in caplog.text
     assert capsys.readouterr().out.count("| bow+1nn-euclidean |") == 1  # a method named twice runs once
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
         "clips-cross-subject-bow+1nn-euclidean-confusion.png", "clips-cross-subject-precision-recall.png"]
@@ -1381,3 +1382,34 @@ def test_an_eval_option_its_protocol_reads_is_taken(argv):
     from tabow.tools.cli import build_parser, check_eval_flags
 
     check_eval_flags(build_parser().parse_args(["eval", *argv, "--data", "d"]))
+
+
+def test_one_performer_under_two_spellings_split_between_training_and_test_is_warned_of(tmp_path, caplog):
+    from tabow.tools.cli import clip_splits
+
+    clips = MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)
+    spelt = [dataclasses.replace(c, subject="S1 ") if c.subject == "s1" and k % 4 == 2 else c
+             for k, c in enumerate(clips)]
+    args = build_parser().parse_args(["eval", "clips", "--data", str(tmp_path), "--train-subjects", "s1"])
+    clip_splits(args, spelt)
+    assert "split between training and test: 'S1 ', 's1' (one performer under two names" in caplog.text
+    caplog.clear()
+    clip_splits(build_parser().parse_args(["eval", "clips", "--data", str(tmp_path), "--train-subjects", "s1",
+                                           "S1 "]), spelt)
+    assert "split between" not in caplog.text
+
+
+def test_eval_of_clips_too_short_for_its_codebook_says_so_in_a_line(tmp_path, capsys):
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    for k, clip in enumerate(MotionGenerator(seed=4).library(n_per_class=2, n_subjects=2)):
+        save_clip(folder / f"take{k}.npz", dataclasses.replace(clip, positions=clip.positions[:4], valid=None))
+    with pytest.raises(SystemExit, match=r"tabow eval clips: FrameFeaturizer.fit: \d+ usable frames, need more than"):
+        main(["eval", "clips", "--data", str(folder), "--train-subjects", "s1", "--methods", "bow+1nn-euclidean",
+              "--words", "64", "--codebooks", "1"])
+
+
+def test_plots_of_a_fraction_subset_are_files_not_folders():
+    from tabow.tools.reports import _plot_stem
+
+    assert _plot_stem("hdm05-random", "2/5") == "hdm05-random-2_5"

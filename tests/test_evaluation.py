@@ -73,6 +73,19 @@ def test_speed_copies_follow_the_mirrored_ones_and_train_only():
     assert unchanged == list(clips) and same == split
 
 
+def test_a_validation_clips_copies_never_train_beside_it_in_folds_of_clips():
+    clips = _labelled()
+    split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
+    more, augmented = with_augmented_training(clips, split, mirror=True, speed_factors=(0.8,))
+    config = EvalConfig(word_grid=(8,), n_components=4, cv_by_subject=False, cv_folds=3)
+    data = prepare_split(more, augmented, config, {"ta-bow"}, n_original=12)
+    train = np.asarray(augmented.train)
+    origin = {**{i: i for i in split.train}, **{12 + k: split.train[k % 6] for k in range(12)}}
+    for fit, validate in split_folds(data, config):
+        validating = {origin[i] for i in train[validate]}
+        assert validating and not validating & {origin[i] for i in train[fit]}
+
+
 def test_pyramid_is_whole_then_halves_and_sums_to_one():
     codes = [np.array([0, 0, 1, 2, 2, 2, 1, 0]), np.array([3, 1])]
     vectors = encode_clips(codes, 4, "ta-bow", "run", pyramid=True)

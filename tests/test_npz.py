@@ -73,6 +73,7 @@ CLIP = {"positions": np.zeros((5, 20, 3), np.float32), "fps": np.float64(30.0), 
     ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN; .*\)"),
     ("positions", np.full((5, 20, 3), 1e39), r"positions hold inf \(.* beyond float32's range becomes inf\)"),
     ("positions", np.array(["a"]), "positions is a 1-d <U1 array; expected an array of floats"),
+    ("fps", np.float64(5000.0), r"fps is 5000, outside the protocol's \(0, 1000\] frames a second"),
 ])
 def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_field(tmp_path, key, value, problem):
     np.savez(tmp_path / "clip.npz", **{**CLIP, key: value})
@@ -80,6 +81,16 @@ def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_fiel
         load_clip(tmp_path / "clip.npz")
     np.savez(tmp_path / "good.npz", **CLIP)
     assert load_clip(tmp_path / "good.npz").label == "squat"
+
+
+def test_a_clip_written_by_hand_needs_no_label_or_subject(tmp_path):
+    bare = {k: CLIP[k] for k in ("positions", "fps", "layout")}
+    np.savez(tmp_path / "bare.npz", **bare)
+    clip = load_clip(tmp_path / "bare.npz")
+    assert (clip.label, clip.subject, clip.n_frames) == ("", "", 5)
+    np.savez(tmp_path / "lacking.npz", **{k: CLIP[k] for k in ("positions", "layout")})
+    with pytest.raises(FormatError, match=r"lacking.npz: clip file lacks keys \['fps'\]"):
+        load_clip(tmp_path / "lacking.npz")
 
 
 class _Unwritable:

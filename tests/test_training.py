@@ -102,6 +102,19 @@ def test_frames_of_lost_tracking_do_not_count_as_a_still_body():
     assert still_threshold_of(bundle.featurizer, lost, 1.0, 0.05) == pytest.approx(whole, rel=0.1)
     unmarked = [replace(c, valid=None) for c in lost]
     assert still_threshold_of(bundle.featurizer, unmarked, 1.0, 0.05) < 0.1 * whole
+    # A clip whose rate is its frame period (1/15 for 15 fps) has one-frame windows, of no spread: none count.
+    period = replace(clips[0], fps=1 / 15)
+    assert still_threshold_of(bundle.featurizer, [*clips, period], 1.0, 0.05) == whole
+
+
+def test_library_clip_ids_keep_the_folders_that_tell_takes_of_one_name_apart():
+    from tabow.tools.training import clip_ids
+
+    clips = MotionGenerator(seed=1).library(n_per_class=1, n_subjects=1)[:3]
+    sources = ["data/s01/take1.npz", "data/s02/take1.npz", "data/s01/take2.npz"]
+    named = [dataclasses.replace(c, source=s) for c, s in zip(clips, sources)]
+    assert clip_ids(named) == ["s01/take1.npz", "s02/take1.npz", "s01/take2.npz"]
+    assert clip_ids(named[::2]) == ["take1.npz", "take2.npz"]
 
 
 def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
@@ -245,8 +258,8 @@ def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     unlabelled = dataclasses.replace(clips[-1], label="", source="takes/unnamed.npz")
     with pytest.raises(ValueError, match="two classes"):
         train_bundle([*one_class, unlabelled])
-    assert "training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (takes/unnamed.npz)" \
-        in caplog.text
+    assert ("training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (marked valid, every joint "
+            "seen): takes/unnamed.npz") in caplog.text
     assert [r.levelname for r in caplog.records if "training on" in r.getMessage()] == ["WARNING"]
     # A class whose every clip is left out is named: the model will not know it.
     other = [c for c in clips if c.label != clips[0].label]

@@ -416,7 +416,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     config = eval_config(args)
     methods = list(dict.fromkeys(args.methods or evaluation.METHODS))  # a method named twice runs once
-    runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
+    try:
+        runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
+    except ValueError as exc:  # settings the data cannot take: more words than frames, more PCA dimensions than joints
+        logging.getLogger(__name__).debug("evaluation refused", exc_info=True)
+        raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     rows = reports.aggregate(runs)
     print(reports.markdown_table(rows))
     protocol = args.protocol or ("cross-subject" if args.dataset in ("clips", "c3d") else splits[0].subset)
@@ -440,8 +444,8 @@ def classifiable(clips: list) -> list:
     kept = [c for c in clips if usable_frames(c).sum() >= 2]
     if len(kept) < len(clips):
         left = [c.source or "?" for c in clips if usable_frames(c).sum() < 2]
-        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames left out: %s", len(left),
-                                            some_of(left))
+        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames (marked valid, every "
+                                            "joint seen) left out: %s", len(left), some_of(left))
     return kept
 
 
@@ -468,6 +472,16 @@ def clip_splits(args: argparse.Namespace, clips: list) -> list["protocols.Split"
         # A mistyped subject would test the subject meant instead, without a word.
         have = ", ".join(sorted({c.subject for c in clips} - {""})) or "none"
         raise ValueError(f"no clip is of subject {', '.join(unknown)} (the clips' subjects: {have})")
+    from tabow.tools.training import near_names
+
+    # One performer under two spellings, one training and one testing, reads as a subject the model never saw.
+    straddling = [group for group in near_names({c.subject for c in clips} - {""})
+                  if 0 < len(set(group) & set(args.train_subjects)) < len(group)]
+    if straddling:
+        logging.getLogger(__name__).warning(
+            "subjects that differ only in case or spacing are split between training and test: %s (one "
+            "performer under two names is tested on their own training clips)",
+            "; ".join(", ".join(map(repr, group)) for group in straddling))
     split = protocols.cross_subject(clips, args.train_subjects, "cross-subject")
     unseen = sorted({clips[i].label for i in split.test} - {clips[i].label for i in split.train})
     if unseen:

@@ -25,7 +25,8 @@ def clip_summary(path: str | Path) -> dict[str, Any]:
     complete = valid & np.isfinite(clip.positions).all(axis=(1, 2))
     info = {"path": str(path), "kind": "clip", "layout": clip.layout, "frames": clip.n_frames, "fps": clip.fps,
             "duration_s": clip.duration, "label": clip.label, "subject": clip.subject,
-            "lost_tracking_frames": int((~valid).sum()), "lost_joint_frames": int((valid & ~complete).sum())}
+            "lost_tracking_frames": int((~valid).sum()), "lost_joint_frames": int((valid & ~complete).sum()),
+            "usable_frames": int(complete.sum())}
     if clip.frame_labels is not None:
         info["frame_label_seconds"] = _label_seconds(clip)
     return info
@@ -73,8 +74,10 @@ def describe_clip(info: dict[str, Any]) -> str:
              f"{info['lost_joint_frames']}"]
     if info["frames"] == 0:
         lines.append("  no frames: nothing to replay or train on")
-    elif info["frames"] - info["lost_tracking_frames"] < 2:
-        lines.append("  fewer than two tracked frames: training leaves it out")
+    elif info["usable_frames"] < 2:
+        # Offline, a frame is used whole or not at all (the live engine fills a few lost joints).
+        lines.append(f"  {info['usable_frames']} frames with every joint seen: training and evaluation, which "
+                     "take only those, leave it out")
     if "frame_label_seconds" in info:
         lines.append("  frame labels: " + ", ".join(f"{name or '(no action)'} {seconds:.1f} s"
                                                   for name, seconds in info["frame_label_seconds"].items()))

@@ -487,8 +487,14 @@ def split_folds(data: SplitData, config: EvalConfig) -> list[tuple[np.ndarray, n
     """The (train, validation) folds of a prepared split's training clips, indices into them; augmented
     copies never validate."""
     train = list(data.split.train)
-    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train))
     augmented = data.augmented[train]
+    # The copies follow the originals, one block of them per augmentation in the originals' order
+    # (augmentation.with_augmented_training): each takes its original's group, or with one group per clip a
+    # validation clip's mirrored copy trained beside it.
+    n_original = int((~augmented).sum())
+    if augmented[:n_original].any():
+        raise ValueError("augmented copies must follow the original training clips")
+    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train)) % max(n_original, 1)
     return [(tr, va[~augmented[va]])
             for tr, va in _repeated_cv_folds(data.y_train, groups, config.cv_folds, config.cv_repeats,
                                              config.random_state)]

@@ -132,8 +132,7 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
         ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
-        name = f"{_plot_stem(prefix, run.subset)}-{run.method}-confusion.png".replace("/", "_")
-        written.append(save_figure(fig, directory / name))
+        written.append(save_figure(fig, directory / f"{_plot_stem(prefix, run.subset)}-{run.method}-confusion.png"))
     curves: dict[str, list] = defaultdict(list)
     for run in runs:
         if run.pr_curve is not None:
@@ -155,5 +154,7 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
 
 def _plot_stem(prefix: str, subset: str) -> str:
     """``prefix-subset``, or ``prefix`` where it ends with the subset already (a folder of clips' one split is
-    named as its protocol, which gave clips-cross-subject-cross-subject-…)."""
-    return prefix if prefix.endswith(f"-{subset}") else f"{prefix}-{subset}"
+    named as its protocol, which gave clips-cross-subject-cross-subject-…); a fraction's ``/`` (subset
+    ``2/5``) becomes ``_``, not a folder."""
+    stem = prefix if prefix.endswith(f"-{subset}") else f"{prefix}-{subset}"
+    return stem.replace("/", "_")

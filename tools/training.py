@@ -359,13 +359,18 @@ def some_of(names: Sequence[str], shown: int = 3) -> str:
     return ", ".join(names[:shown]) + more
 
 
-def warn_of_near_labels(labels: set[str]) -> None:
-    """Warn of labels that differ only in case or spacing (``Squat``, ``squat ``): each is a class of its own,
-    which a folder gathered from several people easily holds by mistake."""
+def near_names(names: set[str]) -> list[list[str]]:
+    """The groups of ``names`` that differ only in case or spacing (``Squat``, ``squat ``)."""
     groups: dict[str, list[str]] = {}
-    for label in sorted(labels):
-        groups.setdefault(" ".join(label.split()).casefold(), []).append(label)
-    near = [names for names in groups.values() if len(names) > 1]
+    for name in sorted(names):
+        groups.setdefault(" ".join(name.split()).casefold(), []).append(name)
+    return [group for group in groups.values() if len(group) > 1]
+
+
+def warn_of_near_labels(labels: set[str]) -> None:
+    """Warn of labels that differ only in case or spacing: each is a class of its own, which a folder gathered
+    from several people easily holds by mistake."""
+    near = near_names(labels)
     if near:
         log.warning("labels that differ only in case or spacing are classes of their own: %s",
                     "; ".join(", ".join(map(repr, names)) for names in near))
@@ -413,7 +418,8 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         # a larger share say something is wrong with the data.
         level = logging.WARNING if unlabelled or len(kept) < (1 - LEFT_OUT_WARNING) * len(clips) else logging.INFO
         left = [c.source or f"clip {k}" for k, (c, ok) in enumerate(zip(clips, usable)) if not ok]
-        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (%s)",
+        log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (marked "
+                "valid, every joint seen): %s",
                 len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), some_of(left))
         lost = sorted({c.label for c in clips if c.label} - {c.label for c in kept})
         if lost:
@@ -500,7 +506,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
     still = still_threshold_of(featurizer, actions, min(config.window_lengths_s), config.still_quantile) \
         if config.calibrate_null else None
     whole = np.flatnonzero(np.r_[True, np.diff(windows.clip_index) != 0])
-    library = Library(vectors=vectors[whole], clip_ids=np.asarray([_clip_id(c) for c in clips]), labels=labels)
+    library = Library(vectors=vectors[whole], clip_ids=np.asarray(clip_ids(clips)), labels=labels)
     timings["total_s"] = time.perf_counter() - start
     metadata = {
         "config": asdict(config),
@@ -572,8 +578,9 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
     """
     if quantile is None:
         return None
-    spreads = [window_spreads(featurizer.normalised_joints(c.positions[usable_frames(c)]),
-                              max(1, round(window_s * c.fps))) for c in clips]
+    # A clip whose window is one frame (a frame period given as its rate) has windows of no spread at all.
+    spreads = [window_spreads(featurizer.normalised_joints(c.positions[usable_frames(c)]), n)
+               for c in clips if (n := round(window_s * c.fps)) >= 2]
     spreads = np.concatenate(spreads) if spreads else np.zeros(0)
     spreads = spreads[np.isfinite(spreads)]  # windows over frames with lost joints have none
     if spreads.size == 0:
@@ -588,6 +595,13 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
     return threshold
 
 
-def _clip_id(clip: Clip) -> str:
-    """A short id for a library clip: its file name without folders."""
-    return Path(clip.source).name if clip.source else f"{clip.label}/{clip.subject}"
+def clip_ids(clips: Sequence[Clip]) -> list[str]:
+    """Short ids for library clips: each file's name, with as many of its folders as tell it from the other
+    clips' (``s01/a01_t1.npz`` and ``s02/a01_t1.npz``, where a subject's takes share their names)."""
+    parts = [Path(c.source).parts if c.source else (c.label, c.subject) for c in clips]
+    depth = 1
+    while True:
+        ids = ["/".join(p[-depth:]) for p in parts]
+        if len(set(ids)) == len(ids) or depth >= max(map(len, parts), default=1):
+            return ids
+        depth += 1
