@@ -237,7 +237,11 @@ class StreamRecognizer:
         FISTA budget of each decision's sparse code, warm-started from the
         previous decision's code (windows 0.1 s apart have nearly the same
         code), in single precision; None takes the classifier's own
-        exact-solve settings, in double precision.
+        exact-solve settings, in double precision.  The bundle's calibrated
+        null threshold was set on exact solves, and a few steps' codes are
+        less concentrated: their confidences run lower than exact ones, so a
+        threshold chosen on live decisions (the MSRC-12 protocol's) fits them
+        better.
     warm_start : bool
         Start each decision's code from the previous one (False: from zero).
     neighbor_veto : bool
@@ -247,7 +251,8 @@ class StreamRecognizer:
     concentration_power : float
         The decision's confidence is the margin of its class scores times the
         code concentration to this power (1: the model's rejection score, on
-        which its null threshold was calibrated; 0: the margin alone).  The
+        which its null threshold was calibrated, by exact solves; 0: the
+        margin alone).  The
         window a decision goes by is the one of highest confidence (times its
         length weight).  On MSRC-12's development persons at DNP-DL τ = 0.001
         the margin alone told performances from the rest better (see
@@ -732,8 +737,10 @@ class StreamRecognizer:
         self._windows = [SlidingTABoW(n_words, n, self.bundle.adjacency) for n in lengths]
         self._length_weights = length_weights(lengths, self.window_length_power)
         if self.bundle.still_threshold is not None:
-            self._still = PoseRing(lengths[0], self._joints.shape[0]) if self._still is None \
-                else self._still.resized(lengths[0])
+            # Over the window the threshold was calibrated on, the model's shortest: spread grows with the time
+            # a window spans, so served with a 0.5 s window besides, a third of decisions in actions were still.
+            still = max(1, round(min(self.bundle.window_lengths_s) * fps))
+            self._still = PoseRing(still, self._joints.shape[0]) if self._still is None else self._still.resized(still)
         self._vectors = np.zeros((len(lengths), 3 * n_words))
         self._codes = deque(self._codes, maxlen=lengths[-1])
         self._seqs = deque(self._seqs, maxlen=lengths[-1])
@@ -781,9 +788,9 @@ class StreamRecognizer:
         return margin_confidence(mean, concentration), mean, concentration
 
     def _is_still(self) -> bool:
-        """Whether the body has hardly moved over the shortest window (see :mod:`tabow.engine.stillness`)."""
-        # Over the frames the deciding window holds: a stream's first decisions come before the ring is full.
-        spread = None if self._still is None else self._still.spread(self._min_frames)
+        """Whether the body has hardly moved over the model's shortest window (see :mod:`tabow.engine.stillness`)."""
+        # As soon as the first window decides: a stream's first decisions come before the ring is full.
+        spread = None if self._still is None else self._still.spread(min(self._min_frames, self._still.n_frames))
         return spread is not None and spread < self.bundle.still_threshold
 
     def _decide(self, frame: FrameMessage) -> Decision | None:
@@ -796,6 +803,7 @@ class StreamRecognizer:
         evidence = tuple(proba.tolist())
         order = np.argsort(-proba, kind="stable")
         classes = [self._class_names[k] for k in order.tolist()]
+        window_best = classes[0]
         # The windows' own best classes, not the context's, say which clips are near.
         neighbors = self.bundle.library.query(self._vectors[best], classes=classes[: self.neighbors_classes],
                                               k=self.top_k)
@@ -806,7 +814,7 @@ class StreamRecognizer:
             classes = [self._class_names[k] for k in order.tolist()]
         if self.concentration_power != 1.0:
             confidence = margin_confidence(proba, concentration ** self.concentration_power)
-        rejected = self._rejection(classes[0], confidence, neighbors)
+        rejected = self._rejection(classes[0], confidence, neighbors, window_best)
         raw = classes[0] if rejected is None else None
         smoothed = self._smoother.update(raw, confidence, t=self._clock)
         length = len(self._windows[best])
@@ -828,8 +836,9 @@ class StreamRecognizer:
             rejected=rejected,
         )
 
-    def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any]) -> str | None:
-        """Why a decision naming ``best`` with ``confidence`` says no action (see ``Decision.rejected``)."""
+    def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any], window_best: str) -> str | None:
+        """Why a decision naming ``best`` with ``confidence`` says no action (see ``Decision.rejected``); the
+        veto judges ``window_best``, the windows' own best class, whatever a context made of it."""
         threshold = self.bundle.null_threshold
         if self._is_still():
             return "still"
@@ -837,7 +846,7 @@ class StreamRecognizer:
             return "null-class"
         if threshold is not None and confidence < threshold:
             return "below-threshold"
-        if self.neighbor_veto and neighbor_vetoes(best, neighbors):
+        if self.neighbor_veto and neighbor_vetoes(window_best, neighbors):
             return "veto"
         return None
 

@@ -118,6 +118,9 @@ class ModelBundle:
             "tau": clf.tau,
             "omega": clf.omega,
             "input_power": clf.input_power,
+            # The exact solve's budget (code_iter None at serving); files before it load with the defaults.
+            "code_max_iter": clf.max_iter,
+            "code_tol": clf.tol,
             "extra": self.metadata,
         }
         # Written whole or not at all: a `tabow serve` reloading this file never reads it half-written.

@@ -231,6 +231,8 @@ def classifier_and_library(meta: dict, a: dict[str, np.ndarray]) -> tuple[Sparse
         class_mean_codes=a["classifier.class_mean_codes"], classes=a["classifier.classes"],
         tau=_number(meta, "tau", 0.0, above=True), omega=_number(meta, "omega", 0.0),
         input_power=_number(meta, "input_power", 0.0, above=True, default=1.0),
+        max_iter=_count(meta, "code_max_iter", 1, default=SparseCodeClassifier.max_iter),
+        tol=_number(meta, "code_tol", 0.0, default=SparseCodeClassifier.tol),
     )
     library = Library(vectors=vectors, clip_ids=a["library.clip_ids"], labels=a["library.labels"])
     return classifier, library

@@ -81,11 +81,11 @@ class FrameFeaturizer(TransformerMixin, BaseEstimator):
         layout's world vertical, :data:`WORLD_UP`), reduced by PCA to this many
         dimensions (and their rates with ``velocity``).  The body frame turns
         with the torso, so it cannot see a lean, a bend or a raised arm against
-        gravity; this frame keeps the vertical.  Not computed by the live engine.
+        gravity; this frame keeps the vertical.
     acceleration : bool
         With ``velocity``, also append each block's second derivative (the rate
         of its rate, over the same span), as the "moving pose" descriptor does
-        (Zanfir et al. 2013).  Not computed by the live engine.
+        (Zanfir et al. 2013).
     position_weight : float
         Factor on the body and heading blocks (and their rates) after scaling:
         with ``standardize`` every dimension weighs alike in k-means, so the

@@ -215,6 +215,16 @@ def test_bad_null_classes_are_named(saved, tmp_path, load, value, problem):
         load(_rewrite(saved, tmp_path / "bad.npz", _with_meta("null_classes", value)))
 
 
+@BOTH_LOADERS
+def test_the_exact_solves_budget_round_trips_and_older_bundles_have_the_default(bundle, saved, tmp_path, load):
+    # Served with code_iter None, a model trained at 20 steps decided at 500 once loaded.
+    budget = replace(bundle, classifier=replace(bundle.classifier, max_iter=20, tol=1e-5))
+    loaded = load(budget.save(tmp_path / "budget.npz")).classifier
+    assert (loaded.max_iter, loaded.tol) == (20, 1e-5)
+    older = load(_rewrite(saved, tmp_path / "older.npz", _with_meta("code_max_iter", None))).classifier
+    assert older.max_iter == 500
+
+
 SERVED = ServingSettings(decision_rate_hz=30.0, enter=1, exit=12, code_iter=30, neighbor_veto=True,
                          concentration_power=0.0, null_threshold=0.25)
 

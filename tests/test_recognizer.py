@@ -780,3 +780,15 @@ def test_a_streams_unusable_frames_are_said_once_and_counted_always(bundle, stre
                     "invalid_reasons.no-skeleton counts such frames)",
                     "stream cam/0: seq 25 has over 25% of its joints lost, left out of its windows (health "
                     "invalid_reasons.lost-joints counts such frames)"]
+
+
+def test_with_a_context_the_veto_judges_the_windows_own_best_class(bundle, stream):
+    from tabow.engine.decisions import neighbor_vetoes
+
+    recognizer = StreamRecognizer(bundle, neighbor_veto=True, context_half_life_s=10.0, context_weight=0.6)
+    decisions = [d for d in run(recognizer, frames(stream)) if d.evidence and d.rejected in (None, "veto")]
+    names = [str(c) for c in bundle.classifier.classes]
+    own = [names[int(np.argmax(d.evidence))] for d in decisions]
+    assert any(o != d.scores[0][0] for o, d in zip(own, decisions))  # the context moved some decisions' best
+    vetoed = [neighbor_vetoes(o, d.neighbors) for o, d in zip(own, decisions)]
+    assert [d.rejected == "veto" for d in decisions] == vetoed

@@ -142,3 +142,18 @@ def test_a_body_still_from_the_streams_first_frame_starts_no_action():
     decisions = [d for d in map(recognizer.process, messages[:n_idle]) if d is not None]
     assert decisions and decisions[0].seq < round(FPS) - 1
     assert all(d.why == "still" and not d.events for d in decisions)
+
+
+def test_stillness_goes_by_the_models_shortest_window_whatever_windows_serve_it():
+    bundle = small_bundle(null_threshold=0.0)
+    messages, n_idle = _idle_then_action()
+    # A threshold inside the squats' 1 s spreads, so the shorter 0.5 s spreads would be judged otherwise.
+    threshold = float(np.median(window_spreads(bundle.featurizer.normalised_joints(
+        np.stack([m.joints for m in messages[n_idle:]])), round(FPS))))
+    still = replace(bundle, still_threshold=threshold)
+    # Served with a 0.5 s window besides: the spread is still taken over the model's 1 s, as calibrated.
+    plain, shorter = StreamRecognizer(still), StreamRecognizer(still, window_lengths_s=(0.5, *bundle.window_lengths_s))
+    judged = [{d.seq: d.still for d in map(r.process, messages) if d is not None} for r in (plain, shorter)]
+    common = sorted(set(judged[0]) & set(judged[1]) - set(range(round(FPS))))
+    assert len(common) > 20 and any(judged[0][s] for s in common) and not all(judged[0][s] for s in common)
+    assert [judged[1][s] for s in common] == [judged[0][s] for s in common]

@@ -279,7 +279,8 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     options : dict
         The engine's options; its ``enter``, ``exit``, ``action_delays`` and ``end_actions`` (if any) are read.
     neighbor_veto : bool
-        The engine's ``neighbor_veto``; the decisions must come from an engine without it.
+        The engine's ``neighbor_veto``; the decisions must come from an engine without it, and without a
+        context (the veto judges the windows' own best class, which a context's mixed scores hide).
     still : bool
         Whether a still decision (``Decision.still``) is "no action", as the engine with the bundle's
         stillness threshold makes it; False names it by its scores, as the engine without one would.
