@@ -445,6 +445,8 @@ class HysteresisSmoother:
         self.min_confidence = float(min_confidence)
         self.refractory_s = float(refractory_s)
         self.peaks = peaks if peaks is not None else PeakDetector()
+        # Each label's last action time; a clock that went back since starts its refractory time afresh.
+        self.last_actions: dict[str, float] = {}
         self._clear()
 
     @property
@@ -453,7 +455,9 @@ class HysteresisSmoother:
         return self._label
 
     def reset(self) -> tuple[SegmentEvent, ...]:
-        """Forget all state; returns the ``action`` events still held, then the ``end`` of a segment still open."""
+        """Forget all state but when each label's last ``action`` was (``last_actions``): a stream started afresh on
+        the same clock, after a gap or a reload, must not report one performance twice.  Returns the ``action``
+        events still held, then the ``end`` of a segment still open."""
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
         if self._label is not None:
             events += self._ending(SegmentEvent(EVENT_END, self._label), None)
@@ -465,7 +469,6 @@ class HysteresisSmoother:
         self._candidate: str | None = None
         self._candidate_count = 0
         self._dissent = 0
-        self._last_action: dict[str, float] = {}
         # Actions peaked but not yet reported: (due time, peak time, label), in peak order.
         self._held: list[tuple[float, float, str]] = []
         self.peaks.reset()
@@ -506,9 +509,9 @@ class HysteresisSmoother:
         if t is None:
             return False
         # A clock that went back (a restarted source) starts the refractory time afresh.
-        if 0.0 <= t - self._last_action.get(peaked, -np.inf) < self.refractory_s:
+        if 0.0 <= t - self.last_actions.get(peaked, -np.inf) < self.refractory_s:
             return True
-        self._last_action[peaked] = t
+        self.last_actions[peaked] = t
         return False
 
     def _due(self, t: float | None) -> tuple[SegmentEvent, ...]:

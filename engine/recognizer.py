@@ -449,6 +449,11 @@ class StreamRecognizer:
         """The classes whose ``action`` event comes with the end of their segment."""
         return self._smoother.end_actions
 
+    @property
+    def last_actions(self) -> dict[str, float]:
+        """When each label's last ``action`` was, on the stream's event clock (the refractory time's start)."""
+        return self._smoother.last_actions
+
     def reset(self) -> tuple[SegmentEvent, ...]:
         """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
         self._clear_stream_state()
@@ -481,9 +486,14 @@ class StreamRecognizer:
             member._follow(frame)
         code = self._code_of(frame)
         if code >= 0:
+            self._unusable, self._usable_t = 0, frame.t
             self._push(frame.seq, code)
             if self._still is not None:
                 self._still.push(self._joints)
+        elif self._seqs:
+            self._unusable += 1
+            if self._unusable >= self._codes_capacity():
+                self._lost_track()
         if self._gap_events:
             # The segment open before a long gap ends, reported with the first frame after it.
             events, self._gap_events = self._gap_events, ()
@@ -598,6 +608,7 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._last_t = 0.0
+        self._unusable, self._usable_t = 0, 0.0  # frames in a row with no usable skeleton; the last usable one's t
         self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
         self._clock_fast, self._clock_fast_steps, self._clock_units_per_s = False, 0, 1.0
         self._rate_moved = 0
@@ -645,6 +656,16 @@ class StreamRecognizer:
                 self.counters.dropped += gap
         self._last_seq = seq
         return True
+
+    def _lost_track(self) -> None:
+        """No usable skeleton for as long as the longest window: the windows hold only frames from before it,
+        and deciding on them later named a performance 20 s old.  The open segment ends where the usable
+        frames did, as after a gap in seq."""
+        logger.info("stream %s: no usable skeleton for %d frames, starting fresh windows", self.stream,
+                    self._unusable)
+        self.counters.gap_resets += 1
+        self._gap_end = (self._seqs[-1] + 1, self._usable_t, "gap")
+        self._gap_events = self.reset()
 
     def _start_afresh(self, last: int, ended: str) -> None:
         """Reset the stream after a restart or a long gap (``ended``); the open segment's end goes out with the
@@ -875,6 +896,7 @@ class Engine:
         self._last_seen: dict[str, float] = {}
         self._warned: set = set()  # shared by its streams (StreamRecognizer's ``warned``)
         self._retired = StreamCounters()
+        self._reloaded: dict[str, dict[str, float]] = {}  # streams a reload ended: their last actions' times
         self.ends = 0
         self._set_model(bundle, options)
 
@@ -909,6 +931,7 @@ class Engine:
         except Exception:
             self.bundle, self.options, self._frame_path, self._members, self._member_paths = running
             raise
+        self._reloaded = {}  # only the streams this reload ends: a stream gone since keeps no entry
         return self.end_all("reload")
 
     def end_all(self, ended: str = "stop") -> list[Decision]:
@@ -947,6 +970,8 @@ class Engine:
             recognizer = StreamRecognizer(self.bundle, stream=msg.stream, frame_path=self._frame_path,
                                           members=self._members, member_paths=self._member_paths,
                                           warned=self._warned, **self.options)
+            # A stream the reload ended goes on under its clock: one performance is not reported twice.
+            recognizer.last_actions.update(self._reloaded.pop(msg.stream, {}))
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)
@@ -1001,6 +1026,8 @@ class Engine:
         if recognizer is None:
             return None
         self.ends += 1
+        if ended == "reload":
+            self._reloaded[stream] = dict(recognizer.last_actions)
         decision = recognizer.finish(seq, ended)
         self._retired.add(recognizer.counters)  # after the end, which counts the frames it says were lost
         return decision

@@ -60,6 +60,10 @@ from .shared_names import SharedNames
 logger = logging.getLogger(__name__)
 
 _FRAME_TOPIC = FRAME_PREFIX.encode("ascii")
+# An end of stream's msgpack key "eos" and its true (a frame holds them only by chance, in its joints' bytes), and
+# how many ends in a row an overflow passes over.
+_END_MARK = b"\xa3eos\xc3"
+_KEPT_ENDS = 64
 
 # Frames recognised between two drains of the socket.
 _BATCH = 64
@@ -456,9 +460,19 @@ class RecognitionServer:
         self._frames.append((arrival, data))
         if len(self._frames) > self.queue_size:
             # A live consumer wants the newest frames: the oldest one goes.
-            self._frames.popleft()
+            self._drop_oldest_frame()
             self._overflow += 1
             self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
+
+    def _drop_oldest_frame(self) -> None:
+        """Drop the oldest message that is not an end of stream (up to ``_KEPT_ENDS`` of them are passed over):
+        a dropped end left its stream's segment open until the stream idled out, ending as "idle"."""
+        ends = []
+        while self._frames and len(ends) < _KEPT_ENDS and _END_MARK in self._frames[0][1]:
+            ends.append(self._frames.popleft())
+        if self._frames:
+            self._frames.popleft()
+        self._frames.extendleft(reversed(ends))
 
     def _deciding_first(self, batch: list[tuple[float, bytes]]) -> list[tuple[float, FrameMessage | EndOfStream]]:
         """The batch's valid messages, those of streams about to decide first (each stream's order kept).

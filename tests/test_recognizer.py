@@ -792,3 +792,44 @@ def test_with_a_context_the_veto_judges_the_windows_own_best_class(bundle, strea
     assert any(o != d.scores[0][0] for o, d in zip(own, decisions))  # the context moved some decisions' best
     vetoed = [neighbor_vetoes(o, d.neighbors) for o, d in zip(own, decisions)]
     assert [d.rejected == "veto" for d in decisions] == vetoed
+
+
+def test_a_skeleton_lost_as_long_as_the_longest_window_ends_the_segment_and_starts_fresh_windows(bundle, stream):
+    clean = frames(stream)
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+    # A Kinect losing the body sends frames on, with no joint seen: seqs and times go on, the skeleton does not.
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) for f in clean[150:150 + longest + 20]]
+    after = clean[150 + longest + 20:]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    run(recognizer, clean[:150])
+    held = recognizer.label
+    during = run(recognizer, lost)
+    assert held is not None
+    # The segment ends as the loss reaches the longest window, where the usable frames ended.
+    assert [(d.seq, d.t, d.ended, [(e.kind, e.label) for e in d.events]) for d in during] == \
+        [(150, clean[149].t, "gap", [("end", held)])]
+    resumed = run(recognizer, after)
+    # Nothing from before the loss decides after it (its first windows reached back 20 s on MSRC-12).
+    assert resumed and min(d.window[0] for d in resumed) >= after[0].seq
+    assert summary(resumed) == summary(run(StreamRecognizer(bundle, stream="cam/0"), after))
+    assert recognizer.counters.gap_resets == 1
+    shorter = StreamRecognizer(bundle, stream="cam/0")
+    run(shorter, clean[:150] + lost[:longest - 1] + after)
+    assert shorter.counters.gap_resets == 0
+
+
+def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream):
+    engine = Engine(bundle)
+    decisions = [engine.process(m, now=0.0) for m in frames(stream)]
+    actions = [(d.t, e.label) for d in decisions if d is not None for e in d.events if e.kind == "action"]
+    assert actions
+    t_action, label = actions[0]
+    engine = Engine(bundle)
+    messages = frames(stream)
+    at = next(k for k, m in enumerate(messages) if m.t >= t_action)
+    for m in messages[:at + 1]:
+        engine.process(m, now=0.0)
+    engine.replace_model(bundle)
+    later = [engine.process(m, now=0.0) for m in messages[at + 1:]]
+    again = [d.t for d in later if d is not None for e in d.events if e.kind == "action" and e.label == label]
+    assert not again or again[0] - t_action >= 1.5

@@ -527,3 +527,24 @@ def test_messages_under_any_other_topic_are_counted_not_filtered_unseen(server, 
     health = [p["counters"] for t, p in messages if t == "health"][-1]
     assert health["invalid_reasons"]["topic"] == 5 and health["frames"] == 0
     pub.close()
+
+
+def test_an_end_of_stream_survives_a_queue_overflow(bundle, context):
+    # Replays at --speed 0 flooded the queue, and the end of the stream that finished first was dropped with the
+    # frames: its segment stayed open until it idled out, and ended as "idle".
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20, queue_size=20, idle_s=60.0)
+    with srv.serve_in_thread():
+        results = subscriber(context, srv.results_address)
+        pub = send_generated(context, srv, results, 150)
+        read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150 for t, p in m))
+        held = srv.engine.streams["cam/0"].label
+        positions = generated_stream(seed=5).positions
+        for k in range(3000):
+            pub.send(encode_frame(FrameMessage("flood", k, k / FPS, "kinect-v1", positions[k % len(positions)], FPS)))
+            if k == 1500:
+                pub.send(encode_eos(EndOfStream("cam/0", 150)))
+        messages = read_until(results, lambda m: any(t == "result.cam/0" and p["ended"] for t, p in m), timeout_s=10)
+        health = srv.health()
+        pub.close()
+    assert held is not None and health["overflow"] > 0
+    assert [(p["event"], p["ended"]) for t, p in messages if t == "result.cam/0" and p["ended"]] == [("end", "eos")]
