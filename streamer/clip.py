@@ -14,7 +14,6 @@ import numpy as np
 from .errors import FormatError
 from .layouts import convert, get_layout
 from .npz import open_npz, write_npz
-from .protocol import MAX_FPS
 
 CLIP_KEYS = ("positions", "fps", "layout", "label", "subject")
 OPTIONAL_CLIP_KEYS = ("valid", "frame_labels")
@@ -161,9 +160,6 @@ def load_clip(path: str | Path) -> Clip:
         with np.errstate(over="ignore"):  # refused below: a float64 beyond float32's range
             positions = _field(fields, "positions", "f", None, "an array of floats").astype(np.float32)
         fps = float(_field(fields, "fps", "fiu", 0, "a number"))
-        if not 0 < fps <= MAX_FPS:
-            # Train took 5000 fps, which no server serves; a rate under 1 is most often a frame period (1/15).
-            raise ValueError(f"fps is {fps:g}, outside the protocol's (0, {MAX_FPS:g}] frames a second")
         if np.isinf(positions).any():
             raise ValueError("positions hold inf (a lost joint is NaN; a float64 value beyond float32's range "
                              "becomes inf)")

@@ -73,15 +73,19 @@ def test_speed_copies_follow_the_mirrored_ones_and_train_only():
     assert unchanged == list(clips) and same == split
 
 
-def test_a_validation_clips_copies_never_train_beside_it_in_folds_of_clips():
-    clips = _labelled()
+@pytest.mark.parametrize("by_subject, subjects", [(False, None), (True, "s1")])
+def test_a_validation_clips_copies_never_train_beside_it_in_folds_of_clips(by_subject, subjects):
+    # Folds of clips, not subjects: asked for, or one training subject (no subject folds to make).
+    clips = [c if subjects is None else replace(c, subject=subjects) for c in _labelled()]
     split = Split("x", tuple(range(0, 12, 2)), tuple(range(1, 12, 2)))
     more, augmented = with_augmented_training(clips, split, mirror=True, speed_factors=(0.8,))
-    config = EvalConfig(word_grid=(8,), n_components=4, cv_by_subject=False, cv_folds=3)
+    config = EvalConfig(word_grid=(8,), n_components=4, cv_by_subject=by_subject, cv_folds=3)
     data = prepare_split(more, augmented, config, {"ta-bow"}, n_original=12)
     train = np.asarray(augmented.train)
     origin = {**{i: i for i in split.train}, **{12 + k: split.train[k % 6] for k in range(12)}}
-    for fit, validate in split_folds(data, config):
+    folds = split_folds(data, config)
+    assert folds
+    for fit, validate in folds:
         validating = {origin[i] for i in train[validate]}
         assert validating and not validating & {origin[i] for i in train[fit]}
 

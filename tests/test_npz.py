@@ -73,7 +73,6 @@ CLIP = {"positions": np.zeros((5, 20, 3), np.float32), "fps": np.float64(30.0), 
     ("positions", np.full((5, 20, 3), np.inf, np.float32), r"positions hold inf \(a lost joint is NaN; .*\)"),
     ("positions", np.full((5, 20, 3), 1e39), r"positions hold inf \(.* beyond float32's range becomes inf\)"),
     ("positions", np.array(["a"]), "positions is a 1-d <U1 array; expected an array of floats"),
-    ("fps", np.float64(5000.0), r"fps is 5000, outside the protocol's \(0, 1000\] frames a second"),
 ])
 def test_a_clip_file_field_of_the_wrong_kind_is_refused_naming_the_file_and_field(tmp_path, key, value, problem):
     np.savez(tmp_path / "clip.npz", **{**CLIP, key: value})

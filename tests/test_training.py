@@ -115,6 +115,11 @@ def test_library_clip_ids_keep_the_folders_that_tell_takes_of_one_name_apart():
     named = [dataclasses.replace(c, source=s) for c, s in zip(clips, sources)]
     assert clip_ids(named) == ["s01/take1.npz", "s02/take1.npz", "s01/take2.npz"]
     assert clip_ids(named[::2]) == ["take1.npz", "take2.npz"]
+    # A clip given twice stays twice without stretching every id to its whole path; no source: label/subject.
+    twice = [dataclasses.replace(c, source=s) for c, s in zip(clips, ["/data/a.npz", "/data/a.npz", "/data/b.npz"])]
+    assert clip_ids(twice) == ["a.npz", "a.npz", "b.npz"]
+    unnamed = [dataclasses.replace(c, source="") for c in clips[:2]]
+    assert clip_ids(unnamed) == [f"{c.label}/{c.subject}" for c in unnamed]
 
 
 def test_null_classes_reach_the_bundle_and_stay_out_of_the_stillness_quantile():
@@ -330,3 +335,8 @@ def test_a_value_given_where_a_sequence_or_settings_belong_is_refused_by_name(ch
     # "background" was taken as ten one-letter class names; 1.0 failed deep in training.
     with pytest.raises(TypeError, match=re.escape(says)):
         TrainConfig(**changes)
+
+
+def test_numpy_counts_are_taken_as_whole_numbers_the_bundles_json_can_hold():
+    config = TrainConfig(n_words=np.int64(8), random_state=np.int32(2))
+    assert (type(config.n_words), type(config.random_state)) == (int, int) and config.n_words == 8

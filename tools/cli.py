@@ -420,7 +420,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     except ValueError as exc:  # settings the data cannot take: more words than frames, more PCA dimensions than joints
         logging.getLogger(__name__).debug("evaluation refused", exc_info=True)
-        raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
+        raise SystemExit(f"tabow eval {args.dataset}: {exc} (tabow -vv eval … shows where)") from None
     rows = reports.aggregate(runs)
     print(reports.markdown_table(rows))
     protocol = args.protocol or ("cross-subject" if args.dataset in ("clips", "c3d") else splits[0].subset)

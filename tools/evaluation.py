@@ -494,7 +494,10 @@ def split_folds(data: SplitData, config: EvalConfig) -> list[tuple[np.ndarray, n
     n_original = int((~augmented).sum())
     if augmented[:n_original].any():
         raise ValueError("augmented copies must follow the original training clips")
-    groups = data.subjects[train] if config.cv_by_subject else np.arange(len(train)) % max(n_original, 1)
+    copies_of = np.arange(len(train)) % max(n_original, 1)
+    groups = data.subjects[train] if config.cv_by_subject else copies_of
+    if augmented.any() and len(np.unique(groups)) < 2:
+        groups = copies_of  # one subject: its folds are not grouped at all, and must still keep copies together
     return [(tr, va[~augmented[va]])
             for tr, va in _repeated_cv_folds(data.y_train, groups, config.cv_folds, config.cv_repeats,
                                              config.random_state)]

@@ -112,6 +112,8 @@ class TrainConfig:
                  if isinstance(getattr(self, name), bool) or not isinstance(getattr(self, name), (int, np.integer))]
         if wrong:
             raise TypeError(f"TrainConfig: {', '.join(wrong)}; give whole numbers")
+        for name in counts:  # numpy's, as Python's: the bundle's metadata is JSON
+            setattr(self, name, int(getattr(self, name)))
         # A model trained on a negative window or no words is silently useless; say so before any work.
         problems = [f"{name} must be {want}, got {getattr(self, name)!r}" for name, ok, want in (
             ("n_words", self.n_words >= 1, ">= 1"), ("n_components", self.n_components >= 1, ">= 1"),
@@ -598,10 +600,15 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
 def clip_ids(clips: Sequence[Clip]) -> list[str]:
     """Short ids for library clips: each file's name, with as many of its folders as tell it from the other
     clips' (``s01/a01_t1.npz`` and ``s02/a01_t1.npz``, where a subject's takes share their names)."""
-    parts = [Path(c.source).parts if c.source else (c.label, c.subject) for c in clips]
-    depth = 1
-    while True:
-        ids = ["/".join(p[-depth:]) for p in parts]
-        if len(set(ids)) == len(ids) or depth >= max(map(len, parts), default=1):
-            return ids
-        depth += 1
+    parts = [_path_parts(c.source) if c.source else (f"{c.label}/{c.subject}",) for c in clips]
+    # The fewest folders that tell apart as many clips as any depth does: a clip given twice stays twice, and
+    # does not stretch every id to its whole path.
+    by_depth = [["/".join(p[-depth:]) for p in parts] for depth in range(1, max(map(len, parts), default=1) + 1)]
+    distinct = [len(set(ids)) for ids in by_depth]
+    return by_depth[distinct.index(max(distinct))] if by_depth else []
+
+
+def _path_parts(source: str) -> tuple[str, ...]:
+    """A path's folders and name, without its root (``/`` would join into ``//work``)."""
+    path = Path(source)
+    return path.relative_to(path.anchor).parts if path.anchor else path.parts
