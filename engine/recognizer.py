@@ -425,6 +425,7 @@ class StreamRecognizer:
                                         concentration_power=self.concentration_power,
                                         window_length_power=self.window_length_power, frame_path=path,
                                         warned=self._warned))
+            out[-1]._told = self._told  # the stream's unusable frames are said once, not once per model
         return out
 
     @property
@@ -456,10 +457,11 @@ class StreamRecognizer:
 
     def reset(self) -> tuple[SegmentEvent, ...]:
         """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
+        clock = self._clock if math.isfinite(self._clock) else None
         self._clear_stream_state()
         for member in self._members:
             member.reset()
-        return self._smoother.reset()
+        return self._smoother.reset(clock)
 
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
@@ -486,14 +488,12 @@ class StreamRecognizer:
             member._follow(frame)
         code = self._code_of(frame)
         if code >= 0:
-            self._unusable, self._usable_t = 0, frame.t
+            self._usable_t = frame.t
             self._push(frame.seq, code)
             if self._still is not None:
                 self._still.push(self._joints)
-        elif self._seqs:
-            self._unusable += 1
-            if self._unusable >= self._codes_capacity():
-                self._lost_track()
+        elif self._seqs and frame.seq - self._seqs[-1] >= self._codes_capacity():
+            self._lost_track(frame)
         if self._gap_events:
             # The segment open before a long gap ends, reported with the first frame after it.
             events, self._gap_events = self._gap_events, ()
@@ -608,7 +608,7 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._last_t = 0.0
-        self._unusable, self._usable_t = 0, 0.0  # frames in a row with no usable skeleton; the last usable one's t
+        self._usable_t = 0.0  # the last usable frame's t
         self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
         self._clock_fast, self._clock_fast_steps, self._clock_units_per_s = False, 0, 1.0
         self._rate_moved = 0
@@ -657,15 +657,17 @@ class StreamRecognizer:
         self._last_seq = seq
         return True
 
-    def _lost_track(self) -> None:
-        """No usable skeleton for as long as the longest window: the windows hold only frames from before it,
-        and deciding on them later named a performance 20 s old.  The open segment ends where the usable
-        frames did, as after a gap in seq."""
-        logger.info("stream %s: no usable skeleton for %d frames, starting fresh windows", self.stream,
-                    self._unusable)
+    def _lost_track(self, frame: FrameMessage) -> None:
+        """No usable skeleton over as many seqs as the longest window (frames unusable or missing): the windows
+        hold only frames from before, and deciding on them later named a performance 20 s old.  The open
+        segment ends where the usable frames did, as after a gap in seq; the sequence goes on from ``frame``."""
+        last = self._seqs[-1]
+        logger.info("stream %s: no usable skeleton from seq %d to %d, starting fresh windows", self.stream,
+                    last + 1, frame.seq)
         self.counters.gap_resets += 1
-        self._gap_end = (self._seqs[-1] + 1, self._usable_t, "gap")
+        self._gap_end = (last + 1, self._usable_t, "gap")
         self._gap_events = self.reset()
+        self._last_seq, self._last_t = frame.seq, frame.t
 
     def _start_afresh(self, last: int, ended: str) -> None:
         """Reset the stream after a restart or a long gap (``ended``); the open segment's end goes out with the
@@ -1026,8 +1028,8 @@ class Engine:
         if recognizer is None:
             return None
         self.ends += 1
+        decision = recognizer.finish(seq, ended)  # first: an end action it reports is the last action
         if ended == "reload":
             self._reloaded[stream] = dict(recognizer.last_actions)
-        decision = recognizer.finish(seq, ended)
         self._retired.add(recognizer.counters)  # after the end, which counts the frames it says were lost
         return decision

@@ -460,19 +460,22 @@ class RecognitionServer:
         self._frames.append((arrival, data))
         if len(self._frames) > self.queue_size:
             # A live consumer wants the newest frames: the oldest one goes.
-            self._drop_oldest_frame()
-            self._overflow += 1
-            self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
+            if self._drop_oldest_frame():
+                self._overflow += 1
+                self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
 
-    def _drop_oldest_frame(self) -> None:
+    def _drop_oldest_frame(self) -> bool:
         """Drop the oldest message that is not an end of stream (up to ``_KEPT_ENDS`` of them are passed over):
-        a dropped end left its stream's segment open until the stream idled out, ending as "idle"."""
+        a dropped end left its stream's segment open until the stream idled out, ending as "idle".  False when
+        the queue holds ends only, which then stay, over ``queue_size`` by at most ``_KEPT_ENDS``."""
         ends = []
         while self._frames and len(ends) < _KEPT_ENDS and _END_MARK in self._frames[0][1]:
             ends.append(self._frames.popleft())
-        if self._frames:
+        dropped = bool(self._frames)
+        if dropped:
             self._frames.popleft()
         self._frames.extendleft(reversed(ends))
+        return dropped
 
     def _deciding_first(self, batch: list[tuple[float, bytes]]) -> list[tuple[float, FrameMessage | EndOfStream]]:
         """The batch's valid messages, those of streams about to decide first (each stream's order kept).

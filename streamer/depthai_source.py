@@ -19,9 +19,10 @@ fixed order.  :class:`DepthAISource` follows each person by their torso
 (:mod:`~tabow.streamer.person_tracks`), so person streams are
 ``<camera>/<track>``, one track per person for as long as they stay in view;
 a person unseen for a second ends their stream (an end-of-stream) and is a
-new track when seen again.  A frame's seq counts the network's detections
-messages (one per camera frame it processed), so a stream's seq gaps are the
-network's frames in which its person was not seen, at the rate the frames state.  A keypoint whose confidence is below
+new track when seen again.  A frame's seq counts the network's outputs (one
+per camera frame it processed, those the host's queue dropped included), so a
+stream's seq gaps are the network's frames in which its person was not seen,
+or which were lost, at the rate the frames state.  A keypoint whose confidence is below
 ``min_confidence`` or whose depth is zero (no stereo match) becomes NaN, the
 protocol's lost-joint marker.
 """
@@ -200,6 +201,12 @@ device restarted) starts the measurement afresh.  (The median of 15 intervals, b
         self._times: deque[float] = deque(maxlen=n + 1)
         self._measured = self._remeasuring = False
 
+    def interval(self) -> float | None:
+        """The mean interval between the frames being measured, seconds; None before two."""
+        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
+            return None
+        return (self._times[-1] - self._times[0]) / (len(self._times) - 1)
+
     def update(self, t: float) -> float:
         """The rate to state for a frame captured at ``t`` (seconds)."""
         if self._times and t <= self._times[-1]:
@@ -289,6 +296,7 @@ class DepthAISource(FrameSource):
         self._owned = self._closing = False
         self._queue: Any = None
         self._last_seq: dict[str, int] = {}  # streams sent a frame and not yet their end
+        self._next_seq, self._last_t = 0, None  # the next message's seq, and the last one's capture time
 
     def open(self) -> DepthAISource:
         """Find a device, build Camera -> StereoDepth -> SpatialDetectionNetwork -> host, start it."""
@@ -342,11 +350,9 @@ class DepthAISource(FrameSource):
                 log.warning("no detections message for %.1f s: the camera stalled or was unplugged; stopping",
                             self.timeout_s)
                 break
-            # The network's own count of its outputs, not the camera's frame number: a network keeping up with
-            # every 2nd or 3rd camera frame states its own rate, at which the engine reads seq gaps as frames
-            # lost (the camera's numbers made every stream drop 1-2 frames in 3 and restart after 0.7 s unseen).
-            seq, t = self.counters["messages"], _seconds(message.getTimestamp())
             self.counters["messages"] += 1
+            t = _seconds(message.getTimestamp())
+            seq = self._network_seq(t)
             try:
                 frames = keypoints_to_frame(message, self.model, self.camera, seq, t, self.rate.update(t),
                                             self.min_confidence)
@@ -365,6 +371,18 @@ class DepthAISource(FrameSource):
             mismatched = 0
             yield from self._tracked(frames, t, torso)
         yield from self.unended()
+
+    def _network_seq(self, t: float) -> int:
+        """The seq of the detections message captured at ``t``: the network's own count of its outputs, not the
+        camera's frame number (a network keeping up with every 2nd or 3rd camera frame states its own rate, at
+        which the engine read 2 of 3 frames as lost), counting the outputs the host's queue dropped, which
+        leave a gap of whole intervals in the times, as lost."""
+        interval = self.rate.interval()
+        if self._last_t is not None and interval is not None and t - self._last_t > 1.5 * interval:
+            self._next_seq += round((t - self._last_t) / interval) - 1
+        self._last_t = t
+        seq, self._next_seq = self._next_seq, self._next_seq + 1
+        return seq
 
     def _tracked(self, frames: list[FrameMessage], t: float, torso: np.ndarray) -> Iterator[SourceItem]:
         """One camera frame's people (at time ``t``) on their tracks' streams, then the end of each track gone

@@ -284,17 +284,36 @@ def encode_result(msg: ResultMessage) -> bytes:
         "why": msg.why,
         "ended": msg.ended,
     }
-    _decode_result(msg.stream, payload)
-    strings = [msg.label or "", *(s["label"] for s in payload["scores"]),
-               *(text for n in payload["neighbors"] for text in (n["clip"], n["label"]))]
-    # Only a string of over a quarter of the limit in characters can be over it in UTF-8 bytes.
-    items = max(len(payload["scores"]), len(payload["neighbors"]))
-    if max(map(len, strings)) > MAX_STR_BYTES // 4 or items > MAX_ITEMS:
-        _check_lengths(payload)
+    _check_result(payload)
     data = _pack(RESULT_PREFIX + msg.stream, payload)
     if len(data) > MAX_MESSAGE_BYTES:
         raise ProtocolError("too-large", f"{len(data)} bytes > cap {MAX_MESSAGE_BYTES}")
     return data
+
+
+def _check_result(payload: dict[str, Any]) -> None:
+    """Refuse what :func:`_decode_result` would in a payload :func:`encode_result` built (its numbers are floats
+    and ints already): the same reasons, at a quarter of decoding's cost on every result sent."""
+    scores, neighbors = payload["scores"], payload["neighbors"]
+    numbers = (payload["t"], payload["confidence"], payload["latency_ms"], *(s["score"] for s in scores),
+               *(n["chi2"] for n in neighbors))
+    if not all(map(math.isfinite, numbers)):
+        raise ProtocolError("non-finite", f"a number of the result is not finite: {numbers}")
+    first, last = payload["window"]
+    _index(payload["seq"], "'seq'")
+    if not (payload["t"] >= 0 and payload["latency_ms"] >= 0 and 0 <= first <= last <= MAX_SEQ):
+        raise ProtocolError("absurd-value", f"t {payload['t']}, latency_ms {payload['latency_ms']} or window "
+                                            f"[{first}, {last}] out of range")
+    for key, known in (("event", EVENTS), ("why", NO_ACTION_REASONS), ("ended", STREAM_END_REASONS)):
+        if payload[key] is not None and payload[key] not in known:
+            raise ProtocolError("absurd-value", f"{key!r} is {payload[key]!r}, expected one of {known} or nil")
+    strings = [*(s["label"] for s in scores), *(text for n in neighbors for text in (n["clip"], n["label"]))]
+    if not all(isinstance(s, str) for s in strings) or not isinstance(payload["label"], (str, type(None))):
+        raise ProtocolError("type", "a label or clip of the result is not a string")
+    # Only a string of over a quarter of the limit in characters can be over it in UTF-8 bytes.
+    longest = max(map(len, strings), default=0)
+    if max(longest, len(payload["label"] or "")) > MAX_STR_BYTES // 4 or max(len(scores), len(neighbors)) > MAX_ITEMS:
+        _check_lengths(payload)
 
 
 def encode_health(msg: HealthMessage) -> bytes:

@@ -385,6 +385,17 @@ def test_end_actions_closer_than_the_refractory_time_are_one():
     assert ends(0.2) == [0.1, 0.4]
 
 
+def test_an_end_action_a_reset_reports_starts_the_refractory_time_too():
+    # A gap or reload ends a segment of an end-action label: its action counts, so a segment ended 0.7 s later
+    # by the stream's fresh windows reports none.
+    smoother = HysteresisSmoother(enter=1, exit=1, end_actions=("a",))
+    smoother.update("a", 0.5, t=0.4)
+    assert smoother.reset(0.5) == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
+    assert smoother.last_actions == {"a": 0.5}
+    events = [e for label, t in (("a", 1.0), (None, 1.2)) for e in smoother.update(label, 0.5, t=t).events]
+    assert [e.kind for e in events] == [EVENT_START, EVENT_END]
+
+
 def test_action_delays_must_be_finite_and_not_negative():
     for delay in (-0.1, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="action delay of 'a'"):

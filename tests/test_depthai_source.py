@@ -100,12 +100,14 @@ class _DetectionPlayer(dai.node.ThreadedHostNode):
         self.takes: list = []
         self.fps = 30.0
         self.seq_step = 1  # camera frames per network output
+        self.times: list[float] | None = None  # capture times, when not one every 1/fps
 
     def run(self) -> None:
         for k, (mm, conf) in enumerate(self.takes):
             if not self.isRunning():
                 return
-            self.out.send(_detections(mm, conf, k * self.seq_step, 10.0 + k / self.fps))
+            t = 10.0 + k / self.fps if self.times is None else self.times[k]
+            self.out.send(_detections(mm, conf, k * self.seq_step, t))
 
 
 def _standing(x_mm: float, n_joints: int, seed: int) -> np.ndarray:
@@ -125,12 +127,13 @@ def _crowd(xs_mm: list[float], n_joints: int, seq: int) -> tuple[np.ndarray, np.
 
 
 @contextlib.contextmanager
-def _playing(takes: list, model: str = "coco-17", fps: float = 30.0, seq_step: int = 1) -> Iterator[DepthAISource]:
-    """A source reading ``takes`` (people's keypoints per frame, captured at ``fps``, numbered every
-    ``seq_step`` camera frames) through a host-only pipeline."""
+def _playing(takes: list, model: str = "coco-17", fps: float = 30.0, seq_step: int = 1,
+             times: list[float] | None = None) -> Iterator[DepthAISource]:
+    """A source reading ``takes`` (people's keypoints per frame, captured at ``fps`` or at ``times``, numbered
+    every ``seq_step`` camera frames) through a host-only pipeline."""
     with dai.Pipeline(False) as pipeline:
         player = pipeline.create(_DetectionPlayer)
-        player.takes, player.fps, player.seq_step = takes, fps, seq_step
+        player.takes, player.fps, player.seq_step, player.times = takes, fps, seq_step, times
         source = DepthAISource(model=model, camera="cam", timeout_s=0.5).attach(pipeline, player.out)
         pipeline.start()
         try:
@@ -328,3 +331,12 @@ def test_a_measured_rate_is_measured_afresh_after_the_clock_steps_back() -> None
     # The device restarted, its clock from 0, its network now at 15 fps: the rate follows within a measurement.
     stated = [rate.update(k / 15) for k in range(40)]
     assert stated[0] == 30.0 and stated[-1] == 15.0
+
+
+def test_outputs_the_hosts_queue_dropped_are_seq_gaps():
+    # A host stalled for a second: its queue kept the newest outputs, and the times jump by the 30 it dropped.
+    times = [k / 30 for k in range(40)] + [(k + 30) / 30 for k in range(40, 60)]
+    with _playing([_crowd([0.0], 17, k) for k in range(60)], times=times) as source:
+        frames = [m for m in source if isinstance(m, FrameMessage)]
+    assert [f.seq for f in frames] == list(range(40)) + list(range(70, 90))
+

@@ -833,3 +833,25 @@ def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream):
     later = [engine.process(m, now=0.0) for m in messages[at + 1:]]
     again = [d.t for d in later if d is not None for e in d.events if e.kind == "action" and e.label == label]
     assert not again or again[0] - t_action >= 1.5
+
+
+def test_a_skeleton_lost_with_frames_missing_too_and_a_late_frame_after_the_reset(bundle, stream):
+    clean = frames(stream)
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+    # Every other frame of the loss never came: fewer unusable frames than the window, over more seqs.
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) for f in clean[150:150 + longest + 20:2]]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    run(recognizer, clean[:150] + lost)
+    assert recognizer.counters.gap_resets == 1
+    # The stream goes on from the frame that reset it: a late frame is out of order, not a fresh start.
+    run(recognizer, [clean[150]])
+    assert recognizer.counters.out_of_order == 1 and recognizer.counters.gap_resets == 1
+
+
+def test_an_ensembles_unusable_frames_are_said_once_for_the_stream(bundle, stream, caplog):
+    recognizer = StreamRecognizer(bundle, stream="cam/0", members=[bundle])
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) if k == 5 else f
+            for k, f in enumerate(frames(stream)[:20])]
+    with caplog.at_level(logging.INFO, logger="tabow.engine.recognizer"):
+        run(recognizer, lost)
+    assert sum("left out of its windows" in r.getMessage() for r in caplog.records) == 1

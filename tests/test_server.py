@@ -548,3 +548,15 @@ def test_an_end_of_stream_survives_a_queue_overflow(bundle, context):
         pub.close()
     assert held is not None and health["overflow"] > 0
     assert [(p["event"], p["ended"]) for t, p in messages if t == "result.cam/0" and p["ended"]] == [("end", "eos")]
+
+
+def test_a_queue_of_ends_only_drops_nothing_and_counts_no_overflow(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=4)
+    for k in range(10):
+        srv._enqueue(0.0, encode_eos(EndOfStream(f"s{k}", 1)))
+    health = srv.health()
+    assert health["overflow"] == 0 and health["queue_depth"] == 10
+    srv._enqueue(0.0, encode_frame(FrameMessage("cam", 0, 0.0, "kinect-v1", np.ones((20, 3), np.float32), FPS)))
+    srv._enqueue(0.0, encode_eos(EndOfStream("s10", 1)))
+    # The frame goes, behind the ends, which stay in their order.
+    assert srv.health()["overflow"] == 1 and [data[6:9] for _, data in srv._frames][-2:] == [b"s9 ", b"s10"]
