@@ -454,14 +454,16 @@ class HysteresisSmoother:
         """The currently adopted label (None: no action)."""
         return self._label
 
-    def reset(self, t: float | None = None) -> tuple[SegmentEvent, ...]:
+    def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
         """Forget all state but when each label's last ``action`` was (``last_actions``): a stream started afresh on
         the same clock, after a gap or a reload, must not report one performance twice.  Returns the ``action``
         events still held, then the ``end`` of a segment still open (with the action of one of the
-        ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory time after it)."""
+        ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory time after it;
+        without it, if ``end_actions`` is False)."""
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
         if self._label is not None:
-            events += self._ending(SegmentEvent(EVENT_END, self._label), t)
+            end = SegmentEvent(EVENT_END, self._label)
+            events += self._ending(end, t) if end_actions else (end,)
         self._clear()
         return events
 

@@ -455,13 +455,18 @@ class StreamRecognizer:
         """When each label's last ``action`` was, on the stream's event clock (the refractory time's start)."""
         return self._smoother.last_actions
 
-    def reset(self) -> tuple[SegmentEvent, ...]:
-        """Forget the stream's frames and decisions (counters stay); returns open segments' end events."""
-        clock = self._clock if math.isfinite(self._clock) else None
+    def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
+        """Forget the stream's frames and decisions (counters stay); returns open segments' end events.
+
+        ``t`` (default: the stream's event clock) times an end action's refractory start; without
+        ``end_actions``, a segment of one of the ``end_actions`` ends without its action (a reload: the
+        performance goes on, and its action comes with the end of the stream's next segment).
+        """
+        clock = next((c for c in (t, self._clock) if c is not None and math.isfinite(c)), None)
         self._clear_stream_state()
         for member in self._members:
             member.reset()
-        return self._smoother.reset(clock)
+        return self._smoother.reset(clock, end_actions=end_actions)
 
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
@@ -481,6 +486,8 @@ class StreamRecognizer:
                 member.stream = frame.stream
         if not self._in_sequence(frame.seq, frame.t):
             return None
+        if self._seqs and frame.seq - self._seqs[-1] - 1 >= self._codes_capacity():
+            self._lost_track(frame)
         self._last_t = frame.t
         self._follow_clock(frame)
         # After this stream's own sequence check: a gap that reset it has reset the members too.
@@ -488,12 +495,10 @@ class StreamRecognizer:
             member._follow(frame)
         code = self._code_of(frame)
         if code >= 0:
-            self._usable_t = frame.t
+            self._usable_t, self._usable_clock = frame.t, self._clock
             self._push(frame.seq, code)
             if self._still is not None:
                 self._still.push(self._joints)
-        elif self._seqs and frame.seq - self._seqs[-1] >= self._codes_capacity():
-            self._lost_track(frame)
         if self._gap_events:
             # The segment open before a long gap ends, reported with the first frame after it.
             events, self._gap_events = self._gap_events, ()
@@ -592,7 +597,7 @@ class StreamRecognizer:
             seq = last + 1  # an end of stream before frames it had: its end still follows them
         elif last is not None and seq - last - 1 <= self.restart_gap:
             self.counters.dropped += seq - last - 1  # frames its end of stream says were sent, never received
-        t, events = self._last_t, self.reset()
+        t, events = self._last_t, self.reset(end_actions=ended != "reload")
         if not events:
             return None
         seq = min(seq, MAX_SEQ)  # a stream whose last frame had the last seq: its end can carry no later one
@@ -608,7 +613,7 @@ class StreamRecognizer:
         self._seqs: deque[int] = deque(maxlen=self._codes_capacity())
         self._last_seq: int | None = None
         self._last_t = 0.0
-        self._usable_t = 0.0  # the last usable frame's t
+        self._usable_t, self._usable_clock = 0.0, -math.inf  # the last usable frame's t and event clock
         self._clock, self._clock_offset, self._clock_t, self._clock_seq = -math.inf, 0.0, -math.inf, 0
         self._clock_fast, self._clock_fast_steps, self._clock_units_per_s = False, 0, 1.0
         self._rate_moved = 0
@@ -658,16 +663,17 @@ class StreamRecognizer:
         return True
 
     def _lost_track(self, frame: FrameMessage) -> None:
-        """No usable skeleton over as many seqs as the longest window (frames unusable or missing): the windows
-        hold only frames from before, and deciding on them later named a performance 20 s old.  The open
-        segment ends where the usable frames did, as after a gap in seq; the sequence goes on from ``frame``."""
+        """No usable skeleton over as many seqs as the longest window before ``frame`` (frames unusable or
+        missing): the windows hold only frames from before, and deciding on them later named a performance
+        20 s old.  The open segment ends where the usable frames did, as after a gap in seq, and ``frame``
+        starts the fresh windows."""
         last = self._seqs[-1]
         logger.info("stream %s: no usable skeleton from seq %d to %d, starting fresh windows", self.stream,
-                    last + 1, frame.seq)
+                    last + 1, frame.seq - 1)
         self.counters.gap_resets += 1
         self._gap_end = (last + 1, self._usable_t, "gap")
-        self._gap_events = self.reset()
-        self._last_seq, self._last_t = frame.seq, frame.t
+        self._gap_events = self.reset(self._usable_clock)
+        self._last_seq = frame.seq
 
     def _start_afresh(self, last: int, ended: str) -> None:
         """Reset the stream after a restart or a long gap (``ended``); the open segment's end goes out with the

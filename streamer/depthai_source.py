@@ -177,6 +177,10 @@ def _seconds(stamp: datetime.timedelta) -> float:
     return stamp.total_seconds()
 
 
+# A gap in the capture times from which on the host is taken to have dropped outputs (seconds, and beyond every
+# recent interval by half): shorter ones are a network's irregular outputs or a rate changing.
+STALL_S = 0.25
+
 # Intervals after which a rate far from the nominal one is stated, before the full measurement.
 PROVISIONAL_INTERVALS = 5
 
@@ -200,12 +204,6 @@ device restarted) starts the measurement afresh.  (The median of 15 intervals, b
         self.change = float(change)
         self._times: deque[float] = deque(maxlen=n + 1)
         self._measured = self._remeasuring = False
-
-    def interval(self) -> float | None:
-        """The mean interval between the frames being measured, seconds; None before two."""
-        if len(self._times) < 2 or self._times[-1] <= self._times[0]:
-            return None
-        return (self._times[-1] - self._times[0]) / (len(self._times) - 1)
 
     def update(self, t: float) -> float:
         """The rate to state for a frame captured at ``t`` (seconds)."""
@@ -297,6 +295,7 @@ class DepthAISource(FrameSource):
         self._queue: Any = None
         self._last_seq: dict[str, int] = {}  # streams sent a frame and not yet their end
         self._next_seq, self._last_t = 0, None  # the next message's seq, and the last one's capture time
+        self._intervals: deque[float] = deque(maxlen=30)  # the latest intervals between messages, stalls left out
 
     def open(self) -> DepthAISource:
         """Find a device, build Camera -> StereoDepth -> SpatialDetectionNetwork -> host, start it."""
@@ -377,9 +376,15 @@ class DepthAISource(FrameSource):
         camera's frame number (a network keeping up with every 2nd or 3rd camera frame states its own rate, at
         which the engine read 2 of 3 frames as lost), counting the outputs the host's queue dropped, which
         leave a gap of whole intervals in the times, as lost."""
-        interval = self.rate.interval()
-        if self._last_t is not None and interval is not None and t - self._last_t > 1.5 * interval:
-            self._next_seq += round((t - self._last_t) / interval) - 1
+        step = None if self._last_t is None else t - self._last_t
+        if step is not None and step > 0:
+            recent = self._intervals
+            # A stall: longer than any interval of late (a network's outputs come 1-3 camera frames apart) and
+            # long enough to matter to a window; a new rate's first intervals, or jitter, are neither.
+            if recent and step > max(STALL_S, 1.5 * max(recent)):
+                self._next_seq += round(step / float(np.median(recent))) - 1
+            else:
+                recent.append(step)
         self._last_t = t
         seq, self._next_seq = self._next_seq, self._next_seq + 1
         return seq

@@ -340,3 +340,12 @@ def test_outputs_the_hosts_queue_dropped_are_seq_gaps():
         frames = [m for m in source if isinstance(m, FrameMessage)]
     assert [f.seq for f in frames] == list(range(40)) + list(range(70, 90))
 
+
+
+def test_a_networks_irregular_outputs_are_no_seq_gaps():
+    # Outputs 1-3 camera frames apart, then at half the rate: no interval is a stall, no frame is lost.
+    steps = np.random.default_rng(0).choice([1, 2, 3], 40).tolist() + [4] * 20
+    times = list(np.cumsum(steps) / 30)
+    with _playing([_crowd([0.0], 17, k) for k in range(60)], times=times) as source:
+        frames = [m for m in source if isinstance(m, FrameMessage)]
+    assert [f.seq for f in frames] == list(range(60))

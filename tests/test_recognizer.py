@@ -814,7 +814,7 @@ def test_a_skeleton_lost_as_long_as_the_longest_window_ends_the_segment_and_star
     assert summary(resumed) == summary(run(StreamRecognizer(bundle, stream="cam/0"), after))
     assert recognizer.counters.gap_resets == 1
     shorter = StreamRecognizer(bundle, stream="cam/0")
-    run(shorter, clean[:150] + lost[:longest - 1] + after)
+    run(shorter, clean[:150] + lost[:longest - 1] + clean[150 + longest - 1:])
     assert shorter.counters.gap_resets == 0
 
 
@@ -855,3 +855,37 @@ def test_an_ensembles_unusable_frames_are_said_once_for_the_stream(bundle, strea
     with caplog.at_level(logging.INFO, logger="tabow.engine.recognizer"):
         run(recognizer, lost)
     assert sum("left out of its windows" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_a_skeleton_lost_then_frames_missing_resets_on_the_next_usable_frame(bundle, stream):
+    clean = frames(stream)
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) for f in clean[150:180]]
+    after = clean[150 + longest + 10:]  # the frames between the loss and these never came
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    decisions = run(recognizer, clean[:150] + lost + after)
+    assert recognizer.counters.gap_resets == 1
+    assert min(d.window[0] for d in decisions if d.seq >= after[0].seq and d.window != (d.seq, d.seq)) >= after[0].seq
+
+
+def test_an_end_action_ended_by_a_lost_skeleton_times_its_refractory_start_where_the_skeleton_was_last(bundle,
+                                                                                                       stream):
+    clean = frames(stream)
+    longest = max(round(s * FPS) for s in bundle.window_lengths_s)
+    probe = StreamRecognizer(bundle, stream="cam/0")
+    run(probe, clean[:150])
+    recognizer = StreamRecognizer(bundle, stream="cam/0", end_actions=(probe.label,))
+    lost = [replace(f, joints=np.full_like(f.joints, np.nan)) for f in clean[150:150 + longest + 5]]
+    ended = [d for d in run(recognizer, clean[:150] + lost) if d.ended == "gap"]
+    assert [(e.kind, e.label) for e in ended[0].events] == [("action", probe.label), ("end", probe.label)]
+    assert recognizer.last_actions[probe.label] <= clean[149].t
+
+
+def test_a_reload_ends_an_end_action_segment_without_its_action(bundle, stream):
+    probe = StreamRecognizer(bundle, stream="cam/0")
+    run(probe, frames(stream)[:150])
+    engine = Engine(bundle, end_actions=(probe.label,))
+    for m in frames(stream)[:150]:
+        engine.process(m, now=0.0)
+    ends = engine.replace_model(bundle, end_actions=(probe.label,))
+    assert [(e.kind, e.label) for d in ends for e in d.events] == [("end", probe.label)]

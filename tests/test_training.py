@@ -107,6 +107,12 @@ def test_frames_of_lost_tracking_do_not_count_as_a_still_body():
     assert still_threshold_of(bundle.featurizer, [*clips, period], 1.0, 0.05) == whole
 
 
+def test_clips_faster_than_the_protocol_are_refused_before_training():
+    clips = [dataclasses.replace(c, fps=2000.0) for c in MotionGenerator(seed=1).library(n_per_class=1, n_subjects=2)]
+    with pytest.raises(ValueError, match="median frame rate is 2000 fps, over the protocol's 1000"):
+        train_bundle(clips, TrainConfig(n_words=8, n_components=6, window_lengths_s=(1.0,), n_jobs=1))
+
+
 def test_library_clip_ids_keep_the_folders_that_tell_takes_of_one_name_apart():
     from tabow.tools.training import clip_ids
 

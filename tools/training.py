@@ -39,6 +39,7 @@ from tabow.models.frames import FrameFeaturizer, usable_frames
 from tabow.models.retrieval import Library
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
+from tabow.streamer.protocol import MAX_FPS
 from tabow.tools.workers import die_with_parent, fork_context, one_thread
 
 log = logging.getLogger(__name__)
@@ -451,6 +452,11 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         log.warning("%d of %d clips' bodies span over %g (the median frame's largest extent): not metres, as clips "
                     "are (millimetres or centimetres?): %s", large.size, len(clips), MAX_BODY_EXTENT_M, named)
     _warn_of_slow_clips(clips, min(config.window_lengths_s))
+    rate = float(np.median([c.fps for c in clips]))
+    if rate > MAX_FPS:
+        # The bundle states the clips' median rate, and a bundle over the protocol's is refused on load.
+        raise ValueError(f"the clips' median frame rate is {rate:g} fps, over the protocol's {MAX_FPS:g}: a model of "
+                         "them could not be served; resample them to a rate a sensor sends")
     longest_s = max(c.n_frames / c.fps for c in clips)
     for length_s in (w for w in config.window_lengths_s if w > longest_s):
         log.warning("no training clip is as long as the %g s window (the longest is %.3g s): it learns from whole "
