@@ -486,7 +486,8 @@ class StreamRecognizer:
                 member.stream = frame.stream
         if not self._in_sequence(frame.seq, frame.t):
             return None
-        if self._seqs and frame.seq - self._seqs[-1] - 1 >= self._codes_capacity():
+        # The seqs deque holds the longest window's usable frames: its length is the capacity, per frame cheaply.
+        if self._seqs and frame.seq - self._seqs[-1] - 1 >= self._seqs.maxlen:
             self._lost_track(frame)
         self._last_t = frame.t
         self._follow_clock(frame)
