@@ -672,15 +672,15 @@ class StreamRecognizer:
         logger.info("stream %s: no usable skeleton from seq %d to %d, starting fresh windows", self.stream,
                     last + 1, frame.seq - 1)
         self.counters.gap_resets += 1
-        self._gap_end = (last + 1, self._usable_t, "gap")
-        self._gap_events = self.reset(self._usable_clock)
+        self._start_afresh(last, "gap", self._usable_t, self._usable_clock)
         self._last_seq = frame.seq
 
-    def _start_afresh(self, last: int, ended: str) -> None:
+    def _start_afresh(self, last: int, ended: str, t: float | None = None, clock: float | None = None) -> None:
         """Reset the stream after a restart or a long gap (``ended``); the open segment's end goes out with the
-        next frame, where its frames ended: one past their last seq ``last``, at that frame's time."""
-        self._gap_end = (last + 1, self._last_t, ended)
-        self._gap_events = self.reset()
+        next frame, where its frames ended: one past their last seq ``last``, at that frame's time (``t``, and
+        ``clock`` on the event clock; default the last frame's)."""
+        self._gap_end = (last + 1, self._last_t if t is None else t, ended)
+        self._gap_events = self.reset(clock)
 
     def _code_of(self, frame: FrameMessage) -> int:
         """The frame's codeword, or -1 after counting why the frame is unusable."""
