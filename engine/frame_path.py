@@ -25,12 +25,10 @@ from numba import njit
 from tabow.models.body import DEGENERATE_AXIS, body_frame_joints, world_up
 from tabow.models.bundle_file import FrameModel
 from tabow.models.features import output_columns, pair_indices, velocity_span_frames
-from tabow.streamer.layouts import get_layout, mapping
+from tabow.models.lost_joints import fill_bones, gather_checked
+from tabow.streamer.layouts import get_layout
 from tabow.streamer.protocol import MAX_FPS
 
-# Kernel status codes (a codeword is >= 0).
-NO_SKELETON = -1
-LOST_JOINTS = -2
 
 # The velocity span's history is sized for the fastest stream the protocol accepts, so a stream
 # changing its frame rate never needs a larger one; a direct caller going faster gets the span
@@ -42,61 +40,6 @@ _NO_CONF = np.zeros(0, dtype=np.float32)
 
 # Entries of FrameState.flags.
 _N_SEEN, _FILLED = range(2)
-
-
-@njit(cache=True, nogil=True)
-def _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen, bones):
-    """Map the wire joints onto the model's input layout, filling lost joints.
-
-    A joint is lost when it is not finite, exactly zero, or (``conf`` not empty) less confident
-    than ``min_confidence``.  A lost joint keeps its last position (``positions``); one not ``seen``
-    since the stream (re)started has none, and sits at its parent's (``bones``' input-layout child and
-    parent, root outwards), its bone collapsed, and a root never seen at a present child's: a camera
-    that never sees a person's feet would otherwise refuse every frame.  Only a lost root with neither
-    a position nor a present child refuses the frame, beside too many lost joints.  Returns 0 (all
-    joints present), 1 (some filled), NO_SKELETON or LOST_JOINTS; ``positions`` and ``seen`` are only
-    written when the frame is usable.
-    """
-    n = index.shape[0]
-    n_lost = 0
-    rated = conf.shape[0] > 0
-    for j in range(n):
-        src = index[j]
-        x, y, z = joints[src, 0], joints[src, 1], joints[src, 2]
-        incoming[j, 0], incoming[j, 1], incoming[j, 2] = x, y, z
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or (x == 0.0 and y == 0.0 and z == 0.0) \
-                or (rated and conf[src] < min_confidence):
-            incoming[j, 0] = np.nan
-            n_lost += 1
-    if n_lost == n:
-        return NO_SKELETON
-    if n_lost > max_lost_fraction * n:
-        return LOST_JOINTS
-    # A root never seen stands at a present child's position (the far hip of a camera's side view).
-    root, stand_in = -1, -1
-    if n_lost and bones.shape[0]:
-        root = bones[0, 1]
-        if not seen[root] and np.isnan(incoming[root, 0]):
-            for b in range(bones.shape[0]):
-                if bones[b, 1] == root and not np.isnan(incoming[bones[b, 0], 0]):
-                    stand_in = bones[b, 0]
-                    break
-            if stand_in < 0:
-                return LOST_JOINTS
-    for j in range(n):
-        if not np.isnan(incoming[j, 0]):
-            positions[j, 0], positions[j, 1], positions[j, 2] = incoming[j, 0], incoming[j, 1], incoming[j, 2]
-            seen[j] = 1
-    if n_lost:
-        if stand_in >= 0:
-            positions[root, 0], positions[root, 1], positions[root, 2] = \
-                positions[stand_in, 0], positions[stand_in, 1], positions[stand_in, 2]
-        for b in range(bones.shape[0]):
-            child, parent = bones[b, 0], bones[b, 1]
-            if not seen[child]:
-                positions[child, 0], positions[child, 1], positions[child, 2] = \
-                    positions[parent, 0], positions[parent, 1], positions[parent, 2]
-    return 1 if n_lost else 0
 
 
 @njit(cache=True, nogil=True)
@@ -253,7 +196,7 @@ def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, pos
                 bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
                 heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
                 centers_t, half_sq_norms):
-    status = _gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen,
+    status = gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen,
                              bones)
     if status < 0:
         return status
@@ -291,13 +234,9 @@ class FramePath:
         if self.acceleration and not self.velocity:
             raise ValueError(f"model of layout {self.input_layout!r} has acceleration without velocity")
         self.velocity_span_s = float(model.velocity_span_s)
-        simplified = mapping(self.input_layout, model.layout)
-        bones = get_layout(model.layout).bones()
-        parent, child = bones[:, 0], bones[:, 1]
-        self._bones = np.ascontiguousarray(np.stack([simplified[child], simplified[parent], child, parent], axis=1),
-                                           dtype=np.int64)
-        self._reference = np.ascontiguousarray(np.asarray(model.bone_lengths)[child], dtype=np.float64)
-        n_joints = len(simplified)
+        self._bones = fill_bones(self.input_layout, model.layout)
+        self._reference = np.ascontiguousarray(np.asarray(model.bone_lengths)[self._bones[:, 2]], dtype=np.float64)
+        n_joints = get_layout(model.layout).n_joints
         self._pairs = np.ascontiguousarray(np.stack(pair_indices(n_joints), axis=1), dtype=np.int64)
         self._lpp_mean = np.ascontiguousarray(model.lpp_mean, dtype=np.float64)
         self._components = np.ascontiguousarray(model.lpp_components, dtype=np.float64)
@@ -429,7 +368,7 @@ class FramePath:
         joints_out, distances, pose, body, heading, static, features, scores = _work_views(state.work, *self._sizes)
         n_seen = max(int(state.flags[_N_SEEN]) - 1, 0)  # that frame's own place in the history
         stages = {
-            "validate + map joints": lambda: _gather_checked(joints, _NO_CONF, 0.0, index, state.positions,
+            "validate + map joints": lambda: gather_checked(joints, _NO_CONF, 0.0, index, state.positions,
                                                              state.incoming, max_lost_fraction, state.seen, bones),
             "pose features (normalise, distances, project)": lambda: _pose_features(
                 state.positions, bones, reference, pairs, lpp_mean, components, joints_out, distances, pose),

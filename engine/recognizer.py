@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from tabow.models.lost_joints import MAX_LOST_FRACTION, NO_SKELETON
 from tabow.streamer.layouts import get_layout, mapping
 from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage, ResultMessage
 from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
@@ -30,7 +31,7 @@ from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, length_weights,
                         margin_confidence, neighbor_vetoes)
-from .frame_path import NO_SKELETON, FramePath
+from .frame_path import FramePath
 from .stillness import PoseRing
 from .window import SlidingTABoW
 
@@ -303,7 +304,7 @@ class StreamRecognizer:
         top_k: int = 5,
         neighbors_classes: int = 2,
         min_fill: float = MIN_FILL,
-        max_lost_fraction: float = 0.25,
+        max_lost_fraction: float = MAX_LOST_FRACTION,
         min_joint_confidence: float = 0.0,
         enter: int = 2,
         exit: int = 3,

@@ -22,6 +22,7 @@ from tabow.streamer.layouts import convert, get_layout
 
 from .body import body_frame, body_frame_joints, world_up
 from .features import output_columns, pairwise_distances, velocity_span_frames
+from .lost_joints import fill_lost_joints
 from .lpp import LocalityPreservingProjection, stratified_subsample
 from .normalization import BoneLengthNormalizer
 
@@ -35,8 +36,22 @@ SIMPLIFIED = {"hdm05": "hdm05-23"}
 
 
 def usable_frames(clip: Clip) -> np.ndarray:
-    """(T,) bool: frames marked valid whose coordinates are all finite."""
-    return clip.valid_mask() & np.isfinite(clip.positions).all(axis=(1, 2))
+    """(T,) bool: the frames the live engine would use: marked valid, at most a quarter of their joints lost
+    (NaN, inf or exactly zero; see :func:`~tabow.models.lost_joints.fill_lost_joints`)."""
+    return _filled(clip)[1]
+
+
+def usable_positions(clip: Clip, observed: bool = False) -> np.ndarray:
+    """The usable frames' joints, shape (T_usable, J, 3), lost joints filled as the live engine fills them
+    (``observed``: left NaN instead)."""
+    filled, usable, lost = _filled(clip)
+    if observed and lost.any():
+        return np.where(lost[usable][..., None], np.nan, filled[usable])
+    return filled[usable]
+
+
+def _filled(clip: Clip) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return fill_lost_joints(clip.positions, clip.valid_mask(), clip.layout, SIMPLIFIED.get(clip.layout, clip.layout))
 
 
 class FrameFeaturizer(TransformerMixin, BaseEstimator):
@@ -166,11 +181,11 @@ class FrameFeaturizer(TransformerMixin, BaseEstimator):
             raise ValueError(f"FrameFeaturizer: position_weight must be positive, got {self.position_weight}")
         self.input_layout_ = self._check_layout(clips)
         self.layout_ = SIMPLIFIED.get(self.input_layout_, self.input_layout_)
-        frames = [self._simplified(c.positions[usable_frames(c)]) for c in clips]
+        frames = [self._simplified(usable_positions(c)) for c in clips]
         sizes = np.array([len(f) for f in frames])
         if sizes.sum() <= self.n_neighbors:
             raise ValueError(f"FrameFeaturizer.fit: {sizes.sum()} usable frames, need more than {self.n_neighbors}")
-        self.normalizer_ = BoneLengthNormalizer(self.layout_).fit(frames)
+        self.normalizer_ = self._fit_normalizer(clips, frames)
         groups = np.repeat(np.arange(len(frames)), sizes)
         # Subsample before computing distances: HDM05's ~80 000 frames × 253 distances need not all exist.
         idx = stratified_subsample(len(groups), self.max_lpp_samples, groups, check_random_state(self.random_state))
@@ -199,6 +214,22 @@ class FrameFeaturizer(TransformerMixin, BaseEstimator):
         scale[self.lpp_.components_.shape[1] * self._n_derivatives():] /= self.position_weight
         self._set_scaling(mean, scale)
         return self
+
+    def _fit_normalizer(self, clips: Sequence[Clip], frames: list[np.ndarray]) -> BoneLengthNormalizer:
+        """Reference bone lengths from the bones seen whole: a filled joint's bone is stale or collapsed.  A
+        bone no frame holds whole (a camera that never sees a root at its place) is measured as filled, as
+        the live engine will see it."""
+        seen = BoneLengthNormalizer(self.layout_).fit([self._simplified(usable_positions(c, observed=True))
+                                                       for c in clips])
+        unseen = seen.n_bone_frames_ == 0
+        unseen[get_layout(self.layout_).root] = False
+        if not unseen.any():
+            return seen
+        log.info("FrameFeaturizer: the bones to %s are never seen whole; measured as the live engine fills them",
+                 ", ".join(get_layout(self.layout_).joints[j] for j in np.flatnonzero(unseen)))
+        filled = BoneLengthNormalizer(self.layout_).fit(frames)
+        lengths = np.where(unseen, filled.bone_lengths_, seen.bone_lengths_)
+        return BoneLengthNormalizer.from_bone_lengths(self.layout_, lengths, seen.n_fit_frames_)
 
     def _simplified(self, positions: np.ndarray) -> np.ndarray:
         """Input-layout frames ``(T, J_in, 3)`` in the simplified layout."""
@@ -382,7 +413,7 @@ class FrameFeaturizer(TransformerMixin, BaseEstimator):
         if clip.layout != self.input_layout_:
             raise ValueError(f"clip {clip.source or '?'} has layout {clip.layout!r}, featurizer expects "
                              f"{self.input_layout_!r}")
-        return self.transform_positions(clip.positions[usable_frames(clip)], clip.fps)
+        return self.transform_positions(usable_positions(clip), clip.fps)
 
     def transform(self, clips: Sequence[Clip]) -> list[np.ndarray]:
         """Per-clip feature sequences, each (T_valid_i, d)."""

@@ -32,10 +32,6 @@ def path_matrix(layout: Layout) -> np.ndarray:
     return out
 
 
-def _finite_frames(positions: np.ndarray) -> np.ndarray:
-    return np.isfinite(positions).all(axis=(1, 2))
-
-
 class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
     """Re-scale every bone to a reference length learned from training frames.
 
@@ -47,9 +43,11 @@ class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
     Attributes
     ----------
     bone_lengths_ : ndarray, shape (J,)
-        Mean length of the bone ending at each joint (0 for the root).
+        Mean length of the bone ending at each joint (0 for the root; 0 for a bone no frame holds).
     n_fit_frames_ : int
         Frames the lengths were averaged over.
+    n_bone_frames_ : ndarray, shape (J,) int
+        Frames that held each bone, both its ends (0 for the root).  Only after :meth:`fit`.
     """
 
     def __init__(self, layout: str = "kinect-v1"):
@@ -61,25 +59,32 @@ class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
         Parameters
         ----------
         positions_list : sequence of ndarray, each (T_i, J, 3)
+            A lost joint is NaN or inf: each bone's mean is over the frames that hold both its ends.
         valid_list : sequence of ndarray, each (T_i,) bool, optional
-            Frames to use; frames with any NaN/inf are skipped regardless.
+            Frames to use.
         """
         layout = get_layout(self.layout)
         bones = layout.bones()
         total = np.zeros(len(bones))
+        seen = np.zeros(len(bones), dtype=np.int64)
         count = 0
         for k, positions in enumerate(positions_list):
             positions = self._check(positions, layout, f"positions_list[{k}]")
-            keep = _finite_frames(positions)
+            keep = np.isfinite(positions).all(axis=2).any(axis=1)
             if valid_list is not None:
                 keep &= np.asarray(valid_list[k], dtype=bool)
             frames = positions[keep].astype(np.float64)
-            total += np.linalg.norm(frames[:, bones[:, 1]] - frames[:, bones[:, 0]], axis=2).sum(axis=0)
+            lengths = np.linalg.norm(frames[:, bones[:, 1]] - frames[:, bones[:, 0]], axis=2)
+            held = np.isfinite(lengths)
+            total += np.where(held, lengths, 0.0).sum(axis=0)
+            seen += held.sum(axis=0)
             count += len(frames)
-        if count == 0:
-            raise ValueError("BoneLengthNormalizer.fit: no valid (finite, valid-marked) frames")
+        if not seen.any():
+            raise ValueError("BoneLengthNormalizer.fit: no valid (valid-marked) frame holds a bone")
         bone_lengths = np.zeros(layout.n_joints)
-        bone_lengths[bones[:, 1]] = total / count
+        bone_lengths[bones[:, 1]] = total / np.maximum(seen, 1)
+        self.n_bone_frames_ = np.zeros(layout.n_joints, dtype=np.int64)
+        self.n_bone_frames_[bones[:, 1]] = seen
         return self._set_reference(layout, bone_lengths, count)
 
     @classmethod

@@ -13,6 +13,10 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import get_layout
 
 
+# Where a clip's root is by default (metres).
+PLACEMENT = np.array([0.1, 0.9, 2.0])
+
+
 def rest_lengths(layout: str, scale: float = 1.0, seed: int = 0) -> np.ndarray:
     """Bone length per child joint (root 0)."""
     lengths = np.random.default_rng(seed).uniform(0.08, 0.35, get_layout(layout).n_joints) * scale
@@ -48,8 +52,8 @@ def motion_clip(
         positions[:, child] = positions[:, parent] + direction[:, child] * lengths[child]
     if rotation is not None:
         positions = positions @ rotation.T
-    if offset is not None:
-        positions = positions + offset
+    # Placed before a camera: a joint exactly at (0, 0, 0) is Kinect's mark of a lost joint, live and offline.
+    positions = positions + (PLACEMENT if offset is None else offset)
     return Clip(positions, fps, layout, label=f"c{label}", subject=f"s{seed}", source=f"synthetic-{label}-{seed}")
 
 

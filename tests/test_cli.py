@@ -210,7 +210,8 @@ def test_eval_clips_leaves_out_a_clip_of_no_frame_naming_it(tmp_path, caplog, ca
     assert main(["eval", "clips", "--data", str(tmp_path), "--methods", "bow+1nn-euclidean", "bow+1nn-euclidean",
                  "--words", "8", "--codebooks", "1", "--train-subjects", two[0].subject,
                  "--plots", str(tmp_path / "plots")]) == 0
-    assert "1 clip(s) of fewer than two usable frames (marked valid, every joint seen) left out" in caplog.text
+    assert ("1 clip(s) of fewer than two usable frames (marked valid, at most a quarter of their joints lost) left out"
+            in caplog.text)
     assert "empty.npz" in caplog.text
     assert capsys.readouterr().out.count("| bow+1nn-euclidean |") == 1  # a method named twice runs once
     assert sorted(p.name for p in (tmp_path / "plots").iterdir()) == [
@@ -1114,6 +1115,7 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     clip.valid = np.ones(clip.n_frames, bool)
     clip.valid[:3] = False
     clip.positions[10, 4] = np.nan
+    clip.positions[11, 2] = 0.0  # Kinect's lost joint
     clip.positions[12] = np.nan  # every joint lost in a frame the mask keeps: lost tracking too
     save_clip(tmp_path / "take.npz", clip)
     n = 8
@@ -1126,11 +1128,13 @@ def test_inspect_says_what_a_clip_file_and_a_recording_hold(tmp_path, capsys):
     assert main(["inspect", str(tmp_path / "take.npz"), str(tmp_path / "session.npz")]) == 0
     text = capsys.readouterr().out
     assert f"take.npz: clip, layout kinect-v1, {clip.n_frames} frames at 30 fps ({clip.duration:.1f} s); no label, " \
-           f"subject {clip.subject!r}\n  lost tracking in 4 frames, some joints lost in 1\n" in text
+           f"subject {clip.subject!r}\n  lost tracking in 4 frames, some joints lost in 2\n" in text
     seconds = {name: (clip.frame_labels == name).sum() / 30.0 for name in ("", "punch", "squat")}
     assert f"frame labels: (no action) {seconds['']:.1f} s, punch {seconds['punch']:.1f} s" in text
     assert "session.npz: recording of 1 stream(s)\n  cam/0: layout coco-17, 8 frames at 30 fps (0.2 s), 2 dropped, " \
            "lost tracking in 1, ended" in text
+    assert main(["inspect", "--json", str(tmp_path / "take.npz")]) == 0
+    assert json.loads(capsys.readouterr().out)["usable_frames"] == clip.n_frames - 4  # a few lost joints are filled
     assert main(["inspect", "--json", str(tmp_path / "session.npz")]) == 0
     assert json.loads(capsys.readouterr().out)["streams"][0]["dropped"] == 2
     # A source that started over (seq back to 0) dropped nothing: its two runs are told apart.

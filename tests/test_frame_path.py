@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from synthetic_motion import labelled_clips
 
-from tabow.engine.frame_path import LOST_JOINTS, NO_SKELETON, FramePath
+from tabow.engine.frame_path import FramePath
 from tabow.models.bundle_file import FrameModel
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
+from tabow.models.lost_joints import LOST_JOINTS, NO_SKELETON
 from tabow.streamer.clip import Clip
 from tabow.streamer.datasets import load_msr_action3d, load_msrc12
 from tabow.streamer.generated import MotionGenerator
@@ -60,14 +61,9 @@ def assert_live_equals_batch(codes, features, feat, book, batch_features):
     np.testing.assert_allclose(features[usable], batch_features, rtol=0, atol=1e-8)
 
 
-def placed(clips):
-    """The clips away from the origin: a joint exactly at (0, 0, 0) is Kinect's mark of a lost joint."""
-    return [dataclasses.replace(c, positions=(c.positions + [0.1, 0.9, 2.0]).astype(np.float32)) for c in clips]
-
-
 @pytest.fixture(scope="module")
 def kinect_clips():
-    return placed(labelled_clips("kinect-v1", n_classes=3, per_class=3))
+    return labelled_clips("kinect-v1", n_classes=3, per_class=3)
 
 
 @pytest.mark.parametrize("velocity", [True, False])
@@ -126,7 +122,7 @@ def test_codes_and_features_equal_the_batch_path_on_real_msrc12(msrc12_dir, body
 
 
 def test_a_frame_in_another_layout_is_mapped_first():
-    clips = placed(labelled_clips("kinect-v1", n_classes=2, per_class=2))
+    clips = labelled_clips("kinect-v1", n_classes=2, per_class=2)
     feat, book = fitted(clips, body_components=4, velocity_span_s=0.2)
     path = FramePath(FrameModel.of(feat, book))
     codes, features, _ = live_codes(path, clips[0], wire_layout="kinect-v2")
@@ -193,6 +189,25 @@ def test_filled_frames_code_as_the_batch_path_on_the_filled_clip(kinect_clips, b
     assert codes[15] == LOST_JOINTS and (np.delete(codes, 15) >= 0).all()
     assert_live_equals_batch(codes, features, feat, book, feat.transform_positions(np.delete(filled, 15, axis=0),
                                                                                    clip.fps))
+
+
+@options
+def test_a_clip_with_lost_joints_codes_offline_as_live(kinect_clips, body_components, velocity_span_s):
+    """Offline features are the live ones: lost joints filled the same way, the same frames refused."""
+    feat, book = fitted(kinect_clips, body_components=body_components, velocity_span_s=velocity_span_s)
+    path = FramePath(FrameModel.of(feat, book))
+    clip = kinect_clips[2]
+    damaged = clip.positions.copy()
+    damaged[:4, 7] = np.nan  # never seen at the start: at its parent's
+    for t in range(5, clip.n_frames, 4):
+        damaged[t, [4, 9, 15]] = np.nan
+    damaged[11, 3] = 0.0  # Kinect's lost joint
+    damaged[20, :6] = np.nan  # over a quarter: refused
+    damaged[21] = 0.0  # no skeleton
+    lost = dataclasses.replace(clip, positions=damaged)
+    codes, features, _ = live_codes(path, lost)
+    assert (codes == LOST_JOINTS).sum() == 1 and (codes == NO_SKELETON).sum() == 1
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(lost))
 
 
 @options

@@ -76,18 +76,32 @@ def test_zero_length_bone_keeps_child_at_parent_without_nan(two_performers):
     np.testing.assert_allclose(out[0, hand], out[0, LAYOUT.index("wrist_left")])
 
 
-def test_invalid_and_nan_frames_are_ignored_in_fit():
+def test_invalid_frames_and_lost_joints_are_ignored_in_fit():
     rng = np.random.default_rng(4)
     lengths = rng.uniform(0.1, 0.3, LAYOUT.n_joints)
     clip = random_skeleton(rng, 6, lengths)
     clip[1] *= 10  # marked invalid below
-    clip[2, 5] = np.nan
+    clip[2, 5] = np.nan  # its bones are left out of that frame, the others kept
+    clip[3] = np.nan
     valid = np.array([True, False, True, True, True, True])
     norm = BoneLengthNormalizer("kinect-v1").fit([clip], [valid])
     assert norm.n_fit_frames_ == 4
     expected = lengths.copy()
     expected[LAYOUT.root] = 0
     np.testing.assert_allclose(norm.bone_lengths_, expected)
+    touching = {5, *np.flatnonzero(np.asarray(LAYOUT.parents) == 5)}
+    held = np.array([0 if j == LAYOUT.root else 3 if j in touching else 4 for j in range(LAYOUT.n_joints)])
+    np.testing.assert_array_equal(norm.n_bone_frames_, held)
+
+
+def test_a_bone_no_frame_holds_has_no_length():
+    rng = np.random.default_rng(5)
+    clip = random_skeleton(rng, 4, rng.uniform(0.1, 0.3, LAYOUT.n_joints))
+    leaf = int(LAYOUT.bones()[-1, 1])
+    clip[:, leaf] = np.nan
+    norm = BoneLengthNormalizer("kinect-v1").fit([clip])
+    assert norm.bone_lengths_[leaf] == 0 and norm.n_bone_frames_[leaf] == 0
+    assert np.isfinite(norm.transform(np.nan_to_num(clip))).all()
 
 
 def test_bad_input():

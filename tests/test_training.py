@@ -100,8 +100,9 @@ def test_frames_of_lost_tracking_do_not_count_as_a_still_body():
     assert whole > 0
     # The gap joins the clip's halves, so a few windows span the seam; the lost frames add none of their own.
     assert still_threshold_of(bundle.featurizer, lost, 1.0, 0.05) == pytest.approx(whole, rel=0.1)
+    # Zeros the clip does not mark lost are no skeleton all the same, as the live engine has them.
     unmarked = [replace(c, valid=None) for c in lost]
-    assert still_threshold_of(bundle.featurizer, unmarked, 1.0, 0.05) < 0.1 * whole
+    assert still_threshold_of(bundle.featurizer, unmarked, 1.0, 0.05) == pytest.approx(whole, rel=0.1)
     # A clip whose rate is its frame period (1/15 for 15 fps) has one-frame windows, of no spread: none count.
     period = replace(clips[0], fps=1 / 15)
     assert still_threshold_of(bundle.featurizer, [*clips, period], 1.0, 0.05) == whole
@@ -269,8 +270,8 @@ def test_training_needs_two_classes_and_says_which_clips_it_left_out(caplog):
     unlabelled = dataclasses.replace(clips[-1], label="", source="takes/unnamed.npz")
     with pytest.raises(ValueError, match="two classes"):
         train_bundle([*one_class, unlabelled])
-    assert ("training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (marked valid, every joint "
-            "seen): takes/unnamed.npz") in caplog.text
+    assert ("training on 2 of 3 clips: 1 have no label, 0 fewer than two usable frames (marked valid, at most a "
+            "quarter of their joints lost): takes/unnamed.npz") in caplog.text
     assert [r.levelname for r in caplog.records if "training on" in r.getMessage()] == ["WARNING"]
     # A class whose every clip is left out is named: the model will not know it.
     other = [c for c in clips if c.label != clips[0].label]

@@ -444,8 +444,8 @@ def classifiable(clips: list) -> list:
     kept = [c for c in clips if usable_frames(c).sum() >= 2]
     if len(kept) < len(clips):
         left = [c.source or "?" for c in clips if usable_frames(c).sum() < 2]
-        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames (marked valid, every "
-                                            "joint seen) left out: %s", len(left), some_of(left))
+        logging.getLogger(__name__).warning("%d clip(s) of fewer than two usable frames (marked valid, at most a "
+                                            "quarter of their joints lost) left out: %s", len(left), some_of(left))
     return kept
 
 

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from tabow.models.frames import usable_frames
 from tabow.streamer.clip import Clip, load_clip
 from tabow.streamer.recording import read_recording
 
@@ -20,13 +21,15 @@ from tabow.streamer.recording import read_recording
 def clip_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the clip file at ``path``; raises ``FormatError`` as loading does."""
     clip = load_clip(path)
-    # A frame of no joint at all is lost tracking however the clip's mask has it, as in a recording.
-    valid = clip.valid_mask() & ~np.isnan(clip.positions).all(axis=(1, 2))
-    complete = valid & np.isfinite(clip.positions).all(axis=(1, 2))
+    # A frame of no joint at all is lost tracking however the clip's mask has it, as in a recording; a joint
+    # is lost as the live engine has it (NaN, inf or exactly zero).
+    lost = ~np.isfinite(clip.positions).all(axis=2) | (clip.positions == 0).all(axis=2)
+    valid = clip.valid_mask() & ~lost.all(axis=1)
+    complete = valid & ~lost.any(axis=1)
     info = {"path": str(path), "kind": "clip", "layout": clip.layout, "frames": clip.n_frames, "fps": clip.fps,
             "duration_s": clip.duration, "label": clip.label, "subject": clip.subject,
             "lost_tracking_frames": int((~valid).sum()), "lost_joint_frames": int((valid & ~complete).sum()),
-            "usable_frames": int(complete.sum())}
+            "usable_frames": int(usable_frames(clip).sum())}
     if clip.frame_labels is not None:
         info["frame_label_seconds"] = _label_seconds(clip)
     return info
@@ -75,9 +78,8 @@ def describe_clip(info: dict[str, Any]) -> str:
     if info["frames"] == 0:
         lines.append("  no frames: nothing to replay or train on")
     elif info["usable_frames"] < 2:
-        # Offline, a frame is used whole or not at all (the live engine fills a few lost joints).
-        lines.append(f"  {info['usable_frames']} frames with every joint seen: training and evaluation, which "
-                     "take only those, leave it out")
+        lines.append(f"  {info['usable_frames']} usable frames (marked valid, at most a quarter of their joints "
+                     "lost): training and evaluation, which take only those, leave it out")
     if "frame_label_seconds" in info:
         lines.append("  frame labels: " + ", ".join(f"{name or '(no action)'} {seconds:.1f} s"
                                                   for name, seconds in info["frame_label_seconds"].items()))

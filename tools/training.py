@@ -35,7 +35,7 @@ from tabow.models.bundle import ModelBundle
 from tabow.models.codebook import Codebook
 from tabow.models.dictionary import DNPDL
 from tabow.models.encoding import encode_codewords
-from tabow.models.frames import FrameFeaturizer, usable_frames
+from tabow.models.frames import FrameFeaturizer, usable_frames, usable_positions
 from tabow.models.retrieval import Library
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
@@ -353,7 +353,7 @@ def _warn_of_slow_clips(clips: Sequence[Clip], shortest_s: float) -> None:
 
 def _body_extents(clips: Sequence[Clip]) -> np.ndarray:
     """Each clip's median over its usable frames of a frame's largest extent along an axis (m in metres)."""
-    return np.array([np.median(np.ptp(c.positions[usable_frames(c)], axis=1).max(axis=1)) for c in clips])
+    return np.array([np.median(np.ptp(usable_positions(c), axis=1).max(axis=1)) for c in clips])
 
 
 def some_of(names: Sequence[str], shown: int = 3) -> str:
@@ -422,7 +422,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
         level = logging.WARNING if unlabelled or len(kept) < (1 - LEFT_OUT_WARNING) * len(clips) else logging.INFO
         left = [c.source or f"clip {k}" for k, (c, ok) in enumerate(zip(clips, usable)) if not ok]
         log.log(level, "training on %d of %d clips: %d have no label, %d fewer than two usable frames (marked "
-                "valid, every joint seen): %s",
+                "valid, at most a quarter of their joints lost): %s",
                 len(kept), len(clips), unlabelled, len(clips) - unlabelled - len(kept), some_of(left))
         lost = sorted({c.label for c in clips if c.label} - {c.label for c in kept})
         if lost:
@@ -580,17 +580,17 @@ def still_threshold_of(featurizer: FrameFeaturizer, clips: Sequence[Clip], windo
     :mod:`tabow.engine.stillness`) of their usable frames; None without a quantile or when no clip fills a
     window.
 
-    Frames of lost tracking (marked invalid, or not finite) are left out, as the engine skips them: the
-    zeros a Kinect reports for a lost body would be windows of no spread, read as a performer standing
-    still (12 of MSRC-12's 6,243 gesture instances hold no two usable frames).
+    Frames of lost tracking (marked invalid, or with over a quarter of their joints lost) are left out, as
+    the engine skips them: the zeros a Kinect reports for a lost body would be windows of no spread, read
+    as a performer standing still (12 of MSRC-12's 6,243 gesture instances hold no two usable frames); a
+    usable frame's few lost joints are filled as the engine fills them.
     """
     if quantile is None:
         return None
     # A clip whose window is one frame (a frame period given as its rate) has windows of no spread at all.
-    spreads = [window_spreads(featurizer.normalised_joints(c.positions[usable_frames(c)]), n)
+    spreads = [window_spreads(featurizer.normalised_joints(usable_positions(c)), n)
                for c in clips if (n := round(window_s * c.fps)) >= 2]
     spreads = np.concatenate(spreads) if spreads else np.zeros(0)
-    spreads = spreads[np.isfinite(spreads)]  # windows over frames with lost joints have none
     if spreads.size == 0:
         log.warning("no clip fills a %g s window with usable frames: no stillness threshold", window_s)
         return None
