@@ -29,7 +29,6 @@ import math
 import signal
 import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
@@ -53,6 +52,7 @@ from tabow.streamer.protocol import (
 )
 
 from .curve import ServerKeys
+from .frame_queue import FrameQueue
 from .limits import ServerLimits, window_bytes
 from .recognizer import Engine
 from .shared_names import SharedNames
@@ -60,10 +60,11 @@ from .shared_names import SharedNames
 logger = logging.getLogger(__name__)
 
 _FRAME_TOPIC = FRAME_PREFIX.encode("ascii")
-# An end of stream's msgpack key "eos" and its true (a frame holds them only by chance, in its joints' bytes), and
-# how many ends in a row an overflow passes over.
-_END_MARK = b"\xa3eos\xc3"
+# Ends of stream a full queue keeps beyond one per live stream.
 _KEPT_ENDS = 64
+
+# Streams the stream limit names in the log as it first refuses each (a fuzzer's names are not kept forever).
+_NAMED_REFUSALS = 1000
 
 # Frames recognised between two drains of the socket.
 _BATCH = 64
@@ -186,7 +187,7 @@ class RecognitionServer:
         self.frames_address: str | None = None
         self.results_address: str | None = None
         self.queue_size = int(queue_size)
-        self._frames: deque[tuple[float, bytes]] = deque()
+        self._frames = FrameQueue(self.queue_size, self.limits.max_streams + _KEPT_ENDS)
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._bound = threading.Event()
@@ -204,6 +205,7 @@ class RecognitionServer:
         self._started: float | None = None
         self._watch: HandshakeWatch | None = None
         self._held_slots: dict[str, float] = {}  # stream -> until when a reload holds its slot (_slot_for)
+        self._refused_names: set[str] = set()  # streams the stream limit refused, each named once in the log
         self._warn = RateLimitedLog(logger)
         self._pending: tuple[Any, dict[str, Any]] | None = None
         self._reloads = 0
@@ -457,25 +459,11 @@ class RecognitionServer:
         return sock
 
     def _enqueue(self, arrival: float, data: bytes) -> None:
-        self._frames.append((arrival, data))
-        if len(self._frames) > self.queue_size:
-            # A live consumer wants the newest frames: the oldest one goes.
-            if self._drop_oldest_frame():
-                self._overflow += 1
-                self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames")
-
-    def _drop_oldest_frame(self) -> bool:
-        """Drop the oldest message that is not an end of stream (up to ``_KEPT_ENDS`` of them are passed over):
-        a dropped end left its stream's segment open until the stream idled out, ending as "idle".  False when
-        the queue holds ends only, which then stay, over ``queue_size`` by at most ``_KEPT_ENDS``."""
-        ends = []
-        while self._frames and len(ends) < _KEPT_ENDS and _END_MARK in self._frames[0][1]:
-            ends.append(self._frames.popleft())
-        dropped = bool(self._frames)
-        if dropped:
-            self._frames.popleft()
-        self._frames.extendleft(reversed(ends))
-        return dropped
+        # A live consumer wants the newest frames: the oldest of the most queued stream goes.
+        if self._frames.append(arrival, data):
+            self._overflow += 1
+            self._warn("overflow", "recogniser behind: frame queue full, dropping the oldest frames of the streams "
+                       "with the most queued")
 
     def _deciding_first(self, batch: list[tuple[float, bytes]]) -> list[tuple[float, FrameMessage | EndOfStream]]:
         """The batch's valid messages, those of streams about to decide first (each stream's order kept).
@@ -486,12 +474,16 @@ class RecognitionServer:
         """
         decoded = [(arrival, msg) for arrival, msg in ((a, self._decoded(data)) for a, data in batch)
                    if msg is not None]
+        # From the first end of stream on, arrival order: an end moved ahead freed its slot for a refused
+        # stream's frame that came after frames refused before it.
+        ahead = next((k for k, (_, msg) in enumerate(decoded) if isinstance(msg, EndOfStream)), len(decoded))
+        head, rest = decoded[:ahead], decoded[ahead:]
         with self._lock:
-            urgent = {msg.stream for _, msg in decoded if isinstance(msg, FrameMessage) and self.engine.due(msg)}
+            urgent = {msg.stream for _, msg in head if self.engine.due(msg)}
         if not urgent:
             return decoded
-        return [item for item in decoded if item[1].stream in urgent] + \
-            [item for item in decoded if item[1].stream not in urgent]
+        return [item for item in head if item[1].stream in urgent] + \
+            [item for item in head if item[1].stream not in urgent] + rest
 
     def _decoded(self, data: bytes) -> FrameMessage | EndOfStream | None:
         """The frame or end-of-stream in ``data``; None (counted, logged) for anything else."""
@@ -567,6 +559,11 @@ class RecognitionServer:
         if msg.stream not in self.engine.streams and not self._slot_for(msg.stream):
             self._count_decode_error("stream-limit", f"stream {msg.stream!r} refused: "
                                      f"{self.limits.max_streams} streams are live")
+            if len(self._refused_names) < _NAMED_REFUSALS and msg.stream not in self._refused_names:
+                # The rate-limited line names one stream of many: an operator needs to know which cameras wait.
+                self._refused_names.add(msg.stream)
+                logger.warning("stream %r waits for a slot: %d streams are live (tabow serve --max-streams)",
+                               msg.stream, self.limits.max_streams)
             return False
         return True
 

@@ -98,10 +98,13 @@ class ResultSubscriber:
         The server's results endpoint (``tabow serve --results``), connected to, so the subscriber
         reconnects to a restarted server.
     topics : sequence of str
-        Subscription prefixes: ``result.`` (every stream), ``result.<stream>`` (one), ``health``.
+        Subscription prefixes: ``result.`` (every stream), ``result.<stream> `` (one: without the trailing space
+        every stream whose name begins so), ``health``.
     rcvhwm : int
-        Receive high-water mark: a consumer slower than the server loses the oldest messages beyond it
-        instead of growing memory.
+        Receive high-water mark of this socket's own queue.  It does not make a slow consumer read the newest
+        results: the kernel's socket buffers and the server's send queue (1000 messages) hold thousands more,
+        so after a stall it reads the oldest held, and what came once they were full was lost.  A consumer that
+        wants the latest only reads everything waiting and keeps the last of each stream.
     context : zmq.Context, optional
         Defaults to the process-wide instance.
     secure : callable, optional

@@ -17,7 +17,7 @@ from tabow.engine.limits import ServerLimits
 from tabow.engine.server import RecognitionServer
 from tabow.models.bundle import ModelBundle
 from tabow.models.retrieval import Library
-from tabow.streamer.protocol import EndOfStream, FrameMessage, encode_eos, encode_frame
+from tabow.streamer.protocol import EndOfStream, FrameMessage, decode, encode_eos, encode_frame
 
 ANY_PORT = "tcp://127.0.0.1:*"
 
@@ -425,6 +425,10 @@ def test_a_burst_is_recognised_deciding_streams_first_each_in_its_order(bundle):
     assert [(m.stream, m.seq) for _, m in ordered] == \
         [(streams[2], seq), (streams[2], seq + 1), (streams[0], seq), (streams[1], seq), (streams[3], seq)]
     assert srv.health()["rejected"] == 1
+    # From an end on, arrival order: the end moved ahead would free its stream's slot for frames that came later.
+    ended = srv._deciding_first([(0.0, burst[0]), (0.0, encode_eos(EndOfStream(streams[1], seq))), (0.0, burst[3])])
+    assert [(type(m).__name__, m.stream) for _, m in ended] == \
+        [("FrameMessage", streams[0]), ("EndOfStream", streams[1]), ("FrameMessage", streams[2])]
 
 
 def test_health_queue_depth_is_bounded(bundle):
@@ -550,13 +554,70 @@ def test_an_end_of_stream_survives_a_queue_overflow(bundle, context):
     assert [(p["event"], p["ended"]) for t, p in messages if t == "result.cam/0" and p["ended"]] == [("end", "eos")]
 
 
-def test_a_queue_of_ends_only_drops_nothing_and_counts_no_overflow(bundle):
-    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=4)
+def test_a_flood_beside_a_stream_on_one_publisher_pays_for_itself(bundle, context):
+    """A fast stream sharing a publisher with a live one loses its own frames when the server falls behind."""
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20, queue_size=20, idle_s=60.0)
+    with srv.serve_in_thread():
+        results = subscriber(context, srv.results_address)
+        pub = publisher(context, srv.frames_address)
+        wait_connected(pub, results, srv)
+        positions = generated_stream(seed=5).positions
+        for k in range(3000):
+            pub.send(encode_frame(FrameMessage("flood", k, k / FPS, "kinect-v1", positions[k % len(positions)], FPS)))
+            if k % 20 == 0:
+                pub.send(encode_frame(FrameMessage("probe", k // 20, k / 20 / FPS, "kinect-v1", positions[k // 20],
+                                                   FPS)))
+        read_until(results, lambda m: any(t == "health" and p["counters"]["received"] >= 3150
+                                          and p["counters"]["queue_depth"] == 0 for t, p in m))
+        probe, flood = (srv.engine.streams[name].counters for name in ("probe", "flood"))
+        health = srv.health()
+        pub.close()
+    assert health["overflow"] > 0 and flood.dropped > 0
+    assert (probe.frames, probe.dropped) == (150, 0)
+
+def test_each_stream_the_stream_limit_refuses_is_named_once(bundle, caplog):
+    # The rate-limited refusal named one stream in ten seconds: which cameras waited was anyone's guess.
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, limits=ServerLimits(max_streams=1))
+    clip = generated_stream()
+    frame = FrameMessage("a", 0, 0.0, clip.layout, clip.positions[0], FPS)
+    srv.engine.process(frame, now=0.0)
+    with caplog.at_level("WARNING", logger="tabow.engine.server"):
+        assert not any(srv._within_limits(replace(frame, stream=name)) for name in ("b", "c", "b", "c", "d"))
+    named = [r.getMessage() for r in caplog.records if "waits for a slot" in r.getMessage()]
+    assert [m.split("'")[1] for m in named] == ["b", "c", "d"]
+    assert srv.health()["invalid_reasons"]["stream-limit"] == 5
+
+def test_ends_of_stream_are_kept_beyond_the_queue_up_to_one_per_live_stream_and_more(bundle):
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=4, limits=ServerLimits(max_streams=2))
     for k in range(10):
         srv._enqueue(0.0, encode_eos(EndOfStream(f"s{k}", 1)))
     health = srv.health()
     assert health["overflow"] == 0 and health["queue_depth"] == 10
-    srv._enqueue(0.0, encode_frame(FrameMessage("cam", 0, 0.0, "kinect-v1", np.ones((20, 3), np.float32), FPS)))
+    frame = FrameMessage("cam", 0, 0.0, "kinect-v1", np.ones((20, 3), np.float32), FPS)
+    for seq in range(5):
+        srv._enqueue(0.0, encode_frame(replace(frame, seq=seq)))
     srv._enqueue(0.0, encode_eos(EndOfStream("s10", 1)))
-    # The frame goes, behind the ends, which stay in their order.
-    assert srv.health()["overflow"] == 1 and [data[6:9] for _, data in srv._frames][-2:] == [b"s9 ", b"s10"]
+    # The oldest frame goes, not an end; the ends stay in their order.
+    assert srv.health()["overflow"] == 1 and len(srv._frames) == 15
+    assert [data[6:9] for _, data in srv._frames][-6:] == [b"s9 ", b"cam", b"cam", b"cam", b"cam", b"s10"]
+    for k in range(11, 70):
+        srv._enqueue(0.0, encode_eos(EndOfStream(f"s{k}", 1)))
+    # Past 2 + 64 ends, the oldest ends go: a flood of ends cannot grow the queue without bound.
+    assert srv.health()["overflow"] == 1 + 70 - 66 and srv.health()["queue_depth"] == 4 + 66
+
+
+def test_a_full_queue_drops_from_the_stream_with_the_most_frames_queued(bundle):
+    # Dropping the queue's oldest message made streams pay by where they sat in a source's bursts: one publisher
+    # of 200 streams lost its last streams' frames for seconds, and one fast source starved all others.
+    srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT, queue_size=10)
+    frame = FrameMessage("flood", 0, 0.0, "kinect-v1", np.ones((20, 3), np.float32), FPS)
+    sent = []
+    for seq in range(30):
+        sent.append(("flood", seq))
+        if seq % 6 == 0:
+            sent.append(("cam", seq // 6))
+    for stream, seq in sent:
+        srv._enqueue(0.0, encode_frame(replace(frame, stream=stream, seq=seq)))
+    kept = [(m.stream, m.seq) for m in (decode(data) for _, data in srv._frames)]
+    assert srv.health()["overflow"] == len(sent) - 10
+    assert kept == [(s, q) for s, q in sent if s == "cam" or q >= 25]  # in arrival order, cam's all kept

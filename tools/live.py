@@ -613,7 +613,8 @@ def add_parsers(sub) -> None:
                         "NaN joint is: filled from the frames before while few are lost (default 0: the "
                         "coordinates alone; tabow camera sends those below its --min-confidence as NaN itself)")
     p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
-                   help="refuse (and count) frames of new streams while N are live")
+                   help="refuse (and count) frames of new streams while N are live (default %(default)s); "
+                        "each refused stream is named in the log once")
     p.add_argument("--max-window-mib", type=positive_number, default=ServerLimits.max_window_bytes / 2**20,
                    metavar="MIB", help="refuse (and count) frames of a stream whose windows would take more memory "
                                        "than this (they grow with the codebook and the frame rate it claims; "
@@ -629,7 +630,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible (a server that recognises slower "
-                        "drops the oldest frames it queued, counted in health's overflow: --speed N keeps them)")
+                        "drops the oldest frames of the streams with the most queued, this replay's, counted in "
+                        "health's overflow: --speed N keeps them)")
     p.add_argument("--loop", action="store_true", help="start again from the first frame at the end, until stopped")
     p.add_argument("--stream", type=stream_name,
                    help="stream name (default replay; a recording's streams keep their own)")
@@ -645,7 +647,8 @@ def add_parsers(sub) -> None:
     p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556", type=endpoint,
                    help="the server's results endpoint (default tcp://127.0.0.1:5556)")
     p.add_argument("--topics", nargs="+", default=["result.", "health"], metavar="PREFIX",
-                   help="topic prefixes to subscribe to (default result. and health; result.STREAM for one stream)")
+                   help="topic prefixes to subscribe to (default result. and health); a prefix matches every "
+                        "stream it begins: result.cam1 takes cam10 too, 'result.cam1 ' (a trailing space) cam1 alone")
     p.add_argument("--count", type=positive_int, help="stop after this many messages")
     p.add_argument("--timeout", type=positive_number,
                    help="stop after this many seconds; the exit status is 1 if nothing, or fewer than --count, came")
