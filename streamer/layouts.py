@@ -241,10 +241,11 @@ _SIDES = ("left", "right")
 MAPPINGS[("kinect-v1", "coco-17")] = _into_coco(KINECT_V1, "head", {
     f"{side}_{part}": f"{part}_{side}" for side in _SIDES for part in ("shoulder", "elbow", "wrist", "hip", "knee",
                                                                       "ankle")})
-# HDM05: a joint is its bone's end point (the shoulder ends the clavicle, the wrist the radius).
+# HDM05: a joint is its bone's end point (the shoulder ends the clavicle, the wrist the wrist bone: the radius
+# ends two thirds down the forearm, DESIGN §3).
 MAPPINGS[("hdm05", "coco-17")] = _into_coco(HDM05, "head", {
     f"{side}_{coco}": f"{side[0]}{bone}" for side in _SIDES
-    for coco, bone in (("shoulder", "clavicle"), ("elbow", "humerus"), ("wrist", "radius"), ("hip", "hipjoint"),
+    for coco, bone in (("shoulder", "clavicle"), ("elbow", "humerus"), ("wrist", "wrist"), ("hip", "hipjoint"),
                        ("knee", "femur"), ("ankle", "tibia"))})
 for _source in ("msr-action3d", "kinect-v2"):
     MAPPINGS[(_source, "coco-17")] = MAPPINGS[(_source, "kinect-v1")][MAPPINGS[("kinect-v1", "coco-17")]]

@@ -14,7 +14,7 @@ COCO = get_layout("coco-17").joints
 KINECT_NAMES = {f"{side}_{part}": f"{part}_{side}" for side in ("left", "right")
                 for part in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle")}
 HDM05_NAMES = {f"{side}_{part}": f"{side[0]}{bone}" for side in ("left", "right")
-               for part, bone in (("shoulder", "clavicle"), ("elbow", "humerus"), ("wrist", "radius"),
+               for part, bone in (("shoulder", "clavicle"), ("elbow", "humerus"), ("wrist", "wrist"),
                                   ("hip", "hipjoint"), ("knee", "femur"), ("ankle", "tibia"))}
 
 
@@ -54,7 +54,7 @@ def test_hdm05_in_coco_17_has_a_persons_limb_lengths(hdm05_dir):
 
     for side in ("left", "right"):
         assert 0.2 < length(f"{side}_shoulder", f"{side}_elbow") < 0.4
-        assert 0.12 < length(f"{side}_elbow", f"{side}_wrist") < 0.35
+        assert 0.22 < length(f"{side}_elbow", f"{side}_wrist") < 0.35  # the whole forearm, not the radius's 0.17
         assert 0.3 < length(f"{side}_hip", f"{side}_knee") < 0.55
         assert 0.3 < length(f"{side}_knee", f"{side}_ankle") < 0.55
     assert 0.25 < length("left_shoulder", "right_shoulder") < 0.5
