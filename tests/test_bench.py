@@ -11,8 +11,11 @@ import numpy as np
 import pytest
 import threadpoolctl
 
+from engine_support import FPS, WINDOW_S, small_bundle
+from tabow.engine.recognizer import StreamRecognizer
 from tabow.tools import bench
-
+from tabow.tools.cli import main
+from tabow.tools.stress import check_clip, clip_frames
 
 def test_quick_bench_writes_the_documented_json(tmp_path):
     out = tmp_path / "bench.json"
@@ -119,3 +122,52 @@ def test_peers_section_times_and_scores_both_peers_on_a_tiny_setup():
     args = argparse.Namespace(quick=True, streams=[1], hz=[120.0])
     table = bench.markdown({"conditions": bench.conditions(setup, args), "peers": result})
     assert "| peers: aeon MiniRocket, all 2 windows |" in table and "numba thread" in table
+
+
+def _hdm05_folder(root, actors):
+    """A folder of empty HDM05-named files of ``actors``: the bench must refuse before it reads any."""
+    folder = root / "hdm05"
+    folder.mkdir()
+    for actor in actors:
+        (folder / f"HDM_{actor}.asf").write_text("")
+        (folder / f"HDM_{actor}_walk_001_120.amc").write_text("")
+    return root
+
+
+@pytest.mark.parametrize("actors, says", [
+    ((), "no HDM05 clips in {root}"),
+    (("bd", "bk", "dg"), "{root}/hdm05 holds no HDM05 clips of the test actors mm, tr (its actors: bd, bk, dg)"),
+    (("bd", "mm", "tr"), "{root}/hdm05 holds no HDM05 clips of the training actors bk, dg"),
+])
+def test_bench_data_without_the_protocol_s_actors_is_refused_before_any_work(tmp_path, actors, says):
+    root = _hdm05_folder(tmp_path, actors)
+    with pytest.raises(SystemExit) as refused:
+        main(["bench", "--data", str(root), "--quick", "--only", "train"])
+    message = str(refused.value)
+    assert message.startswith(f"tabow bench: --data {root}: ") and says.format(root=root) in message
+    assert "\n" not in message
+
+
+@pytest.mark.parametrize("command", [["bench"], ["bench", "soak"], ["bench", "faults"]])
+def test_a_rate_over_the_protocol_s_is_refused_at_parse_time(command, capsys):
+    with pytest.raises(SystemExit) as refused:
+        main([*command, "--hz", "5000"])
+    assert refused.value.code == 2
+    expected = "argument --hz: frame rate (Hz) must be a finite number > 0 and <= 1000, got '5000'"
+    assert expected in capsys.readouterr().err
+
+
+def test_seconds_shorter_than_a_first_decision_are_refused_for_e2e_only():
+    with pytest.raises(SystemExit, match=r"--seconds 0.01 is shorter than a stream's first decision \(0.85 s"):
+        main(["bench", "--quick", "--only", "e2e", "--seconds", "0.01"])
+    assert bench.first_decision_s() == pytest.approx(0.85)
+
+
+def test_every_e2e_stream_decides_within_the_first_decision_bound():
+    # The bound --seconds is held to: streams named as the e2e run names them, each with its own decision slot.
+    bundle = small_bundle()
+    clip = check_clip(bundle)
+    for k in range(16):
+        recognizer = StreamRecognizer(bundle, stream=f"bench/{k}")
+        first = next(f.seq for f in clip_frames(clip, f"bench/{k}") if recognizer.process(f))
+        assert first / FPS <= bench.first_decision_s(WINDOW_S)

@@ -13,6 +13,7 @@ from fractions import Fraction
 
 from tabow.streamer.msrc12 import GESTURE_NAMES
 from tabow.streamer.outputs import check_output_file, check_output_folder
+from tabow.streamer.protocol import MAX_FPS
 
 
 def _number_type(what: str, positive: bool = False, most: float = math.inf) -> Callable[[str], float]:
@@ -39,6 +40,8 @@ speed_factor = _number_type("speed factor", positive=True)
 replay_speed = _number_type("replay speed")
 joint_confidence = _number_type("joint confidence", most=1.0)
 _margin = _number_type("end-action margin")
+# A stream's frame rate: no more than a frame may state (the protocol's bound), or its every frame is refused.
+frame_rate = _number_type("frame rate (Hz)", positive=True, most=MAX_FPS)
 # Durations, rates, window lengths, weights: what the option's own name says.
 positive_number = _number_type("the value", positive=True)
 non_negative_number = _number_type("the value")

@@ -44,6 +44,9 @@ log = logging.getLogger(__name__)
 SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory", "peers")
 NO_DECISIONS = 10**9
 PEER_MODULES = ("tslearn", "aeon")
+# The windows of both set-ups' models (tabow train's defaults), known before training: --seconds is checked
+# against the first decision they allow.
+WINDOWS_S = (1.0, 2.0, 3.0)
 PEERS_MISSING = "the peers section needs tslearn and aeon: pip install 'tabow[peers]'"
 
 
@@ -95,7 +98,7 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
     from tabow.tools.training import TrainConfig, train_bundle
 
     library = MotionGenerator(fps=fps, seed=0).library(n_per_class=3 if quick else 6, n_subjects=3)
-    config = TrainConfig(n_words=32 if quick else 64, window_lengths_s=(1.0, 2.0, 3.0))
+    config = TrainConfig(n_words=32 if quick else 64, window_lengths_s=WINDOWS_S)
     config.dnpdl = {"max_iter": 4} if quick else {}
     bundle = train_bundle(library, config)
     stream = MotionGenerator(fps=fps, seed=1).stream(n_segments=4 if quick else 12)
@@ -103,20 +106,41 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
                       bundle.metadata["timings"], library)
 
 
+def hdm05_root(data: str) -> Path:
+    """The HDM05 folder under ``data``, refused in one line unless it holds clips of the protocol's training
+    actors and test actors (the bench trains on the first and streams the second)."""
+    from tabow.tools.cli import dataset_dir, hdm05_actors
+    from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+
+    root = dataset_dir("hdm05", data)
+    have = set(hdm05_actors(root))
+    if not have:
+        raise SystemExit(f"tabow bench: --data {data}: no HDM05 clips in {root} (HDM_<actor>_*.amc with their "
+                         f"HDM_<actor>.asf); the bench trains on HDM05's actors {', '.join(HDM05_TRAIN_ACTORS)} "
+                         f"and streams {', '.join(HDM05_TEST_ACTORS)}")
+    for role, actors in (("training", HDM05_TRAIN_ACTORS), ("test", HDM05_TEST_ACTORS)):
+        missing = [a for a in actors if a not in have]
+        if missing:
+            raise SystemExit(f"tabow bench: --data {data}: {root} holds no HDM05 clips of the {role} actor"
+                             f"{'s' if len(missing) > 1 else ''} {', '.join(missing)} (its actors: "
+                             f"{', '.join(sorted(have))}); the bench trains on {', '.join(HDM05_TRAIN_ACTORS)} "
+                             f"and streams {', '.join(HDM05_TEST_ACTORS)}")
+    return root
+
+
 def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
     """Train on HDM05's cross-actor training actors (bd, bk, dg; every fourth of their clips when quick) and
     stream clips of its test actors (mm, tr) back to back."""
     from tabow.streamer import datasets
-    from tabow.tools.cli import dataset_dir
     from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
     from tabow.tools.training import TrainConfig, train_bundle
 
-    root = dataset_dir("hdm05", data)
+    root = hdm05_root(data)
     train = datasets.load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     test = datasets.load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     if quick:
         train = train[::4]
-    bundle = train_bundle(train, TrainConfig())
+    bundle = train_bundle(train, TrainConfig(window_lengths_s=WINDOWS_S))
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(6 if quick else 30, len(test)), replace=False)]
     stream = back_to_back(picked, source="hdm05 test actors")
@@ -725,6 +749,10 @@ def run(args: argparse.Namespace) -> int:
         if args.only:
             raise SystemExit(f"tabow bench: {PEERS_MISSING}")
         only.discard("peers")
+    if "e2e" in only:
+        _check_seconds(args.seconds)
+    if args.data:
+        hdm05_root(args.data)
     fps = 120.0
     setup = hdm05_setup(args.data, args.quick) if args.data else generated_setup(args.quick, fps)
     if setup.stream.fps != fps:
@@ -757,6 +785,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def first_decision_s(windows_s: Sequence[float] = WINDOWS_S) -> float:
+    """When a fresh stream's first decision can come at the latest, in seconds from its first frame: its shortest
+    window ``MIN_FILL`` full, then its next decision slot."""
+    from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
+
+    return MIN_FILL * min(windows_s) + 1.0 / DECISION_RATE_HZ
+
+
+def _check_seconds(seconds: float) -> None:
+    """Refuse an e2e run too short for any stream to decide: it would measure no latency at all."""
+    from tabow.engine.recognizer import MIN_FILL
+
+    first = first_decision_s()
+    if seconds < first:
+        raise SystemExit(f"tabow bench: --seconds {seconds:g} is shorter than a stream's first decision ({first:g} s: "
+                         f"its shortest window, {min(WINDOWS_S):g} s, {MIN_FILL:.0%} full, then its next decision "
+                         f"slot), so the e2e runs would measure nothing; give at least --seconds {first:g}")
+
+
 def _without_bench_options(mode: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
     """``mode`` refusing the options of ``tabow bench`` itself, given before the mode's name, which it ignores."""
     def checked(args: argparse.Namespace) -> int:
@@ -777,7 +824,7 @@ def add_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
     p.add_argument("--json", dest="bench_json", type=arguments.output_file(kind="report"),
                    help="also write the results as JSON here")
-    p.add_argument("--hz", dest="e2e_hz", type=arguments.positive_number, nargs="+",
+    p.add_argument("--hz", dest="e2e_hz", type=arguments.frame_rate, nargs="+",
                    help=f"e2e frame rates (default {' '.join(f'{hz:g}' for hz in E2E_HZ)})")
     p.add_argument("--streams", dest="e2e_streams", type=arguments.positive_int, nargs="+",
                    help=f"e2e concurrent stream counts (default {' '.join(map(str, E2E_STREAMS))})")

@@ -582,7 +582,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     p = sub.add_parser("faults", help="time each fault scenario's recovery to correct results (real processes)")
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
-    p.add_argument("--hz", type=arguments.positive_number, default=120.0, help="the stream's frame rate")
+    p.add_argument("--hz", type=arguments.frame_rate, default=120.0, help="the stream's frame rate")
     p.add_argument("--scenarios", nargs="+", choices=SCENARIOS, default=list(SCENARIOS))
     p.add_argument("--json", type=arguments.output_file(kind="report"), help="also write the results as JSON here")
     p.set_defaults(func=cmd_faults)

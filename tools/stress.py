@@ -484,6 +484,6 @@ def add_parsers(sub) -> None:
                                     "report of its memory")
     p.add_argument("--minutes", type=arguments.positive_number, default=30.0, help="how long (default 30)")
     p.add_argument("--streams", type=arguments.positive_int, default=8, help="concurrent streams (default 8)")
-    p.add_argument("--hz", type=arguments.positive_number, default=120.0, help="each stream's rate (default 120)")
+    p.add_argument("--hz", type=arguments.frame_rate, default=120.0, help="each stream's rate (default 120)")
     p.add_argument("--model", help="model bundle (default: a small model trained on generated motion)")
     p.set_defaults(func=cmd_soak)
