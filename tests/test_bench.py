@@ -6,16 +6,20 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 import threadpoolctl
+import zmq
 
 from engine_support import FPS, WINDOW_S, small_bundle
 from tabow.engine.recognizer import StreamRecognizer
+from tabow.engine.server import RecognitionServer
+from tabow.streamer.protocol import encode_frame
 from tabow.tools import bench
 from tabow.tools.cli import main
-from tabow.tools.stress import check_clip, clip_frames
+from tabow.tools.stress import LOOPBACK, _connect, check_clip, clip_frames, frame_publisher, wait_until
 
 def test_quick_bench_writes_the_documented_json(tmp_path):
     out = tmp_path / "bench.json"
@@ -33,9 +37,10 @@ def test_quick_bench_writes_the_documented_json(tmp_path):
     assert result["per_frame"]["median_us"] <= result["per_frame"]["p99_us"]
     assert set(result["per_frame"]["stages"]) >= {"codeword", "standardise + velocity"}
     [run] = result["e2e"]
-    assert {"hz", "streams", "p50_ms", "p99_ms", "drops"} <= set(run)
+    assert {"hz", "streams", "p50_ms", "p99_ms", "drops", "lost"} <= set(run)
     assert (run["hz"], run["streams"]) == (120.0, 2)
     assert isinstance(run["drops"], int) and run["results"] > 0
+    assert run["drops"] == sum(run["lost"].values())
     assert result["conditions"]["cpus"] >= 1 and result["conditions"]["w"] == 32
     assert [row["atoms"] for row in result["decision"]["sizes"]] == [50, 200]
     assert result["decision"]["ensemble_of_two"]["n"] == result["decision"]["n"] > 0
@@ -122,6 +127,41 @@ def test_peers_section_times_and_scores_both_peers_on_a_tiny_setup():
     args = argparse.Namespace(quick=True, streams=[1], hz=[120.0])
     table = bench.markdown({"conditions": bench.conditions(setup, args), "peers": result})
     assert "| peers: aeon MiniRocket, all 2 windows |" in table and "numba thread" in table
+
+
+def test_a_frame_the_full_queue_drops_is_lost_once_not_again_as_its_sequence_gap():
+    # A one-frame queue under a burst overflows for certain; each frame it drops is also a gap in the stream.
+    bundle = small_bundle()
+    frames = clip_frames(check_clip(bundle), "burst/0")[:400]
+    server = RecognitionServer(bundle, LOOPBACK, LOOPBACK, queue_size=1, poll_ms=20)
+    with zmq.Context() as context, server.serve_in_thread():
+        pub = frame_publisher(context, server.frames_address)
+        try:
+            _connect(pub, server)
+            before = server.health()
+            for frame in frames:
+                pub.send(encode_frame(frame))
+            wait_until(lambda: server.health()["received"] - before["received"] >= len(frames)
+                       and server.health()["queue_depth"] == 0, 10.0)
+            time.sleep(0.2)
+            after = server.health()
+        finally:
+            pub.close()
+    overflow, gaps = after["overflow"] - before["overflow"], after["dropped"] - before["dropped"]
+    assert overflow > 0 and gaps > 0
+    lost = bench.frame_losses(len(frames), before, after)
+    assert lost["queue"] == overflow
+    # What the engine recognised and what was lost make up what was sent, each frame once.
+    assert lost["total"] == len(frames) - (after["frames"] - before["frames"])
+    run = {"drops": lost.pop("total"), "lost": lost, "frames": len(frames), "results": 1, "hz": 30.0, "streams": 1,
+           "p50_ms": 1.0, "p90_ms": 1.0, "p99_ms": 1.0, "server_p50_ms": 0.5, "server_p99_ms": 0.5}
+    assert f"{run['drops']:,} of 400 frames lost: {overflow:,} in the server's full queue" in bench._e2e_rows(run)[0]
+
+
+def test_an_e2e_run_without_results_reads_not_measured():
+    run = {"hz": 120.0, "streams": 2, "frames": 2, "results": 0, "drops": 0, "lost": {}, "p50_ms": float("nan")}
+    [row] = bench._e2e_rows(run)
+    assert "not measured, no result in the run" in row and "nan" not in row
 
 
 def _hdm05_folder(root, actors):

@@ -320,9 +320,10 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         done.set()
         receiver.join(2.0)
         expected = baseline["received"] + n_frames * n_streams
-        stress.wait_until(lambda: health.latest.get("received", 0) >= expected, 3.0)
-        counters = {k: health.latest.get(k, 0) - baseline.get(k, 0)
-                    for k in ("received", "overflow", "dropped", "invalid")}
+        # Every frame in (or lost on the way) and the queue recognised: the counters then hold every frame's fate.
+        stress.wait_until(lambda: health.latest.get("received", 0) >= expected
+                          and health.latest.get("queue_depth", 1) == 0, 3.0)
+        latest = dict(health.latest)
     finally:
         health.close()
         pub.close()
@@ -330,9 +331,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         process.terminate()
         process.wait(10)
     x, inside = np.asarray(latencies), np.asarray(in_server)
-    # Lost on the wire, dropped by a full queue, seen as a sequence gap, or refused (a stream limit).
-    drops = n_frames * n_streams - int(counters.get("received", 0)) + int(counters.get("overflow", 0)) \
-        + int(counters.get("dropped", 0)) + int(counters.get("invalid", 0))
+    lost = frame_losses(n_frames * n_streams, baseline, latest)
     return {
         "hz": hz, "streams": n_streams, "frames": n_frames * n_streams, "results": int(x.size),
         "p50_ms": float(np.median(x)) if x.size else float("nan"),
@@ -342,8 +341,31 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         # the sockets, the wait before the frame is read, and this client.
         "server_p50_ms": float(np.median(inside)) if inside.size else float("nan"),
         "server_p99_ms": float(np.percentile(inside, 99)) if inside.size else float("nan"),
-        "drops": int(drops),
+        # Frames the engine never recognised, each once; "lost" says where.
+        "drops": lost.pop("total"),
+        "lost": lost,
     }
+
+
+def frame_losses(sent: int, before: dict[str, Any], after: dict[str, Any]) -> dict[str, int]:
+    """The frames of a run (``sent`` of them) a server never recognised, each counted once, by where it lost them.
+
+    ``before`` and ``after`` are the server's health counters around the run.  A frame is lost on the sockets
+    (sent, never received: a high-water mark), in the server's full queue (``overflow``) or refused as invalid
+    (``invalid``: a stream limit, a frame the engine could not use).  The engine's ``dropped`` (sequence gaps)
+    is not added: a frame lost on the sockets or in the queue is the very gap its stream then sees, so adding it
+    counted each such frame twice.
+
+    Returns
+    -------
+    dict
+        ``sockets``, ``queue``, ``invalid`` and their ``total``.
+    """
+    def grew(key: str) -> int:
+        return int(after.get(key, 0)) - int(before.get(key, 0))
+
+    lost = {"sockets": max(0, sent - grew("received")), "queue": grew("overflow"), "invalid": grew("invalid")}
+    return {**lost, "total": sum(lost.values())}
 
 
 def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, in_server: list, done: threading.Event) -> None:
@@ -377,14 +399,15 @@ def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence
                 runs.append(_e2e_run(model, clip, hz, n, seconds))
                 log.info("e2e %s", runs[-1])
         top = max(rates)
-        held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0), default=0)
+        # A run that got no result measured nothing: it held nothing either.
+        held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0 and r["results"]), default=0)
         if search_max and held == max(stream_counts):
             clip = _at_rate(setup.stream, top)
             n = held * 2
             while n <= 256:
                 run = _e2e_run(model, clip, top, n, seconds)
                 runs.append(run)
-                if run["drops"]:
+                if run["drops"] or not run["results"]:
                     break
                 held, n = n, n * 2
     return {"runs": runs, "max_streams_without_drops": {"hz": top, "streams": held, "searched": search_max}}
@@ -681,11 +704,7 @@ def markdown(results: dict[str, Any]) -> str:
             lines.append(_row(f"decision, {row['atoms']} random atoms, warm", row["warm"]))
             lines.append(_row(f"decision, {row['atoms']} random atoms, cold", row["cold"]))
     for run in results.get("e2e", []):
-        lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} stream{'s' if run['streams'] != 1 else ''} "
-                     f"(drops {run['drops']}) | "
-                     f"{run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |")
-        if "server_p50_ms" in run:
-            lines.append(f"|   of which in the server | {run['server_p50_ms']:.2f} | | {run['server_p99_ms']:.2f} | ms |")
+        lines += _e2e_rows(run)
     if "e2e_max_streams" in results:
         m = results["e2e_max_streams"]
         held = "streams held" if m["searched"] else "most streams run (no search: --quick)"
@@ -716,6 +735,25 @@ def markdown(results: dict[str, Any]) -> str:
         lines[-1] += (f" Peers and tabow timed on {t['blas']} BLAS and {t['numba']} numba thread(s), at "
                       f"{peers['points']} of {peers['usable_decisions']} decisions with full windows.")
     return "\n".join(lines)
+
+
+def _e2e_rows(run: dict[str, Any]) -> list[str]:
+    name = (f"e2e {run['hz']:g} Hz × {run['streams']} stream{'s' if run['streams'] != 1 else ''}, frame sent → "
+            f"result received ({_losses(run)})")
+    if not run["results"]:
+        return [f"| {name}: not measured, no result in the run | | | | ms |"]
+    return [f"| {name} | {run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |",
+            f"|   of which in the server (its latency_ms: frame read → result sent) | {run['server_p50_ms']:.2f} | | "
+            f"{run['server_p99_ms']:.2f} | ms |"]
+
+
+def _losses(run: dict[str, Any]) -> str:
+    """How many of a run's frames were lost, and where."""
+    if not run["drops"]:
+        return "no frame lost"
+    where = {"queue": "in the server's full queue", "sockets": "on the sockets", "invalid": "refused as invalid"}
+    parts = [f"{run['lost'][key]:,} {text}" for key, text in where.items() if run["lost"].get(key)]
+    return f"{run['drops']:,} of {run['frames']:,} frames lost: {', '.join(parts)}"
 
 
 def _peer_rows(p: dict[str, Any]) -> list[str]:
