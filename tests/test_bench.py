@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -21,21 +22,33 @@ from tabow.tools import bench
 from tabow.tools.cli import main
 from tabow.tools.stress import LOOPBACK, _connect, check_clip, clip_frames, frame_publisher, wait_until
 
+
 def test_quick_bench_writes_the_documented_json(tmp_path):
     out = tmp_path / "bench.json"
     proc = subprocess.run([sys.executable, "-m", "tabow.tools.cli", "bench", "--quick", "--json", str(out),
                            "--hz", "120", "--streams", "2"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "| per frame per stream (engine) |" in proc.stdout
     assert "generated motion" in proc.stdout
     result = json.loads(out.read_text())
     for section, key in [("per_frame", "median_us"), ("per_frame", "p99_us"), ("per_frame", "recompute_ratio"),
-                         ("decision", "p99_us"), ("replay", "frames_per_s"), ("train", "total_s"),
-                         ("memory", "per_stream_kb")]:
+                         ("per_frame", "compiled_ratio"), ("decision", "p99_us"), ("replay", "frames_per_s"),
+                         ("train", "total_s"), ("memory", "per_stream_kb")]:
         value = result[section][key]
         assert isinstance(value, float) and value > 0, (section, key, value)
-    assert result["per_frame"]["median_us"] <= result["per_frame"]["p99_us"]
-    assert set(result["per_frame"]["stages"]) >= {"codeword", "standardise + velocity"}
+    per_frame = result["per_frame"]
+    assert per_frame["median_us"] <= per_frame["p99_us"]
+    assert set(per_frame["stages"]) >= {"codeword", "standardise + velocity"}
+    # The incremental window against a from-scratch TA-BoW of its own speed class, per frame and per decision.
+    assert per_frame["recompute_compiled"]["n"] == per_frame["recompute"]["n"] > 0
+    decision = per_frame["per_decision"]
+    assert decision["hop"] == 12 and decision["windows"] == [120, 240, 360]
+    assert decision["incremental"]["n"] == decision["from_scratch"]["n"] > 0 < decision["incremental_over_scratch"]
+    # The engine's frames with decisions at the live rate, and with the per-joint confidence check on.
+    assert per_frame["deciding"]["hop"] == 12 and per_frame["deciding"]["n"] == per_frame["n"]
+    assert per_frame["conf_check"]["min_joint_confidence"] > 0 and per_frame["conf_check"]["n"] == per_frame["n"]
+    for row in ("| per frame per stream (engine, no decisions) |", "| compiled recompute ÷ incremental push |",
+                "| per decision: incremental ÷ from scratch |", "--min-joint-confidence 0.3 (no decisions) |"):
+        assert row in proc.stdout
     [run] = result["e2e"]
     assert {"hz", "streams", "p50_ms", "p99_ms", "drops", "lost"} <= set(run)
     assert (run["hz"], run["streams"]) == (120.0, 2)
@@ -127,6 +140,7 @@ def test_peers_section_times_and_scores_both_peers_on_a_tiny_setup():
     args = argparse.Namespace(quick=True, streams=[1], hz=[120.0])
     table = bench.markdown({"conditions": bench.conditions(setup, args), "peers": result})
     assert "| peers: aeon MiniRocket, all 2 windows |" in table and "numba thread" in table
+    assert "windows (after an untimed warm-up fit) |" in table
 
 
 def test_a_frame_the_full_queue_drops_is_lost_once_not_again_as_its_sequence_gap():
@@ -211,3 +225,41 @@ def test_every_e2e_stream_decides_within_the_first_decision_bound():
         recognizer = StreamRecognizer(bundle, stream=f"bench/{k}")
         first = next(f.seq for f in clip_frames(clip, f"bench/{k}") if recognizer.process(f))
         assert first / FPS <= bench.first_decision_s(WINDOW_S)
+
+
+WARM_CHECK = """
+import sys
+from dataclasses import replace
+
+import numba.core.event as ev
+import numpy as np
+from tabow.engine.recognizer import StreamRecognizer
+from tabow.models.bundle import ModelBundle
+from tabow.tools import bench
+from tabow.tools.stress import check_clip, clip_frames
+
+bundle = ModelBundle.load(sys.argv[1])
+frames = clip_frames(check_clip(bundle), "warm")
+conf = [replace(f, conf=np.full(len(f.joints), 0.9, dtype=np.float32)) for f in frames]
+for options, stream in (({}, frames), ({"code_iter": None, "code_tol": None, "warm_start": False}, frames),
+                        ({"members": [bundle]}, frames), ({"min_joint_confidence": 0.3}, conf)):
+    bench._warm_up(bundle, stream, **options)
+    with ev.install_recorder("numba:compiler_lock") as loads:
+        recognizer = StreamRecognizer(bundle, **options)
+        decided = sum(recognizer.process(f) is not None for f in stream)
+    print(sorted(options), decided, len(loads.buffer))
+"""
+
+
+def test_the_warm_up_leaves_no_kernel_to_load_or_compile_in_the_timed_runs(tmp_path):
+    # A fresh interpreter has loaded no kernel yet: without the warm-up, the first decision loads (or, with a
+    # cold cache, compiles) its kernels inside the timed call.
+    model = small_bundle().save(tmp_path / "model.npz")
+    proc = subprocess.run([sys.executable, "-c", WARM_CHECK, str(model)], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 4
+    for line in lines:
+        *_, decided, loads = line.split()
+        assert int(decided) > 0 and int(loads) == 0, line

@@ -1,13 +1,18 @@
 """``tabow bench``: what the live path costs, measured in one run so the ratios hold on a noisy machine.
 
-Sections (``--only`` picks some): per-frame cost of the engine by stage and
-against recomputing the window's TA-BoW from scratch; decision cost (sparse
+Sections (``--only`` picks some): per-frame cost of the engine by stage,
+without decisions, with them at the live rate and with the per-joint
+confidence check on, and its incremental windows against computing their
+TA-BoW from scratch (the batch NumPy encoder, and a compiled kernel of the
+window's own speed class), per frame and per decision; decision cost (sparse
 code, class scores, retrieval) over dictionary sizes, cold and warm-started;
 end-to-end latency over real ZeroMQ loopback sockets; as-fast-as-possible
 replay; training time; memory; and, with the optional ``tabow[peers]`` extra,
 the cost and accuracy of two standard time-series classifiers (tslearn 1-NN
 DTW, aeon MiniRocket) on the same windows.  Every figure carries median, p90
-and p99 and the run's conditions.  With ``--data`` the model is trained on
+and p99 and the run's conditions; every timed recognizer (and peer) is warmed
+up first, as the server warms its engine, so no figure holds a kernel's
+compilation.  With ``--data`` the model is trained on
 HDM05 and the stream is held-out HDM05 clips; without, both come from
 generated motion.
 """
@@ -43,6 +48,8 @@ log = logging.getLogger(__name__)
 
 SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory", "peers")
 NO_DECISIONS = 10**9
+# The per-frame row with the per-joint confidence check on: every frame carries conf, the check a threshold.
+CONF_CHECK = 0.3
 PEER_MODULES = ("tslearn", "aeon")
 # The windows of both set-ups' models (tabow train's defaults), known before training: --seconds is checked
 # against the first decision they allow.
@@ -158,40 +165,81 @@ def frames_of(clip: Clip, stream: str = "bench") -> list:
 # ---------------------------------------------------------------- per frame
 
 
+def _warm_up(bundle: Any, frames: list, **options: Any) -> None:
+    """Run a throwaway recognizer with ``options`` over ``frames`` until it has decided twice (deciding at every
+    frame), so the timed runs meet no kernel's compilation or cache load: the server does the same at start-up
+    (``Engine.warm_up``), and a cold numba cache put seconds of compiling into a "warm" decision's p99."""
+    from tabow.engine.recognizer import StreamRecognizer
+
+    recognizer = StreamRecognizer(bundle, **{**options, "hop": 1})
+    decided = 0
+    for frame in frames:
+        decided += recognizer.process(frame) is not None
+        if decided >= 2:  # the first decision solves cold, the second warm-started
+            return
+
+
+def _engine_row(us: np.ndarray) -> dict[str, Any]:
+    return {**summary(us), "mean_us": float(np.mean(us)) if us.size else float("nan")}
+
+
 def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
-    """Per-frame cost of the engine, its stages, and the from-scratch TA-BoW it replaces."""
+    """Per-frame cost of the engine (without decisions, with them at the live rate, with the per-joint
+    confidence check on), its stages, and its incremental windows against computing their TA-BoW from scratch,
+    per frame and per decision."""
+    from dataclasses import replace
+
     from tabow.engine.frame_path import FramePath
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.engine.window import SlidingTABoW
     from tabow.models.encoding import ta_bow
 
+    from .recompute import ScratchTABoW
+
     b, clip = setup.bundle, setup.stream
     frames = frames_of(clip)
     n = len(frames)
+    _warm_up(b, frames)
     recognizer = StreamRecognizer(b, hop=NO_DECISIONS)
     total = time_calls(lambda i: recognizer.process(frames[i]), n)
+    # The same frames as the server recognises them: a decision every hop frames, its cost on that frame.
+    deciding = StreamRecognizer(b)
+    live = time_calls(lambda i: deciding.process(frames[i]), n)
+    conf = np.full(frames[0].joints.shape[0], 0.9, dtype=np.float32)
+    conf_frames = [replace(f, conf=conf) for f in frames]
+    _warm_up(b, conf_frames, min_joint_confidence=CONF_CHECK)
+    checked = StreamRecognizer(b, hop=NO_DECISIONS, min_joint_confidence=CONF_CHECK)
+    with_conf = time_calls(lambda i: checked.process(conf_frames[i]), n)
     path = FramePath(b.frame_model())
     state, index = path.new_state(), np.arange(path.n_input_joints, dtype=np.int64)
     joints = np.ascontiguousarray(clip.positions, dtype=np.float32)
     fused = time_calls(lambda i: path.code(joints[i], index, state, clip.fps, 0.25), n)
     stage_calls = path.stages(joints[n // 2], index, state, clip.fps, 0.25)
     stage_us = {name: time_calls(lambda i, call=call: call(), n) for name, call in stage_calls.items()}
-    codes = b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps))
+    codes = np.ascontiguousarray(b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps)),
+                                 dtype=np.int64)
+    values = codes.tolist()  # the engine pushes Python ints, as its frame kernel returns them
     length = max(1, round(window_s * clip.fps))
     window = SlidingTABoW(b.n_words, length, b.adjacency)
-    push = time_calls(lambda i: window.push(codes[i]), n)
+    push = time_calls(lambda i: window.push(values[i]), n)
     vector = time_calls(lambda i: window.vector(), min(n, 2000))
     start = min(length, n - 1)
+    n_recompute = min(n - start, 2000)
     recompute = time_calls(lambda i: ta_bow(codes[max(0, start + i - length):start + i], b.n_words, b.adjacency),
-                           min(n - start, 2000))
+                           n_recompute)
+    scratch, out = ScratchTABoW(b.n_words, b.adjacency), np.empty(3 * b.n_words)
+    scratch.vector(codes[:start], out)  # compiles or loads the kernel, untimed
+    compiled = time_calls(lambda i: scratch.vector(codes[max(0, start + i - length):start + i], out), n_recompute)
     n_windows = len(recognizer.window_frames)
     stages = {name: summary(us) for name, us in stage_us.items()}
     stages["frame to codeword, one compiled call"] = summary(fused)
     stages[f"window update (x{n_windows} windows)"] = summary(push * n_windows)
     accounted = np.median(fused) + n_windows * np.median(push)
     stages["sequence checks + bookkeeping (rest)"] = summary(total - accounted)
-    result = summary(total)
+    result = _engine_row(total)
     result.update(
+        deciding={**_engine_row(live), "hop": int(deciding.hop_)},
+        conf_check={**_engine_row(with_conf), "min_joint_confidence": CONF_CHECK},
         stages=stages,
         stages_called_alone=list(stage_us),
         window_frames=length,
@@ -199,8 +247,46 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
         window_vector=summary(vector),
         recompute=summary(recompute),
         recompute_ratio=float(np.median(recompute) / np.median(push)),
+        recompute_compiled=summary(compiled),
+        compiled_ratio=float(np.median(compiled) / np.median(push)),
+        per_decision=_per_decision(b, codes, deciding.window_frames, deciding.hop_),
     )
     return result
+
+
+def _per_decision(bundle: Any, codes: np.ndarray, lengths: Sequence[int], hop: int) -> dict[str, Any]:
+    """What a decision's windows cost between two decisions: pushed incrementally (``hop`` frames into each
+    window, then each read), or computed from scratch at the decision by the compiled kernel."""
+    from tabow.engine.window import SlidingTABoW
+
+    from .recompute import ScratchTABoW
+
+    windows = [SlidingTABoW(bundle.n_words, n, bundle.adjacency) for n in lengths]
+    longest = max(lengths)
+    values = codes.tolist()
+    for code in values[:longest]:
+        for window in windows:
+            window.push(code)
+    rows = np.zeros((len(lengths), 3 * bundle.n_words))
+    ends = list(range(longest + hop, len(values) + 1, hop))
+    scratch = ScratchTABoW(bundle.n_words, bundle.adjacency)
+
+    def incremental(k: int) -> None:
+        for code in values[ends[k] - hop:ends[k]]:
+            for window in windows:
+                window.push(code)
+        for window, row in zip(windows, rows):
+            window.vector(out=row)
+
+    def from_scratch(k: int) -> None:
+        for n, row in zip(lengths, rows):
+            scratch.vector(codes[ends[k] - n:ends[k]], row)
+
+    pushed = time_calls(incremental, len(ends))
+    recomputed = time_calls(from_scratch, len(ends))
+    ratio = float(np.median(pushed) / np.median(recomputed)) if ends else float("nan")
+    return {"hop": int(hop), "windows": [int(n) for n in lengths], "incremental": summary(pushed),
+            "from_scratch": summary(recomputed), "incremental_over_scratch": ratio}
 
 
 # ---------------------------------------------------------------- decisions
@@ -210,6 +296,7 @@ def _timed_decisions(bundle: Any, frames: list, **options: Any) -> tuple[np.ndar
     """µs of every frame that produced a decision, the decisions, and the recognizer's window lengths in frames."""
     from tabow.engine.recognizer import StreamRecognizer
 
+    _warm_up(bundle, frames, **options)
     recognizer = StreamRecognizer(bundle, **options)
     times, decisions = [], []
     clock = time.perf_counter_ns
@@ -428,6 +515,7 @@ def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
         save_clip(path, recording)
         delivered, seconds = _replay_delivered(path, recording.n_frames)
     frames = frames_of(clip)
+    _warm_up(b, frames)
     recognizer = StreamRecognizer(b)
     start = time.perf_counter()
     n_decisions = sum(recognizer.process(f) is not None for f in frames)
@@ -578,7 +666,8 @@ def bench_peers(setup: BenchSetup, n_points: int = 200, seed: int = 0) -> dict[s
     lengths, its label the plurality of its per-length labels (a tie: the longest window's).  A
     label is right when it is the newest frame's class (for the engine: its top class, before null
     rejection and smoothing).  Each peer is fitted per length on :func:`peer_training_windows` of
-    the model's training clips; the fit is timed apart.
+    the model's training clips; the fit is timed apart, after an untimed fit of a few windows (aeon compiles its
+    kernels in its first fit).
 
     Returns
     -------
@@ -632,6 +721,11 @@ def bench_peers(setup: BenchSetup, n_points: int = 200, seed: int = 0) -> dict[s
         models, fit_s, n_train = {}, 0.0, {}
         for length in lengths:
             X, y = peer_training_windows(train, train_labels, length, hop)
+            if not models:
+                # aeon compiles its numba kernels in its first fit: a fit of two windows a class first, untimed,
+                # keeps the compilation out of fit_s, as the engine's and the peers' predictions are warmed.
+                few = np.concatenate([np.flatnonzero(y == label)[:2] for label in np.unique(y)])
+                make().fit(np.ascontiguousarray(X[few].transpose(order)), y[few])
             start = time.perf_counter()
             models[length] = make().fit(np.ascontiguousarray(X.transpose(order)), y)
             fit_s += time.perf_counter() - start
@@ -685,14 +779,7 @@ def _row(name: str, s: dict[str, float], unit: str = "µs") -> str:
 def markdown(results: dict[str, Any]) -> str:
     lines = ["| figure | median | p90 | p99 | unit |", "|---|---|---|---|---|"]
     if "per_frame" in results:
-        p = results["per_frame"]
-        lines.append(_row("per frame per stream (engine)", p))
-        alone = set(p.get("stages_called_alone", ()))
-        lines += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)
-                  for name, s in p["stages"].items()]
-        lines.append(_row(f"  window update, one {p['window_frames']}-frame window", p["window_push"]))
-        lines.append(_row("  TA-BoW recomputed from scratch", p["recompute"]))
-        lines.append(f"| recompute ÷ incremental | {p['recompute_ratio']:.0f}× | | | ratio |")
+        lines += _per_frame_rows(results["per_frame"])
     if "decision" in results:
         d = results["decision"]
         lines.append(_row(f"decision, {d['model_atoms']} atoms, live (warm)", d))
@@ -756,6 +843,30 @@ def _losses(run: dict[str, Any]) -> str:
     return f"{run['drops']:,} of {run['frames']:,} frames lost: {', '.join(parts)}"
 
 
+def _per_frame_rows(p: dict[str, Any]) -> list[str]:
+    d, c, per = p["deciding"], p["conf_check"], p["per_decision"]
+    rate = f"a decision every {d['hop']} frames"
+    rows = [_row("per frame per stream (engine, no decisions)", p)]
+    alone = set(p.get("stages_called_alone", ()))
+    rows += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)
+             for name, s in p["stages"].items()]
+    rows += [_row(f"per frame per stream (engine, {rate}: deciding frames included)", d),
+             f"|   mean per frame: no decisions / {rate} | {p['mean_us']:.1f} / {d['mean_us']:.1f} | | | µs |",
+             _row(f"per frame per stream, conf sent, --min-joint-confidence {c['min_joint_confidence']:g} "
+                  f"(no decisions)", c),
+             _row(f"window update, one {p['window_frames']}-frame window (incremental push)", p["window_push"]),
+             _row("  its TA-BoW from scratch, batch NumPy encoder (models.encoding.ta_bow)", p["recompute"]),
+             _row("  its TA-BoW from scratch, compiled (one pass over the window's runs)", p["recompute_compiled"]),
+             f"| batch NumPy recompute ÷ incremental push | {p['recompute_ratio']:.0f}× | | | ratio |",
+             f"| compiled recompute ÷ incremental push | {p['compiled_ratio']:.1f}× | | | ratio |"]
+    windows = ", ".join(map(str, per["windows"]))
+    rows += [_row(f"per decision, windows of {windows} frames: incremental ({per['hop']} pushes into each, "
+                  f"then each read)", per["incremental"]),
+             _row("per decision: every window computed from scratch at the decision (compiled)", per["from_scratch"]),
+             f"| per decision: incremental ÷ from scratch | {per['incremental_over_scratch']:.1f}× | | | ratio |"]
+    return rows
+
+
 def _peer_rows(p: dict[str, Any]) -> list[str]:
     if "skipped" in p:
         return [f"| peers: skipped ({p['skipped']}) | | | | |"]
@@ -768,7 +879,8 @@ def _peer_rows(p: dict[str, Any]) -> list[str]:
         rows += [_row(f"peers: {peer['title']}, all {len(p['window_frames'])} windows", peer),
                  f"|   ÷ tabow decision | {peer['ratio']:.0f}× | | | ratio |",
                  f"|   accuracy (by window: {by_window}) | {100 * peer['accuracy']:.1f} % | | | decisions |",
-                 f"|   fit on {sum(peer['training_windows'].values())} windows | {peer['fit_s']:.2f} | | | s |"]
+                 f"|   fit on {sum(peer['training_windows'].values())} windows (after an untimed warm-up fit) | "
+                 f"{peer['fit_s']:.2f} | | | s |"]
     return rows
 
 
