@@ -32,7 +32,7 @@ def test_quick_bench_writes_the_documented_json(tmp_path):
     result = json.loads(out.read_text())
     for section, key in [("per_frame", "median_us"), ("per_frame", "p99_us"), ("per_frame", "recompute_ratio"),
                          ("per_frame", "compiled_ratio"), ("decision", "p99_us"), ("replay", "frames_per_s"),
-                         ("train", "total_s"), ("memory", "per_stream_kb")]:
+                         ("replay", "encode_us_per_frame"), ("train", "total_s"), ("memory", "per_stream_kb")]:
         value = result[section][key]
         assert isinstance(value, float) and value > 0, (section, key, value)
     per_frame = result["per_frame"]

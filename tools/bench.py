@@ -7,7 +7,8 @@ TA-BoW from scratch (the batch NumPy encoder, and a compiled kernel of the
 window's own speed class), per frame and per decision; decision cost (sparse
 code, class scores, retrieval) over dictionary sizes, cold and warm-started;
 end-to-end latency over real ZeroMQ loopback sockets; as-fast-as-possible
-replay; training time; memory; and, with the optional ``tabow[peers]`` extra,
+replay, and a frame's encoding as replay encodes it and message by message;
+training time; memory; and, with the optional ``tabow[peers]`` extra,
 the cost and accuracy of two standard time-series classifiers (tslearn 1-NN
 DTW, aeon MiniRocket) on the same windows.  Every figure carries median, p90
 and p99 and the run's conditions; every timed recognizer (and peer) is warmed
@@ -504,7 +505,8 @@ def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence
 
 
 def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
-    """As-fast-as-possible replay: ``tabow replay --speed 0`` into a subscriber, and the engine fed as fast."""
+    """As-fast-as-possible replay: ``tabow replay --speed 0`` into a subscriber, the engine fed as fast, and a
+    frame's encoding, by replay's one ``FrameEncoder`` and by ``encode_frame``."""
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.streamer.clip import save_clip
 
@@ -520,13 +522,33 @@ def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
     start = time.perf_counter()
     n_decisions = sum(recognizer.process(f) is not None for f in frames)
     engine_s = time.perf_counter() - start
+    encoder_us, encode_frame_us = _encode_us(clip)
     return {
         "frames": recording.n_frames,
         "delivered": delivered,
         "frames_per_s": delivered / seconds,
         "engine_frames_per_s": clip.n_frames / engine_s,
         "engine_decisions": int(n_decisions),
+        "encode_us_per_frame": float(np.median(encoder_us)),
+        "encode_frame_us_per_frame": float(np.median(encode_frame_us)),
+        "encode": summary(encoder_us),
+        "encode_frame": summary(encode_frame_us),
     }
+
+
+def _encode_us(clip: Clip, n_max: int = 5000) -> tuple[np.ndarray, np.ndarray]:
+    """µs per frame of encoding the stream as replay does (one ``FrameEncoder``, the joints' bytes sliced from
+    the clip's) and message by message (``encode_frame``, which checks and packs every field of every frame)."""
+    from tabow.streamer.protocol import FrameEncoder, encode_frame
+
+    positions = np.ascontiguousarray(clip.positions, dtype="<f4")
+    data, size = memoryview(positions.reshape(-1)).cast("B"), positions[0].nbytes
+    encoder = FrameEncoder("bench", clip.layout, clip.fps)
+    frames = frames_of(clip)
+    n = min(len(frames), n_max)
+    fast = time_calls(lambda i: encoder.encode(i, i / clip.fps, data[i * size:(i + 1) * size]), n)
+    each = time_calls(lambda i: encode_frame(frames[i]), n)
+    return fast, each
 
 
 def _replay_delivered(path: Path, n_frames: int) -> tuple[int, float]:
@@ -801,6 +823,9 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(f"| replay, `tabow replay --speed 0` to a subscriber ({r['delivered']} of {r['frames']} "
                      f"frames) | {r['frames_per_s']:.0f} | | | frames/s |")
         lines.append(f"| replay recognised by the engine, frame by frame | {r['engine_frames_per_s']:.0f} | | | frames/s |")
+        lines.append(_row("replay: a frame encoded by one FrameEncoder (replay's path)", r["encode"]))
+        lines.append(_row("replay: a frame encoded by encode_frame (every field checked and packed)",
+                          r["encode_frame"]))
     if "train" in results:
         t = results["train"]
         lines += [f"| train: {k} | {v:.2f} | | | s |" for k, v in t["stages_s"].items()]
