@@ -1,9 +1,20 @@
-"""The live fuzz and soak runners, small: exact accounting, and a server process's memory sampled."""
+"""The live fuzz and soak runners, small: exact accounting, a server process's memory sampled, and a soak whose
+server dies reporting what it measured."""
 
 from __future__ import annotations
 
+import json
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import zmq
+
 from engine_support import small_bundle
-from tabow.tools.stress import FuzzMessages, expected_outcome, run_fuzz, run_soak
+from tabow.tools.cli import main
+from tabow.tools.stress import FuzzMessages, HealthWatch, expected_outcome, run_fuzz, run_soak
 
 
 def test_fuzz_messages_are_reproducible_and_mixed():
@@ -27,4 +38,56 @@ def test_soak_samples_the_server_process(tmp_path):
     model = small_bundle().save(tmp_path / "model.npz")
     report = run_soak(model, minutes=0.1, streams=2, hz=30.0, sample_s=1.0, warmup_s=1.0)
     assert len(report.samples) >= 3 and report.rss_max_mb > 10
-    assert report.health["frames"] > 0.8 * report.sent and report.health["streams"] == 2
+    assert report.health["frames"] == report.sent and report.health["streams"] == 2
+    assert report.server_exit is None and report.lost == 0 and report.ok
+
+
+def _serving_child() -> tuple[int, str] | None:
+    """This process's ``tabow serve`` child: its pid and results endpoint."""
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            ppid = next(line.split()[1] for line in status.read_text().splitlines() if line.startswith("PPid:"))
+            argv = (status.parent / "cmdline").read_bytes().decode().split("\0")
+        except (OSError, StopIteration):
+            continue  # gone meanwhile
+        if int(ppid) == os.getpid() and "serve" in argv:
+            return int(status.parent.name), argv[argv.index("--results") + 1]
+    return None
+
+
+def _kill_the_server_once_sampled(killed: list[int]) -> None:
+    """Wait for the soak's server, let it run past the soak's first memory sample, then SIGKILL it."""
+    deadline = time.monotonic() + 60
+    while (child := _serving_child()) is None:
+        assert time.monotonic() < deadline, "no server child"
+        time.sleep(0.1)
+    pid, results = child
+    with zmq.Context() as context:
+        watch = HealthWatch(context, results)
+        try:
+            while watch.latest.get("frames", 0) == 0:  # the soak's frames flow
+                assert time.monotonic() < deadline, "the server never counted a frame"
+                time.sleep(0.1)
+        finally:
+            watch.close()
+    time.sleep(8.0)  # past the first sample (7.5 s into a 30 s run)
+    os.kill(pid, signal.SIGKILL)
+    killed.append(pid)
+
+
+def test_a_soak_whose_server_dies_reports_what_it_measured_and_fails(tmp_path, capsys):
+    model = small_bundle().save(tmp_path / "model.npz")
+    killed: list[int] = []
+    killer = threading.Thread(target=_kill_the_server_once_sampled, args=(killed,), daemon=True)
+    killer.start()
+    code = main(["bench", "soak", "--minutes", "0.5", "--streams", "2", "--hz", "30", "--model", str(model)])
+    killer.join(5)
+    out, err = capsys.readouterr()
+    assert killed and code == 1
+    report = json.loads(out)
+    assert report["server_exit"] == -signal.SIGKILL and report["ok"] is False
+    assert 0 < report["died_after_s"] < 30 and report["sent"] > 0
+    # Measured until the death: the memory samples and the server's last counters.
+    assert report["samples"] and report["rss_max_mb"] > 10 and report["health"]["frames"] > 0
+    assert f"the server process died after {report['died_after_s']:g} s of 30 (exit code -9)" in err
+    assert "Traceback" not in err

@@ -4,7 +4,10 @@ The fuzz run fires random and mutated messages at a server on loopback, checks
 that every message was received and every reject counted, then replays a
 valid stream and checks its results equal those of a fresh engine fed the
 same frames.  The soak run starts ``tabow serve`` as its own process, feeds
-it S streams at F Hz for M minutes and samples the server's resident memory.
+it S streams at F Hz for M minutes and samples the server's resident memory;
+its verdict, like the fuzz run's, is ``ok``: the server lived, took every
+frame, and its memory grew within the bar.  A server that dies mid-run ends
+the run, whose report holds what was measured until then.
 """
 
 from __future__ import annotations
@@ -304,9 +307,17 @@ def _compare(report: FuzzReport, results: list[tuple], reference: list[tuple]) -
     report.check_mismatches = sum(a != b for a, b in zip(results, reference)) + abs(len(results) - len(reference))
 
 
+# The hardening issue's bar: a server's resident memory grows by at most this much over a 30-minute soak.
+SOAK_GROWTH_BAR_MB = 5.0
+
+
 @dataclass
 class SoakReport:
-    """Resident memory of a server process over a long run, with its frame counters."""
+    """Resident memory of a server process over a long run, with its frame counters.
+
+    ``server_exit`` and ``died_after_s`` are set when the server process died mid-run: the samples and
+    counters are then those measured until its death.
+    """
 
     minutes: float
     streams: int
@@ -318,15 +329,33 @@ class SoakReport:
     rss_max_mb: float = 0.0
     growth_mb: float = 0.0
     health: dict = field(default_factory=dict)
+    server_exit: int | None = None
+    died_after_s: float | None = None
+
+    @property
+    def lost(self) -> int:
+        """Frames sent that the server's engine never took (queue overflow, the sockets, a dead server)."""
+        return self.sent - int(self.health.get("frames", 0))
+
+    @property
+    def ok(self) -> bool:
+        """The server lived through the run, took every frame in order, and its memory grew within the bar."""
+        h = self.health
+        return (self.server_exit is None and bool(self.samples) and bool(h) and self.lost == 0
+                and h.get("overflow", 0) == 0 and h.get("dropped", 0) == 0
+                and self.growth_mb <= SOAK_GROWTH_BAR_MB)
 
 
-def rss_mb(pid: int) -> float:
-    """Resident set size of process ``pid`` in MiB."""
-    with open(f"/proc/{pid}/status") as status:
-        for line in status:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError(f"no VmRSS for process {pid}")
+def rss_mb(pid: int) -> float | None:
+    """Resident set size of process ``pid`` in MiB; None once it has none (exited, a zombie, or gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            for line in status:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+    except FileNotFoundError:
+        pass
+    return None
 
 
 def _free_endpoint() -> str:
@@ -387,9 +416,12 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
             pub = frame_publisher(context, frames_endpoint)
             try:
                 wait_for_server(pub, watch, process)
-                _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process.pid, report, progress)
-                time.sleep(2.0)
-                report.health = dict(watch.latest)
+                _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process, report, progress)
+                if report.server_exit is None:
+                    # The health message after the last frame was recognised holds every frame's count.
+                    wait_until(lambda: watch.latest.get("frames", 0) >= report.sent, 5.0)
+                    time.sleep(1.5)
+                report.health = dict(watch.latest)  # a dead server's last: what it counted until its death
             finally:
                 pub.close()
                 watch.close()
@@ -410,27 +442,36 @@ def wait_for_server(pub: zmq.Socket, watch: HealthWatch, process: subprocess.Pop
 
 
 def _soak_loop(pub: zmq.Socket, clips: list[Clip], hz: float, duration_s: float, sample_s: float, warmup_s: float,
-               pid: int, report: SoakReport, progress: Callable[[str], None]) -> None:
+               process: subprocess.Popen, report: SoakReport, progress: Callable[[str], None]) -> None:
+    """Send the streams' frames at ``hz`` for ``duration_s`` and sample the server's memory; stops early, saying
+    so in ``report``, when the server process dies."""
     start = time.monotonic()
     next_sample = start + min(warmup_s, duration_s / 4)
     k = 0
     while (now := time.monotonic()) - start < duration_s:
+        if process.poll() is not None:
+            report.server_exit, report.died_after_s = process.returncode, round(now - start, 1)
+            progress(f"soak: the server process died after {now - start:.0f} s (exit code {process.returncode})")
+            break
         for s, clip in enumerate(clips):
             pub.send(encode_frame(FrameMessage(f"soak/{s}", k, k / hz, clip.layout, clip.positions[k % clip.n_frames],
                                                hz)))
         report.sent += len(clips)
         k += 1
         if now >= next_sample:
-            report.samples.append((round(now - start, 1), rss_mb(pid)))
+            rss = rss_mb(process.pid)
+            if rss is not None:  # None: it died since the poll above, which the next turn sees
+                report.samples.append((round(now - start, 1), rss))
             next_sample = now + sample_s
-            if len(report.samples) % 12 == 1:
-                progress(f"soak: {now - start:.0f} s, server RSS {report.samples[-1][1]:.1f} MiB")
+            if rss is not None and len(report.samples) % 12 == 1:
+                progress(f"soak: {now - start:.0f} s, server RSS {rss:.1f} MiB")
         delay = start + k / hz - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-    rss = [r for _, r in report.samples] or [rss_mb(pid)]
-    report.rss_start_mb, report.rss_end_mb, report.rss_max_mb = rss[0], rss[-1], max(rss)
-    report.growth_mb = rss[-1] - rss[0]
+    rss = [r for _, r in report.samples] or [r for r in [rss_mb(process.pid)] if r is not None]
+    if rss:
+        report.rss_start_mb, report.rss_end_mb, report.rss_max_mb = rss[0], rss[-1], max(rss)
+        report.growth_mb = rss[-1] - rss[0]
 
 
 def servable_bundle(path: str, command: str) -> ModelBundle:
@@ -467,8 +508,11 @@ def cmd_soak(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as keep:
         report = run_soak(_model(args.model, Path(keep)), args.minutes, args.streams, args.hz,
                           progress=lambda m: print(m, file=sys.stderr))
-    print(json.dumps(asdict(report), indent=2))
-    return 0
+    print(json.dumps({**asdict(report), "lost": report.lost, "ok": report.ok}, indent=2))
+    if report.server_exit is not None:
+        print(f"tabow bench soak: the server process died after {report.died_after_s:g} s of {args.minutes * 60:g} "
+              f"(exit code {report.server_exit}); the report holds what was measured until then", file=sys.stderr)
+    return 0 if report.ok else 1
 
 
 def add_parsers(sub) -> None:
@@ -481,7 +525,8 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_fuzz)
 
     p = sub.add_parser("soak", help="run a server process under S streams at F Hz for M minutes; prints a JSON "
-                                    "report of its memory")
+                                    "report of its memory and exits 1 unless it lived, took every frame and grew "
+                                    f"by at most {SOAK_GROWTH_BAR_MB:g} MiB")
     p.add_argument("--minutes", type=arguments.positive_number, default=30.0, help="how long (default 30)")
     p.add_argument("--streams", type=arguments.positive_int, default=8, help="concurrent streams (default 8)")
     p.add_argument("--hz", type=arguments.frame_rate, default=120.0, help="each stream's rate (default 120)")
