@@ -10,9 +10,10 @@ import json
 
 import pytest
 
-from engine_support import WINDOW_S, small_bundle
-from tabow.engine.recognizer import MIN_FILL
-from tabow.tools.faults import FaultTimings, Recovery, assess, markdown, run_faults
+from engine_support import small_bundle
+from tabow.engine.recognizer import StreamRecognizer
+from tabow.tools.faults import (FaultSetup, FaultTimings, Recovery, assess, fault_clip, looped_frame, markdown,
+                               run_faults)
 
 SHORT = dict(before_s=1.5, after_s=0.5)
 
@@ -30,7 +31,7 @@ def test_a_pause_record_is_complete_and_its_times_relate(model):
     assert paused["results"] > 0 and paused["first_correct_s"] is not None
     assert paused["stale"] + paused["missing"] <= paused["results"] // 2
     assert paused["first_result_s"] <= paused["first_correct_s"] <= paused["live_s"]
-    assert paused["window_fill_s"] == pytest.approx(MIN_FILL * min(WINDOW_S)) and paused["startup_s"] == 0
+    assert paused["window_fill_s"] == pytest.approx(22 / 30) and paused["startup_s"] == 0  # 23 of 30 frames
     assert paused["beyond_s"] == pytest.approx(paused["first_correct_s"] - paused["window_fill_s"])
     assert paused["server"]["dropped"] == 0 and paused["server"]["ends"] == 1  # the pause expired the stream
     table = markdown(report)
@@ -57,3 +58,14 @@ def test_assess_counts_stale_and_missing_results_and_times_the_first_correct():
     assert record.first_result_s == pytest.approx(0.5) and record.first_correct_s == pytest.approx(1.0)
     assert record.first_correct_age_s == pytest.approx(0.6) and record.beyond_s == pytest.approx(0.5)
     assert record.live_s == pytest.approx(1.2)  # the first correct result whose newest frame is < 0.1 s old
+
+
+@pytest.mark.parametrize("hz", [2.0, 3.0, 7.0, 30.0, 120.0])
+def test_the_inherent_window_fill_is_the_time_of_the_frame_that_allows_the_first_decision(hz):
+    # At 2 Hz the 1 s window is 2 frames, and the second, 0.5 s after the first, allows a decision; counting
+    # MIN_FILL of the window's seconds (0.75 s) put the first result before its inherent time.
+    bundle = small_bundle()
+    setup = FaultSetup(None, bundle, fault_clip(bundle, hz), FaultTimings())
+    recognizer = StreamRecognizer(bundle, hop=1)  # a decision at every frame: no decision grid
+    first = next(seq for seq in range(10 * round(hz)) if recognizer.process(looped_frame(setup.clip, seq)))
+    assert setup.fill_s == pytest.approx(first / hz)

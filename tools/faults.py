@@ -10,7 +10,7 @@ the first result the consumer receives, and to the first *correct* one:
 equal to what a fresh engine fed the same frames gives, the tests' definition.
 
 Part of each time is inherent: a stream that starts afresh has no decision
-before its shortest window is usable (``MIN_FILL`` of it; after a server
+before its shortest window is usable (``MIN_FILL`` of its frames; after a server
 restart the frames queued in the source's socket fill it at once), and a
 restarted server must import and load its model before it binds.  What lies beyond that is reported apart, as
 is every result after the fault that differs from the fresh engine's (stale).
@@ -103,8 +103,8 @@ class Recovery:
         Arrival of the first correct result younger than one decision interval: results are
         live again (later than ``first_correct_s`` when the first ones judge queued frames).
     window_fill_s : float
-        Inherent: when the stream starts afresh, the time its shortest window takes to become
-        usable (``MIN_FILL`` of its length), else 0.
+        Inherent: when the stream starts afresh, the time from its first frame to the one that
+        makes its shortest window usable (``MIN_FILL`` of its frames, rounded up), else 0.
     startup_s : float
         Inherent for a server restart: process start until both sockets accept connections.
     beyond_s : float or None
@@ -316,8 +316,10 @@ class FaultSetup:
 
     @property
     def fill_s(self) -> float:
-        """How long a fresh stream waits for its first decision: the usable share of the shortest window."""
-        return MIN_FILL * self.window_s
+        """How long a fresh stream waits for its first decision: from its first frame to the frame that makes its
+        shortest window usable (``MIN_FILL`` of its frames, rounded up to a whole frame, as the engine counts)."""
+        frames = max(1, round(self.window_s * self.hz))
+        return (max(1, math.ceil(MIN_FILL * frames)) - 1) / self.hz
 
     def frames(self, first: int, last: int) -> list[FrameMessage]:
         return [looped_frame(self.clip, s) for s in range(first, last + 1)]
@@ -533,7 +535,8 @@ def run_faults(model: Path, hz: float = 120.0, scenarios: tuple[str, ...] = SCEN
             records.append(RUNNERS[name](setup, context))
     return {
         "conditions": {"hz": hz, "window_lengths_s": list(bundle.window_lengths_s),
-                       "decision_interval_s": 1 / DECISION_RATE_HZ, "cpus": os.cpu_count(),
+                       # A decision every hop frames, as the engine rounds it (every frame at low rates).
+                       "decision_interval_s": max(1, round(hz / DECISION_RATE_HZ)) / hz, "cpus": os.cpu_count(),
                        "load_avg_1m": os.getloadavg()[0], "model": str(model), "timings": asdict(setup.timings)},
         "scenarios": [asdict(r) for r in records],
     }
@@ -558,7 +561,7 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", f"One stream at {c['hz']:g} Hz, windows {c['window_lengths_s']} s; a tabow serve process per "
               f"scenario on loopback; {c['cpus']} CPUs, load {c['load_avg_1m']:.2f}. Times run from the fault "
               f"clearing to the consumer receiving the result. Inherent: the shortest window filling to {MIN_FILL:g} of its "
-              f"length (at once after a server restart, from the frames the source queued), and a restarted server "
+              f"frames (at once after a server restart, from the frames the source queued), and a restarted server "
               f"starting until it binds; decisions fall every {c['decision_interval_s']:g} s, "
               f"so up to that much of what lies beyond is the decision grid."]
     return "\n".join(lines)
