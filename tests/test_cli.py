@@ -430,6 +430,9 @@ def test_demo_runs_end_to_end_without_data():
     result = _run("demo", "--segments", "3", "--speed", "4")
     assert result.returncode == 0, result.stderr
     assert "decisions" in result.stdout and "name the true action" in result.stdout
+    # The server's share of the latency, not a frame's trip from the source: it says which.
+    assert re.search(r"median latency in the server \d+\.\d ms \(its latency_ms: frame read → result sent\)",
+                     result.stdout)
     correct, total = (int(x) for x in result.stdout.split("during actions ")[1].split(" ")[0].split("/"))
     assert total > 0 and correct / total > 0.5
     # The demo scores the decisions the server made: the end at the stream's end is none of them.

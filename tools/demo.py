@@ -223,7 +223,7 @@ def summarise(results: list[dict], stream: Clip, health: dict) -> None:
     between = f", between them {idle.count('')}/{len(idle)} say no action" if idle else ""
     print(f"  {len(decisions)} decisions, {sum(1 for r in results if r.get('event') == 'start')} segments; "
           f"during actions {correct}/{len(acted)} decisions name the true action{between}; "
-          f"median latency {latency:.1f} ms")
+          f"median latency in the server {latency:.1f} ms (its latency_ms: frame read → result sent)")
     print(f"  health: frames {health.get('frames')}, invalid {health.get('invalid')}, "
           f"dropped {health.get('dropped')}, decisions {health.get('decisions')}")
 
