@@ -137,7 +137,7 @@ def test_peers_section_times_and_scores_both_peers_on_a_tiny_setup():
         assert all(0.0 <= a <= 1.0 for a in peer["accuracy_by_window"].values())
         # Each clip gives at least its resampled self per length.
         assert all(n >= len(library) for n in peer["training_windows"].values()) and peer["fit_s"] > 0
-    args = argparse.Namespace(quick=True, streams=[1], hz=[120.0])
+    args = argparse.Namespace(quick=True, e2e_streams=[1], e2e_hz=[120.0])
     table = bench.markdown({"conditions": bench.conditions(setup, args), "peers": result})
     assert "| peers: aeon MiniRocket, all 2 windows |" in table and "numba thread" in table
     assert "windows (after an untimed warm-up fit) |" in table
