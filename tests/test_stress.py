@@ -8,8 +8,10 @@ import os
 import signal
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+import pytest
 import zmq
 
 from engine_support import small_bundle
@@ -55,6 +57,16 @@ def _serving_child() -> tuple[int, str] | None:
     return None
 
 
+def _kill_the_server_at_once(killed: list[int]) -> None:
+    """SIGKILL the soak's server as soon as it is started, most likely before it answers."""
+    deadline = time.monotonic() + 60
+    while (child := _serving_child()) is None:
+        assert time.monotonic() < deadline, "no server child"
+        time.sleep(0.02)
+    os.kill(child[0], signal.SIGKILL)
+    killed.append(child[0])
+
+
 def _kill_the_server_once_sampled(killed: list[int]) -> None:
     """Wait for the soak's server, let it run past the soak's first memory sample, then SIGKILL it."""
     deadline = time.monotonic() + 60
@@ -75,19 +87,30 @@ def _kill_the_server_once_sampled(killed: list[int]) -> None:
     killed.append(pid)
 
 
-def test_a_soak_whose_server_dies_reports_what_it_measured_and_fails(tmp_path, capsys):
-    model = small_bundle().save(tmp_path / "model.npz")
+def _soak_killed_by(killer: Callable[[list[int]], None], model: Path,
+                    capsys: pytest.CaptureFixture) -> tuple[int, dict, str]:
+    """``tabow bench soak`` (30 s) with ``killer`` killing its server in a thread: exit code, report, stderr."""
     killed: list[int] = []
-    killer = threading.Thread(target=_kill_the_server_once_sampled, args=(killed,), daemon=True)
-    killer.start()
+    thread = threading.Thread(target=killer, args=(killed,), daemon=True)
+    thread.start()
     code = main(["bench", "soak", "--minutes", "0.5", "--streams", "2", "--hz", "30", "--model", str(model)])
-    killer.join(5)
+    thread.join(5)
     out, err = capsys.readouterr()
-    assert killed and code == 1
-    report = json.loads(out)
-    assert report["server_exit"] == -signal.SIGKILL and report["ok"] is False
+    assert killed, "the killer found no server"
+    return code, json.loads(out), err
+
+
+def test_a_soak_whose_server_dies_reports_what_it_measured_and_fails(tmp_path, capsys):
+    code, report, err = _soak_killed_by(_kill_the_server_once_sampled, small_bundle().save(tmp_path / "m.npz"), capsys)
+    assert code == 1 and report["server_exit"] == -signal.SIGKILL and report["ok"] is False
     assert 0 < report["died_after_s"] < 30 and report["sent"] > 0
     # Measured until the death: the memory samples and the server's last counters.
     assert report["samples"] and report["rss_max_mb"] > 10 and report["health"]["frames"] > 0
     assert f"the server process died after {report['died_after_s']:g} s of 30 (exit code -9)" in err
     assert "Traceback" not in err
+
+
+def test_a_soak_whose_server_dies_while_starting_says_so_and_fails(tmp_path, capsys):
+    code, report, err = _soak_killed_by(_kill_the_server_at_once, small_bundle().save(tmp_path / "m.npz"), capsys)
+    assert code == 1 and report["ok"] is False and report["server_exit"] == -signal.SIGKILL
+    assert "tabow bench soak: the server process died " in err and "Traceback" not in err

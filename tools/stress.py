@@ -415,7 +415,14 @@ def run_soak(model: Path, minutes: float, streams: int, hz: float, sample_s: flo
             watch = HealthWatch(context, results_endpoint)
             pub = frame_publisher(context, frames_endpoint)
             try:
-                wait_for_server(pub, watch, process)
+                try:
+                    wait_for_server(pub, watch, process)
+                except RuntimeError:
+                    if process.poll() is None:
+                        raise  # alive but never answering: there is no run to report
+                    report.server_exit, report.died_after_s = process.returncode, 0.0
+                    progress(f"soak: the server process died before the run started (exit code {process.returncode})")
+                    return report
                 _soak_loop(pub, clips, hz, minutes * 60, sample_s, warmup_s, process, report, progress)
                 if report.server_exit is None:
                     # The health message after the last frame was recognised holds every frame's count.
@@ -506,12 +513,16 @@ def cmd_fuzz(args: argparse.Namespace) -> int:
 
 def cmd_soak(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory() as keep:
-        report = run_soak(_model(args.model, Path(keep)), args.minutes, args.streams, args.hz,
-                          progress=lambda m: print(m, file=sys.stderr))
+        try:
+            report = run_soak(_model(args.model, Path(keep)), args.minutes, args.streams, args.hz,
+                              progress=lambda m: print(m, file=sys.stderr))
+        except RuntimeError as exc:  # a server that never answered: nothing ran to report
+            raise SystemExit(f"tabow bench soak: {exc}") from None
     print(json.dumps({**asdict(report), "lost": report.lost, "ok": report.ok}, indent=2))
     if report.server_exit is not None:
-        print(f"tabow bench soak: the server process died after {report.died_after_s:g} s of {args.minutes * 60:g} "
-              f"(exit code {report.server_exit}); the report holds what was measured until then", file=sys.stderr)
+        when = f"after {report.died_after_s:g} s of {args.minutes * 60:g}" if report.sent else "before the run started"
+        print(f"tabow bench soak: the server process died {when} (exit code {report.server_exit}); the report holds "
+              "what was measured until then", file=sys.stderr)
     return 0 if report.ok else 1
 
 
