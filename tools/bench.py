@@ -1,13 +1,19 @@
 """``tabow bench``: what the live path costs, measured in one run so the ratios hold on a noisy machine.
 
-Sections (``--only`` picks some): per-frame cost of the engine by stage and
-against recomputing the window's TA-BoW from scratch; decision cost (sparse
+Sections (``--only`` picks some): per-frame cost of the engine by stage,
+without decisions, with them at the live rate and with the per-joint
+confidence check on, and its incremental windows against computing their
+TA-BoW from scratch (the batch NumPy encoder, and a compiled kernel of the
+window's own speed class), per frame and per decision; decision cost (sparse
 code, class scores, retrieval) over dictionary sizes, cold and warm-started;
 end-to-end latency over real ZeroMQ loopback sockets; as-fast-as-possible
-replay; training time; memory; and, with the optional ``tabow[peers]`` extra,
+replay, and a frame's encoding as replay encodes it and message by message;
+training time; memory; and, with the optional ``tabow[peers]`` extra,
 the cost and accuracy of two standard time-series classifiers (tslearn 1-NN
 DTW, aeon MiniRocket) on the same windows.  Every figure carries median, p90
-and p99 and the run's conditions.  With ``--data`` the model is trained on
+and p99 and the run's conditions; every timed recognizer (and peer) is warmed
+up first, as the server warms its engine, so no figure holds a kernel's
+compilation.  With ``--data`` the model is trained on
 HDM05 and the stream is held-out HDM05 clips; without, both come from
 generated motion.
 """
@@ -43,7 +49,12 @@ log = logging.getLogger(__name__)
 
 SECTIONS = ("per-frame", "decision", "e2e", "replay", "train", "memory", "peers")
 NO_DECISIONS = 10**9
+# The per-frame row with the per-joint confidence check on: every frame carries conf, the check a threshold.
+CONF_CHECK = 0.3
 PEER_MODULES = ("tslearn", "aeon")
+# The windows of both set-ups' models (tabow train's defaults), known before training: --seconds is checked
+# against the first decision they allow.
+WINDOWS_S = (1.0, 2.0, 3.0)
 PEERS_MISSING = "the peers section needs tslearn and aeon: pip install 'tabow[peers]'"
 
 
@@ -95,7 +106,7 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
     from tabow.tools.training import TrainConfig, train_bundle
 
     library = MotionGenerator(fps=fps, seed=0).library(n_per_class=3 if quick else 6, n_subjects=3)
-    config = TrainConfig(n_words=32 if quick else 64, window_lengths_s=(1.0, 2.0, 3.0))
+    config = TrainConfig(n_words=32 if quick else 64, window_lengths_s=WINDOWS_S)
     config.dnpdl = {"max_iter": 4} if quick else {}
     bundle = train_bundle(library, config)
     stream = MotionGenerator(fps=fps, seed=1).stream(n_segments=4 if quick else 12)
@@ -103,20 +114,41 @@ def generated_setup(quick: bool, fps: float) -> BenchSetup:
                       bundle.metadata["timings"], library)
 
 
+def hdm05_root(data: str) -> Path:
+    """The HDM05 folder under ``data``, refused in one line unless it holds clips of the protocol's training
+    actors and test actors (the bench trains on the first and streams the second)."""
+    from tabow.tools.cli import dataset_dir, hdm05_actors
+    from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
+
+    root = dataset_dir("hdm05", data)
+    have = set(hdm05_actors(root))
+    if not have:
+        raise SystemExit(f"tabow bench: --data {data}: no HDM05 clips in {root} (HDM_<actor>_*.amc with their "
+                         f"HDM_<actor>.asf); the bench trains on HDM05's actors {', '.join(HDM05_TRAIN_ACTORS)} "
+                         f"and streams {', '.join(HDM05_TEST_ACTORS)}")
+    for role, actors in (("training", HDM05_TRAIN_ACTORS), ("test", HDM05_TEST_ACTORS)):
+        missing = [a for a in actors if a not in have]
+        if missing:
+            raise SystemExit(f"tabow bench: --data {data}: {root} holds no HDM05 clips of the {role} actor"
+                             f"{'s' if len(missing) > 1 else ''} {', '.join(missing)} (its actors: "
+                             f"{', '.join(sorted(have))}); the bench trains on {', '.join(HDM05_TRAIN_ACTORS)} "
+                             f"and streams {', '.join(HDM05_TEST_ACTORS)}")
+    return root
+
+
 def hdm05_setup(data: str, quick: bool, seed: int = 0) -> BenchSetup:
     """Train on HDM05's cross-actor training actors (bd, bk, dg; every fourth of their clips when quick) and
     stream clips of its test actors (mm, tr) back to back."""
     from tabow.streamer import datasets
-    from tabow.tools.cli import dataset_dir
     from tabow.tools.protocols import HDM05_TEST_ACTORS, HDM05_TRAIN_ACTORS
     from tabow.tools.training import TrainConfig, train_bundle
 
-    root = dataset_dir("hdm05", data)
+    root = hdm05_root(data)
     train = datasets.load_hdm05(root, actors=HDM05_TRAIN_ACTORS, cache=True)
     test = datasets.load_hdm05(root, actors=HDM05_TEST_ACTORS, cache=True)
     if quick:
         train = train[::4]
-    bundle = train_bundle(train, TrainConfig())
+    bundle = train_bundle(train, TrainConfig(window_lengths_s=WINDOWS_S))
     rng = np.random.default_rng(seed)
     picked = [test[i] for i in rng.choice(len(test), size=min(6 if quick else 30, len(test)), replace=False)]
     stream = back_to_back(picked, source="hdm05 test actors")
@@ -134,40 +166,81 @@ def frames_of(clip: Clip, stream: str = "bench") -> list:
 # ---------------------------------------------------------------- per frame
 
 
+def _warm_up(bundle: Any, frames: list, **options: Any) -> None:
+    """Run a throwaway recognizer with ``options`` over ``frames`` until it has decided twice (deciding at every
+    frame), so the timed runs meet no kernel's compilation or cache load: the server does the same at start-up
+    (``Engine.warm_up``), and a cold numba cache put seconds of compiling into a "warm" decision's p99."""
+    from tabow.engine.recognizer import StreamRecognizer
+
+    recognizer = StreamRecognizer(bundle, **{**options, "hop": 1})
+    decided = 0
+    for frame in frames:
+        decided += recognizer.process(frame) is not None
+        if decided >= 2:  # the first decision solves cold, the second warm-started
+            return
+
+
+def _engine_row(us: np.ndarray) -> dict[str, Any]:
+    return {**summary(us), "mean_us": float(np.mean(us)) if us.size else float("nan")}
+
+
 def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
-    """Per-frame cost of the engine, its stages, and the from-scratch TA-BoW it replaces."""
+    """Per-frame cost of the engine (without decisions, with them at the live rate, with the per-joint
+    confidence check on), its stages, and its incremental windows against computing their TA-BoW from scratch,
+    per frame and per decision."""
+    from dataclasses import replace
+
     from tabow.engine.frame_path import FramePath
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.engine.window import SlidingTABoW
     from tabow.models.encoding import ta_bow
 
+    from .recompute import ScratchTABoW
+
     b, clip = setup.bundle, setup.stream
     frames = frames_of(clip)
     n = len(frames)
+    _warm_up(b, frames)
     recognizer = StreamRecognizer(b, hop=NO_DECISIONS)
     total = time_calls(lambda i: recognizer.process(frames[i]), n)
+    # The same frames as the server recognises them: a decision every hop frames, its cost on that frame.
+    deciding = StreamRecognizer(b)
+    live = time_calls(lambda i: deciding.process(frames[i]), n)
+    conf = np.full(frames[0].joints.shape[0], 0.9, dtype=np.float32)
+    conf_frames = [replace(f, conf=conf) for f in frames]
+    _warm_up(b, conf_frames, min_joint_confidence=CONF_CHECK)
+    checked = StreamRecognizer(b, hop=NO_DECISIONS, min_joint_confidence=CONF_CHECK)
+    with_conf = time_calls(lambda i: checked.process(conf_frames[i]), n)
     path = FramePath(b.frame_model())
     state, index = path.new_state(), np.arange(path.n_input_joints, dtype=np.int64)
     joints = np.ascontiguousarray(clip.positions, dtype=np.float32)
     fused = time_calls(lambda i: path.code(joints[i], index, state, clip.fps, 0.25), n)
     stage_calls = path.stages(joints[n // 2], index, state, clip.fps, 0.25)
     stage_us = {name: time_calls(lambda i, call=call: call(), n) for name, call in stage_calls.items()}
-    codes = b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps))
+    codes = np.ascontiguousarray(b.codebook.predict(b.featurizer.transform_positions(clip.positions, clip.fps)),
+                                 dtype=np.int64)
+    values = codes.tolist()  # the engine pushes Python ints, as its frame kernel returns them
     length = max(1, round(window_s * clip.fps))
     window = SlidingTABoW(b.n_words, length, b.adjacency)
-    push = time_calls(lambda i: window.push(codes[i]), n)
+    push = time_calls(lambda i: window.push(values[i]), n)
     vector = time_calls(lambda i: window.vector(), min(n, 2000))
     start = min(length, n - 1)
+    n_recompute = min(n - start, 2000)
     recompute = time_calls(lambda i: ta_bow(codes[max(0, start + i - length):start + i], b.n_words, b.adjacency),
-                           min(n - start, 2000))
+                           n_recompute)
+    scratch, out = ScratchTABoW(b.n_words, b.adjacency), np.empty(3 * b.n_words)
+    scratch.vector(codes[:start], out)  # compiles or loads the kernel, untimed
+    compiled = time_calls(lambda i: scratch.vector(codes[max(0, start + i - length):start + i], out), n_recompute)
     n_windows = len(recognizer.window_frames)
     stages = {name: summary(us) for name, us in stage_us.items()}
     stages["frame to codeword, one compiled call"] = summary(fused)
     stages[f"window update (x{n_windows} windows)"] = summary(push * n_windows)
     accounted = np.median(fused) + n_windows * np.median(push)
     stages["sequence checks + bookkeeping (rest)"] = summary(total - accounted)
-    result = summary(total)
+    result = _engine_row(total)
     result.update(
+        deciding={**_engine_row(live), "hop": int(deciding.hop_)},
+        conf_check={**_engine_row(with_conf), "min_joint_confidence": CONF_CHECK},
         stages=stages,
         stages_called_alone=list(stage_us),
         window_frames=length,
@@ -175,8 +248,46 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
         window_vector=summary(vector),
         recompute=summary(recompute),
         recompute_ratio=float(np.median(recompute) / np.median(push)),
+        recompute_compiled=summary(compiled),
+        compiled_ratio=float(np.median(compiled) / np.median(push)),
+        per_decision=_per_decision(b, codes, deciding.window_frames, deciding.hop_),
     )
     return result
+
+
+def _per_decision(bundle: Any, codes: np.ndarray, lengths: Sequence[int], hop: int) -> dict[str, Any]:
+    """What a decision's windows cost between two decisions: pushed incrementally (``hop`` frames into each
+    window, then each read), or computed from scratch at the decision by the compiled kernel."""
+    from tabow.engine.window import SlidingTABoW
+
+    from .recompute import ScratchTABoW
+
+    windows = [SlidingTABoW(bundle.n_words, n, bundle.adjacency) for n in lengths]
+    longest = max(lengths)
+    values = codes.tolist()
+    for code in values[:longest]:
+        for window in windows:
+            window.push(code)
+    rows = np.zeros((len(lengths), 3 * bundle.n_words))
+    ends = list(range(longest + hop, len(values) + 1, hop))
+    scratch = ScratchTABoW(bundle.n_words, bundle.adjacency)
+
+    def incremental(k: int) -> None:
+        for code in values[ends[k] - hop:ends[k]]:
+            for window in windows:
+                window.push(code)
+        for window, row in zip(windows, rows):
+            window.vector(out=row)
+
+    def from_scratch(k: int) -> None:
+        for n, row in zip(lengths, rows):
+            scratch.vector(codes[ends[k] - n:ends[k]], row)
+
+    pushed = time_calls(incremental, len(ends))
+    recomputed = time_calls(from_scratch, len(ends))
+    ratio = float(np.median(pushed) / np.median(recomputed)) if ends else float("nan")
+    return {"hop": int(hop), "windows": [int(n) for n in lengths], "incremental": summary(pushed),
+            "from_scratch": summary(recomputed), "incremental_over_scratch": ratio}
 
 
 # ---------------------------------------------------------------- decisions
@@ -186,6 +297,7 @@ def _timed_decisions(bundle: Any, frames: list, **options: Any) -> tuple[np.ndar
     """µs of every frame that produced a decision, the decisions, and the recognizer's window lengths in frames."""
     from tabow.engine.recognizer import StreamRecognizer
 
+    _warm_up(bundle, frames, **options)
     recognizer = StreamRecognizer(bundle, **options)
     times, decisions = [], []
     clock = time.perf_counter_ns
@@ -296,9 +408,10 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         done.set()
         receiver.join(2.0)
         expected = baseline["received"] + n_frames * n_streams
-        stress.wait_until(lambda: health.latest.get("received", 0) >= expected, 3.0)
-        counters = {k: health.latest.get(k, 0) - baseline.get(k, 0)
-                    for k in ("received", "overflow", "dropped", "invalid")}
+        # Every frame in (or lost on the way) and the queue recognised: the counters then hold every frame's fate.
+        stress.wait_until(lambda: health.latest.get("received", 0) >= expected
+                          and health.latest.get("queue_depth", 1) == 0, 3.0)
+        latest = dict(health.latest)
     finally:
         health.close()
         pub.close()
@@ -306,9 +419,7 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         process.terminate()
         process.wait(10)
     x, inside = np.asarray(latencies), np.asarray(in_server)
-    # Lost on the wire, dropped by a full queue, seen as a sequence gap, or refused (a stream limit).
-    drops = n_frames * n_streams - int(counters.get("received", 0)) + int(counters.get("overflow", 0)) \
-        + int(counters.get("dropped", 0)) + int(counters.get("invalid", 0))
+    lost = frame_losses(n_frames * n_streams, baseline, latest)
     return {
         "hz": hz, "streams": n_streams, "frames": n_frames * n_streams, "results": int(x.size),
         "p50_ms": float(np.median(x)) if x.size else float("nan"),
@@ -318,8 +429,31 @@ def _e2e_run(model: Path, clip: Clip, hz: float, n_streams: int, seconds: float)
         # the sockets, the wait before the frame is read, and this client.
         "server_p50_ms": float(np.median(inside)) if inside.size else float("nan"),
         "server_p99_ms": float(np.percentile(inside, 99)) if inside.size else float("nan"),
-        "drops": int(drops),
+        # Frames the engine never recognised, each once; "lost" says where.
+        "drops": lost.pop("total"),
+        "lost": lost,
     }
+
+
+def frame_losses(sent: int, before: dict[str, Any], after: dict[str, Any]) -> dict[str, int]:
+    """The frames of a run (``sent`` of them) a server never recognised, each counted once, by where it lost them.
+
+    ``before`` and ``after`` are the server's health counters around the run.  A frame is lost on the sockets
+    (sent, never received: a high-water mark), in the server's full queue (``overflow``) or refused as invalid
+    (``invalid``: a stream limit, a frame the engine could not use).  The engine's ``dropped`` (sequence gaps)
+    is not added: a frame lost on the sockets or in the queue is the very gap its stream then sees, so adding it
+    counted each such frame twice.
+
+    Returns
+    -------
+    dict
+        ``sockets``, ``queue``, ``invalid`` and their ``total``.
+    """
+    def grew(key: str) -> int:
+        return int(after.get(key, 0)) - int(before.get(key, 0))
+
+    lost = {"sockets": max(0, sent - grew("received")), "queue": grew("overflow"), "invalid": grew("invalid")}
+    return {**lost, "total": sum(lost.values())}
 
 
 def _receive_results(sub: zmq.Socket, sent: dict, latencies: list, in_server: list, done: threading.Event) -> None:
@@ -353,14 +487,15 @@ def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence
                 runs.append(_e2e_run(model, clip, hz, n, seconds))
                 log.info("e2e %s", runs[-1])
         top = max(rates)
-        held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0), default=0)
+        # A run that got no result measured nothing: it held nothing either.
+        held = max((r["streams"] for r in runs if r["hz"] == top and r["drops"] == 0 and r["results"]), default=0)
         if search_max and held == max(stream_counts):
             clip = _at_rate(setup.stream, top)
             n = held * 2
             while n <= 256:
                 run = _e2e_run(model, clip, top, n, seconds)
                 runs.append(run)
-                if run["drops"]:
+                if run["drops"] or not run["results"]:
                     break
                 held, n = n, n * 2
     return {"runs": runs, "max_streams_without_drops": {"hz": top, "streams": held, "searched": search_max}}
@@ -370,7 +505,8 @@ def bench_e2e(setup: BenchSetup, rates: Sequence[float], stream_counts: Sequence
 
 
 def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
-    """As-fast-as-possible replay: ``tabow replay --speed 0`` into a subscriber, and the engine fed as fast."""
+    """As-fast-as-possible replay: ``tabow replay --speed 0`` into a subscriber, the engine fed as fast, and a
+    frame's encoding, by replay's one ``FrameEncoder`` and by ``encode_frame``."""
     from tabow.engine.recognizer import StreamRecognizer
     from tabow.streamer.clip import save_clip
 
@@ -381,17 +517,38 @@ def bench_replay(setup: BenchSetup, repeats: int = 4) -> dict[str, Any]:
         save_clip(path, recording)
         delivered, seconds = _replay_delivered(path, recording.n_frames)
     frames = frames_of(clip)
+    _warm_up(b, frames)
     recognizer = StreamRecognizer(b)
     start = time.perf_counter()
     n_decisions = sum(recognizer.process(f) is not None for f in frames)
     engine_s = time.perf_counter() - start
+    encoder_us, encode_frame_us = _encode_us(clip)
     return {
         "frames": recording.n_frames,
         "delivered": delivered,
         "frames_per_s": delivered / seconds,
         "engine_frames_per_s": clip.n_frames / engine_s,
         "engine_decisions": int(n_decisions),
+        "encode_us_per_frame": float(np.median(encoder_us)),
+        "encode_frame_us_per_frame": float(np.median(encode_frame_us)),
+        "encode": summary(encoder_us),
+        "encode_frame": summary(encode_frame_us),
     }
+
+
+def _encode_us(clip: Clip, n_max: int = 5000) -> tuple[np.ndarray, np.ndarray]:
+    """µs per frame of encoding the stream as replay does (one ``FrameEncoder``, the joints' bytes sliced from
+    the clip's) and message by message (``encode_frame``, which checks and packs every field of every frame)."""
+    from tabow.streamer.protocol import FrameEncoder, encode_frame
+
+    positions = np.ascontiguousarray(clip.positions, dtype="<f4")
+    data, size = memoryview(positions.reshape(-1)).cast("B"), positions[0].nbytes
+    encoder = FrameEncoder("bench", clip.layout, clip.fps)
+    frames = frames_of(clip)
+    n = min(len(frames), n_max)
+    fast = time_calls(lambda i: encoder.encode(i, i / clip.fps, data[i * size:(i + 1) * size]), n)
+    each = time_calls(lambda i: encode_frame(frames[i]), n)
+    return fast, each
 
 
 def _replay_delivered(path: Path, n_frames: int) -> tuple[int, float]:
@@ -531,7 +688,8 @@ def bench_peers(setup: BenchSetup, n_points: int = 200, seed: int = 0) -> dict[s
     lengths, its label the plurality of its per-length labels (a tie: the longest window's).  A
     label is right when it is the newest frame's class (for the engine: its top class, before null
     rejection and smoothing).  Each peer is fitted per length on :func:`peer_training_windows` of
-    the model's training clips; the fit is timed apart.
+    the model's training clips; the fit is timed apart, after an untimed fit of a few windows (aeon compiles its
+    kernels in its first fit).
 
     Returns
     -------
@@ -585,6 +743,11 @@ def bench_peers(setup: BenchSetup, n_points: int = 200, seed: int = 0) -> dict[s
         models, fit_s, n_train = {}, 0.0, {}
         for length in lengths:
             X, y = peer_training_windows(train, train_labels, length, hop)
+            if not models:
+                # aeon compiles its numba kernels in its first fit: a fit of two windows a class first, untimed,
+                # keeps the compilation out of fit_s, as the engine's and the peers' predictions are warmed.
+                few = np.concatenate([np.flatnonzero(y == label)[:2] for label in np.unique(y)])
+                make().fit(np.ascontiguousarray(X[few].transpose(order)), y[few])
             start = time.perf_counter()
             models[length] = make().fit(np.ascontiguousarray(X.transpose(order)), y)
             fit_s += time.perf_counter() - start
@@ -638,14 +801,7 @@ def _row(name: str, s: dict[str, float], unit: str = "µs") -> str:
 def markdown(results: dict[str, Any]) -> str:
     lines = ["| figure | median | p90 | p99 | unit |", "|---|---|---|---|---|"]
     if "per_frame" in results:
-        p = results["per_frame"]
-        lines.append(_row("per frame per stream (engine)", p))
-        alone = set(p.get("stages_called_alone", ()))
-        lines += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)
-                  for name, s in p["stages"].items()]
-        lines.append(_row(f"  window update, one {p['window_frames']}-frame window", p["window_push"]))
-        lines.append(_row("  TA-BoW recomputed from scratch", p["recompute"]))
-        lines.append(f"| recompute ÷ incremental | {p['recompute_ratio']:.0f}× | | | ratio |")
+        lines += _per_frame_rows(results["per_frame"])
     if "decision" in results:
         d = results["decision"]
         lines.append(_row(f"decision, {d['model_atoms']} atoms, live (warm)", d))
@@ -657,11 +813,7 @@ def markdown(results: dict[str, Any]) -> str:
             lines.append(_row(f"decision, {row['atoms']} random atoms, warm", row["warm"]))
             lines.append(_row(f"decision, {row['atoms']} random atoms, cold", row["cold"]))
     for run in results.get("e2e", []):
-        lines.append(f"| e2e {run['hz']:g} Hz × {run['streams']} stream{'s' if run['streams'] != 1 else ''} "
-                     f"(drops {run['drops']}) | "
-                     f"{run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |")
-        if "server_p50_ms" in run:
-            lines.append(f"|   of which in the server | {run['server_p50_ms']:.2f} | | {run['server_p99_ms']:.2f} | ms |")
+        lines += _e2e_rows(run)
     if "e2e_max_streams" in results:
         m = results["e2e_max_streams"]
         held = "streams held" if m["searched"] else "most streams run (no search: --quick)"
@@ -671,6 +823,9 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(f"| replay, `tabow replay --speed 0` to a subscriber ({r['delivered']} of {r['frames']} "
                      f"frames) | {r['frames_per_s']:.0f} | | | frames/s |")
         lines.append(f"| replay recognised by the engine, frame by frame | {r['engine_frames_per_s']:.0f} | | | frames/s |")
+        lines.append(_row("replay: a frame encoded by one FrameEncoder (replay's path)", r["encode"]))
+        lines.append(_row("replay: a frame encoded by encode_frame (every field checked and packed)",
+                          r["encode_frame"]))
     if "train" in results:
         t = results["train"]
         lines += [f"| train: {k} | {v:.2f} | | | s |" for k, v in t["stages_s"].items()]
@@ -694,6 +849,49 @@ def markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _e2e_rows(run: dict[str, Any]) -> list[str]:
+    name = (f"e2e {run['hz']:g} Hz × {run['streams']} stream{'s' if run['streams'] != 1 else ''}, frame sent → "
+            f"result received ({_losses(run)})")
+    if not run["results"]:
+        return [f"| {name}: not measured, no result in the run | | | | ms |"]
+    return [f"| {name} | {run['p50_ms']:.2f} | {run['p90_ms']:.2f} | {run['p99_ms']:.2f} | ms |",
+            f"|   of which in the server (its latency_ms: frame read → result sent) | {run['server_p50_ms']:.2f} | | "
+            f"{run['server_p99_ms']:.2f} | ms |"]
+
+
+def _losses(run: dict[str, Any]) -> str:
+    """How many of a run's frames were lost, and where."""
+    if not run["drops"]:
+        return "no frame lost"
+    where = {"queue": "in the server's full queue", "sockets": "on the sockets", "invalid": "refused as invalid"}
+    parts = [f"{run['lost'][key]:,} {text}" for key, text in where.items() if run["lost"].get(key)]
+    return f"{run['drops']:,} of {run['frames']:,} frames lost: {', '.join(parts)}"
+
+
+def _per_frame_rows(p: dict[str, Any]) -> list[str]:
+    d, c, per = p["deciding"], p["conf_check"], p["per_decision"]
+    rate = f"a decision every {d['hop']} frames"
+    rows = [_row("per frame per stream (engine, no decisions)", p)]
+    alone = set(p.get("stages_called_alone", ()))
+    rows += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)
+             for name, s in p["stages"].items()]
+    rows += [_row(f"per frame per stream (engine, {rate}: deciding frames included)", d),
+             f"|   mean per frame: no decisions / {rate} | {p['mean_us']:.1f} / {d['mean_us']:.1f} | | | µs |",
+             _row(f"per frame per stream, conf sent, --min-joint-confidence {c['min_joint_confidence']:g} "
+                  f"(no decisions)", c),
+             _row(f"window update, one {p['window_frames']}-frame window (incremental push)", p["window_push"]),
+             _row("  its TA-BoW from scratch, batch NumPy encoder (models.encoding.ta_bow)", p["recompute"]),
+             _row("  its TA-BoW from scratch, compiled (one pass over the window's runs)", p["recompute_compiled"]),
+             f"| batch NumPy recompute ÷ incremental push | {p['recompute_ratio']:.0f}× | | | ratio |",
+             f"| compiled recompute ÷ incremental push | {p['compiled_ratio']:.1f}× | | | ratio |"]
+    windows = ", ".join(map(str, per["windows"]))
+    rows += [_row(f"per decision, windows of {windows} frames: incremental ({per['hop']} pushes into each, "
+                  f"then each read)", per["incremental"]),
+             _row("per decision: every window computed from scratch at the decision (compiled)", per["from_scratch"]),
+             f"| per decision: incremental ÷ from scratch | {per['incremental_over_scratch']:.1f}× | | | ratio |"]
+    return rows
+
+
 def _peer_rows(p: dict[str, Any]) -> list[str]:
     if "skipped" in p:
         return [f"| peers: skipped ({p['skipped']}) | | | | |"]
@@ -706,7 +904,8 @@ def _peer_rows(p: dict[str, Any]) -> list[str]:
         rows += [_row(f"peers: {peer['title']}, all {len(p['window_frames'])} windows", peer),
                  f"|   ÷ tabow decision | {peer['ratio']:.0f}× | | | ratio |",
                  f"|   accuracy (by window: {by_window}) | {100 * peer['accuracy']:.1f} % | | | decisions |",
-                 f"|   fit on {sum(peer['training_windows'].values())} windows | {peer['fit_s']:.2f} | | | s |"]
+                 f"|   fit on {sum(peer['training_windows'].values())} windows (after an untimed warm-up fit) | "
+                 f"{peer['fit_s']:.2f} | | | s |"]
     return rows
 
 
@@ -725,6 +924,10 @@ def run(args: argparse.Namespace) -> int:
         if args.only:
             raise SystemExit(f"tabow bench: {PEERS_MISSING}")
         only.discard("peers")
+    if "e2e" in only:
+        _check_seconds(args.seconds)
+    if args.data:
+        hdm05_root(args.data)
     fps = 120.0
     setup = hdm05_setup(args.data, args.quick) if args.data else generated_setup(args.quick, fps)
     if setup.stream.fps != fps:
@@ -757,6 +960,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def first_decision_s(windows_s: Sequence[float] = WINDOWS_S) -> float:
+    """When a fresh stream's first decision can come at the latest, in seconds from its first frame: its shortest
+    window ``MIN_FILL`` full, then its next decision slot."""
+    from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
+
+    return MIN_FILL * min(windows_s) + 1.0 / DECISION_RATE_HZ
+
+
+def _check_seconds(seconds: float) -> None:
+    """Refuse an e2e run too short for any stream to decide: it would measure no latency at all."""
+    from tabow.engine.recognizer import MIN_FILL
+
+    first = first_decision_s()
+    if seconds < first:
+        raise SystemExit(f"tabow bench: --seconds {seconds:g} is shorter than a stream's first decision ({first:g} s: "
+                         f"its shortest window, {min(WINDOWS_S):g} s, {MIN_FILL:.0%} full, then its next decision "
+                         f"slot), so the e2e runs would measure nothing; give at least --seconds {first:g}")
+
+
 def _without_bench_options(mode: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
     """``mode`` refusing the options of ``tabow bench`` itself, given before the mode's name, which it ignores."""
     def checked(args: argparse.Namespace) -> int:
@@ -777,7 +999,7 @@ def add_parser(sub) -> None:
     p.add_argument("--quick", action="store_true", help="a short run (small model, short e2e runs)")
     p.add_argument("--json", dest="bench_json", type=arguments.output_file(kind="report"),
                    help="also write the results as JSON here")
-    p.add_argument("--hz", dest="e2e_hz", type=arguments.positive_number, nargs="+",
+    p.add_argument("--hz", dest="e2e_hz", type=arguments.frame_rate, nargs="+",
                    help=f"e2e frame rates (default {' '.join(f'{hz:g}' for hz in E2E_HZ)})")
     p.add_argument("--streams", dest="e2e_streams", type=arguments.positive_int, nargs="+",
                    help=f"e2e concurrent stream counts (default {' '.join(map(str, E2E_STREAMS))})")
