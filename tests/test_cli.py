@@ -583,6 +583,23 @@ def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
     assert line.startswith(f"tabow serve: {model} read again and served (")
 
 
+@pytest.mark.parametrize("command", ["replay", "serve"])
+def test_ctrl_c_while_the_console_script_imports_the_command_line_is_one_line_and_status_130(command):
+    # The Ctrl-C comes inside the command line's imports (numba's, llvmlite's: a second or two at every start).
+    interrupted_import = ("import importlib.abc, os, signal, sys, time\n"
+                          "class Interrupted(importlib.abc.MetaPathFinder):\n"
+                          "    def find_spec(self, name, path, target=None):\n"
+                          "        if name == 'tabow.tools.cli':\n"
+                          "            os.kill(os.getpid(), signal.SIGINT)\n"
+                          "            time.sleep(5)\n"
+                          "sys.meta_path.insert(0, Interrupted())\n"
+                          "from tabow.tools.console import entry\n"
+                          "sys.exit(entry())\n")
+    result = subprocess.run([sys.executable, "-c", interrupted_import, command, "generated"], capture_output=True,
+                            text=True, timeout=60)
+    assert (result.returncode, result.stderr) == (130, f"tabow {command}: interrupted\n")
+
+
 def _catches_sighup(status: str) -> bool:
     """Whether a /proc/PID/status text says the process has a handler for SIGHUP (signal 1, the lowest bit)."""
     caught = next((line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), "0")
