@@ -4,6 +4,7 @@ warning when it does unsecured."""
 from __future__ import annotations
 
 import logging
+import socket
 
 # Endpoints no other machine can reach.
 _LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ws://127.", "ws://localhost:", "ws://[::1]",
@@ -35,6 +36,23 @@ def check_endpoint(endpoint: str | bytes) -> str:
         if port != "*" and not (port.isdigit() and int(port) <= 65535):
             raise ValueError(f"{endpoint!r}: the port must be 0-65535 or *, got {port!r}")
     return text
+
+
+def unresolved_host(endpoint: str) -> str | None:
+    """The host of a ``tcp://`` or ``ws(s)://`` endpoint when it does not resolve here, else None (an address,
+    ``*``, a name that resolves, another transport).  A connecting socket says nothing of it: ZeroMQ resolves
+    in the background and retries, so a mistyped host looks like a server that is not running."""
+    transport, _, rest = endpoint.partition("://")
+    if transport not in ("tcp", "ws", "wss"):
+        return None
+    host = rest.rpartition(";")[2].partition("/")[0].rpartition(":")[0].strip("[]")  # [src;]host:port[/path]
+    if not host or host == "*":
+        return None
+    try:
+        socket.getaddrinfo(host, None)
+    except (OSError, UnicodeError):  # socket.gaierror, or a name no resolver takes (a label over 63 bytes)
+        return host
+    return None
 
 
 def is_local(endpoint: str) -> bool:

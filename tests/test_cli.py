@@ -664,7 +664,7 @@ def test_unknown_model_file_is_a_clear_error(tmp_path):
     assert "Traceback" not in result.stderr
 
 
-def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
+def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path, capsys):
     import zmq
     from engine_support import small_bundle
 
@@ -678,6 +678,14 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
     assert held.stderr.count(f"Address already in use (addr='tcp://127.0.0.1:{port}')") == 1
     assert "another process holds that port" in held.stderr
     assert "serving " not in held.stderr  # nothing is served: the line comes once both sockets are bound
+    # A bind's host that is no interface here and does not resolve, or another machine's address.
+    nowhere = _run("serve", "--model", str(model), "--frames", "tcp://nosuchhost.invalid:47555", timeout=60)
+    assert nowhere.returncode == 2 and "Traceback" not in nowhere.stderr
+    assert "No such device (addr='tcp://nosuchhost.invalid:47555') (its host is no interface here and resolves " \
+           "to no address of this machine, if at all: a bind takes 127.0.0.1, 0.0.0.0 for" in nowhere.stderr
+    assert main(["record", "tcp://192.0.2.1:47555", str(tmp_path / "r.npz")]) == 2  # TEST-NET-1: nobody's
+    assert "(addr='tcp://192.0.2.1:47555') (not an address of this machine: a bind takes 127.0.0.1" \
+           in capsys.readouterr().err
     malformed = _run("listen", "notanendpoint", timeout=60)
     assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
     assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
@@ -1179,6 +1187,14 @@ def test_replay_with_no_server_says_what_to_check(capsys):
     assert f"no subscriber on {address} after 0.3 s: is `tabow serve --frames {address}` running (its frames " \
            "endpoint, not its results)? And a server with --curve-keys ignores a source without keys" \
            in capsys.readouterr().err
+    # A host that does not resolve looks like no server at all to ZeroMQ, which retries in the background.
+    nowhere = "tcp://nosuchhost.invalid:47555"
+    assert main(["replay", "generated", "--to", nowhere, "--wait-subscribers", "0.3"]) == 1
+    assert main(["listen", nowhere, "--timeout", "0.5"]) == 1
+    err = capsys.readouterr().err
+    assert f"tabow replay: no subscriber on {nowhere} after 0.3 s: its host nosuchhost.invalid does not resolve " \
+           "here (mistyped?)\n" in err
+    assert f"tabow listen: nothing from {nowhere} in 0.5 s; its host nosuchhost.invalid does not resolve here" in err
 
 
 def test_replay_names_what_it_cannot_stream(tmp_path):

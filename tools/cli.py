@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import re
@@ -53,8 +54,14 @@ EVAL_PROTOCOLS = {"hdm05": (*protocols.HDM05_PROTOCOLS, "replay"), "msr-action3d
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
 ENDPOINT_FORM = f" ({endpoints.ENDPOINT_FORM})"
+# A bind's host must be this machine's: a name that is no interface here and resolves to none of its
+# addresses is ENODEV ("No such device"), an address of another machine EADDRNOTAVAIL.
+LOCAL_ADDRESS = "a bind takes 127.0.0.1, 0.0.0.0 for every interface, or an interface's name or address"
 ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
-                  zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
+                  zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)",
+                  errno.ENODEV: f" (its host is no interface here and resolves to no address of this machine, "
+                                f"if at all: {LOCAL_ADDRESS})",
+                  zmq.EADDRNOTAVAIL: f" (not an address of this machine: {LOCAL_ADDRESS})"}
 
 
 def progress_printer(start: float) -> Callable[[str], None]:

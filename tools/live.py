@@ -331,9 +331,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
             # CURVE refusals are silent on both sides: say it, for they look like no server at all.
             keys = ("with --curve-keys the server must run with --curve-keys too and list this client's key"
                     if args.curve_keys else "a server with --curve-keys ignores a source without keys")
+            check = f"is `tabow serve --frames {args.to}` running (its frames endpoint, not its results)? And {keys}"
             why = "stopped before a subscriber came" if stop.is_set() else \
-                f"no subscriber on {args.to} after {args.wait_subscribers:g} s: is `tabow serve --frames {args.to}` " \
-                f"running (its frames endpoint, not its results)? And {keys}"
+                f"no subscriber on {args.to} after {args.wait_subscribers:g} s: {no_server_hint(args.to, check)}"
             print(f"tabow replay: {why}", file=sys.stderr)
             return 1
         start = time.perf_counter()
@@ -408,7 +408,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
         hint_at = time.monotonic() + SILENCE_HINT_S if any("health".startswith(t) for t in args.topics) else None
-        hint = f"is `tabow serve --results {args.endpoint}` running{' with these keys' if secure else ''}?"
+        check = f"is `tabow serve --results {args.endpoint}` running{' with these keys' if secure else ''}?"
         try:
             while args.count is None or received < args.count:
                 if stop.is_set():
@@ -418,8 +418,8 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 delivery = results.receive(timeout_ms=200)
                 if delivery is None:
                     if not heard and hint_at is not None and time.monotonic() > hint_at:
-                        print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; {hint} "
-                              "(still listening)", file=sys.stderr)
+                        print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; "
+                              f"{no_server_hint(args.endpoint, check)} (still listening)", file=sys.stderr)
                         hint_at = None
                     continue
                 heard = True
@@ -428,7 +428,17 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 received += 1
         except KeyboardInterrupt:
             return 0
-    return _listen_status(args, received, heard, hint if hint_at is not None else "")
+    unsaid = hint_at is not None and not heard  # the hint not said yet, and needed
+    return _listen_status(args, received, heard, no_server_hint(args.endpoint, check) if unsaid else "")
+
+
+def no_server_hint(endpoint: str, check: str) -> str:
+    """What to look at when no server answers on ``endpoint``: its host, when that does not resolve here, else
+    ``check``."""
+    from tabow.streamer.endpoints import unresolved_host
+
+    host = unresolved_host(endpoint)
+    return check if host is None else f"its host {host} does not resolve here (mistyped?)"
 
 
 def _listen_status(args: argparse.Namespace, received: int, heard: bool, hint: str) -> int:
@@ -541,8 +551,9 @@ def _warn_while_unheard(source: Iterable, publisher: Any, endpoint: str) -> Iter
         if not checked and time.monotonic() - start > UNHEARD_S:
             checked = True
             if not publisher.has_subscribers():
+                check = f"is `tabow serve --frames {endpoint}` running?"
                 print(f"tabow camera: no server has subscribed on {endpoint} after {UNHEARD_S:g} s, so its frames are "
-                      f"dropped: is `tabow serve --frames {endpoint}` running?", file=sys.stderr)
+                      f"dropped: {no_server_hint(endpoint, check)}", file=sys.stderr)
         yield message
 
 
