@@ -37,7 +37,7 @@ from typing import Any
 
 import zmq
 
-from tabow.streamer.endpoints import check_endpoint, warn_if_exposed
+from tabow.streamer.endpoints import bind, check_endpoint, warn_if_exposed
 from tabow.streamer.handshakes import HandshakeWatch
 from tabow.streamer.stream_rules import REORDER_FRAMES
 from tabow.streamer.protocol import (
@@ -450,7 +450,7 @@ class RecognitionServer:
             # ZeroMQ's own filter dropped its every message unseen.
             sock.setsockopt(zmq.SUBSCRIBE, b"")
         try:
-            sock.bind(endpoint)
+            bind(sock, endpoint)
         except zmq.ZMQError:
             sock.close(0)
             raise

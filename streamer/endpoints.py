@@ -3,8 +3,13 @@ warning when it does unsecured."""
 
 from __future__ import annotations
 
+import errno
 import logging
+import os
 import socket
+import stat
+
+import zmq
 
 # Endpoints no other machine can reach.
 _LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ws://127.", "ws://localhost:", "ws://[::1]",
@@ -53,6 +58,49 @@ def unresolved_host(endpoint: str) -> str | None:
     except (OSError, UnicodeError):  # socket.gaierror, or a name no resolver takes (a label over 63 bytes)
         return host
     return None
+
+
+def bind(sock: zmq.Socket, endpoint: str) -> None:
+    """Bind ``sock`` to ``endpoint``, refusing an ``ipc://`` path that another process is bound to, as a tcp
+    port in use is refused.
+
+    ZeroMQ removes whatever is at an ipc path before binding it, so a second server silently took the first
+    one's endpoint (the first then heard nothing more), or removed a file that was no socket at all.  A socket
+    file no process holds, left by one that ended, is taken.  Two processes checking at the same instant can
+    still both bind.
+
+    Raises
+    ------
+    zmq.ZMQError
+        ``EADDRINUSE`` when a process is bound to the path, ``EEXIST`` when the path is no socket; or
+        ZeroMQ's own error.
+    """
+    path = endpoint[len("ipc://"):] if endpoint.startswith("ipc://") else ""
+    # "*" asks ZeroMQ for a fresh name, "@" is Linux's abstract namespace, where a second bind fails by itself.
+    if path and path != "*" and not path.startswith("@"):
+        _refuse_held_path(endpoint, path)
+    sock.bind(endpoint)
+
+
+def _refuse_held_path(endpoint: str, path: str) -> None:
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return  # nothing there (or nothing this process may look at, which ZeroMQ's bind then reports)
+    if not stat.S_ISSOCK(mode):
+        raise zmq.ZMQError(errno.EEXIST, f"{path} exists and is no socket (addr={endpoint!r}): binding there "
+                                         "would remove it")
+    # A datagram connect to a stream socket's path fails at once with EPROTOTYPE when a process is bound
+    # there, and ECONNREFUSED when none is, without a connection the bound server would see (a stream
+    # connect is a peer hanging up in its handshake, which it logs as a refused one).
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.connect(path)
+        except OSError as exc:
+            if exc.errno != errno.EPROTOTYPE:
+                return  # ECONNREFUSED: a file left by a process that ended; or a check this path cannot take
+    raise zmq.ZMQError(zmq.EADDRINUSE, f"Address already in use (addr={endpoint!r}): another process is bound to "
+                                       f"{path}")
 
 
 def is_local(endpoint: str) -> bool:

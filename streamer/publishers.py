@@ -23,7 +23,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 import zmq
 
-from .endpoints import check_endpoint
+from .endpoints import bind as bind_endpoint, check_endpoint
 from .protocol import EndOfStream, FrameMessage, Message, decode, encode
 from .sources import FrameSource
 
@@ -83,7 +83,7 @@ class Publisher:
         """Bind or connect one more endpoint; returns it (resolved when bound)."""
         endpoint = check_endpoint(endpoint)
         if bind:
-            self._socket.bind(endpoint)
+            bind_endpoint(self._socket, endpoint)
             endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
         else:
             self._socket.connect(endpoint)

@@ -17,7 +17,7 @@ import numpy as np
 import zmq
 
 from .clip import Clip
-from .endpoints import check_endpoint, warn_if_exposed
+from .endpoints import bind as bind_endpoint, check_endpoint, warn_if_exposed
 from .handshakes import HandshakeWatch
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode,
                        encode)
@@ -278,7 +278,7 @@ class ZmqFrameSource(FrameSource):
         if bind:
             if secure is None:
                 warn_if_exposed(endpoint, log, "send it frames")
-            self._socket.bind(endpoint)
+            bind_endpoint(self._socket, endpoint)
             self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
         else:
             self._socket.connect(endpoint)

@@ -676,7 +676,7 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path, capsys):
                     "--results", "tcp://127.0.0.1:*", timeout=60)
     assert held.returncode == 2 and "Traceback" not in held.stderr
     assert held.stderr.count(f"Address already in use (addr='tcp://127.0.0.1:{port}')") == 1
-    assert "another process holds that port" in held.stderr
+    assert "(another process holds it: stop that process, or give another endpoint)" in held.stderr
     assert "serving " not in held.stderr  # nothing is served: the line comes once both sockets are bound
     # A bind's host that is no interface here and does not resolve, or another machine's address.
     nowhere = _run("serve", "--model", str(model), "--frames", "tcp://nosuchhost.invalid:47555", timeout=60)
@@ -689,6 +689,23 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path, capsys):
     malformed = _run("listen", "notanendpoint", timeout=60)
     assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
     assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
+
+
+def test_an_ipc_endpoint_a_process_is_bound_to_is_refused_as_a_port_in_use_is(tmp_path, capsys):
+    import tempfile
+
+    import zmq
+
+    with tempfile.TemporaryDirectory(prefix="tabow-ipc-") as folder, zmq.Context() as context, \
+            context.socket(zmq.SUB) as held:
+        held.linger = 0
+        endpoint = f"ipc://{folder}/frames"
+        held.bind(endpoint)
+        assert main(["record", endpoint, str(tmp_path / "r.npz")]) == 2
+        assert Path(folder, "frames").exists()  # ZeroMQ had removed the first one's socket file and bound anew
+    assert capsys.readouterr().err == f"tabow record: Address already in use (addr='{endpoint}'): another process " \
+                                      f"is bound to {folder}/frames (another process holds it: stop that process, " \
+                                      "or give another endpoint)\n"
 
 
 def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():

@@ -405,6 +405,39 @@ def test_a_taken_port_is_reported_not_hung(bundle, context):
         thread.join(5.0)
 
 
+def test_an_ipc_endpoint_another_server_holds_is_refused_and_a_left_socket_file_is_taken(bundle, context):
+    import socket
+    import tempfile
+    from pathlib import Path
+
+    # A folder of a short path: a unix socket's path is limited to about 107 bytes.
+    with tempfile.TemporaryDirectory(prefix="tabow-ipc-") as folder:
+        frames, results = (f"ipc://{folder}/{name}" for name in ("frames", "results"))
+        first = RecognitionServer(bundle, frames, results, health_interval_s=0.2, poll_ms=20)
+        with first.serve_in_thread():
+            second = RecognitionServer(bundle, frames, f"ipc://{folder}/other", poll_ms=20)
+            with pytest.raises(RuntimeError, match=f"Address already in use .*another process is bound to {folder}"):
+                with second.serve_in_thread(timeout_s=5.0):
+                    pass
+            # The first server still has its endpoint: ZeroMQ had removed its socket file for the second.
+            sub = subscriber(context, results)
+            pub = publisher(context, frames)
+            wait_connected(pub, sub, first)
+            pub.close()
+            sub.close()
+        left = Path(folder) / "left"  # a socket file its process left behind: no one is bound to it
+        with socket.socket(socket.AF_UNIX) as gone:
+            gone.bind(str(left))
+        note = Path(folder) / "note"  # not a socket: ZeroMQ's bind would have removed it
+        note.write_text("keep me")
+        with pytest.raises(RuntimeError, match="note exists and is no socket"):
+            with RecognitionServer(bundle, f"ipc://{note}", f"ipc://{left}").serve_in_thread(timeout_s=5.0):
+                pass
+        assert note.read_text() == "keep me"
+        with RecognitionServer(bundle, f"ipc://{folder}/frames", f"ipc://{left}").serve_in_thread(timeout_s=5.0):
+            pass
+
+
 def test_a_burst_is_recognised_deciding_streams_first_each_in_its_order(bundle):
     srv = RecognitionServer(bundle, ANY_PORT, ANY_PORT)
     clip = generated_stream()

@@ -58,7 +58,7 @@ ENDPOINT_FORM = f" ({endpoints.ENDPOINT_FORM})"
 # addresses is ENODEV ("No such device"), an address of another machine EADDRNOTAVAIL.
 LOCAL_ADDRESS = "a bind takes 127.0.0.1, 0.0.0.0 for every interface, or an interface's name or address"
 ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
-                  zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)",
+                  zmq.EADDRINUSE: " (another process holds it: stop that process, or give another endpoint)",
                   errno.ENODEV: f" (its host is no interface here and resolves to no address of this machine, "
                                 f"if at all: {LOCAL_ADDRESS})",
                   zmq.EADDRNOTAVAIL: f" (not an address of this machine: {LOCAL_ADDRESS})"}
