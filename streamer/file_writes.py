@@ -6,9 +6,11 @@ import contextlib
 import errno
 import os
 import secrets
+import signal
 import stat
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import BinaryIO
 
@@ -21,30 +23,56 @@ def replace_file(path: str | Path, write: Callable[[BinaryIO], object]) -> Path:
     holding the old file open, which keeps reading the old one.  A failed write leaves any earlier file and
     raises ``OSError`` naming ``path``.  A file rewritten keeps its permissions (and its owner and group
     where the writer may set them): a recording of people made private stays private.  A symbolic link is
-    followed, so the file it names is rewritten and the link stays; a hard link is not kept.
+    followed, so the file it names is rewritten and the link stays; a hard link is not kept.  In the main
+    thread the stop signals wait for the write to end (:func:`_stop_signals_held`).
     """
     path = Path(path)
     partial = None
-    try:
-        target = _link_target(path)
-        partial = _partial_name(target)
-        fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 less the umask, as open's
-        with os.fdopen(fd, "wb") as file:
-            if target.exists():
-                _keep_access(file.fileno(), target.stat())
-            write(file)
-            file.flush()
-            _sync(file.fileno())
-        os.replace(partial, target)
-    except BaseException as exc:
-        if partial is not None:
-            with contextlib.suppress(OSError):
-                partial.unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            reason = f"cannot write {path}: {exc.strerror or exc}"
-            raise (OSError(exc.errno, reason) if exc.errno else OSError(reason)) from exc
-        raise
+    with _stop_signals_held():
+        try:
+            target = _link_target(path)
+            partial = _partial_name(target)
+            fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # 0o666 less the umask, as open's
+            with os.fdopen(fd, "wb") as file:
+                if target.exists():
+                    _keep_access(file.fileno(), target.stat())
+                write(file)
+                file.flush()
+                _sync(file.fileno())
+            os.replace(partial, target)
+        except BaseException as exc:
+            if partial is not None:
+                with contextlib.suppress(OSError):
+                    partial.unlink(missing_ok=True)
+            if isinstance(exc, OSError):
+                reason = f"cannot write {path}: {exc.strerror or exc}"
+                raise (OSError(exc.errno, reason) if exc.errno else OSError(reason)) from exc
+            raise
     return path
+
+
+@contextlib.contextmanager
+def _stop_signals_held() -> Iterator[None]:
+    """SIGINT, SIGTERM and SIGHUP held while the block runs, then delivered to the handlers there before it.
+
+    A signal whose default action ends the process (a hangup as the terminal closes, SIGTERM) ended it in
+    the middle of a write, leaving the hidden partial file and no file, and a KeyboardInterrupt left no file;
+    held, each acts once the file is whole.  Only the main thread may set handlers: elsewhere none is held.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came: list[int] = []
+    held = [sig for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None))
+            if sig is not None and signal.getsignal(sig) is not None]  # None: a handler not set from Python
+    previous = {sig: signal.signal(sig, lambda signum, _: came.append(signum)) for sig in held}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for signum in dict.fromkeys(came):
+            signal.raise_signal(signum)
 
 
 def replace_text(path: str | Path, text: str) -> Path:

@@ -184,3 +184,28 @@ def test_a_report_replaced_half_way_leaves_the_one_before(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         replace_file(report, dies_half_way)
     assert report.read_text() == '{"f1": 0.839}' and [p.name for p in tmp_path.iterdir()] == ["eval.json"]
+
+
+@pytest.mark.parametrize("name", ["SIGHUP", "SIGTERM", "SIGINT"])
+def test_a_stop_signal_in_the_middle_of_a_write_acts_once_the_file_is_whole(tmp_path, name):
+    import signal
+    import subprocess
+    import sys
+
+    if not hasattr(signal, name):
+        pytest.skip(f"no {name} on this platform")
+    # The signal comes half way through the file, with its default action: a terminal closing (SIGHUP), a
+    # supervisor stopping the process (SIGTERM), Ctrl-C (a KeyboardInterrupt, which Python exits on by SIGINT).
+    script = ("import os, signal, sys\n"
+              "from tabow.streamer.file_writes import replace_file\n"
+              "def write(file):\n"
+              "    file.write(b'first half, ')\n"
+              f"    os.kill(os.getpid(), signal.{name})\n"
+              "    file.write(b'second half')\n"
+              "replace_file(sys.argv[1], write)\n"
+              "print('after the write')\n")
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "model.npz")], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == -getattr(signal, name) and "after the write" not in done.stdout
+    assert [p.name for p in tmp_path.iterdir()] == ["model.npz"]
+    assert (tmp_path / "model.npz").read_bytes() == b"first half, second half"
