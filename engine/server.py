@@ -239,7 +239,7 @@ class RecognitionServer:
 
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
-        restore = on_stop_signals(self.stop)
+        restore = on_stop_signals(lambda _: self.stop())
         # A stop asked for before this run began is kept (the flag is cleared as a run ends): clearing it here
         # raced a stop() from the thread that started this one.  The last run's failures are not this one's.
         self._errors.clear()
@@ -642,14 +642,17 @@ def _shape_bytes(shape: tuple[tuple[int, tuple[float, ...]], ...], fps: float) -
     return sum(window_bytes(n_words, lengths, fps) for n_words, lengths in shape)
 
 
-def on_stop_signals(action: Callable[[], None]) -> Callable[[], None]:
-    """Make SIGINT and SIGTERM call ``action`` instead of raising or killing; returns what restores them.
+def on_stop_signals(action: Callable[[int], None], hangup: bool = False) -> Callable[[], None]:
+    """Make SIGINT and SIGTERM (and with ``hangup`` SIGHUP: a terminal closed, an ssh session dropped) call
+    ``action`` with the signal's number instead of raising or killing; returns what restores them.
 
-    Only the main thread may set handlers: called from another (a server in a thread, a test running the
-    CLI), it leaves them as they are."""
+    ``tabow serve`` leaves SIGHUP out: to a server it is the request to reload its model.  Only the main
+    thread may set handlers: called from another (a server in a thread, a test running the CLI), it leaves
+    them as they are."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
-    previous = {sig: signal.signal(sig, lambda *_: action()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGHUP,) if hangup and hasattr(signal, "SIGHUP") else ())
+    previous = {sig: signal.signal(sig, lambda signum, _: action(signum)) for sig in signals}
 
     def restore() -> None:
         for sig, handler in previous.items():

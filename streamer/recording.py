@@ -250,7 +250,8 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
            max_frames: int | None = None, bind: bool = True, stop_on_eos: bool = True,
            idle_timeout_s: float = 5.0, rcvhwm: int = 100_000,
            ready: Callable[[str], None] | None = None, context: zmq.Context | None = None,
-           secure: Callable[[zmq.Socket], None] | None = None, stop: threading.Event | None = None) -> Recording:
+           secure: Callable[[zmq.Socket], None] | None = None, stop: threading.Event | None = None,
+           before_write: Callable[[Recording], None] | None = None) -> Recording:
     """Subscribe to frames and write a recording of what came.
 
     It waits for the first message as long as ``duration_s`` allows (a camera may take seconds to start),
@@ -284,6 +285,9 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
     stop : threading.Event, optional
         Set (from a signal handler or another thread) to stop and write what came so far; it is looked at
         every :data:`STOP_POLL_MS` milliseconds.
+    before_write : callable, optional
+        Called with the recording just before it is written: hours of frames take seconds to write, which
+        ``tabow record`` says.
 
     Returns
     -------
@@ -310,6 +314,8 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
                         source.counters["rejected"], dict(source.counters))
     recording = replace(builder.build(), stopped_by=stopped_by)
     if recording.streams:
+        if before_write is not None:
+            before_write(recording)
         _save_or_rescue(out_path, recording)
     return recording
 

@@ -468,6 +468,100 @@ def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it()
     assert scored and f"decisions {scored.group(1)}" in re.search(r"health: .*", out).group(0)
 
 
+def test_a_stop_says_in_the_exit_status_whether_a_person_or_a_supervisor_stopped_the_command():
+    from tabow.tools.live import StopRequest
+
+    statuses = {}
+    for signals in ([], [signal.SIGINT], [signal.SIGHUP], [signal.SIGTERM], [signal.SIGTERM, signal.SIGINT]):
+        stop = StopRequest()
+        for signum in signals:
+            stop.by_signal(signum)
+        statuses[tuple(s.name for s in signals)] = (stop.is_set(), stop.status(), stop.status(1))
+    # Ctrl-C and a hangup exit as a shell reports a command they ended; SIGTERM, the first signal here, with
+    # the status of the command's own end (0 done, 1 when record had nothing to write).
+    assert statuses == {(): (False, 0, 1), ("SIGINT",): (True, 130, 130), ("SIGHUP",): (True, 129, 129),
+                        ("SIGTERM",): (True, 0, 1), ("SIGTERM", "SIGINT"): (True, 0, 1)}
+
+
+def _started(process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    """Wait until ``process`` catches SIGHUP: a live command's stop signals are handled from then on."""
+    import time
+
+    status, deadline = Path(f"/proc/{process.pid}/status"), time.monotonic() + timeout_s
+    while not _catches_sighup(status.read_text()):
+        assert time.monotonic() < deadline and process.poll() is None, process.stderr.read()
+        time.sleep(0.02)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="tells a caught signal by /proc")
+def test_ctrl_c_while_replay_waits_for_a_subscriber_is_an_interrupt_and_a_hangup_stops_listen():
+    import zmq
+
+    with zmq.Context() as context, context.socket(zmq.PUB) as probe:  # a port nothing listens on
+        address = f"tcp://127.0.0.1:{probe.bind_to_random_port('tcp://127.0.0.1')}"
+    replay = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "replay", "generated", "--to", address,
+                               "--wait-subscribers", "60"], stderr=subprocess.PIPE, text=True)
+    listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", address], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        for process, sig in ((replay, signal.SIGINT), (listen, signal.SIGHUP)):
+            _started(process)
+            process.send_signal(sig)
+        assert replay.wait(30) == 130 and listen.wait(30) == 0  # a listener's every stop is its normal end
+    finally:
+        replay.kill()
+        listen.kill()
+    assert replay.stderr.read() == "tabow replay: stopped before a subscriber came; nothing sent\n"
+    assert "Traceback" not in listen.stderr.read()
+
+
+def test_a_camera_session_stopped_by_a_hangup_ends_its_streams(monkeypatch):
+    import itertools
+    import time
+
+    from tabow.streamer import depthai_source
+    from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
+    from zmq_capture import Capture
+
+    class Camera:
+        """Stands in for a DepthAI device (none here): one person's frames, until the terminal closes."""
+
+        counters = {"timeouts": 0, "lost": 0, "frames": 0}
+        timeout_s = 2.0
+
+        def __init__(self, **_):
+            self.sent = -1
+
+        def open(self):
+            return self
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return None
+
+        def __iter__(self):
+            joints = MotionGenerator(seed=0).stream(n_segments=1).positions[0]
+            for seq in itertools.count():
+                if len(capture.messages) >= 5:  # heard: the session has begun
+                    os.kill(os.getpid(), signal.SIGHUP)
+                self.sent = seq
+                yield FrameMessage("oak/0", seq, seq / 30, "kinect-v1", joints, 30.0)
+                time.sleep(0.01)
+
+        def unended(self):
+            return [EndOfStream("oak/0", self.sent + 1)]
+
+    monkeypatch.setattr(depthai_source, "DepthAISource", Camera)
+    before = signal.getsignal(signal.SIGHUP)
+    with Capture(eos_count=1) as capture:
+        assert main(["camera", "--to", capture.endpoint]) == 129
+        messages = [decode(m) for m in capture.wait()]
+    assert isinstance(messages[-1], EndOfStream) and messages[-1].seq == messages[-2].seq + 1
+    assert signal.getsignal(signal.SIGHUP) == before  # put back as it was
+
+
 @pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")
 def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_the_running_model(tmp_path):
     import time

@@ -253,27 +253,79 @@ def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None
     assert not path.exists()
 
 
-def test_tabow_record_stops_on_sigint_and_sigterm_and_writes_what_came(tmp_path: Path) -> None:
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        path = tmp_path / f"{sig.name}.npz"
-        recorder = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "record", "tcp://127.0.0.1:*", str(path)],
-                                    stderr=subprocess.PIPE, text=True)
-        try:
-            endpoint = recorder.stderr.readline().split(" on ")[1].split()[0]
-            with FramePublisher(endpoint, linger_ms=0) as pub:
-                assert pub.wait_for_subscribers(1, 10.0)
-                pub.replay(_coco_with_conf(), speed=0)
-                time.sleep(0.3)
-            recorder.send_signal(sig)
-            assert recorder.wait(10.0) == 0, recorder.stderr.read()
-        finally:
-            recorder.kill()
-        assert "wrote" in recorder.stderr.read()
-        (stream,) = load_recording(path)
-        assert stream.n_frames == 12
+def _recorder(path: Path, *flags: str) -> tuple[subprocess.Popen, str]:
+    """``tabow record`` on a free loopback port, writing ``path``; returns the process and its endpoint."""
+    recorder = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "record", "tcp://127.0.0.1:*", str(path),
+                                 *flags], stderr=subprocess.PIPE, text=True)
+    return recorder, recorder.stderr.readline().split(" on ")[1].split()[0]
 
 
-def test_tabow_replay_loop_stops_on_sigint_and_ends_its_stream(tmp_path: Path) -> None:
+# A person's Ctrl-C or closed terminal exits 128 + the signal's number, as a shell reports them; a
+# supervisor's SIGTERM the status of the command's own end.
+STOP_STATUS = {"SIGINT": 130, "SIGTERM": 0, "SIGHUP": 129}
+
+
+@pytest.mark.parametrize("name", sorted(STOP_STATUS))
+def test_tabow_record_stops_on_a_stop_signal_and_writes_what_came(tmp_path: Path, name: str) -> None:
+    path = tmp_path / "session.npz"
+    recorder, endpoint = _recorder(path)
+    try:
+        with FramePublisher(endpoint, linger_ms=0) as pub:
+            assert pub.wait_for_subscribers(1, 10.0)
+            pub.replay(_coco_with_conf(), speed=0)
+            time.sleep(0.3)
+        recorder.send_signal(getattr(signal, name))
+        assert recorder.wait(10.0) == STOP_STATUS[name], recorder.stderr.read()
+    finally:
+        recorder.kill()
+    err = recorder.stderr.read()
+    assert f"writing 12 frames to {path}...\n" in err and f"wrote {path}: 1 stream, 12 frames" in err
+    (stream,) = load_recording(path)
+    assert stream.n_frames == 12
+
+
+@pytest.mark.parametrize("name, status", [("SIGINT", 130), ("SIGTERM", 1)])
+def test_tabow_record_stopped_before_any_frame_says_so(tmp_path: Path, name: str, status: int) -> None:
+    recorder, _ = _recorder(tmp_path / "session.npz")
+    try:
+        recorder.send_signal(getattr(signal, name))
+        assert recorder.wait(10.0) == status
+    finally:
+        recorder.kill()
+    said = recorder.stderr.read()
+    assert said == "tabow record: stopped before any frame came on tcp://127.0.0.1:*; nothing written\n"
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_hangup_as_tabow_record_writes_loses_nothing(tmp_path: Path) -> None:
+    # The terminal closes just as the recording is written: its handler is there until the file is whole.
+    hung_up_while_writing = ("import os, signal, sys, time\n"
+                             "from tabow.streamer import recording\n"
+                             "from tabow.tools.cli import main\n"
+                             "save = recording.save_recording\n"
+                             "def hang_up_and_save(path, made):\n"
+                             "    os.kill(os.getpid(), signal.SIGHUP)\n"
+                             "    time.sleep(0.2)\n"
+                             "    save(path, made)\n"
+                             "recording.save_recording = hang_up_and_save\n"
+                             "sys.exit(main(sys.argv[1:]))\n")
+    path = tmp_path / "session.npz"
+    recorder = subprocess.Popen([sys.executable, "-c", hung_up_while_writing, "record", "tcp://127.0.0.1:*", str(path),
+                                 "--max-frames", "12"], stderr=subprocess.PIPE, text=True)
+    try:
+        endpoint = recorder.stderr.readline().split(" on ")[1].split()[0]
+        with FramePublisher(endpoint, linger_ms=0) as pub:
+            assert pub.wait_for_subscribers(1, 10.0)
+            pub.replay(_coco_with_conf(), speed=0)
+            assert recorder.wait(20.0) == 129  # the hangup's status: it came, and was taken
+    finally:
+        recorder.kill()
+    assert "wrote" in recorder.stderr.read()
+    assert [p.name for p in tmp_path.iterdir()] == ["session.npz"] and load_recording(path)[0].n_frames == 12
+
+
+@pytest.mark.parametrize("name", sorted(STOP_STATUS))
+def test_tabow_replay_loop_stops_on_a_stop_signal_and_ends_its_stream(tmp_path: Path, name: str) -> None:
     with Capture(eos_count=1) as capture:
         replay = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "replay", "generated", "--loop",
                                    "--speed", "4", "--stream", "cam/0", "--to", capture.endpoint],
@@ -282,8 +334,8 @@ def test_tabow_replay_loop_stops_on_sigint_and_ends_its_stream(tmp_path: Path) -
             deadline = time.monotonic() + 20.0
             while len(capture.messages) < 20 and time.monotonic() < deadline:
                 time.sleep(0.05)
-            replay.send_signal(signal.SIGINT)
-            assert replay.wait(10.0) == 0
+            replay.send_signal(getattr(signal, name))
+            assert replay.wait(10.0) == STOP_STATUS[name]
         finally:
             replay.kill()
         messages = [decode(m) for m in capture.wait()]

@@ -24,7 +24,7 @@ import numpy as np
 from tabow.streamer.clip import Clip, back_to_back
 from tabow.models.serving import ServingSettings
 from tabow.tools.arguments import null_threshold, positive_int, replay_speed, still_threshold, whole_number
-from tabow.tools.live import with_still_threshold
+from tabow.tools.live import StopRequest, with_still_threshold
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig
@@ -173,10 +173,10 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.3)  # let the result subscription reach the server's PUB (slow joiner)
         print(f"  server: frames {server.frames_address}, results {server.results_address}; "
               f"replaying {plan.stream.duration:.1f} s at {args.speed}x")
-        interrupted = threading.Event()
+        interrupted = StopRequest()
         with FramePublisher(server.frames_address) as publisher, ExitStack() as signals:
-            # Ctrl-C while streaming ends the stream and still prints what the server said of it.
-            signals.callback(on_stop_signals(interrupted.set))
+            # Ctrl-C (SIGTERM, a hangup) while streaming ends the stream and still prints what the server said of it.
+            signals.callback(on_stop_signals(interrupted.by_signal, hangup=True))
             publisher.wait_for_subscribers(1, 5.0)
             publisher.replay(ClipSource(plan.stream, "demo", speed=args.speed), stop=interrupted)
         if interrupted.is_set():
@@ -187,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
         health = server.health()
     summarise(results, plan.stream, health)
     print(f"done in {time.perf_counter() - start:.1f} s")
-    return 130 if interrupted.is_set() else 0  # as every command stopped by Ctrl-C
+    return interrupted.status()  # 130 after a Ctrl-C, as every command stopped by one
 
 
 def _threshold(value: float | None, given: float | None, unit: str = "") -> str:

@@ -205,6 +205,30 @@ def _curve_note(args: argparse.Namespace) -> str:
     return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {Path(args.curve_keys) / 'clients'})"
 
 
+class StopRequest(threading.Event):
+    """Set by the first stop signal (give :meth:`by_signal` to :func:`~tabow.engine.server.on_stop_signals`),
+    whose number ``signum`` keeps: the status a command exits with says who stopped it (:meth:`status`)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.signum: int | None = None
+
+    def by_signal(self, signum: int) -> None:
+        """Ask to stop, noting ``signum`` if it is the first signal to ask."""
+        if self.signum is None:
+            self.signum = signum
+        self.set()
+
+    def status(self, finished: int = 0) -> int:
+        """The exit status of a command that did what a stop asks of it (its streams ended, what came written):
+        128 + the signal's number (130, 129) when a person interrupted it, with Ctrl-C or by closing its
+        terminal, as a shell reports a command those signals ended; ``finished``, the status of the command's
+        own end, when it was not stopped or SIGTERM stopped it, a supervisor's way to stop it (timeout,
+        docker stop, systemd), to which 0 says it stopped cleanly."""
+        interrupts = {signal.SIGINT} | ({signal.SIGHUP} if hasattr(signal, "SIGHUP") else set())
+        return 128 + self.signum if self.signum in interrupts else finished
+
+
 def replay_source(source: str, speed: float, loop: bool, stream: str | None, up: str | None = None):
     """A frame source for ``tabow replay``: a clip file, a recording, a dataset file, or 'generated' (``up``: a
     C3D file's up axis when it does not say)."""
@@ -324,24 +348,26 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from tabow.streamer.publishers import FramePublisher
 
     source = replay_source(args.source, args.speed, args.loop, args.stream, args.up)
-    stop = threading.Event()
+    stop = StopRequest()
     with FramePublisher(args.to, secure=client_keys(args)) as publisher, ExitStack() as stack:
-        stack.callback(on_stop_signals(stop.set))
+        stack.callback(on_stop_signals(stop.by_signal, hangup=True))
         if args.wait_subscribers and not publisher.wait_for_subscribers(1, args.wait_subscribers, stop):
+            if stop.is_set():
+                print("tabow replay: stopped before a subscriber came; nothing sent", file=sys.stderr)
+                return stop.status()
             # CURVE refusals are silent on both sides: say it, for they look like no server at all.
             keys = ("with --curve-keys the server must run with --curve-keys too and list this client's key"
                     if args.curve_keys else "a server with --curve-keys ignores a source without keys")
             check = f"is `tabow serve --frames {args.to}` running (its frames endpoint, not its results)? And {keys}"
-            why = "stopped before a subscriber came" if stop.is_set() else \
-                f"no subscriber on {args.to} after {args.wait_subscribers:g} s: {no_server_hint(args.to, check)}"
-            print(f"tabow replay: {why}", file=sys.stderr)
+            print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers:g} s: "
+                  f"{no_server_hint(args.to, check)}", file=sys.stderr)
             return 1
         start = time.perf_counter()
         sent = publisher.replay(source, stop=stop)
         elapsed = time.perf_counter() - start
     stopped = " (stopped; its streams ended)" if stop.is_set() else ""
     print(f"sent {sent} messages in {elapsed:.2f} s ({sent / max(elapsed, 1e-9):,.0f}/s){stopped}", file=sys.stderr)
-    return 0
+    return stop.status()
 
 
 def json_line(topic: str, msg: dict) -> str:
@@ -403,7 +429,8 @@ def cmd_listen(args: argparse.Namespace) -> int:
     stop = threading.Event()
     with ResultSubscriber(args.endpoint, args.topics, secure=secure, on_skip=skipped) as results, \
             ExitStack() as stack:
-        stack.callback(on_stop_signals(stop.set))  # SIGTERM stops it as Ctrl-C does
+        # SIGTERM and a hangup stop it as Ctrl-C does, each a listener's normal end (exit status 0).
+        stack.callback(on_stop_signals(lambda _: stop.set(), hangup=True))
         print(f"listening to {args.endpoint} for {', '.join(args.topics)} (Ctrl-C stops)", file=sys.stderr)
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
@@ -473,25 +500,35 @@ def cmd_record(args: argparse.Namespace) -> int:
     from tabow.engine.server import on_stop_signals
     from tabow.streamer.recording import record
 
-    stop = threading.Event()
+    stop = StopRequest()
     with zmq.Context() as context, ExitStack() as stack:
-        stack.callback(on_stop_signals(stop.set))
+        # Each stop signal, a hangup too, stops and writes; their handlers stay while the file is written, so a
+        # second signal, or the hangup of the terminal closing, loses nothing.
+        stack.callback(on_stop_signals(stop.by_signal, hangup=True))
         recording = record(args.endpoint, args.out, duration_s=args.duration, max_frames=args.max_frames,
                            bind=not args.connect, stop_on_eos=not args.until_stopped,
                            idle_timeout_s=float("inf") if args.until_stopped else args.idle_timeout,
                            ready=lambda e: print(f"recording frames on {e} (Ctrl-C stops and writes)",
                                                  file=sys.stderr),
-                           context=context, secure=recorder_keys(args, context, stack), stop=stop)
+                           context=context, secure=recorder_keys(args, context, stack), stop=stop,
+                           before_write=lambda r: print(f"writing {_frames(r)} to {args.out}...", file=sys.stderr))
     if not recording.streams:
-        print(f"tabow record: no frame came on {args.endpoint}; nothing written", file=sys.stderr)
-        return 1
-    frames, streams = sum(s.n_frames for s in recording.streams), len(recording.streams)
-    print(f"wrote {args.out}: {streams} stream{'s' * (streams != 1)}, {frames} frame{'s' * (frames != 1)} "
+        why = "stopped before any frame came" if stop.is_set() else "no frame came"
+        print(f"tabow record: {why} on {args.endpoint}; nothing written", file=sys.stderr)
+        return stop.status(1)
+    streams = len(recording.streams)
+    print(f"wrote {args.out}: {streams} stream{'s' * (streams != 1)}, {_frames(recording)} "
           f"(stopped: {recording.stopped_by})", file=sys.stderr)
-    return 0
+    return stop.status()
+
+
+def _frames(recording: Any) -> str:
+    frames = sum(s.n_frames for s in recording.streams)
+    return f"{frames} frame{'s' * (frames != 1)}"
 
 
 def cmd_camera(args: argparse.Namespace) -> int:
+    from tabow.engine.server import on_stop_signals
     from tabow.streamer.depthai_source import DEFAULT_MODEL_IDS, DepthAISource, LayoutMismatch, NoDeviceError
     from tabow.streamer.protocol import MAX_FPS
     from tabow.streamer.publishers import FramePublisher
@@ -516,9 +553,15 @@ def cmd_camera(args: argparse.Namespace) -> int:
         print(f"tabow camera: the camera's pose pipeline did not start (model {args.model_id or 'default'}): "
               f"{exc}", file=sys.stderr)
         return 2
-    # The source waits inside depthai for detections, so a stop is an exception here, not a flag: SIGTERM
-    # raises what Ctrl-C raises.
-    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # The source waits inside depthai for detections, so a stop is an exception here, not a flag: SIGTERM and a
+    # hangup raise what Ctrl-C raises.
+    stop = StopRequest()
+
+    def interrupt(signum: int) -> None:
+        stop.by_signal(signum)
+        raise KeyboardInterrupt
+
+    restore = on_stop_signals(interrupt, hangup=True)
     try:
         # Live frames: none waits for a server that is not taking them, and none is kept for a later one.
         with source, FramePublisher(args.to, secure=secure, immediate=True) as publisher:
@@ -531,13 +574,13 @@ def cmd_camera(args: argparse.Namespace) -> int:
         print(f"tabow camera: the pose network's keypoints are not {args.layout}'s: {exc}", file=sys.stderr)
         return 2
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        restore()
     if source.counters["timeouts"] or source.counters["lost"]:
         why = (f"no detections came from the camera for {source.timeout_s:g} s (stalled or unplugged?)"
                if source.counters["timeouts"] else "the camera was lost (unplugged?)")
         print(f"tabow camera: {why}; stopped after {source.counters['frames']} frames", file=sys.stderr)
         return 1
-    return 0
+    return stop.status()
 
 
 UNHEARD_S = 5.0
