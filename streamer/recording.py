@@ -341,6 +341,9 @@ STOP_POLL_MS = 200
 # Once every stream seen has ended, how long the recorder waits for another to start before it stops:
 # sources launched together start a moment apart, and the first one's end had stopped it before the next.
 EOS_GRACE_S = 1.0
+# How long a stop (or the end of --duration) may spend reading the frames already queued on the socket: an
+# unpaced replay queues tens of thousands (about 17,000 are read a second on a loaded 2-core machine).
+DRAIN_S = 5.0
 
 
 def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float | None, max_frames: int | None,
@@ -354,9 +357,11 @@ def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float |
     while not (stop is not None and stop.is_set()):
         now = time.monotonic()
         if now >= min(deadline, idle_deadline, ended_deadline):
-            return ("every stream ended" if now >= ended_deadline else
-                    f"the {duration_s:g} s duration passed" if now >= deadline else
-                    f"nothing came for {idle_timeout_s:g} s")
+            if now >= ended_deadline:
+                return "every stream ended"
+            if now >= deadline:
+                return f"the {duration_s:g} s duration passed" + _drain(builder, source, max_frames)
+            return f"nothing came for {idle_timeout_s:g} s"
         wait_ms = min(STOP_POLL_MS, (min(deadline, idle_deadline, ended_deadline) - now) * 1000)
         msg = source.receive(max(0, int(wait_ms)))
         if msg is None:
@@ -367,7 +372,23 @@ def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float |
         if max_frames is not None and builder.n_frames >= max_frames:
             return f"{max_frames} frames came"
         ended_deadline = time.monotonic() + EOS_GRACE_S if stop_on_eos and builder.done() else np.inf
-    return "asked to stop"
+    return "asked to stop" + _drain(builder, source, max_frames)
+
+
+def _drain(builder: _Builder, source: ZmqFrameSource, max_frames: int | None) -> str:
+    """Take the messages already queued on the socket, for up to :data:`DRAIN_S`: they came before the stop,
+    and a Ctrl-C had left them out (50,000 of an unpaced replay's).  Returns what to add to why the recorder
+    stopped: that some were left, when reading had not emptied the socket by then."""
+    deadline = time.monotonic() + DRAIN_S
+    while max_frames is None or builder.n_frames < max_frames:
+        msg = source.receive(0)
+        if msg is None:
+            break
+        if isinstance(msg, (FrameMessage, EndOfStream)):
+            builder.add(msg)
+        if time.monotonic() >= deadline:
+            return f"; after {DRAIN_S:g} s of reading the frames that had come, those still queued were left"
+    return ""
 
 
 def save_recording(path: str | Path, recording: Recording) -> None:

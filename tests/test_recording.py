@@ -247,6 +247,28 @@ def test_a_stream_that_starts_a_moment_after_the_others_ended_is_recorded_too(tm
     assert recording.stopped_by == "every stream ended"
 
 
+def test_a_stop_writes_the_frames_already_queued_and_says_when_some_were_left(tmp_path: Path, monkeypatch) -> None:
+    from tabow.streamer import recording
+
+    frames = _coco_with_conf(20_000)
+    for name, drain_s in (("all.npz", recording.DRAIN_S), ("cut.npz", 0.0)):
+        monkeypatch.setattr(recording, "DRAIN_S", drain_s)
+        stop, made = threading.Event(), queue.Queue()
+        thread, endpoint = _start_recorder(tmp_path / name, stop=stop, stop_on_eos=False, before_write=made.put)
+        with FramePublisher(endpoint, linger_ms=2000) as pub:
+            assert pub.wait_for_subscribers(1, 10.0)
+            pub.replay(frames, speed=0)  # faster than a recorder reads: most are queued on its socket
+        time.sleep(0.2)  # the last frames reach the socket
+        stop.set()  # a Ctrl-C as the last frames arrive
+        thread.join(30.0)
+        stopped_by, kept = made.get(timeout=1).stopped_by, load_recording(tmp_path / name)[0].n_frames
+        if drain_s:
+            assert (stopped_by, kept) == ("asked to stop", 20_000)
+        else:
+            assert stopped_by == "asked to stop; after 0 s of reading the frames that had come, those still queued " \
+                                 "were left" and kept < 20_000
+
+
 def test_a_recorder_that_received_nothing_writes_nothing(tmp_path: Path) -> None:
     path = tmp_path / "none.npz"
     assert record("tcp://127.0.0.1:*", path, duration_s=0.3, idle_timeout_s=0.1).streams == []
