@@ -7,7 +7,8 @@ drops messages silently once the send high-water mark is reached; receivers
 count sequence gaps.  An unpaced replay (speed 0) is the exception: "as fast
 as possible" means as fast as the subscribers' sockets take the frames, so it
 waits at the high-water mark instead of dropping, for at most ``stall_ms`` per
-message before it gives that message up (counted in ``dropped``).  A
+message before it gives that message up (counted in ``dropped``; a few in a
+row are warned of, and the recovery after them).  A
 ``tabow serve`` takes every frame off its socket into a bounded queue of its
 own, so it never holds the publisher back: what it cannot recognise in time
 it drops, oldest first (its health's ``overflow``).  Pace a replay (speed N)
@@ -28,6 +29,10 @@ from .protocol import EndOfStream, FrameMessage, Message, decode, encode
 from .sources import FrameSource
 
 log = logging.getLogger(__name__)
+
+# Messages in a row an unpaced replay gives up, each after waiting ``stall_ms``, before it says that its
+# subscriber is not taking frames: a server that died leaves its queue full, and each frame then waits 2 s.
+STALLS_SAID = 3
 
 
 class Publisher:
@@ -186,7 +191,9 @@ class FramePublisher(Publisher):
         speed = float(getattr(source, "speed", 1.0) if speed is None else speed)
         if speed < 0:
             raise ValueError(f"speed must be >= 0, got {speed}")
-        self.wait_at_high_water_mark(speed == 0 if wait_when_full is None else wait_when_full)
+        waits = speed == 0 if wait_when_full is None else wait_when_full
+        self.wait_at_high_water_mark(waits)
+        stalls = _Stalls(self) if waits else None
         start = clock()
         first_t: float | None = None
         sent_before = self.sent
@@ -207,6 +214,8 @@ class FramePublisher(Publisher):
                     topic = data[:data.find(b" ") + 1]
                 last[topic] = data
             self.send_bytes(data)
+            if stalls is not None:
+                stalls.look()
         self.wait_at_high_water_mark(False)
         if self.dropped:
             log.warning("replay to %s: %d messages dropped by subscribers that stalled", self.endpoints, self.dropped)
@@ -219,6 +228,32 @@ class FramePublisher(Publisher):
             msg = decode(data)
             if isinstance(msg, FrameMessage):
                 self.publish(EndOfStream(msg.stream, msg.seq + 1))
+
+
+class _Stalls:
+    """Says, once, when a replay waiting at its subscribers' high-water mark has given up :data:`STALLS_SAID`
+    messages in a row (the subscriber takes none: a server gone, or stuck), and again when one gets through;
+    until now a replay into a dead server went on for hours without a word, and said so only at its end."""
+
+    def __init__(self, publisher: Publisher) -> None:
+        self._publisher = publisher
+        self._dropped = publisher.dropped
+        self._in_a_row = 0
+
+    def look(self) -> None:
+        """Look at the message just sent."""
+        dropped, self._dropped = self._publisher.dropped - self._dropped, self._publisher.dropped
+        if dropped:
+            self._in_a_row += dropped
+            if self._in_a_row == STALLS_SAID:
+                log.warning("replay to %s: the subscriber is not taking frames (%d in a row waited %d ms each "
+                            "and were dropped): has the server stopped? Still trying", self._publisher.endpoints,
+                            self._in_a_row, self._publisher.stall_ms)
+            return
+        if self._in_a_row >= STALLS_SAID:
+            log.warning("replay to %s: the subscriber takes frames again, after %d dropped",
+                        self._publisher.endpoints, self._in_a_row)
+        self._in_a_row = 0
 
 
 def _wire_messages(source: Iterable[Message]) -> Iterator[tuple[float | None, bytes]]:

@@ -201,32 +201,67 @@ def _free_port() -> int:
 def test_a_live_publisher_keeps_no_frame_for_a_server_that_was_away(immediate: bool) -> None:
     # A camera sends while its server restarts: queued, those frames reach the next server late and at once.
     endpoint = f"tcp://127.0.0.1:{_free_port()}"
-    probe = FrameMessage("probe", 0, 0.0, "kinect-v1", np.zeros((20, 3), np.float32), 30.0)
 
     def frames(n: int, start: int):
         return [m for m in ClipSource(_clip(n), stream="cam", speed=0, start_seq=start) if isinstance(m, FrameMessage)]
 
-    def server(context: zmq.Context, pub: FramePublisher) -> tuple[zmq.Socket, list]:
-        """A bound SUB, once a probe has reached it; what came before the probe."""
-        sub = context.socket(zmq.SUB)
-        sub.setsockopt(zmq.LINGER, 0)
-        sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
-        sub.bind(endpoint)
-        came = []
-        deadline = time.monotonic() + 10.0
-        while time.monotonic() < deadline:
-            pub.publish(probe)
-            while sub.poll(20):
-                msg = decode(sub.recv())
-                if msg.stream == "probe":
-                    return sub, came
-                came.append(msg.seq)
-        raise AssertionError("the publisher never reached the server")
-
     with zmq.Context() as context, FramePublisher(endpoint, linger_ms=0, immediate=immediate) as pub:
-        server(context, pub)[0].close()
+        _server(context, pub, endpoint)[0].close()
         time.sleep(0.3)  # the server is gone; the camera goes on
         pub.replay(frames(50, 0), speed=0, wait_when_full=False)
-        sub, stale = server(context, pub)
+        sub, stale = _server(context, pub, endpoint)
         sub.close()
     assert stale == ([] if immediate else list(range(50)))
+
+
+def _server(context: zmq.Context, pub: FramePublisher, endpoint: str) -> tuple[zmq.Socket, list]:
+    """A SUB bound to ``endpoint``, once a probe ``pub`` sends has reached it; the seqs that came before it."""
+    probe = FrameMessage("probe", 0, 0.0, "kinect-v1", np.zeros((20, 3), np.float32), 30.0)
+    sub = context.socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.SUBSCRIBE, b"frame.")
+    sub.bind(endpoint)
+    came = []
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        pub.publish(probe)
+        while sub.poll(20):
+            msg = decode(sub.recv())
+            if msg.stream == "probe":
+                return sub, came
+            came.append(msg.seq)
+    raise AssertionError("the publisher never reached the server")
+
+
+def test_an_unpaced_replay_says_when_its_server_stops_taking_frames_and_when_one_takes_them_again(caplog) -> None:
+    endpoint = f"tcp://127.0.0.1:{_free_port()}"
+    done = threading.Event()
+    with zmq.Context() as context, FramePublisher(endpoint, sndhwm=10, linger_ms=0, stall_ms=20) as pub:
+        _server(context, pub, endpoint)[0].close()  # the server dies: the queue kept for its return fills
+
+        def restarted_server() -> None:  # takes every frame
+            with context.socket(zmq.SUB) as sub:
+                sub.setsockopt(zmq.LINGER, 0)
+                sub.setsockopt(zmq.SUBSCRIBE, b"")
+                sub.bind(endpoint)
+                while not done.is_set():
+                    if sub.poll(20):
+                        sub.recv()
+
+        server = threading.Thread(target=restarted_server)
+
+        def frames():
+            for k, msg in enumerate(ClipSource(_clip(400), stream="cam", speed=0)):
+                if k == 60:  # a new server starts
+                    server.start()
+                yield msg
+
+        with caplog.at_level("WARNING", logger="tabow.streamer.publishers"):
+            pub.replay(frames(), speed=0)
+        done.set()
+        server.join(10)
+    said = [r.getMessage() for r in caplog.records]
+    assert 0 < pub.dropped < 60 and pub.sent > 300
+    assert len(said) == 3 and "the subscriber is not taking frames (3 in a row waited 20 ms each" in said[0]
+    assert f"the subscriber takes frames again, after {pub.dropped} dropped" in said[1]
+    assert f"{pub.dropped} messages dropped by subscribers that stalled" in said[2]
