@@ -2,9 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
+import signal
+import subprocess
+import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,10 +90,13 @@ def job(*args):
         pass
     time.sleep(120)
 
-if sys.argv[2] == "map_jobs":
-    list(map_jobs(job, [(), ()], 2))
-else:
-    shared_map(job, None, [(), ()], 2)
+try:
+    if sys.argv[2] == "map_jobs":
+        list(map_jobs(job, [(), (), ()], 2))
+    else:
+        shared_map(job, None, [(), (), ()], 2)
+except KeyboardInterrupt:
+    sys.exit(130)
 """
 
 
@@ -99,29 +108,43 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@contextlib.contextmanager
+def _forked_workers(folder: Path, pool: str):
+    """A process running :data:`_ORPHANS` with ``pool``, once its two workers have started; yields it and their
+    pids, and kills whatever of them is left."""
+    parent = subprocess.Popen([sys.executable, "-c", _ORPHANS, str(folder), pool])
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(folder.iterdir())) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        workers = [int(p.name) for p in folder.iterdir()]
+        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+        yield parent, workers
+    finally:
+        parent.kill()
+        for pid in [int(p.name) for p in folder.iterdir()]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.skipif(not TWO_CORES, reason="workers fork only with two cores")
 @pytest.mark.parametrize("pool", ["map_jobs", "shared_map"])
 def test_workers_die_with_the_process_that_forked_them(pool, tmp_path):
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    parent = subprocess.Popen([sys.executable, "-c", _ORPHANS, str(tmp_path), pool])
-    try:
-        deadline = time.monotonic() + 60
-        while len(list(tmp_path.iterdir())) < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        workers = [int(p.name) for p in tmp_path.iterdir()]
-        assert len(workers) == 2 and all(_alive(pid) for pid in workers)
+    with _forked_workers(tmp_path, pool) as (parent, workers):
         parent.send_signal(signal.SIGKILL)  # no chance to shut its pool down
         parent.wait(10)
         deadline = time.monotonic() + 10
         while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
             time.sleep(0.05)
         assert not any(_alive(pid) for pid in workers)
-    finally:
-        parent.kill()
-        for pid in [int(p.name) for p in tmp_path.iterdir()]:
-            if _alive(pid):
-                os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.skipif(not TWO_CORES, reason="workers fork only with two cores")
+@pytest.mark.parametrize("pool", ["map_jobs", "shared_map"])
+def test_an_interrupt_of_the_process_that_forked_workers_ends_them_and_their_jobs_at_once(pool, tmp_path):
+    with _forked_workers(tmp_path, pool) as (parent, workers):
+        # `kill -INT` of the parent alone, as a script or supervisor sends it: the workers never get it, and
+        # leaving the pool waited for their two-minute jobs, then ran the third.
+        parent.send_signal(signal.SIGINT)
+        assert parent.wait(60) == 130
+        assert not any(_alive(pid) for pid in workers) and len(list(tmp_path.iterdir())) == 2

@@ -22,7 +22,6 @@ import logging
 import math
 import time
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -40,7 +39,7 @@ from tabow.models.retrieval import Library
 from tabow.models.serving import ServingSettings
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import MAX_FPS
-from tabow.tools.workers import die_with_parent, fork_context, one_thread
+from tabow.tools.workers import die_with_parent, fork_context, one_thread, process_pool
 
 log = logging.getLogger(__name__)
 # Beyond this a clip's body is not in metres: arms spread and a tall actor's height are about 2 m.
@@ -558,7 +557,7 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
     else:
         say(f"null threshold ({config.calibration_folds} held-out folds, second process) and DNP-DL: "
             f"{len(fit_vectors)} windows")
-        with ProcessPoolExecutor(max_workers=1, mp_context=context, initializer=die_with_parent) as pool:
+        with process_pool(1, context, die_with_parent) as pool:
             probe = pool.submit(_probe_scores_in_worker, *probe_args)
             t0 = time.perf_counter()
             # The caller's BLAS threads, not the worker's one: a reload of the bundle in this process

@@ -63,6 +63,37 @@ def die_with_parent() -> None:
         os._exit(1)
 
 
+@contextlib.contextmanager
+def process_pool(workers: int, context: multiprocessing.context.BaseContext,
+                 initializer: Callable[..., None] | None = None, initargs: tuple = ()) -> Iterator[ProcessPoolExecutor]:
+    """A :class:`ProcessPoolExecutor` of ``workers`` processes that ends them at once when the block is left by
+    an exception (a KeyboardInterrupt above all), cancelling the jobs not yet started.
+
+    Leaving ``with ProcessPoolExecutor(...)`` waits for the running jobs (and starts the queued ones): a
+    ``kill -INT`` of `tabow train`, which its calibration worker never gets, took about 95 s to act on; a
+    Ctrl-C reaches a terminal's whole process group, but each worker then carried on with the next job.
+    """
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=initializer, initargs=initargs)
+    try:
+        yield pool
+    except BaseException:
+        _end_now(pool)
+        raise
+    pool.shutdown(wait=True)
+
+
+def _end_now(pool: ProcessPoolExecutor) -> None:
+    if hasattr(pool, "terminate_workers"):  # Python 3.14 on
+        pool.terminate_workers()
+        return
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # the pool's own record of them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(5.0)
+
+
 def _one_thread() -> None:
     die_with_parent()
     threadpoolctl.threadpool_limits(limits=1)
@@ -88,8 +119,7 @@ def shared_map(fn: Callable[..., Any], shared: Any, jobs: Sequence[tuple], worke
     context = fork_context(workers)
     if context is None or len(jobs) < 2:
         return [fn(shared, *job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_install,
-                             initargs=(shared,)) as pool:
+    with process_pool(min(workers, len(jobs)), context, _install, (shared,)) as pool:
         return list(pool.map(_call, [fn] * len(jobs), jobs))
 
 
@@ -105,7 +135,7 @@ def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int) -> Ite
         for k, job in enumerate(jobs):
             yield k, fn(*job)
         return
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context, initializer=_one_thread) as pool:
+    with process_pool(min(workers, len(jobs)), context, _one_thread) as pool:
         futures = [pool.submit(fn, *job) for job in jobs]
         for k, future in enumerate(futures):
             yield k, future.result()
