@@ -468,6 +468,21 @@ def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it()
     assert scored and f"decisions {scored.group(1)}" in re.search(r"health: .*", out).group(0)
 
 
+def test_the_demo_stops_quietly_when_the_reader_of_its_output_goes_away():
+    demo = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "demo", "--speed", "1"], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        for line in demo.stdout:
+            if "t=" in line:  # a result printed by the listener thread: `tabow demo | head` stops here
+                break
+        demo.stdout.close()
+        err = demo.stderr.read()
+        assert demo.wait(60) == 141  # as `tabow listen | head`: it stopped, and said nothing
+    finally:
+        demo.kill()
+    assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
 def test_a_stop_says_in_the_exit_status_whether_a_person_or_a_supervisor_stopped_the_command():
     from tabow.tools.live import StopRequest
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import threading
 import time
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -111,9 +112,10 @@ def demo_train_config(words: int) -> TrainConfig:
     return TrainConfig(n_words=words, window_lengths_s=(1.0, 2.0), window_hop_s=0.5, dnpdl={"max_iter": 8})
 
 
-def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, every: int) -> None:
+def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.ndarray | None, every: int,
+            closed: Callable[[], None]) -> None:
     """Print results as they arrive (validated as any subscriber's): every event, and one decision in
-    ``every`` between them."""
+    ``every`` between them; call ``closed`` and stop when the reader of the output has gone away."""
     from tabow.streamer.protocol import RESULT_PREFIX
     from tabow.streamer.subscriber import ResultSubscriber
 
@@ -130,8 +132,12 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
             near = ", ".join(f"{n['clip']}" for n in msg["neighbors"][:3])
             label = msg["label"] or f"(no action: {msg['why']})"
             event = f" [{msg['event']}]" if msg.get("event") else ""
-            print(f"  t={msg['t']:6.2f}s  truth {true or '(idle)':>14}  ->  {label:<14} conf {msg['confidence']:.2f}"
-                  f"{event}  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
+            try:
+                print(f"  t={msg['t']:6.2f}s  truth {true or '(idle)':>14}  ->  {label:<14} conf "
+                      f"{msg['confidence']:.2f}{event}  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
+            except BrokenPipeError:  # `tabow demo | head`: this thread's traceback, and 20 s more of streaming
+                closed()
+                return
 
 
 def run(args: argparse.Namespace) -> int:
@@ -166,19 +172,26 @@ def run(args: argparse.Namespace) -> int:
                                **settings.engine_options())
     # About two printed decisions a second at any decision rate.
     every = max(1, round((settings.decision_rate_hz or DECISION_RATE_HZ) / 2))
+    interrupted, output_closed = StopRequest(), threading.Event()
+
+    def close_output() -> None:
+        output_closed.set()
+        interrupted.set()  # the stream ends at once
+
     with server.serve_in_thread():
         listener = threading.Thread(target=_listen, args=(server.results_address, stop, results,
-                                                          plan.stream.frame_labels, every), daemon=True)
+                                                          plan.stream.frame_labels, every, close_output), daemon=True)
         listener.start()
         time.sleep(0.3)  # let the result subscription reach the server's PUB (slow joiner)
         print(f"  server: frames {server.frames_address}, results {server.results_address}; "
               f"replaying {plan.stream.duration:.1f} s at {args.speed}x")
-        interrupted = StopRequest()
         with FramePublisher(server.frames_address) as publisher, ExitStack() as signals:
             # Ctrl-C (SIGTERM, a hangup) while streaming ends the stream and still prints what the server said of it.
             signals.callback(on_stop_signals(interrupted.by_signal, hangup=True))
             publisher.wait_for_subscribers(1, 5.0)
             publisher.replay(ClipSource(plan.stream, "demo", speed=args.speed), stop=interrupted)
+        if output_closed.is_set():
+            raise BrokenPipeError  # what `tabow` says of a reader gone: nothing, exit status 141, as listen's
         if interrupted.is_set():
             print("  stopped: the stream ends here")
         time.sleep(0.5)
