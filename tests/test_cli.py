@@ -483,6 +483,41 @@ def test_the_demo_stops_quietly_when_the_reader_of_its_output_goes_away():
     assert "Traceback" not in err and "BrokenPipeError" not in err
 
 
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the server child by /proc")
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)])
+def test_bench_stopped_by_sigterm_or_killed_leaves_no_server_running(tmp_path, sig, status):
+    import time
+
+    from engine_support import small_bundle
+    from test_workers import _alive as _running
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    bench = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "bench", "soak", "--minutes", "5", "--streams",
+                              "1", "--hz", "30", "--model", str(model)], stderr=subprocess.PIPE, text=True)
+    server = None
+    try:
+        children = Path(f"/proc/{bench.pid}/task/{bench.pid}/children")
+        deadline = time.monotonic() + 60
+        while server is None or not _catches_sighup(Path(f"/proc/{server}/status").read_text()):  # serving
+            assert time.monotonic() < deadline and bench.poll() is None, bench.stderr.read()
+            server = next(iter(children.read_text().split()), None)
+            time.sleep(0.05)
+        # SIGTERM, as timeout, CI and docker stop send it, runs Ctrl-C's clean-up; SIGKILL leaves Linux's
+        # death signal, the child's backstop.
+        bench.send_signal(sig)
+        assert bench.wait(60) == status
+        deadline = time.monotonic() + 30
+        while _running(int(server)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(int(server))
+    finally:
+        bench.kill()
+        if server is not None and _running(int(server)):
+            os.kill(int(server), signal.SIGKILL)
+    if sig == signal.SIGTERM:
+        assert bench.stderr.read().endswith("tabow bench: terminated\n")
+
+
 def test_a_stop_says_in_the_exit_status_whether_a_person_or_a_supervisor_stopped_the_command():
     from tabow.tools.live import StopRequest
 

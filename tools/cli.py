@@ -7,7 +7,9 @@ import errno
 import logging
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -62,6 +64,19 @@ ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
                   errno.ENODEV: f" (its host is no interface here and resolves to no address of this machine, "
                                 f"if at all: {LOCAL_ADDRESS})",
                   zmq.EADDRNOTAVAIL: f" (not an address of this machine: {LOCAL_ADDRESS})"}
+
+
+# Commands whose clean-up must run on SIGTERM (timeout, CI, docker stop) as on Ctrl-C: bench's modes start
+# `tabow serve` processes, which a SIGTERM's default action left running with no parent.
+CLEAN_UP_ON_TERM = {"bench"}
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM raised where Ctrl-C raises KeyboardInterrupt, so that the same clean-up runs."""
+
+
+def _raise_terminated(*_: object) -> None:
+    raise Terminated
 
 
 def progress_printer(start: float) -> Callable[[str], None]:
@@ -847,6 +862,8 @@ def main(argv: list[str] | None = None) -> int:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    terms = args.command in CLEAN_UP_ON_TERM and threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if terms else None
     try:
         return args.func(args) or 0
     except FormatError as exc:
@@ -871,10 +888,15 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(__name__).debug("file error", exc_info=True)
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        # Ctrl-C in a command that does not stop on it by itself (serve, replay and record do, and say so).
-        print(f"tabow {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C in a command that does not stop on it by itself (serve, replay and record do, and say so), or
+        # the SIGTERM of a command that cleans up on it: 128 + the signal's number, as a shell says it.
+        terminated = isinstance(exc, Terminated)
+        print(f"tabow {args.command}: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return 143 if terminated else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def entry() -> int:

@@ -47,6 +47,7 @@ from tabow.streamer.subscriber import ResultSubscriber
 
 from . import arguments
 from .stress import QUEUE, quick_bundle, reference_results, result_key, servable_bundle, start_server
+from .workers import dying_with_this_process
 
 logger = logging.getLogger(__name__)
 
@@ -447,7 +448,8 @@ def server_restart(setup: FaultSetup, context: zmq.Context) -> Recovery:
         process.send_signal(signal.SIGTERM)
         process.wait(10)
         cleared = time.monotonic()
-        process = subprocess.Popen(process.args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        process = subprocess.Popen(process.args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                   preexec_fn=dying_with_this_process())
         record.startup_s = wait_listening(process, (frames, results)) - cleared
         _observe(consumer, cleared, record.window_fill_s + record.startup_s, setup)
         source.stop()

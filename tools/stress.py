@@ -337,12 +337,16 @@ def _free_endpoint() -> str:
 
 
 def start_server(model: Path, idle_s: float = 10.0, max_streams: int | None = None) -> tuple[subprocess.Popen, str, str]:
-    """``tabow serve`` as a child process on two free loopback ports (its default stream limit unless given)."""
+    """``tabow serve`` as a child process on two free loopback ports (its default stream limit unless given),
+    stopped by Linux if this process dies first."""
+    from .workers import dying_with_this_process
+
     frames, results = _free_endpoint(), _free_endpoint()
     limit = [] if max_streams is None else ["--max-streams", str(max_streams)]
     process = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "serve", "--model", str(model),
                                 "--frames", frames, "--results", results, "--idle", str(idle_s), *limit],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                               preexec_fn=dying_with_this_process())
     return process, frames, results
 
 

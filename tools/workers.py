@@ -94,6 +94,27 @@ def _end_now(pool: ProcessPoolExecutor) -> None:
         process.join(5.0)
 
 
+def dying_with_this_process() -> Callable[[], None] | None:
+    """A ``preexec_fn`` for :class:`subprocess.Popen` that has Linux send the child SIGTERM when this process
+    dies, as :func:`die_with_parent` does for a forked worker (None elsewhere): a `tabow bench` killed left its
+    `tabow serve` running with no parent.  The child is forked by the thread that starts it, and Linux signals
+    when that thread ends: start it from a thread that outlives it (the main one)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up here: the child only calls it
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def set_death_signal() -> None:
+        prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != parent:  # it died before the request was made
+            os._exit(1)
+
+    return set_death_signal
+
+
 def _one_thread() -> None:
     die_with_parent()
     threadpoolctl.threadpool_limits(limits=1)
