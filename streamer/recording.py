@@ -342,8 +342,9 @@ STOP_POLL_MS = 200
 # sources launched together start a moment apart, and the first one's end had stopped it before the next.
 EOS_GRACE_S = 1.0
 # How long a stop (or the end of --duration) may spend reading the frames already queued on the socket: an
-# unpaced replay queues tens of thousands (about 17,000 are read a second on a loaded 2-core machine).
-DRAIN_S = 5.0
+# unpaced replay fills the queue (rcvhwm, 100,000 frames), which takes about 6 s to read at the 17,000 a
+# second of a loaded 2-core machine.
+DRAIN_S = 10.0
 
 
 def _receive_into(builder: _Builder, source: ZmqFrameSource, duration_s: float | None, max_frames: int | None,
