@@ -247,19 +247,32 @@ def test_a_stream_that_starts_a_moment_after_the_others_ended_is_recorded_too(tm
     assert recording.stopped_by == "every stream ended"
 
 
+class _StopOnceSent(threading.Event):
+    """A stop that comes once every frame is sent, the recorder's loop held until then (once it is subscribed),
+    so that all are queued on its socket: a Ctrl-C as an unpaced replay, faster than any recorder, ends."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.subscribed, self.sent = threading.Event(), threading.Event()
+
+    def is_set(self) -> bool:
+        return self.subscribed.is_set() and self.sent.wait(30.0)
+
+
 def test_a_stop_writes_the_frames_already_queued_and_says_when_some_were_left(tmp_path: Path, monkeypatch) -> None:
     from tabow.streamer import recording
 
     frames = _coco_with_conf(20_000)
     for name, drain_s in (("all.npz", recording.DRAIN_S), ("cut.npz", 0.0)):
         monkeypatch.setattr(recording, "DRAIN_S", drain_s)
-        stop, made = threading.Event(), queue.Queue()
+        stop, made = _StopOnceSent(), queue.Queue()
         thread, endpoint = _start_recorder(tmp_path / name, stop=stop, stop_on_eos=False, before_write=made.put)
-        with FramePublisher(endpoint, linger_ms=2000) as pub:
+        with FramePublisher(endpoint, linger_ms=5000) as pub:
             assert pub.wait_for_subscribers(1, 10.0)
-            pub.replay(frames, speed=0)  # faster than a recorder reads: most are queued on its socket
-        time.sleep(0.2)  # the last frames reach the socket
-        stop.set()  # a Ctrl-C as the last frames arrive
+            stop.subscribed.set()
+            pub.replay(frames, speed=0)
+        time.sleep(0.1)  # the last frames reach the socket
+        stop.sent.set()
         thread.join(30.0)
         stopped_by, kept = made.get(timeout=1).stopped_by, load_recording(tmp_path / name)[0].n_frames
         if drain_s:
