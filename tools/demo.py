@@ -135,7 +135,7 @@ def _listen(endpoint: str, stop: threading.Event, out: list[dict], truth: np.nda
             try:
                 print(f"  t={msg['t']:6.2f}s  truth {true or '(idle)':>14}  ->  {label:<14} conf "
                       f"{msg['confidence']:.2f}{event}  {msg['latency_ms']:5.1f} ms  neighbours: {near}", flush=True)
-            except BrokenPipeError:  # `tabow demo | head`: this thread's traceback, and 20 s more of streaming
+            except BrokenPipeError:  # `tabow demo | head`: it was this thread's traceback, and the stream went on
                 closed()
                 return
 
