@@ -471,6 +471,150 @@ def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it()
     assert scored and f"decisions {scored.group(1)}" in re.search(r"health: .*", out).group(0)
 
 
+def test_the_demo_stops_quietly_when_the_reader_of_its_output_goes_away():
+    demo = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "demo", "--speed", "1"], text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        for line in demo.stdout:
+            if "t=" in line:  # a result printed by the listener thread: `tabow demo | head` stops here
+                break
+        demo.stdout.close()
+        err = demo.stderr.read()
+        assert demo.wait(60) == 141  # as `tabow listen | head`: it stopped, and said nothing
+    finally:
+        demo.kill()
+    assert "Traceback" not in err and "BrokenPipeError" not in err
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="finds the server child by /proc")
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 143), (signal.SIGKILL, -signal.SIGKILL)])
+def test_bench_stopped_by_sigterm_or_killed_leaves_no_server_running(tmp_path, sig, status):
+    import time
+
+    from engine_support import small_bundle
+    from test_workers import _alive as _running
+
+    model = small_bundle().save(tmp_path / "model.npz")
+    bench = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "bench", "soak", "--minutes", "5", "--streams",
+                              "1", "--hz", "30", "--model", str(model)], stderr=subprocess.PIPE, text=True)
+    server = None
+    try:
+        children = Path(f"/proc/{bench.pid}/task/{bench.pid}/children")
+        deadline = time.monotonic() + 60
+        while server is None or not _catches_sighup(Path(f"/proc/{server}/status").read_text()):  # serving
+            assert time.monotonic() < deadline and bench.poll() is None, bench.stderr.read()
+            server = next(iter(children.read_text().split()), None)
+            time.sleep(0.05)
+        # SIGTERM, as timeout, CI and docker stop send it, runs Ctrl-C's clean-up; SIGKILL leaves Linux's
+        # death signal, the child's backstop.
+        bench.send_signal(sig)
+        assert bench.wait(60) == status
+        deadline = time.monotonic() + 30
+        while _running(int(server)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not _running(int(server))
+    finally:
+        bench.kill()
+        if server is not None and _running(int(server)):
+            os.kill(int(server), signal.SIGKILL)
+    if sig == signal.SIGTERM:
+        assert bench.stderr.read().endswith("tabow bench: terminated\n")
+
+
+def test_a_stop_says_in_the_exit_status_whether_a_person_or_a_supervisor_stopped_the_command():
+    from tabow.tools.live import StopRequest
+
+    statuses = {}
+    for signals in ([], [signal.SIGINT], [signal.SIGHUP], [signal.SIGTERM], [signal.SIGTERM, signal.SIGINT]):
+        stop = StopRequest()
+        for signum in signals:
+            stop.by_signal(signum)
+        statuses[tuple(s.name for s in signals)] = (stop.is_set(), stop.status(), stop.status(1))
+    # Ctrl-C and a hangup exit as a shell reports a command they ended; SIGTERM, the first signal here, with
+    # the status of the command's own end (0 done, 1 when record had nothing to write).
+    assert statuses == {(): (False, 0, 1), ("SIGINT",): (True, 130, 130), ("SIGHUP",): (True, 129, 129),
+                        ("SIGTERM",): (True, 0, 1), ("SIGTERM", "SIGINT"): (True, 0, 1)}
+
+
+def _started(process: subprocess.Popen, timeout_s: float = 60.0) -> None:
+    """Wait until ``process`` catches SIGHUP: a live command's stop signals are handled from then on."""
+    import time
+
+    status, deadline = Path(f"/proc/{process.pid}/status"), time.monotonic() + timeout_s
+    while not _catches_sighup(status.read_text()):
+        assert time.monotonic() < deadline and process.poll() is None, process.stderr.read()
+        time.sleep(0.02)
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="tells a caught signal by /proc")
+def test_ctrl_c_while_replay_waits_for_a_subscriber_is_an_interrupt_and_a_hangup_stops_listen():
+    import zmq
+
+    with zmq.Context() as context, context.socket(zmq.PUB) as probe:  # a port nothing listens on
+        address = f"tcp://127.0.0.1:{probe.bind_to_random_port('tcp://127.0.0.1')}"
+    replay = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "replay", "generated", "--to", address,
+                               "--wait-subscribers", "60"], stderr=subprocess.PIPE, text=True)
+    listen = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "listen", address], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True)
+    try:
+        for process, sig in ((replay, signal.SIGINT), (listen, signal.SIGHUP)):
+            _started(process)
+            process.send_signal(sig)
+        assert replay.wait(30) == 130 and listen.wait(30) == 0  # a listener's every stop is its normal end
+    finally:
+        replay.kill()
+        listen.kill()
+    assert replay.stderr.read() == "tabow replay: stopped before a subscriber came; nothing sent\n"
+    assert "Traceback" not in listen.stderr.read()
+
+
+def test_a_camera_session_stopped_by_a_hangup_ends_its_streams(monkeypatch):
+    import itertools
+    import time
+
+    from tabow.streamer import depthai_source
+    from tabow.streamer.protocol import EndOfStream, FrameMessage, decode
+    from zmq_capture import Capture
+
+    class Camera:
+        """Stands in for a DepthAI device (none here): one person's frames, until the terminal closes."""
+
+        counters = {"timeouts": 0, "lost": 0, "frames": 0}
+        timeout_s = 2.0
+
+        def __init__(self, **_):
+            self.sent = -1
+
+        def open(self):
+            return self
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return None
+
+        def __iter__(self):
+            joints = MotionGenerator(seed=0).stream(n_segments=1).positions[0]
+            for seq in itertools.count():
+                if len(capture.messages) >= 5:  # heard: the session has begun
+                    os.kill(os.getpid(), signal.SIGHUP)
+                self.sent = seq
+                yield FrameMessage("oak/0", seq, seq / 30, "kinect-v1", joints, 30.0)
+                time.sleep(0.01)
+
+        def unended(self):
+            return [EndOfStream("oak/0", self.sent + 1)]
+
+    monkeypatch.setattr(depthai_source, "DepthAISource", Camera)
+    before = signal.getsignal(signal.SIGHUP)
+    with Capture(eos_count=1) as capture:
+        assert main(["camera", "--to", capture.endpoint]) == 129
+        messages = [decode(m) for m in capture.wait()]
+    assert isinstance(messages[-1], EndOfStream) and messages[-1].seq == messages[-2].seq + 1
+    assert signal.getsignal(signal.SIGHUP) == before  # put back as it was
+
+
 @pytest.mark.skipif(not hasattr(signal, "SIGHUP"), reason="no SIGHUP on this platform")
 def test_sighup_makes_serve_read_its_model_file_again_and_a_broken_one_leaves_the_running_model(tmp_path):
     import time
@@ -586,6 +730,23 @@ def test_a_hangup_as_the_console_script_starts_a_server_is_a_reload(tmp_path):
     assert line.startswith(f"tabow serve: {model} read again and served (")
 
 
+@pytest.mark.parametrize("command", ["replay", "serve"])
+def test_ctrl_c_while_the_console_script_imports_the_command_line_is_one_line_and_status_130(command):
+    # The Ctrl-C comes inside the command line's imports (numba's, llvmlite's: a second or two at every start).
+    interrupted_import = ("import importlib.abc, os, signal, sys, time\n"
+                          "class Interrupted(importlib.abc.MetaPathFinder):\n"
+                          "    def find_spec(self, name, path, target=None):\n"
+                          "        if name == 'tabow.tools.cli':\n"
+                          "            os.kill(os.getpid(), signal.SIGINT)\n"
+                          "            time.sleep(5)\n"
+                          "sys.meta_path.insert(0, Interrupted())\n"
+                          "from tabow.tools.console import entry\n"
+                          "sys.exit(entry())\n")
+    result = subprocess.run([sys.executable, "-c", interrupted_import, command, "generated"], capture_output=True,
+                            text=True, timeout=60)
+    assert (result.returncode, result.stderr) == (130, f"tabow {command}: interrupted\n")
+
+
 def _catches_sighup(status: str) -> bool:
     """Whether a /proc/PID/status text says the process has a handler for SIGHUP (signal 1, the lowest bit)."""
     caught = next((line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:")), "0")
@@ -650,7 +811,7 @@ def test_unknown_model_file_is_a_clear_error(tmp_path):
     assert "Traceback" not in result.stderr
 
 
-def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
+def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path, capsys):
     import zmq
     from engine_support import small_bundle
 
@@ -662,11 +823,36 @@ def test_a_socket_error_is_one_line_naming_the_endpoint(tmp_path):
                     "--results", "tcp://127.0.0.1:*", timeout=60)
     assert held.returncode == 2 and "Traceback" not in held.stderr
     assert held.stderr.count(f"Address already in use (addr='tcp://127.0.0.1:{port}')") == 1
-    assert "another process holds that port" in held.stderr
+    assert "(another process holds it: stop that process, or give another endpoint)" in held.stderr
     assert "serving " not in held.stderr  # nothing is served: the line comes once both sockets are bound
+    # A bind's host that is no interface here and does not resolve, or another machine's address.
+    nowhere = _run("serve", "--model", str(model), "--frames", "tcp://nosuchhost.invalid:47555", timeout=60)
+    assert nowhere.returncode == 2 and "Traceback" not in nowhere.stderr
+    assert "No such device (addr='tcp://nosuchhost.invalid:47555') (its host is no interface here and resolves " \
+           "to no address of this machine, if at all: a bind takes 127.0.0.1, 0.0.0.0 for" in nowhere.stderr
+    assert main(["record", "tcp://192.0.2.1:47555", str(tmp_path / "r.npz")]) == 2  # TEST-NET-1: nobody's
+    assert "(addr='tcp://192.0.2.1:47555') (not an address of this machine: a bind takes 127.0.0.1" \
+           in capsys.readouterr().err
     malformed = _run("listen", "notanendpoint", timeout=60)
     assert malformed.returncode == 2 and "Traceback" not in malformed.stderr
     assert "'notanendpoint'" in malformed.stderr and "looks like tcp://127.0.0.1:5555" in malformed.stderr
+
+
+def test_an_ipc_endpoint_a_process_is_bound_to_is_refused_as_a_port_in_use_is(tmp_path, capsys):
+    import tempfile
+
+    import zmq
+
+    with tempfile.TemporaryDirectory(prefix="tabow-ipc-") as folder, zmq.Context() as context, \
+            context.socket(zmq.SUB) as held:
+        held.linger = 0
+        endpoint = f"ipc://{folder}/frames"
+        held.bind(endpoint)
+        assert main(["record", endpoint, str(tmp_path / "r.npz")]) == 2
+        assert Path(folder, "frames").exists()  # ZeroMQ had removed the first one's socket file and bound anew
+    assert capsys.readouterr().err == f"tabow record: Address already in use (addr='{endpoint}'): another process " \
+                                      f"is bound to {folder}/frames (another process holds it: stop that process, " \
+                                      "or give another endpoint)\n"
 
 
 def test_listen_skips_what_is_not_wire_protocol_v1_and_prints_the_rest():
@@ -1165,6 +1351,14 @@ def test_replay_with_no_server_says_what_to_check(capsys):
     assert f"no subscriber on {address} after 0.3 s: is `tabow serve --frames {address}` running (its frames " \
            "endpoint, not its results)? And a server with --curve-keys ignores a source without keys" \
            in capsys.readouterr().err
+    # A host that does not resolve looks like no server at all to ZeroMQ, which retries in the background.
+    nowhere = "tcp://nosuchhost.invalid:47555"
+    assert main(["replay", "generated", "--to", nowhere, "--wait-subscribers", "0.3"]) == 1
+    assert main(["listen", nowhere, "--timeout", "0.5"]) == 1
+    err = capsys.readouterr().err
+    assert f"tabow replay: no subscriber on {nowhere} after 0.3 s: its host nosuchhost.invalid does not resolve " \
+           "here (mistyped?)\n" in err
+    assert f"tabow listen: nothing from {nowhere} in 0.5 s; its host nosuchhost.invalid does not resolve here" in err
 
 
 def test_replay_names_what_it_cannot_stream(tmp_path):

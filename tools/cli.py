@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import os
 import re
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -53,8 +56,27 @@ EVAL_PROTOCOLS = {"hdm05": (*protocols.HDM05_PROTOCOLS, "replay"), "msr-action3d
                   "clips": ("cross-subject",), "c3d": ("cross-subject",)}
 # What to add to ZeroMQ's own message for the socket errors a user's endpoint causes.
 ENDPOINT_FORM = f" ({endpoints.ENDPOINT_FORM})"
+# A bind's host must be this machine's: a name that is no interface here and resolves to none of its
+# addresses is ENODEV ("No such device"), an address of another machine EADDRNOTAVAIL.
+LOCAL_ADDRESS = "a bind takes 127.0.0.1, 0.0.0.0 for every interface, or an interface's name or address"
 ENDPOINT_HINTS = {zmq.EINVAL: ENDPOINT_FORM, zmq.EPROTONOSUPPORT: ENDPOINT_FORM,
-                  zmq.EADDRINUSE: " (another process holds that port: stop it, or give another endpoint)"}
+                  zmq.EADDRINUSE: " (another process holds it: stop that process, or give another endpoint)",
+                  errno.ENODEV: f" (its host is no interface here and resolves to no address of this machine, "
+                                f"if at all: {LOCAL_ADDRESS})",
+                  zmq.EADDRNOTAVAIL: f" (not an address of this machine: {LOCAL_ADDRESS})"}
+
+
+# Commands whose clean-up must run on SIGTERM (timeout, CI, docker stop) as on Ctrl-C: bench's modes start
+# `tabow serve` processes, which a SIGTERM's default action left running with no parent.
+CLEAN_UP_ON_TERM = {"bench"}
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM raised where Ctrl-C raises KeyboardInterrupt, so that the same clean-up runs."""
+
+
+def _raise_terminated(*_: object) -> None:
+    raise Terminated
 
 
 def progress_printer(start: float) -> Callable[[str], None]:
@@ -840,6 +862,8 @@ def main(argv: list[str] | None = None) -> int:
     threadpoolctl.threadpool_limits(limits=1, user_api="blas")
     level = [logging.WARNING, logging.INFO, logging.DEBUG][min(args.verbose, 2)]
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    terms = args.command in CLEAN_UP_ON_TERM and threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _raise_terminated) if terms else None
     try:
         return args.func(args) or 0
     except FormatError as exc:
@@ -864,10 +888,15 @@ def main(argv: list[str] | None = None) -> int:
         logging.getLogger(__name__).debug("file error", exc_info=True)
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        # Ctrl-C in a command that does not stop on it by itself (serve, replay and record do, and say so).
-        print(f"tabow {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        # Ctrl-C in a command that does not stop on it by itself (serve, replay and record do, and say so), or
+        # the SIGTERM of a command that cleans up on it: 128 + the signal's number, as a shell says it.
+        terminated = isinstance(exc, Terminated)
+        print(f"tabow {args.command}: {'terminated' if terminated else 'interrupted'}", file=sys.stderr)
+        return 143 if terminated else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def entry() -> int:
