@@ -18,7 +18,7 @@ import numpy as np
 
 from tabow.streamer.npz import write_npz
 
-from .bundle_file import FORMAT, FORMAT_VERSION, BundleError, BundleParts, FrameModel, read_parts
+from .bundle_file import FORMAT, FORMAT_VERSION, BundleError, BundleParts, FrameModel, featurizer_params, read_parts
 from .classifier import SparseCodeClassifier
 from .codebook import Codebook
 from .frames import FrameFeaturizer
@@ -154,17 +154,19 @@ class ModelBundle:
 def _build(parts: BundleParts) -> ModelBundle:
     """Rebuild the fitted estimators from a bundle file's validated parts."""
     meta, frame = parts.meta, parts.frame
-    params = dict(meta["featurizer_params"])
+    # Checked by read_parts, as every consumer of the file checks them: known parameters, each as the
+    # featurizer takes it, a whole number of fitted frames, a training summary that is an object.
+    params = featurizer_params(meta)
     params.pop("layout", None)
-    normalizer = BoneLengthNormalizer.from_bone_lengths(frame.layout, frame.bone_lengths,
-                                                        int(meta.get("n_fit_frames", 0)))
+    n_fit_frames = int(meta.get("n_fit_frames", 0))
+    normalizer = BoneLengthNormalizer.from_bone_lengths(frame.layout, frame.bone_lengths, n_fit_frames)
     lpp = LocalityPreservingProjection.from_projection(
         frame.lpp_mean, frame.lpp_components, n_components=params.get("n_components"),
         n_neighbors=params.get("n_neighbors", 30), pca_energy=params.get("pca_energy", 0.99),
     )
     body = (frame.body_mean, frame.body_basis) if frame.body_components else None
     heading = (frame.heading_mean, frame.heading_basis) if frame.heading_components else None
-    featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, int(meta.get("n_fit_frames", 0)),
+    featurizer = FrameFeaturizer.from_parts(frame.input_layout, normalizer, lpp, n_fit_frames,
                                             frame.feature_mean, frame.feature_scale, body_projection=body,
                                             heading_projection=heading, **params)
     return ModelBundle(featurizer=featurizer, codebook=Codebook.from_centers(frame.centers),

@@ -16,7 +16,15 @@ import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
-__all__ = ["ServingSettings"]
+__all__ = ["MAX_CODE_ITER", "MAX_NULL_THRESHOLD", "ServingSettings"]
+
+# The most FISTA steps a decision's window may be coded with (serving's code_iter, a bundle's code_max_iter):
+# twenty times the exact solve's 500, where the protocols serve 8 to 500.  Each step is a product with the
+# dictionary, and the momentum table holds one number per step: 10^12 steps had every frame fail to allocate.
+MAX_CODE_ITER = 10_000
+# A decision's confidence is a margin in [0, 1] times a concentration index in [0, 1] to a power >= 0, in
+# [0, 1] under every option (engine.decisions): a higher null threshold would reject every decision.
+MAX_NULL_THRESHOLD = 1.0
 
 
 @dataclass(frozen=True)
@@ -30,13 +38,14 @@ class ServingSettings:
     enter, exit : int or None
         Consecutive decisions that adopt / drop a label (>= 1).
     code_iter : int or None
-        FISTA steps coding each decision's window (>= 1).
+        FISTA steps coding each decision's window (1 to :data:`MAX_CODE_ITER`).
     neighbor_veto : bool or None
         Whether a decision whose nearest library clip is of its runner-up class says no action.
     concentration_power : float or None
         Power of the code concentration in a decision's confidence (>= 0; 0: the class scores' margin alone).
     null_threshold : float or None
-        The null threshold to serve with in place of the bundle's calibrated one (>= 0; 0: never reject).
+        The null threshold to serve with in place of the bundle's calibrated one (0 to 1, the range of a
+        confidence; 0: never reject).
         The calibration scores confidences at concentration power 1, so another power needs its own.
     end_actions : tuple of str or None
         Classes whose ``action`` event comes with the end of their segment instead of at their
@@ -148,26 +157,29 @@ _SHOWN = {
 }
 
 
-def _number(low: float, strict: bool = False):
+def _number(low: float, strict: bool = False, most: float = math.inf):
     def check(value: Any) -> bool:
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             return False
-        return value > low if strict else value >= low
+        return (value > low if strict else value >= low) and value <= most
     return check
 
 
-def _whole(value: Any) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+def _whole(most: float = math.inf):
+    def check(value: Any) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= most
+    return check
 
 
 _CHECKS = {
     "decision_rate_hz": (_number(0.0, strict=True), "a finite number > 0"),
-    "enter": (_whole, "a whole number >= 1"),
-    "exit": (_whole, "a whole number >= 1"),
-    "code_iter": (_whole, "a whole number >= 1"),
+    "enter": (_whole(), "a whole number >= 1"),
+    "exit": (_whole(), "a whole number >= 1"),
+    "code_iter": (_whole(MAX_CODE_ITER), f"a whole number from 1 to {MAX_CODE_ITER:,}"),
     "neighbor_veto": (lambda value: isinstance(value, bool), "true or false"),
     "concentration_power": (_number(0.0), "a finite number >= 0"),
-    "null_threshold": (_number(0.0), "a finite number >= 0"),
+    "null_threshold": (_number(0.0, most=MAX_NULL_THRESHOLD),
+                       f"a number from 0 to {MAX_NULL_THRESHOLD:g}, the range of a decision's confidence"),
     "end_actions": (lambda value: isinstance(value, tuple) and all(isinstance(v, str) and v for v in value),
                     "a list of class names"),
     "window_length_power": (_number(0.0), "a finite number >= 0"),

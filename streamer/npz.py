@@ -4,6 +4,7 @@ known they are archives."""
 from __future__ import annotations
 
 import zipfile
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -42,9 +43,7 @@ KIND_NAMES = {"clip": "a clip file", "model": "a model bundle", "recording": "a 
 
 
 def npz_kind(path: str | Path) -> str:
-    """Which of the project's files an ``.npz`` archive is, by its entries: ``"clip"`` (``positions``),
-    ``"model"`` (``metadata``), ``"recording"`` (``format``; reading it says what else is wrong) or
-    ``"other"`` (none of these: numpy's archive of something else).
+    """Which of the project's files an ``.npz`` archive is, by its entries (:func:`kind_of_entries`).
 
     Raises
     ------
@@ -58,6 +57,14 @@ def npz_kind(path: str | Path) -> str:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
         raise FormatError(f"not a readable .npz file (truncated?): {exc}", path) from exc
+    return kind_of_entries(files)
+
+
+def kind_of_entries(files: Iterable[str]) -> str:
+    """Which of the project's files an archive of these entries is: ``"clip"`` (``positions``), ``"model"``
+    (``metadata``), ``"recording"`` (``format``; reading it says what else is wrong) or ``"other"`` (none of
+    these: numpy's archive of something else)."""
+    files = set(files)
     return next((kind for key, kind in (("positions", "clip"), ("metadata", "model"), ("format", "recording"))
                  if key in files), "other")
 

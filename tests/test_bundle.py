@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import tracemalloc
+import warnings
 import zipfile
 from dataclasses import replace
 
@@ -12,15 +16,20 @@ import pytest
 from tabow.engine.frame_path import FramePath
 from tabow.engine.live_model import LiveModel
 from tabow.models.bundle import BundleError, ModelBundle
+from tabow.models.bundle_file import FEATURIZER_PARAMS, MAX_BUNDLE_BYTES
 from tabow.models.codebook import Codebook
 from tabow.models.frames import FrameFeaturizer
 from tabow.models.serving import ServingSettings
 from tabow.streamer.generated import MotionGenerator
+from tabow.tools.model_summary import summary
 from tabow.tools.training import TrainConfig, train_bundle
 
 
 # The live engine's loader reads the same file and must refuse the same things.
 BOTH_LOADERS = pytest.mark.parametrize("load", [ModelBundle.load, LiveModel.load], ids=["bundle", "live"])
+# And so must tabow inspect (the library's loader is also tabow eval --model's; the live one, tabow serve's).
+EVERY_CONSUMER = pytest.mark.parametrize("load", [ModelBundle.load, LiveModel.load, summary],
+                                         ids=["bundle", "live", "inspect"])
 
 
 def _trained(**options) -> ModelBundle:
@@ -269,10 +278,17 @@ def test_pickled_object_array_is_refused(saved, tmp_path, load):
 
 @BOTH_LOADERS
 def test_not_a_bundle(tmp_path, load):
+    # A clip or a recording given for a model is said to be one, as tabow replay says a model given to it is.
     path = tmp_path / "clip.npz"
     np.savez(path, positions=np.zeros((2, 20, 3)))
-    with pytest.raises(BundleError, match="no metadata"):
+    with pytest.raises(BundleError, match=f"^{path}: a clip file, not a model bundle \\(tabow replay plays it; "):
         load(path)
+    np.savez(tmp_path / "session.npz", format=np.str_("tabow-recording"))
+    with pytest.raises(BundleError, match="session.npz: a recording, not a model bundle \\(tabow replay plays it; "):
+        load(tmp_path / "session.npz")
+    np.savez(tmp_path / "weights.npz", w=np.ones(3))
+    with pytest.raises(BundleError, match="weights.npz: not a tabow model bundle \\(no metadata entry\\)$"):
+        load(tmp_path / "weights.npz")
     zipped = tmp_path / "junk.npz"
     with zipfile.ZipFile(zipped, "w") as z:
         z.writestr("metadata.npy", b"not numpy")
@@ -387,3 +403,175 @@ def test_the_live_model_loads_without_scikit_learn(saved, options_saved, which):
             f"RecognitionServer; RecognitionServer(LiveModel.load({str(saved)!r})); "
             "sys.exit(3 if any(m.split('.')[0] == 'sklearn' for m in sys.modules) else 0)")
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+
+
+def _rezip(src, dst, writers):
+    """``src`` copied member by member to ``dst``, each member named in ``writers`` written by its function
+    (given the member opened for writing) instead; a name ``writers`` lists twice is written twice."""
+    with zipfile.ZipFile(src) as source, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as out:
+        for info in source.infolist():
+            for write in writers.get(info.filename, [None]):
+                if write is None:
+                    out.writestr(info.filename, source.read(info.filename))
+                    continue
+                with out.open(info.filename, "w", force_zip64=True) as file:
+                    write(file)
+    return dst
+
+
+def _zeros(shape, descr):
+    """What writes an .npy member of zeros of ``shape`` and ``descr``, a few MiB at a time."""
+    def write(file):
+        np.lib.format.write_array_header_1_0(file, {"descr": descr, "fortran_order": False, "shape": shape})
+        left = int(np.prod(shape)) * np.dtype(descr).itemsize
+        chunk = bytes(2**22)
+        while left:
+            file.write(chunk[:min(left, len(chunk))])
+            left -= min(left, len(chunk))
+    return write
+
+
+@EVERY_CONSUMER
+def test_a_header_claiming_more_than_its_member_holds_is_refused_before_any_array_is_read(saved, tmp_path, load):
+    # 157 KB whose header states 768 TB: numpy's allocation failed with a traceback naming no file.
+    def header_only(file):
+        np.lib.format.write_array_header_1_0(file, {"descr": "<f8", "fortran_order": False, "shape": (10**12, 36)})
+
+    path = _rezip(saved, tmp_path / "claim.npz", {"library.vectors.npy": [header_only]})
+    with pytest.raises(BundleError, match=f"^{path}: array library.vectors is truncated or tampered with: its header "
+                                          "states shape \\(1000000000000, 36\\) of float64 \\(2.75e\\+08 MiB\\), but "
+                                          "its member holds 0 bytes after the header$"):
+        load(path)
+
+
+@pytest.fixture(scope="module")
+def bomb(saved, tmp_path_factory):
+    """A bundle whose library is zeros over the memory limit, deflated to under a megabyte: consistent shapes,
+    so only its size is wrong."""
+    rows = MAX_BUNDLE_BYTES // (36 * 8) + 1
+    return _rezip(saved, tmp_path_factory.mktemp("bomb") / "bomb.npz",
+                  {"library.vectors.npy": [_zeros((rows, 36), "<f8")],
+                   "library.clip_ids.npy": [_zeros((rows,), "<U1")], "library.labels.npy": [_zeros((rows,), "<U1")]})
+
+
+@EVERY_CONSUMER
+def test_arrays_over_the_memory_limit_are_refused_naming_the_largest_before_it_is_inflated(bomb, load):
+    assert bomb.stat().st_size < 2**20
+    tracemalloc.start()
+    try:
+        with pytest.raises(BundleError, match=f"^{bomb}: model bundle would take 5.. MiB in memory, over the 512 MiB "
+                                              "a bundle may take \\(array library.vectors of shape \\(1864136, 36\\): "
+                                              "512 MiB\\); refused before reading it$"):
+            load(bomb)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 64 * 2**20  # numpy's arrays are traced: the library was never allocated
+
+
+@BOTH_LOADERS
+def test_a_dictionary_whose_atom_matrices_would_pass_the_memory_limit_is_refused(saved, tmp_path, load):
+    # 1.5 MB of atoms, whose Gram matrices (in double and single precision) would take 536 MiB.
+    atoms = 5300
+    with np.load(saved) as data:
+        n_classes = len(data["classifier.classes"])
+    wide = {"classifier.dictionary": np.zeros((36, atoms)), "classifier.atom_classes": np.zeros(atoms, np.int64),
+            "classifier.class_mean_codes": np.zeros((n_classes, atoms))}
+    path = _rewrite(saved, tmp_path / "atoms.npz", lambda n, v: wide.get(n, v))
+    with pytest.raises(BundleError, match="over the 512 MiB a bundle may take \\(the classifier's atom matrices: "
+                                          "536 MiB\\)"):
+        load(path)
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="an address-space limit as Linux sets it")
+def test_a_bundle_within_the_limit_but_beyond_the_memory_left_is_refused_naming_the_file(saved, tmp_path):
+    rows = 300 * 2**20 // (36 * 8)
+    path = _rezip(saved, tmp_path / "large.npz",
+                  {"library.vectors.npy": [_zeros((rows, 36), "<f8")],
+                   "library.clip_ids.npy": [_zeros((rows,), "<U1")], "library.labels.npy": [_zeros((rows,), "<U1")]})
+    code = ("import resource, sys\n"
+            "from tabow.engine.live_model import LiveModel\n"
+            "from tabow.models.bundle import BundleError\n"
+            "size = int(open('/proc/self/statm').read().split()[0]) * resource.getpagesize()\n"
+            "resource.setrlimit(resource.RLIMIT_AS, (size + 150 * 2**20, resource.RLIM_INFINITY))\n"
+            f"try:\n    LiveModel.load({str(path)!r})\n"
+            "except BundleError as exc:\n    print(exc)\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.stdout.startswith(f"{path}: not enough memory to read the model bundle ("), done.stdout + done.stderr
+
+
+@EVERY_CONSUMER
+def test_a_member_written_twice_is_refused(saved, tmp_path, load):
+    # zipfile reads the later of two members of one name: a second, all-zero codebook had been served silently.
+    def zero_centers(file):
+        with np.load(saved) as data:
+            np.lib.format.write_array(file, np.zeros_like(data["codebook.centers"]))
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # zipfile's "Duplicate name"
+        path = _rezip(saved, tmp_path / "twice.npz", {"codebook.centers.npy": [None, zero_centers]})
+    with pytest.raises(BundleError, match=f"^{path}: the archive holds more than one member named codebook.centers"):
+        load(path)
+
+
+@EVERY_CONSUMER
+def test_a_class_named_twice_is_refused(saved, tmp_path, load):
+    def same_name(name, value):
+        return np.full_like(value, value[0]) if name == "classifier.classes" else value
+
+    path = _rewrite(saved, tmp_path / "classes.npz", same_name)
+    with pytest.raises(BundleError, match=f"^{path}: array classifier.classes names '.*' more than once$"):
+        load(path)
+
+
+@EVERY_CONSUMER
+@pytest.mark.parametrize("key, value, problem", [
+    ("null_threshold", 1.5, "null_threshold is 1.5; expected a finite number from 0 to 1 or null"),
+    ("serving", {"null_threshold": 1.5}, "serving setting null_threshold is 1.5; expected a number from 0 to 1"),
+    ("serving", {"code_iter": 10**12}, "serving setting code_iter is 1000000000000; expected a whole number from 1 "
+                                       "to 10,000"),
+    ("code_max_iter", 10**15, "code_max_iter is 1000000000000000; expected a whole number from 1 to 10,000"),
+    ("n_fit_frames", "x", "n_fit_frames is 'x'; expected a whole number >= 0"),
+    ("extra", "hello", "extra is 'hello'; expected a JSON object"),
+    ("extra", [1, 2], "extra is \\[1, 2\\]; expected a JSON object")])
+def test_metadata_every_consumer_reads_alike_is_refused_alike(saved, tmp_path, load, key, value, problem):
+    with pytest.raises(BundleError, match=f"bad.npz: inconsistent model bundle: {problem}"):
+        load(_rewrite(saved, tmp_path / "bad.npz", _with_meta(key, value)))
+
+
+@EVERY_CONSUMER
+@pytest.mark.parametrize("key, value, problem", [
+    ("bogus", 1, "featurizer_params has unknown parameters \\['bogus'\\]; this tabow knows \\['layout'"),
+    ("velocity", "false", "featurizer_params.velocity is 'false'; expected true or false"),
+    ("acceleration", True, "featurizer_params.acceleration is true without velocity"),
+    ("n_neighbors", "x", "featurizer_params.n_neighbors is 'x'; expected a whole number >= 1"),
+    ("position_weight", -1, "featurizer_params.position_weight is -1; expected a finite number > 0"),
+    ("pca_energy", 1.5, "featurizer_params.pca_energy is 1.5; expected a finite number > 0 and <= 1"),
+    ("random_state", "seed", "featurizer_params.random_state is 'seed'; expected a whole number >= 0"),
+    ("velocity_span_s", 1e9, "featurizer_params.velocity_span_s is 1e\\+09 s, longer than the shortest window "
+                             "\\(1 s\\)")])
+def test_a_featurizer_parameter_the_featurizer_cannot_take_is_refused_alike(saved, tmp_path, load, key, value,
+                                                                            problem):
+    def change(name, array):
+        if name != "metadata":
+            return array
+        meta = json.loads(str(array))
+        meta["featurizer_params"][key] = value
+        if key == "acceleration":
+            meta["featurizer_params"]["velocity"] = False
+        return np.str_(json.dumps(meta))
+
+    with pytest.raises(BundleError, match=f"bad.npz: inconsistent model bundle: {problem}"):
+        load(_rewrite(saved, tmp_path / "bad.npz", change))
+
+
+@EVERY_CONSUMER
+def test_an_lpp_mean_of_the_wrong_length_is_refused_alike(saved, tmp_path, load):
+    path = _rewrite(saved, tmp_path / "mean.npz", lambda n, v: v[:1] if n == "lpp.mean" else v)
+    with pytest.raises(BundleError, match=f"^{path}: array lpp.mean has shape \\(1,\\), expected \\(190,\\): one "
+                                          "per pairwise distance of kinect-v1$"):
+        load(path)
+
+
+def test_the_featurizer_parameters_the_file_knows_are_the_featurizers():
+    assert sorted(FEATURIZER_PARAMS) == sorted(FrameFeaturizer().get_params())

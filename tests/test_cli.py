@@ -850,7 +850,7 @@ def test_serve_null_threshold_replaces_the_models_own(tmp_path):
     model = small_bundle().save(tmp_path / "model.npz")
     clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
     raw = {}
-    for flags in ((), ("--null-threshold", "0"), ("--null-threshold", "1e9")):
+    for flags in ((), ("--null-threshold", "0"), ("--null-threshold", "1")):  # no confidence is over 1
         server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
         raw[flags] = [d.raw_label for d in (server.engine.process(
             FrameMessage("cam/0", k, k / clip.fps, clip.layout, p, clip.fps), now=0.0)
@@ -909,6 +909,13 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
     assert f"{what} must be" in capsys.readouterr().err
+
+
+def test_serve_refuses_a_null_threshold_over_one_which_no_confidence_reaches(capsys):
+    assert build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", "1"]).null_threshold == 1.0
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", "1.5"])
+    assert "null threshold must be a finite number >= 0 and <= 1, got '1.5'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("command", [["serve", "--model", "m.npz", "--min-joint-confidence"],
@@ -979,8 +986,8 @@ def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(valu
     assert "decision rate (Hz) must be" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])
-def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one(value, capsys):
+@pytest.mark.parametrize("value", ["0", "-3", "2.5", "many", "10001"])
+def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one_to_ten_thousand(value, capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", "--code-iter", value])
     assert "--code-iter: expected a whole number" in capsys.readouterr().err
@@ -1049,6 +1056,13 @@ def test_serve_says_a_member_whose_serving_settings_are_not_the_models_is_served
     serving_parts(build_parser().parse_args(["serve", "--model", str(model), "--member", str(tmp_path / "member.npz")]))
     assert capsys.readouterr().err == (f"tabow serve: {tmp_path / 'member.npz'}: its serving settings (30 decisions/s) "
                                        f"are not {model}'s (none); an ensemble is served with the main model's\n")
+
+
+def test_serve_says_a_clip_or_a_recording_given_for_its_model_is_one(tmp_path, capsys):
+    save_clip(tmp_path / "take.npz", MotionGenerator("kinect-v1", seed=2).clip("squat"))
+    assert main(["serve", "--model", str(tmp_path / "take.npz")]) == 2
+    assert capsys.readouterr().err == (f"tabow serve: {tmp_path / 'take.npz'}: a clip file, not a model bundle "
+                                       "(tabow replay plays it; tabow train makes a model of clips)\n")
 
 
 def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(tmp_path):

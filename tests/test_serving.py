@@ -47,7 +47,8 @@ def test_the_engine_gets_every_set_option_but_the_null_threshold_which_the_model
 
 
 @pytest.mark.parametrize("field, value", [("decision_rate_hz", 0.0), ("decision_rate_hz", math.inf),
-                                          ("enter", 0), ("exit", True), ("code_iter", 8.0),
+                                          ("enter", 0), ("exit", True), ("code_iter", 8.0), ("code_iter", 10001),
+                                          ("null_threshold", 1.5),
                                           ("neighbor_veto", "yes"), ("concentration_power", -1.0),
                                           ("null_threshold", math.nan), ("end_actions", "Bow"),
                                           ("end_actions", ("Bow", "")), ("window_length_power", -1.0),

@@ -319,6 +319,9 @@ def test_extra_windows_train_the_dictionary_but_stay_out_of_the_library():
     ({"window_lengths_s": ()}, "window_lengths_s must be"),
     ({"n_words": 0, "n_components": 0}, "n_words must be >= 1, got 0; n_components must be >= 1"),
     ({"velocity_span_s": float("nan")}, "velocity_span_s must be finite"),
+    # Its bundle would not load: a rate over more time than a decision's window is no frame feature.
+    ({"velocity_span_s": 1.5, "window_lengths_s": (1.0, 2.0)}, "velocity_span_s must be finite, >= 0 and at most the "
+                                                               "shortest window, got 1.5"),
     ({"still_quantile": 1.0}, "still_quantile must be None or in"),
     ({"adjacency": "runs"}, "adjacency must be 'run' or 'transition'"),
     ({"dnpdl": {"omegaa": 0.1, "max_iter": 2}}, "dnpdl has no parameter 'omegaa'; it takes code_iter, eta,"),

@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable
 from fractions import Fraction
 
+from tabow.models.serving import MAX_CODE_ITER, MAX_NULL_THRESHOLD
 from tabow.streamer.msrc12 import GESTURE_NAMES
 from tabow.streamer.outputs import check_output_file, check_output_folder
 
@@ -30,7 +31,8 @@ def _number_type(what: str, positive: bool = False, most: float = math.inf) -> C
     return parse
 
 
-null_threshold = _number_type("null threshold")
+# A confidence lies in [0, 1]: a threshold over 1 would reject every decision.
+null_threshold = _number_type("null threshold", most=MAX_NULL_THRESHOLD)
 still_threshold = _number_type("stillness threshold")
 concentration_power = _number_type("concentration power")
 window_length_power = _number_type("window length power")
@@ -49,20 +51,23 @@ def end_action_margin(text: str) -> float | None:
     return None if text == "none" else _margin(text)
 
 
-def _whole_number_type(least: int) -> Callable[[str], int]:
-    """An argparse type: a whole number >= ``least``."""
+def _whole_number_type(least: int, most: float = math.inf) -> Callable[[str], int]:
+    """An argparse type: a whole number >= ``least`` (and <= ``most``)."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-        if value < least:
-            raise argparse.ArgumentTypeError(f"expected a whole number >= {least}, got {text!r}")
+        if value < least or value > most:
+            bound = f">= {least}" if most == math.inf else f"from {least} to {most:,}"
+            raise argparse.ArgumentTypeError(f"expected a whole number {bound}, got {text!r}")
         return value
     return parse
 
 
 positive_int = _whole_number_type(1)
+# FISTA steps of a decision: a bundle's serving settings are bounded so (models.serving).
+code_iter = _whole_number_type(1, MAX_CODE_ITER)
 # Counts where 0 means none or off (the body-frame block's dimensions), and seeds.
 whole_number = _whole_number_type(0)
 # Folds: one would validate on nothing.

@@ -797,7 +797,7 @@ def _add_eval_msrc12(g) -> None:
     g.add_argument("--feature-ensemble", type=int, nargs="+", choices=(0, 1),
                    help="msrc12: candidates (0 one frame-feature variant, 1 all of them as an ensemble) chosen "
                         "with the null threshold (0 1)")
-    g.add_argument("--code-iters", type=arguments.positive_int, nargs="+",
+    g.add_argument("--code-iters", type=arguments.code_iter, nargs="+",
                    help="msrc12: candidate FISTA steps per decision, chosen with the null threshold (30); stream "
                         "and --model: one value")
     g.add_argument("--dev-streams", type=arguments.positive_int,

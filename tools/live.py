@@ -23,8 +23,8 @@ from tabow.engine.limits import ServerLimits
 from tabow.streamer.errors import FormatError
 from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
-    concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold, positive_int,
-    positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
+    code_iter, concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
+    positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
 )
 
 if TYPE_CHECKING:
@@ -573,7 +573,7 @@ def add_serving_arguments(p: Any, whose: str) -> None:
                    help="a decision goes by the window of highest confidence times its length to the power A, so "
                         "a longer window that holds a whole motion is preferred to a short one seeing part of it "
                         f"(default: {whose}, else 0, confidence alone; HDM05's models carry 2)")
-    p.add_argument("--code-iter", type=positive_int, metavar="N",
+    p.add_argument("--code-iter", type=code_iter, metavar="N",
                    help=f"FISTA steps coding each decision's window (default: {whose}, else the engine's, chosen "
                         "on HDM05 training actors; MSRC-12's folds chose 30)")
     p.add_argument("--decision-rate", type=decision_rate, metavar="HZ",

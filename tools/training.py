@@ -120,7 +120,9 @@ class TrainConfig:
             ("n_words", self.n_words >= 1, ">= 1"), ("n_components", self.n_components >= 1, ">= 1"),
             ("body_components", self.body_components >= 0, ">= 0"),
             ("heading_components", self.heading_components >= 0, ">= 0"),
-            ("velocity_span_s", math.isfinite(self.velocity_span_s) and self.velocity_span_s >= 0, "finite, >= 0"),
+            # A bundle's loader refuses a span over its shortest window (models.bundle_file.featurizer_params).
+            ("velocity_span_s", math.isfinite(self.velocity_span_s) and 0 <= self.velocity_span_s
+             <= min(self.window_lengths_s, default=math.inf), "finite, >= 0 and at most the shortest window"),
             ("input_power", math.isfinite(self.input_power) and self.input_power > 0, "finite, > 0"),
             ("adjacency", self.adjacency in ADJACENCIES, " or ".join(map(repr, ADJACENCIES))),
             ("window_lengths_s", bool(self.window_lengths_s) and all(math.isfinite(w) and w > 0
