@@ -931,8 +931,8 @@ class Engine:
 
         A stream's windows hold the old codebook's words, so every stream ends (its open segment's end is
         among the returned decisions) and its next frame starts it afresh under the new model; the counters
-        run on.  A bundle or option the engine cannot take (``StreamRecognizer`` refuses it, or its compiled
-        path fails on a made-up stream) raises before anything changes.
+        run on.  A bundle or option the engine cannot take (``StreamRecognizer`` refuses it, or a trial
+        decision on a made-up stream fails: :meth:`warm_up`) raises before anything changes.
         """
         running = self.bundle, self.options, self._frame_path, self._members, self._member_paths
         try:
@@ -956,16 +956,21 @@ class Engine:
         return self._streams
 
     def warm_up(self) -> int:
-        """Run every compiled kernel once on a made-up stream, so real frames never wait for compilation.
+        """Run every compiled kernel once on a made-up stream, so real frames never wait for compilation, and
+        make a trial decision with the engine's options, so a model that cannot decide fails here.
 
         On a fresh install the kernels compile on first use (seconds); after that
-        they load from numba's cache.  Touches no stream state and no counters;
+        they load from numba's cache.  The made-up stream is served with every option of the engine's but
+        its windows and decision schedule (one 1 s window, a decision every frame): a model that
+        loads but cannot make one decision with them (10^12 FISTA steps, whose momentum table cannot be
+        allocated) raises here instead of in every frame.  Touches no stream state and no counters;
         returns the number of decisions the made-up stream got.
         """
         layout = self.bundle.input_layout
         joints = (1.0 + np.random.default_rng(0).random((get_layout(layout).n_joints, 3))).astype(np.float32)
-        recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path,
-                                      members=self._members, member_paths=self._member_paths)
+        recognizer = StreamRecognizer(self.bundle, **{**self.options, "window_lengths_s": (1.0,), "hop": 1},
+                                      frame_path=self._frame_path, members=self._members,
+                                      member_paths=self._member_paths)
         # At 2 fps the 1 s window is full from the second frame on, so decisions run too.
         return sum(recognizer.process(FrameMessage("warm-up", seq, seq / 2.0, layout, joints, 2.0)) is not None
                    for seq in range(3))

@@ -220,7 +220,9 @@ def test_two_sources_under_one_stream_name_are_told_apart_and_the_first_followed
     assert "stream cam/0: frames of two sources under one name" in caplog.text
 
 
-def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
+def generated_sender(server, context):
+    """A subscriber to ``server``'s results, and what sends it the generated stream's frames of the given seqs as
+    stream cam/0, connected."""
     results = subscriber(context, server.results_address)
     pub = publisher(context, server.frames_address)
     wait_connected(pub, results, server)
@@ -231,6 +233,11 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
             pub.send(encode_frame(FrameMessage("cam/0", k, k / FPS, "kinect-v1", positions[k], FPS)))
             time.sleep(0.002)
 
+    return results, send
+
+
+def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets(server, context):
+    results, send = generated_sender(server, context)
     send(range(150))
     read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 150 for t, p in m))
     held = server.engine.streams["cam/0"].label
@@ -250,6 +257,25 @@ def test_a_reload_ends_every_stream_and_serves_the_new_model_on_the_same_sockets
     health = [p["counters"] for t, p in refused if t == "health"][-1]
     assert health["reloads"] == 1 and health["frames"] == 300
     assert server.engine.bundle is other and not server.errors
+
+
+def test_a_reload_whose_model_cannot_decide_is_refused_and_the_running_model_decides_on(server, context, caplog):
+    # 10^12 FISTA steps pass every check of the options; before a trial decision, the reload took them and
+    # every later frame failed (the momentum table cannot be allocated), the good model gone.
+    results, send = generated_sender(server, context)
+    running = server.engine.bundle
+    send(range(100))
+    read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 100 for t, p in m))
+    server.reload(small_bundle(body_components=8, velocity_span_s=0.2), code_iter=10**12)
+    read_until(results, lambda m: any(t == "health" and p["counters"]["reloads_refused"] == 1 for t, p in m))
+    send(range(100, 200))
+    later = read_until(results, lambda m: any(t == "health" and p["counters"]["frames"] == 200 for t, p in m))
+    health = [p["counters"] for t, p in later if t == "health"][-1]
+    assert health["reloads"] == 0 and health["reloads_refused"] == 1
+    assert "internal-error" not in health["invalid_reasons"]
+    assert server.engine.bundle is running and "code_iter" not in server.engine.options
+    assert any(t == "result.cam/0" and p["seq"] >= 100 for t, p in later)
+    assert "reload refused, the running model stays: MemoryError" in caplog.text and not server.errors
 
 
 def test_a_reload_at_the_stream_limit_keeps_the_slots_of_the_streams_it_ended(bundle, context):
