@@ -413,10 +413,8 @@ class StreamRecognizer:
             raise ValueError(f"{len(paths)} member frame paths for {len(members)} members")
         out = []
         for k, (member, path) in enumerate(zip(members, paths)):
-            names = [str(c) for c in member.classifier.classes]
-            if names != self._class_names or member.input_layout != self._layout:
-                raise ValueError(f"ensemble member {k} has classes {names} and layout {member.input_layout!r}; "
-                                 f"the model has {self._class_names} and {self._layout!r}")
+            if (mismatch := member_mismatch(self.bundle, member)) is not None:
+                raise ValueError(f"ensemble member {k} {mismatch}")
             out.append(StreamRecognizer(member, window_lengths_s=self._member_window_lengths_s, hop=self.hop,
                                         decision_rate_hz=self.decision_rate_hz,
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
@@ -880,6 +878,17 @@ class StreamRecognizer:
         if self.neighbor_veto and neighbor_vetoes(window_best, neighbors):
             return "veto"
         return None
+
+
+def member_mismatch(model: Any, member: Any, model_name: str = "the model") -> str | None:
+    """Why ``member`` cannot follow ``model``'s streams in an ensemble, whose decisions average their class
+    scores class by class: its classes, in order, or its input layout are not the model's (``model_name``
+    says which model, in the reason).  None when it can."""
+    names, theirs = [str(c) for c in model.classifier.classes], [str(c) for c in member.classifier.classes]
+    if theirs == names and member.input_layout == model.input_layout:
+        return None
+    return (f"has classes {theirs} and layout {member.input_layout!r}; {model_name} has {names} and "
+            f"{model.input_layout!r}")
 
 
 class Engine:

@@ -1058,6 +1058,36 @@ def test_serve_says_a_member_whose_serving_settings_are_not_the_models_is_served
                                        f"are not {model}'s (none); an ensemble is served with the main model's\n")
 
 
+def test_serve_names_the_member_whose_classes_are_not_the_models_at_start_up_and_in_a_reload(tmp_path, capsys,
+                                                                                            caplog):
+    import time
+
+    from engine_support import small_bundle
+    from tabow.engine.server import RecognitionServer
+    from tabow.tools import live
+
+    model = small_bundle()
+    path = model.save(tmp_path / "model.npz")
+    classes = model.classifier.classes[::-1].copy()
+    member = dataclasses.replace(model, classifier=dataclasses.replace(model.classifier, classes=classes))
+    member_path = member.save(tmp_path / "member.npz")
+    mismatch = (f"--member {member_path} has classes {[str(c) for c in classes]} and layout 'kinect-v1'; {path} has "
+                f"{[str(c) for c in model.classes]} and 'kinect-v1'")
+    # The engine alone can only count: "ensemble member 0 has classes ...", naming no file.
+    assert main(["serve", "--model", str(path), "--member", str(member_path)]) == 2
+    assert capsys.readouterr().err == f"tabow serve: {mismatch}\n"
+    args = build_parser().parse_args(["serve", "--model", str(path), "--member", str(member_path)])
+    server = RecognitionServer(model, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", poll_ms=20)
+    with server.serve_in_thread(), caplog.at_level("INFO", logger="tabow.engine.server"):
+        live.ModelReloads(server, args).request()
+        deadline = time.monotonic() + 30
+        while server.health()["reloads_refused"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert server.health()["reloads_refused"] == 1 and server.engine.bundle is model
+    assert f"tabow serve: {path} not reloaded, the running model stays: {mismatch}" in capsys.readouterr().err
+    assert f"reload refused, the running model stays: {mismatch}" in caplog.text
+
+
 def test_serve_says_a_clip_or_a_recording_given_for_its_model_is_one(tmp_path, capsys):
     save_clip(tmp_path / "take.npz", MotionGenerator("kinect-v1", seed=2).clip("squat"))
     assert main(["serve", "--model", str(tmp_path / "take.npz")]) == 2

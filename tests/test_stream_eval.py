@@ -630,6 +630,17 @@ def test_eval_refuses_a_model_the_datas_layout_does_not_map_to(tmp_path):
         cli.main(["eval", "stream", "--streams", str(tmp_path / "streams"), "--model", str(model)])
 
 
+def test_eval_names_the_member_whose_classes_are_not_the_models(tmp_path):
+    model, _ = _served_pair(tmp_path)
+    bundle = ModelBundle.load(model)
+    classes = bundle.classifier.classes[::-1].copy()
+    member = dataclasses.replace(bundle, classifier=dataclasses.replace(bundle.classifier, classes=classes))
+    member = member.save(tmp_path / "reversed.npz")
+    args = cli.build_parser().parse_args(["eval", "stream", "--model", str(model), "--member", str(member)])
+    with pytest.raises(SystemExit, match=f"^tabow eval stream: --member {member} has classes "):
+        stream_commands.served_model(args, stream_commands.config_from_args(args))
+
+
 def test_eval_refuses_members_without_a_model(tmp_path):
     with pytest.raises(SystemExit, match="--member joins a --model"):
         cli.main(["eval", "cmu-mocap6", "--data", str(tmp_path), "--member", str(tmp_path / "m.npz")])

@@ -73,6 +73,7 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     Each engine option is the command line's, else the model's serving settings, else the engine's default.
     """
     from tabow.engine.live_model import LiveModel
+    from tabow.engine.recognizer import member_mismatch
 
     # The live parts only: rebuilding the fitted estimators would import scikit-learn, half the start-up.
     model = LiveModel.load(args.model)
@@ -83,6 +84,9 @@ def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
     half_life_s, weight = args.context or (None, 0.0)
     members = [LiveModel.load(path) for path in args.member or ()]
     for path, member in zip(args.member or (), members):
+        # Named by its file here: the engine, which has no file names, would say "ensemble member 1".
+        if (mismatch := member_mismatch(model, member, args.model)) is not None:
+            raise ValueError(f"--member {path} {mismatch}")
         if member.serving != model.serving:
             print(f"tabow serve: {path}: its serving settings ({member.serving.describe()}) are not {args.model}'s "
                   f"({model.serving.describe()}); an ensemble is served with the main model's", file=sys.stderr)

@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from tabow.engine.recognizer import member_mismatch
 from tabow.models.serving import ServingSettings, served
 from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import reaches
@@ -156,6 +157,9 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
     bundle, options, config = _as_served(args, bundle, config)
     members = list(getattr(args, "member", None) or ())
     options["members"] = [_load_bundle(path) for path in members]
+    for path, member in zip(members, options["members"]):
+        if (mismatch := member_mismatch(bundle, member, args.model)) is not None:
+            raise SystemExit(f"tabow eval {args.dataset}: --member {path} {mismatch}")
     record = {"model": args.model, "members": members, "null_threshold": bundle.null_threshold,
               **config.engine_options(), **{k: v for k, v in options.items() if k != "members"},
               "tested_on_training_subjects": seen}
