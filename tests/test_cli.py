@@ -1095,6 +1095,35 @@ def test_serve_says_a_clip_or_a_recording_given_for_its_model_is_one(tmp_path, c
                                        "(tabow replay plays it; tabow train makes a model of clips)\n")
 
 
+def test_inspect_shows_a_malformed_training_summary_as_such_and_its_json_stays_json(tmp_path, capsys):
+    from engine_support import small_bundle
+
+    plain = small_bundle().save(tmp_path / "plain.npz")
+    cases = {"data.npz": {"training_data": "x"}, "subjects.npz": {"training_data": {"clips": 4, "subjects": 5}},
+             "seconds.npz": {"timings": {"total_s": "1s"}}, "timings.npz": {"timings": 5},
+             "nan.npz": {"training_data": {"clips": float("inf")}, "timings": {"total_s": float("nan")}}}
+    for name, extra in cases.items():
+        dataclasses.replace(small_bundle(), metadata=extra).save(tmp_path / name)
+    files = [str(tmp_path / name) for name in cases]
+    # Each had been a traceback ending the batch, or NaN in --json output, which JSON readers refuse.
+    assert main(["inspect", *files, str(plain)]) == 0
+    text = capsys.readouterr().out
+    for line in ("training summary malformed: training_data is 'x', not an object",
+                 "trained on 4 clips of subjects (unnamed)\n  training summary malformed: training_data.subjects is 5, "
+                 "not a list of names", "training summary malformed: timings.total_s is '1s', not seconds",
+                 "training summary malformed: timings is 5, not an object", f"{plain}: tabow-model 1"):
+        assert line in text
+    assert main(["inspect", "--json", *files]) == 0
+
+    def no_constant(name):
+        raise AssertionError(f"{name} in JSON output")
+
+    infos = [json.loads(line, parse_constant=no_constant) for line in capsys.readouterr().out.splitlines()]
+    assert infos[-1]["training"] == {"clips": None, "windows": None, "subjects": None, "total_s": None,
+                                     "malformed": ["training_data.clips is inf, not a count",
+                                                   "timings.total_s is nan, not seconds"]}
+
+
 def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(tmp_path):
     from dataclasses import replace
 
@@ -1139,9 +1168,12 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     assert f"{len(bundle.classes)} classes: {', '.join(bundle.classes)}" in text
     assert "serving settings: 30 decisions/s, enter 1\n" in text
     assert "serving settings: none (the engine's defaults)" in text and "null threshold 0.1," in text
+    # What the loader's memory limit counts, so a reader can see how far below it a bundle is.
+    assert re.search(r"\n  0\.\d+ MiB of arrays and atom matrices once loaded \(a bundle may take 512 MiB\)\n", text)
     assert main(["inspect", "--json", str(served)]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["kind"] == "model" and info["serving"] == {"decision_rate_hz": 30.0, "enter": 1}
+    assert 0 < info["memory_bytes"] < 2**20
     assert info["null_threshold"] == 0.1
     assert info["n_words"] == bundle.n_words and info["window_lengths_s"] == list(bundle.window_lengths_s)
     # A broken file is named, and the others are still described.

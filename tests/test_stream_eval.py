@@ -641,6 +641,16 @@ def test_eval_names_the_member_whose_classes_are_not_the_models(tmp_path):
         stream_commands.served_model(args, stream_commands.config_from_args(args))
 
 
+def test_eval_of_a_model_whose_training_summary_is_malformed_serves_it(tmp_path):
+    # The summary only says which subjects are not held out; a string there had stopped eval with a traceback.
+    from engine_support import small_bundle
+
+    model = dataclasses.replace(small_bundle(), metadata={"training_data": "x"}).save(tmp_path / "model.npz")
+    args = cli.build_parser().parse_args(["eval", "stream", "--model", str(model)])
+    served = stream_commands.served_model(args, stream_commands.config_from_args(args), subjects={"s1"})
+    assert served.record["tested_on_training_subjects"] == []
+
+
 def test_eval_refuses_members_without_a_model(tmp_path):
     with pytest.raises(SystemExit, match="--member joins a --model"):
         cli.main(["eval", "cmu-mocap6", "--data", str(tmp_path), "--member", str(tmp_path / "m.npz")])

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from tabow.models.bundle_file import BundleParts, read_parts
+from tabow.models.bundle_file import MAX_BUNDLE_BYTES, BundleParts, memory_sizes, read_parts
 from tabow.models.serving import ServingSettings
 from tabow.streamer.errors import FormatError
 
@@ -26,8 +27,6 @@ def summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the bundle at ``path``; raises ``BundleError`` as loading does."""
     parts: BundleParts = read_parts(Path(path))
     meta, frame, settings = parts.meta, parts.frame, parts.settings
-    extra = meta.get("extra", {})
-    data = extra.get("training_data", {})
     return {
         "path": str(path),
         "kind": "model",
@@ -40,6 +39,7 @@ def summary(path: str | Path) -> dict[str, Any]:
         "n_words": frame.n_words,
         "atoms": int(parts.classifier.dictionary.shape[1]),
         "library_clips": len(parts.library.labels),
+        "memory_bytes": sum(memory_sizes(parts.arrays).values()),
         "frame_features": {"lpp_dimensions": int(frame.lpp_components.shape[1]),
                            "body_components": frame.body_components,
                            "heading_components": frame.heading_components,
@@ -49,9 +49,41 @@ def summary(path: str | Path) -> dict[str, Any]:
         "null_threshold": settings["null_threshold"],
         "still_threshold": settings["still_threshold"],
         "serving": settings["serving"].to_json(),
-        "training": {"clips": data.get("clips"), "windows": data.get("windows"), "subjects": data.get("subjects"),
-                     "total_s": extra.get("timings", {}).get("total_s")},
+        "training": training_summary(meta.get("extra", {})),
     }
+
+
+def training_summary(extra: dict[str, Any]) -> dict[str, Any]:
+    """What a bundle's training summary (its ``extra`` metadata, as ``tabow train`` writes it) says of the
+    training: clips, windows, subjects and seconds, each None when absent or unreadable, and ``malformed``,
+    what is wrong with the rest.
+
+    No engine reads the summary, so loading does not check it beyond its being an object: a bundle whose
+    summary some tool wrote wrongly still serves, and a reader of it gets this instead of a crash (a string
+    of subjects, seconds as text, NaN, which JSON output cannot carry).
+    """
+    data, timings = extra.get("training_data", {}), extra.get("timings", {})
+    malformed = [f"{name} is {value!r:.60}, not an object" for name, value in
+                 (("training_data", data), ("timings", timings)) if not isinstance(value, dict)]
+    data, timings = (value if isinstance(value, dict) else {} for value in (data, timings))
+
+    def read(name: str, value: Any, ok: bool, want: str) -> Any:
+        if value is not None and not ok:
+            malformed.append(f"{name} is {value!r:.60}, not {want}")
+        return value if value is not None and ok else None
+
+    def whole(value: Any) -> bool:
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+    subjects = data.get("subjects")
+    total = timings.get("total_s")
+    return {"clips": read("training_data.clips", data.get("clips"), whole(data.get("clips")), "a count"),
+            "windows": read("training_data.windows", data.get("windows"), whole(data.get("windows")), "a count"),
+            "subjects": read("training_data.subjects", subjects, isinstance(subjects, list)
+                             and all(isinstance(subject, str) for subject in subjects), "a list of names"),
+            "total_s": read("timings.total_s", total, isinstance(total, (int, float)) and not isinstance(total, bool)
+                            and math.isfinite(total) and total >= 0, "seconds"),
+            "malformed": malformed}
 
 
 def describe(info: dict[str, Any]) -> str:
@@ -75,11 +107,16 @@ def describe(info: dict[str, Any]) -> str:
         f"  no action below: {null_threshold_text(info['null_threshold'], settings)}, stillness threshold "
         f"{'none' if still is None else f'{still:.3g} m'}",
         f"  serving settings: {serving}",
+        f"  {info['memory_bytes'] / 2**20:.3g} MiB of arrays and atom matrices once loaded (a bundle may take "
+        f"{MAX_BUNDLE_BYTES / 2**20:g} MiB)",
     ]
     if training["clips"] is not None:
-        lines.append(f"  trained on {training['clips']} clips ({training['windows']} windows) of subjects "
-                     f"{', '.join(training['subjects'] or []) or '(unnamed)'}"
+        lines.append(f"  trained on {training['clips']} clips"
+                     + (f" ({training['windows']} windows)" if training["windows"] is not None else "")
+                     + f" of subjects {', '.join(training['subjects'] or []) or '(unnamed)'}"
                      + (f" in {training['total_s']:.1f} s" if training["total_s"] is not None else ""))
+    if training["malformed"]:
+        lines.append(f"  training summary malformed: {'; '.join(training['malformed'])}")
     return "\n".join(lines)
 
 
@@ -130,7 +167,8 @@ def cmd_inspect(args: argparse.Namespace) -> int:
             print(f"tabow inspect: {exc}{hint}", file=sys.stderr)
             status = 2
             continue
-        print(json.dumps(info) if args.json else describer(info))
+        # allow_nan=False: NaN and Infinity are no JSON; every number of a summary is checked finite.
+        print(json.dumps(info, allow_nan=False) if args.json else describer(info))
     return status
 
 

@@ -21,6 +21,7 @@ from tabow.streamer.clip import Clip
 from tabow.streamer.layouts import reaches
 
 from . import cmu_eval, msrc12_eval
+from .model_summary import training_summary
 from .msrc12_config import Msrc12Config
 from .reports import write_json
 from .stream_eval import (FrameRun, StreamEvalConfig, clip_replay_row, cut, downsample, frame_row, markdown_table,
@@ -147,7 +148,7 @@ def served_model(args: Any, config: StreamEvalConfig, labels: set[str] | None = 
         raise SystemExit(f"tabow eval {args.dataset}: {', '.join(trained)} shape what is trained, and --model "
                          f"{args.model} is trained already")
     bundle = _load_bundle(args.model)
-    seen = sorted(set(bundle.metadata.get("training_data", {}).get("subjects") or ()) & set(subjects) - {""})
+    seen = sorted(set(training_summary(bundle.metadata)["subjects"] or ()) & set(subjects) - {""})
     if seen:
         logger.warning("the model %s was trained on %s, which this evaluation tests: its figures there are not "
                        "held out (train it with --subjects the others)", args.model, ", ".join(seen))
