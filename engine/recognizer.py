@@ -413,10 +413,8 @@ class StreamRecognizer:
             raise ValueError(f"{len(paths)} member frame paths for {len(members)} members")
         out = []
         for k, (member, path) in enumerate(zip(members, paths)):
-            names = [str(c) for c in member.classifier.classes]
-            if names != self._class_names or member.input_layout != self._layout:
-                raise ValueError(f"ensemble member {k} has classes {names} and layout {member.input_layout!r}; "
-                                 f"the model has {self._class_names} and {self._layout!r}")
+            if (mismatch := member_mismatch(self.bundle, member)) is not None:
+                raise ValueError(f"ensemble member {k} {mismatch}")
             out.append(StreamRecognizer(member, window_lengths_s=self._member_window_lengths_s, hop=self.hop,
                                         decision_rate_hz=self.decision_rate_hz,
                                         min_fill=self.min_fill, max_lost_fraction=self.max_lost_fraction,
@@ -882,6 +880,17 @@ class StreamRecognizer:
         return None
 
 
+def member_mismatch(model: Any, member: Any, model_name: str = "the model") -> str | None:
+    """Why ``member`` cannot follow ``model``'s streams in an ensemble, whose decisions average their class
+    scores class by class: its classes, in order, or its input layout are not the model's (``model_name``
+    says which model, in the reason).  None when it can."""
+    names, theirs = [str(c) for c in model.classifier.classes], [str(c) for c in member.classifier.classes]
+    if theirs == names and member.input_layout == model.input_layout:
+        return None
+    return (f"has classes {theirs} and layout {member.input_layout!r}; {model_name} has {names} and "
+            f"{model.input_layout!r}")
+
+
 class Engine:
     """Recognition state of many streams, created on first frame and expired when idle (:meth:`expire`).
 
@@ -931,8 +940,8 @@ class Engine:
 
         A stream's windows hold the old codebook's words, so every stream ends (its open segment's end is
         among the returned decisions) and its next frame starts it afresh under the new model; the counters
-        run on.  A bundle or option the engine cannot take (``StreamRecognizer`` refuses it, or its compiled
-        path fails on a made-up stream) raises before anything changes.
+        run on.  A bundle or option the engine cannot take (``StreamRecognizer`` refuses it, or a trial
+        decision on a made-up stream fails: :meth:`warm_up`) raises before anything changes.
         """
         running = self.bundle, self.options, self._frame_path, self._members, self._member_paths
         try:
@@ -956,16 +965,21 @@ class Engine:
         return self._streams
 
     def warm_up(self) -> int:
-        """Run every compiled kernel once on a made-up stream, so real frames never wait for compilation.
+        """Run every compiled kernel once on a made-up stream, so real frames never wait for compilation, and
+        make a trial decision with the engine's options, so a model that cannot decide fails here.
 
         On a fresh install the kernels compile on first use (seconds); after that
-        they load from numba's cache.  Touches no stream state and no counters;
+        they load from numba's cache.  The made-up stream is served with every option of the engine's but
+        its windows and decision schedule (one 1 s window, a decision every frame): a model that
+        loads but cannot make one decision with them (10^12 FISTA steps, whose momentum table cannot be
+        allocated) raises here instead of in every frame.  Touches no stream state and no counters;
         returns the number of decisions the made-up stream got.
         """
         layout = self.bundle.input_layout
         joints = (1.0 + np.random.default_rng(0).random((get_layout(layout).n_joints, 3))).astype(np.float32)
-        recognizer = StreamRecognizer(self.bundle, window_lengths_s=(1.0,), hop=1, frame_path=self._frame_path,
-                                      members=self._members, member_paths=self._member_paths)
+        recognizer = StreamRecognizer(self.bundle, **{**self.options, "window_lengths_s": (1.0,), "hop": 1},
+                                      frame_path=self._frame_path, members=self._members,
+                                      member_paths=self._member_paths)
         # At 2 fps the 1 s window is full from the second frame on, so decisions run too.
         return sum(recognizer.process(FrameMessage("warm-up", seq, seq / 2.0, layout, joints, 2.0)) is not None
                    for seq in range(3))

@@ -1039,7 +1039,7 @@ def test_serve_null_threshold_replaces_the_models_own(tmp_path):
     model = small_bundle().save(tmp_path / "model.npz")
     clip = MotionGenerator("kinect-v1", seed=5).clip("squat")
     raw = {}
-    for flags in ((), ("--null-threshold", "0"), ("--null-threshold", "1e9")):
+    for flags in ((), ("--null-threshold", "0"), ("--null-threshold", "1")):  # no confidence is over 1
         server = make_server(build_parser().parse_args(["serve", "--model", str(model), *flags]))
         raw[flags] = [d.raw_label for d in (server.engine.process(
             FrameMessage("cam/0", k, k / clip.fps, clip.layout, p, clip.fps), now=0.0)
@@ -1098,6 +1098,13 @@ def test_serve_refuses_a_threshold_or_power_that_is_not_a_finite_number_from_zer
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", flag, value])
     assert f"{what} must be" in capsys.readouterr().err
+
+
+def test_serve_refuses_a_null_threshold_over_one_which_no_confidence_reaches(capsys):
+    assert build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", "1"]).null_threshold == 1.0
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["serve", "--model", "m.npz", "--null-threshold", "1.5"])
+    assert "null threshold must be a finite number >= 0 and <= 1, got '1.5'" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("command", [["serve", "--model", "m.npz", "--min-joint-confidence"],
@@ -1168,8 +1175,8 @@ def test_serve_refuses_a_decision_rate_that_is_not_a_positive_finite_number(valu
     assert "decision rate (Hz) must be" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("value", ["0", "-3", "2.5", "many"])
-def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one(value, capsys):
+@pytest.mark.parametrize("value", ["0", "-3", "2.5", "many", "10001"])
+def test_serve_refuses_fista_steps_that_are_not_a_whole_number_from_one_to_ten_thousand(value, capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["serve", "--model", "m.npz", "--code-iter", value])
     assert "--code-iter: expected a whole number" in capsys.readouterr().err
@@ -1240,6 +1247,72 @@ def test_serve_says_a_member_whose_serving_settings_are_not_the_models_is_served
                                        f"are not {model}'s (none); an ensemble is served with the main model's\n")
 
 
+def test_serve_names_the_member_whose_classes_are_not_the_models_at_start_up_and_in_a_reload(tmp_path, capsys,
+                                                                                            caplog):
+    import time
+
+    from engine_support import small_bundle
+    from tabow.engine.server import RecognitionServer
+    from tabow.tools import live
+
+    model = small_bundle()
+    path = model.save(tmp_path / "model.npz")
+    classes = model.classifier.classes[::-1].copy()
+    member = dataclasses.replace(model, classifier=dataclasses.replace(model.classifier, classes=classes))
+    member_path = member.save(tmp_path / "member.npz")
+    mismatch = (f"--member {member_path} has classes {[str(c) for c in classes]} and layout 'kinect-v1'; {path} has "
+                f"{[str(c) for c in model.classes]} and 'kinect-v1'")
+    # The engine alone can only count: "ensemble member 0 has classes ...", naming no file.
+    assert main(["serve", "--model", str(path), "--member", str(member_path)]) == 2
+    assert capsys.readouterr().err == f"tabow serve: {mismatch}\n"
+    args = build_parser().parse_args(["serve", "--model", str(path), "--member", str(member_path)])
+    server = RecognitionServer(model, "tcp://127.0.0.1:*", "tcp://127.0.0.1:*", poll_ms=20)
+    with server.serve_in_thread(), caplog.at_level("INFO", logger="tabow.engine.server"):
+        live.ModelReloads(server, args).request()
+        deadline = time.monotonic() + 30
+        while server.health()["reloads_refused"] == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert server.health()["reloads_refused"] == 1 and server.engine.bundle is model
+    assert f"tabow serve: {path} not reloaded, the running model stays: {mismatch}" in capsys.readouterr().err
+    assert f"reload refused, the running model stays: {mismatch}" in caplog.text
+
+
+def test_serve_says_a_clip_or_a_recording_given_for_its_model_is_one(tmp_path, capsys):
+    save_clip(tmp_path / "take.npz", MotionGenerator("kinect-v1", seed=2).clip("squat"))
+    assert main(["serve", "--model", str(tmp_path / "take.npz")]) == 2
+    assert capsys.readouterr().err == (f"tabow serve: {tmp_path / 'take.npz'}: a clip file, not a model bundle "
+                                       "(tabow replay plays it; tabow train makes a model of clips)\n")
+
+
+def test_inspect_shows_a_malformed_training_summary_as_such_and_its_json_stays_json(tmp_path, capsys):
+    from engine_support import small_bundle
+
+    plain = small_bundle().save(tmp_path / "plain.npz")
+    cases = {"data.npz": {"training_data": "x"}, "subjects.npz": {"training_data": {"clips": 4, "subjects": 5}},
+             "seconds.npz": {"timings": {"total_s": "1s"}}, "timings.npz": {"timings": 5},
+             "nan.npz": {"training_data": {"clips": float("inf")}, "timings": {"total_s": float("nan")}}}
+    for name, extra in cases.items():
+        dataclasses.replace(small_bundle(), metadata=extra).save(tmp_path / name)
+    files = [str(tmp_path / name) for name in cases]
+    # Each had been a traceback ending the batch, or NaN in --json output, which JSON readers refuse.
+    assert main(["inspect", *files, str(plain)]) == 0
+    text = capsys.readouterr().out
+    for line in ("training summary malformed: training_data is 'x', not an object",
+                 "trained on 4 clips of subjects (unnamed)\n  training summary malformed: training_data.subjects is 5, "
+                 "not a list of names", "training summary malformed: timings.total_s is '1s', not seconds",
+                 "training summary malformed: timings is 5, not an object", f"{plain}: tabow-model 1"):
+        assert line in text
+    assert main(["inspect", "--json", *files]) == 0
+
+    def no_constant(name):
+        raise AssertionError(f"{name} in JSON output")
+
+    infos = [json.loads(line, parse_constant=no_constant) for line in capsys.readouterr().out.splitlines()]
+    assert infos[-1]["training"] == {"clips": None, "windows": None, "subjects": None, "total_s": None,
+                                     "malformed": ["training_data.clips is inf, not a count",
+                                                   "timings.total_s is nan, not seconds"]}
+
+
 def test_serve_takes_the_models_serving_settings_unless_its_flags_say_otherwise(tmp_path):
     from dataclasses import replace
 
@@ -1284,9 +1357,12 @@ def test_inspect_says_what_a_bundle_holds_and_how_it_will_be_served(tmp_path, ca
     assert f"{len(bundle.classes)} classes: {', '.join(bundle.classes)}" in text
     assert "serving settings: 30 decisions/s, enter 1\n" in text
     assert "serving settings: none (the engine's defaults)" in text and "null threshold 0.1," in text
+    # What the loader's memory limit counts, so a reader can see how far below it a bundle is.
+    assert re.search(r"\n  0\.\d+ MiB of arrays and atom matrices once loaded \(a bundle may take 512 MiB\)\n", text)
     assert main(["inspect", "--json", str(served)]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["kind"] == "model" and info["serving"] == {"decision_rate_hz": 30.0, "enter": 1}
+    assert 0 < info["memory_bytes"] < 2**20
     assert info["null_threshold"] == 0.1
     assert info["n_words"] == bundle.n_words and info["window_lengths_s"] == list(bundle.window_lengths_s)
     # A broken file is named, and the others are still described.
