@@ -10,6 +10,7 @@ over bones is needed, per frame or per clip.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
@@ -53,15 +54,18 @@ class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
     def __init__(self, layout: str = "kinect-v1"):
         self.layout = layout
 
-    def fit(self, positions_list: Sequence[np.ndarray], valid_list: Sequence[np.ndarray] | None = None):
+    def fit(self, positions_list: Sequence[np.ndarray], y: Any = None,
+            valid_list: Sequence[np.ndarray] | None = None) -> "BoneLengthNormalizer":
         """Learn the mean bone lengths.
 
         Parameters
         ----------
         positions_list : sequence of ndarray, each (T_i, J, 3)
             A lost joint is NaN or inf: each bone's mean is over the frames that hold both its ends.
+        y : ignored
+            The clips' labels, which a :class:`~sklearn.pipeline.Pipeline` passes second.
         valid_list : sequence of ndarray, each (T_i,) bool, optional
-            Frames to use.
+            Frames to use (give it by name).
         """
         layout = get_layout(self.layout)
         bones = layout.bones()
@@ -113,20 +117,30 @@ class BoneLengthNormalizer(TransformerMixin, BaseEstimator):
             raise ValueError(f"{what} has shape {positions.shape}, expected (T, {layout.n_joints}, 3) for {layout.name}")
         return positions
 
-    def transform(self, positions: np.ndarray) -> np.ndarray:
-        """Normalised positions.
+    def transform(self, positions: np.ndarray | Sequence[np.ndarray]) -> np.ndarray | list[np.ndarray]:
+        """Normalised positions, of one clip or of each of a sequence of clips (what :meth:`fit` takes).
 
         Parameters
         ----------
-        positions : ndarray, shape (T, J, 3)
+        positions : ndarray, shape (T, J, 3), or sequence of ndarray, each (T_i, J, 3)
+            One clip's frames, or clips as :meth:`fit` takes them (so ``fit_transform`` and a
+            :class:`~sklearn.pipeline.Pipeline` take one ``X``).
 
         Returns
         -------
-        ndarray, shape (T, J, 3), float64
-            Root kept in place; a zero-length bone contributes nothing (no NaN).
+        ndarray, shape (T, J, 3), float64, or list of them
+            An array for one (T, J, 3) array, else a list, one per clip.  Root kept in place; a zero-length
+            bone contributes nothing (no NaN).
         """
         check_is_fitted(self, "bone_lengths_")
-        positions = self._check(positions, get_layout(self.layout), "positions").astype(np.float64)
+        layout = get_layout(self.layout)
+        if isinstance(positions, np.ndarray) and positions.ndim == 3:
+            return self._normalised(self._check(positions, layout, "positions").astype(np.float64))
+        return [self._normalised(self._check(p, layout, f"positions[{k}]").astype(np.float64))
+                for k, p in enumerate(positions)]
+
+    def _normalised(self, positions: np.ndarray) -> np.ndarray:
+        """One clip's (T, J, 3) float64 positions with every bone at its reference length."""
         bones = self.bones_
         vectors = positions[:, bones[:, 1]] - positions[:, bones[:, 0]]
         norms = np.linalg.norm(vectors, axis=2, keepdims=True)

@@ -84,7 +84,7 @@ def test_invalid_frames_and_lost_joints_are_ignored_in_fit():
     clip[2, 5] = np.nan  # its bones are left out of that frame, the others kept
     clip[3] = np.nan
     valid = np.array([True, False, True, True, True, True])
-    norm = BoneLengthNormalizer("kinect-v1").fit([clip], [valid])
+    norm = BoneLengthNormalizer("kinect-v1").fit([clip], valid_list=[valid])
     assert norm.n_fit_frames_ == 4
     expected = lengths.copy()
     expected[LAYOUT.root] = 0
@@ -116,3 +116,25 @@ def test_path_matrix_counts_bones_to_root():
     assert path.shape == (20, 19)
     assert path[LAYOUT.root].sum() == 0
     assert path[LAYOUT.index("hand_left")].sum() == 6  # hip, spine, shoulder centre, shoulder, elbow, wrist
+
+
+def test_transform_takes_what_fit_takes_so_a_pipeline_runs_on_one_x():
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import FunctionTransformer
+
+    rng = np.random.default_rng(7)
+    lengths = rng.uniform(0.1, 0.3, LAYOUT.n_joints)
+    # Equal lengths too: a list of (T, J, 3) clips of one T is still clips, not one clip.
+    clips = [random_skeleton(rng, n, lengths * s) for n, s in ((5, 1.0), (7, 1.3), (5, 0.8))]
+    norm = BoneLengthNormalizer("kinect-v1").fit(clips)
+    out = BoneLengthNormalizer("kinect-v1").fit_transform(clips)
+    assert isinstance(out, list) and [o.shape for o in out] == [c.shape for c in clips]
+    for o, c in zip(out, clips):
+        np.testing.assert_array_equal(o, norm.transform(c))  # one (T, J, 3) array stays an array
+    # In a Pipeline, with labels passed as y (not taken for valid_list).
+    pipe = make_pipeline(BoneLengthNormalizer("kinect-v1"),
+                         FunctionTransformer(lambda xs: np.stack([x.mean(axis=(0, 1)) for x in xs])))
+    assert pipe.fit_transform(clips, ["a", "b", "a"]).shape == (3, 3)
+    np.testing.assert_allclose(pipe.transform(clips[:2]), pipe[-1].transform(norm.transform(clips[:2])))
+    with pytest.raises(ValueError, match=r"positions\[1\] has shape \(5, 19, 3\)"):
+        norm.transform([clips[0], np.zeros((5, 19, 3))])
