@@ -19,6 +19,7 @@ sliding windows.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin, clone
@@ -217,8 +218,11 @@ class ClipEncoder(TransformerMixin, BaseEstimator):
     Parameters
     ----------
     featurizer : FrameFeaturizer or None
-        Template of the frame pipeline (cloned on fit); None uses ``FrameFeaturizer(random_state=random_state)``.
-        Its parameters are reachable as ``featurizer__<name>``.
+        Template of the frame pipeline (cloned on fit); None uses ``FrameFeaturizer(random_state=random_state)``,
+        at its defaults.  A given featurizer's parameters are reachable as ``featurizer__<name>``
+        (``get_params``, ``set_params``, a grid search); to search them, give one, e.g.
+        ``ClipEncoder(FrameFeaturizer())``: with None there is no estimator to set them on, and ``set_params``
+        refuses them.
     n_words : int
         Codebook size w.
     kind : {"ta-bow", "bow"}
@@ -245,6 +249,21 @@ class ClipEncoder(TransformerMixin, BaseEstimator):
         self.kind = kind
         self.adjacency = adjacency
         self.random_state = random_state
+
+    def set_params(self, **params: Any) -> "ClipEncoder":
+        """As :meth:`sklearn.base.BaseEstimator.set_params`; ``featurizer__<name>`` needs a featurizer given.
+
+        Raises
+        ------
+        ValueError
+            For ``featurizer__<name>`` while ``featurizer`` is None and not given with them.
+        """
+        nested = sorted(key for key in params if key.startswith("featurizer__"))
+        if nested and params.get("featurizer", self.featurizer) is None:
+            raise ValueError(f"ClipEncoder.set_params: {', '.join(nested)} set a featurizer's parameters, and this "
+                             "encoder has none (featurizer=None uses FrameFeaturizer's defaults); give one, e.g. "
+                             "ClipEncoder(featurizer=FrameFeaturizer())")
+        return super().set_params(**params)
 
     def fit(self, clips: Sequence[Clip], y=None):
         """Fit the frame features and the codebook on the usable frames of ``clips``."""

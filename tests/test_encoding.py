@@ -127,3 +127,27 @@ def test_clip_encoder_codewords_match_featurizer_and_codebook():
     np.testing.assert_allclose(enc.transform(clips)[1], ta_bow(expected, 8, "transition"))
     with pytest.raises(ValueError, match="kind"):
         ClipEncoder(kind="vlad").fit(clips)
+
+
+def test_featurizer_params_are_reached_through_a_given_featurizer_and_refused_without_one():
+    from sklearn.model_selection import GridSearchCV
+
+    from tabow.models.baselines import HistogramIntersectionSVC
+    from tabow.streamer.generated import MotionGenerator
+
+    assert not any(key.startswith("featurizer__") for key in ClipEncoder().get_params(deep=True))
+    with pytest.raises(ValueError, match=r"featurizer__n_components set a featurizer's parameters, and this encoder "
+                                         r"has none .* give one, e\.g\. ClipEncoder\(featurizer=FrameFeaturizer\(\)\)"):
+        ClipEncoder().set_params(featurizer__n_components=10)
+    given = ClipEncoder(FrameFeaturizer(), n_words=8)
+    assert "featurizer__n_components" in given.get_params(deep=True)
+    assert clone(given).set_params(featurizer__n_components=5).featurizer.n_components == 5
+    both = ClipEncoder().set_params(featurizer=FrameFeaturizer(), featurizer__n_components=5)
+    assert both.featurizer.n_components == 5
+    clips = MotionGenerator(seed=3).library(n_per_class=3, n_subjects=3)
+    X = np.empty(len(clips), dtype=object)
+    X[:] = clips
+    y = np.array([c.label for c in clips])
+    search = GridSearchCV(Pipeline([("enc", given), ("clf", HistogramIntersectionSVC())]),
+                          {"enc__featurizer__n_components": [5, 10]}, cv=3, error_score="raise").fit(X, y)
+    assert search.best_estimator_["enc"].featurizer_.n_components in (5, 10)
