@@ -1417,3 +1417,21 @@ def test_plots_of_a_fraction_subset_are_files_not_folders():
     from tabow.tools.reports import _plot_stem
 
     assert _plot_stem("hdm05-random", "2/5") == "hdm05-random-2_5"
+
+
+def test_eval_msrc12_on_two_persons_is_refused_before_any_fold_runs(msrc12_dir):
+    # Each fold trains on one person, and choosing its null threshold takes a second: a fold's worker died.
+    with pytest.raises(SystemExit, match=r"^tabow eval msrc12: a fold trains on 1 person\(s\) of 2 in 2 folds .*"
+                                         r"give at least three --persons$"):
+        main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "--gestures", "1"])
+
+
+def test_eval_cmu_on_takes_too_short_to_calibrate_on_says_what_to_give(cmu_dir):
+    # Three 1,500-frame takes leave too few clips per class to hold some out: a traceback naming an option
+    # (calibrate_null=False) no command line has.
+    run = _run("eval", "cmu-mocap6", "--data", str(cmu_dir), "--takes", "13_29", "13_30", "13_31",
+               "--max-frames", "1500")
+    assert run.returncode == 2 and "Traceback" not in run.stderr and "calibrate_null" not in run.stderr
+    assert run.stderr.splitlines()[-1] == (
+        "tabow eval cmu-mocap6: a fold's null calibration: the probes named no held-out window's class right (too "
+        "few clips per class?); give more takes (--takes) or longer ones (a larger --max-frames, or none)")

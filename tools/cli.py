@@ -160,7 +160,7 @@ def hdm05_actors(root: Path) -> list[str]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from tabow.tools.cmu_eval import recording_training_set
-    from tabow.tools.training import train_bundle
+    from tabow.tools.training import NullCalibrationError, train_bundle
 
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
@@ -173,6 +173,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
     try:
         bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
+    except NullCalibrationError as exc:
+        raise SystemExit(f"tabow train: {exc}; give more clips per class") from None
     except ValueError as exc:  # what training refuses before it starts: too few classes, an absent null class
         raise SystemExit(f"tabow train: {exc}") from None
     path = bundle.save(args.out)

@@ -24,7 +24,7 @@ from .msrc12_config import Msrc12Config
 from .reports import write_json
 from .stream_eval import (FrameRun, StreamEvalConfig, clip_replay_row, cut, downsample, frame_row, markdown_table,
                           plot_frame_runs, run_frames)
-from .training import TrainConfig, some_of, train_bundle
+from .training import NullCalibrationError, TrainConfig, some_of, train_bundle
 
 logger = logging.getLogger(__name__)
 
@@ -212,6 +212,13 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     if len(persons) < 2:
         found = f"person {persons[0]}" if persons else "no person (no P<a>_<b>_<gesture>_p<person>.tagstream)"
         raise SystemExit(f"tabow eval msrc12: leave-persons-out needs at least two persons; {root} has {found}")
+    # Each fold chooses its null threshold on one of its training persons and trains on the others.
+    trained_on = min(len(persons) - len(test) for test in msrc12_eval.person_folds(persons, config.folds))
+    if trained_on < 2:
+        raise SystemExit(f"tabow eval msrc12: a fold trains on {trained_on} person(s) of {len(persons)} in "
+                         f"{min(config.folds, len(persons))} folds and needs two (one to choose the null threshold "
+                         f"on); " + ("give at least three --persons" if len(persons) < 3 else
+                                     f"give more --folds (at most {len(persons)})"))
     say(f"MSRC-12: {len(persons)} persons in {min(config.folds, len(persons))} leave-persons-out folds, "
         f"tolerance ±{config.tolerance_s} s")
     row, runs = msrc12_eval.evaluate_msrc12(str(root), persons, config, args.max_streams, say, args.gestures)
@@ -418,6 +425,12 @@ def hdm05_replay_models(train: Sequence[Clip], config: TrainConfig,
     return bundle, {**options, "members": [member]}
 
 
+# What to give instead when a fold's training set is too small to calibrate the null threshold on.
+MORE_DATA = {"msrc12": "give more persons or gestures (--persons, --gestures), or leave them out for all",
+             "cmu-mocap6": "give more takes (--takes) or longer ones (a larger --max-frames, or none)",
+             "stream": "give more training recordings (--train)",
+             "hdm05-replay": "give more training clips"}
+
 PROTOCOLS = {"msrc12": _run_msrc12, "cmu-mocap6": _run_cmu, "stream": _run_streams,
              "hdm05-replay": _run_hdm05_replay}
 
@@ -432,7 +445,10 @@ def main(args: Any, say: Callable[[str], None], config: StreamEvalConfig | None 
     config = config or config_from_args(args)
     start = time.perf_counter()
     key = "hdm05-replay" if args.dataset == "hdm05" else args.dataset
-    protocol, row, runs = PROTOCOLS[key](args, config, say)
+    try:
+        protocol, row, runs = PROTOCOLS[key](args, config, say)
+    except NullCalibrationError as exc:  # raised in a fold's worker: a subset too small to train on
+        raise SystemExit(f"tabow eval {args.dataset}: a fold's {exc}; {MORE_DATA[key]}") from None
     row["wall_s"] = time.perf_counter() - start
     print(markdown_table(row))
     say(f"{args.dataset} {protocol}: done in {row['wall_s']:.1f} s")

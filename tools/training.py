@@ -47,6 +47,14 @@ log = logging.getLogger(__name__)
 MAX_BODY_EXTENT_M = 3.0
 
 
+class NullCalibrationError(ValueError):
+    """Training's null calibration found nothing to calibrate on: its held-out probes named no window right.
+
+    Too few clips per class to hold some out.  The message says so and names no remedy, which depends on
+    the caller: more clips, or (in Python) ``TrainConfig(calibrate_null=False)`` and a threshold of one's own.
+    """
+
+
 @dataclass
 class TrainConfig:
     """Parameters of :func:`train_bundle` (all of them land in the bundle's metadata)."""
@@ -568,8 +576,8 @@ def _fit_and_calibrate(vectors: np.ndarray, windows: WindowSet, codes: list[np.n
             known_scores, known_correct, unknown_scores, calibration_s = probe.result()
     timings["calibration_s"], timings["dnpdl_s"] = calibration_s, dnpdl_s
     if not known_correct.any():
-        raise ValueError("null calibration: the probes named no held-out window's class right (too few clips "
-                         "per class?); give more clips or train with calibrate_null=False")
+        raise NullCalibrationError("null calibration: the probes named no held-out window's class right (too few "
+                                   "clips per class?)")
     return model, calibrate_null_threshold(known_scores, unknown_scores, config.target_false_reject,
                                            known_correct=known_correct, unknown_weight=config.straddle_weight)
 
