@@ -18,7 +18,7 @@ import zmq
 from tabow.engine.server import RecognitionServer
 from tabow.models.bundle import ModelBundle
 from tabow.streamer import datasets
-from tabow.streamer.clip import Clip, save_clip
+from tabow.streamer.clip import Clip, load_clip, save_clip
 from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.sources import ClipSource
@@ -106,10 +106,10 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys, m
                      "--json", str(out), "--plots", str(tmp_path / "plots"), *FAST_TRAIN]) == 0
     payload, row = _load(out)
     assert payload["dataset"] == "stream"
-    # Idle frames are not scored; chance over three actions is 1/3.
-    assert row["frame_accuracy"] > 0.6
+    # In the actions, chance over three is 1/3; over all frames the idle ones count too.
+    assert row["action_frame_accuracy"] > 0.6 and _fraction(row["frame_accuracy"])
     assert _fraction(row["segment_f1"])
-    assert set(row["per_class"]) == set(actions)
+    assert set(row["per_class"]) == {*actions, stream_eval.NO_ACTION}
     assert math.isfinite(row["time_to_label_median_s"])
     assert any(figures["time_to_label_median_s"] is not None for figures in row["per_class"].values())
     assert len(list((tmp_path / "plots").glob("*.png"))) == 2
@@ -122,7 +122,12 @@ def test_stream_protocol_on_generated_motion_through_the_cli(tmp_path, capsys, m
     # Serve's decision flags decide its replays: a threshold no decision reaches names no action anywhere.
     assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),
                      "--json", str(out), "--null-thresholds", "1", *FAST_TRAIN]) == 0
-    assert _load(out)[1]["frame_accuracy"] == 0.0 and _load(out)[1]["decided_with"]["null_threshold"] == 1.0
+    silent = _load(out)[1]
+    assert silent["action_frame_accuracy"] == 0.0 and silent["decided_with"]["null_threshold"] == 1.0
+    # Saying "no action" throughout is right on exactly the idle frames.
+    idle = np.concatenate([load_clip(p).frame_labels == "" for p in sorted((tmp_path / "streams").glob("*.npz"))])
+    assert silent["frame_accuracy"] == pytest.approx(idle.mean()) and 0 < idle.mean() < 1
+    assert silent["per_class"][stream_eval.NO_ACTION]["frame_accuracy"] == 1.0
     # A flag only another protocol reads is refused, not ignored.
     with pytest.raises(SystemExit, match="--taus is not read by this protocol, only by msrc12"):
         cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "streams"),

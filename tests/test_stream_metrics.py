@@ -10,6 +10,7 @@ import pytest
 
 from tabow.tools.stream_metrics import (
     PRF,
+    action_frame_accuracy,
     frame_accuracy,
     frame_confusion,
     match_action_points,
@@ -133,18 +134,41 @@ TRUTH_F = np.array(["", "", "a", "a", "a", "b", "b", ""])
 PRED_F = np.array(["", "a", "a", "", "a", "b", "a", "b"])
 
 
-def test_frame_accuracy_with_and_without_background():
-    # scored frames 2..6, right at 2, 4, 5 -> 3/5
-    assert frame_accuracy(TRUTH_F, PRED_F) == pytest.approx(3 / 5)
-    # all 8 frames, right at 0, 2, 4, 5 -> 4/8
-    assert frame_accuracy(TRUTH_F, PRED_F, ignore=None) == pytest.approx(0.5)
-    assert np.isnan(frame_accuracy(["", ""], ["a", ""]))
+def test_frame_accuracy_scores_every_frame_and_action_frame_accuracy_the_actions():
+    # all 8 frames, right at 0, 2, 4, 5 -> 4/8: saying "a" over the background at 1 and "b" at 7 costs
+    assert frame_accuracy(TRUTH_F, PRED_F) == pytest.approx(0.5)
+    # frames in actions 2..6, right at 2, 4, 5 -> 3/5
+    assert action_frame_accuracy(TRUTH_F, PRED_F) == pytest.approx(3 / 5)
+    assert frame_accuracy(TRUTH_F, PRED_F, ignore="") == pytest.approx(3 / 5)
+    # A labeller that never says "no action" is perfect in the actions only.
+    assert frame_accuracy(["", "", "a"], ["a", "a", "a"]) == pytest.approx(1 / 3)
+    assert action_frame_accuracy(["", "", "a"], ["a", "a", "a"]) == 1.0
+    assert frame_accuracy(["", ""], ["", ""]) == 1.0
+    assert np.isnan(action_frame_accuracy(["", ""], ["a", ""]))
 
 
 def test_per_class_frame_accuracy():
     # a: frames 2, 3, 4 -> right at 2, 4 = 2/3; b: frames 5, 6 -> right at 5 = 1/2; '': frames 0, 1, 7 -> 1/3
-    assert per_class_frame_accuracy(TRUTH_F, PRED_F) == {"a": pytest.approx(2 / 3), "b": 0.5}
-    assert per_class_frame_accuracy(TRUTH_F, PRED_F, ignore=None)[""] == pytest.approx(1 / 3)
+    assert per_class_frame_accuracy(TRUTH_F, PRED_F) == {"": pytest.approx(1 / 3), "a": pytest.approx(2 / 3),
+                                                         "b": 0.5}
+    assert per_class_frame_accuracy(TRUTH_F, PRED_F, ignore="") == {"a": pytest.approx(2 / 3), "b": 0.5}
+
+
+def test_frame_row_reports_both_accuracies_and_the_background_class():
+    from tabow.tools.stream_eval import NO_ACTION, FrameRun, frame_row, markdown_table
+
+    row = frame_row([FrameRun("one", 10.0, TRUTH_F, PRED_F), FrameRun("quiet", 10.0, np.array(["", ""]),
+                                                                      np.array(["", "a"]))], 0.5)
+    assert row["frame_accuracy"] == pytest.approx(5 / 10)
+    assert row["action_frame_accuracy"] == pytest.approx(3 / 5)
+    assert row["per_class"][NO_ACTION] == {"frame_accuracy": pytest.approx(2 / 5)}
+    assert "" not in row["per_class"]
+    assert row["streams"] == [{"stream": "one", "frame_accuracy": 0.5, "action_frame_accuracy": pytest.approx(0.6)},
+                              {"stream": "quiet", "frame_accuracy": 0.5, "action_frame_accuracy": None}]
+    table = markdown_table(row)
+    assert "action_frame_accuracy" in table.splitlines()[0] and f"| {NO_ACTION} | 0.400 |" in table
+    # Time to label stays over the action segments: a, b of the first stream.
+    assert row["time_to_label_median_s"] == pytest.approx(0.0)
 
 
 def test_frame_confusion_counts():

@@ -41,6 +41,8 @@ from .training import TrainConfig
 log = logging.getLogger(__name__)
 
 METHOD = "ta-bow+dnp-dl"
+# How the per-class tables name the frames of no action (truth '').
+NO_ACTION = "(no action)"
 
 
 @dataclass(frozen=True)
@@ -223,10 +225,14 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
     per_class = {name: {"frame_accuracy": acc,
                         "segment_f1": seg.per_label[name].f1 if name in seg.per_label else 0.0,
                         "time_to_label_median_s": _median_hit(delays[labels == name])}
-                 for name, acc in per_class_acc.items()}
+                 for name, acc in per_class_acc.items() if name}
+    if "" in per_class_acc:
+        # The background's frame recall: how much of "no action" the engine left unlabelled.
+        per_class[NO_ACTION] = {"frame_accuracy": per_class_acc[""]}
     return {
         "method": METHOD,
         "frame_accuracy": stream_metrics.frame_accuracy(truth, pred),
+        "action_frame_accuracy": _number(stream_metrics.action_frame_accuracy(truth, pred)),
         "segment_f1": seg.overall.f1,
         "segment_precision": seg.overall.precision,
         "segment_recall": seg.overall.recall,
@@ -234,9 +240,15 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
         "time_to_label_missed": float(1 - len(hit) / len(delays)) if len(delays) else None,
         "frames": int(len(truth)),
         "per_class": per_class,
-        "streams": [{"stream": r.name, "frame_accuracy": stream_metrics.frame_accuracy(r.truth, r.pred)}
+        "streams": [{"stream": r.name, "frame_accuracy": stream_metrics.frame_accuracy(r.truth, r.pred),
+                     "action_frame_accuracy": _number(stream_metrics.action_frame_accuracy(r.truth, r.pred))}
                     for r in runs],
     }
+
+
+def _number(x: float) -> float | None:
+    """NaN (nothing to score: a stream without actions) as None, so rows stay valid JSON."""
+    return None if np.isnan(x) else float(x)
 
 
 def _median_hit(delays: np.ndarray) -> float | None:
@@ -403,8 +415,9 @@ def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig
 def markdown_table(row: dict[str, Any]) -> str:
     """The overall figures of one result row and its per-class breakdown as Markdown."""
     columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
-                           "segment_f1", "time_to_label_median_s", "decision_accuracy", "decision_accuracy_pooled",
-                           "clips_at_90", "null_share", "clips", "clips_too_short", "decisions")
+                           "action_frame_accuracy", "segment_f1", "time_to_label_median_s", "decision_accuracy",
+                           "decision_accuracy_pooled", "clips_at_90", "null_share", "clips", "clips_too_short",
+                           "decisions")
                if k in row]
     lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
              f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]
@@ -436,9 +449,10 @@ def plot_frame_runs(directory: str | Path, runs: Sequence[FrameRun], prefix: str
                           vmax=len(names) - 0.5, extent=(0, len(run.truth) / run.fps, 1.5, -0.5))
         ax.set_yticks([0, 1], ["truth", "prediction"])
         ax.set_xlabel("time (s)")
-        ax.set_title(f"{run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f}")
+        ax.set_title(f"{run.name}: frame accuracy {stream_metrics.frame_accuracy(run.truth, run.pred):.3f}, "
+                     f"in actions {stream_metrics.action_frame_accuracy(run.truth, run.pred):.3f}")
         bar = fig.colorbar(image, ax=ax, ticks=range(len(names)))
-        bar.ax.set_yticklabels([n or "(none)" for n in names], fontsize=8 if len(names) <= 12 else 6)
+        bar.ax.set_yticklabels([n or NO_ACTION for n in names], fontsize=8 if len(names) <= 12 else 6)
         written.append(save_figure(fig, directory / f"{prefix}-{k:02d}-timeline.png"))
     return written
 

@@ -199,15 +199,19 @@ def _label_pair(truth, pred) -> tuple[np.ndarray, np.ndarray]:
     return truth, pred
 
 
-def frame_accuracy(truth, pred, ignore: str | None = "") -> float:
-    """Fraction of frames predicted correctly.
+def frame_accuracy(truth, pred, ignore: str | None = None) -> float:
+    """Fraction of frames predicted correctly, by default over every frame.
+
+    A frame whose truth is ``''`` (no action) is right when the prediction is ``''`` too, so saying an
+    action over the background costs what any other wrong frame costs.
 
     Parameters
     ----------
     truth, pred : array_like, shape (T,), str
         True and predicted label of every frame.
     ignore : str or None
-        Frames whose true label is ``ignore`` are not scored (None scores all).
+        Frames whose true label is ``ignore`` are not scored (None, the default, scores all);
+        :func:`action_frame_accuracy` is this with ``ignore=''``.
 
     Returns
     -------
@@ -219,14 +223,34 @@ def frame_accuracy(truth, pred, ignore: str | None = "") -> float:
     return float((truth[scored] == pred[scored]).mean()) if scored.any() else float("nan")
 
 
-def per_class_frame_accuracy(truth, pred, ignore: str | None = "") -> dict[str, float]:
+def action_frame_accuracy(truth, pred, background: str = "") -> float:
+    """Fraction of the frames inside actions (truth not ``background``) predicted correctly.
+
+    What a prediction over the background costs does not show here: a labeller that never says "no
+    action" loses nothing; read it beside :func:`frame_accuracy`.
+
+    Parameters
+    ----------
+    truth, pred : array_like, shape (T,), str
+    background : str
+        The "no action" label.
+
+    Returns
+    -------
+    float
+        NaN when no frame is in an action.
+    """
+    return frame_accuracy(truth, pred, ignore=background)
+
+
+def per_class_frame_accuracy(truth, pred, ignore: str | None = None) -> dict[str, float]:
     """Per true class, the fraction of its frames predicted correctly (frame recall).
 
     Parameters
     ----------
     truth, pred : array_like, shape (T,), str
     ignore : str or None
-        A true label left out of the table.
+        A true label left out of the table (None, the default, keeps every one, ``''`` included).
 
     Returns
     -------
