@@ -516,3 +516,27 @@ def test_a_report_of_nothing_measured_is_standard_json(tmp_path):
     payload = json.loads(text)
     assert payload["results"][0]["params"][0] == {"cv_accuracy": None, "scores": [1.0, None]}
     assert payload["config"] == {"threshold": None}
+
+
+def test_each_run_records_the_values_no_grid_chose_those_it_chose_and_what_its_times_cover():
+    clips = _labelled(per_class=6)
+    even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
+    config = EvalConfig(word_grid=(6,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
+                        dnpdl={"max_iter": 4, "lambda2": 0.02}, workers=1)
+    dnpdl, hik, dtw = evaluate(clips, [split], ["ta-bow+dnp-dl", "bow+svm-hik", "dtw-1nn"], config)
+    # DNP-DL's λ1-3 and η are not cross-validated (config.dnpdl is {} by default): the run says what it used.
+    assert dnpdl.params["fixed"] == {"lpp_n_neighbors": 30, "n_atoms": None, "eta": 1.0, "lambda1": 0.005,
+                                     "lambda2": 0.02, "lambda3": 0.05, "input_power": config.dnpdl_input_power,
+                                     "code_iter": 500}
+    assert {"tau", "omega", "n_words"} <= set(dnpdl.params["chosen"]) and "lambda1" not in dnpdl.params["chosen"]
+    assert all(name in dnpdl.params for name in dnpdl.params["chosen"])
+    assert hik.params["fixed"] == {"lpp_n_neighbors": 30} and "C" in hik.params["chosen"]
+    assert dtw.params["fixed"] == {"lpp_n_neighbors": 30} and dtw.params["chosen"] == []
+    # fit_s and predict_s cover different work per method, and each row says which.
+    from tabow.tools.reports import aggregate
+
+    rows = {row["method"]: row for row in aggregate([dnpdl, hik, dtw])}
+    assert rows["ta-bow+dnp-dl"]["timing"] == rows["bow+svm-hik"]["timing"] != rows["dtw-1nn"]["timing"]
+    assert "predict_s: the classifier's predict on the test vectors only" in rows["bow+svm-hik"]["timing"]
+    assert "predict_s: every test-to-training (derivative) DTW distance" in rows["dtw-1nn"]["timing"]

@@ -318,6 +318,8 @@ class SplitData:
     # (kind, w, pyramid, codebook blocks, number of codebooks)
     encodings: dict[tuple[str, int, bool, str, int], np.ndarray] = field(default_factory=dict)
     encode_s: dict[int, float] = field(default_factory=dict)
+    # The featurizer's LPP neighbourhood k, which no grid searches.
+    lpp_n_neighbors: int | None = None
 
     @property
     def y_train(self) -> np.ndarray:
@@ -406,7 +408,8 @@ def prepare_split(clips: Sequence[Clip], split: Split, config: EvalConfig, kinds
     frames = [featurizer.transform_clip(c) for c in clips]
     n_original = len(clips) if n_original is None else n_original
     data = SplitData(split, variant, np.asarray([c.label for c in clips]), np.asarray([c.subject for c in clips]),
-                     frames, time.perf_counter() - start, np.arange(len(clips)) >= n_original)
+                     frames, time.perf_counter() - start, np.arange(len(clips)) >= n_original,
+                     lpp_n_neighbors=featurizer.n_neighbors)
     train_frames = np.concatenate([frames[i] for i in split.train])
     columns = {blocks: _codebook_columns(featurizer, blocks) for blocks in config.codebook_blocks_grid}
     # Several k-means seeds, their encodings side by side (divided by their number, so a vector still sums
@@ -618,12 +621,48 @@ def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, c
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
-    params = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks,
-              "codebooks": n_codebooks, **choice.params, "cv_accuracy": choice.cv_accuracy, **extra_params}
+    chosen = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks, "codebooks": n_codebooks,
+              **choice.params}
+    params = {**chosen, "cv_accuracy": choice.cv_accuracy, **extra_params}
     if not np.isnan(choice.cv_margin):
         params["cv_margin"] = choice.cv_margin
+    params["chosen"] = sorted(chosen)
+    params["fixed"] = fixed_params(classifier, model, data)
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
+
+
+# What a run's fit_s and predict_s cover, which differs by method; the JSON rows carry it as "timing".
+TIMING_NOTES = {
+    "codebook": "fit_s: the split's frame featurizer fitted and every clip's frame features (train and test), the "
+                "k-means codebooks at the chosen w (every seed and codebook-blocks value of the grid) and every "
+                "clip's encodings at that w, and the classifier's fit on the training vectors; not the "
+                "cross-validation. predict_s: the classifier's predict on the test vectors only (their features "
+                "and encodings are in fit_s)",
+    "dtw": "fit_s: the split's frame featurizer fitted and every clip's frame features (train and test), and "
+           "storing the training sequences. predict_s: every test-to-training (derivative) DTW distance and the "
+           "nearest one's label",
+}
+
+
+def timing_note(method: str) -> str:
+    """What ``fit_s`` and ``predict_s`` of ``method``'s runs cover (:data:`TIMING_NOTES`)."""
+    return TIMING_NOTES["codebook" if "+" in method else "dtw"]
+
+
+# DNP-DL's parameters no grid searches (τ and ω are chosen): the objective's weights, the atoms, the input power.
+FIXED_DNPDL = ("n_atoms", "eta", "lambda1", "lambda2", "lambda3", "input_power", "code_iter")
+
+
+def fixed_params(classifier: str, model: Any, data: SplitData) -> dict[str, Any]:
+    """The values a run used that no cross-validation chose: the LPP neighbourhood k of its frame features
+    and, for DNP-DL, :data:`FIXED_DNPDL` (``n_atoms`` None: min(class size, 20) atoms per class, as
+    :class:`~tabow.models.dictionary.DNPDL` says)."""
+    fixed: dict[str, Any] = {"lpp_n_neighbors": data.lpp_n_neighbors}
+    if classifier == "dnp-dl":
+        settings = model.get_params()
+        fixed.update({name: settings[name] for name in FIXED_DNPDL})
+    return fixed
 
 
 def run_encoding_method(variants: Sequence[SplitData], method: str, config: EvalConfig,
@@ -652,7 +691,8 @@ def run_dtw_method(data: SplitData, clips: Sequence[Clip], method: str, config: 
         relevant = data.y_train[np.argsort(distances[q], kind="stable")] == data.y_test[q]
         aps.append(average_precision(relevant))
         p10s.append(relevant[:10].mean())
-    params = {**data.variant, "window": config.dtw_window, "fps": config.dtw_fps}
+    params = {**data.variant, "window": config.dtw_window, "fps": config.dtw_fps, "chosen": [],
+              "fixed": fixed_params(method, model, data)}
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
                      float(np.mean(aps)), float(np.mean(p10s)), fit_s, predict_s, params,
                      list(data.y_test), list(y_pred))

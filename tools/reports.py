@@ -11,7 +11,7 @@ import numpy as np
 
 from tabow.streamer.file_writes import replace_text
 
-from .evaluation import MethodRun
+from .evaluation import MethodRun, timing_note
 
 
 def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
@@ -31,6 +31,7 @@ def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
             "precision_at_10": float(np.mean([r.precision_at_10 for r in group])),
             "fit_s": float(np.mean([r.fit_s for r in group])),
             "predict_s": float(np.mean([r.predict_s for r in group])),
+            "timing": timing_note(method),
             "params": [r.params for r in group],
         })
     return rows
