@@ -116,6 +116,19 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     assert "| dtw-1nn |" in table
 
 
+def test_eval_clips_on_one_training_subject_warns_and_records_its_folds_ungrouped(tmp_path, caplog):
+    folder = _library_folder(tmp_path / "clips", 3, 3)
+    out = tmp_path / "one.json"
+    args = ["eval", "clips", "--data", str(folder), "--methods", "bow+1nn-euclidean", "--words", "8",
+            "--codebooks", "1", "--json", str(out)]
+    main([*args, "--train-subjects", "s1"])
+    assert json.loads(out.read_text())["config"]["cv_by_subject"] is False
+    assert "split cross-subject trains on one subject: its validation folds mix that subject's clips" in caplog.text
+    caplog.clear()
+    main([*args, "--train-subjects", "s1", "s2"])
+    assert json.loads(out.read_text())["config"]["cv_by_subject"] is True and "trains on one subject" not in caplog.text
+
+
 def test_eval_and_train_take_the_clips_in_the_cameras_layout(tmp_path, capsys):
     folder = _library_folder(tmp_path / "clips", 2, 2)
     out = tmp_path / "coco.json"

@@ -418,6 +418,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     config = eval_config(args)
     methods = list(dict.fromkeys(args.methods or evaluation.METHODS))  # a method named twice runs once
+    recorded = evaluation.grouping_as_run(clips, splits, config)
     try:
         runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     except ValueError as exc:  # settings the data cannot take: more words than frames, more PCA dimensions than joints
@@ -429,7 +430,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         from dataclasses import asdict
 
-        reports.write_json(args.json, args.dataset, protocol, rows, {**asdict(config), "layout": clips[0].layout})
+        reports.write_json(args.json, args.dataset, protocol, rows, {**asdict(recorded), "layout": clips[0].layout})
         say(f"wrote {args.json}")
     if args.plots:
         for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):

@@ -208,6 +208,21 @@ def _cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, seed: int) -> list[
     return list(StratifiedKFold(n_splits, shuffle=True, random_state=seed).split(np.zeros(len(y)), y))
 
 
+def grouping_as_run(clips: Sequence[Clip], splits: Sequence[Split], config: EvalConfig) -> EvalConfig:
+    """``config`` as the report should record it: ``cv_by_subject`` False (and a warning) when a split trains
+    on fewer than two subjects, whose validation folds :func:`_cv_folds` cannot group by subject and
+    stratifies over that subject's clips instead (the folds themselves are left as they are)."""
+    if not config.cv_by_subject:
+        return config
+    lone = [split.subset for split in splits if len({clips[i].subject for i in split.train}) < 2]
+    if not lone:
+        return config
+    log.warning("split %s trains on one subject: its validation folds mix that subject's clips, not grouped by "
+                "subject (cv_by_subject false), and read higher than a new performer would; give two or more "
+                "training subjects to validate across people", ", ".join(dict.fromkeys(lone)))
+    return replace(config, cv_by_subject=False)
+
+
 def _repeated_cv_folds(y: np.ndarray, groups: np.ndarray, folds: int, repeats: int,
                        seed: int) -> list[tuple[np.ndarray, np.ndarray]]:
     """The folds of up to ``repeats`` distinct partitions (:func:`_cv_folds` at seeds ``seed``, ``seed`` + 1, …),
