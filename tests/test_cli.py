@@ -1448,3 +1448,15 @@ def test_eval_cmu_on_takes_too_short_to_calibrate_on_says_what_to_give(cmu_dir):
     assert run.stderr.splitlines()[-1] == (
         "tabow eval cmu-mocap6: a fold's null calibration: the probes named no held-out window's class right (too "
         "few clips per class?); give more takes (--takes) or longer ones (a larger --max-frames, or none)")
+
+
+def test_train_help_states_the_defaults_cmu_mocap6_trains_with(capsys):
+    from tabow.tools import cmu_eval
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    cmu = cmu_eval.default_train_config()
+    assert f"cmu-mocap6: {' '.join(f'{w:g}' for w in cmu.window_lengths_s)})" in text
+    assert f"(default 0: off; cmu-mocap6: {cmu.body_components})" in text
+    assert f"msrc12 and cmu-mocap6: {cmu.velocity_span_s:g})" in text

@@ -601,11 +601,13 @@ def add_train_parser(sub) -> None:
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=ADJACENCIES, help="TA-BoW adjacency (default run)")
     p.add_argument("--windows", type=arguments.positive_number, nargs="+",
-                   help="window lengths in seconds (default 1 2 3; msrc12: 1)")
+                   help="window lengths in seconds (default 1 2 3; msrc12: 1; cmu-mocap6: 0.5 1)")
     p.add_argument("--body-components", type=arguments.whole_number,
-                   help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off)")
+                   help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off; "
+                        "cmu-mocap6: 8)")
     p.add_argument("--velocity-span", type=arguments.non_negative_number,
-                   help="seconds the velocity features difference over (default 0: consecutive frames; msrc12: 0.2)")
+                   help="seconds the velocity features difference over (default 0: consecutive frames; msrc12 and "
+                        "cmu-mocap6: 0.2)")
     p.add_argument("--heading-components", type=arguments.whole_number,
                    help="joint positions in the heading frame (world vertical kept) reduced by PCA to this many "
                         "dimensions (default 0: off)")
