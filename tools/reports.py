@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -105,17 +105,22 @@ def save_figure(fig: Any, path: Path) -> Path:
 
 
 def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> list[Path]:
-    """Confusion matrices (first run of each method × subset) and mean precision-recall curves."""
+    """Confusion matrices (first run of each method × subset, its seed named in title and file when the
+    subset ran at several) and mean precision-recall curves."""
     plt = pyplot()
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     seen = set()
+    n_runs = Counter((run.method, run.subset) for run in runs)
     for run in runs:
         key = (run.method, run.subset)
         if key in seen:
             continue
         seen.add(key)
+        which, stem = "", ""
+        if n_runs[key] > 1:  # e.g. hdm05 --protocol random: one split per seed, this plot of the first
+            which, stem = f" seed {run.seed} (1 of {n_runs[key]} runs)", f"-seed{run.seed}"
         classes = sorted(set(run.y_true) | set(run.y_pred))
         index = {c: i for i, c in enumerate(classes)}
         matrix = np.zeros((len(classes), len(classes)), dtype=int)
@@ -132,8 +137,9 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_yticks(range(len(classes)), classes, fontsize=6)
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
-        ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
-        written.append(save_figure(fig, directory / f"{_plot_stem(prefix, run.subset)}-{run.method}-confusion.png"))
+        ax.set_title(f"{run.method} {run.subset}{which}: {100 * run.accuracy:.1f} %")
+        name = f"{_plot_stem(prefix, run.subset)}-{run.method}{stem}-confusion.png"
+        written.append(save_figure(fig, directory / name))
     curves: dict[str, list] = defaultdict(list)
     for run in runs:
         if run.pr_curve is not None:
@@ -147,7 +153,8 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
             ax.plot(subset_runs[0].pr_curve[0], np.mean(precisions, axis=0), label=method)
         ax.set_xlabel("recall")
         ax.set_ylabel("precision")
-        ax.set_title(f"{prefix} {subset}: retrieval precision-recall")
+        most = max(len(p) for p in by_method.values())
+        ax.set_title(f"{prefix} {subset}: retrieval precision-recall" + (f", mean of {most} runs" if most > 1 else ""))
         ax.legend(fontsize=6)
         written.append(save_figure(fig, directory / f"{_plot_stem(prefix, subset)}-precision-recall.png"))
     return written
