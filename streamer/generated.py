@@ -292,6 +292,8 @@ class MotionGenerator:
         self.dropout_fill = dropout_fill
         self._skeleton = _resolve(rig)
         self._rng = np.random.default_rng(seed)
+        # Clips made so far: each clip's source id counts them, so no two of a generator's clips share one.
+        self._n_clips = 0
 
     # -- performers ---------------------------------------------------------
 
@@ -436,7 +438,9 @@ class MotionGenerator:
         -------
         Clip
             positions ``(T, J, 3)`` float32 in the generator's layout, ``label``
-            = action, ``subject`` set, ``valid`` ``(T,)``.
+            = action, ``subject`` set, ``valid`` ``(T,)``, ``source``
+            ``generated:seed=<seed>:<action>:<subject>:<n>``, the generator's n-th clip (an id no other
+            clip of it shares).
         """
         spec = self._spec(action)
         subject = self._pick_subject() if subject is None else subject
@@ -446,8 +450,9 @@ class MotionGenerator:
         if action != IDLE:
             angles = self._idle_angles(n) + weight[:, None, None] * angles
         positions, valid = self._render(subject, angles, weight * hop)
+        self._n_clips += 1
         return Clip(positions, self.fps, self.layout, label=action, subject=subject,
-                    source=f"generated:seed={self.seed}:{action}", valid=valid)
+                    source=f"generated:seed={self.seed}:{action}:{subject}:{self._n_clips}", valid=valid)
 
     def library(self, n_per_class: int = 10, n_subjects: int = 4) -> list[Clip]:
         """``n_per_class`` clips of every action in :data:`ACTIONS`, performers ``s1`` .. ``s<n_subjects>`` in turn."""

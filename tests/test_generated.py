@@ -156,3 +156,12 @@ def test_bad_arguments_are_named():
         MotionGenerator().stream(["bow", "idle"])
     with pytest.raises(ValueError, match="frames"):
         MotionGenerator().clip("bow", duration_s=0.01)
+
+
+def test_every_clip_of_a_generator_has_an_id_of_its_own():
+    # The demo named a decision's three nearest library clips, and every clip of an action was
+    # generated:seed=0:<action>, so the three read alike.
+    library = MotionGenerator(seed=0).library(n_per_class=5, n_subjects=3)
+    sources = [c.source for c in library]
+    assert len(set(sources)) == len(sources)
+    assert sources[:2] == [f"generated:seed=0:{library[0].label}:s1:1", f"generated:seed=0:{library[0].label}:s2:2"]
