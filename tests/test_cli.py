@@ -116,6 +116,19 @@ def test_convert_train_and_eval_clip_folder(tmp_path, capsys):
     assert "| dtw-1nn |" in table
 
 
+def test_eval_clips_on_one_training_subject_warns_and_records_its_folds_ungrouped(tmp_path, caplog):
+    folder = _library_folder(tmp_path / "clips", 3, 3)
+    out = tmp_path / "one.json"
+    args = ["eval", "clips", "--data", str(folder), "--methods", "bow+1nn-euclidean", "--words", "8",
+            "--codebooks", "1", "--json", str(out)]
+    main([*args, "--train-subjects", "s1"])
+    assert json.loads(out.read_text())["config"]["cv_by_subject"] is False
+    assert "split cross-subject trains on one subject: its validation folds mix that subject's clips" in caplog.text
+    caplog.clear()
+    main([*args, "--train-subjects", "s1", "s2"])
+    assert json.loads(out.read_text())["config"]["cv_by_subject"] is True and "trains on one subject" not in caplog.text
+
+
 def test_eval_and_train_take_the_clips_in_the_cameras_layout(tmp_path, capsys):
     folder = _library_folder(tmp_path / "clips", 2, 2)
     out = tmp_path / "coco.json"
@@ -1690,3 +1703,33 @@ def test_plots_of_a_fraction_subset_are_files_not_folders():
     from tabow.tools.reports import _plot_stem
 
     assert _plot_stem("hdm05-random", "2/5") == "hdm05-random-2_5"
+
+
+def test_eval_msrc12_on_two_persons_is_refused_before_any_fold_runs(msrc12_dir):
+    # Each fold trains on one person, and choosing its null threshold takes a second: a fold's worker died.
+    with pytest.raises(SystemExit, match=r"^tabow eval msrc12: a fold trains on 1 person\(s\) of 2 in 2 folds .*"
+                                         r"give at least three --persons$"):
+        main(["eval", "msrc12", "--data", str(msrc12_dir), "--persons", "1", "2", "--gestures", "1"])
+
+
+def test_eval_cmu_on_takes_too_short_to_calibrate_on_says_what_to_give(cmu_dir):
+    # Three 1,500-frame takes leave too few clips per class to hold some out: a traceback naming an option
+    # (calibrate_null=False) no command line has.
+    run = _run("eval", "cmu-mocap6", "--data", str(cmu_dir), "--takes", "13_29", "13_30", "13_31",
+               "--max-frames", "1500")
+    assert run.returncode == 2 and "Traceback" not in run.stderr and "calibrate_null" not in run.stderr
+    assert run.stderr.splitlines()[-1] == (
+        "tabow eval cmu-mocap6: a fold's null calibration: the probes named no held-out window's class right (too "
+        "few clips per class?); give more takes (--takes) or longer ones (a larger --max-frames, or none)")
+
+
+def test_train_help_states_the_defaults_cmu_mocap6_trains_with(capsys):
+    from tabow.tools import cmu_eval
+
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    cmu = cmu_eval.default_train_config()
+    assert f"cmu-mocap6: {' '.join(f'{w:g}' for w in cmu.window_lengths_s)})" in text
+    assert f"(default 0: off; cmu-mocap6: {cmu.body_components})" in text
+    assert f"msrc12 and cmu-mocap6: {cmu.velocity_span_s:g})" in text

@@ -182,7 +182,7 @@ def hdm05_actors(root: Path) -> list[str]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from tabow.tools.cmu_eval import recording_training_set
-    from tabow.tools.training import train_bundle
+    from tabow.tools.training import NullCalibrationError, train_bundle
 
     say = progress_printer(time.perf_counter())
     say(f"reading {args.dataset} from {args.data}")
@@ -195,6 +195,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
     try:
         bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
+    except NullCalibrationError as exc:
+        raise SystemExit(f"tabow train: {exc}; give more clips per class") from None
     except ValueError as exc:  # what training refuses before it starts: too few classes, an absent null class
         raise SystemExit(f"tabow train: {exc}") from None
     path = bundle.save(args.out)
@@ -438,6 +440,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise SystemExit(f"tabow eval {args.dataset}: {exc}") from None
     config = eval_config(args)
     methods = list(dict.fromkeys(args.methods or evaluation.METHODS))  # a method named twice runs once
+    recorded = evaluation.grouping_as_run(clips, splits, config)
     try:
         runs = evaluation.evaluate(clips, splits, methods, config, progress=say)
     except ValueError as exc:  # settings the data cannot take: more words than frames, more PCA dimensions than joints
@@ -449,7 +452,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         from dataclasses import asdict
 
-        reports.write_json(args.json, args.dataset, protocol, rows, {**asdict(config), "layout": clips[0].layout})
+        reports.write_json(args.json, args.dataset, protocol, rows, {**asdict(recorded), "layout": clips[0].layout})
         say(f"wrote {args.json}")
     if args.plots:
         for path in reports.write_plots(args.plots, runs, f"{args.dataset}-{protocol}"):
@@ -620,11 +623,13 @@ def add_train_parser(sub) -> None:
     p.add_argument("--components", type=arguments.positive_int, help="LPP dimension d (default 20)")
     p.add_argument("--adjacency", choices=ADJACENCIES, help="TA-BoW adjacency (default run)")
     p.add_argument("--windows", type=arguments.positive_number, nargs="+",
-                   help="window lengths in seconds (default 1 2 3; msrc12: 1)")
+                   help="window lengths in seconds (default 1 2 3; msrc12: 1; cmu-mocap6: 0.5 1)")
     p.add_argument("--body-components", type=arguments.whole_number,
-                   help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off)")
+                   help="body-frame joint positions reduced by PCA to this many dimensions (default 0: off; "
+                        "cmu-mocap6: 8)")
     p.add_argument("--velocity-span", type=arguments.non_negative_number,
-                   help="seconds the velocity features difference over (default 0: consecutive frames; msrc12: 0.2)")
+                   help="seconds the velocity features difference over (default 0: consecutive frames; msrc12 and "
+                        "cmu-mocap6: 0.2)")
     p.add_argument("--heading-components", type=arguments.whole_number,
                    help="joint positions in the heading frame (world vertical kept) reduced by PCA to this many "
                         "dimensions (default 0: off)")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from tabow.streamer.file_writes import replace_text
 
-from .evaluation import MethodRun
+from .evaluation import MethodRun, timing_note
 
 
 def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
@@ -31,6 +31,7 @@ def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
             "precision_at_10": float(np.mean([r.precision_at_10 for r in group])),
             "fit_s": float(np.mean([r.fit_s for r in group])),
             "predict_s": float(np.mean([r.predict_s for r in group])),
+            "timing": timing_note(method),
             "params": [r.params for r in group],
         })
     return rows
@@ -104,17 +105,22 @@ def save_figure(fig: Any, path: Path) -> Path:
 
 
 def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> list[Path]:
-    """Confusion matrices (first run of each method × subset) and mean precision-recall curves."""
+    """Confusion matrices (first run of each method × subset, its seed named in title and file when the
+    subset ran at several) and mean precision-recall curves."""
     plt = pyplot()
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     written = []
     seen = set()
+    n_runs = Counter((run.method, run.subset) for run in runs)
     for run in runs:
         key = (run.method, run.subset)
         if key in seen:
             continue
         seen.add(key)
+        which, stem = "", ""
+        if n_runs[key] > 1:  # e.g. hdm05 --protocol random: one split per seed, this plot of the first
+            which, stem = f" seed {run.seed} (1 of {n_runs[key]} runs)", f"-seed{run.seed}"
         classes = sorted(set(run.y_true) | set(run.y_pred))
         index = {c: i for i, c in enumerate(classes)}
         matrix = np.zeros((len(classes), len(classes)), dtype=int)
@@ -131,8 +137,9 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
         ax.set_yticks(range(len(classes)), classes, fontsize=6)
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
-        ax.set_title(f"{run.method} {run.subset}: {100 * run.accuracy:.1f} %")
-        written.append(save_figure(fig, directory / f"{_plot_stem(prefix, run.subset)}-{run.method}-confusion.png"))
+        ax.set_title(f"{run.method} {run.subset}{which}: {100 * run.accuracy:.1f} %")
+        name = f"{_plot_stem(prefix, run.subset)}-{run.method}{stem}-confusion.png"
+        written.append(save_figure(fig, directory / name))
     curves: dict[str, list] = defaultdict(list)
     for run in runs:
         if run.pr_curve is not None:
@@ -146,7 +153,8 @@ def write_plots(directory: str | Path, runs: list[MethodRun], prefix: str) -> li
             ax.plot(subset_runs[0].pr_curve[0], np.mean(precisions, axis=0), label=method)
         ax.set_xlabel("recall")
         ax.set_ylabel("precision")
-        ax.set_title(f"{prefix} {subset}: retrieval precision-recall")
+        most = max(len(p) for p in by_method.values())
+        ax.set_title(f"{prefix} {subset}: retrieval precision-recall" + (f", mean of {most} runs" if most > 1 else ""))
         ax.legend(fontsize=6)
         written.append(save_figure(fig, directory / f"{_plot_stem(prefix, subset)}-precision-recall.png"))
     return written
