@@ -7,6 +7,10 @@ for seconds at a time, some of them ended as idle while still in view, and the r
 fast source starved every other stream.  Here the stream with the most frames queued loses its oldest,
 so a flood pays for itself and every stream keeps a share of the queue.  Ends of stream are kept, so a
 stream still ends at once.
+
+A drop costs O(1) however many streams are queued (a fuzzer's topics are as many as its messages): each
+stream's entries sit in a deque of their own, a dropped entry is marked and skipped when the queue's head
+reaches it, and the streams are bucketed by how many frames they have queued.
 """
 
 from __future__ import annotations
@@ -40,52 +44,77 @@ class FrameQueue:
     def __init__(self, size: int, max_ends: int) -> None:
         self.size = int(size)
         self.max_ends = int(max_ends)
-        self._items: deque[tuple[float, bytes, bytes | None]] = deque()  # (arrival, data, key; None: an end)
-        self._counts: dict[bytes, int] = {}
+        # Entries are [arrival, data, key, alive] lists, shared by the queue and their stream's deque; key None
+        # marks an end of stream.
+        self._items: deque[list] = deque()
+        self._by_key: dict[bytes | None, deque[list]] = {}
+        self._buckets: dict[int, dict[bytes, None]] = {}  # frames queued -> the streams with that many
+        self._most = 0
+        self._alive = 0
         self._n_ends = 0
 
     def __len__(self) -> int:
-        return len(self._items)
+        return self._alive
 
     def __iter__(self) -> Iterator[tuple[float, bytes]]:
         """The queued (arrival, message) pairs, oldest first."""
-        return ((arrival, data) for arrival, data, _ in self._items)
+        return ((arrival, data) for arrival, data, _, alive in self._items if alive)
 
     def append(self, arrival: float, data: bytes) -> bool:
         """Queue a message; whether an older one was dropped to make room."""
         key = None if END_MARK in data else stream_key(data)
-        self._items.append((arrival, data, key))
+        entry = [arrival, data, key, True]
+        self._items.append(entry)
+        self._by_key.setdefault(key, deque()).append(entry)
+        self._alive += 1
         if key is None:
             self._n_ends += 1
         else:
-            self._counts[key] = self._counts.get(key, 0) + 1
+            self._move(key, len(self._by_key[key]) - 1)
         if self._n_ends > self.max_ends:
             self._drop(None)
-            return True
-        if len(self._items) - self._n_ends > self.size:
-            self._drop(max(self._counts, key=self._counts.__getitem__))
-            return True
-        return False
+        elif self._alive - self._n_ends > self.size:
+            self._drop(next(iter(self._buckets[self._most])))
+        else:
+            return False
+        if len(self._items) > 2 * self._alive + 64:  # dropped entries far from the head: sweep them out
+            self._items = deque(entry for entry in self._items if entry[3])
+        return True
 
     def popleft(self) -> tuple[float, bytes]:
-        arrival, data, key = self._items.popleft()
-        self._forget(key)
-        return arrival, data
+        while not self._items[0][3]:
+            self._items.popleft()
+        entry = self._items.popleft()
+        self._by_key[entry[2]].popleft()
+        self._forget(entry[2])
+        return entry[0], entry[1]
 
     def _drop(self, key: bytes | None) -> None:
         """Drop the oldest message under ``key`` (None: the oldest end of stream)."""
-        for k, item in enumerate(self._items):
-            if item[2] == key:
-                del self._items[k]
-                self._forget(key)
-                return
+        self._by_key[key].popleft()[3] = False
+        self._forget(key)
 
     def _forget(self, key: bytes | None) -> None:
+        """One message under ``key`` left the queue."""
+        self._alive -= 1
         if key is None:
             self._n_ends -= 1
-            return
-        left = self._counts[key] - 1
-        if left:
-            self._counts[key] = left
         else:
-            del self._counts[key]
+            self._move(key, len(self._by_key[key]) + 1)
+        if not self._by_key[key]:
+            del self._by_key[key]
+
+    def _move(self, key: bytes, was: int) -> None:
+        """Rebucket ``key``, which had ``was`` frames queued and has as many as its deque holds now."""
+        now = len(self._by_key.get(key, ()))
+        if was:
+            bucket = self._buckets[was]
+            del bucket[key]
+            if not bucket:
+                del self._buckets[was]
+        if now:
+            self._buckets.setdefault(now, {})[key] = None
+        if now > self._most:
+            self._most = now
+        while self._most and self._most not in self._buckets:
+            self._most -= 1
