@@ -645,7 +645,9 @@ def on_stop_signals(action: Callable[[int], None], hangup: bool = False) -> Call
 
     ``tabow serve`` leaves SIGHUP out: to a server it is the request to reload its model.  Only the main
     thread may set handlers: called from another (a server in a thread, a test running the CLI), it leaves
-    them as they are."""
+    them as they are.  ``action`` runs in the handler, between two bytecodes of the main thread: it must not
+    take a lock that thread may hold (``Event.set`` of an event the thread waits on; use
+    :meth:`tabow.tools.stop_request.StopRequest.by_signal`)."""
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
     signals = (signal.SIGINT, signal.SIGTERM) + ((signal.SIGHUP,) if hangup and hasattr(signal, "SIGHUP") else ())

@@ -174,9 +174,11 @@ class FramePublisher(Publisher):
         clock, sleep
             Monotonic clock and sleep, seconds.
         stop : threading.Event, optional
-            Set (from a signal handler or another thread) to stop early: each stream sent a frame and not
-            yet its end gets an end-of-stream then, so that a server ends it at once instead of when it
-            idles out.  While pacing, replay waits on it instead of calling ``sleep``.
+            Set (by another thread, or from a signal handler through
+            :meth:`tabow.tools.stop_request.StopRequest.by_signal`) to stop early: each stream sent a frame
+            and not yet its end gets an end-of-stream then, so that a server ends it at once instead of when
+            it idles out.  While pacing, replay waits on it instead of calling ``sleep``, so a handler must
+            not call a plain Event's ``set``: it can find the wait holding the event's lock, and hang.
         wait_when_full : bool, optional
             At a subscriber's high-water mark, wait (up to ``stall_ms`` a message) rather than drop; default
             only unpaced (``speed`` 0), so a replay as fast as possible loses nothing.  A live source, paced by

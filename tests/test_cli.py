@@ -535,7 +535,7 @@ def test_bench_stopped_by_sigterm_or_killed_leaves_no_server_running(tmp_path, s
 
 
 def test_a_stop_says_in_the_exit_status_whether_a_person_or_a_supervisor_stopped_the_command():
-    from tabow.tools.live import StopRequest
+    from tabow.tools.stop_request import StopRequest
 
     statuses = {}
     for signals in ([], [signal.SIGINT], [signal.SIGHUP], [signal.SIGTERM], [signal.SIGTERM, signal.SIGINT]):

@@ -25,7 +25,8 @@ import numpy as np
 from tabow.streamer.clip import Clip, back_to_back
 from tabow.models.serving import ServingSettings
 from tabow.tools.arguments import null_threshold, positive_int, replay_speed, still_threshold, whole_number
-from tabow.tools.live import StopRequest, with_still_threshold
+from tabow.tools.live import with_still_threshold
+from tabow.tools.stop_request import StopRequest
 
 if TYPE_CHECKING:
     from tabow.tools.training import TrainConfig

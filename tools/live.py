@@ -26,6 +26,7 @@ from tabow.tools.arguments import (
     code_iter, concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
     positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
 )
+from tabow.tools.stop_request import StopRequest
 
 if TYPE_CHECKING:
     from tabow.engine.server import RecognitionServer
@@ -207,30 +208,6 @@ def _curve_note(args: argparse.Namespace) -> str:
         return ""
     allowed = sum(1 for p in (Path(args.curve_keys) / "clients").iterdir() if p.suffix == ".key")
     return f", CURVE on ({allowed} allowed client{'s' if allowed != 1 else ''} in {Path(args.curve_keys) / 'clients'})"
-
-
-class StopRequest(threading.Event):
-    """Set by the first stop signal (give :meth:`by_signal` to :func:`~tabow.engine.server.on_stop_signals`),
-    whose number ``signum`` keeps: the status a command exits with says who stopped it (:meth:`status`)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.signum: int | None = None
-
-    def by_signal(self, signum: int) -> None:
-        """Ask to stop, noting ``signum`` if it is the first signal to ask."""
-        if self.signum is None:
-            self.signum = signum
-        self.set()
-
-    def status(self, finished: int = 0) -> int:
-        """The exit status of a command that did what a stop asks of it (its streams ended, what came written):
-        128 + the signal's number (130, 129) when a person interrupted it, with Ctrl-C or by closing its
-        terminal, as a shell reports a command those signals ended; ``finished``, the status of the command's
-        own end, when it was not stopped or SIGTERM stopped it, a supervisor's way to stop it (timeout,
-        docker stop, systemd), to which 0 says it stopped cleanly."""
-        interrupts = {signal.SIGINT} | ({signal.SIGHUP} if hasattr(signal, "SIGHUP") else set())
-        return 128 + self.signum if self.signum in interrupts else finished
 
 
 def replay_source(source: str, speed: float, loop: bool, stream: str | None, up: str | None = None):
