@@ -407,11 +407,11 @@ def cmd_listen(args: argparse.Namespace) -> int:
         print(f"tabow listen: skipped a message on {topic!r} that is not wire protocol v1 ({error})", file=sys.stderr)
 
     secure = client_keys(args)
-    stop = threading.Event()
+    stop = StopRequest()
     with ResultSubscriber(args.endpoint, args.topics, secure=secure, on_skip=skipped) as results, \
             ExitStack() as stack:
         # SIGTERM and a hangup stop it as Ctrl-C does, each a listener's normal end (exit status 0).
-        stack.callback(on_stop_signals(lambda _: stop.set(), hangup=True))
+        stack.callback(on_stop_signals(stop.by_signal, hangup=True))
         print(f"listening to {args.endpoint} for {', '.join(args.topics)} (Ctrl-C stops)", file=sys.stderr)
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
