@@ -25,8 +25,10 @@ def model(tmp_path_factory):
 
 def test_a_pause_record_is_complete_and_its_times_relate(model):
     # Exact agreement after each fault is tests/test_faults.py's job; a loaded machine can let one
-    # result of this short run race the idle expiry, so the counts are reported, not pinned, here.
-    report = run_faults(model, hz=30.0, scenarios=("pause",), timings=FaultTimings(**SHORT, pause_s=1.5, idle_s=0.5))
+    # result of this short run race the idle expiry, so the counts are reported, not pinned, here.  The
+    # benchmark's own pause and expiry: with a 0.5 s expiry a sender stalled by a loaded machine ended the
+    # stream a second time.
+    report = run_faults(model, hz=30.0, scenarios=("pause",), timings=FaultTimings(**SHORT))
     [paused] = report["scenarios"]
     assert paused["results"] > 0 and paused["first_correct_s"] is not None
     assert paused["stale"] + paused["missing"] <= paused["results"] // 2
