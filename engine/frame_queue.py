@@ -10,7 +10,10 @@ stream still ends at once.
 
 A drop costs O(1) however many streams are queued (a fuzzer's topics are as many as its messages): each
 stream's entries sit in a deque of their own, a dropped entry is marked and skipped when the queue's head
-reaches it, and the streams are bucketed by how many frames they have queued.
+reaches it, and the streams are bucketed by how many frames they have queued.  That bookkeeping cost a
+server keeping up about 1.3 us a message against 0.1 us for a plain deque (a scratch timing), so it is
+kept only while it can matter: a queue too short for any drop to be due is a plain deque, and takes on
+the streams' accounts when it grows past that, until it empties.
 """
 
 from __future__ import annotations
@@ -52,16 +55,46 @@ class FrameQueue:
         self._most = 0
         self._alive = 0
         self._n_ends = 0
+        # Up to this many messages no drop can be due, frames or ends: they wait in arrival order alone.
+        self._plain: deque[tuple[float, bytes]] = deque()
+        self._plain_up_to = min(self.size, self.max_ends)
+        self._fair = False
 
     def __len__(self) -> int:
-        return self._alive
+        return self._alive if self._fair else len(self._plain)
 
     def __iter__(self) -> Iterator[tuple[float, bytes]]:
         """The queued (arrival, message) pairs, oldest first."""
+        if not self._fair:
+            return iter(self._plain)
         return ((arrival, data) for arrival, data, _, alive in self._items if alive)
 
     def append(self, arrival: float, data: bytes) -> bool:
         """Queue a message; whether an older one was dropped to make room."""
+        if not self._fair:
+            if len(self._plain) < self._plain_up_to:
+                self._plain.append((arrival, data))
+                return False
+            self._fair = True
+            for queued in self._plain:
+                self._append_fairly(*queued)
+            self._plain.clear()
+        return self._append_fairly(arrival, data)
+
+    def popleft(self) -> tuple[float, bytes]:
+        if not self._fair:
+            return self._plain.popleft()
+        while not self._items[0][3]:
+            self._items.popleft()
+        entry = self._items.popleft()
+        self._by_key[entry[2]].popleft()
+        self._forget(entry[2])
+        if not self._alive:
+            self._items.clear()
+            self._fair = False
+        return entry[0], entry[1]
+
+    def _append_fairly(self, arrival: float, data: bytes) -> bool:
         key = None if END_MARK in data else stream_key(data)
         entry = [arrival, data, key, True]
         self._items.append(entry)
@@ -80,14 +113,6 @@ class FrameQueue:
         if len(self._items) > 2 * self._alive + 64:  # dropped entries far from the head: sweep them out
             self._items = deque(entry for entry in self._items if entry[3])
         return True
-
-    def popleft(self) -> tuple[float, bytes]:
-        while not self._items[0][3]:
-            self._items.popleft()
-        entry = self._items.popleft()
-        self._by_key[entry[2]].popleft()
-        self._forget(entry[2])
-        return entry[0], entry[1]
 
     def _drop(self, key: bytes | None) -> None:
         """Drop the oldest message under ``key`` (None: the oldest end of stream)."""

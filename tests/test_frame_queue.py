@@ -5,6 +5,8 @@ from __future__ import annotations
 import random
 from collections import Counter
 
+import pytest
+
 from tabow.engine.frame_queue import END_MARK, FrameQueue
 
 
@@ -12,17 +14,23 @@ def message(stream: str, n: int, end: bool = False) -> bytes:
     return f"frame.{stream} ".encode() + (END_MARK if end else b"\x00") + n.to_bytes(4, "big")
 
 
-def test_random_traffic_keeps_order_bounds_and_drops_from_the_most_queued_stream():
+@pytest.mark.parametrize("size, max_ends, pops, empties", [(20, 5, 0.3, False), (20, 5, 0.48, True),
+                                                          (6, 30, 0.45, True)])
+def test_random_traffic_keeps_order_bounds_and_drops_from_the_most_queued_stream(size, max_ends, pops, empties):
+    # Queues that empty and overflow again and again: a short queue is a plain deque, a longer one accounts
+    # for its streams, and a drop is due only in the second.
     rng = random.Random(3)
-    queue, kept = FrameQueue(size=20, max_ends=5), []
+    queue, kept, emptied, drops = FrameQueue(size=size, max_ends=max_ends), [], 0, 0
     for n in range(20000):
-        if rng.random() < 0.3 and kept:
+        if rng.random() < pops and kept:
+            emptied += len(kept) == 1
             assert queue.popleft()[1] == kept.pop(0)
             continue
         stream = rng.choice("abcdefgh" if rng.random() < 0.7 else "a")  # stream a floods now and then
         data = message(stream, n, end=rng.random() < 0.02)
         frames = Counter(d.split(b" ")[0] for d in kept if END_MARK not in d)
         dropped = queue.append(float(n), data)
+        drops += dropped
         after = [d for _, d in queue]
         assert dropped == (len(after) == len(kept))
         if dropped:
@@ -37,7 +45,8 @@ def test_random_traffic_keeps_order_bounds_and_drops_from_the_most_queued_stream
                 assert gone[0] == next(d for d in kept if d.split(b" ")[0] == key and END_MARK not in d)
         kept = after
         assert len(queue) == len(kept)
-        assert sum(END_MARK not in d for d in kept) <= 20 and sum(END_MARK in d for d in kept) <= 5
+        assert sum(END_MARK not in d for d in kept) <= size and sum(END_MARK in d for d in kept) <= max_ends
+    assert (emptied > 10) == empties and drops > 10
 
 
 def test_a_flood_beside_a_thousand_queued_streams_drops_its_own_frames_from_a_compact_queue():
