@@ -202,6 +202,48 @@ def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_window
     assert int(trained[2]) == len(extra)
 
 
+def test_stream_protocol_refuses_scoring_the_recordings_it_trains_on_and_warns_of_shared_subjects(tmp_path, caplog):
+    actions = ("wave-right", "squat", "jumping-jack")
+    for folder in ("train", "copy", "other"):
+        (tmp_path / folder).mkdir()
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=6)
+    for k in range(2):
+        take = dataclasses.replace(generator.stream([actions[(k + i) % 3] for i in range(6)], idle_s=(0.0, 0.0)),
+                                   subject="s1")
+        save_clip(tmp_path / "train" / f"take{k}.npz", take)
+    # The same folder, and a copy of one of its takes elsewhere, are the training recordings: refused.
+    save_clip(tmp_path / "copy" / "copied.npz", load_clip(tmp_path / "train" / "take1.npz"))
+    for streams in ("train", "copy"):
+        with pytest.raises(SystemExit, match=rf"--train .*train holds {2 if streams == 'train' else 1} of the "
+                                             r"--streams .* recordings \(.*\.npz\): .*not be held out; give other "
+                                             "recordings, or --allow-shared-recordings"):
+            cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / streams),
+                      *FAST_TRAIN])
+    out = tmp_path / "stream.json"
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "copy"),
+                     "--allow-shared-recordings", "--json", str(out), *FAST_TRAIN]) == 0
+    payload, row = _load(out)
+    assert payload["protocol"] == "streams-seen-in-training"
+    assert row["tested_on_training_recordings"] == [str(tmp_path / "copy" / "copied.npz")]
+    assert row["tested_on_training_subjects"] == ["s1"]
+    assert "its figures are not held out" in caplog.text
+    # Other recordings of a training subject: measured, warned of and recorded.
+    caplog.clear()
+    held_out = MotionGenerator("kinect-v1", fps=30.0, seed=98).stream(list(actions), idle_s=(0.0, 0.0))
+    save_clip(tmp_path / "other" / "stream.npz", dataclasses.replace(held_out, subject="s1"))
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "other"),
+                     "--json", str(out), *FAST_TRAIN]) == 0
+    payload, row = _load(out)
+    assert payload["protocol"] == "held-out-streams"
+    assert (row["tested_on_training_recordings"], row["tested_on_training_subjects"]) == ([], ["s1"])
+    assert "holds subjects s1, which --streams" in caplog.text
+    save_clip(tmp_path / "other" / "stream.npz", dataclasses.replace(held_out, subject="s2"))
+    caplog.clear()
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "other"),
+                     "--json", str(out), *FAST_TRAIN]) == 0
+    assert (_load(out)[1]["tested_on_training_subjects"], caplog.text.count("not held out")) == ([], 0)
+
+
 def test_stream_protocol_refuses_training_clips_of_none_of_the_streams_actions_before_training(tmp_path):
     generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
     (tmp_path / "train").mkdir()

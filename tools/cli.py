@@ -357,7 +357,8 @@ EVAL_FLAG_READERS = {
     "position_weight": CLIP_PROTOCOLS, "pose_only": CLIP_PROTOCOLS, "no_standardize": CLIP_PROTOCOLS,
     "dnpdl_atoms": CLIP_PROTOCOLS | {"msrc12", "stream"},
     "train_fraction": {"hdm05-random"}, "seeds": {"hdm05-random"}, "train_subjects": {"clips", "c3d"},
-    "train": {"stream"}, "streams": {"stream"}, "max_streams": {"msrc12", "stream"},
+    "train": {"stream"}, "streams": {"stream"}, "allow_shared_recordings": {"stream"},
+    "max_streams": {"msrc12", "stream"},
     "null_thresholds": _SERVED, "neighbor_veto": _SERVED, "concentration_powers": _SERVED, "code_iters": _SERVED,
     "window_length_power": {"stream", "model", "hdm05-replay"},
 }
@@ -365,7 +366,8 @@ EVAL_FLAG_READERS = {
 TRAINED_OPTIONS = frozenset({
     "components", "pose_only", "no_standardize", "body_components", "velocity_span", "heading_components",
     "acceleration", "position_weight", "dnpdl_taus", "dnpdl_omegas", "dnpdl_atoms", "dnpdl_power", "taus",
-    "feature_ensemble", "max_per_class", "dev_streams", "dev_rotation", "end_action_margin", "folds", "train"})
+    "feature_ensemble", "max_per_class", "dev_streams", "dev_rotation", "end_action_margin", "folds", "train",
+    "allow_shared_recordings"})
 
 
 def eval_protocol(args: argparse.Namespace) -> str:
@@ -775,6 +777,9 @@ def _add_eval_dnpdl(g) -> None:
 def _add_eval_streams(g) -> None:
     g.add_argument("--train", help="stream: folder of training clips")
     g.add_argument("--streams", help="stream: folder of continuous recordings with frame_labels")
+    g.add_argument("--allow-shared-recordings", action="store_true",
+                   help="stream: go on when --train holds recordings of --streams (refused otherwise: the figures "
+                        "would not be held out; the JSON names them)")
     g.add_argument("--model", help="stream protocols: use this bundle instead of training per fold, served as "
                                    "tabow serve serves it: --member, --null-thresholds, --neighbor-veto, "
                                    "--concentration-powers and --code-iters then take one value each, as serve's "

@@ -8,12 +8,15 @@ serve`` would serve it (:func:`served_model`).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from tabow.engine.recognizer import member_mismatch
 from tabow.models.serving import ServingSettings, served
@@ -324,9 +327,11 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
         say(f"replaying {len(streams)} streams")
         return "held-out-streams", *_served_frame_result(args, streams, config, say)
     train_config = stream_train_config(args, config)
+    training = load_clip_folder(args.train)
+    seen = seen_in_training(training, streams, args)
     # Recordings among the training clips train as CMU mocap6's takes do, and as tabow train clips trains them
     # (boundary windows every 1/30 s, whatever rate this evaluation decides at), so the model measured is that one.
-    clips, extra = cmu_eval.recording_training_set(in_layout(load_clip_folder(args.train), None, "eval stream"),
+    clips, extra = cmu_eval.recording_training_set(in_layout(training, None, "eval stream"),
                                                    train_config.window_lengths_s)
     where = f"trained on {args.train}"
     check_served_classes(where, sorted({c.label for c in clips} - {""}), stream_labels(streams), say)
@@ -337,7 +342,54 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
     say(f"replaying {len(streams)} streams")
     row, runs = _frame_result(run_frames(bundle, streams, config, say, **options), config)
     decided = {"null_threshold": bundle.null_threshold, **config.engine_options(), **options}
-    return "held-out-streams", {**row, "trained": asdict(train_config), "decided_with": decided}, runs
+    protocol = "streams-seen-in-training" if seen["tested_on_training_recordings"] else "held-out-streams"
+    return protocol, {**row, **seen, "trained": asdict(train_config), "decided_with": decided}, runs
+
+
+def seen_in_training(training: Sequence[Clip], streams: Sequence[Clip], args: Any) -> dict[str, list[str]]:
+    """What of ``streams`` the training clips hold too: refused for the same recordings (the same file or the
+    same frames; ``--allow-shared-recordings`` goes on, with a warning), warned of for the same subjects.
+
+    Returns
+    -------
+    dict
+        ``tested_on_training_recordings`` (the streams' names) and ``tested_on_training_subjects``, for the
+        result row: figures on them are not held out.
+    """
+    shared = shared_recordings(training, streams)
+    if shared and not getattr(args, "allow_shared_recordings", False):
+        raise SystemExit(f"tabow eval stream: --train {args.train} holds {len(shared)} of the --streams "
+                         f"{args.streams} recordings ({some_of(shared)}): scored on what it trained on, the figures "
+                         "would not be held out; give other recordings, or --allow-shared-recordings to go on")
+    if shared:
+        logger.warning("the model trains on %d of the recordings it is scored on (%s): its figures are not held "
+                       "out", len(shared), some_of(shared))
+    subjects = sorted({c.subject for c in training} & {s.subject for s in streams} - {""})
+    if subjects:
+        logger.warning("--train %s holds subjects %s, which --streams %s tests: the figures are not held out "
+                       "across subjects (train on the others)", args.train, ", ".join(subjects), args.streams)
+    return {"tested_on_training_recordings": shared, "tested_on_training_subjects": subjects}
+
+
+def shared_recordings(training: Sequence[Clip], streams: Sequence[Clip]) -> list[str]:
+    """The sources of ``streams`` that are among ``training`` too: the same file (paths resolved; a recording's
+    stream by its ``#stream`` too) or the same frames (a copy elsewhere)."""
+    trained = [_identity(c) for c in training]
+    paths, frames = {path for path, _ in trained} - {""}, {frame for _, frame in trained}
+    found = []
+    for stream in streams:
+        path, frame = _identity(stream)
+        if path in paths or frame in frames:
+            found.append(stream.source or "?")
+    return found
+
+
+def _identity(clip: Clip) -> tuple[str, str]:
+    """A clip's resolved source ('' when it has none) and a digest of its rate and frames."""
+    path, mark, stream = (clip.source or "").partition("#")
+    digest = hashlib.sha256(f"{clip.fps}:{clip.positions.shape}".encode())
+    digest.update(np.ascontiguousarray(clip.positions).tobytes())
+    return (str(Path(path).resolve()) + mark + stream if path else "", digest.hexdigest())
 
 
 def _labelled_streams(found: Sequence[Clip], folder: str) -> list[Clip]:
