@@ -742,6 +742,21 @@ def test_msrc12_evaluation_of_a_folder_without_two_persons_says_what_it_found(tm
         cli.main(["eval", "msrc12", "--data", str(tmp_path)])
 
 
+@pytest.mark.parametrize("given, refusal", [
+    (["--persons", "1", "2", "99"], r"--persons 99: no stream in {root}; the persons with one are 1, 2, 3$"),
+    (["--persons", "1", "2", "3", "--gestures", "6"],
+     r"--persons 2: no stream of gesture\(s\) 6 in {root}; the persons with one are 1, 3$"),
+    (["--persons", "2", "--gestures", "6", "--model", "m.npz"], r"--persons 2: no stream of gesture\(s\) 6"),
+])
+def test_msrc12_evaluation_refuses_persons_without_a_stream_before_training(tmp_path, given, refusal):
+    # Only the file names are read before the refusal: empty files stand for the recordings.
+    for gesture, person in ((1, 1), (6, 1), (1, 2), (1, 3), (6, 3)):
+        for suffix in (".tagstream", ".csv"):
+            (tmp_path / f"P1_1_{gesture}_p{person:02d}{suffix}").touch()
+    with pytest.raises(SystemExit, match=r"tabow eval msrc12: " + refusal.format(root=re.escape(str(tmp_path)))):
+        cli.main(["eval", "msrc12", "--data", str(tmp_path), *given])
+
+
 def test_timelines_give_every_label_a_colour_of_its_own():
     for n in (3, 20, 24):
         colours = stream_eval.label_colours(n)

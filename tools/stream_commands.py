@@ -205,12 +205,12 @@ def _one_value(args: Any, attribute: str, flag: str) -> Any:
 
 def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
     """``tabow eval msrc12``: (protocol name, result row, runs) of the folds, or of ``--model`` served."""
-    from tabow.streamer.datasets import load_msrc12, parse_msrc12_name
+    from tabow.streamer.datasets import load_msrc12
 
     from .cli import dataset_dir
 
     root = dataset_dir("msrc12", args.data)
-    persons = args.persons or sorted({parse_msrc12_name(p).person for p in root.glob("*.tagstream")})
+    persons = msrc12_persons(root, args.persons, args.gestures)
     if args.model:
         streams = load_msrc12(root, persons=persons, gestures=args.gestures)[:args.max_streams]
         served = served_model(args, config, {s.clip.label for s in streams}, say, {s.clip.layout for s in streams},
@@ -231,6 +231,23 @@ def _run_msrc12(args: Any, config: Msrc12Config, say: Callable[[str], None]):
         f"tolerance ±{config.tolerance_s} s")
     row, runs = msrc12_eval.evaluate_msrc12(str(root), persons, config, args.max_streams, say, args.gestures)
     return f"leave-persons-out-{min(config.folds, len(persons))}-folds", row, runs
+
+
+def msrc12_persons(root: Path, persons: Sequence[int] | None, gestures: Sequence[int] | None) -> list[int]:
+    """``persons`` (default: every person with a stream in ``root``), each with a stream of ``gestures`` (any
+    gesture when None); SystemExit naming those without one and the persons with one, before any training."""
+    from tabow.streamer.datasets import msrc12_files, parse_msrc12_name
+
+    present = sorted({parse_msrc12_name(tags).person for tags, _ in msrc12_files(root, gestures=gestures)})
+    if not persons:
+        return present
+    absent = sorted(set(persons) - set(present))
+    if absent:
+        which = f" of gesture(s) {', '.join(map(str, gestures))}" if gestures else ""
+        have = f"the persons with one are {', '.join(map(str, present))}" if present else "no person has one"
+        raise SystemExit(f"tabow eval msrc12: --persons {', '.join(map(str, absent))}: no stream{which} in {root}; "
+                         f"{have}")
+    return list(persons)
 
 
 def _run_cmu(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
