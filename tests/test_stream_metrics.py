@@ -171,6 +171,24 @@ def test_frame_row_reports_both_accuracies_and_the_background_class():
     assert row["time_to_label_median_s"] == pytest.approx(0.0)
 
 
+def test_frame_rows_and_tables_give_the_share_never_labelled_beside_the_median_time_to_label():
+    from tabow.tools.stream_eval import FrameRun, frame_row, markdown_table
+
+    # a: labelled 0.1 s in; b: at once; c: never, so not in the median, and a third of the segments.
+    row = frame_row([FrameRun("one", 10.0, np.array(["a", "a", "b", "b", "c", "c"]),
+                              np.array(["", "a", "b", "b", "", ""]))], 0.5)
+    assert row["time_to_label_median_s"] == pytest.approx(0.05)
+    assert row["time_to_label_missed"] == pytest.approx(1 / 3)
+    assert (row["per_class"]["c"]["time_to_label_median_s"], row["per_class"]["c"]["time_to_label_missed"]) == \
+        (None, 1.0)
+    assert row["per_class"]["a"]["time_to_label_missed"] == 0.0
+    header, _, overall, *classes = markdown_table(row).splitlines()
+    columns = [c.strip() for c in header.split("|")[1:-1]]
+    assert columns.index("time_to_label_missed") == columns.index("time_to_label_median_s") + 1
+    assert overall.split("|")[1 + columns.index("time_to_label_missed")].strip() == "0.333"
+    assert classes[2].split("|")[1 + columns.index("time_to_label_missed")].strip() == "1.000"
+
+
 def test_frame_confusion_counts():
     labels, counts = frame_confusion(TRUTH_F, PRED_F)
     assert labels == ("", "a", "b")

@@ -220,11 +220,11 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
     timed = [stream_metrics.time_to_label(r.truth, r.pred, r.fps) for r in runs]
     delays = np.concatenate([t.delays_s for t in timed])
     labels = np.concatenate([t.labels for t in timed])
-    hit = delays[~np.isnan(delays)]
     per_class_acc = stream_metrics.per_class_frame_accuracy(truth, pred)
     per_class = {name: {"frame_accuracy": acc,
                         "segment_f1": seg.per_label[name].f1 if name in seg.per_label else 0.0,
-                        "time_to_label_median_s": _median_hit(delays[labels == name])}
+                        "time_to_label_median_s": _median_hit(delays[labels == name]),
+                        "time_to_label_missed": _missed(delays[labels == name])}
                  for name, acc in per_class_acc.items() if name}
     if "" in per_class_acc:
         # The background's frame recall: how much of "no action" the engine left unlabelled.
@@ -237,7 +237,7 @@ def frame_row(runs: Sequence[FrameRun], iou: float) -> dict[str, Any]:
         "segment_precision": seg.overall.precision,
         "segment_recall": seg.overall.recall,
         "time_to_label_median_s": _median_hit(delays),
-        "time_to_label_missed": float(1 - len(hit) / len(delays)) if len(delays) else None,
+        "time_to_label_missed": _missed(delays),
         "frames": int(len(truth)),
         "per_class": per_class,
         "streams": [{"stream": r.name, "frame_accuracy": stream_metrics.frame_accuracy(r.truth, r.pred),
@@ -252,9 +252,19 @@ def _number(x: float) -> float | None:
 
 
 def _median_hit(delays: np.ndarray) -> float | None:
-    """The median of the delays of segments ever labelled right (NaN: never); None when there is none."""
+    """The median of the delays of segments ever labelled right (NaN: never); None when there is none.
+
+    The segments never labelled right are not in it: :func:`_missed` is their share, which every table and
+    row gives beside it.
+    """
     hit = delays[~np.isnan(delays)]
     return float(np.median(hit)) if len(hit) else None
+
+
+def _missed(delays: np.ndarray) -> float | None:
+    """The share of segments never labelled right (delay NaN), which :func:`_median_hit` leaves out; None when
+    there is no segment."""
+    return float(np.isnan(delays).mean()) if len(delays) else None
 
 
 def downsample(clip: Clip, fps: float | None) -> Clip:
@@ -413,11 +423,12 @@ def clip_replay_row(bundle: Any, clips: Sequence[Clip], config: StreamEvalConfig
 
 
 def markdown_table(row: dict[str, Any]) -> str:
-    """The overall figures of one result row and its per-class breakdown as Markdown."""
+    """The overall figures of one result row and its per-class breakdown as Markdown; the median time to label
+    (over the segments ever labelled right) has the share never labelled right beside it."""
     columns = [k for k in ("f1", "precision", "recall", "latency_median_s", "latency_p90_s", "frame_accuracy",
-                           "action_frame_accuracy", "segment_f1", "time_to_label_median_s", "decision_accuracy",
-                           "decision_accuracy_pooled", "clips_at_90", "null_share", "clips", "clips_too_short",
-                           "decisions")
+                           "action_frame_accuracy", "segment_f1", "time_to_label_median_s", "time_to_label_missed",
+                           "decision_accuracy", "decision_accuracy_pooled", "clips_at_90", "null_share", "clips",
+                           "clips_too_short", "decisions")
                if k in row]
     lines = ["| class | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns),
              f"| **all** ({row['method']}) | " + " | ".join(_cell(row.get(k)) for k in columns) + " |"]

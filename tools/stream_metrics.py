@@ -414,6 +414,8 @@ class TimeToLabel:
         Frame span of each true segment (end exclusive).
     delays_s : ndarray, shape (N,)
         Seconds to the first correct frame; NaN when the segment is never labelled correctly.
+
+    The means and medians leave the NaN segments out; ``missed`` is their share, to be read beside them.
     """
 
     labels: np.ndarray
