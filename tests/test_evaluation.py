@@ -540,3 +540,30 @@ def test_each_run_records_the_values_no_grid_chose_those_it_chose_and_what_its_t
     assert rows["ta-bow+dnp-dl"]["timing"] == rows["bow+svm-hik"]["timing"] != rows["dtw-1nn"]["timing"]
     assert "predict_s: the classifier's predict on the test vectors only" in rows["bow+svm-hik"]["timing"]
     assert "predict_s: every test-to-training (derivative) DTW distance" in rows["dtw-1nn"]["timing"]
+
+
+def test_retrieval_ranks_the_classifiers_classes_first_and_codebook_runs_add_the_chi2_alone_map(monkeypatch):
+    from tabow.tools import evaluation
+    from tabow.tools.reports import aggregate
+
+    # Histograms that say nothing of their class: ranked after a classifier that is always right, every query
+    # still finds its class first; precision@10 is capped at 5/10 by the 5 library clips of each class.
+    rng = np.random.default_rng(0)
+    y_train, train = np.repeat(np.array(["a", "b", "c"]), 5), rng.dirichlet(np.ones(16), 15)
+    y_test, test = np.array(["a", "b", "c"] * 4), rng.dirichlet(np.ones(16), 12)
+    right = np.array([[y, *sorted({"a", "b", "c"} - {y})] for y in y_test])
+    assert evaluation._retrieval_scores(test, train, y_test, y_train, right)[:2] == (1.0, 0.5)
+    assert evaluation._retrieval_scores(test, train, y_test, y_train, None)[0] < 0.7
+    # Each codebook run also gives the mAP of its vectors ranked by χ² alone, which its rows carry.
+    clips = _labelled(per_class=6)
+    even = tuple(i for i, c in enumerate(clips) if int(c.subject[1:]) % 2 == 0)
+    split = Split("x", even, tuple(i for i in range(len(clips)) if i not in even))
+    config = EvalConfig(word_grid=(6,), n_components=4, body_components_grid=(0,), velocity_span_grid=(0.0,),
+                        workers=1)
+    hik, dtw = evaluate(clips, [split], ["bow+svm-hik", "dtw-1nn"], config)
+    monkeypatch.setattr(evaluation, "_class_orders", lambda model, vectors: None)
+    (unguided,) = evaluate(clips, [split], ["bow+svm-hik"], config)
+    assert hik.map_chi2_unguided == unguided.map == unguided.map_chi2_unguided and dtw.map_chi2_unguided is None
+    rows = {row["method"]: row for row in aggregate([hik, dtw])}
+    assert rows["bow+svm-hik"]["map_chi2_unguided"] == hik.map_chi2_unguided
+    assert rows["bow+svm-hik"]["map"] == hik.map and "map_chi2_unguided" not in rows["dtw-1nn"]

@@ -144,7 +144,13 @@ class EvalConfig:
 
 @dataclass
 class MethodRun:
-    """One method on one split."""
+    """One method on one split.
+
+    ``map`` and ``precision_at_10`` rank the training library for each test clip as the method does
+    (:func:`_retrieval_scores`): for the codebook methods led by the classifier's classes, so they track its
+    accuracy; ``map_chi2_unguided`` (codebook methods only, None for DTW, whose ``map`` is unguided already) is
+    the mAP of the same vectors ranked by χ² alone.
+    """
 
     method: str
     subset: str
@@ -158,6 +164,7 @@ class MethodRun:
     y_true: list[str]
     y_pred: list[str]
     pr_curve: tuple[np.ndarray, np.ndarray] | None = None
+    map_chi2_unguided: float | None = None
 
 
 def make_classifier(name: str, config: EvalConfig, **params):
@@ -468,7 +475,14 @@ def _retrieval_scores(
     test_vectors: np.ndarray, train_vectors: np.ndarray, y_test: np.ndarray, y_train: np.ndarray,
     class_orders: np.ndarray | None,
 ) -> tuple[float, float, tuple[np.ndarray, np.ndarray]]:
-    """mAP, precision@10 and the mean precision-recall curve of test queries over the training library."""
+    """mAP, precision@10 and the mean precision-recall curve of test queries over the training library.
+
+    With ``class_orders`` (per query, classes from most to least likely: :func:`_class_orders`) the library is
+    ranked by :func:`class_guided_ranking`, every clip of the first class before any of the next (DESIGN §4
+    step 10); without, by χ² alone.  Guided, a query the classifier names right ranks all its class first
+    (average precision 1 whatever the χ² order), so mAP mostly follows accuracy.  Precision@10 is at most
+    ``n / 10`` for a class of ``n < 10`` library clips.
+    """
     aps, p10s = [], []
     recall_grid = np.linspace(0, 1, 21)
     precision_at_recall = []
@@ -491,7 +505,9 @@ def _retrieval_scores(
 
 
 def _class_orders(model, X: np.ndarray) -> np.ndarray | None:
-    """Classes from most to least likely per row, where the classifier ranks classes."""
+    """Classes from most to least likely per row, where the classifier ranks classes: a 1-NN classifier ranks
+    only its predicted class (the other classes' clips follow by χ² alone), an SVM or DNP-DL every class by its
+    scores."""
     if isinstance(model, KNeighborsClassifier):
         predicted = model.predict(X)
         return np.asarray([[p] for p in predicted])
@@ -636,6 +652,7 @@ def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, c
     predict_s = time.perf_counter() - start
     mean_ap, p10, curve = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train,
                                             _class_orders(model, vectors[test]))
+    unguided_ap = _retrieval_scores(vectors[test], vectors[train], data.y_test, data.y_train, None)[0]
     chosen = {**data.variant, "n_words": w, "pyramid": pyramid, "codebook_blocks": blocks, "codebooks": n_codebooks,
               **choice.params}
     params = {**chosen, "cv_accuracy": choice.cv_accuracy, **extra_params}
@@ -644,7 +661,7 @@ def fit_choice(variants: Sequence[SplitData], method: str, config: EvalConfig, c
     params["chosen"] = sorted(chosen)
     params["fixed"] = fixed_params(classifier, model, data)
     return MethodRun(method, data.split.subset, data.split.seed, float(np.mean(y_pred == data.y_test)),
-                     mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve)
+                     mean_ap, p10, fit_s, predict_s, params, list(data.y_test), list(y_pred), curve, unguided_ap)
 
 
 # What a run's fit_s and predict_s cover, which differs by method; the JSON rows carry it as "timing".

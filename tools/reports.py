@@ -15,7 +15,12 @@ from .evaluation import MethodRun, timing_note
 
 
 def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
-    """One row per (method, subset): accuracy mean/std over runs, the other figures averaged."""
+    """One row per (method, subset): accuracy mean/std over runs, the other figures averaged.
+
+    The std is the population standard deviation over the runs (``np.std``, ddof 0: divided by their number,
+    not by one less), as the README's "mean ± std" figures were made.  ``map_chi2_unguided`` (:class:`MethodRun`)
+    is in the rows of the methods whose runs have it.
+    """
     groups: dict[tuple[str, str], list[MethodRun]] = defaultdict(list)
     for run in runs:
         groups[(run.method, run.subset)].append(run)
@@ -29,6 +34,8 @@ def aggregate(runs: list[MethodRun]) -> list[dict[str, Any]]:
                          "runs": [float(a) for a in accuracy]},
             "map": float(np.mean([r.map for r in group])),
             "precision_at_10": float(np.mean([r.precision_at_10 for r in group])),
+            **({"map_chi2_unguided": float(np.mean([r.map_chi2_unguided for r in group]))}
+               if all(r.map_chi2_unguided is not None for r in group) else {}),
             "fit_s": float(np.mean([r.fit_s for r in group])),
             "predict_s": float(np.mean([r.predict_s for r in group])),
             "timing": timing_note(method),
