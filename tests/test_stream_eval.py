@@ -202,6 +202,48 @@ def test_stream_protocol_trains_on_recordings_their_segments_and_boundary_window
     assert int(trained[2]) == len(extra)
 
 
+def test_stream_protocol_refuses_scoring_the_recordings_it_trains_on_and_warns_of_shared_subjects(tmp_path, caplog):
+    actions = ("wave-right", "squat", "jumping-jack")
+    for folder in ("train", "copy", "other"):
+        (tmp_path / folder).mkdir()
+    generator = MotionGenerator("kinect-v1", fps=30.0, seed=6)
+    for k in range(2):
+        take = dataclasses.replace(generator.stream([actions[(k + i) % 3] for i in range(6)], idle_s=(0.0, 0.0)),
+                                   subject="s1")
+        save_clip(tmp_path / "train" / f"take{k}.npz", take)
+    # The same folder, and a copy of one of its takes elsewhere, are the training recordings: refused.
+    save_clip(tmp_path / "copy" / "copied.npz", load_clip(tmp_path / "train" / "take1.npz"))
+    for streams in ("train", "copy"):
+        with pytest.raises(SystemExit, match=rf"--train .*train holds {2 if streams == 'train' else 1} of the "
+                                             r"--streams .* recordings \(.*\.npz\): .*not be held out; give other "
+                                             "recordings, or --allow-shared-recordings"):
+            cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / streams),
+                      *FAST_TRAIN])
+    out = tmp_path / "stream.json"
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "copy"),
+                     "--allow-shared-recordings", "--json", str(out), *FAST_TRAIN]) == 0
+    payload, row = _load(out)
+    assert payload["protocol"] == "streams-seen-in-training"
+    assert row["tested_on_training_recordings"] == [str(tmp_path / "copy" / "copied.npz")]
+    assert row["tested_on_training_subjects"] == ["s1"]
+    assert "its figures are not held out" in caplog.text
+    # Other recordings of a training subject: measured, warned of and recorded.
+    caplog.clear()
+    held_out = MotionGenerator("kinect-v1", fps=30.0, seed=98).stream(list(actions), idle_s=(0.0, 0.0))
+    save_clip(tmp_path / "other" / "stream.npz", dataclasses.replace(held_out, subject="s1"))
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "other"),
+                     "--json", str(out), *FAST_TRAIN]) == 0
+    payload, row = _load(out)
+    assert payload["protocol"] == "held-out-streams"
+    assert (row["tested_on_training_recordings"], row["tested_on_training_subjects"]) == ([], ["s1"])
+    assert "holds subjects s1, which --streams" in caplog.text
+    save_clip(tmp_path / "other" / "stream.npz", dataclasses.replace(held_out, subject="s2"))
+    caplog.clear()
+    assert cli.main(["eval", "stream", "--train", str(tmp_path / "train"), "--streams", str(tmp_path / "other"),
+                     "--json", str(out), *FAST_TRAIN]) == 0
+    assert (_load(out)[1]["tested_on_training_subjects"], caplog.text.count("not held out")) == ([], 0)
+
+
 def test_stream_protocol_refuses_training_clips_of_none_of_the_streams_actions_before_training(tmp_path):
     generator = MotionGenerator("kinect-v1", fps=30.0, seed=5)
     (tmp_path / "train").mkdir()
@@ -698,6 +740,21 @@ def test_hdm05_replay_trains_and_serves_the_model_and_its_member_and_says_so(hdm
 def test_msrc12_evaluation_of_a_folder_without_two_persons_says_what_it_found(tmp_path):
     with pytest.raises(SystemExit, match=f"needs at least two persons; {tmp_path} has no person"):
         cli.main(["eval", "msrc12", "--data", str(tmp_path)])
+
+
+@pytest.mark.parametrize("given, refusal", [
+    (["--persons", "1", "2", "99"], r"--persons 99: no stream in {root}; the persons with one are 1, 2, 3$"),
+    (["--persons", "1", "2", "3", "--gestures", "6"],
+     r"--persons 2: no stream of gesture\(s\) 6 in {root}; the persons with one are 1, 3$"),
+    (["--persons", "2", "--gestures", "6", "--model", "m.npz"], r"--persons 2: no stream of gesture\(s\) 6"),
+])
+def test_msrc12_evaluation_refuses_persons_without_a_stream_before_training(tmp_path, given, refusal):
+    # Only the file names are read before the refusal: empty files stand for the recordings.
+    for gesture, person in ((1, 1), (6, 1), (1, 2), (1, 3), (6, 3)):
+        for suffix in (".tagstream", ".csv"):
+            (tmp_path / f"P1_1_{gesture}_p{person:02d}{suffix}").touch()
+    with pytest.raises(SystemExit, match=r"tabow eval msrc12: " + refusal.format(root=re.escape(str(tmp_path)))):
+        cli.main(["eval", "msrc12", "--data", str(tmp_path), *given])
 
 
 def test_timelines_give_every_label_a_colour_of_its_own():
