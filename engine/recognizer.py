@@ -238,7 +238,8 @@ class StreamRecognizer:
         FISTA budget of each decision's sparse code, warm-started from the
         previous decision's code (windows 0.1 s apart have nearly the same
         code), in single precision; None takes the classifier's own
-        exact-solve settings, in double precision.  The bundle's calibrated
+        "exact"-solve settings (500 steps, which at τ = 0.001 stop short
+        of the lasso's minimum), in double precision.  The bundle's calibrated
         null threshold was set on exact solves, and a few steps' codes are
         less concentrated: their confidences run lower than exact ones, so a
         threshold chosen on live decisions (the MSRC-12 protocol's) fits them

@@ -97,7 +97,8 @@ class SparseCodeClassifier:
     omega : float
         ω, the weight of the distance to the class mean code.
     max_iter : int
-        FISTA iteration cap of :meth:`sparse_code`.
+        FISTA iteration cap of :meth:`sparse_code`.  At τ = 0.001 on a large overcomplete dictionary the
+        cap, not ``tol``, ends the solve, short of the lasso's minimum (README, *Where we lose*).
     tol : float
         FISTA stops once max |Δv| ≤ tol · max(1, max |v|) over all rows.
     input_power : float

@@ -221,6 +221,8 @@ class DNPDL(ClassifierMixin, BaseEstimator):
     objective_ : list of float
         J after every alternation.
     n_iter_ : int
+    converged_ : bool
+        Whether the objective's relative change fell to ``tol``; False when ``max_iter`` ended the fit.
     classifier_ : SparseCodeClassifier
     """
 
@@ -316,9 +318,13 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             if iteration > 1 and self._converged():
                 break
         self.n_iter_ = iteration
+        self.converged_ = iteration > 1 and self._converged()
+        # The cap, not the tolerance, ends most fits (real MSR-Action3D windows still fell 0.6 % an iteration
+        # at 20): say which, so a longer fit is a choice someone can make.
         logger.info(
-            "DNP-DL fitted %d atoms for %d classes in %d iterations (objective %.6g)",
+            "DNP-DL fitted %d atoms for %d classes in %d iterations (objective %.6g; %s)",
             W.shape[1], self.classes_.size, self.n_iter_, self.objective_[-1],
+            "converged" if self.converged_ else f"stopped at max_iter, last relative change {self._change():.2g}",
         )
         self.dictionary_ = W
         self.codes_ = V
@@ -326,8 +332,14 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         return self
 
     def _converged(self) -> bool:
+        return self._change() <= self.tol
+
+    def _change(self) -> float:
+        """The objective's relative change over the last iteration (inf after one)."""
+        if len(self.objective_) < 2:
+            return float("inf")
         previous, current = self.objective_[-2], self.objective_[-1]
-        return abs(previous - current) <= self.tol * max(abs(previous), np.finfo(float).tiny)
+        return abs(previous - current) / max(abs(previous), np.finfo(float).tiny)
 
     def _class_blocks(self, X: np.ndarray, labels: np.ndarray) -> list[_ClassBlock]:
         blocks, start = [], 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 from sklearn.base import clone
@@ -74,6 +76,18 @@ def test_objective_falls_monotonically_on_random_data() -> None:
     assert model.n_iter_ == 15 and objective.size == 15
     assert np.all(np.diff(objective) <= 1e-10 * objective[:-1])
     assert objective[-1] < objective[0]
+
+
+def test_a_fit_says_whether_its_tolerance_or_its_iteration_cap_ended_it(caplog) -> None:
+    rng = np.random.default_rng(7)
+    X, y = rng.random((90, 30)), rng.integers(0, 3, size=90)
+    with caplog.at_level(logging.INFO, logger="tabow.models.dictionary"):
+        capped = DNPDL(n_atoms=6, max_iter=3, tol=0.0).fit(X, y)
+        loose = DNPDL(n_atoms=6, max_iter=50, tol=0.5).fit(X, y)
+    assert not capped.converged_ and capped.n_iter_ == 3
+    assert loose.converged_ and loose.n_iter_ < 50
+    said = [r.getMessage() for r in caplog.records if "DNP-DL fitted" in r.getMessage()]
+    assert "stopped at max_iter, last relative change" in said[0] and said[1].endswith("; converged)")
 
 
 def test_code_step_reaches_the_minimiser_of_the_written_out_objective() -> None:

@@ -538,6 +538,7 @@ def _train(clips: Sequence[Clip], config: TrainConfig, progress: Callable[[str],
             "lpp_samples": int(featurizer.lpp_.n_fit_samples_),
         },
         "dnpdl_objective": [float(x) for x in model.objective_],
+        "dnpdl_converged": bool(model.converged_),
     }
     log.info("trained on %d clips (%d windows) in %.1f s", len(clips), len(fit_vectors), timings["total_s"])
     bundle = ModelBundle(featurizer=featurizer, codebook=codebook, classifier=model.classifier_, library=library,
