@@ -111,3 +111,97 @@ class HandshakeWatch:
         finally:
             for monitor in self.monitors:
                 monitor.close()
+
+
+# A client refused for its key tries again after these seconds, doubling from the first to the last: libzmq
+# never does by itself, and each try costs the server a ZAP request and a counted refusal.
+RETRY_FIRST_S = 0.5
+RETRY_MAX_S = 5.0
+
+
+class KeyRefusals:
+    """A CURVE client socket's monitor, reconnecting each endpoint whose server refused this client's key.
+
+    libzmq takes a server's refusal of an unknown client key (ZAP's status 400) for a protocol error and
+    never reconnects that endpoint, where every other refusal (no keys, another server's key) retries every
+    ~100 ms: a source or consumer refused once stayed silent after its key was allowed and the server
+    restarted.  Here each refused endpoint is disconnected and connected again after a back-off, from
+    :data:`RETRY_FIRST_S` doubling to :data:`RETRY_MAX_S`; the first refusal is logged at WARNING with what
+    to do, and the handshake that gets through at last.
+
+    One owner: the socket's owner polls :attr:`monitors` with its socket, calls :meth:`read_ready` with what
+    the poll found (and after a poll that found nothing, so a retry falls due) and bounds each wait by
+    :meth:`wait_ms`; :meth:`close` closes the monitor before the socket closes.
+    """
+
+    def __init__(self, sock: zmq.Socket, retry_first_s: float = RETRY_FIRST_S,
+                 retry_max_s: float = RETRY_MAX_S) -> None:
+        self._socket = sock
+        self._monitor = sock.get_monitor_socket(zmq.EVENT_HANDSHAKE_FAILED_AUTH | zmq.EVENT_HANDSHAKE_SUCCEEDED)
+        self._monitor.linger = 0
+        self.monitors = [self._monitor]
+        self.retry_first_s, self.retry_max_s = float(retry_first_s), float(retry_max_s)
+        self._connected: set[str] = set()
+        self._due: dict[str, float] = {}  # refused endpoint -> when it is connected again
+        self._delay: dict[str, float] = {}  # refused endpoint -> the back-off after its next refusal
+        self.refusals = 0
+        self.refused: set[str] = set()  # endpoints whose last handshake was a refusal of this client's key
+
+    def connected(self, endpoint: str) -> None:
+        """Note that the owner connected ``endpoint`` (a bound endpoint's refusals are of its peers, not ours)."""
+        self._connected.add(endpoint)
+
+    def wait_ms(self, timeout_ms: float | None) -> float | None:
+        """``timeout_ms`` (None: no limit), or less when a retry falls due sooner."""
+        if not self._due:
+            return timeout_ms
+        due_ms = max(0.0, min(self._due.values()) - time.monotonic()) * 1000.0
+        return due_ms if timeout_ms is None else min(timeout_ms, due_ms)
+
+    def read_ready(self, ready: dict[zmq.Socket, int] | None = None) -> None:
+        """Read the monitor's events if ``ready`` holds it (None: look), then reconnect what is due."""
+        if ready is None or self._monitor in ready:
+            while self._monitor.poll(0):
+                event = recv_monitor_message(self._monitor)
+                self._take(event["event"], event["endpoint"].decode(errors="replace"))
+        if self._due:
+            now = time.monotonic()
+            for endpoint in [e for e, due in self._due.items() if due <= now]:
+                del self._due[endpoint]
+                try:
+                    self._socket.disconnect(endpoint)
+                except zmq.ZMQError:  # the refused connection is gone already; connecting again is what counts
+                    logger.debug("disconnecting refused %s", endpoint, exc_info=True)
+                self._socket.connect(endpoint)
+
+    def _take(self, event: int, endpoint: str) -> None:
+        # The event names the address connected to: a host name resolved (localhost: 127.0.0.1).
+        if endpoint not in self._connected:
+            if len(self._connected) != 1:
+                return
+            endpoint = next(iter(self._connected))
+        if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+            if endpoint in self.refused:
+                logger.warning("the CURVE server at %s admits this client's key now", endpoint)
+            self.refused.discard(endpoint)
+            self._delay.pop(endpoint, None)
+            return
+        self.refusals += 1
+        if endpoint not in self.refused and endpoint not in self._delay:
+            logger.warning("the CURVE server at %s refused this client's key: its public key (clients/NAME.key "
+                           "beside the NAME.key_secret this client uses) is not in the clients/ folder of the "
+                           "server's key folder; copy it there and restart the server. Trying again every %g s "
+                           "at most", endpoint, self.retry_max_s)
+        self.refused.add(endpoint)
+        delay = self._delay.get(endpoint, self.retry_first_s)
+        self._due[endpoint] = time.monotonic() + delay
+        self._delay[endpoint] = min(2 * delay, self.retry_max_s)
+
+    def close(self) -> None:
+        """Stop monitoring the socket and close the monitor (the socket stays the owner's to close)."""
+        try:
+            self._socket.disable_monitor()
+        except zmq.ZMQError:
+            logger.debug("could not stop monitoring a socket", exc_info=True)
+        finally:
+            self._monitor.close()

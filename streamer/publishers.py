@@ -25,6 +25,7 @@ from collections.abc import Callable, Iterable, Iterator
 import zmq
 
 from .endpoints import bind as bind_endpoint, check_endpoint
+from .handshakes import KeyRefusals
 from .protocol import EndOfStream, FrameMessage, Message, decode, encode
 from .sources import FrameSource
 
@@ -63,6 +64,10 @@ class Publisher:
         Queue messages only for peers connected now (``ZMQ_IMMEDIATE``): a live
         source's frames are dropped while its server is away (restarting, say),
         instead of reaching the next server seconds late, all at once.
+
+    A publisher with ``secure`` that connects watches its handshakes: a server that refuses its key is
+    connected again after a back-off (:class:`~tabow.streamer.handshakes.KeyRefusals`), so allowing the key
+    lets it in without a restart of the source; ``key_refused`` says whether the last try was refused.
     """
 
     def __init__(self, endpoint: str, bind: bool = False, sndhwm: int = 1000, linger_ms: int = 1000,
@@ -82,7 +87,18 @@ class Publisher:
         self.sent = 0
         self.dropped = 0
         self.stall_ms = int(stall_ms)
-        self.connect(endpoint, bind)
+        self._refusals: KeyRefusals | None = None
+        self._next_look = 0.0
+        self._poller = zmq.Poller()
+        self._poller.register(self._socket, zmq.POLLIN)
+        try:
+            if secure is not None and not bind:
+                self._refusals = KeyRefusals(self._socket)
+                self._poller.register(self._refusals.monitors[0], zmq.POLLIN)
+            self.connect(endpoint, bind)
+        except BaseException:
+            self.close()
+            raise
 
     def connect(self, endpoint: str, bind: bool = False) -> str:
         """Bind or connect one more endpoint; returns it (resolved when bound)."""
@@ -92,6 +108,8 @@ class Publisher:
             endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
         else:
             self._socket.connect(endpoint)
+            if self._refusals is not None:
+                self._refusals.connected(endpoint)
         self.endpoints.append(endpoint)
         return endpoint
 
@@ -99,8 +117,22 @@ class Publisher:
     def endpoint(self) -> str:
         return self.endpoints[0]
 
+    @property
+    def key_refused(self) -> bool:
+        """Whether a server this publisher connects to refused its CURVE key at the last try."""
+        return self._refusals is not None and bool(self._refusals.refused)
+
     def _drain_subscriptions(self, timeout_ms: int) -> None:
-        if not self._socket.poll(timeout_ms, zmq.POLLIN):
+        deadline = time.monotonic() + timeout_ms / 1000
+        while True:
+            left_ms = max(0.0, deadline - time.monotonic()) * 1000
+            wait_ms = left_ms if self._refusals is None else self._refusals.wait_ms(left_ms)
+            ready = dict(self._poller.poll(wait_ms))
+            if self._refusals is not None:
+                self._refusals.read_ready(ready)
+            if self._socket in ready or wait_ms == left_ms:
+                break
+        if self._socket not in ready:
             return
         while True:
             try:
@@ -128,6 +160,9 @@ class Publisher:
 
     def send_bytes(self, data: bytes) -> None:
         """Send one already-encoded message (dropped at the high-water mark, or after waiting there)."""
+        if self._refusals is not None and (now := time.monotonic()) >= self._next_look:
+            self._refusals.read_ready()  # a send never waits on the monitor: one look a tenth of a second
+            self._next_look = now + 0.1
         try:
             # Copied: for messages of a few hundred bytes a copy is cheaper than zero-copy's bookkeeping.
             self._socket.send(data)
@@ -146,7 +181,11 @@ class Publisher:
         self.send_bytes(encode(msg))
 
     def close(self) -> None:
-        self._socket.close()
+        try:
+            if self._refusals is not None:
+                self._refusals.close()
+        finally:
+            self._socket.close()
 
     def __enter__(self) -> Publisher:
         return self

@@ -18,7 +18,7 @@ import zmq
 
 from .clip import Clip
 from .endpoints import bind as bind_endpoint, check_endpoint, warn_if_exposed
-from .handshakes import HandshakeWatch
+from .handshakes import HandshakeWatch, KeyRefusals
 from .protocol import (MAX_COORD_M, MAX_FPS, EndOfStream, FrameEncoder, FrameMessage, Message, ProtocolError, decode,
                        encode)
 from .subscriber import arrivals, sub_socket
@@ -262,6 +262,9 @@ class ZmqFrameSource(FrameSource):
         Called with the socket before it binds or connects, e.g. a
         :class:`~tabow.engine.curve.ServerKeys`' ``secure`` to take frames only
         from CURVE clients (the context then needs that key's authenticator).
+        A connecting source with a client's ``secure`` is connected again when
+        the server refuses its key (``key_refused``), as a
+        :class:`~tabow.streamer.subscriber.ResultSubscriber` is.
     """
 
     speed = 0.0
@@ -273,24 +276,29 @@ class ZmqFrameSource(FrameSource):
         self.timeout_ms = timeout_ms
         self.counters: Counter[str] = Counter()
         self._socket = sub_socket(context, topics, rcvhwm)
-        if secure is not None:
-            secure(self._socket)
-        if bind:
-            if secure is None:
-                warn_if_exposed(endpoint, log, "send it frames")
-            bind_endpoint(self._socket, endpoint)
-            self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
-        else:
-            self._socket.connect(endpoint)
+        self._watch: HandshakeWatch | KeyRefusals | None = None
+        try:
+            if secure is not None:
+                secure(self._socket)
+            # Watched from before the bind or connect, so no handshake goes unseen.  A source sending with the
+            # wrong keys (or none) reaches a bound recorder's loop no more than a server's, so the recorder too
+            # is told of it by a monitor; a connecting one whose key the server refuses is connected again.
+            if bind:
+                self._watch = HandshakeWatch({"frames": self._socket}, curve=secure is not None)
+                if secure is None:
+                    warn_if_exposed(endpoint, log, "send it frames")
+                bind_endpoint(self._socket, endpoint)
+                self.endpoint = self._socket.getsockopt(zmq.LAST_ENDPOINT).decode()
+            else:
+                if secure is not None:
+                    self._watch = KeyRefusals(self._socket)
+                    self._watch.connected(endpoint)
+                self._socket.connect(endpoint)
+        except BaseException:
+            self.close()
+            raise
         self._poller = zmq.Poller()
         self._poller.register(self._socket, zmq.POLLIN)
-        # A source sending with the wrong keys (or none) reaches a bound recorder's loop no more than a
-        # server's, so the recorder too is told of it by a monitor.
-        try:
-            self._watch = HandshakeWatch({"frames": self._socket}, curve=secure is not None) if bind else None
-        except zmq.ZMQError:
-            self._socket.close(linger=0)
-            raise
         for monitor in self._watch.monitors if self._watch is not None else ():
             self._poller.register(monitor, zmq.POLLIN)
 
@@ -317,9 +325,16 @@ class ZmqFrameSource(FrameSource):
         while (message := self.receive(self.timeout_ms)) is not None:
             yield message
 
+    @property
+    def key_refused(self) -> bool:
+        """Whether the server a connecting source reaches refused its CURVE key at the last try."""
+        return isinstance(self._watch, KeyRefusals) and bool(self._watch.refused)
+
     def close(self) -> None:
         try:
-            if self._watch is not None:
+            if isinstance(self._watch, KeyRefusals):
+                self._watch.close()
+            elif self._watch is not None:
                 self._watch.close([self._socket])
         finally:
             self._socket.close(linger=0)

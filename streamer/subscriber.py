@@ -25,7 +25,7 @@ from typing import Any
 import zmq
 
 from .endpoints import check_endpoint
-from .handshakes import HandshakeWatch
+from .handshakes import HandshakeWatch, KeyRefusals
 from .protocol import HEALTH_TOPIC, RESULT_PREFIX, HealthMessage, ProtocolError, ResultMessage, decode_with_payload
 
 log = logging.getLogger(__name__)
@@ -66,21 +66,23 @@ def sub_socket(context: zmq.Context | None, topics: Sequence[str], rcvhwm: int) 
 
 
 def arrivals(poller: zmq.Poller, sock: zmq.Socket, timeout_ms: float | None,
-             watch: HandshakeWatch | None = None) -> Iterator[bytes]:
+             watch: HandshakeWatch | KeyRefusals | None = None) -> Iterator[bytes]:
     """Raw messages of ``sock`` (registered with ``poller``) as they come, until ``timeout_ms`` have passed
     since the call (None: no limit).  A receiver that refuses some goes on with the next; however many
     arrive, the wait ends on time, so a flood of garbage cannot hold a caller that polls in slices.
-    ``watch``'s monitors, registered with ``poller`` too, are read as they become ready."""
+    ``watch``'s monitors, registered with ``poller`` too, are read as they become ready (and a
+    :class:`KeyRefusals`' retries made as they fall due)."""
     deadline = None if timeout_ms is None else time.monotonic() + timeout_ms / 1000.0
     while True:
         left = None if deadline is None else max(0.0, deadline - time.monotonic()) * 1000.0
-        ready = dict(poller.poll(left))
-        if not ready:
-            return
+        wait = left if not isinstance(watch, KeyRefusals) else watch.wait_ms(left)
+        ready = dict(poller.poll(wait))
         if watch is not None:
             watch.read_ready(ready)
         if sock in ready:
             yield sock.recv()
+        elif not ready and wait == left:  # the caller's time is up, not a retry's
+            return
         if deadline is not None and time.monotonic() >= deadline:
             return
 
@@ -109,7 +111,9 @@ class ResultSubscriber:
         Defaults to the process-wide instance.
     secure : callable, optional
         Called with the socket before it connects, e.g. a :class:`~tabow.engine.curve.ClientKeys`'
-        ``secure`` for a server with ``--curve-keys``.
+        ``secure`` for a server with ``--curve-keys``.  A server that refuses the key is connected again
+        after a back-off (:class:`~tabow.streamer.handshakes.KeyRefusals`), so allowing the key there lets
+        this subscriber in; ``key_refused`` says whether the last try was refused.
     on_skip : callable, optional
         Called with the topic and the :class:`ProtocolError` of each message that is not a v1 result or
         health; default: a logged warning.
@@ -127,22 +131,31 @@ class ResultSubscriber:
         self.counters: Counter[str] = Counter()
         self._on_skip = on_skip or _log_skip
         self._socket = sub_socket(context, topics, rcvhwm)
+        self._refusals: KeyRefusals | None = None
+        self._poller = zmq.Poller()
+        self._poller.register(self._socket, zmq.POLLIN)
         try:
             if secure is not None:
                 secure(self._socket)
+                self._refusals = KeyRefusals(self._socket)
+                self._refusals.connected(self.endpoint)
+                self._poller.register(self._refusals.monitors[0], zmq.POLLIN)
             self._socket.connect(endpoint)
         except BaseException:
-            self._socket.close()
+            self.close()
             raise
-        self._poller = zmq.Poller()
-        self._poller.register(self._socket, zmq.POLLIN)
+
+    @property
+    def key_refused(self) -> bool:
+        """Whether the server refused this subscriber's CURVE key at the last try."""
+        return self._refusals is not None and bool(self._refusals.refused)
 
     def receive(self, timeout_ms: float | None = None) -> Delivery | None:
         """The next result or health message; None once ``timeout_ms`` pass without one (None: no limit).
 
         Skipped messages do not end the wait.
         """
-        for data in arrivals(self._poller, self._socket, timeout_ms):
+        for data in arrivals(self._poller, self._socket, timeout_ms, self._refusals):
             delivery = self._take(data)
             if delivery is not None:
                 return delivery
@@ -172,7 +185,11 @@ class ResultSubscriber:
                 yield delivery
 
     def close(self) -> None:
-        self._socket.close()
+        try:
+            if self._refusals is not None:
+                self._refusals.close()
+        finally:
+            self._socket.close()
 
     def __enter__(self) -> ResultSubscriber:
         return self

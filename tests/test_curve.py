@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import threading
 import time
+from contextlib import ExitStack
 
 import pytest
 import zmq
@@ -15,8 +17,11 @@ from tabow.engine.curve import ClientKeys, ServerKeys, generate_keys, read_pair,
 from tabow.engine.server import RecognitionServer
 from tabow.streamer.clip import save_clip
 from tabow.streamer.errors import FormatError
-from tabow.streamer.protocol import FrameMessage, encode_frame
+from tabow.streamer.protocol import FrameMessage, HealthMessage, encode_frame
+from tabow.streamer.publishers import FramePublisher
 from tabow.streamer.recording import load_recording
+from tabow.streamer.sources import ZmqFrameSource
+from tabow.streamer.subscriber import ResultSubscriber
 from tabow.tools.cli import main
 from test_server import read_until
 
@@ -286,3 +291,81 @@ def test_a_key_that_is_not_z85_is_refused_with_the_file_named(tmp_path):
     path.write_text(re.sub(r'secret-key = "(.)', 'secret-key = "~', path.read_text()))
     with pytest.raises(FormatError, match="camera.key_secret.*40 Z85 characters"):
         ClientKeys.load(tmp_path, "camera")
+
+
+def late_client(tmp_path, server_dir, name="late"):
+    """A client's folder holding ``server_dir``'s public key and a pair of its own the server does not list."""
+    folder = tmp_path / f"{name}-folder"
+    folder.mkdir()
+    shutil.copy(server_dir / "server.key", folder / "server.key")
+    generate_keys(folder, (name,))
+    return folder
+
+
+def wait_for(condition, timeout_s=15.0, step=None):
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        if step is not None:
+            step()
+        else:
+            time.sleep(0.05)
+    return condition()
+
+
+def test_a_client_refused_for_its_key_gets_in_once_the_key_is_allowed_and_the_server_restarted(tmp_path, caplog):
+    # libzmq never reconnects a client a server's ZAP refused: before, this one stayed silent for good.
+    server_dir = tmp_path / "server"
+    generate_keys(server_dir, ("camera",))
+    late = late_client(tmp_path, server_dir)
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=server_dir)
+    secure = ClientKeys.load(late, "late").secure
+    with ExitStack() as clients:
+        with server.serve_in_thread():
+            frames_at, results_at = server.frames_address, server.results_address
+            publisher = clients.enter_context(FramePublisher(frames_at, secure=secure))
+            results = clients.enter_context(ResultSubscriber(results_at, secure=secure))
+            assert wait_for(lambda: publisher.key_refused and results.key_refused,
+                            step=lambda: (publisher.has_subscribers(), results.receive(50)))
+        shutil.copy(late / "clients" / "late.key", server_dir / "clients" / "late.key")
+        # The same ports, the same client objects: a server restarted with the key allowed.
+        server = RecognitionServer(small_bundle(), frames_at, results_at, health_interval_s=0.2, poll_ms=20,
+                                   curve_keys=server_dir)
+        with server.serve_in_thread():
+            assert publisher.wait_for_subscribers(1, 20)
+            assert isinstance(results.receive(20_000).message, HealthMessage)
+            assert not publisher.key_refused and not results.key_refused
+    said = [r.getMessage() for r in caplog.records if r.name == "tabow.streamer.handshakes"]
+    refused = [m for m in said if "refused this client's key" in m]
+    # Said once per socket however many tries were refused, and the recovery too.
+    assert len(refused) == 2 and all("clients/ folder of the server's key folder" in m for m in refused)
+    assert sum("admits this client's key now" in m for m in said) == 2
+
+
+def test_a_connecting_recorder_refused_for_its_key_gets_in_once_the_key_is_allowed(tmp_path, context):
+    server_dir = tmp_path / "server"
+    generate_keys(server_dir, ("camera",))
+    late = late_client(tmp_path, server_dir)
+    keys = ServerKeys.load(server_dir)
+    auth = keys.authenticator(context)
+    try:
+        with context.socket(zmq.PUB) as bound:
+            bound.linger = 0
+            keys.secure(bound)
+            bound.bind(ANY_PORT)
+            with ZmqFrameSource(bound.getsockopt_string(zmq.LAST_ENDPOINT), context=context,
+                                secure=ClientKeys.load(late, "late").secure) as source:
+                assert wait_for(lambda: source.key_refused, step=lambda: source.receive(50))
+                shutil.copy(late / "clients" / "late.key", server_dir / "clients" / "late.key")
+                auth.configure_curve(domain="*", location=str(server_dir / "clients"))
+                received = []
+
+                def send_and_take():
+                    bound.send(frames("cam/0", 1)[0])
+                    if (message := source.receive(50)) is not None:
+                        received.append(message)
+
+                assert wait_for(lambda: received, step=send_and_take)
+                assert not source.key_refused
+    finally:
+        auth.stop()
