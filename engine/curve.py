@@ -9,7 +9,9 @@ allowed in::
     DIR/clients/NAME.key_secret
                               that client's secret key (give it to that client only)
 
-Deleting ``clients/NAME.key`` revokes a client at the next server start.
+Deleting ``clients/NAME.key`` revokes a client at the next server start, or when a running ``tabow serve``
+gets SIGHUP (:meth:`~tabow.engine.server.RecognitionServer.reload_keys`, which also cuts the connections
+already made, since keys are checked only at a handshake); adding one admits it the same way.
 Keys are the Z85 certificate files of :mod:`zmq.auth`; they are read as text,
 never executed.
 """
@@ -141,19 +143,22 @@ class ServerKeys:
                          "folder `tabow keys` made" if public_only else "run `tabow keys`")
         if pair.secret is None:
             raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
-        clients_dir = directory / CLIENTS_DIR
+        keys = cls(pair, directory / CLIENTS_DIR)
+        if not keys.allowed_clients():
+            raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", keys.clients_dir)
+        return keys
+
+    def allowed_clients(self) -> dict[str, bytes]:
+        """The public key of each client ``clients_dir`` allows now, by name (``NAME.key``); FormatError naming
+        the folder or a key file that does not read."""
         try:
-            allowed = sorted(p for p in clients_dir.iterdir() if p.suffix == ".key")
+            paths = sorted(p for p in self.clients_dir.iterdir() if p.suffix == ".key")
         except FileNotFoundError:
-            allowed = []
+            return {}
         except OSError as exc:
             raise FormatError(f"cannot read the folder of allowed client keys ({exc.strerror or exc})",
-                              clients_dir) from exc
-        if not allowed:
-            raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", clients_dir)
-        for path in allowed:
-            read_pair(path)
-        return cls(pair, clients_dir)
+                              self.clients_dir) from exc
+        return {path.stem: read_pair(path).public for path in paths}
 
     def authenticator(self, context: zmq.Context) -> ThreadAuthenticator:
         """A started ZAP handler admitting only the clients in ``clients_dir``; ``stop()`` it when done."""

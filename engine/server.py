@@ -18,7 +18,7 @@ latency.  No message can stop the loop: every undecodable or invalid one,
 and every one beyond a :class:`~tabow.engine.limits.ServerLimits` bound, is
 counted by reason and logged at a limited rate.  With CURVE keys both
 sockets are CURVE servers and only the clients whose public keys are listed
-are admitted.
+are admitted; :meth:`RecognitionServer.reload_keys` reads the list again.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -71,6 +72,30 @@ _BATCH = 64
 
 # Frame rates whose window memory is remembered (sources send one rate each, a fuzzer any).
 _MAX_CACHED_RATES = 256
+
+# How long a socket unbound to cut its peers off may take to bind its address again (libzmq closes the
+# listener on its I/O thread, so the first bind can find the port still held).
+_REBIND_S = 2.0
+
+
+@dataclass(frozen=True)
+class KeyChange:
+    """What reading the allowed client keys again changed, by key name (``clients/NAME.key``)."""
+
+    added: tuple[str, ...]
+    removed: tuple[str, ...]
+    replaced: tuple[str, ...]  # the same name, another public key
+
+    @property
+    def cuts(self) -> bool:
+        """Whether a client admitted before may be refused now, so connected peers must handshake again."""
+        return bool(self.removed or self.replaced)
+
+    def describe(self) -> str:
+        """``added a, b; removed c`` or ``no change``."""
+        parts = [f"{what} {', '.join(names)}" for what, names in
+                 (("added", self.added), ("removed", self.removed), ("replaced", self.replaced)) if names]
+        return "; ".join(parts) or "no change"
 
 
 class RateLimitedLog:
@@ -210,6 +235,9 @@ class RecognitionServer:
         self._pending: tuple[Any, dict[str, Any]] | None = None
         self._reloads = 0
         self._reloads_refused = 0
+        self._auth: Any = None  # the running authenticator (a ThreadAuthenticator), under _lock
+        self._allowed: dict[str, bytes] = {}  # the client keys it admits, by name
+        self._cut_peers = False  # the loop's next turn makes every peer handshake again
 
     def stop(self) -> None:
         """Ask the loop to finish; safe from any thread or a signal handler."""
@@ -239,6 +267,41 @@ class RecognitionServer:
             self._reloads_refused += 1
         logger.info("reload refused, the running model stays: %s", reason)
 
+    def reload_keys(self) -> KeyChange | None:
+        """Read the allowed client keys (``clients/`` of the key folder) again and admit only those from now on.
+
+        Safe from any thread.  ZAP runs only at a handshake, so when a key was removed or replaced the loop's
+        next turn unbinds both sockets and binds them again: every connected peer is cut off and reconnects
+        (about 0.1 s; results published meanwhile are lost to it, a live source's frames too), and a revoked
+        one is refused.  If an address cannot be bound again within 2 s (another process took the port in
+        between) the server stops with that error rather than serve on without the socket.
+
+        Returns
+        -------
+        KeyChange or None
+            The names added, removed and replaced; None without CURVE keys or while the server does not run
+            (the next run reads the folder anyway).
+
+        Raises
+        ------
+        FormatError
+            Naming the folder or a key file that does not read; the clients allowed so far stay.
+        """
+        if self.curve is None:
+            return None
+        allowed = self.curve.allowed_clients()
+        with self._lock:
+            if self._auth is None:
+                return None
+            before, self._allowed = self._allowed, allowed
+            self._auth.configure_curve(domain="*", location=str(self.curve.clients_dir))
+            change = KeyChange(tuple(sorted(allowed.keys() - before.keys())),
+                               tuple(sorted(before.keys() - allowed.keys())),
+                               tuple(sorted(n for n in allowed.keys() & before.keys() if allowed[n] != before[n])))
+            self._cut_peers = self._cut_peers or change.cuts
+        logger.info("client keys in %s read again: %s", self.curve.clients_dir, change.describe())
+        return change
+
     def run(self) -> None:
         """Serve until :meth:`stop` (or SIGINT/SIGTERM when called from the main thread)."""
         restore = on_stop_signals(lambda _: self.stop())
@@ -249,7 +312,11 @@ class RecognitionServer:
             self._warn_if_exposed()
             with zmq.Context() as context, ExitStack() as stack:
                 if self.curve is not None:
-                    stack.callback(self.curve.authenticator(context).stop)
+                    allowed = self.curve.allowed_clients()
+                    auth = self.curve.authenticator(context)
+                    stack.callback(self._stop_authenticator, auth)
+                    with self._lock:
+                        self._auth, self._allowed = auth, allowed
                 frames = stack.enter_context(self._socket(context, zmq.SUB, self.frames_endpoint, 0))
                 results = stack.enter_context(self._socket(context, zmq.PUB, self.results_endpoint, self.linger_ms))
                 self._watch = HandshakeWatch({"frames": frames, "results": results}, curve=self.curve is not None)
@@ -270,6 +337,30 @@ class RecognitionServer:
             self._bound.clear()
             self._stop.clear()
 
+    def _stop_authenticator(self, auth: Any) -> None:
+        with self._lock:
+            self._auth = None
+        auth.stop()
+
+    def _cut_off_peers(self, frames: zmq.Socket, results: zmq.Socket) -> None:
+        """Unbind both sockets and bind them again, so every peer handshakes again under the keys allowed now
+        (a revoked client's connection outlived its key: ZAP runs only at a handshake)."""
+        with self._lock:
+            self._cut_peers = False
+        self._drain(frames)  # what came before the cut is taken, not lost with the connections
+        for sock, address in ((frames, self.frames_address), (results, self.results_address)):
+            sock.unbind(address)
+            deadline = time.monotonic() + _REBIND_S
+            while True:
+                try:
+                    bind(sock, address)
+                    break
+                except zmq.ZMQError as exc:
+                    if exc.errno != zmq.EADDRINUSE or time.monotonic() > deadline:
+                        raise
+                    time.sleep(0.01)
+        logger.info("every peer cut off to handshake again under the client keys allowed now")
+
     def _loop(self, frames: zmq.Socket, results: zmq.Socket) -> None:
         poller = zmq.Poller()
         for sock in (frames, *self._watch.monitors):
@@ -277,6 +368,8 @@ class RecognitionServer:
         now = time.monotonic()
         next_expiry, next_health = now + self._expiry_s, now + self.health_interval_s
         while not self._stop.is_set():
+            if self._cut_peers:
+                self._cut_off_peers(frames, results)
             if self._pending is not None:
                 for decision in self._apply_reload():
                     self._send_decision(results, time.monotonic(), decision, timed=False)

@@ -28,7 +28,7 @@ _HINTS = {
     "curve-peer": "a peer using CURVE keys, which this server, started without --curve-keys, does not",
     "wrong-server-key": "a peer holding another server's public key (copy this server's server.key to it)",
     "unknown-client-key": "a peer whose client key is not among the allowed (add its public key to "
-                          "clients/ of the server's key folder and restart the server)",
+                          "clients/ of the server's key folder and send the server SIGHUP)",
     "hung-up": "a peer that hung up in the handshake (a client without CURVE keys, whose side saw it first, or "
                "one not speaking ZeroMQ)",
     "hung-up-plain": "a peer that hung up in the handshake (a client using CURVE keys, which this server, "
@@ -190,8 +190,8 @@ class KeyRefusals:
         if endpoint not in self.refused and endpoint not in self._delay:
             logger.warning("the CURVE server at %s refused this client's key: its public key (clients/NAME.key "
                            "beside the NAME.key_secret this client uses) is not in the clients/ folder of the "
-                           "server's key folder; copy it there and restart the server. Trying again every %g s "
-                           "at most", endpoint, self.retry_max_s)
+                           "server's key folder; copy it there and send the server SIGHUP (or restart it). Trying "
+                           "again every %g s at most", endpoint, self.retry_max_s)
         self.refused.add(endpoint)
         delay = self._delay.get(endpoint, self.retry_first_s)
         self._due[endpoint] = time.monotonic() + delay

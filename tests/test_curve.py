@@ -369,3 +369,54 @@ def test_a_connecting_recorder_refused_for_its_key_gets_in_once_the_key_is_allow
                 assert not source.key_refused
     finally:
         auth.stop()
+
+
+def test_sighup_reads_the_allowed_keys_again_admitting_the_added_and_cutting_off_the_removed(tmp_path, capsys):
+    from tabow.tools import live
+    from tabow.tools.cli import build_parser
+
+    server_dir = tmp_path / "server"
+    generate_keys(server_dir, ("camera", "viewer"))
+    late = late_client(tmp_path, server_dir)
+    model = small_bundle().save(tmp_path / "model.npz")
+    args = build_parser().parse_args(["serve", "--model", str(model), "--curve-keys", str(server_dir)])
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=server_dir)
+    with server.serve_in_thread():
+        viewer = ResultSubscriber(server.results_address, secure=ClientKeys.load(server_dir, "viewer").secure)
+        newcomer = ResultSubscriber(server.results_address, secure=ClientKeys.load(late, "late").secure)
+        with viewer, newcomer:
+            assert isinstance(viewer.receive(20_000).message, HealthMessage)
+            assert wait_for(lambda: newcomer.key_refused, step=lambda: newcomer.receive(50))
+            shutil.copy(late / "clients" / "late.key", server_dir / "clients" / "late.key")
+            (server_dir / "clients" / "viewer.key").unlink()
+            live.ModelReloads(server, args).request()  # what SIGHUP does
+            assert isinstance(newcomer.receive(20_000).message, HealthMessage)
+            # The revoked viewer, connected all along, is cut off and refused when it comes back.
+            assert wait_for(lambda: viewer.key_refused, step=lambda: viewer.receive(50))
+            while viewer.receive(100) is not None:  # what it had before the cut
+                pass
+            assert viewer.receive(1500) is None
+            assert isinstance(newcomer.receive(5000).message, HealthMessage)
+        health = server.health()
+    assert health["refused_handshakes"]["unknown-client-key"] >= 2
+    assert f"tabow serve: {server_dir / 'clients'} read again: added late; removed viewer; every connected " \
+           "client was cut off" in capsys.readouterr().err
+
+
+def test_a_broken_key_at_a_reload_leaves_the_allowed_clients_as_they_were(tmp_path):
+    server_dir = tmp_path / "server"
+    generate_keys(server_dir, ("camera",))
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=server_dir)
+    assert server.reload_keys() is None  # not running: the next run reads the folder
+    with server.serve_in_thread():
+        (server_dir / "clients" / "broken.key").write_text("not a certificate")
+        with pytest.raises(FormatError, match="broken.key"):
+            server.reload_keys()
+        (server_dir / "clients" / "broken.key").unlink()
+        change = server.reload_keys()
+        camera = ResultSubscriber(server.results_address, secure=ClientKeys.load(server_dir, "camera").secure)
+        with camera:
+            assert isinstance(camera.receive(20_000).message, HealthMessage)
+    assert change.describe() == "no change" and not change.cuts

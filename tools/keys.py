@@ -22,7 +22,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
     if kept:
         print(f"kept the existing pairs of {', '.join(kept)} (delete their files to replace them)", file=sys.stderr)
     print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {server} and its own "
-          f"clients/NAME.key_secret", file=sys.stderr)
+          f"clients/NAME.key_secret. A running server reads clients/ again on SIGHUP: it then lets a new NAME.key "
+          f"in and cuts off at once the client of one deleted", file=sys.stderr)
     return 0
 
 

@@ -111,8 +111,8 @@ RELOAD_TAKEN_S = 10.0
 
 
 class ModelReloads:
-    """The command line's model files read again and served, one read at a time, on a thread of its own so
-    the server keeps recognising meanwhile.
+    """The command line's model files (and ``--curve-keys``' allowed clients) read again and served, one read
+    at a time, on a thread of its own so the server keeps recognising meanwhile.
 
     A request that comes while a read is on asks for one more read after it, so the files there at the last
     request are the ones served (a thread per request had let a slower earlier read win) and a burst of
@@ -142,6 +142,7 @@ class ModelReloads:
                 log.exception("reloading %s failed; the running model stays", self._args.model)
 
     def _reload(self) -> None:
+        self._reload_keys()
         model = self._args.model
         try:
             bundle, options = serving_parts(self._args)
@@ -165,6 +166,23 @@ class ModelReloads:
         else:
             print(f"tabow serve: {model} read again, but the server has not taken it in {RELOAD_TAKEN_S:g} s",
                   file=sys.stderr)
+
+
+    def _reload_keys(self) -> None:
+        """The allowed client keys read again (with ``--curve-keys``), said on stderr as the model's reload is."""
+        if not self._args.curve_keys:
+            return
+        clients = Path(self._args.curve_keys) / "clients"
+        try:
+            change = self._server.reload_keys()
+        except FormatError as exc:
+            print(f"tabow serve: client keys not read again, the clients allowed so far stay: {exc}",
+                  file=sys.stderr)
+            return
+        if change is not None:
+            cut = "; every connected client was cut off to handshake again, so the removed are out" if change.cuts \
+                else ""
+            print(f"tabow serve: {clients} read again: {change.describe()}{cut}", file=sys.stderr)
 
 
 def reload_on_hangup(server: RecognitionServer, args: argparse.Namespace) -> None:
@@ -387,7 +405,7 @@ def _say_serving(server: "RecognitionServer", args: argparse.Namespace) -> None:
     members = f" with members {', '.join(args.member)}" if args.member else ""
     print(f"serving {args.model}{members} ({len(bundle.classes)} classes, layout {bundle.input_layout}): "
           f"frames on {args.frames}, results on {args.results}{_curve_note(args)}; Ctrl-C stops, SIGHUP reloads "
-          f"the model", file=sys.stderr)
+          f"the model{' and the client keys' if args.curve_keys else ''}", file=sys.stderr)
     print(f"engine settings of the model: {bundle.serving.describe()}; of the command line: "
           f"{serving_from_args(args).describe()}; the engine's defaults elsewhere", file=sys.stderr)
     if any(e.startswith("tcp://") and e.endswith((":*", ":0")) for e in (args.frames, args.results)):
@@ -655,7 +673,9 @@ def add_parsers(sub) -> None:
                                        "than this (they grow with the codebook and the frame rate it claims; "
                                        "default %(default)g)")
     p.add_argument("--curve-keys", metavar="DIR",
-                   help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`)")
+                   help="authenticate and encrypt both sockets with ZeroMQ CURVE (keys from `tabow keys DIR`); "
+                        "SIGHUP reads DIR/clients again: an added key is let in, and when one was removed every "
+                        "connected client is cut off to handshake again, so the revoked one is out at once")
     p.set_defaults(func=cmd_serve)
 
     p = sub.add_parser("replay", help="publish a clip, recording, dataset file or generated motion as a live stream")
