@@ -113,6 +113,10 @@ def read_pair(path: str | Path, missing: str = "run `tabow keys`") -> CurvePair:
     keys = [k for k in (public, secret) if k is not None]
     if public is None or not all(len(k) == 40 and _is_z85(k) for k in keys):
         raise FormatError("not a CURVE certificate (keys must be 40 Z85 characters)", path)
+    if secret is not None and zmq.curve_public(secret) != public:
+        # Else a server refused a client holding it as one with "another server's public key".
+        raise FormatError("its secret key is not its public key's (one of them was changed): make the pair "
+                          "again (delete its two files, run `tabow keys`, and hand the new ones out)", path)
     if secret is not None and mode & 0o077:
         logger.warning("%s: secret key readable by other users (mode %o); chmod 600 it", path, mode & 0o777)
     return CurvePair(public, secret)
@@ -143,6 +147,11 @@ class ServerKeys:
                          "folder `tabow keys` made" if public_only else "run `tabow keys`")
         if pair.secret is None:
             raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
+        public_path = directory / f"{SERVER_NAME}.key"
+        if public_only and read_pair(public_path).public != pair.public:
+            raise FormatError(f"is not the public key of {SERVER_NAME}.key_secret beside it, so clients given it "
+                              "cannot reach this server: delete it and run `tabow keys` to write it again from the "
+                              "secret, then give it to every client", public_path)
         keys = cls(pair, directory / CLIENTS_DIR)
         if not keys.allowed_clients():
             raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", keys.clients_dir)

@@ -420,3 +420,18 @@ def test_a_broken_key_at_a_reload_leaves_the_allowed_clients_as_they_were(tmp_pa
         with camera:
             assert isinstance(camera.receive(20_000).message, HealthMessage)
     assert change.describe() == "no change" and not change.cuts
+
+
+def test_a_pair_whose_secret_is_not_its_public_keys_is_refused_with_the_file_named(tmp_path, keys):
+    _, stranger = keys
+    generate_keys(tmp_path, ("camera",))
+    path = tmp_path / "clients" / "camera.key_secret"
+    text = path.read_text()
+    first = re.search(r'secret-key = "(.)', text)
+    path.write_text(text[:first.start(1)] + ("a" if first.group(1) != "a" else "b") + text[first.end(1):])
+    # Before, it loaded, and the server took its holder for a client of another server.
+    with pytest.raises(FormatError, match="camera.key_secret: its secret key is not its public key's"):
+        ClientKeys.load(tmp_path, "camera")
+    (tmp_path / "server.key").write_bytes((stranger / "server.key").read_bytes())
+    with pytest.raises(FormatError, match=r"server.key: is not the public key of server.key_secret beside it"):
+        ServerKeys.load(tmp_path)
