@@ -61,7 +61,8 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
 
     A pair is present when either of its files is: a new one would lock out the server's clients, or the
     client, that hold it, and a folder with ``server.key`` alone is a client's copy of the server's public
-    key.  To replace a pair, delete its two files first.  Each pair is written in a private temporary folder
+    key.  A public file missing beside its secret is written again from it (and returned).  To replace a
+    pair, delete its two files first.  Each pair is written in a private temporary folder
     and moved into place, so a secret key is never readable by other users, not even while it is written.
     """
     directory = Path(directory)
@@ -70,9 +71,21 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     clients_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for folder, name in [(directory, SERVER_NAME), *((clients_dir, name) for name in names)]:
-        if not any((folder / f"{name}{suffix}").exists() for suffix in (".key", ".key_secret")):
+        public, secret = folder / f"{name}.key", folder / f"{name}.key_secret"
+        if not public.exists() and secret.exists():
+            written.append(_write_public(public, read_pair(secret).public))
+        elif not public.exists():
             written += _create_pair(folder, name)
     return written
+
+
+def _write_public(path: Path, public: bytes) -> Path:
+    """Write ``path``, the public certificate of a pair whose secret is kept, in :mod:`zmq.auth`'s format."""
+    staging = path.with_name(f".{path.name}.tmp")
+    staging.write_text(f"#   ZeroMQ CURVE Public Certificate, written by tabow keys from {path.name}_secret\n\n"
+                       f"metadata\ncurve\n    public-key = \"{public.decode('ascii')}\"\n")
+    os.replace(staging, path)
+    return path
 
 
 def _create_pair(folder: Path, name: str) -> list[Path]:
@@ -122,6 +135,18 @@ def read_pair(path: str | Path, missing: str = "run `tabow keys`") -> CurvePair:
     return CurvePair(public, secret)
 
 
+def read_public(path: str | Path, missing: str = "run `tabow keys`") -> bytes:
+    """The public key of a ``.key`` certificate (see :func:`read_pair`); FormatError naming the file when it
+    holds a secret key too: a secret copied where a public key belongs (``server.key_secret`` as a client's
+    ``server.key``) connected silently, leaving the server's secret on the client's machine."""
+    pair = read_pair(path, missing)
+    if pair.secret is not None:
+        raise FormatError("holds a secret key where only a public key belongs (a .key_secret copied as .key?): "
+                          "delete this copy, put the public .key file here, and keep the secret where it was made",
+                          path)
+    return pair.public
+
+
 def _is_z85(key: bytes) -> bool:
     try:
         z85.decode(key)
@@ -148,7 +173,7 @@ class ServerKeys:
         if pair.secret is None:
             raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
         public_path = directory / f"{SERVER_NAME}.key"
-        if public_only and read_pair(public_path).public != pair.public:
+        if public_only and read_public(public_path) != pair.public:
             raise FormatError(f"is not the public key of {SERVER_NAME}.key_secret beside it, so clients given it "
                               "cannot reach this server: delete it and run `tabow keys` to write it again from the "
                               "secret, then give it to every client", public_path)
@@ -167,7 +192,7 @@ class ServerKeys:
         except OSError as exc:
             raise FormatError(f"cannot read the folder of allowed client keys ({exc.strerror or exc})",
                               self.clients_dir) from exc
-        return {path.stem: read_pair(path).public for path in paths}
+        return {path.stem: read_public(path) for path in paths}
 
     def authenticator(self, context: zmq.Context) -> ThreadAuthenticator:
         """A started ZAP handler admitting only the clients in ``clients_dir``; ``stop()`` it when done."""
@@ -195,12 +220,12 @@ class ClientKeys:
         """Read ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``; FormatError naming a missing or bad file."""
         directory = Path(directory)
         origin = "copy it from the server's key folder, made there by `tabow keys`"
-        server = read_pair(directory / f"{SERVER_NAME}.key", origin)
+        server = read_public(directory / f"{SERVER_NAME}.key", origin)
         path = directory / CLIENTS_DIR / f"{check_key_name(name)}.key_secret"
         client = read_pair(path, origin)
         if client.secret is None:
             raise FormatError("certificate has no secret key", path)
-        return cls(client, server.public)
+        return cls(client, server)
 
     def secure(self, sock: zmq.Socket) -> None:
         """Make ``sock`` a CURVE client of that server (call before connect)."""

@@ -435,3 +435,27 @@ def test_a_pair_whose_secret_is_not_its_public_keys_is_refused_with_the_file_nam
     (tmp_path / "server.key").write_bytes((stranger / "server.key").read_bytes())
     with pytest.raises(FormatError, match=r"server.key: is not the public key of server.key_secret beside it"):
         ServerKeys.load(tmp_path)
+
+
+def test_a_secret_key_where_a_public_key_belongs_is_refused_with_the_file_named(keys, tmp_path):
+    allowed, _ = keys
+    swap = tmp_path / "swap"
+    (swap / "clients").mkdir(parents=True)
+    shutil.copy(allowed / "server.key_secret", swap / "server.key")  # the server's secret, handed to a client
+    shutil.copy(allowed / "clients" / "camera.key_secret", swap / "clients")
+    with pytest.raises(FormatError, match=r"swap/server.key: holds a secret key where only a public key belongs"):
+        ClientKeys.load(swap, "camera")
+
+
+def test_keys_writes_a_lost_public_file_again_from_its_secret(tmp_path, capsys):
+    generate_keys(tmp_path, ("camera",))
+    originals = {name: read_pair(tmp_path / name).public for name in ("server.key", "clients/camera.key")}
+    for name in originals:
+        (tmp_path / name).unlink()
+    assert main(["keys", str(tmp_path), "--clients", "camera"]) == 0
+    out, err = capsys.readouterr()
+    assert out.split() == [str(tmp_path / "server.key"), str(tmp_path / "clients" / "camera.key")]
+    assert f"wrote {tmp_path / 'server.key'} again from server.key_secret" in err
+    assert {name: read_pair(tmp_path / name).public for name in originals} == originals
+    ServerKeys.load(tmp_path)
+    ClientKeys.load(tmp_path, "camera")

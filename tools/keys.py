@@ -13,6 +13,10 @@ def cmd_keys(args: argparse.Namespace) -> int:
     written = generate_keys(args.dir, tuple(args.clients))
     for path in written:
         print(path)
+    for path in written:
+        if path.suffix == ".key" and path.with_name(f"{path.name}_secret") not in written:
+            print(f"wrote {path} again from {path.name}_secret beside it (the pair is the one already handed out)",
+                  file=sys.stderr)
     server = Path(args.dir, f"{SERVER_NAME}.key")
     if server not in written and not server.with_name(f"{SERVER_NAME}.key_secret").exists():
         print(f"kept {server}, a server public key without its secret (a client's folder?): no server pair "
