@@ -4,7 +4,8 @@ A peer whose handshake fails never reaches the server's loop: without this a sou
 at a CURVE server, or with another server's key, or with keys at a server without them, sends into silence
 while the server logs nothing (pyzmq's authenticator says DENIED at DEBUG only).  libzmq tells a bound
 socket's monitor why each handshake failed, not who the peer was, and a refused peer reconnects every
-~100 ms, so the refusals are counted by reason for ``health`` and logged at a limited rate.
+~100 ms, so the refusals are counted by reason for ``health`` and logged at a limited rate, each socket's
+apart (which tells sources from consumers).
 """
 
 from __future__ import annotations
@@ -71,8 +72,10 @@ class HandshakeWatch:
             # A monitor left open would hang the context's term() at the server's exit.
             self.close(list(sockets.values()))
             raise
-        self.counts: dict[str, int] = {}
-        self._logged: dict[str, tuple[float, int]] = {}
+        self.counts: dict[str, int] = {}  # by reason, both sockets (health's refused_handshakes)
+        # By socket and reason, for the log: a line naming the frames socket counts that socket's alone.
+        self._socket_counts: dict[tuple[str, str], int] = {}
+        self._logged: dict[tuple[str, str], tuple[float, int]] = {}
 
     def read(self, monitor: zmq.Socket) -> None:
         """Count every event waiting on ``monitor``."""
@@ -80,8 +83,9 @@ class HandshakeWatch:
             event = recv_monitor_message(monitor)
             reason = refusal_reason(event["event"], event["value"], self.curve)
             self.counts[reason] = self.counts.get(reason, 0) + 1
-            hint = _HINTS["hung-up-plain" if reason == "hung-up" and not self.curve else reason]
-            self._log(reason, hint, self._names[monitor], event["endpoint"].decode(errors="replace"))
+            key = (self._names[monitor], reason)
+            self._socket_counts[key] = self._socket_counts.get(key, 0) + 1
+            self._log(key, event["endpoint"].decode(errors="replace"))
 
     def read_ready(self, ready: dict[zmq.Socket, int]) -> None:
         """Count the events of every monitor a poll found ``ready``."""
@@ -89,16 +93,19 @@ class HandshakeWatch:
             if monitor in ready:
                 self.read(monitor)
 
-    def _log(self, reason: str, hint: str, socket_name: str, endpoint: str) -> None:
+    def _log(self, key: tuple[str, str], endpoint: str) -> None:
+        socket_name, reason = key
         now = time.monotonic()
-        last = self._logged.get(reason)
+        last = self._logged.get(key)
         if last is not None and now - last[0] < LOG_EVERY_S:
             return
-        since = self.counts[reason] - (last[1] if last else 0)
+        count = self._socket_counts[key]
+        since = count - (last[1] if last else 0)
+        hint = _HINTS["hung-up-plain" if reason == "hung-up" and not self.curve else reason]
         # A refusal that goes on is as wrong at its thirtieth second as at its first: both at WARNING.
         logger.log(logging.WARNING, "refused %s on the %s socket %s (%d refusal(s)%s)", hint, socket_name,
                    endpoint, since, "" if last is None else f" in the last {now - last[0]:.0f} s")
-        self._logged[reason] = (now, self.counts[reason])
+        self._logged[key] = (now, count)
 
     def close(self, sockets: list[zmq.Socket]) -> None:
         """Stop monitoring ``sockets`` and close the monitors, whatever the first step raises."""

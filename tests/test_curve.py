@@ -104,15 +104,18 @@ def test_only_allowed_clients_send_and_receive(keys, context, caplog):
     assert "result.intruder" not in topics
     assert heard == [[], []]
     assert health["received"] == probes + 150 and health["streams"] == 1
-    # Each refused peer is counted by why, on both sockets, and said once at WARNING per reason.  A peer
-    # without keys is refused for its mechanism, or hangs up first when its side saw the mismatch first.
+    # Each refused peer is counted by why, on both sockets, and said at WARNING once per reason and socket.
+    # A peer without keys is refused for its mechanism, or hangs up first when its side saw the mismatch first.
     refused = health["refused_handshakes"]
     assert refused["wrong-server-key"] >= 1 and refused["unknown-client-key"] >= 1
     assert refused.get("no-curve", 0) + refused.get("hung-up", 0) >= 2 and set(refused) <= {
         "no-curve", "hung-up", "wrong-server-key", "unknown-client-key"}
     warnings = [r.getMessage() for r in caplog.records if r.name == "tabow.streamer.handshakes"
                 and r.levelname == "WARNING"]
-    assert len(warnings) == len(refused) and any("another server's public key" in w for w in warnings)
+    # Once per reason on each socket that refused it.
+    said = [(w.partition(" on the ")[0], w.partition(" on the ")[2].split()[0]) for w in warnings]
+    assert len(said) == len(set(said)) and len({hint for hint, _ in said}) == len(refused)
+    assert any("another server's public key" in w for w in warnings)
 
 
 def test_a_server_without_keys_counts_a_client_using_them(keys, context, caplog):
@@ -459,3 +462,24 @@ def test_keys_writes_a_lost_public_file_again_from_its_secret(tmp_path, capsys):
     assert {name: read_pair(tmp_path / name).public for name in originals} == originals
     ServerKeys.load(tmp_path)
     ClientKeys.load(tmp_path, "camera")
+
+
+def test_each_sockets_refusals_are_said_and_counted_apart(keys, context, caplog):
+    allowed, stranger = keys
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=allowed)
+
+    def said(socket_name):
+        return [r.getMessage() for r in caplog.records if r.name == "tabow.streamer.handshakes"
+                and f"on the {socket_name} socket" in r.getMessage()]
+
+    with server.serve_in_thread():
+        viewer = socket(context, zmq.SUB, server.results_address, stranger)
+        assert wait_for(lambda: server.health()["refused_handshakes"].get("wrong-server-key", 0) >= 3)
+        camera = socket(context, zmq.PUB, server.frames_address, stranger)
+        # Before, the frames socket's first refusal went unsaid for 30 s: the results socket's had been said.
+        assert wait_for(lambda: said("frames"))
+        viewer.close()
+        camera.close()
+    assert said("results")[0].endswith("(1 refusal(s))") and said("frames")[0].endswith("(1 refusal(s))")
+    assert all("another server's public key" in line for line in said("results") + said("frames"))
