@@ -530,8 +530,9 @@ class RecognitionServer:
 
     def _warn_if_exposed(self) -> None:
         if self.curve is None:
-            for endpoint in (self.frames_endpoint, self.results_endpoint):
-                warn_if_exposed(endpoint, logger)
+            # Each socket's own exposure: the frames socket takes frames, the results socket gives results out.
+            warn_if_exposed(self.frames_endpoint, logger, "inject frames (the frames socket)")
+            warn_if_exposed(self.results_endpoint, logger, "read its results and health (the results socket)")
 
     def _socket(self, context: zmq.Context, kind: int, endpoint: str, linger_ms: int) -> zmq.Socket:
         sock = context.socket(kind)

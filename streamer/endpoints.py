@@ -108,7 +108,7 @@ def is_local(endpoint: str) -> bool:
     return endpoint.startswith(_LOCAL_PREFIXES)
 
 
-def warn_if_exposed(endpoint: str, log: logging.Logger, exposure: str = "inject frames and read results") -> None:
+def warn_if_exposed(endpoint: str, log: logging.Logger, exposure: str) -> None:
     """Unless ``endpoint`` is local, log that a socket bound there without CURVE keys lets anyone who reaches
     it do what ``exposure`` says."""
     if not is_local(endpoint):

@@ -543,18 +543,23 @@ def test_a_server_refuses_an_endpoint_zeromq_would_bind_elsewhere(bundle):
 def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle, caplog):
     from tabow.streamer.sources import ZmqFrameSource
 
-    for frames, exposed in (("tcp://0.0.0.0:*", True), (ANY_PORT, False)):
+    exposed = "tcp://0.0.0.0:*"
+    start = f"{exposed} is not loopback and has no CURVE keys: anyone who reaches it can"
+    # Each socket is warned of for what it exposes: before, the frames socket's warning said results too.
+    for frames, results, said in ((exposed, ANY_PORT, [f"{start} inject frames (the frames socket) (use "
+                                                       "--curve-keys)", f"{start} send it frames (use --curve-keys)"]),
+                                  (ANY_PORT, exposed, [f"{start} read its results and health (the results socket) "
+                                                       "(use --curve-keys)"]),
+                                  (ANY_PORT, ANY_PORT, [])):
         caplog.clear()
-        srv = RecognitionServer(bundle, frames, ANY_PORT, poll_ms=20)
+        srv = RecognitionServer(bundle, frames, results, poll_ms=20)
         with caplog.at_level("WARNING"):
             with srv.serve_in_thread():
                 assert srv.frames_address is not None
-            with ZmqFrameSource(frames, bind=True) as recorder:  # what tabow record binds
-                assert recorder.endpoint != frames
-        warned = [r.getMessage() for r in caplog.records if "not loopback" in r.getMessage()]
-        start = f"{frames} is not loopback and has no CURVE keys: anyone who reaches it can"
-        assert warned == ([f"{start} inject frames and read results (use --curve-keys)",
-                           f"{start} send it frames (use --curve-keys)"] if exposed else [])
+            if frames == exposed:
+                with ZmqFrameSource(frames, bind=True) as recorder:  # what tabow record binds
+                    assert recorder.endpoint != frames
+        assert [r.getMessage() for r in caplog.records if "not loopback" in r.getMessage()] == said
 
 
 def test_a_result_the_protocol_cannot_carry_is_counted_unsent_and_the_server_goes_on(bundle, context, caplog):
