@@ -4,16 +4,19 @@ warning when it does unsecured."""
 from __future__ import annotations
 
 import errno
+import ipaddress
 import logging
 import os
 import socket
 import stat
+from pathlib import Path
 
 import zmq
 
-# Endpoints no other machine can reach.
-_LOCAL_PREFIXES = ("tcp://127.", "tcp://localhost:", "tcp://[::1]", "ws://127.", "ws://localhost:", "ws://[::1]",
-                   "wss://127.", "wss://localhost:", "wss://[::1]", "ipc://", "inproc://")
+# Transports no other machine can reach.
+_LOCAL_TRANSPORTS = ("ipc", "inproc")
+# Linux's flag of a loopback interface in /sys/class/net/NAME/flags.
+_IFF_LOOPBACK = 0x8
 
 
 # ZeroMQ's transports; its own refusal of anything else says only "Invalid argument".
@@ -43,14 +46,19 @@ def check_endpoint(endpoint: str | bytes) -> str:
     return text
 
 
+def _host(endpoint: str) -> str | None:
+    """The host of a ``tcp://`` or ``ws(s)://`` endpoint (``[src;]host:port[/path]``), None for other transports."""
+    transport, _, rest = endpoint.partition("://")
+    if transport not in ("tcp", "ws", "wss"):
+        return None
+    return rest.rpartition(";")[2].partition("/")[0].rpartition(":")[0].strip("[]")
+
+
 def unresolved_host(endpoint: str) -> str | None:
     """The host of a ``tcp://`` or ``ws(s)://`` endpoint when it does not resolve here, else None (an address,
     ``*``, a name that resolves, another transport).  A connecting socket says nothing of it: ZeroMQ resolves
     in the background and retries, so a mistyped host looks like a server that is not running."""
-    transport, _, rest = endpoint.partition("://")
-    if transport not in ("tcp", "ws", "wss"):
-        return None
-    host = rest.rpartition(";")[2].partition("/")[0].rpartition(":")[0].strip("[]")  # [src;]host:port[/path]
+    host = _host(endpoint)
     if not host or host == "*":
         return None
     try:
@@ -104,8 +112,30 @@ def _refuse_held_path(endpoint: str, path: str) -> None:
 
 
 def is_local(endpoint: str) -> bool:
-    """Whether ``endpoint`` is loopback, IPC or in-process."""
-    return endpoint.startswith(_LOCAL_PREFIXES)
+    """Whether a socket bound at ``endpoint`` is out of other machines' reach: IPC, in-process, or a host that
+    is a loopback address, a loopback interface's name (ZeroMQ binds ``tcp://lo:5555`` on 127.0.0.1), or a
+    name resolving to loopback addresses alone.  Anything else, ``*`` and a name that does not resolve
+    included, is taken as exposed."""
+    host = _host(endpoint)
+    if host is None:
+        return endpoint.partition("://")[0] in _LOCAL_TRANSPORTS
+    if not host or host == "*":
+        return False
+    try:
+        return ipaddress.ip_address(host.partition("%")[0]).is_loopback
+    except ValueError:
+        pass
+    # ZeroMQ takes an interface's name before a host name when it binds.
+    if host in {name for _, name in socket.if_nameindex()}:
+        try:
+            return bool(int(Path(f"/sys/class/net/{host}/flags").read_text(), 16) & _IFF_LOOPBACK)
+        except (OSError, ValueError):  # no sysfs (not Linux): not known to be loopback
+            return False
+    try:
+        addresses = {info[4][0] for info in socket.getaddrinfo(host, None)}
+    except (OSError, UnicodeError):
+        return False
+    return bool(addresses) and all(ipaddress.ip_address(a.partition("%")[0]).is_loopback for a in addresses)
 
 
 def warn_if_exposed(endpoint: str, log: logging.Logger, exposure: str) -> None:

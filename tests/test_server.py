@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import os
 import threading
 import time
 from dataclasses import replace
@@ -560,6 +561,30 @@ def test_an_endpoint_beyond_loopback_without_keys_is_bound_with_a_warning(bundle
                 with ZmqFrameSource(frames, bind=True) as recorder:  # what tabow record binds
                     assert recorder.endpoint != frames
         assert [r.getMessage() for r in caplog.records if "not loopback" in r.getMessage()] == said
+
+
+LINUX_LO = pytest.mark.skipif(not os.path.exists("/sys/class/net/lo"), reason="no Linux loopback interface lo")
+
+
+@pytest.mark.parametrize("endpoint, local", [
+    pytest.param("tcp://lo:*", True, marks=LINUX_LO), ("tcp://localhost:5555", True), ("tcp://127.0.0.2:5555", True),
+    ("tcp://[::1]:5555", True),
+    ("ipc:///tmp/tabow.sock", True), ("inproc://frames", True), ("ws://127.0.0.1:5555/frames", True),
+    ("tcp://0.0.0.0:5555", False), ("tcp://*:5555", False), ("tcp://192.0.2.1:5555", False),
+    ("tcp://no-such-host.invalid:5555", False), ("pgm://lo;239.192.1.1:5555", False)])
+def test_an_endpoint_is_local_by_what_it_resolves_to_not_by_how_it_is_written(endpoint, local):
+    from tabow.streamer.endpoints import is_local
+
+    # Before, tcp://lo:5555 (ZeroMQ binds an interface by its name, here on 127.0.0.1) was warned of as exposed.
+    assert is_local(endpoint) is local
+
+
+@LINUX_LO
+def test_a_socket_bound_on_the_loopback_interface_by_name_is_not_warned_of(bundle, caplog):
+    srv = RecognitionServer(bundle, "tcp://lo:*", "tcp://lo:*", poll_ms=20)
+    with caplog.at_level("WARNING"), srv.serve_in_thread():
+        assert srv.frames_address.startswith("tcp://127.0.0.1:")
+    assert "not loopback" not in caplog.text
 
 
 def test_a_result_the_protocol_cannot_carry_is_counted_unsent_and_the_server_goes_on(bundle, context, caplog):
