@@ -163,6 +163,8 @@ class Recording:
     order: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     # Why the recorder stopped (``record``'s), for the person who ran it; not written to the file.
     stopped_by: str = ""
+    # Whether, at the end, the CURVE server a connecting recorder reached refused its key (``record``'s).
+    key_refused: bool = False
 
     def messages(self) -> Iterator[SourceItem]:
         for s, i in self.order:
@@ -312,7 +314,8 @@ def record(endpoint: str, out_path: str | Path, *, duration_s: float | None = No
         if source.counters["rejected"]:
             log.warning("recording %s: %d undecodable messages skipped: %s", out_path,
                         source.counters["rejected"], dict(source.counters))
-    recording = replace(builder.build(), stopped_by=stopped_by)
+        key_refused = source.key_refused
+    recording = replace(builder.build(), stopped_by=stopped_by, key_refused=key_refused)
     if recording.streams:
         if before_write is not None:
             before_write(recording)

@@ -7,7 +7,7 @@ import re
 import shutil
 import threading
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 
 import pytest
 import zmq
@@ -305,6 +305,21 @@ def late_client(tmp_path, server_dir, name="late"):
     return folder
 
 
+@contextmanager
+def curve_server_socket(context, server_dir, kind=zmq.PUB):
+    """A socket of ``kind`` bound as the CURVE server of ``server_dir``'s keys, and its running authenticator."""
+    keys = ServerKeys.load(server_dir)
+    auth = keys.authenticator(context)
+    try:
+        with context.socket(kind) as bound:
+            bound.linger = 0
+            keys.secure(bound)
+            bound.bind(ANY_PORT)
+            yield bound, auth
+    finally:
+        auth.stop()
+
+
 def wait_for(condition, timeout_s=15.0, step=None):
     deadline = time.monotonic() + timeout_s
     while not condition() and time.monotonic() < deadline:
@@ -349,29 +364,21 @@ def test_a_connecting_recorder_refused_for_its_key_gets_in_once_the_key_is_allow
     server_dir = tmp_path / "server"
     generate_keys(server_dir, ("camera",))
     late = late_client(tmp_path, server_dir)
-    keys = ServerKeys.load(server_dir)
-    auth = keys.authenticator(context)
-    try:
-        with context.socket(zmq.PUB) as bound:
-            bound.linger = 0
-            keys.secure(bound)
-            bound.bind(ANY_PORT)
-            with ZmqFrameSource(bound.getsockopt_string(zmq.LAST_ENDPOINT), context=context,
-                                secure=ClientKeys.load(late, "late").secure) as source:
-                assert wait_for(lambda: source.key_refused, step=lambda: source.receive(50))
-                shutil.copy(late / "clients" / "late.key", server_dir / "clients" / "late.key")
-                auth.configure_curve(domain="*", location=str(server_dir / "clients"))
-                received = []
+    with curve_server_socket(context, server_dir) as (bound, auth):
+        with ZmqFrameSource(bound.getsockopt_string(zmq.LAST_ENDPOINT), context=context,
+                            secure=ClientKeys.load(late, "late").secure) as source:
+            assert wait_for(lambda: source.key_refused, step=lambda: source.receive(50))
+            shutil.copy(late / "clients" / "late.key", server_dir / "clients" / "late.key")
+            auth.configure_curve(domain="*", location=str(server_dir / "clients"))
+            received = []
 
-                def send_and_take():
-                    bound.send(frames("cam/0", 1)[0])
-                    if (message := source.receive(50)) is not None:
-                        received.append(message)
+            def send_and_take():
+                bound.send(frames("cam/0", 1)[0])
+                if (message := source.receive(50)) is not None:
+                    received.append(message)
 
-                assert wait_for(lambda: received, step=send_and_take)
-                assert not source.key_refused
-    finally:
-        auth.stop()
+            assert wait_for(lambda: received, step=send_and_take)
+            assert not source.key_refused
 
 
 def test_sighup_reads_the_allowed_keys_again_admitting_the_added_and_cutting_off_the_removed(tmp_path, capsys):
@@ -483,3 +490,71 @@ def test_each_sockets_refusals_are_said_and_counted_apart(keys, context, caplog)
         camera.close()
     assert said("results")[0].endswith("(1 refusal(s))") and said("frames")[0].endswith("(1 refusal(s))")
     assert all("another server's public key" in line for line in said("results") + said("frames"))
+
+
+def test_client_without_curve_keys_and_record_client_without_connect_are_usage_errors(tmp_path, capsys):
+    # Before, each connected plain (or bound as a server) as though --client had not been given.
+    with pytest.raises(SystemExit) as refused:
+        main(["listen", "--client", "cam1", "--timeout", "0.1"])
+    assert refused.value.code == 2
+    assert capsys.readouterr().err.startswith("tabow listen: --client cam1 needs --curve-keys DIR")
+    generate_keys(tmp_path, ("cam1",))
+    with pytest.raises(SystemExit) as refused:
+        main(["record", free_endpoint(), str(tmp_path / "out.npz"), "--curve-keys", str(tmp_path), "--client",
+              "cam1", "--duration", "0.1"])
+    assert refused.value.code == 2
+    assert "--client cam1 is the key record connects with (--connect)" in capsys.readouterr().err
+
+
+def test_clients_hearing_nothing_from_a_curve_server_say_what_their_keys_may_be(keys, tmp_path, capsys):
+    allowed, _ = keys
+    late = late_client(tmp_path, allowed)
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, health_interval_s=0.2, poll_ms=20,
+                               curve_keys=allowed)
+    with server.serve_in_thread():
+        assert main(["listen", server.results_address, "--timeout", "1"]) == 1
+        assert "a server with --curve-keys ignores a listener without keys" in capsys.readouterr().err
+        assert main(["listen", server.results_address, "--timeout", "2", "--curve-keys", str(late),
+                     "--client", "late"]) == 1
+        err = capsys.readouterr().err
+        assert f"the server refused this client's key: copy {late / 'clients' / 'late.key'} into the clients/" in err
+        assert main(["replay", "generated", "--to", server.frames_address, "--wait-subscribers", "2",
+                     "--curve-keys", str(late), "--client", "late"]) == 1
+        assert "tabow replay: no subscriber on" in (err := capsys.readouterr().err)
+        assert "the server refused this client's key" in err
+
+
+def test_a_camera_unheard_says_when_the_server_refused_its_key(keys, tmp_path, capsys, monkeypatch):
+    from tabow.tools import live
+    from tabow.tools.cli import build_parser
+
+    allowed, _ = keys
+    late = late_client(tmp_path, allowed)
+    monkeypatch.setattr(live, "UNHEARD_S", 0.3)
+
+    def slow(messages):
+        for message in messages:
+            time.sleep(0.2)
+            yield message
+
+    server = RecognitionServer(small_bundle(), ANY_PORT, ANY_PORT, poll_ms=20, curve_keys=allowed)
+    with server.serve_in_thread():
+        for folder, says in ((None, "a server with --curve-keys ignores a camera without keys"),
+                             (late, "the server refused this client's key")):
+            keys_args = [] if folder is None else ["--curve-keys", str(folder), "--client", "late"]
+            args = build_parser().parse_args(["camera", "--to", server.frames_address, *keys_args])
+            with FramePublisher(args.to, secure=live.client_keys(args), immediate=True) as publisher:
+                if folder is not None:
+                    assert wait_for(lambda: publisher.key_refused, step=publisher.has_subscribers)
+                list(live._warn_while_unheard(slow(range(4)), publisher, args))
+            assert says in capsys.readouterr().err
+
+
+def test_a_connecting_recorder_whose_key_is_refused_says_so(keys, context, tmp_path, capsys):
+    allowed, _ = keys
+    late = late_client(tmp_path, allowed)
+    with curve_server_socket(context, allowed, zmq.XPUB) as (bound, _):
+        assert main(["record", bound.getsockopt_string(zmq.LAST_ENDPOINT), str(tmp_path / "out.npz"),
+                     "--connect", "--curve-keys", str(late), "--client", "late", "--duration", "2"]) == 1
+    err = capsys.readouterr().err
+    assert "no frame came on" in err and "the server refused this client's key: copy" in err

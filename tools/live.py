@@ -56,16 +56,38 @@ def client_keys(args: argparse.Namespace) -> Callable[[zmq.Socket], None] | None
     a plain socket); a missing or broken key file (a FormatError, which ``tabow`` reports), or a name that is
     not a client's, stops the command with exit status 2."""
     if not args.curve_keys:
+        if args.client is not None:  # it named a key, which without a folder to find it in meant nothing
+            print(f"tabow {args.command}: --client {args.client} needs --curve-keys DIR, the folder holding "
+                  f"server.key and clients/{args.client}.key_secret", file=sys.stderr)
+            raise SystemExit(2)
         return None
     from tabow.engine.curve import ClientKeys
 
     try:
-        return ClientKeys.load(args.curve_keys, args.client).secure
+        return ClientKeys.load(args.curve_keys, client_name(args)).secure
     except FormatError:
         raise
     except ValueError as exc:  # the name refused, a usage error as argparse's are
         print(f"tabow {args.command}: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc
+
+
+def client_name(args: argparse.Namespace) -> str:
+    """The client key ``--client`` names (default ``client``)."""
+    return args.client or "client"
+
+
+def keys_hint(args: argparse.Namespace, role: str, refused: bool = False) -> str:
+    """What a client command that heard nothing says of CURVE keys, whose refusals it cannot see otherwise:
+    ``refused`` when the server refused this client's key (the socket's monitor said so)."""
+    if refused:
+        key = Path(args.curve_keys, "clients", f"{client_name(args)}.key")
+        return (f"the server refused this client's key: copy {key} into the clients/ folder of the server's key "
+                f"folder and send the server SIGHUP (this {role} keeps trying)")
+    if args.curve_keys:
+        return (f"with --curve-keys the server must run with --curve-keys too and list this client's key "
+                f"({Path(args.curve_keys, 'clients', client_name(args) + '.key')} in its clients/ folder)")
+    return f"a server with --curve-keys ignores a {role} without keys (give --curve-keys DIR --client NAME)"
 
 
 def serving_parts(args: argparse.Namespace) -> tuple[Any, dict[str, Any]]:
@@ -354,10 +376,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
             if stop.is_set():
                 print("tabow replay: stopped before a subscriber came; nothing sent", file=sys.stderr)
                 return stop.status()
-            # CURVE refusals are silent on both sides: say it, for they look like no server at all.
-            keys = ("with --curve-keys the server must run with --curve-keys too and list this client's key"
-                    if args.curve_keys else "a server with --curve-keys ignores a source without keys")
-            check = f"is `tabow serve --frames {args.to}` running (its frames endpoint, not its results)? And {keys}"
+            # CURVE refusals are silent to a sender: say it, for they look like no server at all.
+            check = (keys_hint(args, "source", True) if publisher.key_refused else
+                     f"is `tabow serve --frames {args.to}` running (its frames endpoint, not its results)? And "
+                     f"{keys_hint(args, 'source')}")
             print(f"tabow replay: no subscriber on {args.to} after {args.wait_subscribers:g} s: "
                   f"{no_server_hint(args.to, check)}", file=sys.stderr)
             return 1
@@ -434,7 +456,12 @@ def cmd_listen(args: argparse.Namespace) -> int:
         received, deadline = 0, time.monotonic() + args.timeout if args.timeout else None
         # A server sends health every second: silence that long means no server there (or keys it refuses).
         hint_at = time.monotonic() + SILENCE_HINT_S if any("health".startswith(t) for t in args.topics) else None
-        check = f"is `tabow serve --results {args.endpoint}` running{' with these keys' if secure else ''}?"
+
+        def check() -> str:
+            if results.key_refused:
+                return keys_hint(args, "listener", True)
+            return f"is `tabow serve --results {args.endpoint}` running? And {keys_hint(args, 'listener')}"
+
         try:
             while args.count is None or received < args.count:
                 if stop.is_set():
@@ -445,7 +472,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
                 if delivery is None:
                     if not heard and hint_at is not None and time.monotonic() > hint_at:
                         print(f"tabow listen: nothing from {args.endpoint} in {SILENCE_HINT_S:g} s; "
-                              f"{no_server_hint(args.endpoint, check)} (still listening)", file=sys.stderr)
+                              f"{no_server_hint(args.endpoint, check())} (still listening)", file=sys.stderr)
                         hint_at = None
                     continue
                 heard = True
@@ -455,7 +482,7 @@ def cmd_listen(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             return 0
     unsaid = hint_at is not None and not heard  # the hint not said yet, and needed
-    return _listen_status(args, received, heard, no_server_hint(args.endpoint, check) if unsaid else "")
+    return _listen_status(args, received, heard, no_server_hint(args.endpoint, check()) if unsaid else "")
 
 
 def no_server_hint(endpoint: str, check: str) -> str:
@@ -486,6 +513,10 @@ def recorder_keys(args: argparse.Namespace, context: zmq.Context,
     """What secures ``tabow record``'s socket: bound, a CURVE server as ``tabow serve --curve-keys`` is (its
     authenticator runs on ``context`` until ``stack`` closes); with ``--connect``, a client as ``--client``
     says; None without ``--curve-keys``."""
+    if not args.connect and args.client is not None:
+        print(f"tabow record: --client {args.client} is the key record connects with (--connect); bound, it "
+              "takes the clients in DIR/clients as tabow serve does", file=sys.stderr)
+        raise SystemExit(2)
     if not args.curve_keys or args.connect:
         return client_keys(args)
     from tabow.engine.curve import ServerKeys
@@ -513,7 +544,8 @@ def cmd_record(args: argparse.Namespace) -> int:
                            before_write=lambda r: print(f"writing {_frames(r)} to {args.out}...", file=sys.stderr))
     if not recording.streams:
         why = "stopped before any frame came" if stop.is_set() else "no frame came"
-        print(f"tabow record: {why} on {args.endpoint}; nothing written", file=sys.stderr)
+        refused = f" ({keys_hint(args, 'recorder', True)})" if recording.key_refused else ""
+        print(f"tabow record: {why} on {args.endpoint}{refused}; nothing written", file=sys.stderr)
         return stop.status(1)
     streams = len(recording.streams)
     print(f"wrote {args.out}: {streams} stream{'s' * (streams != 1)}, {_frames(recording)} "
@@ -565,7 +597,7 @@ def cmd_camera(args: argparse.Namespace) -> int:
         # Live frames: none waits for a server that is not taking them, and none is kept for a later one.
         with source, FramePublisher(args.to, secure=secure, immediate=True) as publisher:
             try:
-                publisher.replay(_warn_while_unheard(source, publisher, args.to), speed=0, wait_when_full=False)
+                publisher.replay(_warn_while_unheard(source, publisher, args), speed=0, wait_when_full=False)
             except KeyboardInterrupt:
                 for end in source.unended():
                     publisher.publish(end)
@@ -585,17 +617,19 @@ def cmd_camera(args: argparse.Namespace) -> int:
 UNHEARD_S = 5.0
 
 
-def _warn_while_unheard(source: Iterable, publisher: Any, endpoint: str) -> Iterator:
-    """``source``'s messages, saying once when no server has subscribed for ``UNHEARD_S`` (the camera drops
-    frames no one takes, so a wrong --to would otherwise send into silence)."""
+def _warn_while_unheard(source: Iterable, publisher: Any, args: argparse.Namespace) -> Iterator:
+    """``source``'s messages, saying once when no server has subscribed on ``args.to`` for ``UNHEARD_S`` (the
+    camera drops frames no one takes, so a wrong --to, or keys the server refuses, would otherwise send into
+    silence)."""
     start, checked = time.monotonic(), False
     for message in source:
         if not checked and time.monotonic() - start > UNHEARD_S:
             checked = True
             if not publisher.has_subscribers():
-                check = f"is `tabow serve --frames {endpoint}` running?"
-                print(f"tabow camera: no server has subscribed on {endpoint} after {UNHEARD_S:g} s, so its frames are "
-                      f"dropped: {no_server_hint(endpoint, check)}", file=sys.stderr)
+                check = (keys_hint(args, "camera", True) if publisher.key_refused else
+                         f"is `tabow serve --frames {args.to}` running? And {keys_hint(args, 'camera')}")
+                print(f"tabow camera: no server has subscribed on {args.to} after {UNHEARD_S:g} s, so its frames "
+                      f"are dropped: {no_server_hint(args.to, check)}", file=sys.stderr)
         yield message
 
 
@@ -604,8 +638,8 @@ def add_client_key_arguments(p: Any) -> None:
     p.add_argument("--curve-keys", metavar="DIR",
                    help="connect with ZeroMQ CURVE to a `tabow serve --curve-keys` server: DIR holds server.key "
                         "and clients/NAME.key_secret (from `tabow keys`)")
-    p.add_argument("--client", metavar="NAME", default="client",
-                   help="whose key in DIR/clients to connect with (default: client)")
+    p.add_argument("--client", metavar="NAME",
+                   help="with --curve-keys, whose key in DIR/clients to connect with (default: client)")
 
 
 def add_serving_arguments(p: Any, whose: str) -> None:
@@ -725,8 +759,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--curve-keys", metavar="DIR",
                    help="take frames only from CURVE clients, as `tabow serve --curve-keys DIR` does (with "
                         "--connect: connect as the client --client names)")
-    p.add_argument("--client", metavar="NAME", default="client",
-                   help="with --connect, whose key in DIR/clients to connect with (default: client)")
+    p.add_argument("--client", metavar="NAME",
+                   help="with --connect and --curve-keys, whose key in DIR/clients to connect with (default: "
+                        "client)")
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
