@@ -9,7 +9,9 @@ allowed in::
     DIR/clients/NAME.key_secret
                               that client's secret key (give it to that client only)
 
-Deleting ``clients/NAME.key`` revokes a client at the next server start.
+Deleting ``clients/NAME.key`` revokes a client at the next server start, or when a running ``tabow serve``
+gets SIGHUP (:meth:`~tabow.engine.server.RecognitionServer.reload_keys`, which also cuts the connections
+already made, since keys are checked only at a handshake); adding one admits it the same way.
 Keys are the Z85 certificate files of :mod:`zmq.auth`; they are read as text,
 never executed.
 """
@@ -59,7 +61,8 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
 
     A pair is present when either of its files is: a new one would lock out the server's clients, or the
     client, that hold it, and a folder with ``server.key`` alone is a client's copy of the server's public
-    key.  To replace a pair, delete its two files first.  Each pair is written in a private temporary folder
+    key.  A public file missing beside its secret is written again from it (and returned).  To replace a
+    pair, delete its two files first.  Each pair is written in a private temporary folder
     and moved into place, so a secret key is never readable by other users, not even while it is written.
     """
     directory = Path(directory)
@@ -68,9 +71,21 @@ def generate_keys(directory: str | Path, clients: tuple[str, ...] = ("client",))
     clients_dir.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     for folder, name in [(directory, SERVER_NAME), *((clients_dir, name) for name in names)]:
-        if not any((folder / f"{name}{suffix}").exists() for suffix in (".key", ".key_secret")):
+        public, secret = folder / f"{name}.key", folder / f"{name}.key_secret"
+        if not public.exists() and secret.exists():
+            written.append(_write_public(public, read_pair(secret).public))
+        elif not public.exists():
             written += _create_pair(folder, name)
     return written
+
+
+def _write_public(path: Path, public: bytes) -> Path:
+    """Write ``path``, the public certificate of a pair whose secret is kept, in :mod:`zmq.auth`'s format."""
+    staging = path.with_name(f".{path.name}.tmp")
+    staging.write_text(f"#   ZeroMQ CURVE Public Certificate, written by tabow keys from {path.name}_secret\n\n"
+                       f"metadata\ncurve\n    public-key = \"{public.decode('ascii')}\"\n")
+    os.replace(staging, path)
+    return path
 
 
 def _create_pair(folder: Path, name: str) -> list[Path]:
@@ -111,9 +126,25 @@ def read_pair(path: str | Path, missing: str = "run `tabow keys`") -> CurvePair:
     keys = [k for k in (public, secret) if k is not None]
     if public is None or not all(len(k) == 40 and _is_z85(k) for k in keys):
         raise FormatError("not a CURVE certificate (keys must be 40 Z85 characters)", path)
+    if secret is not None and zmq.curve_public(secret) != public:
+        # Else a server refused a client holding it as one with "another server's public key".
+        raise FormatError("its secret key is not its public key's (one of them was changed): make the pair "
+                          "again (delete its two files, run `tabow keys`, and hand the new ones out)", path)
     if secret is not None and mode & 0o077:
         logger.warning("%s: secret key readable by other users (mode %o); chmod 600 it", path, mode & 0o777)
     return CurvePair(public, secret)
+
+
+def read_public(path: str | Path, missing: str = "run `tabow keys`") -> bytes:
+    """The public key of a ``.key`` certificate (see :func:`read_pair`); FormatError naming the file when it
+    holds a secret key too: a secret copied where a public key belongs (``server.key_secret`` as a client's
+    ``server.key``) connected silently, leaving the server's secret on the client's machine."""
+    pair = read_pair(path, missing)
+    if pair.secret is not None:
+        raise FormatError("holds a secret key where only a public key belongs (a .key_secret copied as .key?): "
+                          "delete this copy, put the public .key file here, and keep the secret where it was made",
+                          path)
+    return pair.public
 
 
 def _is_z85(key: bytes) -> bool:
@@ -141,19 +172,27 @@ class ServerKeys:
                          "folder `tabow keys` made" if public_only else "run `tabow keys`")
         if pair.secret is None:
             raise FormatError("certificate has no secret key", directory / f"{SERVER_NAME}.key_secret")
-        clients_dir = directory / CLIENTS_DIR
+        public_path = directory / f"{SERVER_NAME}.key"
+        if public_only and read_public(public_path) != pair.public:
+            raise FormatError(f"is not the public key of {SERVER_NAME}.key_secret beside it, so clients given it "
+                              "cannot reach this server: delete it and run `tabow keys` to write it again from the "
+                              "secret, then give it to every client", public_path)
+        keys = cls(pair, directory / CLIENTS_DIR)
+        if not keys.allowed_clients():
+            raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", keys.clients_dir)
+        return keys
+
+    def allowed_clients(self) -> dict[str, bytes]:
+        """The public key of each client ``clients_dir`` allows now, by name (``NAME.key``); FormatError naming
+        the folder or a key file that does not read."""
         try:
-            allowed = sorted(p for p in clients_dir.iterdir() if p.suffix == ".key")
+            paths = sorted(p for p in self.clients_dir.iterdir() if p.suffix == ".key")
         except FileNotFoundError:
-            allowed = []
+            return {}
         except OSError as exc:
             raise FormatError(f"cannot read the folder of allowed client keys ({exc.strerror or exc})",
-                              clients_dir) from exc
-        if not allowed:
-            raise FormatError("no allowed client keys (clients/*.key); run `tabow keys`", clients_dir)
-        for path in allowed:
-            read_pair(path)
-        return cls(pair, clients_dir)
+                              self.clients_dir) from exc
+        return {path.stem: read_public(path) for path in paths}
 
     def authenticator(self, context: zmq.Context) -> ThreadAuthenticator:
         """A started ZAP handler admitting only the clients in ``clients_dir``; ``stop()`` it when done."""
@@ -181,12 +220,12 @@ class ClientKeys:
         """Read ``DIR/server.key`` and ``DIR/clients/NAME.key_secret``; FormatError naming a missing or bad file."""
         directory = Path(directory)
         origin = "copy it from the server's key folder, made there by `tabow keys`"
-        server = read_pair(directory / f"{SERVER_NAME}.key", origin)
+        server = read_public(directory / f"{SERVER_NAME}.key", origin)
         path = directory / CLIENTS_DIR / f"{check_key_name(name)}.key_secret"
         client = read_pair(path, origin)
         if client.secret is None:
             raise FormatError("certificate has no secret key", path)
-        return cls(client, server.public)
+        return cls(client, server)
 
     def secure(self, sock: zmq.Socket) -> None:
         """Make ``sock`` a CURVE client of that server (call before connect)."""

@@ -13,6 +13,10 @@ def cmd_keys(args: argparse.Namespace) -> int:
     written = generate_keys(args.dir, tuple(args.clients))
     for path in written:
         print(path)
+    for path in written:
+        if path.suffix == ".key" and path.with_name(f"{path.name}_secret") not in written:
+            print(f"wrote {path} again from {path.name}_secret beside it (the pair is the one already handed out)",
+                  file=sys.stderr)
     server = Path(args.dir, f"{SERVER_NAME}.key")
     if server not in written and not server.with_name(f"{SERVER_NAME}.key_secret").exists():
         print(f"kept {server}, a server public key without its secret (a client's folder?): no server pair "
@@ -22,7 +26,8 @@ def cmd_keys(args: argparse.Namespace) -> int:
     if kept:
         print(f"kept the existing pairs of {', '.join(kept)} (delete their files to replace them)", file=sys.stderr)
     print(f"serve with `tabow serve --curve-keys {args.dir}`; give each client {server} and its own "
-          f"clients/NAME.key_secret", file=sys.stderr)
+          f"clients/NAME.key_secret. A running server reads clients/ again on SIGHUP: it then lets a new NAME.key "
+          f"in and cuts off at once the client of one deleted", file=sys.stderr)
     return 0
 
 
