@@ -223,7 +223,8 @@ class StreamRecognizer:
         (re)starts is named before a whole window has passed; 1 waits for the
         full window.
     max_lost_fraction : float
-        A frame with more lost joints (NaN, inf or exactly zero) than this
+        A frame with more lost joints (NaN, inf or exactly zero, a root-relative
+        skeleton's root excepted) than this
         share is skipped; one with fewer takes each lost joint from the
         previous accepted frame, or from its parent's (or, the root, a
         child's) when it has not been seen since the stream (re)started.

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from tabow.streamer.layouts import get_layout, mapping
+from tabow.streamer.layouts import get_layout, lost_joints, mapping
 
 # gather_checked's refusals (a kernel's codeword is >= 0).
 NO_SKELETON = -1
@@ -25,8 +25,9 @@ MAX_LOST_FRACTION = 0.25
 def gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen, bones):
     """Map the wire joints onto the model's input layout, filling lost joints.
 
-    A joint is lost when it is not finite, exactly zero, or (``conf`` not empty) less confident
-    than ``min_confidence``.  A lost joint keeps its last position (``positions``); one not ``seen``
+    A joint is lost when it is not finite, exactly zero (but for the root while all its children are present:
+    a root-relative skeleton's, :func:`~tabow.streamer.layouts.lost_joints`), or (``conf`` not empty) less
+    confident than ``min_confidence``.  A lost joint keeps its last position (``positions``); one not ``seen``
     since the stream (re)started has none, and sits at its parent's (``bones``' input-layout child and
     parent, root outwards), its bone collapsed, and a root never seen at a present child's: a camera
     that never sees a person's feet would otherwise refuse every frame.  Only a lost root with neither
@@ -37,22 +38,34 @@ def gather_checked(joints, conf, min_confidence, index, positions, incoming, max
     n = index.shape[0]
     n_lost = 0
     rated = conf.shape[0] > 0
+    root = bones[0, 1] if bones.shape[0] else -1
+    root_at_origin = False
     for j in range(n):
         src = index[j]
         x, y, z = joints[src, 0], joints[src, 1], joints[src, 2]
         incoming[j, 0], incoming[j, 1], incoming[j, 2] = x, y, z
-        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or (x == 0.0 and y == 0.0 and z == 0.0) \
-                or (rated and conf[src] < min_confidence):
+        at_origin = x == 0.0 and y == 0.0 and z == 0.0
+        doubtful = rated and conf[src] < min_confidence
+        if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(z)) or at_origin or doubtful:
             incoming[j, 0] = np.nan
             n_lost += 1
+            if j == root and at_origin and not doubtful:
+                root_at_origin = True
+    # A root at the origin with all its children present is a root-relative skeleton's (lost_joints' rule).
+    if root_at_origin:
+        for b in range(bones.shape[0]):
+            if bones[b, 1] == root and np.isnan(incoming[bones[b, 0], 0]):
+                root_at_origin = False
+        if root_at_origin:
+            incoming[root, 0] = 0.0
+            n_lost -= 1
     if n_lost == n:
         return NO_SKELETON
     if n_lost > max_lost_fraction * n:
         return LOST_JOINTS
     # A root never seen stands at a present child's position (the far hip of a camera's side view).
-    root, stand_in = -1, -1
+    stand_in = -1
     if n_lost and bones.shape[0]:
-        root = bones[0, 1]
         if not seen[root] and np.isnan(incoming[root, 0]):
             for b in range(bones.shape[0]):
                 if bones[b, 1] == root and not np.isnan(incoming[bones[b, 0], 0]):
@@ -114,7 +127,8 @@ def fill_lost_joints(positions: np.ndarray, valid: np.ndarray, input_layout: str
     Parameters
     ----------
     positions : ndarray, shape (T, J, 3)
-        Joints in ``input_layout``; a lost joint is NaN, inf or exactly (0, 0, 0).
+        Joints in ``input_layout``; a lost joint is NaN, inf or exactly (0, 0, 0), the root at the origin
+        excepted while all its children are present (:func:`~tabow.streamer.layouts.lost_joints`).
     valid : ndarray, shape (T,) bool
         Frames marked valid; the others are skipped, as frames never sent.
     input_layout, layout : str
@@ -136,11 +150,14 @@ def fill_lost_joints(positions: np.ndarray, valid: np.ndarray, input_layout: str
     valid = np.asarray(valid, dtype=bool)
     if positions.ndim != 3 or positions.shape[2] != 3 or valid.shape != positions.shape[:1]:
         raise ValueError(f"fill_lost_joints: positions {positions.shape} and valid {valid.shape} do not fit")
-    lost = ~np.isfinite(positions).all(axis=2) | (positions == 0).all(axis=2)
+    bones = fill_bones(input_layout, layout)
+    # The kernel's rule, on the root and its children as it finds them in ``bones``.
+    root = int(bones[0, 1]) if len(bones) else 0
+    lost = lost_joints(positions, root, bones[bones[:, 1] == root, 0])
     if not lost[valid].any():  # a complete clip (the public datasets): nothing to fill
         return positions, valid.copy(), lost
     filled = np.full(positions.shape, np.nan, dtype=positions.dtype if positions.dtype.kind == "f" else np.float64)
     usable = np.zeros(len(positions), dtype=bool)
-    _fill_frames(np.ascontiguousarray(positions), valid, fill_bones(input_layout, layout), float(max_lost_fraction),
+    _fill_frames(np.ascontiguousarray(positions), valid, bones, float(max_lost_fraction),
                  filled, usable)
     return filled, usable, lost

@@ -49,6 +49,15 @@ class Layout:
     def root(self) -> int:
         return self.parents.index(-1)
 
+    @property
+    def root_children(self) -> np.ndarray:
+        """Indices of the joints whose parent is the root."""
+        return np.flatnonzero(np.asarray(self.parents) == self.root)
+
+    def lost(self, positions: np.ndarray) -> np.ndarray:
+        """(..., J) bool: the joints of ``positions`` (..., J, 3) lost, by :func:`lost_joints`."""
+        return lost_joints(positions, self.root, self.root_children)
+
     def index(self, joint: str) -> int:
         """Index of a joint by name."""
         return self.joints.index(joint)
@@ -72,6 +81,23 @@ class Layout:
         """(J-1, 2) array of (parent, child) pairs in topological order."""
         order = self.topological_order()
         return np.asarray([(self.parents[j], j) for j in order if self.parents[j] >= 0], dtype=np.intp)
+
+
+def lost_joints(positions: np.ndarray, root: int, children: np.ndarray) -> np.ndarray:
+    """(..., J) bool: the joints of ``positions`` (..., J, 3) a source lost (docs/protocol.md, "Lost joints").
+
+    A joint is lost when a coordinate is not finite, or when it is at exactly (0, 0, 0), the Kinect SDKs'
+    mark of a joint not tracked, except the ``root`` while all its ``children`` are present: a root-relative
+    skeleton (a game engine's, a hip-centred tracker's) has its root at the origin in every frame, while a
+    Kinect that lost its hip centre has lost joints around it too (and a root lost for a frame keeps its last
+    position, the origin, anyway).  A frame of zeros has no joint present.
+    :func:`tabow.models.lost_joints.gather_checked` applies the same rule frame by frame in the live kernel.
+    """
+    positions = np.asarray(positions)
+    zero = (positions == 0).all(axis=-1)
+    lost = ~np.isfinite(positions).all(axis=-1) | zero
+    lost[..., root] &= ~(zero[..., root] & ~lost[..., children].any(axis=-1))
+    return lost
 
 
 def _mirror(joints: tuple[str, ...], left: str = "l", right: str = "r") -> tuple[tuple[int, int], ...]:

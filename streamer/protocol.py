@@ -7,9 +7,10 @@ nothing: every field it reads is checked and any defect raises
 :class:`ProtocolError` with a short machine-readable ``reason`` code, so a
 receiver can count rejections by reason and carry on.
 
-Lost joints: a Kinect-style source sends a joint it lost as NaN.  NaN
-coordinates are therefore accepted and reported through
-:attr:`FrameMessage.valid` (False for a joint with any NaN coordinate), while
+Lost joints: a source sends a joint it lost as NaN, or as exactly (0, 0, 0) as
+the Kinect SDKs do (a root at the origin with all its children present
+excepted: a root-relative skeleton's).  Such joints are accepted and reported through
+:attr:`FrameMessage.valid` (:func:`~tabow.streamer.layouts.lost_joints`), while
 infinities, coordinates beyond :data:`MAX_COORD_M`, implausible frame rates
 and negative sequence numbers are rejected.  See ``docs/protocol.md``.
 """
@@ -24,7 +25,7 @@ import msgpack
 import numpy as np
 
 from .errors import FormatError
-from .layouts import LAYOUTS
+from .layouts import LAYOUTS, get_layout
 
 VERSION = 1
 MAX_MESSAGE_BYTES = 1 << 20
@@ -90,7 +91,8 @@ class FrameMessage:
     layout : str
         Layout registry name; fixes J.
     joints : ndarray, shape (J, 3), float32
-        Positions in metres; NaN marks a lost joint.
+        Positions in metres; NaN, or exactly (0, 0, 0) but for a root-relative skeleton's root, marks a
+        lost joint (:attr:`valid`).
     fps : float
         Nominal frame rate of the source.
     conf : ndarray, shape (J,), float32, optional
@@ -107,8 +109,10 @@ class FrameMessage:
 
     @property
     def valid(self) -> np.ndarray:
-        """(J,) bool: False for joints with any NaN coordinate (lost by the sensor)."""
-        return ~np.isnan(self.joints).any(axis=1)
+        """(J,) bool: False for the joints the source lost, as the server takes them: a NaN coordinate, or
+        exactly (0, 0, 0) but for the root while all its children are present
+        (:func:`~tabow.streamer.layouts.lost_joints`)."""
+        return ~get_layout(self.layout).lost(self.joints)
 
 
 @dataclass

@@ -142,7 +142,7 @@ def test_lost_joints_are_filled_from_the_previous_frame_or_the_frame_is_refused(
     root = int(np.flatnonzero(parents < 0)[0])
     around = [root, *np.flatnonzero(parents == root)]
     rootless = frames[2].copy()
-    rootless[around] = 0.0
+    rootless[around] = 0.0  # a Kinect that lost its hip centre lost the joints around it too
     # A root never seen, nor any of its children: nowhere to start the body from.
     assert path.code(rootless, index, state, clip.fps, 0.25) == LOST_JOINTS
     rootless = frames[2].copy()
@@ -208,6 +208,37 @@ def test_a_clip_with_lost_joints_codes_offline_as_live(kinect_clips, body_compon
     codes, features, _ = live_codes(path, lost)
     assert (codes == LOST_JOINTS).sum() == 1 and (codes == NO_SKELETON).sum() == 1
     assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(lost))
+
+
+@options
+def test_a_root_relative_clip_codes_offline_as_live_with_its_root_at_the_origin(kinect_clips, body_components,
+                                                                                velocity_span_s):
+    """A game engine's or hip-centred tracker's skeleton has its root at exactly (0, 0, 0) in every frame: the
+    root is present there, live and offline, and only a lost torso (the root's children zero too) loses it."""
+    feat, book = fitted(kinect_clips, body_components=body_components, velocity_span_s=velocity_span_s)
+    path = FramePath(FrameModel.of(feat, book))
+    clip = kinect_clips[2]
+    root = get_layout("kinect-v1").root
+    relative = clip.positions - clip.positions[:, root:root + 1]
+    assert (relative[:, root] == 0).all()
+    whole = dataclasses.replace(clip, positions=relative)
+    codes, features, state = live_codes(path, whole)
+    assert (codes >= 0).all() and not state.filled
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(whole))
+    damaged = relative.copy()
+    damaged[6, 7] = 0.0  # a lost hand, as Kinect reports it: filled
+    torso = [root, *get_layout("kinect-v1").root_children]
+    damaged[9, torso] = 0.0  # a lost torso: the root lost with it, and filled from its last position
+    damaged[12] = 0.0  # no skeleton
+    lost = dataclasses.replace(clip, positions=damaged)
+    codes, features, _ = live_codes(path, lost)
+    assert codes[12] == NO_SKELETON and (np.delete(codes, 12) >= 0).all()
+    assert_live_equals_batch(codes, features, feat, book, feat.transform_clip(lost))
+    filled = relative.copy()
+    filled[6, 7] = filled[5, 7]
+    filled[9, torso] = filled[8, torso]
+    np.testing.assert_allclose(features[np.delete(np.arange(clip.n_frames), 12)],
+                               feat.transform_positions(np.delete(filled, 12, axis=0), clip.fps), rtol=0, atol=1e-8)
 
 
 @options

@@ -78,3 +78,22 @@ def test_a_root_never_seen_whole_is_measured_as_filled():
     children = np.flatnonzero(np.asarray(KINECT.parents) == root)
     assert (feat.normalizer_.bone_lengths_[children] > 0).sum() == len(children) - 1
     assert np.isfinite(feat.transform_clip(damaged[0])).all()
+
+
+def test_a_root_at_the_origin_is_lost_only_with_a_child():
+    """Kinect reports a lost joint at exactly (0, 0, 0); a root-relative skeleton has its root there always."""
+    clip = motion_clip("kinect-v1", 0, n_frames=6)
+    root, children = KINECT.root, KINECT.root_children
+    relative = clip.positions - clip.positions[:, root:root + 1]
+    filled, usable, lost = fill_lost_joints(relative, np.ones(6, bool), "kinect-v1", "kinect-v1")
+    assert usable.all() and not lost.any() and filled is relative
+    relative[2, [root, *children]] = 0.0  # a Kinect that lost its lower torso (a frame of MSRC-12's P1_1_1_p28)
+    relative[3, 7] = 0.0
+    relative[4] = 0.0
+    relative[5, children[0]] = 0.0  # one child lost: the root at the origin may be a camera's lost one
+    filled, usable, lost = fill_lost_joints(relative, np.ones(6, bool), "kinect-v1", "kinect-v1")
+    np.testing.assert_array_equal(usable, [True, True, True, True, False, True])
+    assert lost[2].sum() == 1 + len(children) and lost[3].tolist() == [j == 7 for j in range(20)] and lost[4].all()
+    assert np.flatnonzero(lost[5]).tolist() == [root, children[0]]
+    np.testing.assert_array_equal(filled[2, [root, *children]], relative[1, [root, *children]])
+    np.testing.assert_array_equal(lost, KINECT.lost(relative))

@@ -112,6 +112,22 @@ def test_nan_joints_are_accepted_and_marked_invalid() -> None:
     np.testing.assert_array_equal(back.valid, expected)
 
 
+def test_zero_joints_are_lost_but_a_root_relative_skeletons_root() -> None:
+    """The server's rule (docs/protocol.md, Lost joints): Kinect's zeros are lost, a root at the origin is not
+    while all its children are present."""
+    frame = _frame(layout="kinect-v1", n_joints=20)
+    frame.joints[0] = 0.0  # hip_center, the root
+    frame.joints[7] = 0.0
+    expected = np.ones(20, bool)
+    expected[7] = False
+    np.testing.assert_array_equal(decode(encode_frame(frame)).valid, expected)
+    frame.joints[1] = 0.0  # a child too: a Kinect's lost torso
+    expected[[0, 1]] = False
+    np.testing.assert_array_equal(decode(encode_frame(frame)).valid, expected)
+    frame.joints[:] = 0.0
+    assert not decode(encode_frame(frame)).valid.any()
+
+
 def test_eos_result_health_round_trip() -> None:
     assert decode(encode_eos(EndOfStream("a/b", 7))) == EndOfStream("a/b", 7)
     result = _result()
@@ -198,7 +214,8 @@ def test_frame_rejections(changes: dict, reason: str) -> None:
 
 
 def test_frame_accepts_unknown_fields_and_nil_conf() -> None:
-    back = decode(_raw("frame.s", _frame_payload(extra="ignored", conf=None)))
+    joints = np.ones((20, 3), "<f4").tobytes()
+    back = decode(_raw("frame.s", _frame_payload(extra="ignored", conf=None, joints=joints)))
     assert back.conf is None and back.valid.all()
 
 

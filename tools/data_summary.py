@@ -15,6 +15,7 @@ import numpy as np
 
 from tabow.models.frames import usable_frames
 from tabow.streamer.clip import Clip, load_clip
+from tabow.streamer.layouts import get_layout
 from tabow.streamer.recording import read_recording
 
 
@@ -22,8 +23,8 @@ def clip_summary(path: str | Path) -> dict[str, Any]:
     """A JSON-serialisable account of the clip file at ``path``; raises ``FormatError`` as loading does."""
     clip = load_clip(path)
     # A frame of no joint at all is lost tracking however the clip's mask has it, as in a recording; a joint
-    # is lost as the live engine has it (NaN, inf or exactly zero).
-    lost = ~np.isfinite(clip.positions).all(axis=2) | (clip.positions == 0).all(axis=2)
+    # is lost as the live engine has it (NaN, inf or exactly zero, a root-relative skeleton's root excepted).
+    lost = get_layout(clip.layout).lost(clip.positions)
     valid = clip.valid_mask() & ~lost.all(axis=1)
     complete = valid & ~lost.any(axis=1)
     info = {"path": str(path), "kind": "clip", "layout": clip.layout, "frames": clip.n_frames, "fps": clip.fps,
