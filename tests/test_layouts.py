@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from tabow.streamer.datasets import load_hdm05
 from tabow.streamer.generated import MotionGenerator
-from tabow.streamer.layouts import convert, get_layout, mapping, reaches
+from tabow.streamer.layouts import LAYOUTS, convert, get_layout, mapping, reaches
 
 COCO = get_layout("coco-17").joints
 # A body-tracking layout's name for each COCO limb joint (HDM05: the bone that ends at the joint).
@@ -75,3 +77,20 @@ def test_convert_refuses_positions_that_are_not_the_source_layouts_joints():
         convert(np.zeros((25, 2)), "kinect-v2", "kinect-v1")
     assert convert(np.zeros((25, 3)).tolist(), "kinect-v2", "kinect-v1").shape == (20, 3)  # a list is taken
     assert not reaches("bogus", "bogus") and reaches("kinect-v1", "kinect-v1")
+
+
+def layout_rows() -> str:
+    """The rows of docs/protocol.md's table of layouts, from the registry: each layout's joints in wire order."""
+    rows = []
+    for layout in LAYOUTS.values():
+        names = ", ".join(f"{i} {name}" + (" (root)" if i == layout.root else "")
+                          for i, name in enumerate(layout.joints))
+        rows.append(f"| `{layout.name}` | {layout.n_joints} | {names} |")
+    return "\n".join(rows) + "\n"
+
+
+def test_the_protocols_table_of_layouts_is_the_registrys():
+    """A producer takes the joint order from the docs alone: they must not drift from the code's."""
+    text = Path(__file__).resolve().parents[1].joinpath("docs", "protocol.md").read_text()
+    header = "| layout | J | joints in wire order (index, name) |\n|---|---|---|\n"
+    assert header + layout_rows() in text, f"docs/protocol.md's table of layouts should read:\n{header}{layout_rows()}"
