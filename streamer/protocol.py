@@ -534,10 +534,12 @@ def _f32_array(payload: dict[str, Any], key: str, count: int) -> np.ndarray:
 def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMessage | EndOfStream:
     stream = _stream(topic_stream, payload)
     seq = _seq(payload)
-    if "eos" in payload:
-        if payload["eos"] is not True:
-            raise ProtocolError("type", f"'eos' is {payload['eos']!r}, expected true")
+    eos = payload.get("eos")
+    if eos is True:
         return EndOfStream(stream, seq)
+    # A frame may say it is none (a struct serialised with all its fields): false or nil.
+    if eos is not None and eos is not False:
+        raise ProtocolError("type", f"'eos' is {eos!r}, expected true (end of stream), or false or nil (a frame)")
     layout = _get(payload, "layout", str)
     n_joints = _layout_joints(layout)
     joints = _f32_array(payload, "joints", n_joints * 3).reshape(n_joints, 3)

@@ -219,6 +219,14 @@ def test_frame_accepts_unknown_fields_and_nil_conf() -> None:
     assert back.conf is None and back.valid.all()
 
 
+@pytest.mark.parametrize("eos", [False, None])
+def test_a_frame_may_say_it_is_no_end_of_stream(eos) -> None:
+    """A producer serialising one struct with all its fields for frames and ends of stream sends eos false."""
+    back = decode(_raw("frame.s", _frame_payload(eos=eos)))
+    assert isinstance(back, FrameMessage) and back.seq == 1
+    assert decode(_raw("frame.s", {"v": 1, "stream": "s", "seq": 4, "eos": True})) == EndOfStream("s", 4)
+
+
 def test_stream_names_are_checked() -> None:
     assert _reason(_raw("frame.", _frame_payload(stream=""))) == "absurd-value"
     assert _reason(_raw("frame.s", _frame_payload(stream=b"s"))) == "type"
