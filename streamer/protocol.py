@@ -435,12 +435,23 @@ def _unpack(body: memoryview, max_size: int) -> dict[str, Any]:
         raise ProtocolError("type", f"payload is a {type(payload).__name__}, not a map")
     version = payload.get("v")
     if type(version) is not int or version != VERSION:
+        _check_keys(payload)
         raise ProtocolError("version", f"'v' is {version!r}, expected {VERSION}")
     return payload
 
 
+def _check_keys(payload: dict[Any, Any]) -> None:
+    """Refuse a map with bin keys (msgpack lets str and bin keys through), which otherwise reads as one
+    missing its fields; called only once a field is found missing, so a good message pays nothing."""
+    key = next((k for k in payload if not isinstance(k, str)), None)
+    if key is not None:
+        raise ProtocolError("not-msgpack", f"map key {key!r} is msgpack {type(key).__name__}, not str: keys must "
+                                           "be packed as str (msgpack-c: msgpack_pack_str, not _bin)")
+
+
 def _get(payload: dict[str, Any], key: str, types: type | tuple[type, ...]) -> Any:
     if key not in payload:
+        _check_keys(payload)
         raise ProtocolError("missing-field", f"no {key!r}")
     value = payload[key]
     # bool is an int subclass; a msgpack true must not pass for a number.
@@ -490,6 +501,7 @@ def _index(value: Any, name: str) -> int:
 
 def _seq(payload: dict[str, Any]) -> int:
     if "seq" not in payload:
+        _check_keys(payload)
         raise ProtocolError("missing-field", "no 'seq'")
     return _index(payload["seq"], "'seq'")
 
@@ -595,6 +607,7 @@ def _decode_result(topic_stream: str, payload: dict[str, Any]) -> ResultMessage:
     if first > last:
         raise ProtocolError("absurd-value", f"'window' [{first}, {last}] is reversed")
     if "label" not in payload:
+        _check_keys(payload)
         raise ProtocolError("missing-field", "no 'label'")
     event = _optional_str(payload, "event")
     if event is not None and event not in EVENTS:

@@ -219,6 +219,15 @@ def test_frame_accepts_unknown_fields_and_nil_conf() -> None:
     assert back.conf is None and back.valid.all()
 
 
+@pytest.mark.parametrize("binary", [{"v", "stream", "seq", "t", "layout", "joints", "fps"}, {"seq"}, {"fps"}])
+def test_bin_map_keys_are_refused_as_not_msgpack_saying_keys_must_be_str(binary) -> None:
+    """A C encoder packing its keys with msgpack_pack_bin: the reason says so, not that 'v' is missing."""
+    payload = {k.encode() if k in binary else k: v for k, v in _frame_payload().items()}
+    with pytest.raises(ProtocolError) as info:
+        decode(_raw("frame.s", payload))
+    assert info.value.reason == "not-msgpack" and "not str" in info.value.detail
+
+
 @pytest.mark.parametrize("eos", [False, None])
 def test_a_frame_may_say_it_is_no_end_of_stream(eos) -> None:
     """A producer serialising one struct with all its fields for frames and ends of stream sends eos false."""
