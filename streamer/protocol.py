@@ -370,11 +370,35 @@ def split_topic(data: bytes) -> tuple[str, memoryview]:
         data = data.tobytes()
     space = data.find(b" ", 0, MAX_TOPIC_BYTES + 1)
     if space <= 0:
-        raise ProtocolError("no-topic", "message has no '<topic> ' prefix")
+        raise ProtocolError("no-topic", _why_no_topic(data))
     raw_topic = bytes(data[:space])
     if not raw_topic.isascii() or not raw_topic.decode("ascii").isprintable():
-        raise ProtocolError("no-topic", "topic is not printable ASCII")
+        raise ProtocolError("no-topic", _why_no_topic(data) if _starts_with_map(data) else
+                            "topic is not printable ASCII")
     return raw_topic.decode("ascii"), memoryview(data)[space + 1:]
+
+
+# What a producer sending topic and payload as two ZeroMQ frames (the multipart style of ZeroMQ's tutorials)
+# is told of each part.
+_ONE_FRAME = "send the topic, a space and the msgpack map as one ZeroMQ frame, not as a multipart message"
+
+
+def _starts_with_map(data: bytes) -> bool:
+    """Whether ``data`` opens with a msgpack map header (fixmap, map 16, map 32): a payload without its topic."""
+    return bool(data) and (0x80 <= data[0] <= 0x8F or data[0] in (0xDE, 0xDF))
+
+
+def _why_no_topic(data: bytes) -> str:
+    """What is wrong with a message whose topic :func:`split_topic` does not find, in words that say the fix."""
+    if _starts_with_map(data):
+        return f"message is a msgpack map with no '<topic> ' before it: {_ONE_FRAME}"
+    head = bytes(data[:MAX_TOPIC_BYTES + 1])
+    if head.isascii() and head.decode("ascii").isprintable():
+        if len(data) <= MAX_TOPIC_BYTES:
+            return f"message is a topic alone ({head.decode('ascii')!r}), no payload: {_ONE_FRAME}"
+        return (f"topic is over {MAX_TOPIC_BYTES} bytes (a stream name is 1 to "
+                f"{MAX_TOPIC_BYTES - len(RESULT_PREFIX)} characters)")
+    return "message has no '<topic> ' prefix"
 
 
 def decode(data: bytes, max_size: int = MAX_MESSAGE_BYTES) -> Message:
@@ -430,7 +454,7 @@ def _unpack(body: memoryview, max_size: int) -> dict[str, Any]:
             max_ext_len=0,
         )
     except (ValueError, TypeError, msgpack.UnpackException, RecursionError) as exc:
-        raise ProtocolError("not-msgpack", f"payload does not decode ({type(exc).__name__})") from None
+        raise ProtocolError("not-msgpack", _why_not_msgpack(body, exc)) from None
     if not isinstance(payload, dict):
         raise ProtocolError("type", f"payload is a {type(payload).__name__}, not a map")
     version = payload.get("v")
@@ -447,6 +471,23 @@ def _check_keys(payload: dict[Any, Any]) -> None:
     if key is not None:
         raise ProtocolError("not-msgpack", f"map key {key!r} is msgpack {type(key).__name__}, not str: keys must "
                                            "be packed as str (msgpack-c: msgpack_pack_str, not _bin)")
+
+
+def _why_not_msgpack(body: memoryview, exc: Exception) -> str:
+    """What is wrong with a payload that does not decode, naming the fix where the cause is a common one."""
+    if isinstance(exc, UnicodeDecodeError):
+        # An encoder that packs bytes as msgpack str (msgpack-python's use_bin_type=False, the old raw type).
+        return ("payload does not decode: a msgpack str holds bytes that are not UTF-8; pack 'joints' and 'conf' "
+                "as bin, not str (msgpack-python: use_bin_type=True; msgpack-c: msgpack_pack_bin)")
+    # A stream name with a space: the topic ended at the space, and the payload starts with the name's rest.
+    space = body[:MAX_TOPIC_BYTES].tobytes().find(b" ")
+    rest = body[:space].tobytes()
+    if space > 0 and rest.isascii() and rest.decode("ascii").isprintable() and _starts_with_map(body[space + 1:]):
+        return (f"payload does not decode: it starts with {rest.decode('ascii')!r} and a space, as if the topic held "
+                "a space; stream names are printable ASCII without spaces")
+    if not len(body):
+        return f"no payload after the topic: {_ONE_FRAME}"
+    return f"payload does not decode ({type(exc).__name__})"
 
 
 def _get(payload: dict[str, Any], key: str, types: type | tuple[type, ...]) -> Any:
@@ -537,7 +578,12 @@ def _layout_joints(layout: Any) -> int:
 
 
 def _f32_array(payload: dict[str, Any], key: str, count: int) -> np.ndarray:
-    raw = _get(payload, key, bytes)
+    raw = payload.get(key)
+    if type(raw) is not bytes:
+        if isinstance(raw, str):
+            raise ProtocolError("type", f"{key!r} is a msgpack str, not bin: pack it as bin (msgpack-python: "
+                                        "use_bin_type=True; msgpack-c: msgpack_pack_bin)")
+        raw = _get(payload, key, bytes)
     if len(raw) != count * _F32.itemsize:
         raise ProtocolError("shape", f"{key!r} has {len(raw)} bytes, expected {count} float32 = {count * 4}")
     return np.frombuffer(raw, dtype=_F32).astype(np.float32)

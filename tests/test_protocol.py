@@ -228,6 +228,29 @@ def test_bin_map_keys_are_refused_as_not_msgpack_saying_keys_must_be_str(binary)
     assert info.value.reason == "not-msgpack" and "not str" in info.value.detail
 
 
+def _detail(data: bytes) -> tuple[str, str]:
+    with pytest.raises(ProtocolError) as info:
+        decode(data)
+    return info.value.reason, info.value.detail
+
+
+def test_rejections_a_producer_meets_first_name_the_fix() -> None:
+    body = msgpack.packb(_frame_payload(), use_bin_type=True)
+    # The topic and the payload as two ZeroMQ frames: each part says to send one frame.
+    for part in (b"frame.s", body, b"frame.s "):
+        reason, detail = _detail(part)
+        assert reason in ("no-topic", "not-msgpack") and "one ZeroMQ frame" in detail, (part[:10], detail)
+    name = "x" * 260
+    reason, detail = _detail(_raw(f"frame.{name}", _frame_payload(stream=name)))
+    assert reason == "no-topic" and "over 256 bytes" in detail
+    reason, detail = _detail(b"frame.a b " + msgpack.packb(_frame_payload(stream="a b"), use_bin_type=True))
+    assert reason == "not-msgpack" and "without spaces" in detail
+    # An old encoder's bytes as msgpack str: not UTF-8 (the usual case), or by chance UTF-8.
+    for joints in (np.full((20, 3), 1.5, "<f4").tobytes(), b"\x20" * 240):
+        reason, detail = _detail(b"frame.s " + msgpack.packb(_frame_payload(joints=joints), use_bin_type=False))
+        assert reason in ("not-msgpack", "type") and "as bin" in detail and "joints" in detail, detail
+
+
 @pytest.mark.parametrize("eos", [False, None])
 def test_a_frame_may_say_it_is_no_end_of_stream(eos) -> None:
     """A producer serialising one struct with all its fields for frames and ends of stream sends eos false."""

@@ -162,6 +162,24 @@ def test_two_streams_are_recognised_independently_and_gaps_counted(server, conte
     assert health["streams"] == 2 and health["dropped"] == 15
 
 
+def test_a_multipart_frame_is_refused_saying_to_send_one_zeromq_frame(server, context, caplog):
+    """The tutorial style, topic and payload as two frames of one message: each part is refused, and the log
+    says what to do."""
+    caplog.set_level("WARNING", logger="tabow.engine.server")
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    frame = encode_frame(FrameMessage("cam/0", 0, 0.0, "kinect-v1", generated_stream().positions[0], FPS))
+    topic, _, body = frame.partition(b" ")
+    pub.send_multipart([topic, body])
+
+    def counted(messages):
+        return any(t == "health" and p["counters"]["invalid_reasons"].get("no-topic", 0) >= 2 for t, p in messages)
+
+    assert read_until(results, counted)
+    assert "as one ZeroMQ frame, not as a multipart message" in caplog.text
+
+
 def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context, caplog):
     caplog.set_level("INFO", logger="tabow.engine.server")
     results = subscriber(context, server.results_address)
