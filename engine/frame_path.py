@@ -318,6 +318,36 @@ class FramePath:
             work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
 
+    def worst_bone(self, samples: np.ndarray) -> tuple[str, str, float, float] | None:
+        """The bone whose length relative to the skeleton's differs most from the model's, in a stream's frames.
+
+        Parameters
+        ----------
+        samples : ndarray, shape (N, n_input_joints, 3)
+            Usable frames as :meth:`code` took them in (``FrameState.incoming``: NaN x for a lost joint).
+
+        Returns
+        -------
+        (child, parent, length, reference) or None
+            The bone's joints (input layout names), its median length over ``samples`` in mean bone lengths
+            (of the bones' medians), and the model's reference bone length in the mean of the same bones';
+            None when under half the bones were seen whole in any sample.
+        """
+        child, parent = self._bones[:, 0], self._bones[:, 1]
+        lengths = np.linalg.norm(samples[:, child] - samples[:, parent], axis=-1)  # NaN where an end was lost
+        seen = np.isfinite(lengths).any(axis=0)
+        if seen.sum() * 2 < len(seen):
+            return None
+        median = np.nanmedian(lengths[:, seen], axis=0)
+        reference = self._reference[seen]
+        if not median.sum() > 0 or not reference.sum() > 0:
+            return None
+        share, expected = median / median.mean(), reference / reference.mean()
+        worst = int(np.argmax(np.abs(share - expected)))
+        names = get_layout(self.input_layout).joints
+        bone = np.flatnonzero(seen)[worst]
+        return names[child[bone]], names[parent[bone]], float(share[worst]), float(expected[worst])
+
     def code(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
              max_lost_fraction: float, conf: np.ndarray | None = None, min_confidence: float = 0.0) -> int:
         """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS``.

@@ -48,6 +48,14 @@ CAMERA_LAYOUTS = ("coco-17", "blazepose-33")
 # costs a quarter of 30.
 LIVE_CODE_ITER = 8
 LIVE_CODE_TOL = 1e-5
+# A stream's first usable frames whose bone lengths are held against the model's, once; and how far a bone's
+# length, in mean bone lengths of its skeleton, may stray from the model's before the stream is warned of.
+# Over each clip's first 30 usable frames, the real recordings strayed by at most 0.93 (MSRC-12 against
+# MSR-Action3D's bones; HDM05, MSR-Action3D and generated coco-17 against their own by at most 0.33), and
+# their joints in a wrong order (MSR-Action3D's file order as kinect-v1, random orders) by 1.31 or more
+# (experiments/bone_check.py).  Left and right swapped keep every bone's length: not seen.
+BONE_SAMPLES = 30
+ODD_BONE = 1.15
 
 
 def decision_phase(stream: str) -> int:
@@ -81,6 +89,7 @@ class StreamCounters:
     gap_resets: int = 0
     resizes: int = 0
     decisions: int = 0
+    odd_skeletons: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def reject(self, reason: str) -> None:
@@ -395,6 +404,9 @@ class StreamRecognizer:
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
         self._path = frame_path if frame_path is not None else FramePath(bundle.frame_model())
+        # The first usable frames, for the bone check (None once it is done, and for ensemble members).
+        self._bone_samples: np.ndarray | None = np.zeros((BONE_SAMPLES, self._path.n_input_joints, 3))
+        self._n_bone_samples = 0
         self._frame_state = self._path.new_state()
         self._joints = self._path.joints(self._frame_state)
         self._still: PoseRing | None = None
@@ -426,6 +438,7 @@ class StreamRecognizer:
                                         window_length_power=self.window_length_power, frame_path=path,
                                         warned=self._warned))
             out[-1]._told = self._told  # the stream's unusable frames are said once, not once per model
+            out[-1]._bone_samples = None  # and its bones checked once
         return out
 
     @property
@@ -713,6 +726,8 @@ class StreamRecognizer:
                                self.min_joint_confidence)
         if code >= 0:
             self.counters.filled += self._frame_state.filled
+            if self._bone_samples is not None:
+                self._sample_bones(frame.layout)
         else:
             reason = "no-skeleton" if code == NO_SKELETON else "lost-joints"
             self.counters.reject(reason)
@@ -724,6 +739,26 @@ class StreamRecognizer:
                             "has no joint seen" if reason == "no-skeleton" else
                             f"has over {self.max_lost_fraction:.0%} of its joints lost", reason)
         return code
+
+    def _sample_bones(self, layout: str) -> None:
+        """Keep the stream's first usable frames, and once there are BONE_SAMPLES of them, say whether their
+        bones fit the model's: a source sending its joints in another order than its layout's (MSR-Action3D's
+        file order as kinect-v1) had every frame accepted and almost every label wrong, unseen."""
+        samples = self._bone_samples
+        samples[self._n_bone_samples] = self._frame_state.incoming
+        self._n_bone_samples += 1
+        if self._n_bone_samples < len(samples):
+            return
+        self._bone_samples = None  # once per stream
+        worst = self._path.worst_bone(samples)
+        if worst is None or abs(worst[2] - worst[3]) <= ODD_BONE:
+            return
+        self.counters.odd_skeletons += 1
+        child, parent, length, expected = worst
+        logger.warning("stream %s: its bones do not fit the model's (the %s-%s bone is %.2f times the skeleton's "
+                       "mean bone, %.2f in training): are its joints in the order of layout %r "
+                       "(docs/protocol.md, Layouts)? Health counts such streams in odd_skeletons",
+                       self.stream, parent, child, length, expected, layout)
 
     def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
         """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""

@@ -889,3 +889,23 @@ def test_a_reload_ends_an_end_action_segment_without_its_action(bundle, stream):
         engine.process(m, now=0.0)
     ends = engine.replace_model(bundle, end_actions=(probe.label,))
     assert [(e.kind, e.label) for d in ends for e in d.events] == [("end", probe.label)]
+
+
+def test_a_stream_whose_bones_do_not_fit_the_models_is_warned_of_once(bundle, stream, caplog):
+    """Joints sent in another order than their layout's (MSR-Action3D's file order as kinect-v1) are accepted
+    frame by frame; the stream's bone lengths against the model's say so, once, in the log and in health."""
+    caplog.set_level(logging.WARNING, logger="tabow.engine.recognizer")
+    right = StreamRecognizer(bundle, stream="right")
+    run(right, frames(stream, "right"))
+    assert right.counters.odd_skeletons == 0 and "do not fit" not in caplog.text
+    msr_order = replace(stream, positions=convert(stream.positions, "kinect-v1", "msr-action3d"))
+    wrong = StreamRecognizer(bundle, stream="wrong")
+    run(wrong, frames(msr_order, "wrong"))
+    assert wrong.counters.accepted == right.counters.accepted and wrong.counters.odd_skeletons == 1
+    warned = [r.getMessage() for r in caplog.records if "do not fit" in r.getMessage()]
+    assert len(warned) == 1 and "stream wrong:" in warned[0] and "layout 'kinect-v1'" in warned[0]
+    # Its root-relative copy fits (the root at the origin is present, not lost).
+    relative = replace(stream, positions=stream.positions - stream.positions[:, :1])
+    centred = StreamRecognizer(bundle, stream="centred")
+    run(centred, frames(relative, "centred"))
+    assert centred.counters.odd_skeletons == 0 and centred.counters.filled == 0
