@@ -49,6 +49,7 @@ from tabow.streamer.protocol import (
     decode,
     encode_health,
     encode_result,
+    split_topic,
 )
 
 from .curve import ServerKeys
@@ -488,6 +489,11 @@ class RecognitionServer:
     def _decoded(self, data: bytes) -> FrameMessage | EndOfStream | None:
         """The frame or end-of-stream in ``data``; None (counted, logged) for anything else."""
         if not data.startswith(_FRAME_TOPIC):
+            try:
+                split_topic(data)  # no topic at all (a multipart message's payload part) is told so
+            except ProtocolError as exc:
+                self._count_decode_error(exc.reason, str(exc))
+                return None
             topic = bytes(data[:MAX_TOPIC_BYTES]).partition(b" ")[0]
             shown = repr(topic[:40]) + ("..." if len(topic) > 40 else "")
             self._count_decode_error("topic", f"topic {shown} is not frame.<stream>: this socket takes frames")

@@ -173,11 +173,14 @@ def test_a_multipart_frame_is_refused_saying_to_send_one_zeromq_frame(server, co
     topic, _, body = frame.partition(b" ")
     pub.send_multipart([topic, body])
 
-    def counted(messages):
-        return any(t == "health" and p["counters"]["invalid_reasons"].get("no-topic", 0) >= 2 for t, p in messages)
+    def counted(messages):  # beside the probes, not-msgpack
+        return any(t == "health" and sum(n for reason, n in p["counters"]["invalid_reasons"].items()
+                                         if reason != "not-msgpack") >= 2 for t, p in messages)
 
-    assert read_until(results, counted)
-    assert "as one ZeroMQ frame, not as a multipart message" in caplog.text
+    health = [p["counters"] for t, p in read_until(results, counted) if t == "health"][-1]
+    assert health["invalid_reasons"]["no-topic"] == 2 and "topic" not in health["invalid_reasons"]
+    told = [r.getMessage() for r in caplog.records if "rejected message: no-topic" in r.getMessage()]
+    assert told and all("as one ZeroMQ frame, not as a multipart message" in m for m in told)
 
 
 def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context, caplog):
