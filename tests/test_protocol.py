@@ -112,6 +112,22 @@ def test_nan_joints_are_accepted_and_marked_invalid() -> None:
     np.testing.assert_array_equal(back.valid, expected)
 
 
+def test_zero_joints_are_lost_but_a_root_relative_skeletons_root() -> None:
+    """The server's rule (docs/protocol.md, Lost joints): Kinect's zeros are lost, a root at the origin is not
+    while all its children are present."""
+    frame = _frame(layout="kinect-v1", n_joints=20)
+    frame.joints[0] = 0.0  # hip_center, the root
+    frame.joints[7] = 0.0
+    expected = np.ones(20, bool)
+    expected[7] = False
+    np.testing.assert_array_equal(decode(encode_frame(frame)).valid, expected)
+    frame.joints[1] = 0.0  # a child too: a Kinect's lost torso
+    expected[[0, 1]] = False
+    np.testing.assert_array_equal(decode(encode_frame(frame)).valid, expected)
+    frame.joints[:] = 0.0
+    assert not decode(encode_frame(frame)).valid.any()
+
+
 def test_eos_result_health_round_trip() -> None:
     assert decode(encode_eos(EndOfStream("a/b", 7))) == EndOfStream("a/b", 7)
     result = _result()
@@ -198,8 +214,49 @@ def test_frame_rejections(changes: dict, reason: str) -> None:
 
 
 def test_frame_accepts_unknown_fields_and_nil_conf() -> None:
-    back = decode(_raw("frame.s", _frame_payload(extra="ignored", conf=None)))
+    joints = np.ones((20, 3), "<f4").tobytes()
+    back = decode(_raw("frame.s", _frame_payload(extra="ignored", conf=None, joints=joints)))
     assert back.conf is None and back.valid.all()
+
+
+@pytest.mark.parametrize("binary", [{"v", "stream", "seq", "t", "layout", "joints", "fps"}, {"seq"}, {"fps"}])
+def test_bin_map_keys_are_refused_as_not_msgpack_saying_keys_must_be_str(binary) -> None:
+    """A C encoder packing its keys with msgpack_pack_bin: the reason says so, not that 'v' is missing."""
+    payload = {k.encode() if k in binary else k: v for k, v in _frame_payload().items()}
+    with pytest.raises(ProtocolError) as info:
+        decode(_raw("frame.s", payload))
+    assert info.value.reason == "not-msgpack" and "not str" in info.value.detail
+
+
+def _detail(data: bytes) -> tuple[str, str]:
+    with pytest.raises(ProtocolError) as info:
+        decode(data)
+    return info.value.reason, info.value.detail
+
+
+def test_rejections_a_producer_meets_first_name_the_fix() -> None:
+    body = msgpack.packb(_frame_payload(), use_bin_type=True)
+    # The topic and the payload as two ZeroMQ frames: each part says to send one frame.
+    for part in (b"frame.s", body, b"frame.s "):
+        reason, detail = _detail(part)
+        assert reason in ("no-topic", "not-msgpack") and "one ZeroMQ frame" in detail, (part[:10], detail)
+    name = "x" * 260
+    reason, detail = _detail(_raw(f"frame.{name}", _frame_payload(stream=name)))
+    assert reason == "no-topic" and "over 256 bytes" in detail
+    reason, detail = _detail(b"frame.a b " + msgpack.packb(_frame_payload(stream="a b"), use_bin_type=True))
+    assert reason == "not-msgpack" and "without spaces" in detail
+    # An old encoder's bytes as msgpack str: not UTF-8 (the usual case), or by chance UTF-8.
+    for joints in (np.full((20, 3), 1.5, "<f4").tobytes(), b"\x20" * 240):
+        reason, detail = _detail(b"frame.s " + msgpack.packb(_frame_payload(joints=joints), use_bin_type=False))
+        assert reason in ("not-msgpack", "type") and "as bin" in detail and "joints" in detail, detail
+
+
+@pytest.mark.parametrize("eos", [False, None])
+def test_a_frame_may_say_it_is_no_end_of_stream(eos) -> None:
+    """A producer serialising one struct with all its fields for frames and ends of stream sends eos false."""
+    back = decode(_raw("frame.s", _frame_payload(eos=eos)))
+    assert isinstance(back, FrameMessage) and back.seq == 1
+    assert decode(_raw("frame.s", {"v": 1, "stream": "s", "seq": 4, "eos": True})) == EndOfStream("s", 4)
 
 
 def test_stream_names_are_checked() -> None:
