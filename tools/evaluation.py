@@ -168,7 +168,8 @@ class MethodRun:
 
 
 def make_classifier(name: str, config: EvalConfig, **params):
-    """A fresh (unfitted) classifier of the vector-input methods; ``params`` are SVM ``C`` or DNP-DL ``tau``/``omega``."""
+    """A fresh (unfitted) classifier of the vector-input methods; ``params`` are SVM ``C`` or DNP-DL
+    ``tau``/``omega``."""
     if name == "1nn-euclidean":
         return KNeighborsClassifier(n_neighbors=1)
     if name == "1nn-cosine":
