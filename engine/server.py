@@ -275,7 +275,8 @@ class RecognitionServer:
         next turn unbinds both sockets and binds them again: every connected peer is cut off and reconnects
         (about 0.1 s; results published meanwhile are lost to it, a live source's frames too), and a revoked
         one is refused.  If an address cannot be bound again within 2 s (another process took the port in
-        between) the server stops with that error rather than serve on without the socket.
+        between) the server stops with that error rather than serve on without the socket.  A socket bound
+        as ``ipc://*`` is not cut (its path cannot be bound again), and a warning says so.
 
         Returns
         -------
@@ -349,7 +350,15 @@ class RecognitionServer:
         with self._lock:
             self._cut_peers = False
         self._drain(frames)  # what came before the cut is taken, not lost with the connections
-        for sock, address in ((frames, self.frames_address), (results, self.results_address)):
+        for sock, endpoint, address in ((frames, self.frames_endpoint, self.frames_address),
+                                        (results, self.results_endpoint, self.results_address)):
+            if endpoint == "ipc://*":
+                # libzmq deletes the folder it made for a wildcard ipc path as the socket unbinds: the path
+                # could not be bound again and the server stopped.  Its peers keep their connections.
+                logger.warning("%s (bound as ipc://*) cannot be bound again at the same path: its connected "
+                               "clients keep their connections under the keys they had until the server restarts",
+                               address)
+                continue
             sock.unbind(address)
             deadline = time.monotonic() + _REBIND_S
             while True:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import re
 import shutil
 import threading
@@ -412,6 +413,26 @@ def test_sighup_reads_the_allowed_keys_again_admitting_the_added_and_cutting_off
     assert health["refused_handshakes"]["unknown-client-key"] >= 2
     assert f"tabow serve: {server_dir / 'clients'} read again: added late; removed viewer; every connected " \
            "client was cut off" in capsys.readouterr().err
+
+
+def test_a_revocation_keeps_a_server_on_wildcard_ipc_paths_serving_and_says_its_peers_stay(tmp_path, caplog):
+    # Unbinding an ipc://* socket deletes the folder libzmq made for it: binding its path again stopped the server.
+    server_dir = tmp_path / "server"
+    generate_keys(server_dir, ("camera", "gone"))
+    server = RecognitionServer(small_bundle(), "ipc://*", "ipc://*", health_interval_s=0.2, poll_ms=20,
+                               curve_keys=server_dir)
+    with server.serve_in_thread():
+        camera = ResultSubscriber(server.results_address, secure=ClientKeys.load(server_dir, "camera").secure)
+        with camera:
+            assert isinstance(camera.receive(20_000).message, HealthMessage)
+            (server_dir / "clients" / "gone.key").unlink()
+            with caplog.at_level(logging.WARNING, logger="tabow.engine.server"):
+                assert server.reload_keys().cuts
+                assert wait_for(lambda: "cannot be bound again" in caplog.text, step=lambda: camera.receive(50))
+            while camera.receive(100) is not None:
+                pass
+            assert isinstance(camera.receive(5000).message, HealthMessage)  # still served
+    assert not server._errors
 
 
 def test_a_broken_key_at_a_reload_leaves_the_allowed_clients_as_they_were(tmp_path):
