@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import threading
+import time
+
+import pytest
 
 from tabow.tools.stop_request import StopRequest
 
@@ -31,3 +35,19 @@ def test_a_thread_waiting_on_a_request_wakes_when_a_signal_asks_for_the_stop():
     stop.by_signal(signal.SIGTERM)
     waiter.join(10.0)
     assert woke.is_set() and stop.status() == 0
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs fork")
+def test_a_request_made_before_a_fork_wakes_a_waiting_thread_in_the_child():
+    # The child has the parent's request but not the parent's relay thread.
+    stop = StopRequest()
+    pid = os.fork()
+    if pid == 0:
+        woke = threading.Event()
+        waiter = threading.Thread(target=lambda: threading.Event.wait(stop, 30.0) and woke.set(), daemon=True)
+        waiter.start()
+        time.sleep(0.1)
+        stop.by_signal(signal.SIGTERM)
+        os._exit(0 if woke.wait(10.0) else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0

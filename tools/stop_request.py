@@ -10,6 +10,7 @@ and a thread of this module's own sets the event.
 
 from __future__ import annotations
 
+import os
 import queue
 import signal
 import threading
@@ -36,6 +37,19 @@ def _set_each(requests: queue.SimpleQueue[threading.Event]) -> None:
         requests.get().set()
 
 
+def _relay_again_in_child() -> None:
+    """A forked child has the parent's requests but no relay thread: one of its own, if the parent had one."""
+    global _relay, _relay_guard
+    _relay_guard = threading.Lock()  # another thread of the parent's may have held it as the process forked
+    had, _relay = _relay is not None, None
+    if had:
+        _relay_queue()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_relay_again_in_child)
+
+
 class StopRequest(threading.Event):
     """Set by the first stop signal (give :meth:`by_signal` to :func:`~tabow.engine.server.on_stop_signals`),
     whose number ``signum`` keeps: the status a command exits with says who stopped it (:meth:`status`)."""
@@ -43,7 +57,7 @@ class StopRequest(threading.Event):
     def __init__(self) -> None:
         super().__init__()
         self.signum: int | None = None
-        self._relay = _relay_queue()
+        _relay_queue()
 
     def by_signal(self, signum: int) -> None:
         """Ask to stop, noting ``signum`` if it is the first signal to ask; safe in a signal handler.
@@ -52,7 +66,7 @@ class StopRequest(threading.Event):
         event, at once."""
         if self.signum is None:
             self.signum = signum
-        self._relay.put(self)
+        _relay[0].put(self)  # the module's relay of now: a forked child's, not the parent's
 
     def is_set(self) -> bool:
         return self.signum is not None or super().is_set()
