@@ -401,6 +401,9 @@ class StreamRecognizer:
         self._moved_rates = np.zeros(RATE_SETTLE)
         self._clock_warned = False
         self._clock_ratios = np.zeros(RATE_SETTLE)
+        # The stream's first t: its event clock counts seconds from there (see _follow_clock).  Kept when the
+        # stream starts afresh, and across a reload (Engine), so the refractory times of its actions hold on.
+        self.clock_origin: float | None = None
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -466,7 +469,8 @@ class StreamRecognizer:
 
     @property
     def last_actions(self) -> dict[str, float]:
-        """When each label's last ``action`` was, on the stream's event clock (the refractory time's start)."""
+        """When each label's last ``action`` was, on the stream's event clock (the refractory time's start): seconds
+        from the stream's first ``t``, ``clock_origin``."""
         return self._smoother.last_actions
 
     def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
@@ -541,9 +545,13 @@ class StreamRecognizer:
         A source clock that stands still or steps back while seq moves on (a restart is told by seq) would
         hold the refractory time open forever or restart it on every frame; there the frames since, at the
         stream's rate, advance it, and it goes on at ``t``'s rate from where it stands once ``t`` moves on.  They
-        advance it too where ``t`` runs too fast to be seconds (:meth:`_clock_runs_fast`).
+        advance it too where ``t`` runs too fast to be seconds (:meth:`_clock_runs_fast`).  The clock counts from
+        the stream's first ``t`` (``clock_origin``): near an epoch in microseconds or nanoseconds (1.7e18) a
+        float64 cannot add a frame's 1/fps, so an absolute clock stood still and the refractory time never ended.
         """
-        t = frame.t
+        if self.clock_origin is None:
+            self.clock_origin = frame.t
+        t = frame.t - self.clock_origin
         if self._fps is None or self._clock == -math.inf:
             self._clock, self._clock_offset = t, 0.0
         elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq, frame.fps):
@@ -552,8 +560,8 @@ class StreamRecognizer:
             if t <= self._clock_t and not self._clock_warned:
                 self._clock_warned = True
                 self._warn("clock", "stream %s: its clock t stood still or went back at seq %d (%.6g after "
-                           "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq, t,
-                           self._clock_t)
+                           "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq,
+                           frame.t, self._clock_t + self.clock_origin)
             step = (frame.seq - self._clock_seq) / self._fps
             if math.isfinite(t):
                 # From here the clock runs at t's rate again, offset by what t lost.
@@ -579,6 +587,8 @@ class StreamRecognizer:
         if self._clock_fast_steps < RATE_SETTLE:
             return False
         self._clock_fast, self._clock_units_per_s = True, float(np.median(self._clock_ratios))
+        # Seconds from here on: the clock so far counted t's units from the origin.
+        self._clock /= self._clock_units_per_s
         self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
                    "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream,
                    self._clock_units_per_s, fps)
@@ -952,7 +962,8 @@ class Engine:
         self._last_seen: dict[str, float] = {}
         self._warned: set = set()  # shared by its streams (StreamRecognizer's ``warned``)
         self._retired = StreamCounters()
-        self._reloaded: dict[str, dict[str, float]] = {}  # streams a reload ended: their last actions' times
+        # Streams a reload ended: their clocks' origins and last actions' times.
+        self._reloaded: dict[str, tuple[float | None, dict[str, float]]] = {}
         self.ends = 0
         self._set_model(bundle, options)
 
@@ -1032,7 +1043,8 @@ class Engine:
                                           members=self._members, member_paths=self._member_paths,
                                           warned=self._warned, **self.options)
             # A stream the reload ended goes on under its clock: one performance is not reported twice.
-            recognizer.last_actions.update(self._reloaded.pop(msg.stream, {}))
+            recognizer.clock_origin, actions = self._reloaded.pop(msg.stream, (None, {}))
+            recognizer.last_actions.update(actions)
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)
@@ -1089,6 +1101,6 @@ class Engine:
         self.ends += 1
         decision = recognizer.finish(seq, ended)  # first: an end action it reports is the last action
         if ended == "reload":
-            self._reloaded[stream] = dict(recognizer.last_actions)
+            self._reloaded[stream] = (recognizer.clock_origin, dict(recognizer.last_actions))
         self._retired.add(recognizer.counters)  # after the end, which counts the frames it says were lost
         return decision

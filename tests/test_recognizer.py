@@ -326,9 +326,11 @@ def test_a_source_clock_that_stands_still_or_steps_back_times_events_by_seq(bund
     assert caplog.text.count("its clock t stood still or went back at seq 1") == 1
 
 
-@pytest.mark.parametrize("units_per_s", [1e3, 1e6, 1e7])
-def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units_per_s, caplog):
+@pytest.mark.parametrize("units_per_s, epoch", [(1e3, 0.0), (1e6, 0.0), (1e7, 0.0), (1e6, 1.7e15), (1e9, 1.7e18)])
+def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units_per_s, epoch, caplog):
     # Milliseconds, microseconds, 100 ns ticks: read as seconds, the 1.5 s refractory time would pass in a frame.
+    # From an epoch in microseconds or nanoseconds (time.time_ns(), ROS stamps) too, where a float64 cannot add
+    # a frame's 1/fps to t: an event clock kept there stood still, and each label had one action per stream.
     def actions(messages):
         return [(d.seq, e.label) for d in run(StreamRecognizer(bundle), messages) for e in d.events
                 if e.kind == "action"]
@@ -336,7 +338,7 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     right = frames(stream)
     expected = actions(right)
     assert len(expected) > 3
-    assert actions([replace(m, t=m.t * units_per_s) for m in right]) == expected
+    assert actions([replace(m, t=epoch + m.t * units_per_s) for m in right]) == expected
     assert caplog.text.count("runs") == 1 and "not in seconds" in caplog.text
     # A renumbering a frame later on that clock is a restart, not 1000 dropped frames: read as seconds, its
     # step is time enough for them.
@@ -818,14 +820,16 @@ def test_a_skeleton_lost_as_long_as_the_longest_window_ends_the_segment_and_star
     assert shorter.counters.gap_resets == 0
 
 
-def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream):
+@pytest.mark.parametrize("epoch", [0.0, 1.7e9])
+def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epoch):
+    # From an epoch too: the stream after the reload counts its event clock from the same origin.
+    messages = [replace(m, t=epoch + m.t) for m in frames(stream)]
     engine = Engine(bundle)
-    decisions = [engine.process(m, now=0.0) for m in frames(stream)]
+    decisions = [engine.process(m, now=0.0) for m in messages]
     actions = [(d.t, e.label) for d in decisions if d is not None for e in d.events if e.kind == "action"]
     assert actions
     t_action, label = actions[0]
     engine = Engine(bundle)
-    messages = frames(stream)
     at = next(k for k, m in enumerate(messages) if m.t >= t_action)
     for m in messages[:at + 1]:
         engine.process(m, now=0.0)
