@@ -56,6 +56,15 @@ LIVE_CODE_TOL = 1e-5
 # (experiments/bone_check.py).  Left and right swapped keep every bone's length: not seen.
 BONE_SAMPLES = 30
 ODD_BONE = 1.15
+# A stream's first frame steps whose t is held against seq at the stated fps, once, over spans of RATE_SPAN
+# frames; and how far the spans' median rate may stray from the stated one before the stream is warned of (a
+# bridge stating a default 30 fps for a 60 fps camera: windows twice their seconds, HDM05 labels 0.646 right
+# against 0.909).  Over the hunt's clocks (tests: RATE_SAMPLES of HDM05 test clips, experiments/clock_rates.py)
+# the right rates stayed within 0.05, and rates 2 times off or more were all warned of.  Either way: a rate 1.3
+# times the stated one or 1.3 times below it.
+RATE_SAMPLES = 30
+RATE_SPAN = 10
+RATE_MISMATCH = 0.3
 
 
 def decision_phase(stream: str) -> int:
@@ -90,6 +99,7 @@ class StreamCounters:
     resizes: int = 0
     decisions: int = 0
     odd_skeletons: int = 0
+    rate_mismatches: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def reject(self, reason: str) -> None:
@@ -404,6 +414,9 @@ class StreamRecognizer:
         # The stream's first t: its event clock counts seconds from there (see _follow_clock).  Kept when the
         # stream starts afresh, and across a reload (Engine), so the refractory times of its actions hold on.
         self.clock_origin: float | None = None
+        # The first frames' t and seq, for the rate check (None once it is done).
+        self._rate_points: np.ndarray | None = np.zeros((RATE_SAMPLES + 1, 2))
+        self._n_rate_points = 0
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -552,6 +565,8 @@ class StreamRecognizer:
         if self.clock_origin is None:
             self.clock_origin = frame.t
         t = frame.t - self.clock_origin
+        if self._rate_points is not None:
+            self._judge_rate(t, frame.seq, frame.fps)
         if self._fps is None or self._clock == -math.inf:
             self._clock, self._clock_offset = t, 0.0
         elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq, frame.fps):
@@ -593,6 +608,33 @@ class StreamRecognizer:
                    "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream,
                    self._clock_units_per_s, fps)
         return True
+
+    def _judge_rate(self, t: float, seq: int, fps: float) -> None:
+        """Keep ``t`` and ``seq`` of the stream's first RATE_SAMPLES + 1 frames whose clock moved on, and once there
+        are that many, say whether ``t`` runs at the rate stated (``fps``, within RATE_MISMATCH): windows are sized
+        from ``fps``, so a wrong one gives windows of other lengths than the model's, and wrong labels, unseen.
+
+        The rate is the median over spans of RATE_SPAN kept frames of their ``t`` step per seq: a jittered clock,
+        a clock stamped as frames arrive in bursts or a pause moves single steps, not it, and a dropped frame is
+        a seq the step spans.  A clock standing still says nothing of it, and one in other units than seconds
+        (:meth:`_clock_runs_fast`) is warned of as that."""
+        points, n = self._rate_points, self._n_rate_points
+        if n and (t <= points[n - 1, 0] or seq <= points[n - 1, 1]) or not 0.0 < fps <= MAX_FPS:
+            return
+        points[n] = t, seq
+        self._n_rate_points = n = n + 1
+        if n < len(points):
+            return
+        self._rate_points = None  # once per stream
+        ratio = float(np.median((points[RATE_SPAN:, 0] - points[:-RATE_SPAN, 0]) * fps
+                                / (points[RATE_SPAN:, 1] - points[:-RATE_SPAN, 1])))
+        if 1.0 / (1.0 + RATE_MISMATCH) <= ratio <= 1.0 + RATE_MISMATCH or ratio > CLOCK_FAST:
+            return
+        self.counters.rate_mismatches += 1
+        logger.warning("stream %s: it states %.4g fps, and its clock t says %.4g frames a second; its windows are "
+                       "sized from the stated rate, so they are not the model's lengths and its labels may be wrong "
+                       "(docs/protocol.md, fps). Health counts such streams in rate_mismatches", self.stream, fps,
+                       fps / ratio)
 
     def _follow(self, frame: FrameMessage) -> None:
         """An ensemble member's part of :meth:`process`: the frame into its windows, no decision."""

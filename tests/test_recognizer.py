@@ -348,6 +348,33 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
 
 
+@pytest.mark.parametrize("sent", [15.0, 60.0, 120.0])
+def test_a_stated_rate_its_clock_does_not_run_at_is_warned_of_and_counted(bundle, stream, sent, caplog):
+    # A bridge stating a default 30 fps for a camera at another rate: windows of other lengths, silently.
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, [replace(m, t=m.seq / sent) for m in frames(stream)[:200]])
+    assert recognizer.counters.rate_mismatches == 1
+    assert caplog.text.count("rate_mismatches") == 1
+    assert f"stream cam/0: it states 30 fps, and its clock t says {sent:g} frames a second" in caplog.text
+
+
+@pytest.mark.parametrize("clock", ["jitter", "bursts", "pause", "still", "drops", "epoch-ns", "33 fps"])
+def test_a_clock_at_the_stated_rate_is_no_rate_mismatch(bundle, stream, clock, caplog):
+    right = frames(stream)[:200]
+    messages = {
+        "jitter": [replace(m, t=m.t + np.random.default_rng(m.seq).normal(0, 0.015)) for m in right],
+        "bursts": [replace(m, t=(m.seq // 5) * 5 / FPS + 0.001 * (m.seq % 5)) for m in right],  # stamped on arrival
+        "pause": [replace(m, t=m.t + 10.0 * (m.seq >= 15)) for m in right],
+        "still": [replace(m, t=5.0) for m in right],
+        "drops": [m for m in right if m.seq % 2 or m.seq % 7 == 0],
+        "epoch-ns": [replace(m, t=1.7e18 + 1e9 * m.t) for m in right],
+        "33 fps": [replace(m, t=m.seq / 33.0) for m in right],  # within the 30 % a rate may be off
+    }[clock]
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, messages)
+    assert recognizer.counters.rate_mismatches == 0 and "rate_mismatches" not in caplog.text
+
+
 def test_a_rate_that_falls_as_its_frames_state_is_not_taken_for_a_clock_in_another_unit(bundle, stream, caplog):
     # 30 fps, then 1 fps, stated so: until the windows follow (10 frames), seq at the old rate runs 30 times slower.
     right = frames(stream)[:200]
