@@ -201,7 +201,7 @@ def encode_frame(msg: FrameMessage) -> bytes:
     n_joints = _layout_joints(msg.layout)
     joints = _f32_bytes(msg.joints, (n_joints, 3), "joints")
     conf = None if msg.conf is None else _f32_bytes(msg.conf, (n_joints,), "conf")
-    _check_values(np.frombuffer(joints, _F32), None if conf is None else np.frombuffer(conf, _F32))
+    check_values(np.frombuffer(joints, _F32), None if conf is None else np.frombuffer(conf, _F32), msg.stream)
     payload: dict[str, Any] = {
         "v": VERSION,
         "stream": msg.stream,
@@ -602,27 +602,36 @@ def _decode_frame_topic(topic_stream: str, payload: dict[str, Any]) -> FrameMess
     n_joints = _layout_joints(layout)
     joints = _f32_array(payload, "joints", n_joints * 3).reshape(n_joints, 3)
     conf = None if payload.get("conf") is None else _f32_array(payload, "conf", n_joints)
-    _check_values(joints, conf)
+    check_values(joints, conf, stream)
     t = _number(payload, "t", low=0.0)
     fps = _rate(_number(payload, "fps"))
     return FrameMessage(stream, seq, t, layout, joints, fps, conf)
 
 
-def _check_values(joints: np.ndarray, conf: np.ndarray | None) -> None:
-    """A frame's coordinates (any shape) and confidences as the protocol allows them: NaN joints (lost) but
-    no inf or coordinate beyond MAX_COORD_M metres; confidences finite in [0, 1]."""
+def check_values(joints: np.ndarray, conf: np.ndarray | None, stream: str | None = None) -> None:
+    """Raise :class:`ProtocolError` unless a frame's coordinates (any shape) and confidences are as the protocol
+    allows them: NaN joints (lost) but no inf or coordinate beyond MAX_COORD_M metres; confidences finite in
+    [0, 1].  The error names ``stream``, when given, and says when the coordinates fit another length unit."""
     # One reduction for the usual frame; NaN (a lost joint, allowed) also fails this test.
     if not float(np.abs(joints).max()) <= MAX_COORD_M:
         magnitude = np.abs(joints)
+        where = "" if stream is None else f"stream {stream!r}: "
         if np.isinf(magnitude).any():
-            raise ProtocolError("non-finite", "'joints' contains inf")
-        if (magnitude > MAX_COORD_M).any():
-            raise ProtocolError("absurd-value", f"'joints' has a coordinate beyond {MAX_COORD_M} m")
+            raise ProtocolError("non-finite", f"{where}'joints' contains inf")
+        largest = float(np.nanmax(magnitude))
+        if largest > MAX_COORD_M:
+            # A bridge that did not divide by 1000 (or 100) sends a room's metres as these.
+            unit = "centimetres or millimetres" if largest <= 100 * MAX_COORD_M else \
+                "millimetres" if largest <= 1000 * MAX_COORD_M else None
+            hint = "" if unit is None else f" ({unit}? the protocol's joints are metres)"
+            raise ProtocolError("absurd-value", f"{where}'joints' has a coordinate beyond {MAX_COORD_M} m, "
+                                f"{largest:.4g}{hint}")
     if conf is not None:
+        where = "" if stream is None else f"stream {stream!r}: "
         if not np.isfinite(conf).all():
-            raise ProtocolError("non-finite", "'conf' contains NaN or inf")
+            raise ProtocolError("non-finite", f"{where}'conf' contains NaN or inf")
         if ((conf < 0) | (conf > 1)).any():
-            raise ProtocolError("absurd-value", "'conf' outside [0, 1]")
+            raise ProtocolError("absurd-value", f"{where}'conf' outside [0, 1]")
 
 
 def _optional_str(payload: dict[str, Any], key: str) -> str | None:

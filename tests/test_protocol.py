@@ -213,6 +213,17 @@ def test_frame_rejections(changes: dict, reason: str) -> None:
     assert _reason(_raw("frame.s", _frame_payload(**changes))) == reason
 
 
+@pytest.mark.parametrize("scale, hint", [(1000.0, "centimetres or millimetres?"), (20000.0, "millimetres?"),
+                                         (1e6, None)])
+def test_coordinates_beyond_the_limit_are_refused_naming_the_stream_and_a_unit_they_fit(scale, hint) -> None:
+    joints = (np.full((20, 3), 1.7, "<f4") * np.float32(scale)).tobytes()
+    with pytest.raises(ProtocolError) as info:
+        decode(_raw("frame.cam/mm", _frame_payload(stream="cam/mm", joints=joints)))
+    assert info.value.reason == "absurd-value"
+    assert info.value.detail.startswith("stream 'cam/mm': 'joints' has a coordinate beyond 100.0 m")
+    assert (hint in info.value.detail) if hint else "?" not in info.value.detail  # 1,700 km: no unit fits
+
+
 def test_frame_accepts_unknown_fields_and_nil_conf() -> None:
     joints = np.ones((20, 3), "<f4").tobytes()
     back = decode(_raw("frame.s", _frame_payload(extra="ignored", conf=None, joints=joints)))

@@ -184,6 +184,25 @@ def test_a_multipart_frame_is_refused_saying_to_send_one_zeromq_frame(server, co
     assert told and all("as one ZeroMQ frame, not as a multipart message" in m for m in told)
 
 
+def test_a_stream_in_millimetres_is_refused_naming_the_stream_and_the_unit(server, context, caplog):
+    """A bridge that forgot to divide by 1000: the log names the stream whose frames are refused, and why."""
+    caplog.set_level("WARNING", logger="tabow.engine.server")
+    results = subscriber(context, server.results_address)
+    pub = publisher(context, server.frames_address)
+    wait_connected(pub, results, server)
+    joints = (generated_stream().positions[0] * 1000).astype("<f4").tobytes()
+    pub.send(b"frame.cam/mm " + msgpack.packb({"v": 1, "stream": "cam/mm", "seq": 0, "t": 0.0, "layout": "kinect-v1",
+                                                "joints": joints, "fps": FPS}))
+
+    def counted(messages):
+        return any(t == "health" and p["counters"]["invalid_reasons"].get("absurd-value") for t, p in messages)
+
+    assert read_until(results, counted)
+    told = [r.getMessage() for r in caplog.records if "rejected message: absurd-value" in r.getMessage()]
+    assert told and "stream 'cam/mm': 'joints' has a coordinate beyond 100.0 m" in told[0]
+    assert "millimetres? the protocol's joints are metres" in told[0]
+
+
 def test_a_late_frame_is_counted_out_of_order_and_a_source_starting_over_ends_the_stream(server, context, caplog):
     caplog.set_level("INFO", logger="tabow.engine.server")
     results = subscriber(context, server.results_address)
