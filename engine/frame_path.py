@@ -27,7 +27,7 @@ from tabow.models.bundle_file import FrameModel
 from tabow.models.features import output_columns, pair_indices, velocity_span_frames
 from tabow.models.lost_joints import fill_bones, gather_checked
 from tabow.streamer.layouts import get_layout
-from tabow.streamer.protocol import MAX_FPS
+from tabow.streamer.protocol import MAX_COORD_M, MAX_FPS
 
 
 # The velocity span's history is sized for the fastest stream the protocol accepts, so a stream
@@ -37,6 +37,9 @@ MAX_SPAN_FPS = MAX_FPS
 
 # The confidences of a frame that carries none: every joint is rated by its coordinates alone.
 _NO_CONF = np.zeros(0, dtype=np.float32)
+# The code of a frame with a finite coordinate beyond the wire protocol's limit (the decoder refuses it; frames
+# built in Python meet it here, where the check costs no pass of its own over the joints).
+BEYOND_LIMIT = -3
 
 # Entries of FrameState.flags.
 _N_SEEN, _FILLED = range(2)
@@ -196,6 +199,10 @@ def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, pos
                 bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
                 heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
                 centers_t, half_sq_norms):
+    for j in range(joints.shape[0]):
+        for c in range(3):
+            if abs(joints[j, c]) > MAX_COORD_M and np.isfinite(joints[j, c]):  # an infinite joint is a lost one
+                return BEYOND_LIMIT
     status = gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen,
                              bones)
     if status < 0:
@@ -350,7 +357,7 @@ class FramePath:
 
     def code(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
              max_lost_fraction: float, conf: np.ndarray | None = None, min_confidence: float = 0.0) -> int:
-        """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS``.
+        """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS`` / ``BEYOND_LIMIT``.
 
         Parameters
         ----------

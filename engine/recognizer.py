@@ -25,13 +25,14 @@ import numpy as np
 
 from tabow.models.lost_joints import MAX_LOST_FRACTION, NO_SKELETON
 from tabow.streamer.layouts import get_layout, mapping
-from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.protocol import (MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage,
+                                     ProtocolError, ResultMessage, check_values)
 from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, length_weights,
                         margin_confidence, neighbor_vetoes)
-from .frame_path import FramePath
+from .frame_path import BEYOND_LIMIT, FramePath
 from .stillness import PoseRing
 from .window import SlidingTABoW
 
@@ -781,6 +782,8 @@ class StreamRecognizer:
             self.counters.filled += self._frame_state.filled
             if self._bone_samples is not None:
                 self._sample_bones(frame.layout)
+        elif code == BEYOND_LIMIT:
+            self._refuse_far(frame.seq, joints)
         else:
             reason = "no-skeleton" if code == NO_SKELETON else "lost-joints"
             self.counters.reject(reason)
@@ -792,6 +795,19 @@ class StreamRecognizer:
                             "has no joint seen" if reason == "no-skeleton" else
                             f"has over {self.max_lost_fraction:.0%} of its joints lost", reason)
         return code
+
+    def _refuse_far(self, seq: int, joints: np.ndarray) -> None:
+        """Count a frame with a coordinate beyond the wire's limit, as the decoder refuses it, and say so once a
+        stream: built in Python, a skeleton 1e7 m away had been taken as any other."""
+        try:
+            # An infinite joint is lost here, as the engine has always taken it; the frame path said it is not one.
+            check_values(np.where(np.isinf(joints), np.nan, joints), None, self.stream)
+        except ProtocolError as exc:
+            self.counters.reject(exc.reason)
+            if exc.reason not in self._told:
+                self._told.add(exc.reason)
+                logger.info("seq %d refused, as the wire protocol refuses it: %s (health invalid_reasons.%s counts "
+                            "such frames)", seq, exc.detail, exc.reason)
 
     def _sample_bones(self, layout: str) -> None:
         """Keep the stream's first usable frames, and once there are BONE_SAMPLES of them, say whether their

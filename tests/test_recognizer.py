@@ -753,6 +753,19 @@ def test_decision_rate_must_be_a_positive_finite_number(bundle, rate):
         StreamRecognizer(bundle, decision_rate_hz=rate)
 
 
+@pytest.mark.parametrize("offset", [1e3, 1e30])
+def test_coordinates_built_in_python_are_checked_as_the_decoder_checks_them(bundle, stream, offset, caplog):
+    # A skeleton 1 km away or more (the wire refuses beyond 100 m) had every frame taken and named.
+    caplog.set_level("INFO", logger="tabow.engine.recognizer")
+    good = frames(stream)[:200]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    far = [replace(f, joints=f.joints + np.float32(offset)) for f in good[:100]]
+    assert run(recognizer, far) == []
+    assert recognizer.counters.invalid_reasons == {"absurd-value": 100} and recognizer.counters.accepted == 0
+    assert caplog.text.count("as the wire protocol refuses it") == 1 and "stream 'cam/0'" in caplog.text
+    assert run(recognizer, good[100:]) and recognizer.counters.accepted == 100
+
+
 def test_frames_built_in_python_are_checked_as_the_decoder_checks_them(bundle, stream):
     good = frames(stream)[:40]
     recognizer = StreamRecognizer(bundle, stream="cam/0")
