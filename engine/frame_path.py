@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from tabow.models.body import DEGENERATE_AXIS, body_frame_joints, world_up
+from tabow.models.body import DEGENERATE_AXIS, WORLD_UP, body_frame_joints, world_up
 from tabow.models.bundle_file import FrameModel
 from tabow.models.features import output_columns, pair_indices, velocity_span_frames
 from tabow.models.lost_joints import fill_bones, gather_checked
@@ -251,6 +251,10 @@ class FramePath:
             if model.body_components or model.heading_components else np.zeros(4, np.int64)
         self._body = self._position_projection(model, "body", n_joints)
         self._heading = self._position_projection(model, "heading", n_joints)
+        # The head and root of the input layout and the world's vertical, for the orientation check.
+        names, parents = get_layout(self.input_layout).joints, get_layout(self.input_layout).parents
+        self._upright = (names.index("head"), parents.index(-1), np.asarray(WORLD_UP[model.layout])) \
+            if "head" in names and model.layout in WORLD_UP else None
         # The heading frame's fixed y axis; the body frame's comes from each frame's spine (none given).
         self._up = np.ascontiguousarray(world_up(model.layout)) if model.heading_components else np.zeros(3)
         n_lpp, n_body, n_heading = self._components.shape[1], self._body[1].shape[1], self._heading[1].shape[1]
@@ -324,6 +328,23 @@ class FramePath:
             flags=np.zeros(2, dtype=np.int64),
             work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
+
+    def head_heights(self, samples: np.ndarray) -> np.ndarray | None:
+        """How far each frame's head stands above its root along the world's vertical, in head-root lengths, in a
+        stream's usable frames ``samples`` (as :meth:`worst_bone` takes them).
+
+        Returns
+        -------
+        ndarray, shape (N,), or None
+            The cosine between the root-to-head direction and the vertical (:data:`~tabow.models.body.WORLD_UP`),
+            NaN where either joint was lost; None when the model's layout has no known vertical or no head.
+        """
+        if self._upright is None:
+            return None
+        head, root, up = self._upright
+        spine = samples[:, head] - samples[:, root]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return spine @ up / np.linalg.norm(spine, axis=-1)
 
     def worst_bone(self, samples: np.ndarray) -> tuple[str, str, float, float] | None:
         """The bone whose length relative to the skeleton's differs most from the model's, in a stream's frames.

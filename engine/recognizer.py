@@ -57,6 +57,17 @@ LIVE_CODE_TOL = 1e-5
 # (experiments/bone_check.py).  Left and right swapped keep every bone's length: not seen.
 BONE_SAMPLES = 30
 ODD_BONE = 1.15
+# The same frames' median head height above the root along the layout's vertical (models/body.py, WORLD_UP), in
+# root-to-head lengths, below which a stream is warned of as upside down: y down, as an image's axes are, which a
+# model with a heading block reads wrong (MSR-Action3D 0.674 of clips right -> 0.337) while its bones fit.  Over
+# every block of 30 usable frames of HDM05 (its lieDownFloor clips lying at their end), CMU mocap6, MSR-Action3D,
+# MSRC-12 and generated clips, the lowest median was -0.43 (HDM05, bending to the floor; CMU's -0.37); y down put
+# 79 % (HDM05) to 98 % (MSRC-12) of the blocks below -0.7, and warned of 285 of HDM05's 287 streams from their
+# first frames, 588 of MSRC-12's 593 and 456 of MSR-Action3D's 557, short clips unjudged
+# (experiments/orientation_check.py).
+# A z-up stream's head is level with its root, as a person's lying along the camera's axis is: not told apart,
+# not warned of.
+UPSIDE_DOWN = -0.7
 # A stream's first frame steps whose t is held against seq at the stated fps, once, over spans of RATE_SPAN
 # frames; and how far the spans' median rate may stray from the stated one before the stream is warned of (a
 # bridge stating a default 30 fps for a 60 fps camera: windows twice their seconds, HDM05 labels 0.646 right
@@ -100,6 +111,7 @@ class StreamCounters:
     resizes: int = 0
     decisions: int = 0
     odd_skeletons: int = 0
+    odd_orientations: int = 0
     rate_mismatches: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
@@ -819,6 +831,7 @@ class StreamRecognizer:
         if self._n_bone_samples < len(samples):
             return
         self._bone_samples = None  # once per stream
+        self._check_orientation(samples)
         worst = self._path.worst_bone(samples)
         if worst is None or abs(worst[2] - worst[3]) <= ODD_BONE:
             return
@@ -828,6 +841,22 @@ class StreamRecognizer:
                        "mean bone, %.2f in training): are its joints in the order of layout %r "
                        "(docs/protocol.md, Layouts)? Health counts such streams in odd_skeletons",
                        self.stream, parent, child, length, expected, layout)
+
+    def _check_orientation(self, samples: np.ndarray) -> None:
+        """Say whether the stream's first usable frames (``samples``) stand upside down (UPSIDE_DOWN): y down, as an
+        image's axes are, had every frame accepted and a heading block's labels wrong, unseen by the bone check."""
+        heights = self._path.head_heights(samples)
+        if heights is None:
+            return
+        seen = heights[np.isfinite(heights)]
+        if len(seen) < len(heights) / 2 or not float(np.median(seen)) < UPSIDE_DOWN:
+            return
+        self.counters.odd_orientations += 1
+        logger.warning("stream %s: its head is below its root in most of its first %d usable frames (median %.2f "
+                       "root-to-head lengths up): is its y axis down, as an image's is? The protocol's y is up "
+                       "(docs/protocol.md, Coordinates), and a model with a heading block reads such a stream wrong. "
+                       "Health counts such streams in odd_orientations", self.stream, len(heights),
+                       float(np.median(seen)))
 
     def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
         """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""

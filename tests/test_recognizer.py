@@ -935,6 +935,21 @@ def test_a_reload_ends_an_end_action_segment_without_its_action(bundle, stream):
     assert [(e.kind, e.label) for d in ends for e in d.events] == [("end", probe.label)]
 
 
+@pytest.mark.parametrize("turn, warned", [("y up", 0), ("y down", 1), ("y down, x mirrored", 1), ("z up", 0)])
+def test_a_stream_upside_down_is_warned_of_once(bundle, stream, turn, warned, caplog):
+    """y down, as an image's axes are: every frame accepted and its bones fit, so only its head below its root says
+    so.  z up is not told from a person lying along the camera's axis, and not warned of."""
+    caplog.set_level(logging.WARNING, logger="tabow.engine.recognizer")
+    p = stream.positions
+    turned = {"y up": p, "y down": p * np.float32([1, -1, 1]), "y down, x mirrored": p * np.float32([-1, -1, 1]),
+              "z up": np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)}[turn]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    run(recognizer, frames(replace(stream, positions=turned)))
+    assert recognizer.counters.odd_orientations == warned and recognizer.counters.odd_skeletons == 0
+    said = [r.getMessage() for r in caplog.records if "odd_orientations" in r.getMessage()]
+    assert len(said) == warned and all(m.startswith("stream cam/0: its head is below its root") for m in said)
+
+
 def test_a_stream_whose_bones_do_not_fit_the_models_is_warned_of_once(bundle, stream, caplog):
     """Joints sent in another order than their layout's (MSR-Action3D's file order as kinect-v1) are accepted
     frame by frame; the stream's bone lengths against the model's say so, once, in the log and in health."""
