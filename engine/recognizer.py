@@ -68,6 +68,9 @@ ODD_BONE = 1.15
 # A z-up stream's head is level with its root, as a person's lying along the camera's axis is: not told apart,
 # not warned of.
 UPSIDE_DOWN = -0.7
+# A decision whose window spans more seqs than this times the frames it holds (frames lost inside it) is counted
+# in stretched_decisions: a frame lost in five does not count, every other one lost does.
+STRETCHED = 1.25
 # A stream's first frame steps whose t is held against seq at the stated fps, once, over spans of RATE_SPAN
 # frames; and how far the spans' median rate may stray from the stated one before the stream is warned of (a
 # bridge stating a default 30 fps for a 60 fps camera: windows twice their seconds, HDM05 labels 0.646 right
@@ -112,6 +115,7 @@ class StreamCounters:
     decisions: int = 0
     odd_skeletons: int = 0
     odd_orientations: int = 0
+    stretched_decisions: int = 0
     rate_mismatches: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
@@ -158,6 +162,10 @@ class Decision:
     window_s : float
         Its length in seconds (frames held ÷ frame rate; shorter than the
         shortest window length while a (re)started stream fills it).
+    span_s : float
+        The seconds its frames span by seq (``window``'s seqs ÷ frame rate): longer than ``window_s`` by the
+        frames lost inside it, which the window does not hold (its frames are the last usable ones, however far
+        back), and by frames of another rate after a rate change.
     neighbors : tuple
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
@@ -189,6 +197,7 @@ class Decision:
     scores: tuple[tuple[str, float], ...] = ()
     window: tuple[int, int] = (0, 0)
     window_s: float = 0.0
+    span_s: float = 0.0
     neighbors: tuple[Any, ...] = ()
     events: tuple[SegmentEvent, ...] = ()
     evidence: tuple[float, ...] = ()
@@ -981,6 +990,10 @@ class StreamRecognizer:
         raw = classes[0] if rejected is None else None
         smoothed = self._smoother.update(raw, confidence, t=self._clock)
         length = len(self._windows[best])
+        first, last = self._seqs[-length], self._seqs[-1]
+        span_s = (last - first + 1) / self._fps
+        if span_s > STRETCHED * length / self._fps:
+            self._stretched(first, last, length)
         return Decision(
             stream=self.stream,
             seq=frame.seq,
@@ -989,8 +1002,9 @@ class StreamRecognizer:
             raw_label=raw,
             confidence=confidence,
             scores=tuple((c, float(p)) for c, p in zip(classes[: self.top_k], proba[order[: self.top_k]])),
-            window=(self._seqs[-length], self._seqs[-1]),
+            window=(first, last),
             window_s=length / self._fps,
+            span_s=span_s,
             neighbors=tuple(neighbors),
             events=smoothed.events,
             evidence=evidence,
@@ -998,6 +1012,19 @@ class StreamRecognizer:
             still=rejected == "still",
             rejected=rejected,
         )
+
+    def _stretched(self, first: int, last: int, length: int) -> None:
+        """Count a decision whose window of ``length`` frames spans seqs ``first`` to ``last``, over STRETCHED times
+        its seconds, and say so once a stream: its frames are the last usable ones however many were lost among
+        them, so it covers more time than the model's window (every 2nd frame lost at 60 fps: a 3 s window
+        spanned 6 s, and HDM05's labels fell from 0.929 right to 0.747), and its motion looks faster."""
+        self.counters.stretched_decisions += 1
+        if "stretched" not in self._told:
+            self._told.add("stretched")
+            self._warn("stretched", "stream %s: a decision's window of %.3g s spans %.3g s of seqs (%d to %d): frames "
+                       "lost inside it (health dropped), so it covers more time than the model's windows and its "
+                       "label is less sure. Health counts such decisions in stretched_decisions", self.stream,
+                       length / self._fps, (last - first + 1) / self._fps, first, last)
 
     def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any], window_best: str) -> str | None:
         """Why a decision naming ``best`` with ``confidence`` says no action (see ``Decision.rejected``); the

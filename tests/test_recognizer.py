@@ -950,6 +950,24 @@ def test_a_stream_upside_down_is_warned_of_once(bundle, stream, turn, warned, ca
     assert len(said) == warned and all(m.startswith("stream cam/0: its head is below its root") for m in said)
 
 
+@pytest.mark.parametrize("lost_in, stretched", [(0, False), (10, False), (2, True)])
+def test_a_window_stretched_by_frames_lost_inside_it_says_its_span_and_is_counted(bundle, stream, lost_in, stretched,
+                                                                                  caplog):
+    # Every other frame lost: the windows hold their frames over twice their seconds, and had said nothing.
+    caplog.set_level(logging.WARNING, logger="tabow.engine.recognizer")
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    decisions = [d for d in run(recognizer, [m for m in frames(stream) if not lost_in or m.seq % lost_in])
+                 if d.scores]
+    spans = [d.span_s / d.window_s for d in decisions]
+    assert all(d.span_s == (d.window[1] - d.window[0] + 1) / FPS for d in decisions)
+    if stretched:
+        assert max(spans) > 1.9 and recognizer.counters.stretched_decisions == sum(r > 1.25 for r in spans) > 0
+        assert caplog.text.count("stretched_decisions") == 1 and "stream cam/0: a decision's window" in caplog.text
+    else:
+        assert max(spans) <= 1.25 and recognizer.counters.stretched_decisions == 0
+        assert "stretched_decisions" not in caplog.text
+
+
 def test_a_stream_whose_bones_do_not_fit_the_models_is_warned_of_once(bundle, stream, caplog):
     """Joints sent in another order than their layout's (MSR-Action3D's file order as kinect-v1) are accepted
     frame by frame; the stream's bone lengths against the model's say so, once, in the log and in health."""
