@@ -22,12 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from tabow.models.body import DEGENERATE_AXIS, body_frame_joints, world_up
+from tabow.models.body import DEGENERATE_AXIS, WORLD_UP, body_frame_joints, world_up
 from tabow.models.bundle_file import FrameModel
 from tabow.models.features import output_columns, pair_indices, velocity_span_frames
 from tabow.models.lost_joints import fill_bones, gather_checked
 from tabow.streamer.layouts import get_layout
-from tabow.streamer.protocol import MAX_FPS
+from tabow.streamer.protocol import MAX_COORD_M, MAX_FPS
 
 
 # The velocity span's history is sized for the fastest stream the protocol accepts, so a stream
@@ -37,6 +37,9 @@ MAX_SPAN_FPS = MAX_FPS
 
 # The confidences of a frame that carries none: every joint is rated by its coordinates alone.
 _NO_CONF = np.zeros(0, dtype=np.float32)
+# The code of a frame with a finite coordinate beyond the wire protocol's limit (the decoder refuses it; frames
+# built in Python meet it here, where the check costs no pass of its own over the joints).
+BEYOND_LIMIT = -3
 
 # Entries of FrameState.flags.
 _N_SEEN, _FILLED = range(2)
@@ -196,6 +199,10 @@ def _frame_code(joints, conf, min_confidence, index, max_lost_fraction, fps, pos
                 bones, reference, pairs, lpp_mean, components, axes, no_up, body_mean, body_basis, up,
                 heading_mean, heading_basis, degenerate_axis, span_s, velocity, acceleration, slots, mean, scale,
                 centers_t, half_sq_norms):
+    for j in range(joints.shape[0]):
+        for c in range(3):
+            if abs(joints[j, c]) > MAX_COORD_M and np.isfinite(joints[j, c]):  # an infinite joint is a lost one
+                return BEYOND_LIMIT
     status = gather_checked(joints, conf, min_confidence, index, positions, incoming, max_lost_fraction, seen,
                              bones)
     if status < 0:
@@ -244,6 +251,10 @@ class FramePath:
             if model.body_components or model.heading_components else np.zeros(4, np.int64)
         self._body = self._position_projection(model, "body", n_joints)
         self._heading = self._position_projection(model, "heading", n_joints)
+        # The head and root of the input layout and the world's vertical, for the orientation check.
+        names, parents = get_layout(self.input_layout).joints, get_layout(self.input_layout).parents
+        self._upright = (names.index("head"), parents.index(-1), np.asarray(WORLD_UP[model.layout])) \
+            if "head" in names and model.layout in WORLD_UP else None
         # The heading frame's fixed y axis; the body frame's comes from each frame's spine (none given).
         self._up = np.ascontiguousarray(world_up(model.layout)) if model.heading_components else np.zeros(3)
         n_lpp, n_body, n_heading = self._components.shape[1], self._body[1].shape[1], self._heading[1].shape[1]
@@ -318,6 +329,23 @@ class FramePath:
             work=np.zeros(3 * n_joints + n_pairs + n_static + n_features + n_words),
         )
 
+    def head_heights(self, samples: np.ndarray) -> np.ndarray | None:
+        """How far each frame's head stands above its root along the world's vertical, in head-root lengths, in a
+        stream's usable frames ``samples`` (as :meth:`worst_bone` takes them).
+
+        Returns
+        -------
+        ndarray, shape (N,), or None
+            The cosine between the root-to-head direction and the vertical (:data:`~tabow.models.body.WORLD_UP`),
+            NaN where either joint was lost; None when the model's layout has no known vertical or no head.
+        """
+        if self._upright is None:
+            return None
+        head, root, up = self._upright
+        spine = samples[:, head] - samples[:, root]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return spine @ up / np.linalg.norm(spine, axis=-1)
+
     def worst_bone(self, samples: np.ndarray) -> tuple[str, str, float, float] | None:
         """The bone whose length relative to the skeleton's differs most from the model's, in a stream's frames.
 
@@ -350,7 +378,7 @@ class FramePath:
 
     def code(self, joints: np.ndarray, index: np.ndarray, state: "FrameState", fps: float,
              max_lost_fraction: float, conf: np.ndarray | None = None, min_confidence: float = 0.0) -> int:
-        """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS``.
+        """Codeword of one frame, or ``NO_SKELETON`` / ``LOST_JOINTS`` / ``BEYOND_LIMIT``.
 
         Parameters
         ----------

@@ -25,13 +25,14 @@ import numpy as np
 
 from tabow.models.lost_joints import MAX_LOST_FRACTION, NO_SKELETON
 from tabow.streamer.layouts import get_layout, mapping
-from tabow.streamer.protocol import MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage, ResultMessage
+from tabow.streamer.protocol import (MAX_FPS, MAX_SEQ, STREAM_END_REASONS, EndOfStream, FrameMessage,
+                                     ProtocolError, ResultMessage, check_values)
 from tabow.streamer.stream_rules import CLOCK_FAST, RATE_CHANGE, RATE_SETTLE
 
 from .context import ClassContext
 from .decisions import (EVENT_END, HysteresisSmoother, SegmentEvent, best_of_windows, length_weights,
                         margin_confidence, neighbor_vetoes)
-from .frame_path import FramePath
+from .frame_path import BEYOND_LIMIT, FramePath
 from .stillness import PoseRing
 from .window import SlidingTABoW
 
@@ -56,6 +57,29 @@ LIVE_CODE_TOL = 1e-5
 # (experiments/bone_check.py).  Left and right swapped keep every bone's length: not seen.
 BONE_SAMPLES = 30
 ODD_BONE = 1.15
+# The same frames' median head height above the root along the layout's vertical (models/body.py, WORLD_UP), in
+# root-to-head lengths, below which a stream is warned of as upside down: y down, as an image's axes are, which a
+# model with a heading block reads wrong (MSR-Action3D 0.674 of clips right -> 0.337) while its bones fit.  Over
+# every block of 30 usable frames of HDM05 (its lieDownFloor clips lying at their end), CMU mocap6, MSR-Action3D,
+# MSRC-12 and generated clips, the lowest median was -0.43 (HDM05, bending to the floor; CMU's -0.37); y down put
+# 79 % (HDM05) to 98 % (MSRC-12) of the blocks below -0.7, and warned of 285 of HDM05's 287 streams from their
+# first frames, 588 of MSRC-12's 593 and 456 of MSR-Action3D's 557, short clips unjudged
+# (experiments/orientation_check.py).
+# A z-up stream's head is level with its root, as a person's lying along the camera's axis is: not told apart,
+# not warned of.
+UPSIDE_DOWN = -0.7
+# A decision whose window spans more seqs than this times the frames it holds (frames lost inside it) is counted
+# in stretched_decisions: a frame lost in five does not count, every other one lost does.
+STRETCHED = 1.25
+# A stream's first frame steps whose t is held against seq at the stated fps, once, over spans of RATE_SPAN
+# frames; and how far the spans' median rate may stray from the stated one before the stream is warned of (a
+# bridge stating a default 30 fps for a 60 fps camera: windows twice their seconds, HDM05 labels 0.646 right
+# against 0.909).  Over the hunt's clocks (tests: RATE_SAMPLES of HDM05 test clips, experiments/clock_rates.py)
+# the right rates stayed within 0.05, and rates 2 times off or more were all warned of.  Either way: a rate 1.3
+# times the stated one or 1.3 times below it.
+RATE_SAMPLES = 30
+RATE_SPAN = 10
+RATE_MISMATCH = 0.3
 
 
 def decision_phase(stream: str) -> int:
@@ -90,6 +114,9 @@ class StreamCounters:
     resizes: int = 0
     decisions: int = 0
     odd_skeletons: int = 0
+    odd_orientations: int = 0
+    stretched_decisions: int = 0
+    rate_mismatches: int = 0
     invalid_reasons: dict[str, int] = field(default_factory=dict)
 
     def reject(self, reason: str) -> None:
@@ -135,6 +162,10 @@ class Decision:
     window_s : float
         Its length in seconds (frames held ÷ frame rate; shorter than the
         shortest window length while a (re)started stream fills it).
+    span_s : float
+        The seconds its frames span by seq (``window``'s seqs ÷ frame rate): longer than ``window_s`` by the
+        frames lost inside it, which the window does not hold (its frames are the last usable ones, however far
+        back), and by frames of another rate after a rate change.
     neighbors : tuple
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
@@ -166,6 +197,7 @@ class Decision:
     scores: tuple[tuple[str, float], ...] = ()
     window: tuple[int, int] = (0, 0)
     window_s: float = 0.0
+    span_s: float = 0.0
     neighbors: tuple[Any, ...] = ()
     events: tuple[SegmentEvent, ...] = ()
     evidence: tuple[float, ...] = ()
@@ -401,6 +433,12 @@ class StreamRecognizer:
         self._moved_rates = np.zeros(RATE_SETTLE)
         self._clock_warned = False
         self._clock_ratios = np.zeros(RATE_SETTLE)
+        # The stream's first t: its event clock counts seconds from there (see _follow_clock).  Kept when the
+        # stream starts afresh, and across a reload (Engine), so the refractory times of its actions hold on.
+        self.clock_origin: float | None = None
+        # The first frames' t and seq, for the rate check (None once it is done).
+        self._rate_points: np.ndarray | None = np.zeros((RATE_SAMPLES + 1, 2))
+        self._n_rate_points = 0
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -466,7 +504,8 @@ class StreamRecognizer:
 
     @property
     def last_actions(self) -> dict[str, float]:
-        """When each label's last ``action`` was, on the stream's event clock (the refractory time's start)."""
+        """When each label's last ``action`` was, on the stream's event clock (the refractory time's start): seconds
+        from the stream's first ``t``, ``clock_origin``."""
         return self._smoother.last_actions
 
     def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
@@ -541,9 +580,15 @@ class StreamRecognizer:
         A source clock that stands still or steps back while seq moves on (a restart is told by seq) would
         hold the refractory time open forever or restart it on every frame; there the frames since, at the
         stream's rate, advance it, and it goes on at ``t``'s rate from where it stands once ``t`` moves on.  They
-        advance it too where ``t`` runs too fast to be seconds (:meth:`_clock_runs_fast`).
+        advance it too where ``t`` runs too fast to be seconds (:meth:`_clock_runs_fast`).  The clock counts from
+        the stream's first ``t`` (``clock_origin``): near an epoch in microseconds or nanoseconds (1.7e18) a
+        float64 cannot add a frame's 1/fps, so an absolute clock stood still and the refractory time never ended.
         """
-        t = frame.t
+        if self.clock_origin is None:
+            self.clock_origin = frame.t
+        t = frame.t - self.clock_origin
+        if self._rate_points is not None:
+            self._judge_rate(t, frame.seq, frame.fps)
         if self._fps is None or self._clock == -math.inf:
             self._clock, self._clock_offset = t, 0.0
         elif t > self._clock_t and not self._clock_runs_fast(t, frame.seq, frame.fps):
@@ -552,8 +597,8 @@ class StreamRecognizer:
             if t <= self._clock_t and not self._clock_warned:
                 self._clock_warned = True
                 self._warn("clock", "stream %s: its clock t stood still or went back at seq %d (%.6g after "
-                           "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq, t,
-                           self._clock_t)
+                           "%.6g s); its events are timed by seq and frame rate there", self.stream, frame.seq,
+                           frame.t, self._clock_t + self.clock_origin)
             step = (frame.seq - self._clock_seq) / self._fps
             if math.isfinite(t):
                 # From here the clock runs at t's rate again, offset by what t lost.
@@ -579,10 +624,39 @@ class StreamRecognizer:
         if self._clock_fast_steps < RATE_SETTLE:
             return False
         self._clock_fast, self._clock_units_per_s = True, float(np.median(self._clock_ratios))
+        # Seconds from here on: the clock so far counted t's units from the origin.
+        self._clock /= self._clock_units_per_s
         self._warn("fast clock", "stream %s: its clock t runs %.3g times faster than its seq at %g fps (not in "
                    "seconds: milliseconds?); its events are timed by seq and frame rate", self.stream,
                    self._clock_units_per_s, fps)
         return True
+
+    def _judge_rate(self, t: float, seq: int, fps: float) -> None:
+        """Keep ``t`` and ``seq`` of the stream's first RATE_SAMPLES + 1 frames whose clock moved on, and once there
+        are that many, say whether ``t`` runs at the rate stated (``fps``, within RATE_MISMATCH): windows are sized
+        from ``fps``, so a wrong one gives windows of other lengths than the model's, and wrong labels, unseen.
+
+        The rate is the median over spans of RATE_SPAN kept frames of their ``t`` step per seq: a jittered clock,
+        a clock stamped as frames arrive in bursts or a pause moves single steps, not it, and a dropped frame is
+        a seq the step spans.  A clock standing still says nothing of it, and one in other units than seconds
+        (:meth:`_clock_runs_fast`) is warned of as that."""
+        points, n = self._rate_points, self._n_rate_points
+        if n and (t <= points[n - 1, 0] or seq <= points[n - 1, 1]) or not 0.0 < fps <= MAX_FPS:
+            return
+        points[n] = t, seq
+        self._n_rate_points = n = n + 1
+        if n < len(points):
+            return
+        self._rate_points = None  # once per stream
+        ratio = float(np.median((points[RATE_SPAN:, 0] - points[:-RATE_SPAN, 0]) * fps
+                                / (points[RATE_SPAN:, 1] - points[:-RATE_SPAN, 1])))
+        if 1.0 / (1.0 + RATE_MISMATCH) <= ratio <= 1.0 + RATE_MISMATCH or ratio > CLOCK_FAST:
+            return
+        self.counters.rate_mismatches += 1
+        logger.warning("stream %s: it states %.4g fps, and its clock t says %.4g frames a second; its windows are "
+                       "sized from the stated rate, so they are not the model's lengths and its labels may be wrong "
+                       "(docs/protocol.md, fps). Health counts such streams in rate_mismatches", self.stream, fps,
+                       fps / ratio)
 
     def _follow(self, frame: FrameMessage) -> None:
         """An ensemble member's part of :meth:`process`: the frame into its windows, no decision."""
@@ -729,6 +803,8 @@ class StreamRecognizer:
             self.counters.filled += self._frame_state.filled
             if self._bone_samples is not None:
                 self._sample_bones(frame.layout)
+        elif code == BEYOND_LIMIT:
+            self._refuse_far(frame.seq, joints)
         else:
             reason = "no-skeleton" if code == NO_SKELETON else "lost-joints"
             self.counters.reject(reason)
@@ -741,6 +817,19 @@ class StreamRecognizer:
                             f"has over {self.max_lost_fraction:.0%} of its joints lost", reason)
         return code
 
+    def _refuse_far(self, seq: int, joints: np.ndarray) -> None:
+        """Count a frame with a coordinate beyond the wire's limit, as the decoder refuses it, and say so once a
+        stream: built in Python, a skeleton 1e7 m away had been taken as any other."""
+        try:
+            # An infinite joint is lost here, as the engine has always taken it; the frame path said it is not one.
+            check_values(np.where(np.isinf(joints), np.nan, joints), None, self.stream)
+        except ProtocolError as exc:
+            self.counters.reject(exc.reason)
+            if exc.reason not in self._told:
+                self._told.add(exc.reason)
+                logger.info("seq %d refused, as the wire protocol refuses it: %s (health invalid_reasons.%s counts "
+                            "such frames)", seq, exc.detail, exc.reason)
+
     def _sample_bones(self, layout: str) -> None:
         """Keep the stream's first usable frames, and once there are BONE_SAMPLES of them, say whether their
         bones fit the model's: a source sending its joints in another order than its layout's (MSR-Action3D's
@@ -751,6 +840,7 @@ class StreamRecognizer:
         if self._n_bone_samples < len(samples):
             return
         self._bone_samples = None  # once per stream
+        self._check_orientation(samples)
         worst = self._path.worst_bone(samples)
         if worst is None or abs(worst[2] - worst[3]) <= ODD_BONE:
             return
@@ -760,6 +850,22 @@ class StreamRecognizer:
                        "mean bone, %.2f in training): are its joints in the order of layout %r "
                        "(docs/protocol.md, Layouts)? Health counts such streams in odd_skeletons",
                        self.stream, parent, child, length, expected, layout)
+
+    def _check_orientation(self, samples: np.ndarray) -> None:
+        """Say whether the stream's first usable frames (``samples``) stand upside down (UPSIDE_DOWN): y down, as an
+        image's axes are, had every frame accepted and a heading block's labels wrong, unseen by the bone check."""
+        heights = self._path.head_heights(samples)
+        if heights is None:
+            return
+        seen = heights[np.isfinite(heights)]
+        if len(seen) < len(heights) / 2 or not float(np.median(seen)) < UPSIDE_DOWN:
+            return
+        self.counters.odd_orientations += 1
+        logger.warning("stream %s: its head is below its root in most of its first %d usable frames (median %.2f "
+                       "root-to-head lengths up): is its y axis down, as an image's is? The protocol's y is up "
+                       "(docs/protocol.md, Coordinates), and a model with a heading block reads such a stream wrong. "
+                       "Health counts such streams in odd_orientations", self.stream, len(heights),
+                       float(np.median(seen)))
 
     def _mapping_from(self, layout: str) -> tuple[np.ndarray, int] | None:
         """Joint index into the model's layout and the joint count of ``layout``, or None if unmappable."""
@@ -884,6 +990,10 @@ class StreamRecognizer:
         raw = classes[0] if rejected is None else None
         smoothed = self._smoother.update(raw, confidence, t=self._clock)
         length = len(self._windows[best])
+        first, last = self._seqs[-length], self._seqs[-1]
+        span_s = (last - first + 1) / self._fps
+        if span_s > STRETCHED * length / self._fps:
+            self._stretched(first, last, length)
         return Decision(
             stream=self.stream,
             seq=frame.seq,
@@ -892,8 +1002,9 @@ class StreamRecognizer:
             raw_label=raw,
             confidence=confidence,
             scores=tuple((c, float(p)) for c, p in zip(classes[: self.top_k], proba[order[: self.top_k]])),
-            window=(self._seqs[-length], self._seqs[-1]),
+            window=(first, last),
             window_s=length / self._fps,
+            span_s=span_s,
             neighbors=tuple(neighbors),
             events=smoothed.events,
             evidence=evidence,
@@ -901,6 +1012,19 @@ class StreamRecognizer:
             still=rejected == "still",
             rejected=rejected,
         )
+
+    def _stretched(self, first: int, last: int, length: int) -> None:
+        """Count a decision whose window of ``length`` frames spans seqs ``first`` to ``last``, over STRETCHED times
+        its seconds, and say so once a stream: its frames are the last usable ones however many were lost among
+        them, so it covers more time than the model's window (every 2nd frame lost at 60 fps: a 3 s window
+        spanned 6 s, and HDM05's labels fell from 0.929 right to 0.747), and its motion looks faster."""
+        self.counters.stretched_decisions += 1
+        if "stretched" not in self._told:
+            self._told.add("stretched")
+            self._warn("stretched", "stream %s: a decision's window of %.3g s spans %.3g s of seqs (%d to %d): frames "
+                       "lost inside it (health dropped), so it covers more time than the model's windows and its "
+                       "label is less sure. Health counts such decisions in stretched_decisions", self.stream,
+                       length / self._fps, (last - first + 1) / self._fps, first, last)
 
     def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any], window_best: str) -> str | None:
         """Why a decision naming ``best`` with ``confidence`` says no action (see ``Decision.rejected``); the
@@ -952,7 +1076,8 @@ class Engine:
         self._last_seen: dict[str, float] = {}
         self._warned: set = set()  # shared by its streams (StreamRecognizer's ``warned``)
         self._retired = StreamCounters()
-        self._reloaded: dict[str, dict[str, float]] = {}  # streams a reload ended: their last actions' times
+        # Streams a reload ended: their clocks' origins and last actions' times.
+        self._reloaded: dict[str, tuple[float | None, dict[str, float]]] = {}
         self.ends = 0
         self._set_model(bundle, options)
 
@@ -1032,7 +1157,8 @@ class Engine:
                                           members=self._members, member_paths=self._member_paths,
                                           warned=self._warned, **self.options)
             # A stream the reload ended goes on under its clock: one performance is not reported twice.
-            recognizer.last_actions.update(self._reloaded.pop(msg.stream, {}))
+            recognizer.clock_origin, actions = self._reloaded.pop(msg.stream, (None, {}))
+            recognizer.last_actions.update(actions)
             self._streams[msg.stream] = recognizer
         self._last_seen[msg.stream] = now
         return recognizer.process(msg)
@@ -1089,6 +1215,6 @@ class Engine:
         self.ends += 1
         decision = recognizer.finish(seq, ended)  # first: an end action it reports is the last action
         if ended == "reload":
-            self._reloaded[stream] = dict(recognizer.last_actions)
+            self._reloaded[stream] = (recognizer.clock_origin, dict(recognizer.last_actions))
         self._retired.add(recognizer.counters)  # after the end, which counts the frames it says were lost
         return decision

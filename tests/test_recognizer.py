@@ -326,9 +326,11 @@ def test_a_source_clock_that_stands_still_or_steps_back_times_events_by_seq(bund
     assert caplog.text.count("its clock t stood still or went back at seq 1") == 1
 
 
-@pytest.mark.parametrize("units_per_s", [1e3, 1e6, 1e7])
-def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units_per_s, caplog):
+@pytest.mark.parametrize("units_per_s, epoch", [(1e3, 0.0), (1e6, 0.0), (1e7, 0.0), (1e6, 1.7e15), (1e9, 1.7e18)])
+def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units_per_s, epoch, caplog):
     # Milliseconds, microseconds, 100 ns ticks: read as seconds, the 1.5 s refractory time would pass in a frame.
+    # From an epoch in microseconds or nanoseconds (time.time_ns(), ROS stamps) too, where a float64 cannot add
+    # a frame's 1/fps to t: an event clock kept there stood still, and each label had one action per stream.
     def actions(messages):
         return [(d.seq, e.label) for d in run(StreamRecognizer(bundle), messages) for e in d.events
                 if e.kind == "action"]
@@ -336,7 +338,7 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     right = frames(stream)
     expected = actions(right)
     assert len(expected) > 3
-    assert actions([replace(m, t=m.t * units_per_s) for m in right]) == expected
+    assert actions([replace(m, t=epoch + m.t * units_per_s) for m in right]) == expected
     assert caplog.text.count("runs") == 1 and "not in seconds" in caplog.text
     # A renumbering a frame later on that clock is a restart, not 1000 dropped frames: read as seconds, its
     # step is time enough for them.
@@ -344,6 +346,33 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     scaled = [replace(m, t=m.t * units_per_s) for m in right[:60]]
     run(recognizer, scaled + [replace(scaled[-1], seq=1059, t=scaled[-1].t + units_per_s / FPS)])
     assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
+
+
+@pytest.mark.parametrize("sent", [15.0, 60.0, 120.0])
+def test_a_stated_rate_its_clock_does_not_run_at_is_warned_of_and_counted(bundle, stream, sent, caplog):
+    # A bridge stating a default 30 fps for a camera at another rate: windows of other lengths, silently.
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, [replace(m, t=m.seq / sent) for m in frames(stream)[:200]])
+    assert recognizer.counters.rate_mismatches == 1
+    assert caplog.text.count("rate_mismatches") == 1
+    assert f"stream cam/0: it states 30 fps, and its clock t says {sent:g} frames a second" in caplog.text
+
+
+@pytest.mark.parametrize("clock", ["jitter", "bursts", "pause", "still", "drops", "epoch-ns", "33 fps"])
+def test_a_clock_at_the_stated_rate_is_no_rate_mismatch(bundle, stream, clock, caplog):
+    right = frames(stream)[:200]
+    messages = {
+        "jitter": [replace(m, t=m.t + np.random.default_rng(m.seq).normal(0, 0.015)) for m in right],
+        "bursts": [replace(m, t=(m.seq // 5) * 5 / FPS + 0.001 * (m.seq % 5)) for m in right],  # stamped on arrival
+        "pause": [replace(m, t=m.t + 10.0 * (m.seq >= 15)) for m in right],
+        "still": [replace(m, t=5.0) for m in right],
+        "drops": [m for m in right if m.seq % 2 or m.seq % 7 == 0],
+        "epoch-ns": [replace(m, t=1.7e18 + 1e9 * m.t) for m in right],
+        "33 fps": [replace(m, t=m.seq / 33.0) for m in right],  # within the 30 % a rate may be off
+    }[clock]
+    recognizer = StreamRecognizer(bundle)
+    run(recognizer, messages)
+    assert recognizer.counters.rate_mismatches == 0 and "rate_mismatches" not in caplog.text
 
 
 def test_a_rate_that_falls_as_its_frames_state_is_not_taken_for_a_clock_in_another_unit(bundle, stream, caplog):
@@ -724,6 +753,19 @@ def test_decision_rate_must_be_a_positive_finite_number(bundle, rate):
         StreamRecognizer(bundle, decision_rate_hz=rate)
 
 
+@pytest.mark.parametrize("offset", [1e3, 1e30])
+def test_coordinates_built_in_python_are_checked_as_the_decoder_checks_them(bundle, stream, offset, caplog):
+    # A skeleton 1 km away or more (the wire refuses beyond 100 m) had every frame taken and named.
+    caplog.set_level("INFO", logger="tabow.engine.recognizer")
+    good = frames(stream)[:200]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    far = [replace(f, joints=f.joints + np.float32(offset)) for f in good[:100]]
+    assert run(recognizer, far) == []
+    assert recognizer.counters.invalid_reasons == {"absurd-value": 100} and recognizer.counters.accepted == 0
+    assert caplog.text.count("as the wire protocol refuses it") == 1 and "stream 'cam/0'" in caplog.text
+    assert run(recognizer, good[100:]) and recognizer.counters.accepted == 100
+
+
 def test_frames_built_in_python_are_checked_as_the_decoder_checks_them(bundle, stream):
     good = frames(stream)[:40]
     recognizer = StreamRecognizer(bundle, stream="cam/0")
@@ -818,14 +860,16 @@ def test_a_skeleton_lost_as_long_as_the_longest_window_ends_the_segment_and_star
     assert shorter.counters.gap_resets == 0
 
 
-def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream):
+@pytest.mark.parametrize("epoch", [0.0, 1.7e9])
+def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epoch):
+    # From an epoch too: the stream after the reload counts its event clock from the same origin.
+    messages = [replace(m, t=epoch + m.t) for m in frames(stream)]
     engine = Engine(bundle)
-    decisions = [engine.process(m, now=0.0) for m in frames(stream)]
+    decisions = [engine.process(m, now=0.0) for m in messages]
     actions = [(d.t, e.label) for d in decisions if d is not None for e in d.events if e.kind == "action"]
     assert actions
     t_action, label = actions[0]
     engine = Engine(bundle)
-    messages = frames(stream)
     at = next(k for k, m in enumerate(messages) if m.t >= t_action)
     for m in messages[:at + 1]:
         engine.process(m, now=0.0)
@@ -889,6 +933,39 @@ def test_a_reload_ends_an_end_action_segment_without_its_action(bundle, stream):
         engine.process(m, now=0.0)
     ends = engine.replace_model(bundle, end_actions=(probe.label,))
     assert [(e.kind, e.label) for d in ends for e in d.events] == [("end", probe.label)]
+
+
+@pytest.mark.parametrize("turn, warned", [("y up", 0), ("y down", 1), ("y down, x mirrored", 1), ("z up", 0)])
+def test_a_stream_upside_down_is_warned_of_once(bundle, stream, turn, warned, caplog):
+    """y down, as an image's axes are: every frame accepted and its bones fit, so only its head below its root says
+    so.  z up is not told from a person lying along the camera's axis, and not warned of."""
+    caplog.set_level(logging.WARNING, logger="tabow.engine.recognizer")
+    p = stream.positions
+    turned = {"y up": p, "y down": p * np.float32([1, -1, 1]), "y down, x mirrored": p * np.float32([-1, -1, 1]),
+              "z up": np.stack([p[..., 0], -p[..., 2], p[..., 1]], axis=-1)}[turn]
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    run(recognizer, frames(replace(stream, positions=turned)))
+    assert recognizer.counters.odd_orientations == warned and recognizer.counters.odd_skeletons == 0
+    said = [r.getMessage() for r in caplog.records if "odd_orientations" in r.getMessage()]
+    assert len(said) == warned and all(m.startswith("stream cam/0: its head is below its root") for m in said)
+
+
+@pytest.mark.parametrize("lost_in, stretched", [(0, False), (10, False), (2, True)])
+def test_a_window_stretched_by_frames_lost_inside_it_says_its_span_and_is_counted(bundle, stream, lost_in, stretched,
+                                                                                  caplog):
+    # Every other frame lost: the windows hold their frames over twice their seconds, and had said nothing.
+    caplog.set_level(logging.WARNING, logger="tabow.engine.recognizer")
+    recognizer = StreamRecognizer(bundle, stream="cam/0")
+    decisions = [d for d in run(recognizer, [m for m in frames(stream) if not lost_in or m.seq % lost_in])
+                 if d.scores]
+    spans = [d.span_s / d.window_s for d in decisions]
+    assert all(d.span_s == (d.window[1] - d.window[0] + 1) / FPS for d in decisions)
+    if stretched:
+        assert max(spans) > 1.9 and recognizer.counters.stretched_decisions == sum(r > 1.25 for r in spans) > 0
+        assert caplog.text.count("stretched_decisions") == 1 and "stream cam/0: a decision's window" in caplog.text
+    else:
+        assert max(spans) <= 1.25 and recognizer.counters.stretched_decisions == 0
+        assert "stretched_decisions" not in caplog.text
 
 
 def test_a_stream_whose_bones_do_not_fit_the_models_is_warned_of_once(bundle, stream, caplog):
