@@ -374,6 +374,17 @@ class PeakDetector:
         return False
 
 
+def _before_their_end(events: tuple[SegmentEvent, ...], actions: tuple[SegmentEvent, ...],
+                      ) -> tuple[SegmentEvent, ...]:
+    """A decision's segment ``events`` with the ``actions`` it reports: those of the label whose segment it ends
+    just before that ``end`` (a performance is reported inside its segment), the others after all the events
+    (a label this decision adopts starts before its action)."""
+    end = next((k for k, e in enumerate(events) if e.kind == EVENT_END), len(events))
+    ended = events[end].label if end < len(events) else None
+    inside = tuple(a for a in actions if a.label == ended)
+    return (*events[:end], *inside, *events[end:], *(a for a in actions if a.label != ended))
+
+
 # PeakDetector states: climbing (level = the highest so far), past a peak (level = the peak),
 # in the valley after it (level = the lowest so far).
 _RISING, _FALLING, _ARMED = "rising", "falling", "armed"
@@ -396,7 +407,10 @@ class HysteresisSmoother:
 
     While a label is held, each peak of its confidence (see :class:`PeakDetector`)
     is an ``action`` event: one per performance, so repetitions of a gesture
-    are reported one by one although the label and its segment stay.
+    are reported one by one although the label and its segment stay.  A peak
+    the decision that drops the label confirms (enter or exit 1) is its
+    segment's last action, just before its ``end``; one confirmed with the
+    decision that adopts the label comes just after its ``start``.
 
     Parameters
     ----------
@@ -489,17 +503,25 @@ class HysteresisSmoother:
             Its time in seconds; without times the refractory time is not applied.
         """
         raw = label if label is not None and confidence >= self.min_confidence else None
+        held = self._label
         smoothed = self._hysteresis(raw)
         if self.end_actions and smoothed.events:
             smoothed = Smoothed(smoothed.label, tuple(e for event in smoothed.events for e in self._ending(event, t)))
+        # The label held before this decision as well as after it: with enter or exit 1, the decision naming
+        # another label or none both confirms the held label's peak and drops the label.
         peaked = self.peaks.update(raw, confidence)
-        if peaked is not None and peaked == smoothed.label and peaked not in self.end_actions \
-                and not self._refractory(peaked, t):
+        if self._counts(peaked, (held, smoothed.label), t):
             delay = self.action_delays.get(peaked, 0.0) if t is not None else 0.0
             self._held.append((t + delay if delay else -np.inf, -np.inf if t is None else t, peaked))
         if not self._held:
             return smoothed
-        return Smoothed(smoothed.label, (*smoothed.events, *self._due(t)))
+        return Smoothed(smoothed.label, _before_their_end(smoothed.events, self._due(t)))
+
+    def _counts(self, peaked: str | None, labels: tuple[str | None, ...], t: float | None) -> bool:
+        """Whether a peak of ``peaked`` confirmed at ``t`` is an ``action``: of one of the ``labels`` held, not of
+        one of the ``end_actions``, not in the refractory time of its label's last action (else it is the last)."""
+        return peaked is not None and peaked in labels and peaked not in self.end_actions \
+            and not self._refractory(peaked, t)
 
     def _ending(self, event: SegmentEvent, t: float | None) -> tuple[SegmentEvent, ...]:
         """``event``, after the ``action`` it brings when it ends a segment of one of the ``end_actions``."""

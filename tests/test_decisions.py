@@ -232,7 +232,8 @@ def test_low_confidence_counts_as_no_action():
     smoother = HysteresisSmoother(enter=1, exit=1, min_confidence=0.5)
     assert smoother.update("a", 0.4).label is None
     assert smoother.update("a", 0.6).label == "a"
-    assert smoother.update("a", 0.1).events == (SegmentEvent(EVENT_END, "a"),)
+    # Below min_confidence, 0.1 names no action: it drops "a", and confirms the peak of a's one decision.
+    assert smoother.update("a", 0.1).events == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
 
 
 def test_reset_closes_an_open_segment():
@@ -418,6 +419,19 @@ def test_low_confidence_dips_separate_repetitions():
     out = [smoother.update("a", c) for c in [0.3, 0.6, 0.1, 0.1, 0.5, 0.7, 0.4]]
     assert [o.label for o in out] == ["a"] * 7
     assert [k for k, o in enumerate(out) if o.events and o.events[-1].kind == EVENT_ACTION] == [2, 6]
+
+
+def test_the_decision_that_drops_the_label_reports_its_rising_peak_just_before_the_end():
+    # "a" rises to 0.6, then a decision names "b" or none: it confirms a's peak, and at enter or exit 1 drops "a".
+    rising = [("a", 0.3), ("a", 0.4), ("a", 0.5), ("a", 0.6)]
+    action, end = SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a")
+    for enter, exit, then, want in ((2, 3, "b", [action]), (1, 3, "b", [action, end, SegmentEvent(EVENT_START, "b")]),
+                                    (2, 1, "b", [action, end]), (2, 1, None, [action, end]),
+                                    (1, 1, None, [action, end])):
+        smoother = HysteresisSmoother(enter=enter, exit=exit)
+        out = [smoother.update(label, c, t=k / 10) for k, (label, c) in enumerate(rising + [(then, 0.6)] * 3)]
+        assert list(out[4].events) == want, (enter, exit, then)
+        assert sum(e == action for o in out for e in o.events) == 1
 
 
 def test_reset_forgets_a_rise_under_way():
