@@ -410,7 +410,8 @@ class HysteresisSmoother:
     are reported one by one although the label and its segment stay.  A peak
     the decision that drops the label confirms (enter or exit 1) is its
     segment's last action, just before its ``end``; one confirmed with the
-    decision that adopts the label comes just after its ``start``.
+    decision that adopts the label comes just after its ``start``; one still
+    rising when the stream ends is confirmed by the end (:meth:`reset`).
 
     Parameters
     ----------
@@ -470,12 +471,25 @@ class HysteresisSmoother:
 
     def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
         """Forget all state but when each label's last ``action`` was (``last_actions``): a stream started afresh on
-        the same clock, after a gap or a reload, must not report one performance twice.  Returns the ``action``
-        events still held, then the ``end`` of a segment still open (with the action of one of the
+        the same clock, after a gap or a reload, must not report one performance twice.
+
+        Returns the ``action`` events still held, then the action of a performance of the held label whose
+        confidence was still rising, then the ``end`` of a segment still open (with the action of one of the
         ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory time after it;
-        without it, if ``end_actions`` is False)."""
+        without it, if ``end_actions`` is False).
+
+        A stream's end confirms a rising peak as a decision naming no action would (see :class:`PeakDetector`):
+        no later decision will see more of that performance, and a stream ending mid-performance (a person
+        leaving the camera's view, a clip ending at its action, a gap) would lose its last action.  A reload
+        too: the new model's windows start empty, and the refractory time carried over keeps a peak the same
+        performance makes there from being a second action.  Like any confirmed peak it counts only while
+        its label is held, at most once per refractory time (timed ``t``), and not for the ``end_actions``,
+        whose action comes with the end.
+        """
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
         if self._label is not None:
+            if self._counts(self.peaks.update(None, 0.0), (self._label,), t):
+                events += (SegmentEvent(EVENT_ACTION, self._label),)
             end = SegmentEvent(EVENT_END, self._label)
             events += self._ending(end, t) if end_actions else (end,)
         self._clear()

@@ -238,7 +238,8 @@ def test_low_confidence_counts_as_no_action():
 
 def test_reset_closes_an_open_segment():
     smoother = HysteresisSmoother(enter=1, exit=1)
-    smoother.update("a")
+    smoother.update("a", 1.0)
+    smoother.update("a", 0.5)  # confirms the peak: the segment's action is out before the stream ends
     assert smoother.reset() == (SegmentEvent(EVENT_END, "a"),)
     assert smoother.label is None
     assert smoother.reset() == ()
@@ -434,12 +435,26 @@ def test_the_decision_that_drops_the_label_reports_its_rising_peak_just_before_t
         assert sum(e == action for o in out for e in o.events) == 1
 
 
-def test_reset_forgets_a_rise_under_way():
+def test_a_stream_ending_mid_rise_reports_that_performance():
     smoother = HysteresisSmoother(enter=1, exit=1)
+    smoother.update("a", 0.5, t=0.0)
+    smoother.update("a", 0.9, t=0.1)
+    assert smoother.reset(0.1) == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
+    assert smoother.last_actions == {"a": 0.1}
+    # The rise is forgotten: the fresh stream's first decision starts a segment and confirms no peak...
+    assert smoother.update("a", 0.1, t=0.2).events == (SegmentEvent(EVENT_START, "a"),)
+    # ...and one still rising at its end within the refractory time of that action is none.
+    smoother.update("a", 0.5, t=0.3)
+    assert smoother.reset(0.4) == (SegmentEvent(EVENT_END, "a"),)
+    # Nor is a rise of a label not held, nor one of an end-action label, whose action the end brings once.
+    smoother = HysteresisSmoother(enter=3, exit=3)
+    for label, c in (("a", 0.5), ("a", 0.6), ("a", 0.7), ("a", 0.3), ("b", 0.9)):
+        smoother.update(label, c)
+    assert smoother.reset() == (SegmentEvent(EVENT_END, "a"),)
+    smoother = HysteresisSmoother(enter=1, exit=1, end_actions=("a",))
     smoother.update("a", 0.5)
     smoother.update("a", 0.9)
-    assert smoother.reset() == (SegmentEvent(EVENT_END, "a"),)
-    assert smoother.update("a", 0.1).events == (SegmentEvent(EVENT_START, "a"),)
+    assert smoother.reset() == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
 
 
 def test_the_nearest_neighbor_vetoes_a_label_of_another_class_only():

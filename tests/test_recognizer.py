@@ -75,6 +75,21 @@ def test_an_end_action_class_reports_its_actions_with_its_segments_ends(bundle, 
     assert kinds(at_ends, "punch") == kinds(at_peaks, "punch")
 
 
+def test_a_stream_ending_mid_performance_reports_its_action(bundle, stream):
+    messages = frames(stream)
+    full = run(Engine(bundle), messages)
+    # Each action its label held before confirms a peak still rising one decision earlier: a stream ended just
+    # before that decision's frame ends mid-rise.
+    cuts = [(d.seq, e.label) for d in full for e in d.events
+            if e.kind == "action" and d.seq > 0 and not any(s.kind == "start" and s.label == e.label for s in d.events)]
+    assert len(cuts) >= 3
+    for seq, label in cuts[:3]:
+        engine = Engine(bundle)
+        assert summary(run(engine, messages[:seq])) == summary([d for d in full if d.seq < seq])
+        end = engine.process(EndOfStream("cam/0", seq), now=0.0)
+        assert end.ended == "eos" and [(e.kind, e.label) for e in end.events] == [("action", label), ("end", label)]
+
+
 @pytest.mark.parametrize("body_components, velocity_span_s", [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)])
 def test_decision_windows_equal_batch_ta_bow_of_the_batch_codewords(stream, body_components, velocity_span_s):
     bundle = small_bundle(None, body_components, velocity_span_s)
