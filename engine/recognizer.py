@@ -19,6 +19,8 @@ import zlib
 from collections import deque
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -56,6 +58,32 @@ LIVE_CODE_TOL = 1e-5
 # (experiments/bone_check.py).  Left and right swapped keep every bone's length: not seen.
 BONE_SAMPLES = 30
 ODD_BONE = 1.15
+
+
+@lru_cache(maxsize=256)
+def frames_per_decision(fps: float, decision_rate_hz: float) -> int | Fraction:
+    """Frames between two decisions of a stream at ``fps`` deciding ``decision_rate_hz`` times a second (at most
+    every frame), exactly: an int where it is whole, else a Fraction.
+
+    A stream decides where ``(seq + phase) // frames_per_decision(...)`` moves on, so the rate holds where
+    fps / rate is not whole (25 fps at 10 Hz decides 10 times a second, on 2 of every 5 frames; a rounded hop
+    of 2 decided 12.5 times), and a whole hop decides on the frames it always did.  Exact, as integer
+    arithmetic: a seq may be up to 2^63 - 1, where a float quotient would skip or repeat decisions.
+
+    Parameters
+    ----------
+    fps, decision_rate_hz : float
+        > 0.
+
+    Returns
+    -------
+    int or Fraction
+        >= 1.
+    """
+    frames = Fraction(fps) / Fraction(decision_rate_hz)
+    if frames <= 1:
+        return 1
+    return frames.numerator if frames.denominator == 1 else frames
 
 
 def decision_phase(stream: str) -> int:
@@ -216,8 +244,9 @@ class StreamRecognizer:
         Window lengths in seconds, of this recognizer and its ``members`` alike; default each bundle's own.
     hop : int, optional
         Frames between decisions; default the slower of ``decision_rate_hz`` and
-        every frame at the stream's current frame rate.  Decisions fall on frames
-        whose seq starts a hop-long bucket, at a phase fixed by the stream's name.
+        every frame at the stream's current frame rate (:func:`frames_per_decision`,
+        which need not be whole).  Decisions fall on frames whose seq starts a
+        hop-long bucket, at a phase fixed by the stream's name.
     decision_rate_hz : float
         Decisions per second without a ``hop`` (10: a label follows a change at
         most 0.1 s after the window does; more cost a window coding each).
@@ -443,11 +472,12 @@ class StreamRecognizer:
         return out
 
     @property
-    def hop_(self) -> int:
-        """Frames between decisions at the current frame rate."""
+    def hop_(self) -> int | Fraction:
+        """Frames between decisions at the current frame rate: ``hop``, or :func:`frames_per_decision` (a
+        Fraction where the frame rate is not a whole multiple of ``decision_rate_hz``)."""
         if self.hop is not None:
             return self.hop
-        return max(1, round((self._fps or self.decision_rate_hz) / self.decision_rate_hz))
+        return frames_per_decision(self._fps or self.decision_rate_hz, self.decision_rate_hz)
 
     @property
     def window_frames(self) -> tuple[int, ...]:

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import logging
+import math
 import zlib
 from dataclasses import replace
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.recognizer import RATE_SETTLE, Engine, StreamRecognizer, decision_phase
 from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
+from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode
 
 
@@ -121,6 +124,41 @@ def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_bucket
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)
+
+
+def _decided_seqs(bundle, fps: float, rate: float) -> tuple[list[int], StreamRecognizer]:
+    clip = MotionGenerator("kinect-v1", fps=fps, seed=5).stream(n_segments=2)
+    recognizer = StreamRecognizer(bundle, decision_rate_hz=rate)
+    return [d.seq for d in run(recognizer, frames(clip, name="cam/2", fps=fps))], recognizer
+
+
+@pytest.mark.parametrize("fps, rate, hop", [(30.0, 10.0, 3), (120.0, 10.0, 12), (120.0, 30.0, 4), (15.0, 5.0, 3),
+                                            (15.0, 15.0, 1), (15.0, 30.0, 1), (30.0, 7.5, 4)])
+def test_a_whole_hop_decides_on_the_frames_it_always_did(bundle, fps, rate, hop):
+    # The protocols' figures were measured so: every first frame of a hop-long bucket of seq + phase.
+    seqs, recognizer = _decided_seqs(bundle, fps, rate)
+    assert recognizer.hop_ == hop and type(recognizer.hop_) is int
+    assert len(seqs) > 20 and all((seq + recognizer._phase) % hop == 0 for seq in seqs)
+    assert np.all(np.diff(seqs) == hop)
+
+
+@pytest.mark.parametrize("fps, rate", [(25.0, 10.0), (90.0, 12.0), (45.0, 10.0), (30.0, 4.0), (15.0, 10.0)])
+def test_decisions_hold_the_rate_where_the_frame_rate_is_no_whole_multiple_of_it(bundle, fps, rate):
+    # Rounded to a whole hop, 25 fps at 10 Hz decided 12.5 times a second and 90 fps at 12 Hz 11.25 times.
+    seqs, recognizer = _decided_seqs(bundle, fps, rate)
+    frames_per_decision = Fraction(fps) / Fraction(rate)
+    assert recognizer.hop_ == frames_per_decision
+
+    def slot(seq: int) -> int:
+        return math.floor((seq + recognizer._phase) / frames_per_decision)
+    assert len(seqs) > 20
+    # One decision a slot, on its first frame, from the first slot after the shortest window was 3/4 full.
+    usable = math.ceil(recognizer.min_fill * recognizer.window_frames[0])
+    assert seqs[0] == next(s for s in range(usable - 1, seqs[-1]) if slot(s) != slot(s - 1))
+    assert all(slot(s) != slot(s - 1) for s in seqs) and np.all(np.diff([slot(s) for s in seqs]) == 1)
+    assert set(np.diff(seqs).tolist()) <= {math.floor(frames_per_decision), math.ceil(frames_per_decision)}
+    # So over the stream the decisions come ``rate`` times a second, to within one decision.
+    assert abs((seqs[-1] - seqs[0]) / fps * rate - (len(seqs) - 1)) < 1
 
 
 def test_due_foretells_every_decision_of_a_stream(bundle, stream):

@@ -32,6 +32,7 @@ import time
 import tracemalloc
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -239,7 +240,7 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
     stages["sequence checks + bookkeeping (rest)"] = summary(total - accounted)
     result = _engine_row(total)
     result.update(
-        deciding={**_engine_row(live), "hop": int(deciding.hop_)},
+        deciding={**_engine_row(live), "hop": _frames(deciding.hop_)},
         conf_check={**_engine_row(with_conf), "min_joint_confidence": CONF_CHECK},
         stages=stages,
         stages_called_alone=list(stage_us),
@@ -250,9 +251,15 @@ def bench_per_frame(setup: BenchSetup, window_s: float = 3.0) -> dict[str, Any]:
         recompute_ratio=float(np.median(recompute) / np.median(push)),
         recompute_compiled=summary(compiled),
         compiled_ratio=float(np.median(compiled) / np.median(push)),
-        per_decision=_per_decision(b, codes, deciding.window_frames, deciding.hop_),
+        # Between two decisions a stream takes hop frames, or, where that is no whole number, one more or less.
+        per_decision=_per_decision(b, codes, deciding.window_frames, max(1, round(deciding.hop_))),
     )
     return result
+
+
+def _frames(hop: int | Fraction) -> int | float:
+    """Frames between decisions as JSON takes them: a whole number as an int."""
+    return hop if isinstance(hop, int) else float(hop)
 
 
 def _per_decision(bundle: Any, codes: np.ndarray, lengths: Sequence[int], hop: int) -> dict[str, Any]:
@@ -870,7 +877,7 @@ def _losses(run: dict[str, Any]) -> str:
 
 def _per_frame_rows(p: dict[str, Any]) -> list[str]:
     d, c, per = p["deciding"], p["conf_check"], p["per_decision"]
-    rate = f"a decision every {d['hop']} frames"
+    rate = f"a decision every {d['hop']:.3g} frames"
     rows = [_row("per frame per stream (engine, no decisions)", p)]
     alone = set(p.get("stages_called_alone", ()))
     rows += [_row(f"  stage: {name}" + (" (called alone)" if name in alone else ""), s)

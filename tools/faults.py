@@ -39,7 +39,7 @@ from typing import Any
 
 import zmq
 
-from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL
+from tabow.engine.recognizer import DECISION_RATE_HZ, MIN_FILL, frames_per_decision
 from tabow.streamer.clip import Clip
 from tabow.streamer.file_writes import replace_text
 from tabow.streamer.protocol import FrameMessage, HealthMessage, ResultMessage
@@ -537,8 +537,9 @@ def run_faults(model: Path, hz: float = 120.0, scenarios: tuple[str, ...] = SCEN
             records.append(RUNNERS[name](setup, context))
     return {
         "conditions": {"hz": hz, "window_lengths_s": list(bundle.window_lengths_s),
-                       # A decision every hop frames, as the engine rounds it (every frame at low rates).
-                       "decision_interval_s": max(1, round(hz / DECISION_RATE_HZ)) / hz, "cpus": os.cpu_count(),
+                       # A decision every hop frames, as the engine counts them (every frame at low rates).
+                       "decision_interval_s": float(frames_per_decision(hz, DECISION_RATE_HZ)) / hz,
+                       "cpus": os.cpu_count(),
                        "load_avg_1m": os.getloadavg()[0], "model": str(model), "timings": asdict(setup.timings)},
         "scenarios": [asdict(r) for r in records],
     }
