@@ -971,6 +971,19 @@ class Engine:
         bundle's own serving settings are not read here: ``bundle, options = served(bundle)``, then
         ``Engine(bundle, **options)``, with :func:`tabow.models.serving.served`, serves it as ``tabow serve``
         does.
+
+    Notes
+    -----
+    A source that starts over (its seq back to 0 without an end of stream) is told apart from late frames
+    differently here and in the server.  :class:`~tabow.engine.server.RecognitionServer` ends a stream whose
+    seq goes back more than ``REORDER_FRAMES`` (30) behind its newest, since ZeroMQ delivers one publisher's
+    frames in order; an engine fed by hand goes by its streams' ``restart_gap`` alone (1000 seqs by default),
+    so a source restarting after fewer than 1000 frames has its new frames counted as out of order and
+    dropped until their seq passes the old run's.  ``Engine(bundle, restart_gap=REORDER_FRAMES + 1)`` (from
+    :mod:`tabow.streamer.stream_rules`) ends and restarts such a stream as the server does: its end comes
+    with the new run's first frame, ``ended`` "restart", counted in ``restarts`` (the server's own check
+    counts ``source_restarts``), and the new run is recognised afresh.  The default is left as it is because
+    ``restart_gap`` also bounds the frames an end of stream may say were dropped.
     """
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:

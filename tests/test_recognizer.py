@@ -17,6 +17,7 @@ from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
 from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode
+from tabow.streamer.stream_rules import REORDER_FRAMES
 
 
 @pytest.fixture(scope="module")
@@ -159,6 +160,24 @@ def test_decisions_hold_the_rate_where_the_frame_rate_is_no_whole_multiple_of_it
     assert set(np.diff(seqs).tolist()) <= {math.floor(frames_per_decision), math.ceil(frames_per_decision)}
     # So over the stream the decisions come ``rate`` times a second, to within one decision.
     assert abs((seqs[-1] - seqs[0]) / fps * rate - (len(seqs) - 1)) < 1
+
+
+def test_an_engine_fed_by_hand_takes_a_restarted_source_as_the_server_does_given_its_restart_gap(bundle, stream):
+    # A source numbering its frames afresh after 450 without an end of stream (the Engine docstring says so).
+    first_run = frames(stream, name="rst")[:450]
+    library_default = Engine(bundle)
+    run(library_default, first_run + first_run)
+    counted = library_default.counters()
+    assert (counted["out_of_order"], counted["restarts"], counted["accepted"]) == (449, 0, 450)
+    engine = Engine(bundle, restart_gap=REORDER_FRAMES + 1)
+    decisions = run(engine, first_run + first_run)
+    counted = engine.counters()
+    assert (counted["out_of_order"], counted["restarts"], counted["accepted"]) == (0, 1, 900)
+    ended = [d for d in decisions if d.ended is not None]
+    assert [(d.ended, d.seq) for d in ended] == [("restart", 450)] and ended[0].events[-1].kind == "end"
+    # Afresh: the second run is recognised as a new stream of its frames would be.
+    again = decisions[decisions.index(ended[0]) + 1:]
+    assert summary(again) == summary(run(Engine(bundle), first_run))
 
 
 def test_due_foretells_every_decision_of_a_stream(bundle, stream):
