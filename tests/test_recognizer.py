@@ -782,12 +782,13 @@ def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, 
         Engine(bundle, **options)
 
 
-@pytest.mark.parametrize("rate, hop", [(30.0, 1), (15.0, 2), (100.0, 1), (4.0, 8)])
+@pytest.mark.parametrize("rate, hop", [(30.0, 1), (15.0, 2), (100.0, 1), (4.0, Fraction(15, 2))])
 def test_decision_rate_sets_the_hop_at_the_streams_frame_rate(bundle, stream, rate, hop):
     recognizer = StreamRecognizer(bundle, decision_rate_hz=rate)
     decisions = run(recognizer, frames(stream)[:200])
     assert recognizer.hop_ == hop
-    assert set(np.diff([d.seq for d in decisions[1:]])) == {hop}
+    # 4 Hz at 30 fps: every 7 or 8 frames, by turns.
+    assert set(np.diff([d.seq for d in decisions[1:]])) == {math.floor(hop), math.ceil(hop)}
 
 
 @pytest.mark.parametrize("rate", [0.0, -5.0, float("nan"), float("inf")])
