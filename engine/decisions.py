@@ -374,6 +374,17 @@ class PeakDetector:
         return False
 
 
+def _before_their_end(events: tuple[SegmentEvent, ...], actions: tuple[SegmentEvent, ...],
+                      ) -> tuple[SegmentEvent, ...]:
+    """A decision's segment ``events`` with the ``actions`` it reports: those of the label whose segment it ends
+    just before that ``end`` (a performance is reported inside its segment), the others after all the events
+    (a label this decision adopts starts before its action)."""
+    end = next((k for k, e in enumerate(events) if e.kind == EVENT_END), len(events))
+    ended = events[end].label if end < len(events) else None
+    inside = tuple(a for a in actions if a.label == ended)
+    return (*events[:end], *inside, *events[end:], *(a for a in actions if a.label != ended))
+
+
 # PeakDetector states: climbing (level = the highest so far), past a peak (level = the peak),
 # in the valley after it (level = the lowest so far).
 _RISING, _FALLING, _ARMED = "rising", "falling", "armed"
@@ -396,7 +407,11 @@ class HysteresisSmoother:
 
     While a label is held, each peak of its confidence (see :class:`PeakDetector`)
     is an ``action`` event: one per performance, so repetitions of a gesture
-    are reported one by one although the label and its segment stay.
+    are reported one by one although the label and its segment stay.  A peak
+    the decision that drops the label confirms (enter or exit 1) is its
+    segment's last action, just before its ``end``; one confirmed with the
+    decision that adopts the label comes just after its ``start``; one still
+    rising when the stream ends is confirmed by the end (:meth:`reset`).
 
     Parameters
     ----------
@@ -456,12 +471,25 @@ class HysteresisSmoother:
 
     def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
         """Forget all state but when each label's last ``action`` was (``last_actions``): a stream started afresh on
-        the same clock, after a gap or a reload, must not report one performance twice.  Returns the ``action``
-        events still held, then the ``end`` of a segment still open (with the action of one of the
+        the same clock, after a gap or a reload, must not report one performance twice.
+
+        Returns the ``action`` events still held, then the action of a performance of the held label whose
+        confidence was still rising, then the ``end`` of a segment still open (with the action of one of the
         ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory time after it;
-        without it, if ``end_actions`` is False)."""
+        without it, if ``end_actions`` is False).
+
+        A stream's end confirms a rising peak as a decision naming no action would (see :class:`PeakDetector`):
+        no later decision will see more of that performance, and a stream ending mid-performance (a person
+        leaving the camera's view, a clip ending at its action, a gap) would lose its last action.  A reload
+        too: the new model's windows start empty, and the refractory time carried over keeps a peak the same
+        performance makes there from being a second action.  Like any confirmed peak it counts only while
+        its label is held, at most once per refractory time (timed ``t``), and not for the ``end_actions``,
+        whose action comes with the end.
+        """
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
         if self._label is not None:
+            if self._counts(self.peaks.update(None, 0.0), (self._label,), t):
+                events += (SegmentEvent(EVENT_ACTION, self._label),)
             end = SegmentEvent(EVENT_END, self._label)
             events += self._ending(end, t) if end_actions else (end,)
         self._clear()
@@ -489,17 +517,25 @@ class HysteresisSmoother:
             Its time in seconds; without times the refractory time is not applied.
         """
         raw = label if label is not None and confidence >= self.min_confidence else None
+        held = self._label
         smoothed = self._hysteresis(raw)
         if self.end_actions and smoothed.events:
             smoothed = Smoothed(smoothed.label, tuple(e for event in smoothed.events for e in self._ending(event, t)))
+        # The label held before this decision as well as after it: with enter or exit 1, the decision naming
+        # another label or none both confirms the held label's peak and drops the label.
         peaked = self.peaks.update(raw, confidence)
-        if peaked is not None and peaked == smoothed.label and peaked not in self.end_actions \
-                and not self._refractory(peaked, t):
+        if self._counts(peaked, (held, smoothed.label), t):
             delay = self.action_delays.get(peaked, 0.0) if t is not None else 0.0
             self._held.append((t + delay if delay else -np.inf, -np.inf if t is None else t, peaked))
         if not self._held:
             return smoothed
-        return Smoothed(smoothed.label, (*smoothed.events, *self._due(t)))
+        return Smoothed(smoothed.label, _before_their_end(smoothed.events, self._due(t)))
+
+    def _counts(self, peaked: str | None, labels: tuple[str | None, ...], t: float | None) -> bool:
+        """Whether a peak of ``peaked`` confirmed at ``t`` is an ``action``: of one of the ``labels`` held, not of
+        one of the ``end_actions``, not in the refractory time of its label's last action (else it is the last)."""
+        return peaked is not None and peaked in labels and peaked not in self.end_actions \
+            and not self._refractory(peaked, t)
 
     def _ending(self, event: SegmentEvent, t: float | None) -> tuple[SegmentEvent, ...]:
         """``event``, after the ``action`` it brings when it ends a segment of one of the ``end_actions``."""

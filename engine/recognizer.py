@@ -19,6 +19,8 @@ import zlib
 from collections import deque
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field, fields
+from fractions import Fraction
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -80,6 +82,32 @@ STRETCHED = 1.25
 RATE_SAMPLES = 30
 RATE_SPAN = 10
 RATE_MISMATCH = 0.3
+
+
+@lru_cache(maxsize=256)
+def frames_per_decision(fps: float, decision_rate_hz: float) -> int | Fraction:
+    """Frames between two decisions of a stream at ``fps`` deciding ``decision_rate_hz`` times a second (at most
+    every frame), exactly: an int where it is whole, else a Fraction.
+
+    A stream decides where ``(seq + phase) // frames_per_decision(...)`` moves on, so the rate holds where
+    fps / rate is not whole (25 fps at 10 Hz decides 10 times a second, on 2 of every 5 frames; a rounded hop
+    of 2 decided 12.5 times), and a whole hop decides on the frames it always did.  Exact, as integer
+    arithmetic: a seq may be up to 2^63 - 1, where a float quotient would skip or repeat decisions.
+
+    Parameters
+    ----------
+    fps, decision_rate_hz : float
+        > 0.
+
+    Returns
+    -------
+    int or Fraction
+        >= 1.
+    """
+    frames = Fraction(fps) / Fraction(decision_rate_hz)
+    if frames <= 1:
+        return 1
+    return frames.numerator if frames.denominator == 1 else frames
 
 
 def decision_phase(stream: str) -> int:
@@ -248,8 +276,9 @@ class StreamRecognizer:
         Window lengths in seconds, of this recognizer and its ``members`` alike; default each bundle's own.
     hop : int, optional
         Frames between decisions; default the slower of ``decision_rate_hz`` and
-        every frame at the stream's current frame rate.  Decisions fall on frames
-        whose seq starts a hop-long bucket, at a phase fixed by the stream's name.
+        every frame at the stream's current frame rate (:func:`frames_per_decision`,
+        which need not be whole).  Decisions fall on frames whose seq starts a
+        hop-long bucket, at a phase fixed by the stream's name.
     decision_rate_hz : float
         Decisions per second without a ``hop`` (10: a label follows a change at
         most 0.1 s after the window does; more cost a window coding each).
@@ -481,11 +510,12 @@ class StreamRecognizer:
         return out
 
     @property
-    def hop_(self) -> int:
-        """Frames between decisions at the current frame rate."""
+    def hop_(self) -> int | Fraction:
+        """Frames between decisions at the current frame rate: ``hop``, or :func:`frames_per_decision` (a
+        Fraction where the frame rate is not a whole multiple of ``decision_rate_hz``)."""
         if self.hop is not None:
             return self.hop
-        return max(1, round((self._fps or self.decision_rate_hz) / self.decision_rate_hz))
+        return frames_per_decision(self._fps or self.decision_rate_hz, self.decision_rate_hz)
 
     @property
     def window_frames(self) -> tuple[int, ...]:
@@ -1065,6 +1095,19 @@ class Engine:
         bundle's own serving settings are not read here: ``bundle, options = served(bundle)``, then
         ``Engine(bundle, **options)``, with :func:`tabow.models.serving.served`, serves it as ``tabow serve``
         does.
+
+    Notes
+    -----
+    A source that starts over (its seq back to 0 without an end of stream) is told apart from late frames
+    differently here and in the server.  :class:`~tabow.engine.server.RecognitionServer` ends a stream whose
+    seq goes back more than ``REORDER_FRAMES`` (30) behind its newest, since ZeroMQ delivers one publisher's
+    frames in order; an engine fed by hand goes by its streams' ``restart_gap`` alone (1000 seqs by default),
+    so a source restarting after fewer than 1000 frames has its new frames counted as out of order and
+    dropped until their seq passes the old run's.  ``Engine(bundle, restart_gap=REORDER_FRAMES + 1)`` (from
+    :mod:`tabow.streamer.stream_rules`) ends and restarts such a stream as the server does: its end comes
+    with the new run's first frame, ``ended`` "restart", counted in ``restarts`` (the server's own check
+    counts ``source_restarts``), and the new run is recognised afresh.  The default is left as it is because
+    ``restart_gap`` also bounds the frames an end of stream may say were dropped.
     """
 
     def __init__(self, bundle: Any, idle_s: float = 10.0, **options: Any) -> None:

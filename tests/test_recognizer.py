@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import logging
+import math
 import zlib
 from dataclasses import replace
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -13,7 +15,9 @@ from engine_support import FPS, generated_stream, small_bundle
 from tabow.engine.recognizer import RATE_SETTLE, Engine, StreamRecognizer, decision_phase
 from tabow.models.encoding import ta_bow
 from tabow.streamer.layouts import convert
+from tabow.streamer.generated import MotionGenerator
 from tabow.streamer.protocol import EndOfStream, FrameMessage, encode
+from tabow.streamer.stream_rules import REORDER_FRAMES
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +79,21 @@ def test_an_end_action_class_reports_its_actions_with_its_segments_ends(bundle, 
     assert kinds(at_ends, "punch") == kinds(at_peaks, "punch")
 
 
+def test_a_stream_ending_mid_performance_reports_its_action(bundle, stream):
+    messages = frames(stream)
+    full = run(Engine(bundle), messages)
+    # Each action its label held before confirms a peak still rising one decision earlier: a stream ended just
+    # before that decision's frame ends mid-rise.
+    cuts = [(d.seq, e.label) for d in full for e in d.events
+            if e.kind == "action" and d.seq > 0 and not any(s.kind == "start" and s.label == e.label for s in d.events)]
+    assert len(cuts) >= 3
+    for seq, label in cuts[:3]:
+        engine = Engine(bundle)
+        assert summary(run(engine, messages[:seq])) == summary([d for d in full if d.seq < seq])
+        end = engine.process(EndOfStream("cam/0", seq), now=0.0)
+        assert end.ended == "eos" and [(e.kind, e.label) for e in end.events] == [("action", label), ("end", label)]
+
+
 @pytest.mark.parametrize("body_components, velocity_span_s", [(0, 0.0), (0, 0.2), (8, 0.0), (8, 0.2)])
 def test_decision_windows_equal_batch_ta_bow_of_the_batch_codewords(stream, body_components, velocity_span_s):
     bundle = small_bundle(None, body_components, velocity_span_s)
@@ -106,6 +125,59 @@ def test_first_decision_once_the_shortest_window_is_usable_and_all_on_seq_bucket
         later = [d.seq for d in decisions[1:]]
         assert later and all((seq + phase) % hop == 0 for seq in later)
         assert np.all(np.diff(later) == hop)
+
+
+def _decided_seqs(bundle, fps: float, rate: float) -> tuple[list[int], StreamRecognizer]:
+    clip = MotionGenerator("kinect-v1", fps=fps, seed=5).stream(n_segments=2)
+    recognizer = StreamRecognizer(bundle, decision_rate_hz=rate)
+    return [d.seq for d in run(recognizer, frames(clip, name="cam/2", fps=fps))], recognizer
+
+
+@pytest.mark.parametrize("fps, rate, hop", [(30.0, 10.0, 3), (120.0, 10.0, 12), (120.0, 30.0, 4), (15.0, 5.0, 3),
+                                            (15.0, 15.0, 1), (15.0, 30.0, 1), (30.0, 7.5, 4)])
+def test_a_whole_hop_decides_on_the_frames_it_always_did(bundle, fps, rate, hop):
+    # The protocols' figures were measured so: every first frame of a hop-long bucket of seq + phase.
+    seqs, recognizer = _decided_seqs(bundle, fps, rate)
+    assert recognizer.hop_ == hop and type(recognizer.hop_) is int
+    assert len(seqs) > 20 and all((seq + recognizer._phase) % hop == 0 for seq in seqs)
+    assert np.all(np.diff(seqs) == hop)
+
+
+@pytest.mark.parametrize("fps, rate", [(25.0, 10.0), (90.0, 12.0), (45.0, 10.0), (30.0, 4.0), (15.0, 10.0)])
+def test_decisions_hold_the_rate_where_the_frame_rate_is_no_whole_multiple_of_it(bundle, fps, rate):
+    # Rounded to a whole hop, 25 fps at 10 Hz decided 12.5 times a second and 90 fps at 12 Hz 11.25 times.
+    seqs, recognizer = _decided_seqs(bundle, fps, rate)
+    frames_per_decision = Fraction(fps) / Fraction(rate)
+    assert recognizer.hop_ == frames_per_decision
+
+    def slot(seq: int) -> int:
+        return math.floor((seq + recognizer._phase) / frames_per_decision)
+    assert len(seqs) > 20
+    # One decision a slot, on its first frame, from the first slot after the shortest window was 3/4 full.
+    usable = math.ceil(recognizer.min_fill * recognizer.window_frames[0])
+    assert seqs[0] == next(s for s in range(usable - 1, seqs[-1]) if slot(s) != slot(s - 1))
+    assert all(slot(s) != slot(s - 1) for s in seqs) and np.all(np.diff([slot(s) for s in seqs]) == 1)
+    assert set(np.diff(seqs).tolist()) <= {math.floor(frames_per_decision), math.ceil(frames_per_decision)}
+    # So over the stream the decisions come ``rate`` times a second, to within one decision.
+    assert abs((seqs[-1] - seqs[0]) / fps * rate - (len(seqs) - 1)) < 1
+
+
+def test_an_engine_fed_by_hand_takes_a_restarted_source_as_the_server_does_given_its_restart_gap(bundle, stream):
+    # A source numbering its frames afresh after 450 without an end of stream (the Engine docstring says so).
+    first_run = frames(stream, name="rst")[:450]
+    library_default = Engine(bundle)
+    run(library_default, first_run + first_run)
+    counted = library_default.counters()
+    assert (counted["out_of_order"], counted["restarts"], counted["accepted"]) == (449, 0, 450)
+    engine = Engine(bundle, restart_gap=REORDER_FRAMES + 1)
+    decisions = run(engine, first_run + first_run)
+    counted = engine.counters()
+    assert (counted["out_of_order"], counted["restarts"], counted["accepted"]) == (0, 1, 900)
+    ended = [d for d in decisions if d.ended is not None]
+    assert [(d.ended, d.seq) for d in ended] == [("restart", 450)] and ended[0].events[-1].kind == "end"
+    # Afresh: the second run is recognised as a new stream of its frames would be.
+    again = decisions[decisions.index(ended[0]) + 1:]
+    assert summary(again) == summary(run(Engine(bundle), first_run))
 
 
 def test_due_foretells_every_decision_of_a_stream(bundle, stream):
@@ -739,12 +811,13 @@ def test_an_engine_refuses_bad_stream_options_before_any_frame(bundle, options, 
         Engine(bundle, **options)
 
 
-@pytest.mark.parametrize("rate, hop", [(30.0, 1), (15.0, 2), (100.0, 1), (4.0, 8)])
+@pytest.mark.parametrize("rate, hop", [(30.0, 1), (15.0, 2), (100.0, 1), (4.0, Fraction(15, 2))])
 def test_decision_rate_sets_the_hop_at_the_streams_frame_rate(bundle, stream, rate, hop):
     recognizer = StreamRecognizer(bundle, decision_rate_hz=rate)
     decisions = run(recognizer, frames(stream)[:200])
     assert recognizer.hop_ == hop
-    assert set(np.diff([d.seq for d in decisions[1:]])) == {hop}
+    # 4 Hz at 30 fps: every 7 or 8 frames, by turns.
+    assert set(np.diff([d.seq for d in decisions[1:]])) == {math.floor(hop), math.ceil(hop)}
 
 
 @pytest.mark.parametrize("rate", [0.0, -5.0, float("nan"), float("inf")])
