@@ -1,12 +1,15 @@
-"""numba's cache where neither the sources' folder nor the user's cache folder can be written."""
+"""numba's cache where neither the sources' folder nor the user's cache folder can be written, and damaged."""
 
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import pytest
 
 
 def _chosen(package: Path, home: Path) -> str:
@@ -41,3 +44,73 @@ def test_numba_caches_in_the_temporary_directory_where_it_can_write_nowhere_else
     # Where the user's cache folder, or the sources', can be made, numba keeps its own choice.
     assert _chosen(blocker / "pkg", tmp_path / "home") == "None"
     assert _chosen(tmp_path / "pkg", blocker) == "None"
+
+
+# A tabow kernel called directly, or loaded from the cache while numba compiles a kernel that calls it.
+_KERNEL_RUN = """
+import sys
+import numpy as np
+import tabow.tools  # noqa: F401  (as every tabow command does)
+from numba import njit
+from tabow.models.retrieval import _chi2_rows
+
+@njit
+def caller(h, H, rows, out):
+    _chi2_rows(h, H, rows, out)
+
+out = np.empty(2)
+h, H = np.array([1.0, 2.0, 3.0]), np.array([[1.0, 2.0, 3.0], [3.0, 2.0, 1.0]])
+(caller if sys.argv[1] == "nested" else _chi2_rows)(h, H, np.arange(2), out)
+print(out.tolist())
+"""
+
+
+def _run_kernel(cache: Path, how: str, prefix: tuple[str, ...] = ()) -> subprocess.CompletedProcess:
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(cache)}
+    return subprocess.run([*prefix, sys.executable, "-c", _KERNEL_RUN, how], env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
+def _kernel_files(cache: Path) -> tuple[Path, Path]:
+    (index,) = cache.rglob("retrieval._chi2_rows-*.nbi")
+    (data,) = cache.rglob("retrieval._chi2_rows-*.nbc")
+    return index, data
+
+
+@pytest.mark.parametrize(("damage", "how"), [("overwritten", "direct"), ("emptied", "nested"),
+                                             ("index cut", "nested")])
+def test_a_damaged_kernel_cache_is_removed_and_the_kernel_compiled_again(tmp_path, damage, how):
+    assert _run_kernel(tmp_path, how).stdout.strip() == "[0.0, 1.0]"
+    index, data = _kernel_files(tmp_path)
+    # As a full disk or a power cut while numba writes leaves them: numba raised at every later start.
+    if damage == "overwritten":
+        data.write_text("garbage\n")
+    elif damage == "emptied":
+        data.write_bytes(b"")
+    else:
+        index.write_bytes(index.read_bytes()[:20])
+    run = _run_kernel(tmp_path, how)
+    assert run.returncode == 0 and run.stdout.strip() == "[0.0, 1.0]", run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if "could not be loaded" in line]
+    assert str(index.parent) in warning and data.name in warning and index.name in warning
+    # Cached afresh: the next start loads it without a word.
+    again = _run_kernel(tmp_path, how)
+    assert again.stdout.strip() == "[0.0, 1.0]" and "could not be loaded" not in again.stderr
+
+
+@pytest.mark.skipif(os.name != "posix" or os.geteuid() != 0 or not shutil.which("setpriv"),
+                    reason="needs root, to give the cache's files to another user, and setpriv")
+def test_a_damaged_kernel_cache_that_cannot_be_removed_names_the_folder_to_delete(tmp_path):
+    assert _run_kernel(tmp_path, "direct").returncode == 0
+    index, data = _kernel_files(tmp_path)
+    data.write_text("garbage\n")
+    # Another user's files in a folder numba may write in but not remove them from (a sticky folder).
+    folder = index.parent
+    folder.chmod(0o1777)
+    for path in (folder, index, data):
+        os.chown(path, 65534, 65534)
+    no_override = ("setpriv", "--bounding-set=-dac_override,-dac_read_search,-fowner", "--inh-caps=-all")
+    run = _run_kernel(tmp_path, "nested", no_override)
+    assert run.returncode != 0
+    last = run.stderr.strip().splitlines()[-1]
+    assert str(folder) in last and "delete that folder" in last and data.name in last

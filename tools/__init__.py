@@ -3,7 +3,7 @@
 import os
 from pathlib import Path
 
-from tabow.models.numba_cache import choose_cache_dir
+from tabow.models.numba_cache import choose_cache_dir, recover_damaged_kernels
 
 # OpenMP threads with no work sleep instead of spinning. scikit-learn's k-means runs one OpenMP
 # thread per core; on the shared 2-core machine the spinning ones took the cores from those with
@@ -12,3 +12,7 @@ from tabow.models.numba_cache import choose_cache_dir
 # caller set is kept.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 choose_cache_dir(Path(__file__).parent)  # tools.bench compiles kernels of its own
+# The engine's folder too, before numba is imported next: every command runs the engine's kernels.
+choose_cache_dir(Path(__file__).parents[1] / "engine")
+# Every command (serve, train, eval, bench, demo) runs kernels a damaged cache would stop.
+recover_damaged_kernels()
