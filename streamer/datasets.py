@@ -32,7 +32,8 @@ log = logging.getLogger(__name__)
 
 # Bump when a reader's output changes, so that stale cache entries are not used.
 # 2: an uncut HDM05 take has no label (it had its scene id as one).
-CACHE_VERSION = 2
+# 3: entries are keyed by their files' contents, not their sizes and mtimes.
+CACHE_VERSION = 3
 _REPO = Path(__file__).resolve().parents[1]
 _FORBIDDEN_CACHE_ROOTS = (_REPO, (_REPO.parent / "shared").resolve())
 # Each dataset's folder in a root of datasets (``--data ../shared/data`` reads ``../shared/data/hdm05``).
@@ -157,7 +158,18 @@ def _check_cache_location(folder: Path, data_root: Path) -> None:
 
 
 def _cache_key(sources: Iterable[Path], extra: str) -> str:
-    stats = [(str(p.resolve()), p.stat().st_size, p.stat().st_mtime_ns) for p in sources]
+    """The key of the entry caching what ``sources`` read with ``extra`` gave: their paths and contents.
+
+    A key of the files' sizes and mtimes served the old clip of a file changed in place that kept both
+    (``cp -p``, ``rsync -t``, ``tar x``, a file system of coarse times).  Their ctimes and inodes would catch
+    most of those, but make every entry miss after a ``chmod -R`` or a copy of the data.  Hashing the contents
+    added about 0.1 s of CPU time to the 0.43 s warm start of all of HDM05 (57 MB, in the page cache).
+    """
+    stats = []
+    for path in sources:
+        with open(path, "rb") as file:
+            # Not a security hash: it tells a changed file from the one cached, and sha1 is the fastest here.
+            stats.append((str(path.resolve()), hashlib.file_digest(file, "sha1").hexdigest()))
     return hashlib.sha256(json.dumps([CACHE_VERSION, stats, extra]).encode()).hexdigest()[:24]
 
 
@@ -177,7 +189,7 @@ def _store(path: Path, clip: Clip) -> None:
 
 
 def cached_clip(sources: list[Path], read: Callable[[], Clip], data_root: Path, extra: str = "") -> Clip:
-    """``read()``, or its result cached under a key of the sources' paths, sizes and mtimes.
+    """``read()``, or its result cached under a key of the sources' paths and contents.
 
     A cache entry that cannot be read is logged and replaced, never fatal.
     """

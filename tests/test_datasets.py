@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -82,6 +84,26 @@ def test_cache_is_reused_and_a_corrupt_entry_is_reread(hdm05_dir, cache, caplog)
         np.testing.assert_array_equal(a.positions, b.positions)
         assert (a.label, a.subject, a.source) == (b.label, b.subject, b.source)
     assert load_clip_folder(cache)[0].positions.shape[1:] == (31, 3)
+
+
+def test_a_data_file_changed_in_place_with_its_size_and_mtime_kept_is_read_again(hdm05_sample_dir, tmp_path,
+                                                                                  cache):
+    data = tmp_path / "hdm05"
+    shutil.copytree(hdm05_sample_dir, data)
+    (amc,) = data.glob("HDM_*.amc")
+    amc.chmod(0o644)
+    before = load_hdm05(data, cache=True)[0]
+    # The first frame's root moved, byte for byte the same size, and the mtime put back (cp -p, rsync -t, tar x).
+    text = amc.read_bytes()
+    point = text.index(b".", text.index(b"\nroot "))  # in the first frame's root x ("-1.30653")
+    kept = amc.stat()
+    amc.write_bytes(text[:point - 1] + (b"3" if text[point - 1:point] == b"7" else b"7") + text[point:])
+    os.utime(amc, ns=(kept.st_atime_ns, kept.st_mtime_ns))
+    assert amc.stat().st_size == kept.st_size and amc.stat().st_mtime_ns == kept.st_mtime_ns
+    cached = load_hdm05(data, cache=True)[0]
+    fresh = load_hdm05(data)[0]
+    assert not np.array_equal(fresh.positions, before.positions)
+    np.testing.assert_array_equal(cached.positions, fresh.positions)
 
 
 def test_cache_refuses_the_repository(hdm05_dir, monkeypatch):
