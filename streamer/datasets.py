@@ -40,8 +40,8 @@ _FORBIDDEN_CACHE_ROOTS = (_REPO, (_REPO.parent / "shared").resolve())
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # Folders of datasets the command line named (``--data``), in which no cache may be either.
 _DATA_ROOTS: set[Path] = set()
-# Cache folders that refused an entry in this process (warned of once).
-_UNWRITABLE_CACHES: set[str] = set()
+# (trouble, folder) of the cache folders warned of in this process: "unwritable", "unsearchable".
+_CACHE_TROUBLES: set[tuple[str, str]] = set()
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
 
 _HDM05_NAME = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<motion_class>.+)_(?P<take>\d+)_(?P<fps>\d+)\.amc$")
@@ -173,30 +173,41 @@ def _cache_key(sources: Iterable[Path], extra: str) -> str:
     return hashlib.sha256(json.dumps([CACHE_VERSION, stats, extra]).encode()).hexdigest()[:24]
 
 
+def _warn_once(trouble: str, folder: Path, message: str, *args: object) -> None:
+    """Log ``message`` as a warning the first time ``folder`` has this ``trouble`` in this process, at debug level
+    after that: a dataset's clips would repeat it hundreds of times."""
+    first = (trouble, str(folder)) not in _CACHE_TROUBLES
+    _CACHE_TROUBLES.add((trouble, str(folder)))
+    log.log(logging.WARNING if first else logging.DEBUG, message, *args)
+
+
 def _store(path: Path, clip: Clip) -> None:
-    """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing: a warning for the
-    first entry a cache folder refuses, the rest at debug level (a dataset's clips would repeat it hundreds
-    of times)."""
+    """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing (at warning level
+    once a folder, :func:`_warn_once`)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         save_clip(path, clip)
     except OSError as exc:
-        folder = str(path.parent)
-        first = folder not in _UNWRITABLE_CACHES
-        _UNWRITABLE_CACHES.add(folder)
-        log.log(logging.WARNING if first else logging.DEBUG, "could not write cache entry %s: %s%s", path, exc,
-                "; the clips are read without a cache" if first else "")
+        _warn_once("unwritable", path.parent, "could not write cache entry %s: %s; the clips are read without a "
+                   "cache (TABOW_CACHE sets another folder)", path, exc)
 
 
 def cached_clip(sources: list[Path], read: Callable[[], Clip], data_root: Path, extra: str = "") -> Clip:
     """``read()``, or its result cached under a key of the sources' paths and contents.
 
-    A cache entry that cannot be read is logged and replaced, never fatal.
+    A cache entry that cannot be read is logged and replaced, and a cache folder that cannot be searched is
+    logged and gone without; neither is fatal.
     """
     folder = cache_dir() / "clips"
     _check_cache_location(folder, data_root)
     entry = folder / f"{sources[-1].stem}-{_cache_key(sources, extra)}.npz"
-    if entry.is_file():
+    try:
+        cached = entry.is_file()
+    except OSError as exc:  # is_file() is False for a missing folder: this one is there, and may not be searched
+        _warn_once("unsearchable", folder, "cannot read the cache folder %s (%s); the clips are read without a "
+                   "cache (TABOW_CACHE sets another folder)", folder, exc.strerror or exc)
+        return read()
+    if cached:
         try:
             clip = load_clip(entry)
             clip.source = str(sources[-1])

@@ -5,10 +5,13 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from permissions import permissions_enforced
 
 from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.datasets import (
@@ -121,6 +124,39 @@ def test_a_cache_that_cannot_be_written_is_warned_of_once_and_the_clips_still_re
     refusals = [r for r in caplog.records if "could not write cache entry" in r.getMessage()]
     assert len(clips) == len(refusals) > 1
     assert [r.levelname for r in refusals].count("WARNING") == 1
+
+
+# A process that meets the cache's permissions (permissions_enforced) loads tr's squats through the cache.
+_LOAD_SQUATS = """
+import logging, sys
+from tabow.streamer.datasets import load_hdm05
+logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+clips = load_hdm05(sys.argv[1], actors=["tr"], classes=["squat1Reps"], cache=True)
+print(len(clips), sum(int(c.positions.sum()) for c in clips))
+"""
+
+
+def _load_squats(hdm05_dir: Path, cache: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([*permissions_enforced(), sys.executable, "-c", _LOAD_SQUATS, str(hdm05_dir)],
+                          env={**os.environ, "TABOW_CACHE": str(cache.parent)}, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _squats(hdm05_dir: Path) -> str:
+    clips = load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"])
+    return f"{len(clips)} {sum(int(c.positions.sum()) for c in clips)}"
+
+
+def test_a_cache_folder_that_cannot_be_searched_is_warned_of_once_and_the_clips_still_read(hdm05_dir, cache):
+    cache.mkdir(parents=True)
+    cache.chmod(0)
+    try:
+        run = _load_squats(hdm05_dir, cache)
+    finally:
+        cache.chmod(0o755)
+    assert run.returncode == 0 and run.stdout.strip() == _squats(hdm05_dir), run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if line.startswith("WARNING")]
+    assert str(cache) in warning and "TABOW_CACHE" in warning and "Permission denied" in warning
 
 
 def test_default_cache_dir_is_in_the_home(monkeypatch):

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import pytest
+from permissions import permissions_enforced
 
 
 def _chosen(package: Path, home: Path) -> str:
@@ -98,9 +98,9 @@ def test_a_damaged_kernel_cache_is_removed_and_the_kernel_compiled_again(tmp_pat
     assert again.stdout.strip() == "[0.0, 1.0]" and "could not be loaded" not in again.stderr
 
 
-@pytest.mark.skipif(os.name != "posix" or os.geteuid() != 0 or not shutil.which("setpriv"),
-                    reason="needs root, to give the cache's files to another user, and setpriv")
+@pytest.mark.skipif(os.geteuid() != 0, reason="needs root, to give the cache's files to another user")
 def test_a_damaged_kernel_cache_that_cannot_be_removed_names_the_folder_to_delete(tmp_path):
+    enforced = permissions_enforced()
     assert _run_kernel(tmp_path, "direct").returncode == 0
     index, data = _kernel_files(tmp_path)
     data.write_text("garbage\n")
@@ -109,8 +109,7 @@ def test_a_damaged_kernel_cache_that_cannot_be_removed_names_the_folder_to_delet
     folder.chmod(0o1777)
     for path in (folder, index, data):
         os.chown(path, 65534, 65534)
-    no_override = ("setpriv", "--bounding-set=-dac_override,-dac_read_search,-fowner", "--inh-caps=-all")
-    run = _run_kernel(tmp_path, "nested", no_override)
+    run = _run_kernel(tmp_path, "nested", enforced)
     assert run.returncode != 0
     last = run.stderr.strip().splitlines()[-1]
     assert str(folder) in last and "delete that folder" in last and data.name in last
