@@ -40,7 +40,7 @@ _FORBIDDEN_CACHE_ROOTS = (_REPO, (_REPO.parent / "shared").resolve())
 DATASET_FOLDERS = {"hdm05": "hdm05", "msr-action3d": "msr-action3d", "msrc12": "msrc12", "cmu-mocap6": "cmu-mocap6"}
 # Folders of datasets the command line named (``--data``), in which no cache may be either.
 _DATA_ROOTS: set[Path] = set()
-# (trouble, folder) of the cache folders warned of in this process: "unwritable", "unsearchable".
+# (trouble, folder) of the cache folders warned of in this process: "unwritable", "unsearchable", "unreadable".
 _CACHE_TROUBLES: set[tuple[str, str]] = set()
 MSR_CVPR12_LIST = "files_used_in_cvpr12_paper.txt"
 
@@ -183,9 +183,15 @@ def _warn_once(trouble: str, folder: Path, message: str, *args: object) -> None:
 
 def _store(path: Path, clip: Clip) -> None:
     """Write the cache entry (whole or not at all: ``save_clip``), logging instead of failing (at warning level
-    once a folder, :func:`_warn_once`)."""
+    once a folder, :func:`_warn_once`).
+
+    An entry it replaces, corrupt or unreadable, is removed first: the new one gets the permissions a new file
+    gets, where a rewrite keeps the old file's (right for a user's clips, not for the cache's own entries: one
+    made unreadable stayed so and was warned of at every run).
+    """
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        path.unlink(missing_ok=True)
         save_clip(path, clip)
     except OSError as exc:
         _warn_once("unwritable", path.parent, "could not write cache entry %s: %s; the clips are read without a "
@@ -213,7 +219,11 @@ def cached_clip(sources: list[Path], read: Callable[[], Clip], data_root: Path, 
             clip.source = str(sources[-1])
             return clip
         except FormatError as exc:
-            log.warning("re-reading %s: corrupt cache entry (%s)", sources[-1], exc)
+            if isinstance(exc.__cause__, PermissionError):
+                _warn_once("unreadable", folder, "re-reading %s and the others whose cache entries in %s are "
+                           "unreadable (%s); writing them again", sources[-1], folder, exc.__cause__.strerror)
+            else:
+                log.warning("re-reading %s: corrupt cache entry (%s)", sources[-1], exc)
     clip = read()
     _store(entry, clip)
     return clip

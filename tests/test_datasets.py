@@ -159,6 +159,23 @@ def test_a_cache_folder_that_cannot_be_searched_is_warned_of_once_and_the_clips_
     assert str(cache) in warning and "TABOW_CACHE" in warning and "Permission denied" in warning
 
 
+def test_unreadable_cache_entries_are_warned_of_once_and_written_again_readable(hdm05_dir, cache):
+    expected = _squats(hdm05_dir)
+    load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
+    entries = sorted(cache.glob("*.npz"))
+    assert len(entries) > 1
+    for entry in entries:
+        entry.chmod(0)
+    run = _load_squats(hdm05_dir, cache)
+    assert run.returncode == 0 and run.stdout.strip() == expected, run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if line.startswith("WARNING")]
+    assert "unreadable" in warning and "corrupt" not in warning and str(cache) in warning
+    # Written with a new file's permissions, not the old entry's: the next run reads them without a word.
+    assert sorted(cache.glob("*.npz")) == entries and all(entry.stat().st_mode & 0o400 for entry in entries)
+    again = _load_squats(hdm05_dir, cache)
+    assert again.stdout.strip() == expected and "WARNING" not in again.stderr, again.stderr
+
+
 def test_default_cache_dir_is_in_the_home(monkeypatch):
     monkeypatch.delenv("TABOW_CACHE", raising=False)
     assert cache_dir() == Path.home() / ".cache" / "tabow"
