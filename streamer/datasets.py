@@ -162,8 +162,9 @@ def _cache_key(sources: Iterable[Path], extra: str) -> str:
 
     A key of the files' sizes and mtimes served the old clip of a file changed in place that kept both
     (``cp -p``, ``rsync -t``, ``tar x``, a file system of coarse times).  Their ctimes and inodes would catch
-    most of those, but make every entry miss after a ``chmod -R`` or a copy of the data.  Hashing the contents
-    added about 0.1 s of CPU time to the 0.43 s warm start of all of HDM05 (57 MB, in the page cache).
+    most of those, but make every entry miss after a ``chmod -R`` or a restore from a backup.  Hashing the
+    contents adds about 0.1 s of CPU time to the warm start of all of HDM05, about 0.5 s (57 MB of files in
+    the page cache; ``experiments/cache_warm_start.py``).
     """
     stats = []
     for path in sources:
