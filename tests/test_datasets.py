@@ -3,10 +3,15 @@
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from permissions import permissions_enforced
 
 from tabow.streamer.clip import Clip, save_clip
 from tabow.streamer.datasets import (
@@ -84,6 +89,26 @@ def test_cache_is_reused_and_a_corrupt_entry_is_reread(hdm05_dir, cache, caplog)
     assert load_clip_folder(cache)[0].positions.shape[1:] == (31, 3)
 
 
+def test_a_data_file_changed_in_place_with_its_size_and_mtime_kept_is_read_again(hdm05_sample_dir, tmp_path,
+                                                                                  cache):
+    data = tmp_path / "hdm05"
+    shutil.copytree(hdm05_sample_dir, data)
+    (amc,) = data.glob("HDM_*.amc")
+    amc.chmod(0o644)
+    before = load_hdm05(data, cache=True)[0]
+    # The first frame's root moved, byte for byte the same size, and the mtime put back (cp -p, rsync -t, tar x).
+    text = amc.read_bytes()
+    point = text.index(b".", text.index(b"\nroot "))  # in the first frame's root x ("-1.30653")
+    kept = amc.stat()
+    amc.write_bytes(text[:point - 1] + (b"3" if text[point - 1:point] == b"7" else b"7") + text[point:])
+    os.utime(amc, ns=(kept.st_atime_ns, kept.st_mtime_ns))
+    assert amc.stat().st_size == kept.st_size and amc.stat().st_mtime_ns == kept.st_mtime_ns
+    cached = load_hdm05(data, cache=True)[0]
+    fresh = load_hdm05(data)[0]
+    assert not np.array_equal(fresh.positions, before.positions)
+    np.testing.assert_array_equal(cached.positions, fresh.positions)
+
+
 def test_cache_refuses_the_repository(hdm05_dir, monkeypatch):
     monkeypatch.setenv("TABOW_CACHE", str(Path(__file__).resolve().parents[1] / "cache"))
     with pytest.raises(ValueError, match="TABOW_CACHE"):
@@ -99,6 +124,56 @@ def test_a_cache_that_cannot_be_written_is_warned_of_once_and_the_clips_still_re
     refusals = [r for r in caplog.records if "could not write cache entry" in r.getMessage()]
     assert len(clips) == len(refusals) > 1
     assert [r.levelname for r in refusals].count("WARNING") == 1
+
+
+# A process that meets the cache's permissions (permissions_enforced) loads tr's squats through the cache.
+_LOAD_SQUATS = """
+import logging, sys
+from tabow.streamer.datasets import load_hdm05
+logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(message)s")
+clips = load_hdm05(sys.argv[1], actors=["tr"], classes=["squat1Reps"], cache=True)
+print(len(clips), sum(int(c.positions.sum()) for c in clips))
+"""
+
+
+def _load_squats(hdm05_dir: Path, cache: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([*permissions_enforced(), sys.executable, "-c", _LOAD_SQUATS, str(hdm05_dir)],
+                          env={**os.environ, "TABOW_CACHE": str(cache.parent)}, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _squats(hdm05_dir: Path) -> str:
+    clips = load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"])
+    return f"{len(clips)} {sum(int(c.positions.sum()) for c in clips)}"
+
+
+def test_a_cache_folder_that_cannot_be_searched_is_warned_of_once_and_the_clips_still_read(hdm05_dir, cache):
+    cache.mkdir(parents=True)
+    cache.chmod(0)
+    try:
+        run = _load_squats(hdm05_dir, cache)
+    finally:
+        cache.chmod(0o755)
+    assert run.returncode == 0 and run.stdout.strip() == _squats(hdm05_dir), run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if line.startswith("WARNING")]
+    assert str(cache) in warning and "TABOW_CACHE" in warning and "Permission denied" in warning
+
+
+def test_unreadable_cache_entries_are_warned_of_once_and_written_again_readable(hdm05_dir, cache):
+    expected = _squats(hdm05_dir)
+    load_hdm05(hdm05_dir, actors=["tr"], classes=["squat1Reps"], cache=True)
+    entries = sorted(cache.glob("*.npz"))
+    assert len(entries) > 1
+    for entry in entries:
+        entry.chmod(0)
+    run = _load_squats(hdm05_dir, cache)
+    assert run.returncode == 0 and run.stdout.strip() == expected, run.stderr
+    (warning,) = [line for line in run.stderr.splitlines() if line.startswith("WARNING")]
+    assert "unreadable" in warning and "corrupt" not in warning and str(cache) in warning
+    # Written with a new file's permissions, not the old entry's: the next run reads them without a word.
+    assert sorted(cache.glob("*.npz")) == entries and all(entry.stat().st_mode & 0o400 for entry in entries)
+    again = _load_squats(hdm05_dir, cache)
+    assert again.stdout.strip() == expected and "WARNING" not in again.stderr, again.stderr
 
 
 def test_default_cache_dir_is_in_the_home(monkeypatch):
