@@ -66,11 +66,14 @@ def recover_damaged_kernels() -> None:
     raises ``OSError`` naming the folder to delete.  Other packages' kernels are left to numba.  Imports
     numba: call it after :func:`choose_cache_dir`.
     """
-    from numba.core import caching
-
-    if getattr(caching.Cache.load_overload, "_tabow_recovers", False):
+    try:
+        from numba.core import caching
+        load = caching.Cache.load_overload
+    except (ImportError, AttributeError):  # another numba's internals: leave its caching as it is
+        log.debug("numba has no numba.core.caching.Cache.load_overload; damaged kernel caches are not mended")
         return
-    load = caching.Cache.load_overload
+    if getattr(load, "_tabow_recovers", False):
+        return
 
     def load_overload(cache, sig, target_context):
         try:
