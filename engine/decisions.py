@@ -469,26 +469,28 @@ class HysteresisSmoother:
         """The currently adopted label (None: no action)."""
         return self._label
 
-    def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
+    def reset(self, t: float | None = None, end_actions: bool = True,
+              confirm_rising: bool = True) -> tuple[SegmentEvent, ...]:
         """Forget all state but when each label's last ``action`` was (``last_actions``): a stream started afresh on
         the same clock, after a gap or a reload, must not report one performance twice.
 
-        Returns the ``action`` events still held, then the action of a performance of the held label whose
-        confidence was still rising, then the ``end`` of a segment still open (with the action of one of the
-        ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory time after it;
-        without it, if ``end_actions`` is False).
+        Returns the ``action`` events still held, then (with ``confirm_rising``) the action of a performance of
+        the held label whose confidence was still rising, then the ``end`` of a segment still open (with the
+        action of one of the ``end_actions``, timed ``t``, the stream's last decision's time, for the refractory
+        time after it; without it, if ``end_actions`` is False).
 
         A stream's end confirms a rising peak as a decision naming no action would (see :class:`PeakDetector`):
         no later decision will see more of that performance, and a stream ending mid-performance (a person
-        leaving the camera's view, a clip ending at its action, a gap) would lose its last action.  A reload
-        too: the new model's windows start empty, and the refractory time carried over keeps a peak the same
-        performance makes there from being a second action.  Like any confirmed peak it counts only while
-        its label is held, at most once per refractory time (timed ``t``), and not for the ``end_actions``,
-        whose action comes with the end.
+        leaving the camera's view, a clip ending at its action) would lose its last action.  Not where the
+        stream goes on (a reload, a restart, a gap: ``confirm_rising`` False): its next windows see the rest of
+        that performance and report it once, where a peak confirmed here and the same performance's peak more
+        than a refractory time later would be two actions.  Like any confirmed peak it counts only while its
+        label is held, at most once per refractory time (timed ``t``), and not for the ``end_actions``, whose
+        action comes with the end.
         """
         events = tuple(SegmentEvent(EVENT_ACTION, label) for _, _, label in self._held)
         if self._label is not None:
-            if self._counts(self.peaks.update(None, 0.0), (self._label,), t):
+            if confirm_rising and self._counts(self.peaks.update(None, 0.0), (self._label,), t):
                 events += (SegmentEvent(EVENT_ACTION, self._label),)
             end = SegmentEvent(EVENT_END, self._label)
             events += self._ending(end, t) if end_actions else (end,)

@@ -84,15 +84,22 @@ RATE_SPAN = 10
 RATE_MISMATCH = 0.3
 
 
+# How far from whole (a share of the hop) a hop of frames between decisions is taken as whole.
+NEAR_WHOLE_HOP = 0.02
+
+
 @lru_cache(maxsize=256)
 def frames_per_decision(fps: float, decision_rate_hz: float) -> int | Fraction:
     """Frames between two decisions of a stream at ``fps`` deciding ``decision_rate_hz`` times a second (at most
-    every frame), exactly: an int where it is whole, else a Fraction.
+    every frame): an int where it is whole within :data:`NEAR_WHOLE_HOP`, else a Fraction.
 
     A stream decides where ``(seq + phase) // frames_per_decision(...)`` moves on, so the rate holds where
     fps / rate is not whole (25 fps at 10 Hz decides 10 times a second, on 2 of every 5 frames; a rounded hop
     of 2 decided 12.5 times), and a whole hop decides on the frames it always did.  Exact, as integer
-    arithmetic: a seq may be up to 2^63 - 1, where a float quotient would skip or repeat decisions.
+    arithmetic: a seq may be up to 2^63 - 1, where a float quotient would skip or repeat decisions.  A rate
+    within 2 % of a whole hop's takes the whole hop: a source's measured rate (MSRC-12's 29.99-30.58 fps from
+    its timestamps, NTSC's 29.97) or a decimal rate binary cannot hold (12 fps at 1.2 Hz) then decides on the
+    frames a whole hop does, not on buckets drifting through them.
 
     Parameters
     ----------
@@ -104,10 +111,13 @@ def frames_per_decision(fps: float, decision_rate_hz: float) -> int | Fraction:
     int or Fraction
         >= 1.
     """
-    frames = Fraction(fps) / Fraction(decision_rate_hz)
+    frames = fps / decision_rate_hz
     if frames <= 1:
         return 1
-    return frames.numerator if frames.denominator == 1 else frames
+    whole = round(frames)
+    if abs(frames - whole) <= NEAR_WHOLE_HOP * frames:
+        return int(whole)
+    return Fraction(frames).limit_denominator(1000)
 
 
 def decision_phase(stream: str) -> int:
@@ -517,6 +527,14 @@ class StreamRecognizer:
             return self.hop
         return frames_per_decision(self._fps or self.decision_rate_hz, self.decision_rate_hz)
 
+    def _bucket_of(self, seq: int) -> int:
+        """The decision bucket of ``seq``: ``(seq + phase) // hop_``, in integers alone for a Fraction hop (a
+        Fraction's floor division cost every usable frame 1.5-2 µs more than an int's)."""
+        hop = self.hop_
+        if isinstance(hop, int):
+            return (seq + self._phase) // hop
+        return (seq + self._phase) * hop.denominator // hop.numerator
+
     @property
     def window_frames(self) -> tuple[int, ...]:
         """Current window lengths in frames."""
@@ -538,18 +556,21 @@ class StreamRecognizer:
         from the stream's first ``t``, ``clock_origin``."""
         return self._smoother.last_actions
 
-    def reset(self, t: float | None = None, end_actions: bool = True) -> tuple[SegmentEvent, ...]:
+    def reset(self, t: float | None = None, end_actions: bool = True,
+              confirm_rising: bool = True) -> tuple[SegmentEvent, ...]:
         """Forget the stream's frames and decisions (counters stay); returns open segments' end events.
 
         ``t`` (default: the stream's event clock) times an end action's refractory start; without
         ``end_actions``, a segment of one of the ``end_actions`` ends without its action (a reload: the
-        performance goes on, and its action comes with the end of the stream's next segment).
+        performance goes on, and its action comes with the end of the stream's next segment); without
+        ``confirm_rising``, a performance whose confidence was still rising is left to the frames that follow
+        (see :meth:`HysteresisSmoother.reset`).
         """
         clock = next((c for c in (t, self._clock) if c is not None and math.isfinite(c)), None)
         self._clear_stream_state()
         for member in self._members:
             member.reset()
-        return self._smoother.reset(clock, end_actions=end_actions)
+        return self._smoother.reset(clock, end_actions=end_actions, confirm_rising=confirm_rising)
 
     def process(self, frame: FrameMessage) -> Decision | None:
         """Feed one frame; returns a decision on the first accepted frame of each hop of seqs, else None."""
@@ -595,7 +616,7 @@ class StreamRecognizer:
         # Only those frames: a stream's first decision waits for the first bucket after its shortest
         # window became usable, so streams started together do not all decide on the frame that
         # makes theirs usable (16 such decisions queued for 6 ms in tabow bench).
-        bucket = (frame.seq + self._phase) // self.hop_
+        bucket = self._bucket_of(frame.seq)
         if bucket == self._bucket:
             return None
         self._bucket = bucket
@@ -698,7 +719,7 @@ class StreamRecognizer:
 
     def due(self, seq: int) -> bool:
         """Whether a usable frame ``seq`` would start a new decision bucket (and so decide)."""
-        return self._bucket is not None and (seq + self._phase) // self.hop_ != self._bucket
+        return self._bucket is not None and self._bucket_of(seq) != self._bucket
 
     def _push(self, seq: int, code: int) -> None:
         self._codes.append(code)
@@ -716,7 +737,8 @@ class StreamRecognizer:
             seq = last + 1  # an end of stream before frames it had: its end still follows them
         elif last is not None and seq - last - 1 <= self.restart_gap:
             self.counters.dropped += seq - last - 1  # frames its end of stream says were sent, never received
-        t, events = self._last_t, self.reset(end_actions=ended != "reload")
+        goes_on = ended in ("reload", "restart")  # the same source's next frames see the rest of its performance
+        t, events = self._last_t, self.reset(end_actions=ended != "reload", confirm_rising=not goes_on)
         if not events:
             return None
         seq = min(seq, MAX_SEQ)  # a stream whose last frame had the last seq: its end can carry no later one
@@ -798,7 +820,7 @@ class StreamRecognizer:
         next frame, where its frames ended: one past their last seq ``last``, at that frame's time (``t``, and
         ``clock`` on the event clock; default the last frame's)."""
         self._gap_end = (last + 1, self._last_t if t is None else t, ended)
-        self._gap_events = self.reset(clock)
+        self._gap_events = self.reset(clock, confirm_rising=False)
 
     def _code_of(self, frame: FrameMessage) -> int:
         """The frame's codeword, or -1 after counting why the frame is unusable."""

@@ -457,6 +457,15 @@ def test_a_stream_ending_mid_rise_reports_that_performance():
     assert smoother.reset() == (SegmentEvent(EVENT_ACTION, "a"), SegmentEvent(EVENT_END, "a"))
 
 
+def test_a_stream_that_goes_on_leaves_a_rise_to_the_frames_after_it():
+    # A reload, a restart or a gap: the next windows see the rest of the performance and report it once.
+    smoother = HysteresisSmoother(enter=1, exit=1)
+    smoother.update("a", 0.5, t=0.0)
+    smoother.update("a", 0.9, t=0.1)
+    assert smoother.reset(0.1, confirm_rising=False) == (SegmentEvent(EVENT_END, "a"),)
+    assert "a" not in smoother.last_actions
+
+
 def test_the_nearest_neighbor_vetoes_a_label_of_another_class_only():
     from tabow.models.retrieval import Neighbor
 

@@ -134,9 +134,11 @@ def _decided_seqs(bundle, fps: float, rate: float) -> tuple[list[int], StreamRec
 
 
 @pytest.mark.parametrize("fps, rate, hop", [(30.0, 10.0, 3), (120.0, 10.0, 12), (120.0, 30.0, 4), (15.0, 5.0, 3),
-                                            (15.0, 15.0, 1), (15.0, 30.0, 1), (30.0, 7.5, 4)])
+                                            (15.0, 15.0, 1), (15.0, 30.0, 1), (30.0, 7.5, 4),
+                                            (30.58, 10.0, 3), (29.97, 10.0, 3), (12.0, 2.4, 5), (24.0, 4.8, 5)])
 def test_a_whole_hop_decides_on_the_frames_it_always_did(bundle, fps, rate, hop):
-    # The protocols' figures were measured so: every first frame of a hop-long bucket of seq + phase.
+    # The protocols' figures were measured so: every first frame of a hop-long bucket of seq + phase.  So are
+    # MSRC-12's, whose rates from its timestamps are 29.99-30.58 fps, and decimal rates binary cannot hold.
     seqs, recognizer = _decided_seqs(bundle, fps, rate)
     assert recognizer.hop_ == hop and type(recognizer.hop_) is int
     assert len(seqs) > 20 and all((seq + recognizer._phase) % hop == 0 for seq in seqs)
@@ -950,6 +952,18 @@ def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epo
     later = [engine.process(m, now=0.0) for m in messages[at + 1:]]
     again = [d.t for d in later if d is not None for e in d.events if e.kind == "action" and e.label == label]
     assert not again or again[0] - t_action >= 1.5
+
+
+def test_a_reload_mid_performance_leaves_its_action_to_the_new_model(bundle, stream):
+    # A rising peak confirmed at the reload and the same performance's peak a refractory time later, seen by the
+    # new model's windows, were two actions for one performance (at 12 of 72 cuts of a generated stream).
+    messages = frames(stream)
+    for cut in range(45, len(messages) - 30, 7):
+        engine = Engine(bundle)
+        for m in messages[:cut + 1]:
+            engine.process(m, now=0.0)
+        at_reload = [e for d in engine.replace_model(bundle) for e in d.events if e.kind == "action"]
+        assert not at_reload, f"an action at a reload after frame {cut}"
 
 
 def test_a_skeleton_lost_with_frames_missing_too_and_a_late_frame_after_the_reset(bundle, stream):
