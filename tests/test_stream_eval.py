@@ -423,9 +423,8 @@ def test_smoothing_again_at_a_threshold_gives_the_engines_decisions_at_that_thre
     unthresholded = stream_eval.replay(small_bundle(), stream, stream="p1-0", **options)
     confidences = sorted(d.confidence for d in unthresholded if d.raw_label is not None)
     for threshold in (0.0, confidences[len(confidences) // 3], confidences[2 * len(confidences) // 3]):
-        # The decision ending the stream (a one-frame window) is left out by smooth_again.
-        engine = [d for d in stream_eval.replay(small_bundle(threshold), stream, stream="p1-0", **options)
-                  if d.window[0] < d.window[1]]
+        # The decision ending the stream (a one-frame window) too, with the action of a performance still rising.
+        engine = stream_eval.replay(small_bundle(threshold), stream, stream="p1-0", **options)
         again = stream_eval.smooth_again(unthresholded, threshold, options)
         assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
             [(d.seq, d.label, d.raw_label, d.events) for d in engine]
@@ -467,8 +466,8 @@ def test_a_null_class_is_never_a_label_and_smoothing_again_rederives_it():
     null = ACTIONS[0]
     assert any(d.raw_label == null for d in plain)
     threshold = sorted(d.confidence for d in plain if d.raw_label is not None)[len(plain) // 4]
-    engine = [d for d in stream_eval.replay(dataclasses.replace(small_bundle(threshold), null_classes=(null,)), stream,
-                                            stream="p1-0", **options) if d.window[0] < d.window[1]]
+    engine = stream_eval.replay(dataclasses.replace(small_bundle(threshold), null_classes=(null,)), stream,
+                                stream="p1-0", **options)
     assert engine and not any(null in (d.label, d.raw_label) for d in engine)
     assert any(d.raw_label is not None for d in engine)
     again = stream_eval.smooth_again(plain, threshold, options, null_classes=(null,))
@@ -526,8 +525,8 @@ def test_smoothing_again_with_the_neighbor_veto_gives_the_engines_decisions_with
     unthresholded = stream_eval.replay(relabelled(small_bundle()), stream, stream="p1-0", **options)
     confidences = sorted(d.confidence for d in unthresholded if d.raw_label is not None)
     threshold = confidences[len(confidences) // 3]
-    engine = [d for d in stream_eval.replay(relabelled(small_bundle(threshold)), stream, stream="p1-0",
-                                            neighbor_veto=True, **options) if d.window[0] < d.window[1]]
+    engine = stream_eval.replay(relabelled(small_bundle(threshold)), stream, stream="p1-0", neighbor_veto=True,
+                                **options)
     again = stream_eval.smooth_again(unthresholded, threshold, options, neighbor_veto=True)
     assert [(d.seq, d.label, d.raw_label, d.events) for d in again] == \
         [(d.seq, d.label, d.raw_label, d.events) for d in engine]

@@ -295,8 +295,9 @@ def smooth_again(decisions: Sequence[Decision], threshold: float, options: dict[
     ----------
     decisions : sequence of Decision
         One stream's decisions from an engine whose bundle has no null threshold.  A decision
-        without a raw label or scores is the end of the stream (its events come from resetting the
-        smoother) and is left out.
+        without a raw label or scores is the end of the stream: its events come from resetting the
+        smoother, as the engine does where the stream ends (``ended`` eos, idle or stop), and it is left
+        out elsewhere.
     threshold : float
     options : dict
         The engine's options; its ``enter``, ``exit``, ``action_delays`` and ``end_actions`` (if any) are read.
@@ -335,7 +336,7 @@ def resmoothed_frames(decisions: Sequence[Decision], n_frames: int, threshold: f
     Decision per decision each time was most of its run time.
     """
     seqs, labels = [], []
-    for d, _, _, smoothed in _resmoothed(decisions, threshold, options, False, still, 1.0, ()):
+    for d, _, _, smoothed in _resmoothed(decisions, threshold, options, False, still, 1.0, (), ends=False):
         seqs.append(d.seq)
         labels.append(smoothed.label)
     return _latest_labels(seqs, labels, n_frames)
@@ -350,15 +351,26 @@ def resmoothed_detections(decisions: Sequence[Decision], times: np.ndarray, thre
         decisions, threshold, options, neighbor_veto, still, concentration_power, null_classes)), times)
 
 
+# The ends of a stream that does not go on, which confirm a peak still rising (HysteresisSmoother.reset).
+FINAL_ENDS = ("eos", "idle", "stop")
+
+
 def _resmoothed(decisions: Sequence[Decision], threshold: float, options: dict[str, Any], neighbor_veto: bool,
-                still: bool, concentration_power: float, null_classes: Collection[str],
+                still: bool, concentration_power: float, null_classes: Collection[str], ends: bool = True,
                 ) -> Iterator[tuple[Decision, str | None, float, Smoothed]]:
-    """Per decision kept by :func:`smooth_again`: it, its raw label, its confidence and what the smoother made of it."""
+    """Per decision kept by :func:`smooth_again`: it, its raw label, its confidence and what the smoother made of it.
+
+    The end of a stream that ends there (``ended`` eos, idle or stop) resets the smoother as the engine's does,
+    with ``ends``: the action of a performance still rising when the stream ended is the engine's too.
+    """
     smoother = HysteresisSmoother(enter=options["enter"], exit=options["exit"],
                                   action_delays=options.get("action_delays"),
                                   end_actions=options.get("end_actions", ()))
     for d in decisions:
         if d.raw_label is None and not d.scores:
+            events = smoother.reset(d.t) if ends and d.ended in FINAL_ENDS else ()
+            if events:  # the engine sends an end of stream only with events
+                yield d, None, 0.0, Smoothed(None, events)
             continue
         named = d.raw_label if d.raw_label is not None else d.scores[0][0]
         confidence = d.confidence if concentration_power == 1.0 else powered_confidence(d, concentration_power)
