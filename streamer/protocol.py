@@ -618,8 +618,9 @@ def check_values(joints: np.ndarray, conf: np.ndarray | None, stream: str | None
         where = "" if stream is None else f"stream {stream!r}: "
         if np.isinf(magnitude).any():
             raise ProtocolError("non-finite", f"{where}'joints' contains inf")
-        largest = float(np.nanmax(magnitude))
-        if largest > MAX_COORD_M:
+        beyond = magnitude > MAX_COORD_M  # False for NaN: an all-lost frame is no reduction over nothing
+        if beyond.any():
+            largest = float(magnitude[beyond].max())
             # A bridge that did not divide by 1000 (or 100) sends a room's metres as these.
             unit = "centimetres or millimetres" if largest <= 100 * MAX_COORD_M else \
                 "millimetres" if largest <= 1000 * MAX_COORD_M else None

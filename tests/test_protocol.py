@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import msgpack
 import numpy as np
@@ -110,6 +111,15 @@ def test_nan_joints_are_accepted_and_marked_invalid() -> None:
     expected = np.ones(17, bool)
     expected[[2, 5, 7]] = False
     np.testing.assert_array_equal(back.valid, expected)
+
+
+def test_a_frame_with_every_joint_lost_goes_without_a_warning() -> None:
+    frame = _frame()
+    frame.joints[:] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "All-NaN slice encountered" came from the coordinate check
+        back = decode(encode_frame(frame))
+    assert not back.valid.any()
 
 
 def test_zero_joints_are_lost_but_a_root_relative_skeletons_root() -> None:
