@@ -38,7 +38,7 @@ MAX_SPAN_FPS = MAX_FPS
 # The confidences of a frame that carries none: every joint is rated by its coordinates alone.
 _NO_CONF = np.zeros(0, dtype=np.float32)
 # The code of a frame with a finite coordinate beyond the wire protocol's limit (the decoder refuses it; frames
-# built in Python meet it here, where the check costs no pass of its own over the joints).
+# built in Python meet it here: a loop over the joints before gathering them, timed at no measurable cost).
 BEYOND_LIMIT = -3
 
 # Entries of FrameState.flags.

@@ -71,18 +71,33 @@ ODD_BONE = 1.15
 # not warned of.
 UPSIDE_DOWN = -0.7
 # A decision whose window spans more seqs than this times the frames it holds (frames lost inside it) is counted
-# in stretched_decisions: a frame lost in five does not count, every other one lost does.
+# in stretched_decisions: a frame lost in ten does not count, every other one lost does (one in five is at the
+# bound, and some of its decisions count).
 STRETCHED = 1.25
-# A stream's first frame steps whose t is held against seq at the stated fps, once, over spans of RATE_SPAN
-# frames; and how far the spans' median rate may stray from the stated one before the stream is warned of (a
+# A stream's frame steps whose t is held against seq at the stated fps, once, after its first RATE_SKIP (a
+# camera's first second may be slower), over single steps, spans of RATE_SPAN frames and the whole (see
+# _rates); and how far the rate nearest the stated one may stray from it before the stream is warned of (a
 # bridge stating a default 30 fps for a 60 fps camera: windows twice their seconds, HDM05 labels 0.646 right
 # against 0.909).  Over the hunt's clocks (tests: RATE_SAMPLES of HDM05 test clips, experiments/clock_rates.py)
 # the right rates stayed within 0.05, and rates 2 times off or more were all warned of.  Either way: a rate 1.3
 # times the stated one or 1.3 times below it.
+RATE_SKIP = 30
 RATE_SAMPLES = 30
 RATE_SPAN = 10
 RATE_MISMATCH = 0.3
 
+
+def _rates(points: np.ndarray, fps: float) -> tuple[float, float, float]:
+    """How many times the stated ``fps`` a clock runs at, from the ``t`` and seq of ``points`` (shape (n, 2)):
+    the median of single steps, the median of steps over RATE_SPAN points, and the whole span's."""
+    def over(k: int) -> np.ndarray:
+        return (points[k:, 0] - points[:-k, 0]) * fps / (points[k:, 1] - points[:-k, 1])
+    return float(np.median(over(1))), float(np.median(over(RATE_SPAN))), float(over(len(points) - 1)[0])
+
+
+# Seconds from a stream's clock origin beyond which a fresh start takes a new one: a float64 there still adds
+# a frame's 1/fps (at 2^32 its step is 1e-6 s), and no stream runs 136 years.
+FAR_CLOCK = 2.0 ** 32
 
 # How far from whole (a share of the hop) a hop of frames between decisions is taken as whole.
 NEAR_WHOLE_HOP = 0.02
@@ -202,8 +217,8 @@ class Decision:
         shortest window length while a (re)started stream fills it).
     span_s : float
         The seconds its frames span by seq (``window``'s seqs ÷ frame rate): longer than ``window_s`` by the
-        frames lost inside it, which the window does not hold (its frames are the last usable ones, however far
-        back), and by frames of another rate after a rate change.
+        frames lost or unusable inside it, which the window does not hold (its frames are the last usable ones,
+        however far back).  After a rate change it is reckoned at the new rate, as ``window_s`` is.
     neighbors : tuple
         Nearest library clips (``Neighbor`` records with clip, label, chi2).
     events : tuple of SegmentEvent
@@ -477,7 +492,7 @@ class StreamRecognizer:
         self.clock_origin: float | None = None
         # The first frames' t and seq, for the rate check (None once it is done).
         self._rate_points: np.ndarray | None = np.zeros((RATE_SAMPLES + 1, 2))
-        self._n_rate_points = 0
+        self._n_rate_points = self._rate_skipped = 0
         self._windows: list[SlidingTABoW] = []
         self._class_names = [str(c) for c in bundle.classifier.classes]
         self._null_classes = frozenset(bundle.null_classes)
@@ -635,8 +650,10 @@ class StreamRecognizer:
         the stream's first ``t`` (``clock_origin``): near an epoch in microseconds or nanoseconds (1.7e18) a
         float64 cannot add a frame's 1/fps, so an absolute clock stood still and the refractory time never ended.
         """
-        if self.clock_origin is None:
-            self.clock_origin = frame.t
+        if self.clock_origin is None or (self._clock == -math.inf and abs(frame.t - self.clock_origin) >= FAR_CLOCK):
+            # A fresh start on a clock that went back from an epoch (a source restarted, its t from 0): the
+            # clock goes on from the last action, as the refractory times it, instead of standing at -1.7e18.
+            self.clock_origin = frame.t - max(self.last_actions.values(), default=0.0)
         t = frame.t - self.clock_origin
         if self._rate_points is not None:
             self._judge_rate(t, frame.seq, frame.fps)
@@ -683,24 +700,28 @@ class StreamRecognizer:
         return True
 
     def _judge_rate(self, t: float, seq: int, fps: float) -> None:
-        """Keep ``t`` and ``seq`` of the stream's first RATE_SAMPLES + 1 frames whose clock moved on, and once there
+        """Keep ``t`` and ``seq`` of RATE_SAMPLES + 1 of the stream's frames whose clock moved on, and once there
         are that many, say whether ``t`` runs at the rate stated (``fps``, within RATE_MISMATCH): windows are sized
         from ``fps``, so a wrong one gives windows of other lengths than the model's, and wrong labels, unseen.
 
-        The rate is the median over spans of RATE_SPAN kept frames of their ``t`` step per seq: a jittered clock,
-        a clock stamped as frames arrive in bursts or a pause moves single steps, not it, and a dropped frame is
-        a seq the step spans.  A clock standing still says nothing of it, and one in other units than seconds
+        The stream's first RATE_SKIP such frames are not kept.  The rate is, of three estimates of the ``t`` step
+        per seq (:func:`_rates`), the nearest the stated one: only a rate all three find off is one, as a
+        jittered clock moves single steps, a clock stamped as frames arrive in bursts moves single steps and
+        short spans, and pauses move spans and the whole, but none moves all three; a dropped frame is a seq
+        the step spans.  A clock standing still says nothing of it, and one in other units than seconds
         (:meth:`_clock_runs_fast`) is warned of as that."""
         points, n = self._rate_points, self._n_rate_points
         if n and (t <= points[n - 1, 0] or seq <= points[n - 1, 1]) or not 0.0 < fps <= MAX_FPS:
+            return
+        if self._rate_skipped < RATE_SKIP:  # a camera's first second may come slower, or in a burst
+            self._rate_skipped += 1
             return
         points[n] = t, seq
         self._n_rate_points = n = n + 1
         if n < len(points):
             return
         self._rate_points = None  # once per stream
-        ratio = float(np.median((points[RATE_SPAN:, 0] - points[:-RATE_SPAN, 0]) * fps
-                                / (points[RATE_SPAN:, 1] - points[:-RATE_SPAN, 1])))
+        ratio = min(_rates(points, fps), key=lambda r: abs(math.log(r)))
         if 1.0 / (1.0 + RATE_MISMATCH) <= ratio <= 1.0 + RATE_MISMATCH or ratio > CLOCK_FAST:
             return
         self.counters.rate_mismatches += 1
@@ -1074,8 +1095,9 @@ class StreamRecognizer:
         if "stretched" not in self._told:
             self._told.add("stretched")
             self._warn("stretched", "stream %s: a decision's window of %.3g s spans %.3g s of seqs (%d to %d): frames "
-                       "lost inside it (health dropped), so it covers more time than the model's windows and its "
-                       "label is less sure. Health counts such decisions in stretched_decisions", self.stream,
+                       "lost or unusable inside it (health dropped, invalid_reasons), so it covers more time than the "
+                       "model's windows and its label is less sure. Health counts such decisions in "
+                       "stretched_decisions", self.stream,
                        length / self._fps, (last - first + 1) / self._fps, first, last)
 
     def _rejection(self, best: str, confidence: float, neighbors: Sequence[Any], window_best: str) -> str | None:

@@ -4,8 +4,8 @@ stand still, come in other units or arrive in bursts, and on frames lost.
 
 A small model is trained on a few HDM05 clips (the check reads only the stream's seq, t and fps), and the first
 frames of every HDM05 clip of actors mm and tr, resampled from 120 fps to the rate sent, are fed to a fresh
-StreamRecognizer as a stream of their own.  Prints, per case, how many streams had more than RATE_SAMPLES
-frames (a shorter one is not judged; nor is one whose clock stands still) and how many the check counted in
+StreamRecognizer as a stream of their own.  Prints, per case, how many streams had the RATE_SKIP + RATE_SAMPLES
++ 1 frames the check takes (a shorter one is not judged; nor is one whose clock stands still) and how many the check counted in
 rate_mismatches.
 
 Run from the repository root: ``python experiments/clock_rates.py --data ../shared/data``.
@@ -19,13 +19,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from tabow.engine.recognizer import RATE_SAMPLES, StreamRecognizer
+from tabow.engine.recognizer import RATE_SAMPLES, RATE_SKIP, StreamRecognizer
 from tabow.streamer.clip import Clip
 from tabow.streamer.datasets import load_hdm05
 from tabow.streamer.protocol import FrameMessage
 from tabow.tools.training import TrainConfig, train_bundle
 
-FRAMES = 4 * RATE_SAMPLES  # of each clip: the check is done within its first RATE_SAMPLES + 1 frames
+JUDGED = RATE_SKIP + RATE_SAMPLES + 1  # frames a stream's check takes
+FRAMES = 2 * JUDGED  # of each clip
 
 
 def resampled(clip: Clip, fps: float) -> np.ndarray:
@@ -39,7 +40,7 @@ def resampled(clip: Clip, fps: float) -> np.ndarray:
 def count(bundle, clips: list[Clip], sent: float, stated: float,
           clock: Callable[[int, float], float] = lambda k, fps: k / fps,
           keep: Callable[[int, np.random.Generator], bool] = lambda k, rng: True) -> tuple[int, int]:
-    """Streams of over RATE_SAMPLES frames and streams counted in rate_mismatches, each clip sent at ``sent`` fps
+    """Streams of at least JUDGED frames and streams counted in rate_mismatches, each clip sent at ``sent`` fps
     stating ``stated``, frame k at ``clock(k, sent)``, only the frames ``keep`` keeps."""
     rng, judged, mismatches = np.random.default_rng(0), 0, 0
     for n, clip in enumerate(clips):
@@ -49,7 +50,7 @@ def count(bundle, clips: list[Clip], sent: float, stated: float,
             if keep(k, rng):
                 kept += 1
                 recognizer.process(FrameMessage(f"c{n}", k, clock(k, sent), clip.layout, joints, stated))
-        judged += kept > RATE_SAMPLES
+        judged += kept >= JUDGED
         mismatches += recognizer.counters.rate_mismatches
     return judged, mismatches
 
@@ -74,6 +75,12 @@ def main() -> None:
         ("30 fps, t stamped as frames arrive, 5 a burst", 30, 30, dict(clock=lambda k, f: (k // 5) * 5 / f
                                                                         + 0.001 * (k % 5))),
         ("30 fps, t paused 10 s at frame 15", 30, 30, dict(clock=lambda k, f: k / f + 10.0 * (k >= 15))),
+        ("30 fps, t stamped as frames arrive, 15 a burst", 30, 30, dict(clock=lambda k, f: (k // 15) * 15 / f
+                                                                         + 0.001 * (k % 15))),
+        ("30 fps, its first 12 frames at 10 fps", 30, 30, dict(clock=lambda k, f: k / 10 if k < 12
+                                                                 else 1.2 + (k - 12) / f)),
+        ("30 fps, t paused 10 s at frames 40 and 55", 30, 30, dict(clock=lambda k, f: k / f + 10.0 * (k >= 40)
+                                                                     + 10.0 * (k >= 55))),
         ("30 fps, t standing still", 30, 30, dict(clock=lambda k, f: 5.0)),
         ("30 fps, t in milliseconds", 30, 30, dict(clock=lambda k, f: 1e3 * k / f)),
         ("30 fps, t in epoch nanoseconds", 30, 30, dict(clock=lambda k, f: 1.7e18 + 1e9 * k / f)),
@@ -84,7 +91,7 @@ def main() -> None:
     ]
     for name, sent, stated, kwargs in cases:
         judged, mismatches = count(bundle, clips, sent, stated, **kwargs)
-        print(f"{name:46s} streams {len(clips):4d} long enough {judged:4d} counted in rate_mismatches {mismatches:4d}",
+        print(f"{name:48s} streams {len(clips):4d} long enough {judged:4d} counted in rate_mismatches {mismatches:4d}",
               flush=True)
 
 

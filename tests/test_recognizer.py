@@ -422,6 +422,18 @@ def test_a_source_clock_not_in_seconds_times_events_by_seq(bundle, stream, units
     assert recognizer.counters.restarts == 1 and recognizer.counters.dropped == 0
 
 
+def test_a_source_restarted_from_an_epoch_clock_onto_one_from_zero_goes_on_deciding_its_actions(bundle, stream):
+    # The clock's origin stayed at the epoch (1.7e18 ns): the restarted stream's event clock stood at -1.7e18.
+    def actions(recognizer, messages):
+        return [e.label for d in run(recognizer, messages) for e in d.events if e.kind == "action"]
+
+    right = frames(stream)
+    recognizer = StreamRecognizer(bundle, restart_gap=100)
+    actions(recognizer, [replace(m, t=1.7e18 + m.t * 1e9) for m in right])
+    assert actions(recognizer, right) == actions(StreamRecognizer(bundle), right)
+    assert recognizer.counters.restarts == 1
+
+
 @pytest.mark.parametrize("sent", [15.0, 60.0, 120.0])
 def test_a_stated_rate_its_clock_does_not_run_at_is_warned_of_and_counted(bundle, stream, sent, caplog):
     # A bridge stating a default 30 fps for a camera at another rate: windows of other lengths, silently.
@@ -432,7 +444,8 @@ def test_a_stated_rate_its_clock_does_not_run_at_is_warned_of_and_counted(bundle
     assert f"stream cam/0: it states 30 fps, and its clock t says {sent:g} frames a second" in caplog.text
 
 
-@pytest.mark.parametrize("clock", ["jitter", "bursts", "pause", "still", "drops", "epoch-ns", "33 fps"])
+@pytest.mark.parametrize("clock", ["jitter", "bursts", "pause", "still", "drops", "epoch-ns", "33 fps", "slow start",
+                                   "long bursts", "two pauses", "late pauses"])
 def test_a_clock_at_the_stated_rate_is_no_rate_mismatch(bundle, stream, clock, caplog):
     right = frames(stream)[:200]
     messages = {
@@ -443,6 +456,11 @@ def test_a_clock_at_the_stated_rate_is_no_rate_mismatch(bundle, stream, clock, c
         "drops": [m for m in right if m.seq % 2 or m.seq % 7 == 0],
         "epoch-ns": [replace(m, t=1.7e18 + 1e9 * m.t) for m in right],
         "33 fps": [replace(m, t=m.seq / 33.0) for m in right],  # within the 30 % a rate may be off
+        # A camera's first 12 frames at 10 fps; bursts of 15; pauses the review's edge_cases.py had counted.
+        "slow start": [replace(m, t=m.seq / 10.0 if m.seq < 12 else 1.2 + (m.seq - 12) / FPS) for m in right],
+        "long bursts": [replace(m, t=(m.seq // 15) * 15 / FPS + 0.001 * (m.seq % 15)) for m in right],
+        "two pauses": [replace(m, t=m.t + 10.0 * (m.seq >= 5) + 10.0 * (m.seq >= 20)) for m in right],
+        "late pauses": [replace(m, t=m.t + 10.0 * (m.seq >= 40) + 10.0 * (m.seq >= 55)) for m in right],
     }[clock]
     recognizer = StreamRecognizer(bundle)
     run(recognizer, messages)
@@ -935,10 +953,11 @@ def test_a_skeleton_lost_as_long_as_the_longest_window_ends_the_segment_and_star
     assert shorter.counters.gap_resets == 0
 
 
-@pytest.mark.parametrize("epoch", [0.0, 1.7e9])
-def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epoch):
-    # From an epoch too: the stream after the reload counts its event clock from the same origin.
-    messages = [replace(m, t=epoch + m.t) for m in frames(stream)]
+@pytest.mark.parametrize("epoch, units_per_s", [(0.0, 1.0), (1.7e9, 1.0), (0.0, 1e3), (1.7e18, 1e9)])
+def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epoch, units_per_s):
+    # From an epoch too: the stream after the reload counts its event clock from the same origin; and on a clock
+    # in milliseconds or epoch nanoseconds, whose event clock so far is put into seconds once that is seen.
+    messages = [replace(m, t=epoch + m.t * units_per_s) for m in frames(stream)]
     engine = Engine(bundle)
     decisions = [engine.process(m, now=0.0) for m in messages]
     actions = [(d.t, e.label) for d in decisions if d is not None for e in d.events if e.kind == "action"]
@@ -951,7 +970,7 @@ def test_a_performance_is_not_reported_twice_across_a_reload(bundle, stream, epo
     engine.replace_model(bundle)
     later = [engine.process(m, now=0.0) for m in messages[at + 1:]]
     again = [d.t for d in later if d is not None for e in d.events if e.kind == "action" and e.label == label]
-    assert not again or again[0] - t_action >= 1.5
+    assert not again or (again[0] - t_action) / units_per_s >= 1.5
 
 
 def test_a_reload_mid_performance_leaves_its_action_to_the_new_model(bundle, stream):
