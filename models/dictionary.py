@@ -45,7 +45,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from .classifier import SparseCodeClassifier
 from .inn import inn_laplacian
 
-__all__ = ["DECISION_PARAMS", "DNPDL", "fisher_term"]
+__all__ = ["DECISION_PARAMS", "DNPDL", "MAX_ATOMS", "fisher_term"]
 
 logger = logging.getLogger(__name__)
 
@@ -55,6 +55,10 @@ DECISION_PARAMS = ("tau", "omega", "code_iter")
 # Atoms per class when n_atoms is None: enough for the within-class variety of
 # TA-BoW histograms while keeping the K×K coding cost small.
 DEFAULT_ATOM_CAP = 20
+# Atoms of a whole dictionary (atoms per class x classes) a fit may ask for.  The fit keeps (n, K) codes and
+# (K, K) Gram matrices for K atoms: K = 2,000 over 2,000 windows peaked at 0.5 GiB, and the memory grows with
+# K squared (100,000 asked of MSR-Action3D was killed at 11.8 GB), so beyond this a fit would not fit.
+MAX_ATOMS = 4096
 
 
 @dataclass
@@ -183,7 +187,9 @@ class DNPDL(ClassifierMixin, BaseEstimator):
     Parameters
     ----------
     n_atoms : int or None
-        Atoms per class; None gives min(class size, 20).
+        Atoms per class, at most the class's size (an atom per training vector spans it already);
+        None gives min(class size, 20).  A value whose atoms times classes exceed :data:`MAX_ATOMS` is
+        refused.
     eta : float
         η, weight of ‖V‖² inside the Fisher term (η ≥ 1 keeps it convex).
     lambda1, lambda2, lambda3 : float
@@ -301,6 +307,10 @@ class DNPDL(ClassifierMixin, BaseEstimator):
             raise ValueError(f"DNPDL needs at least 2 classes; got {self.classes_.size} class")
         rng = check_random_state(self.random_state)
 
+        if self.n_atoms is not None and self.n_atoms * self.classes_.size > MAX_ATOMS:
+            raise ValueError(f"n_atoms {self.n_atoms} x {self.classes_.size} classes = "
+                             f"{self.n_atoms * self.classes_.size:,} atoms, over the {MAX_ATOMS:,} a dictionary "
+                             "may hold (its memory grows with their square)")
         blocks = self._class_blocks(X, labels)
         W = np.hstack([self._initial_atoms(X[b.rows], b.atoms.size, rng) for b in blocks])
         self.atom_classes_ = np.concatenate([np.full(b.atoms.size, c) for c, b in enumerate(blocks)])
@@ -342,14 +352,21 @@ class DNPDL(ClassifierMixin, BaseEstimator):
         return abs(previous - current) / max(abs(previous), np.finfo(float).tiny)
 
     def _class_blocks(self, X: np.ndarray, labels: np.ndarray) -> list[_ClassBlock]:
-        blocks, start = [], 0
+        blocks, start, capped = [], 0, []
         for c in range(self.classes_.size):
             rows = np.flatnonzero(labels == c)
-            size = min(rows.size, DEFAULT_ATOM_CAP) if self.n_atoms is None else int(self.n_atoms)
+            # Atoms beyond a class's vectors add no span, only time and memory: 50 atoms per class of
+            # MSR-Action3D's s01 took 64 s and 316 MB where its sizes took 10 s.
+            size = min(rows.size, DEFAULT_ATOM_CAP if self.n_atoms is None else int(self.n_atoms))
+            if self.n_atoms is not None and size < self.n_atoms:
+                capped.append(f"{self.classes_[c]} {size}")
             L = inn_laplacian(X[rows], self.inn_steps, self.inn_lambda, self.inn_eps, as_sparse=True)
             bound = 2.0 * float(L.diagonal().max(initial=0.0))
             blocks.append(_ClassBlock(rows, np.arange(start, start + size), L, bound))
             start += size
+        if capped:
+            logger.info("DNP-DL: %d atoms per class asked, %d classes have fewer training vectors and take one "
+                        "atom per vector: %s", self.n_atoms, len(capped), ", ".join(capped))
         return blocks
 
     def _initial_atoms(self, A: np.ndarray, size: int, rng: np.random.RandomState) -> np.ndarray:

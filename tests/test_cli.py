@@ -971,6 +971,20 @@ def test_eval_refuses_a_protocol_the_dataset_lacks_or_no_data_before_reading_any
     assert says in str(refused.value)
 
 
+def test_dnpdl_atoms_that_would_overfill_a_dictionary_are_refused_before_any_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["train", "clips", "--data", ".", "--out", "m.npz", "--dnpdl-atoms", "100000"])
+    assert refused.value.code == 2 and "100000 atoms per class is over the 2,048" in capsys.readouterr().err
+    folder = _library_folder(tmp_path / "clips", 3, 3)  # 7 classes
+    with pytest.raises(SystemExit) as refused:
+        main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "m.npz"), "--dnpdl-atoms", "1000"])
+    assert str(refused.value) == ("tabow train: --dnpdl-atoms 1000 x 7 classes = 7,000 atoms, over the 4,096 a "
+                                  "DNP-DL dictionary may hold (its memory grows with their square); give at most 585")
+    assert "features:" not in capsys.readouterr().err and not (tmp_path / "m.npz").exists()
+    with pytest.raises(SystemExit, match="--dnpdl-atoms 400 x 13 classes = 5,200 atoms"):
+        main(["eval", "msrc12", "--data", str(tmp_path / "nowhere"), "--dnpdl-atoms", "400"])
+
+
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])
 def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset, sleeps):
     # libgomp reports the spin count it took from the environment when scikit-learn loads it (0: idle

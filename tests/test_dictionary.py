@@ -14,7 +14,7 @@ from sklearn.utils.estimator_checks import parametrize_with_checks
 from threadpoolctl import threadpool_limits
 
 from tabow.models.classifier import SparseCodeClassifier
-from tabow.models.dictionary import DNPDL
+from tabow.models.dictionary import DNPDL, MAX_ATOMS
 from tabow.models.inn import inn_laplacian
 
 
@@ -149,6 +149,23 @@ def test_fitted_state_shapes_and_unit_atoms() -> None:
     np.testing.assert_allclose(
         model.class_mean_codes_[1], model.sparse_code(X[labels == "b"]).mean(axis=0), atol=1e-6
     )
+
+
+def test_atoms_asked_beyond_a_class_size_are_capped_there_and_logged(caplog) -> None:
+    X, y, _, _ = split()
+    small = np.flatnonzero(y == 0)[:7]  # class 0 keeps 7 vectors, the others their 20
+    keep = np.r_[small, np.flatnonzero(y != 0)]
+    with caplog.at_level(logging.INFO, logger="tabow.models.dictionary"):
+        model = DNPDL(n_atoms=12, max_iter=2).fit(X[keep], y[keep])
+    assert np.bincount(model.atom_classes_).tolist() == [7, 12, 12, 12, 12]
+    assert "12 atoms per class asked, 1 classes have fewer training vectors and take one atom per vector: 0 7" \
+        in caplog.text
+
+
+def test_a_dictionary_of_more_atoms_than_it_may_hold_is_refused_before_any_work() -> None:
+    X, y = np.ones((4, 3)), np.array([0, 0, 1, 1])
+    with pytest.raises(ValueError, match=f"n_atoms {MAX_ATOMS} x 2 classes = {2 * MAX_ATOMS:,} atoms, over the"):
+        DNPDL(n_atoms=MAX_ATOMS).fit(X, y)
 
 
 def test_dead_atoms_are_reinitialised_from_worst_reconstructed_samples() -> None:

@@ -77,6 +77,18 @@ whole_number = _whole_number_type(0)
 at_least_two = _whole_number_type(2)
 
 
+def dnpdl_atoms(text: str) -> int:
+    """An argparse type: DNP-DL atoms per class, such that two classes' fit in a dictionary
+    (:data:`~tabow.models.dictionary.MAX_ATOMS`); the command checks its classes' count once it knows it."""
+    from tabow.models.dictionary import MAX_ATOMS
+
+    value = positive_int(text)
+    if 2 * value > MAX_ATOMS:
+        raise argparse.ArgumentTypeError(f"{text} atoms per class is over the {MAX_ATOMS // 2:,} whose two classes "
+                                         f"fill the {MAX_ATOMS:,} atoms a DNP-DL dictionary may hold")
+    return value
+
+
 def train_fraction(text: str) -> Fraction:
     """An argparse type: a share of each class for training, in (0, 1), as ``2/3`` or ``0.5``."""
     from tabow.tools.protocols import parse_fraction

@@ -188,6 +188,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     say(f"reading {args.dataset} from {args.data}")
     clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
     clips = in_layout(clips, args.layout, "train")
+    check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "train")
     config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
@@ -214,6 +215,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     if bundle.serving.to_json():
         print(f"served with {bundle.serving.describe()} (tabow serve's flags override them)")
     return 0
+
+
+def check_atoms(atoms: int | None, classes: set[str], command: str) -> None:
+    """``--dnpdl-atoms``: refused, before any training, when ``classes`` that many atoms each would overfill a
+    DNP-DL dictionary (:data:`~tabow.models.dictionary.MAX_ATOMS`; a class of fewer windows takes fewer)."""
+    from tabow.models.dictionary import MAX_ATOMS
+
+    if atoms is not None and atoms * len(classes) > MAX_ATOMS:
+        raise SystemExit(f"tabow {command}: --dnpdl-atoms {atoms} x {len(classes)} classes = "
+                         f"{atoms * len(classes):,} atoms, over the {MAX_ATOMS:,} a DNP-DL dictionary may hold "
+                         f"(its memory grows with their square); give at most {MAX_ATOMS // len(classes):,}")
 
 
 def in_layout(clips: list, layout: str | None, command: str) -> list:
@@ -412,6 +424,11 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
     check_eval_flags(args)
+    if eval_protocol(args) == "msrc12":
+        from tabow.streamer.msrc12 import GESTURE_NAMES
+        from tabow.tools.msrc12_eval import BACKGROUND
+
+        check_atoms(args.dnpdl_atoms, {*map(str, args.gestures or GESTURE_NAMES), BACKGROUND}, "eval msrc12")
     if args.methods:
         from tabow.tools.evaluation import METHODS
 
@@ -430,6 +447,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         return stream_commands.main(args, say)
     clips = in_layout(load_clips(args.dataset, args.data, up=args.up), args.layout, "eval")
+    check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "eval")
     if args.dataset in ("clips", "c3d"):
         from tabow.tools.training import warn_of_copies, warn_of_near_labels
 
@@ -637,8 +655,9 @@ def add_train_parser(sub) -> None:
                         "dimensions (default 0: off)")
     p.add_argument("--acceleration", action="store_true",
                    help="add each frame block's second derivative over the velocity span")
-    p.add_argument("--dnpdl-atoms", type=arguments.positive_int,
-                   help="DNP-DL atoms per class (default: min(class size, 20))")
+    p.add_argument("--dnpdl-atoms", type=arguments.dnpdl_atoms,
+                   help="DNP-DL atoms per class, at most each class's training windows (default: min(class size, "
+                        "20))")
     live.add_serving_arguments(p.add_argument_group(
         "serving settings", "written into the bundle: how tabow serve and tabow eval --model run it unless "
                             "their own flags say otherwise"), "the protocol's for msrc12, cmu-mocap6 and hdm05")
@@ -767,7 +786,7 @@ def _add_eval_dnpdl(g) -> None:
     g.add_argument("--dnpdl-omegas", type=arguments.non_negative_number, nargs="+",
                    help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
                         "over (default: 0.05 0, the paper's and the class residual alone)")
-    g.add_argument("--dnpdl-atoms", type=arguments.positive_int,
+    g.add_argument("--dnpdl-atoms", type=arguments.dnpdl_atoms,
                    help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
                                                    "that and 40, chosen per fold)")
     g.add_argument("--dnpdl-power", type=arguments.positive_number, default=0.5,

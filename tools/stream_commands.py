@@ -329,7 +329,7 @@ def _served_frame_result(args: Any, streams: Sequence[Clip], config: StreamEvalC
 def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]):
     from tabow.streamer.datasets import load_clip_folder
 
-    from .cli import in_layout
+    from .cli import check_atoms, in_layout
 
     if not args.streams or not (args.train or args.model):
         lacking = [flag for flag, given in (("--streams", args.streams), ("--train (or --model)",
@@ -352,6 +352,7 @@ def _run_streams(args: Any, config: StreamEvalConfig, say: Callable[[str], None]
                                                    train_config.window_lengths_s)
     where = f"trained on {args.train}"
     check_served_classes(where, sorted({c.label for c in clips} - {""}), stream_labels(streams), say)
+    check_atoms(getattr(args, "dnpdl_atoms", None), {c.label for c in clips} - {""}, "eval stream")
     check_served_layouts(where, clips[0].layout, {s.layout for s in streams})
     say(f"training on {len(clips)} clips and {len(extra)} boundary windows from {args.train}")
     bundle = train_bundle(clips, train_config, progress=say, extra_windows=extra)
