@@ -985,6 +985,25 @@ def test_dnpdl_atoms_that_would_overfill_a_dictionary_are_refused_before_any_tra
         main(["eval", "msrc12", "--data", str(tmp_path / "nowhere"), "--dnpdl-atoms", "400"])
 
 
+@pytest.mark.parametrize("argv, says", [
+    (["train", "msr-action3d", "--velocity-span", "1.5", "--out", "m.npz"],
+     "tabow train msr-action3d: --velocity-span 1.5 s is longer than the shortest window, 1 s (--windows 1 2 3, the "
+     "default here): the velocity would difference frames no window holds together; give --velocity-span at most 1 "
+     "or longer --windows"),
+    (["train", "cmu-mocap6", "--windows", "0.1", "--out", "m.npz"],
+     "--velocity-span 0.2 s (the default here) is longer than the shortest window, 0.1 s (--windows 0.1)"),
+    (["eval", "msrc12", "--velocity-span", "5"], "tabow eval msrc12: --velocity-span 5 s is longer"),
+    (["eval", "cmu-mocap6", "--velocity-span", "0", "0.6"], "--velocity-span 0.6 s is longer than the shortest "
+                                                            "window, 0.5 s (--windows 0.5 1, the default here)"),
+    (["eval", "hdm05", "--protocol", "replay", "--windows", "0.1", "1"],
+     "the 0.2 s velocity span of its member model is longer than the shortest window, 0.1 s"),
+])
+def test_a_velocity_span_longer_than_the_shortest_window_is_refused_before_any_data_is_read(argv, says, tmp_path):
+    with pytest.raises(SystemExit) as refused:
+        main([*argv[:2], "--data", str(tmp_path / "missing"), *argv[2:]])
+    assert says in str(refused.value)
+
+
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])
 def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset, sleeps):
     # libgomp reports the spin count it took from the environment when scikit-learn loads it (0: idle

@@ -185,11 +185,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     from tabow.tools.training import NullCalibrationError, train_bundle
 
     say = progress_printer(time.perf_counter())
+    # Settings refused before the data is read: a training that would stop there costs minutes of reading.
+    config = checked_train_config(args, train_defaults(args.dataset))
     say(f"reading {args.dataset} from {args.data}")
-    clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
+    clips, _ = training_data(args.dataset, args.data, args.subjects, args.up)
     clips = in_layout(clips, args.layout, "train")
     check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "train")
-    config = train_config(args, base)
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
     if extra:
@@ -257,42 +258,56 @@ def _ignored_up(dataset: str, up: str | None) -> None:
                                             dataset)
 
 
-def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
-                  up: str | None = None) -> tuple[list, TrainConfig]:
-    """The clips ``tabow train`` trains on and the dataset's training defaults (``up``: C3D files' up axis).
+def train_defaults(dataset: str) -> TrainConfig:
+    """``tabow train``'s defaults for ``dataset``, known before its data is read.
 
-    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.msrc12_eval`): each gesture instance
-    around an action point, and the background between them as a class whose decisions are no action, with
-    1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
-    instances' spreads, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING` says.  CMU mocap6's are its
-    evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each
-    change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
-    the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
-    says.  HDM05's are :class:`TrainConfig`'s, served as :data:`~tabow.tools.protocols.HDM05_SERVING` says
-    (as its replay protocol serves its model, beside a member of other frame features).  Elsewhere the clips
-    are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings among them train as CMU's
-    takes do.
+    MSRC-12's are its evaluation's (:mod:`tabow.tools.msrc12_eval`): 1 s windows, 64 words, a 0.2 s velocity
+    span and the stillness threshold the 5 % quantile of the gesture instances' spreads, the background between
+    gestures a class whose decisions are no action, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING`
+    says.  CMU mocap6's are its evaluation's (:mod:`tabow.tools.cmu_eval`): 0.5 and 1 s windows (every 0.1 s
+    inside the segments), 128 words, the body block and the 0.2 s velocity span, and DNP-DL's input power 0.3,
+    served as :data:`~tabow.tools.cmu_eval.SERVING` says.  HDM05's are :class:`TrainConfig`'s, served as
+    :data:`~tabow.tools.protocols.HDM05_SERVING` says (as its replay protocol serves its model, beside a member
+    of other frame features).  Elsewhere :class:`TrainConfig`'s.
     """
     from tabow.tools.training import TrainConfig
 
-    if dataset in ("cmu-mocap6", "msrc12"):
-        _ignored_up(dataset, up)
     if dataset == "cmu-mocap6":
         from tabow.tools.cmu_eval import default_train_config
 
-        return load_clips(dataset, data, subjects), default_train_config()
+        return default_train_config()
     if dataset == "hdm05":
-        return load_clips(dataset, data, subjects, up), TrainConfig(serving=protocols.HDM05_SERVING)
+        return TrainConfig(serving=protocols.HDM05_SERVING)
     if dataset != "msrc12":
-        return load_clips(dataset, data, subjects, up), TrainConfig()
+        return TrainConfig()
+    from tabow.tools import msrc12_eval
+    from tabow.tools.msrc12_config import Msrc12Config
+
+    config = Msrc12Config()
+    train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+    return replace(train, serving=msrc12_eval.MSRC12_SERVING)
+
+
+def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
+                  up: str | None = None) -> tuple[list, TrainConfig]:
+    """The clips ``tabow train`` trains on and the dataset's training defaults (:func:`train_defaults`; ``up``:
+    C3D files' up axis).
+
+    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.msrc12_eval`): each gesture instance
+    around an action point, and the background between them.  CMU mocap6's are its evaluation's
+    (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each change train.
+    Elsewhere the clips are the dataset's; continuous recordings among them train as CMU's takes do.
+    """
+    if dataset in ("cmu-mocap6", "msrc12"):
+        _ignored_up(dataset, up)
+    if dataset != "msrc12":
+        return load_clips(dataset, data, subjects, None if dataset == "cmu-mocap6" else up), train_defaults(dataset)
     from tabow.tools import msrc12_eval
     from tabow.tools.msrc12_config import Msrc12Config
 
     streams = msrc12_streams(dataset_dir(dataset, data), subjects)
     config = Msrc12Config()
-    clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
-    train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
-    return clips, replace(train, serving=msrc12_eval.MSRC12_SERVING)
+    return msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0]), train_defaults(dataset)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
@@ -304,6 +319,32 @@ def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
     dnpdl = {**base.dnpdl, **({} if args.dnpdl_atoms is None else {"n_atoms": args.dnpdl_atoms})}
     return replace(base, dnpdl=dnpdl, serving=live.serving_from_args(args).over(base.serving),
                    **{key: value for key, value in given.items() if value is not None})
+
+
+def checked_train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
+    """:func:`train_config`, a setting it refuses a one-line ``SystemExit`` naming the flags."""
+    windows = tuple(args.windows) if args.windows else base.window_lengths_s
+    span = base.velocity_span_s if args.velocity_span is None else args.velocity_span
+    check_velocity_spans(f"train {args.dataset}", (span,), windows, args.velocity_span is not None,
+                         bool(args.windows))
+    try:
+        return train_config(args, base)
+    except ValueError as exc:
+        raise SystemExit(f"tabow train {args.dataset}: {exc}") from None
+
+
+def check_velocity_spans(command: str, spans: tuple[float, ...], windows: tuple[float, ...], spans_given: bool,
+                         windows_given: bool, span: str | None = None) -> None:
+    """Refuse velocity spans longer than the shortest window (a bundle's loader refuses them), naming
+    ``--velocity-span`` (or ``span``, a span no flag sets) and ``--windows``, and which are the defaults."""
+    longest, shortest = max(spans), min(windows)
+    if longest <= shortest:
+        return
+    named = span or f"--velocity-span {longest:g} s" + ("" if spans_given else " (the default here)")
+    lengths = f"--windows {' '.join(f'{w:g}' for w in windows)}" + ("" if windows_given else ", the default here")
+    raise SystemExit(f"tabow {command}: {named} is longer than the shortest window, {shortest:g} s ({lengths}): "
+                     "the velocity would difference frames no window holds together; give "
+                     + ("" if span else f"--velocity-span at most {shortest:g} or ") + "longer --windows")
 
 
 def frame_options(args: argparse.Namespace) -> dict:
@@ -424,6 +465,7 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
     check_eval_flags(args)
+    check_eval_spans(args)
     if eval_protocol(args) == "msrc12":
         from tabow.streamer.msrc12 import GESTURE_NAMES
         from tabow.tools.msrc12_eval import BACKGROUND
@@ -435,6 +477,37 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
         unknown = [m for m in args.methods if m not in METHODS]
         if unknown:
             raise SystemExit(f"tabow eval: unknown methods {unknown}; known: {', '.join(METHODS)}")
+
+
+def check_eval_spans(args: argparse.Namespace) -> None:
+    """The stream protocols that train: refuse, before any fold starts, a velocity span candidate longer than
+    the shortest window it would train with (:func:`check_velocity_spans`)."""
+    from tabow.tools.training import TrainConfig
+
+    protocol = eval_protocol(args)
+    if args.model or protocol not in STREAM_PROTOCOLS:
+        return
+    windows = tuple(args.windows or ())
+    if protocol == "msrc12":
+        from tabow.tools.msrc12_config import Msrc12Config
+
+        # Its bundles' 1 s windows (tools.msrc12_eval.msrc12_train_config).
+        spans, windows = Msrc12Config().velocity_spans, windows or (1.0,)
+    elif protocol == "cmu-mocap6":
+        from tabow.tools.cmu_eval import TakeProtocol
+
+        take = TakeProtocol()
+        spans, windows = take.velocity_span_grid, windows or tuple(w for s in take.window_sets for w in s)
+    elif protocol == "hdm05-replay":
+        # Its member's frame features are the body block's with a 0.2 s span; --velocity-span is not read.
+        member = protocols.HDM05_MEMBER_FEATURES["velocity_span_s"]
+        check_velocity_spans(f"eval {args.dataset}", (member,), windows or TrainConfig().window_lengths_s, False,
+                             bool(windows), f"the {member:g} s velocity span of its member model")
+        return
+    else:
+        spans, windows = (TrainConfig().velocity_span_s,), windows or TrainConfig().window_lengths_s
+    given = getattr(args, "velocity_span", None)
+    check_velocity_spans(f"eval {args.dataset}", tuple(given or spans), windows, bool(given), bool(args.windows))
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
