@@ -465,6 +465,12 @@ def test_demo_serves_a_codebook_whose_windows_exceed_the_default_window_memory_l
     assert int(result.stdout.split(", decisions ")[1].split()[0]) > 0
 
 
+def test_demo_with_more_words_than_its_frames_is_one_line_and_status_2():
+    result = _run("demo", "--words", "100000", "--segments", "2", "--speed", "0")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert re.fullmatch(r"tabow demo: n_words must be in \[1, \d+\] \(n_samples = \d+\), got 100000\n", result.stderr)
+
+
 def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it():
     demo = subprocess.Popen([sys.executable, "-m", "tabow.tools.cli", "demo", "--speed", "1"], text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)

@@ -156,8 +156,12 @@ def run(args: argparse.Namespace) -> int:
     plan = PLANS[args.dataset or "hdm05"](args.data, args.seed, args.words) if args.data else \
         generated_plan(args.seed, args.segments, args.words)
     print(f"tabow demo: {plan.description}")
-    bundle = train_bundle(plan.train, plan.config, extra_windows=plan.extra_windows,
-                          progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}", flush=True))
+    try:
+        bundle = train_bundle(plan.train, plan.config, extra_windows=plan.extra_windows,
+                              progress=lambda m: print(f"  [{time.perf_counter() - start:5.1f} s] train: {m}",
+                                                       flush=True))
+    except ValueError as exc:  # what the training data cannot take, as tabow train says it: more words than frames
+        raise SystemExit(f"tabow demo: {exc}") from None
     settings = ServingSettings(null_threshold=args.null_threshold).over(bundle.serving)
     bundle = with_still_threshold(settings.apply(bundle), args.still_threshold)
     print(f"  model: {len(bundle.classes)} classes, w={bundle.n_words}, "
