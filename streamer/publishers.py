@@ -34,6 +34,9 @@ log = logging.getLogger(__name__)
 # Messages in a row an unpaced replay gives up, each after waiting ``stall_ms``, before it says that its
 # subscriber is not taking frames: a server that died leaves its queue full, and each frame then waits 2 s.
 STALLS_SAID = 3
+# The longest single wait of a paced replay, seconds; a longer pause is waited in such steps.  A wait of a
+# frame at a tiny speed (1e-300) overflowed Event.wait and time.sleep.
+MAX_PAUSE_S = 86400.0
 
 
 class Publisher:
@@ -244,9 +247,9 @@ class FramePublisher(Publisher):
         for t, data in _wire_messages(source):
             if speed > 0 and t is not None:
                 first_t = t if first_t is None else first_t
-                delay = start + (t - first_t) / speed - clock()
-                if delay > 0:
-                    pause(delay)
+                due = start + (t - first_t) / speed
+                while (delay := due - clock()) > 0 and not (stop is not None and stop.is_set()):
+                    pause(min(delay, MAX_PAUSE_S))
             if stop is not None:
                 if stop.is_set():
                     self._end_streams(last.values())

@@ -958,8 +958,8 @@ def test_a_file_a_command_cannot_write_is_one_line_naming_it(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["replay", "demo"])
-@pytest.mark.parametrize("speed", ["-1", "nan", "fast"])
-def test_a_replay_speed_that_is_not_a_finite_number_from_zero_is_refused(command, speed, capsys):
+@pytest.mark.parametrize("speed", ["-1", "nan", "fast", "1e-300"])
+def test_a_replay_speed_not_0_or_a_finite_number_a_frame_can_wait_for_is_refused(command, speed, capsys):
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args([command, *(["generated"] if command == "replay" else []), "--speed", speed])
     assert refused.value.code == 2 and "replay speed must be" in capsys.readouterr().err

@@ -11,7 +11,7 @@ import zmq
 
 from tabow.streamer.clip import Clip
 from tabow.streamer.protocol import EndOfStream, FrameMessage, HealthMessage, decode, encode_frame
-from tabow.streamer.publishers import FramePublisher, Publisher
+from tabow.streamer.publishers import MAX_PAUSE_S, FramePublisher, Publisher
 from tabow.streamer.sources import ClipSource
 from zmq_capture import Capture
 
@@ -112,7 +112,8 @@ def test_a_publisher_says_whether_anyone_subscribes_without_waiting() -> None:
             sub.close(linger=0)
 
 
-def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
+def _paced_on_a_given_clock(source: ClipSource) -> tuple[float, list[float]]:
+    """Replay ``source`` on a clock that only its sleeps advance: the time it ends at, and each sleep."""
     now = [0.0]
     slept: list[float] = []
 
@@ -122,11 +123,29 @@ def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
 
     with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
         assert pub.wait_for_subscribers(1, 5.0)
-        pub.replay(ClipSource(_clip(n=11, fps=10.0), speed=2.0), clock=lambda: now[0], sleep=sleep)
+        pub.replay(source, clock=lambda: now[0], sleep=sleep)
         capture.wait()
+    return now[0], slept
+
+
+def test_replay_paces_by_capture_time_on_the_given_clock() -> None:
+    ended, slept = _paced_on_a_given_clock(ClipSource(_clip(n=11, fps=10.0), speed=2.0))
     # 10 gaps of 0.1 s of capture time at 2x speed: 0.5 s of replay.
-    assert now[0] == pytest.approx(0.5)
+    assert ended == pytest.approx(0.5)
     assert len(slept) == 10
+
+
+def test_a_pause_longer_than_a_wait_can_take_is_waited_in_steps_and_a_stop_ends_it() -> None:
+    ended, slept = _paced_on_a_given_clock(ClipSource(_clip(n=2, fps=10.0), speed=1e-9))
+    # 0.1 s of capture time at 1e-9x: 1e8 s, waited a day at a time.
+    assert ended == pytest.approx(1e8) and max(slept) == MAX_PAUSE_S
+    stop = threading.Event()
+    threading.Timer(0.2, stop.set).start()
+    with Capture(eos_count=1) as capture, FramePublisher(capture.endpoint, linger_ms=0) as pub:
+        assert pub.wait_for_subscribers(1, 5.0)
+        pub.replay(ClipSource(_clip(n=3), stream="k", speed=1e-300), stop=stop)  # Event.wait overflowed
+        messages = [decode(m) for m in capture.wait()]
+    assert [type(m) for m in messages] == [FrameMessage, EndOfStream]
 
 
 def small_queue_subscriber() -> tuple[zmq.Socket, int]:

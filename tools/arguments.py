@@ -39,7 +39,9 @@ concentration_power = _number_type("concentration power")
 window_length_power = _number_type("window length power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
-replay_speed = _number_type("replay speed")
+_speed = _number_type("replay speed")
+# Slower than this, a 30 fps frame waits over nine hours: a mistyped speed, not a replay anyone watches.
+MIN_REPLAY_SPEED = 1e-6
 joint_confidence = _number_type("joint confidence", most=1.0)
 _margin = _number_type("end-action margin")
 # A stream's frame rate: no more than a frame may state (the protocol's bound), or its every frame is refused.
@@ -47,6 +49,16 @@ frame_rate = _number_type("frame rate (Hz)", positive=True, most=MAX_FPS)
 # Durations, rates, window lengths, weights: what the option's own name says.
 positive_number = _number_type("the value", positive=True)
 non_negative_number = _number_type("the value")
+
+
+def replay_speed(text: str) -> float:
+    """An argparse type: a replay speed, 0 (as fast as possible) or at least :data:`MIN_REPLAY_SPEED`."""
+    value = _speed(text)
+    if 0 < value < MIN_REPLAY_SPEED:
+        raise argparse.ArgumentTypeError(f"replay speed must be 0 (as fast as possible) or at least "
+                                         f"{MIN_REPLAY_SPEED:g}, got {text!r}: a 30 fps frame would wait "
+                                         f"{1 / 30 / value:.3g} s")
+    return value
 
 
 def end_action_margin(text: str) -> float | None:
