@@ -245,6 +245,14 @@ def test_clip_folders_gathered_by_hand_are_warned_of_or_refused(tmp_path, caplog
     # Clips converted into the folder they come from would be read again, doubling every clip.
     with pytest.raises(SystemExit, match="is inside --data"):
         main(["convert", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "again")])
+    # A model trained into it would be read as one of its clips by the next run.
+    (tmp_path / "models").mkdir()
+    with pytest.raises(SystemExit) as refused:
+        main(["train", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "models" / "m.npz")])
+    assert str(refused.value) == (f"tabow train clips: --out {tmp_path / 'models' / 'm.npz'} is inside --data "
+                                  f"{tmp_path}, so the model written there would be read as one of its clips by "
+                                  "every later run; write it elsewhere")
+    assert not (tmp_path / "models" / "m.npz").exists()
 
 
 def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(tmp_path):

@@ -187,6 +187,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     say = progress_printer(time.perf_counter())
     # Settings refused before the data is read: a training that would stop there costs minutes of reading.
     config = checked_train_config(args, train_defaults(args.dataset))
+    refuse_output_in_clips(args, "the model written there would be read as one of its clips", "it")
     say(f"reading {args.dataset} from {args.data}")
     clips, _ = training_data(args.dataset, args.data, args.subjects, args.up)
     clips = in_layout(clips, args.layout, "train")
@@ -612,9 +613,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     from tabow.streamer.clip import save_clip
 
     out = Path(args.out)
-    if args.dataset == "clips" and _inside(out, dataset_dir(args.dataset, args.data)):
-        raise SystemExit(f"tabow convert clips: --out {out} is inside --data {args.data}, so the clips written "
-                         "there would be read again as the folder's own by every later run; write them elsewhere")
+    refuse_output_in_clips(args, "the clips written there would be read again as the folder's own", "them")
     clips = load_clips(args.dataset, args.data, args.subjects, args.up, listed_only=False)
     replaced = 0
     for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
@@ -624,6 +623,14 @@ def cmd_convert(args: argparse.Namespace) -> int:
     print(f"wrote {len(clips)} clips to {out}"
           + (f", replacing {replaced} files of the same names" if replaced else ""))
     return 0
+
+
+def refuse_output_in_clips(args: argparse.Namespace, read_as: str, them: str) -> None:
+    """Refuse ``--out`` inside a ``clips`` dataset's ``--data``: every ``.npz`` below that folder is read as one
+    of its clips (other datasets read their own formats only)."""
+    if args.dataset == "clips" and _inside(Path(args.out), dataset_dir(args.dataset, args.data)):
+        raise SystemExit(f"tabow {args.command} clips: --out {args.out} is inside --data {args.data}, so {read_as} "
+                         f"by every later run; write {them} elsewhere")
 
 
 def _inside(path: Path, folder: Path) -> bool:
