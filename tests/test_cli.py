@@ -280,6 +280,32 @@ def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(
         main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "model.npz")])
 
 
+@pytest.mark.parametrize("windows, says", [
+    (["1e9"], r"--windows 1e\+09: no training clip fills even the shortest window, 1e\+09 s \(the longest clip is "
+              r"[\d.]+ s\)$"),
+    (["1000", "2000"], r"--windows 1000 2000: no training clip fills even the shortest window, 1000 s \(the longest "
+                       r"clip is [\d.]+ s\); seconds, not milliseconds\?$"),
+    (["1", "20000"], r"--windows 1 20000: the model's windows would take [\d.]+ MiB a stream, over tabow serve's "
+                     r"default --max-window-mib 8, and its longest is longer than every training clip \([\d.]+ s\)$"),
+])
+def test_train_refuses_windows_no_clip_fills_before_training(windows, says, tmp_path, capsys):
+    folder = _library_folder(tmp_path / "clips", 3, 3)
+    with pytest.raises(SystemExit, match=says):
+        main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "m.npz"), "--windows", *windows])
+    assert "features:" not in capsys.readouterr().err
+
+
+def test_train_warns_of_windows_over_serves_default_memory_that_its_clips_fill(tmp_path, caplog):
+    from tabow.tools.cli import check_windows
+    from tabow.tools.training import TrainConfig
+
+    clips = MotionGenerator(seed=4).library(n_per_class=1, n_subjects=1)
+    args = build_parser().parse_args(["train", "clips", "--data", ".", "--out", "m.npz", "--words", "800"])
+    check_windows(args, TrainConfig(n_words=800, window_lengths_s=(1.0, 2.0)), clips)
+    assert "(--windows 1 2, 800 words) take 9.8 MiB a stream, over tabow serve's default --max-window-mib 8: " \
+           "serve it with --max-window-mib 10 or more" in caplog.text
+
+
 def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_each_change(tmp_path, capsys):
     folder = tmp_path / "takes"
     folder.mkdir()

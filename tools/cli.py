@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import math
 import os
 import re
 import signal
@@ -17,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import threadpoolctl
 import zmq
 
@@ -196,6 +198,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     clips, extra = recording_training_set(clips, config.window_lengths_s)
     if extra:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
+    check_windows(args, config, clips)
     try:
         bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
     except NullCalibrationError as exc:
@@ -228,6 +231,34 @@ def check_atoms(atoms: int | None, classes: set[str], command: str) -> None:
         raise SystemExit(f"tabow {command}: --dnpdl-atoms {atoms} x {len(classes)} classes = "
                          f"{atoms * len(classes):,} atoms, over the {MAX_ATOMS:,} a DNP-DL dictionary may hold "
                          f"(its memory grows with their square); give at most {MAX_ATOMS // len(classes):,}")
+
+
+def check_windows(args: argparse.Namespace, config: TrainConfig, clips: list) -> None:
+    """``--windows`` no training clip fills: refused (a live stream would wait that long for a first decision,
+    decided on windows no clip trained), and when they would also overfill serve's default window memory;
+    a model overfilling it for its words is only warned of, serve's --max-window-mib serving it."""
+    from tabow.engine.limits import ServerLimits, window_bytes
+
+    windows = config.window_lengths_s
+    longest = max(c.n_frames / c.fps for c in clips)
+    named = f"--windows {' '.join(f'{w:g}' for w in windows)}"
+    # Lengths in milliseconds read as seconds: a thousandth of them would have fit.
+    hint = "; seconds, not milliseconds?" if 100 <= min(windows) <= 1000 * longest else ""
+    if args.windows and min(windows) > longest:
+        raise SystemExit(f"tabow train {args.dataset}: {named}: no training clip fills even the shortest window, "
+                         f"{min(windows):g} s (the longest clip is {longest:.3g} s){hint}")
+    need = window_bytes(config.n_words, windows, float(np.median([c.fps for c in clips])))
+    limit = ServerLimits.max_window_bytes
+    if need <= limit:
+        return
+    if max(windows) > longest:
+        raise SystemExit(f"tabow train {args.dataset}: {named}: the model's windows would take {need / 2**20:.3g} "
+                         f"MiB a stream, over tabow serve's default --max-window-mib {limit / 2**20:g}, and its "
+                         f"longest is longer than every training clip ({longest:.3g} s){hint}")
+    logging.getLogger(__name__).warning(
+        "the model's windows (%s, %d words) take %.3g MiB a stream, over tabow serve's default --max-window-mib %g: "
+        "serve it with --max-window-mib %d or more", named, config.n_words, need / 2**20, limit / 2**20,
+        math.ceil(need / 2**20))
 
 
 def in_layout(clips: list, layout: str | None, command: str) -> list:
