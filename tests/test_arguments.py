@@ -84,7 +84,8 @@ def test_a_command_whose_output_cannot_be_written_is_a_usage_error(tmp_path, afi
 
 
 @pytest.mark.parametrize("text, says", [("2/0", "divides by zero"), ("1", r"must be in \(0, 1\)"),
-                                        ("half", "Invalid literal")])
+                                        ("half", r"must be in \(0, 1\), as 2/3 or 0.5, got half"),
+                                        ("nan", r"must be in \(0, 1\)"), ("1/-3", r"must be in \(0, 1\)")])
 def test_a_train_fraction_is_a_share_between_nothing_and_everything(text, says):
     assert train_fraction("2/3") == Fraction(2, 3) and train_fraction("0.5") == Fraction(1, 2)
     with pytest.raises(argparse.ArgumentTypeError, match=says):
@@ -136,9 +137,30 @@ def test_a_count_duration_or_rate_out_of_range_is_a_usage_error(tmp_path, argv, 
 
 
 @pytest.mark.parametrize("text", ["tcp://127.0.0.1:5555", "tcp://[::1]:5556", "tcp://127.0.0.1:*", "tcp://eth0:0",
-                                  "ipc:///tmp/tabow-frames", "inproc://frames"])
+                                  "ipc:///tmp/tabow-frames"])
 def test_an_endpoint_with_its_transport_and_a_port_is_taken_as_given(text):
     assert endpoint(text) == text
+
+
+@pytest.mark.parametrize("argv", [["serve", "--model", "m.npz", "--frames", "inproc://x"],
+                                  ["serve", "--model", "m.npz", "--results", "inproc://x"],
+                                  ["replay", "generated", "--to", "inproc://x"], ["listen", "inproc://x"],
+                                  ["record", "inproc://x", "take.npz"], ["camera", "--to", "inproc://x"]])
+def test_an_inproc_endpoint_no_other_process_can_reach_is_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(argv)
+    assert refused.value.code == 2 and "inproc:// reaches only this process's own threads" in capsys.readouterr().err
+    from tabow.streamer.endpoints import check_endpoint
+
+    assert check_endpoint("inproc://x") == "inproc://x"  # the library's threads may share one
+
+
+def test_a_seed_whose_codebook_seeds_numpy_cannot_take_is_a_usage_error(capsys):
+    assert build_parser().parse_args(["eval", "msr-action3d", "--random-state", "2147483647"]).random_state == 2**31 - 1
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["eval", "msr-action3d", "--random-state", "4294967295"])
+    assert refused.value.code == 2 and "argument --random-state: expected a whole number from 0 to 2,147,483,647" \
+        in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text, says", [

@@ -1044,6 +1044,15 @@ def test_a_velocity_span_longer_than_the_shortest_window_is_refused_before_any_d
     assert says in str(refused.value)
 
 
+@pytest.mark.parametrize("flags, says", [(["--data", "/nonexistent"], "--data shapes"),
+                                         (["--random-state", "5"], "--random-state shapes"),
+                                         (["--data", "d", "--random-state", "5"], "--data and --random-state shape")])
+def test_eval_stream_with_a_model_refuses_the_flags_it_would_not_read(flags, says, tmp_path):
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "stream", "--model", "m.npz", "--streams", str(tmp_path), *flags])
+    assert says in str(refused.value) and "--model m.npz is trained already" in str(refused.value)
+
+
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])
 def test_openmp_threads_sleep_when_idle_unless_the_caller_says_otherwise(preset, sleeps):
     # libgomp reports the spin count it took from the environment when scikit-learn loads it (0: idle

@@ -85,6 +85,8 @@ positive_int = _whole_number_type(1)
 code_iter = _whole_number_type(1, MAX_CODE_ITER)
 # Counts where 0 means none or off (the body-frame block's dimensions), and seeds.
 whole_number = _whole_number_type(0)
+# A seed: the codebooks draw with seed + k and NumPy takes seeds below 2**32, so half that range is left to k.
+seed = _whole_number_type(0, 2**31 - 1)
 # Folds: one would validate on nothing.
 at_least_two = _whole_number_type(2)
 
@@ -147,6 +149,10 @@ def endpoint(text: str) -> str:
     """An argparse type: a ZeroMQ endpoint as :func:`~tabow.streamer.endpoints.check_endpoint` takes it."""
     from tabow.streamer.endpoints import check_endpoint
 
+    if text.startswith("inproc://"):
+        # Only threads of one process reach an inproc endpoint: a server, a replay or a listener never would.
+        raise argparse.ArgumentTypeError(f"{text}: inproc:// reaches only this process's own threads; give a "
+                                         "tcp:// or ipc:// endpoint")
     try:
         return check_endpoint(text)
     except ValueError as exc:

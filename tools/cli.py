@@ -497,6 +497,12 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
     check_eval_flags(args)
+    if args.dataset == "stream" and args.model:
+        given = [flag for flag, value in (("--data", args.data), ("--random-state", args.random_state)) if value]
+        if given:
+            verb = "shape" if len(given) > 1 else "shapes"
+            raise SystemExit(f"tabow eval stream: {' and '.join(given)} {verb} what is trained or drawn, and --model "
+                             f"{args.model} is trained already; given here it would change nothing")
     check_eval_spans(args)
     if eval_protocol(args) == "msrc12":
         from tabow.streamer.msrc12 import GESTURE_NAMES
@@ -788,7 +794,7 @@ def add_eval_parser(sub) -> None:
                    help=f"clip protocols: train and test on {LAYOUT_HELP}")
     p.add_argument("--json", type=arguments.output_file(kind="report"), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
-    p.add_argument("--random-state", type=arguments.whole_number, default=0,
+    p.add_argument("--random-state", type=arguments.seed, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
     p.add_argument("--workers", type=arguments.positive_int,

@@ -54,6 +54,8 @@ def parse_fraction(text: str) -> Fraction:
         value = Fraction(text)
     except ZeroDivisionError:
         raise ValueError(f"train fraction {text} divides by zero") from None
+    except ValueError:  # nan, 1/-3: Fraction's own message names neither the option nor the range
+        raise ValueError(f"train fraction must be in (0, 1), as 2/3 or 0.5, got {text}") from None
     if not 0 < value < 1:
         raise ValueError(f"train fraction must be in (0, 1), got {text}")
     return value
