@@ -136,6 +136,18 @@ def test_a_count_duration_or_rate_out_of_range_is_a_usage_error(tmp_path, argv, 
     assert refused.value.code == 2 and f"argument {argv[-2]}" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("flags, says", [
+    (["--context", "1", "2"], "argument --context: the weight must be in [0, 1), got 2"),
+    (["--context", "0", "0.5"], "argument --context: the half-life must be > 0 seconds, got 0"),
+    (["--max-window-mib", "1e-9"], "argument --max-window-mib: window memory (MiB) must be at least a byte"),
+])
+def test_serve_names_the_option_of_a_context_or_window_memory_the_engine_cannot_take(flags, says, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["serve", "--model", "m.npz", *flags])
+    assert refused.value.code == 2 and says in capsys.readouterr().err
+    assert build_parser().parse_args(["serve", "--model", "m.npz", "--context", "2", "0"]).context == [2.0, 0.0]
+
+
 @pytest.mark.parametrize("text", ["tcp://127.0.0.1:5555", "tcp://[::1]:5556", "tcp://127.0.0.1:*", "tcp://eth0:0",
                                   "ipc:///tmp/tabow-frames"])
 def test_an_endpoint_with_its_transport_and_a_port_is_taken_as_given(text):

@@ -61,6 +61,32 @@ def replay_speed(text: str) -> float:
     return value
 
 
+_mib = _number_type("window memory (MiB)", positive=True)
+
+
+def window_mib(text: str) -> float:
+    """An argparse type: a stream's window memory in MiB, at least a byte (the limit is kept in bytes)."""
+    value = _mib(text)
+    if round(value * 2**20) < 1:
+        raise argparse.ArgumentTypeError(f"window memory (MiB) must be at least a byte ({1 / 2**20:.3g} MiB), "
+                                         f"got {text!r}")
+    return value
+
+
+class ContextPair(argparse.Action):
+    """``--context HALF_LIFE_S WEIGHT``: a half-life > 0 and a weight in [0, 1), as the engine's class context
+    takes them (:class:`~tabow.engine.context.ClassContext`), refused as a usage error naming the option."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: list[float],
+                 option_string: str | None = None) -> None:
+        half_life_s, weight = values
+        if not half_life_s > 0:
+            raise argparse.ArgumentError(self, f"the half-life must be > 0 seconds, got {half_life_s:g}")
+        if not weight < 1:
+            raise argparse.ArgumentError(self, f"the weight must be in [0, 1), got {weight:g}")
+        setattr(namespace, self.dest, values)
+
+
 def end_action_margin(text: str) -> float | None:
     """An argparse type: a finite number >= 0, or ``none`` (no gesture takes its events at its ends)."""
     return None if text == "none" else _margin(text)

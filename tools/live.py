@@ -25,6 +25,7 @@ from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
     code_iter, concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
     positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
+    ContextPair, window_mib,
 )
 from tabow.tools.stop_request import StopRequest
 
@@ -692,7 +693,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--member", action="append", metavar="MODEL",
                    help="a further bundle of the same classes and layout (e.g. another frame-feature variant): "
                         "decisions average the models' class scores; repeat for more")
-    p.add_argument("--context", nargs=2, type=non_negative_number, metavar=("HALF_LIFE_S", "WEIGHT"),
+    p.add_argument("--context", nargs=2, type=non_negative_number, action=ContextPair,
+                   metavar=("HALF_LIFE_S", "WEIGHT"),
                    help="lean each stream's decisions towards what it has lately been doing: mix this share of "
                         "its past class scores, decayed with this half-life, into each decision's")
     p.add_argument("--min-joint-confidence", type=joint_confidence, default=0.0, metavar="C",
@@ -702,7 +704,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--max-streams", type=positive_int, default=ServerLimits.max_streams, metavar="N",
                    help="refuse (and count) frames of new streams while N are live (default %(default)s); "
                         "each refused stream is named in the log once")
-    p.add_argument("--max-window-mib", type=positive_number, default=ServerLimits.max_window_bytes / 2**20,
+    p.add_argument("--max-window-mib", type=window_mib, default=ServerLimits.max_window_bytes / 2**20,
                    metavar="MIB", help="refuse (and count) frames of a stream whose windows would take more memory "
                                        "than this (they grow with the codebook and the frame rate it claims; "
                                        "default %(default)g)")
