@@ -167,6 +167,23 @@ def test_an_inproc_endpoint_no_other_process_can_reach_is_a_usage_error(argv, ca
     assert check_endpoint("inproc://x") == "inproc://x"  # the library's threads may share one
 
 
+@pytest.mark.parametrize("argv, says", [
+    (["replay", "generated", "--to", "tcp://127.0.0.1:0"], "port 0 is only for binding"),
+    (["camera", "--to", "tcp://127.0.0.1:*"], "port * is only for binding"),
+    (["listen", "tcp://*:5556"], "host * is only for binding"),
+])
+def test_a_connecting_command_refuses_a_binds_any_port_or_host(argv, says, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(argv)
+    assert refused.value.code == 2 and says in capsys.readouterr().err
+
+
+def test_record_connecting_refuses_a_binds_any_port_and_binding_takes_it(tmp_path):
+    with pytest.raises(SystemExit, match=r"tcp://127.0.0.1:0: port 0 is only for binding .* with --connect"):
+        main(["record", "--connect", "tcp://127.0.0.1:0", str(tmp_path / "take.npz")])
+    assert build_parser().parse_args(["record", "tcp://127.0.0.1:0", str(tmp_path / "t.npz")]).endpoint.endswith(":0")
+
+
 def test_a_seed_whose_codebook_seeds_numpy_cannot_take_is_a_usage_error(capsys):
     assert build_parser().parse_args(["eval", "msr-action3d", "--random-state", "2147483647"]).random_state == 2**31 - 1
     with pytest.raises(SystemExit) as refused:

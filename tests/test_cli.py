@@ -984,6 +984,20 @@ def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, c
     assert f"{fake}: not an .npz archive" in capsys.readouterr().err
 
 
+def test_replay_of_an_empty_source_is_refused_not_the_current_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _library_folder(tmp_path / "clips", 1, 1)
+    with pytest.raises(SystemExit, match="tabow replay: the source is empty; give a file, a folder of clips or"):
+        main(["replay", "", "--to", "tcp://127.0.0.1:47830", "--wait-subscribers", "0"])
+
+
+def test_replay_up_of_a_source_that_is_no_c3d_is_warned_as_ignored(caplog):
+    # No subscriber comes (port 47831 unbound): the warning is said before the source is played.
+    assert main(["replay", "generated", "--up", "+Y", "--to", "tcp://127.0.0.1:47831", "--wait-subscribers",
+                 "0.1"]) == 1
+    assert "--up is a .c3d file's up axis; generated says its own: ignored" in caplog.text
+
+
 def test_a_file_a_command_cannot_write_is_one_line_naming_it(tmp_path, capsys):
     not_a_folder = tmp_path / "afile"
     not_a_folder.write_text("")

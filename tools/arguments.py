@@ -185,6 +185,24 @@ def endpoint(text: str) -> str:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def binding_only(text: str) -> str | None:
+    """What of a tcp endpoint only a bind takes (port 0 or ``*``, host ``*``: "any"), None when it has none."""
+    if not text.startswith("tcp://"):
+        return None
+    host, _, port = text[len("tcp://"):].rpartition(":")
+    return "port 0" if port == "0" else "port *" if port == "*" else "host *" if host == "*" else None
+
+
+def connect_endpoint(text: str) -> str:
+    """An argparse type: an endpoint the command connects to (:func:`endpoint`), naming a port and host, not a
+    bind's "any" (ZeroMQ connects to port 0 without a word, and no server is there)."""
+    text = endpoint(text)
+    if (what := binding_only(text)) is not None:
+        raise argparse.ArgumentTypeError(f"{text}: {what} is only for binding (any port or interface); connect to "
+                                         "the host and port the server bound")
+    return text
+
+
 def stream_name(text: str) -> str:
     """An argparse type: a stream's name as topics carry it (printable ASCII, no space)."""
     from tabow.streamer.protocol import ProtocolError, check_stream_name

@@ -25,7 +25,7 @@ from tabow.streamer.marker_skeleton import UP_AXES as C3D_UP_AXES
 from tabow.tools.arguments import (
     code_iter, concentration_power, decision_rate, endpoint, joint_confidence, non_negative_number, null_threshold,
     positive_int, positive_number, recording_path, replay_speed, still_threshold, stream_name, window_length_power,
-    ContextPair, window_mib,
+    ContextPair, binding_only, connect_endpoint, window_mib,
 )
 from tabow.tools.stop_request import StopRequest
 
@@ -260,6 +260,10 @@ def replay_source(source: str, speed: float, loop: bool, stream: str | None, up:
     from tabow.streamer.sources import GeneratedSource
 
     named, stream = stream is not None, stream or "replay"
+    if not source:  # Path("") is the current folder, which it would replay
+        raise SystemExit("tabow replay: the source is empty; give a file, a folder of clips or 'generated'")
+    if up is not None and Path(source).suffix.lower() != ".c3d":
+        log.warning("--up is a .c3d file's up axis; %s says its own: ignored", source)
     if source == "generated":
         return GeneratedSource(stream=stream, speed=speed, loop=loop)
     path = Path(source)
@@ -531,6 +535,9 @@ def cmd_record(args: argparse.Namespace) -> int:
     from tabow.engine.server import on_stop_signals
     from tabow.streamer.recording import record
 
+    if args.connect and (what := binding_only(args.endpoint)) is not None:
+        raise SystemExit(f"tabow record: {args.endpoint}: {what} is only for binding (any port or interface); "
+                         "with --connect give the host and port the source bound")
     stop = StopRequest()
     with zmq.Context() as context, ExitStack() as stack:
         # Each stop signal, a hangup too, stops and writes; their handlers stay while the file is written, so a
@@ -718,7 +725,7 @@ def add_parsers(sub) -> None:
     p.add_argument("source", help="a .npz clip or recording, a folder of them (played back to back as one "
                                   "stream), a dataset file (.amc, .c3d, _skeleton3D.txt, an MSRC-12 .csv[.xz] or "
                                   "its .tagstream), or 'generated'")
-    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=connect_endpoint, help="the server's frames endpoint")
     p.add_argument("--speed", type=replay_speed, default=1.0,
                    help="1 real time, N times faster, 0 as fast as possible (a server that recognises slower "
                         "drops the oldest frames of the streams with the most queued, this replay's, counted in "
@@ -735,7 +742,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_replay)
 
     p = sub.add_parser("listen", help="print results and health as they come")
-    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556", type=endpoint,
+    p.add_argument("endpoint", nargs="?", default="tcp://127.0.0.1:5556", type=connect_endpoint,
                    help="the server's results endpoint (default tcp://127.0.0.1:5556)")
     p.add_argument("--topics", nargs="+", default=["result.", "health"], metavar="PREFIX",
                    help="topic prefixes to subscribe to (default result. and health); a prefix matches every "
@@ -767,7 +774,7 @@ def add_parsers(sub) -> None:
     p.set_defaults(func=cmd_record)
 
     p = sub.add_parser("camera", help="publish body-pose skeletons from a DepthAI (OAK) camera")
-    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=endpoint, help="the server's frames endpoint")
+    p.add_argument("--to", default="tcp://127.0.0.1:5555", type=connect_endpoint, help="the server's frames endpoint")
     p.add_argument("--layout", choices=["coco-17", "blazepose-33"], default="coco-17",
                    help="the pose network's keypoints (default coco-17)")
     p.add_argument("--model-id", help="pose model (HubAI id or NN archive); needed with --layout blazepose-33")
