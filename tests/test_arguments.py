@@ -84,7 +84,8 @@ def test_a_command_whose_output_cannot_be_written_is_a_usage_error(tmp_path, afi
 
 
 @pytest.mark.parametrize("text, says", [("2/0", "divides by zero"), ("1", r"must be in \(0, 1\)"),
-                                        ("half", "Invalid literal")])
+                                        ("half", r"must be in \(0, 1\), as 2/3 or 0.5, got half"),
+                                        ("nan", r"must be in \(0, 1\)"), ("1/-3", r"must be in \(0, 1\)")])
 def test_a_train_fraction_is_a_share_between_nothing_and_everything(text, says):
     assert train_fraction("2/3") == Fraction(2, 3) and train_fraction("0.5") == Fraction(1, 2)
     with pytest.raises(argparse.ArgumentTypeError, match=says):
@@ -135,10 +136,60 @@ def test_a_count_duration_or_rate_out_of_range_is_a_usage_error(tmp_path, argv, 
     assert refused.value.code == 2 and f"argument {argv[-2]}" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("flags, says", [
+    (["--context", "1", "2"], "argument --context: the weight must be in [0, 1), got 2"),
+    (["--context", "0", "0.5"], "argument --context: the half-life must be > 0 seconds, got 0"),
+    (["--max-window-mib", "1e-9"], "argument --max-window-mib: window memory (MiB) must be at least a byte"),
+])
+def test_serve_names_the_option_of_a_context_or_window_memory_the_engine_cannot_take(flags, says, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["serve", "--model", "m.npz", *flags])
+    assert refused.value.code == 2 and says in capsys.readouterr().err
+    assert build_parser().parse_args(["serve", "--model", "m.npz", "--context", "2", "0"]).context == [2.0, 0.0]
+
+
 @pytest.mark.parametrize("text", ["tcp://127.0.0.1:5555", "tcp://[::1]:5556", "tcp://127.0.0.1:*", "tcp://eth0:0",
-                                  "ipc:///tmp/tabow-frames", "inproc://frames"])
+                                  "ipc:///tmp/tabow-frames"])
 def test_an_endpoint_with_its_transport_and_a_port_is_taken_as_given(text):
     assert endpoint(text) == text
+
+
+@pytest.mark.parametrize("argv", [["serve", "--model", "m.npz", "--frames", "inproc://x"],
+                                  ["serve", "--model", "m.npz", "--results", "inproc://x"],
+                                  ["replay", "generated", "--to", "inproc://x"], ["listen", "inproc://x"],
+                                  ["record", "inproc://x", "take.npz"], ["camera", "--to", "inproc://x"]])
+def test_an_inproc_endpoint_no_other_process_can_reach_is_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(argv)
+    assert refused.value.code == 2 and "inproc:// reaches only this process's own threads" in capsys.readouterr().err
+    from tabow.streamer.endpoints import check_endpoint
+
+    assert check_endpoint("inproc://x") == "inproc://x"  # the library's threads may share one
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["replay", "generated", "--to", "tcp://127.0.0.1:0"], "port 0 is only for binding"),
+    (["camera", "--to", "tcp://127.0.0.1:*"], "port * is only for binding"),
+    (["listen", "tcp://*:5556"], "host * is only for binding"),
+])
+def test_a_connecting_command_refuses_a_binds_any_port_or_host(argv, says, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(argv)
+    assert refused.value.code == 2 and says in capsys.readouterr().err
+
+
+def test_record_connecting_refuses_a_binds_any_port_and_binding_takes_it(tmp_path):
+    with pytest.raises(SystemExit, match=r"tcp://127.0.0.1:0: port 0 is only for binding .* with --connect"):
+        main(["record", "--connect", "tcp://127.0.0.1:0", str(tmp_path / "take.npz")])
+    assert build_parser().parse_args(["record", "tcp://127.0.0.1:0", str(tmp_path / "t.npz")]).endpoint.endswith(":0")
+
+
+def test_a_seed_whose_codebook_seeds_numpy_cannot_take_is_a_usage_error(capsys):
+    assert build_parser().parse_args(["eval", "msr-action3d", "--random-state", "2147483647"]).random_state == 2**31 - 1
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["eval", "msr-action3d", "--random-state", "4294967295"])
+    assert refused.value.code == 2 and "argument --random-state: expected a whole number from 0 to 2,147,483,647" \
+        in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("text, says", [

@@ -245,6 +245,14 @@ def test_clip_folders_gathered_by_hand_are_warned_of_or_refused(tmp_path, caplog
     # Clips converted into the folder they come from would be read again, doubling every clip.
     with pytest.raises(SystemExit, match="is inside --data"):
         main(["convert", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "again")])
+    # A model trained into it would be read as one of its clips by the next run.
+    (tmp_path / "models").mkdir()
+    with pytest.raises(SystemExit) as refused:
+        main(["train", "clips", "--data", str(tmp_path), "--out", str(tmp_path / "models" / "m.npz")])
+    assert str(refused.value) == (f"tabow train clips: --out {tmp_path / 'models' / 'm.npz'} is inside --data "
+                                  f"{tmp_path}, so the model written there would be read as one of its clips by "
+                                  "every later run; write it elsewhere")
+    assert not (tmp_path / "models" / "m.npz").exists()
 
 
 def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(tmp_path):
@@ -270,6 +278,32 @@ def test_eval_and_train_on_clips_say_what_keeps_the_clips_from_a_classification(
     assert "1 of the 3 clips have no label" in refusal("--train-subjects", subject)
     with pytest.raises(SystemExit, match="tabow train: training needs labelled clips of at least two classes"):
         main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "model.npz")])
+
+
+@pytest.mark.parametrize("windows, says", [
+    (["1e9"], r"--windows 1e\+09: no training clip fills even the shortest window, 1e\+09 s \(the longest clip is "
+              r"[\d.]+ s\)$"),
+    (["1000", "2000"], r"--windows 1000 2000: no training clip fills even the shortest window, 1000 s \(the longest "
+                       r"clip is [\d.]+ s\); seconds, not milliseconds\?$"),
+    (["1", "20000"], r"--windows 1 20000: the model's windows would take [\d.]+ MiB a stream, over tabow serve's "
+                     r"default --max-window-mib 8, and its longest is longer than every training clip \([\d.]+ s\)$"),
+])
+def test_train_refuses_windows_no_clip_fills_before_training(windows, says, tmp_path, capsys):
+    folder = _library_folder(tmp_path / "clips", 3, 3)
+    with pytest.raises(SystemExit, match=says):
+        main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "m.npz"), "--windows", *windows])
+    assert "features:" not in capsys.readouterr().err
+
+
+def test_train_warns_of_windows_over_serves_default_memory_that_its_clips_fill(tmp_path, caplog):
+    from tabow.tools.cli import check_windows
+    from tabow.tools.training import TrainConfig
+
+    clips = MotionGenerator(seed=4).library(n_per_class=1, n_subjects=1)
+    args = build_parser().parse_args(["train", "clips", "--data", ".", "--out", "m.npz", "--words", "800"])
+    check_windows(args, TrainConfig(n_words=800, window_lengths_s=(1.0, 2.0)), clips)
+    assert "(--windows 1 2, 800 words) take 9.8 MiB a stream, over tabow serve's default --max-window-mib 8: " \
+           "serve it with --max-window-mib 10 or more" in caplog.text
 
 
 def test_train_on_recordings_takes_their_label_segments_and_the_windows_across_each_change(tmp_path, capsys):
@@ -463,6 +497,12 @@ def test_demo_serves_a_codebook_whose_windows_exceed_the_default_window_memory_l
     assert result.returncode == 0, result.stderr
     assert "health: frames" in result.stdout and ", invalid 0," in result.stdout
     assert int(result.stdout.split(", decisions ")[1].split()[0]) > 0
+
+
+def test_demo_with_more_words_than_its_frames_is_one_line_and_status_2():
+    result = _run("demo", "--words", "100000", "--segments", "2", "--speed", "0")
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert re.fullmatch(r"tabow demo: n_words must be in \[1, \d+\] \(n_samples = \d+\), got 100000\n", result.stderr)
 
 
 def test_ctrl_c_while_the_demo_streams_ends_the_stream_and_still_summarises_it():
@@ -944,6 +984,20 @@ def test_replay_of_a_file_named_npz_that_is_not_one_is_a_clear_error(tmp_path, c
     assert f"{fake}: not an .npz archive" in capsys.readouterr().err
 
 
+def test_replay_of_an_empty_source_is_refused_not_the_current_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    _library_folder(tmp_path / "clips", 1, 1)
+    with pytest.raises(SystemExit, match="tabow replay: the source is empty; give a file, a folder of clips or"):
+        main(["replay", "", "--to", "tcp://127.0.0.1:47830", "--wait-subscribers", "0"])
+
+
+def test_replay_up_of_a_source_that_is_no_c3d_is_warned_as_ignored(caplog):
+    # No subscriber comes (port 47831 unbound): the warning is said before the source is played.
+    assert main(["replay", "generated", "--up", "+Y", "--to", "tcp://127.0.0.1:47831", "--wait-subscribers",
+                 "0.1"]) == 1
+    assert "--up is a .c3d file's up axis; generated says its own: ignored" in caplog.text
+
+
 def test_a_file_a_command_cannot_write_is_one_line_naming_it(tmp_path, capsys):
     not_a_folder = tmp_path / "afile"
     not_a_folder.write_text("")
@@ -952,8 +1006,8 @@ def test_a_file_a_command_cannot_write_is_one_line_naming_it(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("command", ["replay", "demo"])
-@pytest.mark.parametrize("speed", ["-1", "nan", "fast"])
-def test_a_replay_speed_that_is_not_a_finite_number_from_zero_is_refused(command, speed, capsys):
+@pytest.mark.parametrize("speed", ["-1", "nan", "fast", "1e-300"])
+def test_a_replay_speed_not_0_or_a_finite_number_a_frame_can_wait_for_is_refused(command, speed, capsys):
     with pytest.raises(SystemExit) as refused:
         build_parser().parse_args([command, *(["generated"] if command == "replay" else []), "--speed", speed])
     assert refused.value.code == 2 and "replay speed must be" in capsys.readouterr().err
@@ -969,6 +1023,48 @@ def test_eval_refuses_a_protocol_the_dataset_lacks_or_no_data_before_reading_any
     with pytest.raises(SystemExit) as refused:
         main(["eval", *argv])
     assert says in str(refused.value)
+
+
+def test_dnpdl_atoms_that_would_overfill_a_dictionary_are_refused_before_any_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as refused:
+        build_parser().parse_args(["train", "clips", "--data", ".", "--out", "m.npz", "--dnpdl-atoms", "100000"])
+    assert refused.value.code == 2 and "100000 atoms per class is over the 2,048" in capsys.readouterr().err
+    folder = _library_folder(tmp_path / "clips", 3, 3)  # 7 classes
+    with pytest.raises(SystemExit) as refused:
+        main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "m.npz"), "--dnpdl-atoms", "1000"])
+    assert str(refused.value) == ("tabow train: --dnpdl-atoms 1000 x 7 classes = 7,000 atoms, over the 4,096 a "
+                                  "DNP-DL dictionary may hold (its memory grows with their square); give at most 585")
+    assert "features:" not in capsys.readouterr().err and not (tmp_path / "m.npz").exists()
+    with pytest.raises(SystemExit, match="--dnpdl-atoms 400 x 13 classes = 5,200 atoms"):
+        main(["eval", "msrc12", "--data", str(tmp_path / "nowhere"), "--dnpdl-atoms", "400"])
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["train", "msr-action3d", "--velocity-span", "1.5", "--out", "m.npz"],
+     "tabow train msr-action3d: --velocity-span 1.5 s is longer than the shortest window, 1 s (--windows 1 2 3, the "
+     "default here): the velocity would difference frames no window holds together; give --velocity-span at most 1 "
+     "or longer --windows"),
+    (["train", "cmu-mocap6", "--windows", "0.1", "--out", "m.npz"],
+     "--velocity-span 0.2 s (the default here) is longer than the shortest window, 0.1 s (--windows 0.1)"),
+    (["eval", "msrc12", "--velocity-span", "5"], "tabow eval msrc12: --velocity-span 5 s is longer"),
+    (["eval", "cmu-mocap6", "--velocity-span", "0", "0.6"], "--velocity-span 0.6 s is longer than the shortest "
+                                                            "window, 0.5 s (--windows 0.5 1, the default here)"),
+    (["eval", "hdm05", "--protocol", "replay", "--windows", "0.1", "1"],
+     "the 0.2 s velocity span of its member model is longer than the shortest window, 0.1 s"),
+])
+def test_a_velocity_span_longer_than_the_shortest_window_is_refused_before_any_data_is_read(argv, says, tmp_path):
+    with pytest.raises(SystemExit) as refused:
+        main([*argv[:2], "--data", str(tmp_path / "missing"), *argv[2:]])
+    assert says in str(refused.value)
+
+
+@pytest.mark.parametrize("flags, says", [(["--data", "/nonexistent"], "--data shapes"),
+                                         (["--random-state", "5"], "--random-state shapes"),
+                                         (["--data", "d", "--random-state", "5"], "--data and --random-state shape")])
+def test_eval_stream_with_a_model_refuses_the_flags_it_would_not_read(flags, says, tmp_path):
+    with pytest.raises(SystemExit) as refused:
+        main(["eval", "stream", "--model", "m.npz", "--streams", str(tmp_path), *flags])
+    assert says in str(refused.value) and "--model m.npz is trained already" in str(refused.value)
 
 
 @pytest.mark.parametrize("preset, sleeps", [(None, True), ("ACTIVE", False)])

@@ -39,7 +39,9 @@ concentration_power = _number_type("concentration power")
 window_length_power = _number_type("window length power")
 decision_rate = _number_type("decision rate (Hz)", positive=True)
 speed_factor = _number_type("speed factor", positive=True)
-replay_speed = _number_type("replay speed")
+_speed = _number_type("replay speed")
+# Slower than this, a 30 fps frame waits over nine hours: a mistyped speed, not a replay anyone watches.
+MIN_REPLAY_SPEED = 1e-6
 joint_confidence = _number_type("joint confidence", most=1.0)
 _margin = _number_type("end-action margin")
 # A stream's frame rate: no more than a frame may state (the protocol's bound), or its every frame is refused.
@@ -47,6 +49,42 @@ frame_rate = _number_type("frame rate (Hz)", positive=True, most=MAX_FPS)
 # Durations, rates, window lengths, weights: what the option's own name says.
 positive_number = _number_type("the value", positive=True)
 non_negative_number = _number_type("the value")
+
+
+def replay_speed(text: str) -> float:
+    """An argparse type: a replay speed, 0 (as fast as possible) or at least :data:`MIN_REPLAY_SPEED`."""
+    value = _speed(text)
+    if 0 < value < MIN_REPLAY_SPEED:
+        raise argparse.ArgumentTypeError(f"replay speed must be 0 (as fast as possible) or at least "
+                                         f"{MIN_REPLAY_SPEED:g}, got {text!r}: a 30 fps frame would wait "
+                                         f"{1 / 30 / value:.3g} s")
+    return value
+
+
+_mib = _number_type("window memory (MiB)", positive=True)
+
+
+def window_mib(text: str) -> float:
+    """An argparse type: a stream's window memory in MiB, at least a byte (the limit is kept in bytes)."""
+    value = _mib(text)
+    if round(value * 2**20) < 1:
+        raise argparse.ArgumentTypeError(f"window memory (MiB) must be at least a byte ({1 / 2**20:.3g} MiB), "
+                                         f"got {text!r}")
+    return value
+
+
+class ContextPair(argparse.Action):
+    """``--context HALF_LIFE_S WEIGHT``: a half-life > 0 and a weight in [0, 1), as the engine's class context
+    takes them (:class:`~tabow.engine.context.ClassContext`), refused as a usage error naming the option."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: list[float],
+                 option_string: str | None = None) -> None:
+        half_life_s, weight = values
+        if not half_life_s > 0:
+            raise argparse.ArgumentError(self, f"the half-life must be > 0 seconds, got {half_life_s:g}")
+        if not weight < 1:
+            raise argparse.ArgumentError(self, f"the weight must be in [0, 1), got {weight:g}")
+        setattr(namespace, self.dest, values)
 
 
 def end_action_margin(text: str) -> float | None:
@@ -73,8 +111,22 @@ positive_int = _whole_number_type(1)
 code_iter = _whole_number_type(1, MAX_CODE_ITER)
 # Counts where 0 means none or off (the body-frame block's dimensions), and seeds.
 whole_number = _whole_number_type(0)
+# A seed: the codebooks draw with seed + k and NumPy takes seeds below 2**32, so half that range is left to k.
+seed = _whole_number_type(0, 2**31 - 1)
 # Folds: one would validate on nothing.
 at_least_two = _whole_number_type(2)
+
+
+def dnpdl_atoms(text: str) -> int:
+    """An argparse type: DNP-DL atoms per class, such that two classes' fit in a dictionary
+    (:data:`~tabow.models.dictionary.MAX_ATOMS`); the command checks its classes' count once it knows it."""
+    from tabow.models.dictionary import MAX_ATOMS
+
+    value = positive_int(text)
+    if 2 * value > MAX_ATOMS:
+        raise argparse.ArgumentTypeError(f"{text} atoms per class is over the {MAX_ATOMS // 2:,} whose two classes "
+                                         f"fill the {MAX_ATOMS:,} atoms a DNP-DL dictionary may hold")
+    return value
 
 
 def train_fraction(text: str) -> Fraction:
@@ -123,10 +175,32 @@ def endpoint(text: str) -> str:
     """An argparse type: a ZeroMQ endpoint as :func:`~tabow.streamer.endpoints.check_endpoint` takes it."""
     from tabow.streamer.endpoints import check_endpoint
 
+    if text.startswith("inproc://"):
+        # Only threads of one process reach an inproc endpoint: a server, a replay or a listener never would.
+        raise argparse.ArgumentTypeError(f"{text}: inproc:// reaches only this process's own threads; give a "
+                                         "tcp:// or ipc:// endpoint")
     try:
         return check_endpoint(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def binding_only(text: str) -> str | None:
+    """What of a tcp endpoint only a bind takes (port 0 or ``*``, host ``*``: "any"), None when it has none."""
+    if not text.startswith("tcp://"):
+        return None
+    host, _, port = text[len("tcp://"):].rpartition(":")
+    return "port 0" if port == "0" else "port *" if port == "*" else "host *" if host == "*" else None
+
+
+def connect_endpoint(text: str) -> str:
+    """An argparse type: an endpoint the command connects to (:func:`endpoint`), naming a port and host, not a
+    bind's "any" (ZeroMQ connects to port 0 without a word, and no server is there)."""
+    text = endpoint(text)
+    if (what := binding_only(text)) is not None:
+        raise argparse.ArgumentTypeError(f"{text}: {what} is only for binding (any port or interface); connect to "
+                                         "the host and port the server bound")
+    return text
 
 
 def stream_name(text: str) -> str:

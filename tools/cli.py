@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import math
 import os
 import re
 import signal
@@ -17,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
 import threadpoolctl
 import zmq
 
@@ -185,14 +187,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     from tabow.tools.training import NullCalibrationError, train_bundle
 
     say = progress_printer(time.perf_counter())
+    # Settings refused before the data is read: a training that would stop there costs minutes of reading.
+    config = checked_train_config(args, train_defaults(args.dataset))
+    refuse_output_in_clips(args, "the model written there would be read as one of its clips", "it")
     say(f"reading {args.dataset} from {args.data}")
-    clips, base = training_data(args.dataset, args.data, args.subjects, args.up)
+    clips, _ = training_data(args.dataset, args.data, args.subjects, args.up)
     clips = in_layout(clips, args.layout, "train")
-    config = train_config(args, base)
+    check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "train")
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
     if extra:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
+    check_windows(args, config, clips)
     try:
         bundle = train_bundle(clips, config, progress=say, extra_windows=extra)
     except NullCalibrationError as exc:
@@ -214,6 +220,45 @@ def cmd_train(args: argparse.Namespace) -> int:
     if bundle.serving.to_json():
         print(f"served with {bundle.serving.describe()} (tabow serve's flags override them)")
     return 0
+
+
+def check_atoms(atoms: int | None, classes: set[str], command: str) -> None:
+    """``--dnpdl-atoms``: refused, before any training, when ``classes`` that many atoms each would overfill a
+    DNP-DL dictionary (:data:`~tabow.models.dictionary.MAX_ATOMS`; a class of fewer windows takes fewer)."""
+    from tabow.models.dictionary import MAX_ATOMS
+
+    if atoms is not None and atoms * len(classes) > MAX_ATOMS:
+        raise SystemExit(f"tabow {command}: --dnpdl-atoms {atoms} x {len(classes)} classes = "
+                         f"{atoms * len(classes):,} atoms, over the {MAX_ATOMS:,} a DNP-DL dictionary may hold "
+                         f"(its memory grows with their square); give at most {MAX_ATOMS // len(classes):,}")
+
+
+def check_windows(args: argparse.Namespace, config: TrainConfig, clips: list) -> None:
+    """``--windows`` no training clip fills: refused (a live stream would wait that long for a first decision,
+    decided on windows no clip trained), and when they would also overfill serve's default window memory;
+    a model overfilling it for its words is only warned of, serve's --max-window-mib serving it."""
+    from tabow.engine.limits import ServerLimits, window_bytes
+
+    windows = config.window_lengths_s
+    longest = max(c.n_frames / c.fps for c in clips)
+    named = f"--windows {' '.join(f'{w:g}' for w in windows)}"
+    # Lengths in milliseconds read as seconds: a thousandth of them would have fit.
+    hint = "; seconds, not milliseconds?" if 100 <= min(windows) <= 1000 * longest else ""
+    if args.windows and min(windows) > longest:
+        raise SystemExit(f"tabow train {args.dataset}: {named}: no training clip fills even the shortest window, "
+                         f"{min(windows):g} s (the longest clip is {longest:.3g} s){hint}")
+    need = window_bytes(config.n_words, windows, float(np.median([c.fps for c in clips])))
+    limit = ServerLimits.max_window_bytes
+    if need <= limit:
+        return
+    if max(windows) > longest:
+        raise SystemExit(f"tabow train {args.dataset}: {named}: the model's windows would take {need / 2**20:.3g} "
+                         f"MiB a stream, over tabow serve's default --max-window-mib {limit / 2**20:g}, and its "
+                         f"longest is longer than every training clip ({longest:.3g} s){hint}")
+    logging.getLogger(__name__).warning(
+        "the model's windows (%s, %d words) take %.3g MiB a stream, over tabow serve's default --max-window-mib %g: "
+        "serve it with --max-window-mib %d or more", named, config.n_words, need / 2**20, limit / 2**20,
+        math.ceil(need / 2**20))
 
 
 def in_layout(clips: list, layout: str | None, command: str) -> list:
@@ -245,42 +290,56 @@ def _ignored_up(dataset: str, up: str | None) -> None:
                                             dataset)
 
 
-def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
-                  up: str | None = None) -> tuple[list, TrainConfig]:
-    """The clips ``tabow train`` trains on and the dataset's training defaults (``up``: C3D files' up axis).
+def train_defaults(dataset: str) -> TrainConfig:
+    """``tabow train``'s defaults for ``dataset``, known before its data is read.
 
-    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.msrc12_eval`): each gesture instance
-    around an action point, and the background between them as a class whose decisions are no action, with
-    1 s windows, 64 words, a 0.2 s velocity span and the stillness threshold the 5 % quantile of the gesture
-    instances' spreads, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING` says.  CMU mocap6's are its
-    evaluation's (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each
-    change train, with 0.5 and 1 s windows (every 0.1 s inside the segments), 128 words, the body block and
-    the 0.2 s velocity span, and DNP-DL's input power 0.3, served as :data:`~tabow.tools.cmu_eval.SERVING`
-    says.  HDM05's are :class:`TrainConfig`'s, served as :data:`~tabow.tools.protocols.HDM05_SERVING` says
-    (as its replay protocol serves its model, beside a member of other frame features).  Elsewhere the clips
-    are the dataset's and the defaults :class:`TrainConfig`'s; continuous recordings among them train as CMU's
-    takes do.
+    MSRC-12's are its evaluation's (:mod:`tabow.tools.msrc12_eval`): 1 s windows, 64 words, a 0.2 s velocity
+    span and the stillness threshold the 5 % quantile of the gesture instances' spreads, the background between
+    gestures a class whose decisions are no action, served as :data:`~tabow.tools.msrc12_eval.MSRC12_SERVING`
+    says.  CMU mocap6's are its evaluation's (:mod:`tabow.tools.cmu_eval`): 0.5 and 1 s windows (every 0.1 s
+    inside the segments), 128 words, the body block and the 0.2 s velocity span, and DNP-DL's input power 0.3,
+    served as :data:`~tabow.tools.cmu_eval.SERVING` says.  HDM05's are :class:`TrainConfig`'s, served as
+    :data:`~tabow.tools.protocols.HDM05_SERVING` says (as its replay protocol serves its model, beside a member
+    of other frame features).  Elsewhere :class:`TrainConfig`'s.
     """
     from tabow.tools.training import TrainConfig
 
-    if dataset in ("cmu-mocap6", "msrc12"):
-        _ignored_up(dataset, up)
     if dataset == "cmu-mocap6":
         from tabow.tools.cmu_eval import default_train_config
 
-        return load_clips(dataset, data, subjects), default_train_config()
+        return default_train_config()
     if dataset == "hdm05":
-        return load_clips(dataset, data, subjects, up), TrainConfig(serving=protocols.HDM05_SERVING)
+        return TrainConfig(serving=protocols.HDM05_SERVING)
     if dataset != "msrc12":
-        return load_clips(dataset, data, subjects, up), TrainConfig()
+        return TrainConfig()
+    from tabow.tools import msrc12_eval
+    from tabow.tools.msrc12_config import Msrc12Config
+
+    config = Msrc12Config()
+    train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
+    return replace(train, serving=msrc12_eval.MSRC12_SERVING)
+
+
+def training_data(dataset: str, data: str | Path, subjects: list[str] | None,
+                  up: str | None = None) -> tuple[list, TrainConfig]:
+    """The clips ``tabow train`` trains on and the dataset's training defaults (:func:`train_defaults`; ``up``:
+    C3D files' up axis).
+
+    MSRC-12's are those its evaluation trains on (:mod:`tabow.tools.msrc12_eval`): each gesture instance
+    around an action point, and the background between them.  CMU mocap6's are its evaluation's
+    (:mod:`tabow.tools.cmu_eval`): the takes, whose label segments and windows across each change train.
+    Elsewhere the clips are the dataset's; continuous recordings among them train as CMU's takes do.
+    """
+    if dataset in ("cmu-mocap6", "msrc12"):
+        _ignored_up(dataset, up)
+    if dataset != "msrc12":
+        return load_clips(dataset, data, subjects, None if dataset == "cmu-mocap6" else up), train_defaults(dataset)
     from tabow.tools import msrc12_eval
     from tabow.tools.msrc12_config import Msrc12Config
 
     streams = msrc12_streams(dataset_dir(dataset, data), subjects)
     config = Msrc12Config()
-    clips = msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0])
-    train = msrc12_eval.msrc12_train_config(config, features=config.feature_candidates()[0])
-    return clips, replace(train, serving=msrc12_eval.MSRC12_SERVING)
+    return msrc12_eval.msrc12_training_clips(streams, config, config.max_per_class[0]), train_defaults(dataset)
 
 
 def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
@@ -292,6 +351,32 @@ def train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
     dnpdl = {**base.dnpdl, **({} if args.dnpdl_atoms is None else {"n_atoms": args.dnpdl_atoms})}
     return replace(base, dnpdl=dnpdl, serving=live.serving_from_args(args).over(base.serving),
                    **{key: value for key, value in given.items() if value is not None})
+
+
+def checked_train_config(args: argparse.Namespace, base: TrainConfig) -> TrainConfig:
+    """:func:`train_config`, a setting it refuses a one-line ``SystemExit`` naming the flags."""
+    windows = tuple(args.windows) if args.windows else base.window_lengths_s
+    span = base.velocity_span_s if args.velocity_span is None else args.velocity_span
+    check_velocity_spans(f"train {args.dataset}", (span,), windows, args.velocity_span is not None,
+                         bool(args.windows))
+    try:
+        return train_config(args, base)
+    except ValueError as exc:
+        raise SystemExit(f"tabow train {args.dataset}: {exc}") from None
+
+
+def check_velocity_spans(command: str, spans: tuple[float, ...], windows: tuple[float, ...], spans_given: bool,
+                         windows_given: bool, span: str | None = None) -> None:
+    """Refuse velocity spans longer than the shortest window (a bundle's loader refuses them), naming
+    ``--velocity-span`` (or ``span``, a span no flag sets) and ``--windows``, and which are the defaults."""
+    longest, shortest = max(spans), min(windows)
+    if longest <= shortest:
+        return
+    named = span or f"--velocity-span {longest:g} s" + ("" if spans_given else " (the default here)")
+    lengths = f"--windows {' '.join(f'{w:g}' for w in windows)}" + ("" if windows_given else ", the default here")
+    raise SystemExit(f"tabow {command}: {named} is longer than the shortest window, {shortest:g} s ({lengths}): "
+                     "the velocity would difference frames no window holds together; give "
+                     + ("" if span else f"--velocity-span at most {shortest:g} or ") + "longer --windows")
 
 
 def frame_options(args: argparse.Namespace) -> dict:
@@ -412,12 +497,55 @@ def check_eval_arguments(args: argparse.Namespace) -> None:
     if args.data is None and args.dataset != "stream":
         raise SystemExit(f"tabow eval {args.dataset}: give --data DIR, the dataset's folder or a folder holding it")
     check_eval_flags(args)
+    if args.dataset == "stream" and args.model:
+        given = [flag for flag, value in (("--data", args.data), ("--random-state", args.random_state)) if value]
+        if given:
+            verb = "shape" if len(given) > 1 else "shapes"
+            raise SystemExit(f"tabow eval stream: {' and '.join(given)} {verb} what is trained or drawn, and --model "
+                             f"{args.model} is trained already; given here it would change nothing")
+    check_eval_spans(args)
+    if eval_protocol(args) == "msrc12":
+        from tabow.streamer.msrc12 import GESTURE_NAMES
+        from tabow.tools.msrc12_eval import BACKGROUND
+
+        check_atoms(args.dnpdl_atoms, {*map(str, args.gestures or GESTURE_NAMES), BACKGROUND}, "eval msrc12")
     if args.methods:
         from tabow.tools.evaluation import METHODS
 
         unknown = [m for m in args.methods if m not in METHODS]
         if unknown:
             raise SystemExit(f"tabow eval: unknown methods {unknown}; known: {', '.join(METHODS)}")
+
+
+def check_eval_spans(args: argparse.Namespace) -> None:
+    """The stream protocols that train: refuse, before any fold starts, a velocity span candidate longer than
+    the shortest window it would train with (:func:`check_velocity_spans`)."""
+    from tabow.tools.training import TrainConfig
+
+    protocol = eval_protocol(args)
+    if args.model or protocol not in STREAM_PROTOCOLS:
+        return
+    windows = tuple(args.windows or ())
+    if protocol == "msrc12":
+        from tabow.tools.msrc12_config import Msrc12Config
+
+        # Its bundles' 1 s windows (tools.msrc12_eval.msrc12_train_config).
+        spans, windows = Msrc12Config().velocity_spans, windows or (1.0,)
+    elif protocol == "cmu-mocap6":
+        from tabow.tools.cmu_eval import TakeProtocol
+
+        take = TakeProtocol()
+        spans, windows = take.velocity_span_grid, windows or tuple(w for s in take.window_sets for w in s)
+    elif protocol == "hdm05-replay":
+        # Its member's frame features are the body block's with a 0.2 s span; --velocity-span is not read.
+        member = protocols.HDM05_MEMBER_FEATURES["velocity_span_s"]
+        check_velocity_spans(f"eval {args.dataset}", (member,), windows or TrainConfig().window_lengths_s, False,
+                             bool(windows), f"the {member:g} s velocity span of its member model")
+        return
+    else:
+        spans, windows = (TrainConfig().velocity_span_s,), windows or TrainConfig().window_lengths_s
+    given = getattr(args, "velocity_span", None)
+    check_velocity_spans(f"eval {args.dataset}", tuple(given or spans), windows, bool(given), bool(args.windows))
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -430,6 +558,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
         return stream_commands.main(args, say)
     clips = in_layout(load_clips(args.dataset, args.data, up=args.up), args.layout, "eval")
+    check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "eval")
     if args.dataset in ("clips", "c3d"):
         from tabow.tools.training import warn_of_copies, warn_of_near_labels
 
@@ -521,9 +650,7 @@ def cmd_convert(args: argparse.Namespace) -> int:
     from tabow.streamer.clip import save_clip
 
     out = Path(args.out)
-    if args.dataset == "clips" and _inside(out, dataset_dir(args.dataset, args.data)):
-        raise SystemExit(f"tabow convert clips: --out {out} is inside --data {args.data}, so the clips written "
-                         "there would be read again as the folder's own by every later run; write them elsewhere")
+    refuse_output_in_clips(args, "the clips written there would be read again as the folder's own", "them")
     clips = load_clips(args.dataset, args.data, args.subjects, args.up, listed_only=False)
     replaced = 0
     for clip, name in zip(clips, converted_names(clips, dataset_dir(args.dataset, args.data))):
@@ -533,6 +660,14 @@ def cmd_convert(args: argparse.Namespace) -> int:
     print(f"wrote {len(clips)} clips to {out}"
           + (f", replacing {replaced} files of the same names" if replaced else ""))
     return 0
+
+
+def refuse_output_in_clips(args: argparse.Namespace, read_as: str, them: str) -> None:
+    """Refuse ``--out`` inside a ``clips`` dataset's ``--data``: every ``.npz`` below that folder is read as one
+    of its clips (other datasets read their own formats only)."""
+    if args.dataset == "clips" and _inside(Path(args.out), dataset_dir(args.dataset, args.data)):
+        raise SystemExit(f"tabow {args.command} clips: --out {args.out} is inside --data {args.data}, so {read_as} "
+                         f"by every later run; write {them} elsewhere")
 
 
 def _inside(path: Path, folder: Path) -> bool:
@@ -637,8 +772,9 @@ def add_train_parser(sub) -> None:
                         "dimensions (default 0: off)")
     p.add_argument("--acceleration", action="store_true",
                    help="add each frame block's second derivative over the velocity span")
-    p.add_argument("--dnpdl-atoms", type=arguments.positive_int,
-                   help="DNP-DL atoms per class (default: min(class size, 20))")
+    p.add_argument("--dnpdl-atoms", type=arguments.dnpdl_atoms,
+                   help="DNP-DL atoms per class, at most each class's training windows (default: min(class size, "
+                        "20))")
     live.add_serving_arguments(p.add_argument_group(
         "serving settings", "written into the bundle: how tabow serve and tabow eval --model run it unless "
                             "their own flags say otherwise"), "the protocol's for msrc12, cmu-mocap6 and hdm05")
@@ -658,7 +794,7 @@ def add_eval_parser(sub) -> None:
                    help=f"clip protocols: train and test on {LAYOUT_HELP}")
     p.add_argument("--json", type=arguments.output_file(kind="report"), help="write the results as JSON here")
     p.add_argument("--plots", type=arguments.output_folder, help="write PNG plots into this folder")
-    p.add_argument("--random-state", type=arguments.whole_number, default=0,
+    p.add_argument("--random-state", type=arguments.seed, default=0,
                    help="the seed of the validation folds (clip evaluations), the featurizer's LPP sample, the "
                         "codebooks, DNP-DL's initialisation and (stream protocols) the training-instance draw (0)")
     p.add_argument("--workers", type=arguments.positive_int,
@@ -767,7 +903,7 @@ def _add_eval_dnpdl(g) -> None:
     g.add_argument("--dnpdl-omegas", type=arguments.non_negative_number, nargs="+",
                    help="DNP-DL omega values (weight of the distance to the class mean code) to cross-validate "
                         "over (default: 0.05 0, the paper's and the class residual alone)")
-    g.add_argument("--dnpdl-atoms", type=arguments.positive_int,
+    g.add_argument("--dnpdl-atoms", type=arguments.dnpdl_atoms,
                    help="DNP-DL atoms per class (default: min(class size, 20); msrc12: "
                                                    "that and 40, chosen per fold)")
     g.add_argument("--dnpdl-power", type=arguments.positive_number, default=0.5,
