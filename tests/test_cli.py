@@ -1032,9 +1032,18 @@ def test_dnpdl_atoms_that_would_overfill_a_dictionary_are_refused_before_any_tra
     folder = _library_folder(tmp_path / "clips", 3, 3)  # 7 classes
     with pytest.raises(SystemExit) as refused:
         main(["train", "clips", "--data", str(folder), "--out", str(tmp_path / "m.npz"), "--dnpdl-atoms", "1000"])
-    assert str(refused.value) == ("tabow train: --dnpdl-atoms 1000 x 7 classes = 7,000 atoms, over the 4,096 a "
-                                  "DNP-DL dictionary may hold (its memory grows with their square); give at most 585")
+    assert str(refused.value) == ("tabow train clips: --dnpdl-atoms 1000 x 7 classes = 7,000 atoms, over the 4,096 "
+                                  "a DNP-DL dictionary may hold (its memory grows with their square); give at most 585")
     assert "features:" not in capsys.readouterr().err and not (tmp_path / "m.npz").exists()
+    # Continuous recordings too, whose own label is '': their classes are their label segments'.
+    takes = tmp_path / "takes"
+    takes.mkdir()
+    for seed in (1, 2):
+        save_clip(takes / f"take{seed}.npz",
+                  MotionGenerator("kinect-v1", fps=30.0, seed=seed).stream(["squat", "punch", "wave-right"]))
+    with pytest.raises(SystemExit, match=r"tabow train clips: --dnpdl-atoms 2048 x 3 classes = 6,144 atoms"):
+        main(["train", "clips", "--data", str(takes), "--out", str(tmp_path / "m.npz"), "--dnpdl-atoms", "2048"])
+    assert "features:" not in capsys.readouterr().err
     with pytest.raises(SystemExit, match="--dnpdl-atoms 400 x 13 classes = 5,200 atoms"):
         main(["eval", "msrc12", "--data", str(tmp_path / "nowhere"), "--dnpdl-atoms", "400"])
 

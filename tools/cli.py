@@ -193,9 +193,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     say(f"reading {args.dataset} from {args.data}")
     clips, _ = training_data(args.dataset, args.data, args.subjects, args.up)
     clips = in_layout(clips, args.layout, "train")
-    check_atoms(args.dnpdl_atoms, {c.label for c in clips} - {""}, "train")
     # Continuous recordings train as CMU mocap6's evaluation trains its takes.
     clips, extra = recording_training_set(clips, config.window_lengths_s)
+    # After the recordings' label segments are cut: their own label is '', their classes are the segments'.
+    check_atoms(args.dnpdl_atoms, {c.label for c in [*clips, *extra]} - {""}, f"train {args.dataset}")
     if extra:
         say(f"{len(clips)} label segments and {len(extra)} windows across their changes")
     check_windows(args, config, clips)
